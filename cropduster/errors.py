@@ -1,0 +1,25 @@
+"""Project exceptions: each subclasses the builtin it means, so callers can catch either."""
+
+from __future__ import annotations
+
+
+class CropdusterError(Exception):
+    """Base of every error raised on purpose by cropduster."""
+
+
+class ConfigError(CropdusterError, ValueError):
+    """A mission or configuration value is invalid; the message names the key path and value."""
+
+    def __init__(self, key: str, value: object, reason: str) -> None:
+        self.key = key
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{key} = {value!r}: {reason}")
+
+
+class SafetyError(CropdusterError, ValueError):
+    """A command would break a safety rule (geofence, no-spray zone, tank, link)."""
+
+
+class LinkError(CropdusterError, RuntimeError):
+    """A vehicle link failed or a vehicle refused a command."""

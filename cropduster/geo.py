@@ -1,0 +1,97 @@
+"""The one place frames change: WGS84 lon/lat/alt <-> local ENU metres <-> MAVLink NED.
+
+Local frame: a tangent plane at the field origin, x = east, y = north, z = up, metres.
+MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 via ECEF (exact, not flat-earth).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_A = 6378137.0  # WGS84 semi-major axis, m
+_F = 1.0 / 298.257223563
+_E2 = _F * (2.0 - _F)
+
+
+def _ecef(lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
+    return np.array(
+        [
+            (n + alt_m) * math.cos(lat) * math.cos(lon),
+            (n + alt_m) * math.cos(lat) * math.sin(lon),
+            (n * (1.0 - _E2) + alt_m) * math.sin(lat),
+        ]
+    )
+
+
+def _geodetic(ecef: np.ndarray) -> tuple[float, float, float]:
+    """ECEF -> (lat_deg, lon_deg, alt_m) by Bowring's iteration (converges in a few steps)."""
+    x, y, z = (float(v) for v in ecef)
+    lon = math.atan2(y, x)
+    p = math.hypot(x, y)
+    lat = math.atan2(z, p * (1.0 - _E2))
+    alt = 0.0
+    for _ in range(8):
+        n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
+        alt = p / math.cos(lat) - n
+        lat = math.atan2(z, p * (1.0 - _E2 * n / (n + alt)))
+    return math.degrees(lat), math.degrees(lon), alt
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Anchor of the local ENU frame: WGS84 latitude/longitude in degrees, altitude in metres."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lat_deg) and -90.0 <= self.lat_deg <= 90.0):
+            raise ValueError(f"lat_deg = {self.lat_deg!r}: must be a finite latitude in [-90, 90]")
+        if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError(f"lon_deg = {self.lon_deg!r}: must be a finite longitude in [-180, 180]")
+        if not math.isfinite(self.alt_m):
+            raise ValueError(f"alt_m = {self.alt_m!r}: must be finite")
+
+    def _rotation(self) -> np.ndarray:
+        lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
+        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
+
+    def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> tuple[float, float, float]:
+        """WGS84 -> local (east_m, north_m, up_m)."""
+        d = _ecef(lat_deg, lon_deg, alt_m) - _ecef(self.lat_deg, self.lon_deg, self.alt_m)
+        e, n, u = self._rotation() @ d
+        return float(e), float(n), float(u)
+
+    def to_geodetic(
+        self, east_m: float, north_m: float, up_m: float = 0.0
+    ) -> tuple[float, float, float]:
+        """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
+        d = self._rotation().T @ np.array([east_m, north_m, up_m], dtype=float)
+        return _geodetic(_ecef(self.lat_deg, self.lon_deg, self.alt_m) + d)
+
+
+def enu_to_ned(east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
+    """Local ENU -> MAVLink LOCAL_NED (north_m, east_m, down_m)."""
+    return north_m, east_m, -up_m
+
+
+def ned_to_enu(north_m: float, east_m: float, down_m: float = 0.0) -> tuple[float, float, float]:
+    """MAVLink LOCAL_NED -> local ENU (east_m, north_m, up_m)."""
+    return east_m, north_m, -down_m
+
+
+def degE7(deg: float) -> int:
+    """Degrees -> MAVLink INT degrees * 1e7 (rounded)."""
+    return int(round(deg * 1e7))
+
+
+def from_degE7(value: int) -> float:
+    """MAVLink INT degrees * 1e7 -> degrees."""
+    return value / 1e7
