@@ -1,0 +1,390 @@
+"""Drone guidance: virtual 1st/2nd-order dynamics, prescribed paths and pluggable spray laws.
+
+Nothing here knows about the field model, sockets or wall time: positions are arrays in one
+consistent length unit, times in one time unit (the caller picks; `simulate` uses metres and
+seconds for motion and model units for spraying).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+import shapely
+from shapely.geometry import LineString, Polygon
+
+from cropduster.errors import ConfigError
+
+__all__ = [
+    "Dynamics",
+    "VehicleState",
+    "WaypointPath",
+    "SprayContext",
+    "SprayLaw",
+    "SPRAY_LAWS",
+    "register_spray_law",
+    "make_spray_law",
+    "limit_rates",
+    "OriginalLaw",
+    "ProportionalLaw",
+    "LawnmowerLaw",
+    "boustrophedon",
+    "lawnmower_paths",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# Motion
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Positions (n, 2) and velocities (n, 2) of a team, in the caller's units."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+
+    @classmethod
+    def at_rest(cls, position: np.ndarray) -> VehicleState:
+        p = np.array(position, dtype=float).reshape(-1, 2)
+        return cls(p, np.zeros_like(p))
+
+
+@lru_cache(maxsize=64)
+def _propagator(kp: float, kv: float, dt: float) -> np.ndarray:
+    """exp(A dt) for x'' = -kp x - kv x', state (x, v): exact for any kp, kv >= 0."""
+    a = np.array([[0.0, 1.0], [-kp, -kv]])
+    return scipy.linalg.expm(a * dt)
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scale rows of v whose Euclidean norm exceeds limit down to it; also return which did."""
+    n = np.linalg.norm(v, axis=-1)
+    over = n > limit
+    if np.any(over):
+        v = v.copy()
+        v[over] *= (limit / n[over])[:, None]
+    return v, over
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """Virtual vehicle dynamics toward a goal p̄ (the paper's eq. for actuator motion).
+
+    order 1: ṗ = −kp (p − p̄)           (kv unused);
+    order 2: p̈ = −kp (p − p̄) − kv ṗ.
+    Each step first takes the *exact* solution of the linear ODE with the goal held constant
+    over the step (matrix exponential), so with no limit active it matches the analytic
+    solution to rounding. If that step would exceed max_accel (mean acceleration over the step)
+    or max_speed, those vehicles instead take a semi-implicit Euler step whose acceleration
+    and then velocity are clipped to the limits, so the limits always hold exactly.
+    """
+
+    order: int = 2
+    kp: float = 6.0
+    kv: float = 1.0
+    max_speed: float = math.inf
+    max_accel: float = math.inf
+
+    def __post_init__(self) -> None:
+        if self.order not in (1, 2):
+            raise ConfigError("vehicles.order", self.order, "must be 1 or 2")
+        for name in ("kp", "kv"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"vehicles.{name}", v, "must be finite and >= 0")
+        if self.kp <= 0:
+            raise ConfigError("vehicles.kp", self.kp, "must be > 0")
+        for name in ("max_speed", "max_accel"):
+            v = getattr(self, name)
+            if not v > 0:
+                raise ConfigError(f"vehicles.{name}", v, "must be > 0 (inf for no limit)")
+
+    def step(self, state: VehicleState, goal: np.ndarray, dt: float) -> VehicleState:
+        """Advance every vehicle by dt toward its goal (rows of goal, same shape as position)."""
+        if not dt > 0:
+            raise ValueError(f"dt = {dt!r}: must be > 0")
+        p = state.position
+        v = state.velocity
+        g = np.broadcast_to(np.asarray(goal, dtype=float), p.shape)
+        if self.order == 1:
+            decay = math.exp(-self.kp * dt)
+            p_new = g + (p - g) * decay
+            v_new = (p_new - p) / dt
+            v_new, over = _clip_norm(v_new, self.max_speed)
+            if np.any(over):
+                p_new = p_new.copy()
+                p_new[over] = p[over] + v_new[over] * dt
+            return VehicleState(p_new, v_new)
+        m = _propagator(float(self.kp), float(self.kv), float(dt))
+        x = p - g
+        x_new = m[0, 0] * x + m[0, 1] * v
+        v_new = m[1, 0] * x + m[1, 1] * v
+        acc = np.linalg.norm(v_new - v, axis=-1) / dt
+        spd = np.linalg.norm(v_new, axis=-1)
+        bad = (acc > self.max_accel) | (spd > self.max_speed)
+        p_new = g + x_new
+        if np.any(bad):
+            p_new = p_new.copy()
+            v_new = v_new.copy()
+            a = -self.kp * (p[bad] - g[bad]) - self.kv * v[bad]
+            a, _ = _clip_norm(a, self.max_accel)
+            vb = v[bad] + a * dt
+            # Projection onto the speed ball is non-expansive, so |Δv| stays <= max_accel·dt
+            # whenever the previous speed was within the limit.
+            vb, _ = _clip_norm(vb, self.max_speed)
+            v_new[bad] = vb
+            p_new[bad] = p[bad] + vb * dt
+        return VehicleState(p_new, v_new)
+
+
+@dataclass(frozen=True)
+class WaypointPath:
+    """A polyline flown at constant speed: position(t) for open-loop (prescribed) motion."""
+
+    points: np.ndarray
+    speed: float
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1:
+            raise ValueError(f"points shape {pts.shape}: need (k>=1, 2)")
+        if not (self.speed > 0 and math.isfinite(self.speed)):
+            raise ValueError(f"speed = {self.speed!r}: must be finite and > 0")
+        object.__setattr__(self, "points", pts)
+
+    @property
+    def cumulative(self) -> np.ndarray:
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(seg)])
+
+    @property
+    def length(self) -> float:
+        return float(self.cumulative[-1])
+
+    @property
+    def duration(self) -> float:
+        return self.length / self.speed
+
+    def position(self, t: float) -> np.ndarray:
+        """Point reached after flying for t (clamped to the ends)."""
+        s = np.clip(t * self.speed, 0.0, self.length)
+        c = self.cumulative
+        if len(self.points) == 1 or self.length == 0.0:
+            return self.points[0].copy()
+        i = int(np.clip(np.searchsorted(c, s, side="right") - 1, 0, len(c) - 2))
+        seglen = c[i + 1] - c[i]
+        f = 0.0 if seglen == 0 else (s - c[i]) / seglen
+        return self.points[i] + f * (self.points[i + 1] - self.points[i])
+
+    def linestring(self) -> LineString:
+        pts = self.points if len(self.points) > 1 else np.vstack([self.points, self.points])
+        return LineString(pts)
+
+
+def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> np.ndarray:
+    """Waypoints of a lawnmower sweep: lanes along x spaced `swath` in y, alternating direction.
+
+    Lane j sits at y = ymin + swath/2 + j·swath (the last lane is pulled in to ymax − swath/2 so
+    the top strip is covered); each lane runs across every piece of polygon it meets.
+    """
+    if not swath > 0:
+        raise ConfigError("control.swath_m", swath, "must be > 0")
+    xmin, ymin, xmax, ymax = polygon.bounds
+    height = ymax - ymin
+    nl = max(1, math.ceil(height / swath - 1e-9))
+    ys = ymin + swath / 2 + swath * np.arange(nl)
+    ys[-1] = min(ys[-1], ymax - swath / 2) if nl > 1 else ymin + height / 2
+    if not start_low:
+        ys = ys[::-1]
+    pts: list[tuple[float, float]] = []
+    forward = True
+    for y in ys:
+        line = LineString([(xmin - 1.0, y), (xmax + 1.0, y)])
+        inter = polygon.intersection(line)
+        segs = [g for g in getattr(inter, "geoms", [inter]) if isinstance(g, LineString)]
+        segs = [s for s in segs if not s.is_empty and s.length > 0]
+        if not segs:
+            continue
+        xs = sorted((min(s.coords[0][0], s.coords[-1][0]), max(s.coords[0][0], s.coords[-1][0]))
+                    for s in segs)
+        if not forward:
+            xs = [(b, a) for a, b in reversed(xs)]
+        for a, b in xs:
+            pts.append((a, y))
+            pts.append((b, y))
+        forward = not forward
+    return np.array(pts, dtype=float)
+
+
+def lawnmower_paths(polygon: Polygon, swath: float, count: int) -> list[np.ndarray]:
+    """Split the field into `count` horizontal bands of whole lanes, one boustrophedon each."""
+    if count < 1:
+        raise ConfigError("vehicles.count", count, "must be >= 1")
+    xmin, ymin, xmax, ymax = polygon.bounds
+    nl = max(1, math.ceil((ymax - ymin) / swath - 1e-9))
+    bounds = np.linspace(0, nl, count + 1).round().astype(int)
+    paths = []
+    for i in range(count):
+        lo = ymin + bounds[i] * swath
+        hi = min(ymax, ymin + bounds[i + 1] * swath)
+        if hi <= lo:
+            paths.append(np.empty((0, 2)))
+            continue
+        band = polygon.intersection(shapely.box(xmin - 1, lo, xmax + 1, hi))
+        if band.is_empty:
+            paths.append(np.empty((0, 2)))
+            continue
+        paths.append(boustrophedon(band, swath, start_low=(i % 2 == 0)))
+    return paths
+
+
+# --------------------------------------------------------------------------------------------
+# Spray laws
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SprayContext:
+    """What a spray law may look at: sensor readings only, never the truth field.
+
+    Positions are model units (the field's), rates are amount per model time unit.
+    `assignment[q]` is the index of the vehicle whose Voronoi cell holds sensor q.
+    """
+
+    t: float
+    dt: float
+    positions: np.ndarray
+    sensor_positions: np.ndarray
+    readings: np.ndarray
+    assignment: np.ndarray
+    payload_left: np.ndarray
+    max_rate: float
+    footprint_radius: float
+    extras: Mapping[str, Any] = field(default_factory=dict)
+
+
+SprayLaw = Callable[[SprayContext], np.ndarray]
+SPRAY_LAWS: dict[str, Callable[..., SprayLaw]] = {}
+
+
+def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callable[..., SprayLaw]]:
+    """Decorator: register a factory `f(**params) -> SprayLaw` under `name`."""
+
+    def deco(factory: Callable[..., SprayLaw]) -> Callable[..., SprayLaw]:
+        SPRAY_LAWS[name] = factory
+        return factory
+
+    return deco
+
+
+def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None) -> SprayLaw:
+    """A law by registered name with parameters, or any callable passed through unchanged."""
+    params = dict(params or {})
+    if callable(law):
+        if params:
+            raise ConfigError("control.params", params, "parameters only apply to a named law")
+        return law
+    if law not in SPRAY_LAWS:
+        raise ConfigError("control.law", law, f"unknown spray law; known: {sorted(SPRAY_LAWS)}")
+    try:
+        return SPRAY_LAWS[law](**params)
+    except TypeError as exc:
+        reason = f"bad parameters for law {law!r}: {exc}"
+        raise ConfigError("control.params", params, reason) from None
+
+
+def limit_rates(rates: np.ndarray, ctx: SprayContext) -> np.ndarray:
+    """Clip law output to [0, max_rate] and to what the tank holds for this step."""
+    r = np.nan_to_num(np.asarray(rates, dtype=float).reshape(-1), nan=0.0, posinf=ctx.max_rate)
+    r = np.clip(r, 0.0, ctx.max_rate)
+    left = np.maximum(ctx.payload_left, 0.0)
+    r = np.minimum(r, left / ctx.dt)
+    r[left <= 0] = 0.0
+    return r
+
+
+def _cell_means(ctx: SprayContext) -> np.ndarray:
+    n = len(ctx.positions)
+    sums = np.bincount(ctx.assignment, weights=ctx.readings, minlength=n)[:n]
+    counts = np.bincount(ctx.assignment, minlength=n)[:n]
+    return np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
+
+
+def _check_gain(name: str, k: float) -> float:
+    k = float(k)
+    if not (math.isfinite(k) and k >= 0):
+        raise ConfigError(f"control.params.{name}", k, "must be finite and >= 0")
+    return k
+
+
+@dataclass(frozen=True)
+class OriginalLaw:
+    """FO-Diff-MAS2D's law: rate_i = k·(payload left)·(mean reading in vehicle i's cell)."""
+
+    k: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_gain("k", self.k)
+
+    def __call__(self, ctx: SprayContext) -> np.ndarray:
+        return self.k * np.maximum(ctx.payload_left, 0.0) * np.maximum(_cell_means(ctx), 0.0)
+
+
+@dataclass(frozen=True)
+class ProportionalLaw:
+    """rate_i = k·(estimated pest amount under the footprint) = k·(mean reading within the
+    footprint, or the nearest sensor's if none is inside)·(footprint area)."""
+
+    k: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_gain("k", self.k)
+
+    def __call__(self, ctx: SprayContext) -> np.ndarray:
+        d = np.linalg.norm(ctx.positions[:, None, :] - ctx.sensor_positions[None, :, :], axis=2)
+        inside = d <= ctx.footprint_radius
+        counts = inside.sum(axis=1)
+        sums = (inside * ctx.readings[None, :]).sum(axis=1)
+        nearest = ctx.readings[np.argmin(d, axis=1)]
+        mean = np.where(counts > 0, sums / np.maximum(counts, 1), nearest)
+        area = math.pi * ctx.footprint_radius**2
+        return self.k * np.maximum(mean, 0.0) * area
+
+
+@dataclass(frozen=True)
+class LawnmowerLaw:
+    """Uniform spraying: a constant rate that spends `total` pesticide per vehicle over
+    `duration` (both set by the simulator from the mission: payload and flight time)."""
+
+    total: float | None = None
+    duration: float | None = None
+
+    def __call__(self, ctx: SprayContext) -> np.ndarray:
+        total = ctx.extras.get("lawnmower_total", self.total)
+        duration = ctx.extras.get("lawnmower_duration", self.duration)
+        n = len(ctx.positions)
+        if total is None or duration is None or duration <= 0:
+            return np.zeros(n)
+        active = np.asarray(ctx.extras.get("lawnmower_active", np.ones(n, bool)), bool)
+        return np.where(active, float(total) / float(duration), 0.0)
+
+
+register_spray_law("original")(OriginalLaw)
+register_spray_law("proportional")(ProportionalLaw)
+register_spray_law("lawnmower")(LawnmowerLaw)
+
+
+def swath_coverage(polygon: Polygon, paths: Sequence[np.ndarray], swath: float) -> float:
+    """Fraction of the polygon's area within swath/2 of any path (flat ends)."""
+    lines = [LineString(p) for p in paths if len(p) >= 2]
+    if not lines:
+        return 0.0
+    cover = shapely.union_all([ln.buffer(swath / 2, cap_style="flat") for ln in lines])
+    return float(cover.intersection(polygon).area / polygon.area)
