@@ -1,0 +1,124 @@
+"""The fractional memory of the L1 scheme for the Caputo derivative of order alpha in (0, 1).
+
+L1: D^a u(t_n) ~ a0 * sum_{j=0}^{n-1} b_j (u^{n-j} - u^{n-j-1}), b_j = (j+1)^(1-a) - j^(1-a),
+a0 = tau^(-a) / Gamma(2-a). The step keeps the j = 0 term implicit; a History object owns the
+rest, S_n = sum_{j>=1} b_j d^{n-j} with d^k = u^k - u^{k-1}:
+
+* ExactL1History stores every d^k: O(n) work and memory per step (the reference).
+* FastL1History writes b_j through its integral, b_j = (1-a) tau^(a-1) * int over interval
+  n-j of (t_n - s)^(-a) ds, and replaces the kernel on [tau, T] by a sum of exponentials;
+  each exponential's share H_i then updates recursively from the last difference alone:
+  H_i(n+1) = e^(-s_i tau) H_i(n) + d^n e^(-s_i tau) (1 - e^(-s_i tau)) / s_i.
+  O(N_exp) work and memory per node per step, flat over the run. The one update + sum is a
+  fused, parallel numba kernel (one pass over memory instead of three numpy passes).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from numba import njit, prange
+
+from .soe import SumOfExponentials, power_kernel_soe
+
+
+def l1_weights(n: int, alpha: float) -> np.ndarray:
+    """b_j = (j+1)^(1-alpha) - j^(1-alpha), j = 0..n-1."""
+    j = np.arange(n + 1, dtype=float)
+    p = j ** (1.0 - alpha)
+    return p[1:] - p[:-1]
+
+
+class ExactL1History:
+    """Full L1 history: keeps every difference d^k (memory grows with the step count)."""
+
+    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...]) -> None:
+        self.alpha = alpha
+        self._shape = shape
+        self._diffs = np.zeros((64, int(np.prod(shape))))
+        self._count = 0
+        self._b = l1_weights(64, alpha)
+
+    def sum(self) -> np.ndarray:
+        """S_n for the coming step n = count + 1."""
+        n = self._count
+        if n == 0:
+            return np.zeros(self._shape)
+        if len(self._b) < n + 1:
+            self._b = l1_weights(2 * (n + 1), self.alpha)
+        # S = sum_{j=1}^{n} b_j d^{n+1-j}: d^n pairs with b_1, d^1 with b_n
+        w = self._b[n:0:-1]
+        return (w @ self._diffs[:n]).reshape(self._shape)
+
+    def push(self, d: np.ndarray) -> None:
+        if self._count == len(self._diffs):
+            grown = np.zeros((2 * len(self._diffs), self._diffs.shape[1]))
+            grown[: self._count] = self._diffs
+            self._diffs = grown
+        self._diffs[self._count] = d.ravel()
+        self._count += 1
+
+    @property
+    def nbytes(self) -> int:
+        return self._diffs.nbytes
+
+
+@njit(parallel=True, cache=True)
+def _soe_update(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
+    n_exp, n = h.shape
+    for j in prange(n):
+        dj = d[j]
+        acc = 0.0
+        for i in range(n_exp):
+            v = decay[i] * h[i, j] + gain[i] * dj
+            h[i, j] = v
+            acc += weights[i] * v
+        out[j] = acc
+
+
+class FastL1History:
+    """L1 history by a sum of exponentials at relative tolerance `tol` on [dt, horizon]."""
+
+    def __init__(
+        self, alpha: float, dt: float, shape: tuple[int, ...], tol: float, horizon: float
+    ) -> None:
+        self.alpha = alpha
+        self.dt = dt
+        self._shape = shape
+        self.soe: SumOfExponentials = power_kernel_soe(alpha, dt, max(horizon, 4 * dt), tol)
+        s = self.soe.exponents
+        decay = np.exp(-s * dt)
+        self._decay = decay
+        self._gain = decay * (-np.expm1(-s * dt)) / s
+        self._weights = (1.0 - alpha) * dt ** (alpha - 1.0) * self.soe.weights
+        size = int(np.prod(shape))
+        self._h = np.zeros((len(s), size))
+        self._sum = np.zeros(size)
+        self._count = 0
+        self._warned = False
+
+    def sum(self) -> np.ndarray:
+        return self._sum.reshape(self._shape)
+
+    def push(self, d: np.ndarray) -> None:
+        self._count += 1
+        if not self._warned and (self._count + 1) * self.dt > self.soe.t_max:
+            self._warned = True
+            warnings.warn(
+                f"fast history: t = {self._count * self.dt:.6g} passed the SOE horizon "
+                f"{self.soe.t_max:.6g}; the oldest memory is now approximated less accurately "
+                "(pass a larger horizon)",
+                stacklevel=3,
+            )
+        _soe_update(self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum)
+
+    @property
+    def nbytes(self) -> int:
+        return self._h.nbytes + self._sum.nbytes
+
+
+def l1_a0(alpha: float, dt: float) -> float:
+    """a0 = tau^(-alpha) / Gamma(2 - alpha)."""
+    return dt ** (-alpha) / math.gamma(2.0 - alpha)

@@ -1,0 +1,89 @@
+"""Point sources (pest deposits) and sprays (sinks), conserved on any mesh.
+
+A deposit of rate r at a point is spread over the four nodes of its cell with bilinear weights,
+each divided by that node's trapezoid area, so the grid integral of the added density rate is
+exactly r wherever the point sits (the original platform wrote it into one node, so its strength
+depended on the mesh). A spray spreads its rate uniformly over the nodes of its disc footprint,
+normalised the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import Grid
+
+Position = tuple[float, float] | Callable[[float], tuple[float, float]]
+Rate = float | Callable[[float], float]
+
+
+def _value(rate: Rate, t: float, name: str) -> float:
+    v = float(rate(t)) if callable(rate) else float(rate)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r} at t = {t!r}: must be finite")
+    return v
+
+
+def _position(position: Position, t: float, name: str) -> tuple[float, float]:
+    p = position(t) if callable(position) else position
+    x, y = (float(c) for c in p)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"{name} = ({x!r}, {y!r}) at t = {t!r}: must be finite")
+    return x, y
+
+
+def point_deposit(grid: Grid, position: tuple[float, float], rate: float) -> np.ndarray:
+    """Density rate whose trapezoid integral is exactly `rate`, spread bilinearly over a cell."""
+    out = np.zeros(grid.shape)
+    i, j, w = grid.bilinear(np.array([position]))
+    i, j = int(i[0]), int(j[0])
+    area = grid.weights
+    for (dj, di), wk in zip(((0, 0), (0, 1), (1, 0), (1, 1)), w[0], strict=True):
+        out[j + dj, i + di] += rate * wk / area[j + dj, i + di]
+    return out
+
+
+@dataclass(frozen=True)
+class PointSource:
+    """A pest source: position (x, y) or t -> (x, y); rate (amount per unit time) or t -> rate."""
+
+    position: Position
+    rate: Rate
+
+    def __call__(self, grid: Grid, t: float) -> np.ndarray:
+        return point_deposit(
+            grid, _position(self.position, t, "PointSource.position"), _value(self.rate, t, "PointSource.rate")
+        )
+
+
+@dataclass(frozen=True)
+class Spray:
+    """A drone's spray: removes `rate` (amount per unit time) over a disc of `radius` at `position`."""
+
+    position: tuple[float, float]
+    rate: float
+    radius: float = 0.0
+
+    def __post_init__(self) -> None:
+        x, y = (float(c) for c in self.position)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"Spray.position = {self.position!r}: must be finite")
+        if not (math.isfinite(self.rate) and self.rate >= 0):
+            raise ValueError(f"Spray.rate = {self.rate!r}: must be finite and >= 0")
+        if not (math.isfinite(self.radius) and self.radius >= 0):
+            raise ValueError(f"Spray.radius = {self.radius!r}: must be finite and >= 0")
+
+    def footprint(self, grid: Grid) -> np.ndarray:
+        """Density rate per unit spray rate (grid integral exactly 1): uniform over the nodes in
+        the disc; bilinear at the centre when the disc holds no node."""
+        x, y = float(self.position[0]), float(self.position[1])
+        if self.radius > 0:
+            mask = (grid.x - x) ** 2 + (grid.y - y) ** 2 <= self.radius**2
+            mass = float(np.sum(grid.weights[mask]))
+            if mass > 0:
+                return np.where(mask, 1.0 / mass, 0.0)
+        return point_deposit(grid, (x, y), 1.0)
