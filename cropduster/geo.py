@@ -69,9 +69,7 @@ class GeoOrigin:
         e, n, u = self._rotation() @ d
         return float(e), float(n), float(u)
 
-    def to_geodetic(
-        self, east_m: float, north_m: float, up_m: float = 0.0
-    ) -> tuple[float, float, float]:
+    def to_geodetic(self, east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
         """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
         d = self._rotation().T @ np.array([east_m, north_m, up_m], dtype=float)
         return _geodetic(_ecef(self.lat_deg, self.lon_deg, self.alt_m) + d)

@@ -81,9 +81,7 @@ def _soe_update(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
 class FastL1History:
     """L1 history by a sum of exponentials at relative tolerance `tol` on [dt, horizon]."""
 
-    def __init__(
-        self, alpha: float, dt: float, shape: tuple[int, ...], tol: float, horizon: float
-    ) -> None:
+    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], tol: float, horizon: float) -> None:
         self.alpha = alpha
         self.dt = dt
         self._shape = shape
@@ -112,7 +110,9 @@ class FastL1History:
                 "(pass a larger horizon)",
                 stacklevel=3,
             )
-        _soe_update(self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum)
+        _soe_update(
+            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
+        )
 
     @property
     def nbytes(self) -> int:

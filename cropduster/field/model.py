@@ -29,6 +29,7 @@ from .operators import (
 from .sources import PointSource, Spray
 
 SourceFn = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
+_ZERO_WALLS = Dirichlet(0.0)
 
 
 def _check_number(name: str, value: object) -> float:
@@ -51,7 +52,7 @@ class FieldModel:
         dt: float,
         alpha: float = 1.0,
         beta: float = 2.0,
-        boundary: Dirichlet | Neumann | Robin = Dirichlet(0.0),
+        boundary: Dirichlet | Neumann | Robin = _ZERO_WALLS,
         source: SourceFn | PointSource | Sequence[SourceFn | PointSource] | None = None,
         initial: np.ndarray | float | None = None,
         history: str = "fast",
@@ -231,8 +232,10 @@ class FieldModel:
         if self.scheme == "Crank-Nicolson":
             f_old = self._f_prev if self._f_prev is not None else self.source_rate(self.t)
             lu = self._ax.apply(u_old, 1) + self._ay.apply(u_old, 0)
-            rhs = u_old + 0.5 * self.dt * k * lu + self.dt * (
-                0.5 * (f_old + f_new)[inner] - sink[inner] + self._offset
+            rhs = (
+                u_old
+                + 0.5 * self.dt * k * lu
+                + self.dt * (0.5 * (f_old + f_new)[inner] - sink[inner] + self._offset)
             )
         else:
             rhs = self._a0 * u_old + f_new[inner] - sink[inner] + self._offset

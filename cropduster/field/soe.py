@@ -105,8 +105,6 @@ def power_kernel_soe(alpha: float, t_min: float, t_max: float, tol: float = 1e-9
                 break
         if best is not None:
             order = np.argsort(best[0])
-            return SumOfExponentials(
-                best[0][order], best[1][order], alpha, t_min, t_max, max(best[2], 0.0)
-            )
+            return SumOfExponentials(best[0][order], best[1][order], alpha, t_min, t_max, max(best[2], 0.0))
         h *= 0.85
     raise RuntimeError(f"SOE for alpha={alpha} on [{t_min}, {t_max}] did not reach tol={tol}")

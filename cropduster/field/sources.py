@@ -56,7 +56,9 @@ class PointSource:
 
     def __call__(self, grid: Grid, t: float) -> np.ndarray:
         return point_deposit(
-            grid, _position(self.position, t, "PointSource.position"), _value(self.rate, t, "PointSource.rate")
+            grid,
+            _position(self.position, t, "PointSource.position"),
+            _value(self.rate, t, "PointSource.rate"),
         )
 
 
