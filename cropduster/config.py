@@ -117,10 +117,12 @@ def _polygon(key: str, value: Any) -> Polygon:
     else:
         pts = _points(key, value, 2, 3)
         poly = Polygon(pts)
-    if poly.is_empty or poly.area <= 0.0:
+    if poly.is_empty or poly.convex_hull.area <= 0.0:
         raise ConfigError(key, _short(value), "polygon has no area")
     if not poly.is_valid:
         raise ConfigError(key, _short(value), f"invalid polygon ({explain_validity(poly)})")
+    if poly.is_empty or poly.area <= 0.0:
+        raise ConfigError(key, _short(value), "polygon has no area")
     return shapely.normalize(poly)
 
 
@@ -778,6 +780,13 @@ def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
             if np.any(np.diff(pts[:, 0]) <= 0.0):
                 raise ConfigError(t.key("path"), _short(pts.tolist()), "times must increase")
             path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
+        xy = path[:, 1:]
+        tol = 1e-9
+        if np.any(xy < -tol) or np.any(xy[:, 0] > fspec.width + tol) or np.any(
+            xy[:, 1] > fspec.height + tol
+        ):
+            pkey = t.key("position_m" if has_pos else "path")
+            raise ConfigError(pkey, _short(t.data[pkey.rsplit(".", 1)[1]]), "outside the field")
         rate = t.get("rate", required=True)
         t.done()
         src = _wrap("sources.", f"{key}.", lambda path=path, rate=rate: SourceSpec(path, rate))
