@@ -192,6 +192,14 @@ class ModelSpec:
         if tol >= 1e-2:
             raise ConfigError("model.tolerance", self.tolerance, "must be < 1e-2")
         _nonneg("model.initial", self.initial)
+        bd = self.boundary
+        if b < 2.0 and not (bd.kind == "dirichlet" and bd.value == 0.0):
+            raise ConfigError(
+                "model.boundary.kind",
+                bd.kind if bd.kind != "dirichlet" else f"dirichlet {bd.value!r}",
+                f"the Riesz operator (beta = {b!r} < 2) needs zero density outside the field: "
+                "use kind = 'dirichlet', value = 0",
+            )
 
 
 @dataclass(frozen=True, eq=False)

@@ -216,6 +216,7 @@ BAD = [
     ("model.dt=inf", "model.dt", "finite"),
     ("model.dt=-0.1", "model.dt", "> 0"),
     ("model.beta=2.5", "model.beta", "(1, 2]"),
+    ("model.beta=1.7", "model.boundary.kind", "Riesz"),
     ("model.nx=3", "model.nx", "[4,"),
     ("model.nx=60.5", "model.nx", "integer"),
     ("model.history='slow'", "model.history", "one of"),
