@@ -1,0 +1,346 @@
+"""N emulated vehicles serving MAVLink 2 over TCP on one asyncio loop, on a simulated clock.
+
+Library use (tests, benches)::
+
+    emu = Emulator(EmulatorConfig(vehicles=2, base_port=0, speedup=50))
+    await emu.start()          # emu.addresses -> [("127.0.0.1", port), ...] (ephemeral ports)
+    ...
+    await emu.stop()
+
+or, for blocking clients such as pymavlink, ``with EmulatorThread(cfg) as emu:`` runs the same
+emulator on a background thread's event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import random
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cropduster.geo import GeoOrigin
+from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
+from sim.clock import SimClock
+from sim.vehicle import Channel, Vehicle, VehicleConfig
+
+DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
+RADIO_STATUS_ID = 109
+MAX_WRITE_BUFFER = 1 << 20
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Everything the CLI can set. ``base_port=0`` picks ephemeral ports (one per vehicle)."""
+
+    vehicles: int = 1
+    home: GeoOrigin = DEFAULT_HOME
+    speedup: float = 1.0
+    host: str = "127.0.0.1"
+    base_port: int = 5760
+    signing_key: bytes | None = None
+    drop: float = 0.0
+    latency_ms: float = 0.0
+    autopilot: str = "ardupilot"
+    boot_s: float = 5.0
+    tick_s: float = 0.002  # wall seconds between ticks at most (the loop also yields to I/O)
+    spacing_m: float = 5.0  # vehicles without a mission start this far apart (east)
+    starts_ne_m: tuple[tuple[float, float], ...] = ()  # per-vehicle start offsets (N, E) from home
+    log_dir: Path | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.vehicles, int) and 1 <= self.vehicles <= 250):
+            raise ValueError(f"vehicles = {self.vehicles!r}: must be an integer in 1..250")
+        if not (math.isfinite(self.speedup) and self.speedup > 0):
+            raise ValueError(f"speedup = {self.speedup!r}: must be > 0")
+        if not (0 <= self.base_port <= 65535 - 10 * self.vehicles):
+            raise ValueError(f"base_port = {self.base_port!r}: leaves no room for "
+                             f"{self.vehicles} vehicles")
+        if not 0.0 <= self.drop < 1.0:
+            raise ValueError(f"drop = {self.drop!r}: must be a probability in [0, 1)")
+        if not (math.isfinite(self.latency_ms) and self.latency_ms >= 0):
+            raise ValueError(f"latency_ms = {self.latency_ms!r}: must be >= 0")
+        if self.autopilot not in ("ardupilot", "px4"):
+            raise ValueError(f"autopilot = {self.autopilot!r}: must be 'ardupilot' or 'px4'")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("signing_key: must be 32 bytes")
+        if self.starts_ne_m and len(self.starts_ne_m) != self.vehicles:
+            raise ValueError(f"starts_ne_m: {len(self.starts_ne_m)} offsets for "
+                             f"{self.vehicles} vehicles")
+
+
+class TcpChannel(Channel, asyncio.Protocol):
+    """One TCP client of one vehicle: its own MAVLink encoder/parser, streams and signing."""
+
+    def __init__(self, emu: Emulator, vehicle: Vehicle) -> None:
+        Channel.__init__(self)
+        self.emu = emu
+        self.vehicle = vehicle
+        self.mav = new_mavlink(vehicle.sysid, 1, file=self)
+        if emu.cfg.signing_key is not None:
+            setup_signing(self.mav, SigningConfig(emu.cfg.signing_key,
+                                                  allow_unsigned_ids=frozenset({RADIO_STATUS_ID})))
+        self.parser = FrameParser(self.mav)
+        self.transport: asyncio.Transport | None = None
+        self.closed = False
+        self.counters: Counter = Counter()
+
+    # asyncio.Protocol
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+        self.streams[0] = [1.0, self.vehicle.t]  # HEARTBEAT at 1 Hz to every client
+        self.vehicle.attach(self)
+        self.emu.channels.append(self)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.closed = True
+        self.vehicle.detach(self)
+        if self in self.emu.channels:
+            self.emu.channels.remove(self)
+
+    def data_received(self, data: bytes) -> None:
+        try:
+            msgs = self.parser.feed(data)
+        except Exception:  # the parser never raises by design; belt and braces
+            self.counters["parser_exception"] += 1
+            return
+        emu = self.emu
+        if emu.latency_s > 0:
+            for m in msgs:
+                emu.loop.call_later(emu.latency_s, self._deliver, m)
+            return
+        for m in msgs:
+            self._deliver(m)
+
+    def _deliver(self, msg: object) -> None:
+        if self.closed:
+            return
+        if self.emu.cfg.drop and self.emu.rng.random() < self.emu.cfg.drop:
+            self.counters["dropped_in"] += 1
+            return
+        v = self.vehicle
+        try:
+            v.update(self.emu.clock.now())
+            v.handle(msg, self)
+        except Exception as exc:  # a handler bug must not kill the connection; count it
+            self.counters["handler_error:" + type(exc).__name__] += 1
+            self.emu.errors.append(repr(exc))
+
+    # Channel
+    def send(self, msg: object) -> None:
+        if self.closed or msg is None:
+            return
+        self.mav.send(msg)
+
+    def write(self, buf: bytes) -> None:
+        """Called by the MAVLink encoder with one packed frame."""
+        tr = self.transport
+        if tr is None or tr.is_closing():
+            return
+        emu = self.emu
+        if emu.cfg.drop and emu.rng.random() < emu.cfg.drop:
+            self.counters["dropped_out"] += 1
+            return
+        if tr.get_write_buffer_size() > MAX_WRITE_BUFFER:
+            self.counters["overflow"] += 1  # a client that does not read: drop, do not grow
+            return
+        if emu.latency_s > 0:
+            emu.loop.call_later(emu.latency_s, self._write_now, bytes(buf))
+        else:
+            tr.write(buf)
+
+    def _write_now(self, buf: bytes) -> None:
+        tr = self.transport
+        if tr is not None and not tr.is_closing():
+            tr.write(buf)
+
+
+@dataclass
+class _Server:
+    vehicle: Vehicle
+    server: asyncio.base_events.Server
+    port: int
+
+
+@dataclass
+class Emulator:
+    """The emulator: vehicles, one TCP server each, a tick task, optional world and log."""
+
+    cfg: EmulatorConfig
+    world_factory: Callable[[Emulator], object] | None = None
+    vehicles: list[Vehicle] = field(default_factory=list)
+    channels: list[TcpChannel] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.clock = SimClock(self.cfg.speedup)
+        self.rng = random.Random(self.cfg.seed)
+        self.latency_s = self.cfg.latency_ms / 1000.0
+        self._servers: list[_Server] = []
+        self._task: asyncio.Task | None = None
+        self.world = None
+        self.ticks = 0
+        self.log = None
+
+    def _make_vehicle(self, i: int) -> Vehicle:
+        h = self.cfg.home
+        if self.cfg.starts_ne_m:
+            n, e = self.cfg.starts_ne_m[i]
+        else:
+            n, e = 0.0, i * self.cfg.spacing_m
+        lat, lon, alt = h.to_geodetic(e, n, 0.0)
+        home = GeoOrigin(lat, lon, h.alt_m)
+        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s)
+        if self.cfg.autopilot == "px4":
+            from sim.px4 import Px4Vehicle
+
+            return Px4Vehicle(vc, t0=self.clock.now())
+        return Vehicle(vc, t0=self.clock.now())
+
+    @property
+    def addresses(self) -> list[tuple[str, int]]:
+        return [(self.cfg.host, s.port) for s in self._servers]
+
+    async def start(self) -> None:
+        """Create the vehicles, open the servers, start ticking."""
+        self.loop = asyncio.get_running_loop()
+        self.clock = SimClock(self.cfg.speedup)
+        self.vehicles = [self._make_vehicle(i) for i in range(self.cfg.vehicles)]
+        for i, v in enumerate(self.vehicles):
+            port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
+            server = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
+                                                   self.cfg.host, port, reuse_address=True)
+            real = server.sockets[0].getsockname()[1]
+            self._servers.append(_Server(v, server, real))
+        if self.cfg.log_dir is not None:
+            from sim.log import RunLog
+
+            self.log = RunLog(Path(self.cfg.log_dir), self)
+        if self.world_factory is not None:
+            self.world = self.world_factory(self)
+        self._task = asyncio.create_task(self._run())
+
+    async def _run(self) -> None:
+        tick = self.cfg.tick_s
+        while True:
+            self.step()
+            await asyncio.sleep(tick)
+
+    def step(self) -> None:
+        """One tick: every vehicle to the current simulated time, the world, then streams."""
+        t = self.clock.now()
+        self.ticks += 1
+        for v in self.vehicles:
+            try:
+                v.update(t)
+            except Exception as exc:  # never let one vehicle stop the rest
+                self.errors.append(repr(exc))
+        if self.world is not None:
+            self.world.update(t)
+        for ch in list(self.channels):
+            if not ch.closed:
+                ch.vehicle.emit(ch)
+                ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
+        if self.log is not None:
+            self.log.update(t)
+
+    async def stop(self) -> None:
+        """Close the servers and clients, flush the log."""
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
+            self._task = None
+        for s in self._servers:
+            s.server.close()
+        for ch in list(self.channels):
+            if ch.transport is not None:
+                ch.transport.close()
+        for s in self._servers:
+            await s.server.wait_closed()
+        if self.world is not None and hasattr(self.world, "close"):
+            self.world.close()
+        if self.log is not None:
+            self.log.close()
+
+    def stats(self) -> dict[str, int]:
+        """Totals of what was dropped or ignored, over vehicles and live clients."""
+        out: Counter = Counter()
+        for v in self.vehicles:
+            out.update({"ignored:" + k: n for k, n in v.stats.ignored.items()})
+        for ch in self.channels:
+            out.update({"parse:" + k: n for k, n in ch.parser.stats.bad.items()})
+            out.update(ch.counters)
+            sg = ch.mav.signing
+            if sg.secret_key is not None:
+                out["signing:badsig"] += sg.badsig_count
+                out["signing:reject_unsigned"] += sg.reject_count
+        return dict(out)
+
+
+class EmulatorThread:
+    """Run an Emulator on a background thread's event loop (for blocking clients)."""
+
+    def __init__(self, cfg: EmulatorConfig,
+                 world_factory: Callable[[Emulator], object] | None = None) -> None:
+        self.cfg = cfg
+        self.emu = Emulator(cfg, world_factory)
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="emulator", daemon=True)
+        self._exc: BaseException | None = None
+
+    def _main(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self.emu.start())
+        except BaseException as exc:  # report start failures to the caller
+            self._exc = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        self._loop.run_forever()
+        self._loop.run_until_complete(self.emu.stop())
+        self._loop.close()
+
+    def start(self) -> Emulator:
+        self._thread.start()
+        self._ready.wait(10)
+        if self._exc is not None:
+            raise self._exc
+        return self.emu
+
+    def call(self, fn: Callable[[], object]) -> object:
+        """Run ``fn`` on the emulator's loop thread and return its result."""
+        fut = asyncio.run_coroutine_threadsafe(_call(fn), self._loop)
+        return fut.result(10)
+
+    def stop(self) -> None:
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(10)
+
+    def __enter__(self) -> EmulatorThread:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def addresses(self) -> list[tuple[str, int]]:
+        return self.emu.addresses
+
+    @property
+    def vehicles(self) -> list[Vehicle]:
+        return self.emu.vehicles
+
+
+async def _call(fn: Callable[[], object]) -> object:
+    return fn()

@@ -1,0 +1,173 @@
+"""The MAVLink mission protocol (mission and fence): stored plans and per-client transfers.
+
+Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) ... MISSION_ITEM_INT -> MISSION_ACK.
+Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST(_INT)(seq) -> MISSION_ITEM(_INT).
+Items are stored as MISSION_ITEM_INT messages; item 0 of a mission (type 0) is home, as in ArduPilot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from cropduster.link.codec import mavlink
+
+MISSION = mavlink.MAV_MISSION_TYPE_MISSION
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+RALLY = mavlink.MAV_MISSION_TYPE_RALLY
+SUPPORTED_TYPES = (MISSION, FENCE, RALLY)
+MAX_ITEMS = 700
+
+Item = mavlink.MAVLink_mission_item_int_message
+
+
+def to_int_item(msg: object, mission_type: int) -> Item:
+    """Normalise MISSION_ITEM (float lat/lon) or MISSION_ITEM_INT into a MISSION_ITEM_INT."""
+    x, y = msg.x, msg.y
+    if msg.get_type() == "MISSION_ITEM" and msg.frame in _GLOBAL_FRAMES:
+        x, y = int(round(x * 1e7)), int(round(y * 1e7))
+    else:
+        x, y = int(round(x)), int(round(y))
+    return Item(0, 0, msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
+                msg.param2, msg.param3, msg.param4, x, y, msg.z, mission_type)
+
+
+_GLOBAL_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
+
+
+def to_float_item(item: Item, target_system: int, target_component: int) -> object:
+    """A stored item as the legacy MISSION_ITEM (for clients that ask with MISSION_REQUEST)."""
+    x, y = (item.x / 1e7, item.y / 1e7) if item.frame in _GLOBAL_FRAMES else (item.x, item.y)
+    return mavlink.MAVLink_mission_item_message(
+        target_system, target_component, item.seq, item.frame, item.command, item.current,
+        item.autocontinue, item.param1, item.param2, item.param3, item.param4, x, y, item.z,
+        item.mission_type)
+
+
+@dataclass
+class Upload:
+    """An upload in progress on one client: the type, expected count, items so far, retry timer."""
+
+    mission_type: int
+    count: int
+    items: list[Item] = field(default_factory=list)
+    last_t: float = 0.0
+    retries: int = 0
+    peer: tuple[int, int] = (255, 0)
+
+
+class MissionTransfers:
+    """Per-client protocol state. ``store`` maps mission_type -> list of items (shared per vehicle);
+    ``on_stored(mission_type)`` is called after a complete upload or clear."""
+
+    RETRIES = 8
+
+    def __init__(self, store: dict[int, list[Item]], on_stored: Callable[[int], None],
+                 home_item: Callable[[], Item]) -> None:
+        self.store = store
+        self.on_stored = on_stored
+        self.home_item = home_item
+        self.upload: Upload | None = None
+
+    def handle(self, msg: object, send: Callable[[object], None], t: float) -> bool:
+        """Handle one mission-protocol message; returns False if it is not one."""
+        kind = msg.get_type()
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        mtype = getattr(msg, "mission_type", MISSION)
+        if kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
+                    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL") \
+                and mtype not in SUPPORTED_TYPES:
+            send(self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
+            return True
+        if kind == "MISSION_COUNT":
+            if msg.count > MAX_ITEMS:
+                send(self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mtype))
+                return True
+            if msg.count == 0:
+                self.store[mtype] = []
+                self.upload = None
+                self.on_stored(mtype)
+                send(self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype))
+                return True
+            self.upload = Upload(mtype, msg.count, last_t=t, peer=peer)
+            send(self._request(0))
+        elif kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
+            up = self.upload
+            if up is None or mtype != up.mission_type:
+                send(self._ack(peer, mavlink.MAV_MISSION_DENIED, mtype))
+                return True
+            if msg.seq != len(up.items):  # duplicate or out of order: ask again for what we need
+                if msg.seq > len(up.items):
+                    send(self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype))
+                else:
+                    send(self._request(len(up.items)))
+                return True
+            up.items.append(to_int_item(msg, mtype))
+            up.last_t, up.retries = t, 0
+            if len(up.items) == up.count:
+                self.store[mtype] = up.items
+                self.upload = None
+                self.on_stored(mtype)
+                send(self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype))
+            else:
+                send(self._request(len(up.items)))
+        elif kind == "MISSION_REQUEST_LIST":
+            send(mavlink.MAVLink_mission_count_message(peer[0], peer[1],
+                                                       len(self._items(mtype)), mtype))
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            items = self._items(mtype)
+            if not 0 <= msg.seq < len(items):
+                send(self._ack(peer, mavlink.MAV_MISSION_INVALID_SEQUENCE, mtype))
+                return True
+            it = items[msg.seq]
+            if kind == "MISSION_REQUEST":
+                send(to_float_item(it, peer[0], peer[1]))
+            else:
+                send(Item(peer[0], peer[1], it.seq, it.frame, it.command, it.current,
+                          it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y,
+                          it.z, mtype))
+        elif kind == "MISSION_CLEAR_ALL":
+            types = SUPPORTED_TYPES if mtype == mavlink.MAV_MISSION_TYPE_ALL else (mtype,)
+            for ty in types:
+                self.store[ty] = []
+                self.on_stored(ty)
+            self.upload = None
+            send(self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype))
+        elif kind == "MISSION_ACK":
+            pass  # end of a download; nothing to keep
+        else:
+            return False
+        return True
+
+    def poll(self, t: float, retry_s: float, send: Callable[[object], None]) -> None:
+        """Re-request the next item of a stalled upload; abandon it after RETRIES tries."""
+        up = self.upload
+        if up is None or t - up.last_t < retry_s:
+            return
+        up.retries += 1
+        up.last_t = t
+        if up.retries > self.RETRIES:
+            self.upload = None
+            send(self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type))
+            return
+        send(self._request(len(up.items)))
+
+    def _items(self, mtype: int) -> list[Item]:
+        items = list(self.store.get(mtype, []))
+        if mtype == MISSION:
+            home = self.home_item()
+            items = [home] + items[1:] if items else [home]
+        return items
+
+    def _request(self, seq: int) -> object:
+        up = self.upload
+        return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq,
+                                                           up.mission_type)
+
+    @staticmethod
+    def _ack(peer: tuple[int, int], result: int, mtype: int) -> object:
+        return mavlink.MAVLink_mission_ack_message(peer[0], peer[1], result, mtype)

@@ -1,0 +1,126 @@
+"""The emulated autopilot's parameter table: ArduCopter names, defaults and MAVLink types."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from cropduster.link.codec import mavlink
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT8 = mavlink.MAV_PARAM_TYPE_INT8
+INT16 = mavlink.MAV_PARAM_TYPE_INT16
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Default value, MAVLink type and the allowed closed range of one parameter."""
+
+    default: float
+    type: int = REAL32
+    lo: float = -math.inf
+    hi: float = math.inf
+
+
+def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
+    """ArduCopter-like parameters (units as in ArduPilot: cm, cm/s, s, mAh, %)."""
+    specs: dict[str, ParamSpec] = {
+        "SYSID_THISMAV": ParamSpec(system_id, INT16, 1, 255),
+        "SYSID_MYGCS": ParamSpec(255, INT16, 1, 255),
+        "FS_GCS_ENABLE": ParamSpec(0, INT8, 0, 7),
+        "FS_GCS_TIMEOUT": ParamSpec(5, REAL32, 2, 120),
+        "FS_OPTIONS": ParamSpec(16, INT32),
+        "WPNAV_SPEED": ParamSpec(500, REAL32, 20, 2000),
+        "WPNAV_SPEED_UP": ParamSpec(250, REAL32, 10, 1000),
+        "WPNAV_SPEED_DN": ParamSpec(150, REAL32, 10, 500),
+        "WPNAV_ACCEL": ParamSpec(250, REAL32, 50, 500),
+        "WPNAV_RADIUS": ParamSpec(200, REAL32, 5, 1000),
+        "LAND_SPEED": ParamSpec(50, INT16, 30, 200),
+        "LAND_ALT_LOW": ParamSpec(1000, INT16, 100, 10000),
+        "RTL_ALT": ParamSpec(1500, INT16, 200, 300000),
+        "RTL_SPEED": ParamSpec(0, INT16, 0, 2000),
+        "DISARM_DELAY": ParamSpec(10, INT8, 0, 127),
+        "BATT_CAPACITY": ParamSpec(5000, INT32, 0, 1e6),
+        "BATT_LOW_MAH": ParamSpec(0, INT32, 0, 1e6),
+        "BATT_FS_LOW_ACT": ParamSpec(0, INT8, 0, 6),
+        "FENCE_ENABLE": ParamSpec(0, INT8, 0, 1),
+        "FENCE_ACTION": ParamSpec(1, INT8, 0, 6),
+        "FENCE_ALT_MAX": ParamSpec(100, REAL32, 10, 1000),
+        "FENCE_TYPE": ParamSpec(7, INT8, 0, 15),
+        "SPRAY_ENABLE": ParamSpec(1, INT8, 0, 1),
+        "SPRAY_PUMP_RATE": ParamSpec(10, REAL32, 0, 100),
+        "SPRAY_PUMP_MIN": ParamSpec(0, INT8, 0, 100),
+        "SPRAY_SPEED_MIN": ParamSpec(100, INT16, 0, 1000),
+        "SPRAY_SPINNER": ParamSpec(1300, INT16, 1000, 2000),
+        # emulator-only: tank size (litres), full-pump flow (litres/s), wind (m/s north, east)
+        "SIM_TANK_L": ParamSpec(10.0, REAL32, 0, 1000),
+        "SIM_PUMP_LPS": ParamSpec(0.1, REAL32, 0, 100),
+        "SIM_WIND_N": ParamSpec(0.0, REAL32, -50, 50),
+        "SIM_WIND_E": ParamSpec(0.0, REAL32, -50, 50),
+    }
+    functions = {1: 33, 2: 34, 3: 35, 4: 36, 9: 22, 10: 23}  # motors 1-4, pump 9, spinner 10
+    for ch in range(1, 17):
+        specs[f"SERVO{ch}_FUNCTION"] = ParamSpec(functions.get(ch, 0), INT16, -1, 200)
+        specs[f"SERVO{ch}_MIN"] = ParamSpec(1000, INT16, 500, 2200)
+        specs[f"SERVO{ch}_MAX"] = ParamSpec(2000, INT16, 800, 2200)
+    return specs
+
+
+def px4_specs(system_id: int) -> dict[str, ParamSpec]:
+    """The few PX4 parameters MAVSDK and the planner touch."""
+    return {
+        "MAV_SYS_ID": ParamSpec(system_id, INT32, 1, 255),
+        "MIS_TAKEOFF_ALT": ParamSpec(2.5, REAL32, 0, 100),
+        "MPC_XY_VEL_MAX": ParamSpec(12.0, REAL32, 0, 20),
+        "MPC_XY_CRUISE": ParamSpec(5.0, REAL32, 0, 20),
+        "MPC_Z_VEL_MAX_UP": ParamSpec(3.0, REAL32, 0.5, 8),
+        "MPC_Z_VEL_MAX_DN": ParamSpec(1.5, REAL32, 0.5, 4),
+        "MPC_ACC_HOR": ParamSpec(3.0, REAL32, 2, 15),
+        "MPC_LAND_SPEED": ParamSpec(0.7, REAL32, 0.6, 3),
+        "COM_OF_LOSS_T": ParamSpec(1.0, REAL32, 0, 60),
+        "COM_OBL_RC_ACT": ParamSpec(0, INT32, 0, 7),
+        "COM_DISARM_PRFLT": ParamSpec(10.0, REAL32, -1, 20),
+        "COM_DL_LOSS_T": ParamSpec(10, INT32, 5, 300),
+        "NAV_DLL_ACT": ParamSpec(0, INT32, 0, 6),
+        "RTL_RETURN_ALT": ParamSpec(30.0, REAL32, 0, 150),
+        "SIM_TANK_L": ParamSpec(10.0, REAL32, 0, 1000),
+        "SIM_PUMP_LPS": ParamSpec(0.1, REAL32, 0, 100),
+    }
+
+
+class ParamTable:
+    """Ordered parameters with typed values; set() clamps to the range and rounds integers."""
+
+    def __init__(self, specs: dict[str, ParamSpec]) -> None:
+        self.specs = dict(specs)
+        self.names = list(specs)
+        self.values = {k: float(s.default) for k, s in specs.items()}
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.values
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def set(self, name: str, value: float) -> float | None:
+        """Store a new value; returns the stored value, or None if the name or value is rejected."""
+        spec = self.specs.get(name)
+        if spec is None or not math.isfinite(value):
+            return None
+        v = min(max(float(value), spec.lo), spec.hi)
+        if spec.type != REAL32:
+            v = float(round(v))
+        self.values[name] = v
+        return v
+
+    def param_value(self, name: str) -> mavlink.MAVLink_param_value_message:
+        return mavlink.MAVLink_param_value_message(
+            name.encode("ascii"), self.values[name], self.specs[name].type, len(self.names),
+            self.names.index(name))

@@ -1,0 +1,83 @@
+"""A small blocking pymavlink ground station for tests and examples (not used by the emulator)."""
+
+from __future__ import annotations
+
+import time
+
+from cropduster.link import codec  # noqa: F401  (sets MAVLINK20 before mavutil is imported)
+from pymavlink import mavutil  # noqa: E402
+
+M = codec.mavlink
+
+
+class Gcs:
+    """A pymavlink TCP client with helpers that wait on wall time (scaled by the caller)."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", source_system: int = 255,
+                 timeout: float = 10.0) -> None:
+        self.conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=source_system,
+                                               source_component=190, autoreconnect=False)
+        self.timeout = timeout
+        self.mav = self.conn.mav
+        self.seen: dict[str, object] = {}
+        self.texts: list[str] = []
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def recv(self, types: str | list[str] | None = None, timeout: float | None = None,
+             cond=None):
+        """Next message of the given type(s) (optionally satisfying cond), or None on timeout."""
+        if isinstance(types, str):
+            types = [types]
+        end = time.monotonic() + (self.timeout if timeout is None else timeout)
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.2))
+            if m is None:
+                continue
+            t = m.get_type()
+            self.seen[t] = m
+            if t == "STATUSTEXT":
+                self.texts.append(m.text)
+            if types is not None and t not in types:
+                continue
+            if cond is not None and not cond(m):
+                continue
+            return m
+
+    def wait_heartbeat(self, timeout: float | None = None):
+        hb = self.recv("HEARTBEAT", timeout)
+        if hb is not None:
+            self.conn.target_system = hb.get_srcSystem()
+            self.conn.target_component = 0  # what pymavlink users send (broadcast component)
+        return hb
+
+    def command(self, cmd: int, *params: float, timeout: float | None = None,
+                target_system: int | None = None) -> int | None:
+        """COMMAND_LONG and wait for its COMMAND_ACK; returns the result (None on timeout)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        ts = self.conn.target_system if target_system is None else target_system
+        self.mav.command_long_send(ts, self.conn.target_component, cmd, 0, *p)
+        ack = self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd)
+        return None if ack is None else ack.result
+
+    def set_mode(self, mode: int, timeout: float | None = None) -> int | None:
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
+                            timeout=timeout)
+
+    def request(self, msg_id: int, hz: float) -> int | None:
+        return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def goto_local(self, north: float, east: float, down: float) -> None:
+        self.mav.set_position_target_local_ned_send(0, self.conn.target_system, 0,
+                                                    M.MAV_FRAME_LOCAL_NED, 3576, north, east, down,
+                                                    0, 0, 0, 0, 0, 0, 0, 0)
+
+    def wait(self, types, cond, timeout: float | None = None):
+        return self.recv(types, timeout, cond)

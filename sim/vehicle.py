@@ -1,0 +1,1259 @@
+"""One emulated ArduCopter: mode/arming state machine, point-mass flight, sprayer, failsafes.
+
+The vehicle never touches sockets or wall time. The emulator feeds it decoded messages with
+``handle(msg, channel)`` and advances it with ``update(t)`` (simulated seconds); it replies by
+``channel.send(msg)`` and broadcasts through every attached channel. Behaviour follows ArduCopter
+4.x as observed in SITL (../shared/DESIGN.md sections 4 and 4a).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from cropduster.geo import GeoOrigin, degE7
+from cropduster.link.codec import mavlink
+from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
+from sim.params import ParamTable, ardupilot_specs
+
+M = mavlink
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
+    M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
+    M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
+
+# ArduCopter custom modes
+STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
+MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
+              LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
+NEEDS_POSITION = {AUTO, LOITER, RTL, BRAKE}
+ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
+
+EKF_READY_FLAGS = 0x33F
+FORCE_MAGIC = 21196
+GUIDED_VEL_TIMEOUT_S = 3.0
+PHYSICS_DT = 0.05
+KP = 1.0  # position loop gain, 1/s
+VERT_ACC = 5.0  # m/s^2
+
+# Streamable messages (id -> default interval s when a client asks with interval 0)
+STREAMABLE = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 0.25,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.25, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.25,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0, M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 1.0, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 10.0,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+}
+# REQUEST_DATA_STREAM groups as ArduPilot maps them
+DATA_STREAMS = {
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (1, 24, 42, 85, 245),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (36,),
+    M.MAV_DATA_STREAM_POSITION: (33, 32),
+    M.MAV_DATA_STREAM_EXTRA1: (30,),
+    M.MAV_DATA_STREAM_EXTRA2: (74,),
+    M.MAV_DATA_STREAM_EXTRA3: (147, 193, 2),
+}
+DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for v in DATA_STREAMS.values() for i in v)
+
+
+class Channel:
+    """One client connection as the vehicle sees it: a send function and its own stream table."""
+
+    def __init__(self) -> None:
+        self.streams: dict[int, list[float]] = {}  # msg id -> [interval_s, next_due_t]
+        self.transfers: MissionTransfers | None = None
+
+    def send(self, msg: object) -> None:  # pragma: no cover - replaced by transports
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Identity and start state of one vehicle: system id, home (EKF origin), boot period."""
+
+    system_id: int
+    home: GeoOrigin
+    boot_s: float = 5.0
+    heading_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 254):
+            raise ValueError(f"system_id = {self.system_id!r}: must be an integer in 1..254")
+        if not (math.isfinite(self.boot_s) and self.boot_s >= 0):
+            raise ValueError(f"boot_s = {self.boot_s!r}: must be finite and >= 0")
+
+
+@dataclass
+class Stats:
+    """What the vehicle ignored or refused, by reason (tests and logs read these)."""
+
+    ignored: Counter = field(default_factory=Counter)
+    handled: Counter = field(default_factory=Counter)
+
+
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+class Vehicle:
+    """An ArduCopter-like autopilot. Positions are NED metres from home; time is simulated s."""
+
+    autopilot_type = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    vehicle_type = M.MAV_TYPE_QUADROTOR
+
+    def __init__(self, cfg: VehicleConfig, t0: float = 0.0) -> None:
+        self.cfg = cfg
+        self.sysid = cfg.system_id
+        self.home = cfg.home
+        self.params = ParamTable(self._param_specs())
+        self.channels: list[Channel] = []
+        self.stats = Stats()
+        self.t = t0
+        self.t_boot = t0
+        # kinematic state (NED, m and m/s)
+        self.n = self.e = self.d = 0.0
+        self.vn = self.ve = self.vd = 0.0
+        self.yaw = math.radians(cfg.heading_deg)
+        # autopilot state
+        self.mode = STABILIZE
+        self.armed = False
+        self.arm_t = 0.0
+        self.landed = True
+        self.ground_since = t0
+        self.climb_to: float | None = None  # takeoff target altitude (m, up)
+        self.tgt: tuple[float, float, float] = (0.0, 0.0, 0.0)  # position target NED
+        self.tgt_vel: tuple[float, float, float] | None = None
+        self.tgt_vel_t = 0.0
+        self.guided_early = False  # GUIDED entered before the EKF was ready (SITL quirk)
+        self.speed_override: float | None = None
+        self.rtl_stage = ""
+        self.ekf_ready = False
+        self.home_sent = False
+        self.last_gcs_hb: float | None = None
+        self.gcs_failsafe = False
+        self.batt_failsafe = False
+        self.fence_breached = False
+        self.consumed_mah = 0.0
+        # sprayer and outputs
+        self._refresh_outputs()
+        self.servo = [0] * 17  # index 1..16 (PWM us)
+        for ch in range(1, 17):
+            self.servo[ch] = self._ranges[ch][0] if self._function(ch) else 0
+        self.servo_manual: set[int] = set()
+        self.sprayer_active = False
+        self.spraying = False
+        self.spray_speed_t: float | None = None
+        self.tank_l = self.params["SIM_TANK_L"] if "SIM_TANK_L" in self.params else 0.0
+        self.sprayed_l = 0.0
+        self.spray_fraction = 0.0
+        # missions
+        self.store: dict[int, list[Item]] = {MISSION: [], FENCE: [], 2: []}
+        self.fence_polys: list[list[tuple[float, float]]] = []
+        self.mission_seq = 0
+        self.auto_item: Item | None = None
+        self.auto_hold_until: float | None = None
+        self.auto_running = False
+        self.statustexts: list[tuple[float, int, str]] = []
+        self.events: list[tuple[float, str]] = []
+
+    # ------------------------------------------------------------------ set-up hooks
+    def _param_specs(self):
+        return ardupilot_specs(self.sysid)
+
+    def attach(self, ch: Channel) -> None:
+        ch.transfers = MissionTransfers(self.store, self._on_stored, self._home_item)
+        self.channels.append(ch)
+
+    def detach(self, ch: Channel) -> None:
+        if ch in self.channels:
+            self.channels.remove(ch)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def alt(self) -> float:
+        return -self.d
+
+    @property
+    def ground_speed(self) -> float:
+        return math.hypot(self.vn, self.ve)
+
+    def _function(self, ch: int) -> int:
+        return self._functions[ch]
+
+    def _refresh_outputs(self) -> None:
+        """Cache SERVOn_FUNCTION/MIN/MAX (read every physics step)."""
+        p = self.params
+        self._functions = [0] + [int(p[f"SERVO{c}_FUNCTION"]) if f"SERVO{c}_FUNCTION" in p
+                                 else 0 for c in range(1, 17)]
+        self._ranges = [(1000, 2000)] + [
+            (int(p[f"SERVO{c}_MIN"]), int(p[f"SERVO{c}_MAX"])) if f"SERVO{c}_MIN" in p
+            else (1000, 2000) for c in range(1, 17)]
+        self._pump_chs = [c for c in range(1, 17) if self._functions[c] == 22]
+        self._spinner_chs = [c for c in range(1, 17) if self._functions[c] == 23]
+        self._motor_chs = {c for c in range(1, 17) if 33 <= self._functions[c] <= 40}
+
+    def _boot_ms(self) -> int:
+        return int((self.t - self.t_boot) * 1000) & 0xFFFFFFFF
+
+    def broadcast(self, msg: object) -> None:
+        for ch in list(self.channels):
+            ch.send(msg)
+
+    def text(self, severity: int, s: str) -> None:
+        """STATUSTEXT to every client (and kept for tests/logs)."""
+        self.statustexts.append((self.t, severity, s))
+        self.broadcast(M.MAVLink_statustext_message(severity, s[:50].encode("ascii")))
+
+    def event(self, s: str) -> None:
+        self.events.append((self.t, s))
+
+    def geodetic(self) -> tuple[float, float, float]:
+        """(lat_deg, lon_deg, alt_m AMSL) of the vehicle."""
+        return self.home.to_geodetic(self.e, self.n, self.alt)
+
+    def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]:
+        e, n, _u = self.home.to_enu(lat, lon, self.home.alt_m)
+        return n, e, -alt_rel
+
+    def _home_item(self) -> Item:
+        return Item(0, 0, 0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                    degE7(self.home.lat_deg), degE7(self.home.lon_deg), self.home.alt_m, MISSION)
+
+    # ------------------------------------------------------------------ inbound
+    def handle(self, msg: object, ch: Channel) -> None:
+        """Obey one decoded message from a client (ignoring, and counting, what is not for us)."""
+        kind = msg.get_type()
+        ts = getattr(msg, "target_system", None)
+        if ts is not None and ts not in (0, self.sysid):
+            self.stats.ignored["other_system"] += 1
+            return
+        tc = getattr(msg, "target_component", None)
+        if tc is not None and tc not in (0, 1):
+            self.stats.ignored["other_component"] += 1
+            return
+        fn = self._handlers.get(kind)
+        if fn is None:
+            if ch.transfers is not None and kind.startswith("MISSION_") and ch.transfers.handle(
+                    msg, ch.send, self.t):
+                self.stats.handled[kind] += 1
+                return
+            self.stats.ignored["unhandled:" + kind] += 1
+            return
+        self.stats.handled[kind] += 1
+        fn(self, msg, ch)
+
+    def _h_heartbeat(self, msg, ch) -> None:
+        if msg.get_srcSystem() == int(self.params[self._mygcs_param]) and \
+                msg.type == M.MAV_TYPE_GCS:
+            self.last_gcs_hb = self.t
+            if self.gcs_failsafe:
+                self.gcs_failsafe = False
+                self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+
+    _mygcs_param = "SYSID_MYGCS"
+
+    def _h_set_mode(self, msg, ch) -> None:
+        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.set_mode(msg.custom_mode)
+
+    def _h_command_long(self, msg, ch) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg, msg.command, p, None, ch)
+
+    def _h_command_int(self, msg, ch) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z)
+        self._command(msg, msg.command, p, msg.frame, ch)
+
+    def _command(self, msg, cmd: int, p: tuple, frame: int | None, ch: Channel) -> None:
+        fn = self._commands.get(cmd)
+        try:
+            result = UNSUPPORTED if fn is None else fn(self, p, frame, ch)
+        except (ValueError, OverflowError):
+            result = FAILED
+        if fn is None:
+            self.stats.ignored[f"command:{cmd}"] += 1
+        ch.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(),
+                                              msg.get_srcComponent()))
+        post = getattr(self, "_after_ack", None)
+        if post is not None:
+            self._after_ack = None
+            post()
+
+    def _h_param_request_list(self, msg, ch) -> None:
+        for name in self.params.names:
+            ch.send(self.params.param_value(name))
+
+    def _h_param_request_read(self, msg, ch) -> None:
+        if msg.param_index >= 0:  # by index; -1 means by name
+            if msg.param_index < len(self.params):
+                ch.send(self.params.param_value(self.params.names[msg.param_index]))
+            return
+        name = _param_name(msg.param_id)
+        if name in self.params:
+            ch.send(self.params.param_value(name))
+        else:
+            self.stats.ignored["param_read:" + name] += 1
+
+    def _h_param_set(self, msg, ch) -> None:
+        name = _param_name(msg.param_id)
+        if self.params.set(name, msg.param_value) is None:
+            self.stats.ignored["param_set:" + name] += 1
+            return  # ArduPilot stays silent on unknown names
+        self._param_changed(name)
+        self.broadcast(self.params.param_value(name))
+
+    def _param_changed(self, name: str) -> None:
+        if name.startswith("SERVO"):
+            self._refresh_outputs()
+        if name == "SIM_TANK_L" and not self.armed:
+            self.tank_l = self.params[name]
+
+    def _h_request_data_stream(self, msg, ch) -> None:
+        ids = DATA_STREAMS.get(msg.req_stream_id, ())
+        for mid in ids:
+            if msg.start_stop and msg.req_message_rate > 0:
+                ch.streams[mid] = [1.0 / msg.req_message_rate, self.t]
+            else:
+                ch.streams.pop(mid, None)
+
+    def _h_set_position_target_local_ned(self, msg, ch) -> None:
+        if not self._accepts_setpoints():
+            self.stats.ignored["setpoint_not_guided"] += 1
+            return
+        f = msg.coordinate_frame
+        if f not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
+                     M.MAV_FRAME_BODY_OFFSET_NED):
+            self.stats.ignored[f"setpoint_frame:{f}"] += 1
+            return
+        x, y, vx, vy = msg.x, msg.y, msg.vx, msg.vy
+        if f in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            x, y = c * x - s * y, s * x + c * y
+            vx, vy = c * vx - s * vy, s * vx + c * vy
+        offset = f != M.MAV_FRAME_LOCAL_NED
+        base = (self.n, self.e, self.d) if offset else (0.0, 0.0, 0.0)
+        self._setpoint(msg.type_mask, (base[0] + x, base[1] + y, base[2] + msg.z),
+                       (vx, vy, msg.vz), msg.yaw)
+
+    def _h_set_position_target_global_int(self, msg, ch) -> None:
+        if not self._accepts_setpoints():
+            self.stats.ignored["setpoint_not_guided"] += 1
+            return
+        f = msg.coordinate_frame
+        if f not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                     M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL,
+                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+            self.stats.ignored[f"setpoint_frame:{f}"] += 1
+            return
+        alt = msg.alt - self.home.alt_m if f in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL) \
+            else msg.alt
+        pos = (self.n, self.e, self.d)
+        if not (msg.type_mask & 0b111) == 0b111:
+            pos = self.ned_of(msg.lat_int / 1e7, msg.lon_int / 1e7, alt)
+        self._setpoint(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw)
+
+    def _accepts_setpoints(self) -> bool:
+        return self.mode == GUIDED
+
+    def _setpoint(self, mask: int, pos: tuple, vel: tuple, yaw: float) -> None:
+        """Apply a GUIDED setpoint; a set bit in ``mask`` means *ignore* that field."""
+        if not all(math.isfinite(v) for v in (*pos, *vel)):
+            self.stats.ignored["setpoint_nan"] += 1
+            return
+        pos_used = [not (mask >> i) & 1 for i in range(3)]
+        vel_used = [not (mask >> (3 + i)) & 1 for i in range(3)]
+        if any(pos_used):
+            cur = self.tgt if self.tgt_vel is None else (self.n, self.e, self.d)
+            self.tgt = tuple(pos[i] if pos_used[i] else cur[i] for i in range(3))
+            self.tgt_vel = None
+        elif any(vel_used):
+            self.tgt_vel = tuple(vel[i] if vel_used[i] else 0.0 for i in range(3))
+            self.tgt_vel_t = self.t
+        else:
+            self.stats.ignored["setpoint_empty"] += 1
+            return
+        if not (mask >> 10) & 1 and math.isfinite(yaw):
+            self.yaw = yaw
+        if self.climb_to is not None and any(pos_used):
+            self.climb_to = None  # a new setpoint replaces the takeoff target
+        self.stats.handled["setpoint"] += 1
+
+    def _h_mission_set_current(self, msg, ch) -> None:
+        self._set_mission_current(msg.seq)
+
+    _handlers: dict = {}
+    _after_ack = None
+
+    # ------------------------------------------------------------------ commands
+    def _c_arm(self, p, frame, ch) -> int:
+        force = int(round(p[1])) == FORCE_MAGIC
+        if p[0] >= 0.5:
+            return self.arm(force)
+        return self.disarm(force, "command")
+
+    def arm(self, force: bool = False) -> int:
+        if self.armed:
+            return ACCEPTED
+        if not force:
+            reason = self._prearm_failure()
+            if reason:
+                self.text(M.MAV_SEVERITY_CRITICAL, reason)
+                return FAILED
+        self.armed = True
+        self.arm_t = self.t
+        self.ground_since = self.t
+        self.tgt = (self.n, self.e, self.d)
+        self.event("armed")
+        self._on_armed()
+        return ACCEPTED
+
+    def _on_armed(self) -> None:
+        if self.mode == AUTO:
+            self._auto_start()
+
+    def _prearm_failure(self) -> str:
+        if self.t - self.t_boot < min(2.0, self.cfg.boot_s):
+            return "PreArm: Gyros still settling"
+        if self.mode not in ARMABLE:
+            return "Arm: Mode not armable"
+        if self.mode in NEEDS_POSITION | {GUIDED} and not self.ekf_ready:
+            return "PreArm: Need Position Estimate"
+        if self.batt_failsafe:
+            return "PreArm: Battery failsafe"
+        if self._fence_enabled() and self._fence_breach_reason():
+            return "PreArm: Vehicle breaching fence"
+        return ""
+
+    def disarm(self, force: bool = False, why: str = "") -> int:
+        if not self.armed:
+            return ACCEPTED
+        if not self.landed and not force:
+            self.text(M.MAV_SEVERITY_CRITICAL, "Disarm: not landed")
+            return FAILED
+        self.armed = False
+        self.climb_to = None
+        self._spray_off()
+        self.auto_running = False
+        self.event("disarmed:" + why)
+        return ACCEPTED
+
+    def _c_takeoff(self, p, frame, ch) -> int:
+        alt = p[6]
+        if not math.isfinite(alt):
+            alt = self._default_takeoff_alt()
+        if self.mode != GUIDED or not self.armed or not self.landed:
+            return FAILED
+        if not self.ekf_ready or self.guided_early or alt <= 0:
+            return FAILED
+        self.climb_to = float(alt)
+        self.tgt = (self.n, self.e, -float(alt))
+        self.tgt_vel = None
+        self.landed = False
+        self.event(f"takeoff {alt:.1f}")
+        return ACCEPTED
+
+    def _default_takeoff_alt(self) -> float:
+        return 2.5
+
+    def _c_land(self, p, frame, ch) -> int:
+        return ACCEPTED if self.set_mode(LAND) else FAILED
+
+    def _c_rtl(self, p, frame, ch) -> int:
+        return ACCEPTED if self.set_mode(RTL) else FAILED
+
+    def _c_do_set_mode(self, p, frame, ch) -> int:
+        if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return ACCEPTED if self.set_mode(int(p[1])) else FAILED
+        return UNSUPPORTED
+
+    def _c_set_message_interval(self, p, frame, ch) -> int:
+        mid, us = int(p[0]), p[1]
+        if mid not in STREAMABLE:
+            return FAILED
+        if us < 0:
+            ch.streams.pop(mid, None)
+        else:
+            ch.streams[mid] = [STREAMABLE[mid] if us == 0 else max(us / 1e6, 0.001), self.t]
+        return ACCEPTED
+
+    def _c_get_message_interval(self, p, frame, ch) -> int:
+        mid = int(p[0])
+        s = ch.streams.get(mid)
+        ch.send(M.MAVLink_message_interval_message(mid, int(s[0] * 1e6) if s else -1))
+        return ACCEPTED
+
+    def _c_request_message(self, p, frame, ch) -> int:
+        mid = int(p[0])
+        msg = self.build(mid)
+        if msg is None:
+            return FAILED
+        self._after_ack = lambda: ch.send(msg)
+        return ACCEPTED
+
+    def _c_request_autopilot_version(self, p, frame, ch) -> int:
+        msg = self.build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        self._after_ack = lambda: ch.send(msg)
+        return ACCEPTED
+
+    def _c_get_home(self, p, frame, ch) -> int:
+        if not self.ekf_ready:
+            return FAILED
+        msg = self.build(M.MAVLINK_MSG_ID_HOME_POSITION)
+        self._after_ack = lambda: ch.send(msg)
+        return ACCEPTED
+
+    def _c_do_set_servo(self, p, frame, ch) -> int:
+        chan, pwm = int(p[0]), int(p[1])
+        if not 1 <= chan <= 16:
+            return FAILED
+        fn = self._function(chan)
+        if fn not in (0, 1, 22, 23, 28) and not 51 <= fn <= 66:  # ArduPilot's allowed functions
+            self.text(M.MAV_SEVERITY_INFO, f"ServoRelayEvent: Channel {chan} is already in use")
+            return FAILED
+        self.servo[chan] = max(0, min(pwm, 2200))
+        self.servo_manual.add(chan)
+        return ACCEPTED
+
+    def _c_do_sprayer(self, p, frame, ch) -> int:
+        if not self.params["SPRAY_ENABLE"]:
+            return FAILED
+        self.set_sprayer(p[0] >= 0.5)
+        return ACCEPTED
+
+    def set_sprayer(self, on: bool) -> None:
+        if on and self.tank_l <= 0:
+            self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")
+            return
+        self.sprayer_active = on
+        if not on:
+            self._sprayer_outputs(False)
+            self.spraying = False
+
+    def _c_change_speed(self, p, frame, ch) -> int:
+        if p[1] > 0:
+            self.speed_override = float(p[1])
+            return ACCEPTED
+        return FAILED if p[1] < -1.5 else ACCEPTED
+
+    def _c_mission_start(self, p, frame, ch) -> int:
+        if self.mode != AUTO or not self.armed:
+            return FAILED
+        self._auto_start(restart=True)
+        return ACCEPTED
+
+    def _c_set_mission_current(self, p, frame, ch) -> int:
+        return ACCEPTED if self._set_mission_current(int(p[0])) else FAILED
+
+    def _c_set_home(self, p, frame, ch) -> int:
+        if p[0] >= 0.5:
+            lat, lon, alt = self.geodetic()
+        else:
+            lat, lon, alt = p[4], p[5], p[6]
+        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
+            return FAILED
+        # re-anchor: keep the vehicle where it is on the globe
+        glat, glon, galt = self.geodetic()
+        self.home = GeoOrigin(lat, lon, alt)
+        e, n, u = self.home.to_enu(glat, glon, galt)
+        self.n, self.e, self.d = n, e, -u
+        self.home_sent = False
+        return ACCEPTED
+
+    def _c_reposition(self, p, frame, ch) -> int:
+        if self.mode != GUIDED and not self.set_mode(GUIDED):
+            return FAILED
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            alt = alt - self.home.alt_m
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            return FAILED
+        self.tgt = self.ned_of(lat, lon, alt if math.isfinite(alt) else self.alt)
+        self.tgt_vel = None
+        return ACCEPTED
+
+    def _c_accepted(self, p, frame, ch) -> int:
+        return ACCEPTED
+
+    _commands: dict = {}
+
+    # ------------------------------------------------------------------ modes
+    def set_mode(self, mode: int, reason: str = "") -> bool:
+        """Change flight mode as ArduCopter would; False (plus STATUSTEXT) when refused."""
+        if mode not in MODE_NAMES:
+            self.text(M.MAV_SEVERITY_WARNING, f"Flight mode change failed: unknown mode {mode}")
+            return False
+        if mode in NEEDS_POSITION and not self.ekf_ready:
+            self.text(M.MAV_SEVERITY_WARNING, f"Mode change to {MODE_NAMES[mode]} failed: "
+                      "requires position")
+            return False
+        if mode == AUTO and len(self.store[MISSION]) <= 1:
+            self.text(M.MAV_SEVERITY_WARNING, "Mode change to AUTO failed: no mission")
+            return False
+        if mode == self.mode:
+            return True
+        prev = self.mode
+        self.mode = mode
+        self.event(f"mode {MODE_NAMES.get(prev)}->{MODE_NAMES[mode]} {reason}".strip())
+        self.tgt_vel = None
+        if prev == AUTO:
+            self.auto_running = False
+        self.speed_override = None
+        if mode == GUIDED:
+            self.guided_early = not self.ekf_ready
+            self.tgt = (self.n, self.e, self.d)
+            if self.climb_to is not None:
+                self.tgt = (self.n, self.e, -self.climb_to)
+        else:
+            self.guided_early = False
+            self.climb_to = None
+        if mode in (LOITER, BRAKE, STABILIZE, ALT_HOLD):
+            self.tgt = (self.n, self.e, self.d)
+        if mode == LAND:
+            self.tgt = (self.n, self.e, self.d)
+        if mode in (RTL, LAND):
+            self._spray_off()
+            self.rtl_stage = "climb" if mode == RTL else "land"
+        if mode == AUTO and self.armed:
+            self._auto_start()
+        return True
+
+    # ------------------------------------------------------------------ missions
+    def _on_stored(self, mtype: int) -> None:
+        if mtype == FENCE:
+            self.fence_polys = self._parse_fence(self.store[FENCE])
+            self.fence_breached = False
+        if mtype == MISSION:
+            self.mission_seq = 0
+            if self.mode == AUTO:
+                self.auto_running = False
+
+    def _parse_fence(self, items: list[Item]) -> list[list[tuple[float, float]]]:
+        polys: list[list[tuple[float, float]]] = []
+        cur: list[tuple[float, float]] = []
+        want = 0
+        for it in items:
+            if it.command != M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+                continue
+            if not cur:
+                want = int(it.param1)
+            n, e, _ = self.ned_of(it.x / 1e7, it.y / 1e7, 0.0)
+            cur.append((n, e))
+            if len(cur) >= want:
+                if len(cur) >= 3:
+                    polys.append(cur)
+                cur = []
+        return polys
+
+    def _set_mission_current(self, seq: int) -> bool:
+        items = self.store[MISSION]
+        if not 0 <= seq < max(len(items), 1):
+            return False
+        self.mission_seq = seq
+        if self.mode == AUTO and self.auto_running:
+            self._auto_load(max(seq, 1))
+        self.broadcast(self.build(M.MAVLINK_MSG_ID_MISSION_CURRENT))
+        return True
+
+    def _auto_start(self, restart: bool = False) -> None:
+        seq = 1 if restart or self.mission_seq < 1 else self.mission_seq
+        self.auto_running = True
+        self._auto_load(seq)
+
+    def _auto_load(self, seq: int) -> None:
+        """Start mission item ``seq`` (DO items run at once and the next item loads)."""
+        items = self.store[MISSION]
+        for _ in range(len(items) + 1):
+            if seq >= len(items):
+                self.auto_item = None
+                self.auto_running = False
+                self.tgt = (self.n, self.e, self.d)
+                self.text(M.MAV_SEVERITY_INFO, "Mission complete")
+                return
+            it = items[seq]
+            self.mission_seq = seq
+            self.broadcast(self.build(M.MAVLINK_MSG_ID_MISSION_CURRENT))
+            cmd = it.command
+            if cmd == M.MAV_CMD_DO_SET_SERVO:
+                self._c_do_set_servo((it.param1, it.param2, 0, 0, 0, 0, 0), None, None)
+            elif cmd == M.MAV_CMD_DO_SPRAYER:
+                self.set_sprayer(it.param1 >= 0.5)
+            elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
+                if it.param2 > 0:
+                    self.speed_override = float(it.param2)
+            elif cmd in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
+                         M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME):
+                self._auto_nav_start(it)
+                return
+            else:
+                self.stats.ignored[f"mission_cmd:{cmd}"] += 1
+            self.broadcast(M.MAVLink_mission_item_reached_message(seq))
+            seq += 1
+
+    def _item_ned(self, it: Item) -> tuple[float, float, float]:
+        alt = it.z
+        if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            alt = it.z - self.home.alt_m
+        if it.x == 0 and it.y == 0:
+            return self.n, self.e, -alt if alt != 0 else self.d
+        return self.ned_of(it.x / 1e7, it.y / 1e7, alt)
+
+    def _auto_nav_start(self, it: Item) -> None:
+        self.auto_item = it
+        self.auto_hold_until = None
+        cmd = it.command
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            alt = max(it.z, 1.0)
+            self.landed = False
+            self.climb_to = alt
+            self.tgt = (self.n, self.e, -alt)
+        elif cmd == M.MAV_CMD_NAV_WAYPOINT:
+            self.tgt = self._item_ned(it)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            self._spray_off()
+            n, e, _ = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, 0)
+            self.tgt = (n, e, self.d)
+            self.rtl_stage = "return"
+        elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._spray_off()
+            self.rtl_stage = "climb"
+        elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
+            self.tgt = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, self.d)
+
+    def _auto_step(self) -> None:
+        it = self.auto_item
+        if it is None or not self.auto_running:
+            return
+        cmd = it.command
+        done = False
+        if cmd == M.MAV_CMD_NAV_TAKEOFF:
+            done = self.climb_to is not None and abs(self.alt - self.climb_to) < 0.3
+            if done:
+                self.climb_to = None
+        elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
+            dist = math.hypot(self.tgt[0] - self.n, self.tgt[1] - self.e)
+            radius = self.params["WPNAV_RADIUS"] / 100 if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
+            if dist <= radius and abs(self.tgt[2] - self.d) < 1.0:
+                hold = it.param1
+                if hold <= 0:
+                    done = True
+                elif self.auto_hold_until is None:
+                    self.auto_hold_until = self.t + hold
+                elif self.t >= self.auto_hold_until:
+                    done = True
+        elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+            done = self.landed
+        if done:
+            self.broadcast(M.MAVLink_mission_item_reached_message(it.seq))
+            if self.landed and cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+                self.disarm(why="mission landed")
+            self._auto_load(it.seq + 1)
+
+    # ------------------------------------------------------------------ time
+    def update(self, t: float) -> None:
+        """Advance to simulated time ``t``: flight, timers, failsafes, sprayer, then streams."""
+        while self.t < t - 1e-9:
+            dt = min(PHYSICS_DT, t - self.t)
+            self.t += dt
+            self._step(dt)
+        self._timers()
+
+    def _timers(self) -> None:
+        if not self.ekf_ready and self.t - self.t_boot >= self.cfg.boot_s:
+            self.ekf_ready = True
+            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+        if self.ekf_ready and not self.home_sent:
+            self.home_sent = True
+            self.broadcast(self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
+        # auto-disarm on the ground
+        delay = self.params["DISARM_DELAY"] if "DISARM_DELAY" in self.params else 10
+        if self.armed and self.landed and self.climb_to is None and delay > 0 and \
+                self.t - max(self.arm_t, self.ground_since) >= delay:
+            self.disarm(why="auto")
+            self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
+        self._failsafes()
+
+    def _failsafes(self) -> None:
+        p = self.params
+        # GCS failsafe
+        fs = int(p["FS_GCS_ENABLE"])
+        if fs and self.armed and self.last_gcs_hb is not None and not self.gcs_failsafe and \
+                self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]:
+            self.gcs_failsafe = True
+            self.text(M.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
+            self._spray_off()
+            if self.landed:
+                self.disarm(why="gcs failsafe")
+            elif not self.set_mode(LAND if fs in (4, 5, 7) else RTL, "gcs failsafe"):
+                self.set_mode(LAND, "gcs failsafe")
+        # battery failsafe
+        low = p["BATT_LOW_MAH"]
+        if low > 0 and not self.batt_failsafe and p["BATT_CAPACITY"] - self.consumed_mah < low:
+            self.batt_failsafe = True
+            self.text(M.MAV_SEVERITY_CRITICAL,
+                      f"Battery 1 is low {self._voltage():.2f}V used {self.consumed_mah:.0f} mAh")
+            self._spray_off()
+            act = int(p["BATT_FS_LOW_ACT"])
+            if act and self.armed and not self.landed and \
+                    not self.set_mode(LAND if act in (1, 4) else RTL, "battery failsafe"):
+                self.set_mode(LAND, "battery failsafe")
+        # fence
+        if self._fence_enabled() and self.armed and not self.landed and not self.fence_breached:
+            why = self._fence_breach_reason()
+            if why:
+                self.fence_breached = True
+                self.text(M.MAV_SEVERITY_CRITICAL, f"Fence Breach: {why}")
+                self._spray_off()
+                act = int(p["FENCE_ACTION"])
+                if act and not self.set_mode(LAND if act == 2 else BRAKE if act == 4 else RTL,
+                                             "fence breach"):
+                    self.set_mode(LAND, "fence breach")
+
+    def _fence_enabled(self) -> bool:
+        return "FENCE_ENABLE" in self.params and self.params["FENCE_ENABLE"] >= 1
+
+    def _fence_breach_reason(self) -> str:
+        ftype = int(self.params["FENCE_TYPE"])
+        if ftype & 1 and self.alt > self.params["FENCE_ALT_MAX"]:
+            return "altitude"
+        if ftype & 4 and self.fence_polys and not any(
+                _inside(self.n, self.e, poly) for poly in self.fence_polys):
+            return "polygon"
+        return ""
+
+    def _speed_limit(self) -> float:
+        if self.speed_override is not None:
+            return self.speed_override
+        if self.mode == RTL and self.params["RTL_SPEED"] > 0:
+            return self.params["RTL_SPEED"] / 100
+        return self.params["WPNAV_SPEED"] / 100
+
+    def _step(self, dt: float) -> None:
+        """One physics step: the mode's target, a point-mass with speed/accel/climb limits."""
+        p = self.params
+        if self.mode == GUIDED and self.tgt_vel is not None and \
+                self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
+            self.tgt_vel = None  # ArduPilot stops after 3 s without a velocity command
+            self.tgt = (self.n, self.e, self.d)
+        if self.mode == AUTO:
+            self._auto_step()
+        up_max = p["WPNAV_SPEED_UP"] / 100
+        dn_max = p["WPNAV_SPEED_DN"] / 100
+        acc = p["WPNAV_ACCEL"] / 100
+        vmax = self._speed_limit()
+        want_n = want_e = want_d = 0.0
+        landing = self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land") or (
+            self.mode == AUTO and self.auto_item is not None and self.rtl_stage == "land"
+            and self.auto_item.command in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+        if self.landed or not self.armed:
+            if not self.armed and not self.landed:  # forced disarm in the air: fall
+                want_d = 10.0
+                self.vd = 10.0
+            else:
+                self.vn = self.ve = self.vd = 0.0
+                self.d = max(self.d, 0.0) if self.landed else self.d
+                if self.armed and self.mode in (LAND, RTL):
+                    self.disarm(why="landed")
+                self._battery(dt)
+                self._sprayer(dt)
+                return
+        else:
+            if self.mode in (RTL,) or (self.mode == AUTO and self.auto_item is not None and
+                                       self.auto_item.command in (M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                                                                  M.MAV_CMD_NAV_LAND)):
+                self._rtl_targets()
+            tn, te, td = self.tgt
+            if landing:
+                tn, te = self.tgt[0], self.tgt[1]
+                high = self.alt > p["LAND_ALT_LOW"] / 100
+                vdesc = dn_max if high else p["LAND_SPEED"] / 100
+                want_d = vdesc
+                want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
+            elif self.mode == GUIDED and self.tgt_vel is not None:
+                want_n, want_e, want_d = self.tgt_vel
+                h = math.hypot(want_n, want_e)
+                if h > vmax:
+                    want_n, want_e = want_n * vmax / h, want_e * vmax / h
+            elif self.mode == STABILIZE or self.mode == ALT_HOLD:
+                want_n, want_e = p["SIM_WIND_N"], p["SIM_WIND_E"]  # no position hold: drift
+                want_d = _approach1(td - self.d, dn_max, up_max, acc)
+            else:
+                want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
+                want_d = _approach1(td - self.d, dn_max, up_max, acc)
+            want_d = _clamp(want_d, -up_max, dn_max if not landing else max(dn_max, want_d))
+        # acceleration-limited velocity change
+        dvn, dve = want_n - self.vn, want_e - self.ve
+        dv = math.hypot(dvn, dve)
+        lim = acc * dt
+        if dv > lim:
+            dvn, dve = dvn * lim / dv, dve * lim / dv
+        self.vn += dvn
+        self.ve += dve
+        self.vd += _clamp(want_d - self.vd, -VERT_ACC * dt, VERT_ACC * dt)
+        self.n += self.vn * dt
+        self.e += self.ve * dt
+        self.d += self.vd * dt
+        if self.d >= 0.0 and self.vd >= 0.0:
+            self.d = 0.0
+            self._touchdown()
+        self._battery(dt)
+        self._sprayer(dt)
+
+    def _rtl_targets(self) -> None:
+        """RTL stages: climb to RTL_ALT, return over home, then land."""
+        rtl_alt = max(self.params["RTL_ALT"] / 100, self.alt if self.rtl_stage == "climb" else 0)
+        if self.mode == AUTO and self.auto_item is not None and \
+                self.auto_item.command == M.MAV_CMD_NAV_LAND:
+            if self.rtl_stage == "return" and math.hypot(self.tgt[0] - self.n,
+                                                         self.tgt[1] - self.e) < 1.0:
+                self.rtl_stage = "land"
+            return
+        if self.rtl_stage == "climb":
+            self.tgt = (self.n, self.e, -rtl_alt)
+            if self.alt >= rtl_alt - 0.3:
+                self.rtl_stage = "return"
+                self.tgt = (0.0, 0.0, self.d)
+        elif self.rtl_stage == "return":
+            self.tgt = (0.0, 0.0, self.tgt[2])
+            if math.hypot(self.n, self.e) < 1.0 and self.ground_speed < 0.5:
+                self.rtl_stage = "land"
+                self.tgt = (0.0, 0.0, self.d)
+
+    def _touchdown(self) -> None:
+        if self.landed:
+            return
+        self.landed = True
+        self.ground_since = self.t
+        self.vn = self.ve = self.vd = 0.0
+        self.climb_to = None
+        if self.mode in (LAND, RTL) or not self.armed:
+            self.event("landed")
+            self.disarm(force=True, why="landed")
+        else:
+            self.event("touchdown")
+
+    def _battery(self, dt: float) -> None:
+        if not self.armed:
+            return
+        amps = 2.0 if self.landed else 20.0 + 10.0 * (self.ground_speed / 10.0)
+        self.consumed_mah += amps * dt / 3.6
+
+    def _voltage(self) -> float:
+        cap = max(self.params["BATT_CAPACITY"], 1.0)
+        frac = _clamp(1.0 - self.consumed_mah / cap, 0.0, 1.0)
+        return 14.0 + 2.8 * frac
+
+    # ------------------------------------------------------------------ sprayer
+    def _sprayer(self, dt: float) -> None:
+        """ArduPilot's AC_Sprayer: pump = speed x SPRAY_PUMP_RATE, on/off delays, then the tank."""
+        p = self.params
+        if self.sprayer_active and p["SPRAY_ENABLE"]:
+            speed_cm = self.ground_speed * 100.0
+            should = self.spraying
+            if not self.armed:
+                should = False
+            elif speed_cm >= p["SPRAY_SPEED_MIN"]:
+                if not self.spraying:
+                    if self.spray_speed_t is None:
+                        self.spray_speed_t = self.t
+                    elif self.t - self.spray_speed_t >= 0.4:
+                        should = True
+                        self.spray_speed_t = None
+                else:
+                    self.spray_speed_t = None
+            else:
+                if self.spraying:
+                    if self.spray_speed_t is None:
+                        self.spray_speed_t = self.t
+                    elif self.t - self.spray_speed_t >= 1.0:
+                        should = False
+                        self.spray_speed_t = None
+                else:
+                    self.spray_speed_t = None
+            self.spraying = should
+            if should:
+                pos = _clamp(max(speed_cm * p["SPRAY_PUMP_RATE"], 100 * p["SPRAY_PUMP_MIN"]),
+                             0.0, 10000.0)
+                self._sprayer_outputs(True, pos / 10000.0)
+            else:
+                self._sprayer_outputs(False)
+        # flow from the pump output's PWM
+        frac = 0.0
+        for ch in self._pump_chs:
+            lo, hi = self._ranges[ch]
+            frac = max(frac, _clamp((self.servo[ch] - lo) / max(hi - lo, 1.0), 0.0, 1.0))
+        if self.tank_l <= 0.0:
+            frac = 0.0
+        self.spray_fraction = frac
+        if frac > 0.0:
+            used = min(self.tank_l, frac * p["SIM_PUMP_LPS"] * dt)
+            self.tank_l -= used
+            self.sprayed_l += used
+            if self.tank_l <= 1e-9:
+                self.tank_l = 0.0
+                self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")
+                self._spray_off()
+
+    def _sprayer_outputs(self, on: bool, frac: float = 0.0) -> None:
+        for ch in self._pump_chs:
+            lo, hi = self._ranges[ch]
+            self.servo[ch] = int(round(lo + frac * (hi - lo))) if on else lo
+        for ch in self._spinner_chs:
+            self.servo[ch] = int(self.params["SPRAY_SPINNER"]) if on else self._ranges[ch][0]
+
+    def _spray_off(self) -> None:
+        """Stop all spraying: the sprayer and any pump output set by DO_SET_SERVO."""
+        was = self.sprayer_active or self.spray_fraction > 0
+        self.sprayer_active = False
+        self.spraying = False
+        self._sprayer_outputs(False)
+        self.spray_fraction = 0.0
+        if was:
+            self.event("spray off")
+
+    # ------------------------------------------------------------------ telemetry
+    def emit(self, ch: Channel) -> None:
+        """Send every stream of ``ch`` that is due (at most one of each per call)."""
+        t = self.t
+        for mid, s in ch.streams.items():
+            if t >= s[1]:
+                msg = self.build(mid)
+                if msg is not None:
+                    ch.send(msg)
+                s[1] += s[0]
+                if s[1] < t:
+                    s[1] = t + s[0]
+
+    def heartbeat(self) -> object:
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.mode in (GUIDED, AUTO, LOITER, RTL, LAND, BRAKE):
+            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        if not self.ekf_ready and self.t - self.t_boot < min(2.0, self.cfg.boot_s):
+            status = M.MAV_STATE_BOOT
+        elif self.armed:
+            status = M.MAV_STATE_CRITICAL if (self.gcs_failsafe or self.batt_failsafe) \
+                else M.MAV_STATE_ACTIVE
+        else:
+            status = M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(self.vehicle_type, self.autopilot_type, base,
+                                           self._custom_mode(), status, 3)
+
+    def _custom_mode(self) -> int:
+        return self.mode
+
+    def build(self, mid: int) -> object | None:
+        """Construct message ``mid`` from the current state (None if we do not produce it)."""
+        fn = self._builders.get(mid)
+        return None if fn is None else fn(self)
+
+    def _b_heartbeat(self):
+        return self.heartbeat()
+
+    def _b_sys_status(self):
+        sensors = 0x3FFFFF if self.ekf_ready else 0x1F
+        return M.MAVLink_sys_status_message(sensors, sensors, sensors, 200,
+                                            int(self._voltage() * 1000), int(self._amps() * 100),
+                                            int(self._remaining_pct()), 0, 0, 0, 0, 0, 0)
+
+    def _amps(self) -> float:
+        return 0.0 if not self.armed else 2.0 if self.landed else 20.0
+
+    def _remaining_pct(self) -> float:
+        cap = max(self.params["BATT_CAPACITY"], 1.0)
+        return _clamp(100.0 * (1.0 - self.consumed_mah / cap), 0.0, 100.0)
+
+    def _b_gps_raw_int(self):
+        lat, lon, alt = self.geodetic()
+        fix = 3 if self.t - self.t_boot >= 0.5 * self.cfg.boot_s else 1
+        return M.MAVLink_gps_raw_int_message(int((self.t - self.t_boot) * 1e6), fix, degE7(lat),
+                                             degE7(lon), int(alt * 1000), 80, 120,
+                                             int(self.ground_speed * 100),
+                                             int(math.degrees(math.atan2(self.ve, self.vn)) % 360
+                                                 * 100), 12 if fix == 3 else 4)
+
+    def _b_attitude(self):
+        # small tilt in the direction of acceleration is not modelled; level attitude, yaw only
+        yaw = math.atan2(math.sin(self.yaw), math.cos(self.yaw))
+        return M.MAVLink_attitude_message(self._boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+
+    def _b_local_position_ned(self):
+        return M.MAVLink_local_position_ned_message(self._boot_ms(), self.n, self.e, self.d,
+                                                    self.vn, self.ve, self.vd)
+
+    def _b_global_position_int(self):
+        lat, lon, alt = self.geodetic()
+        hdg = int(math.degrees(self.yaw) % 360 * 100)
+        return M.MAVLink_global_position_int_message(
+            self._boot_ms(), degE7(lat), degE7(lon), int(alt * 1000), int(self.alt * 1000),
+            int(self.vn * 100), int(self.ve * 100), int(self.vd * 100), hdg)
+
+    def _b_servo_output_raw(self):
+        s = self.servo
+        motors = (1000 if not self.armed else 1150 if self.landed else 1500)
+        mot = self._motor_chs
+        out = [motors if ch in mot else s[ch] for ch in range(1, 17)]
+        return M.MAVLink_servo_output_raw_message(int((self.t - self.t_boot) * 1e6) & 0xFFFFFFFF,
+                                                  0, *out)
+
+    def _b_mission_current(self):
+        total = max(len(self.store[MISSION]), 1)
+        state = (M.MISSION_STATE_ACTIVE if self.auto_running else
+                 M.MISSION_STATE_NO_MISSION if total <= 1 else M.MISSION_STATE_NOT_STARTED)
+        return M.MAVLink_mission_current_message(self.mission_seq, total, state, 0)
+
+    def _b_vfr_hud(self):
+        return M.MAVLink_vfr_hud_message(self.ground_speed, self.ground_speed,
+                                         int(math.degrees(self.yaw) % 360),
+                                         0 if not self.armed else 50, self.geodetic()[2],
+                                         -self.vd)
+
+    def _b_position_target_local_ned(self):
+        tn, te, td = self.tgt
+        vn, ve, vd = self.tgt_vel or (0.0, 0.0, 0.0)
+        mask = 0b110111000000 if self.tgt_vel is None else 0b110111000111
+        return M.MAVLink_position_target_local_ned_message(
+            self._boot_ms(), M.MAV_FRAME_LOCAL_NED, mask, tn, te, td, vn, ve, vd, 0, 0, 0,
+            self.yaw, 0)
+
+    def _b_battery_status(self):
+        cells = [int(self._voltage() * 1000 / 4)] * 4 + [65535] * 6
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, cells,
+            int(self._amps() * 100), int(self.consumed_mah), -1, int(self._remaining_pct()))
+
+    def _b_autopilot_version(self):
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+        return M.MAVLink_autopilot_version_message(
+            caps, self._sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid)
+
+    def _sw_version(self) -> int:
+        return (4 << 24) | (5 << 16) | (0 << 8) | 255  # 4.5.0 official
+
+    def _b_ekf_status_report(self):
+        if self.ekf_ready:
+            flags, var = EKF_READY_FLAGS, 0.05
+        elif self.t - self.t_boot < 0.3 * self.cfg.boot_s:
+            flags, var = 0x400, 1.0
+        else:
+            flags, var = 0x1 | 0x2 | 0x4 | 0x20 | 0x80, 0.8
+        return M.MAVLink_ekf_status_report_message(flags, var, var, var, var, 0.0)
+
+    def _b_home_position(self):
+        if not self.ekf_ready:
+            return None
+        h = self.home
+        return M.MAVLink_home_position_message(degE7(h.lat_deg), degE7(h.lon_deg),
+                                               int(h.alt_m * 1000), 0.0, 0.0, 0.0,
+                                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+    def _b_extended_sys_state(self):
+        if self.landed:
+            state = M.MAV_LANDED_STATE_ON_GROUND
+        elif self.climb_to is not None and self.alt < self.climb_to - 0.5:
+            state = M.MAV_LANDED_STATE_TAKEOFF
+        elif self.vd > 0.3 and self.mode in (LAND, RTL):
+            state = M.MAV_LANDED_STATE_LANDING
+        else:
+            state = M.MAV_LANDED_STATE_IN_AIR
+        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_MC, state)
+
+    def _b_system_time(self):
+        return M.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms())
+
+    _builders: dict = {}
+
+
+def _param_name(raw: bytes | str) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0].strip()
+
+
+def _approach(dn: float, de: float, vmax: float, acc: float) -> tuple[float, float]:
+    """Desired horizontal velocity toward an offset: P gain, sqrt braking curve, speed limit."""
+    dist = math.hypot(dn, de)
+    if dist < 1e-6:
+        return 0.0, 0.0
+    speed = min(vmax, KP * dist, math.sqrt(2.0 * acc * dist))
+    return dn / dist * speed, de / dist * speed
+
+
+def _approach1(dd: float, down_max: float, up_max: float, acc: float) -> float:
+    """Desired vertical (down-positive) velocity toward a down offset."""
+    mag = abs(dd)
+    speed = min(KP * mag, math.sqrt(2.0 * acc * mag), down_max if dd > 0 else up_max)
+    return math.copysign(speed, dd)
+
+
+def _inside(n: float, e: float, poly: list[tuple[float, float]]) -> bool:
+    """Point-in-polygon by ray casting (north/east metres)."""
+    inside = False
+    j = len(poly) - 1
+    for i in range(len(poly)):
+        ni, ei = poly[i]
+        nj, ej = poly[j]
+        if (ei > e) != (ej > e) and n < (nj - ni) * (e - ei) / (ej - ei + 1e-300) + ni:
+            inside = not inside
+        j = i
+    return inside
+
+
+Vehicle._handlers = {
+    "HEARTBEAT": Vehicle._h_heartbeat,
+    "SET_MODE": Vehicle._h_set_mode,
+    "COMMAND_LONG": Vehicle._h_command_long,
+    "COMMAND_INT": Vehicle._h_command_int,
+    "PARAM_REQUEST_LIST": Vehicle._h_param_request_list,
+    "PARAM_REQUEST_READ": Vehicle._h_param_request_read,
+    "PARAM_SET": Vehicle._h_param_set,
+    "REQUEST_DATA_STREAM": Vehicle._h_request_data_stream,
+    "SET_POSITION_TARGET_LOCAL_NED": Vehicle._h_set_position_target_local_ned,
+    "SET_POSITION_TARGET_GLOBAL_INT": Vehicle._h_set_position_target_global_int,
+    "MISSION_SET_CURRENT": Vehicle._h_mission_set_current,
+}
+Vehicle._commands = {
+    M.MAV_CMD_COMPONENT_ARM_DISARM: Vehicle._c_arm,
+    M.MAV_CMD_NAV_TAKEOFF: Vehicle._c_takeoff,
+    M.MAV_CMD_NAV_LAND: Vehicle._c_land,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Vehicle._c_rtl,
+    M.MAV_CMD_DO_SET_MODE: Vehicle._c_do_set_mode,
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: Vehicle._c_set_message_interval,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: Vehicle._c_get_message_interval,
+    M.MAV_CMD_REQUEST_MESSAGE: Vehicle._c_request_message,
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Vehicle._c_request_autopilot_version,
+    M.MAV_CMD_GET_HOME_POSITION: Vehicle._c_get_home,
+    M.MAV_CMD_DO_SET_SERVO: Vehicle._c_do_set_servo,
+    M.MAV_CMD_DO_SPRAYER: Vehicle._c_do_sprayer,
+    M.MAV_CMD_DO_CHANGE_SPEED: Vehicle._c_change_speed,
+    M.MAV_CMD_MISSION_START: Vehicle._c_mission_start,
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: Vehicle._c_set_mission_current,
+    M.MAV_CMD_DO_SET_HOME: Vehicle._c_set_home,
+    M.MAV_CMD_DO_REPOSITION: Vehicle._c_reposition,
+}
+Vehicle._builders = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: Vehicle._b_heartbeat,
+    M.MAVLINK_MSG_ID_SYS_STATUS: Vehicle._b_sys_status,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: Vehicle._b_gps_raw_int,
+    M.MAVLINK_MSG_ID_ATTITUDE: Vehicle._b_attitude,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: Vehicle._b_local_position_ned,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: Vehicle._b_global_position_int,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: Vehicle._b_servo_output_raw,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: Vehicle._b_mission_current,
+    M.MAVLINK_MSG_ID_VFR_HUD: Vehicle._b_vfr_hud,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: Vehicle._b_position_target_local_ned,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: Vehicle._b_battery_status,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: Vehicle._b_autopilot_version,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: Vehicle._b_ekf_status_report,
+    M.MAVLINK_MSG_ID_HOME_POSITION: Vehicle._b_home_position,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Vehicle._b_extended_sys_state,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: Vehicle._b_system_time,
+}
