@@ -65,8 +65,7 @@ class ExactL1History:
         return self._diffs.nbytes
 
 
-@njit(parallel=True, cache=True)
-def _soe_update(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
+def _soe_update_kernel(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
     n_exp, n = h.shape
     for j in prange(n):
         dj = d[j]
@@ -76,6 +75,12 @@ def _soe_update(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
             h[i, j] = v
             acc += weights[i] * v
         out[j] = acc
+
+
+# Threads pay off only on large grids; on small ones waking the pool costs more than the work.
+_soe_update_parallel = njit(parallel=True, cache=True)(_soe_update_kernel)
+_soe_update_serial = njit(cache=True)(_soe_update_kernel)
+_PARALLEL_MIN_NODES = 16_384
 
 
 class FastL1History:
@@ -110,9 +115,8 @@ class FastL1History:
                 "(pass a larger horizon)",
                 stacklevel=3,
             )
-        _soe_update(
-            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
-        )
+        kernel = _soe_update_parallel if self._sum.size >= _PARALLEL_MIN_NODES else _soe_update_serial
+        kernel(self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum)
 
     @property
     def nbytes(self) -> int:
