@@ -360,20 +360,20 @@ class ProportionalLaw:
 
 @dataclass(frozen=True)
 class LawnmowerLaw:
-    """Uniform spraying: a constant rate that spends `total` pesticide per vehicle over
-    `duration` (both set by the simulator from the mission: payload and flight time)."""
+    """Uniform spraying along a boustrophedon: the simulator (or planner) owns the path and puts
+    the per-vehicle uniform rate (total pesticide / time on the lanes, 0 off them) in
+    `ctx.extras["lawnmower_rate"]`; without it, `rate` is sprayed by every vehicle."""
 
-    total: float | None = None
-    duration: float | None = None
+    rate: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_gain("rate", self.rate)
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
-        total = ctx.extras.get("lawnmower_total", self.total)
-        duration = ctx.extras.get("lawnmower_duration", self.duration)
-        n = len(ctx.positions)
-        if total is None or duration is None or duration <= 0:
-            return np.zeros(n)
-        active = np.asarray(ctx.extras.get("lawnmower_active", np.ones(n, bool)), bool)
-        return np.where(active, float(total) / float(duration), 0.0)
+        r = ctx.extras.get("lawnmower_rate")
+        if r is None:
+            return np.full(len(ctx.positions), self.rate)
+        return np.asarray(r, dtype=float).reshape(len(ctx.positions))
 
 
 register_spray_law("original")(OriginalLaw)

@@ -1,0 +1,123 @@
+"""Figures and animations (matplotlib, Agg canvas only: no display, no pyplot global state).
+
+total.png — the paper's y-axis (sum of sensor readings) for controlled vs uncontrolled runs;
+snapshots.png — the field at 6 times with drones (blue) and CVT goals (red) like the paper;
+field.gif — an animation of the same; overlay.png — one curve per sweep case.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+__all__ = ["Curve", "plot_total", "plot_snapshots", "animate_field", "plot_overlay"]
+
+Curve = tuple[str, Sequence[float], Sequence[float]]  # (label, t, total)
+
+
+def _figure(w: float, h: float) -> Figure:
+    fig = Figure(figsize=(w, h), dpi=100)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_total(curves: Sequence[Curve], path: str | Path, *, title: str = "",
+               start_t: float | None = None) -> Path:
+    """Sum of sensor readings vs time, one line per curve (e.g. controlled, uncontrolled)."""
+    fig = _figure(6.0, 4.0)
+    ax = fig.add_subplot()
+    for label, t, y in curves:
+        ax.plot(t, y, label=label, lw=1.6)
+    if start_t is not None:
+        ax.axvline(start_t, color="0.6", ls=":", lw=1, label="control starts")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("sum of sensor readings")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p)
+    return p
+
+
+def _draw(ax, frame, extent, vmax, sensors=None):
+    t, values, pos, goals = frame
+    im = ax.imshow(values, origin="lower", extent=extent, cmap="YlOrBr", vmin=0.0, vmax=vmax,
+                   interpolation="bilinear")
+    if sensors is not None and len(sensors):
+        ax.plot(sensors[:, 0], sensors[:, 1], ".", color="0.75", ms=1.0)
+    ax.plot(goals[:, 0], goals[:, 1], "o", mfc="none", mec="red", ms=9, mew=1.5)
+    ax.plot(pos[:, 0], pos[:, 1], "o", color="blue", ms=6)
+    ax.set_title(f"t = {t:.2f} s")
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    return im
+
+
+def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
+                   path: str | Path, *, sensors: np.ndarray | None = None) -> Path:
+    """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid, shared colours."""
+    fig = _figure(11.0, 7.0)
+    frames = list(frames)[:6]
+    vmax = max([float(np.max(f[1])) for f in frames] + [1e-12])
+    axes = fig.subplots(2, 3).ravel()
+    im = None
+    for ax, fr in zip(axes, frames, strict=False):
+        im = _draw(ax, fr, extent_m, vmax, sensors)
+    for ax in axes[len(frames):]:
+        ax.set_axis_off()
+    if im is not None:
+        fig.colorbar(im, ax=list(axes), shrink=0.8, label="pest density")
+    fig.suptitle("pest density, drones (blue) and CVT goals (red)")
+    p = Path(path)
+    fig.savefig(p)
+    return p
+
+
+def animate_field(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
+                  path: str | Path, *, fps: int = 10) -> Path:
+    """An animated GIF of the field with drones and goals (PillowWriter)."""
+    frames = list(frames)
+    if not frames:
+        raise ValueError("frames: nothing to animate")
+    fig = _figure(5.0, 4.5)
+    ax = fig.add_subplot()
+    vmax = max(float(np.max(f[1])) for f in frames) or 1e-12
+
+    def update(i):
+        ax.clear()
+        _draw(ax, frames[i], extent_m, vmax)
+        return []
+
+    anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
+    p = Path(path)
+    anim.save(str(p), writer=PillowWriter(fps=fps), dpi=60)
+    return p
+
+
+def plot_overlay(curves: Sequence[Curve], path: str | Path, *, title: str = "") -> Path:
+    """Sweep overlay: sum of sensor readings vs time for every case."""
+    fig = _figure(7.0, 4.5)
+    ax = fig.add_subplot()
+    cmap = matplotlib.colormaps["viridis"]
+    n = max(len(curves), 1)
+    for k, (label, t, y) in enumerate(curves):
+        color = cmap(0.9 * k / max(n - 1, 1))
+        ax.plot(t, y, label=label, color=color, lw=1.4)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("sum of sensor readings")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p)
+    return p

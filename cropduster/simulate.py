@@ -1,0 +1,458 @@
+"""The in-process closed loop (the paper's FO-Diff-MAS2D platform): truth field, sensors, drones.
+
+`evolve()` is a generator of step events (pycaputo style) so the planner service can reuse the
+loop shape; `simulate()` drains it into a `SimResult`. The controller sees only sensor readings:
+the truth `FieldModel` feeds the sensors and takes the drones' sprays as sinks.
+
+Units: vehicles move in local metres and seconds (SI, like the planner and the mission's
+`run.t_end`, `control.start_t`, `control.goal_period`, `sensors.period_s`); the field lives in
+model units (`model.dt` is model time). Times in events and results are SECONDS. Spray rates
+are model amount per model time unit, payloads model amount (the pest a tank can kill), and a
+vehicle's payload is debited by what the field model reports as actually removed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from shapely.affinity import affine_transform
+
+from cropduster.guidance import (
+    Dynamics,
+    SprayContext,
+    SprayLaw,
+    VehicleState,
+    WaypointPath,
+    lawnmower_paths,
+    limit_rates,
+    make_spray_law,
+)
+from cropduster.safety import Clamp, Geofence, SprayGate
+
+__all__ = [
+    "SimOptions",
+    "SampleEvent",
+    "GoalEvent",
+    "StepEvent",
+    "SimResult",
+    "evolve",
+    "simulate",
+]
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How to run a mission: control on/off, a law override, seed and what to record."""
+
+    control: bool = True
+    law: str | SprayLaw | None = None
+    law_params: Mapping[str, Any] | None = None
+    seed: int | None = None
+    snapshot_times: Sequence[float] | None = None
+    frames: int = 60
+    goal: str = "cvt"
+    lloyd_max_iter: int = 200
+    lloyd_tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if self.goal not in ("cvt", "centroid"):
+            raise ValueError(f"goal = {self.goal!r}: must be 'cvt' or 'centroid'")
+
+
+@dataclass(frozen=True)
+class SampleEvent:
+    """Ground sensors sampled the truth: noisy readings, their sum and the true amount."""
+
+    t: float
+    readings: np.ndarray
+    total: float
+    amount: float
+
+
+@dataclass(frozen=True)
+class GoalEvent:
+    """New coverage goals (metres) at a goal update; clamps made by the geofence."""
+
+    t: float
+    positions_m: np.ndarray
+    goals_m: np.ndarray
+    clamps: tuple[Clamp, ...]
+    sensors_read: int
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """One field step: vehicle state after it, the commanded rates and what was removed."""
+
+    t: float
+    positions_m: np.ndarray
+    velocities_m_s: np.ndarray
+    goals_m: np.ndarray
+    rates: np.ndarray
+    removed: np.ndarray
+    payload_left: np.ndarray
+    values: np.ndarray
+
+
+Event = SampleEvent | GoalEvent | StepEvent
+
+
+@dataclass
+class SimResult:
+    """Everything a run produced; `summary()` is the JSON-able core (`summary.json`)."""
+
+    mission: str
+    control: bool
+    law: str
+    t: np.ndarray
+    total: np.ndarray
+    amount: np.ndarray
+    goal_t: np.ndarray
+    positions_m: np.ndarray  # (n_goal_updates, n, 2)
+    goals_m: np.ndarray  # (n_goal_updates, n, 2)
+    sprayed: np.ndarray
+    payload: float
+    snapshots: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]
+    frames: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]
+    extent_m: tuple[float, float, float, float]
+    clamps: int
+    sensors_read: int
+    wall_time_s: float
+    sensor_positions_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+
+    @property
+    def peak(self) -> float:
+        return float(np.max(self.total))
+
+    @property
+    def peak_t(self) -> float:
+        return float(self.t[int(np.argmax(self.total))])
+
+    @property
+    def final(self) -> float:
+        return float(self.total[-1])
+
+    def summary(self) -> dict[str, Any]:
+        pk = self.peak
+        n = self.sprayed.shape[0]
+        return {
+            "mission": self.mission,
+            "control": self.control,
+            "law": self.law,
+            "t": self.t.tolist(),
+            "total": self.total.tolist(),
+            "amount": self.amount.tolist(),
+            "peak": pk,
+            "peak_t": self.peak_t,
+            "final": self.final,
+            "final_over_peak": self.final / pk if pk > 0 else 0.0,
+            "amount_final": float(self.amount[-1]),
+            "amount_peak": float(np.max(self.amount)),
+            "sprayed": self.sprayed.tolist(),
+            "sprayed_total": float(np.sum(self.sprayed)),
+            "payload": self.payload,
+            "goal_t": self.goal_t.tolist(),
+            "vehicles": [
+                {
+                    "x": self.positions_m[:, i, 0].tolist(),
+                    "y": self.positions_m[:, i, 1].tolist(),
+                    "gx": self.goals_m[:, i, 0].tolist(),
+                    "gy": self.goals_m[:, i, 1].tolist(),
+                }
+                for i in range(n)
+            ],
+            "clamps": self.clamps,
+            "sensors_read": self.sensors_read,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _model_polygon(mission: Any):
+    """The field polygon in model units (the same affine map as field.to_model)."""
+    o = np.asarray(mission.field.to_model(np.zeros(2)), dtype=float)
+    e = np.asarray(mission.field.to_model(np.array([1.0, 0.0])), dtype=float) - o
+    n = np.asarray(mission.field.to_model(np.array([0.0, 1.0])), dtype=float) - o
+    return affine_transform(mission.field.polygon, [e[0], n[0], e[1], n[1], o[0], o[1]])
+
+
+class _Coverage:
+    """Goal computation from readings: centralized or distributed (radius state carried across
+    goal updates, as the paper's R_i). `goal="cvt"` runs Lloyd to convergence from the current
+    positions; `goal="centroid"` takes one update (each drone's current cell centroid)."""
+
+    def __init__(self, mission: Any, opts: SimOptions) -> None:
+        ctl = mission.control
+        self.region = mission.field.polygon
+        self.distributed = getattr(ctl, "coverage", "centralized") == "distributed"
+        self.initial_radius = float(ctl.initial_radius)
+        self.delta_r = float(ctl.delta_r)
+        self.max_iter = opts.lloyd_max_iter if opts.goal == "cvt" else 1
+        self.tol = opts.lloyd_tol if opts.goal == "cvt" else 0.0
+        self.state = None
+
+    def goals(self, points_m: np.ndarray, weights: np.ndarray,
+              positions_m: np.ndarray) -> tuple[np.ndarray, int]:
+        from cropduster import coverage
+
+        w = np.maximum(weights, 0.0)
+        if self.distributed:
+            res = coverage.distributed_lloyd(
+                points_m, w, positions_m, initial_radius=self.initial_radius,
+                delta_r=self.delta_r, region=self.region, state=self.state, tol=self.tol,
+                max_iter=self.max_iter, cells=False)
+            self.state = res.state
+            return np.array(res.generators, dtype=float), int(np.sum(res.sensors_read))
+        res = coverage.lloyd(points_m, w, positions_m, region=self.region, tol=self.tol,
+                             max_iter=self.max_iter, cells=False)
+        return np.array(res.generators, dtype=float), len(points_m) * max(res.iterations, 1)
+
+
+def _law_name(law: object) -> str:
+    return law if isinstance(law, str) else getattr(law, "__name__", type(law).__name__)
+
+
+def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
+    """Run the closed loop, yielding a SampleEvent at every sensor sample, a GoalEvent at every
+    goal update and a StepEvent after every field step, until mission.run.t_end."""
+    from cropduster.scenario import build_field_model
+
+    fm = mission.field
+    veh = mission.vehicles
+    ctl = mission.control
+    scale_m, ts = float(fm.scale_m), float(fm.time_scale_s)
+    dt = float(mission.model.dt)
+    dt_s = dt * ts
+    t_end = float(mission.run.t_end) / ts  # model time from here on
+    seed = options.seed if options.seed is not None else int(getattr(mission.run, "seed", 0))
+    rng = np.random.default_rng(seed)
+
+    truth = build_field_model(mission)
+    sensors_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
+    sensors_model = np.asarray(fm.to_model(sensors_m), dtype=float).reshape(-1, 2)
+    noise = float(mission.sensors.noise_std)
+    period = max(float(mission.sensors.period_s) / ts, dt)
+    collocated = bool(getattr(mission.sensors, "collocated", False))
+
+    n = int(veh.count)
+    state = VehicleState.at_rest(np.asarray(veh.initial_m, dtype=float).reshape(n, 2))
+    dyn = Dynamics(order=int(veh.order), kp=float(veh.kp), kv=float(veh.kv),
+                   max_speed=float(veh.max_speed_m_s), max_accel=float(veh.max_accel_m_s2))
+    fence = Geofence(fm.polygon, tuple(fm.no_spray))
+    radius_m = float(veh.footprint_radius_m)
+    gate = SprayGate(fence, radius_m)
+    radius_model = radius_m / scale_m
+    max_rate = float(veh.spray_max_rate)
+    payload = np.full(n, float(veh.payload))
+
+    law_spec = options.law if options.law is not None else ctl.law
+    params = dict(ctl.params or {}) if options.law is None else {}
+    params.update(dict(options.law_params or {}))
+    lawnmower = law_spec == "lawnmower"
+    extras: dict[str, Any] = {}
+    paths: list[WaypointPath | None] = []
+    durations = np.zeros(n)
+    total = 0.0
+    if lawnmower:
+        total = float(params.pop("total", veh.payload))
+        spd = float(veh.max_speed_m_s)
+        raw = lawnmower_paths(fm.polygon, float(ctl.swath_m), n)
+        horizon_s = max(t_end * ts - float(ctl.start_t), dt_s)
+        for i, pts in enumerate(raw):
+            if len(pts) == 0:
+                paths.append(None)
+                continue
+            full = np.vstack([state.position[i], pts])
+            if not math.isfinite(spd):
+                spd_i = WaypointPath(full, 1.0).length / horizon_s
+            else:
+                spd_i = spd
+            paths.append(WaypointPath(full, max(spd_i, 1e-12)))
+        # uniform rate: spend `total` per vehicle over the sprayed part of one pass (or of
+        # what fits before t_end); the transit to the first lane is not sprayed.
+        durations = np.zeros(n)
+        for i, p in enumerate(paths):
+            if p is not None:
+                durations[i] = max(min(p.duration, horizon_s) - _transit_s(p), dt_s) / ts
+        law: SprayLaw = make_spray_law("lawnmower", {})
+    else:
+        law = make_spray_law(law_spec, params)
+
+    cover = _Coverage(mission, options)
+    goals = state.position.copy()
+    readings = np.zeros(len(sensors_m))
+    t = float(truth.t)
+    next_sample = t
+    start = float(ctl.start_t) / ts
+    next_goal = start
+    goal_period = float(ctl.goal_period) / ts
+    eps = dt * 1e-6
+    control = options.control
+
+    while True:
+        if t >= next_sample - eps:
+            vals = truth.sample(sensors_model)
+            readings = vals + (rng.normal(0.0, noise, vals.shape) if noise > 0 else 0.0)
+            next_sample += period
+            yield SampleEvent(t * ts, readings.copy(), float(np.sum(readings)),
+                              float(truth.amount()))
+        if t >= t_end - dt / 2:
+            return
+        active = control and t >= start - eps
+        if active and not lawnmower and t >= next_goal - eps:
+            pts, w = sensors_m, readings
+            if collocated:
+                drone_vals = truth.sample(np.asarray(fm.to_model(state.position)).reshape(-1, 2))
+                if noise > 0:
+                    drone_vals = drone_vals + rng.normal(0.0, noise, drone_vals.shape)
+                pts = np.vstack([sensors_m, state.position])
+                w = np.concatenate([readings, drone_vals])
+            raw_goals, read = cover.goals(pts, w, state.position)
+            goals, clamps = fence.clamp(raw_goals)
+            next_goal += goal_period
+            yield GoalEvent(t * ts, state.position.copy(), goals.copy(), tuple(clamps), read)
+
+        rates = np.zeros(n)
+        if active:
+            pos_model = np.asarray(fm.to_model(state.position), dtype=float).reshape(n, 2)
+            if lawnmower:
+                extras["lawnmower_rate"] = _lawnmower_rates(paths, durations, total,
+                                                            (t - start) * ts, dt)
+            ctx = _context(t, dt, pos_model, sensors_model, readings, payload, max_rate,
+                           radius_model, extras)
+            rates = law(ctx)
+            rates = limit_rates(rates, ctx)
+            rates = gate.apply(rates, state.position, payload)
+        sprays = _sprays(rates, np.asarray(fm.to_model(state.position)).reshape(n, 2),
+                         radius_model)
+        removed_list = truth.step(sprays=[s for s, _ in sprays])
+        removed = np.zeros(n)
+        for (_, i), r in zip(sprays, np.asarray(removed_list, dtype=float).reshape(-1),
+                             strict=True):
+            removed[i] = r
+        payload = np.maximum(payload - removed, 0.0)
+        if active and lawnmower:
+            tau = (float(truth.t) - start) * ts
+            pos = np.array([p.position(tau) if p is not None else state.position[i]
+                            for i, p in enumerate(paths)])
+            vel = (pos - state.position) / dt_s
+            state = VehicleState(pos, vel)
+            goals = pos.copy()
+        elif active:
+            state = dyn.step(state, goals, dt_s)
+        t = float(truth.t)
+        yield StepEvent(t * ts, state.position, state.velocity, goals, rates, removed,
+                        payload.copy(), truth.values)
+
+
+def _transit_s(path: WaypointPath) -> float:
+    """Seconds from the start position to the first lane (the path's first leg)."""
+    return float(np.linalg.norm(path.points[1] - path.points[0])) / path.speed
+
+
+def _lawnmower_rates(paths: Sequence[WaypointPath | None], durations: np.ndarray, total: float,
+                     tau_s: float, dt: float) -> np.ndarray:
+    """Uniform rate per vehicle while it is on its lanes (after transit, before the end)."""
+    out = np.zeros(len(paths))
+    for i, p in enumerate(paths):
+        if p is not None and _transit_s(p) <= tau_s < p.duration:
+            out[i] = total / max(durations[i], dt)
+    return out
+
+
+def _context(t, dt, pos_model, sensors_model, readings, payload, max_rate, radius_model,
+             extras) -> SprayContext:
+    d = np.sum((sensors_model[:, None, :] - pos_model[None, :, :]) ** 2, axis=2)
+    return SprayContext(
+        t=t, dt=dt, positions=pos_model, sensor_positions=sensors_model, readings=readings,
+        assignment=np.argmin(d, axis=1), payload_left=payload.copy(), max_rate=max_rate,
+        footprint_radius=radius_model, extras=extras,
+    )
+
+
+def _sprays(rates: np.ndarray, pos_model: np.ndarray, radius_model: float) -> list:
+    from cropduster.field import Spray
+
+    return [
+        (Spray(position=(float(pos_model[i, 0]), float(pos_model[i, 1])), rate=float(rates[i]),
+               radius=radius_model), i)
+        for i in range(len(rates))
+        if rates[i] > 0
+    ]
+
+
+def simulate(
+    mission: Any,
+    options: SimOptions = SimOptions(),
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Drain `evolve` into a SimResult (sample series, goal history, snapshots, gif frames)."""
+    t0 = time.perf_counter()
+    t_end = float(mission.run.t_end)  # seconds, like every event time
+    snap_times = list(options.snapshot_times if options.snapshot_times is not None
+                      else [t_end * f for f in (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 5.5 / 6)])
+    frame_times = list(np.linspace(0.0, t_end, max(options.frames, 0) + 1)[1:]) \
+        if options.frames else []
+    dt = float(mission.model.dt) * float(mission.field.time_scale_s)
+    ts, tot, am = [], [], []
+    gt, gpos, ggoal = [], [], []
+    snaps, frames = [], []
+    sprayed = np.zeros(int(mission.vehicles.count))
+    clamps = 0
+    read = 0
+    goals_now = np.asarray(mission.vehicles.initial_m, dtype=float).reshape(-1, 2)
+    for ev in evolve(mission, options):
+        if isinstance(ev, SampleEvent):
+            ts.append(ev.t)
+            tot.append(ev.total)
+            am.append(ev.amount)
+        elif isinstance(ev, GoalEvent):
+            gt.append(ev.t)
+            gpos.append(ev.positions_m)
+            ggoal.append(ev.goals_m)
+            goals_now = ev.goals_m
+            clamps += len(ev.clamps)
+            read += ev.sensors_read
+        else:
+            sprayed += ev.removed
+            goals_now = ev.goals_m
+            while snap_times and ev.t >= snap_times[0] - dt / 2:
+                snaps.append((ev.t, ev.values.copy(), ev.positions_m.copy(), goals_now.copy()))
+                snap_times.pop(0)
+            while frame_times and ev.t >= frame_times[0] - dt / 2:
+                frames.append((ev.t, ev.values.copy(), ev.positions_m.copy(), goals_now.copy()))
+                frame_times.pop(0)
+            if progress is not None:
+                progress(ev.t)
+    n = len(sprayed)
+    xmin, ymin, xmax, ymax = mission.field.polygon.bounds
+    law = options.law if options.law is not None else mission.control.law
+    if not options.control:
+        law = "none"
+    return SimResult(
+        mission=str(mission.name),
+        control=options.control,
+        law=_law_name(law),
+        t=np.array(ts),
+        total=np.array(tot),
+        amount=np.array(am),
+        goal_t=np.array(gt),
+        positions_m=np.array(gpos).reshape(-1, n, 2),
+        goals_m=np.array(ggoal).reshape(-1, n, 2),
+        sprayed=sprayed,
+        payload=float(mission.vehicles.payload),
+        snapshots=snaps,
+        frames=frames,
+        extent_m=(xmin, xmax, ymin, ymax),
+        clamps=clamps,
+        sensors_read=read,
+        wall_time_s=time.perf_counter() - t0,
+        sensor_positions_m=np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2),
+    )
