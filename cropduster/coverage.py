@@ -1,0 +1,548 @@
+"""Density-weighted Centroidal Voronoi Tessellations over sensor readings (the paper's §3).
+
+`lloyd` is the centralized discrete Lloyd iteration: every weighted point (a sensor and its
+reading) goes to its nearest generator, every generator moves to the weighted centroid of its
+points, until no generator moves more than `tol` times the size of the point cloud.
+`distributed_update` / `distributed_lloyd` are the paper's distributed variant: each drone sees
+only the sensors and drones within its radius R_i, doubling R_i until R_i > 2 d_i. The paper takes
+d_i = farthest sensor of its cell (rule="paper"); with a small R_i on a sensor mesh that can stop
+before the cell is complete (4 sensors seen, cell looks tiny). The default rule="exact" takes d_i
+= farthest point of the drone's local continuous cell, which makes the cell provably its true
+Voronoi cell, so the goal equals the centralized one.
+
+Conventions (documented choices):
+- Ties (a point equidistant from two generators) go to the lower generator index, in both the
+  centralized and the distributed versions, so they agree exactly.
+- Negative weights (noisy readings of a zero density) count as zero; NaN/inf weights are errors.
+- A cell with zero total weight (no points, or all readings zero) keeps its generator where it is.
+- With a `region`, generators are kept inside it, also when it is not convex: a centroid (or an
+  initial generator) outside the region moves to the nearest point of the region (shapely
+  nearest_points), nudged 1e-9 x size inward so that `region.covers(generator)` holds. This never
+  increases the energy: for a cell the cost is W_i |p - c_i|^2 + const, and the nearest point of
+  the region to c_i is at least as close as the old generator, which was inside.
+- `energy[k]` is K = sum_i sum_{q in V_i} w_q |q - p_i|^2 of the k-th configuration (k = 0: the
+  start, after projection), so len(energy) == iterations + 1; it never increases.
+Inputs are never mutated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+from shapely.geometry import Point, Polygon
+from shapely.ops import nearest_points
+
+from cropduster.errors import CropdusterError
+
+__all__ = [
+    "CoverageError",
+    "LloydResult",
+    "RadiusState",
+    "DistributedStep",
+    "DistributedResult",
+    "DistributedCoverage",
+    "lloyd",
+    "cell_centroids",
+    "voronoi_cells",
+    "distributed_update",
+    "distributed_lloyd",
+]
+
+
+class CoverageError(CropdusterError, ValueError):
+    """Bad input to the coverage computation (names the argument and the problem)."""
+
+
+# ----------------------------------------------------------------------------- input checks
+def _xy(name: str, value: object, min_rows: int = 0) -> np.ndarray:
+    arr = np.array(value, dtype=float)  # a copy: inputs are never touched
+    if arr.ndim != 2 or arr.shape[1] != 2 or len(arr) < min_rows:
+        raise CoverageError(f"{name}: must have shape (n, 2) with n >= {min_rows}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CoverageError(f"{name}: contains NaN or infinite coordinates")
+    return arr
+
+
+def _weights(value: object, n: int) -> np.ndarray:
+    w = np.array(value, dtype=float).reshape(-1)
+    if w.shape != (n,):
+        raise CoverageError(f"weights: must have one value per point ({n}), got {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise CoverageError("weights: contain NaN or infinite values")
+    return np.maximum(w, 0.0)
+
+
+def _region(value: object) -> Polygon | None:
+    if value is None:
+        return None
+    if not isinstance(value, shapely.Geometry) or value.geom_type not in ("Polygon", "MultiPolygon"):
+        raise CoverageError(f"region: must be a shapely Polygon, got {type(value).__name__}")
+    if value.is_empty or not value.is_valid or value.area <= 0:
+        raise CoverageError("region: must be a valid polygon with positive area")
+    return value
+
+
+def _size(points: np.ndarray, generators: np.ndarray, region: Polygon | None) -> float:
+    """A length scale of the problem (bounding-box diagonal) for relative tolerances."""
+    pts = np.vstack([points, generators])
+    if region is not None:
+        b = region.bounds
+        pts = np.vstack([pts, [b[:2], b[2:]]])
+    span = np.ptp(pts, axis=0) if len(pts) else np.zeros(2)
+    return float(np.hypot(*span)) or 1.0
+
+
+# ----------------------------------------------------------------------------- building blocks
+def _nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
+    """Index of the nearest generator of each point; ties to the lower index.
+
+    cKDTree proposes the few nearest candidates, the exact squared distances decide."""
+    n = len(generators)
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    if n == 1:
+        return np.zeros(len(points), dtype=int)
+    k = min(n, 3)
+    _, cand = cKDTree(generators).query(points, k=k)
+    cand = np.sort(cand, axis=1)  # lower index first, so argmin breaks ties towards it
+    diff = points[:, None, :] - generators[cand]
+    d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
+    return cand[np.arange(len(points)), np.argmin(d2, axis=1)]
+
+
+def _energy(points: np.ndarray, weights: np.ndarray, generators: np.ndarray, assignment: np.ndarray) -> float:
+    d = points - generators[assignment]
+    return float(np.sum(weights * (d[:, 0] ** 2 + d[:, 1] ** 2)))
+
+
+def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
+    """p itself if the region covers it, else the nearest point of the region nudged inward."""
+    if region is None:
+        return p
+    pt = Point(p)
+    if region.covers(pt):
+        return p
+    q = np.array(nearest_points(region, pt)[0].coords[0])
+    d = q - p
+    norm = float(np.hypot(*d))
+    if norm > 0:
+        for eps in (1e-9, 1e-7):
+            nudged = q + d / norm * eps * size
+            if region.covers(Point(nudged)):
+                return nudged
+    return q
+
+
+def _centroids(
+    points: np.ndarray,
+    weights: np.ndarray,
+    generators: np.ndarray,
+    assignment: np.ndarray,
+    region: Polygon | None,
+    size: float,
+) -> np.ndarray:
+    """Weighted centroid of each cell (zero-weight cells keep their generator), kept in region."""
+    n = len(generators)
+    mass = np.bincount(assignment, weights=weights, minlength=n)
+    sx = np.bincount(assignment, weights=weights * points[:, 0], minlength=n)
+    sy = np.bincount(assignment, weights=weights * points[:, 1], minlength=n)
+    out = generators.copy()
+    has = mass > 0
+    out[has, 0] = sx[has] / mass[has]
+    out[has, 1] = sy[has] / mass[has]
+    for i in np.flatnonzero(has):
+        out[i] = _inside(out[i], region, size)
+    return out
+
+
+def _clip(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
+    """Sutherland-Hodgman: the part of a convex polygon (k, 2) with a . x <= b."""
+    if len(poly) == 0:
+        return poly
+    s = poly @ a - b
+    out = []
+    k = len(poly)
+    for idx in range(k):
+        p, q = poly[idx], poly[(idx + 1) % k]
+        sp, sq = s[idx], s[(idx + 1) % k]
+        if sp <= 0:
+            out.append(p)
+        if (sp < 0 < sq) or (sq < 0 < sp):
+            out.append(p + (q - p) * (sp / (sp - sq)))
+    return np.array(out).reshape(-1, 2)
+
+
+def voronoi_cells(
+    generators: object, region: Polygon | None = None, bounds: tuple[float, float, float, float] | None = None
+) -> tuple[Polygon, ...]:
+    """Voronoi cells of the generators clipped to `region` (or to the box `bounds`).
+
+    Each cell is the box cut by the bisector half-planes to every other generator (exact
+    and independent per cell, so neighbouring cells share their edges), then intersected with
+    the region. Coincident generators share a cell."""
+    g = _xy("generators", generators, 1)
+    region = _region(region)
+    if region is not None:
+        minx, miny, maxx, maxy = region.bounds
+    elif bounds is not None:
+        minx, miny, maxx, maxy = (float(v) for v in bounds)
+    else:
+        raise CoverageError("voronoi_cells: give a region or bounds")
+    pad = max(maxx - minx, maxy - miny, 1e-12)
+    lo = np.minimum(g.min(axis=0), [minx, miny]) - pad
+    hi = np.maximum(g.max(axis=0), [maxx, maxy]) + pad
+    box = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    clip_to = region if region is not None else shapely.box(minx, miny, maxx, maxy)
+    cells = []
+    for i, gi in enumerate(g):
+        poly = box
+        for j, gj in enumerate(g):
+            if j == i or np.array_equal(gi, gj):
+                continue
+            a = gj - gi  # |x - gi| <= |x - gj|  <=>  a . x <= (|gj|^2 - |gi|^2) / 2
+            poly = _clip(poly, a, 0.5 * (gj @ gj - gi @ gi))
+        cell = Polygon(poly) if len(poly) >= 3 else Polygon()
+        cells.append(cell.intersection(clip_to) if not cell.is_empty else cell)
+    return tuple(cells)
+
+
+# ----------------------------------------------------------------------------- centralized
+@dataclass(frozen=True)
+class LloydResult:
+    """Outcome of `lloyd`: final generators, iterations done, energy per configuration, the
+    point -> generator assignment, clipped cells (region given, else the points' bounding box)."""
+
+    generators: np.ndarray
+    iterations: int
+    energy: np.ndarray
+    assignment: np.ndarray
+    cells: tuple[Polygon, ...]
+    converged: bool
+
+
+def lloyd(
+    points: object,
+    weights: object,
+    generators: object,
+    *,
+    region: Polygon | None = None,
+    tol: float = 1e-6,
+    max_iter: int = 500,
+    cells: bool = True,
+) -> LloydResult:
+    """Discrete weighted Lloyd iteration from `generators` (n, 2) over `points` (m, 2).
+
+    Stops when every generator moved by at most tol x (bounding-box diagonal of points,
+    generators and region), or after max_iter updates. `cells=False` skips building polygons."""
+    pts = _xy("points", points)
+    w = _weights(weights, len(pts))
+    g = _xy("generators", generators, 1)
+    reg = _region(region)
+    if not (isinstance(max_iter, int) and max_iter >= 0):
+        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+    size = _size(pts, g, reg)
+    g = np.array([_inside(p, reg, size) for p in g]).reshape(-1, 2)
+    assignment = _nearest(pts, g)
+    energy = [_energy(pts, w, g, assignment)]
+    iterations, converged = 0, False
+    while iterations < max_iter:
+        new = _centroids(pts, w, g, assignment, reg, size)
+        step = float(np.max(np.hypot(*(new - g).T)))
+        g = new
+        assignment = _nearest(pts, g)
+        energy.append(_energy(pts, w, g, assignment))
+        iterations += 1
+        if step <= tol * size:
+            converged = True
+            break
+    g.flags.writeable = False
+    e = np.array(energy)
+    e.flags.writeable = False
+    assignment.flags.writeable = False
+    polys: tuple[Polygon, ...] = ()
+    if cells:
+        if reg is not None:
+            polys = voronoi_cells(g, reg)
+        else:
+            both = np.vstack([pts, g])
+            polys = voronoi_cells(g, bounds=(*both.min(axis=0), *both.max(axis=0)))
+    return LloydResult(g, iterations, e, assignment, polys, converged)
+
+
+def cell_centroids(
+    points: object, weights: object, generators: object, *, region: Polygon | None = None
+) -> np.ndarray:
+    """One Lloyd update: the weighted centroid of each generator's current cell (the paper's
+    goal p-bar_i for drone i), zero-weight cells keeping their generator, kept inside region."""
+    return lloyd(points, weights, generators, region=region, max_iter=1, tol=0.0, cells=False).generators
+
+
+# ----------------------------------------------------------------------------- distributed
+def _radius_defaults(initial_radius: float | None, delta_r: float | None, size: float) -> tuple[float, float]:
+    """None -> 2 % of the problem size for R_0, and R_0 / 2 for delta_r."""
+    r0 = 0.02 * size if initial_radius is None else float(initial_radius)
+    return r0, (0.5 * r0 if delta_r is None else float(delta_r))
+
+
+@dataclass(frozen=True)
+class RadiusState:
+    """Per-drone communication radius R_i and how many updates in a row it stayed unchanged."""
+
+    radius: np.ndarray
+    unchanged: np.ndarray
+
+    @classmethod
+    def initial(cls, n: int, initial_radius: float) -> RadiusState:
+        if not (np.isfinite(initial_radius) and initial_radius > 0):
+            raise CoverageError(f"initial_radius = {initial_radius!r}: must be > 0")
+        return cls(np.full(n, float(initial_radius)), np.zeros(n, dtype=int))
+
+
+@dataclass(frozen=True)
+class DistributedStep:
+    """One distributed goal update: goals, the radius each drone used, the sensors it read
+    (communication cost), the doubling rounds it needed, the assignment of points (-1: no
+    drone claimed it) and the state to carry to the next update."""
+
+    goals: np.ndarray
+    radius: np.ndarray
+    sensors_read: np.ndarray
+    rounds: np.ndarray
+    assignment: np.ndarray
+    state: RadiusState
+
+
+def _local_cell(
+    i: int, pts: np.ndarray, g: np.ndarray, radius: float, hull: np.ndarray, rule: str
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Drone i's view within `radius`: the sensors it sees, those of its own cell, and the
+    distance d_i that the stopping rule R > 2 d_i tests.
+
+    rule "paper": d_i = farthest sensor of its cell (as printed; with R below ~3 sensor spacings
+    a cell can stop early and miss sensors). rule "exact": d_i = farthest point of its local
+    continuous cell (bisectors to the drones it knows, cut to the sensors' convex hull); then no
+    unknown drone can touch the cell and every sensor of the true cell is within R/2 -- the
+    goal equals the centralized one (Cortes et al.'s condition)."""
+    d_s = np.hypot(*(pts - g[i]).T)
+    seen = np.flatnonzero(d_s <= radius)
+    d_g = np.hypot(*(g - g[i]).T)
+    known = np.flatnonzero(d_g <= radius)  # ascending, contains i: the same tie rule as _nearest
+    mine = seen[known[_nearest(pts[seen], g[known])] == i] if len(seen) else seen
+    if rule == "paper":
+        return seen, mine, float(np.max(d_s[mine])) if len(mine) else np.inf
+    poly = hull
+    for j in known:
+        if j != i and not np.array_equal(g[j], g[i]):
+            a = g[j] - g[i]
+            poly = _clip(poly, a, 0.5 * (g[j] @ g[j] - g[i] @ g[i]))
+    d_i = float(np.max(np.hypot(*(poly - g[i]).T))) if len(poly) else 0.0
+    return seen, mine, d_i
+
+
+def _hull(pts: np.ndarray) -> np.ndarray:
+    """Convex hull vertices of the points (a padded box when they are degenerate)."""
+    if len(pts) >= 3:
+        try:
+            h = ConvexHull(pts)
+            return pts[h.vertices]
+        except QhullError:
+            pass
+    lo, hi = pts.min(axis=0) - 1e-9, pts.max(axis=0) + 1e-9
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
+def distributed_update(
+    points: object,
+    weights: object,
+    generators: object,
+    state: RadiusState | None = None,
+    *,
+    initial_radius: float | None,
+    delta_r: float | None,
+    region: Polygon | None = None,
+    patience: int = 3,
+    rule: str = "exact",
+) -> DistributedStep:
+    """The paper's distributed goal update from the drones' positions `generators`.
+
+    Each drone i starts from its carried R_i (or `initial_radius`), reads the sensors and drones
+    within R_i, forms its cell, and doubles R_i until R_i > 2 d_i (or R_i covers everything),
+    d_i as `rule` says (see _local_cell: "exact", the default, guarantees the centralized goal;
+    "paper" uses the farthest sensor of the cell, as printed). After `patience` (3) updates in a
+    row without doubling, R_i is decreased by delta_r (not below initial_radius) for the next
+    update."""
+    pts = _xy("points", points)
+    w = _weights(weights, len(pts))
+    g = _xy("generators", generators, 1)
+    reg = _region(region)
+    n = len(g)
+    size = _size(pts, g, reg)
+    initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
+    if not (np.isfinite(delta_r) and delta_r > 0):
+        raise CoverageError(f"delta_r = {delta_r!r}: must be > 0")
+    st = state if state is not None else RadiusState.initial(n, initial_radius)
+    if len(st.radius) != n:
+        raise CoverageError(f"state: has {len(st.radius)} radii for {n} generators")
+    if rule not in ("exact", "paper"):
+        raise CoverageError(f"rule = {rule!r}: must be 'exact' or 'paper'")
+    hull = _hull(pts) if len(pts) else np.zeros((0, 2))
+    everything = np.vstack([pts, g])
+    reach = float(np.hypot(*np.ptp(everything, axis=0)))  # a radius that sees every sensor/drone
+    goals = g.copy()
+    used = np.empty(n)
+    read = np.zeros(n, dtype=int)
+    rounds = np.zeros(n, dtype=int)
+    assignment = np.full(len(pts), -1, dtype=int)
+    new_radius = np.empty(n)
+    new_unchanged = np.empty(n, dtype=int)
+    for i in range(n):
+        r = float(st.radius[i])
+        k = 1
+        while True:
+            seen, mine, d_i = _local_cell(i, pts, g, r, hull, rule)
+            if r > 2.0 * d_i or r > reach:
+                break
+            r *= 2.0
+            k += 1
+        used[i], read[i], rounds[i] = r, len(seen), k
+        assignment[mine] = i
+        wm = w[mine]
+        mass = float(np.sum(wm))
+        if mass > 0:
+            c = (wm @ pts[mine]) / mass
+            goals[i] = _inside(c, reg, size)
+        grew = k > 1
+        count = 0 if grew else int(st.unchanged[i]) + 1
+        if count >= patience:
+            new_radius[i] = max(r - float(delta_r), float(initial_radius))
+            count = 0
+        else:
+            new_radius[i] = r
+        new_unchanged[i] = count
+    for arr in (goals, used, read, rounds, assignment, new_radius, new_unchanged):
+        arr.flags.writeable = False
+    return DistributedStep(goals, used, read, rounds, assignment, RadiusState(new_radius, new_unchanged))
+
+
+@dataclass(frozen=True)
+class DistributedResult:
+    """Outcome of `distributed_lloyd`: like LloydResult plus the communication cost
+    (`sensors_read`: total sensor readings per drone over all iterations) and the final state."""
+
+    generators: np.ndarray
+    iterations: int
+    energy: np.ndarray
+    assignment: np.ndarray
+    cells: tuple[Polygon, ...]
+    converged: bool
+    sensors_read: np.ndarray
+    state: RadiusState
+    steps: tuple[DistributedStep, ...] = field(repr=False, default=())
+
+
+def distributed_lloyd(
+    points: object,
+    weights: object,
+    generators: object,
+    *,
+    initial_radius: float | None = None,
+    delta_r: float | None = None,
+    region: Polygon | None = None,
+    state: RadiusState | None = None,
+    tol: float = 1e-6,
+    max_iter: int = 500,
+    patience: int = 3,
+    rule: str = "exact",
+    cells: bool = True,
+) -> DistributedResult:
+    """Lloyd's iteration where every update is `distributed_update` (radius state carried from
+    update to update and returned in `.state` for the next call). Same stopping rule as lloyd."""
+    pts = _xy("points", points)
+    w = _weights(weights, len(pts))
+    g = _xy("generators", generators, 1)
+    reg = _region(region)
+    size = _size(pts, g, reg)
+    initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
+    g = np.array([_inside(p, reg, size) for p in g]).reshape(-1, 2)
+    st = state
+    energy = [_energy(pts, w, g, _nearest(pts, g))]
+    read = np.zeros(len(g), dtype=int)
+    steps = []
+    iterations, converged = 0, False
+    while iterations < max_iter:
+        step = distributed_update(
+            pts,
+            w,
+            g,
+            st,
+            initial_radius=initial_radius,
+            delta_r=delta_r,
+            region=reg,
+            patience=patience,
+            rule=rule,
+        )
+        steps.append(step)
+        st = step.state
+        read += step.sensors_read
+        move = float(np.max(np.hypot(*(step.goals - g).T)))
+        g = np.array(step.goals)
+        energy.append(_energy(pts, w, g, _nearest(pts, g)))
+        iterations += 1
+        if move <= tol * size:
+            converged = True
+            break
+    if st is None:
+        st = RadiusState.initial(len(g), initial_radius)
+    assignment = _nearest(pts, g)
+    polys: tuple[Polygon, ...] = ()
+    if cells:
+        if reg is not None:
+            polys = voronoi_cells(g, reg)
+        else:
+            both = np.vstack([pts, g])
+            polys = voronoi_cells(g, bounds=(*both.min(axis=0), *both.max(axis=0)))
+    for arr in (g, assignment, read):
+        arr.flags.writeable = False
+    e = np.array(energy)
+    e.flags.writeable = False
+    return DistributedResult(g, iterations, e, assignment, polys, converged, read, st, tuple(steps))
+
+
+class DistributedCoverage:
+    """Carries the radius state across goal updates: `update(points, weights, positions)`."""
+
+    def __init__(
+        self,
+        initial_radius: float,
+        delta_r: float,
+        *,
+        region: Polygon | None = None,
+        patience: int = 3,
+        rule: str = "exact",
+    ) -> None:
+        self.rule = rule
+        self.initial_radius = float(initial_radius)
+        self.delta_r = float(delta_r)
+        self.region = _region(region)
+        self.patience = int(patience)
+        self.state: RadiusState | None = None
+
+    def update(self, points: object, weights: object, positions: object) -> DistributedStep:
+        step = distributed_update(
+            points,
+            weights,
+            positions,
+            self.state,
+            initial_radius=self.initial_radius,
+            delta_r=self.delta_r,
+            region=self.region,
+            patience=self.patience,
+            rule=self.rule,
+        )
+        self.state = step.state
+        return step
