@@ -20,6 +20,8 @@ class Gcs:
         self.timeout = timeout
         self.mav = self.conn.mav
         self.seen: dict[str, object] = {}
+        self.auto_heartbeat: float | None = None  # wall seconds between GCS heartbeats, if set
+        self._last_hb = 0.0
         self.texts: list[str] = []
 
     def close(self) -> None:
@@ -38,6 +40,12 @@ class Gcs:
             left = end - time.monotonic()
             if left <= 0:
                 return None
+            if self.auto_heartbeat is not None:
+                now = time.monotonic()
+                if now - self._last_hb >= self.auto_heartbeat:
+                    self._last_hb = now
+                    self.heartbeat()
+                left = min(left, self.auto_heartbeat)
             m = self.conn.recv_match(blocking=True, timeout=min(left, 0.2))
             if m is None:
                 continue
@@ -78,6 +86,14 @@ class Gcs:
         self.mav.set_position_target_local_ned_send(0, self.conn.target_system, 0,
                                                     M.MAV_FRAME_LOCAL_NED, 3576, north, east, down,
                                                     0, 0, 0, 0, 0, 0, 0, 0)
+
+    def wait_text(self, fragment: str, timeout: float | None = None) -> str | None:
+        """A STATUSTEXT containing ``fragment`` (already received or arriving within timeout)."""
+        for t in self.texts:
+            if fragment in t:
+                return t
+        m = self.recv("STATUSTEXT", timeout, cond=lambda m: fragment in m.text)
+        return None if m is None else m.text
 
     def wait(self, types, cond, timeout: float | None = None):
         return self.recv(types, timeout, cond)
