@@ -1,0 +1,67 @@
+"""Mission (metres, seconds) -> field-model objects (model units).
+
+The field model is a rectangle: it covers the field polygon's bounding box, [0, W] x [0, H] with
+W, H = bbox size / scale_m (see `FieldSpec.to_model`). For a non-rectangular field the corners
+outside the polygon are part of the model domain; sensors, drones and sources are inside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cropduster.config import BoundarySpec, Mission, SourceSpec
+from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, Robin
+
+__all__ = ["build_grid", "build_boundary", "build_sources", "build_field_model", "sensor_positions_model"]
+
+
+def build_grid(mission: Mission) -> Grid:
+    """The mission's nx x ny grid over the field's bounding box, in model units."""
+    return Grid(mission.model.nx, mission.model.ny, width=mission.field.width, height=mission.field.height)
+
+
+def build_boundary(spec: BoundarySpec) -> Dirichlet | Neumann | Robin:
+    """BoundarySpec -> the field package's boundary object."""
+    if spec.kind == "dirichlet":
+        return Dirichlet(spec.value)
+    if spec.kind == "neumann":
+        return Neumann(spec.flux)
+    return Robin(spec.c1, spec.c2)
+
+
+def _point_source(spec: SourceSpec) -> PointSource:
+    # a fixed source gets a constant position (no per-step interpolation); both in model units
+    position = spec.position(0.0) if not spec.moving else spec.position
+    return PointSource(position=position, rate=spec.rate)
+
+
+def build_sources(mission: Mission) -> list[PointSource]:
+    """The mission's sources as PointSources (position and rate functions of model time)."""
+    return [_point_source(s) for s in mission.sources]
+
+
+def build_field_model(mission: Mission, *, sources: bool = True) -> FieldModel:
+    """A FieldModel on the mission's grid, with its model parameters, boundary and (unless
+    `sources=False`, e.g. for an estimator that must not know them) its pest sources.
+
+    The fast-history horizon covers at least twice the run (the model never assumes t_end)."""
+    m = mission.model
+    horizon = max(100_000 * m.dt, 2.0 * mission.t_end_model)
+    return FieldModel(
+        build_grid(mission),
+        diffusivity=m.diffusivity,
+        dt=m.dt,
+        alpha=m.alpha,
+        beta=m.beta,
+        boundary=build_boundary(m.boundary),
+        source=build_sources(mission) if sources and mission.sources else None,
+        initial=m.initial,
+        history=m.history,
+        tolerance=m.tolerance,
+        horizon=horizon,
+    )
+
+
+def sensor_positions_model(mission: Mission) -> np.ndarray:
+    """Ground sensor positions (n, 2) in model units."""
+    return np.asarray(mission.field.to_model(mission.sensors.positions_m), dtype=float).reshape(-1, 2)
