@@ -66,13 +66,13 @@ class ExactL1History:
 
 
 def _soe_update_kernel(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
-    n_exp, n = h.shape
+    n, n_exp = h.shape
     for j in prange(n):
         dj = d[j]
         acc = 0.0
         for i in range(n_exp):
-            v = decay[i] * h[i, j] + gain[i] * dj
-            h[i, j] = v
+            v = decay[i] * h[j, i] + gain[i] * dj
+            h[j, i] = v
             acc += weights[i] * v
         out[j] = acc
 
@@ -97,7 +97,7 @@ class FastL1History:
         self._gain = decay * (-np.expm1(-s * dt)) / s
         self._weights = (1.0 - alpha) * dt ** (alpha - 1.0) * self.soe.weights
         size = int(np.prod(shape))
-        self._h = np.zeros((len(s), size))
+        self._h = np.zeros((size, len(s)))  # node-major: one node's exponentials are adjacent
         self._sum = np.zeros(size)
         self._count = 0
         self._warned = False
