@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import time
 
-from cropduster.link import codec  # noqa: F401  (sets MAVLINK20 before mavutil is imported)
-from pymavlink import mavutil  # noqa: E402
-
-M = codec.mavlink
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import mavutil  # imported there after MAVLINK20=1 is set
 
 
 class Gcs:

@@ -16,10 +16,12 @@ from dataclasses import dataclass, field
 
 os.environ["MAVLINK20"] = "1"  # must precede any import of pymavlink.mavutil
 
+from pymavlink import mavutil  # noqa: E402  (for connection strings, tlog reading)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 __all__ = [
     "mavlink",
+    "mavutil",
     "MAVLink",
     "FrameParser",
     "ParseStats",

@@ -1,0 +1,163 @@
+"""Spraying and failsafes over real sockets: ArduPilot's sprayer law, pump PWM, tank, GCS failsafe."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import Gcs, M
+from tests.test_sim_guided import SPEEDUP, ready_gcs, take_off
+
+
+@pytest.fixture
+def flying():
+    """A vehicle in GUIDED at 10 m with streams on; yields (emulator thread, gcs)."""
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP))
+    th.start()
+    g = Gcs(th.addresses[0][1])
+    try:
+        assert g.wait_heartbeat() is not None
+        yield th, g
+    finally:
+        g.close()
+        th.stop()
+
+
+def set_param(g: Gcs, name: str, value: float) -> None:
+    g.mav.param_set_send(1, 0, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+    m = g.recv("PARAM_VALUE", cond=lambda m: m.param_id == name)
+    assert m is not None and m.param_value == pytest.approx(value)
+
+
+def velocity(g: Gcs, vn: float, ve: float) -> None:
+    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111,
+                                             0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
+
+
+def wait_sim(g: Gcs, v, seconds: float):
+    """The first SERVO_OUTPUT_RAW stamped ``seconds`` of simulated time from now."""
+    until_us = (v.t - v.t_boot + seconds) * 1e6
+    m = g.wait("SERVO_OUTPUT_RAW", lambda m: m.time_usec > until_us)
+    assert m is not None
+    return m
+
+
+def ardupilot_pump_pwm(speed_m_s: float, rate_pct: float, min_pct: float) -> float:
+    """AC_Sprayer: pos = ground speed (cm/s) x SPRAY_PUMP_RATE, >= 100 x SPRAY_PUMP_MIN, of 10000."""
+    pos = min(max(speed_m_s * 100.0 * rate_pct, 100.0 * min_pct), 10000.0)
+    return 1000.0 + 1000.0 * pos / 10000.0
+
+
+def test_sprayer_rate_follows_ground_speed(flying):
+    th, g = flying
+    set_param(g, "SPRAY_PUMP_RATE", 15)
+    set_param(g, "SPRAY_PUMP_MIN", 5)
+    take_off(g, 10.0)
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_ACCEPTED
+    # hovering (below SPRAY_SPEED_MIN = 1 m/s): the pump stays off
+    m = wait_sim(g, th.vehicles[0], 2.0)
+    assert m.servo9_raw == 1000 and m.servo10_raw == 1000
+    for speed in (3.0, 4.5):
+        velocity(g, speed, 0.0)
+        g.wait("LOCAL_POSITION_NED", lambda m, s=speed: abs(math.hypot(m.vx, m.vy) - s) < 0.01)
+        want = ardupilot_pump_pwm(speed, 15, 5)
+        m = g.wait("SERVO_OUTPUT_RAW", lambda m, w=want: abs(m.servo9_raw - w) <= 2)
+        assert m is not None, f"pump never reached {want}"
+        assert m.servo10_raw == 1300  # SPRAY_SPINNER
+    # stop: after the off delay the pump is off again, and litres were used only while pumping
+    velocity(g, 0.0, 0.0)
+    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
+    v = th.vehicles[0]
+    assert v.sprayed_l > 0 and v.tank_l == pytest.approx(10.0 - v.sprayed_l)
+    # DO_SPRAYER off keeps it off even when moving
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 0) == 0
+    velocity(g, 4.0, 0.0)
+    g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx - 4.0) < 0.01)
+    m = wait_sim(g, v, 2.0)
+    assert m.servo9_raw == 1000
+
+
+def test_pump_pwm_sets_flow_and_tank_runs_dry(flying):
+    th, g = flying
+    set_param(g, "SIM_TANK_L", 0.6)
+    set_param(g, "SIM_PUMP_LPS", 0.1)
+    take_off(g, 10.0)
+    v = th.vehicles[0]
+    assert v.tank_l == pytest.approx(0.6)
+    # half PWM (1500 us) = half flow: 0.05 L/s
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == 0
+    t0, l0 = v.t, v.sprayed_l
+    wait_sim(g, v, 4.0)
+    t1, l1 = v.t, v.sprayed_l
+    assert (l1 - l0) / (t1 - t0) == pytest.approx(0.05, rel=0.05)
+    assert v.spray_fraction == pytest.approx(0.5)
+    # full flow until the tank is empty: spraying stops and says so
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == 0
+    assert g.wait_text("Sprayer: tank empty", timeout=10) is not None
+    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
+    assert v.tank_l == 0 and v.sprayed_l == pytest.approx(0.6)
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == 0  # accepted, but nothing to spray
+    assert v.spray_fraction == 0
+
+
+@pytest.mark.parametrize("mode", [6, 9])  # RTL, LAND
+def test_spraying_stops_on_rtl_and_land(flying, mode):
+    th, g = flying
+    take_off(g, 10.0)
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == 0
+    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1800) is not None
+    assert g.set_mode(mode) == 0
+    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
+    assert th.vehicles[0].spray_fraction == 0
+
+
+def test_gcs_failsafe_rtl_with_spray_off(flying):
+    th, g = flying
+    g.auto_heartbeat = 0.02  # 0.4 simulated seconds between GCS heartbeats
+    set_param(g, "FS_GCS_ENABLE", 1)
+    take_off(g, 10.0)
+    g.goto_local(30.0, 20.0, -10.0)
+    assert g.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.x - 30, m.y - 20) < 0.5)
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == 0
+    velocity(g, 3.0, 0.0)
+    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw > 1000) is not None
+    v = th.vehicles[0]
+    assert v.mode == 4  # heartbeats keep it in GUIDED
+    # the GCS goes silent: after FS_GCS_TIMEOUT (5 s) the copter RTLs, spray off
+    g.auto_heartbeat = None
+    hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=20 / SPEEDUP + 5)
+    assert hb is not None
+    assert g.wait_text("GCS Failsafe") is not None
+    ev = [(t, e) for t, e in v.events if "RTL" in e]
+    assert 5.0 <= ev[0][0] - v.last_gcs_hb <= 5.5, ev  # FS_GCS_TIMEOUT after the last heartbeat
+    m = g.recv("SERVO_OUTPUT_RAW")
+    assert m.servo9_raw == 1000 and m.servo10_raw == 1000 and v.spray_fraction == 0
+    # it flies home, lands, disarms
+    hb = g.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+                timeout=120 / SPEEDUP + 5)
+    assert hb is not None
+    lp = g.recv("LOCAL_POSITION_NED")
+    assert math.hypot(lp.x, lp.y) < 1.5 and abs(lp.z) < 0.05
+    assert v.sprayed_l > 0 and v.spray_fraction == 0
+
+
+def test_gcs_failsafe_needs_the_right_sysid(flying):
+    """Heartbeats from a GCS whose id is not SYSID_MYGCS do not count (a classic pitfall)."""
+    th, g = flying
+    set_param(g, "SYSID_MYGCS", 250)
+    set_param(g, "FS_GCS_ENABLE", 5)  # 5 = LAND
+    other = Gcs(th.addresses[0][1], source_system=250)
+    try:
+        g.auto_heartbeat = 0.02  # ours (id 255) keeps beating, but it is not SYSID_MYGCS
+        ready_gcs(g)
+        assert g.set_mode(4) == 0
+        other.heartbeat()  # the configured GCS is seen once, then never again
+        assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
+        hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 9, timeout=20 / SPEEDUP + 5)
+        assert hb is not None  # LAND, per FS_GCS_ENABLE = 5
+        assert th.vehicles[0].alt > 1.0  # it was flying when the failsafe hit
+    finally:
+        other.close()
