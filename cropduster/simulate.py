@@ -87,7 +87,8 @@ class GoalEvent:
 
 @dataclass(frozen=True)
 class StepEvent:
-    """One field step: vehicle state after it, the commanded rates and what was removed."""
+    """One field step: vehicle state after it, where and at what rate each vehicle sprayed
+    during it (`spray_positions_m`: positions at the start of the step), what was removed."""
 
     t: float
     positions_m: np.ndarray
@@ -97,6 +98,8 @@ class StepEvent:
     removed: np.ndarray
     payload_left: np.ndarray
     values: np.ndarray
+    spray_positions_m: np.ndarray
+    fenced: tuple[int, ...] = ()
 
 
 Event = SampleEvent | GoalEvent | StepEvent
@@ -338,6 +341,8 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
                              strict=True):
             removed[i] = r
         payload = np.maximum(payload - removed, 0.0)
+        sprayed_at = state.position
+        fenced: tuple[int, ...] = ()
         if active and lawnmower:
             tau = (float(truth.t) - start) * ts
             pos = np.array([p.position(tau) if p is not None else state.position[i]
@@ -346,10 +351,20 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
             state = VehicleState(pos, vel)
             goals = pos.copy()
         elif active:
+            prev = state.position
             state = dyn.step(state, goals, dt_s)
+            # the virtual vehicle is the setpoint flown: keep it inside the geofence (a straight
+            # line to a goal may cut across a non-convex field's notch)
+            pos, out = fence.clamp(state.position)
+            if out:
+                idx = [c.index for c in out]
+                vel = state.velocity.copy()
+                vel[idx] = (pos[idx] - prev[idx]) / dt_s
+                state = VehicleState(pos, vel)
+                fenced = tuple(idx)
         t = float(truth.t)
         yield StepEvent(t * ts, state.position, state.velocity, goals, rates, removed,
-                        payload.copy(), truth.values)
+                        payload.copy(), truth.values, sprayed_at, fenced)
 
 
 def _transit_s(path: WaypointPath) -> float:
@@ -423,6 +438,7 @@ def simulate(
         else:
             sprayed += ev.removed
             goals_now = ev.goals_m
+            clamps += len(ev.fenced)
             while snap_times and ev.t >= snap_times[0] - dt / 2:
                 snaps.append((ev.t, ev.values.copy(), ev.positions_m.copy(), goals_now.copy()))
                 snap_times.pop(0)
