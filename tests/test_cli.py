@@ -1,0 +1,86 @@
+"""The CLI in-process: simulate writes summary + figures; malformed missions exit 2 in one line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from cropduster.cli import COMMANDS, main
+
+ROOT = Path(__file__).resolve().parents[1]
+EX1 = ROOT / "missions" / "paper-example-1.toml"
+# a short, coarse Example I so the CLI test stays fast
+FAST = ["--set", "model.nx=20", "--set", "model.ny=20", "--set", "model.dt=0.01",
+        "--set", "run.t_end=1.0", "--set", "sensors.mesh=[9, 9]", "--set", "sensors.period_s=0.05"]
+
+
+def test_simulate_writes_summary_and_figures(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "ex1"
+    assert main(["simulate", str(EX1), "--out", str(out), *FAST]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["peak"] == max(s["total"]) and s["final"] == s["total"][-1]
+    assert s["t"][-1] == pytest.approx(1.0)
+    assert len(s["vehicles"]) == 4 and set(s["vehicles"][0]) == {"x", "y", "gx", "gy"}
+    assert s["uncontrolled"]["final"] > s["final"]  # the baseline drawn in total.png
+    for name in ("total.png", "snapshots.png", "field.gif"):
+        assert (out / name).stat().st_size > 1000
+    with Image.open(out / "field.gif") as im:
+        assert im.n_frames > 10
+    assert "final/peak" in capsys.readouterr().out
+
+
+def test_no_control_and_set_override(tmp_path: Path) -> None:
+    out = tmp_path / "off"
+    argv = ["simulate", str(EX1), "--out", str(out), "--no-control", *FAST,
+            "--set", 'run.outputs=["summary.json"]']
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["control"] is False and sum(s["sprayed"]) == 0.0
+    assert not (out / "total.png").exists()
+
+
+@pytest.mark.parametrize(
+    "override,key",
+    [
+        ("model.alpha=1.5", "model.alpha"),
+        ("vehicles.kp=-1", "vehicles.kp"),
+        ("control.law=nope", "control.law"),
+        ("vehicles.bogus=1", "vehicles.bogus"),
+    ],
+)
+def test_malformed_mission_is_one_line_exit_2(tmp_path: Path, capsys, override, key) -> None:
+    code = main(["simulate", str(EX1), "--out", str(tmp_path / "x"), *FAST, "--set", override])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("cropduster: error: ")
+    assert key in err and "Traceback" not in err
+
+
+def test_bad_toml_file_and_missing_file(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[field\npolygon_m = 3\n")
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert main(["simulate", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("cropduster: error: ") for e in err)
+
+
+def test_usage_errors_and_layout() -> None:
+    assert main([]) == 2
+    assert main(["simulate"]) == 2  # missing MISSION/--out
+    assert main(["--help"]) == 0
+    assert {"simulate", "sweep"} <= set(COMMANDS)
+
+
+def test_console_entry_as_module(tmp_path: Path) -> None:
+    """`python -m cropduster` is the same program: exit code and message survive the process."""
+    r = subprocess.run([sys.executable, "-m", "cropduster", "simulate", str(EX1), "--out",
+                        str(tmp_path / "o"), "--set", "model.dt=-1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.startswith("cropduster: error: model.dt") and "Traceback" not in r.stderr
