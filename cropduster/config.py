@@ -344,9 +344,7 @@ class SourceSpec:
     def position(self, t_model: float) -> tuple[float, float]:
         """Source position (model units) at model time t."""
         p = self.path_model
-        return float(np.interp(t_model, p[:, 0], p[:, 1])), float(
-            np.interp(t_model, p[:, 0], p[:, 2])
-        )
+        return float(np.interp(t_model, p[:, 0], p[:, 1])), float(np.interp(t_model, p[:, 0], p[:, 2]))
 
     def rate(self, t_model: float) -> float:
         """Deposit rate (model amount per model time unit) at model time t."""
@@ -507,11 +505,7 @@ class Mission:
         for i, s in enumerate(self.sources):
             p = s.path_model[:, 1:]
             tol = 1e-9
-            if (
-                np.any(p < -tol)
-                or np.any(p[:, 0] > f.width + tol)
-                or np.any(p[:, 1] > f.height + tol)
-            ):
+            if np.any(p < -tol) or np.any(p[:, 0] > f.width + tol) or np.any(p[:, 1] > f.height + tol):
                 raise ConfigError(
                     f"sources[{i}].path",
                     _short(f.to_metres(p).tolist()),
@@ -519,9 +513,7 @@ class Mission:
                 )
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end < dt_s:
-            raise ConfigError(
-                "run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)"
-            )
+            raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
         if self.control.goal_period < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period",
@@ -596,9 +588,7 @@ def _wrap(prefix_from: str, prefix_to: str, fn: Callable[[], Any]) -> Any:
         return fn()
     except ConfigError as exc:
         if exc.key.startswith(prefix_from):
-            raise ConfigError(
-                prefix_to + exc.key[len(prefix_from) :], exc.value, exc.reason
-            ) from None
+            raise ConfigError(prefix_to + exc.key[len(prefix_from) :], exc.value, exc.reason) from None
         raise
 
 
@@ -620,9 +610,7 @@ def _read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, lis
             raise ConfigError(key, str(path), f"{where}: geometry must be a GeoJSON Polygon")
         coords = geom.get("coordinates")
         if not isinstance(coords, list) or not coords or not isinstance(coords[0], list):
-            raise ConfigError(
-                key, str(path), f"{where}: Polygon needs coordinates [[lon, lat], ...]"
-            )
+            raise ConfigError(key, str(path), f"{where}: Polygon needs coordinates [[lon, lat], ...]")
         rings = []
         for r in coords:
             pts = []
@@ -635,10 +623,7 @@ def _read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, lis
                     raise ConfigError(key, str(path), f"{where}: bad position {c!r}")
                 lon, lat = float(c[0]), float(c[1])
                 if not (
-                    math.isfinite(lon)
-                    and math.isfinite(lat)
-                    and -180 <= lon <= 180
-                    and -90 <= lat <= 90
+                    math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180 and -90 <= lat <= 90
                 ):
                     raise ConfigError(key, str(path), f"{where}: position {c!r} is not lon/lat")
                 e, n, _ = origin.to_enu(lat, lon, origin.alt_m)
@@ -722,8 +707,14 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
     ns = t.get("no_spray_m", [])
     if not isinstance(ns, list):
         raise ConfigError("field.no_spray_m", _short(ns), "must be a list of polygons")
+    for i, zone in enumerate(zones):
+        if not zone.intersects(poly):
+            raise ConfigError("field.geojson", str(gpath), f"no-spray zone {i} is outside the field")
     for i, z in enumerate(ns):
-        zones.append(_polygon(f"field.no_spray_m[{i}]", z))
+        zone = _polygon(f"field.no_spray_m[{i}]", z)
+        if not zone.intersects(poly):
+            raise ConfigError(f"field.no_spray_m[{i}]", _short(z), "outside the field")
+        zones.append(zone)
     scale = t.get("scale_m", 1.0)
     tscale = t.get("time_scale_s", 1.0)
     t.done()
@@ -790,9 +781,7 @@ def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
             path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
         xy = path[:, 1:]
         tol = 1e-9
-        if np.any(xy < -tol) or np.any(xy[:, 0] > fspec.width + tol) or np.any(
-            xy[:, 1] > fspec.height + tol
-        ):
+        if np.any(xy < -tol) or np.any(xy[:, 0] > fspec.width + tol) or np.any(xy[:, 1] > fspec.height + tol):
             pkey = t.key("position_m" if has_pos else "path")
             raise ConfigError(pkey, _short(t.data[pkey.rsplit(".", 1)[1]]), "outside the field")
         rate = t.get("rate", required=True)
@@ -816,9 +805,7 @@ def _read_csv_positions(key: str, path: Path) -> np.ndarray:
         try:
             x, y = float(r[0]), float(r[1])
         except (ValueError, IndexError):
-            raise ConfigError(
-                key, str(path), f"row {i + 1}: {','.join(r)!r} is not x_m,y_m"
-            ) from None
+            raise ConfigError(key, str(path), f"row {i + 1}: {','.join(r)!r} is not x_m,y_m") from None
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ConfigError(key, str(path), f"row {i + 1}: not finite")
         pts.append((x, y))
@@ -863,6 +850,12 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
         raw["sensors"]["csv"] = str(cpath.resolve())
         csv_name = str(cpath)
         pos = _read_csv_positions("sensors.csv", cpath)
+        inside = fspec.contains_m(pos)
+        if not inside.all():
+            row = int(np.argmin(inside))
+            raise ConfigError(
+                "sensors.csv", str(cpath), f"row {row + 1}: {pos[row].tolist()} is outside the field polygon"
+            )
     kw = {k: t.get(k, d) for k, d in (("noise_std", 0.0), ("period_s", 0.1), ("collocated", False))}
     t.done()
     return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
@@ -983,9 +976,7 @@ def apply_overrides(tree: dict, overrides: Iterable[str]) -> dict:
                 if last:
                     node[part] = value
                 else:
-                    node = node.setdefault(
-                        part, {} if not isinstance(parts[depth + 1], int) else []
-                    )
+                    node = node.setdefault(part, {} if not isinstance(parts[depth + 1], int) else [])
     return out
 
 

@@ -21,7 +21,8 @@ Conventions (documented choices):
   increases the energy: for a cell the cost is W_i |p - c_i|^2 + const, and the nearest point of
   the region to c_i is at least as close as the old generator, which was inside.
 - `energy[k]` is K = sum_i sum_{q in V_i} w_q |q - p_i|^2 of the k-th configuration (k = 0: the
-  start, after projection), so len(energy) == iterations + 1; it never increases.
+  start, after projection), so len(energy) == iterations + 1; it never increases (up to the
+  1e-9 inward nudge of a projected generator).
 Inputs are never mutated.
 """
 

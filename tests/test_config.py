@@ -265,7 +265,7 @@ BAD = [
     ("field.polygon_m=[[0.0, 0.0], [1.0, 1.0]]", "field.polygon_m", "at least 3"),
     ("field.polygon_m=[[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]", "field.polygon_m", "no area"),
     ("field.scale_m=0", "field.scale_m", "> 0"),
-    ("field.no_spray_m=[[[5.0, 5.0], [6.0, 5.0], [6.0, 6.0]]]", "field.no_spray[0]", "outside"),
+    ("field.no_spray_m=[[[5.0, 5.0], [6.0, 5.0], [6.0, 6.0]]]", "field.no_spray_m[0]", "outside"),
     ("field.geojson='x.geojson'", "field", "exactly one"),
     ("field.origin={lat_deg=95.0, lon_deg=0.0}", "field.origin.lat_deg", "latitude"),
     ("field.origin={lat_deg=45.0}", "field.origin.lon_deg", "required"),
@@ -336,6 +336,19 @@ def test_geojson_good_and_bad(tmp_path):
             "role",
         ),
     ]
+    far = {"type": "Polygon", "coordinates": [_square_ll(o, 1.0, 50.0, 50.0)]}
+    cases.append(
+        (
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {"type": "Feature", "properties": {"role": "field"}, "geometry": good},
+                    {"type": "Feature", "properties": {"role": "no-spray"}, "geometry": far},
+                ],
+            },
+            "outside",
+        )
+    )
     for doc, reason in cases:
         with pytest.raises(ConfigError) as info:
             load_mission(_geo_mission(tmp_path, doc))
@@ -363,7 +376,8 @@ def test_sensors_from_csv(tmp_path):
     (tmp_path / "s.csv").write_text("0.1,0.2\n1.5,0.5\n")
     with pytest.raises(ConfigError) as info:
         load_mission(tmp_path / "m.toml")
-    assert info.value.key == "sensors.positions[1]" and "outside" in info.value.reason
+    assert info.value.key == "sensors.csv" and "row 2" in info.value.reason
+    assert "outside" in info.value.reason
 
 
 def test_file_level_errors(tmp_path):
