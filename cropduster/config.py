@@ -22,7 +22,6 @@ import tomllib
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -307,14 +306,76 @@ def _rate_function(key: str, spec: Any) -> tuple[str, Callable[[float], float]]:
         vals[k] = _real(f"{key}.{k}", spec[k])
     if form == "constant":
         c = vals["value"]
-        return f"{c!r}", lambda t: c
+        return f"{c!r}", NamedRate(form, (c,))
     if form == "exp_decay":
         a, lam = vals["amplitude"], vals["decay"]
-        return f"{a!r}*exp(-{lam!r}*t)", lambda t: a * math.exp(-lam * t)
+        return f"{a!r}*exp(-{lam!r}*t)", NamedRate(form, (a, lam))
     a, t0, t1 = vals["amplitude"], vals["start"], vals["stop"]
     if t1 <= t0:
         raise ConfigError(f"{key}.stop", t1, "must be > start")
-    return f"pulse({a!r}, {t0!r}, {t1!r})", lambda t: a if t0 <= t < t1 else 0.0
+    return f"pulse({a!r}, {t0!r}, {t1!r})", NamedRate(form, (a, t0, t1))
+
+
+@dataclass(frozen=True)
+class NamedRate:
+    """A named rate form (picklable, unlike a closure): constant(value), exp_decay(amplitude,
+    decay) = A e^(-decay t), pulse(amplitude, start, stop) = A on [start, stop), else 0."""
+
+    form: str
+    args: tuple[float, ...]
+
+    def __call__(self, t: float) -> float:
+        if self.form == "constant":
+            return self.args[0]
+        if self.form == "exp_decay":
+            return self.args[0] * math.exp(-self.args[1] * t)
+        a, t0, t1 = self.args
+        return a if t0 <= t < t1 else 0.0
+
+
+def _thaw(value: Any) -> Any:
+    """A deep mutable copy: mappings -> dicts, tuples/lists -> lists."""
+    if isinstance(value, Mapping):
+        return {k: _thaw(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_thaw(v) for v in value]
+    return value
+
+
+def _deep_freeze(value: Any) -> Any:
+    """Nested dicts -> FrozenMapping, lists -> tuples (the mission's raw tree stays read-only)."""
+    if isinstance(value, Mapping):
+        return FrozenMapping({k: _deep_freeze(v) for k, v in value.items()})
+    if isinstance(value, list | tuple):
+        return tuple(_deep_freeze(v) for v in value)
+    return value
+
+
+class FrozenMapping(Mapping):
+    """A read-only, picklable mapping (MappingProxyType cannot be pickled)."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: Mapping[str, Any] = ()) -> None:
+        object.__setattr__(self, "_data", dict(data))
+
+    def __getitem__(self, key: str) -> Any:
+        return self._data[key]
+
+    def __iter__(self):
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __repr__(self) -> str:
+        return f"FrozenMapping({self._data!r})"
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("FrozenMapping is read-only")
+
+    def __reduce__(self):
+        return (FrozenMapping, (self._data,))
 
 
 @dataclass(frozen=True, eq=False)
@@ -442,7 +503,7 @@ class ControlSpec:
                 raise ConfigError(f"control.params.{k}", v, "must be finite")
             if not isinstance(v, bool | int | float | str):
                 raise ConfigError(f"control.params.{k}", v, "must be a number, string or bool")
-        object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+        object.__setattr__(self, "params", FrozenMapping(self.params))
         _nonneg("control.start_t", self.start_t)
         _positive("control.goal_period", self.goal_period)
         _choice("control.coverage", self.coverage, COVERAGE_KINDS)
@@ -955,7 +1016,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 
 def apply_overrides(tree: dict, overrides: Iterable[str]) -> dict:
     """Return a deep copy of `tree` with each 'key.path=value' set (tables created as needed)."""
-    out = json.loads(json.dumps(tree))  # TOML trees are JSON-safe except dates; we have none
+    out = _thaw(tree)  # a deep, mutable copy
     for text in overrides:
         key, value = parse_override(text)
         parts = _split_key(key)
@@ -1026,7 +1087,7 @@ def mission_from_dict(
         run,
         description=description,
         path=path,
-        raw=MappingProxyType(raw),
+        raw=_deep_freeze(raw),
     )
 
 
@@ -1081,7 +1142,7 @@ def _toml_key(k: str) -> str:
 
 
 def _is_table_array(v: Any) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, Mapping) for x in v)
+    return isinstance(v, list | tuple) and bool(v) and all(isinstance(x, Mapping) for x in v)
 
 
 def dumps_toml(tree: Mapping[str, Any], _prefix: str = "") -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from cropduster.config import (
     ModelSpec,
     load_mission,
     loads_mission,
+    mission_from_dict,
     parse_override,
 )
 from cropduster.geo import GeoOrigin
@@ -76,6 +78,18 @@ def test_round_trip(path, tmp_path):
     again = load_mission(copy)
     _same(m, again)
     assert again.to_toml() == text
+
+
+def test_missions_pickle_for_worker_processes():
+    m = load_mission(EX1, ("sources[0].rate={form='pulse', amplitude=2.0, start=0.5, stop=1.0}",))
+    again = pickle.loads(pickle.dumps(m))
+    _same(m, again)
+    assert again.to_toml() == m.to_toml()
+    with pytest.raises(TypeError):
+        m.raw["model"]["alpha"] = 0.9  # the raw tree is read-only too
+    # ... and can seed a variant
+    variant = mission_from_dict(m.raw, base=EX1.parent, overrides=("model.alpha=0.9",))
+    assert variant.model.alpha == 0.9 and m.model.alpha == 0.7
 
 
 def test_example_1_is_the_papers():
