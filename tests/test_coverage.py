@@ -259,3 +259,36 @@ def test_bad_input_is_rejected(args):
     with pytest.raises(CoverageError):
         lloyd(*args)
     assert issubclass(CoverageError, ValueError)
+
+
+@pytest.mark.parametrize("name", ["paper-example-1", "paper-example-2"])
+def test_distributed_equals_centralized_on_the_paper_examples(name):
+    """Readings of the real Example I/II fields (uncontrolled, t = 0.5) as the density."""
+    from pathlib import Path
+
+    from cropduster.config import load_mission
+    from cropduster.scenario import build_field_model, sensor_positions_model
+
+    mission = load_mission(Path(__file__).resolve().parents[1] / "missions" / f"{name}.toml")
+    fm = build_field_model(mission)
+    fm.advance(0.5)
+    pts = sensor_positions_model(mission)
+    w = fm.sample(pts)
+    c = mission.control
+    full_c = lloyd(pts, w, mission.vehicles.initial_m, region=UNIT, tol=1e-9)
+    full_d = distributed_lloyd(
+        pts,
+        w,
+        mission.vehicles.initial_m,
+        region=UNIT,
+        tol=1e-9,
+        initial_radius=c.initial_radius,
+        delta_r=c.delta_r,
+    )
+    assert full_c.converged and full_d.converged
+    scale = np.max(np.abs(full_c.generators))
+    assert np.max(np.abs(full_d.generators - full_c.generators)) <= 1e-6 * scale
+    # the goals are pulled towards the source
+    src = np.array(mission.sources[0].position(0.0))
+    start = np.linalg.norm(mission.vehicles.initial_m - src, axis=1).min()
+    assert np.linalg.norm(full_c.generators - src, axis=1).min() < start
