@@ -30,6 +30,7 @@ from sim.vehicle import Channel, Vehicle, VehicleConfig
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
 RADIO_STATUS_ID = 109
 MAX_WRITE_BUFFER = 1 << 20
+STALE_PARTIAL_S = 0.25  # wall seconds a partial frame may wait for its remaining bytes
 
 
 @dataclass(frozen=True)
@@ -84,10 +85,15 @@ class TcpChannel(Channel, asyncio.Protocol):
         if emu.cfg.signing_key is not None:
             setup_signing(self.mav, SigningConfig(emu.cfg.signing_key,
                                                   allow_unsigned_ids=frozenset({RADIO_STATUS_ID})))
+            # one replay table per vehicle across its clients (as ArduPilot shares it), so a frame
+            # captured on one connection cannot be replayed on another
+            self.mav.signing.stream_timestamps = emu.signing_streams.setdefault(vehicle.sysid, {})
         self.parser = FrameParser(self.mav)
         self.transport: asyncio.Transport | None = None
         self.closed = False
         self.counters: Counter = Counter()
+        self._rx_count = 0
+        self._stale_armed = False
 
     # asyncio.Protocol
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -109,12 +115,28 @@ class TcpChannel(Channel, asyncio.Protocol):
             self.counters["parser_exception"] += 1
             return
         emu = self.emu
+        self._rx_count += 1
+        if self.parser.pending and not self._stale_armed:
+            self._stale_armed = True
+            emu.loop.call_later(STALE_PARTIAL_S, self._check_stale, self._rx_count)
         if emu.latency_s > 0:
             for m in msgs:
                 emu.loop.call_later(emu.latency_s, self._deliver, m)
             return
         for m in msgs:
             self._deliver(m)
+
+    def _check_stale(self, rx_count: int) -> None:
+        """A partial frame with no new bytes for STALE_PARTIAL_S: drop its marker, rescan."""
+        self._stale_armed = False
+        if self.closed:
+            return
+        if rx_count == self._rx_count and self.parser.pending:
+            for m in self.parser.resync():
+                self._deliver(m)
+        if self.parser.pending:
+            self._stale_armed = True
+            self.emu.loop.call_later(STALE_PARTIAL_S, self._check_stale, self._rx_count)
 
     def _deliver(self, msg: object) -> None:
         if self.closed:
@@ -180,6 +202,7 @@ class Emulator:
         self.clock = SimClock(self.cfg.speedup)
         self.rng = random.Random(self.cfg.seed)
         self.latency_s = self.cfg.latency_ms / 1000.0
+        self.signing_streams: dict[int, dict] = {}
         self._servers: list[_Server] = []
         self._task: asyncio.Task | None = None
         self.world = None

@@ -181,6 +181,22 @@ class FrameParser:
         self.mav = mav
         self.stats = ParseStats()
 
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a frame."""
+        return self.mav.buf_len()
+
+    def resync(self) -> list[mavlink.MAVLink_message]:
+        """Give up on a partial frame that never completed (a false start marker claiming more
+        bytes than will come): skip its marker and parse whatever follows it."""
+        mav = self.mav
+        if mav.buf_len() == 0:
+            return []
+        self.stats.bad["stale_partial"] += 1
+        mav.buf_index += 1
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        return self.feed(b"")
+
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
         mav = self.mav
         out: list[mavlink.MAVLink_message] = []
@@ -197,6 +213,15 @@ class FrameParser:
                 m = None
             first = False
             if m is None:
+                # a v2 marker whose incompat_flags has unknown bits can never start a frame:
+                # skip it now instead of waiting for the length it claims
+                i = mav.buf_index
+                if mav.buf_len() >= 3 and mav.buf[i] == mavlink.PROTOCOL_MARKER_V2 and \
+                        mav.buf[i + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                    mav.buf_index += 1
+                    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+                    self.stats.bad["garbage"] += 1
+                    continue
                 if mav.buf_index > 65536:  # pymavlink only compacts an empty buffer
                     del mav.buf[: mav.buf_index]
                     mav.buf_index = 0

@@ -1,0 +1,117 @@
+"""The MAVLink 2 codec: v2 framing, a parser that survives bad input, signing that resists forgery."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from cropduster.link import codec
+from cropduster.link.codec import (
+    FrameParser,
+    SigningConfig,
+    mavlink,
+    new_mavlink,
+    setup_signing,
+    signing_key_from_hex,
+)
+
+KEY = bytes(range(32))
+
+
+def _hb(mav) -> bytes:
+    return bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+
+
+def test_mavlink2_everywhere():
+    assert os.environ["MAVLINK20"] == "1"
+    assert codec.mavutil.mavlink.WIRE_PROTOCOL_VERSION == "2.0"
+    assert _hb(new_mavlink(1, 1))[0] == 0xFD
+
+
+def test_parser_reassembles_frames_split_anywhere():
+    tx = new_mavlink(3, 1)
+    data = b"".join(_hb(tx) for _ in range(5))
+    for cut in range(1, len(data)):
+        p = FrameParser(new_mavlink(255, 0))
+        got = p.feed(data[:cut]) + p.feed(data[cut:])
+        assert [m.get_srcSystem() for m in got] == [3] * 5
+        assert p.stats.dropped == 0
+
+
+def test_parser_counts_garbage_and_finds_frames_behind_false_markers():
+    tx = new_mavlink(3, 1)
+    good = _hb(tx)
+    corrupt = bytearray(good)
+    corrupt[12] ^= 0x55
+    stream = b"hello" + bytes(corrupt) + b"\xfd\x20" + good + b"\x00\x01" + good
+    p = FrameParser(new_mavlink(255, 0))
+    got = p.feed(stream)
+    assert len(got) == 2
+    assert p.stats.bad["garbage"] >= 1 and p.stats.bad["crc"] >= 1
+    # a marker claiming more bytes than ever arrive is given up on by resync()
+    p2 = FrameParser(new_mavlink(255, 0))
+    assert p2.feed(b"\xfd\xff\x00" + good) == []
+    assert p2.pending > 0
+    assert len(p2.resync()) == 1
+
+
+def test_unknown_message_id_is_counted_not_raised():
+    b = bytearray(_hb(new_mavlink(3, 1)))
+    b[7:10] = bytes([0x60, 0xEA, 0x00])
+    p = FrameParser(new_mavlink(255, 0))
+    assert p.feed(bytes(b)) == []
+    assert p.stats.bad["unknown_id"] == 1
+
+
+def _signed_pair(key_tx=KEY, key_rx=KEY):
+    tx, rx = new_mavlink(255, 190), new_mavlink(1, 1)
+    setup_signing(tx, SigningConfig(key_tx))
+    setup_signing(rx, SigningConfig(key_rx))
+    return tx, rx
+
+
+def test_signing_accepts_right_key_rejects_wrong_unsigned_and_replay():
+    tx, rx = _signed_pair()
+    p = FrameParser(rx)
+    f = _hb(tx)
+    assert len(p.feed(f)) == 1
+    assert p.feed(f) == []  # replay
+    assert p.feed(_hb(new_mavlink(255, 190))) == []  # unsigned
+    bad_tx, _ = _signed_pair(key_tx=bytes(32))
+    assert p.feed(_hb(bad_tx)) == []
+    assert p.stats.bad["signature"] == 3
+    assert len(p.feed(_hb(tx))) == 1
+
+
+def test_a_forged_future_timestamp_cannot_lock_out_the_genuine_sender():
+    """pymavlink's stock check records the timestamp before checking the signature."""
+    tx, rx = _signed_pair()
+    forger = new_mavlink(255, 190)
+    setup_signing(forger, SigningConfig(bytes(32)))
+    forger.signing.timestamp = tx.signing.timestamp + 10**9  # far in the future
+    p = FrameParser(rx)
+    assert len(p.feed(_hb(tx))) == 1
+    assert p.feed(_hb(forger)) == []
+    assert len(p.feed(_hb(tx))) == 1  # still accepted
+    # the stock class would now reject the genuine sender (the bug this subclass fixes)
+    stock = mavlink.MAVLink(None, 1, 1)
+    stock.robust_parsing = True
+    stock.signing.secret_key, stock.signing.timestamp = KEY, rx.signing.timestamp
+    tx2, _ = _signed_pair()
+    forger.signing.timestamp = tx2.signing.timestamp + 10**9
+    stock.parse_buffer(_hb(tx2))
+    stock.parse_buffer(_hb(forger))
+    assert stock.parse_buffer(_hb(tx2))[0].get_type() == "BAD_DATA"
+
+
+@pytest.mark.parametrize("text", ["zz" * 32, "00" * 31, "", "0" * 63])
+def test_bad_signing_keys_are_named(text):
+    with pytest.raises(ValueError, match="signing_key"):
+        signing_key_from_hex(text)
+    assert signing_key_from_hex("ab" * 32) == b"\xab" * 32
+
+
+def test_bad_ids_rejected():
+    with pytest.raises(ValueError, match="system_id"):
+        new_mavlink(256, 1)

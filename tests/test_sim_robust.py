@@ -1,0 +1,152 @@
+"""Hostile input and MAVLink 2 signing, over real sockets: nothing crashes or stalls the emulator."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import pytest
+
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import new_mavlink
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import Gcs
+from tests.test_sim_guided import SPEEDUP, take_off
+
+KEY = bytes(range(32))
+
+
+def frames(n: int = 20) -> list[bytes]:
+    """Valid MAVLink 2 frames (heartbeats and commands) from a fresh encoder."""
+    mav = new_mavlink(255, 190)
+    out = []
+    for i in range(n):
+        msg = (M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3) if i % 2 else
+               M.MAVLink_command_long_message(1, 0, 31337, 0, i, 0, 0, 0, 0, 0, 0))
+        out.append(bytes(msg.pack(mav)))
+        mav.seq = (mav.seq + 1) % 256
+    return out
+
+
+def hostile_bytes(rng) -> bytes:
+    """Random bytes salted with start markers, truncated frames, bit flips and unknown ids."""
+    parts = [rng.integers(0, 256, 4000, dtype="uint8").tobytes()]
+    noise = bytearray(rng.integers(0, 256, 3000, dtype="uint8").tobytes())
+    for i in rng.integers(0, len(noise), 200):
+        noise[i] = 0xFD  # false MAVLink 2 start markers with random lengths behind them
+    parts.append(bytes(noise))
+    for f in frames(40):
+        kind = rng.integers(0, 4)
+        if kind == 0:
+            parts.append(f[: rng.integers(1, len(f))])  # truncated
+        elif kind == 1:
+            b = bytearray(f)
+            b[rng.integers(10, len(b))] ^= 1 << int(rng.integers(0, 8))  # one bit flipped
+            parts.append(bytes(b))
+        elif kind == 2:
+            b = bytearray(f)
+            b[7], b[8], b[9] = 0x60, 0xEA, 0x00  # message id 60000: not in any dialect
+            parts.append(bytes(b))
+        else:
+            parts.append(b"\xfe" + f[1:])  # a v2 frame behind a v1 marker
+    parts.append(bytes([0xFD, 0xFF]))  # a start marker claiming 255 bytes, then silence
+    return b"".join(parts)
+
+
+@pytest.fixture
+def emu_thread(request):
+    kw = getattr(request, "param", {})
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP, **kw))
+    th.start()
+    yield th
+    th.stop()
+
+
+def test_garbage_then_a_normal_session_on_the_same_connection(emu_thread, rng):
+    th = emu_thread
+    g = Gcs(th.addresses[0][1])
+    try:
+        assert g.wait_heartbeat() is not None
+        junk = hostile_bytes(rng)
+        for i in range(0, len(junk), 512):
+            g.conn.write(junk[i:i + 512])
+        # a raw client that sends half a frame and vanishes
+        s = socket.create_connection(th.addresses[0])
+        s.sendall(frames(1)[0][:7])
+        s.close()
+        # the same connection still flies the full sequence
+        take_off(g, 5.0)
+        assert g.set_mode(9) == M.MAV_RESULT_ACCEPTED
+        assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=10) is not None
+        stats = th.emu.stats()
+        assert stats.get("parse:garbage", 0) > 0
+        assert stats.get("parse:crc", 0) > 0
+        assert stats.get("parse:unknown_id", 0) > 0
+        assert th.emu.errors == []
+    finally:
+        g.close()
+
+
+def test_flood_of_random_bytes_does_not_stall_other_clients(emu_thread, rng):
+    th = emu_thread
+    good = Gcs(th.addresses[0][1])
+    s = socket.create_connection(th.addresses[0])
+    try:
+        assert good.wait_heartbeat() is not None
+        for _ in range(40):
+            s.sendall(os.urandom(8192))
+        # the well-behaved client keeps getting heartbeats and ACKs meanwhile
+        assert good.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+        assert good.recv("HEARTBEAT", timeout=2) is not None
+    finally:
+        s.close()
+        good.close()
+    assert th.emu.errors == []
+
+
+@pytest.mark.parametrize("emu_thread", [{"signing_key": KEY}], indirect=True)
+def test_signing(emu_thread):
+    th = emu_thread
+    right = Gcs(th.addresses[0][1])
+    right.conn.setup_signing(KEY, sign_outgoing=True)
+    unsigned = Gcs(th.addresses[0][1], source_system=254)
+    wrong = Gcs(th.addresses[0][1], source_system=253)
+    wrong.conn.setup_signing(bytes(32), sign_outgoing=True)
+    try:
+        for g in (right, unsigned):
+            assert g.wait_heartbeat() is not None
+        # outgoing frames are signed, and verify with the right key only
+        assert unsigned.mav.signing.sig_count > 0
+        assert right.mav.signing.goodsig_count > 0
+        assert wrong.wait_heartbeat(timeout=0.5) is None  # its key rejects the vehicle's frames
+        assert wrong.mav.signing.badsig_count > 0
+        wrong.conn.target_system, wrong.conn.target_component = 1, 0
+        # the right key is obeyed
+        assert right.command(M.MAV_CMD_DO_SET_SERVO, 11, 1600) == M.MAV_RESULT_ACCEPTED
+        v = th.vehicles[0]
+        assert v.servo[11] == 1600
+        # unsigned and wrongly signed commands are ignored: no ACK, no effect, counted
+        assert unsigned.command(M.MAV_CMD_DO_SET_SERVO, 11, 1100, timeout=0.5) is None
+        assert wrong.command(M.MAV_CMD_DO_SET_SERVO, 11, 1200, timeout=0.5) is None
+        assert v.servo[11] == 1600
+        stats = th.emu.stats()
+        assert stats["signing:reject_unsigned"] >= 1 and stats["signing:badsig"] >= 1
+        # replay: a captured signed frame sent again (same or another connection) is ignored
+        msg = M.MAVLink_command_long_message(1, 0, M.MAV_CMD_DO_SET_SERVO, 0, 11, 1700,
+                                             0, 0, 0, 0, 0)
+        captured = bytes(msg.pack(right.mav))
+        right.conn.write(captured)
+        assert right.recv("COMMAND_ACK", cond=lambda m: m.command == 183) is not None
+        assert v.servo[11] == 1700
+        assert right.command(M.MAV_CMD_DO_SET_SERVO, 11, 1300) == M.MAV_RESULT_ACCEPTED
+        right.conn.write(captured)
+        unsigned.conn.write(captured)  # replayed by an eavesdropper on another connection
+        time.sleep(0.3)
+        assert v.servo[11] == 1300
+        assert th.emu.stats()["signing:badsig"] >= 3  # both replays were rejected
+        # the signed client still works afterwards
+        assert right.command(M.MAV_CMD_DO_SET_SERVO, 11, 1400) == M.MAV_RESULT_ACCEPTED
+    finally:
+        for g in (right, unsigned, wrong):
+            g.close()
