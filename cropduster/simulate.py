@@ -8,7 +8,9 @@ Units: vehicles move in local metres and seconds (SI, like the planner and the m
 `run.t_end`, `control.start_t`, `control.goal_period`, `sensors.period_s`); the field lives in
 model units (`model.dt` is model time). Times in events and results are SECONDS. Spray rates
 are model amount per model time unit, payloads model amount (the pest a tank can kill), and a
-vehicle's payload is debited by what the field model reports as actually removed.
+vehicle's payload is debited by what the field model reports as actually removed (`sprayed`);
+`released` is what the pump was commanded (rate x dt, >= sprayed: the excess fell where there
+was no pest left to kill).
 """
 
 from __future__ import annotations
@@ -127,6 +129,7 @@ class SimResult:
     sensors_read: int
     wall_time_s: float
     sensor_positions_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    released: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def peak(self) -> float:
@@ -158,6 +161,8 @@ class SimResult:
             "amount_peak": float(np.max(self.amount)),
             "sprayed": self.sprayed.tolist(),
             "sprayed_total": float(np.sum(self.sprayed)),
+            "released": self.released.tolist(),
+            "released_total": float(np.sum(self.released)),
             "payload": self.payload,
             "goal_t": self.goal_t.tolist(),
             "vehicles": [
@@ -260,30 +265,17 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
     params.update(dict(options.law_params or {}))
     lawnmower = law_spec == "lawnmower"
     extras: dict[str, Any] = {}
-    paths: list[WaypointPath | None] = []
-    durations = np.zeros(n)
+    plans: list[_LawnmowerPlan | None] = []
     total = 0.0
     if lawnmower:
         total = float(params.pop("total", veh.payload))
-        spd = float(veh.max_speed_m_s)
-        raw = lawnmower_paths(fm.polygon, float(ctl.swath_m), n)
+        if not (math.isfinite(total) and total >= 0):
+            raise ValueError(f"control.params.total = {total!r}: must be finite and >= 0")
         horizon_s = max(t_end * ts - float(ctl.start_t), dt_s)
-        for i, pts in enumerate(raw):
-            if len(pts) == 0:
-                paths.append(None)
-                continue
-            full = np.vstack([state.position[i], pts])
-            if not math.isfinite(spd):
-                spd_i = WaypointPath(full, 1.0).length / horizon_s
-            else:
-                spd_i = spd
-            paths.append(WaypointPath(full, max(spd_i, 1e-12)))
-        # uniform rate: spend `total` per vehicle over the sprayed part of one pass (or of
-        # what fits before t_end); the transit to the first lane is not sprayed.
-        durations = np.zeros(n)
-        for i, p in enumerate(paths):
-            if p is not None:
-                durations[i] = max(min(p.duration, horizon_s) - _transit_s(p), dt_s) / ts
+        for i, lanes in enumerate(lawnmower_paths(fm.polygon, float(ctl.swath_m), n)):
+            plans.append(_LawnmowerPlan.make(state.position[i], lanes,
+                                              float(veh.max_speed_m_s), horizon_s)
+                         if len(lanes) else None)
         law: SprayLaw = make_spray_law("lawnmower", {})
     else:
         law = make_spray_law(law_spec, params)
@@ -326,8 +318,9 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
         if active:
             pos_model = np.asarray(fm.to_model(state.position), dtype=float).reshape(n, 2)
             if lawnmower:
-                extras["lawnmower_rate"] = _lawnmower_rates(paths, durations, total,
-                                                            (t - start) * ts, dt)
+                tau = (t - start) * ts
+                extras["lawnmower_rate"] = np.array(
+                    [p.rate(tau, total, ts) if p is not None else 0.0 for p in plans])
             ctx = _context(t, dt, pos_model, sensors_model, readings, payload, max_rate,
                            radius_model, extras)
             rates = law(ctx)
@@ -346,7 +339,7 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
         if active and lawnmower:
             tau = (float(truth.t) - start) * ts
             pos = np.array([p.position(tau) if p is not None else state.position[i]
-                            for i, p in enumerate(paths)])
+                            for i, p in enumerate(plans)])
             vel = (pos - state.position) / dt_s
             state = VehicleState(pos, vel)
             goals = pos.copy()
@@ -367,19 +360,38 @@ def evolve(mission: Any, options: SimOptions = SimOptions()) -> Iterator[Event]:
                         payload.copy(), truth.values, sprayed_at, fenced)
 
 
-def _transit_s(path: WaypointPath) -> float:
-    """Seconds from the start position to the first lane (the path's first leg)."""
-    return float(np.linalg.norm(path.points[1] - path.points[0])) / path.speed
+@dataclass(frozen=True)
+class _LawnmowerPlan:
+    """One vehicle's lawnmower flight: transit (not sprayed) at max speed to its first lane,
+    then its lanes at one constant speed <= max speed, chosen so the lanes take the time left
+    (one pass spreads the tank evenly, like a planner that sets speed and flow so the tank
+    empties at the end of the field); spray rate = total / lane time while on the lanes."""
 
+    transit: WaypointPath
+    lanes: WaypointPath
 
-def _lawnmower_rates(paths: Sequence[WaypointPath | None], durations: np.ndarray, total: float,
-                     tau_s: float, dt: float) -> np.ndarray:
-    """Uniform rate per vehicle while it is on its lanes (after transit, before the end)."""
-    out = np.zeros(len(paths))
-    for i, p in enumerate(paths):
-        if p is not None and _transit_s(p) <= tau_s < p.duration:
-            out[i] = total / max(durations[i], dt)
-    return out
+    @classmethod
+    def make(cls, start: np.ndarray, lanes: np.ndarray, max_speed: float,
+             horizon_s: float) -> _LawnmowerPlan:
+        leg = np.vstack([start, lanes[0]])
+        d = float(np.linalg.norm(leg[1] - leg[0]))
+        fast = max_speed if math.isfinite(max_speed) else max(d / (0.05 * horizon_s), 1e-9)
+        transit = WaypointPath(leg, fast)
+        length = WaypointPath(lanes, 1.0).length
+        left = max(horizon_s - transit.duration, 1e-9)
+        speed = min(fast, length / left) if length > 0 else fast
+        return cls(transit, WaypointPath(lanes, max(speed, 1e-12)))
+
+    def position(self, tau_s: float) -> np.ndarray:
+        if tau_s < self.transit.duration:
+            return self.transit.position(tau_s)
+        return self.lanes.position(tau_s - self.transit.duration)
+
+    def rate(self, tau_s: float, total: float, time_scale_s: float) -> float:
+        """Uniform rate (amount per model time unit) while on the lanes, else 0."""
+        on = self.transit.duration <= tau_s < self.transit.duration + self.lanes.duration
+        lane_time = self.lanes.duration / time_scale_s
+        return total / lane_time if on and lane_time > 0 else 0.0
 
 
 def _context(t, dt, pos_model, sensors_model, readings, payload, max_rate, radius_model,
@@ -420,6 +432,8 @@ def simulate(
     gt, gpos, ggoal = [], [], []
     snaps, frames = [], []
     sprayed = np.zeros(int(mission.vehicles.count))
+    released = np.zeros_like(sprayed)
+    dt_model = float(mission.model.dt)
     clamps = 0
     read = 0
     goals_now = np.asarray(mission.vehicles.initial_m, dtype=float).reshape(-1, 2)
@@ -437,6 +451,7 @@ def simulate(
             read += ev.sensors_read
         else:
             sprayed += ev.removed
+            released += ev.rates * dt_model
             goals_now = ev.goals_m
             clamps += len(ev.fenced)
             while snap_times and ev.t >= snap_times[0] - dt / 2:
@@ -464,6 +479,7 @@ def simulate(
         goals_m=np.array(ggoal).reshape(-1, n, 2),
         sprayed=sprayed,
         payload=float(mission.vehicles.payload),
+        released=released,
         snapshots=snaps,
         frames=frames,
         extent_m=(xmin, xmax, ymin, ymax),

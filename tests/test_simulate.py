@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import Point, Polygon
 
 from cropduster.config import loads_mission
@@ -195,16 +196,22 @@ def test_goals_and_vehicles_stay_in_a_non_convex_field() -> None:
 @pytest.mark.parametrize("total", [None, 0.5])
 def test_lawnmower_flies_lanes_at_a_uniform_rate(total: float | None) -> None:
     params = "{}" if total is None else f"{{ total = {total} }}"
-    m = small(law="lawnmower", params=params, vmax=1.0)
-    rates = []
+    m = small(law="lawnmower", params=params, vmax=5.0)  # the pass fits before t_end
+    rates, sprayed_at = [], []
     for ev in evolve(m, SimOptions()):
         if isinstance(ev, StepEvent):
-            assert np.all(np.linalg.norm(ev.velocities_m_s, axis=1) <= 1.0 + 1e-9)
+            assert np.all(np.linalg.norm(ev.velocities_m_s, axis=1) <= 5.0 + 1e-9)
             rates.append(ev.rates.copy())
+            sprayed_at.append(ev.spray_positions_m[ev.rates > 0])
     r = np.array(rates)
+    planned = m.vehicles.payload if total is None else total
     for i in range(2):
         on = r[:, i][r[:, i] > 0]
         assert len(on) > 10
         np.testing.assert_allclose(on, on[0])  # uniform while spraying
-        planned = (m.vehicles.payload if total is None else total)
-        assert on.sum() * m.model.dt <= planned * (1 + 1e-9)
+        # the whole planned amount is released over the pass (to one step's worth)
+        assert on.sum() * m.model.dt == pytest.approx(planned, abs=on[0] * m.model.dt * 1.01)
+    # the sprayed track covers the field with its swath (0.2)
+    pts = np.vstack(sprayed_at)
+    cover = shapely.union_all([Point(p).buffer(0.1) for p in pts])
+    assert cover.intersection(m.field.polygon).area / m.field.polygon.area >= 0.98
