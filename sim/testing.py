@@ -95,3 +95,45 @@ class Gcs:
 
     def wait(self, types, cond, timeout: float | None = None):
         return self.recv(types, timeout, cond)
+
+
+def item(seq: int, command: int, lat: float = 0.0, lon: float = 0.0, alt: float = 0.0,
+         p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = 0.0,
+         frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mission_type: int = 0):
+    """A MISSION_ITEM_INT (lat/lon in degrees) for upload."""
+    return M.MAVLink_mission_item_int_message(0, 0, seq, frame, command, 0, 1, p1, p2, p3, p4,
+                                              int(round(lat * 1e7)), int(round(lon * 1e7)), alt,
+                                              mission_type)
+
+
+def upload(g: Gcs, items: list, mission_type: int = 0, timeout: float = 5.0) -> int | None:
+    """The MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT upload; returns the ACK type."""
+    ts = g.conn.target_system
+    g.mav.mission_count_send(ts, 0, len(items), mission_type)
+    while True:
+        m = g.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout)
+        if m is None:
+            return None
+        if m.get_type() == "MISSION_ACK":
+            return m.type
+        it = items[m.seq]
+        it.target_system, it.target_component, it.mission_type = ts, 0, mission_type
+        g.mav.send(it)
+
+
+def download(g: Gcs, mission_type: int = 0, timeout: float = 5.0) -> list | None:
+    """MISSION_REQUEST_LIST then each MISSION_REQUEST_INT; returns the items (None on timeout)."""
+    ts = g.conn.target_system
+    g.mav.mission_request_list_send(ts, 0, mission_type)
+    c = g.recv("MISSION_COUNT", timeout)
+    if c is None:
+        return None
+    out = []
+    for seq in range(c.count):
+        g.mav.mission_request_int_send(ts, 0, seq, mission_type)
+        m = g.recv("MISSION_ITEM_INT", timeout, cond=lambda m, s=seq: m.seq == s)
+        if m is None:
+            return None
+        out.append(m)
+    g.mav.mission_ack_send(ts, 0, M.MAV_MISSION_ACCEPTED, mission_type)
+    return out

@@ -1,0 +1,147 @@
+"""Mission and fence protocol round trips, and an AUTO flight, over real sockets."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import Gcs, M, download, item, upload
+from tests.test_sim_guided import SPEEDUP, ready_gcs, take_off
+
+FIELDS = ("seq", "frame", "command", "param1", "param2", "param3", "param4", "x", "y", "z")
+
+
+@pytest.fixture
+def gcs():
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP))
+    th.start()
+    g = Gcs(th.addresses[0][1])
+    try:
+        assert g.wait_heartbeat() is not None
+        yield th, g
+    finally:
+        g.close()
+        th.stop()
+
+
+def plan(v) -> list:
+    """Home, takeoff, waypoint A, sprayer on, slow down, waypoint B, servo, RTL."""
+    a = v.home.to_geodetic(20.0, 30.0, 0.0)  # 20 m east, 30 m north
+    b = v.home.to_geodetic(-20.0, 30.0, 0.0)
+    h = v.home
+    return [
+        item(0, M.MAV_CMD_NAV_WAYPOINT, h.lat_deg, h.lon_deg, h.alt_m, frame=M.MAV_FRAME_GLOBAL),
+        item(1, M.MAV_CMD_NAV_TAKEOFF, alt=8.0),
+        item(2, M.MAV_CMD_NAV_WAYPOINT, a[0], a[1], 8.0),
+        item(3, M.MAV_CMD_DO_SPRAYER, p1=1, frame=M.MAV_FRAME_MISSION),
+        item(4, M.MAV_CMD_DO_CHANGE_SPEED, p1=1, p2=3.0, p3=-1, frame=M.MAV_FRAME_MISSION),
+        item(5, M.MAV_CMD_NAV_WAYPOINT, b[0], b[1], 6.0, p1=2.0),  # hold 2 s
+        item(6, M.MAV_CMD_DO_SET_SERVO, p1=11, p2=1600, frame=M.MAV_FRAME_MISSION),
+        item(7, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION),
+    ]
+
+
+def fence_items(v, half: float) -> list:
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    out = []
+    for i, (e, n) in enumerate(corners):
+        lat, lon, _ = v.home.to_geodetic(e, n, 0.0)
+        out.append(item(i, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, lat, lon, 0.0,
+                        p1=len(corners), frame=M.MAV_FRAME_GLOBAL, mission_type=1))
+    return out
+
+
+def same(a, b) -> bool:
+    return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS)
+
+
+def test_mission_and_fence_round_trip_and_clear(gcs):
+    th, g = gcs
+    v = th.vehicles[0]
+    items = plan(v)
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+    back = download(g)
+    assert back is not None and len(back) == len(items)
+    assert all(same(a, b) for a, b in zip(items[1:], back[1:], strict=True))
+    assert back[0].x == round(v.home.lat_deg * 1e7)  # item 0 is home
+    fence = fence_items(v, 40.0)
+    assert upload(g, fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
+    fback = download(g, mission_type=1)
+    assert all(same(a, b) and b.mission_type == 1 for a, b in zip(fence, fback, strict=True))
+    assert len(download(g)) == len(items)  # the fence did not touch the mission
+    # legacy float download (MISSION_REQUEST) agrees with the INT one
+    g.mav.mission_request_send(1, 0, 2, 0)
+    f = g.recv("MISSION_ITEM", cond=lambda m: m.seq == 2)
+    assert f.x == pytest.approx(back[2].x / 1e7) and f.y == pytest.approx(back[2].y / 1e7)
+    # clear the fence only
+    g.mav.mission_clear_all_send(1, 0, 1)
+    ack = g.recv("MISSION_ACK")
+    assert ack.type == M.MAV_MISSION_ACCEPTED and ack.mission_type == 1
+    assert download(g, mission_type=1) == []
+    assert len(download(g)) == len(items)
+    # an item out of sequence during an upload is refused, the upload still completes
+    g.mav.mission_count_send(1, 0, 2, 0)
+    assert g.recv("MISSION_REQUEST_INT").seq == 0
+    bad = item(1, M.MAV_CMD_NAV_WAYPOINT)
+    g.mav.send(bad)
+    assert g.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
+    assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
+    assert len(download(g)) == 2
+
+
+def test_auto_flight(gcs):
+    th, g = gcs
+    v = th.vehicles[0]
+    items = plan(v)
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+    ready_gcs(g)
+    g.request(M.MAVLINK_MSG_ID_MISSION_CURRENT, 2)
+    assert g.set_mode(4) == 0
+    assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert g.set_mode(3) == M.MAV_RESULT_ACCEPTED  # AUTO: starts with the takeoff item
+    reached: list[int] = []
+    track: list[tuple[float, float, float, float]] = []
+    servo11 = spray = 0
+    while True:
+        m = g.recv(["MISSION_ITEM_REACHED", "LOCAL_POSITION_NED", "HEARTBEAT",
+                    "SERVO_OUTPUT_RAW"], timeout=10)
+        assert m is not None, f"mission stalled after {reached}"
+        kind = m.get_type()
+        if kind == "MISSION_ITEM_REACHED" and m.seq not in reached:
+            reached.append(m.seq)
+        elif kind == "LOCAL_POSITION_NED":
+            track.append((m.x, m.y, m.z, math.hypot(m.vx, m.vy)))
+        elif kind == "SERVO_OUTPUT_RAW":
+            servo11 = max(servo11, m.servo11_raw)
+            spray = max(spray, m.servo9_raw)
+        elif kind == "HEARTBEAT" and reached and not m.base_mode & 128:
+            break
+    assert reached == [1, 2, 3, 4, 5, 6, 7]
+    # it passed over A (30 N, 20 E) and B (30 N, -20 E) within WPNAV_RADIUS (2 m)
+    for pt in ((30.0, 20.0), (30.0, -20.0)):
+        assert min(math.hypot(x - pt[0], y - pt[1]) for x, y, _, _ in track) < 2.0
+    # climbed to 8 m first, then A->B no faster than DO_CHANGE_SPEED's 3 m/s
+    assert min(z for _, _, z, _ in track) == pytest.approx(-15.0, abs=0.3)  # RTL_ALT 15 m
+    leg = [s for x, y, _, s in track if x > 28 and -18 < y < 18]
+    assert leg and max(leg) <= 3.0 + 1e-3 and max(leg) > 2.5
+    assert spray > 1000 and servo11 == 1600
+    x, y, z, _ = track[-1]
+    assert math.hypot(x, y) < 1.5 and abs(z) < 0.05  # landed at home
+    assert v.spray_fraction == 0  # RTL switched spraying off
+
+
+def test_fence_breach_triggers_rtl(gcs):
+    th, g = gcs
+    v = th.vehicles[0]
+    assert upload(g, fence_items(v, 25.0), mission_type=1) == M.MAV_MISSION_ACCEPTED
+    g.mav.param_set_send(1, 0, b"FENCE_ENABLE", 1, M.MAV_PARAM_TYPE_INT8)
+    assert g.recv("PARAM_VALUE", cond=lambda m: m.param_id == "FENCE_ENABLE").param_value == 1
+    take_off(g, 10.0)
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1900) == 0
+    g.goto_local(60.0, 0.0, -10.0)
+    assert g.wait("HEARTBEAT", lambda m: m.custom_mode == 6) is not None
+    assert g.wait_text("Fence Breach") is not None
+    assert 25.0 <= v.n < 32.0  # caught just past the edge
+    assert v.spray_fraction == 0
