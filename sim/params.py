@@ -28,6 +28,7 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
     specs: dict[str, ParamSpec] = {
         "SYSID_THISMAV": ParamSpec(system_id, INT16, 1, 255),
         "SYSID_MYGCS": ParamSpec(255, INT16, 1, 255),
+        "ARMING_CHECK": ParamSpec(1, INT32, 0, 1 << 20),
         "FS_GCS_ENABLE": ParamSpec(0, INT8, 0, 7),
         "FS_GCS_TIMEOUT": ParamSpec(5, REAL32, 2, 120),
         "FS_OPTIONS": ParamSpec(16, INT32),

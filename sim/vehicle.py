@@ -1056,7 +1056,9 @@ class Vehicle:
 
     def _b_sys_status(self):
         sensors = 0x3FFFFF if self.ekf_ready else 0x1F
-        return M.MAVLink_sys_status_message(sensors, sensors, sensors, 200,
+        prearm = M.MAV_SYS_STATUS_PREARM_CHECK
+        health = sensors | (prearm if self.armed or not self._prearm_failure() else 0)
+        return M.MAVLink_sys_status_message(sensors | prearm, sensors | prearm, health, 200,
                                             int(self._voltage() * 1000), int(self._amps() * 100),
                                             int(self._remaining_pct()), 0, 0, 0, 0, 0, 0)
 

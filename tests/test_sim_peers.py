@@ -1,0 +1,92 @@
+"""Real third-party peers fly the emulator: MAVSDK 4.x (native binding) and MAVProxy (headless)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.emulator import EmulatorConfig, EmulatorThread
+
+SPEEDUP = 10.0
+
+
+def wait_for(pred, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def emu():
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP))
+    th.start()
+    yield th
+    th.stop()
+
+
+def test_mavsdk_connects_reads_position_arms_and_takes_off(emu):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import action
+    from mavsdk.plugins.telemetry import telemetry
+
+    port = emu.addresses[0][1]
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert sdk.add_any_connection(f"tcpout://127.0.0.1:{port}").name == "SUCCESS"
+        system = sdk.first_autopilot(5.0)
+        assert system is not None
+        tel, act = telemetry.Telemetry(system), action.Action(system)
+        tel.set_rate_position(5.0)
+        tel.set_rate_health(2.0)
+        wait_for(lambda: tel.health().is_global_position_ok and tel.health().is_home_position_ok
+                 and tel.health().is_armable, 10, "MAVSDK health ok")
+        v = emu.vehicles[0]
+        pos = tel.position()
+        lat, lon, alt = v.geodetic()
+        assert math.isclose(pos.latitude_deg, lat, abs_tol=1e-6)
+        assert math.isclose(pos.longitude_deg, lon, abs_tol=1e-6)
+        assert abs(pos.absolute_altitude_m - alt) < 0.1
+        act.set_takeoff_altitude(8.0)
+        act.arm()
+        act.takeoff()  # MAVSDK switches to GUIDED and sends NAV_TAKEOFF for ArduPilot
+        wait_for(lambda: tel.position().relative_altitude_m > 7.5, 10, "climb to 8 m")
+        assert v.armed and v.mode == 4 and abs(v.alt - tel.position().relative_altitude_m) < 1.0
+        assert tel.armed() and tel.in_air()
+    finally:
+        sdk.destroy()
+
+
+def test_mavproxy_scripted_guided_takeoff(emu, tmp_path: Path):
+    port = emu.addresses[0][1]
+    v = emu.vehicles[0]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{port}",
+         f"--state-basedir={tmp_path}", "--nowait",
+         "--default-modules=link,mode,arm,cmdlong,param"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        bufsize=1)
+
+    def say(cmd: str) -> None:
+        proc.stdin.write(cmd + "\n")
+        proc.stdin.flush()
+
+    try:
+        wait_for(lambda: v.ekf_ready and v.channels, 20, "EKF ready and MAVProxy connected")
+        say("mode GUIDED")
+        wait_for(lambda: v.mode == 4, 10, "GUIDED")
+        say("arm throttle")
+        wait_for(lambda: v.armed, 10, "armed")
+        say("takeoff 10")
+        wait_for(lambda: v.alt > 9.5, 15, "climb to 10 m")
+        assert v.armed and v.mode == 4
+    finally:
+        proc.terminate()
+        out = proc.communicate(timeout=10)[0]
+    assert "NAV_TAKEOFF: ACCEPTED" in out, out[-2000:]
