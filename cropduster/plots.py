@@ -52,7 +52,7 @@ def _draw(ax, frame, extent, vmax, sensors=None):
     im = ax.imshow(values, origin="lower", extent=extent, cmap="YlOrBr", vmin=0.0, vmax=vmax,
                    interpolation="bilinear")
     if sensors is not None and len(sensors):
-        ax.plot(sensors[:, 0], sensors[:, 1], ".", color="0.75", ms=1.0)
+        ax.plot(sensors[:, 0], sensors[:, 1], ",", color="0.6", alpha=0.5)
     ax.plot(goals[:, 0], goals[:, 1], "o", mfc="none", mec="red", ms=9, mew=1.5)
     ax.plot(pos[:, 0], pos[:, 1], "o", color="blue", ms=6)
     ax.set_title(f"t = {t:.2f} s")
@@ -64,19 +64,17 @@ def _draw(ax, frame, extent, vmax, sensors=None):
 
 def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
                    path: str | Path, *, sensors: np.ndarray | None = None) -> Path:
-    """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid, shared colours."""
-    fig = _figure(11.0, 7.0)
+    """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid; each panel has
+    its own colour scale (the density falls by orders of magnitude under control)."""
+    fig = _figure(12.0, 7.0)
     frames = list(frames)[:6]
-    vmax = max([float(np.max(f[1])) for f in frames] + [1e-12])
     axes = fig.subplots(2, 3).ravel()
-    im = None
     for ax, fr in zip(axes, frames, strict=False):
-        im = _draw(ax, fr, extent_m, vmax, sensors)
+        im = _draw(ax, fr, extent_m, max(float(np.max(fr[1])), 1e-12), sensors)
+        fig.colorbar(im, ax=ax, shrink=0.8)
     for ax in axes[len(frames):]:
         ax.set_axis_off()
-    if im is not None:
-        fig.colorbar(im, ax=list(axes), shrink=0.8, label="pest density")
-    fig.suptitle("pest density, drones (blue) and CVT goals (red)")
+    fig.suptitle("pest density, drones (blue dots) and CVT goals (red circles)")
     p = Path(path)
     fig.savefig(p)
     return p

@@ -1,0 +1,49 @@
+"""Benchmark the closed loop on the paper's Example I: wall time per run and per step.
+
+Prints a table (no assertions): uncontrolled, centralized CVT, distributed CVT, one-update
+"centroid" goals and the lawnmower baseline. Usage: python bench/simulate.py [--dt 0.002]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from cropduster.config import load_mission
+from cropduster.simulate import SimOptions, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--mission", default=str(ROOT / "missions" / "paper-example-1.toml"))
+    ap.add_argument("--dt", type=float, default=None, help="override model.dt")
+    args = ap.parse_args()
+    base = [f"model.dt={args.dt}"] if args.dt else []
+    cases = [
+        ("no control", [], SimOptions(control=False, frames=0, snapshot_times=())),
+        ("CVT centralized", [], SimOptions(frames=0, snapshot_times=())),
+        ("CVT distributed", ["control.coverage=distributed"],
+         SimOptions(frames=0, snapshot_times=())),
+        ("cell centroid goals", [], SimOptions(goal="centroid", frames=0, snapshot_times=())),
+        ("lawnmower", ["control.law=lawnmower", "control.params.total=3.3"],
+         SimOptions(frames=0, snapshot_times=())),
+    ]
+    print(f"{'case':22s} {'steps':>6s} {'wall s':>7s} {'ms/step':>8s} {'final/peak':>10s} "
+          f"{'amount end':>10s} {'released':>8s} {'sensors read':>12s}")
+    for name, sets, opts in cases:
+        m = load_mission(args.mission, overrides=base + sets)
+        t0 = time.perf_counter()
+        r = simulate(m, opts)
+        wall = time.perf_counter() - t0
+        steps = round(m.t_end_model / m.model.dt)
+        s = r.summary()
+        print(f"{name:22s} {steps:6d} {wall:7.2f} {1e3 * wall / steps:8.3f} "
+              f"{s['final_over_peak']:10.3f} {s['amount_final']:10.3f} "
+              f"{s['released_total']:8.2f} {s['sensors_read']:12d}")
+
+
+if __name__ == "__main__":
+    main()

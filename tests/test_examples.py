@@ -1,0 +1,96 @@
+"""The paper's Examples I and II end to end on the shipped missions (slow, but run in CI).
+
+Each claim is checked against the paper's text (Cao, Chen & Li, §5) or against our own
+uncontrolled run; the measured numbers are printed (pytest -s) and collected in docs/results.md.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cropduster.config import load_mission
+from cropduster.simulate import SimOptions, SimResult, simulate
+
+pytestmark = pytest.mark.slow
+
+MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+EX1 = MISSIONS / "paper-example-1.toml"
+EX2 = MISSIONS / "paper-example-2.toml"
+QUIET = dict(frames=0, snapshot_times=())
+
+
+@cache
+def run(path: Path, *sets: str, control: bool = True) -> SimResult:
+    """One run of a shipped mission with overrides (memoized across the tests of this file)."""
+    return simulate(load_mission(path, overrides=sets), SimOptions(control=control, **QUIET))
+
+
+def rises_after_peak(r: SimResult) -> float:
+    """Largest increase of the sensor total after its peak (<= 0 means monotonic)."""
+    d = np.diff(r.total[int(np.argmax(r.total)):])
+    return float(d.max()) if len(d) else 0.0
+
+
+def test_example_1_control_is_monotonic_and_reaches_the_papers_ratio() -> None:
+    on, off = run(EX1), run(EX1, control=False)
+    print(f"\nExample I: final/peak {on.final / on.peak:.3f} with control (paper 0.19), "
+          f"{off.final / off.peak:.3f} without; amount at t_end {on.amount[-1]:.3f} vs "
+          f"{off.amount[-1]:.3f}; released {on.released.sum():.2f}; {on.wall_time_s:.1f} s")
+    assert on.peak_t > 0.4  # the peak comes after control starts at t = 0.4
+    assert rises_after_peak(on) <= 1e-9 * on.peak  # "the decreasing process is monotonic"
+    assert on.final / on.peak <= 0.25
+    assert off.final / off.peak >= 2 * on.final / on.peak  # far higher without control
+    assert on.amount[-1] < 0.5 * off.amount[-1]
+
+
+@pytest.mark.parametrize("control", [False, True])
+def test_alpha_sweep_lower_alpha_lower_peak(control: bool) -> None:
+    peaks = [run(EX1, f"model.alpha={a}", control=control).peak for a in (0.7, 0.8, 0.9, 1.0)]
+    print(f"\nalpha 0.7/0.8/0.9/1.0 peaks ({'control' if control else 'no control'}): "
+          + ", ".join(f"{p:.0f}" for p in peaks))
+    assert np.all(np.diff(peaks) > 0)  # "the peak of the pollution becomes lower as alpha decreases"
+
+
+def test_kp_sweep_recorded() -> None:
+    rows = []
+    for kp in range(1, 10):
+        r = run(EX1, f"vehicles.kp={kp}")
+        rows.append((kp, r.peak, r.final / r.peak, float(r.amount[-1]), rises_after_peak(r)))
+    print("\nkp  peak      final/peak  amount(t_end)")
+    for kp, pk, fp, am, _ in rows:
+        print(f"{kp:2d}  {pk:8.0f}  {fp:10.3f}  {am:12.3f}")
+    off = run(EX1, control=False)
+    for kp, pk, fp, am, rise in rows:
+        assert am < 0.5 * off.amount[-1], f"kp={kp} did not control the infestation"
+        assert fp <= 0.25 and rise <= 1e-9 * pk, f"kp={kp}"
+    # faster drones reach the source sooner: the peak falls as kp grows (at kv = 1)
+    assert np.all(np.diff([pk for _, pk, *_ in rows]) < 0)
+
+
+def test_example_2_beta_sweep_control_reduces_the_amount() -> None:
+    for beta in (2, 1.9, 1.7, 1.6, 1.5):
+        on = run(EX2, f"model.beta={beta}")
+        off = run(EX2, f"model.beta={beta}", control=False)
+        print(f"\nbeta {beta}: peak {on.peak:.0f} (no control {off.peak:.0f}), final/peak "
+              f"{on.final / on.peak:.3f} ({off.final / off.peak:.3f}), amount(t_end) "
+              f"{on.amount[-1]:.3f} ({off.amount[-1]:.3f})", end="")
+        assert on.amount[-1] < 0.75 * off.amount[-1]
+        assert on.peak < off.peak
+        assert rises_after_peak(on) <= 1e-9 * on.peak
+
+
+def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
+    cvt, off = run(EX1), run(EX1, control=False)
+    per_drone = float(cvt.released.sum()) / len(cvt.released)
+    mow = run(EX1, "control.law=lawnmower", f"control.params.total={per_drone:.6f}")
+    print(f"\nExample I at t_end: amount CVT {cvt.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f},"
+          f" no control {off.amount[-1]:.3f}; pesticide released {cvt.released.sum():.2f} vs "
+          f"{mow.released.sum():.2f}; killed {cvt.sprayed.sum():.2f} vs {mow.sprayed.sum():.2f}")
+    # equal pesticide (the pump cap may clip the lawnmower's uniform rate by a few percent)
+    assert mow.released.sum() == pytest.approx(cvt.released.sum(), rel=0.05)
+    assert mow.released.sum() <= cvt.released.sum() * (1 + 1e-9)
+    assert off.amount[-1] > mow.amount[-1] > cvt.amount[-1]
