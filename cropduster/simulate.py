@@ -220,7 +220,10 @@ class _Coverage:
             return np.array(res.generators, dtype=float), int(np.sum(res.sensors_read))
         res = coverage.lloyd(points_m, w, positions_m, region=self.region, tol=self.tol,
                              max_iter=self.max_iter, cells=False)
-        return np.array(res.generators, dtype=float), len(points_m) * max(res.iterations, 1)
+        # the same count as the distributed variant: every drone reads every sensor in every
+        # Lloyd iteration
+        reads = len(points_m) * len(positions_m) * max(res.iterations, 1)
+        return np.array(res.generators, dtype=float), reads
 
 
 def _law_name(law: object) -> str:
