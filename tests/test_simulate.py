@@ -53,6 +53,9 @@ params = {params}
 start_t = {start}
 goal_period = {gp}
 swath_m = {swath}
+coverage = "{coverage}"
+initial_radius = 0.05
+delta_r = 0.02
 [run]
 t_end = {t_end}
 outputs = ["summary.json"]
@@ -68,7 +71,7 @@ def small(scale: float = 1.0, ts: float = 1.0, **kw) -> object:
         init=json.dumps([[0.3 * s, 0.3 * s], [0.6 * s, 0.6 * s]]),
         kp=6.0 / t**2, kv=1.0 / t, vmax=2.0 * s / t, amax=10.0 * s / t**2, fp=0.1 * s,
         law="original", params="{ k = 0.5 }", start=0.2 * t, gp=0.1 * t, swath=0.2 * s,
-        t_end=1.5 * t,
+        t_end=1.5 * t, coverage="centralized",
     )
     vals.update(kw)
     return loads_mission(SMALL.format(**vals))
@@ -215,3 +218,29 @@ def test_lawnmower_flies_lanes_at_a_uniform_rate(total: float | None) -> None:
     pts = np.vstack(sprayed_at)
     cover = shapely.union_all([Point(p).buffer(0.1) for p in pts])
     assert cover.intersection(m.field.polygon).area / m.field.polygon.area >= 0.98
+
+
+def test_distributed_coverage_reaches_the_centralized_goals() -> None:
+    central = simulate(small(), SimOptions(frames=0))
+    dist = simulate(small(coverage="distributed"), SimOptions(frames=0))
+    np.testing.assert_allclose(dist.goals_m, central.goals_m, atol=1e-6)
+    np.testing.assert_allclose(dist.total, central.total, rtol=1e-9)
+    # R_i must exceed twice the farthest sensor of a half-field cell: no saving with 2 drones
+    assert 0 < dist.sensors_read <= central.sensors_read
+
+
+def test_centroid_goals_are_one_lloyd_update() -> None:
+    from cropduster.coverage import cell_centroids
+
+    m = small()
+    readings = None
+    for ev in evolve(m, SimOptions(goal="centroid")):
+        if isinstance(ev, SampleEvent):
+            readings = ev.readings
+        if isinstance(ev, GoalEvent):
+            want = cell_centroids(m.sensors.positions_m, readings, ev.positions_m,
+                                  region=m.field.polygon)
+            np.testing.assert_allclose(ev.goals_m, want, atol=1e-12)
+            break
+    with pytest.raises(ValueError, match="goal"):
+        SimOptions(goal="nearest")
