@@ -63,7 +63,8 @@ def _draw(ax, frame, extent, vmax, sensors=None):
 
 
 def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
-                   path: str | Path, *, sensors: np.ndarray | None = None) -> Path:
+                   path: str | Path, *, sensors: np.ndarray | None = None,
+                   dpi: int | None = None) -> Path:
     """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid; each panel has
     its own colour scale (the density falls by orders of magnitude under control)."""
     fig = _figure(12.0, 7.0)
@@ -76,7 +77,7 @@ def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float,
         ax.set_axis_off()
     fig.suptitle("pest density, drones (blue dots) and CVT goals (red circles)")
     p = Path(path)
-    fig.savefig(p)
+    fig.savefig(p, dpi=dpi)
     return p
 
 
