@@ -171,6 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"cropduster: error: {exc.filename}: no such file", file=sys.stderr)
         return EXIT_USAGE
+    except ConnectionError as exc:
+        print(f"cropduster: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_FAIL
     except KeyboardInterrupt:
         print("cropduster: interrupted", file=sys.stderr)
         return 130

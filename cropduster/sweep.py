@@ -4,6 +4,9 @@ Every case is the mission file plus `--set` overrides plus one value of every `-
 in its own subfolder (`DIR/NNN_key=value_.../`, summary.json and figures). Local processes by
 default (concurrent.futures); on a Dask distributed cluster when `--scheduler ADDRESS` is given.
 Then `DIR/cases.csv` (peak, final, ... per case) and `DIR/overlay.png` (all curves).
+
+On a Dask cluster every worker must have cropduster installed and see the mission file and DIR
+at the same paths (a shared filesystem): cases write their folders where they run.
 """
 
 from __future__ import annotations
@@ -112,7 +115,11 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
             from distributed import Client
             from distributed import as_completed as dask_completed
 
-            with Client(scheduler) as client:
+            try:
+                client = Client(scheduler, timeout=10)
+            except (OSError, TimeoutError) as exc:
+                raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+            with client:
                 futs = {client.submit(run_case, mission_path, c, str(out), control, False,
                                       pure=False): c for c in cases}
                 for f in dask_completed(futs):
