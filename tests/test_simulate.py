@@ -62,10 +62,9 @@ outputs = ["summary.json"]
 """
 
 
-def small(scale: float = 1.0, ts: float = 1.0, **kw) -> object:
-    """A 1.5-model-time mission; every SI number scaled so the model problem is the same."""
+def _small_values(scale: float = 1.0, ts: float = 1.0) -> dict:
     s, t = scale, ts
-    vals = dict(
+    return dict(
         poly=json.dumps([[0, 0], [s, 0], [s, s], [0, s]]), s=s, ts=t, no_spray="",
         alpha=0.8, sx=0.8 * s, sy=0.2 * s, noise=0.0, period=0.05 * t,
         init=json.dumps([[0.3 * s, 0.3 * s], [0.6 * s, 0.6 * s]]),
@@ -73,8 +72,11 @@ def small(scale: float = 1.0, ts: float = 1.0, **kw) -> object:
         law="original", params="{ k = 0.5 }", start=0.2 * t, gp=0.1 * t, swath=0.2 * s,
         t_end=1.5 * t, coverage="centralized",
     )
-    vals.update(kw)
-    return loads_mission(SMALL.format(**vals))
+
+
+def small(scale: float = 1.0, ts: float = 1.0, **kw) -> object:
+    """A 1.5-model-time mission; every SI number scaled so the model problem is the same."""
+    return loads_mission(SMALL.format(**{**_small_values(scale, ts), **kw}))
 
 
 def test_uncontrolled_total_is_the_sum_of_truth_samples() -> None:
@@ -244,3 +246,15 @@ def test_centroid_goals_are_one_lloyd_update() -> None:
             break
     with pytest.raises(ValueError, match="goal"):
         SimOptions(goal="nearest")
+
+
+def test_proportional_law_and_collocated_sensors_in_the_loop() -> None:
+    off = simulate(small(), SimOptions(control=False, frames=0))
+    prop = simulate(small(law="proportional", params="{ k = 20.0 }"), SimOptions(frames=0))
+    assert prop.law == "proportional" and prop.sprayed.sum() > 0
+    assert prop.amount[-1] < 0.95 * off.amount[-1]
+    m = loads_mission(SMALL.format(**{**_small_values(), "noise": 0.0}).replace(
+        "[vehicles]", "collocated = true\n[vehicles]"))
+    assert m.sensors.collocated
+    col = simulate(m, SimOptions(frames=0))
+    assert col.sprayed.sum() > 0 and np.all(col.sprayed <= m.vehicles.payload + 1e-12)
