@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from shapely.affinity import affine_transform
 
 from cropduster.guidance import (
     Dynamics,
@@ -181,14 +180,6 @@ class SimResult:
 
 
 # --------------------------------------------------------------------------------------------
-
-
-def _model_polygon(mission: Any):
-    """The field polygon in model units (the same affine map as field.to_model)."""
-    o = np.asarray(mission.field.to_model(np.zeros(2)), dtype=float)
-    e = np.asarray(mission.field.to_model(np.array([1.0, 0.0])), dtype=float) - o
-    n = np.asarray(mission.field.to_model(np.array([0.0, 1.0])), dtype=float) - o
-    return affine_transform(mission.field.polygon, [e[0], n[0], e[1], n[1], o[0], o[1]])
 
 
 class _Coverage:
