@@ -1,0 +1,117 @@
+"""``cropduster-sim`` / ``python -m sim``: N emulated MAVLink 2 copters on TCP, optionally a world.
+
+Vehicle i (from 0) serves on TCP HOST:(base-port + 10 i), system id i + 1, component 1. One line
+per vehicle is printed when ready; SIGINT/SIGTERM stop it cleanly (exit 0, logs flushed). Bad
+arguments print one line naming the option and value, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import signal
+import sys
+from pathlib import Path
+
+from cropduster.geo import GeoOrigin
+from cropduster.link.codec import signing_key_from_hex
+from sim.emulator import DEFAULT_HOME, Emulator, EmulatorConfig
+
+
+def _home(text: str) -> GeoOrigin:
+    parts = text.split(",")
+    if len(parts) not in (2, 3):
+        raise ValueError(f"--home = {text!r}: expected LAT,LON[,ALT]")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"--home = {text!r}: not numbers") from None
+    try:
+        return GeoOrigin(*vals)
+    except ValueError as exc:
+        raise ValueError(f"--home = {text!r}: {exc}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cropduster-sim", description=__doc__.splitlines()[0])
+    p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, "
+                   "or the mission's count)")
+    p.add_argument("--mission", type=Path, help="mission TOML: hosts the simulated world")
+    p.add_argument("--home", type=str, help="LAT,LON[,ALT] of vehicle 0 (without a mission origin)")
+    p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
+    p.add_argument("--base-port", type=int, default=5760)
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--signing-key", type=str, help="64 hex digits: MAVLink 2 signing key")
+    p.add_argument("--sensors-out", type=str, help="udp:HOST:PORT for sensor readings (JSON)")
+    p.add_argument("--log", type=Path, help="directory for tracks, events, sprays, truth")
+    p.add_argument("--drop", type=float, default=0.0, help="probability of dropping a frame")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency (wall)")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--boot-s", type=float, default=5.0, help="simulated seconds until EKF ready")
+    p.add_argument("--seed", type=int, default=0)
+    return p
+
+
+def config_from_args(a: argparse.Namespace):
+    """Validated (EmulatorConfig, world factory or None)."""
+    home = _home(a.home) if a.home else DEFAULT_HOME
+    key = signing_key_from_hex(a.signing_key) if a.signing_key else None
+    n = 1 if a.vehicles is None else a.vehicles
+    cfg = EmulatorConfig(vehicles=n, home=home, speedup=a.speedup, host=a.host,
+                         base_port=a.base_port, signing_key=key, drop=a.drop,
+                         latency_ms=a.latency_ms, autopilot=a.autopilot, boot_s=a.boot_s,
+                         log_dir=a.log, seed=a.seed)
+    factory = None
+    if a.sensors_out and not a.mission:
+        raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")
+    if a.mission:
+        from cropduster.config import load_mission
+        from sim.world import emulator_config_for, parse_udp_target, world_factory
+
+        mission = load_mission(a.mission)
+        if a.vehicles is not None and a.vehicles != mission.vehicles.count:
+            raise ValueError(f"--vehicles = {a.vehicles}: the mission has "
+                             f"{mission.vehicles.count} vehicles")
+        cfg = emulator_config_for(mission, cfg)
+        out = parse_udp_target(a.sensors_out) if a.sensors_out else None
+        factory = world_factory(mission, sensors_out=out, log_dir=a.log)
+    return cfg, factory
+
+
+async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
+    emu = Emulator(cfg, factory)
+    await emu.start()
+    for i, (host, port) in enumerate(emu.addresses):
+        ready(f"vehicle {i} sysid {i + 1} tcp:{host}:{port}")
+    sys.stdout.flush()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # not the main thread / platform
+            pass
+    try:
+        await stop.wait()
+    finally:
+        await emu.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        cfg, factory = config_from_args(args)
+    except (ValueError, OSError) as exc:
+        print(f"cropduster-sim: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(run(cfg, factory))
+    except OSError as exc:  # e.g. the port is taken
+        print(f"cropduster-sim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""Run logs under --log DIR: vehicle tracks (CSV), events and STATUSTEXTs, and drop/ignore counts."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+
+class RunLog:
+    """Writes tracks.csv while running (every ``period_s`` simulated seconds) and, on close,
+    events.csv and stats.json. Flushed on close (SIGINT/SIGTERM stop the emulator cleanly)."""
+
+    def __init__(self, directory: Path, emu, period_s: float = 1.0) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.emu = emu
+        self.period = period_s
+        self.next_t = 0.0
+        self._fh = open(self.dir / "tracks.csv", "w", newline="")  # noqa: SIM115
+        self._w = csv.writer(self._fh)
+        self._w.writerow(["t_s", "sysid", "north_m", "east_m", "alt_m", "vn_m_s", "ve_m_s",
+                          "mode", "armed", "spray_fraction", "tank_l"])
+
+    def update(self, t: float) -> None:
+        if t < self.next_t:
+            return
+        self.next_t = t + self.period
+        for v in self.emu.vehicles:
+            self._w.writerow([f"{v.t:.3f}", v.sysid, f"{v.n:.3f}", f"{v.e:.3f}", f"{v.alt:.3f}",
+                              f"{v.vn:.3f}", f"{v.ve:.3f}", v.mode, int(v.armed),
+                              f"{v.spray_fraction:.4f}", f"{v.tank_l:.4f}"])
+
+    def close(self) -> None:
+        self._fh.close()
+        with open(self.dir / "events.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t_s", "sysid", "kind", "text"])
+            rows = []
+            for v in self.emu.vehicles:
+                rows += [(t, v.sysid, "event", e) for t, e in v.events]
+                rows += [(t, v.sysid, f"statustext:{sev}", s) for t, sev, s in v.statustexts]
+            for r in sorted(rows, key=lambda r: r[0]):
+                w.writerow([f"{r[0]:.3f}", r[1], r[2], r[3]])
+        with open(self.dir / "stats.json", "w") as fh:
+            json.dump({"stats": self.emu.stats(), "errors": self.emu.errors,
+                       "ticks": self.emu.ticks}, fh, indent=1)

@@ -1,0 +1,222 @@
+"""The simulated world of a mission: the true infestation, the drones' sprays on it, ground sensors.
+
+The truth is the mission's field model *with* its sources, stepped on the emulator's simulated
+clock (model time = seconds / field.time_scale_s). Each vehicle whose pump runs removes pest as a
+``Spray`` sink at its position (rate = pump fraction x vehicles.spray_max_rate, radius =
+footprint_radius_m). Ground sensors sample the truth every ``sensors.period_s`` with the
+mission's noise and publish one JSON datagram per reading (schema: ``cropduster.sensors``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cropduster.config import Mission
+from cropduster.field import Spray
+from cropduster.scenario import build_field_model, sensor_positions_model
+from cropduster.sensors import Reading, encode
+from sim.vehicle import Vehicle
+
+
+def parse_udp_target(text: str) -> tuple[str, int]:
+    """'udp:HOST:PORT' -> (HOST, PORT); a clear ValueError otherwise."""
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
+        raise ValueError(f"sensors_out = {text!r}: expected udp:HOST:PORT")
+    port = int(parts[2])
+    if not 1 <= port <= 65535:
+        raise ValueError(f"sensors_out = {text!r}: port must be in 1..65535")
+    return parts[1], port
+
+
+@dataclass
+class WorldStats:
+    steps: int = 0
+    readings: int = 0
+    sent: int = 0
+    send_errors: int = 0
+    max_lag_s: float = 0.0
+    removed: dict[int, float] = field(default_factory=dict)  # sysid -> model amount removed
+
+
+class World:
+    """Truth field + sprays + sensors for one emulator run."""
+
+    MAX_STEPS_PER_UPDATE = 25  # keep the event loop responsive; the world catches up next tick
+
+    def __init__(self, mission: Mission, vehicles: list[Vehicle], *,
+                 sensors_out: tuple[str, int] | None = None, log_dir: Path | None = None,
+                 spraying: bool = True, snapshot_every_s: float = 10.0) -> None:
+        self.mission = mission
+        self.vehicles = vehicles
+        self.model = build_field_model(mission)
+        f = mission.field
+        self.ts = float(f.time_scale_s)
+        self.scale = float(f.scale_m)
+        self.dt_s = float(mission.model.dt) * self.ts
+        self.spraying = spraying
+        self.radius_model = float(mission.vehicles.footprint_radius_m) / self.scale
+        self.max_rate = float(mission.vehicles.spray_max_rate)
+        self.starts = np.asarray(mission.vehicles.initial_m, dtype=float)
+        self.sensor_xy_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
+        self.sensor_xy_model = sensor_positions_model(mission)
+        self.noise = float(mission.sensors.noise_std)
+        self.period = float(mission.sensors.period_s)
+        self.collocated = bool(mission.sensors.collocated)
+        self.rng = np.random.default_rng(getattr(mission.run, "seed", 0))
+        self.next_sample = 0.0
+        self.stats = WorldStats()
+        self.history: list[tuple[float, float]] = [(0.0, self.model.amount())]
+        self._sock = None
+        self.target = sensors_out
+        if sensors_out is not None:
+            self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self._sock.setblocking(False)
+        self.readings: list[Reading] = []
+        self.keep_readings = 10_000
+        self._log_dir = log_dir
+        self._snap_every = snapshot_every_s
+        self._next_snap = 0.0
+        self._snaps: list[tuple[float, np.ndarray]] = []
+        self._spray_rows = None
+        self._read_rows = None
+        if log_dir is not None:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            self._spray_file = open(log_dir / "sprays.csv", "w", newline="")  # noqa: SIM115
+            self._spray_rows = csv.writer(self._spray_file)
+            self._spray_rows.writerow(["t_s", "sysid", "x_m", "y_m", "rate_model", "removed_model"])
+            self._read_file = open(log_dir / "readings.jsonl", "w")  # noqa: SIM115
+        self._tank_setup()
+
+    def _tank_setup(self) -> None:
+        """Size each tank so that full pump empties it when the mission's payload is spent."""
+        vm = self.mission.vehicles
+        for v in self.vehicles:
+            if self.max_rate > 0 and "SIM_PUMP_LPS" in v.params:
+                litres = vm.payload / self.max_rate * self.ts * v.params["SIM_PUMP_LPS"]
+                v.params.set("SIM_TANK_L", litres)
+                v.tank_l = v.params["SIM_TANK_L"]
+
+    # ------------------------------------------------------------------ geometry
+    def vehicle_xy_m(self, i: int, v: Vehicle) -> tuple[float, float]:
+        """Field-local metres (x east, y north) of vehicle i: its start point plus its NED offset."""
+        return float(self.starts[i, 0] + v.e), float(self.starts[i, 1] + v.n)
+
+    def _to_model(self, xy_m: tuple[float, float]) -> tuple[float, float]:
+        p = self.mission.field.to_model(np.asarray(xy_m, dtype=float))
+        return float(p[0]), float(p[1])
+
+    # ------------------------------------------------------------------ time
+    def update(self, t_s: float) -> None:
+        """Step the truth up to simulated time ``t_s`` (bounded work per call), then sample."""
+        steps = 0
+        while self.model.t * self.ts + self.dt_s <= t_s + 1e-9:
+            if steps >= self.MAX_STEPS_PER_UPDATE:
+                self.stats.max_lag_s = max(self.stats.max_lag_s, t_s - self.model.t * self.ts)
+                break
+            self._step()
+            steps += 1
+        if t_s >= self.next_sample:
+            self._sample(t_s)
+            self.next_sample = max(self.next_sample + self.period, t_s - self.period)
+        if self._log_dir is not None and t_s >= self._next_snap:
+            self._snaps.append((self.model.t * self.ts, self.model.values.copy()))
+            self._next_snap = t_s + self._snap_every
+
+    def _step(self) -> None:
+        sprays, who = [], []
+        if self.spraying:
+            for i, v in enumerate(self.vehicles):
+                frac = v.spray_fraction
+                if frac > 0.0:
+                    xy = self.vehicle_xy_m(i, v)
+                    sprays.append(Spray(position=self._to_model(xy), rate=frac * self.max_rate,
+                                        radius=self.radius_model))
+                    who.append((v.sysid, xy))
+        removed = self.model.step(sprays=sprays)
+        self.stats.steps += 1
+        t_s = self.model.t * self.ts
+        for (sysid, xy), r, s in zip(who, removed, sprays, strict=True):
+            self.stats.removed[sysid] = self.stats.removed.get(sysid, 0.0) + float(r)
+            if self._spray_rows is not None:
+                self._spray_rows.writerow([f"{t_s:.3f}", sysid, f"{xy[0]:.3f}", f"{xy[1]:.3f}",
+                                           f"{s.rate:.6g}", f"{float(r):.6g}"])
+        self.history.append((t_s, self.model.amount()))
+
+    def _sample(self, t_s: float) -> None:
+        vals = self.model.sample(self.sensor_xy_model)
+        if self.noise > 0:
+            vals = vals + self.rng.normal(0.0, self.noise, vals.shape)
+        out = [Reading(i, t_s, float(x), float(y), float(val))
+               for i, ((x, y), val) in enumerate(zip(self.sensor_xy_m, vals, strict=True))]
+        if self.collocated:
+            for i, v in enumerate(self.vehicles):
+                xy = self.vehicle_xy_m(i, v)
+                val = float(self.model.sample(np.array([self._to_model(xy)]))[0])
+                if self.noise > 0:
+                    val += float(self.rng.normal(0.0, self.noise))
+                if math.isfinite(val):
+                    out.append(Reading(f"drone-{v.sysid}", t_s, xy[0], xy[1], val))
+        self.stats.readings += len(out)
+        for r in out:
+            data = encode(r)
+            if self._sock is not None:
+                try:
+                    self._sock.sendto(data, self.target)
+                    self.stats.sent += 1
+                except OSError:
+                    self.stats.send_errors += 1  # nobody listening / buffer full: drop
+            if self._log_dir is not None:
+                self._read_file.write(data.decode() + "\n")
+        self.readings.extend(out)
+        if len(self.readings) > self.keep_readings:
+            del self.readings[: len(self.readings) - self.keep_readings]
+
+    def amount_at(self, t_s: float) -> float:
+        """Truth amount (trapezoid integral) at simulated time t_s, linear between steps."""
+        ts = np.array([h[0] for h in self.history])
+        am = np.array([h[1] for h in self.history])
+        return float(np.interp(t_s, ts, am))
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+        if self._log_dir is not None:
+            self._spray_file.close()
+            self._read_file.close()
+            if self._snaps:
+                np.savez_compressed(self._log_dir / "truth.npz",
+                                    t_s=np.array([s[0] for s in self._snaps]),
+                                    values=np.stack([s[1] for s in self._snaps]))
+            with open(self._log_dir / "amount.json", "w") as fh:
+                json.dump({"t_s": [h[0] for h in self.history],
+                           "amount": [h[1] for h in self.history],
+                           "removed": self.stats.removed}, fh)
+
+
+def emulator_config_for(mission: Mission, base):
+    """The emulator configuration a mission implies: one vehicle per mission drone, homes at the
+    drones' start points around the field origin (or ``base.home`` without an origin)."""
+    from dataclasses import replace
+
+    origin = mission.field.origin if mission.field.origin is not None else base.home
+    starts = tuple((float(y), float(x)) for x, y in np.asarray(mission.vehicles.initial_m))
+    return replace(base, vehicles=int(mission.vehicles.count), home=origin, starts_ne_m=starts)
+
+
+def world_factory(mission: Mission, *, sensors_out: tuple[str, int] | None = None,
+                  log_dir: Path | None = None, spraying: bool = True):
+    """A factory for ``Emulator(world_factory=...)`` building this mission's World."""
+
+    def make(emu) -> World:
+        return World(mission, emu.vehicles, sensors_out=sensors_out,
+                     log_dir=None if log_dir is None else Path(log_dir), spraying=spraying)
+
+    return make

@@ -1,0 +1,56 @@
+"""The cropduster-sim command: ready lines, real ports, clean SIGTERM/SIGINT exit, one-line errors."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from sim.__main__ import main
+from sim.testing import Gcs
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--home", "100,0"], "--home"),
+        (["--home", "a,b"], "--home"),
+        (["--signing-key", "abc"], "signing_key"),
+        (["--speedup", "0"], "speedup"),
+        (["--vehicles", "0"], "vehicles"),
+        (["--drop", "1.5"], "drop"),
+        (["--sensors-out", "udp:127.0.0.1:9"], "--sensors-out"),
+        (["--mission", "no/such/file.toml"], "file.toml"),
+    ],
+)
+def test_bad_arguments_exit_2_naming_the_option(argv, fragment, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cropduster-sim: error:") and fragment in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--vehicles", "2", "--speedup", "20", "--base-port", "0",
+         "--log", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = [proc.stdout.readline() for _ in range(2)]
+        ports = [int(line.rsplit(":", 1)[1]) for line in lines]
+        assert [line.split()[:4] for line in lines] == [["vehicle", "0", "sysid", "1"],
+                                                         ["vehicle", "1", "sysid", "2"]]
+        for i, port in enumerate(ports):
+            g = Gcs(port)
+            try:
+                assert g.wait_heartbeat().get_srcSystem() == i + 1
+            finally:
+                g.close()
+        proc.send_signal(sig)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert (tmp_path / "tracks.csv").read_text().count("\n") > 2
+    assert (tmp_path / "stats.json").exists()

@@ -1,0 +1,104 @@
+"""The emulator's world: a drone spraying over the source lowers the truth; readings keep the schema."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from cropduster.config import load_mission
+from cropduster.sensors import decode
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import Gcs, M
+from sim.world import emulator_config_for, world_factory
+from tests.test_sim_guided import take_off
+
+SPEEDUP = 20.0
+T_CHECK = 40.0  # simulated seconds
+
+
+@pytest.fixture(scope="module")
+def mission():
+    return load_mission("missions/demo-field.toml", overrides=(
+        "vehicles.count=1", "vehicles.initial_m=[[150.0, 40.0]]",  # start on the hotspot
+        "model.nx=30", "model.ny=22", "sensors.period_s=2.0"))
+
+
+def fly(mission, spray: bool, tmp_path=None, sensors_out=None):
+    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP))
+    th = EmulatorThread(cfg, world_factory(mission, sensors_out=sensors_out, log_dir=tmp_path))
+    th.start()
+    g = Gcs(th.addresses[0][1])
+    try:
+        assert g.wait_heartbeat() is not None
+        take_off(g, 4.0)
+        if spray:
+            assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == M.MAV_RESULT_ACCEPTED
+        world = th.emu.world
+        while world.model.t * world.ts < T_CHECK + 1.0:
+            g.recv(None, timeout=0.05)
+        return world
+    finally:
+        g.close()
+        th.stop()
+
+
+def test_spraying_over_the_source_lowers_the_truth(mission, tmp_path):
+    sprayed = fly(mission, True, tmp_path)
+    control = fly(mission, False)
+    a, b = sprayed.amount_at(T_CHECK), control.amount_at(T_CHECK)
+    removed = sprayed.stats.removed[1]
+    assert removed > 0 and control.stats.removed == {}
+    assert a < b - 0.2 * removed, (a, b, removed)
+    # the same truth before any spraying: both runs agree at t = 2 s (before takeoff finished)
+    assert sprayed.amount_at(2.0) == pytest.approx(control.amount_at(2.0), rel=1e-9)
+    # logs: sprays at the drone's position (on the hotspot), truth snapshots, readings
+    rows = (tmp_path / "sprays.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,sysid,x_m,y_m")
+    x, y = (float(v) for v in rows[-1].split(",")[2:4])
+    assert abs(x - 150.0) < 1.0 and abs(y - 40.0) < 1.0
+    truth = np.load(tmp_path / "truth.npz")
+    assert truth["values"].shape[1:] == (23, 31)
+    assert (tmp_path / "readings.jsonl").stat().st_size > 0
+
+
+def test_readings_arrive_as_json_datagrams(mission):
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.5)
+    got, raw = [], []
+    stop = threading.Event()
+
+    def listen() -> None:  # read while the emulator runs (a socket buffer holds ~300 datagrams)
+        while not stop.is_set():
+            try:
+                raw.append(rx.recv(65536))
+            except TimeoutError:
+                continue
+
+    th = threading.Thread(target=listen)
+    th.start()
+    try:
+        world = fly(mission, False, sensors_out=rx.getsockname())
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        th.join()
+        rx.close()
+    got = [decode(d) for d in raw]
+    n = len(mission.sensors.positions_m)
+    ground = [r for r in got if isinstance(r.sensor, int)]
+    assert {r.sensor for r in ground} == set(range(n))
+    # each ground reading carries its sensor's mission position; one per period per sensor
+    pos = mission.sensors.positions_m
+    for r in ground[:n * 3]:
+        assert (r.x_m, r.y_m) == pytest.approx(tuple(pos[r.sensor]))
+    times = sorted({r.t for r in ground if r.sensor == 0})
+    assert np.median(np.diff(times)) == pytest.approx(2.0, abs=0.1)
+    # the collocated drone sensor reports from the drone's position (the hotspot)
+    drone = [r for r in got if r.sensor == "drone-1"]
+    assert drone and abs(drone[-1].x_m - 150.0) < 1.0 and abs(drone[-1].y_m - 40.0) < 1.0
+    assert len(got) > 0.9 * world.stats.sent  # loopback UDP may drop a few under load
