@@ -190,3 +190,19 @@ def test_lawnmower_covers_field(poly: Polygon, swath: float, count: int) -> None
     grown = poly.buffer(1e-9)
     for p in paths:
         assert all(grown.contains(Point(q)) for q in p)
+
+
+def test_open_loop_tracking_of_a_prescribed_path_has_the_analytic_lag() -> None:
+    """Goal moving at constant velocity u: the 2nd-order vehicle settles kv*u/kp behind it
+    (1st order: u/kp behind), the steady state of the paper's actuator dynamics."""
+    path = WaypointPath(np.array([[0.0, 0.0], [100.0, 0.0]]), speed=0.5)
+    for order, lag in ((2, 1.0 * 0.5 / 6.0), (1, 0.5 / 6.0)):
+        dyn = Dynamics(order=order, kp=6.0, kv=1.0)
+        st = VehicleState.at_rest([[0.0, 0.0]])
+        dt = 0.01
+        for k in range(2000):  # the goal is the path point at the end of each step
+            st = dyn.step(st, path.position((k + 1) * dt)[None, :], dt)
+        goal = path.position(2000 * dt)
+        # the goal held over each step is on average u*dt/2 ahead of the moving point
+        assert goal[0] - st.position[0, 0] == pytest.approx(lag - 0.5 * dt * 0.5, rel=1e-3)
+        assert st.velocity[0, 0] == pytest.approx(0.5, rel=1e-6)
