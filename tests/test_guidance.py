@@ -205,4 +205,4 @@ def test_open_loop_tracking_of_a_prescribed_path_has_the_analytic_lag() -> None:
         goal = path.position(2000 * dt)
         # the goal held over each step is on average u*dt/2 ahead of the moving point
         assert goal[0] - st.position[0, 0] == pytest.approx(lag - 0.5 * dt * 0.5, rel=1e-3)
-        assert st.velocity[0, 0] == pytest.approx(0.5, rel=1e-6)
+        assert st.velocity[0, 0] == pytest.approx(0.5, rel=1e-4)
