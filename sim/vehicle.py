@@ -390,7 +390,7 @@ class Vehicle:
 
     # ------------------------------------------------------------------ commands
     def _c_arm(self, p, frame, ch) -> int:
-        force = int(round(p[1])) == FORCE_MAGIC
+        force = _i(p[1]) == FORCE_MAGIC
         if p[0] >= 0.5:
             return self.arm(force)
         return self.disarm(force, "command")
@@ -466,12 +466,12 @@ class Vehicle:
         return ACCEPTED if self.set_mode(RTL) else FAILED
 
     def _c_do_set_mode(self, p, frame, ch) -> int:
-        if int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return ACCEPTED if self.set_mode(int(p[1])) else FAILED
+        if _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return ACCEPTED if self.set_mode(_i(p[1])) else FAILED
         return UNSUPPORTED
 
     def _c_set_message_interval(self, p, frame, ch) -> int:
-        mid, us = int(p[0]), p[1]
+        mid, us = _i(p[0]), p[1]
         if mid not in STREAMABLE:
             return FAILED
         if us < 0:
@@ -481,13 +481,13 @@ class Vehicle:
         return ACCEPTED
 
     def _c_get_message_interval(self, p, frame, ch) -> int:
-        mid = int(p[0])
+        mid = _i(p[0])
         s = ch.streams.get(mid)
         ch.send(M.MAVLink_message_interval_message(mid, int(s[0] * 1e6) if s else -1))
         return ACCEPTED
 
     def _c_request_message(self, p, frame, ch) -> int:
-        mid = int(p[0])
+        mid = _i(p[0])
         msg = self.build(mid)
         if msg is None:
             return FAILED
@@ -507,7 +507,7 @@ class Vehicle:
         return ACCEPTED
 
     def _c_do_set_servo(self, p, frame, ch) -> int:
-        chan, pwm = int(p[0]), int(p[1])
+        chan, pwm = _i(p[0]), _i(p[1])
         if not 1 <= chan <= 16:
             return FAILED
         fn = self._function(chan)
@@ -546,7 +546,7 @@ class Vehicle:
         return ACCEPTED
 
     def _c_set_mission_current(self, p, frame, ch) -> int:
-        return ACCEPTED if self._set_mission_current(int(p[0])) else FAILED
+        return ACCEPTED if self._set_mission_current(_i(p[0])) else FAILED
 
     def _c_set_home(self, p, frame, ch) -> int:
         if p[0] >= 0.5:
@@ -1172,6 +1172,11 @@ class Vehicle:
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self._boot_ms())
 
     _builders: dict = {}
+
+
+def _i(x: float) -> int:
+    """A command parameter as an integer (NaN, which MAVSDK sends for unused ones, is 0)."""
+    return int(round(x)) if math.isfinite(x) else 0
 
 
 def _param_name(raw: bytes | str) -> str:
