@@ -25,7 +25,7 @@ from pathlib import Path
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
 from sim.clock import SimClock
-from sim.vehicle import Channel, Vehicle, VehicleConfig
+from sim.vehicle import PHYSICS_DT, Channel, Vehicle, VehicleConfig
 
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
 RADIO_STATUS_ID = 109
@@ -47,7 +47,7 @@ class EmulatorConfig:
     latency_ms: float = 0.0
     autopilot: str = "ardupilot"
     boot_s: float = 5.0
-    tick_s: float = 0.002  # wall seconds between ticks at most (the loop also yields to I/O)
+    tick_s: float | None = None  # wall seconds between ticks; None: one physics step per tick
     spacing_m: float = 5.0  # vehicles without a mission start this far apart (east)
     starts_ne_m: tuple[tuple[float, float], ...] = ()  # per-vehicle start offsets (N, E) from home
     log_dir: Path | None = None
@@ -247,8 +247,14 @@ class Emulator:
             self.world = self.world_factory(self)
         self._task = asyncio.create_task(self._run())
 
+    def tick_wall_s(self) -> float:
+        """Wall seconds between ticks: about one 0.05 s physics step, within 1..20 ms."""
+        if self.cfg.tick_s is not None:
+            return self.cfg.tick_s
+        return min(0.02, max(0.001, PHYSICS_DT / self.cfg.speedup))
+
     async def _run(self) -> None:
-        tick = self.cfg.tick_s
+        tick = self.tick_wall_s()
         while True:
             self.step()
             await asyncio.sleep(tick)

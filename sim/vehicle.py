@@ -1023,9 +1023,9 @@ class Vehicle:
                 msg = self.build(mid)
                 if msg is not None:
                     ch.send(msg)
-                s[1] += s[0]
-                if s[1] < t:
-                    s[1] = t + s[0]
+                s[1] += s[0]  # keep the phase through small delays ...
+                if s[1] <= t - s[0]:
+                    s[1] = t + s[0]  # ... but never burst to catch up a long stall
 
     def heartbeat(self) -> object:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
