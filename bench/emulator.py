@@ -4,7 +4,8 @@ Each drone gets the load a planner puts on it: LOCAL_POSITION_NED and GLOBAL_POS
 10 Hz (simulated) requested with SET_MESSAGE_INTERVAL, and a SET_POSITION_TARGET_LOCAL_NED at
 20 Hz (simulated). The emulator runs as its own process (``python -m sim``) exactly as deployed;
 the load generator is a light asyncio client (pre-encoded setpoints, header-only frame counting)
-so that it is not the bottleneck on this 2-core machine.
+so that it is not the bottleneck on this 2-core machine. By default every drone flies (GUIDED,
+armed, airborne, chasing a setpoint 40 m away); ``--idle`` leaves them on the ground.
 
 A run "holds" when every drone receives both streams at >= 90 % of 10 Hz of simulated time, with
 no telemetry gap over 0.5 simulated s, the client kept its setpoint rate, and afterwards every
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import os
 import struct
 import subprocess
@@ -49,6 +51,11 @@ class Drone(asyncio.Protocol):
         self.stamps: list[int] = []
         self.transport = None
         self.acks = 0
+        self.last_local = bytes(28)
+
+    def altitude(self) -> float:
+        """-z of the last LOCAL_POSITION_NED (time_boot_ms, x, y, z, ...)."""
+        return -struct.unpack_from("<f", self.last_local, 12)[0]
 
     def connection_made(self, transport) -> None:
         self.transport = transport
@@ -68,8 +75,8 @@ class Drone(asyncio.Protocol):
             if msgid in self.counts:
                 self.counts[msgid] += 1
                 if msgid == IDS[0]:  # time_boot_ms leads; MAVLink 2 strips trailing zeros
-                    head = bytes(buf[i + 10:i + 10 + min(4, buf[i + 1])]).ljust(4, b"\0")
-                    self.stamps.append(struct.unpack("<I", head)[0])
+                    self.last_local = bytes(buf[i + 10:i + 10 + buf[i + 1]]).ljust(28, b"\0")
+                    self.stamps.append(struct.unpack_from("<I", self.last_local)[0])
             elif msgid == M.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.acks += 1
             i += length
@@ -80,7 +87,7 @@ def encode(msg, mav) -> bytes:
     return bytes(msg.pack(mav))
 
 
-async def run_load(ports: list[int], speedup: float, seconds: float) -> dict:
+async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) -> dict:
     loop = asyncio.get_running_loop()
     drones: list[Drone] = []
     for i, port in enumerate(ports):
@@ -97,6 +104,22 @@ async def run_load(ports: list[int], speedup: float, seconds: float) -> dict:
             0, d.sysid, 0, M.MAV_FRAME_LOCAL_NED, 3576, 10.0, 5.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0),
             gcs))
     hb = encode(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), gcs)
+    if fly:  # every drone flies: GUIDED, armed, took off to 10 m, chasing its setpoints
+        await asyncio.sleep(6.0 / speedup)  # the boot period (5 s simulated)
+        for d in drones:
+            for cmd, p in ((M.MAV_CMD_DO_SET_MODE, (1, 4)),
+                           (M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0)),
+                           (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 10))):
+                p = tuple(p) + (0,) * (7 - len(p))
+                d.transport.write(encode(M.MAVLink_command_long_message(
+                    d.sysid, 0, cmd, 0, *p), gcs))
+        await asyncio.sleep(5.0 / speedup)
+        setpoints = []
+        for k, d in enumerate(drones):  # a fixed target 40 m away in a different direction each
+            ang = 2 * math.pi * k / len(drones)
+            setpoints.append(encode(M.MAVLink_set_position_target_local_ned_message(
+                0, d.sysid, 0, M.MAV_FRAME_LOCAL_NED, 3576, 40 * math.cos(ang),
+                40 * math.sin(ang), -10.0, 0, 0, 0, 0, 0, 0, 0, 0), gcs))
     await asyncio.sleep(0.5)
     for d in drones:  # measure from here
         d.counts = {i: 0 for i in IDS}
@@ -129,6 +152,7 @@ async def run_load(ports: list[int], speedup: float, seconds: float) -> dict:
     while any(d.acks == 0 for d in drones) and time.monotonic() - t_ack < 1.0:
         await asyncio.sleep(0.005)
     acked = sum(1 for d in drones if d.acks)
+    airborne = sum(1 for d in drones if d.altitude() > 5.0)
     for d in drones:
         d.transport.close()
     sim = wall * speedup
@@ -138,23 +162,25 @@ async def run_load(ports: list[int], speedup: float, seconds: float) -> dict:
         s = d.stamps
         gaps.append(max((b - a for a, b in zip(s, s[1:], strict=False)), default=1e9) / 1000)
     return {"rate_min": min(rates), "rate_mean": sum(rates) / len(rates), "gap_max": max(gaps),
-            "setpoint_rate": sent / sim, "wall": wall, "acked": acked, "n": len(drones)}
+            "setpoint_rate": sent / sim, "wall": wall, "acked": acked, "n": len(drones),
+            "airborne": airborne}
 
 
-def measure(n: int, speedup: float, seconds: float) -> dict:
+def measure(n: int, speedup: float, seconds: float, fly: bool = True) -> dict:
     proc = subprocess.Popen([sys.executable, "-m", "sim", "--vehicles", str(n), "--speedup",
                              str(speedup), "--base-port", "0"], stdout=subprocess.PIPE, text=True)
     try:
         ports = [int(proc.stdout.readline().rsplit(":", 1)[1]) for _ in range(n)]
         c0, w0 = cpu_seconds(proc.pid), time.monotonic()
-        res = asyncio.run(run_load(ports, speedup, seconds))
+        res = asyncio.run(run_load(ports, speedup, seconds, fly))
         c1, w1 = cpu_seconds(proc.pid), time.monotonic()
     finally:
         proc.terminate()
         proc.wait(10)
     res["cpu"] = (c1 - c0) / (w1 - w0)
     res["held"] = (res["rate_min"] >= 0.9 * TELEMETRY_HZ and res["gap_max"] <= 0.5
-                   and res["setpoint_rate"] >= 0.9 * SETPOINT_HZ and res["acked"] == n)
+                   and res["setpoint_rate"] >= 0.9 * SETPOINT_HZ and res["acked"] == n
+                   and (not fly or res["airborne"] == n))
     return res
 
 
@@ -163,18 +189,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--counts", default="4,8,16,24,32,48,64")
     ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--idle", action="store_true", help="drones stay on the ground (no flight)")
     a = ap.parse_args(argv)
     counts = [int(c) for c in a.counts.split(",")]
-    print(f"speedup {a.speedup:g}x; per drone: 2 streams x {TELEMETRY_HZ:g} Hz, setpoints "
+    state = "idle" if a.idle else "flying"
+    print(f"speedup {a.speedup:g}x; {state}; per drone: 2 streams x {TELEMETRY_HZ:g} Hz, setpoints "
           f"{SETPOINT_HZ:g} Hz (simulated); {os.cpu_count()} cores")
     print(f"{'N':>4} {'held':>5} {'telem Hz min':>12} {'mean':>6} {'max gap s':>9} "
-          f"{'setpt Hz':>8} {'acked':>6} {'emu CPU':>8} {'CPU/drone':>9}")
+          f"{'setpt Hz':>8} {'acked':>6} {'flying':>6} {'emu CPU':>8} {'CPU/drone':>9}")
     best, best_res = 0, None
     for n in counts:
-        r = measure(n, a.speedup, a.seconds)
+        r = measure(n, a.speedup, a.seconds, fly=not a.idle)
         print(f"{n:>4} {'yes' if r['held'] else 'NO':>5} {r['rate_min']:>12.2f} "
               f"{r['rate_mean']:>6.2f} {r['gap_max']:>9.2f} {r['setpoint_rate']:>8.2f} "
-              f"{r['acked']:>6} "
+              f"{r['acked']:>6} {r['airborne']:>6} "
               f"{100 * r['cpu']:>7.1f}% {100 * r['cpu'] / n:>8.2f}%", flush=True)
         if r["held"]:
             best, best_res = n, r

@@ -146,8 +146,7 @@ class TcpChannel(Channel, asyncio.Protocol):
             return
         v = self.vehicle
         try:
-            v.update(self.emu.clock.now())
-            v.handle(msg, self)
+            v.handle(msg, self)  # at the vehicle's time of the last tick (< one tick old)
         except Exception as exc:  # a handler bug must not kill the connection; count it
             self.counters["handler_error:" + type(exc).__name__] += 1
             self.emu.errors.append(repr(exc))
@@ -255,9 +254,15 @@ class Emulator:
 
     async def _run(self) -> None:
         tick = self.tick_wall_s()
+        loop = asyncio.get_running_loop()
+        due = loop.time()
         while True:
             self.step()
-            await asyncio.sleep(tick)
+            due += tick  # absolute deadlines: the period stays `tick` while work fits in it
+            now = loop.time()
+            if due < now - 5 * tick:
+                due = now  # overloaded: do not try to catch up a long stall
+            await asyncio.sleep(max(0.0, due - now))
 
     def step(self) -> None:
         """One tick: every vehicle to the current simulated time, the world, then streams."""

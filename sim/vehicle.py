@@ -777,7 +777,7 @@ class Vehicle:
         self._failsafes()
 
     def _failsafes(self) -> None:
-        p = self.params
+        p = self.params.values  # plain dict: hot path
         # GCS failsafe
         fs = int(p["FS_GCS_ENABLE"])
         if fs and self.armed and self.last_gcs_hb is not None and not self.gcs_failsafe and \
@@ -827,13 +827,13 @@ class Vehicle:
     def _speed_limit(self) -> float:
         if self.speed_override is not None:
             return self.speed_override
-        if self.mode == RTL and self.params["RTL_SPEED"] > 0:
-            return self.params["RTL_SPEED"] / 100
-        return self.params["WPNAV_SPEED"] / 100
+        if self.mode == RTL and self.params.values["RTL_SPEED"] > 0:
+            return self.params.values["RTL_SPEED"] / 100
+        return self.params.values["WPNAV_SPEED"] / 100
 
     def _step(self, dt: float) -> None:
         """One physics step: the mode's target, a point-mass with speed/accel/climb limits."""
-        p = self.params
+        p = self.params.values  # plain dict: hot path
         if self.mode == GUIDED and self.tgt_vel is not None and \
                 self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
             self.tgt_vel = None  # ArduPilot stops after 3 s without a velocity command
@@ -949,7 +949,7 @@ class Vehicle:
     # ------------------------------------------------------------------ sprayer
     def _sprayer(self, dt: float) -> None:
         """ArduPilot's AC_Sprayer: pump = speed x SPRAY_PUMP_RATE, on/off delays, then the tank."""
-        p = self.params
+        p = self.params.values  # plain dict: hot path
         if self.sprayer_active and p["SPRAY_ENABLE"]:
             speed_cm = self.ground_speed * 100.0
             should = self.spraying
@@ -1016,16 +1016,20 @@ class Vehicle:
 
     # ------------------------------------------------------------------ telemetry
     def emit(self, ch: Channel) -> None:
-        """Send every stream of ``ch`` that is due (at most one of each per call)."""
+        """Send every stream of ``ch`` that is due. A late tick may send a stream twice so its
+        rate holds on the simulated clock; a longer stall is skipped, never burst out."""
         t = self.t
         for mid, s in ch.streams.items():
             if t >= s[1]:
                 msg = self.build(mid)
                 if msg is not None:
                     ch.send(msg)
-                s[1] += s[0]  # keep the phase through small delays ...
-                if s[1] <= t - s[0]:
-                    s[1] = t + s[0]  # ... but never burst to catch up a long stall
+                s[1] += s[0]
+                if t >= s[1] and msg is not None and s[1] > t - s[0]:
+                    ch.send(msg)  # one interval behind: catch up once
+                    s[1] += s[0]
+                if s[1] <= t:
+                    s[1] = t + s[0]
 
     def heartbeat(self) -> object:
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
