@@ -94,10 +94,13 @@ class TcpChannel(Channel, asyncio.Protocol):
         self.counters: Counter = Counter()
         self._rx_count = 0
         self._stale_armed = False
+        self.tlog = None
 
     # asyncio.Protocol
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
+        if self.emu.log is not None:
+            self.tlog = self.emu.log.open_tlog(self.vehicle.sysid)
         self.streams[0] = [1.0, self.vehicle.t]  # HEARTBEAT at 1 Hz to every client
         self.vehicle.attach(self)
         self.emu.channels.append(self)
@@ -141,6 +144,8 @@ class TcpChannel(Channel, asyncio.Protocol):
     def _deliver(self, msg: object) -> None:
         if self.closed:
             return
+        if self.tlog is not None:
+            self.tlog(msg.get_msgbuf())
         if self.emu.cfg.drop and self.emu.rng.random() < self.emu.cfg.drop:
             self.counters["dropped_in"] += 1
             return
@@ -169,6 +174,8 @@ class TcpChannel(Channel, asyncio.Protocol):
         if tr.get_write_buffer_size() > MAX_WRITE_BUFFER:
             self.counters["overflow"] += 1  # a client that does not read: drop, do not grow
             return
+        if self.tlog is not None:
+            self.tlog(buf)
         if emu.latency_s > 0:
             emu.loop.call_later(emu.latency_s, self._write_now, bytes(buf))
         else:

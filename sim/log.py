@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import struct
+import time
 from pathlib import Path
 
 
@@ -21,6 +23,27 @@ class RunLog:
         self._w = csv.writer(self._fh)
         self._w.writerow(["t_s", "sysid", "north_m", "east_m", "alt_m", "vn_m_s", "ve_m_s",
                           "mode", "armed", "spray_fraction", "tank_l"])
+        self._epoch_us = int(time.time() * 1e6)
+        self._tlogs: dict[str, object] = {}
+        self._clients = 0
+
+    def open_tlog(self, sysid: int):
+        """A new telemetry log for one client of vehicle ``sysid``; returns a writer of frames.
+
+        Records are 8-byte big-endian microseconds + the raw frame (both directions), stamped
+        with the wall time at start plus *simulated* seconds, so time gaps read back simulated."""
+        name = f"v{sysid}-c{self._clients}.tlog"
+        self._clients += 1
+        fh = open(self.dir / name, "wb")  # noqa: SIM115
+        self._tlogs[name] = fh
+        clock = self.emu.clock
+        epoch = self._epoch_us
+
+        def write(frame: bytes) -> None:
+            if not fh.closed:
+                fh.write(struct.pack(">Q", epoch + int(clock.now() * 1e6)) + bytes(frame))
+
+        return write
 
     def update(self, t: float) -> None:
         if t < self.next_t:
@@ -33,6 +56,8 @@ class RunLog:
 
     def close(self) -> None:
         self._fh.close()
+        for fh in self._tlogs.values():
+            fh.close()
         with open(self.dir / "events.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["t_s", "sysid", "kind", "text"])

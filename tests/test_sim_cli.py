@@ -45,6 +45,8 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
             g = Gcs(port)
             try:
                 assert g.wait_heartbeat().get_srcSystem() == i + 1
+                for _ in range(3):
+                    assert g.recv("HEARTBEAT") is not None
             finally:
                 g.close()
         proc.send_signal(sig)
@@ -54,3 +56,16 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
             proc.kill()
     assert (tmp_path / "tracks.csv").read_text().count("\n") > 2
     assert (tmp_path / "stats.json").exists()
+    # each client's traffic as a .tlog that pymavlink reads back, stamped on the simulated clock
+    from cropduster.link.codec import mavutil
+
+    tlogs = sorted(tmp_path.glob("v1-c*.tlog"))
+    assert tlogs
+    log = mavutil.mavlink_connection(str(tlogs[0]))
+    beats = []
+    while (m := log.recv_match(type="HEARTBEAT")) is not None:
+        if m.get_srcSystem() == 1:
+            beats.append(m._timestamp)
+    assert len(beats) >= 2
+    gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
+    assert all(0.9 < gap < 1.2 for gap in gaps)  # 1 Hz heartbeats, in simulated seconds

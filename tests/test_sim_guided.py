@@ -270,3 +270,35 @@ def test_two_vehicles_have_their_own_ids_and_ports(emulator):
             g0b.close()
     finally:
         g1.close()
+
+
+def test_four_drones_at_50x_fly_at_once():
+    """The issue's load case: 4 vehicles at speedup 50, each flown by its own client at once."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    th = EmulatorThread(EmulatorConfig(vehicles=4, base_port=0, speedup=50.0))
+    th.start()
+
+    def mission(i: int) -> tuple[float, float, float]:
+        g = Gcs(th.addresses[i][1])
+        try:
+            assert g.wait_heartbeat().get_srcSystem() == i + 1
+            take_off(g, 6.0 + i)
+            g.goto_local(10.0 * (i + 1), -5.0 * i, -(6.0 + i))
+            m = g.wait("LOCAL_POSITION_NED", lambda m: math.dist(
+                (m.x, m.y, m.z), (10.0 * (i + 1), -5.0 * i, -(6.0 + i))) < 0.3)
+            assert m is not None
+            assert g.set_mode(9) == 0
+            assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=10) is not None
+            return m.x, m.y, m.z
+        finally:
+            g.close()
+
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            ends = list(pool.map(mission, range(4)))
+        assert len(ends) == 4
+        assert all(not v.armed and v.landed for v in th.vehicles)
+        assert th.emu.errors == []
+    finally:
+        th.stop()

@@ -150,3 +150,26 @@ def test_signing(emu_thread):
     finally:
         for g in (right, unsigned, wrong):
             g.close()
+
+
+@pytest.mark.parametrize("emu_thread", [{"drop": 0.3, "latency_ms": 30.0}], indirect=True)
+def test_drop_and_latency(emu_thread):
+    """--drop loses frames both ways (counted); --latency-ms delays every frame each way."""
+    th = emu_thread
+    g = Gcs(th.addresses[0][1])
+    try:
+        assert g.wait_heartbeat() is not None
+        # round trips take at least twice the one-way latency; some are lost, so retry
+        acked = 0
+        for _ in range(20):
+            t0 = time.monotonic()
+            r = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                          timeout=0.3)
+            if r is not None:
+                acked += 1
+                assert time.monotonic() - t0 >= 0.055
+        assert 0 < acked < 20
+        stats = th.emu.stats()
+        assert stats.get("dropped_in", 0) > 0 and stats.get("dropped_out", 0) > 0
+    finally:
+        g.close()

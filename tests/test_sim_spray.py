@@ -161,3 +161,23 @@ def test_gcs_failsafe_needs_the_right_sysid(flying):
         assert th.vehicles[0].alt > 1.0  # it was flying when the failsafe hit
     finally:
         other.close()
+
+
+def test_low_battery_failsafe_rtl_with_spray_off(flying):
+    th, g = flying
+    set_param(g, "BATT_CAPACITY", 200)  # mAh: ~20 A in the air uses it in ~36 s
+    set_param(g, "BATT_LOW_MAH", 150)  # failsafe once less than 150 mAh remain
+    set_param(g, "BATT_FS_LOW_ACT", 2)  # 2 = RTL
+    take_off(g, 10.0)
+    g.goto_local(25.0, 0.0, -10.0)
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == 0
+    hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=30 / SPEEDUP + 5)
+    assert hb is not None
+    text = g.wait_text("Battery 1 is low")
+    assert text is not None
+    v = th.vehicles[0]
+    used = float(text.split("used")[1].split("mAh")[0])
+    assert 50 <= used <= 52  # it fired once 200 - 150 mAh were used (to within a tick)
+    assert v.spray_fraction == 0 and v.servo[9] == 1000
+    sys_status = g.recv("SYS_STATUS")
+    assert sys_status.battery_remaining <= 75
