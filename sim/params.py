@@ -59,6 +59,7 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "SIM_PUMP_LPS": ParamSpec(0.1, REAL32, 0, 100),
         "SIM_WIND_N": ParamSpec(0.0, REAL32, -50, 50),
         "SIM_WIND_E": ParamSpec(0.0, REAL32, -50, 50),
+        "SIM_AIRSPEED_MAX": ParamSpec(12.0, REAL32, 1, 50),  # what full tilt gives, m/s
     }
     functions = {1: 33, 2: 34, 3: 35, 4: 36, 9: 22, 10: 23}  # motors 1-4, pump 9, spinner 10
     for ch in range(1, 17):

@@ -884,6 +884,13 @@ class Vehicle:
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
                 want_d = _approach1(td - self.d, dn_max, up_max, acc)
             want_d = _clamp(want_d, -up_max, dn_max if not landing else max(dn_max, want_d))
+        # wind: the air-relative velocity is capped (full tilt), so a headwind slows the ground
+        wn, we = p["SIM_WIND_N"], p["SIM_WIND_E"]
+        if (wn or we) and self.armed and self.mode not in (STABILIZE, ALT_HOLD):
+            an, ae = want_n - wn, want_e - we
+            air, amax = math.hypot(an, ae), p["SIM_AIRSPEED_MAX"]
+            if air > amax:
+                want_n, want_e = an * amax / air + wn, ae * amax / air + we
         # acceleration-limited velocity change
         dvn, dve = want_n - self.vn, want_e - self.ve
         dv = math.hypot(dvn, dve)

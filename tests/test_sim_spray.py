@@ -181,3 +181,17 @@ def test_low_battery_failsafe_rtl_with_spray_off(flying):
     assert v.spray_fraction == 0 and v.servo[9] == 1000
     sys_status = g.recv("SYS_STATUS")
     assert sys_status.battery_remaining <= 75
+
+
+def test_headwind_beyond_full_tilt_slows_the_ground_speed(flying):
+    th, g = flying
+    set_param(g, "SIM_WIND_N", -10.0)  # air moving south at 10 m/s
+    set_param(g, "SIM_AIRSPEED_MAX", 12.0)
+    take_off(g, 10.0)
+    velocity(g, 5.0, 0.0)  # north, into the wind: needs 15 m/s of air, gets 12 -> 2 m/s ground
+    m = g.wait("LOCAL_POSITION_NED", lambda m: m.vx > 1.9)
+    assert m is not None
+    speeds = [g.recv("LOCAL_POSITION_NED").vx for _ in range(10)]
+    assert max(speeds) == pytest.approx(2.0, abs=0.02)
+    velocity(g, -5.0, 0.0)  # downwind: 5 m/s ground needs only 5 m/s of air
+    assert g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx + 5.0) < 0.01) is not None
