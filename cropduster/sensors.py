@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from cropduster.errors import CropdusterError
 
-__all__ = ["Reading", "ReadingError", "FIELDS", "encode", "decode"]
+__all__ = ["Reading", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
 
 FIELDS = ("sensor", "t", "x_m", "y_m", "value")
 
@@ -72,6 +75,31 @@ class Reading:
 def encode(reading: Reading) -> bytes:
     """A reading as one compact UTF-8 JSON object (one datagram)."""
     return json.dumps(reading.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def encode_many(sensors: Sequence[int | str], t: float, x_m, y_m, values) -> list[bytes]:
+    """Many readings taken at one time ``t``, validated in bulk, each encoded exactly as
+    :func:`encode` would (a fast path for a simulated sensor network)."""
+    t = _number("t", t)
+    cols = {"x_m": x_m, "y_m": y_m, "value": values}
+    arrays = {}
+    for name, col in cols.items():
+        a = np.asarray(col, dtype=float).reshape(-1)
+        if len(a) != len(sensors):
+            raise ReadingError(name, len(a), f"needs {len(sensors)} values (one per sensor)")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ReadingError(name, float(a[bad[0]]), "must be finite (not NaN or infinity)")
+        arrays[name] = a.tolist()
+    head = f',"t":{t!r},"x_m":'
+    out = []
+    for s, x, y, v in zip(sensors, arrays["x_m"], arrays["y_m"], arrays["value"], strict=True):
+        if isinstance(s, bool) or not isinstance(s, int | str) or s == "" or (
+                isinstance(s, int) and s < 0):
+            Reading(s, t, x, y, v)  # raises the precise ReadingError
+        sid = str(s) if isinstance(s, int) else json.dumps(s)
+        out.append(f'{{"sensor":{sid}{head}{x!r},"y_m":{y!r},"value":{v!r}}}'.encode())
+    return out
 
 
 def decode(data: bytes | str) -> Reading:

@@ -322,6 +322,11 @@ class Emulator:
             if sg.secret_key is not None:
                 out["signing:badsig"] += sg.badsig_count
                 out["signing:reject_unsigned"] += sg.reject_count
+        w = self.world
+        if w is not None and hasattr(w, "stats"):
+            out["world:steps"] = w.stats.steps
+            out["world:readings"] = w.stats.readings
+            out["world:max_lag_ms_sim"] = int(1000 * w.stats.max_lag_s)
         return dict(out)
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 from cropduster.config import Mission
 from cropduster.field import Spray
 from cropduster.scenario import build_field_model, sensor_positions_model
-from cropduster.sensors import Reading, encode
+from cropduster.sensors import encode_many
 from sim.vehicle import Vehicle
 
 
@@ -79,8 +78,8 @@ class World:
         if sensors_out is not None:
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.setblocking(False)
-        self.readings: list[Reading] = []
-        self.keep_readings = 10_000
+        self.readings: list[tuple[float, list[bytes]]] = []  # recent (t, datagrams)
+        self.keep_readings = 100
         self._log_dir = log_dir
         self._snap_every = snapshot_every_s
         self._next_snap = 0.0
@@ -154,28 +153,32 @@ class World:
         vals = self.model.sample(self.sensor_xy_model)
         if self.noise > 0:
             vals = vals + self.rng.normal(0.0, self.noise, vals.shape)
-        out = [Reading(i, t_s, float(x), float(y), float(val))
-               for i, ((x, y), val) in enumerate(zip(self.sensor_xy_m, vals, strict=True))]
+        ids: list[int | str] = list(range(len(vals)))
+        xs, ys = list(self.sensor_xy_m[:, 0]), list(self.sensor_xy_m[:, 1])
+        values = list(np.asarray(vals, dtype=float))
         if self.collocated:
             for i, v in enumerate(self.vehicles):
                 xy = self.vehicle_xy_m(i, v)
                 val = float(self.model.sample(np.array([self._to_model(xy)]))[0])
                 if self.noise > 0:
                     val += float(self.rng.normal(0.0, self.noise))
-                if math.isfinite(val):
-                    out.append(Reading(f"drone-{v.sysid}", t_s, xy[0], xy[1], val))
-        self.stats.readings += len(out)
-        for r in out:
-            data = encode(r)
-            if self._sock is not None:
+                ids.append(f"drone-{v.sysid}")
+                xs.append(xy[0])
+                ys.append(xy[1])
+                values.append(val)
+        frames = encode_many(ids, t_s, xs, ys, values)
+        self.stats.readings += len(frames)
+        sock, target = self._sock, self.target
+        for data in frames:
+            if sock is not None:
                 try:
-                    self._sock.sendto(data, self.target)
+                    sock.sendto(data, target)
                     self.stats.sent += 1
                 except OSError:
                     self.stats.send_errors += 1  # nobody listening / buffer full: drop
             if self._log_dir is not None:
                 self._read_file.write(data.decode() + "\n")
-        self.readings.extend(out)
+        self.readings.append((t_s, frames))
         if len(self.readings) > self.keep_readings:
             del self.readings[: len(self.readings) - self.keep_readings]
 

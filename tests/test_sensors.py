@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from cropduster.sensors import FIELDS, Reading, ReadingError, decode, encode
+from cropduster.sensors import FIELDS, Reading, ReadingError, decode, encode, encode_many
 
 
 def test_round_trip(rng):
@@ -45,3 +45,18 @@ def test_malformed_readings_name_field_and_value(text, field, value):
 def test_constructor_validates_and_encode_refuses_nan():
     with pytest.raises(ReadingError, match="reading.value"):
         Reading(1, 0.0, 0.0, 0.0, float("nan"))
+
+
+def test_encode_many_is_encode_in_bulk(rng):
+    ids = [0, 7, "drone-1"]
+    xs, ys, vs = rng.normal(0, 100, 3), rng.normal(0, 100, 3), rng.normal(0, 1, 3)
+    many = encode_many(ids, 12.5, xs, ys, vs)
+    one = [encode(Reading(i, 12.5, float(x), float(y), float(v)))
+           for i, x, y, v in zip(ids, xs, ys, vs, strict=True)]
+    assert many == one
+    with pytest.raises(ReadingError, match="reading.value"):
+        encode_many([0, 1], 0.0, [0, 0], [0, 0], [1.0, float("nan")])
+    with pytest.raises(ReadingError, match="reading.sensor"):
+        encode_many([-1], 0.0, [0], [0], [1.0])
+    with pytest.raises(ReadingError, match="reading.x_m"):
+        encode_many([0, 1], 0.0, [0], [0, 0], [1.0, 2.0])
