@@ -227,30 +227,34 @@ class Emulator:
         if self.cfg.autopilot == "px4":
             from sim.px4 import Px4Vehicle
 
-            return Px4Vehicle(vc, t0=self.clock.now())
-        return Vehicle(vc, t0=self.clock.now())
+            return Px4Vehicle(vc)
+        return Vehicle(vc)
 
     @property
     def addresses(self) -> list[tuple[str, int]]:
         return [(self.cfg.host, s.port) for s in self._servers]
 
     async def start(self) -> None:
-        """Create the vehicles, open the servers, start ticking."""
+        """Create the vehicles and the world, open the servers, then start the clock and tick."""
         self.loop = asyncio.get_running_loop()
         self.clock = SimClock(self.cfg.speedup)
         self.vehicles = [self._make_vehicle(i) for i in range(self.cfg.vehicles)]
-        for i, v in enumerate(self.vehicles):
-            port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
-            server = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
-                                                   self.cfg.host, port, reuse_address=True)
-            real = server.sockets[0].getsockname()[1]
-            self._servers.append(_Server(v, server, real))
         if self.cfg.log_dir is not None:
             from sim.log import RunLog
 
             self.log = RunLog(Path(self.cfg.log_dir), self)
         if self.world_factory is not None:
             self.world = self.world_factory(self)
+        for i, v in enumerate(self.vehicles):
+            port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
+            server = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
+                                                   self.cfg.host, port, reuse_address=True)
+            real = server.sockets[0].getsockname()[1]
+            self._servers.append(_Server(v, server, real))
+        # simulated time 0 is now, not before the (possibly slow) world set-up
+        self.clock = SimClock(self.cfg.speedup)
+        for v in self.vehicles:
+            v.t = v.t_boot = v.ground_since = 0.0
         self._task = asyncio.create_task(self._run())
 
     def tick_wall_s(self) -> float:

@@ -36,12 +36,12 @@ class RunLog:
         self._clients += 1
         fh = open(self.dir / name, "wb")  # noqa: SIM115
         self._tlogs[name] = fh
-        clock = self.emu.clock
+        emu = self.emu
         epoch = self._epoch_us
 
         def write(frame: bytes) -> None:
             if not fh.closed:
-                fh.write(struct.pack(">Q", epoch + int(clock.now() * 1e6)) + bytes(frame))
+                fh.write(struct.pack(">Q", epoch + int(emu.clock.now() * 1e6)) + bytes(frame))
 
         return write
 

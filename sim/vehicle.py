@@ -747,6 +747,7 @@ class Vehicle:
         elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
             done = self.landed
         if done:
+            self.event(f"reached {it.seq} at {self.n:.2f},{self.e:.2f},{self.alt:.2f}")
             self.broadcast(M.MAVLink_mission_item_reached_message(it.seq))
             if self.landed and cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                 self.disarm(why="mission landed")
@@ -755,11 +756,11 @@ class Vehicle:
     # ------------------------------------------------------------------ time
     def update(self, t: float) -> None:
         """Advance to simulated time ``t``: flight, timers, failsafes, sprayer, then streams."""
-        while self.t < t - 1e-9:
+        while self.t < t - 1e-9:  # timers per physics step: events keep their time in a stall
             dt = min(PHYSICS_DT, t - self.t)
             self.t += dt
             self._step(dt)
-        self._timers()
+            self._timers()
 
     def _timers(self) -> None:
         if not self.ekf_ready and self.t - self.t_boot >= self.cfg.boot_s:

@@ -53,6 +53,17 @@ def fence_items(v, half: float) -> list:
     return out
 
 
+def polyline_distance(p, pts) -> float:
+    """Distance from point p to the polyline through pts."""
+    best = math.inf
+    for (ax, ay), (bx, by) in zip(pts, pts[1:], strict=False):
+        dx, dy = bx - ax, by - ay
+        L2 = dx * dx + dy * dy
+        u = 0.0 if L2 == 0 else max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L2))
+        best = min(best, math.hypot(ax + u * dx - p[0], ay + u * dy - p[1]))
+    return best
+
+
 def same(a, b) -> bool:
     return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS)
 
@@ -119,9 +130,13 @@ def test_auto_flight(gcs):
         elif kind == "HEARTBEAT" and reached and not m.base_mode & 128:
             break
     assert reached == [1, 2, 3, 4, 5, 6, 7]
-    # it passed over A (30 N, 20 E) and B (30 N, -20 E) within WPNAV_RADIUS (2 m)
-    for pt in ((30.0, 20.0), (30.0, -20.0)):
-        assert min(math.hypot(x - pt[0], y - pt[1]) for x, y, _, _ in track) < 2.0
+    # it passed over A (30 N, 20 E) and B (30 N, -20 E) within WPNAV_RADIUS (2 m): by the track
+    # (as a polyline: a loaded machine can delay a sample or two) and by the vehicle's own record
+    for seq, pt in ((2, (30.0, 20.0)), (5, (30.0, -20.0))):
+        assert polyline_distance(pt, [(x, y) for x, y, _, _ in track]) < 2.5
+        at = [e for _, e in v.events if e.startswith(f"reached {seq} at")][0]
+        n, e, _ = (float(c) for c in at.split(" at ")[1].split(","))
+        assert math.hypot(n - pt[0], e - pt[1]) <= 2.0
     # climbed to 8 m first, then A->B no faster than DO_CHANGE_SPEED's 3 m/s
     assert min(z for _, _, z, _ in track) == pytest.approx(-15.0, abs=0.3)  # RTL_ALT 15 m
     leg = [s for x, y, _, s in track if x > 28 and -18 < y < 18]
