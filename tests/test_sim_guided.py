@@ -283,6 +283,9 @@ def test_four_drones_at_50x_fly_at_once():
         g = Gcs(th.addresses[i][1])
         try:
             assert g.wait_heartbeat().get_srcSystem() == i + 1
+            # DISARM_DELAY 10 s is 0.2 s wall at 50x: give a loaded test machine more room
+            g.mav.param_set_send(i + 1, 0, b"DISARM_DELAY", 60, M.MAV_PARAM_TYPE_INT8)
+            assert g.recv("PARAM_VALUE", cond=lambda m: m.param_id == "DISARM_DELAY") is not None
             take_off(g, 6.0 + i)
             g.goto_local(10.0 * (i + 1), -5.0 * i, -(6.0 + i))
             m = g.wait("LOCAL_POSITION_NED", lambda m: math.dist(

@@ -117,6 +117,7 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     th, g = flying
     g.auto_heartbeat = 0.02  # 0.4 simulated seconds between GCS heartbeats
     set_param(g, "FS_GCS_ENABLE", 1)
+    set_param(g, "FS_GCS_TIMEOUT", 10)  # 0.5 s wall: a busy test machine cannot trip it early
     take_off(g, 10.0)
     g.goto_local(30.0, 20.0, -10.0)
     assert g.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.x - 30, m.y - 20) < 0.5)
@@ -125,13 +126,13 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw > 1000) is not None
     v = th.vehicles[0]
     assert v.mode == 4  # heartbeats keep it in GUIDED
-    # the GCS goes silent: after FS_GCS_TIMEOUT (5 s) the copter RTLs, spray off
+    # the GCS goes silent: after FS_GCS_TIMEOUT (10 s) the copter RTLs, spray off
     g.auto_heartbeat = None
     hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=20 / SPEEDUP + 5)
     assert hb is not None
     assert g.wait_text("GCS Failsafe") is not None
     ev = [(t, e) for t, e in v.events if "RTL" in e]
-    assert 5.0 <= ev[0][0] - v.last_gcs_hb <= 5.5, ev  # FS_GCS_TIMEOUT after the last heartbeat
+    assert 10.0 <= ev[0][0] - v.last_gcs_hb <= 10.2, ev  # FS_GCS_TIMEOUT after the last beat
     m = g.recv("SERVO_OUTPUT_RAW")
     assert m.servo9_raw == 1000 and m.servo10_raw == 1000 and v.spray_fraction == 0
     # it flies home, lands, disarms
