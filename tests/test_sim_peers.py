@@ -90,3 +90,43 @@ def test_mavproxy_scripted_guided_takeoff(emu, tmp_path: Path):
         proc.terminate()
         out = proc.communicate(timeout=10)[0]
     assert "NAV_TAKEOFF: ACCEPTED" in out, out[-2000:]
+
+
+def test_mavsdk_mission_upload_download_and_auto(emu):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import action
+    from mavsdk.plugins.mission_raw import mission_raw as mr
+    from mavsdk.plugins.telemetry import telemetry
+
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"tcpout://127.0.0.1:{emu.addresses[0][1]}")
+        system = sdk.first_autopilot(5.0)
+        mission, act = mr.MissionRaw(system), action.Action(system)
+        tel = telemetry.Telemetry(system)
+        v = emu.vehicles[0]
+        h = v.home
+        lat, lon, _ = h.to_geodetic(10.0, 20.0, 0.0)  # 10 m east, 20 m north
+        rel = 3  # MAV_FRAME_GLOBAL_RELATIVE_ALT
+        items = [
+            mr.MissionItem(0, 0, 16, 1, 1, 0, 0, 0, 0, round(h.lat_deg * 1e7),
+                           round(h.lon_deg * 1e7), h.alt_m, 0),
+            mr.MissionItem(1, rel, 22, 0, 1, 0, 0, 0, 0, 0, 0, 6.0, 0),
+            mr.MissionItem(2, rel, 16, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7),
+                           6.0, 0),
+            mr.MissionItem(3, rel, 21, 0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0),  # NAV_LAND here
+        ]
+        mission.upload_mission(items)
+        back = mission.download_mission()
+        assert [(b.seq, b.command, b.x, b.y, b.z) for b in back[1:]] == \
+            [(i.seq, i.command, i.x, i.y, i.z) for i in items[1:]]
+        tel.set_rate_health(2.0)
+        wait_for(lambda: tel.health().is_armable and tel.health().is_global_position_ok, 10,
+                 "armable with a position estimate")  # AUTO needs position (STABILIZE not)
+        act.arm()
+        mission.start_mission()  # AUTO
+        wait_for(lambda: v.mode == 3 and not v.landed, 5, "AUTO takeoff")
+        wait_for(lambda: not v.armed and v.landed, 30, "mission flown and landed")
+        assert math.hypot(v.n - 20.0, v.e - 10.0) < 2.0  # landed at the waypoint
+    finally:
+        sdk.destroy()
