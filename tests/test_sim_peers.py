@@ -130,3 +130,38 @@ def test_mavsdk_mission_upload_download_and_auto(emu):
         assert math.hypot(v.n - 20.0, v.e - 10.0) < 2.0  # landed at the waypoint
     finally:
         sdk.destroy()
+
+
+def test_mavproxy_as_a_router_to_a_udp_ground_station(emu, tmp_path: Path):
+    """emulator --tcp--> MAVProxy --udp--> pymavlink: telemetry out, commands back through it."""
+    import socket
+
+    from cropduster.link.codec import mavlink as M
+    from cropduster.link.codec import mavutil
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    udp_port = s.getsockname()[1]
+    s.close()
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=254)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
+         f"--out=udpout:127.0.0.1:{udp_port}", f"--state-basedir={tmp_path}", "--daemon",
+         "--nowait", "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=15)
+        assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == 3
+        v = emu.vehicles[0]
+        ack = None
+        for _ in range(20):  # the first frames open MAVProxy's route back; retry like a GCS
+            gcs.mav.command_long_send(1, 0, M.MAV_CMD_DO_SET_SERVO, 0, 12, 1234, 0, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if ack is not None:
+                break
+        assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+        assert v.servo[12] == 1234
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+        gcs.close()
