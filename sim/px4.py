@@ -73,6 +73,7 @@ class Px4Vehicle(Vehicle):
     """PX4 as MAVSDK sees it, on the shared flight model."""
 
     autopilot_type = M.MAV_AUTOPILOT_PX4
+    _ekf_ready_text = "[ekf2] GPS checks passed, using GPS"
 
     def __init__(self, cfg: VehicleConfig, t0: float = 0.0) -> None:
         super().__init__(cfg, t0)

@@ -387,6 +387,7 @@ class Vehicle:
 
     _handlers: dict = {}
     _after_ack = None
+    _ekf_ready_text = "EKF3 IMU0 is using GPS"
 
     # ------------------------------------------------------------------ commands
     def _c_arm(self, p, frame, ch) -> int:
@@ -765,7 +766,7 @@ class Vehicle:
     def _timers(self) -> None:
         if not self.ekf_ready and self.t - self.t_boot >= self.cfg.boot_s:
             self.ekf_ready = True
-            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+            self.text(M.MAV_SEVERITY_INFO, self._ekf_ready_text)
         if self.ekf_ready and not self.home_sent:
             self.home_sent = True
             self.broadcast(self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
