@@ -71,10 +71,41 @@ def test_spray_never_removes_more_than_is_there(alpha, boundary):
         before = m.amount()
         removed = m.step([Spray((0.3, 0.3), 1e3, 0.15), Spray((0.7, 0.6), 50.0, 0.05)])
         assert np.all(removed >= 0) and np.all(removed <= np.array([1e3, 50.0]) * 0.01 + 1e-15)
-        assert m.values.min() >= 0.0
-        total += removed.sum()
+        # the sink is cut to what is there *before* the step, plus what the source adds
         assert removed.sum() <= before + 0.01 * 1.0 + 1e-12
+        total += removed.sum()
     assert total > 0
+    # clipping the implicit undershoot to zero adds back only round-off-sized pest
+    assert 0.0 <= m.clipped <= 1e-6 * total
+
+
+def test_spray_mass_balance_is_exact_for_alpha_one():
+    # Neumann walls, alpha = 1: amount(t+dt) = amount(t) + source*dt - removed + clipped, exactly
+    g = Grid(30, 30)
+    m = FieldModel(
+        g, diffusivity=0.01, dt=0.01, boundary=Neumann(), source=PointSource((0.6, 0.4), 2.0), initial=0.05
+    )
+    for _ in range(100):
+        before, clipped = m.amount(), m.clipped
+        removed = m.step([Spray((0.6, 0.4), 5.0, 0.12), Spray((0.2, 0.8), 1.0, 0.1)])
+        assert m.amount() == pytest.approx(before + 0.02 - removed.sum() + (m.clipped - clipped), abs=1e-12)
+    assert m.values.min() >= 0.0
+
+
+@pytest.mark.parametrize("alpha", [0.6, 0.8])
+def test_constant_sink_under_caputo_memory_follows_riemann_liouville(alpha):
+    # no source, Neumann walls, pest everywhere (the cap never binds): D^alpha A = -R, so
+    # A(t) = A0 - R t^alpha / Gamma(1 + alpha) while the sprays applied R t in total.
+    g = Grid(16, 16)
+    R, dt = 0.5, 0.0025
+    m = FieldModel(g, diffusivity=0.01, dt=dt, alpha=alpha, boundary=Neumann(), initial=10.0)
+    applied = 0.0
+    while m.t < 1.0 - dt / 2:
+        applied += m.step([Spray((0.5, 0.5), R, 0.3)]).sum()
+    assert applied == pytest.approx(R * 1.0, rel=1e-12)
+    expected = 10.0 - R / math.gamma(1 + alpha)
+    # measured 4.4e-5 (alpha 0.6) and 4.7e-5 (0.8) at dt = 0.0025, halving with dt (first order)
+    assert m.amount() == pytest.approx(expected, rel=1e-4)
 
 
 def test_values_are_read_only_and_sample_interpolates():

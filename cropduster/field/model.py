@@ -125,6 +125,7 @@ class FieldModel:
             self._solver.factor(1.0 / tau, k)
             self.history = None
         self._f_prev: np.ndarray | None = None
+        self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
 
     # ----------------------------------------------------------------- construction helpers
     def _axes(self):
@@ -215,14 +216,19 @@ class FieldModel:
         cap = self._a0 * np.maximum(self._u, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(total > cap, cap / np.where(total > 0, total, 1.0), 1.0)
-        if self._dirichlet:
-            self._set_walls(scale)
+        if self._dirichlet:  # wall nodes hold the boundary value: nothing to spray there
             scale[0, :] = scale[-1, :] = scale[:, 0] = scale[:, -1] = 0.0
         removed = np.array([self.grid.integrate(p * scale) * self.dt for p in prints])
         return total * scale, removed
 
     def step(self, sprays: Sequence[Spray] = ()) -> np.ndarray:
-        """Advance one dt; `sprays` act during this step. Returns the amount each spray removed."""
+        """Advance one dt with `sprays` acting as sinks during this step.
+
+        Returns, per spray, the sink it applied: (grid integral of its density rate) * dt, its rate
+        cut node by node where it would take more pest than there is. For alpha = 1 this is exactly
+        the drop of amount(); for alpha < 1 the Caputo memory spreads a sink's effect over later
+        steps (D^alpha A = -s gives A = A0 - I^alpha s), so amount() responds by a different figure.
+        """
         sink, removed = self._sink(sprays)
         t_new = self.t + self.dt
         f_new = self.source_rate(t_new)
@@ -242,8 +248,11 @@ class FieldModel:
             if self.history is not None:
                 rhs -= self._a0 * self.history.sum()
         u_new = self._solver.solve(rhs)
-        if sprays:
-            np.maximum(u_new, 0.0, out=u_new)  # implicit diffusion may undershoot beside a sink
+        if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
+            below = np.minimum(u_new, 0.0)
+            if below.any():
+                self.clipped += -self.grid.integrate(self._embed(below))
+                np.maximum(u_new, 0.0, out=u_new)
         if self.history is not None:
             self.history.push(u_new - u_old)
         self._u[inner] = u_new
@@ -251,6 +260,14 @@ class FieldModel:
         self.t = t_new
         self.steps += 1
         return removed
+
+    def _embed(self, inner: np.ndarray) -> np.ndarray:
+        """An unknowns-shaped array placed on the full grid (zero on Dirichlet walls)."""
+        if not self._dirichlet:
+            return inner
+        full = np.zeros(self.grid.shape)
+        full[self._inner] = inner
+        return full
 
     def advance(self, t_end: float, sprays: Sequence[Spray] = ()) -> np.ndarray:
         """Step until t is within dt/2 of t_end; returns the total amount each spray removed."""
