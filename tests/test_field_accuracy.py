@@ -75,40 +75,18 @@ def test_space_order_dirichlet_sine(alpha):
     assert np.all(np.abs(orders - 2) < 0.1), orders
 
 
-@pytest.mark.parametrize("alpha", [0.7, 1.0])
-def test_space_order_neumann_flux(alpha):
-    ns = [8, 16, 32, 64]
-    errs = [
-        max_error(
-            n,
-            0.05,
-            1.0,
-            neumann_exact,
-            alpha=alpha,
-            boundary=Neumann(NEUMANN_FLUX),
-            source=neumann_source(alpha),
-        )
-        for n in ns
-    ]
-    orders = observed_orders([1 / n for n in ns], errs)
-    assert np.all(np.abs(orders - 2) < 0.15), orders
+WALL_CASES = {
+    "neumann": (Neumann(NEUMANN_FLUX), neumann_exact, neumann_source, [8, 16, 32, 64]),
+    # the Robin error is not yet asymptotic on 8 cells (observed 1.72 from 8 to 16)
+    "robin": (Robin(ROBIN_C1, ROBIN_C2), robin_exact, robin_source, [16, 32, 64, 128]),
+}
 
 
+@pytest.mark.parametrize("walls", sorted(WALL_CASES))
 @pytest.mark.parametrize("alpha", [0.7, 1.0])
-def test_space_order_robin(alpha):
-    ns = [16, 32, 64, 128]
-    errs = [
-        max_error(
-            n,
-            0.05,
-            1.0,
-            robin_exact,
-            alpha=alpha,
-            boundary=Robin(ROBIN_C1, ROBIN_C2),
-            source=robin_source(alpha),
-        )
-        for n in ns
-    ]
+def test_space_order_neumann_and_robin(walls, alpha):
+    boundary, exact, source, ns = WALL_CASES[walls]
+    errs = [max_error(n, 0.05, 1.0, exact, alpha=alpha, boundary=boundary, source=source(alpha)) for n in ns]
     orders = observed_orders([1 / n for n in ns], errs)
     assert np.all(np.abs(orders - 2) < 0.15), orders
 
