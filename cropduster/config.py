@@ -36,6 +36,8 @@ from cropduster.geo import GeoOrigin
 BOUNDARY_KINDS = ("dirichlet", "neumann", "robin")
 HISTORY_KINDS = ("fast", "exact")
 COVERAGE_KINDS = ("centralized", "distributed")
+MOTION_KINDS = ("cvt", "path")
+RADIUS_RULES = ("exact", "paper")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 RATE_FORMS = ("constant", "exp_decay", "pulse")
 _LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
@@ -456,6 +458,7 @@ class VehicleSpec:
     payload: float = 8.0
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
+    paths_m: tuple[np.ndarray, ...] | None = None
 
     def __post_init__(self) -> None:
         _integer("vehicles.count", self.count, 1, 256)
@@ -477,11 +480,34 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        if self.paths_m is not None:
+            object.__setattr__(self, "paths_m", self._paths())
+
+    def _paths(self) -> tuple[np.ndarray, ...]:
+        """vehicles.paths_m: one list of [x, y] waypoints (metres) per vehicle, in vehicle order."""
+        paths = self.paths_m
+        if not isinstance(paths, list | tuple):
+            raise ConfigError(
+                "vehicles.paths_m", _short(paths), "must be a list of waypoint lists, one per vehicle"
+            )
+        out = tuple(_points(f"vehicles.paths_m[{i}]", p) for i, p in enumerate(paths))
+        if len(out) != self.count:
+            raise ConfigError(
+                "vehicles.paths_m",
+                _short([p.tolist() for p in out]),
+                f"needs {self.count} paths (vehicles.count)",
+            )
+        return out
 
 
 @dataclass(frozen=True, eq=False)
 class ControlSpec:
-    """Control law (by name, with parameters), when it starts, goal period, coverage variant."""
+    """Control law (by name, with parameters), when it starts, goal period, coverage variant.
+
+    motion: "cvt" (fly to the CVT goals) or "path" (fly vehicles.paths_m open loop).
+    radius_rule: distributed coverage's stopping rule, "exact" (the default: the drone's local
+    continuous cell, goals equal the centralized ones) or "paper" (R_i > 2 x farthest cell sensor).
+    """
 
     law: str = "original"
     params: Mapping[str, Any] = field(default_factory=dict)
@@ -491,6 +517,8 @@ class ControlSpec:
     initial_radius: float = 0.05
     delta_r: float = 0.02
     swath_m: float = 1.0
+    motion: str = "cvt"
+    radius_rule: str = "exact"
 
     def __post_init__(self) -> None:
         law = _string("control.law", self.law)
@@ -510,6 +538,8 @@ class ControlSpec:
         _positive("control.initial_radius", self.initial_radius)
         _positive("control.delta_r", self.delta_r)
         _positive("control.swath_m", self.swath_m)
+        _choice("control.motion", self.motion, MOTION_KINDS)
+        _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
 
 
 @dataclass(frozen=True)
@@ -555,6 +585,7 @@ class Mission:
                 self.vehicles.initial_m[i].tolist(),
                 "outside the field polygon",
             )
+        self._check_paths()
         inside = f.contains_m(self.sensors.positions_m)
         if not inside.all():
             i = int(np.argmin(inside))
@@ -596,6 +627,21 @@ class Mission:
                         s.rate_text,
                         f"must be finite and >= 0 (is {r!r} at model t={t:g})",
                     )
+
+    def _check_paths(self) -> None:
+        """vehicles.paths_m: required by control.motion = "path"; every waypoint inside the field."""
+        paths = self.vehicles.paths_m
+        if paths is None:
+            if self.control.motion == "path":
+                raise ConfigError("vehicles.paths_m", None, "is required when control.motion = 'path'")
+            return
+        for i, path in enumerate(paths):
+            inside = self.field.contains_m(path)
+            if not inside.all():
+                j = int(np.argmin(inside))
+                raise ConfigError(
+                    f"vehicles.paths_m[{i}][{j}]", path[j].tolist(), "outside the field polygon"
+                )
 
     @property
     def t_end_model(self) -> float:
@@ -937,6 +983,7 @@ def _vehicles(data: Any) -> VehicleSpec:
         "payload",
         "footprint_radius_m",
         "altitude_m",
+        "paths_m",
     ):
         required = name in ("count", "initial_m")
         if t.has(name) or required:
@@ -959,6 +1006,8 @@ def _control(data: Any) -> ControlSpec:
         "initial_radius",
         "delta_r",
         "swath_m",
+        "motion",
+        "radius_rule",
     ):
         if t.has(name):
             kw[name] = t.get(name)

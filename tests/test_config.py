@@ -63,7 +63,23 @@ def _same(a, b) -> None:
         "altitude_m",
     ):
         assert getattr(a.vehicles, name) == getattr(b.vehicles, name)
-    for name in ("law", "start_t", "goal_period", "coverage", "initial_radius", "delta_r", "swath_m"):
+    if a.vehicles.paths_m is None:
+        assert b.vehicles.paths_m is None
+    else:
+        assert len(a.vehicles.paths_m) == len(b.vehicles.paths_m)
+        for pa, pb in zip(a.vehicles.paths_m, b.vehicles.paths_m, strict=True):
+            np.testing.assert_array_equal(pa, pb)
+    for name in (
+        "law",
+        "start_t",
+        "goal_period",
+        "coverage",
+        "initial_radius",
+        "delta_r",
+        "swath_m",
+        "motion",
+        "radius_rule",
+    ):
         assert getattr(a.control, name) == getattr(b.control, name)
     assert dict(a.control.params) == dict(b.control.params)
     assert a.run == b.run
@@ -220,6 +236,44 @@ def test_time_and_length_scales_convert_source_paths(tmp_path):
     np.testing.assert_allclose(f.to_metres([x, y]), [110.0, 50.0], atol=1e-9)
 
 
+PATHS = (
+    "[[[0.1, 0.1], [0.9, 0.1]], [[0.2, 0.5]], [[0.5, 0.5], [0.5, 0.9], [0.1, 0.9]], [[1.0, 1.0], [0.0, 0.0]]]"
+)
+
+
+def test_motion_paths_and_radius_rule(tmp_path):
+    m = load_mission(EX1)
+    assert (m.control.motion, m.control.radius_rule, m.vehicles.paths_m) == ("cvt", "exact", None)
+    m = load_mission(EX1, ("control.motion='path'", f"vehicles.paths_m={PATHS}", "control.radius_rule=paper"))
+    assert (m.control.motion, m.control.radius_rule) == ("path", "paper")
+    paths = m.vehicles.paths_m
+    assert isinstance(paths, tuple) and len(paths) == m.vehicles.count
+    expected = [
+        [[0.1, 0.1], [0.9, 0.1]],
+        [[0.2, 0.5]],
+        [[0.5, 0.5], [0.5, 0.9], [0.1, 0.9]],
+        [[1.0, 1.0], [0.0, 0.0]],  # on the boundary counts as inside
+    ]
+    for got, want in zip(paths, expected, strict=True):
+        assert got.shape == (len(want), 2)
+        np.testing.assert_array_equal(got, want)
+        with pytest.raises(ValueError):
+            got[0, 0] = 0.5  # read-only
+    # survives a TOML round trip and pickling
+    copy = tmp_path / "m.toml"
+    copy.write_text(m.to_toml())
+    _same(m, load_mission(copy))
+    _same(m, pickle.loads(pickle.dumps(m)))
+    # paths on a metre-scale field are metres, checked against the real polygon
+    demo = load_mission(DEMO)
+    minx, miny, maxx, maxy = demo.field.polygon.bounds
+    n = demo.vehicles.count
+    corner = f"[[{minx - 1.0}, {miny - 1.0}]]"
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, (f"vehicles.paths_m=[{', '.join([corner] * n)}]",))
+    assert info.value.key == "vehicles.paths_m[0][0]" and "outside" in info.value.reason
+
+
 BAD = [
     # (override, key path named, words in the reason)
     ("model.alpha='high'", "model.alpha", "number"),
@@ -265,6 +319,28 @@ BAD = [
     ("sensors.mesh=[0, 29]", "sensors.mesh[0]", "[1,"),
     ("sensors.period_s=0", "sensors.period_s", "> 0"),
     ("control.coverage='global'", "control.coverage", "one of"),
+    ("control.motion='teleport'", "control.motion", "one of"),
+    ("control.motion=1", "control.motion", "string"),
+    ("control.radius_rule='loose'", "control.radius_rule", "one of"),
+    ("control.motion='path'", "vehicles.paths_m", "required when control.motion"),
+    ("vehicles.paths_m=[[[0.1, 0.1]], [[0.2, 0.2]], [[0.3, 0.3]]]", "vehicles.paths_m", "needs 4"),
+    (
+        "vehicles.paths_m=[[0.1, 0.1], [0.2, 0.2], [0.3, 0.3], [0.4, 0.4]]",
+        "vehicles.paths_m[0][0]",
+        "2 numbers",
+    ),
+    ("vehicles.paths_m=[[[0.1, 0.1]], [], [[0.3, 0.3]], [[0.4, 0.4]]]", "vehicles.paths_m[1]", "at least 1"),
+    (
+        "vehicles.paths_m=[[[0.1, 0.1]], [[0.2, 0.2], [0.5, 'x']], [[0.3, 0.3]], [[0.4, 0.4]]]",
+        "vehicles.paths_m[1][1]",
+        "number",
+    ),
+    (
+        "vehicles.paths_m=[[[0.1, 0.1]], [[0.2, 0.2], [1.5, 0.5]], [[0.3, 0.3]], [[0.4, 0.4]]]",
+        "vehicles.paths_m[1][1]",
+        "outside",
+    ),
+    ("vehicles.paths_m='north'", "vehicles.paths_m", "one per vehicle"),
     ("control.params.k=nan", "control.params.k", "finite"),
     ("control.law='bad law!'", "control.law", "name"),
     ("control.start_t=7.0", "control.start_t", "after run.t_end"),
