@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
+import resource
 import statistics
 import time
 import tracemalloc
@@ -37,6 +39,14 @@ def example_one(nodes: int, history: str, solver: str = "auto") -> FieldModel:
 
 
 def run(nodes: int, history: str, steps: int, solver: str = "auto") -> dict:
+    """One case in a fresh process, so its peak RSS is its own (tracemalloc misses native buffers)."""
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        return pool.apply(_run_here, (nodes, history, steps, solver))
+
+
+def _run_here(nodes: int, history: str, steps: int, solver: str) -> dict:
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tracemalloc.start()
     t0 = time.perf_counter()
     m = example_one(nodes, history, solver)
@@ -51,7 +61,17 @@ def run(nodes: int, history: str, steps: int, solver: str = "auto") -> dict:
     tracemalloc.stop()
     early = statistics.median(per_step[90:110]) if steps > 110 else float("nan")
     late = statistics.median(per_step[-20:])
-    return dict(wall=wall, early=early, late=late, peak=peak, amount=m.amount(), values=m.values.copy())
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux: KiB
+    return dict(
+        wall=wall,
+        early=early,
+        late=late,
+        peak=peak,
+        rss=rss,
+        rss0=rss0 * 1024,
+        amount=m.amount(),
+        values=m.values.copy(),
+    )
 
 
 def fmt_ms(s: float) -> str:
@@ -62,7 +82,7 @@ def time_fractional(steps: int, exact_max_nodes: int) -> None:
     print(f"\n## Caputo alpha = 0.7, dt = 0.002, {steps} steps, Neumann, point source 20 e^-t")
     print(
         f"{'nodes':>9} {'history':>8} {'solver':>8} {'wall s':>8} {'ms/step@100':>12} "
-        f"{'ms/step@end':>12} {'late/early':>10} {'peak MiB':>9} {'vs fast':>8}"
+        f"{'ms/step@end':>12} {'late/early':>10} {'numpy MiB':>9} {'RSS MiB':>8} {'vs fast':>8}"
     )
     for nodes in (29, 201, 513):
         rows = {"fast": run(nodes, "fast", steps)}
@@ -72,11 +92,12 @@ def time_fractional(steps: int, exact_max_nodes: int) -> None:
             rows["exact"] = run(nodes, "exact", steps)
         base = rows["fast"]
         for name, r in rows.items():
-            hist, solver = (name.split("+") + ["spectral"])[:2]
+            hist = name.split("+")[0]
             solver = "sparseLU" if "sparse" in name else "spectral"
             print(
                 f"{nodes:>5}x{nodes:<3} {hist:>8} {solver:>8} {r['wall']:8.2f} {fmt_ms(r['early']):>12} "
                 f"{fmt_ms(r['late']):>12} {r['late'] / r['early']:10.2f} {r['peak'] / 2**20:9.1f} "
+                f"{r['rss'] / 2**20:8.0f} "
                 f"{r['wall'] / base['wall']:8.2f}x"
             )
         if "exact" in rows:
