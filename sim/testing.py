@@ -137,3 +137,39 @@ def download(g: Gcs, mission_type: int = 0, timeout: float = 5.0) -> list | None
         out.append(m)
     g.mav.mission_ack_send(ts, 0, M.MAV_MISSION_ACCEPTED, mission_type)
     return out
+
+
+EKF_OK = 0x33F  # EKF_STATUS_REPORT flags of a usable position estimate (none of 0x480 set)
+
+
+def ekf_ready(m) -> bool:
+    """An EKF_STATUS_REPORT that shows a usable position (what a robust client waits for)."""
+    return (m.flags & EKF_OK) == EKF_OK and not m.flags & 0x480
+
+
+def ready_gcs(g: Gcs) -> None:
+    """Request the planner's streams at 5 Hz and wait for the position estimate (test helper:
+    failures raise AssertionError)."""
+    for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+                M.MAVLINK_MSG_ID_SYS_STATUS):
+        assert g.request(mid, 5) == M.MAV_RESULT_ACCEPTED
+    assert g.wait("EKF_STATUS_REPORT", ekf_ready) is not None
+
+
+def take_off(g: Gcs, alt: float = 10.0) -> None:
+    """The robust ArduCopter sequence: streams, EKF flags, GUIDED, arm, NAV_TAKEOFF, climb."""
+    ready_gcs(g)
+    assert g.set_mode(4) == M.MAV_RESULT_ACCEPTED
+    assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
+    assert g.wait("LOCAL_POSITION_NED", lambda m: m.z < -(alt - 0.3)) is not None
+
+
+def wait_for(pred, timeout: float, what: str) -> None:
+    """Poll ``pred`` until true; AssertionError naming ``what`` after ``timeout`` wall s."""
+    end = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)

@@ -9,14 +9,9 @@ import time
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M
+from sim.testing import Gcs, M, ekf_ready, ready_gcs, take_off
 
 SPEEDUP = 20.0
-EKF_OK = 0x33F
-
-
-def ekf_ready(m) -> bool:
-    return (m.flags & EKF_OK) == EKF_OK and not m.flags & 0x480
 
 
 @pytest.fixture
@@ -37,22 +32,6 @@ def emulator():
     yield make
     for obj in reversed(made):
         obj.close() if isinstance(obj, Gcs) else obj.stop()
-
-
-def ready_gcs(g: Gcs) -> None:
-    for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-                M.MAVLINK_MSG_ID_SYS_STATUS):
-        assert g.request(mid, 5) == M.MAV_RESULT_ACCEPTED
-    assert g.wait("EKF_STATUS_REPORT", ekf_ready) is not None
-
-
-def take_off(g: Gcs, alt: float = 10.0) -> None:
-    ready_gcs(g)
-    assert g.set_mode(4) == M.MAV_RESULT_ACCEPTED
-    assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-    assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
-    assert g.wait("LOCAL_POSITION_NED", lambda m: m.z < -(alt - 0.3)) is not None
 
 
 def test_only_heartbeats_until_streams_are_requested(emulator):

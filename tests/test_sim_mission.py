@@ -7,8 +7,9 @@ import math
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, download, item, upload
-from tests.test_sim_guided import SPEEDUP, ready_gcs, take_off
+from sim.testing import Gcs, M, download, item, ready_gcs, take_off, upload
+
+SPEEDUP = 20.0
 
 FIELDS = ("seq", "frame", "command", "param1", "param2", "param3", "param4", "x", "y", "z")
 

@@ -10,8 +10,7 @@ import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.px4 import HOLD, OFFBOARD, PX4_AUTO
-from sim.testing import Gcs, M
-from tests.test_sim_peers import wait_for
+from sim.testing import Gcs, M, wait_for
 
 SPEEDUP = 4.0  # MAVSDK streams offboard setpoints at 20 Hz wall = 5 Hz simulated here
 

@@ -11,8 +11,9 @@ import pytest
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs
-from tests.test_sim_guided import SPEEDUP, take_off
+from sim.testing import Gcs, take_off
+
+SPEEDUP = 20.0
 
 KEY = bytes(range(32))
 

@@ -7,8 +7,9 @@ import math
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M
-from tests.test_sim_guided import SPEEDUP, ready_gcs, take_off
+from sim.testing import Gcs, M, ready_gcs, take_off
+
+SPEEDUP = 20.0
 
 
 @pytest.fixture

@@ -12,9 +12,8 @@ import pytest
 from cropduster.config import load_mission
 from cropduster.sensors import decode
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M
+from sim.testing import Gcs, M, take_off
 from sim.world import emulator_config_for, world_factory
-from tests.test_sim_guided import take_off
 
 SPEEDUP = 20.0
 T_CHECK = 40.0  # simulated seconds
