@@ -52,6 +52,7 @@ class EmulatorConfig:
     starts_ne_m: tuple[tuple[float, float], ...] = ()  # per-vehicle start offsets (N, E) from home
     log_dir: Path | None = None
     seed: int = 0
+    second_port: bool = True  # with a fixed base port, also serve base + 10 i + 2 (as SITL)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.vehicles, int) and 1 <= self.vehicles <= 250):
@@ -210,6 +211,7 @@ class Emulator:
         self.latency_s = self.cfg.latency_ms / 1000.0
         self.signing_streams: dict[int, dict] = {}
         self._servers: list[_Server] = []
+        self._extra: list[_Server] = []
         self._task: asyncio.Task | None = None
         self.world = None
         self.ticks = 0
@@ -251,6 +253,12 @@ class Emulator:
                                                    self.cfg.host, port, reuse_address=True)
             real = server.sockets[0].getsockname()[1]
             self._servers.append(_Server(v, server, real))
+            if self.cfg.base_port != 0 and self.cfg.second_port:
+                # like SITL's SERIAL1: a second TCP port, base + 10 i + 2, same vehicle
+                extra = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
+                                                      self.cfg.host, real + 2,
+                                                      reuse_address=True)
+                self._extra.append(_Server(v, extra, real + 2))
         # simulated time 0 is now, not before the (possibly slow) world set-up
         self.clock = SimClock(self.cfg.speedup)
         for v in self.vehicles:
@@ -302,12 +310,12 @@ class Emulator:
             except asyncio.CancelledError:
                 pass
             self._task = None
-        for s in self._servers:
+        for s in self._servers + self._extra:
             s.server.close()
         for ch in list(self.channels):
             if ch.transport is not None:
                 ch.transport.close()
-        for s in self._servers:
+        for s in self._servers + self._extra:
             await s.server.wait_closed()
         if self.world is not None and hasattr(self.world, "close"):
             self.world.close()

@@ -69,3 +69,31 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     assert len(beats) >= 2
     gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
     assert all(0.9 < gap < 1.2 for gap in gaps)  # 1 Hz heartbeats, in simulated seconds
+
+
+def test_fixed_ports_like_sitl():
+    """--base-port P: vehicle i on P + 10 i and, as SITL's second serial port, P + 10 i + 2."""
+    import socket
+
+    from sim.emulator import EmulatorConfig, EmulatorThread
+
+    for _ in range(20):  # find a base with P, P+2, P+10, P+12 free
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        base = s.getsockname()[1]
+        s.close()
+        if base > 65000:
+            continue
+        try:
+            with EmulatorThread(EmulatorConfig(vehicles=2, base_port=base, speedup=20)):
+                for i in range(2):
+                    for port in (base + 10 * i, base + 10 * i + 2):
+                        g = Gcs(port)
+                        try:
+                            assert g.wait_heartbeat().get_srcSystem() == i + 1
+                        finally:
+                            g.close()
+            return
+        except OSError:
+            continue  # a port in the range was taken meanwhile: try another base
+    pytest.fail("no free port range found")
