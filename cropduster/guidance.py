@@ -7,6 +7,7 @@ seconds for motion and model units for spraying).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -15,15 +16,19 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.csgraph
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from cropduster.errors import ConfigError
-
 __all__ = [
+    "ParameterError",
     "Dynamics",
     "VehicleState",
     "WaypointPath",
+    "Route",
+    "inside_path",
+    "route_inside",
     "SprayContext",
     "SprayLaw",
     "SPRAY_LAWS",
@@ -36,6 +41,17 @@ __all__ = [
     "boustrophedon",
     "lawnmower_paths",
 ]
+
+
+class ParameterError(ValueError):
+    """A bad guidance parameter, named as this module knows it (`kp`, `k`, `swath`, ...); the
+    caller maps `name` to its own key path (a mission's `vehicles.kp`, `control.params.k`)."""
+
+    def __init__(self, name: str, value: object, reason: str) -> None:
+        self.name = name
+        self.value = value
+        self.reason = reason
+        super().__init__(f"{name} = {value!r}: {reason}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -94,17 +110,17 @@ class Dynamics:
 
     def __post_init__(self) -> None:
         if self.order not in (1, 2):
-            raise ConfigError("vehicles.order", self.order, "must be 1 or 2")
+            raise ParameterError("order", self.order, "must be 1 or 2")
         for name in ("kp", "kv"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"vehicles.{name}", v, "must be finite and >= 0")
+                raise ParameterError(name, v, "must be finite and >= 0")
         if self.kp <= 0:
-            raise ConfigError("vehicles.kp", self.kp, "must be > 0")
+            raise ParameterError("kp", self.kp, "must be > 0")
         for name in ("max_speed", "max_accel"):
             v = getattr(self, name)
             if not v > 0:
-                raise ConfigError(f"vehicles.{name}", v, "must be > 0 (inf for no limit)")
+                raise ParameterError(name, v, "must be > 0 (inf for no limit)")
 
     def step(self, state: VehicleState, goal: np.ndarray, dt: float) -> VehicleState:
         """Advance every vehicle by dt toward its goal (rows of goal, same shape as position)."""
@@ -188,6 +204,127 @@ class WaypointPath:
         return LineString(pts)
 
 
+@dataclass(frozen=True)
+class Route:
+    """A polyline with a speed and a spray flag per segment: the reference point of a prescribed
+    (open-loop) flight. `position(t)` is where the reference is after t; `spraying(t)` whether
+    the segment it is on is a spray lane (lawnmower) or a transit/connection leg."""
+
+    points: np.ndarray
+    speeds: np.ndarray
+    spray: np.ndarray
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=float).reshape(-1, 2)
+        if len(pts) < 1:
+            raise ParameterError("points", pts.shape, "need at least one waypoint")
+        k = max(len(pts) - 1, 0)
+        sp = np.broadcast_to(np.asarray(self.speeds, dtype=float), (k,)).copy()
+        if np.any(~np.isfinite(sp)) or np.any(sp <= 0):
+            raise ParameterError("speeds", sp.tolist(), "must be finite and > 0")
+        fl = np.broadcast_to(np.asarray(self.spray, dtype=bool), (k,)).copy()
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        times = np.concatenate([[0.0], np.cumsum(seg / sp)]) if k else np.zeros(1)
+        for name, v in (("points", pts), ("speeds", sp), ("spray", fl), ("_times", times),
+                        ("_lengths", seg)):
+            v.flags.writeable = False
+            object.__setattr__(self, name, v)
+
+    @property
+    def duration(self) -> float:
+        return float(self._times[-1])
+
+    @property
+    def spray_time(self) -> float:
+        """Time spent on spray segments."""
+        return float(np.sum(np.diff(self._times)[self.spray])) if len(self.spray) else 0.0
+
+    def _segment(self, t: float) -> int:
+        return int(np.clip(np.searchsorted(self._times, t, side="right") - 1, 0,
+                           max(len(self._times) - 2, 0)))
+
+    def position(self, t: float) -> np.ndarray:
+        """Reference point after flying for t (held at the ends)."""
+        if len(self.points) == 1:
+            return self.points[0].copy()
+        t = float(np.clip(t, 0.0, self.duration))
+        i = self._segment(t)
+        span = self._times[i + 1] - self._times[i]
+        f = 0.0 if span == 0 else (t - self._times[i]) / span
+        return self.points[i] + f * (self.points[i + 1] - self.points[i])
+
+    def spraying(self, t: float) -> bool:
+        """Is the reference on a spray segment at t (0 <= t < duration)?"""
+        if len(self.spray) == 0 or not (0.0 <= t < self.duration):
+            return False
+        return bool(self.spray[self._segment(t)])
+
+
+def _polygon_vertices(polygon: Polygon) -> np.ndarray:
+    rings = [polygon.exterior, *polygon.interiors]
+    return np.vstack([np.asarray(r.coords)[:-1] for r in rings])
+
+
+def _covered(region, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Which straight segments a[j] -> b[j] lie inside `region` (a slightly grown polygon)."""
+    lines = shapely.linestrings(np.stack([a, b], axis=1))
+    same = np.all(np.isclose(a, b), axis=1)
+    ok = shapely.covers(region, lines)
+    ok[same] = shapely.covers(region, shapely.points(a[same]))
+    return ok
+
+
+def inside_path(polygon: Polygon, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest path from a to b that stays inside the polygon (both ends inside): the straight
+    segment when it is inside, else Dijkstra on the visibility graph of a, b and the polygon's
+    vertices (a shortest path inside a polygon bends only at its vertices). Returns (k>=2, 2)."""
+    a = np.asarray(a, dtype=float).reshape(2)
+    b = np.asarray(b, dtype=float).reshape(2)
+    xmin, ymin, xmax, ymax = polygon.bounds
+    grown = polygon.buffer(1e-9 * max(xmax - xmin, ymax - ymin, 1e-300))
+    shapely.prepare(grown)
+    if _covered(grown, a[None], b[None])[0]:
+        return np.vstack([a, b])
+    nodes = np.vstack([a, b, _polygon_vertices(polygon)])
+    n = len(nodes)
+    i, j = np.triu_indices(n, 1)
+    vis = _covered(grown, nodes[i], nodes[j])
+    w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
+    graph = scipy.sparse.coo_matrix((w[vis], (i[vis], j[vis])), shape=(n, n)).tocsr()
+    dist, pred = scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=0,
+                                                return_predecessors=True)
+    if not np.isfinite(dist[1]):
+        raise ParameterError("path", [a.tolist(), b.tolist()], "no path inside the polygon")
+    order = [1]
+    while order[-1] != 0:
+        order.append(int(pred[order[-1]]))
+    return nodes[order[::-1]]
+
+
+def route_inside(polygon: Polygon, waypoints: np.ndarray, speed: float, *,
+                 start: np.ndarray | None = None, spray_speed: float | None = None,
+                 lanes: bool = False) -> Route:
+    """A Route from `start` (if given) through `waypoints` whose every leg stays inside the
+    polygon (legs that would leave it are replaced by `inside_path`). With `lanes=True` the
+    waypoints are lane pairs (w0-w1, w2-w3, ...): lane legs fly at `spray_speed` with spray on;
+    the transit from `start` and every connection between lanes fly at `speed`, spray off."""
+    pts = np.asarray(waypoints, dtype=float).reshape(-1, 2)
+    if start is not None:
+        pts = np.vstack([np.asarray(start, dtype=float).reshape(1, 2), pts])
+    first_lane = 2 if start is not None else 1  # leg k runs pts[k-1] -> pts[k]
+    out = [pts[:1]]
+    speeds: list[float] = []
+    flags: list[bool] = []
+    for k in range(1, len(pts)):
+        lane = lanes and k >= first_lane and (k - first_lane) % 2 == 0
+        leg = np.vstack([pts[k - 1], pts[k]]) if lane else inside_path(polygon, pts[k - 1], pts[k])
+        out.append(leg[1:])
+        v = spray_speed if lane and spray_speed is not None else speed
+        speeds += [v] * (len(leg) - 1)
+        flags += [lane] * (len(leg) - 1)
+    return Route(np.vstack(out), np.array(speeds, dtype=float), np.array(flags, dtype=bool))
+
+
 def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> np.ndarray:
     """Waypoints of a lawnmower sweep: lanes along x spaced `swath` in y, alternating direction.
 
@@ -195,7 +332,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
     the top strip is covered); each lane runs across every piece of polygon it meets.
     """
     if not swath > 0:
-        raise ConfigError("control.swath_m", swath, "must be > 0")
+        raise ParameterError("swath", swath, "must be > 0")
     xmin, ymin, xmax, ymax = polygon.bounds
     height = ymax - ymin
     nl = max(1, math.ceil(height / swath - 1e-9))
@@ -226,7 +363,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
 def lawnmower_paths(polygon: Polygon, swath: float, count: int) -> list[np.ndarray]:
     """Split the field into `count` horizontal bands of whole lanes, one boustrophedon each."""
     if count < 1:
-        raise ConfigError("vehicles.count", count, "must be >= 1")
+        raise ParameterError("count", count, "must be >= 1")
     xmin, ymin, xmax, ymax = polygon.bounds
     nl = max(1, math.ceil((ymax - ymin) / swath - 1e-9))
     bounds = np.linspace(0, nl, count + 1).round().astype(int)
@@ -285,23 +422,36 @@ def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callabl
 
 
 def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None) -> SprayLaw:
-    """A law by registered name with parameters, or any callable passed through unchanged."""
+    """A law by registered name with parameters, or any callable passed through unchanged.
+
+    Raises ParameterError naming "law" (unknown name) or the offending parameter (unknown
+    parameter, wrong type, out of range) before anything runs."""
     params = dict(params or {})
     if callable(law):
         if params:
-            raise ConfigError("control.params", params, "parameters only apply to a named law")
+            raise ParameterError(sorted(params)[0], params[sorted(params)[0]],
+                                 "parameters only apply to a named law")
         return law
     if law not in SPRAY_LAWS:
-        raise ConfigError("control.law", law, f"unknown spray law; known: {sorted(SPRAY_LAWS)}")
+        raise ParameterError("law", law, f"unknown spray law; known: {sorted(SPRAY_LAWS)}")
+    factory = SPRAY_LAWS[law]
+    if dataclasses.is_dataclass(factory):
+        known = [f.name for f in dataclasses.fields(factory) if f.init]
+        for name in params:
+            if name not in known:
+                raise ParameterError(name, params[name],
+                                     f"not a parameter of law {law!r}; known: {known}")
     try:
-        return SPRAY_LAWS[law](**params)
+        return factory(**params)
     except TypeError as exc:
-        reason = f"bad parameters for law {law!r}: {exc}"
-        raise ConfigError("control.params", params, reason) from None
+        name = sorted(params)[0] if params else "params"
+        raise ParameterError(name, params.get(name), f"bad parameters for law {law!r}: {exc}") \
+            from None
 
 
 def limit_rates(rates: np.ndarray, ctx: SprayContext) -> np.ndarray:
-    """Clip law output to [0, max_rate] and to what the tank holds for this step."""
+    """Clip law output to [0, max_rate] and to what the tank holds for this step (the tank is
+    charged rate x dt, so a vehicle never releases more than its payload)."""
     r = np.nan_to_num(np.asarray(rates, dtype=float).reshape(-1), nan=0.0, posinf=ctx.max_rate)
     r = np.clip(r, 0.0, ctx.max_rate)
     left = np.maximum(ctx.payload_left, 0.0)
@@ -317,11 +467,14 @@ def _cell_means(ctx: SprayContext) -> np.ndarray:
     return np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
 
 
-def _check_gain(name: str, k: float) -> float:
-    k = float(k)
-    if not (math.isfinite(k) and k >= 0):
-        raise ConfigError(f"control.params.{name}", k, "must be finite and >= 0")
-    return k
+def _number(name: str, v: object) -> float:
+    """A finite number >= 0 (TOML overrides may hand us strings or booleans: refuse them)."""
+    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+        raise ParameterError(name, v, "must be a number")
+    x = float(v)
+    if not (math.isfinite(x) and x >= 0):
+        raise ParameterError(name, v, "must be finite and >= 0")
+    return x
 
 
 @dataclass(frozen=True)
@@ -331,7 +484,7 @@ class OriginalLaw:
     k: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_gain("k", self.k)
+        object.__setattr__(self, "k", _number("k", self.k))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         return self.k * np.maximum(ctx.payload_left, 0.0) * np.maximum(_cell_means(ctx), 0.0)
@@ -345,7 +498,7 @@ class ProportionalLaw:
     k: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_gain("k", self.k)
+        object.__setattr__(self, "k", _number("k", self.k))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         d = np.linalg.norm(ctx.positions[:, None, :] - ctx.sensor_positions[None, :, :], axis=2)
@@ -361,13 +514,17 @@ class ProportionalLaw:
 @dataclass(frozen=True)
 class LawnmowerLaw:
     """Uniform spraying along a boustrophedon: the simulator (or planner) owns the path and puts
-    the per-vehicle uniform rate (total pesticide / time on the lanes, 0 off them) in
-    `ctx.extras["lawnmower_rate"]`; without it, `rate` is sprayed by every vehicle."""
+    the per-vehicle uniform rate (`total` pesticide per vehicle / time on its lanes, 0 off them)
+    in `ctx.extras["lawnmower_rate"]`; without it, `rate` is sprayed by every vehicle.
+    `total` (None: the payload) is what the simulator plans the pass to release."""
 
     rate: float = 0.0
+    total: float | None = None
 
     def __post_init__(self) -> None:
-        _check_gain("rate", self.rate)
+        object.__setattr__(self, "rate", _number("rate", self.rate))
+        if self.total is not None:
+            object.__setattr__(self, "total", _number("total", self.total))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         r = ctx.extras.get("lawnmower_rate")

@@ -6,21 +6,26 @@ import math
 
 import numpy as np
 import pytest
-from shapely.geometry import Point, Polygon, box
+from shapely.geometry import LineString, Point, Polygon, box
 
-from cropduster.errors import ConfigError
 from cropduster.guidance import (
     Dynamics,
     OriginalLaw,
+    ParameterError,
     ProportionalLaw,
+    Route,
     SprayContext,
     VehicleState,
     WaypointPath,
+    inside_path,
     lawnmower_paths,
     limit_rates,
     make_spray_law,
+    route_inside,
     swath_coverage,
 )
+
+U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 
 
 def damped(x0: float, v0: float, kp: float, kv: float, t: np.ndarray) -> np.ndarray:
@@ -87,13 +92,13 @@ def test_limits_honoured_and_goal_still_reached(order: int) -> None:
     np.testing.assert_allclose(st.position, goal, atol=1e-3)
 
 
-def test_bad_dynamics_rejected() -> None:
-    with pytest.raises(ConfigError, match="vehicles.order"):
-        Dynamics(order=3)
-    with pytest.raises(ConfigError, match="vehicles.kp"):
-        Dynamics(kp=-1.0)
-    with pytest.raises(ConfigError, match="vehicles.max_speed"):
-        Dynamics(max_speed=0.0)
+def test_bad_dynamics_rejected_naming_the_parameter() -> None:
+    for kw, name in (({"order": 3}, "order"), ({"kp": -1.0}, "kp"), ({"max_speed": 0.0},
+                                                                      "max_speed")):
+        with pytest.raises(ParameterError) as info:
+            Dynamics(**kw)
+        assert info.value.name == name and isinstance(info.value, ValueError)
+        assert "vehicles." not in str(info.value)  # key paths are the caller's business
 
 
 def test_waypoint_path_constant_speed() -> None:
@@ -141,21 +146,22 @@ def test_proportional_law_uses_footprint_mean(rng: np.random.Generator) -> None:
         assert raw[i] == pytest.approx(2.0 * est * math.pi * 0.01)
 
 
-def test_payload_never_negative_and_sprayed_le_payload(rng: np.random.Generator) -> None:
+def test_tank_charged_by_release_never_overdrawn(rng: np.random.Generator) -> None:
+    """Charging the tank rate x dt (what the pump released), a greedy law empties a small tank
+    exactly and then stops: the total released equals the payload, never more."""
     payload0 = np.array([8.0, 0.5, 3.0])
     left = payload0.copy()
-    sprayed = np.zeros(3)
+    released = np.zeros(3)
     law = OriginalLaw(k=50.0)
     for _ in range(500):
         ctx = _ctx(rng, left, dt=0.05)
         r = limit_rates(law(ctx), ctx)
-        # a sink may remove less than requested (no pest there): model it as a random fraction
-        removed = r * ctx.dt * rng.uniform(0.5, 1.0, 3)
-        left = left - removed
-        sprayed += removed
-        assert np.all(left >= -1e-12)
-    assert np.all(sprayed <= payload0 + 1e-12)
-    assert sprayed[1] == pytest.approx(0.5, rel=1e-3)  # small tank emptied, not overdrawn
+        left = np.maximum(left - r * ctx.dt, 0.0)
+        released += r * ctx.dt
+        assert np.all(left >= 0.0)
+    assert np.all(released <= payload0 * (1 + 1e-12))
+    assert released[1] == pytest.approx(0.5, rel=1e-12)  # at max rate 2 it ran dry in 5 steps
+    assert left[1] == 0.0
 
 
 def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
@@ -165,12 +171,14 @@ def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
     law = make_spray_law(mine)
     ctx = _ctx(rng, np.ones(2))
     assert np.all(limit_rates(law(ctx), ctx) == ctx.max_rate)
-    with pytest.raises(ConfigError, match="control.law"):
-        make_spray_law("nope")
-    with pytest.raises(ConfigError, match="control.params"):
-        make_spray_law("original", {"gain": 1.0})
-    with pytest.raises(ConfigError, match="control.params.k"):
-        make_spray_law("original", {"k": -1.0})
+    for law_name, params, name in (("nope", {}, "law"), ("original", {"gain": 1.0}, "gain"),
+                                   ("original", {"k": -1.0}, "k"), ("original", {"k": "a"}, "k"),
+                                   ("original", {"k": True}, "k"),
+                                   ("lawnmower", {"total": -1.0}, "total")):
+        with pytest.raises(ParameterError) as info:
+            make_spray_law(law_name, params)
+        assert info.value.name == name
+    assert make_spray_law("lawnmower", {"total": 2}).total == 2.0
 
 
 @pytest.mark.parametrize(
@@ -186,10 +194,55 @@ def test_lawnmower_covers_field(poly: Polygon, swath: float, count: int) -> None
     paths = lawnmower_paths(poly, swath, count)
     assert len(paths) == count
     assert swath_coverage(poly, paths, swath) >= 0.99
-    # every waypoint lies in the field (lanes end on its boundary)
+    # every waypoint lies in the field (lanes end on its boundary), and so does every leg of
+    # the flown route, connections between lanes included
     grown = poly.buffer(1e-9)
     for p in paths:
         assert all(grown.contains(Point(q)) for q in p)
+        route = route_inside(poly, p, 2.0, start=p[0], spray_speed=1.0, lanes=True)
+        for a, b in zip(route.points[:-1], route.points[1:], strict=True):
+            assert grown.covers(LineString([a, b]))
+        lane_len = sum(np.linalg.norm(p[k + 1] - p[k]) for k in range(0, len(p), 2))
+        assert route.spray_time == pytest.approx(lane_len / 1.0)
+
+
+def test_lawnmower_lanes_on_a_u_field_are_joined_inside() -> None:
+    """Lanes above the notch meet both arms: straight joins would cross the notch."""
+    (path,) = lawnmower_paths(U_FIELD, 0.2, 1)
+    straight = [LineString([a, b]) for a, b in zip(path[:-1], path[1:], strict=True)]
+    assert not all(U_FIELD.buffer(1e-9).covers(s) for s in straight)  # the trap is there
+    route = route_inside(U_FIELD, path, 2.0, spray_speed=0.5, lanes=True)
+    grown = U_FIELD.buffer(1e-9)
+    assert all(grown.covers(LineString([a, b]))
+               for a, b in zip(route.points[:-1], route.points[1:], strict=True))
+    # dense samples of the reference are inside too, and the spray is off on connections
+    for t in np.linspace(0, route.duration, 400):
+        q = route.position(t)
+        assert grown.covers(Point(q))
+        if route.spraying(t):
+            assert any(s.distance(Point(q)) < 1e-9 for s in straight[::2])
+
+
+def test_inside_path_bends_at_the_notch_corners() -> None:
+    a, b = np.array([0.15, 0.9]), np.array([0.85, 0.9])
+    p = inside_path(U_FIELD, a, b)
+    np.testing.assert_allclose(p, [a, [0.3, 0.3], [0.7, 0.3], b], atol=1e-12)
+    want = 2 * math.hypot(0.15, 0.6) + 0.4  # independent: the taut string around the notch
+    assert np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)) == pytest.approx(want)
+    q = inside_path(U_FIELD, np.array([0.1, 0.1]), np.array([0.9, 0.2]))
+    assert len(q) == 2  # visible: straight
+
+
+def test_route_speeds_and_spray_flags() -> None:
+    r = Route(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), np.array([0.5, 2.0]),
+              np.array([True, False]))
+    assert r.duration == pytest.approx(2.5) and r.spray_time == pytest.approx(2.0)
+    np.testing.assert_allclose(r.position(1.0), [0.5, 0.0])
+    np.testing.assert_allclose(r.position(2.25), [1.0, 0.5])
+    np.testing.assert_allclose(r.position(9.0), [1.0, 1.0])
+    assert r.spraying(1.9) and not r.spraying(2.1) and not r.spraying(3.0)
+    with pytest.raises(ParameterError, match="speeds"):
+        Route(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([0.0]), np.array([True]))
 
 
 def test_open_loop_tracking_of_a_prescribed_path_has_the_analytic_lag() -> None:
