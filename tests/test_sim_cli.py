@@ -54,6 +54,7 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     finally:
         if proc.poll() is None:
             proc.kill()
+        proc.communicate(timeout=10)  # drain and close the pipes
     assert (tmp_path / "tracks.csv").read_text().count("\n") > 2
     assert (tmp_path / "stats.json").exists()
     # each client's traffic as a .tlog that pymavlink reads back, stamped on the simulated clock
@@ -63,9 +64,12 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     assert tlogs
     log = mavutil.mavlink_connection(str(tlogs[0]))
     beats = []
-    while (m := log.recv_match(type="HEARTBEAT")) is not None:
-        if m.get_srcSystem() == 1:
-            beats.append(m._timestamp)
+    try:
+        while (m := log.recv_match(type="HEARTBEAT")) is not None:
+            if m.get_srcSystem() == 1:
+                beats.append(m._timestamp)
+    finally:
+        log.close()
     assert len(beats) >= 2
     gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
     assert all(0.9 < gap < 1.2 for gap in gaps)  # 1 Hz heartbeats, in simulated seconds
