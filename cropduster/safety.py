@@ -4,9 +4,12 @@ Rules (local metres, x east / y north):
 - A goal or setpoint outside the field polygon is moved to the nearest point of the field
   (shrunk by `margin_m`, when that leaves a non-empty polygon) and the clamp is reported.
 - Spray is allowed only when the vehicle's position is inside the field, the tank is not
-  empty, the link is up, and the footprint disc (radius r around the vehicle) does not touch
-  any no-spray zone. The footprint may overhang the *outer* field edge (the field model clips
-  the deposit to the field), otherwise the edge strips of a field could never be treated.
+  empty, the link is up, the footprint disc (radius r around the vehicle) does not touch any
+  no-spray zone, and the part of the disc inside the field's bounding box lies inside the
+  field polygon. The field model covers the bounding box and clips deposits to it, so a disc
+  may overhang the bounding box's edges (otherwise a rectangle's edge strips could never be
+  treated) but not a polygon edge inside the box (an L-field's notch: pesticide would land
+  off the field). Tolerance 1e-9 x the field's size.
 """
 
 from __future__ import annotations
@@ -45,6 +48,8 @@ class Geofence:
     margin_m: float = 0.0
     _inner: Polygon = field(init=False, repr=False, compare=False)
     _zones: object = field(init=False, repr=False, compare=False)
+    _off_field: object = field(init=False, repr=False, compare=False)
+    _tol: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.polygon, Polygon) or self.polygon.is_empty:
@@ -61,6 +66,13 @@ class Geofence:
             shapely.prepare(zones)
         shapely.prepare(self.polygon)
         object.__setattr__(self, "_zones", zones)
+        xmin, ymin, xmax, ymax = self.polygon.bounds
+        off = shapely.box(xmin, ymin, xmax, ymax).difference(self.polygon)
+        off = None if off.is_empty or off.area == 0 else off
+        if off is not None:
+            shapely.prepare(off)
+        object.__setattr__(self, "_off_field", off)
+        object.__setattr__(self, "_tol", 1e-9 * max(xmax - xmin, ymax - ymin))
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """Inside-or-on-boundary test for points (k, 2)."""
@@ -87,10 +99,20 @@ class Geofence:
         d = shapely.distance(self._zones, shapely.points(pts))
         return d > radius_m
 
+    def footprint_inside(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
+        """True where the footprint disc, cut to the field's bounding box, lies in the field:
+        no point of (bounding box minus field) is closer than radius_m (less the tolerance)."""
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        if self._off_field is None:
+            return np.ones(len(pts), dtype=bool)
+        d = shapely.distance(self._off_field, shapely.points(pts))
+        return d >= radius_m - self._tol
+
 
 @dataclass(frozen=True)
 class SprayGate:
-    """The spray cut-off: zero unless in the field, clear of no-spray zones, tank and link OK."""
+    """The spray cut-off: zero unless in the field, footprint on the field (see the module
+    rules), clear of no-spray zones, tank and link OK."""
 
     fence: Geofence
     footprint_radius_m: float
@@ -105,6 +127,7 @@ class SprayGate:
         pts = np.asarray(positions_m, dtype=float).reshape(-1, 2)
         ok = self.fence.contains(pts)
         ok &= self.fence.footprint_clear(pts, self.footprint_radius_m)
+        ok &= self.fence.footprint_inside(pts, self.footprint_radius_m)
         ok &= np.asarray(payload_left, dtype=float).reshape(-1) > 0
         ok &= np.broadcast_to(np.asarray(link_ok, dtype=bool), ok.shape)
         return ok

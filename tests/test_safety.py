@@ -49,7 +49,7 @@ def test_spray_gate_rules() -> None:
         [36.0, 50.0],   # footprint (r=5) crosses into the zone (4 m away)
         [34.0, 50.0],   # 6 m away: clear
         [120.0, 10.0],  # outside the field
-        [98.0, 50.0],   # footprint overhangs the outer edge: allowed (deposit is clipped)
+        [98.0, 50.0],   # footprint overhangs the bounding box: allowed (deposit clipped)
         [20.0, 20.0],   # empty tank
         [30.0, 20.0],   # link lost
     ])
@@ -59,6 +59,32 @@ def test_spray_gate_rules() -> None:
     assert allowed.tolist() == [True, False, False, True, False, True, False, False]
     rates = gate.apply(np.full(8, 2.0), pos, payload, link)
     assert rates.tolist() == [2.0 if a else 0.0 for a in allowed]
+
+
+L_UNIT = Polygon([(0, 0), (1, 0), (1, 0.4), (0.4, 0.4), (0.4, 1), (0, 1)])
+
+
+def test_spray_gate_refuses_footprints_that_leave_an_l_field(rng: np.random.Generator) -> None:
+    """The field model covers the bounding box: a disc may hang over its edges (clipped
+    there), but any deposit inside the box and outside the L would land off the field."""
+    gate = SprayGate(Geofence(L_UNIT), footprint_radius_m=0.1)
+    fixed = np.array([[0.38, 0.38], [0.2, 0.2], [0.05, 0.5], [0.95, 0.05], [0.45, 0.33],
+                      [0.33, 0.45]])
+    assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, True, True, False, False]
+    # independent truth: area of (disc n bbox) outside the L, from a fine polygonal disc
+    pts = rng.uniform(0, 1, (400, 2))
+    pts = pts[[L_UNIT.covers(Point(p)) for p in pts]]
+    allowed = gate.allowed(pts, np.ones(len(pts)))
+    bbox = box(*L_UNIT.bounds)
+    checked = 0
+    for p, ok in zip(pts, allowed, strict=True):
+        margin = abs(L_UNIT.exterior.distance(Point(p)) - 0.1)
+        if margin < 1e-3:  # too close to call with a polygonal disc
+            continue
+        spill = Point(p).buffer(0.1, quad_segs=256).intersection(bbox).difference(L_UNIT).area
+        assert ok == (spill < 1e-12), p
+        checked += 1
+    assert checked > 300 and 0 < allowed.sum() < len(pts)
 
 
 def test_bad_fence_rejected() -> None:
