@@ -72,7 +72,7 @@ def test_spray_gate_refuses_footprints_that_leave_an_l_field(rng: np.random.Gene
                       [0.33, 0.45]])
     assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, True, True, False, False]
     # independent truth: area of (disc n bbox) outside the L, from a fine polygonal disc
-    pts = rng.uniform(0, 1, (400, 2))
+    pts = rng.uniform(0, 1, (600, 2))
     pts = pts[[L_UNIT.covers(Point(p)) for p in pts]]
     allowed = gate.allowed(pts, np.ones(len(pts)))
     bbox = box(*L_UNIT.bounds)
