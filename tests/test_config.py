@@ -14,7 +14,10 @@ from shapely.geometry import Point
 
 from cropduster.config import (
     ConfigError,
+    Mission,
     ModelSpec,
+    SensorSpec,
+    SourceSpec,
     load_mission,
     loads_mission,
     mission_from_dict,
@@ -274,6 +277,38 @@ def test_motion_paths_and_radius_rule(tmp_path):
     assert info.value.key == "vehicles.paths_m[0][0]" and "outside" in info.value.reason
 
 
+def test_errors_show_values_as_written_in_the_file():
+    # the demo field: 100 s per model time unit, metres != model units. The specs check the
+    # converted path; the error still shows seconds and metres under the key the file used.
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, ("sources[0]={path=[[10.0, 100.0, 50.0], [5, 120.0, 50.0]], rate='1'}",))
+    assert (info.value.key, info.value.value) == (
+        "sources[0].path",
+        [[10.0, 100.0, 50.0], [5.0, 120.0, 50.0]],
+    )
+    assert info.value.reason == "times must increase"
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, ("sources[0]={position_m=[-100, 50], rate='1'}",))
+    assert (info.value.key, info.value.value) == ("sources[0].position_m", [-100, 50])
+    # two no-spray zones, the second outside: its own index and vertices
+    far = "[[1000.0, 1000.0], [1001.0, 1000.0], [1001.0, 1001.0]]"
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, (f"field.no_spray_m=[[[10.0, 10.0], [20.0, 10.0], [20.0, 20.0]], {far}]",))
+    assert info.value.key == "field.no_spray_m[1]" and info.value.value == json.loads(far)
+
+
+def test_mission_built_directly_checks_positions():
+    m = load_mission(EX1)
+    outside = SourceSpec(np.array([[0.0, 1.5, 0.5]]), 1.0)
+    with pytest.raises(ConfigError) as info:
+        Mission(m.name, m.field, m.model, (outside,), m.sensors, m.vehicles, m.control, m.run)
+    assert info.value.key == "sources[0].path" and "outside" in info.value.reason
+    far = SensorSpec(np.array([[0.5, 0.5], [0.5, 1.2]]))
+    with pytest.raises(ConfigError) as info:
+        Mission(m.name, m.field, m.model, m.sources, far, m.vehicles, m.control, m.run)
+    assert (info.value.key, info.value.value) == ("sensors.positions[1]", [0.5, 1.2])
+
+
 BAD = [
     # (override, key path named, words in the reason)
     ("model.alpha='high'", "model.alpha", "number"),
@@ -359,6 +394,7 @@ BAD = [
     ("field.geojson='x.geojson'", "field", "exactly one"),
     ("field.origin={lat_deg=95.0, lon_deg=0.0}", "field.origin.lat_deg", "latitude"),
     ("field.origin={lat_deg=45.0}", "field.origin.lon_deg", "required"),
+    ("field.origin={lat_deg=45.0, lon_deg=-200.0}", "field.origin.lon_deg", "longitude"),
 ]
 
 

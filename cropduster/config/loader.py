@@ -1,0 +1,374 @@
+"""TOML tree -> validated Mission: reads each table, rejects unknown keys by name, and builds the
+specs (which do the checking). When a spec rejects a value, the error is renamed to the key and
+value as written in the file (e.g. sources[0].position_m, a CSV row, a GeoJSON zone)."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from cropduster.config.checks import _integer, _points, _polygon, _real, _short, _string
+from cropduster.config.frozen import deep_freeze
+from cropduster.config.overrides import apply_overrides
+from cropduster.config.readers import read_csv_positions, read_geojson, sensor_mesh
+from cropduster.config.specs import (
+    BoundarySpec,
+    ControlSpec,
+    FieldSpec,
+    Mission,
+    ModelSpec,
+    RunSpec,
+    SensorSpec,
+    SourceSpec,
+    VehicleSpec,
+)
+from cropduster.errors import ConfigError
+from cropduster.geo import GeoOrigin
+
+T = TypeVar("T")
+_Rename = Callable[[re.Match, ConfigError], ConfigError]
+
+
+class _Table:
+    """Reads keys of one TOML table, remembering which were used, so leftovers can be rejected."""
+
+    def __init__(self, data: Any, path: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(path, _short(data), "must be a table")
+        self.data = dict(data)
+        self.path = path
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def get(self, name: str, default: Any = None, required: bool = False) -> Any:
+        self.used.add(name)
+        if name not in self.data:
+            if required:
+                raise ConfigError(self.key(name), None, "is required")
+            return default
+        return self.data[name]
+
+    def done(self) -> None:
+        extra = [k for k in self.data if k not in self.used]
+        if extra:
+            known = ", ".join(sorted(self.used))
+            raise ConfigError(
+                self.key(extra[0]),
+                _short(self.data[extra[0]]),
+                f"unknown key (known here: {known})",
+            )
+
+
+class _Renames:
+    """Spec error keys -> where the value came from in the file. The specs check each value once;
+    a rule (key regex, rename) says which file key and value to name instead."""
+
+    def __init__(self) -> None:
+        self._rules: list[tuple[re.Pattern[str], _Rename]] = []
+
+    def add(self, pattern: str, rename: _Rename) -> None:
+        self._rules.append((re.compile(pattern), rename))
+
+    def build(self, make: Callable[[], T]) -> T:
+        """make(), with the first matching rule applied to a ConfigError it raises."""
+        try:
+            return make()
+        except ConfigError as exc:
+            for pattern, rename in self._rules:
+                match = pattern.fullmatch(exc.key)
+                if match:
+                    raise rename(match, exc) from None
+            raise
+
+
+def _origin(t: _Table) -> GeoOrigin | None:
+    data = t.get("origin")
+    if data is None:
+        return None
+    o = _Table(data, t.key("origin"))
+    values = {
+        "lat_deg": _real(o.key("lat_deg"), o.get("lat_deg", required=True)),
+        "lon_deg": _real(o.key("lon_deg"), o.get("lon_deg", required=True)),
+        "alt_m": _real(o.key("alt_m"), o.get("alt_m", 0.0)),
+    }
+    o.done()
+    try:
+        return GeoOrigin(**values)
+    except ValueError as exc:  # GeoOrigin says "lat_deg = 95.0: must be a finite latitude in ..."
+        name, _, rest = str(exc).partition(" = ")
+        if name not in values:
+            raise ConfigError(o.path, tuple(values.values()), str(exc)) from None
+        raise ConfigError(o.key(name), values[name], rest.partition(": ")[2]) from None
+
+
+def _resolve(base: Path, key: str, value: Any) -> Path:
+    p = Path(_string(key, value)).expanduser()
+    return p if p.is_absolute() else (base / p)
+
+
+def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
+    t = _Table(data, "field")
+    origin = _origin(t)
+    has_poly, has_geo = t.has("polygon_m"), t.has("geojson")
+    if has_poly == has_geo:
+        raise ConfigError("field", "polygon_m/geojson", "give exactly one of polygon_m or geojson")
+    zones: list[Polygon] = []
+    gpath = None
+    if has_geo:
+        if origin is None:
+            raise ConfigError("field.origin", None, "is required with field.geojson")
+        gpath = _resolve(base, "field.geojson", t.get("geojson"))
+        raw["field"]["geojson"] = str(gpath.resolve())
+        poly, zones = read_geojson("field.geojson", gpath, origin)
+    else:
+        poly = _polygon("field.polygon_m", t.get("polygon_m"))
+    n_geo = len(zones)
+    ns = t.get("no_spray_m", [])
+    if not isinstance(ns, list):
+        raise ConfigError("field.no_spray_m", _short(ns), "must be a list of polygons")
+    zones += [_polygon(f"field.no_spray_m[{i}]", z) for i, z in enumerate(ns)]
+    scale = t.get("scale_m", 1.0)
+    tscale = t.get("time_scale_s", 1.0)
+    t.done()
+
+    def zone_key(match: re.Match, exc: ConfigError) -> ConfigError:
+        i = int(match[1])
+        if i < n_geo:
+            return ConfigError("field.geojson", str(gpath), f"no-spray zone {i} is {exc.reason}")
+        return ConfigError(f"field.no_spray_m[{i - n_geo}]", _short(ns[i - n_geo]), exc.reason)
+
+    renames = _Renames()
+    renames.add(r"field\.no_spray\[(\d+)\]", zone_key)
+    return renames.build(lambda: FieldSpec(poly, tuple(zones), scale, tscale, origin))
+
+
+def _model(data: Any) -> ModelSpec:
+    t = _Table(data if data is not None else {}, "model")
+    b = _Table(t.get("boundary", {"kind": "neumann"}), "model.boundary")
+    kind = b.get("kind", required=True)
+    values = {p: b.get(p, 0.0) for p in BoundarySpec(kind).parameters()}
+    b.done()
+    boundary = BoundarySpec(kind, **values)
+    defaults = ModelSpec()
+    kw = {}
+    for name in (
+        "alpha",
+        "beta",
+        "diffusivity",
+        "nx",
+        "ny",
+        "dt",
+        "history",
+        "tolerance",
+        "initial",
+    ):
+        kw[name] = t.get(name, getattr(defaults, name))
+    t.done()
+    return ModelSpec(boundary=boundary, **kw)
+
+
+def _source(i: int, item: Any, fspec: FieldSpec, renames: _Renames) -> SourceSpec:
+    """sources[i]: a fixed position_m or a path of [t_s, x_m, y_m] rows, converted to model units."""
+    key = f"sources[{i}]"
+    t = _Table(item, key)
+    has_pos, has_path = t.has("position_m"), t.has("path")
+    if has_pos == has_path:
+        raise ConfigError(key, _short(item), "give exactly one of position_m or path")
+    name = "position_m" if has_pos else "path"
+    if has_pos:
+        pts = _points(t.key(name), [t.get(name)], 2, 1)
+        pm = fspec.to_model(pts)
+        path = np.array([[0.0, pm[0, 0], pm[0, 1]]])
+    else:
+        pts = _points(t.key(name), t.get(name), 3, 1)
+        path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
+    rate = t.get("rate", required=True)
+    t.done()
+    # Mission checks the model-unit path against the field: name the key and value as written
+    raw_value = _short(t.data[name])
+    renames.add(re.escape(f"{key}.path"), lambda _m, exc: ConfigError(t.key(name), raw_value, exc.reason))
+    own = _Renames()  # SourceSpec names its keys sources.*: add the index, show the path as written
+    own.add(r"sources\.path", lambda _m, exc: ConfigError(t.key(name), _short(pts.tolist()), exc.reason))
+    own.add(r"sources\.(.*)", lambda m, exc: ConfigError(f"{key}.{m[1]}", exc.value, exc.reason))
+    return own.build(lambda: SourceSpec(path, rate))
+
+
+def _sources(data: Any, fspec: FieldSpec, renames: _Renames) -> tuple[SourceSpec, ...]:
+    if data is None:
+        return ()
+    if not isinstance(data, list):
+        raise ConfigError("sources", _short(data), "must be an array of tables [[sources]]")
+    return tuple(_source(i, item, fspec, renames) for i, item in enumerate(data))
+
+
+def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict, renames: _Renames) -> SensorSpec:
+    t = _Table(data if data is not None else {}, "sensors")
+    has_mesh, has_csv = t.has("mesh"), t.has("csv")
+    if has_mesh == has_csv:
+        raise ConfigError("sensors", "mesh/csv", "give exactly one of mesh or csv")
+    mesh = None
+    csv_name = None
+    if has_mesh:
+        mv = t.get("mesh")
+        if not isinstance(mv, list) or len(mv) != 2:
+            raise ConfigError("sensors.mesh", _short(mv), "must be [n, m]")
+        mesh = (
+            _integer("sensors.mesh[0]", mv[0], 1, 1000),
+            _integer("sensors.mesh[1]", mv[1], 1, 1000),
+        )
+        pos = sensor_mesh(fspec.polygon, *mesh)
+        if len(pos) == 0:
+            raise ConfigError("sensors.mesh", mv, "no mesh point falls inside the field")
+    else:
+        cpath = _resolve(base, "sensors.csv", t.get("csv"))
+        raw["sensors"]["csv"] = str(cpath.resolve())
+        csv_name = str(cpath)
+        pos = read_csv_positions("sensors.csv", cpath)
+        # Mission checks the positions against the field: name the CSV row
+        renames.add(
+            r"sensors\.positions\[(\d+)\]",
+            lambda m, exc: ConfigError(
+                "sensors.csv", csv_name, f"row {int(m[1]) + 1}: {exc.value} is {exc.reason}"
+            ),
+        )
+    kw = {k: t.get(k, d) for k, d in (("noise_std", 0.0), ("period_s", 0.1), ("collocated", False))}
+    t.done()
+    return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
+
+
+def _vehicles(data: Any) -> VehicleSpec:
+    t = _Table(data if data is not None else {}, "vehicles")
+    kw = {}
+    for name in (
+        "count",
+        "initial_m",
+        "order",
+        "kp",
+        "kv",
+        "max_speed_m_s",
+        "max_accel_m_s2",
+        "spray_max_rate",
+        "payload",
+        "footprint_radius_m",
+        "altitude_m",
+        "paths_m",
+    ):
+        required = name in ("count", "initial_m")
+        if t.has(name) or required:
+            kw[name] = t.get(name, required=required)
+        else:
+            t.used.add(name)
+    t.done()
+    return VehicleSpec(**kw)
+
+
+def _control(data: Any) -> ControlSpec:
+    t = _Table(data if data is not None else {}, "control")
+    kw = {}
+    for name in (
+        "law",
+        "params",
+        "start_t",
+        "goal_period",
+        "coverage",
+        "initial_radius",
+        "delta_r",
+        "swath_m",
+        "motion",
+        "radius_rule",
+    ):
+        if t.has(name):
+            kw[name] = t.get(name)
+        t.used.add(name)
+    t.done()
+    return ControlSpec(**kw)
+
+
+def _run(data: Any) -> RunSpec:
+    t = _Table(data if data is not None else {}, "run")
+    kw: dict[str, Any] = {}
+    for name in ("t_end", "outputs", "seed"):
+        if t.has(name):
+            kw[name] = t.get(name)
+        t.used.add(name)
+    t.done()
+    if "outputs" in kw:
+        if not isinstance(kw["outputs"], list):
+            raise ConfigError("run.outputs", kw["outputs"], "must be a list of names")
+        kw["outputs"] = tuple(kw["outputs"])
+    return RunSpec(**kw)
+
+
+def mission_from_dict(
+    tree: Mapping[str, Any],
+    *,
+    base: Path | str = ".",
+    path: Path | None = None,
+    overrides: Iterable[str] = (),
+) -> Mission:
+    """Build a validated Mission from a TOML tree (relative file names resolved against `base`)."""
+    raw = apply_overrides(dict(tree), overrides)
+    base = Path(base)
+    top = _Table(raw, "")
+    renames = _Renames()
+    name = _string("name", top.get("name", path.stem if path else "mission"))
+    description = _string("description", top.get("description", ""))
+    fspec = _field(top.get("field", required=True), base, raw)
+    model = _model(top.get("model"))
+    sources = _sources(top.get("sources"), fspec, renames)
+    sensors = _sensors(top.get("sensors", required=True), fspec, base, raw, renames)
+    vehicles = _vehicles(top.get("vehicles", required=True))
+    control = _control(top.get("control"))
+    run = _run(top.get("run"))
+    top.done()
+    return renames.build(
+        lambda: Mission(
+            name,
+            fspec,
+            model,
+            sources,
+            sensors,
+            vehicles,
+            control,
+            run,
+            description=description,
+            path=path,
+            raw=deep_freeze(raw),
+        )
+    )
+
+
+def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:
+    """Read a mission TOML file, apply 'key.path=value' overrides, validate -> Mission.
+
+    Raises ConfigError(key_path, value, reason) on any problem (its str() is one line)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("mission", str(p), f"cannot read: {exc.strerror}") from None
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("mission", str(p), f"not valid TOML: {exc}") from None
+    return mission_from_dict(tree, base=p.parent, path=p, overrides=tuple(overrides))
+
+
+def loads_mission(text: str, *, base: Path | str = ".", overrides: Iterable[str] = ()) -> Mission:
+    """Like load_mission, from TOML text."""
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("mission", "<text>", f"not valid TOML: {exc}") from None
+    return mission_from_dict(tree, base=base, overrides=tuple(overrides))

@@ -1,0 +1,457 @@
+"""The mission's frozen dataclasses, one per TOML table, each validating itself in __post_init__
+(so a spec built directly in Python is checked like one read from a file), and Mission, which
+checks what spans tables (positions inside the field, times against the model step).
+
+Units. Everything in a mission is SI (metres in the field's local frame, x east / y north; seconds)
+EXCEPT the `[model]` table and pest amounts, which are in the paper's model units: one model length
+unit is `field.scale_m` metres, one model time unit is `field.time_scale_s` seconds. Model
+coordinates: (xy_m - bbox_min) / scale_m, so the field's bounding box becomes [0, W] x [0, H].
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+from cropduster.config.checks import (
+    _boolean,
+    _choice,
+    _integer,
+    _nonneg,
+    _points,
+    _polygon,
+    _positive,
+    _real,
+    _short,
+    _string,
+)
+from cropduster.config.frozen import FrozenMapping
+from cropduster.config.rates import _rate_function
+from cropduster.config.tomlwrite import dumps_toml
+from cropduster.errors import ConfigError
+from cropduster.expr import ExpressionError
+from cropduster.geo import GeoOrigin
+
+BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
+BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
+HISTORY_KINDS = ("fast", "exact")
+COVERAGE_KINDS = ("centralized", "distributed")
+MOTION_KINDS = ("cvt", "path")
+RADIUS_RULES = ("exact", "paper")
+OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
+_LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+
+
+@dataclass(frozen=True)
+class BoundarySpec:
+    """Field-model boundary: dirichlet (value), neumann (flux dρ/dn), robin (dρ/dn = c1 + c2·ρ)."""
+
+    kind: str = "neumann"
+    value: float = 0.0
+    flux: float = 0.0
+    c1: float = 0.0
+    c2: float = 0.0
+
+    def __post_init__(self) -> None:
+        _choice("model.boundary.kind", self.kind, BOUNDARY_KINDS)
+        for name in ("value", "flux", "c1", "c2"):
+            object.__setattr__(self, name, _real(f"model.boundary.{name}", getattr(self, name)))
+
+    def parameters(self) -> tuple[str, ...]:
+        """The keys that mean something for this kind."""
+        return BOUNDARY_PARAMETERS[self.kind]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """The pest model in model units: Caputo order alpha, Riesz order beta, grid nx x ny, dt."""
+
+    alpha: float = 1.0
+    beta: float = 2.0
+    diffusivity: float = 0.01
+    boundary: BoundarySpec = field(default_factory=BoundarySpec)
+    nx: int = 56
+    ny: int = 56
+    dt: float = 0.002
+    history: str = "fast"
+    tolerance: float = 1e-9
+    initial: float = 0.0
+
+    def __post_init__(self) -> None:
+        a = _real("model.alpha", self.alpha)
+        if not 0.0 < a <= 1.0:
+            raise ConfigError("model.alpha", self.alpha, "must be in (0, 1]")
+        b = _real("model.beta", self.beta)
+        if not 1.0 < b <= 2.0:
+            raise ConfigError("model.beta", self.beta, "must be in (1, 2]")
+        _positive("model.diffusivity", self.diffusivity)
+        if not isinstance(self.boundary, BoundarySpec):
+            raise ConfigError("model.boundary", self.boundary, "must be a table")
+        _integer("model.nx", self.nx, 4, 4096)
+        _integer("model.ny", self.ny, 4, 4096)
+        _positive("model.dt", self.dt)
+        _choice("model.history", self.history, HISTORY_KINDS)
+        tol = _positive("model.tolerance", self.tolerance)
+        if tol >= 1e-2:
+            raise ConfigError("model.tolerance", self.tolerance, "must be < 1e-2")
+        _nonneg("model.initial", self.initial)
+        bd = self.boundary
+        if b < 2.0 and not (bd.kind == "dirichlet" and bd.value == 0.0):
+            raise ConfigError(
+                "model.boundary.kind",
+                bd.kind if bd.kind != "dirichlet" else f"dirichlet {bd.value!r}",
+                f"the Riesz operator (beta = {b!r} < 2) needs zero density outside the field: "
+                "use kind = 'dirichlet', value = 0",
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class FieldSpec:
+    """Field polygon and no-spray zones in local metres; the metre/second <-> model scales."""
+
+    polygon: Polygon
+    no_spray: tuple[Polygon, ...] = ()
+    scale_m: float = 1.0
+    time_scale_s: float = 1.0
+    origin: GeoOrigin | None = None
+
+    def __post_init__(self) -> None:
+        _polygon("field.polygon", self.polygon)
+        for i, zone in enumerate(self.no_spray):
+            _polygon(f"field.no_spray[{i}]", zone)
+            if not zone.intersects(self.polygon):
+                raise ConfigError(f"field.no_spray[{i}]", _short(zone.wkt), "outside the field")
+        object.__setattr__(self, "scale_m", _positive("field.scale_m", self.scale_m))
+        object.__setattr__(self, "time_scale_s", _positive("field.time_scale_s", self.time_scale_s))
+        if self.origin is not None and not isinstance(self.origin, GeoOrigin):
+            raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
+
+    @property
+    def bbox_min_m(self) -> np.ndarray:
+        """South-west corner of the bounding box (metres): the model frame's origin."""
+        return np.array(self.polygon.bounds[:2], dtype=float)
+
+    @property
+    def width(self) -> float:
+        """Bounding-box width in model units (the grid's `width`)."""
+        minx, _, maxx, _ = self.polygon.bounds
+        return (maxx - minx) / self.scale_m
+
+    @property
+    def height(self) -> float:
+        """Bounding-box height in model units (the grid's `height`)."""
+        _, miny, _, maxy = self.polygon.bounds
+        return (maxy - miny) / self.scale_m
+
+    def to_model(self, xy_m: Any) -> np.ndarray:
+        """Local metres (..., 2) -> model units (..., 2)."""
+        return (np.asarray(xy_m, dtype=float) - self.bbox_min_m) / self.scale_m
+
+    def to_metres(self, xy_model: Any) -> np.ndarray:
+        """Model units (..., 2) -> local metres (..., 2)."""
+        return np.asarray(xy_model, dtype=float) * self.scale_m + self.bbox_min_m
+
+    def t_model(self, t_s: float) -> float:
+        """Seconds -> model time."""
+        return t_s / self.time_scale_s
+
+    def t_seconds(self, t_model: float) -> float:
+        """Model time -> seconds."""
+        return t_model * self.time_scale_s
+
+    def _poly_to_model(self, poly: Polygon) -> Polygon:
+        m = self.bbox_min_m
+        s = self.scale_m
+        return shapely.transform(poly, lambda c: (c - m) / s)
+
+    def polygon_model(self) -> Polygon:
+        """The field polygon in model units (e.g. the region for coverage)."""
+        return self._poly_to_model(self.polygon)
+
+    def no_spray_model(self) -> tuple[Polygon, ...]:
+        """No-spray zones in model units."""
+        return tuple(self._poly_to_model(z) for z in self.no_spray)
+
+    def contains_m(self, xy_m: Any, tol: float = 1e-9) -> np.ndarray:
+        """True for points (k, 2) inside or on the boundary of the field (metres)."""
+        pts = np.atleast_2d(np.asarray(xy_m, dtype=float))
+        grown = self.polygon.buffer(tol * max(1.0, self.scale_m))
+        return shapely.covers(grown, shapely.points(pts))
+
+
+@dataclass(frozen=True, eq=False)
+class SourceSpec:
+    """A point source in model units: path rows (t, x, y) interpolated linearly, rate(t) >= 0.
+
+    Before the first path time the source sits at the first point, after the last at the last.
+    """
+
+    path_model: np.ndarray
+    rate_spec: Any = 0.0
+    _rate: Callable[[float], float] = field(init=False, repr=False)
+    rate_text: str = field(init=False)
+
+    def __post_init__(self) -> None:
+        path = _points("sources.path", self.path_model, 3, 1)
+        if np.any(np.diff(path[:, 0]) <= 0.0):
+            raise ConfigError("sources.path", _short(path.tolist()), "times must increase")
+        object.__setattr__(self, "path_model", path)
+        spec = self.rate_spec
+        if isinstance(spec, int | float) and not isinstance(spec, bool):
+            spec = {"form": "constant", "value": spec}
+        text, fn = _rate_function("sources.rate", spec)
+        object.__setattr__(self, "rate_text", text)
+        object.__setattr__(self, "_rate", fn)
+
+    def position(self, t_model: float) -> tuple[float, float]:
+        """Source position (model units) at model time t."""
+        p = self.path_model
+        return float(np.interp(t_model, p[:, 0], p[:, 1])), float(np.interp(t_model, p[:, 0], p[:, 2]))
+
+    def rate(self, t_model: float) -> float:
+        """Deposit rate (model amount per model time unit) at model time t."""
+        try:
+            return float(self._rate(t_model))
+        except ExpressionError as exc:
+            raise ConfigError("sources.rate", self.rate_text, str(exc)) from None
+
+    @property
+    def moving(self) -> bool:
+        return len(self.path_model) > 1
+
+
+@dataclass(frozen=True, eq=False)
+class SensorSpec:
+    """Ground sensors: positions (metres), noise std (model density units), sample period (s)."""
+
+    positions_m: np.ndarray
+    noise_std: float = 0.0
+    period_s: float = 0.1
+    collocated: bool = False
+    mesh: tuple[int, int] | None = None
+    csv: str | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
+        _nonneg("sensors.noise_std", self.noise_std)
+        _positive("sensors.period_s", self.period_s)
+        _boolean("sensors.collocated", self.collocated)
+
+    @property
+    def count(self) -> int:
+        return len(self.positions_m)
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleSpec:
+    """The drone team. kp [1/s^2], kv [1/s] in seconds; spray rate and payload in model amounts."""
+
+    count: int
+    initial_m: np.ndarray
+    order: int = 2
+    kp: float = 6.0
+    kv: float = 1.0
+    max_speed_m_s: float = 10.0
+    max_accel_m_s2: float = 5.0
+    spray_max_rate: float = 1.0
+    payload: float = 8.0
+    footprint_radius_m: float = 1.0
+    altitude_m: float = 5.0
+    paths_m: tuple[np.ndarray, ...] | None = None
+
+    def __post_init__(self) -> None:
+        _integer("vehicles.count", self.count, 1, 256)
+        init = _points("vehicles.initial_m", self.initial_m)
+        if len(init) != self.count:
+            raise ConfigError(
+                "vehicles.initial_m",
+                _short(init.tolist()),
+                f"needs {self.count} positions (vehicles.count)",
+            )
+        object.__setattr__(self, "initial_m", init)
+        if self.order not in (1, 2) or isinstance(self.order, bool):
+            raise ConfigError("vehicles.order", self.order, "must be 1 or 2")
+        _positive("vehicles.kp", self.kp)
+        _nonneg("vehicles.kv", self.kv)
+        _positive("vehicles.max_speed_m_s", self.max_speed_m_s)
+        _positive("vehicles.max_accel_m_s2", self.max_accel_m_s2)
+        _nonneg("vehicles.spray_max_rate", self.spray_max_rate)
+        _nonneg("vehicles.payload", self.payload)
+        _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
+        _positive("vehicles.altitude_m", self.altitude_m)
+        if self.paths_m is not None:
+            object.__setattr__(self, "paths_m", self._paths())
+
+    def _paths(self) -> tuple[np.ndarray, ...]:
+        """vehicles.paths_m: one list of [x, y] waypoints (metres) per vehicle, in vehicle order."""
+        paths = self.paths_m
+        if not isinstance(paths, list | tuple):
+            raise ConfigError(
+                "vehicles.paths_m", _short(paths), "must be a list of waypoint lists, one per vehicle"
+            )
+        out = tuple(_points(f"vehicles.paths_m[{i}]", p) for i, p in enumerate(paths))
+        if len(out) != self.count:
+            raise ConfigError(
+                "vehicles.paths_m",
+                _short([p.tolist() for p in out]),
+                f"needs {self.count} paths (vehicles.count)",
+            )
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class ControlSpec:
+    """Control law (by name, with parameters), when it starts, goal period, coverage variant.
+
+    motion: "cvt" (fly to the CVT goals) or "path" (fly vehicles.paths_m open loop).
+    radius_rule: distributed coverage's stopping rule, "exact" (the default: the drone's local
+    continuous cell, goals equal the centralized ones) or "paper" (R_i > 2 x farthest cell sensor).
+    """
+
+    law: str = "original"
+    params: Mapping[str, Any] = field(default_factory=dict)
+    start_t: float = 0.0
+    goal_period: float = 0.1
+    coverage: str = "centralized"
+    initial_radius: float = 0.05
+    delta_r: float = 0.02
+    swath_m: float = 1.0
+    motion: str = "cvt"
+    radius_rule: str = "exact"
+
+    def __post_init__(self) -> None:
+        law = _string("control.law", self.law)
+        if not _LAW_RE.match(law):
+            raise ConfigError("control.law", self.law, "must be a name like 'original'")
+        if not isinstance(self.params, Mapping):
+            raise ConfigError("control.params", self.params, "must be a table")
+        for k, v in self.params.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"control.params.{k}", v, "must be finite")
+            if not isinstance(v, bool | int | float | str):
+                raise ConfigError(f"control.params.{k}", v, "must be a number, string or bool")
+        object.__setattr__(self, "params", FrozenMapping(self.params))
+        _nonneg("control.start_t", self.start_t)
+        _positive("control.goal_period", self.goal_period)
+        _choice("control.coverage", self.coverage, COVERAGE_KINDS)
+        _positive("control.initial_radius", self.initial_radius)
+        _positive("control.delta_r", self.delta_r)
+        _positive("control.swath_m", self.swath_m)
+        _choice("control.motion", self.motion, MOTION_KINDS)
+        _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How long to run (seconds), which outputs to write, the random seed for sensor noise."""
+
+    t_end: float = 1.0
+    outputs: tuple[str, ...] = OUTPUT_NAMES
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _positive("run.t_end", self.t_end)
+        if not isinstance(self.outputs, tuple):
+            raise ConfigError("run.outputs", self.outputs, "must be a list of names")
+        for i, name in enumerate(self.outputs):
+            _choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
+        _integer("run.seed", self.seed, 0, 2**63 - 1)
+
+
+@dataclass(frozen=True, eq=False)
+class Mission:
+    """A whole mission; `raw` is the (override-applied) TOML tree it was built from."""
+
+    name: str
+    field: FieldSpec
+    model: ModelSpec
+    sources: tuple[SourceSpec, ...]
+    sensors: SensorSpec
+    vehicles: VehicleSpec
+    control: ControlSpec
+    run: RunSpec
+    description: str = ""
+    path: Path | None = None
+    raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        f = self.field
+        for i, s in enumerate(self.sources):
+            p = s.path_model[:, 1:]
+            tol = 1e-9
+            if np.any(p < -tol) or np.any(p[:, 0] > f.width + tol) or np.any(p[:, 1] > f.height + tol):
+                # the model domain is the bounding box: a source there is on the grid
+                raise ConfigError(f"sources[{i}].path", _short(f.to_metres(p).tolist()), "outside the field")
+        inside = f.contains_m(self.sensors.positions_m)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            raise ConfigError(
+                f"sensors.positions[{i}]",
+                self.sensors.positions_m[i].tolist(),
+                "outside the field polygon",
+            )
+        inside = f.contains_m(self.vehicles.initial_m)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            raise ConfigError(
+                f"vehicles.initial_m[{i}]",
+                self.vehicles.initial_m[i].tolist(),
+                "outside the field polygon",
+            )
+        self._check_paths()
+        dt_s = self.model.dt * f.time_scale_s
+        if self.run.t_end < dt_s:
+            raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
+        if self.control.goal_period < dt_s * (1 - 1e-9):
+            raise ConfigError(
+                "control.goal_period",
+                self.control.goal_period,
+                f"shorter than one model step ({dt_s} s)",
+            )
+        if self.control.start_t > self.run.t_end:
+            raise ConfigError("control.start_t", self.control.start_t, "after run.t_end")
+        t_end = f.t_model(self.run.t_end)
+        for i, s in enumerate(self.sources):
+            for t in np.linspace(0.0, t_end, 65):
+                try:
+                    r = s.rate(float(t))
+                except ConfigError as exc:
+                    raise ConfigError(f"sources[{i}].rate", s.rate_text, exc.reason) from None
+                if not (math.isfinite(r) and r >= 0.0):
+                    raise ConfigError(
+                        f"sources[{i}].rate",
+                        s.rate_text,
+                        f"must be finite and >= 0 (is {r!r} at model t={t:g})",
+                    )
+
+    def _check_paths(self) -> None:
+        """vehicles.paths_m: required by control.motion = "path"; every waypoint inside the field."""
+        paths = self.vehicles.paths_m
+        if paths is None:
+            if self.control.motion == "path":
+                raise ConfigError("vehicles.paths_m", None, "is required when control.motion = 'path'")
+            return
+        for i, path in enumerate(paths):
+            inside = self.field.contains_m(path)
+            if not inside.all():
+                j = int(np.argmin(inside))
+                raise ConfigError(
+                    f"vehicles.paths_m[{i}][{j}]", path[j].tolist(), "outside the field polygon"
+                )
+
+    @property
+    def t_end_model(self) -> float:
+        """run.t_end in model time units."""
+        return self.field.t_model(self.run.t_end)
+
+    def to_toml(self) -> str:
+        """The mission as TOML text (from `raw`, file paths made absolute); loads back equal."""
+        return dumps_toml(self.raw)
