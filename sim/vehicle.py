@@ -127,6 +127,7 @@ class Vehicle:
         self.climb_to: float | None = None  # takeoff target altitude (m, up)
         self.tgt: tuple[float, float, float] = (0.0, 0.0, 0.0)  # position target NED
         self.tgt_vel: tuple[float, float, float] | None = None
+        self.tgt_ff: tuple[float, float, float] | None = None  # velocity feed-forward (pos+vel)
         self.tgt_vel_t = 0.0
         self.guided_early = False  # GUIDED entered before the EKF was ready (SITL quirk)
         self.speed_override: float | None = None
@@ -370,8 +371,12 @@ class Vehicle:
             cur = self.tgt if self.tgt_vel is None else (self.n, self.e, self.d)
             self.tgt = tuple(pos[i] if pos_used[i] else cur[i] for i in range(3))
             self.tgt_vel = None
+            self.tgt_ff = tuple(vel[i] if vel_used[i] else 0.0 for i in range(3)) \
+                if any(vel_used) else None
+            self.tgt_vel_t = self.t
         elif any(vel_used):
             self.tgt_vel = tuple(vel[i] if vel_used[i] else 0.0 for i in range(3))
+            self.tgt_ff = None
             self.tgt_vel_t = self.t
         else:
             self.stats.ignored["setpoint_empty"] += 1
@@ -600,6 +605,7 @@ class Vehicle:
         self.mode = mode
         self.event(f"mode {MODE_NAMES.get(prev)}->{MODE_NAMES[mode]} {reason}".strip())
         self.tgt_vel = None
+        self.tgt_ff = None
         if prev == AUTO:
             self.auto_running = False
         self.speed_override = None
@@ -840,6 +846,8 @@ class Vehicle:
                 self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
             self.tgt_vel = None  # ArduPilot stops after 3 s without a velocity command
             self.tgt = (self.n, self.e, self.d)
+        if self.tgt_ff is not None and self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
+            self.tgt_ff = None  # a stale feed-forward is dropped too
         if self.mode == AUTO:
             self._auto_step()
         up_max = p["WPNAV_SPEED_UP"] / 100
@@ -885,6 +893,12 @@ class Vehicle:
             else:
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
                 want_d = _approach1(td - self.d, dn_max, up_max, acc)
+                ff = self.tgt_ff
+                if ff is not None and self.mode == GUIDED:  # pos + vel: vel is a feed-forward
+                    want_n, want_e, want_d = want_n + ff[0], want_e + ff[1], want_d + ff[2]
+                    h = math.hypot(want_n, want_e)
+                    if h > vmax:
+                        want_n, want_e = want_n * vmax / h, want_e * vmax / h
             want_d = _clamp(want_d, -up_max, dn_max if not landing else max(dn_max, want_d))
         # wind: the air-relative velocity is capped (full tilt), so a headwind slows the ground
         wn, we = p["SIM_WIND_N"], p["SIM_WIND_E"]

@@ -284,3 +284,30 @@ def test_four_drones_at_50x_fly_at_once():
         assert th.emu.errors == []
     finally:
         th.stop()
+
+
+def test_position_plus_velocity_setpoints_use_the_velocity_as_feed_forward(emulator):
+    """A target moving at 3 m/s: position-only lags by v / Kp (Kp = 1/s), pos+vel does not."""
+    th, g = emulator(speedup=10.0)
+    take_off(g, 10.0)
+    v = th.vehicles[0]
+    speed = 3.0
+
+    def chase(mask: int) -> float:
+        north0 = v.n
+        t0 = v.t
+        lags = []
+        while v.t - t0 < 15.0:  # 15 simulated s, a setpoint every ~0.1 s
+            target = north0 + speed * (v.t - t0)
+            g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, mask,
+                                                     target, 0, -10, speed, 0, 0,
+                                                     0, 0, 0, 0, 0)
+            if v.t - t0 > 10.0:  # steady state
+                lags.append(target - v.n)
+            time.sleep(0.01)
+        return statistics.mean(lags)
+
+    lag_pos = chase(0b110111111000)  # position only (3576)
+    assert lag_pos == pytest.approx(speed / 1.0, abs=0.4)
+    lag_ff = chase(0b110111000000)  # position + velocity
+    assert abs(lag_ff) < 0.4
