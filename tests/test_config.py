@@ -297,6 +297,31 @@ def test_errors_show_values_as_written_in_the_file():
     assert info.value.key == "field.no_spray_m[1]" and info.value.value == json.loads(far)
 
 
+@pytest.mark.parametrize(
+    "table,known",
+    [
+        (
+            "vehicles",
+            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
+            "order, paths_m, payload, spray_max_rate",
+        ),
+        (
+            "control",
+            "coverage, delta_r, goal_period, initial_radius, law, motion, params, radius_rule, "
+            "start_t, swath_m",
+        ),
+        ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
+        ("run", "outputs, seed, t_end"),
+        ("sensors", "collocated, mesh, noise_std, period_s"),
+    ],
+)
+def test_unknown_key_lists_every_known_key(table, known):
+    # also the keys the file leaves out
+    with pytest.raises(ConfigError) as info:
+        load_mission(EX1, (f"{table}.zzz=1",))
+    assert info.value.key == f"{table}.zzz" and info.value.reason == f"unknown key (known here: {known})"
+
+
 def test_mission_built_directly_checks_positions():
     m = load_mission(EX1)
     outside = SourceSpec(np.array([[0.0, 1.5, 0.5]]), 1.0)

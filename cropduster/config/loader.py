@@ -4,6 +4,7 @@ value as written in the file (e.g. sources[0].position_m, a CSV row, a GeoJSON z
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
@@ -59,6 +60,12 @@ class _Table:
             return default
         return self.data[name]
 
+    def pick(self, names: Iterable[str], required: Iterable[str] = ()) -> dict[str, Any]:
+        """The given keys that are present (all marked known; a missing required one is an error)."""
+        names, required = tuple(names), set(required)
+        self.used.update(names)
+        return {n: self.get(n, required=n in required) for n in names if n in self.data or n in required}
+
     def done(self) -> None:
         extra = [k for k in self.data if k not in self.used]
         if extra:
@@ -68,6 +75,11 @@ class _Table:
                 _short(self.data[extra[0]]),
                 f"unknown key (known here: {known})",
             )
+
+
+def _keys(spec: type, *, but: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """A spec's TOML keys: its init fields (a table's keys are its dataclass's field names)."""
+    return tuple(f.name for f in dataclasses.fields(spec) if f.init and f.name not in but)
 
 
 class _Renames:
@@ -160,20 +172,7 @@ def _model(data: Any) -> ModelSpec:
     values = {p: b.get(p, 0.0) for p in BoundarySpec(kind).parameters()}
     b.done()
     boundary = BoundarySpec(kind, **values)
-    defaults = ModelSpec()
-    kw = {}
-    for name in (
-        "alpha",
-        "beta",
-        "diffusivity",
-        "nx",
-        "ny",
-        "dt",
-        "history",
-        "tolerance",
-        "initial",
-    ):
-        kw[name] = t.get(name, getattr(defaults, name))
+    kw = t.pick(_keys(ModelSpec, but=("boundary",)))
     t.done()
     return ModelSpec(boundary=boundary, **kw)
 
@@ -242,66 +241,28 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict, renames: _Renam
                 "sensors.csv", csv_name, f"row {int(m[1]) + 1}: {exc.value} is {exc.reason}"
             ),
         )
-    kw = {k: t.get(k, d) for k, d in (("noise_std", 0.0), ("period_s", 0.1), ("collocated", False))}
+    kw = t.pick(_keys(SensorSpec, but=("positions_m", "mesh", "csv")))
     t.done()
     return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
 
 
 def _vehicles(data: Any) -> VehicleSpec:
     t = _Table(data if data is not None else {}, "vehicles")
-    kw = {}
-    for name in (
-        "count",
-        "initial_m",
-        "order",
-        "kp",
-        "kv",
-        "max_speed_m_s",
-        "max_accel_m_s2",
-        "spray_max_rate",
-        "payload",
-        "footprint_radius_m",
-        "altitude_m",
-        "paths_m",
-    ):
-        required = name in ("count", "initial_m")
-        if t.has(name) or required:
-            kw[name] = t.get(name, required=required)
-        else:
-            t.used.add(name)
+    kw = t.pick(_keys(VehicleSpec), required=("count", "initial_m"))
     t.done()
     return VehicleSpec(**kw)
 
 
 def _control(data: Any) -> ControlSpec:
     t = _Table(data if data is not None else {}, "control")
-    kw = {}
-    for name in (
-        "law",
-        "params",
-        "start_t",
-        "goal_period",
-        "coverage",
-        "initial_radius",
-        "delta_r",
-        "swath_m",
-        "motion",
-        "radius_rule",
-    ):
-        if t.has(name):
-            kw[name] = t.get(name)
-        t.used.add(name)
+    kw = t.pick(_keys(ControlSpec))
     t.done()
     return ControlSpec(**kw)
 
 
 def _run(data: Any) -> RunSpec:
     t = _Table(data if data is not None else {}, "run")
-    kw: dict[str, Any] = {}
-    for name in ("t_end", "outputs", "seed"):
-        if t.has(name):
-            kw[name] = t.get(name)
-        t.used.add(name)
+    kw = t.pick(_keys(RunSpec))
     t.done()
     if "outputs" in kw:
         if not isinstance(kw["outputs"], list):

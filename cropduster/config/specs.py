@@ -390,23 +390,12 @@ class Mission:
             if np.any(p < -tol) or np.any(p[:, 0] > f.width + tol) or np.any(p[:, 1] > f.height + tol):
                 # the model domain is the bounding box: a source there is on the grid
                 raise ConfigError(f"sources[{i}].path", _short(f.to_metres(p).tolist()), "outside the field")
-        inside = f.contains_m(self.sensors.positions_m)
-        if not inside.all():
-            i = int(np.argmin(inside))
-            raise ConfigError(
-                f"sensors.positions[{i}]",
-                self.sensors.positions_m[i].tolist(),
-                "outside the field polygon",
-            )
-        inside = f.contains_m(self.vehicles.initial_m)
-        if not inside.all():
-            i = int(np.argmin(inside))
-            raise ConfigError(
-                f"vehicles.initial_m[{i}]",
-                self.vehicles.initial_m[i].tolist(),
-                "outside the field polygon",
-            )
-        self._check_paths()
+        self._require_inside("sensors.positions", self.sensors.positions_m)
+        self._require_inside("vehicles.initial_m", self.vehicles.initial_m)
+        if self.vehicles.paths_m is None and self.control.motion == "path":
+            raise ConfigError("vehicles.paths_m", None, "is required when control.motion = 'path'")
+        for i, path in enumerate(self.vehicles.paths_m or ()):
+            self._require_inside(f"vehicles.paths_m[{i}]", path)
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end < dt_s:
             raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
@@ -432,20 +421,12 @@ class Mission:
                         f"must be finite and >= 0 (is {r!r} at model t={t:g})",
                     )
 
-    def _check_paths(self) -> None:
-        """vehicles.paths_m: required by control.motion = "path"; every waypoint inside the field."""
-        paths = self.vehicles.paths_m
-        if paths is None:
-            if self.control.motion == "path":
-                raise ConfigError("vehicles.paths_m", None, "is required when control.motion = 'path'")
-            return
-        for i, path in enumerate(paths):
-            inside = self.field.contains_m(path)
-            if not inside.all():
-                j = int(np.argmin(inside))
-                raise ConfigError(
-                    f"vehicles.paths_m[{i}][{j}]", path[j].tolist(), "outside the field polygon"
-                )
+    def _require_inside(self, key: str, points_m: np.ndarray) -> None:
+        """ConfigError naming key[i] for the first of the points (metres) outside the field."""
+        inside = self.field.contains_m(points_m)
+        if not inside.all():
+            i = int(np.argmin(inside))
+            raise ConfigError(f"{key}[{i}]", points_m[i].tolist(), "outside the field polygon")
 
     @property
     def t_end_model(self) -> float:
