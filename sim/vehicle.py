@@ -387,6 +387,17 @@ class Vehicle:
             self.climb_to = None  # a new setpoint replaces the takeoff target
         self.stats.handled["setpoint"] += 1
 
+    def _h_timesync(self, msg, ch) -> None:
+        """Answer a TIMESYNC request (tc1 = 0) with our clock in ns, as ArduPilot does."""
+        if msg.tc1 == 0:
+            ch.send(M.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1))
+
+    def _h_ping(self, msg, ch) -> None:
+        """Answer a broadcast PING request by echoing it to the sender."""
+        if msg.target_system == 0:
+            ch.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                           msg.get_srcComponent()))
+
     def _h_mission_set_current(self, msg, ch) -> None:
         self._set_mission_current(msg.seq)
 
@@ -1253,6 +1264,8 @@ Vehicle._handlers = {
     "SET_POSITION_TARGET_LOCAL_NED": Vehicle._h_set_position_target_local_ned,
     "SET_POSITION_TARGET_GLOBAL_INT": Vehicle._h_set_position_target_global_int,
     "MISSION_SET_CURRENT": Vehicle._h_mission_set_current,
+    "TIMESYNC": Vehicle._h_timesync,
+    "PING": Vehicle._h_ping,
 }
 Vehicle._commands = {
     M.MAV_CMD_COMPONENT_ARM_DISARM: Vehicle._c_arm,

@@ -171,6 +171,13 @@ def test_every_command_gets_an_ack(emulator):
         g.mav.command_int_send(1, 0, 0, cmd, 0, 0, 1, 4, 0, 0, 0, 0, 0)
         ack = g.recv("COMMAND_ACK", cond=lambda m, cmd=cmd: m.command == cmd)
         assert ack is not None and ack.result == want
+    # TIMESYNC and PING requests are answered (clients use them to estimate latency)
+    g.mav.timesync_send(0, 123456789)
+    ts = g.recv("TIMESYNC", cond=lambda m: m.ts1 == 123456789)
+    assert ts is not None and ts.tc1 > 0
+    g.mav.ping_send(42, 7, 0, 0)
+    ping = g.recv("PING", cond=lambda m: m.seq == 7)
+    assert ping is not None and ping.time_usec == 42 and ping.target_system == 255
     # commands for another system id are ignored (no ACK, nothing done) and counted
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=0.5, target_system=7) is None
     assert th.vehicles[0].stats.ignored["other_system"] >= 1
