@@ -28,6 +28,7 @@ Inputs are never mutated.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -94,6 +95,17 @@ def _size(points: np.ndarray, generators: np.ndarray, region: Polygon | None) ->
         pts = np.vstack([pts, [b[:2], b[2:]]])
     span = np.ptp(pts, axis=0) if len(pts) else np.zeros(2)
     return float(np.hypot(*span)) or 1.0
+
+
+def _problem(
+    points: object, weights: object, generators: object, region: object
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, Polygon | None, float]:
+    """Checked copies of the inputs, and the problem size (see _size)."""
+    pts = _xy("points", points)
+    w = _weights(weights, len(pts))
+    g = _xy("generators", generators, 1)
+    reg = _region(region)
+    return pts, w, g, reg, _size(pts, g, reg)
 
 
 # ----------------------------------------------------------------------------- building blocks
@@ -224,6 +236,52 @@ class LloydResult:
     converged: bool
 
 
+def _iterate(
+    pts: np.ndarray,
+    w: np.ndarray,
+    g: np.ndarray,
+    update: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    region: Polygon | None,
+    size: float,
+    *,
+    tol: float,
+    max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    """Lloyd's loop, g <- update(g, assignment), from g moved inside the region, until no generator
+    moves more than tol x size or max_iter updates -> (g, assignment, energy, iterations, converged),
+    arrays read-only; energy[k] belongs to the k-th configuration."""
+    if not (isinstance(max_iter, int) and max_iter >= 0):
+        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+    g = np.array([_inside(p, region, size) for p in g]).reshape(-1, 2)
+    assignment = _nearest(pts, g)
+    energy = [_energy(pts, w, g, assignment)]
+    iterations, converged = 0, False
+    while iterations < max_iter:
+        new = np.array(update(g, assignment), dtype=float)
+        step = float(np.max(np.hypot(*(new - g).T)))
+        g = new
+        assignment = _nearest(pts, g)
+        energy.append(_energy(pts, w, g, assignment))
+        iterations += 1
+        if step <= tol * size:
+            converged = True
+            break
+    e = np.array(energy)
+    for arr in (g, assignment, e):
+        arr.flags.writeable = False
+    return g, assignment, e, iterations, converged
+
+
+def _cells(g: np.ndarray, pts: np.ndarray, region: Polygon | None) -> tuple[Polygon, ...]:
+    """The generators' Voronoi cells, clipped to the region or else to the points' bounding box."""
+    if region is not None:
+        return voronoi_cells(g, region)
+    both = np.vstack([pts, g])
+    return voronoi_cells(g, bounds=(*both.min(axis=0), *both.max(axis=0)))
+
+
 def lloyd(
     points: object,
     weights: object,
@@ -238,40 +296,18 @@ def lloyd(
 
     Stops when every generator moved by at most tol x (bounding-box diagonal of points,
     generators and region), or after max_iter updates. `cells=False` skips building polygons."""
-    pts = _xy("points", points)
-    w = _weights(weights, len(pts))
-    g = _xy("generators", generators, 1)
-    reg = _region(region)
-    if not (isinstance(max_iter, int) and max_iter >= 0):
-        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
-    size = _size(pts, g, reg)
-    g = np.array([_inside(p, reg, size) for p in g]).reshape(-1, 2)
-    assignment = _nearest(pts, g)
-    energy = [_energy(pts, w, g, assignment)]
-    iterations, converged = 0, False
-    while iterations < max_iter:
-        new = _centroids(pts, w, g, assignment, reg, size)
-        step = float(np.max(np.hypot(*(new - g).T)))
-        g = new
-        assignment = _nearest(pts, g)
-        energy.append(_energy(pts, w, g, assignment))
-        iterations += 1
-        if step <= tol * size:
-            converged = True
-            break
-    g.flags.writeable = False
-    e = np.array(energy)
-    e.flags.writeable = False
-    assignment.flags.writeable = False
-    polys: tuple[Polygon, ...] = ()
-    if cells:
-        if reg is not None:
-            polys = voronoi_cells(g, reg)
-        else:
-            both = np.vstack([pts, g])
-            polys = voronoi_cells(g, bounds=(*both.min(axis=0), *both.max(axis=0)))
+    pts, w, g, reg, size = _problem(points, weights, generators, region)
+    g, assignment, e, iterations, converged = _iterate(
+        pts,
+        w,
+        g,
+        lambda g, assignment: _centroids(pts, w, g, assignment, reg, size),
+        reg,
+        size,
+        tol=tol,
+        max_iter=max_iter,
+    )
+    polys = _cells(g, pts, reg) if cells else ()
     return LloydResult(g, iterations, e, assignment, polys, converged)
 
 
@@ -377,12 +413,8 @@ def distributed_update(
     "paper" uses the farthest sensor of the cell, as printed). After `patience` (3) updates in a
     row without doubling, R_i is decreased by delta_r (not below initial_radius) for the next
     update."""
-    pts = _xy("points", points)
-    w = _weights(weights, len(pts))
-    g = _xy("generators", generators, 1)
-    reg = _region(region)
+    pts, w, g, reg, size = _problem(points, weights, generators, region)
     n = len(g)
-    size = _size(pts, g, reg)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
     if not (np.isfinite(delta_r) and delta_r > 0):
         raise CoverageError(f"delta_r = {delta_r!r}: must be > 0")
@@ -463,24 +495,16 @@ def distributed_lloyd(
 ) -> DistributedResult:
     """Lloyd's iteration where every update is `distributed_update` (radius state carried from
     update to update and returned in `.state` for the next call). Same stopping rule as lloyd."""
-    pts = _xy("points", points)
-    w = _weights(weights, len(pts))
-    g = _xy("generators", generators, 1)
-    reg = _region(region)
-    size = _size(pts, g, reg)
+    pts, w, g, reg, size = _problem(points, weights, generators, region)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
-    g = np.array([_inside(p, reg, size) for p in g]).reshape(-1, 2)
-    st = state
-    energy = [_energy(pts, w, g, _nearest(pts, g))]
-    read = np.zeros(len(g), dtype=int)
-    steps = []
-    iterations, converged = 0, False
-    while iterations < max_iter:
+    steps: list[DistributedStep] = []
+
+    def update(g: np.ndarray, _assignment: np.ndarray) -> np.ndarray:
         step = distributed_update(
             pts,
             w,
             g,
-            st,
+            steps[-1].state if steps else state,
             initial_radius=initial_radius,
             delta_r=delta_r,
             region=reg,
@@ -488,29 +512,20 @@ def distributed_lloyd(
             rule=rule,
         )
         steps.append(step)
-        st = step.state
+        return step.goals
+
+    g, assignment, e, iterations, converged = _iterate(
+        pts, w, g, update, reg, size, tol=tol, max_iter=max_iter
+    )
+    if steps:
+        st = steps[-1].state
+    else:
+        st = state if state is not None else RadiusState.initial(len(g), initial_radius)
+    read = np.zeros(len(g), dtype=int)
+    for step in steps:
         read += step.sensors_read
-        move = float(np.max(np.hypot(*(step.goals - g).T)))
-        g = np.array(step.goals)
-        energy.append(_energy(pts, w, g, _nearest(pts, g)))
-        iterations += 1
-        if move <= tol * size:
-            converged = True
-            break
-    if st is None:
-        st = RadiusState.initial(len(g), initial_radius)
-    assignment = _nearest(pts, g)
-    polys: tuple[Polygon, ...] = ()
-    if cells:
-        if reg is not None:
-            polys = voronoi_cells(g, reg)
-        else:
-            both = np.vstack([pts, g])
-            polys = voronoi_cells(g, bounds=(*both.min(axis=0), *both.max(axis=0)))
-    for arr in (g, assignment, read):
-        arr.flags.writeable = False
-    e = np.array(energy)
-    e.flags.writeable = False
+    read.flags.writeable = False
+    polys = _cells(g, pts, reg) if cells else ()
     return DistributedResult(g, iterations, e, assignment, polys, converged, read, st, tuple(steps))
 
 
