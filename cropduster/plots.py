@@ -16,7 +16,8 @@ from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-__all__ = ["Curve", "plot_total", "plot_snapshots", "animate_field", "plot_overlay"]
+__all__ = ["Curve", "node_extent", "plot_total", "plot_snapshots", "animate_field",
+           "plot_overlay"]
 
 Curve = tuple[str, Sequence[float], Sequence[float]]  # (label, t, total)
 
@@ -47,10 +48,21 @@ def plot_total(curves: Sequence[Curve], path: str | Path, *, title: str = "",
     return p
 
 
+def node_extent(extent: tuple[float, float, float, float],
+                shape: tuple[int, int]) -> tuple[float, float, float, float]:
+    """imshow extent that centres pixel (j, i) of a (ny+1, nx+1) node array on node
+    (x_i, y_j) of the grid spanning `extent` (xmin, xmax, ymin, ymax): half a cell wider."""
+    xmin, xmax, ymin, ymax = extent
+    ny, nx = shape[0] - 1, shape[1] - 1
+    hx = (xmax - xmin) / max(nx, 1) / 2
+    hy = (ymax - ymin) / max(ny, 1) / 2
+    return (xmin - hx, xmax + hx, ymin - hy, ymax + hy)
+
+
 def _draw(ax, frame, extent, vmax, sensors=None):
     t, values, pos, goals = frame
-    im = ax.imshow(values, origin="lower", extent=extent, cmap="YlOrBr", vmin=0.0, vmax=vmax,
-                   interpolation="bilinear")
+    im = ax.imshow(values, origin="lower", extent=node_extent(extent, values.shape),
+                   cmap="YlOrBr", vmin=0.0, vmax=vmax, interpolation="bilinear")
     if sensors is not None and len(sensors):
         ax.plot(sensors[:, 0], sensors[:, 1], ",", color="0.6", alpha=0.5)
     ax.plot(goals[:, 0], goals[:, 1], "o", mfc="none", mec="red", ms=9, mew=1.5)

@@ -24,12 +24,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cropduster import plots
+from cropduster.config import load_mission
 from cropduster.errors import ConfigError
+from cropduster.runner import run_simulation
+from cropduster.simulate import SimOptions, validate
 
 __all__ = ["Case", "parse_param", "expand", "run_case", "run_sweep", "configure", "run"]
 
 CSV_FIELDS = ("case", "folder", "peak", "peak_t", "final", "final_over_peak", "amount_final",
-              "sprayed_total", "wall_time_s")
+              "sprayed_total", "killed_total", "sensors_read_total", "wall_time_s")
 
 
 @dataclass(frozen=True)
@@ -77,9 +81,6 @@ def expand(params: Sequence[str], base: Sequence[str] = ()) -> list[Case]:
 def run_case(mission_path: str, case: Case, out: str, control: bool = True,
              baseline: bool = False) -> dict[str, Any]:
     """Run one case (in a worker process or on a Dask worker); return its CSV row."""
-    from cropduster.cli import run_simulation
-    from cropduster.config import load_mission
-
     mission = load_mission(mission_path, overrides=case.overrides)
     folder = Path(out) / case.folder
     s = run_simulation(mission, folder, control=control, baseline=baseline, progress=False)
@@ -95,24 +96,21 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
               scheduler: str | None = None, control: bool = True,
               progress: bool = False) -> list[dict[str, Any]]:
     """Validate every case first (fail fast), run them all, write cases.csv and overlay.png."""
-    from cropduster import plots
-    from cropduster.config import load_mission
-
     mission_path = str(Path(mission_path).resolve())
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     cases = expand(params, base)
-    for c in cases:  # a bad value fails here, in the caller, with its key path
-        load_mission(mission_path, overrides=c.overrides)
+    for c in cases:  # a bad value fails here, before any case runs, with its key path
+        validate(load_mission(mission_path, overrides=c.overrides), SimOptions(control=control))
+    out.mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
     bar = None
     if progress and sys.stderr.isatty():
-        from tqdm import tqdm
+        from tqdm import tqdm  # only on a terminal
 
         bar = tqdm(total=len(cases), desc="sweep", unit="case")
     try:
         if scheduler:
-            from distributed import Client
+            from distributed import Client  # heavy: only when a cluster is asked for
             from distributed import as_completed as dask_completed
 
             try:
@@ -158,7 +156,7 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.cli import add_mission_arguments
+    from cropduster.cli import add_mission_arguments  # the CLI imports this module lazily
 
     add_mission_arguments(p)
     p.add_argument("--param", action="append", default=[], required=True,
