@@ -7,10 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
+from cropduster import simulate as simulate_module
 from cropduster.cli import COMMANDS, main
+from cropduster.plots import node_extent
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
@@ -26,6 +29,8 @@ def test_simulate_writes_summary_and_figures(tmp_path: Path, capsys) -> None:
     assert s["peak"] == max(s["total"]) and s["final"] == s["total"][-1]
     assert s["t"][-1] == pytest.approx(1.0)
     assert len(s["vehicles"]) == 4 and set(s["vehicles"][0]) == {"x", "y", "gx", "gy"}
+    assert len(s["sprayed"]) == len(s["killed"]) == len(s["sensors_read"]) == 4
+    assert all(0 < k <= r <= s["payload"] for k, r in zip(s["killed"], s["sprayed"], strict=True))
     assert s["uncontrolled"]["final"] > s["final"]  # the baseline drawn in total.png
     for name in ("total.png", "snapshots.png", "field.gif"):
         assert (out / name).stat().st_size > 1000
@@ -40,7 +45,7 @@ def test_no_control_and_set_override(tmp_path: Path) -> None:
             "--set", 'run.outputs=["summary.json"]']
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["control"] is False and sum(s["sprayed"]) == 0.0
+    assert s["control"] is False and sum(s["sprayed"]) == 0.0 and sum(s["killed"]) == 0.0
     assert not (out / "total.png").exists()
 
 
@@ -51,14 +56,41 @@ def test_no_control_and_set_override(tmp_path: Path) -> None:
         ("vehicles.kp=-1", "vehicles.kp"),
         ("control.law=nope", "control.law"),
         ("vehicles.bogus=1", "vehicles.bogus"),
+        ("control.params.k='a'", "control.params.k = 'a'"),
+        ("control.params.gain=1", "control.params.gain"),
+        ("control.law=lawnmower --set control.params={ total = -1 }", "control.params.total = -1"),
     ],
 )
 def test_malformed_mission_is_one_line_exit_2(tmp_path: Path, capsys, override, key) -> None:
-    code = main(["simulate", str(EX1), "--out", str(tmp_path / "x"), *FAST, "--set", override])
+    sets = [a for o in override.split(" --set ") for a in ("--set", o)]
+    code = main(["simulate", str(EX1), "--out", str(tmp_path / "x"), *FAST, *sets])
     err = capsys.readouterr().err
     assert code == 2
     assert err.count("\n") == 1 and err.startswith("cropduster: error: ")
     assert key in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()  # refused before anything ran or was written
+
+
+def test_a_bug_inside_a_run_is_exit_1_with_traceback(tmp_path: Path, capsys, monkeypatch) -> None:
+    def broken(*args, **kw):
+        raise ValueError("operands could not be broadcast together")  # a numpy-style bug
+
+    monkeypatch.setattr(simulate_module, "_sprays", broken)
+    code = main(["simulate", str(EX1), "--out", str(tmp_path / "x"), *FAST])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "Traceback" in err and "broadcast" in err
+
+
+def test_snapshot_pixels_are_centred_on_grid_nodes() -> None:
+    """imshow puts pixel centres at extent edges + (k + 1/2) * pixel width: they must be the
+    node coordinates x_i = xmin + i * (xmax - xmin) / nx of the field grid."""
+    extent, shape = (10.0, 70.0, -5.0, 25.0), (16, 31)  # ny = 15, nx = 30
+    x0, x1, y0, y1 = node_extent(extent, shape)
+    px = x0 + (np.arange(shape[1]) + 0.5) * (x1 - x0) / shape[1]
+    py = y0 + (np.arange(shape[0]) + 0.5) * (y1 - y0) / shape[0]
+    np.testing.assert_allclose(px, np.linspace(10.0, 70.0, 31), atol=1e-12)
+    np.testing.assert_allclose(py, np.linspace(-5.0, 25.0, 16), atol=1e-12)
 
 
 def test_bad_toml_file_and_missing_file(tmp_path: Path, capsys) -> None:

@@ -48,6 +48,7 @@ def test_local_processes_sweep(tmp_path: Path) -> None:
         s = json.loads((out / r["folder"] / "summary.json").read_text())
         assert float(r["peak"]) == pytest.approx(s["peak"])
         assert float(r["final"]) == pytest.approx(s["final"])
+        assert float(r["killed_total"]) == s["killed_total"] == 0.0  # --no-control
     # each case really ran its own alpha (over this short horizon, before either peaks, the
     # subdiffusive alpha = 0.7 is ahead: I^alpha of the source is larger at small t)
     assert float(rows[0]["final"]) > float(rows[1]["final"])
@@ -67,9 +68,13 @@ def test_dask_cluster_matches_serial(tmp_path: Path) -> None:
     assert (tmp_path / "dask" / "cases.csv").exists()
 
 
-def test_bad_case_value_fails_before_running(tmp_path: Path, capsys) -> None:
-    code = main(["sweep", str(EX1), "--param", "model.alpha=0.7,7", "--out", str(tmp_path / "b")])
+@pytest.mark.parametrize("param,key", [("model.alpha=0.7,7", "model.alpha"),
+                                       ("control.params.k=0.5,a", "control.params.k"),
+                                       ("control.params.k=0.5,-2", "control.params.k")])
+def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param, key) -> None:
+    code = main(["sweep", str(EX1), "--param", param, "--out", str(tmp_path / "b"),
+                 "--workers", "1", *[a for s in FAST for a in ("--set", s)]])
     assert code == 2
     err = capsys.readouterr().err
-    assert "model.alpha" in err and err.count("\n") == 1
-    assert not (tmp_path / "b" / "cases.csv").exists()
+    assert key in err and err.count("\n") == 1
+    assert not (tmp_path / "b").exists()  # not even case 000 ran
