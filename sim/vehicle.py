@@ -34,6 +34,7 @@ EKF_READY_FLAGS = 0x33F
 FORCE_MAGIC = 21196
 GUIDED_VEL_TIMEOUT_S = 3.0
 PHYSICS_DT = 0.05
+MAX_DT = 0.25  # the coarsest physics step, after a stall
 KP = 1.0  # position loop gain, 1/s
 VERT_ACC = 5.0  # m/s^2
 
@@ -362,11 +363,12 @@ class Vehicle:
 
     def _setpoint(self, mask: int, pos: tuple, vel: tuple, yaw: float) -> None:
         """Apply a GUIDED setpoint; a set bit in ``mask`` means *ignore* that field."""
-        if not all(math.isfinite(v) for v in (*pos, *vel)):
+        pos_used = (not mask & 1, not mask & 2, not mask & 4)
+        vel_used = (not mask & 8, not mask & 16, not mask & 32)
+        used = [x for x, u in zip(pos + vel, pos_used + vel_used, strict=True) if u]
+        if not math.isfinite(sum(used)):  # NaN/inf in a used field (ignored ones may be NaN)
             self.stats.ignored["setpoint_nan"] += 1
             return
-        pos_used = [not (mask >> i) & 1 for i in range(3)]
-        vel_used = [not (mask >> (3 + i)) & 1 for i in range(3)]
         if any(pos_used):
             cur = self.tgt if self.tgt_vel is None else (self.n, self.e, self.d)
             self.tgt = tuple(pos[i] if pos_used[i] else cur[i] for i in range(3))
@@ -774,8 +776,12 @@ class Vehicle:
     # ------------------------------------------------------------------ time
     def update(self, t: float) -> None:
         """Advance to simulated time ``t``: flight, timers, failsafes, sprayer, then streams."""
+        behind = t - self.t
+        # after a stall, coarser steps (<= 8 per call, at most MAX_DT) keep an overloaded
+        # emulator from spiralling; the P loops stay stable for dt < 2 / KP
+        step = min(max(PHYSICS_DT, behind / 8.0), MAX_DT)
         while self.t < t - 1e-9:  # timers per physics step: events keep their time in a stall
-            dt = min(PHYSICS_DT, t - self.t)
+            dt = min(step, t - self.t)
             self.t += dt
             self._step(dt)
             self._timers()
@@ -832,7 +838,7 @@ class Vehicle:
                     self.set_mode(LAND, "fence breach")
 
     def _fence_enabled(self) -> bool:
-        return "FENCE_ENABLE" in self.params and self.params["FENCE_ENABLE"] >= 1
+        return self.params.values.get("FENCE_ENABLE", 0) >= 1
 
     def _fence_breach_reason(self) -> str:
         ftype = int(self.params["FENCE_TYPE"])

@@ -93,6 +93,15 @@ def test_full_guided_sequence(emulator):
                                               0, 0, 0, 0, 0, 0, 0, 0)
     assert g.wait("LOCAL_POSITION_NED",
                   lambda m: math.dist((m.x, m.y, m.z), (-10.0, 5.0, -8.0)) < 0.3) is not None
+    # NaN in ignored fields is fine; NaN in a used field makes the setpoint ignored (counted)
+    nan = float("nan")
+    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, nan, 0, -8,
+                                             0, 0, 0, 0, 0, 0, 0, 0)
+    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, -4.0, 6.0,
+                                             -8.0, nan, nan, nan, nan, nan, nan, nan, nan)
+    assert g.wait("LOCAL_POSITION_NED",
+                  lambda m: math.dist((m.x, m.y, m.z), (-4.0, 6.0, -8.0)) < 0.3) is not None
+    assert v.stats.ignored["setpoint_nan"] == 1
     # velocity setpoint (positions ignored): moves north at ~2 m/s
     g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111,
                                              0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0)
