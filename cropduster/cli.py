@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from cropduster import __version__
 from cropduster.errors import CropdusterError
 
 __all__ = ["Command", "COMMANDS", "build_parser", "main"]
@@ -88,8 +89,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cropduster",
         description="Crop-dusting drone teams against fractionally diffusing pests.")
-    from cropduster import __version__
-
     parser.add_argument("--version", action="version", version=f"cropduster {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, cmd in COMMANDS.items():

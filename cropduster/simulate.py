@@ -56,6 +56,7 @@ __all__ = [
     "StepEvent",
     "SimResult",
     "validate",
+    "lawnmower_rates",
     "evolve",
     "simulate",
 ]
@@ -270,7 +271,8 @@ def _finite_speed(mission: Mission, what: str) -> float:
     return v
 
 
-def _lawnmower_plan(mission: Mission, total: float) -> tuple[tuple[Route | None, ...], np.ndarray]:
+def _lawnmower_plan(mission: Mission, total: float, *,
+                    limits: bool = True) -> tuple[tuple[Route | None, ...], np.ndarray]:
     """Each vehicle: transit (spray off, max speed) to its lanes, then one pass over them at a
     constant speed chosen so the pass ends at t_end, spraying total / lane time (uniform);
     connections between lanes are routed inside the field at max speed, spray off. A pass that
@@ -279,8 +281,8 @@ def _lawnmower_plan(mission: Mission, total: float) -> tuple[tuple[Route | None,
     ts = float(fm.time_scale_s)
     vmax = _finite_speed(mission, "the lawnmower")
     horizon_s = float(mission.run.t_end) - float(ctl.start_t)
-    cap = float(veh.spray_max_rate)
-    if total > float(veh.payload):
+    cap = float(veh.spray_max_rate) if limits else math.inf
+    if limits and total > float(veh.payload):
         raise ConfigError("control.params.total", total,
                           f"more than a tank holds (vehicles.payload = {veh.payload})")
     try:
@@ -346,6 +348,12 @@ def _plan(mission: Mission, options: SimOptions) -> _Plan:
         routes = tuple(route_inside(mission.field.polygon, p, vmax, start=veh.initial_m[i])
                        for i, p in enumerate(veh.paths_m))
     return _Plan(law, dyn, routes, lane_rates)
+
+
+def lawnmower_rates(mission: Mission, total: float) -> np.ndarray:
+    """The uniform rate (model units) each vehicle's lawnmower pass needs to release `total`
+    per vehicle by t_end, ignoring the pump cap (to size a fair comparison run)."""
+    return _lawnmower_plan(mission, total, limits=False)[1]
 
 
 def validate(mission: Mission, options: SimOptions = SimOptions()) -> None:

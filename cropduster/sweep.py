@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from cropduster import plots
+from cropduster.cli import add_mission_arguments
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError
 from cropduster.runner import run_simulation
@@ -156,8 +157,6 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.cli import add_mission_arguments  # the CLI imports this module lazily
-
     add_mission_arguments(p)
     p.add_argument("--param", action="append", default=[], required=True,
                    metavar="KEY.PATH=V1,V2,...", help="a swept value list (repeatable: grid)")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from cropduster import plots
 from cropduster.config import load_mission
+from cropduster.runner import lawnmower_overrides
 from cropduster.simulate import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,8 +35,8 @@ def main() -> None:
 
     on = _run(EX1, snapshot_times=None)
     off = _run(EX1, control=False)
-    per_drone = float(on.released.sum()) / len(on.released)
-    mow = _run(EX1, ["control.law=lawnmower", f"control.params.total={per_drone:.6f}"])
+    mow_sets = lawnmower_overrides(load_mission(EX1), on)  # the CVT run's pesticide per drone
+    mow = _run(EX1, mow_sets)
     plots.plot_total([("CVT + original law", on.t, on.total), ("no control", off.t, off.total)],
                      out / "example1-total.png", title="Example I (alpha = 0.7)", start_t=0.4)
     plots.plot_snapshots(on.snapshots, on.extent_m, out / "example1-snapshots.png",
@@ -45,9 +46,11 @@ def main() -> None:
                       ("no control", off.t, off.total)],
                      out / "example1-cvt-vs-lawnmower.png",
                      title="Example I: CVT feedback vs uniform lawnmower", start_t=0.4)
-    print(f"Example I: final/peak {on.final / on.peak:.3f} (no control {off.final / off.peak:.3f});"
-          f" amount(t_end) CVT {on.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f}, none "
-          f"{off.amount[-1]:.3f}; released {on.released.sum():.2f} vs {mow.released.sum():.2f}")
+    print(f"Example I: peak {on.peak:.0f} at {on.peak_t:.2f}, final/peak {on.final / on.peak:.3f}"
+          f" (no control {off.final / off.peak:.3f}); amount(t_end) CVT {on.amount[-1]:.3f}, "
+          f"lawnmower {mow.amount[-1]:.3f}, none {off.amount[-1]:.3f}; final/peak lawnmower "
+          f"{mow.final / mow.peak:.3f}; sprayed {on.sprayed.sum():.3f} vs {mow.sprayed.sum():.3f};"
+          f" killed {on.killed.sum():.2f} vs {mow.killed.sum():.2f}; lawnmower: {mow_sets}")
 
     for name, path, key, values, control in (
         ("alpha", EX1, "model.alpha", (0.7, 0.8, 0.9, 1.0), True),

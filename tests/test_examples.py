@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cropduster.config import load_mission
+from cropduster.runner import lawnmower_overrides
 from cropduster.simulate import SimOptions, SimResult, simulate
 
 pytestmark = pytest.mark.slow
@@ -39,12 +40,14 @@ def test_example_1_control_is_monotonic_and_reaches_the_papers_ratio() -> None:
     on, off = run(EX1), run(EX1, control=False)
     print(f"\nExample I: final/peak {on.final / on.peak:.3f} with control (paper 0.19), "
           f"{off.final / off.peak:.3f} without; amount at t_end {on.amount[-1]:.3f} vs "
-          f"{off.amount[-1]:.3f}; released {on.released.sum():.2f}; {on.wall_time_s:.1f} s")
+          f"{off.amount[-1]:.3f}; sprayed {on.sprayed.sum():.2f}, killed {on.killed.sum():.2f};"
+          f" peak {on.peak:.0f} at {on.peak_t:.2f}; {on.wall_time_s:.1f} s")
     assert on.peak_t > 0.4  # the peak comes after control starts at t = 0.4
-    assert rises_after_peak(on) <= 1e-9 * on.peak  # "the decreasing process is monotonic"
+    assert rises_after_peak(on) < 0  # "the decreasing process is monotonic" (every sample)
     assert on.final / on.peak <= 0.25
     assert off.final / off.peak >= 2 * on.final / on.peak  # far higher without control
     assert on.amount[-1] < 0.5 * off.amount[-1]
+    assert np.all(on.killed <= on.sprayed) and np.all(on.sprayed <= on.payload)
 
 
 @pytest.mark.parametrize("control", [False, True])
@@ -56,18 +59,21 @@ def test_alpha_sweep_lower_alpha_lower_peak(control: bool) -> None:
 
 
 def test_kp_sweep_recorded() -> None:
+    """The sweep at dt = 0.004 (twice the mission's step, to keep this file near a minute);
+    docs/make_figures.py records it at the mission's dt = 0.002."""
     rows = []
     for kp in range(1, 10):
-        r = run(EX1, f"vehicles.kp={kp}")
+        r = run(EX1, "model.dt=0.004", f"vehicles.kp={kp}")
         rows.append((kp, r.peak, r.final / r.peak, float(r.amount[-1]), rises_after_peak(r)))
-    print("\nkp  peak      final/peak  amount(t_end)")
-    for kp, pk, fp, am, _ in rows:
-        print(f"{kp:2d}  {pk:8.0f}  {fp:10.3f}  {am:12.3f}")
-    off = run(EX1, control=False)
+    print("\nkp  peak      final/peak  amount(t_end)  rise/peak")
     for kp, pk, fp, am, rise in rows:
+        print(f"{kp:2d}  {pk:8.0f}  {fp:10.3f}  {am:12.3f}  {rise / pk:9.2g}")
+    off = run(EX1, "model.dt=0.004", control=False)
+    for kp, _pk, fp, am, rise in rows:
         assert am < 0.5 * off.amount[-1], f"kp={kp} did not control the infestation"
-        # monotonic too (to 0.1 % of the peak: these curves flatten out near t_end)
-        assert fp <= 0.25 and rise <= 1e-3 * pk, f"kp={kp}"
+        # monotonic too: every sample after the peak is lower than the one before (measured:
+        # the smallest drop is 3e-5 x peak, at kp = 7)
+        assert fp <= 0.25 and rise < 0, f"kp={kp}"
     # faster drones reach the source sooner: the peak falls as kp grows (at kv = 1)
     assert np.all(np.diff([pk for _, pk, *_ in rows]) < 0)
 
@@ -78,20 +84,22 @@ def test_example_2_beta_sweep_control_reduces_the_amount() -> None:
         off = run(EX2, f"model.beta={beta}", control=False)
         print(f"\nbeta {beta}: peak {on.peak:.0f} (no control {off.peak:.0f}), final/peak "
               f"{on.final / on.peak:.3f} ({off.final / off.peak:.3f}), amount(t_end) "
-              f"{on.amount[-1]:.3f} ({off.amount[-1]:.3f})", end="")
+              f"{on.amount[-1]:.3f} ({off.amount[-1]:.3f}), rise/peak "
+              f"{rises_after_peak(on) / on.peak:.2g}", end="")
         assert on.amount[-1] < 0.75 * off.amount[-1]
         assert on.peak < off.peak
-        assert rises_after_peak(on) <= 1e-3 * on.peak
+        assert rises_after_peak(on) < 0  # strictly decreasing (smallest drop 6e-6 x peak)
 
 
 def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
     cvt, off = run(EX1), run(EX1, control=False)
-    per_drone = float(cvt.released.sum()) / len(cvt.released)
-    mow = run(EX1, "control.law=lawnmower", f"control.params.total={per_drone:.6f}")
+    sets = lawnmower_overrides(load_mission(EX1), cvt)  # the CVT run's pesticide per drone
+    mow = run(EX1, *sets)
     print(f"\nExample I at t_end: amount CVT {cvt.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f},"
-          f" no control {off.amount[-1]:.3f}; pesticide released {cvt.released.sum():.2f} vs "
-          f"{mow.released.sum():.2f}; killed {cvt.sprayed.sum():.2f} vs {mow.sprayed.sum():.2f}")
-    # equal pesticide (the pump cap may clip the lawnmower's uniform rate by a few percent)
-    assert mow.released.sum() == pytest.approx(cvt.released.sum(), rel=0.05)
-    assert mow.released.sum() <= cvt.released.sum() * (1 + 1e-9)
+          f" no control {off.amount[-1]:.3f}; final/peak {cvt.final / cvt.peak:.3f} vs "
+          f"{mow.final / mow.peak:.3f}; sprayed {cvt.sprayed.sum():.3f} vs "
+          f"{mow.sprayed.sum():.3f}; killed {cvt.killed.sum():.2f} vs {mow.killed.sum():.2f}; "
+          f"lawnmower overrides {sets[1:]}")
+    # equal pesticide: the uniform pass releases the planned total to within one step's worth
+    assert mow.sprayed.sum() == pytest.approx(cvt.sprayed.sum(), rel=1e-3)
     assert off.amount[-1] > mow.amount[-1] > cvt.amount[-1]
