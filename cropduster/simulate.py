@@ -17,7 +17,9 @@ Motion: `control.motion = "cvt"` flies to the CVT goals; `"path"` flies `vehicle
 loop; the lawnmower law flies its own boustrophedon. Prescribed routes are a reference point
 moving along legs kept inside the field, which the vehicle follows through `Dynamics` (speed and
 acceleration limits hold), the reference led by the tracking lag (kv/kp) so the vehicle is on
-the route on time; every branch's vehicle position is clamped into the geofence.
+the route on time; every branch's vehicle position is clamped into the geofence. A clamp acts
+as a wall: the clamped step's velocity is its displacement over dt (that one step may exceed
+the acceleration limit) and the step is reported in `StepEvent.fenced`.
 """
 
 from __future__ import annotations
