@@ -49,6 +49,7 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "FENCE_ACTION": ParamSpec(1, INT8, 0, 6),
         "FENCE_ALT_MAX": ParamSpec(100, REAL32, 10, 1000),
         "FENCE_TYPE": ParamSpec(7, INT8, 0, 15),
+        "FENCE_RADIUS": ParamSpec(300, REAL32, 30, 10000),
         "SPRAY_ENABLE": ParamSpec(1, INT8, 0, 1),
         "SPRAY_PUMP_RATE": ParamSpec(10, REAL32, 0, 100),
         "SPRAY_PUMP_MIN": ParamSpec(0, INT8, 0, 100),

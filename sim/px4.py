@@ -235,6 +235,8 @@ class Px4Vehicle(Vehicle):
         if math.isfinite(v):
             lo, hi = self._ranges[9]
             frac = (max(-1.0, min(1.0, v)) + 1.0) / 2.0
+            if frac > 0.0 and not self._spray_allowed():
+                return TEMP_REJECTED  # the spray interlock (RTL/LAND/failsafe/empty tank)
             self.servo[9] = int(round(lo + frac * (hi - lo)))
         return ACCEPTED
 

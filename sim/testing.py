@@ -6,6 +6,7 @@ import time
 
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import mavutil  # imported there after MAVLINK20=1 is set
+from sim.vehicle import Channel, Vehicle, VehicleConfig
 
 
 class Gcs:
@@ -173,3 +174,69 @@ def wait_for(pred, timeout: float, what: str) -> None:
         if time.monotonic() > end:
             raise AssertionError(f"timed out waiting for {what}")
         time.sleep(0.02)
+
+
+class RecordingChannel(Channel):
+    """A vehicle Channel that keeps every message sent to it (direct, socket-free tests)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.out: list = []
+
+    def send(self, msg: object) -> None:
+        if msg is not None:
+            self.out.append(msg)
+
+    def of(self, kind: str) -> list:
+        return [m for m in self.out if m.get_type() == kind]
+
+
+class Direct:
+    """Drive one Vehicle without sockets or wall time: messages go through a real MAVLink
+    pack/parse round trip, time advances in 0.05 s physics steps."""
+
+    def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255) -> None:
+        from cropduster.link.codec import new_mavlink
+        from sim.emulator import DEFAULT_HOME
+
+        cls = Vehicle if cls is None else cls
+        self.v = cls(VehicleConfig(1, DEFAULT_HOME, boot_s=boot_s))
+        self.ch = RecordingChannel()
+        self.v.attach(self.ch)
+        self.gcs = new_mavlink(source_system, 190)
+
+    def deliver(self, msg) -> None:
+        m = self.gcs.parse_buffer(bytes(msg.pack(self.gcs)))[0]
+        self.v.handle(m, self.ch)
+
+    def command(self, cmd: int, *p: float) -> int:
+        p = list(p) + [0.0] * (7 - len(p))
+        n = len(self.ch.out)
+        self.deliver(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        acks = [m for m in self.ch.out[n:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
+        assert acks, f"no COMMAND_ACK for {cmd}"
+        return acks[-1].result
+
+    def run(self, secs: float) -> None:
+        end = self.v.t + secs
+        while self.v.t < end - 1e-9:
+            self.v.update(min(self.v.t + 0.05, end))
+
+    def heartbeat(self) -> None:
+        self.deliver(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                 0, 3))
+
+    def local(self, n: float, e: float, d: float, mask: int = 3576, vn: float = 0.0,
+              ve: float = 0.0, vd: float = 0.0, frame: int = M.MAV_FRAME_LOCAL_NED) -> None:
+        self.deliver(M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, frame, mask, n, e, d, vn, ve, vd, 0, 0, 0, 0, 0))
+
+    def fly(self, alt: float = 10.0) -> None:
+        """Boot, GUIDED, arm, take off to ``alt`` and climb there."""
+        self.run(max(0.0, self.v.cfg.boot_s + 0.1 - self.v.t))
+        assert self.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
+        assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+        assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == \
+            M.MAV_RESULT_ACCEPTED
+        self.run(alt / 2.5 + 4)
+        assert abs(self.v.alt - alt) < 0.5, self.v.alt

@@ -33,7 +33,9 @@ ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
 EKF_READY_FLAGS = 0x33F
 FORCE_MAGIC = 21196
 GUIDED_VEL_TIMEOUT_S = 3.0
+POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 PHYSICS_DT = 0.05
+FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
 MAX_DT = 0.25  # the coarsest physics step, after a stall
 KP = 1.0  # position loop gain, 1/s
 VERT_ACC = 5.0  # m/s^2
@@ -145,7 +147,6 @@ class Vehicle:
         self.servo = [0] * 17  # index 1..16 (PWM us)
         for ch in range(1, 17):
             self.servo[ch] = self._ranges[ch][0] if self._function(ch) else 0
-        self.servo_manual: set[int] = set()
         self.sprayer_active = False
         self.spraying = False
         self.spray_speed_t: float | None = None
@@ -329,7 +330,7 @@ class Vehicle:
         f = msg.coordinate_frame
         if f not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
                      M.MAV_FRAME_BODY_OFFSET_NED):
-            self.stats.ignored[f"setpoint_frame:{f}"] += 1
+            self._guided_stop(f"setpoint_frame:{f}")  # ArduCopter: invalid input -> stop
             return
         x, y, vx, vy = msg.x, msg.y, msg.vx, msg.vy
         if f in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
@@ -348,44 +349,58 @@ class Vehicle:
         f = msg.coordinate_frame
         if f not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                      M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL,
-                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT):
-            self.stats.ignored[f"setpoint_frame:{f}"] += 1
+                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT):
+            self._guided_stop(f"setpoint_frame:{f}")
             return
         alt = msg.alt - self.home.alt_m if f in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL) \
             else msg.alt
         pos = (self.n, self.e, self.d)
-        if not (msg.type_mask & 0b111) == 0b111:
+        if not msg.type_mask & POS_IGNORE:  # any position bit set: the position is unused
+            if not (abs(msg.lat_int) <= 900000000 and abs(msg.lon_int) <= 1800000000):
+                self._guided_stop("setpoint_latlon")  # ArduCopter's check_latlng -> stop
+                return
             pos = self.ned_of(msg.lat_int / 1e7, msg.lon_int / 1e7, alt)
         self._setpoint(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw)
 
     def _accepts_setpoints(self) -> bool:
         return self.mode == GUIDED
 
+    def _guided_stop(self, why: str) -> None:
+        """ArduCopter's mode_guided.init(true) on invalid input: stop and hold where we are."""
+        self.stats.ignored[why] += 1
+        acc = max(self.params.values["WPNAV_ACCEL"] / 100, 0.1)
+        k = self.ground_speed / (2.0 * acc)  # braking distance v^2 / 2a along the velocity
+        self.tgt = (self.n + self.vn * k, self.e + self.ve * k, self.d)
+        self.tgt_vel = None
+        self.tgt_ff = None
+        self.climb_to = None
+        self.event("guided stop: " + why)
+
     def _setpoint(self, mask: int, pos: tuple, vel: tuple, yaw: float) -> None:
-        """Apply a GUIDED setpoint; a set bit in ``mask`` means *ignore* that field."""
-        pos_used = (not mask & 1, not mask & 2, not mask & 4)
-        vel_used = (not mask & 8, not mask & 16, not mask & 32)
-        used = [x for x, u in zip(pos + vel, pos_used + vel_used, strict=True) if u]
-        if not math.isfinite(sum(used)):  # NaN/inf in a used field (ignored ones may be NaN)
-            self.stats.ignored["setpoint_nan"] += 1
+        """Apply a GUIDED setpoint as ArduCopter 4.x does: position and velocity are each used
+        all-or-none (any one ignore bit set drops all three fields); an invalid combination or a
+        NaN in a used field stops the vehicle (holds position)."""
+        pos_used = not mask & POS_IGNORE
+        vel_used = not mask & VEL_IGNORE
+        if (pos_used and not all(map(math.isfinite, pos))) or \
+                (vel_used and not all(map(math.isfinite, vel))):
+            self._guided_stop("setpoint_nan")
             return
-        if any(pos_used):
-            cur = self.tgt if self.tgt_vel is None else (self.n, self.e, self.d)
-            self.tgt = tuple(pos[i] if pos_used[i] else cur[i] for i in range(3))
+        if pos_used:
+            self.tgt = pos
             self.tgt_vel = None
-            self.tgt_ff = tuple(vel[i] if vel_used[i] else 0.0 for i in range(3)) \
-                if any(vel_used) else None
+            self.tgt_ff = vel if vel_used else None
             self.tgt_vel_t = self.t
-        elif any(vel_used):
-            self.tgt_vel = tuple(vel[i] if vel_used[i] else 0.0 for i in range(3))
+        elif vel_used:
+            self.tgt_vel = vel
             self.tgt_ff = None
             self.tgt_vel_t = self.t
-        else:
-            self.stats.ignored["setpoint_empty"] += 1
+        else:  # acceleration-only (not modelled) or everything ignored: ArduCopter stops
+            self._guided_stop("setpoint_invalid_mask")
             return
         if not (mask >> 10) & 1 and math.isfinite(yaw):
             self.yaw = yaw
-        if self.climb_to is not None and any(pos_used):
+        if self.climb_to is not None and pos_used:
             self.climb_to = None  # a new setpoint replaces the takeoff target
         self.stats.handled["setpoint"] += 1
 
@@ -455,6 +470,7 @@ class Vehicle:
             return FAILED
         self.armed = False
         self.climb_to = None
+        self.fence_breached = False
         self._spray_off()
         self.auto_running = False
         self.event("disarmed:" + why)
@@ -533,24 +549,47 @@ class Vehicle:
         if fn not in (0, 1, 22, 23, 28) and not 51 <= fn <= 66:  # ArduPilot's allowed functions
             self.text(M.MAV_SEVERITY_INFO, f"ServoRelayEvent: Channel {chan} is already in use")
             return FAILED
+        if fn in (22, 23) and pwm > self._ranges[chan][0] and not self._spray_allowed():
+            return TEMP_REJECTED
         self.servo[chan] = max(0, min(pwm, 2200))
-        self.servo_manual.add(chan)
         return ACCEPTED
 
     def _c_do_sprayer(self, p, frame, ch) -> int:
         if not self.params["SPRAY_ENABLE"]:
             return FAILED
-        self.set_sprayer(p[0] >= 0.5)
-        return ACCEPTED
+        return ACCEPTED if self.set_sprayer(p[0] >= 0.5) else TEMP_REJECTED
 
-    def set_sprayer(self, on: bool) -> None:
-        if on and self.tank_l <= 0:
-            self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")
-            return
+    def set_sprayer(self, on: bool) -> bool:
+        """Sprayer on/off (DO_SPRAYER); False when spraying is locked out (see _spray_lock)."""
+        if on and not self._spray_allowed():
+            return False
         self.sprayer_active = on
         if not on:
             self._sprayer_outputs(False)
             self.spraying = False
+        return True
+
+    def _spray_lock(self) -> str:
+        """Why spraying may not run now ('' when it may): RTL/LAND (or an AUTO return/land),
+        any failsafe or fence breach, an empty tank. A deviation: ArduPilot keeps spraying."""
+        if self.tank_l <= 0.0:
+            return "tank empty"
+        if self.gcs_failsafe or self.batt_failsafe or self.fence_breached:
+            return "failsafe"
+        if self.mode in (RTL, LAND):
+            return MODE_NAMES[self.mode]
+        it = self.auto_item
+        if self.mode == AUTO and self.auto_running and it is not None and it.command in (
+                M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+            return "landing"
+        return ""
+
+    def _spray_allowed(self) -> bool:
+        """Check the interlock; when locked, say why in a STATUSTEXT."""
+        why = self._spray_lock()
+        if why:
+            self.text(M.MAV_SEVERITY_WARNING, f"Sprayer: refused, {why}")
+        return not why
 
     def _c_change_speed(self, p, frame, ch) -> int:
         if p[1] > 0:
@@ -825,14 +864,20 @@ class Vehicle:
             if act and self.armed and not self.landed and \
                     not self.set_mode(LAND if act in (1, 4) else RTL, "battery failsafe"):
                 self.set_mode(LAND, "battery failsafe")
-        # fence
-        if self._fence_enabled() and self.armed and not self.landed and not self.fence_breached:
+        # fence: a breach triggers FENCE_ACTION once; it clears when back inside (as AC_Fence)
+        if self._fence_enabled() and self.armed:
             why = self._fence_breach_reason()
-            if why:
+            if not why:
+                if self.fence_breached:
+                    self.fence_breached = False
+                    self.event("fence breach cleared")
+            elif not self.landed and not self.fence_breached:
                 self.fence_breached = True
                 self.text(M.MAV_SEVERITY_CRITICAL, f"Fence Breach: {why}")
                 self._spray_off()
                 act = int(p["FENCE_ACTION"])
+                if act in (1, 3, 4, 6) and self._fence_breach_distance() > FENCE_GIVE_UP_M:
+                    act = 2  # Copter::fence_check: too far outside to come back -> LAND
                 if act and not self.set_mode(LAND if act == 2 else BRAKE if act == 4 else RTL,
                                              "fence breach"):
                     self.set_mode(LAND, "fence breach")
@@ -841,13 +886,28 @@ class Vehicle:
         return self.params.values.get("FENCE_ENABLE", 0) >= 1
 
     def _fence_breach_reason(self) -> str:
-        ftype = int(self.params["FENCE_TYPE"])
-        if ftype & 1 and self.alt > self.params["FENCE_ALT_MAX"]:
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        if ftype & 1 and self.alt > p["FENCE_ALT_MAX"]:
             return "altitude"
+        if ftype & 2 and self.n * self.n + self.e * self.e > p["FENCE_RADIUS"] ** 2:
+            return "circle"
         if ftype & 4 and self.fence_polys and not any(
                 _inside(self.n, self.e, poly) for poly in self.fence_polys):
             return "polygon"
         return ""
+
+    def _fence_breach_distance(self) -> float:
+        """How far outside the altitude and circle fences (AC_Fence::get_breach_distance; the
+        polygon does not count), metres."""
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        out = 0.0
+        if ftype & 1:
+            out = max(out, self.alt - p["FENCE_ALT_MAX"])
+        if ftype & 2:
+            out = max(out, math.hypot(self.n, self.e) - p["FENCE_RADIUS"])
+        return out
 
     def _speed_limit(self) -> float:
         if self.speed_override is not None:
@@ -990,6 +1050,9 @@ class Vehicle:
     def _sprayer(self, dt: float) -> None:
         """ArduPilot's AC_Sprayer: pump = speed x SPRAY_PUMP_RATE, on/off delays, then the tank."""
         p = self.params.values  # plain dict: hot path
+        if (self.sprayer_active or any(self.servo[c] > self._ranges[c][0]
+                                       for c in self._pump_chs)) and self._spray_lock():
+            self._spray_off()  # interlock: nothing re-enables the pump while locked
         if self.sprayer_active and p["SPRAY_ENABLE"]:
             speed_cm = self.ground_speed * 100.0
             should = self.spraying

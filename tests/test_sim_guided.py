@@ -93,7 +93,7 @@ def test_full_guided_sequence(emulator):
                                               0, 0, 0, 0, 0, 0, 0, 0)
     assert g.wait("LOCAL_POSITION_NED",
                   lambda m: math.dist((m.x, m.y, m.z), (-10.0, 5.0, -8.0)) < 0.3) is not None
-    # NaN in ignored fields is fine; NaN in a used field makes the setpoint ignored (counted)
+    # NaN in ignored fields is fine; NaN in a used field stops the vehicle (counted), as ArduCopter
     nan = float("nan")
     g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, nan, 0, -8,
                                              0, 0, 0, 0, 0, 0, 0, 0)

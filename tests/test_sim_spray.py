@@ -99,7 +99,7 @@ def test_pump_pwm_sets_flow_and_tank_runs_dry(flying):
     assert g.wait_text("Sprayer: tank empty", timeout=10) is not None
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
     assert v.tank_l == 0 and v.sprayed_l == pytest.approx(0.6)
-    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == 0  # accepted, but nothing to spray
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED  # empty
     assert v.spray_fraction == 0
 
 

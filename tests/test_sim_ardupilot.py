@@ -1,0 +1,222 @@
+"""ArduCopter fidelity checked on one Vehicle driven directly (no sockets, no wall time):
+type_mask semantics, fence breach clearing, the spray interlock, commands' ACK policy."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cropduster.link.codec import mavlink as M
+from sim.mission_proto import FENCE, Item
+from sim.px4 import Px4Vehicle
+from sim.testing import Direct
+
+ACC, TEMP = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def moving_north(d: Direct) -> tuple[float, float, float]:
+    """Fly toward (30, 0, -10) for 2 s; return where the vehicle is then."""
+    d.local(30.0, 0.0, -10.0)
+    d.run(2.0)
+    assert 0.5 < d.v.n < 20.0 and d.v.ground_speed > 1.0
+    return d.v.n, d.v.e, d.v.alt
+
+
+@pytest.mark.parametrize("mask", [3579, 3580, 3577])  # ignore x+y / z / x only, velocity ignored
+def test_partial_position_mask_ignores_the_position_and_stops(mask):
+    # ArduCopter: any position ignore bit drops the whole position; with velocity (and
+    # acceleration) ignored too the input is invalid -> mode_guided.init(true): stop and hold
+    d = Direct()
+    d.fly(10.0)
+    n0, e0, _ = moving_north(d)
+    d.local(0.0, 0.0, -5.0, mask=mask)
+    d.run(10.0)
+    v = d.v
+    assert abs(v.alt - 10.0) < 0.3  # z = -5 is not used even when its bit is clear
+    assert n0 <= v.n < n0 + 6.0 and abs(v.e - e0) < 0.5  # braked, not on to 30 or back to 0
+    assert v.ground_speed < 0.1
+    assert v.stats.ignored["setpoint_invalid_mask"] == 1
+
+
+def test_one_position_bit_with_velocity_is_a_velocity_command():
+    d = Direct()
+    d.fly(10.0)
+    # ignore x only; velocity used: ArduCopter flies the velocity, y and z are not targets
+    d.local(50.0, 50.0, -20.0, mask=0b110111000001, vn=1.0)
+    d.run(2.5)
+    assert d.v.vn == pytest.approx(1.0, abs=0.05)
+    assert abs(d.v.e) < 0.1 and abs(d.v.alt - 10.0) < 0.1
+
+
+def test_nan_in_a_used_field_and_bad_frames_stop_the_vehicle():
+    d = Direct()
+    d.fly(10.0)
+    moving_north(d)
+    d.local(0, 0, 0, mask=0b110111000111, vn=float("nan"))  # velocity used, NaN
+    d.run(6.0)
+    assert d.v.ground_speed < 0.1 and d.v.n < 20.0
+    assert d.v.stats.ignored["setpoint_nan"] == 1
+    moving_north(d)
+    d.local(30.0, 0.0, -10.0, frame=M.MAV_FRAME_MISSION)  # unsupported frame: stop
+    d.run(6.0)
+    assert d.v.ground_speed < 0.1 and d.v.n < 25.0
+    assert d.v.stats.ignored[f"setpoint_frame:{M.MAV_FRAME_MISSION}"] == 1
+
+
+def test_global_int_latlon_range_and_terrain_frame():
+    d = Direct()
+    d.fly(10.0)
+    moving_north(d)
+    d.deliver(M.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576, 950000000, 0, 10, 0, 0, 0, 0, 0, 0,
+        0, 0))
+    d.run(6.0)
+    assert d.v.ground_speed < 0.1 and d.v.stats.ignored["setpoint_latlon"] == 1
+    lat, lon, _ = d.v.home.to_geodetic(-8.0, 4.0, 0.0)  # 8 m west, 4 m north
+    d.deliver(M.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, M.MAV_FRAME_GLOBAL_TERRAIN_ALT, 3576, round(lat * 1e7), round(lon * 1e7), 6.0,
+        0, 0, 0, 0, 0, 0, 0, 0))
+    d.run(20.0)
+    assert math.dist((d.v.n, d.v.e, d.v.alt), (4.0, -8.0, 6.0)) < 0.3
+
+
+def fence_square(d: Direct, half: float = 25.0) -> None:
+    h = d.v.home
+    items = []
+    for i, (e, n) in enumerate([(-half, -half), (half, -half), (half, half), (-half, half)]):
+        lat, lon, _ = h.to_geodetic(e, n, 0.0)
+        items.append(Item(1, 1, i, 0, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0, 1, 4, 0,
+                          0, 0, round(lat * 1e7), round(lon * 1e7), 0, FENCE))
+    d.v.store[FENCE] = items
+    d.v._on_stored(FENCE)
+
+
+def run_until(d: Direct, pred, secs: float) -> None:
+    end = d.v.t + secs
+    while not pred(d.v):
+        assert d.v.t < end, "condition not reached"
+        d.run(0.05)
+
+
+def test_fence_breach_clears_when_back_inside_so_a_second_breach_acts_again():
+    d = Direct()
+    d.v.params.set("FENCE_ENABLE", 1)
+    d.v.params.set("FENCE_TYPE", 4)
+    fence_square(d)
+    d.fly(10.0)
+    d.local(60.0, 0.0, -10.0)
+    run_until(d, lambda v: v.mode == 6, 20.0)  # RTL at the breach
+    assert d.v.fence_breached and 25.0 <= d.v.n < 27.0
+    run_until(d, lambda v: not v.fence_breached, 20.0)  # back inside: cleared, still flying
+    assert not d.v.landed and d.v.n < 25.0
+    assert any(s == "fence breach cleared" for _t, s in d.v.events)
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC
+    d.local(60.0, 0.0, -10.0)
+    d.run(20.0)
+    assert d.v.mode == 6 and d.v.n < 40.0  # the second breach triggered RTL again
+    assert sum("Fence Breach" in s for _t, _sev, s in d.v.statustexts) == 2
+
+
+def test_fence_breach_clears_on_disarm():
+    d = Direct()
+    d.v.params.set("FENCE_ENABLE", 1)
+    d.v.params.set("FENCE_TYPE", 1)
+    d.v.params.set("FENCE_ALT_MAX", 10)
+    d.v.params.set("FENCE_ACTION", 2)  # LAND
+    d.fly(8.0)
+    d.local(0.0, 0.0, -12.0)
+    run_until(d, lambda v: v.fence_breached, 10.0)
+    assert d.v.mode == 9
+    d.run(60.0)
+    assert not d.v.armed and d.v.landed
+    assert not d.v.fence_breached
+
+
+def test_circle_fence_rtl_and_give_up_land():
+    d = Direct()
+    for k, val in (("FENCE_ENABLE", 1), ("FENCE_TYPE", 2), ("FENCE_RADIUS", 40)):
+        d.v.params.set(k, val)
+    d.fly(10.0)
+    d.local(0.0, 60.0, -10.0)
+    d.run(15.0)
+    assert d.v.mode == 6 and any("Fence Breach: circle" in s for _t, _sv, s in d.v.statustexts)
+    # more than 100 m outside when the breach is detected: LAND instead of RTL
+    d2 = Direct()
+    for k, val in (("FENCE_ENABLE", 1), ("FENCE_TYPE", 2), ("FENCE_RADIUS", 40)):
+        d2.v.params.set(k, val)
+    d2.fly(10.0)
+    d2.v.n = 150.0  # teleported (as after a GPS glitch): 110 m outside at the next check
+    d2.run(0.1)
+    assert d2.v.mode == 9
+
+
+def spraying_then(d: Direct) -> None:
+    d.fly(10.0)
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == ACC
+    d.run(1.0)
+    assert d.v.spray_fraction > 0.5
+
+
+@pytest.mark.parametrize("mode", [6, 9])  # RTL, LAND
+def test_spray_interlock_in_rtl_and_land(mode):
+    d = Direct()
+    spraying_then(d)
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, mode) == ACC
+    d.run(0.5)
+    assert d.v.spray_fraction == 0
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == TEMP
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500) == TEMP  # the spinner too
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
+    assert any("Sprayer: refused" in s for _t, _sv, s in d.v.statustexts)
+    d.v.servo[9] = 2000  # even a direct write (a bug elsewhere) is clamped by the next step
+    d.run(1.0)
+    assert d.v.spray_fraction == 0 and d.v.servo[9] == 1000
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == ACC  # turning it off is fine
+
+
+def test_spray_interlock_after_gcs_failsafe():
+    d = Direct()
+    spraying_then(d)
+    d.v.params.set("FS_GCS_ENABLE", 1)
+    d.v.params.set("FS_GCS_TIMEOUT", 5)
+    d.heartbeat()
+    d.run(6.0)  # silence: failsafe -> RTL
+    assert d.v.gcs_failsafe and d.v.mode == 6
+    d.v.set_mode(4)  # even out of RTL, the failsafe holds the lock until cleared
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
+    d.run(5.0)
+    assert d.v.spray_fraction == 0
+    d.heartbeat()  # failsafe cleared, GUIDED: spraying allowed again
+    assert not d.v.gcs_failsafe
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == ACC
+
+
+def test_spray_interlock_empty_tank():
+    d = Direct()
+    d.v.params.set("SIM_TANK_L", 0.2)
+    d.v._param_changed("SIM_TANK_L")
+    spraying_then(d)
+    d.run(3.0)
+    assert d.v.tank_l == 0
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == TEMP
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
+
+
+def test_px4_spray_interlock_in_return():
+    d = Direct(cls=Px4Vehicle)
+    d.run(1.2)
+    v = d.v
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
+    assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")) == ACC
+    d.run(8.0)
+    assert not v.landed
+    assert d.command(M.MAV_CMD_DO_SET_ACTUATOR, 0.6) == ACC
+    d.run(0.5)
+    assert v.spray_fraction > 0.5
+    assert d.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACC
+    d.run(0.5)
+    assert v.spray_fraction == 0
+    assert d.command(M.MAV_CMD_DO_SET_ACTUATOR, 1.0) == TEMP
+    d.run(1.0)
+    assert v.spray_fraction == 0
