@@ -79,11 +79,9 @@ def config_from_args(a: argparse.Namespace):
 
 
 async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
-    emu = Emulator(cfg, factory)
-    await emu.start()
-    for i, (host, port) in enumerate(emu.addresses):
-        ready(f"vehicle {i} sysid {i + 1} tcp:{host}:{port}")
-    sys.stdout.flush()
+    """Serve until SIGINT/SIGTERM (exit 0) or until the tick task dies (exit 1); the log is
+    flushed either way. Signal handlers go in before the ready lines, so a supervisor that
+    signals as soon as it reads them still gets a clean stop."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -91,10 +89,21 @@ async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):  # not the main thread / platform
             pass
+    emu = Emulator(cfg, factory)
+    await emu.start()
+    for i, (host, port) in enumerate(emu.addresses):
+        ready(f"vehicle {i} sysid {i + 1} tcp:{host}:{port}")
+    sys.stdout.flush()
+    waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(emu.failed.wait())]
     try:
-        await stop.wait()
+        await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
     finally:
+        for w in waits:
+            w.cancel()
         await emu.stop()
+    if emu.failed.is_set():
+        print(f"cropduster-sim: error: the tick task died: {emu.errors[-1:]}", file=sys.stderr)
+        return 1
     return 0
 
 

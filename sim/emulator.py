@@ -30,6 +30,7 @@ from sim.vehicle import PHYSICS_DT, Channel, Vehicle, VehicleConfig
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
 RADIO_STATUS_ID = 109
 MAX_WRITE_BUFFER = 1 << 20
+MAX_ERRORS = 100  # exception texts kept (all are counted)
 STALE_PARTIAL_S = 0.25  # wall seconds a partial frame may wait for its remaining bytes
 
 
@@ -155,7 +156,7 @@ class TcpChannel(Channel, asyncio.Protocol):
             v.handle(msg, self)  # at the vehicle's time of the last tick (< one tick old)
         except Exception as exc:  # a handler bug must not kill the connection; count it
             self.counters["handler_error:" + type(exc).__name__] += 1
-            self.emu.errors.append(repr(exc))
+            self.emu.record_error("handler", exc)
 
     # Channel
     def send(self, msg: object) -> None:
@@ -216,6 +217,8 @@ class Emulator:
         self.world = None
         self.ticks = 0
         self.log = None
+        self.error_counts: Counter = Counter()
+        self.failed = asyncio.Event()  # set when the tick task died (see _task_done)
 
     def _make_vehicle(self, i: int) -> Vehicle:
         h = self.cfg.home
@@ -241,12 +244,25 @@ class Emulator:
         self.loop = asyncio.get_running_loop()
         self.clock = SimClock(self.cfg.speedup)
         self.vehicles = [self._make_vehicle(i) for i in range(self.cfg.vehicles)]
-        if self.cfg.log_dir is not None:
-            from sim.log import RunLog
+        try:
+            if self.cfg.log_dir is not None:
+                from sim.log import RunLog
 
-            self.log = RunLog(Path(self.cfg.log_dir), self)
-        if self.world_factory is not None:
-            self.world = self.world_factory(self)
+                self.log = RunLog(Path(self.cfg.log_dir), self)
+            if self.world_factory is not None:
+                self.world = self.world_factory(self)
+            await self._open_servers()
+        except BaseException:
+            await self._close()  # a failed start leaks no listening socket or log file
+            raise
+        # simulated time 0 is now, not before the (possibly slow) world set-up
+        self.clock = SimClock(self.cfg.speedup)
+        for v in self.vehicles:
+            v.t = v.t_boot = v.ground_since = 0.0
+        self._task = asyncio.create_task(self._run())
+        self._task.add_done_callback(self._task_done)
+
+    async def _open_servers(self) -> None:
         for i, v in enumerate(self.vehicles):
             port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
             server = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
@@ -259,11 +275,6 @@ class Emulator:
                                                       self.cfg.host, real + 2,
                                                       reuse_address=True)
                 self._extra.append(_Server(v, extra, real + 2))
-        # simulated time 0 is now, not before the (possibly slow) world set-up
-        self.clock = SimClock(self.cfg.speedup)
-        for v in self.vehicles:
-            v.t = v.t_boot = v.ground_since = 0.0
-        self._task = asyncio.create_task(self._run())
 
     def tick_wall_s(self) -> float:
         """Wall seconds between ticks: about one 0.05 s physics step, within 1..20 ms."""
@@ -283,44 +294,87 @@ class Emulator:
                 due = now  # overloaded: do not try to catch up a long stall
             await asyncio.sleep(max(0.0, due - now))
 
+    def record_error(self, where: str, exc: BaseException) -> None:
+        """Count an exception caught in a tick stage or a handler; keep the first MAX_ERRORS."""
+        self.error_counts[where] += 1
+        if len(self.errors) < MAX_ERRORS:
+            self.errors.append(f"{where}: {exc!r}")
+
     def step(self) -> None:
-        """One tick: every vehicle to the current simulated time, the world, then streams."""
+        """One tick: every vehicle to the current simulated time, the world, then streams.
+        Each stage is guarded: an exception is recorded and the emulator keeps running."""
         t = self.clock.now()
         self.ticks += 1
         for v in self.vehicles:
             try:
                 v.update(t)
             except Exception as exc:  # never let one vehicle stop the rest
-                self.errors.append(repr(exc))
+                self.record_error("vehicle", exc)
         if self.world is not None:
-            self.world.update(t)
+            try:
+                self.world.update(t)
+            except Exception as exc:
+                self.record_error("world", exc)
         for ch in list(self.channels):
             if not ch.closed:
-                ch.vehicle.emit(ch)
-                ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
+                try:
+                    ch.vehicle.emit(ch)
+                    ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
+                except Exception as exc:
+                    self.record_error("telemetry", exc)
         if self.log is not None:
-            self.log.update(t)
+            try:
+                self.log.update(t)
+            except Exception as exc:
+                self.record_error("log", exc)
+
+    def _task_done(self, task: asyncio.Task) -> None:
+        """The tick task ended by itself (a bug past the stage guards): record it and set
+        ``failed`` so the CLI shuts down cleanly instead of serving a frozen vehicle."""
+        if task.cancelled():
+            return
+        exc = task.exception()
+        if exc is not None:
+            self.record_error("tick", exc)
+        self.failed.set()
 
     async def stop(self) -> None:
-        """Close the servers and clients, flush the log."""
-        if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
-            self._task = None
+        """Close the servers and clients, flush the log (always, whatever the tick task did)."""
+        try:
+            if self._task is not None:
+                self._task.cancel()
+                try:
+                    await self._task
+                except asyncio.CancelledError:
+                    pass
+                except Exception as exc:  # already recorded by _task_done
+                    if not self.errors:
+                        self.record_error("tick", exc)
+                self._task = None
+        finally:
+            await self._close()
+
+    async def _close(self) -> None:
         for s in self._servers + self._extra:
             s.server.close()
         for ch in list(self.channels):
             if ch.transport is not None:
                 ch.transport.close()
         for s in self._servers + self._extra:
-            await s.server.wait_closed()
-        if self.world is not None and hasattr(self.world, "close"):
-            self.world.close()
-        if self.log is not None:
-            self.log.close()
+            try:
+                await asyncio.wait_for(s.server.wait_closed(), 2.0)
+            except Exception:  # noqa: PERF203 - shutdown path (includes the timeout)
+                pass
+        for ch in list(self.channels):  # clients that did not go away in the grace period
+            if ch.transport is not None and not ch.transport.is_closing():
+                ch.transport.abort()
+        try:
+            if self.world is not None and hasattr(self.world, "close"):
+                self.world.close()
+        finally:
+            if self.log is not None:
+                self.log.close()
+                self.log = None
 
     def stats(self) -> dict[str, int]:
         """Totals of what was dropped or ignored, over vehicles and live clients."""
@@ -361,6 +415,7 @@ class EmulatorThread:
         except BaseException as exc:  # report start failures to the caller
             self._exc = exc
             self._ready.set()
+            self._loop.close()
             return
         self._ready.set()
         self._loop.run_forever()

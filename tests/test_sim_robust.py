@@ -11,7 +11,7 @@ import pytest
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, take_off
+from sim.testing import Gcs, take_off, wait_for
 
 SPEEDUP = 20.0
 
@@ -141,11 +141,15 @@ def test_signing(emu_thread):
         assert right.recv("COMMAND_ACK", cond=lambda m: m.command == 183) is not None
         assert v.servo[11] == 1700
         assert right.command(M.MAV_CMD_DO_SET_SERVO, 11, 1300) == M.MAV_RESULT_ACCEPTED
+        base = th.call(th.emu.stats)["signing:badsig"]
         right.conn.write(captured)
         unsigned.conn.write(captured)  # replayed by an eavesdropper on another connection
-        time.sleep(0.3)
-        assert v.servo[11] == 1300
-        assert th.emu.stats()["signing:badsig"] >= 3  # both replays were rejected
+        # both replays have been processed (and rejected) once both are counted ...
+        wait_for(lambda: th.call(th.emu.stats)["signing:badsig"] >= base + 2, 10, "replays")
+        # ... and a signed command sent after the replay on the same connection is ACKed
+        # (frames of one connection are handled in order): only then look at the servo
+        assert right.command(M.MAV_CMD_DO_SET_SERVO, 12, 1450) == M.MAV_RESULT_ACCEPTED
+        assert th.call(lambda: v.servo[11]) == 1300
         # the signed client still works afterwards
         assert right.command(M.MAV_CMD_DO_SET_SERVO, 11, 1400) == M.MAV_RESULT_ACCEPTED
     finally:
@@ -174,3 +178,85 @@ def test_drop_and_latency(emu_thread):
         assert stats.get("dropped_in", 0) > 0 and stats.get("dropped_out", 0) > 0
     finally:
         g.close()
+
+
+class _BadWorld:
+    """A world whose update raises every ``every``-th call (every=1: always)."""
+
+    def __init__(self, every: int) -> None:
+        self.every, self.n = every, 0
+
+    def update(self, t: float) -> None:
+        self.n += 1
+        if self.n % self.every == 0:
+            raise ValueError("world blew up")
+
+
+def test_an_exception_in_a_tick_stage_never_freezes_the_emulator(tmp_path):
+    cfg = EmulatorConfig(base_port=0, speedup=SPEEDUP, log_dir=tmp_path)
+    with EmulatorThread(cfg, lambda emu: _BadWorld(1)) as th:
+        g = Gcs(th.addresses[0][1])
+        try:
+            # heartbeats keep coming and commands are answered although every world step fails
+            for _ in range(3):
+                assert g.recv("HEARTBEAT", timeout=5) is not None
+            assert g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+            counts = th.call(lambda: dict(th.emu.error_counts))
+            assert counts["world"] >= 3
+            assert len(th.call(lambda: list(th.emu.errors))) <= 100  # bounded
+        finally:
+            g.close()
+    assert (tmp_path / "stats.json").exists()
+
+
+def test_stop_closes_servers_and_flushes_the_log_after_the_tick_task_died(tmp_path):
+    import asyncio
+    import json
+
+    from sim.emulator import Emulator
+
+    async def main() -> tuple[bool, bool]:
+        emu = Emulator(EmulatorConfig(base_port=0, speedup=SPEEDUP, log_dir=tmp_path))
+
+        def broken_step() -> None:
+            raise RuntimeError("tick bug")
+
+        emu.step = broken_step  # a bug past the stage guards kills the tick task
+        await emu.start()
+        await asyncio.wait_for(emu.failed.wait(), 5)
+        await emu.stop()  # must not raise
+        port = emu.addresses[0][1]
+        return any(s.server.is_serving() for s in emu._servers), port
+
+    serving, port = asyncio.run(main())
+    assert not serving
+    with pytest.raises(OSError):  # nothing listens any more
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert any("tick bug" in e for e in stats["errors"])
+
+
+def test_failed_start_leaks_no_listening_socket():
+    import asyncio
+
+    from sim.emulator import Emulator
+
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen()
+    port = busy.getsockname()[1]
+    try:
+        # vehicle 0 gets base_port - 10 (free, ephemeral neighbourhood unknown: pick the busy
+        # port for vehicle 1 so vehicle 0 opens first, then the start fails)
+        emu = Emulator(EmulatorConfig(vehicles=2, base_port=port - 10, second_port=False))
+
+        async def main() -> None:
+            with pytest.raises(OSError):
+                await emu.start()
+
+        asyncio.run(main())
+        assert emu._servers and not any(s.server.is_serving() for s in emu._servers)
+        with pytest.raises(OSError):
+            socket.create_connection(("127.0.0.1", port - 10), timeout=1).close()
+    finally:
+        busy.close()
