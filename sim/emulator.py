@@ -102,13 +102,17 @@ class TcpChannel(Channel, asyncio.Protocol):
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
         if self.emu.log is not None:
-            self.tlog = self.emu.log.open_tlog(self.vehicle.sysid)
+            self.tlog = self.emu.log.open_tlog(self.vehicle)
         self.streams[0] = [1.0, self.vehicle.t]  # HEARTBEAT at 1 Hz to every client
         self.vehicle.attach(self)
         self.emu.channels.append(self)
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.closed = True
+        self.emu.retire(self)
+        if self.tlog is not None:
+            self.tlog.close()
+            self.tlog = None
         self.vehicle.detach(self)
         if self in self.emu.channels:
             self.emu.channels.remove(self)
@@ -218,6 +222,7 @@ class Emulator:
         self.ticks = 0
         self.log = None
         self.error_counts: Counter = Counter()
+        self.retired: Counter = Counter()  # counters of clients that have disconnected
         self.failed = asyncio.Event()  # set when the tick task died (see _task_done)
 
     def _make_vehicle(self, i: int) -> Vehicle:
@@ -376,18 +381,19 @@ class Emulator:
                 self.log.close()
                 self.log = None
 
+    def retire(self, ch: TcpChannel) -> None:
+        """Fold a disconnecting client's counters into the emulator's totals (kept for stats)."""
+        self.retired.update(_channel_counts(ch))
+
     def stats(self) -> dict[str, int]:
-        """Totals of what was dropped or ignored, over vehicles and live clients."""
-        out: Counter = Counter()
+        """Totals of what was dropped or ignored, over vehicles and all clients (past too)."""
+        out: Counter = Counter(self.retired)
         for v in self.vehicles:
             out.update({"ignored:" + k: n for k, n in v.stats.ignored.items()})
         for ch in self.channels:
-            out.update({"parse:" + k: n for k, n in ch.parser.stats.bad.items()})
-            out.update(ch.counters)
-            sg = ch.mav.signing
-            if sg.secret_key is not None:
-                out["signing:badsig"] += sg.badsig_count
-                out["signing:reject_unsigned"] += sg.reject_count
+            out.update(_channel_counts(ch))
+        for k, n in self.error_counts.items():
+            out["error:" + k] += n
         w = self.world
         if w is not None and hasattr(w, "stats"):
             out["world:steps"] = w.stats.steps
@@ -453,6 +459,16 @@ class EmulatorThread:
     @property
     def vehicles(self) -> list[Vehicle]:
         return self.emu.vehicles
+
+
+def _channel_counts(ch: TcpChannel) -> Counter:
+    out: Counter = Counter({"parse:" + k: n for k, n in ch.parser.stats.bad.items()})
+    out.update(ch.counters)
+    sg = ch.mav.signing
+    if sg.secret_key is not None:
+        out["signing:badsig"] += sg.badsig_count
+        out["signing:reject_unsigned"] += sg.reject_count
+    return out
 
 
 async def _call(fn: Callable[[], object]) -> object:

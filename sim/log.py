@@ -27,23 +27,30 @@ class RunLog:
         self._tlogs: dict[str, object] = {}
         self._clients = 0
 
-    def open_tlog(self, sysid: int):
-        """A new telemetry log for one client of vehicle ``sysid``; returns a writer of frames.
+    def open_tlog(self, vehicle):
+        """A new telemetry log for one client of ``vehicle``; returns a writer of frames.
 
         Records are 8-byte big-endian microseconds + the raw frame (both directions), stamped
-        with the wall time at start plus *simulated* seconds, so time gaps read back simulated."""
-        name = f"v{sysid}-c{self._clients}.tlog"
+        with the wall time at start plus the vehicle's simulated time (the time its frames are
+        built at), so time gaps read back exactly as simulated."""
+        name = f"v{vehicle.sysid}-c{self._clients}.tlog"
         self._clients += 1
         fh = open(self.dir / name, "wb")  # noqa: SIM115
         self._tlogs[name] = fh
-        emu = self.emu
         epoch = self._epoch_us
 
         def write(frame: bytes) -> None:
             if not fh.closed:
-                fh.write(struct.pack(">Q", epoch + int(emu.clock.now() * 1e6)) + bytes(frame))
+                fh.write(struct.pack(">Q", epoch + int(vehicle.t * 1e6)) + bytes(frame))
 
+        write.close = lambda: self._close_tlog(name)  # type: ignore[attr-defined]
         return write
+
+    def _close_tlog(self, name: str) -> None:
+        """Close one client's tlog when it disconnects (no fd per past client)."""
+        fh = self._tlogs.pop(name, None)
+        if fh is not None:
+            fh.close()
 
     def update(self, t: float) -> None:
         if t < self.next_t:

@@ -98,6 +98,55 @@ class Gcs:
         return self.recv(types, timeout, cond)
 
 
+class HeartbeatThread:
+    """GCS heartbeats from a background thread on a connection of its own (same source system),
+    every ``period`` wall seconds, so a busy test thread cannot starve them. Context manager."""
+
+    def __init__(self, port: int, period: float = 0.02, source_system: int = 255,
+                 host: str = "127.0.0.1") -> None:
+        import threading
+
+        self.conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=source_system,
+                                               source_component=190, autoreconnect=False)
+        self.period = period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gcs-heartbeat", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self._stop.wait(self.period)
+
+    def start(self) -> HeartbeatThread:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop beating (the connection stays open: silence, not a disconnect)."""
+        self._stop.set()
+        self._thread.join(5)
+
+    def close(self) -> None:
+        self.stop()
+        self.conn.close()
+
+    def __enter__(self) -> HeartbeatThread:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def event_where(v, prefix: str) -> tuple[float, tuple[float, float, float]]:
+    """(t, (n, e, alt)) recorded by the vehicle for its first event starting with ``prefix``
+    (events like 'gcs failsafe at n,e,alt'): assert on the state at the event, not a later read."""
+    for t, e in list(v.events):
+        if e.startswith(prefix) and " at " in e:
+            n, east, alt = (float(c) for c in e.rsplit(" at ", 1)[1].split(","))
+            return t, (n, east, alt)
+    raise AssertionError(f"no event {prefix!r} in {v.events[-10:]}")
+
+
 def item(seq: int, command: int, lat: float = 0.0, lon: float = 0.0, alt: float = 0.0,
          p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = 0.0,
          frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mission_type: int = 0):

@@ -214,6 +214,10 @@ class Vehicle:
     def event(self, s: str) -> None:
         self.events.append((self.t, s))
 
+    def _where(self) -> str:
+        """'n,e,alt' in metres, for events that tests and logs check after the fact."""
+        return f"{self.n:.2f},{self.e:.2f},{self.alt:.2f}"
+
     def geodetic(self) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) of the vehicle."""
         return self.home.to_geodetic(self.e, self.n, self.alt)
@@ -806,7 +810,7 @@ class Vehicle:
         elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
             done = self.landed
         if done:
-            self.event(f"reached {it.seq} at {self.n:.2f},{self.e:.2f},{self.alt:.2f}")
+            self.event(f"reached {it.seq} at {self._where()}")
             self.broadcast(M.MAVLink_mission_item_reached_message(it.seq))
             if self.landed and cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
                 self.disarm(why="mission landed")
@@ -847,6 +851,7 @@ class Vehicle:
         if fs and self.armed and self.last_gcs_hb is not None and not self.gcs_failsafe and \
                 self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]:
             self.gcs_failsafe = True
+            self.event(f"gcs failsafe at {self._where()}")
             self.text(M.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
             self._spray_off()
             if self.landed:
@@ -873,6 +878,7 @@ class Vehicle:
                     self.event("fence breach cleared")
             elif not self.landed and not self.fence_breached:
                 self.fence_breached = True
+                self.event(f"fence breach {why} at {self._where()}")
                 self.text(M.MAV_SEVERITY_CRITICAL, f"Fence Breach: {why}")
                 self._spray_off()
                 act = int(p["FENCE_ACTION"])

@@ -94,15 +94,8 @@ def test_a_forged_future_timestamp_cannot_lock_out_the_genuine_sender():
     assert len(p.feed(_hb(tx))) == 1
     assert p.feed(_hb(forger)) == []
     assert len(p.feed(_hb(tx))) == 1  # still accepted
-    # the stock class would now reject the genuine sender (the bug this subclass fixes)
-    stock = mavlink.MAVLink(None, 1, 1)
-    stock.robust_parsing = True
-    stock.signing.secret_key, stock.signing.timestamp = KEY, rx.signing.timestamp
-    tx2, _ = _signed_pair()
-    forger.signing.timestamp = tx2.signing.timestamp + 10**9
-    stock.parse_buffer(_hb(tx2))
-    stock.parse_buffer(_hb(forger))
-    assert stock.parse_buffer(_hb(tx2))[0].get_type() == "BAD_DATA"
+    # (no assertion on pymavlink's stock class: whether its upstream bug still exists is not
+    # this project's behaviour, and a fixed pymavlink must not fail our suite)
 
 
 @pytest.mark.parametrize("text", ["zz" * 32, "00" * 31, "", "0" * 63])

@@ -72,7 +72,9 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
         log.close()
     assert len(beats) >= 2
     gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
-    assert all(0.9 < gap < 1.2 for gap in gaps)  # 1 Hz heartbeats, in simulated seconds
+    # 1 Hz heartbeats on the simulated clock (stamped with the vehicle's time, so wall-clock
+    # jitter does not show; a late tick may catch one beat up, so check the mean rate)
+    assert min(gaps) >= 0 and (beats[-1] - beats[0]) / len(gaps) == pytest.approx(1.0, abs=0.1)
 
 
 def test_fixed_ports_like_sitl():

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, ekf_ready, ready_gcs, take_off
+from sim.testing import Direct, Gcs, M, ekf_ready, ready_gcs, take_off
 
 SPEEDUP = 20.0
 
@@ -170,8 +170,10 @@ def test_refusals_before_position_estimate(emulator):
 
 def test_every_command_gets_an_ack(emulator):
     th, g = emulator()
-    for cmd in (31337, M.MAV_CMD_DO_SET_ROI, M.MAV_CMD_PREFLIGHT_CALIBRATION,
-                M.MAV_CMD_NAV_LOITER_UNLIM):
+    # ids no MAVLink dialect defines (ArduCopter accepts DO_SET_ROI, LOITER_UNLIM, ... so
+    # those are no test of the UNSUPPORTED path)
+    for cmd in (31337, 7, 65000):
+        assert cmd not in M.enums["MAV_CMD"]
         assert g.command(cmd, 1, 2, 3) == M.MAV_RESULT_UNSUPPORTED
     assert g.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == M.MAV_RESULT_FAILED
     # COMMAND_INT gets its ACK too (unknown and known)
@@ -302,25 +304,23 @@ def test_four_drones_at_50x_fly_at_once():
         th.stop()
 
 
-def test_position_plus_velocity_setpoints_use_the_velocity_as_feed_forward(emulator):
-    """A target moving at 3 m/s: position-only lags by v / Kp (Kp = 1/s), pos+vel does not."""
-    th, g = emulator(speedup=10.0)
-    take_off(g, 10.0)
-    v = th.vehicles[0]
+def test_position_plus_velocity_setpoints_use_the_velocity_as_feed_forward():
+    """A target moving at 3 m/s: position-only lags by v / Kp (Kp = 1/s), pos+vel does not.
+    Driven directly on the simulated clock (a setpoint every 0.1 s), so load cannot skew it."""
+    d = Direct()
+    d.fly(10.0)
     speed = 3.0
 
     def chase(mask: int) -> float:
-        north0 = v.n
-        t0 = v.t
+        v = d.v
+        north0, t0 = v.n, v.t
         lags = []
-        while v.t - t0 < 15.0:  # 15 simulated s, a setpoint every ~0.1 s
+        while v.t - t0 < 15.0:  # 15 simulated s, a setpoint every 0.1 s
             target = north0 + speed * (v.t - t0)
-            g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, mask,
-                                                     target, 0, -10, speed, 0, 0,
-                                                     0, 0, 0, 0, 0)
+            d.local(target, 0.0, -10.0, mask=mask, vn=speed)
+            d.run(0.1)
             if v.t - t0 > 10.0:  # steady state
-                lags.append(target - v.n)
-            time.sleep(0.01)
+                lags.append(north0 + speed * (v.t - t0) - v.n)
         return statistics.mean(lags)
 
     lag_pos = chase(0b110111111000)  # position only (3576)

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, download, item, ready_gcs, take_off, upload
+from sim.testing import Gcs, M, download, event_where, item, ready_gcs, take_off, upload
 
 SPEEDUP = 20.0
 
@@ -159,5 +159,6 @@ def test_fence_breach_triggers_rtl(gcs):
     g.goto_local(60.0, 0.0, -10.0)
     assert g.wait("HEARTBEAT", lambda m: m.custom_mode == 6) is not None
     assert g.wait_text("Fence Breach") is not None
-    assert 25.0 <= v.n < 32.0  # caught just past the edge
-    assert v.spray_fraction == 0
+    _t, (n, _e, _alt) = event_where(v, "fence breach polygon")
+    assert 25.0 <= n < 27.0  # caught just past the edge (5 m/s, physics steps <= 0.25 s)
+    assert th.call(lambda: v.spray_fraction) == 0

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, ready_gcs, take_off
+from sim.testing import Gcs, HeartbeatThread, M, event_where, ready_gcs, take_off
 
 SPEEDUP = 20.0
 
@@ -89,11 +89,12 @@ def test_pump_pwm_sets_flow_and_tank_runs_dry(flying):
     assert v.tank_l == pytest.approx(0.6)
     # half PWM (1500 us) = half flow: 0.05 L/s
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == 0
-    t0, l0 = v.t, v.sprayed_l
+    wait_sim(g, v, 0.5)  # the new PWM is in effect
+    t0, l0 = th.call(lambda: (v.t, v.sprayed_l))  # read on the emulator's thread: consistent
     wait_sim(g, v, 4.0)
-    t1, l1 = v.t, v.sprayed_l
-    assert (l1 - l0) / (t1 - t0) == pytest.approx(0.05, rel=0.05)
-    assert v.spray_fraction == pytest.approx(0.5)
+    t1, l1 = th.call(lambda: (v.t, v.sprayed_l))
+    assert (l1 - l0) / (t1 - t0) == pytest.approx(0.05, rel=1e-6)
+    assert th.call(lambda: v.spray_fraction) == pytest.approx(0.5)
     # full flow until the tank is empty: spraying stops and says so
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == 0
     assert g.wait_text("Sprayer: tank empty", timeout=10) is not None
@@ -116,9 +117,9 @@ def test_spraying_stops_on_rtl_and_land(flying, mode):
 
 def test_gcs_failsafe_rtl_with_spray_off(flying):
     th, g = flying
-    g.auto_heartbeat = 0.02  # 0.4 simulated seconds between GCS heartbeats
+    beats = HeartbeatThread(th.addresses[0][1]).start()  # beats even while this thread is busy
     set_param(g, "FS_GCS_ENABLE", 1)
-    set_param(g, "FS_GCS_TIMEOUT", 10)  # 0.5 s wall: a busy test machine cannot trip it early
+    set_param(g, "FS_GCS_TIMEOUT", 30)  # 1.5 s wall: a busy test machine cannot trip it early
     take_off(g, 10.0)
     g.goto_local(30.0, 20.0, -10.0)
     assert g.wait("LOCAL_POSITION_NED", lambda m: math.hypot(m.x - 30, m.y - 20) < 0.5)
@@ -126,16 +127,19 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     velocity(g, 3.0, 0.0)
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw > 1000) is not None
     v = th.vehicles[0]
-    assert v.mode == 4  # heartbeats keep it in GUIDED
-    # the GCS goes silent: after FS_GCS_TIMEOUT (10 s) the copter RTLs, spray off
-    g.auto_heartbeat = None
-    hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=20 / SPEEDUP + 5)
+    assert th.call(lambda: v.mode) == 4  # heartbeats keep it in GUIDED
+    # the GCS goes silent: after FS_GCS_TIMEOUT (30 s) the copter RTLs, spray off
+    beats.close()
+    hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=40 / SPEEDUP + 5)
     assert hb is not None
     assert g.wait_text("GCS Failsafe") is not None
-    ev = [(t, e) for t, e in v.events if "RTL" in e]
-    assert 10.0 <= ev[0][0] - v.last_gcs_hb <= 10.2, ev  # FS_GCS_TIMEOUT after the last beat
-    m = g.recv("SERVO_OUTPUT_RAW")
-    assert m.servo9_raw == 1000 and m.servo10_raw == 1000 and v.spray_fraction == 0
+    t_fs, (_n, _e, alt) = event_where(v, "gcs failsafe")
+    assert alt > 9.0  # it was flying (recorded at the failsafe, not read later)
+    ev = [(t, e) for t, e in list(v.events) if "RTL" in e]
+    assert ev[0][0] == t_fs
+    assert 30.0 <= t_fs - v.last_gcs_hb <= 30.2, ev  # FS_GCS_TIMEOUT after the last beat
+    m = g.wait("SERVO_OUTPUT_RAW", lambda m: m.time_usec / 1e6 > t_fs + 0.1)
+    assert m.servo9_raw == 1000 and m.servo10_raw == 1000
     # it flies home, lands, disarms
     hb = g.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
                 timeout=120 / SPEEDUP + 5)
@@ -151,17 +155,19 @@ def test_gcs_failsafe_needs_the_right_sysid(flying):
     set_param(g, "SYSID_MYGCS", 250)
     set_param(g, "FS_GCS_ENABLE", 5)  # 5 = LAND
     other = Gcs(th.addresses[0][1], source_system=250)
+    ours = HeartbeatThread(th.addresses[0][1]).start()  # id 255 beats, but is not SYSID_MYGCS
     try:
-        g.auto_heartbeat = 0.02  # ours (id 255) keeps beating, but it is not SYSID_MYGCS
         ready_gcs(g)
         assert g.set_mode(4) == 0
-        other.heartbeat()  # the configured GCS is seen once, then never again
         assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
         assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == 0
+        other.heartbeat()  # the configured GCS is seen once (now flying), then never again
         hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 9, timeout=20 / SPEEDUP + 5)
         assert hb is not None  # LAND, per FS_GCS_ENABLE = 5
-        assert th.vehicles[0].alt > 1.0  # it was flying when the failsafe hit
+        _t, (_n, _e, alt) = event_where(th.vehicles[0], "gcs failsafe")
+        assert alt > 1.0  # it was flying when the failsafe hit (as recorded then)
     finally:
+        ours.close()
         other.close()
 
 
