@@ -39,18 +39,17 @@ class ExactL1History:
         self._shape = shape
         self._diffs = np.zeros((64, int(np.prod(shape))))
         self._count = 0
-        self._b = l1_weights(64, alpha)
+        self._rev_b = np.empty(0)  # [b_N, ..., b_1], contiguous: BLAS needs unit stride
 
     def sum(self) -> np.ndarray:
         """S_n for the coming step n = count + 1."""
         n = self._count
         if n == 0:
             return np.zeros(self._shape)
-        if len(self._b) < n + 1:
-            self._b = l1_weights(2 * (n + 1), self.alpha)
-        # S = sum_{j=1}^{n} b_j d^{n+1-j}: d^n pairs with b_1, d^1 with b_n
-        w = self._b[n:0:-1]
-        return (w @ self._diffs[:n]).reshape(self._shape)
+        if len(self._rev_b) < n:
+            self._rev_b = np.ascontiguousarray(l1_weights(2 * n, self.alpha)[:0:-1])
+        # S = sum_{j=1}^{n} b_j d^{n+1-j}: d^1 pairs with b_n, ..., d^n with b_1
+        return (self._rev_b[len(self._rev_b) - n :] @ self._diffs[:n]).reshape(self._shape)
 
     def push(self, d: np.ndarray) -> None:
         if self._count == len(self._diffs):
