@@ -72,6 +72,8 @@ def _from_bytewise(value: float, ptype: int) -> float:
 class Px4Vehicle(Vehicle):
     """PX4 as MAVSDK sees it, on the shared flight model."""
 
+    _auto_waits_on_ground = False  # PX4 starts a mission (takes off) when MISSION is entered
+
     autopilot_type = M.MAV_AUTOPILOT_PX4
     _ekf_ready_text = "[ekf2] GPS checks passed, using GPS"
 
@@ -189,9 +191,14 @@ class Px4Vehicle(Vehicle):
         return self.set_px4_mode(*target, reason=reason)
 
     def _h_set_mode(self, msg, ch) -> None:
+        """PX4 turns SET_MODE into a DO_SET_MODE vehicle command and acks that (command 176)."""
+        ok = False
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             cm = msg.custom_mode
-            self.set_px4_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+            ok = self.set_px4_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+        ch.send(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE,
+                                              ACCEPTED if ok else TEMP_REJECTED, 0, 0,
+                                              msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _c_do_set_mode(self, p, frame, ch) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:

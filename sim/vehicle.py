@@ -31,7 +31,7 @@ NEEDS_POSITION = {AUTO, LOITER, RTL, BRAKE}
 ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
 
 EKF_READY_FLAGS = 0x33F
-FORCE_MAGIC = 21196
+FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 GUIDED_VEL_TIMEOUT_S = 3.0
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 PHYSICS_DT = 0.05
@@ -111,7 +111,9 @@ class Vehicle:
     def __init__(self, cfg: VehicleConfig, t0: float = 0.0) -> None:
         self.cfg = cfg
         self.sysid = cfg.system_id
-        self.home = cfg.home
+        self.origin = cfg.home  # the EKF origin: LOCAL_NED (0, 0, 0); never moves
+        self.home = cfg.home  # RTL target, HOME_POSITION, relative altitudes; DO_SET_HOME moves it
+        self.home_ned = (0.0, 0.0, 0.0)  # home in the origin's NED frame
         self.params = ParamTable(self._param_specs())
         self.channels: list[Channel] = []
         self.stats = Stats()
@@ -220,11 +222,16 @@ class Vehicle:
 
     def geodetic(self) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m AMSL) of the vehicle."""
-        return self.home.to_geodetic(self.e, self.n, self.alt)
+        return self.origin.to_geodetic(self.e, self.n, self.alt)
 
     def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]:
-        e, n, _u = self.home.to_enu(lat, lon, self.home.alt_m)
-        return n, e, -alt_rel
+        """NED (origin frame) of a point given with its altitude above home."""
+        e, n, _u = self.origin.to_enu(lat, lon, self.origin.alt_m)
+        return n, e, self.home_ned[2] - alt_rel
+
+    @property
+    def alt_above_home(self) -> float:
+        return self.home_ned[2] - self.d
 
     def _home_item(self) -> Item:
         return Item(0, 0, 0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
@@ -264,8 +271,13 @@ class Vehicle:
     _mygcs_param = "SYSID_MYGCS"
 
     def _h_set_mode(self, msg, ch) -> None:
-        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        """SET_MODE, answered as ArduPilot does with a COMMAND_ACK whose command is the message
+        id 11 (GCS_MAVLINK::handle_set_mode)."""
+        ok = bool(msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and \
             self.set_mode(msg.custom_mode)
+        ch.send(M.MAVLink_command_ack_message(M.MAVLINK_MSG_ID_SET_MODE,
+                                              ACCEPTED if ok else FAILED, 0, 0,
+                                              msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _h_command_long(self, msg, ch) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -424,14 +436,14 @@ class Vehicle:
 
     _handlers: dict = {}
     _after_ack = None
+    _auto_waits_on_ground = True  # ArduCopter: AUTO entered landed starts on MISSION_START
     _ekf_ready_text = "EKF3 IMU0 is using GPS"
 
     # ------------------------------------------------------------------ commands
     def _c_arm(self, p, frame, ch) -> int:
-        force = _i(p[1]) == FORCE_MAGIC
         if p[0] >= 0.5:
-            return self.arm(force)
-        return self.disarm(force, "command")
+            return self.arm(_i(p[1]) == FORCE_ARM_MAGIC)
+        return self.disarm(_i(p[1]) == FORCE_DISARM_MAGIC, "command")
 
     def arm(self, force: bool = False) -> int:
         if self.armed:
@@ -617,11 +629,10 @@ class Vehicle:
             lat, lon, alt = p[4], p[5], p[6]
         if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
             return FAILED
-        # re-anchor: keep the vehicle where it is on the globe
-        glat, glon, galt = self.geodetic()
+        # home moves; the EKF origin (LOCAL_NED's zero) and the vehicle's local position do not
         self.home = GeoOrigin(lat, lon, alt)
-        e, n, u = self.home.to_enu(glat, glon, galt)
-        self.n, self.e, self.d = n, e, -u
+        e, n, u = self.origin.to_enu(lat, lon, alt)
+        self.home_ned = (n, e, -u)
         self.home_sent = False
         return ACCEPTED
 
@@ -680,8 +691,8 @@ class Vehicle:
         if mode in (RTL, LAND):
             self._spray_off()
             self.rtl_stage = "climb" if mode == RTL else "land"
-        if mode == AUTO and self.armed:
-            self._auto_start()
+        if mode == AUTO and self.armed and not (self.landed and self._auto_waits_on_ground):
+            self._auto_start()  # in the air; on the ground ArduCopter waits for MISSION_START
         return True
 
     # ------------------------------------------------------------------ missions
@@ -761,7 +772,7 @@ class Vehicle:
         if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
             alt = it.z - self.home.alt_m
         if it.x == 0 and it.y == 0:
-            return self.n, self.e, -alt if alt != 0 else self.d
+            return self.n, self.e, self.home_ned[2] - alt if alt != 0 else self.d
         return self.ned_of(it.x / 1e7, it.y / 1e7, alt)
 
     def _auto_nav_start(self, it: Item) -> None:
@@ -896,7 +907,8 @@ class Vehicle:
         ftype = int(p["FENCE_TYPE"])
         if ftype & 1 and self.alt > p["FENCE_ALT_MAX"]:
             return "altitude"
-        if ftype & 2 and self.n * self.n + self.e * self.e > p["FENCE_RADIUS"] ** 2:
+        hn, he, _hd = self.home_ned
+        if ftype & 2 and (self.n - hn) ** 2 + (self.e - he) ** 2 > p["FENCE_RADIUS"] ** 2:
             return "circle"
         if ftype & 4 and self.fence_polys and not any(
                 _inside(self.n, self.e, poly) for poly in self.fence_polys):
@@ -912,7 +924,8 @@ class Vehicle:
         if ftype & 1:
             out = max(out, self.alt - p["FENCE_ALT_MAX"])
         if ftype & 2:
-            out = max(out, math.hypot(self.n, self.e) - p["FENCE_RADIUS"])
+            out = max(out, math.hypot(self.n - self.home_ned[0], self.e - self.home_ned[1])
+                      - p["FENCE_RADIUS"])
         return out
 
     def _speed_limit(self) -> float:
@@ -1010,6 +1023,7 @@ class Vehicle:
 
     def _rtl_targets(self) -> None:
         """RTL stages: climb to RTL_ALT, return over home, then land."""
+        hn, he, _hd = self.home_ned
         rtl_alt = max(self.params["RTL_ALT"] / 100, self.alt if self.rtl_stage == "climb" else 0)
         if self.mode == AUTO and self.auto_item is not None and \
                 self.auto_item.command == M.MAV_CMD_NAV_LAND:
@@ -1021,12 +1035,12 @@ class Vehicle:
             self.tgt = (self.n, self.e, -rtl_alt)
             if self.alt >= rtl_alt - 0.3:
                 self.rtl_stage = "return"
-                self.tgt = (0.0, 0.0, self.d)
+                self.tgt = (hn, he, self.d)
         elif self.rtl_stage == "return":
-            self.tgt = (0.0, 0.0, self.tgt[2])
-            if math.hypot(self.n, self.e) < 1.0 and self.ground_speed < 0.5:
+            self.tgt = (hn, he, self.tgt[2])
+            if math.hypot(self.n - hn, self.e - he) < 1.0 and self.ground_speed < 0.5:
                 self.rtl_stage = "land"
-                self.tgt = (0.0, 0.0, self.d)
+                self.tgt = (hn, he, self.d)
 
     def _touchdown(self) -> None:
         if self.landed:
@@ -1204,7 +1218,8 @@ class Vehicle:
         lat, lon, alt = self.geodetic()
         hdg = int(math.degrees(self.yaw) % 360 * 100)
         return M.MAVLink_global_position_int_message(
-            self._boot_ms(), degE7(lat), degE7(lon), int(alt * 1000), int(self.alt * 1000),
+            self._boot_ms(), degE7(lat), degE7(lon), int(alt * 1000),
+            int(self.alt_above_home * 1000),
             int(self.vn * 100), int(self.ve * 100), int(self.vd * 100), hdg)
 
     def _b_servo_output_raw(self):
@@ -1266,8 +1281,9 @@ class Vehicle:
         if not self.ekf_ready:
             return None
         h = self.home
+        hn, he, hd = self.home_ned
         return M.MAVLink_home_position_message(degE7(h.lat_deg), degE7(h.lon_deg),
-                                               int(h.alt_m * 1000), 0.0, 0.0, 0.0,
+                                               int(h.alt_m * 1000), hn, he, hd,
                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
 
     def _b_extended_sys_state(self):

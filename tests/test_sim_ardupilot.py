@@ -220,3 +220,81 @@ def test_px4_spray_interlock_in_return():
     assert d.command(M.MAV_CMD_DO_SET_ACTUATOR, 1.0) == TEMP
     d.run(1.0)
     assert v.spray_fraction == 0
+
+
+def test_do_set_home_moves_home_but_keeps_the_ekf_origin():
+    d = Direct()
+    d.fly(10.0)
+    d.local(5.0, 5.0, -10.0)
+    d.run(10.0)
+    n0, e0 = d.v.n, d.v.e
+    lat, lon, _ = d.v.origin.to_geodetic(0.0, 30.0, 0.0)  # 30 m north of the origin
+    assert d.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, d.v.origin.alt_m) == ACC
+    assert (d.v.n, d.v.e) == (n0, e0)  # LOCAL_NED does not jump
+    d.ch.out.clear()
+    assert d.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == ACC
+    hp = d.ch.of("HOME_POSITION")[-1]
+    assert hp.x == pytest.approx(30.0, abs=0.5) and abs(hp.y) < 0.5
+    lp = d.v.build(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+    assert (lp.x, lp.y) == pytest.approx((n0, e0))
+    assert d.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACC
+    d.run(60.0)
+    assert d.v.landed and math.hypot(d.v.n - 30.0, d.v.e) < 1.5  # RTL to the new home
+
+
+def test_set_mode_message_is_acked_with_command_11():
+    d = Direct()
+    d.run(1.5)
+    d.deliver(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))
+    d.deliver(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99))
+    acks = [(a.command, a.result) for a in d.ch.of("COMMAND_ACK")]
+    assert acks == [(M.MAVLINK_MSG_ID_SET_MODE, ACC), (M.MAVLINK_MSG_ID_SET_MODE,
+                                                        M.MAV_RESULT_FAILED)]
+    assert d.v.mode == 4
+
+
+def test_force_arm_2989_and_force_disarm_21196():
+    d = Direct(boot_s=30.0)
+    d.run(3.0)
+    d.v.set_mode(4)  # GUIDED before the estimate: arming fails ...
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == M.MAV_RESULT_FAILED
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == ACC  # ... unless forced
+    assert d.v.armed
+    d.v.landed = False  # in the air: disarm needs the force-disarm magic
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 2989) == M.MAV_RESULT_FAILED
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == ACC
+    assert not d.v.armed
+
+
+def test_takeoff_refused_before_position_ready_after_arming_in_stabilize():
+    d = Direct(boot_s=30.0)
+    d.run(3.0)  # gyros settled, no position estimate yet
+    assert not d.v.ekf_ready
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC  # STABILIZE arms without GPS
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC  # GUIDED is accepted (as SITL)
+    assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_FAILED
+    assert d.v.landed and d.v.climb_to is None
+
+
+def test_auto_on_the_ground_waits_for_mission_start():
+    from sim.mission_proto import MISSION
+
+    d = Direct()
+    d.run(1.5)
+    h = d.v.home
+    lat, lon, _ = h.to_geodetic(0.0, 20.0, 0.0)
+    d.v.store[MISSION] = [
+        d.v._home_item(),
+        Item(1, 1, 1, 3, M.MAV_CMD_NAV_TAKEOFF, 0, 1, 0, 0, 0, 0, 0, 0, 8.0, MISSION),
+        Item(1, 1, 2, 3, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, round(lat * 1e7),
+             round(lon * 1e7), 8.0, MISSION)]
+    d.v._on_stored(MISSION)
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 3) == ACC
+    d.run(3.0)
+    assert d.v.landed and not d.v.auto_running and d.v.alt == 0
+    assert d.command(M.MAV_CMD_MISSION_START) == ACC
+    d.run(3.0)
+    assert not d.v.landed and d.v.alt > 2.0

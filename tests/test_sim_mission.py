@@ -112,7 +112,10 @@ def test_auto_flight(gcs):
     g.request(M.MAVLINK_MSG_ID_MISSION_CURRENT, 2)
     assert g.set_mode(4) == 0
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    assert g.set_mode(3) == M.MAV_RESULT_ACCEPTED  # AUTO: starts with the takeoff item
+    assert g.set_mode(3) == M.MAV_RESULT_ACCEPTED  # AUTO on the ground waits ...
+    assert g.wait("MISSION_CURRENT", lambda m: m.mission_state == M.MISSION_STATE_NOT_STARTED)
+    assert th.call(lambda: v.landed and not v.auto_running)
+    assert g.command(M.MAV_CMD_MISSION_START) == 0  # ... for MISSION_START: the takeoff item
     reached: list[int] = []
     track: list[tuple[float, float, float, float]] = []
     servo11 = spray = 0
