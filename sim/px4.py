@@ -109,9 +109,11 @@ class Px4Vehicle(Vehicle):
             name.encode("ascii"), _bytewise(self.px4[name], spec.type), spec.type, len(self.px4),
             self.px4.index(name))
 
-    def _h_param_request_list(self, msg, ch) -> None:
-        for name in self.px4.names:
-            ch.send(self._px4_value(name))
+    def _param_list_values(self, start: int, stop: int) -> list:
+        return [self._px4_value(n) for n in self.px4.names[start:stop]]
+
+    def _param_count(self) -> int:
+        return len(self.px4)
 
     def _h_param_request_read(self, msg, ch) -> None:
         if msg.param_index >= 0:
@@ -256,14 +258,11 @@ class Px4Vehicle(Vehicle):
         self.last_setpoint_t = self.t
 
     def _setpoints_streaming(self) -> bool:
-        """Setpoints arrive faster than OFFBOARD_MIN_HZ: the last one is fresher than 1/2 s and
-        came less than 1/2 s after the one before (a first setpoint counts as a stream starting,
-        which is what lets MAVSDK's set-then-start sequence work, as on PX4)."""
+        """Setpoints arrive faster than OFFBOARD_MIN_HZ (a real stream, not one message): at
+        least two, the last fresher than 1/2 s and less than 1/2 s after the one before."""
         ts = self.setpoint_times
         period = 1.0 / OFFBOARD_MIN_HZ
-        if not ts or self.t - ts[-1] >= period:
-            return False
-        return len(ts) < 2 or ts[-1] - ts[-2] < period
+        return len(ts) >= 2 and self.t - ts[-1] < period and ts[-1] - ts[-2] < period
 
     def _h_set_position_target_local_ned(self, msg, ch) -> None:
         self._record_setpoint()
@@ -293,7 +292,6 @@ Px4Vehicle._handlers = dict(Vehicle._handlers)
 Px4Vehicle._handlers.update({
     "HEARTBEAT": Px4Vehicle._h_heartbeat,
     "SET_MODE": Px4Vehicle._h_set_mode,
-    "PARAM_REQUEST_LIST": Px4Vehicle._h_param_request_list,
     "PARAM_REQUEST_READ": Px4Vehicle._h_param_request_read,
     "PARAM_SET": Px4Vehicle._h_param_set,
     "SET_POSITION_TARGET_LOCAL_NED": Px4Vehicle._h_set_position_target_local_ned,

@@ -33,6 +33,8 @@ ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
 EKF_READY_FLAGS = 0x33F
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 GUIDED_VEL_TIMEOUT_S = 3.0
+PARAMS_PER_TICK = 20  # PARAM_VALUEs per client per tick while a list request is served
+MIN_STREAM_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL capped at 50 Hz (simulated)
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 PHYSICS_DT = 0.05
 FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
@@ -69,6 +71,7 @@ class Channel:
     def __init__(self) -> None:
         self.streams: dict[int, list[float]] = {}  # msg id -> [interval_s, next_due_t]
         self.transfers: MissionTransfers | None = None
+        self.param_cursor: int | None = None  # next PARAM_VALUE index of a list request
 
     def send(self, msg: object) -> None:  # pragma: no cover - replaced by transports
         raise NotImplementedError
@@ -303,8 +306,16 @@ class Vehicle:
             post()
 
     def _h_param_request_list(self, msg, ch) -> None:
-        for name in self.params.names:
-            ch.send(self.params.param_value(name))
+        """Start (or restart: repeated requests coalesce) this client's parameter list; it is
+        sent PARAMS_PER_TICK at a time by emit(), so one small packet cannot stall the loop."""
+        ch.param_cursor = 0
+
+    def _param_list_values(self, start: int, stop: int) -> list:
+        names = self.params.names
+        return [self.params.param_value(n) for n in names[start:stop]]
+
+    def _param_count(self) -> int:
+        return len(self.params)
 
     def _h_param_request_read(self, msg, ch) -> None:
         if msg.param_index >= 0:  # by index; -1 means by name
@@ -335,7 +346,8 @@ class Vehicle:
         ids = DATA_STREAMS.get(msg.req_stream_id, ())
         for mid in ids:
             if msg.start_stop and msg.req_message_rate > 0:
-                ch.streams[mid] = [1.0 / msg.req_message_rate, self.t]
+                ch.streams[mid] = [max(1.0 / msg.req_message_rate, MIN_STREAM_INTERVAL_S),
+                                   self.t]
             else:
                 ch.streams.pop(mid, None)
 
@@ -528,7 +540,8 @@ class Vehicle:
         if us < 0:
             ch.streams.pop(mid, None)
         else:
-            ch.streams[mid] = [STREAMABLE[mid] if us == 0 else max(us / 1e6, 0.001), self.t]
+            ch.streams[mid] = [STREAMABLE[mid] if us == 0 else max(us / 1e6, MIN_STREAM_INTERVAL_S),
+                               self.t]
         return ACCEPTED
 
     def _c_get_message_interval(self, p, frame, ch) -> int:
@@ -1142,6 +1155,12 @@ class Vehicle:
         """Send every stream of ``ch`` that is due. A late tick may send a stream twice so its
         rate holds on the simulated clock; a longer stall is skipped, never burst out."""
         t = self.t
+        if ch.param_cursor is not None:
+            i = ch.param_cursor
+            for msg in self._param_list_values(i, i + PARAMS_PER_TICK):
+                ch.send(msg)
+            i += PARAMS_PER_TICK
+            ch.param_cursor = i if i < self._param_count() else None
         for mid, s in ch.streams.items():
             if t >= s[1]:
                 msg = self.build(mid)

@@ -298,3 +298,52 @@ def test_auto_on_the_ground_waits_for_mission_start():
     assert d.command(M.MAV_CMD_MISSION_START) == ACC
     d.run(3.0)
     assert not d.v.landed and d.v.alt > 2.0
+
+
+@pytest.mark.parametrize("cls", [None, Px4Vehicle])
+def test_param_list_requests_are_drained_per_tick_and_coalesced(cls):
+    d = Direct(cls=cls)
+    for _ in range(500):  # one small packet's worth of requests each
+        d.deliver(M.MAVLink_param_request_list_message(1, 0))
+    assert d.ch.of("PARAM_VALUE") == []  # nothing sent synchronously
+    d.v.emit(d.ch)
+    first = d.ch.of("PARAM_VALUE")
+    assert 0 < len(first) <= 20
+    for _ in range(50):
+        d.v.emit(d.ch)
+    values = d.ch.of("PARAM_VALUE")
+    count = values[0].param_count
+    assert len(values) == count  # the 500 requests were coalesced into one list
+    assert sorted(m.param_index for m in values) == list(range(count))
+
+
+def test_set_message_interval_is_capped_at_50_hz_simulated():
+    d = Direct()
+    assert d.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 1) == ACC
+    d.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE)
+    assert d.ch.of("MESSAGE_INTERVAL")[-1].interval_us == 20000
+    d.ch.out.clear()
+    for _ in range(100):  # 1 simulated second in 10 ms steps
+        d.v.update(d.v.t + 0.01)
+        d.v.emit(d.ch)
+    assert 45 <= len(d.ch.of("ATTITUDE")) <= 51
+
+
+def test_px4_offboard_needs_two_setpoints_within_half_a_second():
+    from sim.px4 import OFFBOARD
+
+    d = Direct(cls=Px4Vehicle)
+    d.run(1.2)
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
+    assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")) == ACC
+    d.run(8.0)
+    d.local(5.0, 0.0, -5.0)  # exactly one setpoint: not a stream
+    d.run(0.1)
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP
+    d.run(0.6)
+    d.local(5.0, 0.0, -5.0)  # a second one, but 0.7 s after the first: still not a stream
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP
+    d.run(0.2)
+    d.local(5.0, 0.0, -5.0)  # 0.2 s after the previous one: > 2 Hz
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == ACC
+    assert d.v.px4_mode == (OFFBOARD, 0)
