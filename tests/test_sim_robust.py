@@ -260,3 +260,21 @@ def test_failed_start_leaks_no_listening_socket():
             socket.create_connection(("127.0.0.1", port - 10), timeout=1).close()
     finally:
         busy.close()
+
+
+def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
+    cfg = EmulatorConfig(base_port=0, speedup=SPEEDUP, log_dir=tmp_path)
+    with EmulatorThread(cfg) as th:
+        port = th.addresses[0][1]
+        for _ in range(3):
+            s = socket.create_connection(("127.0.0.1", port))
+            s.sendall(frames(4)[1] + b"\xfd\x09garbage" + bytes(range(256)))
+            wait_for(lambda: th.call(lambda: len(th.emu.channels)) == 1, 5, "client attached")
+            wait_for(lambda: any(k.startswith("parse:") for k in th.call(th.emu.stats)), 5,
+                     "bad bytes counted")
+            s.close()
+            wait_for(lambda: th.call(lambda: len(th.emu.channels)) == 0, 5, "client gone")
+        stats = th.call(th.emu.stats)
+        assert sum(n for k, n in stats.items() if k.startswith("parse:")) >= 3  # all 3 kept
+        assert th.call(lambda: len(th.emu.log._tlogs)) == 0  # no fd per past client
+    assert len(list(tmp_path.glob("v1-c*.tlog"))) == 3
