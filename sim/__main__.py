@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--base-port", type=int, default=5760)
     p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a non-loopback --host or --sensors-out (off: loopback only)")
     p.add_argument("--signing-key", type=str, help="64 hex digits: MAVLink 2 signing key")
     p.add_argument("--sensors-out", type=str, help="udp:HOST:PORT for sensor readings (JSON)")
     p.add_argument("--log", type=Path, help="directory for tracks, events, sprays, truth")
@@ -60,7 +62,7 @@ def config_from_args(a: argparse.Namespace):
     cfg = EmulatorConfig(vehicles=n, home=home, speedup=a.speedup, host=a.host,
                          base_port=a.base_port, signing_key=key, drop=a.drop,
                          latency_ms=a.latency_ms, autopilot=a.autopilot, boot_s=a.boot_s,
-                         log_dir=a.log, seed=a.seed)
+                         log_dir=a.log, seed=a.seed, allow_remote=a.allow_remote)
     factory = None
     if a.sensors_out and not a.mission:
         raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")
@@ -73,7 +75,10 @@ def config_from_args(a: argparse.Namespace):
             raise ValueError(f"--vehicles = {a.vehicles}: the mission has "
                              f"{mission.vehicles.count} vehicles")
         cfg = emulator_config_for(mission, cfg)
-        out = parse_udp_target(a.sensors_out) if a.sensors_out else None
+        if a.home and mission.field.origin is not None:
+            raise ValueError(f"--home = {a.home!r}: the mission has a field origin, which "
+                             "places the vehicles (drop --home)")
+        out = parse_udp_target(a.sensors_out, a.allow_remote) if a.sensors_out else None
         factory = world_factory(mission, sensors_out=out, log_dir=a.log)
     return cfg, factory
 

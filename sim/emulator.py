@@ -54,6 +54,7 @@ class EmulatorConfig:
     log_dir: Path | None = None
     seed: int = 0
     second_port: bool = True  # with a fixed base port, also serve base + 10 i + 2 (as SITL)
+    allow_remote: bool = False  # serve on a non-loopback address only when asked explicitly
 
     def __post_init__(self) -> None:
         if not (isinstance(self.vehicles, int) and 1 <= self.vehicles <= 250):
@@ -71,9 +72,26 @@ class EmulatorConfig:
             raise ValueError(f"autopilot = {self.autopilot!r}: must be 'ardupilot' or 'px4'")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError("signing_key: must be 32 bytes")
+        check_loopback(self.host, self.allow_remote, "host")
         if self.starts_ne_m and len(self.starts_ne_m) != self.vehicles:
             raise ValueError(f"starts_ne_m: {len(self.starts_ne_m)} offsets for "
                              f"{self.vehicles} vehicles")
+
+
+def check_loopback(host: str, allow_remote: bool, name: str) -> str:
+    """Resolve ``host`` once to a numeric IPv4 address; refuse one that is not loopback unless
+    ``allow_remote`` (traffic must not leave the machine by accident)."""
+    import ipaddress
+    import socket
+
+    try:
+        addr = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)[0][4][0]
+    except (OSError, UnicodeError) as exc:
+        raise ValueError(f"{name} = {host!r}: cannot resolve ({exc})") from None
+    if not allow_remote and not ipaddress.ip_address(addr).is_loopback:
+        raise ValueError(f"{name} = {host!r}: not a loopback address ({addr}); pass "
+                         "--allow-remote to serve or send beyond this machine")
+    return addr
 
 
 class TcpChannel(Channel, asyncio.Protocol):

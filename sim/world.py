@@ -24,15 +24,18 @@ from cropduster.sensors import encode_many
 from sim.vehicle import Vehicle
 
 
-def parse_udp_target(text: str) -> tuple[str, int]:
-    """'udp:HOST:PORT' -> (HOST, PORT); a clear ValueError otherwise."""
+def parse_udp_target(text: str, allow_remote: bool = False) -> tuple[str, int]:
+    """'udp:HOST:PORT' -> (numeric IP, PORT), resolved once (no lookup per datagram) and
+    loopback-only unless ``allow_remote``; a clear ValueError otherwise."""
+    from sim.emulator import check_loopback
+
     parts = text.split(":")
     if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
         raise ValueError(f"sensors_out = {text!r}: expected udp:HOST:PORT")
     port = int(parts[2])
     if not 1 <= port <= 65535:
         raise ValueError(f"sensors_out = {text!r}: port must be in 1..65535")
-    return parts[1], port
+    return check_loopback(parts[1], allow_remote, "sensors_out"), port
 
 
 @dataclass
@@ -76,6 +79,10 @@ class World:
         self._sock = None
         self.target = sensors_out
         if sensors_out is not None:
+            from sim.emulator import check_loopback
+
+            # numeric once: sendto with a hostname would resolve (blocking) every datagram
+            self.target = (check_loopback(sensors_out[0], True, "sensors_out"), sensors_out[1])
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self._sock.setblocking(False)
         self.readings: list[tuple[float, list[bytes]]] = []  # recent (t, datagrams)

@@ -5,11 +5,14 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from sim.__main__ import main
 from sim.testing import Gcs
+
+DEMO = str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml")
 
 
 @pytest.mark.parametrize(
@@ -23,6 +26,10 @@ from sim.testing import Gcs
         (["--drop", "1.5"], "drop"),
         (["--sensors-out", "udp:127.0.0.1:9"], "--sensors-out"),
         (["--mission", "no/such/file.toml"], "file.toml"),
+        (["--host", "0.0.0.0"], "loopback"),  # all interfaces: refused without --allow-remote
+        (["--host", "8.8.8.8"], "loopback"),
+        (["--mission", DEMO, "--sensors-out", "udp:8.8.8.8:9"], "loopback"),
+        (["--mission", DEMO, "--home", "10,10"], "--home"),  # the mission's origin places them
     ],
 )
 def test_bad_arguments_exit_2_naming_the_option(argv, fragment, capsys):
