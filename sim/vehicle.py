@@ -31,6 +31,9 @@ NEEDS_POSITION = {AUTO, LOITER, RTL, BRAKE}
 ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
 
 EKF_READY_FLAGS = 0x33F
+# failsafe actions (SmartRTL is not modelled: its "or" fallback is used; DO_LAND_START -> RTL)
+FS_ACTION = {1: RTL, 2: RTL, 3: RTL, 4: LAND, 5: LAND, 6: RTL, 7: BRAKE}  # FS_GCS_ENABLE
+BATT_ACTION = {1: LAND, 2: RTL, 3: RTL, 4: LAND, 6: RTL, 7: BRAKE}  # BATT_FS_LOW_ACT (5: off)
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 GUIDED_VEL_TIMEOUT_S = 3.0
 PARAMS_PER_TICK = 20  # PARAM_VALUEs per client per tick while a list request is served
@@ -264,9 +267,8 @@ class Vehicle:
         fn(self, msg, ch)
 
     def _h_heartbeat(self, msg, ch) -> None:
-        if msg.get_srcSystem() == int(self.params[self._mygcs_param]) and \
-                msg.type == M.MAV_TYPE_GCS:
-            self.last_gcs_hb = self.t
+        if msg.get_srcSystem() == int(self.params[self._mygcs_param]):
+            self.last_gcs_hb = self.t  # any type: ArduPilot only looks at the system id
             if self.gcs_failsafe:
                 self.gcs_failsafe = False
                 self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
@@ -880,7 +882,9 @@ class Vehicle:
             self._spray_off()
             if self.landed:
                 self.disarm(why="gcs failsafe")
-            elif not self.set_mode(LAND if fs in (4, 5, 7) else RTL, "gcs failsafe"):
+            elif fs == 2 and self.mode == AUTO and self.auto_running:
+                pass  # 2: continue the mission in AUTO
+            elif not self.set_mode(FS_ACTION.get(fs, RTL), "gcs failsafe"):
                 self.set_mode(LAND, "gcs failsafe")
         # battery failsafe
         low = p["BATT_LOW_MAH"]
@@ -890,8 +894,10 @@ class Vehicle:
                       f"Battery 1 is low {self._voltage():.2f}V used {self.consumed_mah:.0f} mAh")
             self._spray_off()
             act = int(p["BATT_FS_LOW_ACT"])
-            if act and self.armed and not self.landed and \
-                    not self.set_mode(LAND if act in (1, 4) else RTL, "battery failsafe"):
+            if act == 5 and self.armed:  # 5: terminate (motors off)
+                self.disarm(force=True, why="battery failsafe terminate")
+            elif act and self.armed and not self.landed and \
+                    not self.set_mode(BATT_ACTION.get(act, RTL), "battery failsafe"):
                 self.set_mode(LAND, "battery failsafe")
         # fence: a breach triggers FENCE_ACTION once; it clears when back inside (as AC_Fence)
         if self._fence_enabled() and self.armed:
@@ -1174,18 +1180,23 @@ class Vehicle:
                     s[1] = t + s[0]
 
     def heartbeat(self) -> object:
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        """ArduCopter's HEARTBEAT: MANUAL_INPUT_ENABLED always (stick override), GUIDED_ENABLED
+        in the auto modes; system_status BOOT, CRITICAL on any failsafe, STANDBY while landed,
+        else ACTIVE (GCS_MAVLINK_Copter::vehicle_system_status)."""
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | \
+            M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if self.mode in (GUIDED, AUTO, LOITER, RTL, LAND, BRAKE):
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         if not self.ekf_ready and self.t - self.t_boot < min(2.0, self.cfg.boot_s):
             status = M.MAV_STATE_BOOT
-        elif self.armed:
-            status = M.MAV_STATE_CRITICAL if (self.gcs_failsafe or self.batt_failsafe) \
-                else M.MAV_STATE_ACTIVE
-        else:
+        elif self.gcs_failsafe or self.batt_failsafe or self.fence_breached:
+            status = M.MAV_STATE_CRITICAL
+        elif self.landed:
             status = M.MAV_STATE_STANDBY
+        else:
+            status = M.MAV_STATE_ACTIVE
         return M.MAVLink_heartbeat_message(self.vehicle_type, self.autopilot_type, base,
                                            self._custom_mode(), status, 3)
 

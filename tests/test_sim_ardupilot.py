@@ -347,3 +347,37 @@ def test_px4_offboard_needs_two_setpoints_within_half_a_second():
     d.local(5.0, 0.0, -5.0)  # 0.2 s after the previous one: > 2 Hz
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == ACC
     assert d.v.px4_mode == (OFFBOARD, 0)
+
+
+def test_heartbeat_flags_and_system_status_as_arducopter():
+    d = Direct()
+    d.run(1.5)
+    hb = d.v.heartbeat()
+    assert hb.base_mode & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    d.v.set_mode(4)
+    d.run(0.1)
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
+    assert d.v.heartbeat().system_status == M.MAV_STATE_STANDBY  # armed but landed
+    assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == ACC
+    d.run(1.0)
+    assert d.v.heartbeat().system_status == M.MAV_STATE_ACTIVE
+    d.v.params.set("FS_GCS_ENABLE", 7)  # 7: Brake (or Land)
+    d.v.params.set("FS_GCS_TIMEOUT", 5)
+    # any heartbeat type from SYSID_MYGCS counts (ArduPilot checks only the system id)
+    d.deliver(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 0, 3))
+    d.run(4.0)
+    assert not d.v.gcs_failsafe
+    d.run(2.0)
+    assert d.v.gcs_failsafe and d.v.mode == 17  # BRAKE
+    assert d.v.heartbeat().system_status == M.MAV_STATE_CRITICAL
+
+
+def test_battery_failsafe_terminate_disarms():
+    d = Direct()
+    d.fly(5.0)
+    d.v.params.set("BATT_FS_LOW_ACT", 5)
+    d.v.params.set("BATT_CAPACITY", 200)
+    d.v.params.set("BATT_LOW_MAH", 199)
+    d.run(0.5)
+    assert d.v.batt_failsafe and not d.v.armed
