@@ -90,7 +90,8 @@ class World:
         self._log_dir = log_dir
         self._snap_every = snapshot_every_s
         self._next_snap = 0.0
-        self._snaps: list[tuple[float, np.ndarray]] = []
+        self._snap_t: list[float] = []
+        self._snap_file = None
         self._spray_rows = None
         self._read_rows = None
         if log_dir is not None:
@@ -99,6 +100,8 @@ class World:
             self._spray_rows = csv.writer(self._spray_file)
             self._spray_rows.writerow(["t_s", "sysid", "x_m", "y_m", "rate_model", "removed_model"])
             self._read_file = open(log_dir / "readings.jsonl", "w")  # noqa: SIM115
+            self._snap_path = log_dir / "truth.f64.partial"
+            self._snap_file = open(self._snap_path, "wb")  # noqa: SIM115
         self._tank_setup()
 
     def _tank_setup(self) -> None:
@@ -130,10 +133,13 @@ class World:
             self._step()
             steps += 1
         if t_s >= self.next_sample:
-            self._sample(t_s)
+            # stamped with the truth's time: when the truth lags (MAX_STEPS_PER_UPDATE), the
+            # values are of then, not of now
+            self._sample(self.model.t * self.ts)
             self.next_sample = max(self.next_sample + self.period, t_s - self.period)
         if self._log_dir is not None and t_s >= self._next_snap:
-            self._snaps.append((self.model.t * self.ts, self.model.values.copy()))
+            self._snap_t.append(self.model.t * self.ts)  # values go to disk, not memory
+            np.ascontiguousarray(self.model.values, dtype=np.float64).tofile(self._snap_file)
             self._next_snap = t_s + self._snap_every
 
     def _step(self) -> None:
@@ -201,10 +207,14 @@ class World:
         if self._log_dir is not None:
             self._spray_file.close()
             self._read_file.close()
-            if self._snaps:
-                np.savez_compressed(self._log_dir / "truth.npz",
-                                    t_s=np.array([s[0] for s in self._snaps]),
-                                    values=np.stack([s[1] for s in self._snaps]))
+            self._snap_file.close()
+            if self._snap_t:  # streamed from disk into the npz (a memmap, not a copy in RAM)
+                shape = (len(self._snap_t), *self.model.values.shape)
+                values = np.memmap(self._snap_path, dtype=np.float64, mode="r", shape=shape)
+                np.savez_compressed(self._log_dir / "truth.npz", t_s=np.array(self._snap_t),
+                                    values=values)
+                del values
+            self._snap_path.unlink(missing_ok=True)
             with open(self._log_dir / "amount.json", "w") as fh:
                 json.dump({"t_s": [h[0] for h in self.history],
                            "amount": [h[1] for h in self.history],

@@ -102,3 +102,25 @@ def test_readings_arrive_as_json_datagrams(mission):
     drone = [r for r in got if r.sensor == "drone-1"]
     assert drone and abs(drone[-1].x_m - 150.0) < 1.0 and abs(drone[-1].y_m - 40.0) < 1.0
     assert 0.5 * world.stats.sent < len(got) <= world.stats.sent  # UDP may lose, never invent
+
+
+def test_readings_are_stamped_with_the_truths_time_when_it_lags(mission, tmp_path):
+    from sim.emulator import DEFAULT_HOME
+    from sim.vehicle import Vehicle, VehicleConfig
+    from sim.world import World
+
+    w = World(mission, [Vehicle(VehicleConfig(1, DEFAULT_HOME))], log_dir=tmp_path)
+    try:
+        w.MAX_STEPS_PER_UPDATE = 3  # the truth cannot keep up with a 30 s jump
+        w.update(0.0)
+        w.update(30.0)
+        t_truth = w.model.t * w.ts
+        assert t_truth < 30.0
+        t_read, frames = w.readings[-1]
+        assert t_read == pytest.approx(t_truth) and decode(frames[0]).t == pytest.approx(t_truth)
+        w.update(31.0)
+    finally:
+        w.close()
+    truth = np.load(tmp_path / "truth.npz")  # snapshots streamed to disk, then packed
+    assert truth["values"].shape == (len(truth["t_s"]), 23, 31) and len(truth["t_s"]) >= 1
+    assert not (tmp_path / "truth.f64.partial").exists()
