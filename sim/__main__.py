@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensors-out", type=str, help="udp:HOST:PORT for sensor readings (JSON)")
     p.add_argument("--log", type=Path, help="directory for tracks, events, sprays, truth")
     p.add_argument("--drop", type=float, default=0.0, help="probability of dropping a frame")
-    p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency (wall)")
+    p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency, simulated ms")
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
     p.add_argument("--boot-s", type=float, default=5.0, help="simulated seconds until EKF ready")
     p.add_argument("--seed", type=int, default=0)

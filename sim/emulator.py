@@ -231,7 +231,8 @@ class Emulator:
     def __post_init__(self) -> None:
         self.clock = SimClock(self.cfg.speedup)
         self.rng = random.Random(self.cfg.seed)
-        self.latency_s = self.cfg.latency_ms / 1000.0
+        # --latency-ms is simulated time like every other timer: wall delay = L / speedup
+        self.latency_s = self.cfg.latency_ms / 1000.0 / self.cfg.speedup
         self.signing_streams: dict[int, dict] = {}
         self._servers: list[_Server] = []
         self._extra: list[_Server] = []

@@ -39,6 +39,18 @@ _GLOBAL_FRAMES = {
 }
 
 
+def _bad_location(item: Item) -> int:
+    """MAV_MISSION_INVALID_PARAM5_X / PARAM6_Y for a global item with lat/lon out of range
+    (0 when fine)."""
+    if item.frame not in _GLOBAL_FRAMES:
+        return 0
+    if abs(item.x) > 900000000:
+        return mavlink.MAV_MISSION_INVALID_PARAM5_X
+    if abs(item.y) > 1800000000:
+        return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    return 0
+
+
 def to_float_item(item: Item, target_system: int, target_component: int) -> object:
     """A stored item as the legacy MISSION_ITEM (for clients that ask with MISSION_REQUEST)."""
     x, y = (item.x / 1e7, item.y / 1e7) if item.frame in _GLOBAL_FRAMES else (item.x, item.y)
@@ -106,7 +118,13 @@ class MissionTransfers:
                 else:
                     send(self._request(len(up.items)))
                 return True
-            up.items.append(to_int_item(msg, mtype))
+            item = to_int_item(msg, mtype)
+            bad = _bad_location(item)
+            if bad:  # AP_Mission's check_lat/check_lng: NAK, and the upload is abandoned
+                self.upload = None
+                send(self._ack(peer, bad, mtype))
+                return True
+            up.items.append(item)
             up.last_t, up.retries = t, 0
             if len(up.items) == up.count:
                 self.store[mtype] = up.items

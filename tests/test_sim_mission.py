@@ -101,6 +101,10 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert g.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
     assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
     assert len(download(g)) == 2
+    # a global item with a latitude beyond 90 deg: NAKed as AP_Mission does, nothing stored
+    far = [items[0], item(1, M.MAV_CMD_NAV_WAYPOINT, 95.0, 10.0, 10.0)]
+    assert upload(g, far) == M.MAV_MISSION_INVALID_PARAM5_X
+    assert len(download(g)) == 2
 
 
 def test_auto_flight(gcs):

@@ -157,9 +157,10 @@ def test_signing(emu_thread):
             g.close()
 
 
-@pytest.mark.parametrize("emu_thread", [{"drop": 0.3, "latency_ms": 30.0}], indirect=True)
+@pytest.mark.parametrize("emu_thread", [{"drop": 0.3, "latency_ms": 600.0}], indirect=True)
 def test_drop_and_latency(emu_thread):
-    """--drop loses frames both ways (counted); --latency-ms delays every frame each way."""
+    """--drop loses frames both ways (counted); --latency-ms delays every frame each way, in
+    simulated ms (wall delay = L / speedup)."""
     th = emu_thread
     g = Gcs(th.addresses[0][1])
     try:
@@ -172,7 +173,7 @@ def test_drop_and_latency(emu_thread):
                           timeout=0.3)
             if r is not None:
                 acked += 1
-                assert time.monotonic() - t0 >= 0.055
+                assert time.monotonic() - t0 >= 0.9 * 2 * 0.600 / SPEEDUP  # 2 x 30 ms wall
         assert 0 < acked < 20
         stats = th.emu.stats()
         assert stats.get("dropped_in", 0) > 0 and stats.get("dropped_out", 0) > 0
