@@ -92,6 +92,9 @@ def px4_specs(system_id: int) -> dict[str, ParamSpec]:
     }
 
 
+_TYPE_RANGE = {INT8: (-128, 127), INT16: (-32768, 32767), INT32: (-2**31, 2**31 - 1)}
+
+
 class ParamTable:
     """Ordered parameters with typed values; set() clamps to the range and rounds integers."""
 
@@ -112,12 +115,18 @@ class ParamTable:
     def index(self, name: str) -> int:
         return self.names.index(name)
 
-    def set(self, name: str, value: float) -> float | None:
-        """Store a new value; returns the stored value, or None if the name or value is rejected."""
+    def set(self, name: str, value: float, clamp: bool = True) -> float | None:
+        """Store a new value; returns the stored value, or None if the name or value is rejected.
+        ``clamp=False`` (ArduPilot's PARAM_SET, which stores what was sent) limits the value only
+        to what its integer type can hold."""
         spec = self.specs.get(name)
         if spec is None or not math.isfinite(value):
             return None
-        v = min(max(float(value), spec.lo), spec.hi)
+        if clamp:
+            v = min(max(float(value), spec.lo), spec.hi)
+        else:
+            lo, hi = _TYPE_RANGE.get(spec.type, (-math.inf, math.inf))
+            v = min(max(float(value), lo), hi)
         if spec.type != REAL32:
             v = float(round(v))
         self.values[name] = v

@@ -332,7 +332,7 @@ class Vehicle:
 
     def _h_param_set(self, msg, ch) -> None:
         name = _param_name(msg.param_id)
-        if self.params.set(name, msg.param_value) is None:
+        if self.params.set(name, msg.param_value, clamp=False) is None:  # stored as sent
             self.stats.ignored["param_set:" + name] += 1
             return  # ArduPilot stays silent on unknown names
         self._param_changed(name)

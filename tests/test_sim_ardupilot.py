@@ -381,3 +381,13 @@ def test_battery_failsafe_terminate_disarms():
     d.v.params.set("BATT_LOW_MAH", 199)
     d.run(0.5)
     assert d.v.batt_failsafe and not d.v.armed
+
+
+def test_param_set_stores_the_value_as_sent():
+    d = Direct()
+    d.deliver(M.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", 1.0, M.MAV_PARAM_TYPE_REAL32))
+    d.deliver(M.MAVLink_param_set_message(1, 1, b"WPNAV_SPEED", 7.0, M.MAV_PARAM_TYPE_REAL32))
+    got = {m.param_id: m.param_value for m in d.ch.of("PARAM_VALUE")}
+    assert got == {"FS_GCS_TIMEOUT": 1.0, "WPNAV_SPEED": 7.0}  # below our nominal ranges
+    d.deliver(M.MAVLink_param_set_message(1, 1, b"FENCE_ENABLE", 300.0, M.MAV_PARAM_TYPE_INT8))
+    assert d.ch.of("PARAM_VALUE")[-1].param_value == 127  # what an INT8 can hold
