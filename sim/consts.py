@@ -1,0 +1,32 @@
+"""Constants and small helpers shared by the vehicle's parts (modes, ACK results, param coercion).
+
+Kept apart so that sim/vehicle.py and its mixins (sim/sprayer.py, sim/telemetry.py) can share
+them without importing each other.
+"""
+
+from __future__ import annotations
+
+import math
+
+from cropduster.link.codec import mavlink
+
+M = mavlink
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
+    M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
+    M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
+
+# ArduCopter custom modes
+STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
+MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
+              LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}
+NEEDS_POSITION = {AUTO, LOITER, RTL, BRAKE}
+ARMABLE = {STABILIZE, ALT_HOLD, GUIDED, LOITER}
+
+
+def clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+def as_int(x: float) -> int:
+    """A command parameter as an integer (NaN, which MAVSDK sends for unused ones, is 0)."""
+    return int(round(x)) if math.isfinite(x) else 0
