@@ -24,7 +24,7 @@ import numpy as np
 from cropduster.field import FieldModel, Grid, Neumann, PointSource
 
 
-def example_one(nodes: int, history: str, solver: str = "auto") -> FieldModel:
+def example_one(nodes: int, history: str, solver: str = "auto", horizon: float | None = None) -> FieldModel:
     src = PointSource((0.8, 0.2), lambda t: 20.0 * math.exp(-t))
     return FieldModel(
         Grid(nodes - 1, nodes - 1),
@@ -35,21 +35,22 @@ def example_one(nodes: int, history: str, solver: str = "auto") -> FieldModel:
         source=src,
         history=history,
         solver=solver,
+        horizon=horizon,
     )
 
 
-def run(nodes: int, history: str, steps: int, solver: str = "auto") -> dict:
+def run(nodes: int, history: str, steps: int, solver: str = "auto", horizon: float | None = None) -> dict:
     """One case in a fresh process, so its peak RSS is its own (tracemalloc misses native buffers)."""
     ctx = multiprocessing.get_context("spawn")
     with ctx.Pool(1) as pool:
-        return pool.apply(_run_here, (nodes, history, steps, solver))
+        return pool.apply(_run_here, (nodes, history, steps, solver, horizon))
 
 
-def _run_here(nodes: int, history: str, steps: int, solver: str) -> dict:
+def _run_here(nodes: int, history: str, steps: int, solver: str, horizon: float | None) -> dict:
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tracemalloc.start()
     t0 = time.perf_counter()
-    m = example_one(nodes, history, solver)
+    m = example_one(nodes, history, solver, horizon)
     m.step()  # compile / warm caches outside the per-step figures
     per_step = []
     for _ in range(steps - 1):
@@ -85,7 +86,12 @@ def time_fractional(steps: int, exact_max_nodes: int) -> None:
         f"{'ms/step@end':>12} {'late/early':>10} {'numpy MiB':>9} {'RSS MiB':>8} {'vs fast':>8}"
     )
     for nodes in (29, 201, 513):
-        rows = {"fast": run(nodes, "fast", steps)}
+        # "fast": the model's default SOE horizon (1e5 steps: 40 exponentials at alpha = 0.7);
+        # "fast/2T": `horizon=` twice the run, for a caller who knows its length (32 exponentials)
+        rows = {
+            "fast": run(nodes, "fast", steps),
+            "fast/2T": run(nodes, "fast", steps, horizon=2 * steps * 0.002),
+        }
         if nodes <= 201:
             rows["fast+sparseLU"] = run(nodes, "fast", steps, solver="sparse")
         if nodes <= exact_max_nodes:
