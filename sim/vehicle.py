@@ -34,6 +34,7 @@ from sim.consts import (  # noqa: F401  (re-exported: px4.py and older imports u
 )
 from sim.consts import as_int as _i
 from sim.consts import clamp as _clamp
+from sim.fence import FENCE_GIVE_UP_M, FenceMixin
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from sim.params import ParamTable, ardupilot_specs
 from sim.sprayer import SprayerMixin
@@ -47,7 +48,6 @@ GUIDED_VEL_TIMEOUT_S = 3.0
 MIN_STREAM_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL capped at 50 Hz (simulated)
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 PHYSICS_DT = 0.05
-FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
 MAX_DT = 0.25  # the coarsest physics step, after a stall
 KP = 1.0  # position loop gain, 1/s
 VERT_ACC = 5.0  # m/s^2
@@ -90,7 +90,7 @@ class Stats:
     handled: Counter = field(default_factory=Counter)
 
 
-class Vehicle(SprayerMixin, TelemetryMixin):
+class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
     """An ArduCopter-like autopilot. Positions are NED metres from home; time is simulated s."""
 
     autopilot_type = M.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -637,23 +637,6 @@ class Vehicle(SprayerMixin, TelemetryMixin):
             if self.mode == AUTO:
                 self.auto_running = False
 
-    def _parse_fence(self, items: list[Item]) -> list[list[tuple[float, float]]]:
-        polys: list[list[tuple[float, float]]] = []
-        cur: list[tuple[float, float]] = []
-        want = 0
-        for it in items:
-            if it.command != M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
-                continue
-            if not cur:
-                want = int(it.param1)
-            n, e, _ = self.ned_of(it.x / 1e7, it.y / 1e7, 0.0)
-            cur.append((n, e))
-            if len(cur) >= want:
-                if len(cur) >= 3:
-                    polys.append(cur)
-                cur = []
-        return polys
-
     def _set_mission_current(self, seq: int) -> bool:
         items = self.store[MISSION]
         if not 0 <= seq < max(len(items), 1):
@@ -835,35 +818,6 @@ class Vehicle(SprayerMixin, TelemetryMixin):
                                              "fence breach"):
                     self.set_mode(LAND, "fence breach")
 
-    def _fence_enabled(self) -> bool:
-        return self.params.values.get("FENCE_ENABLE", 0) >= 1
-
-    def _fence_breach_reason(self) -> str:
-        p = self.params.values
-        ftype = int(p["FENCE_TYPE"])
-        if ftype & 1 and self.alt > p["FENCE_ALT_MAX"]:
-            return "altitude"
-        hn, he, _hd = self.home_ned
-        if ftype & 2 and (self.n - hn) ** 2 + (self.e - he) ** 2 > p["FENCE_RADIUS"] ** 2:
-            return "circle"
-        if ftype & 4 and self.fence_polys and not any(
-                _inside(self.n, self.e, poly) for poly in self.fence_polys):
-            return "polygon"
-        return ""
-
-    def _fence_breach_distance(self) -> float:
-        """How far outside the altitude and circle fences (AC_Fence::get_breach_distance; the
-        polygon does not count), metres."""
-        p = self.params.values
-        ftype = int(p["FENCE_TYPE"])
-        out = 0.0
-        if ftype & 1:
-            out = max(out, self.alt - p["FENCE_ALT_MAX"])
-        if ftype & 2:
-            out = max(out, math.hypot(self.n - self.home_ned[0], self.e - self.home_ned[1])
-                      - p["FENCE_RADIUS"])
-        return out
-
     def _speed_limit(self) -> float:
         if self.speed_override is not None:
             return self.speed_override
@@ -1028,19 +982,6 @@ def _approach1(dd: float, down_max: float, up_max: float, acc: float) -> float:
     mag = abs(dd)
     speed = min(KP * mag, math.sqrt(2.0 * acc * mag), down_max if dd > 0 else up_max)
     return math.copysign(speed, dd)
-
-
-def _inside(n: float, e: float, poly: list[tuple[float, float]]) -> bool:
-    """Point-in-polygon by ray casting (north/east metres)."""
-    inside = False
-    j = len(poly) - 1
-    for i in range(len(poly)):
-        ni, ei = poly[i]
-        nj, ej = poly[j]
-        if (ei > e) != (ej > e) and n < (nj - ni) * (e - ei) / (ej - ei + 1e-300) + ni:
-            inside = not inside
-        j = i
-    return inside
 
 
 Vehicle._handlers = {

@@ -1,0 +1,79 @@
+"""The vehicle's geofence: polygon inclusion fences from the fence mission (mission_type 1), the
+altitude and circle (FENCE_RADIUS around home) fences, and the breach distance that decides
+RTL versus Copter's give-up LAND.
+
+A mixin of sim.vehicle.Vehicle (reads params, position, home; not used on its own). The breach
+*action* is a failsafe and stays with the other failsafes in the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+
+from sim.consts import M
+from sim.mission_proto import Item
+
+FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
+
+
+def inside(n: float, e: float, poly: list[tuple[float, float]]) -> bool:
+    """Point-in-polygon by ray casting (north/east metres)."""
+    inside = False
+    j = len(poly) - 1
+    for i in range(len(poly)):
+        ni, ei = poly[i]
+        nj, ej = poly[j]
+        if (ei > e) != (ej > e) and n < (nj - ni) * (e - ei) / (ej - ei + 1e-300) + ni:
+            inside = not inside
+        j = i
+    return inside
+
+
+class FenceMixin:
+    """Fence geometry and breach checks of a Vehicle."""
+
+    def _parse_fence(self, items: list[Item]) -> list[list[tuple[float, float]]]:
+        polys: list[list[tuple[float, float]]] = []
+        cur: list[tuple[float, float]] = []
+        want = 0
+        for it in items:
+            if it.command != M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+                continue
+            if not cur:
+                want = int(it.param1)
+            n, e, _ = self.ned_of(it.x / 1e7, it.y / 1e7, 0.0)
+            cur.append((n, e))
+            if len(cur) >= want:
+                if len(cur) >= 3:
+                    polys.append(cur)
+                cur = []
+        return polys
+
+    def _fence_enabled(self) -> bool:
+        return self.params.values.get("FENCE_ENABLE", 0) >= 1
+
+    def _fence_breach_reason(self) -> str:
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        if ftype & 1 and self.alt > p["FENCE_ALT_MAX"]:
+            return "altitude"
+        hn, he, _hd = self.home_ned
+        if ftype & 2 and (self.n - hn) ** 2 + (self.e - he) ** 2 > p["FENCE_RADIUS"] ** 2:
+            return "circle"
+        if ftype & 4 and self.fence_polys and not any(
+                inside(self.n, self.e, poly) for poly in self.fence_polys):
+            return "polygon"
+        return ""
+
+    def _fence_breach_distance(self) -> float:
+        """How far outside the altitude and circle fences (AC_Fence::get_breach_distance; the
+        polygon does not count), metres."""
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        out = 0.0
+        if ftype & 1:
+            out = max(out, self.alt - p["FENCE_ALT_MAX"])
+        if ftype & 2:
+            out = max(out, math.hypot(self.n - self.home_ned[0], self.e - self.home_ned[1])
+                      - p["FENCE_RADIUS"])
+        return out
