@@ -288,18 +288,7 @@ class Px4Vehicle(Vehicle):
         return (1 << 24) | (15 << 16) | (0 << 8) | 255  # PX4 1.15.0 release
 
 
-Px4Vehicle._handlers = dict(Vehicle._handlers)
-Px4Vehicle._handlers.update({
-    "HEARTBEAT": Px4Vehicle._h_heartbeat,
-    "SET_MODE": Px4Vehicle._h_set_mode,
-    "PARAM_REQUEST_READ": Px4Vehicle._h_param_request_read,
-    "PARAM_SET": Px4Vehicle._h_param_set,
-    "SET_POSITION_TARGET_LOCAL_NED": Px4Vehicle._h_set_position_target_local_ned,
-    "SET_POSITION_TARGET_GLOBAL_INT": Px4Vehicle._h_set_position_target_global_int,
-})
+# handlers are looked up by method name, so the overrides above are used without re-registering;
+# only commands the ArduPilot flavour does not know are added
 Px4Vehicle._commands = dict(Vehicle._commands)
-Px4Vehicle._commands.update({
-    M.MAV_CMD_DO_SET_MODE: Px4Vehicle._c_do_set_mode,
-    M.MAV_CMD_NAV_TAKEOFF: Px4Vehicle._c_takeoff,
-    M.MAV_CMD_DO_SET_ACTUATOR: Px4Vehicle._c_do_set_actuator,
-})
+Px4Vehicle._commands[M.MAV_CMD_DO_SET_ACTUATOR] = "_c_do_set_actuator"

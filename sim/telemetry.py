@@ -48,7 +48,7 @@ DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for v in DATA_STREAMS.values() for
 class TelemetryMixin:
     """Message builders and the stream scheduler of a Vehicle."""
 
-    _builders: dict = {}
+    _builders: dict[int, str] = {}  # message id -> builder method name
 
     def emit(self, ch: Channel) -> None:
         """Send every stream of ``ch`` that is due. A late tick may send a stream twice so its
@@ -98,8 +98,8 @@ class TelemetryMixin:
 
     def build(self, mid: int) -> object | None:
         """Construct message ``mid`` from the current state (None if we do not produce it)."""
-        fn = self._builders.get(mid)
-        return None if fn is None else fn(self)
+        name = self._builders.get(mid)
+        return None if name is None else getattr(self, name)()
 
     def _b_heartbeat(self):
         return self.heartbeat()
@@ -225,20 +225,20 @@ class TelemetryMixin:
 
 
 TelemetryMixin._builders = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: TelemetryMixin._b_heartbeat,
-    M.MAVLINK_MSG_ID_SYS_STATUS: TelemetryMixin._b_sys_status,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: TelemetryMixin._b_gps_raw_int,
-    M.MAVLINK_MSG_ID_ATTITUDE: TelemetryMixin._b_attitude,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: TelemetryMixin._b_local_position_ned,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: TelemetryMixin._b_global_position_int,
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: TelemetryMixin._b_servo_output_raw,
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: TelemetryMixin._b_mission_current,
-    M.MAVLINK_MSG_ID_VFR_HUD: TelemetryMixin._b_vfr_hud,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: TelemetryMixin._b_position_target_local_ned,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: TelemetryMixin._b_battery_status,
-    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: TelemetryMixin._b_autopilot_version,
-    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: TelemetryMixin._b_ekf_status_report,
-    M.MAVLINK_MSG_ID_HOME_POSITION: TelemetryMixin._b_home_position,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: TelemetryMixin._b_extended_sys_state,
-    M.MAVLINK_MSG_ID_SYSTEM_TIME: TelemetryMixin._b_system_time,
+    M.MAVLINK_MSG_ID_HEARTBEAT: "_b_heartbeat",
+    M.MAVLINK_MSG_ID_SYS_STATUS: "_b_sys_status",
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: "_b_gps_raw_int",
+    M.MAVLINK_MSG_ID_ATTITUDE: "_b_attitude",
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "_b_local_position_ned",
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "_b_global_position_int",
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "_b_servo_output_raw",
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: "_b_mission_current",
+    M.MAVLINK_MSG_ID_VFR_HUD: "_b_vfr_hud",
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: "_b_position_target_local_ned",
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: "_b_battery_status",
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "_b_autopilot_version",
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: "_b_ekf_status_report",
+    M.MAVLINK_MSG_ID_HOME_POSITION: "_b_home_position",
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "_b_extended_sys_state",
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: "_b_system_time",
 }

@@ -222,8 +222,8 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
         if tc is not None and tc not in (0, 1):
             self.stats.ignored["other_component"] += 1
             return
-        fn = self._handlers.get(kind)
-        if fn is None:
+        name = self._handlers.get(kind)
+        if name is None:
             if ch.transfers is not None and kind.startswith("MISSION_") and ch.transfers.handle(
                     msg, ch.send, self.t):
                 self.stats.handled[kind] += 1
@@ -231,7 +231,7 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
             self.stats.ignored["unhandled:" + kind] += 1
             return
         self.stats.handled[kind] += 1
-        fn(self, msg, ch)
+        getattr(self, name)(msg, ch)  # by name: a subclass override is always the one called
 
     def _h_heartbeat(self, msg, ch) -> None:
         if msg.get_srcSystem() == int(self.params[self._mygcs_param]):
@@ -262,7 +262,7 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
     def _command(self, msg, cmd: int, p: tuple, frame: int | None, ch: Channel) -> None:
         fn = self._commands.get(cmd)
         try:
-            result = UNSUPPORTED if fn is None else fn(self, p, frame, ch)
+            result = UNSUPPORTED if fn is None else getattr(self, fn)(p, frame, ch)
         except (ValueError, OverflowError):
             result = FAILED
         if fn is None:
@@ -415,7 +415,7 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
     def _h_mission_set_current(self, msg, ch) -> None:
         self._set_mission_current(msg.seq)
 
-    _handlers: dict = {}
+    _handlers: dict[str, str] = {}  # message type -> handler method name
     _after_ack = None
     _auto_waits_on_ground = True  # ArduCopter: AUTO entered landed starts on MISSION_START
     _ekf_ready_text = "EKF3 IMU0 is using GPS"
@@ -583,7 +583,7 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin):
     def _c_accepted(self, p, frame, ch) -> int:
         return ACCEPTED
 
-    _commands: dict = {}
+    _commands: dict[int, str] = {}  # MAV_CMD -> handler method name
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, mode: int, reason: str = "") -> bool:
@@ -985,36 +985,36 @@ def _approach1(dd: float, down_max: float, up_max: float, acc: float) -> float:
 
 
 Vehicle._handlers = {
-    "HEARTBEAT": Vehicle._h_heartbeat,
-    "SET_MODE": Vehicle._h_set_mode,
-    "COMMAND_LONG": Vehicle._h_command_long,
-    "COMMAND_INT": Vehicle._h_command_int,
-    "PARAM_REQUEST_LIST": Vehicle._h_param_request_list,
-    "PARAM_REQUEST_READ": Vehicle._h_param_request_read,
-    "PARAM_SET": Vehicle._h_param_set,
-    "REQUEST_DATA_STREAM": Vehicle._h_request_data_stream,
-    "SET_POSITION_TARGET_LOCAL_NED": Vehicle._h_set_position_target_local_ned,
-    "SET_POSITION_TARGET_GLOBAL_INT": Vehicle._h_set_position_target_global_int,
-    "MISSION_SET_CURRENT": Vehicle._h_mission_set_current,
-    "TIMESYNC": Vehicle._h_timesync,
-    "PING": Vehicle._h_ping,
+    "HEARTBEAT": "_h_heartbeat",
+    "SET_MODE": "_h_set_mode",
+    "COMMAND_LONG": "_h_command_long",
+    "COMMAND_INT": "_h_command_int",
+    "PARAM_REQUEST_LIST": "_h_param_request_list",
+    "PARAM_REQUEST_READ": "_h_param_request_read",
+    "PARAM_SET": "_h_param_set",
+    "REQUEST_DATA_STREAM": "_h_request_data_stream",
+    "SET_POSITION_TARGET_LOCAL_NED": "_h_set_position_target_local_ned",
+    "SET_POSITION_TARGET_GLOBAL_INT": "_h_set_position_target_global_int",
+    "MISSION_SET_CURRENT": "_h_mission_set_current",
+    "TIMESYNC": "_h_timesync",
+    "PING": "_h_ping",
 }
 Vehicle._commands = {
-    M.MAV_CMD_COMPONENT_ARM_DISARM: Vehicle._c_arm,
-    M.MAV_CMD_NAV_TAKEOFF: Vehicle._c_takeoff,
-    M.MAV_CMD_NAV_LAND: Vehicle._c_land,
-    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Vehicle._c_rtl,
-    M.MAV_CMD_DO_SET_MODE: Vehicle._c_do_set_mode,
-    M.MAV_CMD_SET_MESSAGE_INTERVAL: Vehicle._c_set_message_interval,
-    M.MAV_CMD_GET_MESSAGE_INTERVAL: Vehicle._c_get_message_interval,
-    M.MAV_CMD_REQUEST_MESSAGE: Vehicle._c_request_message,
-    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Vehicle._c_request_autopilot_version,
-    M.MAV_CMD_GET_HOME_POSITION: Vehicle._c_get_home,
-    M.MAV_CMD_DO_SET_SERVO: Vehicle._c_do_set_servo,
-    M.MAV_CMD_DO_SPRAYER: Vehicle._c_do_sprayer,
-    M.MAV_CMD_DO_CHANGE_SPEED: Vehicle._c_change_speed,
-    M.MAV_CMD_MISSION_START: Vehicle._c_mission_start,
-    M.MAV_CMD_DO_SET_MISSION_CURRENT: Vehicle._c_set_mission_current,
-    M.MAV_CMD_DO_SET_HOME: Vehicle._c_set_home,
-    M.MAV_CMD_DO_REPOSITION: Vehicle._c_reposition,
+    M.MAV_CMD_COMPONENT_ARM_DISARM: "_c_arm",
+    M.MAV_CMD_NAV_TAKEOFF: "_c_takeoff",
+    M.MAV_CMD_NAV_LAND: "_c_land",
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: "_c_rtl",
+    M.MAV_CMD_DO_SET_MODE: "_c_do_set_mode",
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: "_c_set_message_interval",
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: "_c_get_message_interval",
+    M.MAV_CMD_REQUEST_MESSAGE: "_c_request_message",
+    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "_c_request_autopilot_version",
+    M.MAV_CMD_GET_HOME_POSITION: "_c_get_home",
+    M.MAV_CMD_DO_SET_SERVO: "_c_do_set_servo",
+    M.MAV_CMD_DO_SPRAYER: "_c_do_sprayer",
+    M.MAV_CMD_DO_CHANGE_SPEED: "_c_change_speed",
+    M.MAV_CMD_MISSION_START: "_c_mission_start",
+    M.MAV_CMD_DO_SET_MISSION_CURRENT: "_c_set_mission_current",
+    M.MAV_CMD_DO_SET_HOME: "_c_set_home",
+    M.MAV_CMD_DO_REPOSITION: "_c_reposition",
 }

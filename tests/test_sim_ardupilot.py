@@ -391,3 +391,23 @@ def test_param_set_stores_the_value_as_sent():
     assert got == {"FS_GCS_TIMEOUT": 1.0, "WPNAV_SPEED": 7.0}  # below our nominal ranges
     d.deliver(M.MAVLink_param_set_message(1, 1, b"FENCE_ENABLE", 300.0, M.MAV_PARAM_TYPE_INT8))
     assert d.ch.of("PARAM_VALUE")[-1].param_value == 127  # what an INT8 can hold
+
+
+def test_a_subclass_override_is_dispatched_without_re_registering():
+    from sim.vehicle import Vehicle
+
+    class Mine(Vehicle):
+        def _h_ping(self, msg, ch) -> None:
+            self.event("my ping")
+
+        def _c_do_set_servo(self, p, frame, ch) -> int:
+            return M.MAV_RESULT_DENIED
+
+        def _b_attitude(self):
+            return M.MAVLink_attitude_message(0, 1.0, 0, 0, 0, 0, 0)
+
+    d = Direct(cls=Mine)
+    d.deliver(M.MAVLink_ping_message(0, 0, 0, 0))
+    assert ("my ping" in [e for _t, e in d.v.events])
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == M.MAV_RESULT_DENIED
+    assert d.v.build(M.MAVLINK_MSG_ID_ATTITUDE).roll == 1.0
