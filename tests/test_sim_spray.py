@@ -7,7 +7,7 @@ import math
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, HeartbeatThread, M, event_where, ready_gcs, take_off
+from sim.testing import Direct, Gcs, HeartbeatThread, M, event_where, ready_gcs, take_off
 
 SPEEDUP = 20.0
 
@@ -191,15 +191,21 @@ def test_low_battery_failsafe_rtl_with_spray_off(flying):
     assert sys_status.battery_remaining <= 75
 
 
-def test_headwind_beyond_full_tilt_slows_the_ground_speed(flying):
-    th, g = flying
-    set_param(g, "SIM_WIND_N", -10.0)  # air moving south at 10 m/s
-    set_param(g, "SIM_AIRSPEED_MAX", 12.0)
-    take_off(g, 10.0)
-    velocity(g, 5.0, 0.0)  # north, into the wind: needs 15 m/s of air, gets 12 -> 2 m/s ground
-    m = g.wait("LOCAL_POSITION_NED", lambda m: m.vx > 1.9)
-    assert m is not None
-    speeds = [g.recv("LOCAL_POSITION_NED").vx for _ in range(10)]
-    assert max(speeds) == pytest.approx(2.0, abs=0.02)
-    velocity(g, -5.0, 0.0)  # downwind: 5 m/s ground needs only 5 m/s of air
-    assert g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx + 5.0) < 0.01) is not None
+def test_headwind_beyond_full_tilt_slows_the_ground_speed():
+    """Physics only, so driven directly on the simulated clock (no socket timing)."""
+    d = Direct()
+    d.v.params.set("SIM_WIND_N", -10.0)  # air moving south at 10 m/s
+    d.v.params.set("SIM_AIRSPEED_MAX", 12.0)
+    d.fly(10.0)
+    vel = 0b110111000111  # velocity only
+    d.local(0, 0, 0, mask=vel, vn=5.0)  # north, into the wind: needs 15 m/s of air, gets 12
+    speeds = []
+    for _ in range(20):
+        d.run(0.25)
+        d.local(0, 0, 0, mask=vel, vn=5.0)
+        speeds.append(d.v.vn)
+    assert max(speeds[-8:]) == pytest.approx(2.0, abs=0.02)  # 12 - 10 m/s over the ground
+    for _ in range(20):
+        d.run(0.25)
+        d.local(0, 0, 0, mask=vel, vn=-5.0)  # downwind: 5 m/s ground needs only 5 m/s of air
+    assert d.v.vn == pytest.approx(-5.0, abs=0.01)
