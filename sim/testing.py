@@ -98,31 +98,33 @@ class Gcs:
         return self.recv(types, timeout, cond)
 
 
-class HeartbeatThread:
-    """GCS heartbeats from a background thread on a connection of its own (same source system),
-    every ``period`` wall seconds, so a busy test thread cannot starve them. Context manager."""
+class Repeater:
+    """Sends ``send(mav)`` every ``period`` wall seconds from a background thread, on a TCP
+    connection of its own (same source system), so a busy test thread cannot starve a stream
+    that must keep flowing (GCS heartbeats, offboard setpoints). Context manager."""
 
-    def __init__(self, port: int, period: float = 0.02, source_system: int = 255,
+    def __init__(self, port: int, send, period: float = 0.02, source_system: int = 255,
                  host: str = "127.0.0.1") -> None:
         import threading
 
         self.conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=source_system,
                                                source_component=190, autoreconnect=False)
+        self.send = send
         self.period = period
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="gcs-heartbeat", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="gcs-repeater", daemon=True)
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self.send(self.conn.mav)
             self._stop.wait(self.period)
 
-    def start(self) -> HeartbeatThread:
+    def start(self):
         self._thread.start()
         return self
 
     def stop(self) -> None:
-        """Stop beating (the connection stays open: silence, not a disconnect)."""
+        """Stop sending (the connection stays open: silence, not a disconnect)."""
         self._stop.set()
         self._thread.join(5)
 
@@ -130,11 +132,20 @@ class HeartbeatThread:
         self.stop()
         self.conn.close()
 
-    def __enter__(self) -> HeartbeatThread:
+    def __enter__(self):
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class HeartbeatThread(Repeater):
+    """GCS heartbeats every ``period`` wall seconds from a background thread (see Repeater)."""
+
+    def __init__(self, port: int, period: float = 0.02, source_system: int = 255,
+                 host: str = "127.0.0.1") -> None:
+        super().__init__(port, lambda mav: mav.heartbeat_send(
+            M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0), period, source_system, host)
 
 
 def event_where(v, prefix: str) -> tuple[float, tuple[float, float, float]]:

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import math
 import struct
-import time
 
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.px4 import HOLD, OFFBOARD, PX4_AUTO
-from sim.testing import Gcs, M, wait_for
+from sim.testing import Gcs, M, Repeater, wait_for
 
 SPEEDUP = 4.0  # MAVSDK streams offboard setpoints at 20 Hz wall = 5 Hz simulated here
 
@@ -75,17 +74,19 @@ def test_offboard_needs_a_setpoint_stream_and_falls_back_when_it_stops(emu):
         # no setpoints yet: OFFBOARD refused
         assert g.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == \
             M.MAV_RESULT_TEMPORARILY_REJECTED
-        # stream position setpoints at 10 Hz simulated, then switch: accepted and obeyed
-        period = 0.1 / SPEEDUP
-        for _ in range(8):
-            g.goto_local(6.0, 6.0, -5.0)
-            time.sleep(period)
-        assert g.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == M.MAV_RESULT_ACCEPTED
-        end = time.monotonic() + 10
-        while math.hypot(v.n - 6.0, v.e - 6.0) > 0.3:
-            assert time.monotonic() < end, "setpoint not reached"
-            g.goto_local(6.0, 6.0, -5.0)
-            time.sleep(period)
+        # stream position setpoints at 10 Hz simulated (from a background thread, so this
+        # thread's pauses do not break the stream), then switch: accepted and obeyed
+        def setpoint(mav) -> None:
+            mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, 6.0,
+                                                   6.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+        stream = Repeater(emu.addresses[0][1], setpoint, period=0.1 / SPEEDUP).start()
+        try:
+            wait_for(lambda: len(v.setpoint_times) >= 3, 10, "setpoints streaming")
+            assert g.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == M.MAV_RESULT_ACCEPTED
+            wait_for(lambda: math.hypot(v.n - 6.0, v.e - 6.0) <= 0.3, 10, "setpoint reached")
+        finally:
+            stream.close()
         hb = g.wait("HEARTBEAT", lambda m: px4_mode(m) == (OFFBOARD, 0))
         assert hb is not None
         # the stream stops: after COM_OF_LOSS_T (1 s) PX4 falls back to HOLD and says so
