@@ -258,11 +258,16 @@ class Px4Vehicle(Vehicle):
         self.last_setpoint_t = self.t
 
     def _setpoints_streaming(self) -> bool:
-        """Setpoints arrive faster than OFFBOARD_MIN_HZ (a real stream, not one message): at
-        least two, the last fresher than 1/2 s and less than 1/2 s after the one before."""
+        """Setpoints arrive faster than OFFBOARD_MIN_HZ: the last one is fresher than 1/2 s and
+        came less than 1/2 s after the one before. A single fresh setpoint counts as a stream
+        starting: PX4's commander only checks that offboard_control_mode is fresh, and MAVSDK's
+        documented set-then-start sequence sends exactly one before OFFBOARD is requested (a
+        two-setpoint rule makes MAVSDK's Offboard.start() fail with COMMAND_DENIED)."""
         ts = self.setpoint_times
         period = 1.0 / OFFBOARD_MIN_HZ
-        return len(ts) >= 2 and self.t - ts[-1] < period and ts[-1] - ts[-2] < period
+        if not ts or self.t - ts[-1] >= period:
+            return False
+        return len(ts) < 2 or ts[-1] - ts[-2] < period
 
     def _h_set_position_target_local_ned(self, msg, ch) -> None:
         self._record_setpoint()

@@ -329,7 +329,7 @@ def test_set_message_interval_is_capped_at_50_hz_simulated():
     assert 45 <= len(d.ch.of("ATTITUDE")) <= 51
 
 
-def test_px4_offboard_needs_two_setpoints_within_half_a_second():
+def test_px4_offboard_needs_a_fresh_stream_of_setpoints():
     from sim.px4 import OFFBOARD
 
     d = Direct(cls=Px4Vehicle)
@@ -337,11 +337,11 @@ def test_px4_offboard_needs_two_setpoints_within_half_a_second():
     assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
     assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, float("nan")) == ACC
     d.run(8.0)
-    d.local(5.0, 0.0, -5.0)  # exactly one setpoint: not a stream
-    d.run(0.1)
-    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP  # none at all
+    d.local(5.0, 0.0, -5.0)
     d.run(0.6)
-    d.local(5.0, 0.0, -5.0)  # a second one, but 0.7 s after the first: still not a stream
+    assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP  # one, but 0.6 s old
+    d.local(5.0, 0.0, -5.0)  # fresh, but 0.6 s after the one before: < 2 Hz
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == TEMP
     d.run(0.2)
     d.local(5.0, 0.0, -5.0)  # 0.2 s after the previous one: > 2 Hz
