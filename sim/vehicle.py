@@ -36,6 +36,7 @@ from sim.consts import as_int as _i
 from sim.consts import clamp as _clamp
 from sim.failsafe import FailsafeMixin
 from sim.fence import FenceMixin
+from sim.guided import GuidedMixin
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from sim.params import ParamTable, ardupilot_specs
 from sim.sprayer import SprayerMixin
@@ -44,7 +45,6 @@ from sim.telemetry import DATA_STREAMS, STREAMABLE, TelemetryMixin
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 GUIDED_VEL_TIMEOUT_S = 3.0
 MIN_STREAM_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL capped at 50 Hz (simulated)
-POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 PHYSICS_DT = 0.05
 MAX_DT = 0.25  # the coarsest physics step, after a stall
 KP = 1.0  # position loop gain, 1/s
@@ -88,7 +88,7 @@ class Stats:
     handled: Counter = field(default_factory=Counter)
 
 
-class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin, FailsafeMixin):
+class Vehicle(GuidedMixin, SprayerMixin, TelemetryMixin, FenceMixin, FailsafeMixin):
     """An ArduCopter-like autopilot. Positions are NED metres from home; time is simulated s."""
 
     autopilot_type = M.MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -317,87 +317,6 @@ class Vehicle(SprayerMixin, TelemetryMixin, FenceMixin, FailsafeMixin):
                                    self.t]
             else:
                 ch.streams.pop(mid, None)
-
-    def _h_set_position_target_local_ned(self, msg, ch) -> None:
-        if not self._accepts_setpoints():
-            self.stats.ignored["setpoint_not_guided"] += 1
-            return
-        f = msg.coordinate_frame
-        if f not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
-                     M.MAV_FRAME_BODY_OFFSET_NED):
-            self._guided_stop(f"setpoint_frame:{f}")  # ArduCopter: invalid input -> stop
-            return
-        x, y, vx, vy = msg.x, msg.y, msg.vx, msg.vy
-        if f in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED):
-            c, s = math.cos(self.yaw), math.sin(self.yaw)
-            x, y = c * x - s * y, s * x + c * y
-            vx, vy = c * vx - s * vy, s * vx + c * vy
-        offset = f != M.MAV_FRAME_LOCAL_NED
-        base = (self.n, self.e, self.d) if offset else (0.0, 0.0, 0.0)
-        self._setpoint(msg.type_mask, (base[0] + x, base[1] + y, base[2] + msg.z),
-                       (vx, vy, msg.vz), msg.yaw)
-
-    def _h_set_position_target_global_int(self, msg, ch) -> None:
-        if not self._accepts_setpoints():
-            self.stats.ignored["setpoint_not_guided"] += 1
-            return
-        f = msg.coordinate_frame
-        if f not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                     M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL,
-                     M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT):
-            self._guided_stop(f"setpoint_frame:{f}")
-            return
-        alt = msg.alt - self.home.alt_m if f in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL) \
-            else msg.alt
-        pos = (self.n, self.e, self.d)
-        if not msg.type_mask & POS_IGNORE:  # any position bit set: the position is unused
-            if not (abs(msg.lat_int) <= 900000000 and abs(msg.lon_int) <= 1800000000):
-                self._guided_stop("setpoint_latlon")  # ArduCopter's check_latlng -> stop
-                return
-            pos = self.ned_of(msg.lat_int / 1e7, msg.lon_int / 1e7, alt)
-        self._setpoint(msg.type_mask, pos, (msg.vx, msg.vy, msg.vz), msg.yaw)
-
-    def _accepts_setpoints(self) -> bool:
-        return self.mode == GUIDED
-
-    def _guided_stop(self, why: str) -> None:
-        """ArduCopter's mode_guided.init(true) on invalid input: stop and hold where we are."""
-        self.stats.ignored[why] += 1
-        acc = max(self.params.values["WPNAV_ACCEL"] / 100, 0.1)
-        k = self.ground_speed / (2.0 * acc)  # braking distance v^2 / 2a along the velocity
-        self.tgt = (self.n + self.vn * k, self.e + self.ve * k, self.d)
-        self.tgt_vel = None
-        self.tgt_ff = None
-        self.climb_to = None
-        self.event("guided stop: " + why)
-
-    def _setpoint(self, mask: int, pos: tuple, vel: tuple, yaw: float) -> None:
-        """Apply a GUIDED setpoint as ArduCopter 4.x does: position and velocity are each used
-        all-or-none (any one ignore bit set drops all three fields); an invalid combination or a
-        NaN in a used field stops the vehicle (holds position)."""
-        pos_used = not mask & POS_IGNORE
-        vel_used = not mask & VEL_IGNORE
-        if (pos_used and not all(map(math.isfinite, pos))) or \
-                (vel_used and not all(map(math.isfinite, vel))):
-            self._guided_stop("setpoint_nan")
-            return
-        if pos_used:
-            self.tgt = pos
-            self.tgt_vel = None
-            self.tgt_ff = vel if vel_used else None
-            self.tgt_vel_t = self.t
-        elif vel_used:
-            self.tgt_vel = vel
-            self.tgt_ff = None
-            self.tgt_vel_t = self.t
-        else:  # acceleration-only (not modelled) or everything ignored: ArduCopter stops
-            self._guided_stop("setpoint_invalid_mask")
-            return
-        if not (mask >> 10) & 1 and math.isfinite(yaw):
-            self.yaw = yaw
-        if self.climb_to is not None and pos_used:
-            self.climb_to = None  # a new setpoint replaces the takeoff target
-        self.stats.handled["setpoint"] += 1
 
     def _h_timesync(self, msg, ch) -> None:
         """Answer a TIMESYNC request (tc1 = 0) with our clock in ns, as ArduPilot does."""
