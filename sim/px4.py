@@ -14,6 +14,7 @@ import struct
 from collections import deque
 
 from cropduster.link.codec import mavlink as M
+from sim.consts import as_int as _i
 from sim.params import INT32, REAL32, ParamTable, px4_specs
 from sim.vehicle import (
     ACCEPTED,
@@ -28,7 +29,6 @@ from sim.vehicle import (
     Channel,
     Vehicle,
     VehicleConfig,
-    _i,
 )
 
 # PX4 main modes and AUTO sub modes
