@@ -297,3 +297,6 @@ class Px4Vehicle(Vehicle):
 # only commands the ArduPilot flavour does not know are added
 Px4Vehicle._commands = dict(Vehicle._commands)
 Px4Vehicle._commands[M.MAV_CMD_DO_SET_ACTUATOR] = "_c_do_set_actuator"
+del Px4Vehicle._commands[M.MAV_CMD_DO_SPRAYER]  # PX4 has no sprayer command: UNSUPPORTED
+# PX4 ignores the deprecated REQUEST_DATA_STREAM (streams are SET_MESSAGE_INTERVAL only)
+Px4Vehicle._handlers = {k: v for k, v in Vehicle._handlers.items() if k != "REQUEST_DATA_STREAM"}

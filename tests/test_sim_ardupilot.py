@@ -411,3 +411,12 @@ def test_a_subclass_override_is_dispatched_without_re_registering():
     assert ("my ping" in [e for _t, e in d.v.events])
     assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == M.MAV_RESULT_DENIED
     assert d.v.build(M.MAVLINK_MSG_ID_ATTITUDE).roll == 1.0
+
+
+def test_px4_has_no_sprayer_command_and_ignores_request_data_stream():
+    d = Direct(cls=Px4Vehicle)
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_UNSUPPORTED
+    d.deliver(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 1))
+    assert M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT not in d.ch.streams or \
+        d.ch.streams[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT][0] != 0.25  # not the 4 Hz asked
+    assert d.v.stats.ignored["unhandled:REQUEST_DATA_STREAM"] == 1
