@@ -14,7 +14,12 @@ from dataclasses import dataclass, field
 
 from cropduster.geo import GeoOrigin, degE7
 from sim.auto import AutoMixin
-from sim.commands import MIN_STREAM_INTERVAL_S, CommandsMixin
+from sim.commands import (  # noqa: F401  (re-exported names, from before the split)
+    FORCE_ARM_MAGIC,
+    FORCE_DISARM_MAGIC,
+    MIN_STREAM_INTERVAL_S,
+    CommandsMixin,
+)
 from sim.consts import (  # noqa: F401  (re-exported: px4.py and older imports use them here)
     ACCEPTED,
     ALT_HOLD,
@@ -35,13 +40,26 @@ from sim.consts import (  # noqa: F401  (re-exported: px4.py and older imports u
     M,
 )
 from sim.failsafe import FailsafeMixin
-from sim.fence import FenceMixin
-from sim.guided import GuidedMixin
+from sim.fence import FENCE_GIVE_UP_M, FenceMixin  # noqa: F401
+from sim.guided import POS_IGNORE, VEL_IGNORE, GuidedMixin  # noqa: F401
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from sim.params import ParamTable, ardupilot_specs
-from sim.physics import MAX_DT, PHYSICS_DT, PhysicsMixin
+from sim.physics import (  # noqa: F401
+    GUIDED_VEL_TIMEOUT_S,
+    KP,
+    MAX_DT,
+    PHYSICS_DT,
+    VERT_ACC,
+    PhysicsMixin,
+)
 from sim.sprayer import SprayerMixin
-from sim.telemetry import DATA_STREAMS, TelemetryMixin
+from sim.telemetry import (  # noqa: F401
+    DATA_STREAMS,
+    EKF_READY_FLAGS,
+    PARAMS_PER_TICK,
+    STREAMABLE,
+    TelemetryMixin,
+)
 
 
 class Channel:
