@@ -64,21 +64,32 @@ class ExactL1History:
         return self._diffs.nbytes
 
 
-def _soe_update_kernel(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
-    n, n_exp = h.shape
-    for j in prange(n):
-        dj = d[j]
-        acc = 0.0
-        for i in range(n_exp):
-            v = decay[i] * h[j, i] + gain[i] * dj
-            h[j, i] = v
-            acc += weights[i] * v
-        out[j] = acc
+def _compile_soe_update(parallel: bool):
+    """The fused update H_i <- e^(-s_i tau) H_i + gain_i d and sum_i w_i H_i, compiled by numba.
+
+    Each variant gets its own name: numba's on-disk cache is keyed by it, and two dispatchers
+    of one function would load each other's machine code.
+    """
+
+    def kernel(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
+        n, n_exp = h.shape
+        for j in prange(n):
+            dj = d[j]
+            acc = 0.0
+            for i in range(n_exp):
+                v = decay[i] * h[j, i] + gain[i] * dj
+                h[j, i] = v
+                acc += weights[i] * v
+            out[j] = acc
+
+    kernel.__name__ = kernel.__qualname__ = "soe_update_parallel" if parallel else "soe_update_serial"
+    # reassociation lets LLVM vectorise the sum over exponentials (order-only change, no NaN tricks)
+    return njit(parallel=parallel, cache=True, fastmath={"reassoc", "contract"})(kernel)
 
 
 # Threads pay off only on large grids; on small ones waking the pool costs more than the work.
-_soe_update_parallel = njit(parallel=True, cache=True)(_soe_update_kernel)
-_soe_update_serial = njit(cache=True)(_soe_update_kernel)
+_soe_update_parallel = _compile_soe_update(True)
+_soe_update_serial = _compile_soe_update(False)
 _PARALLEL_MIN_NODES = 16_384
 
 
