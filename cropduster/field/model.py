@@ -243,10 +243,13 @@ class FieldModel:
                 + 0.5 * self.dt * k * lu
                 + self.dt * (0.5 * (f_old + f_new)[inner] - sink[inner] + self._offset)
             )
-        else:
-            rhs = self._a0 * u_old + f_new[inner] - sink[inner] + self._offset
-            if self.history is not None:
-                rhs -= self._a0 * self.history.sum()
+        else:  # a0 (u_old - S_n) + f - s + boundary terms, with as few full-grid passes as possible
+            rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
+            rhs *= self._a0
+            rhs += f_new[inner]
+            if sprays:
+                rhs -= sink[inner]
+            rhs += self._offset
         u_new = self._solver.solve(rhs)
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)
