@@ -3,19 +3,24 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import mavutil  # imported there after MAVLINK20=1 is set
+from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.vehicle import Channel, Vehicle, VehicleConfig
 
 
 class Gcs:
     """A pymavlink TCP client with helpers that wait on wall time (scaled by the caller)."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1", source_system: int = 255,
-                 timeout: float = 10.0) -> None:
-        self.conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=source_system,
-                                               source_component=190, autoreconnect=False)
+    def __init__(
+        self, port: int, host: str = "127.0.0.1", source_system: int = 255, timeout: float = 10.0
+    ) -> None:
+        self.conn = mavutil.mavlink_connection(
+            f"tcp:{host}:{port}", source_system=source_system, source_component=190, autoreconnect=False
+        )
         self.timeout = timeout
         self.mav = self.conn.mav
         self.seen: dict[str, object] = {}
@@ -29,8 +34,7 @@ class Gcs:
     def heartbeat(self) -> None:
         self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
-    def recv(self, types: str | list[str] | None = None, timeout: float | None = None,
-             cond=None):
+    def recv(self, types: str | list[str] | None = None, timeout: float | None = None, cond=None):
         """Next message of the given type(s) (optionally satisfying cond), or None on timeout."""
         if isinstance(types, str):
             types = [types]
@@ -65,8 +69,9 @@ class Gcs:
             self.conn.target_component = 0  # what pymavlink users send (broadcast component)
         return hb
 
-    def command(self, cmd: int, *params: float, timeout: float | None = None,
-                target_system: int | None = None) -> int | None:
+    def command(
+        self, cmd: int, *params: float, timeout: float | None = None, target_system: int | None = None
+    ) -> int | None:
         """COMMAND_LONG and wait for its COMMAND_ACK; returns the result (None on timeout)."""
         p = list(params) + [0.0] * (7 - len(params))
         ts = self.conn.target_system if target_system is None else target_system
@@ -75,16 +80,30 @@ class Gcs:
         return None if ack is None else ack.result
 
     def set_mode(self, mode: int, timeout: float | None = None) -> int | None:
-        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode,
-                            timeout=timeout)
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode, timeout=timeout)
 
     def request(self, msg_id: int, hz: float) -> int | None:
         return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
 
     def goto_local(self, north: float, east: float, down: float) -> None:
-        self.mav.set_position_target_local_ned_send(0, self.conn.target_system, 0,
-                                                    M.MAV_FRAME_LOCAL_NED, 3576, north, east, down,
-                                                    0, 0, 0, 0, 0, 0, 0, 0)
+        self.mav.set_position_target_local_ned_send(
+            0,
+            self.conn.target_system,
+            0,
+            M.MAV_FRAME_LOCAL_NED,
+            3576,
+            north,
+            east,
+            down,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def wait_text(self, fragment: str, timeout: float | None = None) -> str | None:
         """A STATUSTEXT containing ``fragment`` (already received or arriving within timeout)."""
@@ -103,12 +122,14 @@ class Repeater:
     connection of its own (same source system), so a busy test thread cannot starve a stream
     that must keep flowing (GCS heartbeats, offboard setpoints). Context manager."""
 
-    def __init__(self, port: int, send, period: float = 0.02, source_system: int = 255,
-                 host: str = "127.0.0.1") -> None:
+    def __init__(
+        self, port: int, send, period: float = 0.02, source_system: int = 255, host: str = "127.0.0.1"
+    ) -> None:
         import threading
 
-        self.conn = mavutil.mavlink_connection(f"tcp:{host}:{port}", source_system=source_system,
-                                               source_component=190, autoreconnect=False)
+        self.conn = mavutil.mavlink_connection(
+            f"tcp:{host}:{port}", source_system=source_system, source_component=190, autoreconnect=False
+        )
         self.send = send
         self.period = period
         self._stop = threading.Event()
@@ -142,10 +163,31 @@ class Repeater:
 class HeartbeatThread(Repeater):
     """GCS heartbeats every ``period`` wall seconds from a background thread (see Repeater)."""
 
-    def __init__(self, port: int, period: float = 0.02, source_system: int = 255,
-                 host: str = "127.0.0.1") -> None:
-        super().__init__(port, lambda mav: mav.heartbeat_send(
-            M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0), period, source_system, host)
+    def __init__(
+        self, port: int, period: float = 0.02, source_system: int = 255, host: str = "127.0.0.1"
+    ) -> None:
+        super().__init__(
+            port,
+            lambda mav: mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0),
+            period,
+            source_system,
+            host,
+        )
+
+
+@contextmanager
+def emulator_and_gcs(speedup: float) -> Iterator[tuple[object, Gcs]]:
+    """One emulated vehicle on an ephemeral port and a blocking GCS that has seen its heartbeat."""
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=speedup))
+    th.start()
+    g = Gcs(th.addresses[0][1])
+    try:
+        if g.wait_heartbeat() is None:
+            raise RuntimeError("no HEARTBEAT from the emulator")
+        yield th, g
+    finally:
+        g.close()
+        th.stop()
 
 
 def event_where(v, prefix: str) -> tuple[float, tuple[float, float, float]]:
@@ -158,13 +200,37 @@ def event_where(v, prefix: str) -> tuple[float, tuple[float, float, float]]:
     raise AssertionError(f"no event {prefix!r} in {v.events[-10:]}")
 
 
-def item(seq: int, command: int, lat: float = 0.0, lon: float = 0.0, alt: float = 0.0,
-         p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = 0.0,
-         frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mission_type: int = 0):
+def item(
+    seq: int,
+    command: int,
+    lat: float = 0.0,
+    lon: float = 0.0,
+    alt: float = 0.0,
+    p1: float = 0.0,
+    p2: float = 0.0,
+    p3: float = 0.0,
+    p4: float = 0.0,
+    frame: int = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mission_type: int = 0,
+):
     """A MISSION_ITEM_INT (lat/lon in degrees) for upload."""
-    return M.MAVLink_mission_item_int_message(0, 0, seq, frame, command, 0, 1, p1, p2, p3, p4,
-                                              int(round(lat * 1e7)), int(round(lon * 1e7)), alt,
-                                              mission_type)
+    return M.MAVLink_mission_item_int_message(
+        0,
+        0,
+        seq,
+        frame,
+        command,
+        0,
+        1,
+        p1,
+        p2,
+        p3,
+        p4,
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        alt,
+        mission_type,
+    )
 
 
 def upload(g: Gcs, items: list, mission_type: int = 0, timeout: float = 5.0) -> int | None:
@@ -211,9 +277,13 @@ def ekf_ready(m) -> bool:
 def ready_gcs(g: Gcs) -> None:
     """Request the planner's streams at 5 Hz and wait for the position estimate (test helper:
     failures raise AssertionError)."""
-    for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
-                M.MAVLINK_MSG_ID_SYS_STATUS):
+    for mid in (
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+        M.MAVLINK_MSG_ID_SYS_STATUS,
+    ):
         assert g.request(mid, 5) == M.MAV_RESULT_ACCEPTED
     assert g.wait("EKF_STATUS_REPORT", ekf_ready) is not None
 
@@ -283,20 +353,30 @@ class Direct:
             self.v.update(min(self.v.t + 0.05, end))
 
     def heartbeat(self) -> None:
-        self.deliver(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                 0, 3))
+        self.deliver(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
-    def local(self, n: float, e: float, d: float, mask: int = 3576, vn: float = 0.0,
-              ve: float = 0.0, vd: float = 0.0, frame: int = M.MAV_FRAME_LOCAL_NED) -> None:
-        self.deliver(M.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, frame, mask, n, e, d, vn, ve, vd, 0, 0, 0, 0, 0))
+    def local(
+        self,
+        n: float,
+        e: float,
+        d: float,
+        mask: int = 3576,
+        vn: float = 0.0,
+        ve: float = 0.0,
+        vd: float = 0.0,
+        frame: int = M.MAV_FRAME_LOCAL_NED,
+    ) -> None:
+        self.deliver(
+            M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, mask, n, e, d, vn, ve, vd, 0, 0, 0, 0, 0
+            )
+        )
 
     def fly(self, alt: float = 10.0) -> None:
         """Boot, GUIDED, arm, take off to ``alt`` and climb there."""
         self.run(max(0.0, self.v.cfg.boot_s + 0.1 - self.v.t))
         assert self.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
         assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
-        assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == \
-            M.MAV_RESULT_ACCEPTED
+        assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
         self.run(alt / 2.5 + 4)
         assert abs(self.v.alt - alt) < 0.5, self.v.alt

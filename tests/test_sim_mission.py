@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, download, event_where, item, ready_gcs, take_off, upload
+from sim.testing import M, download, emulator_and_gcs, event_where, item, ready_gcs, take_off, upload
 
 SPEEDUP = 20.0
 
@@ -16,15 +15,8 @@ FIELDS = ("seq", "frame", "command", "param1", "param2", "param3", "param4", "x"
 
 @pytest.fixture
 def gcs():
-    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP))
-    th.start()
-    g = Gcs(th.addresses[0][1])
-    try:
-        assert g.wait_heartbeat() is not None
-        yield th, g
-    finally:
-        g.close()
-        th.stop()
+    with emulator_and_gcs(SPEEDUP) as pair:
+        yield pair
 
 
 def plan(v) -> list:
@@ -49,8 +41,18 @@ def fence_items(v, half: float) -> list:
     out = []
     for i, (e, n) in enumerate(corners):
         lat, lon, _ = v.home.to_geodetic(e, n, 0.0)
-        out.append(item(i, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, lat, lon, 0.0,
-                        p1=len(corners), frame=M.MAV_FRAME_GLOBAL, mission_type=1))
+        out.append(
+            item(
+                i,
+                M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                lat,
+                lon,
+                0.0,
+                p1=len(corners),
+                frame=M.MAV_FRAME_GLOBAL,
+                mission_type=1,
+            )
+        )
     return out
 
 
@@ -124,8 +126,9 @@ def test_auto_flight(gcs):
     track: list[tuple[float, float, float, float]] = []
     servo11 = spray = 0
     while True:
-        m = g.recv(["MISSION_ITEM_REACHED", "LOCAL_POSITION_NED", "HEARTBEAT",
-                    "SERVO_OUTPUT_RAW"], timeout=10)
+        m = g.recv(
+            ["MISSION_ITEM_REACHED", "LOCAL_POSITION_NED", "HEARTBEAT", "SERVO_OUTPUT_RAW"], timeout=10
+        )
         assert m is not None, f"mission stalled after {reached}"
         kind = m.get_type()
         if kind == "MISSION_ITEM_REACHED" and m.seq not in reached:

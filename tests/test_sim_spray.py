@@ -6,8 +6,7 @@ import math
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Direct, Gcs, HeartbeatThread, M, event_where, ready_gcs, take_off
+from sim.testing import Direct, Gcs, HeartbeatThread, M, emulator_and_gcs, event_where, ready_gcs, take_off
 
 SPEEDUP = 20.0
 
@@ -15,15 +14,8 @@ SPEEDUP = 20.0
 @pytest.fixture
 def flying():
     """A vehicle in GUIDED at 10 m with streams on; yields (emulator thread, gcs)."""
-    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP))
-    th.start()
-    g = Gcs(th.addresses[0][1])
-    try:
-        assert g.wait_heartbeat() is not None
-        yield th, g
-    finally:
-        g.close()
-        th.stop()
+    with emulator_and_gcs(SPEEDUP) as pair:
+        yield pair
 
 
 def set_param(g: Gcs, name: str, value: float) -> None:
@@ -33,8 +25,9 @@ def set_param(g: Gcs, name: str, value: float) -> None:
 
 
 def velocity(g: Gcs, vn: float, ve: float) -> None:
-    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111,
-                                             0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0)
+    g.mav.set_position_target_local_ned_send(
+        0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, vn, ve, 0, 0, 0, 0, 0, 0
+    )
 
 
 def wait_sim(g: Gcs, v, seconds: float):
@@ -141,8 +134,9 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     m = g.wait("SERVO_OUTPUT_RAW", lambda m: m.time_usec / 1e6 > t_fs + 0.1)
     assert m.servo9_raw == 1000 and m.servo10_raw == 1000
     # it flies home, lands, disarms
-    hb = g.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-                timeout=120 / SPEEDUP + 5)
+    hb = g.wait(
+        "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=120 / SPEEDUP + 5
+    )
     assert hb is not None
     lp = g.recv("LOCAL_POSITION_NED")
     assert math.hypot(lp.x, lp.y) < 1.5 and abs(lp.z) < 0.05
