@@ -463,16 +463,10 @@ def distributed_update(
 
 
 @dataclass(frozen=True)
-class DistributedResult:
-    """Outcome of `distributed_lloyd`: like LloydResult plus the communication cost
+class DistributedResult(LloydResult):
+    """Outcome of `distributed_lloyd`: a LloydResult plus the communication cost
     (`sensors_read`: total sensor readings per drone over all iterations) and the final state."""
 
-    generators: np.ndarray
-    iterations: int
-    energy: np.ndarray
-    assignment: np.ndarray
-    cells: tuple[Polygon, ...]
-    converged: bool
     sensors_read: np.ndarray
     state: RadiusState
     steps: tuple[DistributedStep, ...] = field(repr=False, default=())
