@@ -32,6 +32,7 @@ RADIO_STATUS_ID = 109
 MAX_WRITE_BUFFER = 1 << 20
 MAX_ERRORS = 100  # exception texts kept (all are counted)
 STALE_PARTIAL_S = 0.25  # wall seconds a partial frame may wait for its remaining bytes
+RX_SLICE = 4096  # bytes parsed per loop callback and client (about 1 ms of garbage at worst)
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,9 @@ class TcpChannel(Channel, asyncio.Protocol):
         self.counters: Counter = Counter()
         self._rx_count = 0
         self._stale_armed = False
+        self._rx = bytearray()  # received, not yet parsed (see data_received)
+        self._draining = False
+        self._paused = False
         self.tlog = None
 
     # asyncio.Protocol
@@ -136,6 +140,31 @@ class TcpChannel(Channel, asyncio.Protocol):
             self.emu.channels.remove(self)
 
     def data_received(self, data: bytes) -> None:
+        """Queue what arrived and parse it RX_SLICE bytes per loop callback: a client flooding
+        the socket pauses its own reading, and never holds the shared loop for long."""
+        self._rx += data
+        if not self._draining:
+            self._drain()
+
+    def _drain(self) -> None:
+        self._draining = False
+        if self.closed:
+            return
+        chunk = bytes(self._rx[:RX_SLICE])
+        del self._rx[:RX_SLICE]
+        tr = self.transport
+        if self._rx:  # more to parse: come back after the other callbacks, read nothing more
+            self._draining = True
+            self.emu.loop.call_soon(self._drain)
+            if tr is not None and not self._paused:
+                self._paused = True
+                tr.pause_reading()
+        elif self._paused and tr is not None and not tr.is_closing():
+            self._paused = False
+            tr.resume_reading()
+        self._parse(chunk)
+
+    def _parse(self, data: bytes) -> None:
         try:
             msgs = self.parser.feed(data)
         except Exception:  # the parser never raises by design; belt and braces

@@ -49,19 +49,21 @@ def test_parser_counts_garbage_and_finds_frames_behind_false_markers():
     got = p.feed(stream)
     assert len(got) == 2
     assert p.stats.bad["garbage"] >= 1 and p.stats.bad["crc"] >= 1
-    # a marker claiming more bytes than ever arrive is given up on by resync()
+    # a plausible header (ENCAPSULATED_DATA, id 131, 255 bytes) claiming more bytes than ever
+    # arrive waits for them, and is given up on by resync()
     p2 = FrameParser(new_mavlink(255, 0))
-    assert p2.feed(b"\xfd\xff\x00" + good) == []
+    assert p2.feed(b"\xfe\xff\x00\x00\x00\x83" + good) == []
     assert p2.pending > 0
     assert len(p2.resync()) == 1
 
 
-def test_unknown_message_id_is_counted_not_raised():
+def test_unknown_message_id_is_skipped_as_garbage_not_raised():
+    """A frame of an id outside the dialect has no CRC extra to verify it: it is garbage."""
     b = bytearray(_hb(new_mavlink(3, 1)))
     b[7:10] = bytes([0x60, 0xEA, 0x00])
     p = FrameParser(new_mavlink(255, 0))
     assert p.feed(bytes(b)) == []
-    assert p.stats.bad["unknown_id"] == 1
+    assert p.stats.bad["garbage"] >= 1 and p.stats.frames == 0
 
 
 def _signed_pair(key_tx=KEY, key_rx=KEY):
@@ -108,3 +110,66 @@ def test_bad_signing_keys_are_named(text):
 def test_bad_ids_rejected():
     with pytest.raises(ValueError, match="system_id"):
         new_mavlink(256, 1)
+
+
+def _count_decodes(p: FrameParser) -> list[int]:
+    """Wrap the parser's pymavlink decoder (the slow, per-frame path): sizes of what it was given."""
+    sizes: list[int] = []
+    inner = p.mav.decode
+
+    def decode(buf):
+        sizes.append(len(buf))
+        return inner(buf)
+
+    p.mav.decode = decode
+    return sizes
+
+
+@pytest.mark.parametrize("pattern", [b"\xfe", b"\xfd", b"\xfd\x00\x00"])
+def test_runs_of_start_markers_never_reach_the_frame_decoder(pattern):
+    """Defect 1: each 0xFE of a run looked like a MAVLink 1 start and cost a full frame decode
+    (262 bytes per input byte, about 193 kB/s). Garbage must cost O(bytes): the decoder sees each
+    input byte at most once, in frames that do not overlap, and the first frame after the run is
+    decoded."""
+    p = FrameParser(new_mavlink(255, 0))
+    sizes = _count_decodes(p)
+    good = _hb(new_mavlink(3, 1))
+    got = []
+    for _ in range(8):
+        got += p.feed(pattern * 4000)
+    got += p.feed(good + good)
+    assert sum(sizes) <= 2 * len(good)
+    assert [m.get_srcSystem() for m in got] == [3, 3]
+
+
+def test_a_false_marker_with_an_unknown_id_does_not_swallow_the_frames_behind_it():
+    """Defect 5: a false start whose header names an unknown message id consumed its claimed
+    length, good frames included (124 of 2000 lost after random junk). Junk before every frame;
+    every frame must come out, with no stale-partial timer (resync) needed."""
+    import random
+
+    rnd = random.Random(5)
+    tx = new_mavlink(3, 1)
+    stream = bytearray()
+    n = 2000
+    for i in range(n):
+        stream += rnd.randbytes(rnd.randrange(0, 40))
+        stream += bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, i % 256, 0, 3).pack(tx))
+    stream += bytes(300)  # completes any partial candidate at the end
+    p = FrameParser(new_mavlink(255, 0))
+    got = [m for i in range(0, len(stream), 4096) for m in p.feed(bytes(stream[i:i + 4096]))]
+    hbs = [m for m in got if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3]
+    assert len(hbs) == n
+    assert [m.custom_mode for m in hbs] == [i % 256 for i in range(n)]
+    # and a header naming an unknown id right before a frame: the frame is decoded at once
+    p = FrameParser(new_mavlink(255, 0))
+    assert len(p.feed(b"\xfd\x20\x00\x00\x00\x00\x00\x60\xea\x00" + _hb(tx))) == 1
+    assert p.pending == 0
+
+
+def test_x25_crc_matches_pymavlink():
+    from pymavlink.generator.mavcrc import x25crc
+
+    rnd = os.urandom(600)
+    for n in (0, 1, 2, 17, 280, 600):
+        assert codec.x25_crc(rnd[:n]) == x25crc(rnd[:n]).crc

@@ -83,7 +83,7 @@ def test_garbage_then_a_normal_session_on_the_same_connection(emu_thread, rng):
         stats = th.emu.stats()
         assert stats.get("parse:garbage", 0) > 0
         assert stats.get("parse:crc", 0) > 0
-        assert stats.get("parse:unknown_id", 0) > 0
+        # frames of unknown ids cannot be CRC-checked: skipped as garbage (counted above)
         assert th.emu.errors == []
     finally:
         g.close()
@@ -279,3 +279,32 @@ def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
         assert sum(n for k, n in stats.items() if k.startswith("parse:")) >= 3  # all 3 kept
         assert th.call(lambda: len(th.emu.log._tlogs)) == 0  # no fd per past client
     assert len(list(tmp_path.glob("v1-c*.tlog"))) == 3
+
+
+def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_thread, monkeypatch):
+    """Defect 1: TcpChannel.data_received parsed a whole read (up to 256 KiB) on the shared loop,
+    and 2**20 bytes of 0xFE delayed a second client's PARAM_REQUEST_READ by about 5 s. Now a
+    client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
+    pauses meanwhile, so no client holds the loop for more than one slice."""
+    from cropduster.link.codec import FrameParser
+    from sim.emulator import RX_SLICE
+
+    fed: list[int] = []
+    feed = FrameParser.feed
+    monkeypatch.setattr(FrameParser, "feed", lambda self, data: fed.append(len(data)) or
+                        feed(self, data))
+    th = emu_thread
+    good = Gcs(th.addresses[0][1])
+    s = socket.create_connection(th.addresses[0])
+    try:
+        assert good.wait_heartbeat() is not None
+        s.sendall(b"\xfe" * 2**20)
+        good.mav.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
+        m = good.recv("PARAM_VALUE", timeout=10)
+        assert m is not None and m.param_id == "WPNAV_SPEED"
+        wait_for(lambda: sum(fed) >= 2**20, 20, "the hostile megabyte parsed")
+        assert max(fed) <= RX_SLICE
+    finally:
+        s.close()
+        good.close()
+    assert th.emu.errors == []

@@ -7,6 +7,7 @@ Everything in cropduster (and the emulator) encodes and decodes through this mod
 
 from __future__ import annotations
 
+import binascii
 import hashlib
 import os
 import time
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 
 os.environ["MAVLINK20"] = "1"  # must precede any import of pymavlink.mavutil
 
+import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402  (for connection strings, tlog reading)
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
@@ -169,71 +171,158 @@ def _reason(text: str) -> str:
     return "other"
 
 
-class FrameParser:
-    """Bytes in, decoded messages out; never raises on bad input.
+_V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+_SIG_LEN = mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+# the longest payload each known message id can carry on the wire (v2 truncates, never extends)
+_MAX_LEN = {mid: cls.unpacker.size for mid, cls in mavlink.mavlink_map.items()}
+_CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
+_V1_MAX = np.full(256, -1, dtype=np.int16)
+_V2_MAX = np.full(1 << 16, -1, dtype=np.int16)  # every known id is < 2**16
+for _mid, _n in _MAX_LEN.items():
+    _V2_MAX[_mid] = _n
+    if _mid < 256:
+        _V1_MAX[_mid] = _n
+_NEED, _REJECT = -1, 0
+SCAN_MIN = 64  # below this many bytes a plain find() loop beats the vectorised scan
 
-    Wraps a MAVLink object's parser. Garbage, bad CRCs, wrong/missing signatures and unknown message
-    ids are counted in ``stats`` and skipped. After a frame fails its CRC the parser rescans from the
-    byte after its start marker, so a genuine frame hidden behind a false start marker is not lost.
+
+def x25_crc(data: bytes | bytearray) -> int:
+    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) at C speed: the reflected CCITT CRC is the bit
+    reversal of binascii's unreflected one over bit-reversed bytes."""
+    c = binascii.crc_hqx(data.translate(_REV8), 0xFFFF)
+    return _REV8[c & 0xFF] << 8 | _REV8[c >> 8]
+
+
+def _candidates(buf: bytearray, start: int) -> np.ndarray:
+    """Positions >= ``start`` where a frame could begin: a marker whose header names a known
+    message id with a payload length it can have, a valid incompat_flags, or a marker too close
+    to the end for its header to be judged yet. Vectorised, so garbage of any shape costs a few
+    array operations per byte."""
+    a = np.frombuffer(bytes(buf[start:]), dtype=np.uint8)
+    n = len(a)
+    ok = np.zeros(n, dtype=bool)
+    if n > 5:
+        h = a[: n - 5]
+        ok[: n - 5] |= (h == _V1) & (a[1 : n - 4].astype(np.int16) <= _V1_MAX[a[5:]])
+    if n > 9:
+        h = a[: n - 9]
+        mid = a[7 : n - 2].astype(np.intp) | (a[8 : n - 1].astype(np.intp) << 8)
+        ok[: n - 9] |= (h == _V2) & (a[2 : n - 7] & 0xFE == 0) & (a[9:] == 0) & \
+            (a[1 : n - 8].astype(np.int16) <= _V2_MAX[mid])
+    tail = max(0, n - 9)
+    ok[tail:] |= (a[tail:] == _V1) | (a[tail:] == _V2)
+    return np.flatnonzero(ok) + start
+
+
+class FrameParser:
+    """Bytes in, decoded messages out; never raises on bad input, and garbage costs O(bytes).
+
+    Its own scan finds frame candidates (a marker, a known message id, a payload length that id
+    can have) and checks their CRC at C speed; only a frame whose CRC verifies is handed to
+    pymavlink's decoder (which checks the signature). A candidate that fails is skipped one byte,
+    so the first genuine frame after any garbage is found. Unknown message ids cannot be CRC-checked
+    and are skipped as garbage (a frame of an unknown id is never consumed, so never swallows a
+    good frame behind it). Counters of what was dropped, by reason, are in ``stats``; at most one
+    incomplete frame (<= 280 bytes) is held back.
     """
 
     def __init__(self, mav: mavlink.MAVLink) -> None:
         self.mav = mav
         self.stats = ParseStats()
+        self._buf = bytearray()
 
     @property
     def pending(self) -> int:
         """Bytes held back waiting for the rest of a frame."""
-        return self.mav.buf_len()
+        return len(self._buf)
 
     def resync(self) -> list[mavlink.MAVLink_message]:
         """Give up on a partial frame that never completed (a false start marker claiming more
         bytes than will come): skip its marker and parse whatever follows it."""
-        mav = self.mav
-        if mav.buf_len() == 0:
+        if not self._buf:
             return []
         self.stats.bad["stale_partial"] += 1
-        mav.buf_index += 1
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        del self._buf[:1]
         return self.feed(b"")
 
     def feed(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        mav = self.mav
+        buf = self._buf
+        buf += data
         out: list[mavlink.MAVLink_message] = []
-        first = True
-        while True:
-            start = mav.buf_index
-            try:
-                m = mav.parse_char(data if first else b"")
-            except Exception as exc:  # pymavlink raises odd errors on some inputs; never crash
-                self.stats.bad["exception:" + type(exc).__name__] += 1
-                mav.buf = bytearray()
-                mav.buf_index = 0
-                mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-                m = None
-            first = False
-            if m is None:
-                # a v2 marker whose incompat_flags has unknown bits can never start a frame:
-                # skip it now instead of waiting for the length it claims
-                i = mav.buf_index
-                if mav.buf_len() >= 3 and mav.buf[i] == mavlink.PROTOCOL_MARKER_V2 and \
-                        mav.buf[i + 2] & ~mavlink.MAVLINK_IFLAG_SIGNED:
-                    mav.buf_index += 1
-                    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-                    self.stats.bad["garbage"] += 1
+        n = len(buf)
+        pos = 0
+        cands: np.ndarray | None = None
+        while pos < n:
+            if buf[pos] in (_V1, _V2):
+                r = self._frame_at(pos, out)
+                if r == _NEED:
+                    break
+                if r > 0:
+                    pos += r
                     continue
-                if mav.buf_index > 65536:  # pymavlink only compacts an empty buffer
-                    del mav.buf[: mav.buf_index]
-                    mav.buf_index = 0
-                return out
-            if isinstance(m, mavlink.MAVLink_bad_data):
-                reason = _reason(getattr(m, "reason", ""))
-                self.stats.bad[reason] += 1
-                if reason in ("crc", "malformed") and mav.buf_index > start + 1:
-                    mav.buf_index = start + 1  # resync just past the false marker
+            # garbage at pos: jump to the next candidate
+            self.stats.bad["garbage"] += 1
+            if n - pos < SCAN_MIN:
+                pos = _next_marker(buf, pos + 1, n)
                 continue
-            if isinstance(m, mavlink.MAVLink_unknown):
-                self.stats.bad["unknown_id"] += 1
-                continue
-            self.stats.frames += 1
-            out.append(m)
+            if cands is None or (len(cands) and cands[-1] <= pos) or not len(cands):
+                cands = _candidates(buf, pos + 1)
+            k = int(np.searchsorted(cands, pos + 1))
+            pos = int(cands[k]) if k < len(cands) else n
+        del buf[:pos]
+        return out
+
+    def _frame_at(self, pos: int, out: list) -> int:
+        """Judge the candidate at ``pos``: the bytes consumed (a frame, decoded or refused after
+        its CRC verified), _REJECT (not a frame: skip one byte) or _NEED (wait for more bytes)."""
+        buf = self._buf
+        avail = len(buf) - pos
+        bad = self.stats.bad
+        if buf[pos] == _V1:
+            if avail < 6:
+                return _NEED
+            mid = buf[pos + 5]
+            head, sig = 6, 0
+        else:
+            if avail < 3:
+                return _NEED
+            flags = buf[pos + 2]
+            if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                return _REJECT
+            if avail < 10:
+                return _NEED
+            mid = buf[pos + 7] | buf[pos + 8] << 8 | buf[pos + 9] << 16
+            head, sig = 10, (_SIG_LEN if flags & mavlink.MAVLINK_IFLAG_SIGNED else 0)
+        mlen = buf[pos + 1]
+        limit = _MAX_LEN.get(mid)
+        if limit is None or mlen > limit:  # an unknown id (no CRC to check) or too long
+            return _REJECT
+        end = pos + head + mlen  # the CRC's first byte
+        if avail < head + mlen + 2 + sig:
+            return _NEED
+        crcbuf = buf[pos + 1 : end]
+        crcbuf.append(_CRC_EXTRA[mid])
+        if x25_crc(crcbuf) != buf[end] | buf[end + 1] << 8:
+            bad["crc"] += 1
+            return _REJECT
+        size = head + mlen + 2 + sig
+        try:
+            m = self.mav.decode(buf[pos : pos + size])
+        except mavlink.MAVError as exc:
+            bad[_reason(str(exc))] += 1
+            return size
+        except Exception as exc:  # pymavlink raises odd errors on some inputs; never crash
+            bad["exception:" + type(exc).__name__] += 1
+            return size
+        self.stats.frames += 1
+        out.append(m)
+        return size
+
+
+def _next_marker(buf: bytearray, start: int, n: int) -> int:
+    """The first marker byte at or after ``start`` (n if none)."""
+    i, j = buf.find(_V1, start), buf.find(_V2, start)
+    if i < 0:
+        return j if j >= 0 else n
+    return i if j < 0 else min(i, j)
