@@ -2,7 +2,8 @@
 
 1. Parser throughput (MB/s, one FrameParser fed in 4 KiB chunks, as the emulator feeds it) on
    random bytes, mutated frames (a telemetry mix, half its frames with one byte flipped, inserted
-   or deleted; the table also shows how many of the intact frames were decoded), and the worst patterns: runs of 0xFE, runs of 0xFD, and ``FD 00 00`` repeated.
+   or deleted; a line also says how many of the intact frames were decoded), and the worst
+   patterns: runs of 0xFE, runs of 0xFD, and ``FD 00 00`` repeated.
    Target: >= 2 MB/s on every pattern.
 2. Clean-client latency: the emulator runs as its own process (``python -m sim``, as deployed);
    N hostile clients send garbage (the patterns above, cycled) as fast as their sockets take it,
