@@ -39,6 +39,7 @@ from sim.consts import (  # noqa: F401  (re-exported: px4.py and older imports u
     UNSUPPORTED,
     M,
 )
+from sim.counters import BoundedCounter
 from sim.failsafe import FailsafeMixin
 from sim.fence import FENCE_GIVE_UP_M, FenceMixin  # noqa: F401
 from sim.guided import POS_IGNORE, VEL_IGNORE, GuidedMixin  # noqa: F401
@@ -94,7 +95,7 @@ class VehicleConfig:
 class Stats:
     """What the vehicle ignored or refused, by reason (tests and logs read these)."""
 
-    ignored: Counter = field(default_factory=Counter)
+    ignored: BoundedCounter = field(default_factory=BoundedCounter)  # keys carry client input
     handled: Counter = field(default_factory=Counter)
 
 

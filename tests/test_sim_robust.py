@@ -308,3 +308,28 @@ def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_th
         s.close()
         good.close()
     assert th.emu.errors == []
+
+
+def test_names_a_client_invents_cannot_grow_the_counters():
+    """Defect 2: stats.ignored was keyed on client input ("param_read:" + name, "param_set:",
+    "command:N"); 200 000 PARAM_REQUEST_READ with random names grew RSS by 37 MB for the life of
+    the process. The table of examples is capped; the totals by kind stay exact."""
+    import random
+
+    from sim.counters import MAX_EXAMPLES
+    from sim.testing import Direct
+
+    d = Direct()
+    rnd = random.Random(3)
+    n = 3 * MAX_EXAMPLES
+    unknown = [c for c in range(30000, 65536) if c not in d.v._commands][:n]
+    for i in range(n):
+        name = "".join(rnd.choice("ABCDEFGHIJKLMNOPQRSTUVWXYZ_") for _ in range(14)).encode()
+        d.deliver(M.MAVLink_param_request_read_message(1, 1, name, -1))
+        d.deliver(M.MAVLink_param_set_message(1, 1, name, 1.0, 9))
+        d.deliver(M.MAVLink_command_long_message(1, 1, unknown[i], 0, 0, 0, 0, 0, 0, 0, 0))
+    ignored = d.v.stats.ignored
+    assert len(ignored) <= MAX_EXAMPLES + 3  # the examples, and one overflow key per kind
+    kinds = ignored.by_kind()
+    assert kinds["param_read"] == kinds["param_set"] == kinds["command"] == n
+    assert ignored["param_read:*"] > 0
