@@ -11,7 +11,7 @@ import math
 from typing import TYPE_CHECKING
 
 from cropduster.geo import GeoOrigin
-from sim.consts import ACCEPTED, FAILED, GUIDED, LAND, RTL, UNSUPPORTED, M
+from sim.consts import ACCEPTED, DENIED, FAILED, GUIDED, LAND, RTL, UNSUPPORTED, M
 from sim.consts import as_int as _i
 from sim.telemetry import STREAMABLE
 
@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from sim.vehicle import Channel
 
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
+LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)
 MIN_STREAM_INTERVAL_S = 0.02  # SET_MESSAGE_INTERVAL capped at 50 Hz (simulated)
 
 
@@ -132,6 +133,8 @@ class CommandsMixin:
             lat, lon, alt = p[4], p[5], p[6]
         if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
             return FAILED
+        if not (math.isfinite(alt) and abs(alt) <= LOCATION_ALT_MAX_M):
+            return DENIED  # as SITL: an altitude a Location cannot hold is refused, home unchanged
         # home moves; the EKF origin (LOCAL_NED's zero) and the vehicle's local position do not
         self.home = GeoOrigin(lat, lon, alt)
         e, n, u = self.origin.to_enu(lat, lon, alt)

@@ -438,6 +438,7 @@ class Emulator:
         out: Counter = Counter(self.retired)
         for v in self.vehicles:
             out.update({"ignored:" + k: n for k, n in v.stats.ignored.items()})
+            out.update({"error:" + k: n for k, n in v.stats.errors.items()})
         for ch in self.channels:
             out.update(_channel_counts(ch))
         for k, n in self.error_counts.items():

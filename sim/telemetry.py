@@ -62,15 +62,25 @@ class TelemetryMixin:
             ch.param_cursor = i if i < self._param_count() else None
         for mid, s in ch.streams.items():
             if t >= s[1]:
-                msg = self.build(mid)
-                if msg is not None:
-                    ch.send(msg)
+                msg = self._emit_one(mid, ch)
                 s[1] += s[0]
                 if t >= s[1] and msg is not None and s[1] > t - s[0]:
                     ch.send(msg)  # one interval behind: catch up once
                     s[1] += s[0]
                 if s[1] <= t:
                     s[1] = t + s[0]
+
+    def _emit_one(self, mid: int, ch: Channel) -> object | None:
+        """Build and send one stream's message; one that cannot be built or packed is counted
+        (stats.errors "emit:ID") and skipped, so it never starves the client's other streams."""
+        try:
+            msg = self.build(mid)
+            if msg is not None:
+                ch.send(msg)
+            return msg
+        except Exception as exc:
+            self.stats.errors[f"emit:{mid}:{type(exc).__name__}"] += 1
+            return None
 
     def heartbeat(self) -> object:
         """ArduCopter's HEARTBEAT: MANUAL_INPUT_ENABLED always (stick override), GUIDED_ENABLED

@@ -97,6 +97,7 @@ class Stats:
 
     ignored: BoundedCounter = field(default_factory=BoundedCounter)  # keys carry client input
     handled: Counter = field(default_factory=Counter)
+    errors: Counter = field(default_factory=Counter)  # exceptions caught, by where and type
 
 
 class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin, TelemetryMixin,

@@ -333,3 +333,59 @@ def test_names_a_client_invents_cannot_grow_the_counters():
     kinds = ignored.by_kind()
     assert kinds["param_read"] == kinds["param_set"] == kinds["command"] == n
     assert ignored["param_read:*"] > 0
+
+
+@pytest.mark.parametrize("as_int", [False, True])
+def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
+    """Issue 8 item 10 / defect 4: ArduCopter 4.7 SITL answers DO_SET_HOME with altitude 1e30
+    DENIED (MAV_RESULT 2), as COMMAND_INT or COMMAND_LONG, and home is unchanged; the emulator
+    accepted it and then could not pack HOME_POSITION or GLOBAL_POSITION_INT."""
+    from sim.testing import Direct
+
+    d = Direct()
+    d.fly(5.0)
+    home = d.v.home
+    lat, lon = -35.36, 149.16
+    if as_int:
+        n = len(d.ch.out)
+        d.deliver(M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_SET_HOME,
+                                                0, 0, 0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7),
+                                                1e30))
+        result = [a.result for a in d.ch.out[n:] if a.get_type() == "COMMAND_ACK"][-1]
+    else:
+        result = d.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, 1e30)
+    assert result == M.MAV_RESULT_DENIED == 2  # SITL's figure
+    assert d.v.home == home
+    for mid in (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+        d.v.build(mid).pack(new_mavlink(1, 1))  # still representable
+
+
+def test_one_message_that_cannot_be_packed_does_not_starve_the_others():
+    """Defect 4: a struct.error packing HOME_POSITION aborted emit() for the client, so its later
+    streams were silently skipped. A home far outside int32 millimetres (set behind the command
+    checks) breaks HOME_POSITION and GLOBAL_POSITION_INT; every other stream still goes out."""
+    from cropduster.geo import GeoOrigin
+    from sim.testing import Direct, RecordingChannel
+
+    class Packing(RecordingChannel):  # packs every message, as a TCP client's encoder does
+        def send(self, msg: object) -> None:
+            msg.pack(new_mavlink(1, 1))
+            super().send(msg)
+
+    d = Direct()
+    d.v.detach(d.ch)
+    d.ch = Packing()
+    d.v.attach(d.ch)
+    d.run(2.0)
+    h = d.v.home
+    d.v.home = GeoOrigin(h.lat_deg, h.lon_deg, 1e30)
+    ids = (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+           M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_VFR_HUD)
+    for mid in ids:
+        d.ch.streams[mid] = [0.25, d.v.t]
+    d.ch.out.clear()
+    d.v.emit(d.ch)
+    sent = {m.get_type() for m in d.ch.out}
+    assert {"ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD"} <= sent
+    errors = d.v.stats.errors
+    assert sum(n for k, n in errors.items() if k.startswith("emit:")) >= 1
