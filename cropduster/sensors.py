@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -102,19 +103,70 @@ def encode_many(sensors: Sequence[int | str], t: float, x_m, y_m, values) -> lis
     return out
 
 
-def decode(data: bytes | str) -> Reading:
-    """Parse and validate one datagram; ReadingError names the first bad field."""
+MAX_DATAGRAM = 64 * 1024  # bytes; a longer datagram is refused before it is parsed
+MAX_SENSOR_ID = 2**63 - 1
+MAX_SENSOR_NAME = 64  # characters
+
+
+def _preview(data: object) -> object:
+    """What an error shows of a datagram: short ones whole, long ones by their start and size."""
+    if isinstance(data, bytes | bytearray | str) and len(data) > 80:
+        return f"{data[:60]!r}... ({len(data)} {'chars' if isinstance(data, str) else 'bytes'})"
+    return data
+
+
+def _key(k: str) -> str:
+    """A key from the input as an error may name it: ASCII (escapes shown), at most 64 chars."""
+    return ascii(k)[1:-1][:64]
+
+
+def _no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    obj: dict[str, object] = {}
+    for k, v in pairs:
+        if k in obj:
+            raise ReadingError(_key(k), _preview(v), "duplicate key (a reading names each field once)")
+        obj[k] = v
+    return obj
+
+
+def _check_sensor_id(s: object) -> None:
+    """A sensor id is an integer in 0..2**63-1 or a printable string of 1..64 characters."""
+    if isinstance(s, int) and not isinstance(s, bool) and not 0 <= s <= MAX_SENSOR_ID:
+        raise ReadingError("sensor", _preview(str(s)), f"must be an integer in 0..{MAX_SENSOR_ID}")
+    if isinstance(s, str) and not (0 < len(s) <= MAX_SENSOR_NAME and s.isprintable()):
+        raise ReadingError("sensor", _preview(s), f"must be a printable string of 1..{MAX_SENSOR_NAME} "
+                           "characters")
+
+
+def decode(data: bytes | bytearray | memoryview | str) -> Reading:
+    """Parse and validate one datagram (at most MAX_DATAGRAM bytes of UTF-8 JSON). Whatever the
+    input, the only exception is ReadingError, naming the first bad field."""
+    if isinstance(data, memoryview):
+        data = data.tobytes()
+    if not isinstance(data, bytes | bytearray | str):
+        raise ReadingError("<datagram>", type(data).__name__, "must be bytes or str")
+    if len(data) > MAX_DATAGRAM:
+        raise ReadingError("<datagram>", _preview(data), f"longer than {MAX_DATAGRAM} bytes")
     try:
         text = data.decode("utf-8") if isinstance(data, bytes | bytearray) else data
-        obj = json.loads(text, parse_constant=lambda c: float(c))  # NaN/Infinity -> caught below
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReadingError("<datagram>", data, f"not a JSON object ({exc})") from None
+        obj = json.loads(text, parse_constant=float,  # NaN/Infinity -> caught below
+                         object_pairs_hook=_no_duplicates)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError, > 4300 digits
+        if isinstance(exc, ReadingError):
+            raise
+        raise ReadingError("<datagram>", _preview(data),
+                           f"not a JSON object ({type(exc).__name__}: {str(exc)[:100]})") from None
     if not isinstance(obj, dict):
-        raise ReadingError("<datagram>", obj, "must be a JSON object")
+        raise ReadingError("<datagram>", _preview(data), "must be a JSON object")
     for name in FIELDS:
         if name not in obj:
             raise ReadingError(name, None, "missing")
     extra = sorted(set(obj) - set(FIELDS))
     if extra:
-        raise ReadingError(extra[0], obj[extra[0]], "unknown field")
+        raise ReadingError(_key(extra[0]), _preview(obj[extra[0]]), "unknown field")
+    _check_sensor_id(obj["sensor"])
+    for name in FIELDS[1:]:
+        v = obj[name]
+        if isinstance(v, int) and not isinstance(v, bool) and abs(v) > sys.float_info.max:
+            raise ReadingError(name, _preview(str(v)), "must be finite (too large for a float)")
     return Reading(**{k: obj[k] for k in FIELDS})
