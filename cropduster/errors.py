@@ -23,3 +23,7 @@ class SafetyError(CropdusterError, ValueError):
 
 class LinkError(CropdusterError, RuntimeError):
     """A vehicle link failed or a vehicle refused a command."""
+
+
+class ResultError(CropdusterError, ArithmeticError):
+    """A computed result is not finite or beyond any meaningful magnitude: an error, not a figure."""

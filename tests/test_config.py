@@ -311,7 +311,7 @@ def test_errors_show_values_as_written_in_the_file():
             "start_t, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
-        ("run", "outputs, seed, t_end"),
+        ("run", "max_memory_mb, max_steps, outputs, seed, t_end"),
         ("sensors", "collocated, mesh, noise_std, period_s"),
     ],
 )

@@ -12,6 +12,7 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.validation import explain_validity
 
+from cropduster.config.limits import check_coordinates
 from cropduster.errors import ConfigError
 
 
@@ -87,6 +88,8 @@ def _polygon(key: str, value: Any) -> Polygon:
 
     The area test comes first so that collinear vertices say "no area", not "invalid"."""
     poly = value if isinstance(value, Polygon) else Polygon(_points(key, value, 2, 3))
+    if not poly.is_empty:
+        check_coordinates(key, poly.bounds)
     if poly.is_empty or poly.convex_hull.area <= 0.0:
         raise ConfigError(key, _short(value), "polygon has no area")
     if not poly.is_valid:

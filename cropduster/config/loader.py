@@ -17,7 +17,13 @@ from shapely.geometry import Polygon
 from cropduster.config.checks import _integer, _points, _polygon, _real, _short, _string
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
-from cropduster.config.readers import read_csv_positions, read_geojson, sensor_mesh
+from cropduster.config.readers import (
+    MAX_MISSION_BYTES,
+    read_csv_positions,
+    read_geojson,
+    read_text,
+    sensor_mesh,
+)
 from cropduster.config.specs import (
     BoundarySpec,
     ControlSpec,
@@ -315,21 +321,20 @@ def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:
 
     Raises ConfigError(key_path, value, reason) on any problem (its str() is one line)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("mission", str(p), f"cannot read: {exc.strerror}") from None
-    try:
-        tree = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("mission", str(p), f"not valid TOML: {exc}") from None
-    return mission_from_dict(tree, base=p.parent, path=p, overrides=tuple(overrides))
+    text = read_text("mission", p, MAX_MISSION_BYTES)
+    return mission_from_dict(_toml(text, str(p)), base=p.parent, path=p, overrides=tuple(overrides))
 
 
 def loads_mission(text: str, *, base: Path | str = ".", overrides: Iterable[str] = ()) -> Mission:
     """Like load_mission, from TOML text."""
+    return mission_from_dict(_toml(text, "<text>"), base=base, overrides=tuple(overrides))
+
+
+def _toml(text: str, where: str) -> dict[str, Any]:
     try:
-        tree = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("mission", "<text>", f"not valid TOML: {exc}") from None
-    return mission_from_dict(tree, base=base, overrides=tuple(overrides))
+        raise ConfigError("mission", where, f"not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # > 4300-digit integers, arrays nested too deep
+        raise ConfigError("mission", where, f"not usable TOML: {type(exc).__name__}: "
+                          f"{str(exc)[:100]}") from None

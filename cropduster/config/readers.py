@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import stat
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,38 @@ from cropduster.config.checks import _polygon
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 
+MAX_MISSION_BYTES = 16 * 2**20  # a mission TOML larger than this is refused unread
+MAX_SIDE_FILE_BYTES = 64 * 2**20  # so is a GeoJSON or CSV side file larger than this
+
+
+def read_text(key: str, path: Path, limit: int) -> str:
+    """The UTF-8 text of a regular file of at most ``limit`` bytes; anything else (a device such
+    as /dev/zero, a FIFO, a directory, a larger file, invalid UTF-8) is a ConfigError naming
+    ``key`` and the path. Opened non-blocking so a FIFO cannot hang the reader."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as exc:
+        raise ConfigError(key, str(path), f"cannot read: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(key, str(path), "not a regular file")
+        if st.st_size > limit:
+            raise ConfigError(key, str(path), f"larger than {limit} bytes ({st.st_size})")
+        with os.fdopen(fd, "rb", closefd=False) as fh:
+            data = fh.read(limit + 1)
+    except OSError as exc:
+        raise ConfigError(key, str(path), f"cannot read: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if len(data) > limit:  # grew while we read it
+        raise ConfigError(key, str(path), f"larger than {limit} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(key, str(path), f"not UTF-8 text: byte 0x{data[exc.start]:02x} at offset "
+                          f"{exc.start}") from None
+
 
 def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list[Polygon]]:
     """GeoJSON (WGS84 lon/lat) -> field polygon and no-spray zones in local metres.
@@ -26,12 +60,14 @@ def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list
     Accepts a Polygon geometry, a Feature, or a FeatureCollection whose polygons are the field
     (properties.role "field" or absent; exactly one) and no-spray zones (role "no-spray").
     """
+    text = read_text(key, path, MAX_SIDE_FILE_BYTES)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(key, str(path), f"cannot read: {exc.strerror}") from None
+        doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ConfigError(key, str(path), f"not JSON: {exc.msg} at line {exc.lineno}") from None
+    except (ValueError, RecursionError) as exc:  # > 4300-digit integers, nesting too deep
+        raise ConfigError(key, str(path), f"not usable JSON: {type(exc).__name__}: "
+                          f"{str(exc)[:100]}") from None
 
     def ring(geom: Any, where: str) -> Polygon:
         if not isinstance(geom, Mapping) or geom.get("type") != "Polygon":
@@ -98,11 +134,11 @@ def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list
 
 def read_csv_positions(key: str, path: Path) -> np.ndarray:
     """CSV of sensor positions: columns x_m,y_m (a header row naming them is optional)."""
+    text = read_text(key, path, MAX_SIDE_FILE_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(key, str(path), f"cannot read: {exc.strerror}") from None
-    rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+        rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
+    except csv.Error as exc:  # e.g. a field over csv's size limit
+        raise ConfigError(key, str(path), f"not CSV: {exc}") from None
     if rows and rows[0][0].strip().lower() in ("x", "x_m", "east_m"):
         rows = rows[1:]
     pts = []

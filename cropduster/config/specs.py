@@ -34,6 +34,12 @@ from cropduster.config.checks import (
     _string,
 )
 from cropduster.config.frozen import FrozenMapping
+from cropduster.config.limits import (
+    DEFAULT_MAX_MEMORY_MB,
+    DEFAULT_MAX_STEPS,
+    check_field_scale,
+    check_run_limits,
+)
 from cropduster.config.rates import _rate_function
 from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
@@ -133,6 +139,7 @@ class FieldSpec:
         object.__setattr__(self, "time_scale_s", _positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
+        check_field_scale(self)
 
     @property
     def bbox_min_m(self) -> np.ndarray:
@@ -356,9 +363,13 @@ class RunSpec:
     t_end: float = 1.0
     outputs: tuple[str, ...] = OUTPUT_NAMES
     seed: int = 0
+    max_steps: int = DEFAULT_MAX_STEPS  # limits a user can raise (see config/limits.py)
+    max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
 
     def __post_init__(self) -> None:
         _positive("run.t_end", self.t_end)
+        _integer("run.max_steps", self.max_steps, 1, 2**63 - 1)
+        _positive("run.max_memory_mb", self.max_memory_mb)
         if not isinstance(self.outputs, tuple):
             raise ConfigError("run.outputs", self.outputs, "must be a list of names")
         for i, name in enumerate(self.outputs):
@@ -399,6 +410,7 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end < dt_s:
             raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
+        check_run_limits(self)
         if self.control.goal_period < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period",

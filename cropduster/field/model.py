@@ -15,6 +15,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from cropduster.errors import ResultError
+
 from .boundaries import Dirichlet, Neumann, Robin
 from .grid import Grid
 from .history import ExactL1History, FastL1History, l1_a0
@@ -39,6 +41,32 @@ def _check_number(name: str, value: object) -> float:
     if not math.isfinite(v):
         raise ValueError(f"{name} = {value!r}: must be finite")
     return v
+
+
+def estimate_nbytes(nx: int, ny: int, *, alpha: float = 1.0, beta: float = 2.0,
+                    history: str = "fast", dt: float = 1e-3, steps: int = 0,
+                    tolerance: float = 1e-9, horizon: float | None = None) -> int:
+    """Bytes a FieldModel on an nx x ny grid will hold (within about 2x of tracemalloc's peak):
+    ~16 grid-sized float arrays (state, right-hand side, solver, temporaries); for beta < 2 the
+    dense nx^2 + ny^2 operator factors; for alpha < 1 the L1 history, one array per exponential
+    of the sum-of-exponentials kernel (fast: about 1.1 + 0.6 log10(horizon/dt) per digit of
+    tolerance, measured) or one per step, doubled as it grows (exact)."""
+    nodes = nx * ny
+    words = 16 * nodes
+    if beta < 2.0:
+        words += 4 * (nx * nx + ny * ny)
+    if alpha < 1.0:
+        if history == "exact":
+            words += 2 * nodes * max(int(steps), 64)
+        else:
+            hz = max(horizon if horizon is not None else 100_000 * dt, 4 * dt)
+            decades = max(math.log10(hz / dt), 1.0)
+            digits = max(-math.log10(tolerance), 1.0)
+            words += nodes * math.ceil(1.2 * (4 + digits * (1.1 + 0.6 * decades)))
+    return 8 * words
+
+
+MAX_DENSITY = 1e150  # a density beyond this (or NaN/inf) means the run has left float64 behind
 
 
 class FieldModel:
@@ -256,6 +284,11 @@ class FieldModel:
             if below.any():
                 self.clipped += -self.grid.integrate(self._embed(below))
                 np.maximum(u_new, 0.0, out=u_new)
+        hi, lo = float(u_new.max()), float(u_new.min())  # NaN fails both tests below
+        if not (hi <= MAX_DENSITY and lo >= -MAX_DENSITY):
+            raise ResultError(f"field density {hi if not hi <= MAX_DENSITY else lo:g} at model t = "
+                              f"{t_new:g}: not a finite result within +-{MAX_DENSITY:g} (check the "
+                              "sources' rates and the model's scales)")
         if self.history is not None:
             self.history.push(u_new - u_old)
         self._u[inner] = u_new
