@@ -53,6 +53,8 @@ def _check(node: ast.AST, variables: frozenset[str], depth: int = 0) -> None:
     elif isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, int | float):
             raise ExpressionError(f"constant {node.value!r} is not a real number")
+        if isinstance(node.value, int) and abs(node.value) > 2**1023:
+            raise ExpressionError(f"constant {str(node.value)[:20]}... is too large for a float")
     elif isinstance(node, ast.Name):
         if node.id not in variables and node.id not in CONSTANTS:
             allowed = sorted(variables | CONSTANTS.keys())
@@ -119,6 +121,8 @@ class Expression:
             tree = ast.parse(self.text.strip(), mode="eval")
         except SyntaxError as exc:
             raise ExpressionError(f"syntax error: {exc.msg}") from None
+        except (ValueError, UnicodeError, RecursionError, MemoryError) as exc:  # NUL, surrogates
+            raise ExpressionError(f"not parseable: {type(exc).__name__}") from None
         _check(tree, frozenset(self.variables))
         object.__setattr__(self, "_tree", tree)
 

@@ -206,7 +206,7 @@ def _source(i: int, item: Any, fspec: FieldSpec, renames: _Renames) -> SourceSpe
     own = _Renames()  # SourceSpec names its keys sources.*: add the index, show the path as written
     own.add(r"sources\.path", lambda _m, exc: ConfigError(t.key(name), _short(pts.tolist()), exc.reason))
     own.add(r"sources\.(.*)", lambda m, exc: ConfigError(f"{key}.{m[1]}", exc.value, exc.reason))
-    return own.build(lambda: SourceSpec(path, rate))
+    return own.build(lambda: SourceSpec(path, rate, index=i))
 
 
 def _sources(data: Any, fspec: FieldSpec, renames: _Renames) -> tuple[SourceSpec, ...]:

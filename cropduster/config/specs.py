@@ -205,6 +205,7 @@ class SourceSpec:
     rate_spec: Any = 0.0
     _rate: Callable[[float], float] = field(init=False, repr=False)
     rate_text: str = field(init=False)
+    index: int | None = None  # its place in the mission's [[sources]], for error messages
 
     def __post_init__(self) -> None:
         path = _points("sources.path", self.path_model, 3, 1)
@@ -224,11 +225,17 @@ class SourceSpec:
         return float(np.interp(t_model, p[:, 0], p[:, 1])), float(np.interp(t_model, p[:, 0], p[:, 2]))
 
     def rate(self, t_model: float) -> float:
-        """Deposit rate (model amount per model time unit) at model time t."""
+        """Deposit rate (model amount per model time unit) at model time t: finite and >= 0
+        wherever it is evaluated (every model step), else ConfigError naming sources[i].rate."""
+        key = "sources.rate" if self.index is None else f"sources[{self.index}].rate"
         try:
-            return float(self._rate(t_model))
+            r = float(self._rate(t_model))
         except ExpressionError as exc:
-            raise ConfigError("sources.rate", self.rate_text, str(exc)) from None
+            raise ConfigError(key, self.rate_text, str(exc)) from None
+        if not (math.isfinite(r) and r >= 0.0):
+            raise ConfigError(key, self.rate_text, f"must be finite and >= 0 (is {r!r} at model "
+                              f"t={t_model:g})")
+        return r
 
     @property
     def moving(self) -> bool:
@@ -421,17 +428,11 @@ class Mission:
             raise ConfigError("control.start_t", self.control.start_t, "after run.t_end")
         t_end = f.t_model(self.run.t_end)
         for i, s in enumerate(self.sources):
-            for t in np.linspace(0.0, t_end, 65):
+            for t in np.linspace(0.0, t_end, 65):  # a first look; the run checks every step
                 try:
-                    r = s.rate(float(t))
+                    s.rate(float(t))
                 except ConfigError as exc:
                     raise ConfigError(f"sources[{i}].rate", s.rate_text, exc.reason) from None
-                if not (math.isfinite(r) and r >= 0.0):
-                    raise ConfigError(
-                        f"sources[{i}].rate",
-                        s.rate_text,
-                        f"must be finite and >= 0 (is {r!r} at model t={t:g})",
-                    )
 
     def _require_inside(self, key: str, points_m: np.ndarray) -> None:
         """ConfigError naming key[i] for the first of the points (metres) outside the field."""
