@@ -12,6 +12,7 @@ import math
 from sim.consts import ACCEPTED, AUTO, FAILED, M
 from sim.consts import as_int as _i
 from sim.mission_proto import MISSION, Item
+from sim.params import at_use
 
 
 class AutoMixin:
@@ -116,7 +117,8 @@ class AutoMixin:
                 self.climb_to = None
         elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
             dist = math.hypot(self.tgt[0] - self.n, self.tgt[1] - self.e)
-            radius = self.params["WPNAV_RADIUS"] / 100 if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
+            radius = at_use(self.params.values, "WPNAV_RADIUS") / 100 \
+                if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
             if dist <= radius and abs(self.tgt[2] - self.d) < 1.0:
                 hold = it.param1
                 if hold <= 0:

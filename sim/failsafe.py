@@ -36,7 +36,8 @@ class FailsafeMixin:
                 self.set_mode(LAND, "gcs failsafe")
         # battery failsafe
         low = p["BATT_LOW_MAH"]
-        if low > 0 and not self.batt_failsafe and p["BATT_CAPACITY"] - self.consumed_mah < low:
+        cap = p["BATT_CAPACITY"]  # AP_BattMonitor: no capacity failsafe without a capacity
+        if low > 0 and cap > 0 and not self.batt_failsafe and cap - self.consumed_mah < low:
             self.batt_failsafe = True
             self.text(M.MAV_SEVERITY_CRITICAL,
                       f"Battery 1 is low {self._voltage():.2f}V used {self.consumed_mah:.0f} mAh")

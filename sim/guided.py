@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 from sim.consts import GUIDED, M
+from sim.params import at_use
 
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 
@@ -62,7 +63,7 @@ class GuidedMixin:
     def _guided_stop(self, why: str) -> None:
         """ArduCopter's mode_guided.init(true) on invalid input: stop and hold where we are."""
         self.stats.ignored[why] += 1
-        acc = max(self.params.values["WPNAV_ACCEL"] / 100, 0.1)
+        acc = at_use(self.params.values, "WPNAV_ACCEL") / 100
         k = self.ground_speed / (2.0 * acc)  # braking distance v^2 / 2a along the velocity
         self.tgt = (self.n + self.vn * k, self.e + self.ve * k, self.d)
         self.tgt_vel = None

@@ -92,6 +92,47 @@ def px4_specs(system_id: int) -> dict[str, ParamSpec]:
     }
 
 
+def _positive_or(default: float):
+    return lambda v: v if v > 0 else default
+
+
+def _within(lo: float, hi: float):
+    return lambda v: lo if v < lo else hi if v > hi else v
+
+
+def _abs_at_least(lo: float):
+    return lambda v: max(abs(v), lo)
+
+
+# How a stored value is constrained where the vehicle uses it, as ArduPilot's libraries do
+# (PARAM_SET stores what was sent): AC_WPNav raises WPNAV_SPEED to WPNAV_WP_SPEED_MIN (20 cm/s)
+# and replaces a non-positive WPNAV_ACCEL by its default (get_wp_acceleration), takes
+# fabsf(WPNAV_SPEED_DN); Copter uses abs(LAND_SPEED) and RTL_ALT >= RTL_ALT_MIN (30 cm). The
+# emulator-only SIM_* values are kept to what the point mass and the tank can represent.
+AT_USE = {
+    "WPNAV_SPEED": _within(20.0, 1e5),
+    "WPNAV_ACCEL": _positive_or(250.0),
+    "WPNAV_SPEED_UP": _abs_at_least(10.0),
+    "WPNAV_SPEED_DN": _abs_at_least(10.0),
+    "WPNAV_RADIUS": _within(5.0, 1e5),
+    "LAND_SPEED": _abs_at_least(10.0),
+    "RTL_ALT": _within(30.0, 300000.0),
+    "RTL_SPEED": _within(0.0, 1e5),
+    "SIM_AIRSPEED_MAX": _within(1.0, 100.0),
+    "SIM_TANK_L": _within(0.0, 1e4),
+    "SIM_PUMP_LPS": _within(0.0, 100.0),
+    "SIM_WIND_N": _within(-50.0, 50.0),
+    "SIM_WIND_E": _within(-50.0, 50.0),
+}
+
+
+def at_use(values: dict[str, float], name: str) -> float:
+    """The value of ``name`` as the vehicle uses it: the stored value, constrained (AT_USE)."""
+    v = values[name]
+    rule = AT_USE.get(name)
+    return v if rule is None else rule(v)
+
+
 _TYPE_RANGE = {INT8: (-128, 127), INT16: (-32768, 32767), INT32: (-2**31, 2**31 - 1)}
 
 

@@ -10,6 +10,7 @@ import math
 
 from sim.consts import ALT_HOLD, AUTO, GUIDED, LAND, RTL, STABILIZE, M
 from sim.consts import clamp as _clamp
+from sim.params import at_use
 
 GUIDED_VEL_TIMEOUT_S = 3.0
 PHYSICS_DT = 0.05
@@ -40,9 +41,10 @@ class PhysicsMixin:
     def _speed_limit(self) -> float:
         if self.speed_override is not None:
             return self.speed_override
-        if self.mode == RTL and self.params.values["RTL_SPEED"] > 0:
-            return self.params.values["RTL_SPEED"] / 100
-        return self.params.values["WPNAV_SPEED"] / 100
+        p = self.params.values
+        if self.mode == RTL and at_use(p, "RTL_SPEED") > 0:
+            return max(at_use(p, "RTL_SPEED"), 20.0) / 100
+        return at_use(p, "WPNAV_SPEED") / 100
 
     def _step(self, dt: float) -> None:
         """One physics step: the mode's target, a point-mass with speed/accel/climb limits."""
@@ -55,9 +57,9 @@ class PhysicsMixin:
             self.tgt_ff = None  # a stale feed-forward is dropped too
         if self.mode == AUTO:
             self._auto_step()
-        up_max = p["WPNAV_SPEED_UP"] / 100
-        dn_max = p["WPNAV_SPEED_DN"] / 100
-        acc = p["WPNAV_ACCEL"] / 100
+        up_max = at_use(p, "WPNAV_SPEED_UP") / 100  # stored as sent, constrained here
+        dn_max = at_use(p, "WPNAV_SPEED_DN") / 100
+        acc = at_use(p, "WPNAV_ACCEL") / 100
         vmax = self._speed_limit()
         want_n = want_e = want_d = 0.0
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land") or (
@@ -84,7 +86,7 @@ class PhysicsMixin:
             if landing:
                 tn, te = self.tgt[0], self.tgt[1]
                 high = self.alt > p["LAND_ALT_LOW"] / 100
-                vdesc = dn_max if high else p["LAND_SPEED"] / 100
+                vdesc = dn_max if high else at_use(p, "LAND_SPEED") / 100
                 want_d = vdesc
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
             elif self.mode == GUIDED and self.tgt_vel is not None:
@@ -93,7 +95,7 @@ class PhysicsMixin:
                 if h > vmax:
                     want_n, want_e = want_n * vmax / h, want_e * vmax / h
             elif self.mode == STABILIZE or self.mode == ALT_HOLD:
-                want_n, want_e = p["SIM_WIND_N"], p["SIM_WIND_E"]  # no position hold: drift
+                want_n, want_e = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")  # no hold: drift
                 want_d = _approach1(td - self.d, dn_max, up_max, acc)
             else:
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
@@ -106,10 +108,10 @@ class PhysicsMixin:
                         want_n, want_e = want_n * vmax / h, want_e * vmax / h
             want_d = _clamp(want_d, -up_max, dn_max if not landing else max(dn_max, want_d))
         # wind: the air-relative velocity is capped (full tilt), so a headwind slows the ground
-        wn, we = p["SIM_WIND_N"], p["SIM_WIND_E"]
+        wn, we = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")
         if (wn or we) and self.armed and self.mode not in (STABILIZE, ALT_HOLD):
             an, ae = want_n - wn, want_e - we
-            air, amax = math.hypot(an, ae), p["SIM_AIRSPEED_MAX"]
+            air, amax = math.hypot(an, ae), at_use(p, "SIM_AIRSPEED_MAX")
             if air > amax:
                 want_n, want_e = an * amax / air + wn, ae * amax / air + we
         # acceleration-limited velocity change
@@ -133,7 +135,8 @@ class PhysicsMixin:
     def _rtl_targets(self) -> None:
         """RTL stages: climb to RTL_ALT, return over home, then land."""
         hn, he, _hd = self.home_ned
-        rtl_alt = max(self.params["RTL_ALT"] / 100, self.alt if self.rtl_stage == "climb" else 0)
+        rtl_alt = max(at_use(self.params.values, "RTL_ALT") / 100,
+                      self.alt if self.rtl_stage == "climb" else 0)
         if self.mode == AUTO and self.auto_item is not None and \
                 self.auto_item.command == M.MAV_CMD_NAV_LAND:
             if self.rtl_stage == "return" and math.hypot(self.tgt[0] - self.n,

@@ -19,6 +19,7 @@ from sim.consts import (
 )
 from sim.consts import as_int as _i
 from sim.consts import clamp as _clamp
+from sim.params import at_use
 
 
 class SprayerMixin:
@@ -32,8 +33,8 @@ class SprayerMixin:
         p = self.params
         self._functions = [0] + [int(p[f"SERVO{c}_FUNCTION"]) if f"SERVO{c}_FUNCTION" in p
                                  else 0 for c in range(1, 17)]
-        self._ranges = [(1000, 2000)] + [
-            (int(p[f"SERVO{c}_MIN"]), int(p[f"SERVO{c}_MAX"])) if f"SERVO{c}_MIN" in p
+        self._ranges = [(1000, 2000)] + [  # stored as sent; used within what a PWM output holds
+            (_pwm(p[f"SERVO{c}_MIN"]), _pwm(p[f"SERVO{c}_MAX"])) if f"SERVO{c}_MIN" in p
             else (1000, 2000) for c in range(1, 17)]
         self._pump_chs = [c for c in range(1, 17) if self._functions[c] == 22]
         self._spinner_chs = [c for c in range(1, 17) if self._functions[c] == 23]
@@ -134,7 +135,7 @@ class SprayerMixin:
             frac = 0.0
         self.spray_fraction = frac
         if frac > 0.0:
-            used = min(self.tank_l, frac * p["SIM_PUMP_LPS"] * dt)
+            used = min(self.tank_l, frac * at_use(p, "SIM_PUMP_LPS") * dt)
             self.tank_l -= used
             self.sprayed_l += used
             if self.tank_l <= 1e-9:
@@ -147,7 +148,7 @@ class SprayerMixin:
             lo, hi = self._ranges[ch]
             self.servo[ch] = int(round(lo + frac * (hi - lo))) if on else lo
         for ch in self._spinner_chs:
-            self.servo[ch] = int(self.params["SPRAY_SPINNER"]) if on else self._ranges[ch][0]
+            self.servo[ch] = _pwm(self.params["SPRAY_SPINNER"]) if on else self._ranges[ch][0]
 
     def _spray_off(self) -> None:
         """Stop all spraying: the sprayer and any pump output set by DO_SET_SERVO."""
@@ -158,3 +159,8 @@ class SprayerMixin:
         self.spray_fraction = 0.0
         if was:
             self.event("spray off")
+
+
+def _pwm(v: float) -> int:
+    """A stored PWM parameter as an output can carry it (0..2500 us)."""
+    return int(_clamp(v, 0.0, 2500.0))

@@ -116,7 +116,9 @@ class TelemetryMixin:
         return 0.0 if not self.armed else 2.0 if self.landed else 20.0
 
     def _remaining_pct(self) -> float:
-        cap = max(self.params["BATT_CAPACITY"], 1.0)
+        cap = self.params["BATT_CAPACITY"]
+        if cap <= 0:
+            return -1.0  # unknown, as AP_BattMonitor reports without a capacity
         return _clamp(100.0 * (1.0 - self.consumed_mah / cap), 0.0, 100.0)
 
     def _b_gps_raw_int(self):

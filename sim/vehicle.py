@@ -43,7 +43,7 @@ from sim.failsafe import FailsafeMixin
 from sim.fence import FENCE_GIVE_UP_M, FenceMixin  # noqa: F401
 from sim.guided import POS_IGNORE, VEL_IGNORE, GuidedMixin  # noqa: F401
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
-from sim.params import ParamTable, ardupilot_specs
+from sim.params import ParamTable, ardupilot_specs, at_use
 from sim.physics import (  # noqa: F401
     GUIDED_VEL_TIMEOUT_S,
     KP,
@@ -149,7 +149,8 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.sprayer_active = False
         self.spraying = False
         self.spray_speed_t: float | None = None
-        self.tank_l = self.params["SIM_TANK_L"] if "SIM_TANK_L" in self.params else 0.0
+        self.tank_l = at_use(self.params.values, "SIM_TANK_L") if "SIM_TANK_L" in self.params \
+            else 0.0
         self.sprayed_l = 0.0
         self.spray_fraction = 0.0
         # missions
@@ -252,13 +253,11 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
     _mygcs_param = "SYSID_MYGCS"
 
     def _h_set_mode(self, msg, ch) -> None:
-        """SET_MODE, answered as ArduPilot does with a COMMAND_ACK whose command is the message
-        id 11 (GCS_MAVLINK::handle_set_mode)."""
-        ok = bool(msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and \
+        """SET_MODE (the message): ArduCopter 4.7 changes mode and sends no COMMAND_ACK (only
+        MAV_CMD_DO_SET_MODE is acked); the client sees the change in the HEARTBEAT that
+        set_mode sends at once."""
+        if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self.set_mode(msg.custom_mode)
-        ch.send(M.MAVLink_command_ack_message(M.MAVLINK_MSG_ID_SET_MODE,
-                                              ACCEPTED if ok else FAILED, 0, 0,
-                                              msg.get_srcSystem(), msg.get_srcComponent()))
 
     def _h_param_request_list(self, msg, ch) -> None:
         """Start (or restart: repeated requests coalesce) this client's parameter list; it is
@@ -295,7 +294,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         if name.startswith("SERVO"):
             self._refresh_outputs()
         if name == "SIM_TANK_L" and not self.armed:
-            self.tank_l = self.params[name]
+            self.tank_l = at_use(self.params.values, name)
 
     def _h_request_data_stream(self, msg, ch) -> None:
         ids = DATA_STREAMS.get(msg.req_stream_id, ())
@@ -412,6 +411,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
             self.rtl_stage = "climb" if mode == RTL else "land"
         if mode == AUTO and self.armed and not (self.landed and self._auto_waits_on_ground):
             self._auto_start()  # in the air; on the ground ArduCopter waits for MISSION_START
+        self.broadcast(self.heartbeat())  # as Copter::set_mode: the new mode shows at once
         return True
 
     # ------------------------------------------------------------------ missions

@@ -242,14 +242,17 @@ def test_do_set_home_moves_home_but_keeps_the_ekf_origin():
     assert d.v.landed and math.hypot(d.v.n - 30.0, d.v.e) < 1.5  # RTL to the new home
 
 
-def test_set_mode_message_is_acked_with_command_11():
+def test_set_mode_message_gets_no_ack_and_the_heartbeat_shows_the_mode_at_once():
+    # SITL (ArduCopter 4.7): SET_MODE (message 11) gets no COMMAND_ACK (MAV_CMD_DO_SET_MODE
+    # does), and a HEARTBEAT with the new mode follows within ~20 ms (here: at once)
     d = Direct()
     d.run(1.5)
+    n = len(d.ch.out)
     d.deliver(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))
     d.deliver(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 99))
-    acks = [(a.command, a.result) for a in d.ch.of("COMMAND_ACK")]
-    assert acks == [(M.MAVLINK_MSG_ID_SET_MODE, ACC), (M.MAVLINK_MSG_ID_SET_MODE,
-                                                        M.MAV_RESULT_FAILED)]
+    new = d.ch.out[n:]
+    assert not [m for m in new if m.get_type() == "COMMAND_ACK"]
+    assert [m.custom_mode for m in new if m.get_type() == "HEARTBEAT"] == [4]
     assert d.v.mode == 4
 
 
