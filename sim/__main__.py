@@ -16,6 +16,7 @@ from pathlib import Path
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import signing_key_from_hex
 from sim.emulator import DEFAULT_HOME, Emulator, EmulatorConfig
+from sim.params import read_parm
 
 
 def _home(text: str) -> GeoOrigin:
@@ -49,7 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop", type=float, default=0.0, help="probability of dropping a frame")
     p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency, simulated ms")
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
-    p.add_argument("--boot-s", type=float, default=5.0, help="simulated seconds until EKF ready")
+    p.add_argument("--boot-s", type=float, default=41.0,
+                   help="simulated seconds from the first client to a usable EKF (SITL: ~41)")
+    p.add_argument("--params", type=Path, help="ArduPilot .parm file applied at boot (as "
+                   "SITL's --defaults), e.g. sim/params/spray-drone.parm")
     p.add_argument("--seed", type=int, default=0)
     return p
 
@@ -62,7 +66,16 @@ def config_from_args(a: argparse.Namespace):
     cfg = EmulatorConfig(vehicles=n, home=home, speedup=a.speedup, host=a.host,
                          base_port=a.base_port, signing_key=key, drop=a.drop,
                          latency_ms=a.latency_ms, autopilot=a.autopilot, boot_s=a.boot_s,
-                         log_dir=a.log, seed=a.seed, allow_remote=a.allow_remote)
+                         log_dir=a.log, seed=a.seed, allow_remote=a.allow_remote,
+                         params=tuple(read_parm(a.params)) if a.params else ())
+    if cfg.params and cfg.autopilot == "ardupilot":
+        from sim.params import ardupilot_specs
+
+        known = ardupilot_specs(1)
+        for name, _value in cfg.params:
+            if name not in known:
+                raise ValueError(f"--params = {str(a.params)!r}: {name}: no such ArduCopter "
+                                 "parameter")
     factory = None
     if a.sensors_out and not a.mission:
         raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")

@@ -88,19 +88,14 @@ class AutoMixin:
         self.auto_hold_until = None
         cmd = it.command
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            alt = max(it.z, 1.0)
-            self.landed = False
-            self.climb_to = alt
-            self.tgt = (self.n, self.e, -alt)
+            self._start_climb(max(it.z, 1.0))
         elif cmd == M.MAV_CMD_NAV_WAYPOINT:
             self.tgt = self._item_ned(it)
         elif cmd == M.MAV_CMD_NAV_LAND:
-            self._spray_off()
             n, e, _ = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, 0)
             self.tgt = (n, e, self.d)
             self.rtl_stage = "return"
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._spray_off()
             self.rtl_stage = "climb"
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
             self.tgt = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, self.d)

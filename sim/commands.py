@@ -61,10 +61,7 @@ class CommandsMixin:
             return FAILED
         if not self.ekf_ready or self.guided_early or alt <= 0:
             return FAILED
-        self.climb_to = float(alt)
-        self.tgt = (self.n, self.e, -float(alt))
-        self.tgt_vel = None
-        self.landed = False
+        self._start_climb(alt)
         self.event(f"takeoff {alt:.1f}")
         return ACCEPTED
 
@@ -113,7 +110,7 @@ class CommandsMixin:
         return ACCEPTED
 
     def _c_get_home(self, p, frame, ch) -> int:
-        if not self.ekf_ready:
+        if not self.home_known():
             return FAILED
         msg = self.build(M.MAVLINK_MSG_ID_HOME_POSITION)
         self._after_ack = lambda: ch.send(msg)

@@ -47,7 +47,8 @@ class EmulatorConfig:
     drop: float = 0.0
     latency_ms: float = 0.0
     autopilot: str = "ardupilot"
-    boot_s: float = 5.0
+    boot_s: float = 41.0  # ArduCopter 4.7 SITL: EKF usable ~41 s after the first client
+    params: tuple[tuple[str, float], ...] = ()  # (NAME, value) applied at boot (--params)
     tick_s: float | None = None  # wall seconds between ticks; None: one physics step per tick
     spacing_m: float = 5.0  # vehicles without a mission start this far apart (east)
     starts_ne_m: tuple[tuple[float, float], ...] = ()  # per-vehicle start offsets (N, E) from home
@@ -252,7 +253,8 @@ class Emulator:
             n, e = 0.0, i * self.cfg.spacing_m
         lat, lon, alt = h.to_geodetic(e, n, 0.0)
         home = GeoOrigin(lat, lon, h.alt_m)
-        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s)
+        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s,
+                           params=self.cfg.params)
         if self.cfg.autopilot == "px4":
             from sim.px4 import Px4Vehicle
 

@@ -26,8 +26,7 @@ class FailsafeMixin:
                 self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]:
             self.gcs_failsafe = True
             self.event(f"gcs failsafe at {self._where()}")
-            self.text(M.MAV_SEVERITY_CRITICAL, "GCS Failsafe")
-            self._spray_off()
+            self.text(M.MAV_SEVERITY_WARNING, "GCS Failsafe")  # severity 4, as SITL
             if self.landed:
                 self.disarm(why="gcs failsafe")
             elif fs == 2 and self.mode == AUTO and self.auto_running:
@@ -41,7 +40,6 @@ class FailsafeMixin:
             self.batt_failsafe = True
             self.text(M.MAV_SEVERITY_CRITICAL,
                       f"Battery 1 is low {self._voltage():.2f}V used {self.consumed_mah:.0f} mAh")
-            self._spray_off()
             act = int(p["BATT_FS_LOW_ACT"])
             if act == 5 and self.armed:  # 5: terminate (motors off)
                 self.disarm(force=True, why="battery failsafe terminate")
@@ -59,7 +57,6 @@ class FailsafeMixin:
                 self.fence_breached = True
                 self.event(f"fence breach {why} at {self._where()}")
                 self.text(M.MAV_SEVERITY_CRITICAL, f"Fence Breach: {why}")
-                self._spray_off()
                 act = int(p["FENCE_ACTION"])
                 if act in (1, 3, 4, 6) and self._fence_breach_distance() > FENCE_GIVE_UP_M:
                     act = 2  # Copter::fence_check: too far outside to come back -> LAND

@@ -12,6 +12,7 @@ import math
 
 from sim.consts import M
 from sim.mission_proto import Item
+from sim.params import at_use
 
 FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
 
@@ -77,3 +78,65 @@ class FenceMixin:
             out = max(out, math.hypot(self.n - self.home_ned[0], self.e - self.home_ned[1])
                       - p["FENCE_RADIUS"])
         return out
+
+    def _fence_allows(self, pos: tuple[float, float, float]) -> bool:
+        """AC_Fence::check_destination_within_fence: may a GUIDED target (NED) be flown to?"""
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        n, e, d = pos
+        if ftype & 1 and self.home_ned[2] - d > p["FENCE_ALT_MAX"]:
+            return False
+        hn, he, _hd = self.home_ned
+        if ftype & 2 and math.hypot(n - hn, e - he) > p["FENCE_RADIUS"]:
+            return False
+        return not (ftype & 4 and self.fence_polys and
+                    not any(inside(n, e, poly) for poly in self.fence_polys))
+
+    def _fence_avoid(self, vn: float, ve: float, vd: float, acc: float):
+        """AC_Avoid on a velocity command: the speed toward each fence is limited so that the
+        copter stops FENCE_MARGIN inside it (SITL: stopped at 58 m of a 60 m circle)."""
+        from sim.physics import KP, sqrt_controller
+
+        p = self.params.values
+        ftype = int(p["FENCE_TYPE"])
+        margin = max(at_use(p, "FENCE_MARGIN"), 0.0)
+        walls: list[tuple[float, float, float]] = []  # (outward unit n, e, distance to go)
+        if ftype & 2:
+            hn, he, _hd = self.home_ned
+            rn, re_ = self.n - hn, self.e - he
+            r = math.hypot(rn, re_)
+            if r > 1e-6:
+                walls.append((rn / r, re_ / r, p["FENCE_RADIUS"] - margin - r))
+        if ftype & 4:
+            for poly in self.fence_polys:
+                if inside(self.n, self.e, poly):
+                    walls.extend(_edges_near(self.n, self.e, poly, margin))
+        for un, ue, togo in walls:
+            out = vn * un + ve * ue
+            lim = sqrt_controller(max(togo, 0.0), KP, acc)
+            if out > lim:
+                vn, ve = vn - (out - lim) * un, ve - (out - lim) * ue
+        if ftype & 1:
+            climb_lim = sqrt_controller(max(p["FENCE_ALT_MAX"] - margin - self.alt_above_home,
+                                            0.0), KP, acc)
+            vd = max(vd, -climb_lim)
+        return vn, ve, vd
+
+
+def _edges_near(n: float, e: float, poly: list[tuple[float, float]], margin: float):
+    """(outward unit normal n, e, distance to go before the margin) of each polygon edge."""
+    out = []
+    m = len(poly)
+    for i in range(m):
+        (n1, e1), (n2, e2) = poly[i], poly[(i + 1) % m]
+        dn, de = n2 - n1, e2 - e1
+        length = math.hypot(dn, de)
+        if length < 1e-9:
+            continue
+        t = max(0.0, min(1.0, ((n - n1) * dn + (e - e1) * de) / (length * length)))
+        cn, ce = n1 + t * dn - n, e1 + t * de - e  # from the vehicle to the nearest point
+        dist = math.hypot(cn, ce)
+        if dist < 1e-9 or dist > 50.0 + margin:
+            continue
+        out.append((cn / dist, ce / dist, dist - margin))
+    return out

@@ -81,20 +81,36 @@ class GuidedMixin:
                 (vel_used and not all(map(math.isfinite, vel))):
             self._guided_stop("setpoint_nan")
             return
+        if pos_used and self._fence_enabled() and not self._fence_allows(pos):
+            # AC_Fence::check_destination_within_fence: the target is dropped without a word,
+            # the copter carries on with what it was doing
+            self.stats.ignored["setpoint_outside_fence"] += 1
+            return
+        if pos_used and self.climb_to is not None and self.landed:
+            # a position target before the copter has left the ground ends the takeoff: it
+            # stays on the ground and DISARM_DELAY after arming it disarms (SITL, DESIGN 4a)
+            self.climb_to = None
+            self.tgt = (self.n, self.e, self.d)
+            self.event("takeoff cancelled by a setpoint")
+            self.stats.ignored["setpoint_during_spool_up"] += 1
+            return
         if pos_used:
             self.tgt = pos
             self.tgt_vel = None
             self.tgt_ff = vel if vel_used else None
             self.tgt_vel_t = self.t
+            dn, de = pos[0] - self.n, pos[1] - self.e
+            if math.hypot(dn, de) > 2.0:  # face the destination (WP_YAW_BEHAVIOR 2)
+                self.yaw_track = math.atan2(de, dn)
         elif vel_used:
             self.tgt_vel = vel
             self.tgt_ff = None
             self.tgt_vel_t = self.t
+            self.yaw_track = None
         else:  # acceleration-only (not modelled) or everything ignored: ArduCopter stops
             self._guided_stop("setpoint_invalid_mask")
             return
-        if not (mask >> 10) & 1 and math.isfinite(yaw):
-            self.yaw = yaw
+        self.yaw_target = yaw if not (mask >> 10) & 1 and math.isfinite(yaw) else None
         if self.climb_to is not None and pos_used:
             self.climb_to = None  # a new setpoint replaces the takeoff target
         self.stats.handled["setpoint"] += 1

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
 
 from cropduster.link.codec import mavlink
 
@@ -23,16 +25,36 @@ class ParamSpec:
     hi: float = math.inf
 
 
+SITL_PARAMS = Path(__file__).parent / "data" / "arducopter-4.7-sitl.params"
+
+
+@lru_cache(maxsize=1)
+def sitl_specs() -> dict[str, ParamSpec]:
+    """ArduCopter 4.7 SITL's full parameter list (1354 names, copter.parm defaults), in its index
+    order: what a client's PARAM_REQUEST_LIST handling meets on the real autopilot."""
+    out: dict[str, ParamSpec] = {}
+    for line in SITL_PARAMS.read_text().splitlines():
+        if line and not line.startswith("#"):
+            name, ptype, value = line.split()
+            out[name] = ParamSpec(float(value), int(ptype))
+    return out
+
+
 def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
-    """ArduCopter-like parameters (units as in ArduPilot: cm, cm/s, s, mAh, %)."""
-    specs: dict[str, ParamSpec] = {
-        "SYSID_THISMAV": ParamSpec(system_id, INT16, 1, 255),
-        "SYSID_MYGCS": ParamSpec(255, INT16, 1, 255),
+    """ArduCopter parameters (units as in ArduPilot: cm, cm/s, s, mAh, %): SITL's list and
+    defaults, with the ranges of the ones the emulator models, plus the sprayer group (listed
+    even while SPRAY_ENABLE = 0, which hides it on ArduPilot) and the emulator-only SIM_*."""
+    specs = dict(sitl_specs())
+    modelled: dict[str, ParamSpec] = {
+        # 4.7 renamed SYSID_THISMAV / SYSID_MYGCS; the old names are unknown to it
+        "MAV_SYSID": ParamSpec(system_id, INT16, 1, 255),
+        "MAV_GCS_SYSID": ParamSpec(255, INT16, 1, 255),
         "ARMING_CHECK": ParamSpec(1, INT32, 0, 1 << 20),
         "FS_GCS_ENABLE": ParamSpec(0, INT8, 0, 7),
         "FS_GCS_TIMEOUT": ParamSpec(5, REAL32, 2, 120),
         "FS_OPTIONS": ParamSpec(16, INT32),
-        "WPNAV_SPEED": ParamSpec(500, REAL32, 20, 2000),
+        "GUID_TIMEOUT": ParamSpec(3, REAL32, 0.1, 5),
+        "WPNAV_SPEED": ParamSpec(1000, REAL32, 20, 2000),
         "WPNAV_SPEED_UP": ParamSpec(250, REAL32, 10, 1000),
         "WPNAV_SPEED_DN": ParamSpec(150, REAL32, 10, 500),
         "WPNAV_ACCEL": ParamSpec(250, REAL32, 50, 500),
@@ -41,16 +63,18 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "LAND_ALT_LOW": ParamSpec(1000, INT16, 100, 10000),
         "RTL_ALT": ParamSpec(1500, INT32, 200, 300000),
         "RTL_SPEED": ParamSpec(0, INT16, 0, 2000),
+        "RTL_LOIT_TIME": ParamSpec(5000, INT32, 0, 60000),
         "DISARM_DELAY": ParamSpec(10, INT8, 0, 127),
-        "BATT_CAPACITY": ParamSpec(5000, INT32, 0, 1e6),
-        "BATT_LOW_MAH": ParamSpec(0, INT32, 0, 1e6),
+        "BATT_CAPACITY": ParamSpec(3300, INT32, 0, 1e6),
+        "BATT_LOW_MAH": ParamSpec(0, REAL32, 0, 1e6),
         "BATT_FS_LOW_ACT": ParamSpec(0, INT8, 0, 7),
         "FENCE_ENABLE": ParamSpec(0, INT8, 0, 1),
         "FENCE_ACTION": ParamSpec(1, INT8, 0, 6),
         "FENCE_ALT_MAX": ParamSpec(100, REAL32, 10, 1000),
         "FENCE_TYPE": ParamSpec(7, INT8, 0, 15),
-        "FENCE_RADIUS": ParamSpec(300, REAL32, 30, 10000),
-        "SPRAY_ENABLE": ParamSpec(1, INT8, 0, 1),
+        "FENCE_RADIUS": ParamSpec(150, REAL32, 30, 10000),
+        "FENCE_MARGIN": ParamSpec(2, REAL32, 1, 10),
+        "SPRAY_ENABLE": ParamSpec(0, INT8, 0, 1),
         "SPRAY_PUMP_RATE": ParamSpec(10, REAL32, 0, 100),
         "SPRAY_PUMP_MIN": ParamSpec(0, INT8, 0, 100),
         "SPRAY_SPEED_MIN": ParamSpec(100, INT16, 0, 1000),
@@ -62,12 +86,41 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "SIM_WIND_E": ParamSpec(0.0, REAL32, -50, 50),
         "SIM_AIRSPEED_MAX": ParamSpec(12.0, REAL32, 1, 50),  # what full tilt gives, m/s
     }
-    functions = {1: 33, 2: 34, 3: 35, 4: 36, 9: 22, 10: 23}  # motors 1-4, pump 9, spinner 10
+    functions = {1: 33, 2: 34, 3: 35, 4: 36}  # motors 1-4; SITL's 9-16 have no function
     for ch in range(1, 17):
-        specs[f"SERVO{ch}_FUNCTION"] = ParamSpec(functions.get(ch, 0), INT16, -1, 200)
-        specs[f"SERVO{ch}_MIN"] = ParamSpec(1000, INT16, 500, 2200)
-        specs[f"SERVO{ch}_MAX"] = ParamSpec(2000, INT16, 800, 2200)
+        base = specs.get(f"SERVO{ch}_MIN", ParamSpec(1000, INT16)).default
+        top = specs.get(f"SERVO{ch}_MAX", ParamSpec(2000, INT16)).default
+        modelled[f"SERVO{ch}_FUNCTION"] = ParamSpec(functions.get(ch, 0), INT16, -1, 200)
+        modelled[f"SERVO{ch}_MIN"] = ParamSpec(base, INT16, 500, 2200)
+        modelled[f"SERVO{ch}_MAX"] = ParamSpec(top, INT16, 800, 2200)
+    specs.update(modelled)  # SITL's names keep their place; new ones follow
     return specs
+
+
+def read_parm(path: Path | str) -> list[tuple[str, float]]:
+    """An ArduPilot ``.parm`` file (as SITL's ``--defaults``, MAVProxy's ``param save``): one
+    ``NAME VALUE`` per line (space, tab or comma between), ``#`` comments. ValueError naming
+    the file, line and text on anything else."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"--params = {str(path)!r}: cannot read ({exc})") from None
+    out: list[tuple[str, float]] = []
+    for i, raw in enumerate(text.splitlines(), 1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            value = float(parts[1]) if len(parts) == 2 else math.nan
+        except ValueError:
+            value = math.nan
+        if len(parts) != 2 or not math.isfinite(value) or not 0 < len(parts[0]) <= 16:
+            raise ValueError(f"--params = {str(path)!r}: line {i} {raw.strip()!r}: expected "
+                             "NAME VALUE (a name of at most 16 characters, a finite number)")
+        out.append((parts[0], value))
+    return out
 
 
 def px4_specs(system_id: int) -> dict[str, ParamSpec]:

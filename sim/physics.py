@@ -15,24 +15,49 @@ from sim.params import at_use
 GUIDED_VEL_TIMEOUT_S = 3.0
 PHYSICS_DT = 0.05
 MAX_DT = 0.25  # the coarsest physics step, after a stall
-KP = 1.0  # position loop gain, 1/s
-VERT_ACC = 5.0  # m/s^2
+# The position controller, fitted to ArduCopter 4.7 SITL (copter.parm, --model +) traces of a
+# 50 m GUIDED goto (8.46 m/s peak, 0.78 m overshoot, within 0.5 m after 9.4 s), a 4 m takeoff
+# and the RTL climb: a sqrt controller (AC_PosControl's shape) on the position error gives the
+# wanted velocity; a velocity P gain gives the wanted acceleration, limited to WPNAV_ACCEL
+# horizontally, and the acceleration itself changes at a limited jerk.
+KP = 0.56  # horizontal position gain, 1/s (the linear part of the sqrt controller)
+BRAKE_FRAC = 0.52  # the sqrt controller's deceleration, as a fraction of WPNAV_ACCEL
+KV = 1.0  # horizontal velocity gain, 1/s
+JERK = 3.8  # horizontal jerk limit, m/s^3
+KP_Z, BRAKE_Z, KV_Z, JERK_Z = 2.0, 0.5, 2.9, 16.0  # the same for the vertical axis
+VERT_ACC = 0.77  # vertical acceleration limit, m/s^2
+SPOOL_S = 3.0  # NAV_TAKEOFF accepted -> leaves the ground (SITL: 3.3 s of motor spool-up)
+YAW_RATE = math.radians(60.0)  # ATC_SLEW_YAW 6000 cdeg/s: the heading slews at 60 deg/s
+LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
+
+
+def sqrt_controller(err: float, p: float, acc: float) -> float:
+    """AC_PosControl's sqrt_controller: linear (gain p) near zero, sqrt(2 a d) further out."""
+    lin = acc / (p * p)
+    if err > lin:
+        return math.sqrt(2.0 * acc * (err - 0.5 * lin))
+    return p * err
 
 
 def _approach(dn: float, de: float, vmax: float, acc: float) -> tuple[float, float]:
-    """Desired horizontal velocity toward an offset: P gain, sqrt braking curve, speed limit."""
+    """Desired horizontal velocity toward an offset: sqrt controller, speed limit."""
     dist = math.hypot(dn, de)
     if dist < 1e-6:
         return 0.0, 0.0
-    speed = min(vmax, KP * dist, math.sqrt(2.0 * acc * dist))
+    speed = min(vmax, sqrt_controller(dist, KP, BRAKE_FRAC * acc))
     return dn / dist * speed, de / dist * speed
 
 
-def _approach1(dd: float, down_max: float, up_max: float, acc: float) -> float:
+def _approach1(dd: float, down_max: float, up_max: float) -> float:
     """Desired vertical (down-positive) velocity toward a down offset."""
-    mag = abs(dd)
-    speed = min(KP * mag, math.sqrt(2.0 * acc * mag), down_max if dd > 0 else up_max)
+    speed = min(sqrt_controller(abs(dd), KP_Z, BRAKE_Z), down_max if dd > 0 else up_max)
     return math.copysign(speed, dd)
+
+
+def _turn(yaw: float, target: float, step: float) -> float:
+    """``yaw`` moved toward ``target`` by at most ``step`` radians, the short way round."""
+    diff = (target - yaw + math.pi) % (2.0 * math.pi) - math.pi
+    return target if abs(diff) <= step else yaw + math.copysign(step, diff)
 
 
 class PhysicsMixin:
@@ -47,14 +72,13 @@ class PhysicsMixin:
         return at_use(p, "WPNAV_SPEED") / 100
 
     def _step(self, dt: float) -> None:
-        """One physics step: the mode's target, a point-mass with speed/accel/climb limits."""
+        """One physics step: the mode's target, then the controller (sqrt-shaped velocity,
+        acceleration limited by WPNAV_ACCEL and a jerk limit), wind, touchdown, yaw."""
         p = self.params.values  # plain dict: hot path
-        if self.mode == GUIDED and self.tgt_vel is not None and \
-                self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
-            self.tgt_vel = None  # ArduPilot stops after 3 s without a velocity command
-            self.tgt = (self.n, self.e, self.d)
-        if self.tgt_ff is not None and self.t - self.tgt_vel_t > GUIDED_VEL_TIMEOUT_S:
-            self.tgt_ff = None  # a stale feed-forward is dropped too
+        if self.mode == GUIDED and self.t - self.tgt_vel_t > at_use(p, "GUID_TIMEOUT"):
+            if self.tgt_vel is not None and self.tgt_vel != (0.0, 0.0, 0.0):
+                self.tgt_vel = (0.0, 0.0, 0.0)  # velocity timeout: brake, hold where it stops
+            self.tgt_ff = None  # pos+vel: the target stops advancing (it coasted till now)
         if self.mode == AUTO:
             self._auto_step()
         up_max = at_use(p, "WPNAV_SPEED_UP") / 100  # stored as sent, constrained here
@@ -65,14 +89,20 @@ class PhysicsMixin:
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land") or (
             self.mode == AUTO and self.auto_item is not None and self.rtl_stage == "land"
             and self.auto_item.command in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+        if self.landed and self.armed and self.climb_to is not None and \
+                self.t >= self.liftoff_t:
+            self.landed = False  # motors spooled up: the takeoff climb begins
         if self.landed or not self.armed:
             if not self.armed and not self.landed:  # forced disarm in the air: fall
                 want_d = 10.0
                 self.vd = 10.0
             else:
                 self.vn = self.ve = self.vd = 0.0
+                self.an = self.ae = self.ad = 0.0
                 self.d = max(self.d, 0.0) if self.landed else self.d
-                if self.armed and self.mode in (LAND, RTL):
+                if self.armed and self.mode in (LAND, RTL) and \
+                        self.t - self.ground_since >= LAND_DETECT_S:
+                    self.event("landed")
                     self.disarm(why="landed")
                 self._battery(dt)
                 self._sprayer(dt)
@@ -82,26 +112,29 @@ class PhysicsMixin:
                                        self.auto_item.command in (M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
                                                                   M.MAV_CMD_NAV_LAND)):
                 self._rtl_targets()
+            ff = self.tgt_ff
+            if ff is not None and self.mode == GUIDED:  # pos + vel: the target moves with vel
+                tn, te, td = self.tgt
+                self.tgt = (tn + ff[0] * dt, te + ff[1] * dt, td + ff[2] * dt)
             tn, te, td = self.tgt
             if landing:
-                tn, te = self.tgt[0], self.tgt[1]
                 high = self.alt > p["LAND_ALT_LOW"] / 100
-                vdesc = dn_max if high else at_use(p, "LAND_SPEED") / 100
-                want_d = vdesc
+                want_d = dn_max if high else at_use(p, "LAND_SPEED") / 100
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
             elif self.mode == GUIDED and self.tgt_vel is not None:
                 want_n, want_e, want_d = self.tgt_vel
                 h = math.hypot(want_n, want_e)
                 if h > vmax:
                     want_n, want_e = want_n * vmax / h, want_e * vmax / h
+                if self._fence_enabled():  # AC_Avoid: stop short of the fence
+                    want_n, want_e, want_d = self._fence_avoid(want_n, want_e, want_d, acc)
             elif self.mode == STABILIZE or self.mode == ALT_HOLD:
-                want_n, want_e = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")  # no hold: drift
-                want_d = _approach1(td - self.d, dn_max, up_max, acc)
+                want_n, want_e = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")  # drift
+                want_d = _approach1(td - self.d, dn_max, up_max)
             else:
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
-                want_d = _approach1(td - self.d, dn_max, up_max, acc)
-                ff = self.tgt_ff
-                if ff is not None and self.mode == GUIDED:  # pos + vel: vel is a feed-forward
+                want_d = _approach1(td - self.d, dn_max, up_max)
+                if ff is not None and self.mode == GUIDED:  # the velocity is a feed-forward
                     want_n, want_e, want_d = want_n + ff[0], want_e + ff[1], want_d + ff[2]
                     h = math.hypot(want_n, want_e)
                     if h > vmax:
@@ -114,26 +147,63 @@ class PhysicsMixin:
             air, amax = math.hypot(an, ae), at_use(p, "SIM_AIRSPEED_MAX")
             if air > amax:
                 want_n, want_e = an * amax / air + wn, ae * amax / air + we
-        # acceleration-limited velocity change
-        dvn, dve = want_n - self.vn, want_e - self.ve
-        dv = math.hypot(dvn, dve)
-        lim = acc * dt
-        if dv > lim:
-            dvn, dve = dvn * lim / dv, dve * lim / dv
-        self.vn += dvn
-        self.ve += dve
-        self.vd += _clamp(want_d - self.vd, -VERT_ACC * dt, VERT_ACC * dt)
+        # velocity error -> acceleration (<= WPNAV_ACCEL), which changes at a limited jerk
+        kv = min(KV, 1.0 / dt)
+        dan, dae = kv * (want_n - self.vn), kv * (want_e - self.ve)
+        a = math.hypot(dan, dae)
+        if a > acc:
+            dan, dae = dan * acc / a, dae * acc / a
+        dan, dae = dan - self.an, dae - self.ae
+        da, lim = math.hypot(dan, dae), JERK * dt
+        if da > lim:
+            dan, dae = dan * lim / da, dae * lim / da
+        self.an += dan
+        self.ae += dae
+        kvz = min(KV_Z, 1.0 / dt)
+        adz = _clamp(kvz * (want_d - self.vd), -VERT_ACC, VERT_ACC)
+        self.ad += _clamp(adz - self.ad, -JERK_Z * dt, JERK_Z * dt)
+        self.vn += self.an * dt
+        self.ve += self.ae * dt
+        self.vd += self.ad * dt
+        if not self.armed:  # falling
+            self.vd = want_d
         self.n += self.vn * dt
         self.e += self.ve * dt
         self.d += self.vd * dt
         if self.d >= 0.0 and self.vd >= 0.0:
             self.d = 0.0
             self._touchdown()
+        self._yaw_step(dt)
         self._battery(dt)
         self._sprayer(dt)
 
+    def _yaw_step(self, dt: float) -> None:
+        """WP_YAW_BEHAVIOR 2: GUIDED and AUTO face where they fly (the target's bearing, or
+        the commanded velocity's direction), RTL and LAND keep their heading; an explicit yaw
+        in the setpoint wins. The heading slews at ATC_SLEW_YAW."""
+        target = self.yaw_target
+        if target is None and self.mode in (GUIDED, AUTO) and not self.landed:
+            if self.tgt_vel is not None:
+                vn, ve = self.tgt_vel[0], self.tgt_vel[1]
+                if math.hypot(vn, ve) > 0.5:
+                    target = math.atan2(ve, vn)
+            elif self.yaw_track is not None:
+                target = self.yaw_track
+        if target is not None:
+            self.yaw = _turn(self.yaw, target, YAW_RATE * dt)
+
+    def _start_climb(self, alt: float) -> None:
+        """A takeoff to ``alt`` m: the motors spool up for SPOOL_S, then the copter climbs."""
+        self.climb_to = float(alt)
+        self.tgt = (self.n, self.e, -float(alt))
+        self.tgt_vel = None
+        self.tgt_ff = None
+        self.liftoff_t = self.t + self._spool_s
+
+    _spool_s = SPOOL_S
+
     def _rtl_targets(self) -> None:
-        """RTL stages: climb to RTL_ALT, return over home, then land."""
+        """RTL stages: climb to RTL_ALT, return over home, loiter RTL_LOIT_TIME, then land."""
         hn, he, _hd = self.home_ned
         rtl_alt = max(at_use(self.params.values, "RTL_ALT") / 100,
                       self.alt if self.rtl_stage == "climb" else 0)
@@ -151,6 +221,11 @@ class PhysicsMixin:
         elif self.rtl_stage == "return":
             self.tgt = (hn, he, self.tgt[2])
             if math.hypot(self.n - hn, self.e - he) < 1.0 and self.ground_speed < 0.5:
+                self.rtl_stage = "loiter"  # RTL_LOIT_TIME over home, then descend
+                self.rtl_loiter_until = self.t + max(self.params.values["RTL_LOIT_TIME"], 0) / 1e3
+        elif self.rtl_stage == "loiter":
+            self.tgt = (hn, he, self.tgt[2])
+            if self.t >= self.rtl_loiter_until:
                 self.rtl_stage = "land"
                 self.tgt = (hn, he, self.d)
 
@@ -161,8 +236,8 @@ class PhysicsMixin:
         self.ground_since = self.t
         self.vn = self.ve = self.vd = 0.0
         self.climb_to = None
-        if self.mode in (LAND, RTL) or not self.armed:
+        self.an = self.ae = self.ad = 0.0
+        if not self.armed:
             self.event("landed")
-            self.disarm(force=True, why="landed")
-        else:
+        else:  # in LAND/RTL the land detector disarms LAND_DETECT_S later (see _step)
             self.event("touchdown")

@@ -138,7 +138,7 @@ class Px4Vehicle(Vehicle):
         self._sync_params()
         self.broadcast(self._px4_value(name))
 
-    _mygcs_param = "MAV_SYS_ID"  # PX4 has no SYSID_MYGCS; GCS heartbeats are only recorded
+    _mygcs_param = "MAV_SYS_ID"  # PX4 has no MAV_GCS_SYSID; GCS heartbeats are only recorded
 
     def _h_heartbeat(self, msg, ch) -> None:
         if msg.type == M.MAV_TYPE_GCS:
@@ -242,11 +242,10 @@ class Px4Vehicle(Vehicle):
         """DO_SET_ACTUATOR p1 (-1..1, NaN = unchanged) drives the pump output."""
         v = p[0]
         if math.isfinite(v):
-            lo, hi = self._ranges[9]
+            ch = self.pump_servo
+            lo, hi = self._ranges[ch]
             frac = (max(-1.0, min(1.0, v)) + 1.0) / 2.0
-            if frac > 0.0 and not self._spray_allowed():
-                return TEMP_REJECTED  # the spray interlock (RTL/LAND/failsafe/empty tank)
-            self.servo[9] = int(round(lo + frac * (hi - lo)))
+            self.servo[ch] = int(round(lo + frac * (hi - lo)))
         return ACCEPTED
 
     # ------------------------------------------------------------------ offboard

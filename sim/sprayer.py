@@ -1,5 +1,7 @@
-"""The vehicle's sprayer: ArduPilot's AC_Sprayer law, the servo outputs it drives, the tank, and
-the spray interlock (no spraying in RTL/LAND, in a failsafe or with an empty tank).
+"""The vehicle's sprayer: ArduPilot's AC_Sprayer law, the servo outputs it drives, and the tank.
+As on ArduPilot there is no interlock: an output set by DO_SET_SERVO keeps its value through
+RTL, LAND, failsafes and disarm, and the sprayer sprays on through an RTL failsafe (ArduPilot
+issue #23927) while the ground speed allows. Turning the pump off is the planner's job.
 
 A mixin of sim.vehicle.Vehicle: it reads and writes the vehicle's state (params, servo, tank_l,
 mode, failsafe flags, ground speed) and is not used on its own.
@@ -9,12 +11,7 @@ from __future__ import annotations
 
 from sim.consts import (
     ACCEPTED,
-    AUTO,
     FAILED,
-    LAND,
-    MODE_NAMES,
-    RTL,
-    TEMP_REJECTED,
     M,
 )
 from sim.consts import as_int as _i
@@ -48,54 +45,25 @@ class SprayerMixin:
         if fn not in (0, 1, 22, 23, 28) and not 51 <= fn <= 66:  # ArduPilot's allowed functions
             self.text(M.MAV_SEVERITY_INFO, f"ServoRelayEvent: Channel {chan} is already in use")
             return FAILED
-        if fn in (22, 23) and pwm > self._ranges[chan][0] and not self._spray_allowed():
-            return TEMP_REJECTED
         self.servo[chan] = max(0, min(pwm, 2200))
         return ACCEPTED
 
     def _c_do_sprayer(self, p, frame, ch) -> int:
         if not self.params["SPRAY_ENABLE"]:
             return FAILED
-        return ACCEPTED if self.set_sprayer(p[0] >= 0.5) else TEMP_REJECTED
+        self.set_sprayer(p[0] >= 0.5)
+        return ACCEPTED
 
-    def set_sprayer(self, on: bool) -> bool:
-        """Sprayer on/off (DO_SPRAYER); False when spraying is locked out (see _spray_lock)."""
-        if on and not self._spray_allowed():
-            return False
+    def set_sprayer(self, on: bool) -> None:
+        """Sprayer on/off (DO_SPRAYER): on only permits spraying (AC_Sprayer::run)."""
         self.sprayer_active = on
         if not on:
             self._sprayer_outputs(False)
             self.spraying = False
-        return True
-
-    def _spray_lock(self) -> str:
-        """Why spraying may not run now ('' when it may): RTL/LAND (or an AUTO return/land),
-        any failsafe or fence breach, an empty tank. A deviation: ArduPilot keeps spraying."""
-        if self.tank_l <= 0.0:
-            return "tank empty"
-        if self.gcs_failsafe or self.batt_failsafe or self.fence_breached:
-            return "failsafe"
-        if self.mode in (RTL, LAND):
-            return MODE_NAMES[self.mode]
-        it = self.auto_item
-        if self.mode == AUTO and self.auto_running and it is not None and it.command in (
-                M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            return "landing"
-        return ""
-
-    def _spray_allowed(self) -> bool:
-        """Check the interlock; when locked, say why in a STATUSTEXT."""
-        why = self._spray_lock()
-        if why:
-            self.text(M.MAV_SEVERITY_WARNING, f"Sprayer: refused, {why}")
-        return not why
 
     def _sprayer(self, dt: float) -> None:
         """ArduPilot's AC_Sprayer: pump = speed x SPRAY_PUMP_RATE, on/off delays, then the tank."""
         p = self.params.values  # plain dict: hot path
-        if (self.sprayer_active or any(self.servo[c] > self._ranges[c][0]
-                                       for c in self._pump_chs)) and self._spray_lock():
-            self._spray_off()  # interlock: nothing re-enables the pump while locked
         if self.sprayer_active and p["SPRAY_ENABLE"]:
             speed_cm = self.ground_speed * 100.0
             should = self.spraying
@@ -126,11 +94,11 @@ class SprayerMixin:
                 self._sprayer_outputs(True, pos / 10000.0)
             else:
                 self._sprayer_outputs(False)
-        # flow from the pump output's PWM
-        frac = 0.0
-        for ch in self._pump_chs:
-            lo, hi = self._ranges[ch]
-            frac = max(frac, _clamp((self.servo[ch] - lo) / max(hi - lo, 1.0), 0.0, 1.0))
+        # flow from the PWM of the pump's output (the mission's vehicles.pump_servo), whatever
+        # function that output has: DO_SET_SERVO on a plain output or the sprayer's pump
+        ch = self.pump_servo
+        lo, hi = self._ranges[ch]
+        frac = _clamp((self.servo[ch] - lo) / max(hi - lo, 1.0), 0.0, 1.0)
         if self.tank_l <= 0.0:
             frac = 0.0
         self.spray_fraction = frac
@@ -140,8 +108,7 @@ class SprayerMixin:
             self.sprayed_l += used
             if self.tank_l <= 1e-9:
                 self.tank_l = 0.0
-                self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")
-                self._spray_off()
+                self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")  # the pump runs dry
 
     def _sprayer_outputs(self, on: bool, frac: float = 0.0) -> None:
         for ch in self._pump_chs:
@@ -149,16 +116,6 @@ class SprayerMixin:
             self.servo[ch] = int(round(lo + frac * (hi - lo))) if on else lo
         for ch in self._spinner_chs:
             self.servo[ch] = _pwm(self.params["SPRAY_SPINNER"]) if on else self._ranges[ch][0]
-
-    def _spray_off(self) -> None:
-        """Stop all spraying: the sprayer and any pump output set by DO_SET_SERVO."""
-        was = self.sprayer_active or self.spray_fraction > 0
-        self.sprayer_active = False
-        self.spraying = False
-        self._sprayer_outputs(False)
-        self.spray_fraction = 0.0
-        if was:
-            self.event("spray off")
 
 
 def _pwm(v: float) -> int:

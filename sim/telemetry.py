@@ -20,6 +20,14 @@ if TYPE_CHECKING:
     from sim.vehicle import Channel
 
 EKF_READY_FLAGS = 0x33F
+HOME_AT = 20.0 / 41.0  # fraction of the boot after which home is known (SITL: 20 s of 41)
+BOOT_PARAMS = tuple(  # the calibration values SITL announces while it boots (32)
+    [f"BARO{i}_GND_PRESS" for i in (1, 2)] + ["INS_GYR_ID", "INS_ACC_ID", "INS_GYR2_ID",
+                                              "INS_ACC2_ID"]
+    + [f"INS_GYR{s}OFFS_{a}" for s in ("", "2", "3") for a in "XYZ"]
+    + ["INS_GYR1_CALTEMP", "INS_GYR2_CALTEMP", "INS_GYR3_ID", "EK3_SRC1_POSXY"]
+    + [f"INS_ACC{s}OFFS_{a}" for s in ("", "2") for a in "XYZ"]
+    + [f"INS_ACC{s}SCAL_{a}" for s in ("", "2") for a in "XYZ"][:5] + ["STAT_BOOTCNT", "MIS_TOTAL"])
 PARAMS_PER_TICK = 20  # PARAM_VALUEs per client per tick while a list request is served
 
 # Streamable messages (id -> default interval s when a client asks with interval 0)
@@ -136,6 +144,8 @@ class TelemetryMixin:
         return M.MAVLink_attitude_message(self._boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
 
     def _b_local_position_ned(self):
+        if not self.ekf_ready:
+            return None  # SITL sends no LOCAL_POSITION_NED before the position estimate
         return M.MAVLink_local_position_ned_message(self._boot_ms(), self.n, self.e, self.d,
                                                     self.vn, self.ve, self.vd)
 
@@ -202,8 +212,37 @@ class TelemetryMixin:
             flags, var = 0x1 | 0x2 | 0x4 | 0x20 | 0x80, 0.8
         return M.MAVLink_ekf_status_report_message(flags, var, var, var, var, 0.0)
 
+    def home_known(self) -> bool:
+        """Home (and the EKF origin) set: SITL does it ~20 s into its ~41 s boot."""
+        return self.t - self.t_boot >= HOME_AT * self.cfg.boot_s
+
+    def _b_gps_global_origin(self):
+        if not self.home_known():
+            return None
+        o = self.origin
+        return M.MAVLink_gps_global_origin_message(degE7(o.lat_deg), degE7(o.lon_deg),
+                                                   int(o.alt_m * 1000), 0)
+
+    def _unsolicited(self) -> None:
+        """What SITL sends unasked, every second checked: the boot's burst of calibration
+        PARAM_VALUEs (32 in the first 3 s), a TIMESYNC request every 10 s, STAT_RUNTIME every
+        30 s. A client must tolerate all of it."""
+        up = self.t - self.t_boot
+        k = self.unsolicited_k
+        self.unsolicited_k += 1
+        self.next_unsolicited = self.t + 1.0
+        if k < 3:
+            for name in BOOT_PARAMS[k * len(BOOT_PARAMS) // 3:(k + 1) * len(BOOT_PARAMS) // 3]:
+                if name in self.params:
+                    self.broadcast(self.params.param_value(name))
+        if k % 10 == 9:
+            self.broadcast(M.MAVLink_timesync_message(0, int(self.t * 1e9)))
+        if k % 30 == 29 and "STAT_RUNTIME" in self.params:
+            self.params.set("STAT_RUNTIME", int(up))
+            self.broadcast(self.params.param_value("STAT_RUNTIME"))
+
     def _b_home_position(self):
-        if not self.ekf_ready:
+        if not self.home_known():
             return None
         h = self.home
         hn, he, hd = self.home_ned
@@ -243,4 +282,5 @@ TelemetryMixin._builders = {
     M.MAVLINK_MSG_ID_HOME_POSITION: "_b_home_position",
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "_b_extended_sys_state",
     M.MAVLINK_MSG_ID_SYSTEM_TIME: "_b_system_time",
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: "_b_gps_global_origin",
 }

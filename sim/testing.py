@@ -378,5 +378,7 @@ class Direct:
         assert self.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
         assert self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
-        self.run(alt / 2.5 + 4)
-        assert abs(self.v.alt - alt) < 0.5, self.v.alt
+        end = self.v.t + 60.0
+        while abs(self.v.alt - alt) > 0.1 or abs(self.v.vd) > 0.05:  # spool-up, climb, settle
+            assert self.v.t < end, (self.v.alt, self.v.events[-3:])
+            self.run(0.5)

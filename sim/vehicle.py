@@ -80,8 +80,9 @@ class VehicleConfig:
 
     system_id: int
     home: GeoOrigin
-    boot_s: float = 5.0
+    boot_s: float = 41.0
     heading_deg: float = 0.0
+    params: tuple[tuple[str, float], ...] = ()  # applied at boot, as SITL's --defaults
 
     def __post_init__(self) -> None:
         if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 254):
@@ -112,6 +113,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.home = cfg.home  # RTL target, HOME_POSITION, relative altitudes; DO_SET_HOME moves it
         self.home_ned = (0.0, 0.0, 0.0)  # home in the origin's NED frame
         self.params = ParamTable(self._param_specs())
+        self._apply_params(cfg.params)
         self.channels: list[Channel] = []
         self.stats = Stats()
         self.t = t0
@@ -119,7 +121,12 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         # kinematic state (NED, m and m/s)
         self.n = self.e = self.d = 0.0
         self.vn = self.ve = self.vd = 0.0
+        self.an = self.ae = self.ad = 0.0  # acceleration (the controller's jerk limit)
         self.yaw = math.radians(cfg.heading_deg)
+        self.yaw_target: float | None = None  # an explicit yaw from a setpoint
+        self.yaw_track: float | None = None  # bearing to the position target (face travel)
+        self.liftoff_t = t0  # when a takeoff's spool-up ends
+        self.rtl_loiter_until = t0
         # autopilot state
         self.mode = STABILIZE
         self.armed = False
@@ -136,6 +143,9 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.rtl_stage = ""
         self.ekf_ready = False
         self.home_sent = False
+        self.ever_attached = False
+        self.next_unsolicited = t0
+        self.unsolicited_k = 0
         self.last_gcs_hb: float | None = None
         self.gcs_failsafe = False
         self.batt_failsafe = False
@@ -153,6 +163,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
             else 0.0
         self.sprayed_l = 0.0
         self.spray_fraction = 0.0
+        self.pump_servo = 9  # the output whose PWM is the pump (the world sets the mission's)
         # missions
         self.store: dict[int, list[Item]] = {MISSION: [], FENCE: [], 2: []}
         self.fence_polys: list[list[tuple[float, float]]] = []
@@ -167,7 +178,18 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
     def _param_specs(self):
         return ardupilot_specs(self.sysid)
 
+    def _apply_params(self, values) -> None:
+        """Boot-time values (a .parm file): stored as PARAM_SET stores them; a name this
+        autopilot does not have is a ValueError naming it."""
+        for name, value in values:
+            if self.params.set(name, value, clamp=False) is None:
+                raise ValueError(f"--params: {name} = {value!r}: no such parameter on "
+                                 f"{type(self).__name__}")
+
     def attach(self, ch: Channel) -> None:
+        if not self.ever_attached:  # SITL boots when its first client connects
+            self.ever_attached = True
+            self.t_boot = self.ground_since = self.next_unsolicited = self.t
         ch.transfers = MissionTransfers(self.store, self._on_stored, self._home_item)
         self.channels.append(ch)
 
@@ -250,7 +272,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
                 self.gcs_failsafe = False
                 self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
-    _mygcs_param = "SYSID_MYGCS"
+    _mygcs_param = "MAV_GCS_SYSID"  # SYSID_MYGCS before ArduCopter 4.7
 
     def _h_set_mode(self, msg, ch) -> None:
         """SET_MODE (the message): ArduCopter 4.7 changes mode and sends no COMMAND_ACK (only
@@ -335,6 +357,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.ground_since = self.t
         self.tgt = (self.n, self.e, self.d)
         self.event("armed")
+        self.text(M.MAV_SEVERITY_INFO, "Arming motors")
         self._on_armed()
         return ACCEPTED
 
@@ -343,12 +366,14 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
             self._auto_start()
 
     def _prearm_failure(self) -> str:
-        if self.t - self.t_boot < min(2.0, self.cfg.boot_s):
-            return "PreArm: Gyros still settling"
+        """Why arming fails now ('' if it may): the checks ArduCopter runs on an arm command,
+        reported with its "Arm: " prefix (SITL: every mode fails until the EKF is ready)."""
+        if not self.home_known():
+            return "Arm: AHRS: waiting for home"
+        if not self.ekf_ready:
+            return "Arm: Accels inconsistent"  # what SITL says between home and the EKF
         if self.mode not in ARMABLE:
             return "Arm: Mode not armable"
-        if self.mode in NEEDS_POSITION | {GUIDED} and not self.ekf_ready:
-            return "PreArm: Need Position Estimate"
         if self.batt_failsafe:
             return "PreArm: Battery failsafe"
         if self._fence_enabled() and self._fence_breach_reason():
@@ -364,9 +389,9 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.armed = False
         self.climb_to = None
         self.fence_breached = False
-        self._spray_off()
         self.auto_running = False
         self.event("disarmed:" + why)
+        self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
         return ACCEPTED
 
     _commands: dict[int, str] = {}  # MAV_CMD -> handler method name
@@ -391,6 +416,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.event(f"mode {MODE_NAMES.get(prev)}->{MODE_NAMES[mode]} {reason}".strip())
         self.tgt_vel = None
         self.tgt_ff = None
+        self.yaw_target = self.yaw_track = None
         if prev == AUTO:
             self.auto_running = False
         self.speed_override = None
@@ -407,7 +433,6 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         if mode == LAND:
             self.tgt = (self.n, self.e, self.d)
         if mode in (RTL, LAND):
-            self._spray_off()
             self.rtl_stage = "climb" if mode == RTL else "land"
         if mode == AUTO and self.armed and not (self.landed and self._auto_waits_on_ground):
             self._auto_start()  # in the air; on the ground ArduCopter waits for MISSION_START
@@ -441,15 +466,17 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         if not self.ekf_ready and self.t - self.t_boot >= self.cfg.boot_s:
             self.ekf_ready = True
             self.text(M.MAV_SEVERITY_INFO, self._ekf_ready_text)
-        if self.ekf_ready and not self.home_sent:
-            self.home_sent = True
+        if not self.home_sent and self.home_known():
+            self.home_sent = True  # SITL: origin and home are set ~20 s into its 41 s boot
             self.broadcast(self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
+            self.broadcast(self.build(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
+        if self.t >= self.next_unsolicited:
+            self._unsolicited()
         # auto-disarm on the ground
         delay = self.params["DISARM_DELAY"] if "DISARM_DELAY" in self.params else 10
         if self.armed and self.landed and self.climb_to is None and delay > 0 and \
                 self.t - max(self.arm_t, self.ground_since) >= delay:
             self.disarm(why="auto")
-            self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
         self._failsafes()
 
     # sprayer, outputs, tank, interlock: sim/sprayer.py (SprayerMixin)

@@ -105,9 +105,11 @@ class World:
         self._tank_setup()
 
     def _tank_setup(self) -> None:
-        """Size each tank so that full pump empties it when the mission's payload is spent."""
+        """Size each tank so that full pump empties it when the mission's payload is spent, and
+        take each pump from the mission's output (vehicles.pump_servo), whatever its function."""
         vm = self.mission.vehicles
         for v in self.vehicles:
+            v.pump_servo = int(vm.pump_servo)
             if self.max_rate > 0 and "SIM_PUMP_LPS" in v.params:
                 litres = vm.payload / self.max_rate * self.ts * v.params["SIM_PUMP_LPS"]
                 v.params.set("SIM_TANK_L", litres)

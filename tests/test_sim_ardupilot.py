@@ -367,7 +367,7 @@ def test_heartbeat_flags_and_system_status_as_arducopter():
     assert d.v.heartbeat().system_status == M.MAV_STATE_ACTIVE
     d.v.params.set("FS_GCS_ENABLE", 7)  # 7: Brake (or Land)
     d.v.params.set("FS_GCS_TIMEOUT", 5)
-    # any heartbeat type from SYSID_MYGCS counts (ArduPilot checks only the system id)
+    # any heartbeat type from MAV_GCS_SYSID counts (ArduPilot checks only the system id)
     d.deliver(M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 0, 3))
     d.run(4.0)
     assert not d.v.gcs_failsafe

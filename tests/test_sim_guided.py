@@ -206,12 +206,12 @@ def test_parameters(emulator):
         count = m.param_count
         got[m.param_id] = (m.param_value, m.param_index, m.param_type)
     assert sorted(i for _, i, _ in got.values()) == list(range(count))
-    for name in ("SYSID_THISMAV", "SYSID_MYGCS", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "WPNAV_SPEED",
+    for name in ("MAV_SYSID", "MAV_GCS_SYSID", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "WPNAV_SPEED",
                  "DISARM_DELAY", "BATT_CAPACITY", "SPRAY_ENABLE", "SPRAY_PUMP_RATE",
                  "SPRAY_PUMP_MIN", "SPRAY_SPEED_MIN", "SPRAY_SPINNER",
                  *(f"SERVO{c}_FUNCTION" for c in range(9, 17))):
         assert name in got, name
-    assert got["SYSID_THISMAV"][0] == 1 and got["SYSID_MYGCS"][0] == 255
+    assert got["MAV_SYSID"][0] == 1 and got["MAV_GCS_SYSID"][0] == 255
     assert got["SERVO9_FUNCTION"][0] == 22  # the pump
     # read by name and by index
     g.mav.param_request_read_send(1, 0, b"WPNAV_SPEED", -1)

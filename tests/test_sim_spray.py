@@ -144,12 +144,12 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
 
 
 def test_gcs_failsafe_needs_the_right_sysid(flying):
-    """Heartbeats from a GCS whose id is not SYSID_MYGCS do not count (a classic pitfall)."""
+    """Heartbeats from a GCS whose id is not MAV_GCS_SYSID do not count (a classic pitfall)."""
     th, g = flying
-    set_param(g, "SYSID_MYGCS", 250)
+    set_param(g, "MAV_GCS_SYSID", 250)
     set_param(g, "FS_GCS_ENABLE", 5)  # 5 = LAND
     other = Gcs(th.addresses[0][1], source_system=250)
-    ours = HeartbeatThread(th.addresses[0][1]).start()  # id 255 beats, but is not SYSID_MYGCS
+    ours = HeartbeatThread(th.addresses[0][1]).start()  # id 255 beats, but is not MAV_GCS_SYSID
     try:
         ready_gcs(g)
         assert g.set_mode(4) == 0

@@ -266,6 +266,7 @@ class VehicleSpec:
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
     paths_m: tuple[np.ndarray, ...] | None = None
+    pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
 
     def __post_init__(self) -> None:
         _integer("vehicles.count", self.count, 1, 256)
@@ -287,6 +288,7 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        _integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 
