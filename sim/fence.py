@@ -15,6 +15,10 @@ from sim.mission_proto import Item
 from sim.params import at_use
 
 FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
+AVOID_FRAC = 0.25  # AC_Avoid's stopping curve, a fraction of WPNAV_ACCEL (fitted: SITL stopped at
+# 58.2 m on a 60 m circle with FENCE_MARGIN 2)
+
+
 
 
 def inside(n: float, e: float, poly: list[tuple[float, float]]) -> bool:
@@ -113,12 +117,12 @@ class FenceMixin:
                     walls.extend(_edges_near(self.n, self.e, poly, margin))
         for un, ue, togo in walls:
             out = vn * un + ve * ue
-            lim = sqrt_controller(max(togo, 0.0), KP, acc)
+            lim = sqrt_controller(max(togo, 0.0), KP, AVOID_FRAC * acc)
             if out > lim:
                 vn, ve = vn - (out - lim) * un, ve - (out - lim) * ue
         if ftype & 1:
             climb_lim = sqrt_controller(max(p["FENCE_ALT_MAX"] - margin - self.alt_above_home,
-                                            0.0), KP, acc)
+                                            0.0), KP, AVOID_FRAC * acc)
             vd = max(vd, -climb_lim)
         return vn, ve, vd
 

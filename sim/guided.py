@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 from sim.consts import GUIDED, M
-from sim.params import at_use
 
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 
@@ -61,12 +60,12 @@ class GuidedMixin:
         return self.mode == GUIDED
 
     def _guided_stop(self, why: str) -> None:
-        """ArduCopter's mode_guided.init(true) on invalid input: stop and hold where we are."""
+        """ArduCopter's mode_guided.init(true) on invalid input: brake (at the controller's
+        acceleration and jerk) and hold where the copter stops."""
         self.stats.ignored[why] += 1
-        acc = at_use(self.params.values, "WPNAV_ACCEL") / 100
-        k = self.ground_speed / (2.0 * acc)  # braking distance v^2 / 2a along the velocity
-        self.tgt = (self.n + self.vn * k, self.e + self.ve * k, self.d)
-        self.tgt_vel = None
+        self.tgt = (self.n, self.e, self.d)
+        self.tgt_vel = (0.0, 0.0, 0.0)
+        self.tgt_vel_t = self.t
         self.tgt_ff = None
         self.climb_to = None
         self.event("guided stop: " + why)

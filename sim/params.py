@@ -26,6 +26,7 @@ class ParamSpec:
 
 
 SITL_PARAMS = Path(__file__).parent / "data" / "arducopter-4.7-sitl.params"
+SPRAY_DRONE_PARM = Path(__file__).parent / "params" / "spray-drone.parm"  # the missions' config
 
 
 @lru_cache(maxsize=1)

@@ -108,6 +108,7 @@ class SprayerMixin:
             self.sprayed_l += used
             if self.tank_l <= 1e-9:
                 self.tank_l = 0.0
+                self.spray_fraction = 0.0
                 self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")  # the pump runs dry
 
     def _sprayer_outputs(self, on: bool, frac: float = 0.0) -> None:

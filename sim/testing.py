@@ -175,10 +175,20 @@ class HeartbeatThread(Repeater):
         )
 
 
+def spray_drone() -> tuple[tuple[str, float], ...]:
+    """The bundled missions' autopilot configuration (sim/params/spray-drone.parm)."""
+    from sim.params import SPRAY_DRONE_PARM, read_parm
+
+    return tuple(read_parm(SPRAY_DRONE_PARM))
+
+
 @contextmanager
-def emulator_and_gcs(speedup: float) -> Iterator[tuple[object, Gcs]]:
-    """One emulated vehicle on an ephemeral port and a blocking GCS that has seen its heartbeat."""
-    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=speedup))
+def emulator_and_gcs(speedup: float, boot_s: float = 41.0,
+                     params: tuple = ()) -> Iterator[tuple[object, Gcs]]:
+    """One emulated vehicle on an ephemeral port and a blocking GCS that has seen its heartbeat
+    (``boot_s``: SITL's ~41 s unless a test shortens it; ``params``: a .parm's values)."""
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=speedup, boot_s=boot_s,
+                                       params=params))
     th.start()
     g = Gcs(th.addresses[0][1])
     try:
@@ -325,12 +335,13 @@ class Direct:
     """Drive one Vehicle without sockets or wall time: messages go through a real MAVLink
     pack/parse round trip, time advances in 0.05 s physics steps."""
 
-    def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255) -> None:
+    def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255,
+                 params: tuple = ()) -> None:
         from cropduster.link.codec import new_mavlink
         from sim.emulator import DEFAULT_HOME
 
         cls = Vehicle if cls is None else cls
-        self.v = cls(VehicleConfig(1, DEFAULT_HOME, boot_s=boot_s))
+        self.v = cls(VehicleConfig(1, DEFAULT_HOME, boot_s=boot_s, params=params))
         self.ch = RecordingChannel()
         self.v.attach(self.ch)
         self.gcs = new_mavlink(source_system, 190)

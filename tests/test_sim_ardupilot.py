@@ -34,7 +34,7 @@ def test_partial_position_mask_ignores_the_position_and_stops(mask):
     d.run(10.0)
     v = d.v
     assert abs(v.alt - 10.0) < 0.3  # z = -5 is not used even when its bit is clear
-    assert n0 <= v.n < n0 + 6.0 and abs(v.e - e0) < 0.5  # braked, not on to 30 or back to 0
+    assert n0 <= v.n < 20.0 and abs(v.e - e0) < 0.5  # braked, not on to 30 or back to 0
     assert v.ground_speed < 0.1
     assert v.stats.ignored["setpoint_invalid_mask"] == 1
 
@@ -44,6 +44,8 @@ def test_one_position_bit_with_velocity_is_a_velocity_command():
     d.fly(10.0)
     # ignore x only; velocity used: ArduCopter flies the velocity, y and z are not targets
     d.local(50.0, 50.0, -20.0, mask=0b110111000001, vn=1.0)
+    d.run(2.5)
+    d.local(50.0, 50.0, -20.0, mask=0b110111000001, vn=1.0)  # within GUID_TIMEOUT (3 s)
     d.run(2.5)
     assert d.v.vn == pytest.approx(1.0, abs=0.05)
     assert abs(d.v.e) < 0.1 and abs(d.v.alt - 10.0) < 0.1
@@ -60,7 +62,7 @@ def test_nan_in_a_used_field_and_bad_frames_stop_the_vehicle():
     moving_north(d)
     d.local(30.0, 0.0, -10.0, frame=M.MAV_FRAME_MISSION)  # unsupported frame: stop
     d.run(6.0)
-    assert d.v.ground_speed < 0.1 and d.v.n < 25.0
+    assert d.v.ground_speed < 0.1 and d.v.n < 28.0  # braked short of the 30 m target
     assert d.v.stats.ignored[f"setpoint_frame:{M.MAV_FRAME_MISSION}"] == 1
 
 
@@ -92,6 +94,13 @@ def fence_square(d: Direct, half: float = 25.0) -> None:
     d.v._on_stored(FENCE)
 
 
+def teleport(d: Direct, n: float, e: float, alt: float) -> None:
+    """Put the vehicle somewhere at once (as a GPS glitch does): the only way across an
+    enabled fence, since targets outside it are ignored and velocities stop short of it."""
+    d.v.n, d.v.e, d.v.d = n, e, -alt
+    d.v.vn = d.v.ve = d.v.vd = d.v.an = d.v.ae = d.v.ad = 0.0
+
+
 def run_until(d: Direct, pred, secs: float) -> None:
     end = d.v.t + secs
     while not pred(d.v):
@@ -105,16 +114,20 @@ def test_fence_breach_clears_when_back_inside_so_a_second_breach_acts_again():
     d.v.params.set("FENCE_TYPE", 4)
     fence_square(d)
     d.fly(10.0)
-    d.local(60.0, 0.0, -10.0)
-    run_until(d, lambda v: v.mode == 6, 20.0)  # RTL at the breach
-    assert d.v.fence_breached and 25.0 <= d.v.n < 27.0
+    d.local(60.0, 0.0, -10.0)  # outside the fence: ignored without a word (SITL)
+    d.run(3.0)
+    assert d.v.mode == 4 and d.v.ground_speed < 0.1
+    assert d.v.stats.ignored["setpoint_outside_fence"] == 1
+    teleport(d, 26.0, 0.0, 10.0)
+    run_until(d, lambda v: v.mode == 6, 2.0)  # RTL at the breach
+    assert d.v.fence_breached
     run_until(d, lambda v: not v.fence_breached, 20.0)  # back inside: cleared, still flying
     assert not d.v.landed and d.v.n < 25.0
     assert any(s == "fence breach cleared" for _t, s in d.v.events)
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC
-    d.local(60.0, 0.0, -10.0)
-    d.run(20.0)
-    assert d.v.mode == 6 and d.v.n < 40.0  # the second breach triggered RTL again
+    teleport(d, 26.0, 0.0, 10.0)
+    d.run(1.0)
+    assert d.v.mode == 6  # the second breach triggered RTL again
     assert sum("Fence Breach" in s for _t, _sev, s in d.v.statustexts) == 2
 
 
@@ -125,8 +138,8 @@ def test_fence_breach_clears_on_disarm():
     d.v.params.set("FENCE_ALT_MAX", 10)
     d.v.params.set("FENCE_ACTION", 2)  # LAND
     d.fly(8.0)
-    d.local(0.0, 0.0, -12.0)
-    run_until(d, lambda v: v.fence_breached, 10.0)
+    teleport(d, 0.0, 0.0, 12.0)
+    run_until(d, lambda v: v.fence_breached, 1.0)
     assert d.v.mode == 9
     d.run(60.0)
     assert not d.v.armed and d.v.landed
@@ -138,8 +151,8 @@ def test_circle_fence_rtl_and_give_up_land():
     for k, val in (("FENCE_ENABLE", 1), ("FENCE_TYPE", 2), ("FENCE_RADIUS", 40)):
         d.v.params.set(k, val)
     d.fly(10.0)
-    d.local(0.0, 60.0, -10.0)
-    d.run(15.0)
+    teleport(d, 0.0, 45.0, 10.0)
+    d.run(1.0)
     assert d.v.mode == 6 and any("Fence Breach: circle" in s for _t, _sv, s in d.v.statustexts)
     # more than 100 m outside when the breach is detected: LAND instead of RTL
     d2 = Direct()
@@ -159,51 +172,61 @@ def spraying_then(d: Direct) -> None:
 
 
 @pytest.mark.parametrize("mode", [6, 9])  # RTL, LAND
-def test_spray_interlock_in_rtl_and_land(mode):
+def test_no_spray_interlock_a_pump_output_persists_through_rtl_land_and_disarm(mode):
+    # SITL (ArduCopter 4.7): a DO_SET_SERVO output without a function kept its 1500 us through
+    # RTL, LAND and disarm; turning the pump off is the planner's job (issue 8 item 8)
     d = Direct()
     spraying_then(d)
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500) == ACC
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, mode) == ACC
-    d.run(0.5)
-    assert d.v.spray_fraction == 0
-    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == TEMP
-    assert d.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500) == TEMP  # the spinner too
-    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
-    assert any("Sprayer: refused" in s for _t, _sv, s in d.v.statustexts)
-    d.v.servo[9] = 2000  # even a direct write (a bug elsewhere) is clamped by the next step
     d.run(1.0)
-    assert d.v.spray_fraction == 0 and d.v.servo[9] == 1000
-    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == ACC  # turning it off is fine
-
-
-def test_spray_interlock_after_gcs_failsafe():
-    d = Direct()
-    spraying_then(d)
-    d.v.params.set("FS_GCS_ENABLE", 1)
-    d.v.params.set("FS_GCS_TIMEOUT", 5)
-    d.heartbeat()
-    d.run(6.0)  # silence: failsafe -> RTL
-    assert d.v.gcs_failsafe and d.v.mode == 6
-    d.v.set_mode(4)  # even out of RTL, the failsafe holds the lock until cleared
-    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
-    d.run(5.0)
+    assert d.v.servo[9] == 1800 and d.v.servo[10] == 1500 and d.v.spray_fraction > 0.5
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == ACC  # nothing is refused
+    for _ in range(120):
+        if not d.v.armed:
+            break
+        d.run(1.0)
+    assert not d.v.armed and d.v.landed
+    assert d.v.servo[9] == 2000 and d.v.servo[10] == 1500  # still on after disarm
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == ACC  # the client turns it off
+    d.run(0.1)
     assert d.v.spray_fraction == 0
-    d.heartbeat()  # failsafe cleared, GUIDED: spraying allowed again
-    assert not d.v.gcs_failsafe
-    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == ACC
 
 
-def test_spray_interlock_empty_tank():
+def test_sprayer_sprays_on_through_a_gcs_failsafe_rtl():
+    # ArduPilot issue #23927: AC_Sprayer keeps spraying through an RTL failsafe (as long as
+    # the ground speed is above SPRAY_SPEED_MIN); only the planner can prevent it
+    d = Direct()
+    for name, value in (("SPRAY_ENABLE", 1), ("SERVO9_FUNCTION", 22), ("SERVO9_MIN", 1000),
+                        ("SERVO9_MAX", 2000)):
+        d.v.params.set(name, value)
+    d.v._refresh_outputs()
+    d.fly(10.0)
+    d.v.params.set("FS_GCS_ENABLE", 1)
+    d.heartbeat()
+    d.local(60.0, 0.0, -10.0)
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == ACC
+    d.run(6.0)  # > FS_GCS_TIMEOUT of silence: RTL, on its way home at speed
+    assert d.v.gcs_failsafe and d.v.mode == 6
+    sprayed = []
+    for _ in range(300):
+        d.run(0.1)
+        sprayed.append((d.v.rtl_stage, d.v.spray_fraction))
+    assert any(st == "return" and f > 0 for st, f in sprayed)  # spraying on the way home
+
+
+def test_empty_tank_stops_the_flow_but_refuses_nothing():
     d = Direct()
     d.v.params.set("SIM_TANK_L", 0.2)
     d.v._param_changed("SIM_TANK_L")
     spraying_then(d)
     d.run(3.0)
-    assert d.v.tank_l == 0
-    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == TEMP
-    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == TEMP
+    assert d.v.tank_l == 0 and d.v.spray_fraction == 0
+    assert any("tank empty" in s for _t, _sv, s in d.v.statustexts)
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == ACC
 
 
-def test_px4_spray_interlock_in_return():
+def test_px4_actuator_persists_through_return():
     d = Direct(cls=Px4Vehicle)
     d.run(1.2)
     v = d.v
@@ -215,10 +238,10 @@ def test_px4_spray_interlock_in_return():
     d.run(0.5)
     assert v.spray_fraction > 0.5
     assert d.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH) == ACC
-    d.run(0.5)
-    assert v.spray_fraction == 0
-    assert d.command(M.MAV_CMD_DO_SET_ACTUATOR, 1.0) == TEMP
     d.run(1.0)
+    assert v.spray_fraction > 0.5  # no interlock: the planner turns the pump off
+    assert d.command(M.MAV_CMD_DO_SET_ACTUATOR, -1.0) == ACC
+    d.run(0.1)
     assert v.spray_fraction == 0
 
 
@@ -272,9 +295,11 @@ def test_force_arm_2989_and_force_disarm_21196():
 
 def test_takeoff_refused_before_position_ready_after_arming_in_stabilize():
     d = Direct(boot_s=30.0)
-    d.run(3.0)  # gyros settled, no position estimate yet
+    d.run(3.0)  # no position estimate yet: SITL refuses to arm in any mode ...
     assert not d.v.ekf_ready
-    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC  # STABILIZE arms without GPS
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
+    assert any(s == "Arm: AHRS: waiting for home" for _t, _sv, s in d.v.statustexts)
+    assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == ACC  # ... unless forced
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC  # GUIDED is accepted (as SITL)
     assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10) == M.MAV_RESULT_FAILED
     assert d.v.landed and d.v.climb_to is None
@@ -299,7 +324,7 @@ def test_auto_on_the_ground_waits_for_mission_start():
     d.run(3.0)
     assert d.v.landed and not d.v.auto_running and d.v.alt == 0
     assert d.command(M.MAV_CMD_MISSION_START) == ACC
-    d.run(3.0)
+    d.run(8.0)  # 3 s of spool-up, then the climb
     assert not d.v.landed and d.v.alt > 2.0
 
 
@@ -312,7 +337,7 @@ def test_param_list_requests_are_drained_per_tick_and_coalesced(cls):
     d.v.emit(d.ch)
     first = d.ch.of("PARAM_VALUE")
     assert 0 < len(first) <= 20
-    for _ in range(50):
+    for _ in range(100):
         d.v.emit(d.ch)
     values = d.ch.of("PARAM_VALUE")
     count = values[0].param_count
@@ -363,7 +388,7 @@ def test_heartbeat_flags_and_system_status_as_arducopter():
     assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
     assert d.v.heartbeat().system_status == M.MAV_STATE_STANDBY  # armed but landed
     assert d.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == ACC
-    d.run(1.0)
+    d.run(4.0)  # spool-up, then off the ground
     assert d.v.heartbeat().system_status == M.MAV_STATE_ACTIVE
     d.v.params.set("FS_GCS_ENABLE", 7)  # 7: Brake (or Land)
     d.v.params.set("FS_GCS_TIMEOUT", 5)

@@ -6,7 +6,17 @@ import math
 
 import pytest
 
-from sim.testing import M, download, emulator_and_gcs, event_where, item, ready_gcs, take_off, upload
+from sim.testing import (
+    M,
+    Repeater,
+    download,
+    emulator_and_gcs,
+    item,
+    ready_gcs,
+    spray_drone,
+    take_off,
+    upload,
+)
 
 SPEEDUP = 20.0
 
@@ -15,7 +25,7 @@ FIELDS = ("seq", "frame", "command", "param1", "param2", "param3", "param4", "x"
 
 @pytest.fixture
 def gcs():
-    with emulator_and_gcs(SPEEDUP) as pair:
+    with emulator_and_gcs(SPEEDUP, boot_s=10.0, params=spray_drone()) as pair:
         yield pair
 
 
@@ -155,20 +165,28 @@ def test_auto_flight(gcs):
     assert spray > 1000 and servo11 == 1600
     x, y, z, _ = track[-1]
     assert math.hypot(x, y) < 1.5 and abs(z) < 0.05  # landed at home
-    assert v.spray_fraction == 0  # RTL switched spraying off
+    assert v.spray_fraction == 0  # disarmed: AC_Sprayer stops (RTL itself does not)
 
 
-def test_fence_breach_triggers_rtl(gcs):
+def test_fence_ignores_a_target_outside_and_stops_a_velocity_short_of_it(gcs):
+    # ArduCopter 4.7 SITL: a GUIDED target outside an enabled fence is dropped without a word
+    # (the copter does not move); a velocity into it stops FENCE_MARGIN (2 m) inside, no breach
     th, g = gcs
     v = th.vehicles[0]
     assert upload(g, fence_items(v, 25.0), mission_type=1) == M.MAV_MISSION_ACCEPTED
     g.mav.param_set_send(1, 0, b"FENCE_ENABLE", 1, M.MAV_PARAM_TYPE_INT8)
     assert g.recv("PARAM_VALUE", cond=lambda m: m.param_id == "FENCE_ENABLE").param_value == 1
     take_off(g, 10.0)
-    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1900) == 0
     g.goto_local(60.0, 0.0, -10.0)
-    assert g.wait("HEARTBEAT", lambda m: m.custom_mode == 6) is not None
-    assert g.wait_text("Fence Breach") is not None
-    _t, (n, _e, _alt) = event_where(v, "fence breach polygon")
-    assert 25.0 <= n < 27.0  # caught just past the edge (5 m/s, physics steps <= 0.25 s)
-    assert th.call(lambda: v.spray_fraction) == 0
+    up = th.call(lambda: v.t - v.t_boot)
+    lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 5.0)
+    assert abs(lp.x) < 0.5 and th.call(lambda: v.mode) == 4
+    assert th.call(lambda: v.stats.ignored["setpoint_outside_fence"]) == 1
+    with Repeater(th.addresses[0][1], lambda mav: mav.set_position_target_local_ned_send(
+            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 4.0, 0, 0, 0, 0, 0, 0, 0),
+            period=0.05):
+        up = th.call(lambda: v.t - v.t_boot)
+        lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 15.0, timeout=30)
+    assert 22.0 < lp.x < 24.0  # 25 - FENCE_MARGIN (SITL: 58.2 m on a 60 m circle)
+    assert th.call(lambda: (v.mode, v.fence_breached)) == (4, False)
+    assert not any("Fence" in s for _t, _sv, s in v.statustexts)

@@ -6,15 +6,26 @@ import math
 
 import pytest
 
-from sim.testing import Direct, Gcs, HeartbeatThread, M, emulator_and_gcs, event_where, ready_gcs, take_off
+from sim.testing import (
+    Direct,
+    Gcs,
+    HeartbeatThread,
+    M,
+    emulator_and_gcs,
+    event_where,
+    ready_gcs,
+    spray_drone,
+    take_off,
+)
 
 SPEEDUP = 20.0
 
 
 @pytest.fixture
 def flying():
-    """A vehicle in GUIDED at 10 m with streams on; yields (emulator thread, gcs)."""
-    with emulator_and_gcs(SPEEDUP) as pair:
+    """One spray drone (the missions' configuration), its boot shortened to 10 s; yields
+    (emulator thread, gcs)."""
+    with emulator_and_gcs(SPEEDUP, boot_s=10.0, params=spray_drone()) as pair:
         yield pair
 
 
@@ -44,33 +55,34 @@ def ardupilot_pump_pwm(speed_m_s: float, rate_pct: float, min_pct: float) -> flo
     return 1000.0 + 1000.0 * pos / 10000.0
 
 
-def test_sprayer_rate_follows_ground_speed(flying):
-    th, g = flying
-    set_param(g, "SPRAY_PUMP_RATE", 15)
-    set_param(g, "SPRAY_PUMP_MIN", 5)
-    take_off(g, 10.0)
-    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_ACCEPTED
-    # hovering (below SPRAY_SPEED_MIN = 1 m/s): the pump stays off
-    m = wait_sim(g, th.vehicles[0], 2.0)
-    assert m.servo9_raw == 1000 and m.servo10_raw == 1000
+def test_sprayer_rate_follows_ground_speed():
+    """AC_Sprayer's law on the spray-drone configuration (physics only: driven directly)."""
+    d = Direct(params=spray_drone())
+    d.v.params.set("SPRAY_PUMP_RATE", 15)
+    d.v.params.set("SPRAY_PUMP_MIN", 5)
+    d.fly(10.0)
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_ACCEPTED
+    d.run(2.0)  # hovering (below SPRAY_SPEED_MIN = 1 m/s): the pump stays off
+    assert d.v.servo[9] == 1000 and d.v.servo[10] == 1000
+    vel = 0b110111000111
     for speed in (3.0, 4.5):
-        velocity(g, speed, 0.0)
-        g.wait("LOCAL_POSITION_NED", lambda m, s=speed: abs(math.hypot(m.vx, m.vy) - s) < 0.01)
-        want = ardupilot_pump_pwm(speed, 15, 5)
-        m = g.wait("SERVO_OUTPUT_RAW", lambda m, w=want: abs(m.servo9_raw - w) <= 2)
-        assert m is not None, f"pump never reached {want}"
-        assert m.servo10_raw == 1300  # SPRAY_SPINNER
-    # stop: after the off delay the pump is off again, and litres were used only while pumping
-    velocity(g, 0.0, 0.0)
-    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
-    v = th.vehicles[0]
+        for _ in range(40):  # a velocity stream (GUID_TIMEOUT is 3 s) until the speed holds
+            d.local(0, 0, 0, mask=vel, vn=speed)
+            d.run(0.5)
+        assert d.v.ground_speed == pytest.approx(speed, abs=0.005)
+        assert abs(d.v.servo[9] - ardupilot_pump_pwm(d.v.ground_speed, 15, 5)) <= 1
+        assert d.v.servo[10] == 1300  # SPRAY_SPINNER
+    for _ in range(10):  # stop: after the 1 s off delay the pump is off again
+        d.local(0, 0, 0, mask=vel)
+        d.run(0.5)
+    assert d.v.servo[9] == 1000
+    v = d.v
     assert v.sprayed_l > 0 and v.tank_l == pytest.approx(10.0 - v.sprayed_l)
-    # DO_SPRAYER off keeps it off even when moving
-    assert g.command(M.MAV_CMD_DO_SPRAYER, 0) == 0
-    velocity(g, 4.0, 0.0)
-    g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx - 4.0) < 0.01)
-    m = wait_sim(g, v, 2.0)
-    assert m.servo9_raw == 1000
+    assert d.command(M.MAV_CMD_DO_SPRAYER, 0) == 0  # off keeps it off even when moving
+    for _ in range(8):
+        d.local(0, 0, 0, mask=vel, vn=4.0)
+        d.run(0.5)
+    assert d.v.ground_speed > 3.0 and d.v.servo[9] == 1000
 
 
 def test_pump_pwm_sets_flow_and_tank_runs_dry(flying):
@@ -88,27 +100,32 @@ def test_pump_pwm_sets_flow_and_tank_runs_dry(flying):
     t1, l1 = th.call(lambda: (v.t, v.sprayed_l))
     assert (l1 - l0) / (t1 - t0) == pytest.approx(0.05, rel=1e-6)
     assert th.call(lambda: v.spray_fraction) == pytest.approx(0.5)
-    # full flow until the tank is empty: spraying stops and says so
+    # full flow until the tank is empty: the flow stops and says so; the PWM stays (the
+    # autopilot knows nothing of the tank) and nothing is refused
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == 0
     assert g.wait_text("Sprayer: tank empty", timeout=10) is not None
-    assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
     assert v.tank_l == 0 and v.sprayed_l == pytest.approx(0.6)
-    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED  # empty
-    assert v.spray_fraction == 0
+    assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_ACCEPTED
+    assert th.call(lambda: v.spray_fraction) == 0
 
 
 @pytest.mark.parametrize("mode", [6, 9])  # RTL, LAND
-def test_spraying_stops_on_rtl_and_land(flying, mode):
+def test_spraying_goes_on_in_rtl_and_land_until_the_client_stops_it(flying, mode):
+    # as ArduPilot: no interlock; the pump output keeps its PWM (SITL: servo 10 kept 1500 us
+    # through RTL, LAND and disarm), so the planner must turn it off itself
     th, g = flying
     take_off(g, 10.0)
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == 0
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1800) is not None
     assert g.set_mode(mode) == 0
+    v = th.vehicles[0]
+    m = wait_sim(g, v, 2.0)
+    assert m.servo9_raw == 1800 and th.call(lambda: v.spray_fraction) > 0.5
+    assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == 0
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw == 1000) is not None
-    assert th.vehicles[0].spray_fraction == 0
 
 
-def test_gcs_failsafe_rtl_with_spray_off(flying):
+def test_gcs_failsafe_rtl_sprays_on(flying):
     th, g = flying
     beats = HeartbeatThread(th.addresses[0][1]).start()  # beats even while this thread is busy
     set_param(g, "FS_GCS_ENABLE", 1)
@@ -121,7 +138,8 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo9_raw > 1000) is not None
     v = th.vehicles[0]
     assert th.call(lambda: v.mode) == 4  # heartbeats keep it in GUIDED
-    # the GCS goes silent: after FS_GCS_TIMEOUT (30 s) the copter RTLs, spray off
+    # the GCS goes silent: after FS_GCS_TIMEOUT (30 s) the copter RTLs, spraying on (ArduPilot
+    # issue #23927: AC_Sprayer keeps running through an RTL failsafe)
     beats.close()
     hb = g.wait("HEARTBEAT", lambda m: m.custom_mode == 6, timeout=40 / SPEEDUP + 5)
     assert hb is not None
@@ -131,8 +149,10 @@ def test_gcs_failsafe_rtl_with_spray_off(flying):
     ev = [(t, e) for t, e in list(v.events) if "RTL" in e]
     assert ev[0][0] == t_fs
     assert 30.0 <= t_fs - v.last_gcs_hb <= 30.2, ev  # FS_GCS_TIMEOUT after the last beat
-    m = g.wait("SERVO_OUTPUT_RAW", lambda m: m.time_usec / 1e6 > t_fs + 0.1)
-    assert m.servo9_raw == 1000 and m.servo10_raw == 1000
+    # (the 3 s velocity command had timed out: hovering, below SPRAY_SPEED_MIN, the pump had
+    # paused) on the way home it is fast again, and AC_Sprayer pumps
+    m = g.wait("SERVO_OUTPUT_RAW", lambda m: m.time_usec / 1e6 > t_fs and m.servo9_raw > 1000)
+    assert m is not None and m.servo10_raw == 1300
     # it flies home, lands, disarms
     hb = g.wait(
         "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=120 / SPEEDUP + 5
@@ -165,7 +185,7 @@ def test_gcs_failsafe_needs_the_right_sysid(flying):
         other.close()
 
 
-def test_low_battery_failsafe_rtl_with_spray_off(flying):
+def test_low_battery_failsafe_rtl_keeps_the_pump(flying):
     th, g = flying
     set_param(g, "BATT_CAPACITY", 200)  # mAh: ~20 A in the air uses it in ~36 s
     set_param(g, "BATT_LOW_MAH", 150)  # failsafe once less than 150 mAh remain
@@ -180,7 +200,7 @@ def test_low_battery_failsafe_rtl_with_spray_off(flying):
     v = th.vehicles[0]
     used = float(text.split("used")[1].split("mAh")[0])
     assert 50 <= used <= 52  # it fired once 200 - 150 mAh were used (to within a tick)
-    assert v.spray_fraction == 0 and v.servo[9] == 1000
+    assert v.servo[9] == 1800 and v.spray_fraction > 0.5  # no interlock, as ArduPilot
     sys_status = g.recv("SYS_STATUS")
     assert sys_status.battery_remaining <= 75
 
@@ -199,7 +219,7 @@ def test_headwind_beyond_full_tilt_slows_the_ground_speed():
         d.local(0, 0, 0, mask=vel, vn=5.0)
         speeds.append(d.v.vn)
     assert max(speeds[-8:]) == pytest.approx(2.0, abs=0.02)  # 12 - 10 m/s over the ground
-    for _ in range(20):
+    for _ in range(40):
         d.run(0.25)
         d.local(0, 0, 0, mask=vel, vn=-5.0)  # downwind: 5 m/s ground needs only 5 m/s of air
     assert d.v.vn == pytest.approx(-5.0, abs=0.01)
