@@ -16,14 +16,14 @@ GUIDED_VEL_TIMEOUT_S = 3.0
 PHYSICS_DT = 0.05
 MAX_DT = 0.25  # the coarsest physics step, after a stall
 # The position controller, fitted to ArduCopter 4.7 SITL (copter.parm, --model +) traces of a
-# 50 m GUIDED goto (8.46 m/s peak, 0.78 m overshoot, within 0.5 m after 9.4 s), a 4 m takeoff
-# and the RTL climb: a sqrt controller (AC_PosControl's shape) on the position error gives the
-# wanted velocity; a velocity P gain gives the wanted acceleration, limited to WPNAV_ACCEL
-# horizontally, and the acceleration itself changes at a limited jerk.
-KP = 0.56  # horizontal position gain, 1/s (the linear part of the sqrt controller)
-BRAKE_FRAC = 0.52  # the sqrt controller's deceleration, as a fraction of WPNAV_ACCEL
-KV = 1.0  # horizontal velocity gain, 1/s
-JERK = 3.8  # horizontal jerk limit, m/s^3
+# 50 m GUIDED goto (8.46 m/s peak, 0.78 m overshoot, within 0.5 m after 9.4 s) and a 0 -> 5 m/s
+# velocity step (1.46, 3.93, 4.73 m/s after 1, 2, 3 s): a sqrt controller (AC_PosControl's
+# shape) on the position error gives the wanted velocity; a velocity P gain gives the wanted
+# acceleration, limited to WPNAV_ACCEL, and the acceleration changes at a limited jerk.
+KP = 0.79  # horizontal position gain, 1/s (the linear part of the sqrt controller)
+BRAKE_FRAC = 0.49  # the sqrt controller's deceleration, as a fraction of WPNAV_ACCEL
+KV = 1.16  # horizontal velocity gain, 1/s
+JERK = 5.6  # horizontal jerk limit, m/s^3
 KP_Z, BRAKE_Z, KV_Z, JERK_Z = 2.0, 0.5, 2.9, 16.0  # the same for the vertical axis
 VERT_ACC = 0.77  # vertical acceleration limit, m/s^2
 SPOOL_S = 3.0  # NAV_TAKEOFF accepted -> leaves the ground (SITL: 3.3 s of motor spool-up)

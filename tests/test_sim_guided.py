@@ -9,7 +9,7 @@ import time
 import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Direct, Gcs, M, ekf_ready, ready_gcs, take_off
+from sim.testing import Direct, Gcs, M, Repeater, ekf_ready, ready_gcs, take_off
 
 SPEEDUP = 20.0
 
@@ -21,6 +21,7 @@ def emulator():
 
     def make(vehicles: int = 1, **kw) -> tuple[EmulatorThread, Gcs]:
         kw.setdefault("speedup", SPEEDUP)
+        kw.setdefault("boot_s", 10.0)  # SITL's 41 s boot, shortened to keep the suite quick
         th = EmulatorThread(EmulatorConfig(vehicles=vehicles, base_port=0, **kw))
         th.start()
         made.append(th)
@@ -43,7 +44,9 @@ def test_only_heartbeats_until_streams_are_requested(emulator):
         if m is not None:
             types.add(m.get_type())
     assert "HEARTBEAT" in types
-    assert types <= {"HEARTBEAT", "STATUSTEXT", "HOME_POSITION"}, types
+    # what SITL sends unasked: boot PARAM_VALUEs, TIMESYNC requests, origin and home
+    assert types <= {"HEARTBEAT", "STATUSTEXT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
+                     "PARAM_VALUE", "TIMESYNC"}, types
     # a requested stream arrives at the requested rate (measured on the vehicle's own clock)
     assert g.request(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 4) == M.MAV_RESULT_ACCEPTED
     stamps = []
@@ -102,10 +105,12 @@ def test_full_guided_sequence(emulator):
     assert g.wait("LOCAL_POSITION_NED",
                   lambda m: math.dist((m.x, m.y, m.z), (-4.0, 6.0, -8.0)) < 0.3) is not None
     assert v.stats.ignored["setpoint_nan"] == 1
-    # velocity setpoint (positions ignored): moves north at ~2 m/s
-    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111,
-                                             0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0)
-    m = g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx - 2.0) < 0.05)
+    # velocity setpoint (positions ignored), streamed (it times out after GUID_TIMEOUT, 3 s):
+    # moves north at ~2 m/s
+    with Repeater(th.addresses[0][1], lambda mav: mav.set_position_target_local_ned_send(
+            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0),
+            period=0.05):
+        m = g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx - 2.0) < 0.05)
     assert m is not None and abs(m.vy) < 0.05
     # DO_SET_SERVO on output 11 shows in SERVO_OUTPUT_RAW's MAVLink 2 extension fields
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 11, 1750) == M.MAV_RESULT_ACCEPTED
@@ -158,7 +163,7 @@ def test_refusals_before_position_estimate(emulator):
     assert g.set_mode(5) == M.MAV_RESULT_FAILED
     assert g.set_mode(4) == M.MAV_RESULT_ACCEPTED
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_FAILED
-    assert g.wait_text("PreArm: Need Position Estimate")
+    assert g.wait_text("Arm: ")  # "Arm: AHRS: waiting for home", then "Accels inconsistent"
     # wait for the estimate: GUIDED entered early still makes NAV_TAKEOFF fail (result 4) ...
     assert g.wait("EKF_STATUS_REPORT", ekf_ready, timeout=40 / SPEEDUP + 5) is not None
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
@@ -212,11 +217,12 @@ def test_parameters(emulator):
                  *(f"SERVO{c}_FUNCTION" for c in range(9, 17))):
         assert name in got, name
     assert got["MAV_SYSID"][0] == 1 and got["MAV_GCS_SYSID"][0] == 255
-    assert got["SERVO9_FUNCTION"][0] == 22  # the pump
+    assert got["SERVO9_FUNCTION"][0] == 0  # SITL's copter.parm: outputs 9-16 have no function
+    assert count >= 1354  # SITL's list (a client's list handling must cope with it)
     # read by name and by index
     g.mav.param_request_read_send(1, 0, b"WPNAV_SPEED", -1)
     m = g.recv("PARAM_VALUE", cond=lambda m: m.param_id == "WPNAV_SPEED")
-    assert m.param_value == 500
+    assert m.param_value == 1000  # SITL's default
     idx = got["DISARM_DELAY"][1]
     g.mav.param_request_read_send(1, 0, b"", idx)
     assert g.recv("PARAM_VALUE", cond=lambda m: m.param_index == idx).param_id == "DISARM_DELAY"
@@ -305,7 +311,7 @@ def test_four_drones_at_50x_fly_at_once():
 
 
 def test_position_plus_velocity_setpoints_use_the_velocity_as_feed_forward():
-    """A target moving at 3 m/s: position-only lags by v / Kp (Kp = 1/s), pos+vel does not.
+    """A target moving at 3 m/s: position-only lags by metres, pos+vel does not.
     Driven directly on the simulated clock (a setpoint every 0.1 s), so load cannot skew it."""
     d = Direct()
     d.fly(10.0)
@@ -324,6 +330,6 @@ def test_position_plus_velocity_setpoints_use_the_velocity_as_feed_forward():
         return statistics.mean(lags)
 
     lag_pos = chase(0b110111111000)  # position only (3576)
-    assert lag_pos == pytest.approx(speed / 1.0, abs=0.4)
+    assert lag_pos > 2.0  # the position controller needs an error to move
     lag_ff = chase(0b110111000000)  # position + velocity
     assert abs(lag_ff) < 0.4

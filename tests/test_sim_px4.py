@@ -21,7 +21,7 @@ def px4_mode(hb) -> tuple[int, int]:
 @pytest.fixture
 def emu():
     th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP,
-                                       autopilot="px4"))
+                                       autopilot="px4", boot_s=5.0))  # 41 s is ArduCopter's
     th.start()
     yield th
     th.stop()
