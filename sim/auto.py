@@ -12,6 +12,7 @@ import math
 from sim.consts import ACCEPTED, AUTO, FAILED, M
 from sim.consts import as_int as _i
 from sim.mission_proto import MISSION, Item
+from sim.params import at_use
 
 
 class AutoMixin:
@@ -87,19 +88,14 @@ class AutoMixin:
         self.auto_hold_until = None
         cmd = it.command
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            alt = max(it.z, 1.0)
-            self.landed = False
-            self.climb_to = alt
-            self.tgt = (self.n, self.e, -alt)
+            self._start_climb(max(it.z, 1.0))
         elif cmd == M.MAV_CMD_NAV_WAYPOINT:
             self.tgt = self._item_ned(it)
         elif cmd == M.MAV_CMD_NAV_LAND:
-            self._spray_off()
             n, e, _ = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, 0)
             self.tgt = (n, e, self.d)
             self.rtl_stage = "return"
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self._spray_off()
             self.rtl_stage = "climb"
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
             self.tgt = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, self.d)
@@ -116,7 +112,8 @@ class AutoMixin:
                 self.climb_to = None
         elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
             dist = math.hypot(self.tgt[0] - self.n, self.tgt[1] - self.e)
-            radius = self.params["WPNAV_RADIUS"] / 100 if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
+            radius = at_use(self.params.values, "WPNAV_RADIUS") / 100 \
+                if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
             if dist <= radius and abs(self.tgt[2] - self.d) < 1.0:
                 hold = it.param1
                 if hold <= 0:
