@@ -1,0 +1,496 @@
+"""ArduPilot (ArduCopter 4.x) over MAVLink 2, flown in GUIDED as real ArduCopter wants it (DESIGN §4a).
+
+- GCS heartbeat every ``heartbeat_s`` as ``system_id`` (255 = SYSID_MYGCS, so its GCS failsafe
+  watches us); the streams the link needs are requested (ArduCopter sends only HEARTBEAT unasked).
+- GUIDED only after EKF_STATUS_REPORT shows 0x33F and none of 0x480 (a GUIDED entered earlier makes
+  NAV_TAKEOFF fail until the mode is changed away and back).
+- Modes by MAV_CMD_DO_SET_MODE, each confirmed by HEARTBEAT (SET_MODE gets no ACK on 4.7).
+- Arming retried, PreArm/Arm texts surfaced; NAV_TAKEOFF right after arming (DISARM_DELAY is
+  10 s), and no setpoint until the climb passes ``takeoff_fraction`` of the altitude: an earlier
+  target cancels the takeoff on real ArduCopter.
+- Setpoints: SET_POSITION_TARGET_GLOBAL_INT, frame 6, type_mask 3520 (position + velocity
+  feed-forward) at ``setpoint_hz``; ``hold`` ends with a position-only target (3576), since a
+  stopped position+velocity stream coasts on its velocity for GUID_TIMEOUT (3 s).
+- A progress watchdog: a target outside an enabled fence is silently ignored by ArduCopter.
+- PARAM_VALUEs also arrive unasked: replies are matched by name.
+- Pump: DO_SET_SERVO on ``pump_servo``, PWM scaled between its SERVOn_MIN and SERVOn_MAX read
+  from the vehicle (or DO_SPRAYER with SPRAY_PUMP_RATE); off before RTL/LAND.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+
+from cropduster.errors import LinkError
+from cropduster.geo import GeoOrigin, degE7, enu_to_ned, from_degE7, ned_to_enu
+from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
+from cropduster.link.codec import mavlink as M
+from cropduster.link.tlog import TlogWriter
+from cropduster.link.transport import make_transport, parse_connection
+from cropduster.link.vehicle import AT_END, LinkConfig, Setpoint, VehicleLink
+
+log = logging.getLogger(__name__)
+
+GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
+MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+              9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
+EKF_OK, EKF_BAD = 0x33F, 0x480
+MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
+MASK_POS = 3576
+FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
+STREAMS = (  # what the link needs, requested by SET_MESSAGE_INTERVAL
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+    M.MAVLINK_MSG_ID_SYS_STATUS,
+)
+AUTOPILOT_NAMES = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
+_MAX_TEXTS = 200
+
+
+def ekf_ready(flags: int) -> bool:
+    """EKF_STATUS_REPORT flags of a usable position estimate (all of 0x33F, none of 0x480)."""
+    return (flags & EKF_OK) == EKF_OK and not flags & EKF_BAD
+
+
+class ArduPilotLink(VehicleLink):
+    """One ArduCopter over one connection string (see ``cropduster.link.transport``)."""
+
+    def __init__(self, cfg: LinkConfig) -> None:
+        super().__init__(cfg)
+        self.endpoint = parse_connection(cfg.connection)
+        self.mav = new_mavlink(cfg.system_id, cfg.component_id)
+        if cfg.signing_key is not None:
+            setup_signing(self.mav, SigningConfig(bytes(cfg.signing_key)))
+        self.parser = FrameParser(self.mav)
+        self.transport = make_transport(self.endpoint, self._on_bytes)
+        self.tlog = TlogWriter(cfg.tlog) if cfg.tlog is not None else None
+        self.origin: GeoOrigin | None = cfg.origin
+        self.target_system: int | None = cfg.target_system
+        self.target_component = 1
+        self.params: dict[str, float] = {}
+        self.servo_pwm: dict[int, int] = {}
+        self.ekf_flags = 0
+        self.home: tuple[float, float, float] | None = None  # lat, lon, AMSL alt
+        self.flying = False  # the climb is under way: setpoints may be sent
+        self.streaming = False
+        self.target: Setpoint | None = None
+        self.sent_setpoints = 0
+        self.early_targets = 0  # targets set before the climb was under way (held back)
+        self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
+        self._tasks: list[asyncio.Task] = []
+        self._pwm_range: tuple[int, int] | None = None
+        self._watch: tuple[float, tuple[float, float, float]] | None = None
+        self._hb_seen = asyncio.Event()
+
+    # ---- plumbing -------------------------------------------------------------------------
+    def send(self, msg) -> None:
+        """Encode (and sign) ``msg``, send it, and log the frame."""
+        self.mav.send(msg)
+        data = self.mav.file.take()
+        self.transport.send(data)
+        if self.tlog is not None:
+            self.tlog.write(data)
+
+    def _on_bytes(self, data: bytes) -> None:
+        for m in self.parser.feed(data):
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+            self._dispatch(m)
+        self.state.rejected_signature = self.parser.stats.bad["signature"]
+
+    def _dispatch(self, m) -> None:
+        kind = m.get_type()
+        src = m.get_srcSystem()
+        if kind == "HEARTBEAT" and self.target_system is None and self._is_autopilot(m):
+            self.target_system = src
+        if src != self.target_system:
+            return
+        self.state.last_telemetry_wall = time.monotonic()
+        handler = getattr(self, "_on_" + kind, None)
+        if handler is not None:
+            handler(m)
+        if self._waiters:
+            for pred, fut in list(self._waiters):
+                if not fut.done() and pred(m):
+                    fut.set_result(m)
+
+    @staticmethod
+    def _is_autopilot(m) -> bool:
+        return m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID
+
+    async def wait_message(self, pred: Callable[[object], bool], timeout_s: float):
+        """The next message satisfying ``pred`` within ``timeout_s`` vehicle seconds, else None."""
+        fut = asyncio.get_running_loop().create_future()
+        entry = (pred, fut)
+        self._waiters.append(entry)
+        try:
+            return await asyncio.wait_for(fut, self.cfg.wall(timeout_s))
+        except TimeoutError:
+            return None
+        finally:
+            self._waiters.remove(entry)
+
+    async def wait_state(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Until ``pred()`` holds; LinkError naming ``what`` after ``timeout_s`` vehicle s."""
+        end = time.monotonic() + self.cfg.wall(timeout_s)
+        while not pred():
+            if time.monotonic() > end:
+                raise LinkError(f"vehicle {self.state.system_id}: timed out after {timeout_s:g} s "
+                                f"waiting for {what}{self._recent_texts()}")
+            await asyncio.sleep(min(0.05, self.cfg.wall(0.1)))
+
+    def _recent_texts(self, since: int = -5) -> str:
+        t = self.state.texts[since:] if since < 0 else self.state.texts[since:]
+        return f" (vehicle said: {' | '.join(t)})" if t else ""
+
+    # ---- telemetry handlers ---------------------------------------------------------------
+    def _on_HEARTBEAT(self, m) -> None:  # noqa: N802
+        if not self._is_autopilot(m):
+            return
+        s = self.state
+        s.system_id = m.get_srcSystem()
+        self.target_component = m.get_srcComponent()
+        s.autopilot = AUTOPILOT_NAMES.get(m.autopilot, f"autopilot-{m.autopilot}")
+        s.custom_mode = m.custom_mode
+        s.mode = MODE_NAMES.get(m.custom_mode, str(m.custom_mode))
+        armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if armed != s.armed:
+            self.event("armed" if armed else "disarmed")
+        s.armed = armed
+        if not armed:
+            self.flying = False
+        self._hb_seen.set()
+
+    def _on_GLOBAL_POSITION_INT(self, m) -> None:  # noqa: N802
+        if self.origin is None:
+            return
+        lat, lon = from_degE7(m.lat), from_degE7(m.lon)
+        if lat == 0.0 and lon == 0.0:
+            return  # no position yet
+        s = self.state
+        x, y, _ = self.origin.to_enu(lat, lon, self.origin.alt_m)
+        s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
+        s.vx_m_s, s.vy_m_s, s.vz_m_s = ned_to_enu(m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
+
+    def _on_EKF_STATUS_REPORT(self, m) -> None:  # noqa: N802
+        self.ekf_flags = m.flags
+        self.state.ekf_ok = ekf_ready(m.flags)
+
+    def _on_HOME_POSITION(self, m) -> None:  # noqa: N802
+        self.home = (from_degE7(m.latitude), from_degE7(m.longitude), m.altitude / 1000.0)
+
+    def _on_SERVO_OUTPUT_RAW(self, m) -> None:  # noqa: N802
+        if m.port != 0:
+            return
+        for n in range(1, 17):
+            v = getattr(m, f"servo{n}_raw", None)
+            if v is not None:
+                self.servo_pwm[n] = v
+        self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
+
+    def _on_SYS_STATUS(self, m) -> None:  # noqa: N802
+        if m.battery_remaining >= 0:
+            self.state.battery_pct = float(m.battery_remaining)
+
+    def _on_PARAM_VALUE(self, m) -> None:  # noqa: N802
+        self.params[m.param_id] = m.param_value
+
+    def _on_STATUSTEXT(self, m) -> None:  # noqa: N802
+        texts = self.state.texts
+        texts.append(m.text)
+        if len(texts) > _MAX_TEXTS:
+            del texts[: len(texts) - _MAX_TEXTS]
+        log.info("vehicle %s: %s", self.target_system, m.text)
+
+    # ---- connection -----------------------------------------------------------------------
+    async def connect(self) -> None:
+        await self.transport.open()
+        loop = asyncio.get_running_loop()
+        self._tasks.append(loop.create_task(self._heartbeats()))
+        try:
+            await asyncio.wait_for(self._hb_seen.wait(), self.cfg.wall(self.cfg.connect_timeout_s))
+        except TimeoutError:
+            why = "no autopilot HEARTBEAT"
+            bad = self.state.rejected_signature
+            if bad:
+                why += (f"; {bad} frames failed the MAVLink 2 signature check "
+                        "(wrong signing key, or the vehicle does not sign?)")
+            elif self.parser.stats.frames:
+                why += f" ({self.parser.stats.frames} frames from other systems)"
+            raise LinkError(f"vehicle {self.endpoint}: {why} within "
+                            f"{self.cfg.connect_timeout_s:g} s") from None
+        self._tasks.append(loop.create_task(self._stream()))
+        self.event(f"connected to system {self.target_system} ({self.state.autopilot})")
+
+    async def _heartbeats(self) -> None:
+        while True:
+            self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                  M.MAV_STATE_ACTIVE, 3))
+            await asyncio.sleep(self.cfg.wall(self.cfg.heartbeat_s))
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        with contextlib.suppress(Exception):
+            await self.transport.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    # ---- commands and parameters ----------------------------------------------------------
+    async def command(self, cmd: int, *params: float, attempts: int | None = None) -> int:
+        """COMMAND_LONG until its COMMAND_ACK (retried, confirmation counted up); the result."""
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        n = self.cfg.command_attempts if attempts is None else attempts
+        for confirmation in range(n):
+            self.send(M.MAVLink_command_long_message(self.target_system, self.target_component,
+                                                     cmd, confirmation, *p))
+            ack = await self.wait_message(
+                lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
+                and m.result != M.MAV_RESULT_IN_PROGRESS, self.cfg.command_timeout_s)
+            if ack is not None:
+                return ack.result
+        raise LinkError(f"vehicle {self.target_system}: no COMMAND_ACK for command {cmd} "
+                        f"after {n} attempts")
+
+    async def get_param(self, name: str) -> float:
+        """A parameter's value, asked by name and matched by name (PARAM_VALUEs come unasked)."""
+        for _ in range(self.cfg.command_attempts):
+            self.send(M.MAVLink_param_request_read_message(
+                self.target_system, self.target_component, name.encode(), -1))
+            m = await self.wait_message(
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                self.cfg.command_timeout_s)
+            if m is not None:
+                return m.param_value
+        raise LinkError(f"vehicle {self.target_system}: parameter {name} not answered")
+
+    async def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET, confirmed by the echoed PARAM_VALUE of that name (an unknown name gets none)."""
+        for _ in range(self.cfg.command_attempts):
+            self.send(M.MAVLink_param_set_message(self.target_system, self.target_component,
+                                                  name.encode(), float(value),
+                                                  M.MAV_PARAM_TYPE_REAL32))
+            m = await self.wait_message(
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
+                and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6),
+                self.cfg.command_timeout_s)
+            if m is not None:
+                return
+        raise LinkError(f"vehicle {self.target_system}: PARAM_SET {name} = {value!r} not confirmed "
+                        "(unknown parameter?)")
+
+    async def set_mode(self, mode: int) -> None:
+        """MAV_CMD_DO_SET_MODE, then wait for a HEARTBEAT showing ``mode``."""
+        name = MODE_NAMES.get(mode, str(mode))
+        for _ in range(self.cfg.command_attempts):
+            result = await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                        mode)
+            if result != M.MAV_RESULT_ACCEPTED:
+                raise LinkError(f"vehicle {self.target_system}: mode {name} refused "
+                                f"(result {result}){self._recent_texts()}")
+            if self.state.custom_mode == mode:
+                return
+            hb = await self.wait_message(
+                lambda m: m.get_type() == "HEARTBEAT" and self._is_autopilot(m)
+                and m.custom_mode == mode, max(1.5 * self.cfg.heartbeat_s, 2.0))
+            if hb is not None:
+                self.event(f"mode {name}")
+                return
+        raise LinkError(f"vehicle {self.target_system}: mode {name} accepted but never shown "
+                        "in a HEARTBEAT")
+
+    # ---- preparation, arming, takeoff -----------------------------------------------------
+    async def prepare(self) -> None:
+        interval_us = 1e6 / self.cfg.stream_hz
+        for mid in STREAMS:
+            r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
+            if r != M.MAV_RESULT_ACCEPTED:
+                raise LinkError(f"vehicle {self.target_system}: stream of message {mid} refused "
+                                f"(result {r})")
+        await self.wait_state(lambda: self.state.ekf_ok, self.cfg.ekf_timeout_s,
+                              f"a usable position estimate (EKF flags 0x{EKF_OK:X}, now "
+                              f"0x{self.ekf_flags:X})")
+        if self.origin is None:
+            await self.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+            await self.wait_state(lambda: self.home is not None, 10.0, "HOME_POSITION")
+            self.origin = GeoOrigin(*self.home)
+            self.event(f"origin = home {self.home}")
+        await self.wait_state(lambda: self.state.position is not None, 10.0, "a position")
+        n = self.cfg.pump_servo
+        lo, hi = await self.get_param(f"SERVO{n}_MIN"), await self.get_param(f"SERVO{n}_MAX")
+        if not (math.isfinite(lo) and math.isfinite(hi) and 500 <= lo < hi <= 2500):
+            raise LinkError(f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: "
+                            "not a usable PWM range")
+        self._pwm_range = (int(lo), int(hi))
+        if self.cfg.spray_method == "sprayer" and await self.get_param("SPRAY_ENABLE") != 1:
+            raise LinkError(f"vehicle {self.target_system}: spray_method 'sprayer' needs "
+                            "SPRAY_ENABLE = 1 on the vehicle")
+
+    async def arm(self) -> None:
+        """Arm, retrying refusals; LinkError with the vehicle's PreArm/Arm texts if it never does."""
+        refusals: list[str] = []
+        for _ in range(self.cfg.arm_attempts):
+            mark = len(self.state.texts)
+            result = await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if result == M.MAV_RESULT_ACCEPTED:
+                await self.wait_state(lambda: self.state.armed, 3.0, "armed in a HEARTBEAT")
+                return
+            await asyncio.sleep(self.cfg.wall(0.3))  # texts follow the ACK
+            said = [t for t in self.state.texts[mark:] if t.startswith(("PreArm", "Arm"))]
+            refusals.extend(said)
+            self.event(f"arming refused (result {result}): {' | '.join(said) or 'no text'}")
+            await asyncio.sleep(self.cfg.wall(self.cfg.arm_retry_s))
+        uniq = list(dict.fromkeys(refusals))
+        raise LinkError(f"vehicle {self.target_system}: arming refused "
+                        f"{self.cfg.arm_attempts} times: {' | '.join(uniq) or 'no reason given'}")
+
+    async def arm_and_takeoff(self, alt_m: float) -> None:
+        if not (math.isfinite(alt_m) and alt_m > 0):
+            raise ValueError(f"alt_m = {alt_m!r}: must be a positive altitude")
+        await self.set_mode(GUIDED)
+        for attempt in range(2):
+            if not self.state.armed:
+                await self.arm()
+            # NAV_TAKEOFF at once: an armed copter left on the ground disarms after DISARM_DELAY
+            result = await self.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+            if result == M.MAV_RESULT_ACCEPTED:
+                break
+            if attempt == 0 and result == M.MAV_RESULT_FAILED:
+                # GUIDED entered before the estimate: change mode away and back (SITL quirk)
+                self.event("takeoff failed: re-entering GUIDED")
+                await self.set_mode(LOITER)
+                await self.set_mode(GUIDED)
+                continue
+            raise LinkError(f"vehicle {self.target_system}: takeoff refused (result {result})"
+                            f"{self._recent_texts()}")
+        climb = self.cfg.takeoff_fraction * alt_m
+
+        def climbing() -> bool:
+            if not self.state.armed:
+                raise LinkError(f"vehicle {self.target_system}: disarmed during takeoff"
+                                f"{self._recent_texts()}")
+            return (self.state.alt_m or 0.0) >= climb
+
+        await self.wait_state(climbing, self.cfg.takeoff_timeout_s, f"the climb past {climb:.1f} m")
+        self.flying = True
+        self.event(f"takeoff to {alt_m:g} m under way")
+
+    # ---- setpoints and the progress watchdog ----------------------------------------------
+    def set_target(self, sp: Setpoint) -> None:
+        if not isinstance(sp, Setpoint):
+            raise TypeError(f"setpoint = {sp!r}: must be a Setpoint")
+        self.target = sp
+        self.streaming = True
+        if not self.flying:
+            self.early_targets += 1  # held back: an early target would cancel the takeoff
+
+    def _setpoint_message(self, sp: Setpoint, mask: int):
+        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, self.origin.alt_m)
+        vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
+        return M.MAVLink_set_position_target_global_int_message(
+            0, self.target_system, self.target_component, FRAME_REL_HOME, mask,
+            degE7(lat), degE7(lon), sp.alt_m, vn, ve, vd, 0, 0, 0, 0, 0)
+
+    def _send_setpoint(self, sp: Setpoint, mask: int) -> None:
+        self.send(self._setpoint_message(sp, mask))
+        self.sent_setpoints += 1
+
+    async def _stream(self) -> None:
+        period = self.cfg.wall(1.0 / self.cfg.setpoint_hz)
+        while True:
+            if self.streaming and self.flying and self.target is not None:
+                self._send_setpoint(self.target, MASK_POS_VEL)
+            self._check_progress()
+            await asyncio.sleep(period)
+
+    def _check_progress(self) -> None:
+        """Flag a drone that is not moving toward its target (ignored targets, wrong mode)."""
+        s, tgt, now = self.state, self.target, time.monotonic()
+        pos = s.position
+        if not (self.flying and tgt is not None and pos is not None):
+            self._watch = None
+            return
+        d = math.dist(pos, tgt.position)
+        if d <= self.cfg.arrive_radius_m:
+            self._set_progress(True, "at target")
+            self._watch = (now, pos)
+            return
+        if self._watch is None:
+            self._watch = (now, pos)
+            return
+        t0, p0 = self._watch
+        if (now - t0) * self.cfg.speedup < self.cfg.watchdog_s:
+            return
+        to_target = [b - a for a, b in zip(p0, tgt.position, strict=True)]
+        norm = math.hypot(*to_target) or 1.0
+        progress = sum((b - a) * c / norm for a, b, c in zip(p0, pos, to_target, strict=True))
+        self._set_progress(progress >= self.cfg.watchdog_min_progress_m,
+                           f"{progress:.1f} m toward a target {d:.1f} m away in "
+                           f"{self.cfg.watchdog_s:g} s (mode {s.mode})")
+        self._watch = (now, pos)
+
+    def _set_progress(self, ok: bool, why: str) -> None:
+        if ok != self.state.progress_ok:
+            self.event(("progress resumed: " if ok else "no progress: ") + why)
+            (log.info if ok else log.warning)("vehicle %s: %s", self.target_system, why)
+        self.state.progress_ok = ok
+
+    async def hold(self, sp: Setpoint | None = None) -> None:
+        sp = sp if sp is not None else self.target
+        self.streaming = False
+        if sp is None or not self.flying:
+            return
+        self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
+        for _ in range(2):  # twice, a setpoint period apart, against a lost frame
+            self._send_setpoint(self.target, MASK_POS)
+            await asyncio.sleep(self.cfg.wall(1.0 / self.cfg.setpoint_hz))
+
+    # ---- spraying and the end -------------------------------------------------------------
+    def pump_pwm(self, rate: float) -> int:
+        """PWM (µs) for a pump rate 0..1 between the output's SERVOn_MIN and SERVOn_MAX."""
+        if self._pwm_range is None:
+            raise LinkError(f"vehicle {self.target_system}: pump range unknown (call prepare())")
+        lo, hi = self._pwm_range
+        return int(round(lo + rate * (hi - lo)))
+
+    async def set_spray(self, rate: float) -> None:
+        if not (isinstance(rate, int | float) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
+            raise ValueError(f"spray rate = {rate!r}: must be in [0, 1]")
+        if self.cfg.spray_method == "sprayer":
+            if rate > 0:
+                await self.set_param("SPRAY_PUMP_RATE", rate * self.cfg.sprayer_full_rate)
+            result = await self.command(M.MAV_CMD_DO_SPRAYER, 1 if rate > 0 else 0)
+            what = f"DO_SPRAYER {'on' if rate > 0 else 'off'}"
+        else:
+            pwm = self.pump_pwm(rate)
+            result = await self.command(M.MAV_CMD_DO_SET_SERVO, self.cfg.pump_servo, pwm)
+            what = f"DO_SET_SERVO {self.cfg.pump_servo} {pwm}"
+        if result != M.MAV_RESULT_ACCEPTED:
+            raise LinkError(f"vehicle {self.target_system}: {what} refused (result {result})"
+                            f"{self._recent_texts()}")
+        if rate != self.state.spray_rate:
+            self.event(f"spray {rate:.3f} ({what})")
+        self.state.spray_rate = float(rate)
+
+    async def finish(self, at_end: str = "rtl") -> None:
+        if at_end not in AT_END:
+            raise ValueError(f"at_end = {at_end!r}: must be one of {AT_END}")
+        self.streaming = False
+        try:
+            await self.set_spray(0.0)  # before RTL/LAND: ArduPilot's sprayer would keep going
+        except LinkError as exc:
+            self.event(f"pump off not confirmed before {at_end.upper()}: {exc}")
+            log.error("%s", exc)
+        await self.set_mode(RTL if at_end == "rtl" else LAND)
+        self.flying = False

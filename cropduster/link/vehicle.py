@@ -1,0 +1,228 @@
+"""The one async vehicle interface the planner flies, whatever the autopilot.
+
+Positions at this interface are local ENU metres of the field (x east, y north, ``alt_m`` up
+relative to home) and velocities m/s; conversion to and from WGS84 / NED happens only through
+``cropduster.geo``. Durations in a ``LinkConfig`` are *vehicle* seconds: with a simulated
+vehicle running ``speedup`` times faster than the wall, each becomes ``s / speedup`` wall seconds.
+
+Backends: ``ardupilot.ArduPilotLink`` (pymavlink-level MAVLink, GUIDED) and ``px4.Px4Link``
+(MAVSDK, OFFBOARD). ``open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cropduster.geo import GeoOrigin
+
+AUTOPILOTS = ("auto", "ardupilot", "px4")
+AT_END = ("rtl", "land")
+
+
+def _finite(name: str, v: float) -> float:
+    if not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r}: must be a finite number")
+    return float(v)
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """How to reach and fly one vehicle. Times are vehicle seconds, distances metres."""
+
+    connection: str
+    origin: GeoOrigin | None = None  # field origin; None: the vehicle's home becomes the origin
+    autopilot: str = "auto"  # auto (from HEARTBEAT), ardupilot, px4
+    system_id: int = 255  # ours: must match the vehicle's SYSID_MYGCS for its GCS failsafe
+    component_id: int = 190  # MAV_COMP_ID_MISSIONPLANNER
+    target_system: int | None = None  # None: the first autopilot heard
+    signing_key: bytes | None = None
+    speedup: float = 1.0  # vehicle seconds per wall second (SITL --speedup, emulator --speedup)
+    heartbeat_s: float = 1.0
+    stream_hz: float = 5.0  # telemetry rate requested for each message the link needs
+    setpoint_hz: float = 4.0  # position+velocity setpoint rate (see bench/setpoint_rate.py)
+    pump_servo: int = 9  # ArduPilot output driven by DO_SET_SERVO (vehicles.pump_servo)
+    pump_actuator: int = 1  # PX4 DO_SET_ACTUATOR index
+    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER)
+    sprayer_full_rate: float = 100.0  # SPRAY_PUMP_RATE (% per m/s) at spray rate 1 (sprayer)
+    connect_timeout_s: float = 30.0
+    ekf_timeout_s: float = 120.0  # SITL needs ~41 s after the first client connects
+    command_timeout_s: float = 1.5  # per attempt, for a COMMAND_ACK
+    command_attempts: int = 3
+    arm_attempts: int = 10  # arming refusals ("PreArm: ...") are retried this often
+    arm_retry_s: float = 2.0
+    takeoff_timeout_s: float = 60.0
+    takeoff_fraction: float = 0.8  # no setpoint until the climb passes this share of the altitude
+    link_timeout_s: float = 2.0  # no telemetry this long: the link counts as lost
+    watchdog_s: float = 5.0  # window of the progress watchdog
+    watchdog_min_progress_m: float = 1.0  # progress toward the target required per window
+    arrive_radius_m: float = 1.5  # nearer than this to its target, a drone needs no progress
+    tlog: Path | None = None  # write a .tlog of both directions here (ArduPilot backend)
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot = {self.autopilot!r}: must be one of {AUTOPILOTS}")
+        if self.spray_method not in ("servo", "sprayer"):
+            raise ValueError(f"spray_method = {self.spray_method!r}: must be 'servo' or 'sprayer'")
+        for name in ("system_id", "component_id"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 1 <= v <= 255):
+                raise ValueError(f"{name} = {v!r}: must be an integer in 1..255")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"signing_key: must be 32 bytes, got {len(self.signing_key)}")
+        if not (isinstance(self.pump_servo, int) and 1 <= self.pump_servo <= 16):
+            raise ValueError(f"pump_servo = {self.pump_servo!r}: must be an output number 1..16")
+        for name in ("speedup", "heartbeat_s", "stream_hz", "setpoint_hz", "connect_timeout_s",
+                     "ekf_timeout_s", "command_timeout_s", "arm_retry_s", "takeoff_timeout_s",
+                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "sprayer_full_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}: must be a positive number")
+        if not 0.0 < self.takeoff_fraction <= 1.0:
+            raise ValueError(f"takeoff_fraction = {self.takeoff_fraction!r}: must be in (0, 1]")
+
+    def wall(self, vehicle_s: float) -> float:
+        """Vehicle seconds -> wall seconds."""
+        return vehicle_s / self.speedup
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A target in the field frame: position (m, ``alt_m`` above home) and velocity (m/s, ENU)
+    that the virtual vehicle has there; the velocity is the autopilot's feed-forward."""
+
+    x_m: float
+    y_m: float
+    alt_m: float
+    vx_m_s: float = 0.0
+    vy_m_s: float = 0.0
+    vz_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "alt_m", "vx_m_s", "vy_m_s", "vz_m_s"):
+            _finite(f"setpoint.{name}", getattr(self, name))
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return self.x_m, self.y_m, self.alt_m
+
+
+@dataclass
+class VehicleState:
+    """What the link knows of its vehicle (field ENU metres; None until first reported)."""
+
+    system_id: int | None = None
+    autopilot: str = ""
+    mode: str = ""
+    custom_mode: int | None = None
+    armed: bool = False
+    ekf_ok: bool = False
+    x_m: float | None = None
+    y_m: float | None = None
+    alt_m: float | None = None
+    vx_m_s: float = 0.0
+    vy_m_s: float = 0.0
+    vz_m_s: float = 0.0
+    battery_pct: float | None = None
+    spray_rate: float = 0.0  # last pump rate the vehicle acknowledged (0..1)
+    pump_output: int | None = None  # the pump output as the vehicle reports it (PWM µs / -1..1)
+    progress_ok: bool = True  # the progress watchdog's verdict
+    last_telemetry_wall: float | None = None  # time.monotonic() of the last message from it
+    texts: list[str] = field(default_factory=list)  # STATUSTEXTs, oldest first (bounded)
+    rejected_signature: int = 0  # frames that failed the MAVLink 2 signature check
+
+    @property
+    def position(self) -> tuple[float, float, float] | None:
+        if self.x_m is None or self.y_m is None or self.alt_m is None:
+            return None
+        return self.x_m, self.y_m, self.alt_m
+
+
+class VehicleLink(abc.ABC):
+    """One vehicle over one link. Call in order: ``connect``, ``prepare``, ``arm_and_takeoff``,
+    then ``set_target``/``set_spray`` as often as the controller likes, ``hold`` to stop
+    streaming, and ``finish`` (pump off, RTL or LAND); ``close`` always."""
+
+    def __init__(self, cfg: LinkConfig) -> None:
+        self.cfg = cfg
+        self.state = VehicleState()
+        self.events: list[tuple[float, str]] = []  # (wall monotonic, what) for the run log
+
+    def event(self, what: str) -> None:
+        self.events.append((time.monotonic(), what))
+
+    def link_age_s(self) -> float:
+        """Vehicle seconds since the last telemetry (inf before any): a controller cuts the spray
+        when this exceeds its link timeout."""
+        t = self.state.last_telemetry_wall
+        return math.inf if t is None else (time.monotonic() - t) * self.cfg.speedup
+
+    @property
+    def link_ok(self) -> bool:
+        return self.link_age_s() <= self.cfg.link_timeout_s
+
+    @abc.abstractmethod
+    async def connect(self) -> None:
+        """Open the link and wait for the vehicle's HEARTBEAT (LinkError on failure)."""
+
+    @abc.abstractmethod
+    async def prepare(self) -> None:
+        """Telemetry streams, parameters the link needs, and a usable position estimate."""
+
+    @abc.abstractmethod
+    async def arm_and_takeoff(self, alt_m: float) -> None:
+        """Arm, take off to ``alt_m`` above home; returns once the climb is under way."""
+
+    @abc.abstractmethod
+    def set_target(self, sp: Setpoint) -> None:
+        """The latest target; streamed by the link at its setpoint rate."""
+
+    @abc.abstractmethod
+    async def hold(self, sp: Setpoint | None = None) -> None:
+        """Stop streaming and hold ``sp`` (default: the last target) with a position-only target."""
+
+    @abc.abstractmethod
+    async def set_spray(self, rate: float) -> None:
+        """Pump rate 0..1 (0 = off); returns once the vehicle acknowledged it."""
+
+    @abc.abstractmethod
+    async def finish(self, at_end: str = "rtl") -> None:
+        """Pump off first, then RTL or LAND (``run.at_end``)."""
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Stop the link's tasks and close the connection (never raises)."""
+
+
+async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
+    """A connected link of the right backend: forced by ``cfg.autopilot``, else from the
+    HEARTBEAT's autopilot field (3 ArduPilot, 12 PX4)."""
+    from cropduster.link.ardupilot import ArduPilotLink
+
+    kind = cfg.autopilot
+    if kind == "auto":
+        link = ArduPilotLink(cfg)
+        try:
+            await link.connect()
+        except BaseException:
+            await link.close()
+            raise
+        if link.state.autopilot == "ardupilot":
+            return link
+        await link.close()
+        kind = link.state.autopilot
+    if kind == "px4":
+        from cropduster.link.px4 import Px4Link
+
+        link = Px4Link(cfg)
+    else:
+        link = ArduPilotLink(cfg)
+    try:
+        await link.connect()
+    except BaseException:
+        await link.close()
+        raise
+    return link
