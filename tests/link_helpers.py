@@ -1,0 +1,136 @@
+"""Helpers for the link tests: an emulator on ephemeral ports, readers of its logs, and byte
+bridges that put a UDP or serial (pty) hop between a link and the emulator's TCP port."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import pty
+import tty
+from pathlib import Path
+
+from cropduster.link.codec import mavutil
+from sim.emulator import EmulatorConfig, EmulatorThread
+
+SPEEDUP = 10.0
+BOOT_S = 3.0  # a short EKF boot, explicitly (the real figure is ~41 s)
+
+
+def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
+    kw.setdefault("speedup", SPEEDUP)
+    kw.setdefault("boot_s", BOOT_S)
+    th = EmulatorThread(EmulatorConfig(vehicles=kw.pop("vehicles", 1), base_port=0,
+                                       log_dir=tmp_path / "emu", **kw))
+    th.start()
+    return th
+
+
+def read_tlog(path: Path) -> list:
+    """Every message of a .tlog, read back by pymavlink (``msg._timestamp`` in seconds)."""
+    conn = mavutil.mavlink_connection(str(path))
+    out = []
+    while True:
+        m = conn.recv_match()
+        if m is None:
+            return out
+        if m.get_type() != "BAD_DATA":
+            out.append(m)
+
+
+def emulator_tlog(tmp_path: Path, sysid: int = 1) -> list:
+    """The emulator's own record of its first client (both directions, simulated time)."""
+    logs = sorted((tmp_path / "emu").glob(f"v{sysid}-c*.tlog"))
+    assert logs, f"no emulator tlog in {tmp_path / 'emu'}"
+    return read_tlog(logs[0])
+
+
+class Bridge:
+    """Forwards bytes between the emulator's TCP port and another hop; ``paused`` drops them
+    (a link cut), both ways."""
+
+    def __init__(self, tcp_port: int) -> None:
+        self.tcp_port = tcp_port
+        self.paused = False
+        self._writer: asyncio.StreamWriter | None = None
+        self._tasks: list[asyncio.Task] = []
+
+    async def _open_tcp(self) -> None:
+        reader, self._writer = await asyncio.open_connection("127.0.0.1", self.tcp_port)
+        self._tasks.append(asyncio.get_running_loop().create_task(self._pump(reader)))
+
+    async def _pump(self, reader: asyncio.StreamReader) -> None:
+        while data := await reader.read(65536):
+            if not self.paused:
+                self.to_hop(data)
+
+    def to_tcp(self, data: bytes) -> None:
+        if not self.paused and self._writer is not None:
+            self._writer.write(data)
+
+    def to_hop(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        if self._writer is not None:
+            self._writer.close()
+
+
+class UdpBridge(Bridge, asyncio.DatagramProtocol):
+    """``listen=True``: the bridge binds (the link uses ``udpout:``); else it sends to the
+    link's ``udpin:`` port."""
+
+    def __init__(self, tcp_port: int, link_port: int | None = None) -> None:
+        super().__init__(tcp_port)
+        self.peer = ("127.0.0.1", link_port) if link_port is not None else None
+        self._dg = None
+
+    async def start(self) -> int:
+        await self._open_tcp()
+        loop = asyncio.get_running_loop()
+        self._dg, _ = await loop.create_datagram_endpoint(lambda: self,
+                                                          local_addr=("127.0.0.1", 0))
+        return self._dg.get_extra_info("sockname")[1]
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.peer = addr
+        self.to_tcp(data)
+
+    def to_hop(self, data: bytes) -> None:
+        if self.peer is not None:
+            self._dg.sendto(data, self.peer)
+
+    async def close(self) -> None:
+        await super().close()
+        if self._dg is not None:
+            self._dg.close()
+
+
+class PtyBridge(Bridge):
+    """A pseudo-terminal: the link opens ``device`` as a serial port."""
+
+    async def start(self) -> str:
+        self.master, slave = pty.openpty()
+        tty.setraw(slave)
+        self.device = os.ttyname(slave)
+        self._slave = slave
+        os.set_blocking(self.master, False)
+        await self._open_tcp()
+        asyncio.get_running_loop().add_reader(self.master, self._readable)
+        return self.device
+
+    def _readable(self) -> None:
+        with contextlib.suppress(OSError):
+            self.to_tcp(os.read(self.master, 65536))
+
+    def to_hop(self, data: bytes) -> None:
+        with contextlib.suppress(BlockingIOError):
+            os.write(self.master, data)
+
+    async def close(self) -> None:
+        await super().close()
+        asyncio.get_running_loop().remove_reader(self.master)
+        os.close(self.master)
+        os.close(self._slave)

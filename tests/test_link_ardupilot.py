@@ -1,0 +1,317 @@
+"""The ArduPilot link against the emulator over real sockets (and UDP/serial hops).
+
+Truth is the emulator: its vehicle state, its own .tlog of what it received and sent (simulated
+time), and its counters. The same client code flies real ArduCopter SITL (test_link_sitl.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+
+import pytest
+
+from cropduster.errors import LinkError
+from cropduster.link.ardupilot import MASK_POS, MASK_POS_VEL, RTL, ArduPilotLink
+from cropduster.link.vehicle import LinkConfig, Setpoint, open_vehicle
+from sim.emulator import DEFAULT_HOME
+from sim.testing import Gcs, M, wait_for
+from tests.link_helpers import (
+    SPEEDUP,
+    PtyBridge,
+    UdpBridge,
+    emulator_tlog,
+    read_tlog,
+    start_emulator,
+)
+
+KEY = bytes(range(32))
+ALT = 10.0
+
+
+def _cfg(port: int, **kw) -> LinkConfig:
+    kw.setdefault("origin", DEFAULT_HOME)
+    kw.setdefault("speedup", SPEEDUP)
+    return LinkConfig(f"tcp:127.0.0.1:{port}", **kw)
+
+
+@pytest.fixture
+def emu(tmp_path):
+    th = start_emulator(tmp_path)
+    yield th
+    th.stop()
+
+
+async def _flying(cfg: LinkConfig, alt: float = ALT) -> ArduPilotLink:
+    link = await open_vehicle(cfg)
+    assert isinstance(link, ArduPilotLink)
+    await link.prepare()
+    await link.arm_and_takeoff(alt)
+    return link
+
+
+def test_link_flies_the_emulator_in_guided(emu, tmp_path):
+    v = emu.vehicles[0]
+    goal = Setpoint(30.0, -20.0, ALT, 0.0, 0.0, 0.0)  # 30 m east, 20 m south
+
+    async def fly() -> ArduPilotLink:
+        link = await _flying(_cfg(emu.addresses[0][1], tlog=tmp_path / "link.tlog"))
+        try:
+            assert v.armed and v.mode == 4
+            link.set_target(goal)
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5,
+                                  60, "arrival")
+            await link.hold()
+            await asyncio.sleep(3.0 / SPEEDUP)  # longer than a coast would need to show
+            assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 0.5  # emulator's own position
+            assert abs(v.alt - ALT) < 0.5
+            await link.set_spray(0.5)
+            assert v.servo[9] == 1500  # SERVO9_MIN/MAX 1000/2000 on the emulator
+            await link.wait_state(lambda: link.state.pump_output == 1500, 5, "SERVO_OUTPUT_RAW")
+            await link.set_spray(0.0)
+            assert v.servo[9] == 1000
+            await link.set_spray(1.0)
+            await link.finish("rtl")
+            assert v.mode == RTL and v.servo[9] == 1000  # pump off, then RTL
+            await link.wait_state(lambda: not link.state.armed, 120, "landed and disarmed")
+            assert math.hypot(v.n, v.e) < 1.0
+            return link
+        finally:
+            await link.close()
+
+    link = asyncio.run(fly())
+    assert link.early_targets == 0 and link.sent_setpoints > 0
+
+    # what the emulator received, in order (its own log)
+    rec = emulator_tlog(tmp_path)
+    from_us = [m for m in rec if m.get_srcSystem() == 255]
+    sps = [m for m in from_us if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    assert sps and all(m.coordinate_frame == 6 for m in sps)
+    assert {m.type_mask for m in sps} == {MASK_POS_VEL, MASK_POS}
+    # no setpoint before the climb passed 80 % of the takeoff altitude (it would cancel it)
+    first = rec.index(sps[0])
+    alts = [m.relative_alt / 1000 for m in rec[:first] if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert alts and alts[-1] >= 0.8 * ALT
+    # the stream ends with a position-only setpoint, exactly at the goal
+    assert sps[-1].type_mask == MASK_POS
+    assert abs(sps[-1].lat_int - int(round(v.home.to_geodetic(goal.x_m, goal.y_m)[0] * 1e7))) <= 1
+    # modes by DO_SET_MODE (never SET_MODE), pump off (DO_SET_SERVO min) before the RTL
+    cmds = [(m.command, m.param1, m.param2) for m in from_us if m.get_type() == "COMMAND_LONG"]
+    assert not [m for m in from_us if m.get_type() == "SET_MODE"]
+    rtl = cmds.index((M.MAV_CMD_DO_SET_MODE, 1.0, 6.0))
+    servo = [c for c in cmds[:rtl] if c[0] == M.MAV_CMD_DO_SET_SERVO]
+    assert servo[-1] == (M.MAV_CMD_DO_SET_SERVO, 9.0, 1000.0)
+    # GCS heartbeats as system 255 at ~1 Hz simulated
+    hbs = [m._timestamp for m in from_us if m.get_type() == "HEARTBEAT"]
+    gaps = [b - a for a, b in zip(hbs, hbs[1:], strict=False)]
+    assert len(hbs) > 10 and 0.8 < sorted(gaps)[len(gaps) // 2] < 1.3
+
+    # our own .tlog has both directions and reads back with pymavlink
+    ours = read_tlog(tmp_path / "link.tlog")
+    srcs = {m.get_srcSystem() for m in ours}
+    assert {1, 255} <= srcs
+    assert len([m for m in ours if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]) == len(sps)
+    stamps = [m._timestamp for m in ours]
+    assert stamps == sorted(stamps)
+
+
+def test_arming_refusals_surface_the_vehicles_texts(tmp_path):
+    th = start_emulator(tmp_path, boot_s=600.0)  # the estimate never becomes ready here
+
+    async def go() -> None:
+        link = await open_vehicle(_cfg(th.addresses[0][1], arm_attempts=2, arm_retry_s=0.5))
+        try:
+            await link.set_mode(4)
+            with pytest.raises(LinkError, match=r"arming refused 2 times: .*Arm"):
+                await link.arm()
+            assert not th.vehicles[0].armed
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+    finally:
+        th.stop()
+
+
+def test_guided_entered_before_the_estimate_still_takes_off(tmp_path):
+    """SITL quirk (DESIGN §4a): GUIDED entered early makes NAV_TAKEOFF fail until the mode is
+    changed away and back; the link does that once."""
+    th = start_emulator(tmp_path, boot_s=4.0)
+
+    async def go() -> None:
+        link = await open_vehicle(_cfg(th.addresses[0][1]))
+        try:
+            await link.set_mode(4)
+            assert not th.vehicles[0].ekf_ready
+            await link.prepare()
+            await link.arm_and_takeoff(6.0)
+            assert any("re-entering GUIDED" in e for _, e in link.events)
+            assert th.vehicles[0].alt > 0.8 * 6.0 - 0.5
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+    finally:
+        th.stop()
+
+
+def test_watchdog_notices_a_vehicle_that_ignores_its_target(emu):
+    """Another ground station switches the copter to BRAKE: our setpoints are ignored (as a
+    target outside an enabled fence is), and the watchdog says so; back in GUIDED it recovers."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1], watchdog_s=3.0))
+        other = Gcs(emu.addresses[0][1], source_system=254)
+        try:
+            assert other.wait_heartbeat() is not None
+            assert await asyncio.to_thread(other.set_mode, 17) == 0  # BRAKE
+            link.set_target(Setpoint(60.0, 0.0, ALT))
+            await link.wait_state(lambda: not link.state.progress_ok, 20, "the watchdog")
+            assert abs(v.e) < 1.0  # it really did not move
+            assert any("no progress" in e and "BRAKE" in e for _, e in link.events)
+            await link.set_mode(4)
+            await link.wait_state(lambda: link.state.progress_ok, 30, "progress again")
+            assert v.e > 5.0
+        finally:
+            other.close()
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_parameters_are_matched_by_name_among_unasked_values(emu):
+    """A second client keeps changing another parameter (every client gets its PARAM_VALUE)."""
+    async def go() -> None:
+        link = await open_vehicle(_cfg(emu.addresses[0][1]))
+        other = Gcs(emu.addresses[0][1], source_system=254)
+        stop = False
+
+        def churn() -> None:
+            i = 0
+            while not stop:
+                other.mav.param_set_send(1, 0, b"WPNAV_SPEED", 400.0 + i % 50, M.MAV_PARAM_TYPE_REAL32)
+                i += 1
+                other.recv("PARAM_VALUE", timeout=0.05)
+
+        try:
+            other.wait_heartbeat()
+            task = asyncio.get_running_loop().run_in_executor(None, churn)
+            await asyncio.sleep(0.2)
+            for _ in range(5):
+                assert await link.get_param("SERVO9_MAX") == 2000.0
+                assert await link.get_param("SERVO9_MIN") == 1000.0
+            await link.set_param("SERVO9_MAX", 1800.0)
+            assert emu.vehicles[0].params["SERVO9_MAX"] == 1800.0
+            assert "WPNAV_SPEED" in link.params  # the unasked ones were seen, and not confused
+            stop = True
+            await task
+        finally:
+            stop = True
+            other.close()
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_signing_with_the_right_key_flies(tmp_path):
+    th = start_emulator(tmp_path, signing_key=KEY)
+
+    async def go() -> None:
+        link = await _flying(_cfg(th.addresses[0][1], signing_key=KEY), alt=5.0)
+        try:
+            assert th.vehicles[0].armed and link.state.rejected_signature == 0
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+        st = th.emu.stats()
+        assert st["signing:badsig"] == 0 and st["signing:reject_unsigned"] == 0
+    finally:
+        th.stop()
+
+
+def test_signing_with_a_wrong_key_is_obeyed_in_nothing_and_says_so(tmp_path):
+    th = start_emulator(tmp_path, signing_key=KEY)
+    v = th.vehicles[0]
+    wait_for(lambda: v.ekf_ready, 10, "estimate")
+
+    async def go() -> None:
+        link = ArduPilotLink(_cfg(th.addresses[0][1], signing_key=bytes(32), connect_timeout_s=3))
+        try:
+            with pytest.raises(LinkError, match="signature check"):
+                await link.connect()
+            assert link.state.rejected_signature > 0
+            # commands signed with the wrong key: none is obeyed
+            link.target_system = 1
+            for cmd, p in ((M.MAV_CMD_DO_SET_MODE, (1, 4)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,))):
+                link.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *p, *[0] * (7 - len(p))))
+            await asyncio.sleep(1.0 / SPEEDUP * 5)
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+        assert not v.armed and v.mode == 0 and v.last_gcs_hb is None
+        assert th.emu.stats()["signing:badsig"] >= 3
+    finally:
+        th.stop()
+
+
+def _transport_check(make_conn) -> None:
+    """Connect over a bridge, request streams, read a parameter, command a mode; then cut the
+    bridge and watch the link state go stale, and come back."""
+
+    async def go() -> None:
+        conn, bridge = await make_conn()
+        link = ArduPilotLink(LinkConfig(conn, origin=DEFAULT_HOME, speedup=SPEEDUP))
+        try:
+            await link.connect()
+            await link.prepare()
+            assert await link.get_param("SERVO9_MAX") == 2000.0
+            await link.set_mode(5)
+            assert link.link_ok
+            bridge.paused = True
+            await link.wait_state(lambda: not link.link_ok, 10, "link loss seen")
+            assert link.link_age_s() > link.cfg.link_timeout_s
+            bridge.paused = False
+            await link.wait_state(lambda: link.link_ok, 10, "link back")
+        finally:
+            await link.close()
+            await bridge.close()
+
+    asyncio.run(go())
+
+
+def test_udpin_link(emu):
+    async def make():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port for udpin
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        bridge = UdpBridge(emu.addresses[0][1], link_port=port)  # sends to the link first
+        await bridge.start()
+        return f"udpin:127.0.0.1:{port}", bridge
+
+    _transport_check(make)
+
+
+def test_udpout_link(emu):
+    async def make():
+        bridge = UdpBridge(emu.addresses[0][1])
+        port = await bridge.start()
+        return f"udpout:127.0.0.1:{port}", bridge
+
+    _transport_check(make)
+
+
+def test_serial_link_over_a_pty(emu):
+    async def make():
+        bridge = PtyBridge(emu.addresses[0][1])
+        dev = await bridge.start()
+        return f"{dev},115200", bridge
+
+    _transport_check(make)

@@ -1,0 +1,124 @@
+"""Opt-in: the ArduPilot link flies real ArduCopter 4.7 SITL, unchanged from the emulator tests.
+
+Enabled when ARDUCOPTER_SITL names the SITL binary (its copter.parm beside it); run it inside a
+private network namespace, as SITL listens on every interface::
+
+    unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \
+        python -m pytest tests/test_link_sitl.py -q -s'
+
+The truth is SITL itself, read by an independent pymavlink client on its second port (5762).
+ARDUCOPTER_SITL_SPEEDUP (default 1) sets SITL's --speedup.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from cropduster.geo import GeoOrigin, from_degE7
+from cropduster.link.ardupilot import ArduPilotLink
+from cropduster.link.vehicle import LinkConfig, Setpoint
+
+SITL = os.environ.get("ARDUCOPTER_SITL")
+pytestmark = pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
+HOME = GeoOrigin(41.98702, -93.63125, 300.0)
+SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "1"))
+
+
+@pytest.fixture
+def sitl(tmp_path: Path):
+    binary = Path(SITL)
+    cmd = [str(binary), "-w", "--model", "+", "--speedup", f"{SPEEDUP:g}",
+           "--defaults", str(binary.parent / "copter.parm"), "-I0",
+           "--home", f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0"]
+    with open(tmp_path / "sitl.log", "wb") as out:
+        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def observer_position(port: int = 5762) -> tuple[tuple[float, float, float], int | None]:
+    """(x, y, alt) in the home-origin frame and servo 9 PWM, read by a plain pymavlink client."""
+    from sim.testing import Gcs, M
+
+    g = Gcs(port, source_system=254, timeout=10.0)
+    try:
+        assert g.wait_heartbeat() is not None
+        g.request(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5)
+        g.request(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 5)
+        p = g.recv("GLOBAL_POSITION_INT")
+        s = g.recv("SERVO_OUTPUT_RAW")
+        x, y, _ = HOME.to_enu(from_degE7(p.lat), from_degE7(p.lon), HOME.alt_m)
+        return (x, y, p.relative_alt / 1000.0), getattr(s, "servo9_raw", None)
+    finally:
+        g.close()
+
+
+async def _connect(cfg: LinkConfig) -> ArduPilotLink:
+    end = time.monotonic() + 30
+    while True:
+        link = ArduPilotLink(cfg)
+        try:
+            await link.connect()
+            return link
+        except Exception:
+            await link.close()
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(0.5)
+
+
+def test_the_link_flies_arducopter_sitl(sitl, tmp_path):
+    figures: dict[str, float] = {}
+
+    async def fly() -> None:
+        cfg = LinkConfig("tcp:127.0.0.1:5760", origin=HOME, speedup=SPEEDUP, tlog=tmp_path / "v.tlog")
+        t0 = time.monotonic()
+        link = await _connect(cfg)
+        try:
+            await link.prepare()
+            figures["ekf_ready_s"] = (time.monotonic() - t0) * SPEEDUP
+            t1 = time.monotonic()
+            await link.arm_and_takeoff(10.0)
+            figures["takeoff_to_8m_s"] = (time.monotonic() - t1) * SPEEDUP
+            goal = Setpoint(30.0, 20.0, 10.0)
+            link.set_target(goal)
+            t2 = time.monotonic()
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 1.0, 60,
+                                  "arrival at (30, 20, 10)")
+            figures["goto_36m_s"] = (time.monotonic() - t2) * SPEEDUP
+            await link.hold()
+            await asyncio.sleep(2.0 / SPEEDUP)
+            seen, _ = await asyncio.to_thread(observer_position)
+            figures["observer_error_m"] = math.dist(seen, goal.position)
+            assert math.dist(seen, goal.position) < 1.5, seen
+            await link.set_spray(0.5)
+            await asyncio.sleep(1.0 / SPEEDUP)
+            _, pwm = await asyncio.to_thread(observer_position)
+            assert pwm == link.pump_pwm(0.5) == 1500, pwm  # SERVO9_MIN/MAX 1100/1900 on SITL
+            await link.finish("rtl")
+            _, pwm = await asyncio.to_thread(observer_position)
+            assert pwm == 1100, pwm  # pump off before RTL, as SITL reports it
+            t3 = time.monotonic()
+            await link.wait_state(lambda: not link.state.armed, 180, "disarm after RTL")
+            figures["rtl_to_disarm_s"] = (time.monotonic() - t3) * SPEEDUP
+            assert math.hypot(link.state.x_m, link.state.y_m) < 2.0
+            assert link.state.rejected_signature == 0
+        finally:
+            await link.close()
+
+    asyncio.run(fly())
+    print("SITL figures:", {k: round(v, 2) for k, v in figures.items()})
+    assert 20.0 < figures["ekf_ready_s"] < 90.0  # ~41 s on SITL (DESIGN §4a)
