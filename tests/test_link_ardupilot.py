@@ -56,10 +56,12 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
     goal = Setpoint(30.0, -20.0, ALT, 0.0, 0.0, 0.0)  # 30 m east, 20 m south
 
     async def fly() -> ArduPilotLink:
-        link = await _flying(_cfg(emu.addresses[0][1], tlog=tmp_path / "link.tlog"))
+        link = await open_vehicle(_cfg(emu.addresses[0][1], tlog=tmp_path / "link.tlog"))
         try:
+            await link.prepare()
+            link.set_target(goal)  # a controller may set a goal early: held back until climbing
+            await link.arm_and_takeoff(ALT)
             assert v.armed and v.mode == 4
-            link.set_target(goal)
             await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5,
                                   60, "arrival")
             await link.hold()
@@ -81,7 +83,7 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
             await link.close()
 
     link = asyncio.run(fly())
-    assert link.early_targets == 0 and link.sent_setpoints > 0
+    assert link.early_targets == 1 and link.sent_setpoints > 0
 
     # what the emulator received, in order (its own log)
     rec = emulator_tlog(tmp_path)
