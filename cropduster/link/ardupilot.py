@@ -32,7 +32,15 @@ from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup
 from cropduster.link.codec import mavlink as M
 from cropduster.link.tlog import TlogWriter
 from cropduster.link.transport import make_transport, parse_connection
-from cropduster.link.vehicle import AT_END, LinkConfig, Setpoint, VehicleLink
+from cropduster.link.vehicle import (
+    LinkConfig,
+    Setpoint,
+    VehicleLink,
+    check_altitude,
+    check_at_end,
+    check_setpoint,
+    check_spray_rate,
+)
 
 log = logging.getLogger(__name__)
 
@@ -136,19 +144,6 @@ class ArduPilotLink(VehicleLink):
             return None
         finally:
             self._waiters.remove(entry)
-
-    async def wait_state(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
-        """Until ``pred()`` holds; LinkError naming ``what`` after ``timeout_s`` vehicle s."""
-        end = time.monotonic() + self.cfg.wall(timeout_s)
-        while not pred():
-            if time.monotonic() > end:
-                raise LinkError(f"vehicle {self.state.system_id}: timed out after {timeout_s:g} s "
-                                f"waiting for {what}{self._recent_texts()}")
-            await asyncio.sleep(min(0.05, self.cfg.wall(0.1)))
-
-    def _recent_texts(self, since: int = -5) -> str:
-        t = self.state.texts[since:] if since < 0 else self.state.texts[since:]
-        return f" (vehicle said: {' | '.join(t)})" if t else ""
 
     # ---- telemetry handlers ---------------------------------------------------------------
     def _on_HEARTBEAT(self, m) -> None:  # noqa: N802
@@ -298,7 +293,7 @@ class ArduPilotLink(VehicleLink):
                                         mode)
             if result != M.MAV_RESULT_ACCEPTED:
                 raise LinkError(f"vehicle {self.target_system}: mode {name} refused "
-                                f"(result {result}){self._recent_texts()}")
+                                f"(result {result}){self.recent_texts()}")
             if self.state.custom_mode == mode:
                 return
             hb = await self.wait_message(
@@ -356,8 +351,7 @@ class ArduPilotLink(VehicleLink):
                         f"{self.cfg.arm_attempts} times: {' | '.join(uniq) or 'no reason given'}")
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
-        if not (math.isfinite(alt_m) and alt_m > 0):
-            raise ValueError(f"alt_m = {alt_m!r}: must be a positive altitude")
+        alt_m = check_altitude(alt_m)
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
@@ -373,13 +367,13 @@ class ArduPilotLink(VehicleLink):
                 await self.set_mode(GUIDED)
                 continue
             raise LinkError(f"vehicle {self.target_system}: takeoff refused (result {result})"
-                            f"{self._recent_texts()}")
+                            f"{self.recent_texts()}")
         climb = self.cfg.takeoff_fraction * alt_m
 
         def climbing() -> bool:
             if not self.state.armed:
                 raise LinkError(f"vehicle {self.target_system}: disarmed during takeoff"
-                                f"{self._recent_texts()}")
+                                f"{self.recent_texts()}")
             return (self.state.alt_m or 0.0) >= climb
 
         await self.wait_state(climbing, self.cfg.takeoff_timeout_s, f"the climb past {climb:.1f} m")
@@ -388,9 +382,7 @@ class ArduPilotLink(VehicleLink):
 
     # ---- setpoints and the progress watchdog ----------------------------------------------
     def set_target(self, sp: Setpoint) -> None:
-        if not isinstance(sp, Setpoint):
-            raise TypeError(f"setpoint = {sp!r}: must be a Setpoint")
-        self.target = sp
+        self.target = check_setpoint(sp)
         self.streaming = True
         if not self.flying:
             self.early_targets += 1  # held back: an early target would cancel the takeoff
@@ -465,8 +457,7 @@ class ArduPilotLink(VehicleLink):
         return int(round(lo + rate * (hi - lo)))
 
     async def set_spray(self, rate: float) -> None:
-        if not (isinstance(rate, int | float) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
-            raise ValueError(f"spray rate = {rate!r}: must be in [0, 1]")
+        rate = check_spray_rate(rate)
         if self.cfg.spray_method == "sprayer":
             if rate > 0:
                 await self.set_param("SPRAY_PUMP_RATE", rate * self.cfg.sprayer_full_rate)
@@ -478,14 +469,13 @@ class ArduPilotLink(VehicleLink):
             what = f"DO_SET_SERVO {self.cfg.pump_servo} {pwm}"
         if result != M.MAV_RESULT_ACCEPTED:
             raise LinkError(f"vehicle {self.target_system}: {what} refused (result {result})"
-                            f"{self._recent_texts()}")
+                            f"{self.recent_texts()}")
         if rate != self.state.spray_rate:
             self.event(f"spray {rate:.3f} ({what})")
         self.state.spray_rate = float(rate)
 
     async def finish(self, at_end: str = "rtl") -> None:
-        if at_end not in AT_END:
-            raise ValueError(f"at_end = {at_end!r}: must be one of {AT_END}")
+        check_at_end(at_end)
         self.streaming = False
         try:
             await self.set_spray(0.0)  # before RTL/LAND: ArduPilot's sprayer would keep going

@@ -12,11 +12,14 @@ Backends: ``ardupilot.ArduPilotLink`` (pymavlink-level MAVLink, GUIDED) and ``px
 from __future__ import annotations
 
 import abc
+import asyncio
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin
 
 AUTOPILOTS = ("auto", "ardupilot", "px4")
@@ -27,6 +30,31 @@ def _finite(name: str, v: float) -> float:
     if not isinstance(v, int | float) or not math.isfinite(v):
         raise ValueError(f"{name} = {v!r}: must be a finite number")
     return float(v)
+
+
+def check_spray_rate(rate: float) -> float:
+    """A pump rate in [0, 1], or a ValueError naming the value."""
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
+        raise ValueError(f"spray rate = {rate!r}: must be in [0, 1]")
+    return float(rate)
+
+
+def check_altitude(alt_m: float) -> float:
+    if not (isinstance(alt_m, int | float) and math.isfinite(alt_m) and alt_m > 0):
+        raise ValueError(f"alt_m = {alt_m!r}: must be a positive altitude")
+    return float(alt_m)
+
+
+def check_at_end(at_end: str) -> str:
+    if at_end not in AT_END:
+        raise ValueError(f"at_end = {at_end!r}: must be one of {AT_END}")
+    return at_end
+
+
+def check_setpoint(sp: object) -> Setpoint:
+    if not isinstance(sp, Setpoint):
+        raise TypeError(f"setpoint = {sp!r}: must be a Setpoint")
+    return sp
 
 
 @dataclass(frozen=True)
@@ -163,6 +191,20 @@ class VehicleLink(abc.ABC):
     @property
     def link_ok(self) -> bool:
         return self.link_age_s() <= self.cfg.link_timeout_s
+
+    def recent_texts(self, n: int = 5) -> str:
+        """The vehicle's last STATUSTEXTs, for error messages."""
+        t = self.state.texts[-n:]
+        return f" (vehicle said: {' | '.join(t)})" if t else ""
+
+    async def wait_state(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Until ``pred()`` holds; LinkError naming ``what`` after ``timeout_s`` vehicle s."""
+        end = time.monotonic() + self.cfg.wall(timeout_s)
+        while not pred():
+            if time.monotonic() > end:
+                raise LinkError(f"vehicle {self.state.system_id}: timed out after {timeout_s:g} s "
+                                f"waiting for {what}{self.recent_texts()}")
+            await asyncio.sleep(min(0.05, self.cfg.wall(0.1)))
 
     @abc.abstractmethod
     async def connect(self) -> None:

@@ -1,0 +1,284 @@
+"""PX4 over MAVSDK (``mavsdk`` 4.x, its asyncio wrapper), flown in OFFBOARD (DESIGN §4).
+
+Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first
+setpoint is set *before* OFFBOARD is started (PX4 refuses OFFBOARD without a stream; MAVSDK
+re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full); land or return
+at the end, pump off first. Field ENU targets become PX4 local NED through ``cropduster.geo``,
+against the local frame's origin measured from simultaneous global and local positions.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+
+from cropduster.errors import LinkError
+from cropduster.geo import GeoOrigin, enu_to_ned, ned_to_enu
+from cropduster.link.transport import parse_connection
+from cropduster.link.vehicle import (
+    LinkConfig,
+    Setpoint,
+    VehicleLink,
+    check_altitude,
+    check_at_end,
+    check_setpoint,
+    check_spray_rate,
+)
+
+log = logging.getLogger(__name__)
+
+
+def mavsdk_url(connection: str) -> str:
+    """Our connection string (pymavlink spelling) as a MAVSDK connection URL."""
+    ep = parse_connection(connection)
+    if ep.kind == "serial":
+        return f"serial://{ep.device}:{ep.baud}"
+    if ep.kind == "tcp":
+        return f"tcpout://{ep.host}:{ep.port}"
+    return f"{ep.kind}://{ep.host}:{ep.port}"
+
+
+class Px4Link(VehicleLink):
+    """One PX4 vehicle through MAVSDK."""
+
+    def __init__(self, cfg: LinkConfig) -> None:
+        super().__init__(cfg)
+        if cfg.signing_key is not None:
+            raise LinkError("MAVLink signing is not available through mavsdk's Python API: "
+                            "use the ArduPilot backend or an unsigned link for PX4")
+        self.url = mavsdk_url(cfg.connection)
+        self.origin: GeoOrigin | None = cfg.origin
+        self.sdk = None
+        self.system = None
+        self.flying = False
+        self.streaming = False
+        self.offboard_active = False
+        self.target: Setpoint | None = None
+        self.sent_setpoints = 0
+        self._local_ref: GeoOrigin | None = None  # lat/lon of PX4's local NED (0, 0)
+        self._down_of_home = 0.0  # PX4 local down coordinate of home (m)
+        self._tasks: list[asyncio.Task] = []
+        self._local: tuple[float, float, float] | None = None
+
+    # ---- connection and telemetry ---------------------------------------------------------
+    async def connect(self) -> None:
+        from mavsdk.asyncio import Configuration, Mavsdk
+
+        self.sdk = Mavsdk(Configuration.create_manual(self.cfg.system_id, self.cfg.component_id,
+                                                      True))
+        try:
+            await self.sdk.add_any_connection(self.url)
+        except Exception as exc:
+            raise LinkError(f"vehicle {self.cfg.connection}: {exc}") from None
+        self.system = await self.sdk.first_autopilot(self.cfg.wall(self.cfg.connect_timeout_s))
+        if self.system is None:
+            raise LinkError(f"vehicle {self.cfg.connection}: no autopilot HEARTBEAT within "
+                            f"{self.cfg.connect_timeout_s:g} s")
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        self.telemetry = TelemetryAsync(self.system)
+        self.action = ActionAsync(self.system)
+        self.offboard = OffboardAsync(self.system)
+        self.state.autopilot = "px4"
+        self.state.system_id = await self.system.get_system_id()
+        loop = asyncio.get_running_loop()
+        for coro in (self._positions(), self._local_positions(), self._armed(), self._modes(),
+                     self._texts(), self._stream()):
+            self._tasks.append(loop.create_task(coro))
+        self.event(f"connected to system {self.state.system_id} (px4)")
+
+    def _fresh(self) -> None:
+        self.state.last_telemetry_wall = time.monotonic()
+
+    async def _positions(self) -> None:
+        async for p in self.telemetry.subscribe_position():
+            self._fresh()
+            if self.origin is None or not math.isfinite(p.latitude_deg):
+                continue
+            s = self.state
+            s.x_m, s.y_m, _ = self.origin.to_enu(p.latitude_deg, p.longitude_deg, self.origin.alt_m)
+            s.alt_m = p.relative_altitude_m
+            if self._local is not None:  # measure the local frame's origin against this fix
+                n, e, d = self._local
+                here = GeoOrigin(p.latitude_deg, p.longitude_deg)
+                lat, lon, _ = here.to_geodetic(*ned_to_enu(-n, -e, 0.0))
+                self._local_ref = GeoOrigin(lat, lon)
+                self._down_of_home = d + p.relative_altitude_m
+
+    async def _local_positions(self) -> None:
+        async for pv in self.telemetry.subscribe_position_velocity_ned():
+            self._fresh()
+            p, v = pv.position, pv.velocity
+            self._local = (p.north_m, p.east_m, p.down_m)
+            s = self.state
+            s.vx_m_s, s.vy_m_s, s.vz_m_s = ned_to_enu(v.north_m_s, v.east_m_s, v.down_m_s)
+
+    async def _armed(self) -> None:
+        async for armed in self.telemetry.subscribe_armed():
+            self._fresh()
+            if armed != self.state.armed:
+                self.event("armed" if armed else "disarmed")
+            self.state.armed = armed
+            if not armed:
+                self.flying = False
+
+    async def _modes(self) -> None:
+        async for mode in self.telemetry.subscribe_flight_mode():
+            self._fresh()
+            if mode.name != self.state.mode:
+                self.event(f"mode {mode.name}")
+            self.state.mode = mode.name
+
+    async def _texts(self) -> None:
+        async for t in self.telemetry.subscribe_status_text():
+            self.state.texts.append(t.text)
+            del self.state.texts[:-200]
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
+        if self.sdk is not None:
+            with contextlib.suppress(Exception):
+                self.sdk.destroy() if not asyncio.iscoroutinefunction(self.sdk.destroy) \
+                    else await self.sdk.destroy()
+            self.sdk = None
+
+    # ---- preparation, arming, takeoff -----------------------------------------------------
+    async def prepare(self) -> None:
+        tel = self.telemetry
+
+        async def ready() -> bool:
+            h = await tel.health()
+            return h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok
+
+        end = time.monotonic() + self.cfg.wall(self.cfg.ekf_timeout_s)
+        while not await ready():
+            if time.monotonic() > end:
+                raise LinkError(f"vehicle {self.state.system_id}: no usable position estimate "
+                                f"within {self.cfg.ekf_timeout_s:g} s")
+            await asyncio.sleep(0.1)
+        if self.origin is None:
+            home = await tel.home()
+            self.origin = GeoOrigin(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
+            self.event(f"origin = home {self.origin}")
+        await self.wait_state(lambda: self.state.position is not None and self._local_ref is not None,
+                              10.0, "a position")
+
+    async def arm_and_takeoff(self, alt_m: float) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        alt_m = check_altitude(alt_m)
+        act = self.action
+        await act.set_takeoff_altitude(float(alt_m))
+        refusals: list[str] = []
+        for attempt in range(self.cfg.arm_attempts):
+            mark = len(self.state.texts)
+            try:
+                await act.arm()
+                break
+            except ActionError as exc:
+                refusals.append(f"{exc}: " + " | ".join(self.state.texts[mark:]))
+                if attempt == self.cfg.arm_attempts - 1:
+                    raise LinkError(f"vehicle {self.state.system_id}: arming refused: "
+                                    f"{' ; '.join(refusals)}") from None
+                await asyncio.sleep(self.cfg.wall(self.cfg.arm_retry_s))
+        try:
+            await act.takeoff()
+        except ActionError as exc:
+            raise LinkError(f"vehicle {self.state.system_id}: takeoff refused: {exc}") from None
+        climb = self.cfg.takeoff_fraction * alt_m
+        await self.wait_state(lambda: (self.state.alt_m or 0.0) >= climb,
+                              self.cfg.takeoff_timeout_s, f"the climb past {climb:.1f} m")
+        self.flying = True
+        self.event(f"takeoff to {alt_m:g} m under way")
+
+    # ---- setpoints ------------------------------------------------------------------------
+    def set_target(self, sp: Setpoint) -> None:
+        self.target = check_setpoint(sp)
+        self.streaming = True
+
+    def local_ned(self, sp: Setpoint) -> tuple[float, float, float]:
+        """A field-frame setpoint in PX4's local NED frame (metres)."""
+        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, self.origin.alt_m)
+        e, n, _ = self._local_ref.to_enu(lat, lon, self._local_ref.alt_m)
+        return n, e, self._down_of_home - sp.alt_m
+
+    async def _send(self, sp: Setpoint, with_velocity: bool) -> None:
+        from mavsdk.asyncio.plugins.offboard import PositionNedYaw, VelocityNedYaw
+
+        off = self.offboard
+        n, e, d = self.local_ned(sp)
+        vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
+        yaw = math.degrees(math.atan2(ve, vn)) if math.hypot(vn, ve) > 0.5 else 0.0
+        if with_velocity:
+            await off.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw),
+                                                VelocityNedYaw(vn, ve, vd, yaw))
+        else:
+            await off.set_position_ned(PositionNedYaw(n, e, d, yaw))
+        self.sent_setpoints += 1
+        if not self.offboard_active:  # set first, then start: PX4 needs the stream running
+            await off.start()
+            self.offboard_active = True
+            self.event("OFFBOARD started")
+
+    async def _stream(self) -> None:
+        period = self.cfg.wall(1.0 / self.cfg.setpoint_hz)
+        while True:
+            if self.streaming and self.flying and self.target is not None \
+                    and self._local_ref is not None:
+                try:
+                    await self._send(self.target, True)
+                except Exception as exc:  # keep streaming; the controller sees the state
+                    self.event(f"setpoint failed: {exc}")
+            await asyncio.sleep(period)
+
+    async def hold(self, sp: Setpoint | None = None) -> None:
+        sp = sp if sp is not None else self.target
+        self.streaming = False
+        if sp is None or not self.flying:
+            return
+        self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
+        await self._send(self.target, False)  # MAVSDK keeps re-sending it: PX4 holds there
+
+    # ---- spraying and the end -------------------------------------------------------------
+    async def set_spray(self, rate: float) -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        rate = check_spray_rate(rate)
+        value = -1.0 + 2.0 * rate
+        try:
+            await self.action.set_actuator(self.cfg.pump_actuator, value)
+        except ActionError as exc:
+            raise LinkError(f"vehicle {self.state.system_id}: DO_SET_ACTUATOR "
+                            f"{self.cfg.pump_actuator} {value:g} refused: {exc}") from None
+        if rate != self.state.spray_rate:
+            self.event(f"spray {rate:.3f} (DO_SET_ACTUATOR {value:+.3f})")
+        self.state.spray_rate = float(rate)
+        self.state.pump_output = None
+
+    async def finish(self, at_end: str = "rtl") -> None:
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        check_at_end(at_end)
+        self.streaming = False
+        try:
+            await self.set_spray(0.0)  # before RETURN/LAND
+        except LinkError as exc:
+            self.event(f"pump off not confirmed before {at_end.upper()}: {exc}")
+            log.error("%s", exc)
+        act = self.action
+        try:
+            await (act.return_to_launch() if at_end == "rtl" else act.land())
+        except ActionError as exc:
+            raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") \
+                from None
+        self.flying = False

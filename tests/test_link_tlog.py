@@ -1,0 +1,80 @@
+"""The .tlog writer, read back by pymavlink; connection-string parsing."""
+
+from __future__ import annotations
+
+import struct
+
+import pytest
+
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import new_mavlink
+from cropduster.link.tlog import TlogWriter
+from cropduster.link.transport import Endpoint, parse_connection
+from tests.link_helpers import read_tlog
+
+
+def _frame(mav, msg) -> bytes:
+    mav.send(msg)
+    return mav.file.take()
+
+
+def test_tlog_records_read_back_by_pymavlink_with_their_stamps(tmp_path):
+    ours, theirs = new_mavlink(255, 190), new_mavlink(1, 1)
+    frames = [
+        (1_700_000_000.25, _frame(ours, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))),
+        (1_700_000_000.5, _frame(theirs, M.MAVLink_global_position_int_message(
+            10, -353632620, 1491652370, 584000, 10000, 1, 2, 3, 4500))),
+        (1_700_000_001.0, _frame(ours, M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_DO_SET_SERVO, 0, 9, 1500, 0, 0, 0, 0, 0))),
+    ]
+    path = tmp_path / "run" / "vehicle-1.tlog"
+    w = TlogWriter(path)
+    for t, f in frames:
+        w.write(f, t_s=t)
+    # flushed per record: readable while the writer is still open (a killed service's log)
+    got = read_tlog(path)
+    w.close()
+    assert [m.get_type() for m in got] == ["HEARTBEAT", "GLOBAL_POSITION_INT", "COMMAND_LONG"]
+    assert [m._timestamp for m in got] == pytest.approx([t for t, _ in frames], abs=1e-6)
+    assert [m.get_srcSystem() for m in got] == [255, 1, 255]
+    assert got[1].lat == -353632620 and got[2].param2 == 1500
+    raw = path.read_bytes()
+    assert struct.unpack(">Q", raw[:8])[0] == 1_700_000_000_250_000  # big-endian microseconds
+    assert raw[8:8 + len(frames[0][1])] == frames[0][1]
+    assert w.records == 3
+
+
+def test_tlog_appends_and_ignores_writes_after_close(tmp_path):
+    mav = new_mavlink(255, 190)
+    path = tmp_path / "a.tlog"
+    with TlogWriter(path, clock=lambda: 5.0) as w:
+        w.write(_frame(mav, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
+    w.write(b"\xfd late")  # after close: nothing, no exception
+    with TlogWriter(path, clock=lambda: 6.0) as w:
+        w.write(_frame(mav, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
+    assert [m._timestamp for m in read_tlog(path)] == [5.0, 6.0]
+
+
+@pytest.mark.parametrize("text, ep", [
+    ("tcp:127.0.0.1:5760", Endpoint("tcp", "127.0.0.1", 5760)),
+    ("udpin:0.0.0.0:14550", Endpoint("udpin", "0.0.0.0", 14550)),
+    ("udp:0.0.0.0:14550", Endpoint("udpin", "0.0.0.0", 14550)),  # pymavlink's alias
+    ("udpout:192.168.1.5:14550", Endpoint("udpout", "192.168.1.5", 14550)),
+    ("/dev/ttyUSB0", Endpoint("serial", device="/dev/ttyUSB0", baud=57600)),
+    ("/dev/ttyACM0,921600", Endpoint("serial", device="/dev/ttyACM0", baud=921600)),
+])
+def test_connection_strings(text, ep):
+    assert parse_connection(text) == ep
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("tcp:127.0.0.1", "expected tcp:HOST:PORT"),
+    ("tcp:127.0.0.1:port", "port 'port' is not an integer"),
+    ("udpout:h:70000", "outside 0..65535"),
+    ("/dev/ttyUSB0,fast", "baud 'fast'"),
+    ("ftp:host:21", "expected tcp:HOST:PORT"),
+])
+def test_bad_connection_strings_name_the_problem(text, fragment):
+    with pytest.raises(ValueError, match=fragment) as err:
+        parse_connection(text)
+    assert repr(text) in str(err.value)
