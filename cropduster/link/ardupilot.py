@@ -92,7 +92,6 @@ class ArduPilotLink(VehicleLink):
         self.sent_setpoints = 0
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
-        self._tasks: list[asyncio.Task] = []
         self._pwm_range: tuple[int, int] | None = None
         self._watch: tuple[float, tuple[float, float, float]] | None = None
         self._hb_seen = asyncio.Event()
@@ -207,8 +206,7 @@ class ArduPilotLink(VehicleLink):
     # ---- connection -----------------------------------------------------------------------
     async def connect(self) -> None:
         await self.transport.open()
-        loop = asyncio.get_running_loop()
-        self._tasks.append(loop.create_task(self._heartbeats()))
+        self.spawn(self._heartbeats())
         try:
             await asyncio.wait_for(self._hb_seen.wait(), self.cfg.wall(self.cfg.connect_timeout_s))
         except TimeoutError:
@@ -221,7 +219,7 @@ class ArduPilotLink(VehicleLink):
                 why += f" ({self.parser.stats.frames} frames from other systems)"
             raise LinkError(f"vehicle {self.endpoint}: {why} within "
                             f"{self.cfg.connect_timeout_s:g} s") from None
-        self._tasks.append(loop.create_task(self._stream()))
+        self.spawn(self._stream())
         self.event(f"connected to system {self.target_system} ({self.state.autopilot})")
 
     async def _heartbeats(self) -> None:
@@ -231,12 +229,7 @@ class ArduPilotLink(VehicleLink):
             await asyncio.sleep(self.cfg.wall(self.cfg.heartbeat_s))
 
     async def close(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks.clear()
+        await self.stop_tasks()
         with contextlib.suppress(Exception):
             await self.transport.close()
         if self.tlog is not None:

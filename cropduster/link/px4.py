@@ -60,7 +60,6 @@ class Px4Link(VehicleLink):
         self.sent_setpoints = 0
         self._local_ref: GeoOrigin | None = None  # lat/lon of PX4's local NED (0, 0)
         self._down_of_home = 0.0  # PX4 local down coordinate of home (m)
-        self._tasks: list[asyncio.Task] = []
         self._local: tuple[float, float, float] | None = None
 
     # ---- connection and telemetry ---------------------------------------------------------
@@ -86,10 +85,9 @@ class Px4Link(VehicleLink):
         self.offboard = OffboardAsync(self.system)
         self.state.autopilot = "px4"
         self.state.system_id = await self.system.get_system_id()
-        loop = asyncio.get_running_loop()
         for coro in (self._positions(), self._local_positions(), self._armed(), self._modes(),
                      self._texts(), self._stream()):
-            self._tasks.append(loop.create_task(coro))
+            self.spawn(coro)
         self.event(f"connected to system {self.state.system_id} (px4)")
 
     def _fresh(self) -> None:
@@ -140,12 +138,7 @@ class Px4Link(VehicleLink):
             del self.state.texts[:-200]
 
     async def close(self) -> None:
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
-        self._tasks.clear()
+        await self.stop_tasks()
         if self.sdk is not None:
             with contextlib.suppress(Exception):
                 self.sdk.destroy() if not asyncio.iscoroutinefunction(self.sdk.destroy) \

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -178,9 +179,22 @@ class VehicleLink(abc.ABC):
         self.cfg = cfg
         self.state = VehicleState()
         self.events: list[tuple[float, str]] = []  # (wall monotonic, what) for the run log
+        self._tasks: list[asyncio.Task] = []  # the link's background tasks (stopped by close)
 
     def event(self, what: str) -> None:
         self.events.append((time.monotonic(), what))
+
+    def spawn(self, coro) -> None:
+        """Run ``coro`` as one of the link's background tasks."""
+        self._tasks.append(asyncio.get_running_loop().create_task(coro))
+
+    async def stop_tasks(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks.clear()
 
     def link_age_s(self) -> float:
         """Vehicle seconds since the last telemetry (inf before any): a controller cuts the spray
