@@ -90,6 +90,7 @@ class ArduPilotLink(VehicleLink):
         self.streaming = False
         self.target: Setpoint | None = None
         self.sent_setpoints = 0
+        self.setpoint_hz = cfg.setpoint_hz  # may be changed while streaming (bench/setpoint_rate.py)
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
@@ -392,12 +393,11 @@ class ArduPilotLink(VehicleLink):
         self.sent_setpoints += 1
 
     async def _stream(self) -> None:
-        period = self.cfg.wall(1.0 / self.cfg.setpoint_hz)
         while True:
             if self.streaming and self.flying and self.target is not None:
                 self._send_setpoint(self.target, MASK_POS_VEL)
             self._check_progress()
-            await asyncio.sleep(period)
+            await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     def _check_progress(self) -> None:
         """Flag a drone that is not moving toward its target (ignored targets, wrong mode)."""
@@ -439,7 +439,7 @@ class ArduPilotLink(VehicleLink):
         self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
         for _ in range(2):  # twice, a setpoint period apart, against a lost frame
             self._send_setpoint(self.target, MASK_POS)
-            await asyncio.sleep(self.cfg.wall(1.0 / self.cfg.setpoint_hz))
+            await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     # ---- spraying and the end -------------------------------------------------------------
     def pump_pwm(self, rate: float) -> int:
