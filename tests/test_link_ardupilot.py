@@ -317,3 +317,51 @@ def test_serial_link_over_a_pty(emu):
         return f"{dev},115200", bridge
 
     _transport_check(make)
+
+
+def test_sprayer_method_drives_ardupilots_sprayer(emu):
+    """spray_method 'sprayer': SPRAY_PUMP_RATE by rate, DO_SPRAYER on/off. The pump configuration
+    (SPRAY_ENABLE 1, SERVO9_FUNCTION 22) is the operator's; copter.parm has neither."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await open_vehicle(_cfg(emu.addresses[0][1], spray_method="sprayer"))
+        try:
+            await link.set_param("SPRAY_ENABLE", 0)
+            with pytest.raises(LinkError, match="SPRAY_ENABLE = 1"):
+                await link.prepare()
+            await link.set_param("SPRAY_ENABLE", 1)
+            await link.set_param("SERVO9_FUNCTION", 22)
+            await link.prepare()
+            await link.arm_and_takeoff(ALT)
+            link.set_target(Setpoint(200.0, 0.0, ALT, 5.0, 0.0, 0.0))
+            await link.set_spray(0.5)
+            assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 50.0
+            await link.wait_state(lambda: (link.state.pump_output or 0) > 1000, 20,
+                                  "the pump running above SPRAY_SPEED_MIN")
+            await link.finish("land")
+            assert not v.sprayer_active and v.servo[9] == 1000 and v.mode == 9
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_our_heartbeat_holds_off_the_gcs_failsafe_until_the_link_closes(emu):
+    """FS_GCS_ENABLE 1 watches SYSID_MYGCS (255) heartbeats: alive while the link runs; RTL
+    FS_GCS_TIMEOUT (5 s) after it stops."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1]), alt=5.0)
+        try:
+            await link.set_param("FS_GCS_ENABLE", 1)
+            await asyncio.sleep(8.0 / SPEEDUP)
+            assert v.mode == 4 and not v.gcs_failsafe
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+    closed = v.t
+    wait_for(lambda: v.mode == RTL, 20 / SPEEDUP + 5, "GCS failsafe RTL")
+    assert 4.5 <= v.t - closed <= 7.5
