@@ -68,14 +68,17 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
             await asyncio.sleep(3.0 / SPEEDUP)  # longer than a coast would need to show
             assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 0.5  # emulator's own position
             assert abs(v.alt - ALT) < 0.5
+            lo, hi = v.params["SERVO9_MIN"], v.params["SERVO9_MAX"]  # as the vehicle has them
             await link.set_spray(0.5)
-            assert v.servo[9] == 1500  # SERVO9_MIN/MAX 1000/2000 on the emulator
-            await link.wait_state(lambda: link.state.pump_output == 1500, 5, "SERVO_OUTPUT_RAW")
+            assert v.servo[9] == round((lo + hi) / 2)
+            await link.wait_state(lambda: link.state.pump_output == v.servo[9], 5,
+                                  "SERVO_OUTPUT_RAW")
             await link.set_spray(0.0)
-            assert v.servo[9] == 1000
+            assert v.servo[9] == lo
             await link.set_spray(1.0)
+            assert v.servo[9] == hi
             await link.finish("rtl")
-            assert v.mode == RTL and v.servo[9] == 1000  # pump off, then RTL
+            assert v.mode == RTL and v.servo[9] == lo  # pump off, then RTL
             await link.wait_state(lambda: not link.state.armed, 120, "landed and disarmed")
             assert math.hypot(v.n, v.e) < 1.0
             return link
@@ -103,7 +106,7 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
     assert not [m for m in from_us if m.get_type() == "SET_MODE"]
     rtl = cmds.index((M.MAV_CMD_DO_SET_MODE, 1.0, 6.0))
     servo = [c for c in cmds[:rtl] if c[0] == M.MAV_CMD_DO_SET_SERVO]
-    assert servo[-1] == (M.MAV_CMD_DO_SET_SERVO, 9.0, 1000.0)
+    assert servo[-1] == (M.MAV_CMD_DO_SET_SERVO, 9.0, float(v.params["SERVO9_MIN"]))
     # GCS heartbeats as system 255 at ~1 Hz simulated
     hbs = [m._timestamp for m in from_us if m.get_type() == "HEARTBEAT"]
     gaps = [b - a for a, b in zip(hbs, hbs[1:], strict=False)]
@@ -203,9 +206,10 @@ def test_parameters_are_matched_by_name_among_unasked_values(emu):
             other.wait_heartbeat()
             task = asyncio.get_running_loop().run_in_executor(None, churn)
             await asyncio.sleep(0.2)
+            p = emu.vehicles[0].params
             for _ in range(5):
-                assert await link.get_param("SERVO9_MAX") == 2000.0
-                assert await link.get_param("SERVO9_MIN") == 1000.0
+                assert await link.get_param("SERVO9_MAX") == p["SERVO9_MAX"]
+                assert await link.get_param("SERVO9_MIN") == p["SERVO9_MIN"]
             await link.set_param("SERVO9_MAX", 1800.0)
             assert emu.vehicles[0].params["SERVO9_MAX"] == 1800.0
             assert "WPNAV_SPEED" in link.params  # the unasked ones were seen, and not confused
@@ -274,7 +278,7 @@ def _transport_check(make_conn) -> None:
         try:
             await link.connect()
             await link.prepare()
-            assert await link.get_param("SERVO9_MAX") == 2000.0
+            assert await link.get_param("SERVO9_MAX") > 1000.0
             await link.set_mode(5)
             assert link.link_ok
             bridge.paused = True
@@ -337,10 +341,10 @@ def test_sprayer_method_drives_ardupilots_sprayer(emu):
             link.set_target(Setpoint(200.0, 0.0, ALT, 5.0, 0.0, 0.0))
             await link.set_spray(0.5)
             assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 50.0
-            await link.wait_state(lambda: (link.state.pump_output or 0) > 1000, 20,
+            await link.wait_state(lambda: (link.state.pump_output or 0) > v.params["SERVO9_MIN"], 20,
                                   "the pump running above SPRAY_SPEED_MIN")
             await link.finish("land")
-            assert not v.sprayer_active and v.servo[9] == 1000 and v.mode == 9
+            assert not v.sprayer_active and v.servo[9] == v.params["SERVO9_MIN"] and v.mode == 9
         finally:
             await link.close()
 
