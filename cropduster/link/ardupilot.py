@@ -382,7 +382,7 @@ class ArduPilotLink(VehicleLink):
             self.early_targets += 1  # held back: an early target would cancel the takeoff
 
     def _setpoint_message(self, sp: Setpoint, mask: int):
-        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, self.origin.alt_m)
+        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
         return M.MAVLink_set_position_target_global_int_message(
             0, self.target_system, self.target_component, FRAME_REL_HOME, mask,

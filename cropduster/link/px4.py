@@ -201,7 +201,7 @@ class Px4Link(VehicleLink):
 
     def local_ned(self, sp: Setpoint) -> tuple[float, float, float]:
         """A field-frame setpoint in PX4's local NED frame (metres)."""
-        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, self.origin.alt_m)
+        lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         e, n, _ = self._local_ref.to_enu(lat, lon, self._local_ref.alt_m)
         return n, e, self._down_of_home - sp.alt_m
 
