@@ -369,3 +369,23 @@ def test_our_heartbeat_holds_off_the_gcs_failsafe_until_the_link_closes(emu):
     closed = v.t
     wait_for(lambda: v.mode == RTL, 20 / SPEEDUP + 5, "GCS failsafe RTL")
     assert 4.5 <= v.t - closed <= 7.5
+
+
+def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
+    """A virtual vehicle circling at 5 m/s (the drone lags it by metres): no alarm in a lap."""
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1], watchdog_s=3.0))
+        try:
+            loop = asyncio.get_running_loop()
+            t0, r, w = loop.time(), 25.0, 5.0 / 25.0
+            while (t := (loop.time() - t0) * SPEEDUP) < 2 * math.pi / w:
+                a = w * t
+                link.set_target(Setpoint(r * math.cos(a) - r, r * math.sin(a), ALT,
+                                         -5.0 * math.sin(a), 5.0 * math.cos(a)))
+                await asyncio.sleep(0.05 / SPEEDUP)
+                assert link.state.progress_ok, link.events[-3:]
+            assert not [e for _, e in link.events if "no progress" in e]
+        finally:
+            await link.close()
+
+    asyncio.run(go())

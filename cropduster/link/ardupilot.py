@@ -94,7 +94,7 @@ class ArduPilotLink(VehicleLink):
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
-        self._watch: tuple[float, tuple[float, float, float]] | None = None
+        self._watch: tuple[float, tuple[float, float, float], float] | None = None
         self._hb_seen = asyncio.Event()
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -400,7 +400,10 @@ class ArduPilotLink(VehicleLink):
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     def _check_progress(self) -> None:
-        """Flag a drone that is not moving toward its target (ignored targets, wrong mode)."""
+        """Flag a drone far from its target that is not moving, or moving away from it as the gap
+        grows, over a ``watchdog_s`` window: ArduCopter ignores a target outside an enabled fence
+        without a word, and a mode other than GUIDED ignores them all. A drone trailing a moving
+        target (a gap that holds while it flies) is fine."""
         s, tgt, now = self.state, self.target, time.monotonic()
         pos = s.position
         if not (self.flying and tgt is not None and pos is not None):
@@ -409,21 +412,22 @@ class ArduPilotLink(VehicleLink):
         d = math.dist(pos, tgt.position)
         if d <= self.cfg.arrive_radius_m:
             self._set_progress(True, "at target")
-            self._watch = (now, pos)
+            self._watch = (now, pos, d)
             return
         if self._watch is None:
-            self._watch = (now, pos)
+            self._watch = (now, pos, d)
             return
-        t0, p0 = self._watch
+        t0, p0, d0 = self._watch
         if (now - t0) * self.cfg.speedup < self.cfg.watchdog_s:
             return
-        to_target = [b - a for a, b in zip(p0, tgt.position, strict=True)]
-        norm = math.hypot(*to_target) or 1.0
-        progress = sum((b - a) * c / norm for a, b, c in zip(p0, pos, to_target, strict=True))
-        self._set_progress(progress >= self.cfg.watchdog_min_progress_m,
-                           f"{progress:.1f} m toward a target {d:.1f} m away in "
-                           f"{self.cfg.watchdog_s:g} s (mode {s.mode})")
-        self._watch = (now, pos)
+        need = self.cfg.watchdog_min_progress_m
+        moved = math.dist(pos, p0)
+        toward = sum((b - a) * (c - a) for a, b, c in zip(p0, pos, tgt.position, strict=True))
+        away = d > d0 + need and toward < 0
+        ok = moved >= need and not away and s.mode == "GUIDED"
+        self._set_progress(ok, f"moved {moved:.1f} m in {self.cfg.watchdog_s:g} s, target "
+                               f"{d:.1f} m away (was {d0:.1f} m), mode {s.mode}")
+        self._watch = (now, pos, d)
 
     def _set_progress(self, ok: bool, why: str) -> None:
         if ok != self.state.progress_ok:
