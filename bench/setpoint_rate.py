@@ -3,7 +3,7 @@
 A virtual vehicle circles (radius 25 m, 5 m/s, 10 m up) and the link streams its position and
 velocity (type_mask 3520) at 1, 2, 4 and 10 Hz; for comparison bare position targets (3576) at
 2 and 10 Hz, the stream that made S-curve ArduCopter stall or wobble (ArduPilot issue #17795).
-For each, one lap is measured from GLOBAL_POSITION_INT at 10 Hz: tracking error to the virtual
+For each, one lap is flown and its steady state (after SETTLE_S) measured from GLOBAL_POSITION_INT at 10 Hz: tracking error to the virtual
 vehicle (mean / max), ground speed (mean, std, min) and the share of time below half the
 commanded speed (stalls), and the RMS rate of change of the speed (surging).
 
@@ -32,6 +32,7 @@ from cropduster.link.vehicle import LinkConfig, Setpoint
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
 R_M, SPEED, ALT = 25.0, 5.0, 10.0
 CX, CY = 0.0, 30.0  # circle centre (east, north), m from home
+SETTLE_S = 10.0  # measured from here to the end of the lap (steady state)
 VARIANTS = [("pos+vel", 1.0), ("pos+vel", 2.0), ("pos+vel", 4.0), ("pos+vel", 10.0),
             ("pos", 2.0), ("pos", 10.0)]
 
@@ -67,7 +68,7 @@ async def lap(link: ArduPilotLink, kind: str, hz: float, speedup: float) -> dict
             link._send_setpoint(sp, MASK_POS)  # bare position targets at `hz`
             last_pos = t
         s = link.state
-        if t >= 3.0:  # past the start transient
+        if t >= SETTLE_S:  # past the start transient (from rest to 5 m/s behind the target)
             samples.append((t, math.dist((s.x_m, s.y_m), (sp.x_m, sp.y_m)),
                             math.hypot(s.vx_m_s, s.vy_m_s), s.alt_m))
         await asyncio.sleep(0.05 / speedup)
