@@ -3,9 +3,10 @@
 A virtual vehicle circles (radius 25 m, 5 m/s, 10 m up) and the link streams its position and
 velocity (type_mask 3520) at 1, 2, 4 and 10 Hz; for comparison bare position targets (3576) at
 2 and 10 Hz, the stream that made S-curve ArduCopter stall or wobble (ArduPilot issue #17795).
-For each, one lap is flown and its steady state (after SETTLE_S) measured from GLOBAL_POSITION_INT at 10 Hz: tracking error to the virtual
-vehicle (mean / max), ground speed (mean, std, min) and the share of time below half the
-commanded speed (stalls), and the RMS rate of change of the speed (surging).
+For each, one lap is flown and its steady state (after SETTLE_S) measured from
+GLOBAL_POSITION_INT at 10 Hz: tracking error to the virtual vehicle (mean / max), ground speed
+(mean, std, min), the share of time below half the commanded speed (stalls), and the RMS rate
+of change of the speed (surging).
 
 Run against real ArduCopter SITL (inside a private network namespace; it starts SITL itself)::
 
