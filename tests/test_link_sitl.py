@@ -104,6 +104,18 @@ def test_the_link_flies_arducopter_sitl(sitl, tmp_path):
             seen, _ = await asyncio.to_thread(observer_position)
             figures["observer_error_m"] = math.dist(seen, goal.position)
             assert math.dist(seen, goal.position) < 1.5, seen
+            # a target outside an enabled fence: SITL ignores it without a word; the watchdog
+            # sees it (FENCE_RADIUS 150 m on copter.parm; the drone is 36 m out)
+            await link.set_param("FENCE_ENABLE", 1)
+            await asyncio.sleep(1.0 / SPEEDUP)
+            link.set_target(Setpoint(200.0, 20.0, 10.0))
+            t4 = time.monotonic()
+            await link.wait_state(lambda: not link.state.progress_ok, 30, "the watchdog")
+            figures["watchdog_s"] = (time.monotonic() - t4) * SPEEDUP
+            seen, _ = await asyncio.to_thread(observer_position)
+            assert math.dist(seen, goal.position) < 2.0, seen  # it stayed where it was
+            await link.hold(goal)
+            await link.set_param("FENCE_ENABLE", 0)
             await link.set_spray(0.5)
             await asyncio.sleep(1.0 / SPEEDUP)
             _, pwm = await asyncio.to_thread(observer_position)

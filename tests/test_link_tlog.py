@@ -78,3 +78,18 @@ def test_bad_connection_strings_name_the_problem(text, fragment):
     with pytest.raises(ValueError, match=fragment) as err:
         parse_connection(text)
     assert repr(text) in str(err.value)
+
+
+def test_signing_key_from_a_file_hex_or_raw(tmp_path):
+    from cropduster.link.codec import signing_key_from_file
+
+    key = bytes(range(32))
+    (tmp_path / "hex").write_text(key.hex() + "\n")
+    (tmp_path / "raw").write_bytes(key)
+    (tmp_path / "bad").write_text("not a key")
+    assert signing_key_from_file(tmp_path / "hex") == key
+    assert signing_key_from_file(tmp_path / "raw") == key
+    with pytest.raises(ValueError, match="64 hex digits or 32 raw bytes, got 9 bytes"):
+        signing_key_from_file(tmp_path / "bad")
+    with pytest.raises(ValueError, match="signing_key_file = .*missing"):
+        signing_key_from_file(tmp_path / "missing")

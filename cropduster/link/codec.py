@@ -27,6 +27,7 @@ __all__ = [
     "ParseStats",
     "SigningConfig",
     "signing_key_from_hex",
+    "signing_key_from_file",
     "signing_key_from_passphrase",
     "setup_signing",
     "signing_timestamp_now",
@@ -51,6 +52,21 @@ def signing_key_from_hex(text: str) -> bytes:
     if len(key) != 32:
         raise ValueError(f"signing_key = {text!r}: must be 32 bytes (64 hex digits), got {len(key)}")
     return key
+
+
+def signing_key_from_file(path: str | os.PathLike) -> bytes:
+    """A 32-byte signing key from a file holding either 64 hex digits (text) or 32 raw bytes."""
+    try:
+        data = open(path, "rb").read()  # noqa: SIM115
+    except OSError as exc:
+        raise ValueError(f"signing_key_file = {str(path)!r}: {exc.strerror or exc}") from None
+    if len(data) == 32:
+        return data
+    try:
+        return signing_key_from_hex(data.decode("ascii"))
+    except (UnicodeDecodeError, ValueError):
+        raise ValueError(f"signing_key_file = {str(path)!r}: must hold 64 hex digits or 32 raw "
+                         f"bytes, got {len(data)} bytes") from None
 
 
 def signing_key_from_passphrase(passphrase: str) -> bytes:
