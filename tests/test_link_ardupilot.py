@@ -56,7 +56,7 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
     goal = Setpoint(30.0, -20.0, ALT, 0.0, 0.0, 0.0)  # 30 m east, 20 m south
 
     async def fly() -> ArduPilotLink:
-        link = await open_vehicle(_cfg(emu.addresses[0][1], tlog=tmp_path / "link.tlog"))
+        link = await open_vehicle(_cfg(emu.addresses[0][1], tlog=tmp_path / "vehicle-{sysid}.tlog"))
         try:
             await link.prepare()
             link.set_target(goal)  # a controller may set a goal early: held back until climbing
@@ -113,12 +113,13 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
     assert len(hbs) > 10 and 0.8 < sorted(gaps)[len(gaps) // 2] < 1.3
 
     # our own .tlog has both directions and reads back with pymavlink
-    ours = read_tlog(tmp_path / "link.tlog")
+    ours = read_tlog(tmp_path / "vehicle-1.tlog")
     srcs = {m.get_srcSystem() for m in ours}
     assert {1, 255} <= srcs
     assert len([m for m in ours if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]) == len(sps)
     stamps = [m._timestamp for m in ours]
     assert stamps == sorted(stamps)
+    assert ours[0].get_type() == "HEARTBEAT" and ours[0].get_srcSystem() == 255  # from the start
 
 
 def test_arming_refusals_surface_the_vehicles_texts(tmp_path):

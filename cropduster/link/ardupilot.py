@@ -78,7 +78,14 @@ class ArduPilotLink(VehicleLink):
             setup_signing(self.mav, SigningConfig(bytes(cfg.signing_key)))
         self.parser = FrameParser(self.mav)
         self.transport = make_transport(self.endpoint, self._on_bytes)
-        self.tlog = TlogWriter(cfg.tlog) if cfg.tlog is not None else None
+        # a tlog path with "{sysid}" opens once the vehicle is known; frames until then wait here
+        self.tlog: TlogWriter | None = None
+        self._tlog_early: list[tuple[float, bytes]] | None = None
+        if cfg.tlog is not None:
+            if "{sysid}" in str(cfg.tlog):
+                self._tlog_early = []
+            else:
+                self.tlog = TlogWriter(cfg.tlog)
         self.origin: GeoOrigin | None = cfg.origin
         self.target_system: int | None = cfg.target_system
         self.target_component = 1
@@ -103,13 +110,24 @@ class ArduPilotLink(VehicleLink):
         self.mav.send(msg)
         data = self.mav.file.take()
         self.transport.send(data)
+        self._log(data)
+
+    def _log(self, frame: bytes) -> None:
         if self.tlog is not None:
-            self.tlog.write(data)
+            self.tlog.write(frame)
+        elif self._tlog_early is not None and len(self._tlog_early) < 100_000:
+            self._tlog_early.append((time.time(), bytes(frame)))
+
+    def _open_tlog(self) -> None:
+        """Open the ``{sysid}`` tlog now that the vehicle is known, with the frames so far."""
+        self.tlog = TlogWriter(str(self.cfg.tlog).format(sysid=self.target_system))
+        for t, frame in self._tlog_early or ():
+            self.tlog.write(frame, t_s=t)
+        self._tlog_early = None
 
     def _on_bytes(self, data: bytes) -> None:
         for m in self.parser.feed(data):
-            if self.tlog is not None:
-                self.tlog.write(m.get_msgbuf())
+            self._log(m.get_msgbuf())
             self._dispatch(m)
         self.state.rejected_signature = self.parser.stats.bad["signature"]
 
@@ -118,6 +136,8 @@ class ArduPilotLink(VehicleLink):
         src = m.get_srcSystem()
         if kind == "HEARTBEAT" and self.target_system is None and self._is_autopilot(m):
             self.target_system = src
+            if self._tlog_early is not None:
+                self._open_tlog()
         if src != self.target_system:
             return
         self.state.last_telemetry_wall = time.monotonic()

@@ -89,7 +89,8 @@ class LinkConfig:
     watchdog_s: float = 5.0  # window of the progress watchdog
     watchdog_min_progress_m: float = 1.0  # progress toward the target required per window
     arrive_radius_m: float = 1.5  # nearer than this to its target, a drone needs no progress
-    tlog: Path | None = None  # write a .tlog of both directions here (ArduPilot backend)
+    tlog: Path | None = None  # .tlog of both directions (ArduPilot backend); "{sysid}" in the
+    # name is replaced by the vehicle's system id once known, e.g. run/vehicle-{sysid}.tlog
 
     def __post_init__(self) -> None:
         if self.autopilot not in AUTOPILOTS:
