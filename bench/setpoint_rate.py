@@ -125,7 +125,10 @@ def main() -> None:
     ap.add_argument("--sitl", help="ArduCopter SITL binary (run inside unshare -n)")
     ap.add_argument("--emulator", action="store_true", help="fly the emulator instead")
     ap.add_argument("--speedup", type=float, default=1.0)
+    ap.add_argument("--variants", default=",".join(f"{k}@{h:g}" for k, h in VARIANTS),
+                    help="comma-separated KIND@HZ, KIND pos+vel or pos (default: all)")
     a = ap.parse_args()
+    VARIANTS[:] = [(v.split("@")[0], float(v.split("@")[1])) for v in a.variants.split(",")]
     if a.sitl:
         binary = Path(a.sitl)
         with tempfile.TemporaryDirectory(dir="/tmp") as d, open(Path(d) / "sitl.log", "wb") as out:

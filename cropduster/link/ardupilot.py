@@ -101,7 +101,7 @@ class ArduPilotLink(VehicleLink):
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
-        self._watch: tuple[float, tuple[float, float, float], float] | None = None
+        self._watch: tuple[float, tuple[float, float, float]] | None = None
         self._hb_seen = asyncio.Event()
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -420,34 +420,29 @@ class ArduPilotLink(VehicleLink):
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     def _check_progress(self) -> None:
-        """Flag a drone far from its target that is not moving, or moving away from it as the gap
-        grows, over a ``watchdog_s`` window: ArduCopter ignores a target outside an enabled fence
-        without a word, and a mode other than GUIDED ignores them all. A drone trailing a moving
-        target (a gap that holds while it flies) is fine."""
+        """Flag a drone far from its target that has not moved over a ``watchdog_s`` window, or
+        is out of GUIDED: ArduCopter ignores a target outside an enabled fence without a word
+        (the copter stays put), and other modes ignore every target. A drone trailing a moving
+        target is moving, so it is fine; a new ``hold`` starts a new window."""
         s, tgt, now = self.state, self.target, time.monotonic()
         pos = s.position
         if not (self.flying and tgt is not None and pos is not None):
             self._watch = None
             return
         d = math.dist(pos, tgt.position)
-        if d <= self.cfg.arrive_radius_m:
-            self._set_progress(True, "at target")
-            self._watch = (now, pos, d)
+        if d <= self.cfg.arrive_radius_m or self._watch is None:
+            if d <= self.cfg.arrive_radius_m:
+                self._set_progress(True, "at target")
+            self._watch = (now, pos)
             return
-        if self._watch is None:
-            self._watch = (now, pos, d)
-            return
-        t0, p0, d0 = self._watch
+        t0, p0 = self._watch
         if (now - t0) * self.cfg.speedup < self.cfg.watchdog_s:
             return
-        need = self.cfg.watchdog_min_progress_m
         moved = math.dist(pos, p0)
-        toward = sum((b - a) * (c - a) for a, b, c in zip(p0, pos, tgt.position, strict=True))
-        away = d > d0 + need and toward < 0
-        ok = moved >= need and not away and s.mode == "GUIDED"
-        self._set_progress(ok, f"moved {moved:.1f} m in {self.cfg.watchdog_s:g} s, target "
-                               f"{d:.1f} m away (was {d0:.1f} m), mode {s.mode}")
-        self._watch = (now, pos, d)
+        ok = moved >= self.cfg.watchdog_min_progress_m and s.mode == "GUIDED"
+        self._set_progress(ok, f"moved {moved:.1f} m in {self.cfg.watchdog_s:g} s with the "
+                               f"target {d:.1f} m away, mode {s.mode}")
+        self._watch = (now, pos)
 
     def _set_progress(self, ok: bool, why: str) -> None:
         if ok != self.state.progress_ok:
@@ -461,6 +456,7 @@ class ArduPilotLink(VehicleLink):
         if sp is None or not self.flying:
             return
         self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
+        self._watch = None
         for _ in range(2):  # twice, a setpoint period apart, against a lost frame
             self._send_setpoint(self.target, MASK_POS)
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
