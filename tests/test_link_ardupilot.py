@@ -367,9 +367,9 @@ def test_our_heartbeat_holds_off_the_gcs_failsafe_until_the_link_closes(emu):
             await link.close()
 
     asyncio.run(go())
-    closed = v.t
+    last = v.last_gcs_hb  # our last heartbeat, as the vehicle saw it
     wait_for(lambda: v.mode == RTL, 20 / SPEEDUP + 5, "GCS failsafe RTL")
-    assert 4.5 <= v.t - closed <= 7.5
+    assert 4.5 <= v.t - last <= 6.5  # FS_GCS_TIMEOUT 5 s (+ the poll's resolution)
 
 
 def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
