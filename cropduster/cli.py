@@ -52,6 +52,21 @@ COMMANDS: dict[str, Command] = {
         "cropduster.sweep:configure",
         "cropduster.sweep:run",
     ),
+    "plan": Command(
+        "write pre-planned AUTO missions (.plan, QGC WPL 110, GeoJSON, KML) and plan-summary.json",
+        "cropduster.missionfiles.commands:configure_plan",
+        "cropduster.missionfiles.commands:run_plan",
+    ),
+    "upload": Command(
+        "upload a mission file (mission, fence, rally) to a vehicle and verify it by download",
+        "cropduster.missionfiles.commands:configure_upload",
+        "cropduster.missionfiles.commands:run_upload",
+    ),
+    "start-mission": Command(
+        "arm the vehicle and fly its uploaded mission in AUTO (MISSION_START on the ground)",
+        "cropduster.missionfiles.commands:configure_start",
+        "cropduster.missionfiles.commands:run_start",
+    ),
 }
 
 

@@ -24,6 +24,7 @@ from cropduster.config.specs import (
     FieldSpec,
     Mission,
     ModelSpec,
+    PlanSpec,
     RunSpec,
     SensorSpec,
     SourceSpec,
@@ -271,6 +272,13 @@ def _run(data: Any) -> RunSpec:
     return RunSpec(**kw)
 
 
+def _plan(data: Any) -> PlanSpec:
+    t = _Table(data if data is not None else {}, "plan")
+    kw = t.pick(_keys(PlanSpec))
+    t.done()
+    return PlanSpec(**kw)
+
+
 def mission_from_dict(
     tree: Mapping[str, Any],
     *,
@@ -292,6 +300,7 @@ def mission_from_dict(
     vehicles = _vehicles(top.get("vehicles", required=True))
     control = _control(top.get("control"))
     run = _run(top.get("run"))
+    plan = _plan(top.get("plan"))
     top.done()
     return renames.build(
         lambda: Mission(
@@ -306,6 +315,7 @@ def mission_from_dict(
             description=description,
             path=path,
             raw=deep_freeze(raw),
+            plan=plan,
         )
     )
 

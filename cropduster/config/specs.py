@@ -47,6 +47,8 @@ COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
+AUTOPILOTS = ("ardupilot", "px4")
+SPRAY_COMMANDS = ("servo", "sprayer")
 _LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
@@ -366,6 +368,43 @@ class RunSpec:
         _integer("run.seed", self.seed, 0, 2**63 - 1)
 
 
+@dataclass(frozen=True)
+class PlanSpec:
+    """How `cropduster plan` writes missions (table [plan], all optional).
+
+    autopilot: firmware the files are for ("ardupilot": row 0 home, DO_SET_SERVO; "px4").
+    spray: "servo" (DO_SET_SERVO on output `servo`, PWM from `pwm_off` to `pwm_full` linear in
+    rate / vehicles.spray_max_rate, in steps of `pwm_step` us) or "sprayer" (DO_SPRAYER on/off;
+    the rate is then the autopilot's SPRAY_PUMP_RATE). tolerance_m: waypoint simplification
+    tolerance (metres, synchronous: at every time of the simulated flight). tank: pesticide one
+    sortie carries (model amount; None = vehicles.payload). fence_margin_m: how far outside the
+    field the inclusion fence lies and how far waypoints keep from exclusion zones."""
+
+    autopilot: str = "ardupilot"
+    spray: str = "servo"
+    servo: int = 9
+    pwm_off: int = 1000
+    pwm_full: int = 2000
+    pwm_step: int = 50
+    tolerance_m: float = 0.5
+    tank: float | None = None
+    fence_margin_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        _choice("plan.autopilot", self.autopilot, AUTOPILOTS)
+        _choice("plan.spray", self.spray, SPRAY_COMMANDS)
+        _integer("plan.servo", self.servo, 1, 16)
+        _integer("plan.pwm_off", self.pwm_off, 500, 2500)
+        _integer("plan.pwm_full", self.pwm_full, 500, 2500)
+        if self.pwm_full <= self.pwm_off:
+            raise ConfigError("plan.pwm_full", self.pwm_full, f"must be > plan.pwm_off = {self.pwm_off}")
+        _integer("plan.pwm_step", self.pwm_step, 1, self.pwm_full - self.pwm_off)
+        _positive("plan.tolerance_m", self.tolerance_m)
+        if self.tank is not None:
+            _positive("plan.tank", self.tank)
+        _nonneg("plan.fence_margin_m", self.fence_margin_m)
+
+
 @dataclass(frozen=True, eq=False)
 class Mission:
     """A whole mission; `raw` is the (override-applied) TOML tree it was built from."""
@@ -381,6 +420,7 @@ class Mission:
     description: str = ""
     path: Path | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    plan: PlanSpec = field(default_factory=PlanSpec)
 
     def __post_init__(self) -> None:
         f = self.field

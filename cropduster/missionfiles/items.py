@@ -1,0 +1,126 @@
+"""The mission model every format writes and reads: a home, MAVLink mission items, fence
+polygons and rally points of one drone (one sortie).
+
+Frames: navigation items are MAV_FRAME_GLOBAL_RELATIVE_ALT (3: lat/lon degrees, altitude metres
+above home), commands MAV_FRAME_MISSION (2). A NaN param means "unset" (QGC writes it as null)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cropduster.errors import CropdusterError
+from cropduster.link.codec import mavlink as M
+
+__all__ = ["MissionFileError", "MissionItem", "FencePolygon", "DroneMission", "NAV_COMMANDS",
+           "read_mission_file", "FIRMWARE", "command_name"]
+
+FRAME_MISSION = M.MAV_FRAME_MISSION
+FRAME_RELATIVE = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
+FIRMWARE = {"ardupilot": M.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": M.MAV_AUTOPILOT_PX4}
+# commands whose lat/lon are a place the vehicle goes to (checked against the fence)
+NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LAND,
+                          M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_SPLINE_WAYPOINT})
+
+
+class MissionFileError(CropdusterError, ValueError):
+    """A mission file that cannot be read or used: names the file, the item and the value."""
+
+    def __init__(self, path: object, where: str, value: object, reason: str) -> None:
+        self.path, self.where, self.value, self.reason = str(path), where, value, reason
+        super().__init__(f"{path}: {where} = {value!r}: {reason}")
+
+
+def command_name(cmd: int) -> str:
+    """MAV_CMD_NAV_WAYPOINT -> 'NAV_WAYPOINT' (the number when unknown)."""
+    entry = M.enums["MAV_CMD"].get(cmd)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(cmd)
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One MAVLink mission item: command, frame, params 1-4, lat/lon (degrees), alt (metres)."""
+
+    command: int
+    frame: int = FRAME_MISSION
+    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_m: float = 0.0
+    autocontinue: bool = True
+
+    @property
+    def is_nav(self) -> bool:
+        return self.command in NAV_COMMANDS
+
+    def same(self, other: MissionItem, deg_tol: float = 1e-7, tol: float = 1e-4) -> bool:
+        """Equal within deg_tol degrees and tol in params/alt (NaN equals NaN)."""
+        def eq(a: float, b: float, t: float) -> bool:
+            return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= t * max(1.0, abs(a))
+        return (self.command == other.command and self.frame == other.frame
+                and all(eq(a, b, tol) for a, b in zip(self.params, other.params, strict=True))
+                and abs(self.lat_deg - other.lat_deg) <= deg_tol
+                and abs(self.lon_deg - other.lon_deg) <= deg_tol
+                and eq(self.alt_m, other.alt_m, tol))
+
+
+@dataclass(frozen=True)
+class FencePolygon:
+    """A fence polygon: vertices [(lat, lon), ...] (not closed), inclusion or exclusion."""
+
+    vertices: tuple[tuple[float, float], ...]
+    inclusion: bool = True
+
+
+@dataclass
+class DroneMission:
+    """One drone's mission (a sortie): home (lat, lon, AMSL alt), items after home, fence,
+    rally points (lat, lon, alt above home), the firmware it is for and where it came from."""
+
+    home: tuple[float, float, float]
+    items: list[MissionItem]
+    fence: list[FencePolygon] = field(default_factory=list)
+    rally: list[tuple[float, float, float]] = field(default_factory=list)
+    autopilot: str = "ardupilot"
+    cruise_speed_m_s: float = 5.0
+    source: str = ""
+
+    def check_inside_fence(self) -> None:
+        """MissionFileError naming the first navigation item outside the fence (outside every
+        inclusion polygon or inside an exclusion one); lat/lon compared in a local plane."""
+        from shapely.geometry import Point, Polygon
+
+        if not self.fence:
+            return
+        inc = [Polygon([(lon, lat) for lat, lon in f.vertices]) for f in self.fence if f.inclusion]
+        exc = [Polygon([(lon, lat) for lat, lon in f.vertices]) for f in self.fence if not f.inclusion]
+        for i, it in enumerate(self.items, start=1):
+            if not it.is_nav or (it.lat_deg == 0.0 and it.lon_deg == 0.0):
+                continue
+            p = Point(it.lon_deg, it.lat_deg)
+            inside = (not inc or any(poly.covers(p) for poly in inc)) and \
+                not any(poly.contains(p) for poly in exc)
+            if not inside:
+                raise MissionFileError(self.source or "mission", f"item {i} ({command_name(it.command)})",
+                                       (round(it.lat_deg, 7), round(it.lon_deg, 7)),
+                                       "outside the geofence")
+
+
+def read_mission_file(path: str | Path) -> DroneMission:
+    """A .plan (QGroundControl JSON) or .waypoints/.txt (QGC WPL 110) file -> DroneMission."""
+    from cropduster.missionfiles import qgc_plan, wpl
+
+    p = Path(path)
+    try:
+        head = p.read_text(encoding="utf-8")[:64]
+    except OSError as exc:
+        raise MissionFileError(p, "file", str(p), f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise MissionFileError(p, "file", str(p), "not text") from None
+    if head.lstrip().startswith("{"):
+        return qgc_plan.read_plan(p)
+    if head.startswith("QGC WPL"):
+        return wpl.read_wpl(p)
+    raise MissionFileError(p, "file", head.splitlines()[0] if head else "",
+                           "neither a QGroundControl .plan (JSON) nor a QGC WPL 110 file")

@@ -1,0 +1,443 @@
+"""Pre-planned missions from the closed loop: run `cropduster.simulate` (CVT, or the lawnmower
+baseline) once, then turn each drone's simulated flight into AUTO missions.
+
+Per drone:
+1. Spray rates are quantised to the PWM steps the mission file can say (`plan.pwm_step`); a
+   step whose straight segment would spray outside the field or within the footprint radius of
+   a no-spray zone is switched off (counted in `safety_offs`); nothing beyond the payload.
+2. The flight is cut at every spray change and at every sortie break (when the tank,
+   `plan.tank`, would run dry), then each piece is simplified by the time-synchronous
+   Douglas-Peucker rule (Meratnia & de By 2004): a vertex is dropped only if, at every
+   simulated time, the simplified flight (linear in time between kept vertices) is within
+   `plan.tolerance_m` of the simulated position, and a spray-on segment stays spray-safe.
+   Every spray-change point is a vertex.
+3. Spray-off legs that would enter a no-spray zone (the exclusion fence) are re-routed around
+   it (shortest path inside the field minus the zones grown by `plan.fence_margin_m`).
+4. Items: NAV_TAKEOFF, then for each segment the spray command when the level changes
+   (DO_SET_SERVO PWM, or DO_SPRAYER on/off), DO_CHANGE_SPEED when the speed that keeps the
+   schedule changes, NAV_WAYPOINT (hold p1 whole seconds when early); the pump off, then RTL.
+   Fence: the field grown by fence_margin_m (inclusion) and the no-spray zones (exclusion);
+   rally point at home.
+
+The prediction replays the planned flights (positions linear in time between vertices,
+quantised rates) on the mission's truth field model, the same model `cropduster simulate` uses.
+Times are seconds from MISSION_START on the mission clock (the simulation's t = 0)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Point, Polygon
+from shapely.ops import nearest_points
+
+from cropduster.config import Mission, mission_from_dict
+from cropduster.coverage import voronoi_cells
+from cropduster.errors import ConfigError
+from cropduster.field import Spray
+from cropduster.guidance import ParameterError, inside_path
+from cropduster.link.codec import mavlink as M
+from cropduster.missionfiles.items import (
+    FRAME_MISSION,
+    FRAME_RELATIVE,
+    DroneMission,
+    FencePolygon,
+    MissionItem,
+)
+from cropduster.safety import Geofence
+from cropduster.scenario import build_field_model
+from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+
+__all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "plan_mission", "predict", "lawnmower_mission"]
+
+PATTERNS = ("cvt", "lawnmower")
+MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
+SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED only when the schedule's speed moves by this much
+CLIMB_M_S = 2.5  # ArduCopter WPNAV_SPEED_UP default: the takeoff estimate is alt / this + 2 s
+NAN = math.nan
+
+
+@dataclass(frozen=True)
+class Sortie:
+    """One tankful: vertex times (s, mission clock), positions (m, local) and the spray level of
+    each segment (0 = off .. levels = full rate)."""
+
+    t_s: np.ndarray
+    xy_m: np.ndarray
+    level: np.ndarray
+
+    @property
+    def length_m(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.xy_m, axis=0), axis=1)))
+
+
+@dataclass
+class Flight:
+    """One drone's plan: its sorties (simplified), the missions written from them, and what
+    the plan releases (model amount) by the quantised rates."""
+
+    index: int
+    start_m: np.ndarray
+    sorties: list[Sortie]
+    missions: list[DroneMission] = field(default_factory=list)
+    released: float = 0.0
+    safety_offs: int = 0
+    raw_vertices: int = 0
+
+
+@dataclass
+class Plan:
+    """A whole plan: flights, Voronoi cells (metres, of the goals at the first goal update),
+    the closed loop's own truth amount at t_end, and the prediction (filled by `predict`)."""
+
+    mission: Mission
+    pattern: str
+    flights: list[Flight]
+    cells_m: tuple[Polygon, ...]
+    closed_loop_amount_final: float
+    closed_loop_sprayed: float
+    levels: int
+    prediction: dict[str, float] = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------ the simulation
+
+
+def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
+    """`mission` as the lawnmower baseline releasing `per_vehicle_total` per drone (the pump cap
+    raised to exactly the uniform rate that needs, as `cropduster.runner` does for sweeps)."""
+    from cropduster.runner import lawnmower_overrides
+
+    n = int(mission.vehicles.count)
+    ref = SimpleNamespace(sprayed=np.full(n, float(per_vehicle_total)))  # what it reads of a run
+    sets = lawnmower_overrides(mission, ref)
+    base = mission.path.parent if mission.path is not None else "."
+    return mission_from_dict(dict(mission.raw), base=base, path=mission.path, overrides=sets)
+
+
+def _run(mission: Mission, options: SimOptions):
+    """Simulated flight arrays: times (K+1,), positions (K+1, n, 2), rates (K, n) per step,
+    first goals, and the truth amount at the last sample."""
+    n = int(mission.vehicles.count)
+    ts, pos, rates = [0.0], [np.asarray(mission.vehicles.initial_m, dtype=float).reshape(n, 2)], []
+    first_goals, amount = None, math.nan
+    for ev in evolve(mission, options):
+        if isinstance(ev, StepEvent):
+            pos[-1] = ev.spray_positions_m  # where it was while it sprayed (start of the step)
+            ts.append(ev.t)
+            pos.append(ev.positions_m)
+            rates.append(ev.rates)
+        elif isinstance(ev, GoalEvent) and first_goals is None:
+            first_goals = ev.goals_m
+        elif isinstance(ev, SampleEvent):
+            amount = ev.amount
+    if first_goals is None:
+        first_goals = pos[0]
+    return np.array(ts), np.array(pos), np.array(rates).reshape(-1, n), first_goals, amount
+
+
+# ------------------------------------------------------------------------------ geometry
+
+
+class _SprayCheck:
+    """Is a straight spray-on segment safe: inside the field, its footprint (radius r) on the
+    field and clear of every no-spray zone (as the simulator's SprayGate, along the segment)."""
+
+    def __init__(self, mission: Mission) -> None:
+        f = mission.field
+        self.field = f.polygon.buffer(1e-6)
+        self.radius = float(mission.vehicles.footprint_radius_m)
+        self.zones = shapely.union_all(list(f.no_spray)) if f.no_spray else None
+        fence = Geofence(f.polygon, tuple(f.no_spray))
+        self.off_field = fence._off_field  # noqa: SLF001 - the box minus the field, as the gate
+        for g in (self.field, self.zones, self.off_field):
+            if g is not None:
+                shapely.prepare(g)
+
+    def ok(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Per segment a[k] -> b[k] (k, 2): True when spraying along it is allowed."""
+        lines = shapely.linestrings(np.stack([a, b + 1e-9 * (a == b)], axis=1))
+        good = shapely.covers(self.field, lines)
+        if self.zones is not None:
+            good &= shapely.distance(self.zones, lines) > self.radius
+        if self.off_field is not None:
+            good &= shapely.distance(self.off_field, lines) >= self.radius - 1e-6
+        return good
+
+
+def _simplify(t: np.ndarray, xy: np.ndarray, tol: float, check) -> list[int]:
+    """Indices kept by time-synchronous Douglas-Peucker (ends always kept); `check(a, b)` may
+    refuse a long segment (then it is split at its worst point as well)."""
+    keep = {0, len(t) - 1}
+    stack = [(0, len(t) - 1)]
+    while stack:
+        a, b = stack.pop()
+        if b - a < 2:
+            continue
+        f = (t[a + 1:b] - t[a]) / (t[b] - t[a])
+        d = np.linalg.norm(xy[a + 1:b] - (xy[a] + f[:, None] * (xy[b] - xy[a])), axis=1)
+        j = int(np.argmax(d))
+        if d[j] > tol or not check(a, b):
+            m = a + 1 + (j if d[j] > 0 else (b - a) // 2 - 1)
+            keep.add(m)
+            stack += [(a, m), (m, b)]
+    return sorted(keep)
+
+
+def _flyable(mission: Mission) -> Polygon | None:
+    """Where a spray-off leg may go: the field minus the no-spray zones grown by the margin."""
+    f = mission.field
+    if not f.no_spray:
+        return None
+    grown = shapely.union_all([z.buffer(mission.plan.fence_margin_m) for z in f.no_spray])
+    area = f.polygon.difference(grown)
+    if not isinstance(area, Polygon):
+        raise ConfigError("field.no_spray", len(f.no_spray),
+                          f"the zones grown by plan.fence_margin_m = {mission.plan.fence_margin_m} m "
+                          "split the field: no route joins its parts")
+    return area
+
+
+def _avoid_zones(s: Sortie, area: Polygon | None) -> Sortie:
+    """Spray-off vertices inside the grown zones moved to the nearest flyable point; spray-off
+    legs crossing them replaced by the shortest path around (same start and end times)."""
+    if area is None:
+        return s
+    shapely.prepare(area)
+    xy = s.xy_m.copy()
+    out_pts = ~shapely.covers(area, shapely.points(xy))
+    for k in np.flatnonzero(out_pts):
+        q = nearest_points(area.buffer(-1e-6), Point(xy[k]))[0]
+        xy[k] = (q.x, q.y)
+    t_out, xy_out, lv_out = [s.t_s[0]], [xy[0]], []
+    for k in range(len(s.level)):
+        a, b = xy[k], xy[k + 1]
+        leg = np.vstack([a, b])
+        if s.level[k] == 0 and not area.buffer(1e-6).covers(LineString(leg + [[0, 0], [1e-9, 0]])):
+            try:
+                leg = inside_path(area, a, b)
+            except ParameterError:
+                leg = np.vstack([a, b])
+        seg = np.linalg.norm(np.diff(leg, axis=0), axis=1)
+        frac = np.cumsum(seg) / seg.sum() if seg.sum() > 0 else np.linspace(1, 1, len(seg))
+        t0, t1 = s.t_s[k], s.t_s[k + 1]
+        for j in range(1, len(leg)):
+            t_out.append(t0 + (t1 - t0) * frac[j - 1])
+            xy_out.append(leg[j])
+            lv_out.append(s.level[k])
+    return Sortie(np.array(t_out), np.array(xy_out), np.array(lv_out, dtype=int))
+
+
+# ------------------------------------------------------------------------------ planning
+
+
+def _levels(mission: Mission) -> int:
+    p = mission.plan
+    return max(1, round((p.pwm_full - p.pwm_off) / p.pwm_step))
+
+
+def _quantise(rates: np.ndarray, mission: Mission, levels: int) -> np.ndarray:
+    cap = float(mission.vehicles.spray_max_rate)
+    if cap <= 0:
+        return np.zeros(len(rates), dtype=int)
+    if mission.plan.spray == "sprayer":  # on/off: the pump's own rate, assumed full
+        return np.where(rates > 0, levels, 0)
+    return np.clip(np.rint(rates / cap * levels), 0, levels).astype(int)
+
+
+def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: Mission,
+            check: _SprayCheck, area: Polygon | None, levels: int) -> Flight:
+    veh = mission.vehicles
+    dt_model = float(mission.model.dt)
+    cap = float(veh.spray_max_rate)
+    level = _quantise(rates, mission, levels)
+    on = np.flatnonzero(level > 0)
+    bad = on[~check.ok(xy[on], xy[on + 1])] if len(on) else on
+    level[bad] = 0
+    released = np.cumsum(level / levels * cap * dt_model)
+    level[released > float(veh.payload) * (1 + 1e-9) + 1e-12] = 0  # never beyond the payload
+    flight = Flight(i, xy[0].copy(), [], safety_offs=len(bad), raw_vertices=len(t))
+    on = np.flatnonzero(level > 0)
+    if len(on) == 0:
+        return flight
+    last = int(on[-1]) + 1  # nothing after the last spray matters: return then
+    t, xy, level = t[:last + 1], xy[:last + 1], level[:last]
+    step_release = level / levels * cap * dt_model
+    flight.released = float(step_release.sum())
+    tank = float(mission.plan.tank if mission.plan.tank is not None else veh.payload)
+    # sortie breaks: before the step that would take this tankful beyond `tank`
+    breaks, used = [0], 0.0
+    for k, r in enumerate(step_release):
+        if used + r > tank * (1 + 1e-9) and used > 0:
+            breaks.append(k)
+            used = 0.0
+        used += r
+    breaks.append(last)
+    for a, b in zip(breaks[:-1], breaks[1:], strict=True):
+        cuts = [a] + [k for k in range(a + 1, b) if level[k] != level[k - 1]] + [b]
+        keep: list[int] = []
+        for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
+            spraying = level[c0] > 0
+
+            def seg_ok(p: int, q: int, c0: int = c0, spraying: bool = spraying) -> bool:
+                return not spraying or bool(check.ok(xy[c0 + p][None], xy[c0 + q][None])[0])
+
+            idx = _simplify(t[c0:c1 + 1], xy[c0:c1 + 1], mission.plan.tolerance_m, seg_ok)
+            keep += [c0 + j for j in idx if not keep or c0 + j != keep[-1]]
+        s = Sortie(t[keep], xy[keep], level[keep[:-1]])
+        flight.sorties.append(_avoid_zones(s, area))
+    return flight
+
+
+def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[MissionItem]:
+    """Mission items of one sortie (after home); see the module docstring."""
+    veh, p = mission.vehicles, mission.plan
+    origin = mission.field.origin
+    alt = float(veh.altitude_m)
+    vmax = float(veh.max_speed_m_s)
+
+    def where(x: float, y: float) -> tuple[float, float]:
+        lat, lon, _ = origin.to_geodetic(float(x), float(y), 0.0)
+        return lat, lon
+
+    def spray(lv: int) -> MissionItem:
+        if p.spray == "sprayer":
+            return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if lv > 0 else 0.0, 0, 0, 0))
+        pwm = p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / levels)
+        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION, (float(p.servo), float(pwm), 0, 0))
+
+    def speed(v: float) -> MissionItem:
+        return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
+
+    hlat, hlon = where(*s.xy_m[0]) if first else (0.0, 0.0)
+    items = [MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
+             spray(0)]
+    clock = alt / CLIMB_M_S + 2.0
+    if not first:  # from home to where the last tankful ran out, at full speed
+        items.append(speed(vmax))
+        items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
+                                 *where(*s.xy_m[0]), alt))
+    cur_level, cur_speed = 0, vmax if not first else math.nan
+    for k in range(len(s.level)):
+        length = float(np.linalg.norm(s.xy_m[k + 1] - s.xy_m[k]))
+        if first:
+            left = float(s.t_s[k + 1]) - clock
+            need = length / left if left > 0 else vmax
+        else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
+            dt = float(s.t_s[k + 1] - s.t_s[k])
+            need = length / dt if dt > 0 else vmax
+        v = min(max(need, MIN_SPEED_M_S), vmax)
+        v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
+        if s.level[k] != cur_level:
+            items.append(spray(int(s.level[k])))
+            cur_level = int(s.level[k])
+        travel = length / v
+        hold = 0.0
+        if first:
+            hold = max(0.0, math.floor(float(s.t_s[k + 1]) - clock - travel))
+        if length > 1e-3 and (math.isnan(cur_speed) or abs(v - cur_speed) > 1e-9):
+            items.append(speed(v))
+            cur_speed = v
+        if length > 1e-3 or hold >= 1.0:
+            items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (hold, 0.0, 0.0, NAN),
+                                     *where(*s.xy_m[k + 1]), alt))
+            clock += travel + hold
+    if cur_level:
+        items.append(spray(0))
+    items.append(MissionItem(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION))
+    return items
+
+
+def _fence(mission: Mission) -> list[FencePolygon]:
+    f, origin = mission.field, mission.field.origin
+    grown = f.polygon.buffer(mission.plan.fence_margin_m, join_style="mitre")
+
+    def ring(poly: Polygon) -> tuple[tuple[float, float], ...]:
+        pts = np.asarray(poly.exterior.coords)[:-1]
+        return tuple(origin.to_geodetic(float(x), float(y), 0.0)[:2] for x, y in pts)
+
+    return [FencePolygon(ring(grown), True)] + [FencePolygon(ring(z), False) for z in f.no_spray]
+
+
+def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None = None,
+                 options: SimOptions | None = None) -> Plan:
+    """Plan every drone's missions. pattern "lawnmower" flies the uniform baseline releasing
+    `total` (team pesticide, model amount; default the team's payload) split evenly."""
+    if mission.field.origin is None:
+        raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
+    if pattern not in PATTERNS:
+        raise ConfigError("--pattern", pattern, f"must be one of {', '.join(PATTERNS)}")
+    n = int(mission.vehicles.count)
+    if pattern == "lawnmower":
+        team = float(total) if total is not None else n * float(mission.vehicles.payload)
+        if not (math.isfinite(team) and team > 0):
+            raise ConfigError("--total", total, "must be a positive amount")
+        mission = lawnmower_mission(mission, team / n)
+    opts = options if options is not None else SimOptions(frames=0, snapshot_times=())
+    t, pos, rates, goals, amount = _run(mission, opts)
+    levels = _levels(mission)
+    check, area = _SprayCheck(mission), _flyable(mission)
+    flights = [_flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels) for i in range(n)]
+    origin = mission.field.origin
+    fence = _fence(mission)
+    for fl in flights:
+        home = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
+        home = (home[0], home[1], float(origin.alt_m))  # the field is flat at the origin's
+        for k, s in enumerate(fl.sorties):
+            fl.missions.append(DroneMission(
+                home=home, items=_items(s, k == 0, mission, levels), fence=fence,
+                rally=[(home[0], home[1], float(mission.vehicles.altitude_m))],
+                autopilot=mission.plan.autopilot,
+                cruise_speed_m_s=float(mission.vehicles.max_speed_m_s)))
+    cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
+    dt_model = float(mission.model.dt)
+    plan = Plan(mission, pattern, flights, cells, float(amount),
+                float(np.sum(rates) * dt_model), levels)
+    predict(plan)
+    return plan
+
+
+# ------------------------------------------------------------------------------ prediction
+
+
+def _position_at(s: Sortie, t: float) -> np.ndarray:
+    return np.array([np.interp(t, s.t_s, s.xy_m[:, 0]), np.interp(t, s.t_s, s.xy_m[:, 1])])
+
+
+def predict(plan: Plan) -> dict[str, float]:
+    """Replay the planned flights on the truth field model (and without them): fills and
+    returns plan.prediction (amounts in model units at run.t_end, reduction = 1 - ratio)."""
+    m = plan.mission
+    truth, free = build_field_model(m), build_field_model(m)
+    ts = float(m.field.time_scale_s)
+    dt_s = float(m.model.dt) * ts
+    steps = int(round(float(m.run.t_end) / dt_s))
+    radius = float(m.vehicles.footprint_radius_m) / float(m.field.scale_m)
+    cap = float(m.vehicles.spray_max_rate)
+    removed = np.zeros(len(plan.flights))
+    for k in range(steps):
+        t0 = k * dt_s
+        sprays, who = [], []
+        for fl in plan.flights:
+            for s in fl.sorties:
+                if s.t_s[0] <= t0 < s.t_s[-1]:
+                    j = int(np.searchsorted(s.t_s, t0, side="right") - 1)
+                    if s.level[j] > 0:
+                        xy = m.field.to_model(_position_at(s, t0))
+                        sprays.append(Spray((float(xy[0]), float(xy[1])), s.level[j] / plan.levels * cap,
+                                            radius))
+                        who.append(fl.index)
+                    break
+        for i, r in zip(who, truth.step(sprays=sprays), strict=True):
+            removed[i] += float(r)
+        free.step()
+    a, a0 = truth.amount(), free.amount()
+    plan.prediction = {"amount_final": float(a), "uncontrolled_amount_final": float(a0),
+                       "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
+                       "killed": float(removed.sum())}
+    for fl, r in zip(plan.flights, removed, strict=True):
+        plan.prediction[f"killed_{fl.index}"] = float(r)
+    return plan.prediction

@@ -1,0 +1,211 @@
+"""The MAVLink mission protocol from the ground: upload a DroneMission (mission, fence, rally),
+download each back and compare, and start it in AUTO (DESIGN §4 "Mission protocol", §4a).
+
+Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT ... -> MISSION_ACK;
+download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT.
+On ArduPilot item 0 of the mission is home (the vehicle overwrites it with its own, so it is
+not compared). Fence vertices: MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION, p1 = the
+polygon's vertex count; rally points MAV_CMD_NAV_RALLY_POINT."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+from cropduster.errors import LinkError
+from cropduster.geo import degE7, from_degE7
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import mavutil
+from cropduster.missionfiles.items import DroneMission, MissionItem
+
+__all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport"]
+
+GUIDED, AUTO = 4, 3
+EKF_OK = 0x33F  # EKF_STATUS_REPORT flags of a usable position; none of 0x480 may be set
+TYPES = {"mission": M.MAV_MISSION_TYPE_MISSION, "fence": M.MAV_MISSION_TYPE_FENCE,
+         "rally": M.MAV_MISSION_TYPE_RALLY}
+
+
+def _wire(seq: int, it: MissionItem, mtype: int) -> M.MAVLink_mission_item_int_message:
+    return M.MAVLink_mission_item_int_message(
+        0, 0, seq, it.frame, it.command, 0, int(it.autocontinue), *it.params,
+        degE7(it.lat_deg), degE7(it.lon_deg), it.alt_m, mtype)
+
+
+def wire_items(m: DroneMission) -> dict[str, list[M.MAVLink_mission_item_int_message]]:
+    """The MISSION_ITEM_INTs of each mission type (seq set; targets filled on sending)."""
+    items = list(m.items)
+    if m.autopilot == "ardupilot":  # row 0 is home on ArduPilot
+        items.insert(0, MissionItem(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0],
+                                    lon_deg=m.home[1], alt_m=m.home[2]))
+    fence = []
+    for poly in m.fence:
+        cmd = (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if poly.inclusion
+               else M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        for lat, lon in poly.vertices:
+            fence.append(MissionItem(cmd, M.MAV_FRAME_GLOBAL, (float(len(poly.vertices)), 0, 0, 0),
+                                     lat, lon, 0.0))
+    rally = [MissionItem(M.MAV_CMD_NAV_RALLY_POINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0),
+                         lat, lon, alt) for lat, lon, alt in m.rally]
+    return {"mission": [_wire(i, it, TYPES["mission"]) for i, it in enumerate(items)],
+            "fence": [_wire(i, it, TYPES["fence"]) for i, it in enumerate(fence)],
+            "rally": [_wire(i, it, TYPES["rally"]) for i, it in enumerate(rally)]}
+
+
+def _f32(v: float) -> float:
+    import struct
+
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
+def same_wire(a, b) -> bool:
+    """Two MISSION_ITEM_INTs equal as the vehicle stores them (float32 params, NaN = NaN)."""
+    def eq(x: float, y: float) -> bool:
+        return (math.isnan(x) and math.isnan(y)) or _f32(x) == _f32(y)
+    return (a.command == b.command and a.frame == b.frame and a.x == b.x and a.y == b.y
+            and all(eq(getattr(a, f), getattr(b, f)) for f in ("param1", "param2", "param3",
+                                                                 "param4", "z")))
+
+
+@dataclass(frozen=True)
+class UploadReport:
+    counts: dict[str, int]
+    verified: bool
+
+
+class MissionLink:
+    """A pymavlink connection to one vehicle, as a ground station (system 255)."""
+
+    def __init__(self, conn: str, timeout_s: float = 5.0, source_system: int = 255) -> None:
+        self.where = conn
+        self.timeout_s = timeout_s
+        try:
+            self.conn = mavutil.mavlink_connection(conn, source_system=source_system,
+                                                   source_component=190, autoreconnect=False)
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"--vehicle = {conn!r}: unreachable ({exc})") from None
+        hb = self.recv("HEARTBEAT", cond=lambda m: m.type != M.MAV_TYPE_GCS)
+        if hb is None:
+            self.close()
+            raise LinkError(f"--vehicle = {conn!r}: unreachable (no HEARTBEAT in {timeout_s:g} s)")
+        self.system = hb.get_srcSystem()
+        self.autopilot = hb.autopilot
+        self.mav = self.conn.mav
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def recv(self, types: str | list[str], timeout_s: float | None = None, cond=None):
+        end = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
+        types = [types] if isinstance(types, str) else types
+        while (left := end - time.monotonic()) > 0:
+            m = self.conn.recv_match(type=types, blocking=True, timeout=min(left, 0.25))
+            if m is not None and (cond is None or cond(m)):
+                return m
+        return None
+
+    def heartbeat(self) -> None:
+        self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def command(self, cmd: int, *params: float, timeout_s: float | None = None) -> int | None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(self.system, 0, cmd, 0, *p)
+        ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
+        return None if ack is None else ack.result
+
+    def upload(self, items: list, mtype: int) -> None:
+        """One mission type's upload; LinkError on a NAK or a silent vehicle."""
+        name = {v: k for k, v in TYPES.items()}[mtype]
+        for _attempt in range(3):
+            self.mav.mission_count_send(self.system, 0, len(items), mtype)
+            while True:
+                m = self.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                              cond=lambda m: getattr(m, "mission_type", 0) == mtype)
+                if m is None:
+                    break  # silent: send the count again
+                if m.get_type() == "MISSION_ACK":
+                    if m.type != M.MAV_MISSION_ACCEPTED:
+                        what = M.enums["MAV_MISSION_RESULT"][m.type].name
+                        raise LinkError(f"{self.where}: {name} upload refused: {what}")
+                    return
+                if not 0 <= m.seq < len(items):
+                    raise LinkError(f"{self.where}: {name} upload: vehicle asked for item {m.seq} "
+                                    f"of {len(items)}")
+                it = items[m.seq]
+                it.target_system, it.target_component = self.system, 0
+                self.mav.send(it)
+        raise LinkError(f"{self.where}: {name} upload: no answer from the vehicle")
+
+    def download(self, mtype: int) -> list:
+        name = {v: k for k, v in TYPES.items()}[mtype]
+        self.mav.mission_request_list_send(self.system, 0, mtype)
+        c = self.recv("MISSION_COUNT", cond=lambda m: getattr(m, "mission_type", 0) == mtype)
+        if c is None:
+            raise LinkError(f"{self.where}: {name} download: no MISSION_COUNT")
+        out = []
+        for seq in range(c.count):
+            for _attempt in range(3):
+                self.mav.mission_request_int_send(self.system, 0, seq, mtype)
+                m = self.recv("MISSION_ITEM_INT", cond=lambda m, s=seq: m.seq == s
+                              and m.mission_type == mtype)
+                if m is not None:
+                    break
+            else:
+                raise LinkError(f"{self.where}: {name} download: no item {seq}")
+            out.append(m)
+        self.mav.mission_ack_send(self.system, 0, M.MAV_MISSION_ACCEPTED, mtype)
+        return out
+
+
+def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
+    """Check the items against the fence, upload fence, rally and mission, download each back
+    and compare item by item (LinkError naming the first difference)."""
+    m.check_inside_fence()
+    wired = wire_items(m)
+    counts = {}
+    for name in ("fence", "rally", "mission"):
+        items = wired[name]
+        link.upload(items, TYPES[name])
+        back = link.download(TYPES[name])
+        if len(back) != len(items):
+            raise LinkError(f"{link.where}: {name} verify: {len(back)} items back, {len(items)} sent")
+        skip = 1 if name == "mission" and m.autopilot == "ardupilot" else 0  # home is the vehicle's
+        for a, b in zip(items[skip:], back[skip:], strict=True):
+            if not same_wire(a, b):
+                raise LinkError(f"{link.where}: {name} verify: item {a.seq} differs "
+                                f"(sent {a.command} at {from_degE7(a.x)}, {from_degE7(a.y)}; "
+                                f"got {b.command} at {from_degE7(b.x)}, {from_degE7(b.y)})")
+        counts[name] = len(items)
+    return UploadReport(counts, True)
+
+
+def _ekf_ready(m) -> bool:
+    return (m.flags & EKF_OK) == EKF_OK and not m.flags & 0x480
+
+
+def start_mission(link: MissionLink, ready_timeout_s: float = 60.0) -> None:
+    """Fly the uploaded mission: wait for the position estimate (ArduPilot), GUIDED, arm,
+    AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError on refusal."""
+    n = len(link.download(TYPES["mission"]))
+    if n < 2:
+        raise LinkError(f"{link.where}: no mission on the vehicle ({n} items): upload one first")
+    px4 = link.autopilot == M.MAV_AUTOPILOT_PX4
+    if not px4:
+        link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2e5)
+        end = time.monotonic() + ready_timeout_s
+        while link.recv("EKF_STATUS_REPORT", max(end - time.monotonic(), 0.01), _ekf_ready) is None:
+            if time.monotonic() >= end:
+                raise LinkError(f"{link.where}: position estimate not ready in {ready_timeout_s:g} s")
+        if link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED) != 0:
+            raise LinkError(f"{link.where}: GUIDED refused")
+    end = time.monotonic() + ready_timeout_s
+    while (r := link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)) != M.MAV_RESULT_ACCEPTED:
+        if time.monotonic() >= end:
+            raise LinkError(f"{link.where}: arming refused (result {r})")
+        time.sleep(0.5)  # PreArm checks still failing: retry
+    if not px4 and link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, AUTO) != 0:
+        raise LinkError(f"{link.where}: AUTO refused")
+    r = link.command(M.MAV_CMD_MISSION_START, 0, 0)
+    if r != M.MAV_RESULT_ACCEPTED:
+        raise LinkError(f"{link.where}: MISSION_START refused (result {r})")
