@@ -108,14 +108,25 @@ class Plan:
 
 def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
     """`mission` as the lawnmower baseline releasing `per_vehicle_total` per drone (the pump cap
-    raised to exactly the uniform rate that needs, as `cropduster.runner` does for sweeps)."""
+    raised to exactly the uniform rate that needs, as `cropduster.runner` does for sweeps; a
+    total above the payload is carried in sorties of one tank, `plan.tank`, each)."""
     from cropduster.runner import lawnmower_overrides
 
     n = int(mission.vehicles.count)
     ref = SimpleNamespace(sprayed=np.full(n, float(per_vehicle_total)))  # what it reads of a run
+    payload = float(mission.vehicles.payload)
+    if per_vehicle_total > payload:  # more than a tank: several sorties of one tank each
+        tank = mission.plan.tank if mission.plan.tank is not None else payload
+        mission = mission_from_dict(dict(mission.raw), base=_base(mission), path=mission.path,
+                                    overrides=[f"vehicles.payload={float(per_vehicle_total)!r}",
+                                               f"plan.tank={float(tank)!r}"])
     sets = lawnmower_overrides(mission, ref)
-    base = mission.path.parent if mission.path is not None else "."
-    return mission_from_dict(dict(mission.raw), base=base, path=mission.path, overrides=sets)
+    return mission_from_dict(dict(mission.raw), base=_base(mission), path=mission.path,
+                             overrides=sets)
+
+
+def _base(mission: Mission):
+    return mission.path.parent if mission.path is not None else "."
 
 
 def _run(mission: Mission, options: SimOptions):
@@ -362,21 +373,9 @@ def _fence(mission: Mission) -> list[FencePolygon]:
     return [FencePolygon(ring(grown), True)] + [FencePolygon(ring(z), False) for z in f.no_spray]
 
 
-def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None = None,
-                 options: SimOptions | None = None) -> Plan:
-    """Plan every drone's missions. pattern "lawnmower" flies the uniform baseline releasing
-    `total` (team pesticide, model amount; default the team's payload) split evenly."""
-    if mission.field.origin is None:
-        raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
-    if pattern not in PATTERNS:
-        raise ConfigError("--pattern", pattern, f"must be one of {', '.join(PATTERNS)}")
+def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
+    """Simulate once and turn every drone's flight into missions (no prediction yet)."""
     n = int(mission.vehicles.count)
-    if pattern == "lawnmower":
-        team = float(total) if total is not None else n * float(mission.vehicles.payload)
-        if not (math.isfinite(team) and team > 0):
-            raise ConfigError("--total", total, "must be a positive amount")
-        mission = lawnmower_mission(mission, team / n)
-    opts = options if options is not None else SimOptions(frames=0, snapshot_times=())
     t, pos, rates, goals, amount = _run(mission, opts)
     levels = _levels(mission)
     check, area = _SprayCheck(mission), _flyable(mission)
@@ -384,18 +383,45 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
     origin = mission.field.origin
     fence = _fence(mission)
     for fl in flights:
-        home = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
-        home = (home[0], home[1], float(origin.alt_m))  # the field is flat at the origin's
+        lat, lon, _ = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
+        home = (lat, lon, float(origin.alt_m))  # the field is flat at the origin's altitude
         for k, s in enumerate(fl.sorties):
             fl.missions.append(DroneMission(
                 home=home, items=_items(s, k == 0, mission, levels), fence=fence,
-                rally=[(home[0], home[1], float(mission.vehicles.altitude_m))],
+                rally=[(lat, lon, float(mission.vehicles.altitude_m))],
                 autopilot=mission.plan.autopilot,
                 cruise_speed_m_s=float(mission.vehicles.max_speed_m_s)))
     cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
-    dt_model = float(mission.model.dt)
-    plan = Plan(mission, pattern, flights, cells, float(amount),
-                float(np.sum(rates) * dt_model), levels)
+    return Plan(mission, pattern, flights, cells, float(amount),
+                float(np.sum(rates) * float(mission.model.dt)), levels)
+
+
+def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None = None,
+                 options: SimOptions | None = None) -> Plan:
+    """Plan every drone's missions and predict their effect.
+
+    pattern "lawnmower" flies the uniform baseline whose team releases `total` (model amount;
+    default the team's payload): the lane rate is scaled until what the plan releases, after
+    the spray gate switched it off near no-spray zones and field edges, is within 1 % of it."""
+    if mission.field.origin is None:
+        raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
+    if pattern not in PATTERNS:
+        raise ConfigError("--pattern", pattern, f"must be one of {', '.join(PATTERNS)}")
+    opts = options if options is not None else SimOptions(frames=0, snapshot_times=())
+    if pattern == "cvt":
+        plan = _build(mission, pattern, opts)
+    else:
+        n = int(mission.vehicles.count)
+        team = float(total) if total is not None else n * float(mission.vehicles.payload)
+        if not (math.isfinite(team) and team > 0):
+            raise ConfigError("--total", total, "must be a positive amount")
+        per = team / n
+        for _ in range(4):
+            plan = _build(lawnmower_mission(mission, per), pattern, opts)
+            released = sum(fl.released for fl in plan.flights)
+            if released <= 0 or abs(released - team) <= 0.01 * team:
+                break
+            per *= team / released
     predict(plan)
     return plan
 
