@@ -402,7 +402,8 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
 
     pattern "lawnmower" flies the uniform baseline whose team releases `total` (model amount;
     default the team's payload): the lane rate is scaled until what the plan releases, after
-    the spray gate switched it off near no-spray zones and field edges, is within 1 % of it."""
+    the spray gate switched it off near no-spray zones and field edges, is within 2 % of it
+    (at most 4 tries)."""
     if mission.field.origin is None:
         raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
     if pattern not in PATTERNS:
@@ -419,7 +420,7 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
         for _ in range(4):
             plan = _build(lawnmower_mission(mission, per), pattern, opts)
             released = sum(fl.released for fl in plan.flights)
-            if released <= 0 or abs(released - team) <= 0.01 * team:
+            if released <= 0 or abs(released - team) <= 0.02 * team:
                 break
             per *= team / released
     predict(plan)
