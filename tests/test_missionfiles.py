@@ -291,3 +291,21 @@ def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path)
     assert c["predicted"]["amount_final"] < lm["predicted"]["amount_final"]
     assert lm["predicted"]["reduction"] > 0.2  # the baseline does work, just less
     assert any(d["sorties"] > 1 for d in lm["drones"])  # lanes need more than one tank
+
+
+def test_sprayer_on_off_where_the_mission_says(tmp_path: Path) -> None:
+    """[plan] spray = "sprayer": DO_SPRAYER 1/0 at the spray changes, no DO_SET_SERVO, and the
+    pump is off (DO_SPRAYER 0) before RTL."""
+    out = tmp_path / "sprayer"
+    assert main(["plan", str(DEMO), "--out", str(out), "--format", "wpl",
+                 "--set", "plan.spray='sprayer'", "--set", "run.t_end=150"]) == 0
+    files = sorted(out.glob("*.waypoints"))
+    assert files
+    for f in files:
+        items = read_mission_file(f).items
+        cmds = [it.command for it in items]
+        assert M.MAV_CMD_DO_SET_SERVO not in cmds
+        sprayer = [it.params[0] for it in items if it.command == M.MAV_CMD_DO_SPRAYER]
+        assert 1.0 in sprayer and sprayer[-1] == 0.0
+        assert all(a != b for a, b in zip(sprayer[1:], sprayer[2:], strict=False))  # on/off only
+        assert cmds[-1] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
