@@ -193,7 +193,7 @@ def test_geometry_fence_no_spray_and_field(cvt: Path, lawnmower: Path) -> None:
             for it in m.items:
                 if it.command == M.MAV_CMD_DO_SET_SERVO:
                     assert it.params[0] == 9
-                    spraying = it.params[1] > 1000
+                    spraying = it.params[1] > 1100
                 elif it.command == M.MAV_CMD_NAV_WAYPOINT:
                     nxt = _local(mission, it.lat_deg, it.lon_deg)
                     pt = Point(nxt)

@@ -81,7 +81,7 @@ def _spray_legs(plan_file: Path, mission) -> list[LineString]:
     legs, on = [], False
     for it in m.items:
         if it.command == M.MAV_CMD_DO_SET_SERVO:
-            on = it.params[1] > 1000
+            on = it.params[1] > 1100
         elif it.command == M.MAV_CMD_NAV_WAYPOINT:
             nxt = o.to_enu(it.lat_deg, it.lon_deg, o.alt_m)[:2]
             if on and nxt != here:
@@ -119,8 +119,10 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         with ThreadPoolExecutor(4) as pool:
             codes = list(pool.map(lambda c: main(["start-mission", "--vehicle", c]), conns))
         assert codes == [0, 0, 0, 0]
-        starts = th.call(lambda: [v.t - worlds[0].t0 for v in th.vehicles])
-        assert max(starts) < 10.0  # all four started within 10 simulated s of the clock
+        armed = th.call(lambda: [next(t for t, e in v.events if e.startswith("armed"))
+                                 for v in th.vehicles])
+        starts = [t - worlds[0].t0 for t in armed]
+        assert max(starts) < 10.0, starts  # all four armed within 10 simulated s of the clock
         deadline = time.monotonic() + 3 * (t_end + 200) / SPEEDUP
         while th.call(lambda: any(v.armed for v in th.vehicles) or worlds[0].model.t
                       * worlds[0].ts < t_end):
@@ -128,6 +130,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
             time.sleep(0.5)
         flown = th.call(lambda: worlds[0].amount_at(t_end))
         texts = th.call(lambda: [s for v in th.vehicles for _, _, s in v.statustexts])
+        print("armed at", starts, [e for v in th.vehicles for e in v.events if "reached 1 " in e[1]])
     assert not [s for s in texts if "refused" in s or "Channel" in s], texts
     rows = np.genfromtxt(log / "sprays.csv", delimiter=",", names=True)
     zones = shapely.union_all(list(mission.field.no_spray))

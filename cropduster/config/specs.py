@@ -393,27 +393,29 @@ class PlanSpec:
     """How `cropduster plan` writes missions (table [plan], all optional).
 
     autopilot: firmware the files are for ("ardupilot": row 0 home, DO_SET_SERVO; "px4").
-    spray: "servo" (DO_SET_SERVO on output `servo`, PWM from `pwm_off` to `pwm_full` linear in
+    spray: "servo" (DO_SET_SERVO on output vehicles.pump_servo, PWM from `pwm_off` to `pwm_full`
+    (that output's SERVOn_MIN/MAX on the vehicle: ArduPilot's defaults 1100, 1900) linear in
     rate / vehicles.spray_max_rate, in steps of `pwm_step` us) or "sprayer" (DO_SPRAYER on/off;
     the rate is then the autopilot's SPRAY_PUMP_RATE). tolerance_m: waypoint simplification
     tolerance (metres, synchronous: at every time of the simulated flight). tank: pesticide one
     sortie carries (model amount; None = vehicles.payload). fence_margin_m: how far outside the
-    field the inclusion fence lies and how far waypoints keep from exclusion zones."""
+    field the inclusion fence lies and how far waypoints keep from exclusion zones.
+    takeoff_s: seconds from MISSION_START to the takeoff altitude, where the schedule starts
+    (about 7 s to 4 m on the emulator, spool-up included; 6.3 s to 3.2 m on ArduCopter SITL)."""
 
     autopilot: str = "ardupilot"
     spray: str = "servo"
-    servo: int = 9
-    pwm_off: int = 1000
-    pwm_full: int = 2000
-    pwm_step: int = 50
+    pwm_off: int = 1100
+    pwm_full: int = 1900
+    pwm_step: int = 40
     tolerance_m: float = 0.5
     tank: float | None = None
     fence_margin_m: float = 3.0
+    takeoff_s: float = 8.0
 
     def __post_init__(self) -> None:
         _choice("plan.autopilot", self.autopilot, AUTOPILOTS)
         _choice("plan.spray", self.spray, SPRAY_COMMANDS)
-        _integer("plan.servo", self.servo, 1, 16)
         _integer("plan.pwm_off", self.pwm_off, 500, 2500)
         _integer("plan.pwm_full", self.pwm_full, 500, 2500)
         if self.pwm_full <= self.pwm_off:
@@ -423,6 +425,7 @@ class PlanSpec:
         if self.tank is not None:
             _positive("plan.tank", self.tank)
         _nonneg("plan.fence_margin_m", self.fence_margin_m)
+        _nonneg("plan.takeoff_s", self.takeoff_s)
 
 
 @dataclass(frozen=True, eq=False)

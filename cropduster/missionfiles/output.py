@@ -12,7 +12,7 @@ import numpy as np
 
 from cropduster.errors import ConfigError
 from cropduster.missionfiles import gis, qgc_plan, wpl
-from cropduster.missionfiles.planning import CLIMB_M_S, Flight, Plan
+from cropduster.missionfiles.planning import Flight, Plan
 
 __all__ = ["FORMATS", "parse_formats", "write_plan_files", "summary"]
 
@@ -36,13 +36,12 @@ def _stem(fl: Flight, k: int) -> str:
 
 def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
     vmax = float(plan.mission.vehicles.max_speed_m_s)
-    alt = float(plan.mission.vehicles.altitude_m)
     dist = time = 0.0
     for k, s in enumerate(fl.sorties):
         back = float(np.linalg.norm(s.xy_m[-1] - fl.start_m))
         out = float(np.linalg.norm(s.xy_m[0] - fl.start_m)) if k else 0.0
         dist += s.length_m + back + out
-        time += alt / CLIMB_M_S + 2.0 + float(s.t_s[-1] - s.t_s[0]) + (back + out) / vmax
+        time += float(plan.mission.plan.takeoff_s) + float(s.t_s[-1] - s.t_s[0]) + (back + out) / vmax
     return {"drone": fl.index + 1, "sorties": len(fl.sorties), "distance_m": dist,
             "flight_time_s": time, "pesticide": fl.released,
             "items": [len(m.items) for m in fl.missions], "safety_offs": fl.safety_offs,

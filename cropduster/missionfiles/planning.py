@@ -16,6 +16,8 @@ Per drone:
 4. Items: NAV_TAKEOFF, then for each segment the spray command when the level changes
    (DO_SET_SERVO PWM, or DO_SPRAYER on/off), DO_CHANGE_SPEED when the speed that keeps the
    schedule changes, NAV_WAYPOINT (hold p1 whole seconds when early); the pump off, then RTL.
+   The schedule starts `plan.takeoff_s` after MISSION_START and models AUTO reaching each
+   waypoint WPNAV_RADIUS (2 m) before it.
    Fence: the field grown by fence_margin_m (inclusion) and the no-spray zones (exclusion);
    rally point at home.
 
@@ -56,7 +58,7 @@ __all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "plan_mission", "predict", "l
 PATTERNS = ("cvt", "lawnmower")
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
 SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED only when the schedule's speed moves by this much
-CLIMB_M_S = 2.5  # ArduCopter WPNAV_SPEED_UP default: the takeoff estimate is alt / this + 2 s
+WPNAV_RADIUS_M = 2.0  # ArduCopter's default waypoint radius: AUTO reaches a waypoint this early
 NAN = math.nan
 
 
@@ -318,7 +320,8 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
         if p.spray == "sprayer":
             return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if lv > 0 else 0.0, 0, 0, 0))
         pwm = p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / levels)
-        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION, (float(p.servo), float(pwm), 0, 0))
+        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION,
+                           (float(veh.pump_servo), float(pwm), 0, 0))
 
     def speed(v: float) -> MissionItem:
         return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
@@ -326,17 +329,21 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
     hlat, hlon = where(*s.xy_m[0]) if first else (0.0, 0.0)
     items = [MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
              spray(0)]
-    clock = alt / CLIMB_M_S + 2.0
+    clock = float(p.takeoff_s)
     if not first:  # from home to where the last tankful ran out, at full speed
         items.append(speed(vmax))
         items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
                                  *where(*s.xy_m[0]), alt))
-    cur_level, cur_speed = 0, vmax if not first else math.nan
+    # The schedule models how AUTO flies: a waypoint counts as reached WPNAV_RADIUS before it,
+    # so a leg starts that far short of its first end (gap) unless the vehicle held there (then
+    # it closed the gap while holding); a leg then takes max(L + gap - R, 0) / v.
+    cur_level, cur_speed, gap = 0, vmax if not first else math.nan, 0.0
     for k in range(len(s.level)):
         length = float(np.linalg.norm(s.xy_m[k + 1] - s.xy_m[k]))
+        eff = max(length + gap - WPNAV_RADIUS_M, 0.0)
         if first:
             left = float(s.t_s[k + 1]) - clock
-            need = length / left if left > 0 else vmax
+            need = eff / left if left > 0 else vmax
         else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
             dt = float(s.t_s[k + 1] - s.t_s[k])
             need = length / dt if dt > 0 else vmax
@@ -345,17 +352,18 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
         if s.level[k] != cur_level:
             items.append(spray(int(s.level[k])))
             cur_level = int(s.level[k])
-        travel = length / v
+        travel = eff / v
         hold = 0.0
         if first:
             hold = max(0.0, math.floor(float(s.t_s[k + 1]) - clock - travel))
-        if length > 1e-3 and (math.isnan(cur_speed) or abs(v - cur_speed) > 1e-9):
+        if length > 1e-3 and eff > 0 and (math.isnan(cur_speed) or abs(v - cur_speed) > 1e-9):
             items.append(speed(v))
             cur_speed = v
         if length > 1e-3 or hold >= 1.0:
             items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (hold, 0.0, 0.0, NAN),
                                      *where(*s.xy_m[k + 1]), alt))
             clock += travel + hold
+            gap = 0.0 if hold >= 1.0 else min(WPNAV_RADIUS_M, length + gap)
     if cur_level:
         items.append(spray(0))
     items.append(MissionItem(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION))
