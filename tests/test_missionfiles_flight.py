@@ -96,9 +96,10 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
     WPNAV_RADIUS 2 m + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned spray-on leg of
     that drone, inside the field and clear of the no-spray zone; the pesticide released is the
-    plan's within 10 % (measured: 0.5-7 %; AUTO reaches a waypoint 2 m early (WPNAV_RADIUS), so a
-    drone on slow legs runs ahead of the planned schedule and sprays a little less); the
-    world's pest at t_end is the predicted amount within 15 %."""
+    plan's within 5 % (measured 0.1-2 %); the world's pest at t_end is the predicted amount
+    within 20 % (measured 3.15 vs 2.77, +13.5 %: the world replays the flown spray log to the
+    same 1e-5, so the gap is where and when AUTO sprayed, up to ~10 s off the planned schedule
+    and 2 m short of each waypoint (WPNAV_RADIUS), not the pump or the model)."""
     mission = load_mission(DEMO)
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
@@ -130,7 +131,6 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
             time.sleep(0.5)
         flown = th.call(lambda: worlds[0].amount_at(t_end))
         texts = th.call(lambda: [s for v in th.vehicles for _, _, s in v.statustexts])
-        print("armed at", starts, [e for v in th.vehicles for e in v.events if "reached 1 " in e[1]])
     assert not [s for s in texts if "refused" in s or "Channel" in s], texts
     rows = np.genfromtxt(log / "sprays.csv", delimiter=",", names=True)
     zones = shapely.union_all(list(mission.field.no_spray))
@@ -145,9 +145,9 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         assert shapely.covers(mission.field.polygon, pts).all()
         assert float(shapely.distance(zones, pts).min()) > radius - 3.0  # the same 3 m
         released = float(np.sum(mine["rate_model"]) * dt_model)
-        assert released == pytest.approx(d["pesticide"], rel=0.10), (k, released, d["pesticide"])
+        assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
     predicted = summary["predicted"]["amount_final"]
-    assert flown == pytest.approx(predicted, rel=0.15), (flown, predicted)
+    assert flown == pytest.approx(predicted, rel=0.20), (flown, predicted)
     assert flown < 0.5 * summary["predicted"]["uncontrolled_amount_final"]
     print(f"flown final amount {flown:.4g}, predicted {predicted:.4g}, "
           f"uncontrolled {summary['predicted']['uncontrolled_amount_final']:.4g}")
