@@ -12,11 +12,11 @@ import pytest
 from cropduster.config import load_mission
 from cropduster.sensors import decode
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, take_off
+from sim.testing import Gcs, M, spray_drone, take_off
 from sim.world import emulator_config_for, world_factory
 
 SPEEDUP = 20.0
-T_CHECK = 40.0  # simulated seconds
+T_CHECK = 60.0  # simulated seconds (boot 10 s, spool-up and climb, then ~40 s of spraying)
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,8 @@ def mission():
 
 
 def fly(mission, spray: bool, tmp_path=None, sensors_out=None):
-    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP))
+    cfg = emulator_config_for(mission, EmulatorConfig(  # the mission's spray drone, quick boot
+        base_port=0, speedup=SPEEDUP, boot_s=10.0, params=spray_drone()))
     th = EmulatorThread(cfg, world_factory(mission, sensors_out=sensors_out, log_dir=tmp_path))
     th.start()
     g = Gcs(th.addresses[0][1])
