@@ -230,7 +230,7 @@ class TelemetryMixin:
         up = self.t - self.t_boot
         k = self.unsolicited_k
         self.unsolicited_k += 1
-        self.next_unsolicited = self.t + 1.0
+        self.next_unsolicited = max(self.next_unsolicited + 1.0, self.t - 1.0)
         if k < 3:
             for name in BOOT_PARAMS[k * len(BOOT_PARAMS) // 3:(k + 1) * len(BOOT_PARAMS) // 3]:
                 if name in self.params:

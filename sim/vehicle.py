@@ -190,6 +190,8 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         if not self.ever_attached:  # SITL boots when its first client connects
             self.ever_attached = True
             self.t_boot = self.ground_since = self.next_unsolicited = self.t
+            self.ekf_ready = self.home_sent = False
+            self.unsolicited_k = 0
         ch.transfers = MissionTransfers(self.store, self._on_stored, self._home_item)
         self.channels.append(ch)
 
