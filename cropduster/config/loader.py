@@ -17,13 +17,20 @@ from shapely.geometry import Polygon
 from cropduster.config.checks import _integer, _points, _polygon, _real, _short, _string
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
-from cropduster.config.readers import read_csv_positions, read_geojson, sensor_mesh
+from cropduster.config.readers import (
+    MAX_MISSION_BYTES,
+    read_csv_positions,
+    read_geojson,
+    read_text,
+    sensor_mesh,
+)
 from cropduster.config.specs import (
     BoundarySpec,
     ControlSpec,
     FieldSpec,
     Mission,
     ModelSpec,
+    PlanSpec,
     RunSpec,
     SensorSpec,
     SourceSpec,
@@ -200,7 +207,7 @@ def _source(i: int, item: Any, fspec: FieldSpec, renames: _Renames) -> SourceSpe
     own = _Renames()  # SourceSpec names its keys sources.*: add the index, show the path as written
     own.add(r"sources\.path", lambda _m, exc: ConfigError(t.key(name), _short(pts.tolist()), exc.reason))
     own.add(r"sources\.(.*)", lambda m, exc: ConfigError(f"{key}.{m[1]}", exc.value, exc.reason))
-    return own.build(lambda: SourceSpec(path, rate))
+    return own.build(lambda: SourceSpec(path, rate, index=i))
 
 
 def _sources(data: Any, fspec: FieldSpec, renames: _Renames) -> tuple[SourceSpec, ...]:
@@ -271,6 +278,13 @@ def _run(data: Any) -> RunSpec:
     return RunSpec(**kw)
 
 
+def _plan(data: Any) -> PlanSpec:
+    t = _Table(data if data is not None else {}, "plan")
+    kw = t.pick(_keys(PlanSpec))
+    t.done()
+    return PlanSpec(**kw)
+
+
 def mission_from_dict(
     tree: Mapping[str, Any],
     *,
@@ -292,6 +306,7 @@ def mission_from_dict(
     vehicles = _vehicles(top.get("vehicles", required=True))
     control = _control(top.get("control"))
     run = _run(top.get("run"))
+    plan = _plan(top.get("plan"))
     top.done()
     return renames.build(
         lambda: Mission(
@@ -306,6 +321,7 @@ def mission_from_dict(
             description=description,
             path=path,
             raw=deep_freeze(raw),
+            plan=plan,
         )
     )
 
@@ -315,21 +331,20 @@ def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:
 
     Raises ConfigError(key_path, value, reason) on any problem (its str() is one line)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("mission", str(p), f"cannot read: {exc.strerror}") from None
-    try:
-        tree = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("mission", str(p), f"not valid TOML: {exc}") from None
-    return mission_from_dict(tree, base=p.parent, path=p, overrides=tuple(overrides))
+    text = read_text("mission", p, MAX_MISSION_BYTES)
+    return mission_from_dict(_toml(text, str(p)), base=p.parent, path=p, overrides=tuple(overrides))
 
 
 def loads_mission(text: str, *, base: Path | str = ".", overrides: Iterable[str] = ()) -> Mission:
     """Like load_mission, from TOML text."""
+    return mission_from_dict(_toml(text, "<text>"), base=base, overrides=tuple(overrides))
+
+
+def _toml(text: str, where: str) -> dict[str, Any]:
     try:
-        tree = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("mission", "<text>", f"not valid TOML: {exc}") from None
-    return mission_from_dict(tree, base=base, overrides=tuple(overrides))
+        raise ConfigError("mission", where, f"not valid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # > 4300-digit integers, arrays nested too deep
+        raise ConfigError("mission", where, f"not usable TOML: {type(exc).__name__}: "
+                          f"{str(exc)[:100]}") from None

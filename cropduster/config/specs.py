@@ -34,6 +34,12 @@ from cropduster.config.checks import (
     _string,
 )
 from cropduster.config.frozen import FrozenMapping
+from cropduster.config.limits import (
+    DEFAULT_MAX_MEMORY_MB,
+    DEFAULT_MAX_STEPS,
+    check_field_scale,
+    check_run_limits,
+)
 from cropduster.config.rates import _rate_function
 from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
@@ -47,6 +53,8 @@ COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
+AUTOPILOTS = ("ardupilot", "px4")
+SPRAY_COMMANDS = ("servo", "sprayer")
 _LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
@@ -133,6 +141,7 @@ class FieldSpec:
         object.__setattr__(self, "time_scale_s", _positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
+        check_field_scale(self)
 
     @property
     def bbox_min_m(self) -> np.ndarray:
@@ -198,6 +207,7 @@ class SourceSpec:
     rate_spec: Any = 0.0
     _rate: Callable[[float], float] = field(init=False, repr=False)
     rate_text: str = field(init=False)
+    index: int | None = None  # its place in the mission's [[sources]], for error messages
 
     def __post_init__(self) -> None:
         path = _points("sources.path", self.path_model, 3, 1)
@@ -217,11 +227,17 @@ class SourceSpec:
         return float(np.interp(t_model, p[:, 0], p[:, 1])), float(np.interp(t_model, p[:, 0], p[:, 2]))
 
     def rate(self, t_model: float) -> float:
-        """Deposit rate (model amount per model time unit) at model time t."""
+        """Deposit rate (model amount per model time unit) at model time t: finite and >= 0
+        wherever it is evaluated (every model step), else ConfigError naming sources[i].rate."""
+        key = "sources.rate" if self.index is None else f"sources[{self.index}].rate"
         try:
-            return float(self._rate(t_model))
+            r = float(self._rate(t_model))
         except ExpressionError as exc:
-            raise ConfigError("sources.rate", self.rate_text, str(exc)) from None
+            raise ConfigError(key, self.rate_text, str(exc)) from None
+        if not (math.isfinite(r) and r >= 0.0):
+            raise ConfigError(key, self.rate_text, f"must be finite and >= 0 (is {r!r} at model "
+                              f"t={t_model:g})")
+        return r
 
     @property
     def moving(self) -> bool:
@@ -358,14 +374,55 @@ class RunSpec:
     t_end: float = 1.0
     outputs: tuple[str, ...] = OUTPUT_NAMES
     seed: int = 0
+    max_steps: int = DEFAULT_MAX_STEPS  # limits a user can raise (see config/limits.py)
+    max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
 
     def __post_init__(self) -> None:
         _positive("run.t_end", self.t_end)
+        _integer("run.max_steps", self.max_steps, 1, 2**63 - 1)
+        _positive("run.max_memory_mb", self.max_memory_mb)
         if not isinstance(self.outputs, tuple):
             raise ConfigError("run.outputs", self.outputs, "must be a list of names")
         for i, name in enumerate(self.outputs):
             _choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
         _integer("run.seed", self.seed, 0, 2**63 - 1)
+
+
+@dataclass(frozen=True)
+class PlanSpec:
+    """How `cropduster plan` writes missions (table [plan], all optional).
+
+    autopilot: firmware the files are for ("ardupilot": row 0 home, DO_SET_SERVO; "px4").
+    spray: "servo" (DO_SET_SERVO on output `servo`, PWM from `pwm_off` to `pwm_full` linear in
+    rate / vehicles.spray_max_rate, in steps of `pwm_step` us) or "sprayer" (DO_SPRAYER on/off;
+    the rate is then the autopilot's SPRAY_PUMP_RATE). tolerance_m: waypoint simplification
+    tolerance (metres, synchronous: at every time of the simulated flight). tank: pesticide one
+    sortie carries (model amount; None = vehicles.payload). fence_margin_m: how far outside the
+    field the inclusion fence lies and how far waypoints keep from exclusion zones."""
+
+    autopilot: str = "ardupilot"
+    spray: str = "servo"
+    servo: int = 9
+    pwm_off: int = 1000
+    pwm_full: int = 2000
+    pwm_step: int = 50
+    tolerance_m: float = 0.5
+    tank: float | None = None
+    fence_margin_m: float = 3.0
+
+    def __post_init__(self) -> None:
+        _choice("plan.autopilot", self.autopilot, AUTOPILOTS)
+        _choice("plan.spray", self.spray, SPRAY_COMMANDS)
+        _integer("plan.servo", self.servo, 1, 16)
+        _integer("plan.pwm_off", self.pwm_off, 500, 2500)
+        _integer("plan.pwm_full", self.pwm_full, 500, 2500)
+        if self.pwm_full <= self.pwm_off:
+            raise ConfigError("plan.pwm_full", self.pwm_full, f"must be > plan.pwm_off = {self.pwm_off}")
+        _integer("plan.pwm_step", self.pwm_step, 1, self.pwm_full - self.pwm_off)
+        _positive("plan.tolerance_m", self.tolerance_m)
+        if self.tank is not None:
+            _positive("plan.tank", self.tank)
+        _nonneg("plan.fence_margin_m", self.fence_margin_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -383,6 +440,7 @@ class Mission:
     description: str = ""
     path: Path | None = None
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
+    plan: PlanSpec = field(default_factory=PlanSpec)
 
     def __post_init__(self) -> None:
         f = self.field
@@ -401,6 +459,7 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end < dt_s:
             raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
+        check_run_limits(self)
         if self.control.goal_period < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period",
@@ -411,17 +470,11 @@ class Mission:
             raise ConfigError("control.start_t", self.control.start_t, "after run.t_end")
         t_end = f.t_model(self.run.t_end)
         for i, s in enumerate(self.sources):
-            for t in np.linspace(0.0, t_end, 65):
+            for t in np.linspace(0.0, t_end, 65):  # a first look; the run checks every step
                 try:
-                    r = s.rate(float(t))
+                    s.rate(float(t))
                 except ConfigError as exc:
                     raise ConfigError(f"sources[{i}].rate", s.rate_text, exc.reason) from None
-                if not (math.isfinite(r) and r >= 0.0):
-                    raise ConfigError(
-                        f"sources[{i}].rate",
-                        s.rate_text,
-                        f"must be finite and >= 0 (is {r!r} at model t={t:g})",
-                    )
 
     def _require_inside(self, key: str, points_m: np.ndarray) -> None:
         """ConfigError naming key[i] for the first of the points (metres) outside the field."""
