@@ -19,6 +19,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles import read_mission_file
 from cropduster.missionfiles.upload import MissionLink, same_wire, wire_items
 from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import spray_drone  # the missions' autopilot configuration (pump 1000-2000 us)
 from sim.world import World, emulator_config_for
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +48,8 @@ def planned(tmp_path_factory) -> Path:
 
 def test_upload_download_equal(planned: Path, capsys) -> None:
     mission = load_mission(DEMO)
-    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0))
+    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0,
+                                                      params=spray_drone()))
     with EmulatorThread(cfg) as th:
         ports = [p for _, p in th.addresses]
         for k, port in enumerate(ports[:2]):
@@ -103,7 +105,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
     cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0,
-                                                      log_dir=log))
+                                                      log_dir=log, params=spray_drone()))
     worlds: list[MissionClockWorld] = []
 
     def factory(emu):
