@@ -30,6 +30,7 @@ DEMO = str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml")
         (["--host", "8.8.8.8"], "loopback"),
         (["--mission", DEMO, "--sensors-out", "udp:8.8.8.8:9"], "loopback"),
         (["--mission", DEMO, "--home", "10,10"], "--home"),  # the mission's origin places them
+        (["--params", "no/such.parm"], "--params"),
     ],
 )
 def test_bad_arguments_exit_2_naming_the_option(argv, fragment, capsys):
@@ -110,3 +111,41 @@ def test_fixed_ports_like_sitl():
         except OSError:
             continue  # a port in the range was taken meanwhile: try another base
     pytest.fail("no free port range found")
+
+
+def test_params_file_errors_name_the_file_line_and_parameter(tmp_path, capsys):
+    bad = tmp_path / "bad.parm"
+    bad.write_text("SPRAY_ENABLE 1\nSERVO9_FUNCTION twenty-two\n")
+    assert main(["--params", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.parm" in err and "line 2" in err and err.count("\n") == 1
+    bad.write_text("SYSID_MYGCS 250\n")  # renamed MAV_GCS_SYSID in ArduCopter 4.7
+    assert main(["--params", str(bad)]) == 2
+    assert "SYSID_MYGCS: no such ArduCopter parameter" in capsys.readouterr().err
+
+
+def test_params_file_configures_the_spray_drone():
+    parm = Path(__file__).resolve().parents[1] / "sim" / "params" / "spray-drone.parm"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--speedup", "20", "--base-port", "0", "--params",
+         str(parm)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = int(proc.stdout.readline().rsplit(":", 1)[1])
+        g = Gcs(port)
+        try:
+            assert g.wait_heartbeat() is not None
+            got = {}
+            for name in ("SERVO9_FUNCTION", "SERVO10_FUNCTION", "SPRAY_ENABLE", "SERVO9_MIN"):
+                g.mav.param_request_read_send(1, 0, name.encode(), -1)
+                m = g.recv("PARAM_VALUE", cond=lambda m, n=name: m.param_id == n)
+                got[name] = m.param_value
+            assert got == {"SERVO9_FUNCTION": 22, "SERVO10_FUNCTION": 23, "SPRAY_ENABLE": 1,
+                           "SERVO9_MIN": 1000}
+        finally:
+            g.close()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate(timeout=10)

@@ -12,7 +12,7 @@ import pytest
 from cropduster.config import load_mission
 from cropduster.sensors import decode
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, M, spray_drone, take_off
+from sim.testing import Direct, Gcs, M, spray_drone, take_off
 from sim.world import emulator_config_for, world_factory
 
 SPEEDUP = 20.0
@@ -125,3 +125,24 @@ def test_readings_are_stamped_with_the_truths_time_when_it_lags(mission, tmp_pat
     truth = np.load(tmp_path / "truth.npz")  # snapshots streamed to disk, then packed
     assert truth["values"].shape == (len(truth["t_s"]), 23, 31) and len(truth["t_s"]) >= 1
     assert not (tmp_path / "truth.f64.partial").exists()
+
+
+def test_the_world_takes_the_pump_from_vehicles_pump_servo_whatever_its_function():
+    from sim.world import World
+
+    m = load_mission("missions/demo-field.toml", overrides=(
+        "vehicles.count=1", "vehicles.initial_m=[[150.0, 40.0]]", "model.nx=12", "model.ny=9",
+        "vehicles.pump_servo=11"))
+    d = Direct(params=spray_drone())  # output 9 is the sprayer's pump; 11 has no function
+    world = World(m, [d.v])
+    assert d.v.pump_servo == 11
+    d.fly(4.0)
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 2000) == M.MAV_RESULT_ACCEPTED
+    d.run(0.5)
+    assert d.v.spray_fraction == 0  # output 9 is not this mission's pump
+    assert d.command(M.MAV_CMD_DO_SET_SERVO, 11, 1500) == M.MAV_RESULT_ACCEPTED
+    d.run(0.5)
+    assert d.v.spray_fraction == pytest.approx(0.5)  # (1500 - 1000) / (2000 - 1000)
+    world.update(d.v.t)
+    assert world.stats.removed.get(1, 0.0) > 0
+    world.close()
