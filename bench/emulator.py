@@ -105,7 +105,7 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
             gcs))
     hb = encode(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), gcs)
     if fly:  # every drone flies: GUIDED, armed, took off to 10 m, chasing its setpoints
-        await asyncio.sleep(6.0 / speedup)  # the boot period (5 s simulated)
+        await asyncio.sleep(6.0 / speedup)  # the boot period (--boot-s 5 below, simulated)
         for d in drones:
             for cmd, p in ((M.MAV_CMD_DO_SET_MODE, (1, 4)),
                            (M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0)),
@@ -113,7 +113,7 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
                 p = tuple(p) + (0,) * (7 - len(p))
                 d.transport.write(encode(M.MAVLink_command_long_message(
                     d.sysid, 0, cmd, 0, *p), gcs))
-        await asyncio.sleep(5.0 / speedup)
+        await asyncio.sleep(9.0 / speedup)  # 3 s of spool-up, then the climb
         setpoints = []
         for k, d in enumerate(drones):  # a fixed target 40 m away in a different direction each
             ang = 2 * math.pi * k / len(drones)
@@ -168,7 +168,8 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
 
 def measure(n: int, speedup: float, seconds: float, fly: bool = True) -> dict:
     proc = subprocess.Popen([sys.executable, "-m", "sim", "--vehicles", str(n), "--speedup",
-                             str(speedup), "--base-port", "0"], stdout=subprocess.PIPE, text=True)
+                             str(speedup), "--base-port", "0", "--boot-s", "5"],
+                            stdout=subprocess.PIPE, text=True)
     try:
         ports = [int(proc.stdout.readline().rsplit(":", 1)[1]) for _ in range(n)]
         c0, w0 = cpu_seconds(proc.pid), time.monotonic()
