@@ -12,7 +12,6 @@ import math
 from sim.consts import ACCEPTED, AUTO, FAILED, M
 from sim.consts import as_int as _i
 from sim.mission_proto import MISSION, Item
-from sim.params import at_use
 
 
 class AutoMixin:
@@ -112,7 +111,7 @@ class AutoMixin:
                 self.climb_to = None
         elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
             dist = math.hypot(self.tgt[0] - self.n, self.tgt[1] - self.e)
-            radius = at_use(self.params.values, "WPNAV_RADIUS") / 100 \
+            radius = self.params.used["WPNAV_RADIUS"] / 100 \
                 if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
             if dist <= radius and abs(self.tgt[2] - self.d) < 1.0:
                 hold = it.param1

@@ -12,7 +12,6 @@ import math
 
 from sim.consts import M
 from sim.mission_proto import Item
-from sim.params import at_use
 
 FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
 AVOID_FRAC = 0.25  # AC_Avoid's stopping curve, a fraction of WPNAV_ACCEL (fitted: SITL stopped at
@@ -103,7 +102,7 @@ class FenceMixin:
 
         p = self.params.values
         ftype = int(p["FENCE_TYPE"])
-        margin = max(at_use(p, "FENCE_MARGIN"), 0.0)
+        margin = self.params.used["FENCE_MARGIN"]
         walls: list[tuple[float, float, float]] = []  # (outward unit n, e, distance to go)
         if ftype & 2:
             hn, he, _hd = self.home_ned

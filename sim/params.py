@@ -172,6 +172,8 @@ AT_USE = {
     "LAND_SPEED": _abs_at_least(10.0),
     "RTL_ALT": _within(30.0, 300000.0),
     "RTL_SPEED": _within(0.0, 1e5),
+    "GUID_TIMEOUT": _within(0.1, 5.0),
+    "FENCE_MARGIN": _within(0.0, 1e4),
     "SIM_AIRSPEED_MAX": _within(1.0, 100.0),
     "SIM_TANK_L": _within(0.0, 1e4),
     "SIM_PUMP_LPS": _within(0.0, 100.0),
@@ -197,6 +199,8 @@ class ParamTable:
         self.specs = dict(specs)
         self.names = list(specs)
         self.values = {k: float(s.default) for k, s in specs.items()}
+        # the AT_USE-constrained values, kept current by set(): the physics step reads these
+        self.used = {k: AT_USE[k](v) for k, v in self.values.items() if k in AT_USE}
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
@@ -225,6 +229,8 @@ class ParamTable:
         if spec.type != REAL32:
             v = float(round(v))
         self.values[name] = v
+        if name in AT_USE:
+            self.used[name] = AT_USE[name](v)
         return v
 
     def param_value(self, name: str) -> mavlink.MAVLink_param_value_message:

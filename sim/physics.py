@@ -10,7 +10,6 @@ import math
 
 from sim.consts import ALT_HOLD, AUTO, GUIDED, LAND, RTL, STABILIZE, M
 from sim.consts import clamp as _clamp
-from sim.params import at_use
 
 GUIDED_VEL_TIMEOUT_S = 3.0
 PHYSICS_DT = 0.05
@@ -66,24 +65,25 @@ class PhysicsMixin:
     def _speed_limit(self) -> float:
         if self.speed_override is not None:
             return self.speed_override
-        p = self.params.values
-        if self.mode == RTL and at_use(p, "RTL_SPEED") > 0:
-            return max(at_use(p, "RTL_SPEED"), 20.0) / 100
-        return at_use(p, "WPNAV_SPEED") / 100
+        u = self.params.used
+        if self.mode == RTL and u["RTL_SPEED"] > 0:
+            return max(u["RTL_SPEED"], 20.0) / 100
+        return u["WPNAV_SPEED"] / 100
 
     def _step(self, dt: float) -> None:
         """One physics step: the mode's target, then the controller (sqrt-shaped velocity,
         acceleration limited by WPNAV_ACCEL and a jerk limit), wind, touchdown, yaw."""
-        p = self.params.values  # plain dict: hot path
-        if self.mode == GUIDED and self.t - self.tgt_vel_t > at_use(p, "GUID_TIMEOUT"):
+        p = self.params.values  # plain dicts: hot path
+        u = self.params.used  # the values as used (stored as sent, constrained: AT_USE)
+        if self.mode == GUIDED and self.t - self.tgt_vel_t > u["GUID_TIMEOUT"]:
             if self.tgt_vel is not None and self.tgt_vel != (0.0, 0.0, 0.0):
                 self.tgt_vel = (0.0, 0.0, 0.0)  # velocity timeout: brake, hold where it stops
             self.tgt_ff = None  # pos+vel: the target stops advancing (it coasted till now)
         if self.mode == AUTO:
             self._auto_step()
-        up_max = at_use(p, "WPNAV_SPEED_UP") / 100  # stored as sent, constrained here
-        dn_max = at_use(p, "WPNAV_SPEED_DN") / 100
-        acc = at_use(p, "WPNAV_ACCEL") / 100
+        up_max = u["WPNAV_SPEED_UP"] / 100
+        dn_max = u["WPNAV_SPEED_DN"] / 100
+        acc = u["WPNAV_ACCEL"] / 100
         vmax = self._speed_limit()
         want_n = want_e = want_d = 0.0
         landing = self.mode == LAND or (self.mode == RTL and self.rtl_stage == "land") or (
@@ -119,7 +119,7 @@ class PhysicsMixin:
             tn, te, td = self.tgt
             if landing:
                 high = self.alt > p["LAND_ALT_LOW"] / 100
-                want_d = dn_max if high else at_use(p, "LAND_SPEED") / 100
+                want_d = dn_max if high else u["LAND_SPEED"] / 100
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
             elif self.mode == GUIDED and self.tgt_vel is not None:
                 want_n, want_e, want_d = self.tgt_vel
@@ -129,7 +129,7 @@ class PhysicsMixin:
                 if self._fence_enabled():  # AC_Avoid: stop short of the fence
                     want_n, want_e, want_d = self._fence_avoid(want_n, want_e, want_d, acc)
             elif self.mode == STABILIZE or self.mode == ALT_HOLD:
-                want_n, want_e = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")  # drift
+                want_n, want_e = u["SIM_WIND_N"], u["SIM_WIND_E"]  # drift
                 want_d = _approach1(td - self.d, dn_max, up_max)
             else:
                 want_n, want_e = _approach(tn - self.n, te - self.e, vmax, acc)
@@ -141,10 +141,10 @@ class PhysicsMixin:
                         want_n, want_e = want_n * vmax / h, want_e * vmax / h
             want_d = _clamp(want_d, -up_max, dn_max if not landing else max(dn_max, want_d))
         # wind: the air-relative velocity is capped (full tilt), so a headwind slows the ground
-        wn, we = at_use(p, "SIM_WIND_N"), at_use(p, "SIM_WIND_E")
+        wn, we = u["SIM_WIND_N"], u["SIM_WIND_E"]
         if (wn or we) and self.armed and self.mode not in (STABILIZE, ALT_HOLD):
             an, ae = want_n - wn, want_e - we
-            air, amax = math.hypot(an, ae), at_use(p, "SIM_AIRSPEED_MAX")
+            air, amax = math.hypot(an, ae), u["SIM_AIRSPEED_MAX"]
             if air > amax:
                 want_n, want_e = an * amax / air + wn, ae * amax / air + we
         # velocity error -> acceleration (<= WPNAV_ACCEL), which changes at a limited jerk
@@ -205,7 +205,7 @@ class PhysicsMixin:
     def _rtl_targets(self) -> None:
         """RTL stages: climb to RTL_ALT, return over home, loiter RTL_LOIT_TIME, then land."""
         hn, he, _hd = self.home_ned
-        rtl_alt = max(at_use(self.params.values, "RTL_ALT") / 100,
+        rtl_alt = max(self.params.used["RTL_ALT"] / 100,
                       self.alt if self.rtl_stage == "climb" else 0)
         if self.mode == AUTO and self.auto_item is not None and \
                 self.auto_item.command == M.MAV_CMD_NAV_LAND:

@@ -16,7 +16,6 @@ from sim.consts import (
 )
 from sim.consts import as_int as _i
 from sim.consts import clamp as _clamp
-from sim.params import at_use
 
 
 class SprayerMixin:
@@ -103,7 +102,7 @@ class SprayerMixin:
             frac = 0.0
         self.spray_fraction = frac
         if frac > 0.0:
-            used = min(self.tank_l, frac * at_use(p, "SIM_PUMP_LPS") * dt)
+            used = min(self.tank_l, frac * self.params.used["SIM_PUMP_LPS"] * dt)
             self.tank_l -= used
             self.sprayed_l += used
             if self.tank_l <= 1e-9:

@@ -44,7 +44,7 @@ from sim.failsafe import FailsafeMixin
 from sim.fence import FENCE_GIVE_UP_M, FenceMixin  # noqa: F401
 from sim.guided import POS_IGNORE, VEL_IGNORE, GuidedMixin  # noqa: F401
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
-from sim.params import ParamTable, ardupilot_specs, at_use
+from sim.params import ParamTable, ardupilot_specs
 from sim.physics import (  # noqa: F401
     GUIDED_VEL_TIMEOUT_S,
     KP,
@@ -161,7 +161,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         self.sprayer_active = False
         self.spraying = False
         self.spray_speed_t: float | None = None
-        self.tank_l = at_use(self.params.values, "SIM_TANK_L") if "SIM_TANK_L" in self.params \
+        self.tank_l = self.params.used["SIM_TANK_L"] if "SIM_TANK_L" in self.params \
             else 0.0
         self.sprayed_l = 0.0
         self.spray_fraction = 0.0
@@ -320,7 +320,7 @@ class Vehicle(CommandsMixin, GuidedMixin, AutoMixin, PhysicsMixin, SprayerMixin,
         if name.startswith("SERVO"):
             self._refresh_outputs()
         if name == "SIM_TANK_L" and not self.armed:
-            self.tank_l = at_use(self.params.values, name)
+            self.tank_l = self.params.used[name]
 
     def _h_request_data_stream(self, msg, ch) -> None:
         ids = DATA_STREAMS.get(msg.req_stream_id, ())
