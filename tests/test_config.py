@@ -64,6 +64,7 @@ def _same(a, b) -> None:
         "payload",
         "footprint_radius_m",
         "altitude_m",
+        "pump_servo",
     ):
         assert getattr(a.vehicles, name) == getattr(b.vehicles, name)
     if a.vehicles.paths_m is None:
@@ -303,7 +304,7 @@ def test_errors_show_values_as_written_in_the_file():
         (
             "vehicles",
             "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
-            "order, paths_m, payload, spray_max_rate",
+            "order, paths_m, payload, pump_servo, spray_max_rate",
         ),
         (
             "control",
@@ -556,3 +557,12 @@ def test_dataclasses_validate_when_built_directly():
         m.sensors.positions_m[0, 0] = 5.0  # read-only array
     with pytest.raises(TypeError):
         m.control.params["k"] = 2.0  # read-only mapping
+
+
+@pytest.mark.parametrize("bad", ["0", "17", "9.5", "true"])
+def test_pump_servo_is_an_output_number_1_to_16(bad):
+    assert load_mission(DEMO).vehicles.pump_servo == 9
+    assert load_mission(DEMO, ("vehicles.pump_servo=12",)).vehicles.pump_servo == 12
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, (f"vehicles.pump_servo={bad}",))
+    assert info.value.key == "vehicles.pump_servo"
