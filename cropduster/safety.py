@@ -1,42 +1,51 @@
-"""Safety clamps between guidance and vehicles: geofence, no-spray zones, tank and link cut-offs.
+"""The safety layer: every command the Controller emits passes through it where it leaves.
 
 Rules (local metres, x east / y north):
-- A goal or setpoint outside the field polygon is moved to the nearest point of the field
-  (shrunk by `margin_m`, when that leaves a non-empty polygon) and the clamp is reported.
+- A goal or setpoint outside the allowed region, the field polygon shrunk by `margin_m` (when that
+  leaves a non-empty polygon) minus the no-spray zones, is moved to the region's nearest point
+  and the clamp is reported. A clamped setpoint acts as a wall for the virtual vehicle.
+- Setpoints closer than `vehicles.min_separation_m` are pushed apart along the line joining
+  them (symmetrically, then clamped again, until every pair is separated or the region cannot
+  hold them: reported either way).
 - Spray is allowed only when the vehicle's position is inside the field, the tank is not
-  empty, the link is up, the footprint disc (radius r around the vehicle) does not touch any
-  no-spray zone, and the part of the disc inside the field's bounding box lies inside the
-  field polygon. The field model covers the bounding box and clips deposits to it, so a disc
-  may overhang the bounding box's edges (otherwise a rectangle's edge strips could never be
-  treated) but not a polygon edge inside the box (an L-field's notch: pesticide would land
-  off the field). Tolerance 1e-9 x the field's size.
+  empty, the link is up (telemetry within `vehicles.link_timeout_s`), the footprint disc (radius
+  r around the vehicle) stays farther than r + margin from every no-spray zone, the part of the
+  disc inside the field's bounding box lies inside the field polygon, the vehicle has not been
+  sent home (RTL/LAND/failsafe until its next takeoff), and the dose it would add keeps every
+  grid node at or below `control.max_dose` (the overdose guard). The field model covers the
+  bounding box and clips deposits to it, so a disc may overhang the bounding box's edges
+  (otherwise a rectangle's edge strips could never be treated) but not a polygon edge inside the
+  box (an L-field's notch: pesticide would land off the field). Tolerance 1e-9 x field size.
+- Events: the pump is switched off BEFORE any RTL, LAND or failsafe of a drone whose pump may
+  be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe, its issue
+  #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
+  stream of commands.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import shapely
 from shapely.geometry import Point, Polygon
 from shapely.ops import nearest_points
 
-__all__ = ["Clamp", "Geofence", "SprayGate"]
+from cropduster.commands import (
+    STOP_KINDS,
+    Clamp,
+    Commands,
+    Event,
+    EventKind,
+    Intervention,
+    Observations,
+)
+from cropduster.field import Grid, Spray
 
-
-@dataclass(frozen=True)
-class Clamp:
-    """One goal moved back into the field: which vehicle, from where, to where (metres)."""
-
-    index: int
-    requested: tuple[float, float]
-    clamped: tuple[float, float]
-
-    @property
-    def distance_m(self) -> float:
-        return float(np.hypot(self.requested[0] - self.clamped[0],
-                              self.requested[1] - self.clamped[1]))
+__all__ = ["Clamp", "Geofence", "SprayGate", "DoseGuard", "SafetyLayer", "separate",
+           "link_ok", "pump_off_violations"]
 
 
 @dataclass(frozen=True)
@@ -60,8 +69,12 @@ class Geofence:
         if inner.is_empty:
             inner = self.polygon
         object.__setattr__(self, "no_spray", tuple(self.no_spray))
-        object.__setattr__(self, "_inner", inner)
         zones = shapely.union_all(list(self.no_spray)) if self.no_spray else None
+        if zones is not None:
+            allowed = inner.difference(zones)
+            inner = allowed if not allowed.is_empty and allowed.area > 0 else inner
+        shapely.prepare(inner)
+        object.__setattr__(self, "_inner", inner)
         if zones is not None:
             shapely.prepare(zones)
         shapely.prepare(self.polygon)
@@ -79,8 +92,13 @@ class Geofence:
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         return shapely.covers(self.polygon, shapely.points(pts))
 
+    @property
+    def allowed_region(self):
+        """Where goals and setpoints may be: the shrunk field minus the no-spray zones."""
+        return self._inner
+
     def clamp(self, goals: np.ndarray) -> tuple[np.ndarray, list[Clamp]]:
-        """Goals (k, 2) with every outside point moved to the nearest inside point."""
+        """Points (k, 2) with every one outside the allowed region moved to its nearest point."""
         g = np.array(goals, dtype=float).reshape(-1, 2)
         out: list[Clamp] = []
         inside = shapely.covers(self._inner, shapely.points(g))
@@ -92,12 +110,13 @@ class Geofence:
         return g, out
 
     def footprint_clear(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
-        """True where the footprint disc around each point touches no no-spray zone."""
+        """True where the footprint disc around each point, grown by the margin, touches no
+        no-spray zone."""
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         if self._zones is None:
             return np.ones(len(pts), dtype=bool)
         d = shapely.distance(self._zones, shapely.points(pts))
-        return d > radius_m
+        return d > radius_m + self.margin_m
 
     def footprint_inside(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
         """True where the footprint disc, cut to the field's bounding box, lies in the field:
@@ -117,6 +136,28 @@ class SprayGate:
     fence: Geofence
     footprint_radius_m: float
 
+    def reasons(
+        self,
+        positions_m: np.ndarray,
+        payload_left: np.ndarray,
+        link_ok: Sequence[bool] | np.ndarray | bool = True,
+    ) -> list[str]:
+        """Per vehicle, the first rule that forbids spraying now ("" where spraying is allowed)."""
+        pts = np.asarray(positions_m, dtype=float).reshape(-1, 2)
+        r = self.footprint_radius_m
+        checks = (
+            ("outside_field", self.fence.contains(pts)),
+            ("no_spray_zone", self.fence.footprint_clear(pts, r)),
+            ("footprint_off_field", self.fence.footprint_inside(pts, r)),
+            ("tank_empty", np.asarray(payload_left, dtype=float).reshape(-1) > 0),
+            ("link_lost", np.broadcast_to(np.asarray(link_ok, dtype=bool), (len(pts),))),
+        )
+        out = [""] * len(pts)
+        for name, ok in checks:
+            for i in np.flatnonzero(~ok):
+                out[i] = out[i] or name
+        return out
+
     def allowed(
         self,
         positions_m: np.ndarray,
@@ -124,16 +165,208 @@ class SprayGate:
         link_ok: Sequence[bool] | np.ndarray | bool = True,
     ) -> np.ndarray:
         """Boolean per vehicle: may it spray now?"""
-        pts = np.asarray(positions_m, dtype=float).reshape(-1, 2)
-        ok = self.fence.contains(pts)
-        ok &= self.fence.footprint_clear(pts, self.footprint_radius_m)
-        ok &= self.fence.footprint_inside(pts, self.footprint_radius_m)
-        ok &= np.asarray(payload_left, dtype=float).reshape(-1) > 0
-        ok &= np.broadcast_to(np.asarray(link_ok, dtype=bool), ok.shape)
-        return ok
+        return np.array([not why for why in self.reasons(positions_m, payload_left, link_ok)],
+                        dtype=bool)
 
     def apply(self, rates: np.ndarray, positions_m: np.ndarray, payload_left: np.ndarray,
               link_ok: Sequence[bool] | np.ndarray | bool = True) -> np.ndarray:
         """Rates with every disallowed vehicle's spray set to zero."""
         r = np.asarray(rates, dtype=float).reshape(-1)
         return np.where(self.allowed(positions_m, payload_left, link_ok), r, 0.0)
+
+
+def link_ok(t_s: float, last_telemetry_s: np.ndarray, timeout_s: float) -> np.ndarray:
+    """True for drones whose latest telemetry is at most `timeout_s` old at `t_s`."""
+    return (t_s - np.asarray(last_telemetry_s, dtype=float)) <= timeout_s
+
+
+def separate(points_m: np.ndarray, min_separation_m: float, fence: Geofence | None = None,
+             *, rounds: int = 60) -> tuple[np.ndarray, list[int], float]:
+    """Points (k, 2) pushed apart until every pair is at least `min_separation_m` apart: each
+    too-close pair moves symmetrically along the line joining it (coincident points along a
+    fixed per-pair direction), then every point is clamped back into the fence, repeated.
+    Returns the points, the indices moved, and the smallest pairwise distance reached (below
+    the minimum only when the region cannot hold the points that far apart)."""
+    p = np.array(points_m, dtype=float).reshape(-1, 2)
+    k = len(p)
+    start = p.copy()
+    if k < 2 or not min_separation_m > 0:
+        return p, [], math.inf
+    d_min = min_separation_m * (1 + 1e-9)
+    iu, ju = np.triu_indices(k, 1)
+    for _ in range(rounds):
+        diff = p[ju] - p[iu]
+        d = np.hypot(diff[:, 0], diff[:, 1])
+        close = d < min_separation_m
+        if not close.any():
+            break
+        push = np.zeros_like(p)
+        for a, b, dv, dist in zip(iu[close], ju[close], diff[close], d[close], strict=True):
+            if dist > 0:
+                u = dv / dist
+            else:  # coincident: a direction fixed by the pair, never random
+                ang = 2.399963229728653 * (a * k + b)
+                u = np.array([math.cos(ang), math.sin(ang)])
+            half = 0.5 * (d_min - dist)
+            push[a] -= half * u
+            push[b] += half * u
+        p = p + push
+        if fence is not None:
+            p, _ = fence.clamp(p)
+    diff = p[ju] - p[iu]
+    reached = float(np.min(np.hypot(diff[:, 0], diff[:, 1])))
+    moved = [int(i) for i in np.flatnonzero(np.any(p != start, axis=1))]
+    return p, moved, reached
+
+
+class DoseGuard:
+    """The overdose guard: pesticide applied per grid node over the run (density units, model
+    amount per model area, deposited with the field model's own footprint), and whether one
+    more step of a spray would push any node above `max_dose`."""
+
+    def __init__(self, grid: Grid, max_dose: float, radius_model: float) -> None:
+        if not max_dose > 0:
+            raise ValueError(f"max_dose = {max_dose!r}: must be > 0")
+        self.grid = grid
+        self.max_dose = float(max_dose)
+        self.radius_model = float(radius_model)
+        self.dose = np.zeros(grid.shape)
+
+    def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> np.ndarray:
+        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate,
+                  radius=self.radius_model)
+        return rate * dt * s.footprint(self.grid)
+
+    def allowed(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
+        """Per vehicle (in index order, each seeing the deposits of those before it): may it
+        spray `rates[i]` for `dt` (model time) without any node exceeding max_dose?"""
+        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
+        r = np.asarray(rates, dtype=float).reshape(-1)
+        ok = np.ones(len(r), dtype=bool)
+        tentative = self.dose.copy()
+        for i in np.flatnonzero(r > 0):
+            add = self._deposit(pos[i], float(r[i]), dt)
+            if np.max(tentative + add) > self.max_dose:
+                ok[i] = False
+            else:
+                tentative += add
+        return ok
+
+    def record(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> None:
+        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
+        for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)):
+            if r > 0:
+                self.dose += self._deposit(pos[i], float(r), dt)
+
+
+def pump_off_violations(stream: Iterable[Commands]) -> list[tuple[float, int, str]]:
+    """(t_s, vehicle, kind) of every RTL/LAND/failsafe sent while that drone's pump may be on:
+    its last commanded rate was > 0 (or is > 0 in the same tick) and no PUMP_OFF precedes the
+    event in its tick. An independent check of the event contract over any command log."""
+    pumping: dict[int, bool] = {}
+    bad = []
+    for cmd in stream:
+        off_now: set[int] = set()
+        for ev in cmd.events:
+            if ev.kind == EventKind.PUMP_OFF:
+                off_now.add(ev.vehicle)
+            elif ev.kind in STOP_KINDS:
+                still_on = pumping.get(ev.vehicle, False) and ev.vehicle not in off_now
+                if still_on or cmd.rates[ev.vehicle] > 0:
+                    bad.append((cmd.t_s, ev.vehicle, ev.kind.value))
+        for i, r in enumerate(np.asarray(cmd.rates).reshape(-1)):
+            pumping[i] = bool(r > 0)
+    return bad
+
+
+@dataclass
+class SafetyLayer:
+    """Applies every rule above to a Controller's raw Commands (`filter`), keeping the state the
+    rules need: which pumps may be running, which drones were sent home, the applied dose."""
+
+    fence: Geofence
+    gate: SprayGate
+    to_model: object  # metres (k, 2) -> model units (k, 2)
+    dt_model: float
+    min_separation_m: float = 0.0
+    link_timeout_s: float = 1.0
+    dose: DoseGuard | None = None
+    _pumping: np.ndarray | None = field(default=None, init=False, repr=False)
+    _stopped: set[int] = field(default_factory=set, init=False, repr=False)
+
+    def link_ok(self, t_s: float, obs: Observations) -> np.ndarray:
+        return link_ok(t_s, obs.last_telemetry_s, self.link_timeout_s)
+
+    def goals(self, goals_m: np.ndarray) -> tuple[np.ndarray, list[Clamp]]:
+        """Goals clamped into the allowed region."""
+        return self.fence.clamp(goals_m)
+
+    def setpoints(self, setpoints_m: np.ndarray) -> tuple[np.ndarray, list[Intervention]]:
+        """Setpoints clamped into the allowed region, then separated (clamped again)."""
+        sp, clamps = self.fence.clamp(setpoints_m)
+        notes = [Intervention("geofence", c.index, f"{c.distance_m:.3g} m") for c in clamps]
+        if self.min_separation_m > 0:
+            sp, moved, reached = separate(sp, self.min_separation_m, self.fence)
+            notes += [Intervention("separation", i,
+                                   f"min pair {reached:.3g} m" if reached < self.min_separation_m
+                                   else "") for i in moved]
+        return sp, notes
+
+    def events(self, events: Sequence[Event], pumping: np.ndarray) -> tuple[list[Event],
+                                                                           list[Intervention]]:
+        """The events with a PUMP_OFF inserted before any stop of a drone whose pump may run."""
+        out: list[Event] = []
+        notes: list[Intervention] = []
+        off: set[int] = set()
+        for ev in events:
+            if ev.kind == EventKind.PUMP_OFF:
+                off.add(ev.vehicle)
+            elif ev.kind in STOP_KINDS and ev.vehicle not in off and pumping[ev.vehicle]:
+                out.append(Event(EventKind.PUMP_OFF, ev.vehicle, f"before {ev.kind.value}"))
+                notes.append(Intervention("pump_off_before_stop", ev.vehicle, ev.kind.value))
+                off.add(ev.vehicle)
+            out.append(ev)
+        return out, notes
+
+    def rates(self, rates: np.ndarray, positions_m: np.ndarray, payload_left: np.ndarray,
+              link: np.ndarray) -> tuple[np.ndarray, list[Intervention]]:
+        """Rates with every forbidden spray forced to zero, each cut reported with its rule."""
+        r = np.array(rates, dtype=float).reshape(-1)
+        why = self.gate.reasons(positions_m, payload_left, link)
+        for i in self._stopped:
+            why[i] = why[i] or "sent_home"
+        notes = []
+        for i, reason in enumerate(why):
+            if reason and r[i] > 0:
+                notes.append(Intervention(reason, i))
+            if reason:
+                r[i] = 0.0
+        if self.dose is not None and np.any(r > 0):
+            pos_model = self.to_model(positions_m)
+            ok = self.dose.allowed(pos_model, r, self.dt_model)
+            for i in np.flatnonzero(~ok):
+                notes.append(Intervention("overdose", i, f"max_dose {self.dose.max_dose:g}"))
+                r[i] = 0.0
+            self.dose.record(pos_model, r, self.dt_model)
+        return r, notes
+
+    def filter(self, cmd: Commands, obs: Observations) -> Commands:
+        """The commands as they may leave: goals and setpoints clamped and separated, spray cut
+        where a rule forbids it, pump off before every stop."""
+        n = obs.count
+        if self._pumping is None:
+            self._pumping = np.zeros(n, dtype=bool)
+        raw_rates = np.asarray(cmd.rates, dtype=float).reshape(-1)
+        events, notes = self.events(cmd.events, self._pumping | (raw_rates > 0))
+        for ev in events:
+            if ev.kind in STOP_KINDS:
+                self._stopped.add(ev.vehicle)
+            elif ev.kind == EventKind.TAKEOFF:
+                self._stopped.discard(ev.vehicle)
+        goals, _ = self.goals(cmd.goals_m)
+        sp, sp_notes = self.setpoints(cmd.setpoints_m)
+        rates, rate_notes = self.rates(raw_rates, obs.positions_m, obs.payload_left,
+                                       self.link_ok(cmd.t_s, obs))
+        self._pumping = rates > 0
+        return replace(cmd, goals_m=goals, setpoints_m=sp, rates=rates, events=tuple(events),
+                       interventions=(*cmd.interventions, *notes, *sp_notes, *rate_notes))

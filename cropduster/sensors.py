@@ -22,7 +22,7 @@ import numpy as np
 
 from cropduster.errors import CropdusterError
 
-__all__ = ["Reading", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
+__all__ = ["Reading", "ReadingBatch", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
 
 FIELDS = ("sensor", "t", "x_m", "y_m", "value")
 
@@ -118,3 +118,41 @@ def decode(data: bytes | str) -> Reading:
     if extra:
         raise ReadingError(extra[0], obj[extra[0]], "unknown field")
     return Reading(**{k: obj[k] for k in FIELDS})
+
+
+@dataclass(frozen=True, eq=False)
+class ReadingBatch:
+    """Readings taken together at one time ``t`` (a sensor network's sample), as arrays: the fast
+    path between a simulated world and the controller. Iterating yields :class:`Reading` objects,
+    so a batch is a sequence of readings wherever one is expected."""
+
+    t: float
+    sensors: tuple[int | str, ...]
+    positions_m: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t", _number("t", self.t))
+        pos = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)
+        val = np.asarray(self.values, dtype=float).reshape(-1)
+        if not (len(pos) == len(val) == len(self.sensors)):
+            raise ReadingError("value", len(val), f"needs {len(self.sensors)} values and "
+                               "positions (one per sensor)")
+        for arr in (pos, val):
+            arr.flags.writeable = False
+        object.__setattr__(self, "sensors", tuple(self.sensors))
+        object.__setattr__(self, "positions_m", pos)
+        object.__setattr__(self, "values", val)
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def __iter__(self):
+        for s, (x, y), v in zip(self.sensors, self.positions_m.tolist(), self.values.tolist(),
+                                strict=True):
+            yield Reading(s, self.t, x, y, v)
+
+    def encode(self) -> list[bytes]:
+        """One datagram per reading (see :func:`encode_many`)."""
+        return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1],
+                           self.values)

@@ -1,10 +1,12 @@
-"""The simulated world of a mission: the true infestation, the drones' sprays on it, ground sensors.
+"""The emulator's world of a mission: the truth stepped on the simulated clock, and its plumbing.
 
-The truth is the mission's field model *with* its sources, stepped on the emulator's simulated
-clock (model time = seconds / field.time_scale_s). Each vehicle whose pump runs removes pest as a
-``Spray`` sink at its position (rate = pump fraction x vehicles.spray_max_rate, radius =
-footprint_radius_m). Ground sensors sample the truth every ``sensors.period_s`` with the
-mission's noise and publish one JSON datagram per reading (schema: ``cropduster.sensors``).
+The truth itself (field with its sources, sensor sampling, spray sinks) is
+``cropduster.world.TruthWorld``, the one `cropduster simulate` steps, so the two cannot drift.
+This module adds what only the emulator needs: the truth stepped on the emulator's clock (model
+time = seconds / field.time_scale_s, bounded work per tick), each vehicle whose pump runs
+spraying at rate = pump fraction x vehicles.spray_max_rate, the samples published every
+``sensors.period_s`` as one JSON datagram per reading (schema: ``cropduster.sensors``), the
+tanks sized to the mission's payload, and the logs.
 """
 
 from __future__ import annotations
@@ -18,9 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from cropduster.config import Mission
-from cropduster.field import Spray
-from cropduster.scenario import build_field_model, sensor_positions_model
-from cropduster.sensors import encode_many
+from cropduster.world import TruthWorld
 from sim.vehicle import Vehicle
 
 
@@ -58,21 +58,14 @@ class World:
                  spraying: bool = True, snapshot_every_s: float = 10.0) -> None:
         self.mission = mission
         self.vehicles = vehicles
-        self.model = build_field_model(mission)
-        f = mission.field
-        self.ts = float(f.time_scale_s)
-        self.scale = float(f.scale_m)
-        self.dt_s = float(mission.model.dt) * self.ts
+        self.truth = TruthWorld(mission)
+        self.model = self.truth.model
+        self.ts = self.truth.time_scale_s
+        self.dt_s = self.truth.dt_s
         self.spraying = spraying
-        self.radius_model = float(mission.vehicles.footprint_radius_m) / self.scale
         self.max_rate = float(mission.vehicles.spray_max_rate)
         self.starts = np.asarray(mission.vehicles.initial_m, dtype=float)
-        self.sensor_xy_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
-        self.sensor_xy_model = sensor_positions_model(mission)
-        self.noise = float(mission.sensors.noise_std)
         self.period = float(mission.sensors.period_s)
-        self.collocated = bool(mission.sensors.collocated)
-        self.rng = np.random.default_rng(getattr(mission.run, "seed", 0))
         self.next_sample = 0.0
         self.stats = WorldStats()
         self.history: list[tuple[float, float]] = [(0.0, self.model.amount())]
@@ -118,10 +111,6 @@ class World:
         """Field-local metres (x east, y north) of vehicle i: its start point plus its NED offset."""
         return float(self.starts[i, 0] + v.e), float(self.starts[i, 1] + v.n)
 
-    def _to_model(self, xy_m: tuple[float, float]) -> tuple[float, float]:
-        p = self.mission.field.to_model(np.asarray(xy_m, dtype=float))
-        return float(p[0]), float(p[1])
-
     # ------------------------------------------------------------------ time
     def update(self, t_s: float) -> None:
         """Step the truth up to simulated time ``t_s`` (bounded work per call), then sample."""
@@ -135,51 +124,36 @@ class World:
         if t_s >= self.next_sample:
             # stamped with the truth's time: when the truth lags (MAX_STEPS_PER_UPDATE), the
             # values are of then, not of now
-            self._sample(self.model.t * self.ts)
+            self._sample()
             self.next_sample = max(self.next_sample + self.period, t_s - self.period)
         if self._log_dir is not None and t_s >= self._next_snap:
             self._snap_t.append(self.model.t * self.ts)  # values go to disk, not memory
             np.ascontiguousarray(self.model.values, dtype=np.float64).tofile(self._snap_file)
             self._next_snap = t_s + self._snap_every
 
+    def _positions_m(self) -> np.ndarray:
+        return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)],
+                        dtype=float).reshape(-1, 2)
+
     def _step(self) -> None:
-        sprays, who = [], []
-        if self.spraying:
-            for i, v in enumerate(self.vehicles):
-                frac = v.spray_fraction
-                if frac > 0.0:
-                    xy = self.vehicle_xy_m(i, v)
-                    sprays.append(Spray(position=self._to_model(xy), rate=frac * self.max_rate,
-                                        radius=self.radius_model))
-                    who.append((v.sysid, xy))
-        removed = self.model.step(sprays=sprays)
+        pos = self._positions_m()
+        rates = np.array([v.spray_fraction * self.max_rate if self.spraying else 0.0
+                          for v in self.vehicles])
+        removed = self.truth.step(pos, rates)
         self.stats.steps += 1
-        t_s = self.model.t * self.ts
-        for (sysid, xy), r, s in zip(who, removed, sprays, strict=True):
-            self.stats.removed[sysid] = self.stats.removed.get(sysid, 0.0) + float(r)
+        t_s = self.truth.t_s
+        for i in np.flatnonzero(rates > 0):
+            sysid, (x, y), r = self.vehicles[i].sysid, pos[i], float(removed[i])
+            self.stats.removed[sysid] = self.stats.removed.get(sysid, 0.0) + r
             if self._spray_rows is not None:
-                self._spray_rows.writerow([f"{t_s:.3f}", sysid, f"{xy[0]:.3f}", f"{xy[1]:.3f}",
-                                           f"{s.rate:.6g}", f"{float(r):.6g}"])
+                self._spray_rows.writerow([f"{t_s:.3f}", sysid, f"{x:.3f}", f"{y:.3f}",
+                                           f"{rates[i]:.6g}", f"{r:.6g}"])
         self.history.append((t_s, self.model.amount()))
 
-    def _sample(self, t_s: float) -> None:
-        vals = self.model.sample(self.sensor_xy_model)
-        if self.noise > 0:
-            vals = vals + self.rng.normal(0.0, self.noise, vals.shape)
-        ids: list[int | str] = list(range(len(vals)))
-        xs, ys = list(self.sensor_xy_m[:, 0]), list(self.sensor_xy_m[:, 1])
-        values = list(np.asarray(vals, dtype=float))
-        if self.collocated:
-            for i, v in enumerate(self.vehicles):
-                xy = self.vehicle_xy_m(i, v)
-                val = float(self.model.sample(np.array([self._to_model(xy)]))[0])
-                if self.noise > 0:
-                    val += float(self.rng.normal(0.0, self.noise))
-                ids.append(f"drone-{v.sysid}")
-                xs.append(xy[0])
-                ys.append(xy[1])
-                values.append(val)
-        frames = encode_many(ids, t_s, xs, ys, values)
+    def _sample(self) -> None:
+        """Every sensor now, stamped with the truth's time (cropduster.world's sampling rule)."""
+        batch = self.truth.sample(self._positions_m(), [v.sysid for v in self.vehicles])
+        frames = batch.encode()
         self.stats.readings += len(frames)
         sock, target = self._sock, self.target
         for data in frames:
@@ -191,7 +165,7 @@ class World:
                     self.stats.send_errors += 1  # nobody listening / buffer full: drop
             if self._log_dir is not None:
                 self._read_file.write(data.decode() + "\n")
-        self.readings.append((t_s, frames))
+        self.readings.append((batch.t, frames))
         if len(self.readings) > self.keep_readings:
             del self.readings[: len(self.readings) - self.keep_readings]
 

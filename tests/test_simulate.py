@@ -107,6 +107,9 @@ def test_invariants_in_the_loop(sets: tuple[str, ...]) -> None:
     killed = np.zeros(2)
     first = None
     goals = 0
+    replans = []  # goal updates off the schedule: a dry drone left the coverage that tick
+    left_at = set()
+    excluded = []
     for ev in evolve(m, SimOptions()):
         first = first or ev
         if isinstance(ev, StepEvent):
@@ -118,11 +121,21 @@ def test_invariants_in_the_loop(sets: tuple[str, ...]) -> None:
             killed += ev.removed
             left = ev.payload_left
             assert np.all(released <= payload0 * (1 + 1e-12))  # never more than the tank
+            for a in ev.actions:
+                if a.kind == "exclude":
+                    left_at.add(round(ev.t - m.model.dt, 9))
+                    excluded.append(a.vehicle)
         elif isinstance(ev, GoalEvent):
             assert ev.t >= 0.2 - 1e-9
-            goals += 1
+            k = (ev.t - 0.2) / 0.1
+            if abs(k - round(k)) < 1e-6:
+                goals += 1
+            else:
+                replans.append(round(ev.t, 9))
     assert isinstance(first, SampleEvent) and first.t == 0.0
     assert goals == 13  # t = 0.2, 0.3, ..., 1.4
+    assert set(replans) <= left_at and bool(replans) == bool(sets)
+    assert sorted(excluded) == ([0, 1] if sets else [])  # each dry drone left once
     assert np.all(killed <= released * (1 + 1e-9)) and killed.sum() > 0
     if sets:
         np.testing.assert_allclose(released, payload0, rtol=1e-12)  # both tanks ran dry

@@ -46,6 +46,7 @@ HISTORY_KINDS = ("fast", "exact")
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
+ESTIMATOR_KINDS = ("model", "readings")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 _LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
@@ -266,6 +267,11 @@ class VehicleSpec:
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
     paths_m: tuple[np.ndarray, ...] | None = None
+    # safety and refill (cropduster.safety, cropduster.control): 0 = no separation rule; a
+    # drone silent for link_timeout_s is treated as lost; refill_s on the ground at home
+    min_separation_m: float = 0.0
+    link_timeout_s: float = 1.0
+    refill_s: float = 120.0
 
     def __post_init__(self) -> None:
         _integer("vehicles.count", self.count, 1, 256)
@@ -287,6 +293,11 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        _nonneg("vehicles.min_separation_m", self.min_separation_m)
+        if not 0.0 < _real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
+            raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
+                              "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
+        _nonneg("vehicles.refill_s", self.refill_s)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 
@@ -326,6 +337,11 @@ class ControlSpec:
     swath_m: float = 1.0
     motion: str = "cvt"
     radius_rule: str = "exact"
+    # what the CVT weights and spray laws read: "model" (cropduster.estimator) or "readings"
+    # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
+    # pesticide applied per node over the run; None = no guard)
+    estimator: str = "readings"
+    max_dose: float | None = None
 
     def __post_init__(self) -> None:
         law = _string("control.law", self.law)
@@ -347,6 +363,9 @@ class ControlSpec:
         _positive("control.swath_m", self.swath_m)
         _choice("control.motion", self.motion, MOTION_KINDS)
         _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
+        _choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
+        if self.max_dose is not None:
+            _positive("control.max_dose", self.max_dose)
 
 
 @dataclass(frozen=True)
