@@ -181,7 +181,7 @@ def link_ok(t_s: float, last_telemetry_s: np.ndarray, timeout_s: float) -> np.nd
 
 
 def separate(points_m: np.ndarray, min_separation_m: float, fence: Geofence | None = None,
-             *, rounds: int = 60) -> tuple[np.ndarray, list[int], float]:
+             *, rounds: int = 200) -> tuple[np.ndarray, list[int], float]:
     """Points (k, 2) pushed apart until every pair is at least `min_separation_m` apart: each
     too-close pair moves symmetrically along the line joining it (coincident points along a
     fixed per-pair direction), then every point is clamped back into the fence, repeated.
@@ -192,7 +192,7 @@ def separate(points_m: np.ndarray, min_separation_m: float, fence: Geofence | No
     start = p.copy()
     if k < 2 or not min_separation_m > 0:
         return p, [], math.inf
-    d_min = min_separation_m * (1 + 1e-9)
+    d_min = min_separation_m * (1 + 1e-6)  # aim a little wide: pushes converge from above
     iu, ju = np.triu_indices(k, 1)
     for _ in range(rounds):
         diff = p[ju] - p[iu]

@@ -92,3 +92,129 @@ def test_bad_fence_rejected() -> None:
         Geofence(Polygon())
     with pytest.raises(ValueError, match="margin_m"):
         Geofence(box(0, 0, 1, 1), margin_m=-1.0)
+
+
+# ---------------------------------------------------------------- the safety layer (issue 10)
+from cropduster.commands import Commands, Event, EventKind, Observations  # noqa: E402
+from cropduster.field import Grid  # noqa: E402
+from cropduster.safety import DoseGuard, SafetyLayer, link_ok, pump_off_violations, separate  # noqa: E402
+
+FIELD = box(0, 0, 100, 60)
+ZONE = box(40, 20, 60, 40)
+
+
+def test_setpoints_clamped_inside_the_shrunk_fence_and_outside_no_spray_zones(rng) -> None:
+    fence = Geofence(FIELD, no_spray=(ZONE,), margin_m=2.0)
+    pts = rng.uniform(-20, 120, (400, 2))
+    out, report = fence.clamp(pts)
+    allowed = FIELD.buffer(-2.0).difference(ZONE)  # independent construction
+    for p, q in zip(pts, out, strict=True):
+        assert allowed.buffer(1e-9).covers(Point(q))
+        assert not ZONE.contains(Point(q))
+        # moved exactly as far as the allowed region is from the point (nearest point)
+        assert np.hypot(*(q - p)) == pytest.approx(allowed.distance(Point(p)), abs=1e-9)
+    moved = [i for i, p in enumerate(pts) if not allowed.covers(Point(p))]
+    assert sorted(c.index for c in report) == moved
+    assert any(ZONE.contains(Point(p)) for p in pts[moved])  # the hole was exercised
+
+
+def test_separation_pushes_every_pair_apart_and_keeps_them_in_the_fence(rng) -> None:
+    fence = Geofence(FIELD, no_spray=(ZONE,))
+    for _ in range(20):
+        centre = rng.uniform(5, 95, 2)
+        pts = centre + rng.normal(0, 2.0, (6, 2))
+        pts[0] = pts[1]  # two coincident
+        pts, _ = fence.clamp(pts)
+        corners = np.array([[2.0, 2.0], [98.0, 2.0], [2.0, 58.0], [98.0, 58.0]])
+        far = corners[[np.argmax(np.hypot(*(corners - centre).T))]]  # alone: must not move
+        allp = np.vstack([pts, far])
+        got, moved, reached = separate(allp, 5.0, fence)
+        d = np.hypot(*(got[:, None] - got[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        assert d.min() >= 5.0 * (1 - 1e-9) and reached == pytest.approx(d.min())
+        assert all(fence.allowed_region.buffer(1e-9).covers(Point(p)) for p in got)
+        np.testing.assert_array_equal(got[-1], far[0])
+        assert 6 not in moved and {0, 1} <= set(moved)
+
+
+def test_dose_guard_stops_a_hovering_drone_after_the_counted_number_of_steps() -> None:
+    grid = Grid(20, 20)  # h = 0.05 on the unit square
+    r, rate, dt, max_dose = 0.12, 2.0, 0.01, 5.0
+    guard = DoseGuard(grid, max_dose, r)
+    # independent truth: interior nodes within the disc around (0.5, 0.5), each of area h^2
+    nodes = [(i, j) for i in range(21) for j in range(21)
+             if (i * 0.05 - 0.5) ** 2 + (j * 0.05 - 0.5) ** 2 <= r * r]
+    per_step = rate * dt / (len(nodes) * 0.05**2)  # dose added at each covered node
+    want = int(np.floor(max_dose / per_step + 1e-9))
+    steps = 0
+    for _ in range(10 * want):
+        ok = guard.allowed(np.array([[0.5, 0.5]]), np.array([rate]), dt)
+        if not ok[0]:
+            break
+        guard.record(np.array([[0.5, 0.5]]), np.array([rate]), dt)
+        steps += 1
+    assert steps == want > 3
+    assert guard.dose.max() <= max_dose
+    # a second drone somewhere fresh may still spray; one on the same spot may not
+    ok = guard.allowed(np.array([[0.5, 0.5], [0.1, 0.9]]), np.array([rate, rate]), dt)
+    assert ok.tolist() == [False, True]
+
+
+def _layer(**kw) -> SafetyLayer:
+    fence = Geofence(FIELD, no_spray=(ZONE,))
+    return SafetyLayer(fence, SprayGate(fence, 5.0), lambda xy: np.asarray(xy) / 100.0, 0.01,
+                       **kw)
+
+
+def _obs(pos, t_last, payload=None) -> Observations:
+    pos = np.asarray(pos, dtype=float)
+    n = len(pos)
+    return Observations(pos, np.zeros((n, 2)), np.ones(n) if payload is None else payload,
+                        np.asarray(t_last, dtype=float))
+
+
+def _cmd(t, pos, rates, events=()) -> Commands:
+    pos = np.asarray(pos, dtype=float)
+    return Commands(t, pos.copy(), pos.copy(), np.zeros_like(pos), np.asarray(rates, float),
+                    tuple(events))
+
+
+def test_spray_forced_off_on_link_loss_tank_zone_and_field_edge() -> None:
+    layer = _layer(link_timeout_s=1.0)
+    pos = [[10, 10], [20, 10], [30, 10], [50, 45], [36, 30], [99, 30]]
+    # telemetry ages at t = 10: 0.5 s, exactly 1 s (still up), 1.01 s (lost)
+    obs = _obs(pos, [9.5, 9.0, 8.99, 10, 10, 10], payload=np.array([1, 1, 1, 1, 1, 0.0]))
+    assert link_ok(10.0, obs.last_telemetry_s, 1.0).tolist() == [True, True, False, True,
+                                                                 True, True]
+    out = layer.filter(_cmd(10.0, pos, np.full(6, 3.0)), obs)
+    # [50, 45] is 5 m from the zone (footprint 5 touches it), [36, 30] 4 m, [99, 30] tank empty
+    assert out.rates.tolist() == [3.0, 3.0, 0.0, 0.0, 0.0, 0.0]
+    rules = {iv.vehicle: iv.rule for iv in out.interventions}
+    assert rules == {2: "link_lost", 3: "no_spray_zone", 4: "no_spray_zone", 5: "tank_empty"}
+
+
+def test_pump_off_is_inserted_before_every_stop_and_the_checker_finds_a_forgetful_stream() -> None:
+    layer = _layer()
+    pos = [[10, 10], [20, 10], [30, 10]]
+    obs = _obs(pos, [0, 0, 0])
+    stream = [_cmd(0.0, pos, [1.0, 1.0, 0.0])]
+    # tick 2: a forgetful controller sends RTL to 0 (pumping) and LAND to 2 (pump already off),
+    # and FAILSAFE to 1 after its own PUMP_OFF
+    forgetful = _cmd(0.1, pos, [0.0, 0.0, 0.0], [
+        Event(EventKind.RTL, 0), Event(EventKind.LAND, 2), Event(EventKind.PUMP_OFF, 1),
+        Event(EventKind.FAILSAFE, 1)])
+    stream.append(forgetful)
+    assert pump_off_violations(stream) == [(0.1, 0, "rtl")]  # the checker catches it
+    safe = [layer.filter(c, obs) for c in stream]
+    assert pump_off_violations(safe) == []
+    kinds = [(e.kind.value, e.vehicle) for e in safe[1].events]
+    assert kinds[:2] == [("pump_off", 0), ("rtl", 0)] and ("pump_off", 2) not in kinds
+    assert [iv.rule for iv in safe[1].interventions] == ["pump_off_before_stop"]
+    # a drone sent home may not spray until it takes off again, whatever it is asked
+    again = layer.filter(_cmd(0.2, pos, [2.0, 2.0, 2.0]), obs)
+    assert again.rates.tolist() == [0.0, 0.0, 0.0]
+    layer.filter(_cmd(0.3, pos, [0.0, 0.0, 0.0], [Event(EventKind.TAKEOFF, 0)]), obs)
+    assert layer.filter(_cmd(0.4, pos, [2.0, 2.0, 2.0]), obs).rates.tolist() == [2.0, 0.0, 0.0]
+    # spraying in the very tick of the stop is a violation too
+    assert pump_off_violations([_cmd(0.0, pos, [1.0, 0, 0], [Event(EventKind.PUMP_OFF, 0),
+                                                              Event(EventKind.RTL, 0)])])

@@ -1,0 +1,104 @@
+"""The Controller in the closed loop: link loss and refill cycles (issue 10 items 2 and 4).
+
+Truths used: the time a drone's telemetry stopped (the link rule: out within 2 s), the CVT of the
+drones left (one generator: the weighted centroid of every reading), the tank arithmetic (a
+refilled tank holds the payload again) and the event contract (pump off before RTL), checked by
+`pump_off_violations` on the commands recorded from the loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_simulate import small
+
+from cropduster.commands import Commands, EventKind
+from cropduster.safety import pump_off_violations
+from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+
+
+def _run(m, **opts):
+    samples, goals, steps = [], [], []
+    for ev in evolve(m, SimOptions(frames=0, **opts)):
+        {SampleEvent: samples, GoalEvent: goals, StepEvent: steps}[type(ev)].append(ev)
+    return samples, goals, steps
+
+
+def _commands(steps, dt_s):
+    """The recorded commands of each step (its tick is the step's start)."""
+    return [Commands(round(ev.t - dt_s, 9), ev.goals_m, ev.positions_m, ev.velocities_m_s,
+                     ev.rates, ev.actions) for ev in steps]
+
+
+def _centroid(sensors_m, readings):
+    w = np.maximum(readings, 0.0)
+    return (w @ sensors_m) / w.sum()
+
+
+def test_a_silent_drone_leaves_the_coverage_within_2_s_and_rejoins() -> None:
+    m = small(scale=100.0, ts=10.0)  # seconds: dt 0.1, goals every 1 s from 2 s, t_end 15 s
+    cut_from, cut_to = 5.0, 9.0
+    samples, goals, steps = _run(m, link_cuts=((0, cut_from, cut_to),))
+    dt_s = 0.1
+    member = np.array([ev.in_coverage for ev in steps])
+    tick = np.array([ev.t - dt_s for ev in steps])
+    out = tick[~member[:, 0]]
+    assert out.min() > cut_from + m.vehicles.link_timeout_s - 1e-9  # not before the timeout
+    assert out.min() <= cut_from + 2.0  # ... and within 2 s of the last telemetry
+    assert out.max() < cut_to and member[tick >= cut_to - 1e-9, 0].all()  # back when it talks
+    assert member[:, 1].all()
+    # no spray from the moment the link is declared lost until it is back
+    lost = (tick >= out.min() - 1e-9) & (tick < cut_to - 1e-9)
+    assert np.all(np.array([ev.rates[0] for ev in steps])[lost] == 0.0)
+    # the other drone's goal is recomputed at once, to the CVT of one drone: the centroid of
+    # the whole field's readings (the sample taken at that tick)
+    replan = [g for g in goals if abs(g.t - out.min()) < 1e-9]
+    assert replan, "no goal update when the drone left"
+    reading = [s for s in samples if s.t <= replan[0].t + 1e-9][-1].readings
+    want = _centroid(m.sensors.positions_m, reading)
+    np.testing.assert_allclose(replan[0].goals_m[1], want, atol=1e-6 * 100)
+    kinds = [(a.kind, a.vehicle) for ev in steps for a in ev.actions]
+    assert (EventKind.PUMP_OFF, 0) in kinds and (EventKind.EXCLUDE, 0) in kinds
+    assert (EventKind.INCLUDE, 0) in kinds
+    assert pump_off_violations(_commands(steps, dt_s)) == []
+
+
+def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> None:
+    sets = ("vehicles.payload=0.3", "vehicles.spray_max_rate=4", "control.params.k=1",
+            "vehicles.refill_s=0.5", "vehicles.altitude_m=0.2")
+    m = small(sets=sets, t_end=4.0)
+    samples, goals, steps = _run(m)
+    dt_s = float(m.model.dt)
+    home = m.vehicles.initial_m
+    payload0 = float(m.vehicles.payload)
+    actions = [(round(ev.t - dt_s, 9), a.kind, a.vehicle) for ev in steps for a in ev.actions]
+    released = np.sum([ev.rates * m.model.dt for ev in steps], axis=0)
+    for i in range(2):
+        mine = [(t, k) for t, k, v in actions if v == i]
+        kinds = [k for _, k in mine]
+        # pump off, home, (out of the coverage), take off refilled, back in the coverage
+        assert kinds[:4] == [EventKind.PUMP_OFF, EventKind.RTL, EventKind.EXCLUDE,
+                             EventKind.TAKEOFF], kinds
+        assert EventKind.INCLUDE in kinds[4:]
+        t_rtl = next(t for t, k in mine if k == EventKind.RTL)
+        t_off = next(t for t, k in mine if k == EventKind.TAKEOFF)
+        away = [ev for ev in steps if t_rtl - 1e-9 <= ev.t - dt_s < t_off]
+        assert all(ev.rates[i] == 0.0 for ev in away)
+        at_home = [ev for ev in away if np.allclose(ev.positions_m[i], home[i], atol=1e-9)]
+        assert at_home, f"drone {i} never reached home"
+        # refilled: the tank holds the payload again when it takes off
+        took_off = next(ev for ev in steps if ev.t - dt_s >= t_off - 1e-9)
+        assert took_off.payload_left[i] == pytest.approx(payload0)
+        assert t_off - t_rtl >= float(m.vehicles.refill_s)
+    assert np.all(released > payload0 * 1.2)  # a second fill was sprayed too
+    # while one drone was away, the other's goal was the CVT of one generator
+    solo = [g for g in goals
+            if sum(1 for t, k, _ in actions if k == EventKind.EXCLUDE and t <= g.t + 1e-9)
+            - sum(1 for t, k, _ in actions if k == EventKind.INCLUDE and t <= g.t + 1e-9) == 1]
+    assert solo
+    g = solo[0]
+    away_i = next(v for t, k, v in reversed(actions) if k == EventKind.EXCLUDE and t <= g.t + 1e-9)
+    reading = [s for s in samples if s.t <= g.t + 1e-9][-1].readings
+    np.testing.assert_allclose(g.goals_m[1 - away_i], _centroid(m.sensors.positions_m, reading),
+                               atol=1e-6)
+    assert pump_off_violations(_commands(steps, dt_s)) == []
