@@ -61,8 +61,8 @@ from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
 from cropduster.scenario import build_grid
 from cropduster.sensors import Reading, ReadingBatch
 
-__all__ = ["DensitySource", "ReadingsDensity", "Plan", "Phase", "Controller", "make_plan",
-           "lawnmower_rates", "law_name", "DRY"]
+__all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density", "Plan",
+           "Phase", "Controller", "make_plan", "lawnmower_rates", "law_name", "DRY"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 
@@ -124,12 +124,36 @@ class ReadingsDensity:
         return self._pos, self._val
 
 
+class EstimatorDensity:
+    """The fractional field model's estimate (cropduster.estimator.Estimator, which never sees
+    the mission's sources), sampled at the grid nodes inside the field polygon."""
+
+    def __init__(self, mission: Mission) -> None:
+        try:
+            from cropduster.estimator import Estimator
+        except ImportError:
+            raise ConfigError("control.estimator", "model",
+                              "cropduster.estimator is not installed in this build") from None
+        self.estimator = Estimator(mission)
+        grid = build_grid(mission)
+        xy_model = np.column_stack([np.ravel(grid.x), np.ravel(grid.y)])
+        xy = np.asarray(mission.field.to_metres(xy_model), dtype=float)
+        self._inside = np.asarray(mission.field.contains_m(xy), dtype=bool)
+        self._pts = xy[self._inside]
+
+    def update(self, t_s: float, readings: Sequence[Reading],
+               sprays: Sequence[Spray] = ()) -> None:
+        self.estimator.update(t_s, list(readings), sprays=tuple(sprays))
+
+    def density(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._pts, np.ravel(self.estimator.mean)[self._inside]
+
+
 def make_density(mission: Mission) -> DensitySource:
     """The mission's density source (`control.estimator`)."""
     if mission.control.estimator == "readings":
         return ReadingsDensity()
-    raise ConfigError("control.estimator", mission.control.estimator,
-                      "the model estimator (cropduster.estimator) is not available yet")
+    return EstimatorDensity(mission)
 
 
 # ------------------------------------------------------------------------------ the plan

@@ -51,6 +51,7 @@ __all__ = [
     "SampleEvent",
     "GoalEvent",
     "StepEvent",
+    "EstimateEvent",
     "SimResult",
     "validate",
     "lawnmower_rates",
@@ -124,7 +125,18 @@ class StepEvent:
     in_coverage: np.ndarray | None = None
 
 
-Event = SampleEvent | GoalEvent | StepEvent
+@dataclass(frozen=True)
+class EstimateEvent:
+    """The planner's estimate right after it took a sample (control.estimator = "model"): its
+    amount and its mean and std on the model grid (model units; this event's own copies)."""
+
+    t: float
+    amount: float
+    mean: np.ndarray
+    std: np.ndarray
+
+
+Event = SampleEvent | GoalEvent | EstimateEvent | StepEvent
 
 
 @dataclass
@@ -153,6 +165,11 @@ class SimResult:
     sensors_read: np.ndarray
     wall_time_s: float
     sensor_positions_m: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    estimator: str = "readings"
+    amount_estimate: np.ndarray = field(default_factory=lambda: np.empty(0))  # at `t`
+    estimates: list[tuple[float, np.ndarray]] = field(default_factory=list)  # at snapshots
+    actions: list[tuple[float, int, str, str]] = field(default_factory=list)
+    interventions: dict[str, int] = field(default_factory=dict)
 
     @property
     def peak(self) -> float:
@@ -201,6 +218,12 @@ class SimResult:
             "sensors_read": self.sensors_read.tolist(),
             "sensors_read_total": int(np.sum(self.sensors_read)),
             "wall_time_s": self.wall_time_s,
+            "estimator": self.estimator,
+            **({"amount_estimate": self.amount_estimate.tolist()}
+               if len(self.amount_estimate) else {}),
+            "events": [{"t": t, "vehicle": i, "kind": k, "reason": why}
+                       for t, i, k, why in self.actions],
+            "interventions": dict(sorted(self.interventions.items())),
         }
 
 
@@ -264,6 +287,10 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
         if cmd.goal_update is not None:
             u = cmd.goal_update
             yield GoalEvent(t * ts, sprayed_at, u.goals_m.copy(), u.clamps, u.sensors_read)
+        est = getattr(ctrl.density, "estimator", None)
+        if est is not None and len(batch):
+            yield EstimateEvent(t * ts, float(est.amount()), np.array(est.mean),
+                                np.array(est.std))
         removed = world.step(sprayed_at, cmd.rates)
         team.apply(t * ts, cmd, dt_s, dt)
         t = float(world.model.t)
@@ -299,8 +326,15 @@ def simulate(
     dt_model = float(mission.model.dt)
     clamps = 0
     goals_now = np.asarray(mission.vehicles.initial_m, dtype=float).reshape(-1, 2)
+    est_am, estimates, est_now = [], [], None
+    actions: list[tuple[float, int, str, str]] = []
+    notes: dict[str, int] = {}
+    est_snap = list(snap_times)
     for ev in events:
-        if isinstance(ev, SampleEvent):
+        if isinstance(ev, EstimateEvent):
+            est_am.append(ev.amount)
+            est_now = ev.mean
+        elif isinstance(ev, SampleEvent):
             ts.append(ev.t)
             tot.append(ev.total)
             am.append(ev.amount)
@@ -316,6 +350,12 @@ def simulate(
             killed += ev.removed
             goals_now = ev.goals_m
             clamps += len(ev.fenced)
+            actions += [(ev.t - dt, a.vehicle, a.kind.value, a.reason) for a in ev.actions]
+            for iv in ev.interventions:
+                notes[iv.rule] = notes.get(iv.rule, 0) + 1
+            while est_snap and est_now is not None and ev.t >= est_snap[0] - dt / 2:
+                estimates.append((ev.t, est_now))
+                est_snap.pop(0)
             while snap_times and ev.t >= snap_times[0] - dt / 2:
                 snaps.append((ev.t, ev.values, ev.positions_m, goals_now))
                 snap_times.pop(0)
@@ -348,4 +388,9 @@ def simulate(
         sensors_read=read,
         wall_time_s=time.perf_counter() - t0,
         sensor_positions_m=np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2),
+        estimator=str(mission.control.estimator),
+        amount_estimate=np.array(est_am),
+        estimates=estimates,
+        actions=actions,
+        interventions=notes,
     )

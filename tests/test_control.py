@@ -20,7 +20,7 @@ from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, e
 def _run(m, **opts):
     samples, goals, steps = [], [], []
     for ev in evolve(m, SimOptions(frames=0, **opts)):
-        {SampleEvent: samples, GoalEvent: goals, StepEvent: steps}[type(ev)].append(ev)
+        {SampleEvent: samples, GoalEvent: goals, StepEvent: steps}.get(type(ev), []).append(ev)
     return samples, goals, steps
 
 
