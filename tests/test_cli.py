@@ -75,7 +75,7 @@ def test_a_bug_inside_a_run_is_exit_1_with_traceback(tmp_path: Path, capsys, mon
     def broken(*args, **kw):
         raise ValueError("operands could not be broadcast together")  # a numpy-style bug
 
-    monkeypatch.setattr(simulate_module, "_sprays", broken)
+    monkeypatch.setattr(simulate_module.TruthWorld, "step", broken)
     code = main(["simulate", str(EX1), "--out", str(tmp_path / "x"), *FAST])
     err = capsys.readouterr().err
     assert code == 1

@@ -302,13 +302,14 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
-            "order, paths_m, payload, spray_max_rate",
+            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
+            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, refill_s, "
+            "spray_max_rate",
         ),
         (
             "control",
-            "coverage, delta_r, goal_period, initial_radius, law, motion, params, radius_rule, "
-            "start_t, swath_m",
+            "coverage, delta_r, estimator, goal_period, initial_radius, law, max_dose, motion, "
+            "params, radius_rule, start_t, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "outputs, seed, t_end"),
@@ -556,3 +557,20 @@ def test_dataclasses_validate_when_built_directly():
         m.sensors.positions_m[0, 0] = 5.0  # read-only array
     with pytest.raises(TypeError):
         m.control.params["k"] = 2.0  # read-only mapping
+
+
+@pytest.mark.parametrize("setting,key", [
+    ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
+    ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
+    ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
+    ("vehicles.refill_s=-5", "vehicles.refill_s"),
+    ("control.max_dose=0", "control.max_dose"),
+    ("control.estimator='kalman'", "control.estimator"),
+])
+def test_safety_and_estimator_keys_are_checked(setting, key):
+    with pytest.raises(ConfigError) as info:
+        load_mission(EX1, (setting,))
+    assert info.value.key == key
+    m = load_mission(EX1, ("vehicles.min_separation_m=0.05", "control.max_dose=3.5"))
+    assert (m.vehicles.min_separation_m, m.control.max_dose) == (0.05, 3.5)
+    assert m.control.estimator == "readings"  # the paper missions keep the paper's density
