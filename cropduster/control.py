@@ -339,7 +339,7 @@ class Controller:
         self.refill_s = float(veh.refill_s)
         self.radius_model = float(veh.footprint_radius_m) / float(fm.scale_m)
         self.max_rate = float(veh.spray_max_rate)
-        fence = Geofence(fm.polygon, tuple(fm.no_spray))
+        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m))
         dose = (DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
                 if ctl.max_dose is not None else None)
         self.safety = SafetyLayer(

@@ -29,19 +29,24 @@ def _figure(w: float, h: float) -> Figure:
 
 
 def plot_total(curves: Sequence[Curve], path: str | Path, *, title: str = "",
-               start_t: float | None = None) -> Path:
-    """Sum of sensor readings vs time, one line per curve (e.g. controlled, uncontrolled)."""
-    fig = _figure(6.0, 4.0)
-    ax = fig.add_subplot()
-    for label, t, y in curves:
-        ax.plot(t, y, label=label, lw=1.6)
-    if start_t is not None:
-        ax.axvline(start_t, color="0.6", ls=":", lw=1, label="control starts")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("sum of sensor readings")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
+               start_t: float | None = None, amounts: Sequence[Curve] = ()) -> Path:
+    """Sum of sensor readings vs time, one line per curve (e.g. controlled, uncontrolled); with
+    `amounts` (e.g. the truth's pest amount and the planner's estimate of it) a second panel."""
+    fig = _figure(6.0, 6.5 if amounts else 4.0)
+    axes = fig.subplots(2, 1, sharex=True) if amounts else [fig.add_subplot()]
+    panels = [(axes[0], curves, "sum of sensor readings")]
+    if amounts:
+        panels.append((axes[1], amounts, "pest amount (model units)"))
+    for ax, lines, ylabel in panels:
+        for label, t, y in lines:
+            ax.plot(t, y, label=label, lw=1.6)
+        if start_t is not None:
+            ax.axvline(start_t, color="0.6", ls=":", lw=1, label="control starts")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(title)
     fig.tight_layout()
     p = Path(path)
     fig.savefig(p)
@@ -76,18 +81,31 @@ def _draw(ax, frame, extent, vmax, sensors=None):
 
 def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
                    path: str | Path, *, sensors: np.ndarray | None = None,
-                   dpi: int | None = None) -> Path:
+                   dpi: int | None = None, estimates: Sequence[np.ndarray] = ()) -> Path:
     """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid; each panel has
-    its own colour scale (the density falls by orders of magnitude under control)."""
-    fig = _figure(12.0, 7.0)
+    its own colour scale (the density falls by orders of magnitude under control). With
+    `estimates` (the planner's estimated density at the same times) two more rows show them,
+    on the colour scale of the truth above."""
     frames = list(frames)[:6]
-    axes = fig.subplots(2, 3).ravel()
-    for ax, fr in zip(axes, frames, strict=False):
-        im = _draw(ax, fr, extent_m, max(float(np.max(fr[1])), 1e-12), sensors)
-        fig.colorbar(im, ax=ax, shrink=0.8)
-    for ax in axes[len(frames):]:
-        ax.set_axis_off()
-    fig.suptitle("pest density, drones (blue dots) and CVT goals (red circles)")
+    estimates = list(estimates)[: len(frames)]
+    rows = 4 if estimates else 2
+    fig = _figure(12.0, 3.5 * rows)
+    axes = fig.subplots(rows, 3).ravel()
+    for k, fr in enumerate(frames):
+        vmax = max(float(np.max(fr[1])), 1e-12)
+        im = _draw(axes[k], fr, extent_m, vmax, sensors)
+        fig.colorbar(im, ax=axes[k], shrink=0.8)
+        if k < len(estimates):
+            ax = axes[6 + k]
+            im = _draw(ax, (fr[0], estimates[k], fr[2], fr[3]), extent_m, vmax, sensors)
+            ax.set_title(f"estimate, t = {fr[0]:.2f} s")
+            fig.colorbar(im, ax=ax, shrink=0.8)
+    used = set(range(len(frames))) | {6 + k for k in range(len(estimates))}
+    for k, ax in enumerate(axes):
+        if k not in used:
+            ax.set_axis_off()
+    fig.suptitle("pest density, drones (blue dots) and CVT goals (red circles)"
+                 + ("; the planner's estimate below" if estimates else ""))
     p = Path(path)
     fig.savefig(p, dpi=dpi)
     return p

@@ -80,12 +80,17 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
     curves = [(res.law if control else "no control", res.t, res.total)]
     if base is not None:
         curves.append(("no control", base.t, base.total))
+    amounts = []
+    if len(res.amount_estimate) == len(res.t) and len(res.t):  # the estimate beside the truth
+        amounts = [("truth", res.t, res.amount), ("estimate", res.t, res.amount_estimate)]
     if "total.png" in outputs:
         plots.plot_total(curves, out / "total.png", title=mission.name,
-                         start_t=float(mission.control.start_t) if control else None)
+                         start_t=float(mission.control.start_t) if control else None,
+                         amounts=amounts)
     if "snapshots.png" in outputs and res.snapshots:
         plots.plot_snapshots(res.snapshots, res.extent_m, out / "snapshots.png",
-                             sensors=res.sensor_positions_m)
+                             sensors=res.sensor_positions_m,
+                             estimates=[mean for _, mean in res.estimates])
     if "field.gif" in outputs and res.frames:
         plots.animate_field(res.frames, res.extent_m, out / "field.gif")
     return summary

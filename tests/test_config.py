@@ -302,7 +302,7 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
+            "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
             "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, refill_s, "
             "spray_max_rate",
         ),
@@ -561,6 +561,7 @@ def test_dataclasses_validate_when_built_directly():
 
 @pytest.mark.parametrize("setting,key", [
     ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
+    ("vehicles.fence_margin_m=-1", "vehicles.fence_margin_m"),
     ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
     ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
     ("vehicles.refill_s=-5", "vehicles.refill_s"),

@@ -102,3 +102,21 @@ def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> N
     np.testing.assert_allclose(g.goals_m[1 - away_i], _centroid(m.sensors.positions_m, reading),
                                atol=1e-6)
     assert pump_off_violations(_commands(steps, dt_s)) == []
+
+
+def test_setpoints_keep_the_margin_the_zone_and_the_separation_in_the_loop() -> None:
+    zone = [[0.45, 0.0], [0.6, 0.0], [0.6, 0.5], [0.45, 0.5]]  # between the drones and the source
+    sets = ("vehicles.min_separation_m=0.15", "vehicles.fence_margin_m=0.05")
+    m = small(sets=sets, no_spray=f"no_spray_m = [{zone}]",
+              init="[[0.3, 0.3], [0.35, 0.35]]")
+    from shapely.geometry import Point, Polygon
+
+    allowed = m.field.polygon.buffer(-0.05).difference(Polygon(zone)).buffer(1e-9)
+    _, _, steps = _run(m)
+    rules = set()
+    for ev in steps:
+        p = ev.positions_m
+        assert all(allowed.covers(Point(q)) for q in p)
+        assert np.hypot(*(p[0] - p[1])) >= 0.15 * (1 - 1e-9)
+        rules |= {iv.rule for iv in ev.interventions}
+    assert {"separation", "geofence"} <= rules  # both rules had to act: the test proved something

@@ -267,8 +267,10 @@ class VehicleSpec:
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
     paths_m: tuple[np.ndarray, ...] | None = None
-    # safety and refill (cropduster.safety, cropduster.control): 0 = no separation rule; a
-    # drone silent for link_timeout_s is treated as lost; refill_s on the ground at home
+    # safety and refill (cropduster.safety, cropduster.control): setpoints stay fence_margin_m
+    # inside the field; 0 = no separation rule; a drone silent for link_timeout_s is treated as
+    # lost; refill_s on the ground at home
+    fence_margin_m: float = 0.0
     min_separation_m: float = 0.0
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
@@ -293,6 +295,7 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        _nonneg("vehicles.fence_margin_m", self.fence_margin_m)
         _nonneg("vehicles.min_separation_m", self.min_separation_m)
         if not 0.0 < _real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
             raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
