@@ -78,12 +78,13 @@ class GoalUpdate:
     sensors_read: np.ndarray
 
 
-def _array(name: str, value: object, shape: tuple[int, ...], dtype=float) -> np.ndarray:
+def _array(name: str, value: object, shape: tuple[int, ...], dtype=float,
+           finite: bool = True) -> np.ndarray:
     a = np.array(value, dtype=dtype)
     if a.shape != shape:
         raise ValueError(f"observations.{name}: shape {a.shape}, expected {shape}")
-    if dtype is float and not np.all(np.isfinite(a)):
-        raise ValueError(f"observations.{name}: must be finite")
+    if dtype is float and (np.any(np.isnan(a)) or finite and not np.all(np.isfinite(a))):
+        raise ValueError(f"observations.{name} = {a.tolist()!r}: must be finite")
     a.flags.writeable = False
     return a
 
@@ -107,8 +108,8 @@ class Observations:
         object.__setattr__(self, "velocities_m_s",
                            _array("velocities_m_s", self.velocities_m_s, (n, 2)))
         object.__setattr__(self, "payload_left", _array("payload_left", self.payload_left, (n,)))
-        object.__setattr__(self, "last_telemetry_s",
-                           _array("last_telemetry_s", self.last_telemetry_s, (n,)))
+        object.__setattr__(self, "last_telemetry_s",  # -inf: never heard from
+                           _array("last_telemetry_s", self.last_telemetry_s, (n,), finite=False))
         landed = np.zeros(n, dtype=bool) if self.landed is None else self.landed
         object.__setattr__(self, "landed", _array("landed", landed, (n,), bool))
 

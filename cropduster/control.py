@@ -392,7 +392,7 @@ class Controller:
             elif link[i] and not self._link[i] and self.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
             ph = self.phase[i]
-            if ph is Phase.FLYING and self._refills and link[i] \
+            if ph is Phase.FLYING and self._refills and link[i] and self.payload_full > 0 \
                     and obs.payload_left[i] <= DRY * self.payload_full:
                 events += [Event(EventKind.PUMP_OFF, i, "tank empty"),
                            Event(EventKind.RTL, i, "tank empty: refill at home")]
@@ -484,6 +484,7 @@ class Controller:
             self.state = VehicleState(pos, vel)
         for i in np.flatnonzero(~guided):  # under the autopilot: report where it really is
             self.state.position[i] = obs.positions_m[i]
+            self.state.velocity[i] = 0.0
             self.goals[i] = self.home_m[i]
         cmd = Commands(t_s, self.goals.copy(), self.state.position.copy(),
                        self.state.velocity.copy(), rates, tuple(events), (), update,
