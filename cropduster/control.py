@@ -104,6 +104,8 @@ class ReadingsDensity:
 
     def update(self, t_s: float, readings: Sequence[Reading],
                sprays: Sequence[Spray] = ()) -> None:
+        if not len(readings):
+            return
         if isinstance(readings, ReadingBatch) and readings.sensors == self._ids:
             self._pos, self._val = readings.positions_m, readings.values  # the usual case
             return

@@ -120,3 +120,19 @@ def test_setpoints_keep_the_margin_the_zone_and_the_separation_in_the_loop() -> 
         assert np.hypot(*(p[0] - p[1])) >= 0.15 * (1 - 1e-9)
         rules |= {iv.rule for iv in ev.interventions}
     assert {"separation", "geofence"} <= rules  # both rules had to act: the test proved something
+
+
+def test_readings_density_keeps_the_latest_reading_of_each_sensor() -> None:
+    from cropduster.control import ReadingsDensity
+    from cropduster.sensors import Reading, ReadingBatch
+
+    d = ReadingsDensity()
+    d.update(0.0, ReadingBatch(0.0, (0, 1, 2), [[0, 0], [1, 0], [2, 0]], [1.0, 2.0, 3.0]))
+    d.update(0.5, ())  # nothing new: nothing changes
+    d.update(1.0, [Reading(1, 1.0, 1.0, 0.5, 5.0), Reading("drone-1", 1.0, 4.0, 4.0, 7.0)])
+    pts, vals = d.density()
+    np.testing.assert_array_equal(pts, [[0, 0], [1, 0.5], [2, 0], [4, 4]])
+    np.testing.assert_array_equal(vals, [1.0, 5.0, 3.0, 7.0])
+    # a whole batch of the same sensors replaces every value (the fast path)
+    d.update(2.0, ReadingBatch(2.0, (0, 1, 2, "drone-1"), pts, [0.0, 0.1, 0.2, 0.3]))
+    np.testing.assert_array_equal(d.density()[1], [0.0, 0.1, 0.2, 0.3])
