@@ -32,6 +32,7 @@ RADIO_STATUS_ID = 109
 MAX_WRITE_BUFFER = 1 << 20
 MAX_ERRORS = 100  # exception texts kept (all are counted)
 STALE_PARTIAL_S = 0.25  # wall seconds a partial frame may wait for its remaining bytes
+RX_SLICE = 4096  # bytes parsed per loop callback and client (about 1 ms of garbage at worst)
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,8 @@ class EmulatorConfig:
     drop: float = 0.0
     latency_ms: float = 0.0
     autopilot: str = "ardupilot"
-    boot_s: float = 5.0
+    boot_s: float = 41.0  # ArduCopter 4.7 SITL: EKF usable ~41 s after the first client
+    params: tuple[tuple[str, float], ...] = ()  # (NAME, value) applied at boot (--params)
     tick_s: float | None = None  # wall seconds between ticks; None: one physics step per tick
     spacing_m: float = 5.0  # vehicles without a mission start this far apart (east)
     starts_ne_m: tuple[tuple[float, float], ...] = ()  # per-vehicle start offsets (N, E) from home
@@ -114,6 +116,9 @@ class TcpChannel(Channel, asyncio.Protocol):
         self.counters: Counter = Counter()
         self._rx_count = 0
         self._stale_armed = False
+        self._rx = bytearray()  # received, not yet parsed (see data_received)
+        self._draining = False
+        self._paused = False
         self.tlog = None
 
     # asyncio.Protocol
@@ -136,6 +141,31 @@ class TcpChannel(Channel, asyncio.Protocol):
             self.emu.channels.remove(self)
 
     def data_received(self, data: bytes) -> None:
+        """Queue what arrived and parse it RX_SLICE bytes per loop callback: a client flooding
+        the socket pauses its own reading, and never holds the shared loop for long."""
+        self._rx += data
+        if not self._draining:
+            self._drain()
+
+    def _drain(self) -> None:
+        self._draining = False
+        if self.closed:
+            return
+        chunk = bytes(self._rx[:RX_SLICE])
+        del self._rx[:RX_SLICE]
+        tr = self.transport
+        if self._rx:  # more to parse: come back after the other callbacks, read nothing more
+            self._draining = True
+            self.emu.loop.call_soon(self._drain)
+            if tr is not None and not self._paused:
+                self._paused = True
+                tr.pause_reading()
+        elif self._paused and tr is not None and not tr.is_closing():
+            self._paused = False
+            tr.resume_reading()
+        self._parse(chunk)
+
+    def _parse(self, data: bytes) -> None:
         try:
             msgs = self.parser.feed(data)
         except Exception:  # the parser never raises by design; belt and braces
@@ -252,7 +282,8 @@ class Emulator:
             n, e = 0.0, i * self.cfg.spacing_m
         lat, lon, alt = h.to_geodetic(e, n, 0.0)
         home = GeoOrigin(lat, lon, h.alt_m)
-        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s)
+        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s,
+                           params=self.cfg.params)
         if self.cfg.autopilot == "px4":
             from sim.px4 import Px4Vehicle
 
@@ -409,6 +440,7 @@ class Emulator:
         out: Counter = Counter(self.retired)
         for v in self.vehicles:
             out.update({"ignored:" + k: n for k, n in v.stats.ignored.items()})
+            out.update({"error:" + k: n for k, n in v.stats.errors.items()})
         for ch in self.channels:
             out.update(_channel_counts(ch))
         for k, n in self.error_counts.items():

@@ -303,8 +303,8 @@ def test_errors_show_values_as_written_in_the_file():
         (
             "vehicles",
             "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
-            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, refill_s, "
-            "spray_max_rate",
+            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_servo, "
+            "refill_s, spray_max_rate",
         ),
         (
             "control",
@@ -312,7 +312,7 @@ def test_errors_show_values_as_written_in_the_file():
             "params, radius_rule, start_t, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
-        ("run", "outputs, seed, t_end"),
+        ("run", "max_memory_mb, max_steps, outputs, seed, t_end"),
         ("sensors", "collocated, mesh, noise_std, period_s"),
     ],
 )

@@ -83,7 +83,7 @@ def test_garbage_then_a_normal_session_on_the_same_connection(emu_thread, rng):
         stats = th.emu.stats()
         assert stats.get("parse:garbage", 0) > 0
         assert stats.get("parse:crc", 0) > 0
-        assert stats.get("parse:unknown_id", 0) > 0
+        # frames of unknown ids cannot be CRC-checked: skipped as garbage (counted above)
         assert th.emu.errors == []
     finally:
         g.close()
@@ -279,3 +279,113 @@ def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
         assert sum(n for k, n in stats.items() if k.startswith("parse:")) >= 3  # all 3 kept
         assert th.call(lambda: len(th.emu.log._tlogs)) == 0  # no fd per past client
     assert len(list(tmp_path.glob("v1-c*.tlog"))) == 3
+
+
+def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_thread, monkeypatch):
+    """Defect 1: TcpChannel.data_received parsed a whole read (up to 256 KiB) on the shared loop,
+    and 2**20 bytes of 0xFE delayed a second client's PARAM_REQUEST_READ by about 5 s. Now a
+    client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
+    pauses meanwhile, so no client holds the loop for more than one slice."""
+    from cropduster.link.codec import FrameParser
+    from sim.emulator import RX_SLICE
+
+    fed: list[int] = []
+    feed = FrameParser.feed
+    monkeypatch.setattr(FrameParser, "feed", lambda self, data: fed.append(len(data)) or
+                        feed(self, data))
+    th = emu_thread
+    good = Gcs(th.addresses[0][1])
+    s = socket.create_connection(th.addresses[0])
+    try:
+        assert good.wait_heartbeat() is not None
+        s.sendall(b"\xfe" * 2**20)
+        good.mav.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
+        m = good.recv("PARAM_VALUE", timeout=10)
+        assert m is not None and m.param_id == "WPNAV_SPEED"
+        wait_for(lambda: sum(fed) >= 2**20, 20, "the hostile megabyte parsed")
+        assert max(fed) <= RX_SLICE
+    finally:
+        s.close()
+        good.close()
+    assert th.emu.errors == []
+
+
+def test_names_a_client_invents_cannot_grow_the_counters():
+    """Defect 2: stats.ignored was keyed on client input ("param_read:" + name, "param_set:",
+    "command:N"); 200 000 PARAM_REQUEST_READ with random names grew RSS by 37 MB for the life of
+    the process. The table of examples is capped; the totals by kind stay exact."""
+    import random
+
+    from sim.counters import MAX_EXAMPLES
+    from sim.testing import Direct
+
+    d = Direct()
+    rnd = random.Random(3)
+    n = 3 * MAX_EXAMPLES
+    unknown = [c for c in range(30000, 65536) if c not in d.v._commands][:n]
+    for i in range(n):
+        name = "".join(rnd.choice("ABCDEFGHIJKLMNOPQRSTUVWXYZ_") for _ in range(14)).encode()
+        d.deliver(M.MAVLink_param_request_read_message(1, 1, name, -1))
+        d.deliver(M.MAVLink_param_set_message(1, 1, name, 1.0, 9))
+        d.deliver(M.MAVLink_command_long_message(1, 1, unknown[i], 0, 0, 0, 0, 0, 0, 0, 0))
+    ignored = d.v.stats.ignored
+    assert len(ignored) <= MAX_EXAMPLES + 3  # the examples, and one overflow key per kind
+    kinds = ignored.by_kind()
+    assert kinds["param_read"] == kinds["param_set"] == kinds["command"] == n
+    assert ignored["param_read:*"] > 0
+
+
+@pytest.mark.parametrize("as_int", [False, True])
+def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
+    """Issue 8 item 10 / defect 4: ArduCopter 4.7 SITL answers DO_SET_HOME with altitude 1e30
+    DENIED (MAV_RESULT 2), as COMMAND_INT or COMMAND_LONG, and home is unchanged; the emulator
+    accepted it and then could not pack HOME_POSITION or GLOBAL_POSITION_INT."""
+    from sim.testing import Direct
+
+    d = Direct()
+    d.fly(5.0)
+    home = d.v.home
+    lat, lon = -35.36, 149.16
+    if as_int:
+        n = len(d.ch.out)
+        d.deliver(M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_SET_HOME,
+                                                0, 0, 0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7),
+                                                1e30))
+        result = [a.result for a in d.ch.out[n:] if a.get_type() == "COMMAND_ACK"][-1]
+    else:
+        result = d.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, 1e30)
+    assert result == M.MAV_RESULT_DENIED == 2  # SITL's figure
+    assert d.v.home == home
+    for mid in (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
+        d.v.build(mid).pack(new_mavlink(1, 1))  # still representable
+
+
+def test_one_message_that_cannot_be_packed_does_not_starve_the_others():
+    """Defect 4: a struct.error packing HOME_POSITION aborted emit() for the client, so its later
+    streams were silently skipped. A home far outside int32 millimetres (set behind the command
+    checks) breaks HOME_POSITION and GLOBAL_POSITION_INT; every other stream still goes out."""
+    from cropduster.geo import GeoOrigin
+    from sim.testing import Direct, RecordingChannel
+
+    class Packing(RecordingChannel):  # packs every message, as a TCP client's encoder does
+        def send(self, msg: object) -> None:
+            msg.pack(new_mavlink(1, 1))
+            super().send(msg)
+
+    d = Direct()
+    d.v.detach(d.ch)
+    d.ch = Packing()
+    d.v.attach(d.ch)
+    d.run(2.0)
+    h = d.v.home
+    d.v.home = GeoOrigin(h.lat_deg, h.lon_deg, 1e30)
+    ids = (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+           M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_VFR_HUD)
+    for mid in ids:
+        d.ch.streams[mid] = [0.25, d.v.t]
+    d.ch.out.clear()
+    d.v.emit(d.ch)
+    sent = {m.get_type() for m in d.ch.out}
+    assert {"ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD"} <= sent
+    errors = d.v.stats.errors
+    assert sum(n for k, n in errors.items() if k.startswith("emit:")) >= 1
