@@ -303,13 +303,14 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
-            "order, paths_m, payload, pump_servo, spray_max_rate",
+            "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
+            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_servo, "
+            "refill_s, spray_max_rate",
         ),
         (
             "control",
-            "coverage, delta_r, goal_period, initial_radius, law, motion, params, radius_rule, "
-            "start_t, swath_m",
+            "coverage, delta_r, estimator, goal_period, initial_radius, law, max_dose, motion, "
+            "params, radius_rule, start_t, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "max_memory_mb, max_steps, outputs, seed, t_end"),
@@ -566,3 +567,21 @@ def test_pump_servo_is_an_output_number_1_to_16(bad):
     with pytest.raises(ConfigError) as info:
         load_mission(DEMO, (f"vehicles.pump_servo={bad}",))
     assert info.value.key == "vehicles.pump_servo"
+
+
+@pytest.mark.parametrize("setting,key", [
+    ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
+    ("vehicles.fence_margin_m=-1", "vehicles.fence_margin_m"),
+    ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
+    ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
+    ("vehicles.refill_s=-5", "vehicles.refill_s"),
+    ("control.max_dose=0", "control.max_dose"),
+    ("control.estimator='kalman'", "control.estimator"),
+])
+def test_safety_and_estimator_keys_are_checked(setting, key):
+    with pytest.raises(ConfigError) as info:
+        load_mission(EX1, (setting,))
+    assert info.value.key == key
+    m = load_mission(EX1, ("vehicles.min_separation_m=0.05", "control.max_dose=3.5"))
+    assert (m.vehicles.min_separation_m, m.control.max_dose) == (0.05, 3.5)
+    assert m.control.estimator == "readings"  # the paper missions keep the paper's density

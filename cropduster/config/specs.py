@@ -52,6 +52,7 @@ HISTORY_KINDS = ("fast", "exact")
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
+ESTIMATOR_KINDS = ("model", "readings")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 AUTOPILOTS = ("ardupilot", "px4")
 SPRAY_COMMANDS = ("servo", "sprayer")
@@ -282,6 +283,13 @@ class VehicleSpec:
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
     paths_m: tuple[np.ndarray, ...] | None = None
+    # safety and refill (cropduster.safety, cropduster.control): setpoints stay fence_margin_m
+    # inside the field; 0 = no separation rule; a drone silent for link_timeout_s is treated as
+    # lost; refill_s on the ground at home
+    fence_margin_m: float = 0.0
+    min_separation_m: float = 0.0
+    link_timeout_s: float = 1.0
+    refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
 
     def __post_init__(self) -> None:
@@ -304,6 +312,12 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        _nonneg("vehicles.fence_margin_m", self.fence_margin_m)
+        _nonneg("vehicles.min_separation_m", self.min_separation_m)
+        if not 0.0 < _real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
+            raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
+                              "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
+        _nonneg("vehicles.refill_s", self.refill_s)
         _integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
@@ -344,6 +358,11 @@ class ControlSpec:
     swath_m: float = 1.0
     motion: str = "cvt"
     radius_rule: str = "exact"
+    # what the CVT weights and spray laws read: "model" (cropduster.estimator) or "readings"
+    # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
+    # pesticide applied per node over the run; None = no guard)
+    estimator: str = "readings"
+    max_dose: float | None = None
 
     def __post_init__(self) -> None:
         law = _string("control.law", self.law)
@@ -365,6 +384,9 @@ class ControlSpec:
         _positive("control.swath_m", self.swath_m)
         _choice("control.motion", self.motion, MOTION_KINDS)
         _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
+        _choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
+        if self.max_dose is not None:
+            _positive("control.max_dose", self.max_dose)
 
 
 @dataclass(frozen=True)
