@@ -11,6 +11,7 @@ import numpy as np
 
 from cropduster.config import BoundarySpec, Mission, SourceSpec
 from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, Robin
+from cropduster.field.model import SourceFn
 
 __all__ = ["build_grid", "build_boundary", "build_sources", "build_field_model", "sensor_positions_model"]
 
@@ -40,9 +41,12 @@ def build_sources(mission: Mission) -> list[PointSource]:
     return [_point_source(s) for s in mission.sources]
 
 
-def build_field_model(mission: Mission, *, sources: bool = True) -> FieldModel:
+def build_field_model(
+    mission: Mission, *, sources: bool = True, forcing: SourceFn | None = None
+) -> FieldModel:
     """A FieldModel on the mission's grid, with its model parameters, boundary and (unless
-    `sources=False`, e.g. for an estimator that must not know them) its pest sources.
+    `sources=False`, e.g. for an estimator that must not know them) its pest sources, plus an
+    optional extra `forcing` f(x, y, t) (model units; e.g. the estimator's source correction).
 
     The fast-history horizon covers at least twice the run (the model never assumes t_end)."""
     m = mission.model
@@ -54,7 +58,7 @@ def build_field_model(mission: Mission, *, sources: bool = True) -> FieldModel:
         alpha=m.alpha,
         beta=m.beta,
         boundary=build_boundary(m.boundary),
-        source=build_sources(mission) if sources and mission.sources else None,
+        source=[*(build_sources(mission) if sources else []), *([forcing] if forcing else [])] or None,
         initial=m.initial,
         history=m.history,
         tolerance=m.tolerance,

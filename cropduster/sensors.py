@@ -118,3 +118,9 @@ def decode(data: bytes | str) -> Reading:
     if extra:
         raise ReadingError(extra[0], obj[extra[0]], "unknown field")
     return Reading(**{k: obj[k] for k in FIELDS})
+
+
+# validation with reasons lives in its own module (re-exported here: one place to import readings from)
+from cropduster.sensor_checks import REJECT_REASONS, Checked, ReadingValidator  # noqa: E402
+
+__all__ += ["REJECT_REASONS", "Checked", "ReadingValidator"]

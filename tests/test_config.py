@@ -312,7 +312,7 @@ def test_errors_show_values_as_written_in_the_file():
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "outputs, seed, t_end"),
-        ("sensors", "collocated, mesh, noise_std, period_s"),
+        ("sensors", "clock_tolerance_s, collocated, max_age_s, mesh, noise_std, period_s"),
     ],
 )
 def test_unknown_key_lists_every_known_key(table, known):

@@ -238,11 +238,17 @@ class SensorSpec:
     collocated: bool = False
     mesh: tuple[int, int] | None = None
     csv: str | None = None
+    max_age_s: float | None = None  # readings this far behind the newest are stale (default 10 periods)
+    clock_tolerance_s: float | None = None  # how far past "now" a reading may be stamped (default 1 period)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
         _nonneg("sensors.noise_std", self.noise_std)
         _positive("sensors.period_s", self.period_s)
+        for key, periods in (("max_age_s", 10.0), ("clock_tolerance_s", 1.0)):
+            v = getattr(self, key)
+            v = periods * self.period_s if v is None else _positive(f"sensors.{key}", v)
+            object.__setattr__(self, key, v)
         _boolean("sensors.collocated", self.collocated)
 
     @property

@@ -1,0 +1,305 @@
+"""The estimator: the mission's own field model assimilating ground-sensor readings (sources unknown).
+
+Method: a reduced-order Kalman filter whose corrections enter the field model as sources.
+
+* Prediction is the mission's FieldModel itself (grid, alpha, beta, diffusivity, boundary, dt, built
+  by ``build_field_model(mission, sources=False)``), so every order 0 < alpha <= 1, 1 < beta <= 2
+  and every boundary the model supports is predicted by the same solver that makes the truth, with
+  its Caputo memory and Riesz long jumps. The reported sprays are its known sinks, exactly as in
+  ``FieldModel.step``. The mission's ``[[sources]]`` are never read.
+* The unknown pest sources are a state of the filter: a non-negative source-rate field s(x), held
+  on a coarse control grid (spacing about half the correlation length, which is the sensor spacing)
+  and prolonged bilinearly to the model grid. It is a random walk, so sources may start, move and stop.
+* Analysis (each update): the innovations d = y - H u (each reading against the model at its own
+  time, bilinear at its own position) are spread onto the control grid by the Kalman (information)
+  form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R = sigma_o^2 I and
+  B = D C D: C a Matern-like correlation (the inverse of (I - l^2 Lap)^2, normalised), D the
+  per-node forecast std. This is the density increment; the source increment follows the
+  critically damped alpha-beta rule of a tracked rate, ds = a/(2 - a) dc / g, a = 1 - p_a/p_f
+  the node's variance reduction (only where readings are informative does the source learn).
+* Increments enter as sources, consistent with the Caputo memory: the density increment is released
+  as a forcing dc/g over the next sensor period (incremental analysis update), g being the model's
+  own response to a unit source over that period (g = w dt for alpha = 1; the L1 response, about
+  t^alpha / Gamma(1 + alpha), for alpha < 1). So the memory holds the correction as it would hold
+  a real deposit, and no state is overwritten. ``mean`` is the model state plus the increment not
+  yet released, clipped at zero.
+* Variances: p_f = p_a + q per update, capped at (largest reading)^2; q is measured from the
+  innovations themselves (their excess over sigma_o^2, averaged over recent updates), so the filter
+  tightens while the model explains the readings and opens up when a source starts or stops.
+  ``std`` = sqrt(p_a) prolonged: small near readings just assimilated, growing away from them.
+* Observation error: sigma_o = ``sensors.noise_std``. When it is 0 the readings are taken as exact
+  up to 0.1 % of the largest reading seen (the representation error of reading the model grid
+  bilinearly), and at least 1e-12: the analysis then fits them almost exactly.
+* Stability and memory: implicit, unconditionally stable model steps; the filter's arrays are a
+  fixed set sized by the grid and control grid (the only cache is the last reading layout), so
+  memory is flat over a mission.
+
+Units: ``t_s`` seconds on the mission clock (model time = t_s / field.time_scale_s); ``mean``,
+``std``: density in model units on the model grid, shape (ny + 1, nx + 1), [j, i] at (x_i, y_j).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.linalg import cho_factor, cho_solve, lapack
+
+from cropduster.config import Mission
+from cropduster.field import Grid, Spray
+from cropduster.field.history import l1_a0, l1_weights
+from cropduster.scenario import build_field_model
+from cropduster.sensors import Checked, ReadingValidator
+
+__all__ = ["Estimator"]
+
+_EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
+_EMA = 0.3  # weight of the newest update in the running innovation excess
+
+
+def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
+    """1-D second difference on n nodes with zero-flux ends (for the prior's smoothness only)."""
+    main = np.full(n, -2.0)
+    main[[0, -1]] = -1.0
+    off = np.ones(n - 1)
+    return sp.diags([off, main, off], [-1, 0, 1], format="csr") / h**2
+
+
+def _bilinear_matrix(grid: Grid, points: np.ndarray) -> sp.csr_matrix:
+    """Sparse (k, nodes) matrix of the bilinear interpolation of grid values at points (k, 2)."""
+    i, j, w = grid.bilinear(points)
+    nx1 = grid.nx + 1
+    cols = np.stack([j * nx1 + i, j * nx1 + i + 1, (j + 1) * nx1 + i, (j + 1) * nx1 + i + 1], axis=1)
+    rows = np.repeat(np.arange(len(points)), 4)
+    return sp.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(points), grid.shape[0] * nx1))
+
+
+def _window_response(alpha: float, dt: float, steps: int) -> np.ndarray:
+    """Cumulative response u_k (k = 0..steps) of D^alpha u = 1 from rest, no diffusion, in the
+    model's own time discretisation (L1 for alpha < 1, plain steps for alpha = 1)."""
+    if alpha >= 1.0:
+        return dt * np.arange(steps + 1, dtype=float)
+    a0 = l1_a0(alpha, dt)
+    b = l1_weights(steps, alpha)
+    d = np.zeros(steps + 1)  # d[k] = u_k - u_{k-1}
+    for k in range(1, steps + 1):
+        memory = float(np.dot(b[1:k], d[k - 1 : 0 : -1])) if k > 1 else 0.0
+        d[k] = (1.0 / a0 - memory) / b[0]
+    return np.cumsum(d)
+
+
+class Estimator:
+    """The pest density estimate of one mission from its ground-sensor readings (see module doc)."""
+
+    def __init__(self, mission: Mission, *, correlation_length: float | None = None,
+                 max_control_nodes: int = 24) -> None:
+        self.mission = mission
+        f = mission.field
+        self._ts = float(f.time_scale_s)
+        self._scale = float(f.scale_m)
+        self._release = np.zeros(0)  # forcing array handed to the model (set below)
+        self.model = build_field_model(mission, sources=False, forcing=self._forcing)
+        g = self.model.grid
+        self.grid = g
+        self._release = np.zeros(g.shape)
+        self._source_fine = np.zeros(g.shape)
+        self._iau_fine = np.zeros(g.shape)
+        self.validator = ReadingValidator(mission)
+        self.t_s = float(self.model.t) * self._ts
+        self.noise_std = float(mission.sensors.noise_std)
+
+        # control grid: spacing about half the correlation length (= the sensor spacing)
+        n_sensors = max(1, mission.sensors.count)
+        spacing = math.sqrt(g.width * g.height / n_sensors)
+        self.correlation_length = float(correlation_length or max(spacing, 2.0 * max(g.hx, g.hy)))
+        half = 0.5 * self.correlation_length
+        ncx = int(min(g.nx, max_control_nodes - 1, max(2, math.ceil(g.width / half))))
+        ncy = int(min(g.ny, max_control_nodes - 1, max(2, math.ceil(g.height / half))))
+        self.control = Grid(ncx, ncy, width=g.width, height=g.height)
+        nodes = np.column_stack([g.x.ravel(), g.y.ravel()])
+        self._prolong = _bilinear_matrix(self.control, nodes)  # (fine nodes, control nodes)
+        self._precision = self._prior_precision()
+        m = self._precision.shape[0]
+        self._p = np.zeros(m)  # analysis variance per control node (the initial state is known)
+        self._source = np.zeros(m)  # source rate per control node
+        self._pending = np.zeros(m)  # density increment not yet released
+
+        # the increment is released over one sensor period, w model steps
+        dt = float(mission.model.dt)
+        self._w = max(1, round(float(mission.sensors.period_s) / (dt * self._ts)))
+        resp = _window_response(float(mission.model.alpha), dt, self._w)
+        self._gain = float(resp[-1])
+        self._released_fraction = resp / resp[-1]
+        self._since = self._w  # steps since the last analysis
+
+        self._q = 0.0  # the last process noise (variance per update)
+        self._excess = np.zeros(0)  # running innovation excess over sigma_o^2 per control node
+        self._excess_n = 0
+        self._peak = 0.0  # largest |reading| seen
+        self._layout: tuple[bytes, sp.csr_matrix, np.ndarray] | None = None
+        self.last: Checked = Checked()
+        self._mean = np.array(self.model.values, dtype=float)
+        self._std = np.zeros(g.shape)
+
+    # ------------------------------------------------------------------ public state
+    @property
+    def mean(self) -> np.ndarray:
+        """Estimated density (model units) on the model grid, (ny+1, nx+1), never negative."""
+        return self._mean
+
+    @property
+    def std(self) -> np.ndarray:
+        """The estimate's own standard deviation on the model grid, (ny+1, nx+1)."""
+        return self._std
+
+    def amount(self) -> float:
+        """Estimated total pest: trapezoid integral of `mean` over the field (model units)."""
+        return self.grid.integrate(self._mean)
+
+    @property
+    def counts(self):
+        """Readings accepted and rejected so far, by reason (see cropduster.sensors)."""
+        return self.validator.counts
+
+    @property
+    def source_rate(self) -> np.ndarray:
+        """The estimated source rate field (model amount per model area per model time)."""
+        return self._source_fine
+
+    # ------------------------------------------------------------------ the update
+    def update(self, t_s: float, readings: Iterable[object] = (), sprays: Sequence[Spray] = ()) -> None:
+        """Advance the estimate to mission time ``t_s`` (s) with ``sprays`` (model units) as known
+        sinks, assimilating ``readings`` (cropduster.sensors.Reading) each at its own time."""
+        t_s = float(t_s)
+        if not math.isfinite(t_s) or t_s < self.t_s - 1e-9 * max(1.0, abs(self.t_s)):
+            raise ValueError(f"t_s = {t_s!r}: must be finite and not before the estimate's {self.t_s!r}")
+        checked = self.validator.check(readings, t_s)
+        self.last = checked
+        n = len(checked.accepted)
+        pos = np.empty((n, 2))
+        val = np.empty(n)
+        for k, r in enumerate(checked.accepted):
+            pos[k] = (r.x_m, r.y_m)
+            val[k] = r.value
+        pos = self.mission.field.to_model(pos).reshape(-1, 2)
+        np.clip(pos[:, 0], 0.0, self.grid.width, out=pos[:, 0])
+        np.clip(pos[:, 1], 0.0, self.grid.height, out=pos[:, 1])
+        t_obs = np.asarray(checked.t_mission_s, dtype=float) / self._ts
+        obs_fine, obs_ctrl = self._observation(pos) if n else (None, None)
+        predicted = self._advance(t_s / self._ts, t_obs, obs_fine, obs_ctrl, sprays)
+        self.t_s = t_s
+        if n:
+            self._analyse(val, val - predicted, obs_ctrl)
+        elif self._excess_n:  # nothing read: the uncertainty grows as in a forecast
+            self._p = np.minimum(self._p + self._q, self._peak**2 + self._sigma_o() ** 2)
+            self._std = np.sqrt(self._prolong @ self._p).reshape(self.grid.shape)
+        left = 1.0 - self._released_fraction[min(self._since, self._w)]
+        pending = self._prolong @ (left * self._pending)
+        self._mean = np.maximum(self.model.values + pending.reshape(self.grid.shape), 0.0)
+
+    # ------------------------------------------------------------------ internals
+    def _forcing(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
+        return self._release
+
+    def _set_release(self) -> None:
+        if self._since < self._w:
+            np.add(self._source_fine, self._iau_fine, out=self._release)
+        else:
+            self._release[...] = self._source_fine
+
+    def _advance(self, t_end: float, t_obs: np.ndarray, obs_fine, obs_ctrl, sprays) -> np.ndarray:
+        """Step the model to t_end; returns the prediction of each reading at its own time."""
+        model = self.model
+        predicted = np.empty(len(t_obs))
+        order = np.argsort(t_obs, kind="stable")
+        k = 0
+        half = 0.5 * model.dt
+
+        def sample(limit: float) -> int:
+            j = k
+            while j < len(order) and t_obs[order[j]] <= limit:
+                j += 1
+            if j > k:
+                idx = order[k:j]
+                left = 1.0 - self._released_fraction[min(self._since, self._w)]
+                u = obs_fine[idx] @ model.values.ravel()
+                predicted[idx] = u + left * (obs_ctrl[idx] @ self._pending) if left > 0 else u
+            return j
+
+        while model.t < t_end - half:
+            k = sample(model.t + half)
+            self._set_release()
+            model.step(sprays)
+            if self._since < self._w:
+                self._since += 1
+        sample(math.inf) if len(order) else None
+        return predicted
+
+    def _observation(self, pos: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """H on the model grid and G = H * prolongation on the control grid, for these positions
+        (the last layout is cached: static sensors reuse it every update)."""
+        key = pos.tobytes()
+        if self._layout is not None and self._layout[0] == key:
+            return self._layout[1], self._layout[2]
+        h = _bilinear_matrix(self.grid, pos)
+        g = (h @ self._prolong).tocsr()
+        self._layout = (key, h, g)
+        self._gtg = None
+        return h, g
+
+    def _prior_precision(self) -> np.ndarray:
+        """Inverse of the prior correlation C: Matern-like, C ~ (I - l^2 Lap)^-2, unit diagonal."""
+        c = self.control
+        lx = _neumann_second_difference(c.nx + 1, c.hx)
+        ly = _neumann_second_difference(c.ny + 1, c.hy)
+        lap = sp.kron(sp.identity(c.ny + 1), lx) + sp.kron(ly, sp.identity(c.nx + 1))
+        ell = self.correlation_length / math.sqrt(8.0)  # Matern nu = 1: range = sqrt(8) * ell
+        a = (sp.identity(lap.shape[0]) - ell**2 * lap).toarray()
+        q = a.T @ a
+        cov = np.linalg.inv(q)
+        s = np.sqrt(np.diag(cov))
+        return q * s[:, None] * s[None, :]
+
+    def _sigma_o(self) -> float:
+        if self.noise_std > 0:
+            return self.noise_std
+        return max(_EXACT_FRACTION * self._peak, 1e-12)
+
+    def _analyse(self, values: np.ndarray, d: np.ndarray, g: sp.csr_matrix) -> None:
+        self._peak = max(self._peak, float(np.max(np.abs(values))))
+        r = self._sigma_o() ** 2
+        if getattr(self, "_gtg", None) is None:
+            self._gtg = (g.T @ g).toarray()
+            self._gsum = np.asarray(g.sum(axis=0)).ravel()
+        # process noise from the innovations: their excess over the observation error
+        # local excess: each reading's d^2 - r spread to the control nodes that read it
+        wsum = self._gsum
+        seen = wsum > 1e-12
+        local = np.where(seen, (g.T @ (d * d - r)) / np.where(seen, wsum, 1.0), 0.0)
+        local[~seen] = float(np.mean(d * d) - r)
+        if self._excess_n == 0:
+            self._excess = local
+        else:
+            self._excess = (1 - _EMA) * self._excess + _EMA * local
+        self._excess_n += 1
+        q = np.maximum(self._excess - self._p, 1e-9 * r)
+        self._q = q
+        cap = self._peak**2 + r
+        p_f = np.minimum(self._p + q, cap)
+        dinv = 1.0 / np.sqrt(p_f)
+        a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
+        c, lower = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
+        dc = cho_solve((c, lower), g.T @ d / r, check_finite=False)
+        inv, info = lapack.dpotri(c, lower=0, overwrite_c=False)
+        p_a = np.clip(np.diag(inv).copy(), 0.0, p_f) if info == 0 else p_f
+        reduction = 1.0 - p_a / p_f
+        self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
+        left = 1.0 - self._released_fraction[min(self._since, self._w)]
+        self._pending = left * self._pending + dc
+        self._p = p_a
+        self._since = 0
+        self._source_fine = (self._prolong @ self._source).reshape(self.grid.shape)
+        self._iau_fine = (self._prolong @ (self._pending / self._gain)).reshape(self.grid.shape)
+        self._std = np.sqrt(self._prolong @ p_a).reshape(self.grid.shape)

@@ -1,0 +1,101 @@
+"""Measuring an estimate against the truth: a truth run with sensor sampling, the two baselines
+(linear interpolation with nearest outside the hull; smoothed thin-plate RBF), and the error norms.
+
+The truth is the mission's FieldModel *with* its sources (``build_field_model``), sampled bilinearly
+at the sensors every ``sensors.period_s`` with Gaussian noise of ``sensors.noise_std``. Errors:
+``block_error`` is the relative L1 error of the density averaged over square blocks (0.1 x 0.1 of
+the unit square by default: swath-sized), ``node_error`` the relative L2 error at the grid nodes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator, RBFInterpolator
+
+from cropduster.config import Mission
+from cropduster.field import Grid, Spray
+from cropduster.scenario import build_field_model, sensor_positions_model
+from cropduster.sensors import Reading
+
+__all__ = ["Snapshot", "truth_run", "block_error", "node_error", "linear_baseline", "rbf_baseline"]
+
+
+@dataclass
+class Snapshot:
+    """One sensor period of a truth run: mission time, the truth density, the readings."""
+
+    t_s: float
+    truth: np.ndarray
+    readings: list[Reading]
+    positions_model: np.ndarray
+    values: np.ndarray
+
+
+def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
+              clock_offset_s: float = 0.0, sprays: Sequence[Spray] = ()) -> Iterator[Snapshot]:
+    """Step the truth (the mission's sources, and ``sprays`` as sinks all along) and yield the
+    readings of every period, stamped ``t + clock_offset_s`` on the sensor clock (e.g. 1.7e9 for
+    a Unix-time gateway)."""
+    truth = build_field_model(mission)
+    ts = float(mission.field.time_scale_s)
+    pos_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
+    pos = sensor_positions_model(mission)
+    noise = float(mission.sensors.noise_std)
+    rng = np.random.default_rng(seed)
+    period = float(mission.sensors.period_s)
+    t_end = float(mission.run.t_end if t_end_s is None else t_end_s)
+    n = 1
+    while n * period <= t_end + 1e-9:
+        t_s = n * period
+        truth.advance(t_s / ts, sprays=sprays)
+        vals = truth.sample(pos)
+        if noise > 0:
+            vals = vals + rng.normal(0.0, noise, vals.shape)
+        t_stamp = t_s + clock_offset_s
+        readings = [Reading(k, t_stamp, float(x), float(y), float(v))
+                    for k, ((x, y), v) in enumerate(zip(pos_m, vals, strict=True))]
+        yield Snapshot(t_s, np.array(truth.values), readings, pos, vals)
+        n += 1
+
+
+def _block_labels(grid: Grid, block: float) -> tuple[np.ndarray, int]:
+    nbx = max(1, round(grid.width / block))
+    nby = max(1, round(grid.height / block))
+    bx = np.minimum((grid.x / (grid.width / nbx)).astype(int), nbx - 1)
+    by = np.minimum((grid.y / (grid.height / nby)).astype(int), nby - 1)
+    return by * nbx + bx, nbx * nby
+
+
+def block_error(grid: Grid, estimate: np.ndarray, truth: np.ndarray, block: float = 0.1) -> float:
+    """Relative L1 error of the block averages (trapezoid-weighted) over block x block squares."""
+    labels, count = _block_labels(grid, block)
+    w = grid.weights
+    est = np.bincount(labels.ravel(), (estimate * w).ravel(), count)
+    tru = np.bincount(labels.ravel(), (truth * w).ravel(), count)
+    return float(np.abs(est - tru).sum() / max(np.abs(tru).sum(), 1e-300))
+
+
+def node_error(estimate: np.ndarray, truth: np.ndarray) -> float:
+    """Relative L2 error at the grid nodes."""
+    return float(np.sqrt(np.sum((estimate - truth) ** 2) / max(np.sum(truth**2), 1e-300)))
+
+
+def _nodes(grid: Grid) -> np.ndarray:
+    return np.column_stack([grid.x.ravel(), grid.y.ravel()])
+
+
+def linear_baseline(grid: Grid, positions: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Linear interpolation of the readings (Delaunay), nearest reading outside their hull."""
+    nodes = _nodes(grid)
+    lin = LinearNDInterpolator(positions, values)(nodes)
+    out = np.where(np.isnan(lin), NearestNDInterpolator(positions, values)(nodes), lin)
+    return out.reshape(grid.shape)
+
+
+def rbf_baseline(grid: Grid, positions: np.ndarray, values: np.ndarray, smoothing: float) -> np.ndarray:
+    """Thin-plate-spline RBF through the readings with the given smoothing."""
+    rbf = RBFInterpolator(positions, values, kernel="thin_plate_spline", smoothing=smoothing)
+    return rbf(_nodes(grid)).reshape(grid.shape)
