@@ -14,9 +14,8 @@ Clock rule. A reading's ``t`` is on the sensor network's clock: the emulator's s
 Unix time from a real gateway. Both differ from the mission clock by a constant offset
 ``o = t_sensor - t_mission``, which is measured from the readings themselves: at the first update that
 carries finite readings, ``o = median(t of that batch) - t_s`` (the batch is taken as "now"; the median
-ignores a few wrongly stamped readings). Afterwards ``o`` only moves forward, when an accepted reading
-(within the tolerance) is stamped later than now: its gateway was less late than the first batch's.
-A reading's mission time is ``min(t - o, t_s)``. So a Unix-time gateway and a simulated-seconds
+ignores a few wrongly stamped readings), and it stays fixed: one sensor with a fast clock cannot drag
+it. A reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now). So a Unix-time gateway and a simulated-seconds
 gateway give the same mission times, hence the same estimate. Gateways are assumed to keep a steady
 clock (drift well below the tolerance over a mission).
 """
@@ -97,8 +96,6 @@ class ReadingValidator:
             t = float(r.t)
             self._last[r.sensor] = t
             self.newest_s = max(self.newest_s, t)
-            if t - self.offset_s > t_s:  # a less-late gateway: move the offset forward
-                self.offset_s = t - t_s
             out.accepted.append(r if isinstance(r, Reading) else Reading(r.sensor, t, float(r.x_m),
                                                                           float(r.y_m), float(r.value)))
             out.t_mission_s.append(min(t - self.offset_s, t_s))

@@ -1,0 +1,85 @@
+"""Reading validation: each bad reading rejected with its reason, every valid one around it kept."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+
+from cropduster.estimator import Estimator
+from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator
+from tests.estimator_cases import case
+
+# field: 100 m x 50 m (scale 100: 1 x 0.5 model units); period 2 s, so max age 20 s, tolerance 2 s
+NOISE = 0.1
+
+
+def _mission():
+    return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20,
+                mesh=4)
+
+
+def _raw(sensor, t, x, y, v):
+    """A reading object that skipped Reading's own checks (e.g. built by a foreign decoder)."""
+    return SimpleNamespace(sensor=sensor, t=t, x_m=x, y_m=y, value=v)
+
+
+BAD = [
+    ("non-finite", _raw(90, 100.0, 10.0, 10.0, math.nan)),
+    ("non-finite", _raw(91, math.inf, 10.0, 10.0, 1.0)),
+    ("non-finite", _raw(92, 100.0, None, 10.0, 1.0)),
+    ("non-finite", "not a reading"),
+    ("outside", Reading(93, 100.0, 150.0, 10.0, 1.0)),
+    ("outside", Reading(94, 100.0, 10.0, -0.5, 1.0)),
+    ("future", Reading(95, 100.0 + 2.5, 10.0, 10.0, 1.0)),
+    ("stale", Reading(96, 100.0 - 20.5, 10.0, 10.0, 1.0)),
+    ("duplicate", Reading(1, 98.0, 20.0, 20.0, 1.0)),
+    ("out-of-order", Reading(1, 97.0, 20.0, 20.0, 1.0)),
+    ("negative", Reading(97, 100.0, 10.0, 10.0, -3.01 * NOISE)),
+]
+
+
+def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
+    v = ReadingValidator(_mission())
+    first = [Reading(1, 98.0, 20.0, 20.0, 1.0), Reading(2, 100.0, 30.0, 20.0, 2.0),
+             Reading(3, 100.0, 30.0, 30.0, 2.0)]
+    got = v.check(first, t_s=100.0)  # median 100: the offset is 0
+    assert len(got.accepted) == 3 and not got.rejected and v.offset_s == 0.0
+    good = [Reading(10 + k, 100.0, 5.0 + 10 * k, 25.0, 0.5 * k) for k in range(5)]
+    good.append(Reading(20, 100.0, 40.0, 40.0, -2.99 * NOISE))  # negative, but within the noise
+    good.append(Reading(21, 101.9, 40.0, 40.0, 1.0))  # ahead of now, within the tolerance
+    good.append(Reading(22, 100.0, 100.0, 50.0, 1.0))  # on the boundary: inside
+    batch = []
+    for k, (_, bad) in enumerate(BAD):
+        batch.append(bad)
+        batch.append(good[k % len(good)] if k < len(good) else Reading(30 + k, 100.0, 50.0, 10.0, 1.0))
+    got = v.check(batch, t_s=100.0)
+    assert [reason for _, reason in got.rejected] == [reason for reason, _ in BAD]
+    assert [r for r, _ in got.rejected] == [bad for _, bad in BAD]
+    assert len(got.accepted) == len(BAD) and set(good) <= set(got.accepted) | set(good[len(BAD):])
+    assert v.counts["accepted"] == 3 + len(BAD)
+    for reason in REJECT_REASONS:
+        assert v.counts[reason] == sum(r == reason for r, _ in BAD), reason
+    # mission times: offset measured from the first batch (0 here), clamped to now
+    assert max(got.t_mission_s) == 100.0
+
+
+@pytest.mark.parametrize("offset", [0.0, 1_765_800_000.0, -50.0])
+def test_clock_offset_is_measured_from_the_readings(offset):
+    v = ReadingValidator(_mission())
+    got = v.check([Reading(1, offset + 10.0, 10, 10, 1.0), Reading(2, offset + 9.0, 10, 10, 1.0)], t_s=4.0)
+    assert v.offset_s == pytest.approx(offset + 9.5 - 4.0)
+    assert got.t_mission_s == [4.0, pytest.approx(3.5)]
+    # a later batch: stamped on the same clock, it maps to the same mission times whatever the offset
+    got = v.check([Reading(1, offset + 12.0, 10, 10, 1.0), Reading(3, offset + 30.0, 10, 10, 1.0)], t_s=6.0)
+    assert got.t_mission_s == [6.0] and [r for _, r in got.rejected] == ["future"]
+
+
+def test_the_estimator_counts_and_survives_garbage():
+    m = _mission()
+    est = Estimator(m)
+    est.update(2.0, [Reading(1, 2.0, 20.0, 20.0, 1.0), *[bad for _, bad in BAD], None, 3.5])
+    assert est.counts["accepted"] == len(est.last.accepted) >= 1
+    assert sum(est.counts.values()) == len(BAD) + 3  # every item accounted for
+    assert est.counts["non-finite"] >= 6 and (est.mean >= 0).all() and est.amount() > 0
