@@ -56,7 +56,7 @@ from cropduster.sensors import Checked, ReadingValidator
 __all__ = ["Estimator"]
 
 _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
-_EMA = 0.3  # weight of the newest update in the running innovation excess
+_EMA = 0.1  # weight of the newest update in the running innovation excess
 
 
 def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
@@ -260,6 +260,7 @@ class Estimator:
         q = a.T @ a
         cov = np.linalg.inv(q)
         s = np.sqrt(np.diag(cov))
+        self._correlation = cov / s[:, None] / s[None, :]
         return q * s[:, None] * s[None, :]
 
     def _sigma_o(self) -> float:
@@ -274,11 +275,11 @@ class Estimator:
             self._gtg = (g.T @ g).toarray()
             self._gsum = np.asarray(g.sum(axis=0)).ravel()
         # process noise from the innovations: their excess over the observation error
-        # local excess: each reading's d^2 - r spread to the control nodes that read it
-        wsum = self._gsum
-        seen = wsum > 1e-12
-        local = np.where(seen, (g.T @ (d * d - r)) / np.where(seen, wsum, 1.0), 0.0)
-        local[~seen] = float(np.mean(d * d) - r)
+        # local excess: each reading's d^2 - r, averaged with the prior correlation as weights
+        num = self._correlation @ (g.T @ (d * d - r))
+        den = self._correlation @ self._gsum
+        seen = den > 1e-3 * den.max()
+        local = np.where(seen, num / np.where(seen, den, 1.0), float(np.mean(d * d) - r))
         if self._excess_n == 0:
             self._excess = local
         else:

@@ -10,7 +10,7 @@ the unit square by default: swath-sized), ``node_error`` the relative L2 error a
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator, RBFInterpolator
@@ -20,7 +20,7 @@ from cropduster.field import Grid, Spray
 from cropduster.scenario import build_field_model, sensor_positions_model
 from cropduster.sensors import Reading
 
-__all__ = ["Snapshot", "truth_run", "block_error", "node_error", "linear_baseline", "rbf_baseline"]
+__all__ = ["Accuracy", "Snapshot", "accuracy", "peak_reading", "truth_run", "block_error", "node_error", "linear_baseline", "rbf_baseline"]
 
 
 @dataclass
@@ -99,3 +99,61 @@ def rbf_baseline(grid: Grid, positions: np.ndarray, values: np.ndarray, smoothin
     """Thin-plate-spline RBF through the readings with the given smoothing."""
     rbf = RBFInterpolator(positions, values, kernel="thin_plate_spline", smoothing=smoothing)
     return rbf(_nodes(grid)).reshape(grid.shape)
+
+
+RBF_SMOOTHINGS = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+
+
+@dataclass
+class Accuracy:
+    """Errors averaged over the snapshot times: the estimator's, the baselines', the coverage."""
+
+    noise_std: float
+    estimate_block: float
+    estimate_node: float
+    linear_block: float
+    linear_node: float
+    rbf_block: float
+    rbf_node: float
+    rbf_smoothing: float
+    coverage: float  # fraction of nodes whose truth lies within mean +- 2 std
+
+
+def peak_reading(mission: Mission) -> float:
+    """The largest noiseless reading of the run (the scale of the noise levels)."""
+    quiet = replace(mission, sensors=replace(mission.sensors, noise_std=0.0))
+    return max(float(s.values.max()) for s in truth_run(quiet))
+
+
+def accuracy(mission: Mission, *, noise_fraction: float, snapshots_s: Sequence[float], seed: int = 0,
+             smoothings: Sequence[float] = RBF_SMOOTHINGS, estimator_factory=None) -> Accuracy:
+    """Run the truth with sensor noise = noise_fraction x the peak reading; at each snapshot time
+    measure the estimate and both baselines (from the same latest readings). The RBF's smoothing
+    is the best of ``smoothings`` for this run (an oracle choice: the strongest baseline)."""
+    from cropduster.estimator import Estimator
+
+    sigma = noise_fraction * peak_reading(mission)
+    m = replace(mission, sensors=replace(mission.sensors, noise_std=sigma))
+    est = (estimator_factory or Estimator)(m)
+    grid = est.grid
+    want = sorted(snapshots_s)
+    rows: list[tuple[float, float, float, float, float]] = []
+    rbf: dict[float, list[tuple[float, float]]] = {s: [] for s in smoothings}
+    for snap in truth_run(m, seed=seed):
+        est.update(snap.t_s, snap.readings)
+        if not want or snap.t_s < want[0] - 1e-9:
+            continue
+        want.pop(0)
+        tru = snap.truth
+        lin = linear_baseline(grid, snap.positions_model, snap.values)
+        inside = np.abs(tru - est.mean) <= 2.0 * est.std
+        rows.append((block_error(grid, est.mean, tru), node_error(est.mean, tru),
+                     block_error(grid, lin, tru), node_error(lin, tru), float(np.mean(inside))))
+        for s in smoothings:
+            r = rbf_baseline(grid, snap.positions_model, snap.values, s)
+            rbf[s].append((block_error(grid, r, tru), node_error(r, tru)))
+    mean = np.mean(rows, axis=0)
+    best = min(smoothings, key=lambda s: float(np.mean([b for b, _ in rbf[s]])))
+    rb = np.mean(rbf[best], axis=0)
+    return Accuracy(sigma, float(mean[0]), float(mean[1]), float(mean[2]), float(mean[3]),
+                    float(rb[0]), float(rb[1]), best, float(mean[4]))
