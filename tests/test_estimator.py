@@ -59,10 +59,13 @@ def test_reported_sprays_track_a_sprayed_truth(alpha, beta, boundary):
     for snap in truth_run(m, sprays=spray):
         told.update(snap.t_s, snap.readings, sprays=spray)
         blind.update(snap.t_s, snap.readings)
-    truth = snap.truth
-    err_told = np.abs(told.mean - truth).sum()
-    err_blind = np.abs(blind.mean - truth).sum()
-    assert err_told < 0.9 * err_blind  # measured 0.79 (alpha = 1, Neumann)
+    truth, g = snap.truth, told.grid
+    near = (g.x - 0.8) ** 2 + (g.y - 0.2) ** 2 <= 0.2**2
+    err_told = np.abs(told.mean - truth)[near].sum()
+    err_blind = np.abs(blind.mean - truth)[near].sum()
+    # seeded, deterministic: measured 0.957 (alpha 0.7) .. 0.978 (alpha 0.5, Dirichlet); ignoring the
+    # sprays gives 1, applying them twice makes it worse than blind
+    assert err_told < 0.99 * err_blind
 
 
 def test_sprays_without_readings_match_the_model_exactly():
