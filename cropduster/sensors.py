@@ -208,3 +208,9 @@ class ReadingBatch:
         """One datagram per reading (see :func:`encode_many`)."""
         return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1],
                            self.values)
+
+
+# validation with reasons lives in its own module (re-exported here: one place to import readings from)
+from cropduster.sensor_checks import REJECT_REASONS, Checked, ReadingValidator  # noqa: E402
+
+__all__ += ["REJECT_REASONS", "Checked", "ReadingValidator"]
