@@ -64,6 +64,7 @@ def _same(a, b) -> None:
         "payload",
         "footprint_radius_m",
         "altitude_m",
+        "pump_servo",
     ):
         assert getattr(a.vehicles, name) == getattr(b.vehicles, name)
     if a.vehicles.paths_m is None:
@@ -302,17 +303,18 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
-            "order, paths_m, payload, spray_max_rate",
+            "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
+            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_servo, "
+            "refill_s, spray_max_rate",
         ),
         (
             "control",
-            "coverage, delta_r, goal_period, initial_radius, law, motion, params, radius_rule, "
-            "start_t, swath_m",
+            "coverage, delta_r, estimator, goal_period, initial_radius, law, max_dose, motion, "
+            "params, radius_rule, start_t, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "max_memory_mb, max_steps, outputs, seed, t_end"),
-        ("sensors", "collocated, mesh, noise_std, period_s"),
+        ("sensors", "clock_tolerance_s, collocated, max_age_s, mesh, noise_std, period_s"),
     ],
 )
 def test_unknown_key_lists_every_known_key(table, known):
@@ -556,3 +558,30 @@ def test_dataclasses_validate_when_built_directly():
         m.sensors.positions_m[0, 0] = 5.0  # read-only array
     with pytest.raises(TypeError):
         m.control.params["k"] = 2.0  # read-only mapping
+
+
+@pytest.mark.parametrize("bad", ["0", "17", "9.5", "true"])
+def test_pump_servo_is_an_output_number_1_to_16(bad):
+    assert load_mission(DEMO).vehicles.pump_servo == 9
+    assert load_mission(DEMO, ("vehicles.pump_servo=12",)).vehicles.pump_servo == 12
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, (f"vehicles.pump_servo={bad}",))
+    assert info.value.key == "vehicles.pump_servo"
+
+
+@pytest.mark.parametrize("setting,key", [
+    ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
+    ("vehicles.fence_margin_m=-1", "vehicles.fence_margin_m"),
+    ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
+    ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
+    ("vehicles.refill_s=-5", "vehicles.refill_s"),
+    ("control.max_dose=0", "control.max_dose"),
+    ("control.estimator='kalman'", "control.estimator"),
+])
+def test_safety_and_estimator_keys_are_checked(setting, key):
+    with pytest.raises(ConfigError) as info:
+        load_mission(EX1, (setting,))
+    assert info.value.key == key
+    m = load_mission(EX1, ("vehicles.min_separation_m=0.05", "control.max_dose=3.5"))
+    assert (m.vehicles.min_separation_m, m.control.max_dose) == (0.05, 3.5)
+    assert m.control.estimator == "readings"  # the paper missions keep the paper's density
