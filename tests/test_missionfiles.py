@@ -62,7 +62,8 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
         nav = [it for it in items if it["frame"] == 3]
         assert nav and all(it["AltitudeMode"] == 1 for it in nav)
         assert all(it["params"][3] is None for it in nav)  # yaw unset: null (NaN), never 0
-        assert items[0]["command"] == M.MAV_CMD_NAV_TAKEOFF
+        assert items[0]["command"] == M.MAV_CMD_DO_SET_SERVO and items[0]["params"][1] == 1000
+        assert items[1]["command"] == M.MAV_CMD_NAV_TAKEOFF
         assert items[-1]["command"] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
         fence = doc["geoFence"]["polygons"]
         assert [f["inclusion"] for f in fence] == [True, False]  # the field, one no-spray zone
@@ -193,7 +194,7 @@ def test_geometry_fence_no_spray_and_field(cvt: Path, lawnmower: Path) -> None:
             for it in m.items:
                 if it.command == M.MAV_CMD_DO_SET_SERVO:
                     assert it.params[0] == 9
-                    spraying = it.params[1] > 1100
+                    spraying = it.params[1] > 1000
                 elif it.command == M.MAV_CMD_NAV_WAYPOINT:
                     nxt = _local(mission, it.lat_deg, it.lon_deg)
                     pt = Point(nxt)
@@ -218,7 +219,7 @@ def test_simplification_keeps_every_spray_change(cvt: Path) -> None:
         m = read_mission_file(p)
         kinds = [it.command for it in m.items]
         for k, c in enumerate(kinds):
-            if c == M.MAV_CMD_DO_SET_SERVO and k > 1:
+            if c == M.MAV_CMD_DO_SET_SERVO and k > 0:
                 before = [x for x in kinds[:k] if x in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF)]
                 assert before  # a spray change comes after reaching a vertex
         gj = json.loads((p.parent / f"drone-{d['drone']}.geojson").read_text())
@@ -252,7 +253,7 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
         assert len(d["files"]) == d["sorties"]
         for name in d["files"]:
             m = read_mission_file(out / name)
-            assert m.items[0].command == M.MAV_CMD_NAV_TAKEOFF
+            assert m.items[1].command == M.MAV_CMD_NAV_TAKEOFF
             assert m.items[-1].command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
             assert "sortie" in name
     # the pesticide the files themselves command (PWM x time between waypoints, by the plan's

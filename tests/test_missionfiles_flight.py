@@ -73,6 +73,18 @@ def test_upload_download_equal(planned: Path, capsys) -> None:
             # what the vehicle stores is what it flies: the emulator's own store agrees
             stored = th.call(lambda k=k: list(th.vehicles[k].store[0]))
             assert [it.command for it in stored[1:]] == [it.command for it in m.items]
+        # a plan made for bare ArduCopter's 1100-1900 us pump range on this 1000-2000 us drone
+        # would spray 10 % when it means off: refused before anything is sent, naming the item
+        other = planned.parent / "other-range"
+        assert main(["plan", str(DEMO), "--out", str(other), "--format", "plan",
+                     "--set", "run.t_end=120", "--set", "plan.pwm_off=1100",
+                     "--set", "plan.pwm_full=1900", "--set", "plan.pwm_step=40"]) == 0
+        capsys.readouterr()
+        assert main(["upload", str(other / "drone-1.plan"), "--vehicle",
+                     f"tcp:127.0.0.1:{ports[2]}"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "item 1 (DO_SET_SERVO 9) = 1100.0" in err and "SERVO9_MIN = 1000" in err, err
+        assert th.call(lambda: len(th.vehicles[2].store.get(0, []))) <= 1  # nothing uploaded
 
 
 def _spray_legs(plan_file: Path, mission) -> list[LineString]:
@@ -83,7 +95,7 @@ def _spray_legs(plan_file: Path, mission) -> list[LineString]:
     legs, on = [], False
     for it in m.items:
         if it.command == M.MAV_CMD_DO_SET_SERVO:
-            on = it.params[1] > 1100
+            on = it.params[1] > 1000
         elif it.command == M.MAV_CMD_NAV_WAYPOINT:
             nxt = o.to_enu(it.lat_deg, it.lon_deg, o.alt_m)[:2]
             if on and nxt != here:

@@ -422,7 +422,8 @@ class PlanSpec:
 
     autopilot: firmware the files are for ("ardupilot": row 0 home, DO_SET_SERVO; "px4").
     spray: "servo" (DO_SET_SERVO on output vehicles.pump_servo, PWM from `pwm_off` to `pwm_full`
-    (that output's SERVOn_MIN/MAX on the vehicle: ArduPilot's defaults 1100, 1900) linear in
+    (that output's SERVOn_MIN/MAX: 1000, 2000 on the missions' spray drone, sim/params/
+    spray-drone.parm; bare ArduCopter has 1100, 1900; upload checks them) linear in
     rate / vehicles.spray_max_rate, in steps of `pwm_step` us) or "sprayer" (DO_SPRAYER on/off;
     the rate is then the autopilot's SPRAY_PUMP_RATE). tolerance_m: waypoint simplification
     tolerance (metres, synchronous: at every time of the simulated flight). tank: pesticide one
@@ -433,9 +434,9 @@ class PlanSpec:
 
     autopilot: str = "ardupilot"
     spray: str = "servo"
-    pwm_off: int = 1100
-    pwm_full: int = 1900
-    pwm_step: int = 40
+    pwm_off: int = 1000
+    pwm_full: int = 2000
+    pwm_step: int = 50
     tolerance_m: float = 0.5
     tank: float | None = None
     fence_margin_m: float = 3.0

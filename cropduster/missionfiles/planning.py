@@ -13,7 +13,7 @@ Per drone:
    Every spray-change point is a vertex.
 3. Spray-off legs that would enter a no-spray zone (the exclusion fence) are re-routed around
    it (shortest path inside the field minus the zones grown by `plan.fence_margin_m`).
-4. Items: NAV_TAKEOFF, then for each segment the spray command when the level changes
+4. Items: the pump off, NAV_TAKEOFF, then for each segment the spray command when the level changes
    (DO_SET_SERVO PWM, or DO_SPRAYER on/off), DO_CHANGE_SPEED when the speed that keeps the
    schedule changes, NAV_WAYPOINT (hold p1 whole seconds when early); the pump off, then RTL.
    The schedule starts `plan.takeoff_s` after MISSION_START and models AUTO reaching each
@@ -327,8 +327,9 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
         return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
 
     hlat, hlon = where(*s.xy_m[0]) if first else (0.0, 0.0)
-    items = [MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
-             spray(0)]
+    # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
+    items = [spray(0),
+             MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt)]
     clock = float(p.takeoff_s)
     if not first:  # from home to where the last tankful ran out, at full speed
         items.append(speed(vmax))

@@ -114,6 +114,15 @@ class MissionLink:
         ack = self.recv("COMMAND_ACK", timeout_s, cond=lambda m: m.command == cmd)
         return None if ack is None else ack.result
 
+    def param(self, name: str) -> float:
+        """A parameter's value (PARAM_REQUEST_READ -> PARAM_VALUE); LinkError when unanswered."""
+        for _attempt in range(3):
+            self.mav.param_request_read_send(self.system, 0, name.encode(), -1)
+            m = self.recv("PARAM_VALUE", cond=lambda m: m.param_id == name)
+            if m is not None:
+                return float(m.param_value)
+        raise LinkError(f"{self.where}: parameter {name} not answered")
+
     def upload(self, items: list, mtype: int) -> None:
         """One mission type's upload; LinkError on a NAK or a silent vehicle."""
         name = {v: k for k, v in TYPES.items()}[mtype]
@@ -158,10 +167,38 @@ class MissionLink:
         return out
 
 
+def check_servo_ranges(link: MissionLink, m: DroneMission) -> None:
+    """ArduPilot: every DO_SET_SERVO PWM within its output's SERVOn_MIN..SERVOn_MAX, and a plan
+    that starts with DO_SET_SERVO (cropduster's pump off) starting at SERVOn_MIN: a plan made
+    for another PWM range would spray the wrong rates, or spray when it means off."""
+    from cropduster.missionfiles.items import MissionFileError
+
+    ranges: dict[int, tuple[float, float]] = {}
+    for i, it in enumerate(m.items, start=1):
+        if it.command != M.MAV_CMD_DO_SET_SERVO:
+            continue
+        ch = int(it.params[0])
+        if ch not in ranges:
+            ranges[ch] = (link.param(f"SERVO{ch}_MIN"), link.param(f"SERVO{ch}_MAX"))
+        lo, hi = ranges[ch]
+        pwm = it.params[1]
+        where = f"item {i} (DO_SET_SERVO {ch})"
+        if not lo <= pwm <= hi:
+            raise MissionFileError(m.source or "mission", where, pwm,
+                                   f"outside the vehicle's SERVO{ch}_MIN..MAX = {lo:g}..{hi:g}")
+        if i == 1 and pwm != lo:
+            raise MissionFileError(m.source or "mission", where, pwm,
+                                   f"the pump-off PWM is not the vehicle's SERVO{ch}_MIN = {lo:g} "
+                                   "(set [plan] pwm_off / pwm_full to the vehicle's range)")
+
+
 def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
-    """Check the items against the fence, upload fence, rally and mission, download each back
-    and compare item by item (LinkError naming the first difference)."""
+    """Check the items against the fence (and, on ArduPilot, the servo PWMs against the
+    vehicle's ranges), upload fence, rally and mission, download each back and compare item
+    by item (LinkError naming the first difference)."""
     m.check_inside_fence()
+    if link.autopilot != M.MAV_AUTOPILOT_PX4:
+        check_servo_ranges(link, m)
     wired = wire_items(m)
     counts = {}
     for name in ("fence", "rally", "mission"):
