@@ -269,8 +269,8 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
 
 def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     """The plan's prediction replays the simplified, PWM-quantised flights; `cropduster
-    simulate` runs the closed loop they came from. Measured: final amount 2.77 vs 2.67 (4 %),
-    reduction 77.8 % vs 78.6 %: tolerances 8 % and 2 points."""
+    simulate` runs the closed loop they came from. Measured: final amount 2.71 vs 2.61 (3.5 %),
+    reduction 78.3 % vs 79.1 %: tolerances 8 % and 2 points."""
     s = _summary(cvt)
     out = tmp_path / "sim"
     assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline"]) == 0
@@ -285,7 +285,7 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
     """Same pesticide (within 2 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.475 vs 0.257 killed per unit, final 2.77 vs 6.63."""
+    Measured on the demo field: 0.479 vs 0.265 killed per unit, final 2.71 vs 6.44."""
     c, lm = _summary(cvt), _summary(lawnmower)
     assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.02)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]
@@ -310,3 +310,55 @@ def test_sprayer_on_off_where_the_mission_says(tmp_path: Path) -> None:
         assert 1.0 in sprayer and sprayer[-1] == 0.0
         assert all(a != b for a, b in zip(sprayer[1:], sprayer[2:], strict=False))  # on/off only
         assert cmds[-1] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+
+
+def _survey(path: Path, until_s: float) -> Path:
+    """Ground-sensor readings of the demo field's truth every sensors.period_s up to until_s."""
+    import csv
+
+    from cropduster.world import TruthWorld
+
+    mission = load_mission(DEMO)
+    world = TruthWorld(mission)
+    every = round(mission.sensors.period_s / world.dt_s)
+    steps = round(until_s / world.dt_s)
+    with open(path, "w", newline="") as fh:
+        out = csv.writer(fh)
+        out.writerow(["sensor", "t", "x_m", "y_m", "value"])
+        for k in range(steps + 1):
+            if k % every == 0:
+                out.writerows((r.sensor, r.t, r.x_m, r.y_m, r.value) for r in world.sample())
+            if k < steps:
+                world.step()
+    return path
+
+
+def test_plan_from_readings(tmp_path: Path, capsys) -> None:
+    """A 40 s survey (the demo's control.start_t) assimilated by the estimator: its sources sit
+    at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
+    brings the pest down almost as far as the plan from the known sources (measured 71.8 % vs
+    78.3 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
+    from cropduster.missionfiles.planning import plan_mission, predict
+
+    survey = _survey(tmp_path / "survey.csv", 40.0)
+    out = tmp_path / "surveyed"
+    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
+                 "--from-readings", str(survey)]) == 0
+    fc = _summary(out)["forecast"]
+    assert fc["readings"] > 1000 and fc["survey_end_s"] == pytest.approx(40.0)
+    pos = np.array([s["position_m"] for s in fc["sources"]])
+    rate = np.array([s["rate"] for s in fc["sources"]])
+    centre = (pos * rate[:, None]).sum(axis=0) / rate.sum()
+    assert np.hypot(*(centre - [150.0, 40.0])) < 15.0, centre
+    from cropduster.missionfiles.forecast import read_readings, surveyed_mission
+
+    truth = load_mission(DEMO)
+    derived, _ = surveyed_mission(truth, read_readings(survey))
+    plan = plan_mission(derived)
+    plan.mission = truth  # the same flights, on the real infestation
+    assert predict(plan)["reduction"] > 0.6
+    bad = tmp_path / "bad.csv"
+    bad.write_text("sensor,t,x_m,y_m,value\n1,0.0,10.0,10.0,nan\n")
+    assert main(["plan", str(DEMO), "--out", str(tmp_path / "x"), "--from-readings", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and "line 2" in err and "nan" in err, err

@@ -111,7 +111,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     WPNAV_RADIUS 2 m + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned spray-on leg of
     that drone, inside the field and clear of the no-spray zone; the pesticide released is the
     plan's within 5 % (measured 0.1-2 %); the world's pest at t_end is the predicted amount
-    within 20 % (measured 3.15 vs 2.77, +13.5 %: the world replays the flown spray log to the
+    within 20 % (measured 3.03-3.15 vs 2.71-2.77, +12-14 %: the world replays the flown spray log to the
     same 1e-5, so the gap is where and when AUTO sprayed, up to ~10 s off the planned schedule
     and 2 m short of each waypoint (WPNAV_RADIUS), not the pump or the model)."""
     mission = load_mission(DEMO)

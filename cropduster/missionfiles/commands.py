@@ -6,8 +6,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cropduster.errors import ConfigError
-
 EXIT_OK = 0
 
 
@@ -33,11 +31,14 @@ def run_plan(args: argparse.Namespace) -> int:
 
     formats = parse_formats(args.format)
     mission = load_mission(args.mission, overrides=args.overrides)
+    forecast = None
     if args.from_readings is not None:
-        raise ConfigError("--from-readings", str(args.from_readings),
-                          "needs the estimator (issue 9), not yet on this branch")
+        from cropduster.missionfiles.forecast import read_readings, surveyed_mission
+
+        mission, forecast = surveyed_mission(mission, read_readings(args.from_readings))
+        forecast["file"] = str(args.from_readings)
     plan = plan_mission(mission, args.pattern, total=args.total)
-    s = write_plan_files(plan, args.out, formats)
+    s = write_plan_files(plan, args.out, formats, forecast=forecast)
     pr = s["predicted"]
     print(f"{mission.name} ({args.pattern}): {len(s['drones'])} drones, "
           f"{sum(d['sorties'] for d in s['drones'])} sorties, pesticide {s['pesticide_total']:.4g}, "

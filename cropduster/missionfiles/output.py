@@ -72,8 +72,10 @@ def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
     }
 
 
-def write_plan_files(plan: Plan, out: Path, formats: tuple[str, ...] = FORMATS) -> dict[str, Any]:
-    """Write the chosen formats and plan-summary.json into `out`; returns the summary."""
+def write_plan_files(plan: Plan, out: Path, formats: tuple[str, ...] = FORMATS, *,
+                     forecast: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write the chosen formats and plan-summary.json into `out` (with the survey's forecast
+    report under "forecast" when planned --from-readings); returns the summary."""
     out.mkdir(parents=True, exist_ok=True)
     files: dict[int, list[str]] = {}
     for fl in plan.flights:
@@ -90,5 +92,7 @@ def write_plan_files(plan: Plan, out: Path, formats: tuple[str, ...] = FORMATS) 
         if "kml" in formats:
             names.append(gis.write_kml(plan, fl, out / f"{stem}.kml").name)
     s = summary(plan, files)
+    if forecast is not None:
+        s["forecast"] = forecast
     (out / "plan-summary.json").write_text(json.dumps(s, indent=1) + "\n", encoding="utf-8")
     return s
