@@ -93,3 +93,32 @@ def test_signing_key_from_a_file_hex_or_raw(tmp_path):
         signing_key_from_file(tmp_path / "bad")
     with pytest.raises(ValueError, match="signing_key_file = .*missing"):
         signing_key_from_file(tmp_path / "missing")
+
+
+def test_garbage_and_impossible_telemetry_leave_the_link_state_intact(tmp_path):
+    """Bytes straight into the link's receive path: garbage, a bad CRC and an impossible latitude
+    are counted and skipped; the good frames around them are used and logged."""
+    from cropduster.link.ardupilot import ArduPilotLink
+    from cropduster.link.vehicle import LinkConfig
+    from sim.emulator import DEFAULT_HOME
+
+    link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:1", origin=DEFAULT_HOME,
+                                    tlog=tmp_path / "vehicle-{sysid}.tlog"))
+    v = new_mavlink(1, 1)
+    lat, lon = DEFAULT_HOME.to_geodetic(30.0, 40.0)[:2]
+    good = _frame(v, M.MAVLink_global_position_int_message(
+        0, round(lat * 1e7), round(lon * 1e7), 0, 10_000, 100, 0, 0, 0))
+    bad_crc = bytearray(good)
+    bad_crc[-3] ^= 0xFF
+    impossible = _frame(v, M.MAVLink_global_position_int_message(0, 950_000_000, 0, 0, 0, 0, 0,
+                                                                 0, 0))
+    link._on_bytes(b"\x00garbage\xfe\x01" + _frame(v, M.MAVLink_heartbeat_message(
+        2, 3, 81, 4, 4, 3)) + bytes(bad_crc) + good + impossible)
+    s = link.state
+    assert s.mode == "GUIDED" and s.system_id == 1
+    assert (round(s.x_m, 2), round(s.y_m, 2), s.alt_m) == (30.0, 40.0, 10.0)
+    assert (s.vx_m_s, s.vy_m_s) == (0.0, 1.0)  # NED vx = 1 m/s north -> ENU y
+    assert link.handler_errors == 1 and link.parser.stats.bad["crc"] >= 1
+    link.tlog.close()
+    assert [m.get_type() for m in read_tlog(tmp_path / "vehicle-1.tlog")] == [
+        "HEARTBEAT", "GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT"]

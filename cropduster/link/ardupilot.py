@@ -82,10 +82,10 @@ class ArduPilotLink(VehicleLink):
         self.tlog: TlogWriter | None = None
         self._tlog_early: list[tuple[float, bytes]] | None = None
         if cfg.tlog is not None:
-            if "{sysid}" in str(cfg.tlog):
+            if "{sysid}" in str(cfg.tlog) and cfg.target_system is None:
                 self._tlog_early = []
             else:
-                self.tlog = TlogWriter(cfg.tlog)
+                self.tlog = TlogWriter(str(cfg.tlog).replace("{sysid}", str(cfg.target_system)))
         self.origin: GeoOrigin | None = cfg.origin
         self.target_system: int | None = cfg.target_system
         self.target_component = 1
@@ -98,6 +98,7 @@ class ArduPilotLink(VehicleLink):
         self.target: Setpoint | None = None
         self.sent_setpoints = 0
         self.setpoint_hz = cfg.setpoint_hz  # may be changed while streaming (bench/setpoint_rate.py)
+        self.handler_errors = 0  # telemetry frames whose values could not be used
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
@@ -120,7 +121,7 @@ class ArduPilotLink(VehicleLink):
 
     def _open_tlog(self) -> None:
         """Open the ``{sysid}`` tlog now that the vehicle is known, with the frames so far."""
-        self.tlog = TlogWriter(str(self.cfg.tlog).format(sysid=self.target_system))
+        self.tlog = TlogWriter(str(self.cfg.tlog).replace("{sysid}", str(self.target_system)))
         for t, frame in self._tlog_early or ():
             self.tlog.write(frame, t_s=t)
         self._tlog_early = None
@@ -143,7 +144,11 @@ class ArduPilotLink(VehicleLink):
         self.state.last_telemetry_wall = time.monotonic()
         handler = getattr(self, "_on_" + kind, None)
         if handler is not None:
-            handler(m)
+            try:
+                handler(m)
+            except Exception as exc:  # an odd value in a valid frame must not stop the link
+                self.handler_errors += 1
+                log.warning("vehicle %s: %s not understood: %r (%s)", src, kind, m, exc)
         if self._waiters:
             for pred, fut in list(self._waiters):
                 if not fut.done() and pred(m):
@@ -189,6 +194,8 @@ class ArduPilotLink(VehicleLink):
         lat, lon = from_degE7(m.lat), from_degE7(m.lon)
         if lat == 0.0 and lon == 0.0:
             return  # no position yet
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"lat, lon = {lat!r}, {lon!r}: not a position")
         s = self.state
         x, y, _ = self.origin.to_enu(lat, lon, self.origin.alt_m)
         s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
