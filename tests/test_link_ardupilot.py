@@ -390,3 +390,26 @@ def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
             await link.close()
 
     asyncio.run(go())
+
+
+def test_watchdog_notices_a_target_outside_an_enabled_fence(emu):
+    """ArduCopter 4.7 ignores a GUIDED target outside an enabled fence without a word (DESIGN
+    §4a, FENCE_RADIUS 150 m on copter.parm); the copter stays put and the watchdog says so."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1], watchdog_s=3.0))
+        try:
+            await link.set_param("FENCE_ENABLE", 1)
+            radius = await link.get_param("FENCE_RADIUS")
+            link.set_target(Setpoint(radius + 50.0, 0.0, ALT))
+            await link.wait_state(lambda: not link.state.progress_ok, 20, "the watchdog")
+            assert math.hypot(v.n, v.e) < 1.0 and v.mode == 4  # ignored: no move, no breach
+            assert any("no progress" in e for _, e in link.events)
+            link.set_target(Setpoint(20.0, 0.0, ALT))  # inside: obeyed, progress again
+            await link.wait_state(lambda: link.state.progress_ok, 20, "progress again")
+            assert v.e > 5.0
+        finally:
+            await link.close()
+
+    asyncio.run(go())
