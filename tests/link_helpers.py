@@ -20,6 +20,8 @@ BOOT_S = 3.0  # a short EKF boot, explicitly (the real figure is ~41 s)
 def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
     kw.setdefault("speedup", SPEEDUP)
     kw.setdefault("boot_s", BOOT_S)
+    if kw["boot_s"] is None:  # None: the emulator's own default (SITL's figure)
+        del kw["boot_s"]
     th = EmulatorThread(EmulatorConfig(vehicles=kw.pop("vehicles", 1), base_port=0,
                                        log_dir=tmp_path / "emu", **kw))
     th.start()

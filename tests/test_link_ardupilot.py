@@ -413,3 +413,29 @@ def test_watchdog_notices_a_target_outside_an_enabled_fence(emu):
             await link.close()
 
     asyncio.run(go())
+
+
+def test_prepare_waits_out_the_real_boot_and_takes_home_as_the_origin(tmp_path):
+    """The emulator's default boot is SITL's (EKF ready ~41 s after the first client, HOME_POSITION
+    from ~20 s); with no field origin given, the link takes the vehicle's home."""
+    th = start_emulator(tmp_path, boot_s=None, speedup=20.0)
+    th_boot = th.emu.cfg.boot_s
+    v = th.vehicles[0]
+
+    async def go() -> ArduPilotLink:
+        link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}", speedup=20.0))
+        try:
+            await link.prepare()
+            assert v.ekf_ready and v.t - v.t_boot >= th_boot - 0.5
+            assert link.origin.lat_deg == pytest.approx(v.home.lat_deg, abs=1e-7)
+            assert link.origin.lon_deg == pytest.approx(v.home.lon_deg, abs=1e-7)
+            assert math.hypot(link.state.x_m, link.state.y_m) < 0.05
+            return link
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+        assert th_boot == pytest.approx(41.0, abs=2.0)  # SITL's figure is the default
+    finally:
+        th.stop()
