@@ -373,6 +373,9 @@ class ArduPilotLink(VehicleLink):
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         alt_m = check_altitude(alt_m)
+        if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail (§4a)
+            raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
+                            f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
