@@ -128,6 +128,8 @@ def test_arming_refusals_surface_the_vehicles_texts(tmp_path):
     async def go() -> None:
         link = await open_vehicle(_cfg(th.addresses[0][1], arm_attempts=2, arm_retry_s=0.5))
         try:
+            with pytest.raises(LinkError, match="call prepare"):
+                await link.arm_and_takeoff(5.0)  # never GUIDED before the estimate
             await link.set_mode(4)
             with pytest.raises(LinkError, match=r"arming refused 2 times: .*Arm"):
                 await link.arm()
