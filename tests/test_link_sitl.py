@@ -1,4 +1,4 @@
-"""Opt-in: the ArduPilot link flies real ArduCopter 4.7 SITL, unchanged from the emulator tests.
+"""The ArduPilot link flies real ArduCopter 4.7 SITL (opt-in) and the emulator with one sequence.
 
 Enabled when ARDUCOPTER_SITL names the SITL binary (its copter.parm beside it); run it inside a
 private network namespace, as SITL listens on every interface::
@@ -24,9 +24,9 @@ import pytest
 from cropduster.geo import GeoOrigin, from_degE7
 from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig, Setpoint
+from sim.emulator import EmulatorConfig, EmulatorThread
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
-pytestmark = pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
 SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "1"))
 
@@ -49,7 +49,7 @@ def sitl(tmp_path: Path):
             proc.kill()
 
 
-def observer_position(port: int = 5762) -> tuple[tuple[float, float, float], int | None]:
+def observer_position(port: int) -> tuple[tuple[float, float, float], int | None]:
     """(x, y, alt) in the home-origin frame and servo 9 PWM, read by a plain pymavlink client."""
     from sim.testing import Gcs, M
 
@@ -80,57 +80,86 @@ async def _connect(cfg: LinkConfig) -> ArduPilotLink:
             await asyncio.sleep(0.5)
 
 
-def test_the_link_flies_arducopter_sitl(sitl, tmp_path):
+def fly_sequence(port: int, observer_port: int, speedup: float, tlog: Path) -> dict[str, float]:
+    """Connect, EKF wait, GUIDED, arm, take off, goto, a target outside the fence, servo, RTL;
+    checked by an independent observer client. Returns the figures (vehicle seconds, metres)."""
     figures: dict[str, float] = {}
 
     async def fly() -> None:
-        cfg = LinkConfig("tcp:127.0.0.1:5760", origin=HOME, speedup=SPEEDUP, tlog=tmp_path / "v.tlog")
+        cfg = LinkConfig(f"tcp:127.0.0.1:{port}", origin=HOME, speedup=speedup, tlog=tlog)
         t0 = time.monotonic()
         link = await _connect(cfg)
+
+        async def observe():
+            return await asyncio.to_thread(observer_position, observer_port)
+
         try:
             await link.prepare()
-            figures["ekf_ready_s"] = (time.monotonic() - t0) * SPEEDUP
+            figures["ekf_ready_s"] = (time.monotonic() - t0) * speedup
             t1 = time.monotonic()
             await link.arm_and_takeoff(10.0)
-            figures["takeoff_to_8m_s"] = (time.monotonic() - t1) * SPEEDUP
+            figures["takeoff_to_8m_s"] = (time.monotonic() - t1) * speedup
             goal = Setpoint(30.0, 20.0, 10.0)
             link.set_target(goal)
             t2 = time.monotonic()
             await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 1.0, 60,
                                   "arrival at (30, 20, 10)")
-            figures["goto_36m_s"] = (time.monotonic() - t2) * SPEEDUP
+            figures["goto_36m_s"] = (time.monotonic() - t2) * speedup
             await link.hold()
-            await asyncio.sleep(2.0 / SPEEDUP)
-            seen, _ = await asyncio.to_thread(observer_position)
+            await asyncio.sleep(2.0 / speedup)
+            seen, _ = await observe()
             figures["observer_error_m"] = math.dist(seen, goal.position)
             assert math.dist(seen, goal.position) < 1.5, seen
-            # a target outside an enabled fence: SITL ignores it without a word; the watchdog
-            # sees it (FENCE_RADIUS 150 m on copter.parm; the drone is 36 m out)
+            # a target outside an enabled fence is ignored without a word; the watchdog sees it
+            # (FENCE_RADIUS 150 m on copter.parm; the drone is 36 m out)
             await link.set_param("FENCE_ENABLE", 1)
-            await asyncio.sleep(1.0 / SPEEDUP)
+            await asyncio.sleep(1.0 / speedup)
             link.set_target(Setpoint(200.0, 20.0, 10.0))
             t4 = time.monotonic()
             await link.wait_state(lambda: not link.state.progress_ok, 30, "the watchdog")
-            figures["watchdog_s"] = (time.monotonic() - t4) * SPEEDUP
-            seen, _ = await asyncio.to_thread(observer_position)
+            figures["watchdog_s"] = (time.monotonic() - t4) * speedup
+            seen, _ = await observe()
             assert math.dist(seen, goal.position) < 2.0, seen  # it stayed where it was
             await link.hold(goal)
             await link.set_param("FENCE_ENABLE", 0)
+            lo, hi = link._pwm_range
+            figures["servo9_min_max"] = lo * 10000 + hi
             await link.set_spray(0.5)
-            await asyncio.sleep(1.0 / SPEEDUP)
-            _, pwm = await asyncio.to_thread(observer_position)
-            assert pwm == link.pump_pwm(0.5) == 1500, pwm  # SERVO9_MIN/MAX 1100/1900 on SITL
+            await asyncio.sleep(1.0 / speedup)
+            _, pwm = await observe()
+            assert pwm == link.pump_pwm(0.5) == round((lo + hi) / 2), pwm
             await link.finish("rtl")
-            _, pwm = await asyncio.to_thread(observer_position)
-            assert pwm == 1100, pwm  # pump off before RTL, as SITL reports it
+            _, pwm = await observe()
+            assert pwm == lo, pwm  # pump off before RTL, as the vehicle reports it
             t3 = time.monotonic()
             await link.wait_state(lambda: not link.state.armed, 180, "disarm after RTL")
-            figures["rtl_to_disarm_s"] = (time.monotonic() - t3) * SPEEDUP
+            figures["rtl_to_disarm_s"] = (time.monotonic() - t3) * speedup
             assert math.hypot(link.state.x_m, link.state.y_m) < 2.0
             assert link.state.rejected_signature == 0
         finally:
             await link.close()
 
     asyncio.run(fly())
+    return figures
+
+
+@pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
+def test_the_link_flies_arducopter_sitl(sitl, tmp_path):
+    figures = fly_sequence(5760, 5762, SPEEDUP, tmp_path / "v.tlog")
     print("SITL figures:", {k: round(v, 2) for k, v in figures.items()})
     assert 20.0 < figures["ekf_ready_s"] < 90.0  # ~41 s on SITL (DESIGN §4a)
+    assert figures["servo9_min_max"] == 1100 * 10000 + 1900  # copter.parm's SERVO9_MIN/MAX
+
+
+def test_the_same_sequence_flies_the_emulator(tmp_path):
+    """The SITL sequence, unchanged, against the emulator with its defaults (SITL's boot and
+    copter.parm), the observer on the same port (the emulator takes several clients)."""
+    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=20.0, home=HOME))
+    th.start()
+    try:
+        port = th.addresses[0][1]
+        figures = fly_sequence(port, port, 20.0, tmp_path / "v.tlog")
+    finally:
+        th.stop()
+    print("emulator figures:", {k: round(v, 2) for k, v in figures.items()})
+    assert 35.0 < figures["ekf_ready_s"] < 60.0  # SITL measured 42.1 s with this sequence
