@@ -12,11 +12,12 @@ import math
 import pytest
 
 from cropduster.errors import LinkError
-from cropduster.link.px4 import Px4Link, mavsdk_url
+from cropduster.link.px4 import Px4Link
 from cropduster.link.vehicle import LinkConfig, Setpoint, open_vehicle
 from sim.emulator import DEFAULT_HOME
 from sim.px4 import OFFBOARD, PX4_AUTO, RETURN
-from tests.link_helpers import start_emulator
+from sim.testing import M
+from tests.link_helpers import read_tlog, start_emulator
 
 SPEEDUP = 4.0
 
@@ -28,7 +29,8 @@ def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
 
     async def fly() -> None:
         link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                             origin=DEFAULT_HOME, speedup=SPEEDUP))
+                                             origin=DEFAULT_HOME, speedup=SPEEDUP,
+                                             tlog=tmp_path / "vehicle-{sysid}.tlog"))
         try:
             assert isinstance(link, Px4Link)  # chosen from HEARTBEAT.autopilot = 12
             await link.prepare()
@@ -56,12 +58,19 @@ def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
         asyncio.run(fly())
     finally:
         th.stop()
+    # MAVSDK's traffic, both ways, as the relay logged it (read back by pymavlink)
+    rec = read_tlog(tmp_path / "vehicle-1.tlog")
+    assert {1, 255} <= {m.get_srcSystem() for m in rec}
+    ours = [m for m in rec if m.get_srcSystem() == 255]
+    assert [m for m in ours if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    cmds = [(m.command, m.param1, m.param2, m.param3) for m in ours
+            if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
+    pumps = [i for i, c in enumerate(cmds) if c[0] == M.MAV_CMD_DO_SET_ACTUATOR]
+    rtl = [i for i, c in enumerate(cmds)  # MAVSDK asks for AUTO.RTL by DO_SET_MODE
+           if c[0] == M.MAV_CMD_DO_SET_MODE and (c[2], c[3]) == (PX4_AUTO, RETURN)]
+    assert cmds[pumps[-1]][1] == -1.0 and pumps[-1] < rtl[0]  # pump off before the return
 
 
-def test_px4_connection_urls_and_signing_refusal():
-    assert mavsdk_url("tcp:127.0.0.1:5760") == "tcpout://127.0.0.1:5760"
-    assert mavsdk_url("udpin:0.0.0.0:14540") == "udpin://0.0.0.0:14540"
-    assert mavsdk_url("udpout:10.0.0.2:14550") == "udpout://10.0.0.2:14550"
-    assert mavsdk_url("/dev/ttyUSB0,921600") == "serial:///dev/ttyUSB0:921600"
+def test_px4_link_refuses_signing_it_cannot_do():
     with pytest.raises(LinkError, match="signing"):
         Px4Link(LinkConfig("tcp:127.0.0.1:1", signing_key=bytes(32)))

@@ -30,7 +30,7 @@ from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned, from_degE7, ned_to_enu
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
 from cropduster.link.codec import mavlink as M
-from cropduster.link.tlog import TlogWriter
+from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import make_transport, parse_connection
 from cropduster.link.vehicle import (
     LinkConfig,
@@ -78,14 +78,7 @@ class ArduPilotLink(VehicleLink):
             setup_signing(self.mav, SigningConfig(bytes(cfg.signing_key)))
         self.parser = FrameParser(self.mav)
         self.transport = make_transport(self.endpoint, self._on_bytes)
-        # a tlog path with "{sysid}" opens once the vehicle is known; frames until then wait here
-        self.tlog: TlogWriter | None = None
-        self._tlog_early: list[tuple[float, bytes]] | None = None
-        if cfg.tlog is not None:
-            if "{sysid}" in str(cfg.tlog) and cfg.target_system is None:
-                self._tlog_early = []
-            else:
-                self.tlog = TlogWriter(str(cfg.tlog).replace("{sysid}", str(cfg.target_system)))
+        self.tlog = VehicleTlog(cfg.tlog, cfg.target_system) if cfg.tlog is not None else None
         self.origin: GeoOrigin | None = cfg.origin
         self.target_system: int | None = cfg.target_system
         self.target_component = 1
@@ -116,15 +109,6 @@ class ArduPilotLink(VehicleLink):
     def _log(self, frame: bytes) -> None:
         if self.tlog is not None:
             self.tlog.write(frame)
-        elif self._tlog_early is not None and len(self._tlog_early) < 100_000:
-            self._tlog_early.append((time.time(), bytes(frame)))
-
-    def _open_tlog(self) -> None:
-        """Open the ``{sysid}`` tlog now that the vehicle is known, with the frames so far."""
-        self.tlog = TlogWriter(str(self.cfg.tlog).replace("{sysid}", str(self.target_system)))
-        for t, frame in self._tlog_early or ():
-            self.tlog.write(frame, t_s=t)
-        self._tlog_early = None
 
     def _on_bytes(self, data: bytes) -> None:
         for m in self.parser.feed(data):
@@ -137,8 +121,8 @@ class ArduPilotLink(VehicleLink):
         src = m.get_srcSystem()
         if kind == "HEARTBEAT" and self.target_system is None and self._is_autopilot(m):
             self.target_system = src
-            if self._tlog_early is not None:
-                self._open_tlog()
+            if self.tlog is not None:
+                self.tlog.known(src)
         if src != self.target_system:
             return
         self.state.last_telemetry_wall = time.monotonic()

@@ -1,5 +1,6 @@
 """PX4 over MAVSDK (``mavsdk`` 4.x, its asyncio wrapper), flown in OFFBOARD (DESIGN §4).
 
+MAVSDK talks to the vehicle through ``relay.FrameRelay`` (our transports and .tlog on the way).
 Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first
 setpoint is set *before* OFFBOARD is started (PX4 refuses OFFBOARD without a stream; MAVSDK
 re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full); land or return
@@ -17,7 +18,7 @@ import time
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, enu_to_ned, ned_to_enu
-from cropduster.link.transport import parse_connection
+from cropduster.link.relay import FrameRelay
 from cropduster.link.vehicle import (
     LinkConfig,
     Setpoint,
@@ -31,16 +32,6 @@ from cropduster.link.vehicle import (
 log = logging.getLogger(__name__)
 
 
-def mavsdk_url(connection: str) -> str:
-    """Our connection string (pymavlink spelling) as a MAVSDK connection URL."""
-    ep = parse_connection(connection)
-    if ep.kind == "serial":
-        return f"serial://{ep.device}:{ep.baud}"
-    if ep.kind == "tcp":
-        return f"tcpout://{ep.host}:{ep.port}"
-    return f"{ep.kind}://{ep.host}:{ep.port}"
-
-
 class Px4Link(VehicleLink):
     """One PX4 vehicle through MAVSDK."""
 
@@ -49,7 +40,7 @@ class Px4Link(VehicleLink):
         if cfg.signing_key is not None:
             raise LinkError("MAVLink signing is not available through mavsdk's Python API: "
                             "use the ArduPilot backend or an unsigned link for PX4")
-        self.url = mavsdk_url(cfg.connection)
+        self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh)
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk = None
         self.system = None
@@ -66,12 +57,13 @@ class Px4Link(VehicleLink):
     async def connect(self) -> None:
         from mavsdk.asyncio import Configuration, Mavsdk
 
+        url = await self.relay.start()  # LinkError if the vehicle side cannot be opened
         self.sdk = Mavsdk(Configuration.create_manual(self.cfg.system_id, self.cfg.component_id,
                                                       True))
         try:
-            await self.sdk.add_any_connection(self.url)
+            await self.sdk.add_any_connection(url)
         except Exception as exc:
-            raise LinkError(f"vehicle {self.cfg.connection}: {exc}") from None
+            raise LinkError(f"vehicle {self.cfg.connection}: MAVSDK: {exc}") from None
         self.system = await self.sdk.first_autopilot(self.cfg.wall(self.cfg.connect_timeout_s))
         if self.system is None:
             raise LinkError(f"vehicle {self.cfg.connection}: no autopilot HEARTBEAT within "
@@ -90,12 +82,11 @@ class Px4Link(VehicleLink):
             self.spawn(coro)
         self.event(f"connected to system {self.state.system_id} (px4)")
 
-    def _fresh(self) -> None:
+    def _fresh(self) -> None:  # the relay heard the vehicle
         self.state.last_telemetry_wall = time.monotonic()
 
     async def _positions(self) -> None:
         async for p in self.telemetry.subscribe_position():
-            self._fresh()
             if self.origin is None or not math.isfinite(p.latitude_deg):
                 continue
             s = self.state
@@ -110,7 +101,6 @@ class Px4Link(VehicleLink):
 
     async def _local_positions(self) -> None:
         async for pv in self.telemetry.subscribe_position_velocity_ned():
-            self._fresh()
             p, v = pv.position, pv.velocity
             self._local = (p.north_m, p.east_m, p.down_m)
             s = self.state
@@ -118,7 +108,6 @@ class Px4Link(VehicleLink):
 
     async def _armed(self) -> None:
         async for armed in self.telemetry.subscribe_armed():
-            self._fresh()
             if armed != self.state.armed:
                 self.event("armed" if armed else "disarmed")
             self.state.armed = armed
@@ -127,7 +116,6 @@ class Px4Link(VehicleLink):
 
     async def _modes(self) -> None:
         async for mode in self.telemetry.subscribe_flight_mode():
-            self._fresh()
             if mode.name != self.state.mode:
                 self.event(f"mode {mode.name}")
             self.state.mode = mode.name
@@ -144,6 +132,7 @@ class Px4Link(VehicleLink):
                 self.sdk.destroy() if not asyncio.iscoroutinefunction(self.sdk.destroy) \
                     else await self.sdk.destroy()
             self.sdk = None
+        await self.relay.close()
 
     # ---- preparation, arming, takeoff -----------------------------------------------------
     async def prepare(self) -> None:

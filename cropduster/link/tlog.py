@@ -44,3 +44,43 @@ class TlogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class VehicleTlog:
+    """A tlog whose path may name the vehicle: ``run/vehicle-{sysid}.tlog`` opens once
+    ``known(sysid)`` is called; the frames written before wait in memory (up to ``max_early``)
+    and go first, with their own stamps. A path without ``{sysid}`` opens at once."""
+
+    def __init__(self, path: str | Path, sysid: int | None = None, max_early: int = 100_000,
+                 clock: Callable[[], float] = time.time) -> None:
+        self.template = str(path)
+        self._clock = clock
+        self._max_early = max_early
+        self._early: list[tuple[float, bytes]] = []
+        self.writer: TlogWriter | None = None
+        if "{sysid}" not in self.template:
+            self.writer = TlogWriter(self.template, clock)
+        elif sysid is not None:
+            self.known(sysid)
+
+    def known(self, sysid: int) -> None:
+        if self.writer is not None:
+            return
+        self.writer = TlogWriter(self.template.replace("{sysid}", str(sysid)), self._clock)
+        for t, frame in self._early:
+            self.writer.write(frame, t_s=t)
+        self._early.clear()
+
+    def write(self, frame: bytes) -> None:
+        if self.writer is not None:
+            self.writer.write(frame)
+        elif len(self._early) < self._max_early:
+            self._early.append((self._clock(), bytes(frame)))
+
+    @property
+    def path(self) -> Path | None:
+        return None if self.writer is None else self.writer.path
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
