@@ -71,6 +71,38 @@ def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
     assert cmds[pumps[-1]][1] == -1.0 and pumps[-1] < rtl[0]  # pump off before the return
 
 
-def test_px4_link_refuses_signing_it_cannot_do():
-    with pytest.raises(LinkError, match="signing"):
-        Px4Link(LinkConfig("tcp:127.0.0.1:1", signing_key=bytes(32)))
+KEY = bytes(range(32))
+
+
+def test_px4_signing_by_the_relay_right_key_flies_wrong_key_is_obeyed_in_nothing(tmp_path):
+    """MAVSDK cannot sign; the link's relay does. Right key: the vehicle takes off (auto-detected
+    as PX4 through a signed probe). Wrong key: nothing reaches MAVSDK, the link says why, and
+    the vehicle ignores everything it was sent."""
+    th = start_emulator(tmp_path, autopilot="px4", speedup=SPEEDUP, signing_key=KEY)
+    v = th.vehicles[0]
+    url = f"tcp:127.0.0.1:{th.addresses[0][1]}"
+
+    async def go() -> None:
+        link = await open_vehicle(LinkConfig(url, origin=DEFAULT_HOME, speedup=SPEEDUP,
+                                             signing_key=KEY))
+        try:
+            assert isinstance(link, Px4Link)
+            await link.prepare()
+            await link.arm_and_takeoff(4.0)
+            assert v.armed and link.state.rejected_signature == 0
+        finally:
+            await link.close()
+        bad = Px4Link(LinkConfig(url, origin=DEFAULT_HOME, speedup=SPEEDUP, autopilot="px4",
+                                 signing_key=bytes(32), connect_timeout_s=3.0))
+        try:
+            with pytest.raises(LinkError, match="signature check"):
+                await bad.connect()
+        finally:
+            await bad.close()
+
+    try:
+        asyncio.run(go())
+        st = th.emu.stats()
+        assert st["signing:badsig"] > 0  # the wrong key's frames, refused by the vehicle
+    finally:
+        th.stop()

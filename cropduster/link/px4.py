@@ -37,10 +37,8 @@ class Px4Link(VehicleLink):
 
     def __init__(self, cfg: LinkConfig) -> None:
         super().__init__(cfg)
-        if cfg.signing_key is not None:
-            raise LinkError("MAVLink signing is not available through mavsdk's Python API: "
-                            "use the ArduPilot backend or an unsigned link for PX4")
-        self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh)
+        self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh,
+                                signing_key=cfg.signing_key)
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk = None
         self.system = None
@@ -65,9 +63,13 @@ class Px4Link(VehicleLink):
         except Exception as exc:
             raise LinkError(f"vehicle {self.cfg.connection}: MAVSDK: {exc}") from None
         self.system = await self.sdk.first_autopilot(self.cfg.wall(self.cfg.connect_timeout_s))
+        self.state.rejected_signature = self.relay.rejected_signature
         if self.system is None:
+            bad = self.relay.rejected_signature
+            why = (f"; {bad} frames failed the MAVLink 2 signature check (wrong signing key, or "
+                   "the vehicle does not sign?)") if bad else ""
             raise LinkError(f"vehicle {self.cfg.connection}: no autopilot HEARTBEAT within "
-                            f"{self.cfg.connect_timeout_s:g} s")
+                            f"{self.cfg.connect_timeout_s:g} s{why}")
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync

@@ -1,9 +1,9 @@
 """A loopback relay between a MAVLink library that owns its own sockets (MAVSDK) and the vehicle.
 
-MAVSDK gives no access to the raw frames, so the PX4 link puts this relay in the middle: MAVSDK
-talks UDP to ``127.0.0.1:<port>``, the relay forwards every byte to the vehicle over any of our
-transports and back, writing each frame to the .tlog on the way and noting when the vehicle was
-last heard (the link state).
+MAVSDK gives no access to the raw frames nor to signing, so the PX4 link puts this relay in the
+middle: MAVSDK talks UDP to ``127.0.0.1:<port>``, the relay forwards every frame to the vehicle
+over any of our transports and back, writing each to the .tlog on the way, signing if asked, and
+noting when the vehicle was last heard (the link state).
 """
 
 from __future__ import annotations
@@ -11,21 +11,36 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from cropduster.link.codec import FrameParser, new_mavlink
+from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
 from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import Endpoint, Transport, make_transport, parse_connection
 
 
 class FrameRelay:
-    """Bytes both ways between a local UDP port and ``connection``; frames logged to ``tlog``."""
+    """Frames both ways between a local UDP port and ``connection``, each logged to ``tlog``.
+
+    With ``signing_key`` the relay does the MAVLink 2 signing MAVSDK's API cannot: frames to the
+    vehicle are re-encoded signed (same source ids), frames from it must verify (others are
+    counted in ``rejected_signature`` and go nowhere) and reach MAVSDK unsigned."""
 
     def __init__(self, connection: str, tlog: Path | None = None,
-                 on_vehicle: Callable[[], None] | None = None) -> None:
+                 on_vehicle: Callable[[], None] | None = None,
+                 signing_key: bytes | None = None) -> None:
         self.vehicle = make_transport(parse_connection(connection), self._from_vehicle)
         self.local: Transport = make_transport(Endpoint("udpin", "127.0.0.1", 0), self._from_local)
         self.tlog = VehicleTlog(tlog) if tlog is not None else None
-        self._parsers = {"in": FrameParser(new_mavlink(0, 0)), "out": FrameParser(new_mavlink(0, 0))}
-        self.on_vehicle = on_vehicle  # called whenever the vehicle is heard (the link state)
+        self.on_vehicle = on_vehicle  # called for every valid frame from the vehicle
+        self.signing = signing_key is not None
+        self._to_vehicle = new_mavlink(0, 0)  # encoder of frames to the vehicle (and its parser)
+        if signing_key is not None:
+            setup_signing(self._to_vehicle, SigningConfig(bytes(signing_key)))
+        self._to_local = new_mavlink(0, 0)
+        self._from_v = FrameParser(self._to_vehicle)
+        self._from_l = FrameParser(new_mavlink(0, 0))
+
+    @property
+    def rejected_signature(self) -> int:
+        return self._from_v.stats.bad["signature"]
 
     async def start(self) -> str:
         """Open both sides; returns the MAVSDK URL of the local side."""
@@ -33,22 +48,30 @@ class FrameRelay:
         await self.local.open()
         return f"udpout://127.0.0.1:{self.local.local_port}"
 
-    def _log(self, direction: str, data: bytes) -> None:
-        if self.tlog is not None:
-            for m in self._parsers[direction].feed(data):
-                self.tlog.write(m.get_msgbuf())
-                if direction == "in" and m.get_type() == "HEARTBEAT" and m.type != 6:
-                    self.tlog.known(m.get_srcSystem())  # names run/vehicle-{sysid}.tlog
+    @staticmethod
+    def _encode(mav, m) -> bytes:
+        """``m`` re-encoded by ``mav`` (signed if it signs) under its original source ids."""
+        mav.srcSystem, mav.srcComponent = m.get_srcSystem(), m.get_srcComponent()
+        mav.send(m)
+        return mav.file.take()
 
     def _from_vehicle(self, data: bytes) -> None:
-        if self.on_vehicle is not None:
-            self.on_vehicle()
-        self._log("in", data)
-        self.local.send(data)
+        for m in self._from_v.feed(data):
+            raw = bytes(m.get_msgbuf())
+            if self.tlog is not None:
+                self.tlog.write(raw)
+                if m.get_type() == "HEARTBEAT" and m.type != 6:
+                    self.tlog.known(m.get_srcSystem())  # names run/vehicle-{sysid}.tlog
+            if self.on_vehicle is not None:
+                self.on_vehicle()
+            self.local.send(self._encode(self._to_local, m) if self.signing else raw)
 
     def _from_local(self, data: bytes) -> None:
-        self._log("out", data)
-        self.vehicle.send(data)
+        for m in self._from_l.feed(data):
+            frame = self._encode(self._to_vehicle, m) if self.signing else bytes(m.get_msgbuf())
+            if self.tlog is not None:
+                self.tlog.write(frame)
+            self.vehicle.send(frame)
 
     async def close(self) -> None:
         await self.local.close()
