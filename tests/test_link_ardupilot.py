@@ -441,3 +441,40 @@ def test_prepare_waits_out_the_real_boot_and_takes_home_as_the_origin(tmp_path):
         assert th_boot == pytest.approx(41.0, abs=2.0)  # SITL's figure is the default
     finally:
         th.stop()
+
+
+def test_link_flies_through_mavproxy_as_a_udp_router(emu, tmp_path):
+    """emulator --tcp--> MAVProxy (a real router) --udpout--> our link on udpin: the deployment of
+    a planner beside a ground station."""
+    import subprocess
+    import sys
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
+         f"--out=udpout:127.0.0.1:{port}", f"--state-basedir={tmp_path}", "--daemon", "--nowait",
+         "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(LinkConfig(f"udpin:127.0.0.1:{port}", origin=DEFAULT_HOME,
+                                        speedup=SPEEDUP, connect_timeout_s=150.0), alt=5.0)
+        try:
+            link.set_target(Setpoint(10.0, 10.0, 5.0))
+            await link.wait_state(lambda: math.dist(link.state.position, (10, 10, 5)) < 0.5, 60,
+                                  "arrival")
+            await link.hold()
+            assert math.hypot(v.e - 10.0, v.n - 10.0) < 0.6
+            await link.finish("land")
+            assert v.mode == 9
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
