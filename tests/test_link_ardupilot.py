@@ -478,3 +478,28 @@ def test_link_flies_through_mavproxy_as_a_udp_router(emu, tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_hold_stops_a_moving_stream_where_asked_instead_of_coasting(emu):
+    """A position+velocity stream that stops leaves ArduCopter flying its last velocity for
+    GUID_TIMEOUT (3 s; SITL ended 6.8 m past the last target at 2 m/s). ``hold`` ends the stream
+    with a position-only target: the copter stops at it."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1]))
+        try:
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            while (t := (loop.time() - t0) * SPEEDUP) < 15.0:
+                link.set_target(Setpoint(2.0 * t, 0.0, ALT, 2.0, 0.0, 0.0))
+                await asyncio.sleep(0.05 / SPEEDUP)
+            assert v.ve > 1.5  # moving east at ~2 m/s
+            stop = link.target
+            await link.hold()
+            await asyncio.sleep(6.0 / SPEEDUP)
+            assert abs(v.e - stop.x_m) < 1.5 and abs(v.ve) < 0.3, (v.e, stop.x_m, v.ve)
+        finally:
+            await link.close()
+
+    asyncio.run(go())
