@@ -116,6 +116,24 @@ def test_fence_ignores_an_outside_target_and_stops_a_velocity_at_radius_minus_ma
     assert d.v.mode == 4 and not d.v.fence_breached and len(d.v.statustexts) == texts
 
 
+def test_altitude_fence_uses_the_same_destination_check_and_avoidance():
+    # AC_Fence::check_destination_within_fence covers FENCE_ALT_MAX too; AC_Avoid limits the
+    # climb so the copter stops FENCE_MARGIN below it (the circle figure: 58.2 of 60 m)
+    d = Direct()
+    for name, value in (("FENCE_ENABLE", 1), ("FENCE_TYPE", 1), ("FENCE_ALT_MAX", 20)):
+        d.v.params.set(name, value)
+    d.fly(10.0)
+    d.local(0.0, 0.0, -30.0)  # above the fence: ignored
+    d.run(8.0)
+    assert abs(d.v.alt - 10.0) < 0.2 and d.v.stats.ignored["setpoint_outside_fence"] == 1
+    top = 0.0
+    for _ in range(200):  # climb at 2 m/s, streamed
+        d.local(0, 0, 0, mask=3527, vd=-2.0)
+        d.run(0.1)
+        top = max(top, d.v.alt)
+    assert abs(top - 18.0) < 1.0 and not d.v.fence_breached and d.v.mode == 4
+
+
 # ---------------------------------------------------------------- item 3: boot
 def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
     # SITL: boots when the first client connects; HOME_POSITION from ~20 s, EKF flags 0x33F at
