@@ -30,7 +30,7 @@ from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned, from_degE7, ned_to_enu
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
 from cropduster.link.codec import mavlink as M
-from cropduster.link.tlog import TlogWriter
+from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import make_transport, parse_connection
 from cropduster.link.vehicle import (
     LinkConfig,
@@ -78,14 +78,7 @@ class ArduPilotLink(VehicleLink):
             setup_signing(self.mav, SigningConfig(bytes(cfg.signing_key)))
         self.parser = FrameParser(self.mav)
         self.transport = make_transport(self.endpoint, self._on_bytes)
-        # a tlog path with "{sysid}" opens once the vehicle is known; frames until then wait here
-        self.tlog: TlogWriter | None = None
-        self._tlog_early: list[tuple[float, bytes]] | None = None
-        if cfg.tlog is not None:
-            if "{sysid}" in str(cfg.tlog):
-                self._tlog_early = []
-            else:
-                self.tlog = TlogWriter(cfg.tlog)
+        self.tlog = VehicleTlog(cfg.tlog, cfg.target_system) if cfg.tlog is not None else None
         self.origin: GeoOrigin | None = cfg.origin
         self.target_system: int | None = cfg.target_system
         self.target_component = 1
@@ -98,6 +91,7 @@ class ArduPilotLink(VehicleLink):
         self.target: Setpoint | None = None
         self.sent_setpoints = 0
         self.setpoint_hz = cfg.setpoint_hz  # may be changed while streaming (bench/setpoint_rate.py)
+        self.handler_errors = 0  # telemetry frames whose values could not be used
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
@@ -115,15 +109,6 @@ class ArduPilotLink(VehicleLink):
     def _log(self, frame: bytes) -> None:
         if self.tlog is not None:
             self.tlog.write(frame)
-        elif self._tlog_early is not None and len(self._tlog_early) < 100_000:
-            self._tlog_early.append((time.time(), bytes(frame)))
-
-    def _open_tlog(self) -> None:
-        """Open the ``{sysid}`` tlog now that the vehicle is known, with the frames so far."""
-        self.tlog = TlogWriter(str(self.cfg.tlog).format(sysid=self.target_system))
-        for t, frame in self._tlog_early or ():
-            self.tlog.write(frame, t_s=t)
-        self._tlog_early = None
 
     def _on_bytes(self, data: bytes) -> None:
         for m in self.parser.feed(data):
@@ -136,14 +121,18 @@ class ArduPilotLink(VehicleLink):
         src = m.get_srcSystem()
         if kind == "HEARTBEAT" and self.target_system is None and self._is_autopilot(m):
             self.target_system = src
-            if self._tlog_early is not None:
-                self._open_tlog()
+            if self.tlog is not None:
+                self.tlog.known(src)
         if src != self.target_system:
             return
         self.state.last_telemetry_wall = time.monotonic()
         handler = getattr(self, "_on_" + kind, None)
         if handler is not None:
-            handler(m)
+            try:
+                handler(m)
+            except Exception as exc:  # an odd value in a valid frame must not stop the link
+                self.handler_errors += 1
+                log.warning("vehicle %s: %s not understood: %r (%s)", src, kind, m, exc)
         if self._waiters:
             for pred, fut in list(self._waiters):
                 if not fut.done() and pred(m):
@@ -189,6 +178,8 @@ class ArduPilotLink(VehicleLink):
         lat, lon = from_degE7(m.lat), from_degE7(m.lon)
         if lat == 0.0 and lon == 0.0:
             return  # no position yet
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"lat, lon = {lat!r}, {lon!r}: not a position")
         s = self.state
         x, y, _ = self.origin.to_enu(lat, lon, self.origin.alt_m)
         s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
@@ -366,6 +357,9 @@ class ArduPilotLink(VehicleLink):
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         alt_m = check_altitude(alt_m)
+        if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail (§4a)
+            raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
+                            f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
