@@ -49,7 +49,6 @@ from cropduster.missionfiles.items import (
     FencePolygon,
     MissionItem,
 )
-from cropduster.safety import Geofence
 from cropduster.scenario import build_field_model
 from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 
@@ -164,8 +163,8 @@ class _SprayCheck:
         self.field = f.polygon.buffer(1e-6)
         self.radius = float(mission.vehicles.footprint_radius_m)
         self.zones = shapely.union_all(list(f.no_spray)) if f.no_spray else None
-        fence = Geofence(f.polygon, tuple(f.no_spray))
-        self.off_field = fence._off_field  # noqa: SLF001 - the box minus the field, as the gate
+        off = shapely.box(*f.polygon.bounds).difference(f.polygon)  # as safety.Geofence's gate
+        self.off_field = None if off.is_empty or off.area == 0 else off
         for g in (self.field, self.zones, self.off_field):
             if g is not None:
                 shapely.prepare(g)
