@@ -8,6 +8,7 @@ Everything in cropduster (and the emulator) encodes and decodes through this mod
 from __future__ import annotations
 
 import binascii
+import bisect
 import hashlib
 import os
 import time
@@ -252,7 +253,7 @@ class FrameParser:
         out: list[mavlink.MAVLink_message] = []
         n = len(buf)
         pos = 0
-        cands: np.ndarray | None = None
+        cands: list[int] | None = None
         while pos < n:
             if buf[pos] in (_V1, _V2):
                 r = self._frame_at(pos, out)
@@ -266,10 +267,10 @@ class FrameParser:
             if n - pos < SCAN_MIN:
                 pos = _next_marker(buf, pos + 1, n)
                 continue
-            if cands is None or (len(cands) and cands[-1] <= pos) or not len(cands):
-                cands = _candidates(buf, pos + 1)
-            k = int(np.searchsorted(cands, pos + 1))
-            pos = int(cands[k]) if k < len(cands) else n
+            if cands is None:
+                cands = _candidates(buf, pos + 1).tolist()
+            k = bisect.bisect_left(cands, pos + 1)
+            pos = cands[k] if k < len(cands) else n
         del buf[:pos]
         return out
 
