@@ -173,3 +173,9 @@ def test_x25_crc_matches_pymavlink():
     rnd = os.urandom(600)
     for n in (0, 1, 2, 17, 280, 600):
         assert codec.x25_crc(rnd[:n]) == x25crc(rnd[:n]).crc
+
+
+def test_signing_key_file_is_read_bounded():
+    """A key file that never ends (/dev/zero) is refused after a bounded read, not read forever."""
+    with pytest.raises(ValueError, match="signing_key_file"):
+        codec.signing_key_from_file("/dev/zero")

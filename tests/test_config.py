@@ -303,7 +303,7 @@ def test_errors_show_values_as_written_in_the_file():
         (
             "vehicles",
             "altitude_m, count, footprint_radius_m, initial_m, kp, kv, max_accel_m_s2, max_speed_m_s, "
-            "order, paths_m, payload, spray_max_rate",
+            "order, paths_m, payload, pump_servo, spray_max_rate",
         ),
         (
             "control",

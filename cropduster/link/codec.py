@@ -57,10 +57,14 @@ def signing_key_from_hex(text: str) -> bytes:
     return key
 
 
+KEY_FILE_MAX_BYTES = 256  # more than any key file holds; /dev/zero cannot fill memory
+
+
 def signing_key_from_file(path: str | os.PathLike) -> bytes:
     """A 32-byte signing key from a file holding either 64 hex digits (text) or 32 raw bytes."""
     try:
-        data = open(path, "rb").read()  # noqa: SIM115
+        with open(path, "rb") as fh:  # a bounded read: a key is 32 bytes, or 64 digits and a newline
+            data = fh.read(KEY_FILE_MAX_BYTES + 1)
     except OSError as exc:
         raise ValueError(f"signing_key_file = {str(path)!r}: {exc.strerror or exc}") from None
     if len(data) == 32:
