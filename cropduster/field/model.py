@@ -43,9 +43,18 @@ def _check_number(name: str, value: object) -> float:
     return v
 
 
-def estimate_nbytes(nx: int, ny: int, *, alpha: float = 1.0, beta: float = 2.0,
-                    history: str = "fast", dt: float = 1e-3, steps: int = 0,
-                    tolerance: float = 1e-9, horizon: float | None = None) -> int:
+def estimate_nbytes(
+    nx: int,
+    ny: int,
+    *,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    history: str = "fast",
+    dt: float = 1e-3,
+    steps: int = 0,
+    tolerance: float = 1e-9,
+    horizon: float | None = None,
+) -> int:
     """Bytes a FieldModel on an nx x ny grid will hold (within about 2x of tracemalloc's peak):
     ~16 grid-sized float arrays (state, right-hand side, solver, temporaries); for beta < 2 the
     dense nx^2 + ny^2 operator factors; for alpha < 1 the L1 history, one array per exponential
@@ -286,9 +295,11 @@ class FieldModel:
                 np.maximum(u_new, 0.0, out=u_new)
         hi, lo = float(u_new.max()), float(u_new.min())  # NaN fails both tests below
         if not (hi <= MAX_DENSITY and lo >= -MAX_DENSITY):
-            raise ResultError(f"field density {hi if not hi <= MAX_DENSITY else lo:g} at model t = "
-                              f"{t_new:g}: not a finite result within +-{MAX_DENSITY:g} (check the "
-                              "sources' rates and the model's scales)")
+            raise ResultError(
+                f"field density {hi if not hi <= MAX_DENSITY else lo:g} at model t = "
+                f"{t_new:g}: not a finite result within +-{MAX_DENSITY:g} (check the "
+                "sources' rates and the model's scales)"
+            )
         if self.history is not None:
             self.history.push(u_new - u_old)
         self._u[inner] = u_new
