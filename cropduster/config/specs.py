@@ -52,6 +52,7 @@ HISTORY_KINDS = ("fast", "exact")
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
+ESTIMATOR_KINDS = ("model", "readings")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 AUTOPILOTS = ("ardupilot", "px4")
 SPRAY_COMMANDS = ("servo", "sprayer")
@@ -254,11 +255,17 @@ class SensorSpec:
     collocated: bool = False
     mesh: tuple[int, int] | None = None
     csv: str | None = None
+    max_age_s: float | None = None  # readings this far behind the newest are stale (default 10 periods)
+    clock_tolerance_s: float | None = None  # how far past "now" a reading may be stamped (default 1 period)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
         _nonneg("sensors.noise_std", self.noise_std)
         _positive("sensors.period_s", self.period_s)
+        for key, periods in (("max_age_s", 10.0), ("clock_tolerance_s", 1.0)):
+            v = getattr(self, key)
+            v = periods * self.period_s if v is None else _positive(f"sensors.{key}", v)
+            object.__setattr__(self, key, v)
         _boolean("sensors.collocated", self.collocated)
 
     @property
@@ -282,6 +289,13 @@ class VehicleSpec:
     footprint_radius_m: float = 1.0
     altitude_m: float = 5.0
     paths_m: tuple[np.ndarray, ...] | None = None
+    # safety and refill (cropduster.safety, cropduster.control): setpoints stay fence_margin_m
+    # inside the field; 0 = no separation rule; a drone silent for link_timeout_s is treated as
+    # lost; refill_s on the ground at home
+    fence_margin_m: float = 0.0
+    min_separation_m: float = 0.0
+    link_timeout_s: float = 1.0
+    refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
 
     def __post_init__(self) -> None:
@@ -304,6 +318,12 @@ class VehicleSpec:
         _nonneg("vehicles.payload", self.payload)
         _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
         _positive("vehicles.altitude_m", self.altitude_m)
+        _nonneg("vehicles.fence_margin_m", self.fence_margin_m)
+        _nonneg("vehicles.min_separation_m", self.min_separation_m)
+        if not 0.0 < _real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
+            raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
+                              "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
+        _nonneg("vehicles.refill_s", self.refill_s)
         _integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
@@ -344,6 +364,11 @@ class ControlSpec:
     swath_m: float = 1.0
     motion: str = "cvt"
     radius_rule: str = "exact"
+    # what the CVT weights and spray laws read: "model" (cropduster.estimator) or "readings"
+    # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
+    # pesticide applied per node over the run; None = no guard)
+    estimator: str = "readings"
+    max_dose: float | None = None
 
     def __post_init__(self) -> None:
         law = _string("control.law", self.law)
@@ -365,6 +390,9 @@ class ControlSpec:
         _positive("control.swath_m", self.swath_m)
         _choice("control.motion", self.motion, MOTION_KINDS)
         _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
+        _choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
+        if self.max_dose is not None:
+            _positive("control.max_dose", self.max_dose)
 
 
 @dataclass(frozen=True)
