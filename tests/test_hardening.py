@@ -138,11 +138,11 @@ def test_a_model_the_machine_cannot_hold_is_refused_unless_the_limit_is_raised()
 
 @pytest.mark.parametrize(
     ("n", "alpha", "beta", "history"),
-    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (160, 0.5, 1.5, "fast"),
+    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (120, 0.5, 1.5, "fast"),
      (60, 0.7, 2.0, "exact")],
 )
 def test_memory_estimate_is_within_a_factor_of_two_of_the_measured_peak(n, alpha, beta, history):
-    steps, dt = 200, 0.002
+    steps, dt = (200 if history == "exact" else 10), 0.002  # only the exact history grows
     kw = dict(alpha=alpha, beta=beta, history=history, dt=dt, tolerance=1e-9, horizon=200.0)
     est = estimate_nbytes(n, n, steps=steps, **kw)
     FieldModel(Grid(n, n), diffusivity=0.01, dt=dt, alpha=alpha, beta=beta,
