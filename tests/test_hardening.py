@@ -199,3 +199,21 @@ def test_a_non_finite_density_stops_the_field_model():
     assert math.isfinite(m.amount())
     with np.errstate(all="ignore"), pytest.raises(ResultError):
         m.step()
+
+
+@pytest.mark.parametrize(("name", "content", "reason"), [
+    ("deep.plan", b'{"a":' * 5000, "RecursionError"),
+    ("digits.plan", b'{"x": ' + b"9" * 5000 + b"}", "ValueError"),
+    ("bad.plan", b'{"fileType": "Plan\xed"}', "not UTF-8"),
+])
+def test_bad_plan_files_are_named(tmp_path, name, content, reason):
+    """The flight-plan reader (QGC .plan JSON) shares the side files' defects: recursion and
+    4300-digit errors leaked as tracebacks."""
+    from cropduster.missionfiles import read_mission_file
+    from cropduster.missionfiles.items import MissionFileError
+
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(MissionFileError, match=reason):
+        read_mission_file(tmp_path / name)
+    with pytest.raises(MissionFileError, match="not a regular file"):
+        read_mission_file("/dev/zero")  # read as a whole before: it never ends

@@ -109,15 +109,15 @@ class DroneMission:
 
 def read_mission_file(path: str | Path) -> DroneMission:
     """A .plan (QGroundControl JSON) or .waypoints/.txt (QGC WPL 110) file -> DroneMission."""
+    from cropduster.config.readers import MAX_SIDE_FILE_BYTES, read_text
+    from cropduster.errors import ConfigError
     from cropduster.missionfiles import qgc_plan, wpl
 
     p = Path(path)
-    try:
-        head = p.read_text(encoding="utf-8")[:64]
-    except OSError as exc:
-        raise MissionFileError(p, "file", str(p), f"cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise MissionFileError(p, "file", str(p), "not text") from None
+    try:  # a regular UTF-8 file under the side-file limit (not /dev/zero, a FIFO, 5 GB)
+        head = read_text("file", p, MAX_SIDE_FILE_BYTES)[:64]
+    except ConfigError as exc:
+        raise MissionFileError(p, "file", str(p), exc.reason) from None
     if head.lstrip().startswith("{"):
         return qgc_plan.read_plan(p)
     if head.startswith("QGC WPL"):

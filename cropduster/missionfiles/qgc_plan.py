@@ -96,6 +96,9 @@ def read_plan(path: Path) -> DroneMission:
         tree = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise MissionFileError(path, "file", f"line {exc.lineno}", f"not JSON: {exc.msg}") from None
+    except (ValueError, RecursionError) as exc:  # > 4300-digit integers, nesting too deep
+        raise MissionFileError(path, "file", str(path), f"not usable JSON: {type(exc).__name__}") \
+            from None
     if not isinstance(tree, dict) or tree.get("fileType") != "Plan":
         raise MissionFileError(path, "fileType", tree.get("fileType") if isinstance(tree, dict)
                                else None, "must be 'Plan'")
