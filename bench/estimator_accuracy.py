@@ -21,8 +21,8 @@ def main() -> None:
     ap.add_argument("--mission", default="missions/paper-example-1.toml")
     args = ap.parse_args()
     snaps = list(np.arange(0.5, args.t_end + 1e-9, 0.5))
-    print("| sensors | noise | sigma | estimate block / node | linear block / node | RBF block / node (smoothing) "
-          "| est / best baseline (block) | coverage +-2 std |")
+    print("| sensors | noise | sigma | estimate block / node | linear block / node "
+          "| RBF block / node (smoothing) | est / best baseline (block) | coverage +-2 std |")
     print("|---|---|---|---|---|---|---|---|")
     for mesh in (29, 8):
         m = load_mission(args.mission, [f"sensors.mesh=[{mesh},{mesh}]", f"run.t_end={args.t_end}"])

@@ -46,6 +46,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import scipy.sparse as sp
 from scipy.linalg import cho_factor, cho_solve, lapack
+from threadpoolctl import ThreadpoolController
 
 from cropduster.config import Mission
 from cropduster.field import Grid, Spray
@@ -56,6 +57,10 @@ from cropduster.sensors import Checked, ReadingValidator
 __all__ = ["Estimator"]
 
 _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
+# The analysis matrices are small (<= 576^2): one BLAS thread is as fast as many on an idle machine,
+# and many threads on a loaded 2-core one were measured 200x slower (a 576^2 Cholesky 2 s vs 8 ms).
+_BLAS = ThreadpoolController()
+_REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
 
 
@@ -94,7 +99,7 @@ class Estimator:
     """The pest density estimate of one mission from its ground-sensor readings (see module doc)."""
 
     def __init__(self, mission: Mission, *, correlation_length: float | None = None,
-                 max_control_nodes: int = 24) -> None:
+                 max_control_nodes: int = 21) -> None:
         self.mission = mission
         f = mission.field
         self._ts = float(f.time_scale_s)
@@ -139,6 +144,7 @@ class Estimator:
         self._excess_n = 0
         self._peak = 0.0  # largest |reading| seen
         self._layout: tuple[bytes, sp.csr_matrix, np.ndarray] | None = None
+        self._factor: tuple | None = None  # (Cholesky of the analysis matrix, r, p_f, p_a) reused
         self.last: Checked = Checked()
         self._mean = np.array(self.model.values, dtype=float)
         self._std = np.zeros(g.shape)
@@ -191,7 +197,8 @@ class Estimator:
         predicted = self._advance(t_s / self._ts, t_obs, obs_fine, obs_ctrl, sprays)
         self.t_s = t_s
         if n:
-            self._analyse(val, val - predicted, obs_ctrl)
+            with _BLAS.limit(limits=1, user_api="blas"):
+                self._analyse(val, val - predicted, obs_ctrl)
         elif self._excess_n:  # nothing read: the uncertainty grows as in a forecast
             self._p = np.minimum(self._p + self._q, self._peak**2 + self._sigma_o() ** 2)
             self._std = np.sqrt(self._prolong @ self._p).reshape(self.grid.shape)
@@ -247,6 +254,7 @@ class Estimator:
         g = (h @ self._prolong).tocsr()
         self._layout = (key, h, g)
         self._gtg = None
+        self._factor = None
         return h, g
 
     def _prior_precision(self) -> np.ndarray:
@@ -262,6 +270,13 @@ class Estimator:
         s = np.sqrt(np.diag(cov))
         self._correlation = cov / s[:, None] / s[None, :]
         return q * s[:, None] * s[None, :]
+
+    @staticmethod
+    def _moved(p_f: np.ndarray, used: np.ndarray) -> bool:
+        """Did the variances that matter (> 1e-4 of the largest) move by more than _REFACTOR (rms of
+        the log ratio)? The innovations' own sampling noise moves single nodes by ~10 % each update."""
+        big = np.maximum(p_f, used) > 1e-4 * p_f.max()
+        return not big.any() or float(np.sqrt(np.mean(np.log(p_f[big] / used[big]) ** 2))) > _REFACTOR
 
     def _sigma_o(self) -> float:
         if self.noise_std > 0:
@@ -289,12 +304,16 @@ class Estimator:
         self._q = q
         cap = self._peak**2 + r
         p_f = np.minimum(self._p + q, cap)
-        dinv = 1.0 / np.sqrt(p_f)
-        a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
-        c, lower = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
-        dc = cho_solve((c, lower), g.T @ d / r, check_finite=False)
-        inv, info = lapack.dpotri(c, lower=0, overwrite_c=False)
-        p_a = np.clip(np.diag(inv).copy(), 0.0, p_f) if info == 0 else p_f
+        f = self._factor
+        if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]):
+            dinv = 1.0 / np.sqrt(p_f)
+            a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
+            c, _ = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
+            inv, info = lapack.dpotri(c, lower=0, overwrite_c=False)
+            p_a = np.clip(np.diag(inv).copy(), 0.0, p_f) if info == 0 else p_f
+            f = self._factor = (c, r, p_f, p_a)
+        c, r, p_f, p_a = f  # a gain from a nearby variance is still a valid (slightly suboptimal) gain
+        dc = cho_solve((c, False), g.T @ d / r, check_finite=False)
         reduction = 1.0 - p_a / p_f
         self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
         left = 1.0 - self._released_fraction[min(self._since, self._w)]

@@ -20,7 +20,8 @@ from cropduster.field import Grid, Spray
 from cropduster.scenario import build_field_model, sensor_positions_model
 from cropduster.sensors import Reading
 
-__all__ = ["Accuracy", "Snapshot", "accuracy", "peak_reading", "truth_run", "block_error", "node_error", "linear_baseline", "rbf_baseline"]
+__all__ = ["Accuracy", "Snapshot", "accuracy", "block_error", "linear_baseline", "node_error",
+           "peak_reading", "rbf_baseline", "truth_run"]
 
 
 @dataclass

@@ -15,15 +15,15 @@ Unix time from a real gateway. Both differ from the mission clock by a constant 
 ``o = t_sensor - t_mission``, which is measured from the readings themselves: at the first update that
 carries finite readings, ``o = median(t of that batch) - t_s`` (the batch is taken as "now"; the median
 ignores a few wrongly stamped readings), and it stays fixed: one sensor with a fast clock cannot drag
-it. A reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now). So a Unix-time gateway and a simulated-seconds
-gateway give the same mission times, hence the same estimate. Gateways are assumed to keep a steady
+it. A reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as
+now). So a Unix-time gateway and a simulated-seconds gateway give the same mission times, hence the
+same estimate. Gateways are assumed to keep a steady
 clock (drift well below the tolerance over a mission).
 """
 
 from __future__ import annotations
 
 import math
-import statistics
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -71,6 +71,7 @@ class ReadingValidator:
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
         self._last: dict[int | str, float] = {}  # sensor -> t of its last accepted reading
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason
+        self._last_layout: tuple[bytes, list[bool]] | None = None  # positions -> inside, last batch
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings."""
@@ -78,28 +79,41 @@ class ReadingValidator:
 
         out = Checked()
         items = list(readings)
-        finite = [r for r in items if self._finite(r)]
+        finite = [r for r in items if type(r) is Reading or self._finite(r)]  # a Reading checked itself
+        t = np.array([float(r.t) for r in finite])
         if self.offset_s is None and finite:
-            self.offset_s = statistics.median(float(r.t) for r in finite) - t_s
-        inside = self._inside(finite)
-        now_sensor = t_s + (self.offset_s or 0.0)
-        ok_time = [r for r, ins in zip(finite, inside, strict=True)
-                   if ins and float(r.t) <= now_sensor + self.tolerance_s]
-        newest = max([self.newest_s, *(float(r.t) for r in ok_time)])
-        where = dict(zip(map(id, finite), inside, strict=True))
+            self.offset_s = float(np.median(t)) - t_s
+        limit = t_s + (self.offset_s or 0.0) + self.tolerance_s
+        inside = np.asarray(self._inside(finite), dtype=bool)
+        timely = inside & (t <= limit)
+        newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
+        value = np.array([float(r.value) for r in finite])
+        # the first failing check names the reason; duplicate/out-of-order need the loop below
+        early = np.select([~inside, t > limit, t < newest - self.max_age_s,
+                           value < -3.0 * self.noise_std], ["outside", "future", "stale", "negative"], "")
+        pos = {id(r): k for k, r in enumerate(finite)}
+        last, counts = self._last, self.counts
         for r in items:
-            reason = self._reason(r, where, now_sensor, newest)
-            if reason is not None:
+            k = pos.get(id(r))
+            if k is None:
+                reason = "non-finite"
+            else:
+                reason = early[k]
+                tk = t[k]
+                before = last.get(r.sensor)
+                if reason in ("", "negative") and before is not None and tk <= before:
+                    reason = "duplicate" if tk == before else "out-of-order"
+            if reason:
                 out.rejected.append((r, reason))
-                self.counts[reason] += 1
+                counts[reason] += 1
                 continue
-            t = float(r.t)
-            self._last[r.sensor] = t
-            self.newest_s = max(self.newest_s, t)
-            out.accepted.append(r if isinstance(r, Reading) else Reading(r.sensor, t, float(r.x_m),
-                                                                          float(r.y_m), float(r.value)))
-            out.t_mission_s.append(min(t - self.offset_s, t_s))
-            self.counts["accepted"] += 1
+            tk = float(tk)
+            last[r.sensor] = tk
+            out.accepted.append(r if type(r) is Reading else Reading(r.sensor, tk, float(r.x_m),
+                                                                     float(r.y_m), float(r.value)))
+            out.t_mission_s.append(min(tk - self.offset_s, t_s))
+        counts["accepted"] += len(out.accepted)
+        self.newest_s = max([self.newest_s, *(r.t for r in out.accepted)])
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -114,24 +128,9 @@ class ReadingValidator:
     def _inside(self, finite: list) -> list[bool]:
         if not finite:
             return []
-        pts = shapely.points(np.array([[float(r.x_m), float(r.y_m)] for r in finite]))
-        return [bool(b) for b in shapely.covers(self._polygon, pts)]
-
-    def _reason(self, r: object, inside: dict[int, bool], now_sensor: float, newest: float) -> str | None:
-        if id(r) not in inside:
-            return "non-finite"
-        if not inside[id(r)]:
-            return "outside"
-        t = float(r.t)
-        if t > now_sensor + self.tolerance_s:
-            return "future"
-        if t < newest - self.max_age_s:
-            return "stale"
-        last = self._last.get(r.sensor)
-        if last is not None and t == last:
-            return "duplicate"
-        if last is not None and t < last:
-            return "out-of-order"
-        if float(r.value) < -3.0 * self.noise_std:
-            return "negative"
-        return None
+        xy = np.array([[float(r.x_m), float(r.y_m)] for r in finite])
+        key = xy.tobytes()
+        if self._last_layout is None or self._last_layout[0] != key:  # static sensors: computed once
+            inside = shapely.covers(self._polygon, shapely.points(xy)).tolist()
+            self._last_layout = (key, inside)
+        return self._last_layout[1]
