@@ -8,11 +8,11 @@ import pytest
 
 from cropduster.config import load_mission
 from cropduster.estimator import Estimator
+from cropduster.estimator_eval import square_mission as case
 from cropduster.estimator_eval import truth_run
 from cropduster.field import Spray
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Reading
-from tests.estimator_cases import case
 
 ORDERS = [
     (1.0, 2.0, "neumann"),

@@ -8,8 +8,8 @@ from types import SimpleNamespace
 import pytest
 
 from cropduster.estimator import Estimator
+from cropduster.estimator_eval import square_mission as case
 from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator
-from tests.estimator_cases import case
 
 # field: 100 m x 50 m (scale 100: 1 x 0.5 model units); period 2 s, so max age 20 s, tolerance 2 s
 NOISE = 0.1
