@@ -312,9 +312,12 @@ class Estimator:
             inv, info = lapack.dpotri(c, lower=0, overwrite_c=False)
             p_a = np.clip(np.diag(inv).copy(), 0.0, p_f) if info == 0 else p_f
             f = self._factor = (c, r, p_f, p_a)
-        c, r, p_f, p_a = f  # a gain from a nearby variance is still a valid (slightly suboptimal) gain
+        # a gain from nearby variances is still a valid (slightly suboptimal) gain; the variance
+        # reduction it achieves is carried over node by node
+        c, r, p_used, p_a_used = f
         dc = cho_solve((c, False), g.T @ d / r, check_finite=False)
-        reduction = 1.0 - p_a / p_f
+        reduction = 1.0 - p_a_used / p_used
+        p_a = p_f * (1.0 - reduction)
         self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         self._pending = left * self._pending + dc

@@ -1,7 +1,7 @@
 """Measuring an estimate against the truth: a truth run with sensor sampling, the two baselines
 (linear interpolation with nearest outside the hull; smoothed thin-plate RBF), and the error norms.
 
-The truth is the mission's FieldModel *with* its sources (``build_field_model``), sampled bilinearly
+The truth is cropduster.world's TruthWorld (the mission's FieldModel *with* its sources), sampled
 at the sensors every ``sensors.period_s`` with Gaussian noise of ``sensors.noise_std``. Errors:
 ``block_error`` is the relative L1 error of the density averaged over square blocks (0.1 x 0.1 of
 the unit square by default: swath-sized), ``node_error`` the relative L2 error at the grid nodes.
@@ -17,8 +17,9 @@ from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator, RBFIn
 
 from cropduster.config import Mission, loads_mission
 from cropduster.field import Grid, Spray
-from cropduster.scenario import build_field_model, sensor_positions_model
-from cropduster.sensors import Reading
+from cropduster.scenario import sensor_positions_model
+from cropduster.sensors import ReadingBatch
+from cropduster.world import TruthWorld
 
 __all__ = ["Accuracy", "Snapshot", "accuracy", "block_error", "disc_amounts", "linear_baseline", "node_error",
            "peak_reading", "rbf_baseline", "square_mission", "truth_run"]
@@ -30,35 +31,28 @@ class Snapshot:
 
     t_s: float
     truth: np.ndarray
-    readings: list[Reading]
+    readings: ReadingBatch
     positions_model: np.ndarray
     values: np.ndarray
 
 
 def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
               clock_offset_s: float = 0.0, sprays: Sequence[Spray] = ()) -> Iterator[Snapshot]:
-    """Step the truth (the mission's sources, and ``sprays`` as sinks all along) and yield the
-    readings of every period, stamped ``t + clock_offset_s`` on the sensor clock (e.g. 1.7e9 for
-    a Unix-time gateway)."""
-    truth = build_field_model(mission)
+    """Step the truth world (cropduster.world: the mission's sources, and ``sprays`` as sinks all
+    along) and yield its sample of every sensor period, stamped ``t + clock_offset_s`` on the sensor
+    clock (e.g. 1.7e9 for a Unix-time gateway)."""
+    world = TruthWorld(mission, seed=seed)
     ts = float(mission.field.time_scale_s)
-    pos_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
-    pos = sensor_positions_model(mission)
-    noise = float(mission.sensors.noise_std)
-    rng = np.random.default_rng(seed)
     period = float(mission.sensors.period_s)
     t_end = float(mission.run.t_end if t_end_s is None else t_end_s)
     n = 1
     while n * period <= t_end + 1e-9:
         t_s = n * period
-        truth.advance(t_s / ts, sprays=sprays)
-        vals = truth.sample(pos)
-        if noise > 0:
-            vals = vals + rng.normal(0.0, noise, vals.shape)
-        t_stamp = t_s + clock_offset_s
-        readings = [Reading(k, t_stamp, float(x), float(y), float(v))
-                    for k, ((x, y), v) in enumerate(zip(pos_m, vals, strict=True))]
-        yield Snapshot(t_s, np.array(truth.values), readings, pos, vals)
+        world.model.advance(t_s / ts, sprays=sprays)
+        batch = world.sample()
+        stamped = ReadingBatch(t_s + clock_offset_s, batch.sensors, batch.positions_m, batch.values)
+        yield Snapshot(t_s, np.array(world.model.values), stamped,
+                       sensor_positions_model(mission), np.array(batch.values))
         n += 1
 
 

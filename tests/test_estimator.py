@@ -106,7 +106,7 @@ def test_std_is_lower_near_readings():
     m = case(alpha=0.8, nx=30, noise=0.5)
     est = Estimator(m)
     pos = [(0.2, 0.2), (0.25, 0.3), (0.3, 0.2)]
-    for n in range(1, 20):
+    for n in range(1, 61):
         est.update(n * 0.02, [Reading(k, n * 0.02, x, y, 2.0 + 0.1 * k) for k, (x, y) in enumerate(pos)])
     g = est.grid
     near = est.std[round(0.25 / g.hy), round(0.25 / g.hx)]
