@@ -183,13 +183,9 @@ class Estimator:
             raise ValueError(f"t_s = {t_s!r}: must be finite and not before the estimate's {self.t_s!r}")
         checked = self.validator.check(readings, t_s)
         self.last = checked
-        n = len(checked.accepted)
-        pos = np.empty((n, 2))
-        val = np.empty(n)
-        for k, r in enumerate(checked.accepted):
-            pos[k] = (r.x_m, r.y_m)
-            val[k] = r.value
-        pos = self.mission.field.to_model(pos).reshape(-1, 2)
+        n = len(checked)
+        val = checked.values
+        pos = self.mission.field.to_model(checked.positions_m).reshape(-1, 2)
         np.clip(pos[:, 0], 0.0, self.grid.width, out=pos[:, 0])
         np.clip(pos[:, 1], 0.0, self.grid.height, out=pos[:, 1])
         t_obs = np.asarray(checked.t_mission_s, dtype=float) / self._ts

@@ -35,7 +35,7 @@ import shapely
 from cropduster.config import Mission
 
 if TYPE_CHECKING:
-    from cropduster.sensors import Reading
+    from cropduster.sensors import Reading  # noqa: F401 (annotations)
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
@@ -49,12 +49,25 @@ def _finite_number(v: object) -> bool:
 
 @dataclass
 class Checked:
-    """One batch after validation: accepted readings with their mission times (s), rejected ones
-    with their reasons (nothing is dropped silently)."""
+    """One batch after validation: the accepted readings as arrays (positions in local metres,
+    values, mission times in s), the rejected ones with their reasons (nothing dropped silently)."""
 
-    accepted: list[Reading] = field(default_factory=list)
+    positions_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    values: np.ndarray = field(default_factory=lambda: np.zeros(0))
     t_mission_s: list[float] = field(default_factory=list)
     rejected: list[tuple[object, str]] = field(default_factory=list)
+    _accepted: list = field(default_factory=list, repr=False)  # Readings, or (sensor, t) of a batch
+
+    @property
+    def accepted(self) -> list[Reading]:
+        """The accepted readings as Reading objects (built on demand for a ReadingBatch)."""
+        from cropduster.sensors import Reading
+
+        return [a if isinstance(a, Reading) else Reading(a[0], a[1], float(x), float(y), float(v))
+                for a, (x, y), v in zip(self._accepted, self.positions_m, self.values, strict=True)]
+
+    def __len__(self) -> int:
+        return len(self.values)
 
 
 class ReadingValidator:
@@ -74,46 +87,62 @@ class ReadingValidator:
         self._last_layout: tuple[bytes, list[bool]] | None = None  # positions -> inside, last batch
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
-        """Validate a batch received by mission time ``t_s``; never raises on bad readings."""
-        from cropduster.sensors import Reading  # sensors re-exports this module: import when used
+        """Validate a batch received by mission time ``t_s``; never raises on bad readings.
+        A ``cropduster.sensors.ReadingBatch`` is checked as arrays (the fast path)."""
+        from cropduster.sensors import Reading, ReadingBatch  # sensors re-exports this module
 
-        out = Checked()
-        items = list(readings)
-        finite = [r for r in items if type(r) is Reading or self._finite(r)]  # a Reading checked itself
-        t = np.array([float(r.t) for r in finite])
-        if self.offset_s is None and finite:
-            self.offset_s = float(np.median(t)) - t_s
+        if isinstance(readings, ReadingBatch):
+            items: list = list(readings.sensors)
+            n = len(items)
+            t = np.full(n, readings.t)
+            xy = np.array(readings.positions_m, dtype=float).reshape(-1, 2)
+            value = np.array(readings.values, dtype=float)
+            finite = np.isfinite(xy).all(axis=1) & np.isfinite(value)
+            sensors = items
+        else:
+            items = list(readings)
+            n = len(items)
+            finite = np.array([type(r) is Reading or self._finite(r) for r in items], dtype=bool)
+            rows = [(float(r.t), float(r.x_m), float(r.y_m), float(r.value)) if ok else (0.0,) * 4
+                    for r, ok in zip(items, finite, strict=True)]
+            arr = np.array(rows, dtype=float).reshape(-1, 4)
+            t, xy, value = arr[:, 0], arr[:, 1:3], arr[:, 3]
+            sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
+        if self.offset_s is None and finite.any():
+            self.offset_s = float(np.median(t[finite])) - t_s
         limit = t_s + (self.offset_s or 0.0) + self.tolerance_s
-        inside = np.asarray(self._inside(finite), dtype=bool)
+        inside = np.zeros(n, dtype=bool)
+        inside[finite] = self._inside(xy[finite])
         timely = inside & (t <= limit)
         newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
-        value = np.array([float(r.value) for r in finite])
         # the first failing check names the reason; duplicate/out-of-order need the loop below
-        early = np.select([~inside, t > limit, t < newest - self.max_age_s,
-                           value < -3.0 * self.noise_std], ["outside", "future", "stale", "negative"], "")
-        pos = {id(r): k for k, r in enumerate(finite)}
+        early = np.select([~finite, ~inside, t > limit, t < newest - self.max_age_s,
+                           value < -3.0 * self.noise_std],
+                          ["non-finite", "outside", "future", "stale", "negative"], "").tolist()
+        batch = isinstance(readings, ReadingBatch)
         last, counts = self._last, self.counts
-        for r in items:
-            k = pos.get(id(r))
-            if k is None:
-                reason = "non-finite"
-            else:
-                reason = early[k]
-                tk = t[k]
-                before = last.get(r.sensor)
-                if reason in ("", "negative") and before is not None and tk <= before:
-                    reason = "duplicate" if tk == before else "out-of-order"
+        keep, rejected = [], []
+        tl = t.tolist()
+        for k in range(n):
+            reason = early[k]
+            if reason in ("", "negative"):
+                before = last.get(sensors[k])
+                if before is not None and tl[k] <= before:
+                    reason = "duplicate" if tl[k] == before else "out-of-order"
             if reason:
-                out.rejected.append((r, reason))
                 counts[reason] += 1
+                what = (sensors[k], tl[k], *xy[k].tolist(), float(value[k])) if batch else items[k]
+                rejected.append((what, reason))
                 continue
-            tk = float(tk)
-            last[r.sensor] = tk
-            out.accepted.append(r if type(r) is Reading else Reading(r.sensor, tk, float(r.x_m),
-                                                                     float(r.y_m), float(r.value)))
-            out.t_mission_s.append(min(tk - self.offset_s, t_s))
-        counts["accepted"] += len(out.accepted)
-        self.newest_s = max([self.newest_s, *(r.t for r in out.accepted)])
+            last[sensors[k]] = tl[k]
+            keep.append(k)
+        out = Checked(xy[keep], value[keep], np.minimum(t[keep] - (self.offset_s or 0.0), t_s).tolist(),
+                      rejected)
+        out._accepted = [items[k] if not batch and type(items[k]) is Reading else (sensors[k], tl[k])
+                         for k in keep]
+        counts["accepted"] += len(keep)
+        if keep:
+            self.newest_s = max(self.newest_s, float(t[keep].max()))
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -125,10 +154,9 @@ class ReadingValidator:
         except AttributeError:
             return False
 
-    def _inside(self, finite: list) -> list[bool]:
-        if not finite:
+    def _inside(self, xy: np.ndarray) -> list[bool]:
+        if not len(xy):
             return []
-        xy = np.array([[float(r.x_m), float(r.y_m)] for r in finite])
         key = xy.tobytes()
         if self._last_layout is None or self._last_layout[0] != key:  # static sensors: computed once
             inside = shapely.covers(self._polygon, shapely.points(xy)).tolist()

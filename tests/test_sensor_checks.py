@@ -83,3 +83,26 @@ def test_the_estimator_counts_and_survives_garbage():
     assert est.counts["accepted"] == len(est.last.accepted) >= 1
     assert sum(est.counts.values()) == len(BAD) + 3  # every item accounted for
     assert est.counts["non-finite"] >= 6 and (est.mean >= 0).all() and est.amount() > 0
+
+
+def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
+    """The array fast path (ReadingBatch) and the per-reading path agree, reason by reason."""
+    import numpy as np
+
+    from cropduster.sensors import ReadingBatch
+
+    ids = (1, 2, 3, 4, 2, 5, 1)
+    pos = np.array([[10, 10], [20, 10], [150, 10], [30, 10], [20, 10], [40, 10], [50, 10]], dtype=float)
+    val = np.array([1.0, math.nan, 1.0, -1.0, 2.0, 0.5, 1.0])
+    a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
+    for t in (100.0, 102.0):
+        got_a = a.check(ReadingBatch(t, ids, pos, val), t_s=t)
+        got_b = b.check([_raw(s, t, x, y, v) for s, (x, y), v in zip(ids, pos.tolist(), val, strict=True)],
+                        t_s=t)
+        assert [r for _, r in got_a.rejected] == [r for _, r in got_b.rejected]
+        assert got_a.t_mission_s == got_b.t_mission_s
+        np.testing.assert_array_equal(got_a.positions_m, got_b.positions_m)
+        assert got_a.accepted == got_b.accepted
+    assert a.counts == b.counts
+    assert a.counts["negative"] == 2 and a.counts["outside"] == 2 and a.counts["non-finite"] == 2
+    assert a.counts["duplicate"] == 2 and a.counts["accepted"] == 6
