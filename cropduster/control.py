@@ -7,9 +7,10 @@ second-order vehicles one control period toward their goals (the setpoints), run
 and link state machine, and passes everything through the safety layer (cropduster.safety).
 
 Density sources (one small protocol, `DensitySource`): "readings" is the paper's, the latest raw
-reading of every sensor at its position; "model" is cropduster.estimator's estimate sampled at
-the grid nodes inside the field. CVT weights and spray laws read whichever the mission chose
-(`control.estimator`).
+reading of every sensor at its position; "model" (the default for new missions) is
+cropduster.estimator's estimate, updated every tick with the readings and the sprays released
+since the last tick, and sampled at the grid nodes inside the field. CVT weights and spray laws
+read whichever the mission chose (`control.estimator`); the paper missions keep "readings".
 
 Per drone state machine: FLYING (guided, in the coverage while its link is up) -> tank dry ->
 PUMP_OFF, EXCLUDE, RTL (the autopilot returns home and lands) -> landed -> after
@@ -446,11 +447,16 @@ class Controller:
                         for i, r in enumerate(cmd.rates) if r > 0]
         return cmd
 
+    def ingest(self, t_s: float, readings: Sequence[Reading]) -> None:
+        """Bring the density source to t_s: these readings and the sprays released since the
+        last tick (step does this first; call it alone for readings after the last command)."""
+        self.density.update(t_s, readings, self._sprays)
+        self._sprays = []
+
     def _decide(self, t_s: float, obs: Observations) -> Commands:
         n = self.n
         t = t_s / self.ts  # model time
-        self.density.update(t_s, obs.readings, self._sprays)
-        self._sprays = []
+        self.ingest(t_s, obs.readings)
         events = self._transitions(t_s, obs)
         members = self._members
         active = t >= self._start - self._eps

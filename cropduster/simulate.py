@@ -274,6 +274,9 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
             ground = np.array(batch.values[:n_ground])
             yield SampleEvent(t * ts, ground, float(np.sum(ground)), world.amount())
         if t >= t_end - dt / 2:
+            if ctrl is not None and len(batch):  # the last sample reaches the estimate too
+                ctrl.ingest(t * ts, batch)
+                yield from _estimate(ctrl, t * ts)
             return
         sprayed_at = team.positions_m.copy()
         if ctrl is None:
@@ -287,10 +290,8 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
         if cmd.goal_update is not None:
             u = cmd.goal_update
             yield GoalEvent(t * ts, sprayed_at, u.goals_m.copy(), u.clamps, u.sensors_read)
-        est = getattr(ctrl.density, "estimator", None)
-        if est is not None and len(batch):
-            yield EstimateEvent(t * ts, float(est.amount()), np.array(est.mean),
-                                np.array(est.std))
+        if len(batch):
+            yield from _estimate(ctrl, t * ts)
         removed = world.step(sprayed_at, cmd.rates)
         team.apply(t * ts, cmd, dt_s, dt)
         t = float(world.model.t)
@@ -300,6 +301,13 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
                         cmd.goals_m.copy(), cmd.rates.copy(), removed, team.payload.copy(),
                         world.model.values.copy(), sprayed_at, fenced, cmd.events,
                         cmd.interventions, cmd.in_coverage.copy())
+
+
+def _estimate(ctrl: Controller, t_s: float) -> Iterator[EstimateEvent]:
+    """The controller's estimate now, when its density source is the model estimator."""
+    est = getattr(ctrl.density, "estimator", None)
+    if est is not None:
+        yield EstimateEvent(t_s, float(est.amount()), np.array(est.mean), np.array(est.std))
 
 
 def simulate(

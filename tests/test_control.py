@@ -136,3 +136,35 @@ def test_readings_density_keeps_the_latest_reading_of_each_sensor() -> None:
     # a whole batch of the same sensors replaces every value (the fast path)
     d.update(2.0, ReadingBatch(2.0, (0, 1, 2, "drone-1"), pts, [0.0, 0.1, 0.2, 0.3]))
     np.testing.assert_array_equal(d.density()[1], [0.0, 0.1, 0.2, 0.3])
+
+
+def test_the_model_estimator_drives_the_cvt_and_is_reported_beside_the_truth() -> None:
+    """control.estimator = "model": the goals are the CVT of the estimate at the grid nodes in
+    the field (recomputed here from the estimate the loop reported at that tick), the estimate
+    never sees the mission's source, and summary.json carries its amount beside the truth's."""
+    from cropduster import coverage
+    from cropduster.scenario import build_grid
+    from cropduster.simulate import EstimateEvent, simulate
+
+    m = small(sets=("control.estimator='model'", "run.t_end=0.6"))
+    grid = build_grid(m)
+    nodes = m.field.to_metres(np.column_stack([grid.x.ravel(), grid.y.ravel()]))
+    inside = m.field.contains_m(nodes)
+    events = list(evolve(m, SimOptions(frames=0)))
+    estimates = {round(ev.t, 9): ev for ev in events if isinstance(ev, EstimateEvent)}
+    checked = 0
+    for g in (ev for ev in events if isinstance(ev, GoalEvent)):
+        est = estimates[round(g.t, 9)]  # the estimate this tick's goals were computed from
+        want = coverage.lloyd(nodes[inside], est.mean.ravel()[inside], g.positions_m,
+                              region=m.field.polygon, tol=1e-6, max_iter=200,
+                              cells=False).generators
+        np.testing.assert_allclose(g.goals_m, want, atol=1e-9)
+        checked += 1
+    assert checked >= 3
+    r = simulate(m, SimOptions(frames=0))
+    s = r.summary()
+    assert s["estimator"] == "model" and len(s["amount_estimate"]) == len(s["amount"])
+    assert s["amount_estimate"][0] == 0.0 < s["amount_estimate"][-1]
+    # sparse readings of a spreading plume: the estimate is in the truth's range (measured 6 %)
+    assert s["amount_estimate"][-1] == pytest.approx(s["amount"][-1], rel=0.3)
+    assert len(r.estimates) == len(r.snapshots)

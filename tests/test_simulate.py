@@ -56,6 +56,7 @@ start_t = {start}
 goal_period = {gp}
 swath_m = {swath}
 coverage = "{coverage}"
+estimator = "readings"
 initial_radius = 0.05
 delta_r = 0.02
 [run]

@@ -367,7 +367,7 @@ class ControlSpec:
     # what the CVT weights and spray laws read: "model" (cropduster.estimator) or "readings"
     # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
     # pesticide applied per node over the run; None = no guard)
-    estimator: str = "readings"
+    estimator: str = "model"
     max_dose: float | None = None
 
     def __post_init__(self) -> None:
