@@ -103,3 +103,31 @@ def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
     # equal pesticide: the uniform pass releases the planned total to within one step's worth
     assert mow.sprayed.sum() == pytest.approx(cvt.sprayed.sum(), rel=1e-3)
     assert off.amount[-1] > mow.amount[-1] > cvt.amount[-1]
+
+
+def test_example_1_sparse_noisy_sensors_the_estimate_driven_loop_does_better() -> None:
+    """Issue 9, item 4 (docs/results.md): Example I on an 8 x 8 sensor mesh at 5 % noise (of the
+    peak noiseless reading, 282.4 -> sigma 14.12), control.estimator "model" against the paper's
+    "readings". Measured 15 Dec 2026: truth amount final/peak 0.266 vs 0.418, amount at t = 6
+    3.17 vs 5.23 (no control 9.59), pest killed per unit pesticide 0.731 vs 0.613."""
+    from cropduster.estimator_eval import peak_reading
+
+    sigma = 0.05 * peak_reading(load_mission(EX1, overrides=["sensors.mesh=[8, 8]"]))
+    sets = ("sensors.mesh=[8, 8]", f"sensors.noise_std={sigma!r}")
+    model = run(EX1, *sets, "control.estimator='model'")
+    paper = run(EX1, *sets, "control.estimator='readings'")
+    off = run(EX1, control=False)
+
+    def figures(r: SimResult) -> tuple[float, float, float]:
+        return (float(r.amount[-1] / r.amount.max()), float(r.amount[-1]),
+                float(r.killed.sum() / r.sprayed.sum()))
+
+    (fm, am, km), (fr, ar, kr) = figures(model), figures(paper)
+    print(f"\n8x8 sensors, sigma {sigma:.3f}: amount final/peak model {fm:.3f} vs readings "
+          f"{fr:.3f}; amount at t_end {am:.2f} vs {ar:.2f} (no control {off.amount[-1]:.2f}); "
+          f"killed/sprayed {km:.3f} vs {kr:.3f}; sensor total final/peak "
+          f"{model.final / model.peak:.3f} vs {paper.final / paper.peak:.3f}")
+    assert fm < 0.8 * fr and am < 0.8 * ar  # the estimate-driven loop leaves less pest
+    assert km > 1.1 * kr  # ... and kills more per unit of pesticide
+    assert am < 0.5 * off.amount[-1]
+    assert (fr, kr) == pytest.approx((0.418, 0.613), abs=0.01)  # the paper's loop, as measured
