@@ -8,6 +8,7 @@ Everything in cropduster (and the emulator) encodes and decodes through this mod
 from __future__ import annotations
 
 import binascii
+import bisect
 import hashlib
 import os
 import time
@@ -56,10 +57,14 @@ def signing_key_from_hex(text: str) -> bytes:
     return key
 
 
+KEY_FILE_MAX_BYTES = 256  # more than any key file holds; /dev/zero cannot fill memory
+
+
 def signing_key_from_file(path: str | os.PathLike) -> bytes:
     """A 32-byte signing key from a file holding either 64 hex digits (text) or 32 raw bytes."""
     try:
-        data = open(path, "rb").read()  # noqa: SIM115
+        with open(path, "rb") as fh:  # a bounded read: a key is 32 bytes, or 64 digits and a newline
+            data = fh.read(KEY_FILE_MAX_BYTES + 1)
     except OSError as exc:
         raise ValueError(f"signing_key_file = {str(path)!r}: {exc.strerror or exc}") from None
     if len(data) == 32:
@@ -268,7 +273,7 @@ class FrameParser:
         out: list[mavlink.MAVLink_message] = []
         n = len(buf)
         pos = 0
-        cands: np.ndarray | None = None
+        cands: list[int] | None = None
         while pos < n:
             if buf[pos] in (_V1, _V2):
                 r = self._frame_at(pos, out)
@@ -282,10 +287,10 @@ class FrameParser:
             if n - pos < SCAN_MIN:
                 pos = _next_marker(buf, pos + 1, n)
                 continue
-            if cands is None or (len(cands) and cands[-1] <= pos) or not len(cands):
-                cands = _candidates(buf, pos + 1)
-            k = int(np.searchsorted(cands, pos + 1))
-            pos = int(cands[k]) if k < len(cands) else n
+            if cands is None:
+                cands = _candidates(buf, pos + 1).tolist()
+            k = bisect.bisect_left(cands, pos + 1)
+            pos = cands[k] if k < len(cands) else n
         del buf[:pos]
         return out
 
