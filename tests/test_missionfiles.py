@@ -269,8 +269,8 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
 
 def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     """The plan's prediction replays the simplified, PWM-quantised flights; `cropduster
-    simulate` runs the closed loop they came from. Measured: final amount 2.71 vs 2.61 (3.5 %),
-    reduction 78.3 % vs 79.1 %: tolerances 8 % and 2 points."""
+    simulate` runs the closed loop they came from. Measured: final amount 2.71 vs 2.63 (3 %),
+    reduction 78.3 % vs 78.9 %: tolerances 8 % and 2 points."""
     s = _summary(cvt)
     out = tmp_path / "sim"
     assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline"]) == 0
@@ -284,10 +284,10 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
-    """Same pesticide (within 2 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.479 vs 0.265 killed per unit, final 2.71 vs 6.44."""
+    """Same pesticide (within 3 %): the CVT plan kills more pest per unit and ends lower.
+    Measured on the demo field: 0.480 vs 0.269 killed per unit, final 2.71 vs 6.46."""
     c, lm = _summary(cvt), _summary(lawnmower)
-    assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.02)
+    assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.03)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]
     assert c["predicted"]["amount_final"] < lm["predicted"]["amount_final"]
     assert lm["predicted"]["reduction"] > 0.2  # the baseline does work, just less

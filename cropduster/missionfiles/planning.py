@@ -410,8 +410,8 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
 
     pattern "lawnmower" flies the uniform baseline whose team releases `total` (model amount;
     default the team's payload): the lane rate is scaled until what the plan releases, after
-    the spray gate switched it off near no-spray zones and field edges, is within 2 % of it
-    (at most 4 tries)."""
+    the spray gate switched it off near no-spray zones and field edges, is within 1 % of it
+    (at most 6 tries; the closest is kept)."""
     if mission.field.origin is None:
         raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
     if pattern not in PATTERNS:
@@ -424,13 +424,17 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
         team = float(total) if total is not None else n * float(mission.vehicles.payload)
         if not (math.isfinite(team) and team > 0):
             raise ConfigError("--total", total, "must be a positive amount")
-        per = team / n
-        for _ in range(4):
+        per, best = team / n, None
+        for _ in range(6):
             plan = _build(lawnmower_mission(mission, per), pattern, opts)
             released = sum(fl.released for fl in plan.flights)
-            if released <= 0 or abs(released - team) <= 0.02 * team:
+            miss = abs(released - team)
+            if best is None or miss < best[0]:
+                best = (miss, plan)
+            if released <= 0 or miss <= 0.01 * team:
                 break
             per *= team / released
+        plan = best[1]
     predict(plan)
     return plan
 
