@@ -2,14 +2,26 @@
 
 Method: a reduced-order Kalman filter whose corrections enter the field model as sources.
 
+Why this one. The budget (<= 20 ms per update on 129^2 with 841 readings, 10 model steps per
+sensor period) affords one propagation of the field model per update: an ensemble Kalman filter
+(tens of members, each carrying its own Caputo memory) costs tens of propagations, and a batch
+source inversion needs the model's response to every candidate source. So the one propagated field
+is the mean, run by the real model (memory, long jumps, boundaries, sprays exact); the uncertainty
+is carried on a small control grid with a fixed correlation shape and variances measured from the
+innovations. What it gives up: the covariance is not propagated through the dynamics (the plume's
+own correlation is approximated by the prior's), so the gain is suboptimal; the measured errors in
+docs/results.md are what it achieves.
+
 * Prediction is the mission's FieldModel itself (grid, alpha, beta, diffusivity, boundary, dt, built
   by ``build_field_model(mission, sources=False)``), so every order 0 < alpha <= 1, 1 < beta <= 2
   and every boundary the model supports is predicted by the same solver that makes the truth, with
   its Caputo memory and Riesz long jumps. The reported sprays are its known sinks, exactly as in
   ``FieldModel.step``. The mission's ``[[sources]]`` are never read.
-* The unknown pest sources are a state of the filter: a non-negative source-rate field s(x), held
-  on a coarse control grid (spacing about half the correlation length, which is the sensor spacing)
-  and prolonged bilinearly to the model grid. It is a random walk, so sources may start, move and stop.
+* The unknown pest sources are a state of the filter: a source-rate field s(x), held on a coarse
+  control grid (spacing about half the correlation length, which is the sensor spacing; at most
+  21 x 21 nodes, never finer than the model grid) and prolonged bilinearly to the model grid. It is
+  a random walk, so sources may start, move and stop. It may dip below zero where the model
+  over-predicts (clipping it would bias the estimate upward).
 * Analysis (each update): the innovations d = y - H u (each reading against the model at its own
   time, bilinear at its own position) are spread onto the control grid by the Kalman (information)
   form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R = sigma_o^2 I and
@@ -24,8 +36,10 @@ Method: a reduced-order Kalman filter whose corrections enter the field model as
   a real deposit, and no state is overwritten. ``mean`` is the model state plus the increment not
   yet released, clipped at zero.
 * Variances: p_f = p_a + q per update, capped at (largest reading)^2; q is measured from the
-  innovations themselves (their excess over sigma_o^2, averaged over recent updates), so the filter
-  tightens while the model explains the readings and opens up when a source starts or stops.
+  innovations themselves, node by node (their excess over sigma_o^2, averaged in space with the
+  prior correlation as weights and over ~10 updates), so the filter tightens where the model
+  explains the readings and opens up where a source starts or stops. The analysis factorisation
+  is reused while the variances stay within 15 % (rms), carrying its variance reduction over.
   ``std`` = sqrt(p_a) prolonged: small near readings just assimilated, growing away from them.
 * Observation error: sigma_o = ``sensors.noise_std``. When it is 0 the readings are taken as exact
   up to 0.1 % of the largest reading seen (the representation error of reading the model grid
@@ -57,7 +71,7 @@ from cropduster.sensors import Checked, ReadingValidator
 __all__ = ["Estimator"]
 
 _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
-# The analysis matrices are small (<= 576^2): one BLAS thread is as fast as many on an idle machine,
+# The analysis matrices are small (<= 441^2): one BLAS thread is as fast as many on an idle machine,
 # and many threads on a loaded 2-core one were measured 200x slower (a 576^2 Cholesky 2 s vs 8 ms).
 _BLAS = ThreadpoolController()
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
@@ -103,7 +117,6 @@ class Estimator:
         self.mission = mission
         f = mission.field
         self._ts = float(f.time_scale_s)
-        self._scale = float(f.scale_m)
         self._release = np.zeros(0)  # forcing array handed to the model (set below)
         self.model = build_field_model(mission, sources=False, forcing=self._forcing)
         g = self.model.grid
@@ -237,7 +250,8 @@ class Estimator:
             model.step(sprays)
             if self._since < self._w:
                 self._since += 1
-        sample(math.inf) if len(order) else None
+        if len(order):
+            sample(math.inf)
         return predicted
 
     def _observation(self, pos: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
