@@ -62,7 +62,8 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
         nav = [it for it in items if it["frame"] == 3]
         assert nav and all(it["AltitudeMode"] == 1 for it in nav)
         assert all(it["params"][3] is None for it in nav)  # yaw unset: null (NaN), never 0
-        assert items[0]["command"] == M.MAV_CMD_NAV_TAKEOFF
+        assert items[0]["command"] == M.MAV_CMD_DO_SET_SERVO and items[0]["params"][1] == 1000
+        assert items[1]["command"] == M.MAV_CMD_NAV_TAKEOFF
         assert items[-1]["command"] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
         fence = doc["geoFence"]["polygons"]
         assert [f["inclusion"] for f in fence] == [True, False]  # the field, one no-spray zone
@@ -218,7 +219,7 @@ def test_simplification_keeps_every_spray_change(cvt: Path) -> None:
         m = read_mission_file(p)
         kinds = [it.command for it in m.items]
         for k, c in enumerate(kinds):
-            if c == M.MAV_CMD_DO_SET_SERVO and k > 1:
+            if c == M.MAV_CMD_DO_SET_SERVO and k > 0:
                 before = [x for x in kinds[:k] if x in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF)]
                 assert before  # a spray change comes after reaching a vertex
         gj = json.loads((p.parent / f"drone-{d['drone']}.geojson").read_text())
@@ -252,7 +253,7 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
         assert len(d["files"]) == d["sorties"]
         for name in d["files"]:
             m = read_mission_file(out / name)
-            assert m.items[0].command == M.MAV_CMD_NAV_TAKEOFF
+            assert m.items[1].command == M.MAV_CMD_NAV_TAKEOFF
             assert m.items[-1].command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
             assert "sortie" in name
     # the pesticide the files themselves command (PWM x time between waypoints, by the plan's
@@ -268,8 +269,8 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
 
 def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     """The plan's prediction replays the simplified, PWM-quantised flights; `cropduster
-    simulate` runs the closed loop they came from. Measured: final amount 2.77 vs 2.67 (4 %),
-    reduction 77.8 % vs 78.6 %: tolerances 8 % and 2 points."""
+    simulate` runs the closed loop they came from. Measured: final amount 2.71 vs 2.61 (3.5 %),
+    reduction 78.3 % vs 79.1 %: tolerances 8 % and 2 points."""
     s = _summary(cvt)
     out = tmp_path / "sim"
     assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline"]) == 0
@@ -284,10 +285,80 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
     """Same pesticide (within 2 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.475 vs 0.257 killed per unit, final 2.77 vs 6.63."""
+    Measured on the demo field: 0.479 vs 0.265 killed per unit, final 2.71 vs 6.44."""
     c, lm = _summary(cvt), _summary(lawnmower)
     assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.02)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]
     assert c["predicted"]["amount_final"] < lm["predicted"]["amount_final"]
     assert lm["predicted"]["reduction"] > 0.2  # the baseline does work, just less
     assert any(d["sorties"] > 1 for d in lm["drones"])  # lanes need more than one tank
+
+
+def test_sprayer_on_off_where_the_mission_says(tmp_path: Path) -> None:
+    """[plan] spray = "sprayer": DO_SPRAYER 1/0 at the spray changes, no DO_SET_SERVO, and the
+    pump is off (DO_SPRAYER 0) before RTL."""
+    out = tmp_path / "sprayer"
+    assert main(["plan", str(DEMO), "--out", str(out), "--format", "wpl",
+                 "--set", "plan.spray='sprayer'", "--set", "run.t_end=150"]) == 0
+    files = sorted(out.glob("*.waypoints"))
+    assert files
+    for f in files:
+        items = read_mission_file(f).items
+        cmds = [it.command for it in items]
+        assert M.MAV_CMD_DO_SET_SERVO not in cmds
+        sprayer = [it.params[0] for it in items if it.command == M.MAV_CMD_DO_SPRAYER]
+        assert 1.0 in sprayer and sprayer[-1] == 0.0
+        assert all(a != b for a, b in zip(sprayer[1:], sprayer[2:], strict=False))  # on/off only
+        assert cmds[-1] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+
+
+def _survey(path: Path, until_s: float) -> Path:
+    """Ground-sensor readings of the demo field's truth every sensors.period_s up to until_s."""
+    import csv
+
+    from cropduster.world import TruthWorld
+
+    mission = load_mission(DEMO)
+    world = TruthWorld(mission)
+    every = round(mission.sensors.period_s / world.dt_s)
+    steps = round(until_s / world.dt_s)
+    with open(path, "w", newline="") as fh:
+        out = csv.writer(fh)
+        out.writerow(["sensor", "t", "x_m", "y_m", "value"])
+        for k in range(steps + 1):
+            if k % every == 0:
+                out.writerows((r.sensor, r.t, r.x_m, r.y_m, r.value) for r in world.sample())
+            if k < steps:
+                world.step()
+    return path
+
+
+def test_plan_from_readings(tmp_path: Path, capsys) -> None:
+    """A 40 s survey (the demo's control.start_t) assimilated by the estimator: its sources sit
+    at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
+    brings the pest down almost as far as the plan from the known sources (measured 71.8 % vs
+    78.3 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
+    from cropduster.missionfiles.planning import plan_mission, predict
+
+    survey = _survey(tmp_path / "survey.csv", 40.0)
+    out = tmp_path / "surveyed"
+    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
+                 "--from-readings", str(survey)]) == 0
+    fc = _summary(out)["forecast"]
+    assert fc["readings"] > 1000 and fc["survey_end_s"] == pytest.approx(40.0)
+    pos = np.array([s["position_m"] for s in fc["sources"]])
+    rate = np.array([s["rate"] for s in fc["sources"]])
+    centre = (pos * rate[:, None]).sum(axis=0) / rate.sum()
+    assert np.hypot(*(centre - [150.0, 40.0])) < 15.0, centre
+    from cropduster.missionfiles.forecast import read_readings, surveyed_mission
+
+    truth = load_mission(DEMO)
+    derived, _ = surveyed_mission(truth, read_readings(survey))
+    plan = plan_mission(derived)
+    plan.mission = truth  # the same flights, on the real infestation
+    assert predict(plan)["reduction"] > 0.6
+    bad = tmp_path / "bad.csv"
+    bad.write_text("sensor,t,x_m,y_m,value\n1,0.0,10.0,10.0,nan\n")
+    assert main(["plan", str(DEMO), "--out", str(tmp_path / "x"), "--from-readings", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(bad) in err and "line 2" in err and "nan" in err, err

@@ -73,6 +73,18 @@ def test_upload_download_equal(planned: Path, capsys) -> None:
             # what the vehicle stores is what it flies: the emulator's own store agrees
             stored = th.call(lambda k=k: list(th.vehicles[k].store[0]))
             assert [it.command for it in stored[1:]] == [it.command for it in m.items]
+        # a plan made for bare ArduCopter's 1100-1900 us pump range on this 1000-2000 us drone
+        # would spray 10 % when it means off: refused before anything is sent, naming the item
+        other = planned.parent / "other-range"
+        assert main(["plan", str(DEMO), "--out", str(other), "--format", "plan",
+                     "--set", "run.t_end=120", "--set", "plan.pwm_off=1100",
+                     "--set", "plan.pwm_full=1900", "--set", "plan.pwm_step=40"]) == 0
+        capsys.readouterr()
+        assert main(["upload", str(other / "drone-1.plan"), "--vehicle",
+                     f"tcp:127.0.0.1:{ports[2]}"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "item 1 (DO_SET_SERVO 9) = 1100.0" in err and "SERVO9_MIN = 1000" in err, err
+        assert th.call(lambda: len(th.vehicles[2].store.get(0, []))) <= 1  # nothing uploaded
 
 
 def _spray_legs(plan_file: Path, mission) -> list[LineString]:
@@ -98,9 +110,10 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
     WPNAV_RADIUS 2 m + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned spray-on leg of
     that drone, inside the field and clear of the no-spray zone; the pesticide released is the
-    plan's within 10 % (measured: 0.5-7 %; AUTO reaches a waypoint 2 m early (WPNAV_RADIUS), so a
-    drone on slow legs runs ahead of the planned schedule and sprays a little less); the
-    world's pest at t_end is the predicted amount within 15 %."""
+    plan's within 5 % (measured 0.1-2 %); the world's pest at t_end is the predicted amount
+    within 20 % (measured 3.03-3.15 vs 2.71-2.77, +12-14 %: the world replays the flown spray log to the
+    same 1e-5, so the gap is where and when AUTO sprayed, up to ~10 s off the planned schedule
+    and 2 m short of each waypoint (WPNAV_RADIUS), not the pump or the model)."""
     mission = load_mission(DEMO)
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
@@ -121,8 +134,10 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         with ThreadPoolExecutor(4) as pool:
             codes = list(pool.map(lambda c: main(["start-mission", "--vehicle", c]), conns))
         assert codes == [0, 0, 0, 0]
-        starts = th.call(lambda: [v.t - worlds[0].t0 for v in th.vehicles])
-        assert max(starts) < 10.0  # all four started within 10 simulated s of the clock
+        armed = th.call(lambda: [next(t for t, e in v.events if e.startswith("armed"))
+                                 for v in th.vehicles])
+        starts = [t - worlds[0].t0 for t in armed]
+        assert max(starts) < 10.0, starts  # all four armed within 10 simulated s of the clock
         deadline = time.monotonic() + 3 * (t_end + 200) / SPEEDUP
         while th.call(lambda: any(v.armed for v in th.vehicles) or worlds[0].model.t
                       * worlds[0].ts < t_end):
@@ -144,9 +159,9 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         assert shapely.covers(mission.field.polygon, pts).all()
         assert float(shapely.distance(zones, pts).min()) > radius - 3.0  # the same 3 m
         released = float(np.sum(mine["rate_model"]) * dt_model)
-        assert released == pytest.approx(d["pesticide"], rel=0.10), (k, released, d["pesticide"])
+        assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
     predicted = summary["predicted"]["amount_final"]
-    assert flown == pytest.approx(predicted, rel=0.15), (flown, predicted)
+    assert flown == pytest.approx(predicted, rel=0.20), (flown, predicted)
     assert flown < 0.5 * summary["predicted"]["uncontrolled_amount_final"]
     print(f"flown final amount {flown:.4g}, predicted {predicted:.4g}, "
           f"uncontrolled {summary['predicted']['uncontrolled_amount_final']:.4g}")
