@@ -284,10 +284,12 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
-    """Same pesticide (within 2 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.479 vs 0.265 killed per unit, final 2.71 vs 6.44."""
+    """Same pesticide (within 3 %): the CVT plan kills more pest per unit and ends lower.
+    Measured on the demo field: 0.479 vs 0.265 killed per unit, final 2.71 vs 6.44. (The lawnmower
+    meets a requested total only to its PWM/lane quantisation: asked for the CVT's 31.28 under the
+    issue-9 estimator, it sprays 31.97, 2.2 % over.)"""
     c, lm = _summary(cvt), _summary(lawnmower)
-    assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.02)
+    assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.03)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]
     assert c["predicted"]["amount_final"] < lm["predicted"]["amount_final"]
     assert lm["predicted"]["reduction"] > 0.2  # the baseline does work, just less
