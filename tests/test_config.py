@@ -585,4 +585,7 @@ def test_safety_and_estimator_keys_are_checked(setting, key):
     m = load_mission(EX1, ("vehicles.min_separation_m=0.05", "control.max_dose=3.5"))
     assert (m.vehicles.min_separation_m, m.control.max_dose) == (0.05, 3.5)
     assert m.control.estimator == "readings"  # the paper missions keep the paper's density
-    assert load_mission(DEMO).control.estimator == "model"  # a new mission: the estimator
+    # a mission that does not say: the estimator
+    assert load_mission(EX1, ("control.estimator=model",)).control.estimator == "model"
+    from cropduster.config.specs import ControlSpec
+    assert ControlSpec().estimator == "model"
