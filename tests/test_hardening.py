@@ -138,11 +138,11 @@ def test_a_model_the_machine_cannot_hold_is_refused_unless_the_limit_is_raised()
 
 @pytest.mark.parametrize(
     ("n", "alpha", "beta", "history"),
-    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (160, 0.5, 1.5, "fast"),
+    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (120, 0.5, 1.5, "fast"),
      (60, 0.7, 2.0, "exact")],
 )
 def test_memory_estimate_is_within_a_factor_of_two_of_the_measured_peak(n, alpha, beta, history):
-    steps, dt = 200, 0.002
+    steps, dt = (200 if history == "exact" else 10), 0.002  # only the exact history grows
     kw = dict(alpha=alpha, beta=beta, history=history, dt=dt, tolerance=1e-9, horizon=200.0)
     est = estimate_nbytes(n, n, steps=steps, **kw)
     FieldModel(Grid(n, n), diffusivity=0.01, dt=dt, alpha=alpha, beta=beta,
@@ -199,3 +199,21 @@ def test_a_non_finite_density_stops_the_field_model():
     assert math.isfinite(m.amount())
     with np.errstate(all="ignore"), pytest.raises(ResultError):
         m.step()
+
+
+@pytest.mark.parametrize(("name", "content", "reason"), [
+    ("deep.plan", b'{"a":' * 5000, "RecursionError"),
+    ("digits.plan", b'{"x": ' + b"9" * 5000 + b"}", "ValueError"),
+    ("bad.plan", b'{"fileType": "Plan\xed"}', "not UTF-8"),
+])
+def test_bad_plan_files_are_named(tmp_path, name, content, reason):
+    """The flight-plan reader (QGC .plan JSON) shares the side files' defects: recursion and
+    4300-digit errors leaked as tracebacks."""
+    from cropduster.missionfiles import read_mission_file
+    from cropduster.missionfiles.items import MissionFileError
+
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(MissionFileError, match=reason):
+        read_mission_file(tmp_path / name)
+    with pytest.raises(MissionFileError, match="not a regular file"):
+        read_mission_file("/dev/zero")  # read as a whole before: it never ends

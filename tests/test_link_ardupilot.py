@@ -128,6 +128,8 @@ def test_arming_refusals_surface_the_vehicles_texts(tmp_path):
     async def go() -> None:
         link = await open_vehicle(_cfg(th.addresses[0][1], arm_attempts=2, arm_retry_s=0.5))
         try:
+            with pytest.raises(LinkError, match="call prepare"):
+                await link.arm_and_takeoff(5.0)  # never GUIDED before the estimate
             await link.set_mode(4)
             with pytest.raises(LinkError, match=r"arming refused 2 times: .*Arm"):
                 await link.arm()
@@ -386,6 +388,117 @@ def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
                 await asyncio.sleep(0.05 / SPEEDUP)
                 assert link.state.progress_ok, link.events[-3:]
             assert not [e for _, e in link.events if "no progress" in e]
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_watchdog_notices_a_target_outside_an_enabled_fence(emu):
+    """ArduCopter 4.7 ignores a GUIDED target outside an enabled fence without a word (DESIGN
+    §4a, FENCE_RADIUS 150 m on copter.parm); the copter stays put and the watchdog says so."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1], watchdog_s=3.0))
+        try:
+            await link.set_param("FENCE_ENABLE", 1)
+            radius = await link.get_param("FENCE_RADIUS")
+            link.set_target(Setpoint(radius + 50.0, 0.0, ALT))
+            await link.wait_state(lambda: not link.state.progress_ok, 20, "the watchdog")
+            assert math.hypot(v.n, v.e) < 1.0 and v.mode == 4  # ignored: no move, no breach
+            assert any("no progress" in e for _, e in link.events)
+            link.set_target(Setpoint(20.0, 0.0, ALT))  # inside: obeyed, progress again
+            await link.wait_state(lambda: link.state.progress_ok, 20, "progress again")
+            assert v.e > 5.0
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_prepare_waits_out_the_real_boot_and_takes_home_as_the_origin(tmp_path):
+    """The emulator's default boot is SITL's (EKF ready ~41 s after the first client, HOME_POSITION
+    from ~20 s); with no field origin given, the link takes the vehicle's home."""
+    th = start_emulator(tmp_path, boot_s=None, speedup=20.0)
+    th_boot = th.emu.cfg.boot_s
+    v = th.vehicles[0]
+
+    async def go() -> ArduPilotLink:
+        link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}", speedup=20.0))
+        try:
+            await link.prepare()
+            assert v.ekf_ready and v.t - v.t_boot >= th_boot - 0.5
+            assert link.origin.lat_deg == pytest.approx(v.home.lat_deg, abs=1e-7)
+            assert link.origin.lon_deg == pytest.approx(v.home.lon_deg, abs=1e-7)
+            assert math.hypot(link.state.x_m, link.state.y_m) < 0.05
+            return link
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+        assert th_boot == pytest.approx(41.0, abs=2.0)  # SITL's figure is the default
+    finally:
+        th.stop()
+
+
+def test_link_flies_through_mavproxy_as_a_udp_router(emu, tmp_path):
+    """emulator --tcp--> MAVProxy (a real router) --udpout--> our link on udpin: the deployment of
+    a planner beside a ground station."""
+    import subprocess
+    import sys
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
+         f"--out=udpout:127.0.0.1:{port}", f"--state-basedir={tmp_path}", "--daemon", "--nowait",
+         "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(LinkConfig(f"udpin:127.0.0.1:{port}", origin=DEFAULT_HOME,
+                                        speedup=SPEEDUP, connect_timeout_s=150.0), alt=5.0)
+        try:
+            link.set_target(Setpoint(10.0, 10.0, 5.0))
+            await link.wait_state(lambda: math.dist(link.state.position, (10, 10, 5)) < 0.5, 60,
+                                  "arrival")
+            await link.hold()
+            assert math.hypot(v.e - 10.0, v.n - 10.0) < 0.6
+            await link.finish("land")
+            assert v.mode == 9
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(go())
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_hold_stops_a_moving_stream_where_asked_instead_of_coasting(emu):
+    """A position+velocity stream that stops leaves ArduCopter flying its last velocity for
+    GUID_TIMEOUT (3 s; SITL ended 6.8 m past the last target at 2 m/s). ``hold`` ends the stream
+    with a position-only target: the copter stops at it."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await _flying(_cfg(emu.addresses[0][1]))
+        try:
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            while (t := (loop.time() - t0) * SPEEDUP) < 15.0:
+                link.set_target(Setpoint(2.0 * t, 0.0, ALT, 2.0, 0.0, 0.0))
+                await asyncio.sleep(0.05 / SPEEDUP)
+            assert v.ve > 1.5  # moving east at ~2 m/s
+            stop = link.target
+            await link.hold()
+            await asyncio.sleep(6.0 / SPEEDUP)
+            assert abs(v.e - stop.x_m) < 1.5 and abs(v.ve) < 0.3, (v.e, stop.x_m, v.ve)
         finally:
             await link.close()
 
