@@ -67,6 +67,11 @@ COMMANDS: dict[str, Command] = {
         "cropduster.missionfiles.commands:configure_start",
         "cropduster.missionfiles.commands:run_start",
     ),
+    "fly": Command(
+        "fly a team of vehicles (ArduPilot or PX4) against live sensor readings",
+        "cropduster.service_cli:configure_fly",
+        "cropduster.service_cli:run_fly",
+    ),
 }
 
 

@@ -103,6 +103,7 @@ class ArduPilotLink(VehicleLink):
         self._pwm_range: tuple[int, int] | None = None
         self._watch: tuple[float, tuple[float, float, float]] | None = None
         self._hb_seen = asyncio.Event()
+        self.frame_listeners: list[Callable[[bytes], None]] = []  # raw frames received (GCS forward)
 
     # ---- plumbing -------------------------------------------------------------------------
     def send(self, msg) -> None:
@@ -128,6 +129,8 @@ class ArduPilotLink(VehicleLink):
     def _on_bytes(self, data: bytes) -> None:
         for m in self.parser.feed(data):
             self._log(m.get_msgbuf())
+            for listener in self.frame_listeners:
+                listener(m.get_msgbuf())
             self._dispatch(m)
         self.state.rejected_signature = self.parser.stats.bad["signature"]
 

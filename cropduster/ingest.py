@@ -1,0 +1,176 @@
+"""Sensor ingest for the service: a UDP listener, a TCP line stream, or a CSV file (replay).
+
+Every datagram or line becomes a `Reading` (cropduster.sensors.decode) or a `Malformed` naming
+what is wrong; both go into one bounded queue. A full queue refuses the newest item and counts
+it (`overflow`), and hands it to `on_overflow` so the run log still records it: nothing is
+dropped silently. Validation against the mission (ReadingValidator) is the service's, at its tick.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import math
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from cropduster.errors import ConfigError
+from cropduster.sensors import Reading, ReadingError, decode
+
+__all__ = ["Malformed", "ReadingQueue", "SensorSpec", "parse_sensors", "open_sensors",
+           "read_csv_readings"]
+
+
+@dataclass(frozen=True)
+class Malformed:
+    """Input that is not a reading: the raw text (shortened) and the decoder's reason."""
+
+    raw: str
+    reason: str
+
+
+Item = Reading | Malformed
+
+
+class ReadingQueue:
+    """A bounded FIFO of readings; overflow is refused, counted and reported, never silent."""
+
+    def __init__(self, maxsize: int = 100_000,
+                 on_overflow: Callable[[Item], None] | None = None) -> None:
+        self.maxsize = int(maxsize)
+        self._q: deque[Item] = deque()
+        self.overflow = 0
+        self.received = 0
+        self.on_overflow = on_overflow
+
+    def put(self, item: Item) -> None:
+        self.received += 1
+        if len(self._q) >= self.maxsize:
+            self.overflow += 1
+            if self.on_overflow is not None:
+                self.on_overflow(item)
+            return
+        self._q.append(item)
+
+    def put_data(self, data: bytes | str) -> None:
+        try:
+            self.put(decode(data))
+        except ReadingError as exc:
+            text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
+            self.put(Malformed(text[:200], str(exc)))
+
+    def drain(self) -> list[Item]:
+        out = list(self._q)
+        self._q.clear()
+        return out
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    kind: str  # udp, tcp, file
+    host: str = ""
+    port: int = 0
+    path: Path | None = None
+
+
+def parse_sensors(text: str) -> SensorSpec:
+    """'udp:HOST:PORT' (listen), 'tcp:HOST:PORT' (connect, one JSON reading per line) or
+    'file:PATH' / a .csv path; ConfigError naming the option otherwise."""
+    if text.startswith("file:") or text.endswith(".csv"):
+        return SensorSpec("file", path=Path(text.removeprefix("file:")))
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("udp", "tcp") or not parts[2].isdigit() \
+            or not 0 < int(parts[2]) < 65536 or not parts[1]:
+        raise ConfigError("--sensors", text, "expected udp:HOST:PORT, tcp:HOST:PORT or file:PATH")
+    return SensorSpec(parts[0], parts[1], int(parts[2]))
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, queue: ReadingQueue) -> None:
+        self.queue = queue
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        self.queue.put_data(data)
+
+
+async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]:
+    """Start feeding `queue` from a UDP or TCP source; returns a closer. ConfigError if the
+    socket cannot be opened (port taken, nobody listening)."""
+    loop = asyncio.get_running_loop()
+    if spec.kind == "udp":
+        try:
+            tr, _ = await loop.create_datagram_endpoint(lambda: _Udp(queue),
+                                                        local_addr=(spec.host, spec.port))
+        except OSError as exc:
+            raise ConfigError("--sensors", f"udp:{spec.host}:{spec.port}",
+                              exc.strerror or str(exc)) from None
+        sock = tr.get_extra_info("socket")
+        import socket
+
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts of ~300 datagrams
+        return tr.close
+    if spec.kind == "tcp":
+        try:
+            reader, writer = await asyncio.open_connection(spec.host, spec.port)
+        except OSError as exc:
+            raise ConfigError("--sensors", f"tcp:{spec.host}:{spec.port}",
+                              exc.strerror or str(exc)) from None
+
+        async def lines() -> None:
+            while line := await reader.readline():
+                if line.strip():
+                    queue.put_data(line.strip())
+
+        task = loop.create_task(lines())
+
+        def close() -> None:
+            task.cancel()
+            writer.close()
+
+        return close
+    raise ConfigError("--sensors", spec.kind, "a file is replayed, not listened to")
+
+
+def _num(v: str) -> float | str:
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def read_csv_readings(path: Path) -> Iterator[tuple[float, Item]]:
+    """(time received, reading or Malformed) per row of a readings file: the service's own
+    readings.csv (every row, accepted or not: replay feeds the same input again) or a plain CSV
+    with columns sensor,t,x_m,y_m,value (received at t). Rows of rejected-as-malformed input
+    are replayed as malformed."""
+    with open(path, newline="") as fh:
+        rows = csv.DictReader(fh)
+        need = {"sensor", "t", "x_m", "y_m", "value"}
+        if rows.fieldnames is None or not need <= set(rows.fieldnames):
+            raise ConfigError("READINGS", str(path), f"needs the columns {sorted(need)}")
+        for k, row in enumerate(rows, start=2):
+            reason = row.get("reason") or ""
+            t_rx = row.get("t_received_s") or row["t"]
+            try:
+                t_rx_f = float(t_rx)
+            except ValueError:
+                raise ConfigError("READINGS", f"{path}:{k}", f"t_received_s {t_rx!r} is not a number") \
+                    from None
+            if reason.startswith("malformed") or not row["sensor"]:
+                yield t_rx_f, Malformed(row.get("value", ""), reason or "malformed")
+                continue
+            sensor: int | str = row["sensor"]
+            if sensor.isdigit():
+                sensor = int(sensor)
+            vals = [_num(row[c]) for c in ("t", "x_m", "y_m", "value")]
+            try:
+                yield t_rx_f, Reading(sensor, *vals)
+            except ReadingError as exc:
+                yield t_rx_f, Malformed(",".join(map(str, vals)), f"malformed: {exc}")
+            if not math.isfinite(t_rx_f):
+                raise ConfigError("READINGS", f"{path}:{k}", "t_received_s must be finite")

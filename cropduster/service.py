@@ -1,0 +1,507 @@
+"""The planner service (`cropduster fly`): the Controller flying a team of real vehicles.
+
+One asyncio loop holds: a task per drone (cropduster.link: connect, prepare, take off, then the
+latest setpoint streamed by the link and the pump driven by a latest-value task), the sensor
+ingest (cropduster.ingest: UDP, TCP lines or a CSV file, a bounded queue), and the controller
+tick every `Controller.period_s` mission seconds (goals on the mission's goal period inside it).
+
+Mission clock: t = (monotonic - start) x `speedup` (the vehicles' simulation speedup; 1 for
+hardware). Tick k runs at t_k = k x period_s and everything it decides is keyed on t_k, not on
+the wall, so decisions.jsonl is a function of what the tick observed. A drone counts as linked
+only once it flies under our control (before that it is outside the coverage); its telemetry
+time is the link's last message on the mission clock. The planner keeps each tank's level
+itself (the acknowledged pump fraction x vehicles.spray_max_rate per tick, emptied at once by
+the vehicle's "tank empty" text, full again after vehicles.refill_s landed at home).
+
+Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
+default rtl), logs closed, summary.json and the figures written, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cropduster.commands import Commands, EventKind, Observations
+from cropduster.config import Mission
+from cropduster.control import Controller
+from cropduster.errors import ConfigError, LinkError
+from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
+from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, open_vehicle
+from cropduster.rundir import RunDirectory, decision_record
+from cropduster.sensors import Reading, ReadingValidator
+
+__all__ = ["ServiceConfig", "MissionClock", "Drone", "Service", "fly", "estimate_summary"]
+
+log = logging.getLogger(__name__)
+RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
+HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """One run of the service. Durations in mission seconds unless named wall."""
+
+    mission: Mission
+    vehicles: tuple[str, ...]
+    out: Path
+    sensors: SensorSpec | None = None
+    duration_s: float | None = None  # default run.t_end
+    speedup: float = 1.0
+    signing_key: bytes | None = None
+    autopilot: str = "auto"
+    gcs_out: str | None = None
+    queue_size: int = 100_000
+    connect_timeout_s: float = 30.0
+    ekf_timeout_s: float = 120.0
+    at_end: str = "rtl"
+    figures: bool = True
+
+    def __post_init__(self) -> None:
+        n = int(self.mission.vehicles.count)
+        if len(self.vehicles) != n:
+            raise ConfigError("--vehicle", list(self.vehicles),
+                              f"{len(self.vehicles)} given, the mission's [vehicles] has count = {n}"
+                              " (one --vehicle per drone, in the order of vehicles.initial_m)")
+        if not (math.isfinite(self.speedup) and self.speedup > 0):
+            raise ConfigError("--speedup", self.speedup, "must be a positive number")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s)
+                                                and self.duration_s > 0):
+            raise ConfigError("--duration", self.duration_s, "must be a positive number of seconds")
+        if self.at_end not in ("rtl", "land"):
+            raise ConfigError("run.at_end", self.at_end, "must be 'rtl' or 'land'")
+
+
+class MissionClock:
+    """Mission seconds = monotonic wall seconds since start x speedup."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = float(speedup)
+        self.t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self.t0) * self.speedup
+
+    def at(self, monotonic_s: float | None) -> float:
+        return -math.inf if monotonic_s is None else (monotonic_s - self.t0) * self.speedup
+
+    async def sleep_until(self, t_s: float) -> None:
+        delay = self.t0 + t_s / self.speedup - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+
+def estimate_summary(ctrl: Controller, area_model: float) -> dict[str, float]:
+    """The estimate in a few numbers: points, sum, max, and the estimated pest amount (model
+    units: the estimator's own integral, or the mean reading x the field's area)."""
+    pts, vals = ctrl.density.density()
+    est = getattr(ctrl.density, "estimator", None)
+    if not len(vals):
+        return {"points": 0, "sum": 0.0, "max": 0.0, "amount": 0.0}
+    amount = float(est.amount()) if est is not None else float(np.mean(vals)) * area_model
+    return {"points": len(vals), "sum": float(np.sum(vals)), "max": float(np.max(vals)),
+            "amount": amount}
+
+
+@dataclass
+class Drone:
+    """One team member: its link, our view of its tank, and its current long action."""
+
+    index: int
+    link: VehicleLink
+    home_m: np.ndarray
+    alt_m: float
+    payload: float
+    ready: bool = False  # flying under our control at least once
+    action: asyncio.Task | None = None
+    want_rate: float = 0.0  # pump fraction 0..1
+    errors: list[str] = field(default_factory=list)
+    landed_since: float | None = None
+    _texts_seen: int = 0
+    _pump_wake: asyncio.Event = field(default_factory=asyncio.Event)
+
+    @property
+    def busy(self) -> bool:
+        return self.action is not None and not self.action.done()
+
+    def start(self, coro, what: str) -> None:
+        if self.busy:
+            self.action.cancel()
+        self.action = asyncio.get_running_loop().create_task(self._guard(coro, what))
+
+    async def _guard(self, coro, what: str) -> None:
+        try:
+            await coro
+        except LinkError as exc:
+            self.note(f"{what} failed: {exc}")
+
+    def note(self, what: str) -> None:
+        self.errors.append(what)
+        self.link.event(what)
+        print(f"cropduster fly: vehicle {self.index + 1}: {what}", file=sys.stderr, flush=True)
+
+    async def takeoff(self, prepare: bool) -> None:
+        if prepare:
+            await self.link.prepare()
+        await self.link.arm_and_takeoff(self.alt_m)
+        self.ready = True
+
+    def set_rate(self, fraction: float) -> None:
+        f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
+        if f != self.want_rate:
+            self.want_rate = f
+            self._pump_wake.set()
+
+    async def pump(self) -> None:
+        """Drive the pump to the latest wanted fraction (one command in flight at a time)."""
+        while True:
+            await self._pump_wake.wait()
+            self._pump_wake.clear()
+            want = self.want_rate
+            if want == self.link.state.spray_rate or (self.busy and want > 0):
+                continue
+            try:
+                await self.link.set_spray(want)
+            except LinkError as exc:
+                self.note(f"pump {want:.2f} not confirmed: {exc}")
+                self._pump_wake.set()
+                await asyncio.sleep(0.05)
+
+    def tank_text(self) -> bool:
+        """True once the vehicle said its tank ran dry (new texts only)."""
+        texts = self.link.state.texts
+        new, self._texts_seen = texts[self._texts_seen:], len(texts)
+        return any("tank empty" in t.lower() for t in new)
+
+
+class Service:
+    """The run: links, ingest, controller tick, run directory (see the module doc)."""
+
+    def __init__(self, cfg: ServiceConfig, *, links: Sequence[VehicleLink] = (),
+                 clock: MissionClock | None = None) -> None:
+        self.cfg = cfg
+        m = cfg.mission
+        self.mission = m
+        self.ctrl = Controller(m)
+        self.period_s = self.ctrl.period_s
+        self.duration_s = float(cfg.duration_s if cfg.duration_s is not None else m.run.t_end)
+        self.clock = clock or MissionClock(cfg.speedup)
+        self.run = RunDirectory(cfg.out)
+        self.validator = ReadingValidator(m)
+        self.queue = ReadingQueue(cfg.queue_size, on_overflow=self._overflowed)
+        self.ts = float(m.field.time_scale_s)
+        self.max_rate = float(m.vehicles.spray_max_rate)
+        self.area_model = float(m.field.polygon.area) / float(m.field.scale_m) ** 2
+        self.links = list(links)
+        self.drones: list[Drone] = []
+        self.stop = asyncio.Event()
+        self.t = 0.0
+        self.lags: list[float] = []
+        self.series: dict[str, list] = {"t": [], "total": [], "amount_estimate": []}
+        self.frames: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._frame_times = list(np.linspace(0.0, self.duration_s, 61)[1:])
+        self._next_frame = 0
+        self._closers: list[Callable[[], None]] = []
+        self._gcs = None
+        self.stop_reason = ""
+
+    # ------------------------------------------------------------------ set-up
+    def link_config(self, conn: str) -> LinkConfig:
+        v, sp = self.mission.vehicles, self.cfg.speedup
+        return LinkConfig(connection=conn, origin=self.mission.field.origin,
+                          autopilot=self.cfg.autopilot, signing_key=self.cfg.signing_key,
+                          speedup=sp, pump_servo=int(v.pump_servo),
+                          connect_timeout_s=self.cfg.connect_timeout_s,
+                          ekf_timeout_s=self.cfg.ekf_timeout_s,
+                          link_timeout_s=float(v.link_timeout_s),
+                          tlog=self.run.tlog_pattern())
+
+    async def connect(self) -> None:
+        """Every vehicle connected, or a LinkError naming the first that is not (all closed)."""
+        if not self.links:
+            results = await asyncio.gather(*(open_vehicle(self.link_config(c))
+                                             for c in self.cfg.vehicles), return_exceptions=True)
+            bad = [r for r in results if isinstance(r, BaseException)]
+            if bad:
+                for r in results:
+                    if isinstance(r, VehicleLink):
+                        await r.close()
+                raise bad[0] if isinstance(bad[0], LinkError) else LinkError(str(bad[0]))
+            self.links = list(results)
+        v = self.mission.vehicles
+        home = np.asarray(v.initial_m, dtype=float).reshape(-1, 2)
+        self.drones = [Drone(i, link, home[i], float(v.altitude_m), float(v.payload))
+                       for i, link in enumerate(self.links)]
+        sysids = [d.link.state.system_id for d in self.drones]
+        if len(set(sysids)) != len(sysids):
+            raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+
+    async def open_gcs(self) -> None:
+        if not self.cfg.gcs_out:
+            return
+        from cropduster.link.transport import make_transport, parse_connection
+
+        try:
+            ep = parse_connection(self.cfg.gcs_out)
+        except ValueError as exc:
+            raise ConfigError("--gcs-out", self.cfg.gcs_out, str(exc)) from None
+        self._gcs = make_transport(ep, lambda data: None)
+        await self._gcs.open()
+        for d in self.drones:
+            listeners = getattr(d.link, "frame_listeners", None)
+            if listeners is not None:
+                listeners.append(self._gcs.send)
+            else:
+                d.note("telemetry not forwarded to --gcs-out (this backend has no raw frames)")
+
+    def _overflowed(self, item) -> None:
+        self.run.reading(self.t, item, "rejected", "overflow")
+
+    # ------------------------------------------------------------------ the tick
+    def observe(self, t_s: float, readings: Sequence[Reading]) -> Observations:
+        n = len(self.drones)
+        pos = np.zeros((n, 2))
+        vel = np.zeros((n, 2))
+        pay = np.zeros(n)
+        seen = np.full(n, -math.inf)
+        landed = np.zeros(n, dtype=bool)
+        for d in self.drones:
+            s, i = d.link.state, d.index
+            pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
+            vel[i] = (s.vx_m_s, s.vy_m_s)
+            landed[i] = not s.armed
+            if d.ready:
+                seen[i] = min(self.clock.at(s.last_telemetry_wall), t_s)
+            self._tank(d, t_s, landed[i], pos[i])
+            pay[i] = d.payload
+        return Observations(pos, vel, pay, seen, readings, landed)
+
+    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
+        full = float(self.mission.vehicles.payload)
+        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s
+                        / self.ts, 0.0)
+        if d.tank_text():
+            d.payload = 0.0
+        home = float(np.hypot(*(pos - d.home_m))) <= HOME_RADIUS_M
+        if landed and home and d.ready:
+            d.landed_since = t_s if d.landed_since is None else d.landed_since
+            if t_s - d.landed_since >= float(self.mission.vehicles.refill_s) and d.payload < full:
+                d.payload = full
+                d.link.event("refilled")
+        else:
+            d.landed_since = None
+
+    def ingest(self, t_s: float) -> list[Reading]:
+        items = self.queue.drain()
+        good = [x for x in items if not isinstance(x, Malformed)]
+        checked = self.validator.check(good, t_s)
+        for x in items:
+            if isinstance(x, Malformed):
+                self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
+        for r in checked.accepted:
+            self.run.reading(t_s, r, "accepted")
+        for r, why in checked.rejected:
+            self.run.reading(t_s, r, "rejected", why)
+        if items:
+            self.run.flush_readings()
+        return checked.accepted
+
+    def apply(self, cmd: Commands) -> None:
+        for ev in cmd.events:
+            d = self.drones[ev.vehicle]
+            if ev.kind is EventKind.PUMP_OFF:
+                d.set_rate(0.0)
+            elif ev.kind in (EventKind.RTL, EventKind.LAND, EventKind.FAILSAFE):
+                d.set_rate(0.0)
+                d.start(d.link.finish("land" if ev.kind is EventKind.LAND else "rtl"), ev.kind)
+            elif ev.kind is EventKind.TAKEOFF:
+                d.start(d.takeoff(False), "takeoff")
+        alt = float(self.mission.vehicles.altitude_m)
+        for d in self.drones:
+            i = d.index
+            if not (d.ready and cmd.guided[i]) or d.busy:
+                d.set_rate(0.0)
+                continue
+            (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
+            d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
+            d.set_rate(float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0)
+
+    def tick(self, t_s: float) -> Commands:
+        """One controller tick at mission time t_s: ingest, observe, decide, log, dispatch."""
+        self.t = t_s
+        readings = self.ingest(t_s)
+        obs = self.observe(t_s, readings)
+        cmd = self.ctrl.step(t_s, obs)
+        est = estimate_summary(self.ctrl, self.area_model)
+        self.run.decision(decision_record(cmd, est))
+        self.apply(cmd)
+        self._record(t_s, cmd, est, obs)
+        return cmd
+
+    def _record(self, t_s: float, cmd: Commands, est: dict[str, float], obs: Observations) -> None:
+        if obs.readings:
+            self.series["t"].append(t_s)
+            self.series["total"].append(est["sum"])
+            self.series["amount_estimate"].append(est["amount"])
+        while self._next_frame < len(self._frame_times) and \
+                t_s >= self._frame_times[self._next_frame] - self.period_s / 2:
+            pts, vals = self.ctrl.density.density()
+            self.frames.append((t_s, np.array(pts), np.array(vals), obs.positions_m.copy(),
+                                cmd.goals_m.copy()))
+            self._next_frame += 1
+
+    # ------------------------------------------------------------------ the run
+    async def run_loop(self) -> None:
+        k = 0
+        while not self.stop.is_set():
+            t_k = k * self.period_s
+            if t_k > self.duration_s + 1e-9:
+                self.stop_reason = "duration"
+                break
+            await self._sleep_until(t_k)
+            if self.stop.is_set():
+                break
+            self.lags.append(max(self.clock.now() - t_k, 0.0))
+            self.tick(t_k)
+            k += 1
+            await asyncio.sleep(0)
+
+    async def _sleep_until(self, t_s: float) -> None:
+        waiter = asyncio.ensure_future(self.stop.wait())
+        try:
+            await asyncio.wait([waiter, asyncio.ensure_future(self.clock.sleep_until(t_s))],
+                               return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+
+    async def finish(self) -> None:
+        """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""
+        async def end(d: Drone) -> None:
+            if d.action is not None and not d.action.done():
+                d.action.cancel()
+            try:
+                if d.link.state.armed:
+                    await d.link.finish(self.cfg.at_end)
+                else:
+                    await d.link.set_spray(0.0)
+            except (LinkError, Exception) as exc:  # noqa: BLE001 (the stop must go on)
+                d.note(f"stop: {exc}")
+
+        await asyncio.gather(*(asyncio.wait_for(end(d), 10.0 + 10.0 / self.cfg.speedup)
+                               for d in self.drones), return_exceptions=True)
+        for d in self.drones:
+            await d.link.close()
+        if self._gcs is not None:
+            with contextlib.suppress(Exception):
+                await self._gcs.close()
+
+    def summary(self) -> dict[str, Any]:
+        lags = np.array(self.lags or [0.0])
+        return {
+            "mission": str(self.mission.name),
+            "duration_s": self.duration_s,
+            "t_end_s": self.t,
+            "stopped_by": self.stop_reason or "stop",
+            "period_s": self.period_s,
+            "speedup": self.cfg.speedup,
+            "ticks": self.run.counts["decisions"],
+            "lag_s": {"median": float(np.median(lags)), "p99": float(np.percentile(lags, 99)),
+                      "max": float(np.max(lags))},
+            "readings": dict(self.validator.counts),
+            "readings_received": self.queue.received,
+            "queue_overflow": self.queue.overflow,
+            "t": self.series["t"],
+            "total": self.series["total"],
+            "amount_estimate": self.series["amount_estimate"],
+            "vehicles": [{
+                "index": d.index, "sysid": d.link.state.system_id,
+                "autopilot": d.link.state.autopilot, "ready": d.ready,
+                "payload_left": d.payload, "errors": d.errors,
+                "events": [(round(self.clock.at(t), 3), what) for t, what in d.link.events],
+            } for d in self.drones],
+        }
+
+    def write_figures(self, extra_amounts: Sequence[tuple[str, Sequence, Sequence]] = ()) -> None:
+        from cropduster import plots
+
+        m = self.mission
+        outs = set(m.run.outputs)
+        if "total.png" in outs and self.series["t"]:
+            plots.plot_total([("sum of latest readings", self.series["t"], self.series["total"])],
+                             self.run.out / "total.png", title=f"{m.name} (flown)",
+                             start_t=float(m.control.start_t),
+                             amounts=[("estimate", self.series["t"],
+                                       self.series["amount_estimate"]), *extra_amounts])
+        frames = self._gridded_frames()
+        xmin, ymin, xmax, ymax = m.field.polygon.bounds
+        extent = (xmin, xmax, ymin, ymax)
+        if "snapshots.png" in outs and frames:
+            pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
+            plots.plot_snapshots(pick, extent, self.run.out / "snapshots.png",
+                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2))
+        if "field.gif" in outs and frames:
+            plots.animate_field(frames, extent, self.run.out / "field.gif")
+
+    def _gridded_frames(self) -> list[tuple]:
+        """The planner's density at the recorded frames, on the mission's grid (nearest point:
+        what the controller read), with the drones and their goals."""
+        from scipy.interpolate import griddata
+
+        from cropduster.scenario import build_grid
+
+        g = build_grid(self.mission)
+        xmin, ymin, xmax, ymax = self.mission.field.polygon.bounds
+        shape = np.shape(g.x)
+        gx, gy = np.meshgrid(np.linspace(xmin, xmax, shape[1]), np.linspace(ymin, ymax, shape[0]))
+        out = []
+        for t, pts, vals, pos, goals in self.frames:
+            if len(vals) == 0:
+                continue
+            grid = griddata(pts, vals, (gx, gy), method="nearest")
+            out.append((t, np.maximum(grid, 0.0), pos, goals))
+        return out
+
+
+async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = None) -> Service:
+    """Run the service to the end (duration or a signal): see the module doc."""
+    svc = Service(cfg)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, svc.stop.set)
+    try:
+        await svc.connect()
+        await svc.open_gcs()
+        if cfg.sensors is not None:
+            svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
+        svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
+        pumps = [loop.create_task(d.pump()) for d in svc.drones]
+        for d in svc.drones:
+            d.start(d.takeoff(True), "take-off")
+        if ready is not None:
+            ready(svc)
+        try:
+            await svc.run_loop()
+        finally:
+            for p in pumps:
+                p.cancel()
+            await svc.finish()
+    finally:
+        for c in svc._closers:
+            with contextlib.suppress(Exception):
+                c()
+        with contextlib.suppress(Exception):
+            svc.run.summary(svc.summary())
+        svc.run.close()
+    return svc

@@ -1,0 +1,98 @@
+"""`cropduster fly`, `demo` and `replay`: the command lines of the planner service.
+
+Bad options and an unreachable vehicle end in one line naming the problem and exit 2 (through
+cropduster.cli: a CropdusterError); a signal stops a flight cleanly with exit 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+from pathlib import Path
+
+from cropduster.errors import ConfigError
+
+__all__ = ["configure_fly", "run_fly", "signing_key", "positive"]
+
+
+def positive(name: str):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}: not a number") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}: must be a positive number")
+        return v
+
+    return parse
+
+
+def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | None:
+    """The 32-byte MAVLink 2 signing key from 64 hex digits (or a file holding them)."""
+    if key_file is not None:
+        try:
+            hex_text = key_file.read_text().strip()
+        except OSError as exc:
+            raise ConfigError("--signing-key-file", str(key_file), exc.strerror or str(exc)) from None
+    if hex_text is None:
+        return None
+    try:
+        key = bytes.fromhex(hex_text)
+    except ValueError:
+        raise ConfigError("--signing-key", hex_text, "must be hex digits") from None
+    if len(key) != 32:
+        raise ConfigError("--signing-key", hex_text, f"must be 32 bytes (64 hex digits), got {len(key)}")
+    return key
+
+
+def configure_fly(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
+    p.add_argument("--vehicle", action="append", required=True, metavar="CONN",
+                   help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "
+                        "once per drone, in the order of the mission's vehicles.initial_m")
+    p.add_argument("--sensors", metavar="udp:HOST:PORT",
+                   help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (lines) or file:PATH")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--duration", type=positive("--duration"), metavar="S",
+                   help="mission seconds to fly (default run.t_end)")
+    p.add_argument("--speedup", type=positive("--speedup"), default=1.0, metavar="S",
+                   help="vehicle seconds per wall second (the simulator's; 1 for hardware)")
+    p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
+    p.add_argument("--signing-key-file", type=Path, metavar="FILE")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default=None,
+                   help="force the backend (default: from each vehicle's HEARTBEAT)")
+    p.add_argument("--gcs-out", metavar="CONN", help="forward every drone's telemetry, e.g. "
+                   "udpout:127.0.0.1:14550 (QGroundControl, MAVProxy)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
+    p.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=30.0,
+                   metavar="S", help="vehicle seconds to wait for each HEARTBEAT")
+
+
+def run_fly(args: argparse.Namespace) -> int:
+    from cropduster.config import load_mission
+    from cropduster.ingest import parse_sensors
+    from cropduster.service import ServiceConfig, fly
+
+    mission = load_mission(args.mission, overrides=args.overrides)
+    cfg = ServiceConfig(
+        mission=mission, vehicles=tuple(args.vehicle), out=args.out,
+        sensors=parse_sensors(args.sensors) if args.sensors else None,
+        duration_s=args.duration, speedup=args.speedup,
+        signing_key=signing_key(args.signing_key, args.signing_key_file),
+        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out,
+        connect_timeout_s=args.connect_timeout,
+        at_end=str(getattr(mission.run, "at_end", "rtl")))
+    svc = asyncio.run(fly(cfg, ready=lambda s: print(
+        f"cropduster fly: {len(s.drones)} vehicles connected "
+        f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
+        f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}", flush=True)))
+    if cfg.figures:
+        svc.write_figures()
+    s = svc.summary()
+    print(f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
+          f"{s['ticks']} ticks, readings {s['readings']}, lag p99 {s['lag_s']['p99']:.2f} s "
+          f"-> {cfg.out}", flush=True)
+    return 0

@@ -1,0 +1,205 @@
+"""Helpers for the planner-service tests: a small mission written by the test, the emulator
+hosting its world on ephemeral ports, `cropduster fly` as a subprocess, and log readers."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from shapely.geometry import Point, Polygon
+
+from cropduster.config import load_mission
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import spray_drone
+from sim.world import emulator_config_for, world_factory
+from tests.link_helpers import read_tlog
+
+SPEEDUP = 25.0
+BOOT_S = 4.0
+FIELD = [[0.0, 0.0], [120.0, 0.0], [120.0, 90.0], [0.0, 90.0]]
+NO_SPRAY = [[40.0, 55.0], [60.0, 55.0], [60.0, 75.0], [40.0, 75.0]]
+ORIGIN = (41.98702, -93.63125, 300.0)
+
+MISSION = """
+name = "service-test"
+[field]
+polygon_m = {field}
+no_spray_m = [{no_spray}]
+origin = {{ lat_deg = {lat}, lon_deg = {lon}, alt_m = {alt} }}
+scale_m = 120.0
+time_scale_s = 100.0
+[model]
+alpha = 0.8
+beta = 2.0
+diffusivity = 0.01
+nx = 24
+ny = 18
+dt = 0.005
+history = "fast"
+tolerance = 1e-9
+[model.boundary]
+kind = "neumann"
+flux = 0.0
+[[sources]]
+position_m = [90.0, 25.0]
+rate = "20*exp(-t)"
+[sensors]
+mesh = [12, 9]
+noise_std = 0.05
+period_s = 2.0
+collocated = true
+[vehicles]
+pump_servo = 9
+count = 4
+initial_m = [[15.0, 8.0], [35.0, 8.0], [55.0, 8.0], [75.0, 8.0]]
+order = 2
+kp = 0.002
+kv = 0.02
+max_speed_m_s = 6.0
+max_accel_m_s2 = 2.0
+spray_max_rate = 4.0
+payload = {payload}
+footprint_radius_m = 8.0
+altitude_m = 4.0
+link_timeout_s = 1.0
+refill_s = {refill_s}
+fence_margin_m = 3.0
+[control]
+law = "original"
+params = {{ k = 0.5 }}
+start_t = 10.0
+goal_period = 10.0
+coverage = "distributed"
+initial_radius = 20.0
+delta_r = 10.0
+swath_m = 16.0
+[run]
+t_end = {t_end}
+outputs = ["summary.json", "total.png", "snapshots.png"]
+seed = 1
+"""
+
+
+def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
+                  refill_s: float = 20.0) -> Path:
+    p = tmp_path / "mission.toml"
+    p.write_text(MISSION.format(field=FIELD, no_spray=NO_SPRAY, lat=ORIGIN[0], lon=ORIGIN[1],
+                                alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s))
+    return p
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def start_world(mission_path: Path, log_dir: Path, sensors_port: int, *,
+                speedup: float = SPEEDUP, spraying: bool = True, **kw) -> EmulatorThread:
+    """The emulator hosting the mission's world (ArduCopter flavour unless told), its pumps the
+    spray drone's output 9, readings to the planner's UDP port."""
+    mission = load_mission(mission_path)
+    cfg = emulator_config_for(mission, EmulatorConfig(
+        base_port=0, speedup=speedup, boot_s=BOOT_S, params=spray_drone(), log_dir=log_dir, **kw))
+    th = EmulatorThread(cfg, world_factory(mission, sensors_out=("127.0.0.1", sensors_port),
+                                           log_dir=log_dir, spraying=spraying))
+    th.start()
+    return th
+
+
+def fly_command(mission_path: Path, th: EmulatorThread, out: Path, sensors_port: int, *extra,
+                speedup: float = SPEEDUP) -> list[str]:
+    cmd = [sys.executable, "-m", "cropduster", "fly", str(mission_path), "--sensors",
+           f"udp:127.0.0.1:{sensors_port}", "--out", str(out), "--speedup", str(speedup)]
+    for _, port in th.addresses:
+        cmd += ["--vehicle", f"tcp:127.0.0.1:{port}"]
+    return cmd + [str(x) for x in extra]
+
+
+def run_planner(cmd: list[str], timeout: float = 240.0) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def start_planner(cmd: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 60.0) -> str:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if needle in line:
+            return line
+        if not line and proc.poll() is not None:
+            raise AssertionError(f"planner exited {proc.returncode}: {proc.stderr.read()}")
+    raise AssertionError(f"no {needle!r} from the planner in {timeout} s")
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 60.0) -> int:
+    proc.send_signal(sig)
+    return proc.wait(timeout)
+
+
+def decisions(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
+
+
+def readings_rows(out: Path) -> list[dict]:
+    with open(out / "readings.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def tracks(log_dir: Path) -> list[dict]:
+    """The emulator's own track log (tracks.csv: every vehicle every simulated second)."""
+    with open(log_dir / "tracks.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def planner_tlogs(out: Path) -> dict[int, list]:
+    return {int(p.stem.split("-")[1]): read_tlog(p) for p in sorted(out.glob("vehicle-*.tlog"))}
+
+
+def local_xy(lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    from cropduster.geo import GeoOrigin
+
+    o = GeoOrigin(*ORIGIN)
+    x, y, _ = o.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, ORIGIN[2])
+    return x, y
+
+
+def field_polygons() -> tuple[Polygon, Polygon]:
+    return Polygon(FIELD), Polygon(NO_SPRAY)
+
+
+def setpoints_from_tlog(msgs: list) -> np.ndarray:
+    """(x, y) of every SET_POSITION_TARGET_GLOBAL_INT the planner sent (field metres)."""
+    pts = [local_xy(m.lat_int, m.lon_int) for m in msgs
+           if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    return np.array(pts, dtype=float).reshape(-1, 2)
+
+
+def spraying_rows_over(rows: list[dict], starts: np.ndarray, zone: Polygon,
+                       radius_m: float) -> list[dict]:
+    """Emulator track rows with the pump running whose footprint touches ``zone``."""
+    bad = []
+    for r in rows:
+        if float(r["spray_fraction"]) <= 0:
+            continue
+        i = int(r["sysid"]) - 1
+        x = starts[i, 0] + float(r["east_m"])
+        y = starts[i, 1] + float(r["north_m"])
+        if Point(x, y).distance(zone) < radius_m:
+            bad.append(r)
+    return bad

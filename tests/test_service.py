@@ -1,0 +1,95 @@
+"""The planner service end to end: `cropduster fly` (a subprocess) flying 4 emulated ArduCopters
+hosting a mission's world, over real sockets on 127.0.0.1. The truths are the emulator's own:
+its world's pest amount and spray log (sprays.csv), and the frames it received (its .tlogs);
+the planner's logs are checked to be readable and complete, not trusted for safety."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapely.geometry import Point
+
+from cropduster.config import load_mission
+from cropduster.world import TruthWorld
+from tests.link_helpers import read_tlog
+from tests.service_helpers import (
+    decisions,
+    field_polygons,
+    fly_command,
+    free_udp_port,
+    planner_tlogs,
+    readings_rows,
+    run_planner,
+    setpoints_from_tlog,
+    start_world,
+    write_mission,
+)
+
+
+def uncontrolled_amount(mission_path, t_s: float) -> float:
+    """The same world stepped without any spray to truth time t_s (linear between steps)."""
+    w = TruthWorld(load_mission(mission_path))
+    prev = (w.t_s, w.amount())
+    while w.t_s < t_s - 1e-9:
+        prev = (w.t_s, w.amount())
+        w.step()
+    return float(np.interp(t_s, [prev[0], w.t_s], [prev[1], w.amount()]))
+
+
+def spray_rows(log_dir):
+    import csv
+
+    with open(log_dir / "sprays.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.slow
+def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(tmp_path):
+    mp = write_mission(tmp_path, t_end=300.0)
+    port = free_udp_port()
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, port)
+    try:
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
+        world = th.emu.world
+        t_truth = world.model.t * world.ts
+        controlled = world.model.amount()
+    finally:
+        th.stop()
+    assert r.returncode == 0, r.stderr
+    baseline = uncontrolled_amount(mp, t_truth)
+    # measured 2026-12-15: ~0.3 of the uncontrolled amount at the same truth time
+    assert controlled <= 0.5 * baseline, (controlled, baseline, t_truth)
+
+    field, zone = field_polygons()
+    mission = load_mission(mp)
+    inside = field.buffer(1e-6)
+    # every setpoint the planner sent and every one the emulator received is inside the fence
+    for sysid, msgs in planner_tlogs(tmp_path / "run").items():
+        sp = setpoints_from_tlog(msgs)
+        assert len(sp) > 50, (sysid, len(sp))
+        assert all(inside.contains(Point(x, y)) for x, y in sp), sysid
+    emu_tlogs = sorted(emu_log.glob("v*-c*.tlog"))
+    assert len(emu_tlogs) >= 4
+    received = 0
+    for p in emu_tlogs:
+        sp = setpoints_from_tlog(read_tlog(p))
+        received += len(sp)
+        assert all(inside.contains(Point(x, y)) for x, y in sp), p.name
+    assert received > 200
+    # no pump output whose footprint touches the no-spray zone (the emulator's spray log)
+    rows = spray_rows(emu_log)
+    assert len(rows) > 100
+    radius = float(mission.vehicles.footprint_radius_m)
+    over = [row for row in rows
+            if Point(float(row["x_m"]), float(row["y_m"])).distance(zone) < radius]
+    assert over == [], over[:3]
+    assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
+    # the run directory: a decision per tick, every reading logged, the figures
+    dec = decisions(tmp_path / "run")
+    assert dec[-1]["t"] == pytest.approx(300.0, abs=1.0)
+    assert sum(1 for d in dec if d.get("goal_update")) >= 25
+    rows = readings_rows(tmp_path / "run")
+    assert sum(r["status"] == "accepted" for r in rows) > 1000
+    for name in ("summary.json", "total.png", "snapshots.png"):
+        assert (tmp_path / "run" / name).stat().st_size > 0
