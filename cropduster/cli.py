@@ -72,6 +72,11 @@ COMMANDS: dict[str, Command] = {
         "cropduster.service_cli:configure_fly",
         "cropduster.service_cli:run_fly",
     ),
+    "demo": Command(
+        "start the emulator with the demo field's world and fly the whole mission on loopback",
+        "cropduster.demo:configure",
+        "cropduster.demo:run",
+    ),
 }
 
 

@@ -93,3 +93,29 @@ def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(tmp_path):
     assert sum(r["status"] == "accepted" for r in rows) > 1000
     for name in ("summary.json", "total.png", "snapshots.png"):
         assert (tmp_path / "run" / name).stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--out", str(out),
+                        "--speedup", "12"], capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "final / peak" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    n = len(s["t"])
+    assert n > 100 and len(s["amount_truth"]) == n and len(s["amount_estimate"]) == n
+    assert s["t"][-1] == pytest.approx(600.0, abs=1.0)
+    # measured 2026-12-15 at speedup 10: 0.22 flown vs 0.85 without control
+    assert s["final_over_peak"] <= 0.5 * s["uncontrolled_final_over_peak"], s["final_over_peak"]
+    # the planner's estimate follows the truth it never saw (readings only), within 25 %
+    est, tru = np.array(s["amount_estimate"]), np.array(s["amount_truth"])
+    late = np.array(s["t"]) > 100
+    assert np.all(np.abs(est[late] - tru[late]) <= 0.25 * tru[late])
+    for name in ("total.png", "snapshots.png", "field.gif", "decisions.jsonl", "readings.csv",
+                 "vehicle-1.tlog", "vehicle-4.tlog", "emulator/amount.json"):
+        assert (out / name).stat().st_size > 0, name
