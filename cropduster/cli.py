@@ -77,6 +77,11 @@ COMMANDS: dict[str, Command] = {
         "cropduster.demo:configure",
         "cropduster.demo:run",
     ),
+    "replay": Command(
+        "recorded readings through the planner against the emulator's vehicles, simulated clock",
+        "cropduster.replay:configure",
+        "cropduster.replay:run",
+    ),
 }
 
 

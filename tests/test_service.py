@@ -43,19 +43,27 @@ def spray_rows(log_dir):
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.slow
-def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(tmp_path):
-    mp = write_mission(tmp_path, t_end=300.0)
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """One 300 s flight of the test mission at speedup 25 (shared by the tests that read it)."""
+    tmp = tmp_path_factory.mktemp("flown")
+    mp = write_mission(tmp, t_end=300.0)
     port = free_udp_port()
-    emu_log = tmp_path / "emu"
-    th = start_world(mp, emu_log, port)
+    th = start_world(mp, tmp / "emu", port)
     try:
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
+        r = run_planner(fly_command(mp, th, tmp / "run", port))
         world = th.emu.world
-        t_truth = world.model.t * world.ts
-        controlled = world.model.amount()
+        t_truth, controlled = world.model.t * world.ts, world.model.amount()
     finally:
         th.stop()
+    return {"tmp": tmp, "mission": mp, "result": r, "t_truth": t_truth, "controlled": controlled}
+
+
+@pytest.mark.slow
+def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
+    tmp_path, mp, r = flown["tmp"], flown["mission"], flown["result"]
+    emu_log = tmp_path / "emu"
+    t_truth, controlled = flown["t_truth"], flown["controlled"]
     assert r.returncode == 0, r.stderr
     baseline = uncontrolled_amount(mp, t_truth)
     # measured 2026-12-15: ~0.3 of the uncontrolled amount at the same truth time
@@ -119,3 +127,30 @@ def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
     for name in ("total.png", "snapshots.png", "field.gif", "decisions.jsonl", "readings.csv",
                  "vehicle-1.tlog", "vehicle-4.tlog", "emulator/amount.json"):
         assert (out / name).stat().st_size > 0, name
+
+
+@pytest.mark.slow
+def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_path):
+    import subprocess
+    import sys
+
+    src = flown["tmp"] / "run" / "readings.csv"
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"replay-{k}"
+        r = subprocess.run([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
+                            str(flown["mission"]), "--out", str(out)],
+                           capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append((out / "decisions.jsonl").read_bytes())
+    assert outs[0] == outs[1]
+    dec = [__import__("json").loads(line) for line in outs[0].decode().splitlines()]
+    assert len(dec) > 500 and dec[-1]["t"] > 290
+    # the replayed planner flew and sprayed: goals recomputed, pumps on for a while
+    assert sum(1 for d in dec if d.get("goal_update")) >= 25
+    assert sum(1 for d in dec if max(d["rates"]) > 0) > 100
+    # every recorded reading went in again, with the same verdicts
+    rec = readings_rows(flown["tmp"] / "run")
+    again = readings_rows(tmp_path / "replay-0")
+    assert len(again) == len(rec)
+    assert [r["status"] for r in again] == [r["status"] for r in rec]

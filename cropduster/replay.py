@@ -1,0 +1,287 @@
+"""`cropduster replay READINGS.csv --mission MISSION --out DIR [--speedup S]`: recorded readings
+through the planner service against the emulator's vehicles, on a simulated clock.
+
+The emulator's ArduCopter model (sim.vehicle.Vehicle) is driven in lockstep, without sockets: each
+controller tick's commands reach the vehicles as real MAVLink frames (packed and parsed, the same
+messages the ArduPilot link sends: DO_SET_MODE, arm, NAV_TAKEOFF, SET_POSITION_TARGET_GLOBAL_INT
+frame 6 / type_mask 3520, DO_SET_SERVO), then their physics advance one tick in 0.05 s steps.
+Each recorded reading is fed at the tick it was received (`t_received_s`). Nothing depends on
+the wall, so the same readings give byte-identical decisions.jsonl; `--speedup` only paces the
+run (default: as fast as it computes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from cropduster.config import Mission
+from cropduster.errors import LinkError
+from cropduster.geo import GeoOrigin, degE7
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import new_mavlink
+from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
+from sim.vehicle import Channel, Vehicle, VehicleConfig
+
+__all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
+
+PHYSICS_DT = 0.05
+SETTLE = 20  # event-loop turns given to the link tasks around each physics advance
+
+
+class SimClock:
+    """A mission clock that only moves when told; link telemetry times are mission seconds."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.speedup = math.inf
+
+    def now(self) -> float:
+        return self.t
+
+    def at(self, t_s: float | None) -> float:
+        return -math.inf if t_s is None else t_s
+
+    async def sleep_until(self, t_s: float) -> None:
+        return None
+
+
+class _Sink(Channel):
+    """The vehicle's view of its one client: keeps the COMMAND_ACKs for the link to read."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.acks: list = []
+
+    def send(self, msg: object) -> None:
+        if msg is not None and msg.get_type() == "COMMAND_ACK":
+            self.acks.append(msg)
+
+
+class LockstepTeam:
+    """The mission's drones as emulator vehicles (homes at vehicles.initial_m around the field
+    origin, the spray-drone parameters, a 5 s boot) and the clock that steps them."""
+
+    def __init__(self, mission: Mission, boot_s: float = 5.0) -> None:
+        from sim.emulator import DEFAULT_HOME
+        from sim.params import SPRAY_DRONE_PARM, read_parm
+
+        self.origin = mission.field.origin or DEFAULT_HOME
+        params = tuple(read_parm(SPRAY_DRONE_PARM))
+        self.starts = np.asarray(mission.vehicles.initial_m, dtype=float).reshape(-1, 2)
+        self.vehicles: list[Vehicle] = []
+        for i, (x, y) in enumerate(self.starts):
+            lat, lon, _ = self.origin.to_geodetic(float(x), float(y), 0.0)
+            v = Vehicle(VehicleConfig(i + 1, GeoOrigin(lat, lon, self.origin.alt_m),
+                                      boot_s=boot_s, params=params))
+            self.vehicles.append(v)
+        self.clock = SimClock()
+        self.links = [LockstepLink(self, i, mission) for i in range(len(self.vehicles))]
+        self._waiters: list[asyncio.Future] = []
+
+    async def stepped(self) -> None:
+        fut = asyncio.get_running_loop().create_future()
+        self._waiters.append(fut)
+        await fut
+
+    async def settle(self) -> None:
+        for _ in range(SETTLE):
+            await asyncio.sleep(0)
+
+    async def advance(self, t_s: float) -> None:
+        """Every vehicle's physics to mission time t_s, their links' state refreshed, waiters woken."""
+        for v in self.vehicles:
+            while v.t < t_s - 1e-9:
+                v.update(min(v.t + PHYSICS_DT, t_s))
+        self.clock.t = t_s
+        for link in self.links:
+            link.refresh()
+        waiters, self._waiters = self._waiters, []
+        for f in waiters:
+            if not f.done():
+                f.set_result(None)
+        await self.settle()
+
+
+class LockstepLink(VehicleLink):
+    """The ArduPilot link's protocol, delivered to one in-process emulator vehicle."""
+
+    def __init__(self, team: LockstepTeam, index: int, mission: Mission) -> None:
+        super().__init__(LinkConfig(connection=f"lockstep:{index}", origin=team.origin,
+                                    pump_servo=int(mission.vehicles.pump_servo)))
+        self.team = team
+        self.v = team.vehicles[index]
+        self.start = team.starts[index]
+        self.ch = _Sink()
+        self.gcs = new_mavlink(255, 190)
+        self.flying = False
+        self.target: Setpoint | None = None
+        self.sent_setpoints = 0
+
+    def event(self, what: str) -> None:  # on the mission clock, not the wall
+        self.events.append((self.team.clock.t, what))
+
+    def deliver(self, msg) -> None:
+        m = self.gcs.parse_buffer(bytes(msg.pack(self.gcs)))[0]
+        self.v.handle(m, self.ch)
+
+    def command(self, cmd: int, *p: float) -> int:
+        p = [float(x) for x in p] + [0.0] * (7 - len(p))
+        n = len(self.ch.acks)
+        self.deliver(M.MAVLink_command_long_message(self.v.sysid, 1, cmd, 0, *p))
+        acks = [a for a in self.ch.acks[n:] if a.command == cmd]
+        del self.ch.acks[:]
+        if not acks:
+            raise LinkError(f"vehicle {self.v.sysid}: no COMMAND_ACK for command {cmd}")
+        return acks[-1].result
+
+    def refresh(self) -> None:
+        v, s = self.v, self.state
+        s.system_id, s.autopilot, s.armed = v.sysid, "ardupilot", bool(v.armed)
+        s.x_m, s.y_m = float(self.start[0] + v.e), float(self.start[1] + v.n)
+        s.alt_m, s.vx_m_s, s.vy_m_s = float(v.alt_above_home), float(v.ve), float(v.vn)
+        s.ekf_ok = bool(v.ekf_ready)
+        s.last_telemetry_wall = self.team.clock.t  # mission seconds (SimClock.at is identity)
+        s.texts = [t for _, _, t in v.statustexts[-50:]]
+        if not v.armed:
+            self.flying = False
+        if self.flying and self.target is not None:
+            self._send(self.target, 3520)
+
+    async def until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        end = self.team.clock.t + timeout_s
+        while not pred():
+            if self.team.clock.t > end:
+                raise LinkError(f"vehicle {self.v.sysid}: timed out waiting for {what}")
+            await self.team.stepped()
+
+    async def connect(self) -> None:
+        self.v.attach(self.ch)  # the vehicle boots when its first client attaches
+        self.refresh()
+
+    async def prepare(self) -> None:
+        await self.until(lambda: self.state.ekf_ok, 120.0, "a usable position estimate")
+
+    async def arm_and_takeoff(self, alt_m: float) -> None:
+        for cmd, args in ((M.MAV_CMD_DO_SET_MODE, (1, 4)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
+                          (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m))):
+            r = self.command(cmd, *args)
+            if r != M.MAV_RESULT_ACCEPTED:
+                raise LinkError(f"vehicle {self.v.sysid}: command {cmd} refused ({r})")
+        await self.until(lambda: (self.state.alt_m or 0.0) >= 0.8 * alt_m, 60.0, "the climb")
+        self.flying = True
+        self.event(f"takeoff to {alt_m:g} m under way")
+
+    def _send(self, sp: Setpoint, mask: int) -> None:
+        lat, lon, _ = self.team.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
+        self.deliver(M.MAVLink_set_position_target_global_int_message(
+            0, self.v.sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, degE7(lat), degE7(lon),
+            sp.alt_m, sp.vy_m_s, sp.vx_m_s, -sp.vz_m_s, 0, 0, 0, 0, 0))
+        self.sent_setpoints += 1
+
+    def set_target(self, sp: Setpoint) -> None:
+        self.target = sp
+
+    async def hold(self, sp: Setpoint | None = None) -> None:
+        sp = sp or self.target
+        self.target = None
+        if sp is not None and self.flying:
+            self._send(Setpoint(sp.x_m, sp.y_m, sp.alt_m), 3576)
+
+    async def set_spray(self, rate: float) -> None:
+        rate = check_spray_rate(rate)
+        n = self.cfg.pump_servo
+        lo, hi = self.v.params[f"SERVO{n}_MIN"], self.v.params[f"SERVO{n}_MAX"]
+        pwm = int(round(lo + rate * (hi - lo)))
+        if self.command(M.MAV_CMD_DO_SET_SERVO, n, pwm) != M.MAV_RESULT_ACCEPTED:
+            raise LinkError(f"vehicle {self.v.sysid}: DO_SET_SERVO {n} {pwm} refused")
+        if rate != self.state.spray_rate:
+            self.event(f"spray {rate:.3f} (DO_SET_SERVO {n} {pwm})")
+        self.state.spray_rate = rate
+
+    async def finish(self, at_end: str = "rtl") -> None:
+        self.target = None
+        await self.set_spray(0.0)
+        self.command(M.MAV_CMD_DO_SET_MODE, 1, 6 if at_end == "rtl" else 9)
+        self.flying = False
+
+    async def close(self) -> None:
+        return None
+
+
+async def replay(mission: Mission, readings: Path, out: Path,
+                 speedup: float | None = None) -> object:
+    """Run the service over the recorded readings (see the module doc); returns the Service."""
+    from cropduster.ingest import read_csv_readings
+    from cropduster.service import Service, ServiceConfig
+
+    rows = list(read_csv_readings(readings))
+    team = LockstepTeam(mission)
+    n = len(team.links)
+    last = max((t for t, _ in rows), default=0.0)
+    cfg = ServiceConfig(mission=mission, vehicles=tuple(f"lockstep:{i}" for i in range(n)),
+                        out=out, duration_s=max(last, 1e-3))
+    svc = Service(cfg, links=team.links, clock=team.clock)
+    for link in team.links:
+        await link.connect()
+    await svc.connect()
+    loop = asyncio.get_running_loop()
+    pumps = [loop.create_task(d.pump()) for d in svc.drones]
+    for d in svc.drones:
+        d.start(d.takeoff(True), "take-off")
+    wall0 = time.monotonic()
+    k, j = 0, 0
+    try:
+        while (t_k := k * svc.period_s) <= svc.duration_s + 1e-9:
+            while j < len(rows) and rows[j][0] <= t_k + 1e-9:
+                svc.queue.put(rows[j][1])
+                j += 1
+            svc.lags.append(0.0)
+            svc.tick(t_k)
+            await team.settle()
+            await team.advance(t_k + svc.period_s)
+            if speedup:
+                await asyncio.sleep(max(0.0, wall0 + (t_k + svc.period_s) / speedup
+                                        - time.monotonic()))
+            k += 1
+        svc.stop_reason = "end of readings"
+    finally:
+        for p in pumps:
+            p.cancel()
+        await svc.finish()
+        svc.run.summary(svc.summary())
+        svc.run.close()
+    return svc
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    from cropduster.service_cli import positive
+
+    p.add_argument("readings", metavar="READINGS.csv", type=Path,
+                   help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)")
+    p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--speedup", type=positive("--speedup"), default=None, metavar="S",
+                   help="pace the simulated clock (default: as fast as it computes)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from cropduster.config import load_mission
+
+    if not args.readings.is_file():
+        from cropduster.errors import ConfigError
+
+        raise ConfigError("READINGS", str(args.readings), "no such file")
+    mission = load_mission(args.mission)
+    svc = asyncio.run(replay(mission, args.readings, args.out, args.speedup))
+    svc.write_figures()
+    s = svc.summary()
+    print(f"cropduster replay: {s['ticks']} ticks to t = {s['t_end_s']:.1f} s, readings "
+          f"{s['readings']} -> {args.out}")
+    return 0
