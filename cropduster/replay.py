@@ -127,6 +127,10 @@ class LockstepLink(VehicleLink):
     def event(self, what: str) -> None:  # on the mission clock, not the wall
         self.events.append((self.team.clock.t, what))
 
+    def link_age_s(self) -> float:
+        t = self.state.last_telemetry_wall
+        return math.inf if t is None else self.team.clock.t - t
+
     def deliver(self, msg) -> None:
         m = self.gcs.parse_buffer(bytes(msg.pack(self.gcs)))[0]
         self.v.handle(m, self.ch)

@@ -11,7 +11,8 @@ the wall, so decisions.jsonl is a function of what the tick observed. A drone co
 only once it flies under our control (before that it is outside the coverage); its telemetry
 time is the link's last message on the mission clock. The planner keeps each tank's level
 itself (the acknowledged pump fraction x vehicles.spray_max_rate per tick, emptied at once by
-the vehicle's "tank empty" text, full again after vehicles.refill_s landed at home).
+the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
+disarmed at home, when the emulator's crew has refilled it).
 
 Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
 default rtl), logs closed, summary.json and the figures written, exit 0.
@@ -47,6 +48,7 @@ __all__ = ["ServiceConfig", "MissionClock", "Drone", "Service", "fly", "estimate
 log = logging.getLogger(__name__)
 RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
 HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
+REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,8 @@ class Drone:
     errors: list[str] = field(default_factory=list)
     landed_since: float | None = None
     _texts_seen: int = 0
+    _inflight: asyncio.Task | None = None
+    _unsure: bool = False  # the vehicle's pump may differ from the last acknowledged rate
     _pump_wake: asyncio.Event = field(default_factory=asyncio.Event)
 
     @property
@@ -161,22 +165,42 @@ class Drone:
         f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
         if f != self.want_rate:
             self.want_rate = f
+            if f == 0.0 and self._inflight is not None and not self._inflight.done():
+                self._inflight.cancel()  # pump off goes now, not after an unanswered command
             self._pump_wake.set()
 
     async def pump(self) -> None:
-        """Drive the pump to the latest wanted fraction (one command in flight at a time)."""
+        """Drive the pump to the latest wanted fraction (one command in flight at a time; a
+        pump-off cancels the one in flight)."""
         while True:
             await self._pump_wake.wait()
             self._pump_wake.clear()
             want = self.want_rate
-            if want == self.link.state.spray_rate or (self.busy and want > 0):
+            known = not self._unsure and want == self.link.state.spray_rate
+            if known or (self.busy and want > 0):
                 continue
+            self._inflight = asyncio.get_running_loop().create_task(self.link.set_spray(want))
+            self._unsure = True  # sent, maybe obeyed, not yet acknowledged
             try:
-                await self.link.set_spray(want)
+                await self._inflight
+                self._unsure = False
+            except asyncio.CancelledError:
+                if asyncio.current_task().cancelling():
+                    raise
+                self._pump_wake.set()
             except LinkError as exc:
                 self.note(f"pump {want:.2f} not confirmed: {exc}")
                 self._pump_wake.set()
                 await asyncio.sleep(0.05)
+
+    async def watchdog(self, period_wall_s: float) -> None:
+        """Pump off as soon as the link goes quiet for vehicles.link_timeout_s, between the
+        controller's ticks (the tick's own safety layer says the same at its next tick)."""
+        while True:
+            await asyncio.sleep(period_wall_s)
+            if self.ready and not self.link.link_ok and (self.want_rate > 0 or self._unsure):
+                self.link.event("link quiet: pump off")
+                self.set_rate(0.0)
 
     def tank_text(self) -> bool:
         """True once the vehicle said its tank ran dry (new texts only)."""
@@ -296,7 +320,8 @@ class Service:
         home = float(np.hypot(*(pos - d.home_m))) <= HOME_RADIUS_M
         if landed and home and d.ready:
             d.landed_since = t_s if d.landed_since is None else d.landed_since
-            if t_s - d.landed_since >= float(self.mission.vehicles.refill_s) and d.payload < full:
+            due = float(self.mission.vehicles.refill_s) + REFILL_MARGIN_S
+            if t_s - d.landed_since >= due and d.payload < full:
                 d.payload = full
                 d.link.event("refilled")
         else:
@@ -335,7 +360,8 @@ class Service:
                 continue
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
-            d.set_rate(float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0)
+            rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
+            d.set_rate(rate if d.link.link_ok else 0.0)  # the watchdog's verdict holds too
 
     def tick(self, t_s: float) -> Commands:
         """One controller tick at mission time t_s: ingest, observe, decide, log, dispatch."""
@@ -487,6 +513,7 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
+        pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup)) for d in svc.drones]
         for d in svc.drones:
             d.start(d.takeoff(True), "take-off")
         if ready is not None:

@@ -96,6 +96,9 @@ class World:
             self._snap_path = log_dir / "truth.f64.partial"
             self._snap_file = open(self._snap_path, "wb")  # noqa: SIM115
         self._tank_setup()
+        self.refill_s = float(mission.vehicles.refill_s)
+        self._full_l = [v.tank_l for v in vehicles]
+        self._down_since: list[float | None] = [None] * len(vehicles)
 
     def _tank_setup(self) -> None:
         """Size each tank so that full pump empties it when the mission's payload is spent, and
@@ -123,6 +126,7 @@ class World:
                 break
             self._step()
             steps += 1
+        self._refill(t_s)
         if t_s >= self.next_sample:
             # stamped with the truth's time: when the truth lags (MAX_STEPS_PER_UPDATE), the
             # values are of then, not of now
@@ -132,6 +136,21 @@ class World:
             self._snap_t.append(self.model.t * self.ts)  # values go to disk, not memory
             np.ascontiguousarray(self.model.values, dtype=np.float64).tofile(self._snap_file)
             self._next_snap = t_s + self._snap_every
+
+    def _refill(self, t_s: float) -> None:
+        """A ground crew refills the tank of a vehicle landed and disarmed within 3 m of its
+        start point once it has waited there vehicles.refill_s (logged as an event)."""
+        for i, v in enumerate(self.vehicles):
+            home = np.hypot(v.n, v.e) <= 3.0
+            if v.armed or not v.landed or not home or v.tank_l >= self._full_l[i]:
+                self._down_since[i] = None
+                continue
+            if self._down_since[i] is None:
+                self._down_since[i] = t_s
+            elif t_s - self._down_since[i] >= self.refill_s:
+                v.tank_l = self._full_l[i]
+                v.event(f"tank refilled ({v.tank_l:.3g} l)")
+                self._down_since[i] = None
 
     def _positions_m(self) -> np.ndarray:
         return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)],

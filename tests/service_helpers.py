@@ -203,3 +203,61 @@ def spraying_rows_over(rows: list[dict], starts: np.ndarray, zone: Polygon,
         if Point(x, y).distance(zone) < radius_m:
             bad.append(r)
     return bad
+
+
+class CutProxy:
+    """A TCP hop between the planner and one emulated vehicle (a thread); ``cut`` drops what
+    the vehicle sends (the planner hears nothing), while the planner's commands still pass."""
+
+    def __init__(self, target_port: int) -> None:
+        import threading
+
+        self.target = target_port
+        self.cut = False
+        self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(1)
+        self.port = self.srv.getsockname()[1]
+        self._stop = False
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        self.srv.settimeout(1.0)
+        while not self._stop:
+            try:
+                a, _ = self.srv.accept()
+            except TimeoutError:
+                continue
+            b = socket.create_connection(("127.0.0.1", self.target))
+            try:
+                while not self._stop:
+                    r, _, _ = select.select([a, b], [], [], 0.2)
+                    for s in r:
+                        data = s.recv(65536)
+                        if not data:
+                            raise ConnectionError
+                        if s is a:
+                            b.sendall(data)
+                        elif self.cut:
+                            self.dropped += len(data)
+                        else:
+                            a.sendall(data)
+            except OSError:
+                pass
+            finally:
+                a.close()
+                b.close()
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(3)
+        self.srv.close()
+
+
+def emulator_events(log_dir: Path) -> list[dict]:
+    with open(log_dir / "events.csv", newline="") as fh:
+        return list(csv.DictReader(fh))

@@ -1,0 +1,189 @@
+"""The planner service under faults, against the emulator over real sockets on 127.0.0.1: a
+drone's telemetry cut mid-flight, tanks running dry (refill cycles), an abrupt SIGKILL. The pump
+and the refill are read from the emulator (its vehicles and logs), not from the planner."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tests.link_helpers import read_tlog
+from tests.service_helpers import (
+    SPEEDUP,
+    CutProxy,
+    decisions,
+    emulator_events,
+    free_udp_port,
+    readings_rows,
+    run_planner,
+    start_planner,
+    start_world,
+    wait_line,
+    write_mission,
+)
+
+CUT_SPEEDUP = 10.0
+
+
+def _command(mp, conns, out, port, *extra, speedup=SPEEDUP):
+    cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors",
+           f"udp:127.0.0.1:{port}", "--out", str(out), "--speedup", str(speedup)]
+    for c in conns:
+        cmd += ["--vehicle", c]
+    return cmd + [str(x) for x in extra]
+
+
+@pytest.mark.slow
+def test_link_cut_turns_the_pump_off_and_the_others_cover(tmp_path):
+    mp = write_mission(tmp_path, t_end=160.0)
+    port = free_udp_port()
+    # 2 s of mission time is 80 ms of wall at speedup 25: speedup 10 leaves the bound to the
+    # planner, not to the scheduler of a loaded test machine
+    th = start_world(mp, tmp_path / "emu", port, speedup=CUT_SPEEDUP)
+    k = 3  # sysid 4 starts nearest the hotspot: it sprays early
+    proxy = CutProxy(th.addresses[k][1])
+    conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
+    conns[k] = f"tcp:127.0.0.1:{proxy.port}"
+    proc = start_planner(_command(mp, conns, tmp_path / "run", port, speedup=CUT_SPEEDUP))
+    v = th.emu.vehicles[k]
+    try:
+        wait_line(proc, "vehicles connected", 60)
+        end = time.monotonic() + 60
+        while not (v.spray_fraction > 0 and v.t > 60.0):  # spraying, well after control starts
+            assert time.monotonic() < end and proc.poll() is None, "vehicle 4 never sprayed"
+            time.sleep(0.01)
+        proxy.cut = True
+        t_cut = v.t
+        while v.spray_fraction > 0:
+            assert v.t < t_cut + 10.0, "pump still on 10 s after the cut"
+            time.sleep(0.005)
+        t_off = v.t
+        while v.t < t_cut + 30.0:
+            time.sleep(0.05)
+        proxy.cut = False  # the link returns
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proxy.close()
+        th.stop()
+    assert proc.returncode == 0, err[-2000:]
+    # measured 2026-12-15: the pump off 1.14-1.30 s after the cut (link_timeout_s = 1 s, the
+    # service watchdog checks every 0.1 s)
+    print(f"pump off {t_off - t_cut:.2f} s after the cut")
+    assert t_off - t_cut <= 2.0, (t_cut, t_off)
+    dec = decisions(tmp_path / "run")
+    # the planner's mission clock started after the emulator's: align on the cut by its verdict
+    t_in = next(d["t"] for d in dec if d["in_coverage"][k])
+    out_at = [d["t"] for d in dec if not d["in_coverage"][k] and d["t"] > t_in]
+    assert out_at, "vehicle 4 never left the coverage"
+    t_out = out_at[0]
+    lost = [e for d in dec if d["t"] == t_out for e in d.get("events", [])]
+    assert {"vehicle": k, "kind": "exclude", "reason": "link lost"} in lost
+    before = [d for d in dec if d.get("goal_update") and d["t"] < t_out]
+    after = [d for d in dec if d.get("goal_update") and t_out <= d["t"] < t_out + 25]
+    assert before and after
+    lost_goal = np.array(before[-1]["goals_m"][k])
+
+    def nearest_other(d) -> float:
+        g = np.array(d["goals_m"])
+        return float(min(np.hypot(*(g[i] - lost_goal)) for i in range(4) if i != k))
+
+    # the others move in: the nearest other goal to the lost drone's area comes closer
+    assert nearest_other(after[-1]) < nearest_other(before[-1]) - 3.0, (
+        nearest_other(before[-1]), nearest_other(after[-1]))
+    assert any(d["in_coverage"][k] for d in dec if d["t"] > t_out + 25), "never rejoined"
+    assert dec[-1]["t"] == pytest.approx(160.0, abs=1.0)
+
+
+@pytest.mark.slow
+def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
+    mp = write_mission(tmp_path, t_end=200.0, payload=1.0, refill_s=10.0)
+    port = free_udp_port()
+    th = start_world(mp, tmp_path / "emu", port)
+    try:
+        r = run_planner([*map(str, _fly(mp, th, tmp_path / "run", port))])
+    finally:
+        th.stop()
+    assert r.returncode == 0, r.stderr[-2000:]
+    ev = emulator_events(tmp_path / "emu")
+    refilled = [e for e in ev if "tank refilled" in e["text"]]
+    assert refilled, ev[-10:]
+    sysid = refilled[0]["sysid"]
+    t_refill = float(refilled[0]["t_s"])
+    t_rtl = max(float(e["t_s"]) for e in ev if e["sysid"] == sysid
+                and e["text"] == "mode GUIDED->RTL" and float(e["t_s"]) < t_refill)
+    import csv
+
+    with open(tmp_path / "emu" / "tracks.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["sysid"] == sysid]
+    full = max(float(r["tank_l"]) for r in rows)
+    # sent home with its tank dry (the planner's own count; the emulator's tank says <= 10 %)
+    at_rtl = min(rows, key=lambda r: abs(float(r["t_s"]) - t_rtl))
+    assert float(at_rtl["tank_l"]) <= 0.1 * full, at_rtl
+    # between RTL and the refill: pump off, then landed and disarmed at home
+    mid = [r for r in rows if t_rtl + 1.0 < float(r["t_s"]) < t_refill]
+    assert mid and all(float(r["spray_fraction"]) == 0 for r in mid)
+    landed = [r for r in mid if r["armed"] == "0"]
+    assert landed and all(np.hypot(float(r["north_m"]), float(r["east_m"])) < 3.0 for r in landed)
+    # ... and then it flew and sprayed again from the refilled tank
+    with open(tmp_path / "emu" / "sprays.csv", newline="") as fh:
+        again = [r for r in csv.DictReader(fh) if r["sysid"] == sysid
+                 and float(r["t_s"]) > t_refill]
+    assert len(again) > 10
+    later = [r for r in rows if float(r["t_s"]) > t_refill and float(r["alt_m"]) > 3.0]
+    assert later
+    # the planner saw it: RTL, takeoff, back in the coverage
+    dec = decisions(tmp_path / "run")
+    kinds = [(e["vehicle"], e["kind"]) for d in dec for e in d.get("events", [])]
+    i = int(sysid) - 1
+    assert (i, "rtl") in kinds and (i, "takeoff") in kinds
+    rejoin = [e for d in dec for e in d.get("events", []) if e["vehicle"] == i
+              and e["kind"] == "include" and e["reason"] == "rejoins"]
+    assert len(rejoin) >= 2  # at the start, and after the refill
+
+
+def _fly(mp, th, out, port, *extra):
+    return _command(mp, [f"tcp:127.0.0.1:{p}" for _, p in th.addresses], out, port, *extra)
+
+
+@pytest.mark.slow
+def test_sigkill_mid_flight_leaves_every_log_readable(tmp_path):
+    mp = write_mission(tmp_path, t_end=300.0)
+    port = free_udp_port()
+    th = start_world(mp, tmp_path / "emu", port)
+    out = tmp_path / "run"
+    proc = start_planner(_fly(mp, th, out, port))
+    try:
+        wait_line(proc, "vehicles connected", 60)
+        end = time.monotonic() + 60
+        while not any(v.spray_fraction > 0 for v in th.emu.vehicles):
+            assert time.monotonic() < end
+            time.sleep(0.02)
+        time.sleep(2.0)  # mid-flight: ~50 s of mission after the first spray
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        t_kill = time.time()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        th.stop()
+    assert proc.returncode == -signal.SIGKILL
+    dec = decisions(out)  # every line parses
+    assert len(dec) > 50 and dec[-1]["t"] < 300.0
+    # the decisions go on to within a second (of mission time per wall) of the kill
+    rows = readings_rows(out)
+    assert rows and all(r["status"] in ("accepted", "rejected") for r in rows)
+    assert float(rows[-1]["t_received_s"]) >= dec[-1]["t"] - 2 * SPEEDUP * 1.0
+    for p in sorted(out.glob("vehicle-*.tlog")):
+        msgs = read_tlog(p)
+        assert len(msgs) > 100, p
+        last = max(m._timestamp for m in msgs)
+        assert t_kill - last < 1.0, (p.name, t_kill - last)
+    assert len(list(out.glob("vehicle-*.tlog"))) == 4
+    assert not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())
