@@ -154,3 +154,76 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
     again = readings_rows(tmp_path / "replay-0")
     assert len(again) == len(rec)
     assert [r["status"] for r in again] == [r["status"] for r in rec]
+
+
+@pytest.mark.slow
+def test_fly_px4_through_mavsdk(tmp_path):
+    """The same service, the emulator's PX4 flavour, the mavsdk backend (chosen by HEARTBEAT)."""
+    mp = write_mission(tmp_path, t_end=120.0)
+    port = free_udp_port()
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, port, autopilot="px4")
+    try:
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
+        modes = {v.sysid: v.mode for v in th.emu.vehicles}
+    finally:
+        th.stop()
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert [v["autopilot"] for v in s["vehicles"]] == ["px4"] * 4
+    assert all(v["ready"] for v in s["vehicles"]), s["vehicles"]
+    # the emulator sprayed where the planner sent it, inside the field, never near the zone
+    field, zone = field_polygons()
+    rows = spray_rows(emu_log)
+    assert len({r["sysid"] for r in rows}) >= 2 and len(rows) > 50
+    assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
+    assert all(Point(float(r["x_m"]), float(r["y_m"])).distance(zone) >= 8.0 for r in rows)
+    # it flew offboard setpoints (the emulator's own logs: its tlogs of what it received)
+    got = sum(1 for p in emu_log.glob("v*-c*.tlog") for m in read_tlog(p)
+              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    assert got > 100
+    assert len(modes) == 4
+
+
+@pytest.mark.slow
+def test_mavproxy_on_gcs_out_sees_every_drone(tmp_path):
+    """MAVProxy (headless, logging what it receives) as the --gcs-out peer of a flight."""
+    import subprocess
+    import sys
+    import time
+
+    mp = write_mission(tmp_path, t_end=40.0)
+    port = free_udp_port()
+    gcs_port = free_udp_port()
+    mav_dir = tmp_path / "mavproxy"
+    mav_dir.mkdir()
+    proxy = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs_port}",
+         f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    th = start_world(mp, tmp_path / "emu", port)
+    try:
+        time.sleep(1.0)  # MAVProxy's socket is bound before the first frame goes out
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--gcs-out",
+                                    f"udpout:127.0.0.1:{gcs_port}"))
+    finally:
+        th.stop()
+        proxy.terminate()
+        proxy.wait(15)
+    assert r.returncode == 0, r.stderr[-2000:]
+    logs = list(mav_dir.rglob("*.tlog"))
+    assert logs, list(mav_dir.rglob("*"))
+    msgs = [m for p in logs for m in read_tlog(p)]
+    beats = {m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT" and m.type != 6}
+    where = {}
+    for m in msgs:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            where.setdefault(m.get_srcSystem(), []).append(m)
+    assert beats == {1, 2, 3, 4}
+    assert set(where) == {1, 2, 3, 4}
+    # the positions MAVProxy saw are the drones' own: each near its start, then airborne
+    for sysid, ms in where.items():
+        assert len(ms) > 20, sysid
+        assert max(m.relative_alt for m in ms) > 3000, sysid  # mm above home

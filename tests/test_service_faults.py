@@ -187,3 +187,39 @@ def test_sigkill_mid_flight_leaves_every_log_readable(tmp_path):
         assert t_kill - last < 1.0, (p.name, t_kill - last)
     assert len(list(out.glob("vehicle-*.tlog"))) == 4
     assert not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())
+
+
+KEY = "42" * 32
+
+
+@pytest.mark.slow
+def test_signing_right_key_flies_wrong_key_obeys_nothing(tmp_path):
+    mp = write_mission(tmp_path, t_end=40.0)
+    port = free_udp_port()
+    th = start_world(mp, tmp_path / "emu", port, signing_key=bytes.fromhex(KEY))
+    vs = th.emu.vehicles
+    try:
+        ok = run_planner(_fly(mp, th, tmp_path / "run", port, "--signing-key", KEY))
+        t_mark = max(v.t for v in vs)
+        bad = run_planner(_fly(mp, th, tmp_path / "bad", port, "--signing-key", "17" * 32,
+                               "--connect-timeout", "10"))
+        stats = th.emu.stats()
+        events = [(v.sysid, t, e) for v in vs for t, e in v.events]
+    finally:
+        th.stop()
+    assert ok.returncode == 0, ok.stderr[-2000:]
+    # the right key: every vehicle armed, took off and took the planner's setpoints
+    took_off = {s for s, t, e in events if e.startswith("takeoff") and t < t_mark}
+    assert took_off == {1, 2, 3, 4}, events
+    sent = [m for p in sorted((tmp_path / "run").glob("vehicle-*.tlog")) for m in read_tlog(p)
+            if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    assert len(sent) > 20
+    # the wrong key: one line naming the signature failure, exit 2 ...
+    assert bad.returncode == 2, bad.stderr
+    lines = bad.stderr.strip().splitlines()
+    assert len(lines) == 1 and "signature" in lines[0], bad.stderr
+    # ... and the emulator obeyed nothing it sent: frames rejected, no arming, no mode change
+    assert stats.get("signing:badsig", 0) > 0, stats
+    late = [(s, t, e) for s, t, e in events if t > t_mark + 1.0
+            and (e == "armed" or "->GUIDED" in e or e.startswith("takeoff"))]
+    assert late == []
