@@ -1,10 +1,17 @@
-"""Benchmark one Controller cycle (issue 10): density update for one sensor period, CVT goals,
-spray law, virtual dynamics and the safety layer, for 4 / 16 / 64 drones on 29^2 / 129^2 /
-257^2 grids (Example I's field, 29 x 29 sensors, drones spread over the field).
+"""Benchmark the planner (issue 10). Prints tables; no assertions.
 
-Prints median and p99 per cycle (a goal update every cycle: the worst case). Usage:
-python bench/planner.py [--estimator readings|model] [--cycles 60]. No assertions; the
-setpoint encoding is the links' (cropduster/link) and is not in these figures.
+1. One Controller cycle: density update for one sensor period, CVT goals, spray law, virtual
+   dynamics, the safety layer, and the setpoint encoding (one SET_POSITION_TARGET_GLOBAL_INT
+   per drone: field metres -> WGS84 -> packed MAVLink 2 frame, as the ArduPilot link sends), for
+   4 / 16 / 64 drones on 29^2 / 129^2 / 257^2 grids (Example I's field, 29 x 29 sensors, drones
+   spread over the field); median and p99, a goal update every cycle (the worst case).
+2. End to end (`--e2e`): 16 drones in the emulator (its own process, the demo field's world,
+   sensors over UDP) and `cropduster fly` (its own process) at increasing speedups; how far the
+   commands fall behind the mission clock (the tick's lag, summary.json), and the highest
+   speedup sustained (lag p99 within the link timeout, vehicles.link_timeout_s = 1 s).
+
+Usage: python bench/planner.py [--estimator readings|model] [--cycles 60] [--e2e]
+[--e2e-only] [--speedups 5,10,20,40] [--duration 120]
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ def cycle_times(drones: int, n: int, estimator: str, cycles: int) -> np.ndarray:
         "control.start_t=0.0", "control.goal_period=0.002", "sensors.period_s=0.002"))
     world, team = TruthWorld(m), InProcessTeam(m)
     ctrl = Controller(m)
+    encode = setpoint_encoder()
     dt_s = float(m.model.dt) * float(m.field.time_scale_s)
     out = []
     for _ in range(cycles):
@@ -39,18 +47,125 @@ def cycle_times(drones: int, n: int, estimator: str, cycles: int) -> np.ndarray:
         obs = team.observe(t, world.sample(team.positions_m))
         t0 = time.perf_counter()
         cmd = ctrl.step(t, obs)
+        encode(cmd)
         out.append(time.perf_counter() - t0)
         world.step(team.positions_m, cmd.rates)
         team.apply(t, cmd, dt_s, float(m.model.dt))
     return np.array(out[3:]) * 1e3  # ms, after warm-up
 
 
+def setpoint_encoder():
+    """What the ArduPilot link does per drone per setpoint: ENU -> WGS84 and one packed frame."""
+    from cropduster.geo import GeoOrigin, degE7
+    from cropduster.link.codec import mavlink as M
+    from cropduster.link.codec import new_mavlink
+
+    mav, origin = new_mavlink(255, 190), GeoOrigin(41.98702, -93.63125, 300.0)
+
+    def encode(cmd) -> int:
+        size = 0
+        for (x, y), (vx, vy) in zip(cmd.setpoints_m.tolist(), cmd.setpoint_velocities_m_s.tolist(),
+                                    strict=True):
+            lat, lon, _ = origin.to_geodetic(x, y, 0.0)
+            msg = M.MAVLink_set_position_target_global_int_message(
+                0, 1, 1, 6, 3520, degE7(lat), degE7(lon), 4.0, vy, vx, 0.0, 0, 0, 0, 0, 0)
+            size += len(msg.pack(mav))
+        return size
+
+    return encode
+
+
+def e2e_mission(tmp: Path, drones: int, duration: float) -> Path:
+    """The demo field with `drones` drones along its south edge, `duration` seconds long."""
+    text = (ROOT / "missions" / "demo-field.toml").read_text()
+    init = [[round(15.0 + 170.0 * i / max(drones - 1, 1), 2), 10.0] for i in range(drones)]
+    geo = (ROOT / "missions" / "fields" / "demo-field.geojson").as_posix()
+    out = []
+    for line in text.splitlines():
+        key = line.split("=")[0].strip()
+        if key == "count":
+            line = f"count = {drones}"
+        elif key == "initial_m":
+            line = f"initial_m = {init}"
+        elif key == "t_end":
+            line = f"t_end = {duration}"
+        elif key == "geojson":
+            line = f'geojson = "{geo}"'
+        elif key == "outputs":
+            line = 'outputs = ["summary.json"]'
+        out.append(line)
+    p = tmp / f"bench-{drones}.toml"
+    p.write_text("\n".join(out) + "\n")
+    return p
+
+
+def e2e(drones: int, speedup: float, duration: float) -> dict:
+    """One flight: emulator process + `cropduster fly` process; the planner's summary."""
+    import json
+    import socket
+    import subprocess
+    import sys
+    import tempfile
+
+    from cropduster.demo import start_emulator, stop_emulator
+
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        mp = e2e_mission(tmp, drones, duration)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        proc, conns = start_emulator(mp, speedup, port, tmp / "emu")
+        try:
+            cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors",
+                   f"udp:127.0.0.1:{port}", "--out", str(tmp / "run"), "--speedup", str(speedup)]
+            for c in conns:
+                cmd += ["--vehicle", c]
+            t0 = time.monotonic()
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            wall = time.monotonic() - t0
+        finally:
+            stop_emulator(proc)
+        if r.returncode != 0:
+            return {"error": r.stderr.strip().splitlines()[-1:]}
+        s = json.loads((tmp / "run" / "summary.json").read_text())
+        s["wall_s"] = wall
+        return s
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--estimator", default="readings", choices=("readings", "model"))
     ap.add_argument("--cycles", type=int, default=60)
+    ap.add_argument("--e2e", action="store_true", help="also the 16-drone end-to-end flights")
+    ap.add_argument("--e2e-only", action="store_true")
+    ap.add_argument("--speedups", default="5,10,20,40")
+    ap.add_argument("--duration", type=float, default=120.0, help="mission seconds per flight")
     args = ap.parse_args()
-    print(f"controller cycle, density = {args.estimator} (ms)")
+    if not args.e2e_only:
+        cycles(args)
+    if args.e2e or args.e2e_only:
+        print("\nend to end, 16 drones (demo field), lag of the tick behind the mission clock (s)")
+        print(f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
+              f"{'readings':>9s} {'overflow':>8s} {'ready':>5s}")
+        best = None
+        for sp in (float(x) for x in args.speedups.split(",")):
+            s = e2e(16, sp, args.duration)
+            if "error" in s:
+                print(f"{sp:7g} error: {s['error']}")
+                continue
+            lag = s["lag_s"]
+            ready = sum(v["ready"] for v in s["vehicles"])
+            print(f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
+                  f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
+                  f"{s['queue_overflow']:8d} {ready:5d}", flush=True)
+            if lag["p99"] <= 1.0 and ready == 16:
+                best = sp
+        print(f"highest speedup sustained (lag p99 <= 1 s, all 16 flying): {best}")
+
+
+def cycles(args) -> None:
+    print(f"controller cycle + setpoint encoding, density = {args.estimator} (ms)")
     print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s}")
     for drones in (4, 16, 64):
         for n in (29, 129, 257):

@@ -38,8 +38,9 @@ _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import positive
+    from cropduster.service_cli import one_line_errors, positive
 
+    one_line_errors(p)
     p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
                    help="run directory (default ./demo-run)")
     p.add_argument("--speedup", type=positive("--speedup"), default=DEFAULT_SPEEDUP, metavar="S",
@@ -161,7 +162,8 @@ def run(args: argparse.Namespace) -> int:
 {s['amount_truth'][-1] if s['amount_truth'] else 0:.3g}
   final / peak: {s['final_over_peak']:.3f} flown, {s['uncontrolled_final_over_peak']:.3f} without \
 control
-  readings: {s['readings']}, queue overflow {s['queue_overflow']}
+  readings: {s['readings']}, queue overflow {s['queue_overflow']}, never arrived \
+{s['readings_missed']}
   ticks {s['ticks']}, command lag behind the mission clock: median {s['lag_s']['median']:.2f} s, \
 p99 {s['lag_s']['p99']:.2f} s; link/vehicle errors {ev}
   run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, figures, \

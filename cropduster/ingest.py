@@ -38,15 +38,20 @@ class ReadingQueue:
     """A bounded FIFO of readings; overflow is refused, counted and reported, never silent."""
 
     def __init__(self, maxsize: int = 100_000,
-                 on_overflow: Callable[[Item], None] | None = None) -> None:
+                 on_overflow: Callable[[Item], None] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
         self.maxsize = int(maxsize)
         self._q: deque[Item] = deque()
         self.overflow = 0
         self.received = 0
         self.on_overflow = on_overflow
+        self.clock = clock  # mission clock: each item's arrival (a late drain is not a late arrival)
+        self.latest_arrival: float | None = None  # of the items since the last drain
 
     def put(self, item: Item) -> None:
         self.received += 1
+        if self.clock is not None:
+            self.latest_arrival = self.clock()
         if len(self._q) >= self.maxsize:
             self.overflow += 1
             if self.on_overflow is not None:
@@ -64,6 +69,7 @@ class ReadingQueue:
     def drain(self) -> list[Item]:
         out = list(self._q)
         self._q.clear()
+        self.latest_arrival = None
         return out
 
     def __len__(self) -> int:

@@ -243,11 +243,13 @@ async def replay(mission: Mission, readings: Path, out: Path,
     k, j = 0, 0
     try:
         while (t_k := k * svc.period_s) <= svc.duration_s + 1e-9:
+            rx = t_k  # a batch is received when its latest item was (as recorded)
             while j < len(rows) and rows[j][0] <= t_k + 1e-9:
                 svc.queue.put(rows[j][1])
+                rx = max(rx, rows[j][0])
                 j += 1
             svc.lags.append(0.0)
-            svc.tick(t_k)
+            svc.tick(t_k, rx)
             await team.settle()
             await team.advance(t_k + svc.period_s)
             if speedup:
@@ -265,8 +267,9 @@ async def replay(mission: Mission, readings: Path, out: Path,
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import positive
+    from cropduster.service_cli import one_line_errors, positive
 
+    one_line_errors(p)
     p.add_argument("readings", metavar="READINGS.csv", type=Path,
                    help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)")
     p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")

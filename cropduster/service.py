@@ -7,9 +7,12 @@ tick every `Controller.period_s` mission seconds (goals on the mission's goal pe
 
 Mission clock: t = (monotonic - start) x `speedup` (the vehicles' simulation speedup; 1 for
 hardware). Tick k runs at t_k = k x period_s and everything it decides is keyed on t_k, not on
-the wall, so decisions.jsonl is a function of what the tick observed. A drone counts as linked
-only once it flies under our control (before that it is outside the coverage); its telemetry
-time is the link's last message on the mission clock. The planner keeps each tank's level
+the wall, so decisions.jsonl is a function of what the tick observed. Readings are validated and
+logged at the tick they arrive by, and handed to the controller once per `sensors.period_s`
+(the estimate assimilates one sensor period at a time, as in `simulate`, whatever the bursts).
+A drone counts as linked only once it flies under our control (before that it is outside the
+coverage); its telemetry time is the link's last message on the mission clock. The planner
+keeps each tank's level
 itself (the acknowledged pump fraction x vehicles.spray_max_rate per tick, emptied at once by
 the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
 disarmed at home, when the emulator's crew has refilled it).
@@ -69,6 +72,9 @@ class ServiceConfig:
     ekf_timeout_s: float = 120.0
     at_end: str = "rtl"
     figures: bool = True
+    # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
+    # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
+    lloyd_tol: float = 1e-4
 
     def __post_init__(self) -> None:
         n = int(self.mission.vehicles.count)
@@ -217,13 +223,14 @@ class Service:
         self.cfg = cfg
         m = cfg.mission
         self.mission = m
-        self.ctrl = Controller(m)
+        self.ctrl = Controller(m, lloyd_tol=cfg.lloyd_tol)
         self.period_s = self.ctrl.period_s
         self.duration_s = float(cfg.duration_s if cfg.duration_s is not None else m.run.t_end)
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
         self.validator = ReadingValidator(m)
-        self.queue = ReadingQueue(cfg.queue_size, on_overflow=self._overflowed)
+        self.queue = ReadingQueue(cfg.queue_size, on_overflow=self._overflowed,
+                                  clock=lambda: self.clock.now())
         self.ts = float(m.field.time_scale_s)
         self.max_rate = float(m.vehicles.spray_max_rate)
         self.area_model = float(m.field.polygon.area) / float(m.field.scale_m) ** 2
@@ -239,6 +246,11 @@ class Service:
         self._closers: list[Callable[[], None]] = []
         self._gcs = None
         self.stop_reason = ""
+        self._last_seen: dict[int | str, float] = {}
+        self._pending: list[Reading] = []  # validated, for the controller's next sensor period
+        self._feed_period = max(float(m.sensors.period_s), self.period_s)
+        self._next_feed = 0.0
+        self.missed = 0  # sensor samples that never arrived (lost before our socket: counted)
 
     # ------------------------------------------------------------------ set-up
     def link_config(self, conn: str) -> LinkConfig:
@@ -328,14 +340,21 @@ class Service:
             d.landed_since = None
 
     def ingest(self, t_s: float) -> list[Reading]:
+        """Validate what arrived by mission time t_s (the receive time: a late tick's batch
+        arrived later than the tick) and log every item with its verdict."""
         items = self.queue.drain()
         good = [x for x in items if not isinstance(x, Malformed)]
         checked = self.validator.check(good, t_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
+        period = float(self.mission.sensors.period_s)
         for r in checked.accepted:
             self.run.reading(t_s, r, "accepted")
+            last = self._last_seen.get(r.sensor)
+            if last is not None and r.t - last > 1.5 * period:  # samples that never arrived
+                self.missed += int(round((r.t - last) / period)) - 1
+            self._last_seen[r.sensor] = r.t
         for r, why in checked.rejected:
             self.run.reading(t_s, r, "rejected", why)
         if items:
@@ -363,12 +382,32 @@ class Service:
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
             d.set_rate(rate if d.link.link_ok else 0.0)  # the watchdog's verdict holds too
 
-    def tick(self, t_s: float) -> Commands:
-        """One controller tick at mission time t_s: ingest, observe, decide, log, dispatch."""
+    def tick(self, t_s: float, received_s: float | None = None) -> Commands:
+        """One controller tick at mission time t_s: ingest (what arrived by `received_s`,
+        default t_s), observe, decide, log, dispatch."""
+        obs = self._observe_tick(t_s, received_s)
+        return self._dispatch(t_s, self.ctrl.step(t_s, obs), obs)
+
+    async def tick_async(self, t_s: float, received_s: float | None = None) -> Commands:
+        """The same tick with the controller's step in a worker thread, so that the links keep
+        streaming, beating and listening while a goal update computes (no loop stall)."""
+        obs = self._observe_tick(t_s, received_s)
+        cmd = await asyncio.to_thread(self.ctrl.step, t_s, obs)
+        return self._dispatch(t_s, cmd, obs)
+
+    def _observe_tick(self, t_s: float, received_s: float | None) -> Observations:
         self.t = t_s
-        readings = self.ingest(t_s)
-        obs = self.observe(t_s, readings)
-        cmd = self.ctrl.step(t_s, obs)
+        if received_s is None and self.queue.latest_arrival is not None:
+            received_s = round(self.queue.latest_arrival, 3)  # when the newest item arrived
+        self._pending += self.ingest(t_s if received_s is None else max(t_s, received_s))
+        readings: list[Reading] = []
+        if t_s >= self._next_feed - 1e-9:  # the estimate takes one sensor period at a time
+            readings, self._pending = self._pending, []
+            while self._next_feed <= t_s + 1e-9:
+                self._next_feed += self._feed_period
+        return self.observe(t_s, readings)
+
+    def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:
         est = estimate_summary(self.ctrl, self.area_model)
         self.run.decision(decision_record(cmd, est))
         self.apply(cmd)
@@ -398,8 +437,9 @@ class Service:
             await self._sleep_until(t_k)
             if self.stop.is_set():
                 break
-            self.lags.append(max(self.clock.now() - t_k, 0.0))
-            self.tick(t_k)
+            now = self.clock.now()
+            self.lags.append(max(now - t_k, 0.0))
+            await self.tick_async(t_k)
             k += 1
             await asyncio.sleep(0)
 
@@ -447,6 +487,7 @@ class Service:
             "readings": dict(self.validator.counts),
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
+            "readings_missed": self.missed,
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],

@@ -223,3 +223,42 @@ def test_signing_right_key_flies_wrong_key_obeys_nothing(tmp_path):
     late = [(s, t, e) for s, t, e in events if t > t_mark + 1.0
             and (e == "armed" or "->GUIDED" in e or e.startswith("takeoff"))]
     assert late == []
+
+
+@pytest.mark.slow
+def test_sigterm_stops_cleanly_pump_off_before_rtl(tmp_path):
+    from cropduster.link.codec import mavlink as M
+
+    mp = write_mission(tmp_path, t_end=300.0)
+    port = free_udp_port()
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, port)
+    out = tmp_path / "run"
+    proc = start_planner(_fly(mp, th, out, port))
+    try:
+        wait_line(proc, "vehicles connected", 60)
+        end = time.monotonic() + 60
+        while sum(v.spray_fraction > 0 for v in th.emu.vehicles) < 2:
+            assert time.monotonic() < end
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        time.sleep(0.5)
+        state = [(v.mode, v.spray_fraction) for v in th.emu.vehicles]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        th.stop()
+    assert proc.returncode == 0, err[-2000:]
+    assert state == [(6, 0.0)] * 4  # RTL, pumps off (the emulator's own state)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_by"] == "stop" and s["t_end_s"] < 300.0
+    assert decisions(out)[-1]["t"] == pytest.approx(s["t_end_s"])
+    # in what each vehicle received, the last pump command (off) comes before the RTL
+    for p in sorted(emu_log.glob("v*-c*.tlog")):
+        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
+        rtl = [k for k, m in enumerate(cmds)
+               if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
+        pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
+        assert rtl and pump and pump[-1] < rtl[0], p.name
+        assert int(cmds[pump[-1]].param2) == 1000  # SERVO9_MIN of the spray drone

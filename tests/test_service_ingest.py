@@ -1,0 +1,110 @@
+"""The service's edges without vehicles: CLI errors (one line, exit 2), the bounded reading queue
+(overflow counted and logged, never silent), the TCP line stream and the CSV replay reader."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from cropduster.config import load_mission
+from cropduster.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
+from cropduster.sensors import Reading, encode
+from cropduster.service import Service, ServiceConfig
+from tests.service_helpers import write_mission
+
+
+def _fly(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cropduster", "fly", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def _closed_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--sensors", "udp:127.0.0.1"], "--sensors"),
+    (["--speedup", "-3"], "--speedup"),
+    (["--signing-key", "abc"], "--signing-key"),
+])
+def test_bad_options_give_one_line_and_exit_2(tmp_path, extra, needle):
+    mp = write_mission(tmp_path)
+    vs = [a for p in range(4) for a in ("--vehicle", f"tcp:127.0.0.1:{_closed_port()}")]
+    r = _fly(str(mp), *vs, "--out", str(tmp_path / "run"), *extra)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+
+
+def test_unreachable_vehicle_and_wrong_team_size_exit_2(tmp_path):
+    mp = write_mission(tmp_path)
+    vs = [a for p in range(4) for a in ("--vehicle", f"tcp:127.0.0.1:{_closed_port()}")]
+    r = _fly(str(mp), *vs, "--out", str(tmp_path / "run"))
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "connection tcp:127.0.0.1:" in lines[0], r.stderr
+    r = _fly(str(mp), *vs[:4], "--out", str(tmp_path / "run2"))
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        line for line in r.stderr.strip().splitlines() if "--vehicle" in line]
+    assert "2 given" in r.stderr and "count = 4" in r.stderr
+
+
+def test_queue_overflow_is_counted_and_logged_never_silent(tmp_path):
+    mission = load_mission(write_mission(tmp_path))
+    cfg = ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run",
+                        queue_size=3)
+    svc = Service(cfg)
+    for k in range(5):
+        svc.queue.put_data(encode(Reading(k, 1.0, 10.0 + k, 20.0, 0.5)))
+    svc.queue.put_data(b'{"sensor": 1, "t": NaN}')  # malformed, and no room either
+    got = svc.ingest(1.0)
+    svc.run.close()
+    assert len(got) == 3 and svc.queue.overflow == 3
+    with open(tmp_path / "run" / "readings.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["status"] for r in rows].count("accepted") == 3
+    assert [r["reason"] for r in rows].count("overflow") == 3
+    assert len(rows) == 6  # every input has its row
+
+
+def test_tcp_line_stream_and_csv_reader(tmp_path):
+    async def main() -> list:
+        lines = [encode(Reading(1, 0.5, 1.0, 2.0, 3.0)), b"not json",
+                 encode(Reading("s-2", 0.5, 4.0, 5.0, 6.0))]
+
+        async def serve(reader, writer):
+            for line in lines:
+                writer.write(line + b"\n")
+            await writer.drain()
+            writer.close()
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        q = ReadingQueue()
+        close = await open_sensors(parse_sensors(f"tcp:127.0.0.1:{port}"), q)
+        for _ in range(100):
+            if q.received == 3:
+                break
+            await asyncio.sleep(0.02)
+        close()
+        server.close()
+        return q.drain()
+
+    items = asyncio.run(main())
+    assert [type(x) for x in items] == [Reading, Malformed, Reading]
+    assert items[2].sensor == "s-2" and "not a JSON object" in items[1].reason
+    p = tmp_path / "r.csv"
+    p.write_text("sensor,t,x_m,y_m,value\n1,0.5,1.0,2.0,3.0\n2,1.0,nan,2.0,3.0\n")
+    rows = list(read_csv_readings(p))
+    assert rows[0] == (0.5, Reading(1, 0.5, 1.0, 2.0, 3.0))
+    assert isinstance(rows[1][1], Malformed) and "x_m" in rows[1][1].reason
