@@ -67,6 +67,21 @@ COMMANDS: dict[str, Command] = {
         "cropduster.missionfiles.commands:configure_start",
         "cropduster.missionfiles.commands:run_start",
     ),
+    "fly": Command(
+        "fly a team of vehicles (ArduPilot or PX4) against live sensor readings",
+        "cropduster.service_cli:configure_fly",
+        "cropduster.service_cli:run_fly",
+    ),
+    "demo": Command(
+        "start the emulator with the demo field's world and fly the whole mission on loopback",
+        "cropduster.demo:configure",
+        "cropduster.demo:run",
+    ),
+    "replay": Command(
+        "recorded readings through the planner against the emulator's vehicles, simulated clock",
+        "cropduster.replay:configure",
+        "cropduster.replay:run",
+    ),
 }
 
 
