@@ -285,7 +285,9 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
     """Same pesticide (within 3 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.480 vs 0.269 killed per unit, final 2.71 vs 6.46."""
+    Measured on the demo field: 0.480 vs 0.269 killed per unit, final 2.71 vs 6.46. (The lawnmower
+    meets a requested total only to its PWM/lane quantisation and the spray gate: asked for the
+    CVT's 31.28, it sprays 30.60, 2.2 % under.)"""
     c, lm = _summary(cvt), _summary(lawnmower)
     assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.03)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]

@@ -1,0 +1,229 @@
+"""The planner service end to end: `cropduster fly` (a subprocess) flying 4 emulated ArduCopters
+hosting a mission's world, over real sockets on 127.0.0.1. The truths are the emulator's own:
+its world's pest amount and spray log (sprays.csv), and the frames it received (its .tlogs);
+the planner's logs are checked to be readable and complete, not trusted for safety."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapely.geometry import Point
+
+from cropduster.config import load_mission
+from cropduster.world import TruthWorld
+from tests.link_helpers import read_tlog
+from tests.service_helpers import (
+    decisions,
+    field_polygons,
+    fly_command,
+    free_udp_port,
+    planner_tlogs,
+    readings_rows,
+    run_planner,
+    setpoints_from_tlog,
+    start_world,
+    write_mission,
+)
+
+
+def uncontrolled_amount(mission_path, t_s: float) -> float:
+    """The same world stepped without any spray to truth time t_s (linear between steps)."""
+    w = TruthWorld(load_mission(mission_path))
+    prev = (w.t_s, w.amount())
+    while w.t_s < t_s - 1e-9:
+        prev = (w.t_s, w.amount())
+        w.step()
+    return float(np.interp(t_s, [prev[0], w.t_s], [prev[1], w.amount()]))
+
+
+def spray_rows(log_dir):
+    import csv
+
+    with open(log_dir / "sprays.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    """One 300 s flight of the test mission at speedup 25 (shared by the tests that read it)."""
+    tmp = tmp_path_factory.mktemp("flown")
+    mp = write_mission(tmp, t_end=300.0)
+    port = free_udp_port()
+    th = start_world(mp, tmp / "emu", port)
+    try:
+        r = run_planner(fly_command(mp, th, tmp / "run", port))
+        world = th.emu.world
+        t_truth, controlled = world.model.t * world.ts, world.model.amount()
+    finally:
+        th.stop()
+    return {"tmp": tmp, "mission": mp, "result": r, "t_truth": t_truth, "controlled": controlled}
+
+
+@pytest.mark.slow
+def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
+    tmp_path, mp, r = flown["tmp"], flown["mission"], flown["result"]
+    emu_log = tmp_path / "emu"
+    t_truth, controlled = flown["t_truth"], flown["controlled"]
+    assert r.returncode == 0, r.stderr
+    baseline = uncontrolled_amount(mp, t_truth)
+    # measured 2026-12-15: ~0.3 of the uncontrolled amount at the same truth time
+    assert controlled <= 0.5 * baseline, (controlled, baseline, t_truth)
+
+    field, zone = field_polygons()
+    mission = load_mission(mp)
+    inside = field.buffer(1e-6)
+    # every setpoint the planner sent and every one the emulator received is inside the fence
+    for sysid, msgs in planner_tlogs(tmp_path / "run").items():
+        sp = setpoints_from_tlog(msgs)
+        assert len(sp) > 50, (sysid, len(sp))
+        assert all(inside.contains(Point(x, y)) for x, y in sp), sysid
+    emu_tlogs = sorted(emu_log.glob("v*-c*.tlog"))
+    assert len(emu_tlogs) >= 4
+    received = 0
+    for p in emu_tlogs:
+        sp = setpoints_from_tlog(read_tlog(p))
+        received += len(sp)
+        assert all(inside.contains(Point(x, y)) for x, y in sp), p.name
+    assert received > 200
+    # no pump output whose footprint touches the no-spray zone (the emulator's spray log)
+    rows = spray_rows(emu_log)
+    assert len(rows) > 100
+    radius = float(mission.vehicles.footprint_radius_m)
+    over = [row for row in rows
+            if Point(float(row["x_m"]), float(row["y_m"])).distance(zone) < radius]
+    assert over == [], over[:3]
+    assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
+    # the run directory: a decision per tick, every reading logged, the figures
+    dec = decisions(tmp_path / "run")
+    assert dec[-1]["t"] == pytest.approx(300.0, abs=1.0)
+    assert sum(1 for d in dec if d.get("goal_update")) >= 25
+    rows = readings_rows(tmp_path / "run")
+    assert sum(r["status"] == "accepted" for r in rows) > 1000
+    for name in ("summary.json", "total.png", "snapshots.png"):
+        assert (tmp_path / "run" / name).stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--out", str(out),
+                        "--speedup", "12"], capture_output=True, text=True, timeout=280)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "final / peak" in r.stdout
+    s = json.loads((out / "summary.json").read_text())
+    n = len(s["t"])
+    assert n > 100 and len(s["amount_truth"]) == n and len(s["amount_estimate"]) == n
+    assert s["t"][-1] == pytest.approx(600.0, abs=1.0)
+    # measured 2026-12-15 at speedup 10: 0.22 flown vs 0.85 without control
+    assert s["final_over_peak"] <= 0.5 * s["uncontrolled_final_over_peak"], s["final_over_peak"]
+    # the planner's estimate follows the truth it never saw (readings only), within 25 %
+    est, tru = np.array(s["amount_estimate"]), np.array(s["amount_truth"])
+    late = np.array(s["t"]) > 100
+    assert np.all(np.abs(est[late] - tru[late]) <= 0.25 * tru[late])
+    for name in ("total.png", "snapshots.png", "field.gif", "decisions.jsonl", "readings.csv",
+                 "vehicle-1.tlog", "vehicle-4.tlog", "emulator/amount.json"):
+        assert (out / name).stat().st_size > 0, name
+
+
+@pytest.mark.slow
+def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_path):
+    import subprocess
+    import sys
+
+    src = flown["tmp"] / "run" / "readings.csv"
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"replay-{k}"
+        r = subprocess.run([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
+                            str(flown["mission"]), "--out", str(out)],
+                           capture_output=True, text=True, timeout=240)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append((out / "decisions.jsonl").read_bytes())
+    assert outs[0] == outs[1]
+    dec = [__import__("json").loads(line) for line in outs[0].decode().splitlines()]
+    assert len(dec) > 500 and dec[-1]["t"] > 290
+    # the replayed planner flew and sprayed: goals recomputed, pumps on for a while
+    assert sum(1 for d in dec if d.get("goal_update")) >= 25
+    assert sum(1 for d in dec if max(d["rates"]) > 0) > 100
+    # every recorded reading went in again, with the same verdicts
+    rec = readings_rows(flown["tmp"] / "run")
+    again = readings_rows(tmp_path / "replay-0")
+    assert len(again) == len(rec)
+    assert [r["status"] for r in again] == [r["status"] for r in rec]
+
+
+@pytest.mark.slow
+def test_fly_px4_through_mavsdk(tmp_path):
+    """The same service, the emulator's PX4 flavour, the mavsdk backend (chosen by HEARTBEAT)."""
+    mp = write_mission(tmp_path, t_end=120.0)
+    port = free_udp_port()
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, port, autopilot="px4")
+    try:
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
+        modes = {v.sysid: v.mode for v in th.emu.vehicles}
+    finally:
+        th.stop()
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert [v["autopilot"] for v in s["vehicles"]] == ["px4"] * 4
+    assert all(v["ready"] for v in s["vehicles"]), s["vehicles"]
+    # the emulator sprayed where the planner sent it, inside the field, never near the zone
+    field, zone = field_polygons()
+    rows = spray_rows(emu_log)
+    assert len({r["sysid"] for r in rows}) >= 2 and len(rows) > 50
+    assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
+    assert all(Point(float(r["x_m"]), float(r["y_m"])).distance(zone) >= 8.0 for r in rows)
+    # it flew offboard setpoints (the emulator's own logs: its tlogs of what it received)
+    got = sum(1 for p in emu_log.glob("v*-c*.tlog") for m in read_tlog(p)
+              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    assert got > 100
+    assert len(modes) == 4
+
+
+@pytest.mark.slow
+def test_mavproxy_on_gcs_out_sees_every_drone(tmp_path):
+    """MAVProxy (headless, logging what it receives) as the --gcs-out peer of a flight."""
+    import subprocess
+    import sys
+    import time
+
+    mp = write_mission(tmp_path, t_end=40.0)
+    port = free_udp_port()
+    gcs_port = free_udp_port()
+    mav_dir = tmp_path / "mavproxy"
+    mav_dir.mkdir()
+    proxy = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs_port}",
+         f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    th = start_world(mp, tmp_path / "emu", port)
+    try:
+        time.sleep(1.0)  # MAVProxy's socket is bound before the first frame goes out
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--gcs-out",
+                                    f"udpout:127.0.0.1:{gcs_port}"))
+    finally:
+        th.stop()
+        proxy.terminate()
+        proxy.wait(15)
+    assert r.returncode == 0, r.stderr[-2000:]
+    logs = list(mav_dir.rglob("*.tlog"))
+    assert logs, list(mav_dir.rglob("*"))
+    msgs = [m for p in logs for m in read_tlog(p)]
+    beats = {m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT" and m.type != 6}
+    where = {}
+    for m in msgs:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            where.setdefault(m.get_srcSystem(), []).append(m)
+    assert beats == {1, 2, 3, 4}
+    assert set(where) == {1, 2, 3, 4}
+    # the positions MAVProxy saw are the drones' own: each near its start, then airborne
+    for sysid, ms in where.items():
+        assert len(ms) > 20, sysid
+        assert max(m.relative_alt for m in ms) > 3000, sysid  # mm above home
