@@ -242,14 +242,15 @@ async def replay(mission: Mission, readings: Path, out: Path,
     wall0 = time.monotonic()
     k, j = 0, 0
     try:
-        while (t_k := k * svc.period_s) <= svc.duration_s + 1e-9:
-            rx = t_k  # a batch is received when its latest item was (as recorded)
-            while j < len(rows) and rows[j][0] <= t_k + 1e-9:
-                svc.queue.put(rows[j][1])
-                rx = max(rx, rows[j][0])
-                j += 1
+        while (t_k := k * svc.period_s) <= svc.duration_s + svc.period_s + 1e-9:
+            while j < len(rows) and rows[j][0] <= t_k + 1e-9:  # as received: batch by batch
+                rx = rows[j][0]
+                while j < len(rows) and rows[j][0] == rx:
+                    svc.queue.put(rows[j][1])
+                    j += 1
+                svc.receive(rx)
             svc.lags.append(0.0)
-            svc.tick(t_k, rx)
+            svc.tick(t_k)
             await team.settle()
             await team.advance(t_k + svc.period_s)
             if speedup:

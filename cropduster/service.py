@@ -247,7 +247,9 @@ class Service:
         self._gcs = None
         self.stop_reason = ""
         self._last_seen: dict[int | str, float] = {}
-        self._pending: list[Reading] = []  # validated, for the controller's next sensor period
+        # validated readings (with the mission time they were received at) for the controller:
+        # released at the first tick at or after their arrival, once per sensor period
+        self._pending: list[tuple[float, Reading]] = []
         self._feed_period = max(float(m.sensors.period_s), self.period_s)
         self._next_feed = 0.0
         self.missed = 0  # sensor samples that never arrived (lost before our socket: counted)
@@ -344,6 +346,7 @@ class Service:
         arrived later than the tick) and log every item with its verdict."""
         items = self.queue.drain()
         good = [x for x in items if not isinstance(x, Malformed)]
+        self._clock_offset(good, t_s)
         checked = self.validator.check(good, t_s)
         for x in items:
             if isinstance(x, Malformed):
@@ -359,7 +362,20 @@ class Service:
             self.run.reading(t_s, r, "rejected", why)
         if items:
             self.run.flush_readings()
-        return checked.accepted
+        # to the controller on the mission clock (its estimator then needs no offset of its own)
+        return [Reading(r.sensor, t, r.x_m, r.y_m, r.value)
+                for r, t in zip(checked.accepted, checked.t_mission_s, strict=True)]
+
+    def _clock_offset(self, batch: list[Reading], received_s: float) -> None:
+        """The sensor clock's offset as the largest batch median of (t - received) so far: a
+        reading never arrives before it was taken and delays only lower the figure, so a batch
+        that waited in a busy loop cannot bias it (the validator alone keeps its first batch's)."""
+        ts = [r.t for r in batch]
+        if not ts or self.validator.offset_s is None:
+            return
+        cand = float(np.median(ts)) - received_s
+        if cand > self.validator.offset_s:
+            self.validator.offset_s = cand
 
     def apply(self, cmd: Commands) -> None:
         for ev in cmd.events:
@@ -395,14 +411,22 @@ class Service:
         cmd = await asyncio.to_thread(self.ctrl.step, t_s, obs)
         return self._dispatch(t_s, cmd, obs)
 
+    def receive(self, received_s: float) -> None:
+        """Validate and log what is queued as received at mission time `received_s`."""
+        self._pending += [(received_s, r) for r in self.ingest(received_s)]
+
     def _observe_tick(self, t_s: float, received_s: float | None) -> Observations:
         self.t = t_s
-        if received_s is None and self.queue.latest_arrival is not None:
-            received_s = round(self.queue.latest_arrival, 3)  # when the newest item arrived
-        self._pending += self.ingest(t_s if received_s is None else max(t_s, received_s))
+        if len(self.queue):
+            if received_s is None:  # when the newest item arrived (a late tick is not late input)
+                received_s = round(self.queue.latest_arrival or t_s, 3)
+            self.receive(max(t_s, received_s))
         readings: list[Reading] = []
         if t_s >= self._next_feed - 1e-9:  # the estimate takes one sensor period at a time
-            readings, self._pending = self._pending, []
+            due = [r for a, r in self._pending if a <= t_s + 1e-9]
+            if due:
+                readings = due
+                self._pending = [(a, r) for a, r in self._pending if a > t_s + 1e-9]
             while self._next_feed <= t_s + 1e-9:
                 self._next_feed += self._feed_period
         return self.observe(t_s, readings)

@@ -73,8 +73,8 @@ link_timeout_s = 1.0
 refill_s = {refill_s}
 fence_margin_m = 3.0
 [control]
-law = "original"
-params = {{ k = 0.5 }}
+law = "{law}"
+params = {{ k = {k} }}
 start_t = 10.0
 goal_period = 10.0
 coverage = "distributed"
@@ -89,10 +89,11 @@ seed = 1
 
 
 def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
-                  refill_s: float = 20.0) -> Path:
+                  refill_s: float = 20.0, law: str = "original", k: float = 0.5) -> Path:
     p = tmp_path / "mission.toml"
     p.write_text(MISSION.format(field=FIELD, no_spray=NO_SPRAY, lat=ORIGIN[0], lon=ORIGIN[1],
-                                alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s))
+                                alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s,
+                                law=law, k=k))
     return p
 
 
