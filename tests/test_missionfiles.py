@@ -146,6 +146,13 @@ def test_reads_qgc_and_mission_planner_files(tmp_path: Path) -> None:
      '"items": [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0, 0, 0, 95, 8, 10]}]}, '
      '"geoFence": {}, "rallyPoints": {}}', "not a latitude/longitude"),
     ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\n", "needs 12"),
+    ("QGC WPL 110\n0\t1\t0\t99999999999999999999\t0\t0\t0\t0\t47.1\t8.5\t10\t1\n",
+     "line 2 command = 99999999999999999999: must be in 0..65535"),
+    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.1\t8.5\tinf\t1\n", "must be finite or NaN"),
+    ('{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
+     '"items": [{"type": "SimpleItem", "command": 16, "frame": 300, "params": [0, 0, 0, 0, 45, 8, 10]}]}, '
+     '"geoFence": {}, "rallyPoints": {}}', "mission.items[0] frame = 300: must be in 0..255"),
+    ("QGC WPL 110\n" + "[" * 100000 + "\n", "needs 12"),
     ("not a mission", "neither"),
 ])
 def test_malformed_files_exit_2_naming_file_item_value(tmp_path: Path, capsys, text, fragment) -> None:
@@ -154,6 +161,7 @@ def test_malformed_files_exit_2_naming_file_item_value(tmp_path: Path, capsys, t
     assert main(["upload", str(bad), "--vehicle", "tcp:127.0.0.1:9"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(bad) in err and fragment in err, err
+    assert len(err) < len(str(bad)) + 300, err  # a hostile line is not echoed whole
 
 
 def test_item_outside_the_fence_and_unreachable_vehicle_exit_2(cvt: Path, tmp_path: Path,

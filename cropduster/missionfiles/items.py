@@ -29,7 +29,10 @@ class MissionFileError(CropdusterError, ValueError):
 
     def __init__(self, path: object, where: str, value: object, reason: str) -> None:
         self.path, self.where, self.value, self.reason = str(path), where, value, reason
-        super().__init__(f"{path}: {where} = {value!r}: {reason}")
+        shown = repr(value)
+        if len(shown) > 80:  # a whole hostile line would bury the reason
+            shown = shown[:77] + "..."
+        super().__init__(f"{path}: {where} = {shown}: {reason}")
 
 
 def command_name(cmd: int) -> str:
@@ -105,6 +108,19 @@ class DroneMission:
                 raise MissionFileError(self.source or "mission", f"item {i} ({command_name(it.command)})",
                                        (round(it.lat_deg, 7), round(it.lon_deg, 7)),
                                        "outside the geofence")
+
+
+def check_item(path: object, where: str, item: MissionItem) -> MissionItem:
+    """An item read from a file must fit MISSION_ITEM_INT: command uint16, frame uint8, no
+    infinite value (NaN is allowed: QGC's null, 'unspecified')."""
+    if not 0 <= item.command <= 0xFFFF:
+        raise MissionFileError(path, f"{where} command", item.command, "must be in 0..65535")
+    if not 0 <= item.frame <= 0xFF:
+        raise MissionFileError(path, f"{where} frame", item.frame, "must be in 0..255")
+    values = (*item.params, item.lat_deg, item.lon_deg, item.alt_m)
+    if any(math.isinf(v) for v in values):
+        raise MissionFileError(path, f"{where} params", values, "must be finite or NaN")
+    return item
 
 
 def read_mission_file(path: str | Path) -> DroneMission:

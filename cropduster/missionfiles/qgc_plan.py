@@ -19,6 +19,7 @@ from cropduster.missionfiles.items import (
     FencePolygon,
     MissionFileError,
     MissionItem,
+    check_item,
 )
 
 __all__ = ["plan_document", "write_plan", "read_plan"]
@@ -127,9 +128,10 @@ def read_plan(path: Path) -> DroneMission:
         frame = _get(raw, "frame", int, path, where)
         if frame != 2 and not (math.isnan(p[4]) or math.isnan(p[5])):
             _latlon(p[4], p[5], path, f"{where}.params[4:6]")
-        items.append(MissionItem(command=_get(raw, "command", int, path, where), frame=frame,
-                                 params=(p[0], p[1], p[2], p[3]), lat_deg=p[4], lon_deg=p[5],
-                                 alt_m=p[6], autocontinue=bool(raw.get("autoContinue", True))))
+        items.append(check_item(path, where, MissionItem(
+            command=_get(raw, "command", int, path, where), frame=frame,
+            params=(p[0], p[1], p[2], p[3]), lat_deg=p[4], lon_deg=p[5], alt_m=p[6],
+            autocontinue=bool(raw.get("autoContinue", True)))))
     fence = []
     for i, poly in enumerate(_get(tree["geoFence"], "polygons", list, path, "geoFence")
                              if "polygons" in tree["geoFence"] else []):

@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 
 from cropduster.link.codec import mavlink as M
-from cropduster.missionfiles.items import DroneMission, MissionFileError, MissionItem
+from cropduster.missionfiles.items import DroneMission, MissionFileError, MissionItem, check_item
 
 __all__ = ["write_wpl", "read_wpl", "HEADER"]
 
@@ -61,7 +61,8 @@ def read_wpl(path: Path) -> DroneMission:
             raise MissionFileError(path, f"line {n} INDEX", idx, f"expected {len(rows)}")
         if frame != M.MAV_FRAME_MISSION and not (abs(vals[4]) <= 90 and abs(vals[5]) <= 180):
             raise MissionFileError(path, f"line {n} LAT/LON", vals[4:6], "not a latitude/longitude")
-        rows.append(MissionItem(cmd, frame, tuple(vals[:4]), vals[4], vals[5], vals[6], bool(auto)))
+        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, tuple(vals[:4]), vals[4],
+                                                          vals[5], vals[6], bool(auto))))
     if not rows:
         raise MissionFileError(path, "line 2", None, "no home row (row 0)")
     home = rows[0]
