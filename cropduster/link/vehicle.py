@@ -254,6 +254,16 @@ class VehicleLink(abc.ABC):
         """Stop the link's tasks and close the connection (never raises)."""
 
 
+async def _connected(link: VehicleLink) -> VehicleLink:
+    """``link`` connected, or closed (its sockets and tasks released) before the error goes up."""
+    try:
+        await link.connect()
+    except BaseException:
+        await link.close()
+        raise
+    return link
+
+
 async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
     """A connected link of the right backend: forced by ``cfg.autopilot``, else from the
     HEARTBEAT's autopilot field (3 ArduPilot, 12 PX4)."""
@@ -261,12 +271,7 @@ async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
 
     kind = cfg.autopilot
     if kind == "auto":
-        link = ArduPilotLink(cfg)
-        try:
-            await link.connect()
-        except BaseException:
-            await link.close()
-            raise
+        link = await _connected(ArduPilotLink(cfg))
         if link.state.autopilot == "ardupilot":
             return link
         await link.close()
@@ -274,12 +279,5 @@ async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
     if kind == "px4":
         from cropduster.link.px4 import Px4Link
 
-        link = Px4Link(cfg)
-    else:
-        link = ArduPilotLink(cfg)
-    try:
-        await link.connect()
-    except BaseException:
-        await link.close()
-        raise
-    return link
+        return await _connected(Px4Link(cfg))
+    return await _connected(ArduPilotLink(cfg))
