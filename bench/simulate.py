@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from cropduster.config import load_mission
-from cropduster.runner import lawnmower_overrides
+from cropduster.lawnmower import equal_pesticide
 from cropduster.simulate import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,10 +36,13 @@ def main() -> None:
           f"{'amount end':>10s} {'sprayed':>8s} {'killed':>7s} {'sensors read':>12s}")
     cvt = None
     for name, sets, opts in cases:
-        if sets is None:  # the lawnmower: same pesticide as the centralized CVT run
-            sets = lawnmower_overrides(load_mission(args.mission, overrides=base), cvt)
-            print(f"  lawnmower overrides: {' '.join(sets)}")
-        m = load_mission(args.mission, overrides=base + sets)
+        if sets is None:  # the lawnmower: same pesticide per drone as the centralized CVT run
+            per = float(cvt.sprayed.sum()) / len(cvt.sprayed)
+            m = equal_pesticide(load_mission(args.mission, overrides=base), per)
+            print(f"  lawnmower: total {per!r} per drone, vehicles.spray_max_rate "
+                  f"{m.vehicles.spray_max_rate!r}")
+        else:
+            m = load_mission(args.mission, overrides=base + sets)
         t0 = time.perf_counter()
         r = simulate(m, opts)
         wall = time.perf_counter() - t0

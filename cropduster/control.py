@@ -53,17 +53,17 @@ from cropduster.guidance import (
     SprayContext,
     SprayLaw,
     VehicleState,
-    lawnmower_paths,
     limit_rates,
     make_spray_law,
     route_inside,
 )
+from cropduster.lawnmower import Lawnmower, plan_pass
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
 from cropduster.scenario import build_grid
 from cropduster.sensors import Reading, ReadingBatch
 
 __all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density", "Plan",
-           "Phase", "Controller", "make_plan", "lawnmower_rates", "law_name", "DRY"]
+           "Phase", "Controller", "make_plan", "law_name", "DRY"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 
@@ -162,68 +162,12 @@ def make_density(mission: Mission) -> DensitySource:
 # ------------------------------------------------------------------------------ the plan
 @dataclass(frozen=True)
 class Plan:
-    """The validated control set-up of a run: law, dynamics, prescribed routes (None for CVT
-    motion) and, for the lawnmower, each vehicle's uniform rate (model units) on its lanes."""
+    """The validated control set-up of a run: law, dynamics and prescribed routes (None for CVT
+    motion; the lawnmower's are its pass, cropduster.lawnmower, whose law sprays on its lanes)."""
 
     law: SprayLaw
     dynamics: Dynamics
     routes: tuple[Route | None, ...] | None
-    lane_rates: np.ndarray | None
-
-
-def _finite_speed(mission: Mission, what: str) -> float:
-    v = float(mission.vehicles.max_speed_m_s)
-    if not math.isfinite(v):
-        raise ConfigError("vehicles.max_speed_m_s", v, f"must be finite to fly {what}")
-    return v
-
-
-def _lawnmower_plan(mission: Mission, total: float, *,
-                    limits: bool = True) -> tuple[tuple[Route | None, ...], np.ndarray]:
-    """Each vehicle: transit (spray off, max speed) to its lanes, then one pass over them at a
-    constant speed chosen so the pass ends at t_end, spraying total / lane time (uniform);
-    connections between lanes are routed inside the field at max speed, spray off. A pass that
-    cannot fit, or a rate above the pump's cap, is an error (never silently clipped)."""
-    fm, veh, ctl = mission.field, mission.vehicles, mission.control
-    ts = float(fm.time_scale_s)
-    vmax = _finite_speed(mission, "the lawnmower")
-    horizon_s = float(mission.run.t_end) - float(ctl.start_t)
-    cap = float(veh.spray_max_rate) if limits else math.inf
-    if limits and total > float(veh.payload):
-        raise ConfigError("control.params.total", total,
-                          f"more than a tank holds (vehicles.payload = {veh.payload})")
-    try:
-        lanes_all = lawnmower_paths(fm.polygon, float(ctl.swath_m), int(veh.count))
-    except ParameterError as exc:
-        raise _mapped(exc) from None
-    routes: list[Route | None] = []
-    rates = np.zeros(int(veh.count))
-    for i, lanes in enumerate(lanes_all):
-        if len(lanes) == 0:
-            routes.append(None)
-            continue
-        unit = route_inside(fm.polygon, lanes, 1.0, start=veh.initial_m[i], spray_speed=1.0,
-                            lanes=True)
-        seg = np.linalg.norm(np.diff(unit.points, axis=0), axis=1)
-        lane_len = float(np.sum(seg[unit.spray]))
-        left = horizon_s - float(np.sum(seg[~unit.spray])) / vmax
-        if left <= 0 or lane_len / vmax > left * (1 + 1e-9):
-            need = float(np.sum(seg)) / vmax
-            raise ConfigError("run.t_end", mission.run.t_end,
-                              f"vehicle {i}'s lawnmower pass needs {need:.4g} s at "
-                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_t, "
-                              f"only {horizon_s:.4g} s are left")
-        rate = total / (left / ts)
-        if rate > cap * (1 + 1e-12):
-            raise ConfigError("control.params.total", total,
-                              f"releasing it evenly over vehicle {i}'s lanes ({left:.4g} s) "
-                              f"needs rate {rate:.4g} > vehicles.spray_max_rate = {cap:g}; "
-                              "lower the total or raise the cap")
-        routes.append(route_inside(fm.polygon, lanes, vmax, start=veh.initial_m[i],
-                                   spray_speed=lane_len / left if lane_len > 0 else vmax,
-                                   lanes=True))
-        rates[i] = rate
-    return tuple(routes), rates
 
 
 def make_plan(mission: Mission, law: str | SprayLaw | None = None,
@@ -244,74 +188,20 @@ def make_plan(mission: Mission, law: str | SprayLaw | None = None,
         fn = make_spray_law(law_spec, params)
     except ParameterError as exc:
         raise (_mapped(exc) if exc.name == "law" else _mapped(exc, "control.params")) from None
-    routes: tuple[Route | None, ...] | None = None
-    lane_rates = None
-    if law_spec == "lawnmower":
+    if isinstance(fn, Lawnmower):
         if ctl.motion == "path":
             raise ConfigError("control.motion", ctl.motion,
                               "the lawnmower law flies its own boustrophedon (use 'cvt')")
-        total = fn.total if fn.total is not None else float(veh.payload)
-        routes, lane_rates = _lawnmower_plan(mission, total)
-    elif ctl.motion == "path":
-        vmax = _finite_speed(mission, "a prescribed path")
+        lanes = plan_pass(mission, fn.total)
+        return Plan(lanes.law, dyn, lanes.routes)
+    if ctl.motion == "path":
+        vmax = float(veh.max_speed_m_s)
+        if not math.isfinite(vmax):
+            raise ConfigError("vehicles.max_speed_m_s", vmax, "must be finite to fly a prescribed path")
         routes = tuple(route_inside(mission.field.polygon, p, vmax, start=veh.initial_m[i])
                        for i, p in enumerate(veh.paths_m))
-    return Plan(fn, dyn, routes, lane_rates)
-
-
-def lawnmower_rates(mission: Mission, total: float) -> np.ndarray:
-    """The uniform rate (model units) each vehicle's lawnmower pass needs to release `total`
-    per vehicle by t_end, ignoring the pump cap (to size a fair comparison run)."""
-    return _lawnmower_plan(mission, total, limits=False)[1]
-
-
-# ------------------------------------------------------------------------------ coverage
-class _Coverage:
-    """Goals from a density: centralized or distributed (radius state carried across goal
-    updates, as the paper's R_i, per drone also while it is out of the coverage). `goal="cvt"`
-    runs Lloyd to convergence from the current positions; "centroid" takes one update."""
-
-    def __init__(self, mission: Mission, goal: str, max_iter: int, tol: float) -> None:
-        ctl = mission.control
-        self.region = mission.field.polygon
-        self.distributed = ctl.coverage == "distributed"
-        self.initial_radius = float(ctl.initial_radius)
-        self.delta_r = float(ctl.delta_r)
-        self.rule = ctl.radius_rule
-        self.max_iter = max_iter if goal == "cvt" else 1
-        self.tol = tol if goal == "cvt" else 0.0
-        n = int(mission.vehicles.count)
-        self.state = coverage.RadiusState.initial(n, self.initial_radius)
-        self._started = False
-
-    def goals(self, points_m: np.ndarray, weights: np.ndarray, positions_m: np.ndarray,
-              members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Goals of the member drones (k, 2) and the points each read (n,: 0 for the others)."""
-        w = np.maximum(weights, 0.0)
-        n = len(positions_m)
-        read = np.zeros(n, dtype=int)
-        idx = np.flatnonzero(members)
-        gens = positions_m[idx]
-        if self.distributed:
-            every = len(idx) == n
-            st = None if not self._started and every else coverage.RadiusState(
-                self.state.radius[idx], self.state.unchanged[idx])
-            res = coverage.distributed_lloyd(
-                points_m, w, gens, initial_radius=self.initial_radius,
-                delta_r=self.delta_r, region=self.region, state=st, tol=self.tol,
-                max_iter=self.max_iter, rule=self.rule, cells=False)
-            radius, unchanged = self.state.radius.copy(), self.state.unchanged.copy()
-            radius[idx], unchanged[idx] = res.state.radius, res.state.unchanged
-            self.state = coverage.RadiusState(radius, unchanged)
-            self._started = True
-            read[idx] = res.sensors_read
-            return np.array(res.generators, dtype=float), read
-        res = coverage.lloyd(points_m, w, gens, region=self.region, tol=self.tol,
-                             max_iter=self.max_iter, cells=False)
-        # the same count as the distributed variant: every drone reads every point in every
-        # Lloyd iteration
-        read[idx] = len(points_m) * max(res.iterations, 1)
-        return np.array(res.generators, dtype=float), read
+        return Plan(fn, dyn, routes)
+    return Plan(fn, dyn, None)
 
 
 # ------------------------------------------------------------------------------ the controller
@@ -349,7 +239,12 @@ class Controller:
             fence, SprayGate(fence, float(veh.footprint_radius_m)), self._to_model, self.dt,
             min_separation_m=float(veh.min_separation_m),
             link_timeout_s=float(veh.link_timeout_s), dose=dose)
-        self.coverage = _Coverage(mission, goal, lloyd_max_iter, lloyd_tol)
+        cvt = goal == "cvt"  # Lloyd to convergence from the current positions; else one update
+        self.coverage = coverage.Coverage(
+            distributed=ctl.coverage == "distributed", initial_radius=float(ctl.initial_radius),
+            delta_r=float(ctl.delta_r), region=fm.polygon, rule=ctl.radius_rule,
+            max_iter=lloyd_max_iter if cvt else 1, tol=lloyd_tol if cvt else 0.0,
+            count=n)
         self.state = VehicleState.at_rest(self.home_m)
         self.goals = self.state.position.copy()
         self.phase = [Phase.FLYING] * n
@@ -361,7 +256,6 @@ class Controller:
         self._goal_period = float(ctl.goal_period) / self.ts
         self._eps = self.dt * 1e-6
         self._sprays: list[Spray] = []
-        self._extras: dict[str, Any] = {}
         # a vehicle tracking a reference moving at constant velocity settles lead seconds
         # behind it (kv/kp for 2nd order, 1/kp for 1st): fly the reference that far ahead
         self._lead = (float(veh.kv) if int(veh.order) == 2 else 1.0) / float(veh.kp)
@@ -382,7 +276,7 @@ class Controller:
         return SprayContext(
             t=t, dt=self.dt, positions=pos_model, sensor_positions=pts, readings=vals,
             assignment=np.argmin(d, axis=1), payload_left=payload.copy(),
-            max_rate=self.max_rate, footprint_radius=self.radius_model, extras=self._extras)
+            max_rate=self.max_rate, footprint_radius=self.radius_model)
 
     # -------------------------------------------------------------- state machine
     def _transitions(self, t_s: float, obs: Observations) -> list[Event]:
@@ -471,11 +365,6 @@ class Controller:
         rates = np.zeros(n)
         pos_model = self._to_model(obs.positions_m)
         if active:
-            if self.plan.lane_rates is not None:
-                tau = (t - self._start) * self.ts
-                self._extras["lawnmower_rate"] = np.array(
-                    [self.plan.lane_rates[i] if r is not None and r.spraying(tau) else 0.0
-                     for i, r in enumerate(routes)])
             pts, _ = self.density.density()
             if len(pts):
                 ctx = self._context(t, pos_model, obs.payload_left)

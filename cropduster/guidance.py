@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -37,9 +37,6 @@ __all__ = [
     "limit_rates",
     "OriginalLaw",
     "ProportionalLaw",
-    "LawnmowerLaw",
-    "boustrophedon",
-    "lawnmower_paths",
 ]
 
 
@@ -325,63 +322,6 @@ def route_inside(polygon: Polygon, waypoints: np.ndarray, speed: float, *,
     return Route(np.vstack(out), np.array(speeds, dtype=float), np.array(flags, dtype=bool))
 
 
-def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> np.ndarray:
-    """Waypoints of a lawnmower sweep: lanes along x spaced `swath` in y, alternating direction.
-
-    Lane j sits at y = ymin + swath/2 + j·swath (the last lane is pulled in to ymax − swath/2 so
-    the top strip is covered); each lane runs across every piece of polygon it meets.
-    """
-    if not swath > 0:
-        raise ParameterError("swath", swath, "must be > 0")
-    xmin, ymin, xmax, ymax = polygon.bounds
-    height = ymax - ymin
-    nl = max(1, math.ceil(height / swath - 1e-9))
-    ys = ymin + swath / 2 + swath * np.arange(nl)
-    ys[-1] = min(ys[-1], ymax - swath / 2) if nl > 1 else ymin + height / 2
-    if not start_low:
-        ys = ys[::-1]
-    pts: list[tuple[float, float]] = []
-    forward = True
-    for y in ys:
-        line = LineString([(xmin - 1.0, y), (xmax + 1.0, y)])
-        inter = polygon.intersection(line)
-        segs = [g for g in getattr(inter, "geoms", [inter]) if isinstance(g, LineString)]
-        segs = [s for s in segs if not s.is_empty and s.length > 0]
-        if not segs:
-            continue
-        xs = sorted((min(s.coords[0][0], s.coords[-1][0]), max(s.coords[0][0], s.coords[-1][0]))
-                    for s in segs)
-        if not forward:
-            xs = [(b, a) for a, b in reversed(xs)]
-        for a, b in xs:
-            pts.append((a, y))
-            pts.append((b, y))
-        forward = not forward
-    return np.array(pts, dtype=float)
-
-
-def lawnmower_paths(polygon: Polygon, swath: float, count: int) -> list[np.ndarray]:
-    """Split the field into `count` horizontal bands of whole lanes, one boustrophedon each."""
-    if count < 1:
-        raise ParameterError("count", count, "must be >= 1")
-    xmin, ymin, xmax, ymax = polygon.bounds
-    nl = max(1, math.ceil((ymax - ymin) / swath - 1e-9))
-    bounds = np.linspace(0, nl, count + 1).round().astype(int)
-    paths = []
-    for i in range(count):
-        lo = ymin + bounds[i] * swath
-        hi = min(ymax, ymin + bounds[i + 1] * swath)
-        if hi <= lo:
-            paths.append(np.empty((0, 2)))
-            continue
-        band = polygon.intersection(shapely.box(xmin - 1, lo, xmax + 1, hi))
-        if band.is_empty:
-            paths.append(np.empty((0, 2)))
-            continue
-        paths.append(boustrophedon(band, swath, start_low=(i % 2 == 0)))
-    return paths
-
-
 # --------------------------------------------------------------------------------------------
 # Spray laws
 # --------------------------------------------------------------------------------------------
@@ -404,7 +344,6 @@ class SprayContext:
     payload_left: np.ndarray
     max_rate: float
     footprint_radius: float
-    extras: Mapping[str, Any] = field(default_factory=dict)
 
 
 SprayLaw = Callable[[SprayContext], np.ndarray]
@@ -511,37 +450,6 @@ class ProportionalLaw:
         return self.k * np.maximum(mean, 0.0) * area
 
 
-@dataclass(frozen=True)
-class LawnmowerLaw:
-    """Uniform spraying along a boustrophedon: the simulator (or planner) owns the path and puts
-    the per-vehicle uniform rate (`total` pesticide per vehicle / time on its lanes, 0 off them)
-    in `ctx.extras["lawnmower_rate"]`; without it, `rate` is sprayed by every vehicle.
-    `total` (None: the payload) is what the simulator plans the pass to release."""
-
-    rate: float = 0.0
-    total: float | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "rate", _number("rate", self.rate))
-        if self.total is not None:
-            object.__setattr__(self, "total", _number("total", self.total))
-
-    def __call__(self, ctx: SprayContext) -> np.ndarray:
-        r = ctx.extras.get("lawnmower_rate")
-        if r is None:
-            return np.full(len(ctx.positions), self.rate)
-        return np.asarray(r, dtype=float).reshape(len(ctx.positions))
-
-
 register_spray_law("original")(OriginalLaw)
 register_spray_law("proportional")(ProportionalLaw)
-register_spray_law("lawnmower")(LawnmowerLaw)
 
-
-def swath_coverage(polygon: Polygon, paths: Sequence[np.ndarray], swath: float) -> float:
-    """Fraction of the polygon's area within swath/2 of any path (flat ends)."""
-    lines = [LineString(p) for p in paths if len(p) >= 2]
-    if not lines:
-        return 0.0
-    cover = shapely.union_all([ln.buffer(swath / 2, cap_style="flat") for ln in lines])
-    return float(cover.intersection(polygon).area / polygon.area)

@@ -12,22 +12,9 @@ from typing import Any
 
 from cropduster import plots
 from cropduster.config import Mission
-from cropduster.simulate import SimOptions, SimResult, lawnmower_rates, simulate, validate
+from cropduster.simulate import SimOptions, simulate, validate
 
-__all__ = ["progress_bar", "run_simulation", "lawnmower_overrides"]
-
-
-def lawnmower_overrides(mission: Mission, reference: SimResult) -> list[str]:
-    """`--set` overrides that turn `mission` into the lawnmower baseline releasing the same
-    pesticide per vehicle as the `reference` run (its mean `sprayed`). If that uniform rate is
-    above the pump cap (the lawnmower sprays only on its lanes, not in transit), the cap is
-    raised to exactly the rate needed, so the comparison stays at equal pesticide."""
-    total = float(reference.sprayed.sum()) / len(reference.sprayed)
-    sets = ["control.law=lawnmower", f"control.params={{ total = {total!r} }}"]
-    need = float(lawnmower_rates(mission, total).max())
-    if need > float(mission.vehicles.spray_max_rate):
-        sets.append(f"vehicles.spray_max_rate={need!r}")
-    return sets
+__all__ = ["progress_bar", "run_simulation"]
 
 
 def progress_bar(total: float, label: str) -> tuple[Callable[[float], None] | None, Callable]:

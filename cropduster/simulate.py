@@ -21,12 +21,13 @@ per fill; `killed` is what the field model reports as actually removed (<= spray
 that fell where no pest was left kills nothing).
 
 Motion: `control.motion = "cvt"` flies to the CVT goals; `"path"` flies `vehicles.paths_m` open
-loop; the lawnmower law flies its own boustrophedon. Prescribed routes are a reference point
-moving along legs kept inside the field, which the vehicle follows through `Dynamics` (speed and
-acceleration limits hold), the reference led by the tracking lag (kv/kp) so the vehicle is on
-the route on time; every setpoint is clamped into the geofence by the safety layer. A clamp acts
-as a wall: the clamped step's velocity is its displacement over dt (that one step may exceed
-the acceleration limit) and the step is reported in `StepEvent.fenced`.
+loop; the lawnmower law flies its own boustrophedon (cropduster.lawnmower). Prescribed routes are
+a reference point moving along legs kept inside the field, which the vehicle follows through
+`Dynamics` (speed and acceleration limits hold), the reference led by the tracking lag (kv/kp)
+so the vehicle is on the route on time; every setpoint is clamped into the geofence by the
+safety layer. A clamp acts as a wall: the clamped step's velocity is its displacement over dt
+(that one step may exceed the acceleration limit) and the step is reported in
+`StepEvent.fenced`.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ import numpy as np
 from cropduster.commands import Clamp, Intervention
 from cropduster.commands import Event as Action
 from cropduster.config import Mission
-from cropduster.control import Controller, Plan, law_name, lawnmower_rates, make_plan
+from cropduster.control import Controller, Plan, law_name, make_plan
 from cropduster.guidance import SprayLaw
 from cropduster.inprocess import InProcessTeam
 from cropduster.world import TruthWorld
@@ -54,7 +55,6 @@ __all__ = [
     "EstimateEvent",
     "SimResult",
     "validate",
-    "lawnmower_rates",
     "evolve",
     "simulate",
 ]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from cropduster import plots
 from cropduster.config import load_mission
-from cropduster.runner import lawnmower_overrides
+from cropduster.lawnmower import equal_pesticide
 from cropduster.simulate import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,8 +35,10 @@ def main() -> None:
 
     on = _run(EX1, snapshot_times=None)
     off = _run(EX1, control=False)
-    mow_sets = lawnmower_overrides(load_mission(EX1), on)  # the CVT run's pesticide per drone
-    mow = _run(EX1, mow_sets)
+    per = float(on.sprayed.sum()) / len(on.sprayed)  # the CVT run's pesticide per drone
+    mow_m = equal_pesticide(load_mission(EX1), per)
+    mow = simulate(mow_m, SimOptions(**QUIET))
+    mow_sets = f"total {per:.5g} per drone, spray_max_rate {mow_m.vehicles.spray_max_rate:.4g}"
     plots.plot_total([("CVT + original law", on.t, on.total), ("no control", off.t, off.total)],
                      out / "example1-total.png", title="Example I (alpha = 0.7)", start_t=0.4)
     plots.plot_snapshots(on.snapshots, on.extent_m, out / "example1-snapshots.png",

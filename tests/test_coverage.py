@@ -10,8 +10,8 @@ from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
 from cropduster.coverage import (
+    Coverage,
     CoverageError,
-    DistributedCoverage,
     RadiusState,
     cell_centroids,
     distributed_lloyd,
@@ -174,19 +174,40 @@ def test_distributed_equals_centralized_on_paper_mesh(rng, case):
         g = np.array([[0.7, 0.3], [0.75, 0.25], [0.8, 0.3], [0.72, 0.15]])
     else:
         g = rng.uniform(0.05, 0.95, size=(4, 2))
-    cov = DistributedCoverage(initial_radius=0.05, delta_r=0.02, region=UNIT)
+    cov = Coverage(count=len(g), distributed=True, initial_radius=0.05, delta_r=0.02,
+                   region=UNIT, max_iter=1, tol=0.0)
     # a sequence of goal updates with the radius state carried: drones move halfway each time
     for _ in range(12):
-        step = cov.update(pts, w, g)
+        goals, _read = cov.goals(pts, w, g)
+        (step,) = cov.last.steps
         central = cell_centroids(pts, w, g, region=UNIT)
-        np.testing.assert_allclose(step.goals, central, rtol=0, atol=1e-6 * 1.0)
+        np.testing.assert_allclose(goals, central, rtol=0, atol=1e-6 * 1.0)
         assert np.array_equal(step.assignment, lloyd(pts, w, g, max_iter=0).assignment)
-        g = g + 0.5 * (step.goals - g)
+        assert np.array_equal(cov.state.radius, step.state.radius)  # carried to the next one
+        g = g + 0.5 * (goals - g)
     full_c = lloyd(pts, w, PAPER_DRONES, region=UNIT, tol=1e-9)
     full_d = distributed_lloyd(pts, w, PAPER_DRONES, region=UNIT, initial_radius=0.05, delta_r=0.02, tol=1e-9)
     np.testing.assert_allclose(full_d.generators, full_c.generators, rtol=0, atol=1e-6)
     assert full_d.iterations == full_c.iterations
     np.testing.assert_allclose(full_d.energy, full_c.energy, rtol=1e-12)
+
+
+def test_coverage_keeps_the_radius_of_a_drone_that_sits_an_update_out():
+    """Only the members get goals; a drone out of the coverage keeps its R_i for when it
+    rejoins, and reads nothing meanwhile."""
+    pts = _paper_mesh()
+    w = _peaked(pts)
+    cov = Coverage(count=4, distributed=True, initial_radius=0.05, delta_r=0.02, region=UNIT,
+                   max_iter=1, tol=0.0)
+    cov.goals(pts, w, PAPER_DRONES)
+    before = cov.state.radius.copy()
+    members = np.array([True, True, False, True])
+    goals, read = cov.goals(pts, w, PAPER_DRONES, members)
+    assert goals.shape == (3, 2) and read[2] == 0 and np.all(read[members] > 0)
+    assert cov.state.radius[2] == before[2]
+    # the members' goals are their cells' centroids among the members only
+    want = cell_centroids(pts, w, PAPER_DRONES[members], region=UNIT)
+    np.testing.assert_allclose(goals, want, rtol=0, atol=1e-6)
 
 
 def test_paper_rule_as_printed_can_stop_early():

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.runner import lawnmower_overrides
+from cropduster.lawnmower import equal_pesticide
 from cropduster.simulate import SimOptions, SimResult, simulate
 
 pytestmark = pytest.mark.slow
@@ -93,13 +93,14 @@ def test_example_2_beta_sweep_control_reduces_the_amount() -> None:
 
 def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
     cvt, off = run(EX1), run(EX1, control=False)
-    sets = lawnmower_overrides(load_mission(EX1), cvt)  # the CVT run's pesticide per drone
-    mow = run(EX1, *sets)
+    per = float(cvt.sprayed.sum()) / len(cvt.sprayed)  # the CVT run's pesticide per drone
+    mow_m = equal_pesticide(load_mission(EX1), per)
+    mow = simulate(mow_m, SimOptions(**QUIET))
     print(f"\nExample I at t_end: amount CVT {cvt.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f},"
           f" no control {off.amount[-1]:.3f}; final/peak {cvt.final / cvt.peak:.3f} vs "
           f"{mow.final / mow.peak:.3f}; sprayed {cvt.sprayed.sum():.3f} vs "
           f"{mow.sprayed.sum():.3f}; killed {cvt.killed.sum():.2f} vs {mow.killed.sum():.2f}; "
-          f"lawnmower overrides {sets[1:]}")
+          f"lawnmower cap {mow_m.vehicles.spray_max_rate:.4g}")
     # equal pesticide: the uniform pass releases the planned total to within one step's worth
     assert mow.sprayed.sum() == pytest.approx(cvt.sprayed.sum(), rel=1e-3)
     assert off.amount[-1] > mow.amount[-1] > cvt.amount[-1]

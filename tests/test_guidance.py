@@ -18,12 +18,11 @@ from cropduster.guidance import (
     VehicleState,
     WaypointPath,
     inside_path,
-    lawnmower_paths,
     limit_rates,
     make_spray_law,
     route_inside,
-    swath_coverage,
 )
+from cropduster.lawnmower import Lawnmower, lawnmower_paths, swath_coverage
 
 U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 
@@ -178,7 +177,7 @@ def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
         with pytest.raises(ParameterError) as info:
             make_spray_law(law_name, params)
         assert info.value.name == name
-    assert make_spray_law("lawnmower", {"total": 2}).total == 2.0
+    assert make_spray_law("lawnmower", {"total": 2}) == Lawnmower(total=2.0)
 
 
 @pytest.mark.parametrize(

@@ -29,18 +29,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 
 import numpy as np
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import nearest_points
 
-from cropduster.config import Mission, mission_from_dict
+from cropduster.config import Mission
 from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
 from cropduster.field import Spray
 from cropduster.guidance import ParameterError, inside_path
+from cropduster.lawnmower import equal_pesticide
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import (
     FRAME_MISSION,
@@ -109,25 +109,15 @@ class Plan:
 
 def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
     """`mission` as the lawnmower baseline releasing `per_vehicle_total` per drone (the pump cap
-    raised to exactly the uniform rate that needs, as `cropduster.runner` does for sweeps; a
+    raised to exactly the uniform rate that needs, `cropduster.lawnmower.equal_pesticide`; a
     total above the payload is carried in sorties of one tank, `plan.tank`, each)."""
-    from cropduster.runner import lawnmower_overrides
-
-    n = int(mission.vehicles.count)
-    ref = SimpleNamespace(sprayed=np.full(n, float(per_vehicle_total)))  # what it reads of a run
+    per = float(per_vehicle_total)
     payload = float(mission.vehicles.payload)
-    if per_vehicle_total > payload:  # more than a tank: several sorties of one tank each
+    also = {}
+    if per > payload:  # more than a tank: several sorties of one tank each
         tank = mission.plan.tank if mission.plan.tank is not None else payload
-        mission = mission_from_dict(dict(mission.raw), base=_base(mission), path=mission.path,
-                                    overrides=[f"vehicles.payload={float(per_vehicle_total)!r}",
-                                               f"plan.tank={float(tank)!r}"])
-    sets = lawnmower_overrides(mission, ref)
-    return mission_from_dict(dict(mission.raw), base=_base(mission), path=mission.path,
-                             overrides=sets)
-
-
-def _base(mission: Mission):
-    return mission.path.parent if mission.path is not None else "."
+        also = {"vehicles": {"payload": per}, "plan": {"tank": float(tank)}}
+    return equal_pesticide(mission, per, also=also)
 
 
 def _run(mission: Mission, options: SimOptions):
