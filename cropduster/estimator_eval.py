@@ -42,13 +42,12 @@ def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
     along) and yield its sample of every sensor period, stamped ``t + clock_offset_s`` on the sensor
     clock (e.g. 1.7e9 for a Unix-time gateway)."""
     world = TruthWorld(mission, seed=seed)
-    ts = float(mission.field.time_scale_s)
     period = float(mission.sensors.period_s)
     t_end = float(mission.run.t_end if t_end_s is None else t_end_s)
     n = 1
     while n * period <= t_end + 1e-9:
         t_s = n * period
-        world.model.advance(t_s / ts, sprays=sprays)
+        world.advance(t_s, sprays)
         batch = world.sample()
         stamped = ReadingBatch(t_s + clock_offset_s, batch.sensors, batch.positions_m, batch.values)
         yield Snapshot(t_s, np.array(world.model.values), stamped,

@@ -86,6 +86,11 @@ class TruthWorld:
             removed[i] = r
         return removed
 
+    def advance(self, t_s: float, sprays: Sequence[Spray] = ()) -> np.ndarray:
+        """Step until truth time t_s (seconds) with fixed sinks `sprays` (model units, every
+        step); returns the total amount each spray removed."""
+        return self.model.advance(t_s / self.time_scale_s, sprays=sprays)
+
     def sample(self, drone_positions_m: np.ndarray | None = None,
                drone_sysids: Sequence[int] | None = None) -> ReadingBatch:
         """Every ground sensor (and, when collocated, each drone at its position) read now,

@@ -6,8 +6,8 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from cropduster.link.codec import connect
 from cropduster.link.codec import mavlink as M
-from cropduster.link.codec import mavutil  # imported there after MAVLINK20=1 is set
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.vehicle import Channel, Vehicle, VehicleConfig
 
@@ -18,7 +18,7 @@ class Gcs:
     def __init__(
         self, port: int, host: str = "127.0.0.1", source_system: int = 255, timeout: float = 10.0
     ) -> None:
-        self.conn = mavutil.mavlink_connection(
+        self.conn = connect(
             f"tcp:{host}:{port}", source_system=source_system, source_component=190, autoreconnect=False
         )
         self.timeout = timeout
@@ -127,7 +127,7 @@ class Repeater:
     ) -> None:
         import threading
 
-        self.conn = mavutil.mavlink_connection(
+        self.conn = connect(
             f"tcp:{host}:{port}", source_system=source_system, source_component=190, autoreconnect=False
         )
         self.send = send

@@ -10,7 +10,7 @@ import pty
 import tty
 from pathlib import Path
 
-from cropduster.link.codec import mavutil
+from cropduster.link.codec import connect
 from sim.emulator import EmulatorConfig, EmulatorThread
 
 SPEEDUP = 10.0
@@ -30,7 +30,7 @@ def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
 
 def read_tlog(path: Path) -> list:
     """Every message of a .tlog, read back by pymavlink (``msg._timestamp`` in seconds)."""
-    conn = mavutil.mavlink_connection(str(path))
+    conn = connect(str(path))
     out = []
     while True:
         m = conn.recv_match()

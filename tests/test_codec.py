@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -23,10 +25,34 @@ def _hb(mav) -> bytes:
     return bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
 
 
+_V2_OVER_MAVUTIL = """
+import os, socket
+from cropduster.link import codec
+assert "MAVLINK20" not in os.environ, "set at import"
+conn = codec.connect("udpin:127.0.0.1:0", source_system=200)
+assert isinstance(conn.mav, codec.MAVLink)
+peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+peer.settimeout(5)
+peer.sendto(bytes(codec.mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(
+    codec.new_mavlink(7, 1))), conn.port.getsockname())
+hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+assert hb is not None and hb.get_srcSystem() == 7, hb
+conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+data, _ = peer.recvfrom(512)
+assert data[0] == 0xFD, data[:1]
+assert "MAVLINK20" not in os.environ, "set by mavutil"
+print("ok")
+"""
+
+
 def test_mavlink2_everywhere():
-    assert os.environ["MAVLINK20"] == "1"
-    assert codec.mavutil.mavlink.WIRE_PROTOCOL_VERSION == "2.0"
+    """The encoder is v2; a mavutil connection made by `connect` (a real UDP socket) decodes
+    and sends v2 frames; and no MAVLINK20 is put in the environment (a fresh interpreter)."""
     assert _hb(new_mavlink(1, 1))[0] == 0xFD
+    env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK20", "MAVLINK_DIALECT")}
+    out = subprocess.run([sys.executable, "-c", _V2_OVER_MAVUTIL], env=env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
 
 
 def test_parser_reassembles_frames_split_anywhere():

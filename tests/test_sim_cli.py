@@ -66,11 +66,11 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     assert (tmp_path / "tracks.csv").read_text().count("\n") > 2
     assert (tmp_path / "stats.json").exists()
     # each client's traffic as a .tlog that pymavlink reads back, stamped on the simulated clock
-    from cropduster.link.codec import mavutil
+    from cropduster.link.codec import connect
 
     tlogs = sorted(tmp_path.glob("v1-c*.tlog"))
     assert tlogs
-    log = mavutil.mavlink_connection(str(tlogs[0]))
+    log = connect(str(tlogs[0]))
     beats = []
     try:
         while (m := log.recv_match(type="HEARTBEAT")) is not None:

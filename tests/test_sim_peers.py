@@ -128,14 +128,14 @@ def test_mavproxy_as_a_router_to_a_udp_ground_station(emu, tmp_path: Path):
     """emulator --tcp--> MAVProxy --udp--> pymavlink: telemetry out, commands back through it."""
     import socket
 
+    from cropduster.link.codec import connect
     from cropduster.link.codec import mavlink as M
-    from cropduster.link.codec import mavutil
 
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     udp_port = s.getsockname()[1]
     s.close()
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{udp_port}", source_system=254)
+    gcs = connect(f"udpin:127.0.0.1:{udp_port}", source_system=254)
     proc = subprocess.Popen(
         [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
          f"--out=udpout:127.0.0.1:{udp_port}", f"--state-basedir={tmp_path}", "--daemon",

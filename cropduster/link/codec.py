@@ -1,8 +1,11 @@
-"""MAVLink 2 set up in one place: the ardupilotmega v2 dialect, signing helpers, a frame parser.
+"""MAVLink 2 set up in one place: the ardupilotmega v2 dialect, signing helpers, a frame parser,
+and pymavlink connections that speak it.
 
-pymavlink speaks MAVLink 1 unless told otherwise (and signing silently breaks on v1), so this module
-sets ``MAVLINK20=1`` before anything imports ``pymavlink.mavutil`` and loads the v2 dialect by name.
-Everything in cropduster (and the emulator) encodes and decodes through this module.
+The dialect is the v2 module itself (``pymavlink.dialects.v20.ardupilotmega``), chosen by import,
+so nothing here touches the process environment. pymavlink's ``mavutil`` picks one module-wide
+dialect from the environment (``MAVLINK20``, ``MAVLINK_DIALECT``) and speaks MAVLink 1 without it
+(signing silently breaks on v1); ``connect`` gives each of its connections this module's v2
+encoder/decoder instead. Everything in cropduster (and the emulator) encodes and decodes here.
 """
 
 from __future__ import annotations
@@ -15,16 +18,14 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
-os.environ["MAVLINK20"] = "1"  # must precede any import of pymavlink.mavutil
-
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402  (for connection strings, tlog reading)
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = [
     "mavlink",
-    "mavutil",
+    "connect",
     "MAVLink",
     "FrameParser",
     "ParseStats",
@@ -136,6 +137,23 @@ def new_mavlink(
                   srcComponent=component_id)
     mav.robust_parsing = True
     return mav
+
+
+def connect(device: str, *, source_system: int = 255, source_component: int = 0,
+            **kwargs: Any) -> Any:
+    """A pymavlink connection (``mavutil.mavlink_connection``: ``tcp:``, ``udpin:``, a serial
+    port, a .tlog path; other keywords go to it) speaking MAVLink 2 in this dialect: its
+    encoder/decoder is a `new_mavlink` object and it is marked v2, so mavutil never switches
+    dialect by itself (it would set ``MAVLINK20`` in the environment at the first v2 frame)."""
+    from pymavlink import mavutil  # only here: importing it loads mavutil's own default dialect
+
+    conn = mavutil.mavlink_connection(device, source_system=source_system,
+                                      source_component=source_component, **kwargs)
+    mav = new_mavlink(source_system, source_component, file=conn)
+    mav.robust_parsing = conn.robust_parsing
+    conn.mav = mav
+    conn.WIRE_PROTOCOL_VERSION = mavlink.WIRE_PROTOCOL_VERSION
+    return conn
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,6 @@ from shapely.ops import nearest_points
 from cropduster.config import Mission
 from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
-from cropduster.field import Spray
 from cropduster.guidance import ParameterError, inside_path
 from cropduster.lawnmower import equal_pesticide
 from cropduster.link.codec import mavlink as M
@@ -49,8 +48,8 @@ from cropduster.missionfiles.items import (
     FencePolygon,
     MissionItem,
 )
-from cropduster.scenario import build_field_model
 from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+from cropduster.world import TruthWorld
 
 __all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "plan_mission", "predict", "lawnmower_mission"]
 
@@ -440,28 +439,24 @@ def predict(plan: Plan) -> dict[str, float]:
     """Replay the planned flights on the truth field model (and without them): fills and
     returns plan.prediction (amounts in model units at run.t_end, reduction = 1 - ratio)."""
     m = plan.mission
-    truth, free = build_field_model(m), build_field_model(m)
-    ts = float(m.field.time_scale_s)
-    dt_s = float(m.model.dt) * ts
+    truth, free = TruthWorld(m), TruthWorld(m)
+    dt_s = truth.dt_s
     steps = int(round(float(m.run.t_end) / dt_s))
-    radius = float(m.vehicles.footprint_radius_m) / float(m.field.scale_m)
     cap = float(m.vehicles.spray_max_rate)
-    removed = np.zeros(len(plan.flights))
+    n = len(plan.flights)
+    removed = np.zeros(n)
     for k in range(steps):
         t0 = k * dt_s
-        sprays, who = [], []
-        for fl in plan.flights:
+        pos, rates = np.zeros((n, 2)), np.zeros(n)
+        for i, fl in enumerate(plan.flights):
             for s in fl.sorties:
                 if s.t_s[0] <= t0 < s.t_s[-1]:
                     j = int(np.searchsorted(s.t_s, t0, side="right") - 1)
                     if s.level[j] > 0:
-                        xy = m.field.to_model(_position_at(s, t0))
-                        sprays.append(Spray((float(xy[0]), float(xy[1])), s.level[j] / plan.levels * cap,
-                                            radius))
-                        who.append(fl.index)
+                        pos[i] = _position_at(s, t0)
+                        rates[i] = s.level[j] / plan.levels * cap
                     break
-        for i, r in zip(who, truth.step(sprays=sprays), strict=True):
-            removed[i] += float(r)
+        removed += truth.step(pos, rates)
         free.step()
     a, a0 = truth.amount(), free.amount()
     plan.prediction = {"amount_final": float(a), "uncontrolled_amount_final": float(a0),

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 from cropduster.errors import LinkError
 from cropduster.geo import degE7, from_degE7
+from cropduster.link.codec import connect
 from cropduster.link.codec import mavlink as M
-from cropduster.link.codec import mavutil
 from cropduster.missionfiles.items import DroneMission, MissionItem
 
 __all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport"]
@@ -81,8 +81,8 @@ class MissionLink:
         self.where = conn
         self.timeout_s = timeout_s
         try:
-            self.conn = mavutil.mavlink_connection(conn, source_system=source_system,
-                                                   source_component=190, autoreconnect=False)
+            self.conn = connect(conn, source_system=source_system, source_component=190,
+                                autoreconnect=False)
         except (OSError, ValueError) as exc:
             raise LinkError(f"--vehicle = {conn!r}: unreachable ({exc})") from None
         hb = self.recv("HEARTBEAT", cond=lambda m: m.type != M.MAV_TYPE_GCS)
