@@ -59,7 +59,7 @@ from cropduster.guidance import (
 )
 from cropduster.lawnmower import Lawnmower, plan_pass
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
-from cropduster.scenario import build_grid
+from cropduster.scenario import build_grid, spray_radius_model, sprays_at
 from cropduster.sensors import Reading, ReadingBatch
 
 __all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density", "Plan",
@@ -230,7 +230,7 @@ class Controller:
         self.home_m = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
         self.payload_full = float(veh.payload)
         self.refill_s = float(veh.refill_s)
-        self.radius_model = float(veh.footprint_radius_m) / float(fm.scale_m)
+        self.radius_model = spray_radius_model(mission)
         self.max_rate = float(veh.spray_max_rate)
         fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m))
         dose = (DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
@@ -335,10 +335,7 @@ class Controller:
             vel[moved] = (cmd.setpoints_m[moved] - self._prev[moved]) / self.period_s
             self.state = VehicleState(cmd.setpoints_m.copy(), vel)
             cmd = replace(cmd, setpoint_velocities_m_s=vel.copy())
-        pos_model = self._to_model(obs.positions_m)
-        self._sprays = [Spray(position=(float(pos_model[i, 0]), float(pos_model[i, 1])),
-                              rate=float(r), radius=self.radius_model)
-                        for i, r in enumerate(cmd.rates) if r > 0]
+        self._sprays = [s for _, s in sprays_at(self.mission, obs.positions_m, cmd.rates)]
         return cmd
 
     def ingest(self, t_s: float, readings: Sequence[Reading]) -> None:

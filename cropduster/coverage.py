@@ -8,7 +8,8 @@ only the sensors and drones within its radius R_i, doubling R_i until R_i > 2 d_
 d_i = farthest sensor of its cell (rule="paper"); with a small R_i on a sensor mesh that can stop
 before the cell is complete (4 sensors seen, cell looks tiny). The default rule="exact" takes d_i
 = farthest point of the drone's local continuous cell, which makes the cell provably its true
-Voronoi cell, so the goal equals the centralized one.
+Voronoi cell, so the goal equals the centralized one. `Coverage` runs either, update after
+update, carrying each drone's radius state (the controller's goals come from it).
 
 Conventions (documented choices):
 - Ties (a point equidistant from two generators) go to the lower generator index, in both the

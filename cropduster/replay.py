@@ -120,8 +120,6 @@ class LockstepLink(VehicleLink):
         self.start = team.starts[index]
         self.ch = _Sink()
         self.gcs = new_mavlink(255, 190)
-        self.flying = False
-        self.target: Setpoint | None = None
         self.sent_setpoints = 0
 
     def event(self, what: str) -> None:  # on the mission clock, not the wall
@@ -155,7 +153,7 @@ class LockstepLink(VehicleLink):
         s.texts = [t for _, _, t in v.statustexts[-50:]]
         if not v.armed:
             self.flying = False
-        if self.flying and self.target is not None:
+        if self.flying and self.streaming and self.target is not None:
             self._send(self.target, 3520)
 
     async def until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -191,12 +189,10 @@ class LockstepLink(VehicleLink):
 
     def set_target(self, sp: Setpoint) -> None:
         self.target = sp
+        self.streaming = True
 
-    async def hold(self, sp: Setpoint | None = None) -> None:
-        sp = sp or self.target
-        self.target = None
-        if sp is not None and self.flying:
-            self._send(Setpoint(sp.x_m, sp.y_m, sp.alt_m), 3576)
+    async def _hold_at(self, sp: Setpoint) -> None:
+        self._send(sp, 3576)
 
     async def set_spray(self, rate: float) -> None:
         rate = check_spray_rate(rate)
@@ -210,7 +206,7 @@ class LockstepLink(VehicleLink):
         self.state.spray_rate = rate
 
     async def finish(self, at_end: str = "rtl") -> None:
-        self.target = None
+        self.streaming = False
         await self.set_spray(0.0)
         self.command(M.MAV_CMD_DO_SET_MODE, 1, 6 if at_end == "rtl" else 9)
         self.flying = False

@@ -10,10 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from cropduster.config import BoundarySpec, Mission, SourceSpec
-from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, Robin
+from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, Robin, Spray
 from cropduster.field.model import SourceFn
 
-__all__ = ["build_grid", "build_boundary", "build_sources", "build_field_model", "sensor_positions_model"]
+__all__ = ["build_grid", "build_boundary", "build_sources", "build_field_model", "sensor_positions_model",
+           "spray_radius_model", "sprays_at"]
 
 
 def build_grid(mission: Mission) -> Grid:
@@ -69,3 +70,17 @@ def build_field_model(
 def sensor_positions_model(mission: Mission) -> np.ndarray:
     """Ground sensor positions (n, 2) in model units."""
     return np.asarray(mission.field.to_model(mission.sensors.positions_m), dtype=float).reshape(-1, 2)
+
+
+def spray_radius_model(mission: Mission) -> float:
+    """A drone's spray footprint radius (vehicles.footprint_radius_m) in model units."""
+    return float(mission.vehicles.footprint_radius_m) / float(mission.field.scale_m)
+
+
+def sprays_at(mission: Mission, positions_m: np.ndarray, rates: np.ndarray) -> list[tuple[int, Spray]]:
+    """(vehicle index, Spray in model units) for every vehicle with a positive rate (model
+    units), at its position (local metres, (n, 2))."""
+    pos = np.asarray(mission.field.to_model(positions_m), dtype=float).reshape(-1, 2)
+    radius = spray_radius_model(mission)
+    return [(i, Spray(position=(float(pos[i, 0]), float(pos[i, 1])), rate=float(r), radius=radius))
+            for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)) if r > 0]

@@ -24,7 +24,7 @@ import numpy as np
 
 from cropduster.config import Mission
 from cropduster.field import FieldModel, Spray
-from cropduster.scenario import build_field_model, sensor_positions_model
+from cropduster.scenario import build_field_model, sensor_positions_model, sprays_at
 from cropduster.sensors import ReadingBatch
 
 __all__ = ["TruthWorld", "drone_sensor_id"]
@@ -44,7 +44,6 @@ class TruthWorld:
         self.model: FieldModel = build_field_model(mission)
         self.time_scale_s = float(f.time_scale_s)
         self.dt_s = float(mission.model.dt) * self.time_scale_s
-        self.radius_model = float(mission.vehicles.footprint_radius_m) / float(f.scale_m)
         self.sensor_ids: tuple[int, ...] = tuple(range(len(mission.sensors.positions_m)))
         self.sensor_positions_m = np.asarray(mission.sensors.positions_m,
                                              dtype=float).reshape(-1, 2)
@@ -65,13 +64,6 @@ class TruthWorld:
     def to_model(self, xy_m: np.ndarray) -> np.ndarray:
         return np.asarray(self.mission.field.to_model(xy_m), dtype=float).reshape(-1, 2)
 
-    def sprays(self, positions_m: np.ndarray, rates: np.ndarray) -> list[tuple[int, Spray]]:
-        """(vehicle index, Spray) for every vehicle with a positive rate, in model units."""
-        pos = self.to_model(positions_m)
-        return [(i, Spray(position=(float(pos[i, 0]), float(pos[i, 1])), rate=float(r),
-                          radius=self.radius_model))
-                for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)) if r > 0]
-
     def step(self, positions_m: np.ndarray | None = None,
              rates: np.ndarray | None = None) -> np.ndarray:
         """One model step with each vehicle spraying `rates[i]` at `positions_m[i]` (metres);
@@ -79,7 +71,7 @@ class TruthWorld:
         if positions_m is None or rates is None:
             self.model.step()
             return np.zeros(0 if rates is None else len(rates))
-        sprays = self.sprays(positions_m, rates)
+        sprays = sprays_at(self.mission, positions_m, rates)
         removed = np.zeros(len(np.asarray(rates).reshape(-1)))
         got = self.model.step(sprays=[s for _, s in sprays])
         for (i, _), r in zip(sprays, np.asarray(got, dtype=float).reshape(-1), strict=True):

@@ -86,9 +86,6 @@ class ArduPilotLink(VehicleLink):
         self.servo_pwm: dict[int, int] = {}
         self.ekf_flags = 0
         self.home: tuple[float, float, float] | None = None  # lat, lon, AMSL alt
-        self.flying = False  # the climb is under way: setpoints may be sent
-        self.streaming = False
-        self.target: Setpoint | None = None
         self.sent_setpoints = 0
         self.setpoint_hz = cfg.setpoint_hz  # may be changed while streaming (bench/setpoint_rate.py)
         self.handler_errors = 0  # telemetry frames whose values could not be used
@@ -447,15 +444,10 @@ class ArduPilotLink(VehicleLink):
             (log.info if ok else log.warning)("vehicle %s: %s", self.target_system, why)
         self.state.progress_ok = ok
 
-    async def hold(self, sp: Setpoint | None = None) -> None:
-        sp = sp if sp is not None else self.target
-        self.streaming = False
-        if sp is None or not self.flying:
-            return
-        self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
+    async def _hold_at(self, sp: Setpoint) -> None:
         self._watch = None
         for _ in range(2):  # twice, a setpoint period apart, against a lost frame
-            self._send_setpoint(self.target, MASK_POS)
+            self._send_setpoint(sp, MASK_POS)
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     # ---- spraying and the end -------------------------------------------------------------

@@ -42,10 +42,7 @@ class Px4Link(VehicleLink):
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk = None
         self.system = None
-        self.flying = False
-        self.streaming = False
         self.offboard_active = False
-        self.target: Setpoint | None = None
         self.sent_setpoints = 0
         self._local_ref: GeoOrigin | None = None  # lat/lon of PX4's local NED (0, 0)
         self._down_of_home = 0.0  # PX4 local down coordinate of home (m)
@@ -225,13 +222,8 @@ class Px4Link(VehicleLink):
                     self.event(f"setpoint failed: {exc}")
             await asyncio.sleep(period)
 
-    async def hold(self, sp: Setpoint | None = None) -> None:
-        sp = sp if sp is not None else self.target
-        self.streaming = False
-        if sp is None or not self.flying:
-            return
-        self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
-        await self._send(self.target, False)  # MAVSDK keeps re-sending it: PX4 holds there
+    async def _hold_at(self, sp: Setpoint) -> None:
+        await self._send(sp, False)  # MAVSDK keeps re-sending it: PX4 holds there
 
     # ---- spraying and the end -------------------------------------------------------------
     async def set_spray(self, rate: float) -> None:

@@ -181,6 +181,9 @@ class VehicleLink(abc.ABC):
         self.state = VehicleState()
         self.events: list[tuple[float, str]] = []  # (wall monotonic, what) for the run log
         self._tasks: list[asyncio.Task] = []  # the link's background tasks (stopped by close)
+        self.flying = False  # the climb is under way: setpoints may be sent
+        self.streaming = False  # the latest target is streamed at the setpoint rate
+        self.target: Setpoint | None = None
 
     def event(self, what: str) -> None:
         self.events.append((time.monotonic(), what))
@@ -237,9 +240,19 @@ class VehicleLink(abc.ABC):
     def set_target(self, sp: Setpoint) -> None:
         """The latest target; streamed by the link at its setpoint rate."""
 
-    @abc.abstractmethod
     async def hold(self, sp: Setpoint | None = None) -> None:
-        """Stop streaming and hold ``sp`` (default: the last target) with a position-only target."""
+        """Stop streaming and hold ``sp`` (default: the last target) with a position-only target
+        (nothing to hold before the climb is under way)."""
+        sp = sp if sp is not None else self.target
+        self.streaming = False
+        if sp is None or not self.flying:
+            return
+        self.target = Setpoint(sp.x_m, sp.y_m, sp.alt_m)
+        await self._hold_at(self.target)
+
+    @abc.abstractmethod
+    async def _hold_at(self, sp: Setpoint) -> None:
+        """Send the position-only target ``sp`` the vehicle holds (``hold`` decided to)."""
 
     @abc.abstractmethod
     async def set_spray(self, rate: float) -> None:
