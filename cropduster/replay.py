@@ -205,11 +205,8 @@ class LockstepLink(VehicleLink):
             self.event(f"spray {rate:.3f} (DO_SET_SERVO {n} {pwm})")
         self.state.spray_rate = rate
 
-    async def finish(self, at_end: str = "rtl") -> None:
-        self.streaming = False
-        await self.set_spray(0.0)
+    async def _end_flight(self, at_end: str) -> None:
         self.command(M.MAV_CMD_DO_SET_MODE, 1, 6 if at_end == "rtl" else 9)
-        self.flying = False
 
     async def close(self) -> None:
         return None

@@ -37,7 +37,6 @@ from cropduster.link.vehicle import (
     Setpoint,
     VehicleLink,
     check_altitude,
-    check_at_end,
     check_setpoint,
     check_spray_rate,
 )
@@ -476,13 +475,5 @@ class ArduPilotLink(VehicleLink):
             self.event(f"spray {rate:.3f} ({what})")
         self.state.spray_rate = float(rate)
 
-    async def finish(self, at_end: str = "rtl") -> None:
-        check_at_end(at_end)
-        self.streaming = False
-        try:
-            await self.set_spray(0.0)  # before RTL/LAND: ArduPilot's sprayer would keep going
-        except LinkError as exc:
-            self.event(f"pump off not confirmed before {at_end.upper()}: {exc}")
-            log.error("%s", exc)
+    async def _end_flight(self, at_end: str) -> None:
         await self.set_mode(RTL if at_end == "rtl" else LAND)
-        self.flying = False

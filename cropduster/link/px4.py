@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import math
 import time
 
@@ -24,12 +23,9 @@ from cropduster.link.vehicle import (
     Setpoint,
     VehicleLink,
     check_altitude,
-    check_at_end,
     check_setpoint,
     check_spray_rate,
 )
-
-log = logging.getLogger(__name__)
 
 
 class Px4Link(VehicleLink):
@@ -241,20 +237,12 @@ class Px4Link(VehicleLink):
         self.state.spray_rate = float(rate)
         self.state.pump_output = None
 
-    async def finish(self, at_end: str = "rtl") -> None:
+    async def _end_flight(self, at_end: str) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
 
-        check_at_end(at_end)
-        self.streaming = False
-        try:
-            await self.set_spray(0.0)  # before RETURN/LAND
-        except LinkError as exc:
-            self.event(f"pump off not confirmed before {at_end.upper()}: {exc}")
-            log.error("%s", exc)
         act = self.action
         try:
             await (act.return_to_launch() if at_end == "rtl" else act.land())
         except ActionError as exc:
             raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") \
                 from None
-        self.flying = False

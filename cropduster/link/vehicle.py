@@ -14,6 +14,7 @@ from __future__ import annotations
 import abc
 import asyncio
 import contextlib
+import logging
 import math
 import time
 from collections.abc import Callable
@@ -22,6 +23,8 @@ from pathlib import Path
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin
+
+log = logging.getLogger(__name__)
 
 AUTOPILOTS = ("auto", "ardupilot", "px4")
 AT_END = ("rtl", "land")
@@ -258,9 +261,22 @@ class VehicleLink(abc.ABC):
     async def set_spray(self, rate: float) -> None:
         """Pump rate 0..1 (0 = off); returns once the vehicle acknowledged it."""
 
-    @abc.abstractmethod
     async def finish(self, at_end: str = "rtl") -> None:
-        """Pump off first, then RTL or LAND (``run.at_end``)."""
+        """Pump off first (a refusal is logged, not raised: the vehicle must still come home),
+        then RTL or LAND (``run.at_end``)."""
+        check_at_end(at_end)
+        self.streaming = False
+        try:
+            await self.set_spray(0.0)  # before RTL/LAND: ArduPilot's sprayer would keep going
+        except LinkError as exc:
+            self.event(f"pump off not confirmed before {at_end.upper()}: {exc}")
+            log.error("%s", exc)
+        await self._end_flight(at_end)
+        self.flying = False
+
+    @abc.abstractmethod
+    async def _end_flight(self, at_end: str) -> None:
+        """Command RTL (``at_end == "rtl"``) or LAND; the pump is already off."""
 
     @abc.abstractmethod
     async def close(self) -> None:
