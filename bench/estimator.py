@@ -30,7 +30,7 @@ MESHES = (8, 29, 64)  # 64, 841, 4096 readings
 def mission(cells: int, mesh: int, t_end: float):
     return load_mission("missions/paper-example-1.toml", [
         f"model.nx={cells}", f"model.ny={cells}", f"sensors.mesh=[{mesh},{mesh}]",
-        "sensors.noise_std=0.5", f"run.t_end={t_end}"])
+        "sensors.noise_std=0.5", f"run.t_end_s={t_end}"])
 
 
 def time_updates(cells: int, mesh: int, updates: int) -> tuple[float, float, float]:

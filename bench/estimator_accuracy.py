@@ -25,7 +25,7 @@ def main() -> None:
           "| RBF block / node (smoothing) | est / best baseline (block) | coverage +-2 std |")
     print("|---|---|---|---|---|---|---|---|")
     for mesh in (29, 8):
-        m = load_mission(args.mission, [f"sensors.mesh=[{mesh},{mesh}]", f"run.t_end={args.t_end}"])
+        m = load_mission(args.mission, [f"sensors.mesh=[{mesh},{mesh}]", f"run.t_end_s={args.t_end}"])
         for frac in (0.0, 0.01, 0.05):
             t0 = time.perf_counter()
             a = accuracy(m, noise_fraction=frac, snapshots_s=snaps)

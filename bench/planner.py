@@ -36,7 +36,7 @@ def cycle_times(drones: int, n: int, estimator: str, cycles: int) -> np.ndarray:
     m = load_mission(ROOT / "missions" / "paper-example-1.toml", overrides=(
         f"model.nx={n - 1}", f"model.ny={n - 1}", f"vehicles.count={drones}",
         f"vehicles.initial_m={init}", f"control.estimator={estimator!r}",
-        "control.start_t=0.0", "control.goal_period=0.002", "sensors.period_s=0.002"))
+        "control.start_s=0.0", "control.goal_period_s=0.002", "sensors.period_s=0.002"))
     world, team = TruthWorld(m), InProcessTeam(m)
     ctrl = Controller(m)
     encode = setpoint_encoder()
@@ -87,8 +87,8 @@ def e2e_mission(tmp: Path, drones: int, duration: float) -> Path:
             line = f"count = {drones}"
         elif key == "initial_m":
             line = f"initial_m = {init}"
-        elif key == "t_end":
-            line = f"t_end = {duration}"
+        elif key == "t_end_s":
+            line = f"t_end_s = {duration}"
         elif key == "geojson":
             line = f'geojson = "{geo}"'
         elif key == "outputs":

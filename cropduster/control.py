@@ -187,7 +187,7 @@ def _lawnmower_plan(mission: Mission, total: float, *,
     fm, veh, ctl = mission.field, mission.vehicles, mission.control
     ts = float(fm.time_scale_s)
     vmax = _finite_speed(mission, "the lawnmower")
-    horizon_s = float(mission.run.t_end) - float(ctl.start_t)
+    horizon_s = float(mission.run.t_end_s) - float(ctl.start_s)
     cap = float(veh.spray_max_rate) if limits else math.inf
     if limits and total > float(veh.payload):
         raise ConfigError("control.params.total", total,
@@ -209,9 +209,9 @@ def _lawnmower_plan(mission: Mission, total: float, *,
         left = horizon_s - float(np.sum(seg[~unit.spray])) / vmax
         if left <= 0 or lane_len / vmax > left * (1 + 1e-9):
             need = float(np.sum(seg)) / vmax
-            raise ConfigError("run.t_end", mission.run.t_end,
+            raise ConfigError("run.t_end_s", mission.run.t_end_s,
                               f"vehicle {i}'s lawnmower pass needs {need:.4g} s at "
-                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_t, "
+                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_s, "
                               f"only {horizon_s:.4g} s are left")
         rate = total / (left / ts)
         if rate > cap * (1 + 1e-12):
@@ -275,8 +275,8 @@ class _Coverage:
         ctl = mission.control
         self.region = mission.field.polygon
         self.distributed = ctl.coverage == "distributed"
-        self.initial_radius = float(ctl.initial_radius)
-        self.delta_r = float(ctl.delta_r)
+        self.initial_radius = float(ctl.initial_radius_m)
+        self.delta_r = float(ctl.delta_r_m)
         self.rule = ctl.radius_rule
         self.max_iter = max_iter if goal == "cvt" else 1
         self.tol = tol if goal == "cvt" else 0.0
@@ -356,9 +356,9 @@ class Controller:
         self.landed_at = np.full(n, math.nan)
         self._link = np.ones(n, dtype=bool)
         self._members = np.ones(n, dtype=bool)
-        self._start = float(ctl.start_t) / self.ts  # model time
+        self._start = float(ctl.start_s) / self.ts  # model time
         self._next_goal = self._start
-        self._goal_period = float(ctl.goal_period) / self.ts
+        self._goal_period = float(ctl.goal_period_s) / self.ts
         self._eps = self.dt * 1e-6
         self._sprays: list[Spray] = []
         self._extras: dict[str, Any] = {}

@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = ServiceConfig(mission=mission, vehicles=tuple(conns), out=out,
                             sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup)
         print(f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "
-              f"({float(mission.run.t_end):g} s at speedup {args.speedup:g}) -> {out}", flush=True)
+              f"({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) -> {out}", flush=True)
         svc = asyncio.run(fly(cfg))
     finally:
         code = stop_emulator(proc)

@@ -17,6 +17,15 @@ class ConfigError(CropdusterError, ValueError):
         super().__init__(f"{key} = {value!r}: {reason}")
 
 
+class RenamedKeyError(ConfigError):
+    """A mission key that was renamed: "control.start_t was renamed control.start_s (seconds)"."""
+
+    def __init__(self, key: str, value: object, new_key: str, unit: str) -> None:
+        super().__init__(key, value, f"was renamed {new_key} ({unit})")
+        self.new_key = new_key
+        self.args = (f"{key} was renamed {new_key} ({unit})",)
+
+
 class SafetyError(CropdusterError, ValueError):
     """A command would break a safety rule (geofence, no-spray zone, tank, link)."""
 

@@ -44,7 +44,7 @@ def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
     world = TruthWorld(mission, seed=seed)
     ts = float(mission.field.time_scale_s)
     period = float(mission.sensors.period_s)
-    t_end = float(mission.run.t_end if t_end_s is None else t_end_s)
+    t_end = float(mission.run.t_end_s if t_end_s is None else t_end_s)
     n = 1
     while n * period <= t_end + 1e-9:
         t_s = n * period
@@ -180,9 +180,9 @@ period_s = {period}
 count = 1
 initial_m = [[{init}]]
 [control]
-goal_period = {period}
+goal_period_s = {period}
 [run]
-t_end = {t_end}
+t_end_s = {t_end}
 outputs = ["summary.json"]
 """
 

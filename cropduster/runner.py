@@ -57,7 +57,7 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
     validate(mission, opts)
     out.mkdir(parents=True, exist_ok=True)
     outputs = set(mission.run.outputs) | {"summary.json"}
-    t_end = float(mission.run.t_end)
+    t_end = float(mission.run.t_end_s)
     upd, close = progress_bar(t_end, label or mission.name) if progress else (None, lambda: None)
     try:
         res = simulate(mission, opts, progress=upd)
@@ -85,7 +85,7 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
         amounts = [("truth", res.t, res.amount), ("estimate", res.t, res.amount_estimate)]
     if "total.png" in outputs:
         plots.plot_total(curves, out / "total.png", title=mission.name,
-                         start_t=float(mission.control.start_t) if control else None,
+                         start_t=float(mission.control.start_s) if control else None,
                          amounts=amounts)
     if "snapshots.png" in outputs and res.snapshots:
         plots.plot_snapshots(res.snapshots, res.extent_m, out / "snapshots.png",

@@ -62,7 +62,7 @@ class ServiceConfig:
     vehicles: tuple[str, ...]
     out: Path
     sensors: SensorSpec | None = None
-    duration_s: float | None = None  # default run.t_end
+    duration_s: float | None = None  # default run.t_end_s
     speedup: float = 1.0
     signing_key: bytes | None = None
     autopilot: str = "auto"
@@ -225,7 +225,7 @@ class Service:
         self.mission = m
         self.ctrl = Controller(m, lloyd_tol=cfg.lloyd_tol)
         self.period_s = self.ctrl.period_s
-        self.duration_s = float(cfg.duration_s if cfg.duration_s is not None else m.run.t_end)
+        self.duration_s = float(cfg.duration_s if cfg.duration_s is not None else m.run.t_end_s)
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
         self.validator = ReadingValidator(m)
@@ -531,7 +531,7 @@ class Service:
         if "total.png" in outs and self.series["t"]:
             plots.plot_total([("sum of latest readings", self.series["t"], self.series["total"])],
                              self.run.out / "total.png", title=f"{m.name} (flown)",
-                             start_t=float(m.control.start_t),
+                             start_t=float(m.control.start_s),
                              amounts=[("estimate", self.series["t"],
                                        self.series["amount_estimate"]), *extra_amounts])
         frames = self._gridded_frames()

@@ -62,7 +62,7 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
                    help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (lines) or file:PATH")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
     p.add_argument("--duration", type=positive("--duration"), metavar="S",
-                   help="mission seconds to fly (default run.t_end)")
+                   help="mission seconds to fly (default run.t_end_s)")
     p.add_argument("--speedup", type=positive("--speedup"), default=1.0, metavar="S",
                    help="vehicle seconds per wall second (the simulator's; 1 for hardware)")
     p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")

@@ -13,7 +13,7 @@ drones' positions, setpoints one step ahead, events), the truth takes the sprays
 step, then the team releases what it sprayed from its tanks and moves to its setpoints.
 
 Units: vehicles move in local metres and seconds (SI, like the planner and the mission's
-`run.t_end`, `control.start_t`, `control.goal_period`, `sensors.period_s`); the field lives in
+`run.t_end_s`, `control.start_s`, `control.goal_period_s`, `sensors.period_s`); the field lives in
 model units (`model.dt` is model time). Times in events and results are SECONDS. Spray rates
 are model amount per model time unit and payloads model amount of pesticide. A vehicle's tank
 is charged what it releases (rate x dt: `sprayed`), so it never releases more than its payload
@@ -244,7 +244,7 @@ def validate(mission: Mission, options: SimOptions = SimOptions()) -> None:
 def evolve(mission: Mission, options: SimOptions = SimOptions()) -> Iterator[Event]:
     """Validate, then return the closed loop as a generator: a SampleEvent at every sensor
     sample, a GoalEvent at every goal update and a StepEvent after every field step, until
-    mission.run.t_end. Bad control parameters raise here, before the first step."""
+    mission.run.t_end_s. Bad control parameters raise here, before the first step."""
     plan = _plan(mission, options)
     ctrl = None
     if options.control:
@@ -257,7 +257,7 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
     ts = float(mission.field.time_scale_s)
     dt = float(mission.model.dt)
     dt_s = dt * ts
-    t_end = float(mission.run.t_end) / ts  # model time from here on
+    t_end = float(mission.run.t_end_s) / ts  # model time from here on
     world = TruthWorld(mission, seed=options.seed)
     team = InProcessTeam(mission, options.link_cuts)
     n_ground = len(world.sensor_ids)
@@ -318,7 +318,7 @@ def simulate(
     """Drain `evolve` into a SimResult (sample series, goal history, snapshots, gif frames)."""
     t0 = time.perf_counter()
     events = evolve(mission, options)  # validates before anything runs
-    t_end = float(mission.run.t_end)  # seconds, like every event time
+    t_end = float(mission.run.t_end_s)  # seconds, like every event time
     snap_times = list(options.snapshot_times if options.snapshot_times is not None
                       else [t_end * f for f in (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 5.5 / 6)])
     frame_times = list(np.linspace(0.0, t_end, max(options.frames, 0) + 1)[1:]) \

@@ -75,14 +75,14 @@ fence_margin_m = 3.0
 [control]
 law = "{law}"
 params = {{ k = {k} }}
-start_t = 10.0
-goal_period = 10.0
+start_s = 10.0
+goal_period_s = 10.0
 coverage = "distributed"
-initial_radius = 20.0
-delta_r = 10.0
+initial_radius_m = 20.0
+delta_r_m = 10.0
 swath_m = 16.0
 [run]
-t_end = {t_end}
+t_end_s = {t_end}
 outputs = ["summary.json", "total.png", "snapshots.png"]
 seed = 1
 """

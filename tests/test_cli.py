@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
 # a short, coarse Example I so the CLI test stays fast
 FAST = ["--set", "model.nx=20", "--set", "model.ny=20", "--set", "model.dt=0.01",
-        "--set", "run.t_end=1.0", "--set", "sensors.mesh=[9, 9]", "--set", "sensors.period_s=0.05"]
+        "--set", "run.t_end_s=1.0", "--set", "sensors.mesh=[9, 9]", "--set", "sensors.period_s=0.05"]
 
 
 def test_simulate_writes_summary_and_figures(tmp_path: Path, capsys) -> None:
@@ -59,6 +59,8 @@ def test_no_control_and_set_override(tmp_path: Path) -> None:
         ("control.params.k='a'", "control.params.k = 'a'"),
         ("control.params.gain=1", "control.params.gain"),
         ("control.law=lawnmower --set control.params={ total = -1 }", "control.params.total = -1"),
+        ("control.start_t=0.2", "cropduster: error: control.start_t was renamed control.start_s "
+                                "(seconds)\n"),
     ],
 )
 def test_malformed_mission_is_one_line_exit_2(tmp_path: Path, capsys, override, key) -> None:

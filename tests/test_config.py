@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import pickle
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -75,11 +76,11 @@ def _same(a, b) -> None:
             np.testing.assert_array_equal(pa, pb)
     for name in (
         "law",
-        "start_t",
-        "goal_period",
+        "start_s",
+        "goal_period_s",
         "coverage",
-        "initial_radius",
-        "delta_r",
+        "initial_radius_m",
+        "delta_r_m",
         "swath_m",
         "motion",
         "radius_rule",
@@ -116,7 +117,7 @@ def test_example_1_is_the_papers():
     m = load_mission(EX1)
     assert m.model.alpha == 0.7 and m.model.beta == 2.0 and m.model.diffusivity == 0.01
     assert m.model.boundary.kind == "neumann" and m.model.boundary.flux == 0.0
-    assert m.model.dt == 0.002 and m.run.t_end == 6.0
+    assert m.model.dt == 0.002 and m.run.t_end_s == 6.0
     assert m.field.scale_m == 1.0 and m.field.time_scale_s == 1.0
     assert m.field.polygon.area == pytest.approx(1.0, abs=1e-15)
     assert (m.field.width, m.field.height) == (1.0, 1.0)
@@ -128,7 +129,7 @@ def test_example_1_is_the_papers():
     assert (m.vehicles.count, m.vehicles.order, m.vehicles.kp, m.vehicles.kv) == (4, 2, 6.0, 1.0)
     assert m.vehicles.payload == 8.0
     assert m.control.law == "original" and "k" in m.control.params
-    assert (m.control.start_t, m.control.goal_period) == (0.4, 0.1)
+    assert (m.control.start_s, m.control.goal_period_s) == (0.4, 0.1)
     # 29 x 29 sensors at k/30 (the paper's mesh in (0, 1)^2), x fastest
     k = np.arange(1, 30) / 30
     gx, gy = np.meshgrid(k, k, indexing="xy")
@@ -147,7 +148,7 @@ def test_example_2_is_the_papers():
     assert m2.model.boundary.kind == "dirichlet" and m2.model.boundary.value == 0.0
     assert m2.sources[0].position(1.0) == (0.75, 0.35)
     assert m2.sources[0].rate(1.0) == pytest.approx(20 * math.exp(-1.0), rel=1e-15)
-    assert m2.run.t_end == 4.0
+    assert m2.run.t_end_s == 4.0
     np.testing.assert_array_equal(m2.vehicles.initial_m, m1.vehicles.initial_m)
     np.testing.assert_array_equal(m2.sensors.positions_m, m1.sensors.positions_m)
 
@@ -179,7 +180,7 @@ def test_demo_field_geometry():
     assert 190 < maxx - minx < 215 and 140 < maxy - miny < 160  # ~200 m x 150 m
     assert len(f.no_spray) == 1 and f.polygon.contains(f.no_spray[0])
     # ~10-minute flight covering the paper's 6 model time units
-    assert m.run.t_end == 600.0 and m.t_end_model == pytest.approx(6.0)
+    assert m.run.t_end_s == 600.0 and m.t_end_model == pytest.approx(6.0)
     # model frame: bounding box -> [0, W] x [0, H]; to_metres inverts to_model
     corners = np.array([[minx, miny], [maxx, maxy]])
     np.testing.assert_allclose(f.to_model(corners), [[0, 0], [f.width, f.height]], atol=1e-12)
@@ -309,11 +310,11 @@ def test_errors_show_values_as_written_in_the_file():
         ),
         (
             "control",
-            "coverage, delta_r, estimator, goal_period, initial_radius, law, max_dose, motion, "
-            "params, radius_rule, start_t, swath_m",
+            "coverage, delta_r_m, estimator, goal_period_s, initial_radius_m, law, max_dose, motion, "
+            "params, radius_rule, start_s, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
-        ("run", "max_memory_mb, max_steps, outputs, seed, t_end"),
+        ("run", "max_memory_mb, max_steps, outputs, seed, t_end_s"),
         ("sensors", "clock_tolerance_s, collocated, max_age_s, mesh, noise_std, period_s"),
     ],
 )
@@ -405,10 +406,10 @@ BAD = [
     ("vehicles.paths_m='north'", "vehicles.paths_m", "one per vehicle"),
     ("control.params.k=nan", "control.params.k", "finite"),
     ("control.law='bad law!'", "control.law", "name"),
-    ("control.start_t=7.0", "control.start_t", "after run.t_end"),
-    ("control.goal_period=0.001", "control.goal_period", "model step"),
+    ("control.start_s=7.0", "control.start_s", "after run.t_end_s"),
+    ("control.goal_period_s=0.001", "control.goal_period_s", "model step"),
     ("run.outputs=['x.png']", "run.outputs[0]", "one of"),
-    ("run.t_end=0", "run.t_end", "> 0"),
+    ("run.t_end_s=0", "run.t_end_s", "> 0"),
     (
         "field.polygon_m=[[0.0, 0.0], [1.0, 1.0], [1.0, 0.0], [0.0, 1.0]]",
         "field.polygon_m",
@@ -423,6 +424,32 @@ BAD = [
     ("field.origin={lat_deg=45.0}", "field.origin.lon_deg", "required"),
     ("field.origin={lat_deg=45.0, lon_deg=-200.0}", "field.origin.lon_deg", "longitude"),
 ]
+
+
+RENAMED = [
+    ("control", "start_t", "control.start_s (seconds)"),
+    ("control", "goal_period", "control.goal_period_s (seconds)"),
+    ("control", "initial_radius", "control.initial_radius_m (metres)"),
+    ("control", "delta_r", "control.delta_r_m (metres)"),
+    ("run", "t_end", "run.t_end_s (seconds)"),
+]
+
+
+@pytest.mark.parametrize("table,old,new", RENAMED, ids=[r[1] for r in RENAMED])
+def test_renamed_key_names_the_new_one(table, old, new):
+    """An old key, in the file or in an override, is one line naming the key that replaced it
+    (before the generic "unknown key" error)."""
+    tree = tomllib.loads(EX1.read_text())
+    new_name = new.split(" ")[0].split(".")[1]
+    tree[table][old] = tree[table].pop(new_name)
+    want = f"{table}.{old} was renamed {new}"
+    with pytest.raises(ConfigError) as from_file:
+        mission_from_dict(tree, base=MISSIONS)
+    with pytest.raises(ConfigError) as from_set:
+        load_mission(EX1, (f"{table}.{old}=0.5",))
+    for info in (from_file, from_set):
+        assert str(info.value) == want
+        assert info.value.key == f"{table}.{old}"
 
 
 @pytest.mark.parametrize("override,key,reason", BAD, ids=[b[1] + ":" + b[0][:30] for b in BAD])

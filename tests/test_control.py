@@ -146,7 +146,7 @@ def test_the_model_estimator_drives_the_cvt_and_is_reported_beside_the_truth() -
     from cropduster.scenario import build_grid
     from cropduster.simulate import EstimateEvent, simulate
 
-    m = small(sets=("control.estimator='model'", "run.t_end=0.6"))
+    m = small(sets=("control.estimator='model'", "run.t_end_s=0.6"))
     grid = build_grid(m)
     nodes = m.field.to_metres(np.column_stack([grid.x.ravel(), grid.y.ravel()]))
     inside = m.field.contains_m(nodes)

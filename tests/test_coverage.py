@@ -282,8 +282,8 @@ def test_distributed_equals_centralized_on_the_paper_examples(name):
         mission.vehicles.initial_m,
         region=UNIT,
         tol=1e-9,
-        initial_radius=c.initial_radius,
-        delta_r=c.delta_r,
+        initial_radius=c.initial_radius_m,
+        delta_r=c.delta_r_m,
     )
     assert full_c.converged and full_d.converged
     scale = np.max(np.abs(full_c.generators))

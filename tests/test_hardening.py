@@ -21,7 +21,7 @@ from cropduster.simulate import simulate
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
 DEMO = ROOT / "missions" / "demo-field.toml"
-FAST = ("model.nx=20", "model.ny=20", "model.dt=0.01", "run.t_end=1.0", "sensors.mesh=[9, 9]",
+FAST = ("model.nx=20", "model.ny=20", "model.dt=0.01", "run.t_end_s=1.0", "sensors.mesh=[9, 9]",
         "sensors.period_s=0.05")
 
 
@@ -159,22 +159,22 @@ def test_memory_estimate_is_within_a_factor_of_two_of_the_measured_peak(n, alpha
     assert peak / 2 <= est <= 2 * peak
 
 
-@pytest.mark.parametrize("override", ["run.t_end=1e12", "model.dt=1e-300"])
+@pytest.mark.parametrize("override", ["run.t_end_s=1e12", "model.dt=1e-300"])
 def test_a_run_of_too_many_steps_is_refused_unless_the_limit_is_raised(override):
     """Defect 11: t_end = 1e12 or dt = 1e-300 passed validation and ran for hours."""
     with pytest.raises(ConfigError, match="run.max_steps") as e:
         load_mission(EX1, (override,))
-    assert e.value.key == "run.t_end, model.dt"
-    m = load_mission(EX1, ("run.t_end=12.0", "run.max_steps=100000"))  # 6000 steps: under it
+    assert e.value.key == "run.t_end_s, model.dt"
+    m = load_mission(EX1, ("run.t_end_s=12.0", "run.max_steps=100000"))  # 6000 steps: under it
     with pytest.raises(ConfigError, match="run.max_steps"):
-        load_mission(EX1, ("run.t_end=12.0", "run.max_steps=5999"))
+        load_mission(EX1, ("run.t_end_s=12.0", "run.max_steps=5999"))
     assert m.run.max_steps == 100000
 
 
 def test_a_negative_source_rate_between_the_validation_samples_stops_the_run():
     """Defect 11: a rate negative only near t = 0.05 passed the 65 validation samples; the run
     exited 0 with a negative density (final -781.9). Every step's rate is checked."""
-    fast = tuple(o for o in FAST if not o.startswith("run.t_end"))  # Example I's t_end = 6
+    fast = tuple(o for o in FAST if not o.startswith("run.t_end_s"))  # Example I's t_end = 6
     m = load_mission(EX1, (*fast, 'sources[0].rate="-1000*exp(-1e6*(t-0.05)**2)"'))
     with pytest.raises(ConfigError) as e:
         simulate(m)

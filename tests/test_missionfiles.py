@@ -78,7 +78,7 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
 def test_px4_firmware_type(tmp_path: Path) -> None:
     out = tmp_path / "px4"
     assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
-                 "--set", "plan.autopilot='px4'", "--set", "run.t_end=120"]) == 0
+                 "--set", "plan.autopilot='px4'", "--set", "run.t_end_s=120"]) == 0
     doc = json.loads(next(out.glob("*.plan")).read_text())
     assert doc["mission"]["firmwareType"] == M.MAV_AUTOPILOT_PX4
     assert not list(out.glob("*.waypoints")) and not list(out.glob("*.kml"))
@@ -309,7 +309,7 @@ def test_sprayer_on_off_where_the_mission_says(tmp_path: Path) -> None:
     pump is off (DO_SPRAYER 0) before RTL."""
     out = tmp_path / "sprayer"
     assert main(["plan", str(DEMO), "--out", str(out), "--format", "wpl",
-                 "--set", "plan.spray='sprayer'", "--set", "run.t_end=150"]) == 0
+                 "--set", "plan.spray='sprayer'", "--set", "run.t_end_s=150"]) == 0
     files = sorted(out.glob("*.waypoints"))
     assert files
     for f in files:
@@ -344,7 +344,7 @@ def _survey(path: Path, until_s: float) -> Path:
 
 
 def test_plan_from_readings(tmp_path: Path, capsys) -> None:
-    """A 40 s survey (the demo's control.start_t) assimilated by the estimator: its sources sit
+    """A 40 s survey (the demo's control.start_s) assimilated by the estimator: its sources sit
     at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
     brings the pest down almost as far as the plan from the known sources (measured 71.8 % vs
     78.3 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""

@@ -77,7 +77,7 @@ def test_upload_download_equal(planned: Path, capsys) -> None:
         # would spray 10 % when it means off: refused before anything is sent, naming the item
         other = planned.parent / "other-range"
         assert main(["plan", str(DEMO), "--out", str(other), "--format", "plan",
-                     "--set", "run.t_end=120", "--set", "plan.pwm_off=1100",
+                     "--set", "run.t_end_s=120", "--set", "plan.pwm_off=1100",
                      "--set", "plan.pwm_full=1900", "--set", "plan.pwm_step=40"]) == 0
         capsys.readouterr()
         assert main(["upload", str(other / "drone-1.plan"), "--vehicle",
@@ -125,7 +125,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         worlds.append(MissionClockWorld(mission, emu.vehicles, log_dir=log))
         return worlds[-1]
 
-    t_end = float(mission.run.t_end)
+    t_end = float(mission.run.t_end_s)
     with EmulatorThread(cfg, factory) as th:
         conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
         for k, conn in enumerate(conns):

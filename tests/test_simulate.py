@@ -52,15 +52,15 @@ footprint_radius_m = {fp}
 [control]
 law = "{law}"
 params = {params}
-start_t = {start}
-goal_period = {gp}
+start_s = {start}
+goal_period_s = {gp}
 swath_m = {swath}
 coverage = "{coverage}"
 estimator = "readings"
-initial_radius = 0.05
-delta_r = 0.02
+initial_radius_m = 0.05
+delta_r_m = 0.02
 [run]
-t_end = {t_end}
+t_end_s = {t_end}
 outputs = ["summary.json"]
 """
 
@@ -319,7 +319,7 @@ def test_lawnmower_never_silently_clipped() -> None:
                      sets=("vehicles.spray_max_rate=1.0",)))
     with pytest.raises(ConfigError, match="control.params.total.*payload"):
         evolve(small(law="lawnmower", params="{ total = 5.0 }", vmax=5.0))
-    with pytest.raises(ConfigError, match="run.t_end.*lawnmower pass"):
+    with pytest.raises(ConfigError, match="run.t_end_s.*lawnmower pass"):
         evolve(small(law="lawnmower", params="{ total = 0.5 }", vmax=0.5))
 
 

@@ -15,14 +15,14 @@ from cropduster.sweep import expand, parse_param, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
-FAST = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end=0.8", "sensors.mesh=[7, 7]",
+FAST = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.8", "sensors.mesh=[7, 7]",
         "sensors.period_s=0.04", 'run.outputs=["summary.json"]')
 
 
 def test_expand_is_the_cartesian_grid() -> None:
-    cases = expand(["model.alpha=0.7,0.8", "vehicles.kp=1,6,9"], base=["run.t_end=1"])
+    cases = expand(["model.alpha=0.7,0.8", "vehicles.kp=1,6,9"], base=["run.t_end_s=1"])
     assert len(cases) == 6
-    assert cases[0].overrides == ("run.t_end=1", "model.alpha=0.7", "vehicles.kp=1")
+    assert cases[0].overrides == ("run.t_end_s=1", "model.alpha=0.7", "vehicles.kp=1")
     assert cases[-1].overrides[-2:] == ("model.alpha=0.8", "vehicles.kp=9")
     assert len({c.folder for c in cases}) == 6
     assert parse_param("a.b = 1, 2 ,3") == ("a.b", ["1", "2", "3"])

@@ -35,8 +35,8 @@ def check_field_scale(f: FieldSpec) -> None:
 
 
 def model_steps(m: Mission) -> float:
-    """Model steps the run takes: run.t_end / (model.dt * field.time_scale_s) (a float: may be huge)."""
-    return m.run.t_end / (m.model.dt * m.field.time_scale_s)
+    """Model steps the run takes: run.t_end_s / (model.dt * field.time_scale_s) (a float: may be huge)."""
+    return m.run.t_end_s / (m.model.dt * m.field.time_scale_s)
 
 
 def check_run_limits(m: Mission) -> None:
@@ -44,7 +44,7 @@ def check_run_limits(m: Mission) -> None:
     run.max_memory_mb (grid size and history length; see cropduster.field.estimate_nbytes)."""
     steps = model_steps(m)
     if steps > m.run.max_steps:
-        raise ConfigError("run.t_end, model.dt", (m.run.t_end, m.model.dt),
+        raise ConfigError("run.t_end_s, model.dt", (m.run.t_end_s, m.model.dt),
                           f"{steps:.3g} model steps exceed run.max_steps = {m.run.max_steps} "
                           "(raise run.max_steps to allow a longer run)")
     from cropduster.field import estimate_nbytes  # the field package is heavy: import on use

@@ -25,6 +25,7 @@ from cropduster.config.readers import (
     sensor_mesh,
 )
 from cropduster.config.specs import (
+    RENAMED_KEYS,
     BoundarySpec,
     ControlSpec,
     FieldSpec,
@@ -36,7 +37,7 @@ from cropduster.config.specs import (
     SourceSpec,
     VehicleSpec,
 )
-from cropduster.errors import ConfigError
+from cropduster.errors import ConfigError, RenamedKeyError
 from cropduster.geo import GeoOrigin
 
 T = TypeVar("T")
@@ -75,6 +76,9 @@ class _Table:
 
     def done(self) -> None:
         extra = [k for k in self.data if k not in self.used]
+        for k in extra:
+            if self.key(k) in RENAMED_KEYS:
+                raise RenamedKeyError(self.key(k), _short(self.data[k]), *RENAMED_KEYS[self.key(k)])
         if extra:
             known = ", ".join(sorted(self.used))
             raise ConfigError(

@@ -56,6 +56,14 @@ ESTIMATOR_KINDS = ("model", "readings")
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 AUTOPILOTS = ("ardupilot", "px4")
 SPRAY_COMMANDS = ("servo", "sprayer")
+# keys that were renamed to say their unit: old key path -> (new key path, unit)
+RENAMED_KEYS = {
+    "control.start_t": ("control.start_s", "seconds"),
+    "control.goal_period": ("control.goal_period_s", "seconds"),
+    "control.initial_radius": ("control.initial_radius_m", "metres"),
+    "control.delta_r": ("control.delta_r_m", "metres"),
+    "run.t_end": ("run.t_end_s", "seconds"),
+}
 _LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
@@ -356,11 +364,11 @@ class ControlSpec:
 
     law: str = "original"
     params: Mapping[str, Any] = field(default_factory=dict)
-    start_t: float = 0.0
-    goal_period: float = 0.1
+    start_s: float = 0.0
+    goal_period_s: float = 0.1
     coverage: str = "centralized"
-    initial_radius: float = 0.05
-    delta_r: float = 0.02
+    initial_radius_m: float = 0.05
+    delta_r_m: float = 0.02
     swath_m: float = 1.0
     motion: str = "cvt"
     radius_rule: str = "exact"
@@ -382,11 +390,11 @@ class ControlSpec:
             if not isinstance(v, bool | int | float | str):
                 raise ConfigError(f"control.params.{k}", v, "must be a number, string or bool")
         object.__setattr__(self, "params", FrozenMapping(self.params))
-        _nonneg("control.start_t", self.start_t)
-        _positive("control.goal_period", self.goal_period)
+        _nonneg("control.start_s", self.start_s)
+        _positive("control.goal_period_s", self.goal_period_s)
         _choice("control.coverage", self.coverage, COVERAGE_KINDS)
-        _positive("control.initial_radius", self.initial_radius)
-        _positive("control.delta_r", self.delta_r)
+        _positive("control.initial_radius_m", self.initial_radius_m)
+        _positive("control.delta_r_m", self.delta_r_m)
         _positive("control.swath_m", self.swath_m)
         _choice("control.motion", self.motion, MOTION_KINDS)
         _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
@@ -399,14 +407,14 @@ class ControlSpec:
 class RunSpec:
     """How long to run (seconds), which outputs to write, the random seed for sensor noise."""
 
-    t_end: float = 1.0
+    t_end_s: float = 1.0
     outputs: tuple[str, ...] = OUTPUT_NAMES
     seed: int = 0
     max_steps: int = DEFAULT_MAX_STEPS  # limits a user can raise (see config/limits.py)
     max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
 
     def __post_init__(self) -> None:
-        _positive("run.t_end", self.t_end)
+        _positive("run.t_end_s", self.t_end_s)
         _integer("run.max_steps", self.max_steps, 1, 2**63 - 1)
         _positive("run.max_memory_mb", self.max_memory_mb)
         if not isinstance(self.outputs, tuple):
@@ -489,18 +497,18 @@ class Mission:
         for i, path in enumerate(self.vehicles.paths_m or ()):
             self._require_inside(f"vehicles.paths_m[{i}]", path)
         dt_s = self.model.dt * f.time_scale_s
-        if self.run.t_end < dt_s:
-            raise ConfigError("run.t_end", self.run.t_end, f"shorter than one model step ({dt_s} s)")
+        if self.run.t_end_s < dt_s:
+            raise ConfigError("run.t_end_s", self.run.t_end_s, f"shorter than one model step ({dt_s} s)")
         check_run_limits(self)
-        if self.control.goal_period < dt_s * (1 - 1e-9):
+        if self.control.goal_period_s < dt_s * (1 - 1e-9):
             raise ConfigError(
-                "control.goal_period",
-                self.control.goal_period,
+                "control.goal_period_s",
+                self.control.goal_period_s,
                 f"shorter than one model step ({dt_s} s)",
             )
-        if self.control.start_t > self.run.t_end:
-            raise ConfigError("control.start_t", self.control.start_t, "after run.t_end")
-        t_end = f.t_model(self.run.t_end)
+        if self.control.start_s > self.run.t_end_s:
+            raise ConfigError("control.start_s", self.control.start_s, "after run.t_end_s")
+        t_end = f.t_model(self.run.t_end_s)
         for i, s in enumerate(self.sources):
             for t in np.linspace(0.0, t_end, 65):  # a first look; the run checks every step
                 try:
@@ -517,8 +525,8 @@ class Mission:
 
     @property
     def t_end_model(self) -> float:
-        """run.t_end in model time units."""
-        return self.field.t_model(self.run.t_end)
+        """run.t_end_s in model time units."""
+        return self.field.t_model(self.run.t_end_s)
 
     def to_toml(self) -> str:
         """The mission as TOML text (from `raw`, file paths made absolute); loads back equal."""

@@ -55,7 +55,7 @@ def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
     return {
         "mission": m.name, "pattern": plan.pattern, "autopilot": m.plan.autopilot,
         "spray_command": m.plan.spray, "tolerance_m": m.plan.tolerance_m,
-        "pwm_levels": plan.levels, "t_end_s": float(m.run.t_end),
+        "pwm_levels": plan.levels, "t_end_s": float(m.run.t_end_s),
         "pesticide_total": released,
         "predicted": {
             "reduction": pr["reduction"], "amount_final": pr["amount_final"],

@@ -448,12 +448,12 @@ def _position_at(s: Sortie, t: float) -> np.ndarray:
 
 def predict(plan: Plan) -> dict[str, float]:
     """Replay the planned flights on the truth field model (and without them): fills and
-    returns plan.prediction (amounts in model units at run.t_end, reduction = 1 - ratio)."""
+    returns plan.prediction (amounts in model units at run.t_end_s, reduction = 1 - ratio)."""
     m = plan.mission
     truth, free = build_field_model(m), build_field_model(m)
     ts = float(m.field.time_scale_s)
     dt_s = float(m.model.dt) * ts
-    steps = int(round(float(m.run.t_end) / dt_s))
+    steps = int(round(float(m.run.t_end_s) / dt_s))
     radius = float(m.vehicles.footprint_radius_m) / float(m.field.scale_m)
     cap = float(m.vehicles.spray_max_rate)
     removed = np.zeros(len(plan.flights))
