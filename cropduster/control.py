@@ -241,8 +241,8 @@ class Controller:
             link_timeout_s=float(veh.link_timeout_s), dose=dose)
         cvt = goal == "cvt"  # Lloyd to convergence from the current positions; else one update
         self.coverage = coverage.Coverage(
-            distributed=ctl.coverage == "distributed", initial_radius=float(ctl.initial_radius),
-            delta_r=float(ctl.delta_r), region=fm.polygon, rule=ctl.radius_rule,
+            distributed=ctl.coverage == "distributed", initial_radius=float(ctl.initial_radius_m),
+            delta_r=float(ctl.delta_r_m), region=fm.polygon, rule=ctl.radius_rule,
             max_iter=lloyd_max_iter if cvt else 1, tol=lloyd_tol if cvt else 0.0,
             count=n)
         self.state = VehicleState.at_rest(self.home_m)
@@ -251,9 +251,9 @@ class Controller:
         self.landed_at = np.full(n, math.nan)
         self._link = np.ones(n, dtype=bool)
         self._members = np.ones(n, dtype=bool)
-        self._start = float(ctl.start_t) / self.ts  # model time
+        self._start = float(ctl.start_s) / self.ts  # model time
         self._next_goal = self._start
-        self._goal_period = float(ctl.goal_period) / self.ts
+        self._goal_period = float(ctl.goal_period_s) / self.ts
         self._eps = self.dt * 1e-6
         self._sprays: list[Spray] = []
         # a vehicle tracking a reference moving at constant velocity settles lead seconds

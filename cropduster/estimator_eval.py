@@ -43,7 +43,7 @@ def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
     clock (e.g. 1.7e9 for a Unix-time gateway)."""
     world = TruthWorld(mission, seed=seed)
     period = float(mission.sensors.period_s)
-    t_end = float(mission.run.t_end if t_end_s is None else t_end_s)
+    t_end = float(mission.run.t_end_s if t_end_s is None else t_end_s)
     n = 1
     while n * period <= t_end + 1e-9:
         t_s = n * period
@@ -179,9 +179,9 @@ period_s = {period}
 count = 1
 initial_m = [[{init}]]
 [control]
-goal_period = {period}
+goal_period_s = {period}
 [run]
-t_end = {t_end}
+t_end_s = {t_end}
 outputs = ["summary.json"]
 """
 

@@ -159,7 +159,7 @@ def plan_pass(mission: Mission, total: float | None = None, *, limits: bool = Tr
     vmax = float(veh.max_speed_m_s)
     if not math.isfinite(vmax):
         raise ConfigError("vehicles.max_speed_m_s", vmax, "must be finite to fly the lawnmower")
-    horizon_s = float(mission.run.t_end) - float(ctl.start_t)
+    horizon_s = float(mission.run.t_end_s) - float(ctl.start_s)
     cap = float(veh.spray_max_rate) if limits else math.inf
     if limits and total > float(veh.payload):
         raise ConfigError("control.params.total", total,
@@ -178,9 +178,9 @@ def plan_pass(mission: Mission, total: float | None = None, *, limits: bool = Tr
         left = horizon_s - float(np.sum(seg[~unit.spray])) / vmax
         if left <= 0 or lane_len / vmax > left * (1 + 1e-9):
             need = float(np.sum(seg)) / vmax
-            raise ConfigError("run.t_end", mission.run.t_end,
+            raise ConfigError("run.t_end_s", mission.run.t_end_s,
                               f"vehicle {i}'s lawnmower pass needs {need:.4g} s at "
-                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_t, "
+                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_s, "
                               f"only {horizon_s:.4g} s are left")
         rate = total / (left / ts)
         if rate > cap * (1 + 1e-12):
@@ -193,7 +193,7 @@ def plan_pass(mission: Mission, total: float | None = None, *, limits: bool = Tr
                                    lanes=True))
         rates[i] = rate
     rates.flags.writeable = False
-    law = LaneLaw(tuple(routes), rates, float(ctl.start_t) / ts, ts)
+    law = LaneLaw(tuple(routes), rates, float(ctl.start_s) / ts, ts)
     return LanePass(tuple(routes), law)
 
 

@@ -437,11 +437,11 @@ def _position_at(s: Sortie, t: float) -> np.ndarray:
 
 def predict(plan: Plan) -> dict[str, float]:
     """Replay the planned flights on the truth field model (and without them): fills and
-    returns plan.prediction (amounts in model units at run.t_end, reduction = 1 - ratio)."""
+    returns plan.prediction (amounts in model units at run.t_end_s, reduction = 1 - ratio)."""
     m = plan.mission
     truth, free = TruthWorld(m), TruthWorld(m)
     dt_s = truth.dt_s
-    steps = int(round(float(m.run.t_end) / dt_s))
+    steps = int(round(float(m.run.t_end_s) / dt_s))
     cap = float(m.vehicles.spray_max_rate)
     n = len(plan.flights)
     removed = np.zeros(n)
