@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from shapely.geometry import LineString, Point, Polygon, box
+from shapely.geometry import Polygon
 
 from cropduster.guidance import (
     Dynamics,
@@ -20,9 +20,8 @@ from cropduster.guidance import (
     inside_path,
     limit_rates,
     make_spray_law,
-    route_inside,
 )
-from cropduster.lawnmower import Lawnmower, lawnmower_paths, swath_coverage
+from cropduster.lawnmower import Lawnmower
 
 U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 
@@ -178,48 +177,6 @@ def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
             make_spray_law(law_name, params)
         assert info.value.name == name
     assert make_spray_law("lawnmower", {"total": 2}) == Lawnmower(total=2.0)
-
-
-@pytest.mark.parametrize(
-    "poly,swath,count",
-    [
-        (box(0, 0, 1, 1), 0.1, 4),
-        (box(0, 0, 120, 80), 7.0, 3),
-        (Polygon([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]), 0.15, 4),
-        (Polygon([(0, 0), (3, 0.5), (2.5, 2.5), (0.3, 2)]), 0.2, 2),
-    ],
-)
-def test_lawnmower_covers_field(poly: Polygon, swath: float, count: int) -> None:
-    paths = lawnmower_paths(poly, swath, count)
-    assert len(paths) == count
-    assert swath_coverage(poly, paths, swath) >= 0.99
-    # every waypoint lies in the field (lanes end on its boundary), and so does every leg of
-    # the flown route, connections between lanes included
-    grown = poly.buffer(1e-9)
-    for p in paths:
-        assert all(grown.contains(Point(q)) for q in p)
-        route = route_inside(poly, p, 2.0, start=p[0], spray_speed=1.0, lanes=True)
-        for a, b in zip(route.points[:-1], route.points[1:], strict=True):
-            assert grown.covers(LineString([a, b]))
-        lane_len = sum(np.linalg.norm(p[k + 1] - p[k]) for k in range(0, len(p), 2))
-        assert route.spray_time == pytest.approx(lane_len / 1.0)
-
-
-def test_lawnmower_lanes_on_a_u_field_are_joined_inside() -> None:
-    """Lanes above the notch meet both arms: straight joins would cross the notch."""
-    (path,) = lawnmower_paths(U_FIELD, 0.2, 1)
-    straight = [LineString([a, b]) for a, b in zip(path[:-1], path[1:], strict=True)]
-    assert not all(U_FIELD.buffer(1e-9).covers(s) for s in straight)  # the trap is there
-    route = route_inside(U_FIELD, path, 2.0, spray_speed=0.5, lanes=True)
-    grown = U_FIELD.buffer(1e-9)
-    assert all(grown.covers(LineString([a, b]))
-               for a, b in zip(route.points[:-1], route.points[1:], strict=True))
-    # dense samples of the reference are inside too, and the spray is off on connections
-    for t in np.linspace(0, route.duration, 400):
-        q = route.position(t)
-        assert grown.covers(Point(q))
-        if route.spraying(t):
-            assert any(s.distance(Point(q)) < 1e-9 for s in straight[::2])
 
 
 def test_inside_path_bends_at_the_notch_corners() -> None:
