@@ -48,7 +48,6 @@ from cropduster.errors import ConfigError
 from cropduster.field import Spray
 from cropduster.guidance import (
     Dynamics,
-    ParameterError,
     Route,
     SprayContext,
     SprayLaw,
@@ -66,17 +65,6 @@ __all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density
            "Phase", "Controller", "make_plan", "lawnmower_rates", "law_name", "DRY"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
-
-# guidance parameter names -> mission key paths (errors are mapped here, at the edge)
-_KEYS = {"order": "vehicles.order", "kp": "vehicles.kp", "kv": "vehicles.kv",
-         "max_speed": "vehicles.max_speed_m_s", "max_accel": "vehicles.max_accel_m_s2",
-         "count": "vehicles.count", "swath": "control.swath_m", "law": "control.law"}
-
-
-def _mapped(exc: ParameterError, prefix: str | None = None) -> ConfigError:
-    key = f"{prefix}.{exc.name}" if prefix else _KEYS.get(exc.name, exc.name)
-    return ConfigError(key, exc.value, exc.reason)
-
 
 def law_name(law: object) -> str:
     return law if isinstance(law, str) else getattr(law, "__name__", type(law).__name__)
@@ -192,10 +180,7 @@ def _lawnmower_plan(mission: Mission, total: float, *,
     if limits and total > float(veh.payload):
         raise ConfigError("control.params.total", total,
                           f"more than a tank holds (vehicles.payload = {veh.payload})")
-    try:
-        lanes_all = lawnmower_paths(fm.polygon, float(ctl.swath_m), int(veh.count))
-    except ParameterError as exc:
-        raise _mapped(exc) from None
+    lanes_all = lawnmower_paths(fm.polygon, float(ctl.swath_m), int(veh.count))
     routes: list[Route | None] = []
     rates = np.zeros(int(veh.count))
     for i, lanes in enumerate(lanes_all):
@@ -232,18 +217,13 @@ def make_plan(mission: Mission, law: str | SprayLaw | None = None,
     override replaces `control.law` and its params); raises ConfigError naming the key path
     (control.params.k, control.law, ...) before anything runs."""
     veh, ctl = mission.vehicles, mission.control
-    try:
-        dyn = Dynamics(order=int(veh.order), kp=float(veh.kp), kv=float(veh.kv),
-                       max_speed=float(veh.max_speed_m_s), max_accel=float(veh.max_accel_m_s2))
-    except ParameterError as exc:
-        raise _mapped(exc) from None
+    # the mission's [vehicles] checked these with the dynamics' own rules (guidance.check_gains)
+    dyn = Dynamics(order=int(veh.order), kp=float(veh.kp), kv=float(veh.kv),
+                   max_speed=float(veh.max_speed_m_s), max_accel=float(veh.max_accel_m_s2))
     law_spec = law if law is not None else ctl.law
     params = dict(ctl.params or {}) if law is None else {}
     params.update(dict(law_params or {}))
-    try:
-        fn = make_spray_law(law_spec, params)
-    except ParameterError as exc:
-        raise (_mapped(exc) if exc.name == "law" else _mapped(exc, "control.params")) from None
+    fn = make_spray_law(law_spec, params, key="control.law", params_key="control.params")
     routes: tuple[Route | None, ...] | None = None
     lane_rates = None
     if law_spec == "lawnmower":

@@ -8,7 +8,11 @@ class CropdusterError(Exception):
 
 
 class ConfigError(CropdusterError, ValueError):
-    """A mission or configuration value is invalid; the message names the key path and value."""
+    """An input value is invalid: a mission key, a library parameter, a field of a sensor reading.
+
+    The one (key, value, reason) error family: `key` is the key path as the raiser knows it
+    ("model.alpha" from a mission, "alpha" from a FieldModel argument, "reading.t"), and the
+    message is one line, "key = value: reason"."""
 
     def __init__(self, key: str, value: object, reason: str) -> None:
         self.key = key

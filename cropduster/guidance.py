@@ -21,8 +21,11 @@ import scipy.sparse.csgraph
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from cropduster.errors import ConfigError
+from cropduster.validate import nonneg, positive
+
 __all__ = [
-    "ParameterError",
+    "check_gains",
     "Dynamics",
     "VehicleState",
     "WaypointPath",
@@ -43,15 +46,13 @@ __all__ = [
 ]
 
 
-class ParameterError(ValueError):
-    """A bad guidance parameter, named as this module knows it (`kp`, `k`, `swath`, ...); the
-    caller maps `name` to its own key path (a mission's `vehicles.kp`, `control.params.k`)."""
-
-    def __init__(self, name: str, value: object, reason: str) -> None:
-        self.name = name
-        self.value = value
-        self.reason = reason
-        super().__init__(f"{name} = {value!r}: {reason}")
+def check_gains(order: Any, kp: Any, kv: Any, *, prefix: str = "") -> tuple[int, float, float]:
+    """The dynamics' own parameters, checked here once (Dynamics and a mission's [vehicles] both
+    call this): order 1 or 2, kp > 0, kv >= 0, finite. Errors name `prefix` + the parameter
+    ("kp", or "vehicles.kp" from a mission)."""
+    if isinstance(order, bool) or order not in (1, 2):
+        raise ConfigError(f"{prefix}order", order, "must be 1 or 2")
+    return int(order), positive(f"{prefix}kp", kp), nonneg(f"{prefix}kv", kv)
 
 
 # --------------------------------------------------------------------------------------------
@@ -109,18 +110,9 @@ class Dynamics:
     max_accel: float = math.inf
 
     def __post_init__(self) -> None:
-        if self.order not in (1, 2):
-            raise ParameterError("order", self.order, "must be 1 or 2")
-        for name in ("kp", "kv"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ParameterError(name, v, "must be finite and >= 0")
-        if self.kp <= 0:
-            raise ParameterError("kp", self.kp, "must be > 0")
+        check_gains(self.order, self.kp, self.kv)
         for name in ("max_speed", "max_accel"):
-            v = getattr(self, name)
-            if not v > 0:
-                raise ParameterError(name, v, "must be > 0 (inf for no limit)")
+            positive(name, getattr(self, name), allow_inf=True)
 
     def step(self, state: VehicleState, goal: np.ndarray, dt: float) -> VehicleState:
         """Advance every vehicle by dt toward its goal (rows of goal, same shape as position)."""
@@ -217,11 +209,11 @@ class Route:
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=float).reshape(-1, 2)
         if len(pts) < 1:
-            raise ParameterError("points", pts.shape, "need at least one waypoint")
+            raise ConfigError("points", pts.shape, "need at least one waypoint")
         k = max(len(pts) - 1, 0)
         sp = np.broadcast_to(np.asarray(self.speeds, dtype=float), (k,)).copy()
         if np.any(~np.isfinite(sp)) or np.any(sp <= 0):
-            raise ParameterError("speeds", sp.tolist(), "must be finite and > 0")
+            raise ConfigError("speeds", sp.tolist(), "must be finite and > 0")
         fl = np.broadcast_to(np.asarray(self.spray, dtype=bool), (k,)).copy()
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         times = np.concatenate([[0.0], np.cumsum(seg / sp)]) if k else np.zeros(1)
@@ -294,7 +286,7 @@ def inside_path(polygon: Polygon, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     dist, pred = scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=0,
                                                 return_predecessors=True)
     if not np.isfinite(dist[1]):
-        raise ParameterError("path", [a.tolist(), b.tolist()], "no path inside the polygon")
+        raise ConfigError("path", [a.tolist(), b.tolist()], "no path inside the polygon")
     order = [1]
     while order[-1] != 0:
         order.append(int(pred[order[-1]]))
@@ -332,7 +324,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
     the top strip is covered); each lane runs across every piece of polygon it meets.
     """
     if not swath > 0:
-        raise ParameterError("swath", swath, "must be > 0")
+        raise ConfigError("swath", swath, "must be > 0")
     xmin, ymin, xmax, ymax = polygon.bounds
     height = ymax - ymin
     nl = max(1, math.ceil(height / swath - 1e-9))
@@ -363,7 +355,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
 def lawnmower_paths(polygon: Polygon, swath: float, count: int) -> list[np.ndarray]:
     """Split the field into `count` horizontal bands of whole lanes, one boustrophedon each."""
     if count < 1:
-        raise ParameterError("count", count, "must be >= 1")
+        raise ConfigError("count", count, "must be >= 1")
     xmin, ymin, xmax, ymax = polygon.bounds
     nl = max(1, math.ceil((ymax - ymin) / swath - 1e-9))
     bounds = np.linspace(0, nl, count + 1).round().astype(int)
@@ -421,32 +413,39 @@ def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callabl
     return deco
 
 
-def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None) -> SprayLaw:
+def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None, *,
+                   key: str = "law", params_key: str = "") -> SprayLaw:
     """A law by registered name with parameters, or any callable passed through unchanged.
 
-    Raises ParameterError naming "law" (unknown name) or the offending parameter (unknown
-    parameter, wrong type, out of range) before anything runs."""
+    Raises ConfigError before anything runs, naming `key` for an unknown law and
+    `params_key`.name for an unknown, mistyped or out-of-range parameter (a mission passes
+    key="control.law", params_key="control.params"; the law's own check names the parameter)."""
     params = dict(params or {})
+    where = f"{params_key}." if params_key else ""
     if callable(law):
         if params:
-            raise ParameterError(sorted(params)[0], params[sorted(params)[0]],
-                                 "parameters only apply to a named law")
+            first = sorted(params)[0]
+            raise ConfigError(f"{where}{first}", params[first], "parameters only apply to a named law")
         return law
     if law not in SPRAY_LAWS:
-        raise ParameterError("law", law, f"unknown spray law; known: {sorted(SPRAY_LAWS)}")
+        raise ConfigError(key, law, f"unknown spray law; known: {sorted(SPRAY_LAWS)}")
     factory = SPRAY_LAWS[law]
     if dataclasses.is_dataclass(factory):
         known = [f.name for f in dataclasses.fields(factory) if f.init]
         for name in params:
             if name not in known:
-                raise ParameterError(name, params[name],
-                                     f"not a parameter of law {law!r}; known: {known}")
+                raise ConfigError(f"{where}{name}", params[name],
+                                  f"not a parameter of law {law!r}; known: {known}")
     try:
         return factory(**params)
     except TypeError as exc:
         name = sorted(params)[0] if params else "params"
-        raise ParameterError(name, params.get(name), f"bad parameters for law {law!r}: {exc}") \
-            from None
+        raise ConfigError(f"{where}{name}", params.get(name),
+                          f"bad parameters for law {law!r}: {exc}") from None
+    except ConfigError as exc:  # the law checked one of its parameters: place it under params_key
+        if not where:
+            raise
+        raise ConfigError(f"{where}{exc.key}", exc.value, exc.reason) from None
 
 
 def limit_rates(rates: np.ndarray, ctx: SprayContext) -> np.ndarray:
@@ -467,16 +466,6 @@ def _cell_means(ctx: SprayContext) -> np.ndarray:
     return np.divide(sums, counts, out=np.zeros(n), where=counts > 0)
 
 
-def _number(name: str, v: object) -> float:
-    """A finite number >= 0 (TOML overrides may hand us strings or booleans: refuse them)."""
-    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-        raise ParameterError(name, v, "must be a number")
-    x = float(v)
-    if not (math.isfinite(x) and x >= 0):
-        raise ParameterError(name, v, "must be finite and >= 0")
-    return x
-
-
 @dataclass(frozen=True)
 class OriginalLaw:
     """FO-Diff-MAS2D's law: rate_i = k·(payload left)·(mean reading in vehicle i's cell)."""
@@ -484,7 +473,7 @@ class OriginalLaw:
     k: float = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k", _number("k", self.k))
+        object.__setattr__(self, "k", nonneg("k", self.k))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         return self.k * np.maximum(ctx.payload_left, 0.0) * np.maximum(_cell_means(ctx), 0.0)
@@ -498,7 +487,7 @@ class ProportionalLaw:
     k: float = 1.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "k", _number("k", self.k))
+        object.__setattr__(self, "k", nonneg("k", self.k))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         d = np.linalg.norm(ctx.positions[:, None, :] - ctx.sensor_positions[None, :, :], axis=2)
@@ -522,9 +511,9 @@ class LawnmowerLaw:
     total: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "rate", _number("rate", self.rate))
+        object.__setattr__(self, "rate", nonneg("rate", self.rate))
         if self.total is not None:
-            object.__setattr__(self, "total", _number("total", self.total))
+            object.__setattr__(self, "total", nonneg("total", self.total))
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         r = ctx.extras.get("lawnmower_rate")

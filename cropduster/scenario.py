@@ -23,11 +23,7 @@ def build_grid(mission: Mission) -> Grid:
 
 def build_boundary(spec: BoundarySpec) -> Dirichlet | Neumann | Robin:
     """BoundarySpec -> the field package's boundary object."""
-    if spec.kind == "dirichlet":
-        return Dirichlet(spec.value)
-    if spec.kind == "neumann":
-        return Neumann(spec.flux)
-    return Robin(spec.c1, spec.c2)
+    return spec.to_field()
 
 
 def _point_source(spec: SourceSpec) -> PointSource:

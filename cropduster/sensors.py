@@ -14,37 +14,30 @@ unknown key, a wrong type or a NaN raises :class:`ReadingError` naming the field
 from __future__ import annotations
 
 import json
-import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from cropduster.errors import CropdusterError
+from cropduster.errors import ConfigError
+from cropduster.validate import real
 
 __all__ = ["Reading", "ReadingBatch", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
 
 FIELDS = ("sensor", "t", "x_m", "y_m", "value")
 
 
-class ReadingError(CropdusterError, ValueError):
-    """A sensor reading is malformed; the message names the field and the offending value."""
+class ReadingError(ConfigError):
+    """A sensor reading is malformed: key "reading.<field>", the offending value and why."""
 
     def __init__(self, field: str, value: object, reason: str) -> None:
         self.field = field
-        self.value = value
-        self.reason = reason
-        super().__init__(f"reading.{field} = {value!r}: {reason}")
+        super().__init__(f"reading.{field}", value, reason)
 
 
 def _number(name: str, v: object) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ReadingError(name, v, "must be a number")
-    f = float(v)
-    if not math.isfinite(f):
-        raise ReadingError(name, v, "must be finite (not NaN or infinity)")
-    return f
+    return real(name, v, error=ReadingError)
 
 
 @dataclass(frozen=True)

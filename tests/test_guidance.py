@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from shapely.geometry import LineString, Point, Polygon, box
 
+from cropduster.errors import ConfigError
 from cropduster.guidance import (
     Dynamics,
     OriginalLaw,
-    ParameterError,
     ProportionalLaw,
     Route,
     SprayContext,
@@ -95,9 +95,9 @@ def test_limits_honoured_and_goal_still_reached(order: int) -> None:
 def test_bad_dynamics_rejected_naming_the_parameter() -> None:
     for kw, name in (({"order": 3}, "order"), ({"kp": -1.0}, "kp"), ({"max_speed": 0.0},
                                                                       "max_speed")):
-        with pytest.raises(ParameterError) as info:
+        with pytest.raises(ConfigError) as info:
             Dynamics(**kw)
-        assert info.value.name == name and isinstance(info.value, ValueError)
+        assert info.value.key == name and isinstance(info.value, ValueError)
         assert "vehicles." not in str(info.value)  # key paths are the caller's business
 
 
@@ -175,9 +175,9 @@ def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
                                    ("original", {"k": -1.0}, "k"), ("original", {"k": "a"}, "k"),
                                    ("original", {"k": True}, "k"),
                                    ("lawnmower", {"total": -1.0}, "total")):
-        with pytest.raises(ParameterError) as info:
+        with pytest.raises(ConfigError) as info:
             make_spray_law(law_name, params)
-        assert info.value.name == name
+        assert info.value.key == name
     assert make_spray_law("lawnmower", {"total": 2}).total == 2.0
 
 
@@ -241,7 +241,7 @@ def test_route_speeds_and_spray_flags() -> None:
     np.testing.assert_allclose(r.position(2.25), [1.0, 0.5])
     np.testing.assert_allclose(r.position(9.0), [1.0, 1.0])
     assert r.spraying(1.9) and not r.spraying(2.1) and not r.spraying(3.0)
-    with pytest.raises(ParameterError, match="speeds"):
+    with pytest.raises(ConfigError, match="speeds"):
         Route(np.array([[0.0, 0.0], [1.0, 0.0]]), np.array([0.0]), np.array([True]))
 
 

@@ -1,10 +1,9 @@
-"""Primitive value checks for mission keys: each returns the clean value or raises ConfigError
-naming the key path, the bad value and why (one line)."""
+"""Mission-specific value checks (point lists, polygons) and short error values; the primitive
+checks (numbers, integers, choices) are cropduster.validate's. Each returns the clean value or
+raises ConfigError naming the key path, the bad value and why (one line)."""
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -14,57 +13,7 @@ from shapely.validation import explain_validity
 
 from cropduster.config.limits import check_coordinates
 from cropduster.errors import ConfigError
-
-
-def _real(key: str, value: Any) -> float:
-    """A finite real number (ints accepted, bools and NaN/inf rejected)."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(key, value, "must be a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(key, value, "must be finite")
-    return v
-
-
-def _positive(key: str, value: Any) -> float:
-    v = _real(key, value)
-    if v <= 0.0:
-        raise ConfigError(key, value, "must be > 0")
-    return v
-
-
-def _nonneg(key: str, value: Any) -> float:
-    v = _real(key, value)
-    if v < 0.0:
-        raise ConfigError(key, value, "must be >= 0")
-    return v
-
-
-def _integer(key: str, value: Any, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(key, value, "must be an integer")
-    if not lo <= value <= hi:
-        raise ConfigError(key, value, f"must be in [{lo}, {hi}]")
-    return int(value)
-
-
-def _string(key: str, value: Any) -> str:
-    if not isinstance(value, str):
-        raise ConfigError(key, value, "must be a string")
-    return value
-
-
-def _choice(key: str, value: Any, options: Sequence[str]) -> str:
-    s = _string(key, value)
-    if s not in options:
-        raise ConfigError(key, value, f"must be one of {', '.join(options)}")
-    return s
-
-
-def _boolean(key: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(key, value, "must be true or false")
-    return value
+from cropduster.validate import real
 
 
 def _points(key: str, value: Any, width: int = 2, min_count: int = 1) -> np.ndarray:
@@ -77,7 +26,7 @@ def _points(key: str, value: Any, width: int = 2, min_count: int = 1) -> np.ndar
     for i, p in enumerate(value):
         if not isinstance(p, list | tuple) or len(p) != width:
             raise ConfigError(f"{key}[{i}]", p, f"must be a list of {width} numbers")
-        rows.append([_real(f"{key}[{i}]", c) for c in p])
+        rows.append([real(f"{key}[{i}]", c) for c in p])
     arr = np.array(rows, dtype=float).reshape(-1, width)
     arr.flags.writeable = False
     return arr

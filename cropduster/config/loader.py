@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 import numpy as np
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import _integer, _points, _polygon, _real, _short, _string
+from cropduster.config.checks import _points, _polygon, _short
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
 from cropduster.config.readers import (
@@ -39,6 +39,7 @@ from cropduster.config.specs import (
 )
 from cropduster.errors import ConfigError, RenamedKeyError
 from cropduster.geo import GeoOrigin
+from cropduster.validate import integer, real, string
 
 T = TypeVar("T")
 _Rename = Callable[[re.Match, ConfigError], ConfigError]
@@ -121,9 +122,9 @@ def _origin(t: _Table) -> GeoOrigin | None:
         return None
     o = _Table(data, t.key("origin"))
     values = {
-        "lat_deg": _real(o.key("lat_deg"), o.get("lat_deg", required=True)),
-        "lon_deg": _real(o.key("lon_deg"), o.get("lon_deg", required=True)),
-        "alt_m": _real(o.key("alt_m"), o.get("alt_m", 0.0)),
+        "lat_deg": real(o.key("lat_deg"), o.get("lat_deg", required=True)),
+        "lon_deg": real(o.key("lon_deg"), o.get("lon_deg", required=True)),
+        "alt_m": real(o.key("alt_m"), o.get("alt_m", 0.0)),
     }
     o.done()
     try:
@@ -136,7 +137,7 @@ def _origin(t: _Table) -> GeoOrigin | None:
 
 
 def _resolve(base: Path, key: str, value: Any) -> Path:
-    p = Path(_string(key, value)).expanduser()
+    p = Path(string(key, value)).expanduser()
     return p if p.is_absolute() else (base / p)
 
 
@@ -234,8 +235,8 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict, renames: _Renam
         if not isinstance(mv, list) or len(mv) != 2:
             raise ConfigError("sensors.mesh", _short(mv), "must be [n, m]")
         mesh = (
-            _integer("sensors.mesh[0]", mv[0], 1, 1000),
-            _integer("sensors.mesh[1]", mv[1], 1, 1000),
+            integer("sensors.mesh[0]", mv[0], 1, 1000),
+            integer("sensors.mesh[1]", mv[1], 1, 1000),
         )
         pos = sensor_mesh(fspec.polygon, *mesh)
         if len(pos) == 0:
@@ -301,8 +302,8 @@ def mission_from_dict(
     base = Path(base)
     top = _Table(raw, "")
     renames = _Renames()
-    name = _string("name", top.get("name", path.stem if path else "mission"))
-    description = _string("description", top.get("description", ""))
+    name = string("name", top.get("name", path.stem if path else "mission"))
+    description = string("description", top.get("description", ""))
     fspec = _field(top.get("field", required=True), base, raw)
     model = _model(top.get("model"))
     sources = _sources(top.get("sources"), fspec, renames)

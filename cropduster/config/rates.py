@@ -8,9 +8,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cropduster.config.checks import _choice, _real
 from cropduster.errors import ConfigError
 from cropduster.expr import Expression, ExpressionError
+from cropduster.validate import choice, real
 
 RATE_FORMS = ("constant", "exp_decay", "pulse")
 _FORM_KEYS = {
@@ -48,7 +48,7 @@ def _rate_function(key: str, spec: Any) -> tuple[str, Callable[[float], float]]:
     if not isinstance(spec, Mapping):
         raise ConfigError(key, spec, "must be an expression of t (string) or a table with 'form'")
     spec = dict(spec)
-    form = _choice(f"{key}.form", spec.pop("form", None), RATE_FORMS)
+    form = choice(f"{key}.form", spec.pop("form", None), RATE_FORMS)
     allowed = _FORM_KEYS[form]
     for k in spec:
         if k not in allowed:
@@ -61,7 +61,7 @@ def _rate_function(key: str, spec: Any) -> tuple[str, Callable[[float], float]]:
     for k in allowed:
         if k not in spec:
             raise ConfigError(f"{key}.{k}", None, f"required for form {form!r}")
-        vals[k] = _real(f"{key}.{k}", spec[k])
+        vals[k] = real(f"{key}.{k}", spec[k])
     if form == "constant":
         c = vals["value"]
         return f"{c!r}", NamedRate(form, (c,))

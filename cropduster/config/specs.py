@@ -21,18 +21,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import (
-    _boolean,
-    _choice,
-    _integer,
-    _nonneg,
-    _points,
-    _polygon,
-    _positive,
-    _real,
-    _short,
-    _string,
-)
+from cropduster.config.checks import _points, _polygon, _short
 from cropduster.config.frozen import FrozenMapping
 from cropduster.config.limits import (
     DEFAULT_MAX_MEMORY_MB,
@@ -45,10 +34,10 @@ from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
 from cropduster.expr import ExpressionError
 from cropduster.geo import GeoOrigin
+from cropduster.validate import boolean, choice, integer, nonneg, positive, real, string
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
-HISTORY_KINDS = ("fast", "exact")
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
@@ -78,13 +67,20 @@ class BoundarySpec:
     c2: float = 0.0
 
     def __post_init__(self) -> None:
-        _choice("model.boundary.kind", self.kind, BOUNDARY_KINDS)
+        choice("model.boundary.kind", self.kind, BOUNDARY_KINDS)
         for name in ("value", "flux", "c1", "c2"):
-            object.__setattr__(self, name, _real(f"model.boundary.{name}", getattr(self, name)))
+            object.__setattr__(self, name, real(f"model.boundary.{name}", getattr(self, name)))
 
     def parameters(self) -> tuple[str, ...]:
         """The keys that mean something for this kind."""
         return BOUNDARY_PARAMETERS[self.kind]
+
+    def to_field(self) -> Any:
+        """The field package's boundary object (Dirichlet, Neumann or Robin)."""
+        from cropduster.field import Dirichlet, Neumann, Robin  # heavy: import on use
+
+        kinds = {"dirichlet": Dirichlet, "neumann": Neumann, "robin": Robin}
+        return kinds[self.kind](*(getattr(self, p) for p in self.parameters()))
 
 
 @dataclass(frozen=True)
@@ -103,31 +99,17 @@ class ModelSpec:
     initial: float = 0.0
 
     def __post_init__(self) -> None:
-        a = _real("model.alpha", self.alpha)
-        if not 0.0 < a <= 1.0:
-            raise ConfigError("model.alpha", self.alpha, "must be in (0, 1]")
-        b = _real("model.beta", self.beta)
-        if not 1.0 < b <= 2.0:
-            raise ConfigError("model.beta", self.beta, "must be in (1, 2]")
-        _positive("model.diffusivity", self.diffusivity)
+        # the field package owns these rules (and is heavy: import on use, as config.limits)
+        from cropduster.field.parameters import check_parameters
+
         if not isinstance(self.boundary, BoundarySpec):
             raise ConfigError("model.boundary", self.boundary, "must be a table")
-        _integer("model.nx", self.nx, 4, 4096)
-        _integer("model.ny", self.ny, 4, 4096)
-        _positive("model.dt", self.dt)
-        _choice("model.history", self.history, HISTORY_KINDS)
-        tol = _positive("model.tolerance", self.tolerance)
-        if tol >= 1e-2:
-            raise ConfigError("model.tolerance", self.tolerance, "must be < 1e-2")
-        _nonneg("model.initial", self.initial)
-        bd = self.boundary
-        if b < 2.0 and not (bd.kind == "dirichlet" and bd.value == 0.0):
-            raise ConfigError(
-                "model.boundary.kind",
-                bd.kind if bd.kind != "dirichlet" else f"dirichlet {bd.value!r}",
-                f"the Riesz operator (beta = {b!r} < 2) needs zero density outside the field: "
-                "use kind = 'dirichlet', value = 0",
-            )
+        check_parameters(prefix="model.", diffusivity=self.diffusivity, dt=self.dt,
+                         alpha=self.alpha, beta=self.beta, boundary=self.boundary.to_field(),
+                         history=self.history, tolerance=self.tolerance)
+        integer("model.nx", self.nx, 4, 4096)
+        integer("model.ny", self.ny, 4, 4096)
+        nonneg("model.initial", self.initial)  # a mission starts from a uniform density >= 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,8 +128,8 @@ class FieldSpec:
             _polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
                 raise ConfigError(f"field.no_spray[{i}]", _short(zone.wkt), "outside the field")
-        object.__setattr__(self, "scale_m", _positive("field.scale_m", self.scale_m))
-        object.__setattr__(self, "time_scale_s", _positive("field.time_scale_s", self.time_scale_s))
+        object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
+        object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
         check_field_scale(self)
@@ -268,13 +250,13 @@ class SensorSpec:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
-        _nonneg("sensors.noise_std", self.noise_std)
-        _positive("sensors.period_s", self.period_s)
+        nonneg("sensors.noise_std", self.noise_std)
+        positive("sensors.period_s", self.period_s)
         for key, periods in (("max_age_s", 10.0), ("clock_tolerance_s", 1.0)):
             v = getattr(self, key)
-            v = periods * self.period_s if v is None else _positive(f"sensors.{key}", v)
+            v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
-        _boolean("sensors.collocated", self.collocated)
+        boolean("sensors.collocated", self.collocated)
 
     @property
     def count(self) -> int:
@@ -307,7 +289,9 @@ class VehicleSpec:
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
 
     def __post_init__(self) -> None:
-        _integer("vehicles.count", self.count, 1, 256)
+        from cropduster.guidance import check_gains  # heavy: import on use
+
+        integer("vehicles.count", self.count, 1, 256)
         init = _points("vehicles.initial_m", self.initial_m)
         if len(init) != self.count:
             raise ConfigError(
@@ -316,23 +300,20 @@ class VehicleSpec:
                 f"needs {self.count} positions (vehicles.count)",
             )
         object.__setattr__(self, "initial_m", init)
-        if self.order not in (1, 2) or isinstance(self.order, bool):
-            raise ConfigError("vehicles.order", self.order, "must be 1 or 2")
-        _positive("vehicles.kp", self.kp)
-        _nonneg("vehicles.kv", self.kv)
-        _positive("vehicles.max_speed_m_s", self.max_speed_m_s)
-        _positive("vehicles.max_accel_m_s2", self.max_accel_m_s2)
-        _nonneg("vehicles.spray_max_rate", self.spray_max_rate)
-        _nonneg("vehicles.payload", self.payload)
-        _positive("vehicles.footprint_radius_m", self.footprint_radius_m)
-        _positive("vehicles.altitude_m", self.altitude_m)
-        _nonneg("vehicles.fence_margin_m", self.fence_margin_m)
-        _nonneg("vehicles.min_separation_m", self.min_separation_m)
-        if not 0.0 < _real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
+        check_gains(self.order, self.kp, self.kv, prefix="vehicles.")  # the dynamics' own rules
+        positive("vehicles.max_speed_m_s", self.max_speed_m_s)
+        positive("vehicles.max_accel_m_s2", self.max_accel_m_s2)
+        nonneg("vehicles.spray_max_rate", self.spray_max_rate)
+        nonneg("vehicles.payload", self.payload)
+        positive("vehicles.footprint_radius_m", self.footprint_radius_m)
+        positive("vehicles.altitude_m", self.altitude_m)
+        nonneg("vehicles.fence_margin_m", self.fence_margin_m)
+        nonneg("vehicles.min_separation_m", self.min_separation_m)
+        if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
             raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
                               "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
-        _nonneg("vehicles.refill_s", self.refill_s)
-        _integer("vehicles.pump_servo", self.pump_servo, 1, 16)
+        nonneg("vehicles.refill_s", self.refill_s)
+        integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 
@@ -379,7 +360,7 @@ class ControlSpec:
     max_dose: float | None = None
 
     def __post_init__(self) -> None:
-        law = _string("control.law", self.law)
+        law = string("control.law", self.law)
         if not _LAW_RE.match(law):
             raise ConfigError("control.law", self.law, "must be a name like 'original'")
         if not isinstance(self.params, Mapping):
@@ -390,17 +371,17 @@ class ControlSpec:
             if not isinstance(v, bool | int | float | str):
                 raise ConfigError(f"control.params.{k}", v, "must be a number, string or bool")
         object.__setattr__(self, "params", FrozenMapping(self.params))
-        _nonneg("control.start_s", self.start_s)
-        _positive("control.goal_period_s", self.goal_period_s)
-        _choice("control.coverage", self.coverage, COVERAGE_KINDS)
-        _positive("control.initial_radius_m", self.initial_radius_m)
-        _positive("control.delta_r_m", self.delta_r_m)
-        _positive("control.swath_m", self.swath_m)
-        _choice("control.motion", self.motion, MOTION_KINDS)
-        _choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
-        _choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
+        nonneg("control.start_s", self.start_s)
+        positive("control.goal_period_s", self.goal_period_s)
+        choice("control.coverage", self.coverage, COVERAGE_KINDS)
+        positive("control.initial_radius_m", self.initial_radius_m)
+        positive("control.delta_r_m", self.delta_r_m)
+        positive("control.swath_m", self.swath_m)
+        choice("control.motion", self.motion, MOTION_KINDS)
+        choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
+        choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
         if self.max_dose is not None:
-            _positive("control.max_dose", self.max_dose)
+            positive("control.max_dose", self.max_dose)
 
 
 @dataclass(frozen=True)
@@ -414,14 +395,14 @@ class RunSpec:
     max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
 
     def __post_init__(self) -> None:
-        _positive("run.t_end_s", self.t_end_s)
-        _integer("run.max_steps", self.max_steps, 1, 2**63 - 1)
-        _positive("run.max_memory_mb", self.max_memory_mb)
+        positive("run.t_end_s", self.t_end_s)
+        integer("run.max_steps", self.max_steps, 1, 2**63 - 1)
+        positive("run.max_memory_mb", self.max_memory_mb)
         if not isinstance(self.outputs, tuple):
             raise ConfigError("run.outputs", self.outputs, "must be a list of names")
         for i, name in enumerate(self.outputs):
-            _choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
-        _integer("run.seed", self.seed, 0, 2**63 - 1)
+            choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
+        integer("run.seed", self.seed, 0, 2**63 - 1)
 
 
 @dataclass(frozen=True)
@@ -451,18 +432,18 @@ class PlanSpec:
     takeoff_s: float = 8.0
 
     def __post_init__(self) -> None:
-        _choice("plan.autopilot", self.autopilot, AUTOPILOTS)
-        _choice("plan.spray", self.spray, SPRAY_COMMANDS)
-        _integer("plan.pwm_off", self.pwm_off, 500, 2500)
-        _integer("plan.pwm_full", self.pwm_full, 500, 2500)
+        choice("plan.autopilot", self.autopilot, AUTOPILOTS)
+        choice("plan.spray", self.spray, SPRAY_COMMANDS)
+        integer("plan.pwm_off", self.pwm_off, 500, 2500)
+        integer("plan.pwm_full", self.pwm_full, 500, 2500)
         if self.pwm_full <= self.pwm_off:
             raise ConfigError("plan.pwm_full", self.pwm_full, f"must be > plan.pwm_off = {self.pwm_off}")
-        _integer("plan.pwm_step", self.pwm_step, 1, self.pwm_full - self.pwm_off)
-        _positive("plan.tolerance_m", self.tolerance_m)
+        integer("plan.pwm_step", self.pwm_step, 1, self.pwm_full - self.pwm_off)
+        positive("plan.tolerance_m", self.tolerance_m)
         if self.tank is not None:
-            _positive("plan.tank", self.tank)
-        _nonneg("plan.fence_margin_m", self.fence_margin_m)
-        _nonneg("plan.takeoff_s", self.takeoff_s)
+            positive("plan.tank", self.tank)
+        nonneg("plan.fence_margin_m", self.fence_margin_m)
+        nonneg("plan.takeoff_s", self.takeoff_s)
 
 
 @dataclass(frozen=True, eq=False)

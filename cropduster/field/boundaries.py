@@ -6,14 +6,10 @@ general form d(rho)/dn = c1 + c2*rho (c2 <= 0 is physical: c2 > 0 feeds pest in 
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 
-
-def _finite(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)):
-        raise ValueError(f"{name} = {value!r}: must be a finite number")
+from cropduster.validate import real as _finite
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,9 @@ L1: D^a u(t_n) ~ a0 * sum_{j=0}^{n-1} b_j (u^{n-j} - u^{n-j-1}), b_j = (j+1)^(1-
 a0 = tau^(-a) / Gamma(2-a). The step keeps the j = 0 term implicit; a History object owns the
 rest, S_n = sum_{j>=1} b_j d^{n-j} with d^k = u^k - u^{k-1}:
 
+Both implement the `History` protocol and are registered by name in HISTORIES ("exact",
+"fast"), which is how FieldModel(history=...) and a mission's `model.history` choose one:
+
 * ExactL1History stores every d^k: O(n) work and memory per step (the reference).
 * FastL1History writes b_j through its integral, b_j = (1-a) tau^(a-1) * int over interval
   n-j of (t_n - s)^(-a) ds, and replaces the kernel on [tau, T] by a sum of exponentials;
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import ClassVar, Protocol
 
 import numpy as np
 from numba import njit, prange
@@ -31,10 +35,46 @@ def l1_weights(n: int, alpha: float) -> np.ndarray:
     return p[1:] - p[:-1]
 
 
+class History(Protocol):
+    """The L1 memory term S_n of an implicit step: `sum()` for the coming step, `push(d)` the
+    step's difference u^n - u^(n-1) once it is taken."""
+
+    name: ClassVar[str]
+
+    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
+                 horizon: float) -> None: ...
+
+    def sum(self) -> np.ndarray: ...
+
+    def push(self, d: np.ndarray) -> None: ...
+
+    @property
+    def nbytes(self) -> int: ...
+
+    @classmethod
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
+              horizon: float | None) -> int:
+        """About how many float64 words the history holds on `nodes` unknowns (estimate_nbytes)."""
+        ...
+
+
+HISTORIES: dict[str, type[History]] = {}
+
+
+def register_history(cls: type[History]) -> type[History]:
+    """Class decorator: make a History choosable by its `name`."""
+    HISTORIES[cls.name] = cls
+    return cls
+
+
+@register_history
 class ExactL1History:
     """Full L1 history: keeps every difference d^k (memory grows with the step count)."""
 
-    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...]) -> None:
+    name = "exact"
+
+    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float = 0.0,
+                 horizon: float = 0.0) -> None:
         self.alpha = alpha
         self._shape = shape
         self._diffs = np.zeros((64, int(np.prod(shape))))
@@ -62,6 +102,12 @@ class ExactL1History:
     @property
     def nbytes(self) -> int:
         return self._diffs.nbytes
+
+    @classmethod
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
+              horizon: float | None) -> int:
+        """One difference per step, the store doubled as it grows."""
+        return 2 * nodes * max(int(steps), 64)
 
 
 def _compile_soe_update(parallel: bool):
@@ -93,10 +139,15 @@ _soe_update_serial = _compile_soe_update(False)
 _PARALLEL_MIN_NODES = 16_384
 
 
+@register_history
 class FastL1History:
-    """L1 history by a sum of exponentials at relative tolerance `tol` on [dt, horizon]."""
+    """L1 history by a sum of exponentials at relative tolerance `tolerance` on [dt, horizon]."""
 
-    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], tol: float, horizon: float) -> None:
+    name = "fast"
+
+    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
+                 horizon: float) -> None:
+        tol = tolerance
         self.alpha = alpha
         self.dt = dt
         self._shape = shape
@@ -131,6 +182,16 @@ class FastL1History:
     @property
     def nbytes(self) -> int:
         return self._h.nbytes + self._sum.nbytes
+
+    @classmethod
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
+              horizon: float | None) -> int:
+        """One array per exponential: about 1.1 + 0.6 log10(horizon/dt) per digit of tolerance
+        (measured)."""
+        hz = max(horizon if horizon is not None else 100_000 * dt, 4 * dt)
+        decades = max(math.log10(hz / dt), 1.0)
+        digits = max(-math.log10(tolerance), 1.0)
+        return nodes * math.ceil(1.2 * (4 + digits * (1.1 + 0.6 * decades)))
 
 
 def l1_a0(alpha: float, dt: float) -> float:

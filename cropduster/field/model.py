@@ -3,44 +3,32 @@
     D_t^alpha rho = k * (d^beta/d|x|^beta + d^beta/d|y|^beta) rho + f_d - f_c
 
 alpha = 1, beta = 2: backward Euler.  alpha < 1: L1 (exact or fast SOE history), implicit.
-alpha = 1, beta < 2: Crank-Nicolson with the averaged source.  Lengths and times are model units
+alpha = 1, beta < 2: Crank-Nicolson with the averaged source. The scheme, its history and the
+solver are registered types (schemes.SCHEMES, history.HISTORIES, operators.SOLVERS); the
+parameters are checked once, by parameters.check_parameters.  Lengths and times are model units
 (the paper's unit square); the grid is `Grid`, arrays are (ny+1, nx+1) with values[j, i] at
 (x_i, y_j). Sprays enter as sinks for the coming step and never remove more pest than is there.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from cropduster.errors import ResultError
+from cropduster.errors import ConfigError, ResultError
+from cropduster.validate import real
 
 from .boundaries import Dirichlet, Neumann, Robin
 from .grid import Grid
-from .history import ExactL1History, FastL1History, l1_a0
-from .operators import (
-    DirichletLaplacian,
-    NeumannLaplacian,
-    SparseLUSolver,
-    SpectralSolver,
-    riesz_axis,
-    robin_laplacian,
-)
+from .history import HISTORIES
+from .operators import SOLVERS, DirichletLaplacian, NeumannLaplacian, riesz_axis, robin_laplacian
+from .parameters import check_parameters
+from .schemes import select_scheme
 from .sources import PointSource, Spray
 
 SourceFn = Callable[[np.ndarray, np.ndarray, float], np.ndarray]
 _ZERO_WALLS = Dirichlet(0.0)
-
-
-def _check_number(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f"{name} = {value!r}: must be a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {value!r}: must be finite")
-    return v
 
 
 def estimate_nbytes(
@@ -57,21 +45,14 @@ def estimate_nbytes(
 ) -> int:
     """Bytes a FieldModel on an nx x ny grid will hold (within about 2x of tracemalloc's peak):
     ~16 grid-sized float arrays (state, right-hand side, solver, temporaries); for beta < 2 the
-    dense nx^2 + ny^2 operator factors; for alpha < 1 the L1 history, one array per exponential
-    of the sum-of-exponentials kernel (fast: about 1.1 + 0.6 log10(horizon/dt) per digit of
-    tolerance, measured) or one per step, doubled as it grows (exact)."""
+    dense nx^2 + ny^2 operator factors; for alpha < 1 the L1 history (its `History.words`)."""
     nodes = nx * ny
     words = 16 * nodes
     if beta < 2.0:
         words += 4 * (nx * nx + ny * ny)
     if alpha < 1.0:
-        if history == "exact":
-            words += 2 * nodes * max(int(steps), 64)
-        else:
-            hz = max(horizon if horizon is not None else 100_000 * dt, 4 * dt)
-            decades = max(math.log10(hz / dt), 1.0)
-            digits = max(-math.log10(tolerance), 1.0)
-            words += nodes * math.ceil(1.2 * (4 + digits * (1.1 + 0.6 * decades)))
+        words += HISTORIES[history].words(nodes, dt=dt, steps=steps, tolerance=tolerance,
+                                          horizon=horizon)
     return 8 * words
 
 
@@ -98,34 +79,12 @@ class FieldModel:
         solver: str = "auto",
     ) -> None:
         if not isinstance(grid, Grid):
-            raise ValueError(f"grid = {grid!r}: must be a cropduster.field.Grid")
+            raise ConfigError("grid", grid, "must be a cropduster.field.Grid")
         self.grid = grid
-        self.diffusivity = _check_number("diffusivity", diffusivity)
-        if self.diffusivity <= 0:
-            raise ValueError(f"diffusivity = {diffusivity!r}: must be > 0")
-        self.dt = _check_number("dt", dt)
-        if self.dt <= 0:
-            raise ValueError(f"dt = {dt!r}: must be > 0")
-        self.alpha = _check_number("alpha", alpha)
-        if not 0.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha = {alpha!r}: the Caputo order must lie in (0, 1]")
-        self.beta = _check_number("beta", beta)
-        if not 1.0 < self.beta <= 2.0:
-            raise ValueError(f"beta = {beta!r}: the Riesz order must lie in (1, 2]")
-        if not isinstance(boundary, (Dirichlet, Neumann, Robin)):
-            raise ValueError(f"boundary = {boundary!r}: must be Dirichlet, Neumann or Robin")
-        if self.beta < 2.0 and not (isinstance(boundary, Dirichlet) and boundary.value == 0.0):
-            raise ValueError(
-                f"boundary = {boundary!r}: the Riesz operator (beta = {beta!r} < 2) is defined with "
-                "zero density outside the field; only Dirichlet(0.0) is supported"
-            )
-        if history not in ("fast", "exact"):
-            raise ValueError(f"history = {history!r}: must be 'fast' or 'exact'")
-        tol = _check_number("tolerance", tolerance)
-        if not 1e-15 < tol < 0.1:
-            raise ValueError(f"tolerance = {tolerance!r}: must lie in (1e-15, 0.1)")
-        if solver not in ("auto", "spectral", "sparse"):
-            raise ValueError(f"solver = {solver!r}: must be 'auto', 'spectral' or 'sparse'")
+        p = check_parameters(diffusivity=diffusivity, dt=dt, alpha=alpha, beta=beta,
+                             boundary=boundary, history=history, tolerance=tolerance, solver=solver)
+        self.diffusivity, self.dt = p["diffusivity"], p["dt"]
+        self.alpha, self.beta = p["alpha"], p["beta"]
         self.boundary = boundary
         self._sources = self._check_sources(source)
 
@@ -134,33 +93,17 @@ class FieldModel:
         ax, ay = self._axes()
         self._ax, self._ay = ax, ay
         self._offset = self.diffusivity * (ay.offset[:, None] + ax.offset[None, :])
-        use_sparse = solver == "sparse"
-        self._solver = SparseLUSolver(ax, ay) if use_sparse else SpectralSolver(ax, ay)
+        self._solver = SOLVERS["spectral" if solver == "auto" else solver](ax, ay)
 
         self._u = self._initial(initial)
         self.t = 0.0
         self.steps = 0
-        k, tau = self.diffusivity, self.dt
-        if self.alpha < 1.0:
-            self.scheme = "L1"
-            self._a0 = l1_a0(self.alpha, tau)
-            self._solver.factor(self._a0, k)
-            shape = self._u[self._inner].shape
-            if history == "exact":
-                self.history: ExactL1History | FastL1History | None = ExactL1History(self.alpha, tau, shape)
-            else:
-                hz = horizon if horizon is not None else tau * 100_000
-                self.history = FastL1History(self.alpha, tau, shape, tol, _check_number("horizon", hz))
-        elif self.beta < 2.0:
-            self.scheme = "Crank-Nicolson"
-            self._a0 = 1.0 / tau
-            self._solver.factor(1.0, 0.5 * tau * k)
-            self.history = None
-        else:
-            self.scheme = "backward Euler"
-            self._a0 = 1.0 / tau
-            self._solver.factor(1.0 / tau, k)
-            self.history = None
+        hz = real("horizon", horizon) if horizon is not None else self.dt * 100_000
+        scheme = select_scheme(self.alpha, self.beta)
+        self._scheme = scheme(self, HISTORIES[history], p["tolerance"], hz)
+        self.scheme = scheme.name
+        self.history = self._scheme.history
+        self._a0 = self._scheme.a0
         self._f_prev: np.ndarray | None = None
         self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
 
@@ -181,7 +124,7 @@ class FieldModel:
         items = list(source) if isinstance(source, (list, tuple)) else [source]
         for k, s in enumerate(items):
             if not (isinstance(s, PointSource) or callable(s)):
-                raise ValueError(f"source[{k}] = {s!r}: must be a PointSource or a callable f(x, y, t)")
+                raise ConfigError(f"source[{k}]", s, "must be a PointSource or a callable f(x, y, t)")
         return items
 
     def _initial(self, initial) -> np.ndarray:
@@ -189,14 +132,14 @@ class FieldModel:
         if initial is None:
             u = np.zeros(shape)
         elif np.isscalar(initial):
-            u = np.full(shape, _check_number("initial", initial))
+            u = np.full(shape, real("initial", initial))
         else:
             u = np.array(initial, dtype=float)
             if u.shape != shape:
-                raise ValueError(f"initial.shape = {u.shape}: must be the grid's {shape} (ny+1, nx+1)")
+                raise ConfigError("initial.shape", u.shape, f"must be the grid's {shape} (ny+1, nx+1)")
             if not np.isfinite(u).all():
                 bad = np.argwhere(~np.isfinite(u))[0]
-                raise ValueError(f"initial[{bad[0]}, {bad[1]}] = {u[tuple(bad)]!r}: must be finite")
+                raise ConfigError(f"initial[{bad[0]}, {bad[1]}]", u[tuple(bad)], "must be finite")
         if self._dirichlet:
             self._set_walls(u)
         return u
@@ -271,22 +214,7 @@ class FieldModel:
         f_new = self.source_rate(t_new)
         inner = self._inner
         u_old = self._u[inner]
-        k = self.diffusivity
-        if self.scheme == "Crank-Nicolson":
-            f_old = self._f_prev if self._f_prev is not None else self.source_rate(self.t)
-            lu = self._ax.apply(u_old, 1) + self._ay.apply(u_old, 0)
-            rhs = (
-                u_old
-                + 0.5 * self.dt * k * lu
-                + self.dt * (0.5 * (f_old + f_new)[inner] - sink[inner] + self._offset)
-            )
-        else:  # a0 (u_old - S_n) + f - s + boundary terms, with as few full-grid passes as possible
-            rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
-            rhs *= self._a0
-            rhs += f_new[inner]
-            if sprays:
-                rhs -= sink[inner]
-            rhs += self._offset
+        rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))
         u_new = self._solver.solve(rhs)
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)

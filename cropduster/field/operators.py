@@ -17,6 +17,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.special import gamma
 
+from cropduster.errors import ConfigError
+
 
 def _along(op, a: np.ndarray, axis: int) -> np.ndarray:
     """Apply a matrix-like op (m x m) along one axis of a 2-D array (axis 0 = y, 1 = x)."""
@@ -154,7 +156,7 @@ class SparseLUSolver:
 
     def __init__(self, ax, ay) -> None:
         if not (sp.issparse(ax.matrix) and sp.issparse(ay.matrix)):
-            raise ValueError("solver = 'sparse': needs sparse axis operators (the Laplacian, beta = 2)")
+            raise ConfigError("solver", "sparse", "needs sparse axis operators (the Laplacian, beta = 2)")
         self.ax, self.ay = ax, ay
         self.shape = (ay.size, ax.size)
         self.lap = sp.kron(sp.identity(ay.size), ax.matrix) + sp.kron(ay.matrix, sp.identity(ax.size))
@@ -166,3 +168,6 @@ class SparseLUSolver:
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         return self._lu.solve(r.ravel()).reshape(self.shape)
+
+
+SOLVERS = {"spectral": SpectralSolver, "sparse": SparseLUSolver}  # FieldModel(solver=name)

@@ -40,7 +40,7 @@ from cropduster.config import Mission, mission_from_dict
 from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
 from cropduster.field import Spray
-from cropduster.guidance import ParameterError, inside_path
+from cropduster.guidance import inside_path
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import (
     FRAME_MISSION,
@@ -231,7 +231,7 @@ def _avoid_zones(s: Sortie, area: Polygon | None) -> Sortie:
         if s.level[k] == 0 and not area.buffer(1e-6).covers(LineString(leg + [[0, 0], [1e-9, 0]])):
             try:
                 leg = inside_path(area, a, b)
-            except ParameterError:
+            except ConfigError:  # no path inside the area
                 leg = np.vstack([a, b])
         seg = np.linalg.norm(np.diff(leg, axis=0), axis=1)
         frac = np.cumsum(seg) / seg.sum() if seg.sum() > 0 else np.linspace(1, 1, len(seg))
