@@ -4,6 +4,7 @@ raises ConfigError naming the key path, the bad value and why (one line)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -50,3 +51,17 @@ def _short(value: Any) -> Any:
     """Keep one-line error messages short for big values."""
     text = repr(value)
     return value if len(text) <= 120 else text[:117] + "..."
+
+
+@dataclass(frozen=True)
+class Written:
+    """Where a spec's value was written in the mission: its key path, the value as written and,
+    for a part of it, which part ("no-spray zone 0 is ", "row 2: [x, y] is "). The loader hands
+    one to a spec, and the spec's own errors name the key and value the user wrote."""
+
+    key: str
+    value: Any
+    part: str = ""
+
+    def error(self, reason: str) -> ConfigError:
+        return ConfigError(self.key, self.value, f"{self.part}{reason}")

@@ -1,20 +1,20 @@
-"""TOML tree -> validated Mission: reads each table, rejects unknown keys by name, and builds the
-specs (which do the checking). When a spec rejects a value, the error is renamed to the key and
-value as written in the file (e.g. sources[0].position_m, a CSV row, a GeoJSON zone)."""
+"""TOML tree -> validated Mission: reads each table, rejects unknown keys by name (an old key by
+its new name), and builds the specs, which do the checking. A spec that holds converted values
+(a source path in model units, GeoJSON zones, CSV positions) is told where they were written
+(config.checks.Written), so its errors name the key and value as written."""
 
 from __future__ import annotations
 
 import dataclasses
-import re
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import _points, _polygon, _short
+from cropduster.config.checks import Written, _points, _polygon, _short
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
 from cropduster.config.readers import (
@@ -40,9 +40,6 @@ from cropduster.config.specs import (
 from cropduster.errors import ConfigError, RenamedKeyError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import integer, real, string
-
-T = TypeVar("T")
-_Rename = Callable[[re.Match, ConfigError], ConfigError]
 
 
 class _Table:
@@ -94,28 +91,6 @@ def _keys(spec: type, *, but: tuple[str, ...] = ()) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(spec) if f.init and f.name not in but)
 
 
-class _Renames:
-    """Spec error keys -> where the value came from in the file. The specs check each value once;
-    a rule (key regex, rename) says which file key and value to name instead."""
-
-    def __init__(self) -> None:
-        self._rules: list[tuple[re.Pattern[str], _Rename]] = []
-
-    def add(self, pattern: str, rename: _Rename) -> None:
-        self._rules.append((re.compile(pattern), rename))
-
-    def build(self, make: Callable[[], T]) -> T:
-        """make(), with the first matching rule applied to a ConfigError it raises."""
-        try:
-            return make()
-        except ConfigError as exc:
-            for pattern, rename in self._rules:
-                match = pattern.fullmatch(exc.key)
-                if match:
-                    raise rename(match, exc) from None
-            raise
-
-
 def _origin(t: _Table) -> GeoOrigin | None:
     data = t.get("origin")
     if data is None:
@@ -165,16 +140,9 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
     scale = t.get("scale_m", 1.0)
     tscale = t.get("time_scale_s", 1.0)
     t.done()
-
-    def zone_key(match: re.Match, exc: ConfigError) -> ConfigError:
-        i = int(match[1])
-        if i < n_geo:
-            return ConfigError("field.geojson", str(gpath), f"no-spray zone {i} is {exc.reason}")
-        return ConfigError(f"field.no_spray_m[{i - n_geo}]", _short(ns[i - n_geo]), exc.reason)
-
-    renames = _Renames()
-    renames.add(r"field\.no_spray\[(\d+)\]", zone_key)
-    return renames.build(lambda: FieldSpec(poly, tuple(zones), scale, tscale, origin))
+    written = tuple(Written("field.geojson", str(gpath), f"no-spray zone {i} is ") for i in range(n_geo))
+    written += tuple(Written(f"field.no_spray_m[{j}]", _short(z)) for j, z in enumerate(ns))
+    return FieldSpec(poly, tuple(zones), scale, tscale, origin, no_spray_written=written)
 
 
 def _model(data: Any) -> ModelSpec:
@@ -189,7 +157,7 @@ def _model(data: Any) -> ModelSpec:
     return ModelSpec(boundary=boundary, **kw)
 
 
-def _source(i: int, item: Any, fspec: FieldSpec, renames: _Renames) -> SourceSpec:
+def _source(i: int, item: Any, fspec: FieldSpec) -> SourceSpec:
     """sources[i]: a fixed position_m or a path of [t_s, x_m, y_m] rows, converted to model units."""
     key = f"sources[{i}]"
     t = _Table(item, key)
@@ -206,24 +174,19 @@ def _source(i: int, item: Any, fspec: FieldSpec, renames: _Renames) -> SourceSpe
         path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
     rate = t.get("rate", required=True)
     t.done()
-    # Mission checks the model-unit path against the field: name the key and value as written
-    raw_value = _short(t.data[name])
-    renames.add(re.escape(f"{key}.path"), lambda _m, exc: ConfigError(t.key(name), raw_value, exc.reason))
-    own = _Renames()  # SourceSpec names its keys sources.*: add the index, show the path as written
-    own.add(r"sources\.path", lambda _m, exc: ConfigError(t.key(name), _short(pts.tolist()), exc.reason))
-    own.add(r"sources\.(.*)", lambda m, exc: ConfigError(f"{key}.{m[1]}", exc.value, exc.reason))
-    return own.build(lambda: SourceSpec(path, rate, index=i))
+    # the spec checks the model-unit path: its errors name the key and value as written
+    return SourceSpec(path, rate, index=i, written=Written(t.key(name), _short(t.data[name])))
 
 
-def _sources(data: Any, fspec: FieldSpec, renames: _Renames) -> tuple[SourceSpec, ...]:
+def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
     if data is None:
         return ()
     if not isinstance(data, list):
         raise ConfigError("sources", _short(data), "must be an array of tables [[sources]]")
-    return tuple(_source(i, item, fspec, renames) for i, item in enumerate(data))
+    return tuple(_source(i, item, fspec) for i, item in enumerate(data))
 
 
-def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict, renames: _Renames) -> SensorSpec:
+def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
     t = _Table(data if data is not None else {}, "sensors")
     has_mesh, has_csv = t.has("mesh"), t.has("csv")
     if has_mesh == has_csv:
@@ -245,14 +208,7 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict, renames: _Renam
         cpath = _resolve(base, "sensors.csv", t.get("csv"))
         raw["sensors"]["csv"] = str(cpath.resolve())
         csv_name = str(cpath)
-        pos = read_csv_positions("sensors.csv", cpath)
-        # Mission checks the positions against the field: name the CSV row
-        renames.add(
-            r"sensors\.positions\[(\d+)\]",
-            lambda m, exc: ConfigError(
-                "sensors.csv", csv_name, f"row {int(m[1]) + 1}: {exc.value} is {exc.reason}"
-            ),
-        )
+        pos = read_csv_positions("sensors.csv", cpath)  # Mission names a row outside the field
     kw = t.pick(_keys(SensorSpec, but=("positions_m", "mesh", "csv")))
     t.done()
     return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
@@ -301,34 +257,19 @@ def mission_from_dict(
     raw = apply_overrides(dict(tree), overrides)
     base = Path(base)
     top = _Table(raw, "")
-    renames = _Renames()
     name = string("name", top.get("name", path.stem if path else "mission"))
     description = string("description", top.get("description", ""))
     fspec = _field(top.get("field", required=True), base, raw)
     model = _model(top.get("model"))
-    sources = _sources(top.get("sources"), fspec, renames)
-    sensors = _sensors(top.get("sensors", required=True), fspec, base, raw, renames)
+    sources = _sources(top.get("sources"), fspec)
+    sensors = _sensors(top.get("sensors", required=True), fspec, base, raw)
     vehicles = _vehicles(top.get("vehicles", required=True))
     control = _control(top.get("control"))
     run = _run(top.get("run"))
     plan = _plan(top.get("plan"))
     top.done()
-    return renames.build(
-        lambda: Mission(
-            name,
-            fspec,
-            model,
-            sources,
-            sensors,
-            vehicles,
-            control,
-            run,
-            description=description,
-            path=path,
-            raw=deep_freeze(raw),
-            plan=plan,
-        )
-    )
+    return Mission(name, fspec, model, sources, sensors, vehicles, control, run,
+                   description=description, path=path, raw=deep_freeze(raw), plan=plan)
 
 
 def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:

@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import _points, _polygon, _short
+from cropduster.config.checks import Written, _points, _polygon, _short
 from cropduster.config.frozen import FrozenMapping
 from cropduster.config.limits import (
     DEFAULT_MAX_MEMORY_MB,
@@ -121,13 +121,17 @@ class FieldSpec:
     scale_m: float = 1.0
     time_scale_s: float = 1.0
     origin: GeoOrigin | None = None
+    # where each no-spray zone was written (field.no_spray_m[j], or a zone of field.geojson)
+    no_spray_written: tuple[Written, ...] = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _polygon("field.polygon", self.polygon)
         for i, zone in enumerate(self.no_spray):
             _polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
-                raise ConfigError(f"field.no_spray[{i}]", _short(zone.wkt), "outside the field")
+                where = (self.no_spray_written[i] if i < len(self.no_spray_written)
+                         else Written(f"field.no_spray[{i}]", _short(zone.wkt)))
+                raise where.error("outside the field")
         object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
@@ -199,18 +203,24 @@ class SourceSpec:
     _rate: Callable[[float], float] = field(init=False, repr=False)
     rate_text: str = field(init=False)
     index: int | None = None  # its place in the mission's [[sources]], for error messages
+    written: Written | None = None  # the path or position_m as written in the file (seconds, metres)
 
     def __post_init__(self) -> None:
-        path = _points("sources.path", self.path_model, 3, 1)
+        path = _points(f"{self._key}.path", self.path_model, 3, 1)
         if np.any(np.diff(path[:, 0]) <= 0.0):
-            raise ConfigError("sources.path", _short(path.tolist()), "times must increase")
+            where = self.written or Written(f"{self._key}.path", _short(path.tolist()))
+            raise where.error("times must increase")
         object.__setattr__(self, "path_model", path)
         spec = self.rate_spec
         if isinstance(spec, int | float) and not isinstance(spec, bool):
             spec = {"form": "constant", "value": spec}
-        text, fn = _rate_function("sources.rate", spec)
+        text, fn = _rate_function(f"{self._key}.rate", spec)
         object.__setattr__(self, "rate_text", text)
         object.__setattr__(self, "_rate", fn)
+
+    @property
+    def _key(self) -> str:
+        return "sources" if self.index is None else f"sources[{self.index}]"
 
     def position(self, t_model: float) -> tuple[float, float]:
         """Source position (model units) at model time t."""
@@ -220,7 +230,7 @@ class SourceSpec:
     def rate(self, t_model: float) -> float:
         """Deposit rate (model amount per model time unit) at model time t: finite and >= 0
         wherever it is evaluated (every model step), else ConfigError naming sources[i].rate."""
-        key = "sources.rate" if self.index is None else f"sources[{self.index}].rate"
+        key = f"{self._key}.rate"
         try:
             r = float(self._rate(t_model))
         except ExpressionError as exc:
@@ -470,7 +480,8 @@ class Mission:
             tol = 1e-9
             if np.any(p < -tol) or np.any(p[:, 0] > f.width + tol) or np.any(p[:, 1] > f.height + tol):
                 # the model domain is the bounding box: a source there is on the grid
-                raise ConfigError(f"sources[{i}].path", _short(f.to_metres(p).tolist()), "outside the field")
+                where = s.written or Written(f"sources[{i}].path", _short(f.to_metres(p).tolist()))
+                raise where.error("outside the field")
         self._require_inside("sensors.positions", self.sensors.positions_m)
         self._require_inside("vehicles.initial_m", self.vehicles.initial_m)
         if self.vehicles.paths_m is None and self.control.motion == "path":
@@ -498,11 +509,15 @@ class Mission:
                     raise ConfigError(f"sources[{i}].rate", s.rate_text, exc.reason) from None
 
     def _require_inside(self, key: str, points_m: np.ndarray) -> None:
-        """ConfigError naming key[i] for the first of the points (metres) outside the field."""
+        """ConfigError naming key[i] (or the CSV row the sensors came from) for the first of the
+        points (metres) outside the field."""
         inside = self.field.contains_m(points_m)
         if not inside.all():
             i = int(np.argmin(inside))
-            raise ConfigError(f"{key}[{i}]", points_m[i].tolist(), "outside the field polygon")
+            where = Written(f"{key}[{i}]", points_m[i].tolist())
+            if key == "sensors.positions" and self.sensors.csv is not None:
+                where = Written("sensors.csv", self.sensors.csv, f"row {i + 1}: {points_m[i].tolist()} is ")
+            raise where.error("outside the field polygon")
 
     @property
     def t_end_model(self) -> float:
