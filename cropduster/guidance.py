@@ -117,7 +117,7 @@ class Dynamics:
     def step(self, state: VehicleState, goal: np.ndarray, dt: float) -> VehicleState:
         """Advance every vehicle by dt toward its goal (rows of goal, same shape as position)."""
         if not dt > 0:
-            raise ValueError(f"dt = {dt!r}: must be > 0")
+            raise ConfigError("dt", dt, "must be > 0")
         p = state.position
         v = state.velocity
         g = np.broadcast_to(np.asarray(goal, dtype=float), p.shape)
@@ -162,9 +162,9 @@ class WaypointPath:
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1:
-            raise ValueError(f"points shape {pts.shape}: need (k>=1, 2)")
+            raise ConfigError("points.shape", pts.shape, "need (k>=1, 2)")
         if not (self.speed > 0 and math.isfinite(self.speed)):
-            raise ValueError(f"speed = {self.speed!r}: must be finite and > 0")
+            raise ConfigError("speed", self.speed, "must be finite and > 0")
         object.__setattr__(self, "points", pts)
 
     @property

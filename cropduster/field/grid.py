@@ -7,11 +7,13 @@ operator conserves exactly.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+
+from cropduster.errors import ConfigError
+from cropduster.validate import positive
 
 
 @dataclass(frozen=True)
@@ -27,11 +29,9 @@ class Grid:
         for name in ("nx", "ny"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 2:
-                raise ValueError(f"{name} = {v!r}: must be an integer >= 2 (cells along the axis)")
+                raise ConfigError(name, v, "must be an integer >= 2 (cells along the axis)")
         for name in ("width", "height"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} = {v!r}: must be a finite positive length")
+            positive(name, getattr(self, name))
 
     @property
     def hx(self) -> float:
@@ -86,14 +86,12 @@ class Grid:
         (i, j), (i+1, j), (i, j+1), (i+1, j+1). Points must lie in the rectangle."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
         if p.ndim != 2 or p.shape[1] != 2:
-            raise ValueError(f"points shape = {p.shape}: must be (k, 2) positions (x, y)")
+            raise ConfigError("points.shape", p.shape, "must be (k, 2) positions (x, y)")
         bad = ~np.isfinite(p).all(axis=1) | ~self.contains(p)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise ValueError(
-                f"points[{k}] = ({p[k, 0]!r}, {p[k, 1]!r}): outside the field "
-                f"[0, {self.width}] x [0, {self.height}]"
-            )
+            raise ConfigError(f"points[{k}]", (float(p[k, 0]), float(p[k, 1])),
+                              f"outside the field [0, {self.width}] x [0, {self.height}]")
         fx = p[:, 0] / self.hx
         fy = p[:, 1] / self.hy
         i = np.minimum(np.floor(fx).astype(int), self.nx - 1)

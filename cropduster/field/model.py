@@ -177,7 +177,7 @@ class FieldModel:
                 if v.shape != g.shape:
                     v = np.broadcast_to(v, g.shape) if v.ndim == 0 else v
                 if v.shape != g.shape:
-                    raise ValueError(f"source[{k}] returned shape {v.shape}: must be {g.shape}")
+                    raise ConfigError(f"source[{k}](x, y, t).shape", v.shape, f"must be the grid's {g.shape}")
                 f += v
         return f
 
@@ -189,7 +189,7 @@ class FieldModel:
         prints = []
         for k, s in enumerate(sprays):
             if not isinstance(s, Spray):
-                raise ValueError(f"sprays[{k}] = {s!r}: must be a cropduster.field.Spray")
+                raise ConfigError(f"sprays[{k}]", s, "must be a cropduster.field.Spray")
             prints.append(s.rate * s.footprint(self.grid))
         total = np.sum(prints, axis=0)
         # the sink alone may take at most what is there: s <= a0 * rho over one step

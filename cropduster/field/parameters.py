@@ -12,6 +12,7 @@ from cropduster.validate import choice, in_range, positive
 from .boundaries import Boundary, Dirichlet, Neumann, Robin
 from .history import HISTORIES
 from .operators import SOLVERS
+from .soe import check_tolerance
 
 SOLVER_CHOICES = ("auto", *SOLVERS)  # "auto": the spectral solver
 
@@ -38,7 +39,7 @@ def check_parameters(*, diffusivity: Any, dt: Any, alpha: Any = 1.0, beta: Any =
         "alpha": in_range(f"{prefix}alpha", alpha, 0.0, 1.0, what="the Caputo order"),
         "beta": in_range(f"{prefix}beta", beta, 1.0, 2.0, what="the Riesz order"),
         "history": choice(f"{prefix}history", history, tuple(HISTORIES)),
-        "tolerance": in_range(f"{prefix}tolerance", tolerance, 1e-15, 0.1, hi_open=True),
+        "tolerance": check_tolerance(tolerance, f"{prefix}tolerance"),
         "solver": choice(f"{prefix}solver", solver, SOLVER_CHOICES),
     }
     if boundary is not None:

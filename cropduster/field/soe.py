@@ -15,6 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import gamma
 
+from cropduster.errors import ConfigError
+from cropduster.validate import in_range
+
 
 @dataclass(frozen=True)
 class SumOfExponentials:
@@ -68,14 +71,17 @@ def _gauss_from_discrete(nodes: np.ndarray, weights: np.ndarray, m: int) -> tupl
     return theta * scale, mass * vecs[0] ** 2
 
 
+def check_tolerance(tol: object, key: str = "tolerance") -> float:
+    """The SOE's relative tolerance: in (1e-15, 0.1) (FieldModel's and a mission's too)."""
+    return in_range(key, tol, 1e-15, 0.1, hi_open=True)
+
+
 def power_kernel_soe(alpha: float, t_min: float, t_max: float, tol: float = 1e-9) -> SumOfExponentials:
     """Build an SOE for t^(-alpha), 0 < alpha < 1, with max relative error <= tol on [t_min, t_max]."""
-    if not 0.0 < alpha < 1.0:
-        raise ValueError(f"alpha = {alpha!r}: the SOE kernel needs 0 < alpha < 1")
+    in_range("alpha", alpha, 0.0, 1.0, hi_open=True, what="the SOE kernel's")
     if not 0.0 < t_min < t_max:
-        raise ValueError(f"t_min, t_max = {t_min!r}, {t_max!r}: need 0 < t_min < t_max")
-    if not 1e-15 < tol < 1e-1:
-        raise ValueError(f"tolerance = {tol!r}: must lie in (1e-15, 0.1)")
+        raise ConfigError("t_min, t_max", (t_min, t_max), "need 0 < t_min < t_max")
+    check_tolerance(tol)
     g = gamma(alpha)
     t_check = np.geomspace(t_min, t_max, 4000)
     exact = t_check ** (-alpha)

@@ -15,6 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cropduster.errors import ConfigError
+from cropduster.validate import nonneg
+
 from .grid import Grid
 
 Position = tuple[float, float] | Callable[[float], tuple[float, float]]
@@ -23,8 +26,8 @@ Rate = float | Callable[[float], float]
 
 def _value(rate: Rate, t: float, name: str) -> float:
     v = float(rate(t)) if callable(rate) else float(rate)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} at t = {t!r}: must be finite")
+    if not math.isfinite(v):  # evaluated every step: the plain test, not validate.real
+        raise ConfigError(name, v, f"must be finite (at t = {t!r})")
     return v
 
 
@@ -32,7 +35,7 @@ def _position(position: Position, t: float, name: str) -> tuple[float, float]:
     p = position(t) if callable(position) else position
     x, y = (float(c) for c in p)
     if not (math.isfinite(x) and math.isfinite(y)):
-        raise ValueError(f"{name} = ({x!r}, {y!r}) at t = {t!r}: must be finite")
+        raise ConfigError(name, (x, y), f"must be finite (at t = {t!r})")
     return x, y
 
 
@@ -73,11 +76,9 @@ class Spray:
     def __post_init__(self) -> None:
         x, y = (float(c) for c in self.position)
         if not (math.isfinite(x) and math.isfinite(y)):
-            raise ValueError(f"Spray.position = {self.position!r}: must be finite")
-        if not (math.isfinite(self.rate) and self.rate >= 0):
-            raise ValueError(f"Spray.rate = {self.rate!r}: must be finite and >= 0")
-        if not (math.isfinite(self.radius) and self.radius >= 0):
-            raise ValueError(f"Spray.radius = {self.radius!r}: must be finite and >= 0")
+            raise ConfigError("Spray.position", self.position, "must be finite")
+        nonneg("Spray.rate", self.rate)
+        nonneg("Spray.radius", self.radius)
 
     def footprint(self, grid: Grid) -> np.ndarray:
         """Density rate per unit spray rate (grid integral exactly 1): uniform over the nodes in
