@@ -9,10 +9,13 @@ paper's numbers whatever the field size. Model coordinates: (xy_m - bbox_min) / 
 field's bounding box becomes [0, W] x [0, H] with the grid's origin at its south-west corner.
 
 Errors. Anything wrong raises ConfigError(key_path, value, reason), e.g.
-"model.alpha = 1.5: must be in (0, 1]"; unknown keys are rejected by name.
+"model.alpha = 1.5: must be in (0, 1] (the Caputo order)"; unknown keys are rejected by name, a
+renamed key by its new name. Primitive checks are cropduster.validate's; a parameter another
+layer owns is checked by that layer's rule with the mission's key path (the field's
+check_parameters for [model], guidance.check_gains for the dynamics in [vehicles]).
 
-Modules, one job each: checks (primitive value checks), specs (the dataclasses and their
-validation), rates (source rate forms), readers (GeoJSON, CSV, sensor mesh), overrides
+Modules, one job each: checks (point lists, polygons, where a value was written), specs (the
+dataclasses and their validation), rates (source rate forms), readers (GeoJSON, CSV, sensor mesh), overrides
 (key.path=value), tomlwrite (dumps_toml), frozen (read-only trees), loader (TOML tree -> Mission).
 """
 
