@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from cropduster import plots
-from cropduster.cli import add_mission_arguments
+from cropduster.cli_args import add_mission_arguments
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError
 from cropduster.runner import run_simulation

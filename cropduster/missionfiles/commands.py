@@ -6,12 +6,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cropduster.cli_args import add_mission_arguments
+
 EXIT_OK = 0
 
 
 def configure_plan(p: argparse.ArgumentParser) -> None:
-    from cropduster.cli import add_mission_arguments
-
     add_mission_arguments(p)
     p.add_argument("--format", default="plan,wpl,geojson,kml", metavar="LIST",
                    help="comma-separated: plan, wpl, geojson, kml (default all)")
