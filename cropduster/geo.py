@@ -1,45 +1,30 @@
 """The one place frames change: WGS84 lon/lat/alt <-> local ENU metres <-> MAVLink NED.
 
 Local frame: a tangent plane at the field origin, x = east, y = north, z = up, metres.
-MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 via ECEF (exact, not flat-earth).
+MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 <-> ENU is PROJ's exact geodetic ->
+geocentric -> topocentric pipeline (EPSG methods 9602 and 9836, through pyproj), not flat-earth.
+PROJ is a well-kept implementation and, called per point, faster than the hand-written ECEF
+code it replaced (bench/geo.py: ~1-2 us against ~12-40 us a conversion).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
-import numpy as np
-
-_A = 6378137.0  # WGS84 semi-major axis, m
-_F = 1.0 / 298.257223563
-_E2 = _F * (2.0 - _F)
+from pyproj import Transformer
 
 
-def _ecef(lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
-    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
-    return np.array(
-        [
-            (n + alt_m) * math.cos(lat) * math.cos(lon),
-            (n + alt_m) * math.cos(lat) * math.sin(lon),
-            (n * (1.0 - _E2) + alt_m) * math.sin(lat),
-        ]
+@lru_cache(maxsize=1024)
+def _topocentric(lat_deg: float, lon_deg: float, alt_m: float) -> Transformer:
+    """WGS84 (lon, lat, h) <-> ENU at the given origin; one transformer per origin, cached.
+
+    pyproj Transformers are thread-safe (pyproj >= 3.1), so threads may share the cached one."""
+    return Transformer.from_pipeline(
+        "+proj=pipeline +step +proj=cart +ellps=WGS84 +step +proj=topocentric +ellps=WGS84 "
+        f"+lat_0={lat_deg!r} +lon_0={lon_deg!r} +h_0={alt_m!r}"
     )
-
-
-def _geodetic(ecef: np.ndarray) -> tuple[float, float, float]:
-    """ECEF -> (lat_deg, lon_deg, alt_m) by Bowring's iteration (converges in a few steps)."""
-    x, y, z = (float(v) for v in ecef)
-    lon = math.atan2(y, x)
-    p = math.hypot(x, y)
-    lat = math.atan2(z, p * (1.0 - _E2))
-    alt = 0.0
-    for _ in range(8):
-        n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
-        alt = p / math.cos(lat) - n
-        lat = math.atan2(z, p * (1.0 - _E2 * n / (n + alt)))
-    return math.degrees(lat), math.degrees(lon), alt
 
 
 @dataclass(frozen=True)
@@ -58,21 +43,15 @@ class GeoOrigin:
         if not math.isfinite(self.alt_m):
             raise ValueError(f"alt_m = {self.alt_m!r}: must be finite")
 
-    def _rotation(self) -> np.ndarray:
-        lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
-        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-        return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
-
     def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> tuple[float, float, float]:
         """WGS84 -> local (east_m, north_m, up_m)."""
-        d = _ecef(lat_deg, lon_deg, alt_m) - _ecef(self.lat_deg, self.lon_deg, self.alt_m)
-        e, n, u = self._rotation() @ d
-        return float(e), float(n), float(u)
+        return _topocentric(self.lat_deg, self.lon_deg, self.alt_m).transform(lon_deg, lat_deg, alt_m)
 
     def to_geodetic(self, east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
         """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
-        d = self._rotation().T @ np.array([east_m, north_m, up_m], dtype=float)
-        return _geodetic(_ecef(self.lat_deg, self.lon_deg, self.alt_m) + d)
+        lon, lat, alt = _topocentric(self.lat_deg, self.lon_deg, self.alt_m).transform(
+            east_m, north_m, up_m, direction="INVERSE")
+        return lat, lon, alt
 
 
 def enu_to_ned(east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
