@@ -13,7 +13,7 @@ Errors. Anything wrong raises ConfigError(key_path, value, reason), e.g.
 
 Modules, one job each: checks (primitive value checks), specs (the dataclasses and their
 validation), rates (source rate forms), readers (GeoJSON, CSV, sensor mesh), overrides
-(key.path=value), tomlwrite (dumps_toml, by tomli-w), frozen (read-only trees), loader (TOML tree -> Mission).
+(key.path=value), tomlwrite (dumps_toml), frozen (read-only trees), loader (TOML tree -> Mission).
 """
 
 from cropduster.config.frozen import FrozenMapping
