@@ -3,6 +3,19 @@
 The text is parsed with `ast` and checked against a whitelist of nodes, names and functions, then
 evaluated by walking the tree in floating point. Nothing is ever passed to eval/exec/compile, so
 "__import__('os')" or attribute access is rejected before anything runs.
+
+Why not a library (measured in bench/expr.py, issue 12):
+- simpleeval checks only while it evaluates, so a bad rate would pass the mission loader and fail
+  mid-run; out of the box it accepts 8 of the 25 texts tests/test_expr.py rejects (t.real, t % 2,
+  1 if t else 2, t < 1, 'abc', True + t, 1j*t, a bare function name) and reports wrong argument
+  counts as raw TypeErrors ("'float' object is not iterable" for min(t)). Keeping it safe would
+  mean keeping `_check` below and replacing only the 15-line `_eval`, at about the same speed
+  (7.7-26 us against 12-25 us a call on this loaded 2-core machine).
+- numexpr is faster once compiled (3.6-4.2 us a call), but it parses the text with Python's eval
+  against its own namespace (what this module promises never to do), follows numpy's rules
+  (1/0 -> inf, log(0) -> -inf, no error naming t), and has no min/max of scalars.
+- A rate is evaluated once per source per model step, and a step costs ~800-1250 us (64^2 grid,
+  fast history), so the evaluator is about 1 % of a step: speed does not decide it.
 """
 
 from __future__ import annotations
