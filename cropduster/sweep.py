@@ -1,12 +1,12 @@
 """`cropduster sweep`: the grid of mission variants, run in parallel.
 
-Every case is the mission file plus `--set` overrides plus one value of every `--param`; it runs
-in its own subfolder (`DIR/NNN_key=value_.../`, summary.json and figures). Local processes by
-default (concurrent.futures); on a Dask distributed cluster when `--scheduler ADDRESS` is given.
-Then `DIR/cases.csv` (peak, final, ... per case) and `DIR/overlay.png` (all curves).
-
-On a Dask cluster every worker must have cropduster installed and see the mission file and DIR
-at the same paths (a shared filesystem): cases write their folders where they run.
+Every case is the mission file plus `--set` overrides plus one value of every `--param`. All are
+loaded and validated first (a bad value stops the sweep before any case runs), then each case
+travels as a MissionBundle (TOML text and side files, no paths) to where it runs: local
+processes by default (concurrent.futures), a Dask distributed cluster when `--scheduler ADDRESS`
+is given. A case runs in a scratch folder and sends back its CSV row and the files it wrote,
+which land in `DIR/NNN_key=value_.../` here; then `DIR/cases.csv` (peak, final, ... per case)
+and `DIR/overlay.png` (all curves). Workers need cropduster installed, no shared filesystem.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import json
 import os
 import re
 import sys
+import tempfile
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -25,13 +26,15 @@ from pathlib import Path
 from typing import Any
 
 from cropduster import plots
+from cropduster.bundle import MissionBundle
 from cropduster.cli_args import add_mission_arguments
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError
 from cropduster.runner import run_simulation
 from cropduster.simulate import SimOptions, validate
 
-__all__ = ["Case", "parse_param", "expand", "run_case", "run_sweep", "configure", "run"]
+__all__ = ["Case", "CaseResult", "parse_param", "expand", "prepare", "run_case", "run_cases",
+           "write_outputs", "run_sweep", "configure", "run"]
 
 CSV_FIELDS = ("case", "folder", "peak", "peak_t", "final", "final_over_peak", "amount_final",
               "sprayed_total", "killed_total", "sensors_read_total", "wall_time_s")
@@ -79,36 +82,54 @@ def expand(params: Sequence[str], base: Sequence[str] = ()) -> list[Case]:
     return cases
 
 
-def run_case(mission_path: str, case: Case, out: str, control: bool = True,
-             baseline: bool = False) -> dict[str, Any]:
-    """Run one case (in a worker process or on a Dask worker); return its CSV row."""
-    mission = load_mission(mission_path, overrides=case.overrides)
-    folder = Path(out) / case.folder
-    s = run_simulation(mission, folder, control=control, baseline=baseline, progress=False)
+@dataclass(frozen=True)
+class CaseResult:
+    """What a case sends back from where it ran: its CSV row (with the t/total curve) and the
+    files it wrote, by name."""
+
+    row: dict[str, Any]
+    files: tuple[tuple[str, bytes], ...]
+
+
+def prepare(mission_path: str | Path, params: Sequence[str], base: Sequence[str] = (),
+            control: bool = True) -> list[tuple[Case, MissionBundle]]:
+    """The grid, every case loaded and validated (a bad value fails here with its key path,
+    before any case runs), each bundled to travel without the mission's files."""
+    prepared = []
+    for c in expand(params, base):
+        mission = load_mission(mission_path, overrides=c.overrides)
+        validate(mission, SimOptions(control=control))
+        prepared.append((c, MissionBundle.of(mission)))
+    return prepared
+
+
+def run_case(bundle: MissionBundle, case: Case, control: bool = True) -> CaseResult:
+    """Run one case (in a worker process or on a Dask worker) in a scratch folder."""
+    with bundle.opened() as mission, tempfile.TemporaryDirectory(prefix="cropduster-case-") as d:
+        s = run_simulation(mission, Path(d), control=control, baseline=False, progress=False)
+        files = tuple((p.name, p.read_bytes()) for p in sorted(Path(d).iterdir()) if p.is_file())
     row = {k: s.get(k) for k in CSV_FIELDS if k in s}
-    row.update(case=case.name, folder=case.folder)
-    row["t"] = s["t"]
-    row["total"] = s["total"]
-    return row
+    row.update(case=case.name, folder=case.folder, t=s["t"], total=s["total"])
+    return CaseResult(row, files)
 
 
-def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, *,
-              base: Sequence[str] = (), workers: int | None = None,
+def run_cases(prepared: Sequence[tuple[Case, MissionBundle]], *, workers: int | None = None,
               scheduler: str | None = None, control: bool = True,
-              progress: bool = False) -> list[dict[str, Any]]:
-    """Validate every case first (fail fast), run them all, write cases.csv and overlay.png."""
-    mission_path = str(Path(mission_path).resolve())
-    out = Path(out)
-    cases = expand(params, base)
-    for c in cases:  # a bad value fails here, before any case runs, with its key path
-        validate(load_mission(mission_path, overrides=c.overrides), SimOptions(control=control))
-    out.mkdir(parents=True, exist_ok=True)
-    rows: dict[int, dict[str, Any]] = {}
+              progress: bool = False) -> list[CaseResult]:
+    """Run every prepared case (local processes, or the Dask cluster at `scheduler`); results
+    in case order."""
+    results: dict[int, CaseResult] = {}
     bar = None
     if progress and sys.stderr.isatty():
         from tqdm import tqdm  # only on a terminal
 
-        bar = tqdm(total=len(cases), desc="sweep", unit="case")
+        bar = tqdm(total=len(prepared), desc="sweep", unit="case")
+
+    def done(case: Case, result: CaseResult) -> None:
+        results[case.index] = result
+        if bar is not None:
+            bar.update(1)
+
     try:
         if scheduler:
             from distributed import Client  # heavy: only when a cluster is asked for
@@ -119,41 +140,56 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
             except (OSError, TimeoutError) as exc:
                 raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
             with client:
-                futs = {client.submit(run_case, mission_path, c, str(out), control, False,
-                                      pure=False): c for c in cases}
+                futs = {client.submit(run_case, b, c, control, pure=False): c for c, b in prepared}
                 for f in dask_completed(futs):
-                    rows[futs[f].index] = f.result()
-                    if bar is not None:
-                        bar.update(1)
+                    done(futs[f], f.result())
         else:
-            n = workers if workers else min(len(cases), os.cpu_count() or 1)
+            n = workers if workers else min(len(prepared), os.cpu_count() or 1)
             if n <= 1:
-                for c in cases:
-                    rows[c.index] = run_case(mission_path, c, str(out), control, False)
-                    if bar is not None:
-                        bar.update(1)
+                for c, b in prepared:
+                    done(c, run_case(b, c, control))
             else:
                 with ProcessPoolExecutor(max_workers=n) as ex:
-                    futs = {ex.submit(run_case, mission_path, c, str(out), control, False): c
-                            for c in cases}
+                    futs = {ex.submit(run_case, b, c, control): c for c, b in prepared}
                     for f in as_completed(futs):
-                        rows[futs[f].index] = f.result()
-                        if bar is not None:
-                            bar.update(1)
+                        done(futs[f], f.result())
     finally:
         if bar is not None:
             bar.close()
-    ordered = [rows[c.index] for c in cases]
+    return [results[c.index] for c, _ in prepared]
+
+
+def write_outputs(results: Sequence[CaseResult], out: Path, title: str) -> list[dict[str, Any]]:
+    """Each case's files into its folder, then cases.csv, sweep.json and overlay.png; the rows."""
+    rows = [r.row for r in results]
+    for r in results:
+        folder = out / r.row["folder"]
+        folder.mkdir(parents=True, exist_ok=True)
+        for name, data in r.files:
+            (folder / name).write_bytes(data)
     with open(out / "cases.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
         w.writeheader()
-        for r in ordered:
-            w.writerow(r)
-    plots.plot_overlay([(r["case"], r["t"], r["total"]) for r in ordered], out / "overlay.png",
-                       title=Path(mission_path).stem)
+        for row in rows:
+            w.writerow(row)
+    plots.plot_overlay([(r["case"], r["t"], r["total"]) for r in rows], out / "overlay.png",
+                       title=title)
     (out / "sweep.json").write_text(json.dumps(
-        [{k: r.get(k) for k in CSV_FIELDS} for r in ordered], indent=1) + "\n", encoding="utf-8")
-    return ordered
+        [{k: r.get(k) for k in CSV_FIELDS} for r in rows], indent=1) + "\n", encoding="utf-8")
+    return rows
+
+
+def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, *,
+              base: Sequence[str] = (), workers: int | None = None,
+              scheduler: str | None = None, control: bool = True,
+              progress: bool = False) -> list[dict[str, Any]]:
+    """Prepare (validate every case first: fail fast), run them all, write the outputs; the rows."""
+    prepared = prepare(mission_path, params, base, control)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = run_cases(prepared, workers=workers, scheduler=scheduler, control=control,
+                        progress=progress)
+    return write_outputs(results, out, title=Path(mission_path).stem)
 
 
 def configure(p: argparse.ArgumentParser) -> None:

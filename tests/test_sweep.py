@@ -1,9 +1,15 @@
-"""Sweeps: grid expansion, local processes and an in-process Dask cluster give the same table."""
+"""Sweeps: grid expansion, local processes, and a real Dask cluster (a `dask scheduler` and two
+`dask worker` processes on 127.0.0.1 that never see the mission's files) give the same table."""
 
 from __future__ import annotations
 
 import csv
 import json
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import distributed
@@ -11,7 +17,8 @@ import pytest
 
 from cropduster.cli import main
 from cropduster.errors import ConfigError
-from cropduster.sweep import expand, parse_param, run_sweep
+from cropduster.geo import GeoOrigin
+from cropduster.sweep import expand, parse_param, prepare, run_cases, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
@@ -55,17 +62,107 @@ def test_local_processes_sweep(tmp_path: Path) -> None:
     assert (out / "overlay.png").stat().st_size > 1000
 
 
-def test_dask_cluster_matches_serial(tmp_path: Path) -> None:
-    params = ["vehicles.kp=2,6"]
-    serial = run_sweep(EX1, params, tmp_path / "serial", base=FAST, workers=1)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
-        dask = run_sweep(EX1, params, tmp_path / "dask", base=FAST,
-                         scheduler=cluster.scheduler_address)
-    assert [r["case"] for r in dask] == [r["case"] for r in serial]
-    for a, b in zip(serial, dask, strict=True):
-        assert a["peak"] == b["peak"] and a["final"] == b["final"]
-    assert (tmp_path / "dask" / "cases.csv").exists()
+def _geo_mission(folder: Path) -> Path:
+    """Example I on a unit-square field given as GeoJSON, with its sensors in a CSV: a mission
+    with both kinds of side file, in `folder`."""
+    folder.mkdir()
+    origin = GeoOrigin(45.0, 7.0, 100.0)
+    ring = []
+    for e, n in ((0, 0), (1, 0), (1, 1), (0, 1), (0, 0)):
+        lat, lon, _ = origin.to_geodetic(e, n)
+        ring.append([lon, lat])
+    (folder / "square.geojson").write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
+    (folder / "sensors.csv").write_text(
+        "x_m,y_m\n" + "".join(f"{i / 6},{j / 6}\n" for i in range(1, 6) for j in range(1, 6)))
+    text = EX1.read_text().replace(
+        "polygon_m = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]",
+        'geojson = "square.geojson"\norigin = { lat_deg = 45.0, lon_deg = 7.0, alt_m = 100.0 }',
+    ).replace("mesh = [29, 29]", 'csv = "sensors.csv"')
+    (folder / "geo.toml").write_text(text)
+    return folder / "geo.toml"
+
+
+@pytest.fixture
+def dask_cluster(tmp_path: Path) -> Iterator[str]:
+    """A `dask scheduler` and two `dask worker` processes on 127.0.0.1 (ephemeral ports), each
+    worker in a folder of its own as its working directory; yields the scheduler address. The
+    workers start with the scheduler (both read its address from the scheduler file) and import
+    cropduster while it comes up (--preload): a fresh process takes seconds to import it."""
+    home = tmp_path / "cluster"
+    home.mkdir()
+    info = home / "scheduler.json"
+    procs: list[subprocess.Popen] = []
+
+    def start(args: list[str], cwd: Path) -> None:
+        with open(cwd / "log.txt", "w") as log:
+            procs.append(subprocess.Popen([sys.executable, "-m", "dask", *args], cwd=cwd,
+                                          stdout=log, stderr=subprocess.STDOUT))
+
+    try:
+        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+               "--scheduler-file", str(info)], home)
+        for i in range(2):
+            wd = home / f"worker{i}"
+            wd.mkdir()
+            start(["worker", "--scheduler-file", str(info), "--name", f"w{i}", "--host", "127.0.0.1",
+                   "--nthreads", "1", "--no-nanny", "--no-dashboard", "--local-directory", str(wd),
+                   "--preload", "cropduster.sweep"], wd)
+        deadline = time.monotonic() + 60
+        while not info.exists() or not info.read_text().strip():
+            assert procs[0].poll() is None, (home / "log.txt").read_text()
+            assert time.monotonic() < deadline, "the scheduler did not start"
+            time.sleep(0.05)
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        with distributed.Client(address, timeout=30) as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+        with distributed.Client(address, timeout=30) as client:
+            client.shutdown()  # scheduler and workers close (much faster than SIGTERM)
+    finally:
+        for p in procs:
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_real_cluster_matches_local_pool_without_the_mission_files(tmp_path: Path, capsys,
+                                                                    dask_cluster: str) -> None:
+    """The mission (TOML, GeoJSON field, sensor CSV) is in a folder that is deleted once the
+    cases are prepared, before any reaches a worker: the workers get it as data only. Their
+    cases.csv is the local process pool's, column for column (but wall time); so is that of
+    `cropduster sweep --scheduler` on a fresh copy of the mission."""
+    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end=0.8",
+            "sensors.period_s=0.04", 'run.outputs=["summary.json", "total.png"]')
+    mission = _geo_mission(tmp_path / "mission")
+    prepared = prepare(mission, ["vehicles.kp=2,6"], base=fast)
+    shutil.rmtree(mission.parent)
+    t0 = time.monotonic()
+    write_outputs(run_cases(prepared, scheduler=dask_cluster), tmp_path / "dask", title="geo")
+    cold_s = time.monotonic() - t0
+    write_outputs(run_cases(prepared, workers=2), tmp_path / "local", title="geo")
+    again = _geo_mission(tmp_path / "again")
+    t0 = time.monotonic()
+    assert main(["sweep", str(again), "--param", "vehicles.kp=2,6", "--out", str(tmp_path / "cli"),
+                 "--scheduler", dask_cluster, *[a for s in fast for a in ("--set", s)]]) == 0
+    warm_s = time.monotonic() - t0
+    tables = [_rows(tmp_path / d / "cases.csv") for d in ("dask", "local", "cli")]
+    for t in tables:
+        for r in t:
+            assert float(r.pop("wall_time_s")) > 0
+    assert tables[0] == tables[1] == tables[2]
+    a = tables[0]
+    assert [r["case"] for r in a] == ["vehicles.kp=2", "vehicles.kp=6"]
+    assert a[0]["peak"] != a[1]["peak"]  # each case ran its own kp
+    assert float(a[0]["sensors_read_total"]) > 0
+    for r in a:  # the files a worker wrote came back into the case's folder here
+        s = json.loads((tmp_path / "dask" / r["folder"] / "summary.json").read_text())
+        assert float(r["final"]) == s["final"]
+        assert (tmp_path / "dask" / r["folder"] / "total.png").stat().st_size > 1000
+    with capsys.disabled():
+        print(f"\n2 cases on the cluster: {cold_s:.1f} s cold, {warm_s:.1f} s warm (CLI)")
 
 
 @pytest.mark.parametrize("param,key", [("model.alpha=0.7,7", "model.alpha"),
