@@ -175,3 +175,31 @@ def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param
     err = capsys.readouterr().err
     assert key in err and err.count("\n") == 1
     assert not (tmp_path / "b").exists()  # not even case 000 ran
+
+
+def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
+    """The bundled mission (text + side files, opened elsewhere) runs exactly like the mission
+    loaded from its folder; an override naming another side file bundles that file."""
+    from cropduster.bundle import MissionBundle
+    from cropduster.config import load_mission
+    from cropduster.simulate import SimOptions, simulate
+
+    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end=0.4",
+            "sensors.period_s=0.04", 'run.outputs=["summary.json"]')
+    path = _geo_mission(tmp_path / "m")
+    (path.parent / "few.csv").write_text("0.25,0.25\n0.75,0.75\n0.5,0.5\n")
+    for extra in ((), ("sensors.csv=few.csv",)):
+        m = load_mission(path, overrides=(*fast, *extra))
+        bundle = MissionBundle.of(m)
+        assert str(tmp_path) not in bundle.text  # no path of this machine travels
+        assert dict(bundle.files)["field.geojson"] == (path.parent / "square.geojson").read_bytes()
+        with bundle.opened() as again:
+            assert again.name == m.name == "paper-example-1"
+            assert again.field.polygon.equals(m.field.polygon)
+            assert again.sensors.positions_m.tolist() == m.sensors.positions_m.tolist()
+            a, b = simulate(m, SimOptions()), simulate(again, SimOptions())
+        assert a.total.tolist() == b.total.tolist() and a.sprayed.tolist() == b.sprayed.tolist()
+    assert len(again.sensors.positions_m) == 3  # the override's CSV travelled
+    (path.parent / "square.geojson").unlink()
+    with pytest.raises(ConfigError, match="field.geojson"):
+        MissionBundle.of(m)
