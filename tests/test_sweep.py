@@ -134,7 +134,7 @@ def test_real_cluster_matches_local_pool_without_the_mission_files(tmp_path: Pat
     cases are prepared, before any reaches a worker: the workers get it as data only. Their
     cases.csv is the local process pool's, column for column (but wall time); so is that of
     `cropduster sweep --scheduler` on a fresh copy of the mission."""
-    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end=0.8",
+    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.8",
             "sensors.period_s=0.04", 'run.outputs=["summary.json", "total.png"]')
     mission = _geo_mission(tmp_path / "mission")
     prepared = prepare(mission, ["vehicles.kp=2,6"], base=fast)
@@ -184,7 +184,7 @@ def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
     from cropduster.config import load_mission
     from cropduster.simulate import SimOptions, simulate
 
-    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end=0.4",
+    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.4",
             "sensors.period_s=0.04", 'run.outputs=["summary.json"]')
     path = _geo_mission(tmp_path / "m")
     (path.parent / "few.csv").write_text("0.25,0.25\n0.75,0.75\n0.5,0.5\n")
