@@ -1,10 +1,10 @@
 """The one place frames change: WGS84 lon/lat/alt <-> local ENU metres <-> MAVLink NED.
 
 Local frame: a tangent plane at the field origin, x = east, y = north, z = up, metres.
-MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 <-> ENU is PROJ's exact geodetic ->
-geocentric -> topocentric pipeline (EPSG methods 9602 and 9836, through pyproj), not flat-earth.
-PROJ is a well-kept implementation and, called per point, faster than the hand-written ECEF
-code it replaced (bench/geo.py: ~1-2 us against ~12-40 us a conversion).
+MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 <-> ECEF is PROJ's (pyproj, +proj=cart:
+exact, including the iterative inverse); ECEF <-> ENU is the rotation to the origin's tangent
+plane (EPSG method 9836), done here, so a new origin costs microseconds, not a new PROJ pipeline
+(~0.6 ms). Faster per point than the hand-written ECEF code it replaced (bench/geo.py).
 """
 
 from __future__ import annotations
@@ -16,15 +16,20 @@ from functools import lru_cache
 from pyproj import Transformer
 
 
-@lru_cache(maxsize=1024)
-def _topocentric(lat_deg: float, lon_deg: float, alt_m: float) -> Transformer:
-    """WGS84 (lon, lat, h) <-> ENU at the given origin; one transformer per origin, cached.
+@lru_cache(maxsize=1)
+def _cart() -> Transformer:
+    """WGS84 geodetic (lon, lat in degrees, h in m) <-> ECEF metres; pyproj Transformers are
+    thread-safe (pyproj >= 3.1), so one serves every origin and thread."""
+    return Transformer.from_pipeline("+proj=cart +ellps=WGS84")
 
-    pyproj Transformers are thread-safe (pyproj >= 3.1), so threads may share the cached one."""
-    return Transformer.from_pipeline(
-        "+proj=pipeline +step +proj=cart +ellps=WGS84 +step +proj=topocentric +ellps=WGS84 "
-        f"+lat_0={lat_deg!r} +lon_0={lon_deg!r} +h_0={alt_m!r}"
-    )
+
+@lru_cache(maxsize=4096)
+def _frame(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The origin's ECEF position and the rows of its ECEF -> ENU rotation."""
+    x0, y0, z0 = _cart().transform(lon_deg, lat_deg, alt_m)
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    return (x0, y0, z0), (-so, co, 0.0, -sl * co, -sl * so, cl, cl * co, cl * so, sl)
 
 
 @dataclass(frozen=True)
@@ -45,12 +50,18 @@ class GeoOrigin:
 
     def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> tuple[float, float, float]:
         """WGS84 -> local (east_m, north_m, up_m)."""
-        return _topocentric(self.lat_deg, self.lon_deg, self.alt_m).transform(lon_deg, lat_deg, alt_m)
+        (x0, y0, z0), (a, b, c, d, e, f, g, h, i) = _frame(self.lat_deg, self.lon_deg, self.alt_m)
+        x, y, z = _cart().transform(lon_deg, lat_deg, alt_m)
+        dx, dy, dz = x - x0, y - y0, z - z0
+        return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz
 
     def to_geodetic(self, east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
         """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
-        lon, lat, alt = _topocentric(self.lat_deg, self.lon_deg, self.alt_m).transform(
-            east_m, north_m, up_m, direction="INVERSE")
+        (x0, y0, z0), (a, b, c, d, e, f, g, h, i) = _frame(self.lat_deg, self.lon_deg, self.alt_m)
+        x = x0 + a * east_m + d * north_m + g * up_m  # the transpose: ENU -> ECEF
+        y = y0 + b * east_m + e * north_m + h * up_m
+        z = z0 + c * east_m + f * north_m + i * up_m
+        lon, lat, alt = _cart().transform(x, y, z, direction="INVERSE")
         return lat, lon, alt
 
 
