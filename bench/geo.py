@@ -2,7 +2,8 @@
 
 The conversions run once per point on hot paths: every setpoint the links encode (ENU -> lat/lon,
 per vehicle per tick), every GLOBAL_POSITION_INT they decode (lat/lon -> ENU), and every position
-the emulator reports. Prints microseconds per call (best of 5 repeats).
+the emulator reports; the PX4 link also makes a new origin per position fix. Prints
+microseconds per call (best of 5 repeats).
 
     python bench/geo.py
 """
@@ -28,9 +29,16 @@ def main() -> None:
         la, lo, _ = o.to_geodetic(30.0, 40.0, 0.0)
         return degE7(la), degE7(lo)
 
+    k = [0]
+
+    def new_origin() -> None:  # the PX4 link re-anchors its local frame on every position fix
+        k[0] += 1
+        GeoOrigin(41.98702 + k[0] * 1e-9, -93.63125, 300.0).to_geodetic(30.0, 40.0, 0.0)
+
     rows = [("cropduster.geo to_enu", per_call_us(lambda: o.to_enu(lat, lon, alt))),
             ("cropduster.geo to_geodetic", per_call_us(lambda: o.to_geodetic(30.0, 40.0, 10.0))),
-            ("setpoint encode (to_geodetic + degE7)", per_call_us(encode))]
+            ("setpoint encode (to_geodetic + degE7)", per_call_us(encode)),
+            ("first conversion at a new origin", per_call_us(new_origin))]
     try:
         import pymap3d as pm
     except ImportError:
