@@ -22,14 +22,8 @@ from shapely.geometry import LineString, Polygon
 from cropduster.config import Mission, mission_from_dict
 from cropduster.config.frozen import thaw
 from cropduster.errors import ConfigError
-from cropduster.guidance import (
-    ParameterError,
-    Route,
-    SprayContext,
-    _number,
-    register_spray_law,
-    route_inside,
-)
+from cropduster.guidance import Route, SprayContext, register_spray_law, route_inside
+from cropduster.validate import nonneg
 
 __all__ = ["boustrophedon", "lawnmower_paths", "swath_coverage", "Lawnmower", "LaneLaw",
            "LanePass", "plan_pass", "uniform_rates", "equal_pesticide"]
@@ -43,7 +37,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
     the top strip is covered); each lane runs across every piece of polygon it meets.
     """
     if not swath > 0:
-        raise ParameterError("swath", swath, "must be > 0")
+        raise ConfigError("swath", swath, "must be > 0")
     xmin, ymin, xmax, ymax = polygon.bounds
     height = ymax - ymin
     nl = max(1, math.ceil(height / swath - 1e-9))
@@ -74,7 +68,7 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
 def lawnmower_paths(polygon: Polygon, swath: float, count: int) -> list[np.ndarray]:
     """Split the field into `count` horizontal bands of whole lanes, one boustrophedon each."""
     if count < 1:
-        raise ParameterError("count", count, "must be >= 1")
+        raise ConfigError("count", count, "must be >= 1")
     xmin, ymin, xmax, ymax = polygon.bounds
     nl = max(1, math.ceil((ymax - ymin) / swath - 1e-9))
     bounds = np.linspace(0, nl, count + 1).round().astype(int)
@@ -113,7 +107,7 @@ class Lawnmower:
 
     def __post_init__(self) -> None:
         if self.total is not None:
-            object.__setattr__(self, "total", _number("total", self.total))
+            object.__setattr__(self, "total", nonneg("total", self.total))
 
 
 @dataclass(frozen=True)
