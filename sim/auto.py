@@ -1,131 +1,161 @@
-"""AUTO: the mission executor. Loads mission items in order (DO items at once, NAV items until
-reached), reports MISSION_CURRENT / MISSION_ITEM_REACHED, and starts on MISSION_START when
-landed (ArduCopter) or at once in the air.
-
-A mixin of sim.vehicle.Vehicle (sets its targets and sprayer; not used on its own).
+"""The mission store and AUTO, its executor: items in order (DO items at once, NAV items until
+reached), MISSION_CURRENT / MISSION_ITEM_REACHED, MISSION_SET_CURRENT; NAV items become
+Navigator targets (sim/navigator.py), DO items go back to the vehicle (``AutoHost.do_item``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
-from sim.consts import ACCEPTED, AUTO, FAILED, M
-from sim.consts import as_int as _i
-from sim.mission_proto import MISSION, Item
+from sim.consts import M
+from sim.mission_proto import FENCE, MISSION, RALLY, Item
+from sim.navigator import Navigator
+from sim.physics import Body
+
+NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
+                          M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})
+LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
 
-class AutoMixin:
-    """Mission execution of a Vehicle."""
+def new_store() -> dict[int, list[Item]]:
+    """Stored plans by mission_type (mission, fence, rally), as MISSION_ITEM_INT."""
+    return {MISSION: [], FENCE: [], RALLY: []}
 
-    def _h_mission_set_current(self, msg, ch) -> None:
-        self._set_mission_current(msg.seq)
 
-    def _c_mission_start(self, p, frame, ch) -> int:
-        if self.mode != AUTO or not self.armed:
-            return FAILED
-        self._auto_start(restart=True)
-        return ACCEPTED
+class AutoHost(Protocol):
+    """What the executor needs from its vehicle."""
 
-    def _c_set_mission_current(self, p, frame, ch) -> int:
-        return ACCEPTED if self._set_mission_current(_i(p[0])) else FAILED
+    t: float
+    body: Body
+    landed: bool
 
-    def _set_mission_current(self, seq: int) -> bool:
-        items = self.store[MISSION]
-        if not 0 <= seq < max(len(items), 1):
+    def item_ned(self, it: Item) -> tuple[float, float, float]: ...
+    def do_item(self, it: Item) -> bool: ...  # run a DO item; False if not modelled
+    def waypoint_radius_m(self) -> float: ...
+    def broadcast(self, msg: object) -> None: ...
+    def text(self, severity: int, s: str) -> None: ...
+    def event(self, s: str) -> None: ...
+    def mission_landed(self) -> None: ...
+
+
+class Auto:
+    """The mission (``store[MISSION]``, item 0 is home) and where AUTO is in it."""
+
+    def __init__(self, store: dict[int, list[Item]], nav: Navigator) -> None:
+        self.store = store
+        self.nav = nav
+        self.seq = 0  # the current item (MISSION_CURRENT)
+        self.item: Item | None = None  # the NAV item being flown
+        self.hold_until: float | None = None
+        self.running = False
+
+    @property
+    def items(self) -> list[Item]:
+        return self.store[MISSION]
+
+    def has_mission(self) -> bool:
+        return len(self.store[MISSION]) > 1
+
+    def flying(self, *commands: int) -> bool:
+        """Running a NAV item with one of ``commands``."""
+        return self.item is not None and self.item.command in commands
+
+    def stored(self) -> None:
+        """A new mission was uploaded: it starts from the beginning."""
+        self.seq = 0
+        self.running = False
+
+    def stop(self) -> None:
+        self.running = False
+
+    def current_message(self) -> object:
+        total = max(len(self.store[MISSION]), 1)
+        state = (M.MISSION_STATE_ACTIVE if self.running else
+                 M.MISSION_STATE_NO_MISSION if total <= 1 else M.MISSION_STATE_NOT_STARTED)
+        return M.MAVLink_mission_current_message(self.seq, total, state, 0)
+
+    def set_current(self, v: AutoHost, seq: int) -> bool:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: False when out of range."""
+        if not 0 <= seq < max(len(self.store[MISSION]), 1):
             return False
-        self.mission_seq = seq
-        if self.mode == AUTO and self.auto_running:
-            self._auto_load(max(seq, 1))
-        self.broadcast(self.build(M.MAVLINK_MSG_ID_MISSION_CURRENT))
+        self.seq = seq
+        if self.running:
+            self.load(v, max(seq, 1))
+        v.broadcast(self.current_message())
         return True
 
-    def _auto_start(self, restart: bool = False) -> None:
-        seq = 1 if restart or self.mission_seq < 1 else self.mission_seq
-        self.auto_running = True
-        self._auto_load(seq)
+    def start(self, v: AutoHost, restart: bool = False) -> None:
+        seq = 1 if restart or self.seq < 1 else self.seq
+        self.running = True
+        self.load(v, seq)
 
-    def _auto_load(self, seq: int) -> None:
+    def load(self, v: AutoHost, seq: int) -> None:
         """Start mission item ``seq`` (DO items run at once and the next item loads)."""
         items = self.store[MISSION]
         for _ in range(len(items) + 1):
             if seq >= len(items):
-                self.auto_item = None
-                self.auto_running = False
-                self.tgt = (self.n, self.e, self.d)
-                self.text(M.MAV_SEVERITY_INFO, "Mission complete")
+                self.item = None
+                self.running = False
+                self.nav.hold(v.body.position)
+                v.text(M.MAV_SEVERITY_INFO, "Mission complete")
                 return
             it = items[seq]
-            self.mission_seq = seq
-            self.broadcast(self.build(M.MAVLINK_MSG_ID_MISSION_CURRENT))
-            cmd = it.command
-            if cmd == M.MAV_CMD_DO_SET_SERVO:
-                self._c_do_set_servo((it.param1, it.param2, 0, 0, 0, 0, 0), None, None)
-            elif cmd == M.MAV_CMD_DO_SPRAYER:
-                self.set_sprayer(it.param1 >= 0.5)
-            elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
-                if it.param2 > 0:
-                    self.speed_override = float(it.param2)
-            elif cmd in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
-                         M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME):
-                self._auto_nav_start(it)
+            self.seq = seq
+            v.broadcast(self.current_message())
+            if it.command in NAV_COMMANDS:
+                self._nav_start(v, it)
                 return
-            else:
-                self.stats.ignored[f"mission_cmd:{cmd}"] += 1
-            self.broadcast(M.MAVLink_mission_item_reached_message(seq))
+            v.do_item(it)
+            v.broadcast(M.MAVLink_mission_item_reached_message(seq))
             seq += 1
 
-    def _item_ned(self, it: Item) -> tuple[float, float, float]:
-        alt = it.z
-        if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
-            alt = it.z - self.home.alt_m
-        if it.x == 0 and it.y == 0:
-            return self.n, self.e, self.home_ned[2] - alt if alt != 0 else self.d
-        return self.ned_of(it.x / 1e7, it.y / 1e7, alt)
-
-    def _auto_nav_start(self, it: Item) -> None:
-        self.auto_item = it
-        self.auto_hold_until = None
+    def _nav_start(self, v: AutoHost, it: Item) -> None:
+        self.item = it
+        self.hold_until = None
         cmd = it.command
+        b, nav = v.body, self.nav
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            self._start_climb(max(it.z, 1.0))
+            nav.takeoff(b.position, max(it.z, 1.0), v.t)
         elif cmd == M.MAV_CMD_NAV_WAYPOINT:
-            self.tgt = self._item_ned(it)
+            nav.hold(v.item_ned(it))
         elif cmd == M.MAV_CMD_NAV_LAND:
-            n, e, _ = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, 0)
-            self.tgt = (n, e, self.d)
-            self.rtl_stage = "return"
+            n, e, _ = v.item_ned(it) if (it.x or it.y) else (b.n, b.e, 0)
+            nav.land_at(n, e, b.d)
         elif cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self.rtl_stage = "climb"
+            nav.start_rtl()
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
-            self.tgt = self._item_ned(it) if (it.x or it.y) else (self.n, self.e, self.d)
+            nav.hold(v.item_ned(it) if (it.x or it.y) else b.position)
 
-    def _auto_step(self) -> None:
-        it = self.auto_item
-        if it is None or not self.auto_running:
+    def step(self, v: AutoHost) -> None:
+        """Is the NAV item reached? Then report it and load the next."""
+        it = self.item
+        if it is None or not self.running:
             return
         cmd = it.command
+        b, nav = v.body, self.nav
         done = False
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
-            done = self.climb_to is not None and abs(self.alt - self.climb_to) < 0.3
+            done = nav.climb_to is not None and abs(-b.d - nav.climb_to) < 0.3
             if done:
-                self.climb_to = None
+                nav.takeoff_done()
         elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
-            dist = math.hypot(self.tgt[0] - self.n, self.tgt[1] - self.e)
-            radius = self.params.used["WPNAV_RADIUS"] / 100 \
-                if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
-            if dist <= radius and abs(self.tgt[2] - self.d) < 1.0:
+            tn, te, td = nav.tgt
+            dist = math.hypot(tn - b.n, te - b.e)
+            radius = v.waypoint_radius_m() if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
+            if dist <= radius and abs(td - b.d) < 1.0:
                 hold = it.param1
                 if hold <= 0:
                     done = True
-                elif self.auto_hold_until is None:
-                    self.auto_hold_until = self.t + hold
-                elif self.t >= self.auto_hold_until:
+                elif self.hold_until is None:
+                    self.hold_until = v.t + hold
+                elif v.t >= self.hold_until:
                     done = True
-        elif cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            done = self.landed
+        elif cmd in LANDING_COMMANDS:
+            done = v.landed
         if done:
-            self.event(f"reached {it.seq} at {self._where()}")
-            self.broadcast(M.MAVLink_mission_item_reached_message(it.seq))
-            if self.landed and cmd in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-                self.disarm(why="mission landed")
-            self._auto_load(it.seq + 1)
+            v.event(f"reached {it.seq} at {v.where()}")
+            v.broadcast(M.MAVLink_mission_item_reached_message(it.seq))
+            if v.landed and cmd in LANDING_COMMANDS:
+                v.mission_landed()
+            self.load(v, it.seq + 1)

@@ -1,8 +1,5 @@
-"""Constants and small helpers shared by the vehicle's parts (modes, ACK results, param coercion).
-
-Kept apart so that sim/vehicle.py and its mixins (sim/sprayer.py, sim/telemetry.py) can share
-them without importing each other.
-"""
+"""Constants and small helpers shared by the vehicle's parts: flight modes, ACK results,
+command-parameter coercion (a leaf module: it imports no other part of sim/)."""
 
 from __future__ import annotations
 
@@ -15,7 +12,8 @@ ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
     M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED,
     M.MAV_RESULT_UNSUPPORTED, M.MAV_RESULT_FAILED)
 
-# ArduCopter custom modes
+# ArduCopter custom modes (also the behaviours PX4's modes are flown with)
+Mode = int
 STABILIZE, ALT_HOLD, AUTO, GUIDED, LOITER, RTL, LAND, BRAKE = 0, 2, 3, 4, 5, 6, 9, 17
 MODE_NAMES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
               LOITER: "LOITER", RTL: "RTL", LAND: "LAND", BRAKE: "BRAKE"}

@@ -24,8 +24,10 @@ from pathlib import Path
 
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
+from sim.channel import Channel
 from sim.clock import SimClock
-from sim.vehicle import PHYSICS_DT, Channel, Vehicle, VehicleConfig
+from sim.physics import PHYSICS_DT
+from sim.vehicle import Vehicle, VehicleConfig
 
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
 RADIO_STATUS_ID = 109
@@ -126,7 +128,7 @@ class TcpChannel(Channel, asyncio.Protocol):
         self.transport = transport  # type: ignore[assignment]
         if self.emu.log is not None:
             self.tlog = self.emu.log.open_tlog(self.vehicle)
-        self.streams[0] = [1.0, self.vehicle.t]  # HEARTBEAT at 1 Hz to every client
+        self.scheduler.request(0, 1.0, self.vehicle.t)  # HEARTBEAT at 1 Hz to every client
         self.vehicle.attach(self)
         self.emu.channels.append(self)
 

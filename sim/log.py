@@ -1,12 +1,14 @@
-"""Run logs under --log DIR: vehicle tracks (CSV), events and STATUSTEXTs, and drop/ignore counts."""
+"""Run logs under --log DIR: vehicle tracks (CSV), events and STATUSTEXTs, drop/ignore counts, and
+one .tlog per client (written by cropduster.link.tlog.TlogWriter, the project's one tlog writer)."""
 
 from __future__ import annotations
 
 import csv
 import json
-import struct
 import time
 from pathlib import Path
+
+from cropduster.link.tlog import TlogWriter
 
 
 class RunLog:
@@ -24,33 +26,32 @@ class RunLog:
         self._w.writerow(["t_s", "sysid", "north_m", "east_m", "alt_m", "vn_m_s", "ve_m_s",
                           "mode", "armed", "spray_fraction", "tank_l"])
         self._epoch_us = int(time.time() * 1e6)
-        self._tlogs: dict[str, object] = {}
+        self._tlogs: dict[str, TlogWriter] = {}
         self._clients = 0
 
     def open_tlog(self, vehicle):
         """A new telemetry log for one client of ``vehicle``; returns a writer of frames.
 
-        Records are 8-byte big-endian microseconds + the raw frame (both directions), stamped
-        with the wall time at start plus the vehicle's simulated time (the time its frames are
-        built at), so time gaps read back exactly as simulated."""
+        Both directions, stamped with the wall time at start plus the vehicle's simulated time
+        (the time its frames are built at), so time gaps read back exactly as simulated."""
         name = f"v{vehicle.sysid}-c{self._clients}.tlog"
         self._clients += 1
-        fh = open(self.dir / name, "wb")  # noqa: SIM115
-        self._tlogs[name] = fh
-        epoch = self._epoch_us
+        (self.dir / name).unlink(missing_ok=True)  # a new run's log (TlogWriter appends)
+        tlog = TlogWriter(self.dir / name)
+        self._tlogs[name] = tlog
+        epoch_s = self._epoch_us / 1e6
 
         def write(frame: bytes) -> None:
-            if not fh.closed:
-                fh.write(struct.pack(">Q", epoch + int(vehicle.t * 1e6)) + bytes(frame))
+            tlog.write(frame, epoch_s + vehicle.t)
 
         write.close = lambda: self._close_tlog(name)  # type: ignore[attr-defined]
         return write
 
     def _close_tlog(self, name: str) -> None:
         """Close one client's tlog when it disconnects (no fd per past client)."""
-        fh = self._tlogs.pop(name, None)
-        if fh is not None:
-            fh.close()
+        tlog = self._tlogs.pop(name, None)
+        if tlog is not None:
+            tlog.close()
 
     def update(self, t: float) -> None:
         if t < self.next_t:
@@ -59,12 +60,12 @@ class RunLog:
         for v in self.emu.vehicles:
             self._w.writerow([f"{v.t:.3f}", v.sysid, f"{v.n:.3f}", f"{v.e:.3f}", f"{v.alt:.3f}",
                               f"{v.vn:.3f}", f"{v.ve:.3f}", v.mode, int(v.armed),
-                              f"{v.spray_fraction:.4f}", f"{v.tank_l:.4f}"])
+                              f"{v.spray_fraction:.4f}", f"{v.tank.level_l:.4f}"])
 
     def close(self) -> None:
         self._fh.close()
-        for fh in self._tlogs.values():
-            fh.close()
+        for tlog in self._tlogs.values():
+            tlog.close()
         with open(self.dir / "events.csv", "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(["t_s", "sysid", "kind", "text"])

@@ -1,10 +1,10 @@
-"""A PX4-flavoured vehicle for MAVSDK's PX4 path (``--autopilot px4``).
+"""The PX4 flavour (``--autopilot px4``): what MAVSDK's PX4 path sees, on the same vehicle parts.
 
-The flight physics, sprayer and missions are the ArduCopter vehicle's; what differs is what a PX4
-client sees: HEARTBEAT autopilot 12 with PX4 main/sub modes in custom_mode, PX4 parameters (ints
-encoded bytewise, as PX4 does), streams that run without being requested, NAV_TAKEOFF's altitude
-as AMSL, DO_SET_ACTUATOR for the pump, and OFFBOARD: accepted only while position setpoints
-stream at more than 2 Hz (simulated clock), left for HOLD when they stop for COM_OF_LOSS_T.
+HEARTBEAT autopilot 12 with PX4 main/sub modes in custom_mode (each flown by an ArduCopter
+behaviour), PX4 parameters (ints encoded bytewise, as PX4 does) mapped onto the flight model's,
+streams that run without being requested, NAV_TAKEOFF's altitude as AMSL then HOLD,
+DO_SET_ACTUATOR for the pump, no DO_SPRAYER, and OFFBOARD: accepted only while position
+setpoints stream at more than 2 Hz (simulated clock), left for HOLD after COM_OF_LOSS_T.
 """
 
 from __future__ import annotations
@@ -12,11 +12,10 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
+from typing import TYPE_CHECKING
 
 from cropduster.link.codec import mavlink as M
-from sim.consts import as_int as _i
-from sim.params import INT32, REAL32, ParamTable, px4_specs
-from sim.vehicle import (
+from sim.consts import (
     ACCEPTED,
     AUTO,
     FAILED,
@@ -26,10 +25,15 @@ from sim.vehicle import (
     RTL,
     STABILIZE,
     TEMP_REJECTED,
-    Channel,
-    Vehicle,
-    VehicleConfig,
+    Mode,
 )
+from sim.consts import as_int as _i
+from sim.flavour import ArduPilot, param_name
+from sim.params import INT32, REAL32, ParamTable, px4_specs
+from sim.vehicle import Vehicle, VehicleConfig
+
+if TYPE_CHECKING:
+    from sim.channel import Channel
 
 # PX4 main modes and AUTO sub modes
 MANUAL, ALTCTL, POSCTL, PX4_AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
@@ -43,6 +47,9 @@ BEHAVIOUR = {
     (PX4_AUTO, MISSION): AUTO, (PX4_AUTO, RETURN): RTL, (PX4_AUTO, PX4_LAND): LAND,
     (OFFBOARD, 0): GUIDED,
 }
+#: internal requests (failsafes, NAV_LAND/RTL commands) -> the PX4 mode that flies them
+FOR_BEHAVIOUR = {RTL: (PX4_AUTO, RETURN), LAND: (PX4_AUTO, PX4_LAND), LOITER: (PX4_AUTO, HOLD),
+                 AUTO: (PX4_AUTO, MISSION), GUIDED: (OFFBOARD, 0), STABILIZE: (STABILIZED, 0)}
 ARMABLE = {(ALTCTL, 0), (POSCTL, 0), (PX4_AUTO, HOLD), (PX4_AUTO, TAKEOFF), (PX4_AUTO, MISSION),
            (OFFBOARD, 0), (MANUAL, 0), (STABILIZED, 0), (PX4_AUTO, READY)}
 # PX4 streams these without being asked (msg id -> interval s)
@@ -69,27 +76,33 @@ def _from_bytewise(value: float, ptype: int) -> float:
     return value
 
 
-class Px4Vehicle(Vehicle):
-    """PX4 as MAVSDK sees it, on the shared flight model."""
-
-    _auto_waits_on_ground = False  # PX4 starts a mission (takes off) when MISSION is entered
+class Px4(ArduPilot):
+    """PX4 1.15 as MAVSDK sees it: its modes, parameters, pre-arm texts and commands."""
 
     autopilot_type = M.MAV_AUTOPILOT_PX4
-    _ekf_ready_text = "[ekf2] GPS checks passed, using GPS"
+    sw_version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # PX4 1.15.0 release
+    ekf_ready_text = "[ekf2] GPS checks passed, using GPS"
+    auto_waits_on_ground = False  # PX4 starts a mission (takes off) when MISSION is entered
+    ignored_messages = frozenset({"REQUEST_DATA_STREAM"})  # deprecated: PX4 ignores it
+    initial_mode = LOITER
 
-    def __init__(self, cfg: VehicleConfig, t0: float = 0.0) -> None:
-        super().__init__(cfg, t0)
-        self.px4 = ParamTable(px4_specs(self.sysid))
-        self.px4_mode = (PX4_AUTO, READY)
-        self.mode = LOITER
+    def __init__(self, system_id: int) -> None:
+        self.px4 = ParamTable(px4_specs(system_id))
+        self.mode: tuple[int, int] = (PX4_AUTO, READY)
         self.setpoint_times: deque[float] = deque(maxlen=64)
         self.last_setpoint_t: float | None = None
-        self._sync_params()
+
+    def bind(self, v: Vehicle) -> None:
+        self._sync_params(v)
+
+    def commands(self) -> dict:
+        return {M.MAV_CMD_DO_SET_ACTUATOR: do_set_actuator,
+                M.MAV_CMD_DO_SPRAYER: None}  # PX4 has no sprayer command: UNSUPPORTED
 
     # ------------------------------------------------------------------ parameters
-    def _sync_params(self) -> None:
+    def _sync_params(self, v: Vehicle) -> None:
         """Map the PX4 parameters onto the flight model's (ArduPilot units)."""
-        p, q = self.px4, self.params
+        p, q = self.px4, v.params
         q.set("WPNAV_SPEED", p["MPC_XY_CRUISE"] * 100)
         q.set("WPNAV_SPEED_UP", p["MPC_Z_VEL_MAX_UP"] * 100)
         q.set("WPNAV_SPEED_DN", p["MPC_Z_VEL_MAX_DN"] * 100)
@@ -100,163 +113,137 @@ class Px4Vehicle(Vehicle):
         q.set("DISARM_DELAY", max(p["COM_DISARM_PRFLT"], 0))
         q.set("SIM_TANK_L", p["SIM_TANK_L"])
         q.set("SIM_PUMP_LPS", p["SIM_PUMP_LPS"])
-        if not self.armed:
-            self.tank_l = q["SIM_TANK_L"]
+        if not v.armed:
+            v.tank.fill(q["SIM_TANK_L"])
 
-    def _px4_value(self, name: str) -> object:
+    def _value(self, name: str) -> object:
         spec = self.px4.specs[name]
         return M.MAVLink_param_value_message(
             name.encode("ascii"), _bytewise(self.px4[name], spec.type), spec.type, len(self.px4),
             self.px4.index(name))
 
-    def _param_list_values(self, start: int, stop: int) -> list:
-        return [self._px4_value(n) for n in self.px4.names[start:stop]]
-
-    def _param_count(self) -> int:
+    def param_count(self, v: Vehicle) -> int:
         return len(self.px4)
 
-    def _h_param_request_read(self, msg, ch) -> None:
+    def param_values(self, v: Vehicle, start: int, stop: int) -> list:
+        return [self._value(n) for n in self.px4.names[start:stop]]
+
+    def param_read(self, v: Vehicle, msg, ch: Channel) -> None:
         if msg.param_index >= 0:
             if msg.param_index < len(self.px4):
-                ch.send(self._px4_value(self.px4.names[msg.param_index]))
+                ch.send(self._value(self.px4.names[msg.param_index]))
             return
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         name = name.split("\x00", 1)[0]
         if name in self.px4:
-            ch.send(self._px4_value(name))
+            ch.send(self._value(name))
 
-    def _h_param_set(self, msg, ch) -> None:
-        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-        name = name.split("\x00", 1)[0]
+    def param_set(self, v: Vehicle, msg, ch: Channel) -> None:
+        name = param_name(msg.param_id)
         spec = self.px4.specs.get(name)
         if spec is None:
-            self.stats.ignored["param_set:" + name] += 1
+            v.stats.ignored["param_set:" + name] += 1
             return
         value = _from_bytewise(msg.param_value, spec.type if msg.param_type == INT32 else REAL32)
         if self.px4.set(name, value) is None:
             return
-        self._sync_params()
-        self.broadcast(self._px4_value(name))
+        self._sync_params(v)
+        v.broadcast(self._value(name))
 
-    _mygcs_param = "MAV_SYS_ID"  # PX4 has no MAV_GCS_SYSID; GCS heartbeats are only recorded
-
-    def _h_heartbeat(self, msg, ch) -> None:
+    def gcs_heartbeat(self, v: Vehicle, msg) -> None:
+        """GCS heartbeats are only recorded (PX4 has no MAV_GCS_SYSID)."""
         if msg.type == M.MAV_TYPE_GCS:
-            self.last_gcs_hb = self.t
+            v.last_gcs_hb = v.t
 
-    # ------------------------------------------------------------------ streams
-    def attach(self, ch: Channel) -> None:
-        super().attach(ch)
+    def attach(self, v: Vehicle, ch: Channel) -> None:
         for mid, interval in DEFAULT_STREAMS.items():
-            ch.streams.setdefault(mid, [interval, self.t])
+            ch.scheduler.default(mid, interval, v.t)
 
     # ------------------------------------------------------------------ modes
-    def _custom_mode(self) -> int:
-        main, sub = self.px4_mode
+    def custom_mode(self, v: Vehicle) -> int:
+        main, sub = self.mode
         return (main << 16) | (sub << 24)
 
-    def set_px4_mode(self, main: int, sub: int = 0, reason: str = "") -> bool:
+    def set_px4_mode(self, v: Vehicle, main: int, sub: int = 0, reason: str = "") -> bool:
         key = (main, sub if main == PX4_AUTO else 0)
         behaviour = BEHAVIOUR.get(key)
         if behaviour is None:
             return False
-        if main == OFFBOARD and key != self.px4_mode and not self._setpoints_streaming():
-            self.text(M.MAV_SEVERITY_CRITICAL, "Switching to Offboard rejected: no setpoints")
+        if main == OFFBOARD and key != self.mode and not self._setpoints_streaming(v.t):
+            v.text(M.MAV_SEVERITY_CRITICAL, "Switching to Offboard rejected: no setpoints")
             return False
-        if behaviour in (AUTO, LOITER, RTL) and not self.ekf_ready:
-            self.text(M.MAV_SEVERITY_CRITICAL, "Mode switch rejected: no position estimate")
+        if behaviour in (AUTO, LOITER, RTL) and not v.ekf_ready:
+            v.text(M.MAV_SEVERITY_CRITICAL, "Mode switch rejected: no position estimate")
             return False
-        if behaviour == AUTO and len(self.store[0]) <= 1:
-            self.text(M.MAV_SEVERITY_CRITICAL, "Mode switch rejected: no mission")
+        if behaviour == AUTO and not v.auto.has_mission():
+            v.text(M.MAV_SEVERITY_CRITICAL, "Mode switch rejected: no mission")
             return False
-        prev, prev_internal = self.px4_mode, self.mode
+        prev = self.mode
         if key == prev:
             return True
-        self.px4_mode = key
-        if behaviour != prev_internal:
-            self.mode = -1  # make Vehicle.set_mode (re-)enter the behaviour
-            if not super().set_mode(behaviour, reason):
-                self.px4_mode, self.mode = prev, prev_internal
-                return False
-            if prev_internal == AUTO and behaviour != AUTO:
-                self.auto_running = False
-        self.event(f"px4 mode {prev}->{key} {reason}".strip())
+        self.mode = key
+        if behaviour != v.mode:
+            v.enter_mode(behaviour, reason)
+        v.event(f"px4 mode {prev}->{key} {reason}".strip())
         return True
 
-    def set_mode(self, mode: int, reason: str = "") -> bool:
+    def set_mode(self, v: Vehicle, mode: Mode, reason: str = "") -> bool:
         """Internal (ArduCopter-numbered) requests from failsafes map onto PX4 modes."""
-        px4 = {RTL: (PX4_AUTO, RETURN), LAND: (PX4_AUTO, PX4_LAND), LOITER: (PX4_AUTO, HOLD),
-               AUTO: (PX4_AUTO, MISSION), GUIDED: (OFFBOARD, 0), STABILIZE: (STABILIZED, 0)}
-        target = px4.get(mode)
+        target = FOR_BEHAVIOUR.get(mode)
         if target is None:
-            return super().set_mode(mode, reason)
-        return self.set_px4_mode(*target, reason=reason)
+            return super().set_mode(v, mode, reason)
+        return self.set_px4_mode(v, *target, reason=reason)
 
-    def _h_set_mode(self, msg, ch) -> None:
+    def set_mode_message(self, v: Vehicle, msg, ch: Channel) -> None:
         """PX4 turns SET_MODE into a DO_SET_MODE vehicle command and acks that (command 176)."""
         ok = False
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             cm = msg.custom_mode
-            ok = self.set_px4_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+            ok = self.set_px4_mode(v, (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
         ch.send(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE,
                                               ACCEPTED if ok else TEMP_REJECTED, 0, 0,
                                               msg.get_srcSystem(), msg.get_srcComponent()))
 
-    def _c_do_set_mode(self, p, frame, ch) -> int:
+    def do_set_mode(self, v: Vehicle, p: tuple) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return FAILED
-        return ACCEPTED if self.set_px4_mode(_i(p[1]), _i(p[2])) else TEMP_REJECTED
+        return ACCEPTED if self.set_px4_mode(v, _i(p[1]), _i(p[2])) else TEMP_REJECTED
 
-    def _prearm_failure(self) -> str:
-        if self.t - self.t_boot < min(2.0, self.cfg.boot_s):
+    # ------------------------------------------------------------------ arming, takeoff
+    def prearm_failure(self, v: Vehicle) -> str:
+        if v.t - v.t_boot < min(2.0, v.cfg.boot_s):
             return "Preflight Fail: sensors not ready"
-        if self.px4_mode not in ARMABLE:
+        if self.mode not in ARMABLE:
             return "Arming denied: mode not armable"
-        if not self.ekf_ready:
+        if not v.ekf_ready:
             return "Preflight Fail: no valid position estimate"
         return ""
 
-    def _on_armed(self) -> None:
-        if self.px4_mode == (PX4_AUTO, MISSION):
-            self._auto_start()
-
-    # ------------------------------------------------------------------ commands
-    def _c_takeoff(self, p, frame, ch) -> int:
-        """PX4: NAV_TAKEOFF param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home."""
-        if not self.armed or not self.landed or not self.ekf_ready:
+    def takeoff(self, v: Vehicle, p: tuple) -> int:
+        """PX4: NAV_TAKEOFF param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home. No spool-up
+        wait; HOLD when the altitude is reached (``timers``)."""
+        if not v.armed or not v.landed or not v.ekf_ready:
             return FAILED
         alt = p[6]
-        rel = alt - self.home.alt_m if math.isfinite(alt) else self.px4["MIS_TAKEOFF_ALT"]
+        rel = alt - v.home.alt_m if math.isfinite(alt) else self.px4["MIS_TAKEOFF_ALT"]
         if rel <= 0:
             rel = self.px4["MIS_TAKEOFF_ALT"]
-        if not self.set_px4_mode(PX4_AUTO, TAKEOFF):
+        if not self.set_px4_mode(v, PX4_AUTO, TAKEOFF):
             return FAILED
-        self.climb_to = float(rel)
-        self.tgt = (self.n, self.e, -float(rel))
-        self.tgt_vel = None
-        self.landed = False
-        self.event(f"takeoff {rel:.1f}")
-        return ACCEPTED
-
-    def _c_do_set_actuator(self, p, frame, ch) -> int:
-        """DO_SET_ACTUATOR p1 (-1..1, NaN = unchanged) drives the pump output."""
-        v = p[0]
-        if math.isfinite(v):
-            ch = self.pump_servo
-            lo, hi = self._ranges[ch]
-            frac = (max(-1.0, min(1.0, v)) + 1.0) / 2.0
-            self.servo[ch] = int(round(lo + frac * (hi - lo)))
+        v.nav.takeoff(v.body.position, rel, v.t, spool_s=0.0)
+        v.landed = False
+        v.event(f"takeoff {rel:.1f}")
         return ACCEPTED
 
     # ------------------------------------------------------------------ offboard
-    def _accepts_setpoints(self) -> bool:
-        return self.px4_mode == (OFFBOARD, 0)
+    def accepts_setpoints(self, v: Vehicle) -> bool:
+        return self.mode == (OFFBOARD, 0)
 
-    def _record_setpoint(self) -> None:
-        self.setpoint_times.append(self.t)
-        self.last_setpoint_t = self.t
+    def setpoint_received(self, v: Vehicle) -> None:
+        self.setpoint_times.append(v.t)
+        self.last_setpoint_t = v.t
 
-    def _setpoints_streaming(self) -> bool:
+    def _setpoints_streaming(self, t: float) -> bool:
         """Setpoints arrive faster than OFFBOARD_MIN_HZ: the last one is fresher than 1/2 s and
         came less than 1/2 s after the one before. A single fresh setpoint counts as a stream
         starting: PX4's commander only checks that offboard_control_mode is fresh, and MAVSDK's
@@ -264,38 +251,38 @@ class Px4Vehicle(Vehicle):
         two-setpoint rule makes MAVSDK's Offboard.start() fail with COMMAND_DENIED)."""
         ts = self.setpoint_times
         period = 1.0 / OFFBOARD_MIN_HZ
-        if not ts or self.t - ts[-1] >= period:
+        if not ts or t - ts[-1] >= period:
             return False
         return len(ts) < 2 or ts[-1] - ts[-2] < period
 
-    def _h_set_position_target_local_ned(self, msg, ch) -> None:
-        self._record_setpoint()
-        super()._h_set_position_target_local_ned(msg, ch)
-
-    def _h_set_position_target_global_int(self, msg, ch) -> None:
-        self._record_setpoint()
-        super()._h_set_position_target_global_int(msg, ch)
-
-    def _timers(self) -> None:
-        super()._timers()
-        if self.px4_mode == (PX4_AUTO, TAKEOFF) and self.climb_to is not None and \
-                self.alt >= self.climb_to - 0.3:
-            self.climb_to = None
-            self.set_px4_mode(PX4_AUTO, HOLD, "takeoff complete")
-        if self.px4_mode == (OFFBOARD, 0) and self.last_setpoint_t is not None and \
-                self.t - self.last_setpoint_t > self.px4["COM_OF_LOSS_T"]:
-            self.text(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: offboard signal lost")
-            if self.landed or not self.set_px4_mode(PX4_AUTO, HOLD, "offboard lost"):
-                self.set_px4_mode(PX4_AUTO, PX4_LAND, "offboard lost")
-
-    def _sw_version(self) -> int:
-        return (1 << 24) | (15 << 16) | (0 << 8) | 255  # PX4 1.15.0 release
+    def timers(self, v: Vehicle) -> None:
+        climb_to = v.nav.climb_to
+        if self.mode == (PX4_AUTO, TAKEOFF) and climb_to is not None and \
+                v.alt >= climb_to - 0.3:
+            v.nav.takeoff_done()
+            self.set_px4_mode(v, PX4_AUTO, HOLD, "takeoff complete")
+        if self.mode == (OFFBOARD, 0) and self.last_setpoint_t is not None and \
+                v.t - self.last_setpoint_t > self.px4["COM_OF_LOSS_T"]:
+            v.text(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: offboard signal lost")
+            if v.landed or not self.set_px4_mode(v, PX4_AUTO, HOLD, "offboard lost"):
+                self.set_px4_mode(v, PX4_AUTO, PX4_LAND, "offboard lost")
 
 
-# handlers are looked up by method name, so the overrides above are used without re-registering;
-# only commands the ArduPilot flavour does not know are added
-Px4Vehicle._commands = dict(Vehicle._commands)
-Px4Vehicle._commands[M.MAV_CMD_DO_SET_ACTUATOR] = "_c_do_set_actuator"
-del Px4Vehicle._commands[M.MAV_CMD_DO_SPRAYER]  # PX4 has no sprayer command: UNSUPPORTED
-# PX4 ignores the deprecated REQUEST_DATA_STREAM (streams are SET_MESSAGE_INTERVAL only)
-Px4Vehicle._handlers = {k: v for k, v in Vehicle._handlers.items() if k != "REQUEST_DATA_STREAM"}
+def do_set_actuator(v: Vehicle, p: tuple, frame: int | None, ch: Channel) -> int:
+    """DO_SET_ACTUATOR p1 (-1..1, NaN = unchanged) drives the pump output."""
+    value = p[0]
+    if math.isfinite(value):
+        v.outputs.set_fraction(v.outputs.pump, (max(-1.0, min(1.0, value)) + 1.0) / 2.0)
+    return ACCEPTED
+
+
+class Px4Vehicle(Vehicle):
+    """A Vehicle with the PX4 flavour (it overrides nothing; the PX4 state is readable here)."""
+
+    def __init__(self, cfg: VehicleConfig, t0: float = 0.0) -> None:
+        super().__init__(cfg, t0, flavour=Px4(cfg.system_id))
+
+    px4_mode = property(lambda s: s.flavour.mode)
+    px4 = property(lambda s: s.flavour.px4)
+    setpoint_times = property(lambda s: s.flavour.setpoint_times)
+    last_setpoint_t = property(lambda s: s.flavour.last_setpoint_t)

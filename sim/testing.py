@@ -8,8 +8,9 @@ from contextlib import contextmanager
 
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import mavutil  # imported there after MAVLINK20=1 is set
+from sim.channel import Channel
 from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.vehicle import Channel, Vehicle, VehicleConfig
+from sim.vehicle import Vehicle, VehicleConfig
 
 
 class Gcs:

@@ -97,7 +97,7 @@ class World:
             self._snap_file = open(self._snap_path, "wb")  # noqa: SIM115
         self._tank_setup()
         self.refill_s = float(mission.vehicles.refill_s)
-        self._full_l = [v.tank_l for v in vehicles]
+        self._full_l = [v.tank.level_l for v in vehicles]
         self._down_since: list[float | None] = [None] * len(vehicles)
 
     def _tank_setup(self) -> None:
@@ -105,11 +105,11 @@ class World:
         take each pump from the mission's output (vehicles.pump_servo), whatever its function."""
         vm = self.mission.vehicles
         for v in self.vehicles:
-            v.pump_servo = int(vm.pump_servo)
+            v.outputs.pump = int(vm.pump_servo)
             if self.max_rate > 0 and "SIM_PUMP_LPS" in v.params:
                 litres = vm.payload / self.max_rate * self.ts * v.params["SIM_PUMP_LPS"]
                 v.params.set("SIM_TANK_L", litres)
-                v.tank_l = v.params["SIM_TANK_L"]
+                v.tank.fill(v.params["SIM_TANK_L"])
 
     # ------------------------------------------------------------------ geometry
     def vehicle_xy_m(self, i: int, v: Vehicle) -> tuple[float, float]:
@@ -142,14 +142,14 @@ class World:
         start point once it has waited there vehicles.refill_s (logged as an event)."""
         for i, v in enumerate(self.vehicles):
             home = np.hypot(v.n, v.e) <= 3.0
-            if v.armed or not v.landed or not home or v.tank_l >= self._full_l[i]:
+            if v.armed or not v.landed or not home or v.tank.level_l >= self._full_l[i]:
                 self._down_since[i] = None
                 continue
             if self._down_since[i] is None:
                 self._down_since[i] = t_s
             elif t_s - self._down_since[i] >= self.refill_s:
-                v.tank_l = self._full_l[i]
-                v.event(f"tank refilled ({v.tank_l:.3g} l)")
+                v.tank.fill(self._full_l[i])
+                v.event(f"tank refilled ({v.tank.level_l:.3g} l)")
                 self._down_since[i] = None
 
     def _positions_m(self) -> np.ndarray:
