@@ -24,6 +24,7 @@ from pathlib import Path
 
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
+from sim import framing
 from sim.channel import Channel
 from sim.clock import SimClock
 from sim.physics import PHYSICS_DT
@@ -112,13 +113,15 @@ class TcpChannel(Channel, asyncio.Protocol):
             # one replay table per vehicle across its clients (as ArduPilot shares it), so a frame
             # captured on one connection cannot be replayed on another
             self.mav.signing.stream_timestamps = emu.signing_streams.setdefault(vehicle.sysid, {})
-        self.parser = FrameParser(self.mav)
+        self.parser = FrameParser(framing.Decoder(self.mav))  # the hot frames at C speed
+        self._encoder = framing.Encoder(self.mav)
         self.transport: asyncio.Transport | None = None
         self.closed = False
         self.counters: Counter = Counter()
         self._rx_count = 0
         self._stale_armed = False
         self._rx = bytearray()  # received, not yet parsed (see data_received)
+        self._tx = bytearray()  # frames packed since the last flush (one socket write each)
         self._draining = False
         self._paused = False
         self.tlog = None
@@ -184,6 +187,7 @@ class TcpChannel(Channel, asyncio.Protocol):
             return
         for m in msgs:
             self._deliver(m)
+        self.flush()  # the replies (ACKs, values) in one write
 
     def _check_stale(self, rx_count: int) -> None:
         """A partial frame with no new bytes for STALE_PARTIAL_S: drop its marker, rescan."""
@@ -193,6 +197,7 @@ class TcpChannel(Channel, asyncio.Protocol):
         if rx_count == self._rx_count and self.parser.pending:
             for m in self.parser.resync():
                 self._deliver(m)
+            self.flush()
         if self.parser.pending:
             self._stale_armed = True
             self.emu.loop.call_later(STALE_PARTIAL_S, self._check_stale, self._rx_count)
@@ -216,10 +221,11 @@ class TcpChannel(Channel, asyncio.Protocol):
     def send(self, msg: object) -> None:
         if self.closed or msg is None:
             return
-        self.mav.send(msg)
+        self._encoder.send(msg)
 
     def write(self, buf: bytes) -> None:
-        """Called by the MAVLink encoder with one packed frame."""
+        """Called by the MAVLink encoder with one packed frame: queued for ``flush`` (the end of
+        the tick or of a batch of received messages), so a tick costs one socket write per client."""
         tr = self.transport
         if tr is None or tr.is_closing():
             return
@@ -227,7 +233,7 @@ class TcpChannel(Channel, asyncio.Protocol):
         if emu.cfg.drop and emu.rng.random() < emu.cfg.drop:
             self.counters["dropped_out"] += 1
             return
-        if tr.get_write_buffer_size() > MAX_WRITE_BUFFER:
+        if tr.get_write_buffer_size() + len(self._tx) > MAX_WRITE_BUFFER:
             self.counters["overflow"] += 1  # a client that does not read: drop, do not grow
             return
         if self.tlog is not None:
@@ -235,7 +241,15 @@ class TcpChannel(Channel, asyncio.Protocol):
         if emu.latency_s > 0:
             emu.loop.call_later(emu.latency_s, self._write_now, bytes(buf))
         else:
-            tr.write(buf)
+            self._tx += buf
+
+    def flush(self) -> None:
+        """Write the queued frames (one syscall for all of them)."""
+        if self._tx:
+            tr = self.transport
+            if tr is not None and not tr.is_closing():
+                tr.write(bytes(self._tx))
+            self._tx.clear()
 
     def _write_now(self, buf: bytes) -> None:
         tr = self.transport
@@ -379,6 +393,7 @@ class Emulator:
                     ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
                 except Exception as exc:
                     self.record_error("telemetry", exc)
+                ch.flush()  # everything this tick sent the client, broadcasts too
         if self.log is not None:
             try:
                 self.log.update(t)
