@@ -101,6 +101,8 @@ class Vehicle:
         self.flavour = flavour if flavour is not None else ArduPilot()
         self.origin = cfg.home  # the EKF origin: LOCAL_NED (0, 0, 0); never moves
         self.frame = LocalFrame(self.origin)  # conversions around it
+        self._geo_key: tuple[float, float, float] | None = None
+        self._geo = (0.0, 0.0, 0.0)
         self.home = cfg.home  # RTL target, HOME_POSITION, relative altitudes; DO_SET_HOME moves it
         self.home_ned = (0.0, 0.0, 0.0)  # home in the origin's NED frame
         self.params = ParamTable(ardupilot_specs(self.sysid))
@@ -216,9 +218,14 @@ class Vehicle:
         return self.home_ned[2] - self.body.d
 
     def geodetic(self) -> tuple[float, float, float]:
-        """(lat_deg, lon_deg, alt_m AMSL) of the vehicle."""
+        """(lat_deg, lon_deg, alt_m AMSL) of the vehicle (kept while it has not moved: the
+        position messages of one tick, and of every client, share one conversion)."""
         b = self.body
-        return self.frame.to_geodetic(b.e, b.n, -b.d)
+        key = (b.n, b.e, b.d)
+        if key != self._geo_key:
+            self._geo_key = key
+            self._geo = self.frame.to_geodetic(b.e, b.n, -b.d)
+        return self._geo
 
     def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]:
         """NED (origin frame) of a point given with its altitude above home."""
