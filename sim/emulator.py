@@ -393,7 +393,10 @@ class Emulator:
                     ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
                 except Exception as exc:
                     self.record_error("telemetry", exc)
-                ch.flush()  # everything this tick sent the client, broadcasts too
+                try:
+                    ch.flush()  # everything this tick sent the client, broadcasts too
+                except Exception as exc:
+                    self.record_error("flush", exc)
         if self.log is not None:
             try:
                 self.log.update(t)

@@ -32,7 +32,7 @@ class Sprayer:
         """DO_SPRAYER on/off (AC_Sprayer::run): on only permits spraying."""
         self.active = allowed
         if not allowed:
-            self.spraying = False
+            self.spraying = self.running = False
 
     def update(self, t: float, ground_speed_m_s: float, armed: bool = True) -> float:
         """The pump fraction (0..1) commanded now (0.0 while off). While it is not

@@ -720,14 +720,16 @@ class Vehicle:
         (the mission's vehicles.pump_servo, whatever function that output has)."""
         if self.armed:
             self.battery.update(dt, self.landed, self.body.ground_speed)
-        sprayer = self.sprayer
-        frac = sprayer.update(self.t, self.body.ground_speed, self.armed)
-        if sprayer.running:  # AC_Sprayer drives its outputs (pump and spinner)
-            self.outputs.sprayer(frac if sprayer.spraying else None)
-        out = self.outputs
-        flow, emptied = self.tank.draw(out.fraction(out.pump), self.params.used["SIM_PUMP_LPS"],
-                                       dt)
-        self.spray_fraction = flow
+        sprayer, out = self.sprayer, self.outputs
+        if sprayer.active:  # DO_SPRAYER on
+            frac = sprayer.update(self.t, self.body.ground_speed, self.armed)
+            if sprayer.running:  # AC_Sprayer drives its outputs (pump and spinner)
+                out.sprayer(frac if sprayer.spraying else None)
+        pump = out.fraction(out.pump)
+        if pump <= 0.0:
+            self.spray_fraction = 0.0
+            return
+        self.spray_fraction, emptied = self.tank.draw(pump, self.params.used["SIM_PUMP_LPS"], dt)
         if emptied:
             self.text(M.MAV_SEVERITY_WARNING, "Sprayer: tank empty")  # the pump runs dry
 
@@ -739,12 +741,12 @@ class Vehicle:
             self.home_sent = True  # SITL: origin and home are set ~20 s into its 41 s boot
             self.broadcast(self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
             self.broadcast(self.build(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
-        self.unsolicited.update(self)
-        # auto-disarm on the ground
-        delay = self.params["DISARM_DELAY"] if "DISARM_DELAY" in self.params else 10
-        if self.armed and self.landed and self.nav.climb_to is None and delay > 0 and \
-                self.t - max(self.arm_t, self.ground_since) >= delay:
-            self.disarm(why="auto")
+        if self.t >= self.unsolicited.next_t:
+            self.unsolicited.update(self)
+        if self.armed and self.landed and self.nav.climb_to is None:  # auto-disarm on the ground
+            delay = self.params.values.get("DISARM_DELAY", 10)
+            if delay > 0 and self.t - max(self.arm_t, self.ground_since) >= delay:
+                self.disarm(why="auto")
         self._failsafes()
         self.flavour.timers(self)
 
