@@ -85,8 +85,12 @@ class Navigator:
         self.tgt_ff = None
         self.climb_to = None
 
-    def go_to(self, pos: Vec3, here: Vec3, t: float, ff: Vec3 | None = None) -> None:
-        """A position target (with an optional velocity feed-forward that moves it on)."""
+    def go_to(self, pos: Vec3, here: Vec3, t: float, ff: Vec3 | None = None,
+              yaw: float | None = None) -> None:
+        """A position target (with an optional velocity feed-forward that moves it on, and an
+        explicit heading: None faces the travel). It replaces a takeoff's climb target."""
+        self.climb_to = None
+        self.yaw_target = yaw
         self.tgt = pos
         self.tgt_vel = None
         self.tgt_ff = ff
@@ -95,16 +99,13 @@ class Navigator:
         if math.hypot(dn, de) > FACE_TARGET_M:  # face the destination (WP_YAW_BEHAVIOR 2)
             self.yaw_track = math.atan2(de, dn)
 
-    def fly_velocity(self, vel: Vec3, t: float) -> None:
+    def fly_velocity(self, vel: Vec3, t: float, yaw: float | None = None) -> None:
         """A velocity command, kept until GUID_TIMEOUT without a new one."""
+        self.yaw_target = yaw
         self.tgt_vel = vel
         self.tgt_ff = None
         self.tgt_vel_t = t
         self.yaw_track = None
-
-    def face(self, yaw: float | None) -> None:
-        """An explicit heading from a setpoint (None: face the travel)."""
-        self.yaw_target = yaw
 
     def reposition(self, pos: Vec3) -> None:
         """DO_REPOSITION: a new position target, any velocity command dropped."""

@@ -388,11 +388,9 @@ class Vehicle:
                 self.event("takeoff cancelled by a setpoint")
                 self.stats.ignored["setpoint_during_spool_up"] += 1
                 return
-            nav.go_to(sp.pos, here, self.t, ff=sp.vel)
-            nav.takeoff_done()  # a new setpoint replaces the takeoff target
+            nav.go_to(sp.pos, here, self.t, ff=sp.vel, yaw=sp.yaw)
         else:
-            nav.fly_velocity(sp.vel, self.t)
-        nav.face(sp.yaw)
+            nav.fly_velocity(sp.vel, self.t, yaw=sp.yaw)
         self.stats.handled["setpoint"] += 1
 
     def _guided_stop(self, why: str) -> None:
