@@ -13,6 +13,7 @@ drone ACKs a command within 1 s.
 Prints a table, then the largest N held and the emulator's CPU per drone.
 
     python bench/emulator.py [--speedup 10] [--counts 8,16,32,48,64] [--seconds 5]
+    python bench/emulator.py --counts 32 --profile emu.prof   # the emulator under cProfile
 """
 
 from __future__ import annotations
@@ -166,9 +167,11 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
             "airborne": airborne}
 
 
-def measure(n: int, speedup: float, seconds: float, fly: bool = True) -> dict:
-    proc = subprocess.Popen([sys.executable, "-m", "sim", "--vehicles", str(n), "--speedup",
-                             str(speedup), "--base-port", "0", "--boot-s", "5"],
+def measure(n: int, speedup: float, seconds: float, fly: bool = True,
+            profile: str | None = None) -> dict:
+    prof = ["-m", "cProfile", "-o", profile] if profile else []  # written when it exits
+    proc = subprocess.Popen([sys.executable, *prof, "-m", "sim", "--vehicles", str(n),
+                             "--speedup", str(speedup), "--base-port", "0", "--boot-s", "5"],
                             stdout=subprocess.PIPE, text=True)
     try:
         ports = [int(proc.stdout.readline().rsplit(":", 1)[1]) for _ in range(n)]
@@ -191,8 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--counts", default="4,8,16,24,32,48,64")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--idle", action="store_true", help="drones stay on the ground (no flight)")
+    ap.add_argument("--profile", metavar="FILE", help="run the emulator under cProfile, stats to "
+                    "FILE (one count only; the profiler slows it, so 'held' does not apply)")
     a = ap.parse_args(argv)
     counts = [int(c) for c in a.counts.split(",")]
+    if a.profile and len(counts) != 1:
+        ap.error(f"--profile {a.profile}: give one drone count (--counts N)")
     state = "idle" if a.idle else "flying"
     print(f"speedup {a.speedup:g}x; {state}; per drone: 2 streams x {TELEMETRY_HZ:g} Hz, setpoints "
           f"{SETPOINT_HZ:g} Hz (simulated); {os.cpu_count()} cores")
@@ -200,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'setpt Hz':>8} {'acked':>6} {'flying':>6} {'emu CPU':>8} {'CPU/drone':>9}")
     best, best_res = 0, None
     for n in counts:
-        r = measure(n, a.speedup, a.seconds, fly=not a.idle)
+        r = measure(n, a.speedup, a.seconds, fly=not a.idle, profile=a.profile)
         print(f"{n:>4} {'yes' if r['held'] else 'NO':>5} {r['rate_min']:>12.2f} "
               f"{r['rate_mean']:>6.2f} {r['gap_max']:>9.2f} {r['setpoint_rate']:>8.2f} "
               f"{r['acked']:>6} {r['airborne']:>6} "
