@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from collections.abc import Callable
 
     from sim.channel import Channel
-    from sim.vehicle import Vehicle
+    from sim.view import VehicleView
 
 DEFAULT_TAKEOFF_ALT_M = 2.5  # NAV_TAKEOFF with a NaN altitude
 
@@ -48,7 +48,7 @@ class ArduPilot:
     ignored_messages: frozenset[str] = frozenset()
     initial_mode: Mode = 0  # STABILIZE
 
-    def bind(self, v: Vehicle) -> None:
+    def bind(self, v: VehicleView) -> None:
         """Called once the vehicle is built."""
 
     def commands(self) -> dict[int, Callable | None]:
@@ -57,10 +57,10 @@ class ArduPilot:
         return {}
 
     # ------------------------------------------------------------------ modes
-    def custom_mode(self, v: Vehicle) -> int:
+    def custom_mode(self, v: VehicleView) -> int:
         return v.mode
 
-    def set_mode(self, v: Vehicle, mode: Mode, reason: str = "") -> bool:
+    def set_mode(self, v: VehicleView, mode: Mode, reason: str = "") -> bool:
         """Copter::set_mode: refused (with ArduCopter's text) when unknown, when it needs a
         position before the estimate, AUTO without a mission."""
         if mode not in MODE_NAMES:
@@ -77,20 +77,20 @@ class ArduPilot:
             v.enter_mode(mode, reason)
         return True
 
-    def set_mode_message(self, v: Vehicle, msg, ch: Channel) -> None:
+    def set_mode_message(self, v: VehicleView, msg, ch: Channel) -> None:
         """SET_MODE (the message): ArduCopter 4.7 changes mode and sends no COMMAND_ACK (only
         MAV_CMD_DO_SET_MODE is acked); the client sees the change in the HEARTBEAT that
         the mode change sends at once."""
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             v.set_mode(msg.custom_mode)
 
-    def do_set_mode(self, v: Vehicle, p: tuple) -> int:
+    def do_set_mode(self, v: VehicleView, p: tuple) -> int:
         if _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return ACCEPTED if v.set_mode(_i(p[1])) else FAILED
         return UNSUPPORTED
 
     # ------------------------------------------------------------------ arming, takeoff
-    def prearm_failure(self, v: Vehicle) -> str:
+    def prearm_failure(self, v: VehicleView) -> str:
         """Why arming fails now ('' if it may): the checks ArduCopter runs on an arm command,
         reported with its "Arm: " prefix (SITL: every mode fails until the EKF is ready)."""
         if not home_known(v):
@@ -105,7 +105,7 @@ class ArduPilot:
             return "PreArm: Vehicle breaching fence"
         return ""
 
-    def takeoff(self, v: Vehicle, p: tuple) -> int:
+    def takeoff(self, v: VehicleView, p: tuple) -> int:
         """NAV_TAKEOFF: GUIDED, armed, on the ground, after the estimate (and not in a GUIDED
         entered before it: the SITL quirk); param7 is the altitude above home."""
         alt = p[6]
@@ -120,32 +120,32 @@ class ArduPilot:
         return ACCEPTED
 
     # ------------------------------------------------------------------ GUIDED, timers
-    def accepts_setpoints(self, v: Vehicle) -> bool:
+    def accepts_setpoints(self, v: VehicleView) -> bool:
         return v.mode == GUIDED
 
-    def setpoint_received(self, v: Vehicle) -> None:
+    def setpoint_received(self, v: VehicleView) -> None:
         """Every position-target message, accepted or not."""
 
-    def gcs_heartbeat(self, v: Vehicle, msg) -> None:
+    def gcs_heartbeat(self, v: VehicleView, msg) -> None:
         """A HEARTBEAT from a client: one of any type from MAV_GCS_SYSID feeds the GCS
         failsafe (ArduPilot only looks at the system id)."""
         if msg.get_srcSystem() == int(v.params["MAV_GCS_SYSID"]):
             v.gcs_seen()
 
-    def attach(self, v: Vehicle, ch: Channel) -> None:
+    def attach(self, v: VehicleView, ch: Channel) -> None:
         """A new client (ArduPilot streams nothing until asked)."""
 
-    def timers(self, v: Vehicle) -> None:
+    def timers(self, v: VehicleView) -> None:
         """Per physics step, after the vehicle's own timers."""
 
     # ------------------------------------------------------------------ parameters
-    def param_count(self, v: Vehicle) -> int:
+    def param_count(self, v: VehicleView) -> int:
         return len(v.params)
 
-    def param_values(self, v: Vehicle, start: int, stop: int) -> list:
+    def param_values(self, v: VehicleView, start: int, stop: int) -> list:
         return [v.params.param_value(n) for n in v.params.names[start:stop]]
 
-    def param_read(self, v: Vehicle, msg, ch: Channel) -> None:
+    def param_read(self, v: VehicleView, msg, ch: Channel) -> None:
         if msg.param_index >= 0:  # by index; -1 means by name
             if msg.param_index < len(v.params):
                 ch.send(v.params.param_value(v.params.names[msg.param_index]))
@@ -156,7 +156,7 @@ class ArduPilot:
         else:
             v.stats.ignored["param_read:" + name] += 1
 
-    def param_set(self, v: Vehicle, msg, ch: Channel) -> None:
+    def param_set(self, v: VehicleView, msg, ch: Channel) -> None:
         """Stored as sent; ArduPilot stays silent on unknown names."""
         name = param_name(msg.param_id)
         if v.params.set(name, msg.param_value, clamp=False) is None:

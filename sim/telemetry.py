@@ -14,7 +14,7 @@ from cropduster.geo import degE7
 from sim.consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, M
 
 if TYPE_CHECKING:
-    from sim.vehicle import Vehicle
+    from sim.view import VehicleView
 
 EKF_READY_FLAGS = 0x33F
 HOME_AT = 20.0 / 41.0  # fraction of the boot after which home is known (SITL: 20 s of 41)
@@ -28,7 +28,7 @@ BOOT_PARAMS = tuple(  # the calibration values SITL announces while it boots (32
 GUIDED_FLAG_MODES = frozenset({GUIDED, AUTO, LOITER, RTL, LAND, BRAKE})
 
 
-def heartbeat(v: Vehicle) -> object:
+def heartbeat(v: VehicleView) -> object:
     """ArduCopter's HEARTBEAT: MANUAL_INPUT_ENABLED always (stick override), GUIDED_ENABLED
     in the auto modes; system_status BOOT, CRITICAL on any failsafe, STANDBY while landed,
     else ACTIVE (GCS_MAVLINK_Copter::vehicle_system_status)."""
@@ -50,16 +50,16 @@ def heartbeat(v: Vehicle) -> object:
                                        v.flavour.custom_mode(v), status, 3)
 
 
-def home_known(v: Vehicle) -> bool:
+def home_known(v: VehicleView) -> bool:
     """Home (and the EKF origin) set: SITL does it ~20 s into its ~41 s boot."""
     return v.t - v.t_boot >= HOME_AT * v.cfg.boot_s
 
 
-def boot_ms(v: Vehicle) -> int:
+def boot_ms(v: VehicleView) -> int:
     return int((v.t - v.t_boot) * 1000) & 0xFFFFFFFF
 
 
-def sys_status(v: Vehicle):
+def sys_status(v: VehicleView):
     sensors = 0x3FFFFF if v.ekf_ready else 0x1F
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     health = sensors | (prearm if v.armed or not v.prearm_failure() else 0)
@@ -70,7 +70,7 @@ def sys_status(v: Vehicle):
                                         int(bat.remaining_pct()), 0, 0, 0, 0, 0, 0)
 
 
-def gps_raw_int(v: Vehicle):
+def gps_raw_int(v: VehicleView):
     lat, lon, alt = v.geodetic()
     b = v.body
     fix = 3 if v.t - v.t_boot >= 0.5 * v.cfg.boot_s else 1
@@ -81,21 +81,21 @@ def gps_raw_int(v: Vehicle):
                                          12 if fix == 3 else 4)
 
 
-def attitude(v: Vehicle):
+def attitude(v: VehicleView):
     # small tilt in the direction of acceleration is not modelled; level attitude, yaw only
     y = v.body.yaw
     return M.MAVLink_attitude_message(boot_ms(v), 0.0, 0.0, math.atan2(math.sin(y), math.cos(y)),
                                       0.0, 0.0, 0.0)
 
 
-def local_position_ned(v: Vehicle):
+def local_position_ned(v: VehicleView):
     if not v.ekf_ready:
         return None  # SITL sends no LOCAL_POSITION_NED before the position estimate
     b = v.body
     return M.MAVLink_local_position_ned_message(boot_ms(v), b.n, b.e, b.d, b.vn, b.ve, b.vd)
 
 
-def global_position_int(v: Vehicle):
+def global_position_int(v: VehicleView):
     lat, lon, alt = v.geodetic()
     b = v.body
     hdg = int(math.degrees(b.yaw) % 360 * 100)
@@ -104,7 +104,7 @@ def global_position_int(v: Vehicle):
         int(b.vn * 100), int(b.ve * 100), int(b.vd * 100), hdg)
 
 
-def servo_output_raw(v: Vehicle):
+def servo_output_raw(v: VehicleView):
     s = v.outputs.pwm
     motors = (1000 if not v.armed else 1150 if v.landed else 1500)
     mot = v.outputs.motor_chs
@@ -112,18 +112,18 @@ def servo_output_raw(v: Vehicle):
     return M.MAVLink_servo_output_raw_message(int((v.t - v.t_boot) * 1e6) & 0xFFFFFFFF, 0, *out)
 
 
-def mission_current(v: Vehicle):
+def mission_current(v: VehicleView):
     return v.auto.current_message()
 
 
-def vfr_hud(v: Vehicle):
+def vfr_hud(v: VehicleView):
     b = v.body
     gs = b.ground_speed
     return M.MAVLink_vfr_hud_message(gs, gs, int(math.degrees(b.yaw) % 360),
                                      0 if not v.armed else 50, v.geodetic()[2], -b.vd)
 
 
-def position_target_local_ned(v: Vehicle):
+def position_target_local_ned(v: VehicleView):
     nav = v.nav
     tn, te, td = nav.tgt
     vn, ve, vd = nav.tgt_vel or (0.0, 0.0, 0.0)
@@ -132,7 +132,7 @@ def position_target_local_ned(v: Vehicle):
         boot_ms(v), M.MAV_FRAME_LOCAL_NED, mask, tn, te, td, vn, ve, vd, 0, 0, 0, v.body.yaw, 0)
 
 
-def battery_status(v: Vehicle):
+def battery_status(v: VehicleView):
     bat = v.battery
     cells = [int(bat.voltage() * 1000 / 4)] * 4 + [65535] * 6
     return M.MAVLink_battery_status_message(
@@ -141,7 +141,7 @@ def battery_status(v: Vehicle):
         int(bat.remaining_pct()))
 
 
-def autopilot_version(v: Vehicle):
+def autopilot_version(v: VehicleView):
     caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
             | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -151,7 +151,7 @@ def autopilot_version(v: Vehicle):
         caps, v.flavour.sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid)
 
 
-def ekf_status_report(v: Vehicle):
+def ekf_status_report(v: VehicleView):
     if v.ekf_ready:
         flags, var = EKF_READY_FLAGS, 0.05
     elif v.t - v.t_boot < 0.3 * v.cfg.boot_s:
@@ -161,7 +161,7 @@ def ekf_status_report(v: Vehicle):
     return M.MAVLink_ekf_status_report_message(flags, var, var, var, var, 0.0)
 
 
-def gps_global_origin(v: Vehicle):
+def gps_global_origin(v: VehicleView):
     if not home_known(v):
         return None
     o = v.origin
@@ -169,7 +169,7 @@ def gps_global_origin(v: Vehicle):
                                                int(o.alt_m * 1000), 0)
 
 
-def home_position(v: Vehicle):
+def home_position(v: VehicleView):
     if not home_known(v):
         return None
     h = v.home
@@ -179,7 +179,7 @@ def home_position(v: Vehicle):
                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
 
 
-def extended_sys_state(v: Vehicle):
+def extended_sys_state(v: VehicleView):
     climb_to = v.nav.climb_to
     if v.landed:
         state = M.MAV_LANDED_STATE_ON_GROUND
@@ -192,7 +192,7 @@ def extended_sys_state(v: Vehicle):
     return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_MC, state)
 
 
-def system_time(v: Vehicle):
+def system_time(v: VehicleView):
     return M.MAVLink_system_time_message(int(time.time() * 1e6), boot_ms(v))
 
 
@@ -231,7 +231,7 @@ class Unsolicited:
         self.next_t = t
         self.k = 0
 
-    def update(self, v: Vehicle) -> None:
+    def update(self, v: VehicleView) -> None:
         if v.t < self.next_t:
             return
         up = v.t - v.t_boot

@@ -1,5 +1,6 @@
-"""The emulator's module layout: no import cycle among sim/ modules (module-level imports, the
-ones that run at import time), and every module opens with a docstring stating its job."""
+"""The emulator's module layout: no import cycle among sim/ modules (any import: at module level,
+for type checking only, or inside a function), and every module opens with a docstring stating
+its job."""
 
 from __future__ import annotations
 
@@ -9,10 +10,10 @@ from pathlib import Path
 SIM = Path(__file__).resolve().parents[1] / "sim"
 
 
-def _runtime_imports(tree: ast.Module) -> set[str]:
-    """sim modules imported at module level (not under ``if TYPE_CHECKING`` or in functions)."""
+def _imports(tree: ast.Module) -> set[str]:
+    """The sim modules a module imports, anywhere in it."""
     out: set[str] = set()
-    for node in tree.body:
+    for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             if node.module == "sim":
                 out.update(a.name for a in node.names)
@@ -25,7 +26,7 @@ def _runtime_imports(tree: ast.Module) -> set[str]:
 
 def _graph() -> dict[str, set[str]]:
     mods = {p.stem: p for p in SIM.glob("*.py")}
-    return {m: _runtime_imports(ast.parse(p.read_text())) & mods.keys() for m, p in mods.items()}
+    return {m: _imports(ast.parse(p.read_text())) & mods.keys() for m, p in mods.items()}
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str]:

@@ -1,0 +1,72 @@
+"""What a vehicle's face (sim/flavour.py, sim/px4.py) and its message builders (sim/telemetry.py)
+may read and call on it: a Protocol that sim/vehicle.py's Vehicle satisfies, so that those
+modules never import the vehicle (no import cycle, not even for type checking)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Protocol
+
+if TYPE_CHECKING:
+    from cropduster.geo import GeoOrigin
+    from sim.auto import Auto
+    from sim.battery import Battery
+    from sim.counters import BoundedCounter
+    from sim.fence import Fence
+    from sim.navigator import Navigator
+    from sim.outputs import Outputs
+    from sim.params import ParamTable
+    from sim.physics import Body
+    from sim.tank import Tank
+
+
+class VehicleConfigView(Protocol):
+    boot_s: float
+
+
+class StatsView(Protocol):
+    ignored: BoundedCounter
+
+
+class VehicleView(Protocol):
+    """The vehicle's state and the calls its face may make (see sim/vehicle.py)."""
+
+    sysid: int
+    cfg: VehicleConfigView
+    flavour: object
+    t: float
+    t_boot: float
+    mode: int
+    armed: bool
+    landed: bool
+    ekf_ready: bool
+    guided_early: bool
+    gcs_failsafe: bool
+    batt_failsafe: bool
+    fence_breached: bool
+    last_gcs_hb: float | None
+    origin: GeoOrigin
+    home: GeoOrigin
+    home_ned: tuple[float, float, float]
+    params: ParamTable
+    stats: StatsView
+    body: Body
+    nav: Navigator
+    outputs: Outputs
+    tank: Tank
+    battery: Battery
+    fence: Fence
+    auto: Auto
+
+    @property
+    def alt(self) -> float: ...
+    @property
+    def alt_above_home(self) -> float: ...
+    def geodetic(self) -> tuple[float, float, float]: ...
+    def prearm_failure(self) -> str: ...
+    def set_mode(self, mode: int, reason: str = "") -> bool: ...
+    def enter_mode(self, mode: int, reason: str = "") -> None: ...
+    def gcs_seen(self) -> None: ...
+    def param_changed(self, name: str) -> None: ...
+    def broadcast(self, msg: object) -> None: ...
+    def text(self, severity: int, s: str) -> None: ...
+    def event(self, s: str) -> None: ...
