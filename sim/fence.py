@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+from cropduster.geo import GeoOrigin
 from sim.consts import M
-from sim.geodesy import LocalFrame
 from sim.mission_proto import Item
 from sim.params import ParamTable
 from sim.physics import KP, sqrt_controller
@@ -37,12 +37,12 @@ def inside(n: float, e: float, poly: Polygon) -> bool:
 
 
 class Fence:
-    """FENCE_* in ``params``; polygons (NED metres in ``frame``, the EKF origin's) from the
+    """FENCE_* in ``params``; polygons (NED metres from ``origin``, the EKF origin) from the
     fence mission; positions are NED from the EKF origin, the circle is centred on home."""
 
-    def __init__(self, params: ParamTable, frame: LocalFrame) -> None:
+    def __init__(self, params: ParamTable, origin: GeoOrigin) -> None:
         self.params = params
-        self.frame = frame
+        self.origin = origin
         self.home_ned: Vec3 = (0.0, 0.0, 0.0)
         self.polygons: list[Polygon] = []
 
@@ -51,13 +51,13 @@ class Fence:
         polys: list[Polygon] = []
         cur: Polygon = []
         want = 0
-        f, alt0 = self.frame, self.frame.origin.alt_m
+        o = self.origin
         for it in items:
             if it.command != M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
                 continue
             if not cur:
                 want = int(it.param1)
-            e, n, _u = f.to_enu(it.x / 1e7, it.y / 1e7, alt0)
+            e, n, _u = o.to_enu(it.x / 1e7, it.y / 1e7, o.alt_m)
             cur.append((n, e))
             if len(cur) >= want:
                 if len(cur) >= 3:

@@ -41,7 +41,6 @@ from sim.consts import as_int as _i
 from sim.counters import BoundedCounter
 from sim.fence import FENCE_GIVE_UP_M, Fence
 from sim.flavour import ArduPilot
-from sim.geodesy import LocalFrame
 from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from sim.navigator import Navigator
 from sim.outputs import Outputs
@@ -100,7 +99,6 @@ class Vehicle:
         self.sysid = cfg.system_id
         self.flavour = flavour if flavour is not None else ArduPilot()
         self.origin = cfg.home  # the EKF origin: LOCAL_NED (0, 0, 0); never moves
-        self.frame = LocalFrame(self.origin)  # conversions around it
         self._geo_key: tuple[float, float, float] | None = None
         self._geo = (0.0, 0.0, 0.0)
         self.home = cfg.home  # RTL target, HOME_POSITION, relative altitudes; DO_SET_HOME moves it
@@ -118,7 +116,7 @@ class Vehicle:
         self.sprayer = Sprayer(self.params.values)
         self.tank = Tank(self.params.used.get("SIM_TANK_L", 0.0))
         self.battery = Battery(self.params.values)
-        self.fence = Fence(self.params, self.frame)
+        self.fence = Fence(self.params, self.origin)
         self.store = new_store()
         self.auto = Auto(self.store, self.nav)
         self.unsolicited = telemetry.Unsolicited(t0)
@@ -224,12 +222,12 @@ class Vehicle:
         key = (b.n, b.e, b.d)
         if key != self._geo_key:
             self._geo_key = key
-            self._geo = self.frame.to_geodetic(b.e, b.n, -b.d)
+            self._geo = self.origin.to_geodetic(b.e, b.n, -b.d)
         return self._geo
 
     def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]:
         """NED (origin frame) of a point given with its altitude above home."""
-        e, n, _u = self.frame.to_enu(lat, lon, self.origin.alt_m)
+        e, n, _u = self.origin.to_enu(lat, lon, self.origin.alt_m)
         return n, e, self.home_ned[2] - alt_rel
 
     def item_ned(self, it: Item) -> tuple[float, float, float]:
@@ -509,7 +507,7 @@ class Vehicle:
             return DENIED  # as SITL: an altitude a Location cannot hold is refused, home unchanged
         # home moves; the EKF origin (LOCAL_NED's zero) and the vehicle's local position do not
         self.home = GeoOrigin(lat, lon, alt)
-        e, n, u = self.frame.to_enu(lat, lon, alt)
+        e, n, u = self.origin.to_enu(lat, lon, alt)
         self.home_ned = (n, e, -u)
         self.fence.move_home(self.home_ned)
         self.home_sent = False
