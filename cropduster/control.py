@@ -59,6 +59,7 @@ from cropduster.guidance import (
     route_inside,
 )
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
+from cropduster.sampling import CoarseSampler
 from cropduster.scenario import build_grid
 from cropduster.sensors import Reading, ReadingBatch
 
@@ -93,6 +94,10 @@ class DensitySource(Protocol):
     def density(self) -> tuple[np.ndarray, np.ndarray]:
         """(points (k, 2) in metres, density at them (k,), model units)."""
 
+    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the CVT weighs: (points (c, 2) in metres, weights (c,)); may be coarser than
+        `density()` but keeps its total weight and first moment."""
+
 
 class ReadingsDensity:
     """The paper's density: the latest reading of every sensor, at the position it reported."""
@@ -126,12 +131,22 @@ class ReadingsDensity:
     def density(self) -> tuple[np.ndarray, np.ndarray]:
         return self._pos, self._val
 
+    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._pos, self._val  # the sensors themselves, as the paper
+
 
 class EstimatorDensity:
     """The fractional field model's estimate (cropduster.estimator.Estimator, which never sees
-    the mission's sources), sampled at the grid nodes inside the field polygon."""
+    the mission's sources), sampled at the grid nodes inside the field polygon.
 
-    def __init__(self, mission: Mission) -> None:
+    The CVT weighs it on fewer points (`coverage_density`): the node values summed per cell of
+    an adaptive quadtree (cropduster.sampling), split while a cell holds more than
+    1 / (`cell_points` x vehicles.count) of the total, and never larger than 1/8 of the drones'
+    spacing sqrt(field area / vehicles.count). So each drone's cell is resolved by ~64 points
+    or more wherever it is, Lloyd's cost grows with the drones, not with the model grid, and
+    the total weight and first moment are the dense nodes' exactly (tests/test_sampling.py)."""
+
+    def __init__(self, mission: Mission, *, cell_points: int = 64) -> None:
         try:
             from cropduster.estimator import Estimator
         except ImportError:
@@ -143,13 +158,26 @@ class EstimatorDensity:
         xy = np.asarray(mission.field.to_metres(xy_model), dtype=float)
         self._inside = np.asarray(mission.field.contains_m(xy), dtype=bool)
         self._pts = xy[self._inside]
+        cell = min(grid.hx, grid.hy)  # level 0: one node per cell
+        n = max(1, int(mission.vehicles.count))
+        spacing = math.sqrt(mission.field.polygon.area / n) / float(mission.field.scale_m)
+        levels = max(0, int(math.floor(math.log2(spacing / 8.0 / cell))))
+        self._coarse = CoarseSampler(
+            xy_model[self._inside], cell, levels, origin=(-0.5 * cell, -0.5 * cell),
+            max_fraction=1.0 / (cell_points * n))
+        self._to_m = mission.field.to_metres  # affine: centroids map to centroids
 
     def update(self, t_s: float, readings: Sequence[Reading],
                sprays: Sequence[Spray] = ()) -> None:
-        self.estimator.update(t_s, list(readings), sprays=tuple(sprays))
+        batch = readings if isinstance(readings, ReadingBatch) else list(readings)  # arrays kept
+        self.estimator.update(t_s, batch, sprays=tuple(sprays))
 
     def density(self) -> tuple[np.ndarray, np.ndarray]:
         return self._pts, np.ravel(self.estimator.mean)[self._inside]
+
+    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
+        pts, w = self._coarse.sample(np.ravel(self.estimator.mean)[self._inside])
+        return np.asarray(self._to_m(pts), dtype=float).reshape(-1, 2), w
 
 
 def make_density(mission: Mission) -> DensitySource:
@@ -378,10 +406,9 @@ class Controller:
     def _context(self, t: float, pos_model: np.ndarray, payload: np.ndarray) -> SprayContext:
         pts_m, vals = self.density.density()
         pts = self._to_model(pts_m)
-        d = np.sum((pts[:, None, :] - pos_model[None, :, :]) ** 2, axis=2)
         return SprayContext(
             t=t, dt=self.dt, positions=pos_model, sensor_positions=pts, readings=vals,
-            assignment=np.argmin(d, axis=1), payload_left=payload.copy(),
+            assignment=coverage.nearest(pts, pos_model), payload_left=payload.copy(),
             max_rate=self.max_rate, footprint_radius=self.radius_model, extras=self._extras)
 
     # -------------------------------------------------------------- state machine
@@ -502,7 +529,7 @@ class Controller:
     def _goal_update(self, t: float, obs: Observations, members: np.ndarray) -> GoalUpdate:
         pos = obs.positions_m
         if self.plan.routes is None:
-            pts, w = self.density.density()
+            pts, w = self.density.coverage_density()
             goals = self.goals.copy()
             read = np.zeros(self.n, dtype=int)
             if len(pts) and members.any():

@@ -47,6 +47,7 @@ __all__ = [
     "DistributedResult",
     "DistributedCoverage",
     "lloyd",
+    "nearest",
     "cell_centroids",
     "voronoi_cells",
     "distributed_update",
@@ -109,26 +110,37 @@ def _problem(
 
 
 # ----------------------------------------------------------------------------- building blocks
-def _nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
-    """Index of the nearest generator of each point; ties to the lower index.
+_BRUTE = 32  # up to this many generators a dense (points x generators) pass beats a k-d tree
 
-    cKDTree proposes the few nearest candidates, the exact squared distances decide."""
-    n = len(generators)
-    if len(points) == 0:
-        return np.zeros(0, dtype=int)
-    if n == 1:
-        return np.zeros(len(points), dtype=int)
-    k = min(n, 3)
-    _, cand = cKDTree(generators).query(points, k=k)
+
+def _assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the nearest generator of each point (ties to the lower index) and the squared
+    distance to it. Few generators: every distance, in one pass (argmin keeps the first of
+    equals). Many: cKDTree proposes the few nearest candidates, the exact distances decide."""
+    n, m = len(generators), len(points)
+    if m == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    if n <= _BRUTE:
+        dx = points[:, 0:1] - generators[:, 0]
+        dy = points[:, 1:2] - generators[:, 1]
+        d2 = dx * dx + dy * dy
+        a = np.argmin(d2, axis=1) if n > 1 else np.zeros(m, dtype=int)
+        return a, d2[np.arange(m), a]
+    _, cand = cKDTree(generators).query(points, k=3)
     cand = np.sort(cand, axis=1)  # lower index first, so argmin breaks ties towards it
     diff = points[:, None, :] - generators[cand]
     d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
-    return cand[np.arange(len(points)), np.argmin(d2, axis=1)]
+    k = np.argmin(d2, axis=1)
+    rows = np.arange(m)
+    return cand[rows, k], d2[rows, k]
 
 
-def _energy(points: np.ndarray, weights: np.ndarray, generators: np.ndarray, assignment: np.ndarray) -> float:
-    d = points - generators[assignment]
-    return float(np.sum(weights * (d[:, 0] ** 2 + d[:, 1] ** 2)))
+def nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
+    """Index of the nearest generator of each point (k, 2) -> (k,); ties to the lower index."""
+    return _assign(np.asarray(points, dtype=float), np.asarray(generators, dtype=float))[0]
+
+
+_nearest = nearest
 
 
 def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
@@ -149,6 +161,16 @@ def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
     return q
 
 
+def _all_inside(g: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
+    """_inside for every row of g (one vectorised covers test; only the outside ones move)."""
+    if region is None or len(g) == 0:
+        return g
+    out = g.copy()
+    for i in np.flatnonzero(~shapely.covers(region, shapely.points(g))):
+        out[i] = _inside(g[i], region, size)
+    return out
+
+
 def _centroids(
     points: np.ndarray,
     weights: np.ndarray,
@@ -166,8 +188,7 @@ def _centroids(
     has = mass > 0
     out[has, 0] = sx[has] / mass[has]
     out[has, 1] = sy[has] / mass[has]
-    for i in np.flatnonzero(has):
-        out[i] = _inside(out[i], region, size)
+    out[has] = _all_inside(out[has], region, size)
     return out
 
 
@@ -254,16 +275,16 @@ def _iterate(
         raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
     if not (np.isfinite(tol) and tol >= 0):
         raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
-    g = np.array([_inside(p, region, size) for p in g]).reshape(-1, 2)
-    assignment = _nearest(pts, g)
-    energy = [_energy(pts, w, g, assignment)]
+    g = _all_inside(np.array(g, dtype=float).reshape(-1, 2), region, size)
+    assignment, d2 = _assign(pts, g)
+    energy = [float(np.sum(w * d2))]
     iterations, converged = 0, False
     while iterations < max_iter:
         new = np.array(update(g, assignment), dtype=float)
         step = float(np.max(np.hypot(*(new - g).T)))
         g = new
-        assignment = _nearest(pts, g)
-        energy.append(_energy(pts, w, g, assignment))
+        assignment, d2 = _assign(pts, g)
+        energy.append(float(np.sum(w * d2)))
         iterations += 1
         if step <= tol * size:
             converged = True
