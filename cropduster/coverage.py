@@ -28,11 +28,13 @@ Inputs are never mutated.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from numba import njit
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from shapely.geometry import Point, Polygon
 from shapely.ops import nearest_points
@@ -193,20 +195,19 @@ def _centroids(
 
 
 def _clip(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
-    """Sutherland-Hodgman: the part of a convex polygon (k, 2) with a . x <= b."""
+    """Sutherland-Hodgman: the part of a convex polygon (k, 2) with a . x <= b. Per edge p -> q,
+    in order: p if it is inside, then the crossing point if the edge crosses the line."""
     if len(poly) == 0:
         return poly
     s = poly @ a - b
-    out = []
-    k = len(poly)
-    for idx in range(k):
-        p, q = poly[idx], poly[(idx + 1) % k]
-        sp, sq = s[idx], s[(idx + 1) % k]
-        if sp <= 0:
-            out.append(p)
-        if (sp < 0 < sq) or (sq < 0 < sp):
-            out.append(p + (q - p) * (sp / (sp - sq)))
-    return np.array(out).reshape(-1, 2)
+    if s.max() <= 0:  # the half-plane holds the whole polygon (a far drone)
+        return poly
+    q, sq = np.roll(poly, -1, axis=0), np.roll(s, -1)
+    cross = ((s < 0) & (0 < sq)) | ((sq < 0) & (0 < s))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hit = poly + (q - poly) * (s / (s - sq))[:, None]
+    both = np.stack([poly, hit], axis=1).reshape(-1, 2)  # p_0, x_0, p_1, x_1, ...
+    return both[np.column_stack([s <= 0, cross]).ravel()]
 
 
 def voronoi_cells(
@@ -393,13 +394,49 @@ def _local_cell(
     mine = seen[known[_nearest(pts[seen], g[known])] == i] if len(seen) else seen
     if rule == "paper":
         return seen, mine, float(np.max(d_s[mine])) if len(mine) else np.inf
-    poly = hull
-    for j in known:
-        if j != i and not np.array_equal(g[j], g[i]):
-            a = g[j] - g[i]
-            poly = _clip(poly, a, 0.5 * (g[j] @ g[j] - g[i] @ g[i]))
-    d_i = float(np.max(np.hypot(*(poly - g[i]).T))) if len(poly) else 0.0
-    return seen, mine, d_i
+    apart = np.any(g[known] != g[i], axis=1)  # coincident drones share a cell (no bisector)
+    others = known[apart]
+    others = others[np.argsort(d_g[others], kind="stable")]
+    return seen, mine, _cell_reach(hull, g, i, others, d_g)
+
+
+@njit(cache=True)
+def _cell_reach(hull, g, i, others, d_g):  # pragma: no cover (compiled)
+    """Farthest point from g_i of the hull cut by the bisectors to `others` (nearest first):
+    Sutherland-Hodgman as _clip, compiled. A point closer to g_i than d_ij / 2 is on g_i's side
+    of their bisector, so once the cell is that small, that drone and every farther one cut
+    nothing and are skipped."""
+    k = hull.shape[0]
+    cap = k + others.shape[0] + 2  # each cut adds at most one vertex
+    px, py = np.empty(cap), np.empty(cap)
+    qx, qy = np.empty(cap), np.empty(cap)
+    px[:k], py[:k] = hull[:, 0], hull[:, 1]
+    gx, gy = g[i, 0], g[i, 1]
+    reach = 0.0
+    for v in range(k):
+        reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
+    for j in others:
+        if 2.0 * reach < d_g[j] or k == 0:
+            break
+        ax, ay = g[j, 0] - gx, g[j, 1] - gy
+        b = 0.5 * ((g[j, 0] * g[j, 0] + g[j, 1] * g[j, 1]) - (gx * gx + gy * gy))
+        m = 0
+        for v in range(k):
+            w = v + 1 if v + 1 < k else 0
+            sp = px[v] * ax + py[v] * ay - b
+            sq = px[w] * ax + py[w] * ay - b
+            if sp <= 0:
+                qx[m], qy[m] = px[v], py[v]
+                m += 1
+            if (sp < 0 < sq) or (sq < 0 < sp):
+                r = sp / (sp - sq)
+                qx[m], qy[m] = px[v] + (px[w] - px[v]) * r, py[v] + (py[w] - py[v]) * r
+                m += 1
+        px, qx, py, qy, k = qx, px, qy, py, m
+        reach = 0.0
+        for v in range(k):
+            reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
+    return reach
 
 
 def _hull(pts: np.ndarray) -> np.ndarray:
@@ -435,8 +472,31 @@ def distributed_update(
     row without doubling, R_i is decreased by delta_r (not below initial_radius) for the next
     update."""
     pts, w, g, reg, size = _problem(points, weights, generators, region)
-    n = len(g)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
+    return _distributed_update(pts, w, g, state, reg, size, _hull_of(pts), initial_radius,
+                               delta_r, patience, rule)
+
+
+def _hull_of(pts: np.ndarray) -> np.ndarray:
+    return _hull(pts) if len(pts) else np.zeros((0, 2))
+
+
+def _distributed_update(
+    pts: np.ndarray,
+    w: np.ndarray,
+    g: np.ndarray,
+    state: RadiusState | None,
+    reg: Polygon | None,
+    size: float,
+    hull: np.ndarray,
+    initial_radius: float,
+    delta_r: float,
+    patience: int,
+    rule: str,
+) -> DistributedStep:
+    """distributed_update on checked inputs, with the points' convex hull given (Lloyd's loop
+    computes it once: the points do not move)."""
+    n = len(g)
     if not (np.isfinite(delta_r) and delta_r > 0):
         raise CoverageError(f"delta_r = {delta_r!r}: must be > 0")
     st = state if state is not None else RadiusState.initial(n, initial_radius)
@@ -444,7 +504,6 @@ def distributed_update(
         raise CoverageError(f"state: has {len(st.radius)} radii for {n} generators")
     if rule not in ("exact", "paper"):
         raise CoverageError(f"rule = {rule!r}: must be 'exact' or 'paper'")
-    hull = _hull(pts) if len(pts) else np.zeros((0, 2))
     everything = np.vstack([pts, g])
     reach = float(np.hypot(*np.ptp(everything, axis=0)))  # a radius that sees every sensor/drone
     goals = g.copy()
@@ -513,19 +572,11 @@ def distributed_lloyd(
     pts, w, g, reg, size = _problem(points, weights, generators, region)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
     steps: list[DistributedStep] = []
+    hull = _hull_of(pts)
 
     def update(g: np.ndarray, _assignment: np.ndarray) -> np.ndarray:
-        step = distributed_update(
-            pts,
-            w,
-            g,
-            steps[-1].state if steps else state,
-            initial_radius=initial_radius,
-            delta_r=delta_r,
-            region=reg,
-            patience=patience,
-            rule=rule,
-        )
+        step = _distributed_update(pts, w, g, steps[-1].state if steps else state, reg, size,
+                                   hull, initial_radius, delta_r, patience, rule)
         steps.append(step)
         return step.goals
 
