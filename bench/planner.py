@@ -45,13 +45,13 @@ def cycle_times(drones: int, n: int, estimator: str, cycles: int) -> np.ndarray:
     for _ in range(cycles):
         t = world.t_s
         obs = team.observe(t, world.sample(team.positions_m))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         cmd = ctrl.step(t, obs)
         encode(cmd)
-        out.append(time.perf_counter() - t0)
+        out.append((time.perf_counter() - t0, time.process_time() - c0))
         world.step(team.positions_m, cmd.rates)
         team.apply(t, cmd, dt_s, float(m.model.dt))
-    return np.array(out[3:]) * 1e3  # ms, after warm-up
+    return np.array(out[3:]) * 1e3  # ms (wall, process CPU), after warm-up
 
 
 def setpoint_encoder():
@@ -75,8 +75,9 @@ def setpoint_encoder():
     return encode
 
 
-def e2e_mission(tmp: Path, drones: int, duration: float) -> Path:
-    """The demo field with `drones` drones along its south edge, `duration` seconds long."""
+def e2e_mission(tmp: Path, drones: int, duration: float, estimator: str | None = None) -> Path:
+    """The demo field with `drones` drones along its south edge, `duration` seconds long (and
+    the density `estimator`, if given)."""
     text = (ROOT / "missions" / "demo-field.toml").read_text()
     init = [[round(15.0 + 170.0 * i / max(drones - 1, 1), 2), 10.0] for i in range(drones)]
     geo = (ROOT / "missions" / "fields" / "demo-field.geojson").as_posix()
@@ -93,15 +94,20 @@ def e2e_mission(tmp: Path, drones: int, duration: float) -> Path:
             line = f'geojson = "{geo}"'
         elif key == "outputs":
             line = 'outputs = ["summary.json"]'
+        elif key == "estimator" and estimator is not None:
+            line = f'estimator = "{estimator}"'
         out.append(line)
     p = tmp / f"bench-{drones}.toml"
     p.write_text("\n".join(out) + "\n")
     return p
 
 
-def e2e(drones: int, speedup: float, duration: float) -> dict:
-    """One flight: emulator process + `cropduster fly` process; the planner's summary."""
+def e2e(drones: int, speedup: float, duration: float, estimator: str | None = None) -> dict:
+    """One flight: emulator process + `cropduster fly` process; the planner's summary, its wall
+    time and the CPU seconds the planner process used (a figure the machine's load moves less
+    than the lag)."""
     import json
+    import resource
     import socket
     import subprocess
     import sys
@@ -111,7 +117,7 @@ def e2e(drones: int, speedup: float, duration: float) -> dict:
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        mp = e2e_mission(tmp, drones, duration)
+        mp = e2e_mission(tmp, drones, duration, estimator)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
@@ -121,15 +127,16 @@ def e2e(drones: int, speedup: float, duration: float) -> dict:
                    f"udp:127.0.0.1:{port}", "--out", str(tmp / "run"), "--speedup", str(speedup)]
             for c in conns:
                 cmd += ["--vehicle", c]
-            t0 = time.monotonic()
+            t0, ru0 = time.monotonic(), resource.getrusage(resource.RUSAGE_CHILDREN)
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-            wall = time.monotonic() - t0
+            wall, ru1 = time.monotonic() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)  # the planner's
         finally:
             stop_emulator(proc)
         if r.returncode != 0:
             return {"error": r.stderr.strip().splitlines()[-1:]}
         s = json.loads((tmp / "run" / "summary.json").read_text())
-        s["wall_s"] = wall
+        s["wall_s"], s["cpu_s"] = wall, cpu
         return s
 
 
@@ -145,12 +152,13 @@ def main() -> None:
     if not args.e2e_only:
         cycles(args)
     if args.e2e or args.e2e_only:
-        print("\nend to end, 16 drones (demo field), lag of the tick behind the mission clock (s)")
+        print(f"\nend to end, 16 drones (demo field, density = {args.estimator}), lag of the tick "
+              "behind the mission clock (s); planner CPU s per mission s")
         print(f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
-              f"{'readings':>9s} {'overflow':>8s} {'ready':>5s}")
+              f"{'readings':>9s} {'overflow':>8s} {'ready':>5s} {'cpu/s':>6s}")
         best = None
         for sp in (float(x) for x in args.speedups.split(",")):
-            s = e2e(16, sp, args.duration)
+            s = e2e(16, sp, args.duration, args.estimator)
             if "error" in s:
                 print(f"{sp:7g} error: {s['error']}")
                 continue
@@ -158,20 +166,23 @@ def main() -> None:
             ready = sum(v["ready"] for v in s["vehicles"])
             print(f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
                   f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
-                  f"{s['queue_overflow']:8d} {ready:5d}", flush=True)
+                  f"{s['queue_overflow']:8d} {ready:5d} {s['cpu_s'] / args.duration:6.3f}",
+                  flush=True)
             if lag["p99"] <= 1.0 and ready == 16:
                 best = sp
         print(f"highest speedup sustained (lag p99 <= 1 s, all 16 flying): {best}")
 
 
 def cycles(args) -> None:
-    print(f"controller cycle + setpoint encoding, density = {args.estimator} (ms)")
-    print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s}")
+    print(f"controller cycle + setpoint encoding, density = {args.estimator} (ms; wall, and the "
+          "process CPU time, which a loaded machine inflates less)")
+    print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s} {'cpu med':>8s} {'cpu p99':>8s}")
     for drones in (4, 16, 64):
         for n in (29, 129, 257):
             ms = cycle_times(drones, n, args.estimator, args.cycles)
-            print(f"{drones:6d} {n:4d}^2 {np.median(ms):8.2f} {np.percentile(ms, 99):8.2f}",
-                  flush=True)
+            wall, cpu = ms[:, 0], ms[:, 1]
+            print(f"{drones:6d} {n:4d}^2 {np.median(wall):8.2f} {np.percentile(wall, 99):8.2f} "
+                  f"{np.median(cpu):8.2f} {np.percentile(cpu, 99):8.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ default rtl), logs closed, summary.json and the figures written, exit 0.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import logging
 import math
@@ -52,6 +53,10 @@ log = logging.getLogger(__name__)
 RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
 HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
 REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
+
+
+def _arrival(item: tuple[float, Reading]) -> float:
+    return item[0]
 
 
 @dataclass(frozen=True)
@@ -413,7 +418,12 @@ class Service:
 
     def receive(self, received_s: float) -> None:
         """Validate and log what is queued as received at mission time `received_s`."""
-        self._pending += [(received_s, r) for r in self.ingest(received_s)]
+        new = [(received_s, r) for r in self.ingest(received_s)]
+        if self._pending and received_s < self._pending[-1][0]:  # kept in arrival order
+            for item in new:
+                bisect.insort_right(self._pending, item, key=_arrival)
+        else:
+            self._pending += new
 
     def _observe_tick(self, t_s: float, received_s: float | None) -> Observations:
         self.t = t_s
@@ -423,10 +433,10 @@ class Service:
             self.receive(max(t_s, received_s))
         readings: list[Reading] = []
         if t_s >= self._next_feed - 1e-9:  # the estimate takes one sensor period at a time
-            due = [r for a, r in self._pending if a <= t_s + 1e-9]
-            if due:
-                readings = due
-                self._pending = [(a, r) for a, r in self._pending if a > t_s + 1e-9]
+            k = bisect.bisect_right(self._pending, t_s + 1e-9, key=_arrival)
+            if k:  # a lagging tick leaves many later arrivals queued: no scan over them
+                readings = [r for _, r in self._pending[:k]]
+                del self._pending[:k]
             while self._next_feed <= t_s + 1e-9:
                 self._next_feed += self._feed_period
         return self.observe(t_s, readings)

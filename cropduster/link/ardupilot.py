@@ -51,13 +51,13 @@ EKF_OK, EKF_BAD = 0x33F, 0x480
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
-STREAMS = (  # what the link needs, requested by SET_MESSAGE_INTERVAL
+STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAGE_INTERVAL
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     M.MAVLINK_MSG_ID_SYS_STATUS,
 )
+SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0}  # Hz at most: the battery, nothing to steer by
 AUTOPILOT_NAMES = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
 _MAX_TEXTS = 200
 
@@ -315,9 +315,9 @@ class ArduPilotLink(VehicleLink):
 
     # ---- preparation, arming, takeoff -----------------------------------------------------
     async def prepare(self) -> None:
-        interval_us = 1e6 / self.cfg.stream_hz
         for mid in STREAMS:
-            r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval_us)
+            hz = min(self.cfg.stream_hz, SLOW_STREAMS.get(mid, math.inf))
+            r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
             if r != M.MAV_RESULT_ACCEPTED:
                 raise LinkError(f"vehicle {self.target_system}: stream of message {mid} refused "
                                 f"(result {r})")

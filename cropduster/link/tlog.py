@@ -1,12 +1,15 @@
 """Telemetry logs (.tlog): each record an 8-byte big-endian microsecond timestamp + one raw frame.
 
 The format QGroundControl, MAVProxy and pymavlink read (``mavutil.mavlink_connection(path)``
-gives every message back with ``msg._timestamp`` in seconds). Both directions go in one file;
-every record is flushed, so a killed process leaves a log readable up to its last frame.
+gives every message back with ``msg._timestamp`` in seconds). Both directions go in one file.
+Every record is flushed before the asyncio loop that wrote it runs its next callbacks (one flush
+per loop iteration, not per frame: a burst of telemetry is one system call), or at once outside
+a loop, so a killed process leaves a log readable up to its last iteration's frames.
 """
 
 from __future__ import annotations
 
+import asyncio
 import struct
 import time
 from collections.abc import Callable
@@ -25,15 +28,30 @@ class TlogWriter:
         self._f = open(self.path, "ab")  # noqa: SIM115 (kept open for the life of the link)
         self._clock = clock
         self.records = 0
+        self._flush_due = False
 
     def write(self, frame: bytes, t_s: float | None = None) -> None:
-        """Record one frame (bytes of exactly one MAVLink packet), flushed at once."""
+        """Record one frame (bytes of exactly one MAVLink packet), flushed once the running
+        loop's current callbacks are done (at once when no loop runs in this thread)."""
         if self._f.closed or not frame:
             return
         t = self._clock() if t_s is None else t_s
         self._f.write(_STAMP.pack(max(0, int(round(t * 1e6)))) + bytes(frame))
-        self._f.flush()
         self.records += 1
+        if self._flush_due:
+            return
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            self._f.flush()
+            return
+        self._flush_due = True
+        loop.call_soon(self.flush)
+
+    def flush(self) -> None:
+        self._flush_due = False
+        if not self._f.closed:
+            self._f.flush()
 
     def close(self) -> None:
         if not self._f.closed:
