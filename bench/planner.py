@@ -6,12 +6,15 @@
    4 / 16 / 64 drones on 29^2 / 129^2 / 257^2 grids (Example I's field, 29 x 29 sensors, drones
    spread over the field); median and p99, a goal update every cycle (the worst case).
 2. End to end (`--e2e`): 16 drones in the emulator (its own process, the demo field's world,
-   sensors over UDP) and `cropduster fly` (its own process) at increasing speedups; how far the
-   commands fall behind the mission clock (the tick's lag, summary.json), and the highest
-   speedup sustained (lag p99 within the link timeout, vehicles.link_timeout_s = 1 s).
+   sensors over UDP) and `cropduster fly` (its own process, density `--estimator`) at increasing
+   speedups; how far the commands fall behind the mission clock (the tick's lag, summary.json),
+   the planner process's CPU seconds per mission second (what the lag becomes on a shared,
+   loaded machine: the planner falls behind once its share of a core is below that figure x the
+   speedup), and the highest speedup sustained (lag p99 within the link timeout,
+   vehicles.link_timeout_s = 1 s).
 
-Usage: python bench/planner.py [--estimator readings|model] [--cycles 60] [--e2e]
-[--e2e-only] [--speedups 5,10,20,40] [--duration 120]
+Usage: python bench/planner.py [--estimator readings|model] [--cycles 60] [--drones 4,16,64]
+[--grids 29,129,257] [--e2e] [--e2e-only] [--speedups 5,10,20,40] [--duration 120]
 """
 
 from __future__ import annotations
@@ -144,6 +147,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--estimator", default="readings", choices=("readings", "model"))
     ap.add_argument("--cycles", type=int, default=60)
+    ap.add_argument("--drones", default="4,16,64", help="team sizes of the cycle table")
+    ap.add_argument("--grids", default="29,129,257", help="grid node counts n (n x n)")
     ap.add_argument("--e2e", action="store_true", help="also the 16-drone end-to-end flights")
     ap.add_argument("--e2e-only", action="store_true")
     ap.add_argument("--speedups", default="5,10,20,40")
@@ -177,8 +182,8 @@ def cycles(args) -> None:
     print(f"controller cycle + setpoint encoding, density = {args.estimator} (ms; wall, and the "
           "process CPU time, which a loaded machine inflates less)")
     print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s} {'cpu med':>8s} {'cpu p99':>8s}")
-    for drones in (4, 16, 64):
-        for n in (29, 129, 257):
+    for drones in (int(x) for x in args.drones.split(",")):
+        for n in (int(x) for x in args.grids.split(",")):
             ms = cycle_times(drones, n, args.estimator, args.cycles)
             wall, cpu = ms[:, 0], ms[:, 1]
             print(f"{drones:6d} {n:4d}^2 {np.median(wall):8.2f} {np.percentile(wall, 99):8.2f} "
