@@ -10,15 +10,21 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it).
 
-Clock rule. A reading's ``t`` is on the sensor network's clock: the emulator's simulated seconds, or
-Unix time from a real gateway. Both differ from the mission clock by a constant offset
-``o = t_sensor - t_mission``, which is measured from the readings themselves: at the first update that
-carries finite readings, ``o = median(t of that batch) - t_s`` (the batch is taken as "now"; the median
-ignores a few wrongly stamped readings), and it stays fixed: one sensor with a fast clock cannot drag
-it. A reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as
-now). So a Unix-time gateway and a simulated-seconds gateway give the same mission times, hence the
-same estimate. Gateways are assumed to keep a steady
-clock (drift well below the tolerance over a mission).
+Clock rule (the one rule: the service and the estimator both validate through this class).
+A reading's ``t`` is on the sensor network's clock: the emulator's simulated seconds, or Unix time
+from a real gateway. Both differ from the mission clock by a constant offset
+``o = t_sensor - t_mission``, measured from the readings themselves. A reading never arrives before
+it was taken, so each reading received by mission time ``t_s`` bounds the offset from below,
+``o >= t - t_s``, and any delay on the way (a busy loop, a slow radio) only lowers that bound. Per
+sensor, the validator keeps the largest bound seen (its least-delayed reading); the offset is the
+median of those bounds over the sensors heard (finite readings inside the field). So a batch that
+waited cannot bias it (the max per sensor), and a minority of sensors with wrong clocks cannot
+drag it, however small the batches (the median over sensors, not over one batch): their readings
+are refused as ``future``. The offset only grows, toward the network's least-delayed figure. A
+reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now).
+So a Unix-time gateway and a simulated-seconds gateway give the same mission times, hence the same
+estimate. Gateways are assumed to keep a steady clock (drift well below the tolerance over a
+mission).
 """
 
 from __future__ import annotations
@@ -81,6 +87,7 @@ class ReadingValidator:
         self._polygon = mission.field.polygon.buffer(1e-9 * max(1.0, mission.field.scale_m))
         shapely.prepare(self._polygon)
         self.offset_s: float | None = None  # sensor clock - mission clock, once measured
+        self._bounds: dict[int | str, float] = {}  # sensor -> largest (t - received) seen
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
         self._last: dict[int | str, float] = {}  # sensor -> t of its last accepted reading
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason
@@ -108,11 +115,10 @@ class ReadingValidator:
             arr = np.array(rows, dtype=float).reshape(-1, 4)
             t, xy, value = arr[:, 0], arr[:, 1:3], arr[:, 3]
             sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
-        if self.offset_s is None and finite.any():
-            self.offset_s = float(np.median(t[finite])) - t_s
-        limit = t_s + (self.offset_s or 0.0) + self.tolerance_s
         inside = np.zeros(n, dtype=bool)
         inside[finite] = self._inside(xy[finite])
+        self._measure_offset(sensors, t, inside, t_s)
+        limit = t_s + (self.offset_s or 0.0) + self.tolerance_s
         timely = inside & (t <= limit)
         newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
         # the first failing check names the reason; duplicate/out-of-order need the loop below
@@ -146,6 +152,19 @@ class ReadingValidator:
         return out
 
     # ------------------------------------------------------------------ helpers
+    def _measure_offset(self, sensors: list, t: np.ndarray, usable: np.ndarray, t_s: float) -> None:
+        """The clock rule (module doc): per-sensor largest (t - t_s), median over the sensors."""
+        bounds, grew = self._bounds, False
+        for k in np.flatnonzero(usable).tolist():
+            b = float(t[k]) - t_s
+            key = sensors[k]
+            if b > bounds.get(key, -math.inf):
+                bounds[key] = b
+                grew = True
+        if grew:
+            o = float(np.median(np.fromiter(bounds.values(), float, len(bounds))))
+            self.offset_s = o if self.offset_s is None else max(self.offset_s, o)
+
     @staticmethod
     def _finite(r: object) -> bool:
         try:

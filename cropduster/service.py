@@ -18,7 +18,7 @@ the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MAR
 disarmed at home, when the emulator's crew has refilled it).
 
 Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
-default rtl), logs closed, summary.json and the figures written, exit 0.
+default rtl) for every drone still armed, logs closed, summary.json and the figures written, exit 0.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class ServiceConfig:
     queue_size: int = 100_000
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0
-    at_end: str = "rtl"
+    at_end: str | None = None  # "rtl" | "land"; default the mission's run.at_end
     figures: bool = True
     # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
     # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
@@ -87,6 +87,8 @@ class ServiceConfig:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0):
             raise ConfigError("--duration", self.duration_s, "must be a positive number of seconds")
+        if self.at_end is None:
+            object.__setattr__(self, "at_end", str(self.mission.run.at_end))
         if self.at_end not in ("rtl", "land"):
             raise ConfigError("run.at_end", self.at_end, "must be 'rtl' or 'land'")
 
@@ -139,6 +141,7 @@ class Drone:
     _texts_seen: int = 0
     _inflight: asyncio.Task | None = None
     _unsure: bool = False  # the vehicle's pump may differ from the last acknowledged rate
+    _stopped: bool = False  # the run is ending: no pump command but the stop's own
     _pump_wake: asyncio.Event = field(default_factory=asyncio.Event)
 
     @property
@@ -169,6 +172,8 @@ class Drone:
 
     def set_rate(self, fraction: float) -> None:
         f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
+        if self._stopped:
+            return
         if f != self.want_rate:
             self.want_rate = f
             if f == 0.0 and self._inflight is not None and not self._inflight.done():
@@ -181,6 +186,8 @@ class Drone:
         while True:
             await self._pump_wake.wait()
             self._pump_wake.clear()
+            if self._stopped:
+                return
             want = self.want_rate
             known = not self._unsure and want == self.link.state.spray_rate
             if known or (self.busy and want > 0):
@@ -198,6 +205,19 @@ class Drone:
                 self.note(f"pump {want:.2f} not confirmed: {exc}")
                 self._pump_wake.set()
                 await asyncio.sleep(0.05)
+
+    async def stop_pump(self, timeout_wall_s: float) -> None:
+        """End the pump task's commands: none is sent after this returns (the one in flight is
+        cancelled and waited for), so the stop's own pump-off is the vehicle's last. Cancelling
+        the pump task alone is not enough: on Python 3.11 a cancel that lands with the ACK is
+        swallowed by wait_for, and the task would go on to send the rate it wanted next."""
+        self._stopped = True
+        self.want_rate = 0.0
+        self._pump_wake.set()
+        t = self._inflight
+        if t is not None and not t.done():
+            t.cancel()
+            await asyncio.wait([t], timeout=timeout_wall_s)
 
     async def watchdog(self, period_wall_s: float) -> None:
         """Pump off as soon as the link goes quiet for vehicles.link_timeout_s, between the
@@ -345,9 +365,8 @@ class Service:
         """Validate what arrived by mission time t_s (the receive time: a late tick's batch
         arrived later than the tick) and log every item with its verdict."""
         items = self.queue.drain()
-        good = [x for x in items if not isinstance(x, Malformed)]
-        self._clock_offset(good, t_s)
-        checked = self.validator.check(good, t_s)
+        # the sensor clock's offset is the validator's one rule (cropduster.sensor_checks)
+        checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
@@ -365,17 +384,6 @@ class Service:
         # to the controller on the mission clock (its estimator then needs no offset of its own)
         return [Reading(r.sensor, t, r.x_m, r.y_m, r.value)
                 for r, t in zip(checked.accepted, checked.t_mission_s, strict=True)]
-
-    def _clock_offset(self, batch: list[Reading], received_s: float) -> None:
-        """The sensor clock's offset as the largest batch median of (t - received) so far: a
-        reading never arrives before it was taken and delays only lower the figure, so a batch
-        that waited in a busy loop cannot bias it (the validator alone keeps its first batch's)."""
-        ts = [r.t for r in batch]
-        if not ts or self.validator.offset_s is None:
-            return
-        cand = float(np.median(ts)) - received_s
-        if cand > self.validator.offset_s:
-            self.validator.offset_s = cand
 
     def apply(self, cmd: Commands) -> None:
         for ev in cmd.events:
@@ -480,6 +488,7 @@ class Service:
         async def end(d: Drone) -> None:
             if d.action is not None and not d.action.done():
                 d.action.cancel()
+            await d.stop_pump(5.0 / self.cfg.speedup)
             try:
                 if d.link.state.armed:
                     await d.link.finish(self.cfg.at_end)

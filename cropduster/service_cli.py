@@ -89,8 +89,7 @@ def run_fly(args: argparse.Namespace) -> int:
         duration_s=args.duration, speedup=args.speedup,
         signing_key=signing_key(args.signing_key, args.signing_key_file),
         autopilot=args.autopilot or "auto", gcs_out=args.gcs_out,
-        connect_timeout_s=args.connect_timeout,
-        at_end=str(getattr(mission.run, "at_end", "rtl")))
+        connect_timeout_s=args.connect_timeout)
     svc = asyncio.run(fly(cfg, ready=lambda s: print(
         f"cropduster fly: {len(s.drones)} vehicles connected "
         f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "

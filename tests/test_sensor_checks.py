@@ -76,6 +76,32 @@ def test_clock_offset_is_measured_from_the_readings(offset):
     assert got.t_mission_s == [6.0] and [r for _, r in got.rejected] == ["future"]
 
 
+def test_clock_offset_survives_a_delayed_first_batch_and_a_lying_sensor_in_small_batches():
+    """The one clock rule: a first batch that waited 5 s (a busy loop) does not make the prompt
+    readings after it 'future', and a sensor 100 s ahead, heard alone in its own batches (a
+    line stream drained every tick), cannot drag the offset: it is refused, the others keep
+    their mission times."""
+    o = 1_765_800_000.0
+    v = ReadingValidator(_mission())
+    v.check([Reading(s, o + 10.0, 10.0 * s, 10, 1.0) for s in (1, 2, 3)], t_s=15.0)  # 5 s late
+    times, refused = [], []
+    for k in range(1, 30):  # one reading per batch, received 0.1 s after it was taken
+        t = 10.0 + k
+        got = v.check([Reading(1 + k % 3, o + t, 10.0 * (1 + k % 3), 10, 1.0)], t_s=t + 0.1)
+        times += got.t_mission_s
+        if k % 4 == 0:
+            got = v.check([Reading(9, o + t + 100.0, 50.0, 20, 1.0)], t_s=t + 0.1)
+            refused += [why for _, why in got.rejected]
+            assert not got.accepted
+    assert v.offset_s == pytest.approx(o - 0.1)
+    # the offset is the least-delayed figure (0.1 s latency taken as part of the clock): every
+    # prompt reading is accepted and maps to the mission time it was received at, but the first,
+    # refused as 'future' while 2 of the 3 sensors' bounds still carried the 5 s delay
+    assert len(times) == 28
+    assert times[-20:] == pytest.approx([10.0 + k + 0.1 for k in range(10, 30)], abs=1e-6)
+    assert refused == ["future"] * 7
+
+
 def test_the_estimator_counts_and_survives_garbage():
     m = _mission()
     est = Estimator(m)

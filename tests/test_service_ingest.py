@@ -1,5 +1,6 @@
 """The service's edges without vehicles: CLI errors (one line, exit 2), the bounded reading queue
-(overflow counted and logged, never silent), the TCP line stream and the CSV replay reader."""
+(overflow counted and logged, never silent), the TCP line stream and the CSV replay reader, the
+clock rule against a lying sensor, and the stop's pump-off against a link that swallows a cancel."""
 
 from __future__ import annotations
 
@@ -13,9 +14,10 @@ import pytest
 
 from cropduster.config import load_mission
 from cropduster.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
+from cropduster.link.vehicle import LinkConfig, VehicleLink
 from cropduster.sensors import Reading, encode
 from cropduster.service import Service, ServiceConfig
-from tests.service_helpers import write_mission
+from tests.service_helpers import readings_rows, write_mission
 
 
 def _fly(*args: str) -> subprocess.CompletedProcess:
@@ -108,3 +110,82 @@ def test_tcp_line_stream_and_csv_reader(tmp_path):
     rows = list(read_csv_readings(p))
     assert rows[0] == (0.5, Reading(1, 0.5, 1.0, 2.0, 3.0))
     assert isinstance(rows[1][1], Malformed) and "x_m" in rows[1][1].reason
+
+
+def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_path):
+    """A line stream drained every tick gives batches of one reading. A sensor whose clock runs
+    100 s ahead must be refused as 'future', and the others keep their mission times (the
+    service once raised its offset to any batch's median: the liar alone moved every reading
+    100 s into the past, and the estimator then dropped them all as stale)."""
+    mission = load_mission(write_mission(tmp_path))
+    svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"))
+    o = 1_765_800_000.0  # a Unix-time gateway
+    honest = []
+    for k in range(40):
+        t = 0.5 * k
+        svc.queue.put_data(encode(Reading(k % 5, o + t, 10.0 + 10 * (k % 5), 20.0, 0.5)))
+        honest += [(r.t, t) for r in svc.ingest(t)]
+        if k % 3 == 2:
+            svc.queue.put_data(encode(Reading(99, o + t + 100.0, 60.0, 40.0, 0.5)))
+            assert svc.ingest(t) == []
+    svc.run.close()
+    assert len(honest) == 40 and all(got == want for got, want in honest), honest[-3:]
+    rows = readings_rows(tmp_path / "run")
+    assert {r["reason"] for r in rows if r["sensor"] == "99"} == {"future"}
+
+
+class _SwallowingLink(VehicleLink):
+    """A link whose pump command ignores one cancel, as 3.11's wait_for does when the ACK lands
+    in the same loop turn as the cancel. Records every pump command and the end."""
+
+    def __init__(self, sysid: int) -> None:
+        super().__init__(LinkConfig(f"fake:{sysid}"))
+        self.sent: list = []
+        self.state.system_id, self.state.armed = sysid, True
+        self.state.last_telemetry_wall = float("inf")
+
+    async def set_spray(self, rate: float) -> None:
+        self.sent.append(rate)
+        try:
+            await asyncio.sleep(0.05)
+        except asyncio.CancelledError:
+            pass  # the ACK came with the cancel: returns as if acknowledged
+        self.state.spray_rate = rate
+
+    async def finish(self, at_end: str = "rtl") -> None:
+        await self.set_spray(0.0)
+        self.sent.append(at_end)
+
+    async def connect(self) -> None: ...
+    async def prepare(self) -> None: ...
+    async def arm_and_takeoff(self, alt_m: float) -> None: ...
+    def set_target(self, sp) -> None: ...
+    async def hold(self, sp=None) -> None: ...
+    async def close(self) -> None: ...
+
+
+def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path):
+    mission = load_mission(write_mission(tmp_path))
+    links = [_SwallowingLink(k + 1) for k in range(4)]
+
+    async def main() -> None:
+        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
+                                    out=tmp_path / "run", at_end="land"), links=links)
+        await svc.connect()
+        pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
+        for d in svc.drones:
+            d.ready = True
+            d.set_rate(0.12)
+        await asyncio.sleep(0.01)  # 0.12 in flight
+        for d in svc.drones:
+            d.set_rate(0.09)  # the last tick's rate, wanted next
+        for p in pumps:  # what fly() does at the stop
+            p.cancel()
+        await svc.finish()
+        await asyncio.sleep(0.2)  # a pump task that lived on would have sent 0.09 by now
+        svc.run.close()
+
+    asyncio.run(main())
+    for link in links:
+        assert link.sent[-2:] == [0.0, "land"], link.sent
+        assert 0.09 not in link.sent, link.sent

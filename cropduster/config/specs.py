@@ -53,6 +53,7 @@ COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
 ESTIMATOR_KINDS = ("model", "readings")
+AT_END_KINDS = ("rtl", "land")  # run.at_end: how `cropduster fly` ends each flight
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 AUTOPILOTS = ("ardupilot", "px4")
 SPRAY_COMMANDS = ("servo", "sprayer")
@@ -397,13 +398,15 @@ class ControlSpec:
 
 @dataclass(frozen=True)
 class RunSpec:
-    """How long to run (seconds), which outputs to write, the random seed for sensor noise."""
+    """How long to run (seconds), which outputs to write, the random seed for sensor noise, and
+    how a flight ends (`cropduster fly`: every pump off, then "rtl" or "land")."""
 
     t_end: float = 1.0
     outputs: tuple[str, ...] = OUTPUT_NAMES
     seed: int = 0
     max_steps: int = DEFAULT_MAX_STEPS  # limits a user can raise (see config/limits.py)
     max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
+    at_end: str = "rtl"
 
     def __post_init__(self) -> None:
         _positive("run.t_end", self.t_end)
@@ -414,6 +417,7 @@ class RunSpec:
         for i, name in enumerate(self.outputs):
             _choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
         _integer("run.seed", self.seed, 0, 2**63 - 1)
+        _choice("run.at_end", self.at_end, AT_END_KINDS)
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,8 @@ class Px4Link(VehicleLink):
         super().__init__(cfg)
         self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh,
                                 signing_key=cfg.signing_key)
+        # raw frames received from the vehicle (the --gcs-out forward), as ArduPilotLink has them
+        self.frame_listeners = self.relay.frame_listeners
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk = None
         self.system = None

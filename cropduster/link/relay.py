@@ -3,7 +3,8 @@
 MAVSDK gives no access to the raw frames nor to signing, so the PX4 link puts this relay in the
 middle: MAVSDK talks UDP to ``127.0.0.1:<port>``, the relay forwards every frame to the vehicle
 over any of our transports and back, writing each to the .tlog on the way, signing if asked, and
-noting when the vehicle was last heard (the link state).
+noting when the vehicle was last heard (the link state). Frames from the vehicle also go to
+``frame_listeners`` (raw bytes as received: the service's ``--gcs-out`` forward).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ class FrameRelay:
         self.local: Transport = make_transport(Endpoint("udpin", "127.0.0.1", 0), self._from_local)
         self.tlog = VehicleTlog(tlog) if tlog is not None else None
         self.on_vehicle = on_vehicle  # called for every valid frame from the vehicle
+        self.frame_listeners: list[Callable[[bytes], None]] = []  # each valid frame from it, raw
         self.signing = signing_key is not None
         self._to_vehicle = new_mavlink(0, 0)  # encoder of frames to the vehicle (and its parser)
         if signing_key is not None:
@@ -64,6 +66,8 @@ class FrameRelay:
                     self.tlog.known(m.get_srcSystem())  # names run/vehicle-{sysid}.tlog
             if self.on_vehicle is not None:
                 self.on_vehicle()
+            for listener in self.frame_listeners:
+                listener(raw)
             self.local.send(self._encode(self._to_local, m) if self.signing else raw)
 
     def _from_local(self, data: bytes) -> None:
