@@ -4,6 +4,7 @@ Every datagram or line becomes a `Reading` (cropduster.sensors.decode) or a `Mal
 what is wrong; both go into one bounded queue. A full queue refuses the newest item and counts
 it (`overflow`), and hands it to `on_overflow` so the run log still records it: nothing is
 dropped silently. Validation against the mission (ReadingValidator) is the service's, at its tick.
+A TCP gateway that drops the connection is reconnected, and each drop is said on stderr.
 """
 
 from __future__ import annotations
@@ -121,25 +122,65 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], No
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts of ~300 datagrams
         return tr.close
     if spec.kind == "tcp":
-        try:
-            reader, writer = await asyncio.open_connection(spec.host, spec.port)
-        except OSError as exc:
-            raise ConfigError("--sensors", f"tcp:{spec.host}:{spec.port}",
-                              exc.strerror or str(exc)) from None
-
-        async def lines() -> None:
-            while line := await reader.readline():
-                if line.strip():
-                    queue.put_data(line.strip())
-
-        task = loop.create_task(lines())
-
-        def close() -> None:
-            task.cancel()
-            writer.close()
-
-        return close
+        return await _open_tcp(spec, queue)
     raise ConfigError("--sensors", spec.kind, "a file is replayed, not listened to")
+
+
+TCP_LINE_LIMIT = 1 << 16  # bytes: the decoder refuses a reading this long anyway
+TCP_RETRY_S = (0.2, 5.0)  # wall seconds between reconnection attempts: first, at most
+
+
+async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]:
+    """A TCP line stream: the first connection must succeed (ConfigError otherwise); a gateway
+    that drops the connection later is reconnected (backing off to TCP_RETRY_S[1]), each drop said
+    on stderr; an overlong line becomes a Malformed item and the stream goes on."""
+    import sys
+
+    where = f"tcp:{spec.host}:{spec.port}"
+    try:
+        conn = await asyncio.open_connection(spec.host, spec.port, limit=TCP_LINE_LIMIT)
+    except OSError as exc:
+        raise ConfigError("--sensors", where, exc.strerror or str(exc)) from None
+    writers: list[asyncio.StreamWriter] = []
+
+    def say(what: str) -> None:
+        print(f"cropduster fly: sensors {where}: {what}", file=sys.stderr, flush=True)
+
+    async def lines(conn) -> None:
+        wait = TCP_RETRY_S[0]
+        while True:
+            if conn is not None:
+                reader, writer = conn
+                writers[:] = [writer]
+                try:
+                    while line := await reader.readline():
+                        if line.strip():
+                            queue.put_data(line.strip())
+                        wait = TCP_RETRY_S[0]
+                except ValueError:  # a line over the limit: consumed, reported, the stream goes on
+                    queue.put(Malformed("", f"line longer than {TCP_LINE_LIMIT} bytes"))
+                    continue
+                except OSError as exc:
+                    say(f"connection lost ({exc.strerror or exc}); reconnecting")
+                else:
+                    say("connection closed by the gateway; reconnecting")
+                writer.close()
+            await asyncio.sleep(wait)
+            wait = min(2 * wait, TCP_RETRY_S[1])
+            try:
+                conn = await asyncio.open_connection(spec.host, spec.port, limit=TCP_LINE_LIMIT)
+                say("reconnected")
+            except OSError:
+                conn = None
+
+    task = asyncio.get_running_loop().create_task(lines(conn))
+
+    def close() -> None:
+        task.cancel()
+        for w in writers:
+            w.close()
+
+    return close
 
 
 def _num(v: str) -> float | str:

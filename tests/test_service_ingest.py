@@ -112,6 +112,44 @@ def test_tcp_line_stream_and_csv_reader(tmp_path):
     assert isinstance(rows[1][1], Malformed) and "x_m" in rows[1][1].reason
 
 
+def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported():
+    """A gateway closes after its lines, then serves again: the stream comes back by itself and
+    loses none of the second session's lines; a line over 64 KiB is one Malformed item, and the
+    lines after it are read."""
+    from cropduster import ingest
+
+    sessions = [[encode(Reading(1, 0.5, 1.0, 2.0, 3.0))],
+                [b"x" * (ingest.TCP_LINE_LIMIT + 10), encode(Reading(2, 1.0, 4.0, 5.0, 6.0)),
+                 encode(Reading(3, 1.5, 4.0, 5.0, 6.0))]]
+
+    async def main() -> list:
+        async def serve(reader, writer):
+            for line in sessions.pop(0) if sessions else []:
+                writer.write(line + b"\n")
+            await writer.drain()
+            writer.close()
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        q = ReadingQueue()
+        close = await open_sensors(parse_sensors(f"tcp:127.0.0.1:{port}"), q)
+        items = []
+        for _ in range(200):
+            items += q.drain()
+            if sum(isinstance(x, Reading) for x in items) == 3:
+                break
+            await asyncio.sleep(0.02)
+        close()
+        server.close()
+        return items
+
+    items = asyncio.run(main())
+    got = [x.sensor for x in items if isinstance(x, Reading)]
+    assert got == [1, 2, 3], items
+    bad = [x for x in items if isinstance(x, Malformed)]
+    assert bad and "longer than" in bad[0].reason
+
+
 def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_path):
     """A line stream drained every tick gives batches of one reading. A sensor whose clock runs
     100 s ahead must be refused as 'future', and the others keep their mission times (the
