@@ -83,17 +83,21 @@ delta_r = 10.0
 swath_m = 16.0
 [run]
 t_end = {t_end}
-outputs = ["summary.json", "total.png", "snapshots.png"]
+outputs = {outputs}
 seed = 1
+at_end = "{at_end}"
 """
 
 
 def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
-                  refill_s: float = 20.0, law: str = "original", k: float = 0.5) -> Path:
+                  refill_s: float = 20.0, law: str = "original", k: float = 0.5,
+                  figures: bool = False, at_end: str = "rtl") -> Path:
+    """The test mission; figures only when a test looks at them (they cost seconds per run)."""
+    outputs = ["summary.json", "total.png", "snapshots.png"] if figures else ["summary.json"]
     p = tmp_path / "mission.toml"
     p.write_text(MISSION.format(field=FIELD, no_spray=NO_SPRAY, lat=ORIGIN[0], lon=ORIGIN[1],
                                 alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s,
-                                law=law, k=k))
+                                law=law, k=k, outputs=json.dumps(outputs), at_end=at_end))
     return p
 
 
@@ -119,9 +123,9 @@ def start_world(mission_path: Path, log_dir: Path, sensors_port: int, *,
 
 
 def fly_command(mission_path: Path, th: EmulatorThread, out: Path, sensors_port: int, *extra,
-                speedup: float = SPEEDUP) -> list[str]:
+                speedup: float = SPEEDUP, sensors: str = "udp") -> list[str]:
     cmd = [sys.executable, "-m", "cropduster", "fly", str(mission_path), "--sensors",
-           f"udp:127.0.0.1:{sensors_port}", "--out", str(out), "--speedup", str(speedup)]
+           f"{sensors}:127.0.0.1:{sensors_port}", "--out", str(out), "--speedup", str(speedup)]
     for _, port in th.addresses:
         cmd += ["--vehicle", f"tcp:127.0.0.1:{port}"]
     return cmd + [str(x) for x in extra]
@@ -262,3 +266,89 @@ class CutProxy:
 def emulator_events(log_dir: Path) -> list[dict]:
     with open(log_dir / "events.csv", newline="") as fh:
         return list(csv.DictReader(fh))
+
+
+class SensorGateway:
+    """A TCP sensor gateway (a thread): the emulator's UDP readings, one JSON line each, to the
+    planner connected on ``port``. ``drop_after`` lines, it closes that connection once (a gateway
+    restart) and serves the next; ``forwarded`` counts lines sent, ``drops`` connections closed."""
+
+    def __init__(self, drop_after: int | None = None) -> None:
+        import threading
+
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.udp.bind(("127.0.0.1", 0))
+        self.udp.settimeout(0.2)
+        self.udp_port = self.udp.getsockname()[1]
+        self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(2)
+        self.srv.settimeout(0.2)
+        self.port = self.srv.getsockname()[1]
+        self.drop_after = drop_after
+        self.forwarded = 0
+        self.drops = 0
+        self.connections = 0
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        client = None
+        while not self._stop:
+            if client is None:
+                try:
+                    client, _ = self.srv.accept()
+                    self.connections += 1
+                except TimeoutError:
+                    continue
+            try:
+                data = self.udp.recv(65536)
+            except TimeoutError:
+                continue
+            try:
+                client.sendall(data + b"\n")
+                self.forwarded += 1
+            except OSError:
+                client.close()
+                client = None
+                continue
+            if self.drop_after is not None and self.forwarded == self.drop_after:
+                client.close()
+                client = None
+                self.drops += 1
+        if client is not None:
+            client.close()
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(3)
+        self.srv.close()
+        self.udp.close()
+
+
+class GcsListener:
+    """A pymavlink peer on udpin (a thread) keeping every message it hears (the --gcs-out end)."""
+
+    def __init__(self) -> None:
+        import threading
+
+        from cropduster.link.codec import mavutil
+
+        self.port = free_udp_port()
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}")
+        self.msgs: list = []
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is not None and m.get_type() != "BAD_DATA":
+                self.msgs.append(m)
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(3)
+        self.conn.close()

@@ -47,7 +47,7 @@ def spray_rows(log_dir):
 def flown(tmp_path_factory):
     """One 300 s flight of the test mission at speedup 25 (shared by the tests that read it)."""
     tmp = tmp_path_factory.mktemp("flown")
-    mp = write_mission(tmp, t_end=300.0)
+    mp = write_mission(tmp, t_end=300.0, figures=True)
     port = free_udp_port()
     th = start_world(mp, tmp / "emu", port)
     try:
@@ -158,17 +158,39 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
     assert [r["status"] for r in again] == [r["status"] for r in rec]
 
 
+def _landed(vehicles, timeout_s: float = 20.0) -> bool:
+    """Every emulated vehicle disarmed on the ground (waits up to timeout_s wall)."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if all(not v.armed and v.alt < 0.3 for v in vehicles):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 @pytest.mark.slow
-def test_fly_px4_through_mavsdk(tmp_path):
-    """The same service, the emulator's PX4 flavour, the mavsdk backend (chosen by HEARTBEAT)."""
-    mp = write_mission(tmp_path, t_end=120.0)
+def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_path):
+    """`fly --autopilot px4` (the mavsdk backend through its relay) on the emulator's PX4 flavour,
+    with a pymavlink peer on --gcs-out and run.at_end = "land": it flies and sprays where it may,
+    the peer sees every drone's HEARTBEAT and positions, and each lands (pump off first)."""
+    from cropduster.link.codec import mavlink as M
+    from sim.px4 import PX4_AUTO, PX4_LAND
+    from tests.service_helpers import GcsListener
+
+    mp = write_mission(tmp_path, t_end=120.0, at_end="land")
     port = free_udp_port()
     emu_log = tmp_path / "emu"
     th = start_world(mp, emu_log, port, autopilot="px4")
+    gcs = GcsListener()
     try:
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
-        modes = {v.sysid: v.mode for v in th.emu.vehicles}
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--autopilot", "px4",
+                                    "--gcs-out", f"udpout:127.0.0.1:{gcs.port}"))
+        landed = _landed(th.emu.vehicles)
+        modes = {v.sysid: v.px4_mode for v in th.emu.vehicles}
     finally:
+        gcs.close()
         th.stop()
     assert r.returncode == 0, r.stderr[-3000:]
     import json
@@ -182,22 +204,52 @@ def test_fly_px4_through_mavsdk(tmp_path):
     assert len({r["sysid"] for r in rows}) >= 2 and len(rows) > 50
     assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
     assert all(Point(float(r["x_m"]), float(r["y_m"])).distance(zone) >= 8.0 for r in rows)
-    # it flew offboard setpoints (the emulator's own logs: its tlogs of what it received)
-    got = sum(1 for p in emu_log.glob("v*-c*.tlog") for m in read_tlog(p)
-              if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    # it flew offboard setpoints, and at the end: pump off, then LAND to each drone in the air (what
+    # the emulator received; one home for a refill at the end stays landed), and all landed
+    got, landers = 0, set()
+    for p in sorted(emu_log.glob("v*-c*.tlog")):
+        msgs = read_tlog(p)
+        got += sum(1 for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+        cmds = [m for m in msgs if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
+        pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_ACTUATOR]
+        land = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_NAV_LAND]
+        if land:
+            landers.add(int(p.name[1:].split("-")[0]))
+            assert pump and pump[-1] < land[0] and cmds[pump[-1]].param1 == -1.0, p.name
     assert got > 100
-    assert len(modes) == 4
+    assert len(landers) >= 2 and landed, (landers, landed)
+    assert all(modes[i] == (PX4_AUTO, PX4_LAND) for i in landers), modes
+    # the GCS peer saw every drone: its HEARTBEATs (LAND among them) and airborne positions
+    beats = {}
+    for m in gcs.msgs:
+        if m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS:
+            beats.setdefault(m.get_srcSystem(), set()).add(m.custom_mode)
+    land_mode = (PX4_AUTO << 16) | (PX4_LAND << 24)
+    assert set(beats) == {1, 2, 3, 4} and all(land_mode in beats[i] for i in landers), beats
+    where = {}
+    for m in gcs.msgs:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            where.setdefault(m.get_srcSystem(), []).append(m.relative_alt)
+    assert set(where) == {1, 2, 3, 4}
+    assert all(len(a) > 20 and max(a) > 3000 for a in where.values()), where.keys()
 
 
 @pytest.mark.slow
-def test_mavproxy_on_gcs_out_sees_every_drone(tmp_path):
-    """MAVProxy (headless, logging what it receives) as the --gcs-out peer of a flight."""
+def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_end(tmp_path):
+    """One ArduPilot flight, three things about it. MAVProxy (headless, logging what it receives)
+    as the --gcs-out peer sees every drone's heartbeats and positions. The readings come over a
+    TCP line stream (`--sensors tcp:`) whose gateway drops the connection once: the planner
+    reconnects, and readings from after the drop drive it. run.at_end = "land": pump off, then
+    LAND, confirmed in HEARTBEAT, and every drone lands."""
     import subprocess
     import sys
     import time
 
-    mp = write_mission(tmp_path, t_end=40.0)
-    port = free_udp_port()
+    from cropduster.link.codec import mavlink as M
+    from tests.service_helpers import SensorGateway
+
+    mp = write_mission(tmp_path, t_end=40.0, at_end="land")
+    gw = SensorGateway(drop_after=600)
     gcs_port = free_udp_port()
     mav_dir = tmp_path / "mavproxy"
     mav_dir.mkdir()
@@ -205,27 +257,59 @@ def test_mavproxy_on_gcs_out_sees_every_drone(tmp_path):
         [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs_port}",
          f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link"],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    th = start_world(mp, tmp_path / "emu", port)
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, gw.udp_port)
     try:
         time.sleep(1.0)  # MAVProxy's socket is bound before the first frame goes out
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--gcs-out",
-                                    f"udpout:127.0.0.1:{gcs_port}"))
+        r = run_planner(fly_command(mp, th, tmp_path / "run", gw.port, "--gcs-out",
+                                    f"udpout:127.0.0.1:{gcs_port}", sensors="tcp"))
+        landed = _landed(th.emu.vehicles)
+        modes = [v.mode for v in th.emu.vehicles]
     finally:
+        gw.close()
         th.stop()
         proxy.terminate()
         proxy.wait(15)
     assert r.returncode == 0, r.stderr[-2000:]
+    # MAVProxy saw every drone: heartbeats (LAND in the last ones) and its own positions
     logs = list(mav_dir.rglob("*.tlog"))
     assert logs, list(mav_dir.rglob("*"))
     msgs = [m for p in logs for m in read_tlog(p)]
-    beats = {m.get_srcSystem() for m in msgs if m.get_type() == "HEARTBEAT" and m.type != 6}
+    beats = {}
+    for m in msgs:
+        if m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS:
+            beats.setdefault(m.get_srcSystem(), []).append(m.custom_mode)
     where = {}
     for m in msgs:
         if m.get_type() == "GLOBAL_POSITION_INT":
             where.setdefault(m.get_srcSystem(), []).append(m)
-    assert beats == {1, 2, 3, 4}
+    assert set(beats) == {1, 2, 3, 4}
     assert set(where) == {1, 2, 3, 4}
-    # the positions MAVProxy saw are the drones' own: each near its start, then airborne
-    for sysid, ms in where.items():
+    for sysid, ms in where.items():  # the positions MAVProxy saw are the drones' own, airborne
         assert len(ms) > 20, sysid
         assert max(m.relative_alt for m in ms) > 3000, sysid  # mm above home
+    # the TCP stream: the gateway's drop said and survived; every line it sent logged by the
+    # planner but those in flight at the drop and at the end; readings after the drop accepted
+    assert gw.drops == 1 and gw.connections == 2, (gw.drops, gw.connections)
+    assert "reconnected" in r.stderr
+    rows = readings_rows(tmp_path / "run")
+    assert 0.8 * gw.forwarded <= len(rows) <= gw.forwarded, (len(rows), gw.forwarded)
+    accepted = [r for r in rows if r["status"] == "accepted"]
+    # the only refusals: the backlog the gateway sent on reconnecting, older than max_age_s
+    assert {r["reason"] for r in rows if r["status"] != "accepted"} <= {"stale"}
+    assert len(accepted) > 600 + 500  # after the drop: more than four sensor periods' worth
+    dec = decisions(tmp_path / "run")
+    assert dec[-1]["estimate"]["points"] > 0 and any(max(d["rates"]) > 0 for d in dec)
+    # LAND at the end, pump off first, to each drone in the air (what each vehicle received),
+    # confirmed in the HEARTBEATs MAVProxy saw, and all landed
+    landers = set()
+    for p in sorted(emu_log.glob("v*-c*.tlog")):
+        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
+        land = [k for k, m in enumerate(cmds)
+                if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 9]
+        pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
+        if land:
+            landers.add(int(p.name[1:].split("-")[0]))
+            assert pump and pump[-1] < land[0] and int(cmds[pump[-1]].param2) == 1000, p.name
+    assert len(landers) >= 2 and landed, (landers, landed)
+    assert all(modes[i - 1] == 9 and beats[i][-1] == 9 for i in landers), (modes, landers)

@@ -4,8 +4,9 @@ MAVSDK talks to the vehicle through ``relay.FrameRelay`` (our transports and .tl
 Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first
 setpoint is set *before* OFFBOARD is started (PX4 refuses OFFBOARD without a stream; MAVSDK
 re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full); land or return
-at the end, pump off first. Field ENU targets become PX4 local NED through ``cropduster.geo``,
-against the local frame's origin measured from simultaneous global and local positions.
+at the end, pump off first, the mode confirmed by HEARTBEAT. Field ENU targets become PX4 local
+NED through ``cropduster.geo``, against the local frame's origin measured from simultaneous
+global and local positions. Frames from the vehicle reach ``frame_listeners`` (``--gcs-out``).
 """
 
 from __future__ import annotations
@@ -268,3 +269,6 @@ class Px4Link(VehicleLink):
             raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") \
                 from None
         self.flying = False
+        mode = "RETURN_TO_LAUNCH" if at_end == "rtl" else "LAND"  # confirmed by HEARTBEAT
+        await self.wait_state(lambda: self.state.mode == mode,
+                              self.cfg.command_timeout_s * self.cfg.command_attempts, f"mode {mode}")
