@@ -37,6 +37,7 @@ def _closed_port() -> int:
     (["--sensors", "udp:127.0.0.1"], "--sensors"),
     (["--speedup", "-3"], "--speedup"),
     (["--signing-key", "abc"], "--signing-key"),
+    (["--set", "run.at_end=hover"], "run.at_end = 'hover': must be one of rtl, land"),
 ])
 def test_bad_options_give_one_line_and_exit_2(tmp_path, extra, needle):
     mp = write_mission(tmp_path)
