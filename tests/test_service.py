@@ -137,14 +137,16 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
     import sys
 
     src = flown["tmp"] / "run" / "readings.csv"
+    # the two replays run side by side (independent processes: the same input, nothing shared)
+    procs = [subprocess.Popen([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
+                               str(flown["mission"]), "--out", str(tmp_path / f"replay-{k}")],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for k in range(2)]
     outs = []
-    for k in range(2):
-        out = tmp_path / f"replay-{k}"
-        r = subprocess.run([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
-                            str(flown["mission"]), "--out", str(out)],
-                           capture_output=True, text=True, timeout=240)
-        assert r.returncode == 0, r.stderr[-2000:]
-        outs.append((out / "decisions.jsonl").read_bytes())
+    for k, proc in enumerate(procs):
+        _, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err[-2000:]
+        outs.append((tmp_path / f"replay-{k}" / "decisions.jsonl").read_bytes())
     assert outs[0] == outs[1]
     dec = [__import__("json").loads(line) for line in outs[0].decode().splitlines()]
     assert len(dec) > 500 and dec[-1]["t"] > 290

@@ -1,5 +1,6 @@
 """The planner service under faults, against the emulator over real sockets on 127.0.0.1: a
-drone's telemetry cut mid-flight, tanks running dry (refill cycles), an abrupt SIGKILL. The pump
+drone's telemetry cut mid-flight, tanks running dry (refill cycles), an abrupt SIGKILL of a
+signed flight and a planner with the wrong key, a SIGTERM. The pump
 and the refill are read from the emulator (its vehicles and logs), not from the planner."""
 
 from __future__ import annotations
@@ -163,68 +164,62 @@ def _fly(mp, th, out, port, *extra):
     return _command(mp, [f"tcp:127.0.0.1:{p}" for _, p in th.addresses], out, port, *extra)
 
 
+KEY = "42" * 32
+
+
 @pytest.mark.slow
-def test_sigkill_mid_flight_leaves_every_log_readable(tmp_path):
+def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_key_obeys_nothing(
+        tmp_path):
+    """One signed flight, SIGKILLed while it sprays: with the right key every vehicle took off and
+    took the planner's setpoints, and every log of the killed run reads back to within a second
+    of the kill. Then a planner with a wrong key: one line naming the signature failure, exit 2,
+    and the vehicles obeyed nothing it sent."""
     mp = write_mission(tmp_path, t_end=300.0)
     port = free_udp_port()
-    th = start_world(mp, tmp_path / "emu", port)
+    th = start_world(mp, tmp_path / "emu", port, signing_key=bytes.fromhex(KEY))
+    vs = th.emu.vehicles
     out = tmp_path / "run"
-    proc = start_planner(_fly(mp, th, out, port))
+    proc = start_planner(_fly(mp, th, out, port, "--signing-key", KEY))
     try:
         wait_line(proc, "vehicles connected", 60)
         end = time.monotonic() + 60
-        while not any(v.spray_fraction > 0 for v in th.emu.vehicles):
+        while not any(v.spray_fraction > 0 for v in vs):
             assert time.monotonic() < end
             time.sleep(0.02)
         time.sleep(2.0)  # mid-flight: ~50 s of mission after the first spray
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         t_kill = time.time()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        th.stop()
-    assert proc.returncode == -signal.SIGKILL
-    dec = decisions(out)  # every line parses
-    assert len(dec) > 50 and dec[-1]["t"] < 300.0
-    # the decisions go on to within a second (of mission time per wall) of the kill
-    rows = readings_rows(out)
-    assert rows and all(r["status"] in ("accepted", "rejected") for r in rows)
-    assert float(rows[-1]["t_received_s"]) >= dec[-1]["t"] - 2 * SPEEDUP * 1.0
-    for p in sorted(out.glob("vehicle-*.tlog")):
-        msgs = read_tlog(p)
-        assert len(msgs) > 100, p
-        last = max(m._timestamp for m in msgs)
-        assert t_kill - last < 1.0, (p.name, t_kill - last)
-    assert len(list(out.glob("vehicle-*.tlog"))) == 4
-    assert not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())
-
-
-KEY = "42" * 32
-
-
-@pytest.mark.slow
-def test_signing_right_key_flies_wrong_key_obeys_nothing(tmp_path):
-    mp = write_mission(tmp_path, t_end=40.0)
-    port = free_udp_port()
-    th = start_world(mp, tmp_path / "emu", port, signing_key=bytes.fromhex(KEY))
-    vs = th.emu.vehicles
-    try:
-        ok = run_planner(_fly(mp, th, tmp_path / "run", port, "--signing-key", KEY))
         t_mark = max(v.t for v in vs)
         bad = run_planner(_fly(mp, th, tmp_path / "bad", port, "--signing-key", "17" * 32,
                                "--connect-timeout", "10"))
         stats = th.emu.stats()
         events = [(v.sysid, t, e) for v in vs for t, e in v.events]
     finally:
+        if proc.poll() is None:
+            proc.kill()
         th.stop()
-    assert ok.returncode == 0, ok.stderr[-2000:]
+    assert proc.returncode == -signal.SIGKILL
     # the right key: every vehicle armed, took off and took the planner's setpoints
     took_off = {s for s, t, e in events if e.startswith("takeoff") and t < t_mark}
     assert took_off == {1, 2, 3, 4}, events
-    sent = [m for p in sorted((tmp_path / "run").glob("vehicle-*.tlog")) for m in read_tlog(p)
+    tlogs = {p.name: read_tlog(p) for p in sorted(out.glob("vehicle-*.tlog"))}
+    sent = [m for msgs in tlogs.values() for m in msgs
             if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
     assert len(sent) > 20
+    # the killed run's logs: every line parses; the decisions go on to within a second (of
+    # mission time per wall) of the kill, and so do the tlogs
+    dec = decisions(out)
+    assert len(dec) > 50 and dec[-1]["t"] < 300.0
+    rows = readings_rows(out)
+    assert rows and all(r["status"] in ("accepted", "rejected") for r in rows)
+    assert float(rows[-1]["t_received_s"]) >= dec[-1]["t"] - 2 * SPEEDUP * 1.0
+    assert len(tlogs) == 4
+    for name, msgs in tlogs.items():
+        assert len(msgs) > 100, name
+        last = max(m._timestamp for m in msgs)
+        assert t_kill - last < 1.0, (name, t_kill - last)
+    assert not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())
     # the wrong key: one line naming the signature failure, exit 2 ...
     assert bad.returncode == 2, bad.stderr
     lines = bad.stderr.strip().splitlines()
