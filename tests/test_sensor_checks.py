@@ -61,7 +61,7 @@ def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
     assert v.counts["accepted"] == 3 + len(BAD)
     for reason in REJECT_REASONS:
         assert v.counts[reason] == sum(r == reason for r, _ in BAD), reason
-    # mission times: offset measured from the first batch (0 here), clamped to now
+    # mission times: offset measured from the readings (0 here), clamped to now
     assert max(got.t_mission_s) == 100.0
 
 
