@@ -314,7 +314,7 @@ def test_errors_show_values_as_written_in_the_file():
             "params, radius_rule, start_s, swath_m",
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
-        ("run", "max_memory_mb, max_steps, outputs, seed, t_end_s"),
+        ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
         ("sensors", "clock_tolerance_s, collocated, max_age_s, mesh, noise_std, period_s"),
     ],
 )
