@@ -1,7 +1,7 @@
 """The planner service under faults, against the emulator over real sockets on 127.0.0.1: a
 drone's telemetry cut mid-flight, tanks running dry (refill cycles), an abrupt SIGKILL of a
-signed flight and a planner with the wrong key, a SIGTERM. The pump
-and the refill are read from the emulator (its vehicles and logs), not from the planner."""
+signed flight and a planner with the wrong key, a SIGTERM. The pump and the refill are read from
+the emulator (its vehicles and logs), not from the planner."""
 
 from __future__ import annotations
 
@@ -39,19 +39,52 @@ def _command(mp, conns, out, port, *extra, speedup=SPEEDUP):
     return cmd + [str(x) for x in extra]
 
 
+def _decisions_so_far(out) -> list[dict]:
+    """decisions.jsonl of a running planner (flushed per tick; a torn last line is left out)."""
+    try:
+        lines = (out / "decisions.jsonl").read_text().splitlines()
+    except FileNotFoundError:
+        return []
+    got = []
+    for line in lines:
+        try:
+            got.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return got
+
+
+def _rejoined(dec: list[dict], k: int) -> bool:
+    """Vehicle k left the coverage after being in it, and was back in it 25 s later."""
+    t_in = next((d["t"] for d in dec if d["in_coverage"][k]), None)
+    t_out = next((d["t"] for d in dec if t_in is not None and d["t"] > t_in
+                  and not d["in_coverage"][k]), None)
+    return t_out is not None and any(d["in_coverage"][k] for d in dec if d["t"] > t_out + 25)
+
+
 @pytest.mark.slow
-def test_link_cut_turns_the_pump_off_and_the_others_cover(tmp_path):
+def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off_before_rtl(
+        tmp_path):
+    """One flight at speedup 10. Cutting one drone's telemetry turns its pump off within 2 s and
+    the others' goals cover its area; when the link returns it rejoins. Then SIGTERM, while
+    pumps run: exit 0, every pump off and every drone in RTL (the emulator's own state), and in
+    what each vehicle received the last pump command (off) comes before the RTL."""
+    from cropduster.link.codec import mavlink as M
+
     mp = write_mission(tmp_path, t_end=160.0)
     port = free_udp_port()
     # 2 s of mission time is 80 ms of wall at speedup 25: speedup 10 leaves the bound to the
     # planner, not to the scheduler of a loaded test machine
-    th = start_world(mp, tmp_path / "emu", port, speedup=CUT_SPEEDUP)
+    emu_log = tmp_path / "emu"
+    th = start_world(mp, emu_log, port, speedup=CUT_SPEEDUP)
     k = 3  # sysid 4 starts nearest the hotspot: it sprays early
     proxy = CutProxy(th.addresses[k][1])
     conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
     conns[k] = f"tcp:127.0.0.1:{proxy.port}"
-    proc = start_planner(_command(mp, conns, tmp_path / "run", port, speedup=CUT_SPEEDUP))
-    v = th.emu.vehicles[k]
+    out = tmp_path / "run"
+    proc = start_planner(_command(mp, conns, out, port, speedup=CUT_SPEEDUP))
+    vs = th.emu.vehicles
+    v = vs[k]
     try:
         wait_line(proc, "vehicles connected", 60)
         end = time.monotonic() + 60
@@ -67,7 +100,15 @@ def test_link_cut_turns_the_pump_off_and_the_others_cover(tmp_path):
         while v.t < t_cut + 30.0:
             time.sleep(0.05)
         proxy.cut = False  # the link returns
-        out, err = proc.communicate(timeout=120)
+        end = time.monotonic() + 60  # rejoined (the planner's own log), and pumps running
+        while not (_rejoined(_decisions_so_far(out), k)
+                   and sum(x.spray_fraction > 0 for x in vs) >= 2):
+            assert time.monotonic() < end and proc.poll() is None, "no rejoin with pumps on"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        time.sleep(0.5)
+        state = [(x.mode, x.spray_fraction) for x in vs]
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -78,7 +119,7 @@ def test_link_cut_turns_the_pump_off_and_the_others_cover(tmp_path):
     # service watchdog checks every 0.1 s)
     print(f"pump off {t_off - t_cut:.2f} s after the cut")
     assert t_off - t_cut <= 2.0, (t_cut, t_off)
-    dec = decisions(tmp_path / "run")
+    dec = decisions(out)
     # the planner's mission clock started after the emulator's: align on the cut by its verdict
     t_in = next(d["t"] for d in dec if d["in_coverage"][k])
     out_at = [d["t"] for d in dec if not d["in_coverage"][k] and d["t"] > t_in]
@@ -101,7 +142,19 @@ def test_link_cut_turns_the_pump_off_and_the_others_cover(tmp_path):
     assert nearest_other(after[-1]) < nearest_other(before[-1]) - 1.0, (
         nearest_other(before[-1]), nearest_other(after[-1]))
     assert any(d["in_coverage"][k] for d in dec if d["t"] > t_out + 25), "never rejoined"
-    assert dec[-1]["t"] == pytest.approx(160.0, abs=1.0)
+    # the stop: RTL with pumps off, by the emulator's own state; the run directory says so
+    assert state == [(6, 0.0)] * 4, state
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_by"] == "stop" and s["t_end_s"] < 160.0
+    assert dec[-1]["t"] == pytest.approx(s["t_end_s"])
+    # in what each vehicle received, the last pump command (off) comes before the RTL
+    for p in sorted(emu_log.glob("v*-c*.tlog")):
+        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
+        rtl = [j for j, m in enumerate(cmds)
+               if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
+        pump = [j for j, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
+        assert rtl and pump and pump[-1] < rtl[-1], p.name  # the last RTL: the stop's
+        assert int(cmds[pump[-1]].param2) == 1000  # SERVO9_MIN of the spray drone
 
 
 @pytest.mark.slow
@@ -229,42 +282,3 @@ def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_k
     late = [(s, t, e) for s, t, e in events if t > t_mark + 1.0
             and (e == "armed" or "->GUIDED" in e or e.startswith("takeoff"))]
     assert late == []
-
-
-@pytest.mark.slow
-def test_sigterm_stops_cleanly_pump_off_before_rtl(tmp_path):
-    from cropduster.link.codec import mavlink as M
-
-    mp = write_mission(tmp_path, t_end=300.0)
-    port = free_udp_port()
-    emu_log = tmp_path / "emu"
-    th = start_world(mp, emu_log, port)
-    out = tmp_path / "run"
-    proc = start_planner(_fly(mp, th, out, port))
-    try:
-        wait_line(proc, "vehicles connected", 60)
-        end = time.monotonic() + 60
-        while sum(v.spray_fraction > 0 for v in th.emu.vehicles) < 2:
-            assert time.monotonic() < end
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-        time.sleep(0.5)
-        state = [(v.mode, v.spray_fraction) for v in th.emu.vehicles]
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        th.stop()
-    assert proc.returncode == 0, err[-2000:]
-    assert state == [(6, 0.0)] * 4  # RTL, pumps off (the emulator's own state)
-    s = json.loads((out / "summary.json").read_text())
-    assert s["stopped_by"] == "stop" and s["t_end_s"] < 300.0
-    assert decisions(out)[-1]["t"] == pytest.approx(s["t_end_s"])
-    # in what each vehicle received, the last pump command (off) comes before the RTL
-    for p in sorted(emu_log.glob("v*-c*.tlog")):
-        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
-        rtl = [k for k, m in enumerate(cmds)
-               if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
-        pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
-        assert rtl and pump and pump[-1] < rtl[0], p.name
-        assert int(cmds[pump[-1]].param2) == 1000  # SERVO9_MIN of the spray drone
