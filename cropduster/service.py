@@ -171,9 +171,9 @@ class Drone:
         self.ready = True
 
     def set_rate(self, fraction: float) -> None:
-        f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
-        if self._stopped:
+        if self._stopped:  # the stop has turned the pump off: nothing overrides it
             return
+        f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
         if f != self.want_rate:
             self.want_rate = f
             if f == 0.0 and self._inflight is not None and not self._inflight.done():
