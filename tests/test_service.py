@@ -133,10 +133,22 @@ def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
 
 @pytest.mark.slow
 def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_path):
+    import csv
     import subprocess
     import sys
 
-    src = flown["tmp"] / "run" / "readings.csv"
+    # the recording up to the flight's 300 s: a planner that lagged on a loaded machine logged
+    # readings received (on its mission clock) long after its last tick, and replay runs until
+    # the last of them (measured: to 1412 s, 4.7x the ticks); quiet, this keeps every row
+    src = tmp_path / "readings.csv"
+    with open(flown["tmp"] / "run" / "readings.csv", newline="") as fh, \
+            open(src, "w", newline="") as out:
+        rows = csv.reader(fh)
+        w = csv.writer(out)
+        head = next(rows)
+        w.writerow(head)
+        col = head.index("t_received_s")
+        w.writerows(r for r in rows if float(r[col]) <= 300.0)
     # the two replays run side by side (independent processes: the same input, nothing shared)
     procs = [subprocess.Popen([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
                                str(flown["mission"]), "--out", str(tmp_path / f"replay-{k}")],
@@ -154,9 +166,10 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
     assert sum(1 for d in dec if d.get("goal_update")) >= 25
     assert sum(1 for d in dec if max(d["rates"]) > 0) > 100
     # every recorded reading went in again, with the same verdicts
-    rec = readings_rows(flown["tmp"] / "run")
+    with open(src, newline="") as fh:
+        rec = list(csv.DictReader(fh))
     again = readings_rows(tmp_path / "replay-0")
-    assert len(again) == len(rec)
+    assert len(rec) > 1000 and len(again) == len(rec)
     assert [r["status"] for r in again] == [r["status"] for r in rec]
 
 
