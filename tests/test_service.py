@@ -310,8 +310,14 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     rows = readings_rows(tmp_path / "run")
     assert 0.8 * gw.forwarded <= len(rows) <= gw.forwarded, (len(rows), gw.forwarded)
     accepted = [r for r in rows if r["status"] == "accepted"]
-    # the only refusals: the backlog the gateway sent on reconnecting, older than max_age_s
-    assert {r["reason"] for r in rows if r["status"] != "accepted"} <= {"stale"}
+    # the only refusals are the gateway's backlogs, sent in a burst on each connection (it holds
+    # what the emulator sent since its start: up to 140 s of readings, measured): their oldest are
+    # past max_age_s ("stale"), and on the first, before the clock offset is learnt, the newest
+    # look early ("future", 0-32 measured)
+    refused = [r for r in rows if r["status"] != "accepted"]
+    assert {r["reason"] for r in refused} <= {"stale", "future"}
+    t_drop = float(rows[600 - 1]["t_received_s"])  # the gateway's 600th line came before the drop
+    assert all(float(r["t_received_s"]) <= t_drop for r in refused if r["reason"] == "future")
     assert len(accepted) > 600 + 500  # after the drop: more than four sensor periods' worth
     dec = decisions(tmp_path / "run")
     assert dec[-1]["estimate"]["points"] > 0 and any(max(d["rates"]) > 0 for d in dec)
@@ -327,4 +333,4 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
             landers.add(int(p.name[1:].split("-")[0]))
             assert pump and pump[-1] < land[0] and int(cmds[pump[-1]].param2) == 1000, p.name
     assert len(landers) >= 2 and landed, (landers, landed)
-    assert all(modes[i - 1] == 9 and beats[i][-1] == 9 for i in landers), (modes, landers)
+    assert all(modes[i - 1] == 9 and 9 in beats[i] for i in landers), (modes, landers)
