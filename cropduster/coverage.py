@@ -28,11 +28,13 @@ Inputs are never mutated.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+from numba import njit
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from shapely.geometry import Point, Polygon
 from shapely.ops import nearest_points
@@ -47,6 +49,7 @@ __all__ = [
     "DistributedResult",
     "DistributedCoverage",
     "lloyd",
+    "nearest",
     "cell_centroids",
     "voronoi_cells",
     "distributed_update",
@@ -109,26 +112,37 @@ def _problem(
 
 
 # ----------------------------------------------------------------------------- building blocks
-def _nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
-    """Index of the nearest generator of each point; ties to the lower index.
+_BRUTE = 32  # up to this many generators a dense (points x generators) pass beats a k-d tree
 
-    cKDTree proposes the few nearest candidates, the exact squared distances decide."""
-    n = len(generators)
-    if len(points) == 0:
-        return np.zeros(0, dtype=int)
-    if n == 1:
-        return np.zeros(len(points), dtype=int)
-    k = min(n, 3)
-    _, cand = cKDTree(generators).query(points, k=k)
+
+def _assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the nearest generator of each point (ties to the lower index) and the squared
+    distance to it. Few generators: every distance, in one pass (argmin keeps the first of
+    equals). Many: cKDTree proposes the few nearest candidates, the exact distances decide."""
+    n, m = len(generators), len(points)
+    if m == 0:
+        return np.zeros(0, dtype=int), np.zeros(0)
+    if n <= _BRUTE:
+        dx = points[:, 0:1] - generators[:, 0]
+        dy = points[:, 1:2] - generators[:, 1]
+        d2 = dx * dx + dy * dy
+        a = np.argmin(d2, axis=1) if n > 1 else np.zeros(m, dtype=int)
+        return a, d2[np.arange(m), a]
+    _, cand = cKDTree(generators).query(points, k=3)
     cand = np.sort(cand, axis=1)  # lower index first, so argmin breaks ties towards it
     diff = points[:, None, :] - generators[cand]
     d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2
-    return cand[np.arange(len(points)), np.argmin(d2, axis=1)]
+    k = np.argmin(d2, axis=1)
+    rows = np.arange(m)
+    return cand[rows, k], d2[rows, k]
 
 
-def _energy(points: np.ndarray, weights: np.ndarray, generators: np.ndarray, assignment: np.ndarray) -> float:
-    d = points - generators[assignment]
-    return float(np.sum(weights * (d[:, 0] ** 2 + d[:, 1] ** 2)))
+def nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
+    """Index of the nearest generator of each point (k, 2) -> (k,); ties to the lower index."""
+    return _assign(np.asarray(points, dtype=float), np.asarray(generators, dtype=float))[0]
+
+
+_nearest = nearest
 
 
 def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
@@ -149,6 +163,16 @@ def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
     return q
 
 
+def _all_inside(g: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
+    """_inside for every row of g (one vectorised covers test; only the outside ones move)."""
+    if region is None or len(g) == 0:
+        return g
+    out = g.copy()
+    for i in np.flatnonzero(~shapely.covers(region, shapely.points(g))):
+        out[i] = _inside(g[i], region, size)
+    return out
+
+
 def _centroids(
     points: np.ndarray,
     weights: np.ndarray,
@@ -166,26 +190,24 @@ def _centroids(
     has = mass > 0
     out[has, 0] = sx[has] / mass[has]
     out[has, 1] = sy[has] / mass[has]
-    for i in np.flatnonzero(has):
-        out[i] = _inside(out[i], region, size)
+    out[has] = _all_inside(out[has], region, size)
     return out
 
 
 def _clip(poly: np.ndarray, a: np.ndarray, b: float) -> np.ndarray:
-    """Sutherland-Hodgman: the part of a convex polygon (k, 2) with a . x <= b."""
+    """Sutherland-Hodgman: the part of a convex polygon (k, 2) with a . x <= b. Per edge p -> q,
+    in order: p if it is inside, then the crossing point if the edge crosses the line."""
     if len(poly) == 0:
         return poly
     s = poly @ a - b
-    out = []
-    k = len(poly)
-    for idx in range(k):
-        p, q = poly[idx], poly[(idx + 1) % k]
-        sp, sq = s[idx], s[(idx + 1) % k]
-        if sp <= 0:
-            out.append(p)
-        if (sp < 0 < sq) or (sq < 0 < sp):
-            out.append(p + (q - p) * (sp / (sp - sq)))
-    return np.array(out).reshape(-1, 2)
+    if s.max() <= 0:  # the half-plane holds the whole polygon (a far drone)
+        return poly
+    q, sq = np.roll(poly, -1, axis=0), np.roll(s, -1)
+    cross = ((s < 0) & (0 < sq)) | ((sq < 0) & (0 < s))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hit = poly + (q - poly) * (s / (s - sq))[:, None]
+    both = np.stack([poly, hit], axis=1).reshape(-1, 2)  # p_0, x_0, p_1, x_1, ...
+    return both[np.column_stack([s <= 0, cross]).ravel()]
 
 
 def voronoi_cells(
@@ -254,16 +276,16 @@ def _iterate(
         raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
     if not (np.isfinite(tol) and tol >= 0):
         raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
-    g = np.array([_inside(p, region, size) for p in g]).reshape(-1, 2)
-    assignment = _nearest(pts, g)
-    energy = [_energy(pts, w, g, assignment)]
+    g = _all_inside(np.array(g, dtype=float).reshape(-1, 2), region, size)
+    assignment, d2 = _assign(pts, g)
+    energy = [float(np.sum(w * d2))]
     iterations, converged = 0, False
     while iterations < max_iter:
         new = np.array(update(g, assignment), dtype=float)
         step = float(np.max(np.hypot(*(new - g).T)))
         g = new
-        assignment = _nearest(pts, g)
-        energy.append(_energy(pts, w, g, assignment))
+        assignment, d2 = _assign(pts, g)
+        energy.append(float(np.sum(w * d2)))
         iterations += 1
         if step <= tol * size:
             converged = True
@@ -372,13 +394,49 @@ def _local_cell(
     mine = seen[known[_nearest(pts[seen], g[known])] == i] if len(seen) else seen
     if rule == "paper":
         return seen, mine, float(np.max(d_s[mine])) if len(mine) else np.inf
-    poly = hull
-    for j in known:
-        if j != i and not np.array_equal(g[j], g[i]):
-            a = g[j] - g[i]
-            poly = _clip(poly, a, 0.5 * (g[j] @ g[j] - g[i] @ g[i]))
-    d_i = float(np.max(np.hypot(*(poly - g[i]).T))) if len(poly) else 0.0
-    return seen, mine, d_i
+    apart = np.any(g[known] != g[i], axis=1)  # coincident drones share a cell (no bisector)
+    others = known[apart]
+    others = others[np.argsort(d_g[others], kind="stable")]
+    return seen, mine, _cell_reach(hull, g, i, others, d_g)
+
+
+@njit(cache=True)
+def _cell_reach(hull, g, i, others, d_g):  # pragma: no cover (compiled)
+    """Farthest point from g_i of the hull cut by the bisectors to `others` (nearest first):
+    Sutherland-Hodgman as _clip, compiled. A point closer to g_i than d_ij / 2 is on g_i's side
+    of their bisector, so once the cell is that small, that drone and every farther one cut
+    nothing and are skipped."""
+    k = hull.shape[0]
+    cap = k + others.shape[0] + 2  # each cut adds at most one vertex
+    px, py = np.empty(cap), np.empty(cap)
+    qx, qy = np.empty(cap), np.empty(cap)
+    px[:k], py[:k] = hull[:, 0], hull[:, 1]
+    gx, gy = g[i, 0], g[i, 1]
+    reach = 0.0
+    for v in range(k):
+        reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
+    for j in others:
+        if 2.0 * reach < d_g[j] or k == 0:
+            break
+        ax, ay = g[j, 0] - gx, g[j, 1] - gy
+        b = 0.5 * ((g[j, 0] * g[j, 0] + g[j, 1] * g[j, 1]) - (gx * gx + gy * gy))
+        m = 0
+        for v in range(k):
+            w = v + 1 if v + 1 < k else 0
+            sp = px[v] * ax + py[v] * ay - b
+            sq = px[w] * ax + py[w] * ay - b
+            if sp <= 0:
+                qx[m], qy[m] = px[v], py[v]
+                m += 1
+            if (sp < 0 < sq) or (sq < 0 < sp):
+                r = sp / (sp - sq)
+                qx[m], qy[m] = px[v] + (px[w] - px[v]) * r, py[v] + (py[w] - py[v]) * r
+                m += 1
+        px, qx, py, qy, k = qx, px, qy, py, m
+        reach = 0.0
+        for v in range(k):
+            reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
+    return reach
 
 
 def _hull(pts: np.ndarray) -> np.ndarray:
@@ -414,8 +472,31 @@ def distributed_update(
     row without doubling, R_i is decreased by delta_r (not below initial_radius) for the next
     update."""
     pts, w, g, reg, size = _problem(points, weights, generators, region)
-    n = len(g)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
+    return _distributed_update(pts, w, g, state, reg, size, _hull_of(pts), initial_radius,
+                               delta_r, patience, rule)
+
+
+def _hull_of(pts: np.ndarray) -> np.ndarray:
+    return _hull(pts) if len(pts) else np.zeros((0, 2))
+
+
+def _distributed_update(
+    pts: np.ndarray,
+    w: np.ndarray,
+    g: np.ndarray,
+    state: RadiusState | None,
+    reg: Polygon | None,
+    size: float,
+    hull: np.ndarray,
+    initial_radius: float,
+    delta_r: float,
+    patience: int,
+    rule: str,
+) -> DistributedStep:
+    """distributed_update on checked inputs, with the points' convex hull given (Lloyd's loop
+    computes it once: the points do not move)."""
+    n = len(g)
     if not (np.isfinite(delta_r) and delta_r > 0):
         raise CoverageError(f"delta_r = {delta_r!r}: must be > 0")
     st = state if state is not None else RadiusState.initial(n, initial_radius)
@@ -423,7 +504,6 @@ def distributed_update(
         raise CoverageError(f"state: has {len(st.radius)} radii for {n} generators")
     if rule not in ("exact", "paper"):
         raise CoverageError(f"rule = {rule!r}: must be 'exact' or 'paper'")
-    hull = _hull(pts) if len(pts) else np.zeros((0, 2))
     everything = np.vstack([pts, g])
     reach = float(np.hypot(*np.ptp(everything, axis=0)))  # a radius that sees every sensor/drone
     goals = g.copy()
@@ -492,19 +572,11 @@ def distributed_lloyd(
     pts, w, g, reg, size = _problem(points, weights, generators, region)
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
     steps: list[DistributedStep] = []
+    hull = _hull_of(pts)
 
     def update(g: np.ndarray, _assignment: np.ndarray) -> np.ndarray:
-        step = distributed_update(
-            pts,
-            w,
-            g,
-            steps[-1].state if steps else state,
-            initial_radius=initial_radius,
-            delta_r=delta_r,
-            region=reg,
-            patience=patience,
-            rule=rule,
-        )
+        step = _distributed_update(pts, w, g, steps[-1].state if steps else state, reg, size,
+                                   hull, initial_radius, delta_r, patience, rule)
         steps.append(step)
         return step.goals
 
