@@ -53,6 +53,10 @@ log = logging.getLogger(__name__)
 RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
 HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
 REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
+# The spray gate looks this far ahead along the measured velocity (mission s): the watchdog's
+# period plus a pump command's round trip, so the pump is off before the footprint leaves the
+# field or reaches a no-spray margin, whenever the next controller tick comes.
+GATE_LOOKAHEAD_S = 0.3
 
 
 def _arrival(item: tuple[float, Reading]) -> float:
@@ -224,13 +228,20 @@ class Drone:
             t.cancel()
             await asyncio.wait([t], timeout=timeout_wall_s)
 
-    async def watchdog(self, period_wall_s: float) -> None:
-        """Pump off as soon as the link goes quiet for vehicles.link_timeout_s, between the
-        controller's ticks (the tick's own safety layer says the same at its next tick)."""
+    async def watchdog(self, period_wall_s: float, gate: Callable[[Drone], str] | None = None) -> None:
+        """Between the controller's ticks: pump off as soon as the link goes quiet for
+        vehicles.link_timeout_s, or the spray gate (`gate`: why this drone may not spray where it
+        is or soon will be, "" if it may) forbids it. A tick can come late on a busy machine or
+        at a high speedup; its own safety layer says the same when it comes."""
         while True:
             await asyncio.sleep(period_wall_s)
-            if self.ready and not self.link.link_ok and (self.want_rate > 0 or self._unsure):
+            if not self.ready:
+                continue
+            if not self.link.link_ok and (self.want_rate > 0 or self._unsure):
                 self.link.event("link quiet: pump off")
+                self.set_rate(0.0)
+            elif gate is not None and self.want_rate > 0 and (why := gate(self)):
+                self.link.event(f"spray gate between ticks ({why}): pump off")
                 self.set_rate(0.0)
 
     def tank_text(self) -> bool:
@@ -409,7 +420,20 @@ class Service:
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            d.set_rate(rate if d.link.link_ok else 0.0)  # the watchdog's verdict holds too
+            ok = d.link.link_ok and not self.spray_gate(d)  # the watchdog's verdicts hold too
+            d.set_rate(rate if ok else 0.0)
+
+    def spray_gate(self, d: Drone) -> str:
+        """Why drone `d` may not spray now (the controller's SprayGate rule: in the field, the
+        footprint on it and clear of no-spray zones, tank not empty) at its measured position or
+        where its measured velocity takes it within GATE_LOOKAHEAD_S; "" if it may."""
+        s = d.link.state
+        if s.x_m is None or s.y_m is None:
+            return "no_position"
+        x, y, ahead = float(s.x_m), float(s.y_m), GATE_LOOKAHEAD_S
+        pts = np.array([[x, y], [x + s.vx_m_s * ahead, y + s.vy_m_s * ahead]])
+        reasons = self.ctrl.safety.gate.reasons(pts, np.full(2, d.payload))
+        return next((r for r in reasons if r), "")
 
     def tick(self, t_s: float, received_s: float | None = None) -> Commands:
         """One controller tick at mission time t_s: ingest (what arrived by `received_s`,
@@ -597,7 +621,7 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
-        pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup)) for d in svc.drones]
+        pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup, svc.spray_gate)) for d in svc.drones]
         for d in svc.drones:
             d.start(d.takeoff(True), "take-off")
         if ready is not None:

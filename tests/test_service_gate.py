@@ -1,0 +1,92 @@
+"""The service's spray gate between controller ticks: a pump is turned off by the watchdog when
+the drone's measured position, or where its measured velocity takes it within the look-ahead,
+is where the controller's SprayGate forbids spraying (a late tick must not leave it on)."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from cropduster.config import load_mission
+from cropduster.link.vehicle import LinkConfig, VehicleLink
+from cropduster.service import GATE_LOOKAHEAD_S, Service, ServiceConfig
+from tests.service_helpers import write_mission
+
+FOOTPRINT_M = 8.0  # the test mission's vehicles.footprint_radius_m (fence margin 3 m)
+# field 120 x 90 m, no-spray zone x 40..60, y 55..75
+
+
+class _PumpLink(VehicleLink):
+    """A vehicle that is where the test puts it and acknowledges every pump command."""
+
+    def __init__(self, sysid: int) -> None:
+        super().__init__(LinkConfig(f"fake:{sysid}"))
+        self.sent: list[float] = []
+        self.state.system_id, self.state.armed = sysid, True
+        self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
+
+    async def set_spray(self, rate: float) -> None:
+        self.sent.append(rate)
+        self.state.spray_rate = rate
+
+    async def finish(self, at_end: str = "rtl") -> None:
+        await self.set_spray(0.0)
+
+    async def connect(self) -> None: ...
+    async def prepare(self) -> None: ...
+    async def arm_and_takeoff(self, alt_m: float) -> None: ...
+    def set_target(self, sp) -> None: ...
+    async def hold(self, sp=None) -> None: ...
+    async def close(self) -> None: ...
+
+
+# (x, y, vx, vy) -> the rule that must cut the pump ("" = it keeps spraying)
+CASES = [
+    ((60.0, 20.0, 0.0, 0.0), ""),  # mid-field, still
+    ((118.0, 20.0, 0.0, 0.0), ""),  # 2 m inside the east edge, still
+    ((118.0, 20.0, 8.0, 0.0), "outside_field"),  # 0.4 m past the edge in 0.3 s
+    ((118.0, 20.0, -8.0, 0.0), ""),  # heading back in
+    ((50.0, 43.0, 0.0, 0.0), ""),  # 12 m below the no-spray zone (footprint 8 + margin 3)
+    ((50.0, 44.5, 0.0, 0.0), "no_spray_zone"),  # 10.5 m from it
+    ((50.0, 43.0, 0.0, 8.0), "no_spray_zone"),  # closing on it: 9.6 m in 0.3 s
+    ((60.0, 20.0, 0.0, 0.0, 0.0), "tank_empty"),  # our view of its tank: empty
+]
+
+
+@pytest.mark.parametrize(("where", "rule"), CASES)
+def test_the_watchdog_cuts_the_pump_where_the_gate_forbids_it(tmp_path, where, rule):
+    assert GATE_LOOKAHEAD_S == pytest.approx(0.3)  # the cases above are worked out for 0.3 s
+    mission = load_mission(write_mission(tmp_path))
+    assert float(mission.vehicles.footprint_radius_m) == FOOTPRINT_M
+    links = [_PumpLink(k + 1) for k in range(4)]
+
+    async def main() -> Service:
+        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
+                                    out=tmp_path / "run"), links=links)
+        await svc.connect()
+        d = svc.drones[0]
+        s = d.link.state
+        s.x_m, s.y_m, s.alt_m = where[0], where[1], 5.0
+        s.vx_m_s, s.vy_m_s = where[2], where[3]
+        if len(where) > 4:
+            d.payload = where[4]
+        loop = asyncio.get_running_loop()
+        tasks = [loop.create_task(d.pump()), loop.create_task(d.watchdog(0.01, svc.spray_gate))]
+        d.ready = True
+        d.set_rate(0.5)
+        await asyncio.sleep(0.1)  # ten watchdog periods
+        for t in tasks:
+            t.cancel()
+        svc.run.close()
+        return svc
+
+    svc = asyncio.run(main())
+    d = svc.drones[0]
+    assert svc.spray_gate(d) == rule
+    assert links[0].sent[0] == 0.5
+    if rule:
+        assert links[0].sent[-1] == 0.0, links[0].sent
+        assert any(f"spray gate between ticks ({rule})" in what for _, what in links[0].events)
+    else:
+        assert links[0].sent == [0.5], links[0].sent
