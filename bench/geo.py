@@ -1,4 +1,4 @@
-"""WGS84 <-> ENU per-point cost: cropduster.geo (PROJ through pyproj) and, when installed, pymap3d.
+"""WGS84 <-> ENU per-point cost: cropduster.geo and, when installed, pyproj (PROJ) and pymap3d.
 
 The conversions run once per point on hot paths: every setpoint the links encode (ENU -> lat/lon,
 per vehicle per tick), every GLOBAL_POSITION_INT they decode (lat/lon -> ENU), and every position
@@ -39,6 +39,17 @@ def main() -> None:
             ("cropduster.geo to_geodetic", per_call_us(lambda: o.to_geodetic(30.0, 40.0, 10.0))),
             ("setpoint encode (to_geodetic + degE7)", per_call_us(encode)),
             ("first conversion at a new origin", per_call_us(new_origin))]
+    try:
+        from pyproj import Transformer
+    except ImportError:
+        Transformer = None
+    if Transformer is not None:
+        topo = Transformer.from_pipeline(
+            "+proj=pipeline +step +proj=cart +ellps=WGS84 +step +proj=topocentric +ellps=WGS84 "
+            f"+lat_0={o.lat_deg!r} +lon_0={o.lon_deg!r} +h_0={o.alt_m!r}")
+        rows += [("pyproj topocentric forward", per_call_us(lambda: topo.transform(lon, lat, alt))),
+                 ("pyproj topocentric inverse",
+                  per_call_us(lambda: topo.transform(30.0, 40.0, 10.0, direction="INVERSE")))]
     try:
         import pymap3d as pm
     except ImportError:

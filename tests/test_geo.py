@@ -1,5 +1,5 @@
-"""WGS84 <-> ENU (cropduster.geo, PROJ through pyproj) against independent truths: the EPSG
-worked example, closed-form points on the ellipsoid, an independent ECEF formula, round trips."""
+"""WGS84 <-> ENU (cropduster.geo) against independent truths: the EPSG worked example,
+closed-form points on the ellipsoid, the textbook ECEF formula, round trips."""
 
 from __future__ import annotations
 
@@ -70,9 +70,10 @@ def test_agrees_with_the_closed_form_and_round_trips(origin: GeoOrigin) -> None:
     for e, n, u in rng.uniform([-5000, -5000, -50], [5000, 5000, 500], size=(50, 3)):
         lat, lon, h = origin.to_geodetic(e, n, u)
         assert -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0
-        # forward again: back to the same metres (round trip), and the closed form agrees
-        assert origin.to_enu(lat, lon, h) == pytest.approx((e, n, u), abs=1e-6)
-        assert _enu_reference(origin, lat, lon, h) == pytest.approx([e, n, u], abs=1e-6)
+        # forward again: back to the same metres (round trip, to 10 um: the inverse iterates),
+        # and the closed form agrees
+        assert origin.to_enu(lat, lon, h) == pytest.approx((e, n, u), abs=1e-5)
+        assert _enu_reference(origin, lat, lon, h) == pytest.approx([e, n, u], abs=1e-5)
 
 
 def test_frames_and_ints() -> None:
