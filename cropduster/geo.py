@@ -1,15 +1,16 @@
 """The one place frames change: WGS84 lon/lat/alt <-> local ENU metres <-> MAVLink NED.
 
 Local frame: a tangent plane at the field origin, x = east, y = north, z = up, metres.
-MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 via ECEF (exact, not flat-earth).
+MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 via ECEF (exact, not flat-earth); each
+origin's ECEF position and rotation are computed once and cached, so a conversion is plain floats.
 
 Why not a library (issue 12; bench/geo.py, tests/test_geo.py checks this code against the EPSG
 Guidance Note 7-2 topocentric example to the millimetre):
-- pyproj (PROJ) is faster per call (~5-8 us against ~21-33 us here, same process, loaded 2-core
-  machine), but merely importing it made the emulator-backed AUTO flight test
-  (test_missionfiles_flight: four start-mission threads against the emulator at 20x) arm 3-5x
-  later in simulated time (10-21 s against 2.9 s; with `import pyproj` alone 9.8 s). The cause is
-  not found; a conversion that slows the emulator's threads does not serve as well.
+- pyproj (PROJ) is no faster per call (topocentric pipeline ~2-4 us; this code, with the
+  origin's frame cached, ~1 us to_enu and ~4 us to_geodetic), and merely importing it made
+  the emulator-backed AUTO flight test (test_missionfiles_flight: four start-mission threads
+  against the emulator at 20x) arm 3-5x later in simulated time (10-21 s against 2.9 s; with
+  `import pyproj` alone 9.8 s). The cause is not found.
 - pymap3d is pure Python but slower where it matters: enu2geodetic (every setpoint the links
   encode) ~220-490 us a call, geodetic2enu about this module's speed.
 """
@@ -18,29 +19,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import numpy as np
+from functools import lru_cache
 
 _A = 6378137.0  # WGS84 semi-major axis, m
 _F = 1.0 / 298.257223563
 _E2 = _F * (2.0 - _F)
 
 
-def _ecef(lat_deg: float, lon_deg: float, alt_m: float) -> np.ndarray:
+def _ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
-    n = _A / math.sqrt(1.0 - _E2 * math.sin(lat) ** 2)
-    return np.array(
-        [
-            (n + alt_m) * math.cos(lat) * math.cos(lon),
-            (n + alt_m) * math.cos(lat) * math.sin(lon),
-            (n * (1.0 - _E2) + alt_m) * math.sin(lat),
-        ]
-    )
+    sl, cl = math.sin(lat), math.cos(lat)
+    n = _A / math.sqrt(1.0 - _E2 * sl * sl)
+    r = (n + alt_m) * cl
+    return r * math.cos(lon), r * math.sin(lon), (n * (1.0 - _E2) + alt_m) * sl
 
 
-def _geodetic(ecef: np.ndarray) -> tuple[float, float, float]:
+def _geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
     """ECEF -> (lat_deg, lon_deg, alt_m) by Bowring's iteration (converges in a few steps)."""
-    x, y, z = (float(v) for v in ecef)
     lon = math.atan2(y, x)
     p = math.hypot(x, y)
     lat = math.atan2(z, p * (1.0 - _E2))
@@ -50,6 +45,14 @@ def _geodetic(ecef: np.ndarray) -> tuple[float, float, float]:
         alt = p / math.cos(lat) - n
         lat = math.atan2(z, p * (1.0 - _E2 * n / (n + alt)))
     return math.degrees(lat), math.degrees(lon), alt
+
+
+@lru_cache(maxsize=4096)
+def _frame(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """An origin's ECEF position and the rows of its ECEF -> ENU rotation (cached per origin)."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    return _ecef(lat_deg, lon_deg, alt_m), (-so, co, 0.0, -sl * co, -sl * so, cl, cl * co, cl * so, sl)
 
 
 @dataclass(frozen=True)
@@ -68,21 +71,19 @@ class GeoOrigin:
         if not math.isfinite(self.alt_m):
             raise ValueError(f"alt_m = {self.alt_m!r}: must be finite")
 
-    def _rotation(self) -> np.ndarray:
-        lat, lon = math.radians(self.lat_deg), math.radians(self.lon_deg)
-        sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
-        return np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
-
     def to_enu(self, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> tuple[float, float, float]:
         """WGS84 -> local (east_m, north_m, up_m)."""
-        d = _ecef(lat_deg, lon_deg, alt_m) - _ecef(self.lat_deg, self.lon_deg, self.alt_m)
-        e, n, u = self._rotation() @ d
-        return float(e), float(n), float(u)
+        (x0, y0, z0), (a, b, c, d, e, f, g, h, i) = _frame(self.lat_deg, self.lon_deg, self.alt_m)
+        x, y, z = _ecef(lat_deg, lon_deg, alt_m)
+        dx, dy, dz = x - x0, y - y0, z - z0
+        return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz
 
     def to_geodetic(self, east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
         """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
-        d = self._rotation().T @ np.array([east_m, north_m, up_m], dtype=float)
-        return _geodetic(_ecef(self.lat_deg, self.lon_deg, self.alt_m) + d)
+        (x0, y0, z0), (a, b, c, d, e, f, g, h, i) = _frame(self.lat_deg, self.lon_deg, self.alt_m)
+        return _geodetic(x0 + a * east_m + d * north_m + g * up_m,  # the transpose: ENU -> ECEF
+                         y0 + b * east_m + e * north_m + h * up_m,
+                         z0 + c * east_m + f * north_m + i * up_m)
 
 
 def enu_to_ned(east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
