@@ -18,7 +18,7 @@ the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MAR
 disarmed at home, when the emulator's crew has refilled it).
 
 Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
-default rtl), logs closed, summary.json and the figures written, exit 0.
+default rtl) for every drone still armed, logs closed, summary.json and the figures written, exit 0.
 """
 
 from __future__ import annotations
@@ -53,6 +53,10 @@ log = logging.getLogger(__name__)
 RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
 HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
 REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
+# The spray gate looks this far ahead along the measured velocity (mission s): the watchdog's
+# period plus a pump command's round trip, so the pump is off before the footprint leaves the
+# field or reaches a no-spray margin, whenever the next controller tick comes.
+GATE_LOOKAHEAD_S = 0.3
 
 
 def _arrival(item: tuple[float, Reading]) -> float:
@@ -75,7 +79,7 @@ class ServiceConfig:
     queue_size: int = 100_000
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0
-    at_end: str = "rtl"
+    at_end: str | None = None  # "rtl" | "land"; default the mission's run.at_end
     figures: bool = True
     # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
     # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
@@ -92,6 +96,8 @@ class ServiceConfig:
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and self.duration_s > 0):
             raise ConfigError("--duration", self.duration_s, "must be a positive number of seconds")
+        if self.at_end is None:
+            object.__setattr__(self, "at_end", str(self.mission.run.at_end))
         if self.at_end not in ("rtl", "land"):
             raise ConfigError("run.at_end", self.at_end, "must be 'rtl' or 'land'")
 
@@ -144,6 +150,7 @@ class Drone:
     _texts_seen: int = 0
     _inflight: asyncio.Task | None = None
     _unsure: bool = False  # the vehicle's pump may differ from the last acknowledged rate
+    _stopped: bool = False  # the run is ending: no pump command but the stop's own
     _pump_wake: asyncio.Event = field(default_factory=asyncio.Event)
 
     @property
@@ -173,6 +180,8 @@ class Drone:
         self.ready = True
 
     def set_rate(self, fraction: float) -> None:
+        if self._stopped:  # the stop has turned the pump off: nothing overrides it
+            return
         f = float(np.clip(round(fraction / RATE_STEP) * RATE_STEP, 0.0, 1.0))
         if f != self.want_rate:
             self.want_rate = f
@@ -186,6 +195,8 @@ class Drone:
         while True:
             await self._pump_wake.wait()
             self._pump_wake.clear()
+            if self._stopped:
+                return
             want = self.want_rate
             known = not self._unsure and want == self.link.state.spray_rate
             if known or (self.busy and want > 0):
@@ -204,13 +215,33 @@ class Drone:
                 self._pump_wake.set()
                 await asyncio.sleep(0.05)
 
-    async def watchdog(self, period_wall_s: float) -> None:
-        """Pump off as soon as the link goes quiet for vehicles.link_timeout_s, between the
-        controller's ticks (the tick's own safety layer says the same at its next tick)."""
+    async def stop_pump(self, timeout_wall_s: float) -> None:
+        """End the pump task's commands: none is sent after this returns (the one in flight is
+        cancelled and waited for), so the stop's own pump-off is the vehicle's last. Cancelling
+        the pump task alone is not enough: on Python 3.11 a cancel that lands with the ACK is
+        swallowed by wait_for, and the task would go on to send the rate it wanted next."""
+        self._stopped = True
+        self.want_rate = 0.0
+        self._pump_wake.set()
+        t = self._inflight
+        if t is not None and not t.done():
+            t.cancel()
+            await asyncio.wait([t], timeout=timeout_wall_s)
+
+    async def watchdog(self, period_wall_s: float, gate: Callable[[Drone], str] | None = None) -> None:
+        """Between the controller's ticks: pump off as soon as the link goes quiet for
+        vehicles.link_timeout_s, or the spray gate (`gate`: why this drone may not spray where it
+        is or soon will be, "" if it may) forbids it. A tick can come late on a busy machine or
+        at a high speedup; its own safety layer says the same when it comes."""
         while True:
             await asyncio.sleep(period_wall_s)
-            if self.ready and not self.link.link_ok and (self.want_rate > 0 or self._unsure):
+            if not self.ready:
+                continue
+            if not self.link.link_ok and (self.want_rate > 0 or self._unsure):
                 self.link.event("link quiet: pump off")
+                self.set_rate(0.0)
+            elif gate is not None and self.want_rate > 0 and (why := gate(self)):
+                self.link.event(f"spray gate between ticks ({why}): pump off")
                 self.set_rate(0.0)
 
     def tank_text(self) -> bool:
@@ -350,9 +381,8 @@ class Service:
         """Validate what arrived by mission time t_s (the receive time: a late tick's batch
         arrived later than the tick) and log every item with its verdict."""
         items = self.queue.drain()
-        good = [x for x in items if not isinstance(x, Malformed)]
-        self._clock_offset(good, t_s)
-        checked = self.validator.check(good, t_s)
+        # the sensor clock's offset is the validator's one rule (cropduster.sensor_checks)
+        checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
@@ -370,17 +400,6 @@ class Service:
         # to the controller on the mission clock (its estimator then needs no offset of its own)
         return [Reading(r.sensor, t, r.x_m, r.y_m, r.value)
                 for r, t in zip(checked.accepted, checked.t_mission_s, strict=True)]
-
-    def _clock_offset(self, batch: list[Reading], received_s: float) -> None:
-        """The sensor clock's offset as the largest batch median of (t - received) so far: a
-        reading never arrives before it was taken and delays only lower the figure, so a batch
-        that waited in a busy loop cannot bias it (the validator alone keeps its first batch's)."""
-        ts = [r.t for r in batch]
-        if not ts or self.validator.offset_s is None:
-            return
-        cand = float(np.median(ts)) - received_s
-        if cand > self.validator.offset_s:
-            self.validator.offset_s = cand
 
     def apply(self, cmd: Commands) -> None:
         for ev in cmd.events:
@@ -401,7 +420,20 @@ class Service:
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            d.set_rate(rate if d.link.link_ok else 0.0)  # the watchdog's verdict holds too
+            ok = d.link.link_ok and not self.spray_gate(d)  # the watchdog's verdicts hold too
+            d.set_rate(rate if ok else 0.0)
+
+    def spray_gate(self, d: Drone) -> str:
+        """Why drone `d` may not spray now (the controller's SprayGate rule: in the field, the
+        footprint on it and clear of no-spray zones, tank not empty) at its measured position or
+        where its measured velocity takes it within GATE_LOOKAHEAD_S; "" if it may."""
+        s = d.link.state
+        if s.x_m is None or s.y_m is None:
+            return "no_position"
+        x, y, ahead = float(s.x_m), float(s.y_m), GATE_LOOKAHEAD_S
+        pts = np.array([[x, y], [x + s.vx_m_s * ahead, y + s.vy_m_s * ahead]])
+        reasons = self.ctrl.safety.gate.reasons(pts, np.full(2, d.payload))
+        return next((r for r in reasons if r), "")
 
     def tick(self, t_s: float, received_s: float | None = None) -> Commands:
         """One controller tick at mission time t_s: ingest (what arrived by `received_s`,
@@ -490,6 +522,7 @@ class Service:
         async def end(d: Drone) -> None:
             if d.action is not None and not d.action.done():
                 d.action.cancel()
+            await d.stop_pump(5.0 / self.cfg.speedup)
             try:
                 if d.link.state.armed:
                     await d.link.finish(self.cfg.at_end)
@@ -588,7 +621,7 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
-        pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup)) for d in svc.drones]
+        pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup, svc.spray_gate)) for d in svc.drones]
         for d in svc.drones:
             d.start(d.takeoff(True), "take-off")
         if ready is not None:
