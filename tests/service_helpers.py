@@ -333,10 +333,10 @@ class GcsListener:
     def __init__(self) -> None:
         import threading
 
-        from cropduster.link.codec import mavutil
+        from cropduster.link.codec import connect
 
         self.port = free_udp_port()
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}")
+        self.conn = connect(f"udpin:127.0.0.1:{self.port}")
         self.msgs: list = []
         self._stop = False
         self.thread = threading.Thread(target=self._run, daemon=True)
