@@ -17,6 +17,7 @@ import numpy as np
 from shapely.geometry import Point, Polygon
 
 from cropduster.config import load_mission
+from cropduster.link.vehicle import LinkConfig, VehicleLink
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.testing import spray_drone
 from sim.world import emulator_config_for, world_factory
@@ -352,3 +353,29 @@ class GcsListener:
         self._stop = True
         self.thread.join(3)
         self.conn.close()
+
+
+
+class FakeLink(VehicleLink):
+    """A test double of VehicleLink (no MAVLink): armed, its telemetry always fresh, every pump
+    command recorded in ``sent`` and acknowledged, and the end (rtl/land) recorded after it."""
+
+    def __init__(self, sysid: int) -> None:
+        super().__init__(LinkConfig(f"fake:{sysid}"))
+        self.sent: list = []
+        self.state.system_id, self.state.armed = sysid, True
+        self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
+
+    async def set_spray(self, rate: float) -> None:
+        self.sent.append(rate)
+        self.state.spray_rate = rate
+
+    async def _end_flight(self, at_end: str) -> None:  # VehicleLink.finish: the pump off first
+        self.sent.append(at_end)
+
+    async def connect(self) -> None: ...
+    async def prepare(self) -> None: ...
+    async def arm_and_takeoff(self, alt_m: float) -> None: ...
+    def set_target(self, sp) -> None: ...
+    async def _hold_at(self, sp) -> None: ...
+    async def close(self) -> None: ...

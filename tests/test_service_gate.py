@@ -9,35 +9,11 @@ import asyncio
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.link.vehicle import LinkConfig, VehicleLink
 from cropduster.service import GATE_LOOKAHEAD_S, Service, ServiceConfig
-from tests.service_helpers import write_mission
+from tests.service_helpers import FakeLink, write_mission
 
 FOOTPRINT_M = 8.0  # the test mission's vehicles.footprint_radius_m (fence margin 3 m)
 # field 120 x 90 m, no-spray zone x 40..60, y 55..75
-
-
-class _PumpLink(VehicleLink):
-    """A vehicle that is where the test puts it and acknowledges every pump command."""
-
-    def __init__(self, sysid: int) -> None:
-        super().__init__(LinkConfig(f"fake:{sysid}"))
-        self.sent: list[float] = []
-        self.state.system_id, self.state.armed = sysid, True
-        self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
-
-    async def set_spray(self, rate: float) -> None:
-        self.sent.append(rate)
-        self.state.spray_rate = rate
-
-    async def _end_flight(self, at_end: str) -> None: ...  # VehicleLink.finish: the pump off first
-
-    async def connect(self) -> None: ...
-    async def prepare(self) -> None: ...
-    async def arm_and_takeoff(self, alt_m: float) -> None: ...
-    def set_target(self, sp) -> None: ...
-    async def _hold_at(self, sp) -> None: ...
-    async def close(self) -> None: ...
 
 
 # (x, y, vx, vy) -> the rule that must cut the pump ("" = it keeps spraying)
@@ -58,7 +34,7 @@ def test_the_watchdog_cuts_the_pump_where_the_gate_forbids_it(tmp_path, where, r
     assert GATE_LOOKAHEAD_S == pytest.approx(0.3)  # the cases above are worked out for 0.3 s
     mission = load_mission(write_mission(tmp_path))
     assert float(mission.vehicles.footprint_radius_m) == FOOTPRINT_M
-    links = [_PumpLink(k + 1) for k in range(4)]
+    links = [FakeLink(k + 1) for k in range(4)]
 
     async def main() -> Service:
         svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),

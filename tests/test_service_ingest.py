@@ -14,10 +14,9 @@ import pytest
 
 from cropduster.config import load_mission
 from cropduster.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
-from cropduster.link.vehicle import LinkConfig, VehicleLink
 from cropduster.sensors import Reading, encode
 from cropduster.service import Service, ServiceConfig
-from tests.service_helpers import readings_rows, write_mission
+from tests.service_helpers import FakeLink, readings_rows, write_mission
 
 
 def _fly(*args: str) -> subprocess.CompletedProcess:
@@ -173,15 +172,9 @@ def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_pat
     assert {r["reason"] for r in rows if r["sensor"] == "99"} == {"future"}
 
 
-class _SwallowingLink(VehicleLink):
+class _SwallowingLink(FakeLink):
     """A link whose pump command ignores one cancel, as 3.11's wait_for does when the ACK lands
     in the same loop turn as the cancel. Records every pump command and the end."""
-
-    def __init__(self, sysid: int) -> None:
-        super().__init__(LinkConfig(f"fake:{sysid}"))
-        self.sent: list = []
-        self.state.system_id, self.state.armed = sysid, True
-        self.state.last_telemetry_wall = float("inf")
 
     async def set_spray(self, rate: float) -> None:
         self.sent.append(rate)
@@ -190,16 +183,6 @@ class _SwallowingLink(VehicleLink):
         except asyncio.CancelledError:
             pass  # the ACK came with the cancel: returns as if acknowledged
         self.state.spray_rate = rate
-
-    async def _end_flight(self, at_end: str) -> None:  # VehicleLink.finish: the pump off first
-        self.sent.append(at_end)
-
-    async def connect(self) -> None: ...
-    async def prepare(self) -> None: ...
-    async def arm_and_takeoff(self, alt_m: float) -> None: ...
-    def set_target(self, sp) -> None: ...
-    async def _hold_at(self, sp) -> None: ...
-    async def close(self) -> None: ...
 
 
 def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path):
