@@ -79,19 +79,25 @@ def test_queue_overflow_is_counted_and_logged_never_silent(tmp_path):
     assert len(rows) == 6  # every input has its row
 
 
+async def _line_server(lines_for_next_client):
+    """A TCP sensor gateway on 127.0.0.1 (ephemeral port): each client gets the lines
+    `lines_for_next_client()` returns, newline-terminated, then the connection closes."""
+    async def serve(reader, writer):
+        for line in lines_for_next_client():
+            writer.write(line + b"\n")
+        await writer.drain()
+        writer.close()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    return server, server.sockets[0].getsockname()[1]
+
+
 def test_tcp_line_stream_and_csv_reader(tmp_path):
     async def main() -> list:
         lines = [encode(Reading(1, 0.5, 1.0, 2.0, 3.0)), b"not json",
                  encode(Reading("s-2", 0.5, 4.0, 5.0, 6.0))]
 
-        async def serve(reader, writer):
-            for line in lines:
-                writer.write(line + b"\n")
-            await writer.drain()
-            writer.close()
-
-        server = await asyncio.start_server(serve, "127.0.0.1", 0)
-        port = server.sockets[0].getsockname()[1]
+        server, port = await _line_server(lambda: lines)
         q = ReadingQueue()
         close = await open_sensors(parse_sensors(f"tcp:127.0.0.1:{port}"), q)
         for _ in range(100):
@@ -123,14 +129,7 @@ def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported(
                  encode(Reading(3, 1.5, 4.0, 5.0, 6.0))]]
 
     async def main() -> list:
-        async def serve(reader, writer):
-            for line in sessions.pop(0) if sessions else []:
-                writer.write(line + b"\n")
-            await writer.drain()
-            writer.close()
-
-        server = await asyncio.start_server(serve, "127.0.0.1", 0)
-        port = server.sockets[0].getsockname()[1]
+        server, port = await _line_server(lambda: sessions.pop(0) if sessions else [])
         q = ReadingQueue()
         close = await open_sensors(parse_sensors(f"tcp:127.0.0.1:{port}"), q)
         items = []
