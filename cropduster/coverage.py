@@ -88,6 +88,7 @@ def _region(value: object) -> Polygon | None:
         raise CoverageError(f"region: must be a shapely Polygon, got {type(value).__name__}")
     if value.is_empty or not value.is_valid or value.area <= 0:
         raise CoverageError("region: must be a valid polygon with positive area")
+    shapely.prepare(value)  # an index for the covers tests of every Lloyd iteration (in place)
     return value
 
 
@@ -113,22 +114,19 @@ def _problem(
 
 
 # ----------------------------------------------------------------------------- building blocks
-_BRUTE = 32  # up to this many generators a dense (points x generators) pass beats a k-d tree
+_BRUTE = 128  # up to this many generators a compiled all-distances pass beats a k-d tree
 
 
 def _assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the nearest generator of each point (ties to the lower index) and the squared
-    distance to it. Few generators: every distance, in one pass (argmin keeps the first of
-    equals). Many: cKDTree proposes the few nearest candidates, the exact distances decide."""
+    distance to it. Up to _BRUTE generators: every distance, compiled (_brute_nearest). More:
+    cKDTree proposes the few nearest candidates, the exact distances decide."""
     n, m = len(generators), len(points)
     if m == 0:
-        return np.zeros(0, dtype=int), np.zeros(0)
+        return np.zeros(0, dtype=np.intp), np.zeros(0)
     if n <= _BRUTE:
-        dx = points[:, 0:1] - generators[:, 0]
-        dy = points[:, 1:2] - generators[:, 1]
-        d2 = dx * dx + dy * dy
-        a = np.argmin(d2, axis=1) if n > 1 else np.zeros(m, dtype=int)
-        return a, d2[np.arange(m), a]
+        return _brute_nearest(np.ascontiguousarray(points, dtype=float),
+                              np.ascontiguousarray(generators, dtype=float))
     _, cand = cKDTree(generators).query(points, k=3)
     cand = np.sort(cand, axis=1)  # lower index first, so argmin breaks ties towards it
     diff = points[:, None, :] - generators[cand]
@@ -136,6 +134,51 @@ def _assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.
     k = np.argmin(d2, axis=1)
     rows = np.arange(m)
     return cand[rows, k], d2[rows, k]
+
+
+@njit(cache=True)
+def _brute_nearest(points, generators):  # pragma: no cover (compiled)
+    """Nearest generator of each point by every distance (dx*dx + dy*dy, as numpy computes it).
+    Generators in index order, a strict < keeps the first of equal distances, as argmin does;
+    the inner loop runs over points without a branch, so it vectorises."""
+    m, n = points.shape[0], generators.shape[0]
+    px, py = points[:, 0].copy(), points[:, 1].copy()
+    best = np.zeros(m, dtype=np.intp)
+    d2 = np.empty(m)
+    gx, gy = generators[0, 0], generators[0, 1]
+    for p in range(m):
+        dx, dy = px[p] - gx, py[p] - gy
+        d2[p] = dx * dx + dy * dy
+    for j in range(1, n):
+        gx, gy = generators[j, 0], generators[j, 1]
+        for p in range(m):
+            dx, dy = px[p] - gx, py[p] - gy
+            d = dx * dx + dy * dy
+            closer = d < d2[p]
+            d2[p] = d if closer else d2[p]
+            best[p] = j if closer else best[p]
+    return best, d2
+
+
+@njit(cache=True)
+def _weighted_centroids(points, weights, assignment, generators):  # pragma: no cover (compiled)
+    """Weighted centroid of each generator's points, and which cells have weight; the sums run
+    point by point in order (those np.bincount forms, with the same round-off). Cells without
+    weight keep their generator."""
+    n = generators.shape[0]
+    mass, sx, sy = np.zeros(n), np.zeros(n), np.zeros(n)
+    for p in range(points.shape[0]):
+        a, w = assignment[p], weights[p]
+        mass[a] += w
+        sx[a] += w * points[p, 0]
+        sy[a] += w * points[p, 1]
+    out = generators.copy()
+    has = mass > 0
+    for i in range(n):
+        if has[i]:
+            out[i, 0] = sx[i] / mass[i]
+            out[i, 1] = sy[i] / mass[i]
+    return out, has
 
 
 def nearest(points: np.ndarray, generators: np.ndarray) -> np.ndarray:
@@ -164,13 +207,58 @@ def _inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
     return q
 
 
-def _all_inside(g: np.ndarray, region: Polygon | None, size: float) -> np.ndarray:
-    """_inside for every row of g (one vectorised covers test; only the outside ones move)."""
+def _all_inside(g: np.ndarray, region: Polygon | None, size: float,
+                edges: np.ndarray | None = None) -> np.ndarray:
+    """_inside for every row of g. Rows surely inside (`_edges` given: farther than 1e-7 x size
+    from every edge, by a compiled even-odd test) need no shapely call; shapely decides the rest
+    in one vectorised covers test, and only the outside ones move."""
     if region is None or len(g) == 0:
         return g
     out = g.copy()
-    for i in np.flatnonzero(~shapely.covers(region, shapely.points(g))):
+    check = np.arange(len(g))
+    if edges is not None:
+        check = check[~_surely_inside(np.ascontiguousarray(g, dtype=float), edges, 1e-7 * size)]
+        if len(check) == 0:
+            return out
+    for i in check[~shapely.covers(region, shapely.points(g[check]))]:
         out[i] = _inside(g[i], region, size)
+    return out
+
+
+def _edges(region: Polygon | None) -> np.ndarray | None:
+    """Every ring edge of the region (exterior and holes, all parts), (k, 4): x0, y0, x1, y1."""
+    if region is None:
+        return None
+    rows = []
+    for poly in getattr(region, "geoms", (region,)):
+        for ring in (poly.exterior, *poly.interiors):
+            c = np.asarray(ring.coords, dtype=float)[:, :2]
+            rows.append(np.hstack([c[:-1], c[1:]]))
+    return np.ascontiguousarray(np.vstack(rows))
+
+
+@njit(cache=True)
+def _surely_inside(g, edges, margin):  # pragma: no cover (compiled)
+    """Per point: inside the rings by the even-odd rule and farther than `margin` from every
+    edge, where a floating-point crossing test cannot err (points it doubts get False)."""
+    out = np.zeros(g.shape[0], dtype=np.bool_)
+    m2 = margin * margin
+    for p in range(g.shape[0]):
+        x, y = g[p, 0], g[p, 1]
+        inside, clear = False, True
+        for e in range(edges.shape[0]):
+            x0, y0, x1, y1 = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+            dx, dy = x1 - x0, y1 - y0
+            ll = dx * dx + dy * dy
+            t = ((x - x0) * dx + (y - y0) * dy) / ll if ll > 0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            ex, ey = x0 + t * dx - x, y0 + t * dy - y
+            if ex * ex + ey * ey <= m2:
+                clear = False
+                break
+            if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * dx / dy:
+                inside = not inside
+        out[p] = clear and inside
     return out
 
 
@@ -181,17 +269,14 @@ def _centroids(
     assignment: np.ndarray,
     region: Polygon | None,
     size: float,
+    edges: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Weighted centroid of each cell (zero-weight cells keep their generator), kept in region."""
-    n = len(generators)
-    mass = np.bincount(assignment, weights=weights, minlength=n)
-    sx = np.bincount(assignment, weights=weights * points[:, 0], minlength=n)
-    sy = np.bincount(assignment, weights=weights * points[:, 1], minlength=n)
-    out = generators.copy()
-    has = mass > 0
-    out[has, 0] = sx[has] / mass[has]
-    out[has, 1] = sy[has] / mass[has]
-    out[has] = _all_inside(out[has], region, size)
+    """Weighted centroid of each cell (zero-weight cells keep their generator), kept in region
+    (`edges`: the region's _edges, for the fast inside test)."""
+    out, has = _weighted_centroids(points, weights, assignment,
+                                   np.ascontiguousarray(generators, dtype=float))
+    if region is not None and has.any():
+        out[has] = _all_inside(out[has], region, size, edges)
     return out
 
 
@@ -297,6 +382,80 @@ def _iterate(
     return g, assignment, e, iterations, converged
 
 
+def _iterate_compiled(
+    pts: np.ndarray, w: np.ndarray, g: np.ndarray, region: Polygon | None, size: float, *,
+    tol: float, max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
+    """_iterate with lloyd's centroid update, for up to _BRUTE generators: the loop runs
+    compiled (_lloyd_steps) and returns here only when a centroid is not surely inside the
+    region, which shapely then projects exactly as _iterate would. Same generators and
+    assignments; the energies are summed in a different order (round-off)."""
+    if not (isinstance(max_iter, int) and max_iter >= 0):
+        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+    edges = _edges(region)
+    checked = edges is not None
+    edges = edges if checked else np.zeros((0, 4))
+    g = _all_inside(np.array(g, dtype=float).reshape(-1, 2), region, size, edges if checked else None)
+    g = np.ascontiguousarray(g)
+    best, d2 = _assign(pts, g)
+    energy = np.empty(max_iter + 1)
+    energy[0] = float(np.sum(w * d2))
+    limit, margin = tol * size, 1e-7 * size
+    it, converged = 0, False
+    while True:
+        g, best, d2, it, status, new, has = _lloyd_steps(
+            pts, w, g, best, d2, edges, checked, margin, limit, max_iter, energy, it)
+        if status != _DOUBT:
+            converged = status == _CONVERGED
+            break
+        new[has] = _all_inside(new[has], region, size, edges)
+        step = float(np.max(np.hypot(*(new - g).T)))
+        g = new
+        best, d2 = _assign(pts, g)
+        it += 1
+        energy[it] = float(np.sum(w * d2))
+        if step <= limit:
+            converged = True
+            break
+        if it >= max_iter:
+            break
+    e = energy[: it + 1].copy()
+    for arr in (g, best, e):
+        arr.flags.writeable = False
+    return g, best, e, it, converged
+
+
+_CONVERGED, _ITERATIONS_DONE, _DOUBT = 0, 1, 2
+
+
+@njit(cache=True)
+def _lloyd_steps(pts, w, g, best, d2, edges, checked, margin, limit,  # pragma: no cover
+                 max_iter, energy, it):
+    """Lloyd updates from g (inside; best, d2 its assignment) until converged (step <= limit),
+    max_iter updates in all, or a centroid that _surely_inside doubts (status _DOUBT: `new`
+    holds this update's centroids, `has` the cells with weight; nothing of it applied yet)."""
+    n = g.shape[0]
+    while it < max_iter:
+        new, has = _weighted_centroids(pts, w, best, g)
+        if checked:
+            sure = _surely_inside(new, edges, margin)
+            for i in range(n):
+                if has[i] and not sure[i]:
+                    return g, best, d2, it, _DOUBT, new, has
+        step = 0.0
+        for i in range(n):
+            step = max(step, math.hypot(new[i, 0] - g[i, 0], new[i, 1] - g[i, 1]))
+        g = new
+        best, d2 = _brute_nearest(pts, g)
+        it += 1
+        energy[it] = np.sum(w * d2)
+        if step <= limit:
+            return g, best, d2, it, _CONVERGED, g, has
+    return g, best, d2, it, _ITERATIONS_DONE, g, np.zeros(n, dtype=np.bool_)
+
+
 def _cells(g: np.ndarray, pts: np.ndarray, region: Polygon | None) -> tuple[Polygon, ...]:
     """The generators' Voronoi cells, clipped to the region or else to the points' bounding box."""
     if region is not None:
@@ -320,16 +479,21 @@ def lloyd(
     Stops when every generator moved by at most tol x (bounding-box diagonal of points,
     generators and region), or after max_iter updates. `cells=False` skips building polygons."""
     pts, w, g, reg, size = _problem(points, weights, generators, region)
-    g, assignment, e, iterations, converged = _iterate(
-        pts,
-        w,
-        g,
-        lambda g, assignment: _centroids(pts, w, g, assignment, reg, size),
-        reg,
-        size,
-        tol=tol,
-        max_iter=max_iter,
-    )
+    if 0 < len(g) <= _BRUTE and len(pts):
+        g, assignment, e, iterations, converged = _iterate_compiled(
+            pts, w, g, reg, size, tol=tol, max_iter=max_iter)
+    else:
+        edges = _edges(reg)
+        g, assignment, e, iterations, converged = _iterate(
+            pts,
+            w,
+            g,
+            lambda g, assignment: _centroids(pts, w, g, assignment, reg, size, edges),
+            reg,
+            size,
+            tol=tol,
+            max_iter=max_iter,
+        )
     polys = _cells(g, pts, reg) if cells else ()
     return LloydResult(g, iterations, e, assignment, polys, converged)
 

@@ -74,6 +74,17 @@ _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the 
 # The analysis matrices are small (<= 441^2): one BLAS thread is as fast as many on an idle machine,
 # and many threads on a loaded 2-core one were measured 200x slower (a 576^2 Cholesky 2 s vs 8 ms).
 _BLAS = ThreadpoolController()
+
+
+def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
+    """diag(A^-1) from A's upper Cholesky factor U (A = U^T U, so A^-1 = U^-1 U^-T and its
+    diagonal is the squared row norms of U^-1): one triangular inverse, half of what inverting
+    A whole (LAPACK dpotri) costs. None if U is singular. Only U's upper triangle is read."""
+    inv, info = lapack.dtrtri(c, lower=0)
+    if info != 0:
+        return None
+    u = np.triu(inv)
+    return np.einsum("ij,ij->i", u, u)
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
 
@@ -319,8 +330,8 @@ class Estimator:
             dinv = 1.0 / np.sqrt(p_f)
             a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
             c, _ = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
-            inv, info = lapack.dpotri(c, lower=0, overwrite_c=False)
-            p_a = np.clip(np.diag(inv).copy(), 0.0, p_f) if info == 0 else p_f
+            p_a = _inverse_diagonal(c)
+            p_a = np.clip(p_a, 0.0, p_f) if p_a is not None else p_f
             f = self._factor = (c, r, p_f, p_a)
         # a gain from nearby variances is still a valid (slightly suboptimal) gain; the variance
         # reduction it achieves is carried over node by node

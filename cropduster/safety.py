@@ -232,31 +232,38 @@ class DoseGuard:
         self.radius_model = float(radius_model)
         self.dose = np.zeros(grid.shape)
 
-    def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> np.ndarray:
+    def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> tuple[slice, slice, np.ndarray]:
+        """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
         s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate,
                   radius=self.radius_model)
-        return rate * dt * s.footprint(self.grid)
+        rows, cols, values = s.patch(self.grid)
+        return rows, cols, rate * dt * values
 
     def allowed(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
         """Per vehicle (in index order, each seeing the deposits of those before it): may it
-        spray `rates[i]` for `dt` (model time) without any node exceeding max_dose?"""
+        spray `rates[i]` for `dt` (model time) without any node exceeding max_dose? (A deposit
+        is never negative, so only the nodes it touches can newly cross the limit.)"""
         pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
         r = np.asarray(rates, dtype=float).reshape(-1)
         ok = np.ones(len(r), dtype=bool)
         tentative = self.dose.copy()
+        peak = float(np.max(tentative))
         for i in np.flatnonzero(r > 0):
-            add = self._deposit(pos[i], float(r[i]), dt)
-            if np.max(tentative + add) > self.max_dose:
+            rows, cols, add = self._deposit(pos[i], float(r[i]), dt)
+            after = tentative[rows, cols] + add
+            if max(peak, float(np.max(after))) > self.max_dose:
                 ok[i] = False
             else:
-                tentative += add
+                tentative[rows, cols] = after
+                peak = max(peak, float(np.max(after)))
         return ok
 
     def record(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> None:
         pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
         for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)):
             if r > 0:
-                self.dose += self._deposit(pos[i], float(r), dt)
+                rows, cols, add = self._deposit(pos[i], float(r), dt)
+                self.dose[rows, cols] += add
 
 
 def pump_off_violations(stream: Iterable[Commands]) -> list[tuple[float, int, str]]:

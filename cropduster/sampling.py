@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 __all__ = ["CoarseSampler"]
 
@@ -40,13 +41,14 @@ class CoarseSampler:
         self.cell, self.levels, self.max_fraction = float(cell), levels, float(max_fraction)
         ij = np.floor((pts - np.asarray(origin, dtype=float)) / cell).astype(np.int64)
         ij -= ij.min(axis=0) if len(ij) else 0
-        self._keys: list[np.ndarray] = []  # per level: the cell of each point, offset so that
-        offset = 0  # every cell of every level has its own index in [0, self._total)
+        keys = []  # per level: the cell of each point, offset so that every cell
+        offset = 0  # of every level has its own index in [0, self._total)
         for lev in range(levels + 1):
             c = ij >> lev
             ncols = int(c[:, 0].max(initial=0)) + 1
-            self._keys.append(offset + c[:, 1] * ncols + c[:, 0])
+            keys.append(offset + c[:, 1] * ncols + c[:, 0])
             offset += ncols * (int(c[:, 1].max(initial=0)) + 1)
+        self._keys = np.ascontiguousarray(np.array(keys, dtype=np.int64).reshape(levels + 1, -1))
         self._total = offset
         self._x, self._y = pts[:, 0].copy(), pts[:, 1].copy()
 
@@ -57,23 +59,42 @@ class CoarseSampler:
         if w.shape != self._x.shape:
             raise ValueError(f"weights: {w.shape[0]} values for {self._x.shape[0]} points")
         limit = self.max_fraction * float(np.sum(w))
-        leaf = self._keys[0].copy()  # what is still unsplit at level 0 stays a single cell
-        split = np.ones(len(w), dtype=bool)  # points whose cells at the level above were split
-        for lev in range(self.levels, 0, -1):
-            key = self._keys[lev]
-            mass = np.bincount(key[split], w[split], self._total)
-            done = split & (mass[key] <= limit)
-            leaf[done] = key[done]
-            split &= ~done
-        count = np.bincount(leaf, minlength=self._total)
+        count, mass, sx, sy, x, y = _leaf_sums(self._keys, w, self._x, self._y, limit, self._total)
         used = np.flatnonzero(count)
-        mass = np.bincount(leaf, w, self._total)[used]
-        sx = np.bincount(leaf, w * self._x, self._total)[used]
-        sy = np.bincount(leaf, w * self._y, self._total)[used]
-        n = count[used]
-        mx = np.bincount(leaf, self._x, self._total)[used] / n
-        my = np.bincount(leaf, self._y, self._total)[used] / n
+        mass, sx, sy, n = mass[used], sx[used], sy[used], count[used]
+        mx, my = x[used] / n, y[used] / n
         has = mass > 0
         safe = np.where(has, mass, 1.0)
         pts = np.column_stack([np.where(has, sx / safe, mx), np.where(has, sy / safe, my)])
         return pts, mass
+
+
+@njit(cache=True)
+def _leaf_sums(keys, w, px, py, limit, total):  # pragma: no cover (compiled)
+    """Split from the coarsest level down while a cell's weight exceeds `limit` (what is still
+    unsplit at level 0 stays one cell), then per leaf: point count, weight, weighted x and y
+    sums, plain x and y sums. Every sum runs point by point in order, as np.bincount's."""
+    levels, k = keys.shape[0] - 1, keys.shape[1]
+    leaf = keys[0].copy()
+    split = np.ones(k, dtype=np.bool_)  # points whose cells at the level above were split
+    cell_mass = np.zeros(total)  # the levels' cells have disjoint indices: no reset needed
+    for lev in range(levels, 0, -1):
+        for p in range(k):
+            if split[p]:
+                cell_mass[keys[lev, p]] += w[p]
+        for p in range(k):
+            if split[p] and cell_mass[keys[lev, p]] <= limit:
+                leaf[p] = keys[lev, p]
+                split[p] = False
+    count = np.zeros(total, dtype=np.int64)
+    mass, sx, sy = np.zeros(total), np.zeros(total), np.zeros(total)
+    x, y = np.zeros(total), np.zeros(total)
+    for p in range(k):
+        c = leaf[p]
+        count[c] += 1
+        mass[c] += w[p]
+        sx[c] += w[p] * px[p]
+        sy[c] += w[p] * py[p]
+        x[c] += px[p]
+        y[c] += py[p]
+    return count, mass, sx, sy, x, y

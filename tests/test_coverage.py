@@ -313,3 +313,52 @@ def test_distributed_equals_centralized_on_the_paper_examples(name):
     src = np.array(mission.sources[0].position(0.0))
     start = np.linalg.norm(mission.vehicles.initial_m - src, axis=1).min()
     assert np.linalg.norm(full_c.generators - src, axis=1).min() < start
+
+
+# ----------------------------------------------------------------------------- compiled paths
+SHAPES = [
+    L_SHAPE,
+    Polygon([(0, 0), (1, 0), (1, 1), (0.6, 0.3), (0, 1)], [[(0.1, 0.1), (0.3, 0.1), (0.3, 0.2), (0.1, 0.2)]]),
+    unary_union([box(0, 0, 0.45, 0.45), box(0.5, 0.5, 1, 1)]),
+]
+
+
+@pytest.mark.parametrize("region", SHAPES, ids=["L", "notch-with-hole", "two-parts"])
+def test_surely_inside_never_claims_what_shapely_does_not_cover(region, rng):
+    """The compiled inside test may doubt, never err: every point it calls inside, shapely
+    covers, and no point on the boundary is called inside (it decides most interior points)."""
+    import shapely
+
+    from cropduster.coverage import _edges, _surely_inside
+
+    edges = _edges(region)
+    pts = rng.uniform(-0.1, 1.1, (20_000, 2))
+    sure = _surely_inside(pts, edges, 1e-7)
+    covered = shapely.covers(region, shapely.points(pts))
+    assert not np.any(sure & ~covered)
+    assert sure.sum() >= 0.99 * covered.sum()
+    rim = np.array([region.boundary.interpolate(t, normalized=True).coords[0]
+                    for t in np.linspace(0, 1, 400)])
+    assert not _surely_inside(rim, edges, 1e-7).any()
+
+
+@pytest.mark.parametrize("region", [None, UNIT, *SHAPES], ids=["none", "unit", "L", "notch", "parts"])
+@pytest.mark.parametrize("n", [1, 5, 16])
+def test_compiled_lloyd_equals_the_generic_loop(region, n, rng):
+    """lloyd's compiled loop gives the generic `_iterate` loop's generators and assignment
+    bit for bit (and its energies to round-off), also where centroids leave a non-convex
+    region and shapely projects them."""
+    from cropduster.coverage import _centroids, _edges, _iterate, _iterate_compiled, _size
+
+    pts = rng.uniform(0, 1, (2000, 2))
+    w = _peaked(pts, centre=tuple(rng.uniform(0.2, 0.8, 2)), width=0.15) ** 2
+    g0 = rng.uniform(0.05, 0.95, (n, 2))
+    size = _size(pts, g0, region)
+    edges = _edges(region)
+    for max_iter in (0, 2, 300):
+        a = _iterate(pts, w, g0, lambda g, asg: _centroids(pts, w, g, asg, region, size, edges),
+                     region, size, tol=1e-6, max_iter=max_iter)
+        b = _iterate_compiled(pts, w, g0, region, size, tol=1e-6, max_iter=max_iter)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        assert a[3:] == b[3:]
+        np.testing.assert_allclose(a[2], b[2], rtol=1e-12)

@@ -130,3 +130,17 @@ def test_time_must_not_go_back():
     est.update(0.1, [])
     with pytest.raises(ValueError, match="t_s"):
         est.update(0.05, [])
+
+
+def test_inverse_diagonal_from_the_cholesky_factor(rng):
+    """The analysis variances come from diag(A^-1) by one triangular inverse of A's Cholesky
+    factor: the diagonal numpy's full inverse gives, reading only the upper triangle."""
+    from scipy.linalg import cho_factor
+
+    from cropduster.estimator import _inverse_diagonal
+
+    m = rng.standard_normal((120, 120))
+    a = m @ m.T + 5.0 * np.eye(120)
+    c, _ = cho_factor(a.copy(), lower=False, overwrite_a=False, check_finite=False)
+    c[np.tril_indices(120, -1)] = np.nan  # whatever lies below the factor is not read
+    np.testing.assert_allclose(_inverse_diagonal(c), np.diag(np.linalg.inv(a)), rtol=1e-10)

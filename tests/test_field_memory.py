@@ -89,3 +89,19 @@ def test_amount_follows_riemann_liouville_integral_of_rate(alpha):
     assert errors[-1] < 2e-3
     orders = np.log(np.array(errors[:-1]) / errors[1:]) / np.log(2.0)
     assert np.all(np.abs(orders - 1.0) < 0.1), orders
+
+
+def test_parallel_and_serial_soe_kernels_agree(rng):
+    """The threaded SOE update (used from 1024^2 nodes) computes what the serial one does."""
+    from cropduster.field.history import _soe_update_parallel, _soe_update_serial
+
+    h = rng.uniform(-1, 1, (5000, 37))
+    decay, gain, weights = rng.uniform(0, 1, 37), rng.uniform(0, 1, 37), rng.uniform(0, 1, 37)
+    d = rng.uniform(-1, 1, 5000)
+    h2, out1, out2 = h.copy(), np.empty(5000), np.empty(5000)
+    _soe_update_serial(h, decay, gain, weights, d, out1)
+    _soe_update_parallel(h2, decay, gain, weights, d, out2)
+    np.testing.assert_array_equal(h, h2)
+    np.testing.assert_allclose(out1, out2, rtol=1e-13, atol=1e-13)
+    # and both are the update they claim: H <- e^(-s tau) H + gain d, sum_i w_i H_i
+    np.testing.assert_allclose(out1, h @ weights, rtol=1e-12)

@@ -170,3 +170,19 @@ def test_invalid_parts_name_the_parameter(make, name):
 def test_robin_feeding_pest_in_warns():
     with pytest.warns(UserWarning, match="c2"):
         Robin(0.0, 0.5)
+
+
+def test_spray_patch_is_the_footprint_where_it_is_not_zero(rng):
+    """Spray.patch holds every non-zero node of the footprint (a disc, or the bilinear cell of
+    a disc too small to hold a node), and the footprint is zero outside it."""
+    for n in (20, 64, 128):
+        g = Grid(n, n)
+        for _ in range(40):
+            s = Spray(tuple(rng.uniform(0, 1, 2)), 1.0, float(rng.choice([0.0, 0.003, 0.05, 0.4])))
+            rows, cols, values = s.patch(g)
+            full = s.footprint(g)
+            assert np.array_equal(full[rows, cols], values)
+            outside = full.copy()
+            outside[rows, cols] = 0.0
+            assert not outside.any()
+            assert g.integrate(full) == pytest.approx(1.0, rel=1e-12)

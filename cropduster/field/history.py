@@ -133,10 +133,14 @@ def _compile_soe_update(parallel: bool):
     return njit(parallel=parallel, cache=True, fastmath={"reassoc", "contract"})(kernel)
 
 
-# Threads pay off only on large grids; on small ones waking the pool costs more than the work.
+# Threads pay off only when the serial pass is long against a thread wake-up. On a busy machine
+# (the planner beside the emulator) that wake-up waits for a time slice: measured on 2 cores at
+# load 3-4, 129^2 nodes x 40 exponentials took 0.23 ms serial and 6-8 ms parallel, 513^2 took
+# 6.6-7.2 ms serial and 12-19 ms parallel. Quiet, parallel wins from about 257^2 (0.8 ms vs 1.4).
+# So threads only from 1024^2 nodes, where one serial pass is ~30 ms.
 _soe_update_parallel = _compile_soe_update(True)
 _soe_update_serial = _compile_soe_update(False)
-_PARALLEL_MIN_NODES = 16_384
+_PARALLEL_MIN_NODES = 1 << 20
 
 
 @register_history

@@ -186,19 +186,24 @@ class FieldModel:
         """Total sink density rate (limited by the pest present) and the amount each spray removes."""
         if not sprays:
             return np.zeros(self.grid.shape), np.zeros(0)
-        prints = []
+        total = np.zeros(self.grid.shape)
+        patches = []
         for k, s in enumerate(sprays):
             if not isinstance(s, Spray):
                 raise ConfigError(f"sprays[{k}]", s, "must be a cropduster.field.Spray")
-            prints.append(s.rate * s.footprint(self.grid))
-        total = np.sum(prints, axis=0)
+            rows, cols, values = s.patch(self.grid)
+            p = s.rate * values
+            total[rows, cols] += p  # in spray order: the sum np.sum(footprints, axis=0) forms
+            patches.append((rows, cols, p))
         # the sink alone may take at most what is there: s <= a0 * rho over one step
         cap = self._a0 * np.maximum(self._u, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(total > cap, cap / np.where(total > 0, total, 1.0), 1.0)
         if self._dirichlet:  # wall nodes hold the boundary value: nothing to spray there
             scale[0, :] = scale[-1, :] = scale[:, 0] = scale[:, -1] = 0.0
-        removed = np.array([self.grid.integrate(p * scale) * self.dt for p in prints])
+        w = self.grid.weights
+        removed = np.array([float(np.sum(w[rows, cols] * (p * scale[rows, cols]))) * self.dt
+                            for rows, cols, p in patches])
         return total * scale, removed
 
     def step(self, sprays: Sequence[Spray] = ()) -> np.ndarray:

@@ -83,10 +83,29 @@ class Spray:
     def footprint(self, grid: Grid) -> np.ndarray:
         """Density rate per unit spray rate (grid integral exactly 1): uniform over the nodes in
         the disc; bilinear at the centre when the disc holds no node."""
+        rows, cols, values = self.patch(grid)
+        out = np.zeros(grid.shape)
+        out[rows, cols] = values
+        return out
+
+    def patch(self, grid: Grid) -> tuple[slice, slice, np.ndarray]:
+        """The footprint where it is not zero: (rows, cols, values) with footprint[rows, cols] =
+        values and zero elsewhere. The disc's nodes are found in its bounding box only, which
+        holds the same nodes in the same order as the whole grid (so the same mass)."""
         x, y = float(self.position[0]), float(self.position[1])
         if self.radius > 0:
-            mask = (grid.x - x) ** 2 + (grid.y - y) ** 2 <= self.radius**2
-            mass = float(np.sum(grid.weights[mask]))
-            if mass > 0:
-                return np.where(mask, 1.0 / mass, 0.0)
-        return point_deposit(grid, (x, y), 1.0)
+            r = self.radius
+            i0 = max(int(math.floor((x - r) / grid.hx)) - 1, 0)
+            i1 = min(int(math.ceil((x + r) / grid.hx)) + 2, grid.nx + 1)
+            j0 = max(int(math.floor((y - r) / grid.hy)) - 1, 0)
+            j1 = min(int(math.ceil((y + r) / grid.hy)) + 2, grid.ny + 1)
+            if i0 < i1 and j0 < j1:
+                rows, cols = slice(j0, j1), slice(i0, i1)
+                mask = (grid.x[rows, cols] - x) ** 2 + (grid.y[rows, cols] - y) ** 2 <= r**2
+                mass = float(np.sum(grid.weights[rows, cols][mask]))
+                if mass > 0:
+                    return rows, cols, np.where(mask, 1.0 / mass, 0.0)
+        i, j, w = grid.bilinear(np.array([(x, y)]))
+        i, j = int(i[0]), int(j[0])
+        rows, cols = slice(j, j + 2), slice(i, i + 2)
+        return rows, cols, w[0].reshape(2, 2) / grid.weights[rows, cols]
