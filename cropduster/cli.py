@@ -3,9 +3,10 @@
 Each command module is imported plainly here and gives a (configure, run) pair; no command
 module imports this one (shared arguments live in cropduster.cli_args), so the imports form no
 cycle. Bad input (a CropdusterError such as ConfigError: a malformed mission, a missing file, a
-bad parameter) ends in a one-line `cropduster: error: ...` on stderr and exit code 2; an
-unreachable service in a one-line error and exit 1; anything else is a bug: exit 1 with its
-traceback.
+bad parameter) and bad options (`cropduster fly: error: unrecognized arguments: --bogus`) end
+in one line on stderr and exit code 2, and so does an unreachable vehicle (a LinkError, also a
+CropdusterError); an unreachable Dask scheduler (a ConnectionError) in one line and exit 1;
+anything else is a bug: exit 1 with its traceback.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__, demo, replay, service_cli, simulate_cli, sweep
+from cropduster.cli_args import OneLineParser
 from cropduster.errors import CropdusterError
 from cropduster.missionfiles import commands as missionfiles
 
@@ -63,7 +65,7 @@ COMMANDS: dict[str, Command] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="cropduster",
         description="Crop-dusting drone teams against fractionally diffusing pests.")
     parser.add_argument("--version", action="version", version=f"cropduster {__version__}")
@@ -71,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         cmd.configure(p)
-        p.set_defaults(_command=name)
+        p.set_defaults(_command=name, _parser=p)
     return parser
 
 
@@ -79,8 +81,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (console script `cropduster`); returns the process exit code."""
     parser = build_parser()
     try:
-        args = parser.parse_args(list(argv) if argv is not None else None)
-    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        args, extra = parser.parse_known_args(list(argv) if argv is not None else None)
+        if extra:  # named by the subcommand they were given to, not by the top-level parser
+            args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    except SystemExit as exc:  # argparse: --help (0) or a one-line usage error (2)
         return int(exc.code or 0)
     try:
         return int(COMMANDS[args._command].run(args))

@@ -1,11 +1,20 @@
-"""Argument helpers shared by the subcommands that run a mission (MISSION, --out, --set)."""
+"""Argument parsing shared by the subcommands: the one-line-error parser, MISSION/--out/--set."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import NoReturn
 
-__all__ = ["add_mission_arguments"]
+__all__ = ["OneLineParser", "add_mission_arguments"]
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line, `PROG: error: MESSAGE`, and exit 2
+    (no usage dump; `--help` is unchanged). Subparsers made from it are of the same class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 
 def add_mission_arguments(p: argparse.ArgumentParser) -> None:

@@ -38,9 +38,8 @@ _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import one_line_errors, positive
+    from cropduster.service_cli import positive
 
-    one_line_errors(p)
     p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
                    help="run directory (default ./demo-run)")
     p.add_argument("--speedup", type=positive("--speedup"), default=DEFAULT_SPEEDUP, metavar="S",

@@ -261,9 +261,8 @@ async def replay(mission: Mission, readings: Path, out: Path,
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import one_line_errors, positive
+    from cropduster.service_cli import positive
 
-    one_line_errors(p)
     p.add_argument("readings", metavar="READINGS.csv", type=Path,
                    help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)")
     p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")

@@ -47,13 +47,7 @@ def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | N
     return key
 
 
-def one_line_errors(p: argparse.ArgumentParser) -> None:
-    """Usage errors as one line naming the option (no usage dump), exit 2."""
-    p.error = lambda message: p.exit(2, f"{p.prog}: error: {message}\n")  # type: ignore[method-assign]
-
-
 def configure_fly(p: argparse.ArgumentParser) -> None:
-    one_line_errors(p)
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
     p.add_argument("--vehicle", action="append", required=True, metavar="CONN",
                    help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "

@@ -104,6 +104,50 @@ def test_bad_toml_file_and_missing_file(tmp_path: Path, capsys) -> None:
     assert len(err) == 2 and all(e.startswith("cropduster: error: ") for e in err)
 
 
+DEMO = str(ROOT / "missions" / "demo-field.toml")
+FLY = ["fly", DEMO, "--vehicle", "tcp:127.0.0.1:9", "--out", "o"]
+REPLAY = ["replay", "readings.csv", "--mission", DEMO, "--out", "o"]
+SIM = ["simulate", str(EX1), "--out", "o"]
+
+
+@pytest.mark.parametrize("argv,line", [
+    ([*FLY, "--bogus"], "cropduster fly: error: unrecognized arguments: --bogus"),
+    (["fly", DEMO, "--out", "o"], "cropduster fly: error: the following arguments are required: "
+                                  "--vehicle"),
+    ([*FLY, "--speedup", "-1"], "cropduster fly: error: argument --speedup: --speedup = '-1': "
+                                "must be a positive number"),
+    ([*FLY, "--autopilot", "apm"], "cropduster fly: error: argument --autopilot: invalid choice: "
+                                   "'apm' (choose from 'ardupilot', 'px4')"),
+    (["demo", "--bogus", "1"], "cropduster demo: error: unrecognized arguments: --bogus 1"),
+    (["demo", "--speedup"], "cropduster demo: error: argument --speedup: expected one argument"),
+    (["demo", "--speedup", "x"], "cropduster demo: error: argument --speedup: --speedup = 'x': "
+                                 "not a number"),
+    ([*REPLAY, "--bogus"], "cropduster replay: error: unrecognized arguments: --bogus"),
+    (["replay", "readings.csv"], "cropduster replay: error: the following arguments are "
+                                 "required: --mission, --out"),
+    ([*REPLAY, "--speedup", "0"], "cropduster replay: error: argument --speedup: --speedup = "
+                                  "'0': must be a positive number"),
+    ([*SIM, "--bogus"], "cropduster simulate: error: unrecognized arguments: --bogus"),
+    (["simulate", "--out", "o"], "cropduster simulate: error: the following arguments are "
+                                 "required: MISSION"),
+    ([*SIM, "--seed", "x"], "cropduster simulate: error: argument --seed: invalid int value: 'x'"),
+    (["bogus"], "cropduster: error: argument COMMAND: invalid choice: 'bogus'"),
+])
+def test_bad_options_are_one_line_exit_2(tmp_path: Path, monkeypatch, capsys, argv, line) -> None:
+    """No usage dump: the one line names the subcommand and the problem; nothing ran."""
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith(line), err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_help_still_prints_usage(capsys) -> None:
+    for cmd in COMMANDS:
+        assert main([cmd, "--help"]) == 0
+        assert capsys.readouterr().out.startswith(f"usage: cropduster {cmd} ")
+
+
 def test_usage_errors_and_layout() -> None:
     assert main([]) == 2
     assert main(["simulate"]) == 2  # missing MISSION/--out
