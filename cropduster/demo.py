@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import csv
 import json
 import os
 import re
@@ -22,6 +23,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,8 @@ import numpy as np
 
 from cropduster.errors import CropdusterError, LinkError
 
-__all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary"]
+__all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
+           "reading_verdicts", "summary_screen"]
 
 DEMO_MISSION = Path(__file__).resolve().parent.parent / "missions" / "demo-field.toml"
 DEFAULT_SPEEDUP = 10.0
@@ -126,6 +129,79 @@ def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_
             "removed_by_sysid": truth.get("removed", {})}
 
 
+def reading_verdicts(readings_csv: Path) -> Counter[str]:
+    """How many rows of a run's readings.csv were accepted and rejected by each reason
+    (`accepted`, `outside`, `negative`, ..., every `malformed: ...` as `malformed`)."""
+    verdicts: Counter[str] = Counter()
+    if not readings_csv.is_file():
+        return verdicts
+    with open(readings_csv, newline="") as fh:
+        for row in csv.DictReader(fh):
+            why = row.get("reason") or ""
+            verdicts["accepted" if row.get("status") == "accepted" else why.split(":")[0]] += 1
+    return verdicts
+
+
+def _fop(a: list[float]) -> tuple[float, float, float]:
+    peak = max(a, default=0.0)
+    final = a[-1] if a else 0.0
+    return peak, final, (final / peak if peak > 0 else 0.0)
+
+
+def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wall_s: float,
+                   errors: int, link_timeout_s: float, start_s: float, out: Path) -> str:
+    """The demo's closing screen from its summary.json `s` and readings.csv verdicts: the pest
+    amount flown vs without control, the estimate's error, the readings, the command lag
+    against its healthy bound (a WARNING line when its p99 exceeds vehicles.link_timeout_s)."""
+    w = 44  # label column
+
+    def row(label: str, value: str, note: str = "") -> str:
+        return f"    {label:<{w}}{value:>10}{'   ' + note if note else ''}"
+
+    lines = [f"cropduster demo: {s['mission']}, {drones} drones, {s['t_end_s']:.0f} s flown in "
+             f"{wall_s:.0f} s wall (stopped by {s['stopped_by']})",
+             "", f"  {'pest amount (model units)':<{w + 2}}{'peak':>10}{'final':>10}{'final/peak':>12}"]
+    for label, key in (("flown (the world's truth)", "amount_truth"),
+                       ("the same world without control", "amount_uncontrolled"),
+                       ("flown (the planner's estimate)", "amount_estimate")):
+        peak, final, ratio = _fop(s[key])
+        lines.append(f"    {label:<{w}}{peak:>10.3g}{final:>10.3g}{ratio:>12.3f}")
+    t = np.asarray(s["t"], dtype=float)
+    est, truth = np.asarray(s["amount_estimate"], float), np.asarray(s["amount_truth"], float)
+    keep = (t >= start_s) & (truth > 0)
+    if keep.any():
+        rel = 100 * np.abs(est[keep] - truth[keep]) / truth[keep]
+        k = int(np.argmax(rel))
+        lines += [f"  estimate error |estimate - truth| / truth from t = {start_s:g} s (control on)",
+                  row("median error", f"{np.median(rel):.1f} %"),
+                  row("worst error", f"{rel[k]:.1f} %", f"at t = {t[keep][k]:.0f} s")]
+    accepted = verdicts.pop("accepted", 0)
+    rejected = sorted(verdicts.items(), key=lambda kv: (-kv[1], kv[0]))
+    unread = int(s["readings_received"]) - accepted - sum(verdicts.values())
+    lines += ["", f"  {'readings received':<{w + 2}}{s['readings_received']:>10}",
+              row("accepted", str(accepted))]
+    lines += [row(f"rejected: {why}", str(n)) for why, n in rejected] or [row("rejected", "0")]
+    if unread:
+        lines.append(row("arrived after the last tick (not read)", str(unread)))
+    lines.append(f"  {'sensor samples that never arrived':<{w + 2}}{s['readings_missed']:>10}"
+                 "   gaps in a sensor's sequence")
+    lag = s["lag_s"]
+    lines += ["", f"  command lag behind the mission clock ({s['ticks']} ticks)",
+              row("median lag", f"{lag['median']:.2f} s"), row("p99 lag", f"{lag['p99']:.2f} s"),
+              row("max lag", f"{lag['max']:.2f} s"),
+              row("healthy: below vehicles.link_timeout_s", f"{link_timeout_s:.2f} s")]
+    if lag["p99"] > link_timeout_s:
+        lines += [f"  WARNING: command lag p99 {lag['p99']:.2f} s exceeds vehicles.link_timeout_s "
+                  f"= {link_timeout_s:g} s:",
+                  "           the run completed, but the planner fell behind and its commands "
+                  "reached", "           the drones late (an overloaded machine? a lower --speedup "
+                  "helps)"]
+    lines += ["", f"  link/vehicle errors: {errors}",
+              f"  run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, "
+              "figures, emulator/)"]
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
     from cropduster.ingest import SensorSpec
@@ -154,17 +230,9 @@ def run(args: argparse.Namespace) -> int:
     svc.run.summary(s)
     svc.write_figures(extra_amounts=[("truth", s["t"], s["amount_truth"]),
                                      ("truth, no control", s["t"], s["amount_uncontrolled"])])
-    ev = sum(len(d.errors) for d in svc.drones)
-    print(f"""cropduster demo: {mission.name}, {len(conns)} drones, {s['t_end_s']:.0f} s flown in \
-{time.monotonic() - t0:.0f} s wall
-  pest amount (truth): peak {max(s['amount_truth'], default=0):.3g}, final \
-{s['amount_truth'][-1] if s['amount_truth'] else 0:.3g}
-  final / peak: {s['final_over_peak']:.3f} flown, {s['uncontrolled_final_over_peak']:.3f} without \
-control
-  readings: {s['readings']}, queue overflow {s['queue_overflow']}, never arrived \
-{s['readings_missed']}
-  ticks {s['ticks']}, command lag behind the mission clock: median {s['lag_s']['median']:.2f} s, \
-p99 {s['lag_s']['p99']:.2f} s; link/vehicle errors {ev}
-  run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, figures, \
-emulator/)""", flush=True)
+    errors = sum(len(d.errors) for d in svc.drones)
+    print(summary_screen(s, reading_verdicts(out / "readings.csv"), drones=len(conns),
+                         wall_s=time.monotonic() - t0, errors=errors,
+                         link_timeout_s=float(mission.vehicles.link_timeout_s),
+                         start_s=float(mission.control.start_s), out=out), flush=True)
     return 0
