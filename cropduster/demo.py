@@ -32,7 +32,7 @@ import numpy as np
 from cropduster.errors import CropdusterError, LinkError
 
 __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
-           "reading_verdicts", "summary_screen"]
+           "reading_verdicts", "summary_screen", "truth_snapshots"]
 
 DEMO_MISSION = Path(__file__).resolve().parent.parent / "missions" / "demo-field.toml"
 DEFAULT_SPEEDUP = 10.0
@@ -127,6 +127,30 @@ def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_
             "final_over_peak": fop(amount), "uncontrolled_final_over_peak": fop(base),
             "amount_uncontrolled": base.tolist(), "truth_offset_s": offset_s,
             "removed_by_sysid": truth.get("removed", {})}
+
+
+def truth_snapshots(svc, truth_npz: Path, offset_s: float, path: Path) -> Path | None:
+    """snapshots.png with the world's truth (the emulator's truth.npz, the snapshot nearest each
+    time) above the planner's estimate, in place of the service's estimate-only figure."""
+    from cropduster import plots
+
+    frames = svc._gridded_frames()  # the service's estimate frames (on the mission grid)
+    if not frames or not truth_npz.is_file():
+        return None
+    with np.load(truth_npz) as z:
+        t_truth, values = z["t_s"] - offset_s, z["values"]
+    pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
+    nearest = [int(np.argmin(np.abs(t_truth - fr[0]))) for fr in pick]
+    if values.shape[1:] != np.shape(pick[0][1]):
+        return None  # not the mission's grid: keep the service's figure
+    m = svc.mission
+    xmin, ymin, xmax, ymax = m.field.polygon.bounds
+    truth = [(float(t_truth[j]), values[j], fr[2], fr[3]) for j, fr in zip(nearest, pick, strict=True)]
+    return plots.plot_snapshots(truth, (xmin, xmax, ymin, ymax), path, label=plots.TRUTH,
+                                sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
+                                estimates=[fr[1] for fr in pick],
+                                estimate_t=[fr[0] for fr in pick], field=m.field.polygon,
+                                no_spray=m.field.no_spray)
 
 
 def reading_verdicts(readings_csv: Path) -> Counter[str]:
@@ -230,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
     svc.run.summary(s)
     svc.write_figures(extra_amounts=[("truth", s["t"], s["amount_truth"]),
                                      ("truth, no control", s["t"], s["amount_uncontrolled"])])
+    if "snapshots.png" in mission.run.outputs:
+        truth_snapshots(svc, out / "emulator" / "truth.npz", offset, out / "snapshots.png")
     errors = sum(len(d.errors) for d in svc.drones)
     print(summary_screen(s, reading_verdicts(out / "readings.csv"), drones=len(conns),
                          wall_s=time.monotonic() - t0, errors=errors,

@@ -1,8 +1,10 @@
 """Figures and animations (matplotlib, Agg canvas only: no display, no pyplot global state).
 
 total.png — the paper's y-axis (sum of sensor readings) for controlled vs uncontrolled runs;
-snapshots.png — the field at 6 times with drones (blue) and CVT goals (red) like the paper;
-field.gif — an animation of the same; overlay.png — one curve per sweep case.
+snapshots.png — the density at 6 times with drones (blue) and CVT goals (red) like the paper, titled
+by what it is (the truth, the planner's estimate, or both in two row pairs), the field outline and
+its no-spray zones on every panel; field.gif — an animation of the same; overlay.png — one curve
+per sweep case.
 """
 
 from __future__ import annotations
@@ -15,11 +17,14 @@ import numpy as np
 from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Polygon as PolygonPatch
+from shapely.geometry import Polygon
 
-__all__ = ["Curve", "node_extent", "plot_total", "plot_snapshots", "animate_field",
-           "plot_overlay"]
+__all__ = ["Curve", "TRUTH", "ESTIMATE", "node_extent", "plot_total", "plot_snapshots",
+           "snapshot_figure", "animate_field", "plot_overlay"]
 
 Curve = tuple[str, Sequence[float], Sequence[float]]  # (label, t, total)
+TRUTH, ESTIMATE = "the truth", "the planner's estimate"
 
 
 def _figure(w: float, h: float) -> Figure:
@@ -64,12 +69,24 @@ def node_extent(extent: tuple[float, float, float, float],
     return (xmin - hx, xmax + hx, ymin - hy, ymax + hy)
 
 
-def _draw(ax, frame, extent, vmax, sensors=None):
+def _outline(ax, field: Polygon | None, no_spray: Sequence[Polygon]) -> None:
+    """The field's boundary (black) and its no-spray zones (hatched), in metres."""
+    for zone in no_spray:
+        ax.add_patch(PolygonPatch(np.asarray(zone.exterior.coords), closed=True, fill=False,
+                                  hatch="///", ec="0.25", lw=1.0))
+    if field is not None:
+        for ring in (field.exterior, *field.interiors):
+            x, y = ring.xy
+            ax.plot(x, y, "-", color="black", lw=1.2)
+
+
+def _draw(ax, frame, extent, vmax, sensors=None, field=None, no_spray=()):
     t, values, pos, goals = frame
     im = ax.imshow(values, origin="lower", extent=node_extent(extent, values.shape),
                    cmap="YlOrBr", vmin=0.0, vmax=vmax, interpolation="bilinear")
     if sensors is not None and len(sensors):
         ax.plot(sensors[:, 0], sensors[:, 1], ",", color="0.6", alpha=0.5)
+    _outline(ax, field, no_spray)
     ax.plot(goals[:, 0], goals[:, 1], "o", mfc="none", mec="red", ms=9, mew=1.5)
     ax.plot(pos[:, 0], pos[:, 1], "o", color="blue", ms=6)
     ax.set_title(f"t = {t:.2f} s")
@@ -80,40 +97,63 @@ def _draw(ax, frame, extent, vmax, sensors=None):
 
 
 def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
-                   path: str | Path, *, sensors: np.ndarray | None = None,
-                   dpi: int | None = None, estimates: Sequence[np.ndarray] = ()) -> Path:
-    """Up to 6 field snapshots (t, values, positions_m, goals_m) on a 2x3 grid; each panel has
+                   path: str | Path, *, label: str = ESTIMATE, sensors: np.ndarray | None = None,
+                   dpi: int | None = None, estimates: Sequence[np.ndarray] = (),
+                   estimate_t: Sequence[float] = (), field: Polygon | None = None,
+                   no_spray: Sequence[Polygon] = ()) -> Path:
+    """Up to 6 density snapshots (t, values, positions_m, goals_m) on a 2x3 grid, `label` naming
+    what the values are (TRUTH, or ESTIMATE: what the planner service records); each panel has
     its own colour scale (the density falls by orders of magnitude under control). With
-    `estimates` (the planner's estimated density at the same times) two more rows show them,
-    on the colour scale of the truth above."""
-    frames = list(frames)[:6]
-    estimates = list(estimates)[: len(frames)]
-    rows = 4 if estimates else 2
-    fig = _figure(12.0, 3.5 * rows)
-    axes = fig.subplots(rows, 3).ravel()
-    for k, fr in enumerate(frames):
-        vmax = max(float(np.max(fr[1])), 1e-12)
-        im = _draw(axes[k], fr, extent_m, vmax, sensors)
-        fig.colorbar(im, ax=axes[k], shrink=0.8)
-        if k < len(estimates):
-            ax = axes[6 + k]
-            im = _draw(ax, (fr[0], estimates[k], fr[2], fr[3]), extent_m, vmax, sensors)
-            ax.set_title(f"estimate, t = {fr[0]:.2f} s")
-            fig.colorbar(im, ax=ax, shrink=0.8)
-    used = set(range(len(frames))) | {6 + k for k in range(len(estimates))}
-    for k, ax in enumerate(axes):
-        if k not in used:
-            ax.set_axis_off()
-    fig.suptitle("pest density, drones (blue dots) and CVT goals (red circles)"
-                 + ("; the planner's estimate below" if estimates else ""))
+    `estimates` (the planner's estimated density at the same times, beside frames of the
+    truth; at times `estimate_t` if not the truth's) two more rows show them, on the colour
+    scale of the truth above. `field` and `no_spray` (shapely polygons, metres) are outlined on
+    every panel."""
+    fig = snapshot_figure(frames, extent_m, label=label, sensors=sensors, estimates=estimates,
+                          estimate_t=estimate_t, field=field, no_spray=no_spray)
     p = Path(path)
     fig.savefig(p, dpi=dpi)
     return p
 
 
+def snapshot_figure(frames: Sequence[tuple], extent_m: tuple[float, float, float, float], *,
+                    label: str = ESTIMATE, sensors: np.ndarray | None = None,
+                    estimates: Sequence[np.ndarray] = (), estimate_t: Sequence[float] = (),
+                    field: Polygon | None = None, no_spray: Sequence[Polygon] = ()) -> Figure:
+    """The figure plot_snapshots saves."""
+    frames = list(frames)[:6]
+    estimates = list(estimates)[: len(frames)]
+    rows = 4 if estimates else 2
+    fig = _figure(12.0, 3.5 * rows)
+    axes = fig.subplots(rows, 3).ravel()
+    short = "estimate" if label == ESTIMATE else "truth" if label == TRUTH else label
+    for k, fr in enumerate(frames):
+        vmax = max(float(np.max(fr[1])), 1e-12)
+        im = _draw(axes[k], fr, extent_m, vmax, sensors, field, no_spray)
+        axes[k].set_title(f"{short}, t = {fr[0]:.2f} s")
+        fig.colorbar(im, ax=axes[k], shrink=0.8)
+        if k < len(estimates):
+            ax = axes[6 + k]
+            im = _draw(ax, (fr[0], estimates[k], fr[2], fr[3]), extent_m, vmax, sensors, field,
+                       no_spray)
+            ax.set_title(f"estimate, t = {estimate_t[k] if estimate_t else fr[0]:.2f} s")
+            fig.colorbar(im, ax=ax, shrink=0.8)
+    used = set(range(len(frames))) | {6 + k for k in range(len(estimates))}
+    for k, ax in enumerate(axes):
+        if k not in used:
+            ax.set_axis_off()
+    what = (f"pest density: {label} (top), {ESTIMATE} on its colour scale (below)" if estimates
+            else f"pest density: {label}")
+    outline = ("; field outlined, no-spray zones hatched" if field is not None or no_spray
+               else "")
+    fig.suptitle(f"{what}\ndrones (blue dots), CVT goals (red circles){outline}")
+    return fig
+
+
 def animate_field(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
-                  path: str | Path, *, fps: int = 10) -> Path:
-    """An animated GIF of the field with drones and goals (PillowWriter)."""
+                  path: str | Path, *, fps: int = 10, field: Polygon | None = None,
+                  no_spray: Sequence[Polygon] = ()) -> Path:
+    """An animated GIF of the field with drones and goals (PillowWriter), `field` and
+    `no_spray` outlined."""
     frames = list(frames)
     if not frames:
         raise ValueError("frames: nothing to animate")
@@ -123,7 +163,7 @@ def animate_field(frames: Sequence[tuple], extent_m: tuple[float, float, float, 
 
     def update(i):
         ax.clear()
-        _draw(ax, frames[i], extent_m, vmax)
+        _draw(ax, frames[i], extent_m, vmax, field=field, no_spray=no_spray)
         return []
 
     anim = FuncAnimation(fig, update, frames=len(frames), blit=False)

@@ -76,8 +76,10 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
                          amounts=amounts)
     if "snapshots.png" in outputs and res.snapshots:
         plots.plot_snapshots(res.snapshots, res.extent_m, out / "snapshots.png",
-                             sensors=res.sensor_positions_m,
-                             estimates=[mean for _, mean in res.estimates])
+                             label=plots.TRUTH, sensors=res.sensor_positions_m,
+                             estimates=[mean for _, mean in res.estimates],
+                             field=mission.field.polygon, no_spray=mission.field.no_spray)
     if "field.gif" in outputs and res.frames:
-        plots.animate_field(res.frames, res.extent_m, out / "field.gif")
+        plots.animate_field(res.frames, res.extent_m, out / "field.gif",
+                            field=mission.field.polygon, no_spray=mission.field.no_spray)
     return summary

@@ -41,8 +41,10 @@ def main() -> None:
     mow_sets = f"total {per:.5g} per drone, spray_max_rate {mow_m.vehicles.spray_max_rate:.4g}"
     plots.plot_total([("CVT + original law", on.t, on.total), ("no control", off.t, off.total)],
                      out / "example1-total.png", title="Example I (alpha = 0.7)", start_t=0.4)
+    ex1 = load_mission(EX1).field
     plots.plot_snapshots(on.snapshots, on.extent_m, out / "example1-snapshots.png",
-                         sensors=on.sensor_positions_m, dpi=70)
+                         label=plots.TRUTH, sensors=on.sensor_positions_m, dpi=70,
+                         field=ex1.polygon, no_spray=ex1.no_spray)
     plots.plot_total([("CVT + original law", on.t, on.total),
                       ("lawnmower, same pesticide", mow.t, mow.total),
                       ("no control", off.t, off.total)],
