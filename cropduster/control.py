@@ -261,6 +261,7 @@ class Controller:
         self.phase = [Phase.FLYING] * n
         self.landed_at = np.full(n, math.nan)
         self._link = np.ones(n, dtype=bool)
+        self._joined = np.zeros(n, dtype=bool)  # its link has been up once (before: not lost)
         self._members = np.ones(n, dtype=bool)
         self._start = float(ctl.start_s) / self.ts  # model time
         self._next_goal = self._start
@@ -294,7 +295,7 @@ class Controller:
         events: list[Event] = []
         link = self.safety.link_ok(t_s, obs)
         for i in range(self.n):
-            if self._link[i] and not link[i]:
+            if self._link[i] and not link[i] and self._joined[i]:
                 events.append(Event(EventKind.PUMP_OFF, i, "link lost"))
             elif link[i] and not self._link[i] and self.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
@@ -315,11 +316,14 @@ class Controller:
                 self.phase[i] = Phase.FLYING
                 self._restart(i, obs)
         self._link = link
+        was_joined, self._joined = self._joined, self._joined | link
         flying = np.array([p is Phase.FLYING for p in self.phase])
         members = flying & link
         for i in np.flatnonzero(members != self._members):
             kind = EventKind.INCLUDE if members[i] else EventKind.EXCLUDE
-            why = "link lost" if not link[i] else ("rejoins" if members[i] else self.phase[i].value)
+            why = (("link lost" if was_joined[i] else "not yet joined") if not link[i]
+                   else ("rejoins" if was_joined[i] else "joins") if members[i]
+                   else self.phase[i].value)
             events.append(Event(kind, int(i), why))
         self._members = members
         return events

@@ -168,3 +168,33 @@ def test_the_model_estimator_drives_the_cvt_and_is_reported_beside_the_truth() -
     # sparse readings of a spreading plume: the estimate is in the truth's range (measured 6 %)
     assert s["amount_estimate"][-1] == pytest.approx(s["amount"][-1], rel=0.3)
     assert len(r.estimates) == len(r.snapshots)
+
+
+def test_a_drone_not_yet_heard_from_is_not_yet_joined_not_lost() -> None:
+    """Before a drone's first telemetry nothing was pumping and no link was up: it is `not yet
+    joined` (no PUMP_OFF); it `joins` when heard, and only a link that was up can be `lost`
+    (PUMP_OFF first), after which it `rejoins`."""
+    from cropduster.commands import Observations
+    from cropduster.control import Controller
+
+    m = small(scale=100.0, ts=10.0)  # dt 0.1 s, link_timeout_s 1 s
+    ctrl = Controller(m)
+    home = np.asarray(m.vehicles.initial_m, dtype=float).reshape(-1, 2)
+    first, silent, back = 0.5, 3.0, 6.0  # drone 0's telemetry; drone 1 talks from t = 0
+    events, cmds = [], []
+    for k in range(80):
+        t = round(0.1 * k, 9)
+        t0 = -np.inf if t < first else min(t, silent) if t < back else t
+        cmd = ctrl.step(t, Observations(home, np.zeros((2, 2)), np.full(2, 1.0), [t0, t]))
+        cmds.append(cmd)
+        events += [(t, e.vehicle, e.kind, e.reason) for e in cmd.events]
+    assert [e for e in events if e[1] == 1] == []  # heard from t = 0: in from the start
+    mine = [(t, kind, why) for t, _, kind, why in events]
+    assert mine[:2] == [(0.0, EventKind.EXCLUDE, "not yet joined"),
+                        (0.5, EventKind.INCLUDE, "joins")]
+    t_lost = mine[2][0]
+    assert 4.0 < t_lost <= 4.1 + 1e-9  # silent from 3 s, out after the 1 s timeout
+    assert mine[2:] == [(t_lost, EventKind.PUMP_OFF, "link lost"),
+                        (t_lost, EventKind.EXCLUDE, "link lost"),
+                        (back, EventKind.INCLUDE, "rejoins")]
+    assert pump_off_violations(cmds) == []
