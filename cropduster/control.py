@@ -35,7 +35,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cropduster import coverage
+from cropduster import coverage, sampling
 from cropduster.commands import (
     Commands,
     Event,
@@ -271,6 +271,8 @@ class Controller:
         # behind it (kv/kp for 2nd order, 1/kp for 1st): fly the reference that far ahead
         self._lead = (float(veh.kv) if int(veh.order) == 2 else 1.0) / float(veh.kp)
         self._refills = ctl.motion == "cvt" and self.plan.routes is None
+        coverage.warm_up()  # the compiled kernels load now, not at the first goal update
+        sampling.warm_up()
 
     # -------------------------------------------------------------- helpers
     def _to_model(self, xy_m: np.ndarray) -> np.ndarray:

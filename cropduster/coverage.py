@@ -55,6 +55,7 @@ __all__ = [
     "voronoi_cells",
     "distributed_update",
     "distributed_lloyd",
+    "warm_up",
 ]
 
 
@@ -136,7 +137,7 @@ def _assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.
     return cand[rows, k], d2[rows, k]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _brute_nearest(points, generators):  # pragma: no cover (compiled)
     """Nearest generator of each point by every distance (dx*dx + dy*dy, as numpy computes it).
     Generators in index order, a strict < keeps the first of equal distances, as argmin does;
@@ -160,7 +161,7 @@ def _brute_nearest(points, generators):  # pragma: no cover (compiled)
     return best, d2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _weighted_centroids(points, weights, assignment, generators):  # pragma: no cover (compiled)
     """Weighted centroid of each generator's points, and which cells have weight; the sums run
     point by point in order (those np.bincount forms, with the same round-off). Cells without
@@ -237,7 +238,7 @@ def _edges(region: Polygon | None) -> np.ndarray | None:
     return np.ascontiguousarray(np.vstack(rows))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _surely_inside(g, edges, margin):  # pragma: no cover (compiled)
     """Per point: inside the rings by the even-odd rule and farther than `margin` from every
     edge, where a floating-point crossing test cannot err (points it doubts get False)."""
@@ -430,7 +431,7 @@ def _iterate_compiled(
 _CONVERGED, _ITERATIONS_DONE, _DOUBT = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _lloyd_steps(pts, w, g, best, d2, edges, checked, margin, limit,  # pragma: no cover
                  max_iter, energy, it):
     """Lloyd updates from g (inside; best, d2 its assignment) until converged (step <= limit),
@@ -565,7 +566,7 @@ def _local_cell(
     return seen, mine, _cell_reach(hull, g, i, others, d_g)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cell_reach(hull, g, i, others, d_g):  # pragma: no cover (compiled)
     """Farthest point from g_i of the hull cut by the bisectors to `others` (nearest first):
     Sutherland-Hodgman as _clip, compiled. A point closer to g_i than d_ij / 2 is on g_i's side
@@ -831,3 +832,14 @@ class Coverage:
         pts = _xy("points", points)
         return _radius_defaults(self.initial_radius, self.delta_r,
                                 _size(pts, generators, self.region))[0]
+
+
+def warm_up() -> None:
+    """Load the compiled kernels now (numba compiles them on first call, or loads them from its
+    disk cache: 0.1-1 s), so that a service pays it before its clock starts, not at the first
+    goal update in flight. The tiny problems take the real calls' argument types."""
+    region = Polygon([(0, 0), (1, 0), (1, 1), (0, 1)])
+    pts, w = np.array([[0.1, 0.1], [0.9, 0.9], [0.5, 0.2], [0.2, 0.7]]), np.ones(4)
+    lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], region=region, cells=False, max_iter=2)
+    lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], cells=False, max_iter=2)
+    distributed_lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], region=region, max_iter=2, cells=False)

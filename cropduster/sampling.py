@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["CoarseSampler"]
+__all__ = ["CoarseSampler", "warm_up"]
 
 
 class CoarseSampler:
@@ -69,7 +69,7 @@ class CoarseSampler:
         return pts, mass
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _leaf_sums(keys, w, px, py, limit, total):  # pragma: no cover (compiled)
     """Split from the coarsest level down while a cell's weight exceeds `limit` (what is still
     unsplit at level 0 stays one cell), then per leaf: point count, weight, weighted x and y
@@ -98,3 +98,10 @@ def _leaf_sums(keys, w, px, py, limit, total):  # pragma: no cover (compiled)
         x[c] += px[p]
         y[c] += py[p]
     return count, mass, sx, sy, x, y
+
+
+def warm_up() -> None:
+    """Load the compiled leaf sums now rather than at the first sample in flight (see
+    cropduster.coverage.warm_up)."""
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    CoarseSampler(pts, 1.0, 1, max_fraction=0.5).sample(np.ones(4))

@@ -130,7 +130,7 @@ def _compile_soe_update(parallel: bool):
 
     kernel.__name__ = kernel.__qualname__ = "soe_update_parallel" if parallel else "soe_update_serial"
     # reassociation lets LLVM vectorise the sum over exponentials (order-only change, no NaN tricks)
-    return njit(parallel=parallel, cache=True, fastmath={"reassoc", "contract"})(kernel)
+    return njit(parallel=parallel, cache=True, nogil=True, fastmath={"reassoc", "contract"})(kernel)
 
 
 # Threads pay off only when the serial pass is long against a thread wake-up. On a busy machine
@@ -164,6 +164,9 @@ class FastL1History:
         size = int(np.prod(shape))
         self._h = np.zeros((size, len(s)))  # node-major: one node's exponentials are adjacent
         self._sum = np.zeros(size)
+        self._kernel = _soe_update_parallel if size >= _PARALLEL_MIN_NODES else _soe_update_serial
+        # compiled (or loaded from numba's cache) now, not at the first step of a live run
+        self._kernel(self._h[:1], decay, self._gain, self._weights, np.zeros(1), np.zeros(1))
         self._count = 0
         self._warned = False
 
@@ -180,8 +183,8 @@ class FastL1History:
                 "(pass a larger horizon)",
                 stacklevel=3,
             )
-        kernel = _soe_update_parallel if self._sum.size >= _PARALLEL_MIN_NODES else _soe_update_serial
-        kernel(self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum)
+        self._kernel(self._h, self._decay, self._gain, self._weights,
+                     np.ascontiguousarray(d).ravel(), self._sum)
 
     @property
     def nbytes(self) -> int:
