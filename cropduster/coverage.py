@@ -542,28 +542,67 @@ class DistributedStep:
     state: RadiusState
 
 
-def _local_cell(
-    i: int, pts: np.ndarray, g: np.ndarray, radius: float, hull: np.ndarray, rule: str
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Drone i's view within `radius`: the sensors it sees, those of its own cell, and the
-    distance d_i that the stopping rule R > 2 d_i tests.
+@njit(cache=True, nogil=True)
+def _local_cell(i, pts, w, g, radius, hull, exact):  # pragma: no cover (compiled)
+    """Drone i's view within `radius`: how many sensors it sees, which points are of its own
+    cell (nearest among the drones it sees, ties to the lower index as _nearest), the distance
+    d_i that the stopping rule R > 2 d_i tests, and its cell's weight and weighted x, y sums
+    (point by point in order, as lloyd's centroids).
 
-    rule "paper": d_i = farthest sensor of its cell (as printed; with R below ~3 sensor spacings
-    a cell can stop early and miss sensors). rule "exact": d_i = farthest point of its local
-    continuous cell (bisectors to the drones it knows, cut to the sensors' convex hull); then no
-    unknown drone can touch the cell and every sensor of the true cell is within R/2 -- the
-    goal equals the centralized one (Cortes et al.'s condition)."""
-    d_s = np.hypot(*(pts - g[i]).T)
-    seen = np.flatnonzero(d_s <= radius)
-    d_g = np.hypot(*(g - g[i]).T)
-    known = np.flatnonzero(d_g <= radius)  # ascending, contains i: the same tie rule as _nearest
-    mine = seen[known[_nearest(pts[seen], g[known])] == i] if len(seen) else seen
-    if rule == "paper":
-        return seen, mine, float(np.max(d_s[mine])) if len(mine) else np.inf
-    apart = np.any(g[known] != g[i], axis=1)  # coincident drones share a cell (no bisector)
-    others = known[apart]
-    others = others[np.argsort(d_g[others], kind="stable")]
-    return seen, mine, _cell_reach(hull, g, i, others, d_g)
+    rule "paper" (exact=False): d_i = farthest sensor of its cell (as printed; with R below ~3
+    sensor spacings a cell can stop early and miss sensors). rule "exact": d_i = farthest point
+    of its local continuous cell (bisectors to the drones it knows, cut to the sensors' convex
+    hull); then no unknown drone can touch the cell and every sensor of the true cell is within
+    R/2 -- the goal equals the centralized one (Cortes et al.'s condition)."""
+    m, n = pts.shape[0], g.shape[0]
+    gx, gy = g[i, 0], g[i, 1]
+    d_g = np.empty(n)
+    known = np.empty(n, dtype=np.intp)
+    nk = 0
+    for j in range(n):
+        d_g[j] = math.hypot(g[j, 0] - gx, g[j, 1] - gy)
+        if d_g[j] <= radius:  # ascending, contains i
+            known[nk] = j
+            nk += 1
+    px, py = pts[:, 0].copy(), pts[:, 1].copy()
+    lo, best = np.full(m, np.inf), np.full(m, -1, dtype=np.intp)
+    for q in range(nk):  # nearest known drone of every point: branch-free, so it vectorises
+        j = known[q]
+        hx, hy = g[j, 0], g[j, 1]
+        for p in range(m):
+            dx, dy = px[p] - hx, py[p] - hy
+            d = dx * dx + dy * dy
+            closer = d < lo[p]  # strict: the first (lowest) index keeps a tie
+            lo[p] = d if closer else lo[p]
+            best[p] = j if closer else best[p]
+    mine = np.zeros(m, dtype=np.bool_)
+    seen, far = 0, 0.0
+    mass, sx, sy = 0.0, 0.0, 0.0
+    for p in range(m):
+        x, y = px[p], py[p]
+        d_s = math.hypot(x - gx, y - gy)
+        if d_s > radius:
+            continue
+        seen += 1
+        if best[p] == i:
+            mine[p] = True
+            far = max(far, d_s)
+            mass += w[p]
+            sx += w[p] * x
+            sy += w[p] * y
+    if not exact:
+        reach = far if mine.any() else np.inf
+    else:
+        apart = np.empty(nk, dtype=np.intp)
+        na = 0
+        for q in range(nk):
+            j = known[q]
+            if g[j, 0] != gx or g[j, 1] != gy:  # coincident drones share a cell (no bisector)
+                apart[na] = j
+                na += 1
+        others = apart[:na][np.argsort(d_g[apart[:na]], kind="mergesort")]
+        reach = _cell_reach(hull, g, i, others, d_g)
+    return seen, mine, reach, mass, sx, sy
 
 
 @njit(cache=True, nogil=True)
@@ -659,9 +698,10 @@ def _distributed_update(
     delta_r: float,
     patience: int,
     rule: str,
+    edges: np.ndarray | None = None,
 ) -> DistributedStep:
-    """distributed_update on checked inputs, with the points' convex hull given (Lloyd's loop
-    computes it once: the points do not move)."""
+    """distributed_update on checked inputs, with the points' convex hull (and the region's
+    _edges) given: Lloyd's loop computes them once, the points do not move."""
     n = len(g)
     if not (np.isfinite(delta_r) and delta_r > 0):
         raise CoverageError(f"delta_r = {delta_r!r}: must be > 0")
@@ -679,22 +719,23 @@ def _distributed_update(
     assignment = np.full(len(pts), -1, dtype=int)
     new_radius = np.empty(n)
     new_unchanged = np.empty(n, dtype=int)
+    exact = rule == "exact"
+    centroids = np.zeros((n, 2))
+    heavy = np.zeros(n, dtype=bool)
     for i in range(n):
         r = float(st.radius[i])
         k = 1
         while True:
-            seen, mine, d_i = _local_cell(i, pts, g, r, hull, rule)
+            seen, mine, d_i, mass, sx, sy = _local_cell(i, pts, w, g, r, hull, exact)
             if r > 2.0 * d_i or r > reach:
                 break
             r *= 2.0
             k += 1
-        used[i], read[i], rounds[i] = r, len(seen), k
+        used[i], read[i], rounds[i] = r, seen, k
         assignment[mine] = i
-        wm = w[mine]
-        mass = float(np.sum(wm))
         if mass > 0:
-            c = (wm @ pts[mine]) / mass
-            goals[i] = _inside(c, reg, size)
+            centroids[i] = sx / mass, sy / mass
+            heavy[i] = True
         grew = k > 1
         count = 0 if grew else int(st.unchanged[i]) + 1
         if count >= patience:
@@ -703,6 +744,7 @@ def _distributed_update(
         else:
             new_radius[i] = r
         new_unchanged[i] = count
+    goals[heavy] = _all_inside(centroids[heavy], reg, size, edges)
     for arr in (goals, used, read, rounds, assignment, new_radius, new_unchanged):
         arr.flags.writeable = False
     return DistributedStep(goals, used, read, rounds, assignment, RadiusState(new_radius, new_unchanged))
@@ -739,10 +781,11 @@ def distributed_lloyd(
     initial_radius, delta_r = _radius_defaults(initial_radius, delta_r, size)
     steps: list[DistributedStep] = []
     hull = _hull_of(pts)
+    edges = _edges(reg)
 
     def update(g: np.ndarray, _assignment: np.ndarray) -> np.ndarray:
         step = _distributed_update(pts, w, g, steps[-1].state if steps else state, reg, size,
-                                   hull, initial_radius, delta_r, patience, rule)
+                                   hull, initial_radius, delta_r, patience, rule, edges)
         steps.append(step)
         return step.goals
 
