@@ -131,7 +131,8 @@ def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_
 
 def truth_snapshots(svc, truth_npz: Path, offset_s: float, path: Path) -> Path | None:
     """snapshots.png with the world's truth (the emulator's truth.npz, the snapshot nearest each
-    time) above the planner's estimate, in place of the service's estimate-only figure."""
+    time: within half its 10 s period) above the planner's estimate, in place of the service's
+    estimate-only figure; drones and goals as at the estimate's time."""
     from cropduster import plots
 
     frames = svc._gridded_frames()  # the service's estimate frames (on the mission grid)
