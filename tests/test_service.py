@@ -113,7 +113,7 @@ def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
     r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
                        capture_output=True, text=True, timeout=400)  # its default speedup
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "final / peak" in r.stdout
+    assert "final/peak" in r.stdout and "flown (the world's truth)" in r.stdout  # the screen
     s = json.loads((out / "summary.json").read_text())
     n = len(s["t"])
     assert n > 100 and len(s["amount_truth"]) == n and len(s["amount_estimate"]) == n
