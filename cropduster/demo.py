@@ -5,7 +5,10 @@ missions/demo-field.toml (4 spray drones, the spray-drone parameters, a short EK
 over UDP to the planner), flies the whole mission with the planner service, stops the emulator,
 and writes the run directory with the world's truth added to summary.json: `t`, `amount_truth`,
 `amount_estimate`, `final_over_peak` (of the truth amount) and `uncontrolled_final_over_peak`
-(the same world without control, stepped in-process over the same truth-time window).
+(the same world without control, stepped in-process over the same truth-time window), replaces
+the service's snapshots.png by the truth above the estimate, and prints one screen of results
+(`summary_screen`: pest amount, estimate error, readings by verdict, command lag against
+vehicles.link_timeout_s with a WARNING beyond it; the exit code stays 0: the run completed).
 
 Clocks: the world starts with the emulator, the mission clock when every drone answered; the
 offset between them is the one the reading validator measured (sensor clock - mission clock).
@@ -130,9 +133,10 @@ def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_
 
 
 def truth_snapshots(svc, truth_npz: Path, offset_s: float, path: Path) -> Path | None:
-    """snapshots.png with the world's truth (the emulator's truth.npz, the snapshot nearest each
-    time: within half its 10 s period) above the planner's estimate, in place of the service's
-    estimate-only figure; drones and goals as at the estimate's time."""
+    """snapshots.png with the world's truth (the emulator's truth.npz, taken every 10 s: the
+    snapshot nearest each time, each panel titled with its own time) above the planner's
+    estimate, in place of the service's estimate-only figure; drones and goals as at the
+    estimate's time."""
     from cropduster import plots
 
     frames = svc._gridded_frames()  # the service's estimate frames (on the mission grid)
@@ -200,6 +204,7 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
         lines += [f"  estimate error |estimate - truth| / truth from t = {start_s:g} s (control on)",
                   row("median error", f"{np.median(rel):.1f} %"),
                   row("worst error", f"{rel[k]:.1f} %", f"at t = {t[keep][k]:.0f} s")]
+    verdicts = Counter(verdicts)
     accepted = verdicts.pop("accepted", 0)
     rejected = sorted(verdicts.items(), key=lambda kv: (-kv[1], kv[0]))
     unread = int(s["readings_received"]) - accepted - sum(verdicts.values())
