@@ -273,6 +273,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
+    from cropduster.service_cli import readings_text
 
     if not args.readings.is_file():
         from cropduster.errors import ConfigError
@@ -283,5 +284,5 @@ def run(args: argparse.Namespace) -> int:
     svc.write_figures()
     s = svc.summary()
     print(f"cropduster replay: {s['ticks']} ticks to t = {s['t_end_s']:.1f} s, readings "
-          f"{s['readings']} -> {args.out}")
+          f"{readings_text(s['readings'])} -> {args.out}")
     return 0

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from cropduster.errors import ConfigError
 
-__all__ = ["configure_fly", "run_fly", "signing_key", "positive"]
+__all__ = ["configure_fly", "run_fly", "signing_key", "positive", "readings_text"]
 
 
 def positive(name: str):
@@ -45,6 +45,14 @@ def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | N
     if len(key) != 32:
         raise ConfigError("--signing-key", hex_text, f"must be 32 bytes (64 hex digits), got {len(key)}")
     return key
+
+
+def readings_text(counts: dict[str, int]) -> str:
+    """A validator's counts as `accepted N, rejected M (stale k, outside j)`."""
+    counts = dict(counts)
+    accepted = counts.pop("accepted", 0)
+    why = ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return f"accepted {accepted}, rejected {sum(counts.values())}" + (f" ({why})" if why else "")
 
 
 def configure_fly(p: argparse.ArgumentParser) -> None:
@@ -91,7 +99,13 @@ def run_fly(args: argparse.Namespace) -> int:
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
+    bound = float(mission.vehicles.link_timeout_s)
     print(f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
-          f"{s['ticks']} ticks, readings {s['readings']}, lag p99 {s['lag_s']['p99']:.2f} s "
+          f"{s['ticks']} ticks, readings {readings_text(s['readings'])}, command lag p99 "
+          f"{s['lag_s']['p99']:.2f} s (healthy: below vehicles.link_timeout_s = {bound:g} s) "
           f"-> {cfg.out}", flush=True)
+    if s["lag_s"]["p99"] > bound:
+        print(f"cropduster fly: WARNING: command lag p99 {s['lag_s']['p99']:.2f} s exceeds "
+              f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
+              flush=True)
     return 0

@@ -70,3 +70,11 @@ def test_screen_warns_when_lag_exceeds_link_timeout(tmp_path: Path) -> None:
     (warn,) = [ln for ln in lines if "WARNING" in ln]
     assert warn.strip().startswith("WARNING: command lag p99 27.44 s exceeds "
                                    "vehicles.link_timeout_s = 1 s")
+
+
+def test_fly_and_replay_name_the_readings_by_verdict() -> None:
+    from cropduster.service_cli import readings_text
+
+    assert readings_text({"accepted": 90953, "negative": 5, "outside": 7}) == \
+        "accepted 90953, rejected 12 (outside 7, negative 5)"
+    assert readings_text({"accepted": 3}) == "accepted 3, rejected 0"
