@@ -299,6 +299,8 @@ class Service:
                           connect_timeout_s=self.cfg.connect_timeout_s,
                           ekf_timeout_s=self.cfg.ekf_timeout_s,
                           link_timeout_s=float(v.link_timeout_s),
+                          spray_method=v.pump_method, link_loss_action=v.link_loss_action,
+                          gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
                           tlog=self.run.tlog_pattern())
 
     async def connect(self) -> None:

@@ -18,6 +18,8 @@ Vec3 = tuple[float, float, float]
 SPOOL_S = 3.0  # NAV_TAKEOFF accepted -> leaves the ground (SITL: 3.3 s of motor spool-up)
 FACE_TARGET_M = 2.0  # a position target further than this turns the nose to it
 ZERO: Vec3 = (0.0, 0.0, 0.0)
+BRAKED_M_S = 0.5  # a hold mode brakes to this speed, then holds where it is (SITL: a 10 m/s
+# GUIDED flight cut to LAND or BRAKE is below 1 m/s 3.8-4.0 s later, below 0.1 m/s 4.5-5.7 s)
 
 
 class Navigator:
@@ -34,6 +36,7 @@ class Navigator:
         self.yaw_track: float | None = None  # bearing to the position target (face travel)
         self.speed_override: float | None = None  # DO_CHANGE_SPEED, m/s
         self.rtl_stage = ""  # "climb", "return", "loiter", "land"
+        self.braking = False  # a hold mode entered at speed: brake, then hold there
         self.rtl_loiter_until = t0
 
     # ------------------------------------------------------------------ targets
@@ -41,8 +44,11 @@ class Navigator:
         """Stay at ``here`` (a new position target, nothing else changed)."""
         self.tgt = here
 
-    def enter_mode(self, mode: Mode, here: Vec3) -> None:
-        """The targets a newly entered flight mode starts from (Copter::set_mode's inits)."""
+    def enter_mode(self, mode: Mode, here: Vec3, speed_m_s: float = 0.0) -> None:
+        """The targets a newly entered flight mode starts from (Copter::set_mode's inits). A
+        hold mode entered at ``speed_m_s`` brakes first (at the acceleration limit) and holds
+        where it stops, as AC_Loiter does; it does not fly back to where it was entered."""
+        self.braking = False
         self.tgt_vel = None
         self.tgt_ff = None
         self.yaw_target = self.yaw_track = None
@@ -55,6 +61,7 @@ class Navigator:
             self.climb_to = None
         if mode in _HOLD_MODES:
             self.tgt = here
+            self.braking = speed_m_s > BRAKED_M_S
         if mode == RTL:
             self.rtl_stage = "climb"
         elif mode == LAND:
@@ -181,10 +188,15 @@ class Navigator:
         if ff is not None and guided:  # pos + vel: the target moves with the velocity
             tn, te, td = self.tgt
             self.tgt = (tn + ff[0] * dt, te + ff[1] * dt, td + ff[2] * dt)
+        if self.braking and math.hypot(b.vn, b.ve) < BRAKED_M_S:
+            self.braking = False
+            self.tgt = (b.n, b.e, self.tgt[2])
         tn, te, td = self.tgt
         if landing:
             want_d = dn_max if -b.d > land_alt_low_m else u["LAND_SPEED"] / 100
             want_n, want_e = approach(tn - b.n, te - b.e, vmax, acc)
+            if self.braking:
+                want_n = want_e = 0.0
         elif guided and self.tgt_vel is not None:
             want_n, want_e, want_d = self.tgt_vel
             h = math.hypot(want_n, want_e)
@@ -196,7 +208,8 @@ class Navigator:
             want_n, want_e = u["SIM_WIND_N"], u["SIM_WIND_E"]  # drift
             want_d = approach1(td - b.d, dn_max, up_max)
         else:
-            want_n, want_e = approach(tn - b.n, te - b.e, vmax, acc)
+            want_n, want_e = (0.0, 0.0) if self.braking else approach(tn - b.n, te - b.e,
+                                                                      vmax, acc)
             want_d = approach1(td - b.d, dn_max, up_max)
             if ff is not None and guided:  # the velocity is a feed-forward
                 want_n, want_e, want_d = want_n + ff[0], want_e + ff[1], want_d + ff[2]

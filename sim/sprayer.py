@@ -11,8 +11,10 @@ from collections.abc import Mapping
 
 from sim.consts import clamp as _clamp
 
-ON_DELAY_S = 0.4  # AC_SPRAYER_DEFAULT_TURN_ON_DELAY
+ON_DELAY_S = 0.4  # AC_SPRAYER_DEFAULT_TURN_ON_DELAY (the timer must exceed it)
 OFF_DELAY_S = 1.0  # AC_SPRAYER_DEFAULT_SHUT_OFF_DELAY
+UPDATE_S = 1.0 / 3.0  # Copter's scheduler runs AC_Sprayer::update at 3 Hz: on after ~0.67 s,
+# off ~1.33 s after the speed falls below SPRAY_SPEED_MIN (SITL, two-way cut: 1.4 s)
 
 
 class Sprayer:
@@ -27,16 +29,26 @@ class Sprayer:
         self.spraying = False
         self.running = False  # on and SPRAY_ENABLE: driving its outputs
         self._speed_t: float | None = None  # when the speed crossed SPRAY_SPEED_MIN
+        self._next_t = -1.0  # the next 3 Hz update
+        self._frac = 0.0
 
     def run(self, allowed: bool) -> None:
         """DO_SPRAYER on/off (AC_Sprayer::run): on only permits spraying."""
         self.active = allowed
         if not allowed:
             self.spraying = self.running = False
+            self._frac = 0.0
 
     def update(self, t: float, ground_speed_m_s: float, armed: bool = True) -> float:
-        """The pump fraction (0..1) commanded now (0.0 while off). While it is not
-        ``running`` (off, or SPRAY_ENABLE 0) it leaves its outputs alone."""
+        """The pump fraction (0..1) commanded now (0.0 while off), recomputed at 3 Hz. While it
+        is not ``running`` (off, or SPRAY_ENABLE 0) it leaves its outputs alone."""
+        if t < self._next_t and self.running == bool(self.active and self.params["SPRAY_ENABLE"]):
+            return self._frac
+        self._next_t = t + UPDATE_S - 1e-9
+        self._frac = self._update(t, ground_speed_m_s, armed)
+        return self._frac
+
+    def _update(self, t: float, ground_speed_m_s: float, armed: bool) -> float:
         p = self.params
         self.running = bool(self.active and p["SPRAY_ENABLE"])
         if not self.running:
@@ -49,7 +61,7 @@ class Sprayer:
             if not self.spraying:
                 if self._speed_t is None:
                     self._speed_t = t
-                elif t - self._speed_t >= self.on_delay_s:
+                elif t - self._speed_t > self.on_delay_s:
                     should = True
                     self._speed_t = None
             else:
@@ -58,7 +70,7 @@ class Sprayer:
             if self.spraying:
                 if self._speed_t is None:
                     self._speed_t = t
-                elif t - self._speed_t >= self.off_delay_s:
+                elif t - self._speed_t > self.off_delay_s:
                     should = False
                     self._speed_t = None
             else:

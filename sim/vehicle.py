@@ -53,6 +53,7 @@ from sim.tank import Tank
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)
 LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
+LAND_PAUSE_S = 4.0  # a failsafe LAND waits this long before descending (LAND_WITH_DELAY_MS)
 FALL_M_S = 10.0  # disarmed in the air: it falls
 # failsafe actions (SmartRTL is not modelled: its "or" fallback is used; DO_LAND_START -> RTL)
 FS_ACTION = {1: RTL, 2: RTL, 3: RTL, 4: LAND, 5: LAND, 6: RTL, 7: BRAKE}  # FS_GCS_ENABLE
@@ -134,6 +135,7 @@ class Vehicle:
         self.gcs_failsafe = False
         self.batt_failsafe = False
         self.fence_breached = False
+        self.land_pause_until = 0.0  # a failsafe LAND holds its height until then
         self.spray_fraction = 0.0  # of full flow, from the pump output (the world reads it)
         self.statustexts: list[tuple[float, int, str]] = []
         self.events: list[tuple[float, str]] = []
@@ -635,7 +637,8 @@ class Vehicle:
         if prev == AUTO:
             self.auto.stop()
         self.guided_early = mode == GUIDED and not self.ekf_ready
-        self.nav.enter_mode(mode, self.body.position)
+        self.land_pause_until = 0.0
+        self.nav.enter_mode(mode, self.body.position, self.body.ground_speed)
         if mode == AUTO and self.armed and not (self.landed and self.flavour.auto_waits_on_ground):
             self.auto.start(self)  # in the air; on the ground ArduCopter waits for MISSION_START
         self.broadcast(self.heartbeat())
@@ -663,7 +666,8 @@ class Vehicle:
         elif mode == AUTO:
             auto.step(self)
         auto_landing = mode == AUTO and auto.flying(*LANDING_COMMANDS)
-        landing = mode == LAND or (nav.rtl_stage == "land" and (mode == RTL or auto_landing))
+        landing = (mode == LAND and self.t >= self.land_pause_until) or (
+            nav.rtl_stage == "land" and (mode == RTL or auto_landing))
         if self.landed and self.armed and nav.climb_to is not None and self.t >= nav.liftoff_t:
             self.landed = False  # motors spooled up: the takeoff climb begins
         if self.landed or not self.armed:
@@ -760,8 +764,8 @@ class Vehicle:
                 self.disarm(why="gcs failsafe")
             elif fs == 2 and self.mode == AUTO and self.auto.running:
                 pass  # 2: continue the mission in AUTO
-            elif not self.set_mode(FS_ACTION.get(fs, RTL), "gcs failsafe"):
-                self.set_mode(LAND, "gcs failsafe")
+            else:
+                self._failsafe_mode(FS_ACTION.get(fs, RTL), "gcs failsafe")
         # battery failsafe
         if not self.batt_failsafe and self.battery.low():
             self.batt_failsafe = True
@@ -770,9 +774,8 @@ class Vehicle:
             act = int(p["BATT_FS_LOW_ACT"])
             if act == 5 and self.armed:  # 5: terminate (motors off)
                 self.disarm(force=True, why="battery failsafe terminate")
-            elif act and self.armed and not self.landed and \
-                    not self.set_mode(BATT_ACTION.get(act, RTL), "battery failsafe"):
-                self.set_mode(LAND, "battery failsafe")
+            elif act and self.armed and not self.landed:
+                self._failsafe_mode(BATT_ACTION.get(act, RTL), "battery failsafe")
         # fence: a breach triggers FENCE_ACTION once; it clears when back inside (as AC_Fence)
         fence = self.fence
         if self.armed and fence.enabled():
@@ -792,6 +795,16 @@ class Vehicle:
                 if act and not self.set_mode(LAND if act == 2 else BRAKE if act == 4 else RTL,
                                              "fence breach"):
                     self.set_mode(LAND, "fence breach")
+
+
+    def _failsafe_mode(self, mode: Mode, reason: str) -> None:
+        """A failsafe's mode, or LAND if it is refused; a failsafe LAND first holds its height
+        for LAND_PAUSE_S (Copter's set_mode_land_with_pause) while it brakes."""
+        was = self.mode
+        if not self.set_mode(mode, reason):
+            self.set_mode(LAND, reason)
+        if self.mode == LAND and was != LAND:
+            self.land_pause_until = self.t + LAND_PAUSE_S
 
 
 def _mode_name(mode: Mode) -> str | None:

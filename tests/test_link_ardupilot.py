@@ -327,8 +327,9 @@ def test_serial_link_over_a_pty(emu):
 
 
 def test_sprayer_method_drives_ardupilots_sprayer(emu):
-    """spray_method 'sprayer': SPRAY_PUMP_RATE by rate, DO_SPRAYER on/off. The pump configuration
-    (SPRAY_ENABLE 1, SERVO9_FUNCTION 22) is the operator's; copter.parm has neither."""
+    """spray_method 'sprayer': the rate as SPRAY_PUMP_MIN % (SPRAY_PUMP_RATE 0: the flow does not
+    follow the speed), DO_SPRAYER on/off. The pump configuration (SPRAY_ENABLE 1, SERVO9_FUNCTION
+    22) is the operator's and is checked; copter.parm has neither."""
     v = emu.vehicles[0]
 
     async def go() -> None:
@@ -338,14 +339,18 @@ def test_sprayer_method_drives_ardupilots_sprayer(emu):
             with pytest.raises(LinkError, match="SPRAY_ENABLE = 1"):
                 await link.prepare()
             await link.set_param("SPRAY_ENABLE", 1)
+            await link.set_param("SERVO9_FUNCTION", 0)
+            with pytest.raises(LinkError, match="SERVO9_FUNCTION = 22"):
+                await link.prepare()
             await link.set_param("SERVO9_FUNCTION", 22)
             await link.prepare()
             await link.arm_and_takeoff(ALT)
             link.set_target(Setpoint(200.0, 0.0, ALT, 5.0, 0.0, 0.0))
             await link.set_spray(0.5)
-            assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 50.0
-            await link.wait_state(lambda: (link.state.pump_output or 0) > v.params["SERVO9_MIN"], 20,
-                                  "the pump running above SPRAY_SPEED_MIN")
+            assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 0.0
+            assert v.params["SPRAY_PUMP_MIN"] == 50.0
+            await link.wait_state(lambda: link.state.pump_output == 1500, 20,
+                                  "the pump at 50 % above SPRAY_SPEED_MIN")
             await link.finish("land")
             assert not v.sprayer_active and v.servo[9] == v.params["SERVO9_MIN"] and v.mode == 9
         finally:

@@ -38,6 +38,8 @@ from cropduster.validate import boolean, choice, integer, nonneg, positive, real
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
+LINK_LOSS_ACTIONS = ("land", "brake", "rtl", "off")  # vehicles.link_loss_action
+PUMP_METHODS = ("sprayer", "servo")  # vehicles.pump_method
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
@@ -298,6 +300,14 @@ class VehicleSpec:
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
+    # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
+    # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
+    # without the planner's heartbeat; pump_method "sprayer" (AC_Sprayer: DO_SPRAYER, its pump
+    # stops below SPRAY_SPEED_MIN, so a landing copter stops spraying by itself) or "servo"
+    # (DO_SET_SERVO: the output holds its PWM through any failsafe, a two-way cut sprays on)
+    link_loss_action: str = "land"
+    gcs_failsafe_timeout_s: float = 5.0
+    pump_method: str = "sprayer"
 
     def __post_init__(self) -> None:
         from cropduster.guidance import check_gains  # heavy: import on use
@@ -325,6 +335,11 @@ class VehicleSpec:
                               "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
         nonneg("vehicles.refill_s", self.refill_s)
         integer("vehicles.pump_servo", self.pump_servo, 1, 16)
+        choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
+        if not 2.0 <= real("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s) <= 120.0:
+            raise ConfigError("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s,
+                              "must be in [2, 120] s (ArduCopter's FS_GCS_TIMEOUT range)")
+        choice("vehicles.pump_method", self.pump_method, PUMP_METHODS)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 

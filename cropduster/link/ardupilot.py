@@ -14,7 +14,12 @@
 - A progress watchdog: a target outside an enabled fence is silently ignored by ArduCopter.
 - PARAM_VALUEs also arrive unasked: replies are matched by name.
 - Pump: DO_SET_SERVO on ``pump_servo``, PWM scaled between its SERVOn_MIN and SERVOn_MAX read
-  from the vehicle (or DO_SPRAYER with SPRAY_PUMP_RATE); off before RTL/LAND.
+  from the vehicle; or AC_Sprayer (``spray_method`` "sprayer": DO_SPRAYER on/off, the rate as
+  SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the
+  sprayer stops by itself below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
+- Link loss (``link_loss_action``): prepare() sets the GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT,
+  confirmed by name) and the end of the flight puts the vehicle's own values back before RTL/LAND,
+  so a planner that exits does not turn the vehicle's return into a landing.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import make_transport, parse_connection
 from cropduster.link.vehicle import (
+    LINK_LOSS_ACTIONS,
     LinkConfig,
     Setpoint,
     VehicleLink,
@@ -47,6 +53,7 @@ GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
               9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
 EKF_OK, EKF_BAD = 0x33F, 0x480
+SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -93,6 +100,8 @@ class ArduPilotLink(VehicleLink):
         self._pwm_range: tuple[int, int] | None = None
         self._watch: tuple[float, tuple[float, float, float]] | None = None
         self._hb_seen = asyncio.Event()
+        self._pump_pct: int | None = None  # SPRAY_PUMP_MIN as last confirmed (sprayer)
+        self._failsafe_saved: list[tuple[str, float]] = []  # the vehicle's own FS_GCS_* values
         self.frame_listeners: list[Callable[[bytes], None]] = []  # raw frames received (GCS forward)
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -332,9 +341,57 @@ class ArduPilotLink(VehicleLink):
             raise LinkError(f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: "
                             "not a usable PWM range")
         self._pwm_range = (int(lo), int(hi))
-        if self.cfg.spray_method == "sprayer" and await self.get_param("SPRAY_ENABLE") != 1:
-            raise LinkError(f"vehicle {self.target_system}: spray_method 'sprayer' needs "
-                            "SPRAY_ENABLE = 1 on the vehicle")
+        if self.cfg.spray_method == "sprayer":
+            await self._prepare_sprayer(n)
+        await self._prepare_link_loss()
+
+    async def _prepare_sprayer(self, n: int) -> None:
+        """AC_Sprayer drives output ``n`` at the planner's rate: SPRAY_ENABLE 1 and SERVOn_FUNCTION
+        22 are the vehicle's configuration (checked); SPRAY_PUMP_RATE 0 is set, so the pump is
+        SPRAY_PUMP_MIN % of full flow while the copter moves faster than SPRAY_SPEED_MIN."""
+        who = f"vehicle {self.target_system}: pump_method 'sprayer'"
+        if await self.get_param("SPRAY_ENABLE") != 1:
+            raise LinkError(f"{who} needs SPRAY_ENABLE = 1 on the vehicle")
+        fn = await self.get_param(f"SERVO{n}_FUNCTION")
+        if fn != SPRAYER_PUMP:
+            raise LinkError(f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
+                            f"the pump output (vehicles.pump_servo = {n}), not {fn:g}")
+        speed_min = await self.get_param("SPRAY_SPEED_MIN")
+        if speed_min <= 0:
+            raise LinkError(f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
+                            "in a hover; the sprayer must stop when the copter stops (> 0)")
+        await self.set_param("SPRAY_PUMP_RATE", 0.0)
+        self.event(f"sprayer: pump on output {n}, off below {speed_min:g} cm/s")
+
+    async def _prepare_link_loss(self) -> None:
+        """The GCS failsafe the mission asks for (vehicles.link_loss_action), the vehicle's own
+        values kept to put back at the end. Each PARAM_SET is confirmed by its PARAM_VALUE."""
+        action = LINK_LOSS_ACTIONS[self.cfg.link_loss_action]
+        if action is None:
+            return
+        timeout = float(self.cfg.gcs_failsafe_timeout_s)
+        wall = self.cfg.wall(timeout)
+        if wall < 0.5:
+            log.warning("vehicle %s: FS_GCS_TIMEOUT %g s is %.2f s of wall time at speedup %g: "
+                        "a busy planner may trip it", self.target_system, timeout, wall,
+                        self.cfg.speedup)
+        saved = [(name, await self.get_param(name)) for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
+        await self.set_param("FS_GCS_TIMEOUT", timeout)
+        await self.set_param("FS_GCS_ENABLE", float(action))
+        self._failsafe_saved = saved
+        self.event(f"link loss: FS_GCS_ENABLE {action} ({self.cfg.link_loss_action}) after "
+                   f"FS_GCS_TIMEOUT {timeout:g} s")
+
+    async def _restore_failsafe(self) -> None:
+        """The vehicle's own FS_GCS_* back (best effort: a vehicle that cannot hear us keeps the
+        mission's failsafe, which is the safe side)."""
+        saved, self._failsafe_saved = self._failsafe_saved, []
+        try:
+            for name, value in reversed(saved):
+                await self.set_param(name, value)
+        except LinkError as exc:
+            self.event(f"GCS failsafe not restored: {exc}")
+            log.warning("%s", exc)
 
     async def arm(self) -> None:
         """Arm, retrying refusals; LinkError with the vehicle's PreArm/Arm texts if it never does."""
@@ -460,10 +517,13 @@ class ArduPilotLink(VehicleLink):
     async def set_spray(self, rate: float) -> None:
         rate = check_spray_rate(rate)
         if self.cfg.spray_method == "sprayer":
-            if rate > 0:
-                await self.set_param("SPRAY_PUMP_RATE", rate * self.cfg.sprayer_full_rate)
-            result = await self.command(M.MAV_CMD_DO_SPRAYER, 1 if rate > 0 else 0)
-            what = f"DO_SPRAYER {'on' if rate > 0 else 'off'}"
+            pct = int(round(100.0 * rate))  # SPRAY_PUMP_MIN is whole percent
+            if pct > 0 and pct != self._pump_pct:
+                self._pump_pct = None  # unknown until confirmed
+                await self.set_param("SPRAY_PUMP_MIN", float(pct))
+                self._pump_pct = pct
+            result = await self.command(M.MAV_CMD_DO_SPRAYER, 1 if pct > 0 else 0)
+            what = f"DO_SPRAYER {'on at ' + str(pct) + ' %' if pct > 0 else 'off'}"
         else:
             pwm = self.pump_pwm(rate)
             result = await self.command(M.MAV_CMD_DO_SET_SERVO, self.cfg.pump_servo, pwm)
@@ -476,4 +536,5 @@ class ArduPilotLink(VehicleLink):
         self.state.spray_rate = float(rate)
 
     async def _end_flight(self, at_end: str) -> None:
+        await self._restore_failsafe()
         await self.set_mode(RTL if at_end == "rtl" else LAND)

@@ -61,6 +61,9 @@ def check_setpoint(sp: object) -> Setpoint:
     return sp
 
 
+LINK_LOSS_ACTIONS = {"land": 5, "brake": 7, "rtl": 1, "off": None}  # -> FS_GCS_ENABLE
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """How to reach and fly one vehicle. Times are vehicle seconds, distances metres."""
@@ -78,8 +81,10 @@ class LinkConfig:
     setpoint_hz: float = 4.0  # position+velocity setpoint rate (see bench/setpoint_rate.py)
     pump_servo: int = 9  # ArduPilot output driven by DO_SET_SERVO (vehicles.pump_servo)
     pump_actuator: int = 1  # PX4 DO_SET_ACTUATOR index
-    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER)
-    sprayer_full_rate: float = 100.0  # SPRAY_PUMP_RATE (% per m/s) at spray rate 1 (sprayer)
+    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER,
+    # the rate as SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0: AC_Sprayer, stops when slow)
+    link_loss_action: str = "off"  # ArduPilot GCS failsafe set by prepare(): land, brake, rtl
+    gcs_failsafe_timeout_s: float = 5.0  # its FS_GCS_TIMEOUT (vehicle seconds)
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0  # SITL needs ~41 s after the first client connects
     command_timeout_s: float = 1.5  # per attempt, for a COMMAND_ACK
@@ -100,6 +105,9 @@ class LinkConfig:
             raise ValueError(f"autopilot = {self.autopilot!r}: must be one of {AUTOPILOTS}")
         if self.spray_method not in ("servo", "sprayer"):
             raise ValueError(f"spray_method = {self.spray_method!r}: must be 'servo' or 'sprayer'")
+        if self.link_loss_action not in LINK_LOSS_ACTIONS:
+            raise ValueError(f"link_loss_action = {self.link_loss_action!r}: must be one of "
+                             f"{tuple(LINK_LOSS_ACTIONS)}")
         for name in ("system_id", "component_id"):
             v = getattr(self, name)
             if not (isinstance(v, int) and 1 <= v <= 255):
@@ -110,7 +118,7 @@ class LinkConfig:
             raise ValueError(f"pump_servo = {self.pump_servo!r}: must be an output number 1..16")
         for name in ("speedup", "heartbeat_s", "stream_hz", "setpoint_hz", "connect_timeout_s",
                      "ekf_timeout_s", "command_timeout_s", "arm_retry_s", "takeoff_timeout_s",
-                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "sprayer_full_rate"):
+                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "gcs_failsafe_timeout_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: must be a positive number")
