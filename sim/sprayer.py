@@ -1,5 +1,5 @@
 """AC_Sprayer: the pump law (ground speed x SPRAY_PUMP_RATE, at least SPRAY_PUMP_MIN, only above
-SPRAY_SPEED_MIN) with ArduPilot's on and off delays.
+SPRAY_SPEED_MIN) with ArduPilot's on and off delays, updated at 3 Hz; disarming does not stop it.
 
 As on ArduPilot there is no interlock: the sprayer sprays on through an RTL failsafe (ArduPilot
 issue #23927) while the ground speed allows; turning the pump off is the planner's job.
@@ -39,25 +39,25 @@ class Sprayer:
             self.spraying = self.running = False
             self._frac = 0.0
 
-    def update(self, t: float, ground_speed_m_s: float, armed: bool = True) -> float:
+    def update(self, t: float, ground_speed_m_s: float) -> float:
         """The pump fraction (0..1) commanded now (0.0 while off), recomputed at 3 Hz. While it
         is not ``running`` (off, or SPRAY_ENABLE 0) it leaves its outputs alone."""
         if t < self._next_t and self.running == bool(self.active and self.params["SPRAY_ENABLE"]):
             return self._frac
         self._next_t = t + UPDATE_S - 1e-9
-        self._frac = self._update(t, ground_speed_m_s, armed)
+        self._frac = self._update(t, ground_speed_m_s)
         return self._frac
 
-    def _update(self, t: float, ground_speed_m_s: float, armed: bool) -> float:
+    def _update(self, t: float, ground_speed_m_s: float) -> float:
+        """AC_Sprayer::update: no arming check (SITL, SPRAY_SPEED_MIN 0: the pump ran on at 50 %
+        through a failsafe LAND, touchdown and disarm), only the speed and DO_SPRAYER."""
         p = self.params
         self.running = bool(self.active and p["SPRAY_ENABLE"])
         if not self.running:
             return 0.0
         speed_cm = ground_speed_m_s * 100.0
         should = self.spraying
-        if not armed:
-            should = False
-        elif speed_cm >= p["SPRAY_SPEED_MIN"]:
+        if speed_cm >= p["SPRAY_SPEED_MIN"]:
             if not self.spraying:
                 if self._speed_t is None:
                     self._speed_t = t

@@ -722,7 +722,7 @@ class Vehicle:
             self.battery.update(dt, self.landed, self.body.ground_speed)
         sprayer, out = self.sprayer, self.outputs
         if sprayer.active:  # DO_SPRAYER on
-            frac = sprayer.update(self.t, self.body.ground_speed, self.armed)
+            frac = sprayer.update(self.t, self.body.ground_speed)
             if sprayer.running:  # AC_Sprayer drives its outputs (pump and spinner)
                 out.sprayer(frac if sprayer.spraying else None)
         pump = out.fraction(out.pump)

@@ -71,6 +71,7 @@ payload = {payload}
 footprint_radius_m = 8.0
 altitude_m = 4.0
 link_timeout_s = 1.0
+gcs_failsafe_timeout_s = {gcs_timeout}
 refill_s = {refill_s}
 fence_margin_m = 3.0
 [control]
@@ -92,13 +93,16 @@ at_end = "{at_end}"
 
 def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
                   refill_s: float = 20.0, law: str = "original", k: float = 0.5,
-                  figures: bool = False, at_end: str = "rtl") -> Path:
-    """The test mission; figures only when a test looks at them (they cost seconds per run)."""
+                  figures: bool = False, at_end: str = "rtl", gcs_timeout: float = 30.0) -> Path:
+    """The test mission; figures only when a test looks at them (they cost seconds per run).
+    ``gcs_timeout``: the vehicles' FS_GCS_TIMEOUT (s); 30 s is 1.2 s of wall time at 25x, so a
+    busy test machine does not trip the GCS failsafe of a drone whose link is fine."""
     outputs = ["summary.json", "total.png", "snapshots.png"] if figures else ["summary.json"]
     p = tmp_path / "mission.toml"
     p.write_text(MISSION.format(field=FIELD, no_spray=NO_SPRAY, lat=ORIGIN[0], lon=ORIGIN[1],
                                 alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s,
-                                law=law, k=k, outputs=json.dumps(outputs), at_end=at_end))
+                                law=law, k=k, outputs=json.dumps(outputs), at_end=at_end,
+                                gcs_timeout=gcs_timeout))
     return p
 
 
@@ -212,20 +216,24 @@ def spraying_rows_over(rows: list[dict], starts: np.ndarray, zone: Polygon,
 
 
 class CutProxy:
-    """A TCP hop between the planner and one emulated vehicle (a thread); ``cut`` drops what
-    the vehicle sends (the planner hears nothing), while the planner's commands still pass."""
+    """A TCP hop between the planner and one emulated vehicle (a thread). ``cut`` drops what the
+    vehicle sends (the planner hears nothing) while the planner's commands still pass; with
+    ``both_ways`` it drops the planner's bytes too (a radio out of range: the vehicle hears
+    nothing either). ``dropped`` / ``dropped_up`` count the bytes lost each way."""
 
-    def __init__(self, target_port: int) -> None:
+    def __init__(self, target_port: int, both_ways: bool = False) -> None:
         import threading
 
         self.target = target_port
         self.cut = False
+        self.both_ways = both_ways
         self.srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.srv.bind(("127.0.0.1", 0))
         self.srv.listen(1)
         self.port = self.srv.getsockname()[1]
         self._stop = False
         self.dropped = 0
+        self.dropped_up = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
@@ -246,7 +254,9 @@ class CutProxy:
                         data = s.recv(65536)
                         if not data:
                             raise ConnectionError
-                        if s is a:
+                        if s is a and self.cut and self.both_ways:
+                            self.dropped_up += len(data)
+                        elif s is a:
                             b.sendall(data)
                         elif self.cut:
                             self.dropped += len(data)

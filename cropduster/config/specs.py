@@ -302,12 +302,13 @@ class VehicleSpec:
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
     # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
     # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
-    # without the planner's heartbeat; pump_method "sprayer" (AC_Sprayer: DO_SPRAYER, its pump
-    # stops below SPRAY_SPEED_MIN, so a landing copter stops spraying by itself) or "servo"
-    # (DO_SET_SERVO: the output holds its PWM through any failsafe, a two-way cut sprays on)
+    # without the planner's heartbeat; pump_method "servo" (DO_SET_SERVO: sprays at any speed,
+    # but the output holds its PWM through every failsafe and disarm: a two-way cut sprays on)
+    # or "sprayer" (AC_Sprayer: stops by itself below SPRAY_SPEED_MIN, so a copter braking in
+    # a failsafe stops spraying; it never sprays in a hover). README "Link loss".
     link_loss_action: str = "land"
     gcs_failsafe_timeout_s: float = 5.0
-    pump_method: str = "sprayer"
+    pump_method: str = "servo"
 
     def __post_init__(self) -> None:
         from cropduster.guidance import check_gains  # heavy: import on use

@@ -379,6 +379,10 @@ class ArduPilotLink(VehicleLink):
         await self.set_param("FS_GCS_TIMEOUT", timeout)
         await self.set_param("FS_GCS_ENABLE", float(action))
         self._failsafe_saved = saved
+        if self.cfg.spray_method == "servo":
+            log.warning("vehicle %s: pump by DO_SET_SERVO: ArduCopter holds that output through "
+                        "the GCS failsafe and disarm, so a link cut both ways does not stop the "
+                        "pump (README: Link loss)", self.target_system)
         self.event(f"link loss: FS_GCS_ENABLE {action} ({self.cfg.link_loss_action}) after "
                    f"FS_GCS_TIMEOUT {timeout:g} s")
 
