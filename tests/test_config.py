@@ -66,6 +66,9 @@ def _same(a, b) -> None:
         "footprint_radius_m",
         "altitude_m",
         "pump_servo",
+        "link_loss_action",
+        "gcs_failsafe_timeout_s",
+        "pump_method",
     ):
         assert getattr(a.vehicles, name) == getattr(b.vehicles, name)
     if a.vehicles.paths_m is None:
@@ -304,9 +307,10 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
-            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_servo, "
-            "refill_s, spray_max_rate",
+            "altitude_m, count, fence_margin_m, footprint_radius_m, gcs_failsafe_timeout_s, "
+            "initial_m, kp, kv, link_loss_action, link_timeout_s, max_accel_m_s2, max_speed_m_s, "
+            "min_separation_m, order, paths_m, payload, pump_method, pump_servo, refill_s, "
+            "spray_max_rate",
         ),
         (
             "control",
@@ -616,3 +620,15 @@ def test_safety_and_estimator_keys_are_checked(setting, key):
     assert load_mission(EX1, ("control.estimator=model",)).control.estimator == "model"
     from cropduster.config.specs import ControlSpec
     assert ControlSpec().estimator == "model"
+
+
+@pytest.mark.parametrize(("key", "bad"), [("link_loss_action", "'hover'"),
+                                          ("gcs_failsafe_timeout_s", "1.0"),
+                                          ("gcs_failsafe_timeout_s", "200"),
+                                          ("pump_method", "'relay'")])
+def test_link_loss_keys_are_checked(key, bad):
+    v = load_mission(DEMO).vehicles
+    assert (v.link_loss_action, v.gcs_failsafe_timeout_s, v.pump_method) == ("land", 5.0, "servo")
+    with pytest.raises(ConfigError) as info:
+        load_mission(DEMO, (f"vehicles.{key}={bad}",))
+    assert info.value.key == f"vehicles.{key}"

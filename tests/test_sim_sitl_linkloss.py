@@ -142,7 +142,7 @@ def test_a_silent_gcs_lands_the_copter_and_only_a_moving_sprayer_stops(sitl, pum
         emu = cut_profile(th.addresses[0][1], pump)
     print(pump, "SITL", real, "\nemulator", emu)
     for fig in (real, emu):
-        assert fig["land_s"] < 0.5  # FS_GCS_ENABLE 5: LAND at the failsafe
+        assert fig["land_s"] < 1.1  # FS_GCS_ENABLE 5: LAND (SITL shows it in its next 1 Hz HEARTBEAT)
     assert abs(emu["disarmed_s"] - real["disarmed_s"]) <= 0.2 * real["disarmed_s"]
     if pump == "sprayer":  # braking below SPRAY_SPEED_MIN stops AC_Sprayer (SITL: 5.4 s)
         assert abs(emu["pump_off_s"] - real["pump_off_s"]) <= 0.2 * real["pump_off_s"]
