@@ -128,11 +128,13 @@ def start_world(mission_path: Path, log_dir: Path, sensors_port: int, *,
 
 
 def fly_command(mission_path: Path, th: EmulatorThread, out: Path, sensors_port: int, *extra,
-                speedup: float = SPEEDUP, sensors: str = "udp") -> list[str]:
+                speedup: float = SPEEDUP, sensors: str = "udp",
+                vehicles: list[str] | None = None) -> list[str]:
+    """``cropduster fly`` for the emulator's vehicles (or the connection strings ``vehicles``)."""
     cmd = [sys.executable, "-m", "cropduster", "fly", str(mission_path), "--sensors",
            f"{sensors}:127.0.0.1:{sensors_port}", "--out", str(out), "--speedup", str(speedup)]
-    for _, port in th.addresses:
-        cmd += ["--vehicle", f"tcp:127.0.0.1:{port}"]
+    for conn in vehicles or [f"tcp:127.0.0.1:{port}" for _, port in th.addresses]:
+        cmd += ["--vehicle", conn]
     return cmd + [str(x) for x in extra]
 
 

@@ -508,3 +508,27 @@ def test_hold_stops_a_moving_stream_where_asked_instead_of_coasting(emu):
             await link.close()
 
     asyncio.run(go())
+
+
+def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(emu):
+    """link_loss_action 'brake': FS_GCS_ENABLE 7 and FS_GCS_TIMEOUT set (each confirmed by its
+    PARAM_VALUE); a second prepare keeps the vehicle's own values to restore; before the LAND at
+    the end they are back (0 and 5 s, copter.parm's), so a planner that exits changes nothing."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await open_vehicle(_cfg(emu.addresses[0][1], link_loss_action="brake",
+                                       gcs_failsafe_timeout_s=40.0))
+        try:
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
+            await link.prepare()
+            await link.prepare()
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (7, 40)
+            await link.arm_and_takeoff(ALT)
+            await link.finish("land")
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
+            assert v.mode == 9
+        finally:
+            await link.close()
+
+    asyncio.run(go())

@@ -13,13 +13,13 @@ import time
 from tests.service_helpers import (
     CutProxy,
     emulator_events,
+    fly_command,
     free_udp_port,
     start_planner,
     start_world,
     wait_line,
     write_mission,
 )
-from tests.test_service_faults import _command
 
 SPEEDUP = 15.0
 GCS_TIMEOUT_S = 15.0  # 1 s of wall time at 15x: a busy machine does not trip the other drones
@@ -45,7 +45,7 @@ def test_a_two_way_cut_lands_the_drone_and_its_own_sprayer_stops(tmp_path):
     conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
     conns[k] = f"tcp:127.0.0.1:{proxy.port}"
     out = tmp_path / "run"
-    proc = start_planner(_command(mp, conns, out, port, speedup=SPEEDUP))
+    proc = start_planner(fly_command(mp, th, out, port, speedup=SPEEDUP, vehicles=conns))
     vs = th.emu.vehicles
     v = vs[k]
     try:

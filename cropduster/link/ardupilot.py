@@ -375,10 +375,11 @@ class ArduPilotLink(VehicleLink):
             log.warning("vehicle %s: FS_GCS_TIMEOUT %g s is %.2f s of wall time at speedup %g: "
                         "a busy planner may trip it", self.target_system, timeout, wall,
                         self.cfg.speedup)
-        saved = [(name, await self.get_param(name)) for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
+        if not self._failsafe_saved:  # a second prepare must not save the mission's values
+            self._failsafe_saved = [(name, await self.get_param(name))
+                                    for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
         await self.set_param("FS_GCS_TIMEOUT", timeout)
         await self.set_param("FS_GCS_ENABLE", float(action))
-        self._failsafe_saved = saved
         if self.cfg.spray_method == "servo":
             log.warning("vehicle %s: pump by DO_SET_SERVO: ArduCopter holds that output through "
                         "the GCS failsafe and disarm, so a link cut both ways does not stop the "
