@@ -513,7 +513,8 @@ def test_hold_stops_a_moving_stream_where_asked_instead_of_coasting(emu):
 def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(emu):
     """link_loss_action 'brake': FS_GCS_ENABLE 7 and FS_GCS_TIMEOUT set (each confirmed by its
     PARAM_VALUE); a second prepare keeps the vehicle's own values to restore; before the LAND at
-    the end they are back (0 and 5 s, copter.parm's), so a planner that exits changes nothing."""
+    the end they are back (0 and 5 s, copter.parm's), so a planner that exits changes nothing;
+    the next takeoff (a refill's) sets them again."""
     v = emu.vehicles[0]
 
     async def go() -> None:
@@ -528,6 +529,11 @@ def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(em
             await link.finish("land")
             assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
             assert v.mode == 9
+            await link.wait_state(lambda: not link.state.armed, 30, "landed and disarmed")
+            await link.arm_and_takeoff(ALT)  # a refill's next sortie: set again
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (7, 40)
+            await link.finish("land")
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
         finally:
             await link.close()
 

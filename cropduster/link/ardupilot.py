@@ -18,8 +18,9 @@
   SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the
   sprayer stops by itself below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
 - Link loss (``link_loss_action``): prepare() sets the GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT,
-  confirmed by name) and the end of the flight puts the vehicle's own values back before RTL/LAND,
-  so a planner that exits does not turn the vehicle's return into a landing.
+  confirmed by name) and the end of a flight puts the vehicle's own values back before RTL/LAND,
+  so a planner that exits does not turn the vehicle's return into a landing; the next takeoff
+  (after a refill) sets them again.
 """
 
 from __future__ import annotations
@@ -421,6 +422,8 @@ class ArduPilotLink(VehicleLink):
         if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail (§4a)
             raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
                             f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
+        if self._pwm_range is not None and not self._failsafe_saved:
+            await self._prepare_link_loss()  # put back by the last flight's end (a refill)
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
