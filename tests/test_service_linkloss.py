@@ -22,14 +22,14 @@ from tests.service_helpers import (
 )
 
 SPEEDUP = 15.0
-GCS_TIMEOUT_S = 15.0  # 1 s of wall time at 15x: a busy machine does not trip the other drones
+GCS_TIMEOUT_S = 22.5  # 1.5 s of wall time at 15x, the least the link sets (README)
 # ArduCopter 4.7 SITL (README "Link loss"): failsafe LAND from 10 m/s, the pump off 5.4 s after
 # the failsafe (braking below SPRAY_SPEED_MIN 4.0 s, AC_Sprayer's 1 s off delay at 3 Hz 1.4 s)
 BOUND_S = GCS_TIMEOUT_S + 5.5
 
 
 def _sprayer_mission(tmp_path):
-    mp = write_mission(tmp_path, t_end=130.0, law="lawnmower", gcs_timeout=GCS_TIMEOUT_S)
+    mp = write_mission(tmp_path, t_end=140.0, law="lawnmower", gcs_timeout=GCS_TIMEOUT_S)
     text = mp.read_text().replace("params = { k = 0.5 }", "params = { total = 4.0 }")
     mp.write_text(text.replace("pump_servo = 9", 'pump_servo = 9\npump_method = "sprayer"'))
     return mp

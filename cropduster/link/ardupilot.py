@@ -55,6 +55,7 @@ MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER"
               9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
 EKF_OK, EKF_BAD = 0x33F, 0x480
 SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
+MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x speedup)
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -370,12 +371,13 @@ class ArduPilotLink(VehicleLink):
         action = LINK_LOSS_ACTIONS[self.cfg.link_loss_action]
         if action is None:
             return
-        timeout = float(self.cfg.gcs_failsafe_timeout_s)
-        wall = self.cfg.wall(timeout)
-        if wall < 0.5:
-            log.warning("vehicle %s: FS_GCS_TIMEOUT %g s is %.2f s of wall time at speedup %g: "
-                        "a busy planner may trip it", self.target_system, timeout, wall,
-                        self.cfg.speedup)
+        asked = float(self.cfg.gcs_failsafe_timeout_s)
+        # our heartbeats keep wall time: at a speedup, a busy planner's stall of a second would
+        # trip a short timeout in a healthy link (measured: the demo at 10x on a loaded machine)
+        timeout = min(max(asked, MIN_FAILSAFE_WALL_S * self.cfg.speedup), 120.0)
+        if timeout != asked:
+            self.event(f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
+                       f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {self.cfg.speedup:g}")
         if not self._failsafe_saved:  # a second prepare must not save the mission's values
             self._failsafe_saved = [(name, await self.get_param(name))
                                     for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
