@@ -243,7 +243,8 @@ class Controller:
         self.refill_s = float(veh.refill_s)
         self.radius_model = spray_radius_model(mission)
         self.max_rate = float(veh.spray_max_rate)
-        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m))
+        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m),
+                         float(veh.spray_overhang_m))
         dose = (DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
                 if ctl.max_dose is not None else None)
         self.safety = SafetyLayer(

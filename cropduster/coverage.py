@@ -885,4 +885,6 @@ def warm_up() -> None:
     pts, w = np.array([[0.1, 0.1], [0.9, 0.9], [0.5, 0.2], [0.2, 0.7]]), np.ones(4)
     lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], region=region, cells=False, max_iter=2)
     lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], cells=False, max_iter=2)
-    distributed_lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], region=region, max_iter=2, cells=False)
+    g = np.array([[0.2, 0.2], [0.8, 0.8]])
+    _distributed_update(pts, w, g, None, region, 1.5, _hull_of(pts), 0.1, 0.05, 3, "exact",
+                        _edges(region))

@@ -1,21 +1,24 @@
 """The safety layer: every command the Controller emits passes through it where it leaves.
 
 Rules (local metres, x east / y north):
-- A goal or setpoint outside the allowed region, the field polygon shrunk by `margin_m` (when that
-  leaves a non-empty polygon) minus the no-spray zones, is moved to the region's nearest point
-  and the clamp is reported. A clamped setpoint acts as a wall for the virtual vehicle.
+- A goal or setpoint outside the allowed region, the field polygon shrunk by `margin_m` plus
+  ENCODING_GUARD_M (when that leaves a non-empty polygon) minus the no-spray zones, is moved to
+  the region's nearest point and the clamp is reported. A clamped setpoint acts as a wall for
+  the virtual vehicle. (The guard: a setpoint travels as integer 1e-7 degrees, which moves it by
+  up to 0.8 cm; a point clamped onto the fence itself could land just outside it. On fields
+  under 20 m across, the model-unit test fields, the guard is 1e-3 x their size.)
 - Setpoints closer than `vehicles.min_separation_m` are pushed apart along the line joining
   them (symmetrically, then clamped again, until every pair is separated or the region cannot
   hold them: reported either way).
 - Spray is allowed only when the vehicle's position is inside the field, the tank is not
   empty, the link is up (telemetry within `vehicles.link_timeout_s`), the footprint disc (radius
-  r around the vehicle) stays farther than r + margin from every no-spray zone, the part of the
-  disc inside the field's bounding box lies inside the field polygon, the vehicle has not been
-  sent home (RTL/LAND/failsafe until its next takeoff), and the dose it would add keeps every
-  grid node at or below `control.max_dose` (the overdose guard). The field model covers the
-  bounding box and clips deposits to it, so a disc may overhang the bounding box's edges
-  (otherwise a rectangle's edge strips could never be treated) but not a polygon edge inside the
-  box (an L-field's notch: pesticide would land off the field). Tolerance 1e-9 x field size.
+  r around the vehicle) stays farther than r + margin from every no-spray zone, the disc lies
+  inside the field polygon, the vehicle has not been sent home (RTL/LAND/failsafe until its next
+  takeoff), and the dose it would add keeps every grid node at or below `control.max_dose` (the
+  overdose guard). The disc may hang past the field's bounding-box edges by `overhang_m`
+  (`vehicles.spray_overhang_m`, default 0: nothing lands past a real field's edge; the paper's
+  examples allow it, their domain edge being a model boundary, not a neighbour's land), never
+  past a polygon edge inside the box (an L-field's notch). Tolerance 1e-9 x field size.
 - Events: the pump is switched off BEFORE any RTL, LAND or failsafe of a drone whose pump may
   be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe, its issue
   #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
@@ -44,7 +47,9 @@ from cropduster.commands import (
 )
 from cropduster.field import Grid, Spray
 
-__all__ = ["Clamp", "Geofence", "SprayGate", "DoseGuard", "SafetyLayer", "separate",
+ENCODING_GUARD_M = 0.02  # > the 0.8 cm a degE7 (1e-7 degree) rounding can move a point
+
+__all__ = ["ENCODING_GUARD_M", "Clamp", "Geofence", "SprayGate", "DoseGuard", "SafetyLayer", "separate",
            "link_ok", "pump_off_violations"]
 
 
@@ -55,9 +60,11 @@ class Geofence:
     polygon: Polygon
     no_spray: tuple[Polygon, ...] = ()
     margin_m: float = 0.0
+    overhang_m: float = 0.0
     _inner: Polygon = field(init=False, repr=False, compare=False)
     _zones: object = field(init=False, repr=False, compare=False)
     _off_field: object = field(init=False, repr=False, compare=False)
+    _beyond: object = field(init=False, repr=False, compare=False)
     _tol: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -65,7 +72,11 @@ class Geofence:
             raise ValueError(f"polygon = {self.polygon!r}: need a non-empty shapely Polygon")
         if not self.margin_m >= 0:
             raise ValueError(f"margin_m = {self.margin_m!r}: must be >= 0")
-        inner = self.polygon.buffer(-self.margin_m) if self.margin_m > 0 else self.polygon
+        if not self.overhang_m >= 0:
+            raise ValueError(f"overhang_m = {self.overhang_m!r}: must be >= 0")
+        xmin, ymin, xmax, ymax = self.polygon.bounds
+        guard = min(ENCODING_GUARD_M, 1e-3 * max(xmax - xmin, ymax - ymin))  # full from 20 m
+        inner = self.polygon.buffer(-(self.margin_m + guard))
         if inner.is_empty:
             inner = self.polygon
         object.__setattr__(self, "no_spray", tuple(self.no_spray))
@@ -80,11 +91,15 @@ class Geofence:
         shapely.prepare(self.polygon)
         object.__setattr__(self, "_zones", zones)
         xmin, ymin, xmax, ymax = self.polygon.bounds
-        off = shapely.box(xmin, ymin, xmax, ymax).difference(self.polygon)
+        bbox = shapely.box(xmin, ymin, xmax, ymax)
+        off = bbox.difference(self.polygon)
         off = None if off.is_empty or off.area == 0 else off
         if off is not None:
             shapely.prepare(off)
         object.__setattr__(self, "_off_field", off)
+        beyond = bbox.exterior  # the nearest point past the box lies on its edge
+        shapely.prepare(beyond)
+        object.__setattr__(self, "_beyond", beyond)
         object.__setattr__(self, "_tol", 1e-9 * max(xmax - xmin, ymax - ymin))
 
     def contains(self, xy: np.ndarray) -> np.ndarray:
@@ -119,13 +134,18 @@ class Geofence:
         return d > radius_m + self.margin_m
 
     def footprint_inside(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
-        """True where the footprint disc, cut to the field's bounding box, lies in the field:
-        no point of (bounding box minus field) is closer than radius_m (less the tolerance)."""
+        """True where the footprint disc lies in the field, but for `overhang_m` past the
+        bounding box's edges: no point of (bounding box minus field) is closer than radius_m,
+        and the box's edge no closer than radius_m - overhang_m (less the tolerance), for
+        points inside the box."""
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        if self._off_field is None:
-            return np.ones(len(pts), dtype=bool)
-        d = shapely.distance(self._off_field, shapely.points(pts))
-        return d >= radius_m - self._tol
+        p = shapely.points(pts)
+        ok = np.ones(len(pts), dtype=bool)
+        if radius_m - self.overhang_m > self._tol:
+            ok &= shapely.distance(self._beyond, p) >= radius_m - self.overhang_m - self._tol
+        if self._off_field is not None:
+            ok &= shapely.distance(self._off_field, p) >= radius_m - self._tol
+        return ok
 
 
 @dataclass(frozen=True)

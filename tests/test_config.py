@@ -306,7 +306,7 @@ def test_errors_show_values_as_written_in_the_file():
             "vehicles",
             "altitude_m, count, fence_margin_m, footprint_radius_m, initial_m, kp, kv, link_timeout_s, "
             "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_servo, "
-            "refill_s, spray_max_rate",
+            "refill_s, spray_max_rate, spray_overhang_m",
         ),
         (
             "control",

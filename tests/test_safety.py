@@ -6,38 +6,62 @@ import numpy as np
 import pytest
 from shapely.geometry import Point, Polygon, box
 
-from cropduster.safety import Geofence, SprayGate
+from cropduster.safety import ENCODING_GUARD_M, Geofence, SprayGate
 
 L_SHAPE = Polygon([(0, 0), (20, 0), (20, 10), (10, 10), (10, 20), (0, 20)])
+
+
+G = ENCODING_GUARD_M  # every clamp keeps this far inside, so degE7 rounding stays inside
 
 
 def test_inside_goals_untouched_outside_goals_clamped_and_reported() -> None:
     fence = Geofence(box(0, 0, 100, 50))
     goals = np.array([[10.0, 10.0], [150.0, 25.0], [-5.0, -5.0], [50.0, 60.0]])
     clamped, report = fence.clamp(goals)
-    np.testing.assert_allclose(clamped, [[10, 10], [100, 25], [0, 0], [50, 50]], atol=1e-9)
+    np.testing.assert_allclose(clamped, [[10, 10], [100 - G, 25], [G, G], [50, 50 - G]],
+                               atol=1e-9)
     assert [c.index for c in report] == [1, 2, 3]
-    assert report[0].distance_m == pytest.approx(50.0)
+    assert report[0].distance_m == pytest.approx(50.0 + G)
     assert goals[1, 0] == 150.0  # input not mutated
 
 
 def test_clamp_is_nearest_point_on_non_convex_field(rng: np.random.Generator) -> None:
     fence = Geofence(L_SHAPE)
+    inner = L_SHAPE.buffer(-G)
     pts = rng.uniform(-5, 25, (300, 2))
     clamped, report = fence.clamp(pts)
     assert np.all(fence.contains(clamped))
     for c in report:
         # independent check: distance equals shapely's point-to-polygon distance
-        assert c.distance_m == pytest.approx(L_SHAPE.distance(Point(c.requested)), abs=1e-9)
-    outside = ~np.array([L_SHAPE.covers(Point(p)) for p in pts])
+        assert c.distance_m == pytest.approx(inner.distance(Point(c.requested)), abs=1e-9)
+    outside = ~np.array([inner.covers(Point(p)) for p in pts])
     assert sorted(c.index for c in report) == list(np.flatnonzero(outside))
 
 
 def test_margin_keeps_clamped_goals_off_the_edge() -> None:
-    fence = Geofence(box(0, 0, 10, 10), margin_m=1.0)
-    clamped, report = fence.clamp(np.array([[20.0, 5.0], [0.5, 5.0]]))
-    np.testing.assert_allclose(clamped, [[9.0, 5.0], [1.0, 5.0]], atol=1e-6)
+    fence = Geofence(box(0, 0, 100, 100), margin_m=1.0)
+    clamped, report = fence.clamp(np.array([[200.0, 50.0], [0.5, 50.0]]))
+    np.testing.assert_allclose(clamped, [[99.0 - G, 50.0], [1.0 + G, 50.0]], atol=1e-6)
+    small = Geofence(box(0, 0, 10, 10))  # under 20 m across, the guard is 1e-3 x the size
+    np.testing.assert_allclose(small.clamp(np.array([[20.0, 5.0]]))[0], [[9.99, 5.0]], atol=1e-9)
     assert len(report) == 2
+
+
+def test_clamped_setpoints_stay_inside_after_degE7_encoding(rng: np.random.Generator) -> None:
+    """A setpoint clamped onto the fence still lies inside the field once it travels as integer
+    1e-7 degrees (SET_POSITION_TARGET_GLOBAL_INT) and is decoded by the vehicle."""
+    from cropduster.geo import GeoOrigin, degE7
+
+    origin = GeoOrigin(41.98702, -93.63125, 300.0)
+    fence = Geofence(L_SHAPE)
+    far = rng.uniform(-30, 50, (2000, 2))
+    clamped, _ = fence.clamp(far)
+    back = []
+    for x, y in clamped:
+        lat, lon, _ = origin.to_geodetic(float(x), float(y), 0.0)
+        e, n, _ = origin.to_enu(degE7(lat) / 1e7, degE7(lon) / 1e7, 0.0)
+        back.append((e, n))
+    assert np.all(fence.contains(np.array(back)))
 
 
 def test_spray_gate_rules() -> None:
@@ -49,14 +73,19 @@ def test_spray_gate_rules() -> None:
         [36.0, 50.0],   # footprint (r=5) crosses into the zone (4 m away)
         [34.0, 50.0],   # 6 m away: clear
         [120.0, 10.0],  # outside the field
-        [98.0, 50.0],   # footprint overhangs the bounding box: allowed (deposit clipped)
+        [98.0, 50.0],   # footprint hangs 3 m past the field's edge: refused
         [20.0, 20.0],   # empty tank
         [30.0, 20.0],   # link lost
     ])
     payload = np.array([1, 1, 1, 1, 1, 1, 0, 1], dtype=float)
     link = np.array([1, 1, 1, 1, 1, 1, 1, 0], dtype=bool)
     allowed = gate.allowed(pos, payload, link)
-    assert allowed.tolist() == [True, False, False, True, False, True, False, False]
+    assert allowed.tolist() == [True, False, False, True, False, False, False, False]
+    assert gate.reasons(pos, payload, link)[5] == "footprint_off_field"
+    # where the box's edge is a model boundary (the paper's examples) the overhang may be allowed
+    lenient = SprayGate(Geofence(box(0, 0, 100, 100), no_spray=(zone,), overhang_m=3.0), 5.0)
+    assert lenient.allowed(pos, payload, link)[5]
+    assert not lenient.allowed(np.array([[99.5, 50.0]]), np.ones(1))[0]  # 4.5 m past: too far
     rates = gate.apply(np.full(8, 2.0), pos, payload, link)
     assert rates.tolist() == [2.0 if a else 0.0 for a in allowed]
 
@@ -64,24 +93,29 @@ def test_spray_gate_rules() -> None:
 L_UNIT = Polygon([(0, 0), (1, 0), (1, 0.4), (0.4, 0.4), (0.4, 1), (0, 1)])
 
 
-def test_spray_gate_refuses_footprints_that_leave_an_l_field(rng: np.random.Generator) -> None:
-    """The field model covers the bounding box: a disc may hang over its edges (clipped
-    there), but any deposit inside the box and outside the L would land off the field."""
-    gate = SprayGate(Geofence(L_UNIT), footprint_radius_m=0.1)
+@pytest.mark.parametrize("overhang", [0.0, 0.1], ids=["real-field", "model-edge"])
+def test_spray_gate_refuses_footprints_that_leave_an_l_field(overhang, rng) -> None:
+    """No deposit may land outside the L. With overhang 0 (a real field) the whole disc must be
+    on it; with the paper's overhang the disc may hang past the bounding box's edges (the model
+    clips it there) but never into the notch, which is inside the box."""
+    gate = SprayGate(Geofence(L_UNIT, overhang_m=overhang), footprint_radius_m=0.1)
     fixed = np.array([[0.38, 0.38], [0.2, 0.2], [0.05, 0.5], [0.95, 0.05], [0.45, 0.33],
                       [0.33, 0.45]])
-    assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, True, True, False, False]
-    # independent truth: area of (disc n bbox) outside the L, from a fine polygonal disc
+    edge_ok = overhang >= 0.1
+    assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, edge_ok, edge_ok, False,
+                                                        False]
+    # independent truth: area of the disc (cut to the bbox where overhang is allowed) outside
+    # the L, from a fine polygonal disc
     pts = rng.uniform(0, 1, (600, 2))
     pts = pts[[L_UNIT.covers(Point(p)) for p in pts]]
     allowed = gate.allowed(pts, np.ones(len(pts)))
-    bbox = box(*L_UNIT.bounds)
+    clip = box(*L_UNIT.bounds) if edge_ok else box(-1, -1, 2, 2)
     checked = 0
     for p, ok in zip(pts, allowed, strict=True):
         margin = abs(L_UNIT.exterior.distance(Point(p)) - 0.1)
         if margin < 1e-3:  # too close to call with a polygonal disc
             continue
-        spill = Point(p).buffer(0.1, quad_segs=256).intersection(bbox).difference(L_UNIT).area
+        spill = Point(p).buffer(0.1, quad_segs=256).intersection(clip).difference(L_UNIT).area
         assert ok == (spill < 1e-12), p
         checked += 1
     assert checked > 300 and 0 < allowed.sum() < len(pts)
@@ -107,7 +141,7 @@ def test_setpoints_clamped_inside_the_shrunk_fence_and_outside_no_spray_zones(rn
     fence = Geofence(FIELD, no_spray=(ZONE,), margin_m=2.0)
     pts = rng.uniform(-20, 120, (400, 2))
     out, report = fence.clamp(pts)
-    allowed = FIELD.buffer(-2.0).difference(ZONE)  # independent construction
+    allowed = FIELD.buffer(-2.0 - G).difference(ZONE)  # independent construction
     for p, q in zip(pts, out, strict=True):
         assert allowed.buffer(1e-9).covers(Point(q))
         assert not ZONE.contains(Point(q))
@@ -181,13 +215,13 @@ def _cmd(t, pos, rates, events=()) -> Commands:
 
 def test_spray_forced_off_on_link_loss_tank_zone_and_field_edge() -> None:
     layer = _layer(link_timeout_s=1.0)
-    pos = [[10, 10], [20, 10], [30, 10], [50, 45], [36, 30], [99, 30]]
+    pos = [[10, 10], [20, 10], [30, 10], [50, 45], [36, 30], [90, 30]]
     # telemetry ages at t = 10: 0.5 s, exactly 1 s (still up), 1.01 s (lost)
     obs = _obs(pos, [9.5, 9.0, 8.99, 10, 10, 10], payload=np.array([1, 1, 1, 1, 1, 0.0]))
     assert link_ok(10.0, obs.last_telemetry_s, 1.0).tolist() == [True, True, False, True,
                                                                  True, True]
     out = layer.filter(_cmd(10.0, pos, np.full(6, 3.0)), obs)
-    # [50, 45] is 5 m from the zone (footprint 5 touches it), [36, 30] 4 m, [99, 30] tank empty
+    # [50, 45] is 5 m from the zone (footprint 5 touches it), [36, 30] 4 m, [90, 30] tank empty
     assert out.rates.tolist() == [3.0, 3.0, 0.0, 0.0, 0.0, 0.0]
     rules = {iv.vehicle: iv.rule for iv in out.interventions}
     assert rules == {2: "link_lost", 3: "no_spray_zone", 4: "no_spray_zone", 5: "tank_empty"}

@@ -19,9 +19,10 @@ FOOTPRINT_M = 8.0  # the test mission's vehicles.footprint_radius_m (fence margi
 # (x, y, vx, vy) -> the rule that must cut the pump ("" = it keeps spraying)
 CASES = [
     ((60.0, 20.0, 0.0, 0.0), ""),  # mid-field, still
-    ((118.0, 20.0, 0.0, 0.0), ""),  # 2 m inside the east edge, still
-    ((118.0, 20.0, 8.0, 0.0), "outside_field"),  # 0.4 m past the edge in 0.3 s
-    ((118.0, 20.0, -8.0, 0.0), ""),  # heading back in
+    ((110.0, 20.0, 0.0, 0.0), ""),  # 10 m inside the east edge, still: the footprint is on it
+    ((118.0, 20.0, 0.0, 0.0), "footprint_off_field"),  # 2 m inside: 6 m of it over the edge
+    ((110.0, 20.0, 40.0, 0.0), "outside_field"),  # 2 m past the edge in 0.3 s
+    ((110.0, 20.0, -40.0, 0.0), ""),  # heading back in
     ((50.0, 43.0, 0.0, 0.0), ""),  # 12 m below the no-spray zone (footprint 8 + margin 3)
     ((50.0, 44.5, 0.0, 0.0), "no_spray_zone"),  # 10.5 m from it
     ((50.0, 43.0, 0.0, 8.0), "no_spray_zone"),  # closing on it: 9.6 m in 0.3 s

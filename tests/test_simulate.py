@@ -49,6 +49,7 @@ max_accel_m_s2 = {amax}
 spray_max_rate = 3.0
 payload = 4.0
 footprint_radius_m = {fp}
+spray_overhang_m = {fp}  # a model domain: its box edge is no neighbour's land
 [control]
 law = "{law}"
 params = {params}

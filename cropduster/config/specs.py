@@ -295,6 +295,7 @@ class VehicleSpec:
     # lost; refill_s on the ground at home
     fence_margin_m: float = 0.0
     min_separation_m: float = 0.0
+    spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
@@ -320,6 +321,7 @@ class VehicleSpec:
         positive("vehicles.altitude_m", self.altitude_m)
         nonneg("vehicles.fence_margin_m", self.fence_margin_m)
         nonneg("vehicles.min_separation_m", self.min_separation_m)
+        nonneg("vehicles.spray_overhang_m", self.spray_overhang_m)
         if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
             raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
                               "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
