@@ -33,15 +33,12 @@ import math
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
 
 from cropduster.config import Mission
-
-if TYPE_CHECKING:
-    from cropduster.sensors import Reading  # noqa: F401 (annotations)
+from cropduster.readings import Reading, ReadingBatch
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
@@ -67,8 +64,6 @@ class Checked:
     @property
     def accepted(self) -> list[Reading]:
         """The accepted readings as Reading objects (built on demand for a ReadingBatch)."""
-        from cropduster.sensors import Reading
-
         return [a if isinstance(a, Reading) else Reading(a[0], a[1], float(x), float(y), float(v))
                 for a, (x, y), v in zip(self._accepted, self.positions_m, self.values, strict=True)]
 
@@ -95,9 +90,7 @@ class ReadingValidator:
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
-        A ``cropduster.sensors.ReadingBatch`` is checked as arrays (the fast path)."""
-        from cropduster.sensors import Reading, ReadingBatch  # sensors re-exports this module
-
+        A ``cropduster.readings.ReadingBatch`` is checked as arrays (the fast path)."""
         if isinstance(readings, ReadingBatch):
             items: list = list(readings.sensors)
             n = len(items)

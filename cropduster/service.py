@@ -43,7 +43,8 @@ from cropduster.config import Mission
 from cropduster.control import Controller
 from cropduster.errors import ConfigError, LinkError
 from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
-from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, open_vehicle
+from cropduster.link.connect import open_vehicle
+from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink
 from cropduster.rundir import RunDirectory, decision_record
 from cropduster.sensors import Reading, ReadingValidator
 

@@ -12,8 +12,9 @@ import math
 import pytest
 
 from cropduster.errors import LinkError
+from cropduster.link.connect import open_vehicle
 from cropduster.link.px4 import Px4Link
-from cropduster.link.vehicle import LinkConfig, Setpoint, open_vehicle
+from cropduster.link.vehicle import LinkConfig, Setpoint
 from sim.emulator import DEFAULT_HOME
 from sim.px4 import OFFBOARD, PX4_AUTO, RETURN
 from sim.testing import M

@@ -5,12 +5,9 @@ a bounded step count and a bounded memory estimate. The last two are limits a us
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from cropduster.errors import ConfigError
-
-if TYPE_CHECKING:
-    from cropduster.config.specs import FieldSpec, Mission
 
 MAX_COORD_M = 1e7  # |x|, |y| of any field vertex, metres (10 000 km: a quarter of the Earth)
 MODEL_SIZE = (1e-9, 1e9)  # model-unit extent of the field: the grid spacing squared stays normal
@@ -25,38 +22,51 @@ def check_coordinates(key: str, bounds: tuple[float, float, float, float]) -> No
                           "field's origin (bounds shown)")
 
 
-def check_field_scale(f: FieldSpec) -> None:
-    """The field's bounding box in model units (bbox / field.scale_m) is within MODEL_SIZE."""
+class GridParameters(Protocol):
+    """What the memory estimate reads of the [model] table (config.specs.ModelSpec has it)."""
+
+    alpha: float
+    beta: float
+    nx: int
+    ny: int
+    dt: float
+    history: str
+    tolerance: float
+
+
+def check_field_scale(scale_m: float, width: float, height: float) -> None:
+    """The field's bounding box in model units (width, height: bbox / field.scale_m) is within
+    MODEL_SIZE."""
     lo, hi = MODEL_SIZE
-    for name, size in (("wide", f.width), ("high", f.height)):
+    for name, size in (("wide", width), ("high", height)):
         if not lo <= size <= hi:
-            raise ConfigError("field.scale_m", f.scale_m, f"makes the model domain {size:g} units "
+            raise ConfigError("field.scale_m", scale_m, f"makes the model domain {size:g} units "
                               f"{name}: it must be within [{lo:g}, {hi:g}] model units")
 
 
-def model_steps(m: Mission) -> float:
+def model_steps(t_end_s: float, dt: float, time_scale_s: float) -> float:
     """Model steps the run takes: run.t_end_s / (model.dt * field.time_scale_s) (a float: may be huge)."""
-    return m.run.t_end_s / (m.model.dt * m.field.time_scale_s)
+    return t_end_s / (dt * time_scale_s)
 
 
-def check_run_limits(m: Mission) -> None:
+def check_run_limits(md: GridParameters, t_end_s: float, time_scale_s: float, max_steps: int,
+                     max_memory_mb: float) -> None:
     """Refuse a step count over run.max_steps, then a model memory estimate over
     run.max_memory_mb (grid size and history length; see cropduster.field.estimate_nbytes)."""
-    steps = model_steps(m)
-    if steps > m.run.max_steps:
-        raise ConfigError("run.t_end_s, model.dt", (m.run.t_end_s, m.model.dt),
-                          f"{steps:.3g} model steps exceed run.max_steps = {m.run.max_steps} "
+    steps = model_steps(t_end_s, md.dt, time_scale_s)
+    if steps > max_steps:
+        raise ConfigError("run.t_end_s, model.dt", (t_end_s, md.dt),
+                          f"{steps:.3g} model steps exceed run.max_steps = {max_steps} "
                           "(raise run.max_steps to allow a longer run)")
     from cropduster.field import estimate_nbytes  # the field package is heavy: import on use
 
-    md = m.model
-    horizon = max(100_000 * md.dt, 2.0 * m.t_end_model)  # as scenario.build_field_model
+    horizon = max(100_000 * md.dt, 2.0 * (t_end_s / time_scale_s))  # as scenario.build_field_model
     need = estimate_nbytes(md.nx, md.ny, alpha=md.alpha, beta=md.beta, history=md.history,
                            dt=md.dt, steps=math.ceil(steps), tolerance=md.tolerance,
                            horizon=horizon)
     mb = need / 2**20
-    if mb > m.run.max_memory_mb:
+    if mb > max_memory_mb:
         raise ConfigError("model.nx, model.ny", (md.nx, md.ny),
                           f"the model needs about {mb:.0f} MiB ({md.history} history), over "
-                          f"run.max_memory_mb = {m.run.max_memory_mb:g} (raise it if the machine "
+                          f"run.max_memory_mb = {max_memory_mb:g} (raise it if the machine "
                           "has the memory)")

@@ -137,7 +137,7 @@ class FieldSpec:
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
-        check_field_scale(self)
+        check_field_scale(self.scale_m, self.width, self.height)
 
     @property
     def bbox_min_m(self) -> np.ndarray:
@@ -495,7 +495,8 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end_s < dt_s:
             raise ConfigError("run.t_end_s", self.run.t_end_s, f"shorter than one model step ({dt_s} s)")
-        check_run_limits(self)
+        check_run_limits(self.model, self.run.t_end_s, f.time_scale_s, self.run.max_steps,
+                         self.run.max_memory_mb)
         if self.control.goal_period_s < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period_s",

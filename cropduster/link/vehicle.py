@@ -6,7 +6,7 @@ relative to home) and velocities m/s; conversion to and from WGS84 / NED happens
 vehicle running ``speedup`` times faster than the wall, each becomes ``s / speedup`` wall seconds.
 
 Backends: ``ardupilot.ArduPilotLink`` (pymavlink-level MAVLink, GUIDED) and ``px4.Px4Link``
-(MAVSDK, OFFBOARD). ``open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
+(MAVSDK, OFFBOARD); ``connect.open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
 """
 
 from __future__ import annotations
@@ -281,32 +281,3 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def close(self) -> None:
         """Stop the link's tasks and close the connection (never raises)."""
-
-
-async def _connected(link: VehicleLink) -> VehicleLink:
-    """``link`` connected, or closed (its sockets and tasks released) before the error goes up."""
-    try:
-        await link.connect()
-    except BaseException:
-        await link.close()
-        raise
-    return link
-
-
-async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
-    """A connected link of the right backend: forced by ``cfg.autopilot``, else from the
-    HEARTBEAT's autopilot field (3 ArduPilot, 12 PX4)."""
-    from cropduster.link.ardupilot import ArduPilotLink
-
-    kind = cfg.autopilot
-    if kind == "auto":
-        link = await _connected(ArduPilotLink(cfg))
-        if link.state.autopilot == "ardupilot":
-            return link
-        await link.close()
-        kind = link.state.autopilot
-    if kind == "px4":
-        from cropduster.link.px4 import Px4Link
-
-        return await _connected(Px4Link(cfg))
-    return await _connected(ArduPilotLink(cfg))

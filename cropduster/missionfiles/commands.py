@@ -60,7 +60,7 @@ def configure_upload(p: argparse.ArgumentParser) -> None:
 
 
 def run_upload(args: argparse.Namespace) -> int:
-    from cropduster.missionfiles.items import read_mission_file
+    from cropduster.missionfiles.reader import read_mission_file
     from cropduster.missionfiles.upload import MissionLink, upload_mission
 
     m = read_mission_file(args.file)

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from cropduster.errors import CropdusterError
 from cropduster.link.codec import mavlink as M
 
 __all__ = ["MissionFileError", "MissionItem", "FencePolygon", "DroneMission", "NAV_COMMANDS",
-           "read_mission_file", "FIRMWARE", "command_name"]
+           "FIRMWARE", "command_name"]
 
 FRAME_MISSION = M.MAV_FRAME_MISSION
 FRAME_RELATIVE = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -121,22 +120,3 @@ def check_item(path: object, where: str, item: MissionItem) -> MissionItem:
     if any(math.isinf(v) for v in values):
         raise MissionFileError(path, f"{where} params", values, "must be finite or NaN")
     return item
-
-
-def read_mission_file(path: str | Path) -> DroneMission:
-    """A .plan (QGroundControl JSON) or .waypoints/.txt (QGC WPL 110) file -> DroneMission."""
-    from cropduster.config.readers import MAX_SIDE_FILE_BYTES, read_text
-    from cropduster.errors import ConfigError
-    from cropduster.missionfiles import qgc_plan, wpl
-
-    p = Path(path)
-    try:  # a regular UTF-8 file under the side-file limit (not /dev/zero, a FIFO, 5 GB)
-        head = read_text("file", p, MAX_SIDE_FILE_BYTES)[:64]
-    except ConfigError as exc:
-        raise MissionFileError(p, "file", str(p), exc.reason) from None
-    if head.lstrip().startswith("{"):
-        return qgc_plan.read_plan(p)
-    if head.startswith("QGC WPL"):
-        return wpl.read_wpl(p)
-    raise MissionFileError(p, "file", head.splitlines()[0] if head else "",
-                           "neither a QGroundControl .plan (JSON) nor a QGC WPL 110 file")

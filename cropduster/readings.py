@@ -1,0 +1,204 @@
+"""Ground-sensor readings: the one schema shared by the emulator's world and the planner
+(import it from cropduster.sensors, with the readings' validation).
+
+A reading travels as one JSON object per UDP datagram (or one per line in a file)::
+
+    {"sensor": ID, "t": SECONDS, "x_m": X, "y_m": Y, "value": V}
+
+``sensor`` is a non-negative integer id or a non-empty string, ``t`` the time of the sample in
+seconds (simulated or wall clock, as the source defines), ``x_m``/``y_m`` the sensor position in the
+field's local frame (metres, x east, y north) and ``value`` the measured pest density (model units,
+>= 0 in truth but noisy readings may dip below). Every number must be finite; a missing key, an
+unknown key, a wrong type or a NaN raises :class:`ReadingError` naming the field and value.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from cropduster.errors import ConfigError
+from cropduster.validate import real
+
+__all__ = ["Reading", "ReadingBatch", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
+
+FIELDS = ("sensor", "t", "x_m", "y_m", "value")
+
+
+class ReadingError(ConfigError):
+    """A sensor reading is malformed: key "reading.<field>", the offending value and why."""
+
+    def __init__(self, field: str, value: object, reason: str) -> None:
+        self.field = field
+        super().__init__(f"reading.{field}", value, reason)
+
+
+def _number(name: str, v: object) -> float:
+    return real(name, v, error=ReadingError)
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One sample of one ground sensor: id, time (s), position (m, local ENU) and value."""
+
+    sensor: int | str
+    t: float
+    x_m: float
+    y_m: float
+    value: float
+
+    def __post_init__(self) -> None:
+        s = self.sensor
+        if isinstance(s, bool) or not isinstance(s, int | str):
+            raise ReadingError("sensor", s, "must be an integer id or a string")
+        if isinstance(s, int) and s < 0:
+            raise ReadingError("sensor", s, "must be >= 0")
+        if isinstance(s, str) and not s:
+            raise ReadingError("sensor", s, "must not be empty")
+        for name in ("t", "x_m", "y_m", "value"):
+            object.__setattr__(self, name, _number(name, getattr(self, name)))
+
+    def to_dict(self) -> dict[str, object]:
+        return {"sensor": self.sensor, "t": self.t, "x_m": self.x_m, "y_m": self.y_m,
+                "value": self.value}
+
+
+def encode(reading: Reading) -> bytes:
+    """A reading as one compact UTF-8 JSON object (one datagram)."""
+    return json.dumps(reading.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def encode_many(sensors: Sequence[int | str], t: float, x_m, y_m, values) -> list[bytes]:
+    """Many readings taken at one time ``t``, validated in bulk, each encoded exactly as
+    :func:`encode` would (a fast path for a simulated sensor network)."""
+    t = _number("t", t)
+    cols = {"x_m": x_m, "y_m": y_m, "value": values}
+    arrays = {}
+    for name, col in cols.items():
+        a = np.asarray(col, dtype=float).reshape(-1)
+        if len(a) != len(sensors):
+            raise ReadingError(name, len(a), f"needs {len(sensors)} values (one per sensor)")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ReadingError(name, float(a[bad[0]]), "must be finite (not NaN or infinity)")
+        arrays[name] = a.tolist()
+    head = f',"t":{t!r},"x_m":'
+    out = []
+    for s, x, y, v in zip(sensors, arrays["x_m"], arrays["y_m"], arrays["value"], strict=True):
+        if isinstance(s, bool) or not isinstance(s, int | str) or s == "" or (
+                isinstance(s, int) and s < 0):
+            Reading(s, t, x, y, v)  # raises the precise ReadingError
+        sid = str(s) if isinstance(s, int) else json.dumps(s)
+        out.append(f'{{"sensor":{sid}{head}{x!r},"y_m":{y!r},"value":{v!r}}}'.encode())
+    return out
+
+
+MAX_DATAGRAM = 64 * 1024  # bytes; a longer datagram is refused before it is parsed
+MAX_SENSOR_ID = 2**63 - 1
+MAX_SENSOR_NAME = 64  # characters
+
+
+def _preview(data: object) -> object:
+    """What an error shows of a datagram: short ones whole, long ones by their start and size."""
+    if isinstance(data, bytes | bytearray | str) and len(data) > 80:
+        return f"{data[:60]!r}... ({len(data)} {'chars' if isinstance(data, str) else 'bytes'})"
+    return data
+
+
+def _key(k: str) -> str:
+    """A key from the input as an error may name it: ASCII (escapes shown), at most 64 chars."""
+    return ascii(k)[1:-1][:64]
+
+
+def _no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    obj: dict[str, object] = {}
+    for k, v in pairs:
+        if k in obj:
+            raise ReadingError(_key(k), _preview(v), "duplicate key (a reading names each field once)")
+        obj[k] = v
+    return obj
+
+
+def _check_sensor_id(s: object) -> None:
+    """A sensor id is an integer in 0..2**63-1 or a printable string of 1..64 characters."""
+    if isinstance(s, int) and not isinstance(s, bool) and not 0 <= s <= MAX_SENSOR_ID:
+        raise ReadingError("sensor", _preview(str(s)), f"must be an integer in 0..{MAX_SENSOR_ID}")
+    if isinstance(s, str) and not (0 < len(s) <= MAX_SENSOR_NAME and s.isprintable()):
+        raise ReadingError("sensor", _preview(s), f"must be a printable string of 1..{MAX_SENSOR_NAME} "
+                           "characters")
+
+
+def decode(data: bytes | bytearray | memoryview | str) -> Reading:
+    """Parse and validate one datagram (at most MAX_DATAGRAM bytes of UTF-8 JSON). Whatever the
+    input, the only exception is ReadingError, naming the first bad field."""
+    if isinstance(data, memoryview):
+        data = data.tobytes()
+    if not isinstance(data, bytes | bytearray | str):
+        raise ReadingError("<datagram>", type(data).__name__, "must be bytes or str")
+    if len(data) > MAX_DATAGRAM:
+        raise ReadingError("<datagram>", _preview(data), f"longer than {MAX_DATAGRAM} bytes")
+    try:
+        text = data.decode("utf-8") if isinstance(data, bytes | bytearray) else data
+        obj = json.loads(text, parse_constant=float,  # NaN/Infinity -> caught below
+                         object_pairs_hook=_no_duplicates)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError, > 4300 digits
+        if isinstance(exc, ReadingError):
+            raise
+        raise ReadingError("<datagram>", _preview(data),
+                           f"not a JSON object ({type(exc).__name__}: {str(exc)[:100]})") from None
+    if not isinstance(obj, dict):
+        raise ReadingError("<datagram>", _preview(data), "must be a JSON object")
+    for name in FIELDS:
+        if name not in obj:
+            raise ReadingError(name, None, "missing")
+    extra = sorted(set(obj) - set(FIELDS))
+    if extra:
+        raise ReadingError(_key(extra[0]), _preview(obj[extra[0]]), "unknown field")
+    _check_sensor_id(obj["sensor"])
+    for name in FIELDS[1:]:
+        v = obj[name]
+        if isinstance(v, int) and not isinstance(v, bool) and abs(v) > sys.float_info.max:
+            raise ReadingError(name, _preview(str(v)), "must be finite (too large for a float)")
+    return Reading(**{k: obj[k] for k in FIELDS})
+
+
+@dataclass(frozen=True, eq=False)
+class ReadingBatch:
+    """Readings taken together at one time ``t`` (a sensor network's sample), as arrays: the fast
+    path between a simulated world and the controller. Iterating yields :class:`Reading` objects,
+    so a batch is a sequence of readings wherever one is expected."""
+
+    t: float
+    sensors: tuple[int | str, ...]
+    positions_m: np.ndarray
+    values: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t", _number("t", self.t))
+        pos = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)
+        val = np.asarray(self.values, dtype=float).reshape(-1)
+        if not (len(pos) == len(val) == len(self.sensors)):
+            raise ReadingError("value", len(val), f"needs {len(self.sensors)} values and "
+                               "positions (one per sensor)")
+        for arr in (pos, val):
+            arr.flags.writeable = False
+        object.__setattr__(self, "sensors", tuple(self.sensors))
+        object.__setattr__(self, "positions_m", pos)
+        object.__setattr__(self, "values", val)
+
+    def __len__(self) -> int:
+        return len(self.sensors)
+
+    def __iter__(self):
+        for s, (x, y), v in zip(self.sensors, self.positions_m.tolist(), self.values.tolist(),
+                                strict=True):
+            yield Reading(s, self.t, x, y, v)
+
+    def encode(self) -> list[bytes]:
+        """One datagram per reading (see :func:`encode_many`)."""
+        return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1],
+                           self.values)
