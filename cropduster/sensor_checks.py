@@ -8,7 +8,10 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading seen;
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
-* ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it).
+* ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
+* ``too-large``    -- value > ``sensors.max_value`` (when the mission sets one). Its reason carries
+  the numbers: ``too-large: reading.value = 1000000.0 > sensors.max_value = 50``; it is counted
+  as ``too-large``.
 
 Clock rule (the one rule: the service and the estimator both validate through this class).
 A reading's ``t`` is on the sensor network's clock: the emulator's simulated seconds, or Unix time
@@ -42,7 +45,9 @@ from cropduster.readings import Reading, ReadingBatch
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
-REJECT_REASONS = ("non-finite", "outside", "future", "stale", "duplicate", "out-of-order", "negative")
+REJECT_REASONS = ("non-finite", "outside", "future", "stale", "duplicate", "out-of-order", "negative",
+                  "too-large")
+_VALUE_CHECKS = ("", "negative", "too-large")  # a sensor's repeat is named before its value
 
 
 def _finite_number(v: object) -> bool:
@@ -79,6 +84,7 @@ class ReadingValidator:
         self.noise_std = float(s.noise_std)
         self.max_age_s = float(s.max_age_s)
         self.tolerance_s = float(s.clock_tolerance_s)
+        self.max_value = math.inf if s.max_value is None else float(s.max_value)
         self._polygon = mission.field.polygon.buffer(1e-9 * max(1.0, mission.field.scale_m))
         shapely.prepare(self._polygon)
         self.offset_s: float | None = None  # sensor clock - mission clock, once measured
@@ -116,21 +122,25 @@ class ReadingValidator:
         newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
         # the first failing check names the reason; duplicate/out-of-order need the loop below
         early = np.select([~finite, ~inside, t > limit, t < newest - self.max_age_s,
-                           value < -3.0 * self.noise_std],
-                          ["non-finite", "outside", "future", "stale", "negative"], "").tolist()
+                           value < -3.0 * self.noise_std, value > self.max_value],
+                          ["non-finite", "outside", "future", "stale", "negative", "too-large"],
+                          "").tolist()
         batch = isinstance(readings, ReadingBatch)
         last, counts = self._last, self.counts
         keep, rejected = [], []
         tl = t.tolist()
         for k in range(n):
             reason = early[k]
-            if reason in ("", "negative"):
+            if reason in _VALUE_CHECKS:
                 before = last.get(sensors[k])
                 if before is not None and tl[k] <= before:
                     reason = "duplicate" if tl[k] == before else "out-of-order"
             if reason:
                 counts[reason] += 1
                 what = (sensors[k], tl[k], *xy[k].tolist(), float(value[k])) if batch else items[k]
+                if reason == "too-large":
+                    reason = (f"too-large: reading.value = {float(value[k])!r} > sensors.max_value "
+                              f"= {self.max_value:g}")
                 rejected.append((what, reason))
                 continue
             last[sensors[k]] = tl[k]

@@ -5,11 +5,15 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
+from cropduster.config import ConfigError, load_mission
 from cropduster.estimator import Estimator
 from cropduster.estimator_eval import square_mission as case
-from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator
+from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator, encode
+from cropduster.service import Service, ServiceConfig
+from tests.service_helpers import readings_rows, write_mission
 
 # field: 100 m x 50 m (scale 100: 1 x 0.5 model units); period 2 s, so max age 20 s, tolerance 2 s
 NOISE = 0.1
@@ -113,8 +117,6 @@ def test_the_estimator_counts_and_survives_garbage():
 
 def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     """The array fast path (ReadingBatch) and the per-reading path agree, reason by reason."""
-    import numpy as np
-
     from cropduster.sensors import ReadingBatch
 
     ids = (1, 2, 3, 4, 2, 5, 1)
@@ -132,3 +134,72 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     assert a.counts == b.counts
     assert a.counts["negative"] == 2 and a.counts["outside"] == 2 and a.counts["non-finite"] == 2
     assert a.counts["duplicate"] == 2 and a.counts["accepted"] == 6
+
+
+# ---------------------------------------------------------------------------- sensors.max_value
+def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_counted():
+    v = ReadingValidator(_mission_with_max(5.0))
+    got = v.check([Reading(1, 100.0, 10.0, 10.0, 4.0), Reading(2, 100.0, 20.0, 10.0, 5.0),
+                   Reading(3, 100.0, 30.0, 10.0, 5.01), Reading(4, 100.0, 40.0, 10.0, 1e6)], t_s=100.0)
+    assert [r.sensor for r in got.accepted] == [1, 2]  # at the bound is believable
+    assert [(r.sensor, why) for r, why in got.rejected] == [
+        (3, "too-large: reading.value = 5.01 > sensors.max_value = 5"),
+        (4, "too-large: reading.value = 1000000.0 > sensors.max_value = 5")]
+    assert v.counts == {"accepted": 2, "too-large": 2}
+    # a repeat of a refused reading is refused for its value again (it was never accepted)
+    again = v.check([Reading(4, 100.0, 40.0, 10.0, 1e6), Reading(1, 100.0, 10.0, 10.0, 9.0)], t_s=100.0)
+    assert [why.split(":")[0] for _, why in again.rejected] == ["too-large", "duplicate"]
+    # without the key nothing is too large
+    assert not ReadingValidator(_mission()).check([Reading(4, 100.0, 40.0, 10.0, 1e6)], 100.0).rejected
+
+
+def _mission_with_max(bound: float):
+    return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20,
+                mesh=4, overrides=(f"sensors.max_value={bound!r}",))
+
+
+def test_the_estimator_never_sees_a_reading_over_the_bound():
+    """A lying sensor (1e6) beside honest ones: the estimate is exactly the one the honest
+    readings alone give, and the liar is counted."""
+    m = _mission_with_max(50.0)
+    honest = [Reading(k, 2.0, 10.0 + 20 * k, 25.0, 0.5 + 0.1 * k) for k in range(4)]
+    a, b = Estimator(m), Estimator(m)
+    a.update(2.0, [*honest, Reading(9, 2.0, 50.0, 30.0, 1e6)])
+    b.update(2.0, honest)
+    np.testing.assert_array_equal(a.mean, b.mean)
+    assert a.counts["too-large"] == 1 and a.counts["accepted"] == b.counts["accepted"] == 4
+
+
+@pytest.mark.parametrize("value, reason", [
+    ("-1.0", "must be > 0"), ("0", "must be > 0"), ("nan", "must be finite"),
+    ("inf", "must be finite"), ('"big"', "must be a number"), ("true", "must be a number"),
+    ("0.3", "must be > 3 x sensors.noise_std = 0.3"),
+])
+def test_a_bad_sensors_max_value_is_a_config_error_naming_the_key(value, reason):
+    with pytest.raises(ConfigError) as exc:
+        case(noise=NOISE, overrides=(f"sensors.max_value={value}",))
+    assert str(exc.value).startswith("sensors.max_value = ") and reason in str(exc.value)
+    assert "\n" not in str(exc.value)
+
+
+def test_the_mission_loader_reads_sensors_max_value_and_the_service_logs_the_refusal(tmp_path):
+    """From the mission file to readings.csv: the key read as written, a reading over it
+    refused with its numbers in the reason column, counted in the service's tally."""
+    path = write_mission(tmp_path)
+    path.write_text(path.read_text().replace("[sensors]\n", "[sensors]\nmax_value = 40\n"))
+    mission = load_mission(path)
+    assert mission.sensors.max_value == 40.0
+    (tmp_path / "plain").mkdir()
+    assert load_mission(write_mission(tmp_path / "plain")).sensors.max_value is None
+    svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"))
+    for k, value in enumerate((0.5, 40.0, 40.5, 1e6)):
+        svc.queue.put_data(encode(Reading(k, 1.0, 10.0 + 10 * k, 20.0, value)))
+    got = svc.ingest(1.0)
+    svc.run.close()
+    assert [r.value for r in got] == [0.5, 40.0]
+    rows = readings_rows(tmp_path / "run")
+    assert [(r["sensor"], r["value"], r["status"], r["reason"]) for r in rows] == [
+        ("0", "0.5", "accepted", ""), ("1", "40.0", "accepted", ""),
+        ("2", "40.5", "rejected", "too-large: reading.value = 40.5 > sensors.max_value = 40"),
+        ("3", "1000000.0", "rejected", "too-large: reading.value = 1000000.0 > sensors.max_value = 40")]
+    assert svc.validator.counts == {"accepted": 2, "too-large": 2}

@@ -258,6 +258,9 @@ class SensorSpec:
     csv: str | None = None
     max_age_s: float | None = None  # readings this far behind the newest are stale (default 10 periods)
     clock_tolerance_s: float | None = None  # how far past "now" a reading may be stamped (default 1 period)
+    # the largest believable value (model density units): a reading above it is refused as
+    # "too-large". None: no bound (the sources are a forecast, not a limit on the real field)
+    max_value: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
@@ -268,6 +271,13 @@ class SensorSpec:
             v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
         boolean("sensors.collocated", self.collocated)
+        if self.max_value is not None:
+            v = positive("sensors.max_value", self.max_value)
+            if v <= 3.0 * self.noise_std:
+                raise ConfigError("sensors.max_value", self.max_value, "must be > 3 x "
+                                  f"sensors.noise_std = {3.0 * self.noise_std:g} (noise alone "
+                                  "would exceed it at zero density)")
+            object.__setattr__(self, "max_value", v)
 
     @property
     def count(self) -> int:
