@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,7 +47,10 @@ __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
 REJECT_REASONS = ("non-finite", "outside", "future", "stale", "duplicate", "out-of-order", "negative",
                   "too-large")
-_VALUE_CHECKS = ("", "negative", "too-large")  # a sensor's repeat is named before its value
+# a reading's verdict as a code: 0 accepted, k the k-th reason of REJECT_REASONS
+(NON_FINITE, OUTSIDE, FUTURE, STALE, DUPLICATE, OUT_OF_ORDER, NEGATIVE,
+ TOO_LARGE) = range(1, len(REJECT_REASONS) + 1)
+_REASON = ("", *REJECT_REASONS)
 
 
 def _finite_number(v: object) -> bool:
@@ -64,20 +67,30 @@ class Checked:
     values: np.ndarray = field(default_factory=lambda: np.zeros(0))
     t_mission_s: list[float] = field(default_factory=list)
     rejected: list[tuple[object, str]] = field(default_factory=list)
-    _accepted: list = field(default_factory=list, repr=False)  # Readings, or (sensor, t) of a batch
+    # per accepted reading: the Reading itself, or its sensor id (a ReadingBatch's, or a reading
+    # object of another type) with its sensor-clock time in _t
+    _ids: Sequence[object] = field(default=(), repr=False)
+    _t: Sequence[float] = field(default=(), repr=False)
 
     @property
     def accepted(self) -> list[Reading]:
         """The accepted readings as Reading objects (built on demand for a ReadingBatch)."""
-        return [a if isinstance(a, Reading) else Reading(a[0], a[1], float(x), float(y), float(v))
-                for a, (x, y), v in zip(self._accepted, self.positions_m, self.values, strict=True)]
+        t = np.asarray(self._t, dtype=float).tolist()
+        return [a if type(a) is Reading else Reading(a, tk, x, y, v)
+                for a, tk, (x, y), v in zip(self._ids, t, self.positions_m.tolist(),
+                                            self.values.tolist(), strict=True)]
 
     def __len__(self) -> int:
         return len(self.values)
 
 
 class ReadingValidator:
-    """Stateful validator of one sensor network's readings against one mission (see module doc)."""
+    """Stateful validator of one sensor network's readings against one mission (see module doc).
+
+    A batch is checked as arrays; the per-sensor state (the clock bound, the last accepted t)
+    lives in arrays indexed by a slot per sensor id, so a batch costs a few array operations
+    whatever its size, plus a Python step per rejected reading (and, only when one sensor
+    appears twice in a batch, per reading: its readings are then taken in order)."""
 
     def __init__(self, mission: Mission) -> None:
         s = mission.sensors
@@ -88,16 +101,19 @@ class ReadingValidator:
         self._polygon = mission.field.polygon.buffer(1e-9 * max(1.0, mission.field.scale_m))
         shapely.prepare(self._polygon)
         self.offset_s: float | None = None  # sensor clock - mission clock, once measured
-        self._bounds: dict[int | str, float] = {}  # sensor -> largest (t - received) seen
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
-        self._last: dict[int | str, float] = {}  # sensor -> t of its last accepted reading
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason
-        self._last_layout: tuple[bytes, list[bool]] | None = None  # positions -> inside, last batch
+        self._slot: dict[int | str, int] = {}  # sensor id -> its index in the two arrays below
+        self._bound = np.zeros(0)  # per slot: largest (t - received) seen (-inf: never heard)
+        self._last = np.zeros(0)  # per slot: t of its last accepted reading (NaN: none yet)
+        self._last_layout: tuple[bytes, np.ndarray] | None = None  # positions -> inside, last batch
+        self._last_ids: tuple[tuple, np.ndarray, bool] | None = None  # a batch's ids -> slots, unique
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
         A ``cropduster.readings.ReadingBatch`` is checked as arrays (the fast path)."""
-        if isinstance(readings, ReadingBatch):
+        batch = isinstance(readings, ReadingBatch)
+        if batch:
             items: list = list(readings.sensors)
             n = len(items)
             t = np.full(n, readings.t)
@@ -105,6 +121,7 @@ class ReadingValidator:
             value = np.array(readings.values, dtype=float)
             finite = np.isfinite(xy).all(axis=1) & np.isfinite(value)
             sensors = items
+            slots, unique = self._batch_slots(readings.sensors)
         else:
             items = list(readings)
             n = len(items)
@@ -112,61 +129,114 @@ class ReadingValidator:
             rows = [(float(r.t), float(r.x_m), float(r.y_m), float(r.value)) if ok else (0.0,) * 4
                     for r, ok in zip(items, finite, strict=True)]
             arr = np.array(rows, dtype=float).reshape(-1, 4)
-            t, xy, value = arr[:, 0], arr[:, 1:3], arr[:, 3]
+            t, xy, value = arr[:, 0].copy(), arr[:, 1:3].copy(), arr[:, 3].copy()  # contiguous
             sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
-        inside = np.zeros(n, dtype=bool)
-        inside[finite] = self._inside(xy[finite])
-        self._measure_offset(sensors, t, inside, t_s)
-        limit = t_s + (self.offset_s or 0.0) + self.tolerance_s
+            slots = self._slots([s for s in sensors if s is not None], finite)
+            unique = len(np.unique(slots[finite])) == int(finite.sum())
+        if finite.all():
+            inside = self._inside(xy)
+        else:
+            inside = np.zeros(n, dtype=bool)
+            inside[finite] = self._inside(xy[finite])
+        self._measure_offset(slots, t, inside, t_s, unique)
+        offset = self.offset_s or 0.0
+        limit = t_s + offset + self.tolerance_s
         timely = inside & (t <= limit)
         newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
-        # the first failing check names the reason; duplicate/out-of-order need the loop below
-        early = np.select([~finite, ~inside, t > limit, t < newest - self.max_age_s,
-                           value < -3.0 * self.noise_std, value > self.max_value],
-                          ["non-finite", "outside", "future", "stale", "negative", "too-large"],
-                          "").tolist()
-        batch = isinstance(readings, ReadingBatch)
-        last, counts = self._last, self.counts
-        keep, rejected = [], []
-        tl = t.tolist()
-        for k in range(n):
-            reason = early[k]
-            if reason in _VALUE_CHECKS:
-                before = last.get(sensors[k])
-                if before is not None and tl[k] <= before:
-                    reason = "duplicate" if tl[k] == before else "out-of-order"
-            if reason:
-                counts[reason] += 1
-                what = (sensors[k], tl[k], *xy[k].tolist(), float(value[k])) if batch else items[k]
-                if reason == "too-large":
-                    reason = (f"too-large: reading.value = {float(value[k])!r} > sensors.max_value "
-                              f"= {self.max_value:g}")
-                rejected.append((what, reason))
-                continue
-            last[sensors[k]] = tl[k]
-            keep.append(k)
-        out = Checked(xy[keep], value[keep], np.minimum(t[keep] - (self.offset_s or 0.0), t_s).tolist(),
-                      rejected)
-        out._accepted = [items[k] if not batch and type(items[k]) is Reading else (sensors[k], tl[k])
-                         for k in keep]
+        # the first failing check names the reason: the later checks are written first
+        code = np.zeros(n, dtype=np.int8)
+        code[value > self.max_value] = TOO_LARGE
+        code[value < -3.0 * self.noise_std] = NEGATIVE
+        code[t < newest - self.max_age_s] = STALE
+        code[t > limit] = FUTURE
+        code[~inside] = OUTSIDE
+        code[~finite] = NON_FINITE
+        # a sensor's repeat (duplicate, out-of-order) is named before the value checks
+        cand = np.flatnonzero((code == 0) | (code >= NEGATIVE))  # >= NEGATIVE: the value checks
+        if unique:
+            s = slots[cand]
+            before, tc = self._last[s], t[cand]
+            code[cand[before == tc]] = DUPLICATE  # NaN (no reading yet) compares False
+            code[cand[before > tc]] = OUT_OF_ORDER
+            ok = cand[code[cand] == 0]
+            self._last[slots[ok]] = t[ok]
+        else:  # one sensor twice in the batch: in order, each against the one accepted before
+            last = self._last
+            for k in cand.tolist():
+                before = last[slots[k]]
+                if t[k] <= before:
+                    code[k] = DUPLICATE if t[k] == before else OUT_OF_ORDER
+                elif code[k] == 0:
+                    last[slots[k]] = t[k]
+        keep = np.flatnonzero(code == 0)
+        rejected = []
+        counts = self.counts
+        for k in np.flatnonzero(code).tolist():
+            reason = _REASON[code[k]]
+            counts[reason] += 1
+            if batch:
+                what: object = (sensors[k], float(t[k]), *xy[k].tolist(), float(value[k]))
+            else:
+                what = items[k]
+            if reason == "too-large":
+                reason = (f"too-large: reading.value = {float(value[k])!r} > sensors.max_value "
+                          f"= {self.max_value:g}")
+            rejected.append((what, reason))
+        whole = len(keep) == n
+        kept_t = t if whole else t[keep]
+        out = Checked(xy if whole else xy[keep], value if whole else value[keep],
+                      np.minimum(kept_t - offset, t_s).tolist(), rejected)
+        if batch:
+            out._ids = items if whole else [items[k] for k in keep.tolist()]
+        else:
+            out._ids = [items[k] if type(items[k]) is Reading else sensors[k] for k in keep.tolist()]
+        out._t = kept_t
         counts["accepted"] += len(keep)
-        if keep:
-            self.newest_s = max(self.newest_s, float(t[keep].max()))
+        if len(keep):
+            self.newest_s = max(self.newest_s, float(kept_t.max()))
         return out
 
     # ------------------------------------------------------------------ helpers
-    def _measure_offset(self, sensors: list, t: np.ndarray, usable: np.ndarray, t_s: float) -> None:
+    def _batch_slots(self, ids: tuple) -> tuple[np.ndarray, bool]:
+        """A ReadingBatch's sensor ids -> slots, and whether each id appears once (a network
+        sends the same ids every period: kept from the last batch)."""
+        cached = self._last_ids
+        if cached is None or not (cached[0] is ids or cached[0] == ids):
+            slots = self._slots(ids, np.ones(len(ids), dtype=bool))
+            cached = (ids, slots, len(set(ids)) == len(ids))
+            self._last_ids = cached
+        return cached[1], cached[2]
+
+    def _slots(self, ids: Sequence, where: np.ndarray) -> np.ndarray:
+        """Slots of `ids` (given for the True entries of `where`; -1 elsewhere), new ids added."""
+        slot = self._slot
+        fresh = [s for s in dict.fromkeys(ids) if s not in slot]
+        if fresh:
+            for s in fresh:
+                slot[s] = len(slot)
+            grow = len(fresh)
+            self._bound = np.concatenate([self._bound, np.full(grow, -math.inf)])
+            self._last = np.concatenate([self._last, np.full(grow, math.nan)])
+        out = np.full(len(where), -1, dtype=np.intp)
+        out[where] = np.fromiter((slot[s] for s in ids), dtype=np.intp, count=len(ids))
+        return out
+
+    def _measure_offset(self, slots: np.ndarray, t: np.ndarray, usable: np.ndarray, t_s: float,
+                        unique: bool) -> None:
         """The clock rule (module doc): per-sensor largest (t - t_s), median over the sensors."""
-        bounds, grew = self._bounds, False
-        for k in np.flatnonzero(usable).tolist():
-            b = float(t[k]) - t_s
-            key = sensors[k]
-            if b > bounds.get(key, -math.inf):
-                bounds[key] = b
-                grew = True
-        if grew:
-            o = float(np.median(np.fromiter(bounds.values(), float, len(bounds))))
-            self.offset_s = o if self.offset_s is None else max(self.offset_s, o)
+        u = np.flatnonzero(usable)
+        if not len(u):
+            return
+        s, b = slots[u], t[u] - t_s
+        if not (b > self._bound[s]).any():
+            return
+        if unique:
+            self._bound[s] = np.maximum(self._bound[s], b)
+        else:
+            np.maximum.at(self._bound, s, b)
+        bounds = self._bound[self._bound > -math.inf]
+        o = float(np.median(bounds))
+        self.offset_s = o if self.offset_s is None else max(self.offset_s, o)
 
     @staticmethod
     def _finite(r: object) -> bool:
@@ -176,11 +246,10 @@ class ReadingValidator:
         except AttributeError:
             return False
 
-    def _inside(self, xy: np.ndarray) -> list[bool]:
+    def _inside(self, xy: np.ndarray) -> np.ndarray:
         if not len(xy):
-            return []
+            return np.zeros(0, dtype=bool)
         key = xy.tobytes()
         if self._last_layout is None or self._last_layout[0] != key:  # static sensors: computed once
-            inside = shapely.covers(self._polygon, shapely.points(xy)).tolist()
-            self._last_layout = (key, inside)
+            self._last_layout = (key, shapely.covers(self._polygon, shapely.points(xy)))
         return self._last_layout[1]

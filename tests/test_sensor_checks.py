@@ -136,6 +136,28 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     assert a.counts["duplicate"] == 2 and a.counts["accepted"] == 6
 
 
+
+@pytest.mark.parametrize("as_batch", [True, False])
+def test_a_network_sample_sent_again_or_older_is_refused_sensor_by_sensor(as_batch):
+    """Each sensor against its own last accepted reading: the same sample again is a
+    duplicate, an older one out-of-order, a newer one accepted (one reading per sensor)."""
+    from cropduster.sensors import ReadingBatch
+
+    ids, pos = (1, 2, 3), np.array([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0]])
+    v = ReadingValidator(_mission())
+
+    def check(t, values=(1.0, 1.0, 1.0)):
+        batch = ReadingBatch(t, ids, pos, np.array(values))
+        return v.check(batch if as_batch else list(batch), t_s=100.0)
+
+    assert len(check(100.0).accepted) == 3
+    assert [why for _, why in check(100.0).rejected] == ["duplicate"] * 3
+    assert [why for _, why in check(99.0, (1.0, -1.0, 1.0)).rejected] == ["out-of-order"] * 3
+    got = check(100.5, (1.0, -1.0, 1.0))  # sensor 2's negative reading leaves its last at 100
+    assert [r.sensor for r in got.accepted] == [1, 3] and [w for _, w in got.rejected] == ["negative"]
+    assert [r.sensor for r in check(100.2).accepted] == [2]
+    assert v.counts == {"accepted": 6, "duplicate": 3, "out-of-order": 3 + 2, "negative": 1}
+
 # ---------------------------------------------------------------------------- sensors.max_value
 def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_counted():
     v = ReadingValidator(_mission_with_max(5.0))
