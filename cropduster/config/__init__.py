@@ -15,8 +15,10 @@ layer owns is checked by that layer's rule with the mission's key path (the fiel
 check_parameters for [model], guidance.check_gains for the dynamics in [vehicles]).
 
 Modules, one job each: checks (point lists, polygons, where a value was written), specs (the
-dataclasses and their validation), rates (source rate forms), readers (GeoJSON, CSV, sensor mesh), overrides
-(key.path=value), tomlwrite (dumps_toml), frozen (read-only trees), loader (TOML tree -> Mission).
+dataclasses and their validation), limits (what a mission may ask of the machine: coordinates,
+scales, steps, memory; on plain values, so it needs no spec), rates (source rate forms), readers
+(GeoJSON, CSV, sensor mesh), overrides (key.path=value), tomlwrite (dumps_toml), frozen (read-only
+trees), loader (TOML tree -> Mission).
 """
 
 from cropduster.config.frozen import FrozenMapping
