@@ -600,7 +600,14 @@ def _local_cell(i, pts, w, g, radius, hull, exact):  # pragma: no cover (compile
             if g[j, 0] != gx or g[j, 1] != gy:  # coincident drones share a cell (no bisector)
                 apart[na] = j
                 na += 1
-        others = apart[:na][np.argsort(d_g[apart[:na]], kind="mergesort")]
+        others = apart[:na].copy()
+        for q in range(1, na):  # stable insertion sort by distance (a handful of drones)
+            j, v = others[q], d_g[others[q]]
+            r = q - 1
+            while r >= 0 and d_g[others[r]] > v:
+                others[r + 1] = others[r]
+                r -= 1
+            others[r + 1] = j
         reach = _cell_reach(hull, g, i, others, d_g)
     return seen, mine, reach, mass, sx, sy
 
@@ -610,37 +617,42 @@ def _cell_reach(hull, g, i, others, d_g):  # pragma: no cover (compiled)
     """Farthest point from g_i of the hull cut by the bisectors to `others` (nearest first):
     Sutherland-Hodgman as _clip, compiled. A point closer to g_i than d_ij / 2 is on g_i's side
     of their bisector, so once the cell is that small, that drone and every farther one cut
-    nothing and are skipped."""
+    nothing and are skipped. (The polygon and its cut share one buffer, `cur` naming the
+    polygon: swapping arrays instead took numba four times as long to compile.)"""
     k = hull.shape[0]
     cap = k + others.shape[0] + 2  # each cut adds at most one vertex
-    px, py = np.empty(cap), np.empty(cap)
-    qx, qy = np.empty(cap), np.empty(cap)
-    px[:k], py[:k] = hull[:, 0], hull[:, 1]
+    buf = np.empty((2, 2, cap))  # [polygon or cut][x or y][vertex]
+    for v in range(k):
+        buf[0, 0, v], buf[0, 1, v] = hull[v, 0], hull[v, 1]
     gx, gy = g[i, 0], g[i, 1]
+    cur = 0
     reach = 0.0
     for v in range(k):
-        reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
-    for j in others:
+        reach = max(reach, math.hypot(buf[0, 0, v] - gx, buf[0, 1, v] - gy))
+    for q in range(others.shape[0]):
+        j = others[q]
         if 2.0 * reach < d_g[j] or k == 0:
             break
         ax, ay = g[j, 0] - gx, g[j, 1] - gy
         b = 0.5 * ((g[j, 0] * g[j, 0] + g[j, 1] * g[j, 1]) - (gx * gx + gy * gy))
+        nxt = 1 - cur
         m = 0
         for v in range(k):
             w = v + 1 if v + 1 < k else 0
-            sp = px[v] * ax + py[v] * ay - b
-            sq = px[w] * ax + py[w] * ay - b
+            pxv, pyv, pxw, pyw = buf[cur, 0, v], buf[cur, 1, v], buf[cur, 0, w], buf[cur, 1, w]
+            sp = pxv * ax + pyv * ay - b
+            sq = pxw * ax + pyw * ay - b
             if sp <= 0:
-                qx[m], qy[m] = px[v], py[v]
+                buf[nxt, 0, m], buf[nxt, 1, m] = pxv, pyv
                 m += 1
             if (sp < 0 < sq) or (sq < 0 < sp):
                 r = sp / (sp - sq)
-                qx[m], qy[m] = px[v] + (px[w] - px[v]) * r, py[v] + (py[w] - py[v]) * r
+                buf[nxt, 0, m], buf[nxt, 1, m] = pxv + (pxw - pxv) * r, pyv + (pyw - pyv) * r
                 m += 1
-        px, qx, py, qy, k = qx, px, qy, py, m
+        cur, k = nxt, m
         reach = 0.0
         for v in range(k):
-            reach = max(reach, math.hypot(px[v] - gx, py[v] - gy))
+            reach = max(reach, math.hypot(buf[cur, 0, v] - gx, buf[cur, 1, v] - gy))
     return reach
 
 
