@@ -310,7 +310,7 @@ def test_errors_show_values_as_written_in_the_file():
             "altitude_m, count, fence_margin_m, footprint_radius_m, gcs_failsafe_timeout_s, "
             "initial_m, kp, kv, link_loss_action, link_timeout_s, max_accel_m_s2, max_speed_m_s, "
             "min_separation_m, order, paths_m, payload, pump_method, pump_servo, refill_s, "
-            "spray_max_rate",
+            "spray_max_rate, spray_overhang_m",
         ),
         (
             "control",
@@ -319,7 +319,7 @@ def test_errors_show_values_as_written_in_the_file():
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
-        ("sensors", "clock_tolerance_s, collocated, max_age_s, mesh, noise_std, period_s"),
+        ("sensors", "clock_tolerance_s, collocated, max_age_s, max_value, mesh, noise_std, period_s"),
     ],
 )
 def test_unknown_key_lists_every_known_key(table, known):

@@ -139,7 +139,7 @@ class FieldSpec:
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
-        check_field_scale(self)
+        check_field_scale(self.scale_m, self.width, self.height)
 
     @property
     def bbox_min_m(self) -> np.ndarray:
@@ -260,6 +260,9 @@ class SensorSpec:
     csv: str | None = None
     max_age_s: float | None = None  # readings this far behind the newest are stale (default 10 periods)
     clock_tolerance_s: float | None = None  # how far past "now" a reading may be stamped (default 1 period)
+    # the largest believable value (model density units): a reading above it is refused as
+    # "too-large". None: no bound (the sources are a forecast, not a limit on the real field)
+    max_value: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
@@ -270,6 +273,13 @@ class SensorSpec:
             v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
         boolean("sensors.collocated", self.collocated)
+        if self.max_value is not None:
+            v = positive("sensors.max_value", self.max_value)
+            if v <= 3.0 * self.noise_std:
+                raise ConfigError("sensors.max_value", self.max_value, "must be > 3 x "
+                                  f"sensors.noise_std = {3.0 * self.noise_std:g} (noise alone "
+                                  "would exceed it at zero density)")
+            object.__setattr__(self, "max_value", v)
 
     @property
     def count(self) -> int:
@@ -297,6 +307,7 @@ class VehicleSpec:
     # lost; refill_s on the ground at home
     fence_margin_m: float = 0.0
     min_separation_m: float = 0.0
+    spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
@@ -331,6 +342,7 @@ class VehicleSpec:
         positive("vehicles.altitude_m", self.altitude_m)
         nonneg("vehicles.fence_margin_m", self.fence_margin_m)
         nonneg("vehicles.min_separation_m", self.min_separation_m)
+        nonneg("vehicles.spray_overhang_m", self.spray_overhang_m)
         if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
             raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
                               "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
@@ -511,7 +523,8 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end_s < dt_s:
             raise ConfigError("run.t_end_s", self.run.t_end_s, f"shorter than one model step ({dt_s} s)")
-        check_run_limits(self)
+        check_run_limits(self.model, self.run.t_end_s, f.time_scale_s, self.run.max_steps,
+                         self.run.max_memory_mb)
         if self.control.goal_period_s < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period_s",
