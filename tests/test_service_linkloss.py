@@ -1,7 +1,10 @@
 """A drone's link cut both ways mid-spray (a radio out of range): the planner's pump-off cannot
 reach it, so the vehicle's own measure must act — the GCS failsafe the planner set at prepare
 (vehicles.link_loss_action = "land") and AC_Sprayer (vehicles.pump_method = "sprayer"), which
-stops pumping once the landing copter has braked. Judged from the emulator's own state and logs.
+stops pumping once the copter is slower than SPRAY_SPEED_MIN: in GUIDED often before the
+failsafe, as the silent setpoint stream stops the copter GUID_TIMEOUT (3 s) after the cut
+(measured 4.5-9.8 s after the cut), at the latest once the failsafe LAND has braked. Judged from
+the emulator's own state and logs. ~25-30 s wall (speedup 15, a 140 s lawnmower mission).
 """
 
 from __future__ import annotations
