@@ -43,7 +43,8 @@ from cropduster.config import Mission
 from cropduster.control import Controller
 from cropduster.errors import ConfigError, LinkError
 from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
-from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, open_vehicle
+from cropduster.link.connect import open_vehicle
+from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink
 from cropduster.rundir import RunDirectory, decision_record
 from cropduster.sensors import Reading, ReadingValidator
 
@@ -299,6 +300,8 @@ class Service:
                           connect_timeout_s=self.cfg.connect_timeout_s,
                           ekf_timeout_s=self.cfg.ekf_timeout_s,
                           link_timeout_s=float(v.link_timeout_s),
+                          spray_method=v.pump_method, link_loss_action=v.link_loss_action,
+                          gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
                           tlog=self.run.tlog_pattern())
 
     async def connect(self) -> None:

@@ -14,7 +14,8 @@ import pytest
 
 from cropduster.errors import LinkError
 from cropduster.link.ardupilot import MASK_POS, MASK_POS_VEL, RTL, ArduPilotLink
-from cropduster.link.vehicle import LinkConfig, Setpoint, open_vehicle
+from cropduster.link.connect import open_vehicle
+from cropduster.link.vehicle import LinkConfig, Setpoint
 from sim.emulator import DEFAULT_HOME
 from sim.testing import Gcs, M, wait_for
 from tests.link_helpers import (
@@ -327,8 +328,9 @@ def test_serial_link_over_a_pty(emu):
 
 
 def test_sprayer_method_drives_ardupilots_sprayer(emu):
-    """spray_method 'sprayer': SPRAY_PUMP_RATE by rate, DO_SPRAYER on/off. The pump configuration
-    (SPRAY_ENABLE 1, SERVO9_FUNCTION 22) is the operator's; copter.parm has neither."""
+    """spray_method 'sprayer': the rate as SPRAY_PUMP_MIN % (SPRAY_PUMP_RATE 0: the flow does not
+    follow the speed), DO_SPRAYER on/off. The pump configuration (SPRAY_ENABLE 1, SERVO9_FUNCTION
+    22) is the operator's and is checked; copter.parm has neither."""
     v = emu.vehicles[0]
 
     async def go() -> None:
@@ -338,14 +340,18 @@ def test_sprayer_method_drives_ardupilots_sprayer(emu):
             with pytest.raises(LinkError, match="SPRAY_ENABLE = 1"):
                 await link.prepare()
             await link.set_param("SPRAY_ENABLE", 1)
+            await link.set_param("SERVO9_FUNCTION", 0)
+            with pytest.raises(LinkError, match="SERVO9_FUNCTION = 22"):
+                await link.prepare()
             await link.set_param("SERVO9_FUNCTION", 22)
             await link.prepare()
             await link.arm_and_takeoff(ALT)
             link.set_target(Setpoint(200.0, 0.0, ALT, 5.0, 0.0, 0.0))
             await link.set_spray(0.5)
-            assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 50.0
-            await link.wait_state(lambda: (link.state.pump_output or 0) > v.params["SERVO9_MIN"], 20,
-                                  "the pump running above SPRAY_SPEED_MIN")
+            assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 0.0
+            assert v.params["SPRAY_PUMP_MIN"] == 50.0
+            await link.wait_state(lambda: link.state.pump_output == 1500, 20,
+                                  "the pump at 50 % above SPRAY_SPEED_MIN")
             await link.finish("land")
             assert not v.sprayer_active and v.servo[9] == v.params["SERVO9_MIN"] and v.mode == 9
         finally:
@@ -499,6 +505,36 @@ def test_hold_stops_a_moving_stream_where_asked_instead_of_coasting(emu):
             await link.hold()
             await asyncio.sleep(6.0 / SPEEDUP)
             assert abs(v.e - stop.x_m) < 1.5 and abs(v.ve) < 0.3, (v.e, stop.x_m, v.ve)
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+
+
+def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(emu):
+    """link_loss_action 'brake': FS_GCS_ENABLE 7 and FS_GCS_TIMEOUT set (each confirmed by its
+    PARAM_VALUE); a second prepare keeps the vehicle's own values to restore; before the LAND at
+    the end they are back (0 and 5 s, copter.parm's), so a planner that exits changes nothing;
+    the next takeoff (a refill's) sets them again."""
+    v = emu.vehicles[0]
+
+    async def go() -> None:
+        link = await open_vehicle(_cfg(emu.addresses[0][1], link_loss_action="brake",
+                                       gcs_failsafe_timeout_s=40.0))
+        try:
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
+            await link.prepare()
+            await link.prepare()
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (7, 40)
+            await link.arm_and_takeoff(ALT)
+            await link.finish("land")
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
+            assert v.mode == 9
+            await link.wait_state(lambda: not link.state.armed, 30, "landed and disarmed")
+            await link.arm_and_takeoff(ALT)  # a refill's next sortie: set again
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (7, 40)
+            await link.finish("land")
+            assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
         finally:
             await link.close()
 

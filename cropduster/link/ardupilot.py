@@ -14,7 +14,13 @@
 - A progress watchdog: a target outside an enabled fence is silently ignored by ArduCopter.
 - PARAM_VALUEs also arrive unasked: replies are matched by name.
 - Pump: DO_SET_SERVO on ``pump_servo``, PWM scaled between its SERVOn_MIN and SERVOn_MAX read
-  from the vehicle (or DO_SPRAYER with SPRAY_PUMP_RATE); off before RTL/LAND.
+  from the vehicle; or AC_Sprayer (``spray_method`` "sprayer": DO_SPRAYER on/off, the rate as
+  SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the
+  sprayer stops by itself below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
+- Link loss (``link_loss_action``): prepare() sets the GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT,
+  confirmed by name) and the end of a flight puts the vehicle's own values back before RTL/LAND,
+  so a planner that exits does not turn the vehicle's return into a landing; the next takeoff
+  (after a refill) sets them again.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import make_transport, parse_connection
 from cropduster.link.vehicle import (
+    LINK_LOSS_ACTIONS,
     LinkConfig,
     Setpoint,
     VehicleLink,
@@ -47,6 +54,8 @@ GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
               9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
 EKF_OK, EKF_BAD = 0x33F, 0x480
+SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
+MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x speedup)
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -93,6 +102,8 @@ class ArduPilotLink(VehicleLink):
         self._pwm_range: tuple[int, int] | None = None
         self._watch: tuple[float, tuple[float, float, float]] | None = None
         self._hb_seen = asyncio.Event()
+        self._pump_pct: int | None = None  # SPRAY_PUMP_MIN as last confirmed (sprayer)
+        self._failsafe_saved: list[tuple[str, float]] = []  # the vehicle's own FS_GCS_* values
         self.frame_listeners: list[Callable[[bytes], None]] = []  # raw frames received (GCS forward)
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -332,9 +343,63 @@ class ArduPilotLink(VehicleLink):
             raise LinkError(f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: "
                             "not a usable PWM range")
         self._pwm_range = (int(lo), int(hi))
-        if self.cfg.spray_method == "sprayer" and await self.get_param("SPRAY_ENABLE") != 1:
-            raise LinkError(f"vehicle {self.target_system}: spray_method 'sprayer' needs "
-                            "SPRAY_ENABLE = 1 on the vehicle")
+        if self.cfg.spray_method == "sprayer":
+            await self._prepare_sprayer(n)
+        await self._prepare_link_loss()
+
+    async def _prepare_sprayer(self, n: int) -> None:
+        """AC_Sprayer drives output ``n`` at the planner's rate: SPRAY_ENABLE 1 and SERVOn_FUNCTION
+        22 are the vehicle's configuration (checked); SPRAY_PUMP_RATE 0 is set, so the pump is
+        SPRAY_PUMP_MIN % of full flow while the copter moves faster than SPRAY_SPEED_MIN."""
+        who = f"vehicle {self.target_system}: pump_method 'sprayer'"
+        if await self.get_param("SPRAY_ENABLE") != 1:
+            raise LinkError(f"{who} needs SPRAY_ENABLE = 1 on the vehicle")
+        fn = await self.get_param(f"SERVO{n}_FUNCTION")
+        if fn != SPRAYER_PUMP:
+            raise LinkError(f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
+                            f"the pump output (vehicles.pump_servo = {n}), not {fn:g}")
+        speed_min = await self.get_param("SPRAY_SPEED_MIN")
+        if speed_min <= 0:
+            raise LinkError(f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
+                            "in a hover; the sprayer must stop when the copter stops (> 0)")
+        await self.set_param("SPRAY_PUMP_RATE", 0.0)
+        self.event(f"sprayer: pump on output {n}, off below {speed_min:g} cm/s")
+
+    async def _prepare_link_loss(self) -> None:
+        """The GCS failsafe the mission asks for (vehicles.link_loss_action), the vehicle's own
+        values kept to put back at the end. Each PARAM_SET is confirmed by its PARAM_VALUE."""
+        action = LINK_LOSS_ACTIONS[self.cfg.link_loss_action]
+        if action is None:
+            return
+        asked = float(self.cfg.gcs_failsafe_timeout_s)
+        # our heartbeats keep wall time: at a speedup, a busy planner's stall of a second would
+        # trip a short timeout in a healthy link (measured: the demo at 10x on a loaded machine)
+        timeout = min(max(asked, MIN_FAILSAFE_WALL_S * self.cfg.speedup), 120.0)
+        if timeout != asked:
+            self.event(f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
+                       f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {self.cfg.speedup:g}")
+        if not self._failsafe_saved:  # a second prepare must not save the mission's values
+            self._failsafe_saved = [(name, await self.get_param(name))
+                                    for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
+        await self.set_param("FS_GCS_TIMEOUT", timeout)
+        await self.set_param("FS_GCS_ENABLE", float(action))
+        if self.cfg.spray_method == "servo":
+            log.warning("vehicle %s: pump by DO_SET_SERVO: ArduCopter holds that output through "
+                        "the GCS failsafe and disarm, so a link cut both ways does not stop the "
+                        "pump (README: Link loss)", self.target_system)
+        self.event(f"link loss: FS_GCS_ENABLE {action} ({self.cfg.link_loss_action}) after "
+                   f"FS_GCS_TIMEOUT {timeout:g} s")
+
+    async def _restore_failsafe(self) -> None:
+        """The vehicle's own FS_GCS_* back (best effort: a vehicle that cannot hear us keeps the
+        mission's failsafe, which is the safe side)."""
+        saved, self._failsafe_saved = self._failsafe_saved, []
+        try:
+            for name, value in reversed(saved):
+                await self.set_param(name, value)
+        except LinkError as exc:
+            self.event(f"GCS failsafe not restored: {exc}")
+            log.warning("%s", exc)
 
     async def arm(self) -> None:
         """Arm, retrying refusals; LinkError with the vehicle's PreArm/Arm texts if it never does."""
@@ -359,6 +424,8 @@ class ArduPilotLink(VehicleLink):
         if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail (§4a)
             raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
                             f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
+        if self._pwm_range is not None and not self._failsafe_saved:
+            await self._prepare_link_loss()  # put back by the last flight's end (a refill)
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
@@ -460,10 +527,13 @@ class ArduPilotLink(VehicleLink):
     async def set_spray(self, rate: float) -> None:
         rate = check_spray_rate(rate)
         if self.cfg.spray_method == "sprayer":
-            if rate > 0:
-                await self.set_param("SPRAY_PUMP_RATE", rate * self.cfg.sprayer_full_rate)
-            result = await self.command(M.MAV_CMD_DO_SPRAYER, 1 if rate > 0 else 0)
-            what = f"DO_SPRAYER {'on' if rate > 0 else 'off'}"
+            pct = int(round(100.0 * rate))  # SPRAY_PUMP_MIN is whole percent
+            if pct > 0 and pct != self._pump_pct:
+                self._pump_pct = None  # unknown until confirmed
+                await self.set_param("SPRAY_PUMP_MIN", float(pct))
+                self._pump_pct = pct
+            result = await self.command(M.MAV_CMD_DO_SPRAYER, 1 if pct > 0 else 0)
+            what = f"DO_SPRAYER {'on at ' + str(pct) + ' %' if pct > 0 else 'off'}"
         else:
             pwm = self.pump_pwm(rate)
             result = await self.command(M.MAV_CMD_DO_SET_SERVO, self.cfg.pump_servo, pwm)
@@ -476,4 +546,5 @@ class ArduPilotLink(VehicleLink):
         self.state.spray_rate = float(rate)
 
     async def _end_flight(self, at_end: str) -> None:
+        await self._restore_failsafe()
         await self.set_mode(RTL if at_end == "rtl" else LAND)

@@ -6,7 +6,7 @@ relative to home) and velocities m/s; conversion to and from WGS84 / NED happens
 vehicle running ``speedup`` times faster than the wall, each becomes ``s / speedup`` wall seconds.
 
 Backends: ``ardupilot.ArduPilotLink`` (pymavlink-level MAVLink, GUIDED) and ``px4.Px4Link``
-(MAVSDK, OFFBOARD). ``open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
+(MAVSDK, OFFBOARD); ``connect.open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
 """
 
 from __future__ import annotations
@@ -61,6 +61,9 @@ def check_setpoint(sp: object) -> Setpoint:
     return sp
 
 
+LINK_LOSS_ACTIONS = {"land": 5, "brake": 7, "rtl": 1, "off": None}  # -> FS_GCS_ENABLE
+
+
 @dataclass(frozen=True)
 class LinkConfig:
     """How to reach and fly one vehicle. Times are vehicle seconds, distances metres."""
@@ -78,8 +81,10 @@ class LinkConfig:
     setpoint_hz: float = 4.0  # position+velocity setpoint rate (see bench/setpoint_rate.py)
     pump_servo: int = 9  # ArduPilot output driven by DO_SET_SERVO (vehicles.pump_servo)
     pump_actuator: int = 1  # PX4 DO_SET_ACTUATOR index
-    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER)
-    sprayer_full_rate: float = 100.0  # SPRAY_PUMP_RATE (% per m/s) at spray rate 1 (sprayer)
+    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER,
+    # the rate as SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0: AC_Sprayer, stops when slow)
+    link_loss_action: str = "off"  # ArduPilot GCS failsafe set by prepare(): land, brake, rtl
+    gcs_failsafe_timeout_s: float = 5.0  # its FS_GCS_TIMEOUT (vehicle seconds)
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0  # SITL needs ~41 s after the first client connects
     command_timeout_s: float = 1.5  # per attempt, for a COMMAND_ACK
@@ -100,6 +105,9 @@ class LinkConfig:
             raise ValueError(f"autopilot = {self.autopilot!r}: must be one of {AUTOPILOTS}")
         if self.spray_method not in ("servo", "sprayer"):
             raise ValueError(f"spray_method = {self.spray_method!r}: must be 'servo' or 'sprayer'")
+        if self.link_loss_action not in LINK_LOSS_ACTIONS:
+            raise ValueError(f"link_loss_action = {self.link_loss_action!r}: must be one of "
+                             f"{tuple(LINK_LOSS_ACTIONS)}")
         for name in ("system_id", "component_id"):
             v = getattr(self, name)
             if not (isinstance(v, int) and 1 <= v <= 255):
@@ -110,7 +118,7 @@ class LinkConfig:
             raise ValueError(f"pump_servo = {self.pump_servo!r}: must be an output number 1..16")
         for name in ("speedup", "heartbeat_s", "stream_hz", "setpoint_hz", "connect_timeout_s",
                      "ekf_timeout_s", "command_timeout_s", "arm_retry_s", "takeoff_timeout_s",
-                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "sprayer_full_rate"):
+                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "gcs_failsafe_timeout_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: must be a positive number")
@@ -281,32 +289,3 @@ class VehicleLink(abc.ABC):
     @abc.abstractmethod
     async def close(self) -> None:
         """Stop the link's tasks and close the connection (never raises)."""
-
-
-async def _connected(link: VehicleLink) -> VehicleLink:
-    """``link`` connected, or closed (its sockets and tasks released) before the error goes up."""
-    try:
-        await link.connect()
-    except BaseException:
-        await link.close()
-        raise
-    return link
-
-
-async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
-    """A connected link of the right backend: forced by ``cfg.autopilot``, else from the
-    HEARTBEAT's autopilot field (3 ArduPilot, 12 PX4)."""
-    from cropduster.link.ardupilot import ArduPilotLink
-
-    kind = cfg.autopilot
-    if kind == "auto":
-        link = await _connected(ArduPilotLink(cfg))
-        if link.state.autopilot == "ardupilot":
-            return link
-        await link.close()
-        kind = link.state.autopilot
-    if kind == "px4":
-        from cropduster.link.px4 import Px4Link
-
-        return await _connected(Px4Link(cfg))
-    return await _connected(ArduPilotLink(cfg))
