@@ -3,7 +3,9 @@
 Every datagram or line becomes a `Reading` (cropduster.sensors.decode) or a `Malformed` naming
 what is wrong; both go into one bounded queue. A full queue refuses the newest item and counts
 it (`overflow`), and hands it to `on_overflow` so the run log still records it: nothing is
-dropped silently. Validation against the mission (ReadingValidator) is the service's, at its tick.
+dropped silently. Each item keeps its own arrival time (the queue's clock, read when its datagram
+or line arrived), so a backlog drained late is not late input. Validation against the mission
+(ReadingValidator) is the service's, at its tick.
 A TCP gateway that drops the connection is reconnected, and each drop is said on stderr.
 """
 
@@ -42,23 +44,20 @@ class ReadingQueue:
                  on_overflow: Callable[[Item], None] | None = None,
                  clock: Callable[[], float] | None = None) -> None:
         self.maxsize = int(maxsize)
-        self._q: deque[Item] = deque()
         self.overflow = 0
         self.received = 0
         self.on_overflow = on_overflow
         self.clock = clock  # mission clock: each item's arrival (a late drain is not a late arrival)
-        self.latest_arrival: float | None = None  # of the items since the last drain
+        self._q: deque[tuple[float | None, Item]] = deque()
 
     def put(self, item: Item) -> None:
         self.received += 1
-        if self.clock is not None:
-            self.latest_arrival = self.clock()
         if len(self._q) >= self.maxsize:
             self.overflow += 1
             if self.on_overflow is not None:
                 self.on_overflow(item)
             return
-        self._q.append(item)
+        self._q.append((self.clock() if self.clock is not None else None, item))
 
     def put_data(self, data: bytes | str) -> None:
         try:
@@ -68,9 +67,13 @@ class ReadingQueue:
             self.put(Malformed(text[:200], str(exc)))
 
     def drain(self) -> list[Item]:
+        return [item for _, item in self.drain_timed()]
+
+    def drain_timed(self) -> list[tuple[float | None, Item]]:
+        """Every queued (arrival time on the queue's clock or None without one, item), oldest
+        first; the queue is empty after."""
         out = list(self._q)
         self._q.clear()
-        self.latest_arrival = None
         return out
 
     def __len__(self) -> int:

@@ -378,21 +378,28 @@ class Service:
             d.landed_since = None
 
     def ingest(self, t_s: float) -> list[Reading]:
-        """Validate what arrived by mission time t_s (the receive time: a late tick's batch
-        arrived later than the tick) and log every item with its verdict."""
-        items = self.queue.drain()
+        """Validate everything queued as received at mission time t_s (replay: the recorded
+        receive time) and log every item with its verdict."""
+        return self._validate(t_s, self.queue.drain())
+
+    def _validate(self, t_s: float, items: Sequence[object]) -> list[Reading]:
         # the sensor clock's offset is the validator's one rule (cropduster.sensor_checks)
         checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
+        period = float(self.mission.sensors.period_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
-        period = float(self.mission.sensors.period_s)
+                continue
+            t = getattr(x, "t", None)  # every arrival counts as arrived, accepted or not
+            if not (isinstance(t, int | float) and math.isfinite(t)):
+                continue
+            last = self._last_seen.get(x.sensor)
+            if last is None or t > last:
+                if last is not None and t - last > 1.5 * period:  # samples that never arrived
+                    self.missed += int(round((t - last) / period)) - 1
+                self._last_seen[x.sensor] = t
         for r in checked.accepted:
             self.run.reading(t_s, r, "accepted")
-            last = self._last_seen.get(r.sensor)
-            if last is not None and r.t - last > 1.5 * period:  # samples that never arrived
-                self.missed += int(round((r.t - last) / period)) - 1
-            self._last_seen[r.sensor] = r.t
         for r, why in checked.rejected:
             self.run.reading(t_s, r, "rejected", why)
         if items:
@@ -449,8 +456,24 @@ class Service:
         return self._dispatch(t_s, cmd, obs)
 
     def receive(self, received_s: float) -> None:
-        """Validate and log what is queued as received at mission time `received_s`."""
-        new = [(received_s, r) for r in self.ingest(received_s)]
+        """Validate and log what is queued as received at mission time `received_s` (replay)."""
+        self._hold(received_s, self.ingest(received_s))
+
+    def receive_arrived(self, t_s: float) -> None:
+        """Validate and log what is queued, each reading as received at its own arrival (the
+        queue's stamp), a controller period's arrivals together at the latest of them: a tick
+        that comes late (a stall) takes its backlog as the input it was, not as late input."""
+        groups: dict[int, list[tuple[float, object]]] = {}
+        for arrival, item in self.queue.drain_timed():
+            a = t_s if arrival is None else arrival
+            groups.setdefault(math.floor(a / self.period_s + 1e-9), []).append((a, item))
+        for key in sorted(groups):
+            g = groups[key]
+            rx = round(max(a for a, _ in g), 3)
+            self._hold(rx, self._validate(rx, [x for _, x in g]))
+
+    def _hold(self, received_s: float, readings: list[Reading]) -> None:
+        new = [(received_s, r) for r in readings]
         if self._pending and received_s < self._pending[-1][0]:  # kept in arrival order
             for item in new:
                 bisect.insort_right(self._pending, item, key=_arrival)
@@ -460,9 +483,10 @@ class Service:
     def _observe_tick(self, t_s: float, received_s: float | None) -> Observations:
         self.t = t_s
         if len(self.queue):
-            if received_s is None:  # when the newest item arrived (a late tick is not late input)
-                received_s = round(self.queue.latest_arrival or t_s, 3)
-            self.receive(max(t_s, received_s))
+            if received_s is None:  # each reading at its own arrival (a late tick is not late input)
+                self.receive_arrived(t_s)
+            else:
+                self.receive(max(t_s, received_s))
         readings: list[Reading] = []
         if t_s >= self._next_feed - 1e-9:  # the estimate takes one sensor period at a time
             k = bisect.bisect_right(self._pending, t_s + 1e-9, key=_arrival)
@@ -617,9 +641,9 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
     try:
         await svc.connect()
         await svc.open_gcs()
-        if cfg.sensors is not None:
-            svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
+        if cfg.sensors is not None:  # after the clock: every arrival is stamped on it
+            svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
         pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup, svc.spray_gate)) for d in svc.drones]
         for d in svc.drones:

@@ -1,0 +1,100 @@
+"""The planner service under trouble, over real sockets on 127.0.0.1: a stalled planner (its
+backlog of readings keeps each reading's own arrival), signals during connect, bad spellings
+refused before connecting, the GCS system id, a forced autopilot the vehicle contradicts, a
+vehicle that ignores its targets (the progress watchdog), and a --speedup the vehicles do not run at."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+import time
+
+from cropduster.config import load_mission
+from cropduster.ingest import SensorSpec, open_sensors
+from cropduster.sensors import Reading, encode
+from cropduster.service import MissionClock, Service, ServiceConfig
+from tests.service_helpers import (
+    FakeLink,
+    free_udp_port,
+    readings_rows,
+    write_mission,
+)
+
+SPEEDUP = 25.0
+
+
+class _Sensors:
+    """A sensor network (a thread): every sensor of the mesh sends one UDP reading per sensor
+    period of mission time (sensor clock = mission clock + 1000 s) until ``until_s``."""
+
+    def __init__(self, port: int, positions, period_s: float, clock: MissionClock,
+                 until_s: float) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.port, self.positions, self.period, self.clock = port, positions, period_s, clock
+        self.until = until_s
+        self.sent = 0
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        k = 0
+        while (t := k * self.period) <= self.until:
+            time.sleep(max(0.0, self.clock.t0 + t / self.clock.speedup - time.monotonic()))
+            for i, (x, y) in enumerate(self.positions):
+                self.sock.sendto(encode(Reading(i, 1000.0 + t, float(x), float(y), 0.5)),
+                                 ("127.0.0.1", self.port))
+                self.sent += 1
+            k += 1
+        self.sock.close()
+
+
+def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_estimator(tmp_path):
+    mission = load_mission(write_mission(tmp_path, t_end=50.0))
+    positions = [tuple(p) for p in mission.sensors.positions_m]
+    port = free_udp_port()
+    fed: list[int] = []
+
+    async def main() -> tuple[Service, _Sensors]:
+        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
+                                    out=tmp_path / "run", speedup=SPEEDUP, figures=False),
+                      links=[FakeLink(k + 1) for k in range(4)])
+        await svc.connect()
+        step = svc.ctrl.step
+
+        def slow_step(t_s, obs):  # one stall of 2 wall s = 50 mission s (max_age_s is 20 s)
+            fed.append(len(obs.readings))
+            if abs(t_s - 6.0) < 1e-9:
+                time.sleep(2.0)
+            return step(t_s, obs)
+
+        svc.ctrl.step = slow_step
+        svc.clock = MissionClock(SPEEDUP)
+        close = await open_sensors(SensorSpec("udp", "127.0.0.1", port), svc.queue)
+        net = _Sensors(port, positions, float(mission.sensors.period_s), svc.clock, until_s=40.0)
+        try:
+            await svc.run_loop()
+        finally:
+            close()
+            net.thread.join(5)
+            await svc.finish()
+            svc.run.summary(svc.summary())
+            svc.run.close()
+        return svc, net
+
+    svc, net = asyncio.run(main())
+    assert max(svc.lags) > 20.0  # the stall happened: a tick 20+ mission s late
+    rows = readings_rows(tmp_path / "run")
+    assert net.sent == 21 * len(positions)
+    assert len(rows) == net.sent
+    reasons = {r["reason"] for r in rows if r["status"] == "rejected"}
+    assert reasons == set(), reasons  # none stale, none anything else
+    assert sum(fed) + len(svc._pending) == net.sent  # all reach the estimator (or wait for it)
+    assert sum(fed) >= 19 * len(positions)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["readings_missed"] == 0 and s["readings"] == {"accepted": net.sent}
+    # each reading's receive time is its own arrival: at most a period + a little after it was
+    # taken, whatever the tick (the backlog drained after the stall spans 40 mission s)
+    late = [float(r["t_received_s"]) - (float(r["t"]) - 1000.0) for r in rows]
+    assert max(late) < 2.0, max(late)
