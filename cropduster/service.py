@@ -30,7 +30,9 @@ import logging
 import math
 import signal
 import sys
+import threading
 import time
+from asyncio import CancelledError
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,8 +76,9 @@ class ServiceConfig:
     duration_s: float | None = None  # default run.t_end_s
     speedup: float = 1.0
     signing_key: bytes | None = None
-    autopilot: str = "auto"
+    autopilot: str = "auto"  # forced backend; refused if a vehicle's HEARTBEAT says otherwise
     gcs_out: str | None = None
+    gcs_sysid: int = 255  # our heartbeat's system id: the vehicles' SYSID_MYGCS / MAV_GCS_SYSID
     queue_size: int = 100_000
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0
@@ -100,6 +103,22 @@ class ServiceConfig:
             object.__setattr__(self, "at_end", str(self.mission.run.at_end))
         if self.at_end not in ("rtl", "land"):
             raise ConfigError("run.at_end", self.at_end, "must be 'rtl' or 'land'")
+        if not (isinstance(self.gcs_sysid, int) and 1 <= self.gcs_sysid <= 255):
+            raise ConfigError("--gcs-sysid", self.gcs_sysid, "must be an integer in 1..255")
+
+    def check_spellings(self) -> None:
+        """Every --vehicle and --gcs-out connection string parses (ConfigError naming the first
+        that does not): checked before anything is connected."""
+        from cropduster.link.transport import parse_connection
+
+        for opt, conns in (("--vehicle", self.vehicles), ("--gcs-out", (self.gcs_out,))):
+            for conn in conns:
+                if conn is None:
+                    continue
+                try:
+                    parse_connection(conn)
+                except ValueError as exc:
+                    raise ConfigError(opt, conn, str(exc).split(": ", 1)[-1]) from None
 
 
 class MissionClock:
@@ -281,7 +300,9 @@ class Service:
         self._next_frame = 0
         self._closers: list[Callable[[], None]] = []
         self._gcs = None
+        self._mavsdk_log = None
         self.stop_reason = ""
+        self.pump_off_refused: list[int] = []  # drones whose pump-off the stop could not confirm
         self._last_seen: dict[int | str, float] = {}
         # validated readings (with the mission time they were received at) for the controller:
         # released at the first tick at or after their arrival, once per sensor period
@@ -291,10 +312,11 @@ class Service:
         self.missed = 0  # sensor samples that never arrived (lost before our socket: counted)
 
     # ------------------------------------------------------------------ set-up
-    def link_config(self, conn: str) -> LinkConfig:
+    def link_config(self, conn: str, autopilot: str | None = None) -> LinkConfig:
         v, sp = self.mission.vehicles, self.cfg.speedup
         return LinkConfig(connection=conn, origin=self.mission.field.origin,
-                          autopilot=self.cfg.autopilot, signing_key=self.cfg.signing_key,
+                          autopilot=autopilot or self.cfg.autopilot, system_id=self.cfg.gcs_sysid,
+                          signing_key=self.cfg.signing_key,
                           speedup=sp, pump_servo=int(v.pump_servo),
                           connect_timeout_s=self.cfg.connect_timeout_s,
                           ekf_timeout_s=self.cfg.ekf_timeout_s,
@@ -304,14 +326,17 @@ class Service:
     async def connect(self) -> None:
         """Every vehicle connected, or a LinkError naming the first that is not (all closed)."""
         if not self.links:
-            results = await asyncio.gather(*(open_vehicle(self.link_config(c))
-                                             for c in self.cfg.vehicles), return_exceptions=True)
+            results = await asyncio.gather(*(self._open(c) for c in self.cfg.vehicles),
+                                           return_exceptions=True)
             bad = [r for r in results if isinstance(r, BaseException)]
             if bad:
                 for r in results:
                     if isinstance(r, VehicleLink):
                         await r.close()
-                raise bad[0] if isinstance(bad[0], LinkError) else LinkError(str(bad[0]))
+                first = next((r for r in bad if isinstance(r, ConfigError)), bad[0])
+                if isinstance(first, CancelledError):
+                    raise first
+                raise first if isinstance(first, LinkError | ConfigError) else LinkError(str(first))
             self.links = list(results)
         v = self.mission.vehicles
         home = np.asarray(v.initial_m, dtype=float).reshape(-1, 2)
@@ -320,6 +345,49 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+
+    async def _open(self, conn: str) -> VehicleLink:
+        """One vehicle: its HEARTBEAT read first (the ArduPilot link reads any autopilot's), then
+        the backend it names (3 ArduPilot, 12 PX4). A forced --autopilot that the HEARTBEAT
+        contradicts is refused (ConfigError); one the HEARTBEAT does not name is obeyed."""
+        link = await open_vehicle(self.link_config(conn, "ardupilot"))
+        said, forced = link.state.autopilot, self.cfg.autopilot
+        if forced != "auto" and said in ("ardupilot", "px4") and said != forced:
+            await link.close()
+            raise ConfigError("--autopilot", forced, f"vehicle {conn} says {said} in its HEARTBEAT")
+        if (said if forced == "auto" else forced) != "px4":
+            return link
+        await link.close()
+        self._quiet_mavsdk()
+        return await open_vehicle(self.link_config(conn, "px4"))
+
+    def _quiet_mavsdk(self) -> None:
+        """MAVSDK's own log (debug lines by the hundred) to mavsdk.log in the run directory, not
+        to our stderr."""
+        if self._mavsdk_log is not None:
+            return
+        try:
+            from mavsdk import logging as mavsdk_logging
+        except ImportError:  # the PX4 link says so itself
+            return
+        fh = open(self.run.out / "mavsdk.log", "a", encoding="utf-8")  # noqa: SIM115
+        lock = threading.Lock()
+
+        def write(level, message: str, file: str | None, line: int) -> bool:
+            with lock:
+                if not fh.closed:
+                    fh.write(f"{getattr(level, 'name', level)} {message}\n")
+                    fh.flush()
+            return True  # handled: not printed
+
+        mavsdk_logging.log_subscribe(write)
+        self._mavsdk_log = fh
+
+        def close() -> None:
+            with lock:
+                fh.close()
+
+        self._closers.append(close)
 
     async def open_gcs(self) -> None:
         if not self.cfg.gcs_out:
@@ -533,6 +601,22 @@ class Service:
             k += 1
             await asyncio.sleep(0)
 
+    async def until_stopped(self, coro) -> bool:
+        """Await ``coro`` unless the stop comes first (then it is cancelled: False)."""
+        task = asyncio.ensure_future(coro)
+        waiter = asyncio.ensure_future(self.stop.wait())
+        try:
+            await asyncio.wait([task, waiter], return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+        if task.done():
+            task.result()
+            return True
+        task.cancel()
+        with contextlib.suppress(CancelledError):
+            await task
+        return False
+
     async def _sleep_until(self, t_s: float) -> None:
         waiter = asyncio.ensure_future(self.stop.wait())
         try:
@@ -547,13 +631,21 @@ class Service:
             if d.action is not None and not d.action.done():
                 d.action.cancel()
             await d.stop_pump(5.0 / self.cfg.speedup)
+            mark = len(d.link.events)
             try:
                 if d.link.state.armed:
-                    await d.link.finish(self.cfg.at_end)
+                    await d.link.finish(self.cfg.at_end)  # a refused pump-off is an event there
                 else:
-                    await d.link.set_spray(0.0)
-            except (LinkError, Exception) as exc:  # noqa: BLE001 (the stop must go on)
+                    try:
+                        await d.link.set_spray(0.0)
+                    except LinkError as exc:
+                        d.link.event(f"pump off not confirmed at the stop: {exc}")
+            except Exception as exc:  # noqa: BLE001 (the stop must go on)
                 d.note(f"stop: {exc}")
+            refused = [w for _, w in d.link.events[mark:] if w.startswith("pump off not confirmed")]
+            if refused and (d.ready or d.link.state.spray_rate > 0 or d._unsure):  # it may spray
+                d.note(f"stop: {refused[0]}")
+                self.pump_off_refused.append(d.index)
 
         await asyncio.gather(*(asyncio.wait_for(end(d), 10.0 + 10.0 / self.cfg.speedup)
                                for d in self.drones), return_exceptions=True)
@@ -579,6 +671,7 @@ class Service:
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
             "readings_missed": self.missed,
+            "pump_off_refused_at_stop": sorted(self.pump_off_refused),
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
@@ -633,13 +726,18 @@ class Service:
 
 async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = None) -> Service:
     """Run the service to the end (duration or a signal): see the module doc."""
+    cfg.check_spellings()  # a bad --vehicle / --gcs-out now, not once the others connected
     svc = Service(cfg)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, svc.stop.set)
     try:
-        await svc.connect()
+        print(f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
+              f"(--connect-timeout {cfg.connect_timeout_s:g} s)", flush=True)
+        if not await svc.until_stopped(svc.connect()):
+            svc.stop_reason = "signal during connect"
+            return svc
         await svc.open_gcs()
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
         if cfg.sensors is not None:  # after the clock: every arrival is stamped on it

@@ -29,6 +29,16 @@ def positive(name: str):
     return parse
 
 
+def gcs_sysid(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--gcs-sysid = {text!r}: not an integer") from None
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"--gcs-sysid = {text!r}: must be in 1..255")
+    return v
+
+
 def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | None:
     """The 32-byte MAVLink 2 signing key from 64 hex digits (or a file holding them)."""
     if key_file is not None:
@@ -71,6 +81,9 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
                    help="force the backend (default: from each vehicle's HEARTBEAT)")
     p.add_argument("--gcs-out", metavar="CONN", help="forward every drone's telemetry, e.g. "
                    "udpout:127.0.0.1:14550 (QGroundControl, MAVProxy)")
+    p.add_argument("--gcs-sysid", type=gcs_sysid, default=255, metavar="N",
+                   help="our heartbeat's system id, 1..255: the vehicles' SYSID_MYGCS "
+                        "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
     p.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=30.0,
@@ -88,16 +101,34 @@ def run_fly(args: argparse.Namespace) -> int:
         sensors=parse_sensors(args.sensors) if args.sensors else None,
         duration_s=args.duration, speedup=args.speedup,
         signing_key=signing_key(args.signing_key, args.signing_key_file),
-        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out,
+        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out, gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout)
     svc = asyncio.run(fly(cfg, ready=lambda s: print(
         f"cropduster fly: {len(s.drones)} vehicles connected "
         f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
         f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}", flush=True)))
+    if svc.stop_reason == "signal during connect":
+        print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}",
+              flush=True)
+        return 0
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
     print(f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
           f"{s['ticks']} ticks, readings {s['readings']}, lag p99 {s['lag_s']['p99']:.2f} s "
           f"-> {cfg.out}", flush=True)
+    return exit_code(s)
+
+
+def exit_code(summary: dict) -> int:
+    """0 for a clean stop; 1 (one line on stderr) when a vehicle's pump-off at the stop was not
+    confirmed: its pump may still run."""
+    import sys
+
+    refused = summary.get("pump_off_refused_at_stop") or []
+    if refused:
+        print(f"cropduster fly: error: the pump-off at the stop was not confirmed by vehicle(s) "
+              f"{', '.join(str(i + 1) for i in refused)} (see summary.json): check the pumps",
+              file=sys.stderr, flush=True)
+        return 1
     return 0

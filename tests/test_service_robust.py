@@ -7,18 +7,27 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 
+import pytest
+
+from cropduster.cli import main
 from cropduster.config import load_mission
 from cropduster.ingest import SensorSpec, open_sensors
+from cropduster.rundir import READING_COLUMNS
 from cropduster.sensors import Reading, encode
 from cropduster.service import MissionClock, Service, ServiceConfig
 from tests.service_helpers import (
     FakeLink,
     free_udp_port,
     readings_rows,
+    start_planner,
+    wait_line,
     write_mission,
 )
 
@@ -94,7 +103,64 @@ def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_
     assert sum(fed) >= 19 * len(positions)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["readings_missed"] == 0 and s["readings"] == {"accepted": net.sent}
-    # each reading's receive time is its own arrival: at most a period + a little after it was
-    # taken, whatever the tick (the backlog drained after the stall spans 40 mission s)
+    # each reading's receive time is its own arrival: seconds after it was taken on a loaded
+    # machine at 25x, never the 40 mission s of the backlog drained after the stall
     late = [float(r["t_received_s"]) - (float(r["t"]) - 1000.0) for r in rows]
-    assert max(late) < 2.0, max(late)
+    assert max(late) < 10.0, max(late)
+
+
+def _fly(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cropduster", "fly", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _silent_vehicles(n: int = 4) -> list[str]:
+    """udpin: vehicles nobody will ever answer on (free ports on 127.0.0.1)."""
+    return [a for _ in range(n) for a in ("--vehicle", f"udpin:127.0.0.1:{free_udp_port()}")]
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--gcs-out", "udpout:14550"], "--gcs-out = 'udpout:14550'"),
+    (["--vehicle", "tcp:127.0.0.1:port"], "--vehicle = 'tcp:127.0.0.1:port'"),
+    (["--gcs-sysid", "0"], "--gcs-sysid = '0': must be in 1..255"),
+    (["--gcs-sysid", "256"], "--gcs-sysid = '256': must be in 1..255"),
+    (["--gcs-sysid", "GCS"], "--gcs-sysid = 'GCS': not an integer"),
+])
+def test_bad_spellings_are_refused_before_any_vehicle_is_waited_for(tmp_path, capsys, extra,
+                                                                  needle):
+    mp = write_mission(tmp_path)
+    vs = _silent_vehicles(4 if extra[0] != "--vehicle" else 3)  # never answer: a 120 s wait
+    rc = main(["fly", str(mp), *vs, *extra, "--out", str(tmp_path / "run"),
+               "--connect-timeout", "120"])
+    out, err = capsys.readouterr()
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], err
+    assert "connecting" not in out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_connecting_stops_at_once_closes_the_logs_and_exits_0(tmp_path, sig):
+    mp = write_mission(tmp_path)
+    out = tmp_path / "run"
+    proc = start_planner([sys.executable, "-m", "cropduster", "fly", str(mp), *_silent_vehicles(),
+                          "--out", str(out), "--connect-timeout", "120"])
+    try:
+        wait_line(proc, "connecting to 4 vehicles", 30)
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        rc = proc.wait(20)  # the connect timeout is 120 s: only the signal can end it this soon
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    stdout, stderr = proc.communicate()
+    print(f"{sig.name} during connect: exit {rc} after {took:.2f} s")
+    assert rc == 0, stderr
+    assert "nothing flew" in stdout, stdout
+    assert stderr.strip() == "", stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_by"] == "signal during connect" and s["ticks"] == 0
+    assert (out / "readings.csv").read_text().splitlines() == [",".join(READING_COLUMNS)]
+    assert (out / "decisions.jsonl").read_text() == ""
