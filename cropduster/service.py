@@ -48,6 +48,7 @@ from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, open_vehicle
 from cropduster.rundir import RunDirectory, decision_record
 from cropduster.sensors import Reading, ReadingValidator
+from cropduster.vehicle_clock import ClockCheck
 
 __all__ = ["ServiceConfig", "MissionClock", "Drone", "Service", "fly", "estimate_summary"]
 
@@ -250,14 +251,19 @@ class Drone:
     async def watchdog(self, period_wall_s: float, gate: Callable[[Drone], str] | None = None) -> None:
         """Between the controller's ticks: pump off as soon as the link goes quiet for
         vehicles.link_timeout_s, or the spray gate (`gate`: why this drone may not spray where it
-        is or soon will be, "" if it may) forbids it. A tick can come late on a busy machine or
-        at a high speedup; its own safety layer says the same when it comes."""
+        is or soon will be, "" if it may) forbids it, or the link's progress watchdog says it is not
+        moving toward its target (ignored: outside an enabled fence, or not in GUIDED). A tick
+        can come late on a busy machine or at a high speedup; its own safety layer says the same
+        when it comes."""
         while True:
             await asyncio.sleep(period_wall_s)
             if not self.ready:
                 continue
             if not self.link.link_ok and (self.want_rate > 0 or self._unsure):
                 self.link.event("link quiet: pump off")
+                self.set_rate(0.0)
+            elif not self.link.state.progress_ok and self.want_rate > 0:
+                self.link.event("no progress toward the target: pump off")
                 self.set_rate(0.0)
             elif gate is not None and self.want_rate > 0 and (why := gate(self)):
                 self.link.event(f"spray gate between ticks ({why}): pump off")
@@ -303,6 +309,9 @@ class Service:
         self._mavsdk_log = None
         self.stop_reason = ""
         self.pump_off_refused: list[int] = []  # drones whose pump-off the stop could not confirm
+        self.clocks: list[ClockCheck] = []  # each vehicle's clock rate (fed by its frames)
+        self.speedup_mismatch = ""  # one line naming both speedups, when the vehicles' differs
+        self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
         self._last_seen: dict[int | str, float] = {}
         # validated readings (with the mission time they were received at) for the controller:
         # released at the first tick at or after their arrival, once per sensor period
@@ -345,6 +354,11 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+        self.clocks = [ClockCheck(self.cfg.speedup) for _ in self.drones]
+        for d, c in zip(self.drones, self.clocks, strict=True):
+            listeners = getattr(d.link, "frame_listeners", None)
+            if listeners is not None:
+                listeners.append(c.frame)
 
     async def _open(self, conn: str) -> VehicleLink:
         """One vehicle: its HEARTBEAT read first (the ArduPilot link reads any autopilot's), then
@@ -418,12 +432,14 @@ class Service:
         pay = np.zeros(n)
         seen = np.full(n, -math.inf)
         landed = np.zeros(n, dtype=bool)
+        self._stuck = self.no_progress()  # this tick's verdicts (the links' go on meanwhile)
+        stuck = {iv["vehicle"] for iv in self._stuck}
         for d in self.drones:
             s, i = d.link.state, d.index
             pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
             vel[i] = (s.vx_m_s, s.vy_m_s)
             landed[i] = not s.armed
-            if d.ready:
+            if d.ready and i not in stuck:  # not progressing: out of the coverage as if unheard
                 seen[i] = min(self.clock.at(s.last_telemetry_wall), t_s)
             self._tank(d, t_s, landed[i], pos[i])
             pay[i] = d.payload
@@ -495,8 +511,22 @@ class Service:
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            ok = d.link.link_ok and not self.spray_gate(d)  # the watchdog's verdicts hold too
+            ok = d.link.link_ok and d.link.state.progress_ok and not self.spray_gate(d)  # as the
+            # watchdog's verdicts between ticks
             d.set_rate(rate if ok else 0.0)
+
+    def no_progress(self) -> list[dict[str, Any]]:
+        """The service's own safety interventions this tick: a drone under our control that the
+        progress watchdog says is not moving toward its target is out of the coverage (as a lost
+        link: no telemetry time in the observations) and its pump is off."""
+        out = []
+        for d in self.drones:
+            if d.ready and not d.link.state.progress_ok:
+                why = next((w for _, w in reversed(d.link.events) if w.startswith("no progress:")),
+                           "no progress")
+                out.append({"rule": "no_progress", "vehicle": d.index,
+                            "detail": f"{why}: pump off, out of the coverage"})
+        return out
 
     def spray_gate(self, d: Drone) -> str:
         """Why drone `d` may not spray now (the controller's SprayGate rule: in the field, the
@@ -567,7 +597,10 @@ class Service:
 
     def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:
         est = estimate_summary(self.ctrl, self.area_model)
-        self.run.decision(decision_record(cmd, est))
+        rec = decision_record(cmd, est)
+        if self._stuck:
+            rec.setdefault("interventions", []).extend(self._stuck)
+        self.run.decision(rec)
         self.apply(cmd)
         self._record(t_s, cmd, est, obs)
         return cmd
@@ -600,6 +633,24 @@ class Service:
             await self.tick_async(t_k)
             k += 1
             await asyncio.sleep(0)
+
+    async def watch_clocks(self, period_wall_s: float = 0.25) -> None:
+        """Stop the flight (pumps off, RTL/LAND) once a vehicle's own clock runs at a speed off
+        --speedup by more than vehicle_clock.TOLERANCE: every time in vehicle seconds (link
+        timeouts, refills, the mission clock itself) would be wrong by that factor."""
+        while not self.stop.is_set():
+            await asyncio.sleep(period_wall_s)
+            for d, c in zip(self.drones, self.clocks, strict=True):
+                r = c.mismatch()
+                if r is not None:
+                    self.speedup_mismatch = (
+                        f"--speedup {self.cfg.speedup:g} but vehicle {d.index + 1} (sysid "
+                        f"{d.link.state.system_id}) runs at speedup {r:.3g} by its own clock "
+                        f"(time_boot_ms): stopped; fly again with --speedup {r:.2g}")
+                    d.link.event(self.speedup_mismatch)
+                    self.stop_reason = "speedup_mismatch"
+                    self.stop.set()
+                    return
 
     async def until_stopped(self, coro) -> bool:
         """Await ``coro`` unless the stop comes first (then it is cancelled: False)."""
@@ -672,6 +723,8 @@ class Service:
             "queue_overflow": self.queue.overflow,
             "readings_missed": self.missed,
             "pump_off_refused_at_stop": sorted(self.pump_off_refused),
+            "vehicle_speedup": [c.rate() for c in self.clocks],
+            "speedup_mismatch": self.speedup_mismatch,
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
@@ -744,6 +797,7 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
         pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup, svc.spray_gate)) for d in svc.drones]
+        pumps.append(loop.create_task(svc.watch_clocks()))
         for d in svc.drones:
             d.start(d.takeoff(True), "take-off")
         if ready is not None:

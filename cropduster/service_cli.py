@@ -1,7 +1,9 @@
 """`cropduster fly`, `demo` and `replay`: the command lines of the planner service.
 
 Bad options and an unreachable vehicle end in one line naming the problem and exit 2 (through
-cropduster.cli: a CropdusterError); a signal stops a flight cleanly with exit 0.
+cropduster.cli: a CropdusterError), as does a --speedup the vehicles' own clocks contradict (the
+flight is stopped); a signal stops a flight cleanly with exit 0, also while connecting; a pump-off
+that the stop could not confirm makes it exit 1.
 """
 
 from __future__ import annotations
@@ -121,10 +123,14 @@ def run_fly(args: argparse.Namespace) -> int:
 
 
 def exit_code(summary: dict) -> int:
-    """0 for a clean stop; 1 (one line on stderr) when a vehicle's pump-off at the stop was not
+    """0 for a clean stop; 2 (one line on stderr) when the vehicles run at another speed than
+    --speedup (the flight was stopped); 1 when a vehicle's pump-off at the stop was not
     confirmed: its pump may still run."""
     import sys
 
+    if summary.get("speedup_mismatch"):
+        print(f"cropduster: error: {summary['speedup_mismatch']}", file=sys.stderr, flush=True)
+        return 2
     refused = summary.get("pump_off_refused_at_stop") or []
     if refused:
         print(f"cropduster fly: error: the pump-off at the stop was not confirmed by vehicle(s) "

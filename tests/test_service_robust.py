@@ -22,11 +22,20 @@ from cropduster.ingest import SensorSpec, open_sensors
 from cropduster.rundir import READING_COLUMNS
 from cropduster.sensors import Reading, encode
 from cropduster.service import MissionClock, Service, ServiceConfig
+from sim.emulator import EmulatorConfig, EmulatorThread
+from sim.testing import Gcs, spray_drone
+from sim.world import emulator_config_for, world_factory
+from tests.link_helpers import emulator_tlog
 from tests.service_helpers import (
+    BOOT_S,
     FakeLink,
+    decisions,
+    fly_command,
     free_udp_port,
     readings_rows,
+    run_planner,
     start_planner,
+    tracks,
     wait_line,
     write_mission,
 )
@@ -164,3 +173,94 @@ def test_a_signal_while_connecting_stops_at_once_closes_the_logs_and_exits_0(tmp
     assert s["stopped_by"] == "signal during connect" and s["ticks"] == 0
     assert (out / "readings.csv").read_text().splitlines() == [",".join(READING_COLUMNS)]
     assert (out / "decisions.jsonl").read_text() == ""
+
+
+def _world(mp, log_dir, port: int, speedup: float, *extra_params) -> EmulatorThread:
+    """start_world with extra autopilot parameters on every vehicle."""
+    mission = load_mission(mp)
+    cfg = emulator_config_for(mission, EmulatorConfig(
+        base_port=0, speedup=speedup, boot_s=BOOT_S, params=spray_drone() + tuple(extra_params),
+        log_dir=log_dir))
+    th = EmulatorThread(cfg, world_factory(mission, sensors_out=("127.0.0.1", port),
+                                           log_dir=log_dir))
+    th.start()
+    return th
+
+
+def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gcs_sysid_77(
+        tmp_path):
+    """Mid-flight a pilot's GCS puts vehicle 1 in LOITER: it ignores every target from then on
+    (as real ArduCopter ignores one outside an enabled fence), silently for the planner. The link's
+    progress watchdog must be acted on: a safety intervention logged, that drone's pump off and
+    out of the CVT while it does not progress. Our heartbeat goes out as --gcs-sysid 77, the
+    vehicles' MAV_GCS_SYSID."""
+    mp = write_mission(tmp_path, t_end=90.0)
+    port = free_udp_port()
+    emu = tmp_path / "emu"
+    th = _world(mp, emu, port, SPEEDUP, ("MAV_GCS_SYSID", 77))
+    out = tmp_path / "run"
+    proc = start_planner(fly_command(mp, th, out, port, "--gcs-sysid", "77", speedup=SPEEDUP))
+    try:
+        wait_line(proc, "vehicles connected", 60)
+        time.sleep(35.0 / SPEEDUP)  # spraying by then
+        pilot = Gcs(th.addresses[0][1], source_system=200)
+        try:
+            assert pilot.set_mode(5, timeout=5.0) is not None  # LOITER
+        finally:
+            pilot.close()
+        stdout, stderr = proc.communicate(timeout=120)
+        ignored = th.emu.vehicles[0].stats.ignored.get("setpoint_not_guided", 0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        th.stop()
+    assert proc.returncode == 0, stderr
+    assert ignored > 0  # the vehicle really did drop our targets
+    dec = decisions(out)
+    flagged = [rec for rec in dec if any(iv["rule"] == "no_progress" and iv["vehicle"] == 0
+                                         for iv in rec.get("interventions", []))]
+    assert flagged, "vehicle 1 was never flagged"
+    for rec in flagged:  # pump off and out of the coverage whenever flagged
+        assert rec["rates"][0] == 0.0 and not rec["in_coverage"][0], rec
+        iv = next(iv for iv in rec["interventions"] if iv["rule"] == "no_progress")
+        assert "mode LOITER" in iv["detail"], iv
+    t_flag = flagged[0]["t"]
+    assert any(e.get("kind") == "exclude" and e["vehicle"] == 0 for rec in dec
+               if rec["t"] == t_flag for e in rec.get("events", [])), "not excluded from the CVT"
+    # its pump off on the vehicle itself: nothing sprayed a pump command's round trip (0.25 wall s
+    # on a loaded machine) after the watchdog said so (its event's mission time: ticks may lag).
+    # Emulator time = mission time + the offset its sensors' stamps show (least-delayed reading)
+    s = json.loads((out / "summary.json").read_text())
+    t_said = next(t for t, what in s["vehicles"][0]["events"] if what.startswith("no progress:"))
+    offset = max(float(r["t"]) - float(r["t_received_s"]) for r in readings_rows(out))
+    for row in tracks(emu):
+        if row["sysid"] == "1" and float(row["t_s"]) - offset > t_said + 0.25 * SPEEDUP:
+            assert float(row["spray_fraction"]) == 0.0, (row, t_said, offset)
+    assert all(abs(v - SPEEDUP) < 0.1 * SPEEDUP for v in s["vehicle_speedup"]), s["vehicle_speedup"]
+    for sysid in range(1, 5):  # the emulator's own record: our heartbeats came from 77
+        hb = {m.get_srcSystem() for m in emulator_tlog(tmp_path, sysid)
+              if m.get_type() == "HEARTBEAT" and m.type == 6}  # MAV_TYPE_GCS
+        assert hb == {77}, hb
+
+
+def test_vehicles_at_another_speedup_than_fly_are_caught_and_the_flight_stopped(tmp_path):
+    """The emulator at 10x, `fly --speedup 1`: the vehicles' time_boot_ms runs 10x our clock."""
+    mp = write_mission(tmp_path)
+    port = free_udp_port()
+    th = _world(mp, tmp_path / "emu", port, 10.0)
+    out = tmp_path / "run"
+    try:
+        r = run_planner(fly_command(mp, th, out, port, speedup=1.0), timeout=120)
+        time.sleep(1.0)  # 10 vehicle s: RTL under way or landed
+        after = [(v.armed, v.mode, v.spray_fraction) for v in th.emu.vehicles]
+    finally:
+        th.stop()
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--speedup 1 but vehicle" in lines[0], r.stderr
+    measured = float(lines[0].split("runs at speedup ")[1].split()[0])
+    assert abs(measured - 10.0) < 1.0, lines[0]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stopped_by"] == "speedup_mismatch"
+    for armed, mode, spray in after:  # stopped cleanly: pump off, home or on the ground
+        assert spray == 0.0 and (not armed or mode in (6, 9)), after  # RTL, LAND
