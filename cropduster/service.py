@@ -562,12 +562,12 @@ class Service:
         queue's stamp), a controller period's arrivals together at the latest of them: a tick
         that comes late (a stall) takes its backlog as the input it was, not as late input."""
         groups: dict[int, list[tuple[float, object]]] = {}
-        for arrival, item in self.queue.drain_timed():
-            a = t_s if arrival is None else arrival
+        for arrival, item in self.queue.drain_timed():  # as logged (ms): a replay groups alike
+            a = round(t_s if arrival is None else arrival, 3)
             groups.setdefault(math.floor(a / self.period_s + 1e-9), []).append((a, item))
         for key in sorted(groups):
             g = groups[key]
-            rx = round(max(a for a, _ in g), 3)
+            rx = max(a for a, _ in g)
             self._hold(rx, self._validate(rx, [x for _, x in g]))
 
     def _hold(self, received_s: float, readings: list[Reading]) -> None:

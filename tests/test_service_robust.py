@@ -18,6 +18,7 @@ import pytest
 
 from cropduster.cli import main
 from cropduster.config import load_mission
+from cropduster.errors import LinkError
 from cropduster.ingest import SensorSpec, open_sensors
 from cropduster.rundir import READING_COLUMNS
 from cropduster.sensors import Reading, encode
@@ -264,3 +265,65 @@ def test_vehicles_at_another_speedup_than_fly_are_caught_and_the_flight_stopped(
     assert s["stopped_by"] == "speedup_mismatch"
     for armed, mode, spray in after:  # stopped cleanly: pump off, home or on the ground
         assert spray == 0.0 and (not armed or mode in (6, 9)), after  # RTL, LAND
+
+
+def test_a_forced_autopilot_the_heartbeat_contradicts_is_refused_before_flying(tmp_path):
+    mp = write_mission(tmp_path)
+    port = free_udp_port()
+    th = _world(mp, tmp_path / "emu", port, SPEEDUP)  # ArduCopter flavour
+    out = tmp_path / "run"
+    try:
+        r = run_planner(fly_command(mp, th, out, port, "--autopilot", "px4"), timeout=120)
+        armed = [v.armed for v in th.emu.vehicles]
+    finally:
+        th.stop()
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr  # one line, no MAVSDK chatter
+    assert "--autopilot = 'px4': vehicle tcp:127.0.0.1:" in lines[0], lines[0]
+    assert "says ardupilot in its HEARTBEAT" in lines[0], lines[0]
+    assert not any(armed)
+
+
+class _RefusingLink(FakeLink):
+    """Acknowledges a pump on, refuses every pump off (a backend that does not fit the vehicle)."""
+
+    async def set_spray(self, rate: float) -> None:
+        self.sent.append(rate)
+        if rate == 0.0:
+            raise LinkError(f"vehicle {self.state.system_id}: DO_SET_SERVO 9 1000 refused (result 4)")
+        self.state.spray_rate = rate
+
+
+def test_a_pump_off_refused_at_the_stop_is_logged_and_exits_1(tmp_path, capsys):
+    from cropduster.service_cli import exit_code
+
+    mission = load_mission(write_mission(tmp_path))
+    links = [FakeLink(1), _RefusingLink(2), FakeLink(3), FakeLink(4)]
+
+    async def main() -> Service:
+        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
+                                    out=tmp_path / "run", at_end="land"), links=links)
+        await svc.connect()
+        pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
+        for d in svc.drones:
+            d.ready = True
+            d.set_rate(0.5)
+        await asyncio.sleep(0.05)
+        for p in pumps:
+            p.cancel()
+        await svc.finish()
+        svc.run.summary(svc.summary())
+        svc.run.close()
+        return svc
+
+    svc = asyncio.run(main())
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["pump_off_refused_at_stop"] == [1]
+    assert any("pump off not confirmed" in e for e in s["vehicles"][1]["errors"]), s["vehicles"][1]
+    assert links[1].sent[-1] == "land"  # it still comes down
+    capsys.readouterr()
+    assert exit_code(svc.summary()) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not confirmed by vehicle(s) 2" in err[0], err
+    assert exit_code({**s, "pump_off_refused_at_stop": []}) == 0
