@@ -17,8 +17,15 @@ itself (the acknowledged pump fraction x vehicles.spray_max_rate per tick, empti
 the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
 disarmed at home, when the emulator's crew has refilled it).
 
-Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
-default rtl) for every drone still armed, logs closed, summary.json and the figures written, exit 0.
+Each reading keeps its own arrival time (stamped by the ingest queue on the mission clock), so
+the backlog a stalled planner drains is validated and fed as the input it was, never as late input.
+A drone the link's progress watchdog sees not moving toward its target is treated as a lost link
+(out of the coverage, pump off) and logged as a `no_progress` intervention; the vehicles' own
+clocks (cropduster.vehicle_clock) are compared with --speedup and a mismatch stops the flight.
+
+Stop (SIGINT/SIGTERM, also while connecting; --duration reached; a speedup mismatch): every pump
+off, then RTL or LAND (`run.at_end`, default rtl) for every drone still armed, logs closed,
+summary.json and the figures written, exit 0 (2 for the mismatch, 1 for a pump-off not confirmed).
 """
 
 from __future__ import annotations

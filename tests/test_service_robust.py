@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from cropduster.cli import main
@@ -327,3 +328,27 @@ def test_a_pump_off_refused_at_the_stop_is_logged_and_exits_1(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not confirmed by vehicle(s) 2" in err[0], err
     assert exit_code({**s, "pump_off_refused_at_stop": []}) == 0
+
+
+def test_boot_time_of_real_mavlink_frames_and_the_clock_rate_through_late_frames():
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    from cropduster.vehicle_clock import ClockCheck, boot_ms
+
+    for v1 in (False, True):
+        m = mav2.MAVLink(None, srcSystem=3, srcComponent=1)
+        m.WIRE_PROTOCOL_VERSION = "1.0" if v1 else "2.0"
+        frame = m.global_position_int_encode(123456, 1, 2, 3, 4, 0, 0, 0, 0).pack(m)
+        assert boot_ms(frame) == 123456
+        small = m.global_position_int_encode(7, 0, 0, 0, 0, 0, 0, 0, 0).pack(m)  # v2 trims zeros
+        assert boot_ms(small) == 7
+        assert boot_ms(m.heartbeat_encode(6, 8, 0, 0, 4, 3).pack(m)) is None
+    # a vehicle at 10x, frames every 0.02 s wall, one in three delayed by up to 0.15 s
+    rng = np.random.default_rng(1)
+    for expected, flagged in ((10.0, False), (1.0, True), (25.0, True), (8.0, False)):
+        c = ClockCheck(expected)
+        for k in range(200):  # 4 wall s: enough for a verdict at any of these speedups
+            w = 0.02 * k
+            c.sample(w + (rng.uniform(0, 0.15) if k % 3 == 0 else 0.0), 100.0 + 10.0 * w)
+        assert c.rate() == pytest.approx(10.0, rel=0.02)
+        assert (c.mismatch() is not None) == flagged, (expected, c.rate())
