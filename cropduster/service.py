@@ -405,6 +405,8 @@ class Service:
         self._mavsdk_log = fh
 
         def close() -> None:
+            with contextlib.suppress(Exception):
+                mavsdk_logging.log_unsubscribe()
             with lock:
                 fh.close()
 
