@@ -184,6 +184,14 @@ class Drone:
     def busy(self) -> bool:
         return self.action is not None and not self.action.done()
 
+    @property
+    def stuck(self) -> bool:
+        """Flying on our targets (not landed, not in a take-off, RTL or LAND of ours) and the
+        link's progress watchdog says it is not moving toward them. The watchdog's verdict is
+        only its own while the link flies: a drone that landed is not stuck."""
+        return self.ready and self.link.flying and not self.busy \
+            and not self.link.state.progress_ok
+
     def start(self, coro, what: str) -> None:
         if self.busy:
             self.action.cancel()
@@ -269,7 +277,7 @@ class Drone:
             if not self.link.link_ok and (self.want_rate > 0 or self._unsure):
                 self.link.event("link quiet: pump off")
                 self.set_rate(0.0)
-            elif not self.link.state.progress_ok and self.want_rate > 0:
+            elif self.stuck and self.want_rate > 0:
                 self.link.event("no progress toward the target: pump off")
                 self.set_rate(0.0)
             elif gate is not None and self.want_rate > 0 and (why := gate(self)):
@@ -520,7 +528,7 @@ class Service:
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            ok = d.link.link_ok and d.link.state.progress_ok and not self.spray_gate(d)  # as the
+            ok = d.link.link_ok and not d.stuck and not self.spray_gate(d)  # as the
             # watchdog's verdicts between ticks
             d.set_rate(rate if ok else 0.0)
 
@@ -530,7 +538,7 @@ class Service:
         link: no telemetry time in the observations) and its pump is off."""
         out = []
         for d in self.drones:
-            if d.ready and not d.link.state.progress_ok:
+            if d.stuck:
                 why = next((w for _, w in reversed(d.link.events) if w.startswith("no progress:")),
                            "no progress")
                 out.append({"rule": "no_progress", "vehicle": d.index,
