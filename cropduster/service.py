@@ -74,6 +74,20 @@ def _arrival(item: tuple[float, Reading]) -> float:
     return item[0]
 
 
+def _heartbeat_autopilot_field(frame: bytes) -> int | None:
+    """MAV_AUTOPILOT of an autopilot's HEARTBEAT frame (MAVLink 1 or 2), None for any other
+    frame or a GCS's (MAV_AUTOPILOT_INVALID 8, MAV_TYPE_GCS 6)."""
+    if len(frame) >= 10 and frame[0] == 0xFD and frame[7:10] == b"\0\0\0":
+        payload = frame[10:10 + frame[1]]
+    elif len(frame) >= 6 and frame[0] == 0xFE and frame[5] == 0:
+        payload = frame[6:6 + frame[1]]
+    else:
+        return None
+    payload = payload.ljust(9, b"\0")  # custom_mode u32, type, autopilot, base_mode, ...
+    mav_type, autopilot = payload[4], payload[5]
+    return None if mav_type == 6 or autopilot == 8 else autopilot
+
+
 @dataclass(frozen=True)
 class ServiceConfig:
     """One run of the service. Durations in mission seconds unless named wall."""
@@ -377,19 +391,48 @@ class Service:
                 listeners.append(c.frame)
 
     async def _open(self, conn: str) -> VehicleLink:
-        """One vehicle: its HEARTBEAT read first (the ArduPilot link reads any autopilot's), then
-        the backend it names (3 ArduPilot, 12 PX4). A forced --autopilot that the HEARTBEAT
-        contradicts is refused (ConfigError); one the HEARTBEAT does not name is obeyed."""
-        link = await open_vehicle(self.link_config(conn, "ardupilot"))
-        said, forced = link.state.autopilot, self.cfg.autopilot
+        """One vehicle on the backend its HEARTBEAT names (3 ArduPilot, 12 PX4), or the forced
+        --autopilot; a forced one that the HEARTBEAT contradicts is refused (ConfigError), one
+        the HEARTBEAT does not name is obeyed. A forced px4 is connected at once (no probe
+        link first: its heartbeats stopping would look like a lost GCS) and its HEARTBEAT read
+        from the frames."""
+        forced = self.cfg.autopilot
+        if forced == "px4":
+            self._quiet_mavsdk()
+            link = await open_vehicle(self.link_config(conn, "px4"))
+            said = await self._heartbeat_autopilot(link)
+        else:
+            link = await open_vehicle(self.link_config(conn, "ardupilot"))
+            said = link.state.autopilot
         if forced != "auto" and said in ("ardupilot", "px4") and said != forced:
             await link.close()
             raise ConfigError("--autopilot", forced, f"vehicle {conn} says {said} in its HEARTBEAT")
-        if (said if forced == "auto" else forced) != "px4":
+        if forced == "px4" or said != "px4":
             return link
-        await link.close()
+        await link.close()  # auto: the PX4 backend for a PX4 HEARTBEAT
         self._quiet_mavsdk()
         return await open_vehicle(self.link_config(conn, "px4"))
+
+    async def _heartbeat_autopilot(self, link: VehicleLink) -> str:
+        """The autopilot a connected link's vehicle names in its next HEARTBEAT, from the raw
+        frames ("" if none within the connect timeout or the backend has no frames)."""
+        listeners = getattr(link, "frame_listeners", None)
+        if listeners is None:
+            return ""
+        got: asyncio.Future = asyncio.get_running_loop().create_future()
+
+        def listen(frame: bytes) -> None:
+            kind = _heartbeat_autopilot_field(frame)
+            if kind is not None and not got.done():
+                got.set_result({3: "ardupilot", 12: "px4"}.get(kind, f"autopilot-{kind}"))
+
+        listeners.append(listen)
+        try:
+            return await asyncio.wait_for(got, self.cfg.connect_timeout_s / self.cfg.speedup)
+        except TimeoutError:
+            return ""
+        finally:
+            listeners.remove(listen)
 
     def _quiet_mavsdk(self) -> None:
         """MAVSDK's own log (debug lines by the hundred) to mavsdk.log in the run directory, not
