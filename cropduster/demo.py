@@ -267,4 +267,6 @@ def run(args: argparse.Namespace) -> int:
                          wall_s=time.monotonic() - t0, errors=errors,
                          link_timeout_s=float(mission.vehicles.link_timeout_s),
                          start_s=float(mission.control.start_s), out=out), flush=True)
-    return 0
+    from cropduster.service_cli import exit_code
+
+    return exit_code(s)  # as fly's: a speedup mismatch or an unconfirmed pump-off is not 0

@@ -816,9 +816,11 @@ class Service:
         if "snapshots.png" in outs and frames:
             pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
             plots.plot_snapshots(pick, extent, self.run.out / "snapshots.png",
-                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2))
+                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
+                                 field=m.field.polygon, no_spray=tuple(m.field.no_spray))
         if "field.gif" in outs and frames:
-            plots.animate_field(frames, extent, self.run.out / "field.gif")
+            plots.animate_field(frames, extent, self.run.out / "field.gif",
+                                field=m.field.polygon, no_spray=tuple(m.field.no_spray))
 
     def _gridded_frames(self) -> list[tuple]:
         """The planner's density at the recorded frames, on the mission's grid (nearest point:
