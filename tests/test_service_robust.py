@@ -258,7 +258,7 @@ def test_vehicles_at_another_speedup_than_fly_are_caught_and_the_flight_stopped(
     finally:
         th.stop()
     assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
+    lines = [ln for ln in r.stderr.strip().splitlines() if "error" in ln]  # not the warnings
     assert len(lines) == 1 and "--speedup 1 but vehicle" in lines[0], r.stderr
     measured = float(lines[0].split("runs at speedup ")[1].split()[0])
     assert abs(measured - 10.0) < 1.0, lines[0]
