@@ -3,6 +3,8 @@ Hypothesis profiles for the fuzz tests (bounded and derandomised in CI, ``--fuzz
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
@@ -39,3 +41,15 @@ def _strict_floats():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def demo_plan(tmp_path_factory) -> Path:
+    """`cropduster plan missions/demo-field.toml` in every format, once for the session: the files
+    test_missionfiles reads and test_missionfiles_flight uploads and flies (one closed loop, not two)."""
+    from cropduster.cli import main
+
+    out = tmp_path_factory.mktemp("demo-plan")
+    assert main(["plan", str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"),
+                 "--out", str(out)]) == 0
+    return out

@@ -28,16 +28,60 @@ def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
     return th
 
 
-def read_tlog(path: Path) -> list:
-    """Every message of a .tlog, read back by pymavlink (``msg._timestamp`` in seconds)."""
+def read_tlog(path: Path, types: tuple[str, ...] | None = None) -> list:
+    """Every message of a .tlog, read back by pymavlink (``msg._timestamp`` in seconds); with
+    ``types``, only the messages of those types (the same messages, in order)."""
+    if types is not None:
+        got = _read_tlog_of_types(Path(path), frozenset(types))
+        if got is not None:
+            return got
     conn = connect(str(path))
     out = []
     while True:
         m = conn.recv_match()
         if m is None:
             return out
-        if m.get_type() != "BAD_DATA":
+        if m.get_type() != "BAD_DATA" and (types is None or m.get_type() in types):
             out.append(m)
+
+
+def _read_tlog_of_types(path: Path, types: frozenset[str]) -> list | None:
+    """read_tlog's messages of ``types`` by walking the .tlog's records (8-byte big-endian
+    microseconds, then one MAVLink frame) and decoding, with pymavlink and its CRC check, only the
+    frames of those message ids: a flight's tlog holds tens of thousands of frames and decoding
+    them all is most of the time a test spends reading it. None when a record is not a frame
+    (the caller then reads the whole file through pymavlink's own parser)."""
+    from cropduster.link.codec import mavlink as M
+
+    ids = {mid for mid, cls in M.mavlink_map.items() if cls.msgname in types}
+    data = path.read_bytes()
+    mav = M.MAVLink(None)
+    out, k, n = [], 0, len(data)
+    while k + 8 < n:
+        magic = data[k + 8]
+        if magic == M.PROTOCOL_MARKER_V2:
+            if k + 18 > n:
+                break
+            size = 12 + data[k + 9] + (M.MAVLINK_SIGNATURE_BLOCK_LEN if data[k + 10] & 1 else 0)
+            mid = int.from_bytes(data[k + 15:k + 18], "little")
+        elif magic == M.PROTOCOL_MARKER_V1:
+            if k + 14 > n:
+                break
+            size, mid = 8 + data[k + 9], data[k + 13]
+        else:
+            return None
+        if k + 8 + size > n:
+            break  # a torn last record (a killed writer): pymavlink's parser drops it too
+        if mid in ids:
+            try:
+                m = mav.decode(bytearray(data[k + 8:k + 8 + size]))
+            except M.MAVError:
+                m = None  # pymavlink's parser makes it BAD_DATA, which read_tlog leaves out
+            if m is not None:
+                m._timestamp = int.from_bytes(data[k:k + 8], "big") * 1e-6
+                out.append(m)
+        k += 8 + size
+    return out
 
 
 def emulator_tlog(tmp_path: Path, sysid: int = 1) -> list:

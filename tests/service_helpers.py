@@ -173,8 +173,8 @@ def tracks(log_dir: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-def planner_tlogs(out: Path) -> dict[int, list]:
-    return {int(p.stem.split("-")[1]): read_tlog(p) for p in sorted(out.glob("vehicle-*.tlog"))}
+def planner_tlogs(out: Path, types: tuple[str, ...] | None = None) -> dict[int, list]:
+    return {int(p.stem.split("-")[1]): read_tlog(p, types) for p in sorted(out.glob("vehicle-*.tlog"))}
 
 
 def local_xy(lat_e7: int, lon_e7: int) -> tuple[float, float]:

@@ -6,7 +6,6 @@ uncontrolled run; the measured numbers are printed (pytest -s) and collected in 
 
 from __future__ import annotations
 
-from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +23,18 @@ EX2 = MISSIONS / "paper-example-2.toml"
 QUIET = dict(frames=0, snapshot_times=())
 
 
-@cache
+_RUNS: dict[tuple[str, bool], SimResult] = {}
+
+
 def run(path: Path, *sets: str, control: bool = True) -> SimResult:
-    """One run of a shipped mission with overrides (memoized across the tests of this file)."""
-    return simulate(load_mission(path, overrides=sets), SimOptions(control=control, **QUIET))
+    """One run of a shipped mission with overrides, memoized across the tests of this file by
+    the mission it makes (its TOML text): an override that restates the file's own value, like
+    the alpha sweep's alpha = 0.7 on Example I, reuses the run without it."""
+    mission = load_mission(path, overrides=sets)
+    key = (mission.to_toml(), control)
+    if key not in _RUNS:
+        _RUNS[key] = simulate(mission, SimOptions(control=control, **QUIET))
+    return _RUNS[key]
 
 
 def rises_after_peak(r: SimResult) -> float:

@@ -24,19 +24,19 @@ DATA = Path(__file__).resolve().parent / "data"
 
 
 @pytest.fixture(scope="module")
-def cvt(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("cvt")
-    assert main(["plan", str(DEMO), "--out", str(out)]) == 0
-    return out
+def cvt(demo_plan) -> Path:
+    return demo_plan  # conftest: the demo field's CVT plan, every format
 
 
 @pytest.fixture(scope="module")
 def lawnmower(tmp_path_factory, cvt) -> Path:
-    """The lawnmower at the CVT plan's pesticide (team total)."""
+    """The lawnmower at the CVT plan's pesticide (team total). The lawnmower flies its lanes open
+    loop, so the demo's control.estimator = "model" changes nothing in its files (checked: every
+    file byte-identical with "readings") but costs ~30 s over the plan's closed-loop tries."""
     total = json.loads((cvt / "plan-summary.json").read_text())["pesticide_total"]
     out = tmp_path_factory.mktemp("lawnmower")
     assert main(["plan", str(DEMO), "--out", str(out), "--pattern", "lawnmower",
-                 "--total", repr(total)]) == 0
+                 "--total", repr(total), "--set", "control.estimator='readings'"]) == 0
     return out
 
 
@@ -240,7 +240,23 @@ def test_simplification_keeps_every_spray_change(cvt: Path) -> None:
         assert (p.parent / f"drone-{d['drone']}.kml").read_text().count("<Placemark") >= n_segments
 
 
-def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
+def _keeping_the_plan(monkeypatch) -> list:
+    """Make `cropduster plan` keep the Plan it writes (the list it returns gets it): a test that
+    checks the plan object as well as the files reads the very plan the files came from instead
+    of simulating the same closed loop a second time."""
+    from cropduster.missionfiles import planning
+
+    kept, real = [], planning.plan_mission
+
+    def keeping(*args, **kw):
+        kept.append(real(*args, **kw))
+        return kept[-1]
+
+    monkeypatch.setattr(planning, "plan_mission", keeping)
+    return kept
+
+
+def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     s = _summary(cvt)
     mission = load_mission(DEMO)
     assert len(s["drones"]) == 4 and all(d["sorties"] == 1 for d in s["drones"])
@@ -251,6 +267,7 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
     # a 3-unit tank: each drone's pesticide is carried in ceil(pesticide / 3) sorties, each
     # sortie a complete mission (takeoff ... RTL) releasing no more than the tank
     out = tmp_path / "sorties"
+    kept = _keeping_the_plan(monkeypatch)
     assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
                  "--set", "plan.tank=3.0"]) == 0
     t = _summary(out)
@@ -265,10 +282,9 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path) -> None:
             assert m.items[-1].command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
             assert "sortie" in name
     # the pesticide the files themselves command (PWM x time between waypoints, by the plan's
-    # own schedule) is what the summary says: re-derived from the plan object
-    from cropduster.missionfiles.planning import plan_mission
-
-    plan = plan_mission(load_mission(DEMO, ["plan.tank=3.0"]))
+    # own schedule) is what the summary says: re-derived from the plan object they came from
+    (plan,) = kept
+    assert plan.mission.plan.tank == 3.0
     for fl in plan.flights:
         for srt in fl.sorties:
             used = np.sum(srt.level / plan.levels * cap * np.diff(srt.t_s) / dt * mission.model.dt)
@@ -281,7 +297,8 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     reduction 78.3 % vs 78.9 %: tolerances 8 % and 2 points."""
     s = _summary(cvt)
     out = tmp_path / "sim"
-    assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline"]) == 0
+    assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline",  # no figures: the
+                 "--set", 'run.outputs=["summary.json"]']) == 0  # numbers are all it reads
     sim = json.loads((out / "summary.json").read_text())
     pred = s["predicted"]
     assert pred["amount_final"] == pytest.approx(sim["amount_final"], rel=0.08)
@@ -343,15 +360,16 @@ def _survey(path: Path, until_s: float) -> Path:
     return path
 
 
-def test_plan_from_readings(tmp_path: Path, capsys) -> None:
+def test_plan_from_readings(tmp_path: Path, capsys, monkeypatch) -> None:
     """A 40 s survey (the demo's control.start_s) assimilated by the estimator: its sources sit
     at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
     brings the pest down almost as far as the plan from the known sources (measured 71.8 % vs
     78.3 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
-    from cropduster.missionfiles.planning import plan_mission, predict
+    from cropduster.missionfiles.planning import predict
 
     survey = _survey(tmp_path / "survey.csv", 40.0)
     out = tmp_path / "surveyed"
+    kept = _keeping_the_plan(monkeypatch)
     assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
                  "--from-readings", str(survey)]) == 0
     fc = _summary(out)["forecast"]
@@ -364,7 +382,9 @@ def test_plan_from_readings(tmp_path: Path, capsys) -> None:
 
     truth = load_mission(DEMO)
     derived, _ = surveyed_mission(truth, read_readings(survey))
-    plan = plan_mission(derived)
+    (plan,) = kept  # the plan the files came from, made on the derived mission
+    assert [(x.rate_text, x.path_model.tolist()) for x in plan.mission.sources] == [
+        (x.rate_text, x.path_model.tolist()) for x in derived.sources]
     plan.mission = truth  # the same flights, on the real infestation
     assert predict(plan)["reduction"] > 0.6
     bad = tmp_path / "bad.csv"

@@ -40,13 +40,11 @@ class MissionClockWorld(World):
 
 
 @pytest.fixture(scope="module")
-def planned(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("plan")
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan,wpl"]) == 0
-    return out
+def planned(demo_plan) -> Path:
+    return demo_plan  # conftest: the demo field's CVT plan (.plan and .waypoints among its formats)
 
 
-def test_upload_download_equal(planned: Path, capsys) -> None:
+def test_upload_download_equal(planned: Path, tmp_path: Path, capsys) -> None:
     mission = load_mission(DEMO)
     cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0,
                                                       params=spray_drone()))
@@ -75,7 +73,7 @@ def test_upload_download_equal(planned: Path, capsys) -> None:
             assert [it.command for it in stored[1:]] == [it.command for it in m.items]
         # a plan made for bare ArduCopter's 1100-1900 us pump range on this 1000-2000 us drone
         # would spray 10 % when it means off: refused before anything is sent, naming the item
-        other = planned.parent / "other-range"
+        other = tmp_path / "other-range"
         assert main(["plan", str(DEMO), "--out", str(other), "--format", "plan",
                      "--set", "run.t_end_s=120", "--set", "plan.pwm_off=1100",
                      "--set", "plan.pwm_full=1900", "--set", "plan.pwm_step=40"]) == 0

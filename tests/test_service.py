@@ -25,6 +25,8 @@ from tests.service_helpers import (
     write_mission,
 )
 
+SETPOINTS = ("SET_POSITION_TARGET_GLOBAL_INT",)  # what setpoints_from_tlog reads
+
 
 def uncontrolled_amount(mission_path, t_s: float) -> float:
     """The same world stepped without any spray to truth time t_s (linear between steps)."""
@@ -73,7 +75,7 @@ def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
     mission = load_mission(mp)
     inside = field.buffer(1e-6)
     # every setpoint the planner sent and every one the emulator received is inside the fence
-    for sysid, msgs in planner_tlogs(tmp_path / "run").items():
+    for sysid, msgs in planner_tlogs(tmp_path / "run", SETPOINTS).items():
         sp = setpoints_from_tlog(msgs)
         assert len(sp) > 50, (sysid, len(sp))
         assert all(inside.contains(Point(x, y)) for x, y in sp), sysid
@@ -81,7 +83,7 @@ def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
     assert len(emu_tlogs) >= 4
     received = 0
     for p in emu_tlogs:
-        sp = setpoints_from_tlog(read_tlog(p))
+        sp = setpoints_from_tlog(read_tlog(p, SETPOINTS))
         received += len(sp)
         assert all(inside.contains(Point(x, y)) for x, y in sp), p.name
     assert received > 200
@@ -223,7 +225,7 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     # the emulator received; one home for a refill at the end stays landed), and all landed
     got, landers = 0, set()
     for p in sorted(emu_log.glob("v*-c*.tlog")):
-        msgs = read_tlog(p)
+        msgs = read_tlog(p, ("SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "COMMAND_INT"))
         got += sum(1 for m in msgs if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
         cmds = [m for m in msgs if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
         pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_ACTUATOR]
@@ -289,7 +291,7 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     # MAVProxy saw every drone: heartbeats (LAND in the last ones) and its own positions
     logs = list(mav_dir.rglob("*.tlog"))
     assert logs, list(mav_dir.rglob("*"))
-    msgs = [m for p in logs for m in read_tlog(p)]
+    msgs = [m for p in logs for m in read_tlog(p, ("HEARTBEAT", "GLOBAL_POSITION_INT"))]
     beats = {}
     for m in msgs:
         if m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS:
@@ -325,7 +327,7 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     # confirmed in the HEARTBEATs MAVProxy saw, and all landed
     landers = set()
     for p in sorted(emu_log.glob("v*-c*.tlog")):
-        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
+        cmds = read_tlog(p, ("COMMAND_LONG",))
         land = [k for k, m in enumerate(cmds)
                 if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 9]
         pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]

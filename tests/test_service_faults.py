@@ -149,7 +149,7 @@ def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off
     assert dec[-1]["t"] == pytest.approx(s["t_end_s"])
     # in what each vehicle received, the last pump command (off) comes before the RTL
     for p in sorted(emu_log.glob("v*-c*.tlog")):
-        cmds = [m for m in read_tlog(p) if m.get_type() == "COMMAND_LONG"]
+        cmds = read_tlog(p, ("COMMAND_LONG",))
         rtl = [j for j, m in enumerate(cmds)
                if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
         pump = [j for j, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
