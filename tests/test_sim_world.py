@@ -46,31 +46,16 @@ def fly(mission, spray: bool, tmp_path=None, sensors_out=None):
         th.stop()
 
 
-def test_spraying_over_the_source_lowers_the_truth(mission, tmp_path):
-    sprayed = fly(mission, True, tmp_path)
-    control = fly(mission, False)
-    a, b = sprayed.amount_at(T_CHECK), control.amount_at(T_CHECK)
-    removed = sprayed.stats.removed[1]
-    assert removed > 0 and control.stats.removed == {}
-    assert a < b - 0.2 * removed, (a, b, removed)
-    # the same truth before any spraying: both runs agree at t = 2 s (before takeoff finished)
-    assert sprayed.amount_at(2.0) == pytest.approx(control.amount_at(2.0), rel=1e-9)
-    # logs: sprays at the drone's position (on the hotspot), truth snapshots, readings
-    rows = (tmp_path / "sprays.csv").read_text().splitlines()
-    assert rows[0].startswith("t_s,sysid,x_m,y_m")
-    x, y = (float(v) for v in rows[-1].split(",")[2:4])
-    assert abs(x - 150.0) < 1.0 and abs(y - 40.0) < 1.0
-    truth = np.load(tmp_path / "truth.npz")
-    assert truth["values"].shape[1:] == (23, 31)
-    assert (tmp_path / "readings.jsonl").stat().st_size > 0
-
-
-def test_readings_arrive_as_json_datagrams(mission):
+@pytest.fixture(scope="module")
+def unsprayed(mission):
+    """One flight without spraying, its readings to a UDP listener: the control run of the spray
+    test and the readings test's flight (readings sent out do not touch the truth). Returns the
+    world and the datagrams received."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(0.5)
-    got, raw = [], []
+    raw = []
     stop = threading.Event()
 
     def listen() -> None:  # read while the emulator runs (a socket buffer holds ~300 datagrams)
@@ -89,6 +74,30 @@ def test_readings_arrive_as_json_datagrams(mission):
         stop.set()
         th.join()
         rx.close()
+    return world, raw
+
+
+def test_spraying_over_the_source_lowers_the_truth(mission, unsprayed, tmp_path):
+    sprayed = fly(mission, True, tmp_path)
+    control = unsprayed[0]
+    a, b = sprayed.amount_at(T_CHECK), control.amount_at(T_CHECK)
+    removed = sprayed.stats.removed[1]
+    assert removed > 0 and control.stats.removed == {}
+    assert a < b - 0.2 * removed, (a, b, removed)
+    # the same truth before any spraying: both runs agree at t = 2 s (before takeoff finished)
+    assert sprayed.amount_at(2.0) == pytest.approx(control.amount_at(2.0), rel=1e-9)
+    # logs: sprays at the drone's position (on the hotspot), truth snapshots, readings
+    rows = (tmp_path / "sprays.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,sysid,x_m,y_m")
+    x, y = (float(v) for v in rows[-1].split(",")[2:4])
+    assert abs(x - 150.0) < 1.0 and abs(y - 40.0) < 1.0
+    truth = np.load(tmp_path / "truth.npz")
+    assert truth["values"].shape[1:] == (23, 31)
+    assert (tmp_path / "readings.jsonl").stat().st_size > 0
+
+
+def test_readings_arrive_as_json_datagrams(mission, unsprayed):
+    world, raw = unsprayed
     got = [decode(d) for d in raw]
     n = len(mission.sensors.positions_m)
     ground = [r for r in got if isinstance(r.sensor, int)]
