@@ -130,13 +130,17 @@ def _compile_soe_update(parallel: bool):
 
     kernel.__name__ = kernel.__qualname__ = "soe_update_parallel" if parallel else "soe_update_serial"
     # reassociation lets LLVM vectorise the sum over exponentials (order-only change, no NaN tricks)
-    return njit(parallel=parallel, cache=True, fastmath={"reassoc", "contract"})(kernel)
+    return njit(parallel=parallel, cache=True, nogil=True, fastmath={"reassoc", "contract"})(kernel)
 
 
-# Threads pay off only on large grids; on small ones waking the pool costs more than the work.
+# Threads pay off only when the serial pass is long against a thread wake-up. On a busy machine
+# (the planner beside the emulator) that wake-up waits for a time slice: measured on 2 cores at
+# load 3-4, 129^2 nodes x 40 exponentials took 0.23 ms serial and 6-8 ms parallel, 513^2 took
+# 6.6-7.2 ms serial and 12-19 ms parallel. Quiet, parallel wins from about 257^2 (0.8 ms vs 1.4).
+# So threads only from 1024^2 nodes, where one serial pass is ~30 ms.
 _soe_update_parallel = _compile_soe_update(True)
 _soe_update_serial = _compile_soe_update(False)
-_PARALLEL_MIN_NODES = 16_384
+_PARALLEL_MIN_NODES = 1 << 20
 
 
 @register_history
@@ -160,6 +164,9 @@ class FastL1History:
         size = int(np.prod(shape))
         self._h = np.zeros((size, len(s)))  # node-major: one node's exponentials are adjacent
         self._sum = np.zeros(size)
+        self._kernel = _soe_update_parallel if size >= _PARALLEL_MIN_NODES else _soe_update_serial
+        # compiled (or loaded from numba's cache) now, not at the first step of a live run
+        self._kernel(self._h[:1], decay, self._gain, self._weights, np.zeros(1), np.zeros(1))
         self._count = 0
         self._warned = False
 
@@ -176,8 +183,8 @@ class FastL1History:
                 "(pass a larger horizon)",
                 stacklevel=3,
             )
-        kernel = _soe_update_parallel if self._sum.size >= _PARALLEL_MIN_NODES else _soe_update_serial
-        kernel(self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum)
+        self._kernel(self._h, self._decay, self._gain, self._weights,
+                     np.ascontiguousarray(d).ravel(), self._sum)
 
     @property
     def nbytes(self) -> int:
