@@ -243,7 +243,8 @@ class Controller:
         self.refill_s = float(veh.refill_s)
         self.radius_model = spray_radius_model(mission)
         self.max_rate = float(veh.spray_max_rate)
-        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m))
+        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m),
+                         float(veh.spray_overhang_m))
         dose = (DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
                 if ctl.max_dose is not None else None)
         self.safety = SafetyLayer(
@@ -261,6 +262,7 @@ class Controller:
         self.phase = [Phase.FLYING] * n
         self.landed_at = np.full(n, math.nan)
         self._link = np.ones(n, dtype=bool)
+        self._joined = np.zeros(n, dtype=bool)  # its link has been up once (before: not lost)
         self._members = np.ones(n, dtype=bool)
         self._start = float(ctl.start_s) / self.ts  # model time
         self._next_goal = self._start
@@ -296,7 +298,7 @@ class Controller:
         events: list[Event] = []
         link = self.safety.link_ok(t_s, obs)
         for i in range(self.n):
-            if self._link[i] and not link[i]:
+            if self._link[i] and not link[i] and self._joined[i]:
                 events.append(Event(EventKind.PUMP_OFF, i, "link lost"))
             elif link[i] and not self._link[i] and self.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
@@ -317,11 +319,14 @@ class Controller:
                 self.phase[i] = Phase.FLYING
                 self._restart(i, obs)
         self._link = link
+        was_joined, self._joined = self._joined, self._joined | link
         flying = np.array([p is Phase.FLYING for p in self.phase])
         members = flying & link
         for i in np.flatnonzero(members != self._members):
             kind = EventKind.INCLUDE if members[i] else EventKind.EXCLUDE
-            why = "link lost" if not link[i] else ("rejoins" if members[i] else self.phase[i].value)
+            why = (("link lost" if was_joined[i] else "not yet joined") if not link[i]
+                   else ("rejoins" if was_joined[i] else "joins") if members[i]
+                   else self.phase[i].value)
             events.append(Event(kind, int(i), why))
         self._members = members
         return events

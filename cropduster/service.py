@@ -17,8 +17,15 @@ itself (the acknowledged pump fraction x vehicles.spray_max_rate per tick, empti
 the vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
 disarmed at home, when the emulator's crew has refilled it).
 
-Stop (SIGINT/SIGTERM, --duration reached): every pump off, then RTL or LAND (`run.at_end`,
-default rtl) for every drone still armed, logs closed, summary.json and the figures written, exit 0.
+Each reading keeps its own arrival time (stamped by the ingest queue on the mission clock), so
+the backlog a stalled planner drains is validated and fed as the input it was, never as late input.
+A drone the link's progress watchdog sees not moving toward its target is treated as a lost link
+(out of the coverage, pump off) and logged as a `no_progress` intervention; the vehicles' own
+clocks (cropduster.vehicle_clock) are compared with --speedup and a mismatch stops the flight.
+
+Stop (SIGINT/SIGTERM, also while connecting; --duration reached; a speedup mismatch): every pump
+off, then RTL or LAND (`run.at_end`, default rtl) for every drone still armed, logs closed,
+summary.json and the figures written, exit 0 (2 for the mismatch, 1 for a pump-off not confirmed).
 """
 
 from __future__ import annotations
@@ -30,7 +37,9 @@ import logging
 import math
 import signal
 import sys
+import threading
 import time
+from asyncio import CancelledError
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,9 +52,11 @@ from cropduster.config import Mission
 from cropduster.control import Controller
 from cropduster.errors import ConfigError, LinkError
 from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
-from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, open_vehicle
+from cropduster.link.connect import open_vehicle
+from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink
 from cropduster.rundir import RunDirectory, decision_record
 from cropduster.sensors import Reading, ReadingValidator
+from cropduster.vehicle_clock import ClockCheck
 
 __all__ = ["ServiceConfig", "MissionClock", "Drone", "Service", "fly", "estimate_summary"]
 
@@ -63,6 +74,20 @@ def _arrival(item: tuple[float, Reading]) -> float:
     return item[0]
 
 
+def _heartbeat_autopilot_field(frame: bytes) -> int | None:
+    """MAV_AUTOPILOT of an autopilot's HEARTBEAT frame (MAVLink 1 or 2), None for any other
+    frame or a GCS's (MAV_AUTOPILOT_INVALID 8, MAV_TYPE_GCS 6)."""
+    if len(frame) >= 10 and frame[0] == 0xFD and frame[7:10] == b"\0\0\0":
+        payload = frame[10:10 + frame[1]]
+    elif len(frame) >= 6 and frame[0] == 0xFE and frame[5] == 0:
+        payload = frame[6:6 + frame[1]]
+    else:
+        return None
+    payload = payload.ljust(9, b"\0")  # custom_mode u32, type, autopilot, base_mode, ...
+    mav_type, autopilot = payload[4], payload[5]
+    return None if mav_type == 6 or autopilot == 8 else autopilot
+
+
 @dataclass(frozen=True)
 class ServiceConfig:
     """One run of the service. Durations in mission seconds unless named wall."""
@@ -74,8 +99,9 @@ class ServiceConfig:
     duration_s: float | None = None  # default run.t_end_s
     speedup: float = 1.0
     signing_key: bytes | None = None
-    autopilot: str = "auto"
+    autopilot: str = "auto"  # forced backend; refused if a vehicle's HEARTBEAT says otherwise
     gcs_out: str | None = None
+    gcs_sysid: int = 255  # our heartbeat's system id: the vehicles' SYSID_MYGCS / MAV_GCS_SYSID
     queue_size: int = 100_000
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0
@@ -100,6 +126,22 @@ class ServiceConfig:
             object.__setattr__(self, "at_end", str(self.mission.run.at_end))
         if self.at_end not in ("rtl", "land"):
             raise ConfigError("run.at_end", self.at_end, "must be 'rtl' or 'land'")
+        if not (isinstance(self.gcs_sysid, int) and 1 <= self.gcs_sysid <= 255):
+            raise ConfigError("--gcs-sysid", self.gcs_sysid, "must be an integer in 1..255")
+
+    def check_spellings(self) -> None:
+        """Every --vehicle and --gcs-out connection string parses (ConfigError naming the first
+        that does not): checked before anything is connected."""
+        from cropduster.link.transport import parse_connection
+
+        for opt, conns in (("--vehicle", self.vehicles), ("--gcs-out", (self.gcs_out,))):
+            for conn in conns:
+                if conn is None:
+                    continue
+                try:
+                    parse_connection(conn)
+                except ValueError as exc:
+                    raise ConfigError(opt, conn, str(exc).split(": ", 1)[-1]) from None
 
 
 class MissionClock:
@@ -156,6 +198,14 @@ class Drone:
     @property
     def busy(self) -> bool:
         return self.action is not None and not self.action.done()
+
+    @property
+    def stuck(self) -> bool:
+        """Flying on our targets (not landed, not in a take-off, RTL or LAND of ours) and the
+        link's progress watchdog says it is not moving toward them. The watchdog's verdict is
+        only its own while the link flies: a drone that landed is not stuck."""
+        return self.ready and self.link.flying and not self.busy \
+            and not self.link.state.progress_ok
 
     def start(self, coro, what: str) -> None:
         if self.busy:
@@ -231,14 +281,19 @@ class Drone:
     async def watchdog(self, period_wall_s: float, gate: Callable[[Drone], str] | None = None) -> None:
         """Between the controller's ticks: pump off as soon as the link goes quiet for
         vehicles.link_timeout_s, or the spray gate (`gate`: why this drone may not spray where it
-        is or soon will be, "" if it may) forbids it. A tick can come late on a busy machine or
-        at a high speedup; its own safety layer says the same when it comes."""
+        is or soon will be, "" if it may) forbids it, or the link's progress watchdog says it is not
+        moving toward its target (ignored: outside an enabled fence, or not in GUIDED). A tick
+        can come late on a busy machine or at a high speedup; its own safety layer says the same
+        when it comes."""
         while True:
             await asyncio.sleep(period_wall_s)
             if not self.ready:
                 continue
             if not self.link.link_ok and (self.want_rate > 0 or self._unsure):
                 self.link.event("link quiet: pump off")
+                self.set_rate(0.0)
+            elif self.stuck and self.want_rate > 0:
+                self.link.event("no progress toward the target: pump off")
                 self.set_rate(0.0)
             elif gate is not None and self.want_rate > 0 and (why := gate(self)):
                 self.link.event(f"spray gate between ticks ({why}): pump off")
@@ -281,7 +336,12 @@ class Service:
         self._next_frame = 0
         self._closers: list[Callable[[], None]] = []
         self._gcs = None
+        self._mavsdk_log = None
         self.stop_reason = ""
+        self.pump_off_refused: list[int] = []  # drones whose pump-off the stop could not confirm
+        self.clocks: list[ClockCheck] = []  # each vehicle's clock rate (fed by its frames)
+        self.speedup_mismatch = ""  # one line naming both speedups, when the vehicles' differs
+        self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
         self._last_seen: dict[int | str, float] = {}
         # validated readings (with the mission time they were received at) for the controller:
         # released at the first tick at or after their arrival, once per sensor period
@@ -291,27 +351,33 @@ class Service:
         self.missed = 0  # sensor samples that never arrived (lost before our socket: counted)
 
     # ------------------------------------------------------------------ set-up
-    def link_config(self, conn: str) -> LinkConfig:
+    def link_config(self, conn: str, autopilot: str | None = None) -> LinkConfig:
         v, sp = self.mission.vehicles, self.cfg.speedup
         return LinkConfig(connection=conn, origin=self.mission.field.origin,
-                          autopilot=self.cfg.autopilot, signing_key=self.cfg.signing_key,
+                          autopilot=autopilot or self.cfg.autopilot, system_id=self.cfg.gcs_sysid,
+                          signing_key=self.cfg.signing_key,
                           speedup=sp, pump_servo=int(v.pump_servo),
                           connect_timeout_s=self.cfg.connect_timeout_s,
                           ekf_timeout_s=self.cfg.ekf_timeout_s,
                           link_timeout_s=float(v.link_timeout_s),
+                          spray_method=v.pump_method, link_loss_action=v.link_loss_action,
+                          gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
                           tlog=self.run.tlog_pattern())
 
     async def connect(self) -> None:
         """Every vehicle connected, or a LinkError naming the first that is not (all closed)."""
         if not self.links:
-            results = await asyncio.gather(*(open_vehicle(self.link_config(c))
-                                             for c in self.cfg.vehicles), return_exceptions=True)
+            results = await asyncio.gather(*(self._open(c) for c in self.cfg.vehicles),
+                                           return_exceptions=True)
             bad = [r for r in results if isinstance(r, BaseException)]
             if bad:
                 for r in results:
                     if isinstance(r, VehicleLink):
                         await r.close()
-                raise bad[0] if isinstance(bad[0], LinkError) else LinkError(str(bad[0]))
+                first = next((r for r in bad if isinstance(r, ConfigError)), bad[0])
+                if isinstance(first, CancelledError):
+                    raise first
+                raise first if isinstance(first, LinkError | ConfigError) else LinkError(str(first))
             self.links = list(results)
         v = self.mission.vehicles
         home = np.asarray(v.initial_m, dtype=float).reshape(-1, 2)
@@ -320,6 +386,85 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+        self.clocks = [ClockCheck(self.cfg.speedup) for _ in self.drones]
+        for d, c in zip(self.drones, self.clocks, strict=True):
+            listeners = getattr(d.link, "frame_listeners", None)
+            if listeners is not None:
+                listeners.append(c.frame)
+
+    async def _open(self, conn: str) -> VehicleLink:
+        """One vehicle on the backend its HEARTBEAT names (3 ArduPilot, 12 PX4), or the forced
+        --autopilot; a forced one that the HEARTBEAT contradicts is refused (ConfigError), one
+        the HEARTBEAT does not name is obeyed. A forced px4 is connected at once (no probe
+        link first: its heartbeats stopping would look like a lost GCS) and its HEARTBEAT read
+        from the frames."""
+        forced = self.cfg.autopilot
+        if forced == "px4":
+            self._quiet_mavsdk()
+            link = await open_vehicle(self.link_config(conn, "px4"))
+            said = await self._heartbeat_autopilot(link)
+        else:
+            link = await open_vehicle(self.link_config(conn, "ardupilot"))
+            said = link.state.autopilot
+        if forced != "auto" and said in ("ardupilot", "px4") and said != forced:
+            await link.close()
+            raise ConfigError("--autopilot", forced, f"vehicle {conn} says {said} in its HEARTBEAT")
+        if forced == "px4" or said != "px4":
+            return link
+        await link.close()  # auto: the PX4 backend for a PX4 HEARTBEAT
+        self._quiet_mavsdk()
+        return await open_vehicle(self.link_config(conn, "px4"))
+
+    async def _heartbeat_autopilot(self, link: VehicleLink) -> str:
+        """The autopilot a connected link's vehicle names in its next HEARTBEAT, from the raw
+        frames ("" if none within the connect timeout or the backend has no frames)."""
+        listeners = getattr(link, "frame_listeners", None)
+        if listeners is None:
+            return ""
+        got: asyncio.Future = asyncio.get_running_loop().create_future()
+
+        def listen(frame: bytes) -> None:
+            kind = _heartbeat_autopilot_field(frame)
+            if kind is not None and not got.done():
+                got.set_result({3: "ardupilot", 12: "px4"}.get(kind, f"autopilot-{kind}"))
+
+        listeners.append(listen)
+        try:
+            return await asyncio.wait_for(got, self.cfg.connect_timeout_s / self.cfg.speedup)
+        except TimeoutError:
+            return ""
+        finally:
+            listeners.remove(listen)
+
+    def _quiet_mavsdk(self) -> None:
+        """MAVSDK's own log (debug lines by the hundred) to mavsdk.log in the run directory, not
+        to our stderr."""
+        if self._mavsdk_log is not None:
+            return
+        try:
+            from mavsdk import logging as mavsdk_logging
+        except ImportError:  # the PX4 link says so itself
+            return
+        fh = open(self.run.out / "mavsdk.log", "a", encoding="utf-8")  # noqa: SIM115
+        lock = threading.Lock()
+
+        def write(level, message: str, file: str | None, line: int) -> bool:
+            with lock:
+                if not fh.closed:
+                    fh.write(f"{getattr(level, 'name', level)} {message}\n")
+                    fh.flush()
+            return True  # handled: not printed
+
+        mavsdk_logging.log_subscribe(write)
+        self._mavsdk_log = fh
+
+        def close() -> None:
+            with contextlib.suppress(Exception):
+                mavsdk_logging.log_unsubscribe()
+            with lock:
+                fh.close()
+
+        self._closers.append(close)
 
     async def open_gcs(self) -> None:
         if not self.cfg.gcs_out:
@@ -350,12 +495,14 @@ class Service:
         pay = np.zeros(n)
         seen = np.full(n, -math.inf)
         landed = np.zeros(n, dtype=bool)
+        self._stuck = self.no_progress()  # this tick's verdicts (the links' go on meanwhile)
+        stuck = {iv["vehicle"] for iv in self._stuck}
         for d in self.drones:
             s, i = d.link.state, d.index
             pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
             vel[i] = (s.vx_m_s, s.vy_m_s)
             landed[i] = not s.armed
-            if d.ready:
+            if d.ready and i not in stuck:  # not progressing: out of the coverage as if unheard
                 seen[i] = min(self.clock.at(s.last_telemetry_wall), t_s)
             self._tank(d, t_s, landed[i], pos[i])
             pay[i] = d.payload
@@ -378,21 +525,28 @@ class Service:
             d.landed_since = None
 
     def ingest(self, t_s: float) -> list[Reading]:
-        """Validate what arrived by mission time t_s (the receive time: a late tick's batch
-        arrived later than the tick) and log every item with its verdict."""
-        items = self.queue.drain()
+        """Validate everything queued as received at mission time t_s (replay: the recorded
+        receive time) and log every item with its verdict."""
+        return self._validate(t_s, self.queue.drain())
+
+    def _validate(self, t_s: float, items: Sequence[object]) -> list[Reading]:
         # the sensor clock's offset is the validator's one rule (cropduster.sensor_checks)
         checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
+        period = float(self.mission.sensors.period_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
-        period = float(self.mission.sensors.period_s)
+                continue
+            t = getattr(x, "t", None)  # every arrival counts as arrived, accepted or not
+            if not (isinstance(t, int | float) and math.isfinite(t)):
+                continue
+            last = self._last_seen.get(x.sensor)
+            if last is None or t > last:
+                if last is not None and t - last > 1.5 * period:  # samples that never arrived
+                    self.missed += int(round((t - last) / period)) - 1
+                self._last_seen[x.sensor] = t
         for r in checked.accepted:
             self.run.reading(t_s, r, "accepted")
-            last = self._last_seen.get(r.sensor)
-            if last is not None and r.t - last > 1.5 * period:  # samples that never arrived
-                self.missed += int(round((r.t - last) / period)) - 1
-            self._last_seen[r.sensor] = r.t
         for r, why in checked.rejected:
             self.run.reading(t_s, r, "rejected", why)
         if items:
@@ -420,8 +574,22 @@ class Service:
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), alt, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            ok = d.link.link_ok and not self.spray_gate(d)  # the watchdog's verdicts hold too
+            ok = d.link.link_ok and not d.stuck and not self.spray_gate(d)  # as the
+            # watchdog's verdicts between ticks
             d.set_rate(rate if ok else 0.0)
+
+    def no_progress(self) -> list[dict[str, Any]]:
+        """The service's own safety interventions this tick: a drone under our control that the
+        progress watchdog says is not moving toward its target is out of the coverage (as a lost
+        link: no telemetry time in the observations) and its pump is off."""
+        out = []
+        for d in self.drones:
+            if d.stuck:
+                why = next((w for _, w in reversed(d.link.events) if w.startswith("no progress:")),
+                           "no progress")
+                out.append({"rule": "no_progress", "vehicle": d.index,
+                            "detail": f"{why}: pump off, out of the coverage"})
+        return out
 
     def spray_gate(self, d: Drone) -> str:
         """Why drone `d` may not spray now (the controller's SprayGate rule: in the field, the
@@ -449,8 +617,24 @@ class Service:
         return self._dispatch(t_s, cmd, obs)
 
     def receive(self, received_s: float) -> None:
-        """Validate and log what is queued as received at mission time `received_s`."""
-        new = [(received_s, r) for r in self.ingest(received_s)]
+        """Validate and log what is queued as received at mission time `received_s` (replay)."""
+        self._hold(received_s, self.ingest(received_s))
+
+    def receive_arrived(self, t_s: float) -> None:
+        """Validate and log what is queued, each reading as received at its own arrival (the
+        queue's stamp), a controller period's arrivals together at the latest of them: a tick
+        that comes late (a stall) takes its backlog as the input it was, not as late input."""
+        groups: dict[int, list[tuple[float, object]]] = {}
+        for arrival, item in self.queue.drain_timed():  # as logged (ms): a replay groups alike
+            a = round(t_s if arrival is None else arrival, 3)
+            groups.setdefault(math.floor(a / self.period_s + 1e-9), []).append((a, item))
+        for key in sorted(groups):
+            g = groups[key]
+            rx = max(a for a, _ in g)
+            self._hold(rx, self._validate(rx, [x for _, x in g]))
+
+    def _hold(self, received_s: float, readings: list[Reading]) -> None:
+        new = [(received_s, r) for r in readings]
         if self._pending and received_s < self._pending[-1][0]:  # kept in arrival order
             for item in new:
                 bisect.insort_right(self._pending, item, key=_arrival)
@@ -460,9 +644,10 @@ class Service:
     def _observe_tick(self, t_s: float, received_s: float | None) -> Observations:
         self.t = t_s
         if len(self.queue):
-            if received_s is None:  # when the newest item arrived (a late tick is not late input)
-                received_s = round(self.queue.latest_arrival or t_s, 3)
-            self.receive(max(t_s, received_s))
+            if received_s is None:  # each reading at its own arrival (a late tick is not late input)
+                self.receive_arrived(t_s)
+            else:
+                self.receive(max(t_s, received_s))
         readings: list[Reading] = []
         if t_s >= self._next_feed - 1e-9:  # the estimate takes one sensor period at a time
             k = bisect.bisect_right(self._pending, t_s + 1e-9, key=_arrival)
@@ -475,7 +660,10 @@ class Service:
 
     def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:
         est = estimate_summary(self.ctrl, self.area_model)
-        self.run.decision(decision_record(cmd, est))
+        rec = decision_record(cmd, est)
+        if self._stuck:
+            rec.setdefault("interventions", []).extend(self._stuck)
+        self.run.decision(rec)
         self.apply(cmd)
         self._record(t_s, cmd, est, obs)
         return cmd
@@ -509,6 +697,40 @@ class Service:
             k += 1
             await asyncio.sleep(0)
 
+    async def watch_clocks(self, period_wall_s: float = 0.25) -> None:
+        """Stop the flight (pumps off, RTL/LAND) once a vehicle's own clock runs at a speed off
+        --speedup by more than vehicle_clock.TOLERANCE: every time in vehicle seconds (link
+        timeouts, refills, the mission clock itself) would be wrong by that factor."""
+        while not self.stop.is_set():
+            await asyncio.sleep(period_wall_s)
+            for d, c in zip(self.drones, self.clocks, strict=True):
+                r = c.mismatch()
+                if r is not None:
+                    self.speedup_mismatch = (
+                        f"--speedup {self.cfg.speedup:g} but vehicle {d.index + 1} (sysid "
+                        f"{d.link.state.system_id}) runs at speedup {r:.3g} by its own clock "
+                        f"(time_boot_ms): stopped; fly again with --speedup {r:.2g}")
+                    d.link.event(self.speedup_mismatch)
+                    self.stop_reason = "speedup_mismatch"
+                    self.stop.set()
+                    return
+
+    async def until_stopped(self, coro) -> bool:
+        """Await ``coro`` unless the stop comes first (then it is cancelled: False)."""
+        task = asyncio.ensure_future(coro)
+        waiter = asyncio.ensure_future(self.stop.wait())
+        try:
+            await asyncio.wait([task, waiter], return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            waiter.cancel()
+        if task.done():
+            task.result()
+            return True
+        task.cancel()
+        with contextlib.suppress(CancelledError):
+            await task
+        return False
+
     async def _sleep_until(self, t_s: float) -> None:
         waiter = asyncio.ensure_future(self.stop.wait())
         try:
@@ -523,13 +745,21 @@ class Service:
             if d.action is not None and not d.action.done():
                 d.action.cancel()
             await d.stop_pump(5.0 / self.cfg.speedup)
+            mark = len(d.link.events)
             try:
                 if d.link.state.armed:
-                    await d.link.finish(self.cfg.at_end)
+                    await d.link.finish(self.cfg.at_end)  # a refused pump-off is an event there
                 else:
-                    await d.link.set_spray(0.0)
-            except (LinkError, Exception) as exc:  # noqa: BLE001 (the stop must go on)
+                    try:
+                        await d.link.set_spray(0.0)
+                    except LinkError as exc:
+                        d.link.event(f"pump off not confirmed at the stop: {exc}")
+            except Exception as exc:  # noqa: BLE001 (the stop must go on)
                 d.note(f"stop: {exc}")
+            refused = [w for _, w in d.link.events[mark:] if w.startswith("pump off not confirmed")]
+            if refused and (d.ready or d.link.state.spray_rate > 0 or d._unsure):  # it may spray
+                d.note(f"stop: {refused[0]}")
+                self.pump_off_refused.append(d.index)
 
         await asyncio.gather(*(asyncio.wait_for(end(d), 10.0 + 10.0 / self.cfg.speedup)
                                for d in self.drones), return_exceptions=True)
@@ -555,6 +785,9 @@ class Service:
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
             "readings_missed": self.missed,
+            "pump_off_refused_at_stop": sorted(self.pump_off_refused),
+            "vehicle_speedup": [c.rate() for c in self.clocks],
+            "speedup_mismatch": self.speedup_mismatch,
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
@@ -583,9 +816,11 @@ class Service:
         if "snapshots.png" in outs and frames:
             pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
             plots.plot_snapshots(pick, extent, self.run.out / "snapshots.png",
-                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2))
+                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
+                                 field=m.field.polygon, no_spray=tuple(m.field.no_spray))
         if "field.gif" in outs and frames:
-            plots.animate_field(frames, extent, self.run.out / "field.gif")
+            plots.animate_field(frames, extent, self.run.out / "field.gif",
+                                field=m.field.polygon, no_spray=tuple(m.field.no_spray))
 
     def _gridded_frames(self) -> list[tuple]:
         """The planner's density at the recorded frames, on the mission's grid (nearest point:
@@ -609,19 +844,25 @@ class Service:
 
 async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = None) -> Service:
     """Run the service to the end (duration or a signal): see the module doc."""
+    cfg.check_spellings()  # a bad --vehicle / --gcs-out now, not once the others connected
     svc = Service(cfg)
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, svc.stop.set)
     try:
-        await svc.connect()
+        print(f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
+              f"(--connect-timeout {cfg.connect_timeout_s:g} s)", flush=True)
+        if not await svc.until_stopped(svc.connect()):
+            svc.stop_reason = "signal during connect"
+            return svc
         await svc.open_gcs()
-        if cfg.sensors is not None:
-            svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
+        if cfg.sensors is not None:  # after the clock: every arrival is stamped on it
+            svc._closers.append(await open_sensors(cfg.sensors, svc.queue))
         pumps = [loop.create_task(d.pump()) for d in svc.drones]
         pumps += [loop.create_task(d.watchdog(0.1 / cfg.speedup, svc.spray_gate)) for d in svc.drones]
+        pumps.append(loop.create_task(svc.watch_clocks()))
         for d in svc.drones:
             d.start(d.takeoff(True), "take-off")
         if ready is not None:

@@ -1,7 +1,9 @@
 """`cropduster fly`, `demo` and `replay`: the command lines of the planner service.
 
 Bad options and an unreachable vehicle end in one line naming the problem and exit 2 (through
-cropduster.cli: a CropdusterError); a signal stops a flight cleanly with exit 0.
+cropduster.cli: a CropdusterError), as does a --speedup the vehicles' own clocks contradict (the
+flight is stopped); a signal stops a flight cleanly with exit 0, also while connecting; a pump-off
+that the stop could not confirm makes it exit 1.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from pathlib import Path
 
 from cropduster.errors import ConfigError
 
-__all__ = ["configure_fly", "run_fly", "signing_key", "positive"]
+__all__ = ["configure_fly", "run_fly", "signing_key", "positive", "readings_text"]
 
 
 def positive(name: str):
@@ -27,6 +29,16 @@ def positive(name: str):
         return v
 
     return parse
+
+
+def gcs_sysid(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--gcs-sysid = {text!r}: not an integer") from None
+    if not 1 <= v <= 255:
+        raise argparse.ArgumentTypeError(f"--gcs-sysid = {text!r}: must be in 1..255")
+    return v
 
 
 def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | None:
@@ -47,13 +59,15 @@ def signing_key(hex_text: str | None, key_file: Path | None = None) -> bytes | N
     return key
 
 
-def one_line_errors(p: argparse.ArgumentParser) -> None:
-    """Usage errors as one line naming the option (no usage dump), exit 2."""
-    p.error = lambda message: p.exit(2, f"{p.prog}: error: {message}\n")  # type: ignore[method-assign]
+def readings_text(counts: dict[str, int]) -> str:
+    """A validator's counts as `accepted N, rejected M (stale k, outside j)`."""
+    counts = dict(counts)
+    accepted = counts.pop("accepted", 0)
+    why = ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return f"accepted {accepted}, rejected {sum(counts.values())}" + (f" ({why})" if why else "")
 
 
 def configure_fly(p: argparse.ArgumentParser) -> None:
-    one_line_errors(p)
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
     p.add_argument("--vehicle", action="append", required=True, metavar="CONN",
                    help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "
@@ -71,6 +85,9 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
                    help="force the backend (default: from each vehicle's HEARTBEAT)")
     p.add_argument("--gcs-out", metavar="CONN", help="forward every drone's telemetry, e.g. "
                    "udpout:127.0.0.1:14550 (QGroundControl, MAVProxy)")
+    p.add_argument("--gcs-sysid", type=gcs_sysid, default=255, metavar="N",
+                   help="our heartbeat's system id, 1..255: the vehicles' SYSID_MYGCS "
+                        "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
     p.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=30.0,
@@ -88,16 +105,44 @@ def run_fly(args: argparse.Namespace) -> int:
         sensors=parse_sensors(args.sensors) if args.sensors else None,
         duration_s=args.duration, speedup=args.speedup,
         signing_key=signing_key(args.signing_key, args.signing_key_file),
-        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out,
+        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out, gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout)
     svc = asyncio.run(fly(cfg, ready=lambda s: print(
         f"cropduster fly: {len(s.drones)} vehicles connected "
         f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
         f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}", flush=True)))
+    if svc.stop_reason == "signal during connect":
+        print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}",
+              flush=True)
+        return 0
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
+    bound = float(mission.vehicles.link_timeout_s)
     print(f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
-          f"{s['ticks']} ticks, readings {s['readings']}, lag p99 {s['lag_s']['p99']:.2f} s "
+          f"{s['ticks']} ticks, readings {readings_text(s['readings'])}, command lag p99 "
+          f"{s['lag_s']['p99']:.2f} s (healthy: below vehicles.link_timeout_s = {bound:g} s) "
           f"-> {cfg.out}", flush=True)
+    if s["lag_s"]["p99"] > bound:
+        print(f"cropduster fly: WARNING: command lag p99 {s['lag_s']['p99']:.2f} s exceeds "
+              f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
+              flush=True)
+    return exit_code(s)
+
+
+def exit_code(summary: dict) -> int:
+    """0 for a clean stop; 2 (one line on stderr) when the vehicles run at another speed than
+    --speedup (the flight was stopped); 1 when a vehicle's pump-off at the stop was not
+    confirmed: its pump may still run."""
+    import sys
+
+    if summary.get("speedup_mismatch"):
+        print(f"cropduster: error: {summary['speedup_mismatch']}", file=sys.stderr, flush=True)
+        return 2
+    refused = summary.get("pump_off_refused_at_stop") or []
+    if refused:
+        print(f"cropduster fly: error: the pump-off at the stop was not confirmed by vehicle(s) "
+              f"{', '.join(str(i + 1) for i in refused)} (see summary.json): check the pumps",
+              file=sys.stderr, flush=True)
+        return 1
     return 0

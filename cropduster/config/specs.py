@@ -38,6 +38,8 @@ from cropduster.validate import boolean, choice, integer, nonneg, positive, real
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
+LINK_LOSS_ACTIONS = ("land", "brake", "rtl", "off")  # vehicles.link_loss_action
+PUMP_METHODS = ("sprayer", "servo")  # vehicles.pump_method
 COVERAGE_KINDS = ("centralized", "distributed")
 MOTION_KINDS = ("cvt", "path")
 RADIUS_RULES = ("exact", "paper")
@@ -137,7 +139,7 @@ class FieldSpec:
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
             raise ConfigError("field.origin", self.origin, "must be a GeoOrigin")
-        check_field_scale(self)
+        check_field_scale(self.scale_m, self.width, self.height)
 
     @property
     def bbox_min_m(self) -> np.ndarray:
@@ -258,6 +260,9 @@ class SensorSpec:
     csv: str | None = None
     max_age_s: float | None = None  # readings this far behind the newest are stale (default 10 periods)
     clock_tolerance_s: float | None = None  # how far past "now" a reading may be stamped (default 1 period)
+    # the largest believable value (model density units): a reading above it is refused as
+    # "too-large". None: no bound (the sources are a forecast, not a limit on the real field)
+    max_value: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
@@ -268,6 +273,13 @@ class SensorSpec:
             v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
         boolean("sensors.collocated", self.collocated)
+        if self.max_value is not None:
+            v = positive("sensors.max_value", self.max_value)
+            if v <= 3.0 * self.noise_std:
+                raise ConfigError("sensors.max_value", self.max_value, "must be > 3 x "
+                                  f"sensors.noise_std = {3.0 * self.noise_std:g} (noise alone "
+                                  "would exceed it at zero density)")
+            object.__setattr__(self, "max_value", v)
 
     @property
     def count(self) -> int:
@@ -295,9 +307,19 @@ class VehicleSpec:
     # lost; refill_s on the ground at home
     fence_margin_m: float = 0.0
     min_separation_m: float = 0.0
+    spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
+    # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
+    # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
+    # without the planner's heartbeat; pump_method "servo" (DO_SET_SERVO: sprays at any speed,
+    # but the output holds its PWM through every failsafe and disarm: a two-way cut sprays on)
+    # or "sprayer" (AC_Sprayer: stops by itself below SPRAY_SPEED_MIN, so a copter braking in
+    # a failsafe stops spraying; it never sprays in a hover). README "Link loss".
+    link_loss_action: str = "land"
+    gcs_failsafe_timeout_s: float = 5.0
+    pump_method: str = "servo"
 
     def __post_init__(self) -> None:
         from cropduster.guidance import check_gains  # heavy: import on use
@@ -320,11 +342,17 @@ class VehicleSpec:
         positive("vehicles.altitude_m", self.altitude_m)
         nonneg("vehicles.fence_margin_m", self.fence_margin_m)
         nonneg("vehicles.min_separation_m", self.min_separation_m)
+        nonneg("vehicles.spray_overhang_m", self.spray_overhang_m)
         if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
             raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
                               "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
         nonneg("vehicles.refill_s", self.refill_s)
         integer("vehicles.pump_servo", self.pump_servo, 1, 16)
+        choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
+        if not 2.0 <= real("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s) <= 120.0:
+            raise ConfigError("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s,
+                              "must be in [2, 120] s (ArduCopter's FS_GCS_TIMEOUT range)")
+        choice("vehicles.pump_method", self.pump_method, PUMP_METHODS)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 
@@ -495,7 +523,8 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end_s < dt_s:
             raise ConfigError("run.t_end_s", self.run.t_end_s, f"shorter than one model step ({dt_s} s)")
-        check_run_limits(self)
+        check_run_limits(self.model, self.run.t_end_s, f.time_scale_s, self.run.max_steps,
+                         self.run.max_memory_mb)
         if self.control.goal_period_s < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period_s",
