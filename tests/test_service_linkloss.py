@@ -99,4 +99,6 @@ def test_a_two_way_cut_lands_the_drone_and_its_own_sprayer_stops(tmp_path):
     assert not [r for r in sprays if r["sysid"] == str(k + 1) and float(r["t_s"]) > t_cut + BOUND_S]
     others = {r["sysid"] for r in sprays if float(r["t_s"]) > t_cut + BOUND_S}
     assert others == {"1", "2", "3"}, others  # the other three sprayed on
-    assert rc == 0, err[-2000:]
+    # the stop could not reach vehicle 4 (its link is still cut): the planner says so, exit 1
+    assert rc == 1, err[-2000:]
+    assert "pump-off at the stop was not confirmed by vehicle(s) 4 " in err, err[-2000:]
