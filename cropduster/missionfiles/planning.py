@@ -112,10 +112,12 @@ def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
     total above the payload is carried in sorties of one tank, `plan.tank`, each)."""
     per = float(per_vehicle_total)
     payload = float(mission.vehicles.payload)
-    also = {}
+    # the lanes and their rates are fixed: no density reaches a command, so the cheap density
+    # source flies the same pass (the fractional-model estimator cost ~30 s a plan for nothing)
+    also: dict[str, dict] = {"control": {"estimator": "readings"}}
     if per > payload:  # more than a tank: several sorties of one tank each
         tank = mission.plan.tank if mission.plan.tank is not None else payload
-        also = {"vehicles": {"payload": per}, "plan": {"tank": float(tank)}}
+        also |= {"vehicles": {"payload": per}, "plan": {"tank": float(tank)}}
     return equal_pesticide(mission, per, also=also)
 
 
