@@ -107,3 +107,38 @@ def test_px4_signing_by_the_relay_right_key_flies_wrong_key_is_obeyed_in_nothing
         assert st["signing:badsig"] > 0  # the wrong key's frames, refused by the vehicle
     finally:
         th.stop()
+
+
+def test_px4_link_restarts_offboard_when_the_vehicle_drops_out_of_it(tmp_path):
+    """PX4 leaves OFFBOARD for HOLD when its setpoint stream pauses (COM_OF_LOSS_T: a few tens
+    of ms of wall time at a speedup). While the planner still streams, the link starts OFFBOARD
+    again, or the drone would hover there for the rest of the mission (seen in a CI run)."""
+    from sim.px4 import HOLD
+
+    th = start_emulator(tmp_path, autopilot="px4", speedup=SPEEDUP)
+    v = th.vehicles[0]
+    goal = Setpoint(10.0, 15.0, 6.0)
+
+    async def fly() -> None:
+        link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
+                                             origin=DEFAULT_HOME, speedup=SPEEDUP))
+        try:
+            await link.prepare()
+            await link.arm_and_takeoff(6.0)
+            link.set_target(Setpoint(0.0, 0.0, 6.0))
+            await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD")
+            assert v.flavour.set_px4_mode(v, PX4_AUTO, HOLD, "offboard lost (test)")
+            await link.wait_state(lambda: link.state.mode == "HOLD", 10, "HOLD seen")
+            link.set_target(goal)
+            await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD again")
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60,
+                                  "arrival after the restart")
+            await link.finish("land")
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(fly())
+    finally:
+        th.stop()
+    assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 1.0  # the emulator's own position

@@ -116,6 +116,12 @@ class Px4Link(VehicleLink):
         async for mode in self.telemetry.subscribe_flight_mode():
             if mode.name != self.state.mode:
                 self.event(f"mode {mode.name}")
+                if self.offboard_active and mode.name != "OFFBOARD" and self.streaming:
+                    # PX4 left OFFBOARD under us (its offboard-loss failsafe after a gap in
+                    # the stream: 1 s, a few tens of ms of wall time at a speedup): the next
+                    # setpoint starts OFFBOARD again, or the drone would hover there for good
+                    self.offboard_active = False
+                    self.event(f"OFFBOARD lost ({mode.name}): restarting it")
             self.state.mode = mode.name
 
     async def _texts(self) -> None:
