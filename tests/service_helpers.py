@@ -3,6 +3,7 @@ hosting its world on ephemeral ports, `cropduster fly` as a subprocess, and log 
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import json
 import os
@@ -366,6 +367,21 @@ class GcsListener:
         self.thread.join(3)
         self.conn.close()
 
+
+
+async def pumping_service(mission, links, out: Path, rate: float, at_end: str = "land"):
+    """A Service over `links` (test doubles, one per drone), connected, every drone ready and
+    its pump task running at `rate` -> (service, pump tasks)."""
+    from cropduster.service import Service, ServiceConfig
+
+    svc = Service(ServiceConfig(mission=mission, vehicles=tuple("abcd"[:len(links)]), out=out,
+                                at_end=at_end), links=links)
+    await svc.connect()
+    pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
+    for d in svc.drones:
+        d.ready = True
+        d.set_rate(rate)
+    return svc, pumps
 
 
 class FakeLink(VehicleLink):

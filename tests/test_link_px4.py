@@ -23,19 +23,28 @@ from tests.link_helpers import read_tlog, start_emulator
 SPEEDUP = 4.0
 
 
+async def _airborne(th, **cfg):
+    """The link to the emulator's first vehicle, prepared, armed and at 6 m."""
+    link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
+                                         origin=DEFAULT_HOME, speedup=SPEEDUP, **cfg))
+    try:
+        await link.prepare()
+        await link.arm_and_takeoff(6.0)
+    except BaseException:
+        await link.close()
+        raise
+    return link
+
+
 def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
     th = start_emulator(tmp_path, autopilot="px4", speedup=SPEEDUP)
     v = th.vehicles[0]
     goal = Setpoint(10.0, 15.0, 6.0)  # 10 m east, 15 m north, 6 m up
 
     async def fly() -> None:
-        link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                             origin=DEFAULT_HOME, speedup=SPEEDUP,
-                                             tlog=tmp_path / "vehicle-{sysid}.tlog"))
+        link = await _airborne(th, tlog=tmp_path / "vehicle-{sysid}.tlog")
         try:
             assert isinstance(link, Px4Link)  # chosen from HEARTBEAT.autopilot = 12
-            await link.prepare()
-            await link.arm_and_takeoff(6.0)
             assert v.armed and v.alt > 0.8 * 6.0 - 0.3
             link.set_target(goal)
             await link.wait_state(lambda: link.offboard_active, 20, "OFFBOARD")
@@ -120,11 +129,8 @@ def test_px4_link_restarts_offboard_when_the_vehicle_drops_out_of_it(tmp_path):
     goal = Setpoint(10.0, 15.0, 6.0)
 
     async def fly() -> None:
-        link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                             origin=DEFAULT_HOME, speedup=SPEEDUP))
+        link = await _airborne(th)
         try:
-            await link.prepare()
-            await link.arm_and_takeoff(6.0)
             link.set_target(Setpoint(0.0, 0.0, 6.0))
             await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD")
             assert v.flavour.set_px4_mode(v, PX4_AUTO, HOLD, "offboard lost (test)")

@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from cropduster.geo import GeoOrigin, from_degE7
 from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig, Setpoint
 from sim.emulator import EmulatorConfig, EmulatorThread
+from tests.sitl_helpers import start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
@@ -33,20 +33,12 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "1"))
 
 @pytest.fixture
 def sitl(tmp_path: Path):
-    binary = Path(SITL)
-    cmd = [str(binary), "-w", "--model", "+", "--speedup", f"{SPEEDUP:g}",
-           "--defaults", str(binary.parent / "copter.parm"), "-I0",
-           "--home", f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0"]
-    with open(tmp_path / "sitl.log", "wb") as out:
-        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=out, stderr=subprocess.STDOUT)
+    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP,
+                      home=f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0")
     try:
         yield proc
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_sitl(proc)
 
 
 def observer_position(port: int) -> tuple[tuple[float, float, float], int | None]:

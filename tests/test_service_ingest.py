@@ -16,7 +16,7 @@ from cropduster.config import load_mission
 from cropduster.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
 from cropduster.sensors import Reading, encode
 from cropduster.service import Service, ServiceConfig
-from tests.service_helpers import FakeLink, readings_rows, write_mission
+from tests.service_helpers import FakeLink, pumping_service, readings_rows, write_mission
 
 
 def _fly(*args: str) -> subprocess.CompletedProcess:
@@ -189,13 +189,7 @@ def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallow
     links = [_SwallowingLink(k + 1) for k in range(4)]
 
     async def main() -> None:
-        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
-                                    out=tmp_path / "run", at_end="land"), links=links)
-        await svc.connect()
-        pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
-        for d in svc.drones:
-            d.ready = True
-            d.set_rate(0.12)
+        svc, pumps = await pumping_service(mission, links, tmp_path / "run", 0.12)
         await asyncio.sleep(0.01)  # 0.12 in flight
         for d in svc.drones:
             d.set_rate(0.09)  # the last tick's rate, wanted next

@@ -34,6 +34,7 @@ from tests.service_helpers import (
     decisions,
     fly_command,
     free_udp_port,
+    pumping_service,
     readings_rows,
     run_planner,
     start_planner,
@@ -303,13 +304,7 @@ def test_a_pump_off_refused_at_the_stop_is_logged_and_exits_1(tmp_path, capsys):
     links = [FakeLink(1), _RefusingLink(2), FakeLink(3), FakeLink(4)]
 
     async def main() -> Service:
-        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
-                                    out=tmp_path / "run", at_end="land"), links=links)
-        await svc.connect()
-        pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
-        for d in svc.drones:
-            d.ready = True
-            d.set_rate(0.5)
+        svc, pumps = await pumping_service(mission, links, tmp_path / "run", 0.5)
         await asyncio.sleep(0.05)
         for p in pumps:
             p.cancel()

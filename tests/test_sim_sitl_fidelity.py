@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -22,11 +21,11 @@ import pytest
 
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.testing import Gcs, M, ekf_ready
+from tests.sitl_helpers import PORT, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 pytestmark = pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
 SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "1"))
-HOME = "41.98702,-93.63125,300,0"
 
 
 def profile(port: int, speedup: float) -> dict[str, float]:
@@ -82,20 +81,11 @@ def profile(port: int, speedup: float) -> dict[str, float]:
 
 @pytest.fixture
 def sitl(tmp_path: Path):
-    binary = Path(SITL)
-    cmd = [str(binary), "-w", "--model", "+", "--speedup", f"{SPEEDUP:g}",
-           "--defaults", str(binary.parent / "copter.parm"), "-I0", "--home", HOME]
-    with open(tmp_path / "sitl.log", "wb") as log:
-        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
+    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP)
     try:
-        time.sleep(1.0)
-        yield 5760
+        yield PORT
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_sitl(proc)
 
 
 def test_the_emulator_flies_the_script_as_sitl_does(sitl):

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
 import time
 from pathlib import Path
 
@@ -26,11 +25,11 @@ import pytest
 from sim.emulator import EmulatorConfig, EmulatorThread
 from sim.params import SPRAY_DRONE_PARM, read_parm
 from sim.testing import Gcs, M, ekf_ready
+from tests.sitl_helpers import PORT, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 pytestmark = pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
 SPEEDUP = 5.0
-HOME = "41.98702,-93.63125,300,0"
 FS_TIMEOUT_S = 3.0
 
 
@@ -108,29 +107,15 @@ def cut_profile(port: int, pump: str) -> dict[str, float]:
 
 @pytest.fixture
 def sitl(tmp_path: Path):
-    binary = Path(SITL)
     parm = tmp_path / "spray-drone.parm"  # the missions' configuration, without comments
     parm.write_text("".join(f"{k} {v:g}\n" for k, v in read_parm(SPRAY_DRONE_PARM)))
-
-    def start():
-        cmd = [str(binary), "-w", "--model", "+", "--speedup", f"{SPEEDUP:g}", "--defaults",
-               f"{binary.parent / 'copter.parm'},{parm}", "-I0", "--home", HOME]
-        log = open(tmp_path / "sitl.log", "ab")  # noqa: SIM115
-        proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
-        time.sleep(1.0)
-        return proc, log
-
     procs = []
     try:
-        yield lambda: procs.append(start()) or 5760
+        yield lambda: procs.append(start_sitl(SITL, tmp_path, speedup=SPEEDUP,
+                                              defaults=(parm,))) or PORT
     finally:
-        for proc, log in procs:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            log.close()
+        for proc in procs:
+            stop_sitl(proc)
 
 
 @pytest.mark.parametrize("pump", ["sprayer", "hover", "servo"])
