@@ -345,6 +345,14 @@ class LloydResult:
     converged: bool
 
 
+def _check_stopping(tol: float, max_iter: int) -> None:
+    """Lloyd's stopping rule: max_iter an integer >= 0, tol finite and >= 0."""
+    if not (isinstance(max_iter, int) and max_iter >= 0):
+        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
+    if not (np.isfinite(tol) and tol >= 0):
+        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+
+
 def _iterate(
     pts: np.ndarray,
     w: np.ndarray,
@@ -359,10 +367,7 @@ def _iterate(
     """Lloyd's loop, g <- update(g, assignment), from g moved inside the region, until no generator
     moves more than tol x size or max_iter updates -> (g, assignment, energy, iterations, converged),
     arrays read-only; energy[k] belongs to the k-th configuration."""
-    if not (isinstance(max_iter, int) and max_iter >= 0):
-        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+    _check_stopping(tol, max_iter)
     g = _all_inside(np.array(g, dtype=float).reshape(-1, 2), region, size)
     assignment, d2 = _assign(pts, g)
     energy = [float(np.sum(w * d2))]
@@ -391,10 +396,7 @@ def _iterate_compiled(
     compiled (_lloyd_steps) and returns here only when a centroid is not surely inside the
     region, which shapely then projects exactly as _iterate would. Same generators and
     assignments; the energies are summed in a different order (round-off)."""
-    if not (isinstance(max_iter, int) and max_iter >= 0):
-        raise CoverageError(f"max_iter = {max_iter!r}: must be an integer >= 0")
-    if not (np.isfinite(tol) and tol >= 0):
-        raise CoverageError(f"tol = {tol!r}: must be finite and >= 0")
+    _check_stopping(tol, max_iter)
     edges = _edges(region)
     checked = edges is not None
     edges = edges if checked else np.zeros((0, 4))

@@ -42,12 +42,16 @@ def _position(position: Position, t: float, name: str) -> tuple[float, float]:
 def point_deposit(grid: Grid, position: tuple[float, float], rate: float) -> np.ndarray:
     """Density rate whose trapezoid integral is exactly `rate`, spread bilinearly over a cell."""
     out = np.zeros(grid.shape)
+    rows, cols, w = _bilinear_cell(grid, position)
+    out[rows, cols] = rate * w / grid.weights[rows, cols]
+    return out
+
+
+def _bilinear_cell(grid: Grid, position: tuple[float, float]) -> tuple[slice, slice, np.ndarray]:
+    """The cell holding `position` (rows, cols: 2 x 2 nodes) and its bilinear weights there."""
     i, j, w = grid.bilinear(np.array([position]))
     i, j = int(i[0]), int(j[0])
-    area = grid.weights
-    for (dj, di), wk in zip(((0, 0), (0, 1), (1, 0), (1, 1)), w[0], strict=True):
-        out[j + dj, i + di] += rate * wk / area[j + dj, i + di]
-    return out
+    return slice(j, j + 2), slice(i, i + 2), w[0].reshape(2, 2)
 
 
 @dataclass(frozen=True)
@@ -105,7 +109,5 @@ class Spray:
                 mass = float(np.sum(grid.weights[rows, cols][mask]))
                 if mass > 0:
                     return rows, cols, np.where(mask, 1.0 / mass, 0.0)
-        i, j, w = grid.bilinear(np.array([(x, y)]))
-        i, j = int(i[0]), int(j[0])
-        rows, cols = slice(j, j + 2), slice(i, i + 2)
-        return rows, cols, w[0].reshape(2, 2) / grid.weights[rows, cols]
+        rows, cols, w = _bilinear_cell(grid, (x, y))
+        return rows, cols, w / grid.weights[rows, cols]
