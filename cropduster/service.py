@@ -52,6 +52,7 @@ from cropduster.config import Mission
 from cropduster.control import Controller
 from cropduster.errors import ConfigError, LinkError
 from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
+from cropduster.link.codec import frame_payload
 from cropduster.link.connect import open_vehicle
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink
 from cropduster.rundir import RunDirectory, decision_record
@@ -77,13 +78,10 @@ def _arrival(item: tuple[float, Reading]) -> float:
 def _heartbeat_autopilot_field(frame: bytes) -> int | None:
     """MAV_AUTOPILOT of an autopilot's HEARTBEAT frame (MAVLink 1 or 2), None for any other
     frame or a GCS's (MAV_AUTOPILOT_INVALID 8, MAV_TYPE_GCS 6)."""
-    if len(frame) >= 10 and frame[0] == 0xFD and frame[7:10] == b"\0\0\0":
-        payload = frame[10:10 + frame[1]]
-    elif len(frame) >= 6 and frame[0] == 0xFE and frame[5] == 0:
-        payload = frame[6:6 + frame[1]]
-    else:
+    got = frame_payload(frame)
+    if got is None or got[0] != 0:
         return None
-    payload = payload.ljust(9, b"\0")  # custom_mode u32, type, autopilot, base_mode, ...
+    payload = got[1].ljust(9, b"\0")  # custom_mode u32, type, autopilot, base_mode, ...
     mav_type, autopilot = payload[4], payload[5]
     return None if mav_type == 6 or autopilot == 8 else autopilot
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from cropduster.link.codec import frame_payload
+
 __all__ = ["TIMED_MESSAGES", "boot_ms", "ClockCheck"]
 
 TIMED_MESSAGES = frozenset({30, 32, 33})  # ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT
@@ -29,16 +31,10 @@ MAX_SAMPLES = 512
 
 def boot_ms(frame: bytes) -> int | None:
     """The ``time_boot_ms`` of a MAVLink frame of one of TIMED_MESSAGES, else None."""
-    if len(frame) >= 10 and frame[0] == 0xFD:
-        msgid, start = frame[7] | frame[8] << 8 | frame[9] << 16, 10
-    elif len(frame) >= 6 and frame[0] == 0xFE:
-        msgid, start = frame[5], 6
-    else:
+    got = frame_payload(frame)
+    if got is None or got[0] not in TIMED_MESSAGES:
         return None
-    if msgid not in TIMED_MESSAGES:
-        return None
-    n = frame[1]  # MAVLink 2 trims the payload's trailing zeros: a short one is zero-padded
-    return int.from_bytes(frame[start:start + min(n, 4)].ljust(4, b"\0"), "little")
+    return int.from_bytes(got[1][:4].ljust(4, b"\0"), "little")
 
 
 class ClockCheck:

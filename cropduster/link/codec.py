@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 __all__ = [
     "mavlink",
+    "frame_payload",
     "connect",
     "MAVLink",
     "FrameParser",
@@ -224,6 +225,16 @@ for _mid, _n in _MAX_LEN.items():
         _V1_MAX[_mid] = _n
 _NEED, _REJECT = -1, 0
 SCAN_MIN = 64  # below this many bytes a plain find() loop beats the vectorised scan
+
+
+def frame_payload(frame: bytes) -> tuple[int, bytes] | None:
+    """(message id, payload as sent) of one raw MAVLink 1 or 2 frame, None if it is neither.
+    MAVLink 2 trims a payload's trailing zeros: pad it back before reading fixed fields."""
+    if len(frame) >= 10 and frame[0] == 0xFD:
+        return frame[7] | frame[8] << 8 | frame[9] << 16, frame[10:10 + frame[1]]
+    if len(frame) >= 6 and frame[0] == 0xFE:
+        return frame[5], frame[6:6 + frame[1]]
+    return None
 
 
 def x25_crc(data: bytes | bytearray) -> int:
