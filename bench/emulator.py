@@ -170,7 +170,7 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
 def measure(n: int, speedup: float, seconds: float, fly: bool = True,
             profile: str | None = None) -> dict:
     prof = ["-m", "cProfile", "-o", profile] if profile else []  # written when it exits
-    proc = subprocess.Popen([sys.executable, *prof, "-m", "sim", "--vehicles", str(n),
+    proc = subprocess.Popen([sys.executable, *prof, "-m", "cropduster_sim", "--vehicles", str(n),
                              "--speedup", str(speedup), "--base-port", "0", "--boot-s", "5"],
                             stdout=subprocess.PIPE, text=True)
     try:

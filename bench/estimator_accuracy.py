@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from cropduster.config import load_mission
-from cropduster.estimator_eval import accuracy, disc_amounts, peak_reading, square_mission, truth_run
+from cropduster.estimator.evaluation import accuracy, disc_amounts, peak_reading, square_mission, truth_run
 
 
 def main() -> None:
@@ -51,7 +51,7 @@ def unseen_mission(mesh: int = 8, noise: float = 0.0):
 
 def unseen_rows(mesh: int = 8, noise_fraction: float = 0.05, times=(1.0, 2.0, 2.9, 4.0, 6.0)):
     """(t, amount near A: truth, estimate; near B: truth, estimate; source rate near A, B)."""
-    from cropduster.estimator import Estimator
+    from cropduster.estimator.filter import Estimator
 
     m = unseen_mission(mesh)
     sigma = noise_fraction * peak_reading(m)

@@ -1,4 +1,4 @@
-"""Cost of one source-rate evaluation (done once per source per model step): cropduster.expr
+"""Cost of one source-rate evaluation (done once per source per model step): cropduster.config.expr
 against simpleeval and numexpr when they are installed (neither is a dependency: see expr.py).
 
 Prints microseconds per call (best of 5 repeats of 20 000 calls) for a few rate shapes.
@@ -12,7 +12,7 @@ import math
 import timeit
 from collections.abc import Callable
 
-from cropduster.expr import Expression
+from cropduster.config.expr import Expression
 
 N = 20000
 TEXTS = ("20*exp(-t)", "2 + 3*t - t**2/4", "-1000*exp(-1e6*(t-0.05)**2)",
@@ -26,7 +26,7 @@ def per_call_us(fn: Callable[[], object]) -> float:
 
 def candidates(text: str) -> list[tuple[str, Callable[[], object]]]:
     expr = Expression(text)
-    out: list[tuple[str, Callable[[], object]]] = [("cropduster.expr", lambda: expr(T))]
+    out: list[tuple[str, Callable[[], object]]] = [("cropduster.config.expr", lambda: expr(T))]
     try:
         import simpleeval
     except ImportError:

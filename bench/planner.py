@@ -27,8 +27,8 @@ import numpy as np
 
 from cropduster.config import load_mission
 from cropduster.control import Controller
-from cropduster.inprocess import InProcessTeam
-from cropduster.world import TruthWorld
+from cropduster.simulation.vehicles import InProcessTeam
+from cropduster.simulation.world import TruthWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -116,7 +116,7 @@ def e2e(drones: int, speedup: float, duration: float, estimator: str | None = No
     import sys
     import tempfile
 
-    from cropduster.demo import start_emulator, stop_emulator
+    from cropduster.cli.demo import start_emulator, stop_emulator
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)

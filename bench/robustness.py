@@ -131,7 +131,7 @@ def param_round_trips(port: int, n: int) -> list[float]:
 
 
 def latency(counts: list[int], requests: int, nbytes: int) -> list[tuple[int, list[float], float]]:
-    proc = subprocess.Popen([sys.executable, "-m", "sim", "--base-port", "0", "--boot-s", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "cropduster_sim", "--base-port", "0", "--boot-s", "0"],
                             stdout=subprocess.PIPE, text=True)
     payloads = list(patterns(1 << 16, seed=7).values())
     rows = []

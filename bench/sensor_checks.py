@@ -1,4 +1,4 @@
-"""Cost of ReadingValidator.check per call (cropduster.sensor_checks), the validation every
+"""Cost of ReadingValidator.check per call (cropduster.sensors.checks), the validation every
 controller cycle runs on the model estimator's path: Example I's 29 x 29 = 841 ground sensors
 as one ReadingBatch per sensor period (the simulated world's fast path), and the same readings
 as a list of Reading objects (the service's path, after the ingest). Prints milliseconds per

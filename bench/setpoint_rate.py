@@ -143,7 +143,7 @@ def main() -> None:
                 proc.terminate()
                 proc.wait(10)
     elif a.emulator:
-        from sim.emulator import EmulatorConfig, EmulatorThread
+        from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 
         th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=a.speedup,
                                            home=HOME, boot_s=5.0))

@@ -12,8 +12,8 @@ import time
 from pathlib import Path
 
 from cropduster.config import load_mission
-from cropduster.lawnmower import equal_pesticide
-from cropduster.simulate import SimOptions, simulate
+from cropduster.guidance.lawnmower import equal_pesticide
+from cropduster.simulation.closed_loop import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

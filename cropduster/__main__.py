@@ -1,5 +1,5 @@
 """`python -m cropduster ...` is the `cropduster` command."""
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 
 raise SystemExit(main())

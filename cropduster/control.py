@@ -8,7 +8,7 @@ and link state machine, and passes everything through the safety layer (cropdust
 
 Density sources (one small protocol, `DensitySource`): "readings" is the paper's, the latest raw
 reading of every sensor at its position; "model" (the default for new missions) is
-cropduster.estimator's estimate, updated every tick with the readings and the sprays released
+cropduster.estimator.filter's estimate, updated every tick with the readings and the sprays released
 since the last tick, and sampled at the grid nodes inside the field. CVT weights and spray laws
 read whichever the mission chose (`control.estimator`); the paper missions keep "readings".
 
@@ -35,8 +35,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cropduster import coverage, sampling
-from cropduster.commands import (
+from cropduster import coverage
+from cropduster.estimator import sampling
+from cropduster.controller_io import (
     Commands,
     Event,
     EventKind,
@@ -46,7 +47,7 @@ from cropduster.commands import (
 from cropduster.config import Mission
 from cropduster.errors import ConfigError
 from cropduster.field import Spray
-from cropduster.guidance import (
+from cropduster.guidance.laws import (
     Dynamics,
     Route,
     SprayContext,
@@ -56,9 +57,9 @@ from cropduster.guidance import (
     make_spray_law,
     route_inside,
 )
-from cropduster.lawnmower import Lawnmower, plan_pass
+from cropduster.guidance.lawnmower import Lawnmower, plan_pass
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
-from cropduster.sampling import CoarseSampler
+from cropduster.estimator.sampling import CoarseSampler
 from cropduster.scenario import build_grid, spray_radius_model, sprays_at
 from cropduster.sensors import Reading, ReadingBatch
 
@@ -124,11 +125,11 @@ class ReadingsDensity:
 
 
 class EstimatorDensity:
-    """The fractional field model's estimate (cropduster.estimator.Estimator, which never sees
+    """The fractional field model's estimate (cropduster.estimator.filter.Estimator, which never sees
     the mission's sources), sampled at the grid nodes inside the field polygon.
 
     The CVT weighs it on fewer points (`coverage_density`): the node values summed per cell of
-    an adaptive quadtree (cropduster.sampling), split while a cell holds more than
+    an adaptive quadtree (cropduster.estimator.sampling), split while a cell holds more than
     1 / (`cell_points` x vehicles.count) of the total, and never larger than 1/8 of the drones'
     spacing sqrt(field area / vehicles.count). So each drone's cell is resolved by ~64 points
     or more wherever it is, Lloyd's cost grows with the drones, not with the model grid, and
@@ -136,10 +137,10 @@ class EstimatorDensity:
 
     def __init__(self, mission: Mission, *, cell_points: int = 64) -> None:
         try:
-            from cropduster.estimator import Estimator
+            from cropduster.estimator.filter import Estimator
         except ImportError:
             raise ConfigError("control.estimator", "model",
-                              "cropduster.estimator is not installed in this build") from None
+                              "cropduster.estimator.filter is not installed in this build") from None
         self.estimator = Estimator(mission)
         grid = build_grid(mission)
         xy_model = np.column_stack([np.ravel(grid.x), np.ravel(grid.y)])
@@ -179,7 +180,7 @@ def make_density(mission: Mission) -> DensitySource:
 @dataclass(frozen=True)
 class Plan:
     """The validated control set-up of a run: law, dynamics and prescribed routes (None for CVT
-    motion; the lawnmower's are its pass, cropduster.lawnmower, whose law sprays on its lanes)."""
+    motion; the lawnmower's are its pass, cropduster.guidance.lawnmower, whose law sprays on its lanes)."""
 
     law: SprayLaw
     dynamics: Dynamics

@@ -36,7 +36,7 @@ import shapely
 from shapely.geometry import Point, Polygon
 from shapely.ops import nearest_points
 
-from cropduster.commands import (
+from cropduster.controller_io import (
     STOP_KINDS,
     Clamp,
     Commands,

@@ -12,8 +12,8 @@ from pathlib import Path
 
 from cropduster import plots
 from cropduster.config import load_mission
-from cropduster.lawnmower import equal_pesticide
-from cropduster.simulate import SimOptions, simulate
+from cropduster.guidance.lawnmower import equal_pesticide
+from cropduster.simulation.closed_loop import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import signing_key_from_hex
-from sim.emulator import DEFAULT_HOME, Emulator, EmulatorConfig
-from sim.params import read_parm
+from cropduster_sim.emulator import DEFAULT_HOME, Emulator, EmulatorConfig
+from cropduster_sim.params import read_parm
 
 
 def _home(text: str) -> GeoOrigin:
@@ -69,7 +69,7 @@ def config_from_args(a: argparse.Namespace):
                          log_dir=a.log, seed=a.seed, allow_remote=a.allow_remote,
                          params=tuple(read_parm(a.params)) if a.params else ())
     if cfg.params and cfg.autopilot == "ardupilot":
-        from sim.params import ardupilot_specs
+        from cropduster_sim.params import ardupilot_specs
 
         known = ardupilot_specs(1)
         for name, _value in cfg.params:
@@ -81,7 +81,7 @@ def config_from_args(a: argparse.Namespace):
         raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")
     if a.mission:
         from cropduster.config import load_mission
-        from sim.world import emulator_config_for, parse_udp_target, world_factory
+        from cropduster_sim.world import emulator_config_for, parse_udp_target, world_factory
 
         mission = load_mission(a.mission)
         if a.vehicles is not None and a.vehicles != mission.vehicles.count:

@@ -8,10 +8,10 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-from sim.consts import M
-from sim.mission_proto import FENCE, MISSION, RALLY, Item
-from sim.navigator import Navigator
-from sim.physics import Body
+from cropduster_sim.consts import M
+from cropduster_sim.mission_proto import FENCE, MISSION, RALLY, Item
+from cropduster_sim.navigator import Navigator
+from cropduster_sim.physics import Body
 
 NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
                           M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})

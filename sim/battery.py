@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from sim.consts import clamp as _clamp
+from cropduster_sim.consts import clamp as _clamp
 
 LANDED_A, HOVER_A, PER_10_M_S_A = 2.0, 20.0, 10.0  # current drawn, amps
 

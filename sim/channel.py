@@ -3,8 +3,8 @@ scheduler and its mission transfers. Transports (sim/emulator.py, sim/testing.py
 
 from __future__ import annotations
 
-from sim.mission_proto import MissionTransfers
-from sim.streams import StreamScheduler
+from cropduster_sim.mission_proto import MissionTransfers
+from cropduster_sim.streams import StreamScheduler
 
 
 class Channel:

@@ -24,11 +24,11 @@ from pathlib import Path
 
 from cropduster.geo import GeoOrigin
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
-from sim import framing
-from sim.channel import Channel
-from sim.clock import SimClock
-from sim.physics import PHYSICS_DT
-from sim.vehicle import Vehicle, VehicleConfig
+from cropduster_sim import framing
+from cropduster_sim.channel import Channel
+from cropduster_sim.clock import SimClock
+from cropduster_sim.physics import PHYSICS_DT
+from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
 RADIO_STATUS_ID = 109
@@ -301,7 +301,7 @@ class Emulator:
         vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s,
                            params=self.cfg.params)
         if self.cfg.autopilot == "px4":
-            from sim.px4 import Px4Vehicle
+            from cropduster_sim.px4 import Px4Vehicle
 
             return Px4Vehicle(vc)
         return Vehicle(vc)
@@ -317,7 +317,7 @@ class Emulator:
         self.vehicles = [self._make_vehicle(i) for i in range(self.cfg.vehicles)]
         try:
             if self.cfg.log_dir is not None:
-                from sim.log import RunLog
+                from cropduster_sim.log import RunLog
 
                 self.log = RunLog(Path(self.cfg.log_dir), self)
             if self.world_factory is not None:

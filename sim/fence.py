@@ -11,10 +11,10 @@ import math
 from collections.abc import Iterable
 
 from cropduster.geo import GeoOrigin
-from sim.consts import M
-from sim.mission_proto import Item
-from sim.params import ParamTable
-from sim.physics import KP, sqrt_controller
+from cropduster_sim.consts import M
+from cropduster_sim.mission_proto import Item
+from cropduster_sim.params import ParamTable
+from cropduster_sim.physics import KP, sqrt_controller
 
 FENCE_GIVE_UP_M = 100.0  # AC_FENCE_GIVE_UP_DISTANCE
 AVOID_FRAC = 0.25  # AC_Avoid's stopping curve, a fraction of WPNAV_ACCEL (fitted: SITL stopped at

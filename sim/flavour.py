@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from sim.consts import (
+from cropduster_sim.consts import (
     ACCEPTED,
     ARMABLE,
     AUTO,
@@ -20,14 +20,14 @@ from sim.consts import (
     M,
     Mode,
 )
-from sim.consts import as_int as _i
-from sim.telemetry import home_known
+from cropduster_sim.consts import as_int as _i
+from cropduster_sim.telemetry import home_known
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from sim.channel import Channel
-    from sim.view import VehicleView
+    from cropduster_sim.channel import Channel
+    from cropduster_sim.view import VehicleView
 
 DEFAULT_TAKEOFF_ALT_M = 2.5  # NAV_TAKEOFF with a NaN altitude
 

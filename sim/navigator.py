@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 
-from sim.consts import ALT_HOLD, AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, Mode
-from sim.consts import clamp as _clamp
-from sim.physics import YAW_RATE, Body, approach, approach1, turn
+from cropduster_sim.consts import ALT_HOLD, AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, Mode
+from cropduster_sim.consts import clamp as _clamp
+from cropduster_sim.physics import YAW_RATE, Body, approach, approach1, turn
 
 Vec3 = tuple[float, float, float]
 SPOOL_S = 3.0  # NAV_TAKEOFF accepted -> leaves the ground (SITL: 3.3 s of motor spool-up)

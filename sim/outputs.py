@@ -6,8 +6,8 @@ An output keeps its PWM through RTL, LAND, failsafes and disarm (no interlock, a
 
 from __future__ import annotations
 
-from sim.consts import clamp as _clamp
-from sim.params import ParamTable
+from cropduster_sim.consts import clamp as _clamp
+from cropduster_sim.params import ParamTable
 
 PUMP_FUNCTION, SPINNER_FUNCTION = 22, 23  # SERVOn_FUNCTION of AC_Sprayer's outputs
 SERVO_ALLOWED = frozenset({0, 1, 22, 23, 28, *range(51, 67)})  # DO_SET_SERVO may drive these

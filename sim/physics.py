@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from sim.consts import clamp as _clamp
+from cropduster_sim.consts import clamp as _clamp
 
 PHYSICS_DT = 0.05
 MAX_DT = 0.25  # the coarsest physics step, after a stall

@@ -15,7 +15,7 @@ from collections import deque
 from typing import TYPE_CHECKING
 
 from cropduster.link.codec import mavlink as M
-from sim.consts import (
+from cropduster_sim.consts import (
     ACCEPTED,
     AUTO,
     FAILED,
@@ -27,13 +27,13 @@ from sim.consts import (
     TEMP_REJECTED,
     Mode,
 )
-from sim.consts import as_int as _i
-from sim.flavour import ArduPilot, param_name
-from sim.params import INT32, REAL32, ParamTable, px4_specs
-from sim.vehicle import Vehicle, VehicleConfig
+from cropduster_sim.consts import as_int as _i
+from cropduster_sim.flavour import ArduPilot, param_name
+from cropduster_sim.params import INT32, REAL32, ParamTable, px4_specs
+from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
-    from sim.channel import Channel
+    from cropduster_sim.channel import Channel
 
 # PX4 main modes and AUTO sub modes
 MANUAL, ALTCTL, POSCTL, PX4_AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7

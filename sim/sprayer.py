@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from sim.consts import clamp as _clamp
+from cropduster_sim.consts import clamp as _clamp
 
 ON_DELAY_S = 0.4  # AC_SPRAYER_DEFAULT_TURN_ON_DELAY (the timer must exceed it)
 OFF_DELAY_S = 1.0  # AC_SPRAYER_DEFAULT_SHUT_OFF_DELAY

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from sim.consts import M
+from cropduster_sim.consts import M
 
 MIN_STREAM_INTERVAL_S = 0.02  # streams capped at 50 Hz (simulated)
 PARAMS_PER_TICK = 20  # PARAM_VALUEs per client per tick while a list request is served

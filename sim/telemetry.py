@@ -11,10 +11,10 @@ import time
 from typing import TYPE_CHECKING
 
 from cropduster.geo import degE7
-from sim.consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, M
+from cropduster_sim.consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, M
 
 if TYPE_CHECKING:
-    from sim.view import VehicleView
+    from cropduster_sim.view import VehicleView
 
 EKF_READY_FLAGS = 0x33F
 HOME_AT = 20.0 / 41.0  # fraction of the boot after which home is known (SITL: 20 s of 41)

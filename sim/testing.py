@@ -8,9 +8,9 @@ from contextlib import contextmanager
 
 from cropduster.link.codec import connect
 from cropduster.link.codec import mavlink as M
-from sim.channel import Channel
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.vehicle import Vehicle, VehicleConfig
+from cropduster_sim.channel import Channel
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
 
 class Gcs:
@@ -178,7 +178,7 @@ class HeartbeatThread(Repeater):
 
 def spray_drone() -> tuple[tuple[str, float], ...]:
     """The bundled missions' autopilot configuration (sim/params/spray-drone.parm)."""
-    from sim.params import SPRAY_DRONE_PARM, read_parm
+    from cropduster_sim.params import SPRAY_DRONE_PARM, read_parm
 
     return tuple(read_parm(SPRAY_DRONE_PARM))
 
@@ -339,7 +339,7 @@ class Direct:
     def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255,
                  params: tuple = ()) -> None:
         from cropduster.link.codec import new_mavlink
-        from sim.emulator import DEFAULT_HOME
+        from cropduster_sim.emulator import DEFAULT_HOME
 
         cls = Vehicle if cls is None else cls
         self.v = cls(VehicleConfig(1, DEFAULT_HOME, boot_s=boot_s, params=params))

@@ -17,11 +17,11 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from cropduster.geo import GeoOrigin, degE7
-from sim import guided, telemetry
-from sim.auto import LANDING_COMMANDS, Auto, new_store
-from sim.battery import Battery
-from sim.channel import Channel
-from sim.consts import (
+from cropduster_sim import guided, telemetry
+from cropduster_sim.auto import LANDING_COMMANDS, Auto, new_store
+from cropduster_sim.battery import Battery
+from cropduster_sim.channel import Channel
+from cropduster_sim.consts import (
     ACCEPTED,
     ALT_HOLD,
     AUTO,
@@ -37,18 +37,18 @@ from sim.consts import (
     M,
     Mode,
 )
-from sim.consts import as_int as _i
-from sim.counters import BoundedCounter
-from sim.fence import FENCE_GIVE_UP_M, Fence
-from sim.flavour import ArduPilot
-from sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
-from sim.navigator import Navigator
-from sim.outputs import Outputs
-from sim.params import ParamTable, ardupilot_specs
-from sim.physics import MAX_DT, PHYSICS_DT, Body
-from sim.sprayer import Sprayer
-from sim.streams import DATA_STREAMS, STREAMABLE
-from sim.tank import Tank
+from cropduster_sim.consts import as_int as _i
+from cropduster_sim.counters import BoundedCounter
+from cropduster_sim.fence import FENCE_GIVE_UP_M, Fence
+from cropduster_sim.flavour import ArduPilot
+from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
+from cropduster_sim.navigator import Navigator
+from cropduster_sim.outputs import Outputs
+from cropduster_sim.params import ParamTable, ardupilot_specs
+from cropduster_sim.physics import MAX_DT, PHYSICS_DT, Body
+from cropduster_sim.sprayer import Sprayer
+from cropduster_sim.streams import DATA_STREAMS, STREAMABLE
+from cropduster_sim.tank import Tank
 
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)

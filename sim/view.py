@@ -8,15 +8,15 @@ from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
     from cropduster.geo import GeoOrigin
-    from sim.auto import Auto
-    from sim.battery import Battery
-    from sim.counters import BoundedCounter
-    from sim.fence import Fence
-    from sim.navigator import Navigator
-    from sim.outputs import Outputs
-    from sim.params import ParamTable
-    from sim.physics import Body
-    from sim.tank import Tank
+    from cropduster_sim.auto import Auto
+    from cropduster_sim.battery import Battery
+    from cropduster_sim.counters import BoundedCounter
+    from cropduster_sim.fence import Fence
+    from cropduster_sim.navigator import Navigator
+    from cropduster_sim.outputs import Outputs
+    from cropduster_sim.params import ParamTable
+    from cropduster_sim.physics import Body
+    from cropduster_sim.tank import Tank
 
 
 class VehicleConfigView(Protocol):

@@ -1,7 +1,7 @@
 """The emulator's world of a mission: the truth stepped on the simulated clock, and its plumbing.
 
 The truth itself (field with its sources, sensor sampling, spray sinks) is
-``cropduster.world.TruthWorld``, the one `cropduster simulate` steps, so the two cannot drift.
+``cropduster.simulation.world.TruthWorld``, the one `cropduster simulate` steps, so the two cannot drift.
 This module adds what only the emulator needs: the truth stepped on the emulator's clock (model
 time = seconds / field.time_scale_s, bounded work per tick), each vehicle whose pump runs
 spraying at rate = pump fraction x vehicles.spray_max_rate, the samples published every
@@ -20,14 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from cropduster.config import Mission
-from cropduster.world import TruthWorld
-from sim.vehicle import Vehicle
+from cropduster.simulation.world import TruthWorld
+from cropduster_sim.vehicle import Vehicle
 
 
 def parse_udp_target(text: str, allow_remote: bool = False) -> tuple[str, int]:
     """'udp:HOST:PORT' -> (numeric IP, PORT), resolved once (no lookup per datagram) and
     loopback-only unless ``allow_remote``; a clear ValueError otherwise."""
-    from sim.emulator import check_loopback
+    from cropduster_sim.emulator import check_loopback
 
     parts = text.split(":")
     if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
@@ -72,7 +72,7 @@ class World:
         self._sock = None
         self.target = sensors_out
         if sensors_out is not None:
-            from sim.emulator import check_loopback
+            from cropduster_sim.emulator import check_loopback
 
             # numeric once: sendto with a hostname would resolve (blocking) every datagram
             self.target = (check_loopback(sensors_out[0], True, "sensors_out"), sensors_out[1])
@@ -172,7 +172,7 @@ class World:
         self.history.append((t_s, self.model.amount()))
 
     def _sample(self) -> None:
-        """Every sensor now, stamped with the truth's time (cropduster.world's sampling rule)."""
+        """Every sensor now, stamped with the truth's time (cropduster.simulation.world's sampling rule)."""
         batch = self.truth.sample(self._positions_m(), [v.sysid for v in self.vehicles])
         frames = batch.encode()
         self.stats.readings += len(frames)

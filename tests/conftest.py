@@ -47,7 +47,7 @@ def rng() -> np.random.Generator:
 def demo_plan(tmp_path_factory) -> Path:
     """`cropduster plan missions/demo-field.toml` in every format, once for the session: the files
     test_missionfiles reads and test_missionfiles_flight uploads and flies (one closed loop, not two)."""
-    from cropduster.cli import main
+    from cropduster.cli.main import main
 
     out = tmp_path_factory.mktemp("demo-plan")
     assert main(["plan", str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"),

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cropduster import simulate as simulate_module
-from cropduster.cli import COMMANDS, main
+from cropduster.simulation import closed_loop as simulate_module
+from cropduster.cli.main import COMMANDS, main
 from cropduster.plots import node_extent
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from test_simulate import small
 
-from cropduster.commands import Commands, EventKind
+from cropduster.controller_io import Commands, EventKind
 from cropduster.safety import pump_off_violations
-from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 
 
 def _run(m, **opts):
@@ -144,7 +144,7 @@ def test_the_model_estimator_drives_the_cvt_and_is_reported_beside_the_truth() -
     never sees the mission's source, and summary.json carries its amount beside the truth's."""
     from cropduster import coverage
     from cropduster.scenario import build_grid
-    from cropduster.simulate import EstimateEvent, simulate
+    from cropduster.simulation.closed_loop import EstimateEvent, simulate
 
     m = small(sets=("control.estimator='model'", "run.t_end_s=0.6"))
     grid = build_grid(m)
@@ -174,7 +174,7 @@ def test_a_drone_not_yet_heard_from_is_not_yet_joined_not_lost() -> None:
     """Before a drone's first telemetry nothing was pumping and no link was up: it is `not yet
     joined` (no PUMP_OFF); it `joins` when heard, and only a link that was up can be `lost`
     (PUMP_OFF first), after which it `rejoins`."""
-    from cropduster.commands import Observations
+    from cropduster.controller_io import Observations
     from cropduster.control import Controller
 
     m = small(scale=100.0, ts=10.0)  # dt 0.1 s, link_timeout_s 1 s

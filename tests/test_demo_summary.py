@@ -6,8 +6,8 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from cropduster.demo import reading_verdicts, summary_screen
-from cropduster.rundir import READING_COLUMNS
+from cropduster.cli.demo import reading_verdicts, summary_screen
+from cropduster.service.rundir import READING_COLUMNS
 
 
 def _summary(p99: float) -> dict:
@@ -73,7 +73,7 @@ def test_screen_warns_when_lag_exceeds_link_timeout(tmp_path: Path) -> None:
 
 
 def test_fly_and_replay_name_the_readings_by_verdict() -> None:
-    from cropduster.service_cli import readings_text
+    from cropduster.cli.fly import readings_text
 
     assert readings_text({"accepted": 90953, "negative": 5, "outside": 7}) == \
         "accepted 90953, rejected 12 (outside 7, negative 5)"

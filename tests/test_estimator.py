@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.estimator import Estimator
-from cropduster.estimator_eval import square_mission as case
-from cropduster.estimator_eval import truth_run
+from cropduster.estimator.filter import Estimator
+from cropduster.estimator.evaluation import square_mission as case
+from cropduster.estimator.evaluation import truth_run
 from cropduster.field import Spray
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Reading
@@ -137,7 +137,7 @@ def test_inverse_diagonal_from_the_cholesky_factor(rng):
     factor: the diagonal numpy's full inverse gives, reading only the upper triangle."""
     from scipy.linalg import cho_factor
 
-    from cropduster.estimator import _inverse_diagonal
+    from cropduster.estimator.filter import _inverse_diagonal
 
     m = rng.standard_normal((120, 120))
     a = m @ m.T + 5.0 * np.eye(120)

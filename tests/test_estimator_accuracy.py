@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from cropduster.estimator_eval import accuracy, square_mission
+from cropduster.estimator.evaluation import accuracy, square_mission
 
 SMOOTHINGS = (0.01, 0.1, 1.0, 10.0)  # the best RBF smoothing of these is chosen per run (oracle)
 

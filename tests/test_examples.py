@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.lawnmower import equal_pesticide
-from cropduster.simulate import SimOptions, SimResult, simulate
+from cropduster.guidance.lawnmower import equal_pesticide
+from cropduster.simulation.closed_loop import SimOptions, SimResult, simulate
 
 pytestmark = pytest.mark.slow
 
@@ -119,7 +119,7 @@ def test_example_1_sparse_noisy_sensors_the_estimate_driven_loop_does_better() -
     "readings". Measured 18 Dec 2026 (the CVT on the estimate's coarse sampling): truth amount
     final/peak 0.267 vs 0.418, amount at t = 6 3.18 vs 5.23 (no control 9.59), pest killed per
     unit pesticide 0.730 vs 0.613 (0.266, 3.17, 0.731 on every grid node)."""
-    from cropduster.estimator_eval import peak_reading
+    from cropduster.estimator.evaluation import peak_reading
 
     sigma = 0.05 * peak_reading(load_mission(EX1, overrides=["sensors.mesh=[8, 8]"]))
     sets = ("sensors.mesh=[8, 8]", f"sensors.noise_std={sigma!r}")

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from cropduster.expr import Expression, ExpressionError, parse_expression
+from cropduster.config.expr import Expression, ExpressionError, parse_expression
 
 CASES = [
     ("20*exp(-t)", lambda t: 20 * math.exp(-t)),

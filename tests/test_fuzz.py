@@ -249,7 +249,7 @@ def test_load_mission_on_byte_mutated_files_raises_only_config_error(path, data,
 # ---------------------------------------------------------------------------- emulator
 @pytest.fixture(scope="module")
 def emulator():
-    from sim.emulator import EmulatorConfig, EmulatorThread
+    from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 
     with EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=5.0, boot_s=0.0)) as th:
         yield th

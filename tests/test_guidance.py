@@ -9,7 +9,7 @@ import pytest
 from shapely.geometry import Polygon
 
 from cropduster.errors import ConfigError
-from cropduster.guidance import (
+from cropduster.guidance.laws import (
     Dynamics,
     OriginalLaw,
     ProportionalLaw,
@@ -21,7 +21,7 @@ from cropduster.guidance import (
     limit_rates,
     make_spray_law,
 )
-from cropduster.lawnmower import Lawnmower
+from cropduster.guidance.lawnmower import Lawnmower
 
 U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError, ResultError
 from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, estimate_nbytes
-from cropduster.simulate import simulate
+from cropduster.simulation.closed_loop import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"

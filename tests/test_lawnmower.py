@@ -10,8 +10,8 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon, box
 
 from cropduster.config import load_mission, loads_mission
-from cropduster.guidance import SprayContext, make_spray_law, route_inside
-from cropduster.lawnmower import (
+from cropduster.guidance.laws import SprayContext, make_spray_law, route_inside
+from cropduster.guidance.lawnmower import (
     LaneLaw,
     Lawnmower,
     equal_pesticide,

@@ -16,8 +16,8 @@ from cropduster.errors import LinkError
 from cropduster.link.ardupilot import MASK_POS, MASK_POS_VEL, RTL, ArduPilotLink
 from cropduster.link.connect import open_vehicle
 from cropduster.link.vehicle import LinkConfig, Setpoint
-from sim.emulator import DEFAULT_HOME
-from sim.testing import Gcs, M, wait_for
+from cropduster_sim.emulator import DEFAULT_HOME
+from cropduster_sim.testing import Gcs, M, wait_for
 from tests.link_helpers import (
     SPEEDUP,
     PtyBridge,

@@ -15,9 +15,9 @@ from cropduster.errors import LinkError
 from cropduster.link.connect import open_vehicle
 from cropduster.link.px4 import Px4Link
 from cropduster.link.vehicle import LinkConfig, Setpoint
-from sim.emulator import DEFAULT_HOME
-from sim.px4 import OFFBOARD, PX4_AUTO, RETURN
-from sim.testing import M
+from cropduster_sim.emulator import DEFAULT_HOME
+from cropduster_sim.px4 import OFFBOARD, PX4_AUTO, RETURN
+from cropduster_sim.testing import M
 from tests.link_helpers import read_tlog, start_emulator
 
 SPEEDUP = 4.0
@@ -122,7 +122,7 @@ def test_px4_link_restarts_offboard_when_the_vehicle_drops_out_of_it(tmp_path):
     """PX4 leaves OFFBOARD for HOLD when its setpoint stream pauses (COM_OF_LOSS_T: a few tens
     of ms of wall time at a speedup). While the planner still streams, the link starts OFFBOARD
     again, or the drone would hover there for the rest of the mission (seen in a CI run)."""
-    from sim.px4 import HOLD
+    from cropduster_sim.px4 import HOLD
 
     th = start_emulator(tmp_path, autopilot="px4", speedup=SPEEDUP)
     v = th.vehicles[0]

@@ -23,7 +23,7 @@ import pytest
 from cropduster.geo import GeoOrigin, from_degE7
 from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig, Setpoint
-from sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 from tests.sitl_helpers import start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
@@ -43,7 +43,7 @@ def sitl(tmp_path: Path):
 
 def observer_position(port: int) -> tuple[tuple[float, float, float], int | None]:
     """(x, y, alt) in the home-origin frame and servo 9 PWM, read by a plain pymavlink client."""
-    from sim.testing import Gcs, M
+    from cropduster_sim.testing import Gcs, M
 
     g = Gcs(port, source_system=254, timeout=10.0)
     try:

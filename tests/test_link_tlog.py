@@ -100,7 +100,7 @@ def test_garbage_and_impossible_telemetry_leave_the_link_state_intact(tmp_path):
     are counted and skipped; the good frames around them are used and logged."""
     from cropduster.link.ardupilot import ArduPilotLink
     from cropduster.link.vehicle import LinkConfig
-    from sim.emulator import DEFAULT_HOME
+    from cropduster_sim.emulator import DEFAULT_HOME
 
     link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:1", origin=DEFAULT_HOME,
                                     tlog=tmp_path / "vehicle-{sysid}.tlog"))

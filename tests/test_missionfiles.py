@@ -13,7 +13,7 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Point, Polygon
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles import read_mission_file
@@ -343,7 +343,7 @@ def _survey(path: Path, until_s: float) -> Path:
     """Ground-sensor readings of the demo field's truth every sensors.period_s up to until_s."""
     import csv
 
-    from cropduster.world import TruthWorld
+    from cropduster.simulation.world import TruthWorld
 
     mission = load_mission(DEMO)
     world = TruthWorld(mission)

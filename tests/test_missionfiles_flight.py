@@ -13,14 +13,14 @@ import pytest
 import shapely
 from shapely.geometry import LineString
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles import read_mission_file
 from cropduster.missionfiles.upload import MissionLink, same_wire, wire_items
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import spray_drone  # the missions' autopilot configuration (pump 1000-2000 us)
-from sim.world import World, emulator_config_for
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import spray_drone  # the missions' autopilot configuration (pump 1000-2000 us)
+from cropduster_sim.world import World, emulator_config_for
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "demo-field.toml"

@@ -9,7 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 from shapely.geometry import Polygon
 
-from cropduster import demo, plots
+from cropduster import plots
+from cropduster.cli import demo
 from cropduster.config import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]

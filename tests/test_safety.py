@@ -129,7 +129,7 @@ def test_bad_fence_rejected() -> None:
 
 
 # ---------------------------------------------------------------- the safety layer (issue 10)
-from cropduster.commands import Commands, Event, EventKind, Observations  # noqa: E402
+from cropduster.controller_io import Commands, Event, EventKind, Observations  # noqa: E402
 from cropduster.field import Grid  # noqa: E402
 from cropduster.safety import DoseGuard, SafetyLayer, link_ok, pump_off_violations, separate  # noqa: E402
 

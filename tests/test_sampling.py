@@ -1,4 +1,4 @@
-"""The CVT's coarse sampling of a dense density (cropduster.sampling, EstimatorDensity): mass and
+"""The CVT's coarse sampling of a dense density (cropduster.estimator.sampling, EstimatorDensity): mass and
 first moment kept exactly, and the goals it gives against the goals of the dense node weights."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from cropduster import coverage
 from cropduster.config import load_mission
 from cropduster.control import EstimatorDensity
-from cropduster.sampling import CoarseSampler
+from cropduster.estimator.sampling import CoarseSampler
 from cropduster.sensors import ReadingBatch
 
 N = 128  # a 129^2 grid on the unit square, as the planner benchmark's

@@ -10,7 +10,7 @@ import pytest
 from shapely.geometry import Point
 
 from cropduster.config import load_mission
-from cropduster.world import TruthWorld
+from cropduster.simulation.world import TruthWorld
 from tests.link_helpers import read_tlog
 from tests.service_helpers import (
     decisions,
@@ -193,7 +193,7 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     with a pymavlink peer on --gcs-out and run.at_end = "land": it flies and sprays where it may,
     the peer sees every drone's HEARTBEAT and positions, and each lands (pump off first)."""
     from cropduster.link.codec import mavlink as M
-    from sim.px4 import PX4_AUTO, PX4_LAND
+    from cropduster_sim.px4 import PX4_AUTO, PX4_LAND
     from tests.service_helpers import GcsListener
 
     mp = write_mission(tmp_path, t_end=120.0, at_end="land")

@@ -9,7 +9,7 @@ import asyncio
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.service import GATE_LOOKAHEAD_S, Service, ServiceConfig
+from cropduster.service.core import GATE_LOOKAHEAD_S, Service, ServiceConfig
 from tests.service_helpers import FakeLink, write_mission
 
 FOOTPRINT_M = 8.0  # the test mission's vehicles.footprint_radius_m (fence margin 3 m)

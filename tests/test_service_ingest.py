@@ -13,9 +13,9 @@ import sys
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
+from cropduster.sensors.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
 from cropduster.sensors import Reading, encode
-from cropduster.service import Service, ServiceConfig
+from cropduster.service.core import Service, ServiceConfig
 from tests.service_helpers import FakeLink, pumping_service, readings_rows, write_mission
 
 
@@ -122,7 +122,7 @@ def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported(
     """A gateway closes after its lines, then serves again: the stream comes back by itself and
     loses none of the second session's lines; a line over 64 KiB is one Malformed item, and the
     lines after it are read."""
-    from cropduster import ingest
+    from cropduster.sensors import ingest
 
     sessions = [[encode(Reading(1, 0.5, 1.0, 2.0, 3.0))],
                 [b"x" * (ingest.TCP_LINE_LIMIT + 10), encode(Reading(2, 1.0, 4.0, 5.0, 6.0)),

@@ -17,16 +17,16 @@ import time
 import numpy as np
 import pytest
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.errors import LinkError
-from cropduster.ingest import SensorSpec, open_sensors
-from cropduster.rundir import READING_COLUMNS
+from cropduster.sensors.ingest import SensorSpec, open_sensors
+from cropduster.service.rundir import READING_COLUMNS
 from cropduster.sensors import Reading, encode
-from cropduster.service import MissionClock, Service, ServiceConfig
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, spray_drone
-from sim.world import emulator_config_for, world_factory
+from cropduster.service.core import MissionClock, Service, ServiceConfig
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Gcs, spray_drone
+from cropduster_sim.world import emulator_config_for, world_factory
 from tests.link_helpers import emulator_tlog
 from tests.service_helpers import (
     BOOT_S,
@@ -298,7 +298,7 @@ class _RefusingLink(FakeLink):
 
 
 def test_a_pump_off_refused_at_the_stop_is_logged_and_exits_1(tmp_path, capsys):
-    from cropduster.service_cli import exit_code
+    from cropduster.cli.fly import exit_code
 
     mission = load_mission(write_mission(tmp_path))
     links = [FakeLink(1), _RefusingLink(2), FakeLink(3), FakeLink(4)]
@@ -328,7 +328,7 @@ def test_a_pump_off_refused_at_the_stop_is_logged_and_exits_1(tmp_path, capsys):
 def test_boot_time_of_real_mavlink_frames_and_the_clock_rate_through_late_frames():
     from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-    from cropduster.vehicle_clock import ClockCheck, boot_ms
+    from cropduster.service.clocks import ClockCheck, boot_ms
 
     for v1 in (False, True):
         m = mav2.MAVLink(None, srcSystem=3, srcComponent=1)

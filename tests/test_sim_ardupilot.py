@@ -8,9 +8,9 @@ import math
 import pytest
 
 from cropduster.link.codec import mavlink as M
-from sim.mission_proto import FENCE, Item
-from sim.px4 import Px4Vehicle
-from sim.testing import Direct
+from cropduster_sim.mission_proto import FENCE, Item
+from cropduster_sim.px4 import Px4Vehicle
+from cropduster_sim.testing import Direct
 
 ACC, TEMP = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
 
@@ -306,7 +306,7 @@ def test_takeoff_refused_before_position_ready_after_arming_in_stabilize():
 
 
 def test_auto_on_the_ground_waits_for_mission_start():
-    from sim.mission_proto import MISSION
+    from cropduster_sim.mission_proto import MISSION
 
     d = Direct()
     d.run(1.5)
@@ -358,7 +358,7 @@ def test_set_message_interval_is_capped_at_50_hz_simulated():
 
 
 def test_px4_offboard_needs_a_fresh_stream_of_setpoints():
-    from sim.px4 import OFFBOARD
+    from cropduster_sim.px4 import OFFBOARD
 
     d = Direct(cls=Px4Vehicle)
     d.run(1.2)
@@ -422,7 +422,7 @@ def test_param_set_stores_the_value_as_sent():
 
 
 def test_a_subclass_override_is_dispatched_without_re_registering():
-    from sim.vehicle import Vehicle
+    from cropduster_sim.vehicle import Vehicle
 
     class Mine(Vehicle):
         def _h_ping(self, msg, ch) -> None:

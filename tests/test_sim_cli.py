@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.__main__ import main
-from sim.testing import Gcs
+from cropduster_sim.__main__ import main
+from cropduster_sim.testing import Gcs
 
 DEMO = str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml")
 
@@ -42,7 +42,7 @@ def test_bad_arguments_exit_2_naming_the_option(argv, fragment, capsys):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim", "--vehicles", "2", "--speedup", "20", "--base-port", "0",
+        [sys.executable, "-m", "cropduster_sim", "--vehicles", "2", "--speedup", "20", "--base-port", "0",
          "--log", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = [proc.stdout.readline() for _ in range(2)]
@@ -89,7 +89,7 @@ def test_fixed_ports_like_sitl():
     """--base-port P: vehicle i on P + 10 i and, as SITL's second serial port, P + 10 i + 2."""
     import socket
 
-    from sim.emulator import EmulatorConfig, EmulatorThread
+    from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 
     for _ in range(20):  # find a base with P, P+2, P+10, P+12 free
         s = socket.socket()
@@ -127,7 +127,7 @@ def test_params_file_errors_name_the_file_line_and_parameter(tmp_path, capsys):
 def test_params_file_configures_the_spray_drone():
     parm = Path(__file__).resolve().parents[1] / "sim" / "params" / "spray-drone.parm"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim", "--speedup", "20", "--base-port", "0", "--params",
+        [sys.executable, "-m", "cropduster_sim", "--speedup", "20", "--base-port", "0", "--params",
          str(parm)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         port = int(proc.stdout.readline().rsplit(":", 1)[1])

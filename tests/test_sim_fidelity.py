@@ -12,7 +12,7 @@ import math
 import pytest
 
 from cropduster.link.codec import mavlink as M
-from sim.testing import Direct
+from cropduster_sim.testing import Direct
 
 ACC = M.MAV_RESULT_ACCEPTED
 
@@ -139,9 +139,9 @@ def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
     # SITL: boots when the first client connects; HOME_POSITION from ~20 s, EKF flags 0x33F at
     # ~41 s; before that arming fails with "Arm: AHRS: waiting for home" and no
     # LOCAL_POSITION_NED is sent
-    from sim.emulator import DEFAULT_HOME
-    from sim.testing import RecordingChannel
-    from sim.vehicle import Vehicle, VehicleConfig
+    from cropduster_sim.emulator import DEFAULT_HOME
+    from cropduster_sim.testing import RecordingChannel
+    from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
     v = Vehicle(VehicleConfig(1, DEFAULT_HOME))  # the default boot_s: SITL's
     assert v.cfg.boot_s == 41.0
@@ -164,8 +164,8 @@ def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
 
 # ---------------------------------------------------------------- item 4: defaults, --params
 def test_defaults_are_sitl_copter_parm_and_a_parm_file_makes_a_spray_drone(tmp_path):
-    from sim.params import read_parm
-    from sim.testing import spray_drone
+    from cropduster_sim.params import read_parm
+    from cropduster_sim.testing import spray_drone
 
     sitl = {"WPNAV_SPEED": 1000, "WPNAV_ACCEL": 250, "FENCE_RADIUS": 150, "FENCE_MARGIN": 2,
             "FS_GCS_ENABLE": 0, "SPRAY_ENABLE": 0, "SERVO9_FUNCTION": 0, "SERVO10_FUNCTION": 0,

@@ -8,7 +8,7 @@ import struct
 
 from cropduster.link.codec import FrameParser, new_mavlink
 from cropduster.link.codec import mavlink as M
-from sim import framing
+from cropduster_sim import framing
 
 _RANGES = {"b": (-128, 127), "B": (0, 255), "h": (-32768, 32767), "H": (0, 65535),
            "i": (-2**31, 2**31 - 1), "I": (0, 2**32 - 1), "q": (-2**63, 2**63 - 1),

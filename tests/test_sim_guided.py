@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Direct, Gcs, M, Repeater, ekf_ready, ready_gcs, take_off
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Direct, Gcs, M, Repeater, ekf_ready, ready_gcs, take_off
 
 SPEEDUP = 20.0
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from sim.testing import (
+from cropduster_sim.testing import (
     M,
     Repeater,
     download,

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import wait_for
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import wait_for
 
 SPEEDUP = 10.0
 

@@ -7,9 +7,9 @@ import struct
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.px4 import HOLD, OFFBOARD, PX4_AUTO
-from sim.testing import Gcs, M, Repeater, wait_for
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.px4 import HOLD, OFFBOARD, PX4_AUTO
+from cropduster_sim.testing import Gcs, M, Repeater, wait_for
 
 SPEEDUP = 4.0  # MAVSDK streams offboard setpoints at 20 Hz wall = 5 Hz simulated here
 

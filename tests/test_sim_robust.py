@@ -10,8 +10,8 @@ import pytest
 
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Gcs, take_off, wait_for
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Gcs, take_off, wait_for
 
 SPEEDUP = 20.0
 
@@ -214,7 +214,7 @@ def test_stop_closes_servers_and_flushes_the_log_after_the_tick_task_died(tmp_pa
     import asyncio
     import json
 
-    from sim.emulator import Emulator
+    from cropduster_sim.emulator import Emulator
 
     async def main() -> tuple[bool, bool]:
         emu = Emulator(EmulatorConfig(base_port=0, speedup=SPEEDUP, log_dir=tmp_path))
@@ -240,7 +240,7 @@ def test_stop_closes_servers_and_flushes_the_log_after_the_tick_task_died(tmp_pa
 def test_failed_start_leaks_no_listening_socket():
     import asyncio
 
-    from sim.emulator import Emulator
+    from cropduster_sim.emulator import Emulator
 
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
@@ -287,7 +287,7 @@ def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_th
     client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
     pauses meanwhile, so no client holds the loop for more than one slice."""
     from cropduster.link.codec import FrameParser
-    from sim.emulator import RX_SLICE
+    from cropduster_sim.emulator import RX_SLICE
 
     fed: list[int] = []
     feed = FrameParser.feed
@@ -316,8 +316,8 @@ def test_names_a_client_invents_cannot_grow_the_counters():
     the process. The table of examples is capped; the totals by kind stay exact."""
     import random
 
-    from sim.counters import MAX_EXAMPLES
-    from sim.testing import Direct
+    from cropduster_sim.counters import MAX_EXAMPLES
+    from cropduster_sim.testing import Direct
 
     d = Direct()
     rnd = random.Random(3)
@@ -340,7 +340,7 @@ def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
     """Issue 8 item 10 / defect 4: ArduCopter 4.7 SITL answers DO_SET_HOME with altitude 1e30
     DENIED (MAV_RESULT 2), as COMMAND_INT or COMMAND_LONG, and home is unchanged; the emulator
     accepted it and then could not pack HOME_POSITION or GLOBAL_POSITION_INT."""
-    from sim.testing import Direct
+    from cropduster_sim.testing import Direct
 
     d = Direct()
     d.fly(5.0)
@@ -365,7 +365,7 @@ def test_one_message_that_cannot_be_packed_does_not_starve_the_others():
     streams were silently skipped. A home far outside int32 millimetres (set behind the command
     checks) breaks HOME_POSITION and GLOBAL_POSITION_INT; every other stream still goes out."""
     from cropduster.geo import GeoOrigin
-    from sim.testing import Direct, RecordingChannel
+    from cropduster_sim.testing import Direct, RecordingChannel
 
     class Packing(RecordingChannel):  # packs every message, as a TCP client's encoder does
         def send(self, msg: object) -> None:

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.params import SPRAY_DRONE_PARM, read_parm
-from sim.testing import Gcs, M, ekf_ready
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.params import SPRAY_DRONE_PARM, read_parm
+from cropduster_sim.testing import Gcs, M, ekf_ready
 from tests.sitl_helpers import PORT, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")

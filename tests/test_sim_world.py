@@ -11,9 +11,9 @@ import pytest
 
 from cropduster.config import load_mission
 from cropduster.sensors import decode
-from sim.emulator import EmulatorConfig, EmulatorThread
-from sim.testing import Direct, Gcs, M, spray_drone, take_off
-from sim.world import emulator_config_for, world_factory
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Direct, Gcs, M, spray_drone, take_off
+from cropduster_sim.world import emulator_config_for, world_factory
 
 SPEEDUP = 20.0
 T_CHECK = 60.0  # simulated seconds (boot 10 s, spool-up and climb, then ~40 s of spraying)
@@ -115,9 +115,9 @@ def test_readings_arrive_as_json_datagrams(mission, unsprayed):
 
 
 def test_readings_are_stamped_with_the_truths_time_when_it_lags(mission, tmp_path):
-    from sim.emulator import DEFAULT_HOME
-    from sim.vehicle import Vehicle, VehicleConfig
-    from sim.world import World
+    from cropduster_sim.emulator import DEFAULT_HOME
+    from cropduster_sim.vehicle import Vehicle, VehicleConfig
+    from cropduster_sim.world import World
 
     w = World(mission, [Vehicle(VehicleConfig(1, DEFAULT_HOME))], log_dir=tmp_path)
     try:
@@ -137,7 +137,7 @@ def test_readings_are_stamped_with_the_truths_time_when_it_lags(mission, tmp_pat
 
 
 def test_the_world_takes_the_pump_from_vehicles_pump_servo_whatever_its_function():
-    from sim.world import World
+    from cropduster_sim.world import World
 
     m = load_mission("missions/demo-field.toml", overrides=(
         "vehicles.count=1", "vehicles.initial_m=[[150.0, 40.0]]", "model.nx=12", "model.ny=9",

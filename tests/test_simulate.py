@@ -12,9 +12,9 @@ from shapely.geometry import Point, Polygon
 from cropduster import coverage
 from cropduster.config import Mission, loads_mission
 from cropduster.errors import ConfigError
-from cropduster.guidance import SprayContext
+from cropduster.guidance.laws import SprayContext
 from cropduster.scenario import build_field_model
-from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve, simulate
+from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve, simulate
 
 SMALL = """
 name = "small"

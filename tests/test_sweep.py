@@ -15,10 +15,10 @@ from pathlib import Path
 import distributed
 import pytest
 
-from cropduster.cli import main
+from cropduster.cli.main import main
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
-from cropduster.sweep import expand, parse_param, prepare, run_cases, write_outputs
+from cropduster.simulation.sweep import expand, parse_param, prepare, run_cases, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
@@ -106,7 +106,7 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
             wd.mkdir()
             start(["worker", "--scheduler-file", str(info), "--name", f"w{i}", "--host", "127.0.0.1",
                    "--nthreads", "1", "--no-nanny", "--no-dashboard", "--local-directory", str(wd),
-                   "--preload", "cropduster.sweep"], wd)
+                   "--preload", "cropduster.simulation.sweep"], wd)
         deadline = time.monotonic() + 60
         while not info.exists() or not info.read_text().strip():
             assert procs[0].poll() is None, (home / "log.txt").read_text()
@@ -180,9 +180,9 @@ def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param
 def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
     """The bundled mission (text + side files, opened elsewhere) runs exactly like the mission
     loaded from its folder; an override naming another side file bundles that file."""
-    from cropduster.bundle import MissionBundle
+    from cropduster.simulation.bundle import MissionBundle
     from cropduster.config import load_mission
-    from cropduster.simulate import SimOptions, simulate
+    from cropduster.simulation.closed_loop import SimOptions, simulate
 
     fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.4",
             "sensors.period_s=0.04", 'run.outputs=["summary.json"]')

@@ -8,10 +8,10 @@ import numpy as np
 from test_simulate import small
 
 from cropduster.field import Spray
-from cropduster.guidance import SprayContext
+from cropduster.guidance.laws import SprayContext
 from cropduster.scenario import build_field_model
-from cropduster.simulate import SampleEvent, SimOptions, StepEvent, evolve
-from cropduster.world import TruthWorld
+from cropduster.simulation.closed_loop import SampleEvent, SimOptions, StepEvent, evolve
+from cropduster.simulation.world import TruthWorld
 
 
 def _bilinear(values: np.ndarray, xy: np.ndarray, n: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Source deposit rates: a safe expression of t (parsed by cropduster.expr, never eval) or a
+"""Source deposit rates: a safe expression of t (parsed by cropduster.config.expr, never eval) or a
 named form (constant, exp_decay, pulse) -> a picklable callable rate(t_model)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from cropduster.errors import ConfigError
-from cropduster.expr import Expression, ExpressionError
+from cropduster.config.expr import Expression, ExpressionError
 from cropduster.validate import choice, real
 
 RATE_FORMS = ("constant", "exp_decay", "pulse")

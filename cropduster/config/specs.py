@@ -32,7 +32,7 @@ from cropduster.config.limits import (
 from cropduster.config.rates import _rate_function
 from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
-from cropduster.expr import ExpressionError
+from cropduster.config.expr import ExpressionError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import boolean, choice, integer, nonneg, positive, real, string
 
@@ -322,7 +322,7 @@ class VehicleSpec:
     pump_method: str = "servo"
 
     def __post_init__(self) -> None:
-        from cropduster.guidance import check_gains  # heavy: import on use
+        from cropduster.guidance.laws import check_gains  # heavy: import on use
 
         integer("vehicles.count", self.count, 1, 256)
         init = _points("vehicles.initial_m", self.initial_m)
@@ -392,7 +392,7 @@ class ControlSpec:
     swath_m: float = 1.0
     motion: str = "cvt"
     radius_rule: str = "exact"
-    # what the CVT weights and spray laws read: "model" (cropduster.estimator) or "readings"
+    # what the CVT weights and spray laws read: "model" (cropduster.estimator.filter) or "readings"
     # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
     # pesticide applied per node over the run; None = no guard)
     estimator: str = "model"

@@ -3,7 +3,7 @@ mission's sources.
 
 The survey (CSV with a header `sensor,t,x_m,y_m,value`: sensor id, time in seconds on the
 mission clock, position in local metres, reading in model density units) is assimilated by
-`cropduster.estimator.Estimator` in time order. The closed loop (`cropduster.simulate`) takes a
+`cropduster.estimator.filter.Estimator` in time order. The closed loop (`cropduster.simulation.closed_loop`) takes a
 mission's point sources, not a density field, so the estimate enters it as sources: the
 estimator's source-rate field at the end of the survey, summed over blocks of `block` x `block`
 grid nodes (trapezoid weights), each block holding at least `keep` of the total becoming a
@@ -59,7 +59,7 @@ def surveyed_mission(mission: Mission, readings: list[Reading], *, block: int = 
                      keep: float = 0.01) -> tuple[Mission, dict]:
     """`mission` with its sources replaced by those the survey implies, and a report of the
     estimate (sources, estimated amount at the survey's end, readings accepted/rejected)."""
-    from cropduster.estimator import Estimator
+    from cropduster.estimator.filter import Estimator
 
     if not readings:
         raise ConfigError("--from-readings", 0, "the survey has no readings")

@@ -1,4 +1,4 @@
-"""Pre-planned missions from the closed loop: run `cropduster.simulate` (CVT, or the lawnmower
+"""Pre-planned missions from the closed loop: run `cropduster.simulation.closed_loop` (CVT, or the lawnmower
 baseline) once, then turn each drone's simulated flight into AUTO missions.
 
 Per drone:
@@ -36,10 +36,10 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import nearest_points
 
 from cropduster.config import Mission
-from cropduster.coverage import voronoi_cells
+from cropduster.coverage.cvt import voronoi_cells
 from cropduster.errors import ConfigError
-from cropduster.guidance import inside_path
-from cropduster.lawnmower import equal_pesticide
+from cropduster.guidance.laws import inside_path
+from cropduster.guidance.lawnmower import equal_pesticide
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import (
     FRAME_MISSION,
@@ -48,8 +48,8 @@ from cropduster.missionfiles.items import (
     FencePolygon,
     MissionItem,
 )
-from cropduster.simulate import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
-from cropduster.world import TruthWorld
+from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+from cropduster.simulation.world import TruthWorld
 
 __all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "plan_mission", "predict", "lawnmower_mission"]
 
@@ -108,7 +108,7 @@ class Plan:
 
 def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
     """`mission` as the lawnmower baseline releasing `per_vehicle_total` per drone (the pump cap
-    raised to exactly the uniform rate that needs, `cropduster.lawnmower.equal_pesticide`; a
+    raised to exactly the uniform rate that needs, `cropduster.guidance.lawnmower.equal_pesticide`; a
     total above the payload is carried in sorties of one tank, `plan.tank`, each)."""
     per = float(per_vehicle_total)
     payload = float(mission.vehicles.payload)

@@ -1,7 +1,7 @@
 """The `cropduster` command line: one subcommand per entry of COMMANDS.
 
 Each command module is imported plainly here and gives a (configure, run) pair; no command
-module imports this one (shared arguments live in cropduster.cli_args), so the imports form no
+module imports this one (shared arguments live in cropduster.cli.args), so the imports form no
 cycle. Bad input (a CropdusterError such as ConfigError: a malformed mission, a missing file, a
 bad parameter) and bad options (`cropduster fly: error: unrecognized arguments: --bogus`) end
 in one line on stderr and exit code 2, and so does an unreachable vehicle (a LinkError, also a
@@ -17,10 +17,12 @@ import traceback
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from cropduster import __version__, demo, replay, service_cli, simulate_cli, sweep
-from cropduster.cli_args import OneLineParser
+from cropduster import __version__
+from cropduster.cli import demo, fly, replay, simulate
+from cropduster.simulation import sweep
+from cropduster.cli.args import OneLineParser
 from cropduster.errors import CropdusterError
-from cropduster.missionfiles import commands as missionfiles
+from cropduster.cli import plan
 
 __all__ = ["Command", "COMMANDS", "build_parser", "main"]
 
@@ -39,22 +41,22 @@ class Command:
 COMMANDS: dict[str, Command] = {
     "simulate": Command(
         "run a mission in the in-process closed loop (truth field, sensors, drones)",
-        simulate_cli.configure, simulate_cli.run),
+        simulate.configure, simulate.run),
     "sweep": Command(
         "run a grid of mission variants in parallel (local processes or a Dask cluster)",
         sweep.configure, sweep.run),
     "plan": Command(
         "write pre-planned AUTO missions (.plan, QGC WPL 110, GeoJSON, KML) and plan-summary.json",
-        missionfiles.configure_plan, missionfiles.run_plan),
+        plan.configure_plan, plan.run_plan),
     "upload": Command(
         "upload a mission file (mission, fence, rally) to a vehicle and verify it by download",
-        missionfiles.configure_upload, missionfiles.run_upload),
+        plan.configure_upload, plan.run_upload),
     "start-mission": Command(
         "arm the vehicle and fly its uploaded mission in AUTO (MISSION_START on the ground)",
-        missionfiles.configure_start, missionfiles.run_start),
+        plan.configure_start, plan.run_start),
     "fly": Command(
         "fly a team of vehicles (ArduPilot or PX4) against live sensor readings",
-        service_cli.configure_fly, service_cli.run_fly),
+        fly.configure_fly, fly.run_fly),
     "demo": Command(
         "start the emulator with the demo field's world and fly the whole mission on loopback",
         demo.configure, demo.run),

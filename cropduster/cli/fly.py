@@ -1,7 +1,7 @@
 """`cropduster fly`, `demo` and `replay`: the command lines of the planner service.
 
 Bad options and an unreachable vehicle end in one line naming the problem and exit 2 (through
-cropduster.cli: a CropdusterError), as does a --speedup the vehicles' own clocks contradict (the
+cropduster.cli.main: a CropdusterError), as does a --speedup the vehicles' own clocks contradict (the
 flight is stopped); a signal stops a flight cleanly with exit 0, also while connecting; a pump-off
 that the stop could not confirm makes it exit 1.
 """
@@ -96,8 +96,8 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
 
 def run_fly(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
-    from cropduster.ingest import parse_sensors
-    from cropduster.service import ServiceConfig, fly
+    from cropduster.sensors.ingest import parse_sensors
+    from cropduster.service.core import ServiceConfig, fly
 
     mission = load_mission(args.mission, overrides=args.overrides)
     cfg = ServiceConfig(

@@ -41,7 +41,7 @@ import numpy as np
 import shapely
 
 from cropduster.config import Mission
-from cropduster.readings import Reading, ReadingBatch
+from cropduster.sensors.readings import Reading, ReadingBatch
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
@@ -111,7 +111,7 @@ class ReadingValidator:
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
-        A ``cropduster.readings.ReadingBatch`` is checked as arrays (the fast path)."""
+        A ``cropduster.sensors.readings.ReadingBatch`` is checked as arrays (the fast path)."""
         batch = isinstance(readings, ReadingBatch)
         if batch:
             items: list = list(readings.sensors)

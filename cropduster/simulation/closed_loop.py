@@ -2,10 +2,10 @@
 
 `evolve()` validates the mission's control set-up (spray law, dynamics, lawnmower or prescribed
 paths) at once and returns a generator of step events (pycaputo style); `simulate()` drains it
-into a `SimResult`. The truth (`cropduster.world.TruthWorld`: the field with its sources, the
+into a `SimResult`. The truth (`cropduster.simulation.world.TruthWorld`: the field with its sources, the
 sensors, the spray sinks) is what the emulator's world steps too; the method is
 `cropduster.control.Controller`, the one the planner service flies; the vehicles are
-`cropduster.inprocess.InProcessTeam`. The controller sees only sensor readings.
+`cropduster.simulation.vehicles.InProcessTeam`. The controller sees only sensor readings.
 
 Per model step: the sensors are sampled when due (every `sensors.period_s`), the team reports
 (positions, tanks, link), the controller decides (goals on the goal period, spray rates at the
@@ -21,7 +21,7 @@ per fill; `killed` is what the field model reports as actually removed (<= spray
 that fell where no pest was left kills nothing).
 
 Motion: `control.motion = "cvt"` flies to the CVT goals; `"path"` flies `vehicles.paths_m` open
-loop; the lawnmower law flies its own boustrophedon (cropduster.lawnmower). Prescribed routes are
+loop; the lawnmower law flies its own boustrophedon (cropduster.guidance.lawnmower). Prescribed routes are
 a reference point moving along legs kept inside the field, which the vehicle follows through
 `Dynamics` (speed and acceleration limits hold), the reference led by the tracking lag (kv/kp)
 so the vehicle is on the route on time; every setpoint is clamped into the geofence by the
@@ -39,13 +39,13 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.commands import Clamp, Intervention
-from cropduster.commands import Event as Action
+from cropduster.controller_io import Clamp, Intervention
+from cropduster.controller_io import Event as Action
 from cropduster.config import Mission
 from cropduster.control import Controller, Plan, law_name, make_plan
-from cropduster.guidance import SprayLaw
-from cropduster.inprocess import InProcessTeam
-from cropduster.world import TruthWorld
+from cropduster.guidance.laws import SprayLaw
+from cropduster.simulation.vehicles import InProcessTeam
+from cropduster.simulation.world import TruthWorld
 
 __all__ = [
     "SimOptions",

@@ -27,7 +27,7 @@ from cropduster.geo import GeoOrigin, degE7
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
-from sim.vehicle import Channel, Vehicle, VehicleConfig
+from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 __all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
 
@@ -69,8 +69,8 @@ class LockstepTeam:
     origin, the spray-drone parameters, a 5 s boot) and the clock that steps them."""
 
     def __init__(self, mission: Mission, boot_s: float = 5.0) -> None:
-        from sim.emulator import DEFAULT_HOME
-        from sim.params import SPRAY_DRONE_PARM, read_parm
+        from cropduster_sim.emulator import DEFAULT_HOME
+        from cropduster_sim.params import SPRAY_DRONE_PARM, read_parm
 
         self.origin = mission.field.origin or DEFAULT_HOME
         params = tuple(read_parm(SPRAY_DRONE_PARM))
@@ -215,8 +215,8 @@ class LockstepLink(VehicleLink):
 async def replay(mission: Mission, readings: Path, out: Path,
                  speedup: float | None = None) -> object:
     """Run the service over the recorded readings (see the module doc); returns the Service."""
-    from cropduster.ingest import read_csv_readings
-    from cropduster.service import Service, ServiceConfig
+    from cropduster.sensors.ingest import read_csv_readings
+    from cropduster.service.core import Service, ServiceConfig
 
     rows = list(read_csv_readings(readings))
     team = LockstepTeam(mission)
@@ -261,7 +261,7 @@ async def replay(mission: Mission, readings: Path, out: Path,
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import positive
+    from cropduster.cli.fly import positive
 
     p.add_argument("readings", metavar="READINGS.csv", type=Path,
                    help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)")
@@ -273,7 +273,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
-    from cropduster.service_cli import readings_text
+    from cropduster.cli.fly import readings_text
 
     if not args.readings.is_file():
         from cropduster.errors import ConfigError

@@ -1,12 +1,12 @@
 """`cropduster plan`, `cropduster upload` and `cropduster start-mission` (registered in
-cropduster.cli). Bad input raises a CropdusterError (one line, exit 2)."""
+cropduster.cli.main). Bad input raises a CropdusterError (one line, exit 2)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from cropduster.cli_args import add_mission_arguments
+from cropduster.cli.args import add_mission_arguments
 
 EXIT_OK = 0
 

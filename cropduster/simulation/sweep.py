@@ -26,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 from cropduster import plots
-from cropduster.bundle import MissionBundle
-from cropduster.cli_args import add_mission_arguments
+from cropduster.simulation.bundle import MissionBundle
+from cropduster.cli.args import add_mission_arguments
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError
-from cropduster.runner import run_simulation
-from cropduster.simulate import SimOptions, validate
+from cropduster.simulation.runner import run_simulation
+from cropduster.simulation.closed_loop import SimOptions, validate
 
 __all__ = ["Case", "CaseResult", "parse_param", "expand", "prepare", "run_case", "run_cases",
            "write_outputs", "run_sweep", "configure", "run"]
@@ -132,8 +132,13 @@ def run_cases(prepared: Sequence[tuple[Case, MissionBundle]], *, workers: int | 
 
     try:
         if scheduler:
-            from distributed import Client  # heavy: only when a cluster is asked for
-            from distributed import as_completed as dask_completed
+            try:  # heavy, and an extra: only when a cluster is asked for
+                from distributed import Client
+                from distributed import as_completed as dask_completed
+            except ImportError:
+                raise ConnectionError(
+                    f"--scheduler {scheduler}: Dask is not installed; "
+                    "install the cluster extra: pip install -e '.[cluster]'") from None
 
             try:
                 client = Client(scheduler, timeout=10)

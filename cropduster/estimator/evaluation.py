@@ -1,7 +1,7 @@
 """Measuring an estimate against the truth: a truth run with sensor sampling, the two baselines
 (linear interpolation with nearest outside the hull; smoothed thin-plate RBF), and the error norms.
 
-The truth is cropduster.world's TruthWorld (the mission's FieldModel *with* its sources), sampled
+The truth is cropduster.simulation.world's TruthWorld (the mission's FieldModel *with* its sources), sampled
 at the sensors every ``sensors.period_s`` with Gaussian noise of ``sensors.noise_std``. Errors:
 ``block_error`` is the relative L1 error of the density averaged over square blocks (0.1 x 0.1 of
 the unit square by default: swath-sized), ``node_error`` the relative L2 error at the grid nodes.
@@ -19,7 +19,7 @@ from cropduster.config import Mission, loads_mission
 from cropduster.field import Grid, Spray
 from cropduster.scenario import sensor_positions_model
 from cropduster.sensors import ReadingBatch
-from cropduster.world import TruthWorld
+from cropduster.simulation.world import TruthWorld
 
 __all__ = ["Accuracy", "Snapshot", "accuracy", "block_error", "disc_amounts", "linear_baseline", "node_error",
            "peak_reading", "rbf_baseline", "square_mission", "truth_run"]
@@ -38,7 +38,7 @@ class Snapshot:
 
 def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
               clock_offset_s: float = 0.0, sprays: Sequence[Spray] = ()) -> Iterator[Snapshot]:
-    """Step the truth world (cropduster.world: the mission's sources, and ``sprays`` as sinks all
+    """Step the truth world (cropduster.simulation.world: the mission's sources, and ``sprays`` as sinks all
     along) and yield its sample of every sensor period, stamped ``t + clock_offset_s`` on the sensor
     clock (e.g. 1.7e9 for a Unix-time gateway)."""
     world = TruthWorld(mission, seed=seed)
@@ -124,7 +124,7 @@ def accuracy(mission: Mission, *, noise_fraction: float, snapshots_s: Sequence[f
     """Run the truth with sensor noise = noise_fraction x the peak reading; at each snapshot time
     measure the estimate and both baselines (from the same latest readings). The RBF's smoothing
     is the best of ``smoothings`` for this run (an oracle choice: the strongest baseline)."""
-    from cropduster.estimator import Estimator
+    from cropduster.estimator.filter import Estimator
 
     sigma = noise_fraction * peak_reading(mission)
     m = replace(mission, sensors=replace(mission.sensors, noise_std=sigma))

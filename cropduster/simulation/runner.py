@@ -12,7 +12,7 @@ from typing import Any
 
 from cropduster import plots
 from cropduster.config import Mission
-from cropduster.simulate import SimOptions, simulate, validate
+from cropduster.simulation.closed_loop import SimOptions, simulate, validate
 
 __all__ = ["progress_bar", "run_simulation"]
 

@@ -1,8 +1,8 @@
 """Ground sensors' readings, one place to import them from: the schema and its JSON wire form
-(cropduster.readings: Reading, ReadingBatch, encode, decode) and their validation against a
-mission (cropduster.sensor_checks: ReadingValidator, Checked, REJECT_REASONS)."""
+(cropduster.sensors.readings: Reading, ReadingBatch, encode, decode) and their validation against a
+mission (cropduster.sensors.checks: ReadingValidator, Checked, REJECT_REASONS)."""
 
-from cropduster.readings import (
+from cropduster.sensors.readings import (
     FIELDS,
     Reading,
     ReadingBatch,
@@ -11,7 +11,7 @@ from cropduster.readings import (
     encode,
     encode_many,
 )
-from cropduster.sensor_checks import REJECT_REASONS, Checked, ReadingValidator
+from cropduster.sensors.checks import REJECT_REASONS, Checked, ReadingValidator
 
 __all__ = ["FIELDS", "REJECT_REASONS", "Checked", "Reading", "ReadingBatch", "ReadingError",
            "ReadingValidator", "decode", "encode", "encode_many"]

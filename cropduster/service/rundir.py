@@ -2,7 +2,7 @@
 service leaves logs readable up to its last second.
 
 - ``readings.csv``: every reading the ingest saw, accepted or rejected with the reason
-  (validator reasons of cropduster.sensor_checks, ``malformed: ...`` for a datagram that does
+  (validator reasons of cropduster.sensors.checks, ``malformed: ...`` for a datagram that does
   not parse, ``overflow`` for one the bounded queue had no room for);
 - ``decisions.jsonl``: one JSON object per controller tick, keyed on the tick's mission time
   (never wall time), so the same readings give the same bytes;
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.commands import Commands
+from cropduster.controller_io import Commands
 
 __all__ = ["READING_COLUMNS", "RunDirectory", "decision_record"]
 

@@ -2,7 +2,7 @@
 
 One asyncio loop holds: a task per drone (cropduster.link: connect, prepare, take off, then the
 latest setpoint streamed by the link and the pump driven by a latest-value task), the sensor
-ingest (cropduster.ingest: UDP, TCP lines or a CSV file, a bounded queue), and the controller
+ingest (cropduster.sensors.ingest: UDP, TCP lines or a CSV file, a bounded queue), and the controller
 tick every `Controller.period_s` mission seconds (goals on the mission's goal period inside it).
 
 Mission clock: t = (monotonic - start) x `speedup` (the vehicles' simulation speedup; 1 for
@@ -21,7 +21,7 @@ Each reading keeps its own arrival time (stamped by the ingest queue on the miss
 the backlog a stalled planner drains is validated and fed as the input it was, never as late input.
 A drone the link's progress watchdog sees not moving toward its target is treated as a lost link
 (out of the coverage, pump off) and logged as a `no_progress` intervention; the vehicles' own
-clocks (cropduster.vehicle_clock) are compared with --speedup and a mismatch stops the flight.
+clocks (cropduster.service.clocks) are compared with --speedup and a mismatch stops the flight.
 
 Stop (SIGINT/SIGTERM, also while connecting; --duration reached; a speedup mismatch): every pump
 off, then RTL or LAND (`run.at_end`, default rtl) for every drone still armed, logs closed,
@@ -47,17 +47,17 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.commands import Commands, EventKind, Observations
+from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.config import Mission
 from cropduster.control import Controller
 from cropduster.errors import ConfigError, LinkError
-from cropduster.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
+from cropduster.sensors.ingest import Malformed, ReadingQueue, SensorSpec, open_sensors
 from cropduster.link.codec import frame_payload
 from cropduster.link.connect import open_vehicle
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink
-from cropduster.rundir import RunDirectory, decision_record
+from cropduster.service.rundir import RunDirectory, decision_record
 from cropduster.sensors import Reading, ReadingValidator
-from cropduster.vehicle_clock import ClockCheck
+from cropduster.service.clocks import ClockCheck
 
 __all__ = ["ServiceConfig", "MissionClock", "Drone", "Service", "fly", "estimate_summary"]
 
@@ -528,7 +528,7 @@ class Service:
         return self._validate(t_s, self.queue.drain())
 
     def _validate(self, t_s: float, items: Sequence[object]) -> list[Reading]:
-        # the sensor clock's offset is the validator's one rule (cropduster.sensor_checks)
+        # the sensor clock's offset is the validator's one rule (cropduster.sensors.checks)
         checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
         period = float(self.mission.sensors.period_s)
         for x in items:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from cropduster.cli_args import add_mission_arguments
+from cropduster.cli.args import add_mission_arguments
 from cropduster.config import load_mission
-from cropduster.runner import run_simulation
+from cropduster.simulation.runner import run_simulation
 
 EXIT_OK = 0
 

@@ -44,7 +44,7 @@ _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from cropduster.service_cli import positive
+    from cropduster.cli.fly import positive
 
     p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
                    help="run directory (default ./demo-run)")
@@ -64,9 +64,9 @@ def _free_udp_port() -> int:
 def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Path,
                    timeout_s: float = 60.0) -> tuple[subprocess.Popen, list[str]]:
     """The emulator process and its vehicles' connection strings (from its ready lines)."""
-    from sim.params import SPRAY_DRONE_PARM
+    from cropduster_sim.params import SPRAY_DRONE_PARM
 
-    cmd = [sys.executable, "-m", "sim", "--mission", str(mission), "--speedup", str(speedup),
+    cmd = [sys.executable, "-m", "cropduster_sim", "--mission", str(mission), "--speedup", str(speedup),
            "--base-port", "0", "--boot-s", str(BOOT_S), "--params", str(SPRAY_DRONE_PARM),
            "--sensors-out", f"udp:127.0.0.1:{sensors_port}", "--log", str(log_dir)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -102,7 +102,7 @@ def stop_emulator(proc: subprocess.Popen) -> int:
 
 def uncontrolled_amounts(mission, t_truth_s: np.ndarray) -> np.ndarray:
     """The truth amount of the same world with no spray at all, at truth times t_truth_s."""
-    from cropduster.world import TruthWorld
+    from cropduster.simulation.world import TruthWorld
 
     w = TruthWorld(mission)
     ts, am = [w.t_s], [w.amount()]
@@ -234,8 +234,8 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
 
 def run(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
-    from cropduster.ingest import SensorSpec
-    from cropduster.service import ServiceConfig, fly
+    from cropduster.sensors.ingest import SensorSpec
+    from cropduster.service.core import ServiceConfig, fly
 
     mission = load_mission(args.mission)
     out: Path = args.out
@@ -267,6 +267,6 @@ def run(args: argparse.Namespace) -> int:
                          wall_s=time.monotonic() - t0, errors=errors,
                          link_timeout_s=float(mission.vehicles.link_timeout_s),
                          start_s=float(mission.control.start_s), out=out), flush=True)
-    from cropduster.service_cli import exit_code
+    from cropduster.cli.fly import exit_code
 
     return exit_code(s)  # as fly's: a speedup mismatch or an unconfirmed pump-off is not 0

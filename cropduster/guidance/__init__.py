@@ -1,0 +1,2 @@
+"""Guidance: the drones' virtual dynamics, routes kept inside the field, the spray laws, and the
+lawnmower baseline."""
