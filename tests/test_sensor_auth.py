@@ -97,3 +97,29 @@ def test_a_registered_sensor_is_bound_to_its_position_within_the_tolerance():
     xy = np.array([[1.0, 1.0], [12.0, 0.0], [0.0, 0.0], [500.0, 3.0], [0.0, 0.0]])
     # 0 is 1.41 m off (inside 1.5), 1 is 2 m off; a mobile sensor has no position to be off from
     assert reg.misplaced(slots, xy).tolist() == [False, True, False, False, False]
+
+
+def test_the_reference_sender_signs_what_the_verifier_opens(capsys):
+    """`cropduster sensor-send` over a real UDP socket on loopback; two datagrams, counters rising."""
+    import argparse
+    import socket
+
+    from cropduster.cli import sensor_send
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5)
+    port = rx.getsockname()[1]
+    p = argparse.ArgumentParser()
+    sensor_send.configure(p)
+    v = Verifier(SensorKeys(shared=KEY))
+    for value in (1.5, 2.5):
+        args = p.parse_args(["--to", f"udp:127.0.0.1:{port}", "--key", KEY.hex(), "--sensor", "3",
+                             "--x-m", "10", "--y-m", "20", "--value", str(value), "--t", "5"])
+        assert sensor_send.run(args) == 0
+        r = v.open(rx.recv(65536))
+        assert (r.sensor, r.t, r.x_m, r.y_m, r.value) == (3, 5.0, 10.0, 20.0, value)
+    rx.close()
+    bad = p.parse_args(["--to", "tcp:127.0.0.1:1", "--key", KEY.hex()])
+    assert sensor_send.run(bad) == 2
+    assert "--to = 'tcp:127.0.0.1:1': must be udp:HOST:PORT" in capsys.readouterr().err
