@@ -1,0 +1,296 @@
+"""The as-applied map: what each drone's pump put where, from its telemetry (not from the plan).
+
+Each drone's track (GLOBAL_POSITION_INT, linear between samples) and pump flow (SERVO_OUTPUT_RAW
+held until the next report, through the Job's FlowModel) are merged on the vehicle's clock. Over
+every interval with flow, the swath (a boom ``swath_m`` wide, square to the ground track; to the
+heading when hovering) sweeps the litres pumped: the interval is cut into steps of at most
+``SAMPLE_FRACTION`` x ``cell_m`` along the track, each step's litres spread evenly over points the
+same distance apart across the boom. Points are deposited bilinearly (cloud-in-cell) on a grid
+``SUBCELLS`` times finer than the map and summed into the map's cells, so the map holds exactly
+the litres pumped (mass is conserved to rounding), a uniform pass reads uniform to well under 1 %,
+and a cell at the edge of the swath is off by at most the sub-cell's half width (cell_m / 8) of
+smear. Outside-field and no-spray litres are counted per point against the polygons themselves
+(cells wholly inside or outside decided once; points in cells on an edge tested one by one), so
+they do not depend on the cell size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, Polygon
+from shapely.ops import unary_union
+
+from cropduster.record.flightlog import DroneLog
+from cropduster.record.job import Job
+
+__all__ = ["AppliedGrid", "DroneApplied", "AsApplied", "build_as_applied", "CELL_M", "sorties"]
+
+CELL_M = 2.0  # the map's default cell edge (metres, field frame)
+SUBCELLS = 4  # deposit grid cells per map cell edge
+SAMPLE_FRACTION = 1.0 / (2 * SUBCELLS)  # point spacing along and across the boom, in map cells
+TAKEOFF_M, LANDED_M = 1.0, 0.5  # height above home (m) that makes a takeoff, and a landing
+
+
+@dataclass(frozen=True, eq=False)
+class AppliedGrid:
+    """Litres per cell on a regular grid in the field frame: cell (row j, column i) spans
+    x0 + i*cell .. x0 + (i+1)*cell east and y0 + j*cell .. north (row 0 the southernmost)."""
+
+    x0_m: float
+    y0_m: float
+    cell_m: float
+    litres: np.ndarray  # (ny, nx)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.litres.shape  # type: ignore[return-value]
+
+    @property
+    def l_ha(self) -> np.ndarray:
+        """The applied rate of every cell (litres per hectare)."""
+        return self.litres * (1e4 / self.cell_m**2)
+
+    def cell_bounds(self, j: int, i: int) -> tuple[float, float, float, float]:
+        """(minx, miny, maxx, maxy) of cell (j, i), metres."""
+        x, y, c = self.x0_m + i * self.cell_m, self.y0_m + j * self.cell_m, self.cell_m
+        return x, y, x + c, y + c
+
+    def boxes(self) -> np.ndarray:
+        """Every cell as a shapely box, shape (ny, nx)."""
+        ny, nx = self.shape
+        xs = self.x0_m + np.arange(nx) * self.cell_m
+        ys = self.y0_m + np.arange(ny) * self.cell_m
+        gx, gy = np.meshgrid(xs, ys)
+        return shapely.box(gx, gy, gx + self.cell_m, gy + self.cell_m)
+
+
+@dataclass
+class DroneApplied:
+    """One drone's share: litres pumped, sorties (takeoff-to-landing cycles), what fell outside
+    the field and inside no-spray zones, the spray-on track (local metres), UTC span."""
+
+    sysid: int
+    litres: float = 0.0
+    sorties: int = 0
+    outside_field_l: float = 0.0
+    no_spray_l: float = 0.0
+    spray_tracks: list[np.ndarray] = field(default_factory=list)
+    spray_start_wall_s: float | None = None
+    spray_end_wall_s: float | None = None
+    log_start_wall_s: float | None = None
+    log_end_wall_s: float | None = None
+    wind: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+@dataclass
+class AsApplied:
+    """The whole job's map and figures (litres, or model amount: ``unit``)."""
+
+    grid: AppliedGrid
+    drones: list[DroneApplied]
+    unit: str
+    treated_area_ha: float
+    treated: Polygon | shapely.MultiPolygon | None = None
+
+    @property
+    def total_l(self) -> float:
+        return float(sum(d.litres for d in self.drones))
+
+    @property
+    def outside_field_l(self) -> float:
+        return float(sum(d.outside_field_l for d in self.drones))
+
+    @property
+    def no_spray_l(self) -> float:
+        return float(sum(d.no_spray_l for d in self.drones))
+
+    @property
+    def max_l_ha(self) -> float:
+        return float(self.grid.l_ha.max()) if self.grid.litres.size else 0.0
+
+    @property
+    def mean_l_ha(self) -> float:
+        """Litres over the treated (swept) area."""
+        return self.total_l / self.treated_area_ha if self.treated_area_ha > 0 else 0.0
+
+
+def sorties(rel_alt_m: np.ndarray) -> int:
+    """Takeoffs in a height-above-home series (hysteresis TAKEOFF_M / LANDED_M); a log that
+    starts in the air counts that flight."""
+    count, airborne = 0, False
+    for h in rel_alt_m:
+        if not airborne and h > TAKEOFF_M:
+            airborne, count = True, count + 1
+        elif airborne and h < LANDED_M:
+            airborne = False
+    return count
+
+
+@dataclass(frozen=True, eq=False)
+class _Sweep:
+    """One drone's spraying intervals: start/end positions (k, 2), litres (k,), boom directions."""
+
+    p0: np.ndarray
+    p1: np.ndarray
+    litres: np.ndarray
+    across: np.ndarray  # unit vectors along the boom (k, 2)
+    on: np.ndarray  # spraying per interval of the merged timeline (bool)
+    pos: np.ndarray  # merged timeline positions (k+1, 2)
+    wall: np.ndarray  # merged timeline wall stamps (k+1,)
+
+
+def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
+    """Merge positions and pump reports on the vehicle clock; litres per interval."""
+    if len(log.t_s) < 2:
+        return None
+    en = np.array([job.origin.to_enu(la, lo, al)[:2] for la, lo, al in
+                   zip(log.lat_deg, log.lon_deg, log.alt_m, strict=True)], dtype=float)
+    t_pos = log.t_s
+    inside = (log.pump_t_s > t_pos[0]) & (log.pump_t_s < t_pos[-1])
+    t = np.union1d(t_pos, log.pump_t_s[inside])
+    pos = np.column_stack([np.interp(t, t_pos, en[:, 0]), np.interp(t, t_pos, en[:, 1])])
+    wall = np.interp(t, t_pos, log.wall_s)
+    k = np.searchsorted(log.pump_t_s, t[:-1], side="right") - 1
+    pwm = np.where(k >= 0, log.pump_pwm[np.maximum(k, 0)] if len(log.pump_pwm) else 0.0, 0.0)
+    q = np.asarray(job.flow.per_second(pwm), dtype=float)
+    litres = q * np.diff(t)
+    on = litres > 0
+    p0, p1 = pos[:-1][on], pos[1:][on]
+    d = p1 - p0
+    dist = np.hypot(d[:, 0], d[:, 1])
+    # the boom's direction: square to the ground track; when hovering, to the velocity or heading
+    vel = np.column_stack([np.interp(t[:-1][on], t_pos, log.vel_en_m_s[:, 0]),
+                           np.interp(t[:-1][on], t_pos, log.vel_en_m_s[:, 1])])
+    hdg = np.radians(np.interp(t[:-1][on], t_pos, np.nan_to_num(log.hdg_deg, nan=0.0)))
+    along = np.where((dist > 1e-3)[:, None], d, np.where(
+        (np.hypot(vel[:, 0], vel[:, 1]) > 0.1)[:, None], vel, np.column_stack([np.sin(hdg), np.cos(hdg)])))
+    along /= np.hypot(along[:, 0], along[:, 1])[:, None]
+    across = np.column_stack([along[:, 1], -along[:, 0]])
+    return _Sweep(p0, p1, litres[on], across, on, pos, wall)
+
+
+def _points(sw: _Sweep, swath_m: float, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sweep as weighted points (x, y, litres): steps along each interval x points across."""
+    d = sw.p1 - sw.p0
+    n = np.maximum(1, np.ceil(np.hypot(d[:, 0], d[:, 1]) / step_m)).astype(np.int64)
+    idx = np.repeat(np.arange(len(n)), n)
+    first = np.cumsum(n) - n
+    frac = (np.arange(len(idx)) - first[idx] + 0.5) / n[idx]
+    cx = sw.p0[idx, 0] + frac * d[idx, 0]
+    cy = sw.p0[idx, 1] + frac * d[idx, 1]
+    w = sw.litres[idx] / n[idx]
+    m = max(1, math.ceil(swath_m / step_m))
+    off = ((np.arange(m) + 0.5) / m - 0.5) * swath_m
+    x = (cx[:, None] + off[None, :] * sw.across[idx, 0][:, None]).ravel()
+    y = (cy[:, None] + off[None, :] * sw.across[idx, 1][:, None]).ravel()
+    return x, y, np.repeat(w / m, m)
+
+
+def _grid_frame(job: Job, sweeps: list[_Sweep], cell: float) -> tuple[float, float, int, int]:
+    """Grid origin and size: the field's bounding box and every spraying position +- the swath,
+    on cell edges counted from the field's south-west corner, with a cell of margin."""
+    fx0, fy0, fx1, fy1 = job.field_polygon.bounds
+    lo, hi = np.array([fx0, fy0]), np.array([fx1, fy1])
+    reach = job.swath_m / 2 + cell
+    for sw in sweeps:
+        if len(sw.p0):
+            pts = np.vstack([sw.p0, sw.p1])
+            lo = np.minimum(lo, pts.min(axis=0) - reach)
+            hi = np.maximum(hi, pts.max(axis=0) + reach)
+    i0 = math.floor((lo[0] - fx0) / cell) - 1
+    j0 = math.floor((lo[1] - fy0) / cell) - 1
+    i1 = math.ceil((hi[0] - fx0) / cell) + 1
+    j1 = math.ceil((hi[1] - fy0) / cell) + 1
+    return fx0 + i0 * cell, fy0 + j0 * cell, i1 - i0, j1 - j0
+
+
+class _Classifier:
+    """Which points fall inside a polygon: cells wholly in or out are decided once; points in a
+    cell the polygon's edge crosses are tested exactly."""
+
+    def __init__(self, poly: object, grid: AppliedGrid) -> None:
+        self.poly = poly
+        self.grid = grid
+        if poly is None or shapely.is_empty(poly):
+            self.state = np.zeros(grid.shape, dtype=np.int8)
+            return
+        shapely.prepare(poly)
+        boxes = grid.boxes()
+        self.state = np.where(shapely.contains(poly, boxes), 1,
+                              np.where(shapely.intersects(poly, boxes), 2, 0)).astype(np.int8)
+
+    def inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        g = self.grid
+        ny, nx = g.shape
+        i = np.clip(((x - g.x0_m) // g.cell_m).astype(np.int64), 0, nx - 1)
+        j = np.clip(((y - g.y0_m) // g.cell_m).astype(np.int64), 0, ny - 1)
+        s = self.state[j, i]
+        out = s == 1
+        edge = s == 2
+        if edge.any():
+            out[edge] = shapely.contains_xy(self.poly, x[edge], y[edge])
+        return out
+
+
+def _deposit(sub: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray, x0: float, y0: float,
+             h: float) -> None:
+    """Cloud-in-cell: each point's weight to the four sub-cells around it, bilinearly."""
+    ny, nx = sub.shape
+    fx, fy = (x - x0) / h - 0.5, (y - y0) / h - 0.5
+    i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ax, ay = fx - i, fy - j
+    flat = sub.reshape(-1)
+    for di, dj, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay),
+                       (1, 1, ax * ay)):
+        flat += np.bincount((j + dj) * nx + (i + di), weights=w * wt, minlength=flat.size)
+
+
+def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> AsApplied:
+    """The as-applied map and each drone's figures from the drones' logs."""
+    if not (math.isfinite(cell_m) and cell_m > 0):
+        raise ValueError(f"cell_m = {cell_m!r}: must be a positive number of metres")
+    sweeps = [_sweep(log, job) for log in logs]
+    x0, y0, nx, ny = _grid_frame(job, [s for s in sweeps if s is not None], cell_m)
+    h = cell_m / SUBCELLS
+    sub = np.zeros((ny * SUBCELLS, nx * SUBCELLS))
+    frame = AppliedGrid(x0, y0, cell_m, np.zeros((ny, nx)))
+    in_field = _Classifier(job.field_polygon, frame)
+    in_zone = _Classifier(unary_union(job.no_spray) if job.no_spray else None, frame)
+    drones, lines = [], []
+    for log, sw in zip(logs, sweeps, strict=True):
+        d = DroneApplied(log.sysid, sorties=sorties(log.rel_alt_m), wind=log.wind)
+        if len(log.wall_s):
+            d.log_start_wall_s, d.log_end_wall_s = float(log.wall_s[0]), float(log.wall_s[-1])
+        drones.append(d)
+        if sw is None or not len(sw.litres):
+            continue
+        x, y, w = _points(sw, job.swath_m, cell_m * SAMPLE_FRACTION)
+        _deposit(sub, x, y, w, x0, y0, h)
+        d.litres = float(sw.litres.sum())
+        d.outside_field_l = float(w[~in_field.inside(x, y)].sum())
+        if job.no_spray:
+            d.no_spray_l = float(w[in_zone.inside(x, y)].sum())
+        d.spray_tracks = _runs(sw.pos, sw.on)
+        on_wall = np.flatnonzero(sw.on)
+        d.spray_start_wall_s, d.spray_end_wall_s = float(sw.wall[on_wall[0]]), float(sw.wall[on_wall[-1] + 1])
+        lines += [LineString(r) for r in d.spray_tracks if len(r) >= 2]
+    litres = sub.reshape(ny, SUBCELLS, nx, SUBCELLS).sum(axis=(1, 3))
+    treated = unary_union([ln.buffer(job.swath_m / 2, cap_style="flat") for ln in lines]) if lines else None
+    area = 0.0 if treated is None else treated.area / 1e4
+    return AsApplied(AppliedGrid(x0, y0, cell_m, litres), drones, job.flow.unit, area, treated)
+
+
+def _runs(pos: np.ndarray, on: np.ndarray) -> list[np.ndarray]:
+    """The spray-on stretches of a timeline as polylines (each run's interval end points)."""
+    out = []
+    idx = np.flatnonzero(on)
+    if not len(idx):
+        return out
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, len(idx) - 1], strict=True):
+        out.append(pos[idx[a]: idx[b] + 2])
+    return out
