@@ -2,15 +2,18 @@
 
 Each drone's track (GLOBAL_POSITION_INT, linear between samples) and pump flow (SERVO_OUTPUT_RAW
 held until the next report, through the Job's FlowModel) are merged on the vehicle's clock. Over
-every interval with flow, the swath (a boom ``swath_m`` wide, square to the ground track; to the
-heading when hovering) sweeps the litres pumped: the interval is cut into steps of at most
-``SAMPLE_FRACTION`` x ``cell_m`` along the track, each step's litres spread evenly over points the
-same distance apart across the boom. Points are deposited bilinearly (cloud-in-cell) on a grid
-``SUBCELLS`` times finer than the map and summed into the map's cells, so the map holds exactly
-the litres pumped (mass is conserved to rounding), a uniform pass reads uniform to well under 1 %,
-and a cell at the edge of the swath is off by at most the sub-cell's half width (cell_m / 8) of
-smear. Outside-field and no-spray litres are counted per point against the polygons themselves
-(cells wholly inside or outside decided once; points in cells on an edge tested one by one), so
+every interval with flow, the swath (a boom ``swath_m`` wide, square to the ground velocity the
+vehicle reports; to the heading when hovering) sweeps the litres pumped: the interval is cut
+into steps of at most ``SAMPLE_FRACTION`` x ``cell_m`` along the track, and each step's litres
+are spread evenly over points as far apart across the boom.
+
+Points are deposited bilinearly (cloud-in-cell) on a grid ``SUBCELLS`` times finer than the map
+and summed into the map's cells. So the map holds exactly the litres pumped (to rounding), a
+uniform pass reads uniform to under 1 % in any direction, and the cell-edge rounding is this: a
+cell holds the true deposit averaged over the cell grown by at most cell_m / SUBCELLS (0.5 m for
+2 m cells) on each side, so no cell exceeds the highest true rate within that distance of it.
+Outside-field and no-spray litres are counted per point against the polygons themselves (cells
+wholly inside or outside decided once, points in cells an edge crosses tested one by one), so
 they do not depend on the cell size.
 """
 
@@ -32,6 +35,7 @@ __all__ = ["AppliedGrid", "DroneApplied", "AsApplied", "build_as_applied", "CELL
 CELL_M = 2.0  # the map's default cell edge (metres, field frame)
 SUBCELLS = 4  # deposit grid cells per map cell edge
 SAMPLE_FRACTION = 1.0 / (2 * SUBCELLS)  # point spacing along and across the boom, in map cells
+MIN_TRACK_SPEED_M_S = 0.3  # slower than this, the reported velocity no longer gives the track
 TAKEOFF_M, LANDED_M = 1.0, 0.5  # height above home (m) that makes a takeoff, and a landing
 
 
@@ -162,12 +166,16 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     p0, p1 = pos[:-1][on], pos[1:][on]
     d = p1 - p0
     dist = np.hypot(d[:, 0], d[:, 1])
-    # the boom's direction: square to the ground track; when hovering, to the velocity or heading
-    vel = np.column_stack([np.interp(t[:-1][on], t_pos, log.vel_en_m_s[:, 0]),
-                           np.interp(t[:-1][on], t_pos, log.vel_en_m_s[:, 1])])
-    hdg = np.radians(np.interp(t[:-1][on], t_pos, np.nan_to_num(log.hdg_deg, nan=0.0)))
-    along = np.where((dist > 1e-3)[:, None], d, np.where(
-        (np.hypot(vel[:, 0], vel[:, 1]) > 0.1)[:, None], vel, np.column_stack([np.sin(hdg), np.cos(hdg)])))
+    # the boom lies square to the ground velocity the vehicle reports (smooth: a direction taken
+    # from 1e-7 degree positions a few decimetres apart swings the boom's tips by decimetres);
+    # slower than MIN_TRACK_SPEED_M_S, square to the segment flown, or when hovering to the heading
+    mid = (t[:-1][on] + t[1:][on]) / 2
+    vel = np.column_stack([np.interp(mid, t_pos, log.vel_en_m_s[:, 0]),
+                           np.interp(mid, t_pos, log.vel_en_m_s[:, 1])])
+    hdg = np.radians(np.interp(mid, t_pos, np.nan_to_num(log.hdg_deg, nan=0.0)))
+    moving = np.hypot(vel[:, 0], vel[:, 1]) > MIN_TRACK_SPEED_M_S
+    along = np.where(moving[:, None], vel, np.where(
+        (dist > 1e-2)[:, None], d, np.column_stack([np.sin(hdg), np.cos(hdg)])))
     along /= np.hypot(along[:, 0], along[:, 1])[:, None]
     across = np.column_stack([along[:, 1], -along[:, 0]])
     return _Sweep(p0, p1, litres[on], across, on, pos, wall)

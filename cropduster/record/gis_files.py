@@ -1,5 +1,5 @@
-"""The as-applied map as GIS files in WGS84: ``as-applied.geojson`` (a polygon per sprayed cell
-with its ``l_ha``, and each drone's spray-on track) and the ESRI shapefile ``as-applied.shp``
+"""The as-applied map as GIS files in WGS84: ``as-applied.geojson`` (RFC 7946: a polygon per
+sprayed cell with its ``l_ha``, and each drone's spray-on track) and the ESRI shapefile ``as-applied.shp``
 with its ``.shx/.dbf/.prj`` (pyshp: a polygon per sprayed cell, fields ``l_ha`` and ``litres``).
 
 Cell corners go from the field frame to WGS84 through cropduster.geo (the one place frames
@@ -8,9 +8,9 @@ change), once per corner of the lattice.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
-import geojson
 import numpy as np
 import shapefile
 
@@ -56,21 +56,23 @@ def write_geojson(path: str | Path, applied: AsApplied, origin: GeoOrigin,
     grid = applied.grid
     c = corner_lonlat(grid, origin) if corners is None else corners
     lha = grid.l_ha
-    feats = [geojson.Feature(geometry=geojson.Polygon([list(reversed(_ring(c, j, i)))]),
-                             properties={"kind": "cell", "l_ha": round(float(lha[j, i]), 4),
-                                         "litres": float(grid.litres[j, i]), "row": int(j), "col": int(i)})
-             for j, i in zip(*sprayed_cells(grid), strict=True)]
+    feats: list[dict] = [
+        {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [_ring(c, j, i)[::-1]]},
+         "properties": {"kind": "cell", "l_ha": round(float(lha[j, i]), 4),
+                        "litres": float(grid.litres[j, i]), "row": int(j), "col": int(i)}}
+        for j, i in zip(*sprayed_cells(grid), strict=True)]
     for d in applied.drones:
         tracks = []
         for run in d.spray_tracks:
             ll = [origin.to_geodetic(float(x), float(y), 0.0) for x, y in run]
             tracks.append([(round(lon, 8), round(lat, 8)) for lat, lon, _ in ll])
         if tracks:
-            feats.append(geojson.Feature(geometry=geojson.MultiLineString(tracks), properties={
-                "kind": "spray-on track", "sysid": d.sysid, "litres": round(d.litres, 4)}))
-    fc = geojson.FeatureCollection(feats, unit=applied.unit, cell_m=grid.cell_m)
+            feats.append({"type": "Feature", "geometry": {"type": "MultiLineString", "coordinates": tracks},
+                          "properties": {"kind": "spray-on track", "sysid": d.sysid,
+                                         "litres": round(d.litres, 6)}})
+    fc = {"type": "FeatureCollection", "features": feats, "unit": applied.unit, "cell_m": grid.cell_m}
     p = Path(path)
-    p.write_text(geojson.dumps(fc))
+    p.write_text(json.dumps(fc))
     return p
 
 
@@ -80,6 +82,8 @@ def write_shapefile(base: str | Path, applied: AsApplied, origin: GeoOrigin,
     grid = applied.grid
     c = corner_lonlat(grid, origin) if corners is None else corners
     base = Path(base).with_suffix("")
+    for ext in (".shp", ".shx", ".dbf", ".prj", ".cpg"):  # pyshp appends to files it finds
+        base.with_suffix(ext).unlink(missing_ok=True)
     lha = grid.l_ha
     with shapefile.Writer(str(base), shapeType=shapefile.POLYGON) as w:
         w.field("l_ha", "N", size=18, decimal=6)

@@ -14,7 +14,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.tlog import TlogWriter
 
-__all__ = ["TrackSample", "straight_pass", "write_vehicle_tlog"]
+__all__ = ["TrackSample", "straight_pass", "polyline_flight", "write_vehicle_tlog"]
 
 WALL0_S = 1_798_000_000.0  # 2026-12-23T04:26:40Z: the synthetic runs' wall clock at boot
 
@@ -44,6 +44,37 @@ def straight_pass(start_en: tuple[float, float], heading_deg: float, speed_m_s: 
         t = k / rate_hz
         out.append(TrackSample(t0_s + t, start_en[0] + ue * speed_m_s * t, start_en[1] + un * speed_m_s * t,
                                up_m, ue * speed_m_s, un * speed_m_s, pwm if t >= lead_s else pwm_off))
+    return out
+
+
+def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: tuple[float, float],
+                    speed_m_s: float, rate_hz: float = 10.0, up_m: float = 4.0, climb_s: float = 4.0,
+                    pwm_off: int = 1000) -> list[TrackSample]:
+    """A sortie: climb at ``start_en`` for ``climb_s``, fly each leg (to a point, with its pump
+    PWM) at constant speed, descend for ``climb_s`` at the last point, pump off on the ground."""
+    out: list[TrackSample] = []
+    dt = 1.0 / rate_hz
+    t = 0.0
+
+    def add(e: float, n: float, u: float, ve: float, vn: float, pwm: int) -> None:
+        out.append(TrackSample(round(t, 9), e, n, u, ve, vn, pwm))
+
+    steps = max(1, int(round(climb_s * rate_hz)))
+    for k in range(steps):
+        add(start_en[0], start_en[1], up_m * k / steps, 0.0, 0.0, pwm_off)
+        t += dt
+    e, n = start_en
+    for (e1, n1), pwm in legs:
+        length = math.hypot(e1 - e, n1 - n)
+        ue, un = ((e1 - e) / length, (n1 - n) / length) if length > 0 else (0.0, 0.0)
+        for k in range(max(1, int(round(length / (speed_m_s * dt))))):
+            add(e + ue * speed_m_s * dt * k, n + un * speed_m_s * dt * k, up_m, ue * speed_m_s,
+                un * speed_m_s, pwm)
+            t += dt
+        e, n = e1, n1
+    for k in range(steps + 1):
+        add(e, n, up_m * (1 - k / steps), 0.0, 0.0, pwm_off)
+        t += dt
     return out
 
 
