@@ -85,17 +85,18 @@ def _frame(mav, msg) -> bytes:
 
 def write_vehicle_tlog(path: str | Path, sysid: int, origin: GeoOrigin, samples: Sequence[TrackSample],
                        pump_servo: int = 9, wind: tuple[float, float] | None = None,
-                       wall0_s: float = WALL0_S, gcs_period_s: float = 1.0) -> Path:
+                       wall0_s: float = WALL0_S, gcs_period_s: float = 1.0, speedup: float = 1.0) -> Path:
     """``samples`` as GLOBAL_POSITION_INT + SERVO_OUTPUT_RAW (the pump on output ``pump_servo``,
     motors on 1-4), WIND (speed m/s, from deg) with each sample when given, and a GCS HEARTBEAT
-    (system 255) every ``gcs_period_s``; stamped wall0_s + vehicle time."""
+    (system 255) every ``gcs_period_s``; stamped wall0_s + vehicle time / speedup (a vehicle
+    running ``speedup`` times faster than the wall clock)."""
     veh, gcs = new_mavlink(sysid, 1), new_mavlink(255, 190)
     path = Path(path)
     path.unlink(missing_ok=True)
     next_gcs = -math.inf
     with TlogWriter(path) as w:
         for s in samples:
-            wall = wall0_s + s.t_s
+            wall = wall0_s + s.t_s / speedup
             if s.t_s >= next_gcs:
                 w.write(_frame(gcs, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)), t_s=wall)
                 next_gcs = s.t_s + gcs_period_s
