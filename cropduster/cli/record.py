@@ -42,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else args.run_dir
     rec = make_record(args.run_dir, mission, out, cell_m=args.cell_m)
     u = rec["unit"]
-    flags = f"; {'; '.join(rec['findings'])}" if rec["findings"] else ""
+    n = len(rec["findings"])
+    flags = f"; {n} finding{'s' if n > 1 else ''} (record.json): {rec['findings'][0]}" if n else ""
     print(f"{rec['field']['name']}: {rec['total_l']:.4g} {u} on {rec['treated_area_ha']:.4g} ha, mean "
           f"{rec['mean_l_ha']:.4g} {u}/ha, max {rec['max_l_ha']:.4g} {u}/ha, outside the field "
           f"{rec['outside_field_l']:.4g} {u}, no-spray {rec['no_spray_l']:.4g} {u}{flags} -> {out}")
