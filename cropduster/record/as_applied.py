@@ -51,12 +51,14 @@ class AppliedGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.litres.shape  # type: ignore[return-value]
+        ny, nx = self.litres.shape
+        return int(ny), int(nx)
 
     @property
     def l_ha(self) -> np.ndarray:
         """The applied rate of every cell (litres per hectare)."""
-        return self.litres * (1e4 / self.cell_m**2)
+        rate: np.ndarray = self.litres * (1e4 / self.cell_m**2)
+        return rate
 
     def cell_bounds(self, j: int, i: int) -> tuple[float, float, float, float]:
         """(minx, miny, maxx, maxy) of cell (j, i), metres."""
@@ -69,7 +71,8 @@ class AppliedGrid:
         xs = self.x0_m + np.arange(nx) * self.cell_m
         ys = self.y0_m + np.arange(ny) * self.cell_m
         gx, gy = np.meshgrid(xs, ys)
-        return shapely.box(gx, gy, gx + self.cell_m, gy + self.cell_m)
+        cells: np.ndarray = shapely.box(gx, gy, gx + self.cell_m, gy + self.cell_m)
+        return cells
 
 
 @dataclass
@@ -237,7 +240,7 @@ class _Classifier:
         i = np.clip(((x - g.x0_m) // g.cell_m).astype(np.int64), 0, nx - 1)
         j = np.clip(((y - g.y0_m) // g.cell_m).astype(np.int64), 0, ny - 1)
         s = self.state[j, i]
-        out = s == 1
+        out: np.ndarray = s == 1
         edge = s == 2
         if edge.any():
             out[edge] = shapely.contains_xy(self.poly, x[edge], y[edge])
@@ -294,7 +297,7 @@ def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> 
 
 def _runs(pos: np.ndarray, on: np.ndarray) -> list[np.ndarray]:
     """The spray-on stretches of a timeline as polylines (each run's interval end points)."""
-    out = []
+    out: list[np.ndarray] = []
     idx = np.flatnonzero(on)
     if not len(idx):
         return out

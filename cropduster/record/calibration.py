@@ -77,12 +77,13 @@ class FlowCalibration:
     def flow_l_min(self, pwm_us: float | np.ndarray) -> np.ndarray:
         """Output PWM (us) -> flow (L/min); arrays elementwise. 0 below the table, clamped above."""
         pwm = np.asarray(pwm_us, dtype=float)
-        flow = np.interp(pwm, self.pwm_us, self.l_min)
-        return np.where(pwm < self.pwm_us[0], 0.0, flow)
+        flow: np.ndarray = np.where(pwm < self.pwm_us[0], 0.0, np.interp(pwm, self.pwm_us, self.l_min))
+        return flow
 
     def flow_m3_s(self, pwm_us: float | np.ndarray) -> np.ndarray:
         """Output PWM (us) -> flow in SI units (m^3/s)."""
-        return self.flow_l_min(pwm_us) / 60_000.0
+        m3_s: np.ndarray = self.flow_l_min(pwm_us) / 60_000.0
+        return m3_s
 
     def pwm_for(self, l_min: float) -> float:
         """Flow (L/min) -> the PWM (us) that gives it; a flow outside the table is refused."""

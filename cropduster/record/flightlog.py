@@ -125,7 +125,7 @@ def read_drone_log(path: str | Path, pump_servo: int = 9, sysid: int | None = No
     parser = FrameParser(new_mavlink(255, 0))
     clock = _Clock()
     log = DroneLog(sysid)
-    gpi: list[tuple] = []
+    gpi: list[tuple[float, ...]] = []
     pump: list[tuple[float, float, float]] = []
     wind: list[tuple[float, float, float]] = []
     n, pos, last_us = len(data), 0, None

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import shapefile
@@ -56,7 +57,7 @@ def write_geojson(path: str | Path, applied: AsApplied, origin: GeoOrigin,
     grid = applied.grid
     c = corner_lonlat(grid, origin) if corners is None else corners
     lha = grid.l_ha
-    feats: list[dict] = [
+    feats: list[dict[str, Any]] = [
         {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [_ring(c, j, i)[::-1]]},
          "properties": {"kind": "cell", "l_ha": round(float(lha[j, i]), 4),
                         "litres": float(grid.litres[j, i]), "row": int(j), "col": int(i)}}

@@ -119,7 +119,7 @@ class Job:
 
     @property
     def field_area_ha(self) -> float:
-        return self.field_polygon.area / 1e4
+        return float(self.field_polygon.area) / 1e4
 
 
 def _calibration(vehicles: object) -> FlowCalibration | None:

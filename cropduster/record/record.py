@@ -42,7 +42,8 @@ def find_tlogs(run_dir: str | Path) -> list[Path]:
     d = Path(run_dir)
     if not d.is_dir():
         raise ConfigError("RUN_DIR", str(d), "no such directory" if not d.exists() else "not a directory")
-    found = sorted((p for p in d.iterdir() if p.is_file() and tlog_sysid(p) is not None), key=tlog_sysid)
+    found = sorted((p for p in d.iterdir() if p.is_file() and tlog_sysid(p) is not None),
+                   key=lambda p: tlog_sysid(p) or 0)
     if not found:
         raise ConfigError("RUN_DIR", str(d), "holds no vehicle-<sysid>.tlog (the vehicles' telemetry logs)")
     return found

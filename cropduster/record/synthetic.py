@@ -8,6 +8,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from cropduster.geo import GeoOrigin, degE7
 from cropduster.link.codec import mavlink as M
@@ -78,9 +79,9 @@ def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: t
     return out
 
 
-def _frame(mav, msg) -> bytes:
+def _frame(mav: Any, msg: Any) -> bytes:
     mav.send(msg)
-    return mav.file.take()
+    return bytes(mav.file.take())
 
 
 def write_vehicle_tlog(path: str | Path, sysid: int, origin: GeoOrigin, samples: Sequence[TrackSample],
