@@ -170,3 +170,38 @@ def test_only_the_vehicles_own_frames_count_past_garbage_and_a_cut_end(tmp_path)
 def test_a_bad_cell_size_is_refused():
     with pytest.raises(ValueError, match="cell_m = 0"):
         build_as_applied([], job(), cell_m=0)
+
+
+def test_a_position_jump_is_not_swept_but_counted(tmp_path):
+    samples = straight_pass((50, 50), 90, 5.0, 20.0, 1500)
+    k = 100
+    s = samples[k]
+    samples[k] = TrackSample(s.t_s, s.east_m + 5000.0, s.north_m, s.up_m, s.ve_m_s, s.vn_m_s, s.pwm)
+    a = build_as_applied([flown(tmp_path, samples)], job())  # one fix 5 km off
+    assert a.grid.shape[1] * a.grid.cell_m < 400  # the map did not stretch to the glitch
+    assert a.unplaced_l == pytest.approx(2.0 / 60 * 0.2, rel=1e-9)  # the two intervals around it
+    assert a.total_l == pytest.approx(2.0 * 20.0 / 60, rel=1e-12)
+    assert float(a.grid.litres.sum()) + a.unplaced_l == pytest.approx(a.total_l, rel=1e-12)
+
+
+def test_no_fix_positions_are_left_out(tmp_path):
+    samples = straight_pass((50, 50), 90, 5.0, 20.0, 1500)
+    clean = build_as_applied([flown(tmp_path / "a", samples)], job())
+    mav = new_mavlink(1, 1)
+    path = write_vehicle_tlog(tmp_path / "b" / "vehicle-1.tlog", 1, ORIGIN, samples)
+    mav.send(M.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 65535))  # before a fix
+    path.write_bytes((1_797_999_999_000_000).to_bytes(8, "big") + mav.file.take() + path.read_bytes())
+    log = read_drone_log(path)
+    assert len(log.t_s) == len(samples)
+    assert build_as_applied([log], job()).total_l == clean.total_l
+
+
+def test_spray_far_beyond_the_field_is_off_the_map_and_outside(tmp_path):
+    near = straight_pass((50, 50), 90, 5.0, 10.0, 1500)
+    far = straight_pass((3000, 50), 90, 5.0, 10.0, 1500)
+    a = build_as_applied([flown(tmp_path, near, sysid=1), flown(tmp_path, far, sysid=2)], job())
+    assert a.grid.shape[1] * a.grid.cell_m < 300 + 2 * 1000 + 20
+    stray = a.drones[1]
+    assert stray.off_map_l == pytest.approx(stray.litres, rel=1e-12)
+    assert stray.outside_field_l == pytest.approx(stray.litres, rel=1e-12)
+    assert float(a.grid.litres.sum()) + a.off_map_l == pytest.approx(a.total_l, rel=1e-12)

@@ -15,6 +15,11 @@ cell holds the true deposit averaged over the cell grown by at most cell_m / SUB
 Outside-field and no-spray litres are counted per point against the polygons themselves (cells
 wholly inside or outside decided once, points in cells an edge crosses tested one by one), so
 they do not depend on the cell size.
+
+Litres the map cannot place are counted, never dropped: ``unplaced_l`` (pumped over an interval
+whose fixes are further apart than MAX_GROUND_SPEED_M_S allows: a position jump) and
+``off_map_l`` (swept more than MAX_MARGIN_M past the field's bounding box; outside the field too).
+Cells + off-map + unplaced = litres pumped.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ __all__ = ["AppliedGrid", "DroneApplied", "AsApplied", "build_as_applied", "CELL
 CELL_M = 2.0  # the map's default cell edge (metres, field frame)
 SUBCELLS = 4  # deposit grid cells per map cell edge
 SAMPLE_FRACTION = 1.0 / (2 * SUBCELLS)  # point spacing along and across the boom, in map cells
+MAX_GROUND_SPEED_M_S = 40.0  # faster between two fixes is a position jump, not a flight
+MAX_MARGIN_M = 1000.0  # the map reaches this far past the field's bounding box, no farther
 MIN_TRACK_SPEED_M_S = 0.3  # slower than this, the reported velocity no longer gives the track
 TAKEOFF_M, LANDED_M = 1.0, 0.5  # height above home (m) that makes a takeoff, and a landing
 
@@ -85,6 +92,8 @@ class DroneApplied:
     sorties: int = 0
     outside_field_l: float = 0.0
     no_spray_l: float = 0.0
+    off_map_l: float = 0.0
+    unplaced_l: float = 0.0
     spray_tracks: list[np.ndarray] = field(default_factory=list)
     spray_start_wall_s: float | None = None
     spray_end_wall_s: float | None = None
@@ -116,6 +125,14 @@ class AsApplied:
         return float(sum(d.no_spray_l for d in self.drones))
 
     @property
+    def off_map_l(self) -> float:
+        return float(sum(d.off_map_l for d in self.drones))
+
+    @property
+    def unplaced_l(self) -> float:
+        return float(sum(d.unplaced_l for d in self.drones))
+
+    @property
     def max_l_ha(self) -> float:
         return float(self.grid.l_ha.max()) if self.grid.litres.size else 0.0
 
@@ -143,7 +160,8 @@ class _Sweep:
 
     p0: np.ndarray
     p1: np.ndarray
-    litres: np.ndarray
+    litres: np.ndarray  # swept (k,)
+    unplaced_l: float  # pumped across position jumps
     across: np.ndarray  # unit vectors along the boom (k, 2)
     on: np.ndarray  # spraying per interval of the merged timeline (bool)
     pos: np.ndarray  # merged timeline positions (k+1, 2)
@@ -164,7 +182,12 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     k = np.searchsorted(log.pump_t_s, t[:-1], side="right") - 1
     pwm = np.where(k >= 0, log.pump_pwm[np.maximum(k, 0)] if len(log.pump_pwm) else 0.0, 0.0)
     q = np.asarray(job.flow.per_second(pwm), dtype=float)
-    litres = q * np.diff(t)
+    dt = np.diff(t)
+    litres = q * dt
+    step = np.hypot(*np.diff(pos, axis=0).T)
+    jump = step > MAX_GROUND_SPEED_M_S * np.maximum(dt, 1e-3)
+    unplaced = float(litres[jump].sum())
+    litres[jump] = 0.0
     on = litres > 0
     p0, p1 = pos[:-1][on], pos[1:][on]
     d = p1 - p0
@@ -181,7 +204,7 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
         (dist > 1e-2)[:, None], d, np.column_stack([np.sin(hdg), np.cos(hdg)])))
     along /= np.hypot(along[:, 0], along[:, 1])[:, None]
     across = np.column_stack([along[:, 1], -along[:, 0]])
-    return _Sweep(p0, p1, litres[on], across, on, pos, wall)
+    return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall)
 
 
 def _points(sw: _Sweep, swath_m: float, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,6 +235,8 @@ def _grid_frame(job: Job, sweeps: list[_Sweep], cell: float) -> tuple[float, flo
             pts = np.vstack([sw.p0, sw.p1])
             lo = np.minimum(lo, pts.min(axis=0) - reach)
             hi = np.maximum(hi, pts.max(axis=0) + reach)
+    lo = np.maximum(lo, np.array([fx0, fy0]) - MAX_MARGIN_M)
+    hi = np.minimum(hi, np.array([fx1, fy1]) + MAX_MARGIN_M)
     i0 = math.floor((lo[0] - fx0) / cell) - 1
     j0 = math.floor((lo[1] - fy0) / cell) - 1
     i1 = math.ceil((hi[0] - fx0) / cell) + 1
@@ -248,16 +273,22 @@ class _Classifier:
 
 
 def _deposit(sub: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray, x0: float, y0: float,
-             h: float) -> None:
-    """Cloud-in-cell: each point's weight to the four sub-cells around it, bilinearly."""
+             h: float) -> float:
+    """Cloud-in-cell: each point's weight to the four sub-cells around it, bilinearly; returns
+    the weight of the points off the grid (not deposited)."""
     ny, nx = sub.shape
     fx, fy = (x - x0) / h - 0.5, (y - y0) / h - 0.5
+    on = (fx >= 0) & (fx < nx - 1) & (fy >= 0) & (fy < ny - 1)
+    off = float(w[~on].sum())
+    if not on.all():
+        fx, fy, w = fx[on], fy[on], w[on]
     i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
     ax, ay = fx - i, fy - j
     flat = sub.reshape(-1)
     for di, dj, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay),
                        (1, 1, ax * ay)):
         flat += np.bincount((j + dj) * nx + (i + di), weights=w * wt, minlength=flat.size)
+    return off
 
 
 def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> AsApplied:
@@ -277,11 +308,14 @@ def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> 
         if len(log.wall_s):
             d.log_start_wall_s, d.log_end_wall_s = float(log.wall_s[0]), float(log.wall_s[-1])
         drones.append(d)
-        if sw is None or not len(sw.litres):
+        if sw is None:
+            continue
+        d.unplaced_l = sw.unplaced_l
+        d.litres = float(sw.litres.sum()) + sw.unplaced_l
+        if not len(sw.litres):
             continue
         x, y, w = _points(sw, job.swath_m, cell_m * SAMPLE_FRACTION)
-        _deposit(sub, x, y, w, x0, y0, h)
-        d.litres = float(sw.litres.sum())
+        d.off_map_l = _deposit(sub, x, y, w, x0, y0, h)
         d.outside_field_l = float(w[~in_field.inside(x, y)].sum())
         if job.no_spray:
             d.no_spray_l = float(w[in_zone.inside(x, y)].sum())

@@ -6,7 +6,8 @@ format of cropduster.link.tlog); only frames from the vehicle itself (source sys
 the three message ids are decoded, by cropduster.link.codec.FrameParser (CRC checked). Times are
 the vehicle's own (time_boot_ms, time_usec), so a run at any speed-up reads back as flown; the
 wall stamps give the UTC times of the record. A truncated last record (a killed process) ends the
-log; bytes that are not a record are skipped to the next plausible one and counted.
+log; bytes that are not a record are skipped to the next plausible one and counted. A position
+of exactly (0, 0) is no fix (what ArduPilot sends before it has one) and is left out.
 """
 
 from __future__ import annotations
@@ -152,6 +153,8 @@ def read_drone_log(path: str | Path, pump_servo: int = 9, sysid: int | None = No
         m, wall = msgs[0], stamp / 1e6
         if mid == GPI_ID:
             t = clock.boot(m.time_boot_ms / 1e3, wall)
+            if m.lat == 0 and m.lon == 0:  # no fix yet (ArduPilot sends zeros before one)
+                continue
             gpi.append((t, wall, m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, m.relative_alt / 1e3,
                         m.vy / 100.0, m.vx / 100.0, np.nan if m.hdg == 65535 else m.hdg / 100.0))
         elif mid == SERVO_ID:

@@ -7,10 +7,12 @@ TaskData, PNG) — what went where, measured from the vehicles' own telemetry.
 the logs' span when nothing was sprayed) and the same in this computer's local time; ``unit``
 ("L", or "model amount" for a mission without a flow calibration) and ``flow_source``;
 ``total_l``, ``treated_area_ha`` (the area the spray-on swath swept), ``mean_l_ha`` (litres over
-that area), ``max_l_ha`` (the fullest cell), ``outside_field_l``, ``no_spray_l``; ``drones``
+that area), ``max_l_ha`` (the fullest cell), ``outside_field_l``, ``no_spray_l``, ``off_map_l``
+and ``unplaced_l`` (pumped but not on the map: cropduster.record.as_applied); ``drones``
 [{sysid, litres, sorties, outside_field_l, no_spray_l}]; ``findings`` (one line per drone that
-sprayed outside the field or in a no-spray zone, or past the label's rate); ``wind`` ("not
-measured" unless the logs hold WIND); ``planner`` {name, version}; ``mission`` {name, sha256}.
+sprayed outside the field, in a no-spray zone, off the map or across a position jump, and the
+cells past the label's rate); ``wind`` ("not measured" unless the logs hold WIND); ``planner``
+{name, version}; ``mission`` {name, sha256}.
 """
 
 from __future__ import annotations
@@ -94,6 +96,10 @@ def _findings(applied: AsApplied, job: Job) -> list[str]:
             out.append(f"drone {d.sysid}: {d.outside_field_l:.4g} {u} outside the field")
         if d.no_spray_l > 0:
             out.append(f"drone {d.sysid}: {d.no_spray_l:.4g} {u} inside no-spray zones")
+        if d.off_map_l > 0:
+            out.append(f"drone {d.sysid}: {d.off_map_l:.4g} {u} sprayed beyond the map")
+        if d.unplaced_l > 0:
+            out.append(f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across position jumps (not mapped)")
     label = job.product.rate_l_ha
     if label is not None:
         over = int((applied.grid.l_ha > label).sum())
@@ -125,6 +131,7 @@ def record_dict(applied: AsApplied, job: Job) -> dict[str, Any]:
         "total_l": _r(applied.total_l), "treated_area_ha": _r(applied.treated_area_ha),
         "mean_l_ha": _r(applied.mean_l_ha, 4), "max_l_ha": _r(applied.max_l_ha, 4),
         "outside_field_l": _r(applied.outside_field_l), "no_spray_l": _r(applied.no_spray_l),
+        "off_map_l": _r(applied.off_map_l), "unplaced_l": _r(applied.unplaced_l),
         "cells_over_label": None if label is None else int((applied.grid.l_ha > label).sum()),
         "drones": [{"sysid": d.sysid, "litres": _r(d.litres), "sorties": d.sorties,
                     "outside_field_l": _r(d.outside_field_l), "no_spray_l": _r(d.no_spray_l)}
