@@ -16,7 +16,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.record.as_applied import build_as_applied, sorties
 from cropduster.record.calibration import FlowCalibration
-from cropduster.record.flightlog import read_drone_log
+from cropduster.record.flightlog import DroneLog, read_drone_log
 from cropduster.record.job import FlowModel, Job
 from cropduster.record.synthetic import TrackSample, polyline_flight, straight_pass, write_vehicle_tlog
 
@@ -205,3 +205,15 @@ def test_spray_far_beyond_the_field_is_off_the_map_and_outside(tmp_path):
     assert stray.off_map_l == pytest.approx(stray.litres, rel=1e-12)
     assert stray.outside_field_l == pytest.approx(stray.litres, rel=1e-12)
     assert float(a.grid.litres.sum()) + a.off_map_l == pytest.approx(a.total_l, rel=1e-12)
+
+
+def test_samples_in_the_field_frame_make_the_same_map_as_their_tlog(tmp_path):
+    samples = straight_pass((50, 50), 30, 5.0, 20.0, 1500)
+    from_tlog = build_as_applied([flown(tmp_path, samples)], job())
+    t = np.array([s.t_s for s in samples])
+    en = np.array([(s.east_m, s.north_m) for s in samples])
+    log = DroneLog.from_local(1, ORIGIN, t, en, np.array([s.pwm for s in samples]))
+    local = build_as_applied([log], job())
+    assert local.total_l == pytest.approx(from_tlog.total_l, rel=1e-12)
+    # the same map to the tlog's rounding (positions to 1e-7 degree, velocities to 1 cm/s)
+    np.testing.assert_allclose(local.grid.litres, from_tlog.grid.litres, atol=5e-3 * local.grid.litres.max())

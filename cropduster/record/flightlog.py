@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cropduster.geo import GeoOrigin
 from cropduster.link.codec import FrameParser, new_mavlink
 
 __all__ = ["DroneLog", "read_drone_log", "tlog_sysid", "WIND_ID"]
@@ -63,6 +64,20 @@ class DroneLog:
     records: int = 0
     skipped_bytes: int = 0
     truncated: bool = False
+
+    @classmethod
+    def from_local(cls, sysid: int, origin: GeoOrigin, t_s: np.ndarray, east_north_m: np.ndarray,
+                   pump_pwm: np.ndarray, up_m: float = 4.0, wall0_s: float = 0.0) -> DroneLog:
+        """A log from samples in the field frame (e.g. an emulator's own record of where each
+        vehicle was and what its pump did), so that they go through the same map as a tlog:
+        positions and pump PWM at the same times ``t_s``, velocity from the positions."""
+        t = np.asarray(t_s, dtype=float)
+        en = np.asarray(east_north_m, dtype=float).reshape(-1, 2)
+        ll = np.array([origin.to_geodetic(e, n, up_m) for e, n in en], dtype=float).reshape(-1, 3)
+        vel = np.gradient(en, t, axis=0) if len(t) > 1 else np.zeros_like(en)
+        return cls(sysid, t_s=t, wall_s=wall0_s + t, lat_deg=ll[:, 0], lon_deg=ll[:, 1], alt_m=ll[:, 2],
+                   rel_alt_m=np.full(len(t), up_m), vel_en_m_s=vel, hdg_deg=np.full(len(t), np.nan),
+                   pump_t_s=t.copy(), pump_wall_s=wall0_s + t, pump_pwm=np.asarray(pump_pwm, dtype=float))
 
 
 def _frame_len(data: bytes, pos: int, n: int) -> int:
