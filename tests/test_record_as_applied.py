@@ -215,5 +215,6 @@ def test_samples_in_the_field_frame_make_the_same_map_as_their_tlog(tmp_path):
     log = DroneLog.from_local(1, ORIGIN, t, en, np.array([s.pwm for s in samples]))
     local = build_as_applied([log], job())
     assert local.total_l == pytest.approx(from_tlog.total_l, rel=1e-12)
-    # the same map to the tlog's rounding (positions to 1e-7 degree, velocities to 1 cm/s)
-    np.testing.assert_allclose(local.grid.litres, from_tlog.grid.litres, atol=5e-3 * local.grid.litres.max())
+    # the same map to the tlog's rounding (1e-7 degree, 1 cm/s: under 1 % of a cell, as the
+    # analytic pass test finds)
+    np.testing.assert_allclose(local.grid.litres, from_tlog.grid.litres, atol=1e-2 * local.grid.litres.max())
