@@ -218,3 +218,20 @@ def test_samples_in_the_field_frame_make_the_same_map_as_their_tlog(tmp_path):
     # the same map to the tlog's rounding (1e-7 degree, 1 cm/s: under 1 % of a cell, as the
     # analytic pass test finds)
     np.testing.assert_allclose(local.grid.litres, from_tlog.grid.litres, atol=1e-2 * local.grid.litres.max())
+
+
+def test_a_reboot_mid_log_continues_the_vehicle_clock(tmp_path):
+    first = write_vehicle_tlog(tmp_path / "a" / "vehicle-1.tlog", 1, ORIGIN,
+                               straight_pass((50, 50), 90, 5.0, 10.0, 1500)).read_bytes()
+    second = write_vehicle_tlog(tmp_path / "b" / "vehicle-1.tlog", 1, ORIGIN,  # boot clock from 0 again
+                                straight_pass((50, 100), 90, 5.0, 10.0, 1500), wall0_s=1_798_000_060.0)
+    path = tmp_path / "vehicle-1.tlog"
+    path.write_bytes(first + second.read_bytes())
+    log = read_drone_log(path)
+    assert np.all(np.diff(log.t_s) > 0) and log.t_s[-1] == pytest.approx(10.0 + 50.0 + 10.0, abs=0.2)
+    a = build_as_applied([log], job())
+    gap_s = log.t_s[log.t_s > 30][0] - log.t_s[log.t_s < 30][-1]  # the pump last reported on
+    assert gap_s == pytest.approx(50.0, abs=0.2)
+    assert a.unplaced_l == pytest.approx(2.0 * gap_s / 60, rel=1e-9)  # held, counted, not mapped
+    assert a.total_l == pytest.approx(2 * 2.0 * 10.0 / 60 + a.unplaced_l, rel=1e-9)
+    assert float(a.grid.litres.sum()) == pytest.approx(2 * 2.0 * 10.0 / 60, rel=1e-9)

@@ -13,6 +13,7 @@ EXIT_OK = 0
 
 
 def _cell(text: str) -> float:
+    """The --cell-m value: metres in [0.1, 100]."""
     try:
         v = float(text)
     except ValueError:
@@ -23,6 +24,7 @@ def _cell(text: str) -> float:
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """RUN_DIR, --mission, --out, --set and --cell-m."""
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path,
                    help="a run directory holding the vehicles' vehicle-<sysid>.tlog")
     p.add_argument("--mission", required=True, metavar="M", help="the mission file (TOML) flown")
@@ -35,6 +37,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Write the record of RUN_DIR and print its one-line summary; bad input raises ConfigError."""
     from cropduster.record.record import find_tlogs, make_record  # the writers load matplotlib
 
     find_tlogs(args.run_dir)  # a bad run directory is named before the mission is read

@@ -17,7 +17,8 @@ wholly inside or outside decided once, points in cells an edge crosses tested on
 they do not depend on the cell size.
 
 Litres the map cannot place are counted, never dropped: ``unplaced_l`` (pumped over an interval
-whose fixes are further apart than MAX_GROUND_SPEED_M_S allows: a position jump) and
+whose fixes are further apart than MAX_GROUND_SPEED_M_S allows, a position jump, or more than
+MAX_GAP_S apart, a telemetry gap, through which the last reported pump output is held) and
 ``off_map_l`` (swept more than MAX_MARGIN_M past the field's bounding box; outside the field too).
 Cells + off-map + unplaced = litres pumped.
 """
@@ -41,6 +42,7 @@ CELL_M = 2.0  # the map's default cell edge (metres, field frame)
 SUBCELLS = 4  # deposit grid cells per map cell edge
 SAMPLE_FRACTION = 1.0 / (2 * SUBCELLS)  # point spacing along and across the boom, in map cells
 MAX_GROUND_SPEED_M_S = 40.0  # faster between two fixes is a position jump, not a flight
+MAX_GAP_S = 2.0  # longer between two fixes is a telemetry gap: where the litres went is unknown
 MAX_MARGIN_M = 1000.0  # the map reaches this far past the field's bounding box, no farther
 MIN_TRACK_SPEED_M_S = 0.3  # slower than this, the reported velocity no longer gives the track
 TAKEOFF_M, LANDED_M = 1.0, 0.5  # height above home (m) that makes a takeoff, and a landing
@@ -58,6 +60,7 @@ class AppliedGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(rows north, columns east)."""
         ny, nx = self.litres.shape
         return int(ny), int(nx)
 
@@ -114,26 +117,32 @@ class AsApplied:
 
     @property
     def total_l(self) -> float:
+        """Litres pumped by every drone (on the map, off it and unplaced)."""
         return float(sum(d.litres for d in self.drones))
 
     @property
     def outside_field_l(self) -> float:
+        """Litres that fell outside the field polygon."""
         return float(sum(d.outside_field_l for d in self.drones))
 
     @property
     def no_spray_l(self) -> float:
+        """Litres that fell inside the no-spray zones."""
         return float(sum(d.no_spray_l for d in self.drones))
 
     @property
     def off_map_l(self) -> float:
+        """Litres swept beyond the map (more than MAX_MARGIN_M past the field)."""
         return float(sum(d.off_map_l for d in self.drones))
 
     @property
     def unplaced_l(self) -> float:
+        """Litres pumped across position jumps and telemetry gaps (not on the map)."""
         return float(sum(d.unplaced_l for d in self.drones))
 
     @property
     def max_l_ha(self) -> float:
+        """The fullest cell's rate (L/ha)."""
         return float(self.grid.l_ha.max()) if self.grid.litres.size else 0.0
 
     @property
@@ -161,7 +170,7 @@ class _Sweep:
     p0: np.ndarray
     p1: np.ndarray
     litres: np.ndarray  # swept (k,)
-    unplaced_l: float  # pumped across position jumps
+    unplaced_l: float  # pumped across position jumps and telemetry gaps
     across: np.ndarray  # unit vectors along the boom (k, 2)
     on: np.ndarray  # spraying per interval of the merged timeline (bool)
     pos: np.ndarray  # merged timeline positions (k+1, 2)
@@ -185,7 +194,7 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     dt = np.diff(t)
     litres = q * dt
     step = np.hypot(*np.diff(pos, axis=0).T)
-    jump = step > MAX_GROUND_SPEED_M_S * np.maximum(dt, 1e-3)
+    jump = (step > MAX_GROUND_SPEED_M_S * np.maximum(dt, 1e-3)) | (dt > MAX_GAP_S)
     unplaced = float(litres[jump].sum())
     litres[jump] = 0.0
     on = litres > 0
@@ -249,6 +258,7 @@ class _Classifier:
     cell the polygon's edge crosses are tested exactly."""
 
     def __init__(self, poly: object, grid: AppliedGrid) -> None:
+        """Each cell's relation to ``poly`` on ``grid``: 0 outside, 1 inside, 2 on its edge."""
         self.poly = poly
         self.grid = grid
         if poly is None or shapely.is_empty(poly):
@@ -260,6 +270,7 @@ class _Classifier:
                               np.where(shapely.intersects(poly, boxes), 2, 0)).astype(np.int8)
 
     def inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """True for the points (x, y, metres) inside the polygon."""
         g = self.grid
         ny, nx = g.shape
         i = np.clip(((x - g.x0_m) // g.cell_m).astype(np.int64), 0, nx - 1)

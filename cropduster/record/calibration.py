@@ -48,6 +48,7 @@ class FlowCalibration:
     key: str = "vehicles.flow_calibration"
 
     def __post_init__(self) -> None:
+        """Check every pair and that both columns increase; store them as floats."""
         pairs = [_pair(self.key, i, pf) for i, pf in enumerate(zip(self.pwm_us, self.l_min, strict=True))]
         if len(pairs) < 2:
             raise ConfigError(self.key, [list(p) for p in pairs], "needs at least 2 pairs [pwm_us, l_min]")

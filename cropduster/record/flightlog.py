@@ -111,12 +111,14 @@ class _Clock:
     undone against the last time_boot_ms."""
 
     def __init__(self) -> None:
+        """A clock that has seen nothing yet."""
         self.offset = 0.0
-        self.last_boot = None  # type: float | None
+        self.last_boot: float | None = None
         self.last_t = 0.0
         self.last_wall = 0.0
 
     def boot(self, boot_s: float, wall_s: float) -> float:
+        """Continuous vehicle seconds for a time since boot (s) seen at ``wall_s``."""
         if self.last_boot is not None and boot_s < self.last_boot - _REBOOT_S:
             self.offset = self.last_t + max(0.0, wall_s - self.last_wall) - boot_s
         self.last_boot = boot_s
@@ -125,6 +127,7 @@ class _Clock:
         return self.last_t
 
     def usec(self, usec: int, wall_s: float) -> float:
+        """Continuous vehicle seconds for a 32-bit time_usec, unwrapped."""
         t = usec / 1e6
         if self.last_boot is not None:
             t += _U32_S * round((self.last_boot - t) / _U32_S)

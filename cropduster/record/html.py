@@ -23,10 +23,12 @@ img { max-width: 100%; }
 
 
 def _e(v: object) -> str:
+    """Text made safe for HTML ("" for None)."""
     return html.escape("" if v is None else str(v))
 
 
 def _rows(pairs: list[tuple[str, object]]) -> str:
+    """Table rows of (heading, value) pairs."""
     return "".join(f"<tr><th>{_e(k)}</th><td>{_e(v)}</td></tr>" for k, v in pairs)
 
 

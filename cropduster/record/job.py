@@ -41,6 +41,7 @@ class ProductInfo:
 
     @classmethod
     def of(cls, table: object) -> ProductInfo:
+        """From a mission's table (attributes or keys); the defaults for None."""
         if table is None:
             return cls()
         rate = _get(table, "rate_l_ha")
@@ -57,6 +58,7 @@ class OperatorInfo:
 
     @classmethod
     def of(cls, table: object) -> OperatorInfo:
+        """From a mission's table (attributes or keys); the defaults for None."""
         if table is None:
             return cls()
         return cls(str(_get(table, "name", cls.name)), str(_get(table, "certificate", cls.certificate)))
@@ -77,10 +79,12 @@ class FlowModel:
 
     @property
     def unit(self) -> str:
+        """What the record's litres are: "L", or "model amount" without a calibration."""
         return "L" if self.calibration is not None else "model amount"
 
     @property
     def source(self) -> str:
+        """One line saying where the flow comes from."""
         if self.calibration is not None:
             return "vehicles.flow_calibration (measured PWM -> L/min pairs)"
         return (f"model units: (PWM - {self.pwm_off:g}) / ({self.pwm_full:g} - {self.pwm_off:g}) x "
@@ -119,10 +123,12 @@ class Job:
 
     @property
     def field_area_ha(self) -> float:
+        """The field's area in hectares."""
         return float(self.field_polygon.area) / 1e4
 
 
 def _calibration(vehicles: object) -> FlowCalibration | None:
+    """The mission's flow calibration (checked), or None without one."""
     cal = _get(vehicles, "flow_calibration")
     if cal is None or isinstance(cal, FlowCalibration):
         return cal

@@ -10,7 +10,7 @@ the logs' span when nothing was sprayed) and the same in this computer's local t
 that area), ``max_l_ha`` (the fullest cell), ``outside_field_l``, ``no_spray_l``, ``off_map_l``
 and ``unplaced_l`` (pumped but not on the map: cropduster.record.as_applied); ``drones``
 [{sysid, litres, sorties, outside_field_l, no_spray_l}]; ``findings`` (one line per drone that
-sprayed outside the field, in a no-spray zone, off the map or across a position jump, and the
+sprayed outside the field, in a no-spray zone, off the map or across a telemetry gap, and the
 cells past the label's rate); ``wind`` ("not measured" unless the logs hold WIND); ``planner``
 {name, version}; ``mission`` {name, sha256}.
 """
@@ -61,16 +61,19 @@ def read_run(run_dir: str | Path, job: Job) -> list[DroneLog]:
 
 
 def _utc(t: float | None) -> str | None:
+    """Wall seconds -> ISO 8601 UTC ("...Z"), None for None."""
     if t is None:
         return None
     return datetime.fromtimestamp(t, UTC).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
 def _local(t: float | None) -> str | None:
+    """Wall seconds -> ISO 8601 in this computer's time zone, None for None."""
     return None if t is None else datetime.fromtimestamp(t, UTC).astimezone().isoformat(timespec="seconds")
 
 
 def _r(v: float, nd: int = 6) -> float:
+    """A float rounded for the JSON."""
     return round(float(v), nd)
 
 
@@ -89,6 +92,7 @@ def _wind(applied: AsApplied) -> dict[str, Any] | str:
 
 
 def _findings(applied: AsApplied, job: Job) -> list[str]:
+    """One line per drone that sprayed where it should not, and the cells past the label."""
     u = applied.unit
     out = []
     for d in applied.drones:
@@ -99,7 +103,8 @@ def _findings(applied: AsApplied, job: Job) -> list[str]:
         if d.off_map_l > 0:
             out.append(f"drone {d.sysid}: {d.off_map_l:.4g} {u} sprayed beyond the map")
         if d.unplaced_l > 0:
-            out.append(f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across position jumps (not mapped)")
+            out.append(f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across telemetry gaps or "
+                       "position jumps (not mapped)")
     label = job.product.rate_l_ha
     if label is not None:
         over = int((applied.grid.l_ha > label).sum())

@@ -58,6 +58,7 @@ def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: t
     t = 0.0
 
     def add(e: float, n: float, u: float, ve: float, vn: float, pwm: int) -> None:
+        """Append one sample at the current time."""
         out.append(TrackSample(round(t, 9), e, n, u, ve, vn, pwm))
 
     steps = max(1, int(round(climb_s * rate_hz)))
@@ -80,6 +81,7 @@ def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: t
 
 
 def _frame(mav: Any, msg: Any) -> bytes:
+    """The bytes of ``msg`` packed by ``mav`` (a new_mavlink encoder)."""
     mav.send(msg)
     return bytes(mav.file.take())
 

@@ -47,6 +47,7 @@ def grid_geometry(grid: AppliedGrid, origin: GeoOrigin) -> tuple[float, float, f
 
 
 def _deg(v: float) -> Decimal:
+    """Degrees with the 9 decimals ISO 11783-10 positions carry."""
     return Decimal(f"{v:.9f}")
 
 
