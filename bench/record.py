@@ -55,6 +55,7 @@ def synthesise(run: Path, job: Job, drones: int, seconds: float) -> int:
 
 
 def main() -> None:
+    """Synthesise the run, time the record, print both."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--drones", type=int, default=4)
