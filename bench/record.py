@@ -43,15 +43,15 @@ def lawnmower(x0: float, x1: float, y0: float, seconds: float) -> list[tuple[tup
 
 
 def synthesise(run: Path, job: Job, drones: int, seconds: float) -> int:
-    """``drones`` tlogs in ``run``; returns the records written."""
+    """``drones`` tlogs in ``run``; returns their total size in bytes."""
     width = 200.0 / drones
-    records = 0
+    size = 0
     for k in range(drones):
         x0, x1 = 5.0 + k * width, (k + 1) * width - 5.0
         samples = polyline_flight(lawnmower(x0, x1, 10.0, seconds - 10.0), (x0, 5.0), SPEED_M_S)
         p = write_vehicle_tlog(run / f"vehicle-{k + 1}.tlog", k + 1, job.origin, samples[: int(seconds * 10)])
-        records += p.stat().st_size
-    return records
+        size += p.stat().st_size
+    return size
 
 
 def main() -> None:

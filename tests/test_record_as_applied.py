@@ -235,3 +235,16 @@ def test_a_reboot_mid_log_continues_the_vehicle_clock(tmp_path):
     assert a.unplaced_l == pytest.approx(2.0 * gap_s / 60, rel=1e-9)  # held, counted, not mapped
     assert a.total_l == pytest.approx(2 * 2.0 * 10.0 / 60 + a.unplaced_l, rel=1e-9)
     assert float(a.grid.litres.sum()) == pytest.approx(2 * 2.0 * 10.0 / 60, rel=1e-9)
+
+
+def test_a_hover_sprays_along_the_boom_square_to_the_heading(tmp_path):
+    t = np.arange(0.0, 10.01, 0.1)
+    log = DroneLog.from_local(1, ORIGIN, t, np.tile([100.0, 100.0], (len(t), 1)), np.full(len(t), 1500))
+    log.hdg_deg[:] = 90.0  # facing east: the boom lies north-south
+    a = build_as_applied([log], job())
+    assert a.total_l == pytest.approx(2.0 * 10.0 / 60, rel=1e-12)
+    assert float(a.grid.litres.sum()) == pytest.approx(a.total_l, rel=1e-12)
+    j, i = np.nonzero(a.grid.litres)
+    g = a.grid
+    xs, ys = g.x0_m + (i + 0.5) * g.cell_m, g.y0_m + (j + 0.5) * g.cell_m
+    assert np.all(np.abs(xs - 100.0) <= g.cell_m) and np.ptp(ys) >= SWATH - 2 * g.cell_m

@@ -207,7 +207,8 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     mid = (t[:-1][on] + t[1:][on]) / 2
     vel = np.column_stack([np.interp(mid, t_pos, log.vel_en_m_s[:, 0]),
                            np.interp(mid, t_pos, log.vel_en_m_s[:, 1])])
-    hdg = np.radians(np.interp(mid, t_pos, np.nan_to_num(log.hdg_deg, nan=0.0)))
+    last = np.clip(np.searchsorted(t_pos, mid, side="right") - 1, 0, len(t_pos) - 1)
+    hdg = np.radians(np.nan_to_num(log.hdg_deg, nan=0.0)[last])  # the last report: no 359 -> 1 sweep
     moving = np.hypot(vel[:, 0], vel[:, 1]) > MIN_TRACK_SPEED_M_S
     along = np.where(moving[:, None], vel, np.where(
         (dist > 1e-2)[:, None], d, np.column_stack([np.sin(hdg), np.cos(hdg)])))
