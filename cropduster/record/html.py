@@ -47,8 +47,9 @@ def render_html(rec: dict[str, Any], png: bytes | None) -> str:
         ("Label rate", "not given" if prod.get("rate_l_ha") is None else f"{prod['rate_l_ha']} L/ha"),
         ("Applicator", app["name"]), ("Certificate", app["certificate"]),
         ("Date (UTC)", rec["date_utc"]),
-        ("Start", f"{rec['start_utc']} UTC ({rec['start_local']} local)"),
-        ("End", f"{rec['end_utc']} UTC ({rec['end_local']} local)"),
+        ("Start", f"{rec['start_utc']} (local {rec['start_local']})"),
+        ("End", f"{rec['end_utc']} (local {rec['end_local']})"),
+        ("Tank", "not given" if rec.get("tank_l") is None else f"{rec['tank_l']} L"),
         ("Wind", wind_text),
     ])
     totals = _rows([
@@ -57,6 +58,8 @@ def render_html(rec: dict[str, Any], png: bytes | None) -> str:
         ("Maximum rate (a cell)", f"{rec['max_l_ha']} {rate_u}"),
         ("Outside the field", f"{rec['outside_field_l']} {u}"),
         ("Inside no-spray zones", f"{rec['no_spray_l']} {u}"),
+        ("Not on the map (telemetry gaps, position jumps; beyond the map)",
+         f"{rec.get('unplaced_l', 0.0)} {u}; {rec.get('off_map_l', 0.0)} {u}"),
         ("Flow from", rec["flow_source"]), ("Swath, map cell", f"{rec['swath_m']} m, {rec['cell_m']} m"),
     ])
     drones = "".join(
