@@ -74,7 +74,7 @@ class DroneLog:
         t = np.asarray(t_s, dtype=float)
         en = np.asarray(east_north_m, dtype=float).reshape(-1, 2)
         ll = np.array([origin.to_geodetic(e, n, up_m) for e, n in en], dtype=float).reshape(-1, 3)
-        vel = np.gradient(en, t, axis=0) if len(t) > 1 else np.zeros_like(en)
+        vel = np.asarray(np.gradient(en, t, axis=0)) if len(t) > 1 else np.zeros_like(en)
         return cls(sysid, t_s=t, wall_s=wall0_s + t, lat_deg=ll[:, 0], lon_deg=ll[:, 1], alt_m=ll[:, 2],
                    rel_alt_m=np.full(len(t), up_m), vel_en_m_s=vel, hdg_deg=np.full(len(t), np.nan),
                    pump_t_s=t.copy(), pump_wall_s=wall0_s + t, pump_pwm=np.asarray(pump_pwm, dtype=float))
