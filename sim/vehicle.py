@@ -7,7 +7,10 @@ The parts own their state: ``body`` (sim/physics.py), ``nav`` (sim/navigator.py,
 ``flavour`` (sim/flavour.py, or PX4's in sim/px4.py) is what clients see of the autopilot.
 The vehicle never touches sockets or wall time: the emulator feeds it decoded messages with
 ``handle(msg, channel)``, advances it with ``update(t)`` (simulated seconds) and sends what is
-due with ``emit(channel)``. Behaviour follows ArduCopter 4.7 SITL (../shared/DESIGN.md 4, 4a).
+due with ``emit(channel)``. Behaviour follows ArduCopter 4.7 SITL (docs/autopilot-notes.md).
+
+The glue is split by job into mixins: sim/messages.py (inbound messages), sim/commands.py
+(MAV_CMDs and their ACKs) and sim/failsafes.py (the failsafe responses).
 """
 
 from __future__ import annotations
@@ -17,47 +20,39 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from cropduster.geo import GeoOrigin, degE7
-from cropduster_sim import guided, telemetry
+from cropduster_sim import telemetry
 from cropduster_sim.auto import LANDING_COMMANDS, Auto, new_store
 from cropduster_sim.battery import Battery
 from cropduster_sim.channel import Channel
+from cropduster_sim.commands import COMMANDS, CommandHandlers
 from cropduster_sim.consts import (
     ACCEPTED,
     ALT_HOLD,
     AUTO,
-    BRAKE,
-    DENIED,
     FAILED,
     GUIDED,
     LAND,
     MODE_NAMES,
     RTL,
     STABILIZE,
-    UNSUPPORTED,
     M,
     Mode,
 )
-from cropduster_sim.consts import as_int as _i
 from cropduster_sim.counters import BoundedCounter
-from cropduster_sim.fence import FENCE_GIVE_UP_M, Fence
+from cropduster_sim.failsafes import FailsafeResponses
+from cropduster_sim.fence import Fence
 from cropduster_sim.flavour import ArduPilot
+from cropduster_sim.messages import MessageHandlers
 from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from cropduster_sim.navigator import Navigator
 from cropduster_sim.outputs import Outputs
 from cropduster_sim.params import ParamTable, ardupilot_specs
 from cropduster_sim.physics import MAX_DT, PHYSICS_DT, Body
 from cropduster_sim.sprayer import Sprayer
-from cropduster_sim.streams import DATA_STREAMS, STREAMABLE
 from cropduster_sim.tank import Tank
 
-FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
-LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)
 LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
-LAND_PAUSE_S = 4.0  # a failsafe LAND waits this long before descending (LAND_WITH_DELAY_MS)
 FALL_M_S = 10.0  # disarmed in the air: it falls
-# failsafe actions (SmartRTL is not modelled: its "or" fallback is used; DO_LAND_START -> RTL)
-FS_ACTION = {1: RTL, 2: RTL, 3: RTL, 4: LAND, 5: LAND, 6: RTL, 7: BRAKE}  # FS_GCS_ENABLE
-BATT_ACTION = {1: LAND, 2: RTL, 3: RTL, 4: LAND, 6: RTL, 7: BRAKE}  # BATT_FS_LOW_ACT (5: off)
 DRIFT_MODES = (STABILIZE, ALT_HOLD)  # no position hold: they drift with the wind
 
 
@@ -87,7 +82,7 @@ class Stats:
     errors: Counter = field(default_factory=Counter)  # exceptions caught, by where and type
 
 
-class Vehicle:
+class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     """An ArduCopter-like autopilot. Positions are NED metres from the EKF origin; time is
     simulated seconds. Handler, command and builder tables name methods, so a subclass's
     ``_h_*`` / ``_c_*`` / ``_b_*`` override is the one dispatched."""
@@ -286,293 +281,6 @@ class Vehicle:
     def _emit_error(self, mid: int, exc: Exception) -> None:
         self.stats.errors[f"emit:{mid}:{type(exc).__name__}"] += 1
 
-    # ------------------------------------------------------------------ inbound
-    def handle(self, msg: object, ch: Channel) -> None:
-        """Obey one decoded message from a client (ignoring, and counting, what is not for us)."""
-        kind = msg.get_type()
-        ts = getattr(msg, "target_system", None)
-        if ts is not None and ts not in (0, self.sysid):
-            self.stats.ignored["other_system"] += 1
-            return
-        tc = getattr(msg, "target_component", None)
-        if tc is not None and tc not in (0, 1):
-            self.stats.ignored["other_component"] += 1
-            return
-        fn = self._handle.get(kind)
-        if fn is None:
-            if ch.transfers is not None and kind.startswith("MISSION_") and ch.transfers.handle(
-                    msg, ch.send, self.t):
-                self.stats.handled[kind] += 1
-                return
-            self.stats.ignored["unhandled:" + kind] += 1
-            return
-        self.stats.handled[kind] += 1
-        fn(msg, ch)
-
-    def _h_heartbeat(self, msg, ch) -> None:
-        self.flavour.gcs_heartbeat(self, msg)
-
-    def gcs_seen(self) -> None:
-        """A heartbeat from the GCS: the GCS failsafe's clock restarts (and it clears)."""
-        self.last_gcs_hb = self.t
-        if self.gcs_failsafe:
-            self.gcs_failsafe = False
-            self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
-
-    def _h_set_mode(self, msg, ch) -> None:
-        self.flavour.set_mode_message(self, msg, ch)
-
-    def _h_param_request_list(self, msg, ch) -> None:
-        """Sent PARAMS_PER_TICK at a time by emit(), so one small packet cannot stall the loop."""
-        ch.scheduler.start_param_list()
-
-    def _h_param_request_read(self, msg, ch) -> None:
-        self.flavour.param_read(self, msg, ch)
-
-    def _h_param_set(self, msg, ch) -> None:
-        self.flavour.param_set(self, msg, ch)
-
-    def param_changed(self, name: str) -> None:
-        """A stored parameter changed (PARAM_SET): refresh what caches it."""
-        if name.startswith("SERVO"):
-            self.outputs.refresh()
-        if name == "SIM_TANK_L" and not self.armed:
-            self.tank.fill(self.params.used[name])
-
-    _param_changed = param_changed
-
-    def _refresh_outputs(self) -> None:
-        self.outputs.refresh()
-
-    def _h_request_data_stream(self, msg, ch) -> None:
-        sched = ch.scheduler
-        for mid in DATA_STREAMS.get(msg.req_stream_id, ()):
-            if msg.start_stop and msg.req_message_rate > 0:
-                sched.request(mid, 1.0 / msg.req_message_rate, self.t)
-            else:
-                sched.stop(mid)
-
-    def _h_set_position_target_local_ned(self, msg, ch) -> None:
-        self.flavour.setpoint_received(self)
-        if not self.flavour.accepts_setpoints(self):
-            self.stats.ignored["setpoint_not_guided"] += 1
-            return
-        b = self.body
-        self._setpoint(guided.decode_local(msg, b.position, b.yaw))
-
-    def _h_set_position_target_global_int(self, msg, ch) -> None:
-        self.flavour.setpoint_received(self)
-        if not self.flavour.accepts_setpoints(self):
-            self.stats.ignored["setpoint_not_guided"] += 1
-            return
-        self._setpoint(guided.decode_global(msg, self.body.position, self.home.alt_m,
-                                            self.ned_of))
-
-    def _setpoint(self, sp: guided.Setpoint) -> None:
-        """Apply a decoded GUIDED setpoint to the Navigator as ArduCopter 4.x does."""
-        if sp.invalid:
-            self._guided_stop(sp.invalid)
-            return
-        here = self.body.position
-        nav = self.nav
-        if sp.pos is not None:
-            if self.fence.enabled() and not self.fence.allows(sp.pos):
-                # AC_Fence::check_destination_within_fence: the target is dropped without a
-                # word, the copter carries on with what it was doing
-                self.stats.ignored["setpoint_outside_fence"] += 1
-                return
-            if nav.climb_to is not None and self.landed:
-                # a position target before the copter has left the ground ends the takeoff: it
-                # stays on the ground and DISARM_DELAY after arming it disarms (SITL, DESIGN 4a)
-                nav.cancel_takeoff(here)
-                self.event("takeoff cancelled by a setpoint")
-                self.stats.ignored["setpoint_during_spool_up"] += 1
-                return
-            nav.go_to(sp.pos, here, self.t, ff=sp.vel, yaw=sp.yaw)
-        else:
-            nav.fly_velocity(sp.vel, self.t, yaw=sp.yaw)
-        self.stats.handled["setpoint"] += 1
-
-    def _guided_stop(self, why: str) -> None:
-        """Invalid GUIDED input: brake and hold where the copter stops (counted)."""
-        self.stats.ignored[why] += 1
-        self.nav.stop(self.body.position, self.t)
-        self.event("guided stop: " + why)
-
-    def _h_mission_set_current(self, msg, ch) -> None:
-        self.auto.set_current(self, msg.seq)
-
-    def _h_timesync(self, msg, ch) -> None:
-        """Answer a TIMESYNC request (tc1 = 0) with our clock in ns, as ArduPilot does."""
-        if msg.tc1 == 0:
-            ch.send(M.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1))
-
-    def _h_ping(self, msg, ch) -> None:
-        """Answer a broadcast PING request by echoing it to the sender."""
-        if msg.target_system == 0:
-            ch.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                           msg.get_srcComponent()))
-
-    # ------------------------------------------------------------------ commands
-    def _h_command_long(self, msg, ch) -> None:
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._command(msg, msg.command, p, None, ch)
-
-    def _h_command_int(self, msg, ch) -> None:
-        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z)
-        self._command(msg, msg.command, p, msg.frame, ch)
-
-    def _command(self, msg, cmd: int, p: tuple, frame: int | None, ch: Channel) -> None:
-        """One COMMAND_ACK for every command: UNSUPPORTED for unknown ones, FAILED when a
-        handler raises on bad parameters; a reply the command asked for goes after the ACK."""
-        fn = self._commands.get(cmd)
-        try:
-            result = UNSUPPORTED if fn is None else fn(p, frame, ch)
-        except (ValueError, OverflowError):
-            result = FAILED
-        if fn is None:
-            self.stats.ignored[f"command:{cmd}"] += 1
-        ch.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(),
-                                              msg.get_srcComponent()))
-        post = self._after_ack
-        if post is not None:
-            self._after_ack = None
-            post()
-
-    def _reply_after_ack(self, ch: Channel, msg: object) -> None:
-        self._after_ack = lambda: ch.send(msg)
-
-    def _c_arm(self, p, frame, ch) -> int:
-        if p[0] >= 0.5:
-            return self.arm(_i(p[1]) == FORCE_ARM_MAGIC)
-        return self.disarm(_i(p[1]) == FORCE_DISARM_MAGIC, "command")
-
-    def _c_takeoff(self, p, frame, ch) -> int:
-        return self.flavour.takeoff(self, p)
-
-    def _c_land(self, p, frame, ch) -> int:
-        return ACCEPTED if self.set_mode(LAND) else FAILED
-
-    def _c_rtl(self, p, frame, ch) -> int:
-        return ACCEPTED if self.set_mode(RTL) else FAILED
-
-    def _c_do_set_mode(self, p, frame, ch) -> int:
-        return self.flavour.do_set_mode(self, p)
-
-    def _c_set_message_interval(self, p, frame, ch) -> int:
-        mid, us = _i(p[0]), p[1]
-        if mid not in STREAMABLE:
-            return FAILED
-        if us < 0:
-            ch.scheduler.stop(mid)
-        else:  # 0: the message's default interval
-            ch.scheduler.request(mid, STREAMABLE[mid] if us == 0 else us / 1e6, self.t)
-        return ACCEPTED
-
-    def _c_get_message_interval(self, p, frame, ch) -> int:
-        mid = _i(p[0])
-        s = ch.scheduler.interval(mid)
-        ch.send(M.MAVLink_message_interval_message(mid, int(s * 1e6) if s is not None else -1))
-        return ACCEPTED
-
-    def _c_request_message(self, p, frame, ch) -> int:
-        msg = self.build(_i(p[0]))
-        if msg is None:
-            return FAILED
-        self._reply_after_ack(ch, msg)
-        return ACCEPTED
-
-    def _c_request_autopilot_version(self, p, frame, ch) -> int:
-        self._reply_after_ack(ch, self.build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
-        return ACCEPTED
-
-    def _c_get_home(self, p, frame, ch) -> int:
-        if not self.home_known():
-            return FAILED
-        self._reply_after_ack(ch, self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
-        return ACCEPTED
-
-    def _c_change_speed(self, p, frame, ch) -> int:
-        if p[1] > 0:
-            self.nav.set_speed(float(p[1]))
-            return ACCEPTED
-        return FAILED if p[1] < -1.5 else ACCEPTED
-
-    def _c_set_home(self, p, frame, ch) -> int:
-        if p[0] >= 0.5:
-            lat, lon, alt = self.geodetic()
-        else:
-            lat, lon, alt = p[4], p[5], p[6]
-        if not (math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180):
-            return FAILED
-        if not (math.isfinite(alt) and abs(alt) <= LOCATION_ALT_MAX_M):
-            return DENIED  # as SITL: an altitude a Location cannot hold is refused, home unchanged
-        # home moves; the EKF origin (LOCAL_NED's zero) and the vehicle's local position do not
-        self.home = GeoOrigin(lat, lon, alt)
-        e, n, u = self.origin.to_enu(lat, lon, alt)
-        self.home_ned = (n, e, -u)
-        self.fence.move_home(self.home_ned)
-        self.home_sent = False
-        return ACCEPTED
-
-    def _c_reposition(self, p, frame, ch) -> int:
-        if self.mode != GUIDED and not self.set_mode(GUIDED):
-            return FAILED
-        lat, lon, alt = p[4], p[5], p[6]
-        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
-            alt = alt - self.home.alt_m
-        if not (math.isfinite(lat) and math.isfinite(lon)):
-            return FAILED
-        self.nav.reposition(self.ned_of(lat, lon, alt if math.isfinite(alt) else self.alt))
-        return ACCEPTED
-
-    def _c_do_set_servo(self, p, frame, ch) -> int:
-        chan, pwm = _i(p[0]), _i(p[1])
-        if not 1 <= chan <= 16:
-            return FAILED
-        if not self.outputs.settable(chan):
-            self.text(M.MAV_SEVERITY_INFO, f"ServoRelayEvent: Channel {chan} is already in use")
-            return FAILED
-        self.outputs.set(chan, pwm)
-        return ACCEPTED
-
-    def _c_do_sprayer(self, p, frame, ch) -> int:
-        if not self.params["SPRAY_ENABLE"]:
-            return FAILED
-        self.set_sprayer(p[0] >= 0.5)
-        return ACCEPTED
-
-    def set_sprayer(self, on: bool) -> None:
-        """DO_SPRAYER on/off: on only permits spraying (AC_Sprayer::run); off stops the pump."""
-        self.sprayer.run(on)
-        if not on:
-            self.outputs.sprayer(None)
-
-    def _c_mission_start(self, p, frame, ch) -> int:
-        if self.mode != AUTO or not self.armed:
-            return FAILED
-        self.auto.start(self, restart=True)
-        return ACCEPTED
-
-    def _c_set_mission_current(self, p, frame, ch) -> int:
-        return ACCEPTED if self.auto.set_current(self, _i(p[0])) else FAILED
-
-    # ------------------------------------------------------------------ AUTO's host
-    def do_item(self, it: Item) -> bool:
-        """A mission DO item: DO_SET_SERVO, DO_SPRAYER, DO_CHANGE_SPEED (others counted)."""
-        cmd = it.command
-        if cmd == M.MAV_CMD_DO_SET_SERVO:
-            self._c_do_set_servo((it.param1, it.param2, 0, 0, 0, 0, 0), None, None)
-        elif cmd == M.MAV_CMD_DO_SPRAYER:
-            self.set_sprayer(it.param1 >= 0.5)
-        elif cmd == M.MAV_CMD_DO_CHANGE_SPEED:
-            if it.param2 > 0:
-                self.nav.set_speed(float(it.param2))
-        else:
-            self.stats.ignored[f"mission_cmd:{cmd}"] += 1
-            return False
-        return True
-
     def waypoint_radius_m(self) -> float:
         return self.params.used["WPNAV_RADIUS"] / 100
 
@@ -750,98 +458,5 @@ class Vehicle:
         self._failsafes()
         self.flavour.timers(self)
 
-    # ------------------------------------------------------------------ failsafe responses
-    def _failsafes(self) -> None:
-        p = self.params.values  # plain dict: hot path
-        # GCS failsafe
-        fs = int(p["FS_GCS_ENABLE"])
-        if fs and self.armed and self.last_gcs_hb is not None and not self.gcs_failsafe and \
-                self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]:
-            self.gcs_failsafe = True
-            self.event(f"gcs failsafe at {self.where()}")
-            self.text(M.MAV_SEVERITY_WARNING, "GCS Failsafe")  # severity 4, as SITL
-            if self.landed:
-                self.disarm(why="gcs failsafe")
-            elif fs == 2 and self.mode == AUTO and self.auto.running:
-                pass  # 2: continue the mission in AUTO
-            else:
-                self._failsafe_mode(FS_ACTION.get(fs, RTL), "gcs failsafe")
-        # battery failsafe
-        if not self.batt_failsafe and self.battery.low():
-            self.batt_failsafe = True
-            self.text(M.MAV_SEVERITY_CRITICAL, f"Battery 1 is low {self.battery.voltage():.2f}V "
-                      f"used {self.battery.consumed_mah:.0f} mAh")
-            act = int(p["BATT_FS_LOW_ACT"])
-            if act == 5 and self.armed:  # 5: terminate (motors off)
-                self.disarm(force=True, why="battery failsafe terminate")
-            elif act and self.armed and not self.landed:
-                self._failsafe_mode(BATT_ACTION.get(act, RTL), "battery failsafe")
-        # fence: a breach triggers FENCE_ACTION once; it clears when back inside (as AC_Fence)
-        fence = self.fence
-        if self.armed and fence.enabled():
-            pos = self.body.position
-            why = fence.breach(pos)
-            if not why:
-                if self.fence_breached:
-                    self.fence_breached = False
-                    self.event("fence breach cleared")
-            elif not self.landed and not self.fence_breached:
-                self.fence_breached = True
-                self.event(f"fence breach {why} at {self.where()}")
-                self.text(M.MAV_SEVERITY_CRITICAL, f"Fence Breach: {why}")
-                act = int(p["FENCE_ACTION"])
-                if act in (1, 3, 4, 6) and fence.breach_distance(pos) > FENCE_GIVE_UP_M:
-                    act = 2  # Copter::fence_check: too far outside to come back -> LAND
-                if act and not self.set_mode(LAND if act == 2 else BRAKE if act == 4 else RTL,
-                                             "fence breach"):
-                    self.set_mode(LAND, "fence breach")
-
-
-    def _failsafe_mode(self, mode: Mode, reason: str) -> None:
-        """A failsafe's mode, or LAND if it is refused; a failsafe LAND first holds its height
-        for LAND_PAUSE_S (Copter's set_mode_land_with_pause) while it brakes."""
-        was = self.mode
-        if not self.set_mode(mode, reason):
-            self.set_mode(LAND, reason)
-        if self.mode == LAND and was != LAND:
-            self.land_pause_until = self.t + LAND_PAUSE_S
-
-
 def _mode_name(mode: Mode) -> str | None:
     return MODE_NAMES.get(mode)
-
-
-Vehicle._handlers = {  # message type -> handler method name
-    "HEARTBEAT": "_h_heartbeat",
-    "SET_MODE": "_h_set_mode",
-    "COMMAND_LONG": "_h_command_long",
-    "COMMAND_INT": "_h_command_int",
-    "PARAM_REQUEST_LIST": "_h_param_request_list",
-    "PARAM_REQUEST_READ": "_h_param_request_read",
-    "PARAM_SET": "_h_param_set",
-    "REQUEST_DATA_STREAM": "_h_request_data_stream",
-    "SET_POSITION_TARGET_LOCAL_NED": "_h_set_position_target_local_ned",
-    "SET_POSITION_TARGET_GLOBAL_INT": "_h_set_position_target_global_int",
-    "MISSION_SET_CURRENT": "_h_mission_set_current",
-    "TIMESYNC": "_h_timesync",
-    "PING": "_h_ping",
-}
-COMMANDS = {  # MAV_CMD -> handler method name
-    M.MAV_CMD_COMPONENT_ARM_DISARM: "_c_arm",
-    M.MAV_CMD_NAV_TAKEOFF: "_c_takeoff",
-    M.MAV_CMD_NAV_LAND: "_c_land",
-    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: "_c_rtl",
-    M.MAV_CMD_DO_SET_MODE: "_c_do_set_mode",
-    M.MAV_CMD_SET_MESSAGE_INTERVAL: "_c_set_message_interval",
-    M.MAV_CMD_GET_MESSAGE_INTERVAL: "_c_get_message_interval",
-    M.MAV_CMD_REQUEST_MESSAGE: "_c_request_message",
-    M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: "_c_request_autopilot_version",
-    M.MAV_CMD_GET_HOME_POSITION: "_c_get_home",
-    M.MAV_CMD_DO_SET_SERVO: "_c_do_set_servo",
-    M.MAV_CMD_DO_SPRAYER: "_c_do_sprayer",
-    M.MAV_CMD_DO_CHANGE_SPEED: "_c_change_speed",
-    M.MAV_CMD_MISSION_START: "_c_mission_start",
-    M.MAV_CMD_DO_SET_MISSION_CURRENT: "_c_set_mission_current",
-    M.MAV_CMD_DO_SET_HOME: "_c_set_home",
-    M.MAV_CMD_DO_REPOSITION: "_c_reposition",
-}
