@@ -1,5 +1,5 @@
 """One client connection as a vehicle sees it: where its replies go (``send``), its stream
-scheduler and its mission transfers. Transports (sim/emulator.py, sim/testing.py) subclass it."""
+scheduler and its mission transfers. Transports (sim/tcp.py, sim/testing.py) subclass it."""
 
 from __future__ import annotations
 

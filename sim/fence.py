@@ -2,7 +2,7 @@
 circle (FENCE_RADIUS around home) fences, breach checks, the breach distance that decides RTL
 versus Copter's give-up LAND, and AC_Avoid's slowing of a velocity command near a fence.
 
-The breach *response* (FENCE_ACTION) is a failsafe and is the vehicle's (sim/vehicle.py).
+The breach *response* (FENCE_ACTION) is a failsafe and is the vehicle's (sim/failsafes.py).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 and SET_POSITION_TARGET_GLOBAL_INT (frames 0/3/5/6/10/11) into a position and/or velocity in the
 EKF origin's NED frame, with type_mask all-or-none for position and velocity.
 
-Pure functions: the vehicle applies the result to its Navigator (sim/vehicle.py ``_setpoint``).
+Pure functions: the vehicle applies the result to its Navigator (sim/messages.py ``_setpoint``).
 """
 
 from __future__ import annotations

@@ -21,14 +21,13 @@ import numpy as np
 
 from cropduster.config import Mission
 from cropduster.simulation.world import TruthWorld
+from cropduster_sim.config import check_loopback
 from cropduster_sim.vehicle import Vehicle
 
 
 def parse_udp_target(text: str, allow_remote: bool = False) -> tuple[str, int]:
     """'udp:HOST:PORT' -> (numeric IP, PORT), resolved once (no lookup per datagram) and
     loopback-only unless ``allow_remote``; a clear ValueError otherwise."""
-    from cropduster_sim.emulator import check_loopback
-
     parts = text.split(":")
     if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit():
         raise ValueError(f"sensors_out = {text!r}: expected udp:HOST:PORT")
@@ -72,8 +71,6 @@ class World:
         self._sock = None
         self.target = sensors_out
         if sensors_out is not None:
-            from cropduster_sim.emulator import check_loopback
-
             # numeric once: sendto with a hostname would resolve (blocking) every datagram
             self.target = (check_loopback(sensors_out[0], True, "sensors_out"), sensors_out[1])
             self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

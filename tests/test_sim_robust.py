@@ -287,7 +287,7 @@ def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_th
     client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
     pauses meanwhile, so no client holds the loop for more than one slice."""
     from cropduster.link.codec import FrameParser
-    from cropduster_sim.emulator import RX_SLICE
+    from cropduster_sim.tcp import RX_SLICE
 
     fed: list[int] = []
     feed = FrameParser.feed
