@@ -205,3 +205,17 @@ def test_signing_key_file_is_read_bounded():
     """A key file that never ends (/dev/zero) is refused after a bounded read, not read forever."""
     with pytest.raises(ValueError, match="signing_key_file"):
         codec.signing_key_from_file("/dev/zero")
+
+
+def test_commands_results_and_messages_are_named_with_their_numbers():
+    M = mavlink
+    assert codec.command_name(M.MAV_CMD_DO_SET_SERVO) == "MAV_CMD_DO_SET_SERVO (183)"
+    assert codec.command_name(M.MAV_CMD_NAV_TAKEOFF) == "MAV_CMD_NAV_TAKEOFF (22)"
+    assert codec.result_name(M.MAV_RESULT_FAILED) == "MAV_RESULT_FAILED (4)"
+    assert codec.result_name(M.MAV_RESULT_ACCEPTED) == "MAV_RESULT_ACCEPTED (0)"
+    assert codec.message_name(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == "GLOBAL_POSITION_INT (33)"
+    # values the dialect does not define keep their number, and say which enum they were read as
+    assert codec.command_name(65000) == "MAV_CMD 65000"
+    assert codec.result_name(99) == "MAV_RESULT 99"
+    assert codec.message_name(99999) == "message 99999"
+    assert codec.enum_name("NO_SUCH_ENUM", 1) == "NO_SUCH_ENUM 1"

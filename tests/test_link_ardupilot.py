@@ -539,3 +539,77 @@ def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(em
             await link.close()
 
     asyncio.run(go())
+
+
+def test_a_command_never_acknowledged_is_named_in_the_error():
+    link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:9", origin=DEFAULT_HOME, target_system=1))
+    link.send = lambda msg: None  # nothing answers
+
+    async def silent(pred, timeout_s):
+        return None
+
+    link.wait_message = silent
+    with pytest.raises(LinkError, match=r"no COMMAND_ACK for MAV_CMD_DO_SET_SERVO \(183\) after 2 "):
+        asyncio.run(link.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500, attempts=2))
+
+
+def test_a_refused_mode_names_the_result(emu):
+    async def go() -> None:
+        link = await open_vehicle(_cfg(emu.addresses[0][1]))
+        try:
+            with pytest.raises(LinkError, match=r"mode 99 refused: MAV_RESULT_\w+ \(\d\)"):
+                await link.set_mode(99)
+        finally:
+            await link.close()
+
+    asyncio.run(go())
+
+
+@pytest.mark.parametrize(("method", "action", "speedup", "said"), [
+    ("servo", "land", 1.0, True),      # a real vehicle: a two-way cut leaves its pump running
+    ("servo", "off", 1.0, False),      # no GCS failsafe set: nothing about it to say
+    ("sprayer", "land", 1.0, False),   # AC_Sprayer stops by itself
+    ("servo", "land", 10.0, False),    # faster than real time: simulated, no pump to act on
+])
+def test_the_servo_pump_caveat_is_for_a_real_vehicle_with_a_failsafe(method, action, speedup, said):
+    from cropduster.link.ardupilot_params import SERVO_PUMP_CAVEAT, servo_pump_caveat
+
+    cfg = LinkConfig("tcp:127.0.0.1:9", spray_method=method, link_loss_action=action,
+                     speedup=speedup)
+    assert servo_pump_caveat(cfg) == (SERVO_PUMP_CAVEAT if said else None)
+    assert "\n" not in SERVO_PUMP_CAVEAT
+
+
+def test_the_servo_pump_caveat_is_one_line_once_per_run_for_every_drone(caplog):
+    """Four real-time drones with a servo pump and a GCS failsafe are prepared: the caveat is
+    logged once, on one line; each drone still records its failsafe as an event."""
+    from cropduster.link import ardupilot_params as ap
+
+    class Peer:
+        def __init__(self, sysid: int) -> None:
+            self.cfg = LinkConfig("tcp:127.0.0.1:9", link_loss_action="land", speedup=1.0)
+            self.target_system, self.events, self.params = sysid, [], {}
+
+        async def get_param(self, name: str) -> float:
+            return self.params.get(name, 0.0)
+
+        async def set_param(self, name: str, value: float) -> None:
+            self.params[name] = value
+
+        def event(self, text: str) -> None:
+            self.events.append(text)
+
+    async def prepare_all(peers) -> None:
+        for peer in peers:
+            await ap.GcsFailsafe().set(peer)
+
+    peers = [Peer(i) for i in (1, 2, 3, 4)]
+    ap.warn_once.cache_clear()
+    try:
+        with caplog.at_level("WARNING", logger=ap.__name__):
+            asyncio.run(prepare_all(peers))
+    finally:
+        ap.warn_once.cache_clear()
+    assert [r.getMessage() for r in caplog.records] == [ap.SERVO_PUMP_CAVEAT]
+    assert all(p.params == {"FS_GCS_TIMEOUT": 5.0, "FS_GCS_ENABLE": 5.0} for p in peers)
+    assert all(any(e.startswith("link loss: FS_GCS_ENABLE 5") for e in p.events) for p in peers)

@@ -1,4 +1,5 @@
-"""ArduPilot (ArduCopter 4.x) over MAVLink 2, flown in GUIDED as real ArduCopter wants it (DESIGN §4a).
+"""ArduPilot (ArduCopter 4.x) over MAVLink 2, flown in GUIDED as real ArduCopter wants it
+(docs/autopilot-notes.md, the ArduCopter behaviours).
 
 - GCS heartbeat every ``heartbeat_s`` as ``system_id`` (255 = SYSID_MYGCS, so its GCS failsafe
   watches us); the streams the link needs are requested (ArduCopter sends only HEARTBEAT unasked).
@@ -11,16 +12,17 @@
 - Setpoints: SET_POSITION_TARGET_GLOBAL_INT, frame 6, type_mask 3520 (position + velocity
   feed-forward) at ``setpoint_hz``; ``hold`` ends with a position-only target (3576), since a
   stopped position+velocity stream coasts on its velocity for GUID_TIMEOUT (3 s).
-- A progress watchdog: a target outside an enabled fence is silently ignored by ArduCopter.
+- A progress watchdog (cropduster/link/progress.py): a target outside an enabled fence is
+  silently ignored by ArduCopter.
 - PARAM_VALUEs also arrive unasked: replies are matched by name.
 - Pump: DO_SET_SERVO on ``pump_servo``, PWM scaled between its SERVOn_MIN and SERVOn_MAX read
   from the vehicle; or AC_Sprayer (``spray_method`` "sprayer": DO_SPRAYER on/off, the rate as
   SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the
   sprayer stops by itself below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
-- Link loss (``link_loss_action``): prepare() sets the GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT,
-  confirmed by name) and the end of a flight puts the vehicle's own values back before RTL/LAND,
-  so a planner that exits does not turn the vehicle's return into a landing; the next takeoff
-  (after a refill) sets them again.
+- Link loss (``link_loss_action``): prepare() sets the GCS failsafe and the end of a flight puts
+  the vehicle's own values back before RTL/LAND, so a planner that exits does not turn the
+  vehicle's return into a landing; the next takeoff (after a refill) sets them again
+  (cropduster/link/ardupilot_params.py, with the sprayer's checks).
 """
 
 from __future__ import annotations
@@ -34,12 +36,21 @@ from collections.abc import Callable
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned, from_degE7, ned_to_enu
-from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
+from cropduster.link.ardupilot_params import GcsFailsafe, prepare_sprayer
+from cropduster.link.codec import (
+    FrameParser,
+    SigningConfig,
+    command_name,
+    message_name,
+    new_mavlink,
+    result_name,
+    setup_signing,
+)
 from cropduster.link.codec import mavlink as M
+from cropduster.link.progress import ProgressWatch
 from cropduster.link.tlog import VehicleTlog
 from cropduster.link.transport import make_transport, parse_connection
 from cropduster.link.vehicle import (
-    LINK_LOSS_ACTIONS,
     LinkConfig,
     Setpoint,
     VehicleLink,
@@ -54,8 +65,6 @@ GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
 MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
               9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
 EKF_OK, EKF_BAD = 0x33F, 0x480
-SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
-MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x speedup)
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -100,10 +109,11 @@ class ArduPilotLink(VehicleLink):
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
-        self._watch: tuple[float, tuple[float, float, float]] | None = None
+        self._progress = ProgressWatch(cfg.watchdog_s, cfg.watchdog_min_progress_m,
+                                       cfg.arrive_radius_m, cfg.speedup)
         self._hb_seen = asyncio.Event()
         self._pump_pct: int | None = None  # SPRAY_PUMP_MIN as last confirmed (sprayer)
-        self._failsafe_saved: list[tuple[str, float]] = []  # the vehicle's own FS_GCS_* values
+        self._gcs_failsafe = GcsFailsafe()  # the mission's, set at prepare; the vehicle's put back
         self.frame_listeners: list[Callable[[bytes], None]] = []  # raw frames received (GCS forward)
 
     # ---- plumbing -------------------------------------------------------------------------
@@ -270,7 +280,7 @@ class ArduPilotLink(VehicleLink):
                 and m.result != M.MAV_RESULT_IN_PROGRESS, self.cfg.command_timeout_s)
             if ack is not None:
                 return ack.result
-        raise LinkError(f"vehicle {self.target_system}: no COMMAND_ACK for command {cmd} "
+        raise LinkError(f"vehicle {self.target_system}: no COMMAND_ACK for {command_name(cmd)} "
                         f"after {n} attempts")
 
     async def get_param(self, name: str) -> float:
@@ -307,8 +317,8 @@ class ArduPilotLink(VehicleLink):
             result = await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                         mode)
             if result != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.target_system}: mode {name} refused "
-                                f"(result {result}){self.recent_texts()}")
+                raise LinkError(f"vehicle {self.target_system}: mode {name} refused: "
+                                f"{result_name(result)}{self.recent_texts()}")
             if self.state.custom_mode == mode:
                 return
             hb = await self.wait_message(
@@ -326,8 +336,8 @@ class ArduPilotLink(VehicleLink):
             hz = min(self.cfg.stream_hz, SLOW_STREAMS.get(mid, math.inf))
             r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
             if r != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.target_system}: stream of message {mid} refused "
-                                f"(result {r})")
+                raise LinkError(f"vehicle {self.target_system}: stream of {message_name(mid)} "
+                                f"refused: {result_name(r)}")
         await self.wait_state(lambda: self.state.ekf_ok, self.cfg.ekf_timeout_s,
                               f"a usable position estimate (EKF flags 0x{EKF_OK:X}, now "
                               f"0x{self.ekf_flags:X})")
@@ -344,62 +354,8 @@ class ArduPilotLink(VehicleLink):
                             "not a usable PWM range")
         self._pwm_range = (int(lo), int(hi))
         if self.cfg.spray_method == "sprayer":
-            await self._prepare_sprayer(n)
-        await self._prepare_link_loss()
-
-    async def _prepare_sprayer(self, n: int) -> None:
-        """AC_Sprayer drives output ``n`` at the planner's rate: SPRAY_ENABLE 1 and SERVOn_FUNCTION
-        22 are the vehicle's configuration (checked); SPRAY_PUMP_RATE 0 is set, so the pump is
-        SPRAY_PUMP_MIN % of full flow while the copter moves faster than SPRAY_SPEED_MIN."""
-        who = f"vehicle {self.target_system}: pump_method 'sprayer'"
-        if await self.get_param("SPRAY_ENABLE") != 1:
-            raise LinkError(f"{who} needs SPRAY_ENABLE = 1 on the vehicle")
-        fn = await self.get_param(f"SERVO{n}_FUNCTION")
-        if fn != SPRAYER_PUMP:
-            raise LinkError(f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
-                            f"the pump output (vehicles.pump_servo = {n}), not {fn:g}")
-        speed_min = await self.get_param("SPRAY_SPEED_MIN")
-        if speed_min <= 0:
-            raise LinkError(f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
-                            "in a hover; the sprayer must stop when the copter stops (> 0)")
-        await self.set_param("SPRAY_PUMP_RATE", 0.0)
-        self.event(f"sprayer: pump on output {n}, off below {speed_min:g} cm/s")
-
-    async def _prepare_link_loss(self) -> None:
-        """The GCS failsafe the mission asks for (vehicles.link_loss_action), the vehicle's own
-        values kept to put back at the end. Each PARAM_SET is confirmed by its PARAM_VALUE."""
-        action = LINK_LOSS_ACTIONS[self.cfg.link_loss_action]
-        if action is None:
-            return
-        asked = float(self.cfg.gcs_failsafe_timeout_s)
-        # our heartbeats keep wall time: at a speedup, a busy planner's stall of a second would
-        # trip a short timeout in a healthy link (measured: the demo at 10x on a loaded machine)
-        timeout = min(max(asked, MIN_FAILSAFE_WALL_S * self.cfg.speedup), 120.0)
-        if timeout != asked:
-            self.event(f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
-                       f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {self.cfg.speedup:g}")
-        if not self._failsafe_saved:  # a second prepare must not save the mission's values
-            self._failsafe_saved = [(name, await self.get_param(name))
-                                    for name in ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")]
-        await self.set_param("FS_GCS_TIMEOUT", timeout)
-        await self.set_param("FS_GCS_ENABLE", float(action))
-        if self.cfg.spray_method == "servo":
-            log.warning("vehicle %s: pump by DO_SET_SERVO: ArduCopter holds that output through "
-                        "the GCS failsafe and disarm, so a link cut both ways does not stop the "
-                        "pump (README: Link loss)", self.target_system)
-        self.event(f"link loss: FS_GCS_ENABLE {action} ({self.cfg.link_loss_action}) after "
-                   f"FS_GCS_TIMEOUT {timeout:g} s")
-
-    async def _restore_failsafe(self) -> None:
-        """The vehicle's own FS_GCS_* back (best effort: a vehicle that cannot hear us keeps the
-        mission's failsafe, which is the safe side)."""
-        saved, self._failsafe_saved = self._failsafe_saved, []
-        try:
-            for name, value in reversed(saved):
-                await self.set_param(name, value)
-        except LinkError as exc:
-            self.event(f"GCS failsafe not restored: {exc}")
-            log.warning("%s", exc)
+            await prepare_sprayer(self, n)
+        await self._gcs_failsafe.set(self)
 
     async def arm(self) -> None:
         """Arm, retrying refusals; LinkError with the vehicle's PreArm/Arm texts if it never does."""
@@ -413,7 +369,7 @@ class ArduPilotLink(VehicleLink):
             await asyncio.sleep(self.cfg.wall(0.3))  # texts follow the ACK
             said = [t for t in self.state.texts[mark:] if t.startswith(("PreArm", "Arm"))]
             refusals.extend(said)
-            self.event(f"arming refused (result {result}): {' | '.join(said) or 'no text'}")
+            self.event(f"arming refused ({result_name(result)}): {' | '.join(said) or 'no text'}")
             await asyncio.sleep(self.cfg.wall(self.cfg.arm_retry_s))
         uniq = list(dict.fromkeys(refusals))
         raise LinkError(f"vehicle {self.target_system}: arming refused "
@@ -421,11 +377,11 @@ class ArduPilotLink(VehicleLink):
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         alt_m = check_altitude(alt_m)
-        if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail (§4a)
+        if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail
             raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
                             f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
-        if self._pwm_range is not None and not self._failsafe_saved:
-            await self._prepare_link_loss()  # put back by the last flight's end (a refill)
+        if self._pwm_range is not None and not self._gcs_failsafe.saved:
+            await self._gcs_failsafe.set(self)  # put back by the last flight's end (a refill)
         await self.set_mode(GUIDED)
         for attempt in range(2):
             if not self.state.armed:
@@ -440,7 +396,7 @@ class ArduPilotLink(VehicleLink):
                 await self.set_mode(LOITER)
                 await self.set_mode(GUIDED)
                 continue
-            raise LinkError(f"vehicle {self.target_system}: takeoff refused (result {result})"
+            raise LinkError(f"vehicle {self.target_system}: takeoff refused: {result_name(result)}"
                             f"{self.recent_texts()}")
         climb = self.cfg.takeoff_fraction * alt_m
 
@@ -480,29 +436,15 @@ class ArduPilotLink(VehicleLink):
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
 
     def _check_progress(self) -> None:
-        """Flag a drone far from its target that has not moved over a ``watchdog_s`` window, or
-        is out of GUIDED: ArduCopter ignores a target outside an enabled fence without a word
-        (the copter stays put), and other modes ignore every target. A drone trailing a moving
-        target is moving, so it is fine; a new ``hold`` starts a new window."""
-        s, tgt, now = self.state, self.target, time.monotonic()
+        """The progress watchdog's verdict, when one is due (cropduster/link/progress.py)."""
+        s, tgt = self.state, self.target
         pos = s.position
         if not (self.flying and tgt is not None and pos is not None):
-            self._watch = None
+            self._progress.reset()
             return
-        d = math.dist(pos, tgt.position)
-        if d <= self.cfg.arrive_radius_m or self._watch is None:
-            if d <= self.cfg.arrive_radius_m:
-                self._set_progress(True, "at target")
-            self._watch = (now, pos)
-            return
-        t0, p0 = self._watch
-        if (now - t0) * self.cfg.speedup < self.cfg.watchdog_s:
-            return
-        moved = math.dist(pos, p0)
-        ok = moved >= self.cfg.watchdog_min_progress_m and s.mode == "GUIDED"
-        self._set_progress(ok, f"moved {moved:.1f} m in {self.cfg.watchdog_s:g} s with the "
-                               f"target {d:.1f} m away, mode {s.mode}")
-        self._watch = (now, pos)
+        verdict = self._progress.check(pos, tgt.position, s.mode, time.monotonic())
+        if verdict is not None:
+            self._set_progress(*verdict)
 
     def _set_progress(self, ok: bool, why: str) -> None:
         if ok != self.state.progress_ok:
@@ -511,7 +453,7 @@ class ArduPilotLink(VehicleLink):
         self.state.progress_ok = ok
 
     async def _hold_at(self, sp: Setpoint) -> None:
-        self._watch = None
+        self._progress.reset()
         for _ in range(2):  # twice, a setpoint period apart, against a lost frame
             self._send_setpoint(sp, MASK_POS)
             await asyncio.sleep(self.cfg.wall(1.0 / self.setpoint_hz))
@@ -539,12 +481,12 @@ class ArduPilotLink(VehicleLink):
             result = await self.command(M.MAV_CMD_DO_SET_SERVO, self.cfg.pump_servo, pwm)
             what = f"DO_SET_SERVO {self.cfg.pump_servo} {pwm}"
         if result != M.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {self.target_system}: {what} refused (result {result})"
+            raise LinkError(f"vehicle {self.target_system}: {what} refused: {result_name(result)}"
                             f"{self.recent_texts()}")
         if rate != self.state.spray_rate:
             self.event(f"spray {rate:.3f} ({what})")
         self.state.spray_rate = float(rate)
 
     async def _end_flight(self, at_end: str) -> None:
-        await self._restore_failsafe()
+        await self._gcs_failsafe.restore(self)
         await self.set_mode(RTL if at_end == "rtl" else LAND)

@@ -38,6 +38,10 @@ __all__ = [
     "signing_timestamp_now",
     "new_mavlink",
     "BytesSink",
+    "enum_name",
+    "command_name",
+    "result_name",
+    "message_name",
 ]
 
 _EPOCH_2015 = 1420070400.0  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
@@ -225,6 +229,29 @@ for _mid, _n in _MAX_LEN.items():
         _V1_MAX[_mid] = _n
 _NEED, _REJECT = -1, 0
 SCAN_MIN = 64  # below this many bytes a plain find() loop beats the vectorised scan
+
+
+def enum_name(enum: str, value: int) -> str:
+    """A MAVLink enum value as people read it: ``enum_name("MAV_CMD", 183)`` is
+    'MAV_CMD_DO_SET_SERVO (183)'; a value the dialect does not define is 'MAV_CMD 9999'."""
+    entry = mavlink.enums.get(enum, {}).get(value)
+    return f"{entry.name} ({value})" if entry is not None else f"{enum} {value}"
+
+
+def command_name(cmd: int) -> str:
+    """'MAV_CMD_NAV_TAKEOFF (22)': a command by name and number, for errors and logs."""
+    return enum_name("MAV_CMD", cmd)
+
+
+def result_name(result: int) -> str:
+    """'MAV_RESULT_FAILED (4)': a COMMAND_ACK result by name and number, for errors and logs."""
+    return enum_name("MAV_RESULT", result)
+
+
+def message_name(msgid: int) -> str:
+    """'GLOBAL_POSITION_INT (33)': a message id by name and number ('message 9999' if unknown)."""
+    cls = mavlink.mavlink_map.get(msgid)
+    return f"{cls.msgname} ({msgid})" if cls is not None else f"message {msgid}"
 
 
 def frame_payload(frame: bytes) -> tuple[int, bytes] | None:

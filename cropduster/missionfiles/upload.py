@@ -1,5 +1,6 @@
 """The MAVLink mission protocol from the ground: upload a DroneMission (mission, fence, rally),
-download each back and compare, and start it in AUTO (DESIGN §4 "Mission protocol", §4a).
+download each back and compare, and start it in AUTO (docs/autopilot-notes.md, the mission
+protocol and the ArduCopter behaviours).
 
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT ... -> MISSION_ACK;
 download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT.
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 from cropduster.errors import LinkError
 from cropduster.geo import degE7, from_degE7
-from cropduster.link.codec import connect
+from cropduster.link.codec import connect, result_name
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import DroneMission, MissionItem
 
@@ -221,6 +222,11 @@ def _ekf_ready(m) -> bool:
     return (m.flags & EKF_OK) == EKF_OK and not m.flags & 0x480
 
 
+def ack_text(result: int | None) -> str:
+    """A command's answer for an error: its MAV_RESULT by name, or that no COMMAND_ACK came."""
+    return "no COMMAND_ACK" if result is None else result_name(result)
+
+
 def start_mission(link: MissionLink, ready_timeout_s: float = 60.0) -> None:
     """Fly the uploaded mission: wait for the position estimate (ArduPilot), GUIDED, arm,
     AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError on refusal."""
@@ -239,10 +245,10 @@ def start_mission(link: MissionLink, ready_timeout_s: float = 60.0) -> None:
     end = time.monotonic() + ready_timeout_s
     while (r := link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)) != M.MAV_RESULT_ACCEPTED:
         if time.monotonic() >= end:
-            raise LinkError(f"{link.where}: arming refused (result {r})")
+            raise LinkError(f"{link.where}: arming refused: {ack_text(r)}")
         time.sleep(0.5)  # PreArm checks still failing: retry
     if not px4 and link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, AUTO) != 0:
         raise LinkError(f"{link.where}: AUTO refused")
     r = link.command(M.MAV_CMD_MISSION_START, 0, 0)
     if r != M.MAV_RESULT_ACCEPTED:
-        raise LinkError(f"{link.where}: MISSION_START refused (result {r})")
+        raise LinkError(f"{link.where}: MISSION_START refused: {ack_text(r)}")

@@ -1,0 +1,116 @@
+"""The parameters an ArduPilot link sets or checks at prepare: AC_Sprayer's configuration, and the
+GCS failsafe the mission asks for (vehicles.link_loss_action), with the vehicle's own values kept
+to put back at the end of a flight. Every PARAM_SET is confirmed by the PARAM_VALUE of its name."""
+
+from __future__ import annotations
+
+import functools
+import logging
+from typing import Protocol
+
+from cropduster.errors import LinkError
+from cropduster.link.vehicle import LINK_LOSS_ACTIONS, LinkConfig
+
+log = logging.getLogger(__name__)
+
+SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
+MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x speedup)
+FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
+SERVO_PUMP_CAVEAT = ("pump_method 'servo': a two-way link cut does not stop the pump (ArduCopter "
+                     "holds a DO_SET_SERVO output through the GCS failsafe and disarm; 'sprayer' "
+                     "stops it; docs/reference.md: Link loss)")
+
+
+class ParamPeer(Protocol):
+    """What the preparation needs of a link (cropduster/link/ardupilot.py's ArduPilotLink)."""
+
+    cfg: LinkConfig
+    target_system: int | None
+
+    async def get_param(self, name: str) -> float: ...
+    async def set_param(self, name: str, value: float) -> None: ...
+    def event(self, text: str) -> None: ...
+
+
+async def prepare_sprayer(link: ParamPeer, n: int) -> None:
+    """AC_Sprayer drives output ``n`` at the planner's rate: SPRAY_ENABLE 1 and SERVOn_FUNCTION
+    22 are the vehicle's configuration (checked); SPRAY_PUMP_RATE 0 is set, so the pump is
+    SPRAY_PUMP_MIN % of full flow while the copter moves faster than SPRAY_SPEED_MIN."""
+    who = f"vehicle {link.target_system}: pump_method 'sprayer'"
+    if await link.get_param("SPRAY_ENABLE") != 1:
+        raise LinkError(f"{who} needs SPRAY_ENABLE = 1 on the vehicle")
+    fn = await link.get_param(f"SERVO{n}_FUNCTION")
+    if fn != SPRAYER_PUMP:
+        raise LinkError(f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
+                        f"the pump output (vehicles.pump_servo = {n}), not {fn:g}")
+    speed_min = await link.get_param("SPRAY_SPEED_MIN")
+    if speed_min <= 0:
+        raise LinkError(f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
+                        "in a hover; the sprayer must stop when the copter stops (> 0)")
+    await link.set_param("SPRAY_PUMP_RATE", 0.0)
+    link.event(f"sprayer: pump on output {n}, off below {speed_min:g} cm/s")
+
+
+def failsafe_timeout_s(cfg: LinkConfig) -> float:
+    """FS_GCS_TIMEOUT for the mission's gcs_failsafe_timeout_s: at least MIN_FAILSAFE_WALL_S of
+    wall time at the speedup (our heartbeats keep wall time, so at a speedup a busy planner's
+    stall of a second would trip a short timeout in a healthy link; measured: the demo at 10x
+    on a loaded machine), and at most 120 s."""
+    return min(max(float(cfg.gcs_failsafe_timeout_s), MIN_FAILSAFE_WALL_S * cfg.speedup), 120.0)
+
+
+def servo_pump_caveat(cfg: LinkConfig) -> str | None:
+    """The caveat of a DO_SET_SERVO pump under a GCS failsafe, or None where nobody can act on
+    it: another pump method, no failsafe set, or a vehicle flown faster than real time (a
+    simulated one: SITL or the emulator; the service refuses a speedup the vehicle's clock
+    contradicts)."""
+    if cfg.spray_method != "servo" or LINK_LOSS_ACTIONS[cfg.link_loss_action] is None:
+        return None
+    return SERVO_PUMP_CAVEAT if cfg.speedup == 1.0 else None
+
+
+@functools.cache
+def warn_once(text: str) -> None:
+    """Log ``text`` as a warning the first time only (one line per run, not one per drone)."""
+    log.warning("%s", text)
+
+
+class GcsFailsafe:
+    """The GCS failsafe of one vehicle: set from the mission at prepare (and again after a
+    refill), the vehicle's own FS_GCS_* values put back at the end of each flight."""
+
+    def __init__(self) -> None:
+        self.saved: list[tuple[str, float]] = []  # the vehicle's own FS_GCS_* values
+
+    async def set(self, link: ParamPeer) -> None:
+        """FS_GCS_TIMEOUT and FS_GCS_ENABLE as the mission asks (nothing for 'off'); the
+        vehicle's values are read first, once (a second prepare must not save the mission's)."""
+        cfg = link.cfg
+        action = LINK_LOSS_ACTIONS[cfg.link_loss_action]
+        if action is None:
+            return
+        asked = float(cfg.gcs_failsafe_timeout_s)
+        timeout = failsafe_timeout_s(cfg)
+        if timeout != asked:
+            link.event(f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
+                       f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {cfg.speedup:g}")
+        if not self.saved:
+            self.saved = [(name, await link.get_param(name)) for name in FAILSAFE_PARAMS]
+        await link.set_param("FS_GCS_TIMEOUT", timeout)
+        await link.set_param("FS_GCS_ENABLE", float(action))
+        caveat = servo_pump_caveat(cfg)
+        if caveat is not None:
+            warn_once(caveat)
+        link.event(f"link loss: FS_GCS_ENABLE {action} ({cfg.link_loss_action}) after "
+                   f"FS_GCS_TIMEOUT {timeout:g} s")
+
+    async def restore(self, link: ParamPeer) -> None:
+        """The vehicle's own FS_GCS_* back (best effort: a vehicle that cannot hear us keeps the
+        mission's failsafe, which is the safe side)."""
+        saved, self.saved = self.saved, []
+        try:
+            for name, value in reversed(saved):
+                await link.set_param(name, value)
+        except LinkError as exc:
+            link.event(f"GCS failsafe not restored: {exc}")
+            log.warning("%s", exc)
