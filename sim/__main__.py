@@ -1,8 +1,10 @@
-"""``cropduster-sim`` / ``python -m sim``: N emulated MAVLink 2 copters on TCP, optionally a world.
+"""cropduster-sim (or python -m cropduster_sim): N emulated MAVLink 2 copters on TCP, optionally
+a world.
 
-Vehicle i (from 0) serves on TCP HOST:(base-port + 10 i), system id i + 1, component 1. One line
-per vehicle is printed when ready; SIGINT/SIGTERM stop it cleanly (exit 0, logs flushed). Bad
-arguments print one line naming the option and value, exit 2.
+Vehicles are numbered by system id, 1..N, as ``cropduster fly`` numbers them: vehicle n has
+system id n, component 1, and serves on TCP HOST:(base-port + 10 (n - 1)). One line per vehicle
+is printed when ready; SIGINT/SIGTERM stop it cleanly (exit 0, logs flushed). Bad arguments print
+one line naming the option and value, exit 2.
 """
 
 from __future__ import annotations
@@ -33,15 +35,25 @@ def _home(text: str) -> GeoOrigin:
         raise ValueError(f"--home = {text!r}: {exc}") from None
 
 
+DESCRIPTION = "N emulated MAVLink 2 copters on TCP (ArduCopter 4.7 or PX4), optionally a world."
+EPILOG = ("Vehicles are numbered by system id, 1..N: vehicle n has system id n and serves on TCP "
+          "port base-port + 10 (n - 1) (also base-port + 10 (n - 1) + 2, as SITL's second port; "
+          "--base-port 0 picks free ports). A line 'vehicle n sysid n tcp:HOST:PORT' is printed "
+          "for each when it is ready. SIGINT or SIGTERM stops it (exit 0, logs flushed); a bad "
+          "option prints one line and exits 2.")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cropduster-sim", description=__doc__.splitlines()[0])
+    """The command line (plain-text help: the module docstring is for readers of the code)."""
+    p = argparse.ArgumentParser(prog="cropduster-sim", description=DESCRIPTION, epilog=EPILOG)
     p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, "
                    "or the mission's count)")
     p.add_argument("--mission", type=Path, help="mission TOML: hosts the simulated world")
-    p.add_argument("--home", type=str, help="LAT,LON[,ALT] of vehicle 0 (without a mission origin)")
+    p.add_argument("--home", type=str, help="LAT,LON[,ALT] of vehicle 1 (without a mission origin)")
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--base-port", type=int, default=5760)
-    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--base-port", type=int, default=5760,
+                   help="TCP port of vehicle 1 (default 5760; 0: free ports)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a non-loopback --host or --sensors-out (off: loopback only)")
     p.add_argument("--signing-key", type=str, help="64 hex digits: MAVLink 2 signing key")
@@ -49,12 +61,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", type=Path, help="directory for tracks, events, sprays, truth")
     p.add_argument("--drop", type=float, default=0.0, help="probability of dropping a frame")
     p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency, simulated ms")
-    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="the autopilot the vehicles behave as (default ardupilot)")
     p.add_argument("--boot-s", type=float, default=41.0,
                    help="simulated seconds from the first client to a usable EKF (SITL: ~41)")
     p.add_argument("--params", type=Path, help="ArduPilot .parm file applied at boot (as "
                    "SITL's --defaults), e.g. sim/params/spray-drone.parm")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of --drop's random draws (default 0)")
     return p
 
 
@@ -109,8 +122,8 @@ async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
             pass
     emu = Emulator(cfg, factory)
     await emu.start()
-    for i, (host, port) in enumerate(emu.addresses):
-        ready(f"vehicle {i} sysid {i + 1} tcp:{host}:{port}")
+    for v, (host, port) in zip(emu.vehicles, emu.addresses, strict=True):
+        ready(f"vehicle {v.sysid} sysid {v.sysid} tcp:{host}:{port}")
     sys.stdout.flush()
     waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(emu.failed.wait())]
     try:

@@ -47,8 +47,9 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     try:
         lines = [proc.stdout.readline() for _ in range(2)]
         ports = [int(line.rsplit(":", 1)[1]) for line in lines]
-        assert [line.split()[:4] for line in lines] == [["vehicle", "0", "sysid", "1"],
-                                                         ["vehicle", "1", "sysid", "2"]]
+        # numbered by system id, 1..N, as `cropduster fly` numbers them
+        assert [line.split()[:4] for line in lines] == [["vehicle", "1", "sysid", "1"],
+                                                         ["vehicle", "2", "sysid", "2"]]
         for i, port in enumerate(ports):
             g = Gcs(port)
             try:
@@ -149,3 +150,15 @@ def test_params_file_configures_the_spray_drone():
         if proc.poll() is None:
             proc.kill()
         proc.communicate(timeout=10)
+
+
+def test_help_is_plain_text_and_numbers_vehicles_from_1(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for markup in ("``", ":mod:", ":func:", ":class:", "python -m sim "):
+        assert markup not in out
+    assert "vehicle 0" not in out and "of vehicle 1" in out
+    assert "vehicle n has system id n" in " ".join(out.split())
+
