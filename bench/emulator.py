@@ -2,8 +2,8 @@
 
 Each drone gets the load a planner puts on it: LOCAL_POSITION_NED and GLOBAL_POSITION_INT at
 10 Hz (simulated) requested with SET_MESSAGE_INTERVAL, and a SET_POSITION_TARGET_LOCAL_NED at
-20 Hz (simulated). The emulator runs as its own process (``python -m sim``) exactly as deployed;
-the load generator is a light asyncio client (pre-encoded setpoints, header-only frame counting)
+20 Hz (simulated). The emulator runs as its own process (``python -m cropduster_sim``) exactly
+as deployed; the load generator is a light asyncio client (pre-encoded setpoints, header-only frame counting)
 so that it is not the bottleneck on this 2-core machine. By default every drone flies (GUIDED,
 armed, airborne, chasing a setpoint 40 m away); ``--idle`` leaves them on the ground.
 

@@ -5,7 +5,7 @@
    or deleted; a line also says how many of the intact frames were decoded), and the worst
    patterns: runs of 0xFE, runs of 0xFD, and ``FD 00 00`` repeated.
    Target: >= 2 MB/s on every pattern.
-2. Clean-client latency: the emulator runs as its own process (``python -m sim``, as deployed);
+2. Clean-client latency: the emulator runs as its own process (``python -m cropduster_sim``, as deployed);
    N hostile clients send garbage (the patterns above, cycled) as fast as their sockets take it,
    while one clean client times PARAM_REQUEST_READ -> PARAM_VALUE round trips.
    Target: <= 100 ms with 10 hostile clients.

@@ -153,8 +153,8 @@ def _count_decodes(p: FrameParser) -> list[int]:
 
 @pytest.mark.parametrize("pattern", [b"\xfe", b"\xfd", b"\xfd\x00\x00"])
 def test_runs_of_start_markers_never_reach_the_frame_decoder(pattern):
-    """Defect 1: each 0xFE of a run looked like a MAVLink 1 start and cost a full frame decode
-    (262 bytes per input byte, about 193 kB/s). Garbage must cost O(bytes): the decoder sees each
+    """Each 0xFE of a run looks like a MAVLink 1 start; decoding a full frame at each would cost
+    262 bytes per input byte. Garbage must cost O(bytes): the decoder sees each
     input byte at most once, in frames that do not overlap, and the first frame after the run is
     decoded."""
     p = FrameParser(new_mavlink(255, 0))
@@ -169,8 +169,8 @@ def test_runs_of_start_markers_never_reach_the_frame_decoder(pattern):
 
 
 def test_a_false_marker_with_an_unknown_id_does_not_swallow_the_frames_behind_it():
-    """Defect 5: a false start whose header names an unknown message id consumed its claimed
-    length, good frames included (124 of 2000 lost after random junk). Junk before every frame;
+    """A false start whose header names an unknown message id must not consume its claimed
+    length, good frames included. Junk before every frame;
     every frame must come out, with no stale-partial timer (resync) needed."""
     import random
 

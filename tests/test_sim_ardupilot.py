@@ -174,7 +174,7 @@ def spraying_then(d: Direct) -> None:
 @pytest.mark.parametrize("mode", [6, 9])  # RTL, LAND
 def test_no_spray_interlock_a_pump_output_persists_through_rtl_land_and_disarm(mode):
     # SITL (ArduCopter 4.7): a DO_SET_SERVO output without a function kept its 1500 us through
-    # RTL, LAND and disarm; turning the pump off is the planner's job (issue 8 item 8)
+    # RTL, LAND and disarm; turning the pump off is the planner's job
     d = Direct()
     spraying_then(d)
     assert d.command(M.MAV_CMD_DO_SET_SERVO, 10, 1500) == ACC

@@ -1,7 +1,8 @@
-"""The emulator against figures measured on real ArduCopter 4.7 SITL (issue 8; DESIGN §4a).
+"""The emulator against figures measured on real ArduCopter 4.7 SITL (docs/autopilot-notes.md,
+the ArduCopter behaviours).
 
-Each test names the SITL figure it asserts (copter.parm defaults, --model +, speedup 1), with
-the tolerance the issue states. Vehicles are driven directly (sim.testing.Direct: no sockets,
+Each test names the SITL figure it asserts (copter.parm defaults, --model +, speedup 1), within
+20 %. Vehicles are driven directly (cropduster_sim.testing.Direct: no sockets,
 no wall time), so the figures are in simulated seconds and do not depend on machine load.
 """
 
@@ -21,10 +22,10 @@ def param_set(d: Direct, name: str, value: float) -> None:
     d.deliver(M.MAVLink_param_set_message(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32))
 
 
-# ---------------------------------------------------------------- item 9: constrained at use
+# ---------------------------------------------------------------- parameters constrained at use
 def test_absurd_nav_params_are_stored_and_the_copter_still_flies():
     # SITL: WPNAV_ACCEL = -100 and WPNAV_SPEED = 300 are stored and echoed, and a 25 m goto
-    # still flies (6.3 s); the emulator used to raise "math domain error" on every tick
+    # still flies (6.3 s), with no exception in any tick
     d = Direct()
     d.fly(10.0)
     param_set(d, "WPNAV_ACCEL", -100.0)
@@ -46,7 +47,7 @@ USED = ("WPNAV_ACCEL", "WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "LAND_
 
 @pytest.mark.parametrize("name", USED)
 def test_no_parameter_value_breaks_the_tick(name):
-    # issue 7 defect 3: whatever a parameter says, physics, timers and failsafes keep running
+    # whatever a parameter says, physics, timers and failsafes keep running
     # (Direct.run calls Vehicle.update directly, so any exception in the tick fails the test)
     for value in EXTREMES:
         d = Direct()
@@ -85,7 +86,7 @@ def run_until(d: Direct, pred, secs: float, step: float = 0.05) -> float:
 
 
 def within(value: float, sitl: float, rel: float = 0.2) -> bool:
-    """The issue's tolerance: the SITL figure +- 20 %."""
+    """The tolerance: the SITL figure +- 20 %."""
     return abs(value - sitl) <= rel * abs(sitl)
 
 
@@ -95,7 +96,7 @@ def guided_armed(d: Direct) -> None:
     assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
 
 
-# ---------------------------------------------------------------- item 2: fence
+# ---------------------------------------------------------------- fence
 def test_fence_ignores_an_outside_target_and_stops_a_velocity_at_radius_minus_margin():
     # SITL (circle fence 60 m, FENCE_MARGIN 2): a position target 100 m out is ignored without
     # a word; 5 m/s north is stopped by fence avoidance at 58.2 m, no breach, no RTL
@@ -134,7 +135,7 @@ def test_altitude_fence_uses_the_same_destination_check_and_avoidance():
     assert abs(top - 18.0) < 1.0 and not d.v.fence_breached and d.v.mode == 4
 
 
-# ---------------------------------------------------------------- item 3: boot
+# ---------------------------------------------------------------- boot
 def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
     # SITL: boots when the first client connects; HOME_POSITION from ~20 s, EKF flags 0x33F at
     # ~41 s; before that arming fails with "Arm: AHRS: waiting for home" and no
@@ -162,7 +163,7 @@ def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
     assert ch.of("GPS_GLOBAL_ORIGIN")
 
 
-# ---------------------------------------------------------------- item 4: defaults, --params
+# ---------------------------------------------------------------- defaults, --params
 def test_defaults_are_sitl_copter_parm_and_a_parm_file_makes_a_spray_drone(tmp_path):
     from cropduster_sim.params import read_parm
     from cropduster_sim.testing import spray_drone
@@ -183,7 +184,7 @@ def test_defaults_are_sitl_copter_parm_and_a_parm_file_makes_a_spray_drone(tmp_p
         read_parm(bad)
 
 
-# ---------------------------------------------------------------- item 5: motion timings
+# ---------------------------------------------------------------- motion timings
 def test_takeoff_to_3_2_m_takes_6_3_s():
     d = Direct()
     guided_armed(d)
@@ -236,7 +237,7 @@ def test_land_from_4_m_disarms_after_10_5_s():
     assert within(run_until(d, lambda v: not v.armed, 30.0), 10.5)  # SITL: 10.5 s
 
 
-# ---------------------------------------------------------------- item 6: yaw
+# ---------------------------------------------------------------- yaw
 def test_guided_faces_its_travel_and_body_offset_follows_the_heading():
     # SITL: after a 50 m move south-west the heading was 224.4 deg; then BODY_OFFSET_NED
     # "10 forward, 5 right" moved it -3.56 N, -10.64 E (and it turned to 251.6 deg)
@@ -258,10 +259,10 @@ def test_guided_faces_its_travel_and_body_offset_follows_the_heading():
     assert abs(math.degrees(d.v.yaw) % 360 - 251.6) < 3.0
 
 
-# ---------------------------------------------------------------- item 7: stream stops
+# ---------------------------------------------------------------- stream stops
 def test_a_stopped_pos_vel_stream_coasts_for_guid_timeout_and_velocity_brakes_without_backing():
     # SITL: a 2 m/s east position+velocity stream (3520) that stops flies on for GUID_TIMEOUT
-    # (3 s) and ends 6.0 m (issue: 6.8 m) past the last target; a 2 m/s velocity-only stream
+    # (3 s) and ends 6.0 m past the last target; a 2 m/s velocity-only stream
     # that stops brakes and holds where it stopped (moved back 0.1 m at most)
     d = Direct()
     d.fly(10.0)
@@ -282,7 +283,7 @@ def test_a_stopped_pos_vel_stream_coasts_for_guid_timeout_and_velocity_brakes_wi
     assert furthest - d.v.n <= 0.1 and d.v.ground_speed < 0.05
 
 
-# ---------------------------------------------------------------- item 11: unsolicited traffic
+# ---------------------------------------------------------------- unsolicited traffic
 def test_unsolicited_traffic_a_client_must_tolerate():
     # SITL: 32 PARAM_VALUEs in the first 3 s, TIMESYNC every 10 s, STAT_RUNTIME every 30 s,
     # GPS_GLOBAL_ORIGIN, "Arming motors" / "Disarming motors", "GCS Failsafe" at severity 4,
@@ -308,7 +309,7 @@ def test_unsolicited_traffic_a_client_must_tolerate():
     assert len(d.v.params) >= 1354
 
 
-# ---------------------------------------------------------------- item 12: GCS failsafe
+# ---------------------------------------------------------------- GCS failsafe
 def test_gcs_failsafe_rtl_shows_in_a_heartbeat_5_0_s_after_the_last_gcs_heartbeat():
     d = Direct()
     d.v.params.set("FS_GCS_ENABLE", 1)
@@ -321,7 +322,7 @@ def test_gcs_failsafe_rtl_shows_in_a_heartbeat_5_0_s_after_the_last_gcs_heartbea
     assert abs(d.v.t - t_last - 5.0) <= 0.1  # SITL: 5.0 s (FS_GCS_TIMEOUT)
 
 
-# ---------------------------------------------------------------- item 13: early setpoint
+# ---------------------------------------------------------------- early setpoint
 def test_a_setpoint_before_liftoff_ends_the_takeoff_and_the_copter_disarms_10_s_after_arming():
     d = Direct()
     guided_armed(d)

@@ -276,7 +276,7 @@ def test_two_vehicles_have_their_own_ids_and_ports(emulator):
 
 
 def test_four_drones_at_50x_fly_at_once():
-    """The issue's load case: 4 vehicles at speedup 50, each flown by its own client at once."""
+    """A team's load: 4 vehicles at speedup 50, each flown by its own client at once."""
     from concurrent.futures import ThreadPoolExecutor
 
     th = EmulatorThread(EmulatorConfig(vehicles=4, base_port=0, speedup=50.0))

@@ -282,10 +282,9 @@ def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
 
 
 def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_thread, monkeypatch):
-    """Defect 1: TcpChannel.data_received parsed a whole read (up to 256 KiB) on the shared loop,
-    and 2**20 bytes of 0xFE delayed a second client's PARAM_REQUEST_READ by about 5 s. Now a
-    client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
-    pauses meanwhile, so no client holds the loop for more than one slice."""
+    """A megabyte of 0xFE from one client must not delay another client's PARAM_REQUEST_READ:
+    a client's bytes are parsed RX_SLICE at a time, one slice per loop callback, and its reading
+    pauses meanwhile, so no client holds the shared loop for more than one slice."""
     from cropduster.link.codec import FrameParser
     from cropduster_sim.tcp import RX_SLICE
 
@@ -311,9 +310,9 @@ def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_th
 
 
 def test_names_a_client_invents_cannot_grow_the_counters():
-    """Defect 2: stats.ignored was keyed on client input ("param_read:" + name, "param_set:",
-    "command:N"); 200 000 PARAM_REQUEST_READ with random names grew RSS by 37 MB for the life of
-    the process. The table of examples is capped; the totals by kind stay exact."""
+    """stats.ignored is keyed on client input ("param_read:" + name, "param_set:", "command:N"):
+    200 000 PARAM_REQUEST_READ with random names must not grow it for the life of the process.
+    The table of examples is capped; the totals by kind stay exact."""
     import random
 
     from cropduster_sim.counters import MAX_EXAMPLES
@@ -337,9 +336,9 @@ def test_names_a_client_invents_cannot_grow_the_counters():
 
 @pytest.mark.parametrize("as_int", [False, True])
 def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
-    """Issue 8 item 10 / defect 4: ArduCopter 4.7 SITL answers DO_SET_HOME with altitude 1e30
-    DENIED (MAV_RESULT 2), as COMMAND_INT or COMMAND_LONG, and home is unchanged; the emulator
-    accepted it and then could not pack HOME_POSITION or GLOBAL_POSITION_INT."""
+    """ArduCopter 4.7 SITL answers DO_SET_HOME with altitude 1e30 DENIED (MAV_RESULT 2), as
+    COMMAND_INT or COMMAND_LONG, and home is unchanged (so HOME_POSITION and
+    GLOBAL_POSITION_INT can still be packed)."""
     from cropduster_sim.testing import Direct
 
     d = Direct()
@@ -361,9 +360,9 @@ def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
 
 
 def test_one_message_that_cannot_be_packed_does_not_starve_the_others():
-    """Defect 4: a struct.error packing HOME_POSITION aborted emit() for the client, so its later
-    streams were silently skipped. A home far outside int32 millimetres (set behind the command
-    checks) breaks HOME_POSITION and GLOBAL_POSITION_INT; every other stream still goes out."""
+    """A message that cannot be packed must not abort emit() for the client: a home far outside
+    int32 millimetres (set behind the command checks) breaks HOME_POSITION and
+    GLOBAL_POSITION_INT; every other stream still goes out."""
     from cropduster.geo import GeoOrigin
     from cropduster_sim.testing import Direct, RecordingChannel
 

@@ -1,5 +1,5 @@
 """Opt-in: the same scripted flight against real ArduCopter 4.7 SITL and against the emulator;
-the emulator's figures must be SITL's within 20 % (issue 8).
+the emulator's figures must be SITL's within 20 %.
 
 Enabled when ARDUCOPTER_SITL names the SITL binary (its copter.parm beside it); run it inside a
 private network namespace, as SITL listens on every interface::
