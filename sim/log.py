@@ -1,11 +1,14 @@
 """Run logs under --log DIR: vehicle tracks (CSV), events and STATUSTEXTs, drop/ignore counts, and
-one .tlog per client (written by cropduster.link.tlog.TlogWriter, the project's one tlog writer)."""
+one .tlog per client (written by cropduster.link.tlog.TlogWriter, the project's one tlog writer).
+Vehicles are named by system id and clients counted from 1 per vehicle: v2-c1.tlog is vehicle 2's
+first client."""
 
 from __future__ import annotations
 
 import csv
 import json
 import time
+from collections import Counter
 from pathlib import Path
 
 from cropduster.link.tlog import TlogWriter
@@ -27,15 +30,15 @@ class RunLog:
                           "mode", "armed", "spray_fraction", "tank_l"])
         self._epoch_us = int(time.time() * 1e6)
         self._tlogs: dict[str, TlogWriter] = {}
-        self._clients = 0
+        self._clients: Counter[int] = Counter()  # clients so far, by vehicle system id
 
     def open_tlog(self, vehicle):
         """A new telemetry log for one client of ``vehicle``; returns a writer of frames.
 
         Both directions, stamped with the wall time at start plus the vehicle's simulated time
         (the time its frames are built at), so time gaps read back exactly as simulated."""
-        name = f"v{vehicle.sysid}-c{self._clients}.tlog"
-        self._clients += 1
+        self._clients[vehicle.sysid] += 1
+        name = f"v{vehicle.sysid}-c{self._clients[vehicle.sysid]}.tlog"
         (self.dir / name).unlink(missing_ok=True)  # a new run's log (TlogWriter appends)
         tlog = TlogWriter(self.dir / name)
         self._tlogs[name] = tlog

@@ -69,8 +69,9 @@ def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     # each client's traffic as a .tlog that pymavlink reads back, stamped on the simulated clock
     from cropduster.link.codec import connect
 
+    # one per client, by system id and the vehicle's own count of clients from 1
+    assert sorted(p.name for p in tmp_path.glob("*.tlog")) == ["v1-c1.tlog", "v2-c1.tlog"]
     tlogs = sorted(tmp_path.glob("v1-c*.tlog"))
-    assert tlogs
     log = connect(str(tlogs[0]))
     beats = []
     try:

@@ -278,7 +278,9 @@ def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
         stats = th.call(th.emu.stats)
         assert sum(n for k, n in stats.items() if k.startswith("parse:")) >= 3  # all 3 kept
         assert th.call(lambda: len(th.emu.log._tlogs)) == 0  # no fd per past client
-    assert len(list(tmp_path.glob("v1-c*.tlog"))) == 3
+    # named by system id, clients counted from 1 per vehicle
+    assert sorted(p.name for p in tmp_path.glob("*.tlog")) == ["v1-c1.tlog", "v1-c2.tlog",
+                                                                "v1-c3.tlog"]
 
 
 def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_thread, monkeypatch):
