@@ -177,7 +177,7 @@ class MessageHandlers:
             if nav.climb_to is not None and self.landed:
                 # a position target before the copter has left the ground ends the takeoff: it
                 # stays on the ground and DISARM_DELAY after arming it disarms (SITL;
-                # docs/autopilot-notes.md, "A setpoint before liftoff cancels the takeoff")
+                # docs/autopilot-notes.md#takeoff)
                 nav.cancel_takeoff(here)
                 self.event("takeoff cancelled by a setpoint")
                 self.stats.ignored["setpoint_during_spool_up"] += 1

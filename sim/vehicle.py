@@ -7,7 +7,7 @@ The parts own their state: ``body`` (sim/physics.py), ``nav`` (sim/navigator.py,
 ``flavour`` (sim/flavour.py, or PX4's in sim/px4.py) is what clients see of the autopilot.
 The vehicle never touches sockets or wall time: the emulator feeds it decoded messages with
 ``handle(msg, channel)``, advances it with ``update(t)`` (simulated seconds) and sends what is
-due with ``emit(channel)``. Behaviour follows ArduCopter 4.7 SITL (docs/autopilot-notes.md).
+due with ``emit(channel)``. Behaviour follows ArduCopter 4.7 SITL (docs/autopilot-notes.md#arducopter).
 
 The glue is split by job into mixins: sim/messages.py (inbound messages), sim/commands.py
 (MAV_CMDs and their ACKs) and sim/failsafes.py (the failsafe responses).

@@ -145,7 +145,7 @@ def test_arming_refusals_surface_the_vehicles_texts(tmp_path):
 
 
 def test_guided_entered_before_the_estimate_still_takes_off(tmp_path):
-    """SITL quirk (docs/autopilot-notes.md, GUIDED before the EKF is ready): GUIDED entered early
+    """SITL quirk (docs/autopilot-notes.md#ekf-readiness): GUIDED entered early
     makes NAV_TAKEOFF fail until the mode is changed away and back; the link does that once."""
     th = start_emulator(tmp_path, boot_s=4.0)
 
@@ -402,7 +402,7 @@ def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
 
 def test_watchdog_notices_a_target_outside_an_enabled_fence(emu):
     """ArduCopter 4.7 ignores a GUIDED target outside an enabled fence without a word
-    (docs/autopilot-notes.md, a target outside the fence; FENCE_RADIUS 150 m on copter.parm);
+    (docs/autopilot-notes.md#fence; FENCE_RADIUS 150 m on copter.parm);
     the copter stays put and the watchdog says so."""
     v = emu.vehicles[0]
 

@@ -139,7 +139,7 @@ def fly_sequence(port: int, observer_port: int, speedup: float, tlog: Path) -> d
 def test_the_link_flies_arducopter_sitl(sitl, tmp_path):
     figures = fly_sequence(5760, 5762, SPEEDUP, tmp_path / "v.tlog")
     print("SITL figures:", {k: round(v, 2) for k, v in figures.items()})
-    assert 20.0 < figures["ekf_ready_s"] < 90.0  # ~41 s on SITL (docs/autopilot-notes.md)
+    assert 20.0 < figures["ekf_ready_s"] < 90.0  # ~41 s on SITL (docs/autopilot-notes.md#ekf-readiness)
     assert figures["servo9_min_max"] == 1100 * 10000 + 1900  # copter.parm's SERVO9_MIN/MAX
 
 

@@ -1,5 +1,5 @@
-"""The emulator against figures measured on real ArduCopter 4.7 SITL (docs/autopilot-notes.md,
-the ArduCopter behaviours).
+"""The emulator against figures measured on real ArduCopter 4.7 SITL
+(docs/autopilot-notes.md#arducopter).
 
 Each test names the SITL figure it asserts (copter.parm defaults, --model +, speedup 1), within
 20 %. Vehicles are driven directly (cropduster_sim.testing.Direct: no sockets,

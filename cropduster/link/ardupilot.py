@@ -1,5 +1,5 @@
 """ArduPilot (ArduCopter 4.x) over MAVLink 2, flown in GUIDED as real ArduCopter wants it
-(docs/autopilot-notes.md, the ArduCopter behaviours).
+(docs/autopilot-notes.md#arducopter).
 
 - GCS heartbeat every ``heartbeat_s`` as ``system_id`` (255 = SYSID_MYGCS, so its GCS failsafe
   watches us); the streams the link needs are requested (ArduCopter sends only HEARTBEAT unasked).

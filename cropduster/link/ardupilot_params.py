@@ -18,7 +18,7 @@ MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x s
 FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
 SERVO_PUMP_CAVEAT = ("pump_method 'servo': a two-way link cut does not stop the pump (ArduCopter "
                      "holds a DO_SET_SERVO output through the GCS failsafe and disarm; 'sprayer' "
-                     "stops it; docs/reference.md: Link loss)")
+                     "stops it; docs/reference.md#link-loss)")
 
 
 class ParamPeer(Protocol):
@@ -60,10 +60,10 @@ def failsafe_timeout_s(cfg: LinkConfig) -> float:
 
 
 def servo_pump_caveat(cfg: LinkConfig) -> str | None:
-    """The caveat of a DO_SET_SERVO pump under a GCS failsafe, or None where nobody can act on
-    it: another pump method, no failsafe set, or a vehicle flown faster than real time (a
-    simulated one: SITL or the emulator; the service refuses a speedup the vehicle's clock
-    contradicts)."""
+    """The caveat of a DO_SET_SERVO pump under a GCS failsafe
+    (docs/autopilot-notes.md#pump-through-failsafes), or None where nobody can act on it:
+    another pump method, no failsafe set, or a vehicle flown faster than real time (a simulated
+    one: SITL or the emulator; the service refuses a speedup the vehicle's clock contradicts)."""
     if cfg.spray_method != "servo" or LINK_LOSS_ACTIONS[cfg.link_loss_action] is None:
         return None
     return SERVO_PUMP_CAVEAT if cfg.speedup == 1.0 else None

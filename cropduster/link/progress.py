@@ -1,6 +1,6 @@
 """The progress watchdog of a GUIDED link: ArduCopter ignores a target outside an enabled fence
 without a word (the copter stays put), and other modes ignore every target, so a drone far from
-its target that has not moved over a window is flagged (docs/autopilot-notes.md, the fence)."""
+its target that has not moved over a window is flagged (docs/autopilot-notes.md#fence)."""
 
 from __future__ import annotations
 

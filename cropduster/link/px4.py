@@ -1,5 +1,4 @@
-"""PX4 over MAVSDK (``mavsdk`` 4.x, its asyncio wrapper), flown in OFFBOARD (docs/autopilot-notes.md,
-the MAVLink facts and the PX4 behaviours).
+"""PX4 over MAVSDK (``mavsdk`` 4.x, its asyncio wrapper), flown in OFFBOARD (docs/autopilot-notes.md#px4).
 
 MAVSDK talks to the vehicle through ``relay.FrameRelay`` (our transports and .tlog on the way).
 Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first

@@ -1,6 +1,5 @@
 """The MAVLink mission protocol from the ground: upload a DroneMission (mission, fence, rally),
-download each back and compare, and start it in AUTO (docs/autopilot-notes.md, the mission
-protocol and the ArduCopter behaviours).
+download each back and compare, and start it in AUTO (docs/autopilot-notes.md#mission-protocol).
 
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT ... -> MISSION_ACK;
 download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT(seq) -> MISSION_ITEM_INT.
