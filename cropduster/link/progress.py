@@ -23,6 +23,7 @@ class ProgressWatch:
         self.start: tuple[float, Vec3] | None = None  # (wall time, position) of the window
 
     def reset(self) -> None:
+        """Forget the window: the next check starts a new one."""
         self.start = None
 
     def check(self, pos: Vec3, target: Vec3, mode: str, now: float) -> tuple[bool, str] | None:
