@@ -44,7 +44,9 @@ class CommandHandlers:
     origin: GeoOrigin
     home: GeoOrigin
     home_ned: tuple[float, float, float]
-    alt: float
+    if TYPE_CHECKING:
+        @property
+        def alt(self) -> float: ...
     flavour: ArduPilot
     stats: InboundStats
     params: ParamTable

@@ -21,6 +21,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cropduster.geo import GeoOrigin
 from cropduster_sim.clock import SimClock
@@ -28,6 +29,9 @@ from cropduster_sim.config import DEFAULT_HOME, EmulatorConfig, check_loopback
 from cropduster_sim.physics import PHYSICS_DT
 from cropduster_sim.tcp import TcpChannel, channel_counts
 from cropduster_sim.vehicle import Vehicle, VehicleConfig
+
+if TYPE_CHECKING:
+    from cropduster_sim.log import RunLog
 
 __all__ = ["DEFAULT_HOME", "Emulator", "EmulatorConfig", "EmulatorThread", "check_loopback"]
 MAX_ERRORS = 100  # exception texts kept (all are counted)
@@ -61,7 +65,7 @@ class Emulator:
         self._task: asyncio.Task | None = None
         self.world = None
         self.ticks = 0
-        self.log = None
+        self.log: RunLog | None = None
         self.error_counts: Counter = Counter()
         self.retired: Counter = Counter()  # counters of clients that have disconnected
         self.failed = asyncio.Event()  # set when the tick task died (see _task_done)

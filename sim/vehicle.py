@@ -88,6 +88,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     ``_h_*`` / ``_c_*`` / ``_b_*`` override is the one dispatched."""
 
     vehicle_type = M.MAV_TYPE_QUADROTOR
+    stats: Stats
 
     def __init__(self, cfg: VehicleConfig, t0: float = 0.0, flavour: ArduPilot | None = None
                  ) -> None:
