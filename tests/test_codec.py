@@ -153,8 +153,8 @@ def _count_decodes(p: FrameParser) -> list[int]:
 
 @pytest.mark.parametrize("pattern", [b"\xfe", b"\xfd", b"\xfd\x00\x00"])
 def test_runs_of_start_markers_never_reach_the_frame_decoder(pattern):
-    """Defect 1: each 0xFE of a run looked like a MAVLink 1 start and cost a full frame decode
-    (262 bytes per input byte, about 193 kB/s). Garbage must cost O(bytes): the decoder sees each
+    """Each 0xFE of a run looks like a MAVLink 1 start; decoding a full frame at each would cost
+    262 bytes per input byte. Garbage must cost O(bytes): the decoder sees each
     input byte at most once, in frames that do not overlap, and the first frame after the run is
     decoded."""
     p = FrameParser(new_mavlink(255, 0))
@@ -169,8 +169,8 @@ def test_runs_of_start_markers_never_reach_the_frame_decoder(pattern):
 
 
 def test_a_false_marker_with_an_unknown_id_does_not_swallow_the_frames_behind_it():
-    """Defect 5: a false start whose header names an unknown message id consumed its claimed
-    length, good frames included (124 of 2000 lost after random junk). Junk before every frame;
+    """A false start whose header names an unknown message id must not consume its claimed
+    length, good frames included. Junk before every frame;
     every frame must come out, with no stale-partial timer (resync) needed."""
     import random
 
@@ -205,3 +205,17 @@ def test_signing_key_file_is_read_bounded():
     """A key file that never ends (/dev/zero) is refused after a bounded read, not read forever."""
     with pytest.raises(ValueError, match="signing_key_file"):
         codec.signing_key_from_file("/dev/zero")
+
+
+def test_commands_results_and_messages_are_named_with_their_numbers():
+    M = mavlink
+    assert codec.command_name(M.MAV_CMD_DO_SET_SERVO) == "MAV_CMD_DO_SET_SERVO (183)"
+    assert codec.command_name(M.MAV_CMD_NAV_TAKEOFF) == "MAV_CMD_NAV_TAKEOFF (22)"
+    assert codec.result_name(M.MAV_RESULT_FAILED) == "MAV_RESULT_FAILED (4)"
+    assert codec.result_name(M.MAV_RESULT_ACCEPTED) == "MAV_RESULT_ACCEPTED (0)"
+    assert codec.message_name(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == "GLOBAL_POSITION_INT (33)"
+    # values the dialect does not define keep their number, and say which enum they were read as
+    assert codec.command_name(65000) == "MAV_CMD 65000"
+    assert codec.result_name(99) == "MAV_RESULT 99"
+    assert codec.message_name(99999) == "message 99999"
+    assert codec.enum_name("NO_SUCH_ENUM", 1) == "NO_SUCH_ENUM 1"
