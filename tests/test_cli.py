@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from cropduster.simulation import closed_loop as simulate_module
 from cropduster.cli.main import COMMANDS, main
 from cropduster.plots import node_extent
+from cropduster.simulation import closed_loop as simulate_module
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
@@ -162,3 +162,158 @@ def test_console_entry_as_module(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stderr.startswith("cropduster: error: model.dt") and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("argv,level", [
+    (["demo", "--help"], 0), (["-v", "demo"], 1), (["demo", "-v"], 1), (["-vv", "demo"], 2),
+    (["demo", "--verbose", "-v"], 2), (["-v", "fly", DEMO, "--vehicle", "tcp:x:1", "--out", "o"], 1),
+])
+def test_verbose_before_or_after_the_command(argv, level) -> None:
+    from cropduster.cli.main import build_parser
+
+    args, _ = build_parser().parse_known_args([a for a in argv if a != "--help"])
+    assert args.verbose == level
+
+
+def test_logging_shows_warnings_as_bare_lines_and_info_with_v(capsys) -> None:
+    """WARNING reaches stderr as the message alone (the commands' line format); INFO from
+    cropduster (a vehicle's STATUSTEXT) only with -v; other libraries stay at WARNING."""
+    import logging
+
+    from cropduster.cli.logs import StderrHandler, configure_logging
+
+    link, other = logging.getLogger("cropduster.link.ardupilot"), logging.getLogger("numba.x")
+    try:
+        configure_logging(0)
+        link.info("vehicle 1: PreArm: waiting for home")
+        link.warning("vehicle %s: pump by DO_SET_SERVO", 1)
+        assert capsys.readouterr().err == "vehicle 1: pump by DO_SET_SERVO\n"
+        configure_logging(1)
+        link.info("vehicle 1: PreArm: waiting for home")
+        logging.getLogger("cropduster_sim.vehicle").info("emulator event")
+        other.info("not ours")
+        assert capsys.readouterr().err == "vehicle 1: PreArm: waiting for home\nemulator event\n"
+        configure_logging(0)
+        assert sum(isinstance(h, StderrHandler) for h in logging.getLogger().handlers) == 1
+    finally:
+        configure_logging(0)
+
+
+def test_a_mission_copied_without_its_side_files_names_the_folder(tmp_path: Path, capsys) -> None:
+    copied = tmp_path / "demo-field.toml"
+    copied.write_text((ROOT / "missions" / "demo-field.toml").read_text())
+    assert main(["simulate", str(copied), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("cropduster: error: field.geojson = ")
+    assert f"looked for in {tmp_path / 'fields'} (a relative path is taken from the mission " \
+           "file's folder" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_fly_sensors_file_missing_is_one_line_before_connecting(tmp_path: Path, monkeypatch,
+                                                                  capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    argv = [*FLY, "--sensors", "file:none.csv", "--connect-timeout", "0.1"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == "cropduster: error: --sensors = 'file:none.csv': cannot read: " \
+                  "No such file or directory\n"
+    assert list(tmp_path.iterdir()) == []  # refused before the run directory was made
+
+
+def _readings_csv(path: Path) -> Path:
+    path.write_text("sensor,t,x_m,y_m,value\n3,4.0,1.0,2.0,0.5\n1,0.5,10.0,20.0,1.5\n"
+                    "2,2.0,5.0,5.0,oops\n")
+    return path
+
+
+def test_fly_sensors_file_is_played_on_the_mission_clock(tmp_path: Path) -> None:
+    """Each row reaches the service's queue once the mission clock passes its receive time, in
+    time order; a row that is not a reading arrives as Malformed; the task is awaited at the end."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from cropduster.cli.running import load_feed, play_feed
+    from cropduster.sensors import Reading
+    from cropduster.sensors.ingest import Malformed, ReadingQueue
+
+    rows = load_feed("--sensors", _readings_csv(tmp_path / "r.csv"))
+    assert [t for t, _ in rows] == [0.5, 2.0, 4.0]
+
+    class Clock:  # mission seconds, advanced only by sleeping
+        now_s = 0.0
+
+        async def sleep_until(self, t_s: float) -> None:
+            self.now_s = max(self.now_s, t_s)
+            await asyncio.sleep(0)
+
+    clock = Clock()
+    queue = ReadingQueue(clock=lambda: clock.now_s)
+    asyncio.run(play_feed(rows)(SimpleNamespace(clock=clock, queue=queue)))
+    got = queue.drain_timed()
+    assert [t for t, _ in got] == [0.5, 2.0, 4.0]
+    assert isinstance(got[0][1], Reading) and got[0][1].sensor == 1 and got[0][1].value == 1.5
+    assert isinstance(got[1][1], Malformed) and isinstance(got[2][1], Reading)
+
+
+def test_fly_with_starts_tasks_when_ready_and_awaits_them(monkeypatch) -> None:
+    import asyncio
+
+    from cropduster.cli import running
+    from cropduster.service import core
+
+    seen: list[str] = []
+
+    async def fake_fly(cfg, *, ready=None):
+        ready("svc")
+        await asyncio.sleep(0.05)
+        return "done"
+
+    async def task(svc):
+        seen.append(f"started with {svc}")
+        try:
+            await asyncio.sleep(10)
+        finally:
+            seen.append("stopped")
+
+    monkeypatch.setattr(core, "fly", fake_fly)
+    assert asyncio.run(running.fly_with(None, [task], ready=lambda s: seen.append("ready"))) == "done"
+    assert seen == ["ready", "started with svc", "stopped"]
+
+
+def test_progress_line_in_place_on_a_terminal_plain_otherwise() -> None:
+    import io
+    from types import SimpleNamespace
+
+    from cropduster.cli.progress import PLAIN_EVERY_S, TTY_EVERY_S, ProgressLine, progress_text
+
+    def drone(armed: bool, alt_m: float | None):
+        return SimpleNamespace(link=SimpleNamespace(state=SimpleNamespace(armed=armed, alt_m=alt_m)))
+
+    svc = SimpleNamespace(drones=[drone(True, 4.0), drone(True, 0.1), drone(False, None),
+                                  drone(True, 3.9)],
+                          series={"amount_estimate": [3.0, 8.4123]}, duration_s=600.0,
+                          clock=SimpleNamespace(now=lambda: 123.4))
+    assert progress_text(svc) == ("cropduster demo: t = 123 / 600 s, 2/4 drones airborne, "
+                                  "estimated pest 8.41")
+    svc.series["amount_estimate"] = []
+    assert progress_text(svc).endswith("2/4 drones airborne, no estimate yet")
+
+    plain = io.StringIO()
+    line = ProgressLine(plain)
+    line.show("a")
+    line.show("b")
+    line.end()
+    assert plain.getvalue() == "a\nb\n" and line.every_s == PLAIN_EVERY_S
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty = Tty()
+    line = ProgressLine(tty)
+    line.show("a")
+    line.show("b")
+    line.end()
+    line.end()
+    assert tty.getvalue() == "\ra\x1b[K\rb\x1b[K\n" and line.every_s == TTY_EVERY_S

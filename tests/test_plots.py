@@ -57,7 +57,10 @@ def test_estimate_only_is_titled_estimate() -> None:
     assert fig._suptitle.get_text().startswith("pest density: the planner's estimate\n")
 
 
-def test_demo_snapshots_take_the_nearest_truth(tmp_path: Path, monkeypatch) -> None:
+def test_demo_snapshots_show_truth_and_estimate_at_the_same_times(tmp_path: Path,
+                                                                 monkeypatch) -> None:
+    """The world snapshots every 10 s of its own clock, offset from the mission clock: the truth
+    is interpolated to each estimate frame's time, so both rows carry one time."""
     mission = load_mission(ROOT / "missions" / "demo-field.toml")
     shape = (int(mission.model.ny) + 1, int(mission.model.nx) + 1)
     est = [(10.0 * k, np.full(shape, float(k)), np.zeros((4, 2)), np.ones((4, 2)))
@@ -72,8 +75,55 @@ def test_demo_snapshots_take_the_nearest_truth(tmp_path: Path, monkeypatch) -> N
     demo.truth_snapshots(svc, tmp_path / "truth.npz", 15.0, tmp_path / "snapshots.png")
     picked = [10.0, 30.0, 50.0, 70.0, 90.0, 110.0]  # 6 of the 11 estimate frames, evenly
     assert seen["estimate_t"] == picked and seen["label"] == plots.TRUTH
-    truth_t = [fr[0] for fr in seen["frames"]]  # nearest world snapshot, in mission time
-    np.testing.assert_allclose(truth_t, [8.0, 28.0, 48.0, 68.0, 88.0, 108.0])
+    assert [fr[0] for fr in seen["frames"]] == picked  # the truth at the estimate's times
     np.testing.assert_allclose([fr[1][0, 0] for fr in seen["frames"]],
-                               np.asarray(truth_t) + 15.0)  # the value is its world time
+                               np.asarray(picked) + 15.0)  # linear in time: its world time
+    assert [fr[1][0, 0] for fr in seen["frames"]] != [t + 13.0 for t in picked]  # not nearest
+    assert "interpolated" in seen["note"]
     assert seen["field"] is mission.field.polygon and seen["no_spray"] == mission.field.no_spray
+
+
+def test_truth_at_interpolates_and_holds_at_the_ends() -> None:
+    t = np.array([0.0, 10.0, 20.0])
+    values = np.stack([np.full((2, 2), v) for v in (0.0, 1.0, 3.0)])
+    assert [float(demo.truth_at(t, values, s)[0, 0]) for s in (-5.0, 0.0, 2.5, 10.0, 15.0, 25.0)] \
+        == [0.0, 0.0, 0.25, 1.0, 2.0, 3.0]
+
+
+def test_snapshot_axes_are_labelled_in_metres() -> None:
+    frames = [_frame(float(t), k) for k, t in enumerate((1, 2, 3))]
+    fig = plots.snapshot_figure(frames, EXTENT, label=plots.TRUTH, estimates=[f[1] for f in frames],
+                                field=FIELD, no_spray=[ZONE], note="a note")
+    panels = [a for a in fig.axes if a.get_title()]
+    assert all(a.get_xlabel() == plots.X_LABEL for a in panels)
+    assert [a.get_ylabel() for a in panels] == [plots.Y_LABEL, "", ""] * 2  # left column only
+    bars = [a for a in fig.axes if a.get_label() == "<colorbar>"]
+    # in drawing order (truth, estimate of each time): the right column's pair is labelled
+    assert [a.get_ylabel() for a in bars] == ["", "", "", "", plots.DENSITY_LABEL, plots.DENSITY_LABEL]
+    assert fig._suptitle.get_text().endswith("\na note")
+
+
+def test_gif_scale_falls_with_the_pest_and_never_rises() -> None:
+    peaks = [1.0, 4.0, 10.0, 6.0, 2.0, 2.5, 0.5]
+    frames = [(float(k), np.full((3, 3), p)) for k, p in enumerate(peaks)]
+    np.testing.assert_allclose(plots.gif_scales(frames), [10, 10, 10, 6, 2.5, 2.5, 0.5])
+
+
+def test_gif_keeps_the_remaining_pest_visible(tmp_path: Path) -> None:
+    """Twenty frames decaying a hundredfold: the last frame still shows its pest in the colour
+    scale's darkest tones (one fixed scale would draw it all but white)."""
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:31, 0:41]
+    blob = np.exp(-((xx - 20.0) ** 2 + (yy - 15.0) ** 2) / 50.0)
+    away = np.array([[-1e3, -1e3]])  # drones and goals outside the picture
+    frames = [(10.0 * k, blob * 0.01 ** (k / 19), away, away) for k in range(20)]
+    path = plots.animate_field(frames, EXTENT, tmp_path / "field.gif", label=plots.TRUTH)
+    with Image.open(path) as im:
+        assert im.n_frames == 20
+        im.seek(19)
+        rgb = np.asarray(im.convert("RGB")).astype(int)
+    h, w, _ = rgb.shape
+    panel = rgb[int(0.2 * h):int(0.8 * h), int(0.2 * w):int(0.7 * w)]  # inside the map axes
+    dark = (panel[..., 0] < 170) & (panel[..., 1] < 100) & (panel[..., 2] < 60)
+    assert dark.sum() > 50

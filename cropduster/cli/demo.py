@@ -35,7 +35,7 @@ import numpy as np
 from cropduster.errors import CropdusterError, LinkError
 
 __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
-           "reading_verdicts", "summary_screen", "truth_snapshots"]
+           "reading_verdicts", "summary_screen", "truth_at", "truth_snapshots"]
 
 DEMO_MISSION = Path(__file__).resolve().parent.parent / "missions" / "demo-field.toml"
 DEFAULT_SPEEDUP = 10.0
@@ -132,11 +132,24 @@ def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_
             "removed_by_sysid": truth.get("removed", {})}
 
 
-def truth_snapshots(svc, truth_npz: Path, offset_s: float, path: Path) -> Path | None:
-    """snapshots.png with the world's truth (the emulator's truth.npz, taken every 10 s: the
-    snapshot nearest each time, each panel titled with its own time) above the planner's
-    estimate, in place of the service's estimate-only figure; drones and goals as at the
-    estimate's time."""
+def truth_at(t_truth: np.ndarray, values: np.ndarray, t_s: float) -> np.ndarray:
+    """The truth field at mission time `t_s`, linear in time between the two snapshots around it
+    (the first or last snapshot outside their span)."""
+    k = int(np.searchsorted(t_truth, t_s))
+    if k <= 0:
+        return values[0]
+    if k >= len(t_truth):
+        return values[-1]
+    t0, t1 = float(t_truth[k - 1]), float(t_truth[k])
+    w = (t_s - t0) / (t1 - t0) if t1 > t0 else 1.0
+    return (1.0 - w) * values[k - 1] + w * values[k]
+
+
+def truth_snapshots(svc: Any, truth_npz: Path, offset_s: float, path: Path) -> Path | None:
+    """snapshots.png with the world's truth above the planner's estimate at the same six
+    times (the estimate's frames, evenly picked; the emulator's truth.npz holds a snapshot every
+    10 s of its own clock, so the truth is interpolated to each time: truth_at), in place of the
+    service's estimate-only figure; drones and goals as at that time."""
     from cropduster import plots
 
     frames = svc._gridded_frames()  # the service's estimate frames (on the mission grid)
@@ -145,17 +158,18 @@ def truth_snapshots(svc, truth_npz: Path, offset_s: float, path: Path) -> Path |
     with np.load(truth_npz) as z:
         t_truth, values = z["t_s"] - offset_s, z["values"]
     pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
-    nearest = [int(np.argmin(np.abs(t_truth - fr[0]))) for fr in pick]
     if values.shape[1:] != np.shape(pick[0][1]):
         return None  # not the mission's grid: keep the service's figure
     m = svc.mission
     xmin, ymin, xmax, ymax = m.field.polygon.bounds
-    truth = [(float(t_truth[j]), values[j], fr[2], fr[3]) for j, fr in zip(nearest, pick, strict=True)]
+    truth = [(float(fr[0]), truth_at(t_truth, values, float(fr[0])), fr[2], fr[3]) for fr in pick]
     return plots.plot_snapshots(truth, (xmin, xmax, ymin, ymax), path, label=plots.TRUTH,
                                 sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
                                 estimates=[fr[1] for fr in pick],
                                 estimate_t=[fr[0] for fr in pick], field=m.field.polygon,
-                                no_spray=m.field.no_spray)
+                                no_spray=m.field.no_spray,
+                                note="the truth interpolated in time between the world's 10 s "
+                                     "snapshots")
 
 
 def reading_verdicts(readings_csv: Path) -> Counter[str]:
@@ -233,9 +247,12 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
 
 
 def run(args: argparse.Namespace) -> int:
+    """Emulator up, the whole mission flown with a progress line, the closing screen printed."""
+    from cropduster.cli.progress import ProgressLine, progress_starter
+    from cropduster.cli.running import fly_with
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import SensorSpec
-    from cropduster.service.core import ServiceConfig, fly
+    from cropduster.service.core import ServiceConfig
 
     mission = load_mission(args.mission)
     out: Path = args.out
@@ -248,7 +265,7 @@ def run(args: argparse.Namespace) -> int:
                             sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup)
         print(f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "
               f"({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) -> {out}", flush=True)
-        svc = asyncio.run(fly(cfg))
+        svc = asyncio.run(fly_with(cfg, [progress_starter(ProgressLine())]))
     finally:
         code = stop_emulator(proc)
     if code not in (0, None):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 from cropduster.errors import ConfigError
@@ -18,7 +19,9 @@ from cropduster.errors import ConfigError
 __all__ = ["configure_fly", "run_fly", "signing_key", "positive", "readings_text"]
 
 
-def positive(name: str):
+def positive(name: str) -> Callable[[str], float]:
+    """An argparse type for option `name`: a finite number > 0, refused in one line otherwise."""
+
     def parse(text: str) -> float:
         try:
             v = float(text)
@@ -32,6 +35,7 @@ def positive(name: str):
 
 
 def gcs_sysid(text: str) -> int:
+    """--gcs-sysid: our heartbeat's MAVLink system id, an integer in 1..255."""
     try:
         v = int(text)
     except ValueError:
@@ -68,12 +72,15 @@ def readings_text(counts: dict[str, int]) -> str:
 
 
 def configure_fly(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster fly`."""
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
     p.add_argument("--vehicle", action="append", required=True, metavar="CONN",
                    help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "
                         "once per drone, in the order of the mission's vehicles.initial_m")
-    p.add_argument("--sensors", metavar="udp:HOST:PORT",
-                   help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (lines) or file:PATH")
+    p.add_argument("--sensors", metavar="SOURCE",
+                   help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (one JSON "
+                        "reading per line) or file:PATH (a readings CSV played on the mission "
+                        "clock: a run's readings.csv or columns sensor,t,x_m,y_m,value)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
     p.add_argument("--duration", type=positive("--duration"), metavar="S",
                    help="mission seconds to fly (default run.t_end_s)")
@@ -95,19 +102,26 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
 
 
 def run_fly(args: argparse.Namespace) -> int:
+    """Fly the team (see the module doc); the exit code of exit_code()."""
+    from cropduster.cli.running import fly_with, load_feed, play_feed
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import parse_sensors
-    from cropduster.service.core import ServiceConfig, fly
+    from cropduster.service.core import ServiceConfig
 
     mission = load_mission(args.mission, overrides=args.overrides)
+    sensors = parse_sensors(args.sensors) if args.sensors else None
+    starters = []
+    if sensors is not None and sensors.kind == "file" and sensors.path is not None:
+        # a file is played on the mission clock beside the service, not listened to
+        starters.append(play_feed(load_feed("--sensors", sensors.path)))
+        sensors = None
     cfg = ServiceConfig(
-        mission=mission, vehicles=tuple(args.vehicle), out=args.out,
-        sensors=parse_sensors(args.sensors) if args.sensors else None,
+        mission=mission, vehicles=tuple(args.vehicle), out=args.out, sensors=sensors,
         duration_s=args.duration, speedup=args.speedup,
         signing_key=signing_key(args.signing_key, args.signing_key_file),
         autopilot=args.autopilot or "auto", gcs_out=args.gcs_out, gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout)
-    svc = asyncio.run(fly(cfg, ready=lambda s: print(
+    svc = asyncio.run(fly_with(cfg, starters, ready=lambda s: print(
         f"cropduster fly: {len(s.drones)} vehicles connected "
         f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
         f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}", flush=True)))

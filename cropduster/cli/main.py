@@ -7,6 +7,10 @@ bad parameter) and bad options (`cropduster fly: error: unrecognized arguments: 
 in one line on stderr and exit code 2, and so does an unreachable vehicle (a LinkError, also a
 CropdusterError); an unreachable Dask scheduler (a ConnectionError) in one line and exit 1;
 anything else is a bug: exit 1 with its traceback.
+
+Logging is configured here and nowhere else (cropduster.cli.logs): WARNING and above on stderr
+as bare lines; `-v`, given before or after the command (`cropduster -v demo` or
+`cropduster demo -v`), adds INFO: the vehicles' STATUSTEXTs and link events; `-vv` DEBUG.
 """
 
 from __future__ import annotations
@@ -18,11 +22,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__
-from cropduster.cli import demo, fly, replay, simulate
-from cropduster.simulation import sweep
+from cropduster.cli import demo, fly, plan, replay, simulate
 from cropduster.cli.args import OneLineParser
+from cropduster.cli.logs import configure_logging
 from cropduster.errors import CropdusterError
-from cropduster.cli import plan
+from cropduster.simulation import sweep
 
 __all__ = ["Command", "COMMANDS", "build_parser", "main"]
 
@@ -66,15 +70,23 @@ COMMANDS: dict[str, Command] = {
 }
 
 
+VERBOSE_HELP = "show INFO: the vehicles' STATUSTEXTs and link events (-vv: DEBUG)"
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The `cropduster` parser: --version, -v, and one subparser per entry of COMMANDS."""
     parser = OneLineParser(
         prog="cropduster",
         description="Crop-dusting drone teams against fractionally diffusing pests.")
     parser.add_argument("--version", action="version", version=f"cropduster {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, cmd in COMMANDS.items():
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         cmd.configure(p)
+        # after the command too; SUPPRESS keeps a -v given before it when none follows
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                       help=VERBOSE_HELP)
         p.set_defaults(_command=name, _parser=p)
     return parser
 
@@ -88,6 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args._parser.error(f"unrecognized arguments: {' '.join(extra)}")
     except SystemExit as exc:  # argparse: --help (0) or a one-line usage error (2)
         return int(exc.code or 0)
+    configure_logging(getattr(args, "verbose", 0))
     try:
         return int(COMMANDS[args._command].run(args))
     except CropdusterError as exc:  # bad input, raised on purpose (ConfigError, ...)
@@ -106,4 +119,5 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _one_line(exc: BaseException) -> str:
+    """An exception as one line: its text with the whitespace folded, or its type's name."""
     return " ".join(str(exc).split()) or type(exc).__name__

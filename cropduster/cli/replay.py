@@ -20,6 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 from cropduster.config import Mission
 from cropduster.errors import LinkError
@@ -27,7 +28,6 @@ from cropduster.geo import GeoOrigin, degE7
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
-from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 __all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
 
@@ -272,8 +272,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cropduster.config import load_mission
     from cropduster.cli.fly import readings_text
+    from cropduster.config import load_mission
 
     if not args.readings.is_file():
         from cropduster.errors import ConfigError

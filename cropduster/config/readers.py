@@ -25,12 +25,16 @@ MAX_MISSION_BYTES = 16 * 2**20  # a mission TOML larger than this is refused unr
 MAX_SIDE_FILE_BYTES = 64 * 2**20  # so is a GeoJSON or CSV side file larger than this
 
 
-def read_text(key: str, path: Path, limit: int) -> str:
+def read_text(key: str, path: Path, limit: int, *, side_file: bool = False) -> str:
     """The UTF-8 text of a regular file of at most ``limit`` bytes; anything else (a device such
     as /dev/zero, a FIFO, a directory, a larger file, invalid UTF-8) is a ConfigError naming
-    ``key`` and the path. Opened non-blocking so a FIFO cannot hang the reader."""
+    ``key`` and the path. Opened non-blocking so a FIFO cannot hang the reader. A missing
+    ``side_file`` (a mission's GeoJSON or CSV) names the folder it was looked for in."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError as exc:
+        where = f"; {missing_side_file(path)}" if side_file else ""
+        raise ConfigError(key, str(path), f"cannot read: {exc.strerror}{where}") from None
     except OSError as exc:
         raise ConfigError(key, str(path), f"cannot read: {exc.strerror}") from None
     try:
@@ -54,13 +58,20 @@ def read_text(key: str, path: Path, limit: int) -> str:
                           f"{exc.start}") from None
 
 
+def missing_side_file(path: Path) -> str:
+    """Where a missing side file was looked for, and why there: a mission copied out of its
+    folder without its side files is the usual cause."""
+    return (f"looked for in {path.parent} (a relative path is taken from the mission file's "
+            "folder: copy the mission's side files with it, or give an absolute path)")
+
+
 def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list[Polygon]]:
     """GeoJSON (WGS84 lon/lat) -> field polygon and no-spray zones in local metres.
 
     Accepts a Polygon geometry, a Feature, or a FeatureCollection whose polygons are the field
     (properties.role "field" or absent; exactly one) and no-spray zones (role "no-spray").
     """
-    text = read_text(key, path, MAX_SIDE_FILE_BYTES)
+    text = read_text(key, path, MAX_SIDE_FILE_BYTES, side_file=True)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -134,7 +145,7 @@ def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list
 
 def read_csv_positions(key: str, path: Path) -> np.ndarray:
     """CSV of sensor positions: columns x_m,y_m (a header row naming them is optional)."""
-    text = read_text(key, path, MAX_SIDE_FILE_BYTES)
+    text = read_text(key, path, MAX_SIDE_FILE_BYTES, side_file=True)
     try:
         rows = [r for r in csv.reader(text.splitlines()) if r and any(c.strip() for c in r)]
     except csv.Error as exc:  # e.g. a field over csv's size limit

@@ -3,13 +3,13 @@ mission's sources.
 
 The survey (CSV with a header `sensor,t,x_m,y_m,value`: sensor id, time in seconds on the
 mission clock, position in local metres, reading in model density units) is assimilated by
-`cropduster.estimator.filter.Estimator` in time order. The closed loop (`cropduster.simulation.closed_loop`) takes a
-mission's point sources, not a density field, so the estimate enters it as sources: the
-estimator's source-rate field at the end of the survey, summed over blocks of `block` x `block`
-grid nodes (trapezoid weights), each block holding at least `keep` of the total becoming a
-constant-rate point source at its rate-weighted centre. The infestation is then forecast from
-t = 0 with those sources (the survey's own t = 0). Limits: a source whose rate changes in time
-is forecast at its rate at the end of the survey."""
+`cropduster.estimator.filter.Estimator` in time order. The closed loop
+(`cropduster.simulation.closed_loop`) takes a mission's point sources, not a density field, so
+the estimate enters it as sources: the estimator's source-rate field at the end of the survey,
+summed over blocks of `block` x `block` grid nodes (trapezoid weights), each block holding at
+least `keep` of the total becoming a constant-rate point source at its rate-weighted centre.
+The infestation is then forecast from t = 0 with those sources (the survey's own t = 0).
+Limits: a source whose rate changes in time is forecast at its rate at the end of the survey."""
 
 from __future__ import annotations
 
