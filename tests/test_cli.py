@@ -317,3 +317,9 @@ def test_progress_line_in_place_on_a_terminal_plain_otherwise() -> None:
     line.end()
     line.end()
     assert tty.getvalue() == "\ra\x1b[K\rb\x1b[K\n" and line.every_s == TTY_EVERY_S
+
+
+def test_demo_default_mission_is_the_repositorys_demo_field() -> None:
+    from cropduster.cli.demo import DEMO_MISSION
+
+    assert DEMO_MISSION == ROOT / "missions" / "demo-field.toml" and DEMO_MISSION.is_file()

@@ -37,7 +37,7 @@ from cropduster.errors import CropdusterError, LinkError
 __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
            "reading_verdicts", "summary_screen", "truth_at", "truth_snapshots"]
 
-DEMO_MISSION = Path(__file__).resolve().parent.parent / "missions" / "demo-field.toml"
+DEMO_MISSION = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"  # the repository's
 DEFAULT_SPEEDUP = 10.0
 BOOT_S = 5.0  # simulated seconds to a usable EKF (SITL needs ~41; the demo does not wait)
 _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
