@@ -85,7 +85,8 @@ def test_px4_firmware_type(tmp_path: Path) -> None:
 
 
 def test_wpl_loads_in_mavwp_and_round_trips(cvt: Path) -> None:
-    from pymavlink import mavwp  # after cropduster.link.codec chose MAVLink 2 (DESIGN §4)
+    # imported after cropduster.link.codec chose MAVLink 2 (docs/autopilot-notes.md#mavlink-2-and-the-dialect)
+    from pymavlink import mavwp
 
     for p in _plans(cvt):
         wp = p.with_suffix(".waypoints")

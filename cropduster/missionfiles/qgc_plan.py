@@ -1,4 +1,4 @@
-"""QGroundControl `.plan` JSON: writer and reader (DESIGN §4 "Mission files").
+"""QGroundControl `.plan` JSON: writer and reader (docs/autopilot-notes.md#mission-files).
 
 All three sections are always written (QGC refuses a file without any of them): `mission`
 (version 2: SimpleItems with params[7], null = NaN, AltitudeMode 1 with frame 3,
