@@ -14,6 +14,7 @@ class OneLineParser(argparse.ArgumentParser):
     (no usage dump; `--help` is unchanged). Subparsers made from it are of the same class."""
 
     def error(self, message: str) -> NoReturn:
+        """Exit 2 with the usage error as one line."""
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 

@@ -44,6 +44,7 @@ _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster demo`."""
     from cropduster.cli.fly import positive
 
     p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
@@ -54,6 +55,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def _free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free now, for the emulator's sensors."""
     import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -91,6 +93,7 @@ def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Pa
 
 
 def stop_emulator(proc: subprocess.Popen) -> int:
+    """Stop the emulator by SIGINT (killed after 30 s); its exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -186,6 +189,7 @@ def reading_verdicts(readings_csv: Path) -> Counter[str]:
 
 
 def _fop(a: list[float]) -> tuple[float, float, float]:
+    """(peak, final, final / peak) of an amount series (zeros when empty)."""
     peak = max(a, default=0.0)
     final = a[-1] if a else 0.0
     return peak, final, (final / peak if peak > 0 else 0.0)

@@ -25,6 +25,7 @@ class StderrHandler(logging.StreamHandler):
         self.setFormatter(logging.Formatter("%(message)s"))
 
     def emit(self, record: logging.LogRecord) -> None:
+        """Write the record to the current sys.stderr."""
         self.stream = sys.stderr  # not setStream: that flushes the old one, which may be closed
         super().emit(record)
 

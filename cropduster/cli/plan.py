@@ -12,6 +12,7 @@ EXIT_OK = 0
 
 
 def configure_plan(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster plan`."""
     add_mission_arguments(p)
     p.add_argument("--format", default="plan,wpl,geojson,kml", metavar="LIST",
                    help="comma-separated: plan, wpl, geojson, kml (default all)")
@@ -25,6 +26,7 @@ def configure_plan(p: argparse.ArgumentParser) -> None:
 
 
 def run_plan(args: argparse.Namespace) -> int:
+    """Plan the missions and write their files and plan-summary.json; exit 0."""
     from cropduster.config import load_mission
     from cropduster.missionfiles.output import parse_formats, write_plan_files
     from cropduster.missionfiles.planning import plan_mission
@@ -48,6 +50,7 @@ def run_plan(args: argparse.Namespace) -> int:
 
 
 def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
+    """--vehicle and --timeout, shared by upload and start-mission."""
     p.add_argument("--vehicle", required=True, metavar="CONN",
                    help="MAVLink connection: tcp:HOST:PORT, udpin:HOST:PORT, a serial device")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",
@@ -55,11 +58,13 @@ def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def configure_upload(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster upload`."""
     p.add_argument("file", metavar="FILE", type=Path, help=".plan or .waypoints mission file")
     _vehicle_arguments(p)
 
 
 def run_upload(args: argparse.Namespace) -> int:
+    """Upload a mission file and verify it by downloading it back; exit 0."""
     from cropduster.missionfiles.reader import read_mission_file
     from cropduster.missionfiles.upload import MissionLink, upload_mission
 
@@ -77,12 +82,14 @@ def run_upload(args: argparse.Namespace) -> int:
 
 
 def configure_start(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster start-mission`."""
     _vehicle_arguments(p)
     p.add_argument("--ready-timeout", type=float, default=90.0, metavar="S",
                    help="seconds to wait for the position estimate and arming (default 90)")
 
 
 def run_start(args: argparse.Namespace) -> int:
+    """Arm the vehicle and start its uploaded mission in AUTO; exit 0."""
     from cropduster.missionfiles.upload import MissionLink, start_mission
 
     link = MissionLink(args.vehicle, timeout_s=args.timeout)

@@ -1,7 +1,7 @@
 """`cropduster replay READINGS.csv --mission MISSION --out DIR [--speedup S]`: recorded readings
 through the planner service against the emulator's vehicles, on a simulated clock.
 
-The emulator's ArduCopter model (sim.vehicle.Vehicle) is driven in lockstep, without sockets: each
+The emulator's ArduCopter model (cropduster_sim.vehicle.Vehicle) is driven in lockstep, without sockets: each
 controller tick's commands reach the vehicles as real MAVLink frames (packed and parsed, the same
 messages the ArduPilot link sends: DO_SET_MODE, arm, NAV_TAKEOFF, SET_POSITION_TARGET_GLOBAL_INT
 frame 6 / type_mask 3520, DO_SET_SERVO), then their physics advance one tick in 0.05 s steps.
@@ -35,6 +35,12 @@ PHYSICS_DT = 0.05
 SETTLE = 20  # event-loop turns given to the link tasks around each physics advance
 
 
+def _name(enum: str, value: int) -> str:
+    """A MAVLink enum value by its name (MAV_CMD_NAV_TAKEOFF), the number if it has none."""
+    entry = M.enums[enum].get(value)
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
 class SimClock:
     """A mission clock that only moves when told; link telemetry times are mission seconds."""
 
@@ -43,12 +49,15 @@ class SimClock:
         self.speedup = math.inf
 
     def now(self) -> float:
+        """Mission seconds: where the lockstep run has advanced to."""
         return self.t
 
     def at(self, t_s: float | None) -> float:
+        """A telemetry time, already in mission seconds (-inf for none)."""
         return -math.inf if t_s is None else t_s
 
     async def sleep_until(self, t_s: float) -> None:
+        """Returns at once: the lockstep run moves the clock, not the wall."""
         return None
 
 
@@ -60,6 +69,7 @@ class _Sink(Channel):
         self.acks: list = []
 
     def send(self, msg: object) -> None:
+        """Keep the vehicle's COMMAND_ACKs; the rest of its telemetry is read from its state."""
         if msg is not None and msg.get_type() == "COMMAND_ACK":
             self.acks.append(msg)
 
@@ -86,11 +96,13 @@ class LockstepTeam:
         self._waiters: list[asyncio.Future] = []
 
     async def stepped(self) -> None:
+        """Wait until the next physics advance."""
         fut = asyncio.get_running_loop().create_future()
         self._waiters.append(fut)
         await fut
 
     async def settle(self) -> None:
+        """Give the link tasks SETTLE event-loop turns to act on what changed."""
         for _ in range(SETTLE):
             await asyncio.sleep(0)
 
@@ -123,17 +135,21 @@ class LockstepLink(VehicleLink):
         self.sent_setpoints = 0
 
     def event(self, what: str) -> None:  # on the mission clock, not the wall
+        """Log a link event on the mission clock, not the wall."""
         self.events.append((self.team.clock.t, what))
 
     def link_age_s(self) -> float:
+        """Mission seconds since the vehicle's last telemetry."""
         t = self.state.last_telemetry_wall
         return math.inf if t is None else self.team.clock.t - t
 
     def deliver(self, msg) -> None:
+        """Hand a message to the vehicle as a real frame (packed, then parsed)."""
         m = self.gcs.parse_buffer(bytes(msg.pack(self.gcs)))[0]
         self.v.handle(m, self.ch)
 
     def command(self, cmd: int, *p: float) -> int:
+        """A COMMAND_LONG delivered at once; its COMMAND_ACK result."""
         p = [float(x) for x in p] + [0.0] * (7 - len(p))
         n = len(self.ch.acks)
         self.deliver(M.MAVLink_command_long_message(self.v.sysid, 1, cmd, 0, *p))
@@ -144,6 +160,7 @@ class LockstepLink(VehicleLink):
         return acks[-1].result
 
     def refresh(self) -> None:
+        """The link's view of the vehicle (position, mode, pump) from its state."""
         v, s = self.v, self.state
         s.system_id, s.autopilot, s.armed = v.sysid, "ardupilot", bool(v.armed)
         s.x_m, s.y_m = float(self.start[0] + v.e), float(self.start[1] + v.n)
@@ -157,6 +174,7 @@ class LockstepLink(VehicleLink):
             self._send(self.target, 3520)
 
     async def until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Wait (in mission seconds) for `pred`; LinkError naming `what` after `timeout_s`."""
         end = self.team.clock.t + timeout_s
         while not pred():
             if self.team.clock.t > end:
@@ -164,23 +182,28 @@ class LockstepLink(VehicleLink):
             await self.team.stepped()
 
     async def connect(self) -> None:
-        self.v.attach(self.ch)  # the vehicle boots when its first client attaches
+        """Attach to the vehicle, which boots when its first client attaches."""
+        self.v.attach(self.ch)
         self.refresh()
 
     async def prepare(self) -> None:
+        """Wait for a usable position estimate, as the ArduPilot link does."""
         await self.until(lambda: self.state.ekf_ok, 120.0, "a usable position estimate")
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
+        """GUIDED, arm, NAV_TAKEOFF to `alt_m`, then wait for the climb."""
         for cmd, args in ((M.MAV_CMD_DO_SET_MODE, (1, 4)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
                           (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m))):
             r = self.command(cmd, *args)
             if r != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.v.sysid}: command {cmd} refused ({r})")
+                raise LinkError(f"vehicle {self.v.sysid}: {_name('MAV_CMD', cmd)} refused "
+                                f"({_name('MAV_RESULT', r)})")
         await self.until(lambda: (self.state.alt_m or 0.0) >= 0.8 * alt_m, 60.0, "the climb")
         self.flying = True
         self.event(f"takeoff to {alt_m:g} m under way")
 
     def _send(self, sp: Setpoint, mask: int) -> None:
+        """A SET_POSITION_TARGET_GLOBAL_INT (frame 6) with type_mask `mask`."""
         lat, lon, _ = self.team.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         self.deliver(M.MAVLink_set_position_target_global_int_message(
             0, self.v.sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, degE7(lat), degE7(lon),
@@ -188,13 +211,16 @@ class LockstepLink(VehicleLink):
         self.sent_setpoints += 1
 
     def set_target(self, sp: Setpoint) -> None:
+        """The latest setpoint, streamed at each physics advance."""
         self.target = sp
         self.streaming = True
 
     async def _hold_at(self, sp: Setpoint) -> None:
+        """Hold with a position-only target (type_mask 3576)."""
         self._send(sp, 3576)
 
     async def set_spray(self, rate: float) -> None:
+        """The pump by DO_SET_SERVO, PWM scaled by `rate` (0..1)."""
         rate = check_spray_rate(rate)
         n = self.cfg.pump_servo
         lo, hi = self.v.params[f"SERVO{n}_MIN"], self.v.params[f"SERVO{n}_MAX"]
@@ -206,9 +232,11 @@ class LockstepLink(VehicleLink):
         self.state.spray_rate = rate
 
     async def _end_flight(self, at_end: str) -> None:
+        """RTL or LAND (`at_end`) by DO_SET_MODE."""
         self.command(M.MAV_CMD_DO_SET_MODE, 1, 6 if at_end == "rtl" else 9)
 
     async def close(self) -> None:
+        """Detach from the vehicle."""
         return None
 
 
@@ -261,6 +289,7 @@ async def replay(mission: Mission, readings: Path, out: Path,
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster replay`."""
     from cropduster.cli.fly import positive
 
     p.add_argument("readings", metavar="READINGS.csv", type=Path,
@@ -272,6 +301,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Replay the readings file (see the module doc); exit 0."""
     from cropduster.cli.fly import readings_text
     from cropduster.config import load_mission
 

@@ -12,6 +12,7 @@ EXIT_OK = 0
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """The options of `cropduster simulate`."""
     add_mission_arguments(p)
     p.add_argument("--no-control", action="store_true",
                    help="drones stay parked and never spray (the uncontrolled baseline)")
@@ -21,6 +22,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the mission in process and write its outputs; exit 0."""
     mission = load_mission(args.mission, overrides=args.overrides)
     s = run_simulation(mission, args.out, control=not args.no_control,
                        baseline=not args.no_baseline, seed=args.seed)

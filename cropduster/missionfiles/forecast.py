@@ -50,6 +50,7 @@ def read_readings(path: Path) -> list[Reading]:
 
 
 def _node_weights(n: int, h: float) -> np.ndarray:
+    """Trapezoid weights of n + 1 nodes spaced h."""
     w = np.full(n + 1, h)
     w[[0, -1]] = h / 2
     return w

@@ -20,6 +20,7 @@ __all__ = ["layers", "write_geojson", "write_kml"]
 
 
 def _lonlat(plan: Plan, xy: np.ndarray) -> list[tuple[float, float]]:
+    """Local metres -> (lon, lat) pairs, GeoJSON's order."""
     o = plan.mission.field.origin
     out = []
     for x, y in np.asarray(xy, dtype=float).reshape(-1, 2):
@@ -29,6 +30,7 @@ def _lonlat(plan: Plan, xy: np.ndarray) -> list[tuple[float, float]]:
 
 
 def _ring(plan: Plan, poly: Polygon) -> list[tuple[float, float]]:
+    """A polygon's exterior as (lon, lat) pairs."""
     return _lonlat(plan, np.asarray(poly.exterior.coords))
 
 
@@ -60,6 +62,7 @@ def layers(plan: Plan, fl: Flight) -> list[tuple[str, str, list, dict]]:
 
 
 def write_geojson(plan: Plan, fl: Flight, path: Path) -> Path:
+    """Write one drone's view (field, zones, fence, flight, spray legs) as GeoJSON."""
     feats = []
     for role, kind, coords, props in layers(plan, fl):
         geom = geojson.Polygon([coords]) if kind == "polygon" else geojson.LineString(coords)
@@ -77,6 +80,7 @@ _STYLE = {"field": ("ff00aa00", "2000aa00"), "no-spray": ("ff0000ff", "800000ff"
 
 
 def write_kml(plan: Plan, fl: Flight, path: Path) -> Path:
+    """Write the same view as KML, one folder per role."""
     kml = simplekml.Kml(name=f"{plan.mission.name} drone {fl.index + 1} ({plan.pattern})")
     alt = float(plan.mission.vehicles.altitude_m)
     folders: dict[str, simplekml.Folder] = {}

@@ -54,6 +54,7 @@ class MissionItem:
 
     @property
     def is_nav(self) -> bool:
+        """Whether the item is a NAV command (a place to fly to)."""
         return self.command in NAV_COMMANDS
 
     def same(self, other: MissionItem, deg_tol: float = 1e-7, tol: float = 1e-4) -> bool:

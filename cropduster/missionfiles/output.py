@@ -31,10 +31,12 @@ def parse_formats(text: str) -> tuple[str, ...]:
 
 
 def _stem(fl: Flight, k: int) -> str:
+    """A file name stem: drone-N, with -sortie-K when the drone flies several."""
     return f"drone-{fl.index + 1}" + (f"-sortie-{k + 1}" if len(fl.sorties) > 1 else "")
 
 
 def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
+    """One drone's plan-summary.json entry: distance, time, pesticide, sorties, files."""
     vmax = float(plan.mission.vehicles.max_speed_m_s)
     dist = time = 0.0
     for k, s in enumerate(fl.sorties):
@@ -49,6 +51,7 @@ def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
 
 
 def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
+    """plan-summary.json: every drone's entry and the predicted pest reduction."""
     m = plan.mission
     pr = plan.prediction
     released = sum(fl.released for fl in plan.flights)

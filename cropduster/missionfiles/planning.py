@@ -71,6 +71,7 @@ class Sortie:
 
     @property
     def length_m(self) -> float:
+        """The sortie's flown distance in metres."""
         return float(np.sum(np.linalg.norm(np.diff(self.xy_m, axis=0), axis=1)))
 
 
@@ -238,11 +239,13 @@ def _avoid_zones(s: Sortie, area: Polygon | None) -> Sortie:
 
 
 def _levels(mission: Mission) -> int:
+    """How many PWM steps of [plan] pwm_step span pwm_off..pwm_full."""
     p = mission.plan
     return max(1, round((p.pwm_full - p.pwm_off) / p.pwm_step))
 
 
 def _quantise(rates: np.ndarray, mission: Mission, levels: int) -> np.ndarray:
+    """Spray rates as whole PWM steps (0..levels) of the pump range."""
     cap = float(mission.vehicles.spray_max_rate)
     if cap <= 0:
         return np.zeros(len(rates), dtype=int)
@@ -253,6 +256,7 @@ def _quantise(rates: np.ndarray, mission: Mission, levels: int) -> np.ndarray:
 
 def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: Mission,
             check: _SprayCheck, area: Polygon | None, levels: int) -> Flight:
+    """Drone i's simulated flight as sorties of simplified, quantised legs."""
     veh = mission.vehicles
     dt_model = float(mission.model.dt)
     cap = float(veh.spray_max_rate)
@@ -362,6 +366,7 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
 
 
 def _fence(mission: Mission) -> list[FencePolygon]:
+    """The fence: the field grown by [plan] fence_margin_m, the no-spray zones excluded."""
     f, origin = mission.field, mission.field.origin
     grown = f.polygon.buffer(mission.plan.fence_margin_m, join_style="mitre")
 
@@ -434,6 +439,7 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
 
 
 def _position_at(s: Sortie, t: float) -> np.ndarray:
+    """Where a sortie's planned flight is at time t (linear between its points)."""
     return np.array([np.interp(t, s.t_s, s.xy_m[:, 0]), np.interp(t, s.t_s, s.xy_m[:, 1])])
 
 

@@ -28,10 +28,12 @@ VEHICLE_MULTIROTOR = 2  # MAV_TYPE_QUADROTOR, what QGC writes for a copter
 
 
 def _num(v: float) -> float | None:
+    """A param for JSON: NaN as null (QGC's 'unspecified')."""
     return None if math.isnan(v) else float(v)
 
 
 def _item_json(seq: int, it: MissionItem) -> dict[str, Any]:
+    """One SimpleItem of a .plan mission."""
     d: dict[str, Any] = {
         "type": "SimpleItem", "autoContinue": bool(it.autocontinue), "command": int(it.command),
         "doJumpId": seq, "frame": int(it.frame),
@@ -63,11 +65,13 @@ def plan_document(m: DroneMission) -> dict[str, Any]:
 
 
 def write_plan(m: DroneMission, path: Path) -> Path:
+    """Write the .plan file of one drone mission."""
     path.write_text(json.dumps(plan_document(m), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return path
 
 
 def _get(tree: Any, key: str, kind: type | tuple[type, ...], path: Path, where: str) -> Any:
+    """tree[key] of the expected JSON type; MissionFileError naming where otherwise."""
     if not isinstance(tree, dict) or key not in tree:
         raise MissionFileError(path, f"{where}.{key}" if where else key, None, "is required")
     v = tree[key]
@@ -78,6 +82,7 @@ def _get(tree: Any, key: str, kind: type | tuple[type, ...], path: Path, where: 
 
 
 def _float(v: Any, path: Path, where: str) -> float:
+    """A number of a .plan file (null is NaN); MissionFileError naming where otherwise."""
     if v is None:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, int | float):
@@ -86,6 +91,7 @@ def _float(v: Any, path: Path, where: str) -> float:
 
 
 def _latlon(lat: float, lon: float, path: Path, where: str) -> None:
+    """MissionFileError unless (lat, lon) is a latitude and longitude."""
     if not (abs(lat) <= 90 and abs(lon) <= 180):
         raise MissionFileError(path, where, [lat, lon], "not a latitude/longitude")
 

@@ -20,10 +20,12 @@ HEADER = "QGC WPL 110"
 
 
 def _g(v: float) -> str:
+    """A number as the WPL text keeps it (repr, or nan)."""
     return "nan" if math.isnan(v) else repr(float(v))
 
 
 def _row(i: int, it: MissionItem, current: int = 0) -> str:
+    """One tab-separated WPL row of 12 columns."""
     cols = [str(i), str(current), str(int(it.frame)), str(int(it.command)),
             *(_g(p) for p in it.params), f"{it.lat_deg:.8f}", f"{it.lon_deg:.8f}", _g(it.alt_m),
             "1" if it.autocontinue else "0"]
@@ -31,6 +33,7 @@ def _row(i: int, it: MissionItem, current: int = 0) -> str:
 
 
 def write_wpl(m: DroneMission, path: Path) -> Path:
+    """Write a QGC WPL 110 file: home as row 0, then the mission items."""
     home = MissionItem(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0],
                        lon_deg=m.home[1], alt_m=m.home[2])
     rows = [HEADER, _row(0, home, current=1)] + [_row(i, it) for i, it in enumerate(m.items, 1)]
