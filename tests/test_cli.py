@@ -323,3 +323,11 @@ def test_demo_default_mission_is_the_repositorys_demo_field() -> None:
     from cropduster.cli.demo import DEMO_MISSION
 
     assert DEMO_MISSION == ROOT / "missions" / "demo-field.toml" and DEMO_MISSION.is_file()
+
+
+def test_replay_names_commands_and_results() -> None:
+    from cropduster.cli.replay import mavlink_name
+
+    assert mavlink_name("MAV_CMD", 22) == "MAV_CMD_NAV_TAKEOFF"
+    assert mavlink_name("MAV_RESULT", 4) == "MAV_RESULT_FAILED"
+    assert mavlink_name("MAV_RESULT", 999) == "MAV_RESULT 999"

@@ -35,7 +35,7 @@ PHYSICS_DT = 0.05
 SETTLE = 20  # event-loop turns given to the link tasks around each physics advance
 
 
-def _name(enum: str, value: int) -> str:
+def mavlink_name(enum: str, value: int) -> str:
     """A MAVLink enum value by its name (MAV_CMD_NAV_TAKEOFF), the number if it has none."""
     entry = M.enums[enum].get(value)
     return entry.name if entry is not None else f"{enum} {value}"
@@ -196,8 +196,8 @@ class LockstepLink(VehicleLink):
                           (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m))):
             r = self.command(cmd, *args)
             if r != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.v.sysid}: {_name('MAV_CMD', cmd)} refused "
-                                f"({_name('MAV_RESULT', r)})")
+                raise LinkError(f"vehicle {self.v.sysid}: {mavlink_name('MAV_CMD', cmd)} refused "
+                                f"({mavlink_name('MAV_RESULT', r)})")
         await self.until(lambda: (self.state.alt_m or 0.0) >= 0.8 * alt_m, 60.0, "the climb")
         self.flying = True
         self.event(f"takeoff to {alt_m:g} m under way")
