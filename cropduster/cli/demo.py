@@ -78,10 +78,13 @@ def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Pa
     from cropduster.config import load_mission
 
     n = int(load_mission(mission).vehicles.count)
+    out, errs = proc.stdout, proc.stderr
+    if out is None or errs is None:  # both are pipes (Popen above)
+        raise LinkError("the emulator's output is not readable")
     while len(conns) < n:
-        line = proc.stdout.readline()
+        line = out.readline()
         if not line:
-            err = proc.stderr.read().strip().splitlines()
+            err = errs.read().strip().splitlines()
             raise LinkError(f"the emulator exited ({proc.wait()}): {err[-1] if err else 'no output'}")
         m = _READY.search(line)
         if m:

@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
@@ -28,6 +29,9 @@ from cropduster.geo import GeoOrigin, degE7
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
+
+if TYPE_CHECKING:
+    from cropduster.service.core import Service
 
 __all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
 
@@ -68,7 +72,7 @@ class _Sink(Channel):
         super().__init__()
         self.acks: list = []
 
-    def send(self, msg: object) -> None:
+    def send(self, msg: Any) -> None:
         """Keep the vehicle's COMMAND_ACKs; the rest of its telemetry is read from its state."""
         if msg is not None and msg.get_type() == "COMMAND_ACK":
             self.acks.append(msg)
@@ -150,9 +154,9 @@ class LockstepLink(VehicleLink):
 
     def command(self, cmd: int, *p: float) -> int:
         """A COMMAND_LONG delivered at once; its COMMAND_ACK result."""
-        p = [float(x) for x in p] + [0.0] * (7 - len(p))
+        params = [float(x) for x in p] + [0.0] * (7 - len(p))
         n = len(self.ch.acks)
-        self.deliver(M.MAVLink_command_long_message(self.v.sysid, 1, cmd, 0, *p))
+        self.deliver(M.MAVLink_command_long_message(self.v.sysid, 1, cmd, 0, *params))
         acks = [a for a in self.ch.acks[n:] if a.command == cmd]
         del self.ch.acks[:]
         if not acks:
@@ -241,7 +245,7 @@ class LockstepLink(VehicleLink):
 
 
 async def replay(mission: Mission, readings: Path, out: Path,
-                 speedup: float | None = None) -> object:
+                 speedup: float | None = None) -> Service:
     """Run the service over the recorded readings (see the module doc); returns the Service."""
     from cropduster.sensors.ingest import read_csv_readings
     from cropduster.service.core import Service, ServiceConfig
@@ -252,7 +256,8 @@ async def replay(mission: Mission, readings: Path, out: Path,
     last = max((t for t, _ in rows), default=0.0)
     cfg = ServiceConfig(mission=mission, vehicles=tuple(f"lockstep:{i}" for i in range(n)),
                         out=out, duration_s=max(last, 1e-3))
-    svc = Service(cfg, links=team.links, clock=team.clock)
+    clock: Any = team.clock  # a SimClock serves as the MissionClock (now, at, sleep_until)
+    svc = Service(cfg, links=team.links, clock=clock)
     for link in team.links:
         await link.connect()
     await svc.connect()
@@ -283,6 +288,7 @@ async def replay(mission: Mission, readings: Path, out: Path,
         for p in pumps:
             p.cancel()
         await svc.finish()
+        await asyncio.gather(*pumps, return_exceptions=True)  # every pump task ended and awaited
         svc.run.summary(svc.summary())
         svc.run.close()
     return svc

@@ -175,5 +175,5 @@ def sensor_mesh(polygon: Polygon, n: int, m: int) -> np.ndarray:
     ys = miny + (maxy - miny) * np.arange(1, m + 1) / (m + 1)
     gx, gy = np.meshgrid(xs, ys, indexing="xy")
     pts = np.column_stack([gx.ravel(), gy.ravel()])
-    keep = shapely.covers(polygon, shapely.points(pts))
-    return pts[keep]
+    inside: np.ndarray = pts[shapely.covers(polygon, shapely.points(pts))]  # shapely is untyped
+    return inside

@@ -14,14 +14,14 @@ import numpy as np
 import simplekml
 from shapely.geometry import Polygon
 
-from cropduster.missionfiles.planning import Flight, Plan
+from cropduster.missionfiles.planning import Flight, Plan, field_origin
 
 __all__ = ["layers", "write_geojson", "write_kml"]
 
 
 def _lonlat(plan: Plan, xy: np.ndarray) -> list[tuple[float, float]]:
     """Local metres -> (lon, lat) pairs, GeoJSON's order."""
-    o = plan.mission.field.origin
+    o = field_origin(plan.mission)
     out = []
     for x, y in np.asarray(xy, dtype=float).reshape(-1, 2):
         lat, lon, _ = o.to_geodetic(float(x), float(y), 0.0)

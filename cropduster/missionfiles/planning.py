@@ -38,6 +38,7 @@ from shapely.ops import nearest_points
 from cropduster.config import Mission
 from cropduster.coverage.cvt import voronoi_cells
 from cropduster.errors import ConfigError
+from cropduster.geo import GeoOrigin
 from cropduster.guidance.lawnmower import equal_pesticide
 from cropduster.guidance.laws import inside_path
 from cropduster.link.codec import mavlink as M
@@ -51,7 +52,8 @@ from cropduster.missionfiles.items import (
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 from cropduster.simulation.world import TruthWorld
 
-__all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "plan_mission", "predict", "lawnmower_mission"]
+__all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "field_origin", "plan_mission", "predict",
+           "lawnmower_mission"]
 
 PATTERNS = ("cvt", "lawnmower")
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
@@ -213,7 +215,7 @@ def _avoid_zones(s: Sortie, area: Polygon | None) -> Sortie:
     shapely.prepare(area)
     xy = s.xy_m.copy()
     out_pts = ~shapely.covers(area, shapely.points(xy))
-    for k in np.flatnonzero(out_pts):
+    for k in np.flatnonzero(out_pts).tolist():
         q = nearest_points(area.buffer(-1e-6), Point(xy[k]))[0]
         xy[k] = (q.x, q.y)
     t_out, xy_out, lv_out = [s.t_s[0]], [xy[0]], []
@@ -236,6 +238,14 @@ def _avoid_zones(s: Sortie, area: Polygon | None) -> Sortie:
 
 
 # ------------------------------------------------------------------------------ planning
+
+
+def field_origin(mission: Mission) -> GeoOrigin:
+    """The field's WGS84 origin, which every written mission needs (its items are lat/lon)."""
+    origin = mission.field.origin
+    if origin is None:
+        raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
+    return origin
 
 
 def _levels(mission: Mission) -> int:
@@ -302,7 +312,7 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
 def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[MissionItem]:
     """Mission items of one sortie (after home); see the module docstring."""
     veh, p = mission.vehicles, mission.plan
-    origin = mission.field.origin
+    origin = field_origin(mission)
     alt = float(veh.altitude_m)
     vmax = float(veh.max_speed_m_s)
 
@@ -367,7 +377,7 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
 
 def _fence(mission: Mission) -> list[FencePolygon]:
     """The fence: the field grown by [plan] fence_margin_m, the no-spray zones excluded."""
-    f, origin = mission.field, mission.field.origin
+    f, origin = mission.field, field_origin(mission)
     grown = f.polygon.buffer(mission.plan.fence_margin_m, join_style="mitre")
 
     def ring(poly: Polygon) -> tuple[tuple[float, float], ...]:
@@ -384,7 +394,7 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
     levels = _levels(mission)
     check, area = _SprayCheck(mission), _flyable(mission)
     flights = [_flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels) for i in range(n)]
-    origin = mission.field.origin
+    origin = field_origin(mission)
     fence = _fence(mission)
     for fl in flights:
         lat, lon, _ = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
@@ -408,8 +418,7 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
     default the team's payload): the lane rate is scaled until what the plan releases, after
     the spray gate switched it off near no-spray zones and field edges, is within 1 % of it
     (at most 6 tries; the closest is kept)."""
-    if mission.field.origin is None:
-        raise ConfigError("field.origin", None, "is required to write missions (lat/lon)")
+    field_origin(mission)
     if pattern not in PATTERNS:
         raise ConfigError("--pattern", pattern, f"must be one of {', '.join(PATTERNS)}")
     opts = options if options is not None else SimOptions(frames=0, snapshot_times=())
@@ -430,7 +439,7 @@ def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None 
             if released <= 0 or miss <= 0.01 * team:
                 break
             per *= team / released
-        plan = best[1]
+        plan = best[1] if best is not None else plan  # best is set by the first try
     predict(plan)
     return plan
 

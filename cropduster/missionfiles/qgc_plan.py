@@ -117,7 +117,8 @@ def read_plan(path: Path) -> DroneMission:
     home_v = _get(mis, "plannedHomePosition", list, path, "mission")
     if len(home_v) != 3:
         raise MissionFileError(path, "mission.plannedHomePosition", home_v, "must be [lat, lon, alt]")
-    home = tuple(_float(v, path, "mission.plannedHomePosition") for v in home_v)
+    h = [_float(v, path, "mission.plannedHomePosition") for v in home_v]
+    home = (h[0], h[1], h[2])
     _latlon(home[0], home[1], path, "mission.plannedHomePosition")
     items = []
     for i, raw in enumerate(_get(mis, "items", list, path, "mission")):
@@ -154,12 +155,12 @@ def read_plan(path: Path) -> DroneMission:
         if len(pts) < 3:
             raise MissionFileError(path, f"{where}.polygon", verts, "needs at least 3 vertices")
         fence.append(FencePolygon(tuple(pts), bool(poly.get("inclusion", True))))
-    rally = []
+    rally: list[tuple[float, float, float]] = []
     for i, pt in enumerate(tree["rallyPoints"].get("points", [])):
         if not (isinstance(pt, list) and len(pt) == 3):
             raise MissionFileError(path, f"rallyPoints.points[{i}]", pt, "must be [lat, lon, alt]")
-        r = tuple(_float(v, path, f"rallyPoints.points[{i}]") for v in pt)
+        r = [_float(v, path, f"rallyPoints.points[{i}]") for v in pt]
         _latlon(r[0], r[1], path, f"rallyPoints.points[{i}]")
-        rally.append(r)
+        rally.append((r[0], r[1], r[2]))
     return DroneMission(home=home, items=items, fence=fence, rally=rally, autopilot=autopilot,
                         cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0), source=str(path))

@@ -46,7 +46,7 @@ def read_wpl(path: Path) -> DroneMission:
     lines = path.read_text(encoding="utf-8").splitlines()
     if not lines or not lines[0].startswith("QGC WPL 110"):
         raise MissionFileError(path, "line 1", lines[0] if lines else "", "must be 'QGC WPL 110'")
-    rows = []
+    rows: list[MissionItem] = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -64,7 +64,7 @@ def read_wpl(path: Path) -> DroneMission:
             raise MissionFileError(path, f"line {n} INDEX", idx, f"expected {len(rows)}")
         if frame != M.MAV_FRAME_MISSION and not (abs(vals[4]) <= 90 and abs(vals[5]) <= 180):
             raise MissionFileError(path, f"line {n} LAT/LON", vals[4:6], "not a latitude/longitude")
-        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, tuple(vals[:4]), vals[4],
+        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, (vals[0], vals[1], vals[2], vals[3]), vals[4],
                                                           vals[5], vals[6], bool(auto))))
     if not rows:
         raise MissionFileError(path, "line 2", None, "no home row (row 0)")
