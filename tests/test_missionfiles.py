@@ -294,8 +294,8 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
 
 def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     """The plan's prediction replays the simplified, PWM-quantised flights; `cropduster
-    simulate` runs the closed loop they came from. Measured: final amount 2.71 vs 2.63 (3 %),
-    reduction 78.3 % vs 78.9 %: tolerances 8 % and 2 points."""
+    simulate` runs the closed loop they came from. Measured: final amount 2.77 vs 2.65 (4 %),
+    reduction 77.9 % vs 78.8 %: tolerances 8 % and 2 points."""
     s = _summary(cvt)
     out = tmp_path / "sim"
     assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline",  # no figures: the
@@ -311,9 +311,9 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:
     """Same pesticide (within 3 %): the CVT plan kills more pest per unit and ends lower.
-    Measured on the demo field: 0.480 vs 0.269 killed per unit, final 2.71 vs 6.46. (The lawnmower
+    Measured on the demo field: 0.480 vs 0.266 killed per unit, final 2.77 vs 6.38. (The lawnmower
     meets a requested total only to its PWM/lane quantisation and the spray gate: asked for the
-    CVT's 31.28, it sprays 30.60, 2.2 % under.)"""
+    CVT's 31.19, it sprays 31.21.)"""
     c, lm = _summary(cvt), _summary(lawnmower)
     assert lm["pesticide_total"] == pytest.approx(c["pesticide_total"], rel=0.03)
     assert c["predicted"]["killed_per_pesticide"] > 1.3 * lm["predicted"]["killed_per_pesticide"]
@@ -364,8 +364,8 @@ def _survey(path: Path, until_s: float) -> Path:
 def test_plan_from_readings(tmp_path: Path, capsys, monkeypatch) -> None:
     """A 40 s survey (the demo's control.start_s) assimilated by the estimator: its sources sit
     at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
-    brings the pest down almost as far as the plan from the known sources (measured 71.8 % vs
-    78.3 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
+    brings the pest down almost as far as the plan from the known sources (measured 71.3 % vs
+    77.9 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
     from cropduster.missionfiles.planning import predict
 
     survey = _survey(tmp_path / "survey.csv", 40.0)
