@@ -319,6 +319,31 @@ def test_progress_line_in_place_on_a_terminal_plain_otherwise() -> None:
     assert tty.getvalue() == "\ra\x1b[K\rb\x1b[K\n" and line.every_s == TTY_EVERY_S
 
 
+def test_a_log_line_ends_the_progress_line_first(capsys) -> None:
+    """On a terminal a warning printed while the progress line shows starts on a line of its
+    own; once the line is closed, log lines no longer touch it."""
+    import io
+    import logging
+
+    from cropduster.cli.logs import configure_logging
+    from cropduster.cli.progress import ProgressLine
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    configure_logging(0)
+    tty = Tty()
+    line = ProgressLine(tty)
+    line.show("t = 10 s")
+    logging.getLogger("cropduster.link.ardupilot").warning("vehicle 2: no progress")
+    line.show("t = 20 s")
+    line.close()
+    logging.getLogger("cropduster.link.ardupilot").warning("after")
+    assert tty.getvalue() == "\rt = 10 s\x1b[K\n\rt = 20 s\x1b[K\n"
+    assert capsys.readouterr().err == "vehicle 2: no progress\nafter\n"
+
+
 def test_demo_default_mission_is_the_repositorys_demo_field() -> None:
     from cropduster.cli.demo import DEMO_MISSION
 

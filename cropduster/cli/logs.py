@@ -10,10 +10,24 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Callable
 
-__all__ = ["OURS", "StderrHandler", "configure_logging"]
+__all__ = ["OURS", "StderrHandler", "configure_logging", "before_each_line"]
 
 OURS = ("cropduster", "cropduster_sim")  # the loggers -v opens up
+_BEFORE: list[Callable[[], None]] = []  # called before a log line is written (see below)
+
+
+def before_each_line(hook: Callable[[], None]) -> Callable[[], None]:
+    """Call `hook` before each log line reaches stderr (a progress line on the terminal ends
+    itself first, so the log line starts on its own); returns the function that removes it."""
+    _BEFORE.append(hook)
+
+    def remove() -> None:
+        if hook in _BEFORE:
+            _BEFORE.remove(hook)
+
+    return remove
 
 
 class StderrHandler(logging.StreamHandler):
@@ -26,6 +40,8 @@ class StderrHandler(logging.StreamHandler):
 
     def emit(self, record: logging.LogRecord) -> None:
         """Write the record to the current sys.stderr."""
+        for hook in list(_BEFORE):
+            hook()
         self.stream = sys.stderr  # not setStream: that flushes the old one, which may be closed
         super().emit(record)
 

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Callable
 from typing import TYPE_CHECKING, TextIO
+
+from cropduster.cli.logs import before_each_line
 
 if TYPE_CHECKING:
     from cropduster.cli.running import Starter
@@ -24,19 +27,22 @@ AIRBORNE_M = 0.5  # a drone armed and higher than this above home counts as airb
 
 class ProgressLine:
     """One status line: rewritten in place on a terminal (carriage return, erase to the end of
-    the line), a new line each time otherwise."""
+    the line), a new line each time otherwise. A log line printed meanwhile ends it first."""
 
     def __init__(self, stream: TextIO | None = None) -> None:
         self.stream = stream if stream is not None else sys.stdout
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.every_s = TTY_EVERY_S if self.tty else PLAIN_EVERY_S
         self._open = False  # a terminal line is showing and not yet ended
+        self._unhook: Callable[[], None] | None = None
 
     def show(self, text: str) -> None:
         """Put `text` on the line (a terminal) or below the last (anything else)."""
         if self.tty:
             self.stream.write(f"\r{text}\x1b[K")
             self._open = True
+            if self._unhook is None:
+                self._unhook = before_each_line(self.end)
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
@@ -47,6 +53,13 @@ class ProgressLine:
             self.stream.write("\n")
             self.stream.flush()
             self._open = False
+
+    def close(self) -> None:
+        """End the line and stop listening for log lines."""
+        self.end()
+        if self._unhook is not None:
+            self._unhook()
+            self._unhook = None
 
 
 def progress_text(svc: Service, prefix: str = "cropduster demo") -> str:
@@ -61,7 +74,7 @@ def progress_text(svc: Service, prefix: str = "cropduster demo") -> str:
 
 def progress_starter(line: ProgressLine) -> Starter:
     """A task (for cropduster.cli.running.fly_with) that shows progress_text on `line` at once
-    and then every `line.every_s` wall seconds, and ends the line when it is cancelled."""
+    and then every `line.every_s` wall seconds, and closes the line when it is cancelled."""
 
     async def show(svc: Service) -> None:
         try:
@@ -69,6 +82,6 @@ def progress_starter(line: ProgressLine) -> Starter:
                 line.show(progress_text(svc))
                 await asyncio.sleep(line.every_s)
         finally:
-            line.end()
+            line.close()
 
     return show
