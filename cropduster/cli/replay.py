@@ -25,7 +25,7 @@ from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 from cropduster.config import Mission
 from cropduster.errors import LinkError
-from cropduster.geo import GeoOrigin, degE7
+from cropduster.geo import GeoOrigin, degE7, enu_to_ned
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
@@ -209,9 +209,10 @@ class LockstepLink(VehicleLink):
     def _send(self, sp: Setpoint, mask: int) -> None:
         """A SET_POSITION_TARGET_GLOBAL_INT (frame 6) with type_mask `mask`."""
         lat, lon, _ = self.team.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
+        vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
         self.deliver(M.MAVLink_set_position_target_global_int_message(
             0, self.v.sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, degE7(lat), degE7(lon),
-            sp.alt_m, sp.vy_m_s, sp.vx_m_s, -sp.vz_m_s, 0, 0, 0, 0, 0))
+            sp.alt_m, vn, ve, vd, 0, 0, 0, 0, 0))
         self.sent_setpoints += 1
 
     def set_target(self, sp: Setpoint) -> None:
