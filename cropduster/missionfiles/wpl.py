@@ -64,7 +64,8 @@ def read_wpl(path: Path) -> DroneMission:
             raise MissionFileError(path, f"line {n} INDEX", idx, f"expected {len(rows)}")
         if frame != M.MAV_FRAME_MISSION and not (abs(vals[4]) <= 90 and abs(vals[5]) <= 180):
             raise MissionFileError(path, f"line {n} LAT/LON", vals[4:6], "not a latitude/longitude")
-        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, (vals[0], vals[1], vals[2], vals[3]), vals[4],
+        params = (vals[0], vals[1], vals[2], vals[3])
+        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, params, vals[4],
                                                           vals[5], vals[6], bool(auto))))
     if not rows:
         raise MissionFileError(path, "line 2", None, "no home row (row 0)")
