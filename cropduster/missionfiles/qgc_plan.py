@@ -1,4 +1,4 @@
-"""QGroundControl `.plan` JSON: writer and reader (DESIGN §4 "Mission files").
+"""QGroundControl `.plan` JSON: writer and reader (docs/autopilot-notes.md#mission-files).
 
 All three sections are always written (QGC refuses a file without any of them): `mission`
 (version 2: SimpleItems with params[7], null = NaN, AltitudeMode 1 with frame 3,
@@ -28,10 +28,12 @@ VEHICLE_MULTIROTOR = 2  # MAV_TYPE_QUADROTOR, what QGC writes for a copter
 
 
 def _num(v: float) -> float | None:
+    """A param for JSON: NaN as null (QGC's 'unspecified')."""
     return None if math.isnan(v) else float(v)
 
 
 def _item_json(seq: int, it: MissionItem) -> dict[str, Any]:
+    """One SimpleItem of a .plan mission."""
     d: dict[str, Any] = {
         "type": "SimpleItem", "autoContinue": bool(it.autocontinue), "command": int(it.command),
         "doJumpId": seq, "frame": int(it.frame),
@@ -63,11 +65,13 @@ def plan_document(m: DroneMission) -> dict[str, Any]:
 
 
 def write_plan(m: DroneMission, path: Path) -> Path:
+    """Write the .plan file of one drone mission."""
     path.write_text(json.dumps(plan_document(m), indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return path
 
 
 def _get(tree: Any, key: str, kind: type | tuple[type, ...], path: Path, where: str) -> Any:
+    """tree[key] of the expected JSON type; MissionFileError naming where otherwise."""
     if not isinstance(tree, dict) or key not in tree:
         raise MissionFileError(path, f"{where}.{key}" if where else key, None, "is required")
     v = tree[key]
@@ -78,6 +82,7 @@ def _get(tree: Any, key: str, kind: type | tuple[type, ...], path: Path, where: 
 
 
 def _float(v: Any, path: Path, where: str) -> float:
+    """A number of a .plan file (null is NaN); MissionFileError naming where otherwise."""
     if v is None:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, int | float):
@@ -86,6 +91,7 @@ def _float(v: Any, path: Path, where: str) -> float:
 
 
 def _latlon(lat: float, lon: float, path: Path, where: str) -> None:
+    """MissionFileError unless (lat, lon) is a latitude and longitude."""
     if not (abs(lat) <= 90 and abs(lon) <= 180):
         raise MissionFileError(path, where, [lat, lon], "not a latitude/longitude")
 
@@ -111,7 +117,8 @@ def read_plan(path: Path) -> DroneMission:
     home_v = _get(mis, "plannedHomePosition", list, path, "mission")
     if len(home_v) != 3:
         raise MissionFileError(path, "mission.plannedHomePosition", home_v, "must be [lat, lon, alt]")
-    home = tuple(_float(v, path, "mission.plannedHomePosition") for v in home_v)
+    h = [_float(v, path, "mission.plannedHomePosition") for v in home_v]
+    home = (h[0], h[1], h[2])
     _latlon(home[0], home[1], path, "mission.plannedHomePosition")
     items = []
     for i, raw in enumerate(_get(mis, "items", list, path, "mission")):
@@ -148,12 +155,12 @@ def read_plan(path: Path) -> DroneMission:
         if len(pts) < 3:
             raise MissionFileError(path, f"{where}.polygon", verts, "needs at least 3 vertices")
         fence.append(FencePolygon(tuple(pts), bool(poly.get("inclusion", True))))
-    rally = []
+    rally: list[tuple[float, float, float]] = []
     for i, pt in enumerate(tree["rallyPoints"].get("points", [])):
         if not (isinstance(pt, list) and len(pt) == 3):
             raise MissionFileError(path, f"rallyPoints.points[{i}]", pt, "must be [lat, lon, alt]")
-        r = tuple(_float(v, path, f"rallyPoints.points[{i}]") for v in pt)
+        r = [_float(v, path, f"rallyPoints.points[{i}]") for v in pt]
         _latlon(r[0], r[1], path, f"rallyPoints.points[{i}]")
-        rally.append(r)
+        rally.append((r[0], r[1], r[2]))
     return DroneMission(home=home, items=items, fence=fence, rally=rally, autopilot=autopilot,
                         cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0), source=str(path))

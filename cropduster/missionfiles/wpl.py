@@ -20,10 +20,12 @@ HEADER = "QGC WPL 110"
 
 
 def _g(v: float) -> str:
+    """A number as the WPL text keeps it (repr, or nan)."""
     return "nan" if math.isnan(v) else repr(float(v))
 
 
 def _row(i: int, it: MissionItem, current: int = 0) -> str:
+    """One tab-separated WPL row of 12 columns."""
     cols = [str(i), str(current), str(int(it.frame)), str(int(it.command)),
             *(_g(p) for p in it.params), f"{it.lat_deg:.8f}", f"{it.lon_deg:.8f}", _g(it.alt_m),
             "1" if it.autocontinue else "0"]
@@ -31,6 +33,7 @@ def _row(i: int, it: MissionItem, current: int = 0) -> str:
 
 
 def write_wpl(m: DroneMission, path: Path) -> Path:
+    """Write a QGC WPL 110 file: home as row 0, then the mission items."""
     home = MissionItem(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0],
                        lon_deg=m.home[1], alt_m=m.home[2])
     rows = [HEADER, _row(0, home, current=1)] + [_row(i, it) for i, it in enumerate(m.items, 1)]
@@ -43,7 +46,7 @@ def read_wpl(path: Path) -> DroneMission:
     lines = path.read_text(encoding="utf-8").splitlines()
     if not lines or not lines[0].startswith("QGC WPL 110"):
         raise MissionFileError(path, "line 1", lines[0] if lines else "", "must be 'QGC WPL 110'")
-    rows = []
+    rows: list[MissionItem] = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -61,7 +64,8 @@ def read_wpl(path: Path) -> DroneMission:
             raise MissionFileError(path, f"line {n} INDEX", idx, f"expected {len(rows)}")
         if frame != M.MAV_FRAME_MISSION and not (abs(vals[4]) <= 90 and abs(vals[5]) <= 180):
             raise MissionFileError(path, f"line {n} LAT/LON", vals[4:6], "not a latitude/longitude")
-        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, tuple(vals[:4]), vals[4],
+        params = (vals[0], vals[1], vals[2], vals[3])
+        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, params, vals[4],
                                                           vals[5], vals[6], bool(auto))))
     if not rows:
         raise MissionFileError(path, "line 2", None, "no home row (row 0)")
