@@ -4,15 +4,8 @@ Local frame: a tangent plane at the field origin, x = east, y = north, z = up, m
 MAVLink LOCAL_NED: x = north, y = east, z = down. WGS84 via ECEF (exact, not flat-earth); each
 origin's ECEF position and rotation are computed once and cached, so a conversion is plain floats.
 
-Why not a library (issue 12; bench/geo.py, tests/test_geo.py checks this code against the EPSG
-Guidance Note 7-2 topocentric example to the millimetre):
-- pyproj (PROJ) is no faster per call (topocentric pipeline ~2-4 us; this code, with the
-  origin's frame cached, ~1 us to_enu and ~4 us to_geodetic), and merely importing it made
-  the emulator-backed AUTO flight test (test_missionfiles_flight: four start-mission threads
-  against the emulator at 20x) arm 3-5x later in simulated time (10-21 s against 2.9 s; with
-  `import pyproj` alone 9.8 s). The cause is not found.
-- pymap3d is pure Python but slower where it matters: enu2geodetic (every setpoint the links
-  encode) ~220-490 us a call, geodetic2enu about this module's speed.
+Why not pyproj or pymap3d: docs/decisions/geo-frames.md (checked against the EPSG Guidance Note
+7-2 topocentric example to the millimetre in tests/test_geo.py).
 """
 
 from __future__ import annotations
