@@ -10,8 +10,9 @@ import pty
 import tty
 from pathlib import Path
 
-from cropduster.link.codec import connect
 from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+
+from cropduster.link.codec import connect
 
 SPEEDUP = 10.0
 BOOT_S = 3.0  # a short EKF boot, explicitly (the real figure is ~41 s)

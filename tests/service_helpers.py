@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import spray_drone
+from cropduster_sim.world import emulator_config_for, world_factory
 from shapely.geometry import Point, Polygon
 
 from cropduster.config import load_mission
 from cropduster.link.vehicle import LinkConfig, VehicleLink
-from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from cropduster_sim.testing import spray_drone
-from cropduster_sim.world import emulator_config_for, world_factory
 from tests.link_helpers import read_tlog
 
 SPEEDUP = 25.0
@@ -372,7 +372,8 @@ class GcsListener:
 async def pumping_service(mission, links, out: Path, rate: float, at_end: str = "land"):
     """A Service over `links` (test doubles, one per drone), connected, every drone ready and
     its pump task running at `rate` -> (service, pump tasks)."""
-    from cropduster.service.core import Service, ServiceConfig
+    from cropduster.service.lifecycle import Service
+    from cropduster.service.options import ServiceConfig
 
     svc = Service(ServiceConfig(mission=mission, vehicles=tuple("abcd"[:len(links)]), out=out,
                                 at_end=at_end), links=links)

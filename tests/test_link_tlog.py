@@ -98,9 +98,10 @@ def test_signing_key_from_a_file_hex_or_raw(tmp_path):
 def test_garbage_and_impossible_telemetry_leave_the_link_state_intact(tmp_path):
     """Bytes straight into the link's receive path: garbage, a bad CRC and an impossible latitude
     are counted and skipped; the good frames around them are used and logged."""
+    from cropduster_sim.emulator import DEFAULT_HOME
+
     from cropduster.link.ardupilot import ArduPilotLink
     from cropduster.link.vehicle import LinkConfig
-    from cropduster_sim.emulator import DEFAULT_HOME
 
     link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:1", origin=DEFAULT_HOME,
                                     tlog=tmp_path / "vehicle-{sysid}.tlog"))

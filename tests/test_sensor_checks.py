@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from cropduster.config import ConfigError, load_mission
-from cropduster.estimator.filter import Estimator
 from cropduster.estimator.evaluation import square_mission as case
+from cropduster.estimator.filter import Estimator
 from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator, encode
-from cropduster.service.core import Service, ServiceConfig
+from cropduster.service.lifecycle import Service
+from cropduster.service.options import ServiceConfig
 from tests.service_helpers import readings_rows, write_mission
 
 # field: 100 m x 50 m (scale 100: 1 x 0.5 model units); period 2 s, so max age 20 s, tolerance 2 s

@@ -192,8 +192,9 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     """`fly --autopilot px4` (the mavsdk backend through its relay) on the emulator's PX4 flavour,
     with a pymavlink peer on --gcs-out and run.at_end = "land": it flies and sprays where it may,
     the peer sees every drone's HEARTBEAT and positions, and each lands (pump off first)."""
-    from cropduster.link.codec import mavlink as M
     from cropduster_sim.px4 import PX4_AUTO, PX4_LAND
+
+    from cropduster.link.codec import mavlink as M
     from tests.service_helpers import GcsListener
 
     mp = write_mission(tmp_path, t_end=120.0, at_end="land")

@@ -9,7 +9,9 @@ import asyncio
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.service.core import GATE_LOOKAHEAD_S, Service, ServiceConfig
+from cropduster.service.lifecycle import Service
+from cropduster.service.options import ServiceConfig
+from cropduster.service.watchdog import GATE_LOOKAHEAD_S
 from tests.service_helpers import FakeLink, write_mission
 
 FOOTPRINT_M = 8.0  # the test mission's vehicles.footprint_radius_m (fence margin 3 m)
@@ -48,18 +50,20 @@ def test_the_watchdog_cuts_the_pump_where_the_gate_forbids_it(tmp_path, where, r
         if len(where) > 4:
             d.payload = where[4]
         loop = asyncio.get_running_loop()
-        tasks = [loop.create_task(d.pump()), loop.create_task(d.watchdog(0.01, svc.spray_gate))]
+        stop = asyncio.Event()
+        tasks = [loop.create_task(d.pump()), loop.create_task(svc.watchdog.watch([d], 0.01, stop))]
         d.ready = True
         d.set_rate(0.5)
         await asyncio.sleep(0.1)  # ten watchdog periods
-        for t in tasks:
-            t.cancel()
+        stop.set()
+        await d.stop_pump(1.0)
+        await asyncio.wait(tasks)
         svc.run.close()
         return svc
 
     svc = asyncio.run(main())
     d = svc.drones[0]
-    assert svc.spray_gate(d) == rule
+    assert svc.watchdog.gate_reason(d) == rule
     assert links[0].sent[0] == 0.5
     if rule:
         assert links[0].sent[-1] == 0.0, links[0].sent

@@ -13,9 +13,10 @@ import sys
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.sensors.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
 from cropduster.sensors import Reading, encode
-from cropduster.service.core import Service, ServiceConfig
+from cropduster.sensors.ingest import Malformed, ReadingQueue, open_sensors, parse_sensors, read_csv_readings
+from cropduster.service.lifecycle import Service
+from cropduster.service.options import ServiceConfig
 from tests.service_helpers import FakeLink, pumping_service, readings_rows, write_mission
 
 
@@ -104,7 +105,7 @@ def test_tcp_line_stream_and_csv_reader(tmp_path):
             if q.received == 3:
                 break
             await asyncio.sleep(0.02)
-        close()
+        await close()
         server.close()
         return q.drain()
 
@@ -138,7 +139,7 @@ def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported(
             if sum(isinstance(x, Reading) for x in items) == 3:
                 break
             await asyncio.sleep(0.02)
-        close()
+        await close()
         server.close()
         return items
 
@@ -164,7 +165,7 @@ def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_pat
         honest += [(r.t, t) for r in svc.ingest(t)]
         if k % 3 == 2:
             svc.queue.put_data(encode(Reading(99, o + t + 100.0, 60.0, 40.0, 0.5)))
-            assert svc.ingest(t) == []
+            assert len(svc.ingest(t)) == 0
     svc.run.close()
     assert len(honest) == 40 and all(got == want for got, want in honest), honest[-3:]
     rows = readings_rows(tmp_path / "run")
@@ -184,7 +185,9 @@ class _SwallowingLink(FakeLink):
         self.state.spray_rate = rate
 
 
-def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path):
+@pytest.mark.parametrize("cancel_pumps", [False, True])
+def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path,
+                                                                                   cancel_pumps):
     mission = load_mission(write_mission(tmp_path))
     links = [_SwallowingLink(k + 1) for k in range(4)]
 
@@ -193,9 +196,12 @@ def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallow
         await asyncio.sleep(0.01)  # 0.12 in flight
         for d in svc.drones:
             d.set_rate(0.09)  # the last tick's rate, wanted next
-        for p in pumps:  # what fly() does at the stop
-            p.cancel()
-        await svc.finish()
+        if cancel_pumps:  # a caller that cancels the pump tasks before the stop
+            for p in pumps:
+                p.cancel()
+        await svc.finish()  # fly()'s stop: the pump tasks return by themselves
+        await asyncio.wait(pumps)
+        assert all(p.done() for p in pumps)
         await asyncio.sleep(0.2)  # a pump task that lived on would have sent 0.09 by now
         svc.run.close()
 

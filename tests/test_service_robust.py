@@ -16,17 +16,19 @@ import time
 
 import numpy as np
 import pytest
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Gcs, spray_drone
+from cropduster_sim.world import emulator_config_for, world_factory
 
 from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.errors import LinkError
-from cropduster.sensors.ingest import SensorSpec, open_sensors
-from cropduster.service.rundir import READING_COLUMNS
 from cropduster.sensors import Reading, encode
-from cropduster.service.core import MissionClock, Service, ServiceConfig
-from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from cropduster_sim.testing import Gcs, spray_drone
-from cropduster_sim.world import emulator_config_for, world_factory
+from cropduster.sensors.ingest import SensorSpec, open_sensors
+from cropduster.service.clocks import MissionClock
+from cropduster.service.lifecycle import Service
+from cropduster.service.options import ServiceConfig
+from cropduster.service.rundir import READING_COLUMNS
 from tests.link_helpers import emulator_tlog
 from tests.service_helpers import (
     BOOT_S,
@@ -97,7 +99,7 @@ def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_
         try:
             await svc.run_loop()
         finally:
-            close()
+            await close()
             net.thread.join(5)
             await svc.finish()
             svc.run.summary(svc.summary())
@@ -111,7 +113,7 @@ def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_
     assert len(rows) == net.sent
     reasons = {r["reason"] for r in rows if r["status"] == "rejected"}
     assert reasons == set(), reasons  # none stale, none anything else
-    assert sum(fed) + len(svc._pending) == net.sent  # all reach the estimator (or wait for it)
+    assert sum(fed) + svc.feed.held == net.sent  # all reach the estimator (or wait for it)
     assert sum(fed) >= 19 * len(positions)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert s["readings_missed"] == 0 and s["readings"] == {"accepted": net.sent}

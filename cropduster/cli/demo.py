@@ -235,7 +235,8 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
 def run(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import SensorSpec
-    from cropduster.service.core import ServiceConfig, fly
+    from cropduster.service.lifecycle import fly
+    from cropduster.service.options import ServiceConfig
 
     mission = load_mission(args.mission)
     out: Path = args.out

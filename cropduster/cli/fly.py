@@ -97,7 +97,8 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
 def run_fly(args: argparse.Namespace) -> int:
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import parse_sensors
-    from cropduster.service.core import ServiceConfig, fly
+    from cropduster.service.lifecycle import fly
+    from cropduster.service.options import ServiceConfig
 
     mission = load_mission(args.mission, overrides=args.overrides)
     cfg = ServiceConfig(

@@ -216,7 +216,8 @@ async def replay(mission: Mission, readings: Path, out: Path,
                  speedup: float | None = None) -> object:
     """Run the service over the recorded readings (see the module doc); returns the Service."""
     from cropduster.sensors.ingest import read_csv_readings
-    from cropduster.service.core import Service, ServiceConfig
+    from cropduster.service.lifecycle import Service
+    from cropduster.service.options import ServiceConfig
 
     rows = list(read_csv_readings(readings))
     team = LockstepTeam(mission)

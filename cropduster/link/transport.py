@@ -5,18 +5,25 @@ them: ``tcp:HOST:PORT``, ``udpin:HOST:PORT`` (listen; reply to the last sender),
 
 A transport moves bytes only: framing, signing and logging are the link's job. Incoming data goes
 to the ``on_bytes`` callback (called in the event loop); ``send`` never blocks the loop for long.
+``resolve_connection`` is the check before anything connects: the string parses and its host
+resolves.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
+import re
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from cropduster.errors import LinkError
 
 DEFAULT_BAUD = 57600
+# a DNS host name: dot-separated labels of letters, digits, '-' and '_' (no '/', no scheme)
+_HOST_NAME = re.compile(r"[A-Za-z0-9_]([A-Za-z0-9_-]{0,62})(\.[A-Za-z0-9_]([A-Za-z0-9_-]{0,62}))*\.?")
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,7 @@ class Endpoint:
     baud: int = DEFAULT_BAUD
 
     def __str__(self) -> str:
+        """The endpoint as a connection string."""
         if self.kind == "serial":
             return f"{self.device},{self.baud}"
         return f"{self.kind}:{self.host}:{self.port}"
@@ -49,6 +57,7 @@ def parse_connection(text: str) -> Endpoint:
             raise ValueError(f"connection {text!r}: port {port_s!r} is not an integer") from None
         if not 0 <= port <= 65535:
             raise ValueError(f"connection {text!r}: port {port} outside 0..65535")
+        _check_host(text, kind, host)
         return Endpoint("udpin" if kind == "udp" else kind, host=host, port=port)
     if s.startswith("/") or s.upper().startswith("COM"):
         device, _, baud_s = s.partition(",")
@@ -67,6 +76,31 @@ def parse_connection(text: str) -> Endpoint:
     )
 
 
+def _check_host(text: str, kind: str, host: str) -> None:
+    """A ValueError naming ``host`` unless it is an IP address or a host name."""
+    with contextlib.suppress(ValueError):
+        ipaddress.ip_address(host)
+        return
+    if len(host) <= 253 and _HOST_NAME.fullmatch(host):
+        return
+    hint = f" (write {kind}:HOST:PORT, without '//')" if host.startswith("/") else ""
+    raise ValueError(f"connection {text!r}: host {host!r} is not an IP address or a host name{hint}")
+
+
+def resolve_connection(text: str) -> Endpoint:
+    """``parse_connection``, and the host of a network endpoint resolved (a blocking lookup:
+    call it before connecting); a ValueError names the string and what is wrong with it."""
+    ep = parse_connection(text)
+    if ep.kind == "serial":
+        return ep
+    try:
+        socket.getaddrinfo(ep.host, ep.port)
+    except (OSError, UnicodeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"connection {text!r}: host {ep.host!r} does not resolve ({why})") from None
+    return ep
+
+
 class Transport:
     """Base: ``open()``, ``send(bytes)``, ``close()``; received bytes go to ``on_bytes``."""
 
@@ -78,12 +112,15 @@ class Transport:
         self.unsent = 0  # frames dropped because there was nowhere (yet) to send them
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         raise NotImplementedError
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         raise NotImplementedError
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
 
 
@@ -134,6 +171,8 @@ class TcpTransport(Transport):
 
 
 class _Datagrams(asyncio.DatagramProtocol):
+    """Received datagrams to the owning UdpTransport (udpin: the sender becomes the peer)."""
+
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
@@ -231,6 +270,7 @@ class SerialTransport(Transport):
 
 
 def make_transport(endpoint: Endpoint, on_bytes: Callable[[bytes], None]) -> Transport:
+    """The transport of ``endpoint``'s kind, its received bytes going to ``on_bytes``."""
     cls = {"tcp": TcpTransport, "udpin": UdpTransport, "udpout": UdpTransport,
            "serial": SerialTransport}[endpoint.kind]
     return cls(endpoint, on_bytes)

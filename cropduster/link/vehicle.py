@@ -4,6 +4,8 @@ Positions at this interface are local ENU metres of the field (x east, y north, 
 relative to home) and velocities m/s; conversion to and from WGS84 / NED happens only through
 ``cropduster.geo``. Durations in a ``LinkConfig`` are *vehicle* seconds: with a simulated
 vehicle running ``speedup`` times faster than the wall, each becomes ``s / speedup`` wall seconds.
+Pump fractions are quantised here, once (``spray_level``): the level a link sends and
+acknowledges is the one the planner compares against.
 
 Backends: ``ardupilot.ArduPilotLink`` (pymavlink-level MAVLink, GUIDED) and ``px4.Px4Link``
 (MAVSDK, OFFBOARD); ``connect.open_vehicle`` picks one from the vehicle's HEARTBEAT autopilot field.
@@ -21,16 +23,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cropduster.choices import AtEnd, Autopilot, LinkLossAction, PumpMethod, values
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin
 
 log = logging.getLogger(__name__)
 
-AUTOPILOTS = ("auto", "ardupilot", "px4")
-AT_END = ("rtl", "land")
+RATE_STEP = 0.01  # pump fractions are sent in steps of 1 % (PWM resolution is ~0.1 %)
+FrameListener = Callable[[bytes], None]
 
 
 def _finite(name: str, v: float) -> float:
+    """``v`` as a float, or a ValueError naming ``name`` when it is not a finite number."""
     if not isinstance(v, int | float) or not math.isfinite(v):
         raise ValueError(f"{name} = {v!r}: must be a finite number")
     return float(v)
@@ -43,25 +47,36 @@ def check_spray_rate(rate: float) -> float:
     return float(rate)
 
 
+def spray_level(fraction: float) -> float:
+    """The pump level a link sends for a wanted ``fraction``: clipped to [0, 1] in steps of
+    RATE_STEP, so a wanted rate that moves by less than a step sends no new command."""
+    return float(min(max(round(fraction / RATE_STEP) * RATE_STEP, 0.0), 1.0))
+
+
 def check_altitude(alt_m: float) -> float:
+    """A positive finite altitude (m), or a ValueError naming the value."""
     if not (isinstance(alt_m, int | float) and math.isfinite(alt_m) and alt_m > 0):
         raise ValueError(f"alt_m = {alt_m!r}: must be a positive altitude")
     return float(alt_m)
 
 
-def check_at_end(at_end: str) -> str:
-    if at_end not in AT_END:
-        raise ValueError(f"at_end = {at_end!r}: must be one of {AT_END}")
-    return at_end
+def check_at_end(at_end: str) -> AtEnd:
+    """``run.at_end`` as its choice, or a ValueError naming the value."""
+    if at_end not in values(AtEnd):
+        raise ValueError(f"at_end = {at_end!r}: must be one of {values(AtEnd)}")
+    return AtEnd(at_end)
 
 
 def check_setpoint(sp: object) -> Setpoint:
+    """``sp`` itself when it is a Setpoint, else a TypeError naming it."""
     if not isinstance(sp, Setpoint):
         raise TypeError(f"setpoint = {sp!r}: must be a Setpoint")
     return sp
 
 
-LINK_LOSS_ACTIONS = {"land": 5, "brake": 7, "rtl": 1, "off": None}  # -> FS_GCS_ENABLE
+# vehicles.link_loss_action -> ArduPilot's FS_GCS_ENABLE (None: the failsafe left off)
+LINK_LOSS_ACTIONS: dict[LinkLossAction, int | None] = {
+    LinkLossAction.LAND: 5, LinkLossAction.BRAKE: 7, LinkLossAction.RTL: 1, LinkLossAction.OFF: None}
 
 
 @dataclass(frozen=True)
@@ -70,7 +85,7 @@ class LinkConfig:
 
     connection: str
     origin: GeoOrigin | None = None  # field origin; None: the vehicle's home becomes the origin
-    autopilot: str = "auto"  # auto (from HEARTBEAT), ardupilot, px4
+    autopilot: Autopilot = Autopilot.AUTO  # auto (from HEARTBEAT), ardupilot, px4
     system_id: int = 255  # ours: must match the vehicle's SYSID_MYGCS for its GCS failsafe
     component_id: int = 190  # MAV_COMP_ID_MISSIONPLANNER
     target_system: int | None = None  # None: the first autopilot heard
@@ -81,9 +96,11 @@ class LinkConfig:
     setpoint_hz: float = 4.0  # position+velocity setpoint rate (see bench/setpoint_rate.py)
     pump_servo: int = 9  # ArduPilot output driven by DO_SET_SERVO (vehicles.pump_servo)
     pump_actuator: int = 1  # PX4 DO_SET_ACTUATOR index
-    spray_method: str = "servo"  # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER,
-    # the rate as SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0: AC_Sprayer, stops when slow)
-    link_loss_action: str = "off"  # ArduPilot GCS failsafe set by prepare(): land, brake, rtl
+    # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER, the rate as SPRAY_PUMP_MIN %
+    # with SPRAY_PUMP_RATE 0: AC_Sprayer, stops when slow)
+    spray_method: PumpMethod = PumpMethod.SERVO
+    # the ArduPilot GCS failsafe prepare() sets: land, brake, rtl (off: left as it is)
+    link_loss_action: LinkLossAction = LinkLossAction.OFF
     gcs_failsafe_timeout_s: float = 5.0  # its FS_GCS_TIMEOUT (vehicle seconds)
     connect_timeout_s: float = 30.0
     ekf_timeout_s: float = 120.0  # SITL needs ~41 s after the first client connects
@@ -101,13 +118,17 @@ class LinkConfig:
     # name is replaced by the vehicle's system id once known, e.g. run/vehicle-{sysid}.tlog
 
     def __post_init__(self) -> None:
-        if self.autopilot not in AUTOPILOTS:
-            raise ValueError(f"autopilot = {self.autopilot!r}: must be one of {AUTOPILOTS}")
-        if self.spray_method not in ("servo", "sprayer"):
+        if self.autopilot not in values(Autopilot):
+            raise ValueError(f"autopilot = {self.autopilot!r}: must be one of {values(Autopilot)}")
+        if self.spray_method not in values(PumpMethod):
             raise ValueError(f"spray_method = {self.spray_method!r}: must be 'servo' or 'sprayer'")
-        if self.link_loss_action not in LINK_LOSS_ACTIONS:
+        if self.link_loss_action not in values(LinkLossAction):
             raise ValueError(f"link_loss_action = {self.link_loss_action!r}: must be one of "
-                             f"{tuple(LINK_LOSS_ACTIONS)}")
+                             f"{values(LinkLossAction)}")
+        # the strings of a mission or a CLI flag become their choices
+        object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
+        object.__setattr__(self, "spray_method", PumpMethod(self.spray_method))
+        object.__setattr__(self, "link_loss_action", LinkLossAction(self.link_loss_action))
         for name in ("system_id", "component_id"):
             v = getattr(self, name)
             if not (isinstance(v, int) and 1 <= v <= 255):
@@ -148,6 +169,7 @@ class Setpoint:
 
     @property
     def position(self) -> tuple[float, float, float]:
+        """(x_m, y_m, alt_m)."""
         return self.x_m, self.y_m, self.alt_m
 
 
@@ -177,6 +199,7 @@ class VehicleState:
 
     @property
     def position(self) -> tuple[float, float, float] | None:
+        """(x_m, y_m, alt_m), None until all three were reported."""
         if self.x_m is None or self.y_m is None or self.alt_m is None:
             return None
         return self.x_m, self.y_m, self.alt_m
@@ -185,7 +208,11 @@ class VehicleState:
 class VehicleLink(abc.ABC):
     """One vehicle over one link. Call in order: ``connect``, ``prepare``, ``arm_and_takeoff``,
     then ``set_target``/``set_spray`` as often as the controller likes, ``hold`` to stop
-    streaming, and ``finish`` (pump off, RTL or LAND); ``close`` always."""
+    streaming, and ``finish`` (pump off, RTL or LAND); ``close`` always.
+
+    ``frame_listeners`` is the link's raw-frame hook (as MAVProxy's ``mavlink_packet`` for its
+    modules): each callable gets every valid frame from the vehicle, as received bytes. A
+    backend without raw frames leaves it unfed."""
 
     def __init__(self, cfg: LinkConfig) -> None:
         self.cfg = cfg
@@ -195,15 +222,23 @@ class VehicleLink(abc.ABC):
         self.flying = False  # the climb is under way: setpoints may be sent
         self.streaming = False  # the latest target is streamed at the setpoint rate
         self.target: Setpoint | None = None
+        self.frame_listeners: list[FrameListener] = []
 
     def event(self, what: str) -> None:
+        """Note ``what`` happened now (the run log's events), and log it at INFO."""
         self.events.append((time.monotonic(), what))
+        log.info("vehicle %s: %s", self.state.system_id, what)
+
+    def spray_level(self, fraction: float) -> float:
+        """The pump level this link sends for ``fraction`` (module ``spray_level``)."""
+        return spray_level(fraction)
 
     def spawn(self, coro) -> None:
         """Run ``coro`` as one of the link's background tasks."""
         self._tasks.append(asyncio.get_running_loop().create_task(coro))
 
     async def stop_tasks(self) -> None:
+        """Cancel the background tasks and wait for each to end."""
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:
@@ -219,6 +254,7 @@ class VehicleLink(abc.ABC):
 
     @property
     def link_ok(self) -> bool:
+        """Telemetry heard within ``link_timeout_s`` vehicle seconds."""
         return self.link_age_s() <= self.cfg.link_timeout_s
 
     def recent_texts(self, n: int = 5) -> str:
@@ -269,10 +305,10 @@ class VehicleLink(abc.ABC):
     async def set_spray(self, rate: float) -> None:
         """Pump rate 0..1 (0 = off); returns once the vehicle acknowledged it."""
 
-    async def finish(self, at_end: str = "rtl") -> None:
+    async def finish(self, at_end: str = AtEnd.RTL) -> None:
         """Pump off first (a refusal is logged, not raised: the vehicle must still come home),
         then RTL or LAND (``run.at_end``)."""
-        check_at_end(at_end)
+        at_end = check_at_end(at_end)
         self.streaming = False
         try:
             await self.set_spray(0.0)  # before RTL/LAND: ArduPilot's sprayer would keep going

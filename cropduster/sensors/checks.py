@@ -28,6 +28,13 @@ reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now
 So a Unix-time gateway and a simulated-seconds gateway give the same mission times, hence the same
 estimate. Gateways are assumed to keep a steady clock (drift well below the tolerance over a
 mission).
+
+Gaps (``count_gaps``): a sensor heard at t after t' > 1.5 sensor periods earlier (every
+finite reading counts as heard, accepted or not) missed round((t - t') / period) - 1 samples,
+lost before they reached us; the total is ``missed``.
+
+A batch's accepted readings leave as arrays (`Checked.on_mission_clock`: a ReadingBatch at
+their mission times), the one form they keep on their way to the estimate.
 """
 
 from __future__ import annotations
@@ -83,6 +90,12 @@ class Checked:
     def __len__(self) -> int:
         return len(self.values)
 
+    def on_mission_clock(self) -> ReadingBatch:
+        """The accepted readings at their mission times, as arrays (no Reading is built)."""
+        ids = tuple(a.sensor if type(a) is Reading else a for a in self._ids)
+        t = np.asarray(self.t_mission_s, dtype=float)
+        return ReadingBatch(float(t.max()) if len(t) else 0.0, ids, self.positions_m, self.values, t)
+
 
 class ReadingValidator:
     """Stateful validator of one sensor network's readings against one mission (see module doc).
@@ -92,7 +105,7 @@ class ReadingValidator:
     whatever its size, plus a Python step per rejected reading (and, only when one sensor
     appears twice in a batch, per reading: its readings are then taken in order)."""
 
-    def __init__(self, mission: Mission) -> None:
+    def __init__(self, mission: Mission, *, count_gaps: bool = False) -> None:
         s = mission.sensors
         self.noise_std = float(s.noise_std)
         self.max_age_s = float(s.max_age_s)
@@ -108,6 +121,10 @@ class ReadingValidator:
         self._last = np.zeros(0)  # per slot: t of its last accepted reading (NaN: none yet)
         self._last_layout: tuple[bytes, np.ndarray] | None = None  # positions -> inside, last batch
         self._last_ids: tuple[tuple, np.ndarray, bool] | None = None  # a batch's ids -> slots, unique
+        self.period_s = float(s.period_s)
+        self.count_gaps = count_gaps
+        self.missed = 0  # samples that never arrived (module doc: gaps), when counting them
+        self._heard: dict[object, float] = {}  # sensor id -> its latest t heard (count_gaps)
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
@@ -116,7 +133,7 @@ class ReadingValidator:
         if batch:
             items: list = list(readings.sensors)
             n = len(items)
-            t = np.full(n, readings.t)
+            t = np.array(readings.t_each(), dtype=float)
             xy = np.array(readings.positions_m, dtype=float).reshape(-1, 2)
             value = np.array(readings.values, dtype=float)
             finite = np.isfinite(xy).all(axis=1) & np.isfinite(value)
@@ -133,6 +150,8 @@ class ReadingValidator:
             sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
             slots = self._slots([s for s in sensors if s is not None], finite)
             unique = len(np.unique(slots[finite])) == int(finite.sum())
+        if self.count_gaps:
+            self._gaps(sensors, t, finite)
         if finite.all():
             inside = self._inside(xy)
         else:
@@ -197,6 +216,17 @@ class ReadingValidator:
         return out
 
     # ------------------------------------------------------------------ helpers
+    def _gaps(self, sensors: Sequence[object], t: np.ndarray, heard: np.ndarray) -> None:
+        """Count the samples missed before each reading heard (module doc), in batch order."""
+        period, last_heard = self.period_s, self._heard
+        for k in np.flatnonzero(heard).tolist():
+            s, tk = sensors[k], float(t[k])
+            last = last_heard.get(s)
+            if last is None or tk > last:
+                if last is not None and tk - last > 1.5 * period:
+                    self.missed += int(round((tk - last) / period)) - 1
+                last_heard[s] = tk
+
     def _batch_slots(self, ids: tuple) -> tuple[np.ndarray, bool]:
         """A ReadingBatch's sensor ids -> slots, and whether each id appears once (a network
         sends the same ids every period: kept from the last batch)."""

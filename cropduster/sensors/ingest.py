@@ -6,16 +6,17 @@ it (`overflow`), and hands it to `on_overflow` so the run log still records it: 
 dropped silently. Each item keeps its own arrival time (the queue's clock, read when its datagram
 or line arrived), so a backlog drained late is not late input. Validation against the mission
 (ReadingValidator) is the service's, at its tick.
-A TCP gateway that drops the connection is reconnected, and each drop is said on stderr.
+A TCP gateway that drops the connection is reconnected, and each drop is logged as a warning.
 """
 
 from __future__ import annotations
 
 import asyncio
 import csv
+import logging
 import math
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,9 @@ from cropduster.sensors import Reading, ReadingError, decode
 
 __all__ = ["Malformed", "ReadingQueue", "SensorSpec", "parse_sensors", "open_sensors",
            "read_csv_readings"]
+
+log = logging.getLogger(__name__)
+Closer = Callable[[], Awaitable[None]]
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,7 @@ class ReadingQueue:
         self._q: deque[tuple[float | None, Item]] = deque()
 
     def put(self, item: Item) -> None:
+        """Queue ``item`` stamped with its arrival, or refuse it (counted) when full."""
         self.received += 1
         if len(self._q) >= self.maxsize:
             self.overflow += 1
@@ -60,6 +65,7 @@ class ReadingQueue:
         self._q.append((self.clock() if self.clock is not None else None, item))
 
     def put_data(self, data: bytes | str) -> None:
+        """Queue one datagram or line: its Reading, or a Malformed naming why it is not one."""
         try:
             self.put(decode(data))
         except ReadingError as exc:
@@ -67,6 +73,7 @@ class ReadingQueue:
             self.put(Malformed(text[:200], str(exc)))
 
     def drain(self) -> list[Item]:
+        """Every queued item, oldest first; the queue is empty after."""
         return [item for _, item in self.drain_timed()]
 
     def drain_timed(self) -> list[tuple[float | None, Item]]:
@@ -82,6 +89,8 @@ class ReadingQueue:
 
 @dataclass(frozen=True)
 class SensorSpec:
+    """Where the readings come from (``--sensors``)."""
+
     kind: str  # udp, tcp, file
     host: str = ""
     port: int = 0
@@ -101,6 +110,8 @@ def parse_sensors(text: str) -> SensorSpec:
 
 
 class _Udp(asyncio.DatagramProtocol):
+    """Each datagram into the queue."""
+
     def __init__(self, queue: ReadingQueue) -> None:
         self.queue = queue
 
@@ -108,9 +119,9 @@ class _Udp(asyncio.DatagramProtocol):
         self.queue.put_data(data)
 
 
-async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]:
-    """Start feeding `queue` from a UDP or TCP source; returns a closer. ConfigError if the
-    socket cannot be opened (port taken, nobody listening)."""
+async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
+    """Start feeding `queue` from a UDP or TCP source; returns its async closer. ConfigError if
+    the socket cannot be opened (port taken, nobody listening)."""
     loop = asyncio.get_running_loop()
     if spec.kind == "udp":
         try:
@@ -123,7 +134,11 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], No
         import socket
 
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts of ~300 datagrams
-        return tr.close
+
+        async def close_udp() -> None:
+            tr.close()
+
+        return close_udp
     if spec.kind == "tcp":
         return await _open_tcp(spec, queue)
     raise ConfigError("--sensors", spec.kind, "a file is replayed, not listened to")
@@ -133,12 +148,10 @@ TCP_LINE_LIMIT = 1 << 16  # bytes: the decoder refuses a reading this long anywa
 TCP_RETRY_S = (0.2, 5.0)  # wall seconds between reconnection attempts: first, at most
 
 
-async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]:
+async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Closer:
     """A TCP line stream: the first connection must succeed (ConfigError otherwise); a gateway
-    that drops the connection later is reconnected (backing off to TCP_RETRY_S[1]), each drop said
-    on stderr; an overlong line becomes a Malformed item and the stream goes on."""
-    import sys
-
+    that drops the connection later is reconnected (backing off to TCP_RETRY_S[1]), each drop
+    logged as a warning; an overlong line becomes a Malformed item and the stream goes on."""
     where = f"tcp:{spec.host}:{spec.port}"
     try:
         conn = await asyncio.open_connection(spec.host, spec.port, limit=TCP_LINE_LIMIT)
@@ -147,9 +160,10 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]
     writers: list[asyncio.StreamWriter] = []
 
     def say(what: str) -> None:
-        print(f"cropduster fly: sensors {where}: {what}", file=sys.stderr, flush=True)
+        log.warning("cropduster fly: sensors %s: %s", where, what)
 
-    async def lines(conn) -> None:
+    async def lines(conn: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None) -> None:
+        """Read the stream, reconnecting after each drop, until cancelled."""
         wait = TCP_RETRY_S[0]
         while True:
             if conn is not None:
@@ -178,8 +192,9 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]
 
     task = asyncio.get_running_loop().create_task(lines(conn))
 
-    def close() -> None:
+    async def close() -> None:
         task.cancel()
+        await asyncio.wait([task])
         for w in writers:
             w.close()
 
@@ -187,6 +202,7 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Callable[[], None]
 
 
 def _num(v: str) -> float | str:
+    """A CSV cell as a number when it is one, else the text (the Reading says what is wrong)."""
     try:
         return float(v)
     except ValueError:

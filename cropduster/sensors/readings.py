@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,14 +168,16 @@ def decode(data: bytes | bytearray | memoryview | str) -> Reading:
 
 @dataclass(frozen=True, eq=False)
 class ReadingBatch:
-    """Readings taken together at one time ``t`` (a sensor network's sample), as arrays: the fast
-    path between a simulated world and the controller. Iterating yields :class:`Reading` objects,
-    so a batch is a sequence of readings wherever one is expected."""
+    """Readings as arrays: the fast path between a simulated world or the service's validation
+    and the controller. A sensor network's sample is taken together at one time ``t``; readings
+    taken at their own times carry them in ``times`` (``t`` is then the latest). Iterating yields
+    :class:`Reading` objects, so a batch is a sequence of readings wherever one is expected."""
 
     t: float
     sensors: tuple[int | str, ...]
     positions_m: np.ndarray
     values: np.ndarray
+    times: np.ndarray | None = None  # per reading (s), when they were not taken together
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t", _number("t", self.t))
@@ -184,7 +186,14 @@ class ReadingBatch:
         if not (len(pos) == len(val) == len(self.sensors)):
             raise ReadingError("value", len(val), f"needs {len(self.sensors)} values and "
                                "positions (one per sensor)")
-        for arr in (pos, val):
+        arrays = [pos, val]
+        if self.times is not None:
+            times = np.asarray(self.times, dtype=float).reshape(-1)
+            if len(times) != len(val):
+                raise ReadingError("t", len(times), f"needs {len(val)} times (one per reading)")
+            object.__setattr__(self, "times", times)
+            arrays.append(times)
+        for arr in arrays:
             arr.flags.writeable = False
         object.__setattr__(self, "sensors", tuple(self.sensors))
         object.__setattr__(self, "positions_m", pos)
@@ -193,12 +202,30 @@ class ReadingBatch:
     def __len__(self) -> int:
         return len(self.sensors)
 
-    def __iter__(self):
-        for s, (x, y), v in zip(self.sensors, self.positions_m.tolist(), self.values.tolist(),
-                                strict=True):
-            yield Reading(s, self.t, x, y, v)
+    def t_each(self) -> np.ndarray:
+        """Each reading's time (s): ``times``, or ``t`` for every reading."""
+        return np.full(len(self.sensors), self.t) if self.times is None else self.times
+
+    def __iter__(self) -> Iterator[Reading]:
+        for s, t, (x, y), v in zip(self.sensors, self.t_each().tolist(), self.positions_m.tolist(),
+                                   self.values.tolist(), strict=True):
+            yield Reading(s, t, x, y, v)
 
     def encode(self) -> list[bytes]:
-        """One datagram per reading (see :func:`encode_many`)."""
+        """One datagram per reading (see :func:`encode_many`; each by :func:`encode` when the
+        readings have times of their own)."""
+        if self.times is not None:
+            return [encode(r) for r in self]
         return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1],
                            self.values)
+
+    @staticmethod
+    def joined(batches: Sequence[ReadingBatch]) -> ReadingBatch:
+        """One batch of the readings of ``batches``, in order, each at its own time."""
+        if len(batches) == 1:
+            return batches[0]
+        times = np.concatenate([b.t_each() for b in batches])
+        return ReadingBatch(float(times.max()) if len(times) else 0.0,
+                            tuple(s for b in batches for s in b.sensors),
+                            np.concatenate([b.positions_m for b in batches]),
+                            np.concatenate([b.values for b in batches]), times)

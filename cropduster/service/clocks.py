@@ -1,6 +1,9 @@
-"""A vehicle's own clock against ours: the rate at which its telemetry's ``time_boot_ms`` advances
-per wall second is the speed it runs at (1 for hardware, SITL's or the emulator's --speedup), so a
-``cropduster fly --speedup`` the vehicles do not run at is caught from their frames.
+"""The clocks of a flight: the mission clock (`MissionClock`) and each vehicle's own.
+
+A vehicle's own clock against ours (`ClockCheck`): the rate at which its telemetry's
+``time_boot_ms`` advances per wall second is the speed it runs at (1 for hardware, SITL's or the
+emulator's --speedup), so a ``cropduster fly --speedup`` the vehicles do not run at is caught
+from their frames.
 
 Frames are read as raw bytes (the links' ``frame_listeners``): MAVLink 1 or 2, the messages whose
 payload starts with a uint32 ``time_boot_ms`` (GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE).
@@ -11,12 +14,14 @@ loop do not move it.
 
 from __future__ import annotations
 
+import asyncio
+import math
 import time
 from collections.abc import Callable
 
 from cropduster.link.codec import frame_payload
 
-__all__ = ["TIMED_MESSAGES", "boot_ms", "ClockCheck"]
+__all__ = ["TIMED_MESSAGES", "boot_ms", "ClockCheck", "MissionClock"]
 
 TIMED_MESSAGES = frozenset({30, 32, 33})  # ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT
 # A measured rate off the expected one by more than this factor (either way) stops the flight: a
@@ -27,6 +32,29 @@ MIN_WALL_S = 1.0  # the verdict needs this much wall time of telemetry ...
 MIN_VEHICLE_S = 3.0  # ... and this much of the expected vehicle time (3 s at speedup 1)
 MIN_SAMPLES = 8
 MAX_SAMPLES = 512
+
+
+class MissionClock:
+    """Mission seconds = monotonic wall seconds since start x speedup (the vehicles' simulation
+    speedup; 1 for hardware)."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = float(speedup)
+        self.t0 = time.monotonic()
+
+    def now(self) -> float:
+        """Mission seconds now."""
+        return (time.monotonic() - self.t0) * self.speedup
+
+    def at(self, monotonic_s: float | None) -> float:
+        """The mission time of a ``time.monotonic()`` stamp (-inf for None: never)."""
+        return -math.inf if monotonic_s is None else (monotonic_s - self.t0) * self.speedup
+
+    async def sleep_until(self, t_s: float) -> None:
+        """Sleep until mission time ``t_s`` (at once if it has passed)."""
+        delay = self.t0 + t_s / self.speedup - time.monotonic()
+        if delay > 0:
+            await asyncio.sleep(delay)
 
 
 def boot_ms(frame: bytes) -> int | None:
@@ -52,6 +80,7 @@ class ClockCheck:
             self.sample(self._wall(), ms / 1000.0)
 
     def sample(self, wall_s: float, boot_s: float) -> None:
+        """One (wall, vehicle boot) time pair, in seconds."""
         s = self._samples
         if s and boot_s < s[-1][1] - 1.0:  # its clock went back: a reboot
             s.clear()

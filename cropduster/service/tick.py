@@ -1,0 +1,101 @@
+"""The controller tick's two ends on the team: the observations it reads from the links (and our
+view of each tank), and the commands it hands to the drones.
+
+A drone counts as linked only once it flies under our control (before that it is outside the
+coverage); its telemetry time is the link's last message on the mission clock. The planner
+keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate per
+tick, emptied at once by the vehicle's "tank empty" text, full again after vehicles.refill_s +
+REFILL_MARGIN_S landed and disarmed at home, when the emulator's crew has refilled it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from cropduster.config import Mission
+from cropduster.controller_io import Commands, EventKind, Observations
+from cropduster.link.vehicle import Setpoint
+from cropduster.sensors import Reading
+from cropduster.service.clocks import MissionClock
+from cropduster.service.drone import Drone
+from cropduster.service.watchdog import PumpWatchdog
+
+__all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick"]
+
+HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
+REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
+
+
+class TeamTick:
+    """Observations from, and commands to, the team at one tick of `period_s` mission seconds."""
+
+    def __init__(self, mission: Mission, period_s: float, watchdog: PumpWatchdog) -> None:
+        v = mission.vehicles
+        self.period_s = float(period_s)
+        self.watchdog = watchdog
+        self.full = float(v.payload)
+        self.alt_m = float(v.altitude_m)
+        self.max_rate = float(v.spray_max_rate)
+        self.refill_due_s = float(v.refill_s) + REFILL_MARGIN_S
+        self.ts = float(mission.field.time_scale_s)
+
+    def observe(self, t_s: float, readings: Sequence[Reading], drones: Sequence[Drone],
+                clock: MissionClock, stuck: set[int]) -> Observations:
+        """The team at t_s; a drone in `stuck` (not progressing) is out of the coverage as if
+        unheard."""
+        n = len(drones)
+        pos = np.zeros((n, 2))
+        vel = np.zeros((n, 2))
+        pay = np.zeros(n)
+        seen = np.full(n, -math.inf)
+        landed = np.zeros(n, dtype=bool)
+        for d in drones:
+            s, i = d.link.state, d.index
+            pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
+            vel[i] = (s.vx_m_s, s.vy_m_s)
+            landed[i] = not s.armed
+            if d.ready and i not in stuck:
+                seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
+            self._tank(d, t_s, bool(landed[i]), pos[i])
+            pay[i] = d.payload
+        return Observations(pos, vel, pay, seen, readings, landed)
+
+    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
+        """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""
+        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s
+                        / self.ts, 0.0)
+        if d.tank_text():
+            d.payload = 0.0
+        home = float(np.hypot(*(pos - d.home_m))) <= HOME_RADIUS_M
+        if landed and home and d.ready:
+            d.landed_since = t_s if d.landed_since is None else d.landed_since
+            if t_s - d.landed_since >= self.refill_due_s and d.payload < self.full:
+                d.payload = self.full
+                d.link.event("refilled")
+        else:
+            d.landed_since = None
+
+    def apply(self, cmd: Commands, drones: Sequence[Drone]) -> None:
+        """The tick's events (pump off, RTL, LAND, failsafe, take-off) as the drones' actions,
+        then each guided drone's setpoint and pump level (off where the watchdog says no)."""
+        for ev in cmd.events:
+            d = drones[ev.vehicle]
+            if ev.kind is EventKind.PUMP_OFF:
+                d.set_rate(0.0)
+            elif ev.kind in (EventKind.RTL, EventKind.LAND, EventKind.FAILSAFE):
+                d.set_rate(0.0)
+                d.start(d.link.finish("land" if ev.kind is EventKind.LAND else "rtl"), ev.kind)
+            elif ev.kind is EventKind.TAKEOFF:
+                d.start(d.takeoff(False), "takeoff")
+        for d in drones:
+            i = d.index
+            if not (d.ready and cmd.guided[i]) or d.busy:
+                d.set_rate(0.0)
+                continue
+            (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
+            d.link.set_target(Setpoint(float(x), float(y), self.alt_m, float(vx), float(vy)))
+            rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
+            d.set_rate(rate if self.watchdog.may_spray(d) else 0.0)

@@ -1,0 +1,87 @@
+"""The service's pump watchdog: one verdict on whether a drone may spray now, used by the
+controller tick and, between ticks, by one watch over the whole team.
+
+A drone may spray while its link is up (telemetry within vehicles.link_timeout_s), the link's
+progress watchdog sees it moving toward its target, and the controller's `SprayGate` allows it at
+its measured position and where its measured velocity takes it within GATE_LOOKAHEAD_S. A tick
+can come late on a busy machine or at a high speedup; the watch between ticks turns a pump off
+as soon as the verdict does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from cropduster.safety import SprayGate
+from cropduster.service.drone import Drone
+
+__all__ = ["GATE_LOOKAHEAD_S", "PumpWatchdog"]
+
+# The spray gate looks this far ahead along the measured velocity (mission s): the watchdog's
+# period plus a pump command's round trip, so the pump is off before the footprint leaves the
+# field or reaches a no-spray margin, whenever the next controller tick comes.
+GATE_LOOKAHEAD_S = 0.3
+
+
+class PumpWatchdog:
+    """The spray verdicts of the team's drones, handed the controller's `SprayGate`."""
+
+    def __init__(self, gate: SprayGate, lookahead_s: float = GATE_LOOKAHEAD_S) -> None:
+        self.gate = gate
+        self.lookahead_s = float(lookahead_s)
+
+    def gate_reason(self, d: Drone) -> str:
+        """Why drone `d` may not spray by the gate's rule (in the field, the footprint on it and
+        clear of no-spray zones, tank not empty) at its measured position or where its measured
+        velocity takes it within the look-ahead; "" if it may."""
+        s = d.link.state
+        if s.x_m is None or s.y_m is None:
+            return "no_position"
+        x, y, ahead = float(s.x_m), float(s.y_m), self.lookahead_s
+        pts = np.array([[x, y], [x + s.vx_m_s * ahead, y + s.vy_m_s * ahead]])
+        reasons = self.gate.reasons(pts, np.full(2, d.payload))
+        return next((r for r in reasons if r), "")
+
+    def may_spray(self, d: Drone) -> bool:
+        """The tick's verdict: link up, progressing, and the gate allows it."""
+        return d.link.link_ok and not d.stuck and not self.gate_reason(d)
+
+    def no_progress(self, drones: Sequence[Drone]) -> list[dict[str, Any]]:
+        """This tick's interventions: a drone under our control that the progress watchdog says
+        is not moving toward its target is out of the coverage (as a lost link: no telemetry
+        time in the observations) and its pump is off."""
+        out = []
+        for d in drones:
+            if d.stuck:
+                why = next((w for _, w in reversed(d.link.events) if w.startswith("no progress:")),
+                           "no progress")
+                out.append({"rule": "no_progress", "vehicle": d.index,
+                            "detail": f"{why}: pump off, out of the coverage"})
+        return out
+
+    def check(self, d: Drone) -> None:
+        """Between ticks: pump off as soon as the link goes quiet, the drone is stuck, or the
+        gate forbids it (each said as an event of the link)."""
+        if not d.ready:
+            return
+        if not d.link.link_ok and (d.want_rate > 0 or d.unsure):
+            d.link.event("link quiet: pump off")
+            d.set_rate(0.0)
+        elif d.stuck and d.want_rate > 0:
+            d.link.event("no progress toward the target: pump off")
+            d.set_rate(0.0)
+        elif d.want_rate > 0 and (why := self.gate_reason(d)):
+            d.link.event(f"spray gate between ticks ({why}): pump off")
+            d.set_rate(0.0)
+
+    async def watch(self, drones: Sequence[Drone], period_wall_s: float,
+                    stop: asyncio.Event) -> None:
+        """Check every drone each `period_wall_s` until `stop` is set."""
+        while not stop.is_set():
+            await asyncio.sleep(period_wall_s)
+            for d in drones:
+                self.check(d)
