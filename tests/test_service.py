@@ -252,6 +252,24 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     assert all(len(a) > 20 and max(a) > 3000 for a in where.values()), where.keys()
 
 
+def _mavproxy_caught_up(mav_dir, landing: set[int], timeout_s: float) -> bool:
+    """Wait (up to timeout_s wall) until MAVProxy's tlogs hold a LAND HEARTBEAT (custom_mode 9)
+    of every system in `landing`."""
+    import time
+
+    from cropduster.link.codec import mavlink as M
+
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        seen = {m.get_srcSystem() for p in mav_dir.rglob("*.tlog")
+                for m in read_tlog(p, ("HEARTBEAT",))
+                if m.type != M.MAV_TYPE_GCS and m.custom_mode == 9}
+        if landing <= seen:
+            return True
+        time.sleep(0.2)
+    return False
+
+
 @pytest.mark.slow
 def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_end(tmp_path):
     """One ArduPilot flight, three things about it. MAVProxy (headless, logging what it receives)
@@ -271,9 +289,11 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     gcs_port = free_udp_port()
     mav_dir = tmp_path / "mavproxy"
     mav_dir.mkdir()
+    # flushlogs: MAVProxy's tlog holds what it has read so far (it is read before MAVProxy stops)
     proxy = subprocess.Popen(
         [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs_port}",
-         f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link"],
+         f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link",
+         "--cmd=set flushlogs True"],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     emu_log = tmp_path / "emu"
     th = start_world(mp, emu_log, gw.udp_port)
@@ -283,6 +303,10 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
                                     f"udpout:127.0.0.1:{gcs_port}", sensors="tcp"))
         landed = _landed(th.emu.vehicles)
         modes = [v.mode for v in th.emu.vehicles]
+        # MAVProxy reads and logs behind the stream (far behind on a loaded machine) and drops
+        # what it has not logged when terminated: it stops only once it has logged the final
+        # HEARTBEAT of every drone in LAND, or after 30 s
+        _mavproxy_caught_up(mav_dir, {i + 1 for i, m in enumerate(modes) if m == 9}, 30.0)
     finally:
         gw.close()
         th.stop()

@@ -77,9 +77,11 @@ class Drone:
                 t.cancel()
 
     async def end_action(self) -> None:
-        """Cancel the long actions (``cancel_action``) and wait for each to end."""
+        """Cancel the long actions (``cancel_action``) and wait for each to end, and for a pump
+        command still in flight."""
         self.cancel_action()
-        tasks = [t for t in (*self._replaced, self.action) if t is not None and not t.done()]
+        tasks = [t for t in (*self._replaced, self.action, self._inflight)
+                 if t is not None and not t.done()]
         if tasks:
             await asyncio.wait(tasks)
         self._replaced.clear()

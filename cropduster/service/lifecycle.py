@@ -53,6 +53,11 @@ __all__ = ["Service", "fly"]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+# At the stop, with --gcs-out, the links stay open until each vehicle's HEARTBEAT (1 Hz) went to
+# the GCS this many more times after its RTL/LAND, at most HANDOVER_S vehicle seconds
+# (cropduster.link.forward)
+HANDOVER_BEATS = 3
+HANDOVER_S = 5.0
 
 
 async def _first(main: asyncio.Future[Any], stop: asyncio.Event) -> None:
@@ -288,6 +293,8 @@ class Service:
         self.stop.set()  # the watchdog and the clock watch end
         await asyncio.gather(*(asyncio.wait_for(self._end(d), 10.0 + 10.0 / self.cfg.speedup)
                                for d in self.drones), return_exceptions=True)
+        if self.gcs is not None:  # the GCS sees each final mode more than once
+            await self.gcs.hand_over(HANDOVER_BEATS, HANDOVER_S / self.cfg.speedup)
         for d in self.drones:
             await d.link.close()
         if self.gcs is not None:
