@@ -152,9 +152,9 @@ def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported(
 
 def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_path):
     """A line stream drained every tick gives batches of one reading. A sensor whose clock runs
-    100 s ahead must be refused as 'future', and the others keep their mission times (the
-    service once raised its offset to any batch's median: the liar alone moved every reading
-    100 s into the past, and the estimator then dropped them all as stale)."""
+    100 s ahead must be refused as 'future', and the others keep their mission times (an
+    offset taken as any batch's median would let the liar alone move every reading 100 s into
+    the past, and the estimator would then drop them all as stale)."""
     mission = load_mission(write_mission(tmp_path))
     svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"))
     o = 1_765_800_000.0  # a Unix-time gateway

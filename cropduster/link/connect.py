@@ -71,6 +71,7 @@ async def heartbeat_autopilot(link: VehicleLink, timeout_wall_s: float) -> str:
     got: asyncio.Future[str] = asyncio.get_running_loop().create_future()
 
     def listen(frame: bytes) -> None:
+        """Resolve with the first autopilot HEARTBEAT's autopilot."""
         kind = heartbeat_autopilot_field(frame)
         if kind is not None and not got.done():
             got.set_result(AUTOPILOT_IDS.get(kind, f"autopilot-{kind}"))
@@ -131,6 +132,7 @@ class MavsdkLog:
         lock = self._lock
 
         def write(level: object, message: str, file: str | None, line: int) -> bool:
+            """One MAVSDK log line to the file."""
             with lock:
                 if not fh.closed:
                     fh.write(f"{getattr(level, 'name', level)} {message}\n")

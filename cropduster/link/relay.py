@@ -42,6 +42,7 @@ class FrameRelay:
 
     @property
     def rejected_signature(self) -> int:
+        """Frames from the vehicle that failed the signature check."""
         return self._from_v.stats.bad["signature"]
 
     async def start(self) -> str:
@@ -58,6 +59,7 @@ class FrameRelay:
         return mav.file.take()
 
     def _from_vehicle(self, data: bytes) -> None:
+        """Frames from the vehicle: logged, listeners fed, passed on to MAVSDK."""
         for m in self._from_v.feed(data):
             raw = bytes(m.get_msgbuf())
             if self.tlog is not None:
@@ -71,6 +73,7 @@ class FrameRelay:
             self.local.send(self._encode(self._to_local, m) if self.signing else raw)
 
     def _from_local(self, data: bytes) -> None:
+        """Frames from MAVSDK: signed if asked, logged, sent to the vehicle."""
         for m in self._from_l.feed(data):
             frame = self._encode(self._to_vehicle, m) if self.signing else bytes(m.get_msgbuf())
             if self.tlog is not None:
@@ -78,6 +81,7 @@ class FrameRelay:
             self.vehicle.send(frame)
 
     async def close(self) -> None:
+        """Close both sides and the tlog."""
         await self.local.close()
         await self.vehicle.close()
         if self.tlog is not None:

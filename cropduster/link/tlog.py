@@ -49,11 +49,13 @@ class TlogWriter:
         loop.call_soon(self.flush)
 
     def flush(self) -> None:
+        """Flush the file (the loop's call after a burst of writes)."""
         self._flush_due = False
         if not self._f.closed:
             self._f.flush()
 
     def close(self) -> None:
+        """Close the file."""
         if not self._f.closed:
             self._f.close()
 
@@ -82,6 +84,7 @@ class VehicleTlog:
             self.known(sysid)
 
     def known(self, sysid: int) -> None:
+        """The vehicle's system id: the file opens, the frames held so far go first."""
         if self.writer is not None:
             return
         self.writer = TlogWriter(self.template.replace("{sysid}", str(sysid)), self._clock)
@@ -90,6 +93,7 @@ class VehicleTlog:
         self._early.clear()
 
     def write(self, frame: bytes) -> None:
+        """Record one frame (held in memory until the vehicle's id is known)."""
         if self.writer is not None:
             self.writer.write(frame)
         elif len(self._early) < self._max_early:
@@ -97,8 +101,10 @@ class VehicleTlog:
 
     @property
     def path(self) -> Path | None:
+        """The file written, None until it is open."""
         return None if self.writer is None else self.writer.path
 
     def close(self) -> None:
+        """Close the file."""
         if self.writer is not None:
             self.writer.close()

@@ -132,6 +132,7 @@ class TcpTransport(Transport):
     _task: asyncio.Task | None = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         ep = self.endpoint
         try:
             self._reader, self._writer = await asyncio.open_connection(ep.host, ep.port)
@@ -140,6 +141,7 @@ class TcpTransport(Transport):
         self._task = asyncio.get_running_loop().create_task(self._read())
 
     async def _read(self) -> None:
+        """Received bytes to ``on_bytes`` until the peer closes."""
         while True:
             try:
                 data = await self._reader.read(65536)
@@ -151,6 +153,7 @@ class TcpTransport(Transport):
             self.on_bytes(data)
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         w = self._writer
         if w is None or self.closed or w.is_closing():
             self.unsent += 1
@@ -159,6 +162,7 @@ class TcpTransport(Transport):
         self.sent_bytes += len(data)
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
         if self._task is not None:
             self._task.cancel()
@@ -177,6 +181,7 @@ class _Datagrams(asyncio.DatagramProtocol):
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
+        """A datagram to the owner (udpin: its sender becomes the peer)."""
         self.owner.peer = addr if self.owner.endpoint.kind == "udpin" else self.owner.peer
         self.owner.on_bytes(data)
 
@@ -188,6 +193,7 @@ class UdpTransport(Transport):
     _dg: asyncio.DatagramTransport | None = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         ep = self.endpoint
         loop = asyncio.get_running_loop()
         try:
@@ -207,6 +213,7 @@ class UdpTransport(Transport):
         return self._dg.get_extra_info("sockname")[1] if self._dg is not None else 0
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         if self._dg is None or self.closed or self.peer is None:
             self.unsent += 1
             return
@@ -217,6 +224,7 @@ class UdpTransport(Transport):
         self.sent_bytes += len(data)
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
         if self._dg is not None:
             self._dg.close()
@@ -228,6 +236,7 @@ class SerialTransport(Transport):
     _ser = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         import serial  # pyserial: a runtime dependency for exactly this
 
         ep = self.endpoint
@@ -238,6 +247,7 @@ class SerialTransport(Transport):
         asyncio.get_running_loop().add_reader(self._ser.fileno(), self._readable)
 
     def _readable(self) -> None:
+        """Read what the device has (a device gone closes the transport)."""
         try:
             data = self._ser.read(self._ser.in_waiting or 1)
         except Exception:  # device gone (radio unplugged): stop reading, keep the service up
@@ -250,6 +260,7 @@ class SerialTransport(Transport):
         self.on_bytes(data)
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         if self._ser is None or self.closed:
             self.unsent += 1
             return
@@ -260,6 +271,7 @@ class SerialTransport(Transport):
             self.unsent += 1
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         if self._ser is not None and not self.closed:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._ser.fileno())

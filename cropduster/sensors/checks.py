@@ -61,6 +61,7 @@ _REASON = ("", *REJECT_REASONS)
 
 
 def _finite_number(v: object) -> bool:
+    """A real number (not a bool) that is finite."""
     number = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
     return number and math.isfinite(float(v))
 
@@ -270,6 +271,7 @@ class ReadingValidator:
 
     @staticmethod
     def _finite(r: object) -> bool:
+        """Every numeric field of a reading-like object is finite and its sensor id valid."""
         try:
             return all(_finite_number(getattr(r, k)) for k in ("t", "x_m", "y_m", "value")) and isinstance(
                 r.sensor, int | str) and not isinstance(r.sensor, bool)
@@ -277,6 +279,7 @@ class ReadingValidator:
             return False
 
     def _inside(self, xy: np.ndarray) -> np.ndarray:
+        """Which points (k, 2) lie in the field (cached for the last layout: sensors stay put)."""
         if not len(xy):
             return np.zeros(0, dtype=bool)
         key = xy.tobytes()

@@ -116,6 +116,7 @@ class _Udp(asyncio.DatagramProtocol):
         self.queue = queue
 
     def datagram_received(self, data: bytes, addr) -> None:
+        """One datagram into the queue."""
         self.queue.put_data(data)
 
 
@@ -136,6 +137,7 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts of ~300 datagrams
 
         async def close_udp() -> None:
+            """Close the socket."""
             tr.close()
 
         return close_udp
@@ -160,6 +162,7 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Closer:
     writers: list[asyncio.StreamWriter] = []
 
     def say(what: str) -> None:
+        """A stream event, as a warning."""
         log.warning("cropduster fly: sensors %s: %s", where, what)
 
     async def lines(conn: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None) -> None:
@@ -193,6 +196,7 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Closer:
     task = asyncio.get_running_loop().create_task(lines(conn))
 
     async def close() -> None:
+        """Stop reading (the task awaited) and close the connection."""
         task.cancel()
         await asyncio.wait([task])
         for w in writers:

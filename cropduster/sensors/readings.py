@@ -38,6 +38,7 @@ class ReadingError(ConfigError):
 
 
 def _number(name: str, v: object) -> float:
+    """A finite float, or a ReadingError naming the field."""
     return real(name, v, error=ReadingError)
 
 
@@ -63,6 +64,7 @@ class Reading:
             object.__setattr__(self, name, _number(name, getattr(self, name)))
 
     def to_dict(self) -> dict[str, object]:
+        """The reading as its JSON object."""
         return {"sensor": self.sensor, "t": self.t, "x_m": self.x_m, "y_m": self.y_m,
                 "value": self.value}
 
@@ -115,6 +117,7 @@ def _key(k: str) -> str:
 
 
 def _no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    """A JSON object's pairs as a dict; a key given twice is a ReadingError."""
     obj: dict[str, object] = {}
     for k, v in pairs:
         if k in obj:

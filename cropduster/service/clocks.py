@@ -102,6 +102,7 @@ class ClockCheck:
         q = (w1 - w0) / 4
 
         def timely(part: list[tuple[float, float]]) -> tuple[float, float]:
+            """The least-delayed (wall, boot) pair of `part`."""
             return min(part, key=lambda p: p[0] - p[1] / self.speedup)
 
         a = timely([p for p in s if p[0] <= w0 + q])

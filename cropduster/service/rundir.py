@@ -56,6 +56,7 @@ def decision_record(cmd: Commands, estimate: dict[str, float]) -> dict[str, Any]
 
 
 def _cell(v: object) -> object:
+    """A CSV cell: floats by repr (inf and nan spelled out), anything else as it is."""
     if isinstance(v, float):
         return repr(v) if math.isfinite(v) else str(v)
     return v
@@ -75,23 +76,28 @@ class RunDirectory:
         self.counts = {"readings": 0, "decisions": 0}
 
     def tlog_pattern(self) -> Path:
+        """Where each vehicle's .tlog goes, ``{sysid}`` replaced by the link."""
         return self.out / "vehicle-{sysid}.tlog"
 
     def reading(self, t_received_s: float, r: object, status: str, reason: str = "") -> None:
+        """One row of readings.csv: the item, its verdict and why."""
         vals = [getattr(r, k, "") for k in ("sensor", "t", "x_m", "y_m", "value")]
         self._readings.writerow([repr(round(t_received_s, 6)), *map(_cell, vals), status, reason])
         self.counts["readings"] += 1
 
     def flush_readings(self) -> None:
+        """Flush readings.csv (after each validated batch)."""
         if not self._readings_fh.closed:
             self._readings_fh.flush()
 
     def decision(self, record: dict[str, Any]) -> None:
+        """One line of decisions.jsonl (flushed)."""
         self._decisions.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
         self._decisions.flush()
         self.counts["decisions"] += 1
 
     def summary(self, data: dict[str, Any]) -> Path:
+        """summary.json, written whole (through a partial file, then renamed)."""
         p = self.out / "summary.json"
         tmp = p.with_suffix(".json.partial")
         tmp.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
@@ -99,6 +105,7 @@ class RunDirectory:
         return p
 
     def close(self) -> None:
+        """Flush and close the streams."""
         for fh in (self._readings_fh, self._decisions):
             if not fh.closed:
                 fh.flush()
