@@ -42,7 +42,7 @@ async def _connected(link: VehicleLink) -> VehicleLink:
 async def open_vehicle(cfg: LinkConfig) -> VehicleLink:
     """A connected link of the right backend: forced by ``cfg.autopilot``, else from the
     HEARTBEAT's autopilot field (3 ArduPilot, 12 PX4)."""
-    kind = cfg.autopilot
+    kind: str = cfg.autopilot
     if kind == Autopilot.AUTO:
         link = await _connected(ArduPilotLink(cfg))
         if link.state.autopilot == Autopilot.ARDUPILOT:

@@ -43,6 +43,7 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import shapely
@@ -93,7 +94,7 @@ class Checked:
 
     def on_mission_clock(self) -> ReadingBatch:
         """The accepted readings at their mission times, as arrays (no Reading is built)."""
-        ids = tuple(a.sensor if type(a) is Reading else a for a in self._ids)
+        ids = tuple(a.sensor if isinstance(a, Reading) else cast("int | str", a) for a in self._ids)
         t = np.asarray(self.t_mission_s, dtype=float)
         return ReadingBatch(float(t.max()) if len(t) else 0.0, ids, self.positions_m, self.values, t)
 

@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Sequence
 
 from cropduster.config import Mission
-from cropduster.sensors import ReadingBatch, ReadingValidator
+from cropduster.sensors import Reading, ReadingBatch, ReadingValidator
 from cropduster.sensors.ingest import Item, Malformed, ReadingQueue
 from cropduster.service.rundir import RunDirectory
 
@@ -71,8 +71,8 @@ class ReadingFeed:
                 self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
         for r in checked.accepted:
             self.run.reading(t_s, r, "accepted")
-        for r, why in checked.rejected:
-            self.run.reading(t_s, r, "rejected", why)
+        for bad, why in checked.rejected:
+            self.run.reading(t_s, bad, "rejected", why)
         if items:
             self.run.flush_readings()
         return checked.on_mission_clock()
@@ -104,7 +104,7 @@ class ReadingFeed:
         else:
             self._pending.append(item)
 
-    def take(self, t_s: float, received_s: float | None = None) -> ReadingBatch | list[object]:
+    def take(self, t_s: float, received_s: float | None = None) -> ReadingBatch | list[Reading]:
         """The readings for tick t_s: what is queued is validated first (each reading at its own
         arrival, or all at `received_s` when given: replay), then, once per sensor period, every
         held reading received by t_s ([] when there is none)."""

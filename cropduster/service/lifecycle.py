@@ -30,6 +30,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from cropduster.choices import Autopilot, LinkLossAction, PumpMethod
 from cropduster.control import Controller
 from cropduster.controller_io import Commands, Observations
 from cropduster.errors import ConfigError, LinkError
@@ -129,13 +130,14 @@ class Service:
         """How to reach and fly the vehicle at `conn`, from the mission and the options."""
         v, sp = self.mission.vehicles, self.cfg.speedup
         return LinkConfig(connection=conn, origin=self.mission.field.origin,
-                          autopilot=self.cfg.autopilot, system_id=self.cfg.gcs_sysid,
+                          autopilot=Autopilot(self.cfg.autopilot), system_id=self.cfg.gcs_sysid,
                           signing_key=self.cfg.signing_key,
                           speedup=sp, pump_servo=int(v.pump_servo),
                           connect_timeout_s=self.cfg.connect_timeout_s,
                           ekf_timeout_s=self.cfg.ekf_timeout_s,
                           link_timeout_s=float(v.link_timeout_s),
-                          spray_method=v.pump_method, link_loss_action=v.link_loss_action,
+                          spray_method=PumpMethod(v.pump_method),
+                          link_loss_action=LinkLossAction(v.link_loss_action),
                           gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
                           tlog=self.run.tlog_pattern())
 

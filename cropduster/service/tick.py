@@ -18,7 +18,7 @@ import numpy as np
 from cropduster.config import Mission
 from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.link.vehicle import Setpoint
-from cropduster.sensors import Reading
+from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
@@ -42,7 +42,7 @@ class TeamTick:
         self.refill_due_s = float(v.refill_s) + REFILL_MARGIN_S
         self.ts = float(mission.field.time_scale_s)
 
-    def observe(self, t_s: float, readings: Sequence[Reading], drones: Sequence[Drone],
+    def observe(self, t_s: float, readings: Sequence[Reading] | ReadingBatch, drones: Sequence[Drone],
                 clock: MissionClock, stuck: set[int]) -> Observations:
         """The team at t_s; a drone in `stuck` (not progressing) is out of the coverage as if
         unheard."""
