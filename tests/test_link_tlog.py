@@ -80,6 +80,43 @@ def test_bad_connection_strings_name_the_problem(text, fragment):
     assert repr(text) in str(err.value)
 
 
+@pytest.mark.parametrize("text, fragment", [
+    ("tcp://127.0.0.1:5760", "host '//127.0.0.1' is not an IP address or a host name (write "
+                             "tcp:HOST:PORT, without '//')"),
+    ("udpout:[::1]:14550", "host '[::1]' is not an IP address or a host name"),
+    ("tcp:no-such-host.invalid:5760", "host 'no-such-host.invalid' does not resolve"),
+])
+def test_a_connection_that_cannot_resolve_is_refused_before_connecting(text, fragment):
+    from cropduster.link.transport import resolve_connection
+
+    with pytest.raises(ValueError) as err:
+        resolve_connection(text)
+    assert fragment in str(err.value) and repr(text) in str(err.value)
+    assert "\n" not in str(err.value)
+    assert resolve_connection("tcp:localhost:5760") == Endpoint("tcp", "localhost", 5760)
+    assert resolve_connection("/dev/ttyUSB0") == Endpoint("serial", device="/dev/ttyUSB0")
+
+
+def test_the_pump_level_is_quantised_at_the_link_in_steps_of_one_percent():
+    from cropduster.link.vehicle import RATE_STEP, LinkConfig, spray_level
+
+    assert RATE_STEP == 0.01
+    assert [spray_level(f) for f in (0.0, 0.004, 0.006, 0.4537, 0.999, 1.2, -0.3)] == \
+        [0.0, 0.0, 0.01, 0.45, 1.0, 1.0, 0.0]
+    assert spray_level(spray_level(0.4537)) == spray_level(0.4537)  # a level is its own level
+
+    from tests.service_helpers import FakeLink
+
+    link = FakeLink(1)
+    assert link.spray_level(0.4537) == 0.45
+    assert link.frame_listeners == []  # the frame hook, declared by VehicleLink
+    cfg = LinkConfig("tcp:127.0.0.1:5760", autopilot="px4", spray_method="sprayer",
+                     link_loss_action="rtl")
+    assert (cfg.autopilot, cfg.spray_method, cfg.link_loss_action) == ("px4", "sprayer", "rtl")
+    with pytest.raises(ValueError, match="autopilot = 'apm': must be one of"):
+        LinkConfig("tcp:127.0.0.1:5760", autopilot="apm")
+
+
 def test_signing_key_from_a_file_hex_or_raw(tmp_path):
     from cropduster.link.codec import signing_key_from_file
 

@@ -138,6 +138,48 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
 
 
 
+def test_readings_at_their_own_times_as_arrays_get_the_verdicts_of_the_readings():
+    """A batch whose readings carry their own times (the service's form on the mission clock)
+    is validated as arrays with the verdicts of the same readings one by one, and iterates as
+    those readings."""
+    from cropduster.sensors import ReadingBatch
+
+    ids = (1, 2, 3, 1, 4)
+    times = np.array([100.0, 100.5, 101.0, 100.0, 79.0])  # 1 again: duplicate; 4: stale
+    pos = np.array([[10, 10], [20, 10], [30, 10], [10, 10], [40, 10]], dtype=float)
+    val = np.array([1.0, 2.0, 0.5, 1.0, 0.2])
+    batch = ReadingBatch(101.0, ids, pos, val, times)
+    readings = [Reading(s, t, x, y, v)
+                for s, t, (x, y), v in zip(ids, times, pos.tolist(), val, strict=True)]
+    assert list(batch) == readings
+    a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
+    got_a, got_b = a.check(batch, t_s=101.0), b.check(readings, t_s=101.0)
+    assert [r for _, r in got_a.rejected] == [r for _, r in got_b.rejected] == ["duplicate", "stale"]
+    assert got_a.t_mission_s == got_b.t_mission_s
+    assert got_a.accepted == got_b.accepted
+    on_clock = got_b.on_mission_clock()
+    assert list(on_clock) == [Reading(r.sensor, t, r.x_m, r.y_m, r.value)
+                              for r, t in zip(got_b.accepted, got_b.t_mission_s, strict=True)]
+    np.testing.assert_array_equal(on_clock.times, got_b.t_mission_s)
+    joined = ReadingBatch.joined([on_clock, on_clock])
+    assert list(joined) == list(on_clock) * 2
+
+
+def test_the_validator_counts_the_samples_that_never_arrived():
+    """With count_gaps, a sensor heard again after k sensor periods missed k - 1 samples (every
+    finite reading counts as heard, accepted or not); without, nothing is counted."""
+    m = _mission()
+    period = float(m.sensors.period_s)
+    v, off = ReadingValidator(m, count_gaps=True), ReadingValidator(m)
+    for val in (v, off):
+        val.check([Reading(1, 100.0, 10.0, 10.0, 1.0), Reading(2, 100.0, 20.0, 10.0, 1.0)], 100.0)
+        val.check([Reading(1, 100.0 + period, 10.0, 10.0, 1.0)], 100.0 + period)  # no gap
+        val.check([Reading(1, 100.0 + 4 * period, 10.0, 10.0, 1.0),  # 2 missed
+                   Reading(2, 100.0 + 3 * period, 20.0, 10.0, -1.0)], 100.0 + 4 * period)  # 2
+    assert v.missed == 4 and off.missed == 0
+    assert v.counts["negative"] == 1  # the refused reading was heard all the same
+
+
 @pytest.mark.parametrize("as_batch", [True, False])
 def test_a_network_sample_sent_again_or_older_is_refused_sensor_by_sensor(as_batch):
     """Each sensor against its own last accepted reading: the same sample again is a

@@ -136,6 +136,9 @@ def _silent_vehicles(n: int = 4) -> list[str]:
 @pytest.mark.parametrize("extra, needle", [
     (["--gcs-out", "udpout:14550"], "--gcs-out = 'udpout:14550'"),
     (["--vehicle", "tcp:127.0.0.1:port"], "--vehicle = 'tcp:127.0.0.1:port'"),
+    (["--vehicle", "tcp://127.0.0.1:5760"], "--vehicle = 'tcp://127.0.0.1:5760': host "
+                                            "'//127.0.0.1' is not an IP address"),
+    (["--gcs-out", "udpout:no-such-host.invalid:14550"], "does not resolve"),
     (["--gcs-sysid", "0"], "--gcs-sysid = '0': must be in 1..255"),
     (["--gcs-sysid", "256"], "--gcs-sysid = '256': must be in 1..255"),
     (["--gcs-sysid", "GCS"], "--gcs-sysid = 'GCS': not an integer"),
@@ -349,3 +352,32 @@ def test_boot_time_of_real_mavlink_frames_and_the_clock_rate_through_late_frames
             c.sample(w + (rng.uniform(0, 0.15) if k % 3 == 0 else 0.0), 100.0 + 10.0 * w)
         assert c.rate() == pytest.approx(10.0, rel=0.02)
         assert (c.mismatch() is not None) == flagged, (expected, c.rate())
+
+
+def test_fly_awaits_every_task_it_started_and_ends_with_the_pumps_off(tmp_path, monkeypatch):
+    """fly() over test links to the end of its duration: when it returns, no task it started is
+    left (pump tasks, watchdog, clock watch, take-offs: each ended and awaited under its
+    TaskGroup), every pump was turned off before the RTL, and the run directory is complete."""
+    from cropduster.service import lifecycle
+
+    mission = load_mission(write_mission(tmp_path, at_end="land"))
+    links = [FakeLink(k + 1) for k in range(4)]
+
+    async def open_fake(cfg, *, before_px4=lambda: None):
+        return links[int(cfg.connection.rsplit(":", 1)[1]) - 1]
+
+    monkeypatch.setattr(lifecycle, "open_detected", open_fake)
+    cfg = ServiceConfig(mission=mission, vehicles=tuple(f"udpin:127.0.0.1:{k + 1}" for k in range(4)),
+                        out=tmp_path / "run", duration_s=4.0, speedup=20.0, figures=False)
+
+    async def main():
+        svc = await lifecycle.fly(cfg)
+        return svc, asyncio.all_tasks() - {asyncio.current_task()}
+
+    svc, left = asyncio.run(main())
+    assert left == set(), left
+    assert svc.stop_reason == "duration" and all(d.ready for d in svc.drones)
+    for link in links:
+        assert link.sent[-2:] == [0.0, "land"], link.sent
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert s["ticks"] == 9 and s["stopped_by"] == "duration"
