@@ -98,12 +98,15 @@ def test_a_connection_that_cannot_resolve_is_refused_before_connecting(text, fra
 
 
 def test_the_pump_level_is_quantised_at_the_link_in_steps_of_one_percent():
-    from cropduster.link.vehicle import RATE_STEP, LinkConfig, spray_level
+    from cropduster.link.vehicle import RATE_STEP, LinkConfig, check_spray_rate, spray_level
 
     assert RATE_STEP == 0.01
     assert [spray_level(f) for f in (0.0, 0.004, 0.006, 0.4537, 0.999, 1.2, -0.3)] == \
         [0.0, 0.0, 0.01, 0.45, 1.0, 1.0, 0.0]
     assert spray_level(spray_level(0.4537)) == spray_level(0.4537)  # a level is its own level
+    assert check_spray_rate(0.4537) == 0.45  # what every backend's set_spray sends
+    with pytest.raises(ValueError, match="must be in"):
+        check_spray_rate(1.2)
 
     from tests.service_helpers import FakeLink
 

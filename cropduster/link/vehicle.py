@@ -41,10 +41,11 @@ def _finite(name: str, v: float) -> float:
 
 
 def check_spray_rate(rate: float) -> float:
-    """A pump rate in [0, 1], or a ValueError naming the value."""
+    """A pump rate in [0, 1] as the level the link sends (``spray_level``), or a ValueError
+    naming the value: every backend's ``set_spray`` starts here, so a level is quantised once."""
     if not (isinstance(rate, int | float) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
         raise ValueError(f"spray rate = {rate!r}: must be in [0, 1]")
-    return float(rate)
+    return spray_level(float(rate))
 
 
 def spray_level(fraction: float) -> float:
