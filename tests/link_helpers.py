@@ -19,6 +19,7 @@ BOOT_S = 3.0  # a short EKF boot, explicitly (the real figure is ~41 s)
 
 
 def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
+    """An emulator thread on free ports (speedup and boot of the link tests unless told)."""
     kw.setdefault("speedup", SPEEDUP)
     kw.setdefault("boot_s", BOOT_S)
     if kw["boot_s"] is None:  # None: the emulator's own default (SITL's figure)
@@ -103,24 +104,31 @@ class Bridge:
         self._tasks: list[asyncio.Task] = []
 
     async def _open_tcp(self) -> None:
+        """Connect to the emulator's TCP port and start pumping its bytes to the hop."""
         reader, self._writer = await asyncio.open_connection("127.0.0.1", self.tcp_port)
         self._tasks.append(asyncio.get_running_loop().create_task(self._pump(reader)))
 
     async def _pump(self, reader: asyncio.StreamReader) -> None:
+        """The emulator's bytes to the hop (dropped while paused)."""
         while data := await reader.read(65536):
             if not self.paused:
                 self.to_hop(data)
 
     def to_tcp(self, data: bytes) -> None:
+        """Bytes from the hop to the emulator (dropped while paused)."""
         if not self.paused and self._writer is not None:
             self._writer.write(data)
 
     def to_hop(self, data: bytes) -> None:
+        """Bytes from the emulator to the hop."""
         raise NotImplementedError
 
     async def close(self) -> None:
+        """Stop the bridge (its tasks awaited)."""
         for t in self._tasks:
             t.cancel()
+        if self._tasks:
+            await asyncio.wait(self._tasks)
         if self._writer is not None:
             self._writer.close()
 
@@ -135,6 +143,7 @@ class UdpBridge(Bridge, asyncio.DatagramProtocol):
         self._dg = None
 
     async def start(self) -> int:
+        """Open both sides; what the link connects to."""
         await self._open_tcp()
         loop = asyncio.get_running_loop()
         self._dg, _ = await loop.create_datagram_endpoint(lambda: self,
@@ -142,14 +151,17 @@ class UdpBridge(Bridge, asyncio.DatagramProtocol):
         return self._dg.get_extra_info("sockname")[1]
 
     def datagram_received(self, data: bytes, addr) -> None:
+        """A datagram from the link: its sender becomes the peer."""
         self.peer = addr
         self.to_tcp(data)
 
     def to_hop(self, data: bytes) -> None:
+        """Bytes from the emulator to the hop."""
         if self.peer is not None:
             self._dg.sendto(data, self.peer)
 
     async def close(self) -> None:
+        """Stop the bridge (its tasks awaited)."""
         await super().close()
         if self._dg is not None:
             self._dg.close()
@@ -159,6 +171,7 @@ class PtyBridge(Bridge):
     """A pseudo-terminal: the link opens ``device`` as a serial port."""
 
     async def start(self) -> str:
+        """Open both sides; what the link connects to."""
         self.master, slave = pty.openpty()
         tty.setraw(slave)
         self.device = os.ttyname(slave)
@@ -169,14 +182,17 @@ class PtyBridge(Bridge):
         return self.device
 
     def _readable(self) -> None:
+        """Bytes the link wrote to the pseudo-terminal."""
         with contextlib.suppress(OSError):
             self.to_tcp(os.read(self.master, 65536))
 
     def to_hop(self, data: bytes) -> None:
+        """Bytes from the emulator to the hop."""
         with contextlib.suppress(BlockingIOError):
             os.write(self.master, data)
 
     async def close(self) -> None:
+        """Stop the bridge (its tasks awaited)."""
         await super().close()
         asyncio.get_running_loop().remove_reader(self.master)
         os.close(self.master)

@@ -108,6 +108,7 @@ def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
 
 
 def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing is bound to (at the time of asking)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
@@ -140,16 +141,19 @@ def fly_command(mission_path: Path, th: EmulatorThread, out: Path, sensors_port:
 
 
 def run_planner(cmd: list[str], timeout: float = 240.0) -> subprocess.CompletedProcess:
+    """Run a planner command to its end (unbuffered output captured)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def start_planner(cmd: list[str]) -> subprocess.Popen:
+    """Start a planner command (stdout and stderr piped, unbuffered)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
 def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 60.0) -> str:
+    """The planner's first stdout line containing `needle` (AssertionError after `timeout`)."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         line = proc.stdout.readline()
@@ -161,15 +165,18 @@ def wait_line(proc: subprocess.Popen, needle: str, timeout: float = 60.0) -> str
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 60.0) -> int:
+    """Signal the planner and wait for its exit code."""
     proc.send_signal(sig)
     return proc.wait(timeout)
 
 
 def decisions(out: Path) -> list[dict]:
+    """The run's decisions.jsonl, one dict per tick."""
     return [json.loads(line) for line in (out / "decisions.jsonl").read_text().splitlines()]
 
 
 def readings_rows(out: Path) -> list[dict]:
+    """The run's readings.csv rows."""
     with open(out / "readings.csv", newline="") as fh:
         return list(csv.DictReader(fh))
 
@@ -181,10 +188,12 @@ def tracks(log_dir: Path) -> list[dict]:
 
 
 def planner_tlogs(out: Path, types: tuple[str, ...] | None = None) -> dict[int, list]:
+    """The planner's .tlog of each vehicle, by system id."""
     return {int(p.stem.split("-")[1]): read_tlog(p, types) for p in sorted(out.glob("vehicle-*.tlog"))}
 
 
 def local_xy(lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    """Field metres of a degE7 position (the test origin)."""
     from cropduster.geo import GeoOrigin
 
     o = GeoOrigin(*ORIGIN)
@@ -193,6 +202,7 @@ def local_xy(lat_e7: int, lon_e7: int) -> tuple[float, float]:
 
 
 def field_polygons() -> tuple[Polygon, Polygon]:
+    """The test field and its no-spray zone."""
     return Polygon(FIELD), Polygon(NO_SPRAY)
 
 
@@ -241,6 +251,7 @@ class CutProxy:
         self.thread.start()
 
     def _run(self) -> None:
+        """The thread's loop."""
         import select
 
         self.srv.settimeout(1.0)
@@ -272,12 +283,14 @@ class CutProxy:
                 b.close()
 
     def close(self) -> None:
+        """Stop and release what it holds."""
         self._stop = True
         self.thread.join(3)
         self.srv.close()
 
 
 def emulator_events(log_dir: Path) -> list[dict]:
+    """The emulator's event log rows."""
     with open(log_dir / "events.csv", newline="") as fh:
         return list(csv.DictReader(fh))
 
@@ -308,6 +321,7 @@ class SensorGateway:
         self.thread.start()
 
     def _run(self) -> None:
+        """The thread's loop."""
         client = None
         while not self._stop:
             if client is None:
@@ -335,6 +349,7 @@ class SensorGateway:
             client.close()
 
     def close(self) -> None:
+        """Stop and release what it holds."""
         self._stop = True
         self.thread.join(3)
         self.srv.close()
@@ -357,12 +372,14 @@ class GcsListener:
         self.thread.start()
 
     def _run(self) -> None:
+        """The thread's loop."""
         while not self._stop:
             m = self.conn.recv_match(blocking=True, timeout=0.2)
             if m is not None and m.get_type() != "BAD_DATA":
                 self.msgs.append(m)
 
     def close(self) -> None:
+        """Stop and release what it holds."""
         self._stop = True
         self.thread.join(3)
         self.conn.close()
@@ -396,10 +413,12 @@ class FakeLink(VehicleLink):
         self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
 
     async def set_spray(self, rate: float) -> None:
+        """Record the pump command and acknowledge it."""
         self.sent.append(rate)
         self.state.spray_rate = rate
 
     async def _end_flight(self, at_end: str) -> None:  # VehicleLink.finish: the pump off first
+        """Record the end (rtl or land)."""
         self.sent.append(at_end)
 
     async def connect(self) -> None: ...
