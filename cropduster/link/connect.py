@@ -107,6 +107,7 @@ async def open_detected(cfg: LinkConfig, *, before_px4: Callable[[], None] = lam
     if forced == Autopilot.PX4 or said != Autopilot.PX4:
         return link
     await link.close()  # auto: the PX4 backend for a PX4 HEARTBEAT
+    log.info("vehicle %s says px4 in its HEARTBEAT: the PX4 backend", cfg.connection)
     before_px4()
     return await open_vehicle(dataclasses.replace(cfg, autopilot=Autopilot.PX4))
 

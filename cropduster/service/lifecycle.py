@@ -164,6 +164,8 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+        log.info("connected: %s", ", ".join(f"vehicle {d.index + 1} sysid {d.link.state.system_id}"
+                                            f" ({d.link.state.autopilot})" for d in self.drones))
         self.clocks = [ClockCheck(self.cfg.speedup) for _ in self.drones]
         for d, c in zip(self.drones, self.clocks, strict=True):
             d.link.frame_listeners.append(c.frame)
@@ -293,6 +295,8 @@ class Service:
     async def finish(self) -> None:
         """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""
         self.stop.set()  # the watchdog and the clock watch end
+        log.info("stop (%s) at t = %.1f s: pumps off, then %s", self.stop_reason or "stop",
+                 self.t, str(self.cfg.at_end).upper())
         await asyncio.gather(*(asyncio.wait_for(self._end(d), 10.0 + 10.0 / self.cfg.speedup)
                                for d in self.drones), return_exceptions=True)
         if self.gcs is not None:  # the GCS sees each final mode more than once
@@ -348,8 +352,8 @@ class Service:
         log closed (never raises)."""
         self.mavsdk_log.close()
         with contextlib.suppress(Exception):
-            self.recorder.run.summary(self.summary())
-        self.run.close()
+            self.recorder.finish(self.summary())
+        self.run.close()  # closed even when the summary could not be written
 
 
 async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None:
