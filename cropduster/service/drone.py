@@ -57,6 +57,7 @@ class Drone:
     def start(self, coro: Coroutine[Any, Any, None], what: str) -> None:
         """Run ``coro`` as the drone's long action, cancelling the one under way (awaited by
         ``end_action``); a LinkError it raises becomes one of the drone's errors."""
+        self._replaced = [t for t in self._replaced if not t.done()]
         if self.busy and self.action is not None:
             self.action.cancel()
             self._replaced.append(self.action)
