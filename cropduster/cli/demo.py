@@ -158,7 +158,7 @@ def truth_snapshots(svc: Any, truth_npz: Path, offset_s: float, path: Path) -> P
     service's estimate-only figure; drones and goals as at that time."""
     from cropduster import plots
 
-    frames = svc._gridded_frames()  # the service's estimate frames (on the mission grid)
+    frames = svc.gridded_frames()  # the service's estimate frames (on the mission grid)
     if not frames or not truth_npz.is_file():
         return None
     with np.load(truth_npz) as z:
@@ -259,7 +259,7 @@ def run(args: argparse.Namespace) -> int:
     from cropduster.cli.running import fly_with
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import SensorSpec
-    from cropduster.service.core import ServiceConfig
+    from cropduster.service.options import ServiceConfig
 
     mission = load_mission(args.mission)
     out: Path = args.out

@@ -106,7 +106,7 @@ def run_fly(args: argparse.Namespace) -> int:
     from cropduster.cli.running import fly_with, load_feed, play_feed
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import parse_sensors
-    from cropduster.service.core import ServiceConfig
+    from cropduster.service.options import ServiceConfig
 
     mission = load_mission(args.mission, overrides=args.overrides)
     sensors = parse_sensors(args.sensors) if args.sensors else None

@@ -15,7 +15,7 @@ from cropduster.cli.logs import before_each_line
 
 if TYPE_CHECKING:
     from cropduster.cli.running import Starter
-    from cropduster.service.core import Service
+    from cropduster.service.lifecycle import Service
 
 __all__ = ["AIRBORNE_M", "PLAIN_EVERY_S", "TTY_EVERY_S", "ProgressLine", "progress_starter",
            "progress_text"]

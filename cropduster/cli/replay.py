@@ -31,7 +31,7 @@ from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
 
 if TYPE_CHECKING:
-    from cropduster.service.core import Service
+    from cropduster.service.lifecycle import Service
 
 __all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
 
@@ -249,7 +249,8 @@ async def replay(mission: Mission, readings: Path, out: Path,
                  speedup: float | None = None) -> Service:
     """Run the service over the recorded readings (see the module doc); returns the Service."""
     from cropduster.sensors.ingest import read_csv_readings
-    from cropduster.service.core import Service, ServiceConfig
+    from cropduster.service.lifecycle import Service
+    from cropduster.service.options import ServiceConfig
 
     rows = list(read_csv_readings(readings))
     team = LockstepTeam(mission)

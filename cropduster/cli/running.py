@@ -14,7 +14,8 @@ from cropduster.errors import ConfigError
 from cropduster.sensors.ingest import Item, read_csv_readings
 
 if TYPE_CHECKING:
-    from cropduster.service.core import Service, ServiceConfig
+    from cropduster.service.lifecycle import Service
+    from cropduster.service.options import ServiceConfig
 
 __all__ = ["Starter", "fly_with", "load_feed", "play_feed"]
 
@@ -25,7 +26,7 @@ async def fly_with(cfg: ServiceConfig, starters: Sequence[Starter] = (),
                    ready: Callable[[Service], None] | None = None) -> Service:
     """`fly(cfg)`, with one task per starter from the moment the service is ready (the mission
     clock runs, the drones take off); `ready` is called then too."""
-    from cropduster.service.core import fly  # the service loads when a command flies
+    from cropduster.service.lifecycle import fly  # the service loads when a command flies
 
     tasks: list[asyncio.Task[None]] = []
 

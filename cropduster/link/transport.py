@@ -5,18 +5,25 @@ them: ``tcp:HOST:PORT``, ``udpin:HOST:PORT`` (listen; reply to the last sender),
 
 A transport moves bytes only: framing, signing and logging are the link's job. Incoming data goes
 to the ``on_bytes`` callback (called in the event loop); ``send`` never blocks the loop for long.
+``resolve_connection`` is the check before anything connects: the string parses and its host
+resolves.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
+import re
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from cropduster.errors import LinkError
 
 DEFAULT_BAUD = 57600
+# a DNS host name: dot-separated labels of letters, digits, '-' and '_' (no '/', no scheme)
+_HOST_NAME = re.compile(r"[A-Za-z0-9_]([A-Za-z0-9_-]{0,62})(\.[A-Za-z0-9_]([A-Za-z0-9_-]{0,62}))*\.?")
 
 
 @dataclass(frozen=True)
@@ -30,6 +37,7 @@ class Endpoint:
     baud: int = DEFAULT_BAUD
 
     def __str__(self) -> str:
+        """The endpoint as a connection string."""
         if self.kind == "serial":
             return f"{self.device},{self.baud}"
         return f"{self.kind}:{self.host}:{self.port}"
@@ -49,6 +57,7 @@ def parse_connection(text: str) -> Endpoint:
             raise ValueError(f"connection {text!r}: port {port_s!r} is not an integer") from None
         if not 0 <= port <= 65535:
             raise ValueError(f"connection {text!r}: port {port} outside 0..65535")
+        _check_host(text, kind, host)
         return Endpoint("udpin" if kind == "udp" else kind, host=host, port=port)
     if s.startswith("/") or s.upper().startswith("COM"):
         device, _, baud_s = s.partition(",")
@@ -67,6 +76,31 @@ def parse_connection(text: str) -> Endpoint:
     )
 
 
+def _check_host(text: str, kind: str, host: str) -> None:
+    """A ValueError naming ``host`` unless it is an IP address or a host name."""
+    with contextlib.suppress(ValueError):
+        ipaddress.ip_address(host)
+        return
+    if len(host) <= 253 and _HOST_NAME.fullmatch(host):
+        return
+    hint = f" (write {kind}:HOST:PORT, without '//')" if host.startswith("/") else ""
+    raise ValueError(f"connection {text!r}: host {host!r} is not an IP address or a host name{hint}")
+
+
+def resolve_connection(text: str) -> Endpoint:
+    """``parse_connection``, and the host of a network endpoint resolved (a blocking lookup:
+    call it before connecting); a ValueError names the string and what is wrong with it."""
+    ep = parse_connection(text)
+    if ep.kind == "serial":
+        return ep
+    try:
+        socket.getaddrinfo(ep.host, ep.port)
+    except (OSError, UnicodeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        raise ValueError(f"connection {text!r}: host {ep.host!r} does not resolve ({why})") from None
+    return ep
+
+
 class Transport:
     """Base: ``open()``, ``send(bytes)``, ``close()``; received bytes go to ``on_bytes``."""
 
@@ -78,12 +112,15 @@ class Transport:
         self.unsent = 0  # frames dropped because there was nowhere (yet) to send them
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         raise NotImplementedError
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         raise NotImplementedError
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
 
 
@@ -95,6 +132,7 @@ class TcpTransport(Transport):
     _task: asyncio.Task | None = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         ep = self.endpoint
         try:
             self._reader, self._writer = await asyncio.open_connection(ep.host, ep.port)
@@ -103,6 +141,7 @@ class TcpTransport(Transport):
         self._task = asyncio.get_running_loop().create_task(self._read())
 
     async def _read(self) -> None:
+        """Received bytes to ``on_bytes`` until the peer closes."""
         while True:
             try:
                 data = await self._reader.read(65536)
@@ -114,6 +153,7 @@ class TcpTransport(Transport):
             self.on_bytes(data)
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         w = self._writer
         if w is None or self.closed or w.is_closing():
             self.unsent += 1
@@ -122,6 +162,7 @@ class TcpTransport(Transport):
         self.sent_bytes += len(data)
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
         if self._task is not None:
             self._task.cancel()
@@ -134,10 +175,13 @@ class TcpTransport(Transport):
 
 
 class _Datagrams(asyncio.DatagramProtocol):
+    """Received datagrams to the owning UdpTransport (udpin: the sender becomes the peer)."""
+
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple) -> None:
+        """A datagram to the owner (udpin: its sender becomes the peer)."""
         self.owner.peer = addr if self.owner.endpoint.kind == "udpin" else self.owner.peer
         self.owner.on_bytes(data)
 
@@ -149,6 +193,7 @@ class UdpTransport(Transport):
     _dg: asyncio.DatagramTransport | None = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         ep = self.endpoint
         loop = asyncio.get_running_loop()
         try:
@@ -168,6 +213,7 @@ class UdpTransport(Transport):
         return self._dg.get_extra_info("sockname")[1] if self._dg is not None else 0
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         if self._dg is None or self.closed or self.peer is None:
             self.unsent += 1
             return
@@ -178,6 +224,7 @@ class UdpTransport(Transport):
         self.sent_bytes += len(data)
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         self.closed = True
         if self._dg is not None:
             self._dg.close()
@@ -189,6 +236,7 @@ class SerialTransport(Transport):
     _ser = None
 
     async def open(self) -> None:
+        """Open the connection (LinkError when it cannot be)."""
         import serial  # pyserial: a runtime dependency for exactly this
 
         ep = self.endpoint
@@ -199,6 +247,7 @@ class SerialTransport(Transport):
         asyncio.get_running_loop().add_reader(self._ser.fileno(), self._readable)
 
     def _readable(self) -> None:
+        """Read what the device has (a device gone closes the transport)."""
         try:
             data = self._ser.read(self._ser.in_waiting or 1)
         except Exception:  # device gone (radio unplugged): stop reading, keep the service up
@@ -211,6 +260,7 @@ class SerialTransport(Transport):
         self.on_bytes(data)
 
     def send(self, data: bytes) -> None:
+        """Send ``data`` (counted in ``unsent`` when there is nowhere to send it yet)."""
         if self._ser is None or self.closed:
             self.unsent += 1
             return
@@ -221,6 +271,7 @@ class SerialTransport(Transport):
             self.unsent += 1
 
     async def close(self) -> None:
+        """Close the connection (never raises)."""
         if self._ser is not None and not self.closed:
             with contextlib.suppress(Exception):
                 asyncio.get_running_loop().remove_reader(self._ser.fileno())
@@ -231,6 +282,7 @@ class SerialTransport(Transport):
 
 
 def make_transport(endpoint: Endpoint, on_bytes: Callable[[bytes], None]) -> Transport:
+    """The transport of ``endpoint``'s kind, its received bytes going to ``on_bytes``."""
     cls = {"tcp": TcpTransport, "udpin": UdpTransport, "udpout": UdpTransport,
            "serial": SerialTransport}[endpoint.kind]
     return cls(endpoint, on_bytes)
