@@ -68,7 +68,7 @@ def test_demo_snapshots_show_truth_and_estimate_at_the_same_times(tmp_path: Path
     world_t = np.arange(0.0, 200.0, 10.0) + 3.0  # the world's clock: mission + offset 15 s
     np.savez(tmp_path / "truth.npz", t_s=world_t,
              values=np.stack([np.full(shape, t) for t in world_t]))
-    svc = SimpleNamespace(mission=mission, _gridded_frames=lambda: est)
+    svc = SimpleNamespace(mission=mission, gridded_frames=lambda: est)
     seen = {}
     monkeypatch.setattr(plots, "plot_snapshots", lambda frames, extent, path, **kw:
                         seen.update(frames=frames, extent=extent, **kw))

@@ -121,6 +121,9 @@ def run_fly(args: argparse.Namespace) -> int:
         signing_key=signing_key(args.signing_key, args.signing_key_file),
         autopilot=args.autopilot or "auto", gcs_out=args.gcs_out, gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout)
+    cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
+    print(f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
+          f"(--connect-timeout {cfg.connect_timeout_s:g} s)", flush=True)
     svc = asyncio.run(fly_with(cfg, starters, ready=lambda s: print(
         f"cropduster fly: {len(s.drones)} vehicles connected "
         f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "

@@ -385,8 +385,8 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             loop.add_signal_handler(sig, svc.stop.set)
     close_sensors: Callable[[], Awaitable[None]] | None = None
     try:
-        print(f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
-              f"(--connect-timeout {cfg.connect_timeout_s:g} s)", flush=True)
+        log.info("connecting to %d vehicles (--connect-timeout %g s)", len(cfg.vehicles),
+                 cfg.connect_timeout_s)
         if not await svc.until_stopped(svc.connect()):
             svc.stop_reason = "signal during connect"
             return svc
