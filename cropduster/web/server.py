@@ -1,0 +1,236 @@
+"""``LiveMap``: one page, its script and a WebSocket, served by aiohttp from the caller's loop.
+
+The planner calls ``publish`` at each tick: it stores the latest state and wakes the senders,
+nothing more (no encoding, no I/O), so the tick never waits on a browser. Each browser has its
+own sender task that sends the newest state at most ``state_hz`` times a second and the grids at
+most ``heat_hz`` times; a state published meanwhile replaces the one not yet sent (latest wins),
+and each message is encoded once for all browsers. A browser that stops reading blocks only its
+own sender (aiohttp waits for the socket to drain past 64 KiB), and is dropped after
+``send_timeout_s``: memory stays flat whatever the browsers do.
+
+Read-only: whatever a page sends on the WebSocket is discarded. Binds 127.0.0.1 unless told
+otherwise (a warning is logged for any other address); with ``token`` every request needs
+``?token=`` (403 otherwise). A ``source`` (cropduster.web.playback) adds the playback routes
+``/api/frame?t=`` that the page polls in playback mode.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from aiohttp import WSMsgType, web
+
+from cropduster.web.state import FieldView, HeatLayers, MapState, to_json
+
+__all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC"]
+
+log = logging.getLogger(__name__)
+STATIC = Path(__file__).resolve().parent / "static"
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+_FILES = {"/": ("index.html", "text/html"), "/map.js": ("map.js", "text/javascript"),
+          "/map.css": ("map.css", "text/css")}
+
+
+class FrameSource(Protocol):
+    """What the playback routes read: the run's meta data and its state at a mission time."""
+
+    def meta(self) -> dict[str, Any]: ...
+
+    def frame(self, t_s: float, heat: bool) -> dict[str, Any]: ...
+
+
+@dataclass
+class _Latest:
+    """A value published by the planner, its version, and its JSON once encoded."""
+
+    value: Any = None
+    version: int = 0
+    text: str | None = None
+    text_version: int = -1
+
+
+class LiveMap:
+    """The live map server. ``await start()`` (returns the URL), ``publish(state)`` each tick,
+    ``publish_heat(layers)`` whenever convenient, ``await stop()`` at the end."""
+
+    def __init__(self, field: FieldView, host: str = "127.0.0.1", port: int = 0, *,
+                 token: str | None = None, state_hz: float = 5.0, heat_hz: float = 1.0,
+                 send_timeout_s: float = 5.0, source: FrameSource | None = None) -> None:
+        self.field = field
+        self.host, self.port = host, int(port)
+        self.token = token or None
+        self.state_period_s = 1.0 / float(state_hz)
+        self.heat_period_s = 1.0 / float(heat_hz)
+        self.send_timeout_s = float(send_timeout_s)
+        self.source = source
+        self._state = _Latest()
+        self._heat = _Latest()
+        self._heat_made = -math.inf  # monotonic time the heat callable last ran
+        self._field_text = to_json("field", field)
+        self._wake: dict[int, asyncio.Event] = {}
+        self._runner: web.AppRunner | None = None
+        self.dropped = 0  # browsers dropped for not reading
+        self.sent = 0  # messages sent to all browsers
+
+    # ---- the planner's side -----------------------------------------------------------------
+    def publish(self, state: MapState | dict[str, Any]) -> None:
+        """The latest state (a MapState or a dict of its fields): stored, senders woken. O(1)
+        in the state's size and O(browsers) in wake-ups; never blocks, never encodes."""
+        self._state.value = state
+        self._state.version += 1
+        for ev in self._wake.values():
+            ev.set()
+
+    def publish_heat(self, layers: HeatLayers | Callable[[], HeatLayers]) -> None:
+        """The latest grids, or a callable making them: a callable runs at most ``heat_hz``
+        times a second, in a sender, and only while a browser watches."""
+        self._heat.value = layers
+        self._heat.version += 1
+        for ev in self._wake.values():
+            ev.set()
+
+    @property
+    def clients(self) -> int:
+        return len(self._wake)
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        q = f"?token={self.token}" if self.token else ""
+        return f"http://{host}:{self.port}/{q}"
+
+    # ---- serving ------------------------------------------------------------------------------
+    def app(self) -> web.Application:
+        app = web.Application(middlewares=[self._guard])
+        for path in _FILES:
+            app.router.add_get(path, self._static)
+        app.router.add_get("/ws", self._ws)
+        app.router.add_get("/api/run", self._run_meta)
+        app.router.add_get("/api/frame", self._frame)
+        return app
+
+    async def start(self) -> str:
+        """Serve on the running loop; the URL to open (with the token when one is set)."""
+        if self.host not in LOOPBACK:
+            log.warning("live map bound to %s: anyone who can reach this address sees the run%s",
+                        self.host, "" if self.token else " (no --web-token set)")
+        self._runner = web.AppRunner(self.app(), access_log=None, handle_signals=False)
+        await self._runner.setup()
+        site = web.TCPSite(self._runner, self.host, self.port)
+        await site.start()
+        if self.port == 0:
+            self.port = int(self._runner.addresses[0][1])
+        return self.url
+
+    async def stop(self) -> None:
+        if self._runner is not None:
+            await self._runner.cleanup()
+            self._runner = None
+
+    @web.middleware
+    async def _guard(self, request: web.Request, handler: Callable) -> web.StreamResponse:
+        if request.method != "GET":
+            raise web.HTTPMethodNotAllowed(request.method, ["GET"])
+        if self.token is not None:
+            given = request.query.get("token", "")
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                raise web.HTTPForbidden(text="live map: a valid ?token= is required\n")
+        return await handler(request)
+
+    async def _static(self, request: web.Request) -> web.Response:
+        name, ctype = _FILES[request.path]
+        return web.Response(body=(STATIC / name).read_bytes(), content_type=ctype,
+                            headers={"Cache-Control": "no-store"})
+
+    async def _run_meta(self, request: web.Request) -> web.Response:
+        meta = {"mode": "live"} if self.source is None else {"mode": "playback", **self.source.meta()}
+        return web.Response(text=to_json("run", meta), content_type="application/json")
+
+    async def _frame(self, request: web.Request) -> web.Response:
+        if self.source is None:
+            raise web.HTTPNotFound(text="live map: no playback here\n")
+        try:
+            t = float(request.query.get("t", "0"))
+        except ValueError:
+            raise web.HTTPBadRequest(text="live map: t must be a number\n") from None
+        if not math.isfinite(t):
+            raise web.HTTPBadRequest(text="live map: t must be finite\n")
+        data = self.source.frame(t, heat=request.query.get("heat") == "1")
+        return web.Response(text=to_json("frame", data), content_type="application/json")
+
+    async def _ws(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096)
+        await ws.prepare(request)
+        key = id(ws)
+        self._wake[key] = wake = asyncio.Event()
+        wake.set()
+        sender = asyncio.get_running_loop().create_task(self._sender(ws, request, wake))
+        try:
+            async for msg in ws:  # read-only: anything the page sends is discarded
+                if msg.type == WSMsgType.ERROR:
+                    break
+        finally:
+            self._wake.pop(key, None)
+            sender.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await sender
+        return ws
+
+    # ---- one browser's sender -------------------------------------------------------------------
+    def _state_text(self) -> str | None:
+        s = self._state
+        if s.value is None:
+            return None
+        if s.text_version != s.version:
+            s.text, s.text_version = to_json("state", s.value), s.version
+        return s.text
+
+    def _heat_text(self) -> str | None:
+        h = self._heat
+        if h.value is None:
+            return None
+        now = time.monotonic()
+        if callable(h.value):
+            if h.text is None or now - self._heat_made >= self.heat_period_s:
+                h.text, self._heat_made = to_json("heat", h.value()), now
+            return h.text
+        if h.text_version != h.version:
+            h.text, h.text_version = to_json("heat", h.value), h.version
+        return h.text
+
+    async def _send(self, ws: web.WebSocketResponse, text: str) -> None:
+        await asyncio.wait_for(ws.send_str(text), self.send_timeout_s)
+        self.sent += 1
+
+    async def _sender(self, ws: web.WebSocketResponse, request: web.Request,
+                      wake: asyncio.Event) -> None:
+        sent_state, sent_heat, heat_at = None, None, -math.inf
+        try:
+            await self._send(ws, self._field_text)
+            while not ws.closed:
+                await wake.wait()
+                wake.clear()
+                text = self._state_text()
+                if text is not None and text is not sent_state:
+                    await self._send(ws, text)
+                    sent_state = text
+                if time.monotonic() - heat_at >= self.heat_period_s:
+                    heat = self._heat_text()
+                    if heat is not None and heat is not sent_heat:
+                        await self._send(ws, heat)
+                        sent_heat, heat_at = heat, time.monotonic()
+                await asyncio.sleep(self.state_period_s)
+        except (TimeoutError, ConnectionError, RuntimeError):
+            self.dropped += 1
+            log.info("live map: a browser that stopped reading was dropped")
+            if request.transport is not None:
+                request.transport.abort()
