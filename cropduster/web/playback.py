@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 ESTIMATE_LABEL = "latest readings (nearest sensor): the run directory keeps no estimate grid"
 COVERAGE_EVERY = 5  # ticks between stored coverage grids (1 s of mission time on the demo)
 MAX_LOG = 100  # interventions listed
+SPRAY_NOTE = "spray "  # a link's note of each pump command: the pump column shows those
 
 
 def _last(ts: np.ndarray, t: float) -> int:
@@ -160,6 +161,8 @@ class RunPlayback:
             active = now
         for v in self.summary.get("vehicles", []):
             for t, what in v.get("events", []):
+                if str(what).startswith(SPRAY_NOTE):
+                    continue
                 out.append(InterventionView(float(t), "link", int(v.get("index", 0)), str(what)))
         out.sort(key=lambda iv: iv.t_s)
         return out

@@ -31,7 +31,7 @@ from aiohttp import WSMsgType, web
 
 from cropduster.web.state import FieldView, HeatLayers, MapState, to_json
 
-__all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC"]
+__all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC", "parse_web_address"]
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
@@ -113,6 +113,7 @@ class LiveMap:
         app = web.Application(middlewares=[self._guard])
         for path in _FILES:
             app.router.add_get(path, self._static)
+        app.router.add_get("/favicon.ico", self._no_icon)
         app.router.add_get("/ws", self._ws)
         app.router.add_get("/api/run", self._run_meta)
         app.router.add_get("/api/frame", self._frame)
@@ -150,6 +151,9 @@ class LiveMap:
         name, ctype = _FILES[request.path]
         return web.Response(body=(STATIC / name).read_bytes(), content_type=ctype,
                             headers={"Cache-Control": "no-store"})
+
+    async def _no_icon(self, request: web.Request) -> web.Response:
+        return web.Response(status=204)
 
     async def _run_meta(self, request: web.Request) -> web.Response:
         meta = {"mode": "live"} if self.source is None else {"mode": "playback", **self.source.meta()}
@@ -234,3 +238,16 @@ class LiveMap:
             log.info("live map: a browser that stopped reading was dropped")
             if request.transport is not None:
                 request.transport.abort()
+
+
+def parse_web_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT``, ``[IPv6]:PORT`` or a bare ``PORT`` (on 127.0.0.1) -> (host, port); a
+    ValueError names what is wrong."""
+    s = text.strip()
+    host, sep, port = s.rpartition(":") if ":" in s else ("", "", s)
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"--web = {text!r}: give HOST:PORT (a port 0..65535)")
+    if sep and not host:
+        raise ValueError(f"--web = {text!r}: give HOST:PORT (the host is empty)")
+    return host or "127.0.0.1", int(port)

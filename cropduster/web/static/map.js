@@ -24,23 +24,28 @@
     f = Math.max(0, Math.min(1, f));
     const g = f < 0.5 ? 255 : Math.round(255 * (1 - (f - 0.5) * 1.6));
     const b = Math.round(255 * Math.max(0, 1 - 2 * f));
-    return `rgb(255,${g},${b})`;
+    return [255, g, b, 255];
   }
 
+  // A grid as an image of nx x ny pixels, scaled onto its cells (no seams between cells).
   function drawGrid(ctx, T, grid, colour) {
     if (!grid) return;
-    const vmax = grid.vmax > 0 ? grid.vmax : 1;
-    const w = grid.dx * T.s + 0.6, h = grid.dy * T.s + 0.6;
+    const vmax = grid.vmax > 0 ? grid.vmax : 1, img = new ImageData(grid.nx, grid.ny);
     for (let j = 0; j < grid.ny; j++) {
       for (let i = 0; i < grid.nx; i++) {
         const v = grid.values[j * grid.nx + i];
         if (v === null || v === undefined) continue;
         const c = colour(v / vmax);
         if (!c) continue;
-        ctx.fillStyle = c;
-        ctx.fillRect(T.px(grid.x0 + (i - 0.5) * grid.dx), T.py(grid.y0 + (j + 0.5) * grid.dy), w, h);
+        const o = 4 * ((grid.ny - 1 - j) * grid.nx + i); // image rows run north to south
+        img.data[o] = c[0]; img.data[o + 1] = c[1]; img.data[o + 2] = c[2]; img.data[o + 3] = c[3];
       }
     }
+    const off = document.createElement("canvas");
+    off.width = grid.nx; off.height = grid.ny; off.getContext("2d").putImageData(img, 0, 0);
+    const x0 = grid.x0 - grid.dx / 2, y1 = grid.y0 + (grid.ny - 0.5) * grid.dy;
+    ctx.imageSmoothingEnabled = false;
+    ctx.drawImage(off, T.px(x0), T.py(y1), grid.nx * grid.dx * T.s, grid.ny * grid.dy * T.s);
   }
 
   function ring(ctx, T, pts) {
@@ -63,7 +68,7 @@
     ctx.clearRect(0, 0, map.width, map.height);
     if (heat) {
       drawGrid(ctx, T, heat.estimate, heatColour);
-      drawGrid(ctx, T, heat.coverage, (f) => (f > 0 ? `rgba(30,90,220,${(0.15 + 0.45 * f).toFixed(3)})` : null));
+      drawGrid(ctx, T, heat.coverage, (f) => (f > 0 ? [30, 90, 220, Math.round(255 * (0.15 + 0.45 * f))] : null));
     }
     outline(ctx, T);
     if (st) {
