@@ -19,9 +19,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
+import html
 import logging
 import math
 import time
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -105,7 +107,7 @@ class LiveMap:
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
-        q = f"?token={self.token}" if self.token else ""
+        q = f"?token={urllib.parse.quote(self.token, safe='')}" if self.token else ""
         return f"http://{host}:{self.port}/{q}"
 
     # ---- serving ------------------------------------------------------------------------------
@@ -149,8 +151,12 @@ class LiveMap:
 
     async def _static(self, request: web.Request) -> web.Response:
         name, ctype = _FILES[request.path]
-        return web.Response(body=(STATIC / name).read_bytes(), content_type=ctype,
-                            headers={"Cache-Control": "no-store"})
+        body = (STATIC / name).read_bytes()
+        if name == "index.html" and self.token is not None:  # the page's own files need it too
+            q = html.escape("?token=" + urllib.parse.quote(self.token, safe="")).encode()
+            body = body.replace(b'href="map.css"', b'href="map.css' + q + b'"')
+            body = body.replace(b'src="map.js"', b'src="map.js' + q + b'"')
+        return web.Response(body=body, content_type=ctype, headers={"Cache-Control": "no-store"})
 
     async def _no_icon(self, request: web.Request) -> web.Response:
         return web.Response(status=204)

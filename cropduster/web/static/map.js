@@ -149,7 +149,7 @@
 
   function onState(st) {
     view.state = st; view.t = st.t_s; view.frames += 1;
-    view.drones = st.drones.map((d) => ({ index: d.index, x: d.x_m, y: d.y_m, pump: d.pump, mode: d.mode, armed: d.armed }));
+    view.drones = st.drones.map((d) => ({ index: d.index, sysid: d.sysid, x: d.x_m, y: d.y_m, pump: d.pump, mode: d.mode, armed: d.armed }));
     view.interventions = st.interventions;
     table(); draw();
     document.body.dataset.t = st.t_s;
