@@ -10,6 +10,7 @@ import re
 import time
 
 import aiohttp
+import numpy as np
 import pytest
 
 from cropduster.web.server import STATIC, LiveMap, parse_web_address
@@ -100,12 +101,16 @@ def test_the_latest_state_wins_at_most_five_a_second():
             async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{lm.port}/ws") as ws:
                 await ws.receive(timeout=5)  # the field
                 got: list[float] = []
+                slow: list[float] = []
 
                 async def read():
                     while True:
                         m = json.loads((await ws.receive()).data)
-                        if m["type"] == "state":
+                        if m["type"] == "state" and "t_s" in m["data"]:
                             got.append(m["data"]["t_s"])
+                        elif m["type"] == "state":  # the slow part alone
+                            assert set(m["data"]) == {"readings", "cells", "interventions", "estimate"}
+                            slow.append(time.monotonic())
 
                 reader = asyncio.get_running_loop().create_task(read())
                 t0 = time.monotonic()
@@ -116,12 +121,13 @@ def test_the_latest_state_wins_at_most_five_a_second():
                     await asyncio.sleep(0.01)
                 await asyncio.sleep(0.5)
                 reader.cancel()
-            return k, got
+            return k, got, slow
         finally:
             await lm.stop()
 
-    k, got = asyncio.run(go())
+    k, got, slow = asyncio.run(go())
     assert k > 100
+    assert 2 <= len(slow) <= 4 and min(np.diff(slow)) > 0.9  # the heavy part about once a second
     assert 5 <= len(got) <= 2.5 * 5 + 2  # paced at 5 Hz, not one per publish
     assert got == sorted(got) and got[-1] == float(k)  # the newest is what arrives last
 

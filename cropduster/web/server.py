@@ -2,11 +2,12 @@
 
 The planner calls ``publish`` at each tick: it stores the latest state and wakes the senders,
 nothing more (no encoding, no I/O), so the tick never waits on a browser. Each browser has its
-own sender task that sends the newest state at most ``state_hz`` times a second and the grids at
-most ``heat_hz`` times; a state published meanwhile replaces the one not yet sent (latest wins),
-and each message is encoded once for all browsers. A browser that stops reading blocks only its
-own sender (aiohttp waits for the socket to drain past 64 KiB), and is dropped after
-``send_timeout_s``: memory stays flat whatever the browsers do.
+own sender task that sends the newest state at most ``state_hz`` times a second, and its slow,
+heavy parts (SLOW_KEYS: readings, cells, interventions) with the grids at most ``heat_hz``
+times; a state published meanwhile replaces the one not yet sent (latest wins), and each
+message is encoded once for all browsers, in the sender that first needs it. A browser that
+stops reading blocks only its own sender (aiohttp waits for the socket to drain past 64 KiB)
+and is dropped after ``send_timeout_s``: memory stays flat whatever the browsers do.
 
 Read-only: whatever a page sends on the WebSocket is discarded. Binds 127.0.0.1 unless told
 otherwise (a warning is logged for any other address); with ``token`` every request needs
@@ -31,13 +32,16 @@ from typing import Any, Protocol
 
 from aiohttp import WSMsgType, web
 
-from cropduster.web.state import FieldView, HeatLayers, MapState, to_json
+from cropduster.web.state import FieldView, HeatLayers, MapState, plain, to_json
 
 __all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC", "parse_web_address"]
 
 log = logging.getLogger(__name__)
 STATIC = Path(__file__).resolve().parent / "static"
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+# The state's parts that change slowly (a sensor period, a goal update) and weigh most: sent
+# with the grids, about once a second, not with every state.
+SLOW_KEYS = ("readings", "cells", "interventions", "estimate")
 _FILES = {"/": ("index.html", "text/html"), "/map.js": ("map.js", "text/javascript"),
           "/map.css": ("map.css", "text/css")}
 
@@ -58,6 +62,10 @@ class _Latest:
     version: int = 0
     text: str | None = None
     text_version: int = -1
+    plain: Any = None
+    plain_version: int = -1
+    slow: str | None = None
+    slow_version: int = -1
 
 
 class LiveMap:
@@ -178,7 +186,8 @@ class LiveMap:
         return web.Response(text=to_json("frame", data), content_type="application/json")
 
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096)
+        # no permessage-deflate: on loopback or a LAN the bytes are cheap, the planner's CPU is not
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096, compress=False)
         await ws.prepare(request)
         key = id(ws)
         self._wake[key] = wake = asyncio.Event()
@@ -196,13 +205,36 @@ class LiveMap:
         return ws
 
     # ---- one browser's sender -------------------------------------------------------------------
-    def _state_text(self) -> str | None:
+    def _plain_state(self) -> dict[str, Any] | None:
+        """The latest state as plain data, converted once per version."""
         s = self._state
         if s.value is None:
             return None
+        if s.plain_version != s.version:
+            v = s.value
+            s.plain = plain(v) if hasattr(v, "__dataclass_fields__") else dict(v)
+            s.plain_version = s.version
+        return s.plain
+
+    def _state_text(self) -> str | None:
+        """The state's fast part (everything but SLOW_KEYS), encoded once per version."""
+        s, p = self._state, self._plain_state()
+        if p is None:
+            return None
         if s.text_version != s.version:
-            s.text, s.text_version = to_json("state", s.value), s.version
+            s.text = to_json("state", {k: v for k, v in p.items() if k not in SLOW_KEYS})
+            s.text_version = s.version
         return s.text
+
+    def _slow_text(self) -> str | None:
+        """The state's slow part (SLOW_KEYS), encoded once per version it is asked for."""
+        s, p = self._state, self._plain_state()
+        if p is None:
+            return None
+        if s.slow_version != s.version:
+            s.slow = to_json("state", {k: p[k] for k in SLOW_KEYS if k in p})
+            s.slow_version = s.version
+        return s.slow
 
     def _heat_text(self) -> str | None:
         h = self._heat
@@ -223,7 +255,8 @@ class LiveMap:
 
     async def _sender(self, ws: web.WebSocketResponse, request: web.Request,
                       wake: asyncio.Event) -> None:
-        sent_state, sent_heat, heat_at = None, None, -math.inf
+        sent_state = sent_slow = sent_heat = None
+        heat_at = -math.inf
         try:
             await self._send(ws, self._field_text)
             while not ws.closed:
@@ -234,10 +267,15 @@ class LiveMap:
                     await self._send(ws, text)
                     sent_state = text
                 if time.monotonic() - heat_at >= self.heat_period_s:
+                    heat_at = time.monotonic()
+                    slow = self._slow_text()
+                    if slow is not None and slow is not sent_slow:
+                        await self._send(ws, slow)
+                        sent_slow = slow
                     heat = self._heat_text()
                     if heat is not None and heat is not sent_heat:
                         await self._send(ws, heat)
-                        sent_heat, heat_at = heat, time.monotonic()
+                        sent_heat = heat
                 await asyncio.sleep(self.state_period_s)
         except (TimeoutError, ConnectionError, RuntimeError):
             self.dropped += 1

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["FieldView", "Grid", "DroneView", "ReadingView", "InterventionView", "MapState",
-           "HeatLayers", "field_view", "voronoi_polygons", "to_json", "SCHEMA_VERSION"]
+           "HeatLayers", "field_view", "voronoi_polygons", "plain", "to_json", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 1
 
@@ -198,6 +198,11 @@ def _finite(o: Any) -> Any:
     if isinstance(o, list | tuple):
         return [_finite(v) for v in o]
     return o
+
+
+def plain(obj: Any) -> dict[str, Any]:
+    """A dataclass as plain JSON-ready data (nested dataclasses too; NaN -> None)."""
+    return _finite(asdict(obj))
 
 
 def to_json(kind: str, payload: Any) -> str:

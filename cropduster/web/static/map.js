@@ -144,13 +144,18 @@
       ol.appendChild(li);
     }
     $("clock").textContent = st.t_s.toFixed(1);
-    $("lag").textContent = st.lag_s === null ? "-" : st.lag_s.toFixed(3) + " s";
+    $("lag").textContent = st.lag_s === null ? (view.lagNote || "-") : st.lag_s.toFixed(3) + " s";
   }
 
-  function onState(st) {
-    view.state = st; view.t = st.t_s; view.frames += 1;
-    view.drones = st.drones.map((d) => ({ index: d.index, sysid: d.sysid, x: d.x_m, y: d.y_m, pump: d.pump, mode: d.mode, armed: d.armed }));
+  // A state message may carry only some fields (the server sends the slow ones about once a
+  // second): what it carries replaces the same fields of the state drawn.
+  function onState(part) {
+    const st = view.state = Object.assign({ goals: [], cells: [], readings: [], interventions: [], drones: [] },
+      view.state, part);
     view.interventions = st.interventions;
+    if (part.t_s === undefined) { if (st.t_s !== undefined) { table(); draw(); } return; }
+    view.t = st.t_s; view.frames += 1;
+    view.drones = st.drones.map((d) => ({ index: d.index, sysid: d.sysid, x: d.x_m, y: d.y_m, pump: d.pump, mode: d.mode, armed: d.armed }));
     table(); draw();
     document.body.dataset.t = st.t_s;
   }
@@ -183,6 +188,7 @@
 
   function playback(meta) {
     $("playback").hidden = false;
+    if (meta.lag_p99_s !== null && meta.lag_p99_s !== undefined) view.lagNote = `p99 ${meta.lag_p99_s.toFixed(3)} s over the run`;
     onField(meta.field);
     const slider = $("slider"), speed = $("speed"), play = $("play");
     slider.min = meta.t_start_s; slider.max = meta.t_end_s; slider.value = meta.t_start_s;
