@@ -32,7 +32,7 @@ from typing import Any, Protocol
 
 from aiohttp import WSMsgType, web
 
-from cropduster.web.state import FieldView, HeatLayers, MapState, plain, to_json
+from cropduster.web.state import FieldView, HeatLayers, MapState, fields_of, to_json
 
 __all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC", "parse_web_address"]
 
@@ -94,7 +94,8 @@ class LiveMap:
     # ---- the planner's side -----------------------------------------------------------------
     def publish(self, state: MapState | dict[str, Any]) -> None:
         """The latest state (a MapState or a dict of its fields): stored, senders woken. O(1)
-        in the state's size and O(browsers) in wake-ups; never blocks, never encodes."""
+        in the state's size and O(browsers) in wake-ups; never blocks, never encodes. The
+        object is the map's from now on: publish a new one each tick, do not change it."""
         self._state.value = state
         self._state.version += 1
         for ev in self._wake.values():
@@ -206,14 +207,12 @@ class LiveMap:
 
     # ---- one browser's sender -------------------------------------------------------------------
     def _plain_state(self) -> dict[str, Any] | None:
-        """The latest state as plain data, converted once per version."""
+        """The latest state's top-level fields, once per version."""
         s = self._state
         if s.value is None:
             return None
         if s.plain_version != s.version:
-            v = s.value
-            s.plain = plain(v) if hasattr(v, "__dataclass_fields__") else dict(v)
-            s.plain_version = s.version
+            s.plain, s.plain_version = fields_of(s.value), s.version
         return s.plain
 
     def _state_text(self) -> str | None:
@@ -277,11 +276,13 @@ class LiveMap:
                         await self._send(ws, heat)
                         sent_heat = heat
                 await asyncio.sleep(self.state_period_s)
-        except (TimeoutError, ConnectionError, RuntimeError):
+        except TimeoutError:
             self.dropped += 1
             log.info("live map: a browser that stopped reading was dropped")
             if request.transport is not None:
                 request.transport.abort()
+        except (ConnectionError, RuntimeError):  # the browser went away
+            return
 
 
 def parse_web_address(text: str) -> tuple[str, int]:

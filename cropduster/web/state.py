@@ -13,13 +13,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 __all__ = ["FieldView", "Grid", "DroneView", "ReadingView", "InterventionView", "MapState",
-           "HeatLayers", "field_view", "voronoi_polygons", "plain", "to_json", "SCHEMA_VERSION"]
+           "HeatLayers", "field_view", "voronoi_polygons", "fields_of", "to_json", "SCHEMA_VERSION"]
 
 SCHEMA_VERSION = 1
 
@@ -179,14 +179,15 @@ def voronoi_polygons(goals: np.ndarray, field_polygon: Any) -> list[list[list[fl
     return out
 
 
-def _plain(o: Any) -> Any:
-    """JSON for what json cannot encode: numpy scalars and arrays; non-finite floats -> None."""
-    if isinstance(o, np.ndarray):
-        return _finite(o.tolist())
-    if isinstance(o, np.generic):
-        return _finite(o.item())
+def _shallow(o: Any) -> Any:
+    """json's fallback: a dataclass as its fields (json walks them itself, at C speed), numpy
+    arrays and scalars as lists and numbers."""
     if hasattr(o, "__dataclass_fields__"):
-        return _finite(asdict(o))
+        return vars(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
@@ -200,14 +201,18 @@ def _finite(o: Any) -> Any:
     return o
 
 
-def plain(obj: Any) -> dict[str, Any]:
-    """A dataclass as plain JSON-ready data (nested dataclasses too; NaN -> None)."""
-    return _finite(asdict(obj))
+def fields_of(obj: Any) -> dict[str, Any]:
+    """A state's top-level fields as a dict (shallow: nothing is copied)."""
+    return dict(vars(obj)) if hasattr(obj, "__dataclass_fields__") else dict(obj)
 
 
 def to_json(kind: str, payload: Any) -> str:
     """One WebSocket message: {"type": kind, "data": payload} (dataclasses and numpy included,
-    NaN and infinities as null, so a browser's JSON.parse always accepts it)."""
-    data = _finite(asdict(payload)) if hasattr(payload, "__dataclass_fields__") else _finite(payload)
-    return json.dumps({"type": kind, "data": data}, separators=(",", ":"), default=_plain,
-                      allow_nan=False)
+    NaN and infinities as null, so a browser's JSON.parse always accepts it). Encoded by json's
+    C encoder in one pass; only a payload holding a non-finite number takes a second, slower one."""
+    msg = {"type": kind, "data": payload}
+    try:
+        return json.dumps(msg, separators=(",", ":"), default=_shallow, allow_nan=False)
+    except ValueError:
+        loose = json.loads(json.dumps(msg, default=_shallow, allow_nan=True))
+        return json.dumps(_finite(loose), separators=(",", ":"), allow_nan=False)
