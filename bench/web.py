@@ -4,13 +4,14 @@ The planner here is a stand-in on the real LiveMap: an asyncio loop ticking ever
 that does ``--work-ms`` of numpy work (a controller step), builds a 16-drone MapState and calls
 ``publish`` (and ``publish_heat`` with a lazy 60 x 45 grid callable). Browsers are aiohttp
 WebSocket clients in another process (they read and parse every message, as a page does), plus
-one client that upgrades and then never reads. Three phases of ``--seconds`` each: no browser,
-N reading browsers, N reading browsers + the stalled one.
+one client that upgrades and then never reads. Three phases of ``--seconds`` each, repeated
+``--rounds`` times interleaved: no browser, N reading browsers, N reading browsers + the
+stalled one.
 
 Prints per phase: tick lag p50/p99/max (how late each tick started), publish() cost, messages
 sent, browsers dropped, and the process's RSS every 2 s (flat: nothing queues for a browser).
 
-    python bench/web.py [--clients 10] [--drones 16] [--seconds 20] [--work-ms 5]
+    python bench/web.py [--clients 10] [--drones 16] [--seconds 10] [--rounds 3] [--work-ms 5]
 """
 
 from __future__ import annotations
@@ -94,8 +95,9 @@ def heat(rng: np.random.Generator) -> HeatLayers:
 async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -> dict:
     period, lags, costs, rss = 0.1, [], [], []
     t0 = time.monotonic()
-    sent0, k = lm.sent, 0
+    sent0, dropped0, k = lm.sent, lm.dropped, 0
     a = rng.normal(size=(200, 200))
+    held = None
     while (now := time.monotonic()) - t0 < seconds:
         due = t0 + k * period
         if now < due:
@@ -108,16 +110,18 @@ async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -
         c = time.perf_counter()
         lm.publish(st)
         costs.append(time.perf_counter() - c)
+        held = st  # the previous state is freed here, by the caller, not inside publish()
         if k % 10 == 0:
             lm.publish_heat(lambda: heat(rng))
         if k % 20 == 0:
             rss.append(rss_mb())
         k += 1
         await asyncio.sleep(0)
+    del held
     lags_a, costs_a = np.array(lags) * 1000, np.array(costs) * 1e6
     return {"ticks": k, "lag_p50_ms": np.percentile(lags_a, 50), "lag_p99_ms": np.percentile(lags_a, 99),
             "lag_max_ms": lags_a.max(), "publish_mean_us": costs_a.mean(),
-            "publish_max_us": costs_a.max(), "sent": lm.sent - sent0, "dropped": lm.dropped,
+            "publish_max_us": costs_a.max(), "sent": lm.sent - sent0, "dropped": lm.dropped - dropped0,
             "clients": lm.clients, "rss_mb": rss}
 
 
@@ -125,44 +129,50 @@ async def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(1)
     lm = LiveMap(field_view(), send_timeout_s=args.send_timeout)
     await lm.start()
-    rows, procs = [], []
+    labels = ("no browser", f"{args.clients} browsers", f"{args.clients} + 1 stalled")
+    rows: dict[str, list[dict]] = {k: [] for k in labels}
     try:
-        rows.append(("no browser", await phase(lm, args.seconds, args.drones, args.work_ms, rng)))
-        for label, stall in ((f"{args.clients} browsers", "0"), (f"{args.clients} + 1 stalled", "1")):
-            for p in procs:
-                p.kill()
-                p.wait()
-            cmd = [sys.executable, "-c", CLIENTS, str(lm.port), str(args.clients), stall]
-            procs = [subprocess.Popen(cmd)]
-            t_wait = time.monotonic()
-            while lm.clients < args.clients + int(stall) and time.monotonic() - t_wait < 20:
-                await asyncio.sleep(0.1)
-            rows.append((label, await phase(lm, args.seconds, args.drones, args.work_ms, rng)))
+        for _ in range(args.rounds):  # interleaved: a busy machine's load changes under a phase
+            for label, n, stall in zip(labels, (0, args.clients, args.clients), ("0", "0", "1"), strict=True):
+                proc = None
+                if n:
+                    cmd = [sys.executable, "-c", CLIENTS, str(lm.port), str(n), stall]
+                    proc = subprocess.Popen(cmd)
+                    t_wait = time.monotonic()
+                    while lm.clients < n + int(stall) and time.monotonic() - t_wait < 20:
+                        await asyncio.sleep(0.1)
+                rows[label].append(await phase(lm, args.seconds, args.drones, args.work_ms, rng))
+                if proc is not None:
+                    proc.kill()
+                    proc.wait()
+                while lm.clients:
+                    await asyncio.sleep(0.1)
     finally:
-        for p in procs:
-            p.kill()
-            p.wait()
         await lm.stop()
     print(f"LiveMap bench: {args.drones} drones, 10 Hz ticks of {args.work_ms:g} ms work, "
-          f"{args.seconds:g} s a phase, send timeout {args.send_timeout:g} s")
+          f"{args.rounds} rounds of {args.seconds:g} s a phase, send timeout {args.send_timeout:g} s")
     print(f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'publish':>10}{'max':>8}"
           f"{'sent':>7}{'drop':>5}  RSS MB every 2 s")
-    for label, r in rows:
-        rss = " ".join(f"{v:.0f}" for v in r["rss_mb"])
-        print(f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
-              f"{r['lag_max_ms']:>6.1f}ms{r['publish_mean_us']:>8.1f}us{r['publish_max_us']:>6.0f}us"
-              f"{r['sent']:>7}{r['dropped']:>5}  {rss}")
-    base = rows[0][1]["lag_p99_ms"]
-    for label, r in rows[1:]:
-        print(f"{label}: tick lag p99 {r['lag_p99_ms'] - base:+.2f} ms against no browser; "
-              f"RSS {r['rss_mb'][0]:.0f} -> {r['rss_mb'][-1]:.0f} MB")
+    for label in labels:
+        for r in rows[label]:
+            rss = " ".join(f"{v:.0f}" for v in r["rss_mb"])
+            print(f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
+                  f"{r['lag_max_ms']:>6.1f}ms{r['publish_mean_us']:>8.1f}us{r['publish_max_us']:>6.0f}us"
+                  f"{r['sent']:>7}{r['dropped']:>5}  {rss}")
+    base = float(np.median([r["lag_p99_ms"] for r in rows[labels[0]]]))
+    for label in labels[1:]:
+        p99 = float(np.median([r["lag_p99_ms"] for r in rows[label]]))
+        rss = [v for r in rows[label] for v in r["rss_mb"]]
+        print(f"{label}: tick lag p99 (median of rounds) {p99:.2f} ms against {base:.2f} ms with no "
+              f"browser ({(p99 - base) / base:+.0%}); RSS {rss[0]:.0f} -> {rss[-1]:.0f} MB")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clients", type=int, default=10)
     ap.add_argument("--drones", type=int, default=16)
-    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--work-ms", type=float, default=5.0)
     ap.add_argument("--send-timeout", type=float, default=5.0)
     asyncio.run(main(ap.parse_args()))

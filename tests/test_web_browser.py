@@ -156,6 +156,32 @@ def test_view_plays_the_run_to_its_end_in_a_browser(browser, loop, tmp_path):
         loop.run(lm.stop())
 
 
+def test_the_slider_seeks_and_pause_holds(browser, loop):
+    from cropduster.web.server import LiveMap
+
+    pb = playback()
+    lm = LiveMap(pb.field, source=pb)
+    url = loop.run(lm.start())
+    page = browser.new_page()
+    try:
+        page.goto(url)
+        page.wait_for_function(READY, timeout=20_000)
+        page.click("#play")  # pause
+        time.sleep(0.5)
+        t1 = page.evaluate("cropdusterMap.t")
+        time.sleep(1.0)
+        assert page.evaluate("cropdusterMap.t") == t1 and page.text_content("#play") == "play"
+        page.evaluate("""() => { const s = document.getElementById('slider');
+                               s.value = 35; s.dispatchEvent(new Event('input')); }""")
+        page.wait_for_function("() => cropdusterMap.t === 35", timeout=10_000)
+        for d in page.evaluate("cropdusterMap.drones"):
+            want, pump = reference_at(d["sysid"], 35.0, pb)
+            assert np.hypot(d["x"] - want[0], d["y"] - want[1]) < 1.0 and d["pump"] == pump
+    finally:
+        page.close()
+        loop.run(lm.stop())
+
+
 def test_a_live_map_fed_the_recorded_run_shows_it_as_it_flies(browser, loop, tmp_path):
     from cropduster.web.server import LiveMap
 

@@ -14,8 +14,12 @@ import contextlib
 import json
 import signal
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cropduster.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cropduster.web.server import LiveMap
 
 __all__ = ["configure", "run", "find_mission", "MISSIONS"]
 
@@ -50,7 +54,7 @@ def find_mission(run_dir: Path, given: Path | None) -> Path:
     raise ConfigError("--mission", None, f"{run_dir} names no mission file that can be found: give one")
 
 
-async def serve(livemap, stop: asyncio.Event | None = None) -> None:
+async def serve(livemap: LiveMap, stop: asyncio.Event | None = None) -> None:
     """Serve ``livemap`` until SIGINT/SIGTERM (or ``stop`` is set)."""
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
