@@ -5,7 +5,7 @@ pymavlink), the heat map changing, an intervention listed, the token refused, sc
 the test's folder (and at $CROPDUSTER_WEB_SCREENSHOT when set, for the README).
 
 Without a browser (or playwright) the whole module is skipped with one line saying how to
-enable it.
+enable it; CROPDUSTER_CHROMIUM names another Chromium binary (a missing one: skipped).
 """
 
 from __future__ import annotations
@@ -28,9 +28,11 @@ CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first
 
 
 def find_browser() -> str | None:
-    """$CROPDUSTER_CHROMIUM, else the first Chromium on the PATH or in /usr/bin."""
-    for c in (os.environ.get("CROPDUSTER_CHROMIUM"), shutil.which("chromium"),
-              shutil.which("chromium-browser"), "/usr/bin/chromium"):
+    """$CROPDUSTER_CHROMIUM when set (only it), else the first Chromium on the PATH or in /usr/bin."""
+    given = os.environ.get("CROPDUSTER_CHROMIUM")
+    found = (given,) if given else (shutil.which("chromium"), shutil.which("chromium-browser"),
+                                    "/usr/bin/chromium")
+    for c in found:
         if c and Path(c).is_file() and os.access(c, os.X_OK):
             return c
     return None
