@@ -55,8 +55,8 @@ class LiveFeed:
                                                  for _ in range(n)]
         self._track_t = [-math.inf] * n
         self.log: deque[InterventionView] = deque(maxlen=max_log)
-        self._active: set[tuple] = set()
-        self._cells: tuple[bytes, list] = (b"", [])
+        self._active: set[tuple[str, int | None, str]] = set()
+        self._cells: tuple[bytes, list[list[list[float]]]] = (b"", [])
         self._last_t: float | None = None
         self._readings: list[ReadingView] = []
 

@@ -111,7 +111,7 @@ class RunPlayback:
         self.inside = contains_xy(m.field.polygon, self.centres[:, 0], self.centres[:, 1]).reshape(ny, nx)
 
     def _readings(self) -> None:
-        cols: dict[str, list] = {k: [] for k in ("t", "sensor", "x", "y", "v", "ok", "why")}
+        cols: dict[str, list[Any]] = {k: [] for k in ("t", "sensor", "x", "y", "v", "ok", "why")}
         path = self.dir / "readings.csv"
         if path.exists():
             with path.open(newline="") as fh:
@@ -150,9 +150,9 @@ class RunPlayback:
         """Each intervention or event once, when it starts (a rule holding over many ticks is one
         entry), and the vehicles' link events of summary.json; oldest first."""
         out: list[InterventionView] = []
-        active: set[tuple] = set()
+        active: set[tuple[str, int | None, str]] = set()
         for d in self.decisions:
-            now: set[tuple] = set()
+            now: set[tuple[str, int | None, str]] = set()
             for iv in d.get("interventions", []):
                 now.add((iv["rule"], iv.get("vehicle"), iv.get("detail", "")))
             for ev in d.get("events", []):
@@ -193,7 +193,7 @@ class RunPlayback:
                     left[i], done[i] = full, done[i] + 1
             left = np.maximum(left - frac * use, 0.0)
             self.tank[k] = left / full * 100.0 if full > 0 else 0.0
-            cov.add(pos, frac, self.period_s)
+            cov.add(pos, frac.tolist(), self.period_s)
             if (k + 1) % COVERAGE_EVERY == 0:
                 self.coverage.append(cov.copy_values().astype(np.float32))
 

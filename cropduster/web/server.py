@@ -25,7 +25,7 @@ import logging
 import math
 import time
 import urllib.parse
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -37,6 +37,7 @@ from cropduster.web.state import FieldView, HeatLayers, MapState, fields_of, to_
 __all__ = ["LiveMap", "FrameSource", "LOOPBACK", "STATIC", "parse_web_address"]
 
 log = logging.getLogger(__name__)
+Handler = Callable[[web.Request], Awaitable[web.StreamResponse]]
 STATIC = Path(__file__).resolve().parent / "static"
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
 # The state's parts that change slowly (a sensor period, a goal update) and weigh most: sent
@@ -149,14 +150,15 @@ class LiveMap:
             self._runner = None
 
     @web.middleware
-    async def _guard(self, request: web.Request, handler: Callable) -> web.StreamResponse:
+    async def _guard(self, request: web.Request, handler: Handler) -> web.StreamResponse:
         if request.method != "GET":
             raise web.HTTPMethodNotAllowed(request.method, ["GET"])
         if self.token is not None:
             given = request.query.get("token", "")
             if not hmac.compare_digest(given.encode(), self.token.encode()):
                 raise web.HTTPForbidden(text="live map: a valid ?token= is required\n")
-        return await handler(request)
+        response: web.StreamResponse = await handler(request)
+        return response
 
     async def _static(self, request: web.Request) -> web.Response:
         name, ctype = _FILES[request.path]
@@ -213,7 +215,8 @@ class LiveMap:
             return None
         if s.plain_version != s.version:
             s.plain, s.plain_version = fields_of(s.value), s.version
-        return s.plain
+        plain_fields: dict[str, Any] = s.plain
+        return plain_fields
 
     def _state_text(self) -> str | None:
         """The state's fast part (everything but SLOW_KEYS), encoded once per version."""
