@@ -173,3 +173,32 @@ def test_web_addresses_parse(text, want):
 def test_bad_web_addresses_are_refused_by_name(text):
     with pytest.raises(ValueError, match="--web"):
         parse_web_address(text)
+
+
+def test_stop_is_prompt_with_browsers_connected_even_one_that_stopped_reading():
+    async def go():
+        lm = LiveMap(FIELD, send_timeout_s=60.0)
+        await lm.start()
+        s = aiohttp.ClientSession()
+        ws = await s.ws_connect(f"http://127.0.0.1:{lm.port}/ws")
+        reader, writer = await asyncio.open_connection("127.0.0.1", lm.port)
+        writer.write(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                     b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+        await writer.drain()
+        for k in range(40):  # enough to fill the stalled socket's buffers
+            lm.publish(state(float(k), 20_000))
+            await asyncio.sleep(0.05)
+        assert lm.clients == 2
+        t0 = time.monotonic()
+        await lm.stop()
+        took = time.monotonic() - t0
+        closed = await ws.receive(timeout=5)
+        while closed.type == aiohttp.WSMsgType.TEXT:  # the states sent before the close
+            closed = await ws.receive(timeout=5)
+        await s.close()
+        writer.close()
+        return took, closed.type
+
+    took, kind = asyncio.run(go())
+    assert took < 4.0
+    assert kind in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)

@@ -88,6 +88,7 @@ class LiveMap:
         self._heat_made = -math.inf  # monotonic time the heat callable last ran
         self._field_text = to_json("field", field)
         self._wake: dict[int, asyncio.Event] = {}
+        self._sockets: set[web.WebSocketResponse] = set()
         self._runner: web.AppRunner | None = None
         self.dropped = 0  # browsers dropped for not reading
         self.sent = 0  # messages sent to all browsers
@@ -136,7 +137,8 @@ class LiveMap:
         if self.host not in LOOPBACK:
             log.warning("live map bound to %s: anyone who can reach this address sees the run%s",
                         self.host, "" if self.token else " (no --web-token set)")
-        self._runner = web.AppRunner(self.app(), access_log=None, handle_signals=False)
+        self._runner = web.AppRunner(self.app(), access_log=None, handle_signals=False,
+                                     shutdown_timeout=1.0)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
@@ -145,9 +147,19 @@ class LiveMap:
         return self.url
 
     async def stop(self) -> None:
-        if self._runner is not None:
-            await self._runner.cleanup()
-            self._runner = None
+        """Close every browser's WebSocket (1 s at most: a browser that does not answer the
+        close is cut), then the server: the planner's own stop is never held up by a page."""
+        if self._runner is None:
+            return
+        socks = list(self._sockets)
+        if socks:
+            await asyncio.wait([asyncio.ensure_future(self._close(ws)) for ws in socks], timeout=1.5)
+        await self._runner.cleanup()
+        self._runner = None
+
+    async def _close(self, ws: web.WebSocketResponse) -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(ws.close(code=1001, message=b"live map stopped"), 1.0)
 
     @web.middleware
     async def _guard(self, request: web.Request, handler: Handler) -> web.StreamResponse:
@@ -193,6 +205,7 @@ class LiveMap:
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=4096, compress=False)
         await ws.prepare(request)
         key = id(ws)
+        self._sockets.add(ws)
         self._wake[key] = wake = asyncio.Event()
         wake.set()
         sender = asyncio.get_running_loop().create_task(self._sender(ws, request, wake))
@@ -202,6 +215,7 @@ class LiveMap:
                     break
         finally:
             self._wake.pop(key, None)
+            self._sockets.discard(ws)
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
