@@ -17,9 +17,11 @@ from tests.test_web_playback import playback
 class FakeMap:
     """Stands in for LiveMap: keeps what was published."""
 
-    def __init__(self) -> None:
+    def __init__(self, clients: int = 1) -> None:
         self.states: list = []
         self.heat = None
+        self.clients = clients
+        self.heat_period_s = 1.0
 
     def publish(self, state) -> None:
         self.states.append(state)
@@ -71,3 +73,28 @@ def test_the_feed_publishes_each_tick_and_logs_each_intervention_once():
     msg = json.loads(to_json("state", last))
     assert msg["data"]["lag_s"] == 0.01 and len(msg["data"]["cells"]) == 4
     assert float(np.mean(costs)) < 0.005  # a tick's share: well under a millisecond on a quiet machine
+
+
+def test_the_estimate_is_read_only_when_a_browser_is_due_it_and_readings_keep_the_latest():
+    pb = playback()
+    fake = FakeMap(clients=0)
+    feed = LiveFeed(fake, pb.mission, max_readings=3)
+    states = link_states(pb, 50.0, 250)
+    pts = np.array([[10.0, 10.0], [150.0, 40.0]])
+    kw = {"tank_pct": [50.0] * 4, "last_telemetry_s": [float("-inf")] * 4}
+    assert not feed.heat_due()  # nobody watches: the planner need not read its estimate
+    feed.tick(50.0, pb.decisions[250], states, **kw)
+    assert fake.heat().estimate is None and fake.states[-1].drones[0].link_age_s is None
+    fake.clients = 1
+    assert feed.heat_due()
+    feed.tick(50.2, pb.decisions[251], states, density=(pts, np.array([1.0, 9.0])), **kw)
+    assert not feed.heat_due()  # just taken: not again within the heat period
+    feed.readings([(1.0, 2.0, 3.0, False, ""), (4.0, 5.0, float("nan"), True, "malformed: x")])
+    feed.readings([(6.0, 7.0, -1.0, True, "negative"), (8.0, 9.0, 2.0, False, "")])
+    feed.tick(50.4, pb.decisions[252], states, **kw)  # the last estimate given stays
+    est = fake.heat().estimate
+    assert est.vmax == 9.0 and {v for v in est.values if v is not None} == {1.0, 9.0}
+    shown = fake.states[-1].readings
+    assert [(r.x_m, r.rejected, r.reason) for r in shown] == [(4.0, True, "malformed: x"),
+                                                              (6.0, True, "negative"), (8.0, False, "")]
+    assert shown[0].value == 0.0  # a NaN reading is drawn, at 0

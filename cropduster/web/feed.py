@@ -11,6 +11,7 @@ a browser is due its grids, about once a second.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -37,7 +38,7 @@ class LiveFeed:
     """Tick by tick state for ``livemap`` (a cropduster.web.server.LiveMap) of ``mission``."""
 
     def __init__(self, livemap: Any, mission: Any, *, track_s: float = 30.0, track_every_s: float = 1.0,
-                 max_log: int = 100) -> None:
+                 max_log: int = 100, max_readings: int = 160) -> None:
         from shapely import contains_xy
 
         self.livemap = livemap
@@ -58,7 +59,9 @@ class LiveFeed:
         self._active: set[tuple[str, int | None, str]] = set()
         self._cells: tuple[bytes, list[list[list[float]]]] = (b"", [])
         self._last_t: float | None = None
-        self._readings: list[ReadingView] = []
+        self._readings: deque[ReadingView] = deque(maxlen=max_readings)
+        self._density: tuple[np.ndarray, np.ndarray] | None = None
+        self._density_at = -math.inf
 
     def _note(self, t_s: float, record: dict[str, Any]) -> None:
         """Each intervention or event into the log once, when it starts."""
@@ -87,20 +90,31 @@ class LiveFeed:
         return Grid.from_array(np.where(self.coverage.inside, np.maximum(v, 0.0), np.nan), self.bounds)
 
     def readings(self, items: Sequence[tuple[float, float, float, bool, str]]) -> None:
-        """This sensor period's readings as (x_m, y_m, value, rejected, reason); shown until the
-        next call."""
-        self._readings = [ReadingView(round(float(x), 2), round(float(y), 2),
-                                      float(v) if math.isfinite(v) else 0.0, bool(bad), str(why))
-                          for x, y, v, bad, why in items]
+        """Readings as validated, (x_m, y_m, value, rejected, reason): the page shows the latest
+        ``max_readings`` (about one sensor period of the demo's 152 sensors by default)."""
+        self._readings.extend(ReadingView(round(float(x), 2), round(float(y), 2),
+                                          float(v) if math.isfinite(v) else 0.0, bool(bad), str(why))
+                              for x, y, v, bad, why in items)
+
+    def heat_due(self) -> bool:
+        """True when a browser watches and the estimate last given is a heat period old: the
+        time to read the estimate (``density=`` of the next tick) and no more often."""
+        return self.livemap.clients > 0 and time.monotonic() - self._density_at >= self.livemap.heat_period_s
 
     def tick(self, t_s: float, record: dict[str, Any], vehicles: Sequence[Any], *,
              tank_pct: Sequence[float | None], last_telemetry_s: Sequence[float],
-             lag_s: float | None = None, density: Density | None = None,
+             lag_s: float | None = None,
+             density: tuple[np.ndarray, np.ndarray] | Density | None = None,
              truth: Callable[[], np.ndarray] | None = None) -> MapState:
         """One tick: ``vehicles`` are the links' VehicleState (x_m, y_m, vx_m_s, vy_m_s, mode,
         armed, spray_rate, battery_pct, system_id), ``last_telemetry_s`` each one's last message
-        on the mission clock (-inf: never), ``density`` the estimate (called lazily), ``truth``
-        a (ny, nx) array of the world where known. Publishes and returns the state."""
+        on the mission clock (-inf: never), ``density`` the estimate as (points, values) taken
+        now (give it when ``heat_due()``; None keeps the last one) or a callable the map calls
+        lazily (only if nothing else touches the estimate meanwhile), ``truth`` a callable
+        giving the world's (ny, nx) grid where known. Publishes and returns the state."""
+        if density is not None and not callable(density):
+            self._density = (np.array(density[0], dtype=float), np.array(density[1], dtype=float))
+            self._density_at = time.monotonic()
         dt = 0.0 if self._last_t is None else max(float(t_s) - self._last_t, 0.0)
         self._last_t = float(t_s)
         self._note(t_s, record)
@@ -127,14 +141,17 @@ class LiveFeed:
                 track=list(self.tracks[i]), in_coverage=bool(cover[i]) if i < len(cover) else False))
         goals = np.asarray(record.get("goals_m", []), dtype=float).reshape(-1, 2)
         state = MapState(t_s=round(float(t_s), 3), drones=drones, goals=goals.tolist(),
-                         cells=self.cells(goals), readings=self._readings,
+                         cells=self.cells(goals), readings=list(self._readings),
                          interventions=list(reversed(self.log)), lag_s=lag_s,
                          estimate=dict(record.get("estimate", {})))
         self.livemap.publish(state)
         t_now = round(float(t_s), 3)
 
+        snap = density if callable(density) else self._density
+
         def layers() -> HeatLayers:
-            est = self.grid(*density()) if density is not None else None
+            pv = snap() if callable(snap) else snap
+            est = self.grid(*pv) if pv is not None else None
             tru = Grid.from_array(truth(), self.bounds) if truth is not None else None
             return HeatLayers(t_s=t_now, estimate=est, truth=tru, coverage=self.coverage.grid())
 
