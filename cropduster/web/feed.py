@@ -99,7 +99,8 @@ class LiveFeed:
     def heat_due(self) -> bool:
         """True when a browser watches and the estimate last given is a heat period old: the
         time to read the estimate (``density=`` of the next tick) and no more often."""
-        return self.livemap.clients > 0 and time.monotonic() - self._density_at >= self.livemap.heat_period_s
+        watched = int(self.livemap.clients) > 0
+        return watched and time.monotonic() - self._density_at >= float(self.livemap.heat_period_s)
 
     def tick(self, t_s: float, record: dict[str, Any], vehicles: Sequence[Any], *,
              tank_pct: Sequence[float | None], last_telemetry_s: Sequence[float],
