@@ -1,15 +1,17 @@
 """What the live map costs a planner: a 10 Hz tick publishing a 16-drone state, with N browsers.
 
-The planner here is a stand-in on the real LiveMap: an asyncio loop ticking every 0.1 s (wall)
-that does ``--work-ms`` of numpy work (a controller step), builds a 16-drone MapState and calls
-``publish`` (and ``publish_heat`` with a lazy 60 x 45 grid callable). Browsers are aiohttp
+The planner here is a stand-in on the real LiveFeed and LiveMap: an asyncio loop ticking every
+0.1 s (wall) that does ``--work-ms`` of numpy work (a controller step), then ``LiveFeed.tick``
+with 16 drones' link states, a decision record (goals moved every 10 s, rules coming and going)
+and, when ``heat_due()``, a 2572-point estimate, as the service would. Browsers are aiohttp
 WebSocket clients in another process (they read and parse every message, as a page does), plus
 one client that upgrades and then never reads. Three phases of ``--seconds`` each, repeated
 ``--rounds`` times interleaved: no browser, N reading browsers, N reading browsers + the
 stalled one.
 
-Prints per phase: tick lag p50/p99/max (how late each tick started), publish() cost, messages
-sent, browsers dropped, and the process's RSS every 2 s (flat: nothing queues for a browser).
+Prints per phase: tick lag p50/p99/max (how late each tick started), the feed's cost per tick
+(build the state and publish) and publish()'s alone, messages sent, browsers dropped, and the
+process's RSS every 2 s (flat: nothing queues for a browser).
 
     python bench/web.py [--clients 10] [--drones 16] [--seconds 10] [--rounds 3] [--work-ms 5]
 """
@@ -22,19 +24,15 @@ import os
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
+from shapely.geometry import box
 
+from cropduster.link.vehicle import VehicleState
+from cropduster.web.feed import LiveFeed
 from cropduster.web.server import LiveMap
-from cropduster.web.state import (
-    DroneView,
-    FieldView,
-    Grid,
-    HeatLayers,
-    InterventionView,
-    MapState,
-    ReadingView,
-)
+from cropduster.web.state import FieldView
 
 CLIENTS = r"""
 import asyncio, json, sys
@@ -66,38 +64,60 @@ def rss_mb() -> float:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
-def field_view() -> FieldView:
+def bench_mission(drones: int) -> SimpleNamespace:
+    """What LiveFeed reads of a mission: a 400 m x 300 m field, the demo's 60 x 45 grid."""
+    return SimpleNamespace(field=SimpleNamespace(polygon=box(0.0, 0.0, 400.0, 300.0)),
+                           model=SimpleNamespace(nx=60, ny=45),
+                           vehicles=SimpleNamespace(count=drones, footprint_radius_m=10.0))
+
+
+def field_view(drones: int) -> FieldView:
     return FieldView(name="bench", polygon=[[0, 0], [400, 0], [400, 300], [0, 300], [0, 0]], no_spray=[],
-                     bounds=(0.0, 0.0, 400.0, 300.0), drones=16, footprint_radius_m=10.0)
+                     bounds=(0.0, 0.0, 400.0, 300.0), drones=drones, footprint_radius_m=10.0)
 
 
-def make_state(t: float, n: int, rng: np.random.Generator) -> MapState:
-    """A state of the size a 16-drone run publishes: tracks, cells, 150 readings, 50 log lines."""
-    xy = rng.uniform(0, 300, (n, 2))
-    drones = [DroneView(index=i, sysid=i + 1, x_m=float(x), y_m=float(y), heading_deg=90.0,
-                        mode="GUIDED", armed=True, pump=bool(i % 2), pump_fraction=0.5, tank_pct=50.0,
-                        battery_pct=80.0, link_age_s=0.1,
-                        track=np.round(xy[i] + rng.normal(0, 5, (30, 2)), 2).tolist())
-              for i, (x, y) in enumerate(xy)]
-    cells = [np.round(xy[i] + rng.normal(0, 20, (8, 2)), 2).tolist() for i in range(n)]
-    readings = [ReadingView(float(x), float(y), float(v)) for (x, y), v in
-                zip(rng.uniform(0, 300, (150, 2)), rng.uniform(0, 40, 150), strict=True)]
-    log = [InterventionView(t - k, "footprint_off_field", k % n) for k in range(50)]
-    return MapState(t_s=t, drones=drones, goals=np.round(xy, 3).tolist(), cells=cells,
-                    readings=readings, interventions=log, lag_s=0.01)
+class Team:
+    """Drones on a random walk, goals moved every goal period (10 s), a rule that comes and
+    goes: the inputs a service gives LiveFeed.tick each tick."""
 
+    def __init__(self, n: int, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.states = [VehicleState(system_id=i + 1, mode="GUIDED", armed=True, x_m=float(x), y_m=float(y),
+                                    alt_m=4.0, battery_pct=80.0)
+                       for i, (x, y) in enumerate(rng.uniform(20, 280, (n, 2)))]
+        self.goals = rng.uniform(20, 280, (n, 2))
+        self.points = rng.uniform((0, 0), (400, 300), (2572, 2))
 
-def heat(rng: np.random.Generator) -> HeatLayers:
-    b = (0.0, 0.0, 400.0, 300.0)
-    return HeatLayers(0.0, *(Grid.from_array(rng.uniform(0, 10, (45, 60)), b) for _ in range(3)))
+    def step(self, k: int) -> dict:
+        n = len(self.states)
+        for i, s in enumerate(self.states):
+            s.vx_m_s, s.vy_m_s = (float(v) for v in self.rng.normal(0, 3, 2))
+            s.x_m = float(np.clip(s.x_m + s.vx_m_s * 0.1, 0, 400))
+            s.y_m = float(np.clip(s.y_m + s.vy_m_s * 0.1, 0, 300))
+            s.spray_rate = 0.5 if (i + k // 50) % 2 else 0.0
+        if k % 100 == 0:
+            self.goals = self.rng.uniform(20, 280, (n, 2))
+        rules = [{"rule": "footprint_off_field", "vehicle": i, "detail": ""} for i in range(n)
+                 if (i + k // 30) % 7 == 0]
+        return {"t": k * 0.1, "estimate": {"points": 2572, "sum": 1.0, "max": 1.0, "amount": 1.0},
+                "goals_m": self.goals.tolist(), "in_coverage": [True] * n, "interventions": rules}
 
 
 async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -> dict:
-    period, lags, costs, rss = 0.1, [], [], []
+    """One phase: 10 Hz ticks, each ``work_ms`` of a controller step then ``LiveFeed.tick``."""
+    period, lags, costs, pub, rss = 0.1, [], [], [], []
+    feed, team = LiveFeed(lm, bench_mission(drones)), Team(drones, rng)
+    publish = lm.publish
+
+    def timed(state) -> None:
+        c = time.perf_counter()
+        publish(state)
+        pub.append(time.perf_counter() - c)
+
+    lm.publish = timed  # type: ignore[method-assign]
     t0 = time.monotonic()
     sent0, dropped0, k = lm.sent, lm.dropped, 0
     a = rng.normal(size=(200, 200))
-    held = None
     while (now := time.monotonic()) - t0 < seconds:
         due = t0 + k * period
         if now < due:
@@ -106,28 +126,28 @@ async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -
         w_end = time.perf_counter() + work_ms / 1000
         while time.perf_counter() < w_end:  # the controller's step
             a = np.tanh(a @ a.T * 1e-3)
-        st = make_state(k * period, drones, rng)
+        rec = team.step(k)
+        density = (team.points, rng.uniform(0, 10, len(team.points))) if feed.heat_due() else None
         c = time.perf_counter()
-        lm.publish(st)
+        feed.tick(k * period, rec, team.states, tank_pct=[50.0] * drones,
+                  last_telemetry_s=[k * period - 0.1] * drones, lag_s=lags[-1], density=density)
         costs.append(time.perf_counter() - c)
-        held = st  # the previous state is freed here, by the caller, not inside publish()
-        if k % 10 == 0:
-            lm.publish_heat(lambda: heat(rng))
         if k % 20 == 0:
             rss.append(rss_mb())
         k += 1
         await asyncio.sleep(0)
-    del held
-    lags_a, costs_a = np.array(lags) * 1000, np.array(costs) * 1e6
+    lm.publish = publish  # type: ignore[method-assign]
+    lags_a, costs_a, pub_a = np.array(lags) * 1000, np.array(costs) * 1e6, np.array(pub) * 1e6
     return {"ticks": k, "lag_p50_ms": np.percentile(lags_a, 50), "lag_p99_ms": np.percentile(lags_a, 99),
-            "lag_max_ms": lags_a.max(), "publish_mean_us": costs_a.mean(),
-            "publish_max_us": costs_a.max(), "sent": lm.sent - sent0, "dropped": lm.dropped - dropped0,
-            "clients": lm.clients, "rss_mb": rss}
+            "lag_max_ms": lags_a.max(), "feed_mean_us": costs_a.mean(),
+            "feed_p99_us": np.percentile(costs_a, 99),
+            "publish_mean_us": pub_a.mean(), "publish_max_us": pub_a.max(), "sent": lm.sent - sent0,
+            "dropped": lm.dropped - dropped0, "clients": lm.clients, "rss_mb": rss}
 
 
 async def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(1)
-    lm = LiveMap(field_view(), send_timeout_s=args.send_timeout)
+    lm = LiveMap(field_view(args.drones), send_timeout_s=args.send_timeout)
     await lm.start()
     labels = ("no browser", f"{args.clients} browsers", f"{args.clients} + 1 stalled")
     rows: dict[str, list[dict]] = {k: [] for k in labels}
@@ -151,13 +171,14 @@ async def main(args: argparse.Namespace) -> None:
         await lm.stop()
     print(f"LiveMap bench: {args.drones} drones, 10 Hz ticks of {args.work_ms:g} ms work, "
           f"{args.rounds} rounds of {args.seconds:g} s a phase, send timeout {args.send_timeout:g} s")
-    print(f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'publish':>10}{'max':>8}"
-          f"{'sent':>7}{'drop':>5}  RSS MB every 2 s")
+    print(f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'feed.tick':>11}{'p99':>8}"
+          f"{'publish':>9}{'max':>7}{'sent':>7}{'drop':>5}  RSS MB every 2 s")
     for label in labels:
         for r in rows[label]:
             rss = " ".join(f"{v:.0f}" for v in r["rss_mb"])
             print(f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
-                  f"{r['lag_max_ms']:>6.1f}ms{r['publish_mean_us']:>8.1f}us{r['publish_max_us']:>6.0f}us"
+                  f"{r['lag_max_ms']:>6.1f}ms{r['feed_mean_us']:>9.0f}us{r['feed_p99_us']:>6.0f}us"
+                  f"{r['publish_mean_us']:>7.1f}us{r['publish_max_us']:>5.0f}us"
                   f"{r['sent']:>7}{r['dropped']:>5}  {rss}")
     base = float(np.median([r["lag_p99_ms"] for r in rows[labels[0]]]))
     for label in labels[1:]:

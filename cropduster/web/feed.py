@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree  # imported with the feed, not at a browser's first grid
+from shapely import contains_xy
 
 from cropduster.web.coverage import AppliedCoverage
 from cropduster.web.state import (
@@ -39,8 +41,6 @@ class LiveFeed:
 
     def __init__(self, livemap: Any, mission: Any, *, track_s: float = 30.0, track_every_s: float = 1.0,
                  max_log: int = 100, max_readings: int = 160) -> None:
-        from shapely import contains_xy
-
         self.livemap = livemap
         self.polygon = mission.field.polygon
         self.bounds = tuple(float(b) for b in self.polygon.bounds)
@@ -80,8 +80,6 @@ class LiveFeed:
 
     def grid(self, points: np.ndarray, values: np.ndarray) -> Grid | None:
         """Values at scattered points to the map's cells (nearest point), None outside the field."""
-        from scipy.spatial import cKDTree
-
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if not len(pts):
             return None

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from shapely.geometry import MultiPoint, Point
+from shapely.ops import voronoi_diagram
 
 __all__ = ["FieldView", "Grid", "DroneView", "ReadingView", "InterventionView", "MapState",
            "HeatLayers", "field_view", "voronoi_polygons", "fields_of", "to_json", "SCHEMA_VERSION"]
@@ -154,9 +156,6 @@ class MapState:
 def voronoi_polygons(goals: np.ndarray, field_polygon: Any) -> list[list[list[float]]]:
     """The goals' Voronoi cells clipped to the field, one ring per goal in goal order (an empty
     ring for a goal whose cell is empty or that is not finite)."""
-    from shapely.geometry import MultiPoint, Point
-    from shapely.ops import voronoi_diagram
-
     g = np.asarray(goals, dtype=float).reshape(-1, 2)
     ok = np.isfinite(g).all(axis=1)
     out: list[list[list[float]]] = [[] for _ in range(len(g))]
