@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__
-from cropduster.cli import demo, fly, plan, replay, simulate
+from cropduster.cli import demo, fly, plan, record, replay, sensor_send, simulate, view
 from cropduster.cli.args import OneLineParser
 from cropduster.cli.logs import configure_logging
 from cropduster.errors import CropdusterError
@@ -67,6 +67,15 @@ COMMANDS: dict[str, Command] = {
     "replay": Command(
         "recorded readings through the planner against the emulator's vehicles, simulated clock",
         replay.configure, replay.run),
+    "record": Command(
+        "the as-applied map and the application record of a run directory, from the vehicles' tlogs",
+        record.configure, record.run),
+    "view": Command(
+        "play a finished run directory in a browser (the live map, with a time slider)",
+        view.configure, view.run),
+    "sensor-send": Command(
+        "send signed ground-sensor readings (the reference sender of docs/sensors.md)",
+        sensor_send.configure, sensor_send.run),
 }
 
 
