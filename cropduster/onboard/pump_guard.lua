@@ -1,0 +1,296 @@
+-- cropduster pump guard for ArduCopter 4.7 (AP_Scripting, Lua 5.3 with 32-bit numbers).
+--
+-- Every 100 ms the guard forces the pump output to its off PWM while any of these holds:
+-- the planner's heartbeat is older than CDG_TIMEOUT, the vehicle is disarmed, the mode is
+-- neither GUIDED nor AUTO, the position (now or CDG_LEAD seconds ahead) is outside the field or
+-- inside an exclusion zone, the altitude above home is below CDG_MIN_ALT, the ground speed is
+-- above CDG_MAX_SPD, there is no position estimate, or the configuration is unusable. Forcing
+-- uses SRV_Channels:set_output_pwm_chan_timeout, so the override lapses by itself OVERRIDE_MS
+-- after the script last ran (an output without a function then keeps the off PWM).
+--
+-- Parameters (param:add_table; all values are written by `cropduster prepare` in centi-units,
+-- i.e. multiples of 0.01, so the configuration hash is the same in Python and here):
+--   CDG_  (key 190) TIMEOUT s, SERVO output number (SERVOn), PWM_OFF us, MIN_ALT m above home,
+--         MAX_SPD m/s, LEAD s, the guard origin as degrees*1e7 split OLAT_HI*10000 + OLAT_LO
+--         (and OLON_*) so that float32 parameters hold it exactly, NFLD field vertex count and
+--         NZ1..NZ4 the vertex counts of up to four exclusion zones.
+--   CDG_V (key 191) and CDG_W (key 192): 62 vertices, each NNN/NNE = metres north/east of the
+--         guard origin as Location:get_distance_NE measures them; the field's vertices come
+--         first, then each exclusion zone's, in order.
+-- Reports: STATUSTEXT "CDG pump guard v1 cfg XXXXXXXX" at start and whenever the configuration
+-- changes; NAMED_VALUE_FLOAT CDG_OK (a bit per active condition, below), CDG_HHI and CDG_HLO
+-- (the two 16-bit halves of the configuration hash) once a second; a rate-limited STATUSTEXT
+-- naming the conditions whenever the set that forces the pump off changes.
+
+local VERSION = 1
+local PERIOD_MS = 100
+local REPORT_MS = 1000
+local TEXT_GAP_MS = 1000      -- at most one "pump off" text per second
+local OVERRIDE_MS = 300       -- outlives two missed runs; lapses 0.3 s after the script stops
+local KEY_MAIN, KEY_V, KEY_W = 190, 191, 192
+local SLOTS_PER_TABLE = 31    -- vertices per vertex table (62 parameters of the 63 allowed)
+local MAX_ZONES = 4
+local MODE_AUTO, MODE_GUIDED = 3, 4
+local SEV_WARNING, SEV_INFO = 4, 6
+
+-- one bit per condition, as CDG_OK reports them
+local HEARTBEAT, DISARMED, MODE, OUTSIDE, EXCLUDED, LOW, FAST, NO_NAV, CONFIG =
+  1, 2, 4, 8, 16, 32, 64, 128, 256
+local NAMES = {
+  {HEARTBEAT, "heartbeat"}, {DISARMED, "disarmed"}, {MODE, "mode"}, {OUTSIDE, "outside"},
+  {EXCLUDED, "exclusion"}, {LOW, "low"}, {FAST, "fast"}, {NO_NAV, "no position"},
+  {CONFIG, "config"},
+}
+
+local SCALARS = {"TIMEOUT", "SERVO", "PWM_OFF", "MIN_ALT", "MAX_SPD", "LEAD", "OLAT_HI",
+                 "OLAT_LO", "OLON_HI", "OLON_LO", "NFLD", "NZ1", "NZ2", "NZ3", "NZ4"}
+local DEFAULTS = {TIMEOUT = 1.5, SERVO = 9, PWM_OFF = 1000, MIN_ALT = 2, MAX_SPD = 8, LEAD = 0.3}
+
+local function bind(name)
+  local p = Parameter()
+  assert(p:init(name), "CDG: no parameter " .. name)
+  return p
+end
+
+local function add_params()
+  assert(param:add_table(KEY_MAIN, "CDG_", #SCALARS), "CDG: could not add table CDG_")
+  for i, name in ipairs(SCALARS) do
+    assert(param:add_param(KEY_MAIN, i, name, DEFAULTS[name] or 0), "CDG: could not add " .. name)
+  end
+  for t, spec in ipairs({{KEY_V, "CDG_V"}, {KEY_W, "CDG_W"}}) do
+    assert(param:add_table(spec[1], spec[2], 2 * SLOTS_PER_TABLE), "CDG: could not add " .. spec[2])
+    for s = 1, SLOTS_PER_TABLE do
+      local tag = string.format("%02d", s)
+      assert(param:add_param(spec[1], 2 * s - 1, tag .. "N", 0), "CDG: could not add vertex")
+      assert(param:add_param(spec[1], 2 * s, tag .. "E", 0), "CDG: could not add vertex")
+    end
+  end
+end
+
+local scalar = {}     -- scalar[name] = Parameter
+local vertex = {}     -- vertex[i] = {north Parameter, east Parameter}, i = 1..62
+
+local function bind_all()
+  for _, name in ipairs(SCALARS) do scalar[name] = bind("CDG_" .. name) end
+  for _, prefix in ipairs({"CDG_V", "CDG_W"}) do
+    for s = 1, SLOTS_PER_TABLE do
+      local tag = prefix .. string.format("%02d", s)
+      vertex[#vertex + 1] = {bind(tag .. "N"), bind(tag .. "E")}
+    end
+  end
+end
+
+-- The configuration hash: FNV-1a (32 bit) taken over 32-bit words, one per value: the value
+-- as an integer number of centi-units (floor(v * 100 + 0.5)), in the order SCALARS, then the
+-- used vertices (north, east). The masks make 32-bit and 64-bit Lua agree (0xFFFFFFFF wraps to
+-- -1 in ArduPilot's 32-bit Lua, where the multiplication wraps by itself).
+local FNV_OFFSET, FNV_PRIME = 0x811C9DC5, 0x01000193
+
+local function fnv(h, v)
+  return ((h ~ (math.floor(v * 100 + 0.5) & 0xFFFFFFFF)) * FNV_PRIME) & 0xFFFFFFFF
+end
+
+local function count(v)
+  local n = math.floor(v + 0.5)
+  if n < 0 then return -1 end
+  return n
+end
+
+-- every parameter value (a table by scalar name, plus .vertices = {n1, e1, n2, e2, ...} of
+-- the used vertices), whether they make a usable configuration, and their hash
+local function read_values()
+  local c = {ok = true}
+  local h = FNV_OFFSET
+  for _, name in ipairs(SCALARS) do
+    local v = scalar[name]:get()
+    if v == nil or v ~= v or math.abs(v) > 1e7 then
+      v = 0
+      c.ok = false
+    end
+    c[name] = v
+    h = fnv(h, v)
+  end
+  local counts = {count(c.NFLD)}
+  for z = 1, MAX_ZONES do counts[z + 1] = count(c["NZ" .. z]) end
+  local total = 0
+  for i, n in ipairs(counts) do
+    if n < 0 or (n > 0 and n < 3) or (i == 1 and n == 0) then c.ok = false end
+    if n > 0 then total = total + n end
+  end
+  if total > #vertex then c.ok = false end
+  local vs = {}
+  if c.ok then
+    for i = 1, total do
+      local north, east = vertex[i][1]:get() or 0, vertex[i][2]:get() or 0
+      vs[2 * i - 1], vs[2 * i] = north, east
+      h = fnv(fnv(h, north), east)
+    end
+  end
+  c.counts, c.vertices = counts, vs
+  return c, h
+end
+
+-- the polygons (field first, then each exclusion zone), the output and the origin of ``c``
+local function build(c)
+  local polys, at = {}, 0
+  for i, n in ipairs(c.counts) do
+    local poly = {}
+    if c.ok and n >= 3 then
+      for j = 1, n do
+        poly[j] = {c.vertices[2 * at + 1], c.vertices[2 * at + 2]}
+        at = at + 1
+      end
+    end
+    polys[i] = poly
+  end
+  c.polys = polys
+  c.servo = math.floor(c.SERVO + 0.5)
+  c.pwm_off = math.floor(c.PWM_OFF + 0.5)
+  c.servo_ok = c.servo >= 1 and c.servo <= 32 and c.pwm_off >= 500 and c.pwm_off <= 2500
+  if not c.servo_ok then c.ok = false end
+  local origin = Location()
+  origin:lat(math.floor(c.OLAT_HI + 0.5) * 10000 + math.floor(c.OLAT_LO + 0.5))
+  origin:lng(math.floor(c.OLON_HI + 0.5) * 10000 + math.floor(c.OLON_LO + 0.5))
+  c.origin = origin
+  return c
+end
+
+local cfg = nil       -- the configuration in use
+local cfg_hash = nil
+
+-- crossing-number test of a point (north, east) against a polygon of {north, east} vertices
+local function inside(poly, north, east)
+  local n = #poly
+  if n < 3 then return false end
+  local hit = false
+  local j = n
+  for i = 1, n do
+    local ni, ei = poly[i][1], poly[i][2]
+    local nj, ej = poly[j][1], poly[j][2]
+    if (ni > north) ~= (nj > north) then
+      local e = ei + (north - ni) * (ej - ei) / (nj - ni)
+      if east < e then hit = not hit end
+    end
+    j = i
+  end
+  return hit
+end
+
+local function place_bits(c, north, east)
+  local bits = 0
+  if not inside(c.polys[1], north, east) then bits = bits | OUTSIDE end
+  for z = 2, #c.polys do
+    if inside(c.polys[z], north, east) then bits = bits | EXCLUDED end
+  end
+  return bits
+end
+
+-- the set of conditions that hold now (a CDG_OK bit mask)
+local function conditions(c)
+  local bits = 0
+  if not c.ok then bits = bits | CONFIG end
+  local age_ms = (millis() - gcs:last_seen()):tofloat()
+  if age_ms > c.TIMEOUT * 1000 then bits = bits | HEARTBEAT end
+  if not arming:is_armed() then bits = bits | DISARMED end
+  local mode = vehicle:get_mode()
+  if mode ~= MODE_GUIDED and mode ~= MODE_AUTO then bits = bits | MODE end
+  if -ahrs:get_relative_position_D_home() < c.MIN_ALT then bits = bits | LOW end
+  local loc = ahrs:get_location()
+  local vel = ahrs:get_velocity_NED()
+  if loc == nil or vel == nil then
+    return bits | NO_NAV
+  end
+  local vn, ve = vel:x(), vel:y()
+  if math.sqrt(vn * vn + ve * ve) > c.MAX_SPD then bits = bits | FAST end
+  local ne = c.origin:get_distance_NE(loc)
+  local north, east = ne:x(), ne:y()
+  bits = bits | place_bits(c, north, east)
+  local lead = c.LEAD
+  if lead > 0 then
+    bits = bits | place_bits(c, north + vn * lead, east + ve * lead)
+  end
+  return bits
+end
+
+local function describe(bits)
+  local words = {}
+  for _, nb in ipairs(NAMES) do
+    if bits & nb[1] ~= 0 then words[#words + 1] = nb[2] end
+  end
+  return table.concat(words, ",")
+end
+
+local function announce()
+  gcs:send_text(SEV_INFO, string.format("CDG pump guard v%d cfg %08X", VERSION, cfg_hash))
+end
+
+local last_report = nil
+local last_text = nil
+local said = 0          -- the condition set the last text named
+local held = 0          -- the condition set in force
+
+local function force_off(c)
+  SRV_Channels:set_output_pwm_chan_timeout(c.servo - 1, c.pwm_off, OVERRIDE_MS)
+end
+
+local function report(now)
+  gcs:send_named_float("CDG_OK", held)
+  gcs:send_named_float("CDG_HHI", (cfg_hash >> 16) & 0xFFFF)
+  gcs:send_named_float("CDG_HLO", cfg_hash & 0xFFFF)
+  last_report = now
+end
+
+local function tell(now)
+  if said == held then return end
+  if last_text ~= nil and (now - last_text):tofloat() < TEXT_GAP_MS then return end
+  if held == 0 then
+    gcs:send_text(SEV_INFO, "CDG pump released")
+  else
+    gcs:send_text(SEV_WARNING, "CDG pump off: " .. describe(held))
+  end
+  said = held
+  last_text = now
+end
+
+local function step()
+  local now = millis()
+  local due = last_report == nil or (now - last_report):tofloat() >= REPORT_MS
+  if due then
+    local c, h = read_values()
+    if h ~= cfg_hash then
+      cfg, cfg_hash = build(c), h
+      announce()
+    end
+  end
+  held = conditions(cfg)
+  if held ~= 0 and cfg.servo_ok then force_off(cfg) end
+  if due then report(now) end
+  tell(now)
+end
+
+-- an error in a run forces the pump off (when the output is known) and the guard goes on;
+-- its text is rate-limited like the others
+local last_error = nil
+
+local function update()
+  local ok, err = pcall(step)
+  if not ok then
+    if cfg ~= nil and cfg.servo_ok then pcall(force_off, cfg) end
+    local now = millis()
+    if last_error == nil or (now - last_error):tofloat() >= TEXT_GAP_MS then
+      gcs:send_text(SEV_WARNING, "CDG error: " .. tostring(err))
+      last_error = now
+    end
+  end
+  return update, PERIOD_MS
+end
+
+-- loading adds the parameters; binding them happens in the first run and the configuration is
+-- read in the next, so no run comes near ArduPilot's instruction budget (SCR_VM_I_COUNT)
+local function start()
+  bind_all()
+  return update, 0
+end
+
+add_params()
+return start, 0
