@@ -205,10 +205,11 @@ def test_the_override_lapses_when_the_guard_stops(guarded):
     v.armed = False
     v.advance(host, 500)
     host.scripts.clear()  # the script dies
-    stop = v.t_ms
+    last = v.override_log[-1][0]
     v.advance(host, 400)
-    assert v.overrides.active(9, stop + 299) == 1000 or v.overrides.active(9, stop) == 1000
-    assert v.overrides.active(9, v.t_ms) is None
+    assert v.override_log[-1][0] == last
+    assert v.overrides.active(9, last + 300) == 1000
+    assert v.overrides.active(9, last + 301) is None
 
 
 SQUARE = Polygon([(0, 0), (100, 0), (100, 100), (0, 100)])
@@ -240,7 +241,8 @@ def test_the_heaviest_configuration_fits_arducopters_instruction_budget():
     v.advance(host, 3000)
     assert parse_announcement(v.texts_matching("cfg")[-1][2]) == (1, cfg.hash)
     assert last_named(v, "CDG_OK") == 0
-    assert host.scripts[0].max_instructions < 10_000  # SCR_VM_I_COUNT's default
+    # SCR_VM_I_COUNT's default is 10000; the heaviest run (a configuration read) measured 4600
+    assert host.scripts[0].max_instructions < 7_000
     with pytest.raises(ValueError, match="the guard holds 62"):
         guard_config(ring(50, 50, 49, MAX_VERTICES + 1), (), ORIGIN, servo=9, pwm_off=1000,
                      min_alt_m=2.0, max_speed_m_s=8.0)

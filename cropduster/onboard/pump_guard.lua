@@ -52,31 +52,33 @@ local function bind(name)
   return p
 end
 
-local function add_params()
+local function add_main_table()
   assert(param:add_table(KEY_MAIN, "CDG_", #SCALARS), "CDG: could not add table CDG_")
   for i, name in ipairs(SCALARS) do
     assert(param:add_param(KEY_MAIN, i, name, DEFAULTS[name] or 0), "CDG: could not add " .. name)
   end
-  for t, spec in ipairs({{KEY_V, "CDG_V"}, {KEY_W, "CDG_W"}}) do
-    assert(param:add_table(spec[1], spec[2], 2 * SLOTS_PER_TABLE), "CDG: could not add " .. spec[2])
-    for s = 1, SLOTS_PER_TABLE do
-      local tag = string.format("%02d", s)
-      assert(param:add_param(spec[1], 2 * s - 1, tag .. "N", 0), "CDG: could not add vertex")
-      assert(param:add_param(spec[1], 2 * s, tag .. "E", 0), "CDG: could not add vertex")
-    end
+end
+
+local function add_vertex_table(key, prefix)
+  assert(param:add_table(key, prefix, 2 * SLOTS_PER_TABLE), "CDG: could not add " .. prefix)
+  for s = 1, SLOTS_PER_TABLE do
+    local tag = string.format("%02d", s)
+    assert(param:add_param(key, 2 * s - 1, tag .. "N", 0), "CDG: could not add vertex")
+    assert(param:add_param(key, 2 * s, tag .. "E", 0), "CDG: could not add vertex")
   end
 end
 
 local scalar = {}     -- scalar[name] = Parameter
 local vertex = {}     -- vertex[i] = {north Parameter, east Parameter}, i = 1..62
 
-local function bind_all()
+local function bind_scalars()
   for _, name in ipairs(SCALARS) do scalar[name] = bind("CDG_" .. name) end
-  for _, prefix in ipairs({"CDG_V", "CDG_W"}) do
-    for s = 1, SLOTS_PER_TABLE do
-      local tag = prefix .. string.format("%02d", s)
-      vertex[#vertex + 1] = {bind(tag .. "N"), bind(tag .. "E")}
-    end
+end
+
+local function bind_vertex_table(prefix)
+  for s = 1, SLOTS_PER_TABLE do
+    local tag = prefix .. string.format("%02d", s)
+    vertex[#vertex + 1] = {bind(tag .. "N"), bind(tag .. "E")}
   end
 end
 
@@ -136,10 +138,15 @@ local function build(c)
   for i, n in ipairs(c.counts) do
     local poly = {}
     if c.ok and n >= 3 then
+      local n0, n1, e0, e1 = math.huge, -math.huge, math.huge, -math.huge
       for j = 1, n do
-        poly[j] = {c.vertices[2 * at + 1], c.vertices[2 * at + 2]}
+        local north, east = c.vertices[2 * at + 1], c.vertices[2 * at + 2]
+        poly[j] = {north, east}
+        n0, n1 = math.min(n0, north), math.max(n1, north)
+        e0, e1 = math.min(e0, east), math.max(e1, east)
         at = at + 1
       end
+      poly.n0, poly.n1, poly.e0, poly.e1 = n0, n1, e0, e1
     end
     polys[i] = poly
   end
@@ -157,11 +164,15 @@ end
 
 local cfg = nil       -- the configuration in use
 local cfg_hash = nil
+local pending, pending_hash = nil, nil  -- a configuration read but not yet built
 
--- crossing-number test of a point (north, east) against a polygon of {north, east} vertices
+-- the crossing-number test of a point (north, east) against a polygon of {north, east}
+-- vertices, after its bounding box (poly.n0, n1, e0, e1)
 local function inside(poly, north, east)
   local n = #poly
-  if n < 3 then return false end
+  if n < 3 or north < poly.n0 or north > poly.n1 or east < poly.e0 or east > poly.e1 then
+    return false
+  end
   local hit = false
   local j = n
   for i = 1, n do
@@ -255,13 +266,16 @@ end
 local function step()
   local now = millis()
   local due = last_report == nil or (now - last_report):tofloat() >= REPORT_MS
-  if due then
+  if pending ~= nil then
+    -- a new configuration, read in the run before: build it now (each run stays light)
+    cfg, cfg_hash, pending = build(pending), pending_hash, nil
+    announce()
+    due = true  -- and report it at once
+  elseif due then
     local c, h = read_values()
-    if h ~= cfg_hash then
-      cfg, cfg_hash = build(c), h
-      announce()
-    end
+    if h ~= cfg_hash then pending, pending_hash = c, h end
   end
+  if cfg == nil then return end  -- the first configuration is built in the next run
   held = conditions(cfg)
   if held ~= 0 and cfg.servo_ok then force_off(cfg) end
   if due then report(now) end
@@ -285,12 +299,23 @@ local function update()
   return update, PERIOD_MS
 end
 
--- loading adds the parameters; binding them happens in the first run and the configuration is
--- read in the next, so no run comes near ArduPilot's instruction budget (SCR_VM_I_COUNT)
-local function start()
-  bind_all()
+-- Setting up takes one table per run (adding its parameters, then binding them), so that no
+-- run comes near ArduPilot's instruction budget (SCR_VM_I_COUNT); then the guard runs.
+local SETUP = {
+  function() add_vertex_table(KEY_V, "CDG_V") end,
+  function() add_vertex_table(KEY_W, "CDG_W") end,
+  function() bind_scalars() end,
+  function() bind_vertex_table("CDG_V") end,
+  function() bind_vertex_table("CDG_W") end,
+}
+local setup_step = 0
+
+local function setup()
+  setup_step = setup_step + 1
+  SETUP[setup_step]()
+  if setup_step < #SETUP then return setup, 0 end
   return update, 0
 end
 
-add_params()
-return start, 0
+add_main_table()
+return setup, 0
