@@ -1,0 +1,220 @@
+"""MAVLink FTP: the planner's client (cropduster.onboard.ftp) against the emulator's server
+(cropduster_sim.ftp_server), as MAVLink 2 FILE_TRANSFER_PROTOCOL frames through a real loopback
+TCP connection: an upload arrives intact and CRC-checked, a corrupted or short one is refused and
+never lands under the script's name, an identical second upload sends nothing, lost replies are
+retried without acting twice; the codec and the server's NAKs."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from pathlib import Path
+
+import pytest
+from cropduster_sim.ftp_server import FtpServer
+
+from cropduster.link.codec import mavlink as M
+from cropduster.link.codec import new_mavlink
+from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
+from cropduster.onboard.ftp import FtpClient, FtpError, MavlinkFtpChannel
+from cropduster.onboard.ftp_codec import MAX_DATA, Frame, Nak, Op, ap_crc32, path_data
+
+REMOTE = f"scripts/{SCRIPT_NAME}"
+SCRIPT = SCRIPT_PATH.read_bytes()
+
+
+def bitwise_crc32(data: bytes) -> int:
+    """ArduPilot's crc_crc32 from 0, bit by bit (reflected polynomial 0xEDB88320)."""
+    crc = 0
+    for b in data:
+        crc ^= b
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0xEDB88320 if crc & 1 else 0)
+    return crc
+
+
+class Corrupting(FtpServer):
+    """A medium that flips one byte of the write at ``offset``."""
+
+    def __init__(self, root: Path, offset: int) -> None:
+        super().__init__(root)
+        self.at = offset
+
+    def stored(self, offset: int, data: bytes) -> bytes:
+        if offset == self.at:
+            return bytes([data[0] ^ 0xFF]) + data[1:]
+        return data
+
+
+class Short(FtpServer):
+    """A medium that loses the last write (a short file)."""
+
+    def __init__(self, root: Path, size: int) -> None:
+        super().__init__(root)
+        self.last_offset = (size - 1) // MAX_DATA * MAX_DATA
+
+    def stored(self, offset: int, data: bytes) -> bytes:
+        return b"" if offset == self.last_offset else data
+
+
+async def _vehicle(server: FtpServer, reader, writer, drop_first: set[int]) -> None:
+    """The vehicle's side of the TCP connection: FTP requests to ``server``, replies back;
+    the first reply to each opcode in ``drop_first`` is lost."""
+    mav = new_mavlink(1, 1)
+    while data := await reader.read(4096):
+        for msg in mav.parse_buffer(data) or ():
+            if msg.get_msgId() != M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+                continue
+            reply = server.handle(msg.payload)
+            opcode = Frame.unpack(msg.payload).opcode
+            if opcode in drop_first:
+                drop_first.discard(opcode)
+                continue
+            mav.send(mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                       list(reply)))
+            writer.write(mav.file.take())
+            await writer.drain()
+
+
+async def _session(server: FtpServer, work, drop_first: set[int] | None = None):
+    """Run ``work(client)`` against ``server`` over a loopback TCP connection."""
+    drops = set(drop_first or ())
+    tasks = []
+
+    async def accept(reader, writer):
+        tasks.append(asyncio.current_task())
+        with contextlib.suppress(ConnectionError):
+            await _vehicle(server, reader, writer, drops)
+
+    srv = await asyncio.start_server(accept, "127.0.0.1", 0)
+    port = srv.sockets[0].getsockname()[1]
+    reader, writer = await asyncio.open_connection("127.0.0.1", port)
+    channel = MavlinkFtpChannel(writer.write, target_system=1)
+
+    async def pump():
+        while data := await reader.read(4096):
+            channel.feed(data)
+
+    feeder = asyncio.create_task(pump())
+    try:
+        return await work(FtpClient(channel, timeout_s=0.3))
+    finally:
+        feeder.cancel()
+        writer.close()
+        srv.close()
+        await srv.wait_closed()
+
+
+def run(server: FtpServer, work, drop_first: set[int] | None = None):
+    return asyncio.run(_session(server, work, drop_first))
+
+
+def test_an_upload_arrives_intact_and_a_second_identical_one_sends_nothing(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "scripts").mkdir()
+    first = run(server, lambda c: c.upload(SCRIPT, REMOTE))
+    assert first.uploaded and first.size == len(SCRIPT) and first.crc == ap_crc32(SCRIPT)
+    assert (tmp_path / REMOTE).read_bytes() == SCRIPT
+    assert sorted(p.name for p in (tmp_path / "scripts").iterdir()) == [SCRIPT_NAME]
+    writes = server.handled.count(Op.WRITE_FILE)
+    assert writes == -(-len(SCRIPT) // MAX_DATA)
+
+    server.handled.clear()
+
+    async def again(client):
+        result = await client.upload(SCRIPT, REMOTE)
+        return result, list(client.requests)
+
+    second, sent = run(server, again)
+    assert not second.uploaded and second.crc == first.crc
+    assert sent == [Op.RESET_SESSIONS, Op.CALC_FILE_CRC32]
+    assert Op.CREATE_FILE not in server.handled and Op.WRITE_FILE not in server.handled
+
+
+def test_a_changed_file_is_uploaded_over_the_old_one(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / REMOTE).write_bytes(b"-- an older guard\n")
+    result = run(server, lambda c: c.upload(SCRIPT, REMOTE))
+    assert result.uploaded and (tmp_path / REMOTE).read_bytes() == SCRIPT
+
+
+@pytest.mark.parametrize("make", [lambda root: Corrupting(root, 2 * MAX_DATA),
+                                  lambda root: Short(root, len(SCRIPT))],
+                         ids=["wrong CRC", "short file"])
+def test_a_corrupted_upload_is_refused_and_never_lands(tmp_path, make):
+    server = make(tmp_path)
+    (tmp_path / "scripts").mkdir()
+    old = b"-- the guard that was there\n"
+    (tmp_path / REMOTE).write_bytes(old)
+    with pytest.raises(FtpError, match="refused"):
+        run(server, lambda c: c.upload(SCRIPT, REMOTE))
+    assert (tmp_path / REMOTE).read_bytes() == old  # the old script stays, whole
+    assert sorted(p.name for p in (tmp_path / "scripts").iterdir()) == [SCRIPT_NAME]
+
+
+def test_lost_replies_are_retried_and_acted_on_once(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "scripts").mkdir()
+    result = run(server, lambda c: c.upload(SCRIPT, REMOTE),
+                 drop_first={Op.CREATE_FILE, Op.WRITE_FILE, Op.RENAME})
+    assert result.uploaded and (tmp_path / REMOTE).read_bytes() == SCRIPT
+    assert server.handled.count(Op.CREATE_FILE) == 1
+    assert server.handled.count(Op.RENAME) == 1
+
+
+def test_read_back_through_open_and_read(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / REMOTE).write_bytes(SCRIPT)
+    assert run(server, lambda c: c.read_file(REMOTE)) == SCRIPT
+
+
+def test_the_crc_is_ardupilots():
+    assert ap_crc32(b"123456789") == bitwise_crc32(b"123456789")
+    assert ap_crc32(SCRIPT) == bitwise_crc32(SCRIPT)
+    assert ap_crc32(SCRIPT[100:], ap_crc32(SCRIPT[:100])) == ap_crc32(SCRIPT)
+    assert ap_crc32(b"") == 0
+
+
+def test_the_payload_round_trips_and_tolerates_trimming():
+    f = Frame(65535, 1, Op.WRITE_FILE, 0, 4_000_000, b"abc\0")
+    raw = f.pack()
+    assert len(raw) == 251
+    assert Frame.unpack(raw) == f
+    assert Frame.unpack(raw.rstrip(b"\0")) == Frame(65535, 1, Op.WRITE_FILE, 0, 4_000_000, b"abc\0")
+    with pytest.raises(ValueError):
+        Frame(0, 0, Op.WRITE_FILE, data=bytes(MAX_DATA + 1)).pack()
+
+
+def _ask(server: FtpServer, seq: int, op: Op, data: bytes = b"", session: int = 0,
+         offset: int = 0) -> Frame:
+    return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data).pack()))
+
+
+def test_the_server_naks_like_ardupilot(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "a.lua").write_bytes(b"x" * 300)
+    (tmp_path / "sub").mkdir()
+    r = _ask(server, 0, Op(15))  # BurstReadFile: not served
+    assert (r.opcode, r.nak, r.seq, r.req_opcode) == (Op.NAK, Nak.UNKNOWN_COMMAND, 1, 15)
+    assert _ask(server, 2, Op.OPEN_FILE_RO, path_data("missing.lua")).nak == Nak.FILE_NOT_FOUND
+    assert _ask(server, 4, Op.OPEN_FILE_RO, path_data("../../etc/passwd")).nak == Nak.FAIL_ERRNO
+    assert _ask(server, 6, Op.WRITE_FILE, b"zz", session=1).nak == Nak.INVALID_SESSION
+    assert _ask(server, 8, Op.CALC_FILE_CRC32, b"").nak == Nak.INVALID_DATA_SIZE
+    ok = _ask(server, 10, Op.OPEN_FILE_RO, path_data("/a.lua"))
+    assert ok.opcode == Op.ACK and int.from_bytes(ok.data, "little") == 300 and ok.session == 1
+    assert _ask(server, 12, Op.CREATE_FILE, path_data("b.lua")).nak == Nak.NO_SESSIONS_AVAILABLE
+    chunk = _ask(server, 14, Op.READ_FILE, session=1, offset=239)
+    assert chunk.data == b"x" * 61 and chunk.offset == 239
+    assert _ask(server, 16, Op.READ_FILE, session=1, offset=300).nak == Nak.EOF
+    assert _ask(server, 18, Op.TERMINATE_SESSION, session=1).opcode == Op.ACK
+    listing = _ask(server, 20, Op.LIST_DIRECTORY, path_data("/"))
+    assert listing.data.split(b"\0")[:2] == [b"Fa.lua\t300", b"Dsub"]
+    assert _ask(server, 22, Op.LIST_DIRECTORY, path_data("/"), offset=2).nak == Nak.EOF
+    crc = _ask(server, 24, Op.CALC_FILE_CRC32, path_data("a.lua"))
+    assert int.from_bytes(crc.data, "little") == bitwise_crc32(b"x" * 300)
+    assert _ask(server, 26, Op.REMOVE_FILE, path_data("a.lua")).opcode == Op.ACK
+    assert _ask(server, 28, Op.REMOVE_FILE, path_data("a.lua")).nak == Nak.FILE_NOT_FOUND
+    again = _ask(server, 28, Op.REMOVE_FILE, path_data("a.lua"))  # a retry: the same reply
+    assert again.nak == Nak.FILE_NOT_FOUND and server.handled.count(Op.REMOVE_FILE) == 2
