@@ -59,6 +59,7 @@ class FtpServer:
         return out
 
     def _dispatch(self, req: Frame) -> tuple[Op, int, int, bytes]:
+        """(reply opcode, session, offset, data) of a request, or _Refused."""
         handler = _HANDLERS.get(req.opcode)
         if handler is None:
             raise _Refused(Nak.UNKNOWN_COMMAND)
@@ -67,6 +68,7 @@ class FtpServer:
     # -- paths and sessions
 
     def _path(self, req: Frame, index: int = 0) -> Path:
+        """The ``index``-th NUL-separated path of a request, inside the root."""
         names = req.data.split(b"\0")
         if not req.data or index >= len(names) or not names[index]:
             raise _Refused(Nak.INVALID_DATA_SIZE)
@@ -77,6 +79,7 @@ class FtpServer:
         return path
 
     def _open(self, path: Path, writing: bool) -> tuple[Op, int, int, bytes]:
+        """Open the session's file (writing truncates); the ACK carries the file's size."""
         if self.session is not None:
             raise _Refused(Nak.NO_SESSIONS_AVAILABLE)
         try:
@@ -90,6 +93,7 @@ class FtpServer:
         return Op.ACK, self.SESSION, 0, size.to_bytes(4, "little")
 
     def _session(self, req: Frame, writing: bool) -> _Session:
+        """The open session the request names, opened the way it needs."""
         s = self.session
         if s is None or req.session != self.SESSION or s.writing != writing:
             raise _Refused(Nak.INVALID_SESSION)
@@ -169,6 +173,7 @@ class FtpServer:
         return Op.ACK, req.session, 0, b""
 
     def _crc(self, req: Frame) -> tuple[Op, int, int, bytes]:
+        """CalcFileCRC32: ArduPilot's CRC of the whole file, 4 bytes little-endian."""
         path = self._path(req)
         if not path.is_file():
             raise _Refused(Nak.FAIL_ERRNO, errno.ENOENT)  # ArduPilot: AP::FS().crc32 failed
@@ -179,6 +184,7 @@ class FtpServer:
         return Op.ACK, req.session, 0, crc.to_bytes(4, "little")
 
     def _list(self, req: Frame) -> tuple[Op, int, int, bytes]:
+        """ListDirectory from entry ``offset``: "F<name>\t<size>" and "D<name>", NUL-ended."""
         path = self._path(req) if req.data.strip(b"\0") not in (b"", b"/") else self.root
         if not path.is_dir():
             raise _Refused(Nak.FILE_NOT_FOUND)

@@ -96,6 +96,7 @@ class ServoOverrides:
         self.pwm: dict[int, int] = {}
 
     def set(self, output: int, pwm_us: int, timeout_ms: int, now_ms: int) -> None:
+        """Override ``output`` at ``pwm_us`` until ``now_ms + timeout_ms``."""
         self.until_ms[output] = now_ms + timeout_ms
         self.pwm[output] = pwm_us
 
@@ -127,6 +128,7 @@ class ScriptHost:
         g.python = None
 
     def _host_functions(self) -> dict[str, Callable[..., Any]]:
+        """The Python side of the bindings (lua_bindings.PRELUDE calls them as ``H.name``)."""
         v = self.vehicle
         return {
             "missing": self.missing.append,
@@ -148,6 +150,7 @@ class ScriptHost:
         }
 
     def _location(self) -> tuple[int, int, int] | None:
+        """The position as a Location's integers: lat, lng (degrees x 1e7), alt (cm above home)."""
         fix = self.vehicle.location()
         if fix is None:
             return None
@@ -155,10 +158,12 @@ class ScriptHost:
         return to_e7(lat), to_e7(lon), int(round(alt * 100.0))
 
     def _down_home(self) -> float:
+        """get_relative_position_D_home: metres below home (0 without a position)."""
         fix = self.vehicle.location()
         return -float(fix[2]) if fix is not None else 0.0
 
     def _add_table(self, key: int, prefix: str, n: int) -> bool:
+        """param:add_table: a key keeps its prefix; a prefix belongs to one key."""
         known = self.tables.get(key)
         if known is not None and known[0] != prefix:
             return False  # ArduPilot keeps a CRC of each key's prefix
@@ -168,6 +173,7 @@ class ScriptHost:
         return True
 
     def _add_param(self, key: int, idx: int, name: str, default: float) -> bool:
+        """param:add_param: in a known table, within its size and the 16-character name limit."""
         table = self.tables.get(key)
         if table is None or idx > table[1] or len(table[0]) + len(name) > MAX_PARAM_NAME:
             return False
@@ -206,6 +212,7 @@ class ScriptHost:
         self._raise_missing()
 
     def _run(self, script: Script, now: int) -> None:
+        """One run of a script under the instruction budget; reschedule, end or fail it."""
         limit = int(self.vehicle.param_get("SCR_VM_I_COUNT") or DEFAULT_VM_I_COUNT)
         hook, step = self._arm(limit)
         self._sethook(hook, "", step)
@@ -234,9 +241,14 @@ class ScriptHost:
         self.scripts.append(script)
 
     def _fail(self, name: str, message: str) -> None:
+        """A script stops on an error: ArduPilot's "Lua: ..." text (``message`` names the file)."""
+        message = message.split("\nstack traceback")[0].strip()
+        if name not in message:
+            message = f"{name}: {message}"
         self.vehicle.send_text(SEVERITY_CRITICAL, f"Lua: {message}"[:200])
 
     def _raise_missing(self) -> None:
+        """Raise MissingBindingError for the bindings the last runs used and lacked (strict)."""
         if self.strict and self.missing:
             names = ", ".join(sorted(set(self.missing)))
             self.missing.clear()
@@ -244,8 +256,10 @@ class ScriptHost:
 
 
 def _tuple(values: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    """Floats for Lua (or None, which Lua sees as nil)."""
     return None if values is None else tuple(float(x) for x in values)
 
 
 def _no_attributes(obj: object, name: str, is_setting: bool) -> str:
+    """lupa's attribute filter: a script reaches no Python attribute of what it is given."""
     raise AttributeError("scripts may not reach Python attributes")

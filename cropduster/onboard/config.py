@@ -111,11 +111,13 @@ def _ring(poly_xy: list[tuple[float, float]], origin: GeoOrigin) -> list[tuple[f
 
 
 def _coords(ring) -> list[tuple[float, float]]:
+    """A ring's vertices without the closing repeat of the first."""
     pts = [(float(x), float(y)) for x, y in ring.coords]
     return pts[:-1] if len(pts) > 1 and pts[0] == pts[-1] else pts
 
 
 def _split_e7(deg: float) -> tuple[int, int]:
+    """Degrees -> (HI, LO), degrees x 1e7 = HI x 10000 + LO with 0 <= LO < 10000."""
     e7 = to_e7(deg)
     hi = e7 // 10000
     return hi, e7 - hi * 10000

@@ -70,6 +70,7 @@ class MavlinkFtpChannel:
         self.inbox: asyncio.Queue[bytes] = asyncio.Queue()
 
     def feed(self, data: bytes) -> None:
+        """Bytes from the vehicle: FTP payloads addressed to us go to the inbox."""
         for msg in self.mav.parse_buffer(data) or ():
             if msg.get_msgId() != M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
                 continue
@@ -78,10 +79,12 @@ class MavlinkFtpChannel:
                 self.inbox.put_nowait(bytes(msg.payload))
 
     def send(self, payload: bytes) -> None:
+        """One FTP payload to the vehicle, as a FILE_TRANSFER_PROTOCOL frame."""
         self.mav.send(self.mav.file_transfer_protocol_encode(0, *self.target, list(payload)))
         self.write(self.mav.file.take())
 
     async def receive(self, timeout_s: float) -> bytes | None:
+        """The next FTP payload for us; None after ``timeout_s``."""
         try:
             return await asyncio.wait_for(self.inbox.get(), timeout_s)
         except TimeoutError:
@@ -116,6 +119,7 @@ class FtpClient:
         raise FtpError(f"{op.name}: no reply after {self.retries + 1} tries")
 
     async def _reply(self, seq: int, op: Op) -> Frame | None:
+        """The reply numbered ``seq`` to ``op`` within the timeout (others are stale)."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.timeout_s
         while (left := deadline - loop.time()) > 0:
@@ -151,6 +155,7 @@ class FtpClient:
                 raise
 
     async def rename(self, old: str, new: str) -> None:
+        """Rename ``old`` to ``new`` (ArduPilot's FAT refuses an existing ``new``)."""
         await self.request(Op.RENAME, path_data(old, new))
 
     async def write_file(self, path: str, data: bytes) -> None:
