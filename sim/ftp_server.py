@@ -126,7 +126,7 @@ class FtpServer:
     def _read(self, req: Frame) -> tuple[Op, int, int, bytes]:
         s = self._session(req, writing=False)
         s.handle.seek(req.offset)
-        data = s.handle.read(MAX_DATA)
+        data = s.handle.read(min(MAX_DATA, req.size))  # ArduPilot reads what was asked
         if not data:
             raise _Refused(Nak.EOF)
         return Op.ACK, req.session, req.offset, data

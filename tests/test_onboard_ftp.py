@@ -181,15 +181,17 @@ def test_the_payload_round_trips_and_tolerates_trimming():
     f = Frame(65535, 1, Op.WRITE_FILE, 0, 4_000_000, b"abc\0")
     raw = f.pack()
     assert len(raw) == 251
-    assert Frame.unpack(raw) == f
-    assert Frame.unpack(raw.rstrip(b"\0")) == Frame(65535, 1, Op.WRITE_FILE, 0, 4_000_000, b"abc\0")
+    assert Frame.unpack(raw) == Frame(65535, 1, Op.WRITE_FILE, 0, 4_000_000, b"abc\0", size=4)
+    assert Frame.unpack(raw.rstrip(b"\0")) == Frame.unpack(raw)
+    wanted = Frame.unpack(Frame(3, 1, Op.READ_FILE, size=MAX_DATA).pack())
+    assert (wanted.size, wanted.data) == (MAX_DATA, bytes(MAX_DATA))
     with pytest.raises(ValueError):
         Frame(0, 0, Op.WRITE_FILE, data=bytes(MAX_DATA + 1)).pack()
 
 
 def _ask(server: FtpServer, seq: int, op: Op, data: bytes = b"", session: int = 0,
-         offset: int = 0) -> Frame:
-    return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data).pack()))
+         offset: int = 0, size: int = -1) -> Frame:
+    return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data, size=size).pack()))
 
 
 def test_the_server_naks_like_ardupilot(tmp_path):
@@ -205,9 +207,10 @@ def test_the_server_naks_like_ardupilot(tmp_path):
     ok = _ask(server, 10, Op.OPEN_FILE_RO, path_data("/a.lua"))
     assert ok.opcode == Op.ACK and int.from_bytes(ok.data, "little") == 300 and ok.session == 1
     assert _ask(server, 12, Op.CREATE_FILE, path_data("b.lua")).nak == Nak.NO_SESSIONS_AVAILABLE
-    chunk = _ask(server, 14, Op.READ_FILE, session=1, offset=239)
+    chunk = _ask(server, 14, Op.READ_FILE, session=1, offset=239, size=MAX_DATA)
     assert chunk.data == b"x" * 61 and chunk.offset == 239
-    assert _ask(server, 16, Op.READ_FILE, session=1, offset=300).nak == Nak.EOF
+    assert _ask(server, 15, Op.READ_FILE, session=1, offset=0, size=5).data == b"xxxxx"
+    assert _ask(server, 16, Op.READ_FILE, session=1, offset=300, size=MAX_DATA).nak == Nak.EOF
     assert _ask(server, 18, Op.TERMINATE_SESSION, session=1).opcode == Op.ACK
     listing = _ask(server, 20, Op.LIST_DIRECTORY, path_data("/"))
     assert listing.data.split(b"\0")[:2] == [b"Fa.lua\t300", b"Dsub"]

@@ -102,9 +102,10 @@ class FtpClient:
         self.session = 0
         self.requests: list[Op] = []  # every opcode sent, retries excluded (what an upload cost)
 
-    async def request(self, op: Op, data: bytes = b"", offset: int = 0) -> Frame:
-        """Send one request and return its ACK; FtpError on a NAK or no reply."""
-        frame = Frame(self.seq, self.session, op, 0, offset, data)
+    async def request(self, op: Op, data: bytes = b"", offset: int = 0, size: int = -1) -> Frame:
+        """Send one request and return its ACK; FtpError on a NAK or no reply. ``size``: the
+        header's size when it is not the data's length (ReadFile: the bytes wanted)."""
+        frame = Frame(self.seq, self.session, op, 0, offset, data, size=size)
         self.requests.append(op)
         payload = frame.pack()
         want = (self.seq + 1) & 0xFFFF
@@ -178,7 +179,7 @@ class FtpClient:
         try:
             while len(out) < size:
                 try:
-                    chunk = await self.request(Op.READ_FILE, b"", len(out))
+                    chunk = await self.request(Op.READ_FILE, b"", len(out), size=MAX_DATA)
                 except FtpError as exc:
                     if exc.nak == Nak.EOF:
                         break

@@ -60,7 +60,8 @@ class Nak(IntEnum):
 
 @dataclass(frozen=True)
 class Frame:
-    """One FTP payload, decoded."""
+    """One FTP payload, decoded. ``size`` is the header's size field: the data's length
+    (-1 when packing: take it from ``data``), or for ReadFile the number of bytes wanted."""
 
     seq: int
     session: int
@@ -69,12 +70,14 @@ class Frame:
     offset: int = 0
     data: bytes = b""
     burst_complete: int = 0
+    size: int = -1
 
     def pack(self) -> bytes:
         """The 251-byte payload (data zero-padded)."""
         if len(self.data) > MAX_DATA:
             raise ValueError(f"{len(self.data)} data bytes: an FTP payload carries {MAX_DATA}")
-        head = HEADER.pack(self.seq & 0xFFFF, self.session & 0xFF, self.opcode, len(self.data),
+        size = len(self.data) if self.size < 0 else self.size
+        head = HEADER.pack(self.seq & 0xFFFF, self.session & 0xFF, self.opcode, size,
                            self.req_opcode, self.burst_complete, self.offset & 0xFFFFFFFF)
         return (head + self.data).ljust(PAYLOAD_LEN, b"\0")
 
@@ -83,9 +86,8 @@ class Frame:
         """Decode a payload (MAVLink 2 may deliver it trimmed of trailing zeros)."""
         raw = bytes(payload).ljust(PAYLOAD_LEN, b"\0")
         seq, session, opcode, size, req_opcode, burst, offset = HEADER.unpack_from(raw)
-        size = min(size, MAX_DATA)
         return cls(seq, session, opcode, req_opcode, offset,
-                   raw[HEADER.size:HEADER.size + size], burst)
+                   raw[HEADER.size:HEADER.size + min(size, MAX_DATA)], burst, size)
 
     @property
     def nak(self) -> Nak | None:
