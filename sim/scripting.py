@@ -228,6 +228,8 @@ class ScriptHost:
         if script in self.scripts:
             self.scripts.remove(script)
         if error is not None:
+            if "exceeded time limit" in error:
+                error = f"{script.name} exceeded time limit"  # ArduPilot's words
             self._fail(script.name, error)
             return
         if out is None:
