@@ -26,6 +26,7 @@ local VERSION = 1
 local PERIOD_MS = 100
 local REPORT_MS = 1000
 local TEXT_GAP_MS = 1000      -- at most one "pump off" text per second
+local TEXT_MAX = 50           -- one STATUSTEXT: longer lists of conditions go as the bit mask
 local OVERRIDE_MS = 300       -- outlives two missed runs; lapses 0.3 s after the script stops
 local KEY_MAIN, KEY_V, KEY_W = 190, 191, 192
 local SLOTS_PER_TABLE = 31    -- vertices per vertex table (62 parameters of the 63 allowed)
@@ -257,7 +258,9 @@ local function tell(now)
   if held == 0 then
     gcs:send_text(SEV_INFO, "CDG pump released")
   else
-    gcs:send_text(SEV_WARNING, "CDG pump off: " .. describe(held))
+    local text = "CDG pump off: " .. describe(held)
+    if #text > TEXT_MAX then text = string.format("CDG pump off: CDG_OK %d", held) end
+    gcs:send_text(SEV_WARNING, text)
   end
   said = held
   last_text = now
