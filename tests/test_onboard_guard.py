@@ -266,11 +266,11 @@ def test_an_unconfigured_guard_forces_the_pump_off():
 
 def test_a_long_list_of_conditions_fits_one_statustext():
     v = FakeVehicle(ORIGIN)
-    v.armed, v.mode, v.alt_m, v.has_fix = False, LAND, 0.0, False
+    v.armed, v.mode, v.alt_m, v.xy, v.vel = False, LAND, 0.0, (-50.0, -50.0), (0.0, 9.0, 0.0)
     host = ScriptHost(v)
     host.load(SCRIPT_NAME, SCRIPT_PATH.read_text())
     v.advance(host, 1500)
-    bits = sum(CONDITION_BITS[c] for c in ("disarmed", "mode", "low", "no position", "config"))
+    bits = sum(CONDITION_BITS[c] for c in ("disarmed", "mode", "outside", "low", "fast", "config"))
     assert [t for _, _, t in v.texts_matching("pump off")] == [f"CDG pump off: CDG_OK {bits}"]
     assert all(len(t) <= 50 for _, _, t in v.texts)
 
