@@ -11,8 +11,8 @@ private network namespace, as SITL listens on every interface::
 At speedup 1 (the guard's timeout is in SITL's seconds, the heartbeats here in wall seconds).
 Measured 24 Dec 2026 on the observer's SERVO_OUTPUT_RAW (10 Hz): the announced hash equals the
 planner's (ArduPilot's 32-bit Lua), an identical second upload sends nothing, the pump held on
-for 5 s while all was well, went off 1.60 s after the last heartbeat (CDG_TIMEOUT 1.5 s) and
-0.10 s after DO_SET_MODE LOITER; no "Lua:" error text. 76 s of wall time.
+for 5 s while all was well, went off 1.60-1.65 s after the last heartbeat (CDG_TIMEOUT 1.5 s) and
+0.10-0.13 s after DO_SET_MODE LOITER (two runs); no "Lua:" error text. 76 s of wall time.
 """
 
 from __future__ import annotations

@@ -14,13 +14,14 @@
 --         MAX_SPD m/s, LEAD s, the guard origin as degrees*1e7 split OLAT_HI*10000 + OLAT_LO
 --         (and OLON_*) so that float32 parameters hold it exactly, NFLD field vertex count and
 --         NZ1..NZ4 the vertex counts of up to four exclusion zones.
---   CDG_V (key 191) and CDG_W (key 192): 62 vertices, each NNN/NNE = metres north/east of the
---         guard origin as Location:get_distance_NE measures them; the field's vertices come
---         first, then each exclusion zone's, in order.
+--   CDG_V (key 191) and CDG_W (key 192): 62 vertices CDG_V01N/CDG_V01E .. CDG_W31N/CDG_W31E,
+--         metres north/east of the guard origin as Location:get_distance_NE measures them; the
+--         field's vertices come first, then each exclusion zone's, in order.
 -- Reports: STATUSTEXT "CDG pump guard v1 cfg XXXXXXXX" at start and whenever the configuration
 -- changes; NAMED_VALUE_FLOAT CDG_OK (a bit per active condition, below), CDG_HHI and CDG_HLO
 -- (the two 16-bit halves of the configuration hash) once a second; a rate-limited STATUSTEXT
--- naming the conditions whenever the set that forces the pump off changes.
+-- naming the conditions (or giving their CDG_OK mask when the names pass 50 characters)
+-- whenever the set that forces the pump off changes.
 
 local VERSION = 1
 local PERIOD_MS = 100
