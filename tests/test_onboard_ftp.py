@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
+import threading
 from pathlib import Path
 
 import pytest
 from cropduster_sim.ftp_server import FtpServer
 
+from cropduster.link.codec import connect, new_mavlink
 from cropduster.link.codec import mavlink as M
-from cropduster.link.codec import new_mavlink
 from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster.onboard.ftp import FtpClient, FtpError, MavlinkFtpChannel
 from cropduster.onboard.ftp_codec import MAX_DATA, Frame, Nak, Op, ap_crc32, path_data
@@ -65,13 +67,14 @@ async def _vehicle(server: FtpServer, reader, writer, drop_first: set[int]) -> N
         for msg in mav.parse_buffer(data) or ():
             if msg.get_msgId() != M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
                 continue
-            reply = server.handle(msg.payload)
+            replies = server.handle(msg.payload)
             opcode = Frame.unpack(msg.payload).opcode
             if opcode in drop_first:
                 drop_first.discard(opcode)
                 continue
-            mav.send(mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                       list(reply)))
+            for reply in replies:
+                mav.send(mav.file_transfer_protocol_encode(0, msg.get_srcSystem(),
+                                                           msg.get_srcComponent(), list(reply)))
             writer.write(mav.file.take())
             await writer.drain()
 
@@ -191,21 +194,22 @@ def test_the_payload_round_trips_and_tolerates_trimming():
 
 def _ask(server: FtpServer, seq: int, op: Op, data: bytes = b"", session: int = 0,
          offset: int = 0, size: int = -1) -> Frame:
-    return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data, size=size).pack()))
+    return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data, size=size).pack())[0])
 
 
 def test_the_server_naks_like_ardupilot(tmp_path):
     server = FtpServer(tmp_path)
     (tmp_path / "a.lua").write_bytes(b"x" * 300)
     (tmp_path / "sub").mkdir()
-    r = _ask(server, 0, Op(15))  # BurstReadFile: not served
-    assert (r.opcode, r.nak, r.seq, r.req_opcode) == (Op.NAK, Nak.UNKNOWN_COMMAND, 1, 15)
+    r = _ask(server, 0, Op.TRUNCATE_FILE, path_data("a.lua"))  # not served, as ArduPilot
+    assert (r.opcode, r.nak, r.seq, r.req_opcode) == (Op.NAK, Nak.FAIL, 1, Op.TRUNCATE_FILE)
     assert _ask(server, 2, Op.OPEN_FILE_RO, path_data("missing.lua")).nak == Nak.FILE_NOT_FOUND
     assert _ask(server, 4, Op.OPEN_FILE_RO, path_data("../../etc/passwd")).nak == Nak.FAIL_ERRNO
-    assert _ask(server, 6, Op.WRITE_FILE, b"zz", session=1).nak == Nak.INVALID_SESSION
+    assert _ask(server, 6, Op.WRITE_FILE, b"zz", session=1).nak == Nak.FILE_NOT_FOUND  # none open
     assert _ask(server, 8, Op.CALC_FILE_CRC32, b"").nak == Nak.INVALID_DATA_SIZE
-    ok = _ask(server, 10, Op.OPEN_FILE_RO, path_data("/a.lua"))
+    ok = _ask(server, 10, Op.OPEN_FILE_RO, path_data("/a.lua"), session=1)
     assert ok.opcode == Op.ACK and int.from_bytes(ok.data, "little") == 300 and ok.session == 1
+    assert _ask(server, 11, Op.WRITE_FILE, b"zz", session=1).nak == Nak.FAIL  # opened to read
     assert _ask(server, 12, Op.CREATE_FILE, path_data("b.lua")).nak == Nak.NO_SESSIONS_AVAILABLE
     chunk = _ask(server, 14, Op.READ_FILE, session=1, offset=239, size=MAX_DATA)
     assert chunk.data == b"x" * 61 and chunk.offset == 239
@@ -221,3 +225,84 @@ def test_the_server_naks_like_ardupilot(tmp_path):
     assert _ask(server, 28, Op.REMOVE_FILE, path_data("a.lua")).nak == Nak.FILE_NOT_FOUND
     again = _ask(server, 28, Op.REMOVE_FILE, path_data("a.lua"))  # a retry: the same reply
     assert again.nak == Nak.FILE_NOT_FOUND and server.handled.count(Op.REMOVE_FILE) == 2
+
+
+def test_a_burst_read_streams_the_file_in_numbered_chunks(tmp_path):
+    server = FtpServer(tmp_path)
+    (tmp_path / "b.bin").write_bytes(bytes(range(256)) * 2)  # 512 bytes: 239 + 239 + 34
+    assert _ask(server, 0, Op.OPEN_FILE_RO, path_data("b.bin"), session=2).opcode == Op.ACK
+    burst = [Frame.unpack(r) for r in server.handle(Frame(2, 2, Op.BURST_READ_FILE).pack())]
+    assert [(f.seq, f.opcode, f.offset, len(f.data), f.burst_complete) for f in burst] == [
+        (3, Op.ACK, 0, 239, 0), (4, Op.ACK, 239, 239, 0), (5, Op.ACK, 478, 34, 1)]
+    assert b"".join(f.data for f in burst) == (tmp_path / "b.bin").read_bytes()
+    at_end = [Frame.unpack(r) for r in server.handle(Frame(6, 2, Op.BURST_READ_FILE, offset=512).pack())]
+    assert [(f.seq, f.nak) for f in at_end] == [(7, Nak.EOF)]
+
+
+class ThreadedVehicle:
+    """The emulator's FTP server behind a plain TCP socket on a thread, for a blocking client."""
+
+    def __init__(self, server: FtpServer) -> None:
+        self.server = server
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        conn, _ = self.sock.accept()
+        conn.settimeout(0.1)
+        mav = new_mavlink(1, 1)
+        with conn:
+            while not self.stop.is_set():
+                try:
+                    data = conn.recv(4096)
+                except TimeoutError:
+                    continue
+                if not data:
+                    return
+                for msg in mav.parse_buffer(data) or ():
+                    if msg.get_msgId() == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+                        for reply in self.server.handle(msg.payload):
+                            mav.send(mav.file_transfer_protocol_encode(
+                                0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)))
+                        conn.sendall(mav.file.take())
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        self.sock.close()
+
+
+def test_pymavlinks_mavftp_client_is_served(tmp_path):
+    """A real peer: pymavlink's own MAVFTP client (MAVProxy's ftp module) puts, checks, lists,
+    burst-reads and removes a file on the emulator's server."""
+    from pymavlink.mavftp import MAVFTP, MAVFTPSettings
+    from pymavlink.mavftp import FtpError as MavftpError
+
+    settings = MAVFTPSettings([  # its defaults, but a quicker idle detection on a local link
+        ("debug", int, 0), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0), ("max_backlog", int, 5),
+        ("burst_read_size", int, 80), ("write_size", int, 80), ("write_qsize", int, 5),
+        ("idle_detection_time", float, 0.8), ("read_retry_time", float, 0.6), ("retry_time", float, 0.5)])
+
+    (tmp_path / "scripts").mkdir()
+    local = tmp_path / "upload.lua"
+    local.write_bytes(SCRIPT)
+    vehicle = ThreadedVehicle(FtpServer(tmp_path / "vehicle"))
+    (tmp_path / "vehicle" / "scripts").mkdir()
+    conn = connect(f"tcp:127.0.0.1:{vehicle.port}", source_system=255, source_component=190)
+    try:
+        ftp = MAVFTP(conn, 1, 1, settings=settings)
+        ftp.cmd_put([str(local), REMOTE])
+        assert ftp.process_ftp_reply("CreateFile", timeout=10).error_code == MavftpError.Success
+        assert (tmp_path / "vehicle" / REMOTE).read_bytes() == SCRIPT
+        assert ftp.cmd_crc([REMOTE]).error_code == MavftpError.Success
+        listing = ftp.cmd_list(["scripts"])
+        assert SCRIPT_NAME in {e.name for e in listing.directory_listing or []}
+        assert ftp.read_sector(REMOTE, 0, len(SCRIPT)) == SCRIPT
+        assert ftp.cmd_rm([REMOTE]).error_code == MavftpError.Success
+        assert not (tmp_path / "vehicle" / REMOTE).exists()
+    finally:
+        conn.close()
+        vehicle.close()

@@ -31,7 +31,8 @@ class InProcessFtp:
         self.replies: asyncio.Queue[bytes] = asyncio.Queue()
 
     def send(self, payload: bytes) -> None:
-        self.replies.put_nowait(self.server.handle(payload))
+        for reply in self.server.handle(payload):
+            self.replies.put_nowait(reply)
 
     async def receive(self, timeout_s: float) -> bytes | None:
         try:
