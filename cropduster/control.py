@@ -6,11 +6,8 @@ evaluates the spray law at the drones' measured positions, advances the paper's 
 second-order vehicles one control period toward their goals (the setpoints), runs the refill
 and link state machine, and passes everything through the safety layer (cropduster.safety).
 
-Density sources (one small protocol, `DensitySource`): "readings" is the paper's, the latest raw
-reading of every sensor at its position; "model" (the default for new missions) is
-cropduster.estimator.filter's estimate, updated every tick with the readings and the sprays released
-since the last tick, and sampled at the grid nodes inside the field. CVT weights and spray laws
-read whichever the mission chose (`control.estimator`); the paper missions keep "readings".
+CVT weights and spray laws read the mission's density source (`control.estimator`,
+cropduster.estimator.sources: the latest raw readings, or the field model's estimate).
 
 Per drone state machine: FLYING (guided, in the coverage while its link is up) -> tank dry ->
 PUMP_OFF, EXCLUDE, RTL (the autopilot returns home and lands) -> landed -> after
@@ -31,12 +28,12 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from cropduster import coverage
-from cropduster.estimator import sampling
+from cropduster.config import Mission
 from cropduster.controller_io import (
     Commands,
     Event,
@@ -44,136 +41,26 @@ from cropduster.controller_io import (
     GoalUpdate,
     Observations,
 )
-from cropduster.config import Mission
 from cropduster.errors import ConfigError
+from cropduster.estimator import sampling
+from cropduster.estimator.sources import DensitySource, make_density
 from cropduster.field import Spray
-from cropduster.guidance.laws import (
-    Dynamics,
-    Route,
-    SprayContext,
-    SprayLaw,
-    VehicleState,
-    limit_rates,
-    make_spray_law,
-    route_inside,
-)
+from cropduster.guidance.dynamics import Dynamics, VehicleState
 from cropduster.guidance.lawnmower import Lawnmower, plan_pass
+from cropduster.guidance.laws import SprayContext, SprayLaw, limit_rates, make_spray_law
+from cropduster.guidance.routes import Route, route_inside
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
-from cropduster.estimator.sampling import CoarseSampler
 from cropduster.scenario import build_grid, spray_radius_model, sprays_at
-from cropduster.sensors import Reading, ReadingBatch
+from cropduster.sensors import Reading
 
-__all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density", "Plan",
-           "Phase", "Controller", "make_plan", "law_name", "DRY"]
+__all__ = ["Plan", "Phase", "Controller", "make_plan", "law_name", "DRY"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 
+
 def law_name(law: object) -> str:
+    """A law's name for summaries: the registered name, or a callable's own name."""
     return law if isinstance(law, str) else getattr(law, "__name__", type(law).__name__)
-
-
-# ------------------------------------------------------------------------------ density sources
-class DensitySource(Protocol):
-    """Where the coverage and the spray laws read the pest density."""
-
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
-        """Take the readings (and the sprays released since the last update, model units)."""
-
-    def density(self) -> tuple[np.ndarray, np.ndarray]:
-        """(points (k, 2) in metres, density at them (k,), model units)."""
-
-    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the CVT weighs: (points (c, 2) in metres, weights (c,)); may be coarser than
-        `density()` but keeps its total weight and first moment."""
-
-
-class ReadingsDensity:
-    """The paper's density: the latest reading of every sensor, at the position it reported."""
-
-    def __init__(self) -> None:
-        self._index: dict[int | str, int] = {}
-        self._ids: tuple[int | str, ...] = ()
-        self._pos = np.zeros((0, 2))
-        self._val = np.zeros(0)
-
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
-        if not len(readings):
-            return
-        if isinstance(readings, ReadingBatch) and readings.sensors == self._ids:
-            self._pos, self._val = readings.positions_m, readings.values  # the usual case
-            return
-        pos, val = self._pos.tolist(), self._val.tolist()
-        for r in readings:
-            k = self._index.get(r.sensor)
-            if k is None:
-                self._index[r.sensor] = len(pos)
-                pos.append([r.x_m, r.y_m])
-                val.append(r.value)
-            else:
-                pos[k], val[k] = [r.x_m, r.y_m], r.value
-        self._ids = tuple(self._index)
-        self._pos = np.array(pos, dtype=float).reshape(-1, 2)
-        self._val = np.array(val, dtype=float)
-
-    def density(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._pos, self._val
-
-    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._pos, self._val  # the sensors themselves, as the paper
-
-
-class EstimatorDensity:
-    """The fractional field model's estimate (cropduster.estimator.filter.Estimator, which never sees
-    the mission's sources), sampled at the grid nodes inside the field polygon.
-
-    The CVT weighs it on fewer points (`coverage_density`): the node values summed per cell of
-    an adaptive quadtree (cropduster.estimator.sampling), split while a cell holds more than
-    1 / (`cell_points` x vehicles.count) of the total, and never larger than 1/8 of the drones'
-    spacing sqrt(field area / vehicles.count). So each drone's cell is resolved by ~64 points
-    or more wherever it is, Lloyd's cost grows with the drones, not with the model grid, and
-    the total weight and first moment are the dense nodes' exactly (tests/test_sampling.py)."""
-
-    def __init__(self, mission: Mission, *, cell_points: int = 64) -> None:
-        try:
-            from cropduster.estimator.filter import Estimator
-        except ImportError:
-            raise ConfigError("control.estimator", "model",
-                              "cropduster.estimator.filter is not installed in this build") from None
-        self.estimator = Estimator(mission)
-        grid = build_grid(mission)
-        xy_model = np.column_stack([np.ravel(grid.x), np.ravel(grid.y)])
-        xy = np.asarray(mission.field.to_metres(xy_model), dtype=float)
-        self._inside = np.asarray(mission.field.contains_m(xy), dtype=bool)
-        self._pts = xy[self._inside]
-        cell = min(grid.hx, grid.hy)  # level 0: one node per cell
-        n = max(1, int(mission.vehicles.count))
-        spacing = math.sqrt(mission.field.polygon.area / n) / float(mission.field.scale_m)
-        levels = max(0, int(math.floor(math.log2(spacing / 8.0 / cell))))
-        self._coarse = CoarseSampler(
-            xy_model[self._inside], cell, levels, origin=(-0.5 * cell, -0.5 * cell),
-            max_fraction=1.0 / (cell_points * n))
-        self._to_m = mission.field.to_metres  # affine: centroids map to centroids
-
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
-        batch = readings if isinstance(readings, ReadingBatch) else list(readings)  # arrays kept
-        self.estimator.update(t_s, batch, sprays=tuple(sprays))
-
-    def density(self) -> tuple[np.ndarray, np.ndarray]:
-        return self._pts, np.ravel(self.estimator.mean)[self._inside]
-
-    def coverage_density(self) -> tuple[np.ndarray, np.ndarray]:
-        pts, w = self._coarse.sample(np.ravel(self.estimator.mean)[self._inside])
-        return np.asarray(self._to_m(pts), dtype=float).reshape(-1, 2), w
-
-
-def make_density(mission: Mission) -> DensitySource:
-    """The mission's density source (`control.estimator`)."""
-    if mission.control.estimator == "readings":
-        return ReadingsDensity()
-    return EstimatorDensity(mission)
 
 
 # ------------------------------------------------------------------------------ the plan
@@ -218,6 +105,8 @@ def make_plan(mission: Mission, law: str | SprayLaw | None = None,
 
 # ------------------------------------------------------------------------------ the controller
 class Phase(StrEnum):
+    """Where a drone is in the refill cycle (see the module doc's state machine)."""
+
     FLYING = "flying"
     RETURNING = "returning"
     LANDED = "landed"

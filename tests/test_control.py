@@ -123,7 +123,7 @@ def test_setpoints_keep_the_margin_the_zone_and_the_separation_in_the_loop() -> 
 
 
 def test_readings_density_keeps_the_latest_reading_of_each_sensor() -> None:
-    from cropduster.control import ReadingsDensity
+    from cropduster.estimator.sources import ReadingsDensity
     from cropduster.sensors import Reading, ReadingBatch
 
     d = ReadingsDensity()
@@ -174,8 +174,8 @@ def test_a_drone_not_yet_heard_from_is_not_yet_joined_not_lost() -> None:
     """Before a drone's first telemetry nothing was pumping and no link was up: it is `not yet
     joined` (no PUMP_OFF); it `joins` when heard, and only a link that was up can be `lost`
     (PUMP_OFF first), after which it `rejoins`."""
-    from cropduster.controller_io import Observations
     from cropduster.control import Controller
+    from cropduster.controller_io import Observations
 
     m = small(scale=100.0, ts=10.0)  # dt 0.1 s, link_timeout_s 1 s
     ctrl = Controller(m)

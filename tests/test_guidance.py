@@ -9,19 +9,16 @@ import pytest
 from shapely.geometry import Polygon
 
 from cropduster.errors import ConfigError
+from cropduster.guidance.dynamics import Dynamics, VehicleState
+from cropduster.guidance.lawnmower import Lawnmower
 from cropduster.guidance.laws import (
-    Dynamics,
     OriginalLaw,
     ProportionalLaw,
-    Route,
     SprayContext,
-    VehicleState,
-    WaypointPath,
-    inside_path,
     limit_rates,
     make_spray_law,
 )
-from cropduster.guidance.lawnmower import Lawnmower
+from cropduster.guidance.routes import Route, WaypointPath, inside_path
 
 U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 

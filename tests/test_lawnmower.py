@@ -10,7 +10,6 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon, box
 
 from cropduster.config import load_mission, loads_mission
-from cropduster.guidance.laws import SprayContext, make_spray_law, route_inside
 from cropduster.guidance.lawnmower import (
     LaneLaw,
     Lawnmower,
@@ -20,6 +19,8 @@ from cropduster.guidance.lawnmower import (
     swath_coverage,
     uniform_rates,
 )
+from cropduster.guidance.laws import SprayContext, make_spray_law
+from cropduster.guidance.routes import route_inside
 
 U_FIELD = Polygon([(0, 0), (1, 0), (1, 1), (0.7, 1), (0.7, 0.3), (0.3, 0.3), (0.3, 1), (0, 1)])
 EX1 = Path(__file__).resolve().parents[1] / "missions" / "paper-example-1.toml"

@@ -10,8 +10,8 @@ import pytest
 
 from cropduster import coverage
 from cropduster.config import load_mission
-from cropduster.control import EstimatorDensity
 from cropduster.estimator.sampling import CoarseSampler
+from cropduster.estimator.sources import EstimatorDensity
 from cropduster.sensors import ReadingBatch
 
 N = 128  # a 129^2 grid on the unit square, as the planner benchmark's

@@ -322,7 +322,7 @@ class VehicleSpec:
     pump_method: str = "servo"
 
     def __post_init__(self) -> None:
-        from cropduster.guidance.laws import check_gains  # heavy: import on use
+        from cropduster.guidance.dynamics import check_gains  # heavy: import on use
 
         integer("vehicles.count", self.count, 1, 256)
         init = _points("vehicles.initial_m", self.initial_m)

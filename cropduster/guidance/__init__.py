@@ -1,2 +1,2 @@
-"""Guidance: the drones' virtual dynamics, routes kept inside the field, the spray laws, and the
-lawnmower baseline."""
+"""Guidance: the drones' virtual dynamics (`dynamics`), routes kept inside the field (`routes`),
+the spray laws (`laws`) and the lawnmower baseline (`lawnmower`)."""

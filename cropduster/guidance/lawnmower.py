@@ -22,7 +22,8 @@ from shapely.geometry import LineString, Polygon
 from cropduster.config import Mission, mission_from_dict
 from cropduster.config.frozen import thaw
 from cropduster.errors import ConfigError
-from cropduster.guidance.laws import Route, SprayContext, register_spray_law, route_inside
+from cropduster.guidance.laws import SprayContext, register_spray_law
+from cropduster.guidance.routes import Route, route_inside
 from cropduster.validate import nonneg
 
 __all__ = ["boustrophedon", "lawnmower_paths", "swath_coverage", "Lawnmower", "LaneLaw",

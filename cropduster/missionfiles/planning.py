@@ -38,8 +38,8 @@ from shapely.ops import nearest_points
 from cropduster.config import Mission
 from cropduster.coverage.cvt import voronoi_cells
 from cropduster.errors import ConfigError
-from cropduster.guidance.laws import inside_path
 from cropduster.guidance.lawnmower import equal_pesticide
+from cropduster.guidance.routes import inside_path
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import (
     FRAME_MISSION,

@@ -18,9 +18,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.config import Mission
-from cropduster.guidance.laws import Route, route_inside
+from cropduster.controller_io import Commands, EventKind, Observations
+from cropduster.guidance.routes import Route, route_inside
 from cropduster.sensors import Reading
 
 __all__ = ["Mode", "InProcessTeam", "LAND_SPEED_M_S", "CLIMB_SPEED_M_S"]
