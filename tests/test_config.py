@@ -618,7 +618,7 @@ def test_safety_and_estimator_keys_are_checked(setting, key):
     assert m.control.estimator == "readings"  # the paper missions keep the paper's density
     # a mission that does not say: the estimator
     assert load_mission(EX1, ("control.estimator=model",)).control.estimator == "model"
-    from cropduster.config.specs import ControlSpec
+    from cropduster.config.team import ControlSpec
     assert ControlSpec().estimator == "model"
 
 

@@ -15,10 +15,11 @@ layer owns is checked by that layer's rule with the mission's key path (the fiel
 check_parameters for [model], guidance.check_gains for the dynamics in [vehicles]).
 
 Modules, one job each: checks (point lists, polygons, where a value was written), specs (the
-dataclasses and their validation), limits (what a mission may ask of the machine: coordinates,
-scales, steps, memory; on plain values, so it needs no spec), rates (source rate forms), readers
-(GeoJSON, CSV, sensor mesh), overrides (key.path=value), tomlwrite (dumps_toml), frozen (read-only
-trees), loader (TOML tree -> Mission).
+dataclasses and their validation; team: those of [vehicles] and [control]), limits (what a
+mission may ask of the machine: coordinates, scales, steps, memory; on plain values, so it needs
+no spec), rates (source rate forms), readers (GeoJSON, CSV, sensor mesh), overrides
+(key.path=value), tomlwrite (dumps_toml), frozen (read-only trees), loader (TOML tree -> Mission),
+expr (the safe expressions of source rates).
 """
 
 from cropduster.config.frozen import FrozenMapping
@@ -29,12 +30,8 @@ from cropduster.config.readers import sensor_mesh
 from cropduster.config.specs import (
     BOUNDARY_KINDS,
     BOUNDARY_PARAMETERS,
-    COVERAGE_KINDS,
-    MOTION_KINDS,
     OUTPUT_NAMES,
-    RADIUS_RULES,
     BoundarySpec,
-    ControlSpec,
     FieldSpec,
     Mission,
     ModelSpec,
@@ -42,6 +39,12 @@ from cropduster.config.specs import (
     RunSpec,
     SensorSpec,
     SourceSpec,
+)
+from cropduster.config.team import (
+    COVERAGE_KINDS,
+    MOTION_KINDS,
+    RADIUS_RULES,
+    ControlSpec,
     VehicleSpec,
 )
 from cropduster.config.tomlwrite import dumps_toml

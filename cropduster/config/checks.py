@@ -17,7 +17,7 @@ from cropduster.errors import ConfigError
 from cropduster.validate import real
 
 
-def _points(key: str, value: Any, width: int = 2, min_count: int = 1) -> np.ndarray:
+def check_points(key: str, value: Any, width: int = 2, min_count: int = 1) -> np.ndarray:
     """A list of [x, y] (or [t, x, y]) finite numbers -> read-only float array (k, width)."""
     if isinstance(value, np.ndarray):
         value = value.tolist()
@@ -33,21 +33,21 @@ def _points(key: str, value: Any, width: int = 2, min_count: int = 1) -> np.ndar
     return arr
 
 
-def _polygon(key: str, value: Any) -> Polygon:
+def check_polygon(key: str, value: Any) -> Polygon:
     """A simple polygon from a ring of [x, y] vertices (closing vertex optional), or a Polygon.
 
     The area test comes first so that collinear vertices say "no area", not "invalid"."""
-    poly = value if isinstance(value, Polygon) else Polygon(_points(key, value, 2, 3))
+    poly = value if isinstance(value, Polygon) else Polygon(check_points(key, value, 2, 3))
     if not poly.is_empty:
         check_coordinates(key, poly.bounds)
     if poly.is_empty or poly.convex_hull.area <= 0.0:
-        raise ConfigError(key, _short(value), "polygon has no area")
+        raise ConfigError(key, shorten(value), "polygon has no area")
     if not poly.is_valid:
-        raise ConfigError(key, _short(value), f"invalid polygon ({explain_validity(poly)})")
+        raise ConfigError(key, shorten(value), f"invalid polygon ({explain_validity(poly)})")
     return shapely.normalize(poly)
 
 
-def _short(value: Any) -> Any:
+def shorten(value: Any) -> Any:
     """Keep one-line error messages short for big values."""
     text = repr(value)
     return value if len(text) <= 120 else text[:117] + "..."

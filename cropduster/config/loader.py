@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import Written, _points, _polygon, _short
+from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
 from cropduster.config.readers import (
@@ -47,7 +47,7 @@ class _Table:
 
     def __init__(self, data: Any, path: str) -> None:
         if not isinstance(data, Mapping):
-            raise ConfigError(path, _short(data), "must be a table")
+            raise ConfigError(path, shorten(data), "must be a table")
         self.data = dict(data)
         self.path = path
         self.used: set[str] = set()
@@ -76,12 +76,12 @@ class _Table:
         extra = [k for k in self.data if k not in self.used]
         for k in extra:
             if self.key(k) in RENAMED_KEYS:
-                raise RenamedKeyError(self.key(k), _short(self.data[k]), *RENAMED_KEYS[self.key(k)])
+                raise RenamedKeyError(self.key(k), shorten(self.data[k]), *RENAMED_KEYS[self.key(k)])
         if extra:
             known = ", ".join(sorted(self.used))
             raise ConfigError(
                 self.key(extra[0]),
-                _short(self.data[extra[0]]),
+                shorten(self.data[extra[0]]),
                 f"unknown key (known here: {known})",
             )
 
@@ -131,17 +131,17 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
         raw["field"]["geojson"] = str(gpath.resolve())
         poly, zones = read_geojson("field.geojson", gpath, origin)
     else:
-        poly = _polygon("field.polygon_m", t.get("polygon_m"))
+        poly = check_polygon("field.polygon_m", t.get("polygon_m"))
     n_geo = len(zones)
     ns = t.get("no_spray_m", [])
     if not isinstance(ns, list):
-        raise ConfigError("field.no_spray_m", _short(ns), "must be a list of polygons")
-    zones += [_polygon(f"field.no_spray_m[{i}]", z) for i, z in enumerate(ns)]
+        raise ConfigError("field.no_spray_m", shorten(ns), "must be a list of polygons")
+    zones += [check_polygon(f"field.no_spray_m[{i}]", z) for i, z in enumerate(ns)]
     scale = t.get("scale_m", 1.0)
     tscale = t.get("time_scale_s", 1.0)
     t.done()
     written = tuple(Written("field.geojson", str(gpath), f"no-spray zone {i} is ") for i in range(n_geo))
-    written += tuple(Written(f"field.no_spray_m[{j}]", _short(z)) for j, z in enumerate(ns))
+    written += tuple(Written(f"field.no_spray_m[{j}]", shorten(z)) for j, z in enumerate(ns))
     return FieldSpec(poly, tuple(zones), scale, tscale, origin, no_spray_written=written)
 
 
@@ -163,26 +163,26 @@ def _source(i: int, item: Any, fspec: FieldSpec) -> SourceSpec:
     t = _Table(item, key)
     has_pos, has_path = t.has("position_m"), t.has("path")
     if has_pos == has_path:
-        raise ConfigError(key, _short(item), "give exactly one of position_m or path")
+        raise ConfigError(key, shorten(item), "give exactly one of position_m or path")
     name = "position_m" if has_pos else "path"
     if has_pos:
-        pts = _points(t.key(name), [t.get(name)], 2, 1)
+        pts = check_points(t.key(name), [t.get(name)], 2, 1)
         pm = fspec.to_model(pts)
         path = np.array([[0.0, pm[0, 0], pm[0, 1]]])
     else:
-        pts = _points(t.key(name), t.get(name), 3, 1)
+        pts = check_points(t.key(name), t.get(name), 3, 1)
         path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
     rate = t.get("rate", required=True)
     t.done()
     # the spec checks the model-unit path: its errors name the key and value as written
-    return SourceSpec(path, rate, index=i, written=Written(t.key(name), _short(t.data[name])))
+    return SourceSpec(path, rate, index=i, written=Written(t.key(name), shorten(t.data[name])))
 
 
 def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
     if data is None:
         return ()
     if not isinstance(data, list):
-        raise ConfigError("sources", _short(data), "must be an array of tables [[sources]]")
+        raise ConfigError("sources", shorten(data), "must be an array of tables [[sources]]")
     return tuple(_source(i, item, fspec) for i, item in enumerate(data))
 
 
@@ -196,7 +196,7 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
     if has_mesh:
         mv = t.get("mesh")
         if not isinstance(mv, list) or len(mv) != 2:
-            raise ConfigError("sensors.mesh", _short(mv), "must be [n, m]")
+            raise ConfigError("sensors.mesh", shorten(mv), "must be [n, m]")
         mesh = (
             integer("sensors.mesh[0]", mv[0], 1, 1000),
             integer("sensors.mesh[1]", mv[1], 1, 1000),

@@ -8,7 +8,7 @@ import tomllib
 from collections.abc import Iterable
 from typing import Any
 
-from cropduster.config.checks import _short
+from cropduster.config.checks import shorten
 from cropduster.config.frozen import thaw
 from cropduster.errors import ConfigError
 
@@ -62,7 +62,7 @@ def apply_overrides(tree: dict, overrides: Iterable[str]) -> dict:
                     node = node[part]
             else:
                 if not isinstance(node, dict):
-                    raise ConfigError(here, _short(node), "is not a table")
+                    raise ConfigError(here, shorten(node), "is not a table")
                 if last:
                     node[part] = value
                 else:

@@ -8,8 +8,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from cropduster.errors import ConfigError
 from cropduster.config.expr import Expression, ExpressionError
+from cropduster.errors import ConfigError
 from cropduster.validate import choice, real
 
 RATE_FORMS = ("constant", "exp_decay", "pulse")
@@ -37,7 +37,7 @@ class NamedRate:
         return a if t0 <= t < t1 else 0.0
 
 
-def _rate_function(key: str, spec: Any) -> tuple[str, Callable[[float], float]]:
+def rate_function(key: str, spec: Any) -> tuple[str, Callable[[float], float]]:
     """Rate of a source from an expression string or a named form table -> (description, f(t))."""
     if isinstance(spec, str):
         try:

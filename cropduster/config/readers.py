@@ -17,7 +17,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import _polygon
+from cropduster.config.checks import check_polygon as _polygon
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 

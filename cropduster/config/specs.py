@@ -11,7 +11,6 @@ coordinates: (xy_m - bbox_min) / scale_m, so the field's bounding box becomes [0
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,34 +20,29 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import Written, _points, _polygon, _short
-from cropduster.config.frozen import FrozenMapping
+from cropduster.choices import AtEnd, Autopilot, PumpMethod, values
+from cropduster.config.checks import Written, check_points, check_polygon, shorten
+from cropduster.config.expr import ExpressionError
 from cropduster.config.limits import (
     DEFAULT_MAX_MEMORY_MB,
     DEFAULT_MAX_STEPS,
     check_field_scale,
     check_run_limits,
 )
-from cropduster.config.rates import _rate_function
+from cropduster.config.rates import rate_function
+from cropduster.config.team import ControlSpec, VehicleSpec
 from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
-from cropduster.config.expr import ExpressionError
 from cropduster.geo import GeoOrigin
-from cropduster.validate import boolean, choice, integer, nonneg, positive, real, string
+from cropduster.validate import boolean, choice, integer, nonneg, positive, real
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
-LINK_LOSS_ACTIONS = ("land", "brake", "rtl", "off")  # vehicles.link_loss_action
-PUMP_METHODS = ("sprayer", "servo")  # vehicles.pump_method
-COVERAGE_KINDS = ("centralized", "distributed")
-MOTION_KINDS = ("cvt", "path")
-RADIUS_RULES = ("exact", "paper")
-ESTIMATOR_KINDS = ("model", "readings")
-AT_END_KINDS = ("rtl", "land")  # run.at_end: how `cropduster fly` ends each flight
+AT_END_KINDS = values(AtEnd)  # run.at_end: how `cropduster fly` ends each flight
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
-AUTOPILOTS = ("ardupilot", "px4")
-SPRAY_COMMANDS = ("servo", "sprayer")
-# keys that were renamed to say their unit: old key path -> (new key path, unit)
+AUTOPILOTS = values(Autopilot, exclude=(Autopilot.AUTO,))  # plan.autopilot: files are for one
+SPRAY_COMMANDS = values(PumpMethod)  # plan.spray
+# superseded key paths, refused with their replacement: old key path -> (new key path, unit)
 RENAMED_KEYS = {
     "control.start_t": ("control.start_s", "seconds"),
     "control.goal_period": ("control.goal_period_s", "seconds"),
@@ -56,7 +50,6 @@ RENAMED_KEYS = {
     "control.delta_r": ("control.delta_r_m", "metres"),
     "run.t_end": ("run.t_end_s", "seconds"),
 }
-_LAW_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
 @dataclass(frozen=True)
@@ -128,12 +121,12 @@ class FieldSpec:
     no_spray_written: tuple[Written, ...] = field(default=(), repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        _polygon("field.polygon", self.polygon)
+        check_polygon("field.polygon", self.polygon)
         for i, zone in enumerate(self.no_spray):
-            _polygon(f"field.no_spray[{i}]", zone)
+            check_polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
                 where = (self.no_spray_written[i] if i < len(self.no_spray_written)
-                         else Written(f"field.no_spray[{i}]", _short(zone.wkt)))
+                         else Written(f"field.no_spray[{i}]", shorten(zone.wkt)))
                 raise where.error("outside the field")
         object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
@@ -209,15 +202,15 @@ class SourceSpec:
     written: Written | None = None  # the path or position_m as written in the file (seconds, metres)
 
     def __post_init__(self) -> None:
-        path = _points(f"{self._key}.path", self.path_model, 3, 1)
+        path = check_points(f"{self._key}.path", self.path_model, 3, 1)
         if np.any(np.diff(path[:, 0]) <= 0.0):
-            where = self.written or Written(f"{self._key}.path", _short(path.tolist()))
+            where = self.written or Written(f"{self._key}.path", shorten(path.tolist()))
             raise where.error("times must increase")
         object.__setattr__(self, "path_model", path)
         spec = self.rate_spec
         if isinstance(spec, int | float) and not isinstance(spec, bool):
             spec = {"form": "constant", "value": spec}
-        text, fn = _rate_function(f"{self._key}.rate", spec)
+        text, fn = rate_function(f"{self._key}.rate", spec)
         object.__setattr__(self, "rate_text", text)
         object.__setattr__(self, "_rate", fn)
 
@@ -265,7 +258,7 @@ class SensorSpec:
     max_value: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "positions_m", _points("sensors.positions", self.positions_m))
+        object.__setattr__(self, "positions_m", check_points("sensors.positions", self.positions_m))
         nonneg("sensors.noise_std", self.noise_std)
         positive("sensors.period_s", self.period_s)
         for key, periods in (("max_age_s", 10.0), ("clock_tolerance_s", 1.0)):
@@ -286,143 +279,6 @@ class SensorSpec:
         return len(self.positions_m)
 
 
-@dataclass(frozen=True, eq=False)
-class VehicleSpec:
-    """The drone team. kp [1/s^2], kv [1/s] in seconds; spray rate and payload in model amounts."""
-
-    count: int
-    initial_m: np.ndarray
-    order: int = 2
-    kp: float = 6.0
-    kv: float = 1.0
-    max_speed_m_s: float = 10.0
-    max_accel_m_s2: float = 5.0
-    spray_max_rate: float = 1.0
-    payload: float = 8.0
-    footprint_radius_m: float = 1.0
-    altitude_m: float = 5.0
-    paths_m: tuple[np.ndarray, ...] | None = None
-    # safety and refill (cropduster.safety, cropduster.control): setpoints stay fence_margin_m
-    # inside the field; 0 = no separation rule; a drone silent for link_timeout_s is treated as
-    # lost; refill_s on the ground at home
-    fence_margin_m: float = 0.0
-    min_separation_m: float = 0.0
-    spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
-    link_timeout_s: float = 1.0
-    refill_s: float = 120.0
-    pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
-    # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
-    # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
-    # without the planner's heartbeat; pump_method "servo" (DO_SET_SERVO: sprays at any speed,
-    # but the output holds its PWM through every failsafe and disarm: a two-way cut sprays on)
-    # or "sprayer" (AC_Sprayer: stops by itself below SPRAY_SPEED_MIN, so a copter braking in
-    # a failsafe stops spraying; it never sprays in a hover). README "Link loss".
-    link_loss_action: str = "land"
-    gcs_failsafe_timeout_s: float = 5.0
-    pump_method: str = "servo"
-
-    def __post_init__(self) -> None:
-        from cropduster.guidance.dynamics import check_gains  # heavy: import on use
-
-        integer("vehicles.count", self.count, 1, 256)
-        init = _points("vehicles.initial_m", self.initial_m)
-        if len(init) != self.count:
-            raise ConfigError(
-                "vehicles.initial_m",
-                _short(init.tolist()),
-                f"needs {self.count} positions (vehicles.count)",
-            )
-        object.__setattr__(self, "initial_m", init)
-        check_gains(self.order, self.kp, self.kv, prefix="vehicles.")  # the dynamics' own rules
-        positive("vehicles.max_speed_m_s", self.max_speed_m_s)
-        positive("vehicles.max_accel_m_s2", self.max_accel_m_s2)
-        nonneg("vehicles.spray_max_rate", self.spray_max_rate)
-        nonneg("vehicles.payload", self.payload)
-        positive("vehicles.footprint_radius_m", self.footprint_radius_m)
-        positive("vehicles.altitude_m", self.altitude_m)
-        nonneg("vehicles.fence_margin_m", self.fence_margin_m)
-        nonneg("vehicles.min_separation_m", self.min_separation_m)
-        nonneg("vehicles.spray_overhang_m", self.spray_overhang_m)
-        if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
-            raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
-                              "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
-        nonneg("vehicles.refill_s", self.refill_s)
-        integer("vehicles.pump_servo", self.pump_servo, 1, 16)
-        choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
-        if not 2.0 <= real("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s) <= 120.0:
-            raise ConfigError("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s,
-                              "must be in [2, 120] s (ArduCopter's FS_GCS_TIMEOUT range)")
-        choice("vehicles.pump_method", self.pump_method, PUMP_METHODS)
-        if self.paths_m is not None:
-            object.__setattr__(self, "paths_m", self._paths())
-
-    def _paths(self) -> tuple[np.ndarray, ...]:
-        """vehicles.paths_m: one list of [x, y] waypoints (metres) per vehicle, in vehicle order."""
-        paths = self.paths_m
-        if not isinstance(paths, list | tuple):
-            raise ConfigError(
-                "vehicles.paths_m", _short(paths), "must be a list of waypoint lists, one per vehicle"
-            )
-        out = tuple(_points(f"vehicles.paths_m[{i}]", p) for i, p in enumerate(paths))
-        if len(out) != self.count:
-            raise ConfigError(
-                "vehicles.paths_m",
-                _short([p.tolist() for p in out]),
-                f"needs {self.count} paths (vehicles.count)",
-            )
-        return out
-
-
-@dataclass(frozen=True, eq=False)
-class ControlSpec:
-    """Control law (by name, with parameters), when it starts, goal period, coverage variant.
-
-    motion: "cvt" (fly to the CVT goals) or "path" (fly vehicles.paths_m open loop).
-    radius_rule: distributed coverage's stopping rule, "exact" (the default: the drone's local
-    continuous cell, goals equal the centralized ones) or "paper" (R_i > 2 x farthest cell sensor).
-    """
-
-    law: str = "original"
-    params: Mapping[str, Any] = field(default_factory=dict)
-    start_s: float = 0.0
-    goal_period_s: float = 0.1
-    coverage: str = "centralized"
-    initial_radius_m: float = 0.05
-    delta_r_m: float = 0.02
-    swath_m: float = 1.0
-    motion: str = "cvt"
-    radius_rule: str = "exact"
-    # what the CVT weights and spray laws read: "model" (cropduster.estimator.filter) or "readings"
-    # (the paper: the latest raw readings); max_dose: the overdose guard (model density units of
-    # pesticide applied per node over the run; None = no guard)
-    estimator: str = "model"
-    max_dose: float | None = None
-
-    def __post_init__(self) -> None:
-        law = string("control.law", self.law)
-        if not _LAW_RE.match(law):
-            raise ConfigError("control.law", self.law, "must be a name like 'original'")
-        if not isinstance(self.params, Mapping):
-            raise ConfigError("control.params", self.params, "must be a table")
-        for k, v in self.params.items():
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ConfigError(f"control.params.{k}", v, "must be finite")
-            if not isinstance(v, bool | int | float | str):
-                raise ConfigError(f"control.params.{k}", v, "must be a number, string or bool")
-        object.__setattr__(self, "params", FrozenMapping(self.params))
-        nonneg("control.start_s", self.start_s)
-        positive("control.goal_period_s", self.goal_period_s)
-        choice("control.coverage", self.coverage, COVERAGE_KINDS)
-        positive("control.initial_radius_m", self.initial_radius_m)
-        positive("control.delta_r_m", self.delta_r_m)
-        positive("control.swath_m", self.swath_m)
-        choice("control.motion", self.motion, MOTION_KINDS)
-        choice("control.radius_rule", self.radius_rule, RADIUS_RULES)
-        choice("control.estimator", self.estimator, ESTIMATOR_KINDS)
-        if self.max_dose is not None:
-            positive("control.max_dose", self.max_dose)
-
-
 @dataclass(frozen=True)
 class RunSpec:
     """How long to run (seconds), which outputs to write, the random seed for sensor noise, and
@@ -433,7 +289,7 @@ class RunSpec:
     seed: int = 0
     max_steps: int = DEFAULT_MAX_STEPS  # limits a user can raise (see config/limits.py)
     max_memory_mb: float = DEFAULT_MAX_MEMORY_MB
-    at_end: str = "rtl"
+    at_end: AtEnd = AtEnd.RTL
 
     def __post_init__(self) -> None:
         positive("run.t_end_s", self.t_end_s)
@@ -444,7 +300,7 @@ class RunSpec:
         for i, name in enumerate(self.outputs):
             choice(f"run.outputs[{i}]", name, OUTPUT_NAMES)
         integer("run.seed", self.seed, 0, 2**63 - 1)
-        choice("run.at_end", self.at_end, AT_END_KINDS)
+        object.__setattr__(self, "at_end", AtEnd(choice("run.at_end", self.at_end, AT_END_KINDS)))
 
 
 @dataclass(frozen=True)
@@ -463,8 +319,8 @@ class PlanSpec:
     takeoff_s: seconds from MISSION_START to the takeoff altitude, where the schedule starts
     (about 7 s to 4 m on the emulator, spool-up included; 6.3 s to 3.2 m on ArduCopter SITL)."""
 
-    autopilot: str = "ardupilot"
-    spray: str = "servo"
+    autopilot: Autopilot = Autopilot.ARDUPILOT
+    spray: PumpMethod = PumpMethod.SERVO
     pwm_off: int = 1000
     pwm_full: int = 2000
     pwm_step: int = 50
@@ -474,8 +330,9 @@ class PlanSpec:
     takeoff_s: float = 8.0
 
     def __post_init__(self) -> None:
-        choice("plan.autopilot", self.autopilot, AUTOPILOTS)
-        choice("plan.spray", self.spray, SPRAY_COMMANDS)
+        object.__setattr__(self, "autopilot",
+                           Autopilot(choice("plan.autopilot", self.autopilot, AUTOPILOTS)))
+        object.__setattr__(self, "spray", PumpMethod(choice("plan.spray", self.spray, SPRAY_COMMANDS)))
         integer("plan.pwm_off", self.pwm_off, 500, 2500)
         integer("plan.pwm_full", self.pwm_full, 500, 2500)
         if self.pwm_full <= self.pwm_off:
@@ -512,7 +369,7 @@ class Mission:
             tol = 1e-9
             if np.any(p < -tol) or np.any(p[:, 0] > f.width + tol) or np.any(p[:, 1] > f.height + tol):
                 # the model domain is the bounding box: a source there is on the grid
-                where = s.written or Written(f"sources[{i}].path", _short(f.to_metres(p).tolist()))
+                where = s.written or Written(f"sources[{i}].path", shorten(f.to_metres(p).tolist()))
                 raise where.error("outside the field")
         self._require_inside("sensors.positions", self.sensors.positions_m)
         self._require_inside("vehicles.initial_m", self.vehicles.initial_m)
