@@ -89,11 +89,11 @@ class FieldModel:
         self._sources = self._check_sources(source)
 
         self._dirichlet = isinstance(boundary, Dirichlet)
-        self._inner = (slice(1, -1), slice(1, -1)) if self._dirichlet else (slice(None), slice(None))
+        self.inner = (slice(1, -1), slice(1, -1)) if self._dirichlet else (slice(None), slice(None))
         ax, ay = self._axes()
-        self._ax, self._ay = ax, ay
-        self._offset = self.diffusivity * (ay.offset[:, None] + ax.offset[None, :])
-        self._solver = SOLVERS["spectral" if solver == "auto" else solver](ax, ay)
+        self.ax, self.ay = ax, ay
+        self.offset = self.diffusivity * (ay.offset[:, None] + ax.offset[None, :])
+        self.solver = SOLVERS["spectral" if solver == "auto" else solver](ax, ay)
 
         self._u = self._initial(initial)
         self.t = 0.0
@@ -104,7 +104,7 @@ class FieldModel:
         self.scheme = scheme.name
         self.history = self._scheme.history
         self._a0 = self._scheme.a0
-        self._f_prev: np.ndarray | None = None
+        self.last_source: np.ndarray | None = None  # the source rate of the last step
         self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
 
     # ----------------------------------------------------------------- construction helpers
@@ -217,10 +217,10 @@ class FieldModel:
         sink, removed = self._sink(sprays)
         t_new = self.t + self.dt
         f_new = self.source_rate(t_new)
-        inner = self._inner
+        inner = self.inner
         u_old = self._u[inner]
         rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))
-        u_new = self._solver.solve(rhs)
+        u_new = self.solver.solve(rhs)
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)
             if below.any():
@@ -236,7 +236,7 @@ class FieldModel:
         if self.history is not None:
             self.history.push(u_new - u_old)
         self._u[inner] = u_new
-        self._f_prev = f_new
+        self.last_source = f_new
         self.t = t_new
         self.steps += 1
         return removed
@@ -246,7 +246,7 @@ class FieldModel:
         if not self._dirichlet:
             return inner
         full = np.zeros(self.grid.shape)
-        full[self._inner] = inner
+        full[self.inner] = inner
         return full
 
     def advance(self, t_end: float, sprays: Sequence[Spray] = ()) -> np.ndarray:

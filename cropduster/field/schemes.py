@@ -5,18 +5,50 @@
 * backward Euler (alpha = 1, beta = 2).
 
 A scheme factors the solver once and builds each step's right-hand side; the model solves it.
+Schemes read the model through `SchemeModel`, so this module does not import the model.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar, Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
 from .history import History, l1_a0
 
-if TYPE_CHECKING:
-    from .model import FieldModel
+
+class AxisOperator(Protocol):
+    """A 1-D operator of one grid axis (a Laplacian or a Riesz axis), applied along `axis`."""
+
+    def apply(self, a: np.ndarray, axis: int) -> np.ndarray: ...
+
+
+class FactoredSolver(Protocol):
+    """The solver of (c0 - c1 L) u = rhs, factored once for the scheme's c0 and c1."""
+
+    def factor(self, c0: float, c1: float) -> None: ...
+
+
+class SchemeModel(Protocol):
+    """What a scheme reads of the model it steps (FieldModel is one): its orders, step and
+    diffusivity, the time and density, the unknowns' slice of the grid, the axis operators and
+    their solver, the boundary offset, and the source rate of the last step."""
+
+    alpha: float
+    dt: float
+    diffusivity: float
+    t: float
+    inner: tuple[slice, slice]
+    ax: AxisOperator
+    ay: AxisOperator
+    solver: FactoredSolver
+    offset: np.ndarray
+    last_source: np.ndarray | None
+
+    @property
+    def values(self) -> np.ndarray: ...
+
+    def source_rate(self, t: float) -> np.ndarray: ...
 
 
 class Scheme(Protocol):
@@ -30,7 +62,7 @@ class Scheme(Protocol):
     @staticmethod
     def applies(alpha: float, beta: float) -> bool: ...
 
-    def rhs(self, m: FieldModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
+    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
             sprays: bool) -> np.ndarray: ...
 
 
@@ -38,11 +70,13 @@ SCHEMES: list[type[Scheme]] = []  # in order of preference: the first that appli
 
 
 def register_scheme(cls: type[Scheme]) -> type[Scheme]:
+    """Class decorator: add a scheme to SCHEMES, after those registered before it."""
     SCHEMES.append(cls)
     return cls
 
 
 def select_scheme(alpha: float, beta: float) -> type[Scheme]:
+    """The first registered scheme that applies to these orders."""
     return next(s for s in SCHEMES if s.applies(alpha, beta))
 
 
@@ -53,36 +87,40 @@ class _Implicit:
     history: History | None = None
     a0: float
 
-    def rhs(self, m: FieldModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
+    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
             sprays: bool) -> np.ndarray:
-        inner = m._inner
+        inner = m.inner
         rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
         rhs *= self.a0
         rhs += f_new[inner]
         if sprays:
             rhs -= sink[inner]
-        rhs += m._offset
+        rhs += m.offset
         return rhs
 
 
 @register_scheme
 class L1Scheme(_Implicit):
+    """Implicit L1 for the Caputo derivative (alpha < 1), its memory a History."""
+
     name = "L1"
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
         return alpha < 1.0
 
-    def __init__(self, m: FieldModel, history: type[History], tolerance: float,
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
                  horizon: float) -> None:
         self.a0 = l1_a0(m.alpha, m.dt)
-        m._solver.factor(self.a0, m.diffusivity)
-        shape = m._u[m._inner].shape
+        m.solver.factor(self.a0, m.diffusivity)
+        shape = m.values[m.inner].shape
         self.history = history(m.alpha, m.dt, shape, tolerance=tolerance, horizon=horizon)
 
 
 @register_scheme
 class CrankNicolson:
+    """Crank-Nicolson for alpha = 1 with the Riesz operator (beta < 2), source averaged."""
+
     name = "Crank-Nicolson"
     history = None
 
@@ -90,28 +128,30 @@ class CrankNicolson:
     def applies(alpha: float, beta: float) -> bool:
         return beta < 2.0
 
-    def __init__(self, m: FieldModel, history: type[History], tolerance: float,
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
                  horizon: float) -> None:
         self.a0 = 1.0 / m.dt
-        m._solver.factor(1.0, 0.5 * m.dt * m.diffusivity)
+        m.solver.factor(1.0, 0.5 * m.dt * m.diffusivity)
 
-    def rhs(self, m: FieldModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
+    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
             sprays: bool) -> np.ndarray:
-        inner, dt, k = m._inner, m.dt, m.diffusivity
-        f_old = m._f_prev if m._f_prev is not None else m.source_rate(m.t)
-        lu = m._ax.apply(u_old, 1) + m._ay.apply(u_old, 0)
-        return u_old + 0.5 * dt * k * lu + dt * (0.5 * (f_old + f_new)[inner] - sink[inner] + m._offset)
+        inner, dt, k = m.inner, m.dt, m.diffusivity
+        f_old = m.last_source if m.last_source is not None else m.source_rate(m.t)
+        lu = m.ax.apply(u_old, 1) + m.ay.apply(u_old, 0)
+        return u_old + 0.5 * dt * k * lu + dt * (0.5 * (f_old + f_new)[inner] - sink[inner] + m.offset)
 
 
 @register_scheme
 class BackwardEuler(_Implicit):
+    """Backward Euler for alpha = 1, beta = 2 (the classical Laplacian)."""
+
     name = "backward Euler"
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
         return True
 
-    def __init__(self, m: FieldModel, history: type[History], tolerance: float,
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
                  horizon: float) -> None:
         self.a0 = 1.0 / m.dt
-        m._solver.factor(1.0 / m.dt, m.diffusivity)
+        m.solver.factor(1.0 / m.dt, m.diffusivity)
