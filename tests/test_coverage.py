@@ -9,7 +9,7 @@ import pytest
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
-from cropduster.coverage.cvt import (
+from cropduster.coverage.centralized import (
     Coverage,
     CoverageError,
     RadiusState,
@@ -329,7 +329,7 @@ def test_surely_inside_never_claims_what_shapely_does_not_cover(region, rng):
     covers, and no point on the boundary is called inside (it decides most interior points)."""
     import shapely
 
-    from cropduster.coverage.cvt import _edges, _surely_inside
+    from cropduster.coverage.centralized import _edges, _surely_inside
 
     edges = _edges(region)
     pts = rng.uniform(-0.1, 1.1, (20_000, 2))
@@ -348,7 +348,7 @@ def test_compiled_lloyd_equals_the_generic_loop(region, n, rng):
     """lloyd's compiled loop gives the generic `_iterate` loop's generators and assignment
     bit for bit (and its energies to round-off), also where centroids leave a non-convex
     region and shapely projects them."""
-    from cropduster.coverage.cvt import _centroids, _edges, _iterate, _iterate_compiled, _size
+    from cropduster.coverage.centralized import _centroids, _edges, _iterate, _iterate_compiled, _size
 
     pts = rng.uniform(0, 1, (2000, 2))
     w = _peaked(pts, centre=tuple(rng.uniform(0.2, 0.8, 2)), width=0.15) ** 2

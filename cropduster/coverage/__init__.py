@@ -1,7 +1,7 @@
 """Coverage: weighted Lloyd / CVT goals, clipped Voronoi cells, the paper's distributed-radius
 variant and `Coverage`, the wrapper that carries the radius state across goal updates."""
 
-from cropduster.coverage.cvt import (
+from cropduster.coverage.centralized import (
     Coverage,
     CoverageError,
     DistributedResult,

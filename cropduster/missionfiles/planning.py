@@ -36,7 +36,7 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import nearest_points
 
 from cropduster.config import Mission
-from cropduster.coverage.cvt import voronoi_cells
+from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
 from cropduster.guidance.lawnmower import equal_pesticide
 from cropduster.guidance.routes import inside_path
