@@ -9,7 +9,7 @@ import pytest
 from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
-from cropduster.coverage.centralized import (
+from cropduster.coverage import (
     Coverage,
     CoverageError,
     RadiusState,
@@ -329,36 +329,39 @@ def test_surely_inside_never_claims_what_shapely_does_not_cover(region, rng):
     covers, and no point on the boundary is called inside (it decides most interior points)."""
     import shapely
 
-    from cropduster.coverage.centralized import _edges, _surely_inside
+    from cropduster.coverage.cells import region_edges
+    from cropduster.coverage.kernels import surely_inside
 
-    edges = _edges(region)
+    edges = region_edges(region)
     pts = rng.uniform(-0.1, 1.1, (20_000, 2))
-    sure = _surely_inside(pts, edges, 1e-7)
+    sure = surely_inside(pts, edges, 1e-7)
     covered = shapely.covers(region, shapely.points(pts))
     assert not np.any(sure & ~covered)
     assert sure.sum() >= 0.99 * covered.sum()
     rim = np.array([region.boundary.interpolate(t, normalized=True).coords[0]
                     for t in np.linspace(0, 1, 400)])
-    assert not _surely_inside(rim, edges, 1e-7).any()
+    assert not surely_inside(rim, edges, 1e-7).any()
 
 
 @pytest.mark.parametrize("region", [None, UNIT, *SHAPES], ids=["none", "unit", "L", "notch", "parts"])
 @pytest.mark.parametrize("n", [1, 5, 16])
 def test_compiled_lloyd_equals_the_generic_loop(region, n, rng):
-    """lloyd's compiled loop gives the generic `_iterate` loop's generators and assignment
+    """lloyd's compiled loop gives the generic `iterate` loop's generators and assignment
     bit for bit (and its energies to round-off), also where centroids leave a non-convex
     region and shapely projects them."""
-    from cropduster.coverage.centralized import _centroids, _edges, _iterate, _iterate_compiled, _size
+    from cropduster.coverage.cells import centroids, region_edges
+    from cropduster.coverage.centralized import iterate, iterate_compiled
+    from cropduster.coverage.inputs import problem_size
 
     pts = rng.uniform(0, 1, (2000, 2))
     w = _peaked(pts, centre=tuple(rng.uniform(0.2, 0.8, 2)), width=0.15) ** 2
     g0 = rng.uniform(0.05, 0.95, (n, 2))
-    size = _size(pts, g0, region)
-    edges = _edges(region)
+    size = problem_size(pts, g0, region)
+    edges = region_edges(region)
     for max_iter in (0, 2, 300):
-        a = _iterate(pts, w, g0, lambda g, asg: _centroids(pts, w, g, asg, region, size, edges),
-                     region, size, tol=1e-6, max_iter=max_iter)
-        b = _iterate_compiled(pts, w, g0, region, size, tol=1e-6, max_iter=max_iter)
+        a = iterate(pts, w, g0, lambda g, asg: centroids(pts, w, g, asg, region, size, edges),
+                    region, size, tol=1e-6, max_iter=max_iter)
+        b = iterate_compiled(pts, w, g0, region, size, tol=1e-6, max_iter=max_iter)
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
         assert a[3:] == b[3:]
         np.testing.assert_allclose(a[2], b[2], rtol=1e-12)

@@ -102,6 +102,6 @@ def _leaf_sums(keys, w, px, py, limit, total):  # pragma: no cover (compiled)
 
 def warm_up() -> None:
     """Load the compiled leaf sums now rather than at the first sample in flight (see
-    cropduster.coverage.centralized.warm_up)."""
+    cropduster.coverage.warm_up)."""
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     CoarseSampler(pts, 1.0, 1, max_fraction=0.5).sample(np.ones(4))
