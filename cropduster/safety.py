@@ -20,8 +20,8 @@ Rules (local metres, x east / y north):
   examples allow it, their domain edge being a model boundary, not a neighbour's land), never
   past a polygon edge inside the box (an L-field's notch). Tolerance 1e-9 x field size.
 - Events: the pump is switched off BEFORE any RTL, LAND or failsafe of a drone whose pump may
-  be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe, its issue
-  #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
+  be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe: ArduPilot
+  issue #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
   stream of commands.
 """
 

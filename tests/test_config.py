@@ -1,4 +1,4 @@
-"""Mission files: the shipped missions load as the issue describes and survive a round trip;
+"""Mission files: the shipped missions load with the values they state and survive a round trip;
 every kind of malformed input gives a one-line ConfigError that names the key path."""
 
 from __future__ import annotations

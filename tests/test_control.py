@@ -1,4 +1,4 @@
-"""The Controller in the closed loop: link loss and refill cycles (issue 10 items 2 and 4).
+"""The Controller in the closed loop: link loss and refill cycles.
 
 Truths used: the time a drone's telemetry stopped (the link rule: out within 2 s), the CVT of the
 drones left (one generator: the weighted centroid of every reading), the tank arithmetic (a

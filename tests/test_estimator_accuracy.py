@@ -1,8 +1,8 @@
-"""The estimator's accuracy targets on missions built here (issue 9): at 5 % noise its block error is at
+"""The estimator's accuracy targets on missions built here: at 5 % noise its block error is at
 most half the better baseline's (linear + nearest, oracle-smoothed thin-plate RBF), on dense and sparse
 meshes, for Caputo, Dirichlet and Riesz models; its +-2 std band covers the truth; and it finds two
 unannounced sources, one of which stops halfway. Tolerances: the measured figure (in the comment)
-with a margin for other seeds; the target itself is the issue's."""
+with a margin for other seeds; the target itself (half the better baseline) is exact."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def test_half_the_better_baseline_at_5_percent_noise(name):
     m = square_mission(t_end=3.0, **kw)
     a = accuracy(m, noise_fraction=0.05, snapshots_s=[1.0, 2.0, 3.0], smoothings=SMOOTHINGS)
     best = min(a.linear_block, a.rbf_block)
-    assert a.estimate_block <= 0.5 * best  # the issue's target
+    assert a.estimate_block <= 0.5 * best  # the target
     assert a.estimate_block == pytest.approx(block, rel=0.3)
     assert a.estimate_block / best == pytest.approx(ratio, rel=0.3)
     assert a.estimate_node < min(a.linear_node, a.rbf_node)

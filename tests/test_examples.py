@@ -114,7 +114,7 @@ def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
 
 
 def test_example_1_sparse_noisy_sensors_the_estimate_driven_loop_does_better() -> None:
-    """Issue 9, item 4 (docs/results.md): Example I on an 8 x 8 sensor mesh at 5 % noise (of the
+    """docs/results.md: Example I on an 8 x 8 sensor mesh at 5 % noise (of the
     peak noiseless reading, 282.4 -> sigma 14.12), control.estimator "model" against the paper's
     "readings". Measured 18 Dec 2026 (the CVT on the estimate's coarse sampling): truth amount
     final/peak 0.267 vs 0.418, amount at t = 6 3.18 vs 5.23 (no control 9.59), pest killed per

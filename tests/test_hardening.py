@@ -1,6 +1,6 @@
-"""Issue 7's defects 8-11 at the mission boundary: files that are not what they claim, scales
+"""The mission boundary against hostile input: files that are not what they claim, scales
 float64 cannot grid, runs the machine cannot hold, and rates or results that are wrong in physics.
-Each test reproduces the defect as reported (it failed before the fix)."""
+Each case is a one-line error naming the key, never a traceback, a hang or a silent figure."""
 
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ def _copy_demo(tmp_path: Path, geojson: str | None = None) -> Path:
 
 
 def test_mission_with_invalid_utf8_is_a_one_line_error(tmp_path, capsys):
-    """Defect 8: one byte 0xED in a mission gave exit 1 and a traceback."""
+    """One byte 0xED in a mission is a one-line error (exit 2), not a traceback."""
     bad = tmp_path / "bad.toml"
     data = EX1.read_bytes()
     bad.write_bytes(data[:40] + b"\xed" + data[40:])
@@ -62,7 +62,8 @@ def test_mission_with_invalid_utf8_is_a_one_line_error(tmp_path, capsys):
     ],
 )
 def test_bad_geojson_is_named(tmp_path, content, reason):
-    """Defect 9: invalid UTF-8 gave UnicodeDecodeError, '[' * 100000 RecursionError."""
+    """A GeoJSON side file of invalid UTF-8 or '[' * 100000 is a ConfigError naming
+    field.geojson (not a UnicodeDecodeError or RecursionError)."""
     (tmp_path / "bad.geojson").write_bytes(content)
     with pytest.raises(ConfigError, match=reason) as e:
         load_mission(_copy_demo(tmp_path, "bad.geojson"))
@@ -71,8 +72,8 @@ def test_bad_geojson_is_named(tmp_path, content, reason):
 
 @pytest.mark.parametrize("special", ["/dev/zero", "fifo", "directory"])
 def test_side_files_must_be_regular_files(tmp_path, special):
-    """Defect 9: geojson = "/dev/zero" grew to 5 GB and raised MemoryError after 14 s (and a FIFO
-    would block the reader for ever)."""
+    """A side file must be a regular file: reading geojson = "/dev/zero" would grow without end
+    and a FIFO would block the reader for ever."""
     if special == "fifo":
         target = tmp_path / "pipe"
         os.mkfifo(target)
@@ -120,14 +121,14 @@ def _csv_mission(tmp_path: Path, csv: Path) -> Path:
     ],
 )
 def test_scales_float64_cannot_grid_are_refused(override, key):
-    """Defect 10: these gave an OverflowError traceback in field/operators.py."""
+    """Scales whose grid overflows float64 (in field/operators.py) are refused at validation."""
     with pytest.raises(ConfigError) as e:
         load_mission(EX1, (override,))
     assert e.value.key == key
 
 
 def test_a_model_the_machine_cannot_hold_is_refused_unless_the_limit_is_raised():
-    """Defect 10: nx = ny = 4096 tried to allocate 5 GiB in field/history.py."""
+    """nx = ny = 4096 would allocate 5 GiB in field/history.py: refused below run.max_memory_mb."""
     huge = ("model.nx=4096", "model.ny=4096", "model.alpha=0.7")
     with pytest.raises(ConfigError, match="run.max_memory_mb") as e:
         load_mission(EX1, huge)
@@ -161,7 +162,7 @@ def test_memory_estimate_is_within_a_factor_of_two_of_the_measured_peak(n, alpha
 
 @pytest.mark.parametrize("override", ["run.t_end_s=1e12", "model.dt=1e-300"])
 def test_a_run_of_too_many_steps_is_refused_unless_the_limit_is_raised(override):
-    """Defect 11: t_end = 1e12 or dt = 1e-300 passed validation and ran for hours."""
+    """t_end = 1e12 or dt = 1e-300 would run for hours: refused above run.max_steps."""
     with pytest.raises(ConfigError, match="run.max_steps") as e:
         load_mission(EX1, (override,))
     assert e.value.key == "run.t_end_s, model.dt"
@@ -172,8 +173,8 @@ def test_a_run_of_too_many_steps_is_refused_unless_the_limit_is_raised(override)
 
 
 def test_a_negative_source_rate_between_the_validation_samples_stops_the_run():
-    """Defect 11: a rate negative only near t = 0.05 passed the 65 validation samples; the run
-    exited 0 with a negative density (final -781.9). Every step's rate is checked."""
+    """A rate negative only near t = 0.05 passes the 65 validation samples; every step's rate is
+    checked, so the run stops there instead of ending with a negative density."""
     fast = tuple(o for o in FAST if not o.startswith("run.t_end_s"))  # Example I's t_end = 6
     m = load_mission(EX1, (*fast, 'sources[0].rate="-1000*exp(-1e6*(t-0.05)**2)"'))
     with pytest.raises(ConfigError) as e:
@@ -186,7 +187,7 @@ def test_a_negative_source_rate_between_the_validation_samples_stops_the_run():
 
 
 def test_an_absurd_result_is_an_error_not_a_figure():
-    """Defect 11: rate = "1e300" exited 0 with a peak of 3.3e303."""
+    """rate = "1e300" stops the run with a ResultError, not a peak of 3.3e303."""
     m = load_mission(EX1, (*FAST, 'sources[0].rate="1e300"'))
     with np.errstate(all="ignore"), pytest.raises(ResultError, match="model t = 0.01"):
         simulate(m)  # numpy's default (warn, not raise) as in production
@@ -207,8 +208,8 @@ def test_a_non_finite_density_stops_the_field_model():
     ("bad.plan", b'{"fileType": "Plan\xed"}', "not UTF-8"),
 ])
 def test_bad_plan_files_are_named(tmp_path, name, content, reason):
-    """The flight-plan reader (QGC .plan JSON) shares the side files' defects: recursion and
-    4300-digit errors leaked as tracebacks."""
+    """The flight-plan reader (QGC .plan JSON) names deep recursion, 4300-digit numbers and bad
+    UTF-8 as MissionFileErrors, as the side-file readers do."""
     from cropduster.missionfiles import read_mission_file
     from cropduster.missionfiles.items import MissionFileError
 

@@ -128,7 +128,7 @@ def test_bad_fence_rejected() -> None:
         Geofence(box(0, 0, 1, 1), margin_m=-1.0)
 
 
-# ---------------------------------------------------------------- the safety layer (issue 10)
+# ---------------------------------------------------------------- the safety layer
 from cropduster.controller_io import Commands, Event, EventKind, Observations  # noqa: E402
 from cropduster.field import Grid  # noqa: E402
 from cropduster.safety import DoseGuard, SafetyLayer, link_ok, pump_off_violations, separate  # noqa: E402

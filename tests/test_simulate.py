@@ -346,14 +346,18 @@ def test_distributed_coverage_reaches_the_centralized_goals() -> None:
 
 
 def test_radius_rule_reaches_the_distributed_coverage(monkeypatch) -> None:
+    """control.radius_rule reaches the distributed Lloyd run that Coverage calls (spied on in
+    cropduster.coverage.goals, where Coverage looks it up)."""
+    from cropduster.coverage import goals
+
     seen = []
-    real = coverage.distributed_lloyd
+    real = goals.distributed_lloyd
 
     def spy(*args, **kw):
         seen.append(kw["rule"])
         return real(*args, **kw)
 
-    monkeypatch.setattr(coverage, "distributed_lloyd", spy)
+    monkeypatch.setattr(goals, "distributed_lloyd", spy)
     simulate(small(coverage="distributed", sets=("control.radius_rule=paper",), t_end=0.4),
              SimOptions(frames=0))
     assert seen and set(seen) == {"paper"}

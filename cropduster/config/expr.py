@@ -4,7 +4,7 @@ The text is parsed with `ast` and checked against a whitelist of nodes, names an
 evaluated by walking the tree in floating point. Nothing is ever passed to eval/exec/compile, so
 "__import__('os')" or attribute access is rejected before anything runs.
 
-Why not a library (measured in bench/expr.py, issue 12):
+Why not a library (measured in bench/expr.py):
 - simpleeval checks only while it evaluates, so a bad rate would pass the mission loader and fail
   mid-run; out of the box it accepts 8 of the 25 texts tests/test_expr.py rejects (t.real, t % 2,
   1 if t else 2, t < 1, 'abc', True + t, 1j*t, a bare function name) and reports wrong argument

@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.controller_io import Clamp, Intervention
-from cropduster.controller_io import Event as Action
 from cropduster.config import Mission
 from cropduster.control import Controller, Plan, law_name, make_plan
+from cropduster.controller_io import Clamp, Intervention
+from cropduster.controller_io import Event as Action
 from cropduster.guidance.laws import SprayLaw
 from cropduster.simulation.vehicles import InProcessTeam
 from cropduster.simulation.world import TruthWorld

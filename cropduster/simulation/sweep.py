@@ -26,12 +26,11 @@ from pathlib import Path
 from typing import Any
 
 from cropduster import plots
-from cropduster.simulation.bundle import MissionBundle
-from cropduster.cli.args import add_mission_arguments
 from cropduster.config import load_mission
 from cropduster.errors import ConfigError
-from cropduster.simulation.runner import run_simulation
+from cropduster.simulation.bundle import MissionBundle
 from cropduster.simulation.closed_loop import SimOptions, validate
+from cropduster.simulation.runner import run_simulation
 
 __all__ = ["Case", "CaseResult", "parse_param", "expand", "prepare", "run_case", "run_cases",
            "write_outputs", "run_sweep", "configure", "run"]
@@ -198,6 +197,11 @@ def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, 
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """`cropduster sweep`'s arguments. cropduster.cli imports this module, so its argument
+    helpers are imported on use: at module level the import is circular whenever this module is
+    imported first (a Dask worker's `--preload cropduster.simulation.sweep`)."""
+    from cropduster.cli.args import add_mission_arguments
+
     add_mission_arguments(p)
     p.add_argument("--param", action="append", default=[], required=True,
                    metavar="KEY.PATH=V1,V2,...", help="a swept value list (repeatable: grid)")
@@ -208,6 +212,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run `cropduster sweep` and print one line per case; exit code 0."""
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", args.workers, "must be >= 1")
     rows = run_sweep(args.mission, args.param, args.out, base=args.overrides,

@@ -10,9 +10,9 @@ model amount per model time unit (what `cropduster.field.Spray` takes).
 
 Sampling rule (one for both worlds): every sample reads every ground sensor and, when
 `sensors.collocated`, each drone's own downward sensor at the drone's position at that moment.
-The two worlds used to differ (simulate read drone sensors only at its goal updates, a controller
-concept the truth should not know); a real collocated sensor reports on the network's period like
-any other, so every sample it is. Noise: independent N(0, sensors.noise_std) per reading, ground
+Drone sensors are read at every sample, not at the controller's goal updates (a controller
+concept the truth does not know): a real collocated sensor reports on the network's period like
+any other. Noise: independent N(0, sensors.noise_std) per reading, ground
 sensors first, then drones, from one generator seeded by `run.seed` (or `seed`).
 """
 
