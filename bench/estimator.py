@@ -20,8 +20,8 @@ import numba
 import numpy as np
 
 from cropduster.config import load_mission
-from cropduster.estimator.filter import Estimator
 from cropduster.estimator.evaluation import truth_run
+from cropduster.estimator.filter import Estimator
 
 GRIDS = (60, 128, 256)  # cells: 61^2, 129^2, 257^2 nodes
 MESHES = (8, 29, 64)  # 64, 841, 4096 readings

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from cropduster.config import load_mission
-from cropduster.estimator.filter import Estimator
 from cropduster.estimator.evaluation import square_mission as case
 from cropduster.estimator.evaluation import truth_run
+from cropduster.estimator.filter import Estimator
 from cropduster.field import Spray
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Reading

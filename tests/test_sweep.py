@@ -180,8 +180,8 @@ def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param
 def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
     """The bundled mission (text + side files, opened elsewhere) runs exactly like the mission
     loaded from its folder; an override naming another side file bundles that file."""
-    from cropduster.simulation.bundle import MissionBundle
     from cropduster.config import load_mission
+    from cropduster.simulation.bundle import MissionBundle
     from cropduster.simulation.closed_loop import SimOptions, simulate
 
     fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.4",

@@ -47,10 +47,12 @@ class Neumann:
 
     @property
     def c1(self) -> float:
+        """The Robin form's c1: the flux."""
         return float(self.flux)
 
     @property
     def c2(self) -> float:
+        """The Robin form's c2: 0 for Neumann."""
         return 0.0
 
 

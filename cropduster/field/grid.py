@@ -35,26 +35,32 @@ class Grid:
 
     @property
     def hx(self) -> float:
+        """Cell width along x."""
         return self.width / self.nx
 
     @property
     def hy(self) -> float:
+        """Cell height along y."""
         return self.height / self.ny
 
     @property
     def shape(self) -> tuple[int, int]:
+        """Node array shape (ny + 1, nx + 1)."""
         return (self.ny + 1, self.nx + 1)
 
     @cached_property
     def x(self) -> np.ndarray:
+        """Node x coordinates, (ny + 1, nx + 1)."""
         return self._mesh[0]
 
     @cached_property
     def y(self) -> np.ndarray:
+        """Node y coordinates, (ny + 1, nx + 1)."""
         return self._mesh[1]
 
     @cached_property
     def _mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        """The node coordinates (x, y), built once."""
         xs = np.arange(self.nx + 1) * self.hx
         ys = np.arange(self.ny + 1) * self.hy
         x, y = np.meshgrid(xs, ys, indexing="xy")
@@ -78,6 +84,7 @@ class Grid:
         return float(np.sum(self.weights * values))
 
     def contains(self, points: np.ndarray) -> np.ndarray:
+        """Which points (k, 2) lie in the grid's rectangle (edges included)."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
         return (p[:, 0] >= 0) & (p[:, 0] <= self.width) & (p[:, 1] >= 0) & (p[:, 1] <= self.height)
 

@@ -44,12 +44,15 @@ class History(Protocol):
     def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
                  horizon: float) -> None: ...
 
-    def sum(self) -> np.ndarray: ...
+    def sum(self) -> np.ndarray:
+        """The memory term S_n the newest difference is weighed against (unknowns' shape)."""
 
-    def push(self, d: np.ndarray) -> None: ...
+    def push(self, d: np.ndarray) -> None:
+        """Take one step's difference u_new - u_old into the memory."""
 
     @property
-    def nbytes(self) -> int: ...
+    def nbytes(self) -> int:
+        """Bytes the memory holds (for the mission's memory limit)."""
 
     @classmethod
     def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
@@ -92,6 +95,7 @@ class ExactL1History:
         return (self._rev_b[len(self._rev_b) - n :] @ self._diffs[:n]).reshape(self._shape)
 
     def push(self, d: np.ndarray) -> None:
+        """Append one step's difference (the buffer doubles when full)."""
         if self._count == len(self._diffs):
             grown = np.zeros((2 * len(self._diffs), self._diffs.shape[1]))
             grown[: self._count] = self._diffs
@@ -101,6 +105,7 @@ class ExactL1History:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the stored differences."""
         return self._diffs.nbytes
 
     @classmethod
@@ -171,9 +176,11 @@ class FastL1History:
         self._warned = False
 
     def sum(self) -> np.ndarray:
+        """The SOE approximation of the memory term, in the unknowns' shape."""
         return self._sum.reshape(self._shape)
 
     def push(self, d: np.ndarray) -> None:
+        """Update the exponentials with one step's difference (warns once past the SOE horizon)."""
         self._count += 1
         if not self._warned and (self._count + 1) * self.dt > self.soe.t_max:
             self._warned = True
@@ -188,6 +195,7 @@ class FastL1History:
 
     @property
     def nbytes(self) -> int:
+        """Bytes of the exponentials and the running sum."""
         return self._h.nbytes + self._sum.nbytes
 
     @classmethod

@@ -109,6 +109,7 @@ class FieldModel:
 
     # ----------------------------------------------------------------- construction helpers
     def _axes(self):
+        """The two axis operators: Riesz for beta < 2, else the Laplacian of the boundary's kind."""
         g, b = self.grid, self.boundary
         if self.beta < 2.0:
             return riesz_axis(g.nx, g.hx, self.beta), riesz_axis(g.ny, g.hy, self.beta)
@@ -119,6 +120,7 @@ class FieldModel:
         return robin_laplacian(g.nx, g.hx, b.c1, b.c2), robin_laplacian(g.ny, g.hy, b.c1, b.c2)
 
     def _check_sources(self, source) -> list:
+        """The sources as a list, each a PointSource or a callable f(x, y, t)."""
         if source is None:
             return []
         items = list(source) if isinstance(source, (list, tuple)) else [source]
@@ -128,6 +130,7 @@ class FieldModel:
         return items
 
     def _initial(self, initial) -> np.ndarray:
+        """The initial density on the grid: zero, a constant or an array of the grid's shape."""
         shape = self.grid.shape
         if initial is None:
             u = np.zeros(shape)
@@ -145,6 +148,7 @@ class FieldModel:
         return u
 
     def _set_walls(self, u: np.ndarray) -> None:
+        """Set the Dirichlet walls of u to the boundary value, in place."""
         v = self.boundary.value
         u[0, :] = u[-1, :] = v
         u[:, 0] = u[:, -1] = v

@@ -41,12 +41,15 @@ class DirichletLaplacian:
         self.matrix = sp.csr_matrix(self.matrix)
 
     def forward(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """The axis's sine transform (DST-I), its eigenbasis."""
         return sfft.dst(a, type=1, axis=axis)
 
     def inverse(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """Back from the sine basis (inverse DST-I)."""
         return sfft.idst(a, type=1, axis=axis)
 
     def apply(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """The operator applied along `axis` of a."""
         return _along(self.matrix, a, axis)
 
 
@@ -75,12 +78,15 @@ class NeumannLaplacian:
         self.matrix = robin_matrix(n, h, 0.0)
 
     def forward(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """The axis's cosine transform (DCT-I), its eigenbasis."""
         return sfft.dct(a, type=1, axis=axis)
 
     def inverse(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """Back from the cosine basis (inverse DCT-I)."""
         return sfft.idct(a, type=1, axis=axis)
 
     def apply(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """The operator applied along `axis` of a."""
         return _along(self.matrix, a, axis)
 
 
@@ -100,12 +106,15 @@ class EigenAxis:
         self._inv = np.ascontiguousarray(q / d[:, None])  # D^-1 Q
 
     def forward(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """Into the axis's eigenbasis (Q^T D, dense)."""
         return _along(self._fwd, a, axis)
 
     def inverse(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """Back from the eigenbasis."""
         return _along(self._inv, a, axis)
 
     def apply(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """The operator applied along `axis` of a."""
         return _along(self.matrix, a, axis)
 
 
@@ -143,9 +152,11 @@ class SpectralSolver:
         self._denom: np.ndarray | None = None
 
     def factor(self, c0: float, c1: float) -> None:
+        """Prepare solves of (c0 - c1 L) u = r: the eigenvalues' denominators."""
         self._denom = c0 - c1 * self.lam
 
     def solve(self, r: np.ndarray) -> np.ndarray:
+        """u with (c0 - c1 L) u = r, by the axes' transforms."""
         a = self.ay.forward(self.ax.forward(r, 1), 0)
         a /= self._denom
         return self.ay.inverse(self.ax.inverse(a, 1), 0)
@@ -163,10 +174,12 @@ class SparseLUSolver:
         self._lu = None
 
     def factor(self, c0: float, c1: float) -> None:
+        """Factor (c0 - c1 L) once (sparse LU)."""
         n = self.lap.shape[0]
         self._lu = spla.splu(sp.csc_matrix(c0 * sp.identity(n) - c1 * self.lap))
 
     def solve(self, r: np.ndarray) -> np.ndarray:
+        """u with (c0 - c1 L) u = r, from the LU factors."""
         return self._lu.solve(r.ravel()).reshape(self.shape)
 
 

@@ -20,13 +20,15 @@ from .history import History, l1_a0
 class AxisOperator(Protocol):
     """A 1-D operator of one grid axis (a Laplacian or a Riesz axis), applied along `axis`."""
 
-    def apply(self, a: np.ndarray, axis: int) -> np.ndarray: ...
+    def apply(self, a: np.ndarray, axis: int) -> np.ndarray:
+        """a with the operator applied along `axis`."""
 
 
 class FactoredSolver(Protocol):
     """The solver of (c0 - c1 L) u = rhs, factored once for the scheme's c0 and c1."""
 
-    def factor(self, c0: float, c1: float) -> None: ...
+    def factor(self, c0: float, c1: float) -> None:
+        """Prepare solves of (c0 - c1 L) u = rhs."""
 
 
 class SchemeModel(Protocol):
@@ -46,9 +48,11 @@ class SchemeModel(Protocol):
     last_source: np.ndarray | None
 
     @property
-    def values(self) -> np.ndarray: ...
+    def values(self) -> np.ndarray:
+        """The density on the grid (read-only)."""
 
-    def source_rate(self, t: float) -> np.ndarray: ...
+    def source_rate(self, t: float) -> np.ndarray:
+        """The sources' rate on the grid at time t."""
 
 
 class Scheme(Protocol):
@@ -60,10 +64,12 @@ class Scheme(Protocol):
     history: History | None
 
     @staticmethod
-    def applies(alpha: float, beta: float) -> bool: ...
+    def applies(alpha: float, beta: float) -> bool:
+        """Whether this scheme steps the model of these orders."""
 
     def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
-            sprays: bool) -> np.ndarray: ...
+            sprays: bool) -> np.ndarray:
+        """The right-hand side of this step's implicit solve, on the unknowns."""
 
 
 SCHEMES: list[type[Scheme]] = []  # in order of preference: the first that applies is used
@@ -89,6 +95,7 @@ class _Implicit:
 
     def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
             sprays: bool) -> np.ndarray:
+        """a0 (u_old - S_n) + f_new - sink + the boundary offset, on the unknowns."""
         inner = m.inner
         rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
         rhs *= self.a0
@@ -107,6 +114,7 @@ class L1Scheme(_Implicit):
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
+        """alpha < 1: the Caputo derivative needs its memory."""
         return alpha < 1.0
 
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
@@ -126,6 +134,7 @@ class CrankNicolson:
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
+        """alpha = 1 with a Riesz operator (beta < 2)."""
         return beta < 2.0
 
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
@@ -135,6 +144,7 @@ class CrankNicolson:
 
     def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
             sprays: bool) -> np.ndarray:
+        """u_old + dt/2 k L u_old + dt (mean of the old and new source - sink + offset)."""
         inner, dt, k = m.inner, m.dt, m.diffusivity
         f_old = m.last_source if m.last_source is not None else m.source_rate(m.t)
         lu = m.ax.apply(u_old, 1) + m.ay.apply(u_old, 0)
@@ -149,6 +159,7 @@ class BackwardEuler(_Implicit):
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
+        """The fallback: alpha = 1, beta = 2."""
         return True
 
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float,

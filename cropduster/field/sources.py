@@ -25,6 +25,7 @@ Rate = float | Callable[[float], float]
 
 
 def _value(rate: Rate, t: float, name: str) -> float:
+    """A rate (a number or f(t)) at t, finite or ConfigError naming it."""
     v = float(rate(t)) if callable(rate) else float(rate)
     if not math.isfinite(v):  # evaluated every step: the plain test, not validate.real
         raise ConfigError(name, v, f"must be finite (at t = {t!r})")
@@ -32,6 +33,7 @@ def _value(rate: Rate, t: float, name: str) -> float:
 
 
 def _position(position: Position, t: float, name: str) -> tuple[float, float]:
+    """A position (a point or f(t)) at t, finite or ConfigError naming it."""
     p = position(t) if callable(position) else position
     x, y = (float(c) for c in p)
     if not (math.isfinite(x) and math.isfinite(y)):
