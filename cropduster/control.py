@@ -168,13 +168,16 @@ class Controller:
 
     # -------------------------------------------------------------- helpers
     def _to_model(self, xy_m: np.ndarray) -> np.ndarray:
+        """Local metres -> model units, as (k, 2)."""
         return np.asarray(self.mission.field.to_model(xy_m), dtype=float).reshape(-1, 2)
 
     def _reference(self, tau_s: float, positions: np.ndarray) -> np.ndarray:
+        """Each route's reference point tau_s into its flight, flown `_lead` ahead (no route: hold)."""
         return np.array([r.position(tau_s + self._lead) if r is not None else positions[i]
                          for i, r in enumerate(self.plan.routes)])
 
     def _context(self, t: float, pos_model: np.ndarray, payload: np.ndarray) -> SprayContext:
+        """What the spray law may read at model time t: the density at the drones' measured positions."""
         pts_m, vals = self.density.density()
         pts = self._to_model(pts_m)
         return SprayContext(
@@ -222,6 +225,7 @@ class Controller:
         return events
 
     def _restart(self, i: int, obs: Observations) -> None:
+        """Restart drone i's virtual vehicle where it really is, moving as it really moves."""
         pos, vel = self.state.position.copy(), self.state.velocity.copy()
         pos[i], vel[i] = obs.positions_m[i], obs.velocities_m_s[i]
         self.state = VehicleState(pos, vel)
@@ -252,6 +256,7 @@ class Controller:
         self._sprays = []
 
     def _decide(self, t_s: float, obs: Observations) -> Commands:
+        """The tick before the safety layer: density, transitions, goals, rates and setpoints."""
         n = self.n
         t = t_s / self.ts  # model time
         self.ingest(t_s, obs.readings)
@@ -293,6 +298,7 @@ class Controller:
         return cmd
 
     def _goal_update(self, t: float, obs: Observations, members: np.ndarray) -> GoalUpdate:
+        """New goals for the coverage members (clamped by the safety layer), or the routes' references."""
         pos = obs.positions_m
         if self.plan.routes is None:
             pts, w = self.density.coverage_density()

@@ -39,6 +39,7 @@ STOP_KINDS = frozenset({EventKind.RTL, EventKind.LAND, EventKind.FAILSAFE})
 
 @dataclass(frozen=True)
 class Event:
+    """A command to one drone (pump off, RTL, exclude, ...) with why, in the order it must happen."""
     kind: EventKind
     vehicle: int
     reason: str = ""
@@ -64,6 +65,7 @@ class Clamp:
 
     @property
     def distance_m(self) -> float:
+        """How far the requested point was moved (metres)."""
         return float(np.hypot(self.requested[0] - self.clamped[0],
                               self.requested[1] - self.clamped[1]))
 
@@ -80,6 +82,7 @@ class GoalUpdate:
 
 def _array(name: str, value: object, shape: tuple[int, ...], dtype=float,
            finite: bool = True) -> np.ndarray:
+    """A read-only copy of `value` of this shape; NaN (and, if `finite`, inf) refused by name."""
     a = np.array(value, dtype=dtype)
     if a.shape != shape:
         raise ValueError(f"observations.{name}: shape {a.shape}, expected {shape}")
@@ -115,6 +118,7 @@ class Observations:
 
     @property
     def count(self) -> int:
+        """How many drones are observed."""
         return len(self.positions_m)
 
 
@@ -138,4 +142,5 @@ class Commands:
     guided: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def events_for(self, vehicle: int) -> list[Event]:
+        """The events for one drone, in order."""
         return [e for e in self.events if e.vehicle == vehicle]

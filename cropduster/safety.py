@@ -279,6 +279,7 @@ class DoseGuard:
         return ok
 
     def record(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> None:
+        """Add what these sprays deposit over dt to the dose map."""
         pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
         for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)):
             if r > 0:
@@ -322,6 +323,7 @@ class SafetyLayer:
     _stopped: set[int] = field(default_factory=set, init=False, repr=False)
 
     def link_ok(self, t_s: float, obs: Observations) -> np.ndarray:
+        """True for drones heard from within the link timeout at t_s."""
         return link_ok(t_s, obs.last_telemetry_s, self.link_timeout_s)
 
     def goals(self, goals_m: np.ndarray) -> tuple[np.ndarray, list[Clamp]]:

@@ -29,6 +29,7 @@ def build_boundary(spec: BoundarySpec) -> Dirichlet | Neumann | Robin:
 
 def _point_source(spec: SourceSpec) -> PointSource:
     # a fixed source gets a constant position (no per-step interpolation); both in model units
+    """A mission source as the field's PointSource (model units)."""
     position = spec.position(0.0) if not spec.moving else spec.position
     return PointSource(position=position, rate=spec.rate)
 

@@ -66,6 +66,7 @@ def integer(key: str, value: Any, lo: int, hi: int) -> int:
 
 
 def string(key: str, value: Any) -> str:
+    """A string."""
     if not isinstance(value, str):
         raise ConfigError(key, value, "must be a string")
     return value
@@ -80,6 +81,7 @@ def choice(key: str, value: Any, options: Sequence[str]) -> str:
 
 
 def boolean(key: str, value: Any) -> bool:
+    """A bool (true or false; 0 and 1 are not)."""
     if not isinstance(value, bool):
         raise ConfigError(key, value, "must be true or false")
     return value

@@ -64,4 +64,5 @@ class Written:
     part: str = ""
 
     def error(self, reason: str) -> ConfigError:
+        """A ConfigError for this written value with `reason` (after the part it names)."""
         return ConfigError(self.key, self.value, f"{self.part}{reason}")

@@ -101,6 +101,7 @@ def _check(node: ast.AST, variables: frozenset[str], depth: int = 0) -> None:
 
 
 def _eval(node: ast.AST, env: dict[str, float]) -> float:
+    """Evaluate a checked node in floating point, the variables from `env`."""
     if isinstance(node, ast.Expression):
         return _eval(node.body, env)
     if isinstance(node, ast.Constant):

@@ -53,12 +53,15 @@ class _Table:
         self.used: set[str] = set()
 
     def key(self, name: str) -> str:
+        """The full key path of a key of this table."""
         return f"{self.path}.{name}" if self.path else name
 
     def has(self, name: str) -> bool:
+        """Whether the table holds `name`."""
         return name in self.data
 
     def get(self, name: str, default: Any = None, required: bool = False) -> Any:
+        """The value of `name` (marked as used), `default` if absent, or ConfigError if required."""
         self.used.add(name)
         if name not in self.data:
             if required:
@@ -73,6 +76,7 @@ class _Table:
         return {n: self.get(n, required=n in required) for n in names if n in self.data or n in required}
 
     def done(self) -> None:
+        """Refuse the keys nobody read: a renamed key by its new name, else by the known keys."""
         extra = [k for k in self.data if k not in self.used]
         for k in extra:
             if self.key(k) in RENAMED_KEYS:
@@ -92,6 +96,7 @@ def _keys(spec: type, *, but: tuple[str, ...] = ()) -> tuple[str, ...]:
 
 
 def _origin(t: _Table) -> GeoOrigin | None:
+    """field.origin: the geodetic origin of the local frame, or None."""
     data = t.get("origin")
     if data is None:
         return None
@@ -112,11 +117,13 @@ def _origin(t: _Table) -> GeoOrigin | None:
 
 
 def _resolve(base: Path, key: str, value: Any) -> Path:
+    """A side-file path: absolute as written, or relative to the mission's folder."""
     p = Path(string(key, value)).expanduser()
     return p if p.is_absolute() else (base / p)
 
 
 def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
+    """[field]: the polygon (polygon_m or geojson) with its no-spray zones, scales and origin."""
     t = _Table(data, "field")
     origin = _origin(t)
     has_poly, has_geo = t.has("polygon_m"), t.has("geojson")
@@ -146,6 +153,7 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
 
 
 def _model(data: Any) -> ModelSpec:
+    """[model]: the model parameters and the boundary table."""
     t = _Table(data if data is not None else {}, "model")
     b = _Table(t.get("boundary", {"kind": "neumann"}), "model.boundary")
     kind = b.get("kind", required=True)
@@ -179,6 +187,7 @@ def _source(i: int, item: Any, fspec: FieldSpec) -> SourceSpec:
 
 
 def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
+    """[[sources]]: every source table in order."""
     if data is None:
         return ()
     if not isinstance(data, list):
@@ -187,6 +196,7 @@ def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
 
 
 def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
+    """[sensors]: positions from a mesh or a CSV file, and the reading parameters."""
     t = _Table(data if data is not None else {}, "sensors")
     has_mesh, has_csv = t.has("mesh"), t.has("csv")
     if has_mesh == has_csv:
@@ -215,6 +225,7 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
 
 
 def _vehicles(data: Any) -> VehicleSpec:
+    """[vehicles]: the team (count and initial_m required)."""
     t = _Table(data if data is not None else {}, "vehicles")
     kw = t.pick(_keys(VehicleSpec), required=("count", "initial_m"))
     t.done()
@@ -222,6 +233,7 @@ def _vehicles(data: Any) -> VehicleSpec:
 
 
 def _control(data: Any) -> ControlSpec:
+    """[control]: the law, timing and coverage variant."""
     t = _Table(data if data is not None else {}, "control")
     kw = t.pick(_keys(ControlSpec))
     t.done()
@@ -229,6 +241,7 @@ def _control(data: Any) -> ControlSpec:
 
 
 def _run(data: Any) -> RunSpec:
+    """[run]: duration, outputs, seed, limits and how a flight ends."""
     t = _Table(data if data is not None else {}, "run")
     kw = t.pick(_keys(RunSpec))
     t.done()
@@ -240,6 +253,7 @@ def _run(data: Any) -> RunSpec:
 
 
 def _plan(data: Any) -> PlanSpec:
+    """[plan]: how `cropduster plan` writes the missions."""
     t = _Table(data if data is not None else {}, "plan")
     kw = t.pick(_keys(PlanSpec))
     t.done()
@@ -287,6 +301,7 @@ def loads_mission(text: str, *, base: Path | str = ".", overrides: Iterable[str]
 
 
 def _toml(text: str, where: str) -> dict[str, Any]:
+    """The TOML text parsed; a one-line ConfigError for bad or unusable TOML."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

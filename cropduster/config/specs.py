@@ -168,6 +168,7 @@ class FieldSpec:
         return t_model * self.time_scale_s
 
     def _poly_to_model(self, poly: Polygon) -> Polygon:
+        """A polygon in local metres -> model units (the same affine map as to_model)."""
         m = self.bbox_min_m
         s = self.scale_m
         return shapely.transform(poly, lambda c: (c - m) / s)
@@ -216,6 +217,7 @@ class SourceSpec:
 
     @property
     def _key(self) -> str:
+        """This source's key path in error messages: sources, or sources[i]."""
         return "sources" if self.index is None else f"sources[{self.index}]"
 
     def position(self, t_model: float) -> tuple[float, float]:
@@ -238,6 +240,7 @@ class SourceSpec:
 
     @property
     def moving(self) -> bool:
+        """Whether the source follows a path (more than one row)."""
         return len(self.path_model) > 1
 
 
@@ -276,6 +279,7 @@ class SensorSpec:
 
     @property
     def count(self) -> int:
+        """How many ground sensors."""
         return len(self.positions_m)
 
 

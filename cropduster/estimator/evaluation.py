@@ -56,6 +56,7 @@ def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
 
 
 def _block_labels(grid: Grid, block: float) -> tuple[np.ndarray, int]:
+    """Each grid node's block label (blocks about `block` wide) and the number of blocks."""
     nbx = max(1, round(grid.width / block))
     nby = max(1, round(grid.height / block))
     bx = np.minimum((grid.x / (grid.width / nbx)).astype(int), nbx - 1)
@@ -78,6 +79,7 @@ def node_error(estimate: np.ndarray, truth: np.ndarray) -> float:
 
 
 def _nodes(grid: Grid) -> np.ndarray:
+    """The grid's nodes as points (k, 2)."""
     return np.column_stack([grid.x.ravel(), grid.y.ravel()])
 
 

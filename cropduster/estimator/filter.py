@@ -228,9 +228,11 @@ class Estimator:
 
     # ------------------------------------------------------------------ internals
     def _forcing(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
+        """The model's source term: the release of this sensor period (the same at every node call)."""
         return self._release
 
     def _set_release(self) -> None:
+        """The release: the source field plus, during the IAU window, the increment's forcing."""
         if self._since < self._w:
             np.add(self._source_fine, self._iau_fine, out=self._release)
         else:
@@ -245,6 +247,8 @@ class Estimator:
         half = 0.5 * model.dt
 
         def sample(limit: float) -> int:
+            """Predict the readings stamped up to `limit` (not yet predicted) from the model as it
+            is; returns the index past them."""
             j = k
             while j < len(order) and t_obs[order[j]] <= limit:
                 j += 1
@@ -300,11 +304,13 @@ class Estimator:
         return not big.any() or float(np.sqrt(np.mean(np.log(p_f[big] / used[big]) ** 2))) > _REFACTOR
 
     def _sigma_o(self) -> float:
+        """The observation error sigma_o: the noise std, or a small fraction of the peak when exact."""
         if self.noise_std > 0:
             return self.noise_std
         return max(_EXACT_FRACTION * self._peak, 1e-12)
 
     def _analyse(self, values: np.ndarray, d: np.ndarray, g: sp.csr_matrix) -> None:
+        """One analysis: the innovations spread onto the control grid, sources and variances updated."""
         self._peak = max(self._peak, float(np.max(np.abs(values))))
         r = self._sigma_o() ** 2
         if getattr(self, "_gtg", None) is None:

@@ -57,6 +57,7 @@ def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callabl
     """Decorator: register a factory `f(**params) -> SprayLaw` under `name`."""
 
     def deco(factory: Callable[..., SprayLaw]) -> Callable[..., SprayLaw]:
+        """Register `factory` under the decorator's name and hand it back unchanged."""
         SPRAY_LAWS[name] = factory
         return factory
 

@@ -173,17 +173,21 @@ class SimResult:
 
     @property
     def peak(self) -> float:
+        """Largest total amount over the run."""
         return float(np.max(self.total))
 
     @property
     def peak_t(self) -> float:
+        """Time of the largest total amount."""
         return float(self.t[int(np.argmax(self.total))])
 
     @property
     def final(self) -> float:
+        """Total amount at the end."""
         return float(self.total[-1])
 
     def summary(self) -> dict[str, Any]:
+        """The run's figures and series as a JSON-ready dict (summary.json)."""
         pk = self.peak
         n = self.sprayed.shape[0]
         return {
@@ -231,6 +235,7 @@ class SimResult:
 
 
 def _plan(mission: Mission, options: SimOptions) -> Plan:
+    """The run's plan from the mission and the options' law override."""
     return make_plan(mission, options.law, options.law_params)
 
 
@@ -254,6 +259,7 @@ def evolve(mission: Mission, options: SimOptions = SimOptions()) -> Iterator[Eve
 
 
 def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Iterator[Event]:
+    """The closed loop (truth, sensors, the controller, the in-process team) as a stream of events."""
     ts = float(mission.field.time_scale_s)
     dt = float(mission.model.dt)
     dt_s = dt * ts

@@ -28,6 +28,7 @@ def progress_bar(total: float, label: str) -> tuple[Callable[[float], None] | No
     last = [0.0]
 
     def update(t: float) -> None:
+        """Advance the bar to time t (in steps of 1/200 of the run)."""
         if t - last[0] >= total / 200 or t >= total:
             bar.update(t - last[0])
             last[0] = t

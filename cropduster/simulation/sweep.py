@@ -62,6 +62,7 @@ def parse_param(text: str) -> tuple[str, list[str]]:
 
 
 def _slug(s: str) -> str:
+    """A folder-safe form of a case name (80 characters at most)."""
     return re.sub(r"[^A-Za-z0-9._=-]+", "_", s)[:80]
 
 
@@ -125,6 +126,7 @@ def run_cases(prepared: Sequence[tuple[Case, MissionBundle]], *, workers: int | 
         bar = tqdm(total=len(prepared), desc="sweep", unit="case")
 
     def done(case: Case, result: CaseResult) -> None:
+        """Keep a finished case's result and advance the bar."""
         results[case.index] = result
         if bar is not None:
             bar.update(1)

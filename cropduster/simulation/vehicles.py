@@ -30,6 +30,7 @@ CLIMB_SPEED_M_S = 2.5  # ArduCopter WPNAV_SPEED_UP default
 
 
 class Mode(StrEnum):
+    """What the in-process autopilot is doing with a drone."""
     GUIDED = "guided"
     RTL = "rtl"
     LANDING = "landing"
@@ -63,6 +64,7 @@ class InProcessTeam:
         self._seen_t = np.zeros(n)
 
     def _cut(self, i: int, t_s: float) -> bool:
+        """Whether drone i's link is cut at t_s."""
         return any(j == i and a <= t_s < b for j, a, b in self.cuts)
 
     def observe(self, t_s: float, readings: Sequence[Reading] = ()) -> Observations:
@@ -117,5 +119,6 @@ class InProcessTeam:
                 self._switch(i, Mode.GUIDED, t_next)
 
     def _switch(self, i: int, mode: Mode, t_s: float) -> None:
+        """Put drone i into `mode` from t_s."""
         self.mode[i] = mode
         self.since[i] = t_s

@@ -62,6 +62,7 @@ class TruthWorld:
         return float(self.model.amount())
 
     def to_model(self, xy_m: np.ndarray) -> np.ndarray:
+        """Local metres -> model units, as (k, 2)."""
         return np.asarray(self.mission.field.to_model(xy_m), dtype=float).reshape(-1, 2)
 
     def step(self, positions_m: np.ndarray | None = None,
