@@ -61,7 +61,8 @@ class VehicleSpec:
     # without the planner's heartbeat; pump_method "servo" (DO_SET_SERVO: sprays at any speed,
     # but the output holds its PWM through every failsafe and disarm: a two-way cut sprays on)
     # or "sprayer" (AC_Sprayer: stops by itself below SPRAY_SPEED_MIN, so a copter braking in
-    # a failsafe stops spraying; it never sprays in a hover). README "Link loss".
+    # a failsafe stops spraying; it never sprays in a hover). docs/autopilot-notes.md
+    # "GCS failsafe" and "Pump through failsafes".
     link_loss_action: LinkLossAction = LinkLossAction.LAND
     gcs_failsafe_timeout_s: float = 5.0
     pump_method: PumpMethod = PumpMethod.SERVO
