@@ -74,7 +74,7 @@ def register_history(cls: type[History]) -> type[History]:
 class ExactL1History:
     """Full L1 history: keeps every difference d^k (memory grows with the step count)."""
 
-    name = "exact"
+    name: ClassVar[str] = "exact"
 
     def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float = 0.0,
                  horizon: float = 0.0) -> None:
@@ -152,7 +152,7 @@ _PARALLEL_MIN_NODES = 1 << 20
 class FastL1History:
     """L1 history by a sum of exponentials at relative tolerance `tolerance` on [dt, horizon]."""
 
-    name = "fast"
+    name: ClassVar[str] = "fast"
 
     def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
                  horizon: float) -> None:

@@ -183,4 +183,5 @@ class SparseLUSolver:
         return self._lu.solve(r.ravel()).reshape(self.shape)
 
 
-SOLVERS = {"spectral": SpectralSolver, "sparse": SparseLUSolver}  # FieldModel(solver=name)
+SOLVERS: dict[str, type[SpectralSolver] | type[SparseLUSolver]] = {  # FieldModel(solver=name)
+    "spectral": SpectralSolver, "sparse": SparseLUSolver}

@@ -36,16 +36,45 @@ class SchemeModel(Protocol):
     diffusivity, the time and density, the unknowns' slice of the grid, the axis operators and
     their solver, the boundary offset, and the source rate of the last step."""
 
-    alpha: float
-    dt: float
-    diffusivity: float
-    t: float
-    inner: tuple[slice, slice]
-    ax: AxisOperator
-    ay: AxisOperator
-    solver: FactoredSolver
-    offset: np.ndarray
-    last_source: np.ndarray | None
+    @property
+    def alpha(self) -> float:
+        """The Caputo order."""
+
+    @property
+    def dt(self) -> float:
+        """The time step."""
+
+    @property
+    def diffusivity(self) -> float:
+        """The diffusivity k."""
+
+    @property
+    def t(self) -> float:
+        """The model time reached."""
+
+    @property
+    def inner(self) -> tuple[slice, slice]:
+        """The unknowns' slice of the grid (the walls excluded for Dirichlet)."""
+
+    @property
+    def ax(self) -> AxisOperator:
+        """The x axis operator."""
+
+    @property
+    def ay(self) -> AxisOperator:
+        """The y axis operator."""
+
+    @property
+    def solver(self) -> FactoredSolver:
+        """The solver of the implicit step, factored by the scheme."""
+
+    @property
+    def offset(self) -> np.ndarray:
+        """The boundary terms of the operator (diffusivity included), on the unknowns."""
+
+    @property
+    def last_source(self) -> np.ndarray | None:
+        """The source rate of the last step (None before the first)."""
 
     @property
     def values(self) -> np.ndarray:
@@ -62,6 +91,10 @@ class Scheme(Protocol):
     name: ClassVar[str]
     a0: float
     history: History | None
+
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
+                 horizon: float) -> None:
+        """Factor the model's solver for this scheme (and size its memory, if it has one)."""
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
@@ -110,7 +143,7 @@ class _Implicit:
 class L1Scheme(_Implicit):
     """Implicit L1 for the Caputo derivative (alpha < 1), its memory a History."""
 
-    name = "L1"
+    name: ClassVar[str] = "L1"
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
@@ -129,8 +162,8 @@ class L1Scheme(_Implicit):
 class CrankNicolson:
     """Crank-Nicolson for alpha = 1 with the Riesz operator (beta < 2), source averaged."""
 
-    name = "Crank-Nicolson"
-    history = None
+    name: ClassVar[str] = "Crank-Nicolson"
+    history: History | None = None
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
@@ -155,7 +188,7 @@ class CrankNicolson:
 class BackwardEuler(_Implicit):
     """Backward Euler for alpha = 1, beta = 2 (the classical Laplacian)."""
 
-    name = "backward Euler"
+    name: ClassVar[str] = "backward Euler"
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
