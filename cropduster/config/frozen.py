@@ -11,8 +11,9 @@ class FrozenMapping(Mapping):
     """A read-only, picklable mapping (MappingProxyType cannot be pickled)."""
 
     __slots__ = ("_data",)
+    _data: dict[str, Any]
 
-    def __init__(self, data: Mapping[str, Any] = ()) -> None:
+    def __init__(self, data: Mapping[str, Any] | tuple[()] = ()) -> None:
         object.__setattr__(self, "_data", dict(data))
 
     def __getitem__(self, key: str) -> Any:

@@ -25,13 +25,33 @@ def check_coordinates(key: str, bounds: tuple[float, float, float, float]) -> No
 class GridParameters(Protocol):
     """What the memory estimate reads of the [model] table (config.specs.ModelSpec has it)."""
 
-    alpha: float
-    beta: float
-    nx: int
-    ny: int
-    dt: float
-    history: str
-    tolerance: float
+    @property
+    def alpha(self) -> float:
+        """The Caputo order."""
+
+    @property
+    def beta(self) -> float:
+        """The Riesz order."""
+
+    @property
+    def nx(self) -> int:
+        """Grid cells along x."""
+
+    @property
+    def ny(self) -> int:
+        """Grid cells along y."""
+
+    @property
+    def dt(self) -> float:
+        """The model time step."""
+
+    @property
+    def history(self) -> str:
+        """The Caputo memory's kind ("exact" or "fast")."""
+
+    @property
+    def tolerance(self) -> float:
+        """The fast history's tolerance."""
 
 
 def check_field_scale(scale_m: float, width: float, height: float) -> None:

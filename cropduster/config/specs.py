@@ -10,6 +10,7 @@ coordinates: (xy_m - bbox_min) / scale_m, so the field's bounding box becomes [0
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -363,8 +364,9 @@ class Mission:
     run: RunSpec
     description: str = ""
     path: Path | None = None
-    raw: Mapping[str, Any] = field(default_factory=dict, repr=False)
-    plan: PlanSpec = field(default_factory=PlanSpec)
+    # dataclasses.field by its full name: the `field` attribute above shadows it for a reader
+    raw: Mapping[str, Any] = dataclasses.field(default_factory=dict, repr=False)
+    plan: PlanSpec = dataclasses.field(default_factory=PlanSpec)
 
     def __post_init__(self) -> None:
         f = self.field
