@@ -20,8 +20,8 @@ Rules (local metres, x east / y north):
   examples allow it, their domain edge being a model boundary, not a neighbour's land), never
   past a polygon edge inside the box (an L-field's notch). Tolerance 1e-9 x field size.
 - Events: the pump is switched off BEFORE any RTL, LAND or failsafe of a drone whose pump may
-  be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe, its issue
-  #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
+  be running (ArduPilot's own sprayer keeps spraying through an RTL failsafe: ArduPilot
+  issue #23927): a missing PUMP_OFF is inserted, reported, and `pump_off_violations` finds it in any
   stream of commands.
 """
 
@@ -279,6 +279,7 @@ class DoseGuard:
         return ok
 
     def record(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> None:
+        """Add what these sprays deposit over dt to the dose map."""
         pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
         for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)):
             if r > 0:
@@ -322,6 +323,7 @@ class SafetyLayer:
     _stopped: set[int] = field(default_factory=set, init=False, repr=False)
 
     def link_ok(self, t_s: float, obs: Observations) -> np.ndarray:
+        """True for drones heard from within the link timeout at t_s."""
         return link_ok(t_s, obs.last_telemetry_s, self.link_timeout_s)
 
     def goals(self, goals_m: np.ndarray) -> tuple[np.ndarray, list[Clamp]]:

@@ -1,4 +1,4 @@
-"""Mission files: the shipped missions load as the issue describes and survive a round trip;
+"""Mission files: the shipped missions load with the values they state and survive a round trip;
 every kind of malformed input gives a one-line ConfigError that names the key path."""
 
 from __future__ import annotations
@@ -618,7 +618,7 @@ def test_safety_and_estimator_keys_are_checked(setting, key):
     assert m.control.estimator == "readings"  # the paper missions keep the paper's density
     # a mission that does not say: the estimator
     assert load_mission(EX1, ("control.estimator=model",)).control.estimator == "model"
-    from cropduster.config.specs import ControlSpec
+    from cropduster.config.team import ControlSpec
     assert ControlSpec().estimator == "model"
 
 

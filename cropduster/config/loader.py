@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from cropduster.config.checks import Written, _points, _polygon, _short
+from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
 from cropduster.config.readers import (
@@ -47,18 +47,21 @@ class _Table:
 
     def __init__(self, data: Any, path: str) -> None:
         if not isinstance(data, Mapping):
-            raise ConfigError(path, _short(data), "must be a table")
+            raise ConfigError(path, shorten(data), "must be a table")
         self.data = dict(data)
         self.path = path
         self.used: set[str] = set()
 
     def key(self, name: str) -> str:
+        """The full key path of a key of this table."""
         return f"{self.path}.{name}" if self.path else name
 
     def has(self, name: str) -> bool:
+        """Whether the table holds `name`."""
         return name in self.data
 
     def get(self, name: str, default: Any = None, required: bool = False) -> Any:
+        """The value of `name` (marked as used), `default` if absent, or ConfigError if required."""
         self.used.add(name)
         if name not in self.data:
             if required:
@@ -73,15 +76,16 @@ class _Table:
         return {n: self.get(n, required=n in required) for n in names if n in self.data or n in required}
 
     def done(self) -> None:
+        """Refuse the keys nobody read: a renamed key by its new name, else by the known keys."""
         extra = [k for k in self.data if k not in self.used]
         for k in extra:
             if self.key(k) in RENAMED_KEYS:
-                raise RenamedKeyError(self.key(k), _short(self.data[k]), *RENAMED_KEYS[self.key(k)])
+                raise RenamedKeyError(self.key(k), shorten(self.data[k]), *RENAMED_KEYS[self.key(k)])
         if extra:
             known = ", ".join(sorted(self.used))
             raise ConfigError(
                 self.key(extra[0]),
-                _short(self.data[extra[0]]),
+                shorten(self.data[extra[0]]),
                 f"unknown key (known here: {known})",
             )
 
@@ -92,6 +96,7 @@ def _keys(spec: type, *, but: tuple[str, ...] = ()) -> tuple[str, ...]:
 
 
 def _origin(t: _Table) -> GeoOrigin | None:
+    """field.origin: the geodetic origin of the local frame, or None."""
     data = t.get("origin")
     if data is None:
         return None
@@ -112,11 +117,13 @@ def _origin(t: _Table) -> GeoOrigin | None:
 
 
 def _resolve(base: Path, key: str, value: Any) -> Path:
+    """A side-file path: absolute as written, or relative to the mission's folder."""
     p = Path(string(key, value)).expanduser()
     return p if p.is_absolute() else (base / p)
 
 
 def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
+    """[field]: the polygon (polygon_m or geojson) with its no-spray zones, scales and origin."""
     t = _Table(data, "field")
     origin = _origin(t)
     has_poly, has_geo = t.has("polygon_m"), t.has("geojson")
@@ -131,21 +138,22 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
         raw["field"]["geojson"] = str(gpath.resolve())
         poly, zones = read_geojson("field.geojson", gpath, origin)
     else:
-        poly = _polygon("field.polygon_m", t.get("polygon_m"))
+        poly = check_polygon("field.polygon_m", t.get("polygon_m"))
     n_geo = len(zones)
     ns = t.get("no_spray_m", [])
     if not isinstance(ns, list):
-        raise ConfigError("field.no_spray_m", _short(ns), "must be a list of polygons")
-    zones += [_polygon(f"field.no_spray_m[{i}]", z) for i, z in enumerate(ns)]
+        raise ConfigError("field.no_spray_m", shorten(ns), "must be a list of polygons")
+    zones += [check_polygon(f"field.no_spray_m[{i}]", z) for i, z in enumerate(ns)]
     scale = t.get("scale_m", 1.0)
     tscale = t.get("time_scale_s", 1.0)
     t.done()
     written = tuple(Written("field.geojson", str(gpath), f"no-spray zone {i} is ") for i in range(n_geo))
-    written += tuple(Written(f"field.no_spray_m[{j}]", _short(z)) for j, z in enumerate(ns))
+    written += tuple(Written(f"field.no_spray_m[{j}]", shorten(z)) for j, z in enumerate(ns))
     return FieldSpec(poly, tuple(zones), scale, tscale, origin, no_spray_written=written)
 
 
 def _model(data: Any) -> ModelSpec:
+    """[model]: the model parameters and the boundary table."""
     t = _Table(data if data is not None else {}, "model")
     b = _Table(t.get("boundary", {"kind": "neumann"}), "model.boundary")
     kind = b.get("kind", required=True)
@@ -163,30 +171,32 @@ def _source(i: int, item: Any, fspec: FieldSpec) -> SourceSpec:
     t = _Table(item, key)
     has_pos, has_path = t.has("position_m"), t.has("path")
     if has_pos == has_path:
-        raise ConfigError(key, _short(item), "give exactly one of position_m or path")
+        raise ConfigError(key, shorten(item), "give exactly one of position_m or path")
     name = "position_m" if has_pos else "path"
     if has_pos:
-        pts = _points(t.key(name), [t.get(name)], 2, 1)
+        pts = check_points(t.key(name), [t.get(name)], 2, 1)
         pm = fspec.to_model(pts)
         path = np.array([[0.0, pm[0, 0], pm[0, 1]]])
     else:
-        pts = _points(t.key(name), t.get(name), 3, 1)
+        pts = check_points(t.key(name), t.get(name), 3, 1)
         path = np.column_stack([pts[:, 0] / fspec.time_scale_s, fspec.to_model(pts[:, 1:])])
     rate = t.get("rate", required=True)
     t.done()
     # the spec checks the model-unit path: its errors name the key and value as written
-    return SourceSpec(path, rate, index=i, written=Written(t.key(name), _short(t.data[name])))
+    return SourceSpec(path, rate, index=i, written=Written(t.key(name), shorten(t.data[name])))
 
 
 def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
+    """[[sources]]: every source table in order."""
     if data is None:
         return ()
     if not isinstance(data, list):
-        raise ConfigError("sources", _short(data), "must be an array of tables [[sources]]")
+        raise ConfigError("sources", shorten(data), "must be an array of tables [[sources]]")
     return tuple(_source(i, item, fspec) for i, item in enumerate(data))
 
 
 def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
+    """[sensors]: positions from a mesh or a CSV file, and the reading parameters."""
     t = _Table(data if data is not None else {}, "sensors")
     has_mesh, has_csv = t.has("mesh"), t.has("csv")
     if has_mesh == has_csv:
@@ -196,7 +206,7 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
     if has_mesh:
         mv = t.get("mesh")
         if not isinstance(mv, list) or len(mv) != 2:
-            raise ConfigError("sensors.mesh", _short(mv), "must be [n, m]")
+            raise ConfigError("sensors.mesh", shorten(mv), "must be [n, m]")
         mesh = (
             integer("sensors.mesh[0]", mv[0], 1, 1000),
             integer("sensors.mesh[1]", mv[1], 1, 1000),
@@ -215,6 +225,7 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
 
 
 def _vehicles(data: Any) -> VehicleSpec:
+    """[vehicles]: the team (count and initial_m required)."""
     t = _Table(data if data is not None else {}, "vehicles")
     kw = t.pick(_keys(VehicleSpec), required=("count", "initial_m"))
     t.done()
@@ -222,6 +233,7 @@ def _vehicles(data: Any) -> VehicleSpec:
 
 
 def _control(data: Any) -> ControlSpec:
+    """[control]: the law, timing and coverage variant."""
     t = _Table(data if data is not None else {}, "control")
     kw = t.pick(_keys(ControlSpec))
     t.done()
@@ -229,6 +241,7 @@ def _control(data: Any) -> ControlSpec:
 
 
 def _run(data: Any) -> RunSpec:
+    """[run]: duration, outputs, seed, limits and how a flight ends."""
     t = _Table(data if data is not None else {}, "run")
     kw = t.pick(_keys(RunSpec))
     t.done()
@@ -240,6 +253,7 @@ def _run(data: Any) -> RunSpec:
 
 
 def _plan(data: Any) -> PlanSpec:
+    """[plan]: how `cropduster plan` writes the missions."""
     t = _Table(data if data is not None else {}, "plan")
     kw = t.pick(_keys(PlanSpec))
     t.done()
@@ -287,6 +301,7 @@ def loads_mission(text: str, *, base: Path | str = ".", overrides: Iterable[str]
 
 
 def _toml(text: str, where: str) -> dict[str, Any]:
+    """The TOML text parsed; a one-line ConfigError for bad or unusable TOML."""
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -89,11 +89,11 @@ class FieldModel:
         self._sources = self._check_sources(source)
 
         self._dirichlet = isinstance(boundary, Dirichlet)
-        self._inner = (slice(1, -1), slice(1, -1)) if self._dirichlet else (slice(None), slice(None))
+        self.inner = (slice(1, -1), slice(1, -1)) if self._dirichlet else (slice(None), slice(None))
         ax, ay = self._axes()
-        self._ax, self._ay = ax, ay
-        self._offset = self.diffusivity * (ay.offset[:, None] + ax.offset[None, :])
-        self._solver = SOLVERS["spectral" if solver == "auto" else solver](ax, ay)
+        self.ax, self.ay = ax, ay
+        self.offset = self.diffusivity * (ay.offset[:, None] + ax.offset[None, :])
+        self.solver = SOLVERS["spectral" if solver == "auto" else solver](ax, ay)
 
         self._u = self._initial(initial)
         self.t = 0.0
@@ -104,11 +104,12 @@ class FieldModel:
         self.scheme = scheme.name
         self.history = self._scheme.history
         self._a0 = self._scheme.a0
-        self._f_prev: np.ndarray | None = None
+        self.last_source: np.ndarray | None = None  # the source rate of the last step
         self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
 
     # ----------------------------------------------------------------- construction helpers
     def _axes(self):
+        """The two axis operators: Riesz for beta < 2, else the Laplacian of the boundary's kind."""
         g, b = self.grid, self.boundary
         if self.beta < 2.0:
             return riesz_axis(g.nx, g.hx, self.beta), riesz_axis(g.ny, g.hy, self.beta)
@@ -119,6 +120,7 @@ class FieldModel:
         return robin_laplacian(g.nx, g.hx, b.c1, b.c2), robin_laplacian(g.ny, g.hy, b.c1, b.c2)
 
     def _check_sources(self, source) -> list:
+        """The sources as a list, each a PointSource or a callable f(x, y, t)."""
         if source is None:
             return []
         items = list(source) if isinstance(source, (list, tuple)) else [source]
@@ -128,6 +130,7 @@ class FieldModel:
         return items
 
     def _initial(self, initial) -> np.ndarray:
+        """The initial density on the grid: zero, a constant or an array of the grid's shape."""
         shape = self.grid.shape
         if initial is None:
             u = np.zeros(shape)
@@ -145,6 +148,7 @@ class FieldModel:
         return u
 
     def _set_walls(self, u: np.ndarray) -> None:
+        """Set the Dirichlet walls of u to the boundary value, in place."""
         v = self.boundary.value
         u[0, :] = u[-1, :] = v
         u[:, 0] = u[:, -1] = v
@@ -217,10 +221,10 @@ class FieldModel:
         sink, removed = self._sink(sprays)
         t_new = self.t + self.dt
         f_new = self.source_rate(t_new)
-        inner = self._inner
+        inner = self.inner
         u_old = self._u[inner]
         rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))
-        u_new = self._solver.solve(rhs)
+        u_new = self.solver.solve(rhs)
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)
             if below.any():
@@ -236,7 +240,7 @@ class FieldModel:
         if self.history is not None:
             self.history.push(u_new - u_old)
         self._u[inner] = u_new
-        self._f_prev = f_new
+        self.last_source = f_new
         self.t = t_new
         self.steps += 1
         return removed
@@ -246,7 +250,7 @@ class FieldModel:
         if not self._dirichlet:
             return inner
         full = np.zeros(self.grid.shape)
-        full[self._inner] = inner
+        full[self.inner] = inner
         return full
 
     def advance(self, t_end: float, sprays: Sequence[Spray] = ()) -> np.ndarray:

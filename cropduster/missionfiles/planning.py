@@ -36,11 +36,11 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import nearest_points
 
 from cropduster.config import Mission
-from cropduster.coverage.cvt import voronoi_cells
+from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 from cropduster.guidance.lawnmower import equal_pesticide
-from cropduster.guidance.laws import inside_path
+from cropduster.guidance.routes import inside_path
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import (
     FRAME_MISSION,
