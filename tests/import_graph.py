@@ -23,8 +23,8 @@ def imports(tree: ast.Module, name: str, modules: set[str], is_package: bool = F
     """The modules in `modules` that module `name` imports by name, anywhere in it.
 
     `from P import a` is an edge to P.a when that is a module, else to P; `import P.Q` an edge to
-    the longest prefix in `modules`. The parent packages Python runs first are not edges (a
-    package's submodule always imports under its parent, and that never closes a cycle)."""
+    the longest prefix in `modules`. Importing P.Q.m runs P and P.Q first, so those packages are
+    edges too, except the importer's own parents (already running when it runs)."""
     here = name if is_package else name.rpartition(".")[0]
     out: set[str] = set()
 
@@ -48,6 +48,11 @@ def imports(tree: ast.Module, name: str, modules: set[str], is_package: bool = F
         elif isinstance(node, ast.Import):
             for alias in node.names:
                 target(alias.name)
+    own = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 2)}
+    for dotted in list(out):
+        parts = dotted.split(".")
+        out.update(a for k in range(1, len(parts))
+                   if (a := ".".join(parts[:k])) in modules and a not in own)
     out.discard(name)
     return out
 

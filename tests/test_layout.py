@@ -48,6 +48,8 @@ def test_imports_are_read_in_every_form_and_place():
     assert imports(ast.parse(src), "p.sub.c", mods) == {"p.a", "p.sub", "p.sub.d", "p.b"}
     assert imports(ast.parse("from . import c\nfrom .d import x"), "p.sub", mods,
                    is_package=True) == {"p.sub.c", "p.sub.d"}
+    # another package's submodule runs that package's __init__ first: an edge to it as well
+    assert imports(ast.parse("from p.sub.c import g"), "p.a", mods) == {"p.sub.c", "p.sub"}
 
 
 def test_no_import_cycle_across_the_packages():

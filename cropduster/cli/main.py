@@ -22,11 +22,10 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__
-from cropduster.cli import demo, fly, plan, record, replay, sensor_send, simulate, view
+from cropduster.cli import demo, fly, plan, record, replay, sensor_send, simulate, sweep, view
 from cropduster.cli.args import OneLineParser
 from cropduster.cli.logs import configure_logging
 from cropduster.errors import CropdusterError
-from cropduster.simulation import sweep
 
 __all__ = ["Command", "COMMANDS", "build_parser", "main"]
 
