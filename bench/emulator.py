@@ -76,7 +76,7 @@ class Drone(asyncio.Protocol):
             if msgid in self.counts:
                 self.counts[msgid] += 1
                 if msgid == IDS[0]:  # time_boot_ms leads; MAVLink 2 strips trailing zeros
-                    self.last_local = bytes(buf[i + 10:i + 10 + buf[i + 1]]).ljust(28, b"\0")
+                    self.last_local = bytes(buf[i + 10 : i + 10 + buf[i + 1]]).ljust(28, b"\0")
                     self.stamps.append(struct.unpack_from("<I", self.last_local)[0])
             elif msgid == M.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.acks += 1
@@ -98,29 +98,60 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
     setpoints = []
     for d in drones:
         for mid in IDS:
-            d.transport.write(encode(M.MAVLink_command_long_message(
-                d.sysid, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / TELEMETRY_HZ,
-                0, 0, 0, 0, 0), gcs))
-        setpoints.append(encode(M.MAVLink_set_position_target_local_ned_message(
-            0, d.sysid, 0, M.MAV_FRAME_LOCAL_NED, 3576, 10.0, 5.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0),
-            gcs))
+            d.transport.write(
+                encode(
+                    M.MAVLink_command_long_message(
+                        d.sysid, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / TELEMETRY_HZ, 0, 0, 0, 0, 0
+                    ),
+                    gcs,
+                )
+            )
+        setpoints.append(
+            encode(
+                M.MAVLink_set_position_target_local_ned_message(
+                    0, d.sysid, 0, M.MAV_FRAME_LOCAL_NED, 3576, 10.0, 5.0, -10.0, 0, 0, 0, 0, 0, 0, 0, 0
+                ),
+                gcs,
+            )
+        )
     hb = encode(M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), gcs)
     if fly:  # every drone flies: GUIDED, armed, took off to 10 m, chasing its setpoints
         await asyncio.sleep(6.0 / speedup)  # the boot period (--boot-s 5 below, simulated)
         for d in drones:
-            for cmd, p in ((M.MAV_CMD_DO_SET_MODE, (1, 4)),
-                           (M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0)),
-                           (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 10))):
+            for cmd, p in (
+                (M.MAV_CMD_DO_SET_MODE, (1, 4)),
+                (M.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0)),
+                (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 10)),
+            ):
                 p = tuple(p) + (0,) * (7 - len(p))
-                d.transport.write(encode(M.MAVLink_command_long_message(
-                    d.sysid, 0, cmd, 0, *p), gcs))
+                d.transport.write(encode(M.MAVLink_command_long_message(d.sysid, 0, cmd, 0, *p), gcs))
         await asyncio.sleep(9.0 / speedup)  # 3 s of spool-up, then the climb
         setpoints = []
         for k, d in enumerate(drones):  # a fixed target 40 m away in a different direction each
             ang = 2 * math.pi * k / len(drones)
-            setpoints.append(encode(M.MAVLink_set_position_target_local_ned_message(
-                0, d.sysid, 0, M.MAV_FRAME_LOCAL_NED, 3576, 40 * math.cos(ang),
-                40 * math.sin(ang), -10.0, 0, 0, 0, 0, 0, 0, 0, 0), gcs))
+            setpoints.append(
+                encode(
+                    M.MAVLink_set_position_target_local_ned_message(
+                        0,
+                        d.sysid,
+                        0,
+                        M.MAV_FRAME_LOCAL_NED,
+                        3576,
+                        40 * math.cos(ang),
+                        40 * math.sin(ang),
+                        -10.0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    ),
+                    gcs,
+                )
+            )
     await asyncio.sleep(0.5)
     for d in drones:  # measure from here
         d.counts = {i: 0 for i in IDS}
@@ -146,9 +177,24 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
     # still responsive under the load: every drone ACKs a command within 1 s wall
     for d in drones:
         d.acks = 0
-        d.transport.write(encode(M.MAVLink_command_long_message(
-            d.sysid, 0, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-            0, 0, 0, 0, 0, 0), gcs))
+        d.transport.write(
+            encode(
+                M.MAVLink_command_long_message(
+                    d.sysid,
+                    0,
+                    M.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                ),
+                gcs,
+            )
+        )
     t_ack = time.monotonic()
     while any(d.acks == 0 for d in drones) and time.monotonic() - t_ack < 1.0:
         await asyncio.sleep(0.005)
@@ -162,17 +208,38 @@ async def run_load(ports: list[int], speedup: float, seconds: float, fly: bool) 
     for d in drones:
         s = d.stamps
         gaps.append(max((b - a for a, b in zip(s, s[1:], strict=False)), default=1e9) / 1000)
-    return {"rate_min": min(rates), "rate_mean": sum(rates) / len(rates), "gap_max": max(gaps),
-            "setpoint_rate": sent / sim, "wall": wall, "acked": acked, "n": len(drones),
-            "airborne": airborne}
+    return {
+        "rate_min": min(rates),
+        "rate_mean": sum(rates) / len(rates),
+        "gap_max": max(gaps),
+        "setpoint_rate": sent / sim,
+        "wall": wall,
+        "acked": acked,
+        "n": len(drones),
+        "airborne": airborne,
+    }
 
 
-def measure(n: int, speedup: float, seconds: float, fly: bool = True,
-            profile: str | None = None) -> dict:
+def measure(n: int, speedup: float, seconds: float, fly: bool = True, profile: str | None = None) -> dict:
     prof = ["-m", "cProfile", "-o", profile] if profile else []  # written when it exits
-    proc = subprocess.Popen([sys.executable, *prof, "-m", "cropduster_sim", "--vehicles", str(n),
-                             "--speedup", str(speedup), "--base-port", "0", "--boot-s", "5"],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            *prof,
+            "-m",
+            "cropduster_sim",
+            "--vehicles",
+            str(n),
+            "--speedup",
+            str(speedup),
+            "--base-port",
+            "0",
+            "--boot-s",
+            "5",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         ports = [int(proc.stdout.readline().rsplit(":", 1)[1]) for _ in range(n)]
         c0, w0 = cpu_seconds(proc.pid), time.monotonic()
@@ -182,9 +249,13 @@ def measure(n: int, speedup: float, seconds: float, fly: bool = True,
         proc.terminate()
         proc.wait(10)
     res["cpu"] = (c1 - c0) / (w1 - w0)
-    res["held"] = (res["rate_min"] >= 0.9 * TELEMETRY_HZ and res["gap_max"] <= 0.5
-                   and res["setpoint_rate"] >= 0.9 * SETPOINT_HZ and res["acked"] == n
-                   and (not fly or res["airborne"] == n))
+    res["held"] = (
+        res["rate_min"] >= 0.9 * TELEMETRY_HZ
+        and res["gap_max"] <= 0.5
+        and res["setpoint_rate"] >= 0.9 * SETPOINT_HZ
+        and res["acked"] == n
+        and (not fly or res["airborne"] == n)
+    )
     return res
 
 
@@ -194,24 +265,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--counts", default="4,8,16,24,32,48,64")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--idle", action="store_true", help="drones stay on the ground (no flight)")
-    ap.add_argument("--profile", metavar="FILE", help="run the emulator under cProfile, stats to "
-                    "FILE (one count only; the profiler slows it, so 'held' does not apply)")
+    ap.add_argument(
+        "--profile",
+        metavar="FILE",
+        help="run the emulator under cProfile, stats to "
+        "FILE (one count only; the profiler slows it, so 'held' does not apply)",
+    )
     a = ap.parse_args(argv)
     counts = [int(c) for c in a.counts.split(",")]
     if a.profile and len(counts) != 1:
         ap.error(f"--profile {a.profile}: give one drone count (--counts N)")
     state = "idle" if a.idle else "flying"
-    print(f"speedup {a.speedup:g}x; {state}; per drone: 2 streams x {TELEMETRY_HZ:g} Hz, setpoints "
-          f"{SETPOINT_HZ:g} Hz (simulated); {os.cpu_count()} cores")
-    print(f"{'N':>4} {'held':>5} {'telem Hz min':>12} {'mean':>6} {'max gap s':>9} "
-          f"{'setpt Hz':>8} {'acked':>6} {'flying':>6} {'emu CPU':>8} {'CPU/drone':>9}")
+    print(
+        f"speedup {a.speedup:g}x; {state}; per drone: 2 streams x {TELEMETRY_HZ:g} Hz, setpoints "
+        f"{SETPOINT_HZ:g} Hz (simulated); {os.cpu_count()} cores"
+    )
+    print(
+        f"{'N':>4} {'held':>5} {'telem Hz min':>12} {'mean':>6} {'max gap s':>9} "
+        f"{'setpt Hz':>8} {'acked':>6} {'flying':>6} {'emu CPU':>8} {'CPU/drone':>9}"
+    )
     best, best_res = 0, None
     for n in counts:
         r = measure(n, a.speedup, a.seconds, fly=not a.idle, profile=a.profile)
-        print(f"{n:>4} {'yes' if r['held'] else 'NO':>5} {r['rate_min']:>12.2f} "
-              f"{r['rate_mean']:>6.2f} {r['gap_max']:>9.2f} {r['setpoint_rate']:>8.2f} "
-              f"{r['acked']:>6} {r['airborne']:>6} "
-              f"{100 * r['cpu']:>7.1f}% {100 * r['cpu'] / n:>8.2f}%", flush=True)
+        print(
+            f"{n:>4} {'yes' if r['held'] else 'NO':>5} {r['rate_min']:>12.2f} "
+            f"{r['rate_mean']:>6.2f} {r['gap_max']:>9.2f} {r['setpoint_rate']:>8.2f} "
+            f"{r['acked']:>6} {r['airborne']:>6} "
+            f"{100 * r['cpu']:>7.1f}% {100 * r['cpu'] / n:>8.2f}%",
+            flush=True,
+        )
         if r["held"]:
             best, best_res = n, r
         else:
@@ -219,9 +301,11 @@ def main(argv: list[str] | None = None) -> int:
     if best_res is None:
         print("no drone count held the load")
         return 1
-    print(f"largest N held at {a.speedup:g}x: {best} drones; emulator CPU per drone "
-          f"{100 * best_res['cpu'] / best:.2f}% of a core "
-          f"({1000 * best_res['cpu'] / best / a.speedup:.2f} ms CPU per simulated second)")
+    print(
+        f"largest N held at {a.speedup:g}x: {best} drones; emulator CPU per drone "
+        f"{100 * best_res['cpu'] / best:.2f}% of a core "
+        f"({1000 * best_res['cpu'] / best / a.speedup:.2f} ms CPU per simulated second)"
+    )
     return 0
 
 

@@ -28,9 +28,16 @@ MESHES = (8, 29, 64)  # 64, 841, 4096 readings
 
 
 def mission(cells: int, mesh: int, t_end: float):
-    return load_mission("missions/paper-example-1.toml", [
-        f"model.nx={cells}", f"model.ny={cells}", f"sensors.mesh=[{mesh},{mesh}]",
-        "sensors.noise_std=0.5", f"run.t_end_s={t_end}"])
+    return load_mission(
+        "missions/paper-example-1.toml",
+        [
+            f"model.nx={cells}",
+            f"model.ny={cells}",
+            f"sensors.mesh=[{mesh},{mesh}]",
+            "sensors.noise_std=0.5",
+            f"run.t_end_s={t_end}",
+        ],
+    )
 
 
 def time_updates(cells: int, mesh: int, updates: int) -> tuple[float, float, float]:
@@ -45,8 +52,11 @@ def time_updates(cells: int, mesh: int, updates: int) -> tuple[float, float, flo
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     steady = wall[5:]  # after the first layout/cache build
-    return (1e3 * statistics.median(steady), 1e3 * float(np.percentile(steady, 99)),
-            1e3 * statistics.median(cpu[5:]))
+    return (
+        1e3 * statistics.median(steady),
+        1e3 * float(np.percentile(steady, 99)),
+        1e3 * statistics.median(cpu[5:]),
+    )
 
 
 def memory_flat(updates: int) -> list[tuple[int, float]]:

@@ -21,8 +21,10 @@ def main() -> None:
     ap.add_argument("--mission", default="missions/paper-example-1.toml")
     args = ap.parse_args()
     snaps = list(np.arange(0.5, args.t_end + 1e-9, 0.5))
-    print("| sensors | noise | sigma | estimate block / node | linear block / node "
-          "| RBF block / node (smoothing) | est / best baseline (block) | coverage +-2 std |")
+    print(
+        "| sensors | noise | sigma | estimate block / node | linear block / node "
+        "| RBF block / node (smoothing) | est / best baseline (block) | coverage +-2 std |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for mesh in (29, 8):
         m = load_mission(args.mission, [f"sensors.mesh=[{mesh},{mesh}]", f"run.t_end_s={args.t_end}"])
@@ -30,10 +32,13 @@ def main() -> None:
             t0 = time.perf_counter()
             a = accuracy(m, noise_fraction=frac, snapshots_s=snaps)
             best = min(a.linear_block, a.rbf_block)
-            print(f"| {mesh}x{mesh} | {100 * frac:g} % | {a.noise_std:.3g} | {a.estimate_block:.3f} / "
-                  f"{a.estimate_node:.3f} | {a.linear_block:.3f} / {a.linear_node:.3f} | {a.rbf_block:.3f} / "
-                  f"{a.rbf_node:.3f} ({a.rbf_smoothing:g}) | {a.estimate_block / best:.2f} | "
-                  f"{a.coverage:.2f} |  <!-- {time.perf_counter() - t0:.0f} s -->", flush=True)
+            print(
+                f"| {mesh}x{mesh} | {100 * frac:g} % | {a.noise_std:.3g} | {a.estimate_block:.3f} / "
+                f"{a.estimate_node:.3f} | {a.linear_block:.3f} / {a.linear_node:.3f} | {a.rbf_block:.3f} / "
+                f"{a.rbf_node:.3f} ({a.rbf_smoothing:g}) | {a.estimate_block / best:.2f} | "
+                f"{a.coverage:.2f} |  <!-- {time.perf_counter() - t0:.0f} s -->",
+                flush=True,
+            )
 
 
 UNSEEN_CENTRES = ((0.25, 0.7), (0.7, 0.3))
@@ -72,9 +77,11 @@ def unseen_rows(mesh: int = 8, noise_fraction: float = 0.05, times=(1.0, 2.0, 2.
 
 def print_unseen() -> None:
     sigma, rows = unseen_rows()
-    print(f"\nUnseen case (8x8 sensors, noise 5 % of the peak reading = {sigma:.3g}); amounts within "
-          "0.15 of each source, and the estimated source rate there (true: A 6 until t = 3 then 0; "
-          "B 3 from t = 1)")
+    print(
+        f"\nUnseen case (8x8 sensors, noise 5 % of the peak reading = {sigma:.3g}); amounts within "
+        "0.15 of each source, and the estimated source rate there (true: A 6 until t = 3 then 0; "
+        "B 3 from t = 1)"
+    )
     print("| t | A truth | A estimate | B truth | B estimate | A rate est | B rate est |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:

@@ -15,8 +15,12 @@ from collections.abc import Callable
 from cropduster.config.expr import Expression
 
 N = 20000
-TEXTS = ("20*exp(-t)", "2 + 3*t - t**2/4", "-1000*exp(-1e6*(t-0.05)**2)",
-         "abs(sin(3*t)) + min(t, 1) + max(t, 2, 0.5)")
+TEXTS = (
+    "20*exp(-t)",
+    "2 + 3*t - t**2/4",
+    "-1000*exp(-1e6*(t-0.05)**2)",
+    "abs(sin(3*t)) + min(t, 1) + max(t, 2, 0.5)",
+)
 T = 0.37
 
 
@@ -32,8 +36,16 @@ def candidates(text: str) -> list[tuple[str, Callable[[], object]]]:
     except ImportError:
         simpleeval = None
     if simpleeval is not None:
-        fns = {"exp": math.exp, "sin": math.sin, "cos": math.cos, "sqrt": math.sqrt, "log": math.log,
-               "abs": abs, "min": min, "max": max}
+        fns = {
+            "exp": math.exp,
+            "sin": math.sin,
+            "cos": math.cos,
+            "sqrt": math.sqrt,
+            "log": math.log,
+            "abs": abs,
+            "min": min,
+            "max": max,
+        }
         ev = simpleeval.SimpleEval(functions=fns, names={"pi": math.pi, "e": math.e, "t": T})
         tree = ev.parse(text)
         out.append(("simpleeval (parsed once)", lambda: ev.eval(text, previously_parsed=tree)))

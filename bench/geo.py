@@ -35,10 +35,12 @@ def main() -> None:
         k[0] += 1
         GeoOrigin(41.98702 + k[0] * 1e-9, -93.63125, 300.0).to_geodetic(30.0, 40.0, 0.0)
 
-    rows = [("cropduster.geo to_enu", per_call_us(lambda: o.to_enu(lat, lon, alt))),
-            ("cropduster.geo to_geodetic", per_call_us(lambda: o.to_geodetic(30.0, 40.0, 10.0))),
-            ("setpoint encode (to_geodetic + degE7)", per_call_us(encode)),
-            ("first conversion at a new origin", per_call_us(new_origin))]
+    rows = [
+        ("cropduster.geo to_enu", per_call_us(lambda: o.to_enu(lat, lon, alt))),
+        ("cropduster.geo to_geodetic", per_call_us(lambda: o.to_geodetic(30.0, 40.0, 10.0))),
+        ("setpoint encode (to_geodetic + degE7)", per_call_us(encode)),
+        ("first conversion at a new origin", per_call_us(new_origin)),
+    ]
     try:
         from pyproj import Transformer
     except ImportError:
@@ -46,18 +48,25 @@ def main() -> None:
     if Transformer is not None:
         topo = Transformer.from_pipeline(
             "+proj=pipeline +step +proj=cart +ellps=WGS84 +step +proj=topocentric +ellps=WGS84 "
-            f"+lat_0={o.lat_deg!r} +lon_0={o.lon_deg!r} +h_0={o.alt_m!r}")
-        rows += [("pyproj topocentric forward", per_call_us(lambda: topo.transform(lon, lat, alt))),
-                 ("pyproj topocentric inverse",
-                  per_call_us(lambda: topo.transform(30.0, 40.0, 10.0, direction="INVERSE")))]
+            f"+lat_0={o.lat_deg!r} +lon_0={o.lon_deg!r} +h_0={o.alt_m!r}"
+        )
+        rows += [
+            ("pyproj topocentric forward", per_call_us(lambda: topo.transform(lon, lat, alt))),
+            (
+                "pyproj topocentric inverse",
+                per_call_us(lambda: topo.transform(30.0, 40.0, 10.0, direction="INVERSE")),
+            ),
+        ]
     try:
         import pymap3d as pm
     except ImportError:
         pm = None
     if pm is not None:
         args0 = (o.lat_deg, o.lon_deg, o.alt_m)
-        rows += [("pymap3d geodetic2enu", per_call_us(lambda: pm.geodetic2enu(lat, lon, alt, *args0))),
-                 ("pymap3d enu2geodetic", per_call_us(lambda: pm.enu2geodetic(30.0, 40.0, 10.0, *args0)))]
+        rows += [
+            ("pymap3d geodetic2enu", per_call_us(lambda: pm.geodetic2enu(lat, lon, alt, *args0))),
+            ("pymap3d enu2geodetic", per_call_us(lambda: pm.enu2geodetic(30.0, 40.0, 10.0, *args0))),
+        ]
     for name, us in rows:
         print(f"{name:40s} {us:8.2f} us/call")
 

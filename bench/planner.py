@@ -36,10 +36,19 @@ ROOT = Path(__file__).resolve().parents[1]
 def cycle_times(drones: int, n: int, estimator: str, cycles: int) -> np.ndarray:
     rng = np.random.default_rng(0)
     init = rng.uniform(0.05, 0.95, (drones, 2)).round(4).tolist()
-    m = load_mission(ROOT / "missions" / "paper-example-1.toml", overrides=(
-        f"model.nx={n - 1}", f"model.ny={n - 1}", f"vehicles.count={drones}",
-        f"vehicles.initial_m={init}", f"control.estimator={estimator!r}",
-        "control.start_s=0.0", "control.goal_period_s=0.002", "sensors.period_s=0.002"))
+    m = load_mission(
+        ROOT / "missions" / "paper-example-1.toml",
+        overrides=(
+            f"model.nx={n - 1}",
+            f"model.ny={n - 1}",
+            f"vehicles.count={drones}",
+            f"vehicles.initial_m={init}",
+            f"control.estimator={estimator!r}",
+            "control.start_s=0.0",
+            "control.goal_period_s=0.002",
+            "sensors.period_s=0.002",
+        ),
+    )
     world, team = TruthWorld(m), InProcessTeam(m)
     ctrl = Controller(m)
     encode = setpoint_encoder()
@@ -67,11 +76,13 @@ def setpoint_encoder():
 
     def encode(cmd) -> int:
         size = 0
-        for (x, y), (vx, vy) in zip(cmd.setpoints_m.tolist(), cmd.setpoint_velocities_m_s.tolist(),
-                                    strict=True):
+        for (x, y), (vx, vy) in zip(
+            cmd.setpoints_m.tolist(), cmd.setpoint_velocities_m_s.tolist(), strict=True
+        ):
             lat, lon, _ = origin.to_geodetic(x, y, 0.0)
             msg = M.MAVLink_set_position_target_global_int_message(
-                0, 1, 1, 6, 3520, degE7(lat), degE7(lon), 4.0, vy, vx, 0.0, 0, 0, 0, 0, 0)
+                0, 1, 1, 6, 3520, degE7(lat), degE7(lon), 4.0, vy, vx, 0.0, 0, 0, 0, 0, 0
+            )
             size += len(msg.pack(mav))
         return size
 
@@ -126,8 +137,19 @@ def e2e(drones: int, speedup: float, duration: float, estimator: str | None = No
             port = s.getsockname()[1]
         proc, conns = start_emulator(mp, speedup, port, tmp / "emu")
         try:
-            cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors",
-                   f"udp:127.0.0.1:{port}", "--out", str(tmp / "run"), "--speedup", str(speedup)]
+            cmd = [
+                sys.executable,
+                "-m",
+                "cropduster",
+                "fly",
+                str(mp),
+                "--sensors",
+                f"udp:127.0.0.1:{port}",
+                "--out",
+                str(tmp / "run"),
+                "--speedup",
+                str(speedup),
+            ]
             for c in conns:
                 cmd += ["--vehicle", c]
             t0, ru0 = time.monotonic(), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -157,10 +179,14 @@ def main() -> None:
     if not args.e2e_only:
         cycles(args)
     if args.e2e or args.e2e_only:
-        print(f"\nend to end, 16 drones (demo field, density = {args.estimator}), lag of the tick "
-              "behind the mission clock (s); planner CPU s per mission s")
-        print(f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
-              f"{'readings':>9s} {'overflow':>8s} {'ready':>5s} {'cpu/s':>6s}")
+        print(
+            f"\nend to end, 16 drones (demo field, density = {args.estimator}), lag of the tick "
+            "behind the mission clock (s); planner CPU s per mission s"
+        )
+        print(
+            f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
+            f"{'readings':>9s} {'overflow':>8s} {'ready':>5s} {'cpu/s':>6s}"
+        )
         best = None
         for sp in (float(x) for x in args.speedups.split(",")):
             s = e2e(16, sp, args.duration, args.estimator)
@@ -169,25 +195,32 @@ def main() -> None:
                 continue
             lag = s["lag_s"]
             ready = sum(v["ready"] for v in s["vehicles"])
-            print(f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
-                  f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
-                  f"{s['queue_overflow']:8d} {ready:5d} {s['cpu_s'] / args.duration:6.3f}",
-                  flush=True)
+            print(
+                f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
+                f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
+                f"{s['queue_overflow']:8d} {ready:5d} {s['cpu_s'] / args.duration:6.3f}",
+                flush=True,
+            )
             if lag["p99"] <= 1.0 and ready == 16:
                 best = sp
         print(f"highest speedup sustained (lag p99 <= 1 s, all 16 flying): {best}")
 
 
 def cycles(args) -> None:
-    print(f"controller cycle + setpoint encoding, density = {args.estimator} (ms; wall, and the "
-          "process CPU time, which a loaded machine inflates less)")
+    print(
+        f"controller cycle + setpoint encoding, density = {args.estimator} (ms; wall, and the "
+        "process CPU time, which a loaded machine inflates less)"
+    )
     print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s} {'cpu med':>8s} {'cpu p99':>8s}")
     for drones in (int(x) for x in args.drones.split(",")):
         for n in (int(x) for x in args.grids.split(",")):
             ms = cycle_times(drones, n, args.estimator, args.cycles)
             wall, cpu = ms[:, 0], ms[:, 1]
-            print(f"{drones:6d} {n:4d}^2 {np.median(wall):8.2f} {np.percentile(wall, 99):8.2f} "
-                  f"{np.median(cpu):8.2f} {np.percentile(cpu, 99):8.2f}", flush=True)
+            print(
+                f"{drones:6d} {n:4d}^2 {np.median(wall):8.2f} {np.percentile(wall, 99):8.2f} "
+                f"{np.median(cpu):8.2f} {np.percentile(cpu, 99):8.2f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

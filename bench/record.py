@@ -63,8 +63,11 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="write the run and its record here")
     a = ap.parse_args()
     job = job_from_mission(load_mission(MISSION))
-    job = dataclasses.replace(job, flow=dataclasses.replace(job.flow, calibration=CALIBRATION),
-                              product=ProductInfo("bench product", "EPA 0000-0", 20.0))
+    job = dataclasses.replace(
+        job,
+        flow=dataclasses.replace(job.flow, calibration=CALIBRATION),
+        product=ProductInfo("bench product", "EPA 0000-0", 20.0),
+    )
     with tempfile.TemporaryDirectory() as tmp:
         run = a.keep or Path(tmp)
         run.mkdir(parents=True, exist_ok=True)
@@ -74,10 +77,14 @@ def main() -> None:
             t0 = time.perf_counter()
             rec = make_record(run, job, run)
             times.append(time.perf_counter() - t0)
-    print(f"{a.drones} drones x {a.seconds:g} s at 10 Hz ({size / 1e6:.1f} MB of tlogs): "
-          f"{rec['total_l']:.3g} L on {rec['treated_area_ha']:.3g} ha, max {rec['max_l_ha']:.3g} L/ha")
-    print(f"record build: best {min(times):.2f} s, worst {max(times):.2f} s of {a.repeat} "
-          f"(target <= 5 s): {'ok' if min(times) <= 5.0 else 'over'}")
+    print(
+        f"{a.drones} drones x {a.seconds:g} s at 10 Hz ({size / 1e6:.1f} MB of tlogs): "
+        f"{rec['total_l']:.3g} L on {rec['treated_area_ha']:.3g} ha, max {rec['max_l_ha']:.3g} L/ha"
+    )
+    print(
+        f"record build: best {min(times):.2f} s, worst {max(times):.2f} s of {a.repeat} "
+        f"(target <= 5 s): {'ok' if min(times) <= 5.0 else 'over'}"
+    )
 
 
 if __name__ == "__main__":

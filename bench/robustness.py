@@ -38,10 +38,19 @@ def telemetry_frames(rng: random.Random, n: int) -> list[bytes]:
     makers = [
         lambda: mavlink.MAVLink_heartbeat_message(2, 3, 81, 4, 4, 3),
         lambda: mavlink.MAVLink_global_position_int_message(
-            rng.randrange(2**31), rng.randrange(-10**9, 10**9), rng.randrange(-10**9, 10**9),
-            584000, 10000, 100, -50, 0, 9000),
+            rng.randrange(2**31),
+            rng.randrange(-(10**9), 10**9),
+            rng.randrange(-(10**9), 10**9),
+            584000,
+            10000,
+            100,
+            -50,
+            0,
+            9000,
+        ),
         lambda: mavlink.MAVLink_local_position_ned_message(
-            rng.randrange(2**31), rng.random(), rng.random(), -10.0, 0.1, 0.2, 0.0),
+            rng.randrange(2**31), rng.random(), rng.random(), -10.0, 0.1, 0.2, 0.0
+        ),
         lambda: mavlink.MAVLink_attitude_message(rng.randrange(2**31), 0.01, -0.02, 1.5, 0, 0, 0),
         lambda: mavlink.MAVLink_param_value_message(b"WPNAV_SPEED", 1000.0, 9, 1300, 7),
     ]
@@ -91,7 +100,7 @@ def throughput(data: bytes) -> tuple[float, int]:
     t0 = time.perf_counter()
     got = 0
     for i in range(0, len(data), CHUNK):
-        got += len(p.feed(data[i:i + CHUNK]))
+        got += len(p.feed(data[i : i + CHUNK]))
     return len(data) / (time.perf_counter() - t0) / 1e6, got
 
 
@@ -119,8 +128,7 @@ def param_round_trips(port: int, n: int) -> list[float]:
     with socket.create_connection(("127.0.0.1", port)) as s:
         s.settimeout(10)
         for _ in range(n):
-            req = bytes(mavlink.MAVLink_param_request_read_message(1, 1, b"WPNAV_SPEED", -1)
-                        .pack(mav))
+            req = bytes(mavlink.MAVLink_param_request_read_message(1, 1, b"WPNAV_SPEED", -1).pack(mav))
             t0 = time.perf_counter()
             s.sendall(req)
             while not any(m.get_type() == "PARAM_VALUE" for m in parser.feed(s.recv(65536))):
@@ -131,8 +139,11 @@ def param_round_trips(port: int, n: int) -> list[float]:
 
 
 def latency(counts: list[int], requests: int, nbytes: int) -> list[tuple[int, list[float], float]]:
-    proc = subprocess.Popen([sys.executable, "-m", "cropduster_sim", "--base-port", "0", "--boot-s", "0"],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cropduster_sim", "--base-port", "0", "--boot-s", "0"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     payloads = list(patterns(1 << 16, seed=7).values())
     rows = []
     try:
@@ -165,8 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     nbytes = int(a.mib * 2**20)
     ok = True
-    print(f"parser throughput ({a.mib:g} MiB per pattern, fed in {CHUNK} B chunks; "
-          f"{os.cpu_count()} cores)")
+    print(f"parser throughput ({a.mib:g} MiB per pattern, fed in {CHUNK} B chunks; {os.cpu_count()} cores)")
     print(f"{'pattern':<20} {'MB/s':>8} {'frames':>8}  target >= {TARGET_MBPS:g} MB/s")
     for name, data in patterns(nbytes).items():
         mbps, frames = throughput(data)
@@ -174,20 +184,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<20} {mbps:>8.1f} {frames:>8}  {'ok' if mbps >= TARGET_MBPS else 'MISSED'}")
     data, intact = mutated_stream(random.Random(2), nbytes)
     frames = throughput(data)[1]
-    print(f"mutated frames: {frames} decoded of {intact} intact (extra = mutations that kept a "
-          "valid frame, e.g. a byte inserted before its marker)")
+    print(
+        f"mutated frames: {frames} decoded of {intact} intact (extra = mutations that kept a "
+        "valid frame, e.g. a byte inserted before its marker)"
+    )
     print()
     print("clean-client PARAM_REQUEST_READ -> PARAM_VALUE while N hostile clients send garbage")
-    print(f"{'N':>3} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'hostile MB/s':>13}  "
-          f"target <= {1000 * TARGET_LATENCY_S:g} ms at N=10")
+    print(
+        f"{'N':>3} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'hostile MB/s':>13}  "
+        f"target <= {1000 * TARGET_LATENCY_S:g} ms at N=10"
+    )
     for n, rtt, rate in latency([int(c) for c in a.hostile.split(",")], a.requests, nbytes):
         rtt.sort()
         p95 = rtt[min(len(rtt) - 1, int(0.95 * len(rtt)))]
         met = p95 <= TARGET_LATENCY_S
         if n >= 10:
             ok &= met
-        print(f"{n:>3} {1000 * statistics.median(rtt):>10.1f} {1000 * p95:>8.1f} "
-              f"{1000 * rtt[-1]:>8.1f} {rate:>13.1f}  {'ok' if met else 'MISSED'}")
+        print(
+            f"{n:>3} {1000 * statistics.median(rtt):>10.1f} {1000 * p95:>8.1f} "
+            f"{1000 * rtt[-1]:>8.1f} {rate:>13.1f}  {'ok' if met else 'MISSED'}"
+        )
     return 0 if ok else 1
 
 

@@ -29,8 +29,7 @@ def batches(calls: int) -> tuple[object, list[ReadingBatch]]:
     ids = tuple(range(len(pos)))
     rng = np.random.default_rng(0)
     period = float(m.sensors.period_s)
-    out = [ReadingBatch((k + 1) * period, ids, pos, rng.uniform(0.0, 2.0, len(pos)))
-           for k in range(calls)]
+    out = [ReadingBatch((k + 1) * period, ids, pos, rng.uniform(0.0, 2.0, len(pos))) for k in range(calls)]
     return m, out
 
 

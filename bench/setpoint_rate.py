@@ -34,23 +34,31 @@ HOME = GeoOrigin(41.98702, -93.63125, 300.0)
 R_M, SPEED, ALT = 25.0, 5.0, 10.0
 CX, CY = 0.0, 30.0  # circle centre (east, north), m from home
 SETTLE_S = 10.0  # measured from here to the end of the lap (steady state)
-VARIANTS = [("pos+vel", 1.0), ("pos+vel", 2.0), ("pos+vel", 4.0), ("pos+vel", 10.0),
-            ("pos", 2.0), ("pos", 10.0)]
+VARIANTS = [
+    ("pos+vel", 1.0),
+    ("pos+vel", 2.0),
+    ("pos+vel", 4.0),
+    ("pos+vel", 10.0),
+    ("pos", 2.0),
+    ("pos", 10.0),
+]
 
 
 def virtual(t: float) -> Setpoint:
     """The virtual vehicle on the circle at time t (s), counter-clockwise from its east point."""
     w = SPEED / R_M
     a = w * t
-    return Setpoint(CX + R_M * math.cos(a), CY + R_M * math.sin(a), ALT,
-                    -SPEED * math.sin(a), SPEED * math.cos(a), 0.0)
+    return Setpoint(
+        CX + R_M * math.cos(a), CY + R_M * math.sin(a), ALT, -SPEED * math.sin(a), SPEED * math.cos(a), 0.0
+    )
 
 
 async def lap(link: ArduPilotLink, kind: str, hz: float, speedup: float) -> dict[str, float]:
     # go to the start and settle
     await link.hold(virtual(0.0))
-    await link.wait_state(lambda: math.dist(link.state.position, virtual(0.0).position) < 1.0,
-                          60, "the circle's start")
+    await link.wait_state(
+        lambda: math.dist(link.state.position, virtual(0.0).position) < 1.0, 60, "the circle's start"
+    )
     await asyncio.sleep(3.0 / speedup)
     link.setpoint_hz = hz
     t0 = time.monotonic()
@@ -70,15 +78,19 @@ async def lap(link: ArduPilotLink, kind: str, hz: float, speedup: float) -> dict
             last_pos = t
         s = link.state
         if t >= SETTLE_S:  # past the start transient (from rest to 5 m/s behind the target)
-            samples.append((t, math.dist((s.x_m, s.y_m), (sp.x_m, sp.y_m)),
-                            math.hypot(s.vx_m_s, s.vy_m_s), s.alt_m))
+            samples.append(
+                (t, math.dist((s.x_m, s.y_m), (sp.x_m, sp.y_m)), math.hypot(s.vx_m_s, s.vy_m_s), s.alt_m)
+            )
         await asyncio.sleep(0.05 / speedup)
     link.streaming = False
     errs = [e for _, e, _, _ in samples]
     speeds = [v for _, _, v, _ in samples]
     mean_v = sum(speeds) / len(speeds)
-    dv = [(b[2] - a[2]) / (b[0] - a[0]) for a, b in zip(samples[::4], samples[4::4], strict=False)
-          if b[0] > a[0]]
+    dv = [
+        (b[2] - a[2]) / (b[0] - a[0])
+        for a, b in zip(samples[::4], samples[4::4], strict=False)
+        if b[0] > a[0]
+    ]
     return {
         "err_mean_m": sum(errs) / len(errs),
         "err_max_m": max(errs),
@@ -108,13 +120,18 @@ async def run(conn: str, speedup: float) -> None:
         await link.prepare()
         await link.arm_and_takeoff(ALT)
         print(f"circle r={R_M:g} m at {SPEED:g} m/s, {ALT:g} m; one lap each; speedup {speedup:g}")
-        print(f"{'setpoints':>9} {'Hz':>5} {'err mean':>9} {'err max':>8} {'v mean':>7} {'v std':>6} "
-              f"{'v min':>6} {'stall %':>7} {'dv/dt rms':>9} {'alt err':>7}")
+        print(
+            f"{'setpoints':>9} {'Hz':>5} {'err mean':>9} {'err max':>8} {'v mean':>7} {'v std':>6} "
+            f"{'v min':>6} {'stall %':>7} {'dv/dt rms':>9} {'alt err':>7}"
+        )
         for kind, hz in VARIANTS:
             r = await lap(link, kind, hz, speedup)
-            print(f"{kind:>9} {hz:5g} {r['err_mean_m']:9.2f} {r['err_max_m']:8.2f} "
-                  f"{r['v_mean']:7.2f} {r['v_std']:6.2f} {r['v_min']:6.2f} {r['stall_pct']:7.1f} "
-                  f"{r['dv_rms']:9.2f} {r['alt_err_max']:7.2f}", flush=True)
+            print(
+                f"{kind:>9} {hz:5g} {r['err_mean_m']:9.2f} {r['err_max_m']:8.2f} "
+                f"{r['v_mean']:7.2f} {r['v_std']:6.2f} {r['v_min']:6.2f} {r['stall_pct']:7.1f} "
+                f"{r['dv_rms']:9.2f} {r['alt_err_max']:7.2f}",
+                flush=True,
+            )
         await link.finish("land")
     finally:
         await link.close()
@@ -125,18 +142,34 @@ def main() -> None:
     ap.add_argument("--sitl", help="ArduCopter SITL binary (run inside unshare -n)")
     ap.add_argument("--emulator", action="store_true", help="fly the emulator instead")
     ap.add_argument("--speedup", type=float, default=1.0)
-    ap.add_argument("--variants", default=",".join(f"{k}@{h:g}" for k, h in VARIANTS),
-                    help="comma-separated KIND@HZ, KIND pos+vel or pos (default: all)")
+    ap.add_argument(
+        "--variants",
+        default=",".join(f"{k}@{h:g}" for k, h in VARIANTS),
+        help="comma-separated KIND@HZ, KIND pos+vel or pos (default: all)",
+    )
     a = ap.parse_args()
     VARIANTS[:] = [(v.split("@")[0], float(v.split("@")[1])) for v in a.variants.split(",")]
     if a.sitl:
         binary = Path(a.sitl)
         with tempfile.TemporaryDirectory(dir="/tmp") as d, open(Path(d) / "sitl.log", "wb") as out:
             proc = subprocess.Popen(
-                [str(binary), "-w", "--model", "+", "--speedup", f"{a.speedup:g}", "--defaults",
-                 str(binary.parent / "copter.parm"), "-I0",
-                 "--home", f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0"],
-                cwd=d, stdout=out, stderr=subprocess.STDOUT)
+                [
+                    str(binary),
+                    "-w",
+                    "--model",
+                    "+",
+                    "--speedup",
+                    f"{a.speedup:g}",
+                    "--defaults",
+                    str(binary.parent / "copter.parm"),
+                    "-I0",
+                    "--home",
+                    f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0",
+                ],
+                cwd=d,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
             try:
                 asyncio.run(run("tcp:127.0.0.1:5760", a.speedup))
             finally:
@@ -145,8 +178,7 @@ def main() -> None:
     elif a.emulator:
         from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 
-        th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=a.speedup,
-                                           home=HOME, boot_s=5.0))
+        th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=a.speedup, home=HOME, boot_s=5.0))
         th.start()
         try:
             asyncio.run(run(f"tcp:127.0.0.1:{th.addresses[0][1]}", a.speedup))

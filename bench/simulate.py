@@ -27,20 +27,22 @@ def main() -> None:
     cases = [
         ("no control", [], SimOptions(control=False, frames=0, snapshot_times=())),
         ("CVT centralized", [], SimOptions(frames=0, snapshot_times=())),
-        ("CVT distributed", ["control.coverage=distributed"],
-         SimOptions(frames=0, snapshot_times=())),
+        ("CVT distributed", ["control.coverage=distributed"], SimOptions(frames=0, snapshot_times=())),
         ("cell centroid goals", [], SimOptions(goal="centroid", frames=0, snapshot_times=())),
         ("lawnmower", None, SimOptions(frames=0, snapshot_times=())),
     ]
-    print(f"{'case':22s} {'steps':>6s} {'wall s':>7s} {'ms/step':>8s} {'final/peak':>10s} "
-          f"{'amount end':>10s} {'sprayed':>8s} {'killed':>7s} {'sensors read':>12s}")
+    print(
+        f"{'case':22s} {'steps':>6s} {'wall s':>7s} {'ms/step':>8s} {'final/peak':>10s} "
+        f"{'amount end':>10s} {'sprayed':>8s} {'killed':>7s} {'sensors read':>12s}"
+    )
     cvt = None
     for name, sets, opts in cases:
         if sets is None:  # the lawnmower: same pesticide per drone as the centralized CVT run
             per = float(cvt.sprayed.sum()) / len(cvt.sprayed)
             m = equal_pesticide(load_mission(args.mission, overrides=base), per)
-            print(f"  lawnmower: total {per!r} per drone, vehicles.spray_max_rate "
-                  f"{m.vehicles.spray_max_rate!r}")
+            print(
+                f"  lawnmower: total {per!r} per drone, vehicles.spray_max_rate {m.vehicles.spray_max_rate!r}"
+            )
         else:
             m = load_mission(args.mission, overrides=base + sets)
         t0 = time.perf_counter()
@@ -50,10 +52,12 @@ def main() -> None:
         if name == "CVT centralized":
             cvt = r
         s = r.summary()
-        print(f"{name:22s} {steps:6d} {wall:7.2f} {1e3 * wall / steps:8.3f} "
-              f"{s['final_over_peak']:10.3f} {s['amount_final']:10.3f} "
-              f"{s['sprayed_total']:8.2f} {s['killed_total']:7.2f} "
-              f"{s['sensors_read_total']:12d}")
+        print(
+            f"{name:22s} {steps:6d} {wall:7.2f} {1e3 * wall / steps:8.3f} "
+            f"{s['final_over_peak']:10.3f} {s['amount_final']:10.3f} "
+            f"{s['sprayed_total']:8.2f} {s['killed_total']:7.2f} "
+            f"{s['sensors_read_total']:12d}"
+        )
 
 
 if __name__ == "__main__":

@@ -66,14 +66,22 @@ def rss_mb() -> float:
 
 def bench_mission(drones: int) -> SimpleNamespace:
     """What LiveFeed reads of a mission: a 400 m x 300 m field, the demo's 60 x 45 grid."""
-    return SimpleNamespace(field=SimpleNamespace(polygon=box(0.0, 0.0, 400.0, 300.0)),
-                           model=SimpleNamespace(nx=60, ny=45),
-                           vehicles=SimpleNamespace(count=drones, footprint_radius_m=10.0))
+    return SimpleNamespace(
+        field=SimpleNamespace(polygon=box(0.0, 0.0, 400.0, 300.0)),
+        model=SimpleNamespace(nx=60, ny=45),
+        vehicles=SimpleNamespace(count=drones, footprint_radius_m=10.0),
+    )
 
 
 def field_view(drones: int) -> FieldView:
-    return FieldView(name="bench", polygon=[[0, 0], [400, 0], [400, 300], [0, 300], [0, 0]], no_spray=[],
-                     bounds=(0.0, 0.0, 400.0, 300.0), drones=drones, footprint_radius_m=10.0)
+    return FieldView(
+        name="bench",
+        polygon=[[0, 0], [400, 0], [400, 300], [0, 300], [0, 0]],
+        no_spray=[],
+        bounds=(0.0, 0.0, 400.0, 300.0),
+        drones=drones,
+        footprint_radius_m=10.0,
+    )
 
 
 class Team:
@@ -82,9 +90,18 @@ class Team:
 
     def __init__(self, n: int, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.states = [VehicleState(system_id=i + 1, mode="GUIDED", armed=True, x_m=float(x), y_m=float(y),
-                                    alt_m=4.0, battery_pct=80.0)
-                       for i, (x, y) in enumerate(rng.uniform(20, 280, (n, 2)))]
+        self.states = [
+            VehicleState(
+                system_id=i + 1,
+                mode="GUIDED",
+                armed=True,
+                x_m=float(x),
+                y_m=float(y),
+                alt_m=4.0,
+                battery_pct=80.0,
+            )
+            for i, (x, y) in enumerate(rng.uniform(20, 280, (n, 2)))
+        ]
         self.goals = rng.uniform(20, 280, (n, 2))
         self.points = rng.uniform((0, 0), (400, 300), (2572, 2))
 
@@ -97,10 +114,18 @@ class Team:
             s.spray_rate = 0.5 if (i + k // 50) % 2 else 0.0
         if k % 100 == 0:
             self.goals = self.rng.uniform(20, 280, (n, 2))
-        rules = [{"rule": "footprint_off_field", "vehicle": i, "detail": ""} for i in range(n)
-                 if (i + k // 30) % 7 == 0]
-        return {"t": k * 0.1, "estimate": {"points": 2572, "sum": 1.0, "max": 1.0, "amount": 1.0},
-                "goals_m": self.goals.tolist(), "in_coverage": [True] * n, "interventions": rules}
+        rules = [
+            {"rule": "footprint_off_field", "vehicle": i, "detail": ""}
+            for i in range(n)
+            if (i + k // 30) % 7 == 0
+        ]
+        return {
+            "t": k * 0.1,
+            "estimate": {"points": 2572, "sum": 1.0, "max": 1.0, "amount": 1.0},
+            "goals_m": self.goals.tolist(),
+            "in_coverage": [True] * n,
+            "interventions": rules,
+        }
 
 
 async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -> dict:
@@ -129,8 +154,15 @@ async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -
         rec = team.step(k)
         density = (team.points, rng.uniform(0, 10, len(team.points))) if feed.heat_due() else None
         c = time.perf_counter()
-        feed.tick(k * period, rec, team.states, tank_pct=[50.0] * drones,
-                  last_telemetry_s=[k * period - 0.1] * drones, lag_s=lags[-1], density=density)
+        feed.tick(
+            k * period,
+            rec,
+            team.states,
+            tank_pct=[50.0] * drones,
+            last_telemetry_s=[k * period - 0.1] * drones,
+            lag_s=lags[-1],
+            density=density,
+        )
         costs.append(time.perf_counter() - c)
         if k % 20 == 0:
             rss.append(rss_mb())
@@ -138,11 +170,20 @@ async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -
         await asyncio.sleep(0)
     lm.publish = publish  # type: ignore[method-assign]
     lags_a, costs_a, pub_a = np.array(lags) * 1000, np.array(costs) * 1e6, np.array(pub) * 1e6
-    return {"ticks": k, "lag_p50_ms": np.percentile(lags_a, 50), "lag_p99_ms": np.percentile(lags_a, 99),
-            "lag_max_ms": lags_a.max(), "feed_mean_us": costs_a.mean(),
-            "feed_p99_us": np.percentile(costs_a, 99),
-            "publish_mean_us": pub_a.mean(), "publish_max_us": pub_a.max(), "sent": lm.sent - sent0,
-            "dropped": lm.dropped - dropped0, "clients": lm.clients, "rss_mb": rss}
+    return {
+        "ticks": k,
+        "lag_p50_ms": np.percentile(lags_a, 50),
+        "lag_p99_ms": np.percentile(lags_a, 99),
+        "lag_max_ms": lags_a.max(),
+        "feed_mean_us": costs_a.mean(),
+        "feed_p99_us": np.percentile(costs_a, 99),
+        "publish_mean_us": pub_a.mean(),
+        "publish_max_us": pub_a.max(),
+        "sent": lm.sent - sent0,
+        "dropped": lm.dropped - dropped0,
+        "clients": lm.clients,
+        "rss_mb": rss,
+    }
 
 
 async def main(args: argparse.Namespace) -> None:
@@ -169,23 +210,31 @@ async def main(args: argparse.Namespace) -> None:
                     await asyncio.sleep(0.1)
     finally:
         await lm.stop()
-    print(f"LiveMap bench: {args.drones} drones, 10 Hz ticks of {args.work_ms:g} ms work, "
-          f"{args.rounds} rounds of {args.seconds:g} s a phase, send timeout {args.send_timeout:g} s")
-    print(f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'feed.tick':>11}{'p99':>8}"
-          f"{'publish':>9}{'max':>7}{'sent':>7}{'drop':>5}  RSS MB every 2 s")
+    print(
+        f"LiveMap bench: {args.drones} drones, 10 Hz ticks of {args.work_ms:g} ms work, "
+        f"{args.rounds} rounds of {args.seconds:g} s a phase, send timeout {args.send_timeout:g} s"
+    )
+    print(
+        f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'feed.tick':>11}{'p99':>8}"
+        f"{'publish':>9}{'max':>7}{'sent':>7}{'drop':>5}  RSS MB every 2 s"
+    )
     for label in labels:
         for r in rows[label]:
             rss = " ".join(f"{v:.0f}" for v in r["rss_mb"])
-            print(f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
-                  f"{r['lag_max_ms']:>6.1f}ms{r['feed_mean_us']:>9.0f}us{r['feed_p99_us']:>6.0f}us"
-                  f"{r['publish_mean_us']:>7.1f}us{r['publish_max_us']:>5.0f}us"
-                  f"{r['sent']:>7}{r['dropped']:>5}  {rss}")
+            print(
+                f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
+                f"{r['lag_max_ms']:>6.1f}ms{r['feed_mean_us']:>9.0f}us{r['feed_p99_us']:>6.0f}us"
+                f"{r['publish_mean_us']:>7.1f}us{r['publish_max_us']:>5.0f}us"
+                f"{r['sent']:>7}{r['dropped']:>5}  {rss}"
+            )
     base = float(np.median([r["lag_p99_ms"] for r in rows[labels[0]]]))
     for label in labels[1:]:
         p99 = float(np.median([r["lag_p99_ms"] for r in rows[label]]))
         rss = [v for r in rows[label] for v in r["rss_mb"]]
-        print(f"{label}: tick lag p99 (median of rounds) {p99:.2f} ms against {base:.2f} ms with no "
-              f"browser ({(p99 - base) / base:+.0%}); RSS {rss[0]:.0f} -> {rss[-1]:.0f} MB")
+        print(
+            f"{label}: tick lag p99 (median of rounds) {p99:.2f} ms against {base:.2f} ms with no "
+            f"browser ({(p99 - base) / base:+.0%}); RSS {rss[0]:.0f} -> {rss[-1]:.0f} MB"
+        )
 
 
 if __name__ == "__main__":

@@ -74,31 +74,40 @@ class Plan:
     routes: tuple[Route | None, ...] | None
 
 
-def make_plan(mission: Mission, law: str | SprayLaw | None = None,
-              law_params: Mapping[str, Any] | None = None) -> Plan:
+def make_plan(
+    mission: Mission, law: str | SprayLaw | None = None, law_params: Mapping[str, Any] | None = None
+) -> Plan:
     """Build and check everything a run needs from the mission's control section (a law
     override replaces `control.law` and its params); raises ConfigError naming the key path
     (control.params.k, control.law, ...) before anything runs."""
     veh, ctl = mission.vehicles, mission.control
     # the mission's [vehicles] checked these with the dynamics' own rules (guidance.check_gains)
-    dyn = Dynamics(order=int(veh.order), kp=float(veh.kp), kv=float(veh.kv),
-                   max_speed=float(veh.max_speed_m_s), max_accel=float(veh.max_accel_m_s2))
+    dyn = Dynamics(
+        order=int(veh.order),
+        kp=float(veh.kp),
+        kv=float(veh.kv),
+        max_speed=float(veh.max_speed_m_s),
+        max_accel=float(veh.max_accel_m_s2),
+    )
     law_spec = law if law is not None else ctl.law
     params = dict(ctl.params or {}) if law is None else {}
     params.update(dict(law_params or {}))
     fn = make_spray_law(law_spec, params, key="control.law", params_key="control.params")
     if isinstance(fn, Lawnmower):
         if ctl.motion == "path":
-            raise ConfigError("control.motion", ctl.motion,
-                              "the lawnmower law flies its own boustrophedon (use 'cvt')")
+            raise ConfigError(
+                "control.motion", ctl.motion, "the lawnmower law flies its own boustrophedon (use 'cvt')"
+            )
         lanes = plan_pass(mission, fn.total)
         return Plan(lanes.law, dyn, lanes.routes)
     if ctl.motion == "path":
         vmax = float(veh.max_speed_m_s)
         if not math.isfinite(vmax):
             raise ConfigError("vehicles.max_speed_m_s", vmax, "must be finite to fly a prescribed path")
-        routes = tuple(route_inside(mission.field.polygon, p, vmax, start=veh.initial_m[i])
-                       for i, p in enumerate(veh.paths_m))
+        routes = tuple(
+            route_inside(mission.field.polygon, p, vmax, start=veh.initial_m[i])
+            for i, p in enumerate(veh.paths_m)
+        )
         return Plan(fn, dyn, routes)
     return Plan(fn, dyn, None)
 
@@ -116,10 +125,17 @@ class Phase(StrEnum):
 class Controller:
     """The method with no I/O: `step(t_s, observations) -> Commands` (see the module doc)."""
 
-    def __init__(self, mission: Mission, *, plan: Plan | None = None,
-                 density: DensitySource | None = None, goal: str = "cvt",
-                 lloyd_max_iter: int = 200, lloyd_tol: float = 1e-6,
-                 period_s: float | None = None) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        *,
+        plan: Plan | None = None,
+        density: DensitySource | None = None,
+        goal: str = "cvt",
+        lloyd_max_iter: int = 200,
+        lloyd_tol: float = 1e-6,
+        period_s: float | None = None,
+    ) -> None:
         fm, veh, ctl = mission.field, mission.vehicles, mission.control
         self.mission = mission
         self.plan = plan if plan is not None else make_plan(mission)
@@ -133,20 +149,34 @@ class Controller:
         self.refill_s = float(veh.refill_s)
         self.radius_model = spray_radius_model(mission)
         self.max_rate = float(veh.spray_max_rate)
-        fence = Geofence(fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m),
-                         float(veh.spray_overhang_m))
-        dose = (DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
-                if ctl.max_dose is not None else None)
+        fence = Geofence(
+            fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m), float(veh.spray_overhang_m)
+        )
+        dose = (
+            DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
+            if ctl.max_dose is not None
+            else None
+        )
         self.safety = SafetyLayer(
-            fence, SprayGate(fence, float(veh.footprint_radius_m)), self._to_model, self.dt,
+            fence,
+            SprayGate(fence, float(veh.footprint_radius_m)),
+            self._to_model,
+            self.dt,
             min_separation_m=float(veh.min_separation_m),
-            link_timeout_s=float(veh.link_timeout_s), dose=dose)
+            link_timeout_s=float(veh.link_timeout_s),
+            dose=dose,
+        )
         cvt = goal == "cvt"  # Lloyd to convergence from the current positions; else one update
         self.coverage = coverage.Coverage(
-            distributed=ctl.coverage == "distributed", initial_radius=float(ctl.initial_radius_m),
-            delta_r=float(ctl.delta_r_m), region=fm.polygon, rule=ctl.radius_rule,
-            max_iter=lloyd_max_iter if cvt else 1, tol=lloyd_tol if cvt else 0.0,
-            count=n)
+            distributed=ctl.coverage == "distributed",
+            initial_radius=float(ctl.initial_radius_m),
+            delta_r=float(ctl.delta_r_m),
+            region=fm.polygon,
+            rule=ctl.radius_rule,
+            max_iter=lloyd_max_iter if cvt else 1,
+            tol=lloyd_tol if cvt else 0.0,
+            count=n,
+        )
         self.state = VehicleState.at_rest(self.home_m)
         self.goals = self.state.position.copy()
         self.phase = [Phase.FLYING] * n
@@ -173,17 +203,28 @@ class Controller:
 
     def _reference(self, tau_s: float, positions: np.ndarray) -> np.ndarray:
         """Each route's reference point tau_s into its flight, flown `_lead` ahead (no route: hold)."""
-        return np.array([r.position(tau_s + self._lead) if r is not None else positions[i]
-                         for i, r in enumerate(self.plan.routes)])
+        return np.array(
+            [
+                r.position(tau_s + self._lead) if r is not None else positions[i]
+                for i, r in enumerate(self.plan.routes)
+            ]
+        )
 
     def _context(self, t: float, pos_model: np.ndarray, payload: np.ndarray) -> SprayContext:
         """What the spray law may read at model time t: the density at the drones' measured positions."""
         pts_m, vals = self.density.density()
         pts = self._to_model(pts_m)
         return SprayContext(
-            t=t, dt=self.dt, positions=pos_model, sensor_positions=pts, readings=vals,
-            assignment=coverage.nearest(pts, pos_model), payload_left=payload.copy(),
-            max_rate=self.max_rate, footprint_radius=self.radius_model)
+            t=t,
+            dt=self.dt,
+            positions=pos_model,
+            sensor_positions=pts,
+            readings=vals,
+            assignment=coverage.nearest(pts, pos_model),
+            payload_left=payload.copy(),
+            max_rate=self.max_rate,
+            footprint_radius=self.radius_model,
+        )
 
     # -------------------------------------------------------------- state machine
     def _transitions(self, t_s: float, obs: Observations) -> list[Event]:
@@ -196,16 +237,27 @@ class Controller:
             elif link[i] and not self._link[i] and self.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
             ph = self.phase[i]
-            if ph is Phase.FLYING and self._refills and link[i] and self.payload_full > 0 \
-                    and obs.payload_left[i] <= DRY * self.payload_full:
-                events += [Event(EventKind.PUMP_OFF, i, "tank empty"),
-                           Event(EventKind.RTL, i, "tank empty: refill at home")]
+            if (
+                ph is Phase.FLYING
+                and self._refills
+                and link[i]
+                and self.payload_full > 0
+                and obs.payload_left[i] <= DRY * self.payload_full
+            ):
+                events += [
+                    Event(EventKind.PUMP_OFF, i, "tank empty"),
+                    Event(EventKind.RTL, i, "tank empty: refill at home"),
+                ]
                 self.phase[i] = Phase.RETURNING
             elif ph is Phase.RETURNING and obs.landed[i]:
                 self.phase[i] = Phase.LANDED
                 self.landed_at[i] = t_s
-            elif ph is Phase.LANDED and t_s - self.landed_at[i] >= self.refill_s \
-                    and obs.payload_left[i] >= self.payload_full * (1 - DRY) and link[i]:
+            elif (
+                ph is Phase.LANDED
+                and t_s - self.landed_at[i] >= self.refill_s
+                and obs.payload_left[i] >= self.payload_full * (1 - DRY)
+                and link[i]
+            ):
                 events.append(Event(EventKind.TAKEOFF, i, "refilled"))
                 self.phase[i] = Phase.TAKING_OFF
             elif ph is Phase.TAKING_OFF and not obs.landed[i]:
@@ -217,9 +269,13 @@ class Controller:
         members = flying & link
         for i in np.flatnonzero(members != self._members):
             kind = EventKind.INCLUDE if members[i] else EventKind.EXCLUDE
-            why = (("link lost" if was_joined[i] else "not yet joined") if not link[i]
-                   else ("rejoins" if was_joined[i] else "joins") if members[i]
-                   else self.phase[i].value)
+            why = (
+                ("link lost" if was_joined[i] else "not yet joined")
+                if not link[i]
+                else ("rejoins" if was_joined[i] else "joins")
+                if members[i]
+                else self.phase[i].value
+            )
             events.append(Event(kind, int(i), why))
         self._members = members
         return events
@@ -292,9 +348,18 @@ class Controller:
             self.state.position[i] = obs.positions_m[i]
             self.state.velocity[i] = 0.0
             self.goals[i] = self.home_m[i]
-        cmd = Commands(t_s, self.goals.copy(), self.state.position.copy(),
-                       self.state.velocity.copy(), rates, tuple(events), (), update,
-                       members.copy(), guided)
+        cmd = Commands(
+            t_s,
+            self.goals.copy(),
+            self.state.position.copy(),
+            self.state.velocity.copy(),
+            rates,
+            tuple(events),
+            (),
+            update,
+            members.copy(),
+            guided,
+        )
         return cmd
 
     def _goal_update(self, t: float, obs: Observations, members: np.ndarray) -> GoalUpdate:

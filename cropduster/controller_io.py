@@ -18,8 +18,16 @@ import numpy as np
 
 from cropduster.sensors import Reading
 
-__all__ = ["EventKind", "Event", "Intervention", "Clamp", "GoalUpdate", "Observations", "Commands",
-           "STOP_KINDS"]
+__all__ = [
+    "EventKind",
+    "Event",
+    "Intervention",
+    "Clamp",
+    "GoalUpdate",
+    "Observations",
+    "Commands",
+    "STOP_KINDS",
+]
 
 
 class EventKind(StrEnum):
@@ -30,8 +38,8 @@ class EventKind(StrEnum):
     LAND = "land"
     FAILSAFE = "failsafe"
     TAKEOFF = "takeoff"
-    EXCLUDE = "exclude"   # left the coverage (link lost, tank dry): the others cover its area
-    INCLUDE = "include"   # back in the coverage
+    EXCLUDE = "exclude"  # left the coverage (link lost, tank dry): the others cover its area
+    INCLUDE = "include"  # back in the coverage
 
 
 STOP_KINDS = frozenset({EventKind.RTL, EventKind.LAND, EventKind.FAILSAFE})
@@ -40,6 +48,7 @@ STOP_KINDS = frozenset({EventKind.RTL, EventKind.LAND, EventKind.FAILSAFE})
 @dataclass(frozen=True)
 class Event:
     """A command to one drone (pump off, RTL, exclude, ...) with why, in the order it must happen."""
+
     kind: EventKind
     vehicle: int
     reason: str = ""
@@ -66,8 +75,7 @@ class Clamp:
     @property
     def distance_m(self) -> float:
         """How far the requested point was moved (metres)."""
-        return float(np.hypot(self.requested[0] - self.clamped[0],
-                              self.requested[1] - self.clamped[1]))
+        return float(np.hypot(self.requested[0] - self.clamped[0], self.requested[1] - self.clamped[1]))
 
 
 @dataclass(frozen=True)
@@ -80,8 +88,7 @@ class GoalUpdate:
     sensors_read: np.ndarray
 
 
-def _array(name: str, value: object, shape: tuple[int, ...], dtype=float,
-           finite: bool = True) -> np.ndarray:
+def _array(name: str, value: object, shape: tuple[int, ...], dtype=float, finite: bool = True) -> np.ndarray:
     """A read-only copy of `value` of this shape; NaN (and, if `finite`, inf) refused by name."""
     a = np.array(value, dtype=dtype)
     if a.shape != shape:
@@ -108,11 +115,13 @@ class Observations:
         p = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)
         n = len(p)
         object.__setattr__(self, "positions_m", _array("positions_m", p, (n, 2)))
-        object.__setattr__(self, "velocities_m_s",
-                           _array("velocities_m_s", self.velocities_m_s, (n, 2)))
+        object.__setattr__(self, "velocities_m_s", _array("velocities_m_s", self.velocities_m_s, (n, 2)))
         object.__setattr__(self, "payload_left", _array("payload_left", self.payload_left, (n,)))
-        object.__setattr__(self, "last_telemetry_s",  # -inf: never heard from
-                           _array("last_telemetry_s", self.last_telemetry_s, (n,), finite=False))
+        object.__setattr__(
+            self,
+            "last_telemetry_s",  # -inf: never heard from
+            _array("last_telemetry_s", self.last_telemetry_s, (n,), finite=False),
+        )
         landed = np.zeros(n, dtype=bool) if self.landed is None else self.landed
         object.__setattr__(self, "landed", _array("landed", landed, (n,), bool))
 

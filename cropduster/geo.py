@@ -74,9 +74,11 @@ class GeoOrigin:
     def to_geodetic(self, east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:
         """Local ENU -> WGS84 (lat_deg, lon_deg, alt_m)."""
         (x0, y0, z0), (a, b, c, d, e, f, g, h, i) = _frame(self.lat_deg, self.lon_deg, self.alt_m)
-        return _geodetic(x0 + a * east_m + d * north_m + g * up_m,  # the transpose: ENU -> ECEF
-                         y0 + b * east_m + e * north_m + h * up_m,
-                         z0 + c * east_m + f * north_m + i * up_m)
+        return _geodetic(
+            x0 + a * east_m + d * north_m + g * up_m,  # the transpose: ENU -> ECEF
+            y0 + b * east_m + e * north_m + h * up_m,
+            z0 + c * east_m + f * north_m + i * up_m,
+        )
 
 
 def enu_to_ned(east_m: float, north_m: float, up_m: float = 0.0) -> tuple[float, float, float]:

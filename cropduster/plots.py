@@ -23,9 +23,21 @@ from matplotlib.image import AxesImage
 from matplotlib.patches import Polygon as PolygonPatch
 from shapely.geometry import Polygon
 
-__all__ = ["Curve", "TRUTH", "ESTIMATE", "X_LABEL", "Y_LABEL", "DENSITY_LABEL", "node_extent",
-           "plot_total", "plot_snapshots", "snapshot_figure", "gif_scales", "animate_field",
-           "plot_overlay"]
+__all__ = [
+    "Curve",
+    "TRUTH",
+    "ESTIMATE",
+    "X_LABEL",
+    "Y_LABEL",
+    "DENSITY_LABEL",
+    "node_extent",
+    "plot_total",
+    "plot_snapshots",
+    "snapshot_figure",
+    "gif_scales",
+    "animate_field",
+    "plot_overlay",
+]
 
 Curve = tuple[str, Sequence[float], Sequence[float]]  # (label, t, total)
 TRUTH, ESTIMATE = "the truth", "the planner's estimate"
@@ -40,8 +52,14 @@ def _figure(w: float, h: float) -> Figure:
     return fig
 
 
-def plot_total(curves: Sequence[Curve], path: str | Path, *, title: str = "",
-               start_t: float | None = None, amounts: Sequence[Curve] = ()) -> Path:
+def plot_total(
+    curves: Sequence[Curve],
+    path: str | Path,
+    *,
+    title: str = "",
+    start_t: float | None = None,
+    amounts: Sequence[Curve] = (),
+) -> Path:
     """Sum of sensor readings vs time, one line per curve (e.g. controlled, uncontrolled); with
     `amounts` (e.g. the truth's pest amount and the planner's estimate of it) a second panel."""
     fig = _figure(6.0, 6.5 if amounts else 4.0)
@@ -65,8 +83,9 @@ def plot_total(curves: Sequence[Curve], path: str | Path, *, title: str = "",
     return p
 
 
-def node_extent(extent: tuple[float, float, float, float],
-                shape: tuple[int, int]) -> tuple[float, float, float, float]:
+def node_extent(
+    extent: tuple[float, float, float, float], shape: tuple[int, int]
+) -> tuple[float, float, float, float]:
     """imshow extent that centres pixel (j, i) of a (ny+1, nx+1) node array on node
     (x_i, y_j) of the grid spanning `extent` (xmin, xmax, ymin, ymax): half a cell wider."""
     xmin, xmax, ymin, ymax = extent
@@ -79,22 +98,38 @@ def node_extent(extent: tuple[float, float, float, float],
 def _outline(ax: Axes, field: Polygon | None, no_spray: Sequence[Polygon]) -> None:
     """The field's boundary (black) and its no-spray zones (hatched), in metres."""
     for zone in no_spray:
-        ax.add_patch(PolygonPatch(np.asarray(zone.exterior.coords), closed=True, fill=False,
-                                  hatch="///", ec="0.25", lw=1.0))
+        ax.add_patch(
+            PolygonPatch(
+                np.asarray(zone.exterior.coords), closed=True, fill=False, hatch="///", ec="0.25", lw=1.0
+            )
+        )
     if field is not None:
         for ring in (field.exterior, *field.interiors):
             x, y = ring.xy
             ax.plot(x, y, "-", color="black", lw=1.2)
 
 
-def _draw(ax: Axes, frame: tuple, extent: tuple[float, float, float, float], vmax: float,
-          sensors: np.ndarray | None = None, field: Polygon | None = None,
-          no_spray: Sequence[Polygon] = ()) -> AxesImage:
+def _draw(
+    ax: Axes,
+    frame: tuple,
+    extent: tuple[float, float, float, float],
+    vmax: float,
+    sensors: np.ndarray | None = None,
+    field: Polygon | None = None,
+    no_spray: Sequence[Polygon] = (),
+) -> AxesImage:
     """One panel: the density (t, values, positions_m, goals_m) on [0, vmax], drones, goals,
     the field and its no-spray zones, axes labelled in metres."""
     t, values, pos, goals = frame
-    im = ax.imshow(values, origin="lower", extent=node_extent(extent, values.shape),
-                   cmap="YlOrBr", vmin=0.0, vmax=vmax, interpolation="bilinear")
+    im = ax.imshow(
+        values,
+        origin="lower",
+        extent=node_extent(extent, values.shape),
+        cmap="YlOrBr",
+        vmin=0.0,
+        vmax=vmax,
+        interpolation="bilinear",
+    )
     if sensors is not None and len(sensors):
         ax.plot(sensors[:, 0], sensors[:, 1], ",", color="0.6", alpha=0.5)
     _outline(ax, field, no_spray)
@@ -109,11 +144,20 @@ def _draw(ax: Axes, frame: tuple, extent: tuple[float, float, float, float], vma
     return im
 
 
-def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
-                   path: str | Path, *, label: str = ESTIMATE, sensors: np.ndarray | None = None,
-                   dpi: int | None = None, estimates: Sequence[np.ndarray] = (),
-                   estimate_t: Sequence[float] = (), field: Polygon | None = None,
-                   no_spray: Sequence[Polygon] = (), note: str = "") -> Path:
+def plot_snapshots(
+    frames: Sequence[tuple],
+    extent_m: tuple[float, float, float, float],
+    path: str | Path,
+    *,
+    label: str = ESTIMATE,
+    sensors: np.ndarray | None = None,
+    dpi: int | None = None,
+    estimates: Sequence[np.ndarray] = (),
+    estimate_t: Sequence[float] = (),
+    field: Polygon | None = None,
+    no_spray: Sequence[Polygon] = (),
+    note: str = "",
+) -> Path:
     """Up to 6 density snapshots (t, values, positions_m, goals_m) on a 2x3 grid, `label` naming
     what the values are (TRUTH, or ESTIMATE: what the planner service records); each panel has
     its own colour scale (the density falls by orders of magnitude under control). With
@@ -121,18 +165,34 @@ def plot_snapshots(frames: Sequence[tuple], extent_m: tuple[float, float, float,
     truth; at times `estimate_t` if not the truth's) two more rows show them, on the colour
     scale of the truth above. `field` and `no_spray` (shapely polygons, metres) are outlined on
     every panel; `note`, if given, is a last line of the title (e.g. how the truth was timed)."""
-    fig = snapshot_figure(frames, extent_m, label=label, sensors=sensors, estimates=estimates,
-                          estimate_t=estimate_t, field=field, no_spray=no_spray, note=note)
+    fig = snapshot_figure(
+        frames,
+        extent_m,
+        label=label,
+        sensors=sensors,
+        estimates=estimates,
+        estimate_t=estimate_t,
+        field=field,
+        no_spray=no_spray,
+        note=note,
+    )
     p = Path(path)
     fig.savefig(p, dpi=dpi)
     return p
 
 
-def snapshot_figure(frames: Sequence[tuple], extent_m: tuple[float, float, float, float], *,
-                    label: str = ESTIMATE, sensors: np.ndarray | None = None,
-                    estimates: Sequence[np.ndarray] = (), estimate_t: Sequence[float] = (),
-                    field: Polygon | None = None, no_spray: Sequence[Polygon] = (),
-                    note: str = "") -> Figure:
+def snapshot_figure(
+    frames: Sequence[tuple],
+    extent_m: tuple[float, float, float, float],
+    *,
+    label: str = ESTIMATE,
+    sensors: np.ndarray | None = None,
+    estimates: Sequence[np.ndarray] = (),
+    estimate_t: Sequence[float] = (),
+    field: Polygon | None = None,
+    no_spray: Sequence[Polygon] = (),
+    note: str = "",
+) -> Figure:
     """The figure plot_snapshots saves."""
     frames = list(frames)[:6]
     estimates = list(estimates)[: len(frames)]
@@ -147,20 +207,22 @@ def snapshot_figure(frames: Sequence[tuple], extent_m: tuple[float, float, float
         _panel_labels(fig, axes[k], im, k)
         if k < len(estimates):
             ax = axes[6 + k]
-            im = _draw(ax, (fr[0], estimates[k], fr[2], fr[3]), extent_m, vmax, sensors, field,
-                       no_spray)
+            im = _draw(ax, (fr[0], estimates[k], fr[2], fr[3]), extent_m, vmax, sensors, field, no_spray)
             ax.set_title(f"estimate, t = {estimate_t[k] if estimate_t else fr[0]:.2f} s")
             _panel_labels(fig, ax, im, k)
     used = set(range(len(frames))) | {6 + k for k in range(len(estimates))}
     for k, ax in enumerate(axes):
         if k not in used:
             ax.set_axis_off()
-    what = (f"pest density: {label} (top), {ESTIMATE} on its colour scale (below)" if estimates
-            else f"pest density: {label}")
-    outline = ("; field outlined, no-spray zones hatched" if field is not None or no_spray
-               else "")
-    fig.suptitle(f"{what}\ndrones (blue dots), CVT goals (red circles){outline}"
-                 + (f"\n{note}" if note else ""))
+    what = (
+        f"pest density: {label} (top), {ESTIMATE} on its colour scale (below)"
+        if estimates
+        else f"pest density: {label}"
+    )
+    outline = "; field outlined, no-spray zones hatched" if field is not None or no_spray else ""
+    fig.suptitle(
+        f"{what}\ndrones (blue dots), CVT goals (red circles){outline}" + (f"\n{note}" if note else "")
+    )
     return fig
 
 
@@ -180,9 +242,16 @@ def _panel_labels(fig: Figure, ax: Axes, im: AxesImage, column: int) -> None:
         ax.set_ylabel("")
 
 
-def animate_field(frames: Sequence[tuple], extent_m: tuple[float, float, float, float],
-                  path: str | Path, *, fps: int = 10, field: Polygon | None = None,
-                  no_spray: Sequence[Polygon] = (), label: str = "") -> Path:
+def animate_field(
+    frames: Sequence[tuple],
+    extent_m: tuple[float, float, float, float],
+    path: str | Path,
+    *,
+    fps: int = 10,
+    field: Polygon | None = None,
+    no_spray: Sequence[Polygon] = (),
+    label: str = "",
+) -> Path:
     """An animated GIF of the field with drones and goals (PillowWriter), `field` and
     `no_spray` outlined, a colour bar on the falling scale of gif_scales, and a title with
     `label` (what the density is: TRUTH, ESTIMATE) and the frame's time."""
@@ -199,8 +268,9 @@ def animate_field(frames: Sequence[tuple], extent_m: tuple[float, float, float, 
         ax.clear()
         cax.clear()
         im = _draw(ax, frames[i], extent_m, float(scales[i]), field=field, no_spray=no_spray)
-        ax.set_title(f"{what}, t = {frames[i][0]:.0f} s\ncolour scale: the peak from this time on",
-                     fontsize=9)
+        ax.set_title(
+            f"{what}, t = {frames[i][0]:.0f} s\ncolour scale: the peak from this time on", fontsize=9
+        )
         fig.colorbar(im, cax=cax, label=DENSITY_LABEL)
         return []
 

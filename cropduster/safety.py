@@ -49,8 +49,17 @@ from cropduster.field import Grid, Spray
 
 ENCODING_GUARD_M = 0.02  # > the 0.8 cm a degE7 (1e-7 degree) rounding can move a point
 
-__all__ = ["ENCODING_GUARD_M", "Clamp", "Geofence", "SprayGate", "DoseGuard", "SafetyLayer", "separate",
-           "link_ok", "pump_off_violations"]
+__all__ = [
+    "ENCODING_GUARD_M",
+    "Clamp",
+    "Geofence",
+    "SprayGate",
+    "DoseGuard",
+    "SafetyLayer",
+    "separate",
+    "link_ok",
+    "pump_off_violations",
+]
 
 
 @dataclass(frozen=True)
@@ -185,11 +194,15 @@ class SprayGate:
         link_ok: Sequence[bool] | np.ndarray | bool = True,
     ) -> np.ndarray:
         """Boolean per vehicle: may it spray now?"""
-        return np.array([not why for why in self.reasons(positions_m, payload_left, link_ok)],
-                        dtype=bool)
+        return np.array([not why for why in self.reasons(positions_m, payload_left, link_ok)], dtype=bool)
 
-    def apply(self, rates: np.ndarray, positions_m: np.ndarray, payload_left: np.ndarray,
-              link_ok: Sequence[bool] | np.ndarray | bool = True) -> np.ndarray:
+    def apply(
+        self,
+        rates: np.ndarray,
+        positions_m: np.ndarray,
+        payload_left: np.ndarray,
+        link_ok: Sequence[bool] | np.ndarray | bool = True,
+    ) -> np.ndarray:
         """Rates with every disallowed vehicle's spray set to zero."""
         r = np.asarray(rates, dtype=float).reshape(-1)
         return np.where(self.allowed(positions_m, payload_left, link_ok), r, 0.0)
@@ -200,8 +213,9 @@ def link_ok(t_s: float, last_telemetry_s: np.ndarray, timeout_s: float) -> np.nd
     return (t_s - np.asarray(last_telemetry_s, dtype=float)) <= timeout_s
 
 
-def separate(points_m: np.ndarray, min_separation_m: float, fence: Geofence | None = None,
-             *, rounds: int = 200) -> tuple[np.ndarray, list[int], float]:
+def separate(
+    points_m: np.ndarray, min_separation_m: float, fence: Geofence | None = None, *, rounds: int = 200
+) -> tuple[np.ndarray, list[int], float]:
     """Points (k, 2) pushed apart until every pair is at least `min_separation_m` apart: each
     too-close pair moves symmetrically along the line joining it (coincident points along a
     fixed per-pair direction), then every point is clamped back into the fence, repeated.
@@ -254,8 +268,7 @@ class DoseGuard:
 
     def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> tuple[slice, slice, np.ndarray]:
         """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
-        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate,
-                  radius=self.radius_model)
+        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate, radius=self.radius_model)
         rows, cols, values = s.patch(self.grid)
         return rows, cols, rate * dt * values
 
@@ -336,13 +349,15 @@ class SafetyLayer:
         notes = [Intervention("geofence", c.index, f"{c.distance_m:.3g} m") for c in clamps]
         if self.min_separation_m > 0:
             sp, moved, reached = separate(sp, self.min_separation_m, self.fence)
-            notes += [Intervention("separation", i,
-                                   f"min pair {reached:.3g} m" if reached < self.min_separation_m
-                                   else "") for i in moved]
+            notes += [
+                Intervention(
+                    "separation", i, f"min pair {reached:.3g} m" if reached < self.min_separation_m else ""
+                )
+                for i in moved
+            ]
         return sp, notes
 
-    def events(self, events: Sequence[Event], pumping: np.ndarray) -> tuple[list[Event],
-                                                                           list[Intervention]]:
+    def events(self, events: Sequence[Event], pumping: np.ndarray) -> tuple[list[Event], list[Intervention]]:
         """The events with a PUMP_OFF inserted before any stop of a drone whose pump may run."""
         out: list[Event] = []
         notes: list[Intervention] = []
@@ -357,8 +372,9 @@ class SafetyLayer:
             out.append(ev)
         return out, notes
 
-    def rates(self, rates: np.ndarray, positions_m: np.ndarray, payload_left: np.ndarray,
-              link: np.ndarray) -> tuple[np.ndarray, list[Intervention]]:
+    def rates(
+        self, rates: np.ndarray, positions_m: np.ndarray, payload_left: np.ndarray, link: np.ndarray
+    ) -> tuple[np.ndarray, list[Intervention]]:
         """Rates with every forbidden spray forced to zero, each cut reported with its rule."""
         r = np.array(rates, dtype=float).reshape(-1)
         why = self.gate.reasons(positions_m, payload_left, link)
@@ -394,8 +410,15 @@ class SafetyLayer:
                 self._stopped.discard(ev.vehicle)
         goals, _ = self.goals(cmd.goals_m)
         sp, sp_notes = self.setpoints(cmd.setpoints_m)
-        rates, rate_notes = self.rates(raw_rates, obs.positions_m, obs.payload_left,
-                                       self.link_ok(cmd.t_s, obs))
+        rates, rate_notes = self.rates(
+            raw_rates, obs.positions_m, obs.payload_left, self.link_ok(cmd.t_s, obs)
+        )
         self._pumping = rates > 0
-        return replace(cmd, goals_m=goals, setpoints_m=sp, rates=rates, events=tuple(events),
-                       interventions=(*cmd.interventions, *notes, *sp_notes, *rate_notes))
+        return replace(
+            cmd,
+            goals_m=goals,
+            setpoints_m=sp,
+            rates=rates,
+            events=tuple(events),
+            interventions=(*cmd.interventions, *notes, *sp_notes, *rate_notes),
+        )

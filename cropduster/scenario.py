@@ -13,8 +13,15 @@ from cropduster.config import BoundarySpec, Mission, SourceSpec
 from cropduster.field import Dirichlet, FieldModel, Grid, Neumann, PointSource, Robin, Spray
 from cropduster.field.model import SourceFn
 
-__all__ = ["build_grid", "build_boundary", "build_sources", "build_field_model", "sensor_positions_model",
-           "spray_radius_model", "sprays_at"]
+__all__ = [
+    "build_grid",
+    "build_boundary",
+    "build_sources",
+    "build_field_model",
+    "sensor_positions_model",
+    "spray_radius_model",
+    "sprays_at",
+]
 
 
 def build_grid(mission: Mission) -> Grid:
@@ -79,5 +86,8 @@ def sprays_at(mission: Mission, positions_m: np.ndarray, rates: np.ndarray) -> l
     units), at its position (local metres, (n, 2))."""
     pos = np.asarray(mission.field.to_model(positions_m), dtype=float).reshape(-1, 2)
     radius = spray_radius_model(mission)
-    return [(i, Spray(position=(float(pos[i, 0]), float(pos[i, 1])), rate=float(r), radius=radius))
-            for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)) if r > 0]
+    return [
+        (i, Spray(position=(float(pos[i, 0]), float(pos[i, 1])), rate=float(r), radius=radius))
+        for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1))
+        if r > 0
+    ]

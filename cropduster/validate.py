@@ -27,8 +27,7 @@ def real(key: str, value: Any, *, error: ErrorType = ConfigError) -> float:
     return v
 
 
-def positive(key: str, value: Any, *, allow_inf: bool = False,
-             error: ErrorType = ConfigError) -> float:
+def positive(key: str, value: Any, *, allow_inf: bool = False, error: ErrorType = ConfigError) -> float:
     """A number > 0; finite unless `allow_inf` (then +inf means "no limit")."""
     if allow_inf and isinstance(value, float | np.floating) and value == math.inf:
         return math.inf
@@ -46,8 +45,9 @@ def nonneg(key: str, value: Any, *, error: ErrorType = ConfigError) -> float:
     return v
 
 
-def in_range(key: str, value: Any, lo: float, hi: float, *, lo_open: bool = True,
-             hi_open: bool = False, what: str = "") -> float:
+def in_range(
+    key: str, value: Any, lo: float, hi: float, *, lo_open: bool = True, hi_open: bool = False, what: str = ""
+) -> float:
     """A finite number in the interval lo..hi ("(lo, hi]" by default); `what` names it."""
     v = real(key, value)
     if not ((lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)):

@@ -36,37 +36,55 @@ def _home(text: str) -> GeoOrigin:
 
 
 DESCRIPTION = "N emulated MAVLink 2 copters on TCP (ArduCopter 4.7 or PX4), optionally a world."
-EPILOG = ("Vehicles are numbered by system id, 1..N: vehicle n has system id n and serves on TCP "
-          "port base-port + 10 (n - 1) (also base-port + 10 (n - 1) + 2, as SITL's second port; "
-          "--base-port 0 picks free ports). A line 'vehicle n sysid n tcp:HOST:PORT' is printed "
-          "for each when it is ready. SIGINT or SIGTERM stops it (exit 0, logs flushed); a bad "
-          "option prints one line and exits 2.")
+EPILOG = (
+    "Vehicles are numbered by system id, 1..N: vehicle n has system id n and serves on TCP "
+    "port base-port + 10 (n - 1) (also base-port + 10 (n - 1) + 2, as SITL's second port; "
+    "--base-port 0 picks free ports). A line 'vehicle n sysid n tcp:HOST:PORT' is printed "
+    "for each when it is ready. SIGINT or SIGTERM stops it (exit 0, logs flushed); a bad "
+    "option prints one line and exits 2."
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line (plain-text help: the module docstring is for readers of the code)."""
     p = argparse.ArgumentParser(prog="cropduster-sim", description=DESCRIPTION, epilog=EPILOG)
-    p.add_argument("--vehicles", type=int, default=None, help="number of vehicles (default 1, "
-                   "or the mission's count)")
+    p.add_argument(
+        "--vehicles", type=int, default=None, help="number of vehicles (default 1, or the mission's count)"
+    )
     p.add_argument("--mission", type=Path, help="mission TOML: hosts the simulated world")
     p.add_argument("--home", type=str, help="LAT,LON[,ALT] of vehicle 1 (without a mission origin)")
     p.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
-    p.add_argument("--base-port", type=int, default=5760,
-                   help="TCP port of vehicle 1 (default 5760; 0: free ports)")
+    p.add_argument(
+        "--base-port", type=int, default=5760, help="TCP port of vehicle 1 (default 5760; 0: free ports)"
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
-    p.add_argument("--allow-remote", action="store_true",
-                   help="allow a non-loopback --host or --sensors-out (off: loopback only)")
+    p.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a non-loopback --host or --sensors-out (off: loopback only)",
+    )
     p.add_argument("--signing-key", type=str, help="64 hex digits: MAVLink 2 signing key")
     p.add_argument("--sensors-out", type=str, help="udp:HOST:PORT for sensor readings (JSON)")
     p.add_argument("--log", type=Path, help="directory for tracks, events, sprays, truth")
     p.add_argument("--drop", type=float, default=0.0, help="probability of dropping a frame")
     p.add_argument("--latency-ms", type=float, default=0.0, help="added one-way latency, simulated ms")
-    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
-                   help="the autopilot the vehicles behave as (default ardupilot)")
-    p.add_argument("--boot-s", type=float, default=41.0,
-                   help="simulated seconds from the first client to a usable EKF (SITL: ~41)")
-    p.add_argument("--params", type=Path, help="ArduPilot .parm file applied at boot (as "
-                   "SITL's --defaults), e.g. sim/params/spray-drone.parm")
+    p.add_argument(
+        "--autopilot",
+        choices=("ardupilot", "px4"),
+        default="ardupilot",
+        help="the autopilot the vehicles behave as (default ardupilot)",
+    )
+    p.add_argument(
+        "--boot-s",
+        type=float,
+        default=41.0,
+        help="simulated seconds from the first client to a usable EKF (SITL: ~41)",
+    )
+    p.add_argument(
+        "--params",
+        type=Path,
+        help="ArduPilot .parm file applied at boot (as SITL's --defaults), e.g. sim/params/spray-drone.parm",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of --drop's random draws (default 0)")
     return p
 
@@ -76,19 +94,29 @@ def config_from_args(a: argparse.Namespace):
     home = _home(a.home) if a.home else DEFAULT_HOME
     key = signing_key_from_hex(a.signing_key) if a.signing_key else None
     n = 1 if a.vehicles is None else a.vehicles
-    cfg = EmulatorConfig(vehicles=n, home=home, speedup=a.speedup, host=a.host,
-                         base_port=a.base_port, signing_key=key, drop=a.drop,
-                         latency_ms=a.latency_ms, autopilot=a.autopilot, boot_s=a.boot_s,
-                         log_dir=a.log, seed=a.seed, allow_remote=a.allow_remote,
-                         params=tuple(read_parm(a.params)) if a.params else ())
+    cfg = EmulatorConfig(
+        vehicles=n,
+        home=home,
+        speedup=a.speedup,
+        host=a.host,
+        base_port=a.base_port,
+        signing_key=key,
+        drop=a.drop,
+        latency_ms=a.latency_ms,
+        autopilot=a.autopilot,
+        boot_s=a.boot_s,
+        log_dir=a.log,
+        seed=a.seed,
+        allow_remote=a.allow_remote,
+        params=tuple(read_parm(a.params)) if a.params else (),
+    )
     if cfg.params and cfg.autopilot == "ardupilot":
         from cropduster_sim.params import ardupilot_specs
 
         known = ardupilot_specs(1)
         for name, _value in cfg.params:
             if name not in known:
-                raise ValueError(f"--params = {str(a.params)!r}: {name}: no such ArduCopter "
-                                 "parameter")
+                raise ValueError(f"--params = {str(a.params)!r}: {name}: no such ArduCopter parameter")
     factory = None
     if a.sensors_out and not a.mission:
         raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")
@@ -98,12 +126,13 @@ def config_from_args(a: argparse.Namespace):
 
         mission = load_mission(a.mission)
         if a.vehicles is not None and a.vehicles != mission.vehicles.count:
-            raise ValueError(f"--vehicles = {a.vehicles}: the mission has "
-                             f"{mission.vehicles.count} vehicles")
+            raise ValueError(f"--vehicles = {a.vehicles}: the mission has {mission.vehicles.count} vehicles")
         cfg = emulator_config_for(mission, cfg)
         if a.home and mission.field.origin is not None:
-            raise ValueError(f"--home = {a.home!r}: the mission has a field origin, which "
-                             "places the vehicles (drop --home)")
+            raise ValueError(
+                f"--home = {a.home!r}: the mission has a field origin, which "
+                "places the vehicles (drop --home)"
+            )
         out = parse_udp_target(a.sensors_out, a.allow_remote) if a.sensors_out else None
         factory = world_factory(mission, sensors_out=out, log_dir=a.log)
     return cfg, factory

@@ -13,8 +13,15 @@ from cropduster_sim.mission_proto import FENCE, MISSION, RALLY, Item
 from cropduster_sim.navigator import Navigator
 from cropduster_sim.physics import Body
 
-NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
-                          M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})
+NAV_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_TAKEOFF,
+        M.MAV_CMD_NAV_WAYPOINT,
+        M.MAV_CMD_NAV_LAND,
+        M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        M.MAV_CMD_NAV_LOITER_TIME,
+    }
+)
 LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 
 
@@ -71,8 +78,13 @@ class Auto:
 
     def current_message(self) -> object:
         total = max(len(self.store[MISSION]), 1)
-        state = (M.MISSION_STATE_ACTIVE if self.running else
-                 M.MISSION_STATE_NO_MISSION if total <= 1 else M.MISSION_STATE_NOT_STARTED)
+        state = (
+            M.MISSION_STATE_ACTIVE
+            if self.running
+            else M.MISSION_STATE_NO_MISSION
+            if total <= 1
+            else M.MISSION_STATE_NOT_STARTED
+        )
         return M.MAVLink_mission_current_message(self.seq, total, state, 0)
 
     def set_current(self, v: AutoHost, seq: int) -> bool:

@@ -45,8 +45,10 @@ class CommandHandlers:
     home: GeoOrigin
     home_ned: tuple[float, float, float]
     if TYPE_CHECKING:
+
         @property
         def alt(self) -> float: ...
+
     flavour: ArduPilot
     stats: InboundStats
     params: ParamTable
@@ -84,8 +86,7 @@ class CommandHandlers:
             result = FAILED
         if fn is None:
             self.stats.ignored[f"command:{cmd}"] += 1
-        ch.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(),
-                                              msg.get_srcComponent()))
+        ch.send(M.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         post = self._after_ack
         if post is not None:
             self._after_ack = None

@@ -10,6 +10,8 @@ from pathlib import Path
 from cropduster.geo import GeoOrigin
 
 DEFAULT_HOME = GeoOrigin(-35.363262, 149.165237, 584.0)  # ArduPilot SITL's default home
+
+
 @dataclass(frozen=True)
 class EmulatorConfig:
     """Everything the CLI can set. ``base_port=0`` picks ephemeral ports (one per vehicle)."""
@@ -39,8 +41,7 @@ class EmulatorConfig:
         if not (math.isfinite(self.speedup) and self.speedup > 0):
             raise ValueError(f"speedup = {self.speedup!r}: must be > 0")
         if not (0 <= self.base_port <= 65535 - 10 * self.vehicles):
-            raise ValueError(f"base_port = {self.base_port!r}: leaves no room for "
-                             f"{self.vehicles} vehicles")
+            raise ValueError(f"base_port = {self.base_port!r}: leaves no room for {self.vehicles} vehicles")
         if not 0.0 <= self.drop < 1.0:
             raise ValueError(f"drop = {self.drop!r}: must be a probability in [0, 1)")
         if not (math.isfinite(self.latency_ms) and self.latency_ms >= 0):
@@ -51,8 +52,7 @@ class EmulatorConfig:
             raise ValueError("signing_key: must be 32 bytes")
         check_loopback(self.host, self.allow_remote, "host")
         if self.starts_ne_m and len(self.starts_ne_m) != self.vehicles:
-            raise ValueError(f"starts_ne_m: {len(self.starts_ne_m)} offsets for "
-                             f"{self.vehicles} vehicles")
+            raise ValueError(f"starts_ne_m: {len(self.starts_ne_m)} offsets for {self.vehicles} vehicles")
 
 
 def check_loopback(host: str, allow_remote: bool, name: str) -> str:
@@ -66,6 +66,8 @@ def check_loopback(host: str, allow_remote: bool, name: str) -> str:
     except (OSError, UnicodeError) as exc:
         raise ValueError(f"{name} = {host!r}: cannot resolve ({exc})") from None
     if not allow_remote and not ipaddress.ip_address(addr).is_loopback:
-        raise ValueError(f"{name} = {host!r}: not a loopback address ({addr}); pass "
-                         "--allow-remote to serve or send beyond this machine")
+        raise ValueError(
+            f"{name} = {host!r}: not a loopback address ({addr}); pass "
+            "--allow-remote to serve or send beyond this machine"
+        )
     return addr

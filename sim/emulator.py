@@ -78,8 +78,7 @@ class Emulator:
             n, e = 0.0, i * self.cfg.spacing_m
         lat, lon, alt = h.to_geodetic(e, n, 0.0)
         home = GeoOrigin(lat, lon, h.alt_m)
-        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s,
-                           params=self.cfg.params)
+        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s, params=self.cfg.params)
         if self.cfg.autopilot == "px4":
             from cropduster_sim.px4 import Px4Vehicle
 
@@ -116,15 +115,16 @@ class Emulator:
     async def _open_servers(self) -> None:
         for i, v in enumerate(self.vehicles):
             port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
-            server = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
-                                                   self.cfg.host, port, reuse_address=True)
+            server = await self.loop.create_server(
+                lambda v=v: TcpChannel(self, v), self.cfg.host, port, reuse_address=True
+            )
             real = server.sockets[0].getsockname()[1]
             self._servers.append(_Server(v, server, real))
             if self.cfg.base_port != 0 and self.cfg.second_port:
                 # like SITL's SERIAL1: a second TCP port, base + 10 i + 2, same vehicle
-                extra = await self.loop.create_server(lambda v=v: TcpChannel(self, v),
-                                                      self.cfg.host, real + 2,
-                                                      reuse_address=True)
+                extra = await self.loop.create_server(
+                    lambda v=v: TcpChannel(self, v), self.cfg.host, real + 2, reuse_address=True
+                )
                 self._extra.append(_Server(v, extra, real + 2))
 
     def tick_wall_s(self) -> float:
@@ -256,8 +256,9 @@ class Emulator:
 class EmulatorThread:
     """Run an Emulator on a background thread's event loop (for blocking clients)."""
 
-    def __init__(self, cfg: EmulatorConfig,
-                 world_factory: Callable[[Emulator], object] | None = None) -> None:
+    def __init__(
+        self, cfg: EmulatorConfig, world_factory: Callable[[Emulator], object] | None = None
+    ) -> None:
         self.cfg = cfg
         self.emu = Emulator(cfg, world_factory)
         self._loop = asyncio.new_event_loop()

@@ -54,8 +54,13 @@ class FailsafeResponses:
         p = self.params.values  # plain dict: hot path
         # GCS failsafe
         fs = int(p["FS_GCS_ENABLE"])
-        if fs and self.armed and self.last_gcs_hb is not None and not self.gcs_failsafe and \
-                self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]:
+        if (
+            fs
+            and self.armed
+            and self.last_gcs_hb is not None
+            and not self.gcs_failsafe
+            and self.t - self.last_gcs_hb > p["FS_GCS_TIMEOUT"]
+        ):
             self.gcs_failsafe = True
             self.event(f"gcs failsafe at {self.where()}")
             self.text(M.MAV_SEVERITY_WARNING, "GCS Failsafe")  # severity 4, as SITL
@@ -68,8 +73,10 @@ class FailsafeResponses:
         # battery failsafe
         if not self.batt_failsafe and self.battery.low():
             self.batt_failsafe = True
-            self.text(M.MAV_SEVERITY_CRITICAL, f"Battery 1 is low {self.battery.voltage():.2f}V "
-                      f"used {self.battery.consumed_mah:.0f} mAh")
+            self.text(
+                M.MAV_SEVERITY_CRITICAL,
+                f"Battery 1 is low {self.battery.voltage():.2f}V used {self.battery.consumed_mah:.0f} mAh",
+            )
             act = int(p["BATT_FS_LOW_ACT"])
             if act == 5 and self.armed:  # 5: terminate (motors off)
                 self.disarm(force=True, why="battery failsafe terminate")
@@ -91,8 +98,9 @@ class FailsafeResponses:
                 act = int(p["FENCE_ACTION"])
                 if act in (1, 3, 4, 6) and fence.breach_distance(pos) > FENCE_GIVE_UP_M:
                     act = 2  # Copter::fence_check: too far outside to come back -> LAND
-                if act and not self.set_mode(LAND if act == 2 else BRAKE if act == 4 else RTL,
-                                             "fence breach"):
+                if act and not self.set_mode(
+                    LAND if act == 2 else BRAKE if act == 4 else RTL, "fence breach"
+                ):
                     self.set_mode(LAND, "fence breach")
 
     def _failsafe_mode(self, mode: Mode, reason: str) -> None:

@@ -96,8 +96,7 @@ class Fence:
         if ftype & 1:
             out = max(out, -d - p["FENCE_ALT_MAX"])
         if ftype & 2:
-            out = max(out, math.hypot(n - self.home_ned[0], e - self.home_ned[1])
-                      - p["FENCE_RADIUS"])
+            out = max(out, math.hypot(n - self.home_ned[0], e - self.home_ned[1]) - p["FENCE_RADIUS"])
         return out
 
     def allows(self, target: Vec3) -> bool:
@@ -110,11 +109,11 @@ class Fence:
             return False
         if ftype & 2 and math.hypot(n - hn, e - he) > p["FENCE_RADIUS"]:
             return False
-        return not (ftype & 4 and self.polygons and
-                    not any(inside(n, e, poly) for poly in self.polygons))
+        return not (ftype & 4 and self.polygons and not any(inside(n, e, poly) for poly in self.polygons))
 
-    def avoid(self, position: Vec3, vn: float, ve: float, vd: float,
-              acc: float) -> tuple[float, float, float]:
+    def avoid(
+        self, position: Vec3, vn: float, ve: float, vd: float, acc: float
+    ) -> tuple[float, float, float]:
         """AC_Avoid on a velocity command: the speed toward each fence is limited so that the
         copter stops FENCE_MARGIN inside it (SITL: stopped at 58 m of a 60 m circle)."""
         p = self.params.values
@@ -139,8 +138,9 @@ class Fence:
                 vn, ve = vn - (out - lim) * un, ve - (out - lim) * ue
         if ftype & 1:
             above_home = self.home_ned[2] - d
-            climb_lim = sqrt_controller(max(p["FENCE_ALT_MAX"] - margin - above_home, 0.0),
-                                        KP, AVOID_FRAC * acc)
+            climb_lim = sqrt_controller(
+                max(p["FENCE_ALT_MAX"] - margin - above_home, 0.0), KP, AVOID_FRAC * acc
+            )
             vd = max(vd, -climb_lim)
         return vn, ve, vd
 

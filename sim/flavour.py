@@ -67,8 +67,7 @@ class ArduPilot:
             v.text(M.MAV_SEVERITY_WARNING, f"Flight mode change failed: unknown mode {mode}")
             return False
         if mode in NEEDS_POSITION and not v.ekf_ready:
-            v.text(M.MAV_SEVERITY_WARNING, f"Mode change to {MODE_NAMES[mode]} failed: "
-                   "requires position")
+            v.text(M.MAV_SEVERITY_WARNING, f"Mode change to {MODE_NAMES[mode]} failed: requires position")
             return False
         if mode == AUTO and not v.auto.has_mission():
             v.text(M.MAV_SEVERITY_WARNING, "Mode change to AUTO failed: no mission")

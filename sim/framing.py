@@ -36,12 +36,12 @@ class _Spec:
 
 
 def _scalar_only(cls) -> bool:
-    return not any(cls.array_lengths) and "char" not in cls.fieldtypes and \
-        sum(cls.lengths) == len(cls.lengths)
+    return (
+        not any(cls.array_lengths) and "char" not in cls.fieldtypes and sum(cls.lengths) == len(cls.lengths)
+    )
 
 
-SPECS: dict[int, _Spec] = {mid: _Spec(cls) for mid, cls in M.mavlink_map.items()
-                           if _scalar_only(cls)}
+SPECS: dict[int, _Spec] = {mid: _Spec(cls) for mid, cls in M.mavlink_map.items() if _scalar_only(cls)}
 _BY_CLASS = {spec.cls: spec for spec in SPECS.values()}  # (a field named "id" hides msg.id)
 
 
@@ -54,8 +54,7 @@ def pack(msg, seq: int, system: int, component: int) -> bytes | None:
     payload = spec.unpacker.pack(*[getattr(msg, f) for f in spec.names])
     payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros
     mid = spec.mid
-    frame = _HEADER.pack(_V2, len(payload), 0, 0, seq, system, component, mid & 0xFFFF,
-                         mid >> 16) + payload
+    frame = _HEADER.pack(_V2, len(payload), 0, 0, seq, system, component, mid & 0xFFFF, mid >> 16) + payload
     return frame + _CRC.pack(x25_crc(frame[1:] + spec.crc_extra))
 
 
@@ -97,10 +96,10 @@ class Decoder:
         mlen = msgbuf[1]
         if spec is None or mlen != len(msgbuf) - 12:
             return self.mav.decode(msgbuf)
-        payload = bytes(msgbuf[10:10 + mlen])
+        payload = bytes(msgbuf[10 : 10 + mlen])
         if mlen < spec.size:
             payload += bytes(spec.size - mlen)  # MAVLink 2 trimmed its trailing zeros
-        t = spec.unpacker.unpack(payload[:spec.size])
+        t = spec.unpacker.unpack(payload[: spec.size])
         m = spec.cls(*[t[i] for i in spec.order])
         m._signed = False
         m._msgbuf = msgbuf

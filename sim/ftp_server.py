@@ -221,7 +221,7 @@ class FtpServer:
         path = self._path(req) if req.data.strip(b"\0") not in (b"", b"/") else self.root
         if not path.is_dir():
             raise _Refused(Nak.FILE_NOT_FOUND)
-        entries = sorted(os.scandir(path), key=lambda e: e.name)[req.offset:]
+        entries = sorted(os.scandir(path), key=lambda e: e.name)[req.offset :]
         if not entries:
             raise _Refused(Nak.EOF)
         out = b""
@@ -247,10 +247,16 @@ _ERRNO_CODES = {errno.ENOENT: Nak.FILE_NOT_FOUND, errno.EEXIST: Nak.FILE_EXISTS}
 
 
 _HANDLERS = {
-    Op.TERMINATE_SESSION: FtpServer._terminate, Op.RESET_SESSIONS: FtpServer._reset,
-    Op.LIST_DIRECTORY: FtpServer._list, Op.OPEN_FILE_RO: FtpServer._open_ro,
-    Op.READ_FILE: FtpServer._read, Op.CREATE_FILE: FtpServer._create,
-    Op.WRITE_FILE: FtpServer._write, Op.REMOVE_FILE: FtpServer._remove,
-    Op.CREATE_DIRECTORY: FtpServer._mkdir, Op.REMOVE_DIRECTORY: FtpServer._remove,
-    Op.RENAME: FtpServer._rename, Op.CALC_FILE_CRC32: FtpServer._crc,
+    Op.TERMINATE_SESSION: FtpServer._terminate,
+    Op.RESET_SESSIONS: FtpServer._reset,
+    Op.LIST_DIRECTORY: FtpServer._list,
+    Op.OPEN_FILE_RO: FtpServer._open_ro,
+    Op.READ_FILE: FtpServer._read,
+    Op.CREATE_FILE: FtpServer._create,
+    Op.WRITE_FILE: FtpServer._write,
+    Op.REMOVE_FILE: FtpServer._remove,
+    Op.CREATE_DIRECTORY: FtpServer._mkdir,
+    Op.REMOVE_DIRECTORY: FtpServer._remove,
+    Op.RENAME: FtpServer._rename,
+    Op.CALC_FILE_CRC32: FtpServer._crc,
 }

@@ -16,11 +16,19 @@ from cropduster_sim.consts import M
 POS_IGNORE, VEL_IGNORE = 0b111, 0b111000  # POSITION_TARGET_TYPEMASK x/y/z bits
 YAW_IGNORE_BIT = 10
 Vec3 = tuple[float, float, float]
-LOCAL_FRAMES = frozenset({M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED,
-                          M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED})
-GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                           M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, M.MAV_FRAME_GLOBAL,
-                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT})
+LOCAL_FRAMES = frozenset(
+    {M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED}
+)
+GLOBAL_FRAMES = frozenset(
+    {
+        M.MAV_FRAME_GLOBAL_INT,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+        M.MAV_FRAME_GLOBAL,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    }
+)
 AMSL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL})
 
 
@@ -39,14 +47,12 @@ def _masked(mask: int, pos: Vec3, vel: Vec3, yaw: float) -> Setpoint:
     NaN/inf in a used field or nothing usable (acceleration is not modelled) is invalid."""
     pos_used = not mask & POS_IGNORE
     vel_used = not mask & VEL_IGNORE
-    if (pos_used and not all(map(math.isfinite, pos))) or \
-            (vel_used and not all(map(math.isfinite, vel))):
+    if (pos_used and not all(map(math.isfinite, pos))) or (vel_used and not all(map(math.isfinite, vel))):
         return Setpoint(invalid="setpoint_nan")
     if not (pos_used or vel_used):
         return Setpoint(invalid="setpoint_invalid_mask")
     use_yaw = not (mask >> YAW_IGNORE_BIT) & 1 and math.isfinite(yaw)
-    return Setpoint(pos if pos_used else None, vel if vel_used else None,
-                    yaw if use_yaw else None)
+    return Setpoint(pos if pos_used else None, vel if vel_used else None, yaw if use_yaw else None)
 
 
 def decode_local(msg, here: Vec3, heading: float) -> Setpoint:
@@ -67,8 +73,9 @@ def decode_local(msg, here: Vec3, heading: float) -> Setpoint:
     return _masked(msg.type_mask, pos, (vx, vy, msg.vz), msg.yaw)
 
 
-def decode_global(msg, here: Vec3, home_alt_m: float,
-                  ned_of: Callable[[float, float, float], Vec3]) -> Setpoint:
+def decode_global(
+    msg, here: Vec3, home_alt_m: float, ned_of: Callable[[float, float, float], Vec3]
+) -> Setpoint:
     """SET_POSITION_TARGET_GLOBAL_INT: lat/lon to NED by ``ned_of(lat, lon, alt above home)``;
     the AMSL frames' altitude made relative to home (``home_alt_m``)."""
     f = msg.coordinate_frame

@@ -26,8 +26,21 @@ class RunLog:
         self.next_t = 0.0
         self._fh = open(self.dir / "tracks.csv", "w", newline="")  # noqa: SIM115
         self._w = csv.writer(self._fh)
-        self._w.writerow(["t_s", "sysid", "north_m", "east_m", "alt_m", "vn_m_s", "ve_m_s",
-                          "mode", "armed", "spray_fraction", "tank_l"])
+        self._w.writerow(
+            [
+                "t_s",
+                "sysid",
+                "north_m",
+                "east_m",
+                "alt_m",
+                "vn_m_s",
+                "ve_m_s",
+                "mode",
+                "armed",
+                "spray_fraction",
+                "tank_l",
+            ]
+        )
         self._epoch_us = int(time.time() * 1e6)
         self._tlogs: dict[str, TlogWriter] = {}
         self._clients: Counter[int] = Counter()  # clients so far, by vehicle system id
@@ -61,9 +74,21 @@ class RunLog:
             return
         self.next_t = t + self.period
         for v in self.emu.vehicles:
-            self._w.writerow([f"{v.t:.3f}", v.sysid, f"{v.n:.3f}", f"{v.e:.3f}", f"{v.alt:.3f}",
-                              f"{v.vn:.3f}", f"{v.ve:.3f}", v.mode, int(v.armed),
-                              f"{v.spray_fraction:.4f}", f"{v.tank.level_l:.4f}"])
+            self._w.writerow(
+                [
+                    f"{v.t:.3f}",
+                    v.sysid,
+                    f"{v.n:.3f}",
+                    f"{v.e:.3f}",
+                    f"{v.alt:.3f}",
+                    f"{v.vn:.3f}",
+                    f"{v.ve:.3f}",
+                    v.mode,
+                    int(v.armed),
+                    f"{v.spray_fraction:.4f}",
+                    f"{v.tank.level_l:.4f}",
+                ]
+            )
 
     def close(self) -> None:
         self._fh.close()
@@ -79,5 +104,6 @@ class RunLog:
             for r in sorted(rows, key=lambda r: r[0]):
                 w.writerow([f"{r[0]:.3f}", r[1], r[2], r[3]])
         with open(self.dir / "stats.json", "w") as fh:
-            json.dump({"stats": self.emu.stats(), "errors": self.emu.errors,
-                       "ticks": self.emu.ticks}, fh, indent=1)
+            json.dump(
+                {"stats": self.emu.stats(), "errors": self.emu.errors, "ticks": self.emu.ticks}, fh, indent=1
+            )

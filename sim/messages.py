@@ -93,8 +93,11 @@ class MessageHandlers:
             return
         fn = self._handle.get(kind)
         if fn is None:
-            if ch.transfers is not None and kind.startswith("MISSION_") and ch.transfers.handle(
-                    msg, ch.send, self.t):
+            if (
+                ch.transfers is not None
+                and kind.startswith("MISSION_")
+                and ch.transfers.handle(msg, ch.send, self.t)
+            ):
                 self.stats.handled[kind] += 1
                 return
             self.stats.ignored["unhandled:" + kind] += 1
@@ -158,8 +161,7 @@ class MessageHandlers:
         if not self.flavour.accepts_setpoints(self):
             self.stats.ignored["setpoint_not_guided"] += 1
             return
-        self._setpoint(guided.decode_global(msg, self.body.position, self.home.alt_m,
-                                            self.ned_of))
+        self._setpoint(guided.decode_global(msg, self.body.position, self.home.alt_m, self.ned_of))
 
     def _setpoint(self, sp: guided.Setpoint) -> None:
         """Apply a decoded GUIDED setpoint to the Navigator as ArduCopter 4.x does."""
@@ -204,5 +206,6 @@ class MessageHandlers:
     def _h_ping(self, msg, ch) -> None:
         """Answer a broadcast PING request by echoing it to the sender."""
         if msg.target_system == 0:
-            ch.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                           msg.get_srcComponent()))
+            ch.send(
+                M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
+            )

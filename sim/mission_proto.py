@@ -28,14 +28,32 @@ def to_int_item(msg: object, mission_type: int) -> Item:
         x, y = int(round(x * 1e7)), int(round(y * 1e7))
     else:
         x, y = int(round(x)), int(round(y))
-    return Item(0, 0, msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
-                msg.param2, msg.param3, msg.param4, x, y, msg.z, mission_type)
+    return Item(
+        0,
+        0,
+        msg.seq,
+        msg.frame,
+        msg.command,
+        msg.current,
+        msg.autocontinue,
+        msg.param1,
+        msg.param2,
+        msg.param3,
+        msg.param4,
+        x,
+        y,
+        msg.z,
+        mission_type,
+    )
 
 
 _GLOBAL_FRAMES = {
-    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
 
 
@@ -55,9 +73,22 @@ def to_float_item(item: Item, target_system: int, target_component: int) -> obje
     """A stored item as the legacy MISSION_ITEM (for clients that ask with MISSION_REQUEST)."""
     x, y = (item.x / 1e7, item.y / 1e7) if item.frame in _GLOBAL_FRAMES else (item.x, item.y)
     return mavlink.MAVLink_mission_item_message(
-        target_system, target_component, item.seq, item.frame, item.command, item.current,
-        item.autocontinue, item.param1, item.param2, item.param3, item.param4, x, y, item.z,
-        item.mission_type)
+        target_system,
+        target_component,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        x,
+        y,
+        item.z,
+        item.mission_type,
+    )
 
 
 @dataclass
@@ -78,8 +109,9 @@ class MissionTransfers:
 
     RETRIES = 8
 
-    def __init__(self, store: dict[int, list[Item]], on_stored: Callable[[int], None],
-                 home_item: Callable[[], Item]) -> None:
+    def __init__(
+        self, store: dict[int, list[Item]], on_stored: Callable[[int], None], home_item: Callable[[], Item]
+    ) -> None:
         self.store = store
         self.on_stored = on_stored
         self.home_item = home_item
@@ -90,9 +122,19 @@ class MissionTransfers:
         kind = msg.get_type()
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = getattr(msg, "mission_type", MISSION)
-        if kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
-                    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL") \
-                and mtype not in SUPPORTED_TYPES:
+        if (
+            kind
+            in (
+                "MISSION_COUNT",
+                "MISSION_ITEM_INT",
+                "MISSION_ITEM",
+                "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST_INT",
+                "MISSION_REQUEST",
+                "MISSION_CLEAR_ALL",
+            )
+            and mtype not in SUPPORTED_TYPES
+        ):
             send(self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
             return True
         if kind == "MISSION_COUNT":
@@ -134,8 +176,7 @@ class MissionTransfers:
             else:
                 send(self._request(len(up.items)))
         elif kind == "MISSION_REQUEST_LIST":
-            send(mavlink.MAVLink_mission_count_message(peer[0], peer[1],
-                                                       len(self._items(mtype)), mtype))
+            send(mavlink.MAVLink_mission_count_message(peer[0], peer[1], len(self._items(mtype)), mtype))
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             items = self._items(mtype)
             if not 0 <= msg.seq < len(items):
@@ -145,9 +186,25 @@ class MissionTransfers:
             if kind == "MISSION_REQUEST":
                 send(to_float_item(it, peer[0], peer[1]))
             else:
-                send(Item(peer[0], peer[1], it.seq, it.frame, it.command, it.current,
-                          it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y,
-                          it.z, mtype))
+                send(
+                    Item(
+                        peer[0],
+                        peer[1],
+                        it.seq,
+                        it.frame,
+                        it.command,
+                        it.current,
+                        it.autocontinue,
+                        it.param1,
+                        it.param2,
+                        it.param3,
+                        it.param4,
+                        it.x,
+                        it.y,
+                        it.z,
+                        mtype,
+                    )
+                )
         elif kind == "MISSION_CLEAR_ALL":
             types = SUPPORTED_TYPES if mtype == mavlink.MAV_MISSION_TYPE_ALL else (mtype,)
             for ty in types:
@@ -183,8 +240,7 @@ class MissionTransfers:
 
     def _request(self, seq: int) -> object:
         up = self.upload
-        return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq,
-                                                           up.mission_type)
+        return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq, up.mission_type)
 
     @staticmethod
     def _ack(peer: tuple[int, int], result: int, mtype: int) -> object:

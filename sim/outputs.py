@@ -33,11 +33,13 @@ class Outputs:
     def refresh(self) -> None:
         """Cache SERVOn_FUNCTION/MIN/MAX (read every physics step); after a SERVO* PARAM_SET."""
         p = self.params
-        self.functions = [0] + [int(p[f"SERVO{c}_FUNCTION"]) if f"SERVO{c}_FUNCTION" in p
-                                else 0 for c in range(1, 17)]
+        self.functions = [0] + [
+            int(p[f"SERVO{c}_FUNCTION"]) if f"SERVO{c}_FUNCTION" in p else 0 for c in range(1, 17)
+        ]
         self.ranges = [(1000, 2000)] + [  # stored as sent; used within what a PWM output holds
-            (pwm(p[f"SERVO{c}_MIN"]), pwm(p[f"SERVO{c}_MAX"])) if f"SERVO{c}_MIN" in p
-            else (1000, 2000) for c in range(1, 17)]
+            (pwm(p[f"SERVO{c}_MIN"]), pwm(p[f"SERVO{c}_MAX"])) if f"SERVO{c}_MIN" in p else (1000, 2000)
+            for c in range(1, 17)
+        ]
         self.pump_chs = [c for c in range(1, 17) if self.functions[c] == PUMP_FUNCTION]
         self.spinner_chs = [c for c in range(1, 17) if self.functions[c] == SPINNER_FUNCTION]
         self.motor_chs = {c for c in range(1, 17) if 33 <= self.functions[c] <= 40}
@@ -66,5 +68,4 @@ class Outputs:
             lo, hi = self.ranges[ch]
             self.pwm[ch] = int(round(lo + frac * (hi - lo))) if frac is not None else lo
         for ch in self.spinner_chs:
-            self.pwm[ch] = pwm(self.params["SPRAY_SPINNER"]) if frac is not None \
-                else self.ranges[ch][0]
+            self.pwm[ch] = pwm(self.params["SPRAY_SPINNER"]) if frac is not None else self.ranges[ch][0]

@@ -80,8 +80,17 @@ class Body:
         self.vn = self.ve = self.vd = 0.0
         self.an = self.ae = self.ad = 0.0
 
-    def fly(self, want_n: float, want_e: float, want_d: float, dt: float, acc: float,
-            wind: tuple[float, float], airspeed_max: float, falling: bool) -> bool:
+    def fly(
+        self,
+        want_n: float,
+        want_e: float,
+        want_d: float,
+        dt: float,
+        acc: float,
+        wind: tuple[float, float],
+        airspeed_max: float,
+        falling: bool,
+    ) -> bool:
         """One step toward the wanted ground velocity; True when it touches the ground (d >= 0
         while descending). ``wind`` (N, E m/s) is rejected up to ``airspeed_max`` air-relative
         (full tilt), so only a strong headwind slows it; ``falling``: motors off, no control."""

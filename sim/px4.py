@@ -41,23 +41,49 @@ READY, TAKEOFF, HOLD, MISSION, RETURN, PX4_LAND = 1, 2, 3, 4, 5, 6
 
 #: (main, sub) -> the internal (ArduCopter) behaviour that flies it
 BEHAVIOUR = {
-    (MANUAL, 0): STABILIZE, (STABILIZED, 0): STABILIZE, (ACRO, 0): STABILIZE,
-    (ALTCTL, 0): LOITER, (POSCTL, 0): LOITER,
-    (PX4_AUTO, READY): LOITER, (PX4_AUTO, HOLD): LOITER, (PX4_AUTO, TAKEOFF): GUIDED,
-    (PX4_AUTO, MISSION): AUTO, (PX4_AUTO, RETURN): RTL, (PX4_AUTO, PX4_LAND): LAND,
+    (MANUAL, 0): STABILIZE,
+    (STABILIZED, 0): STABILIZE,
+    (ACRO, 0): STABILIZE,
+    (ALTCTL, 0): LOITER,
+    (POSCTL, 0): LOITER,
+    (PX4_AUTO, READY): LOITER,
+    (PX4_AUTO, HOLD): LOITER,
+    (PX4_AUTO, TAKEOFF): GUIDED,
+    (PX4_AUTO, MISSION): AUTO,
+    (PX4_AUTO, RETURN): RTL,
+    (PX4_AUTO, PX4_LAND): LAND,
     (OFFBOARD, 0): GUIDED,
 }
 #: internal requests (failsafes, NAV_LAND/RTL commands) -> the PX4 mode that flies them
-FOR_BEHAVIOUR = {RTL: (PX4_AUTO, RETURN), LAND: (PX4_AUTO, PX4_LAND), LOITER: (PX4_AUTO, HOLD),
-                 AUTO: (PX4_AUTO, MISSION), GUIDED: (OFFBOARD, 0), STABILIZE: (STABILIZED, 0)}
-ARMABLE = {(ALTCTL, 0), (POSCTL, 0), (PX4_AUTO, HOLD), (PX4_AUTO, TAKEOFF), (PX4_AUTO, MISSION),
-           (OFFBOARD, 0), (MANUAL, 0), (STABILIZED, 0), (PX4_AUTO, READY)}
+FOR_BEHAVIOUR = {
+    RTL: (PX4_AUTO, RETURN),
+    LAND: (PX4_AUTO, PX4_LAND),
+    LOITER: (PX4_AUTO, HOLD),
+    AUTO: (PX4_AUTO, MISSION),
+    GUIDED: (OFFBOARD, 0),
+    STABILIZE: (STABILIZED, 0),
+}
+ARMABLE = {
+    (ALTCTL, 0),
+    (POSCTL, 0),
+    (PX4_AUTO, HOLD),
+    (PX4_AUTO, TAKEOFF),
+    (PX4_AUTO, MISSION),
+    (OFFBOARD, 0),
+    (MANUAL, 0),
+    (STABILIZED, 0),
+    (PX4_AUTO, READY),
+}
 # PX4 streams these without being asked (msg id -> interval s)
 DEFAULT_STREAMS = {
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 0.1, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.2, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0, M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.1,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.2,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.2,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0,
     M.MAVLINK_MSG_ID_VFR_HUD: 1.0,
 }
 OFFBOARD_MIN_HZ = 2.0
@@ -96,8 +122,10 @@ class Px4(ArduPilot):
         self._sync_params(v)
 
     def commands(self) -> dict:
-        return {M.MAV_CMD_DO_SET_ACTUATOR: do_set_actuator,
-                M.MAV_CMD_DO_SPRAYER: None}  # PX4 has no sprayer command: UNSUPPORTED
+        return {
+            M.MAV_CMD_DO_SET_ACTUATOR: do_set_actuator,
+            M.MAV_CMD_DO_SPRAYER: None,
+        }  # PX4 has no sprayer command: UNSUPPORTED
 
     # ------------------------------------------------------------------ parameters
     def _sync_params(self, v: Vehicle) -> None:
@@ -119,8 +147,12 @@ class Px4(ArduPilot):
     def _value(self, name: str) -> object:
         spec = self.px4.specs[name]
         return M.MAVLink_param_value_message(
-            name.encode("ascii"), _bytewise(self.px4[name], spec.type), spec.type, len(self.px4),
-            self.px4.index(name))
+            name.encode("ascii"),
+            _bytewise(self.px4[name], spec.type),
+            spec.type,
+            len(self.px4),
+            self.px4.index(name),
+        )
 
     def param_count(self, v: Vehicle) -> int:
         return len(self.px4)
@@ -200,9 +232,16 @@ class Px4(ArduPilot):
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             cm = msg.custom_mode
             ok = self.set_px4_mode(v, (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
-        ch.send(M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE,
-                                              ACCEPTED if ok else TEMP_REJECTED, 0, 0,
-                                              msg.get_srcSystem(), msg.get_srcComponent()))
+        ch.send(
+            M.MAVLink_command_ack_message(
+                M.MAV_CMD_DO_SET_MODE,
+                ACCEPTED if ok else TEMP_REJECTED,
+                0,
+                0,
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+            )
+        )
 
     def do_set_mode(self, v: Vehicle, p: tuple) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -257,12 +296,14 @@ class Px4(ArduPilot):
 
     def timers(self, v: Vehicle) -> None:
         climb_to = v.nav.climb_to
-        if self.mode == (PX4_AUTO, TAKEOFF) and climb_to is not None and \
-                v.alt >= climb_to - 0.3:
+        if self.mode == (PX4_AUTO, TAKEOFF) and climb_to is not None and v.alt >= climb_to - 0.3:
             v.nav.takeoff_done()
             self.set_px4_mode(v, PX4_AUTO, HOLD, "takeoff complete")
-        if self.mode == (OFFBOARD, 0) and self.last_setpoint_t is not None and \
-                v.t - self.last_setpoint_t > self.px4["COM_OF_LOSS_T"]:
+        if (
+            self.mode == (OFFBOARD, 0)
+            and self.last_setpoint_t is not None
+            and v.t - self.last_setpoint_t > self.px4["COM_OF_LOSS_T"]
+        ):
             v.text(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: offboard signal lost")
             if v.landed or not self.set_px4_mode(v, PX4_AUTO, HOLD, "offboard lost"):
                 self.set_px4_mode(v, PX4_AUTO, PX4_LAND, "offboard lost")

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from cropduster_sim.lua_bindings import AP_GLOBALS, HOST_SOURCE, PRELUDE, STD_NAMES
 from lupa import lua53
 
 from cropduster.onboard.apgeo import distance_ne, to_e7
+from cropduster_sim.lua_bindings import AP_GLOBALS, HOST_SOURCE, PRELUDE, STD_NAMES
 
 SEVERITY_CRITICAL = 2
 DEFAULT_VM_I_COUNT = 10000  # ArduPilot's SCR_VM_I_COUNT default
@@ -115,8 +115,12 @@ class ScriptHost:
         self.scripts: list[Script] = []
         self.missing: list[str] = []
         self.tables: dict[int, tuple[str, int]] = {}
-        self.lua = lua53.LuaRuntime(unpack_returned_tuples=True, register_eval=False,
-                                    register_builtins=False, attribute_filter=_no_attributes)
+        self.lua = lua53.LuaRuntime(
+            unpack_returned_tuples=True,
+            register_eval=False,
+            register_builtins=False,
+            attribute_filter=_no_attributes,
+        )
         g = self.lua.globals()
         self._sethook = g.debug.sethook
         host = self.lua.table_from(self._host_functions())
@@ -235,8 +239,12 @@ class ScriptHost:
         if out is None:
             return  # the script ended
         fn, delay = out if isinstance(out, tuple) else (out, None)
-        if not (lua53.lua_type(fn) == "function" and isinstance(delay, int | float)
-                and math.isfinite(delay) and delay >= 0):
+        if not (
+            lua53.lua_type(fn) == "function"
+            and isinstance(delay, int | float)
+            and math.isfinite(delay)
+            and delay >= 0
+        ):
             self._fail(script.name, "callback must return a function and a delay in ms")
             return
         script.fn, script.next_ms = fn, now + int(delay)

@@ -20,8 +20,9 @@ UPDATE_S = 1.0 / 3.0  # Copter's scheduler runs AC_Sprayer::update at 3 Hz: on a
 class Sprayer:
     """The pump fraction AC_Sprayer commands, from SPRAY_* in ``params`` (read every update)."""
 
-    def __init__(self, params: Mapping[str, float], on_delay_s: float = ON_DELAY_S,
-                 off_delay_s: float = OFF_DELAY_S) -> None:
+    def __init__(
+        self, params: Mapping[str, float], on_delay_s: float = ON_DELAY_S, off_delay_s: float = OFF_DELAY_S
+    ) -> None:
         self.params = params
         self.on_delay_s = on_delay_s
         self.off_delay_s = off_delay_s

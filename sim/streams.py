@@ -14,14 +14,22 @@ PARAMS_PER_TICK = 20  # PARAM_VALUEs per client per tick while a list request is
 
 # Streamable messages (id -> default interval s when a client asks with interval 0)
 STREAMABLE = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0, M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0, M.MAVLINK_MSG_ID_ATTITUDE: 0.25,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.25, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.25,
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0, M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
-    M.MAVLINK_MSG_ID_VFR_HUD: 1.0, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0,
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 10.0,
-    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0, M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0, M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 0.25,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.25,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.25,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 1.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 10.0,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
 }
 # REQUEST_DATA_STREAM groups as ArduPilot maps them
 DATA_STREAMS = {
@@ -75,9 +83,15 @@ class StreamScheduler:
         """PARAM_REQUEST_LIST: start (or restart: repeated requests coalesce) the list."""
         self.param_cursor = 0
 
-    def run(self, t: float, build: Build, send: Send,
-            param_values: Callable[[int, int], list], param_count: int,
-            on_error: Callable[[int, Exception], None]) -> None:
+    def run(
+        self,
+        t: float,
+        build: Build,
+        send: Send,
+        param_values: Callable[[int, int], list],
+        param_count: int,
+        on_error: Callable[[int, Exception], None],
+    ) -> None:
         """Send every stream that is due at ``t`` (and the next slice of a parameter list). A
         late tick may send a stream twice so its rate holds on the simulated clock; a longer
         stall is skipped, never burst out. A message that cannot be built or sent goes to

@@ -47,8 +47,9 @@ class TcpChannel(Channel, asyncio.Protocol):
         self.vehicle = vehicle
         self.mav = new_mavlink(vehicle.sysid, 1, file=self)
         if emu.cfg.signing_key is not None:
-            setup_signing(self.mav, SigningConfig(emu.cfg.signing_key,
-                                                  allow_unsigned_ids=frozenset({RADIO_STATUS_ID})))
+            setup_signing(
+                self.mav, SigningConfig(emu.cfg.signing_key, allow_unsigned_ids=frozenset({RADIO_STATUS_ID}))
+            )
             # one replay table per vehicle across its clients (as ArduPilot shares it), so a frame
             # captured on one connection cannot be replayed on another
             self.mav.signing.stream_timestamps = emu.signing_streams.setdefault(vehicle.sysid, {})

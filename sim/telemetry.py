@@ -19,12 +19,14 @@ if TYPE_CHECKING:
 EKF_READY_FLAGS = 0x33F
 HOME_AT = 20.0 / 41.0  # fraction of the boot after which home is known (SITL: 20 s of 41)
 BOOT_PARAMS = tuple(  # the calibration values SITL announces while it boots (32)
-    [f"BARO{i}_GND_PRESS" for i in (1, 2)] + ["INS_GYR_ID", "INS_ACC_ID", "INS_GYR2_ID",
-                                              "INS_ACC2_ID"]
+    [f"BARO{i}_GND_PRESS" for i in (1, 2)]
+    + ["INS_GYR_ID", "INS_ACC_ID", "INS_GYR2_ID", "INS_ACC2_ID"]
     + [f"INS_GYR{s}OFFS_{a}" for s in ("", "2", "3") for a in "XYZ"]
     + ["INS_GYR1_CALTEMP", "INS_GYR2_CALTEMP", "INS_GYR3_ID", "EK3_SRC1_POSXY"]
     + [f"INS_ACC{s}OFFS_{a}" for s in ("", "2") for a in "XYZ"]
-    + [f"INS_ACC{s}SCAL_{a}" for s in ("", "2") for a in "XYZ"][:5] + ["STAT_BOOTCNT", "MIS_TOTAL"])
+    + [f"INS_ACC{s}SCAL_{a}" for s in ("", "2") for a in "XYZ"][:5]
+    + ["STAT_BOOTCNT", "MIS_TOTAL"]
+)
 GUIDED_FLAG_MODES = frozenset({GUIDED, AUTO, LOITER, RTL, LAND, BRAKE})
 
 
@@ -32,8 +34,11 @@ def heartbeat(v: VehicleView) -> object:
     """ArduCopter's HEARTBEAT: MANUAL_INPUT_ENABLED always (stick override), GUIDED_ENABLED
     in the auto modes; system_status BOOT, CRITICAL on any failsafe, STANDBY while landed,
     else ACTIVE (GCS_MAVLINK_Copter::vehicle_system_status)."""
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | \
-        M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    base = (
+        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    )
     if v.mode in GUIDED_FLAG_MODES:
         base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
     if v.armed:
@@ -46,8 +51,9 @@ def heartbeat(v: VehicleView) -> object:
         status = M.MAV_STATE_STANDBY
     else:
         status = M.MAV_STATE_ACTIVE
-    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, v.flavour.autopilot_type, base,
-                                       v.flavour.custom_mode(v), status, 3)
+    return M.MAVLink_heartbeat_message(
+        M.MAV_TYPE_QUADROTOR, v.flavour.autopilot_type, base, v.flavour.custom_mode(v), status, 3
+    )
 
 
 def home_known(v: VehicleView) -> bool:
@@ -64,28 +70,47 @@ def sys_status(v: VehicleView):
     prearm = M.MAV_SYS_STATUS_PREARM_CHECK
     health = sensors | (prearm if v.armed or not v.prearm_failure() else 0)
     bat = v.battery
-    return M.MAVLink_sys_status_message(sensors | prearm, sensors | prearm, health, 200,
-                                        int(bat.voltage() * 1000),
-                                        int(bat.amps(v.armed, v.landed) * 100),
-                                        int(bat.remaining_pct()), 0, 0, 0, 0, 0, 0)
+    return M.MAVLink_sys_status_message(
+        sensors | prearm,
+        sensors | prearm,
+        health,
+        200,
+        int(bat.voltage() * 1000),
+        int(bat.amps(v.armed, v.landed) * 100),
+        int(bat.remaining_pct()),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
 
 
 def gps_raw_int(v: VehicleView):
     lat, lon, alt = v.geodetic()
     b = v.body
     fix = 3 if v.t - v.t_boot >= 0.5 * v.cfg.boot_s else 1
-    return M.MAVLink_gps_raw_int_message(int((v.t - v.t_boot) * 1e6), fix, degE7(lat),
-                                         degE7(lon), int(alt * 1000), 80, 120,
-                                         int(b.ground_speed * 100),
-                                         int(math.degrees(math.atan2(b.ve, b.vn)) % 360 * 100),
-                                         12 if fix == 3 else 4)
+    return M.MAVLink_gps_raw_int_message(
+        int((v.t - v.t_boot) * 1e6),
+        fix,
+        degE7(lat),
+        degE7(lon),
+        int(alt * 1000),
+        80,
+        120,
+        int(b.ground_speed * 100),
+        int(math.degrees(math.atan2(b.ve, b.vn)) % 360 * 100),
+        12 if fix == 3 else 4,
+    )
 
 
 def attitude(v: VehicleView):
     # small tilt in the direction of acceleration is not modelled; level attitude, yaw only
     y = v.body.yaw
-    return M.MAVLink_attitude_message(boot_ms(v), 0.0, 0.0, math.atan2(math.sin(y), math.cos(y)),
-                                      0.0, 0.0, 0.0)
+    return M.MAVLink_attitude_message(
+        boot_ms(v), 0.0, 0.0, math.atan2(math.sin(y), math.cos(y)), 0.0, 0.0, 0.0
+    )
 
 
 def local_position_ned(v: VehicleView):
@@ -100,13 +125,21 @@ def global_position_int(v: VehicleView):
     b = v.body
     hdg = int(math.degrees(b.yaw) % 360 * 100)
     return M.MAVLink_global_position_int_message(
-        boot_ms(v), degE7(lat), degE7(lon), int(alt * 1000), int(v.alt_above_home * 1000),
-        int(b.vn * 100), int(b.ve * 100), int(b.vd * 100), hdg)
+        boot_ms(v),
+        degE7(lat),
+        degE7(lon),
+        int(alt * 1000),
+        int(v.alt_above_home * 1000),
+        int(b.vn * 100),
+        int(b.ve * 100),
+        int(b.vd * 100),
+        hdg,
+    )
 
 
 def servo_output_raw(v: VehicleView):
     s = v.outputs.pwm
-    motors = (1000 if not v.armed else 1150 if v.landed else 1500)
+    motors = 1000 if not v.armed else 1150 if v.landed else 1500
     mot = v.outputs.motor_chs
     out = [motors if ch in mot else s[ch] for ch in range(1, 17)]
     return M.MAVLink_servo_output_raw_message(int((v.t - v.t_boot) * 1e6) & 0xFFFFFFFF, 0, *out)
@@ -119,8 +152,9 @@ def mission_current(v: VehicleView):
 def vfr_hud(v: VehicleView):
     b = v.body
     gs = b.ground_speed
-    return M.MAVLink_vfr_hud_message(gs, gs, int(math.degrees(b.yaw) % 360),
-                                     0 if not v.armed else 50, v.geodetic()[2], -b.vd)
+    return M.MAVLink_vfr_hud_message(
+        gs, gs, int(math.degrees(b.yaw) % 360), 0 if not v.armed else 50, v.geodetic()[2], -b.vd
+    )
 
 
 def position_target_local_ned(v: VehicleView):
@@ -129,26 +163,40 @@ def position_target_local_ned(v: VehicleView):
     vn, ve, vd = nav.tgt_vel or (0.0, 0.0, 0.0)
     mask = 0b110111000000 if nav.tgt_vel is None else 0b110111000111
     return M.MAVLink_position_target_local_ned_message(
-        boot_ms(v), M.MAV_FRAME_LOCAL_NED, mask, tn, te, td, vn, ve, vd, 0, 0, 0, v.body.yaw, 0)
+        boot_ms(v), M.MAV_FRAME_LOCAL_NED, mask, tn, te, td, vn, ve, vd, 0, 0, 0, v.body.yaw, 0
+    )
 
 
 def battery_status(v: VehicleView):
     bat = v.battery
     cells = [int(bat.voltage() * 1000 / 4)] * 4 + [65535] * 6
     return M.MAVLink_battery_status_message(
-        0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, cells,
-        int(bat.amps(v.armed, v.landed) * 100), int(bat.consumed_mah), -1,
-        int(bat.remaining_pct()))
+        0,
+        M.MAV_BATTERY_FUNCTION_ALL,
+        M.MAV_BATTERY_TYPE_LIPO,
+        2500,
+        cells,
+        int(bat.amps(v.armed, v.landed) * 100),
+        int(bat.consumed_mah),
+        -1,
+        int(bat.remaining_pct()),
+    )
 
 
 def autopilot_version(v: VehicleView):
-    caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-            | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE)
+    caps = (
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+        | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    )
     return M.MAVLink_autopilot_version_message(
-        caps, v.flavour.sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid)
+        caps, v.flavour.sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid
+    )
 
 
 def ekf_status_report(v: VehicleView):
@@ -165,8 +213,7 @@ def gps_global_origin(v: VehicleView):
     if not home_known(v):
         return None
     o = v.origin
-    return M.MAVLink_gps_global_origin_message(degE7(o.lat_deg), degE7(o.lon_deg),
-                                               int(o.alt_m * 1000), 0)
+    return M.MAVLink_gps_global_origin_message(degE7(o.lat_deg), degE7(o.lon_deg), int(o.alt_m * 1000), 0)
 
 
 def home_position(v: VehicleView):
@@ -174,9 +221,18 @@ def home_position(v: VehicleView):
         return None
     h = v.home
     hn, he, hd = v.home_ned
-    return M.MAVLink_home_position_message(degE7(h.lat_deg), degE7(h.lon_deg),
-                                           int(h.alt_m * 1000), hn, he, hd,
-                                           [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+    return M.MAVLink_home_position_message(
+        degE7(h.lat_deg),
+        degE7(h.lon_deg),
+        int(h.alt_m * 1000),
+        hn,
+        he,
+        hd,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+    )
 
 
 def extended_sys_state(v: VehicleView):
@@ -207,8 +263,7 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: ("_b_servo_output_raw", servo_output_raw),
     M.MAVLINK_MSG_ID_MISSION_CURRENT: ("_b_mission_current", mission_current),
     M.MAVLINK_MSG_ID_VFR_HUD: ("_b_vfr_hud", vfr_hud),
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("_b_position_target_local_ned",
-                                                 position_target_local_ned),
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("_b_position_target_local_ned", position_target_local_ned),
     M.MAVLINK_MSG_ID_BATTERY_STATUS: ("_b_battery_status", battery_status),
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: ("_b_autopilot_version", autopilot_version),
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: ("_b_ekf_status_report", ekf_status_report),
@@ -240,7 +295,7 @@ class Unsolicited:
         self.next_t = max(self.next_t + 1.0, v.t - 1.0)
         params = v.params
         if k < 3:
-            for name in BOOT_PARAMS[k * len(BOOT_PARAMS) // 3:(k + 1) * len(BOOT_PARAMS) // 3]:
+            for name in BOOT_PARAMS[k * len(BOOT_PARAMS) // 3 : (k + 1) * len(BOOT_PARAMS) // 3]:
                 if name in params:
                     v.broadcast(params.param_value(name))
         if k % 10 == 9:

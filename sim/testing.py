@@ -184,12 +184,14 @@ def spray_drone() -> tuple[tuple[str, float], ...]:
 
 
 @contextmanager
-def emulator_and_gcs(speedup: float, boot_s: float = 41.0,
-                     params: tuple = ()) -> Iterator[tuple[object, Gcs]]:
+def emulator_and_gcs(
+    speedup: float, boot_s: float = 41.0, params: tuple = ()
+) -> Iterator[tuple[object, Gcs]]:
     """One emulated vehicle on an ephemeral port and a blocking GCS that has seen its heartbeat
     (``boot_s``: SITL's ~41 s unless a test shortens it; ``params``: a .parm's values)."""
-    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=speedup, boot_s=boot_s,
-                                       params=params))
+    th = EmulatorThread(
+        EmulatorConfig(vehicles=1, base_port=0, speedup=speedup, boot_s=boot_s, params=params)
+    )
     th.start()
     g = Gcs(th.addresses[0][1])
     try:
@@ -336,8 +338,7 @@ class Direct:
     """Drive one Vehicle without sockets or wall time: messages go through a real MAVLink
     pack/parse round trip, time advances in 0.05 s physics steps."""
 
-    def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255,
-                 params: tuple = ()) -> None:
+    def __init__(self, cls=None, boot_s: float = 1.0, source_system: int = 255, params: tuple = ()) -> None:
         from cropduster.link.codec import new_mavlink
         from cropduster_sim.emulator import DEFAULT_HOME
 

@@ -52,9 +52,16 @@ class World:
 
     MAX_STEPS_PER_UPDATE = 25  # keep the event loop responsive; the world catches up next tick
 
-    def __init__(self, mission: Mission, vehicles: list[Vehicle], *,
-                 sensors_out: tuple[str, int] | None = None, log_dir: Path | None = None,
-                 spraying: bool = True, snapshot_every_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        vehicles: list[Vehicle],
+        *,
+        sensors_out: tuple[str, int] | None = None,
+        log_dir: Path | None = None,
+        spraying: bool = True,
+        snapshot_every_s: float = 10.0,
+    ) -> None:
         self.mission = mission
         self.vehicles = vehicles
         self.truth = TruthWorld(mission)
@@ -150,13 +157,13 @@ class World:
                 self._down_since[i] = None
 
     def _positions_m(self) -> np.ndarray:
-        return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)],
-                        dtype=float).reshape(-1, 2)
+        return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)], dtype=float).reshape(
+            -1, 2
+        )
 
     def _step(self) -> None:
         pos = self._positions_m()
-        rates = np.array([v.spray_fraction * self.max_rate if self.spraying else 0.0
-                          for v in self.vehicles])
+        rates = np.array([v.spray_fraction * self.max_rate if self.spraying else 0.0 for v in self.vehicles])
         removed = self.truth.step(pos, rates)
         self.stats.steps += 1
         t_s = self.truth.t_s
@@ -164,8 +171,9 @@ class World:
             sysid, (x, y), r = self.vehicles[i].sysid, pos[i], float(removed[i])
             self.stats.removed[sysid] = self.stats.removed.get(sysid, 0.0) + r
             if self._spray_rows is not None:
-                self._spray_rows.writerow([f"{t_s:.3f}", sysid, f"{x:.3f}", f"{y:.3f}",
-                                           f"{rates[i]:.6g}", f"{r:.6g}"])
+                self._spray_rows.writerow(
+                    [f"{t_s:.3f}", sysid, f"{x:.3f}", f"{y:.3f}", f"{rates[i]:.6g}", f"{r:.6g}"]
+                )
         self.history.append((t_s, self.model.amount()))
 
     def _sample(self) -> None:
@@ -203,14 +211,18 @@ class World:
             if self._snap_t:  # streamed from disk into the npz (a memmap, not a copy in RAM)
                 shape = (len(self._snap_t), *self.model.values.shape)
                 values = np.memmap(self._snap_path, dtype=np.float64, mode="r", shape=shape)
-                np.savez_compressed(self._log_dir / "truth.npz", t_s=np.array(self._snap_t),
-                                    values=values)
+                np.savez_compressed(self._log_dir / "truth.npz", t_s=np.array(self._snap_t), values=values)
                 del values
             self._snap_path.unlink(missing_ok=True)
             with open(self._log_dir / "amount.json", "w") as fh:
-                json.dump({"t_s": [h[0] for h in self.history],
-                           "amount": [h[1] for h in self.history],
-                           "removed": self.stats.removed}, fh)
+                json.dump(
+                    {
+                        "t_s": [h[0] for h in self.history],
+                        "amount": [h[1] for h in self.history],
+                        "removed": self.stats.removed,
+                    },
+                    fh,
+                )
 
 
 def emulator_config_for(mission: Mission, base):
@@ -223,12 +235,22 @@ def emulator_config_for(mission: Mission, base):
     return replace(base, vehicles=int(mission.vehicles.count), home=origin, starts_ne_m=starts)
 
 
-def world_factory(mission: Mission, *, sensors_out: tuple[str, int] | None = None,
-                  log_dir: Path | None = None, spraying: bool = True):
+def world_factory(
+    mission: Mission,
+    *,
+    sensors_out: tuple[str, int] | None = None,
+    log_dir: Path | None = None,
+    spraying: bool = True,
+):
     """A factory for ``Emulator(world_factory=...)`` building this mission's World."""
 
     def make(emu) -> World:
-        return World(mission, emu.vehicles, sensors_out=sensors_out,
-                     log_dir=None if log_dir is None else Path(log_dir), spraying=spraying)
+        return World(
+            mission,
+            emu.vehicles,
+            sensors_out=sensors_out,
+            log_dir=None if log_dir is None else Path(log_dir),
+            spraying=spraying,
+        )
 
     return make

@@ -16,8 +16,11 @@ settings.register_profile("fuzz-long", max_examples=100 * FUZZ_LONG_FACTOR, **_F
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
-    parser.addoption("--fuzz-long", action="store_true",
-                     help=f"fuzz tests with {FUZZ_LONG_FACTOR}x their CI examples, random seeds")
+    parser.addoption(
+        "--fuzz-long",
+        action="store_true",
+        help=f"fuzz tests with {FUZZ_LONG_FACTOR}x their CI examples, random seeds",
+    )
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -50,6 +53,15 @@ def demo_plan(tmp_path_factory) -> Path:
     from cropduster.cli.main import main
 
     out = tmp_path_factory.mktemp("demo-plan")
-    assert main(["plan", str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"),
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out

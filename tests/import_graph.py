@@ -51,8 +51,7 @@ def imports(tree: ast.Module, name: str, modules: set[str], is_package: bool = F
     own = {".".join(name.split(".")[:k]) for k in range(1, name.count(".") + 2)}
     for dotted in list(out):
         parts = dotted.split(".")
-        out.update(a for k in range(1, len(parts))
-                   if (a := ".".join(parts[:k])) in modules and a not in own)
+        out.update(a for k in range(1, len(parts)) if (a := ".".join(parts[:k])) in modules and a not in own)
     out.discard(name)
     return out
 
@@ -61,8 +60,7 @@ def import_graph(root: Path, package: str) -> dict[str, set[str]]:
     """Module -> the package's modules it imports (see imports)."""
     files = module_names(root, package)
     mods = set(files)
-    return {m: imports(ast.parse(p.read_text()), m, mods, p.name == "__init__.py")
-            for m, p in files.items()}
+    return {m: imports(ast.parse(p.read_text()), m, mods, p.name == "__init__.py") for m, p in files.items()}
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str]:
@@ -75,7 +73,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str]:
         stack.append(m)
         for dep in sorted(graph[m]):
             if state.get(dep) == 1:
-                return stack[stack.index(dep):] + [dep]
+                return stack[stack.index(dep) :] + [dep]
             if dep not in state and (found := visit(dep)):
                 return found
         stack.pop()

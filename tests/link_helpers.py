@@ -10,9 +10,8 @@ import pty
 import tty
 from pathlib import Path
 
-from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-
 from cropduster.link.codec import connect
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
 
 SPEEDUP = 10.0
 BOOT_S = 3.0  # a short EKF boot, explicitly (the real figure is ~41 s)
@@ -24,8 +23,9 @@ def start_emulator(tmp_path: Path, **kw) -> EmulatorThread:
     kw.setdefault("boot_s", BOOT_S)
     if kw["boot_s"] is None:  # None: the emulator's own default (SITL's figure)
         del kw["boot_s"]
-    th = EmulatorThread(EmulatorConfig(vehicles=kw.pop("vehicles", 1), base_port=0,
-                                       log_dir=tmp_path / "emu", **kw))
+    th = EmulatorThread(
+        EmulatorConfig(vehicles=kw.pop("vehicles", 1), base_port=0, log_dir=tmp_path / "emu", **kw)
+    )
     th.start()
     return th
 
@@ -65,7 +65,7 @@ def _read_tlog_of_types(path: Path, types: frozenset[str]) -> list | None:
             if k + 18 > n:
                 break
             size = 12 + data[k + 9] + (M.MAVLINK_SIGNATURE_BLOCK_LEN if data[k + 10] & 1 else 0)
-            mid = int.from_bytes(data[k + 15:k + 18], "little")
+            mid = int.from_bytes(data[k + 15 : k + 18], "little")
         elif magic == M.PROTOCOL_MARKER_V1:
             if k + 14 > n:
                 break
@@ -76,11 +76,11 @@ def _read_tlog_of_types(path: Path, types: frozenset[str]) -> list | None:
             break  # a torn last record (a killed writer): pymavlink's parser drops it too
         if mid in ids:
             try:
-                m = mav.decode(bytearray(data[k + 8:k + 8 + size]))
+                m = mav.decode(bytearray(data[k + 8 : k + 8 + size]))
             except M.MAVError:
                 m = None  # pymavlink's parser makes it BAD_DATA, which read_tlog leaves out
             if m is not None:
-                m._timestamp = int.from_bytes(data[k:k + 8], "big") * 1e-6
+                m._timestamp = int.from_bytes(data[k : k + 8], "big") * 1e-6
                 out.append(m)
         k += 8 + size
     return out
@@ -146,8 +146,7 @@ class UdpBridge(Bridge, asyncio.DatagramProtocol):
         """Open both sides; what the link connects to."""
         await self._open_tcp()
         loop = asyncio.get_running_loop()
-        self._dg, _ = await loop.create_datagram_endpoint(lambda: self,
-                                                          local_addr=("127.0.0.1", 0))
+        self._dg, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
         return self._dg.get_extra_info("sockname")[1]
 
     def datagram_received(self, data: bytes, addr) -> None:

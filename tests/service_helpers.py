@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from cropduster_sim.testing import spray_drone
-from cropduster_sim.world import emulator_config_for, world_factory
 from shapely.geometry import Point, Polygon
 
 from cropduster.config import load_mission
 from cropduster.link.vehicle import LinkConfig, VehicleLink
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import spray_drone
+from cropduster_sim.world import emulator_config_for, world_factory
 from tests.link_helpers import read_tlog
 
 SPEEDUP = 25.0
@@ -92,18 +92,40 @@ at_end = "{at_end}"
 """
 
 
-def write_mission(tmp_path: Path, *, t_end: float = 150.0, payload: float = 8.0,
-                  refill_s: float = 20.0, law: str = "original", k: float = 0.5,
-                  figures: bool = False, at_end: str = "rtl", gcs_timeout: float = 30.0) -> Path:
+def write_mission(
+    tmp_path: Path,
+    *,
+    t_end: float = 150.0,
+    payload: float = 8.0,
+    refill_s: float = 20.0,
+    law: str = "original",
+    k: float = 0.5,
+    figures: bool = False,
+    at_end: str = "rtl",
+    gcs_timeout: float = 30.0,
+) -> Path:
     """The test mission; figures only when a test looks at them (they cost seconds per run).
     ``gcs_timeout``: the vehicles' FS_GCS_TIMEOUT (s); 30 s is 1.2 s of wall time at 25x, so a
     busy test machine does not trip the GCS failsafe of a drone whose link is fine."""
     outputs = ["summary.json", "total.png", "snapshots.png"] if figures else ["summary.json"]
     p = tmp_path / "mission.toml"
-    p.write_text(MISSION.format(field=FIELD, no_spray=NO_SPRAY, lat=ORIGIN[0], lon=ORIGIN[1],
-                                alt=ORIGIN[2], t_end=t_end, payload=payload, refill_s=refill_s,
-                                law=law, k=k, outputs=json.dumps(outputs), at_end=at_end,
-                                gcs_timeout=gcs_timeout))
+    p.write_text(
+        MISSION.format(
+            field=FIELD,
+            no_spray=NO_SPRAY,
+            lat=ORIGIN[0],
+            lon=ORIGIN[1],
+            alt=ORIGIN[2],
+            t_end=t_end,
+            payload=payload,
+            refill_s=refill_s,
+            law=law,
+            k=k,
+            outputs=json.dumps(outputs),
+            at_end=at_end,
+            gcs_timeout=gcs_timeout,
+        )
+    )
     return p
 
 
@@ -116,25 +138,56 @@ def free_udp_port() -> int:
     return port
 
 
-def start_world(mission_path: Path, log_dir: Path, sensors_port: int, *,
-                speedup: float = SPEEDUP, spraying: bool = True, **kw) -> EmulatorThread:
+def start_world(
+    mission_path: Path,
+    log_dir: Path,
+    sensors_port: int,
+    *,
+    speedup: float = SPEEDUP,
+    spraying: bool = True,
+    **kw,
+) -> EmulatorThread:
     """The emulator hosting the mission's world (ArduCopter flavour unless told), its pumps the
     spray drone's output 9, readings to the planner's UDP port."""
     mission = load_mission(mission_path)
-    cfg = emulator_config_for(mission, EmulatorConfig(
-        base_port=0, speedup=speedup, boot_s=BOOT_S, params=spray_drone(), log_dir=log_dir, **kw))
-    th = EmulatorThread(cfg, world_factory(mission, sensors_out=("127.0.0.1", sensors_port),
-                                           log_dir=log_dir, spraying=spraying))
+    cfg = emulator_config_for(
+        mission,
+        EmulatorConfig(
+            base_port=0, speedup=speedup, boot_s=BOOT_S, params=spray_drone(), log_dir=log_dir, **kw
+        ),
+    )
+    th = EmulatorThread(
+        cfg,
+        world_factory(mission, sensors_out=("127.0.0.1", sensors_port), log_dir=log_dir, spraying=spraying),
+    )
     th.start()
     return th
 
 
-def fly_command(mission_path: Path, th: EmulatorThread, out: Path, sensors_port: int, *extra,
-                speedup: float = SPEEDUP, sensors: str = "udp",
-                vehicles: list[str] | None = None) -> list[str]:
+def fly_command(
+    mission_path: Path,
+    th: EmulatorThread,
+    out: Path,
+    sensors_port: int,
+    *extra,
+    speedup: float = SPEEDUP,
+    sensors: str = "udp",
+    vehicles: list[str] | None = None,
+) -> list[str]:
     """``cropduster fly`` for the emulator's vehicles (or the connection strings ``vehicles``)."""
-    cmd = [sys.executable, "-m", "cropduster", "fly", str(mission_path), "--sensors",
-           f"{sensors}:127.0.0.1:{sensors_port}", "--out", str(out), "--speedup", str(speedup)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cropduster",
+        "fly",
+        str(mission_path),
+        "--sensors",
+        f"{sensors}:127.0.0.1:{sensors_port}",
+        "--out",
+        str(out),
+        "--speedup",
+        str(speedup),
+    ]
     for conn in vehicles or [f"tcp:127.0.0.1:{port}" for _, port in th.addresses]:
         cmd += ["--vehicle", conn]
     return cmd + [str(x) for x in extra]
@@ -208,13 +261,11 @@ def field_polygons() -> tuple[Polygon, Polygon]:
 
 def setpoints_from_tlog(msgs: list) -> np.ndarray:
     """(x, y) of every SET_POSITION_TARGET_GLOBAL_INT the planner sent (field metres)."""
-    pts = [local_xy(m.lat_int, m.lon_int) for m in msgs
-           if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    pts = [local_xy(m.lat_int, m.lon_int) for m in msgs if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
     return np.array(pts, dtype=float).reshape(-1, 2)
 
 
-def spraying_rows_over(rows: list[dict], starts: np.ndarray, zone: Polygon,
-                       radius_m: float) -> list[dict]:
+def spraying_rows_over(rows: list[dict], starts: np.ndarray, zone: Polygon, radius_m: float) -> list[dict]:
     """Emulator track rows with the pump running whose footprint touches ``zone``."""
     bad = []
     for r in rows:
@@ -385,15 +436,16 @@ class GcsListener:
         self.conn.close()
 
 
-
 async def pumping_service(mission, links, out: Path, rate: float, at_end: str = "land"):
     """A Service over `links` (test doubles, one per drone), connected, every drone ready and
     its pump task running at `rate` -> (service, pump tasks)."""
     from cropduster.service.lifecycle import Service
     from cropduster.service.options import ServiceConfig
 
-    svc = Service(ServiceConfig(mission=mission, vehicles=tuple("abcd"[:len(links)]), out=out,
-                                at_end=at_end), links=links)
+    svc = Service(
+        ServiceConfig(mission=mission, vehicles=tuple("abcd"[: len(links)]), out=out, at_end=at_end),
+        links=links,
+    )
     await svc.connect()
     pumps = [asyncio.get_running_loop().create_task(d.pump()) for d in svc.drones]
     for d in svc.drones:

@@ -12,14 +12,26 @@ HOME = "41.98702,-93.63125,300,0"  # lat, lon, alt (m), heading: the tests' home
 PORT = 5760  # SITL's first TCP port (-I0); the second, 5762, serves an observer
 
 
-def start_sitl(binary: str | Path, workdir: Path, *, speedup: float, home: str = HOME,
-               defaults: Sequence[Path] = ()) -> subprocess.Popen:
+def start_sitl(
+    binary: str | Path, workdir: Path, *, speedup: float, home: str = HOME, defaults: Sequence[Path] = ()
+) -> subprocess.Popen:
     """SITL from a wiped EEPROM (-w) with its copter.parm plus `defaults`, logging to
     workdir/sitl.log (appended: a test may start it twice); 1 s to open its ports."""
     binary = Path(binary)
     parms = ",".join(str(p) for p in (binary.parent / "copter.parm", *defaults))
-    cmd = [str(binary), "-w", "--model", "+", "--speedup", f"{speedup:g}", "--defaults", parms,
-           "-I0", "--home", home]
+    cmd = [
+        str(binary),
+        "-w",
+        "--model",
+        "+",
+        "--speedup",
+        f"{speedup:g}",
+        "--defaults",
+        parms,
+        "-I0",
+        "--home",
+        home,
+    ]
     with open(workdir / "sitl.log", "ab") as log:  # the child keeps its own descriptor
         proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
     time.sleep(1.0)

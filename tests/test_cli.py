@@ -18,8 +18,20 @@ from cropduster.simulation import closed_loop as simulate_module
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
 # a short, coarse Example I so the CLI test stays fast
-FAST = ["--set", "model.nx=20", "--set", "model.ny=20", "--set", "model.dt=0.01",
-        "--set", "run.t_end_s=1.0", "--set", "sensors.mesh=[9, 9]", "--set", "sensors.period_s=0.05"]
+FAST = [
+    "--set",
+    "model.nx=20",
+    "--set",
+    "model.ny=20",
+    "--set",
+    "model.dt=0.01",
+    "--set",
+    "run.t_end_s=1.0",
+    "--set",
+    "sensors.mesh=[9, 9]",
+    "--set",
+    "sensors.period_s=0.05",
+]
 
 
 def test_simulate_writes_summary_and_figures(tmp_path: Path, capsys) -> None:
@@ -41,8 +53,16 @@ def test_simulate_writes_summary_and_figures(tmp_path: Path, capsys) -> None:
 
 def test_no_control_and_set_override(tmp_path: Path) -> None:
     out = tmp_path / "off"
-    argv = ["simulate", str(EX1), "--out", str(out), "--no-control", *FAST,
-            "--set", 'run.outputs=["summary.json"]']
+    argv = [
+        "simulate",
+        str(EX1),
+        "--out",
+        str(out),
+        "--no-control",
+        *FAST,
+        "--set",
+        'run.outputs=["summary.json"]',
+    ]
     assert main(argv) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["control"] is False and sum(s["sprayed"]) == 0.0 and sum(s["killed"]) == 0.0
@@ -59,8 +79,7 @@ def test_no_control_and_set_override(tmp_path: Path) -> None:
         ("control.params.k='a'", "control.params.k = 'a'"),
         ("control.params.gain=1", "control.params.gain"),
         ("control.law=lawnmower --set control.params={ total = -1 }", "control.params.total = -1"),
-        ("control.start_t=0.2", "cropduster: error: control.start_t was renamed control.start_s "
-                                "(seconds)\n"),
+        ("control.start_t=0.2", "cropduster: error: control.start_t was renamed control.start_s (seconds)\n"),
     ],
 )
 def test_malformed_mission_is_one_line_exit_2(tmp_path: Path, capsys, override, key) -> None:
@@ -110,29 +129,47 @@ REPLAY = ["replay", "readings.csv", "--mission", DEMO, "--out", "o"]
 SIM = ["simulate", str(EX1), "--out", "o"]
 
 
-@pytest.mark.parametrize("argv,line", [
-    ([*FLY, "--bogus"], "cropduster fly: error: unrecognized arguments: --bogus"),
-    (["fly", DEMO, "--out", "o"], "cropduster fly: error: the following arguments are required: "
-                                  "--vehicle"),
-    ([*FLY, "--speedup", "-1"], "cropduster fly: error: argument --speedup: --speedup = '-1': "
-                                "must be a positive number"),
-    ([*FLY, "--autopilot", "apm"], "cropduster fly: error: argument --autopilot: invalid choice: "
-                                   "'apm' (choose from 'ardupilot', 'px4')"),
-    (["demo", "--bogus", "1"], "cropduster demo: error: unrecognized arguments: --bogus 1"),
-    (["demo", "--speedup"], "cropduster demo: error: argument --speedup: expected one argument"),
-    (["demo", "--speedup", "x"], "cropduster demo: error: argument --speedup: --speedup = 'x': "
-                                 "not a number"),
-    ([*REPLAY, "--bogus"], "cropduster replay: error: unrecognized arguments: --bogus"),
-    (["replay", "readings.csv"], "cropduster replay: error: the following arguments are "
-                                 "required: --mission, --out"),
-    ([*REPLAY, "--speedup", "0"], "cropduster replay: error: argument --speedup: --speedup = "
-                                  "'0': must be a positive number"),
-    ([*SIM, "--bogus"], "cropduster simulate: error: unrecognized arguments: --bogus"),
-    (["simulate", "--out", "o"], "cropduster simulate: error: the following arguments are "
-                                 "required: MISSION"),
-    ([*SIM, "--seed", "x"], "cropduster simulate: error: argument --seed: invalid int value: 'x'"),
-    (["bogus"], "cropduster: error: argument COMMAND: invalid choice: 'bogus'"),
-])
+@pytest.mark.parametrize(
+    "argv,line",
+    [
+        ([*FLY, "--bogus"], "cropduster fly: error: unrecognized arguments: --bogus"),
+        (
+            ["fly", DEMO, "--out", "o"],
+            "cropduster fly: error: the following arguments are required: --vehicle",
+        ),
+        (
+            [*FLY, "--speedup", "-1"],
+            "cropduster fly: error: argument --speedup: --speedup = '-1': must be a positive number",
+        ),
+        (
+            [*FLY, "--autopilot", "apm"],
+            "cropduster fly: error: argument --autopilot: invalid choice: "
+            "'apm' (choose from 'ardupilot', 'px4')",
+        ),
+        (["demo", "--bogus", "1"], "cropduster demo: error: unrecognized arguments: --bogus 1"),
+        (["demo", "--speedup"], "cropduster demo: error: argument --speedup: expected one argument"),
+        (
+            ["demo", "--speedup", "x"],
+            "cropduster demo: error: argument --speedup: --speedup = 'x': not a number",
+        ),
+        ([*REPLAY, "--bogus"], "cropduster replay: error: unrecognized arguments: --bogus"),
+        (
+            ["replay", "readings.csv"],
+            "cropduster replay: error: the following arguments are required: --mission, --out",
+        ),
+        (
+            [*REPLAY, "--speedup", "0"],
+            "cropduster replay: error: argument --speedup: --speedup = '0': must be a positive number",
+        ),
+        ([*SIM, "--bogus"], "cropduster simulate: error: unrecognized arguments: --bogus"),
+        (
+            ["simulate", "--out", "o"],
+            "cropduster simulate: error: the following arguments are required: MISSION",
+        ),
+        ([*SIM, "--seed", "x"], "cropduster simulate: error: argument --seed: invalid int value: 'x'"),
+        (["bogus"], "cropduster: error: argument COMMAND: invalid choice: 'bogus'"),
+    ],
+)
 def test_bad_options_are_one_line_exit_2(tmp_path: Path, monkeypatch, capsys, argv, line) -> None:
     """No usage dump: the one line names the subcommand and the problem; nothing ran."""
     monkeypatch.chdir(tmp_path)
@@ -157,17 +194,37 @@ def test_usage_errors_and_layout() -> None:
 
 def test_console_entry_as_module(tmp_path: Path) -> None:
     """`python -m cropduster` is the same program: exit code and message survive the process."""
-    r = subprocess.run([sys.executable, "-m", "cropduster", "simulate", str(EX1), "--out",
-                        str(tmp_path / "o"), "--set", "model.dt=-1"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cropduster",
+            "simulate",
+            str(EX1),
+            "--out",
+            str(tmp_path / "o"),
+            "--set",
+            "model.dt=-1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     assert r.stderr.startswith("cropduster: error: model.dt") and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("argv,level", [
-    (["demo", "--help"], 0), (["-v", "demo"], 1), (["demo", "-v"], 1), (["-vv", "demo"], 2),
-    (["demo", "--verbose", "-v"], 2), (["-v", "fly", DEMO, "--vehicle", "tcp:x:1", "--out", "o"], 1),
-])
+@pytest.mark.parametrize(
+    "argv,level",
+    [
+        (["demo", "--help"], 0),
+        (["-v", "demo"], 1),
+        (["demo", "-v"], 1),
+        (["-vv", "demo"], 2),
+        (["demo", "--verbose", "-v"], 2),
+        (["-v", "fly", DEMO, "--vehicle", "tcp:x:1", "--out", "o"], 1),
+    ],
+)
 def test_verbose_before_or_after_the_command(argv, level) -> None:
     from cropduster.cli.main import build_parser
 
@@ -205,25 +262,23 @@ def test_a_mission_copied_without_its_side_files_names_the_folder(tmp_path: Path
     assert main(["simulate", str(copied), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("cropduster: error: field.geojson = ")
-    assert f"looked for in {tmp_path / 'fields'} (a relative path is taken from the mission " \
-           "file's folder" in err
+    assert (
+        f"looked for in {tmp_path / 'fields'} (a relative path is taken from the mission file's folder" in err
+    )
     assert not (tmp_path / "o").exists()
 
 
-def test_fly_sensors_file_missing_is_one_line_before_connecting(tmp_path: Path, monkeypatch,
-                                                                  capsys) -> None:
+def test_fly_sensors_file_missing_is_one_line_before_connecting(tmp_path: Path, monkeypatch, capsys) -> None:
     monkeypatch.chdir(tmp_path)
     argv = [*FLY, "--sensors", "file:none.csv", "--connect-timeout", "0.1"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert err == "cropduster: error: --sensors = 'file:none.csv': cannot read: " \
-                  "No such file or directory\n"
+    assert err == "cropduster: error: --sensors = 'file:none.csv': cannot read: No such file or directory\n"
     assert list(tmp_path.iterdir()) == []  # refused before the run directory was made
 
 
 def _readings_csv(path: Path) -> Path:
-    path.write_text("sensor,t,x_m,y_m,value\n3,4.0,1.0,2.0,0.5\n1,0.5,10.0,20.0,1.5\n"
-                    "2,2.0,5.0,5.0,oops\n")
+    path.write_text("sensor,t,x_m,y_m,value\n3,4.0,1.0,2.0,0.5\n1,0.5,10.0,20.0,1.5\n2,2.0,5.0,5.0,oops\n")
     return path
 
 
@@ -260,7 +315,7 @@ def test_fly_with_starts_tasks_when_ready_and_awaits_them(monkeypatch) -> None:
     import asyncio
 
     from cropduster.cli import running
-    from cropduster.service import core
+    from cropduster.service import lifecycle as core
 
     seen: list[str] = []
 
@@ -290,12 +345,15 @@ def test_progress_line_in_place_on_a_terminal_plain_otherwise() -> None:
     def drone(armed: bool, alt_m: float | None):
         return SimpleNamespace(link=SimpleNamespace(state=SimpleNamespace(armed=armed, alt_m=alt_m)))
 
-    svc = SimpleNamespace(drones=[drone(True, 4.0), drone(True, 0.1), drone(False, None),
-                                  drone(True, 3.9)],
-                          series={"amount_estimate": [3.0, 8.4123]}, duration_s=600.0,
-                          clock=SimpleNamespace(now=lambda: 123.4))
-    assert progress_text(svc) == ("cropduster demo: t = 123 / 600 s, 2/4 drones airborne, "
-                                  "estimated pest 8.41")
+    svc = SimpleNamespace(
+        drones=[drone(True, 4.0), drone(True, 0.1), drone(False, None), drone(True, 3.9)],
+        series={"amount_estimate": [3.0, 8.4123]},
+        duration_s=600.0,
+        clock=SimpleNamespace(now=lambda: 123.4),
+    )
+    assert progress_text(svc) == (
+        "cropduster demo: t = 123 / 600 s, 2/4 drones airborne, estimated pest 8.41"
+    )
     svc.series["amount_estimate"] = []
     assert progress_text(svc).endswith("2/4 drones airborne, no estimate yet")
 

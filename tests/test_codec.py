@@ -50,8 +50,9 @@ def test_mavlink2_everywhere():
     and sends v2 frames; and no MAVLINK20 is put in the environment (a fresh interpreter)."""
     assert _hb(new_mavlink(1, 1))[0] == 0xFD
     env = {k: v for k, v in os.environ.items() if k not in ("MAVLINK20", "MAVLINK_DIALECT")}
-    out = subprocess.run([sys.executable, "-c", _V2_OVER_MAVUTIL], env=env, capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", _V2_OVER_MAVUTIL], env=env, capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
 
 
@@ -183,7 +184,7 @@ def test_a_false_marker_with_an_unknown_id_does_not_swallow_the_frames_behind_it
         stream += bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, i % 256, 0, 3).pack(tx))
     stream += bytes(300)  # completes any partial candidate at the end
     p = FrameParser(new_mavlink(255, 0))
-    got = [m for i in range(0, len(stream), 4096) for m in p.feed(bytes(stream[i:i + 4096]))]
+    got = [m for i in range(0, len(stream), 4096) for m in p.feed(bytes(stream[i : i + 4096]))]
     hbs = [m for m in got if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3]
     assert len(hbs) == n
     assert [m.custom_mode for m in hbs] == [i % 256 for i in range(n)]

@@ -600,15 +600,18 @@ def test_pump_servo_is_an_output_number_1_to_16(bad):
     assert info.value.key == "vehicles.pump_servo"
 
 
-@pytest.mark.parametrize("setting,key", [
-    ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
-    ("vehicles.fence_margin_m=-1", "vehicles.fence_margin_m"),
-    ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
-    ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
-    ("vehicles.refill_s=-5", "vehicles.refill_s"),
-    ("control.max_dose=0", "control.max_dose"),
-    ("control.estimator='kalman'", "control.estimator"),
-])
+@pytest.mark.parametrize(
+    "setting,key",
+    [
+        ("vehicles.min_separation_m=-1", "vehicles.min_separation_m"),
+        ("vehicles.fence_margin_m=-1", "vehicles.fence_margin_m"),
+        ("vehicles.link_timeout_s=0", "vehicles.link_timeout_s"),
+        ("vehicles.link_timeout_s=3", "vehicles.link_timeout_s"),  # could not leave the CVT in 2 s
+        ("vehicles.refill_s=-5", "vehicles.refill_s"),
+        ("control.max_dose=0", "control.max_dose"),
+        ("control.estimator='kalman'", "control.estimator"),
+    ],
+)
 def test_safety_and_estimator_keys_are_checked(setting, key):
     with pytest.raises(ConfigError) as info:
         load_mission(EX1, (setting,))
@@ -619,13 +622,19 @@ def test_safety_and_estimator_keys_are_checked(setting, key):
     # a mission that does not say: the estimator
     assert load_mission(EX1, ("control.estimator=model",)).control.estimator == "model"
     from cropduster.config.team import ControlSpec
+
     assert ControlSpec().estimator == "model"
 
 
-@pytest.mark.parametrize(("key", "bad"), [("link_loss_action", "'hover'"),
-                                          ("gcs_failsafe_timeout_s", "1.0"),
-                                          ("gcs_failsafe_timeout_s", "200"),
-                                          ("pump_method", "'relay'")])
+@pytest.mark.parametrize(
+    ("key", "bad"),
+    [
+        ("link_loss_action", "'hover'"),
+        ("gcs_failsafe_timeout_s", "1.0"),
+        ("gcs_failsafe_timeout_s", "200"),
+        ("pump_method", "'relay'"),
+    ],
+)
 def test_link_loss_keys_are_checked(key, bad):
     v = load_mission(DEMO).vehicles
     assert (v.link_loss_action, v.gcs_failsafe_timeout_s, v.pump_method) == ("land", 5.0, "servo")

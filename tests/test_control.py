@@ -26,8 +26,10 @@ def _run(m, **opts):
 
 def _commands(steps, dt_s):
     """The recorded commands of each step (its tick is the step's start)."""
-    return [Commands(round(ev.t - dt_s, 9), ev.goals_m, ev.positions_m, ev.velocities_m_s,
-                     ev.rates, ev.actions) for ev in steps]
+    return [
+        Commands(round(ev.t - dt_s, 9), ev.goals_m, ev.positions_m, ev.velocities_m_s, ev.rates, ev.actions)
+        for ev in steps
+    ]
 
 
 def _centroid(sensors_m, readings):
@@ -64,8 +66,13 @@ def test_a_silent_drone_leaves_the_coverage_within_2_s_and_rejoins() -> None:
 
 
 def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> None:
-    sets = ("vehicles.payload=0.3", "vehicles.spray_max_rate=4", "control.params.k=1",
-            "vehicles.refill_s=0.5", "vehicles.altitude_m=0.2")
+    sets = (
+        "vehicles.payload=0.3",
+        "vehicles.spray_max_rate=4",
+        "control.params.k=1",
+        "vehicles.refill_s=0.5",
+        "vehicles.altitude_m=0.2",
+    )
     m = small(sets=sets, t_end=4.0)
     samples, goals, steps = _run(m)
     dt_s = float(m.model.dt)
@@ -77,8 +84,7 @@ def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> N
         mine = [(t, k) for t, k, v in actions if v == i]
         kinds = [k for _, k in mine]
         # pump off, home, (out of the coverage), take off refilled, back in the coverage
-        assert kinds[:4] == [EventKind.PUMP_OFF, EventKind.RTL, EventKind.EXCLUDE,
-                             EventKind.TAKEOFF], kinds
+        assert kinds[:4] == [EventKind.PUMP_OFF, EventKind.RTL, EventKind.EXCLUDE, EventKind.TAKEOFF], kinds
         assert EventKind.INCLUDE in kinds[4:]
         t_rtl = next(t for t, k in mine if k == EventKind.RTL)
         t_off = next(t for t, k in mine if k == EventKind.TAKEOFF)
@@ -92,23 +98,25 @@ def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> N
         assert t_off - t_rtl >= float(m.vehicles.refill_s)
     assert np.all(released > payload0 * 1.2)  # a second fill was sprayed too
     # while one drone was away, the other's goal was the CVT of one generator
-    solo = [g for g in goals
-            if sum(1 for t, k, _ in actions if k == EventKind.EXCLUDE and t <= g.t + 1e-9)
-            - sum(1 for t, k, _ in actions if k == EventKind.INCLUDE and t <= g.t + 1e-9) == 1]
+    solo = [
+        g
+        for g in goals
+        if sum(1 for t, k, _ in actions if k == EventKind.EXCLUDE and t <= g.t + 1e-9)
+        - sum(1 for t, k, _ in actions if k == EventKind.INCLUDE and t <= g.t + 1e-9)
+        == 1
+    ]
     assert solo
     g = solo[0]
     away_i = next(v for t, k, v in reversed(actions) if k == EventKind.EXCLUDE and t <= g.t + 1e-9)
     reading = [s for s in samples if s.t <= g.t + 1e-9][-1].readings
-    np.testing.assert_allclose(g.goals_m[1 - away_i], _centroid(m.sensors.positions_m, reading),
-                               atol=1e-6)
+    np.testing.assert_allclose(g.goals_m[1 - away_i], _centroid(m.sensors.positions_m, reading), atol=1e-6)
     assert pump_off_violations(_commands(steps, dt_s)) == []
 
 
 def test_setpoints_keep_the_margin_the_zone_and_the_separation_in_the_loop() -> None:
     zone = [[0.45, 0.0], [0.6, 0.0], [0.6, 0.5], [0.45, 0.5]]  # between the drones and the source
     sets = ("vehicles.min_separation_m=0.15", "vehicles.fence_margin_m=0.05")
-    m = small(sets=sets, no_spray=f"no_spray_m = [{zone}]",
-              init="[[0.3, 0.3], [0.35, 0.35]]")
+    m = small(sets=sets, no_spray=f"no_spray_m = [{zone}]", init="[[0.3, 0.3], [0.35, 0.35]]")
     from shapely.geometry import Point, Polygon
 
     allowed = m.field.polygon.buffer(-0.05).difference(Polygon(zone)).buffer(1e-9)
@@ -155,9 +163,15 @@ def test_the_model_estimator_drives_the_cvt_and_is_reported_beside_the_truth() -
     checked = 0
     for g in (ev for ev in events if isinstance(ev, GoalEvent)):
         est = estimates[round(g.t, 9)]  # the estimate this tick's goals were computed from
-        want = coverage.lloyd(nodes[inside], est.mean.ravel()[inside], g.positions_m,
-                              region=m.field.polygon, tol=1e-6, max_iter=200,
-                              cells=False).generators
+        want = coverage.lloyd(
+            nodes[inside],
+            est.mean.ravel()[inside],
+            g.positions_m,
+            region=m.field.polygon,
+            tol=1e-6,
+            max_iter=200,
+            cells=False,
+        ).generators
         np.testing.assert_allclose(g.goals_m, want, atol=1e-9)
         checked += 1
     assert checked >= 3
@@ -190,11 +204,12 @@ def test_a_drone_not_yet_heard_from_is_not_yet_joined_not_lost() -> None:
         events += [(t, e.vehicle, e.kind, e.reason) for e in cmd.events]
     assert [e for e in events if e[1] == 1] == []  # heard from t = 0: in from the start
     mine = [(t, kind, why) for t, _, kind, why in events]
-    assert mine[:2] == [(0.0, EventKind.EXCLUDE, "not yet joined"),
-                        (0.5, EventKind.INCLUDE, "joins")]
+    assert mine[:2] == [(0.0, EventKind.EXCLUDE, "not yet joined"), (0.5, EventKind.INCLUDE, "joins")]
     t_lost = mine[2][0]
     assert 4.0 < t_lost <= 4.1 + 1e-9  # silent from 3 s, out after the 1 s timeout
-    assert mine[2:] == [(t_lost, EventKind.PUMP_OFF, "link lost"),
-                        (t_lost, EventKind.EXCLUDE, "link lost"),
-                        (back, EventKind.INCLUDE, "rejoins")]
+    assert mine[2:] == [
+        (t_lost, EventKind.PUMP_OFF, "link lost"),
+        (t_lost, EventKind.EXCLUDE, "link lost"),
+        (back, EventKind.INCLUDE, "rejoins"),
+    ]
     assert pump_off_violations(cmds) == []

@@ -174,8 +174,9 @@ def test_distributed_equals_centralized_on_paper_mesh(rng, case):
         g = np.array([[0.7, 0.3], [0.75, 0.25], [0.8, 0.3], [0.72, 0.15]])
     else:
         g = rng.uniform(0.05, 0.95, size=(4, 2))
-    cov = Coverage(count=len(g), distributed=True, initial_radius=0.05, delta_r=0.02,
-                   region=UNIT, max_iter=1, tol=0.0)
+    cov = Coverage(
+        count=len(g), distributed=True, initial_radius=0.05, delta_r=0.02, region=UNIT, max_iter=1, tol=0.0
+    )
     # a sequence of goal updates with the radius state carried: drones move halfway each time
     for _ in range(12):
         goals, _read = cov.goals(pts, w, g)
@@ -197,8 +198,9 @@ def test_coverage_keeps_the_radius_of_a_drone_that_sits_an_update_out():
     rejoins, and reads nothing meanwhile."""
     pts = _paper_mesh()
     w = _peaked(pts)
-    cov = Coverage(count=4, distributed=True, initial_radius=0.05, delta_r=0.02, region=UNIT,
-                   max_iter=1, tol=0.0)
+    cov = Coverage(
+        count=4, distributed=True, initial_radius=0.05, delta_r=0.02, region=UNIT, max_iter=1, tol=0.0
+    )
     cov.goals(pts, w, PAPER_DRONES)
     before = cov.state.radius.copy()
     members = np.array([True, True, False, True])
@@ -338,8 +340,9 @@ def test_surely_inside_never_claims_what_shapely_does_not_cover(region, rng):
     covered = shapely.covers(region, shapely.points(pts))
     assert not np.any(sure & ~covered)
     assert sure.sum() >= 0.99 * covered.sum()
-    rim = np.array([region.boundary.interpolate(t, normalized=True).coords[0]
-                    for t in np.linspace(0, 1, 400)])
+    rim = np.array(
+        [region.boundary.interpolate(t, normalized=True).coords[0] for t in np.linspace(0, 1, 400)]
+    )
     assert not surely_inside(rim, edges, 1e-7).any()
 
 
@@ -359,8 +362,16 @@ def test_compiled_lloyd_equals_the_generic_loop(region, n, rng):
     size = problem_size(pts, g0, region)
     edges = region_edges(region)
     for max_iter in (0, 2, 300):
-        a = iterate(pts, w, g0, lambda g, asg: centroids(pts, w, g, asg, region, size, edges),
-                    region, size, tol=1e-6, max_iter=max_iter)
+        a = iterate(
+            pts,
+            w,
+            g0,
+            lambda g, asg: centroids(pts, w, g, asg, region, size, edges),
+            region,
+            size,
+            tol=1e-6,
+            max_iter=max_iter,
+        )
         b = iterate_compiled(pts, w, g0, region, size, tol=1e-6, max_iter=max_iter)
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
         assert a[3:] == b[3:]

@@ -11,18 +11,28 @@ from cropduster.service.rundir import READING_COLUMNS
 
 
 def _summary(p99: float) -> dict:
-    return {"mission": "demo-field", "t_end_s": 600.0, "stopped_by": "duration", "ticks": 3001,
-            "t": [0.0, 40.0, 80.0, 120.0],
-            "amount_truth": [4.0, 10.0, 8.0, 2.0],
-            "amount_uncontrolled": [4.0, 10.0, 12.0, 16.0],
-            "amount_estimate": [1.0, 11.0, 8.0, 2.5],  # errors from t = 40 s: 10 %, 0 %, 25 %
-            "readings_received": 20, "readings_missed": 3,
-            "lag_s": {"median": 0.05, "p99": p99, "max": 2 * p99}}
+    return {
+        "mission": "demo-field",
+        "t_end_s": 600.0,
+        "stopped_by": "duration",
+        "ticks": 3001,
+        "t": [0.0, 40.0, 80.0, 120.0],
+        "amount_truth": [4.0, 10.0, 8.0, 2.0],
+        "amount_uncontrolled": [4.0, 10.0, 12.0, 16.0],
+        "amount_estimate": [1.0, 11.0, 8.0, 2.5],  # errors from t = 40 s: 10 %, 0 %, 25 %
+        "readings_received": 20,
+        "readings_missed": 3,
+        "lag_s": {"median": 0.05, "p99": p99, "max": 2 * p99},
+    }
 
 
 def _readings(path: Path) -> Path:
-    rows = ([("accepted", "")] * 12 + [("rejected", "outside")] * 3 + [("rejected", "negative")]
-            + [("rejected", "malformed: not JSON"), ("rejected", "malformed: value: 'x'")])
+    rows = (
+        [("accepted", "")] * 12
+        + [("rejected", "outside")] * 3
+        + [("rejected", "negative")]
+        + [("rejected", "malformed: not JSON"), ("rejected", "malformed: value: 'x'")]
+    )
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(READING_COLUMNS)
@@ -33,13 +43,21 @@ def _readings(path: Path) -> Path:
 
 def _screen(tmp_path: Path, p99: float) -> list[str]:
     verdicts = reading_verdicts(_readings(tmp_path / "readings.csv"))
-    return summary_screen(_summary(p99), verdicts, drones=4, wall_s=71.0, errors=0,
-                          link_timeout_s=1.0, start_s=40.0, out=tmp_path).splitlines()
+    return summary_screen(
+        _summary(p99),
+        verdicts,
+        drones=4,
+        wall_s=71.0,
+        errors=0,
+        link_timeout_s=1.0,
+        start_s=40.0,
+        out=tmp_path,
+    ).splitlines()
 
 
 def _row(lines: list[str], label: str) -> list[str]:
     (line,) = [ln for ln in lines if ln.strip().startswith(label + "  ")]
-    return line.strip()[len(label):].split()
+    return line.strip()[len(label) :].split()
 
 
 def test_screen_rows(tmp_path: Path) -> None:
@@ -68,13 +86,14 @@ def test_screen_rows(tmp_path: Path) -> None:
 def test_screen_warns_when_lag_exceeds_link_timeout(tmp_path: Path) -> None:
     lines = _screen(tmp_path, p99=27.44)
     (warn,) = [ln for ln in lines if "WARNING" in ln]
-    assert warn.strip().startswith("WARNING: command lag p99 27.44 s exceeds "
-                                   "vehicles.link_timeout_s = 1 s")
+    assert warn.strip().startswith("WARNING: command lag p99 27.44 s exceeds vehicles.link_timeout_s = 1 s")
 
 
 def test_fly_and_replay_name_the_readings_by_verdict() -> None:
     from cropduster.cli.fly import readings_text
 
-    assert readings_text({"accepted": 90953, "negative": 5, "outside": 7}) == \
-        "accepted 90953, rejected 12 (outside 7, negative 5)"
+    assert (
+        readings_text({"accepted": 90953, "negative": 5, "outside": 7})
+        == "accepted 90953, rejected 12 (outside 7, negative 5)"
+    )
     assert readings_text({"accepted": 3}) == "accepted 3, rejected 0"

@@ -37,8 +37,13 @@ def test_interface_on_the_bundled_demo():
 
 @pytest.mark.parametrize(("alpha", "beta", "boundary"), ORDERS)
 def test_no_readings_is_the_source_free_model(alpha, beta, boundary):
-    m = case(alpha=alpha, beta=beta, boundary=boundary, nx=24,
-             overrides=("model.initial=0.5",) if boundary == "neumann" else ())
+    m = case(
+        alpha=alpha,
+        beta=beta,
+        boundary=boundary,
+        nx=24,
+        overrides=("model.initial=0.5",) if boundary == "neumann" else (),
+    )
     est = Estimator(m)
     ref = build_field_model(m, sources=False)
     bump = [Spray((0.3, 0.6), 0.2, 0.1)]
@@ -94,8 +99,13 @@ def test_exact_readings_everywhere_converge_to_the_truth():
         t = n * 0.02
         truth.advance(t)
         vals = truth.values.ravel()
-        est.update(t, [Reading(k, t, float(x), float(y), float(v)) for k, ((x, y), v) in
-                       enumerate(zip(nodes, vals, strict=True))])
+        est.update(
+            t,
+            [
+                Reading(k, t, float(x), float(y), float(v))
+                for k, ((x, y), v) in enumerate(zip(nodes, vals, strict=True))
+            ],
+        )
         errs.append(np.abs(est.mean - truth.values).max() / truth.values.max())
     # noise 0 means exact to 0.1 % of the peak reading (the estimator's stated floor): measured max
     # node error 1.4e-3 of the peak after 1 time unit while the source still grows the field

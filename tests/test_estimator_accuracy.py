@@ -19,10 +19,22 @@ CASES = {
     # name: (mission keywords, measured estimate block error, measured estimate/best-baseline)
     "example-I-29x29": (dict(alpha=0.7, nx=60, mesh=29), 0.165, 0.353),
     "example-I-8x8": (dict(alpha=0.7, nx=60, mesh=8), 0.118, 0.239),
-    "dirichlet-8x8": (dict(alpha=0.9, boundary="dirichlet", nx=50, mesh=8,
-                           sources=[("position_m = [0.35, 0.6]", '"10*exp(-0.5*t)"')]), 0.103, 0.304),
-    "riesz-1.7-8x8": (dict(beta=1.7, boundary="dirichlet", nx=50, mesh=8,
-                           sources=[("position_m = [0.6, 0.55]", '"8"')]), 0.271, 0.324),
+    "dirichlet-8x8": (
+        dict(
+            alpha=0.9,
+            boundary="dirichlet",
+            nx=50,
+            mesh=8,
+            sources=[("position_m = [0.35, 0.6]", '"10*exp(-0.5*t)"')],
+        ),
+        0.103,
+        0.304,
+    ),
+    "riesz-1.7-8x8": (
+        dict(beta=1.7, boundary="dirichlet", nx=50, mesh=8, sources=[("position_m = [0.6, 0.55]", '"8"')]),
+        0.271,
+        0.324,
+    ),
 }
 
 

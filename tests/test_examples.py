@@ -39,16 +39,18 @@ def run(path: Path, *sets: str, control: bool = True) -> SimResult:
 
 def rises_after_peak(r: SimResult) -> float:
     """Largest increase of the sensor total after its peak (<= 0 means monotonic)."""
-    d = np.diff(r.total[int(np.argmax(r.total)):])
+    d = np.diff(r.total[int(np.argmax(r.total)) :])
     return float(d.max()) if len(d) else 0.0
 
 
 def test_example_1_control_is_monotonic_and_reaches_the_papers_ratio() -> None:
     on, off = run(EX1), run(EX1, control=False)
-    print(f"\nExample I: final/peak {on.final / on.peak:.3f} with control (paper 0.19), "
-          f"{off.final / off.peak:.3f} without; amount at t_end {on.amount[-1]:.3f} vs "
-          f"{off.amount[-1]:.3f}; sprayed {on.sprayed.sum():.2f}, killed {on.killed.sum():.2f};"
-          f" peak {on.peak:.0f} at {on.peak_t:.2f}; {on.wall_time_s:.1f} s")
+    print(
+        f"\nExample I: final/peak {on.final / on.peak:.3f} with control (paper 0.19), "
+        f"{off.final / off.peak:.3f} without; amount at t_end {on.amount[-1]:.3f} vs "
+        f"{off.amount[-1]:.3f}; sprayed {on.sprayed.sum():.2f}, killed {on.killed.sum():.2f};"
+        f" peak {on.peak:.0f} at {on.peak_t:.2f}; {on.wall_time_s:.1f} s"
+    )
     assert on.peak_t > 0.4  # the peak comes after control starts at t = 0.4
     assert rises_after_peak(on) < 0  # "the decreasing process is monotonic" (every sample)
     assert on.final / on.peak <= 0.25
@@ -60,8 +62,10 @@ def test_example_1_control_is_monotonic_and_reaches_the_papers_ratio() -> None:
 @pytest.mark.parametrize("control", [False, True])
 def test_alpha_sweep_lower_alpha_lower_peak(control: bool) -> None:
     peaks = [run(EX1, f"model.alpha={a}", control=control).peak for a in (0.7, 0.8, 0.9, 1.0)]
-    print(f"\nalpha 0.7/0.8/0.9/1.0 peaks ({'control' if control else 'no control'}): "
-          + ", ".join(f"{p:.0f}" for p in peaks))
+    print(
+        f"\nalpha 0.7/0.8/0.9/1.0 peaks ({'control' if control else 'no control'}): "
+        + ", ".join(f"{p:.0f}" for p in peaks)
+    )
     assert np.all(np.diff(peaks) > 0)  # "the peak of the pollution becomes lower as alpha decreases"
 
 
@@ -89,10 +93,13 @@ def test_example_2_beta_sweep_control_reduces_the_amount() -> None:
     for beta in (2, 1.9, 1.7, 1.6, 1.5):
         on = run(EX2, f"model.beta={beta}")
         off = run(EX2, f"model.beta={beta}", control=False)
-        print(f"\nbeta {beta}: peak {on.peak:.0f} (no control {off.peak:.0f}), final/peak "
-              f"{on.final / on.peak:.3f} ({off.final / off.peak:.3f}), amount(t_end) "
-              f"{on.amount[-1]:.3f} ({off.amount[-1]:.3f}), rise/peak "
-              f"{rises_after_peak(on) / on.peak:.2g}", end="")
+        print(
+            f"\nbeta {beta}: peak {on.peak:.0f} (no control {off.peak:.0f}), final/peak "
+            f"{on.final / on.peak:.3f} ({off.final / off.peak:.3f}), amount(t_end) "
+            f"{on.amount[-1]:.3f} ({off.amount[-1]:.3f}), rise/peak "
+            f"{rises_after_peak(on) / on.peak:.2g}",
+            end="",
+        )
         assert on.amount[-1] < 0.75 * off.amount[-1]
         assert on.peak < off.peak
         assert rises_after_peak(on) < 0  # strictly decreasing (smallest drop 6e-6 x peak)
@@ -103,11 +110,13 @@ def test_cvt_beats_lawnmower_at_equal_pesticide() -> None:
     per = float(cvt.sprayed.sum()) / len(cvt.sprayed)  # the CVT run's pesticide per drone
     mow_m = equal_pesticide(load_mission(EX1), per)
     mow = simulate(mow_m, SimOptions(**QUIET))
-    print(f"\nExample I at t_end: amount CVT {cvt.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f},"
-          f" no control {off.amount[-1]:.3f}; final/peak {cvt.final / cvt.peak:.3f} vs "
-          f"{mow.final / mow.peak:.3f}; sprayed {cvt.sprayed.sum():.3f} vs "
-          f"{mow.sprayed.sum():.3f}; killed {cvt.killed.sum():.2f} vs {mow.killed.sum():.2f}; "
-          f"lawnmower cap {mow_m.vehicles.spray_max_rate:.4g}")
+    print(
+        f"\nExample I at t_end: amount CVT {cvt.amount[-1]:.3f}, lawnmower {mow.amount[-1]:.3f},"
+        f" no control {off.amount[-1]:.3f}; final/peak {cvt.final / cvt.peak:.3f} vs "
+        f"{mow.final / mow.peak:.3f}; sprayed {cvt.sprayed.sum():.3f} vs "
+        f"{mow.sprayed.sum():.3f}; killed {cvt.killed.sum():.2f} vs {mow.killed.sum():.2f}; "
+        f"lawnmower cap {mow_m.vehicles.spray_max_rate:.4g}"
+    )
     # equal pesticide: the uniform pass releases the planned total to within one step's worth
     assert mow.sprayed.sum() == pytest.approx(cvt.sprayed.sum(), rel=1e-3)
     assert off.amount[-1] > mow.amount[-1] > cvt.amount[-1]
@@ -128,14 +137,19 @@ def test_example_1_sparse_noisy_sensors_the_estimate_driven_loop_does_better() -
     off = run(EX1, control=False)
 
     def figures(r: SimResult) -> tuple[float, float, float]:
-        return (float(r.amount[-1] / r.amount.max()), float(r.amount[-1]),
-                float(r.killed.sum() / r.sprayed.sum()))
+        return (
+            float(r.amount[-1] / r.amount.max()),
+            float(r.amount[-1]),
+            float(r.killed.sum() / r.sprayed.sum()),
+        )
 
     (fm, am, km), (fr, ar, kr) = figures(model), figures(paper)
-    print(f"\n8x8 sensors, sigma {sigma:.3f}: amount final/peak model {fm:.3f} vs readings "
-          f"{fr:.3f}; amount at t_end {am:.2f} vs {ar:.2f} (no control {off.amount[-1]:.2f}); "
-          f"killed/sprayed {km:.3f} vs {kr:.3f}; sensor total final/peak "
-          f"{model.final / model.peak:.3f} vs {paper.final / paper.peak:.3f}")
+    print(
+        f"\n8x8 sensors, sigma {sigma:.3f}: amount final/peak model {fm:.3f} vs readings "
+        f"{fr:.3f}; amount at t_end {am:.2f} vs {ar:.2f} (no control {off.amount[-1]:.2f}); "
+        f"killed/sprayed {km:.3f} vs {kr:.3f}; sensor total final/peak "
+        f"{model.final / model.peak:.3f} vs {paper.final / paper.peak:.3f}"
+    )
     assert fm < 0.8 * fr and am < 0.8 * ar  # the estimate-driven loop leaves less pest
     assert km > 1.1 * kr  # ... and kills more per unit of pesticide
     assert am < 0.5 * off.amount[-1]

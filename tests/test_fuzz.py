@@ -34,12 +34,19 @@ def examples(n: int) -> settings:
 
 
 # ---------------------------------------------------------------------------- sensors.decode
-_numbers = st.one_of(st.integers(min_value=-(10**30), max_value=10**30), st.floats(),
-                     st.sampled_from([10**309, -(10**309), 10**300, 2**63, 2**63 - 1, -1]))
+_numbers = st.one_of(
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.floats(),
+    st.sampled_from([10**309, -(10**309), 10**300, 2**63, 2**63 - 1, -1]),
+)
 _json_scalars = st.one_of(st.none(), st.booleans(), _numbers, st.text(max_size=80))
-_json_values = st.recursive(_json_scalars, lambda kids: st.one_of(
-    st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=8), kids, max_size=4)),
-    max_leaves=12)
+_json_values = st.recursive(
+    _json_scalars,
+    lambda kids: st.one_of(
+        st.lists(kids, max_size=4), st.dictionaries(st.text(max_size=8), kids, max_size=4)
+    ),
+    max_leaves=12,
+)
 
 
 def _json_text(obj: object) -> str:
@@ -80,8 +87,15 @@ def datagrams(draw) -> object:
     if kind == 4:
         depth = draw(st.integers(1, 3000))
         return draw(st.sampled_from(["[" * depth, '{"a":' * depth, "[" * depth + "]" * depth]))
-    return draw(st.one_of(st.integers(), st.none(), st.lists(st.integers(), max_size=3),
-                          st.binary(max_size=50).map(memoryview), st.binary(max_size=50).map(bytearray)))
+    return draw(
+        st.one_of(
+            st.integers(),
+            st.none(),
+            st.lists(st.integers(), max_size=3),
+            st.binary(max_size=50).map(memoryview),
+            st.binary(max_size=50).map(bytearray),
+        )
+    )
 
 
 @examples(4000)
@@ -96,8 +110,9 @@ def test_decode_raises_only_reading_error(data):
     for name in FIELDS[1:]:
         assert math.isfinite(getattr(r, name))
     s = r.sensor
-    assert (isinstance(s, int) and 0 <= s < 2**63) or (isinstance(s, str) and
-                                                        0 < len(s) <= 64 and s.isprintable())
+    assert (isinstance(s, int) and 0 <= s < 2**63) or (
+        isinstance(s, str) and 0 < len(s) <= 64 and s.isprintable()
+    )
 
 
 # ---------------------------------------------------------------------------- FrameParser
@@ -105,19 +120,25 @@ def _genuine_frames(seed: int, n: int) -> list[bytes]:
     tx = new_mavlink(3, 1)
     out = []
     for i in range(n):
-        m = [mavlink.MAVLink_heartbeat_message(6, 8, 0, seed % 256, 0, 3),
-             mavlink.MAVLink_param_value_message(b"P%d" % i, float(seed), 9, 100, i),
-             mavlink.MAVLink_gps_raw_int_message(i, 3, seed, -seed, 5, 1, 2, 3, 4, 9)][i % 3]
+        m = [
+            mavlink.MAVLink_heartbeat_message(6, 8, 0, seed % 256, 0, 3),
+            mavlink.MAVLink_param_value_message(b"P%d" % i, float(seed), 9, 100, i),
+            mavlink.MAVLink_gps_raw_int_message(i, 3, seed, -seed, 5, 1, 2, 3, 4, 9),
+        ][i % 3]
         out.append(bytes(m.pack(tx)))
     return out
 
 
-_marker_junk = st.lists(st.one_of(
-    st.binary(max_size=40),
-    st.sampled_from([b"\xfe", b"\xfd", b"\xfd\x00\x00", b"\xfd\x01", b"\xfe\xff"]).flatmap(
-        lambda b: st.integers(1, 200).map(lambda k: b * k)),
-    st.builds(lambda f, k: f[:k], st.sampled_from(_genuine_frames(9, 3)), st.integers(1, 40)),
-), max_size=12).map(b"".join)
+_marker_junk = st.lists(
+    st.one_of(
+        st.binary(max_size=40),
+        st.sampled_from([b"\xfe", b"\xfd", b"\xfd\x00\x00", b"\xfd\x01", b"\xfe\xff"]).flatmap(
+            lambda b: st.integers(1, 200).map(lambda k: b * k)
+        ),
+        st.builds(lambda f, k: f[:k], st.sampled_from(_genuine_frames(9, 3)), st.integers(1, 40)),
+    ),
+    max_size=12,
+).map(b"".join)
 
 
 class _Costs:
@@ -141,10 +162,13 @@ class _Costs:
 
 
 @examples(1000)
-@given(junk=_marker_junk, n=st.integers(1, 6), seed=st.integers(0, 2**16),
-       cuts=st.lists(st.integers(1, 64), max_size=8))
-def test_frame_parser_never_raises_costs_o_bytes_and_finds_every_genuine_frame(
-        junk, n, seed, cuts):
+@given(
+    junk=_marker_junk,
+    n=st.integers(1, 6),
+    seed=st.integers(0, 2**16),
+    cuts=st.lists(st.integers(1, 64), max_size=8),
+)
+def test_frame_parser_never_raises_costs_o_bytes_and_finds_every_genuine_frame(junk, n, seed, cuts):
     with pytest.MonkeyPatch.context() as mp:
         p = FrameParser(new_mavlink(255, 190))
         cost = _Costs(mp, p)
@@ -152,7 +176,7 @@ def test_frame_parser_never_raises_costs_o_bytes_and_finds_every_genuine_frame(
         stream = junk + b"".join(good) + bytes(300)  # trailing zeros complete any false start
         got, i = [], 0
         for c in cuts:
-            got += p.feed(stream[i:i + c])
+            got += p.feed(stream[i : i + c])
             i += c
         got += p.feed(stream[i:])
         while p.pending:
@@ -169,14 +193,17 @@ def test_frame_parser_never_raises_costs_o_bytes_and_finds_every_genuine_frame(
 def test_frame_parser_on_random_bytes(data):
     p = FrameParser(new_mavlink(255, 190))
     for i in range(0, len(data), 700):
-        p.feed(data[i:i + 700])
+        p.feed(data[i : i + 700])
     assert p.pending <= 280 + 13  # at most one incomplete frame is held
 
 
 # ---------------------------------------------------------------------------- load_mission
 _toml_values = st.one_of(
-    st.integers(min_value=-(2**63), max_value=2**63 - 1), st.floats(), st.booleans(),
-    st.text(max_size=20), st.sampled_from([1e300, -1e300, 1e-300, 0, -1, 4096, 10**18]),
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
+    st.floats(),
+    st.booleans(),
+    st.text(max_size=20),
+    st.sampled_from([1e300, -1e300, 1e-300, 0, -1, 4096, 10**18]),
     st.lists(st.one_of(st.floats(), st.integers(-5, 5)), max_size=4),
     st.lists(st.lists(st.floats(-10, 10), min_size=2, max_size=3), max_size=5),
     st.dictionaries(st.text(max_size=6), st.integers(-3, 3), max_size=2),
@@ -233,7 +260,7 @@ def test_load_mission_on_byte_mutated_files_raises_only_config_error(path, data,
         elif op == 1:
             raw[i:i] = data.draw(st.binary(min_size=1, max_size=8))
         else:
-            del raw[i:i + data.draw(st.integers(1, 8))]
+            del raw[i : i + data.draw(st.integers(1, 8))]
     from cropduster.config import load_mission
 
     d = tmp_path_factory.mktemp("m")
@@ -264,17 +291,21 @@ def _param_read(s: socket.socket, parser: FrameParser, tx) -> bool:
             data = s.recv(65536)
         except TimeoutError:
             continue
-        if any(m.get_type() == "PARAM_VALUE" and m.param_id == "WPNAV_SPEED"
-               for m in parser.feed(data)):
+        if any(m.get_type() == "PARAM_VALUE" and m.param_id == "WPNAV_SPEED" for m in parser.feed(data)):
             return True
     return False
 
 
-_hostile = st.lists(st.one_of(
-    st.binary(min_size=1, max_size=4096),
-    st.sampled_from([b"\xfe", b"\xfd", b"\xfd\x00\x00", b"\xfe\x09\x00\x00\x00\x00"]).flatmap(
-        lambda b: st.integers(1, 20000).map(lambda k: b * k)),
-), min_size=1, max_size=6).map(b"".join)
+_hostile = st.lists(
+    st.one_of(
+        st.binary(min_size=1, max_size=4096),
+        st.sampled_from([b"\xfe", b"\xfd", b"\xfd\x00\x00", b"\xfe\x09\x00\x00\x00\x00"]).flatmap(
+            lambda b: st.integers(1, 20000).map(lambda k: b * k)
+        ),
+    ),
+    min_size=1,
+    max_size=6,
+).map(b"".join)
 
 
 @examples(20)

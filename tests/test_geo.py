@@ -48,8 +48,13 @@ def _ecef(lat_deg: float, lon_deg: float, h: float) -> np.ndarray:
     """The textbook geodetic -> ECEF formula (closed form), independent of PROJ."""
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     n = A / math.sqrt(1.0 - E2 * math.sin(lat) ** 2)
-    return np.array([(n + h) * math.cos(lat) * math.cos(lon), (n + h) * math.cos(lat) * math.sin(lon),
-                     (n * (1.0 - E2) + h) * math.sin(lat)])
+    return np.array(
+        [
+            (n + h) * math.cos(lat) * math.cos(lon),
+            (n + h) * math.cos(lat) * math.sin(lon),
+            (n * (1.0 - E2) + h) * math.sin(lat),
+        ]
+    )
 
 
 def _enu_reference(o: GeoOrigin, lat: float, lon: float, h: float) -> np.ndarray:
@@ -59,9 +64,14 @@ def _enu_reference(o: GeoOrigin, lat: float, lon: float, h: float) -> np.ndarray
     return rot @ (_ecef(lat, lon, h) - _ecef(o.lat_deg, o.lon_deg, o.alt_m))
 
 
-ORIGINS = [GeoOrigin(41.98702, -93.63125, 300.0), GeoOrigin(-33.9, 151.2, 50.0),
-           GeoOrigin(0.0, 179.999, 0.0), GeoOrigin(89.99, 10.0, 2000.0), GeoOrigin(-90.0, 0.0, 0.0),
-           GeoOrigin(46.017, 7.75, 1673.0)]
+ORIGINS = [
+    GeoOrigin(41.98702, -93.63125, 300.0),
+    GeoOrigin(-33.9, 151.2, 50.0),
+    GeoOrigin(0.0, 179.999, 0.0),
+    GeoOrigin(89.99, 10.0, 2000.0),
+    GeoOrigin(-90.0, 0.0, 0.0),
+    GeoOrigin(46.017, 7.75, 1673.0),
+]
 
 
 @pytest.mark.parametrize("origin", ORIGINS, ids=lambda o: f"{o.lat_deg},{o.lon_deg}")

@@ -88,8 +88,7 @@ def test_limits_honoured_and_goal_still_reached(order: int) -> None:
 
 
 def test_bad_dynamics_rejected_naming_the_parameter() -> None:
-    for kw, name in (({"order": 3}, "order"), ({"kp": -1.0}, "kp"), ({"max_speed": 0.0},
-                                                                      "max_speed")):
+    for kw, name in (({"order": 3}, "order"), ({"kp": -1.0}, "kp"), ({"max_speed": 0.0}, "max_speed")):
         with pytest.raises(ConfigError) as info:
             Dynamics(**kw)
         assert info.value.key == name and isinstance(info.value, ValueError)
@@ -110,9 +109,15 @@ def _ctx(rng: np.random.Generator, payload: np.ndarray, dt: float = 0.01) -> Spr
     pos = rng.uniform(0, 1, (len(payload), 2))
     assign = np.argmin(np.linalg.norm(sensors[:, None] - pos[None], axis=2), axis=1)
     return SprayContext(
-        t=1.0, dt=dt, positions=pos, sensor_positions=sensors,
-        readings=rng.uniform(0, 3, 200), assignment=assign, payload_left=payload,
-        max_rate=2.0, footprint_radius=0.1,
+        t=1.0,
+        dt=dt,
+        positions=pos,
+        sensor_positions=sensors,
+        readings=rng.uniform(0, 3, 200),
+        assignment=assign,
+        payload_left=payload,
+        max_rate=2.0,
+        footprint_radius=0.1,
     )
 
 
@@ -166,10 +171,14 @@ def test_custom_callable_and_registry_errors(rng: np.random.Generator) -> None:
     law = make_spray_law(mine)
     ctx = _ctx(rng, np.ones(2))
     assert np.all(limit_rates(law(ctx), ctx) == ctx.max_rate)
-    for law_name, params, name in (("nope", {}, "law"), ("original", {"gain": 1.0}, "gain"),
-                                   ("original", {"k": -1.0}, "k"), ("original", {"k": "a"}, "k"),
-                                   ("original", {"k": True}, "k"),
-                                   ("lawnmower", {"total": -1.0}, "total")):
+    for law_name, params, name in (
+        ("nope", {}, "law"),
+        ("original", {"gain": 1.0}, "gain"),
+        ("original", {"k": -1.0}, "k"),
+        ("original", {"k": "a"}, "k"),
+        ("original", {"k": True}, "k"),
+        ("lawnmower", {"total": -1.0}, "total"),
+    ):
         with pytest.raises(ConfigError) as info:
             make_spray_law(law_name, params)
         assert info.value.key == name
@@ -187,8 +196,7 @@ def test_inside_path_bends_at_the_notch_corners() -> None:
 
 
 def test_route_speeds_and_spray_flags() -> None:
-    r = Route(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), np.array([0.5, 2.0]),
-              np.array([True, False]))
+    r = Route(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]), np.array([0.5, 2.0]), np.array([True, False]))
     assert r.duration == pytest.approx(2.5) and r.spray_time == pytest.approx(2.0)
     np.testing.assert_allclose(r.position(1.0), [0.5, 0.0])
     np.testing.assert_allclose(r.position(2.25), [1.0, 0.5])

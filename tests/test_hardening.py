@@ -21,8 +21,14 @@ from cropduster.simulation.closed_loop import simulate
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
 DEMO = ROOT / "missions" / "demo-field.toml"
-FAST = ("model.nx=20", "model.ny=20", "model.dt=0.01", "run.t_end_s=1.0", "sensors.mesh=[9, 9]",
-        "sensors.period_s=0.05")
+FAST = (
+    "model.nx=20",
+    "model.ny=20",
+    "model.dt=0.01",
+    "run.t_end_s=1.0",
+    "sensors.mesh=[9, 9]",
+    "sensors.period_s=0.05",
+)
 
 
 def _copy_demo(tmp_path: Path, geojson: str | None = None) -> Path:
@@ -36,7 +42,8 @@ def _copy_demo(tmp_path: Path, geojson: str | None = None) -> Path:
     else:
         (tmp_path / "fields").mkdir(exist_ok=True)
         (tmp_path / "fields" / "demo-field.geojson").write_bytes(
-            (ROOT / "missions" / "fields" / "demo-field.geojson").read_bytes())
+            (ROOT / "missions" / "fields" / "demo-field.geojson").read_bytes()
+        )
     p = tmp_path / "demo.toml"
     p.write_text(text)
     return p
@@ -139,20 +146,35 @@ def test_a_model_the_machine_cannot_hold_is_refused_unless_the_limit_is_raised()
 
 @pytest.mark.parametrize(
     ("n", "alpha", "beta", "history"),
-    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (120, 0.5, 1.5, "fast"),
-     (60, 0.7, 2.0, "exact")],
+    [(120, 1.0, 2.0, "fast"), (120, 0.7, 2.0, "fast"), (120, 0.5, 1.5, "fast"), (60, 0.7, 2.0, "exact")],
 )
 def test_memory_estimate_is_within_a_factor_of_two_of_the_measured_peak(n, alpha, beta, history):
     steps, dt = (200 if history == "exact" else 10), 0.002  # only the exact history grows
     kw = dict(alpha=alpha, beta=beta, history=history, dt=dt, tolerance=1e-9, horizon=200.0)
     est = estimate_nbytes(n, n, steps=steps, **kw)
-    FieldModel(Grid(n, n), diffusivity=0.01, dt=dt, alpha=alpha, beta=beta,
-               boundary=Dirichlet(0.0) if beta < 2 else Neumann(),
-               source=PointSource((0.5, 0.5), 1.0), history=history, horizon=200.0).step()
+    FieldModel(
+        Grid(n, n),
+        diffusivity=0.01,
+        dt=dt,
+        alpha=alpha,
+        beta=beta,
+        boundary=Dirichlet(0.0) if beta < 2 else Neumann(),
+        source=PointSource((0.5, 0.5), 1.0),
+        history=history,
+        horizon=200.0,
+    ).step()
     tracemalloc.start()  # after a first model: numba's compilation is not the model's memory
-    m = FieldModel(Grid(n, n), diffusivity=0.01, dt=dt, alpha=alpha, beta=beta,
-                   boundary=Dirichlet(0.0) if beta < 2 else Neumann(),
-                   source=PointSource((0.5, 0.5), 1.0), history=history, horizon=200.0)
+    m = FieldModel(
+        Grid(n, n),
+        diffusivity=0.01,
+        dt=dt,
+        alpha=alpha,
+        beta=beta,
+        boundary=Dirichlet(0.0) if beta < 2 else Neumann(),
+        source=PointSource((0.5, 0.5), 1.0),
+        history=history,
+        horizon=200.0,
+    )
     for _ in range(steps):
         m.step()
     peak = tracemalloc.get_traced_memory()[1]
@@ -194,19 +216,26 @@ def test_an_absurd_result_is_an_error_not_a_figure():
 
 
 def test_a_non_finite_density_stops_the_field_model():
-    m = FieldModel(Grid(10, 10), diffusivity=0.01, dt=0.01,
-                   source=PointSource((0.5, 0.5), lambda t: 1.0 if t < 0.015 else 1e308))
+    m = FieldModel(
+        Grid(10, 10),
+        diffusivity=0.01,
+        dt=0.01,
+        source=PointSource((0.5, 0.5), lambda t: 1.0 if t < 0.015 else 1e308),
+    )
     m.step()
     assert math.isfinite(m.amount())
     with np.errstate(all="ignore"), pytest.raises(ResultError):
         m.step()
 
 
-@pytest.mark.parametrize(("name", "content", "reason"), [
-    ("deep.plan", b'{"a":' * 5000, "RecursionError"),
-    ("digits.plan", b'{"x": ' + b"9" * 5000 + b"}", "ValueError"),
-    ("bad.plan", b'{"fileType": "Plan\xed"}', "not UTF-8"),
-])
+@pytest.mark.parametrize(
+    ("name", "content", "reason"),
+    [
+        ("deep.plan", b'{"a":' * 5000, "RecursionError"),
+        ("digits.plan", b'{"x": ' + b"9" * 5000 + b"}", "ValueError"),
+        ("bad.plan", b'{"fileType": "Plan\xed"}', "not UTF-8"),
+    ],
+)
 def test_bad_plan_files_are_named(tmp_path, name, content, reason):
     """The flight-plan reader (QGC .plan JSON) names deep recursion, 4300-digit numbers and bad
     UTF-8 as MissionFileErrors, as the side-file readers do."""

@@ -58,8 +58,9 @@ def test_lawnmower_lanes_on_a_u_field_are_joined_inside() -> None:
     assert not all(U_FIELD.buffer(1e-9).covers(s) for s in straight)  # the trap is there
     route = route_inside(U_FIELD, path, 2.0, spray_speed=0.5, lanes=True)
     grown = U_FIELD.buffer(1e-9)
-    assert all(grown.covers(LineString([a, b]))
-               for a, b in zip(route.points[:-1], route.points[1:], strict=True))
+    assert all(
+        grown.covers(LineString([a, b])) for a, b in zip(route.points[:-1], route.points[1:], strict=True)
+    )
     # dense samples of the reference are inside too, and the spray is off on connections
     for t in np.linspace(0, route.duration, 400):
         q = route.position(t)
@@ -67,11 +68,20 @@ def test_lawnmower_lanes_on_a_u_field_are_joined_inside() -> None:
         if route.spraying(t):
             assert any(s.distance(Point(q)) < 1e-9 for s in straight[::2])
 
+
 def _ctx(t: float, n: int) -> SprayContext:
     z = np.zeros((n, 2))
-    return SprayContext(t=t, dt=0.01, positions=z, sensor_positions=z, readings=np.zeros(n),
-                        assignment=np.arange(n), payload_left=np.ones(n), max_rate=np.inf,
-                        footprint_radius=0.1)
+    return SprayContext(
+        t=t,
+        dt=0.01,
+        positions=z,
+        sensor_positions=z,
+        readings=np.zeros(n),
+        assignment=np.arange(n),
+        payload_left=np.ones(n),
+        max_rate=np.inf,
+        footprint_radius=0.1,
+    )
 
 
 def test_the_pass_releases_its_total_uniformly_on_the_lanes_only() -> None:
@@ -88,8 +98,7 @@ def test_the_pass_releases_its_total_uniformly_on_the_lanes_only() -> None:
     assert np.all(lanes.law(_ctx(start / 2, 4)) == 0.0)  # control has not started
     i = max(range(4), key=lambda j: int(np.sum(lanes.routes[j].spray)))  # one with 2+ lanes
     r = lanes.routes[i]
-    seg_t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r.points, axis=0), axis=1)
-                                             / r.speeds)])
+    seg_t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r.points, axis=0), axis=1) / r.speeds)])
     on = int(np.flatnonzero(r.spray)[0])
     off = int(np.flatnonzero(~r.spray[on:])[0]) + on  # the first connection after a lane
     for k, want in ((on, lanes.rates[i]), (off, 0.0)):

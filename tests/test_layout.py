@@ -9,7 +9,7 @@ import ast
 import textwrap
 from pathlib import Path
 
-from tests.import_graph import find_cycle, import_graph, imports, module_names
+from tests.import_graph import find_cycle, imports, module_names
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"cropduster": ROOT / "cropduster", "cropduster_sim": ROOT / "sim"}
@@ -22,8 +22,7 @@ def whole_graph() -> dict[str, set[str]]:
     """One import graph over both packages, edges across them included."""
     files = {m: p for pkg, root in PACKAGES.items() for m, p in module_names(root, pkg).items()}
     mods = set(files)
-    return {m: imports(ast.parse(p.read_text()), m, mods, p.name == "__init__.py")
-            for m, p in files.items()}
+    return {m: imports(ast.parse(p.read_text()), m, mods, p.name == "__init__.py") for m, p in files.items()}
 
 
 def test_the_cycle_finder_finds_a_planted_cycle():
@@ -46,17 +45,25 @@ def test_imports_are_read_in_every_form_and_place():
             from p.sub.c import g   # inside a function; p.sub.c is already an edge
     """)
     assert imports(ast.parse(src), "p.sub.c", mods) == {"p.a", "p.sub", "p.sub.d", "p.b"}
-    assert imports(ast.parse("from . import c\nfrom .d import x"), "p.sub", mods,
-                   is_package=True) == {"p.sub.c", "p.sub.d"}
+    assert imports(ast.parse("from . import c\nfrom .d import x"), "p.sub", mods, is_package=True) == {
+        "p.sub.c",
+        "p.sub.d",
+    }
     # another package's submodule runs that package's __init__ first: an edge to it as well
     assert imports(ast.parse("from p.sub.c import g"), "p.a", mods) == {"p.sub.c", "p.sub"}
 
 
 def test_no_import_cycle_across_the_packages():
     graph = whole_graph()
-    assert {"cropduster.config.specs", "cropduster.sensors", "cropduster.link.vehicle",
-            "cropduster.missionfiles.items", "cropduster.field.model", "cropduster_sim.vehicle",
-            "cropduster_sim.channel"} <= graph.keys()
+    assert {
+        "cropduster.config.specs",
+        "cropduster.sensors",
+        "cropduster.link.vehicle",
+        "cropduster.missionfiles.items",
+        "cropduster.field.model",
+        "cropduster_sim.vehicle",
+        "cropduster_sim.channel",
+    } <= graph.keys()
     assert "cropduster.config.checks" in graph["cropduster.config.specs"]
     assert graph["cropduster_sim.vehicle"] >= {"cropduster_sim.navigator", "cropduster_sim.channel"}
     assert "cropduster.link.codec" in graph["cropduster_sim.framing"]  # a cross-package edge is seen
@@ -65,8 +72,11 @@ def test_no_import_cycle_across_the_packages():
 
 def test_the_emulator_is_imported_only_by_the_cli_layer():
     graph = whole_graph()
-    importers = sorted(m for m, deps in graph.items() if m.startswith("cropduster.")
-                       and any(d.startswith("cropduster_sim") for d in deps))
+    importers = sorted(
+        m
+        for m, deps in graph.items()
+        if m.startswith("cropduster.") and any(d.startswith("cropduster_sim") for d in deps)
+    )
     assert importers, "the demo starts the emulator: the check must see that edge"
     assert [m for m in importers if not m.startswith("cropduster.cli.")] == []
 
@@ -76,34 +86,48 @@ def test_no_module_imports_the_folder_name_sim():
     for root in [*PACKAGES.values(), ROOT / "tests", ROOT / "bench", ROOT / "docs"]:
         for p in sorted(root.rglob("*.py")):
             for node in ast.walk(ast.parse(p.read_text())):
-                names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                         else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
-                         else [])
+                names = (
+                    [a.name for a in node.names]
+                    if isinstance(node, ast.Import)
+                    else [node.module or ""]
+                    if isinstance(node, ast.ImportFrom) and not node.level
+                    else []
+                )
                 bad += [f"{p.relative_to(ROOT)}: {n}" for n in names if n == "sim" or n.startswith("sim.")]
     assert bad == []
 
 
 def test_no_private_name_is_imported_from_another_module():
     found = []
-    for pkg, root in PACKAGES.items():
+    for root in PACKAGES.values():
         for p in sorted(root.rglob("*.py")):
             for node in ast.walk(ast.parse(p.read_text())):
                 if isinstance(node, ast.ImportFrom):
-                    found += [f"{p.relative_to(ROOT)}: {node.module}.{a.name}" for a in node.names
-                              if a.name.startswith("_") and not a.name.startswith("__")]
+                    found += [
+                        f"{p.relative_to(ROOT)}: {node.module}.{a.name}"
+                        for a in node.names
+                        if a.name.startswith("_") and not a.name.startswith("__")
+                    ]
     assert found == []
 
 
 def test_no_module_is_longer_than_the_limit():
-    long = {f"{pkg}:{p.relative_to(root)}": n for pkg, root in PACKAGES.items()
-            for p in sorted(root.rglob("*.py"))
-            if (n := len(p.read_text().splitlines())) > MAX_LINES}
+    long = {
+        f"{pkg}:{p.relative_to(root)}": n
+        for pkg, root in PACKAGES.items()
+        for p in sorted(root.rglob("*.py"))
+        if (n := len(p.read_text().splitlines())) > MAX_LINES
+    }
     assert {k: v for k, v in long.items() if k not in LONG_TABLES} == {}
 
 
 def test_every_module_opens_with_a_docstring():
-    missing = [str(p.relative_to(ROOT)) for root in PACKAGES.values() for p in sorted(root.rglob("*.py"))
-               if p.stat().st_size and not ast.get_docstring(ast.parse(p.read_text()))]
+    missing = [
+        str(p.relative_to(ROOT))
+        for root in PACKAGES.values()
+        for p in sorted(root.rglob("*.py"))
+        if p.stat().st_size and not ast.get_docstring(ast.parse(p.read_text()))
+    ]
     assert missing == []
 
 
@@ -113,6 +137,8 @@ def test_every_package_folder_is_installed():
     import tomllib
 
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {".".join(("cropduster", *p.parent.relative_to(PACKAGES["cropduster"]).parts))
-             for p in PACKAGES["cropduster"].rglob("__init__.py")} | {"cropduster_sim"}
+    found = {
+        ".".join(("cropduster", *p.parent.relative_to(PACKAGES["cropduster"]).parts))
+        for p in PACKAGES["cropduster"].rglob("__init__.py")
+    } | {"cropduster_sim"}
     assert listed == found

@@ -63,8 +63,7 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
             link.set_target(goal)  # a controller may set a goal early: held back until climbing
             await link.arm_and_takeoff(ALT)
             assert v.armed and v.mode == 4
-            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5,
-                                  60, "arrival")
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60, "arrival")
             await link.hold()
             await asyncio.sleep(3.0 / SPEEDUP)  # longer than a coast would need to show
             assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 0.5  # emulator's own position
@@ -72,8 +71,7 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
             lo, hi = v.params["SERVO9_MIN"], v.params["SERVO9_MAX"]  # as the vehicle has them
             await link.set_spray(0.5)
             assert v.servo[9] == round((lo + hi) / 2)
-            await link.wait_state(lambda: link.state.pump_output == v.servo[9], 5,
-                                  "SERVO_OUTPUT_RAW")
+            await link.wait_state(lambda: link.state.pump_output == v.servo[9], 5, "SERVO_OUTPUT_RAW")
             await link.set_spray(0.0)
             assert v.servo[9] == lo
             await link.set_spray(1.0)
@@ -194,6 +192,7 @@ def test_watchdog_notices_a_vehicle_that_ignores_its_target(emu):
 
 def test_parameters_are_matched_by_name_among_unasked_values(emu):
     """A second client keeps changing another parameter (every client gets its PARAM_VALUE)."""
+
     async def go() -> None:
         link = await open_vehicle(_cfg(emu.addresses[0][1]))
         other = Gcs(emu.addresses[0][1], source_system=254)
@@ -350,8 +349,9 @@ def test_sprayer_method_drives_ardupilots_sprayer(emu):
             await link.set_spray(0.5)
             assert v.sprayer_active and v.params["SPRAY_PUMP_RATE"] == 0.0
             assert v.params["SPRAY_PUMP_MIN"] == 50.0
-            await link.wait_state(lambda: link.state.pump_output == 1500, 20,
-                                  "the pump at 50 % above SPRAY_SPEED_MIN")
+            await link.wait_state(
+                lambda: link.state.pump_output == 1500, 20, "the pump at 50 % above SPRAY_SPEED_MIN"
+            )
             await link.finish("land")
             assert not v.sprayer_active and v.servo[9] == v.params["SERVO9_MIN"] and v.mode == 9
         finally:
@@ -382,6 +382,7 @@ def test_our_heartbeat_holds_off_the_gcs_failsafe_until_the_link_closes(emu):
 
 def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
     """A virtual vehicle circling at 5 m/s (the drone lags it by metres): no alarm in a lap."""
+
     async def go() -> None:
         link = await _flying(_cfg(emu.addresses[0][1], watchdog_s=3.0))
         try:
@@ -389,8 +390,9 @@ def test_watchdog_is_quiet_while_a_drone_trails_a_moving_target(emu):
             t0, r, w = loop.time(), 25.0, 5.0 / 25.0
             while (t := (loop.time() - t0) * SPEEDUP) < 2 * math.pi / w:
                 a = w * t
-                link.set_target(Setpoint(r * math.cos(a) - r, r * math.sin(a), ALT,
-                                         -5.0 * math.sin(a), 5.0 * math.cos(a)))
+                link.set_target(
+                    Setpoint(r * math.cos(a) - r, r * math.sin(a), ALT, -5.0 * math.sin(a), 5.0 * math.cos(a))
+                )
                 await asyncio.sleep(0.05 / SPEEDUP)
                 assert link.state.progress_ok, link.events[-3:]
             assert not [e for _, e in link.events if "no progress" in e]
@@ -460,19 +462,33 @@ def test_link_flies_through_mavproxy_as_a_udp_router(emu, tmp_path):
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
-         f"--out=udpout:127.0.0.1:{port}", f"--state-basedir={tmp_path}", "--daemon", "--nowait",
-         "--default-modules=link"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
+            f"--out=udpout:127.0.0.1:{port}",
+            f"--state-basedir={tmp_path}",
+            "--daemon",
+            "--nowait",
+            "--default-modules=link",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     v = emu.vehicles[0]
 
     async def go() -> None:
-        link = await _flying(LinkConfig(f"udpin:127.0.0.1:{port}", origin=DEFAULT_HOME,
-                                        speedup=SPEEDUP, connect_timeout_s=150.0), alt=5.0)
+        link = await _flying(
+            LinkConfig(
+                f"udpin:127.0.0.1:{port}", origin=DEFAULT_HOME, speedup=SPEEDUP, connect_timeout_s=150.0
+            ),
+            alt=5.0,
+        )
         try:
             link.set_target(Setpoint(10.0, 10.0, 5.0))
-            await link.wait_state(lambda: math.dist(link.state.position, (10, 10, 5)) < 0.5, 60,
-                                  "arrival")
+            await link.wait_state(lambda: math.dist(link.state.position, (10, 10, 5)) < 0.5, 60, "arrival")
             await link.hold()
             assert math.hypot(v.e - 10.0, v.n - 10.0) < 0.6
             await link.finish("land")
@@ -520,8 +536,9 @@ def test_prepare_sets_the_gcs_failsafe_and_the_end_puts_the_vehicles_own_back(em
     v = emu.vehicles[0]
 
     async def go() -> None:
-        link = await open_vehicle(_cfg(emu.addresses[0][1], link_loss_action="brake",
-                                       gcs_failsafe_timeout_s=40.0))
+        link = await open_vehicle(
+            _cfg(emu.addresses[0][1], link_loss_action="brake", gcs_failsafe_timeout_s=40.0)
+        )
         try:
             assert (v.params["FS_GCS_ENABLE"], v.params["FS_GCS_TIMEOUT"]) == (0, 5)
             await link.prepare()
@@ -566,17 +583,19 @@ def test_a_refused_mode_names_the_result(emu):
     asyncio.run(go())
 
 
-@pytest.mark.parametrize(("method", "action", "speedup", "said"), [
-    ("servo", "land", 1.0, True),      # a real vehicle: a two-way cut leaves its pump running
-    ("servo", "off", 1.0, False),      # no GCS failsafe set: nothing about it to say
-    ("sprayer", "land", 1.0, False),   # AC_Sprayer stops by itself
-    ("servo", "land", 10.0, False),    # faster than real time: simulated, no pump to act on
-])
+@pytest.mark.parametrize(
+    ("method", "action", "speedup", "said"),
+    [
+        ("servo", "land", 1.0, True),  # a real vehicle: a two-way cut leaves its pump running
+        ("servo", "off", 1.0, False),  # no GCS failsafe set: nothing about it to say
+        ("sprayer", "land", 1.0, False),  # AC_Sprayer stops by itself
+        ("servo", "land", 10.0, False),  # faster than real time: simulated, no pump to act on
+    ],
+)
 def test_the_servo_pump_caveat_is_for_a_real_vehicle_with_a_failsafe(method, action, speedup, said):
     from cropduster.link.ardupilot_params import SERVO_PUMP_CAVEAT, servo_pump_caveat
 
-    cfg = LinkConfig("tcp:127.0.0.1:9", spray_method=method, link_loss_action=action,
-                     speedup=speedup)
+    cfg = LinkConfig("tcp:127.0.0.1:9", spray_method=method, link_loss_action=action, speedup=speedup)
     assert servo_pump_caveat(cfg) == (SERVO_PUMP_CAVEAT if said else None)
     assert "\n" not in SERVO_PUMP_CAVEAT
 

@@ -25,8 +25,9 @@ SPEEDUP = 4.0
 
 async def _airborne(th, **cfg):
     """The link to the emulator's first vehicle, prepared, armed and at 6 m."""
-    link = await open_vehicle(LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                         origin=DEFAULT_HOME, speedup=SPEEDUP, **cfg))
+    link = await open_vehicle(
+        LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}", origin=DEFAULT_HOME, speedup=SPEEDUP, **cfg)
+    )
     try:
         await link.prepare()
         await link.arm_and_takeoff(6.0)
@@ -48,8 +49,7 @@ def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
             assert v.armed and v.alt > 0.8 * 6.0 - 0.3
             link.set_target(goal)
             await link.wait_state(lambda: link.offboard_active, 20, "OFFBOARD")
-            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60,
-                                  "arrival")
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60, "arrival")
             assert v.px4_mode == (OFFBOARD, 0)
             assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 0.6  # the emulator's own position
             assert abs(v.alt - goal.alt_m) < 0.5
@@ -73,11 +73,17 @@ def test_px4_link_arms_takes_off_flies_offboard_sprays_and_returns(tmp_path):
     assert {1, 255} <= {m.get_srcSystem() for m in rec}
     ours = [m for m in rec if m.get_srcSystem() == 255]
     assert [m for m in ours if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
-    cmds = [(m.command, m.param1, m.param2, m.param3) for m in ours
-            if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
+    cmds = [
+        (m.command, m.param1, m.param2, m.param3)
+        for m in ours
+        if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")
+    ]
     pumps = [i for i, c in enumerate(cmds) if c[0] == M.MAV_CMD_DO_SET_ACTUATOR]
-    rtl = [i for i, c in enumerate(cmds)  # MAVSDK asks for AUTO.RTL by DO_SET_MODE
-           if c[0] == M.MAV_CMD_DO_SET_MODE and (c[2], c[3]) == (PX4_AUTO, RETURN)]
+    rtl = [
+        i
+        for i, c in enumerate(cmds)  # MAVSDK asks for AUTO.RTL by DO_SET_MODE
+        if c[0] == M.MAV_CMD_DO_SET_MODE and (c[2], c[3]) == (PX4_AUTO, RETURN)
+    ]
     assert cmds[pumps[-1]][1] == -1.0 and pumps[-1] < rtl[0]  # pump off before the return
 
 
@@ -93,8 +99,7 @@ def test_px4_signing_by_the_relay_right_key_flies_wrong_key_is_obeyed_in_nothing
     url = f"tcp:127.0.0.1:{th.addresses[0][1]}"
 
     async def go() -> None:
-        link = await open_vehicle(LinkConfig(url, origin=DEFAULT_HOME, speedup=SPEEDUP,
-                                             signing_key=KEY))
+        link = await open_vehicle(LinkConfig(url, origin=DEFAULT_HOME, speedup=SPEEDUP, signing_key=KEY))
         try:
             assert isinstance(link, Px4Link)
             await link.prepare()
@@ -102,8 +107,16 @@ def test_px4_signing_by_the_relay_right_key_flies_wrong_key_is_obeyed_in_nothing
             assert v.armed and link.state.rejected_signature == 0
         finally:
             await link.close()
-        bad = Px4Link(LinkConfig(url, origin=DEFAULT_HOME, speedup=SPEEDUP, autopilot="px4",
-                                 signing_key=bytes(32), connect_timeout_s=3.0))
+        bad = Px4Link(
+            LinkConfig(
+                url,
+                origin=DEFAULT_HOME,
+                speedup=SPEEDUP,
+                autopilot="px4",
+                signing_key=bytes(32),
+                connect_timeout_s=3.0,
+            )
+        )
         try:
             with pytest.raises(LinkError, match="signature check"):
                 await bad.connect()
@@ -137,8 +150,9 @@ def test_px4_link_restarts_offboard_when_the_vehicle_drops_out_of_it(tmp_path):
             await link.wait_state(lambda: link.state.mode == "HOLD", 10, "HOLD seen")
             link.set_target(goal)
             await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD again")
-            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60,
-                                  "arrival after the restart")
+            await link.wait_state(
+                lambda: math.dist(link.state.position, goal.position) < 0.5, 60, "arrival after the restart"
+            )
             await link.finish("land")
         finally:
             await link.close()

@@ -33,8 +33,7 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "1"))
 
 @pytest.fixture
 def sitl(tmp_path: Path):
-    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP,
-                      home=f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0")
+    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP, home=f"{HOME.lat_deg},{HOME.lon_deg},{HOME.alt_m:g},0")
     try:
         yield proc
     finally:
@@ -94,8 +93,9 @@ def fly_sequence(port: int, observer_port: int, speedup: float, tlog: Path) -> d
             goal = Setpoint(30.0, 20.0, 10.0)
             link.set_target(goal)
             t2 = time.monotonic()
-            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 1.0, 60,
-                                  "arrival at (30, 20, 10)")
+            await link.wait_state(
+                lambda: math.dist(link.state.position, goal.position) < 1.0, 60, "arrival at (30, 20, 10)"
+            )
             figures["goto_36m_s"] = (time.monotonic() - t2) * speedup
             await link.hold()
             await asyncio.sleep(2.0 / speedup)

@@ -13,13 +13,13 @@ import threading
 from pathlib import Path
 
 import pytest
-from cropduster_sim.ftp_server import FtpServer
 
 from cropduster.link.codec import connect, new_mavlink
 from cropduster.link.codec import mavlink as M
 from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster.onboard.ftp import FtpClient, FtpError, MavlinkFtpChannel
 from cropduster.onboard.ftp_codec import MAX_DATA, Frame, Nak, Op, ap_crc32, path_data
+from cropduster_sim.ftp_server import FtpServer
 
 REMOTE = f"scripts/{SCRIPT_NAME}"
 SCRIPT = SCRIPT_PATH.read_bytes()
@@ -73,8 +73,11 @@ async def _vehicle(server: FtpServer, reader, writer, drop_first: set[int]) -> N
                 drop_first.discard(opcode)
                 continue
             for reply in replies:
-                mav.send(mav.file_transfer_protocol_encode(0, msg.get_srcSystem(),
-                                                           msg.get_srcComponent(), list(reply)))
+                mav.send(
+                    mav.file_transfer_protocol_encode(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)
+                    )
+                )
             writer.write(mav.file.take())
             await writer.drain()
 
@@ -142,9 +145,11 @@ def test_a_changed_file_is_uploaded_over_the_old_one(tmp_path):
     assert result.uploaded and (tmp_path / REMOTE).read_bytes() == SCRIPT
 
 
-@pytest.mark.parametrize("make", [lambda root: Corrupting(root, 2 * MAX_DATA),
-                                  lambda root: Short(root, len(SCRIPT))],
-                         ids=["wrong CRC", "short file"])
+@pytest.mark.parametrize(
+    "make",
+    [lambda root: Corrupting(root, 2 * MAX_DATA), lambda root: Short(root, len(SCRIPT))],
+    ids=["wrong CRC", "short file"],
+)
 def test_a_corrupted_upload_is_refused_and_never_lands(tmp_path, make):
     server = make(tmp_path)
     (tmp_path / "scripts").mkdir()
@@ -159,8 +164,9 @@ def test_a_corrupted_upload_is_refused_and_never_lands(tmp_path, make):
 def test_lost_replies_are_retried_and_acted_on_once(tmp_path):
     server = FtpServer(tmp_path)
     (tmp_path / "scripts").mkdir()
-    result = run(server, lambda c: c.upload(SCRIPT, REMOTE),
-                 drop_first={Op.CREATE_FILE, Op.WRITE_FILE, Op.RENAME})
+    result = run(
+        server, lambda c: c.upload(SCRIPT, REMOTE), drop_first={Op.CREATE_FILE, Op.WRITE_FILE, Op.RENAME}
+    )
     assert result.uploaded and (tmp_path / REMOTE).read_bytes() == SCRIPT
     assert server.handled.count(Op.CREATE_FILE) == 1
     assert server.handled.count(Op.RENAME) == 1
@@ -192,8 +198,9 @@ def test_the_payload_round_trips_and_tolerates_trimming():
         Frame(0, 0, Op.WRITE_FILE, data=bytes(MAX_DATA + 1)).pack()
 
 
-def _ask(server: FtpServer, seq: int, op: Op, data: bytes = b"", session: int = 0,
-         offset: int = 0, size: int = -1) -> Frame:
+def _ask(
+    server: FtpServer, seq: int, op: Op, data: bytes = b"", session: int = 0, offset: int = 0, size: int = -1
+) -> Frame:
     return Frame.unpack(server.handle(Frame(seq, session, op, 0, offset, data, size=size).pack())[0])
 
 
@@ -233,7 +240,10 @@ def test_a_burst_read_streams_the_file_in_numbered_chunks(tmp_path):
     assert _ask(server, 0, Op.OPEN_FILE_RO, path_data("b.bin"), session=2).opcode == Op.ACK
     burst = [Frame.unpack(r) for r in server.handle(Frame(2, 2, Op.BURST_READ_FILE).pack())]
     assert [(f.seq, f.opcode, f.offset, len(f.data), f.burst_complete) for f in burst] == [
-        (3, Op.ACK, 0, 239, 0), (4, Op.ACK, 239, 239, 0), (5, Op.ACK, 478, 34, 1)]
+        (3, Op.ACK, 0, 239, 0),
+        (4, Op.ACK, 239, 239, 0),
+        (5, Op.ACK, 478, 34, 1),
+    ]
     assert b"".join(f.data for f in burst) == (tmp_path / "b.bin").read_bytes()
     at_end = [Frame.unpack(r) for r in server.handle(Frame(6, 2, Op.BURST_READ_FILE, offset=512).pack())]
     assert [(f.seq, f.nak) for f in at_end] == [(7, Nak.EOF)]
@@ -265,8 +275,11 @@ class ThreadedVehicle:
                 for msg in mav.parse_buffer(data) or ():
                     if msg.get_msgId() == M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
                         for reply in self.server.handle(msg.payload):
-                            mav.send(mav.file_transfer_protocol_encode(
-                                0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)))
+                            mav.send(
+                                mav.file_transfer_protocol_encode(
+                                    0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)
+                                )
+                            )
                         conn.sendall(mav.file.take())
 
     def close(self) -> None:
@@ -281,10 +294,20 @@ def test_pymavlinks_mavftp_client_is_served(tmp_path):
     from pymavlink.mavftp import MAVFTP, MAVFTPSettings
     from pymavlink.mavftp import FtpError as MavftpError
 
-    settings = MAVFTPSettings([  # its defaults, but a quicker idle detection on a local link
-        ("debug", int, 0), ("pkt_loss_tx", int, 0), ("pkt_loss_rx", int, 0), ("max_backlog", int, 5),
-        ("burst_read_size", int, 80), ("write_size", int, 80), ("write_qsize", int, 5),
-        ("idle_detection_time", float, 0.8), ("read_retry_time", float, 0.6), ("retry_time", float, 0.5)])
+    settings = MAVFTPSettings(
+        [  # its defaults, but a quicker idle detection on a local link
+            ("debug", int, 0),
+            ("pkt_loss_tx", int, 0),
+            ("pkt_loss_rx", int, 0),
+            ("max_backlog", int, 5),
+            ("burst_read_size", int, 80),
+            ("write_size", int, 80),
+            ("write_qsize", int, 5),
+            ("idle_detection_time", float, 0.8),
+            ("read_retry_time", float, 0.6),
+            ("retry_time", float, 0.5),
+        ]
+    )
 
     (tmp_path / "scripts").mkdir()
     local = tmp_path / "upload.lua"

@@ -10,7 +10,6 @@ import math
 from pathlib import Path
 
 import pytest
-from cropduster_sim.scripting import MissingBindingError, ScriptHost, ServoOverrides
 from shapely.geometry import Polygon
 
 from cropduster.config import load_mission
@@ -27,6 +26,7 @@ from cropduster.onboard.config import (
     mission_guard_config,
     parse_announcement,
 )
+from cropduster_sim.scripting import MissingBindingError, ScriptHost, ServoOverrides
 
 ROOT = Path(__file__).resolve().parents[1]
 GUIDED, AUTO, RTL, LAND = 4, 3, 6, 9
@@ -229,12 +229,25 @@ def test_a_drone_pushed_out_at_6_m_s_is_stopped_before_its_centre_crosses_the_ed
 
 def test_the_heaviest_configuration_fits_arducopters_instruction_budget():
     n = MAX_VERTICES // 5
+
     def ring(cx: float, cy: float, r: float, k: int) -> Polygon:
-        return Polygon([(cx + r * math.cos(2 * math.pi * i / k), cy + r * math.sin(2 * math.pi * i / k))
-                        for i in range(k)])
+        return Polygon(
+            [
+                (cx + r * math.cos(2 * math.pi * i / k), cy + r * math.sin(2 * math.pi * i / k))
+                for i in range(k)
+            ]
+        )
+
     zones = tuple(ring(20 + 20 * i, 50, 5, n) for i in range(4))
-    cfg = guard_config(ring(50, 50, 49, MAX_VERTICES - 4 * n), zones, ORIGIN, servo=9, pwm_off=1000,
-                       min_alt_m=2.0, max_speed_m_s=8.0)
+    cfg = guard_config(
+        ring(50, 50, 49, MAX_VERTICES - 4 * n),
+        zones,
+        ORIGIN,
+        servo=9,
+        pwm_off=1000,
+        min_alt_m=2.0,
+        max_speed_m_s=8.0,
+    )
     assert sum(1 for k in cfg.params if k.startswith(("CDG_V", "CDG_W"))) == 2 * MAX_VERTICES
     v, host = prepared(cfg, ORIGIN)
     v.xy = (50.0, 90.0)
@@ -244,8 +257,15 @@ def test_the_heaviest_configuration_fits_arducopters_instruction_budget():
     # SCR_VM_I_COUNT's default is 10000; the heaviest run (a configuration read) measured 4600
     assert host.scripts[0].max_instructions < 7_000
     with pytest.raises(ValueError, match="the guard holds 62"):
-        guard_config(ring(50, 50, 49, MAX_VERTICES + 1), (), ORIGIN, servo=9, pwm_off=1000,
-                     min_alt_m=2.0, max_speed_m_s=8.0)
+        guard_config(
+            ring(50, 50, 49, MAX_VERTICES + 1),
+            (),
+            ORIGIN,
+            servo=9,
+            pwm_off=1000,
+            min_alt_m=2.0,
+            max_speed_m_s=8.0,
+        )
 
 
 def test_the_hash_reads_values_as_float32_centi_units():
@@ -286,28 +306,38 @@ def _run(source: str, ms: int = 300) -> tuple[FakeVehicle, ScriptHost]:
     return v, host
 
 
-@pytest.mark.parametrize("source, name", [
-    ("return function() battery:voltage(0) return nil end, 10", "battery"),
-    ("local ok = pcall(function() return gcs:send_named_string('A', 'b') end)\n"
-     "return function() return nil end, 10", "gcs:send_named_string"),
-    ("return function() local l = Location() l:offset(1, 1) end, 10", "Location_ud:offset"),
-])
+@pytest.mark.parametrize(
+    "source, name",
+    [
+        ("return function() battery:voltage(0) return nil end, 10", "battery"),
+        (
+            "local ok = pcall(function() return gcs:send_named_string('A', 'b') end)\n"
+            "return function() return nil end, 10",
+            "gcs:send_named_string",
+        ),
+        ("return function() local l = Location() l:offset(1, 1) end, 10", "Location_ud:offset"),
+    ],
+)
 def test_a_binding_the_host_lacks_raises_naming_it(source, name):
     with pytest.raises(MissingBindingError, match=name):
         _run(source)
 
 
 def test_a_runtime_error_stops_the_script_with_a_lua_text():
-    v, host = _run("local n = 0\nlocal function f() n = n + 1 if n == 3 then error('boom') end "
-                   "return f, 10 end\nreturn f, 0")
+    v, host = _run(
+        "local n = 0\nlocal function f() n = n + 1 if n == 3 then error('boom') end "
+        "return f, 10 end\nreturn f, 0"
+    )
     assert host.scripts == []
     assert [t for _, s, t in v.texts if s == 2 and t.startswith("Lua: t.lua:2: boom")]
     assert host.scripts == [] and host.missing == []
 
 
 def test_a_run_past_the_instruction_budget_stops_even_under_pcall():
-    v, host = _run("return function() pcall(function() while true do end end) "
-                   "gcs:send_text(6, 'survived') return nil end, 10")
+    v, host = _run(
+        "return function() pcall(function() while true do end end) "
+        "gcs:send_text(6, 'survived') return nil end, 10"
+    )
     assert host.scripts == []
     assert any("exceeded time limit" in t for _, _, t in v.texts)
     assert not v.texts_matching("survived")

@@ -9,14 +9,14 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from cropduster_sim.ftp_server import FtpServer
-from cropduster_sim.scripting import ScriptHost
 
 from cropduster.config import load_mission
 from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster.onboard.config import GuardConfig, mission_guard_config
 from cropduster.onboard.monitor import GuardMonitor
 from cropduster.onboard.prepare import GuardError, prepare_guard
+from cropduster_sim.ftp_server import FtpServer
+from cropduster_sim.scripting import ScriptHost
 from tests.test_onboard_ftp import Short
 from tests.test_onboard_guard import FakeVehicle
 
@@ -58,8 +58,9 @@ class Reporting(FakeVehicle):
 class SimGuardVehicle:
     """A GuardVehicle made of the emulator's pieces; `run` moves its clock in the background."""
 
-    def __init__(self, root: Path, origin, *, scripting: bool = True,
-                 server: FtpServer | None = None) -> None:
+    def __init__(
+        self, root: Path, origin, *, scripting: bool = True, server: FtpServer | None = None
+    ) -> None:
         self.name = "vehicle 1"
         self.scripts = root / "scripts"
         self.scripts.mkdir(exist_ok=True)
@@ -109,6 +110,7 @@ def prepare(v: SimGuardVehicle, cfg: GuardConfig, timeout_s: float = 5.0):
             return await prepare_guard(v, cfg, timeout_s=timeout_s)
         finally:
             clock.cancel()
+
     return asyncio.run(go())
 
 

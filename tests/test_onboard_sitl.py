@@ -143,8 +143,9 @@ def test_the_guard_uploads_loads_and_holds_on_real_arducopter(tmp_path: Path):
         observer = Vehicle(PORT + 2, source_system=254)  # SITL's second port: the truth
         observer.alive = False
         observer.stream(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
-        v.stream(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-                 interval_us=200_000)
+        v.stream(
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, interval_us=200_000
+        )
 
         def both(seconds, until=None):
             end = time.monotonic() + seconds
@@ -169,8 +170,9 @@ def test_the_guard_uploads_loads_and_holds_on_real_arducopter(tmp_path: Path):
         assert both(20, until=lambda: v.state["alt"] > 5)
         origin = load_mission(ROOT / "missions" / "demo-field.toml").field.origin
         lat, lon, _ = origin.to_geodetic(100.0, 75.0, 0.0)
-        v.conn.mav.set_position_target_global_int_send(0, v.conn.target_system, 1, 6, 3576, int(lat * 1e7),
-                                                        int(lon * 1e7), 6, 0, 0, 0, 0, 0, 0, 0, 0)
+        v.conn.mav.set_position_target_global_int_send(
+            0, v.conn.target_system, 1, 6, 3576, int(lat * 1e7), int(lon * 1e7), 6, 0, 0, 0, 0, 0, 0, 0, 0
+        )
         assert both(40, until=lambda: "CDG pump released" in v.texts)
         both(3)
 

@@ -26,8 +26,14 @@ SWATH = 12.0
 
 
 def job(flow: FlowModel | None = None, no_spray=(), field=None) -> Job:
-    return Job("square", field or box(0, 0, 300, 300), ORIGIN, flow or FlowModel(CAL), SWATH,
-               no_spray=tuple(no_spray))
+    return Job(
+        "square",
+        field or box(0, 0, 300, 300),
+        ORIGIN,
+        flow or FlowModel(CAL),
+        SWATH,
+        no_spray=tuple(no_spray),
+    )
 
 
 def flown(tmp_path, samples, sysid=1, **kw):
@@ -78,8 +84,9 @@ def lawnmower() -> list[TrackSample]:
     return polyline_flight(legs, (20.0, 5.0), 4.0)
 
 
-@pytest.mark.parametrize("flow", [FlowModel(CAL), FlowModel(None, 1000, 2000, 4.0, 100.0)],
-                         ids=["calibrated", "model-units"])
+@pytest.mark.parametrize(
+    "flow", [FlowModel(CAL), FlowModel(None, 1000, 2000, 4.0, 100.0)], ids=["calibrated", "model-units"]
+)
 def test_every_litre_pumped_is_on_the_map(tmp_path, flow):
     samples = lawnmower()
     a = build_as_applied([flown(tmp_path, samples)], job(flow))
@@ -221,10 +228,16 @@ def test_samples_in_the_field_frame_make_the_same_map_as_their_tlog(tmp_path):
 
 
 def test_a_reboot_mid_log_continues_the_vehicle_clock(tmp_path):
-    first = write_vehicle_tlog(tmp_path / "a" / "vehicle-1.tlog", 1, ORIGIN,
-                               straight_pass((50, 50), 90, 5.0, 10.0, 1500)).read_bytes()
-    second = write_vehicle_tlog(tmp_path / "b" / "vehicle-1.tlog", 1, ORIGIN,  # boot clock from 0 again
-                                straight_pass((50, 100), 90, 5.0, 10.0, 1500), wall0_s=1_798_000_060.0)
+    first = write_vehicle_tlog(
+        tmp_path / "a" / "vehicle-1.tlog", 1, ORIGIN, straight_pass((50, 50), 90, 5.0, 10.0, 1500)
+    ).read_bytes()
+    second = write_vehicle_tlog(
+        tmp_path / "b" / "vehicle-1.tlog",
+        1,
+        ORIGIN,  # boot clock from 0 again
+        straight_pass((50, 100), 90, 5.0, 10.0, 1500),
+        wall0_s=1_798_000_060.0,
+    )
     path = tmp_path / "vehicle-1.tlog"
     path.write_bytes(first + second.read_bytes())
     log = read_drone_log(path)

@@ -29,21 +29,33 @@ def test_flow_is_the_measured_pairs_and_linear_between_them():
     assert cal.max_l_min == 4.4
 
 
-@pytest.mark.parametrize("pairs, key, words", [
-    ([[1100, 0.0], [1300, 0.9], [1250, 1.5]], "vehicles.flow_calibration[2]",
-     "not monotone: PWM must increase past pair [1] = [1300, 0.9]"),
-    ([[1100, 0.0], [1300, 0.9], [1500, 0.9]], "vehicles.flow_calibration[2]",
-     "not monotone: flow must increase past pair [1] = [1300, 0.9]"),
-    ([[1100, 0.0], [1300, 1.2], [1500, 1.0], [1700, 2.0]], "vehicles.flow_calibration[2]",
-     "not monotone: flow must increase past pair [1] = [1300, 1.2]"),
-    ([[1100, 0.0]], "vehicles.flow_calibration", "needs at least 2 pairs"),
-    ([[1100, 0.0], [1300]], "vehicles.flow_calibration[1]", "must be a pair"),
-    ([[1100, 0.0], [1300, "x"]], "vehicles.flow_calibration[1]", "must be two numbers"),
-    ([[1100, 0.0], [3000, 1.0]], "vehicles.flow_calibration[1]", "PWM must be in [500, 2500] us"),
-    ([[1100, -0.1], [1300, 1.0]], "vehicles.flow_calibration[0]", "flow must be a finite number"),
-    ([[1100, 0.0], [1300, float("nan")]], "vehicles.flow_calibration[1]", "flow must be a finite number"),
-    ("1100:0", "vehicles.flow_calibration", "must be a list of [pwm_us, l_min] pairs"),
-])
+@pytest.mark.parametrize(
+    "pairs, key, words",
+    [
+        (
+            [[1100, 0.0], [1300, 0.9], [1250, 1.5]],
+            "vehicles.flow_calibration[2]",
+            "not monotone: PWM must increase past pair [1] = [1300, 0.9]",
+        ),
+        (
+            [[1100, 0.0], [1300, 0.9], [1500, 0.9]],
+            "vehicles.flow_calibration[2]",
+            "not monotone: flow must increase past pair [1] = [1300, 0.9]",
+        ),
+        (
+            [[1100, 0.0], [1300, 1.2], [1500, 1.0], [1700, 2.0]],
+            "vehicles.flow_calibration[2]",
+            "not monotone: flow must increase past pair [1] = [1300, 1.2]",
+        ),
+        ([[1100, 0.0]], "vehicles.flow_calibration", "needs at least 2 pairs"),
+        ([[1100, 0.0], [1300]], "vehicles.flow_calibration[1]", "must be a pair"),
+        ([[1100, 0.0], [1300, "x"]], "vehicles.flow_calibration[1]", "must be two numbers"),
+        ([[1100, 0.0], [3000, 1.0]], "vehicles.flow_calibration[1]", "PWM must be in [500, 2500] us"),
+        ([[1100, -0.1], [1300, 1.0]], "vehicles.flow_calibration[0]", "flow must be a finite number"),
+        ([[1100, 0.0], [1300, float("nan")]], "vehicles.flow_calibration[1]", "flow must be a finite number"),
+        ("1100:0", "vehicles.flow_calibration", "must be a list of [pwm_us, l_min] pairs"),
+    ],
+)
 def test_a_bad_table_is_refused_in_one_line_naming_the_pair(pairs, key, words):
     with pytest.raises(ConfigError) as e:
         FlowCalibration.from_pairs(pairs)
@@ -56,8 +68,10 @@ def test_a_bad_table_is_refused_in_one_line_naming_the_pair(pairs, key, words):
 def test_the_non_monotone_pair_is_shown_as_written():
     with pytest.raises(ConfigError) as e:
         FlowCalibration.from_pairs([[1100, 0], [1300, 1.2], [1500, 1.0]])
-    assert str(e.value) == ("vehicles.flow_calibration[2] = [1500, 1]: not monotone: flow must "
-                            "increase past pair [1] = [1300, 1.2]")
+    assert str(e.value) == (
+        "vehicles.flow_calibration[2] = [1500, 1]: not monotone: flow must "
+        "increase past pair [1] = [1300, 1.2]"
+    )
 
 
 def test_a_flow_outside_the_table_has_no_pwm():

@@ -22,8 +22,9 @@ cli = importlib.import_module("cropduster.cli.main")  # the package exports main
 @pytest.fixture(autouse=True)
 def record_command(monkeypatch):
     """The command as the command table holds it (added here until the table lists it)."""
-    monkeypatch.setitem(cli.COMMANDS, "record", cli.Command("the application record", record.configure,
-                                                           record.run))
+    monkeypatch.setitem(
+        cli.COMMANDS, "record", cli.Command("the application record", record.configure, record.run)
+    )
 
 
 def fly(run: Path) -> Path:

@@ -8,8 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cropduster_sim.emulator import DEFAULT_HOME
-from cropduster_sim.testing import Direct, M, spray_drone
 from shapely.geometry import box
 
 from cropduster.link.codec import new_mavlink
@@ -19,6 +17,8 @@ from cropduster.record.calibration import FlowCalibration
 from cropduster.record.flightlog import DroneLog
 from cropduster.record.job import FlowModel, Job
 from cropduster.record.record import make_record, read_run
+from cropduster_sim.emulator import DEFAULT_HOME
+from cropduster_sim.testing import Direct, M, spray_drone
 
 VELOCITY = 0b110111000111  # SET_POSITION_TARGET_LOCAL_NED: velocity only
 WALL0_S = 1_798_000_000.0
@@ -61,8 +61,9 @@ def the_job(f: LoggedFlight, no_spray=()) -> Job:
     """The job the emulated pump calibrates to: linear, 0 at 1000 us, SIM_PUMP_LPS at 2000 us."""
     lps = f.d.v.params["SIM_PUMP_LPS"]
     cal = FlowCalibration((1000.0, 2000.0), (0.0, 60.0 * lps))
-    return Job("emulated", box(-40, -40, 120, 120), DEFAULT_HOME, FlowModel(cal), 10.0,
-               no_spray=tuple(no_spray))
+    return Job(
+        "emulated", box(-40, -40, 120, 120), DEFAULT_HOME, FlowModel(cal), 10.0, no_spray=tuple(no_spray)
+    )
 
 
 def flight(tmp_path: Path, legs) -> LoggedFlight:

@@ -31,16 +31,35 @@ ORIGIN = GeoOrigin(41.98702, -93.63125, 300.0)
 CAL = FlowCalibration((1100.0, 1500.0, 1900.0), (0.0, 2.0, 5.0))
 FIELD = Polygon([(0, 0), (160, 0), (160, 120), (0, 120)], [[(60, 60), (80, 60), (80, 80), (60, 80)]])
 ZONE = box(100, 90, 130, 110)
-REQUIRED = {"product", "total_l", "treated_area_ha", "mean_l_ha", "max_l_ha", "outside_field_l",
-            "no_spray_l", "drones", "start_utc", "end_utc"}
+REQUIRED = {
+    "product",
+    "total_l",
+    "treated_area_ha",
+    "mean_l_ha",
+    "max_l_ha",
+    "outside_field_l",
+    "no_spray_l",
+    "drones",
+    "start_utc",
+    "end_utc",
+}
 
 
 def the_job(calibrated: bool = True) -> Job:
     flow = FlowModel(CAL if calibrated else None, 1000, 2000, 4.0, 100.0)
-    return Job("north block", FIELD, ORIGIN, flow, 10.0, no_spray=(ZONE,),
-               product=ProductInfo("Karate Zeon", "EPA 100-1097", 40.0),
-               operator=OperatorInfo("A. Pilot", "IA-12345"), tank_l=20.0, mission_name="test",
-               mission_sha256="ab" * 32)
+    return Job(
+        "north block",
+        FIELD,
+        ORIGIN,
+        flow,
+        10.0,
+        no_spray=(ZONE,),
+        product=ProductInfo("Karate Zeon", "EPA 100-1097", 40.0),
+        operator=OperatorInfo("A. Pilot", "IA-12345"),
+        tank_l=20.0,
+        mission_name="test",
+        mission_sha256="ab" * 32,
+    )
 
 
 def flights() -> dict[int, list]:
@@ -146,8 +165,17 @@ def test_record_json_holds_the_measured_figures_and_names_the_stray_drone(run):
     assert rec["wind"]["mean_speed_m_s"] == 2.5 and rec["wind"]["mean_from_deg"] == 270.0
     assert rec["mission"]["sha256"] == "ab" * 32 and rec["planner"]["name"] == "cropduster"
     assert rec["taskdata"] == "TASKDATA/TASKDATA.XML"
-    assert {"as-applied.geojson", "as-applied.shp", "as-applied.shx", "as-applied.dbf", "as-applied.prj",
-            "as-applied.png", "TASKDATA/TASKDATA.XML", "record.json", "record.html"} == set(rec["files"])
+    assert {
+        "as-applied.geojson",
+        "as-applied.shp",
+        "as-applied.shx",
+        "as-applied.dbf",
+        "as-applied.prj",
+        "as-applied.png",
+        "TASKDATA/TASKDATA.XML",
+        "record.json",
+        "record.html",
+    } == set(rec["files"])
     assert all((out / f).is_file() for f in rec["files"])
 
 

@@ -39,17 +39,29 @@ def test_todays_mission_gives_the_defaults(demo):
 
 def with_keys(demo, vehicles: dict, **tables):
     """The demo mission as it reads once the new keys exist (attributes beside the old ones)."""
-    v = SimpleNamespace(**{k: getattr(demo.vehicles, k) for k in ("footprint_radius_m", "spray_max_rate",
-                                                                   "pump_servo")}, **vehicles)
-    return SimpleNamespace(name=demo.name, path=demo.path, field=demo.field, plan=demo.plan, vehicles=v,
-                           to_toml=demo.to_toml, **tables)
+    v = SimpleNamespace(
+        **{k: getattr(demo.vehicles, k) for k in ("footprint_radius_m", "spray_max_rate", "pump_servo")},
+        **vehicles,
+    )
+    return SimpleNamespace(
+        name=demo.name,
+        path=demo.path,
+        field=demo.field,
+        plan=demo.plan,
+        vehicles=v,
+        to_toml=demo.to_toml,
+        **tables,
+    )
 
 
 def test_the_new_keys_are_read_where_the_mission_has_them(demo):
     cal = [[1100, 0], [1500, 2.0], [1900, 4.4]]
-    m = with_keys(demo, {"tank_l": 20.0, "swath_m": 8.0, "flow_calibration": cal},
-                  product={"name": "Karate Zeon", "registration": "EPA 100-1097", "rate_l_ha": 15},
-                  operator=SimpleNamespace(name="A. Pilot", certificate="IA-12345"))
+    m = with_keys(
+        demo,
+        {"tank_l": 20.0, "swath_m": 8.0, "flow_calibration": cal},
+        product={"name": "Karate Zeon", "registration": "EPA 100-1097", "rate_l_ha": 15},
+        operator=SimpleNamespace(name="A. Pilot", certificate="IA-12345"),
+    )
     job = job_from_mission(m)
     assert job.product == ProductInfo("Karate Zeon", "EPA 100-1097", 15.0)
     assert job.operator == OperatorInfo("A. Pilot", "IA-12345")
@@ -71,8 +83,9 @@ def test_a_bad_calibration_in_a_mission_is_named(demo):
 
 def test_a_field_without_an_origin_is_refused_unless_one_is_given(demo):
     m = with_keys(demo, {})
-    m.field = SimpleNamespace(**{k: getattr(demo.field, k) for k in ("polygon", "no_spray", "time_scale_s")},
-                              origin=None)
+    m.field = SimpleNamespace(
+        **{k: getattr(demo.field, k) for k in ("polygon", "no_spray", "time_scale_s")}, origin=None
+    )
     with pytest.raises(ConfigError, match="field.origin"):
         job_from_mission(m)
     assert job_from_mission(m, origin=demo.field.origin).origin == demo.field.origin

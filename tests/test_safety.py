@@ -18,8 +18,7 @@ def test_inside_goals_untouched_outside_goals_clamped_and_reported() -> None:
     fence = Geofence(box(0, 0, 100, 50))
     goals = np.array([[10.0, 10.0], [150.0, 25.0], [-5.0, -5.0], [50.0, 60.0]])
     clamped, report = fence.clamp(goals)
-    np.testing.assert_allclose(clamped, [[10, 10], [100 - G, 25], [G, G], [50, 50 - G]],
-                               atol=1e-9)
+    np.testing.assert_allclose(clamped, [[10, 10], [100 - G, 25], [G, G], [50, 50 - G]], atol=1e-9)
     assert [c.index for c in report] == [1, 2, 3]
     assert report[0].distance_m == pytest.approx(50.0 + G)
     assert goals[1, 0] == 150.0  # input not mutated
@@ -67,16 +66,18 @@ def test_clamped_setpoints_stay_inside_after_degE7_encoding(rng: np.random.Gener
 def test_spray_gate_rules() -> None:
     zone = box(40, 40, 60, 60)
     gate = SprayGate(Geofence(box(0, 0, 100, 100), no_spray=(zone,)), footprint_radius_m=5.0)
-    pos = np.array([
-        [10.0, 10.0],   # fine
-        [50.0, 50.0],   # inside the zone
-        [36.0, 50.0],   # footprint (r=5) crosses into the zone (4 m away)
-        [34.0, 50.0],   # 6 m away: clear
-        [120.0, 10.0],  # outside the field
-        [98.0, 50.0],   # footprint hangs 3 m past the field's edge: refused
-        [20.0, 20.0],   # empty tank
-        [30.0, 20.0],   # link lost
-    ])
+    pos = np.array(
+        [
+            [10.0, 10.0],  # fine
+            [50.0, 50.0],  # inside the zone
+            [36.0, 50.0],  # footprint (r=5) crosses into the zone (4 m away)
+            [34.0, 50.0],  # 6 m away: clear
+            [120.0, 10.0],  # outside the field
+            [98.0, 50.0],  # footprint hangs 3 m past the field's edge: refused
+            [20.0, 20.0],  # empty tank
+            [30.0, 20.0],  # link lost
+        ]
+    )
     payload = np.array([1, 1, 1, 1, 1, 1, 0, 1], dtype=float)
     link = np.array([1, 1, 1, 1, 1, 1, 1, 0], dtype=bool)
     allowed = gate.allowed(pos, payload, link)
@@ -99,11 +100,9 @@ def test_spray_gate_refuses_footprints_that_leave_an_l_field(overhang, rng) -> N
     on it; with the paper's overhang the disc may hang past the bounding box's edges (the model
     clips it there) but never into the notch, which is inside the box."""
     gate = SprayGate(Geofence(L_UNIT, overhang_m=overhang), footprint_radius_m=0.1)
-    fixed = np.array([[0.38, 0.38], [0.2, 0.2], [0.05, 0.5], [0.95, 0.05], [0.45, 0.33],
-                      [0.33, 0.45]])
+    fixed = np.array([[0.38, 0.38], [0.2, 0.2], [0.05, 0.5], [0.95, 0.05], [0.45, 0.33], [0.33, 0.45]])
     edge_ok = overhang >= 0.1
-    assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, edge_ok, edge_ok, False,
-                                                        False]
+    assert gate.allowed(fixed, np.ones(6)).tolist() == [False, True, edge_ok, edge_ok, False, False]
     # independent truth: area of the disc (cut to the bbox where overhang is allowed) outside
     # the L, from a fine polygonal disc
     pts = rng.uniform(0, 1, (600, 2))
@@ -176,8 +175,9 @@ def test_dose_guard_stops_a_hovering_drone_after_the_counted_number_of_steps() -
     r, rate, dt, max_dose = 0.12, 2.0, 0.01, 5.0
     guard = DoseGuard(grid, max_dose, r)
     # independent truth: interior nodes within the disc around (0.5, 0.5), each of area h^2
-    nodes = [(i, j) for i in range(21) for j in range(21)
-             if (i * 0.05 - 0.5) ** 2 + (j * 0.05 - 0.5) ** 2 <= r * r]
+    nodes = [
+        (i, j) for i in range(21) for j in range(21) if (i * 0.05 - 0.5) ** 2 + (j * 0.05 - 0.5) ** 2 <= r * r
+    ]
     per_step = rate * dt / (len(nodes) * 0.05**2)  # dose added at each covered node
     want = int(np.floor(max_dose / per_step + 1e-9))
     steps = 0
@@ -196,21 +196,20 @@ def test_dose_guard_stops_a_hovering_drone_after_the_counted_number_of_steps() -
 
 def _layer(**kw) -> SafetyLayer:
     fence = Geofence(FIELD, no_spray=(ZONE,))
-    return SafetyLayer(fence, SprayGate(fence, 5.0), lambda xy: np.asarray(xy) / 100.0, 0.01,
-                       **kw)
+    return SafetyLayer(fence, SprayGate(fence, 5.0), lambda xy: np.asarray(xy) / 100.0, 0.01, **kw)
 
 
 def _obs(pos, t_last, payload=None) -> Observations:
     pos = np.asarray(pos, dtype=float)
     n = len(pos)
-    return Observations(pos, np.zeros((n, 2)), np.ones(n) if payload is None else payload,
-                        np.asarray(t_last, dtype=float))
+    return Observations(
+        pos, np.zeros((n, 2)), np.ones(n) if payload is None else payload, np.asarray(t_last, dtype=float)
+    )
 
 
 def _cmd(t, pos, rates, events=()) -> Commands:
     pos = np.asarray(pos, dtype=float)
-    return Commands(t, pos.copy(), pos.copy(), np.zeros_like(pos), np.asarray(rates, float),
-                    tuple(events))
+    return Commands(t, pos.copy(), pos.copy(), np.zeros_like(pos), np.asarray(rates, float), tuple(events))
 
 
 def test_spray_forced_off_on_link_loss_tank_zone_and_field_edge() -> None:
@@ -218,8 +217,7 @@ def test_spray_forced_off_on_link_loss_tank_zone_and_field_edge() -> None:
     pos = [[10, 10], [20, 10], [30, 10], [50, 45], [36, 30], [90, 30]]
     # telemetry ages at t = 10: 0.5 s, exactly 1 s (still up), 1.01 s (lost)
     obs = _obs(pos, [9.5, 9.0, 8.99, 10, 10, 10], payload=np.array([1, 1, 1, 1, 1, 0.0]))
-    assert link_ok(10.0, obs.last_telemetry_s, 1.0).tolist() == [True, True, False, True,
-                                                                 True, True]
+    assert link_ok(10.0, obs.last_telemetry_s, 1.0).tolist() == [True, True, False, True, True, True]
     out = layer.filter(_cmd(10.0, pos, np.full(6, 3.0)), obs)
     # [50, 45] is 5 m from the zone (footprint 5 touches it), [36, 30] 4 m, [90, 30] tank empty
     assert out.rates.tolist() == [3.0, 3.0, 0.0, 0.0, 0.0, 0.0]
@@ -234,9 +232,17 @@ def test_pump_off_is_inserted_before_every_stop_and_the_checker_finds_a_forgetfu
     stream = [_cmd(0.0, pos, [1.0, 1.0, 0.0])]
     # tick 2: a forgetful controller sends RTL to 0 (pumping) and LAND to 2 (pump already off),
     # and FAILSAFE to 1 after its own PUMP_OFF
-    forgetful = _cmd(0.1, pos, [0.0, 0.0, 0.0], [
-        Event(EventKind.RTL, 0), Event(EventKind.LAND, 2), Event(EventKind.PUMP_OFF, 1),
-        Event(EventKind.FAILSAFE, 1)])
+    forgetful = _cmd(
+        0.1,
+        pos,
+        [0.0, 0.0, 0.0],
+        [
+            Event(EventKind.RTL, 0),
+            Event(EventKind.LAND, 2),
+            Event(EventKind.PUMP_OFF, 1),
+            Event(EventKind.FAILSAFE, 1),
+        ],
+    )
     stream.append(forgetful)
     assert pump_off_violations(stream) == [(0.1, 0, "rtl")]  # the checker catches it
     safe = [layer.filter(c, obs) for c in stream]
@@ -250,5 +256,6 @@ def test_pump_off_is_inserted_before_every_stop_and_the_checker_finds_a_forgetfu
     layer.filter(_cmd(0.3, pos, [0.0, 0.0, 0.0], [Event(EventKind.TAKEOFF, 0)]), obs)
     assert layer.filter(_cmd(0.4, pos, [2.0, 2.0, 2.0]), obs).rates.tolist() == [2.0, 0.0, 0.0]
     # spraying in the very tick of the stop is a violation too
-    assert pump_off_violations([_cmd(0.0, pos, [1.0, 0, 0], [Event(EventKind.PUMP_OFF, 0),
-                                                              Event(EventKind.RTL, 0)])])
+    assert pump_off_violations(
+        [_cmd(0.0, pos, [1.0, 0, 0], [Event(EventKind.PUMP_OFF, 0), Event(EventKind.RTL, 0)])]
+    )

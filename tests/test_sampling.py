@@ -30,8 +30,7 @@ def _bump(pts: np.ndarray) -> np.ndarray:
 
 
 def _sampler(pts: np.ndarray, drones: int, levels: int = 2, per_cell: int = 64) -> CoarseSampler:
-    return CoarseSampler(pts, H, levels, origin=(-H / 2, -H / 2),
-                         max_fraction=1.0 / (per_cell * drones))
+    return CoarseSampler(pts, H, levels, origin=(-H / 2, -H / 2), max_fraction=1.0 / (per_cell * drones))
 
 
 def test_mass_and_first_moment_are_kept_exactly():
@@ -89,8 +88,10 @@ def test_goals_match_the_dense_weights_within_a_coarse_cell(drones):
     cp, cw = _sampler(pts, drones, levels).sample(w)
     start = np.random.default_rng(drones).uniform(0.3, 0.8, (drones, 2))
     tol = 0.5 * math.sqrt(2) * H * 2**levels
-    one = [coverage.lloyd(p, q, start, max_iter=1, tol=0.0, cells=False).generators
-           for p, q in ((pts, w), (cp, cw))]
+    one = [
+        coverage.lloyd(p, q, start, max_iter=1, tol=0.0, cells=False).generators
+        for p, q in ((pts, w), (cp, cw))
+    ]
     assert np.max(np.hypot(*(one[0] - one[1]).T)) <= tol
     full = [coverage.lloyd(p, q, start, max_iter=500, cells=False) for p, q in ((pts, w), (cp, cw))]
 

@@ -22,7 +22,7 @@ def test_the_mac_is_hmac_sha256_of_the_body_as_sent():
     datagram = sign(Reading(7, 12.5, 40.0, 80.0, 1.25), 1042, KEY)
     assert datagram.startswith(b'{"sensor":7,"t":12.5,"x_m":40.0,"y_m":80.0,"value":1.25,"ctr":1042,"mac":"')
     body = datagram[: datagram.index(b',"mac"')] + b"}"
-    mac = datagram[datagram.index(b'"mac":"') + 7: -2].decode()
+    mac = datagram[datagram.index(b'"mac":"') + 7 : -2].decode()
     assert mac == hmac.new(KEY, body, hashlib.sha256).hexdigest()
     assert split(datagram) == (body, bytes.fromhex(mac))
 
@@ -32,7 +32,7 @@ def test_a_genuine_datagram_opens_and_each_attack_is_refused_with_its_reason():
     r = Reading(7, 1.0, 2.0, 3.0, 4.0)
     assert v.open(sign(r, 5, KEY)) == r
     cases = {
-        "replayed": sign(r, 5, KEY),                       # the same counter again
+        "replayed": sign(r, 5, KEY),  # the same counter again
         "forged": sign(Reading(7, 1.0, 2.0, 3.0, 400.0), 6, OTHER),
         "unregistered": sign(Reading(99, 1.0, 2.0, 3.0, 4.0), 1, KEY),
         "unsigned": b'{"sensor":7,"t":1.0,"x_m":2.0,"y_m":3.0,"value":4.0}',
@@ -114,8 +114,24 @@ def test_the_reference_sender_signs_what_the_verifier_opens(capsys):
     sensor_send.configure(p)
     v = Verifier(SensorKeys(shared=KEY))
     for value in (1.5, 2.5):
-        args = p.parse_args(["--to", f"udp:127.0.0.1:{port}", "--key", KEY.hex(), "--sensor", "3",
-                             "--x-m", "10", "--y-m", "20", "--value", str(value), "--t", "5"])
+        args = p.parse_args(
+            [
+                "--to",
+                f"udp:127.0.0.1:{port}",
+                "--key",
+                KEY.hex(),
+                "--sensor",
+                "3",
+                "--x-m",
+                "10",
+                "--y-m",
+                "20",
+                "--value",
+                str(value),
+                "--t",
+                "5",
+            ]
+        )
         assert sensor_send.run(args) == 0
         r = v.open(rx.recv(65536))
         assert (r.sensor, r.t, r.x_m, r.y_m, r.value) == (3, 5.0, 10.0, 20.0, value)

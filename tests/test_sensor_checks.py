@@ -21,8 +21,7 @@ NOISE = 0.1
 
 
 def _mission():
-    return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20,
-                mesh=4)
+    return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20, mesh=4)
 
 
 def _raw(sensor, t, x, y, v):
@@ -47,8 +46,11 @@ BAD = [
 
 def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
     v = ReadingValidator(_mission())
-    first = [Reading(1, 98.0, 20.0, 20.0, 1.0), Reading(2, 100.0, 30.0, 20.0, 2.0),
-             Reading(3, 100.0, 30.0, 30.0, 2.0)]
+    first = [
+        Reading(1, 98.0, 20.0, 20.0, 1.0),
+        Reading(2, 100.0, 30.0, 20.0, 2.0),
+        Reading(3, 100.0, 30.0, 30.0, 2.0),
+    ]
     got = v.check(first, t_s=100.0)  # median 100: the offset is 0
     assert len(got.accepted) == 3 and not got.rejected and v.offset_s == 0.0
     good = [Reading(10 + k, 100.0, 5.0 + 10 * k, 25.0, 0.5 * k) for k in range(5)]
@@ -62,7 +64,7 @@ def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
     got = v.check(batch, t_s=100.0)
     assert [reason for _, reason in got.rejected] == [reason for reason, _ in BAD]
     assert [r for r, _ in got.rejected] == [bad for _, bad in BAD]
-    assert len(got.accepted) == len(BAD) and set(good) <= set(got.accepted) | set(good[len(BAD):])
+    assert len(got.accepted) == len(BAD) and set(good) <= set(got.accepted) | set(good[len(BAD) :])
     assert v.counts["accepted"] == 3 + len(BAD)
     for reason in REJECT_REASONS:
         assert v.counts[reason] == sum(r == reason for r, _ in BAD), reason
@@ -126,8 +128,9 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
     for t in (100.0, 102.0):
         got_a = a.check(ReadingBatch(t, ids, pos, val), t_s=t)
-        got_b = b.check([_raw(s, t, x, y, v) for s, (x, y), v in zip(ids, pos.tolist(), val, strict=True)],
-                        t_s=t)
+        got_b = b.check(
+            [_raw(s, t, x, y, v) for s, (x, y), v in zip(ids, pos.tolist(), val, strict=True)], t_s=t
+        )
         assert [r for _, r in got_a.rejected] == [r for _, r in got_b.rejected]
         assert got_a.t_mission_s == got_b.t_mission_s
         np.testing.assert_array_equal(got_a.positions_m, got_b.positions_m)
@@ -135,7 +138,6 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     assert a.counts == b.counts
     assert a.counts["negative"] == 2 and a.counts["outside"] == 2 and a.counts["non-finite"] == 2
     assert a.counts["duplicate"] == 2 and a.counts["accepted"] == 6
-
 
 
 def test_readings_at_their_own_times_as_arrays_get_the_verdicts_of_the_readings():
@@ -149,8 +151,7 @@ def test_readings_at_their_own_times_as_arrays_get_the_verdicts_of_the_readings(
     pos = np.array([[10, 10], [20, 10], [30, 10], [10, 10], [40, 10]], dtype=float)
     val = np.array([1.0, 2.0, 0.5, 1.0, 0.2])
     batch = ReadingBatch(101.0, ids, pos, val, times)
-    readings = [Reading(s, t, x, y, v)
-                for s, t, (x, y), v in zip(ids, times, pos.tolist(), val, strict=True)]
+    readings = [Reading(s, t, x, y, v) for s, t, (x, y), v in zip(ids, times, pos.tolist(), val, strict=True)]
     assert list(batch) == readings
     a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
     got_a, got_b = a.check(batch, t_s=101.0), b.check(readings, t_s=101.0)
@@ -158,8 +159,10 @@ def test_readings_at_their_own_times_as_arrays_get_the_verdicts_of_the_readings(
     assert got_a.t_mission_s == got_b.t_mission_s
     assert got_a.accepted == got_b.accepted
     on_clock = got_b.on_mission_clock()
-    assert list(on_clock) == [Reading(r.sensor, t, r.x_m, r.y_m, r.value)
-                              for r, t in zip(got_b.accepted, got_b.t_mission_s, strict=True)]
+    assert list(on_clock) == [
+        Reading(r.sensor, t, r.x_m, r.y_m, r.value)
+        for r, t in zip(got_b.accepted, got_b.t_mission_s, strict=True)
+    ]
     np.testing.assert_array_equal(on_clock.times, got_b.t_mission_s)
     joined = ReadingBatch.joined([on_clock, on_clock])
     assert list(joined) == list(on_clock) * 2
@@ -174,8 +177,13 @@ def test_the_validator_counts_the_samples_that_never_arrived():
     for val in (v, off):
         val.check([Reading(1, 100.0, 10.0, 10.0, 1.0), Reading(2, 100.0, 20.0, 10.0, 1.0)], 100.0)
         val.check([Reading(1, 100.0 + period, 10.0, 10.0, 1.0)], 100.0 + period)  # no gap
-        val.check([Reading(1, 100.0 + 4 * period, 10.0, 10.0, 1.0),  # 2 missed
-                   Reading(2, 100.0 + 3 * period, 20.0, 10.0, -1.0)], 100.0 + 4 * period)  # 2
+        val.check(
+            [
+                Reading(1, 100.0 + 4 * period, 10.0, 10.0, 1.0),  # 2 missed
+                Reading(2, 100.0 + 3 * period, 20.0, 10.0, -1.0),
+            ],
+            100.0 + 4 * period,
+        )  # 2
     assert v.missed == 4 and off.missed == 0
     assert v.counts["negative"] == 1  # the refused reading was heard all the same
 
@@ -201,15 +209,24 @@ def test_a_network_sample_sent_again_or_older_is_refused_sensor_by_sensor(as_bat
     assert [r.sensor for r in check(100.2).accepted] == [2]
     assert v.counts == {"accepted": 6, "duplicate": 3, "out-of-order": 3 + 2, "negative": 1}
 
+
 # ---------------------------------------------------------------------------- sensors.max_value
 def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_counted():
     v = ReadingValidator(_mission_with_max(5.0))
-    got = v.check([Reading(1, 100.0, 10.0, 10.0, 4.0), Reading(2, 100.0, 20.0, 10.0, 5.0),
-                   Reading(3, 100.0, 30.0, 10.0, 5.01), Reading(4, 100.0, 40.0, 10.0, 1e6)], t_s=100.0)
+    got = v.check(
+        [
+            Reading(1, 100.0, 10.0, 10.0, 4.0),
+            Reading(2, 100.0, 20.0, 10.0, 5.0),
+            Reading(3, 100.0, 30.0, 10.0, 5.01),
+            Reading(4, 100.0, 40.0, 10.0, 1e6),
+        ],
+        t_s=100.0,
+    )
     assert [r.sensor for r in got.accepted] == [1, 2]  # at the bound is believable
     assert [(r.sensor, why) for r, why in got.rejected] == [
         (3, "too-large: reading.value = 5.01 > sensors.max_value = 5"),
-        (4, "too-large: reading.value = 1000000.0 > sensors.max_value = 5")]
+        (4, "too-large: reading.value = 1000000.0 > sensors.max_value = 5"),
+    ]
     assert v.counts == {"accepted": 2, "too-large": 2}
     # a repeat of a refused reading is refused for its value again (it was never accepted)
     again = v.check([Reading(4, 100.0, 40.0, 10.0, 1e6), Reading(1, 100.0, 10.0, 10.0, 9.0)], t_s=100.0)
@@ -219,8 +236,17 @@ def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_count
 
 
 def _mission_with_max(bound: float):
-    return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20,
-                mesh=4, overrides=(f"sensors.max_value={bound!r}",))
+    return case(
+        scale=100.0,
+        ts=100.0,
+        width=1.0,
+        height=0.5,
+        period=0.02,
+        noise=NOISE,
+        nx=20,
+        mesh=4,
+        overrides=(f"sensors.max_value={bound!r}",),
+    )
 
 
 def test_the_estimator_never_sees_a_reading_over_the_bound():
@@ -235,11 +261,18 @@ def test_the_estimator_never_sees_a_reading_over_the_bound():
     assert a.counts["too-large"] == 1 and a.counts["accepted"] == b.counts["accepted"] == 4
 
 
-@pytest.mark.parametrize("value, reason", [
-    ("-1.0", "must be > 0"), ("0", "must be > 0"), ("nan", "must be finite"),
-    ("inf", "must be finite"), ('"big"', "must be a number"), ("true", "must be a number"),
-    ("0.3", "must be > 3 x sensors.noise_std = 0.3"),
-])
+@pytest.mark.parametrize(
+    "value, reason",
+    [
+        ("-1.0", "must be > 0"),
+        ("0", "must be > 0"),
+        ("nan", "must be finite"),
+        ("inf", "must be finite"),
+        ('"big"', "must be a number"),
+        ("true", "must be a number"),
+        ("0.3", "must be > 3 x sensors.noise_std = 0.3"),
+    ],
+)
 def test_a_bad_sensors_max_value_is_a_config_error_naming_the_key(value, reason):
     with pytest.raises(ConfigError) as exc:
         case(noise=NOISE, overrides=(f"sensors.max_value={value}",))
@@ -264,7 +297,9 @@ def test_the_mission_loader_reads_sensors_max_value_and_the_service_logs_the_ref
     assert [r.value for r in got] == [0.5, 40.0]
     rows = readings_rows(tmp_path / "run")
     assert [(r["sensor"], r["value"], r["status"], r["reason"]) for r in rows] == [
-        ("0", "0.5", "accepted", ""), ("1", "40.0", "accepted", ""),
+        ("0", "0.5", "accepted", ""),
+        ("1", "40.0", "accepted", ""),
         ("2", "40.5", "rejected", "too-large: reading.value = 40.5 > sensors.max_value = 40"),
-        ("3", "1000000.0", "rejected", "too-large: reading.value = 1000000.0 > sensors.max_value = 40")]
+        ("3", "1000000.0", "rejected", "too-large: reading.value = 1000000.0 > sensors.max_value = 40"),
+    ]
     assert svc.validator.counts == {"accepted": 2, "too-large": 2}

@@ -11,8 +11,13 @@ from cropduster.sensors import FIELDS, Reading, ReadingError, decode, encode, en
 
 def test_round_trip(rng):
     for _ in range(50):
-        r = Reading(int(rng.integers(0, 1000)), float(rng.uniform(0, 1e4)),
-                    float(rng.normal(0, 500)), float(rng.normal(0, 500)), float(rng.normal()))
+        r = Reading(
+            int(rng.integers(0, 1000)),
+            float(rng.uniform(0, 1e4)),
+            float(rng.normal(0, 500)),
+            float(rng.normal(0, 500)),
+            float(rng.normal()),
+        )
         assert decode(encode(r)) == r
     r = Reading("north-gate", 1.5, 2.0, 3.0, 0.25)
     assert decode(encode(r).decode()) == r
@@ -30,7 +35,7 @@ def test_round_trip(rng):
         ('{"sensor": true, "t": 0, "x_m": 0, "y_m": 0, "value": 1}', "sensor", "True"),
         ('{"sensor": -2, "t": 0, "x_m": 0, "y_m": 0, "value": 1}', "sensor", "-2"),
         ('{"sensor": 1, "t": 0, "x_m": 0, "y_m": 0, "value": 1, "z": 5}', "z", "5"),
-        ('[1, 2]', "<datagram>", "[1, 2]"),
+        ("[1, 2]", "<datagram>", "[1, 2]"),
         ('{"sensor": 1,', "<datagram>", ""),
     ],
 )
@@ -51,8 +56,10 @@ def test_encode_many_is_encode_in_bulk(rng):
     ids = [0, 7, "drone-1"]
     xs, ys, vs = rng.normal(0, 100, 3), rng.normal(0, 100, 3), rng.normal(0, 1, 3)
     many = encode_many(ids, 12.5, xs, ys, vs)
-    one = [encode(Reading(i, 12.5, float(x), float(y), float(v)))
-           for i, x, y, v in zip(ids, xs, ys, vs, strict=True)]
+    one = [
+        encode(Reading(i, 12.5, float(x), float(y), float(v)))
+        for i, x, y, v in zip(ids, xs, ys, vs, strict=True)
+    ]
     assert many == one
     with pytest.raises(ReadingError, match="reading.value"):
         encode_many([0, 1], 0.0, [0, 0], [0, 0], [1.0, float("nan")])

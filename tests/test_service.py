@@ -91,8 +91,7 @@ def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
     rows = spray_rows(emu_log)
     assert len(rows) > 100
     radius = float(mission.vehicles.footprint_radius_m)
-    over = [row for row in rows
-            if Point(float(row["x_m"]), float(row["y_m"])).distance(zone) < radius]
+    over = [row for row in rows if Point(float(row["x_m"]), float(row["y_m"])).distance(zone) < radius]
     assert over == [], over[:3]
     assert all(field.contains(Point(float(r["x_m"]), float(r["y_m"]))) for r in rows)
     # the run directory: a decision per tick, every reading logged, the figures
@@ -112,8 +111,12 @@ def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
     import sys
 
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
-                       capture_output=True, text=True, timeout=400)  # its default speedup
+    r = subprocess.run(
+        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )  # its default speedup
     assert r.returncode == 0, r.stderr[-2000:]
     assert "final/peak" in r.stdout and "flown (the world's truth)" in r.stdout  # the screen
     s = json.loads((out / "summary.json").read_text())
@@ -128,8 +131,16 @@ def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
     late = np.array(s["t"]) > 100
     err = np.abs(est[late] - tru[late]) / tru[late]
     assert np.median(err) <= 0.10 and np.max(err) <= 0.5, (np.median(err), np.max(err))
-    for name in ("total.png", "snapshots.png", "field.gif", "decisions.jsonl", "readings.csv",
-                 "vehicle-1.tlog", "vehicle-4.tlog", "emulator/amount.json"):
+    for name in (
+        "total.png",
+        "snapshots.png",
+        "field.gif",
+        "decisions.jsonl",
+        "readings.csv",
+        "vehicle-1.tlog",
+        "vehicle-4.tlog",
+        "emulator/amount.json",
+    ):
         assert (out / name).stat().st_size > 0, name
 
 
@@ -143,8 +154,7 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
     # readings received (on its mission clock) long after its last tick, and replay runs until
     # the last of them (measured: to 1412 s, 4.7x the ticks); quiet, this keeps every row
     src = tmp_path / "readings.csv"
-    with open(flown["tmp"] / "run" / "readings.csv", newline="") as fh, \
-            open(src, "w", newline="") as out:
+    with open(flown["tmp"] / "run" / "readings.csv", newline="") as fh, open(src, "w", newline="") as out:
         rows = csv.reader(fh)
         w = csv.writer(out)
         head = next(rows)
@@ -152,10 +162,25 @@ def test_replay_of_a_recorded_flight_gives_byte_identical_decisions(flown, tmp_p
         col = head.index("t_received_s")
         w.writerows(r for r in rows if float(r[col]) <= 300.0)
     # the two replays run side by side (independent processes: the same input, nothing shared)
-    procs = [subprocess.Popen([sys.executable, "-m", "cropduster", "replay", str(src), "--mission",
-                               str(flown["mission"]), "--out", str(tmp_path / f"replay-{k}")],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for k in range(2)]
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "cropduster",
+                "replay",
+                str(src),
+                "--mission",
+                str(flown["mission"]),
+                "--out",
+                str(tmp_path / f"replay-{k}"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for k in range(2)
+    ]
     outs = []
     for k, proc in enumerate(procs):
         _, err = proc.communicate(timeout=240)
@@ -192,9 +217,8 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     """`fly --autopilot px4` (the mavsdk backend through its relay) on the emulator's PX4 flavour,
     with a pymavlink peer on --gcs-out and run.at_end = "land": it flies and sprays where it may,
     the peer sees every drone's HEARTBEAT and positions, and each lands (pump off first)."""
-    from cropduster_sim.px4 import PX4_AUTO, PX4_LAND
-
     from cropduster.link.codec import mavlink as M
+    from cropduster_sim.px4 import PX4_AUTO, PX4_LAND
     from tests.service_helpers import GcsListener
 
     mp = write_mission(tmp_path, t_end=120.0, at_end="land")
@@ -203,8 +227,18 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     th = start_world(mp, emu_log, port, autopilot="px4")
     gcs = GcsListener()
     try:
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--autopilot", "px4",
-                                    "--gcs-out", f"udpout:127.0.0.1:{gcs.port}"))
+        r = run_planner(
+            fly_command(
+                mp,
+                th,
+                tmp_path / "run",
+                port,
+                "--autopilot",
+                "px4",
+                "--gcs-out",
+                f"udpout:127.0.0.1:{gcs.port}",
+            )
+        )
         landed = _landed(th.emu.vehicles)
         modes = {v.sysid: v.px4_mode for v in th.emu.vehicles}
     finally:
@@ -261,9 +295,12 @@ def _mavproxy_caught_up(mav_dir, landing: set[int], timeout_s: float) -> bool:
 
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        seen = {m.get_srcSystem() for p in mav_dir.rglob("*.tlog")
-                for m in read_tlog(p, ("HEARTBEAT",))
-                if m.type != M.MAV_TYPE_GCS and m.custom_mode == 9}
+        seen = {
+            m.get_srcSystem()
+            for p in mav_dir.rglob("*.tlog")
+            for m in read_tlog(p, ("HEARTBEAT",))
+            if m.type != M.MAV_TYPE_GCS and m.custom_mode == 9
+        }
         if landing <= seen:
             return True
         time.sleep(0.2)
@@ -291,16 +328,30 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     mav_dir.mkdir()
     # flushlogs: MAVProxy's tlog holds what it has read so far (it is read before MAVProxy stops)
     proxy = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs_port}",
-         f"--state-basedir={mav_dir}", "--daemon", "--nowait", "--default-modules=link",
-         "--cmd=set flushlogs True"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=udpin:127.0.0.1:{gcs_port}",
+            f"--state-basedir={mav_dir}",
+            "--daemon",
+            "--nowait",
+            "--default-modules=link",
+            "--cmd=set flushlogs True",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     emu_log = tmp_path / "emu"
     th = start_world(mp, emu_log, gw.udp_port)
     try:
         time.sleep(1.0)  # MAVProxy's socket is bound before the first frame goes out
-        r = run_planner(fly_command(mp, th, tmp_path / "run", gw.port, "--gcs-out",
-                                    f"udpout:127.0.0.1:{gcs_port}", sensors="tcp"))
+        r = run_planner(
+            fly_command(
+                mp, th, tmp_path / "run", gw.port, "--gcs-out", f"udpout:127.0.0.1:{gcs_port}", sensors="tcp"
+            )
+        )
         landed = _landed(th.emu.vehicles)
         modes = [v.mode for v in th.emu.vehicles]
         # MAVProxy reads and logs behind the stream (far behind on a loaded machine) and drops
@@ -353,8 +404,7 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     landers = set()
     for p in sorted(emu_log.glob("v*-c*.tlog")):
         cmds = read_tlog(p, ("COMMAND_LONG",))
-        land = [k for k, m in enumerate(cmds)
-                if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 9]
+        land = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 9]
         pump = [k for k, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
         if land:
             landers.add(int(p.name[1:].split("-")[0]))

@@ -32,8 +32,19 @@ CUT_SPEEDUP = 10.0
 
 
 def _command(mp, conns, out, port, *extra, speedup=SPEEDUP):
-    cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors",
-           f"udp:127.0.0.1:{port}", "--out", str(out), "--speedup", str(speedup)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cropduster",
+        "fly",
+        str(mp),
+        "--sensors",
+        f"udp:127.0.0.1:{port}",
+        "--out",
+        str(out),
+        "--speedup",
+        str(speedup),
+    ]
     for c in conns:
         cmd += ["--vehicle", c]
     return cmd + [str(x) for x in extra]
@@ -57,14 +68,14 @@ def _decisions_so_far(out) -> list[dict]:
 def _rejoined(dec: list[dict], k: int) -> bool:
     """Vehicle k left the coverage after being in it, and was back in it 25 s later."""
     t_in = next((d["t"] for d in dec if d["in_coverage"][k]), None)
-    t_out = next((d["t"] for d in dec if t_in is not None and d["t"] > t_in
-                  and not d["in_coverage"][k]), None)
+    t_out = next(
+        (d["t"] for d in dec if t_in is not None and d["t"] > t_in and not d["in_coverage"][k]), None
+    )
     return t_out is not None and any(d["in_coverage"][k] for d in dec if d["t"] > t_out + 25)
 
 
 @pytest.mark.slow
-def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off_before_rtl(
-        tmp_path):
+def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off_before_rtl(tmp_path):
     """One flight at speedup 10. Cutting one drone's telemetry turns its pump off within 2 s and
     the others' goals cover its area; when the link returns it rejoins. Then SIGTERM, while
     pumps run: exit 0, every pump off and every drone in RTL (the emulator's own state), and in
@@ -101,8 +112,7 @@ def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off
             time.sleep(0.05)
         proxy.cut = False  # the link returns
         end = time.monotonic() + 60  # rejoined (the planner's own log), and pumps running
-        while not (_rejoined(_decisions_so_far(out), k)
-                   and sum(x.spray_fraction > 0 for x in vs) >= 2):
+        while not (_rejoined(_decisions_so_far(out), k) and sum(x.spray_fraction > 0 for x in vs) >= 2):
             assert time.monotonic() < end and proc.poll() is None, "no rejoin with pumps on"
             time.sleep(0.05)
         proc.send_signal(signal.SIGTERM)
@@ -140,7 +150,9 @@ def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off
     # 3.0-6 m closer; the margin of 1 m is above the goal jitter between two goal updates, which
     # is a few decimetres once the CVT has converged)
     assert nearest_other(after[-1]) < nearest_other(before[-1]) - 1.0, (
-        nearest_other(before[-1]), nearest_other(after[-1]))
+        nearest_other(before[-1]),
+        nearest_other(after[-1]),
+    )
     assert any(d["in_coverage"][k] for d in dec if d["t"] > t_out + 25), "never rejoined"
     # the stop: RTL with pumps off, by the emulator's own state; the run directory says so
     assert state == [(6, 0.0)] * 4, state
@@ -150,8 +162,7 @@ def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off
     # in what each vehicle received, the last pump command (off) comes before the RTL
     for p in sorted(emu_log.glob("v*-c*.tlog")):
         cmds = read_tlog(p, ("COMMAND_LONG",))
-        rtl = [j for j, m in enumerate(cmds)
-               if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
+        rtl = [j for j, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_MODE and int(m.param2) == 6]
         pump = [j for j, m in enumerate(cmds) if m.command == M.MAV_CMD_DO_SET_SERVO]
         assert rtl and pump and pump[-1] < rtl[-1], p.name  # the last RTL: the stop's
         assert int(cmds[pump[-1]].param2) == 1000  # SERVO9_MIN of the spray drone
@@ -161,8 +172,7 @@ def test_link_cut_turns_the_pump_off_the_others_cover_and_sigterm_stops_pump_off
 def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     # the proportional law sprays whatever is left (the paper's law tapers with the payload
     # and never quite empties a tank)
-    mp = write_mission(tmp_path, t_end=280.0, payload=1.0, refill_s=10.0, law="proportional",
-                       k=5.0)
+    mp = write_mission(tmp_path, t_end=280.0, payload=1.0, refill_s=10.0, law="proportional", k=5.0)
     port = free_udp_port()
     th = start_world(mp, tmp_path / "emu", port)
     try:
@@ -175,8 +185,11 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     assert refilled, ev[-10:]
     sysid = refilled[0]["sysid"]
     t_refill = float(refilled[0]["t_s"])
-    t_rtl = max(float(e["t_s"]) for e in ev if e["sysid"] == sysid
-                and e["text"] == "mode GUIDED->RTL" and float(e["t_s"]) < t_refill)
+    t_rtl = max(
+        float(e["t_s"])
+        for e in ev
+        if e["sysid"] == sysid and e["text"] == "mode GUIDED->RTL" and float(e["t_s"]) < t_refill
+    )
     import csv
 
     with open(tmp_path / "emu" / "tracks.csv", newline="") as fh:
@@ -195,8 +208,7 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     assert landed and all(np.hypot(float(r["north_m"]), float(r["east_m"])) < 3.0 for r in landed)
     # ... and then it flew and sprayed again from the refilled tank
     with open(tmp_path / "emu" / "sprays.csv", newline="") as fh:
-        again = [r for r in csv.DictReader(fh) if r["sysid"] == sysid
-                 and float(r["t_s"]) > t_refill]
+        again = [r for r in csv.DictReader(fh) if r["sysid"] == sysid and float(r["t_s"]) > t_refill]
     assert len(again) > 10
     later = [r for r in rows if float(r["t_s"]) > t_refill and float(r["alt_m"]) > 3.0]
     assert later
@@ -205,11 +217,14 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     kinds = [(e["vehicle"], e["kind"]) for d in dec for e in d.get("events", [])]
     i = int(sysid) - 1
     assert (i, "rtl") in kinds and (i, "takeoff") in kinds
-    why = {e["reason"] for d in dec for e in d.get("events", [])
-           if e["vehicle"] == i and e["kind"] == "rtl"}
+    why = {e["reason"] for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "rtl"}
     assert why == {"tank empty: refill at home"}
-    rejoin = [e for d in dec for e in d.get("events", []) if e["vehicle"] == i
-              and e["kind"] == "include" and e["reason"] == "rejoins"]
+    rejoin = [
+        e
+        for d in dec
+        for e in d.get("events", [])
+        if e["vehicle"] == i and e["kind"] == "include" and e["reason"] == "rejoins"
+    ]
     assert len(rejoin) >= 2  # at the start, and after the refill
 
 
@@ -221,8 +236,7 @@ KEY = "42" * 32
 
 
 @pytest.mark.slow
-def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_key_obeys_nothing(
-        tmp_path):
+def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_key_obeys_nothing(tmp_path):
     """One signed flight, SIGKILLed while it sprays: with the right key every vehicle took off and
     took the planner's setpoints, and every log of the killed run reads back to within a second
     of the kill. Then a planner with a wrong key: one line naming the signature failure, exit 2,
@@ -244,8 +258,9 @@ def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_k
         proc.wait(10)
         t_kill = time.time()
         t_mark = max(v.t for v in vs)
-        bad = run_planner(_fly(mp, th, tmp_path / "bad", port, "--signing-key", "17" * 32,
-                               "--connect-timeout", "10"))
+        bad = run_planner(
+            _fly(mp, th, tmp_path / "bad", port, "--signing-key", "17" * 32, "--connect-timeout", "10")
+        )
         stats = th.emu.stats()
         events = [(v.sysid, t, e) for v in vs for t, e in v.events]
     finally:
@@ -257,8 +272,7 @@ def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_k
     took_off = {s for s, t, e in events if e.startswith("takeoff") and t < t_mark}
     assert took_off == {1, 2, 3, 4}, events
     tlogs = {p.name: read_tlog(p) for p in sorted(out.glob("vehicle-*.tlog"))}
-    sent = [m for msgs in tlogs.values() for m in msgs
-            if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
+    sent = [m for msgs in tlogs.values() for m in msgs if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
     assert len(sent) > 20
     # the killed run's logs: every line parses; the decisions go on to within a second (of
     # mission time per wall) of the kill, and so do the tlogs
@@ -279,6 +293,9 @@ def test_signed_flight_killed_mid_flight_leaves_every_log_readable_and_a_wrong_k
     assert len(lines) == 1 and "signature" in lines[0], bad.stderr
     # ... and the emulator obeyed nothing it sent: frames rejected, no arming, no mode change
     assert stats.get("signing:badsig", 0) > 0, stats
-    late = [(s, t, e) for s, t, e in events if t > t_mark + 1.0
-            and (e == "armed" or "->GUIDED" in e or e.startswith("takeoff"))]
+    late = [
+        (s, t, e)
+        for s, t, e in events
+        if t > t_mark + 1.0 and (e == "armed" or "->GUIDED" in e or e.startswith("takeoff"))
+    ]
     assert late == []

@@ -40,8 +40,9 @@ def test_the_watchdog_cuts_the_pump_where_the_gate_forbids_it(tmp_path, where, r
     links = [FakeLink(k + 1) for k in range(4)]
 
     async def main() -> Service:
-        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
-                                    out=tmp_path / "run"), links=links)
+        svc = Service(
+            ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"), links=links
+        )
         await svc.connect()
         d = svc.drones[0]
         s = d.link.state

@@ -21,8 +21,9 @@ from tests.service_helpers import FakeLink, pumping_service, readings_rows, writ
 
 
 def _fly(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cropduster", "fly", *args],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "cropduster", "fly", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def _closed_port() -> int:
@@ -33,12 +34,15 @@ def _closed_port() -> int:
     return port
 
 
-@pytest.mark.parametrize("extra, needle", [
-    (["--sensors", "udp:127.0.0.1"], "--sensors"),
-    (["--speedup", "-3"], "--speedup"),
-    (["--signing-key", "abc"], "--signing-key"),
-    (["--set", "run.at_end=hover"], "run.at_end = 'hover': must be one of rtl, land"),
-])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--sensors", "udp:127.0.0.1"], "--sensors"),
+        (["--speedup", "-3"], "--speedup"),
+        (["--signing-key", "abc"], "--signing-key"),
+        (["--set", "run.at_end=hover"], "run.at_end = 'hover': must be one of rtl, land"),
+    ],
+)
 def test_bad_options_give_one_line_and_exit_2(tmp_path, extra, needle):
     mp = write_mission(tmp_path)
     vs = [a for p in range(4) for a in ("--vehicle", f"tcp:127.0.0.1:{_closed_port()}")]
@@ -58,14 +62,14 @@ def test_unreachable_vehicle_and_wrong_team_size_exit_2(tmp_path):
     r = _fly(str(mp), *vs[:4], "--out", str(tmp_path / "run2"))
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [
-        line for line in r.stderr.strip().splitlines() if "--vehicle" in line]
+        line for line in r.stderr.strip().splitlines() if "--vehicle" in line
+    ]
     assert "2 given" in r.stderr and "count = 4" in r.stderr
 
 
 def test_queue_overflow_is_counted_and_logged_never_silent(tmp_path):
     mission = load_mission(write_mission(tmp_path))
-    cfg = ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run",
-                        queue_size=3)
+    cfg = ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run", queue_size=3)
     svc = Service(cfg)
     for k in range(5):
         svc.queue.put_data(encode(Reading(k, 1.0, 10.0 + k, 20.0, 0.5)))
@@ -83,6 +87,7 @@ def test_queue_overflow_is_counted_and_logged_never_silent(tmp_path):
 async def _line_server(lines_for_next_client):
     """A TCP sensor gateway on 127.0.0.1 (ephemeral port): each client gets the lines
     `lines_for_next_client()` returns, newline-terminated, then the connection closes."""
+
     async def serve(reader, writer):
         for line in lines_for_next_client():
             writer.write(line + b"\n")
@@ -95,8 +100,11 @@ async def _line_server(lines_for_next_client):
 
 def test_tcp_line_stream_and_csv_reader(tmp_path):
     async def main() -> list:
-        lines = [encode(Reading(1, 0.5, 1.0, 2.0, 3.0)), b"not json",
-                 encode(Reading("s-2", 0.5, 4.0, 5.0, 6.0))]
+        lines = [
+            encode(Reading(1, 0.5, 1.0, 2.0, 3.0)),
+            b"not json",
+            encode(Reading("s-2", 0.5, 4.0, 5.0, 6.0)),
+        ]
 
         server, port = await _line_server(lambda: lines)
         q = ReadingQueue()
@@ -125,9 +133,14 @@ def test_tcp_gateway_that_drops_is_reconnected_and_an_overlong_line_is_reported(
     lines after it are read."""
     from cropduster.sensors import ingest
 
-    sessions = [[encode(Reading(1, 0.5, 1.0, 2.0, 3.0))],
-                [b"x" * (ingest.TCP_LINE_LIMIT + 10), encode(Reading(2, 1.0, 4.0, 5.0, 6.0)),
-                 encode(Reading(3, 1.5, 4.0, 5.0, 6.0))]]
+    sessions = [
+        [encode(Reading(1, 0.5, 1.0, 2.0, 3.0))],
+        [
+            b"x" * (ingest.TCP_LINE_LIMIT + 10),
+            encode(Reading(2, 1.0, 4.0, 5.0, 6.0)),
+            encode(Reading(3, 1.5, 4.0, 5.0, 6.0)),
+        ],
+    ]
 
     async def main() -> list:
         server, port = await _line_server(lambda: sessions.pop(0) if sessions else [])
@@ -186,8 +199,7 @@ class _SwallowingLink(FakeLink):
 
 
 @pytest.mark.parametrize("cancel_pumps", [False, True])
-def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path,
-                                                                                   cancel_pumps):
+def test_the_stops_pump_off_is_the_last_pump_command_even_if_a_cancel_is_swallowed(tmp_path, cancel_pumps):
     mission = load_mission(write_mission(tmp_path))
     links = [_SwallowingLink(k + 1) for k in range(4)]
 

@@ -16,9 +16,6 @@ import time
 
 import numpy as np
 import pytest
-from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from cropduster_sim.testing import Gcs, spray_drone
-from cropduster_sim.world import emulator_config_for, world_factory
 
 from cropduster.cli.main import main
 from cropduster.config import load_mission
@@ -29,6 +26,9 @@ from cropduster.service.clocks import MissionClock
 from cropduster.service.lifecycle import Service
 from cropduster.service.options import ServiceConfig
 from cropduster.service.rundir import READING_COLUMNS
+from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
+from cropduster_sim.testing import Gcs, spray_drone
+from cropduster_sim.world import emulator_config_for, world_factory
 from tests.link_helpers import emulator_tlog
 from tests.service_helpers import (
     BOOT_S,
@@ -52,8 +52,7 @@ class _Sensors:
     """A sensor network (a thread): every sensor of the mesh sends one UDP reading per sensor
     period of mission time (sensor clock = mission clock + 1000 s) until ``until_s``."""
 
-    def __init__(self, port: int, positions, period_s: float, clock: MissionClock,
-                 until_s: float) -> None:
+    def __init__(self, port: int, positions, period_s: float, clock: MissionClock, until_s: float) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.port, self.positions, self.period, self.clock = port, positions, period_s, clock
         self.until = until_s
@@ -66,8 +65,9 @@ class _Sensors:
         while (t := k * self.period) <= self.until:
             time.sleep(max(0.0, self.clock.t0 + t / self.clock.speedup - time.monotonic()))
             for i, (x, y) in enumerate(self.positions):
-                self.sock.sendto(encode(Reading(i, 1000.0 + t, float(x), float(y), 0.5)),
-                                 ("127.0.0.1", self.port))
+                self.sock.sendto(
+                    encode(Reading(i, 1000.0 + t, float(x), float(y), 0.5)), ("127.0.0.1", self.port)
+                )
                 self.sent += 1
             k += 1
         self.sock.close()
@@ -80,9 +80,16 @@ def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_
     fed: list[int] = []
 
     async def main() -> tuple[Service, _Sensors]:
-        svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"),
-                                    out=tmp_path / "run", speedup=SPEEDUP, figures=False),
-                      links=[FakeLink(k + 1) for k in range(4)])
+        svc = Service(
+            ServiceConfig(
+                mission=mission,
+                vehicles=("a", "b", "c", "d"),
+                out=tmp_path / "run",
+                speedup=SPEEDUP,
+                figures=False,
+            ),
+            links=[FakeLink(k + 1) for k in range(4)],
+        )
         await svc.connect()
         step = svc.ctrl.step
 
@@ -124,8 +131,9 @@ def test_a_stalled_planner_keeps_each_readings_arrival_none_stale_all_reach_the_
 
 
 def _fly(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "cropduster", "fly", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "cropduster", "fly", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 def _silent_vehicles(n: int = 4) -> list[str]:
@@ -133,22 +141,25 @@ def _silent_vehicles(n: int = 4) -> list[str]:
     return [a for _ in range(n) for a in ("--vehicle", f"udpin:127.0.0.1:{free_udp_port()}")]
 
 
-@pytest.mark.parametrize("extra, needle", [
-    (["--gcs-out", "udpout:14550"], "--gcs-out = 'udpout:14550'"),
-    (["--vehicle", "tcp:127.0.0.1:port"], "--vehicle = 'tcp:127.0.0.1:port'"),
-    (["--vehicle", "tcp://127.0.0.1:5760"], "--vehicle = 'tcp://127.0.0.1:5760': host "
-                                            "'//127.0.0.1' is not an IP address"),
-    (["--gcs-out", "udpout:no-such-host.invalid:14550"], "does not resolve"),
-    (["--gcs-sysid", "0"], "--gcs-sysid = '0': must be in 1..255"),
-    (["--gcs-sysid", "256"], "--gcs-sysid = '256': must be in 1..255"),
-    (["--gcs-sysid", "GCS"], "--gcs-sysid = 'GCS': not an integer"),
-])
-def test_bad_spellings_are_refused_before_any_vehicle_is_waited_for(tmp_path, capsys, extra,
-                                                                  needle):
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--gcs-out", "udpout:14550"], "--gcs-out = 'udpout:14550'"),
+        (["--vehicle", "tcp:127.0.0.1:port"], "--vehicle = 'tcp:127.0.0.1:port'"),
+        (
+            ["--vehicle", "tcp://127.0.0.1:5760"],
+            "--vehicle = 'tcp://127.0.0.1:5760': host '//127.0.0.1' is not an IP address",
+        ),
+        (["--gcs-out", "udpout:no-such-host.invalid:14550"], "does not resolve"),
+        (["--gcs-sysid", "0"], "--gcs-sysid = '0': must be in 1..255"),
+        (["--gcs-sysid", "256"], "--gcs-sysid = '256': must be in 1..255"),
+        (["--gcs-sysid", "GCS"], "--gcs-sysid = 'GCS': not an integer"),
+    ],
+)
+def test_bad_spellings_are_refused_before_any_vehicle_is_waited_for(tmp_path, capsys, extra, needle):
     mp = write_mission(tmp_path)
     vs = _silent_vehicles(4 if extra[0] != "--vehicle" else 3)  # never answer: a 120 s wait
-    rc = main(["fly", str(mp), *vs, *extra, "--out", str(tmp_path / "run"),
-               "--connect-timeout", "120"])
+    rc = main(["fly", str(mp), *vs, *extra, "--out", str(tmp_path / "run"), "--connect-timeout", "120"])
     out, err = capsys.readouterr()
     assert rc == 2, err
     lines = err.strip().splitlines()
@@ -160,8 +171,20 @@ def test_bad_spellings_are_refused_before_any_vehicle_is_waited_for(tmp_path, ca
 def test_a_signal_while_connecting_stops_at_once_closes_the_logs_and_exits_0(tmp_path, sig):
     mp = write_mission(tmp_path)
     out = tmp_path / "run"
-    proc = start_planner([sys.executable, "-m", "cropduster", "fly", str(mp), *_silent_vehicles(),
-                          "--out", str(out), "--connect-timeout", "120"])
+    proc = start_planner(
+        [
+            sys.executable,
+            "-m",
+            "cropduster",
+            "fly",
+            str(mp),
+            *_silent_vehicles(),
+            "--out",
+            str(out),
+            "--connect-timeout",
+            "120",
+        ]
+    )
     try:
         wait_line(proc, "connecting to 4 vehicles", 30)
         time.sleep(0.5)
@@ -186,17 +209,22 @@ def test_a_signal_while_connecting_stops_at_once_closes_the_logs_and_exits_0(tmp
 def _world(mp, log_dir, port: int, speedup: float, *extra_params) -> EmulatorThread:
     """start_world with extra autopilot parameters on every vehicle."""
     mission = load_mission(mp)
-    cfg = emulator_config_for(mission, EmulatorConfig(
-        base_port=0, speedup=speedup, boot_s=BOOT_S, params=spray_drone() + tuple(extra_params),
-        log_dir=log_dir))
-    th = EmulatorThread(cfg, world_factory(mission, sensors_out=("127.0.0.1", port),
-                                           log_dir=log_dir))
+    cfg = emulator_config_for(
+        mission,
+        EmulatorConfig(
+            base_port=0,
+            speedup=speedup,
+            boot_s=BOOT_S,
+            params=spray_drone() + tuple(extra_params),
+            log_dir=log_dir,
+        ),
+    )
+    th = EmulatorThread(cfg, world_factory(mission, sensors_out=("127.0.0.1", port), log_dir=log_dir))
     th.start()
     return th
 
 
-def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gcs_sysid_77(
-        tmp_path):
+def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gcs_sysid_77(tmp_path):
     """Mid-flight a pilot's GCS puts vehicle 1 in LOITER: it ignores every target from then on
     (as real ArduCopter ignores one outside an enabled fence), silently for the planner. The link's
     progress watchdog must be acted on: a safety intervention logged, that drone's pump off and
@@ -225,16 +253,23 @@ def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gc
     assert proc.returncode == 0, stderr
     assert ignored > 0  # the vehicle really did drop our targets
     dec = decisions(out)
-    flagged = [rec for rec in dec if any(iv["rule"] == "no_progress" and iv["vehicle"] == 0
-                                         for iv in rec.get("interventions", []))]
+    flagged = [
+        rec
+        for rec in dec
+        if any(iv["rule"] == "no_progress" and iv["vehicle"] == 0 for iv in rec.get("interventions", []))
+    ]
     assert flagged, "vehicle 1 was never flagged"
     for rec in flagged:  # pump off and out of the coverage whenever flagged
         assert rec["rates"][0] == 0.0 and not rec["in_coverage"][0], rec
         iv = next(iv for iv in rec["interventions"] if iv["rule"] == "no_progress")
         assert "mode LOITER" in iv["detail"], iv
     t_flag = flagged[0]["t"]
-    assert any(e.get("kind") == "exclude" and e["vehicle"] == 0 for rec in dec
-               if rec["t"] == t_flag for e in rec.get("events", [])), "not excluded from the CVT"
+    assert any(
+        e.get("kind") == "exclude" and e["vehicle"] == 0
+        for rec in dec
+        if rec["t"] == t_flag
+        for e in rec.get("events", [])
+    ), "not excluded from the CVT"
     # its pump off on the vehicle itself: nothing sprayed a pump command's round trip (0.25 wall s
     # on a loaded machine) after the watchdog said so (its event's mission time: ticks may lag).
     # Emulator time = mission time + the offset its sensors' stamps show (least-delayed reading)
@@ -246,8 +281,11 @@ def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gc
             assert float(row["spray_fraction"]) == 0.0, (row, t_said, offset)
     assert all(abs(v - SPEEDUP) < 0.1 * SPEEDUP for v in s["vehicle_speedup"]), s["vehicle_speedup"]
     for sysid in range(1, 5):  # the emulator's own record: our heartbeats came from 77
-        hb = {m.get_srcSystem() for m in emulator_tlog(tmp_path, sysid)
-              if m.get_type() == "HEARTBEAT" and m.type == 6}  # MAV_TYPE_GCS
+        hb = {
+            m.get_srcSystem()
+            for m in emulator_tlog(tmp_path, sysid)
+            if m.get_type() == "HEARTBEAT" and m.type == 6
+        }  # MAV_TYPE_GCS
         assert hb == {77}, hb
 
 
@@ -367,8 +405,14 @@ def test_fly_awaits_every_task_it_started_and_ends_with_the_pumps_off(tmp_path, 
         return links[int(cfg.connection.rsplit(":", 1)[1]) - 1]
 
     monkeypatch.setattr(lifecycle, "open_detected", open_fake)
-    cfg = ServiceConfig(mission=mission, vehicles=tuple(f"udpin:127.0.0.1:{k + 1}" for k in range(4)),
-                        out=tmp_path / "run", duration_s=4.0, speedup=20.0, figures=False)
+    cfg = ServiceConfig(
+        mission=mission,
+        vehicles=tuple(f"udpin:127.0.0.1:{k + 1}" for k in range(4)),
+        out=tmp_path / "run",
+        duration_s=4.0,
+        speedup=20.0,
+        figures=False,
+    )
 
     async def main():
         svc = await lifecycle.fly(cfg)

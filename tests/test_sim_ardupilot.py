@@ -70,15 +70,34 @@ def test_global_int_latlon_range_and_terrain_frame():
     d = Direct()
     d.fly(10.0)
     moving_north(d)
-    d.deliver(M.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576, 950000000, 0, 10, 0, 0, 0, 0, 0, 0,
-        0, 0))
+    d.deliver(
+        M.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576, 950000000, 0, 10, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     d.run(6.0)
     assert d.v.ground_speed < 0.1 and d.v.stats.ignored["setpoint_latlon"] == 1
     lat, lon, _ = d.v.home.to_geodetic(-8.0, 4.0, 0.0)  # 8 m west, 4 m north
-    d.deliver(M.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, M.MAV_FRAME_GLOBAL_TERRAIN_ALT, 3576, round(lat * 1e7), round(lon * 1e7), 6.0,
-        0, 0, 0, 0, 0, 0, 0, 0))
+    d.deliver(
+        M.MAVLink_set_position_target_global_int_message(
+            0,
+            1,
+            1,
+            M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+            3576,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            6.0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     d.run(20.0)
     assert math.dist((d.v.n, d.v.e, d.v.alt), (4.0, -8.0, 6.0)) < 0.3
 
@@ -88,8 +107,25 @@ def fence_square(d: Direct, half: float = 25.0) -> None:
     items = []
     for i, (e, n) in enumerate([(-half, -half), (half, -half), (half, half), (-half, half)]):
         lat, lon, _ = h.to_geodetic(e, n, 0.0)
-        items.append(Item(1, 1, i, 0, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0, 1, 4, 0,
-                          0, 0, round(lat * 1e7), round(lon * 1e7), 0, FENCE))
+        items.append(
+            Item(
+                1,
+                1,
+                i,
+                0,
+                M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                0,
+                1,
+                4,
+                0,
+                0,
+                0,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                0,
+                FENCE,
+            )
+        )
     d.v.store[FENCE] = items
     d.v._on_stored(FENCE)
 
@@ -197,8 +233,12 @@ def test_sprayer_sprays_on_through_a_gcs_failsafe_rtl():
     # ArduPilot issue #23927: AC_Sprayer keeps spraying through an RTL failsafe (as long as
     # the ground speed is above SPRAY_SPEED_MIN); only the planner can prevent it
     d = Direct()
-    for name, value in (("SPRAY_ENABLE", 1), ("SERVO9_FUNCTION", 22), ("SERVO9_MIN", 1000),
-                        ("SERVO9_MAX", 2000)):
+    for name, value in (
+        ("SPRAY_ENABLE", 1),
+        ("SERVO9_FUNCTION", 22),
+        ("SERVO9_MIN", 1000),
+        ("SERVO9_MAX", 2000),
+    ):
         d.v.params.set(name, value)
     d.v._refresh_outputs()
     d.fly(10.0)
@@ -315,8 +355,24 @@ def test_auto_on_the_ground_waits_for_mission_start():
     d.v.store[MISSION] = [
         d.v._home_item(),
         Item(1, 1, 1, 3, M.MAV_CMD_NAV_TAKEOFF, 0, 1, 0, 0, 0, 0, 0, 0, 8.0, MISSION),
-        Item(1, 1, 2, 3, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, round(lat * 1e7),
-             round(lon * 1e7), 8.0, MISSION)]
+        Item(
+            1,
+            1,
+            2,
+            3,
+            M.MAV_CMD_NAV_WAYPOINT,
+            0,
+            1,
+            0,
+            0,
+            0,
+            0,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            8.0,
+            MISSION,
+        ),
+    ]
     d.v._on_stored(MISSION)
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACC
     assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACC
@@ -436,7 +492,7 @@ def test_a_subclass_override_is_dispatched_without_re_registering():
 
     d = Direct(cls=Mine)
     d.deliver(M.MAVLink_ping_message(0, 0, 0, 0))
-    assert ("my ping" in [e for _t, e in d.v.events])
+    assert "my ping" in [e for _t, e in d.v.events]
     assert d.command(M.MAV_CMD_DO_SET_SERVO, 9, 1500) == M.MAV_RESULT_DENIED
     assert d.v.build(M.MAVLINK_MSG_ID_ATTITUDE).roll == 1.0
 
@@ -445,6 +501,8 @@ def test_px4_has_no_sprayer_command_and_ignores_request_data_stream():
     d = Direct(cls=Px4Vehicle)
     assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_UNSUPPORTED
     d.deliver(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 1))
-    assert M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT not in d.ch.streams or \
-        d.ch.streams[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT][0] != 0.25  # not the 4 Hz asked
+    assert (
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT not in d.ch.streams
+        or d.ch.streams[M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT][0] != 0.25
+    )  # not the 4 Hz asked
     assert d.v.stats.ignored["unhandled:REQUEST_DATA_STREAM"] == 1

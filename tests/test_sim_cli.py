@@ -42,14 +42,31 @@ def test_bad_arguments_exit_2_naming_the_option(argv, fragment, capsys):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_serves_prints_addresses_and_stops_cleanly(tmp_path, sig):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cropduster_sim", "--vehicles", "2", "--speedup", "20", "--base-port", "0",
-         "--log", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "cropduster_sim",
+            "--vehicles",
+            "2",
+            "--speedup",
+            "20",
+            "--base-port",
+            "0",
+            "--log",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         lines = [proc.stdout.readline() for _ in range(2)]
         ports = [int(line.rsplit(":", 1)[1]) for line in lines]
         # numbered by system id, 1..N, as `cropduster fly` numbers them
-        assert [line.split()[:4] for line in lines] == [["vehicle", "1", "sysid", "1"],
-                                                         ["vehicle", "2", "sysid", "2"]]
+        assert [line.split()[:4] for line in lines] == [
+            ["vehicle", "1", "sysid", "1"],
+            ["vehicle", "2", "sysid", "2"],
+        ]
         for i, port in enumerate(ports):
             g = Gcs(port)
             try:
@@ -129,8 +146,21 @@ def test_params_file_errors_name_the_file_line_and_parameter(tmp_path, capsys):
 def test_params_file_configures_the_spray_drone():
     parm = Path(__file__).resolve().parents[1] / "sim" / "params" / "spray-drone.parm"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cropduster_sim", "--speedup", "20", "--base-port", "0", "--params",
-         str(parm)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "cropduster_sim",
+            "--speedup",
+            "20",
+            "--base-port",
+            "0",
+            "--params",
+            str(parm),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         port = int(proc.stdout.readline().rsplit(":", 1)[1])
         g = Gcs(port)
@@ -141,8 +171,12 @@ def test_params_file_configures_the_spray_drone():
                 g.mav.param_request_read_send(1, 0, name.encode(), -1)
                 m = g.recv("PARAM_VALUE", cond=lambda m, n=name: m.param_id == n)
                 got[name] = m.param_value
-            assert got == {"SERVO9_FUNCTION": 22, "SERVO10_FUNCTION": 23, "SPRAY_ENABLE": 1,
-                           "SERVO9_MIN": 1000}
+            assert got == {
+                "SERVO9_FUNCTION": 22,
+                "SERVO10_FUNCTION": 23,
+                "SPRAY_ENABLE": 1,
+                "SERVO9_MIN": 1000,
+            }
         finally:
             g.close()
         proc.send_signal(signal.SIGTERM)
@@ -162,4 +196,3 @@ def test_help_is_plain_text_and_numbers_vehicles_from_1(capsys):
         assert markup not in out
     assert "vehicle 0" not in out and "of vehicle 1" in out
     assert "vehicle n has system id n" in " ".join(out.split())
-

@@ -38,11 +38,32 @@ def test_absurd_nav_params_are_stored_and_the_copter_still_flies():
 
 
 EXTREMES = (-1e38, -1.0, 0.0, 1e38)
-USED = ("WPNAV_ACCEL", "WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "LAND_SPEED",
-        "LAND_ALT_LOW", "RTL_ALT", "RTL_SPEED", "BATT_CAPACITY", "BATT_LOW_MAH",
-        "SIM_AIRSPEED_MAX", "SIM_TANK_L", "SIM_PUMP_LPS", "SIM_WIND_N", "SIM_WIND_E",
-        "FENCE_RADIUS", "FENCE_ALT_MAX", "FS_GCS_TIMEOUT", "DISARM_DELAY", "SPRAY_PUMP_RATE",
-        "SPRAY_SPINNER", "SERVO9_MIN", "SERVO9_MAX", "WPNAV_RADIUS")
+USED = (
+    "WPNAV_ACCEL",
+    "WPNAV_SPEED",
+    "WPNAV_SPEED_UP",
+    "WPNAV_SPEED_DN",
+    "LAND_SPEED",
+    "LAND_ALT_LOW",
+    "RTL_ALT",
+    "RTL_SPEED",
+    "BATT_CAPACITY",
+    "BATT_LOW_MAH",
+    "SIM_AIRSPEED_MAX",
+    "SIM_TANK_L",
+    "SIM_PUMP_LPS",
+    "SIM_WIND_N",
+    "SIM_WIND_E",
+    "FENCE_RADIUS",
+    "FENCE_ALT_MAX",
+    "FS_GCS_TIMEOUT",
+    "DISARM_DELAY",
+    "SPRAY_PUMP_RATE",
+    "SPRAY_SPINNER",
+    "SERVO9_MIN",
+    "SERVO9_MAX",
+    "WPNAV_RADIUS",
+)
 
 
 @pytest.mark.parametrize("name", USED)
@@ -64,15 +85,17 @@ def test_no_parameter_value_breaks_the_tick(name):
                 if not d.v.armed:
                     break
                 d.run(1.0)
-            assert d.v.landed and not d.v.armed and math.hypot(d.v.n, d.v.e) < 3.0, \
-                (name, value, d.v.events[-3:])
+            assert d.v.landed and not d.v.armed and math.hypot(d.v.n, d.v.e) < 3.0, (
+                name,
+                value,
+                d.v.events[-3:],
+            )
         for mid in (1, 24, 30, 32, 33, 36, 74, 147, 242):
             msg = d.v.build(mid)
             if msg is not None:
                 msg.pack(d.gcs)  # every telemetry message still packs
         v = d.v
-        assert all(map(math.isfinite, (v.n, v.e, v.d, v.vn, v.ve, v.vd, v.tank_l))), \
-            (name, value)
+        assert all(map(math.isfinite, (v.n, v.e, v.d, v.vn, v.ve, v.vd, v.tank_l))), (name, value)
 
 
 # ---------------------------------------------------------------- helpers
@@ -156,8 +179,7 @@ def test_boot_starts_with_the_first_client_and_the_ekf_is_ready_41_s_later():
     t_home = run_until(d, lambda v: ch.of("HOME_POSITION"), 60.0)
     assert within(t_home, 20.0)
     assert v.build(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) is None
-    t_ekf = t_home + run_until(d, lambda v: v.build(M.MAVLINK_MSG_ID_EKF_STATUS_REPORT).flags
-                               == 0x33F, 60.0)
+    t_ekf = t_home + run_until(d, lambda v: v.build(M.MAVLINK_MSG_ID_EKF_STATUS_REPORT).flags == 0x33F, 60.0)
     assert within(t_ekf, 41.0, 0.05)
     assert v.build(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) is not None
     assert ch.of("GPS_GLOBAL_ORIGIN")
@@ -168,15 +190,28 @@ def test_defaults_are_sitl_copter_parm_and_a_parm_file_makes_a_spray_drone(tmp_p
     from cropduster_sim.params import read_parm
     from cropduster_sim.testing import spray_drone
 
-    sitl = {"WPNAV_SPEED": 1000, "WPNAV_ACCEL": 250, "FENCE_RADIUS": 150, "FENCE_MARGIN": 2,
-            "FS_GCS_ENABLE": 0, "SPRAY_ENABLE": 0, "SERVO9_FUNCTION": 0, "SERVO10_FUNCTION": 0,
-            "RTL_ALT": 1500, "GUID_TIMEOUT": 3, "DISARM_DELAY": 10}
+    sitl = {
+        "WPNAV_SPEED": 1000,
+        "WPNAV_ACCEL": 250,
+        "FENCE_RADIUS": 150,
+        "FENCE_MARGIN": 2,
+        "FS_GCS_ENABLE": 0,
+        "SPRAY_ENABLE": 0,
+        "SERVO9_FUNCTION": 0,
+        "SERVO10_FUNCTION": 0,
+        "RTL_ALT": 1500,
+        "GUID_TIMEOUT": 3,
+        "DISARM_DELAY": 10,
+    }
     d = Direct()
     assert {k: d.v.params[k] for k in sitl} == sitl
     assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_FAILED  # SPRAY_ENABLE 0
     d = Direct(params=spray_drone())
-    assert (d.v.params["SERVO9_FUNCTION"], d.v.params["SERVO10_FUNCTION"],
-            d.v.params["SPRAY_ENABLE"]) == (22, 23, 1)
+    assert (d.v.params["SERVO9_FUNCTION"], d.v.params["SERVO10_FUNCTION"], d.v.params["SPRAY_ENABLE"]) == (
+        22,
+        23,
+        1,
+    )
     assert d.command(M.MAV_CMD_DO_SPRAYER, 1) == ACC
     bad = tmp_path / "bad.parm"
     bad.write_text("WPNAV_SPEED 500\nFENCE_RADIUS\n")
@@ -246,9 +281,11 @@ def test_guided_faces_its_travel_and_body_offset_follows_the_heading():
     d.local(-35.36, -35.36, -4.0)
     d.run(20.0)
     assert abs(math.degrees(d.v.yaw) % 360 - 224.4) < 3.0
-    for mid, field, scale in ((M.MAVLINK_MSG_ID_ATTITUDE, "yaw", None),
-                              (M.MAVLINK_MSG_ID_VFR_HUD, "heading", 1.0),
-                              (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "hdg", 0.01)):
+    for mid, field, scale in (
+        (M.MAVLINK_MSG_ID_ATTITUDE, "yaw", None),
+        (M.MAVLINK_MSG_ID_VFR_HUD, "heading", 1.0),
+        (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, "hdg", 0.01),
+    ):
         raw = getattr(d.v.build(mid), field)
         deg = math.degrees(raw) % 360 if scale is None else raw * scale
         assert abs(deg - 224.4) < 3.0, (mid, deg)
@@ -317,8 +354,9 @@ def test_gcs_failsafe_rtl_shows_in_a_heartbeat_5_0_s_after_the_last_gcs_heartbea
     d.heartbeat()
     t_last = d.v.t
     n = len(d.ch.out)
-    run_until(d, lambda v: any(m.get_type() == "HEARTBEAT" and m.custom_mode == 6
-                               for m in d.ch.out[n:]), 10.0)
+    run_until(
+        d, lambda v: any(m.get_type() == "HEARTBEAT" and m.custom_mode == 6 for m in d.ch.out[n:]), 10.0
+    )
     assert abs(d.v.t - t_last - 5.0) <= 0.1  # SITL: 5.0 s (FS_GCS_TIMEOUT)
 
 

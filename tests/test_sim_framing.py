@@ -10,9 +10,16 @@ from cropduster.link.codec import FrameParser, new_mavlink
 from cropduster.link.codec import mavlink as M
 from cropduster_sim import framing
 
-_RANGES = {"b": (-128, 127), "B": (0, 255), "h": (-32768, 32767), "H": (0, 65535),
-           "i": (-2**31, 2**31 - 1), "I": (0, 2**32 - 1), "q": (-2**63, 2**63 - 1),
-           "Q": (0, 2**64 - 1)}
+_RANGES = {
+    "b": (-128, 127),
+    "B": (0, 255),
+    "h": (-32768, 32767),
+    "H": (0, 65535),
+    "i": (-(2**31), 2**31 - 1),
+    "I": (0, 2**32 - 1),
+    "q": (-(2**63), 2**63 - 1),
+    "Q": (0, 2**64 - 1),
+}
 
 
 def _random(cls, rng: random.Random):
@@ -51,16 +58,18 @@ def test_pack_and_decode_match_pymavlink_for_every_scalar_message():
             a.send(msg)
             enc.send(msg)
             sent.append(msg)
-    assert ours.frames == theirs.frames and a.seq == b.seq and \
-        a.total_bytes_sent == b.total_bytes_sent
+    assert ours.frames == theirs.frames and a.seq == b.seq and a.total_bytes_sent == b.total_bytes_sent
     rx_p, rx_f = new_mavlink(1, 1), new_mavlink(1, 1)
     pyd = FrameParser(rx_p).feed(b"".join(theirs.frames))
     fast = FrameParser(framing.Decoder(rx_f)).feed(b"".join(ours.frames))
     assert len(pyd) == len(fast) == len(sent)
     for x, y in zip(pyd, fast, strict=True):
         assert type(x) is type(y) and x.to_dict() == y.to_dict()
-        assert (x.get_srcSystem(), x.get_srcComponent(), x.get_seq()) == \
-            (y.get_srcSystem(), y.get_srcComponent(), y.get_seq())
+        assert (x.get_srcSystem(), x.get_srcComponent(), x.get_seq()) == (
+            y.get_srcSystem(),
+            y.get_srcComponent(),
+            y.get_seq(),
+        )
         assert bytes(x.get_msgbuf()) == bytes(y.get_msgbuf()) and x.get_crc() == y.get_crc()
         assert bytes(x.get_payload()) == bytes(y.get_payload())
 

@@ -45,8 +45,14 @@ def test_only_heartbeats_until_streams_are_requested(emulator):
             types.add(m.get_type())
     assert "HEARTBEAT" in types
     # what SITL sends unasked: boot PARAM_VALUEs, TIMESYNC requests, origin and home
-    assert types <= {"HEARTBEAT", "STATUSTEXT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN",
-                     "PARAM_VALUE", "TIMESYNC"}, types
+    assert types <= {
+        "HEARTBEAT",
+        "STATUSTEXT",
+        "HOME_POSITION",
+        "GPS_GLOBAL_ORIGIN",
+        "PARAM_VALUE",
+        "TIMESYNC",
+    }, types
     # a requested stream arrives at the requested rate (measured on the vehicle's own clock)
     assert g.request(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 4) == M.MAV_RESULT_ACCEPTED
     stamps = []
@@ -81,8 +87,7 @@ def test_full_guided_sequence(emulator):
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     # a LOCAL_NED position setpoint (type_mask 3576 = position only) is reached
     g.goto_local(20.0, -15.0, -12.0)
-    m = g.wait("LOCAL_POSITION_NED",
-               lambda m: math.dist((m.x, m.y, m.z), (20.0, -15.0, -12.0)) < 0.3)
+    m = g.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (20.0, -15.0, -12.0)) < 0.3)
     assert m is not None
     # GLOBAL_POSITION_INT agrees with the local position through the vehicle's home
     v = th.vehicles[0]
@@ -91,25 +96,50 @@ def test_full_guided_sequence(emulator):
     assert abs(n - 20.0) < 0.5 and abs(e + 15.0) < 0.5 and abs(gp.relative_alt / 1000 - 12) < 0.5
     # a GLOBAL_INT setpoint (frame 6, relative altitude) is reached too
     lat, lon, _ = v.home.to_geodetic(5.0, -10.0, 0.0)  # 5 m east, 10 m south of home
-    g.mav.set_position_target_global_int_send(0, 1, 0, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 3576,
-                                              int(lat * 1e7), int(lon * 1e7), 8.0,
-                                              0, 0, 0, 0, 0, 0, 0, 0)
-    assert g.wait("LOCAL_POSITION_NED",
-                  lambda m: math.dist((m.x, m.y, m.z), (-10.0, 5.0, -8.0)) < 0.3) is not None
+    g.mav.set_position_target_global_int_send(
+        0,
+        1,
+        0,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        3576,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        8.0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    assert (
+        g.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (-10.0, 5.0, -8.0)) < 0.3)
+        is not None
+    )
     # NaN in ignored fields is fine; NaN in a used field stops the vehicle (counted), as ArduCopter
     nan = float("nan")
-    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, nan, 0, -8,
-                                             0, 0, 0, 0, 0, 0, 0, 0)
-    g.mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, -4.0, 6.0,
-                                             -8.0, nan, nan, nan, nan, nan, nan, nan, nan)
-    assert g.wait("LOCAL_POSITION_NED",
-                  lambda m: math.dist((m.x, m.y, m.z), (-4.0, 6.0, -8.0)) < 0.3) is not None
+    g.mav.set_position_target_local_ned_send(
+        0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, nan, 0, -8, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    g.mav.set_position_target_local_ned_send(
+        0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, -4.0, 6.0, -8.0, nan, nan, nan, nan, nan, nan, nan, nan
+    )
+    assert (
+        g.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (-4.0, 6.0, -8.0)) < 0.3)
+        is not None
+    )
     assert v.stats.ignored["setpoint_nan"] == 1
     # velocity setpoint (positions ignored), streamed (it times out after GUID_TIMEOUT, 3 s):
     # moves north at ~2 m/s
-    with Repeater(th.addresses[0][1], lambda mav: mav.set_position_target_local_ned_send(
-            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0),
-            period=0.05):
+    with Repeater(
+        th.addresses[0][1],
+        lambda mav: mav.set_position_target_local_ned_send(
+            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        period=0.05,
+    ):
         m = g.wait("LOCAL_POSITION_NED", lambda m: abs(m.vx - 2.0) < 0.05)
     assert m is not None and abs(m.vy) < 0.05
     # DO_SET_SERVO on output 11 shows in SERVO_OUTPUT_RAW's MAVLink 2 extension fields
@@ -117,8 +147,9 @@ def test_full_guided_sequence(emulator):
     assert g.wait("SERVO_OUTPUT_RAW", lambda m: m.servo11_raw == 1750) is not None
     # LAND descends and disarms on touchdown
     assert g.set_mode(9) == M.MAV_RESULT_ACCEPTED
-    hb = g.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-                timeout=60 / SPEEDUP + 5)
+    hb = g.wait(
+        "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=60 / SPEEDUP + 5
+    )
     assert hb is not None and hb.custom_mode == 9
     lp = g.recv("LOCAL_POSITION_NED")
     assert abs(lp.z) < 0.05
@@ -182,8 +213,7 @@ def test_every_command_gets_an_ack(emulator):
         assert g.command(cmd, 1, 2, 3) == M.MAV_RESULT_UNSUPPORTED
     assert g.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5) == M.MAV_RESULT_FAILED
     # COMMAND_INT gets its ACK too (unknown and known)
-    for cmd, want in ((31337, M.MAV_RESULT_UNSUPPORTED),
-                      (M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED)):
+    for cmd, want in ((31337, M.MAV_RESULT_UNSUPPORTED), (M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED)):
         g.mav.command_int_send(1, 0, 0, cmd, 0, 0, 1, 4, 0, 0, 0, 0, 0)
         ack = g.recv("COMMAND_ACK", cond=lambda m, cmd=cmd: m.command == cmd)
         assert ack is not None and ack.result == want
@@ -211,10 +241,21 @@ def test_parameters(emulator):
         count = m.param_count
         got[m.param_id] = (m.param_value, m.param_index, m.param_type)
     assert sorted(i for _, i, _ in got.values()) == list(range(count))
-    for name in ("MAV_SYSID", "MAV_GCS_SYSID", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "WPNAV_SPEED",
-                 "DISARM_DELAY", "BATT_CAPACITY", "SPRAY_ENABLE", "SPRAY_PUMP_RATE",
-                 "SPRAY_PUMP_MIN", "SPRAY_SPEED_MIN", "SPRAY_SPINNER",
-                 *(f"SERVO{c}_FUNCTION" for c in range(9, 17))):
+    for name in (
+        "MAV_SYSID",
+        "MAV_GCS_SYSID",
+        "FS_GCS_ENABLE",
+        "FS_GCS_TIMEOUT",
+        "WPNAV_SPEED",
+        "DISARM_DELAY",
+        "BATT_CAPACITY",
+        "SPRAY_ENABLE",
+        "SPRAY_PUMP_RATE",
+        "SPRAY_PUMP_MIN",
+        "SPRAY_SPEED_MIN",
+        "SPRAY_SPINNER",
+        *(f"SERVO{c}_FUNCTION" for c in range(9, 17)),
+    ):
         assert name in got, name
     assert got["MAV_SYSID"][0] == 1 and got["MAV_GCS_SYSID"][0] == 255
     assert got["SERVO9_FUNCTION"][0] == 0  # SITL's copter.parm: outputs 9-16 have no function
@@ -249,8 +290,9 @@ def test_auto_disarm_after_arming_without_takeoff(emulator):
     ready_gcs(g)
     assert g.set_mode(4) == 0
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    hb = g.wait("HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
-                timeout=20 / SPEEDUP + 5)
+    hb = g.wait(
+        "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, timeout=20 / SPEEDUP + 5
+    )
     assert hb is not None
     ev = dict((e, t) for t, e in th.vehicles[0].events)
     assert 10.0 <= ev["disarmed:auto"] - ev["armed"] < 10.5  # DISARM_DELAY on the sim clock
@@ -291,8 +333,10 @@ def test_four_drones_at_50x_fly_at_once():
             assert g.recv("PARAM_VALUE", cond=lambda m: m.param_id == "DISARM_DELAY") is not None
             take_off(g, 6.0 + i)
             g.goto_local(10.0 * (i + 1), -5.0 * i, -(6.0 + i))
-            m = g.wait("LOCAL_POSITION_NED", lambda m: math.dist(
-                (m.x, m.y, m.z), (10.0 * (i + 1), -5.0 * i, -(6.0 + i))) < 0.3)
+            m = g.wait(
+                "LOCAL_POSITION_NED",
+                lambda m: math.dist((m.x, m.y, m.z), (10.0 * (i + 1), -5.0 * i, -(6.0 + i))) < 0.3,
+            )
             assert m is not None
             assert g.set_mode(9) == 0
             assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=10) is not None

@@ -182,9 +182,13 @@ def test_fence_ignores_a_target_outside_and_stops_a_velocity_short_of_it(gcs):
     lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 5.0)
     assert abs(lp.x) < 0.5 and th.call(lambda: v.mode) == 4
     assert th.call(lambda: v.stats.ignored["setpoint_outside_fence"]) == 1
-    with Repeater(th.addresses[0][1], lambda mav: mav.set_position_target_local_ned_send(
-            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 4.0, 0, 0, 0, 0, 0, 0, 0),
-            period=0.05):
+    with Repeater(
+        th.addresses[0][1],
+        lambda mav: mav.set_position_target_local_ned_send(
+            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 4.0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        period=0.05,
+    ):
         up = th.call(lambda: v.t - v.t_boot)
         lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 15.0, timeout=30)
     assert 22.0 < lp.x < 24.0  # 25 - FENCE_MARGIN (SITL: 58.2 m on a 60 m circle)

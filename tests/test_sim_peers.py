@@ -37,8 +37,15 @@ def test_mavsdk_connects_reads_position_arms_and_takes_off(emu):
         tel, act = telemetry.Telemetry(system), action.Action(system)
         tel.set_rate_position(5.0)
         tel.set_rate_health(2.0)
-        wait_for(lambda: tel.health().is_global_position_ok and tel.health().is_home_position_ok
-                 and tel.health().is_armable, 10, "MAVSDK health ok")
+        wait_for(
+            lambda: (
+                tel.health().is_global_position_ok
+                and tel.health().is_home_position_ok
+                and tel.health().is_armable
+            ),
+            10,
+            "MAVSDK health ok",
+        )
         v = emu.vehicles[0]
         pos = tel.position()
         lat, lon, alt = v.geodetic()
@@ -59,11 +66,21 @@ def test_mavproxy_scripted_guided_takeoff(emu, tmp_path: Path):
     port = emu.addresses[0][1]
     v = emu.vehicles[0]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{port}",
-         f"--state-basedir={tmp_path}", "--nowait",
-         "--default-modules=link,mode,arm,cmdlong,param"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        bufsize=1)
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=tcp:127.0.0.1:{port}",
+            f"--state-basedir={tmp_path}",
+            "--nowait",
+            "--default-modules=link,mode,arm,cmdlong,param",
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        bufsize=1,
+    )
 
     def say(cmd: str) -> None:
         proc.stdin.write(cmd + "\n")
@@ -101,20 +118,24 @@ def test_mavsdk_mission_upload_download_and_auto(emu):
         lat, lon, _ = h.to_geodetic(10.0, 20.0, 0.0)  # 10 m east, 20 m north
         rel = 3  # MAV_FRAME_GLOBAL_RELATIVE_ALT
         items = [
-            mr.MissionItem(0, 0, 16, 1, 1, 0, 0, 0, 0, round(h.lat_deg * 1e7),
-                           round(h.lon_deg * 1e7), h.alt_m, 0),
+            mr.MissionItem(
+                0, 0, 16, 1, 1, 0, 0, 0, 0, round(h.lat_deg * 1e7), round(h.lon_deg * 1e7), h.alt_m, 0
+            ),
             mr.MissionItem(1, rel, 22, 0, 1, 0, 0, 0, 0, 0, 0, 6.0, 0),
-            mr.MissionItem(2, rel, 16, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7),
-                           6.0, 0),
+            mr.MissionItem(2, rel, 16, 0, 1, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 6.0, 0),
             mr.MissionItem(3, rel, 21, 0, 1, 0, 0, 0, 0, 0, 0, 0.0, 0),  # NAV_LAND here
         ]
         mission.upload_mission(items)
         back = mission.download_mission()
-        assert [(b.seq, b.command, b.x, b.y, b.z) for b in back[1:]] == \
-            [(i.seq, i.command, i.x, i.y, i.z) for i in items[1:]]
+        assert [(b.seq, b.command, b.x, b.y, b.z) for b in back[1:]] == [
+            (i.seq, i.command, i.x, i.y, i.z) for i in items[1:]
+        ]
         tel.set_rate_health(2.0)
-        wait_for(lambda: tel.health().is_armable and tel.health().is_global_position_ok, 10,
-                 "armable with a position estimate")  # AUTO needs position (STABILIZE not)
+        wait_for(
+            lambda: tel.health().is_armable and tel.health().is_global_position_ok,
+            10,
+            "armable with a position estimate",
+        )  # AUTO needs position (STABILIZE not)
         act.arm()
         mission.start_mission()  # AUTO
         wait_for(lambda: v.mode == 3 and not v.landed, 5, "AUTO takeoff")
@@ -137,10 +158,21 @@ def test_mavproxy_as_a_router_to_a_udp_ground_station(emu, tmp_path: Path):
     s.close()
     gcs = connect(f"udpin:127.0.0.1:{udp_port}", source_system=254)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
-         f"--out=udpout:127.0.0.1:{udp_port}", f"--state-basedir={tmp_path}", "--daemon",
-         "--nowait", "--default-modules=link"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=tcp:127.0.0.1:{emu.addresses[0][1]}",
+            f"--out=udpout:127.0.0.1:{udp_port}",
+            f"--state-basedir={tmp_path}",
+            "--daemon",
+            "--nowait",
+            "--default-modules=link",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=15)
         assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == 3

@@ -20,8 +20,9 @@ def px4_mode(hb) -> tuple[int, int]:
 
 @pytest.fixture
 def emu():
-    th = EmulatorThread(EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP,
-                                       autopilot="px4", boot_s=5.0))  # 41 s is ArduCopter's
+    th = EmulatorThread(
+        EmulatorConfig(vehicles=1, base_port=0, speedup=SPEEDUP, autopilot="px4", boot_s=5.0)
+    )  # 41 s is ArduCopter's
     th.start()
     yield th
     th.stop()
@@ -42,8 +43,7 @@ def test_mavsdk_px4_arm_takeoff_offboard(emu):
         off = offboard.Offboard(system)
         # PX4 streams telemetry unasked: position arrives without any set_rate call
         wait_for(lambda: math.isfinite(tel.position().latitude_deg), 10, "position")
-        wait_for(lambda: tel.health().is_global_position_ok and tel.health().is_armable, 10,
-                 "health")
+        wait_for(lambda: tel.health().is_global_position_ok and tel.health().is_armable, 10, "health")
         act.set_takeoff_altitude(6.0)  # PARAM_SET MIS_TAKEOFF_ALT (parameter protocol)
         act.arm()
         act.takeoff()
@@ -52,8 +52,9 @@ def test_mavsdk_px4_arm_takeoff_offboard(emu):
         wait_for(lambda: v.px4_mode == (PX4_AUTO, HOLD), 5, "HOLD after takeoff")
         off.set_position_ned(offboard.PositionNedYaw(12.0, -4.0, -8.0, 0.0))
         off.start()
-        wait_for(lambda: math.dist((v.n, v.e, v.d), (12.0, -4.0, -8.0)) < 0.3, 15,
-                 "offboard setpoint reached")
+        wait_for(
+            lambda: math.dist((v.n, v.e, v.d), (12.0, -4.0, -8.0)) < 0.3, 15, "offboard setpoint reached"
+        )
         assert v.px4_mode == (OFFBOARD, 0)
         off.stop()
     finally:
@@ -72,13 +73,14 @@ def test_offboard_needs_a_setpoint_stream_and_falls_back_when_it_stops(emu):
         wait_for(lambda: v.px4_mode == (PX4_AUTO, HOLD), 10, "takeoff complete")
         assert abs(v.alt - 5.0) < 0.35  # param7 is AMSL on PX4
         # no setpoints yet: OFFBOARD refused
-        assert g.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == \
-            M.MAV_RESULT_TEMPORARILY_REJECTED
+        assert g.command(M.MAV_CMD_DO_SET_MODE, 1, OFFBOARD, 0) == M.MAV_RESULT_TEMPORARILY_REJECTED
+
         # stream position setpoints at 10 Hz simulated (from a background thread, so this
         # thread's pauses do not break the stream), then switch: accepted and obeyed
         def setpoint(mav) -> None:
-            mav.set_position_target_local_ned_send(0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, 6.0,
-                                                   6.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            mav.set_position_target_local_ned_send(
+                0, 1, 0, M.MAV_FRAME_LOCAL_NED, 3576, 6.0, 6.0, -5.0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
 
         stream = Repeater(emu.addresses[0][1], setpoint, period=0.1 / SPEEDUP).start()
         try:

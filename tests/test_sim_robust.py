@@ -23,8 +23,11 @@ def frames(n: int = 20) -> list[bytes]:
     mav = new_mavlink(255, 190)
     out = []
     for i in range(n):
-        msg = (M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3) if i % 2 else
-               M.MAVLink_command_long_message(1, 0, 31337, 0, i, 0, 0, 0, 0, 0, 0))
+        msg = (
+            M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+            if i % 2
+            else M.MAVLink_command_long_message(1, 0, 31337, 0, i, 0, 0, 0, 0, 0, 0)
+        )
         out.append(bytes(msg.pack(mav)))
         mav.seq = (mav.seq + 1) % 256
     return out
@@ -71,7 +74,7 @@ def test_garbage_then_a_normal_session_on_the_same_connection(emu_thread, rng):
         assert g.wait_heartbeat() is not None
         junk = hostile_bytes(rng)
         for i in range(0, len(junk), 512):
-            g.conn.write(junk[i:i + 512])
+            g.conn.write(junk[i : i + 512])
         # a raw client that sends half a frame and vanishes
         s = socket.create_connection(th.addresses[0])
         s.sendall(frames(1)[0][:7])
@@ -134,8 +137,7 @@ def test_signing(emu_thread):
         stats = th.emu.stats()
         assert stats["signing:reject_unsigned"] >= 1 and stats["signing:badsig"] >= 1
         # replay: a captured signed frame sent again (same or another connection) is ignored
-        msg = M.MAVLink_command_long_message(1, 0, M.MAV_CMD_DO_SET_SERVO, 0, 11, 1700,
-                                             0, 0, 0, 0, 0)
+        msg = M.MAVLink_command_long_message(1, 0, M.MAV_CMD_DO_SET_SERVO, 0, 11, 1700, 0, 0, 0, 0, 0)
         captured = bytes(msg.pack(right.mav))
         right.conn.write(captured)
         assert right.recv("COMMAND_ACK", cond=lambda m: m.command == 183) is not None
@@ -169,8 +171,7 @@ def test_drop_and_latency(emu_thread):
         acked = 0
         for _ in range(20):
             t0 = time.monotonic()
-            r = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                          timeout=0.3)
+            r = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout=0.3)
             if r is not None:
                 acked += 1
                 assert time.monotonic() - t0 >= 0.9 * 2 * 0.600 / SPEEDUP  # 2 x 30 ms wall
@@ -271,16 +272,16 @@ def test_counters_survive_disconnect_and_tlogs_close_per_connection(tmp_path):
             s = socket.create_connection(("127.0.0.1", port))
             s.sendall(frames(4)[1] + b"\xfd\x09garbage" + bytes(range(256)))
             wait_for(lambda: th.call(lambda: len(th.emu.channels)) == 1, 5, "client attached")
-            wait_for(lambda: any(k.startswith("parse:") for k in th.call(th.emu.stats)), 5,
-                     "bad bytes counted")
+            wait_for(
+                lambda: any(k.startswith("parse:") for k in th.call(th.emu.stats)), 5, "bad bytes counted"
+            )
             s.close()
             wait_for(lambda: th.call(lambda: len(th.emu.channels)) == 0, 5, "client gone")
         stats = th.call(th.emu.stats)
         assert sum(n for k, n in stats.items() if k.startswith("parse:")) >= 3  # all 3 kept
         assert th.call(lambda: len(th.emu.log._tlogs)) == 0  # no fd per past client
     # named by system id, clients counted from 1 per vehicle
-    assert sorted(p.name for p in tmp_path.glob("*.tlog")) == ["v1-c1.tlog", "v1-c2.tlog",
-                                                                "v1-c3.tlog"]
+    assert sorted(p.name for p in tmp_path.glob("*.tlog")) == ["v1-c1.tlog", "v1-c2.tlog", "v1-c3.tlog"]
 
 
 def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_thread, monkeypatch):
@@ -292,8 +293,7 @@ def test_a_megabyte_of_0xfe_is_parsed_in_slices_while_others_are_answered(emu_th
 
     fed: list[int] = []
     feed = FrameParser.feed
-    monkeypatch.setattr(FrameParser, "feed", lambda self, data: fed.append(len(data)) or
-                        feed(self, data))
+    monkeypatch.setattr(FrameParser, "feed", lambda self, data: fed.append(len(data)) or feed(self, data))
     th = emu_thread
     good = Gcs(th.addresses[0][1])
     s = socket.create_connection(th.addresses[0])
@@ -349,9 +349,23 @@ def test_do_set_home_at_altitude_1e30_is_denied_as_sitl(as_int):
     lat, lon = -35.36, 149.16
     if as_int:
         n = len(d.ch.out)
-        d.deliver(M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_SET_HOME,
-                                                0, 0, 0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7),
-                                                1e30))
+        d.deliver(
+            M.MAVLink_command_int_message(
+                1,
+                1,
+                M.MAV_FRAME_GLOBAL,
+                M.MAV_CMD_DO_SET_HOME,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                int(lat * 1e7),
+                int(lon * 1e7),
+                1e30,
+            )
+        )
         result = [a.result for a in d.ch.out[n:] if a.get_type() == "COMMAND_ACK"][-1]
     else:
         result = d.command(M.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, lat, lon, 1e30)
@@ -380,8 +394,13 @@ def test_one_message_that_cannot_be_packed_does_not_starve_the_others():
     d.run(2.0)
     h = d.v.home
     d.v.home = GeoOrigin(h.lat_deg, h.lon_deg, 1e30)
-    ids = (M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-           M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_VFR_HUD)
+    ids = (
+        M.MAVLINK_MSG_ID_HOME_POSITION,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        M.MAVLINK_MSG_ID_ATTITUDE,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        M.MAVLINK_MSG_ID_VFR_HUD,
+    )
     for mid in ids:
         d.ch.streams[mid] = [0.25, d.v.t]
     d.ch.out.clear()

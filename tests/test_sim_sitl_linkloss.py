@@ -48,9 +48,12 @@ def cut_profile(port: int, pump: str) -> dict[str, float]:
     wall = 1.0 / SPEEDUP
     try:
         assert g.wait_heartbeat() is not None
-        for mid, hz in ((M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10),
-                        (M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2),
-                        (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10), (M.MAVLINK_MSG_ID_SYSTEM_TIME, 10)):
+        for mid, hz in (
+            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10),
+            (M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2),
+            (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10),
+            (M.MAVLINK_MSG_ID_SYSTEM_TIME, 10),
+        ):
             assert g.request(mid, hz) == M.MAV_RESULT_ACCEPTED
         _param(g, "FS_GCS_ENABLE", 5)
         _param(g, "FS_GCS_TIMEOUT", FS_TIMEOUT_S)
@@ -70,10 +73,12 @@ def cut_profile(port: int, pump: str) -> dict[str, float]:
         else:
             assert g.command(M.MAV_CMD_DO_SPRAYER, 1) == M.MAV_RESULT_ACCEPTED
         if pump != "hover":
-            g.mav.set_position_target_local_ned_send(0, g.conn.target_system, 0, 1, 3576, 150.0,
-                                                     0.0, -4.0, 0, 0, 0, 0, 0, 0, 0, 0)
-            assert g.wait("GLOBAL_POSITION_INT", lambda m: math.hypot(m.vx, m.vy) > 900,
-                          timeout=30 * wall + 5)
+            g.mav.set_position_target_local_ned_send(
+                0, g.conn.target_system, 0, 1, 3576, 150.0, 0.0, -4.0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+            assert g.wait(
+                "GLOBAL_POSITION_INT", lambda m: math.hypot(m.vx, m.vy) > 900, timeout=30 * wall + 5
+            )
         t0 = g.recv("SYSTEM_TIME").time_boot_ms
         g.wait("SYSTEM_TIME", lambda m: m.time_boot_ms > t0 + 2000, timeout=10)
         on = g.recv("SERVO_OUTPUT_RAW").servo9_raw
@@ -111,8 +116,7 @@ def sitl(tmp_path: Path):
     parm.write_text("".join(f"{k} {v:g}\n" for k, v in read_parm(SPRAY_DRONE_PARM)))
     procs = []
     try:
-        yield lambda: procs.append(start_sitl(SITL, tmp_path, speedup=SPEEDUP,
-                                              defaults=(parm,))) or PORT
+        yield lambda: procs.append(start_sitl(SITL, tmp_path, speedup=SPEEDUP, defaults=(parm,))) or PORT
     finally:
         for proc in procs:
             stop_sitl(proc)
@@ -122,8 +126,9 @@ def sitl(tmp_path: Path):
 def test_a_silent_gcs_lands_the_copter_and_only_a_moving_sprayer_stops(sitl, pump):
     proc_port = sitl()
     real = cut_profile(proc_port, pump)
-    with EmulatorThread(EmulatorConfig(base_port=0, speedup=10.0, params=tuple(
-            read_parm(SPRAY_DRONE_PARM)))) as th:
+    with EmulatorThread(
+        EmulatorConfig(base_port=0, speedup=10.0, params=tuple(read_parm(SPRAY_DRONE_PARM)))
+    ) as th:
         emu = cut_profile(th.addresses[0][1], pump)
     print(pump, "SITL", real, "\nemulator", emu)
     for fig in (real, emu):

@@ -21,14 +21,25 @@ T_CHECK = 60.0  # simulated seconds (boot 10 s, spool-up and climb, then ~40 s o
 
 @pytest.fixture(scope="module")
 def mission():
-    return load_mission("missions/demo-field.toml", overrides=(
-        "vehicles.count=1", "vehicles.initial_m=[[150.0, 40.0]]",  # start on the hotspot
-        "model.nx=30", "model.ny=22", "sensors.period_s=2.0"))
+    return load_mission(
+        "missions/demo-field.toml",
+        overrides=(
+            "vehicles.count=1",
+            "vehicles.initial_m=[[150.0, 40.0]]",  # start on the hotspot
+            "model.nx=30",
+            "model.ny=22",
+            "sensors.period_s=2.0",
+        ),
+    )
 
 
 def fly(mission, spray: bool, tmp_path=None, sensors_out=None):
-    cfg = emulator_config_for(mission, EmulatorConfig(  # the mission's spray drone, quick boot
-        base_port=0, speedup=SPEEDUP, boot_s=10.0, params=spray_drone()))
+    cfg = emulator_config_for(
+        mission,
+        EmulatorConfig(  # the mission's spray drone, quick boot
+            base_port=0, speedup=SPEEDUP, boot_s=10.0, params=spray_drone()
+        ),
+    )
     th = EmulatorThread(cfg, world_factory(mission, sensors_out=sensors_out, log_dir=tmp_path))
     th.start()
     g = Gcs(th.addresses[0][1])
@@ -104,7 +115,7 @@ def test_readings_arrive_as_json_datagrams(mission, unsprayed):
     assert {r.sensor for r in ground} == set(range(n))
     # each ground reading carries its sensor's mission position; one per period per sensor
     pos = mission.sensors.positions_m
-    for r in ground[:n * 3]:
+    for r in ground[: n * 3]:
         assert (r.x_m, r.y_m) == pytest.approx(tuple(pos[r.sensor]))
     times = sorted({r.t for r in ground if r.sensor == 0})
     assert np.median(np.diff(times)) == pytest.approx(2.0, abs=0.1)
@@ -139,9 +150,16 @@ def test_readings_are_stamped_with_the_truths_time_when_it_lags(mission, tmp_pat
 def test_the_world_takes_the_pump_from_vehicles_pump_servo_whatever_its_function():
     from cropduster_sim.world import World
 
-    m = load_mission("missions/demo-field.toml", overrides=(
-        "vehicles.count=1", "vehicles.initial_m=[[150.0, 40.0]]", "model.nx=12", "model.ny=9",
-        "vehicles.pump_servo=11"))
+    m = load_mission(
+        "missions/demo-field.toml",
+        overrides=(
+            "vehicles.count=1",
+            "vehicles.initial_m=[[150.0, 40.0]]",
+            "model.nx=12",
+            "model.ny=9",
+            "vehicles.pump_servo=11",
+        ),
+    )
     d = Direct(params=spray_drone())  # output 9 is the sprayer's pump; 11 has no function
     world = World(m, [d.v])
     assert d.v.pump_servo == 11

@@ -69,12 +69,28 @@ outputs = ["summary.json"]
 def _small_values(scale: float = 1.0, ts: float = 1.0) -> dict:
     s, t = scale, ts
     return dict(
-        poly=json.dumps([[0, 0], [s, 0], [s, s], [0, s]]), s=s, ts=t, no_spray="",
-        alpha=0.8, sx=0.8 * s, sy=0.2 * s, noise=0.0, period=0.05 * t,
+        poly=json.dumps([[0, 0], [s, 0], [s, s], [0, s]]),
+        s=s,
+        ts=t,
+        no_spray="",
+        alpha=0.8,
+        sx=0.8 * s,
+        sy=0.2 * s,
+        noise=0.0,
+        period=0.05 * t,
         init=json.dumps([[0.3 * s, 0.3 * s], [0.6 * s, 0.6 * s]]),
-        kp=6.0 / t**2, kv=1.0 / t, vmax=2.0 * s / t, amax=10.0 * s / t**2, fp=0.1 * s,
-        law="original", params="{ k = 0.5 }", start=0.2 * t, gp=0.1 * t, swath=0.2 * s,
-        t_end=1.5 * t, coverage="centralized",
+        kp=6.0 / t**2,
+        kv=1.0 / t,
+        vmax=2.0 * s / t,
+        amax=10.0 * s / t**2,
+        fp=0.1 * s,
+        law="original",
+        params="{ k = 0.5 }",
+        start=0.2 * t,
+        gp=0.1 * t,
+        swath=0.2 * s,
+        t_end=1.5 * t,
+        coverage="centralized",
     )
 
 
@@ -98,8 +114,9 @@ def test_uncontrolled_total_is_the_sum_of_truth_samples() -> None:
     assert np.all(res.sprayed == 0) and np.all(res.killed == 0)
 
 
-@pytest.mark.parametrize("sets", [(), ("vehicles.payload=0.5", "vehicles.spray_max_rate=4",
-                                       "control.params.k=100")])
+@pytest.mark.parametrize(
+    "sets", [(), ("vehicles.payload=0.5", "vehicles.spray_max_rate=4", "control.params.k=100")]
+)
 def test_invariants_in_the_loop(sets: tuple[str, ...]) -> None:
     """Density >= 0, tank >= 0, released <= payload, killed <= released; with a small tank and
     a greedy law (the review's case) the tanks run dry: exactly the payload is released."""
@@ -163,8 +180,18 @@ def test_control_reduces_pest_and_summary_is_json() -> None:
     off = simulate(m, SimOptions(control=False, frames=0))
     assert on.amount[-1] < 0.9 * off.amount[-1]
     s = json.loads(json.dumps(on.summary()))
-    for key in ("t", "total", "amount", "peak", "peak_t", "final", "final_over_peak", "sprayed",
-                "killed", "vehicles"):
+    for key in (
+        "t",
+        "total",
+        "amount",
+        "peak",
+        "peak_t",
+        "final",
+        "final_over_peak",
+        "sprayed",
+        "killed",
+        "vehicles",
+    ):
         assert key in s
     assert len(s["vehicles"]) == 2 and len(s["vehicles"][0]["gx"]) == len(s["goal_t"]) == 13
     assert len(s["sprayed"]) == len(s["killed"]) == len(s["sensors_read"]) == 2
@@ -253,8 +280,7 @@ def test_goals_and_vehicles_stay_in_a_non_convex_field() -> None:
     assert sprays > 0 and near_notch > 0, "the gate never had to refuse: proved nothing"
 
 
-U_POLY = json.dumps([[0, 0], [1, 0], [1, 1], [0.7, 1], [0.7, 0.3], [0.3, 0.3], [0.3, 1],
-                     [0, 1]])
+U_POLY = json.dumps([[0, 0], [1, 0], [1, 1], [0.7, 1], [0.7, 0.3], [0.3, 0.3], [0.3, 1], [0, 1]])
 
 
 @pytest.mark.parametrize("total", [None, 0.5])
@@ -297,10 +323,20 @@ def test_lawnmower_and_prescribed_paths_stay_inside_a_u_field() -> None:
     grown = json.loads(U_POLY)
     poly = Polygon(grown).buffer(1e-9)
     init = json.dumps([[0.15, 0.15], [0.85, 0.15]])
-    mow = small(poly=U_POLY, init=init, law="lawnmower", params="{ total = 0.5 }", vmax=5.0,
-                t_end=4.0, kp=36.0, kv=4.0)
-    across = ('control.motion="path"',
-              "vehicles.paths_m=[[[0.15, 0.9], [0.85, 0.9]], [[0.85, 0.9], [0.15, 0.9]]]")
+    mow = small(
+        poly=U_POLY,
+        init=init,
+        law="lawnmower",
+        params="{ total = 0.5 }",
+        vmax=5.0,
+        t_end=4.0,
+        kp=36.0,
+        kv=4.0,
+    )
+    across = (
+        'control.motion="path"',
+        "vehicles.paths_m=[[[0.15, 0.9], [0.85, 0.9]], [[0.85, 0.9], [0.15, 0.9]]]",
+    )
     path = small(poly=U_POLY, init=init, sets=across, kp=100.0, kv=10.0, t_end=3.0)
     for m in (mow, path):
         steps = [ev for ev in evolve(m, SimOptions()) if isinstance(ev, StepEvent)]
@@ -316,17 +352,23 @@ def test_lawnmower_and_prescribed_paths_stay_inside_a_u_field() -> None:
 
 def test_lawnmower_never_silently_clipped() -> None:
     with pytest.raises(ConfigError, match="control.params.total.*spray_max_rate"):
-        evolve(small(law="lawnmower", params="{ total = 2.0 }", vmax=5.0,
-                     sets=("vehicles.spray_max_rate=1.0",)))
+        evolve(
+            small(law="lawnmower", params="{ total = 2.0 }", vmax=5.0, sets=("vehicles.spray_max_rate=1.0",))
+        )
     with pytest.raises(ConfigError, match="control.params.total.*payload"):
         evolve(small(law="lawnmower", params="{ total = 5.0 }", vmax=5.0))
     with pytest.raises(ConfigError, match="run.t_end_s.*lawnmower pass"):
         evolve(small(law="lawnmower", params="{ total = 0.5 }", vmax=0.5))
 
 
-@pytest.mark.parametrize("params,key", [('{ k = "a" }', "control.params.k"),
-                                        ("{ gain = 1 }", "control.params.gain"),
-                                        ("{ k = -1 }", "control.params.k")])
+@pytest.mark.parametrize(
+    "params,key",
+    [
+        ('{ k = "a" }', "control.params.k"),
+        ("{ gain = 1 }", "control.params.gain"),
+        ("{ k = -1 }", "control.params.k"),
+    ],
+)
 def test_bad_law_params_fail_before_the_first_step(params: str, key: str) -> None:
     m = small(params=params)
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as info:
@@ -358,8 +400,9 @@ def test_radius_rule_reaches_the_distributed_coverage(monkeypatch) -> None:
         return real(*args, **kw)
 
     monkeypatch.setattr(goals, "distributed_lloyd", spy)
-    simulate(small(coverage="distributed", sets=("control.radius_rule=paper",), t_end=0.4),
-             SimOptions(frames=0))
+    simulate(
+        small(coverage="distributed", sets=("control.radius_rule=paper",), t_end=0.4), SimOptions(frames=0)
+    )
     assert seen and set(seen) == {"paper"}
 
 
@@ -370,8 +413,9 @@ def test_centroid_goals_are_one_lloyd_update() -> None:
         if isinstance(ev, SampleEvent):
             readings = ev.readings
         if isinstance(ev, GoalEvent):
-            want = coverage.cell_centroids(m.sensors.positions_m, readings, ev.positions_m,
-                                  region=m.field.polygon)
+            want = coverage.cell_centroids(
+                m.sensors.positions_m, readings, ev.positions_m, region=m.field.polygon
+            )
             np.testing.assert_allclose(ev.goals_m, want, atol=1e-12)
             break
     with pytest.raises(ValueError, match="goal"):
@@ -383,8 +427,11 @@ def test_proportional_law_and_collocated_sensors_in_the_loop() -> None:
     prop = simulate(small(law="proportional", params="{ k = 20.0 }"), SimOptions(frames=0))
     assert prop.law == "proportional" and prop.sprayed.sum() > 0
     assert prop.amount[-1] < 0.95 * off.amount[-1]
-    m = loads_mission(SMALL.format(**{**_small_values(), "noise": 0.0}).replace(
-        "[vehicles]", "collocated = true\n[vehicles]"))
+    m = loads_mission(
+        SMALL.format(**{**_small_values(), "noise": 0.0}).replace(
+            "[vehicles]", "collocated = true\n[vehicles]"
+        )
+    )
     assert m.sensors.collocated
     col = simulate(m, SimOptions(frames=0))
     assert col.sprayed.sum() > 0 and np.all(col.sprayed <= m.vehicles.payload * (1 + 1e-12))

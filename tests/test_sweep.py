@@ -22,8 +22,15 @@ from cropduster.simulation.sweep import expand, parse_param, prepare, run_cases,
 
 ROOT = Path(__file__).resolve().parents[1]
 EX1 = ROOT / "missions" / "paper-example-1.toml"
-FAST = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.8", "sensors.mesh=[7, 7]",
-        "sensors.period_s=0.04", 'run.outputs=["summary.json"]')
+FAST = (
+    "model.nx=16",
+    "model.ny=16",
+    "model.dt=0.02",
+    "run.t_end_s=0.8",
+    "sensors.mesh=[7, 7]",
+    "sensors.period_s=0.04",
+    'run.outputs=["summary.json"]',
+)
 
 
 def test_expand_is_the_cartesian_grid() -> None:
@@ -46,8 +53,20 @@ def _rows(path: Path) -> list[dict]:
 
 def test_local_processes_sweep(tmp_path: Path) -> None:
     out = tmp_path / "sw"
-    code = main(["sweep", str(EX1), "--param", "model.alpha=0.7,1.0", "--out", str(out),
-                 "--workers", "2", "--no-control", *[a for s in FAST for a in ("--set", s)]])
+    code = main(
+        [
+            "sweep",
+            str(EX1),
+            "--param",
+            "model.alpha=0.7,1.0",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--no-control",
+            *[a for s in FAST for a in ("--set", s)],
+        ]
+    )
     assert code == 0
     rows = _rows(out / "cases.csv")
     assert [r["case"] for r in rows] == ["model.alpha=0.7", "model.alpha=1.0"]
@@ -73,11 +92,16 @@ def _geo_mission(folder: Path) -> Path:
         ring.append([lon, lat])
     (folder / "square.geojson").write_text(json.dumps({"type": "Polygon", "coordinates": [ring]}))
     (folder / "sensors.csv").write_text(
-        "x_m,y_m\n" + "".join(f"{i / 6},{j / 6}\n" for i in range(1, 6) for j in range(1, 6)))
-    text = EX1.read_text().replace(
-        "polygon_m = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]",
-        'geojson = "square.geojson"\norigin = { lat_deg = 45.0, lon_deg = 7.0, alt_m = 100.0 }',
-    ).replace("mesh = [29, 29]", 'csv = "sensors.csv"')
+        "x_m,y_m\n" + "".join(f"{i / 6},{j / 6}\n" for i in range(1, 6) for j in range(1, 6))
+    )
+    text = (
+        EX1.read_text()
+        .replace(
+            "polygon_m = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]",
+            'geojson = "square.geojson"\norigin = { lat_deg = 45.0, lon_deg = 7.0, alt_m = 100.0 }',
+        )
+        .replace("mesh = [29, 29]", 'csv = "sensors.csv"')
+    )
     (folder / "geo.toml").write_text(text)
     return folder / "geo.toml"
 
@@ -95,18 +119,49 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
 
     def start(args: list[str], cwd: Path) -> None:
         with open(cwd / "log.txt", "w") as log:
-            procs.append(subprocess.Popen([sys.executable, "-m", "dask", *args], cwd=cwd,
-                                          stdout=log, stderr=subprocess.STDOUT))
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "dask", *args], cwd=cwd, stdout=log, stderr=subprocess.STDOUT
+                )
+            )
 
     try:
-        start(["scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-               "--scheduler-file", str(info)], home)
+        start(
+            [
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(info),
+            ],
+            home,
+        )
         for i in range(2):
             wd = home / f"worker{i}"
             wd.mkdir()
-            start(["worker", "--scheduler-file", str(info), "--name", f"w{i}", "--host", "127.0.0.1",
-                   "--nthreads", "1", "--no-nanny", "--no-dashboard", "--local-directory", str(wd),
-                   "--preload", "cropduster.simulation.sweep"], wd)
+            start(
+                [
+                    "worker",
+                    "--scheduler-file",
+                    str(info),
+                    "--name",
+                    f"w{i}",
+                    "--host",
+                    "127.0.0.1",
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(wd),
+                    "--preload",
+                    "cropduster.simulation.sweep",
+                ],
+                wd,
+            )
         deadline = time.monotonic() + 60
         while not info.exists() or not info.read_text().strip():
             assert procs[0].poll() is None, (home / "log.txt").read_text()
@@ -128,14 +183,21 @@ def dask_cluster(tmp_path: Path) -> Iterator[str]:
                 p.wait()
 
 
-def test_real_cluster_matches_local_pool_without_the_mission_files(tmp_path: Path, capsys,
-                                                                    dask_cluster: str) -> None:
+def test_real_cluster_matches_local_pool_without_the_mission_files(
+    tmp_path: Path, capsys, dask_cluster: str
+) -> None:
     """The mission (TOML, GeoJSON field, sensor CSV) is in a folder that is deleted once the
     cases are prepared, before any reaches a worker: the workers get it as data only. Their
     cases.csv is the local process pool's, column for column (but wall time); so is that of
     `cropduster sweep --scheduler` on a fresh copy of the mission."""
-    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.8",
-            "sensors.period_s=0.04", 'run.outputs=["summary.json", "total.png"]')
+    fast = (
+        "model.nx=16",
+        "model.ny=16",
+        "model.dt=0.02",
+        "run.t_end_s=0.8",
+        "sensors.period_s=0.04",
+        'run.outputs=["summary.json", "total.png"]',
+    )
     mission = _geo_mission(tmp_path / "mission")
     prepared = prepare(mission, ["vehicles.kp=2,6"], base=fast)
     shutil.rmtree(mission.parent)
@@ -145,8 +207,22 @@ def test_real_cluster_matches_local_pool_without_the_mission_files(tmp_path: Pat
     write_outputs(run_cases(prepared, workers=2), tmp_path / "local", title="geo")
     again = _geo_mission(tmp_path / "again")
     t0 = time.monotonic()
-    assert main(["sweep", str(again), "--param", "vehicles.kp=2,6", "--out", str(tmp_path / "cli"),
-                 "--scheduler", dask_cluster, *[a for s in fast for a in ("--set", s)]]) == 0
+    assert (
+        main(
+            [
+                "sweep",
+                str(again),
+                "--param",
+                "vehicles.kp=2,6",
+                "--out",
+                str(tmp_path / "cli"),
+                "--scheduler",
+                dask_cluster,
+                *[a for s in fast for a in ("--set", s)],
+            ]
+        )
+        == 0
+    )
     warm_s = time.monotonic() - t0
     tables = [_rows(tmp_path / d / "cases.csv") for d in ("dask", "local", "cli")]
     for t in tables:
@@ -165,12 +241,28 @@ def test_real_cluster_matches_local_pool_without_the_mission_files(tmp_path: Pat
         print(f"\n2 cases on the cluster: {cold_s:.1f} s cold, {warm_s:.1f} s warm (CLI)")
 
 
-@pytest.mark.parametrize("param,key", [("model.alpha=0.7,7", "model.alpha"),
-                                       ("control.params.k=0.5,a", "control.params.k"),
-                                       ("control.params.k=0.5,-2", "control.params.k")])
+@pytest.mark.parametrize(
+    "param,key",
+    [
+        ("model.alpha=0.7,7", "model.alpha"),
+        ("control.params.k=0.5,a", "control.params.k"),
+        ("control.params.k=0.5,-2", "control.params.k"),
+    ],
+)
 def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param, key) -> None:
-    code = main(["sweep", str(EX1), "--param", param, "--out", str(tmp_path / "b"),
-                 "--workers", "1", *[a for s in FAST for a in ("--set", s)]])
+    code = main(
+        [
+            "sweep",
+            str(EX1),
+            "--param",
+            param,
+            "--out",
+            str(tmp_path / "b"),
+            "--workers",
+            "1",
+            *[a for s in FAST for a in ("--set", s)],
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert key in err and err.count("\n") == 1
@@ -184,8 +276,14 @@ def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
     from cropduster.simulation.bundle import MissionBundle
     from cropduster.simulation.closed_loop import SimOptions, simulate
 
-    fast = ("model.nx=16", "model.ny=16", "model.dt=0.02", "run.t_end_s=0.4",
-            "sensors.period_s=0.04", 'run.outputs=["summary.json"]')
+    fast = (
+        "model.nx=16",
+        "model.ny=16",
+        "model.dt=0.02",
+        "run.t_end_s=0.4",
+        "sensors.period_s=0.04",
+        'run.outputs=["summary.json"]',
+    )
     path = _geo_mission(tmp_path / "m")
     (path.parent / "few.csv").write_text("0.25,0.25\n0.75,0.75\n0.5,0.5\n")
     for extra in ((), ("sensors.csv=few.csv",)):

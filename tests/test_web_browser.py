@@ -23,15 +23,25 @@ import pytest
 from tests.test_web_fixture import T_END_S
 from tests.test_web_playback import playback, reference_at
 
-CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 def find_browser() -> str | None:
     """$CROPDUSTER_CHROMIUM when set (only it), else the first Chromium on the PATH or in /usr/bin."""
     given = os.environ.get("CROPDUSTER_CHROMIUM")
-    found = (given,) if given else (shutil.which("chromium"), shutil.which("chromium-browser"),
-                                    "/usr/bin/chromium")
+    found = (
+        (given,)
+        if given
+        else (shutil.which("chromium"), shutil.which("chromium-browser"), "/usr/bin/chromium")
+    )
     for c in found:
         if c and Path(c).is_file() and os.access(c, os.X_OK):
             return c
@@ -44,8 +54,11 @@ try:
 except ImportError:  # pragma: no cover (the test extra installs it)
     sync_playwright = None
 if BROWSER is None or sync_playwright is None:
-    pytest.skip("live-map browser tests: no Chromium found (enable them: apt-get install chromium; "
-                "playwright comes with pip install -e '.[test]')", allow_module_level=True)
+    pytest.skip(
+        "live-map browser tests: no Chromium found (enable them: apt-get install chromium; "
+        "playwright comes with pip install -e '.[test]')",
+        allow_module_level=True,
+    )
 
 
 class LoopThread:
@@ -68,8 +81,12 @@ class LoopThread:
 def browser(tmp_path_factory):
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
-            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=BROWSER, headless=True,
-            args=CHROMIUM_FLAGS, viewport={"width": 1400, "height": 760})
+            str(tmp_path_factory.mktemp("chromium-profile")),
+            executable_path=BROWSER,
+            headless=True,
+            args=CHROMIUM_FLAGS,
+            viewport={"width": 1400, "height": 760},
+        )
         try:
             yield ctx
         finally:
@@ -235,8 +252,9 @@ def test_a_token_protected_page_refuses_without_the_token(browser, loop):
         assert page.goto(bare + "?token=nope").status == 403
         assert page.goto(url).status == 200
         loop.loop.call_soon_threadsafe(lm.publish, pb.state_at(60.0))
-        page.wait_for_function("() => window.cropdusterMap && cropdusterMap.drones.length === 4",
-                               timeout=20_000)
+        page.wait_for_function(
+            "() => window.cropdusterMap && cropdusterMap.drones.length === 4", timeout=20_000
+        )
         assert page.text_content("#name") == "demo-field"
     finally:
         page.close()

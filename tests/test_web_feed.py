@@ -35,9 +35,19 @@ def link_states(pb, t: float, k: int) -> list[VehicleState]:
     out = []
     for i in range(len(pb.tracks)):
         d = pb.drone(i, t, k)
-        out.append(VehicleState(system_id=d.sysid, mode=d.mode, armed=d.armed, x_m=d.x_m, y_m=d.y_m,
-                                vx_m_s=1.0, vy_m_s=0.0, battery_pct=d.battery_pct,
-                                spray_rate=d.pump_fraction))
+        out.append(
+            VehicleState(
+                system_id=d.sysid,
+                mode=d.mode,
+                armed=d.armed,
+                x_m=d.x_m,
+                y_m=d.y_m,
+                vx_m_s=1.0,
+                vy_m_s=0.0,
+                battery_pct=d.battery_pct,
+                spray_rate=d.pump_fraction,
+            )
+        )
     return out
 
 
@@ -52,8 +62,15 @@ def test_the_feed_publishes_each_tick_and_logs_each_intervention_once():
         t = float(rec["t"])
         states = link_states(pb, t, k)
         a = time.perf_counter()
-        feed.tick(t, rec, states, tank_pct=[100.0] * 4, last_telemetry_s=[t - 0.1] * 4, lag_s=0.01,
-                  density=lambda t=t: (pts, np.full(len(pts), t)))
+        feed.tick(
+            t,
+            rec,
+            states,
+            tank_pct=[100.0] * 4,
+            last_telemetry_s=[t - 0.1] * 4,
+            lag_s=0.01,
+            density=lambda t=t: (pts, np.full(len(pts), t)),
+        )
         costs.append(time.perf_counter() - a)
         st = fake.states[-1]
         assert st.t_s == round(t, 3)
@@ -95,6 +112,9 @@ def test_the_estimate_is_read_only_when_a_browser_is_due_it_and_readings_keep_th
     est = fake.heat().estimate
     assert est.vmax == 9.0 and {v for v in est.values if v is not None} == {1.0, 9.0}
     shown = fake.states[-1].readings
-    assert [(r.x_m, r.rejected, r.reason) for r in shown] == [(4.0, True, "malformed: x"),
-                                                              (6.0, True, "negative"), (8.0, False, "")]
+    assert [(r.x_m, r.rejected, r.reason) for r in shown] == [
+        (4.0, True, "malformed: x"),
+        (6.0, True, "negative"),
+        (8.0, False, ""),
+    ]
     assert shown[0].value == 0.0  # a NaN reading is drawn, at 0

@@ -22,6 +22,8 @@ EKF_STATUS_REPORT = 193
 def frame_id(frame: bytes) -> int:
     """The message id of one raw MAVLink 1 or 2 frame."""
     return frame[5] if frame[0] == 0xFE else frame[7] | frame[8] << 8 | frame[9] << 16
+
+
 T_END_S = 70.0  # the four pumps have all come on by 58 s
 
 
@@ -46,12 +48,25 @@ def trim_run(src: str | Path, dst: Path = FIXTURE, t_end_s: float = T_END_S) -> 
         out.writerow(next(rows))
         for r in rows:
             if float(r[0]) <= t_end_s:
-                out.writerow([r[0], r[1], f"{float(r[2]):.2f}", f"{float(r[3]):.1f}",
-                              f"{float(r[4]):.1f}", f"{float(r[5]):.3f}", r[6], r[7]])
+                out.writerow(
+                    [
+                        r[0],
+                        r[1],
+                        f"{float(r[2]):.2f}",
+                        f"{float(r[3]):.1f}",
+                        f"{float(r[4]):.1f}",
+                        f"{float(r[5]):.3f}",
+                        r[6],
+                        r[7],
+                    ]
+                )
     wall_end = pb.wall_t0 + (t_end_s + 1.0) / pb.speedup
     for p in sorted(src.glob("vehicle-*.tlog")):
-        recs = [(t, f) for t, f in tlog_frames(p.read_bytes())
-                if t <= wall_end and frame_id(f) != EKF_STATUS_REPORT]
+        recs = [
+            (t, f)
+            for t, f in tlog_frames(p.read_bytes())
+            if t <= wall_end and frame_id(f) != EKF_STATUS_REPORT
+        ]
         (dst / p.name).write_bytes(b"".join(struct.pack(">Q", round(t * 1e6)) + f for t, f in recs))
     s = json.loads((src / "summary.json").read_text())
     keep = [i for i, t in enumerate(s.get("t", [])) if t <= t_end_s]
@@ -67,15 +82,26 @@ def trim_run(src: str | Path, dst: Path = FIXTURE, t_end_s: float = T_END_S) -> 
         with np.load(src / "emulator" / "truth.npz") as z:
             keep_t = z["t_s"] - float(s["truth_offset_s"]) <= t_end_s
             keep_t[1::2] = False  # every other frame: ~20 s apart
-            np.savez_compressed(dst / "emulator" / "truth.npz", t_s=z["t_s"][keep_t],
-                                values=z["values"][keep_t].astype(np.float32))
+            np.savez_compressed(
+                dst / "emulator" / "truth.npz",
+                t_s=z["t_s"][keep_t],
+                values=z["values"][keep_t].astype(np.float32),
+            )
     return dst
 
 
 def test_the_fixture_is_a_whole_small_run_directory():
     files = sorted(p.relative_to(FIXTURE).as_posix() for p in FIXTURE.rglob("*") if p.is_file())
-    assert files == ["decisions.jsonl", "emulator/truth.npz", "readings.csv", "summary.json",
-                     "vehicle-1.tlog", "vehicle-2.tlog", "vehicle-3.tlog", "vehicle-4.tlog"]
+    assert files == [
+        "decisions.jsonl",
+        "emulator/truth.npz",
+        "readings.csv",
+        "summary.json",
+        "vehicle-1.tlog",
+        "vehicle-2.tlog",
+        "vehicle-3.tlog",
+        "vehicle-4.tlog",
+    ]
     assert sum((FIXTURE / f).stat().st_size for f in files) < 1_000_000
     ticks = [json.loads(line)["t"] for line in (FIXTURE / "decisions.jsonl").open()]
     assert ticks[0] == 0.0 and ticks[-1] == T_END_S and len(ticks) == 351

@@ -41,7 +41,7 @@ def tlog_truth(sysid: int) -> dict[str, np.ndarray]:
         (us,) = struct.unpack_from(">Q", data, i)
         i += 8
         n = (12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)) if data[i] == 0xFD else 8 + data[i + 1]
-        for m in mav.parse_buffer(data[i:i + n]) or []:
+        for m in mav.parse_buffer(data[i : i + n]) or []:
             if m.get_srcSystem() != sysid:
                 continue
             if m.get_type() == "GLOBAL_POSITION_INT" and (m.lat or m.lon):
@@ -67,8 +67,15 @@ def test_the_mission_clock_agrees_across_vehicles_and_with_their_own_clocks():
 
     pb = playback()
     sp = np.array([d["setpoints_m"] for d in pb.decisions])
-    zeros = [wall_at_mission_zero(read_tlog(FIXTURE / f"vehicle-{s}.tlog", pb.mission.field.origin, 9),
-                                  pb.ticks, sp[:, i], pb.speedup) for i, s in enumerate((1, 2, 3, 4))]
+    zeros = [
+        wall_at_mission_zero(
+            read_tlog(FIXTURE / f"vehicle-{s}.tlog", pb.mission.field.origin, 9),
+            pb.ticks,
+            sp[:, i],
+            pb.speedup,
+        )
+        for i, s in enumerate((1, 2, 3, 4))
+    ]
     assert None not in zeros
     assert (max(zeros) - min(zeros)) * pb.speedup < 0.02  # four tlogs, one mission clock (mission s)
     for s in (1, 2, 3, 4):
@@ -160,11 +167,27 @@ def test_view_serves_the_run_to_its_end_and_stops_on_a_signal():
     import sys
     import urllib.request
 
-    code = ("import argparse, sys; from cropduster.cli import view; p = argparse.ArgumentParser(); "
-            "view.configure(p); sys.exit(view.run(p.parse_args(sys.argv[1:])))")
-    proc = subprocess.Popen([sys.executable, "-c", code, str(FIXTURE), "--web", "127.0.0.1:0",
-                             "--web-token", "tk", "--speed", "7"], stdout=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    code = (
+        "import argparse, sys; from cropduster.cli import view; p = argparse.ArgumentParser(); "
+        "view.configure(p); sys.exit(view.run(p.parse_args(sys.argv[1:])))"
+    )
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            code,
+            str(FIXTURE),
+            "--web",
+            "127.0.0.1:0",
+            "--web-token",
+            "tk",
+            "--speed",
+            "7",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     try:
         line = proc.stdout.readline()
         assert line.startswith("cropduster view: http://127.0.0.1:") and line.rstrip().endswith("/?token=tk")

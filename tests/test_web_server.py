@@ -16,8 +16,14 @@ import pytest
 from cropduster.web.server import STATIC, LiveMap, parse_web_address
 from cropduster.web.state import FieldView, MapState
 
-FIELD = FieldView(name="t", polygon=[[0, 0], [10, 0], [10, 10], [0, 0]], no_spray=[],
-                  bounds=(0.0, 0.0, 10.0, 10.0), drones=1, footprint_radius_m=1.0)
+FIELD = FieldView(
+    name="t",
+    polygon=[[0, 0], [10, 0], [10, 10], [0, 0]],
+    no_spray=[],
+    bounds=(0.0, 0.0, 10.0, 10.0),
+    drones=1,
+    footprint_radius_m=1.0,
+)
 
 
 def state(t: float, goals: int = 0) -> MapState:
@@ -140,8 +146,10 @@ def test_a_browser_that_stops_reading_is_dropped_and_never_slows_the_publisher()
         await lm.start()
         try:
             reader, writer = await asyncio.open_connection("127.0.0.1", lm.port)
-            writer.write(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                         b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+            writer.write(
+                b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+            )
             await writer.drain()
             assert b"101" in await reader.readline()  # upgraded; from now on nothing is read
             worst, t0, k = 0.0, time.monotonic(), 0
@@ -162,9 +170,15 @@ def test_a_browser_that_stops_reading_is_dropped_and_never_slows_the_publisher()
     assert worst < 0.01  # publish stores a reference: no encoding, no waiting on a socket
 
 
-@pytest.mark.parametrize("text, want", [("127.0.0.1:8765", ("127.0.0.1", 8765)),
-                                        ("8080", ("127.0.0.1", 8080)), ("0.0.0.0:0", ("0.0.0.0", 0)),
-                                        ("[::1]:9000", ("::1", 9000))])
+@pytest.mark.parametrize(
+    "text, want",
+    [
+        ("127.0.0.1:8765", ("127.0.0.1", 8765)),
+        ("8080", ("127.0.0.1", 8080)),
+        ("0.0.0.0:0", ("0.0.0.0", 0)),
+        ("[::1]:9000", ("::1", 9000)),
+    ],
+)
 def test_web_addresses_parse(text, want):
     assert parse_web_address(text) == want
 
@@ -182,8 +196,10 @@ def test_stop_is_prompt_with_browsers_connected_even_one_that_stopped_reading():
         s = aiohttp.ClientSession()
         ws = await s.ws_connect(f"http://127.0.0.1:{lm.port}/ws")
         reader, writer = await asyncio.open_connection("127.0.0.1", lm.port)
-        writer.write(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                     b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+        writer.write(
+            b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+        )
         await writer.drain()
         for k in range(40):  # enough to fill the stalled socket's buffers
             lm.publish(state(float(k), 20_000))

@@ -21,8 +21,12 @@ def _bilinear(values: np.ndarray, xy: np.ndarray, n: int) -> np.ndarray:
         i, j = min(int(x * n), n - 1), min(int(y * n), n - 1)
         fx, fy = x * n - i, y * n - j
         v = values
-        out.append((1 - fx) * (1 - fy) * v[j, i] + fx * (1 - fy) * v[j, i + 1]
-                   + (1 - fx) * fy * v[j + 1, i] + fx * fy * v[j + 1, i + 1])
+        out.append(
+            (1 - fx) * (1 - fy) * v[j, i]
+            + fx * (1 - fy) * v[j, i + 1]
+            + (1 - fx) * fy * v[j + 1, i]
+            + fx * fy * v[j + 1, i + 1]
+        )
     return np.array(out)
 
 

@@ -22,5 +22,11 @@ def add_mission_arguments(p: argparse.ArgumentParser) -> None:
     """MISSION, --out and --set: shared by every command that runs a mission."""
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a mission value (repeatable)",
+    )

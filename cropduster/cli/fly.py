@@ -74,31 +74,71 @@ def readings_text(counts: dict[str, int]) -> str:
 def configure_fly(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster fly`."""
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
-    p.add_argument("--vehicle", action="append", required=True, metavar="CONN",
-                   help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "
-                        "once per drone, in the order of the mission's vehicles.initial_m")
-    p.add_argument("--sensors", metavar="SOURCE",
-                   help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (one JSON "
-                        "reading per line) or file:PATH (a readings CSV played on the mission "
-                        "clock: a run's readings.csv or columns sensor,t,x_m,y_m,value)")
+    p.add_argument(
+        "--vehicle",
+        action="append",
+        required=True,
+        metavar="CONN",
+        help="a drone's connection (tcp:, udpin:, udpout:, /dev/tty...,BAUD); repeat "
+        "once per drone, in the order of the mission's vehicles.initial_m",
+    )
+    p.add_argument(
+        "--sensors",
+        metavar="SOURCE",
+        help="sensor readings: udp:HOST:PORT (listen), tcp:HOST:PORT (one JSON "
+        "reading per line) or file:PATH (a readings CSV played on the mission "
+        "clock: a run's readings.csv or columns sensor,t,x_m,y_m,value)",
+    )
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
-    p.add_argument("--duration", type=positive("--duration"), metavar="S",
-                   help="mission seconds to fly (default run.t_end_s)")
-    p.add_argument("--speedup", type=positive("--speedup"), default=1.0, metavar="S",
-                   help="vehicle seconds per wall second (the simulator's; 1 for hardware)")
+    p.add_argument(
+        "--duration",
+        type=positive("--duration"),
+        metavar="S",
+        help="mission seconds to fly (default run.t_end_s)",
+    )
+    p.add_argument(
+        "--speedup",
+        type=positive("--speedup"),
+        default=1.0,
+        metavar="S",
+        help="vehicle seconds per wall second (the simulator's; 1 for hardware)",
+    )
     p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key (64 hex digits)")
     p.add_argument("--signing-key-file", type=Path, metavar="FILE")
-    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default=None,
-                   help="force the backend (default: from each vehicle's HEARTBEAT)")
-    p.add_argument("--gcs-out", metavar="CONN", help="forward every drone's telemetry, e.g. "
-                   "udpout:127.0.0.1:14550 (QGroundControl, MAVProxy)")
-    p.add_argument("--gcs-sysid", type=gcs_sysid, default=255, metavar="N",
-                   help="our heartbeat's system id, 1..255: the vehicles' SYSID_MYGCS "
-                        "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
-    p.add_argument("--connect-timeout", type=positive("--connect-timeout"), default=30.0,
-                   metavar="S", help="vehicle seconds to wait for each HEARTBEAT")
+    p.add_argument(
+        "--autopilot",
+        choices=("ardupilot", "px4"),
+        default=None,
+        help="force the backend (default: from each vehicle's HEARTBEAT)",
+    )
+    p.add_argument(
+        "--gcs-out",
+        metavar="CONN",
+        help="forward every drone's telemetry, e.g. udpout:127.0.0.1:14550 (QGroundControl, MAVProxy)",
+    )
+    p.add_argument(
+        "--gcs-sysid",
+        type=gcs_sysid,
+        default=255,
+        metavar="N",
+        help="our heartbeat's system id, 1..255: the vehicles' SYSID_MYGCS "
+        "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a mission value (repeatable)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=positive("--connect-timeout"),
+        default=30.0,
+        metavar="S",
+        help="vehicle seconds to wait for each HEARTBEAT",
+    )
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -116,34 +156,56 @@ def run_fly(args: argparse.Namespace) -> int:
         starters.append(play_feed(load_feed("--sensors", sensors.path)))
         sensors = None
     cfg = ServiceConfig(
-        mission=mission, vehicles=tuple(args.vehicle), out=args.out, sensors=sensors,
-        duration_s=args.duration, speedup=args.speedup,
+        mission=mission,
+        vehicles=tuple(args.vehicle),
+        out=args.out,
+        sensors=sensors,
+        duration_s=args.duration,
+        speedup=args.speedup,
         signing_key=signing_key(args.signing_key, args.signing_key_file),
-        autopilot=args.autopilot or "auto", gcs_out=args.gcs_out, gcs_sysid=args.gcs_sysid,
-        connect_timeout_s=args.connect_timeout)
+        autopilot=args.autopilot or "auto",
+        gcs_out=args.gcs_out,
+        gcs_sysid=args.gcs_sysid,
+        connect_timeout_s=args.connect_timeout,
+    )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
-    print(f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
-          f"(--connect-timeout {cfg.connect_timeout_s:g} s)", flush=True)
-    svc = asyncio.run(fly_with(cfg, starters, ready=lambda s: print(
-        f"cropduster fly: {len(s.drones)} vehicles connected "
-        f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
-        f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}", flush=True)))
+    print(
+        f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
+        f"(--connect-timeout {cfg.connect_timeout_s:g} s)",
+        flush=True,
+    )
+    svc = asyncio.run(
+        fly_with(
+            cfg,
+            starters,
+            ready=lambda s: print(
+                f"cropduster fly: {len(s.drones)} vehicles connected "
+                f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "
+                f"{s.duration_s:g} s at speedup {cfg.speedup:g} -> {cfg.out}",
+                flush=True,
+            ),
+        )
+    )
     if svc.stop_reason == "signal during connect":
-        print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}",
-              flush=True)
+        print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}", flush=True)
         return 0
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
     bound = float(mission.vehicles.link_timeout_s)
-    print(f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
-          f"{s['ticks']} ticks, readings {readings_text(s['readings'])}, command lag p99 "
-          f"{s['lag_s']['p99']:.2f} s (healthy: below vehicles.link_timeout_s = {bound:g} s) "
-          f"-> {cfg.out}", flush=True)
+    print(
+        f"cropduster fly: stopped ({s['stopped_by']}) at t = {s['t_end_s']:.1f} s after "
+        f"{s['ticks']} ticks, readings {readings_text(s['readings'])}, command lag p99 "
+        f"{s['lag_s']['p99']:.2f} s (healthy: below vehicles.link_timeout_s = {bound:g} s) "
+        f"-> {cfg.out}",
+        flush=True,
+    )
     if s["lag_s"]["p99"] > bound:
-        print(f"cropduster fly: WARNING: command lag p99 {s['lag_s']['p99']:.2f} s exceeds "
-              f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
-              flush=True)
+        print(
+            f"cropduster fly: WARNING: command lag p99 {s['lag_s']['p99']:.2f} s exceeds "
+            f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
+            flush=True,
+        )
     return exit_code(s)
 
 
@@ -158,8 +220,11 @@ def exit_code(summary: dict) -> int:
         return 2
     refused = summary.get("pump_off_refused_at_stop") or []
     if refused:
-        print(f"cropduster fly: error: the pump-off at the stop was not confirmed by vehicle(s) "
-              f"{', '.join(str(i + 1) for i in refused)} (see summary.json): check the pumps",
-              file=sys.stderr, flush=True)
+        print(
+            f"cropduster fly: error: the pump-off at the stop was not confirmed by vehicle(s) "
+            f"{', '.join(str(i + 1) for i in refused)} (see summary.json): check the pumps",
+            file=sys.stderr,
+            flush=True,
+        )
         return 1
     return 0

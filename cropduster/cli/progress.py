@@ -17,8 +17,7 @@ if TYPE_CHECKING:
     from cropduster.cli.running import Starter
     from cropduster.service.lifecycle import Service
 
-__all__ = ["AIRBORNE_M", "PLAIN_EVERY_S", "TTY_EVERY_S", "ProgressLine", "progress_starter",
-           "progress_text"]
+__all__ = ["AIRBORNE_M", "PLAIN_EVERY_S", "TTY_EVERY_S", "ProgressLine", "progress_starter", "progress_text"]
 
 TTY_EVERY_S = 5.0  # wall seconds between updates of the line on a terminal
 PLAIN_EVERY_S = 10.0  # wall seconds between plain lines into a file or a pipe
@@ -64,12 +63,13 @@ class ProgressLine:
 
 def progress_text(svc: Service, prefix: str = "cropduster demo") -> str:
     """`PREFIX: t = 123 / 600 s, 3/4 drones airborne, estimated pest 8.41` from the service."""
-    airborne = sum(1 for d in svc.drones
-                   if d.link.state.armed and (d.link.state.alt_m or 0.0) > AIRBORNE_M)
+    airborne = sum(1 for d in svc.drones if d.link.state.armed and (d.link.state.alt_m or 0.0) > AIRBORNE_M)
     amounts = svc.series["amount_estimate"]
     pest = f"estimated pest {amounts[-1]:.3g}" if amounts else "no estimate yet"
-    return (f"{prefix}: t = {svc.clock.now():.0f} / {svc.duration_s:g} s, "
-            f"{airborne}/{len(svc.drones)} drones airborne, {pest}")
+    return (
+        f"{prefix}: t = {svc.clock.now():.0f} / {svc.duration_s:g} s, "
+        f"{airborne}/{len(svc.drones)} drones airborne, {pest}"
+    )
 
 
 def progress_starter(line: ProgressLine) -> Starter:

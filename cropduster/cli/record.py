@@ -25,15 +25,31 @@ def _cell(text: str) -> float:
 
 def configure(p: argparse.ArgumentParser) -> None:
     """RUN_DIR, --mission, --out, --set and --cell-m."""
-    p.add_argument("run_dir", metavar="RUN_DIR", type=Path,
-                   help="a run directory holding the vehicles' vehicle-<sysid>.tlog")
+    p.add_argument(
+        "run_dir",
+        metavar="RUN_DIR",
+        type=Path,
+        help="a run directory holding the vehicles' vehicle-<sysid>.tlog",
+    )
     p.add_argument("--mission", required=True, metavar="M", help="the mission file (TOML) flown")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="where the record goes (default RUN_DIR)")
-    p.add_argument("--set", dest="overrides", action="append", default=[],
-                   metavar="KEY.PATH=VALUE", help="override a mission value (repeatable)")
-    p.add_argument("--cell-m", type=_cell, default=2.0, metavar="M",
-                   help="the as-applied map's cell edge in metres (default 2)")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="where the record goes (default RUN_DIR)"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a mission value (repeatable)",
+    )
+    p.add_argument(
+        "--cell-m",
+        type=_cell,
+        default=2.0,
+        metavar="M",
+        help="the as-applied map's cell edge in metres (default 2)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,7 +63,9 @@ def run(args: argparse.Namespace) -> int:
     u = rec["unit"]
     n = len(rec["findings"])
     flags = f"; {n} finding{'s' if n > 1 else ''} (record.json): {rec['findings'][0]}" if n else ""
-    print(f"{rec['field']['name']}: {rec['total_l']:.4g} {u} on {rec['treated_area_ha']:.4g} ha, mean "
-          f"{rec['mean_l_ha']:.4g} {u}/ha, max {rec['max_l_ha']:.4g} {u}/ha, outside the field "
-          f"{rec['outside_field_l']:.4g} {u}, no-spray {rec['no_spray_l']:.4g} {u}{flags} -> {out}")
+    print(
+        f"{rec['field']['name']}: {rec['total_l']:.4g} {u} on {rec['treated_area_ha']:.4g} ha, mean "
+        f"{rec['mean_l_ha']:.4g} {u}/ha, max {rec['max_l_ha']:.4g} {u}/ha, outside the field "
+        f"{rec['outside_field_l']:.4g} {u}, no-spray {rec['no_spray_l']:.4g} {u}{flags} -> {out}"
+    )
     return EXIT_OK

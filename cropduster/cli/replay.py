@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 from cropduster.config import Mission
 from cropduster.errors import LinkError
@@ -29,6 +28,7 @@ from cropduster.geo import GeoOrigin, degE7, enu_to_ned
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
+from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
     from cropduster.service.lifecycle import Service
@@ -92,8 +92,9 @@ class LockstepTeam:
         self.vehicles: list[Vehicle] = []
         for i, (x, y) in enumerate(self.starts):
             lat, lon, _ = self.origin.to_geodetic(float(x), float(y), 0.0)
-            v = Vehicle(VehicleConfig(i + 1, GeoOrigin(lat, lon, self.origin.alt_m),
-                                      boot_s=boot_s, params=params))
+            v = Vehicle(
+                VehicleConfig(i + 1, GeoOrigin(lat, lon, self.origin.alt_m), boot_s=boot_s, params=params)
+            )
             self.vehicles.append(v)
         self.clock = SimClock()
         self.links = [LockstepLink(self, i, mission) for i in range(len(self.vehicles))]
@@ -129,8 +130,13 @@ class LockstepLink(VehicleLink):
     """The ArduPilot link's protocol, delivered to one in-process emulator vehicle."""
 
     def __init__(self, team: LockstepTeam, index: int, mission: Mission) -> None:
-        super().__init__(LinkConfig(connection=f"lockstep:{index}", origin=team.origin,
-                                    pump_servo=int(mission.vehicles.pump_servo)))
+        super().__init__(
+            LinkConfig(
+                connection=f"lockstep:{index}",
+                origin=team.origin,
+                pump_servo=int(mission.vehicles.pump_servo),
+            )
+        )
         self.team = team
         self.v = team.vehicles[index]
         self.start = team.starts[index]
@@ -196,12 +202,17 @@ class LockstepLink(VehicleLink):
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         """GUIDED, arm, NAV_TAKEOFF to `alt_m`, then wait for the climb."""
-        for cmd, args in ((M.MAV_CMD_DO_SET_MODE, (1, 4)), (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
-                          (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m))):
+        for cmd, args in (
+            (M.MAV_CMD_DO_SET_MODE, (1, 4)),
+            (M.MAV_CMD_COMPONENT_ARM_DISARM, (1,)),
+            (M.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m)),
+        ):
             r = self.command(cmd, *args)
             if r != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.v.sysid}: {mavlink_name('MAV_CMD', cmd)} refused "
-                                f"({mavlink_name('MAV_RESULT', r)})")
+                raise LinkError(
+                    f"vehicle {self.v.sysid}: {mavlink_name('MAV_CMD', cmd)} refused "
+                    f"({mavlink_name('MAV_RESULT', r)})"
+                )
         await self.until(lambda: (self.state.alt_m or 0.0) >= 0.8 * alt_m, 60.0, "the climb")
         self.flying = True
         self.event(f"takeoff to {alt_m:g} m under way")
@@ -210,9 +221,26 @@ class LockstepLink(VehicleLink):
         """A SET_POSITION_TARGET_GLOBAL_INT (frame 6) with type_mask `mask`."""
         lat, lon, _ = self.team.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
-        self.deliver(M.MAVLink_set_position_target_global_int_message(
-            0, self.v.sysid, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask, degE7(lat), degE7(lon),
-            sp.alt_m, vn, ve, vd, 0, 0, 0, 0, 0))
+        self.deliver(
+            M.MAVLink_set_position_target_global_int_message(
+                0,
+                self.v.sysid,
+                1,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mask,
+                degE7(lat),
+                degE7(lon),
+                sp.alt_m,
+                vn,
+                ve,
+                vd,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
         self.sent_setpoints += 1
 
     def set_target(self, sp: Setpoint) -> None:
@@ -245,8 +273,7 @@ class LockstepLink(VehicleLink):
         return None
 
 
-async def replay(mission: Mission, readings: Path, out: Path,
-                 speedup: float | None = None) -> Service:
+async def replay(mission: Mission, readings: Path, out: Path, speedup: float | None = None) -> Service:
     """Run the service over the recorded readings (see the module doc); returns the Service."""
     from cropduster.sensors.ingest import read_csv_readings
     from cropduster.service.lifecycle import Service
@@ -256,8 +283,12 @@ async def replay(mission: Mission, readings: Path, out: Path,
     team = LockstepTeam(mission)
     n = len(team.links)
     last = max((t for t, _ in rows), default=0.0)
-    cfg = ServiceConfig(mission=mission, vehicles=tuple(f"lockstep:{i}" for i in range(n)),
-                        out=out, duration_s=max(last, 1e-3))
+    cfg = ServiceConfig(
+        mission=mission,
+        vehicles=tuple(f"lockstep:{i}" for i in range(n)),
+        out=out,
+        duration_s=max(last, 1e-3),
+    )
     clock: Any = team.clock  # a SimClock serves as the MissionClock (now, at, sleep_until)
     svc = Service(cfg, links=team.links, clock=clock)
     for link in team.links:
@@ -282,8 +313,7 @@ async def replay(mission: Mission, readings: Path, out: Path,
             await team.settle()
             await team.advance(t_k + svc.period_s)
             if speedup:
-                await asyncio.sleep(max(0.0, wall0 + (t_k + svc.period_s) / speedup
-                                        - time.monotonic()))
+                await asyncio.sleep(max(0.0, wall0 + (t_k + svc.period_s) / speedup - time.monotonic()))
             k += 1
         svc.stop_reason = "end of readings"
     finally:
@@ -300,12 +330,21 @@ def configure(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster replay`."""
     from cropduster.cli.fly import positive
 
-    p.add_argument("readings", metavar="READINGS.csv", type=Path,
-                   help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)")
+    p.add_argument(
+        "readings",
+        metavar="READINGS.csv",
+        type=Path,
+        help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)",
+    )
     p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
-    p.add_argument("--speedup", type=positive("--speedup"), default=None, metavar="S",
-                   help="pace the simulated clock (default: as fast as it computes)")
+    p.add_argument(
+        "--speedup",
+        type=positive("--speedup"),
+        default=None,
+        metavar="S",
+        help="pace the simulated clock (default: as fast as it computes)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -321,6 +360,8 @@ def run(args: argparse.Namespace) -> int:
     svc = asyncio.run(replay(mission, args.readings, args.out, args.speedup))
     svc.write_figures()
     s = svc.summary()
-    print(f"cropduster replay: {s['ticks']} ticks to t = {s['t_end_s']:.1f} s, readings "
-          f"{readings_text(s['readings'])} -> {args.out}")
+    print(
+        f"cropduster replay: {s['ticks']} ticks to t = {s['t_end_s']:.1f} s, readings "
+        f"{readings_text(s['readings'])} -> {args.out}"
+    )
     return 0

@@ -22,8 +22,9 @@ __all__ = ["Starter", "fly_with", "load_feed", "play_feed"]
 Starter = Callable[["Service"], Coroutine[Any, Any, None]]  # a task's coroutine, given the service
 
 
-async def fly_with(cfg: ServiceConfig, starters: Sequence[Starter] = (),
-                   ready: Callable[[Service], None] | None = None) -> Service:
+async def fly_with(
+    cfg: ServiceConfig, starters: Sequence[Starter] = (), ready: Callable[[Service], None] | None = None
+) -> Service:
     """`fly(cfg)`, with one task per starter from the moment the service is ready (the mission
     clock runs, the drones take off); `ready` is called then too."""
     from cropduster.service.lifecycle import fly  # the service loads when a command flies

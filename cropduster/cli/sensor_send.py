@@ -30,8 +30,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--y-m", type=float, help="sensor position north, metres (field frame)")
     p.add_argument("--value", type=float, help="the measured density (model units)")
     p.add_argument("--t", type=float, default=None, help="sample time, s (default: now, Unix time)")
-    p.add_argument("--counter", type=int, default=None,
-                   help="first counter (default: the wall clock in microseconds)")
+    p.add_argument(
+        "--counter", type=int, default=None, help="first counter (default: the wall clock in microseconds)"
+    )
 
 
 def _address(text: str) -> tuple[str, int]:
@@ -56,8 +57,11 @@ def _readings(args: argparse.Namespace) -> list[Reading]:
 def run(args: argparse.Namespace) -> int:
     try:
         host, port = _address(args.to)
-        keys = (SensorKeys(shared=parse_key(args.key, "--key")) if args.key is not None
-                else read_keys(str(args.keys), args.keys.read_text()))
+        keys = (
+            SensorKeys(shared=parse_key(args.key, "--key"))
+            if args.key is not None
+            else read_keys(str(args.keys), args.keys.read_text())
+        )
         readings = _readings(args)
     except (ReadingError, OSError) as exc:
         print(f"cropduster sensor-send: error: {exc}", file=sys.stderr)

@@ -31,14 +31,29 @@ def configure(p: argparse.ArgumentParser) -> None:
     from cropduster.cli.fly import positive
 
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (fly, demo, replay)")
-    p.add_argument("--web", default="127.0.0.1:8765", metavar="HOST:PORT",
-                   help="address to serve the page on (default 127.0.0.1:8765)")
-    p.add_argument("--web-token", default=None, metavar="TOKEN",
-                   help="require ?token=TOKEN in the page's URL")
-    p.add_argument("--speed", type=positive("--speed"), default=10.0, metavar="S",
-                   help="playback speed, mission seconds per wall second (default 10)")
-    p.add_argument("--mission", type=Path, default=None, metavar="FILE",
-                   help="the run's mission file (default: found from the run directory)")
+    p.add_argument(
+        "--web",
+        default="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help="address to serve the page on (default 127.0.0.1:8765)",
+    )
+    p.add_argument(
+        "--web-token", default=None, metavar="TOKEN", help="require ?token=TOKEN in the page's URL"
+    )
+    p.add_argument(
+        "--speed",
+        type=positive("--speed"),
+        default=10.0,
+        metavar="S",
+        help="playback speed, mission seconds per wall second (default 10)",
+    )
+    p.add_argument(
+        "--mission",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the run's mission file (default: found from the run directory)",
+    )
 
 
 def find_mission(run_dir: Path, given: Path | None) -> Path:

@@ -18,8 +18,11 @@ DEFAULT_MAX_MEMORY_MB = 4096.0
 def check_coordinates(key: str, bounds: tuple[float, float, float, float]) -> None:
     """A polygon's vertices lie within MAX_COORD_M of the local origin."""
     if max(abs(b) for b in bounds) > MAX_COORD_M:
-        raise ConfigError(key, tuple(bounds), f"vertices must lie within {MAX_COORD_M:g} m of the "
-                          "field's origin (bounds shown)")
+        raise ConfigError(
+            key,
+            tuple(bounds),
+            f"vertices must lie within {MAX_COORD_M:g} m of the field's origin (bounds shown)",
+        )
 
 
 class GridParameters(Protocol):
@@ -60,8 +63,12 @@ def check_field_scale(scale_m: float, width: float, height: float) -> None:
     lo, hi = MODEL_SIZE
     for name, size in (("wide", width), ("high", height)):
         if not lo <= size <= hi:
-            raise ConfigError("field.scale_m", scale_m, f"makes the model domain {size:g} units "
-                              f"{name}: it must be within [{lo:g}, {hi:g}] model units")
+            raise ConfigError(
+                "field.scale_m",
+                scale_m,
+                f"makes the model domain {size:g} units "
+                f"{name}: it must be within [{lo:g}, {hi:g}] model units",
+            )
 
 
 def model_steps(t_end_s: float, dt: float, time_scale_s: float) -> float:
@@ -69,24 +76,39 @@ def model_steps(t_end_s: float, dt: float, time_scale_s: float) -> float:
     return t_end_s / (dt * time_scale_s)
 
 
-def check_run_limits(md: GridParameters, t_end_s: float, time_scale_s: float, max_steps: int,
-                     max_memory_mb: float) -> None:
+def check_run_limits(
+    md: GridParameters, t_end_s: float, time_scale_s: float, max_steps: int, max_memory_mb: float
+) -> None:
     """Refuse a step count over run.max_steps, then a model memory estimate over
     run.max_memory_mb (grid size and history length; see cropduster.field.estimate_nbytes)."""
     steps = model_steps(t_end_s, md.dt, time_scale_s)
     if steps > max_steps:
-        raise ConfigError("run.t_end_s, model.dt", (t_end_s, md.dt),
-                          f"{steps:.3g} model steps exceed run.max_steps = {max_steps} "
-                          "(raise run.max_steps to allow a longer run)")
+        raise ConfigError(
+            "run.t_end_s, model.dt",
+            (t_end_s, md.dt),
+            f"{steps:.3g} model steps exceed run.max_steps = {max_steps} "
+            "(raise run.max_steps to allow a longer run)",
+        )
     from cropduster.field import estimate_nbytes  # the field package is heavy: import on use
 
     horizon = max(100_000 * md.dt, 2.0 * (t_end_s / time_scale_s))  # as scenario.build_field_model
-    need = estimate_nbytes(md.nx, md.ny, alpha=md.alpha, beta=md.beta, history=md.history,
-                           dt=md.dt, steps=math.ceil(steps), tolerance=md.tolerance,
-                           horizon=horizon)
+    need = estimate_nbytes(
+        md.nx,
+        md.ny,
+        alpha=md.alpha,
+        beta=md.beta,
+        history=md.history,
+        dt=md.dt,
+        steps=math.ceil(steps),
+        tolerance=md.tolerance,
+        horizon=horizon,
+    )
     mb = need / 2**20
     if mb > max_memory_mb:
-        raise ConfigError("model.nx, model.ny", (md.nx, md.ny),
-                          f"the model needs about {mb:.0f} MiB ({md.history} history), over "
-                          f"run.max_memory_mb = {max_memory_mb:g} (raise it if the machine "
-                          "has the memory)")
+        raise ConfigError(
+            "model.nx, model.ny",
+            (md.nx, md.ny),
+            f"the model needs about {mb:.0f} MiB ({md.history} history), over "
+            f"run.max_memory_mb = {max_memory_mb:g} (raise it if the machine "
+            "has the memory)",
+        )

@@ -282,8 +282,20 @@ def mission_from_dict(
     run = _run(top.get("run"))
     plan = _plan(top.get("plan"))
     top.done()
-    return Mission(name, fspec, model, sources, sensors, vehicles, control, run,
-                   description=description, path=path, raw=deep_freeze(raw), plan=plan)
+    return Mission(
+        name,
+        fspec,
+        model,
+        sources,
+        sensors,
+        vehicles,
+        control,
+        run,
+        description=description,
+        path=path,
+        raw=deep_freeze(raw),
+        plan=plan,
+    )
 
 
 def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:
@@ -307,5 +319,6 @@ def _toml(text: str, where: str) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("mission", where, f"not valid TOML: {exc}") from None
     except (ValueError, RecursionError) as exc:  # > 4300-digit integers, arrays nested too deep
-        raise ConfigError("mission", where, f"not usable TOML: {type(exc).__name__}: "
-                          f"{str(exc)[:100]}") from None
+        raise ConfigError(
+            "mission", where, f"not usable TOML: {type(exc).__name__}: {str(exc)[:100]}"
+        ) from None

@@ -54,15 +54,18 @@ def read_text(key: str, path: Path, limit: int, *, side_file: bool = False) -> s
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ConfigError(key, str(path), f"not UTF-8 text: byte 0x{data[exc.start]:02x} at offset "
-                          f"{exc.start}") from None
+        raise ConfigError(
+            key, str(path), f"not UTF-8 text: byte 0x{data[exc.start]:02x} at offset {exc.start}"
+        ) from None
 
 
 def missing_side_file(path: Path) -> str:
     """Where a missing side file was looked for, and why there: a mission copied out of its
     folder without its side files is the usual cause."""
-    return (f"looked for in {path.parent} (a relative path is taken from the mission file's "
-            "folder: copy the mission's side files with it, or give an absolute path)")
+    return (
+        f"looked for in {path.parent} (a relative path is taken from the mission file's "
+        "folder: copy the mission's side files with it, or give an absolute path)"
+    )
 
 
 def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list[Polygon]]:
@@ -77,8 +80,9 @@ def read_geojson(key: str, path: Path, origin: GeoOrigin) -> tuple[Polygon, list
     except json.JSONDecodeError as exc:
         raise ConfigError(key, str(path), f"not JSON: {exc.msg} at line {exc.lineno}") from None
     except (ValueError, RecursionError) as exc:  # > 4300-digit integers, nesting too deep
-        raise ConfigError(key, str(path), f"not usable JSON: {type(exc).__name__}: "
-                          f"{str(exc)[:100]}") from None
+        raise ConfigError(
+            key, str(path), f"not usable JSON: {type(exc).__name__}: {str(exc)[:100]}"
+        ) from None
 
     def ring(geom: Any, where: str) -> Polygon:
         if not isinstance(geom, Mapping) or geom.get("type") != "Polygon":

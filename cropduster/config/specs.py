@@ -101,9 +101,16 @@ class ModelSpec:
 
         if not isinstance(self.boundary, BoundarySpec):
             raise ConfigError("model.boundary", self.boundary, "must be a table")
-        check_parameters(prefix="model.", diffusivity=self.diffusivity, dt=self.dt,
-                         alpha=self.alpha, beta=self.beta, boundary=self.boundary.to_field(),
-                         history=self.history, tolerance=self.tolerance)
+        check_parameters(
+            prefix="model.",
+            diffusivity=self.diffusivity,
+            dt=self.dt,
+            alpha=self.alpha,
+            beta=self.beta,
+            boundary=self.boundary.to_field(),
+            history=self.history,
+            tolerance=self.tolerance,
+        )
         integer("model.nx", self.nx, 4, 4096)
         integer("model.ny", self.ny, 4, 4096)
         nonneg("model.initial", self.initial)  # a mission starts from a uniform density >= 0
@@ -126,8 +133,11 @@ class FieldSpec:
         for i, zone in enumerate(self.no_spray):
             check_polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
-                where = (self.no_spray_written[i] if i < len(self.no_spray_written)
-                         else Written(f"field.no_spray[{i}]", shorten(zone.wkt)))
+                where = (
+                    self.no_spray_written[i]
+                    if i < len(self.no_spray_written)
+                    else Written(f"field.no_spray[{i}]", shorten(zone.wkt))
+                )
                 raise where.error("outside the field")
         object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
@@ -235,8 +245,9 @@ class SourceSpec:
         except ExpressionError as exc:
             raise ConfigError(key, self.rate_text, str(exc)) from None
         if not (math.isfinite(r) and r >= 0.0):
-            raise ConfigError(key, self.rate_text, f"must be finite and >= 0 (is {r!r} at model "
-                              f"t={t_model:g})")
+            raise ConfigError(
+                key, self.rate_text, f"must be finite and >= 0 (is {r!r} at model t={t_model:g})"
+            )
         return r
 
     @property
@@ -273,9 +284,13 @@ class SensorSpec:
         if self.max_value is not None:
             v = positive("sensors.max_value", self.max_value)
             if v <= 3.0 * self.noise_std:
-                raise ConfigError("sensors.max_value", self.max_value, "must be > 3 x "
-                                  f"sensors.noise_std = {3.0 * self.noise_std:g} (noise alone "
-                                  "would exceed it at zero density)")
+                raise ConfigError(
+                    "sensors.max_value",
+                    self.max_value,
+                    "must be > 3 x "
+                    f"sensors.noise_std = {3.0 * self.noise_std:g} (noise alone "
+                    "would exceed it at zero density)",
+                )
             object.__setattr__(self, "max_value", v)
 
     @property
@@ -335,8 +350,7 @@ class PlanSpec:
     takeoff_s: float = 8.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "autopilot",
-                           Autopilot(choice("plan.autopilot", self.autopilot, AUTOPILOTS)))
+        object.__setattr__(self, "autopilot", Autopilot(choice("plan.autopilot", self.autopilot, AUTOPILOTS)))
         object.__setattr__(self, "spray", PumpMethod(choice("plan.spray", self.spray, SPRAY_COMMANDS)))
         integer("plan.pwm_off", self.pwm_off, 500, 2500)
         integer("plan.pwm_full", self.pwm_full, 500, 2500)
@@ -386,8 +400,9 @@ class Mission:
         dt_s = self.model.dt * f.time_scale_s
         if self.run.t_end_s < dt_s:
             raise ConfigError("run.t_end_s", self.run.t_end_s, f"shorter than one model step ({dt_s} s)")
-        check_run_limits(self.model, self.run.t_end_s, f.time_scale_s, self.run.max_steps,
-                         self.run.max_memory_mb)
+        check_run_limits(
+            self.model, self.run.t_end_s, f.time_scale_s, self.run.max_steps, self.run.max_memory_mb
+        )
         if self.control.goal_period_s < dt_s * (1 - 1e-9):
             raise ConfigError(
                 "control.goal_period_s",

@@ -18,8 +18,16 @@ from cropduster.config.frozen import FrozenMapping
 from cropduster.errors import ConfigError
 from cropduster.validate import choice, integer, nonneg, positive, real, string
 
-__all__ = ["VehicleSpec", "ControlSpec", "LINK_LOSS_ACTIONS", "PUMP_METHODS", "COVERAGE_KINDS",
-           "MOTION_KINDS", "RADIUS_RULES", "ESTIMATOR_KINDS"]
+__all__ = [
+    "VehicleSpec",
+    "ControlSpec",
+    "LINK_LOSS_ACTIONS",
+    "PUMP_METHODS",
+    "COVERAGE_KINDS",
+    "MOTION_KINDS",
+    "RADIUS_RULES",
+    "ESTIMATOR_KINDS",
+]
 
 LINK_LOSS_ACTIONS = values(LinkLossAction)  # vehicles.link_loss_action
 # vehicles.pump_method, in the order its error message lists them
@@ -90,15 +98,21 @@ class VehicleSpec:
         nonneg("vehicles.min_separation_m", self.min_separation_m)
         nonneg("vehicles.spray_overhang_m", self.spray_overhang_m)
         if not 0.0 < real("vehicles.link_timeout_s", self.link_timeout_s) <= 1.5:
-            raise ConfigError("vehicles.link_timeout_s", self.link_timeout_s,
-                              "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)")
+            raise ConfigError(
+                "vehicles.link_timeout_s",
+                self.link_timeout_s,
+                "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)",
+            )
         nonneg("vehicles.refill_s", self.refill_s)
         integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         action = choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
         object.__setattr__(self, "link_loss_action", LinkLossAction(action))
         if not 2.0 <= real("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s) <= 120.0:
-            raise ConfigError("vehicles.gcs_failsafe_timeout_s", self.gcs_failsafe_timeout_s,
-                              "must be in [2, 120] s (ArduCopter's FS_GCS_TIMEOUT range)")
+            raise ConfigError(
+                "vehicles.gcs_failsafe_timeout_s",
+                self.gcs_failsafe_timeout_s,
+                "must be in [2, 120] s (ArduCopter's FS_GCS_TIMEOUT range)",
+            )
         method = choice("vehicles.pump_method", self.pump_method, PUMP_METHODS)
         object.__setattr__(self, "pump_method", PumpMethod(method))
         if self.paths_m is not None:

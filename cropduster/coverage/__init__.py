@@ -43,6 +43,18 @@ from cropduster.coverage.distributed import (
 from cropduster.coverage.goals import Coverage, warm_up
 from cropduster.coverage.inputs import CoverageError
 
-__all__ = ["Coverage", "CoverageError", "DistributedResult", "DistributedStep", "LloydResult",
-           "RadiusState", "cell_centroids", "distributed_lloyd", "distributed_update", "lloyd",
-           "nearest", "voronoi_cells", "warm_up"]
+__all__ = [
+    "Coverage",
+    "CoverageError",
+    "DistributedResult",
+    "DistributedStep",
+    "LloydResult",
+    "RadiusState",
+    "cell_centroids",
+    "distributed_lloyd",
+    "distributed_update",
+    "lloyd",
+    "nearest",
+    "voronoi_cells",
+    "warm_up",
+]

@@ -13,8 +13,17 @@ from shapely.ops import nearest_points
 from cropduster.coverage.inputs import CoverageError, check_region, check_xy
 from cropduster.coverage.kernels import brute_nearest, surely_inside, weighted_centroids
 
-__all__ = ["BRUTE", "assign", "nearest", "keep_inside", "keep_all_inside", "region_edges",
-           "centroids", "voronoi_cells", "clipped_cells"]
+__all__ = [
+    "BRUTE",
+    "assign",
+    "nearest",
+    "keep_inside",
+    "keep_all_inside",
+    "region_edges",
+    "centroids",
+    "voronoi_cells",
+    "clipped_cells",
+]
 
 
 BRUTE = 128  # up to this many generators a compiled all-distances pass beats a k-d tree
@@ -28,8 +37,9 @@ def assign(points: np.ndarray, generators: np.ndarray) -> tuple[np.ndarray, np.n
     if m == 0:
         return np.zeros(0, dtype=np.intp), np.zeros(0)
     if n <= BRUTE:
-        return brute_nearest(np.ascontiguousarray(points, dtype=float),
-                              np.ascontiguousarray(generators, dtype=float))
+        return brute_nearest(
+            np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(generators, dtype=float)
+        )
     _, cand = cKDTree(generators).query(points, k=3)
     cand = np.sort(cand, axis=1)  # lower index first, so argmin breaks ties towards it
     diff = points[:, None, :] - generators[cand]
@@ -62,8 +72,9 @@ def keep_inside(p: np.ndarray, region: Polygon | None, size: float) -> np.ndarra
     return q
 
 
-def keep_all_inside(g: np.ndarray, region: Polygon | None, size: float,
-                edges: np.ndarray | None = None) -> np.ndarray:
+def keep_all_inside(
+    g: np.ndarray, region: Polygon | None, size: float, edges: np.ndarray | None = None
+) -> np.ndarray:
     """keep_inside for every row of g. Rows surely inside (`region_edges` given: farther than 1e-7 x size
     from every edge, by a compiled even-odd test) need no shapely call; shapely decides the rest
     in one vectorised covers test, and only the outside ones move."""
@@ -103,8 +114,7 @@ def centroids(
 ) -> np.ndarray:
     """Weighted centroid of each cell (zero-weight cells keep their generator), kept in region
     (`edges`: the region's region_edges, for the fast inside test)."""
-    out, has = weighted_centroids(points, weights, assignment,
-                                   np.ascontiguousarray(generators, dtype=float))
+    out, has = weighted_centroids(points, weights, assignment, np.ascontiguousarray(generators, dtype=float))
     if region is not None and has.any():
         out[has] = keep_all_inside(out[has], region, size, edges)
     return out

@@ -20,8 +20,7 @@ from cropduster.coverage.cells import (
 from cropduster.coverage.inputs import CoverageError, checked_problem
 from cropduster.coverage.kernels import CONVERGED, DOUBT, lloyd_steps
 
-__all__ = ["LloydResult", "check_stopping", "iterate", "iterate_compiled", "lloyd",
-           "cell_centroids"]
+__all__ = ["LloydResult", "check_stopping", "iterate", "iterate_compiled", "lloyd", "cell_centroids"]
 
 
 @dataclass(frozen=True)
@@ -81,8 +80,14 @@ def iterate(
 
 
 def iterate_compiled(
-    pts: np.ndarray, w: np.ndarray, g: np.ndarray, region: Polygon | None, size: float, *,
-    tol: float, max_iter: int,
+    pts: np.ndarray,
+    w: np.ndarray,
+    g: np.ndarray,
+    region: Polygon | None,
+    size: float,
+    *,
+    tol: float,
+    max_iter: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]:
     """iterate with lloyd's centroid update, for up to BRUTE generators: the loop runs
     compiled (lloyd_steps) and returns here only when a centroid is not surely inside the
@@ -101,7 +106,8 @@ def iterate_compiled(
     it, converged = 0, False
     while True:
         g, best, d2, it, status, new, has = lloyd_steps(
-            pts, w, g, best, d2, edges, checked, margin, limit, max_iter, energy, it)
+            pts, w, g, best, d2, edges, checked, margin, limit, max_iter, energy, it
+        )
         if status != DOUBT:
             converged = status == CONVERGED
             break
@@ -139,7 +145,8 @@ def lloyd(
     pts, w, g, reg, size = checked_problem(points, weights, generators, region)
     if 0 < len(g) <= BRUTE and len(pts):
         g, assignment, e, iterations, converged = iterate_compiled(
-            pts, w, g, reg, size, tol=tol, max_iter=max_iter)
+            pts, w, g, reg, size, tol=tol, max_iter=max_iter
+        )
     else:
         edges = region_edges(reg)
         g, assignment, e, iterations, converged = iterate(

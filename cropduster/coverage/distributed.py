@@ -15,8 +15,16 @@ from cropduster.coverage.centralized import LloydResult, iterate
 from cropduster.coverage.inputs import CoverageError, checked_problem
 from cropduster.coverage.kernels import local_cell
 
-__all__ = ["radius_defaults", "RadiusState", "DistributedStep", "distributed_update", "hull_of",
-           "distributed_update_checked", "DistributedResult", "distributed_lloyd"]
+__all__ = [
+    "radius_defaults",
+    "RadiusState",
+    "DistributedStep",
+    "distributed_update",
+    "hull_of",
+    "distributed_update_checked",
+    "DistributedResult",
+    "distributed_lloyd",
+]
 
 
 def radius_defaults(initial_radius: float | None, delta_r: float | None, size: float) -> tuple[float, float]:
@@ -88,8 +96,9 @@ def distributed_update(
     update."""
     pts, w, g, reg, size = checked_problem(points, weights, generators, region)
     initial_radius, delta_r = radius_defaults(initial_radius, delta_r, size)
-    return distributed_update_checked(pts, w, g, state, reg, size, hull_of(pts), initial_radius,
-                               delta_r, patience, rule)
+    return distributed_update_checked(
+        pts, w, g, state, reg, size, hull_of(pts), initial_radius, delta_r, patience, rule
+    )
 
 
 def hull_of(pts: np.ndarray) -> np.ndarray:
@@ -196,8 +205,20 @@ def distributed_lloyd(
 
     def update(g: np.ndarray, _assignment: np.ndarray) -> np.ndarray:
         """One distributed update from g, its state carried from the previous update."""
-        step = distributed_update_checked(pts, w, g, steps[-1].state if steps else state, reg, size,
-                                   hull, initial_radius, delta_r, patience, rule, edges)
+        step = distributed_update_checked(
+            pts,
+            w,
+            g,
+            steps[-1].state if steps else state,
+            reg,
+            size,
+            hull,
+            initial_radius,
+            delta_r,
+            patience,
+            rule,
+            edges,
+        )
         steps.append(step)
         return step.goals
 

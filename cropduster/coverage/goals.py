@@ -52,29 +52,45 @@ class Coverage:
         self.state: RadiusState | None = None  # every drone's, once the first update ran
         self.last: LloydResult | None = None  # the last update's result (a DistributedResult)
 
-    def goals(self, points: object, weights: object, positions: object,
-              members: object | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def goals(
+        self, points: object, weights: object, positions: object, members: object | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Goals of the member drones (k, 2: all `count` when `members` is None) from their
         positions, and the sensors each drone read for them (count,: 0 for the others; the
         centralized variant counts every point once per Lloyd iteration for every member)."""
         pos = np.asarray(positions, dtype=float).reshape(-1, 2)  # members are checked below
         if len(pos) != self.count:
             raise CoverageError(f"positions: {len(pos)} drones, the coverage has {self.count}")
-        idx = (np.arange(self.count) if members is None
-               else np.flatnonzero(np.asarray(members, dtype=bool)))
+        idx = np.arange(self.count) if members is None else np.flatnonzero(np.asarray(members, dtype=bool))
         read = np.zeros(self.count, dtype=int)
         if not self.distributed:
-            res = lloyd(points, weights, pos[idx], region=self.region, tol=self.tol,
-                        max_iter=self.max_iter, cells=False)
+            res = lloyd(
+                points,
+                weights,
+                pos[idx],
+                region=self.region,
+                tol=self.tol,
+                max_iter=self.max_iter,
+                cells=False,
+            )
             self.last = res
             read[idx] = len(res.assignment) * max(res.iterations, 1)
             return np.array(res.generators, dtype=float), read
-        st = None if self.state is None else RadiusState(self.state.radius[idx],
-                                                         self.state.unchanged[idx])
+        st = None if self.state is None else RadiusState(self.state.radius[idx], self.state.unchanged[idx])
         res = distributed_lloyd(
-            points, weights, pos[idx], initial_radius=self.initial_radius, delta_r=self.delta_r,
-            region=self.region, state=st, tol=self.tol, max_iter=self.max_iter,
-            patience=self.patience, rule=self.rule, cells=False)
+            points,
+            weights,
+            pos[idx],
+            initial_radius=self.initial_radius,
+            delta_r=self.delta_r,
+            region=self.region,
+            state=st,
+            tol=self.tol,
+            max_iter=self.max_iter,
+            patience=self.patience,
+            rule=self.rule,
+            cells=False,
+        )
         if self.state is None and len(idx) == self.count:
             self.state = res.state
         else:
@@ -90,8 +106,9 @@ class Coverage:
     def _r0(self, points: object, generators: np.ndarray) -> float:
         """The R_0 distributed_lloyd starts from for these generators (see radius_defaults)."""
         pts = check_xy("points", points)
-        return radius_defaults(self.initial_radius, self.delta_r,
-                                problem_size(pts, generators, self.region))[0]
+        return radius_defaults(self.initial_radius, self.delta_r, problem_size(pts, generators, self.region))[
+            0
+        ]
 
 
 def warm_up() -> None:
@@ -103,5 +120,6 @@ def warm_up() -> None:
     lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], region=region, cells=False, max_iter=2)
     lloyd(pts, w, [[0.2, 0.2], [0.8, 0.8]], cells=False, max_iter=2)
     g = np.array([[0.2, 0.2], [0.8, 0.8]])
-    distributed_update_checked(pts, w, g, None, region, 1.5, hull_of(pts), 0.1, 0.05, 3, "exact",
-                        region_edges(region))
+    distributed_update_checked(
+        pts, w, g, None, region, 1.5, hull_of(pts), 0.1, 0.05, 3, "exact", region_edges(region)
+    )

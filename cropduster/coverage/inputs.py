@@ -9,8 +9,7 @@ from shapely.geometry import Polygon
 
 from cropduster.errors import CropdusterError
 
-__all__ = ["CoverageError", "check_xy", "check_weights", "check_region", "problem_size",
-           "checked_problem"]
+__all__ = ["CoverageError", "check_xy", "check_weights", "check_region", "problem_size", "checked_problem"]
 
 
 class CoverageError(CropdusterError, ValueError):

@@ -10,8 +10,17 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["brute_nearest", "weighted_centroids", "surely_inside", "lloyd_steps", "local_cell",
-           "cell_reach", "CONVERGED", "ITERATIONS_DONE", "DOUBT"]
+__all__ = [
+    "brute_nearest",
+    "weighted_centroids",
+    "surely_inside",
+    "lloyd_steps",
+    "local_cell",
+    "cell_reach",
+    "CONVERGED",
+    "ITERATIONS_DONE",
+    "DOUBT",
+]
 
 
 @njit(cache=True, nogil=True)
@@ -88,8 +97,20 @@ CONVERGED, ITERATIONS_DONE, DOUBT = 0, 1, 2
 
 
 @njit(cache=True, nogil=True)
-def lloyd_steps(pts, w, g, best, d2, edges, checked, margin, limit,  # pragma: no cover
-                 max_iter, energy, it):
+def lloyd_steps(
+    pts,
+    w,
+    g,
+    best,
+    d2,
+    edges,
+    checked,
+    margin,
+    limit,  # pragma: no cover
+    max_iter,
+    energy,
+    it,
+):
     """Lloyd updates from g (inside; best, d2 its assignment) until converged (step <= limit),
     max_iter updates in all, or a centroid that surely_inside doubts (status DOUBT: `new`
     holds this update's centroids, `has` the cells with weight; nothing of it applied yet)."""

@@ -21,8 +21,19 @@ from cropduster.scenario import sensor_positions_model
 from cropduster.sensors import ReadingBatch
 from cropduster.simulation.world import TruthWorld
 
-__all__ = ["Accuracy", "Snapshot", "accuracy", "block_error", "disc_amounts", "linear_baseline", "node_error",
-           "peak_reading", "rbf_baseline", "square_mission", "truth_run"]
+__all__ = [
+    "Accuracy",
+    "Snapshot",
+    "accuracy",
+    "block_error",
+    "disc_amounts",
+    "linear_baseline",
+    "node_error",
+    "peak_reading",
+    "rbf_baseline",
+    "square_mission",
+    "truth_run",
+]
 
 
 @dataclass
@@ -36,8 +47,14 @@ class Snapshot:
     values: np.ndarray
 
 
-def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
-              clock_offset_s: float = 0.0, sprays: Sequence[Spray] = ()) -> Iterator[Snapshot]:
+def truth_run(
+    mission: Mission,
+    *,
+    t_end_s: float | None = None,
+    seed: int = 0,
+    clock_offset_s: float = 0.0,
+    sprays: Sequence[Spray] = (),
+) -> Iterator[Snapshot]:
     """Step the truth world (cropduster.simulation.world: the mission's sources, and ``sprays`` as sinks all
     along) and yield its sample of every sensor period, stamped ``t + clock_offset_s`` on the sensor
     clock (e.g. 1.7e9 for a Unix-time gateway)."""
@@ -50,8 +67,13 @@ def truth_run(mission: Mission, *, t_end_s: float | None = None, seed: int = 0,
         world.advance(t_s, sprays)
         batch = world.sample()
         stamped = ReadingBatch(t_s + clock_offset_s, batch.sensors, batch.positions_m, batch.values)
-        yield Snapshot(t_s, np.array(world.model.values), stamped,
-                       sensor_positions_model(mission), np.array(batch.values))
+        yield Snapshot(
+            t_s,
+            np.array(world.model.values),
+            stamped,
+            sensor_positions_model(mission),
+            np.array(batch.values),
+        )
         n += 1
 
 
@@ -121,8 +143,15 @@ def peak_reading(mission: Mission) -> float:
     return max(float(s.values.max()) for s in truth_run(quiet))
 
 
-def accuracy(mission: Mission, *, noise_fraction: float, snapshots_s: Sequence[float], seed: int = 0,
-             smoothings: Sequence[float] = RBF_SMOOTHINGS, estimator_factory=None) -> Accuracy:
+def accuracy(
+    mission: Mission,
+    *,
+    noise_fraction: float,
+    snapshots_s: Sequence[float],
+    seed: int = 0,
+    smoothings: Sequence[float] = RBF_SMOOTHINGS,
+    estimator_factory=None,
+) -> Accuracy:
     """Run the truth with sensor noise = noise_fraction x the peak reading; at each snapshot time
     measure the estimate and both baselines (from the same latest readings). The RBF's smoothing
     is the best of ``smoothings`` for this run (an oracle choice: the strongest baseline)."""
@@ -143,16 +172,32 @@ def accuracy(mission: Mission, *, noise_fraction: float, snapshots_s: Sequence[f
         tru = snap.truth
         lin = linear_baseline(grid, snap.positions_model, snap.values)
         inside = np.abs(tru - est.mean) <= 2.0 * est.std
-        rows.append((block_error(grid, est.mean, tru), node_error(est.mean, tru),
-                     block_error(grid, lin, tru), node_error(lin, tru), float(np.mean(inside))))
+        rows.append(
+            (
+                block_error(grid, est.mean, tru),
+                node_error(est.mean, tru),
+                block_error(grid, lin, tru),
+                node_error(lin, tru),
+                float(np.mean(inside)),
+            )
+        )
         for s in smoothings:
             r = rbf_baseline(grid, snap.positions_model, snap.values, s)
             rbf[s].append((block_error(grid, r, tru), node_error(r, tru)))
     mean = np.mean(rows, axis=0)
     best = min(smoothings, key=lambda s: float(np.mean([b for b, _ in rbf[s]])))
     rb = np.mean(rbf[best], axis=0)
-    return Accuracy(sigma, float(mean[0]), float(mean[1]), float(mean[2]), float(mean[3]),
-                    float(rb[0]), float(rb[1]), best, float(mean[4]))
+    return Accuracy(
+        sigma,
+        float(mean[0]),
+        float(mean[1]),
+        float(mean[2]),
+        float(mean[3]),
+        float(rb[0]),
+        float(rb[1]),
+        best,
+        float(mean[4]),
+    )
 
 
 # ---------------------------------------------------------------- missions built in code (tests, bench)
@@ -202,25 +247,55 @@ def _source_toml(sources: list[tuple[str, str]]) -> str:
     return "\n".join(out)
 
 
-def square_mission(*, alpha: float = 1.0, beta: float = 2.0, boundary: str = "neumann", nx: int = 30,
-         ny: int | None = None, dt: float = 0.002, k: float = 0.01, mesh: int = 8, noise: float = 0.0,
-         period: float = 0.02, t_end: float = 2.0, scale: float = 1.0, ts: float = 1.0,
-         width: float = 1.0, height: float = 1.0,
-         sources: list[tuple[str, str]] | None = None, overrides: tuple[str, ...] = ()) -> Mission:
+def square_mission(
+    *,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    boundary: str = "neumann",
+    nx: int = 30,
+    ny: int | None = None,
+    dt: float = 0.002,
+    k: float = 0.01,
+    mesh: int = 8,
+    noise: float = 0.0,
+    period: float = 0.02,
+    t_end: float = 2.0,
+    scale: float = 1.0,
+    ts: float = 1.0,
+    width: float = 1.0,
+    height: float = 1.0,
+    sources: list[tuple[str, str]] | None = None,
+    overrides: tuple[str, ...] = (),
+) -> Mission:
     """A mission on a width x height (model units) rectangle; sources default to Example I's."""
     w, h = width * scale, height * scale
     poly = f"[[0.0, 0.0], [{w}, 0.0], [{w}, {h}], [0.0, {h}]]"
     if sources is None:
         sources = [(f"position_m = [{0.8 * scale}, {0.2 * scale}]", '"20*exp(-t)"')]
     text = _TEMPLATE.format(
-        poly=poly, scale=scale, ts=ts, alpha=alpha, beta=beta, k=k, nx=nx, ny=ny or nx, dt=dt,
-        boundary=_BOUNDARIES[boundary], sources=_source_toml(sources), mesh=mesh, noise=noise,
-        period=period * ts, init=f"{0.5 * w}, {0.5 * h}", t_end=t_end * ts)
+        poly=poly,
+        scale=scale,
+        ts=ts,
+        alpha=alpha,
+        beta=beta,
+        k=k,
+        nx=nx,
+        ny=ny or nx,
+        dt=dt,
+        boundary=_BOUNDARIES[boundary],
+        sources=_source_toml(sources),
+        mesh=mesh,
+        noise=noise,
+        period=period * ts,
+        init=f"{0.5 * w}, {0.5 * h}",
+        t_end=t_end * ts,
+    )
     return loads_mission(text, overrides=overrides)
 
 
-def disc_amounts(grid: Grid, values: np.ndarray, centres: Sequence[tuple[float, float]],
-                 radius: float) -> list[float]:
+def disc_amounts(
+    grid: Grid, values: np.ndarray, centres: Sequence[tuple[float, float]], radius: float
+) -> list[float]:
     """Trapezoid integral of a grid array over discs (model units) around each centre."""
     out = []
     for cx, cy in centres:

@@ -85,6 +85,8 @@ def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
         return None
     u = np.triu(inv)
     return np.einsum("ij,ij->i", u, u)
+
+
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
 
@@ -123,8 +125,9 @@ def _window_response(alpha: float, dt: float, steps: int) -> np.ndarray:
 class Estimator:
     """The pest density estimate of one mission from its ground-sensor readings (see module doc)."""
 
-    def __init__(self, mission: Mission, *, correlation_length: float | None = None,
-                 max_control_nodes: int = 21) -> None:
+    def __init__(
+        self, mission: Mission, *, correlation_length: float | None = None, max_control_nodes: int = 21
+    ) -> None:
         self.mission = mission
         f = mission.field
         self._ts = float(f.time_scale_s)

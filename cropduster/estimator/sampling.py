@@ -29,8 +29,15 @@ class CoarseSampler:
     """Fixed points (k, 2) binned into nested square cells of side `cell` x 2^L, L = 0..levels,
     from `origin`; `sample(weights)` -> (points (c, 2), weights (c,)), one per leaf."""
 
-    def __init__(self, points: np.ndarray, cell: float, levels: int, *,
-                 max_fraction: float, origin: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        points: np.ndarray,
+        cell: float,
+        levels: int,
+        *,
+        max_fraction: float,
+        origin: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         pts = np.asarray(points, dtype=float).reshape(-1, 2)
         if not (math.isfinite(cell) and cell > 0):
             raise ValueError(f"cell = {cell!r}: must be a finite positive length")

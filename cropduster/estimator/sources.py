@@ -28,8 +28,7 @@ __all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density
 class DensitySource(Protocol):
     """Where the coverage and the spray laws read the pest density."""
 
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
+    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
         """Take the readings (and the sprays released since the last update, model units)."""
 
     def density(self) -> tuple[np.ndarray, np.ndarray]:
@@ -49,8 +48,7 @@ class ReadingsDensity:
         self._pos = np.zeros((0, 2))
         self._val = np.zeros(0)
 
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
+    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
         """Keep the last reading and position given for each sensor (a batch of the same sensors is
         taken whole); the sprays do not change readings."""
         if not len(readings):
@@ -95,8 +93,9 @@ class EstimatorDensity:
         try:
             from cropduster.estimator.filter import Estimator
         except ImportError:
-            raise ConfigError("control.estimator", "model",
-                              "cropduster.estimator.filter is not installed in this build") from None
+            raise ConfigError(
+                "control.estimator", "model", "cropduster.estimator.filter is not installed in this build"
+            ) from None
         self.estimator = Estimator(mission)
         grid = build_grid(mission)
         xy_model = np.column_stack([np.ravel(grid.x), np.ravel(grid.y)])
@@ -108,12 +107,15 @@ class EstimatorDensity:
         spacing = math.sqrt(mission.field.polygon.area / n) / float(mission.field.scale_m)
         levels = max(0, int(math.floor(math.log2(spacing / 8.0 / cell))))
         self._coarse = CoarseSampler(
-            xy_model[self._inside], cell, levels, origin=(-0.5 * cell, -0.5 * cell),
-            max_fraction=1.0 / (cell_points * n))
+            xy_model[self._inside],
+            cell,
+            levels,
+            origin=(-0.5 * cell, -0.5 * cell),
+            max_fraction=1.0 / (cell_points * n),
+        )
         self._to_m = mission.field.to_metres  # affine: centroids map to centroids
 
-    def update(self, t_s: float, readings: Sequence[Reading],
-               sprays: Sequence[Spray] = ()) -> None:
+    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
         """One estimator update with these readings and the sprays released since the last."""
         batch = readings if isinstance(readings, ReadingBatch) else list(readings)  # arrays kept
         self.estimator.update(t_s, batch, sprays=tuple(sprays))

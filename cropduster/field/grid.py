@@ -97,8 +97,11 @@ class Grid:
         bad = ~np.isfinite(p).all(axis=1) | ~self.contains(p)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])
-            raise ConfigError(f"points[{k}]", (float(p[k, 0]), float(p[k, 1])),
-                              f"outside the field [0, {self.width}] x [0, {self.height}]")
+            raise ConfigError(
+                f"points[{k}]",
+                (float(p[k, 0]), float(p[k, 1])),
+                f"outside the field [0, {self.width}] x [0, {self.height}]",
+            )
         fx = p[:, 0] / self.hx
         fy = p[:, 1] / self.hy
         i = np.minimum(np.floor(fx).astype(int), self.nx - 1)

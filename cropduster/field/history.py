@@ -41,8 +41,9 @@ class History(Protocol):
 
     name: ClassVar[str]
 
-    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
-                 horizon: float) -> None: ...
+    def __init__(
+        self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float, horizon: float
+    ) -> None: ...
 
     def sum(self) -> np.ndarray:
         """The memory term S_n the newest difference is weighed against (unknowns' shape)."""
@@ -55,8 +56,7 @@ class History(Protocol):
         """Bytes the memory holds (for the mission's memory limit)."""
 
     @classmethod
-    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
-              horizon: float | None) -> int:
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float, horizon: float | None) -> int:
         """About how many float64 words the history holds on `nodes` unknowns (estimate_nbytes)."""
         ...
 
@@ -76,8 +76,9 @@ class ExactL1History:
 
     name: ClassVar[str] = "exact"
 
-    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float = 0.0,
-                 horizon: float = 0.0) -> None:
+    def __init__(
+        self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float = 0.0, horizon: float = 0.0
+    ) -> None:
         self.alpha = alpha
         self._shape = shape
         self._diffs = np.zeros((64, int(np.prod(shape))))
@@ -109,8 +110,7 @@ class ExactL1History:
         return self._diffs.nbytes
 
     @classmethod
-    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
-              horizon: float | None) -> int:
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float, horizon: float | None) -> int:
         """One difference per step, the store doubled as it grows."""
         return 2 * nodes * max(int(steps), 64)
 
@@ -154,8 +154,9 @@ class FastL1History:
 
     name: ClassVar[str] = "fast"
 
-    def __init__(self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float,
-                 horizon: float) -> None:
+    def __init__(
+        self, alpha: float, dt: float, shape: tuple[int, ...], *, tolerance: float, horizon: float
+    ) -> None:
         tol = tolerance
         self.alpha = alpha
         self.dt = dt
@@ -190,8 +191,9 @@ class FastL1History:
                 "(pass a larger horizon)",
                 stacklevel=3,
             )
-        self._kernel(self._h, self._decay, self._gain, self._weights,
-                     np.ascontiguousarray(d).ravel(), self._sum)
+        self._kernel(
+            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
+        )
 
     @property
     def nbytes(self) -> int:
@@ -199,8 +201,7 @@ class FastL1History:
         return self._h.nbytes + self._sum.nbytes
 
     @classmethod
-    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float,
-              horizon: float | None) -> int:
+    def words(cls, nodes: int, *, dt: float, steps: int, tolerance: float, horizon: float | None) -> int:
         """One array per exponential: about 1.1 + 0.6 log10(horizon/dt) per digit of tolerance
         (measured)."""
         hz = max(horizon if horizon is not None else 100_000 * dt, 4 * dt)

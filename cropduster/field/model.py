@@ -51,8 +51,7 @@ def estimate_nbytes(
     if beta < 2.0:
         words += 4 * (nx * nx + ny * ny)
     if alpha < 1.0:
-        words += HISTORIES[history].words(nodes, dt=dt, steps=steps, tolerance=tolerance,
-                                          horizon=horizon)
+        words += HISTORIES[history].words(nodes, dt=dt, steps=steps, tolerance=tolerance, horizon=horizon)
     return 8 * words
 
 
@@ -81,8 +80,16 @@ class FieldModel:
         if not isinstance(grid, Grid):
             raise ConfigError("grid", grid, "must be a cropduster.field.Grid")
         self.grid = grid
-        p = check_parameters(diffusivity=diffusivity, dt=dt, alpha=alpha, beta=beta,
-                             boundary=boundary, history=history, tolerance=tolerance, solver=solver)
+        p = check_parameters(
+            diffusivity=diffusivity,
+            dt=dt,
+            alpha=alpha,
+            beta=beta,
+            boundary=boundary,
+            history=history,
+            tolerance=tolerance,
+            solver=solver,
+        )
         self.diffusivity, self.dt = p["diffusivity"], p["dt"]
         self.alpha, self.beta = p["alpha"], p["beta"]
         self.boundary = boundary
@@ -206,8 +213,9 @@ class FieldModel:
         if self._dirichlet:  # wall nodes hold the boundary value: nothing to spray there
             scale[0, :] = scale[-1, :] = scale[:, 0] = scale[:, -1] = 0.0
         w = self.grid.weights
-        removed = np.array([float(np.sum(w[rows, cols] * (p * scale[rows, cols]))) * self.dt
-                            for rows, cols, p in patches])
+        removed = np.array(
+            [float(np.sum(w[rows, cols] * (p * scale[rows, cols]))) * self.dt for rows, cols, p in patches]
+        )
         return total * scale, removed
 
     def step(self, sprays: Sequence[Spray] = ()) -> np.ndarray:

@@ -184,4 +184,6 @@ class SparseLUSolver:
 
 
 SOLVERS: dict[str, type[SpectralSolver] | type[SparseLUSolver]] = {  # FieldModel(solver=name)
-    "spectral": SpectralSolver, "sparse": SparseLUSolver}
+    "spectral": SpectralSolver,
+    "sparse": SparseLUSolver,
+}

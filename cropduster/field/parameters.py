@@ -22,15 +22,28 @@ def check_boundary(boundary: Any, beta: float, *, key: str = "boundary") -> Boun
     if not isinstance(boundary, Dirichlet | Neumann | Robin):
         raise ConfigError(key, boundary, "must be Dirichlet, Neumann or Robin")
     if beta < 2.0 and not (isinstance(boundary, Dirichlet) and boundary.value == 0.0):
-        raise ConfigError(key, boundary, f"the Riesz operator (beta = {beta!r} < 2) is defined with "
-                          "zero density outside the field: only Dirichlet(0.0) (kind = 'dirichlet', "
-                          "value = 0) is supported")
+        raise ConfigError(
+            key,
+            boundary,
+            f"the Riesz operator (beta = {beta!r} < 2) is defined with "
+            "zero density outside the field: only Dirichlet(0.0) (kind = 'dirichlet', "
+            "value = 0) is supported",
+        )
     return boundary
 
 
-def check_parameters(*, diffusivity: Any, dt: Any, alpha: Any = 1.0, beta: Any = 2.0,
-                     boundary: Any = None, history: Any = "fast", tolerance: Any = 1e-9,
-                     solver: Any = "auto", prefix: str = "") -> dict[str, Any]:
+def check_parameters(
+    *,
+    diffusivity: Any,
+    dt: Any,
+    alpha: Any = 1.0,
+    beta: Any = 2.0,
+    boundary: Any = None,
+    history: Any = "fast",
+    tolerance: Any = 1e-9,
+    solver: Any = "auto",
+    prefix: str = "",
+) -> dict[str, Any]:
     """The checked parameters (numbers as floats); ConfigError naming prefix + the parameter.
     `boundary` None skips the boundary (a caller that checks it itself)."""
     out = {

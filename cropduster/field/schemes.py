@@ -92,16 +92,16 @@ class Scheme(Protocol):
     a0: float
     history: History | None
 
-    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
-                 horizon: float) -> None:
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         """Factor the model's solver for this scheme (and size its memory, if it has one)."""
 
     @staticmethod
     def applies(alpha: float, beta: float) -> bool:
         """Whether this scheme steps the model of these orders."""
 
-    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
-            sprays: bool) -> np.ndarray:
+    def rhs(
+        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
+    ) -> np.ndarray:
         """The right-hand side of this step's implicit solve, on the unknowns."""
 
 
@@ -126,8 +126,9 @@ class _Implicit:
     history: History | None = None
     a0: float
 
-    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
-            sprays: bool) -> np.ndarray:
+    def rhs(
+        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
+    ) -> np.ndarray:
         """a0 (u_old - S_n) + f_new - sink + the boundary offset, on the unknowns."""
         inner = m.inner
         rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
@@ -150,8 +151,7 @@ class L1Scheme(_Implicit):
         """alpha < 1: the Caputo derivative needs its memory."""
         return alpha < 1.0
 
-    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
-                 horizon: float) -> None:
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = l1_a0(m.alpha, m.dt)
         m.solver.factor(self.a0, m.diffusivity)
         shape = m.values[m.inner].shape
@@ -170,13 +170,13 @@ class CrankNicolson:
         """alpha = 1 with a Riesz operator (beta < 2)."""
         return beta < 2.0
 
-    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
-                 horizon: float) -> None:
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = 1.0 / m.dt
         m.solver.factor(1.0, 0.5 * m.dt * m.diffusivity)
 
-    def rhs(self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray,
-            sprays: bool) -> np.ndarray:
+    def rhs(
+        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
+    ) -> np.ndarray:
         """u_old + dt/2 k L u_old + dt (mean of the old and new source - sink + offset)."""
         inner, dt, k = m.inner, m.dt, m.diffusivity
         f_old = m.last_source if m.last_source is not None else m.source_rate(m.t)
@@ -195,7 +195,6 @@ class BackwardEuler(_Implicit):
         """The fallback: alpha = 1, beta = 2."""
         return True
 
-    def __init__(self, m: SchemeModel, history: type[History], tolerance: float,
-                 horizon: float) -> None:
+    def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = 1.0 / m.dt
         m.solver.factor(1.0 / m.dt, m.diffusivity)

@@ -31,7 +31,6 @@ def check_gains(order: Any, kp: Any, kv: Any, *, prefix: str = "") -> tuple[int,
     return int(order), positive(f"{prefix}kp", kp), nonneg(f"{prefix}kv", kv)
 
 
-
 @dataclass(frozen=True)
 class VehicleState:
     """Positions (n, 2) and velocities (n, 2) of a team, in the caller's units."""

@@ -26,8 +26,17 @@ from cropduster.guidance.laws import SprayContext, register_spray_law
 from cropduster.guidance.routes import Route, route_inside
 from cropduster.validate import nonneg
 
-__all__ = ["boustrophedon", "lawnmower_paths", "swath_coverage", "Lawnmower", "LaneLaw",
-           "LanePass", "plan_pass", "uniform_rates", "equal_pesticide"]
+__all__ = [
+    "boustrophedon",
+    "lawnmower_paths",
+    "swath_coverage",
+    "Lawnmower",
+    "LaneLaw",
+    "LanePass",
+    "plan_pass",
+    "uniform_rates",
+    "equal_pesticide",
+]
 
 
 # --------------------------------------------------------------------------------------- lanes
@@ -55,8 +64,9 @@ def boustrophedon(polygon: Polygon, swath: float, *, start_low: bool = True) -> 
         segs = [s for s in segs if not s.is_empty and s.length > 0]
         if not segs:
             continue
-        xs = sorted((min(s.coords[0][0], s.coords[-1][0]), max(s.coords[0][0], s.coords[-1][0]))
-                    for s in segs)
+        xs = sorted(
+            (min(s.coords[0][0], s.coords[-1][0]), max(s.coords[0][0], s.coords[-1][0])) for s in segs
+        )
         if not forward:
             xs = [(b, a) for a, b in reversed(xs)]
         for a, b in xs:
@@ -124,8 +134,9 @@ class LaneLaw:
 
     def __call__(self, ctx: SprayContext) -> np.ndarray:
         tau = (ctx.t - self.start) * self.time_scale_s
-        return np.array([self.rates[i] if r is not None and r.spraying(tau) else 0.0
-                         for i, r in enumerate(self.routes)])
+        return np.array(
+            [self.rates[i] if r is not None and r.spraying(tau) else 0.0 for i, r in enumerate(self.routes)]
+        )
 
 
 # ----------------------------------------------------------------------------------- the pass
@@ -157,8 +168,9 @@ def plan_pass(mission: Mission, total: float | None = None, *, limits: bool = Tr
     horizon_s = float(mission.run.t_end_s) - float(ctl.start_s)
     cap = float(veh.spray_max_rate) if limits else math.inf
     if limits and total > float(veh.payload):
-        raise ConfigError("control.params.total", total,
-                          f"more than a tank holds (vehicles.payload = {veh.payload})")
+        raise ConfigError(
+            "control.params.total", total, f"more than a tank holds (vehicles.payload = {veh.payload})"
+        )
     lanes_all = lawnmower_paths(fm.polygon, float(ctl.swath_m), int(veh.count))
     routes: list[Route | None] = []
     rates = np.zeros(int(veh.count))
@@ -166,26 +178,38 @@ def plan_pass(mission: Mission, total: float | None = None, *, limits: bool = Tr
         if len(lanes) == 0:
             routes.append(None)
             continue
-        unit = route_inside(fm.polygon, lanes, 1.0, start=veh.initial_m[i], spray_speed=1.0,
-                            lanes=True)
+        unit = route_inside(fm.polygon, lanes, 1.0, start=veh.initial_m[i], spray_speed=1.0, lanes=True)
         seg = np.linalg.norm(np.diff(unit.points, axis=0), axis=1)
         lane_len = float(np.sum(seg[unit.spray]))
         left = horizon_s - float(np.sum(seg[~unit.spray])) / vmax
         if left <= 0 or lane_len / vmax > left * (1 + 1e-9):
             need = float(np.sum(seg)) / vmax
-            raise ConfigError("run.t_end_s", mission.run.t_end_s,
-                              f"vehicle {i}'s lawnmower pass needs {need:.4g} s at "
-                              f"vehicles.max_speed_m_s = {vmax:g} after control.start_s, "
-                              f"only {horizon_s:.4g} s are left")
+            raise ConfigError(
+                "run.t_end_s",
+                mission.run.t_end_s,
+                f"vehicle {i}'s lawnmower pass needs {need:.4g} s at "
+                f"vehicles.max_speed_m_s = {vmax:g} after control.start_s, "
+                f"only {horizon_s:.4g} s are left",
+            )
         rate = total / (left / ts)
         if rate > cap * (1 + 1e-12):
-            raise ConfigError("control.params.total", total,
-                              f"releasing it evenly over vehicle {i}'s lanes ({left:.4g} s) "
-                              f"needs rate {rate:.4g} > vehicles.spray_max_rate = {cap:g}; "
-                              "lower the total or raise the cap")
-        routes.append(route_inside(fm.polygon, lanes, vmax, start=veh.initial_m[i],
-                                   spray_speed=lane_len / left if lane_len > 0 else vmax,
-                                   lanes=True))
+            raise ConfigError(
+                "control.params.total",
+                total,
+                f"releasing it evenly over vehicle {i}'s lanes ({left:.4g} s) "
+                f"needs rate {rate:.4g} > vehicles.spray_max_rate = {cap:g}; "
+                "lower the total or raise the cap",
+            )
+        routes.append(
+            route_inside(
+                fm.polygon,
+                lanes,
+                vmax,
+                start=veh.initial_m[i],
+                spray_speed=lane_len / left if lane_len > 0 else vmax,
+                lanes=True,
+            )
+        )
         rates[i] = rate
     rates.flags.writeable = False
     law = LaneLaw(tuple(routes), rates, float(ctl.start_s) / ts, ts)
@@ -199,8 +223,9 @@ def uniform_rates(mission: Mission, total: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- the comparison
-def equal_pesticide(mission: Mission, per_vehicle_total: float, *,
-                    also: Mapping[str, Mapping[str, Any]] | None = None) -> Mission:
+def equal_pesticide(
+    mission: Mission, per_vehicle_total: float, *, also: Mapping[str, Mapping[str, Any]] | None = None
+) -> Mission:
     """`mission` as the lawnmower baseline releasing `per_vehicle_total` per vehicle (e.g. a CVT
     run's mean `sprayed`). If that uniform rate is above the pump cap (the lawnmower sprays only
     on its lanes, not in transit), the cap is raised to exactly the rate needed, so the

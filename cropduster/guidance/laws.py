@@ -64,8 +64,9 @@ def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callabl
     return deco
 
 
-def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None, *,
-                   key: str = "law", params_key: str = "") -> SprayLaw:
+def make_spray_law(
+    law: str | SprayLaw, params: Mapping[str, Any] | None = None, *, key: str = "law", params_key: str = ""
+) -> SprayLaw:
     """A law by registered name with parameters, or any callable passed through unchanged.
 
     Raises ConfigError before anything runs, naming `key` for an unknown law and
@@ -85,14 +86,16 @@ def make_spray_law(law: str | SprayLaw, params: Mapping[str, Any] | None = None,
         known = [f.name for f in dataclasses.fields(factory) if f.init]
         for name in params:
             if name not in known:
-                raise ConfigError(f"{where}{name}", params[name],
-                                  f"not a parameter of law {law!r}; known: {known}")
+                raise ConfigError(
+                    f"{where}{name}", params[name], f"not a parameter of law {law!r}; known: {known}"
+                )
     try:
         return factory(**params)
     except TypeError as exc:
         name = sorted(params)[0] if params else "params"
-        raise ConfigError(f"{where}{name}", params.get(name),
-                          f"bad parameters for law {law!r}: {exc}") from None
+        raise ConfigError(
+            f"{where}{name}", params.get(name), f"bad parameters for law {law!r}: {exc}"
+        ) from None
     except ConfigError as exc:  # the law checked one of its parameters: place it under params_key
         if not where:
             raise

@@ -86,8 +86,7 @@ class Route:
         fl = np.broadcast_to(np.asarray(self.spray, dtype=bool), (k,)).copy()
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         times = np.concatenate([[0.0], np.cumsum(seg / sp)]) if k else np.zeros(1)
-        for name, v in (("points", pts), ("speeds", sp), ("spray", fl), ("_times", times),
-                        ("_lengths", seg)):
+        for name, v in (("points", pts), ("speeds", sp), ("spray", fl), ("_times", times), ("_lengths", seg)):
             v.flags.writeable = False
             object.__setattr__(self, name, v)
 
@@ -103,8 +102,9 @@ class Route:
 
     def _segment(self, t: float) -> int:
         """Index of the segment the reference is on at t (the last one past the end)."""
-        return int(np.clip(np.searchsorted(self._times, t, side="right") - 1, 0,
-                           max(len(self._times) - 2, 0)))
+        return int(
+            np.clip(np.searchsorted(self._times, t, side="right") - 1, 0, max(len(self._times) - 2, 0))
+        )
 
     def position(self, t: float) -> np.ndarray:
         """Reference point after flying for t (held at the ends)."""
@@ -155,8 +155,7 @@ def inside_path(polygon: Polygon, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     vis = _covered(grown, nodes[i], nodes[j])
     w = np.linalg.norm(nodes[i] - nodes[j], axis=1)
     graph = scipy.sparse.coo_matrix((w[vis], (i[vis], j[vis])), shape=(n, n)).tocsr()
-    dist, pred = scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=0,
-                                                return_predecessors=True)
+    dist, pred = scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[1]):
         raise ConfigError("path", [a.tolist(), b.tolist()], "no path inside the polygon")
     order = [1]
@@ -165,9 +164,15 @@ def inside_path(polygon: Polygon, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return nodes[order[::-1]]
 
 
-def route_inside(polygon: Polygon, waypoints: np.ndarray, speed: float, *,
-                 start: np.ndarray | None = None, spray_speed: float | None = None,
-                 lanes: bool = False) -> Route:
+def route_inside(
+    polygon: Polygon,
+    waypoints: np.ndarray,
+    speed: float,
+    *,
+    start: np.ndarray | None = None,
+    spray_speed: float | None = None,
+    lanes: bool = False,
+) -> Route:
     """A Route from `start` (if given) through `waypoints` whose every leg stays inside the
     polygon (legs that would leave it are replaced by `inside_path`). With `lanes=True` the
     waypoints are lane pairs (w0-w1, w2-w3, ...): lane legs fly at `spray_speed` with spray on;

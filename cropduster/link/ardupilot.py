@@ -35,8 +35,13 @@ import time
 from collections.abc import Callable
 
 from cropduster.errors import LinkError
-from cropduster.geo import GeoOrigin, degE7, enu_to_ned, from_degE7, ned_to_enu
+from cropduster.geo import GeoOrigin, degE7, enu_to_ned
 from cropduster.link.ardupilot_params import GcsFailsafe, prepare_sprayer
+from cropduster.link.ardupilot_telemetry import (
+    EKF_OK,
+    MODE_NAMES,
+    ArduPilotTelemetry,
+)
 from cropduster.link.codec import (
     FrameParser,
     SigningConfig,
@@ -62,9 +67,6 @@ from cropduster.link.vehicle import (
 log = logging.getLogger(__name__)
 
 GUIDED, LOITER, RTL, LAND = 4, 5, 6, 9
-MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-              9: "LAND", 16: "POSHOLD", 17: "BRAKE", 21: "SMART_RTL"}
-EKF_OK, EKF_BAD = 0x33F, 0x480
 MASK_POS_VEL = 3520  # position + velocity feed-forward (bits mean "ignore")
 MASK_POS = 3576
 FRAME_REL_HOME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT  # 6
@@ -75,16 +77,9 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
     M.MAVLINK_MSG_ID_SYS_STATUS,
 )
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0}  # Hz at most: the battery, nothing to steer by
-AUTOPILOT_NAMES = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
-_MAX_TEXTS = 200
 
 
-def ekf_ready(flags: int) -> bool:
-    """EKF_STATUS_REPORT flags of a usable position estimate (all of 0x33F, none of 0x480)."""
-    return (flags & EKF_OK) == EKF_OK and not flags & EKF_BAD
-
-
-class ArduPilotLink(VehicleLink):
+class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
     """One ArduCopter over one connection string (see ``cropduster.link.transport``)."""
 
     def __init__(self, cfg: LinkConfig) -> None:
@@ -109,8 +104,9 @@ class ArduPilotLink(VehicleLink):
         self.early_targets = 0  # targets set before the climb was under way (held back)
         self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
         self._pwm_range: tuple[int, int] | None = None
-        self._progress = ProgressWatch(cfg.watchdog_s, cfg.watchdog_min_progress_m,
-                                       cfg.arrive_radius_m, cfg.speedup)
+        self._progress = ProgressWatch(
+            cfg.watchdog_s, cfg.watchdog_min_progress_m, cfg.arrive_radius_m, cfg.speedup
+        )
         self._hb_seen = asyncio.Event()
         self._pump_pct: int | None = None  # SPRAY_PUMP_MIN as last confirmed (sprayer)
         self._gcs_failsafe = GcsFailsafe()  # the mission's, set at prepare; the vehicle's put back
@@ -158,10 +154,6 @@ class ArduPilotLink(VehicleLink):
                 if not fut.done() and pred(m):
                     fut.set_result(m)
 
-    @staticmethod
-    def _is_autopilot(m) -> bool:
-        return m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID
-
     async def wait_message(self, pred: Callable[[object], bool], timeout_s: float):
         """The next message satisfying ``pred`` within ``timeout_s`` vehicle seconds, else None."""
         fut = asyncio.get_running_loop().create_future()
@@ -174,67 +166,6 @@ class ArduPilotLink(VehicleLink):
         finally:
             self._waiters.remove(entry)
 
-    # ---- telemetry handlers ---------------------------------------------------------------
-    def _on_HEARTBEAT(self, m) -> None:  # noqa: N802
-        if not self._is_autopilot(m):
-            return
-        s = self.state
-        s.system_id = m.get_srcSystem()
-        self.target_component = m.get_srcComponent()
-        s.autopilot = AUTOPILOT_NAMES.get(m.autopilot, f"autopilot-{m.autopilot}")
-        s.custom_mode = m.custom_mode
-        s.mode = MODE_NAMES.get(m.custom_mode, str(m.custom_mode))
-        armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
-        if armed != s.armed:
-            self.event("armed" if armed else "disarmed")
-        s.armed = armed
-        if not armed:
-            self.flying = False
-        self._hb_seen.set()
-
-    def _on_GLOBAL_POSITION_INT(self, m) -> None:  # noqa: N802
-        if self.origin is None:
-            return
-        lat, lon = from_degE7(m.lat), from_degE7(m.lon)
-        if lat == 0.0 and lon == 0.0:
-            return  # no position yet
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise ValueError(f"lat, lon = {lat!r}, {lon!r}: not a position")
-        s = self.state
-        x, y, _ = self.origin.to_enu(lat, lon, self.origin.alt_m)
-        s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
-        s.vx_m_s, s.vy_m_s, s.vz_m_s = ned_to_enu(m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
-
-    def _on_EKF_STATUS_REPORT(self, m) -> None:  # noqa: N802
-        self.ekf_flags = m.flags
-        self.state.ekf_ok = ekf_ready(m.flags)
-
-    def _on_HOME_POSITION(self, m) -> None:  # noqa: N802
-        self.home = (from_degE7(m.latitude), from_degE7(m.longitude), m.altitude / 1000.0)
-
-    def _on_SERVO_OUTPUT_RAW(self, m) -> None:  # noqa: N802
-        if m.port != 0:
-            return
-        for n in range(1, 17):
-            v = getattr(m, f"servo{n}_raw", None)
-            if v is not None:
-                self.servo_pwm[n] = v
-        self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
-
-    def _on_SYS_STATUS(self, m) -> None:  # noqa: N802
-        if m.battery_remaining >= 0:
-            self.state.battery_pct = float(m.battery_remaining)
-
-    def _on_PARAM_VALUE(self, m) -> None:  # noqa: N802
-        self.params[m.param_id] = m.param_value
-
-    def _on_STATUSTEXT(self, m) -> None:  # noqa: N802
-        texts = self.state.texts
-        texts.append(m.text)
-        if len(texts) > _MAX_TEXTS:
-            del texts[: len(texts) - _MAX_TEXTS]
-        log.info("vehicle %s: %s", self.target_system, m.text)
-
     # ---- connection -----------------------------------------------------------------------
     async def connect(self) -> None:
         await self.transport.open()
@@ -245,19 +176,25 @@ class ArduPilotLink(VehicleLink):
             why = "no autopilot HEARTBEAT"
             bad = self.state.rejected_signature
             if bad:
-                why += (f"; {bad} frames failed the MAVLink 2 signature check "
-                        "(wrong signing key, or the vehicle does not sign?)")
+                why += (
+                    f"; {bad} frames failed the MAVLink 2 signature check "
+                    "(wrong signing key, or the vehicle does not sign?)"
+                )
             elif self.parser.stats.frames:
                 why += f" ({self.parser.stats.frames} frames from other systems)"
-            raise LinkError(f"vehicle {self.endpoint}: {why} within "
-                            f"{self.cfg.connect_timeout_s:g} s") from None
+            raise LinkError(
+                f"vehicle {self.endpoint}: {why} within {self.cfg.connect_timeout_s:g} s"
+            ) from None
         self.spawn(self._stream())
         self.event(f"connected to system {self.target_system} ({self.state.autopilot})")
 
     async def _heartbeats(self) -> None:
         while True:
-            self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                  M.MAV_STATE_ACTIVE, 3))
+            self.send(
+                M.MAVLink_heartbeat_message(
+                    M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3
+                )
+            )
             await asyncio.sleep(self.cfg.wall(self.cfg.heartbeat_s))
 
     async def close(self) -> None:
@@ -273,24 +210,36 @@ class ArduPilotLink(VehicleLink):
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         n = self.cfg.command_attempts if attempts is None else attempts
         for confirmation in range(n):
-            self.send(M.MAVLink_command_long_message(self.target_system, self.target_component,
-                                                     cmd, confirmation, *p))
+            self.send(
+                M.MAVLink_command_long_message(
+                    self.target_system, self.target_component, cmd, confirmation, *p
+                )
+            )
             ack = await self.wait_message(
-                lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd
-                and m.result != M.MAV_RESULT_IN_PROGRESS, self.cfg.command_timeout_s)
+                lambda m: (
+                    m.get_type() == "COMMAND_ACK"
+                    and m.command == cmd
+                    and m.result != M.MAV_RESULT_IN_PROGRESS
+                ),
+                self.cfg.command_timeout_s,
+            )
             if ack is not None:
                 return ack.result
-        raise LinkError(f"vehicle {self.target_system}: no COMMAND_ACK for {command_name(cmd)} "
-                        f"after {n} attempts")
+        raise LinkError(
+            f"vehicle {self.target_system}: no COMMAND_ACK for {command_name(cmd)} after {n} attempts"
+        )
 
     async def get_param(self, name: str) -> float:
         """A parameter's value, asked by name and matched by name (PARAM_VALUEs come unasked)."""
         for _ in range(self.cfg.command_attempts):
-            self.send(M.MAVLink_param_request_read_message(
-                self.target_system, self.target_component, name.encode(), -1))
+            self.send(
+                M.MAVLink_param_request_read_message(
+                    self.target_system, self.target_component, name.encode(), -1
+                )
+            )
             m = await self.wait_message(
-                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
-                self.cfg.command_timeout_s)
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, self.cfg.command_timeout_s
+            )
             if m is not None:
                 return m.param_value
         raise LinkError(f"vehicle {self.target_system}: parameter {name} not answered")
@@ -298,37 +247,49 @@ class ArduPilotLink(VehicleLink):
     async def set_param(self, name: str, value: float) -> None:
         """PARAM_SET, confirmed by the echoed PARAM_VALUE of that name (an unknown name gets none)."""
         for _ in range(self.cfg.command_attempts):
-            self.send(M.MAVLink_param_set_message(self.target_system, self.target_component,
-                                                  name.encode(), float(value),
-                                                  M.MAV_PARAM_TYPE_REAL32))
+            self.send(
+                M.MAVLink_param_set_message(
+                    self.target_system,
+                    self.target_component,
+                    name.encode(),
+                    float(value),
+                    M.MAV_PARAM_TYPE_REAL32,
+                )
+            )
             m = await self.wait_message(
-                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
-                and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6),
-                self.cfg.command_timeout_s)
+                lambda m: (
+                    m.get_type() == "PARAM_VALUE"
+                    and m.param_id == name
+                    and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6)
+                ),
+                self.cfg.command_timeout_s,
+            )
             if m is not None:
                 return
-        raise LinkError(f"vehicle {self.target_system}: PARAM_SET {name} = {value!r} not confirmed "
-                        "(unknown parameter?)")
+        raise LinkError(
+            f"vehicle {self.target_system}: PARAM_SET {name} = {value!r} not confirmed (unknown parameter?)"
+        )
 
     async def set_mode(self, mode: int) -> None:
         """MAV_CMD_DO_SET_MODE, then wait for a HEARTBEAT showing ``mode``."""
         name = MODE_NAMES.get(mode, str(mode))
         for _ in range(self.cfg.command_attempts):
-            result = await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                        mode)
+            result = await self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
             if result != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.target_system}: mode {name} refused: "
-                                f"{result_name(result)}{self.recent_texts()}")
+                raise LinkError(
+                    f"vehicle {self.target_system}: mode {name} refused: "
+                    f"{result_name(result)}{self.recent_texts()}"
+                )
             if self.state.custom_mode == mode:
                 return
             hb = await self.wait_message(
-                lambda m: m.get_type() == "HEARTBEAT" and self._is_autopilot(m)
-                and m.custom_mode == mode, max(1.5 * self.cfg.heartbeat_s, 2.0))
+                lambda m: m.get_type() == "HEARTBEAT" and self._is_autopilot(m) and m.custom_mode == mode,
+                max(1.5 * self.cfg.heartbeat_s, 2.0),
+            )
             if hb is not None:
                 self.event(f"mode {name}")
                 return
-        raise LinkError(f"vehicle {self.target_system}: mode {name} accepted but never shown "
-                        "in a HEARTBEAT")
+        raise LinkError(f"vehicle {self.target_system}: mode {name} accepted but never shown in a HEARTBEAT")
 
     # ---- preparation, arming, takeoff -----------------------------------------------------
     async def prepare(self) -> None:
@@ -336,11 +297,14 @@ class ArduPilotLink(VehicleLink):
             hz = min(self.cfg.stream_hz, SLOW_STREAMS.get(mid, math.inf))
             r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
             if r != M.MAV_RESULT_ACCEPTED:
-                raise LinkError(f"vehicle {self.target_system}: stream of {message_name(mid)} "
-                                f"refused: {result_name(r)}")
-        await self.wait_state(lambda: self.state.ekf_ok, self.cfg.ekf_timeout_s,
-                              f"a usable position estimate (EKF flags 0x{EKF_OK:X}, now "
-                              f"0x{self.ekf_flags:X})")
+                raise LinkError(
+                    f"vehicle {self.target_system}: stream of {message_name(mid)} refused: {result_name(r)}"
+                )
+        await self.wait_state(
+            lambda: self.state.ekf_ok,
+            self.cfg.ekf_timeout_s,
+            f"a usable position estimate (EKF flags 0x{EKF_OK:X}, now 0x{self.ekf_flags:X})",
+        )
         if self.origin is None:
             await self.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
             await self.wait_state(lambda: self.home is not None, 10.0, "HOME_POSITION")
@@ -350,8 +314,9 @@ class ArduPilotLink(VehicleLink):
         n = self.cfg.pump_servo
         lo, hi = await self.get_param(f"SERVO{n}_MIN"), await self.get_param(f"SERVO{n}_MAX")
         if not (math.isfinite(lo) and math.isfinite(hi) and 500 <= lo < hi <= 2500):
-            raise LinkError(f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: "
-                            "not a usable PWM range")
+            raise LinkError(
+                f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: not a usable PWM range"
+            )
         self._pwm_range = (int(lo), int(hi))
         if self.cfg.spray_method == "sprayer":
             await prepare_sprayer(self, n)
@@ -372,14 +337,18 @@ class ArduPilotLink(VehicleLink):
             self.event(f"arming refused ({result_name(result)}): {' | '.join(said) or 'no text'}")
             await asyncio.sleep(self.cfg.wall(self.cfg.arm_retry_s))
         uniq = list(dict.fromkeys(refusals))
-        raise LinkError(f"vehicle {self.target_system}: arming refused "
-                        f"{self.cfg.arm_attempts} times: {' | '.join(uniq) or 'no reason given'}")
+        raise LinkError(
+            f"vehicle {self.target_system}: arming refused "
+            f"{self.cfg.arm_attempts} times: {' | '.join(uniq) or 'no reason given'}"
+        )
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         alt_m = check_altitude(alt_m)
         if not self.state.ekf_ok:  # GUIDED before the estimate makes NAV_TAKEOFF fail
-            raise LinkError(f"vehicle {self.target_system}: no usable position estimate yet "
-                            f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first")
+            raise LinkError(
+                f"vehicle {self.target_system}: no usable position estimate yet "
+                f"(EKF flags 0x{self.ekf_flags:X}): call prepare() first"
+            )
         if self._pwm_range is not None and not self._gcs_failsafe.saved:
             await self._gcs_failsafe.set(self)  # put back by the last flight's end (a refill)
         await self.set_mode(GUIDED)
@@ -396,14 +365,14 @@ class ArduPilotLink(VehicleLink):
                 await self.set_mode(LOITER)
                 await self.set_mode(GUIDED)
                 continue
-            raise LinkError(f"vehicle {self.target_system}: takeoff refused: {result_name(result)}"
-                            f"{self.recent_texts()}")
+            raise LinkError(
+                f"vehicle {self.target_system}: takeoff refused: {result_name(result)}{self.recent_texts()}"
+            )
         climb = self.cfg.takeoff_fraction * alt_m
 
         def climbing() -> bool:
             if not self.state.armed:
-                raise LinkError(f"vehicle {self.target_system}: disarmed during takeoff"
-                                f"{self.recent_texts()}")
+                raise LinkError(f"vehicle {self.target_system}: disarmed during takeoff{self.recent_texts()}")
             return (self.state.alt_m or 0.0) >= climb
 
         await self.wait_state(climbing, self.cfg.takeoff_timeout_s, f"the climb past {climb:.1f} m")
@@ -421,8 +390,23 @@ class ArduPilotLink(VehicleLink):
         lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
         return M.MAVLink_set_position_target_global_int_message(
-            0, self.target_system, self.target_component, FRAME_REL_HOME, mask,
-            degE7(lat), degE7(lon), sp.alt_m, vn, ve, vd, 0, 0, 0, 0, 0)
+            0,
+            self.target_system,
+            self.target_component,
+            FRAME_REL_HOME,
+            mask,
+            degE7(lat),
+            degE7(lon),
+            sp.alt_m,
+            vn,
+            ve,
+            vd,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _send_setpoint(self, sp: Setpoint, mask: int) -> None:
         self.send(self._setpoint_message(sp, mask))
@@ -481,8 +465,9 @@ class ArduPilotLink(VehicleLink):
             result = await self.command(M.MAV_CMD_DO_SET_SERVO, self.cfg.pump_servo, pwm)
             what = f"DO_SET_SERVO {self.cfg.pump_servo} {pwm}"
         if result != M.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {self.target_system}: {what} refused: {result_name(result)}"
-                            f"{self.recent_texts()}")
+            raise LinkError(
+                f"vehicle {self.target_system}: {what} refused: {result_name(result)}{self.recent_texts()}"
+            )
         if rate != self.state.spray_rate:
             self.event(f"spray {rate:.3f} ({what})")
         self.state.spray_rate = float(rate)

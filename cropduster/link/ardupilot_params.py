@@ -16,9 +16,11 @@ log = logging.getLogger(__name__)
 SPRAYER_PUMP = 22  # SERVOn_FUNCTION SprayerPump: the output AC_Sprayer drives
 MIN_FAILSAFE_WALL_S = 1.5  # FS_GCS_TIMEOUT is at least this much wall time (x speedup)
 FAILSAFE_PARAMS = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT")
-SERVO_PUMP_CAVEAT = ("pump_method 'servo': a two-way link cut does not stop the pump (ArduCopter "
-                     "holds a DO_SET_SERVO output through the GCS failsafe and disarm; 'sprayer' "
-                     "stops it; docs/reference.md#link-loss)")
+SERVO_PUMP_CAVEAT = (
+    "pump_method 'servo': a two-way link cut does not stop the pump (ArduCopter "
+    "holds a DO_SET_SERVO output through the GCS failsafe and disarm; 'sprayer' "
+    "stops it; docs/reference.md#link-loss)"
+)
 
 
 class ParamPeer(Protocol):
@@ -41,12 +43,16 @@ async def prepare_sprayer(link: ParamPeer, n: int) -> None:
         raise LinkError(f"{who} needs SPRAY_ENABLE = 1 on the vehicle")
     fn = await link.get_param(f"SERVO{n}_FUNCTION")
     if fn != SPRAYER_PUMP:
-        raise LinkError(f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
-                        f"the pump output (vehicles.pump_servo = {n}), not {fn:g}")
+        raise LinkError(
+            f"{who} needs SERVO{n}_FUNCTION = {SPRAYER_PUMP} (SprayerPump) on "
+            f"the pump output (vehicles.pump_servo = {n}), not {fn:g}"
+        )
     speed_min = await link.get_param("SPRAY_SPEED_MIN")
     if speed_min <= 0:
-        raise LinkError(f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
-                        "in a hover; the sprayer must stop when the copter stops (> 0)")
+        raise LinkError(
+            f"{who}: SPRAY_SPEED_MIN = {speed_min:g} cm/s would let the pump run "
+            "in a hover; the sprayer must stop when the copter stops (> 0)"
+        )
     await link.set_param("SPRAY_PUMP_RATE", 0.0)
     link.event(f"sprayer: pump on output {n}, off below {speed_min:g} cm/s")
 
@@ -92,8 +98,10 @@ class GcsFailsafe:
         asked = float(cfg.gcs_failsafe_timeout_s)
         timeout = failsafe_timeout_s(cfg)
         if timeout != asked:
-            link.event(f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
-                       f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {cfg.speedup:g}")
+            link.event(
+                f"FS_GCS_TIMEOUT {timeout:g} s, not {asked:g}: at least "
+                f"{MIN_FAILSAFE_WALL_S:g} s of wall time at speedup {cfg.speedup:g}"
+            )
         if not self.saved:
             self.saved = [(name, await link.get_param(name)) for name in FAILSAFE_PARAMS]
         await link.set_param("FS_GCS_TIMEOUT", timeout)
@@ -101,8 +109,9 @@ class GcsFailsafe:
         caveat = servo_pump_caveat(cfg)
         if caveat is not None:
             warn_once(caveat)
-        link.event(f"link loss: FS_GCS_ENABLE {action} ({cfg.link_loss_action}) after "
-                   f"FS_GCS_TIMEOUT {timeout:g} s")
+        link.event(
+            f"link loss: FS_GCS_ENABLE {action} ({cfg.link_loss_action}) after FS_GCS_TIMEOUT {timeout:g} s"
+        )
 
     async def restore(self, link: ParamPeer) -> None:
         """The vehicle's own FS_GCS_* back (best effort: a vehicle that cannot hear us keeps the

@@ -78,8 +78,10 @@ def signing_key_from_file(path: str | os.PathLike) -> bytes:
     try:
         return signing_key_from_hex(data.decode("ascii"))
     except (UnicodeDecodeError, ValueError):
-        raise ValueError(f"signing_key_file = {str(path)!r}: must hold 64 hex digits or 32 raw "
-                         f"bytes, got {len(data)} bytes") from None
+        raise ValueError(
+            f"signing_key_file = {str(path)!r}: must hold 64 hex digits or 32 raw "
+            f"bytes, got {len(data)} bytes"
+        ) from None
 
 
 def signing_key_from_passphrase(passphrase: str) -> bytes:
@@ -131,29 +133,26 @@ class BytesSink:
         return out
 
 
-def new_mavlink(
-    system_id: int, component_id: int, file: object | None = None
-) -> MAVLink:
+def new_mavlink(system_id: int, component_id: int, file: object | None = None) -> MAVLink:
     """A MAVLink 2 encoder/decoder with robust parsing (bad frames become BAD_DATA, never raise)."""
     for name, v in (("system_id", system_id), ("component_id", component_id)):
         if not (isinstance(v, int) and 0 <= v <= 255):
             raise ValueError(f"{name} = {v!r}: must be an integer in 0..255")
-    mav = MAVLink(file if file is not None else BytesSink(), srcSystem=system_id,
-                  srcComponent=component_id)
+    mav = MAVLink(file if file is not None else BytesSink(), srcSystem=system_id, srcComponent=component_id)
     mav.robust_parsing = True
     return mav
 
 
-def connect(device: str, *, source_system: int = 255, source_component: int = 0,
-            **kwargs: Any) -> Any:
+def connect(device: str, *, source_system: int = 255, source_component: int = 0, **kwargs: Any) -> Any:
     """A pymavlink connection (``mavutil.mavlink_connection``: ``tcp:``, ``udpin:``, a serial
     port, a .tlog path; other keywords go to it) speaking MAVLink 2 in this dialect: its
     encoder/decoder is a `new_mavlink` object and it is marked v2, so mavutil never switches
     dialect by itself (it would set ``MAVLINK20`` in the environment at the first v2 frame)."""
     from pymavlink import mavutil  # only here: importing it loads mavutil's own default dialect
 
-    conn = mavutil.mavlink_connection(device, source_system=source_system,
-                                      source_component=source_component, **kwargs)
+    conn = mavutil.mavlink_connection(
+        device, source_system=source_system, source_component=source_component, **kwargs
+    )
     mav = new_mavlink(source_system, source_component, file=conn)
     mav.robust_parsing = conn.robust_parsing
     conn.mav = mav
@@ -177,8 +176,7 @@ class SigningConfig:
             raise ValueError(f"link_id = {self.link_id!r}: must be in 0..255")
 
 
-def setup_signing(mav: mavlink.MAVLink, cfg: SigningConfig,
-                  wall: Callable[[], float] = time.time) -> None:
+def setup_signing(mav: mavlink.MAVLink, cfg: SigningConfig, wall: Callable[[], float] = time.time) -> None:
     """Enable MAVLink 2 signing on ``mav``: outgoing frames signed, unsigned ones rejected
     unless their message id is in ``cfg.allow_unsigned_ids`` (e.g. RADIO_STATUS)."""
     s = mav.signing
@@ -258,9 +256,9 @@ def frame_payload(frame: bytes) -> tuple[int, bytes] | None:
     """(message id, payload as sent) of one raw MAVLink 1 or 2 frame, None if it is neither.
     MAVLink 2 trims a payload's trailing zeros: pad it back before reading fixed fields."""
     if len(frame) >= 10 and frame[0] == 0xFD:
-        return frame[7] | frame[8] << 8 | frame[9] << 16, frame[10:10 + frame[1]]
+        return frame[7] | frame[8] << 8 | frame[9] << 16, frame[10 : 10 + frame[1]]
     if len(frame) >= 6 and frame[0] == 0xFE:
-        return frame[5], frame[6:6 + frame[1]]
+        return frame[5], frame[6 : 6 + frame[1]]
     return None
 
 
@@ -285,8 +283,12 @@ def _candidates(buf: bytearray, start: int) -> np.ndarray:
     if n > 9:
         h = a[: n - 9]
         mid = a[7 : n - 2].astype(np.intp) | (a[8 : n - 1].astype(np.intp) << 8)
-        ok[: n - 9] |= (h == _V2) & (a[2 : n - 7] & 0xFE == 0) & (a[9:] == 0) & \
-            (a[1 : n - 8].astype(np.int16) <= _V2_MAX[mid])
+        ok[: n - 9] |= (
+            (h == _V2)
+            & (a[2 : n - 7] & 0xFE == 0)
+            & (a[9:] == 0)
+            & (a[1 : n - 8].astype(np.int16) <= _V2_MAX[mid])
+        )
     tail = max(0, n - 9)
     ok[tail:] |= (a[tail:] == _V1) | (a[tail:] == _V2)
     return np.flatnonzero(ok) + start

@@ -22,8 +22,7 @@ from cropduster.link.codec import frame_payload
 from cropduster.link.px4 import Px4Link
 from cropduster.link.vehicle import LinkConfig, VehicleLink
 
-__all__ = ["MavsdkLog", "heartbeat_autopilot", "heartbeat_autopilot_field", "open_detected",
-           "open_vehicle"]
+__all__ = ["MavsdkLog", "heartbeat_autopilot", "heartbeat_autopilot_field", "open_detected", "open_vehicle"]
 
 log = logging.getLogger(__name__)
 AUTOPILOT_IDS = {3: Autopilot.ARDUPILOT, 12: Autopilot.PX4}  # HEARTBEAT.autopilot (MAV_AUTOPILOT)
@@ -85,8 +84,7 @@ async def heartbeat_autopilot(link: VehicleLink, timeout_wall_s: float) -> str:
         link.frame_listeners.remove(listen)
 
 
-async def open_detected(cfg: LinkConfig, *, before_px4: Callable[[], None] = lambda: None
-                        ) -> VehicleLink:
+async def open_detected(cfg: LinkConfig, *, before_px4: Callable[[], None] = lambda: None) -> VehicleLink:
     """One vehicle on the backend its HEARTBEAT names (3 ArduPilot, 12 PX4), or the forced
     ``cfg.autopilot``; a forced one that the HEARTBEAT contradicts is refused (ConfigError), one
     the HEARTBEAT does not name is obeyed. A forced px4 is connected at once (no probe link
@@ -102,8 +100,9 @@ async def open_detected(cfg: LinkConfig, *, before_px4: Callable[[], None] = lam
         said = link.state.autopilot
     if forced != Autopilot.AUTO and said in (Autopilot.ARDUPILOT, Autopilot.PX4) and said != forced:
         await link.close()
-        raise ConfigError("--autopilot", str(forced), f"vehicle {cfg.connection} says {said} in its "
-                          "HEARTBEAT")
+        raise ConfigError(
+            "--autopilot", str(forced), f"vehicle {cfg.connection} says {said} in its HEARTBEAT"
+        )
     if forced == Autopilot.PX4 or said != Autopilot.PX4:
         return link
     await link.close()  # auto: the PX4 backend for a PX4 HEARTBEAT

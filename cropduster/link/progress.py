@@ -14,8 +14,9 @@ class ProgressWatch:
     seconds. A drone trailing a moving target is moving, so it is fine; ``reset`` (a new
     ``hold``, or nothing to watch) starts a new window."""
 
-    def __init__(self, window_s: float, min_progress_m: float, arrive_radius_m: float,
-                 speedup: float) -> None:
+    def __init__(
+        self, window_s: float, min_progress_m: float, arrive_radius_m: float, speedup: float
+    ) -> None:
         self.window_s = window_s
         self.min_progress_m = min_progress_m
         self.arrive_radius_m = arrive_radius_m
@@ -38,5 +39,4 @@ class ProgressWatch:
         moved = math.dist(pos, p0)
         ok = moved >= self.min_progress_m and mode == "GUIDED"
         self.start = (now, pos)
-        return ok, (f"moved {moved:.1f} m in {self.window_s:g} s with the target {d:.1f} m away, "
-                    f"mode {mode}")
+        return ok, (f"moved {moved:.1f} m in {self.window_s:g} s with the target {d:.1f} m away, mode {mode}")

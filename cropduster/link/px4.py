@@ -34,8 +34,7 @@ class Px4Link(VehicleLink):
 
     def __init__(self, cfg: LinkConfig) -> None:
         super().__init__(cfg)
-        self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh,
-                                signing_key=cfg.signing_key)
+        self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh, signing_key=cfg.signing_key)
         # raw frames received from the vehicle (the --gcs-out forward), as ArduPilotLink has them
         self.frame_listeners = self.relay.frame_listeners
         self.origin: GeoOrigin | None = cfg.origin
@@ -52,8 +51,7 @@ class Px4Link(VehicleLink):
         from mavsdk.asyncio import Configuration, Mavsdk
 
         url = await self.relay.start()  # LinkError if the vehicle side cannot be opened
-        self.sdk = Mavsdk(Configuration.create_manual(self.cfg.system_id, self.cfg.component_id,
-                                                      True))
+        self.sdk = Mavsdk(Configuration.create_manual(self.cfg.system_id, self.cfg.component_id, True))
         try:
             await self.sdk.add_any_connection(url)
         except Exception as exc:
@@ -62,10 +60,18 @@ class Px4Link(VehicleLink):
         self.state.rejected_signature = self.relay.rejected_signature
         if self.system is None:
             bad = self.relay.rejected_signature
-            why = (f"; {bad} frames failed the MAVLink 2 signature check (wrong signing key, or "
-                   "the vehicle does not sign?)") if bad else ""
-            raise LinkError(f"vehicle {self.cfg.connection}: no autopilot HEARTBEAT within "
-                            f"{self.cfg.connect_timeout_s:g} s{why}")
+            why = (
+                (
+                    f"; {bad} frames failed the MAVLink 2 signature check (wrong signing key, or "
+                    "the vehicle does not sign?)"
+                )
+                if bad
+                else ""
+            )
+            raise LinkError(
+                f"vehicle {self.cfg.connection}: no autopilot HEARTBEAT within "
+                f"{self.cfg.connect_timeout_s:g} s{why}"
+            )
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.offboard import OffboardAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -75,8 +81,14 @@ class Px4Link(VehicleLink):
         self.offboard = OffboardAsync(self.system)
         self.state.autopilot = "px4"
         self.state.system_id = await self.system.get_system_id()
-        for coro in (self._positions(), self._local_positions(), self._armed(), self._modes(),
-                     self._texts(), self._stream()):
+        for coro in (
+            self._positions(),
+            self._local_positions(),
+            self._armed(),
+            self._modes(),
+            self._texts(),
+            self._stream(),
+        ):
             self.spawn(coro)
         self.event(f"connected to system {self.state.system_id} (px4)")
 
@@ -133,8 +145,9 @@ class Px4Link(VehicleLink):
         await self.stop_tasks()
         if self.sdk is not None:
             with contextlib.suppress(Exception):
-                self.sdk.destroy() if not asyncio.iscoroutinefunction(self.sdk.destroy) \
-                    else await self.sdk.destroy()
+                self.sdk.destroy() if not asyncio.iscoroutinefunction(
+                    self.sdk.destroy
+                ) else await self.sdk.destroy()
             self.sdk = None
         await self.relay.close()
 
@@ -149,15 +162,18 @@ class Px4Link(VehicleLink):
         end = time.monotonic() + self.cfg.wall(self.cfg.ekf_timeout_s)
         while not await ready():
             if time.monotonic() > end:
-                raise LinkError(f"vehicle {self.state.system_id}: no usable position estimate "
-                                f"within {self.cfg.ekf_timeout_s:g} s")
+                raise LinkError(
+                    f"vehicle {self.state.system_id}: no usable position estimate "
+                    f"within {self.cfg.ekf_timeout_s:g} s"
+                )
             await asyncio.sleep(0.1)
         if self.origin is None:
             home = await tel.home()
             self.origin = GeoOrigin(home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
             self.event(f"origin = home {self.origin}")
-        await self.wait_state(lambda: self.state.position is not None and self._local_ref is not None,
-                              10.0, "a position")
+        await self.wait_state(
+            lambda: self.state.position is not None and self._local_ref is not None, 10.0, "a position"
+        )
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
@@ -174,16 +190,20 @@ class Px4Link(VehicleLink):
             except ActionError as exc:
                 refusals.append(f"{exc}: " + " | ".join(self.state.texts[mark:]))
                 if attempt == self.cfg.arm_attempts - 1:
-                    raise LinkError(f"vehicle {self.state.system_id}: arming refused: "
-                                    f"{' ; '.join(refusals)}") from None
+                    raise LinkError(
+                        f"vehicle {self.state.system_id}: arming refused: {' ; '.join(refusals)}"
+                    ) from None
                 await asyncio.sleep(self.cfg.wall(self.cfg.arm_retry_s))
         try:
             await act.takeoff()
         except ActionError as exc:
             raise LinkError(f"vehicle {self.state.system_id}: takeoff refused: {exc}") from None
         climb = self.cfg.takeoff_fraction * alt_m
-        await self.wait_state(lambda: (self.state.alt_m or 0.0) >= climb,
-                              self.cfg.takeoff_timeout_s, f"the climb past {climb:.1f} m")
+        await self.wait_state(
+            lambda: (self.state.alt_m or 0.0) >= climb,
+            self.cfg.takeoff_timeout_s,
+            f"the climb past {climb:.1f} m",
+        )
         self.flying = True
         self.event(f"takeoff to {alt_m:g} m under way")
 
@@ -206,8 +226,7 @@ class Px4Link(VehicleLink):
         vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
         yaw = math.degrees(math.atan2(ve, vn)) if math.hypot(vn, ve) > 0.5 else 0.0
         if with_velocity:
-            await off.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw),
-                                                VelocityNedYaw(vn, ve, vd, yaw))
+            await off.set_position_velocity_ned(PositionNedYaw(n, e, d, yaw), VelocityNedYaw(vn, ve, vd, yaw))
         else:
             await off.set_position_ned(PositionNedYaw(n, e, d, yaw))
         self.sent_setpoints += 1
@@ -219,8 +238,7 @@ class Px4Link(VehicleLink):
     async def _stream(self) -> None:
         period = self.cfg.wall(1.0 / self.cfg.setpoint_hz)
         while True:
-            if self.streaming and self.flying and self.target is not None \
-                    and self._local_ref is not None:
+            if self.streaming and self.flying and self.target is not None and self._local_ref is not None:
                 try:
                     await self._send(self.target, True)
                 except Exception as exc:  # keep streaming; the controller sees the state
@@ -239,8 +257,10 @@ class Px4Link(VehicleLink):
         try:
             await self.action.set_actuator(self.cfg.pump_actuator, value)
         except ActionError as exc:
-            raise LinkError(f"vehicle {self.state.system_id}: DO_SET_ACTUATOR "
-                            f"{self.cfg.pump_actuator} {value:g} refused: {exc}") from None
+            raise LinkError(
+                f"vehicle {self.state.system_id}: DO_SET_ACTUATOR "
+                f"{self.cfg.pump_actuator} {value:g} refused: {exc}"
+            ) from None
         if rate != self.state.spray_rate:
             self.event(f"spray {rate:.3f} (DO_SET_ACTUATOR {value:+.3f})")
         self.state.spray_rate = float(rate)
@@ -253,8 +273,10 @@ class Px4Link(VehicleLink):
         try:
             await (act.return_to_launch() if at_end == "rtl" else act.land())
         except ActionError as exc:
-            raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") \
-                from None
+            raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") from None
         mode = "RETURN_TO_LAUNCH" if at_end == "rtl" else "LAND"  # confirmed by HEARTBEAT
-        await self.wait_state(lambda: self.state.mode == mode,
-                              self.cfg.command_timeout_s * self.cfg.command_attempts, f"mode {mode}")
+        await self.wait_state(
+            lambda: self.state.mode == mode,
+            self.cfg.command_timeout_s * self.cfg.command_attempts,
+            f"mode {mode}",
+        )

@@ -24,9 +24,13 @@ class FrameRelay:
     vehicle are re-encoded signed (same source ids), frames from it must verify (others are
     counted in ``rejected_signature`` and go nowhere) and reach MAVSDK unsigned."""
 
-    def __init__(self, connection: str, tlog: Path | None = None,
-                 on_vehicle: Callable[[], None] | None = None,
-                 signing_key: bytes | None = None) -> None:
+    def __init__(
+        self,
+        connection: str,
+        tlog: Path | None = None,
+        on_vehicle: Callable[[], None] | None = None,
+        signing_key: bytes | None = None,
+    ) -> None:
         self.vehicle = make_transport(parse_connection(connection), self._from_vehicle)
         self.local: Transport = make_transport(Endpoint("udpin", "127.0.0.1", 0), self._from_local)
         self.tlog = VehicleTlog(tlog) if tlog is not None else None

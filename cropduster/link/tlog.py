@@ -71,8 +71,13 @@ class VehicleTlog:
     ``known(sysid)`` is called; the frames written before wait in memory (up to ``max_early``)
     and go first, with their own stamps. A path without ``{sysid}`` opens at once."""
 
-    def __init__(self, path: str | Path, sysid: int | None = None, max_early: int = 100_000,
-                 clock: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        sysid: int | None = None,
+        max_early: int = 100_000,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
         self.template = str(path)
         self._clock = clock
         self._max_early = max_early

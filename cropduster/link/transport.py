@@ -199,11 +199,13 @@ class UdpTransport(Transport):
         try:
             if ep.kind == "udpin":
                 self._dg, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self), local_addr=(ep.host, ep.port))
+                    lambda: _Datagrams(self), local_addr=(ep.host, ep.port)
+                )
             else:
                 self.peer = (ep.host, ep.port)
                 self._dg, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self), remote_addr=self.peer)
+                    lambda: _Datagrams(self), remote_addr=self.peer
+                )
         except OSError as exc:
             raise LinkError(f"connection {ep}: {exc.strerror or exc}") from None
 
@@ -283,6 +285,7 @@ class SerialTransport(Transport):
 
 def make_transport(endpoint: Endpoint, on_bytes: Callable[[bytes], None]) -> Transport:
     """The transport of ``endpoint``'s kind, its received bytes going to ``on_bytes``."""
-    cls = {"tcp": TcpTransport, "udpin": UdpTransport, "udpout": UdpTransport,
-           "serial": SerialTransport}[endpoint.kind]
+    cls = {"tcp": TcpTransport, "udpin": UdpTransport, "udpout": UdpTransport, "serial": SerialTransport}[
+        endpoint.kind
+    ]
     return cls(endpoint, on_bytes)

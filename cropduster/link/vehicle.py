@@ -77,7 +77,11 @@ def check_setpoint(sp: object) -> Setpoint:
 
 # vehicles.link_loss_action -> ArduPilot's FS_GCS_ENABLE (None: the failsafe left off)
 LINK_LOSS_ACTIONS: dict[LinkLossAction, int | None] = {
-    LinkLossAction.LAND: 5, LinkLossAction.BRAKE: 7, LinkLossAction.RTL: 1, LinkLossAction.OFF: None}
+    LinkLossAction.LAND: 5,
+    LinkLossAction.BRAKE: 7,
+    LinkLossAction.RTL: 1,
+    LinkLossAction.OFF: None,
+}
 
 
 @dataclass(frozen=True)
@@ -124,8 +128,9 @@ class LinkConfig:
         if self.spray_method not in values(PumpMethod):
             raise ValueError(f"spray_method = {self.spray_method!r}: must be 'servo' or 'sprayer'")
         if self.link_loss_action not in values(LinkLossAction):
-            raise ValueError(f"link_loss_action = {self.link_loss_action!r}: must be one of "
-                             f"{values(LinkLossAction)}")
+            raise ValueError(
+                f"link_loss_action = {self.link_loss_action!r}: must be one of {values(LinkLossAction)}"
+            )
         # the strings of a mission or a CLI flag become their choices
         object.__setattr__(self, "autopilot", Autopilot(self.autopilot))
         object.__setattr__(self, "spray_method", PumpMethod(self.spray_method))
@@ -138,9 +143,21 @@ class LinkConfig:
             raise ValueError(f"signing_key: must be 32 bytes, got {len(self.signing_key)}")
         if not (isinstance(self.pump_servo, int) and 1 <= self.pump_servo <= 16):
             raise ValueError(f"pump_servo = {self.pump_servo!r}: must be an output number 1..16")
-        for name in ("speedup", "heartbeat_s", "stream_hz", "setpoint_hz", "connect_timeout_s",
-                     "ekf_timeout_s", "command_timeout_s", "arm_retry_s", "takeoff_timeout_s",
-                     "link_timeout_s", "watchdog_s", "arrive_radius_m", "gcs_failsafe_timeout_s"):
+        for name in (
+            "speedup",
+            "heartbeat_s",
+            "stream_hz",
+            "setpoint_hz",
+            "connect_timeout_s",
+            "ekf_timeout_s",
+            "command_timeout_s",
+            "arm_retry_s",
+            "takeoff_timeout_s",
+            "link_timeout_s",
+            "watchdog_s",
+            "arrive_radius_m",
+            "gcs_failsafe_timeout_s",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}: must be a positive number")
@@ -268,8 +285,10 @@ class VehicleLink(abc.ABC):
         end = time.monotonic() + self.cfg.wall(timeout_s)
         while not pred():
             if time.monotonic() > end:
-                raise LinkError(f"vehicle {self.state.system_id}: timed out after {timeout_s:g} s "
-                                f"waiting for {what}{self.recent_texts()}")
+                raise LinkError(
+                    f"vehicle {self.state.system_id}: timed out after {timeout_s:g} s "
+                    f"waiting for {what}{self.recent_texts()}"
+                )
             await asyncio.sleep(min(0.05, self.cfg.wall(0.1)))
 
     @abc.abstractmethod

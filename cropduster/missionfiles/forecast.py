@@ -56,8 +56,9 @@ def _node_weights(n: int, h: float) -> np.ndarray:
     return w
 
 
-def surveyed_mission(mission: Mission, readings: list[Reading], *, block: int = 4,
-                     keep: float = 0.01) -> tuple[Mission, dict]:
+def surveyed_mission(
+    mission: Mission, readings: list[Reading], *, block: int = 4, keep: float = 0.01
+) -> tuple[Mission, dict]:
     """`mission` with its sources replaced by those the survey implies, and a report of the
     estimate (sources, estimated amount at the survey's end, readings accepted/rejected)."""
     from cropduster.estimator.filter import Estimator
@@ -83,19 +84,23 @@ def surveyed_mission(mission: Mission, readings: list[Reading], *, block: int = 
     sources = []
     for j in range(0, ny + 1, block):
         for i in range(0, nx + 1, block):
-            a = amount[j:j + block, i:i + block]
+            a = amount[j : j + block, i : i + block]
             q = float(a.sum())
             if q < keep * total:
                 continue
-            cx = float((a * xs[j:j + block, i:i + block]).sum() / q)
-            cy = float((a * ys[j:j + block, i:i + block]).sum() / q)
+            cx = float((a * xs[j : j + block, i : i + block]).sum() / q)
+            cy = float((a * ys[j : j + block, i : i + block]).sum() / q)
             x_m, y_m = (float(v) for v in f.to_metres([cx, cy]))
             sources.append({"position_m": [x_m, y_m], "rate": q})
     raw = dict(mission.raw)
     raw["sources"] = sources
     base = mission.path.parent if mission.path is not None else "."
     derived = mission_from_dict(raw, base=base, path=mission.path)
-    report = {"readings": len(readings), "survey_end_s": times[-1],
-              "estimated_amount": float(est.amount()), "sources": sources,
-              "source_rate_total": total}
+    report = {
+        "readings": len(readings),
+        "survey_end_s": times[-1],
+        "estimated_amount": float(est.amount()),
+        "sources": sources,
+        "source_rate_total": total,
+    }
     return derived, report

@@ -39,8 +39,11 @@ def layers(plan: Plan, fl: Flight) -> list[tuple[str, str, list, dict]]:
     f, p = plan.mission.field, plan.mission.plan
     out: list[tuple[str, str, list, dict]] = [("field", "polygon", _ring(plan, f.polygon), {})]
     out += [("no-spray", "polygon", _ring(plan, z), {"zone": k}) for k, z in enumerate(f.no_spray)]
-    if fl.index < len(plan.cells_m) and isinstance(plan.cells_m[fl.index], Polygon) \
-            and not plan.cells_m[fl.index].is_empty:
+    if (
+        fl.index < len(plan.cells_m)
+        and isinstance(plan.cells_m[fl.index], Polygon)
+        and not plan.cells_m[fl.index].is_empty
+    ):
         out.append(("cell", "polygon", _ring(plan, plan.cells_m[fl.index]), {}))
     cap = float(plan.mission.vehicles.spray_max_rate)
     for k, s in enumerate(fl.sorties, start=1):
@@ -54,9 +57,19 @@ def layers(plan: Plan, fl: Flight) -> list[tuple[str, str, list, dict]]:
             while e + 1 < len(s.level) and s.level[e + 1] == s.level[j]:
                 e += 1
             lv = int(s.level[j])
-            out.append(("spray", "line", _lonlat(plan, s.xy_m[j:e + 2]),
-                        {"sortie": k, "level": lv, "rate": lv / plan.levels * cap,
-                         "pwm": p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / plan.levels)}))
+            out.append(
+                (
+                    "spray",
+                    "line",
+                    _lonlat(plan, s.xy_m[j : e + 2]),
+                    {
+                        "sortie": k,
+                        "level": lv,
+                        "rate": lv / plan.levels * cap,
+                        "pwm": p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / plan.levels),
+                    },
+                )
+            )
             j = e + 1
     return out
 
@@ -66,8 +79,9 @@ def write_geojson(plan: Plan, fl: Flight, path: Path) -> Path:
     feats = []
     for role, kind, coords, props in layers(plan, fl):
         geom = geojson.Polygon([coords]) if kind == "polygon" else geojson.LineString(coords)
-        feats.append(geojson.Feature(geometry=geom, properties={"role": role, "drone": fl.index + 1,
-                                                                **props}))
+        feats.append(
+            geojson.Feature(geometry=geom, properties={"role": role, "drone": fl.index + 1, **props})
+        )
     fc = geojson.FeatureCollection(feats)
     if not fc.is_valid:
         raise ValueError(f"GeoJSON of drone {fl.index + 1} is not valid: {fc.errors()}")
@@ -75,8 +89,13 @@ def write_geojson(plan: Plan, fl: Flight, path: Path) -> Path:
     return path
 
 
-_STYLE = {"field": ("ff00aa00", "2000aa00"), "no-spray": ("ff0000ff", "800000ff"),
-          "cell": ("ffaaaaaa", "10ffffff"), "path": ("ffff8800", ""), "spray": ("ff00ffff", "")}
+_STYLE = {
+    "field": ("ff00aa00", "2000aa00"),
+    "no-spray": ("ff0000ff", "800000ff"),
+    "cell": ("ffaaaaaa", "10ffffff"),
+    "path": ("ffff8800", ""),
+    "spray": ("ff00ffff", ""),
+}
 
 
 def write_kml(plan: Plan, fl: Flight, path: Path) -> Path:
@@ -86,8 +105,9 @@ def write_kml(plan: Plan, fl: Flight, path: Path) -> Path:
     folders: dict[str, simplekml.Folder] = {}
     for role, kind, coords, props in layers(plan, fl):
         folder = folders.setdefault(role, kml.newfolder(name=role))
-        label = f"{role} " + " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                                      for k, v in props.items())
+        label = f"{role} " + " ".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in props.items()
+        )
         line, fill = _STYLE[role]
         if kind == "polygon":
             g = folder.newpolygon(name=label.strip(), outerboundaryis=coords)

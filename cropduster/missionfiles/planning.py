@@ -52,8 +52,16 @@ from cropduster.missionfiles.items import (
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 from cropduster.simulation.world import TruthWorld
 
-__all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "field_origin", "plan_mission", "predict",
-           "lawnmower_mission"]
+__all__ = [
+    "PATTERNS",
+    "Flight",
+    "Sortie",
+    "Plan",
+    "field_origin",
+    "plan_mission",
+    "predict",
+    "lawnmower_mission",
+]
 
 PATTERNS = ("cvt", "lawnmower")
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
@@ -183,8 +191,8 @@ def _simplify(t: np.ndarray, xy: np.ndarray, tol: float, check) -> list[int]:
         a, b = stack.pop()
         if b - a < 2:
             continue
-        f = (t[a + 1:b] - t[a]) / (t[b] - t[a])
-        d = np.linalg.norm(xy[a + 1:b] - (xy[a] + f[:, None] * (xy[b] - xy[a])), axis=1)
+        f = (t[a + 1 : b] - t[a]) / (t[b] - t[a])
+        d = np.linalg.norm(xy[a + 1 : b] - (xy[a] + f[:, None] * (xy[b] - xy[a])), axis=1)
         j = int(np.argmax(d))
         if d[j] > tol or not check(a, b):
             m = a + 1 + (j if d[j] > 0 else (b - a) // 2 - 1)
@@ -201,9 +209,12 @@ def _flyable(mission: Mission) -> Polygon | None:
     grown = shapely.union_all([z.buffer(mission.plan.fence_margin_m) for z in f.no_spray])
     area = f.polygon.difference(grown)
     if not isinstance(area, Polygon):
-        raise ConfigError("field.no_spray", len(f.no_spray),
-                          f"the zones grown by plan.fence_margin_m = {mission.plan.fence_margin_m} m "
-                          "split the field: no route joins its parts")
+        raise ConfigError(
+            "field.no_spray",
+            len(f.no_spray),
+            f"the zones grown by plan.fence_margin_m = {mission.plan.fence_margin_m} m "
+            "split the field: no route joins its parts",
+        )
     return area
 
 
@@ -264,8 +275,16 @@ def _quantise(rates: np.ndarray, mission: Mission, levels: int) -> np.ndarray:
     return np.clip(np.rint(rates / cap * levels), 0, levels).astype(int)
 
 
-def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: Mission,
-            check: _SprayCheck, area: Polygon | None, levels: int) -> Flight:
+def _flight(
+    i: int,
+    t: np.ndarray,
+    xy: np.ndarray,
+    rates: np.ndarray,
+    mission: Mission,
+    check: _SprayCheck,
+    area: Polygon | None,
+    levels: int,
+) -> Flight:
     """Drone i's simulated flight as sorties of simplified, quantised legs."""
     veh = mission.vehicles
     dt_model = float(mission.model.dt)
@@ -281,7 +300,7 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
     if len(on) == 0:
         return flight
     last = int(on[-1]) + 1  # nothing after the last spray matters: return then
-    t, xy, level = t[:last + 1], xy[:last + 1], level[:last]
+    t, xy, level = t[: last + 1], xy[: last + 1], level[:last]
     step_release = level / levels * cap * dt_model
     flight.released = float(step_release.sum())
     tank = float(mission.plan.tank if mission.plan.tank is not None else veh.payload)
@@ -302,7 +321,7 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
             def seg_ok(p: int, q: int, c0: int = c0, spraying: bool = spraying) -> bool:
                 return not spraying or bool(check.ok(xy[c0 + p][None], xy[c0 + q][None])[0])
 
-            idx = _simplify(t[c0:c1 + 1], xy[c0:c1 + 1], mission.plan.tolerance_m, seg_ok)
+            idx = _simplify(t[c0 : c1 + 1], xy[c0 : c1 + 1], mission.plan.tolerance_m, seg_ok)
             keep += [c0 + j for j in idx if not keep or c0 + j != keep[-1]]
         s = Sortie(t[keep], xy[keep], level[keep[:-1]])
         flight.sorties.append(_avoid_zones(s, area))
@@ -324,21 +343,23 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
         if p.spray == "sprayer":
             return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if lv > 0 else 0.0, 0, 0, 0))
         pwm = p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / levels)
-        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION,
-                           (float(veh.pump_servo), float(pwm), 0, 0))
+        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION, (float(veh.pump_servo), float(pwm), 0, 0))
 
     def speed(v: float) -> MissionItem:
         return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
 
     hlat, hlon = where(*s.xy_m[0]) if first else (0.0, 0.0)
     # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
-    items = [spray(0),
-             MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt)]
+    items = [
+        spray(0),
+        MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
+    ]
     clock = float(p.takeoff_s)
     if not first:  # from home to where the last tankful ran out, at full speed
         items.append(speed(vmax))
-        items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
-                                 *where(*s.xy_m[0]), alt))
+        items.append(
+            MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), *where(*s.xy_m[0]), alt)
+        )
     # The schedule models how AUTO flies: a waypoint counts as reached WPNAV_RADIUS before it,
     # so a leg starts that far short of its first end (gap) unless the vehicle held there (then
     # it closed the gap while holding); a leg then takes max(L + gap - R, 0) / v.
@@ -365,8 +386,11 @@ def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[Missio
             items.append(speed(v))
             cur_speed = v
         if length > 1e-3 or hold >= 1.0:
-            items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (hold, 0.0, 0.0, NAN),
-                                     *where(*s.xy_m[k + 1]), alt))
+            items.append(
+                MissionItem(
+                    M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (hold, 0.0, 0.0, NAN), *where(*s.xy_m[k + 1]), alt
+                )
+            )
             clock += travel + hold
             gap = 0.0 if hold >= 1.0 else min(WPNAV_RADIUS_M, length + gap)
     if cur_level:
@@ -400,18 +424,31 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
         lat, lon, _ = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
         home = (lat, lon, float(origin.alt_m))  # the field is flat at the origin's altitude
         for k, s in enumerate(fl.sorties):
-            fl.missions.append(DroneMission(
-                home=home, items=_items(s, k == 0, mission, levels), fence=fence,
-                rally=[(lat, lon, float(mission.vehicles.altitude_m))],
-                autopilot=mission.plan.autopilot,
-                cruise_speed_m_s=float(mission.vehicles.max_speed_m_s)))
+            fl.missions.append(
+                DroneMission(
+                    home=home,
+                    items=_items(s, k == 0, mission, levels),
+                    fence=fence,
+                    rally=[(lat, lon, float(mission.vehicles.altitude_m))],
+                    autopilot=mission.plan.autopilot,
+                    cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
+                )
+            )
     cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
-    return Plan(mission, pattern, flights, cells, float(amount),
-                float(np.sum(rates) * float(mission.model.dt)), levels)
+    return Plan(
+        mission,
+        pattern,
+        flights,
+        cells,
+        float(amount),
+        float(np.sum(rates) * float(mission.model.dt)),
+        levels,
+    )
 
 
-def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None = None,
-                 options: SimOptions | None = None) -> Plan:
+def plan_mission(
+    mission: Mission, pattern: str = "cvt", *, total: float | None = None, options: SimOptions | None = None
+) -> Plan:
     """Plan every drone's missions and predict their effect.
 
     pattern "lawnmower" flies the uniform baseline whose team releases `total` (model amount;
@@ -476,9 +513,12 @@ def predict(plan: Plan) -> dict[str, float]:
         removed += truth.step(pos, rates)
         free.step()
     a, a0 = truth.amount(), free.amount()
-    plan.prediction = {"amount_final": float(a), "uncontrolled_amount_final": float(a0),
-                       "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
-                       "killed": float(removed.sum())}
+    plan.prediction = {
+        "amount_final": float(a),
+        "uncontrolled_amount_final": float(a0),
+        "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
+        "killed": float(removed.sum()),
+    }
     for fl, r in zip(plan.flights, removed, strict=True):
         plan.prediction[f"killed_{fl.index}"] = float(r)
     return plan.prediction

@@ -22,5 +22,9 @@ def read_mission_file(path: str | Path) -> DroneMission:
         return qgc_plan.read_plan(p)
     if head.startswith("QGC WPL"):
         return wpl.read_wpl(p)
-    raise MissionFileError(p, "file", head.splitlines()[0] if head else "",
-                           "neither a QGroundControl .plan (JSON) nor a QGC WPL 110 file")
+    raise MissionFileError(
+        p,
+        "file",
+        head.splitlines()[0] if head else "",
+        "neither a QGroundControl .plan (JSON) nor a QGC WPL 110 file",
+    )

@@ -26,16 +26,25 @@ def _g(v: float) -> str:
 
 def _row(i: int, it: MissionItem, current: int = 0) -> str:
     """One tab-separated WPL row of 12 columns."""
-    cols = [str(i), str(current), str(int(it.frame)), str(int(it.command)),
-            *(_g(p) for p in it.params), f"{it.lat_deg:.8f}", f"{it.lon_deg:.8f}", _g(it.alt_m),
-            "1" if it.autocontinue else "0"]
+    cols = [
+        str(i),
+        str(current),
+        str(int(it.frame)),
+        str(int(it.command)),
+        *(_g(p) for p in it.params),
+        f"{it.lat_deg:.8f}",
+        f"{it.lon_deg:.8f}",
+        _g(it.alt_m),
+        "1" if it.autocontinue else "0",
+    ]
     return "\t".join(cols)
 
 
 def write_wpl(m: DroneMission, path: Path) -> Path:
     """Write a QGC WPL 110 file: home as row 0, then the mission items."""
-    home = MissionItem(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0],
-                       lon_deg=m.home[1], alt_m=m.home[2])
+    home = MissionItem(
+        M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0], lon_deg=m.home[1], alt_m=m.home[2]
+    )
     rows = [HEADER, _row(0, home, current=1)] + [_row(i, it) for i, it in enumerate(m.items, 1)]
     path.write_text("\n".join(rows) + "\n", encoding="utf-8")
     return path
@@ -52,8 +61,9 @@ def read_wpl(path: Path) -> DroneMission:
             continue
         cols = line.split("\t")
         if len(cols) != 12:
-            raise MissionFileError(path, f"line {n}", line,
-                                   f"has {len(cols)} tab-separated columns, needs 12")
+            raise MissionFileError(
+                path, f"line {n}", line, f"has {len(cols)} tab-separated columns, needs 12"
+            )
         try:
             idx, cur, frame, cmd = (int(c) for c in cols[:4])
             vals = [float(c) for c in cols[4:11]]
@@ -65,8 +75,11 @@ def read_wpl(path: Path) -> DroneMission:
         if frame != M.MAV_FRAME_MISSION and not (abs(vals[4]) <= 90 and abs(vals[5]) <= 180):
             raise MissionFileError(path, f"line {n} LAT/LON", vals[4:6], "not a latitude/longitude")
         params = (vals[0], vals[1], vals[2], vals[3])
-        rows.append(check_item(path, f"line {n}", MissionItem(cmd, frame, params, vals[4],
-                                                          vals[5], vals[6], bool(auto))))
+        rows.append(
+            check_item(
+                path, f"line {n}", MissionItem(cmd, frame, params, vals[4], vals[5], vals[6], bool(auto))
+            )
+        )
     if not rows:
         raise MissionFileError(path, "line 2", None, "no home row (row 0)")
     home = rows[0]

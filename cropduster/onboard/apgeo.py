@@ -39,5 +39,7 @@ def diff_longitude(lng1_e7: int, lng2_e7: int) -> int:
 def distance_ne(lat1_e7: int, lng1_e7: int, lat2_e7: int, lng2_e7: int) -> tuple[float, float]:
     """(north_m, east_m) from location 1 to location 2, as Location:get_distance_NE."""
     mean_lat = int((lat1_e7 + lat2_e7) / 2)  # C integer division truncates toward zero
-    return ((lat2_e7 - lat1_e7) * LATLON_TO_M,
-            diff_longitude(lng2_e7, lng1_e7) * LATLON_TO_M * longitude_scale(mean_lat))
+    return (
+        (lat2_e7 - lat1_e7) * LATLON_TO_M,
+        diff_longitude(lng2_e7, lng1_e7) * LATLON_TO_M * longitude_scale(mean_lat),
+    )

@@ -27,8 +27,23 @@ from cropduster.geo import GeoOrigin
 from cropduster.onboard.apgeo import distance_ne, to_e7
 
 VERSION = 1  # pump_guard.lua's VERSION
-SCALARS = ("TIMEOUT", "SERVO", "PWM_OFF", "MIN_ALT", "MAX_SPD", "LEAD", "OLAT_HI", "OLAT_LO",
-           "OLON_HI", "OLON_LO", "NFLD", "NZ1", "NZ2", "NZ3", "NZ4")
+SCALARS = (
+    "TIMEOUT",
+    "SERVO",
+    "PWM_OFF",
+    "MIN_ALT",
+    "MAX_SPD",
+    "LEAD",
+    "OLAT_HI",
+    "OLAT_LO",
+    "OLON_HI",
+    "OLON_LO",
+    "NFLD",
+    "NZ1",
+    "NZ2",
+    "NZ3",
+    "NZ4",
+)
 MAX_ZONES = 4
 SLOTS_PER_TABLE = 31
 VERTEX_TABLES = ("CDG_V", "CDG_W")
@@ -38,8 +53,17 @@ FNV_OFFSET, FNV_PRIME = 0x811C9DC5, 0x01000193
 ANNOUNCE_RE = re.compile(r"CDG pump guard v(\d+) cfg ([0-9A-F]{8})")
 
 # the conditions' bits in NAMED_VALUE_FLOAT CDG_OK
-CONDITION_BITS = {"heartbeat": 1, "disarmed": 2, "mode": 4, "outside": 8, "exclusion": 16,
-                  "low": 32, "fast": 64, "no position": 128, "config": 256}
+CONDITION_BITS = {
+    "heartbeat": 1,
+    "disarmed": 2,
+    "mode": 4,
+    "outside": 8,
+    "exclusion": 16,
+    "low": 32,
+    "fast": 64,
+    "no position": 128,
+    "config": 256,
+}
 
 
 class GuardConfigError(ValueError):
@@ -140,20 +164,30 @@ def guard_config(
     zones = [Polygon(h) for h in field.interiors] + [Polygon(z.exterior) for z in exclusions]
     if len(zones) > MAX_ZONES:
         raise GuardConfigError(f"{len(zones)} exclusion zones: the guard holds {MAX_ZONES}")
-    rings = [_ring(_coords(field.exterior), origin)] + [_ring(_coords(z.exterior), origin)
-                                                          for z in zones]
+    rings = [_ring(_coords(field.exterior), origin)] + [_ring(_coords(z.exterior), origin) for z in zones]
     total = sum(len(r) for r in rings)
     if total > MAX_VERTICES:
-        raise GuardConfigError(f"{total} vertices (field and exclusion zones): the guard holds "
-                               f"{MAX_VERTICES}; simplify the polygons")
+        raise GuardConfigError(
+            f"{total} vertices (field and exclusion zones): the guard holds "
+            f"{MAX_VERTICES}; simplify the polygons"
+        )
     lat_hi, lat_lo = _split_e7(origin.lat_deg)
     lon_hi, lon_lo = _split_e7(origin.lon_deg)
     counts = [len(r) for r in rings] + [0] * (MAX_ZONES + 1 - len(rings))
-    scalars = {"TIMEOUT": centi(timeout_s), "SERVO": float(servo), "PWM_OFF": float(pwm_off),
-               "MIN_ALT": centi(min_alt_m), "MAX_SPD": centi(max_speed_m_s), "LEAD": centi(lead_s),
-               "OLAT_HI": float(lat_hi), "OLAT_LO": float(lat_lo), "OLON_HI": float(lon_hi),
-               "OLON_LO": float(lon_lo), "NFLD": float(counts[0]),
-               **{f"NZ{z}": float(counts[z]) for z in range(1, MAX_ZONES + 1)}}
+    scalars = {
+        "TIMEOUT": centi(timeout_s),
+        "SERVO": float(servo),
+        "PWM_OFF": float(pwm_off),
+        "MIN_ALT": centi(min_alt_m),
+        "MAX_SPD": centi(max_speed_m_s),
+        "LEAD": centi(lead_s),
+        "OLAT_HI": float(lat_hi),
+        "OLAT_LO": float(lat_lo),
+        "OLON_HI": float(lon_hi),
+        "OLON_LO": float(lon_lo),
+        "NFLD": float(counts[0]),
+        **{f"NZ{z}": float(counts[z]) for z in range(1, MAX_ZONES + 1)},
+    }
     params = {f"CDG_{name}": scalars[name] for name in SCALARS}
     values = [scalars[name] for name in SCALARS]
     flat = [v for ring in rings for v in ring]
@@ -164,8 +198,14 @@ def guard_config(
     return GuardConfig(params, config_hash(values))
 
 
-def mission_guard_config(mission, *, origin: GeoOrigin | None = None, pwm_off: int | None = None,
-                         timeout_s: float = 1.5, lead_s: float = 0.3) -> GuardConfig:
+def mission_guard_config(
+    mission,
+    *,
+    origin: GeoOrigin | None = None,
+    pwm_off: int | None = None,
+    timeout_s: float = 1.5,
+    lead_s: float = 0.3,
+) -> GuardConfig:
     """`guard_config` for a Mission (cropduster.config.load_mission): its field and no-spray
     zones, pump output vehicles.pump_servo, off PWM ``pwm_off`` (the output's SERVOn_MIN as
     read from the vehicle; plan.pwm_off without it), the lowest spraying altitude half of
@@ -175,7 +215,14 @@ def mission_guard_config(mission, *, origin: GeoOrigin | None = None, pwm_off: i
     where = f.origin if f.origin is not None else origin
     if where is None:
         raise GuardConfigError("the mission has no field.origin: give the vehicle's home as origin")
-    return guard_config(f.polygon, tuple(f.no_spray), where, servo=v.pump_servo,
-                        pwm_off=mission.plan.pwm_off if pwm_off is None else pwm_off,
-                        min_alt_m=0.5 * v.altitude_m, max_speed_m_s=v.max_speed_m_s + 2.0,
-                        timeout_s=timeout_s, lead_s=lead_s)
+    return guard_config(
+        f.polygon,
+        tuple(f.no_spray),
+        where,
+        servo=v.pump_servo,
+        pwm_off=mission.plan.pwm_off if pwm_off is None else pwm_off,
+        min_alt_m=0.5 * v.altitude_m,
+        max_speed_m_s=v.max_speed_m_s + 2.0,
+        timeout_s=timeout_s,
+        lead_s=lead_s,
+    )

@@ -61,8 +61,15 @@ class MavlinkFtpChannel:
     """An `FtpChannel` over raw MAVLink bytes: ``write`` sends bytes to the vehicle, `feed`
     takes the bytes that come back (FILE_TRANSFER_PROTOCOL addressed to us is kept)."""
 
-    def __init__(self, write: Callable[[bytes], None], target_system: int, target_component: int = 1,
-                 *, system_id: int = 255, component_id: int = 190) -> None:
+    def __init__(
+        self,
+        write: Callable[[bytes], None],
+        target_system: int,
+        target_component: int = 1,
+        *,
+        system_id: int = 255,
+        component_id: int = 190,
+    ) -> None:
         self.write = write
         self.target = (target_system, target_component)
         self.mav = new_mavlink(system_id, component_id)
@@ -74,8 +81,10 @@ class MavlinkFtpChannel:
         for msg in self.mav.parse_buffer(data) or ():
             if msg.get_msgId() != M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
                 continue
-            if (msg.target_system, msg.target_component) in (self.ours, (self.ours[0], 0)) \
-                    and msg.get_srcSystem() == self.target[0]:
+            if (msg.target_system, msg.target_component) in (
+                self.ours,
+                (self.ours[0], 0),
+            ) and msg.get_srcSystem() == self.target[0]:
                 self.inbox.put_nowait(bytes(msg.payload))
 
     def send(self, payload: bytes) -> None:
@@ -165,7 +174,7 @@ class FtpClient:
         self.session = reply.session
         try:
             for offset in range(0, len(data), MAX_DATA):
-                await self.request(Op.WRITE_FILE, data[offset:offset + MAX_DATA], offset)
+                await self.request(Op.WRITE_FILE, data[offset : offset + MAX_DATA], offset)
         finally:
             await self.request(Op.TERMINATE_SESSION)
             self.session = 0
@@ -204,8 +213,10 @@ class FtpClient:
         if got != crc:
             await self.remove(part)
             shown = "none" if got is None else f"{got:08X}"
-            raise FtpError(f"upload of {path} refused: the vehicle's copy has CRC {shown}, "
-                           f"the file {crc:08X} ({len(data)} bytes)")
+            raise FtpError(
+                f"upload of {path} refused: the vehicle's copy has CRC {shown}, "
+                f"the file {crc:08X} ({len(data)} bytes)"
+            )
         await self.remove(path)
         await self.rename(part, path)
         if await self.crc32(path) != crc:

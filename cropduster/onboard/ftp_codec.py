@@ -77,8 +77,15 @@ class Frame:
         if len(self.data) > MAX_DATA:
             raise ValueError(f"{len(self.data)} data bytes: an FTP payload carries {MAX_DATA}")
         size = len(self.data) if self.size < 0 else self.size
-        head = HEADER.pack(self.seq & 0xFFFF, self.session & 0xFF, self.opcode, size,
-                           self.req_opcode, self.burst_complete, self.offset & 0xFFFFFFFF)
+        head = HEADER.pack(
+            self.seq & 0xFFFF,
+            self.session & 0xFF,
+            self.opcode,
+            size,
+            self.req_opcode,
+            self.burst_complete,
+            self.offset & 0xFFFFFFFF,
+        )
         return (head + self.data).ljust(PAYLOAD_LEN, b"\0")
 
     @classmethod
@@ -86,8 +93,16 @@ class Frame:
         """Decode a payload (MAVLink 2 may deliver it trimmed of trailing zeros)."""
         raw = bytes(payload).ljust(PAYLOAD_LEN, b"\0")
         seq, session, opcode, size, req_opcode, burst, offset = HEADER.unpack_from(raw)
-        return cls(seq, session, opcode, req_opcode, offset,
-                   raw[HEADER.size:HEADER.size + min(size, MAX_DATA)], burst, size)
+        return cls(
+            seq,
+            session,
+            opcode,
+            req_opcode,
+            offset,
+            raw[HEADER.size : HEADER.size + min(size, MAX_DATA)],
+            burst,
+            size,
+        )
 
     @property
     def nak(self) -> Nak | None:

@@ -59,8 +59,14 @@ class PrepareResult:
     configured: bool
 
 
-async def prepare_guard(v: GuardVehicle, cfg: GuardConfig, *, scripts_dir: str = "scripts",
-                        script: bytes | None = None, timeout_s: float = 30.0) -> PrepareResult:
+async def prepare_guard(
+    v: GuardVehicle,
+    cfg: GuardConfig,
+    *,
+    scripts_dir: str = "scripts",
+    script: bytes | None = None,
+    timeout_s: float = 30.0,
+) -> PrepareResult:
     """Run the module's sequence on one vehicle; GuardError if its guard does not end up
     running ``cfg``."""
     data = SCRIPT_PATH.read_bytes() if script is None else script
@@ -81,15 +87,16 @@ async def prepare_guard(v: GuardVehicle, cfg: GuardConfig, *, scripts_dir: str =
     configured = False
     if not v.monitor.running(cfg.hash):
         if not await _wait_param(v, LAST_PARAM, timeout_s):
-            raise GuardError(f"{v.name}: no pump guard runs ({LAST_PARAM} never appeared; "
-                             "is the firmware built with scripting?)")
+            raise GuardError(
+                f"{v.name}: no pump guard runs ({LAST_PARAM} never appeared; "
+                "is the firmware built with scripting?)"
+            )
         for name, value in cfg.params.items():
             await v.set_param(name, float32(value))
         configured = True
     if not await v.monitor.wait_running(cfg.hash, timeout_s):
         shown = "none" if v.monitor.hash is None else f"{v.monitor.hash:08X}"
-        raise GuardError(f"{v.name}: the pump guard reports configuration {shown}, "
-                         f"not {cfg.hash:08X}")
+        raise GuardError(f"{v.name}: the pump guard reports configuration {shown}, not {cfg.hash:08X}")
     return PrepareResult(up.uploaded, rebooted, configured)
 
 

@@ -181,8 +181,13 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     """Merge positions and pump reports on the vehicle clock; litres per interval."""
     if len(log.t_s) < 2:
         return None
-    en = np.array([job.origin.to_enu(la, lo, al)[:2] for la, lo, al in
-                   zip(log.lat_deg, log.lon_deg, log.alt_m, strict=True)], dtype=float)
+    en = np.array(
+        [
+            job.origin.to_enu(la, lo, al)[:2]
+            for la, lo, al in zip(log.lat_deg, log.lon_deg, log.alt_m, strict=True)
+        ],
+        dtype=float,
+    )
     t_pos = log.t_s
     inside = (log.pump_t_s > t_pos[0]) & (log.pump_t_s < t_pos[-1])
     t = np.union1d(t_pos, log.pump_t_s[inside])
@@ -205,13 +210,15 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     # from 1e-7 degree positions a few decimetres apart swings the boom's tips by decimetres);
     # slower than MIN_TRACK_SPEED_M_S, square to the segment flown, or when hovering to the heading
     mid = (t[:-1][on] + t[1:][on]) / 2
-    vel = np.column_stack([np.interp(mid, t_pos, log.vel_en_m_s[:, 0]),
-                           np.interp(mid, t_pos, log.vel_en_m_s[:, 1])])
+    vel = np.column_stack(
+        [np.interp(mid, t_pos, log.vel_en_m_s[:, 0]), np.interp(mid, t_pos, log.vel_en_m_s[:, 1])]
+    )
     last = np.clip(np.searchsorted(t_pos, mid, side="right") - 1, 0, len(t_pos) - 1)
     hdg = np.radians(np.nan_to_num(log.hdg_deg, nan=0.0)[last])  # the last report: no 359 -> 1 sweep
     moving = np.hypot(vel[:, 0], vel[:, 1]) > MIN_TRACK_SPEED_M_S
-    along = np.where(moving[:, None], vel, np.where(
-        (dist > 1e-2)[:, None], d, np.column_stack([np.sin(hdg), np.cos(hdg)])))
+    along = np.where(
+        moving[:, None], vel, np.where((dist > 1e-2)[:, None], d, np.column_stack([np.sin(hdg), np.cos(hdg)]))
+    )
     along /= np.hypot(along[:, 0], along[:, 1])[:, None]
     across = np.column_stack([along[:, 1], -along[:, 0]])
     return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall)
@@ -267,8 +274,9 @@ class _Classifier:
             return
         shapely.prepare(poly)
         boxes = grid.boxes()
-        self.state = np.where(shapely.contains(poly, boxes), 1,
-                              np.where(shapely.intersects(poly, boxes), 2, 0)).astype(np.int8)
+        self.state = np.where(
+            shapely.contains(poly, boxes), 1, np.where(shapely.intersects(poly, boxes), 2, 0)
+        ).astype(np.int8)
 
     def inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True for the points (x, y, metres) inside the polygon."""
@@ -284,8 +292,9 @@ class _Classifier:
         return out
 
 
-def _deposit(sub: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray, x0: float, y0: float,
-             h: float) -> float:
+def _deposit(
+    sub: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray, x0: float, y0: float, h: float
+) -> float:
     """Cloud-in-cell: each point's weight to the four sub-cells around it, bilinearly; returns
     the weight of the points off the grid (not deposited)."""
     ny, nx = sub.shape
@@ -297,8 +306,12 @@ def _deposit(sub: np.ndarray, x: np.ndarray, y: np.ndarray, w: np.ndarray, x0: f
     i, j = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
     ax, ay = fx - i, fy - j
     flat = sub.reshape(-1)
-    for di, dj, wt in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay),
-                       (1, 1, ax * ay)):
+    for di, dj, wt in (
+        (0, 0, (1 - ax) * (1 - ay)),
+        (1, 0, ax * (1 - ay)),
+        (0, 1, (1 - ax) * ay),
+        (1, 1, ax * ay),
+    ):
         flat += np.bincount((j + dj) * nx + (i + di), weights=w * wt, minlength=flat.size)
     return off
 
@@ -349,5 +362,5 @@ def _runs(pos: np.ndarray, on: np.ndarray) -> list[np.ndarray]:
         return out
     breaks = np.flatnonzero(np.diff(idx) > 1)
     for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, len(idx) - 1], strict=True):
-        out.append(pos[idx[a]: idx[b] + 2])
+        out.append(pos[idx[a] : idx[b] + 2])
     return out

@@ -23,8 +23,11 @@ def _pair(key: str, i: int, item: object) -> tuple[float, float]:
     if not isinstance(item, Sequence) or isinstance(item, str) or len(item) != 2:
         raise ConfigError(where, item, "must be a pair [pwm_us, l_min]")
     pwm, flow = item
-    if isinstance(pwm, bool) or isinstance(flow, bool) or not all(
-            isinstance(v, int | float) for v in (pwm, flow)):
+    if (
+        isinstance(pwm, bool)
+        or isinstance(flow, bool)
+        or not all(isinstance(v, int | float) for v in (pwm, flow))
+    ):
         raise ConfigError(where, list(item), "must be two numbers [pwm_us, l_min]")
     pwm, flow = float(pwm), float(flow)
     if not (math.isfinite(pwm) and PWM_RANGE_US[0] <= pwm <= PWM_RANGE_US[1]):
@@ -56,9 +59,11 @@ class FlowCalibration:
             (p0, f0), (p1, f1) = pairs[i - 1], pairs[i]
             if p1 <= p0 or f1 <= f0:
                 what = "PWM" if p1 <= p0 else "flow"
-                raise ConfigError(f"{self.key}[{i}]", [_num(p1), _num(f1)],
-                                  f"not monotone: {what} must increase past pair [{i - 1}] "
-                                  f"= [{_num(p0)}, {_num(f0)}]")
+                raise ConfigError(
+                    f"{self.key}[{i}]",
+                    [_num(p1), _num(f1)],
+                    f"not monotone: {what} must increase past pair [{i - 1}] = [{_num(p0)}, {_num(f0)}]",
+                )
         object.__setattr__(self, "pwm_us", tuple(p for p, _ in pairs))
         object.__setattr__(self, "l_min", tuple(f for _, f in pairs))
 
@@ -90,8 +95,11 @@ class FlowCalibration:
         """Flow (L/min) -> the PWM (us) that gives it; a flow outside the table is refused."""
         f = float(l_min)
         if not (math.isfinite(f) and self.l_min[0] <= f <= self.l_min[-1]):
-            raise ConfigError("flow_l_min", l_min, f"outside the calibration's range "
-                              f"[{_num(self.l_min[0])}, {_num(self.l_min[-1])}] L/min")
+            raise ConfigError(
+                "flow_l_min",
+                l_min,
+                f"outside the calibration's range [{_num(self.l_min[0])}, {_num(self.l_min[-1])}] L/min",
+            )
         return float(np.interp(f, self.l_min, self.pwm_us))
 
 

@@ -66,8 +66,16 @@ class DroneLog:
     truncated: bool = False
 
     @classmethod
-    def from_local(cls, sysid: int, origin: GeoOrigin, t_s: np.ndarray, east_north_m: np.ndarray,
-                   pump_pwm: np.ndarray, up_m: float = 4.0, wall0_s: float = 0.0) -> DroneLog:
+    def from_local(
+        cls,
+        sysid: int,
+        origin: GeoOrigin,
+        t_s: np.ndarray,
+        east_north_m: np.ndarray,
+        pump_pwm: np.ndarray,
+        up_m: float = 4.0,
+        wall0_s: float = 0.0,
+    ) -> DroneLog:
         """A log from samples in the field frame (e.g. an emulator's own record of where each
         vehicle was and what its pump did), so that they go through the same map as a tlog:
         positions and pump PWM at the same times ``t_s``, velocity from the positions."""
@@ -75,9 +83,20 @@ class DroneLog:
         en = np.asarray(east_north_m, dtype=float).reshape(-1, 2)
         ll = np.array([origin.to_geodetic(e, n, up_m) for e, n in en], dtype=float).reshape(-1, 3)
         vel = np.asarray(np.gradient(en, t, axis=0)) if len(t) > 1 else np.zeros_like(en)
-        return cls(sysid, t_s=t, wall_s=wall0_s + t, lat_deg=ll[:, 0], lon_deg=ll[:, 1], alt_m=ll[:, 2],
-                   rel_alt_m=np.full(len(t), up_m), vel_en_m_s=vel, hdg_deg=np.full(len(t), np.nan),
-                   pump_t_s=t.copy(), pump_wall_s=wall0_s + t, pump_pwm=np.asarray(pump_pwm, dtype=float))
+        return cls(
+            sysid,
+            t_s=t,
+            wall_s=wall0_s + t,
+            lat_deg=ll[:, 0],
+            lon_deg=ll[:, 1],
+            alt_m=ll[:, 2],
+            rel_alt_m=np.full(len(t), up_m),
+            vel_en_m_s=vel,
+            hdg_deg=np.full(len(t), np.nan),
+            pump_t_s=t.copy(),
+            pump_wall_s=wall0_s + t,
+            pump_pwm=np.asarray(pump_pwm, dtype=float),
+        )
 
 
 def _frame_len(data: bytes, pos: int, n: int) -> int:
@@ -173,8 +192,19 @@ def read_drone_log(path: str | Path, pump_servo: int = 9, sysid: int | None = No
             t = clock.boot(m.time_boot_ms / 1e3, wall)
             if m.lat == 0 and m.lon == 0:  # no fix yet (ArduPilot sends zeros before one)
                 continue
-            gpi.append((t, wall, m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, m.relative_alt / 1e3,
-                        m.vy / 100.0, m.vx / 100.0, np.nan if m.hdg == 65535 else m.hdg / 100.0))
+            gpi.append(
+                (
+                    t,
+                    wall,
+                    m.lat / 1e7,
+                    m.lon / 1e7,
+                    m.alt / 1e3,
+                    m.relative_alt / 1e3,
+                    m.vy / 100.0,
+                    m.vx / 100.0,
+                    np.nan if m.hdg == 65535 else m.hdg / 100.0,
+                )
+            )
         elif mid == SERVO_ID:
             index = pump_servo - 8 * m.port
             if 1 <= index <= 16:

@@ -21,8 +21,10 @@ from cropduster.record.as_applied import AppliedGrid, AsApplied
 __all__ = ["corner_lonlat", "write_geojson", "write_shapefile", "WGS84_PRJ", "sprayed_cells"]
 
 # ESRI's WKT for WGS84 geographic coordinates (what GIS programs expect in a .prj)
-WGS84_PRJ = ('GEOGCS["GCS_WGS_1984",DATUM["D_WGS_1984",SPHEROID["WGS_1984",6378137.0,298.257223563]],'
-             'PRIMEM["Greenwich",0.0],UNIT["Degree",0.0174532925199433]]')
+WGS84_PRJ = (
+    'GEOGCS["GCS_WGS_1984",DATUM["D_WGS_1984",SPHEROID["WGS_1984",6378137.0,298.257223563]],'
+    'PRIMEM["Greenwich",0.0],UNIT["Degree",0.0174532925199433]]'
+)
 
 
 def corner_lonlat(grid: AppliedGrid, origin: GeoOrigin) -> np.ndarray:
@@ -50,35 +52,50 @@ def _ring(c: np.ndarray, j: int, i: int) -> list[tuple[float, float]]:
     return [(float(p[0]), float(p[1])) for p in pts]
 
 
-def write_geojson(path: str | Path, applied: AsApplied, origin: GeoOrigin,
-                  corners: np.ndarray | None = None) -> Path:
+def write_geojson(
+    path: str | Path, applied: AsApplied, origin: GeoOrigin, corners: np.ndarray | None = None
+) -> Path:
     """Sprayed cells (properties ``l_ha``, ``litres``, ``row``, ``col``) and spray-on tracks
     (a MultiLineString per drone, properties ``sysid``, ``litres``)."""
     grid = applied.grid
     c = corner_lonlat(grid, origin) if corners is None else corners
     lha = grid.l_ha
     feats: list[dict[str, Any]] = [
-        {"type": "Feature", "geometry": {"type": "Polygon", "coordinates": [_ring(c, j, i)[::-1]]},
-         "properties": {"kind": "cell", "l_ha": round(float(lha[j, i]), 4),
-                        "litres": float(grid.litres[j, i]), "row": int(j), "col": int(i)}}
-        for j, i in zip(*sprayed_cells(grid), strict=True)]
+        {
+            "type": "Feature",
+            "geometry": {"type": "Polygon", "coordinates": [_ring(c, j, i)[::-1]]},
+            "properties": {
+                "kind": "cell",
+                "l_ha": round(float(lha[j, i]), 4),
+                "litres": float(grid.litres[j, i]),
+                "row": int(j),
+                "col": int(i),
+            },
+        }
+        for j, i in zip(*sprayed_cells(grid), strict=True)
+    ]
     for d in applied.drones:
         tracks = []
         for run in d.spray_tracks:
             ll = [origin.to_geodetic(float(x), float(y), 0.0) for x, y in run]
             tracks.append([(round(lon, 8), round(lat, 8)) for lat, lon, _ in ll])
         if tracks:
-            feats.append({"type": "Feature", "geometry": {"type": "MultiLineString", "coordinates": tracks},
-                          "properties": {"kind": "spray-on track", "sysid": d.sysid,
-                                         "litres": round(d.litres, 6)}})
+            feats.append(
+                {
+                    "type": "Feature",
+                    "geometry": {"type": "MultiLineString", "coordinates": tracks},
+                    "properties": {"kind": "spray-on track", "sysid": d.sysid, "litres": round(d.litres, 6)},
+                }
+            )
     fc = {"type": "FeatureCollection", "features": feats, "unit": applied.unit, "cell_m": grid.cell_m}
     p = Path(path)
     p.write_text(json.dumps(fc))
     return p
 
 
-def write_shapefile(base: str | Path, applied: AsApplied, origin: GeoOrigin,
-                    corners: np.ndarray | None = None) -> Path:
+def write_shapefile(
+    base: str | Path, applied: AsApplied, origin: GeoOrigin, corners: np.ndarray | None = None
+) -> Path:
     """``base``.shp/.shx/.dbf/.prj: one polygon per sprayed cell, ``l_ha`` and ``litres``."""
     grid = applied.grid
     c = corner_lonlat(grid, origin) if corners is None else corners

@@ -37,38 +37,57 @@ def render_html(rec: dict[str, Any], png: bytes | None) -> str:
     u = rec["unit"]
     rate_u = "L/ha" if u == "L" else f"{u}/ha"
     wind = rec["wind"]
-    wind_text = wind if isinstance(wind, str) else (
-        f"mean {wind['mean_speed_m_s']} m/s from {wind['mean_from_deg']} deg, max "
-        f"{wind['max_speed_m_s']} m/s ({wind['samples']} samples, {wind['source']})")
+    wind_text = (
+        wind
+        if isinstance(wind, str)
+        else (
+            f"mean {wind['mean_speed_m_s']} m/s from {wind['mean_from_deg']} deg, max "
+            f"{wind['max_speed_m_s']} m/s ({wind['samples']} samples, {wind['source']})"
+        )
+    )
     prod, app = rec["product"], rec["applicator"]
-    job = _rows([
-        ("Field", f"{rec['field']['name']} ({rec['field']['area_ha']} ha)"),
-        ("Product", prod["name"]), ("Registration", prod["registration"]),
-        ("Label rate", "not given" if prod.get("rate_l_ha") is None else f"{prod['rate_l_ha']} L/ha"),
-        ("Applicator", app["name"]), ("Certificate", app["certificate"]),
-        ("Date (UTC)", rec["date_utc"]),
-        ("Start", f"{rec['start_utc']} (local {rec['start_local']})"),
-        ("End", f"{rec['end_utc']} (local {rec['end_local']})"),
-        ("Tank", "not given" if rec.get("tank_l") is None else f"{rec['tank_l']} L"),
-        ("Wind", wind_text),
-    ])
-    totals = _rows([
-        ("Total applied", f"{rec['total_l']} {u}"), ("Treated area", f"{rec['treated_area_ha']} ha"),
-        ("Mean rate", f"{rec['mean_l_ha']} {rate_u}"),
-        ("Maximum rate (a cell)", f"{rec['max_l_ha']} {rate_u}"),
-        ("Outside the field", f"{rec['outside_field_l']} {u}"),
-        ("Inside no-spray zones", f"{rec['no_spray_l']} {u}"),
-        ("Not on the map (telemetry gaps, position jumps; beyond the map)",
-         f"{rec.get('unplaced_l', 0.0)} {u}; {rec.get('off_map_l', 0.0)} {u}"),
-        ("Flow from", rec["flow_source"]), ("Swath, map cell", f"{rec['swath_m']} m, {rec['cell_m']} m"),
-    ])
+    job = _rows(
+        [
+            ("Field", f"{rec['field']['name']} ({rec['field']['area_ha']} ha)"),
+            ("Product", prod["name"]),
+            ("Registration", prod["registration"]),
+            ("Label rate", "not given" if prod.get("rate_l_ha") is None else f"{prod['rate_l_ha']} L/ha"),
+            ("Applicator", app["name"]),
+            ("Certificate", app["certificate"]),
+            ("Date (UTC)", rec["date_utc"]),
+            ("Start", f"{rec['start_utc']} (local {rec['start_local']})"),
+            ("End", f"{rec['end_utc']} (local {rec['end_local']})"),
+            ("Tank", "not given" if rec.get("tank_l") is None else f"{rec['tank_l']} L"),
+            ("Wind", wind_text),
+        ]
+    )
+    totals = _rows(
+        [
+            ("Total applied", f"{rec['total_l']} {u}"),
+            ("Treated area", f"{rec['treated_area_ha']} ha"),
+            ("Mean rate", f"{rec['mean_l_ha']} {rate_u}"),
+            ("Maximum rate (a cell)", f"{rec['max_l_ha']} {rate_u}"),
+            ("Outside the field", f"{rec['outside_field_l']} {u}"),
+            ("Inside no-spray zones", f"{rec['no_spray_l']} {u}"),
+            (
+                "Not on the map (telemetry gaps, position jumps; beyond the map)",
+                f"{rec.get('unplaced_l', 0.0)} {u}; {rec.get('off_map_l', 0.0)} {u}",
+            ),
+            ("Flow from", rec["flow_source"]),
+            ("Swath, map cell", f"{rec['swath_m']} m, {rec['cell_m']} m"),
+        ]
+    )
     drones = "".join(
         f"<tr><td>{_e(d['sysid'])}</td><td class=n>{_e(d['litres'])}</td><td class=n>{_e(d['sorties'])}"
         f"</td><td class=n>{_e(d['outside_field_l'])}</td><td class=n>{_e(d['no_spray_l'])}</td></tr>"
-        for d in rec["drones"])
+        for d in rec["drones"]
+    )
     findings = "".join(f"<li class=finding>{_e(f)}</li>" for f in rec["findings"]) or "<li>none</li>"
-    img = ("" if png is None else
-           f'<img alt="as-applied map" src="data:image/png;base64,{base64.b64encode(png).decode()}">')
+    img = (
+        ""
+        if png is None
+        else f'<img alt="as-applied map" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
+    )
     return (
         "<!DOCTYPE html>\n<html lang=en><head><meta charset=utf-8>"
         f"<title>Application record: {_e(rec['field']['name'])}</title><style>{_STYLE}</style></head><body>"
@@ -78,7 +97,8 @@ def render_html(rec: dict[str, Any], png: bytes | None) -> str:
         f"<h2>Drones</h2><table><tr><th>sysid</th><th>{_e(u)}</th><th>sorties</th><th>outside field</th>"
         f"<th>no-spray</th></tr>{drones}</table><h2>As-applied map</h2>{img}"
         f"<p>Planner {_e(rec['planner']['name'])} {_e(rec['planner']['version'])}; mission "
-        f"{_e(rec['mission']['name'])}, sha256 {_e(rec['mission']['sha256'])}</p></body></html>\n")
+        f"{_e(rec['mission']['name'])}, sha256 {_e(rec['mission']['sha256'])}</p></body></html>\n"
+    )
 
 
 def write_html(path: str | Path, rec: dict[str, Any], png_path: str | Path | None) -> Path:

@@ -45,8 +45,11 @@ class ProductInfo:
         if table is None:
             return cls()
         rate = _get(table, "rate_l_ha")
-        return cls(str(_get(table, "name", cls.name)), str(_get(table, "registration", cls.registration)),
-                   None if rate is None else float(rate))
+        return cls(
+            str(_get(table, "name", cls.name)),
+            str(_get(table, "registration", cls.registration)),
+            None if rate is None else float(rate),
+        )
 
 
 @dataclass(frozen=True)
@@ -87,9 +90,11 @@ class FlowModel:
         """One line saying where the flow comes from."""
         if self.calibration is not None:
             return "vehicles.flow_calibration (measured PWM -> L/min pairs)"
-        return (f"model units: (PWM - {self.pwm_off:g}) / ({self.pwm_full:g} - {self.pwm_off:g}) x "
-                f"vehicles.spray_max_rate ({self.spray_max_rate:g} per model time unit of "
-                f"{self.time_scale_s:g} s); no vehicles.flow_calibration")
+        return (
+            f"model units: (PWM - {self.pwm_off:g}) / ({self.pwm_full:g} - {self.pwm_off:g}) x "
+            f"vehicles.spray_max_rate ({self.spray_max_rate:g} per model time unit of "
+            f"{self.time_scale_s:g} s); no vehicles.flow_calibration"
+        )
 
     def per_second(self, pwm_us: Any) -> Any:
         """PWM (us, array) -> flow per second (litres, or model amount without a calibration)."""
@@ -161,13 +166,25 @@ def job_from_mission(mission: Any, origin: GeoOrigin | None = None) -> Job:
         raise ConfigError("field.origin", None, "is required for an as-applied record (WGS84 files)")
     swath = _get(v, "swath_m") or 2.0 * float(v.footprint_radius_m)
     plan = _get(mission, "plan")
-    flow = FlowModel(_calibration(v), float(_get(plan, "pwm_off", 1000)), float(_get(plan, "pwm_full", 2000)),
-                     float(v.spray_max_rate), float(f.time_scale_s))
+    flow = FlowModel(
+        _calibration(v),
+        float(_get(plan, "pwm_off", 1000)),
+        float(_get(plan, "pwm_full", 2000)),
+        float(v.spray_max_rate),
+        float(f.time_scale_s),
+    )
     tank = _get(v, "tank_l")
     return Job(
-        field_name=str(_get(f, "name") or mission.name), field_polygon=f.polygon, origin=origin,
-        flow=flow, swath_m=float(swath), pump_servo=int(_get(v, "pump_servo", 9)),
-        no_spray=tuple(f.no_spray), product=ProductInfo.of(_get(mission, "product")),
+        field_name=str(_get(f, "name") or mission.name),
+        field_polygon=f.polygon,
+        origin=origin,
+        flow=flow,
+        swath_m=float(swath),
+        pump_servo=int(_get(v, "pump_servo", 9)),
+        no_spray=tuple(f.no_spray),
+        product=ProductInfo.of(_get(mission, "product")),
         operator=OperatorInfo.of(_get(mission, "operator")),
-        tank_l=None if tank is None else float(tank), mission_name=str(mission.name),
-        mission_sha256=mission_hash(mission))
+        tank_l=None if tank is None else float(tank),
+        mission_name=str(mission.name),
+        mission_sha256=mission_hash(mission),
+    )

@@ -44,8 +44,10 @@ def find_tlogs(run_dir: str | Path) -> list[Path]:
     d = Path(run_dir)
     if not d.is_dir():
         raise ConfigError("RUN_DIR", str(d), "no such directory" if not d.exists() else "not a directory")
-    found = sorted((p for p in d.iterdir() if p.is_file() and tlog_sysid(p) is not None),
-                   key=lambda p: tlog_sysid(p) or 0)
+    found = sorted(
+        (p for p in d.iterdir() if p.is_file() and tlog_sysid(p) is not None),
+        key=lambda p: tlog_sysid(p) or 0,
+    )
     if not found:
         raise ConfigError("RUN_DIR", str(d), "holds no vehicle-<sysid>.tlog (the vehicles' telemetry logs)")
     return found
@@ -55,8 +57,9 @@ def read_run(run_dir: str | Path, job: Job) -> list[DroneLog]:
     """Every drone's log; one line if no log holds a position."""
     logs = [read_drone_log(p, job.pump_servo) for p in find_tlogs(run_dir)]
     if not any(len(log.t_s) for log in logs):
-        raise ConfigError("RUN_DIR", str(run_dir),
-                          "its tlogs hold no GLOBAL_POSITION_INT from their vehicles")
+        raise ConfigError(
+            "RUN_DIR", str(run_dir), "its tlogs hold no GLOBAL_POSITION_INT from their vehicles"
+        )
     return logs
 
 
@@ -86,9 +89,13 @@ def _wind(applied: AsApplied) -> dict[str, Any] | str:
     speed, frm = w[:, 1], np.radians(w[:, 2])
     east, north = float((speed * np.sin(frm)).sum()), float((speed * np.cos(frm)).sum())
     mean_from = math.degrees(math.atan2(east, north))
-    return {"mean_speed_m_s": _r(speed.mean(), 3), "max_speed_m_s": _r(speed.max(), 3),
-            "mean_from_deg": _r(mean_from % 360.0, 1), "samples": int(len(w)),
-            "source": "the vehicles' WIND messages (their own estimate)"}
+    return {
+        "mean_speed_m_s": _r(speed.mean(), 3),
+        "max_speed_m_s": _r(speed.max(), 3),
+        "mean_from_deg": _r(mean_from % 360.0, 1),
+        "samples": int(len(w)),
+        "source": "the vehicles' WIND messages (their own estimate)",
+    }
 
 
 def _findings(applied: AsApplied, job: Job) -> list[str]:
@@ -103,8 +110,10 @@ def _findings(applied: AsApplied, job: Job) -> list[str]:
         if d.off_map_l > 0:
             out.append(f"drone {d.sysid}: {d.off_map_l:.4g} {u} sprayed beyond the map")
         if d.unplaced_l > 0:
-            out.append(f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across telemetry gaps or "
-                       "position jumps (not mapped)")
+            out.append(
+                f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across telemetry gaps or "
+                "position jumps (not mapped)"
+            )
     label = job.product.rate_l_ha
     if label is not None:
         over = int((applied.grid.l_ha > label).sum())
@@ -126,33 +135,48 @@ def record_dict(applied: AsApplied, job: Job) -> dict[str, Any]:
     label = job.product.rate_l_ha
     rec: dict[str, Any] = {
         "field": {"name": job.field_name, "area_ha": _r(job.field_area_ha, 4)},
-        "product": {"name": job.product.name, "registration": job.product.registration,
-                    "rate_l_ha": label},
+        "product": {"name": job.product.name, "registration": job.product.registration, "rate_l_ha": label},
         "applicator": {"name": job.operator.name, "certificate": job.operator.certificate},
         "date_utc": (_utc(start) or "")[:10] or None,
-        "start_utc": _utc(start), "end_utc": _utc(end),
-        "start_local": _local(start), "end_local": _local(end),
-        "unit": applied.unit, "flow_source": job.flow.source,
-        "total_l": _r(applied.total_l), "treated_area_ha": _r(applied.treated_area_ha),
-        "mean_l_ha": _r(applied.mean_l_ha, 4), "max_l_ha": _r(applied.max_l_ha, 4),
-        "outside_field_l": _r(applied.outside_field_l), "no_spray_l": _r(applied.no_spray_l),
-        "off_map_l": _r(applied.off_map_l), "unplaced_l": _r(applied.unplaced_l),
+        "start_utc": _utc(start),
+        "end_utc": _utc(end),
+        "start_local": _local(start),
+        "end_local": _local(end),
+        "unit": applied.unit,
+        "flow_source": job.flow.source,
+        "total_l": _r(applied.total_l),
+        "treated_area_ha": _r(applied.treated_area_ha),
+        "mean_l_ha": _r(applied.mean_l_ha, 4),
+        "max_l_ha": _r(applied.max_l_ha, 4),
+        "outside_field_l": _r(applied.outside_field_l),
+        "no_spray_l": _r(applied.no_spray_l),
+        "off_map_l": _r(applied.off_map_l),
+        "unplaced_l": _r(applied.unplaced_l),
         "cells_over_label": None if label is None else int((applied.grid.l_ha > label).sum()),
-        "drones": [{"sysid": d.sysid, "litres": _r(d.litres), "sorties": d.sorties,
-                    "outside_field_l": _r(d.outside_field_l), "no_spray_l": _r(d.no_spray_l)}
-                   for d in applied.drones],
+        "drones": [
+            {
+                "sysid": d.sysid,
+                "litres": _r(d.litres),
+                "sorties": d.sorties,
+                "outside_field_l": _r(d.outside_field_l),
+                "no_spray_l": _r(d.no_spray_l),
+            }
+            for d in applied.drones
+        ],
         "findings": _findings(applied, job),
         "tank_l": job.tank_l,
         "wind": _wind(applied),
-        "swath_m": job.swath_m, "cell_m": applied.grid.cell_m,
+        "swath_m": job.swath_m,
+        "cell_m": applied.grid.cell_m,
         "planner": {"name": "cropduster", "version": job.planner_version},
         "mission": {"name": job.mission_name, "sha256": job.mission_sha256},
     }
     return rec
 
 
-def make_record(run_dir: str | Path, mission: Any, out: str | Path | None = None,
-                cell_m: float = CELL_M) -> dict[str, Any]:
+def make_record(
+    run_dir: str | Path, mission: Any, out: str | Path | None = None, cell_m: float = CELL_M
+) -> dict[str, Any]:
     """Read the run's tlogs, build the as-applied map and write every file into ``out`` (the run
     directory by default); returns the record (``files`` lists what was written)."""
     job = mission if isinstance(mission, Job) else job_from_mission(mission)
@@ -162,13 +186,18 @@ def make_record(run_dir: str | Path, mission: Any, out: str | Path | None = None
     out.mkdir(parents=True, exist_ok=True)
     corners = corner_lonlat(applied.grid, job.origin)
     shp = write_shapefile(out / "as-applied.shp", applied, job.origin, corners)
-    files = [write_geojson(out / "as-applied.geojson", applied, job.origin, corners),
-             *(shp.with_suffix(ext) for ext in (".shp", ".shx", ".dbf", ".prj")),
-             plot_as_applied(out / "as-applied.png", applied, job)]
+    files = [
+        write_geojson(out / "as-applied.geojson", applied, job.origin, corners),
+        *(shp.with_suffix(ext) for ext in (".shp", ".shx", ".dbf", ".prj")),
+        plot_as_applied(out / "as-applied.png", applied, job),
+    ]
     taskdata = write_taskdata(out, applied, job)
     rec = record_dict(applied, job)
-    rec["taskdata"] = ("TASKDATA/TASKDATA.XML" if taskdata is not None
-                       else "not written: no flow calibration (the map is in model units)")
+    rec["taskdata"] = (
+        "TASKDATA/TASKDATA.XML"
+        if taskdata is not None
+        else "not written: no flow calibration (the map is in model units)"
+    )
     if taskdata is not None:
         files.append(taskdata)
     files += [out / "record.json", out / "record.html"]

@@ -33,9 +33,18 @@ class TrackSample:
     pwm: int
 
 
-def straight_pass(start_en: tuple[float, float], heading_deg: float, speed_m_s: float,
-                  duration_s: float, pwm: int, rate_hz: float = 10.0, up_m: float = 4.0,
-                  t0_s: float = 0.0, pwm_off: int = 1000, lead_s: float = 0.0) -> list[TrackSample]:
+def straight_pass(
+    start_en: tuple[float, float],
+    heading_deg: float,
+    speed_m_s: float,
+    duration_s: float,
+    pwm: int,
+    rate_hz: float = 10.0,
+    up_m: float = 4.0,
+    t0_s: float = 0.0,
+    pwm_off: int = 1000,
+    lead_s: float = 0.0,
+) -> list[TrackSample]:
     """A pass at constant speed and height from ``start_en`` along ``heading_deg`` (0 = north,
     90 = east); the pump at ``pwm`` from t0 + lead_s to the end, ``pwm_off`` before."""
     h = math.radians(heading_deg)
@@ -43,14 +52,29 @@ def straight_pass(start_en: tuple[float, float], heading_deg: float, speed_m_s: 
     out = []
     for k in range(int(round(duration_s * rate_hz)) + 1):
         t = k / rate_hz
-        out.append(TrackSample(t0_s + t, start_en[0] + ue * speed_m_s * t, start_en[1] + un * speed_m_s * t,
-                               up_m, ue * speed_m_s, un * speed_m_s, pwm if t >= lead_s else pwm_off))
+        out.append(
+            TrackSample(
+                t0_s + t,
+                start_en[0] + ue * speed_m_s * t,
+                start_en[1] + un * speed_m_s * t,
+                up_m,
+                ue * speed_m_s,
+                un * speed_m_s,
+                pwm if t >= lead_s else pwm_off,
+            )
+        )
     return out
 
 
-def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: tuple[float, float],
-                    speed_m_s: float, rate_hz: float = 10.0, up_m: float = 4.0, climb_s: float = 4.0,
-                    pwm_off: int = 1000) -> list[TrackSample]:
+def polyline_flight(
+    legs: Sequence[tuple[tuple[float, float], int]],
+    start_en: tuple[float, float],
+    speed_m_s: float,
+    rate_hz: float = 10.0,
+    up_m: float = 4.0,
+    climb_s: float = 4.0,
+    pwm_off: int = 1000,
+) -> list[TrackSample]:
     """A sortie: climb at ``start_en`` for ``climb_s``, fly each leg (to a point, with its pump
     PWM) at constant speed, descend for ``climb_s`` at the last point, pump off on the ground."""
     out: list[TrackSample] = []
@@ -70,8 +94,14 @@ def polyline_flight(legs: Sequence[tuple[tuple[float, float], int]], start_en: t
         length = math.hypot(e1 - e, n1 - n)
         ue, un = ((e1 - e) / length, (n1 - n) / length) if length > 0 else (0.0, 0.0)
         for k in range(max(1, int(round(length / (speed_m_s * dt))))):
-            add(e + ue * speed_m_s * dt * k, n + un * speed_m_s * dt * k, up_m, ue * speed_m_s,
-                un * speed_m_s, pwm)
+            add(
+                e + ue * speed_m_s * dt * k,
+                n + un * speed_m_s * dt * k,
+                up_m,
+                ue * speed_m_s,
+                un * speed_m_s,
+                pwm,
+            )
             t += dt
         e, n = e1, n1
     for k in range(steps + 1):
@@ -86,9 +116,17 @@ def _frame(mav: Any, msg: Any) -> bytes:
     return bytes(mav.file.take())
 
 
-def write_vehicle_tlog(path: str | Path, sysid: int, origin: GeoOrigin, samples: Sequence[TrackSample],
-                       pump_servo: int = 9, wind: tuple[float, float] | None = None,
-                       wall0_s: float = WALL0_S, gcs_period_s: float = 1.0, speedup: float = 1.0) -> Path:
+def write_vehicle_tlog(
+    path: str | Path,
+    sysid: int,
+    origin: GeoOrigin,
+    samples: Sequence[TrackSample],
+    pump_servo: int = 9,
+    wind: tuple[float, float] | None = None,
+    wall0_s: float = WALL0_S,
+    gcs_period_s: float = 1.0,
+    speedup: float = 1.0,
+) -> Path:
     """``samples`` as GLOBAL_POSITION_INT + SERVO_OUTPUT_RAW (the pump on output ``pump_servo``,
     motors on 1-4), WIND (speed m/s, from deg) with each sample when given, and a GCS HEARTBEAT
     (system 255) every ``gcs_period_s``; stamped wall0_s + vehicle time / speedup (a vehicle
@@ -105,10 +143,23 @@ def write_vehicle_tlog(path: str | Path, sysid: int, origin: GeoOrigin, samples:
                 next_gcs = s.t_s + gcs_period_s
             lat, lon, alt = origin.to_geodetic(s.east_m, s.north_m, s.up_m)
             boot_ms = int(round(s.t_s * 1e3))
-            w.write(_frame(veh, M.MAVLink_global_position_int_message(
-                boot_ms, degE7(lat), degE7(lon), int(round(alt * 1e3)), int(round(s.up_m * 1e3)),
-                int(round(s.vn_m_s * 100)), int(round(s.ve_m_s * 100)), 0,
-                int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100))), t_s=wall)
+            w.write(
+                _frame(
+                    veh,
+                    M.MAVLink_global_position_int_message(
+                        boot_ms,
+                        degE7(lat),
+                        degE7(lon),
+                        int(round(alt * 1e3)),
+                        int(round(s.up_m * 1e3)),
+                        int(round(s.vn_m_s * 100)),
+                        int(round(s.ve_m_s * 100)),
+                        0,
+                        int(math.degrees(math.atan2(s.ve_m_s, s.vn_m_s)) % 360 * 100),
+                    ),
+                ),
+                t_s=wall,
+            )
             servos = [1500 if ch <= 4 else 0 for ch in range(1, 17)]
             servos[pump_servo - 1] = int(s.pwm)
             usec = int(round(s.t_s * 1e6)) & 0xFFFFFFFF
@@ -116,5 +167,3 @@ def write_vehicle_tlog(path: str | Path, sysid: int, origin: GeoOrigin, samples:
             if wind is not None:
                 w.write(_frame(veh, M.MAVLink_wind_message(wind[1], wind[0], 0.0)), t_s=wall)
     return path
-
-

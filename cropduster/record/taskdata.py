@@ -73,25 +73,55 @@ def write_taskdata(out: str | Path, applied: AsApplied, job: Job) -> Path | None
     ny, nx = grid.shape
     lat0, lon0, dlat, dlon = grid_geometry(grid, job.origin)
     ddi = DDEntity.from_id(RATE_DDI)
-    grd = iso.Grid(minimum_north_position=_deg(lat0), minimum_east_position=_deg(lon0),
-                   cell_north_size=dlat, cell_east_size=dlon, maximum_column=nx, maximum_row=ny,
-                   filename=GRID_FILE, type=iso.GridType.GridType2, treatment_zone_code=1)
+    grd = iso.Grid(
+        minimum_north_position=_deg(lat0),
+        minimum_east_position=_deg(lon0),
+        cell_north_size=dlat,
+        cell_east_size=dlon,
+        maximum_column=nx,
+        maximum_row=ny,
+        filename=GRID_FILE,
+        type=iso.GridType.GridType2,
+        treatment_zone_code=1,
+    )
     data = from_numpy_array_to_type_2(grid.l_ha * _MM3_M2_PER_L_HA, grd, [ddi])
     grd.filelength = len(data)
-    zone = iso.TreatmentZone(code=1, designator="as applied", process_data_variables=[
-        iso.ProcessDataVariable(process_data_ddi=bytes(ddi), process_data_value=0, product_id_ref="PDT1")])
-    task = iso.Task(id="TSK1", designator=f"{job.field_name}: as applied", partfield_id_ref="PFD1",
-                    responsible_worker_id_ref="WKR1", status=iso.TaskStatus.Completed,
-                    treatment_zones=[zone], grids=[grd])
+    zone = iso.TreatmentZone(
+        code=1,
+        designator="as applied",
+        process_data_variables=[
+            iso.ProcessDataVariable(process_data_ddi=bytes(ddi), process_data_value=0, product_id_ref="PDT1")
+        ],
+    )
+    task = iso.Task(
+        id="TSK1",
+        designator=f"{job.field_name}: as applied",
+        partfield_id_ref="PFD1",
+        responsible_worker_id_ref="WKR1",
+        status=iso.TaskStatus.Completed,
+        treatment_zones=[zone],
+        grids=[grd],
+    )
     td = iso.Iso11783TaskData(
-        management_software_manufacturer="cropduster", management_software_version=__version__,
+        management_software_manufacturer="cropduster",
+        management_software_version=__version__,
         data_transfer_origin=iso.Iso11783TaskDataDataTransferOrigin.FMIS,
-        partfields=[iso.Partfield(id="PFD1", designator=job.field_name[:32],
-                                  area=int(round(job.field_polygon.area)), polygons=[_boundary(job)])],
+        partfields=[
+            iso.Partfield(
+                id="PFD1",
+                designator=job.field_name[:32],
+                area=int(round(job.field_polygon.area)),
+                polygons=[_boundary(job)],
+            )
+        ],
         products=[iso.Product(id="PDT1", designator=job.product.name[:32])],
-        workers=[iso.Worker(id="WKR1", last_name=job.operator.name[:32],
-                            license_number=job.operator.certificate[:32])],
-        tasks=[task])
+        workers=[
+            iso.Worker(
+                id="WKR1", last_name=job.operator.name[:32], license_number=job.operator.certificate[:32]
+            )
+        ],
+        tasks=[task],
+    )
     folder = Path(out) / "TASKDATA"
     folder.mkdir(parents=True, exist_ok=True)
     isoxml_to_dir(folder, td, {GRID_FILE: data})

@@ -2,6 +2,7 @@
 (cropduster.sensors.readings: Reading, ReadingBatch, encode, decode) and their validation against a
 mission (cropduster.sensors.checks: ReadingValidator, Checked, REJECT_REASONS)."""
 
+from cropduster.sensors.checks import REJECT_REASONS, Checked, ReadingValidator
 from cropduster.sensors.readings import (
     FIELDS,
     Reading,
@@ -11,7 +12,16 @@ from cropduster.sensors.readings import (
     encode,
     encode_many,
 )
-from cropduster.sensors.checks import REJECT_REASONS, Checked, ReadingValidator
 
-__all__ = ["FIELDS", "REJECT_REASONS", "Checked", "Reading", "ReadingBatch", "ReadingError",
-           "ReadingValidator", "decode", "encode", "encode_many"]
+__all__ = [
+    "FIELDS",
+    "REJECT_REASONS",
+    "Checked",
+    "Reading",
+    "ReadingBatch",
+    "ReadingError",
+    "ReadingValidator",
+    "decode",
+    "encode",
+    "encode_many",
+]

@@ -53,11 +53,20 @@ from cropduster.sensors.readings import Reading, ReadingBatch
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
-REJECT_REASONS = ("non-finite", "outside", "future", "stale", "duplicate", "out-of-order", "negative",
-                  "too-large")
+REJECT_REASONS = (
+    "non-finite",
+    "outside",
+    "future",
+    "stale",
+    "duplicate",
+    "out-of-order",
+    "negative",
+    "too-large",
+)
 # a reading's verdict as a code: 0 accepted, k the k-th reason of REJECT_REASONS
-(NON_FINITE, OUTSIDE, FUTURE, STALE, DUPLICATE, OUT_OF_ORDER, NEGATIVE,
- TOO_LARGE) = range(1, len(REJECT_REASONS) + 1)
+(NON_FINITE, OUTSIDE, FUTURE, STALE, DUPLICATE, OUT_OF_ORDER, NEGATIVE, TOO_LARGE) = range(
+    1, len(REJECT_REASONS) + 1
+)
 _REASON = ("", *REJECT_REASONS)
 
 
@@ -85,9 +94,12 @@ class Checked:
     def accepted(self) -> list[Reading]:
         """The accepted readings as Reading objects (built on demand for a ReadingBatch)."""
         t = np.asarray(self._t, dtype=float).tolist()
-        return [a if type(a) is Reading else Reading(a, tk, x, y, v)
-                for a, tk, (x, y), v in zip(self._ids, t, self.positions_m.tolist(),
-                                            self.values.tolist(), strict=True)]
+        return [
+            a if type(a) is Reading else Reading(a, tk, x, y, v)
+            for a, tk, (x, y), v in zip(
+                self._ids, t, self.positions_m.tolist(), self.values.tolist(), strict=True
+            )
+        ]
 
     def __len__(self) -> int:
         return len(self.values)
@@ -145,8 +157,10 @@ class ReadingValidator:
             items = list(readings)
             n = len(items)
             finite = np.array([type(r) is Reading or self._finite(r) for r in items], dtype=bool)
-            rows = [(float(r.t), float(r.x_m), float(r.y_m), float(r.value)) if ok else (0.0,) * 4
-                    for r, ok in zip(items, finite, strict=True)]
+            rows = [
+                (float(r.t), float(r.x_m), float(r.y_m), float(r.value)) if ok else (0.0,) * 4
+                for r, ok in zip(items, finite, strict=True)
+            ]
             arr = np.array(rows, dtype=float).reshape(-1, 4)
             t, xy, value = arr[:, 0].copy(), arr[:, 1:3].copy(), arr[:, 3].copy()  # contiguous
             sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
@@ -200,13 +214,18 @@ class ReadingValidator:
             else:
                 what = items[k]
             if reason == "too-large":
-                reason = (f"too-large: reading.value = {float(value[k])!r} > sensors.max_value "
-                          f"= {self.max_value:g}")
+                reason = (
+                    f"too-large: reading.value = {float(value[k])!r} > sensors.max_value = {self.max_value:g}"
+                )
             rejected.append((what, reason))
         whole = len(keep) == n
         kept_t = t if whole else t[keep]
-        out = Checked(xy if whole else xy[keep], value if whole else value[keep],
-                      np.minimum(kept_t - offset, t_s).tolist(), rejected)
+        out = Checked(
+            xy if whole else xy[keep],
+            value if whole else value[keep],
+            np.minimum(kept_t - offset, t_s).tolist(),
+            rejected,
+        )
         if batch:
             out._ids = items if whole else [items[k] for k in keep.tolist()]
         else:
@@ -253,8 +272,9 @@ class ReadingValidator:
         out[where] = np.fromiter((slot[s] for s in ids), dtype=np.intp, count=len(ids))
         return out
 
-    def _measure_offset(self, slots: np.ndarray, t: np.ndarray, usable: np.ndarray, t_s: float,
-                        unique: bool) -> None:
+    def _measure_offset(
+        self, slots: np.ndarray, t: np.ndarray, usable: np.ndarray, t_s: float, unique: bool
+    ) -> None:
         """The clock rule (module doc): per-sensor largest (t - t_s), median over the sensors."""
         u = np.flatnonzero(usable)
         if not len(u):
@@ -274,8 +294,11 @@ class ReadingValidator:
     def _finite(r: object) -> bool:
         """Every numeric field of a reading-like object is finite and its sensor id valid."""
         try:
-            return all(_finite_number(getattr(r, k)) for k in ("t", "x_m", "y_m", "value")) and isinstance(
-                r.sensor, int | str) and not isinstance(r.sensor, bool)
+            return (
+                all(_finite_number(getattr(r, k)) for k in ("t", "x_m", "y_m", "value"))
+                and isinstance(r.sensor, int | str)
+                and not isinstance(r.sensor, bool)
+            )
         except AttributeError:
             return False
 

@@ -23,8 +23,7 @@ from pathlib import Path
 from cropduster.errors import ConfigError
 from cropduster.sensors import Reading, ReadingError, decode
 
-__all__ = ["Malformed", "ReadingQueue", "SensorSpec", "parse_sensors", "open_sensors",
-           "read_csv_readings"]
+__all__ = ["Malformed", "ReadingQueue", "SensorSpec", "parse_sensors", "open_sensors", "read_csv_readings"]
 
 log = logging.getLogger(__name__)
 Closer = Callable[[], Awaitable[None]]
@@ -44,9 +43,12 @@ Item = Reading | Malformed
 class ReadingQueue:
     """A bounded FIFO of readings; overflow is refused, counted and reported, never silent."""
 
-    def __init__(self, maxsize: int = 100_000,
-                 on_overflow: Callable[[Item], None] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        maxsize: int = 100_000,
+        on_overflow: Callable[[Item], None] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
         self.maxsize = int(maxsize)
         self.overflow = 0
         self.received = 0
@@ -103,8 +105,13 @@ def parse_sensors(text: str) -> SensorSpec:
     if text.startswith("file:") or text.endswith(".csv"):
         return SensorSpec("file", path=Path(text.removeprefix("file:")))
     parts = text.split(":")
-    if len(parts) != 3 or parts[0] not in ("udp", "tcp") or not parts[2].isdigit() \
-            or not 0 < int(parts[2]) < 65536 or not parts[1]:
+    if (
+        len(parts) != 3
+        or parts[0] not in ("udp", "tcp")
+        or not parts[2].isdigit()
+        or not 0 < int(parts[2]) < 65536
+        or not parts[1]
+    ):
         raise ConfigError("--sensors", text, "expected udp:HOST:PORT, tcp:HOST:PORT or file:PATH")
     return SensorSpec(parts[0], parts[1], int(parts[2]))
 
@@ -126,11 +133,11 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
     loop = asyncio.get_running_loop()
     if spec.kind == "udp":
         try:
-            tr, _ = await loop.create_datagram_endpoint(lambda: _Udp(queue),
-                                                        local_addr=(spec.host, spec.port))
+            tr, _ = await loop.create_datagram_endpoint(
+                lambda: _Udp(queue), local_addr=(spec.host, spec.port)
+            )
         except OSError as exc:
-            raise ConfigError("--sensors", f"udp:{spec.host}:{spec.port}",
-                              exc.strerror or str(exc)) from None
+            raise ConfigError("--sensors", f"udp:{spec.host}:{spec.port}", exc.strerror or str(exc)) from None
         sock = tr.get_extra_info("socket")
         import socket
 
@@ -229,8 +236,9 @@ def read_csv_readings(path: Path) -> Iterator[tuple[float, Item]]:
             try:
                 t_rx_f = float(t_rx)
             except ValueError:
-                raise ConfigError("READINGS", f"{path}:{k}", f"t_received_s {t_rx!r} is not a number") \
-                    from None
+                raise ConfigError(
+                    "READINGS", f"{path}:{k}", f"t_received_s {t_rx!r} is not a number"
+                ) from None
             if reason.startswith("malformed") or not row["sensor"]:
                 yield t_rx_f, Malformed(row.get("value", ""), reason or "malformed")
                 continue

@@ -65,8 +65,7 @@ class Reading:
 
     def to_dict(self) -> dict[str, object]:
         """The reading as its JSON object."""
-        return {"sensor": self.sensor, "t": self.t, "x_m": self.x_m, "y_m": self.y_m,
-                "value": self.value}
+        return {"sensor": self.sensor, "t": self.t, "x_m": self.x_m, "y_m": self.y_m, "value": self.value}
 
 
 def encode(reading: Reading) -> bytes:
@@ -91,8 +90,7 @@ def encode_many(sensors: Sequence[int | str], t: float, x_m, y_m, values) -> lis
     head = f',"t":{t!r},"x_m":'
     out = []
     for s, x, y, v in zip(sensors, arrays["x_m"], arrays["y_m"], arrays["value"], strict=True):
-        if isinstance(s, bool) or not isinstance(s, int | str) or s == "" or (
-                isinstance(s, int) and s < 0):
+        if isinstance(s, bool) or not isinstance(s, int | str) or s == "" or (isinstance(s, int) and s < 0):
             Reading(s, t, x, y, v)  # raises the precise ReadingError
         sid = str(s) if isinstance(s, int) else json.dumps(s)
         out.append(f'{{"sensor":{sid}{head}{x!r},"y_m":{y!r},"value":{v!r}}}'.encode())
@@ -131,8 +129,9 @@ def _check_sensor_id(s: object) -> None:
     if isinstance(s, int) and not isinstance(s, bool) and not 0 <= s <= MAX_SENSOR_ID:
         raise ReadingError("sensor", _preview(str(s)), f"must be an integer in 0..{MAX_SENSOR_ID}")
     if isinstance(s, str) and not (0 < len(s) <= MAX_SENSOR_NAME and s.isprintable()):
-        raise ReadingError("sensor", _preview(s), f"must be a printable string of 1..{MAX_SENSOR_NAME} "
-                           "characters")
+        raise ReadingError(
+            "sensor", _preview(s), f"must be a printable string of 1..{MAX_SENSOR_NAME} characters"
+        )
 
 
 def decode(data: bytes | bytearray | memoryview | str) -> Reading:
@@ -146,13 +145,17 @@ def decode(data: bytes | bytearray | memoryview | str) -> Reading:
         raise ReadingError("<datagram>", _preview(data), f"longer than {MAX_DATAGRAM} bytes")
     try:
         text = data.decode("utf-8") if isinstance(data, bytes | bytearray) else data
-        obj = json.loads(text, parse_constant=float,  # NaN/Infinity -> caught below
-                         object_pairs_hook=_no_duplicates)
+        obj = json.loads(
+            text,
+            parse_constant=float,  # NaN/Infinity -> caught below
+            object_pairs_hook=_no_duplicates,
+        )
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError, > 4300 digits
         if isinstance(exc, ReadingError):
             raise
-        raise ReadingError("<datagram>", _preview(data),
-                           f"not a JSON object ({type(exc).__name__}: {str(exc)[:100]})") from None
+        raise ReadingError(
+            "<datagram>", _preview(data), f"not a JSON object ({type(exc).__name__}: {str(exc)[:100]})"
+        ) from None
     if not isinstance(obj, dict):
         raise ReadingError("<datagram>", _preview(data), "must be a JSON object")
     for name in FIELDS:
@@ -187,8 +190,9 @@ class ReadingBatch:
         pos = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)
         val = np.asarray(self.values, dtype=float).reshape(-1)
         if not (len(pos) == len(val) == len(self.sensors)):
-            raise ReadingError("value", len(val), f"needs {len(self.sensors)} values and "
-                               "positions (one per sensor)")
+            raise ReadingError(
+                "value", len(val), f"needs {len(self.sensors)} values and positions (one per sensor)"
+            )
         arrays = [pos, val]
         if self.times is not None:
             times = np.asarray(self.times, dtype=float).reshape(-1)
@@ -210,8 +214,9 @@ class ReadingBatch:
         return np.full(len(self.sensors), self.t) if self.times is None else self.times
 
     def __iter__(self) -> Iterator[Reading]:
-        for s, t, (x, y), v in zip(self.sensors, self.t_each().tolist(), self.positions_m.tolist(),
-                                   self.values.tolist(), strict=True):
+        for s, t, (x, y), v in zip(
+            self.sensors, self.t_each().tolist(), self.positions_m.tolist(), self.values.tolist(), strict=True
+        ):
             yield Reading(s, t, x, y, v)
 
     def encode(self) -> list[bytes]:
@@ -219,8 +224,7 @@ class ReadingBatch:
         readings have times of their own)."""
         if self.times is not None:
             return [encode(r) for r in self]
-        return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1],
-                           self.values)
+        return encode_many(self.sensors, self.t, self.positions_m[:, 0], self.positions_m[:, 1], self.values)
 
     @staticmethod
     def joined(batches: Sequence[ReadingBatch]) -> ReadingBatch:
@@ -228,7 +232,10 @@ class ReadingBatch:
         if len(batches) == 1:
             return batches[0]
         times = np.concatenate([b.t_each() for b in batches])
-        return ReadingBatch(float(times.max()) if len(times) else 0.0,
-                            tuple(s for b in batches for s in b.sensors),
-                            np.concatenate([b.positions_m for b in batches]),
-                            np.concatenate([b.values for b in batches]), times)
+        return ReadingBatch(
+            float(times.max()) if len(times) else 0.0,
+            tuple(s for b in batches for s in b.sensors),
+            np.concatenate([b.positions_m for b in batches]),
+            np.concatenate([b.values for b in batches]),
+            times,
+        )

@@ -46,8 +46,9 @@ class SensorRegistry:
         object.__setattr__(self, "_index", {s: k for k, s in enumerate(self.ids)})
 
     @classmethod
-    def from_positions(cls, positions_m: np.ndarray, tolerance_m: float,
-                       mobile: Iterable[str] = ()) -> SensorRegistry:
+    def from_positions(
+        cls, positions_m: np.ndarray, tolerance_m: float, mobile: Iterable[str] = ()
+    ) -> SensorRegistry:
         """Ids 0..N-1 at the mesh's or the CSV's positions, plus mobile ids (no position)."""
         pos = np.asarray(positions_m, dtype=float).reshape(-1, 2)
         extra = tuple(mobile)
@@ -64,8 +65,11 @@ class SensorRegistry:
     def slots(self, sensors: Sequence[object]) -> np.ndarray:
         """Each id's index in the registry, -1 for an unregistered one."""
         index = self._index
-        return np.fromiter((index.get(s, -1) if isinstance(s, int | str) else -1 for s in sensors),
-                           dtype=np.intp, count=len(sensors))
+        return np.fromiter(
+            (index.get(s, -1) if isinstance(s, int | str) else -1 for s in sensors),
+            dtype=np.intp,
+            count=len(sensors),
+        )
 
     def misplaced(self, slots: np.ndarray, xy: np.ndarray) -> np.ndarray:
         """True where a registered reading's position is farther than the tolerance from its

@@ -51,8 +51,7 @@ class Drone:
         """Flying on our targets (not landed, not in a take-off, RTL or LAND of ours) and the
         link's progress watchdog says it is not moving toward them. The watchdog's verdict is
         only its own while the link flies: a drone that landed is not stuck."""
-        return self.ready and self.link.flying and not self.busy \
-            and not self.link.state.progress_ok
+        return self.ready and self.link.flying and not self.busy and not self.link.state.progress_ok
 
     def start(self, coro: Coroutine[Any, Any, None], what: str) -> None:
         """Run ``coro`` as the drone's long action, cancelling the one under way (awaited by
@@ -81,8 +80,7 @@ class Drone:
         """Cancel the long actions (``cancel_action``) and wait for each to end, and for a pump
         command still in flight."""
         self.cancel_action()
-        tasks = [t for t in (*self._replaced, self.action, self._inflight)
-                 if t is not None and not t.done()]
+        tasks = [t for t in (*self._replaced, self.action, self._inflight) if t is not None and not t.done()]
         if tasks:
             await asyncio.wait(tasks)
         self._replaced.clear()
@@ -156,5 +154,5 @@ class Drone:
     def tank_text(self) -> bool:
         """True once the vehicle said its tank ran dry (new texts only)."""
         texts = self.link.state.texts
-        new, self._texts_seen = texts[self._texts_seen:], len(texts)
+        new, self._texts_seen = texts[self._texts_seen :], len(texts)
         return any("tank empty" in t.lower() for t in new)

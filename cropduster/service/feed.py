@@ -31,8 +31,14 @@ class ReadingFeed:
     released at the first tick at or after their arrival, once per sensor period (the estimate
     assimilates one sensor period at a time, as in `simulate`, whatever the bursts)."""
 
-    def __init__(self, mission: Mission, run: RunDirectory, period_s: float, queue_size: int,
-                 clock: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        run: RunDirectory,
+        period_s: float,
+        queue_size: int,
+        clock: Callable[[], float],
+    ) -> None:
         self.run = run
         self.period_s = float(period_s)
         self.validator = ReadingValidator(mission, count_gaps=True)

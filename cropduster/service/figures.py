@@ -35,27 +35,39 @@ def gridded_frames(mission: Mission, recorder: Recorder) -> list[tuple[Any, ...]
     return out
 
 
-def write_figures(mission: Mission, recorder: Recorder, out: Path,
-                  extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = ()) -> None:
+def write_figures(
+    mission: Mission,
+    recorder: Recorder,
+    out: Path,
+    extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = (),
+) -> None:
     """The figures of run.outputs into `out` (`extra_amounts`: more amount curves on total.png)."""
     from cropduster import plots
 
     m, series = mission, recorder.series
     outs = set(m.run.outputs)
     if "total.png" in outs and series["t"]:
-        plots.plot_total([("sum of latest readings", series["t"], series["total"])],
-                         out / "total.png", title=f"{m.name} (flown)",
-                         start_t=float(m.control.start_s),
-                         amounts=[("estimate", series["t"], series["amount_estimate"]),
-                                  *extra_amounts])
+        plots.plot_total(
+            [("sum of latest readings", series["t"], series["total"])],
+            out / "total.png",
+            title=f"{m.name} (flown)",
+            start_t=float(m.control.start_s),
+            amounts=[("estimate", series["t"], series["amount_estimate"]), *extra_amounts],
+        )
     frames = gridded_frames(mission, recorder)
     xmin, ymin, xmax, ymax = m.field.polygon.bounds
     extent = (xmin, xmax, ymin, ymax)
     if "snapshots.png" in outs and frames:
         pick = [frames[int(round(k))] for k in np.linspace(0, len(frames) - 1, 6)]
-        plots.plot_snapshots(pick, extent, out / "snapshots.png",
-                             sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
-                             field=m.field.polygon, no_spray=tuple(m.field.no_spray))
+        plots.plot_snapshots(
+            pick,
+            extent,
+            out / "snapshots.png",
+            sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
+            field=m.field.polygon,
+            no_spray=tuple(m.field.no_spray),
+        )
     if "field.gif" in outs and frames:
-        plots.animate_field(frames, extent, out / "field.gif",
-                            field=m.field.polygon, no_spray=tuple(m.field.no_spray))
+        plots.animate_field(
+            frames, extent, out / "field.gif", field=m.field.polygon, no_spray=tuple(m.field.no_spray)
+        )

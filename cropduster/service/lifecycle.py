@@ -75,8 +75,9 @@ async def _first(main: asyncio.Future[Any], stop: asyncio.Event) -> None:
 class Service:
     """The run: links, readings feed, controller tick, record (see the module doc)."""
 
-    def __init__(self, cfg: ServiceConfig, *, links: Sequence[VehicleLink] = (),
-                 clock: MissionClock | None = None) -> None:
+    def __init__(
+        self, cfg: ServiceConfig, *, links: Sequence[VehicleLink] = (), clock: MissionClock | None = None
+    ) -> None:
         self.cfg = cfg
         m = cfg.mission
         self.mission = m
@@ -85,8 +86,7 @@ class Service:
         self.duration_s = float(cfg.duration_s if cfg.duration_s is not None else m.run.t_end_s)
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
-        self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size,
-                                clock=lambda: self.clock.now())
+        self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
         self.watchdog = PumpWatchdog(self.ctrl.safety.gate)
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
@@ -129,23 +129,29 @@ class Service:
     def link_config(self, conn: str) -> LinkConfig:
         """How to reach and fly the vehicle at `conn`, from the mission and the options."""
         v, sp = self.mission.vehicles, self.cfg.speedup
-        return LinkConfig(connection=conn, origin=self.mission.field.origin,
-                          autopilot=Autopilot(self.cfg.autopilot), system_id=self.cfg.gcs_sysid,
-                          signing_key=self.cfg.signing_key,
-                          speedup=sp, pump_servo=int(v.pump_servo),
-                          connect_timeout_s=self.cfg.connect_timeout_s,
-                          ekf_timeout_s=self.cfg.ekf_timeout_s,
-                          link_timeout_s=float(v.link_timeout_s),
-                          spray_method=PumpMethod(v.pump_method),
-                          link_loss_action=LinkLossAction(v.link_loss_action),
-                          gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
-                          tlog=self.run.tlog_pattern())
+        return LinkConfig(
+            connection=conn,
+            origin=self.mission.field.origin,
+            autopilot=Autopilot(self.cfg.autopilot),
+            system_id=self.cfg.gcs_sysid,
+            signing_key=self.cfg.signing_key,
+            speedup=sp,
+            pump_servo=int(v.pump_servo),
+            connect_timeout_s=self.cfg.connect_timeout_s,
+            ekf_timeout_s=self.cfg.ekf_timeout_s,
+            link_timeout_s=float(v.link_timeout_s),
+            spray_method=PumpMethod(v.pump_method),
+            link_loss_action=LinkLossAction(v.link_loss_action),
+            gcs_failsafe_timeout_s=float(v.gcs_failsafe_timeout_s),
+            tlog=self.run.tlog_pattern(),
+        )
 
     async def connect(self) -> None:
         """Every vehicle connected, or a LinkError naming the first that is not (all closed)."""
         if not self.links:
-            opened = (open_detected(self.link_config(c), before_px4=self.mavsdk_log.open)
-                      for c in self.cfg.vehicles)
+            opened = (
+                open_detected(self.link_config(c), before_px4=self.mavsdk_log.open) for c in self.cfg.vehicles
+            )
             results = await asyncio.gather(*opened, return_exceptions=True)
             bad = [r for r in results if isinstance(r, BaseException)]
             if bad:
@@ -159,13 +165,20 @@ class Service:
             self.links = [r for r in results if isinstance(r, VehicleLink)]
         v = self.mission.vehicles
         home = np.asarray(v.initial_m, dtype=float).reshape(-1, 2)
-        self.drones = [Drone(i, link, home[i], float(v.altitude_m), float(v.payload))
-                       for i, link in enumerate(self.links)]
+        self.drones = [
+            Drone(i, link, home[i], float(v.altitude_m), float(v.payload))
+            for i, link in enumerate(self.links)
+        ]
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
-        log.info("connected: %s", ", ".join(f"vehicle {d.index + 1} sysid {d.link.state.system_id}"
-                                            f" ({d.link.state.autopilot})" for d in self.drones))
+        log.info(
+            "connected: %s",
+            ", ".join(
+                f"vehicle {d.index + 1} sysid {d.link.state.system_id} ({d.link.state.autopilot})"
+                for d in self.drones
+            ),
+        )
         self.clocks = [ClockCheck(self.cfg.speedup) for _ in self.drones]
         for d, c in zip(self.drones, self.clocks, strict=True):
             d.link.frame_listeners.append(c.frame)
@@ -252,7 +265,8 @@ class Service:
                     self.speedup_mismatch = (
                         f"--speedup {self.cfg.speedup:g} but vehicle {d.index + 1} (sysid "
                         f"{d.link.state.system_id}) runs at speedup {r:.3g} by its own clock "
-                        f"(time_boot_ms): stopped; fly again with --speedup {r:.2g}")
+                        f"(time_boot_ms): stopped; fly again with --speedup {r:.2g}"
+                    )
                     d.link.event(self.speedup_mismatch)
                     self.stop_reason = "speedup_mismatch"
                     self.stop.set()
@@ -295,10 +309,16 @@ class Service:
     async def finish(self) -> None:
         """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""
         self.stop.set()  # the watchdog and the clock watch end
-        log.info("stop (%s) at t = %.1f s: pumps off, then %s", self.stop_reason or "stop",
-                 self.t, str(self.cfg.at_end).upper())
-        await asyncio.gather(*(asyncio.wait_for(self._end(d), 10.0 + 10.0 / self.cfg.speedup)
-                               for d in self.drones), return_exceptions=True)
+        log.info(
+            "stop (%s) at t = %.1f s: pumps off, then %s",
+            self.stop_reason or "stop",
+            self.t,
+            str(self.cfg.at_end).upper(),
+        )
+        await asyncio.gather(
+            *(asyncio.wait_for(self._end(d), 10.0 + 10.0 / self.cfg.speedup) for d in self.drones),
+            return_exceptions=True,
+        )
         if self.gcs is not None:  # the GCS sees each final mode more than once
             await self.gcs.hand_over(HANDOVER_BEATS, HANDOVER_S / self.cfg.speedup)
         for d in self.drones:
@@ -318,8 +338,11 @@ class Service:
             "period_s": self.period_s,
             "speedup": self.cfg.speedup,
             "ticks": self.recorder.ticks,
-            "lag_s": {"median": float(np.median(lags)), "p99": float(np.percentile(lags, 99)),
-                      "max": float(np.max(lags))},
+            "lag_s": {
+                "median": float(np.median(lags)),
+                "p99": float(np.percentile(lags, 99)),
+                "max": float(np.max(lags)),
+            },
             "readings": dict(self.validator.counts),
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
@@ -330,16 +353,21 @@ class Service:
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
-            "vehicles": [{
-                "index": d.index, "sysid": d.link.state.system_id,
-                "autopilot": d.link.state.autopilot, "ready": d.ready,
-                "payload_left": d.payload, "errors": d.errors,
-                "events": [(round(self.clock.at(t), 3), what) for t, what in d.link.events],
-            } for d in self.drones],
+            "vehicles": [
+                {
+                    "index": d.index,
+                    "sysid": d.link.state.system_id,
+                    "autopilot": d.link.state.autopilot,
+                    "ready": d.ready,
+                    "payload_left": d.payload,
+                    "errors": d.errors,
+                    "events": [(round(self.clock.at(t), 3), what) for t, what in d.link.events],
+                }
+                for d in self.drones
+            ],
         }
 
-    def write_figures(self, extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = ()
-                      ) -> None:
+    def write_figures(self, extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = ()) -> None:
         """The mission's figures into the run directory (cropduster.service.figures)."""
         write_figures(self.mission, self.recorder, self.run.out, extra_amounts)
 
@@ -385,8 +413,9 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             loop.add_signal_handler(sig, svc.stop.set)
     close_sensors: Callable[[], Awaitable[None]] | None = None
     try:
-        log.info("connecting to %d vehicles (--connect-timeout %g s)", len(cfg.vehicles),
-                 cfg.connect_timeout_s)
+        log.info(
+            "connecting to %d vehicles (--connect-timeout %g s)", len(cfg.vehicles), cfg.connect_timeout_s
+        )
         if not await svc.until_stopped(svc.connect()):
             svc.stop_reason = "signal during connect"
             return svc

@@ -41,13 +41,15 @@ class ServiceConfig:
     def __post_init__(self) -> None:
         n = int(self.mission.vehicles.count)
         if len(self.vehicles) != n:
-            raise ConfigError("--vehicle", list(self.vehicles),
-                              f"{len(self.vehicles)} given, the mission's [vehicles] has count = {n}"
-                              " (one --vehicle per drone, in the order of vehicles.initial_m)")
+            raise ConfigError(
+                "--vehicle",
+                list(self.vehicles),
+                f"{len(self.vehicles)} given, the mission's [vehicles] has count = {n}"
+                " (one --vehicle per drone, in the order of vehicles.initial_m)",
+            )
         if not (math.isfinite(self.speedup) and self.speedup > 0):
             raise ConfigError("--speedup", self.speedup, "must be a positive number")
-        if self.duration_s is not None and not (math.isfinite(self.duration_s)
-                                                and self.duration_s > 0):
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ConfigError("--duration", self.duration_s, "must be a positive number of seconds")
         if self.at_end is None:
             object.__setattr__(self, "at_end", str(self.mission.run.at_end))

@@ -28,8 +28,7 @@ def estimate_summary(ctrl: Controller, area_model: float) -> dict[str, float]:
     if not len(vals):
         return {"points": 0, "sum": 0.0, "max": 0.0, "amount": 0.0}
     amount = float(est.amount()) if est is not None else float(np.mean(vals)) * area_model
-    return {"points": len(vals), "sum": float(np.sum(vals)), "max": float(np.max(vals)),
-            "amount": amount}
+    return {"points": len(vals), "sum": float(np.sum(vals)), "max": float(np.max(vals)), "amount": amount}
 
 
 class Recorder:
@@ -50,8 +49,15 @@ class Recorder:
         self._next_frame = 0
         self._period_s = float(period_s)
 
-    def record(self, t_s: float, cmd: Commands, obs: Observations, ctrl: Controller,
-               estimate: dict[str, float], interventions: list[dict[str, Any]]) -> None:
+    def record(
+        self,
+        t_s: float,
+        cmd: Commands,
+        obs: Observations,
+        ctrl: Controller,
+        estimate: dict[str, float],
+        interventions: list[dict[str, Any]],
+    ) -> None:
         """One tick: its decisions line (with the service's own `interventions`), the series
         point when it read readings, and the estimate frame when one is due."""
         rec = decision_record(cmd, estimate)
@@ -62,11 +68,14 @@ class Recorder:
             self.series["t"].append(t_s)
             self.series["total"].append(estimate["sum"])
             self.series["amount_estimate"].append(estimate["amount"])
-        while self._next_frame < len(self._frame_times) and \
-                t_s >= self._frame_times[self._next_frame] - self._period_s / 2:
+        while (
+            self._next_frame < len(self._frame_times)
+            and t_s >= self._frame_times[self._next_frame] - self._period_s / 2
+        ):
             pts, vals = ctrl.density.density()
-            self.frames.append((t_s, np.array(pts), np.array(vals), obs.positions_m.copy(),
-                                cmd.goals_m.copy()))
+            self.frames.append(
+                (t_s, np.array(pts), np.array(vals), obs.positions_m.copy(), cmd.goals_m.copy())
+            )
             self._next_frame += 1
 
     @property

@@ -47,11 +47,11 @@ def decision_record(cmd: Commands, estimate: dict[str, float]) -> dict[str, Any]
     if cmd.goal_update is not None:
         rec["goal_update"] = True
     if cmd.events:
-        rec["events"] = [{"vehicle": e.vehicle, "kind": e.kind.value, "reason": e.reason}
-                         for e in cmd.events]
+        rec["events"] = [{"vehicle": e.vehicle, "kind": e.kind.value, "reason": e.reason} for e in cmd.events]
     if cmd.interventions:
-        rec["interventions"] = [{"rule": iv.rule, "vehicle": iv.vehicle, "detail": iv.detail}
-                                for iv in cmd.interventions]
+        rec["interventions"] = [
+            {"rule": iv.rule, "vehicle": iv.vehicle, "detail": iv.detail} for iv in cmd.interventions
+        ]
     return rec
 
 

@@ -42,8 +42,14 @@ class TeamTick:
         self.refill_due_s = float(v.refill_s) + REFILL_MARGIN_S
         self.ts = float(mission.field.time_scale_s)
 
-    def observe(self, t_s: float, readings: Sequence[Reading] | ReadingBatch, drones: Sequence[Drone],
-                clock: MissionClock, stuck: set[int]) -> Observations:
+    def observe(
+        self,
+        t_s: float,
+        readings: Sequence[Reading] | ReadingBatch,
+        drones: Sequence[Drone],
+        clock: MissionClock,
+        stuck: set[int],
+    ) -> Observations:
         """The team at t_s; a drone in `stuck` (not progressing) is out of the coverage as if
         unheard."""
         n = len(drones)
@@ -65,8 +71,7 @@ class TeamTick:
 
     def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
         """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""
-        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s
-                        / self.ts, 0.0)
+        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s / self.ts, 0.0)
         if d.tank_text():
             d.payload = 0.0
         home = float(np.hypot(*(pos - d.home_m))) <= HOME_RADIUS_M

@@ -57,10 +57,16 @@ class PumpWatchdog:
         out = []
         for d in drones:
             if d.stuck:
-                why = next((w for _, w in reversed(d.link.events) if w.startswith("no progress:")),
-                           "no progress")
-                out.append({"rule": "no_progress", "vehicle": d.index,
-                            "detail": f"{why}: pump off, out of the coverage"})
+                why = next(
+                    (w for _, w in reversed(d.link.events) if w.startswith("no progress:")), "no progress"
+                )
+                out.append(
+                    {
+                        "rule": "no_progress",
+                        "vehicle": d.index,
+                        "detail": f"{why}: pump off, out of the coverage",
+                    }
+                )
         return out
 
     def check(self, d: Drone) -> None:
@@ -78,8 +84,7 @@ class PumpWatchdog:
             d.link.event(f"spray gate between ticks ({why}): pump off")
             d.set_rate(0.0)
 
-    async def watch(self, drones: Sequence[Drone], period_wall_s: float,
-                    stop: asyncio.Event) -> None:
+    async def watch(self, drones: Sequence[Drone], period_wall_s: float, stop: asyncio.Event) -> None:
         """Check every drone each `period_wall_s` until `stop` is set."""
         while not stop.is_set():
             await asyncio.sleep(period_wall_s)

@@ -223,10 +223,8 @@ class SimResult:
             "sensors_read_total": int(np.sum(self.sensors_read)),
             "wall_time_s": self.wall_time_s,
             "estimator": self.estimator,
-            **({"amount_estimate": self.amount_estimate.tolist()}
-               if len(self.amount_estimate) else {}),
-            "events": [{"t": t, "vehicle": i, "kind": k, "reason": why}
-                       for t, i, k, why in self.actions],
+            **({"amount_estimate": self.amount_estimate.tolist()} if len(self.amount_estimate) else {}),
+            "events": [{"t": t, "vehicle": i, "kind": k, "reason": why} for t, i, k, why in self.actions],
             "interventions": dict(sorted(self.interventions.items())),
         }
 
@@ -253,8 +251,13 @@ def evolve(mission: Mission, options: SimOptions = SimOptions()) -> Iterator[Eve
     plan = _plan(mission, options)
     ctrl = None
     if options.control:
-        ctrl = Controller(mission, plan=plan, goal=options.goal,
-                          lloyd_max_iter=options.lloyd_max_iter, lloyd_tol=options.lloyd_tol)
+        ctrl = Controller(
+            mission,
+            plan=plan,
+            goal=options.goal,
+            lloyd_max_iter=options.lloyd_max_iter,
+            lloyd_tol=options.lloyd_tol,
+        )
     return _loop(mission, options, ctrl)
 
 
@@ -288,9 +291,17 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
         if ctrl is None:
             removed = world.step(sprayed_at, np.zeros(n))
             t = float(world.model.t)
-            yield StepEvent(t * ts, team.positions_m.copy(), team.velocities_m_s.copy(),
-                            team.positions_m.copy(), np.zeros(n), removed, team.payload.copy(),
-                            world.model.values.copy(), sprayed_at)
+            yield StepEvent(
+                t * ts,
+                team.positions_m.copy(),
+                team.velocities_m_s.copy(),
+                team.positions_m.copy(),
+                np.zeros(n),
+                removed,
+                team.payload.copy(),
+                world.model.values.copy(),
+                sprayed_at,
+            )
             continue
         cmd = ctrl.step(t * ts, team.observe(t * ts, batch))
         if cmd.goal_update is not None:
@@ -301,12 +312,24 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
         removed = world.step(sprayed_at, cmd.rates)
         team.apply(t * ts, cmd, dt_s, dt)
         t = float(world.model.t)
-        fenced = tuple(sorted({iv.vehicle for iv in cmd.interventions
-                               if iv.rule in ("geofence", "separation")}))
-        yield StepEvent(t * ts, team.positions_m.copy(), team.velocities_m_s.copy(),
-                        cmd.goals_m.copy(), cmd.rates.copy(), removed, team.payload.copy(),
-                        world.model.values.copy(), sprayed_at, fenced, cmd.events,
-                        cmd.interventions, cmd.in_coverage.copy())
+        fenced = tuple(
+            sorted({iv.vehicle for iv in cmd.interventions if iv.rule in ("geofence", "separation")})
+        )
+        yield StepEvent(
+            t * ts,
+            team.positions_m.copy(),
+            team.velocities_m_s.copy(),
+            cmd.goals_m.copy(),
+            cmd.rates.copy(),
+            removed,
+            team.payload.copy(),
+            world.model.values.copy(),
+            sprayed_at,
+            fenced,
+            cmd.events,
+            cmd.interventions,
+            cmd.in_coverage.copy(),
+        )
 
 
 def _estimate(ctrl: Controller, t_s: float) -> Iterator[EstimateEvent]:
@@ -325,10 +348,12 @@ def simulate(
     t0 = time.perf_counter()
     events = evolve(mission, options)  # validates before anything runs
     t_end = float(mission.run.t_end_s)  # seconds, like every event time
-    snap_times = list(options.snapshot_times if options.snapshot_times is not None
-                      else [t_end * f for f in (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 5.5 / 6)])
-    frame_times = list(np.linspace(0.0, t_end, max(options.frames, 0) + 1)[1:]) \
-        if options.frames else []
+    snap_times = list(
+        options.snapshot_times
+        if options.snapshot_times is not None
+        else [t_end * f for f in (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 5.5 / 6)]
+    )
+    frame_times = list(np.linspace(0.0, t_end, max(options.frames, 0) + 1)[1:]) if options.frames else []
     dt = float(mission.model.dt) * float(mission.field.time_scale_s)
     n = int(mission.vehicles.count)
     ts, tot, am = [], [], []

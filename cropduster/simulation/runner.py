@@ -23,8 +23,13 @@ def progress_bar(total: float, label: str) -> tuple[Callable[[float], None] | No
         return None, lambda: None
     from tqdm import tqdm  # only on a terminal
 
-    bar = tqdm(total=round(total, 6), desc=label, unit="s", leave=False,
-               bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]")
+    bar = tqdm(
+        total=round(total, 6),
+        desc=label,
+        unit="s",
+        leave=False,
+        bar_format="{l_bar}{bar}| {n:.2f}/{total:.2f} s [{elapsed}<{remaining}]",
+    )
     last = [0.0]
 
     def update(t: float) -> None:
@@ -36,9 +41,16 @@ def progress_bar(total: float, label: str) -> tuple[Callable[[float], None] | No
     return update, bar.close
 
 
-def run_simulation(mission: Mission, out: Path, *, control: bool = True, baseline: bool = True,
-                   seed: int | None = None, progress: bool = True,
-                   label: str = "") -> dict[str, Any]:
+def run_simulation(
+    mission: Mission,
+    out: Path,
+    *,
+    control: bool = True,
+    baseline: bool = True,
+    seed: int | None = None,
+    progress: bool = True,
+    label: str = "",
+) -> dict[str, Any]:
     """Validate, run one mission, write summary.json and the figures the mission asks for;
     return the summary. Nothing is written when the mission's control set-up is invalid."""
     opts = SimOptions(control=control, seed=seed)
@@ -54,15 +66,19 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
     summary = res.summary()
     base = None
     if control and baseline and "total.png" in outputs:
-        upd, close = (progress_bar(t_end, "uncontrolled") if progress else (None, lambda: None))
+        upd, close = progress_bar(t_end, "uncontrolled") if progress else (None, lambda: None)
         try:
-            base = simulate(mission, SimOptions(control=False, seed=seed, frames=0,
-                                                snapshot_times=()), progress=upd)
+            base = simulate(
+                mission, SimOptions(control=False, seed=seed, frames=0, snapshot_times=()), progress=upd
+            )
         finally:
             close()
         summary["uncontrolled"] = {
-            "t": base.t.tolist(), "total": base.total.tolist(), "peak": base.peak,
-            "final": base.final, "amount_final": float(base.amount[-1]),
+            "t": base.t.tolist(),
+            "total": base.total.tolist(),
+            "peak": base.peak,
+            "final": base.final,
+            "amount_final": float(base.amount[-1]),
         }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
     curves = [(res.law if control else "no control", res.t, res.total)]
@@ -72,15 +88,30 @@ def run_simulation(mission: Mission, out: Path, *, control: bool = True, baselin
     if len(res.amount_estimate) == len(res.t) and len(res.t):  # the estimate beside the truth
         amounts = [("truth", res.t, res.amount), ("estimate", res.t, res.amount_estimate)]
     if "total.png" in outputs:
-        plots.plot_total(curves, out / "total.png", title=mission.name,
-                         start_t=float(mission.control.start_s) if control else None,
-                         amounts=amounts)
+        plots.plot_total(
+            curves,
+            out / "total.png",
+            title=mission.name,
+            start_t=float(mission.control.start_s) if control else None,
+            amounts=amounts,
+        )
     if "snapshots.png" in outputs and res.snapshots:
-        plots.plot_snapshots(res.snapshots, res.extent_m, out / "snapshots.png",
-                             label=plots.TRUTH, sensors=res.sensor_positions_m,
-                             estimates=[mean for _, mean in res.estimates],
-                             field=mission.field.polygon, no_spray=mission.field.no_spray)
+        plots.plot_snapshots(
+            res.snapshots,
+            res.extent_m,
+            out / "snapshots.png",
+            label=plots.TRUTH,
+            sensors=res.sensor_positions_m,
+            estimates=[mean for _, mean in res.estimates],
+            field=mission.field.polygon,
+            no_spray=mission.field.no_spray,
+        )
     if "field.gif" in outputs and res.frames:
-        plots.animate_field(res.frames, res.extent_m, out / "field.gif",
-                            field=mission.field.polygon, no_spray=mission.field.no_spray)
+        plots.animate_field(
+            res.frames,
+            res.extent_m,
+            out / "field.gif",
+            field=mission.field.polygon,
+            no_spray=mission.field.no_spray,
+        )
     return summary

@@ -31,11 +31,31 @@ from cropduster.simulation.bundle import MissionBundle
 from cropduster.simulation.closed_loop import SimOptions, validate
 from cropduster.simulation.runner import run_simulation
 
-__all__ = ["Case", "CaseResult", "parse_param", "expand", "prepare", "run_case", "run_cases",
-           "write_outputs", "run_sweep", "configure", "run"]
+__all__ = [
+    "Case",
+    "CaseResult",
+    "parse_param",
+    "expand",
+    "prepare",
+    "run_case",
+    "run_cases",
+    "write_outputs",
+    "run_sweep",
+]
 
-CSV_FIELDS = ("case", "folder", "peak", "peak_t", "final", "final_over_peak", "amount_final",
-              "sprayed_total", "killed_total", "sensors_read_total", "wall_time_s")
+CSV_FIELDS = (
+    "case",
+    "folder",
+    "peak",
+    "peak_t",
+    "final",
+    "final_over_peak",
+    "amount_final",
+    "sprayed_total",
+    "killed_total",
+    "sensors_read_total",
+    "wall_time_s",
+)
 
 
 @dataclass(frozen=True)
@@ -90,8 +110,9 @@ class CaseResult:
     files: tuple[tuple[str, bytes], ...]
 
 
-def prepare(mission_path: str | Path, params: Sequence[str], base: Sequence[str] = (),
-            control: bool = True) -> list[tuple[Case, MissionBundle]]:
+def prepare(
+    mission_path: str | Path, params: Sequence[str], base: Sequence[str] = (), control: bool = True
+) -> list[tuple[Case, MissionBundle]]:
     """The grid, every case loaded and validated (a bad value fails here with its key path,
     before any case runs), each bundled to travel without the mission's files."""
     prepared = []
@@ -112,9 +133,14 @@ def run_case(bundle: MissionBundle, case: Case, control: bool = True) -> CaseRes
     return CaseResult(row, files)
 
 
-def run_cases(prepared: Sequence[tuple[Case, MissionBundle]], *, workers: int | None = None,
-              scheduler: str | None = None, control: bool = True,
-              progress: bool = False) -> list[CaseResult]:
+def run_cases(
+    prepared: Sequence[tuple[Case, MissionBundle]],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    control: bool = True,
+    progress: bool = False,
+) -> list[CaseResult]:
     """Run every prepared case (local processes, or the Dask cluster at `scheduler`); results
     in case order."""
     results: dict[int, CaseResult] = {}
@@ -138,7 +164,8 @@ def run_cases(prepared: Sequence[tuple[Case, MissionBundle]], *, workers: int | 
             except ImportError:
                 raise ConnectionError(
                     f"--scheduler {scheduler}: Dask is not installed; "
-                    "install the cluster extra: pip install -e '.[cluster]'") from None
+                    "install the cluster extra: pip install -e '.[cluster]'"
+                ) from None
 
             try:
                 client = Client(scheduler, timeout=10)
@@ -177,21 +204,27 @@ def write_outputs(results: Sequence[CaseResult], out: Path, title: str) -> list[
         w.writeheader()
         for row in rows:
             w.writerow(row)
-    plots.plot_overlay([(r["case"], r["t"], r["total"]) for r in rows], out / "overlay.png",
-                       title=title)
-    (out / "sweep.json").write_text(json.dumps(
-        [{k: r.get(k) for k in CSV_FIELDS} for r in rows], indent=1) + "\n", encoding="utf-8")
+    plots.plot_overlay([(r["case"], r["t"], r["total"]) for r in rows], out / "overlay.png", title=title)
+    (out / "sweep.json").write_text(
+        json.dumps([{k: r.get(k) for k in CSV_FIELDS} for r in rows], indent=1) + "\n", encoding="utf-8"
+    )
     return rows
 
 
-def run_sweep(mission_path: str | Path, params: Sequence[str], out: str | Path, *,
-              base: Sequence[str] = (), workers: int | None = None,
-              scheduler: str | None = None, control: bool = True,
-              progress: bool = False) -> list[dict[str, Any]]:
+def run_sweep(
+    mission_path: str | Path,
+    params: Sequence[str],
+    out: str | Path,
+    *,
+    base: Sequence[str] = (),
+    workers: int | None = None,
+    scheduler: str | None = None,
+    control: bool = True,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
     """Prepare (validate every case first: fail fast), run them all, write the outputs; the rows."""
     prepared = prepare(mission_path, params, base, control)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    results = run_cases(prepared, workers=workers, scheduler=scheduler, control=control,
-                        progress=progress)
+    results = run_cases(prepared, workers=workers, scheduler=scheduler, control=control, progress=progress)
     return write_outputs(results, out, title=Path(mission_path).stem)

@@ -31,6 +31,7 @@ CLIMB_SPEED_M_S = 2.5  # ArduCopter WPNAV_SPEED_UP default
 
 class Mode(StrEnum):
     """What the in-process autopilot is doing with a drone."""
+
     GUIDED = "guided"
     RTL = "rtl"
     LANDING = "landing"
@@ -75,8 +76,14 @@ class InProcessTeam:
                 self._seen_vel[i] = self.velocities_m_s[i]
                 self._seen_t[i] = t_s
         landed = np.array([m in (Mode.LANDED, Mode.CLIMBING) for m in self.mode])
-        return Observations(self._seen_pos.copy(), self._seen_vel.copy(), self.payload.copy(),
-                            self._seen_t.copy(), readings, landed)
+        return Observations(
+            self._seen_pos.copy(),
+            self._seen_vel.copy(),
+            self.payload.copy(),
+            self._seen_t.copy(),
+            readings,
+            landed,
+        )
 
     def apply(self, t_s: float, cmd: Commands, dt_s: float, dt_model: float) -> None:
         """Release the commanded sprays for one step (the tank pays), then move: guided drones
@@ -87,8 +94,9 @@ class InProcessTeam:
             i = ev.vehicle
             if ev.kind in (EventKind.RTL, EventKind.FAILSAFE) and self.mode[i] is Mode.GUIDED:
                 vmax = float(self.mission.vehicles.max_speed_m_s)
-                self._route[i] = route_inside(self.mission.field.polygon, self.home_m[i], vmax,
-                                              start=self.positions_m[i])
+                self._route[i] = route_inside(
+                    self.mission.field.polygon, self.home_m[i], vmax, start=self.positions_m[i]
+                )
                 self._switch(i, Mode.RTL, t_s)
             elif ev.kind == EventKind.LAND and self.mode[i] is Mode.GUIDED:
                 self._switch(i, Mode.LANDING, t_s)
@@ -110,9 +118,12 @@ class InProcessTeam:
                     self._switch(i, Mode.LANDING, t_next)
             elif m is Mode.LANDING and t_next - self.since[i] >= self._land_s:
                 self._switch(i, Mode.LANDED, t_next)
-            elif m is Mode.LANDED and t_next - self.since[i] >= refill_s \
-                    and self.payload[i] < float(self.mission.vehicles.payload) \
-                    and np.allclose(self.positions_m[i], self.home_m[i], atol=1e-6):
+            elif (
+                m is Mode.LANDED
+                and t_next - self.since[i] >= refill_s
+                and self.payload[i] < float(self.mission.vehicles.payload)
+                and np.allclose(self.positions_m[i], self.home_m[i], atol=1e-6)
+            ):
                 self.payload[i] = float(self.mission.vehicles.payload)
                 self.refills[i] += 1
             elif m is Mode.CLIMBING and t_next - self.since[i] >= self._climb_s:

@@ -45,8 +45,7 @@ class TruthWorld:
         self.time_scale_s = float(f.time_scale_s)
         self.dt_s = float(mission.model.dt) * self.time_scale_s
         self.sensor_ids: tuple[int, ...] = tuple(range(len(mission.sensors.positions_m)))
-        self.sensor_positions_m = np.asarray(mission.sensors.positions_m,
-                                             dtype=float).reshape(-1, 2)
+        self.sensor_positions_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
         self._sensors_model = sensor_positions_model(mission)
         self.noise_std = float(mission.sensors.noise_std)
         self.collocated = bool(mission.sensors.collocated)
@@ -65,8 +64,7 @@ class TruthWorld:
         """Local metres -> model units, as (k, 2)."""
         return np.asarray(self.mission.field.to_model(xy_m), dtype=float).reshape(-1, 2)
 
-    def step(self, positions_m: np.ndarray | None = None,
-             rates: np.ndarray | None = None) -> np.ndarray:
+    def step(self, positions_m: np.ndarray | None = None, rates: np.ndarray | None = None) -> np.ndarray:
         """One model step with each vehicle spraying `rates[i]` at `positions_m[i]` (metres);
         returns the pest each vehicle removed (model amount, 0 for those not spraying)."""
         if positions_m is None or rates is None:
@@ -84,8 +82,9 @@ class TruthWorld:
         step); returns the total amount each spray removed."""
         return self.model.advance(t_s / self.time_scale_s, sprays=sprays)
 
-    def sample(self, drone_positions_m: np.ndarray | None = None,
-               drone_sysids: Sequence[int] | None = None) -> ReadingBatch:
+    def sample(
+        self, drone_positions_m: np.ndarray | None = None, drone_sysids: Sequence[int] | None = None
+    ) -> ReadingBatch:
         """Every ground sensor (and, when collocated, each drone at its position) read now,
         with the mission's noise, stamped with the truth's time."""
         vals = self.model.sample(self._sensors_model)

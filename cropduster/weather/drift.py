@@ -67,8 +67,9 @@ class DriftModel:
         """Std (m) of the landing point about the mean offset."""
         return float(turbulence) * float(np.hypot(*np.asarray(wind_m_s, dtype=float))) * self.fall_time_s
 
-    def landing(self, position_m: np.ndarray, radius_m: float, wind_m_s: np.ndarray,
-                turbulence: float = 0.0) -> tuple[np.ndarray, float]:
+    def landing(
+        self, position_m: np.ndarray, radius_m: float, wind_m_s: np.ndarray, turbulence: float = 0.0
+    ) -> tuple[np.ndarray, float]:
         """(centre m, radius m) of the deposit disc of a footprint of `radius_m` at `position_m`."""
         centre = np.asarray(position_m, dtype=float) + self.offset_m(wind_m_s)
         sigma = self.scatter_m(wind_m_s, turbulence)
@@ -79,8 +80,9 @@ class DriftModel:
         return np.asarray(wanted_m, dtype=float) - self.offset_m(wind_m_s)
 
 
-def deposit_fractions(centre_m: np.ndarray, radius_m: float,
-                      targets: Mapping[str, BaseGeometry]) -> dict[str, float]:
+def deposit_fractions(
+    centre_m: np.ndarray, radius_m: float, targets: Mapping[str, BaseGeometry]
+) -> dict[str, float]:
     """The fraction of a uniform deposit disc that lands in each target region (the fractions of
     overlapping targets each count the overlap). A point deposit (radius 0) is all or nothing."""
     x, y = (float(c) for c in centre_m)
@@ -89,5 +91,7 @@ def deposit_fractions(centre_m: np.ndarray, radius_m: float,
         return {k: float(g.covers(p)) for k, g in targets.items()}
     disc = Point(x, y).buffer(radius_m, quad_segs=_DISC_SEGMENTS)
     area = disc.area
-    return {k: (float(shapely.intersection(disc, g).area) / area if disc.intersects(g) else 0.0)
-            for k, g in targets.items()}
+    return {
+        k: (float(shapely.intersection(disc, g).area) / area if disc.intersects(g) else 0.0)
+        for k, g in targets.items()
+    }

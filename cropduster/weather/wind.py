@@ -80,8 +80,11 @@ class WindSeries:
         dt = np.diff(arr[:, 0])
         if (dt <= 0).any():
             k = int(np.flatnonzero(dt <= 0)[0]) + 2
-            raise ConfigError(f"{self.source} row {k}", float(arr[k - 1, 0]),
-                              "t_s must rise strictly (the series is not monotone in time)")
+            raise ConfigError(
+                f"{self.source} row {k}",
+                float(arr[k - 1, 0]),
+                "t_s must rise strictly (the series is not monotone in time)",
+            )
         object.__setattr__(self, "rows", arr)
         vec = np.array([wind_vector(s, d) for _, s, d in arr])
         object.__setattr__(self, "_t", arr[:, 0].copy())
@@ -110,8 +113,9 @@ class WindSeries:
             try:
                 rows.append(tuple(float(p) for p in parts))
             except ValueError:
-                raise ConfigError(f"{path}:{n}", line[:40],
-                                  "must be t_s,wind_m_s,wind_from_deg numbers") from None
+                raise ConfigError(
+                    f"{path}:{n}", line[:40], "must be t_s,wind_m_s,wind_from_deg numbers"
+                ) from None
             if len(parts) != 3:
                 raise ConfigError(f"{path}:{n}", line[:40], "needs 3 columns: t_s,wind_m_s,wind_from_deg")
         return cls(rows, turbulence, source=path)

@@ -21,8 +21,13 @@ class AppliedCoverage:
     """A coverage grid over ``bounds`` (xmin, ymin, xmax, ymax) of ``shape`` (ny, nx) cells,
     painted by discs of ``radius_m``; ``inside`` masks the cells in the field (others None)."""
 
-    def __init__(self, bounds: Sequence[float], shape: tuple[int, int], radius_m: float,
-                 inside: np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        bounds: Sequence[float],
+        shape: tuple[int, int],
+        radius_m: float,
+        inside: np.ndarray | None = None,
+    ) -> None:
         self.bounds = tuple(float(b) for b in bounds)
         ny, nx = shape
         xmin, ymin, xmax, ymax = self.bounds

@@ -39,8 +39,16 @@ Density = Callable[[], tuple[np.ndarray, np.ndarray]]  # (points (n, 2) m, value
 class LiveFeed:
     """Tick by tick state for ``livemap`` (a cropduster.web.server.LiveMap) of ``mission``."""
 
-    def __init__(self, livemap: Any, mission: Any, *, track_s: float = 30.0, track_every_s: float = 1.0,
-                 max_log: int = 100, max_readings: int = 160) -> None:
+    def __init__(
+        self,
+        livemap: Any,
+        mission: Any,
+        *,
+        track_s: float = 30.0,
+        track_every_s: float = 1.0,
+        max_log: int = 100,
+        max_readings: int = 160,
+    ) -> None:
         self.livemap = livemap
         self.polygon = mission.field.polygon
         self.bounds = tuple(float(b) for b in self.polygon.bounds)
@@ -52,8 +60,9 @@ class LiveFeed:
         self.coverage = cov
         self.centres = np.stack([xx.ravel(), yy.ravel()], axis=1)
         self.track_every_s = float(track_every_s)
-        self.tracks: list[deque[list[float]]] = [deque(maxlen=max(1, int(track_s / track_every_s)))
-                                                 for _ in range(n)]
+        self.tracks: list[deque[list[float]]] = [
+            deque(maxlen=max(1, int(track_s / track_every_s))) for _ in range(n)
+        ]
         self._track_t = [-math.inf] * n
         self.log: deque[InterventionView] = deque(maxlen=max_log)
         self._active: set[tuple[str, int | None, str]] = set()
@@ -65,8 +74,9 @@ class LiveFeed:
 
     def _note(self, t_s: float, record: dict[str, Any]) -> None:
         """Each intervention or event into the log once, when it starts."""
-        now = {(iv["rule"], iv.get("vehicle"), iv.get("detail", ""))
-               for iv in record.get("interventions", ())}
+        now = {
+            (iv["rule"], iv.get("vehicle"), iv.get("detail", "")) for iv in record.get("interventions", ())
+        }
         now |= {(ev["kind"], ev.get("vehicle"), ev.get("reason", "")) for ev in record.get("events", ())}
         for rule, vehicle, detail in sorted(now - self._active, key=str):
             self.log.append(InterventionView(round(float(t_s), 3), rule, vehicle, detail))
@@ -90,9 +100,16 @@ class LiveFeed:
     def readings(self, items: Sequence[tuple[float, float, float, bool, str]]) -> None:
         """Readings as validated, (x_m, y_m, value, rejected, reason): the page shows the latest
         ``max_readings`` (about one sensor period of the demo's 152 sensors by default)."""
-        self._readings.extend(ReadingView(round(float(x), 2), round(float(y), 2),
-                                          float(v) if math.isfinite(v) else 0.0, bool(bad), str(why))
-                              for x, y, v, bad, why in items)
+        self._readings.extend(
+            ReadingView(
+                round(float(x), 2),
+                round(float(y), 2),
+                float(v) if math.isfinite(v) else 0.0,
+                bool(bad),
+                str(why),
+            )
+            for x, y, v, bad, why in items
+        )
 
     def heat_due(self) -> bool:
         """True when a browser watches and the estimate last given is a heat period old: the
@@ -100,11 +117,18 @@ class LiveFeed:
         watched = int(self.livemap.clients) > 0
         return watched and time.monotonic() - self._density_at >= float(self.livemap.heat_period_s)
 
-    def tick(self, t_s: float, record: dict[str, Any], vehicles: Sequence[Any], *,
-             tank_pct: Sequence[float | None], last_telemetry_s: Sequence[float],
-             lag_s: float | None = None,
-             density: tuple[np.ndarray, np.ndarray] | Density | None = None,
-             truth: Callable[[], np.ndarray] | None = None) -> MapState:
+    def tick(
+        self,
+        t_s: float,
+        record: dict[str, Any],
+        vehicles: Sequence[Any],
+        *,
+        tank_pct: Sequence[float | None],
+        last_telemetry_s: Sequence[float],
+        lag_s: float | None = None,
+        density: tuple[np.ndarray, np.ndarray] | Density | None = None,
+        truth: Callable[[], np.ndarray] | None = None,
+    ) -> MapState:
         """One tick: ``vehicles`` are the links' VehicleState (x_m, y_m, vx_m_s, vy_m_s, mode,
         armed, spray_rate, battery_pct, system_id), ``last_telemetry_s`` each one's last message
         on the mission clock (-inf: never), ``density`` the estimate as (points, values) taken
@@ -117,8 +141,10 @@ class LiveFeed:
         dt = 0.0 if self._last_t is None else max(float(t_s) - self._last_t, 0.0)
         self._last_t = float(t_s)
         self._note(t_s, record)
-        pos = np.array([[np.nan if s.x_m is None else s.x_m, np.nan if s.y_m is None else s.y_m]
-                        for s in vehicles], dtype=float).reshape(-1, 2)
+        pos = np.array(
+            [[np.nan if s.x_m is None else s.x_m, np.nan if s.y_m is None else s.y_m] for s in vehicles],
+            dtype=float,
+        ).reshape(-1, 2)
         self.coverage.add(pos, [float(s.spray_rate) for s in vehicles], dt)
         cover = record.get("in_coverage", [])
         drones = []
@@ -130,19 +156,35 @@ class LiveFeed:
             moving = math.hypot(s.vx_m_s, s.vy_m_s) > 0.2  # a heading from the velocity (compass)
             heading = round(math.degrees(math.atan2(s.vx_m_s, s.vy_m_s)) % 360, 1) if moving else None
             seen = float(last_telemetry_s[i])
-            drones.append(DroneView(
-                index=i, sysid=s.system_id, x_m=round(float(s.x_m), 3) if known else None,
-                y_m=round(float(s.y_m), 3) if known else None,
-                heading_deg=heading,
-                mode=s.mode or "-", armed=bool(s.armed), pump=float(s.spray_rate) > 0.005,
-                pump_fraction=round(float(s.spray_rate), 3), tank_pct=tank_pct[i],
-                battery_pct=s.battery_pct, link_age_s=round(t_s - seen, 3) if math.isfinite(seen) else None,
-                track=list(self.tracks[i]), in_coverage=bool(cover[i]) if i < len(cover) else False))
+            drones.append(
+                DroneView(
+                    index=i,
+                    sysid=s.system_id,
+                    x_m=round(float(s.x_m), 3) if known else None,
+                    y_m=round(float(s.y_m), 3) if known else None,
+                    heading_deg=heading,
+                    mode=s.mode or "-",
+                    armed=bool(s.armed),
+                    pump=float(s.spray_rate) > 0.005,
+                    pump_fraction=round(float(s.spray_rate), 3),
+                    tank_pct=tank_pct[i],
+                    battery_pct=s.battery_pct,
+                    link_age_s=round(t_s - seen, 3) if math.isfinite(seen) else None,
+                    track=list(self.tracks[i]),
+                    in_coverage=bool(cover[i]) if i < len(cover) else False,
+                )
+            )
         goals = np.asarray(record.get("goals_m", []), dtype=float).reshape(-1, 2)
-        state = MapState(t_s=round(float(t_s), 3), drones=drones, goals=goals.tolist(),
-                         cells=self.cells(goals), readings=list(self._readings),
-                         interventions=list(reversed(self.log)), lag_s=lag_s,
-                         estimate=dict(record.get("estimate", {})))
+        state = MapState(
+            t_s=round(float(t_s), 3),
+            drones=drones,
+            goals=goals.tolist(),
+            cells=self.cells(goals),
+            readings=list(self._readings),
+            interventions=list(reversed(self.log)),
+            lag_s=lag_s,
+            estimate=dict(record.get("estimate", {})),
+        )
         self.livemap.publish(state)
         t_now = round(float(t_s), 3)
 

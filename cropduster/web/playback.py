@@ -52,8 +52,15 @@ def _last(ts: np.ndarray, t: float) -> int:
 class RunPlayback:
     """Everything ``view`` shows of one run directory, loaded once."""
 
-    def __init__(self, run_dir: str | Path, mission: Any, *, speed: float = 10.0,
-                 speedup: float | None = None, track_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        run_dir: str | Path,
+        mission: Any,
+        *,
+        speed: float = 10.0,
+        speedup: float | None = None,
+        track_s: float = 30.0,
+    ) -> None:
         self.dir = Path(run_dir)
         self.mission = mission
         self.speed = float(speed)
@@ -82,11 +89,16 @@ class RunPlayback:
         sysids = [int(x["sysid"]) for x in self.summary.get("vehicles", []) if x.get("sysid")]
         if not sysids:
             sysids = sorted(int(p.stem.split("-")[1]) for p in self.dir.glob("vehicle-*.tlog"))
-        tracks = [read_tlog(self.dir / f"vehicle-{s}.tlog", self.mission.field.origin, int(v.pump_servo))
-                  for s in sysids]
+        tracks = [
+            read_tlog(self.dir / f"vehicle-{s}.tlog", self.mission.field.origin, int(v.pump_servo))
+            for s in sysids
+        ]
         sp = np.array([d["setpoints_m"] for d in self.decisions], dtype=float)
-        zeros = [wall_at_mission_zero(tr, self.ticks, sp[:, i], self.speedup)
-                 for i, tr in enumerate(tracks) if i < sp.shape[1]]
+        zeros = [
+            wall_at_mission_zero(tr, self.ticks, sp[:, i], self.speedup)
+            for i, tr in enumerate(tracks)
+            if i < sp.shape[1]
+        ]
         found = [z for z in zeros if z is not None]
         if found:
             self.wall_t0 = float(np.median(found))
@@ -117,8 +129,12 @@ class RunPlayback:
             with path.open(newline="") as fh:
                 for row in csv.DictReader(fh):
                     try:
-                        vals = (float(row["t_received_s"]), float(row["x_m"]), float(row["y_m"]),
-                                float(row["value"]))
+                        vals = (
+                            float(row["t_received_s"]),
+                            float(row["x_m"]),
+                            float(row["y_m"]),
+                            float(row["value"]),
+                        )
                     except (TypeError, ValueError):
                         continue  # a malformed datagram has no position to draw
                     cols["t"].append(vals[0])
@@ -172,8 +188,10 @@ class RunPlayback:
         n = len(self.tracks)
         full = float(v.payload)
         use = float(v.spray_max_rate) * self.period_s / float(m.field.time_scale_s)
-        refills = {int(x.get("index", 0)): sorted(float(t) for t, w in x.get("events", []) if "refilled" in w)
-                   for x in self.summary.get("vehicles", [])}
+        refills = {
+            int(x.get("index", 0)): sorted(float(t) for t, w in x.get("events", []) if "refilled" in w)
+            for x in self.summary.get("vehicles", [])
+        }
         self.tank = np.zeros((len(self.ticks), n))
         cov = AppliedCoverage(self.bounds, self.shape, float(v.footprint_radius_m), self.inside)
         self.coverage = [cov.copy_values()]
@@ -204,8 +222,14 @@ class RunPlayback:
 
     def meta(self) -> dict[str, Any]:
         lag = self.summary.get("lag_s", {})
-        return {"run": str(self.dir), "field": self.field, "t_start_s": float(self.ticks[0]),
-                "t_end_s": self.t_end_s, "speed": self.speed, "lag_p99_s": lag.get("p99")}
+        return {
+            "run": str(self.dir),
+            "field": self.field,
+            "t_start_s": float(self.ticks[0]),
+            "t_end_s": self.t_end_s,
+            "speed": self.speed,
+            "lag_p99_s": lag.get("p99"),
+        }
 
     def tick_index(self, t: float) -> int:
         return max(_last(self.ticks, t), 0)
@@ -220,8 +244,13 @@ class RunPlayback:
 
     def drone(self, i: int, t: float, k: int) -> DroneView:
         tr = self.tracks[i]
-        j, h, s, b, a = (_last(tr.pos_t, t), _last(tr.hb_t, t), _last(tr.servo_t, t),
-                         _last(tr.battery_t, t), _last(tr.heard_t, t))
+        j, h, s, b, a = (
+            _last(tr.pos_t, t),
+            _last(tr.hb_t, t),
+            _last(tr.servo_t, t),
+            _last(tr.battery_t, t),
+            _last(tr.heard_t, t),
+        )
         x = y = hdg = None
         track: list[list[float]] = []
         if j >= 0:
@@ -232,13 +261,22 @@ class RunPlayback:
             track = np.round(tr.xy[j0:j:step], 2).tolist()
         frac = float(tr.pump_fraction[s]) if s >= 0 else 0.0
         cov = self.decisions[k].get("in_coverage", [])
-        return DroneView(index=i, sysid=tr.sysid, x_m=x, y_m=y, heading_deg=hdg,
-                         mode=tr.modes[h] if h >= 0 else "-", armed=bool(tr.armed[h]) if h >= 0 else False,
-                         pump=frac > 0.005, pump_fraction=round(frac, 3),
-                         tank_pct=round(float(self.tank[k, i]), 1),
-                         battery_pct=float(tr.battery_pct[b]) if b >= 0 else None,
-                         link_age_s=round(t - float(tr.heard_t[a]), 3) if a >= 0 else None,
-                         track=track, in_coverage=bool(cov[i]) if i < len(cov) else False)
+        return DroneView(
+            index=i,
+            sysid=tr.sysid,
+            x_m=x,
+            y_m=y,
+            heading_deg=hdg,
+            mode=tr.modes[h] if h >= 0 else "-",
+            armed=bool(tr.armed[h]) if h >= 0 else False,
+            pump=frac > 0.005,
+            pump_fraction=round(frac, 3),
+            tank_pct=round(float(self.tank[k, i]), 1),
+            battery_pct=float(tr.battery_pct[b]) if b >= 0 else None,
+            link_age_s=round(t - float(tr.heard_t[a]), 3) if a >= 0 else None,
+            track=track,
+            in_coverage=bool(cov[i]) if i < len(cov) else False,
+        )
 
     def _reading_window(self, t: float) -> tuple[int, int]:
         """The readings received in the sensor period ending at t (indices into the arrays)."""
@@ -251,15 +289,29 @@ class RunPlayback:
         k = self.tick_index(t)
         rec = self.decisions[k]
         lo, hi = self._reading_window(t)
-        readings = [ReadingView(round(float(self.r_xy[q, 0]), 2), round(float(self.r_xy[q, 1]), 2),
-                                round(float(self.r_v[q]), 4) if math.isfinite(self.r_v[q]) else 0.0,
-                                not bool(self.r_ok[q]), self.r_why[q]) for q in range(lo, hi)]
+        readings = [
+            ReadingView(
+                round(float(self.r_xy[q, 0]), 2),
+                round(float(self.r_xy[q, 1]), 2),
+                round(float(self.r_v[q]), 4) if math.isfinite(self.r_v[q]) else 0.0,
+                not bool(self.r_ok[q]),
+                self.r_why[q],
+            )
+            for q in range(lo, hi)
+        ]
         n_log = bisect.bisect_right([iv.t_s for iv in self.log], t)
-        recent = self.log[max(0, n_log - MAX_LOG):n_log][::-1]
-        return MapState(t_s=round(t, 3), drones=[self.drone(i, t, k) for i in range(len(self.tracks))],
-                        goals=rec["goals_m"], cells=self.cells(k), readings=readings,
-                        interventions=recent, lag_s=None, estimate=rec.get("estimate", {}),
-                        t_end_s=self.t_end_s)
+        recent = self.log[max(0, n_log - MAX_LOG) : n_log][::-1]
+        return MapState(
+            t_s=round(t, 3),
+            drones=[self.drone(i, t, k) for i in range(len(self.tracks))],
+            goals=rec["goals_m"],
+            cells=self.cells(k),
+            readings=readings,
+            interventions=recent,
+            lag_s=None,
+            estimate=rec.get("estimate", {}),
+            t_end_s=self.t_end_s,
+        )
 
     def heat_at(self, t: float) -> HeatLayers:
         """The grids at t: each sensor's latest accepted reading (over two sensor periods) to its
@@ -290,9 +342,13 @@ class RunPlayback:
             xmin, ymin, xmax, ymax = self.bounds
             hx, hy = (xmax - xmin) / (tv.shape[1] - 1) / 2, (ymax - ymin) / (tv.shape[0] - 1) / 2
             truth = Grid.from_array(tv, (xmin - hx, ymin - hy, xmax + hx, ymax + hy))
-        layers = HeatLayers(t_s=round(t, 3), estimate=est, truth=truth,
-                            coverage=self.coverage_sizer.grid(self.coverage[kc].astype(float)),
-                            estimate_label=ESTIMATE_LABEL)
+        layers = HeatLayers(
+            t_s=round(t, 3),
+            estimate=est,
+            truth=truth,
+            coverage=self.coverage_sizer.grid(self.coverage[kc].astype(float)),
+            estimate_label=ESTIMATE_LABEL,
+        )
         if len(self._heat_cache) > 64:
             self._heat_cache.clear()
         self._heat_cache[key] = layers

@@ -43,8 +43,11 @@ LOOPBACK = ("127.0.0.1", "localhost", "::1")
 # The state's parts that change slowly (a sensor period, a goal update) and weigh most: sent
 # with the grids, about once a second, not with every state.
 SLOW_KEYS = ("readings", "cells", "interventions", "estimate")
-_FILES = {"/": ("index.html", "text/html"), "/map.js": ("map.js", "text/javascript"),
-          "/map.css": ("map.css", "text/css")}
+_FILES = {
+    "/": ("index.html", "text/html"),
+    "/map.js": ("map.js", "text/javascript"),
+    "/map.css": ("map.css", "text/css"),
+}
 
 
 class FrameSource(Protocol):
@@ -73,9 +76,18 @@ class LiveMap:
     """The live map server. ``await start()`` (returns the URL), ``publish(state)`` each tick,
     ``publish_heat(layers)`` whenever convenient, ``await stop()`` at the end."""
 
-    def __init__(self, field: FieldView, host: str = "127.0.0.1", port: int = 0, *,
-                 token: str | None = None, state_hz: float = 5.0, heat_hz: float = 1.0,
-                 send_timeout_s: float = 5.0, source: FrameSource | None = None) -> None:
+    def __init__(
+        self,
+        field: FieldView,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        token: str | None = None,
+        state_hz: float = 5.0,
+        heat_hz: float = 1.0,
+        send_timeout_s: float = 5.0,
+        source: FrameSource | None = None,
+    ) -> None:
         self.field = field
         self.host, self.port = host, int(port)
         self.token = token or None
@@ -135,10 +147,12 @@ class LiveMap:
     async def start(self) -> str:
         """Serve on the running loop; the URL to open (with the token when one is set)."""
         if self.host not in LOOPBACK:
-            log.warning("live map bound to %s: anyone who can reach this address sees the run%s",
-                        self.host, "" if self.token else " (no --web-token set)")
-        self._runner = web.AppRunner(self.app(), access_log=None, handle_signals=False,
-                                     shutdown_timeout=1.0)
+            log.warning(
+                "live map bound to %s: anyone who can reach this address sees the run%s",
+                self.host,
+                "" if self.token else " (no --web-token set)",
+            )
+        self._runner = web.AppRunner(self.app(), access_log=None, handle_signals=False, shutdown_timeout=1.0)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
@@ -269,8 +283,7 @@ class LiveMap:
         await asyncio.wait_for(ws.send_str(text), self.send_timeout_s)
         self.sent += 1
 
-    async def _sender(self, ws: web.WebSocketResponse, request: web.Request,
-                      wake: asyncio.Event) -> None:
+    async def _sender(self, ws: web.WebSocketResponse, request: web.Request, wake: asyncio.Event) -> None:
         sent_state = sent_slow = sent_heat = None
         heat_at = -math.inf
         try:

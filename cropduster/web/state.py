@@ -20,8 +20,20 @@ import numpy as np
 from shapely.geometry import MultiPoint, Point
 from shapely.ops import voronoi_diagram
 
-__all__ = ["FieldView", "Grid", "DroneView", "ReadingView", "InterventionView", "MapState",
-           "HeatLayers", "field_view", "voronoi_polygons", "fields_of", "to_json", "SCHEMA_VERSION"]
+__all__ = [
+    "FieldView",
+    "Grid",
+    "DroneView",
+    "ReadingView",
+    "InterventionView",
+    "MapState",
+    "HeatLayers",
+    "field_view",
+    "voronoi_polygons",
+    "fields_of",
+    "to_json",
+    "SCHEMA_VERSION",
+]
 
 SCHEMA_VERSION = 1
 
@@ -50,10 +62,15 @@ def field_view(mission: Any) -> FieldView:
     f, v = mission.field, mission.vehicles
     xmin, ymin, xmax, ymax = (float(b) for b in f.polygon.bounds)
     sensors = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
-    return FieldView(name=str(mission.name), polygon=_ring(f.polygon),
-                     no_spray=[_ring(p) for p in f.no_spray], bounds=(xmin, ymin, xmax, ymax),
-                     drones=int(v.count), footprint_radius_m=float(v.footprint_radius_m),
-                     sensors=np.round(sensors, 2).tolist())
+    return FieldView(
+        name=str(mission.name),
+        polygon=_ring(f.polygon),
+        no_spray=[_ring(p) for p in f.no_spray],
+        bounds=(xmin, ymin, xmax, ymax),
+        drones=int(v.count),
+        footprint_radius_m=float(v.footprint_radius_m),
+        sensors=np.round(sensors, 2).tolist(),
+    )
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,7 @@ def tlog_frames(data: bytes) -> list[tuple[float, bytes]]:
             break
         if j + size > n:
             break
-        out.append((us / 1e6, data[j:j + size]))
+        out.append((us / 1e6, data[j : j + size]))
         i = j + size
     return out
 
@@ -144,8 +144,9 @@ def read_tlog(path: str | Path, origin: GeoOrigin, pump_servo: int) -> VehicleTr
     return tr
 
 
-def wall_at_mission_zero(track: VehicleTrack, tick_t: np.ndarray, setpoints: np.ndarray,
-                         speedup: float, tol_m: float = 0.05) -> float | None:
+def wall_at_mission_zero(
+    track: VehicleTrack, tick_t: np.ndarray, setpoints: np.ndarray, speedup: float, tol_m: float = 0.05
+) -> float | None:
     """The wall time of mission time 0 from one vehicle: for each tick whose setpoint differs
     from the previous tick's (so a send can be told apart), the first send of that setpoint after
     it appears; the earliest (wall - tick time / speedup) over the ticks, ignoring

@@ -1,0 +1,124 @@
+"""ArduPilot's telemetry as the link reads it: the vehicle's HEARTBEAT (mode, armed), position,
+EKF readiness, home, servo outputs, battery, parameters and status texts, each message handled by
+its `_on_<TYPE>` method into the link's VehicleState (docs/autopilot-notes.md#arducopter)."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from typing import TYPE_CHECKING, Any
+
+from cropduster.geo import GeoOrigin, from_degE7, ned_to_enu
+from cropduster.link.codec import mavlink as M
+from cropduster.link.vehicle import LinkConfig, VehicleState
+
+__all__ = ["AUTOPILOT_NAMES", "EKF_BAD", "EKF_OK", "MODE_NAMES", "ArduPilotTelemetry", "ekf_ready"]
+
+log = logging.getLogger("cropduster.link.ardupilot")
+
+MODE_NAMES = {
+    0: "STABILIZE",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    9: "LAND",
+    16: "POSHOLD",
+    17: "BRAKE",
+    21: "SMART_RTL",
+}
+EKF_OK, EKF_BAD = 0x33F, 0x480
+AUTOPILOT_NAMES = {M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", M.MAV_AUTOPILOT_PX4: "px4"}
+_MAX_TEXTS = 200
+
+
+def ekf_ready(flags: int) -> bool:
+    """EKF_STATUS_REPORT flags of a usable position estimate (all of 0x33F, none of 0x480)."""
+    return (flags & EKF_OK) == EKF_OK and not flags & EKF_BAD
+
+
+class ArduPilotTelemetry:
+    """The telemetry handlers of ArduPilotLink (a mixin: the link owns the state they fill)."""
+
+    cfg: LinkConfig
+    state: VehicleState
+    origin: GeoOrigin | None
+    target_system: int | None
+    target_component: int
+    params: dict[str, float]
+    servo_pwm: dict[int, int]
+    ekf_flags: int
+    home: tuple[float, float, float] | None
+    flying: bool
+    _hb_seen: asyncio.Event
+
+    if TYPE_CHECKING:
+
+        def event(self, what: str) -> None:
+            """Provided by VehicleLink (declared here for the type checker only)."""
+
+    @staticmethod
+    def _is_autopilot(m: Any) -> bool:
+        """A HEARTBEAT from an autopilot (not a GCS, not an invalid autopilot)."""
+        return m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID
+
+    def _on_HEARTBEAT(self, m) -> None:  # noqa: N802
+        if not self._is_autopilot(m):
+            return
+        s = self.state
+        s.system_id = m.get_srcSystem()
+        self.target_component = m.get_srcComponent()
+        s.autopilot = AUTOPILOT_NAMES.get(m.autopilot, f"autopilot-{m.autopilot}")
+        s.custom_mode = m.custom_mode
+        s.mode = MODE_NAMES.get(m.custom_mode, str(m.custom_mode))
+        armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if armed != s.armed:
+            self.event("armed" if armed else "disarmed")
+        s.armed = armed
+        if not armed:
+            self.flying = False
+        self._hb_seen.set()
+
+    def _on_GLOBAL_POSITION_INT(self, m) -> None:  # noqa: N802
+        if self.origin is None:
+            return
+        lat, lon = from_degE7(m.lat), from_degE7(m.lon)
+        if lat == 0.0 and lon == 0.0:
+            return  # no position yet
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"lat, lon = {lat!r}, {lon!r}: not a position")
+        s = self.state
+        x, y, _ = self.origin.to_enu(lat, lon, self.origin.alt_m)
+        s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
+        s.vx_m_s, s.vy_m_s, s.vz_m_s = ned_to_enu(m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
+
+    def _on_EKF_STATUS_REPORT(self, m) -> None:  # noqa: N802
+        self.ekf_flags = m.flags
+        self.state.ekf_ok = ekf_ready(m.flags)
+
+    def _on_HOME_POSITION(self, m) -> None:  # noqa: N802
+        self.home = (from_degE7(m.latitude), from_degE7(m.longitude), m.altitude / 1000.0)
+
+    def _on_SERVO_OUTPUT_RAW(self, m) -> None:  # noqa: N802
+        if m.port != 0:
+            return
+        for n in range(1, 17):
+            v = getattr(m, f"servo{n}_raw", None)
+            if v is not None:
+                self.servo_pwm[n] = v
+        self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
+
+    def _on_SYS_STATUS(self, m) -> None:  # noqa: N802
+        if m.battery_remaining >= 0:
+            self.state.battery_pct = float(m.battery_remaining)
+
+    def _on_PARAM_VALUE(self, m) -> None:  # noqa: N802
+        self.params[m.param_id] = m.param_value
+
+    def _on_STATUSTEXT(self, m) -> None:  # noqa: N802
+        texts = self.state.texts
+        texts.append(m.text)
+        if len(texts) > _MAX_TEXTS:
+            del texts[: len(texts) - _MAX_TEXTS]
+        log.info("vehicle %s: %s", self.target_system, m.text)
