@@ -156,6 +156,7 @@ class FieldModel:
 
     def _set_walls(self, u: np.ndarray) -> None:
         """Set the Dirichlet walls of u to the boundary value, in place."""
+        assert isinstance(self.boundary, Dirichlet)
         v = self.boundary.value
         u[0, :] = u[-1, :] = v
         u[:, 0] = u[:, -1] = v

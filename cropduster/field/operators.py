@@ -180,7 +180,8 @@ class SparseLUSolver:
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         """u with (c0 - c1 L) u = r, from the LU factors."""
-        return self._lu.solve(r.ravel()).reshape(self.shape)
+        assert self._lu is not None, "factor() first"
+        return np.asarray(self._lu.solve(r.ravel())).reshape(self.shape)
 
 
 SOLVERS: dict[str, type[SpectralSolver] | type[SparseLUSolver]] = {  # FieldModel(solver=name)

@@ -46,7 +46,7 @@ def check_parameters(
 ) -> dict[str, Any]:
     """The checked parameters (numbers as floats); ConfigError naming prefix + the parameter.
     `boundary` None skips the boundary (a caller that checks it itself)."""
-    out = {
+    out: dict[str, Any] = {
         "diffusivity": positive(f"{prefix}diffusivity", diffusivity),
         "dt": positive(f"{prefix}dt", dt),
         "alpha": in_range(f"{prefix}alpha", alpha, 0.0, 1.0, what="the Caputo order"),
@@ -56,5 +56,5 @@ def check_parameters(
         "solver": choice(f"{prefix}solver", solver, SOLVER_CHOICES),
     }
     if boundary is not None:
-        out["boundary"] = check_boundary(boundary, out["beta"], key=f"{prefix}boundary")
+        out["boundary"] = check_boundary(boundary, float(out["beta"]), key=f"{prefix}boundary")
     return out

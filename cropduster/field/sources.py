@@ -51,8 +51,8 @@ def point_deposit(grid: Grid, position: tuple[float, float], rate: float) -> np.
 
 def _bilinear_cell(grid: Grid, position: tuple[float, float]) -> tuple[slice, slice, np.ndarray]:
     """The cell holding `position` (rows, cols: 2 x 2 nodes) and its bilinear weights there."""
-    i, j, w = grid.bilinear(np.array([position]))
-    i, j = int(i[0]), int(j[0])
+    ii, jj, w = grid.bilinear(np.array([position]))
+    i, j = int(ii[0]), int(jj[0])
     return slice(j, j + 2), slice(i, i + 2), w[0].reshape(2, 2)
 
 

@@ -11,7 +11,7 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -53,10 +53,14 @@ SprayLaw = Callable[[SprayContext], np.ndarray]
 SPRAY_LAWS: dict[str, Callable[..., SprayLaw]] = {}
 
 
-def register_spray_law(name: str) -> Callable[[Callable[..., SprayLaw]], Callable[..., SprayLaw]]:
-    """Decorator: register a factory `f(**params) -> SprayLaw` under `name`."""
+_Factory = TypeVar("_Factory", bound=Callable[..., Any])
 
-    def deco(factory: Callable[..., SprayLaw]) -> Callable[..., SprayLaw]:
+
+def register_spray_law(name: str) -> Callable[[_Factory], _Factory]:
+    """Decorator: register a factory `f(**params) -> SprayLaw` (a function, or a class whose
+    instances are laws) under `name`."""
+
+    def deco(factory: _Factory) -> _Factory:
         """Register `factory` under the decorator's name and hand it back unchanged."""
         SPRAY_LAWS[name] = factory
         return factory

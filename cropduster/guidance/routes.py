@@ -4,7 +4,7 @@ a spray flag per segment, and the shortest path that stays inside a possibly non
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse
@@ -74,6 +74,8 @@ class Route:
     points: np.ndarray
     speeds: np.ndarray
     spray: np.ndarray
+    _times: np.ndarray = field(init=False, repr=False, compare=False)  # arrival at each point
+    _lengths: np.ndarray = field(init=False, repr=False, compare=False)  # segment lengths
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points, dtype=float).reshape(-1, 2)
@@ -103,7 +105,7 @@ class Route:
     def _segment(self, t: float) -> int:
         """Index of the segment the reference is on at t (the last one past the end)."""
         return int(
-            np.clip(np.searchsorted(self._times, t, side="right") - 1, 0, max(len(self._times) - 2, 0))
+            np.clip(np.searchsorted(self._times, float(t), side="right") - 1, 0, max(len(self._times) - 2, 0))
         )
 
     def position(self, t: float) -> np.ndarray:

@@ -111,11 +111,12 @@ class WindSeries:
                 continue
             parts = line.split(",")
             try:
-                rows.append(tuple(float(p) for p in parts))
+                values = [float(p) for p in parts]
             except ValueError:
                 raise ConfigError(
                     f"{path}:{n}", line[:40], "must be t_s,wind_m_s,wind_from_deg numbers"
                 ) from None
             if len(parts) != 3:
                 raise ConfigError(f"{path}:{n}", line[:40], "needs 3 columns: t_s,wind_m_s,wind_from_deg")
+            rows.append((values[0], values[1], values[2]))
         return cls(rows, turbulence, source=path)
