@@ -39,7 +39,7 @@ __all__ = [
     "plot_overlay",
 ]
 
-Curve = tuple[str, Sequence[float], Sequence[float]]  # (label, t, total)
+Curve = tuple[str, Sequence[float] | np.ndarray, Sequence[float] | np.ndarray]  # (label, t, total)
 TRUTH, ESTIMATE = "the truth", "the planner's estimate"
 X_LABEL, Y_LABEL = "x (m, east)", "y (m, north)"  # the field's local frame (cropduster.geo)
 DENSITY_LABEL = "pest density (model units)"

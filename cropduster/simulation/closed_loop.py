@@ -44,6 +44,7 @@ from cropduster.control import Controller, Plan, law_name, make_plan
 from cropduster.controller_io import Clamp, Intervention
 from cropduster.controller_io import Event as Action
 from cropduster.guidance.laws import SprayLaw
+from cropduster.sensors import ReadingBatch
 from cropduster.simulation.vehicles import InProcessTeam
 from cropduster.simulation.world import TruthWorld
 
@@ -276,11 +277,12 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
     next_sample = t
     n = team.n
     while True:
-        batch = ()
+        batch: ReadingBatch | tuple[()] = ()
         if t >= next_sample - eps:
-            batch = world.sample(team.positions_m)
+            sample = world.sample(team.positions_m)
+            batch = sample
             next_sample += period
-            ground = np.array(batch.values[:n_ground])
+            ground = np.array(sample.values[:n_ground])
             yield SampleEvent(t * ts, ground, float(np.sum(ground)), world.amount())
         if t >= t_end - dt / 2:
             if ctrl is not None and len(batch):  # the last sample reaches the estimate too

@@ -172,9 +172,9 @@ def run_cases(
             except (OSError, TimeoutError) as exc:
                 raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
             with client:
-                futs = {client.submit(run_case, b, c, control, pure=False): c for c, b in prepared}
-                for f in dask_completed(futs):
-                    done(futs[f], f.result())
+                remote = {client.submit(run_case, b, c, control, pure=False): c for c, b in prepared}
+                for f in dask_completed(remote):
+                    done(remote[f], f.result())
         else:
             n = workers if workers else min(len(prepared), os.cpu_count() or 1)
             if n <= 1:

@@ -113,6 +113,7 @@ class InProcessTeam:
             self.velocities_m_s[i] = 0.0
             if m is Mode.RTL:
                 r = self._route[i]
+                assert r is not None, "an RTL-ing vehicle has its route home"
                 self.positions_m[i] = r.position(t_next - self.since[i])
                 if t_next - self.since[i] >= r.duration:
                     self._switch(i, Mode.LANDING, t_next)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cropduster.geo import GeoOrigin, from_degE7
-from cropduster.link.ardupilot import MODE_NAMES
+from cropduster.link.ardupilot_telemetry import MODE_NAMES
 from cropduster.link.codec import FrameParser, new_mavlink
 
 __all__ = ["VehicleTrack", "read_tlog", "tlog_frames", "wall_at_mission_zero", "GCS_TYPE"]
