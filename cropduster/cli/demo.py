@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from cropduster.errors import CropdusterError, LinkError
+from cropduster.observer.host import uncontrolled_amounts
 
 __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
            "reading_verdicts", "summary_screen", "truth_at", "truth_snapshots"]
@@ -104,20 +105,6 @@ def stop_emulator(proc: subprocess.Popen) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
     return proc.wait()
-
-
-def uncontrolled_amounts(mission, t_truth_s: np.ndarray) -> np.ndarray:
-    """The truth amount of the same world with no spray at all, at truth times t_truth_s."""
-    from cropduster.simulation.world import TruthWorld
-
-    w = TruthWorld(mission)
-    ts, am = [w.t_s], [w.amount()]
-    end = float(np.max(t_truth_s)) if len(t_truth_s) else 0.0
-    while w.t_s < end - 1e-9:
-        w.step()
-        ts.append(w.t_s)
-        am.append(w.amount())
-    return np.interp(t_truth_s, ts, am)
 
 
 def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_s: float,

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__
-from cropduster.cli import demo, fly, plan, replay, simulate
+from cropduster.cli import demo, fly, plan, replay, simulate, world
 from cropduster.cli.args import OneLineParser
 from cropduster.cli.logs import configure_logging
 from cropduster.errors import CropdusterError
@@ -64,6 +64,9 @@ COMMANDS: dict[str, Command] = {
     "demo": Command(
         "start the emulator with the demo field's world and fly the whole mission on loopback",
         demo.configure, demo.run),
+    "world": Command(
+        "host the mission's truth world beside MAVLink vehicles, fed by their telemetry",
+        world.configure, world.run),
     "replay": Command(
         "recorded readings through the planner against the emulator's vehicles, simulated clock",
         replay.configure, replay.run),
