@@ -41,7 +41,8 @@ class WorldThread:
         return self
 
     def stop(self) -> dict:
-        self._loop.call_soon_threadsafe(self.svc.stop)
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self.svc.stop)
         self._thread.join(60)
         if self.error is not None:
             raise self.error

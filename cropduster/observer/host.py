@@ -134,9 +134,12 @@ class WorldHost:
         self.history.append((t_s, self.model.amount()))
 
     def _sample(self, positions_m: np.ndarray) -> None:
-        """Every sensor now, stamped with the truth's time (TruthWorld's sampling rule)."""
-        batch = self.truth.sample(np.asarray(positions_m, dtype=float).reshape(-1, 2),
-                                  self.sysids)
+        """Every sensor now, stamped with the truth's time (TruthWorld's sampling rule); a
+        drone's own sensor only while it is known to be over the field's grid."""
+        pos = np.asarray(positions_m, dtype=float).reshape(-1, 2)
+        over = np.isfinite(pos).all(axis=1)  # a drone in a gap (NaN) reads nothing
+        over[over] = self.model.grid.contains(self.truth.to_model(pos[over]))  # nor off the field
+        batch = self.truth.sample(pos[over], [s for s, k in zip(self.sysids, over, strict=True) if k])
         frames = batch.encode()
         self.stats.readings += len(frames)
         sock, target = self._sock, self.target

@@ -131,6 +131,8 @@ class WorldService:
                 v.lead_s = math.inf  # a reboot: its clock starts again
             v.boot_s = boot
             v.lead_s = min(v.lead_s, wall * self.cfg.speedup - boot)
+            if msg.lat == 0 and msg.lon == 0:
+                return  # no position yet (an autopilot before its GPS fix sends zeros)
             e, n, _ = self.origin.to_enu(from_degE7(msg.lat), from_degE7(msg.lon))
             self._record(v, "pos", boot, (e, n))
         elif kind == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW and v.track is not None:
