@@ -150,7 +150,7 @@ def _free_tcp_port() -> int:
 def _world_cli(conn: str, tmp_path, *extra: str) -> list[str]:
     return ["world", MISSION, "--set", "vehicles.count=1", "--set",
             "vehicles.initial_m=[[20.0, 10.0]]", "--observe", conn, "--sensors-out",
-            "udp:127.0.0.1:9", "--out", str(tmp_path / "w"), "--connect-timeout", "10", *extra]
+            "udp:127.0.0.1:9", "--out", str(tmp_path / "w"), "--connect-timeout", "3", *extra]
 
 
 def _one_line_exit_2(capsys, argv: list[str]) -> str:

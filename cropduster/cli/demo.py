@@ -10,8 +10,13 @@ the service's snapshots.png by the truth above the estimate, and prints one scre
 (`summary_screen`: pest amount, estimate error, readings by verdict, command lag against
 vehicles.link_timeout_s with a WARNING beyond it; the exit code stays 0: the run completed).
 
-Clocks: the world starts with the emulator, the mission clock when every drone answered; the
-offset between them is the one the reading validator measured (sensor clock - mission clock).
+With --sitl PATH [--drones N] the drones are ArduCopter SITL instances (cropduster.cli.sitl)
+and the world is `cropduster world` observing them (cropduster.observer); the ending is the same
+(`finish`), with "autopilot: ArduCopter SITL <version>" in summary.json and on the screen.
+
+Clocks: the world starts with the emulator (with SITL: on the first drone's boot clock), the
+mission clock when every drone answered; the offset between them is the one the reading
+validator measured (sensor clock - mission clock).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.errors import CropdusterError, LinkError
+from cropduster.errors import ConfigError, CropdusterError, LinkError
 from cropduster.observer.host import uncontrolled_amounts
 
 __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
@@ -40,6 +45,8 @@ __all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_su
 
 DEMO_MISSION = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"  # the repository's
 DEFAULT_SPEEDUP = 10.0
+SITL_SPEEDUP = 5.0  # 3 SITL instances, the planner and the world hold it on 2 cores
+SITL_EKF_TIMEOUT_S = 300.0  # mission seconds: SITL's EKF needs ~41 s, a loaded machine more
 BOOT_S = 5.0  # simulated seconds to a usable EKF (SITL needs ~41; the demo does not wait)
 _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
@@ -50,12 +57,42 @@ def configure(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
                    help="run directory (default ./demo-run)")
-    p.add_argument("--speedup", type=positive("--speedup"), default=DEFAULT_SPEEDUP, metavar="S",
-                   help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g})")
+    p.add_argument("--speedup", type=positive("--speedup"), default=None, metavar="S",
+                   help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g}; "
+                        f"{SITL_SPEEDUP:g} with --sitl)")
     p.add_argument("--mission", type=Path, default=DEMO_MISSION, help=argparse.SUPPRESS)
+    p.add_argument("--sitl", type=Path, default=None, metavar="PATH",
+                   help="fly ArduCopter SITL (this arducopter binary) instead of the emulator, "
+                        "the world observing it (cropduster world)")
+    p.add_argument("--drones", type=_drones, default=None, metavar="N",
+                   help="fly the mission's first N drones (default: all of them)")
 
 
-def _free_udp_port() -> int:
+def _drones(text: str) -> int:
+    """--drones: a whole number >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--drones = {text!r}: not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"--drones = {text!r}: must be at least 1")
+    return n
+
+
+def drone_overrides(mission_path: Path, n: int | None) -> tuple[str, ...]:
+    """--set overrides flying the mission's first n drones (none when n is None)."""
+    from cropduster.config import load_mission
+
+    if n is None:
+        return ()
+    starts = [list(map(float, p)) for p in load_mission(mission_path).vehicles.initial_m]
+    if n > len(starts):
+        raise ConfigError("--drones", n, f"the mission has {len(starts)} drones "
+                          "(vehicles.initial_m)")
+    return (f"vehicles.count={n}", f"vehicles.initial_m={json.dumps(starts[:n])}")
+
+
+def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that is free now, for the emulator's sensors."""
     import socket
 
@@ -186,7 +223,8 @@ def _fop(a: list[float]) -> tuple[float, float, float]:
 
 
 def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wall_s: float,
-                   errors: int, link_timeout_s: float, start_s: float, out: Path) -> str:
+                   errors: int, link_timeout_s: float, start_s: float, out: Path,
+                   world_dir: str = "emulator") -> str:
     """The demo's closing screen from its summary.json `s` and readings.csv verdicts: the pest
     amount flown vs without control, the estimate's error, the readings, the command lag
     against its healthy bound (a WARNING line when its p99 exceeds vehicles.link_timeout_s)."""
@@ -197,6 +235,7 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
 
     lines = [f"cropduster demo: {s['mission']}, {drones} drones, {s['t_end_s']:.0f} s flown in "
              f"{wall_s:.0f} s wall (stopped by {s['stopped_by']})",
+             *([f"  autopilot: {s['autopilot']}"] if s.get("autopilot") else []),
              "", f"  {'pest amount (model units)':<{w + 2}}{'peak':>10}{'final':>10}{'final/peak':>12}"]
     for label, key in (("flown (the world's truth)", "amount_truth"),
                        ("the same world without control", "amount_uncontrolled"),
@@ -236,24 +275,33 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
                   "helps)"]
     lines += ["", f"  link/vehicle errors: {errors}",
               f"  run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, "
-              "figures, emulator/)"]
+              f"figures, {world_dir}/)"]
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Emulator up, the whole mission flown with a progress line, the closing screen printed."""
+    """Emulator (or SITL with --sitl) up, the whole mission flown with a progress line, the
+    closing screen printed."""
     from cropduster.cli.progress import ProgressLine, progress_starter
     from cropduster.cli.running import fly_with
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import SensorSpec
     from cropduster.service.core import ServiceConfig
 
-    mission = load_mission(args.mission)
+    if args.sitl is not None:
+        args.speedup = args.speedup or SITL_SPEEDUP
+        return run_sitl(args)
+    args.speedup = args.speedup or DEFAULT_SPEEDUP
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    port = _free_udp_port()
+    mission_path: Path = args.mission
+    mission = load_mission(mission_path, overrides=drone_overrides(mission_path, args.drones))
+    if args.drones is not None:  # the emulator reads the team from its mission file
+        mission_path = out / "mission.toml"
+        mission_path.write_text(mission.to_toml())
+    port = free_udp_port()
     t0 = time.monotonic()
-    proc, conns = start_emulator(args.mission, args.speedup, port, out / "emulator")
+    proc, conns = start_emulator(mission_path, args.speedup, port, out / "emulator")
     try:
         cfg = ServiceConfig(mission=mission, vehicles=tuple(conns), out=out,
                             sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup)
@@ -264,20 +312,74 @@ def run(args: argparse.Namespace) -> int:
         code = stop_emulator(proc)
     if code not in (0, None):
         raise CropdusterError(f"the emulator exited with {code}")
+    return finish(svc, out / "emulator", t0)
+
+
+def finish(svc: Any, truth_dir: Path, t0: float, extra: dict[str, Any] | None = None) -> int:
+    """The demo's ending, whoever hosted the world: its truth (truth_dir's amount.json and
+    truth.npz) added to summary.json, the figures, the closing screen; the exit code."""
+    mission, out = svc.mission, svc.cfg.out
     s = svc.summary()
     offset = svc.validator.offset_s or 0.0
     s.update(truth_summary(mission, svc.series["t"], svc.series["amount_estimate"], offset,
-                           out / "emulator" / "amount.json"))
+                           truth_dir / "amount.json"))
+    s.update(extra or {})
     svc.run.summary(s)
     svc.write_figures(extra_amounts=[("truth", s["t"], s["amount_truth"]),
                                      ("truth, no control", s["t"], s["amount_uncontrolled"])])
     if "snapshots.png" in mission.run.outputs:
-        truth_snapshots(svc, out / "emulator" / "truth.npz", offset, out / "snapshots.png")
+        truth_snapshots(svc, truth_dir / "truth.npz", offset, out / "snapshots.png")
     errors = sum(len(d.errors) for d in svc.drones)
-    print(summary_screen(s, reading_verdicts(out / "readings.csv"), drones=len(conns),
+    print(summary_screen(s, reading_verdicts(out / "readings.csv"), drones=len(svc.drones),
                          wall_s=time.monotonic() - t0, errors=errors,
                          link_timeout_s=float(mission.vehicles.link_timeout_s),
-                         start_s=float(mission.control.start_s), out=out), flush=True)
+                         start_s=float(mission.control.start_s), out=out,
+                         world_dir=truth_dir.name), flush=True)
     from cropduster.cli.fly import exit_code
 
     return exit_code(s)  # as fly's: a speedup mismatch or an unconfirmed pump-off is not 0
+
+
+def run_sitl(args: argparse.Namespace) -> int:
+    """SITL team and world up, the mission flown, everything stopped, the screen printed."""
+    from cropduster.cli.progress import ProgressLine, progress_starter
+    from cropduster.cli.running import fly_with
+    from cropduster.cli.sitl import SitlTeam, start_world, stop_world
+    from cropduster.config import load_mission
+    from cropduster.sensors.ingest import SensorSpec
+    from cropduster.service.core import ServiceConfig
+    from cropduster_sim.params import SPRAY_DRONE_PARM
+
+    overrides = drone_overrides(args.mission, args.drones)
+    mission = load_mission(args.mission, overrides=overrides)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    team = SitlTeam(args.sitl, mission, out / "sitl", args.speedup, Path(SPRAY_DRONE_PARM))
+    port = free_udp_port()
+    t0 = time.monotonic()
+    cfg = ServiceConfig(mission=mission, vehicles=tuple(team.primary()), out=out,
+                        sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup,
+                        ekf_timeout_s=SITL_EKF_TIMEOUT_S)
+    team.start()
+    world = None
+    try:
+        world = start_world(args.mission, overrides, team.observer(), port, args.speedup,
+                            out / "world")
+        print(f"cropduster demo: {team.count} ArduCopter SITL instances ({args.sitl}), flying "
+              f"{mission.name} ({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) "
+              f"-> {out}", flush=True)
+        svc = asyncio.run(fly_with(cfg, [progress_starter(ProgressLine())]))
+    finally:
+        try:
+            if world is not None:
+                stop_world(world, out / "world")
+        finally:
+            failed = team.failed()
+            team.stop()
+    if failed:
+        raise CropdusterError(failed)
+    ws = json.loads((out / "world" / "summary.json").read_text())
+    versions = sorted({str(v.get("version")) for v in ws["vehicles"]})
+    extra = {"autopilot": f"ArduCopter SITL {', '.join(versions)}", "world_gaps": ws["gaps"],
+             "sitl": str(args.sitl)}
+    return finish(svc, out / "world", t0, extra)

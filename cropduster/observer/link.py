@@ -19,12 +19,22 @@ from cropduster.link.codec import FrameParser, mavlink, new_mavlink
 from cropduster.link.transport import Transport, make_transport, parse_connection
 from cropduster.observer.track import PumpRange
 
-__all__ = ["OBSERVER_SYSID", "ObserverLink"]
+__all__ = ["OBSERVER_SYSID", "ObserverLink", "version_text"]
 
 OBSERVER_SYSID, OBSERVER_COMPID = 254, 191  # not a GCS id: the vehicle's failsafes ignore it
 M = mavlink
 STREAMS = (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 PARAM_TRIES = 5
+CONNECT_RETRY_S = 0.5  # wall seconds between connection attempts
+RELEASE = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc", 255: ""}  # FIRMWARE_VERSION_TYPE
+
+
+def version_text(flight_sw_version: int) -> str:
+    """AUTOPILOT_VERSION.flight_sw_version (major, minor, patch, release type bytes) as text."""
+    v = flight_sw_version
+    kind = v & 0xFF
+    tail = RELEASE.get(kind, f"-{kind}")
+    return f"{v >> 24 & 0xFF}.{v >> 16 & 0xFF}.{v >> 8 & 0xFF}{tail}"
 
 
 class ObserverLink:
@@ -45,25 +55,35 @@ class ObserverLink:
         self.sysid: int | None = None
         self.autopilot: int | None = None
         self.params: dict[str, float] = {}
+        self.version: str | None = None  # AUTOPILOT_VERSION's flight software, "4.7.0-dev"
         self.last_wall = -1.0
         self._heartbeat = asyncio.Event()
         self._param_seen = asyncio.Event()
 
     async def open(self, timeout_s: float) -> None:
         """Connect and wait for the vehicle's HEARTBEAT (a LinkError naming --observe if none)."""
-        self.transport = make_transport(self.endpoint, self._bytes)
-        try:
-            await self.transport.open()
-        except LinkError as exc:
-            raise LinkError(f"--observe {self.conn}: {exc}") from None
+        loop = asyncio.get_running_loop()
+        end = loop.time() + timeout_s
+        while True:  # a SITL opens its second port only once booted: retry until the timeout
+            self.transport = make_transport(self.endpoint, self._bytes)
+            try:
+                await self.transport.open()
+                break
+            except LinkError as exc:
+                if loop.time() + CONNECT_RETRY_S > end:
+                    raise LinkError(f"--observe {self.conn}: {exc} (for {timeout_s:g} s)") from None
+            await asyncio.sleep(CONNECT_RETRY_S)
         if self.endpoint.kind == "udpout":  # the far end learns our address from a first datagram
             self._request_streams()
         try:
-            await asyncio.wait_for(self._heartbeat.wait(), timeout_s)
+            await asyncio.wait_for(self._heartbeat.wait(), max(1.0, end - loop.time()))
         except TimeoutError:
             raise LinkError(f"--observe {self.conn}: no autopilot HEARTBEAT within "
                             f"{timeout_s:g} s") from None
         self._request_streams()
+        self.send(M.MAVLink_command_long_message(
+            self.sysid or 0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
 
     def _bytes(self, data: bytes) -> None:
         now = time.monotonic()
@@ -82,6 +102,8 @@ class ObserverLink:
                 name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else ""
                 self.params[name] = float(msg.param_value)
                 self._param_seen.set()
+            if kind == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                self.version = version_text(int(msg.flight_sw_version))
             self.last_wall = now
             self.on_message(self, msg, now)
 

@@ -18,6 +18,7 @@ does not run at --speedup); the run directory is written in every case.
 from __future__ import annotations
 
 import asyncio
+import csv
 import json
 import math
 import socket
@@ -116,6 +117,7 @@ class WorldService:
         self._stop = asyncio.Event()
         self._last_step_t = 0.0
         self.refills = 0
+        self._telemetry: Any = None  # telemetry.csv: every position heard, on the world's clock
 
     # ------------------------------------------------------------------ telemetry
     def _message(self, link: ObserverLink, msg: Any, wall: float) -> None:
@@ -135,6 +137,12 @@ class WorldService:
                 return  # no position yet (an autopilot before its GPS fix sends zeros)
             e, n, _ = self.origin.to_enu(from_degE7(msg.lat), from_degE7(msg.lon))
             self._record(v, "pos", boot, (e, n))
+            tr = v.track
+            if self._telemetry is not None and tr is not None and tr.t and tr.t[-1] == boot + \
+                    self._offset(v):
+                pwm = tr.pump_pwm[-1] if tr.pump_pwm else ""
+                self._telemetry.writerow([f"{tr.t[-1]:.3f}", tr.sysid, f"{e:.3f}", f"{n:.3f}",
+                                          f"{msg.relative_alt / 1000:.2f}", pwm, int(tr.armed)])
         elif kind == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW and v.track is not None:
             ch = v.track.pump.channel
             pwm = getattr(msg, f"servo{ch}_raw", None) if msg.port == 0 else None
@@ -227,7 +235,8 @@ class WorldService:
 
     async def run(self, on_ready: Callable[[WorldService], None] | None = None) -> dict[str, Any]:
         """Connect, host the world until stopped (``on_ready`` once every vehicle is
-        observed), write the run directory; the summary."""
+        observed), write the run directory (summary.json, telemetry.csv, and the host's
+        sprays.csv, readings.jsonl, truth.npz, amount.json); the summary."""
         cfg = self.cfg
         cfg.out.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
@@ -238,7 +247,14 @@ class WorldService:
                                   spraying=cfg.spraying)
             if on_ready is not None:
                 on_ready(self)
-            await self._loop()
+            with open(cfg.out / "telemetry.csv", "w", newline="") as fh:
+                self._telemetry = csv.writer(fh)
+                self._telemetry.writerow(["t_s", "sysid", "x_m", "y_m", "alt_rel_m", "pump_pwm",
+                                          "armed"])
+                try:
+                    await self._loop()
+                finally:
+                    self._telemetry = None
         except CropdusterError as exc:
             self._finish(time.monotonic() - t0, error=" ".join(str(exc).split()))
             raise
@@ -287,6 +303,7 @@ class WorldService:
         host = self.host
         gaps = [g.as_dict() for v in self.vehicles if v.track is not None for g in v.track.gaps]
         info = [{"observe": v.link.conn, "sysid": v.link.sysid, "offset_s": self._offset(v),
+                 "autopilot": v.link.autopilot, "version": v.link.version,
                  "pump": None if v.track is None else vars(v.track.pump)}
                 for v in self.vehicles]
         s: dict[str, Any] = {"mission": self.cfg.mission.name, "wall_s": wall_s,

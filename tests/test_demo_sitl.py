@@ -1,0 +1,95 @@
+"""`cropduster demo --sitl`: the demo mission on real ArduCopter SITL, the truth hosted by
+`cropduster world` observing the SITL vehicles.
+
+The flight is opt-in: enabled when ARDUCOPTER_SITL names the SITL binary (its copter.parm beside
+it); run it inside a private network namespace (SITL listens on every interface):
+
+    unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \\
+        python -m pytest tests/test_demo_sitl.py -q -s'
+
+The command-line checks run everywhere.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from shapely.geometry import Point
+
+from cropduster.cli.main import main
+from cropduster.cli.sitl import SitlTeam
+from cropduster.config import load_mission
+from cropduster_sim.params import SPRAY_DRONE_PARM
+
+SITL = os.environ.get("ARDUCOPTER_SITL")
+MISSION = Path("missions/demo-field.toml")
+DRONES = 3
+
+
+def test_each_sitl_instance_gets_its_id_ports_and_its_drones_start_point(tmp_path):
+    """Instance i: -I i, MAV_SYSID i + 1, home at vehicles.initial_m[i] (mapped back through the
+    field's geodetic origin), the spray-drone parameters."""
+    m = load_mission(MISSION)
+    team = SitlTeam(Path(sys.executable), m, tmp_path, 5.0, Path(SPRAY_DRONE_PARM))
+    assert team.primary()[2] == "tcp:127.0.0.1:5780" and team.observer()[2] == "tcp:127.0.0.1:5782"
+    for i, start in enumerate(m.vehicles.initial_m):
+        cmd = team.command(i)
+        assert f"-I{i}" in cmd
+        lat, lon, alt, hdg = (float(v) for v in cmd[cmd.index("--home") + 1].split(","))
+        e, n, _ = m.field.origin.to_enu(lat, lon, alt)
+        assert (e, n) == pytest.approx(tuple(start), abs=0.01)
+        parms = cmd[cmd.index("--defaults") + 1].split(",")
+        assert str(Path(SPRAY_DRONE_PARM).resolve()) in parms
+        assert Path(parms[-1]).read_text().split() == ["MAV_SYSID", str(i + 1)]
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--sitl", "/nonexistent/arducopter"], "--sitl = '/nonexistent/arducopter'"),
+    (["--sitl", "/nonexistent/arducopter", "--drones", "9"], "--drones = 9"),
+    (["--drones", "0"], "--drones = '0'"),
+])
+def test_bad_sitl_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
+    assert main(["demo", "--out", str(tmp_path / "d"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and fragment in err, err
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
+def test_demo_on_three_sitl_copters_brings_the_pest_down_inside_the_fence(tmp_path):
+    """3 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak and
+    below the uncontrolled world's; in the SITL vehicles' own telemetry as the world recorded
+    it, no airborne position lies outside the field (the fence) and no spray was applied over
+    the no-spray zone."""
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--sitl", SITL, "--drones",
+                        str(DRONES), "--out", str(out)], capture_output=True, text=True,
+                       timeout=1200)
+    print(r.stdout[-3000:])
+    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
+    s = json.loads((out / "summary.json").read_text())
+    assert s["autopilot"].startswith("ArduCopter SITL 4.")
+    assert "autopilot: ArduCopter SITL" in r.stdout
+    assert s["final_over_peak"] <= 0.5, s["final_over_peak"]
+    assert s["final_over_peak"] < s["uncontrolled_final_over_peak"]
+    m = load_mission(MISSION, overrides=(f"vehicles.count={DRONES}",))
+    fence, zones = m.field.polygon, m.field.no_spray
+    tele = _rows(out / "world" / "telemetry.csv")
+    airborne = [t for t in tele if t["armed"] == "1" and float(t["alt_rel_m"]) > 1.0]
+    assert len({t["sysid"] for t in airborne}) == DRONES and len(airborne) > 1000
+    outside = [t for t in airborne if not fence.covers(Point(float(t["x_m"]), float(t["y_m"])))]
+    assert outside == []
+    sprays = _rows(out / "world" / "sprays.csv")
+    assert len(sprays) > 100  # the SITL pumps ran, as the world read them back
+    in_zone = [r for r in sprays for z in zones if z.covers(Point(float(r["x_m"]), float(r["y_m"])))]
+    assert in_zone == []
