@@ -83,7 +83,7 @@ class World:
         """Step the truth up to simulated time ``t_s`` (bounded work per call), then sample;
         every step takes the vehicles as they are now (positions, flowing pump fraction)."""
         now = (self._positions_m(), np.array([v.spray_fraction for v in self.vehicles]))
-        self.host.update(t_s, lambda _t: now, after_steps=lambda: self._refill(t_s))
+        self.host.update(t_s, lambda _t, _stepping: now, after_steps=lambda: self._refill(t_s))
 
     @property
     def next_sample(self) -> float:

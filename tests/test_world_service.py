@@ -25,11 +25,11 @@ MISSION = "missions/demo-field.toml"
 HOTSPOT = [[140.0, 32.0], [160.0, 48.0]]  # the two drones start beside the source
 
 
-def _mission(count: int = 2):
+def _mission(count: int = 2, payload: float = 8.0):
     starts = json.dumps(HOTSPOT[:count])
     return load_mission(MISSION, overrides=(
         f"vehicles.count={count}", f"vehicles.initial_m={starts}", "model.nx=30",
-        "model.ny=22", "sensors.period_s=2.0"))
+        "model.ny=22", "sensors.period_s=2.0", f"vehicles.payload={payload}"))
 
 
 def start_emulator(mission, log_dir, params=None, speedup: float = SPEEDUP) -> EmulatorThread:
@@ -61,10 +61,11 @@ def inprocess_amount(log_dir, t_s: float) -> float:
 
 
 def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
-    """Two drones spraying at full and half pump over the hotspot, one flight: the observer's
+    """Two drones spraying at full and 30 % pump over the hotspot, one flight: the observer's
     final amount is within 2 % of the in-process world's at the same truth time, and the
-    spraying moved the truth well beyond that tolerance (the comparison can fail)."""
-    mission = _mission(2)
+    spraying moved the truth well beyond that tolerance (the comparison can fail). The full
+    pump empties its tank (payload 0.8 at rate 4: 20 s) in both worlds at the same time."""
+    mission = _mission(2, payload=0.8)
     th = start_emulator(mission, tmp_path / "emu")
     ports = [p for _, p in th.addresses]
     world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{p}" for p in ports],
@@ -74,7 +75,7 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
         for g in gcs:
             assert g.wait_heartbeat() is not None
             take_off(g, 4.0)
-        for g, pwm in zip(gcs, (2000, 1500), strict=True):
+        for g, pwm in zip(gcs, (2000, 1300), strict=True):
             assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, pwm) == M.MAV_RESULT_ACCEPTED
         for leg in ((12.0, -8.0), (-6.0, 14.0), (0.0, 0.0)):
             for g in gcs:
@@ -96,7 +97,16 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
     assert abs(ours - theirs) <= 0.02 * theirs, (ours, theirs)
     assert base - theirs > 0.1 * theirs  # the flight's spray mattered: 5x the tolerance
     removed = {int(k): v for k, v in s["removed_by_sysid"].items()}
-    assert removed[1] > removed[2] > 0  # full pump removed more than half pump
+    assert removed[1] > removed[2] > 0  # full pump removed more than 30 %
+
+    def last_spray(rows: list[dict], sysid: int) -> float:
+        return max(r["t_s"] for r in rows if r["sysid"] == sysid)
+
+    ours_dry = last_spray(spray_rows(tmp_path / "world"), 1)
+    theirs_dry = last_spray(spray_rows(tmp_path / "emu"), 1)
+    assert ours_dry == pytest.approx(theirs_dry, abs=0.5)  # the same tank, empty at once
+    assert ours_dry < t_end - 10.0  # it did run dry before the end of the flight
+    assert last_spray(spray_rows(tmp_path / "world"), 2) > t_end - 9.0  # 30 % lasted
 
 
 def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp_path):

@@ -26,8 +26,10 @@ from cropduster.simulation.world import TruthWorld
 
 __all__ = ["Inputs", "WorldHost", "WorldStats", "uncontrolled_amounts"]
 
-# t_s -> (positions (n, 2) metres east/north of the field origin, pump fractions (n,) 0..1)
-Inputs = Callable[[float], tuple[np.ndarray, np.ndarray]]
+# (t_s, stepping) -> (positions (n, 2) metres east/north of the field origin, pump fractions
+# (n,) 0..1); stepping is True when a model step sprays with them (once per step, in time
+# order), False when they only place the drones' own sensors for a sample
+Inputs = Callable[[float, bool], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass
@@ -104,14 +106,14 @@ class WorldHost:
             if steps >= self.MAX_STEPS_PER_UPDATE:
                 self.stats.max_lag_s = max(self.stats.max_lag_s, t_s - self.model.t * self.ts)
                 break
-            self._step(*inputs(self.t_s + self.dt_s))
+            self._step(*inputs(self.t_s + self.dt_s, True))
             steps += 1
         if after_steps is not None:
             after_steps()
         if t_s >= self.next_sample:
             # stamped with the truth's time: when the truth lags (MAX_STEPS_PER_UPDATE), the
             # values are of then, not of now
-            self._sample(inputs(t_s)[0])
+            self._sample(inputs(t_s, False)[0])
             self.next_sample = max(self.next_sample + self.period, t_s - self.period)
         if self.log_dir is not None and t_s >= self._next_snap:
             self._snap_t.append(self.model.t * self.ts)  # values go to disk, not memory

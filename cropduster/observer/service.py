@@ -115,7 +115,6 @@ class WorldService:
         self.host: WorldHost | None = None
         self.world_s = 0.0  # the time the truth has been asked to reach
         self._stop = asyncio.Event()
-        self._last_step_t = 0.0
         self.refills = 0
         self._telemetry: Any = None  # telemetry.csv: every position heard, on the world's clock
 
@@ -175,19 +174,18 @@ class WorldService:
             v.track.add_pump(t, value)
 
     # ------------------------------------------------------------------ the world
-    def _inputs(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Positions and pump fractions of every vehicle at world time t_s; a step's (t_s past
-        the last step) spends the tanks."""
+    def _inputs(self, t_s: float, stepping: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and pump fractions of every vehicle at world time t_s; a model step
+        (``stepping``) spends the tanks and lets the ground crew refill them."""
         tracks = [v.track for v in self.vehicles if v.track is not None]
         pos = np.array([tr.position_at(t_s) for tr in tracks], dtype=float).reshape(-1, 2)
         frac = np.array([tr.pump_at(t_s) for tr in tracks], dtype=float)
-        if self.host is not None and t_s > self._last_step_t + 1e-9:
+        if stepping and self.host is not None:
             dt_model = self.host.dt_s / self.host.ts
             for tr, f in zip(tracks, frac, strict=True):
                 tr.spend(float(f), self.host.max_rate, dt_model)
                 if tr.crew(t_s):
                     self.refills += 1
-            self._last_step_t = t_s
         return pos, frac
 
     def target_s(self) -> float | None:
