@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 from shapely.geometry import Point
 
+from cropduster.cli.demo import drone_overrides
 from cropduster.cli.main import main
 from cropduster.cli.sitl import SitlTeam
 from cropduster.config import load_mission
@@ -66,6 +67,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
+@pytest.mark.timeout(1500)  # ~150 s at speedup 5 on a quiet machine, more under load
 def test_demo_on_three_sitl_copters_brings_the_pest_down_inside_the_fence(tmp_path):
     """3 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak and
     below the uncontrolled world's; in the SITL vehicles' own telemetry as the world recorded
@@ -82,7 +84,7 @@ def test_demo_on_three_sitl_copters_brings_the_pest_down_inside_the_fence(tmp_pa
     assert "autopilot: ArduCopter SITL" in r.stdout
     assert s["final_over_peak"] <= 0.5, s["final_over_peak"]
     assert s["final_over_peak"] < s["uncontrolled_final_over_peak"]
-    m = load_mission(MISSION, overrides=(f"vehicles.count={DRONES}",))
+    m = load_mission(MISSION, overrides=drone_overrides(MISSION, DRONES))
     fence, zones = m.field.polygon, m.field.no_spray
     tele = _rows(out / "world" / "telemetry.csv")
     airborne = [t for t in tele if t["armed"] == "1" and float(t["alt_rel_m"]) > 1.0]
