@@ -135,7 +135,7 @@ class WorldService:
             if msg.lat == 0 and msg.lon == 0:
                 return  # no position yet (an autopilot before its GPS fix sends zeros)
             e, n, _ = self.origin.to_enu(from_degE7(msg.lat), from_degE7(msg.lon))
-            self._record(v, "pos", boot, (e, n))
+            self._record(v, "pos", boot, (e, n), wall)
             tr = v.track
             if self._telemetry is not None and tr is not None and tr.t and tr.t[-1] == boot + \
                     self._offset(v):
@@ -164,12 +164,13 @@ class WorldService:
             return 0.0
         return v.lead_s - ref.lead_s
 
-    def _record(self, v: _Vehicle, what: str, boot: float, value: Any) -> None:
+    def _record(self, v: _Vehicle, what: str, boot: float, value: Any,
+                wall: float = -math.inf) -> None:
         if v.track is None:
             return
         t = boot + self._offset(v)
         if what == "pos":
-            v.track.add_position(t, *value)
+            v.track.add_position(t, *value, wall)
         else:
             v.track.add_pump(t, value)
 
@@ -183,20 +184,19 @@ class WorldService:
         if stepping and self.host is not None:
             dt_model = self.host.dt_s / self.host.ts
             for tr, f in zip(tracks, frac, strict=True):
+                tr.stepped(t_s)
                 tr.spend(float(f), self.host.max_rate, dt_model)
                 if tr.crew(t_s):
                     self.refills += 1
         return pos, frac
 
     def target_s(self) -> float | None:
-        """The world time every vehicle still heard from is known up to (None: none heard)."""
+        """The world time every vehicle still heard from (within gap_s of vehicle time, in
+        wall seconds: simulators that run at different paces under load are not silent) is
+        known up to; None when none is heard."""
         tracks = [v.track for v in self.vehicles if v.track is not None and v.track.t]
-        if not tracks:
-            return None
-        lead = max(tr.t[-1] for tr in tracks)
-        for tr in tracks:
-            tr.mark_silent(lead)
-        live = [tr.latest_s for tr in tracks if not tr.silent(lead)]
+        now = time.monotonic()
+        live = [tr.latest_s for tr in tracks if not tr.silent(now, self.cfg.speedup)]
         known = [t for t in live if t is not None]
         return min(known) if known else None
 

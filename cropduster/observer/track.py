@@ -3,11 +3,14 @@ did, answered at any world time, with the silences in its stream kept as gaps.
 
 Positions (GLOBAL_POSITION_INT) are linear between samples; the pump (SERVO_OUTPUT_RAW of
 ``vehicles.pump_servo``) holds its last PWM, read as a fraction of SERVOn_MIN..MAX (the
-emulator's rule, sim/outputs.py ``Outputs.fraction``). Two samples further apart than
-``gap_s`` bound a gap: inside it the vehicle's position is unknown (NaN) and its pump is taken
-as off, so no spray is invented for a silence; the tank follows the mission's payload
-(sim/world.py sizes the emulator's tank the same way) and a ground crew refills it once the
-vehicle has stood disarmed within 3 m of its home for ``vehicles.refill_s``.
+emulator's rule, sim/outputs.py ``Outputs.fraction``). A time is *covered* when samples lie on
+both sides of it no further apart than ``gap_s``; elsewhere the position is unknown (NaN) and
+the pump taken as off, so no spray is invented for a silence. Every run of model steps the
+world took at uncovered times (after the first sample) is one Gap of the world's record: a
+cut link (samples far apart) and a late stream (the world went on without it) alike. The tank
+follows the mission's payload (sim/world.py sizes the emulator's tank the same way) and a
+ground crew refills it once the vehicle has stood disarmed within 3 m of its home for
+``vehicles.refill_s``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from dataclasses import dataclass, field
 __all__ = ["Gap", "PumpRange", "Track"]
 
 HOME_RADIUS_M = 3.0  # the emulator's ground crew refills within this of the start point
+EPS_S = 1e-6  # the world's step times are sums of dt: a sample "at" a step is within this
+MIN_SILENT_WALL_S = 1.0  # a loaded 2-core machine stalls a process for a few tenths now and then
 
 
 @dataclass(frozen=True)
@@ -68,18 +73,19 @@ class Track:
     gaps: list[Gap] = field(default_factory=list)
     home: tuple[float, float] | None = None
     left: float = math.nan  # model amount left in the tank
+    heard_wall: float = -math.inf  # monotonic wall time of the last position heard
     _down_since: float | None = None
 
     def __post_init__(self) -> None:
         self.left = self.payload
 
     # ------------------------------------------------------------------ input
-    def add_position(self, t_s: float, x_m: float, y_m: float) -> None:
-        """A GLOBAL_POSITION_INT at world time ``t_s`` (older than the last one: dropped)."""
+    def add_position(self, t_s: float, x_m: float, y_m: float, wall_s: float = -math.inf) -> None:
+        """A GLOBAL_POSITION_INT at world time ``t_s``, heard at wall time ``wall_s`` (older than
+        the last one: dropped)."""
         if self.t and t_s <= self.t[-1]:
             return
-        if self.t and t_s - self.t[-1] > self.gap_s:
-            self._close_gap(self.t[-1], t_s)
+        self.heard_wall = wall_s
         self.t.append(t_s)
         self.xy.append((x_m, y_m))
         if self.home is None and not self.armed:
@@ -92,19 +98,18 @@ class Track:
         self.pump_t.append(t_s)
         self.pump_pwm.append(float(pwm_us))
 
-    def _close_gap(self, from_s: float, to_s: float) -> None:
-        open_gap = self.gaps[-1] if self.gaps and self.gaps[-1].to_s is None else None
-        if open_gap is not None and abs(open_gap.from_s - from_s) < 1e-9:
-            open_gap.to_s = to_s
-        else:
-            self.gaps.append(Gap(self.sysid, from_s, to_s))
-
-    def mark_silent(self, now_s: float) -> None:
-        """Open a gap when nothing was heard for more than ``gap_s`` before world time now_s."""
-        if not self.t or now_s - self.t[-1] <= self.gap_s:
+    def stepped(self, t_s: float) -> None:
+        """The world took a model step ending at t_s: an uncovered one (after the first sample)
+        opens a gap from the last sample before it, a covered one closes the open gap."""
+        if not self.t or t_s < self.t[0]:
             return
-        if not (self.gaps and self.gaps[-1].to_s is None):
-            self.gaps.append(Gap(self.sysid, self.t[-1]))
+        open_gap = self.gaps[-1] if self.gaps and self.gaps[-1].to_s is None else None
+        if self.covered(t_s):
+            if open_gap is not None:
+                open_gap.to_s = t_s
+        elif open_gap is None:
+            k = bisect.bisect_right(self.t, t_s)
+            self.gaps.append(Gap(self.sysid, self.t[k - 1]))
 
     # ------------------------------------------------------------------ queries
     @property
@@ -114,13 +119,24 @@ class Track:
             return None
         return min(self.t[-1], self.pump_t[-1]) if self.pump_t else self.t[-1]
 
-    def silent(self, now_s: float) -> bool:
-        """Nothing heard for more than gap_s before world time now_s (or nothing yet)."""
-        return not self.t or now_s - self.t[-1] > self.gap_s
+    def silent(self, now_wall: float, speedup: float) -> bool:
+        """Nothing heard for more than gap_s of vehicle time (gap_s / speedup wall seconds, at
+        least MIN_SILENT_WALL_S: a busy machine's stalls are not silences) before wall time
+        now_wall, or nothing yet."""
+        return not self.t or now_wall - self.heard_wall > max(self.gap_s / speedup,
+                                                               MIN_SILENT_WALL_S)
+
+    def covered(self, t_s: float) -> bool:
+        """Samples on both sides of t_s (or at it), no further apart than gap_s."""
+        t = self.t
+        if not t or t_s < t[0] - EPS_S or t_s > t[-1] + EPS_S:
+            return False
+        k = min(bisect.bisect_left(t, t_s - EPS_S), len(t) - 1)
+        return abs(t[k] - t_s) <= EPS_S or t[k] - t[k - 1] <= self.gap_s
 
     def position_at(self, t_s: float) -> tuple[float, float]:
-        """Where the vehicle was at world time t_s: linear between samples, the nearest sample
-        outside them, (NaN, NaN) inside a gap."""
+        """Where the vehicle was at world time t_s: linear between samples, the first sample
+        before them, the last for up to gap_s after them, (NaN, NaN) inside a gap or later."""
         t = self.t
         if not t:
             return math.nan, math.nan
@@ -138,8 +154,8 @@ class Track:
 
     def pump_at(self, t_s: float) -> float:
         """The pump output's fraction (0..1) at world time t_s: the last PWM heard at or before
-        it; 0 before the first, inside a gap, or with the tank dry."""
-        if self.left <= 0.0 or math.isnan(self.position_at(t_s)[0]):
+        it where t_s is covered; 0 elsewhere, before the first PWM, or with the tank dry."""
+        if self.left <= 0.0 or not self.covered(t_s):
             return 0.0
         k = bisect.bisect_right(self.pump_t, t_s)
         return 0.0 if k == 0 else self.pump.fraction(self.pump_pwm[k - 1])
