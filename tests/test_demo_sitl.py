@@ -61,27 +61,37 @@ def test_bad_sitl_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragme
     assert len(err.splitlines()) == 1 and fragment in err, err
 
 
+def _demo(extra: list[str], out: Path) -> dict:
+    """`cropduster demo --drones 3 --speedup 5` (plus ``extra``) to ``out``; its summary."""
+    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--drones", str(DRONES),
+                        "--speedup", "5", "--out", str(out), *extra], capture_output=True,
+                       text=True, timeout=1200)
+    print(r.stdout[-3000:])
+    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
+    if "--sitl" in extra:
+        assert "autopilot: ArduCopter SITL" in r.stdout
+    return json.loads((out / "summary.json").read_text())
+
+
 def _rows(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))
 
 
 @pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
-@pytest.mark.timeout(1500)  # ~150 s at speedup 5 on a quiet machine, more under load
+@pytest.mark.timeout(2400)  # two demos, ~150 s each at speedup 5 on a quiet machine
 def test_demo_on_three_sitl_copters_brings_the_pest_down_inside_the_fence(tmp_path):
-    """3 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak and
-    below the uncontrolled world's; in the SITL vehicles' own telemetry as the world recorded
-    it, no airborne position lies outside the field (the fence) and no spray was applied over
-    the no-spray zone."""
+    """3 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak,
+    below the uncontrolled world's and within 20 % of the emulator's demo with the same 3
+    drones at the same speedup; in the SITL vehicles' own telemetry as the world recorded it,
+    no airborne position lies outside the field (the fence) and no spray was applied over the
+    no-spray zone."""
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--sitl", SITL, "--drones",
-                        str(DRONES), "--out", str(out)], capture_output=True, text=True,
-                       timeout=1200)
-    print(r.stdout[-3000:])
-    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
-    s = json.loads((out / "summary.json").read_text())
+    s = _demo(["--sitl", SITL], out)
+    emu = _demo([], tmp_path / "emulator-demo")
+    print(f"final/peak: SITL {s['final_over_peak']:.3f}, emulator {emu['final_over_peak']:.3f}")
+    assert abs(s["final_over_peak"] - emu["final_over_peak"]) <= 0.2 * emu["final_over_peak"]
     assert s["autopilot"].startswith("ArduCopter SITL 4.")
-    assert "autopilot: ArduCopter SITL" in r.stdout
     assert s["final_over_peak"] <= 0.5, s["final_over_peak"]
     assert s["final_over_peak"] < s["uncontrolled_final_over_peak"]
     m = load_mission(MISSION, overrides=drone_overrides(MISSION, DRONES))
