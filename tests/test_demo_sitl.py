@@ -7,6 +7,8 @@ it); run it inside a private network namespace (SITL listens on every interface)
     unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \\
         python -m pytest tests/test_demo_sitl.py -q -s'
 
+ARDUCOPTER_SITL_SPEEDUP (default 5) sets the speedup of both demos (SITL's and the emulator's).
+
 The command-line checks run everywhere.
 """
 
@@ -29,6 +31,9 @@ from cropduster.config import load_mission
 from cropduster_sim.params import SPRAY_DRONE_PARM
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
+# SITL's --speedup for both demos: 5 holds on a quiet 2-core machine; under load the planner's
+# commands fall behind the SITL vehicles (measured p99 lag 310 s at load 12-18), give 2 then
+SPEEDUP = os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "5")
 MISSION = Path("missions/demo-field.toml")
 DRONES = 3
 
@@ -62,10 +67,10 @@ def test_bad_sitl_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragme
 
 
 def _demo(extra: list[str], out: Path) -> dict:
-    """`cropduster demo --drones 3 --speedup 5` (plus ``extra``) to ``out``; its summary."""
+    """`cropduster demo --drones 3 --speedup SPEEDUP` (plus ``extra``) to ``out``; its summary."""
     r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--drones", str(DRONES),
-                        "--speedup", "5", "--out", str(out), *extra], capture_output=True,
-                       text=True, timeout=1200)
+                        "--speedup", SPEEDUP, "--out", str(out), *extra], capture_output=True,
+                       text=True, timeout=1700)
     print(r.stdout[-3000:])
     assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
     if "--sitl" in extra:
@@ -79,7 +84,7 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
-@pytest.mark.timeout(2400)  # two demos, ~150 s each at speedup 5 on a quiet machine
+@pytest.mark.timeout(3600)  # two demos: ~150 s each at speedup 5, ~330 s at 2
 def test_demo_on_three_sitl_copters_brings_the_pest_down_inside_the_fence(tmp_path):
     """3 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak,
     below the uncontrolled world's and within 20 % of the emulator's demo with the same 3
