@@ -210,3 +210,48 @@ def test_bad_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
     else:
         args += argv
     assert fragment in _one_line_exit_2(capsys, args)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_world_observes_through_a_routers_second_output(tmp_path):
+    """The field-trial wiring (README, Field trial mode): MAVProxy on the vehicle's link with two
+    UDP outputs, the world listening on the second (udpin): it reads the pump and positions
+    through the router and gives the in-process truth within 2 %."""
+    import subprocess
+    import sys
+
+    mission = _mission(1)
+    th = start_emulator(mission, tmp_path / "emu")
+    port = th.addresses[0][1]
+    first, second = _free_udp_port(), _free_udp_port()
+    router = subprocess.Popen(
+        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{port}",
+         f"--out=udpout:127.0.0.1:{first}", f"--out=udpout:127.0.0.1:{second}",
+         f"--state-basedir={tmp_path}", "--daemon", "--nowait", "--default-modules=link"],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    g = Gcs(port)
+    try:
+        world = WorldThread(world_cfg(mission, [f"udpin:127.0.0.1:{second}"],
+                                      tmp_path / "world")).start(timeout=90.0)
+        assert g.wait_heartbeat() is not None
+        take_off(g, 4.0)
+        assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == M.MAV_RESULT_ACCEPTED
+        g.goto_local(8.0, -6.0, -4.0)
+        sim_sleep(th, 20.0)
+        s = world.stop()
+    finally:
+        g.close()
+        router.terminate()
+        router.wait(timeout=10)
+        th.stop()
+    assert s["vehicles"][0]["sysid"] == 1 and s["vehicles"][0]["pump"]["function"] == 22
+    rows = spray_rows(tmp_path / "world")
+    assert rows and max(r["rate_model"] for r in rows) == pytest.approx(0.8 * 4.0)
+    ours, t_end = float(s["amount_truth"][-1]), float(s["t"][-1])
+    theirs = inprocess_amount(tmp_path / "emu", t_end)
+    assert abs(ours - theirs) <= 0.02 * theirs, (ours, theirs)

@@ -44,6 +44,7 @@ __all__ = ["WorldConfig", "WorldService", "parse_sensors_out"]
 M = mavlink
 TICK_S = 0.02  # wall seconds between world updates
 REREQUEST_WALL_S = 2.0  # ask a silent vehicle for its streams again this often
+VERDICT_WALL_S = 5.0  # wall seconds of a vehicle's clock heard before --speedup is judged
 
 
 def parse_sensors_out(text: str) -> tuple[str, int]:
@@ -97,6 +98,7 @@ class _Vehicle:
     lead_s: float = math.inf  # min over frames of (wall x speedup - boot time)
     boot_s: float = -1.0
     asked_wall: float = 0.0  # when the streams were last asked for
+    first_wall: float | None = None  # when its clock was first sampled
     reconnecting: asyncio.Task[None] | None = None
 
 
@@ -128,6 +130,8 @@ class WorldService:
             boot = msg.time_boot_ms / 1000.0
             if v.clock is not None:
                 v.clock.sample(wall, boot)
+                if v.first_wall is None:
+                    v.first_wall = wall
             if boot < v.boot_s - 1.0:
                 v.lead_s = math.inf  # a reboot: its clock starts again
             v.boot_s = boot
@@ -201,8 +205,13 @@ class WorldService:
         return min(known) if known else None
 
     def _check_clocks(self) -> None:
+        """A CropdusterError when a vehicle's clock contradicts --speedup, judged once it was
+        heard for VERDICT_WALL_S (a router's backlog at the start arrives in one burst)."""
+        now = time.monotonic()
         for v in self.vehicles:
-            r = v.clock.mismatch() if v.clock is not None else None
+            if v.clock is None or v.first_wall is None or now - v.first_wall < VERDICT_WALL_S:
+                continue
+            r = v.clock.mismatch()
             if r is not None:
                 raise CropdusterError(
                     f"--speedup = {self.cfg.speedup:g}: vehicle sysid {v.link.sysid} "
