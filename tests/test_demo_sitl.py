@@ -7,7 +7,8 @@ it); run it inside a private network namespace (SITL listens on every interface)
     unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \\
         python -m pytest tests/test_demo_sitl.py -q -s'
 
-ARDUCOPTER_SITL_SPEEDUP (default 5) sets the speedup of both demos (SITL's and the emulator's).
+ARDUCOPTER_SITL_SPEEDUP (default 2: ~11 minutes for both) sets the speedup of both demos
+(SITL's and the emulator's).
 
 The command-line checks run everywhere.
 """
@@ -31,9 +32,9 @@ from cropduster.config import load_mission
 from cropduster_sim.params import SPRAY_DRONE_PARM
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
-# SITL's --speedup for both demos: 5 holds on a quiet 2-core machine; under load the planner's
-# commands fall behind the SITL vehicles (measured p99 lag 310 s at load 12-18), give 2 then
-SPEEDUP = os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "5")
+# both demos' --speedup: at 5 on a 2-core machine at load 12-18 the planner's commands fell
+# behind the 3 SITL vehicles (p99 lag 310 s, final/peak 0.446); at 2 they kept up (p99 0.09 s)
+SPEEDUP = os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "2")
 MISSION = Path("missions/demo-field.toml")
 DRONES = 3
 
