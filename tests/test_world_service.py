@@ -81,6 +81,7 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
             for g in gcs:
                 g.goto_local(leg[0], leg[1], -4.0)
             sim_sleep(th, 12.0)
+        t_off = th.emu.clock.now()
         assert gcs[1].command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == M.MAV_RESULT_ACCEPTED
         sim_sleep(th, 8.0)
     finally:
@@ -106,7 +107,7 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
     theirs_dry = last_spray(spray_rows(tmp_path / "emu"), 1)
     assert ours_dry == pytest.approx(theirs_dry, abs=0.5)  # the same tank, empty at once
     assert ours_dry < t_end - 10.0  # it did run dry before the end of the flight
-    assert last_spray(spray_rows(tmp_path / "world"), 2) > t_end - 9.0  # 30 % lasted
+    assert last_spray(spray_rows(tmp_path / "world"), 2) >= t_off - 1.0  # 30 % lasted
 
 
 def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp_path):
