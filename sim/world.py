@@ -9,14 +9,19 @@ the mission's payload, and the ground crew's refill.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cropduster.config import Mission
 from cropduster.observer.host import WorldHost
-from cropduster_sim.config import check_loopback
+from cropduster_sim.config import EmulatorConfig, check_loopback
 from cropduster_sim.vehicle import Vehicle
+
+if TYPE_CHECKING:
+    from cropduster_sim.emulator import Emulator
 
 
 def parse_udp_target(text: str, allow_remote: bool = False) -> tuple[str, int]:
@@ -119,7 +124,7 @@ class World:
         self.host.close()
 
 
-def emulator_config_for(mission: Mission, base):
+def emulator_config_for(mission: Mission, base: EmulatorConfig) -> EmulatorConfig:
     """The emulator configuration a mission implies: one vehicle per mission drone, homes at the
     drones' start points around the field origin (or ``base.home`` without an origin)."""
     from dataclasses import replace
@@ -130,10 +135,10 @@ def emulator_config_for(mission: Mission, base):
 
 
 def world_factory(mission: Mission, *, sensors_out: tuple[str, int] | None = None,
-                  log_dir: Path | None = None, spraying: bool = True):
+                  log_dir: Path | None = None, spraying: bool = True) -> Callable[[Emulator], World]:
     """A factory for ``Emulator(world_factory=...)`` building this mission's World."""
 
-    def make(emu) -> World:
+    def make(emu: Emulator) -> World:
         return World(mission, emu.vehicles, sensors_out=sensors_out,
                      log_dir=None if log_dir is None else Path(log_dir), spraying=spraying)
 

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from cropduster.config import Mission
 from cropduster.errors import ConfigError, CropdusterError, LinkError
 from cropduster.observer.host import uncontrolled_amounts
 
@@ -98,11 +99,11 @@ def free_udp_port() -> int:
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        return int(s.getsockname()[1])
 
 
 def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Path,
-                   timeout_s: float = 60.0) -> tuple[subprocess.Popen, list[str]]:
+                   timeout_s: float = 60.0) -> tuple[subprocess.Popen[str], list[str]]:
     """The emulator process and its vehicles' connection strings (from its ready lines)."""
     from cropduster_sim.params import SPRAY_DRONE_PARM
 
@@ -133,7 +134,7 @@ def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Pa
     return proc, [conns[i] for i in sorted(conns)]
 
 
-def stop_emulator(proc: subprocess.Popen) -> int:
+def stop_emulator(proc: subprocess.Popen[str]) -> int:
     """Stop the emulator by SIGINT (killed after 30 s); its exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
@@ -144,7 +145,7 @@ def stop_emulator(proc: subprocess.Popen) -> int:
     return proc.wait()
 
 
-def truth_summary(mission, t: list[float], amount_estimate: list[float], offset_s: float,
+def truth_summary(mission: Mission, t: list[float], amount_estimate: list[float], offset_s: float,
                   amount_json: Path) -> dict[str, Any]:
     """The world's truth on the planner's time axis, and the uncontrolled world's."""
     truth = json.loads(amount_json.read_text())
@@ -167,12 +168,12 @@ def truth_at(t_truth: np.ndarray, values: np.ndarray, t_s: float) -> np.ndarray:
     (the first or last snapshot outside their span)."""
     k = int(np.searchsorted(t_truth, t_s))
     if k <= 0:
-        return values[0]
+        return np.asarray(values[0], dtype=float)
     if k >= len(t_truth):
-        return values[-1]
+        return np.asarray(values[-1], dtype=float)
     t0, t1 = float(t_truth[k - 1]), float(t_truth[k])
     w = (t_s - t0) / (t1 - t0) if t1 > t0 else 1.0
-    return (1.0 - w) * values[k - 1] + w * values[k]
+    return np.asarray((1.0 - w) * values[k - 1] + w * values[k], dtype=float)
 
 
 def truth_snapshots(svc: Any, truth_npz: Path, offset_s: float, path: Path) -> Path | None:

@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import signal
 from pathlib import Path
+from typing import Any
 
 from cropduster.cli.fly import positive
 
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                       rate_hz=args.rate_hz, connect_timeout_s=args.connect_timeout)
     svc = WorldService(cfg)
 
-    async def main() -> dict:
+    async def main() -> dict[str, Any]:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):

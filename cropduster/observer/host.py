@@ -197,4 +197,4 @@ def uncontrolled_amounts(mission: Mission, t_truth_s: np.ndarray) -> np.ndarray:
         w.step()
         ts.append(w.t_s)
         am.append(w.amount())
-    return np.interp(t_truth_s, ts, am)
+    return np.asarray(np.interp(t_truth_s, ts, am), dtype=float)

@@ -143,9 +143,9 @@ class WorldService:
             tr = v.track
             if self._telemetry is not None and tr is not None and tr.t and tr.t[-1] == boot + \
                     self._offset(v):
-                pwm = tr.pump_pwm[-1] if tr.pump_pwm else ""
+                held = tr.pump_pwm[-1] if tr.pump_pwm else ""
                 self._telemetry.writerow([f"{tr.t[-1]:.3f}", tr.sysid, f"{e:.3f}", f"{n:.3f}",
-                                          f"{msg.relative_alt / 1000:.2f}", pwm, int(tr.armed)])
+                                          f"{msg.relative_alt / 1000:.2f}", held, int(tr.armed)])
         elif kind == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW and v.track is not None:
             ch = v.track.pump.channel
             pwm = getattr(msg, f"servo{ch}_raw", None) if msg.port == 0 else None
@@ -174,7 +174,8 @@ class WorldService:
             return
         t = boot + self._offset(v)
         if what == "pos":
-            v.track.add_position(t, *value, wall)
+            x, y = value
+            v.track.add_position(t, x, y, wall)
         else:
             v.track.add_pump(t, value)
 
