@@ -140,6 +140,7 @@ def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp
         g.close()
         th.stop()
     (gap,) = s["gaps"]
+    print(f"cut {t_cut:.1f}..{t_back:.1f} s, gap recorded {gap['from_s']:.1f}..{gap['to_s']:.1f} s")
     assert gap["sysid"] == 1
     assert t_cut - 1.0 <= gap["from_s"] <= t_cut + 0.5 and t_back - 0.5 <= gap["to_s"] <= t_back + 1.5
     assert 9.0 <= gap["length_s"] <= 12.0
