@@ -42,17 +42,29 @@ class World:
 
     MAX_STEPS_PER_UPDATE = WorldHost.MAX_STEPS_PER_UPDATE
 
-    def __init__(self, mission: Mission, vehicles: list[Vehicle], *,
-                 sensors_out: tuple[str, int] | None = None, log_dir: Path | None = None,
-                 spraying: bool = True, snapshot_every_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        vehicles: list[Vehicle],
+        *,
+        sensors_out: tuple[str, int] | None = None,
+        log_dir: Path | None = None,
+        spraying: bool = True,
+        snapshot_every_s: float = 10.0,
+    ) -> None:
         self.mission = mission
         self.vehicles = vehicles
         if sensors_out is not None:
             # numeric once: sendto with a hostname would resolve (blocking) every datagram
             sensors_out = (check_loopback(sensors_out[0], True, "sensors_out"), sensors_out[1])
-        self.host = WorldHost(mission, [v.sysid for v in vehicles], sensors_out=sensors_out,
-                              log_dir=log_dir, spraying=spraying,
-                              snapshot_every_s=snapshot_every_s)
+        self.host = WorldHost(
+            mission,
+            [v.sysid for v in vehicles],
+            sensors_out=sensors_out,
+            log_dir=log_dir,
+            spraying=spraying,
+            snapshot_every_s=snapshot_every_s,
+        )
         self.truth = self.host.truth
         self.model = self.host.model
         self.ts = self.host.ts
@@ -112,8 +124,9 @@ class World:
                 self._down_since[i] = None
 
     def _positions_m(self) -> np.ndarray:
-        return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)],
-                        dtype=float).reshape(-1, 2)
+        return np.array([self.vehicle_xy_m(i, v) for i, v in enumerate(self.vehicles)], dtype=float).reshape(
+            -1, 2
+        )
 
     def amount_at(self, t_s: float) -> float:
         """Truth amount (trapezoid integral) at simulated time t_s, linear between steps."""
@@ -134,12 +147,22 @@ def emulator_config_for(mission: Mission, base: EmulatorConfig) -> EmulatorConfi
     return replace(base, vehicles=int(mission.vehicles.count), home=origin, starts_ne_m=starts)
 
 
-def world_factory(mission: Mission, *, sensors_out: tuple[str, int] | None = None,
-                  log_dir: Path | None = None, spraying: bool = True) -> Callable[[Emulator], World]:
+def world_factory(
+    mission: Mission,
+    *,
+    sensors_out: tuple[str, int] | None = None,
+    log_dir: Path | None = None,
+    spraying: bool = True,
+) -> Callable[[Emulator], World]:
     """A factory for ``Emulator(world_factory=...)`` building this mission's World."""
 
     def make(emu: Emulator) -> World:
-        return World(mission, emu.vehicles, sensors_out=sensors_out,
-                     log_dir=None if log_dir is None else Path(log_dir), spraying=spraying)
+        return World(
+            mission,
+            emu.vehicles,
+            sensors_out=sensors_out,
+            log_dir=None if log_dir is None else Path(log_dir),
+            spraying=spraying,
+        )
 
     return make

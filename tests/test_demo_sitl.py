@@ -56,11 +56,14 @@ def test_each_sitl_instance_gets_its_id_ports_and_its_drones_start_point(tmp_pat
         assert Path(parms[-1]).read_text().split() == ["MAV_SYSID", str(i + 1)]
 
 
-@pytest.mark.parametrize("argv,fragment", [
-    (["--sitl", "/nonexistent/arducopter"], "--sitl = '/nonexistent/arducopter'"),
-    (["--sitl", "/nonexistent/arducopter", "--drones", "9"], "--drones = 9"),
-    (["--drones", "0"], "--drones = '0'"),
-])
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["--sitl", "/nonexistent/arducopter"], "--sitl = '/nonexistent/arducopter'"),
+        (["--sitl", "/nonexistent/arducopter", "--drones", "9"], "--drones = 9"),
+        (["--drones", "0"], "--drones = '0'"),
+    ],
+)
 def test_bad_sitl_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
     assert main(["demo", "--out", str(tmp_path / "d"), *argv]) == 2
     err = capsys.readouterr().err.strip()
@@ -69,9 +72,24 @@ def test_bad_sitl_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragme
 
 def _demo(extra: list[str], out: Path) -> dict:
     """`cropduster demo --drones 3 --speedup SPEEDUP` (plus ``extra``) to ``out``; its summary."""
-    r = subprocess.run([sys.executable, "-m", "cropduster", "demo", "--drones", str(DRONES),
-                        "--speedup", SPEEDUP, "--out", str(out), *extra], capture_output=True,
-                       text=True, timeout=1700)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cropduster",
+            "demo",
+            "--drones",
+            str(DRONES),
+            "--speedup",
+            SPEEDUP,
+            "--out",
+            str(out),
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1700,
+    )
     print(r.stdout[-3000:])
     assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-2000:])
     if "--sitl" in extra:

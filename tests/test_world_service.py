@@ -27,16 +27,27 @@ HOTSPOT = [[140.0, 32.0], [160.0, 48.0]]  # the two drones start beside the sour
 
 def _mission(count: int = 2, payload: float = 8.0):
     starts = json.dumps(HOTSPOT[:count])
-    return load_mission(MISSION, overrides=(
-        f"vehicles.count={count}", f"vehicles.initial_m={starts}", "model.nx=30",
-        "model.ny=22", "sensors.period_s=2.0", f"vehicles.payload={payload}"))
+    return load_mission(
+        MISSION,
+        overrides=(
+            f"vehicles.count={count}",
+            f"vehicles.initial_m={starts}",
+            "model.nx=30",
+            "model.ny=22",
+            "sensors.period_s=2.0",
+            f"vehicles.payload={payload}",
+        ),
+    )
 
 
 def start_emulator(mission, log_dir, params=None, speedup: float = SPEEDUP) -> EmulatorThread:
     """The emulator hosting the mission's world in-process (its truth: the reference)."""
-    cfg = emulator_config_for(mission, EmulatorConfig(
-        base_port=0, speedup=speedup, boot_s=2.0,
-        params=spray_drone() if params is None else params))
+    cfg = emulator_config_for(
+        mission,
+        EmulatorConfig(
+            base_port=0, speedup=speedup, boot_s=2.0, params=spray_drone() if params is None else params
+        ),
+    )
     th = EmulatorThread(cfg, world_factory(mission, log_dir=log_dir))
     th.start()
     return th
@@ -50,8 +61,15 @@ def sim_sleep(th: EmulatorThread, seconds: float) -> None:
 
 
 def world_cfg(mission, conns, out, **kw) -> WorldConfig:
-    return WorldConfig(mission=mission, observe=tuple(conns), sensors_out=None, out=out,
-                       speedup=SPEEDUP, connect_timeout_s=10.0, **kw)
+    return WorldConfig(
+        mission=mission,
+        observe=tuple(conns),
+        sensors_out=None,
+        out=out,
+        speedup=SPEEDUP,
+        connect_timeout_s=10.0,
+        **kw,
+    )
 
 
 def inprocess_amount(log_dir, t_s: float) -> float:
@@ -68,8 +86,7 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
     mission = _mission(2, payload=0.8)
     th = start_emulator(mission, tmp_path / "emu")
     ports = [p for _, p in th.addresses]
-    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{p}" for p in ports],
-                                  tmp_path / "world")).start()
+    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{p}" for p in ports], tmp_path / "world")).start()
     gcs = [Gcs(p) for p in ports]
     try:
         for g in gcs:
@@ -118,8 +135,7 @@ def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp
     th = start_emulator(mission, tmp_path / "emu")
     port = th.addresses[0][1]
     relay = CutRelay(port)
-    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{relay.port}"],
-                                  tmp_path / "world")).start()
+    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{relay.port}"], tmp_path / "world")).start()
     g = Gcs(port)
     try:
         assert g.wait_heartbeat() is not None
@@ -160,9 +176,23 @@ def _free_tcp_port() -> int:
 
 
 def _world_cli(conn: str, tmp_path, *extra: str) -> list[str]:
-    return ["world", MISSION, "--set", "vehicles.count=1", "--set",
-            "vehicles.initial_m=[[20.0, 10.0]]", "--observe", conn, "--sensors-out",
-            "udp:127.0.0.1:9", "--out", str(tmp_path / "w"), "--connect-timeout", "3", *extra]
+    return [
+        "world",
+        MISSION,
+        "--set",
+        "vehicles.count=1",
+        "--set",
+        "vehicles.initial_m=[[20.0, 10.0]]",
+        "--observe",
+        conn,
+        "--sensors-out",
+        "udp:127.0.0.1:9",
+        "--out",
+        str(tmp_path / "w"),
+        "--connect-timeout",
+        "3",
+        *extra,
+    ]
 
 
 def _one_line_exit_2(capsys, argv: list[str]) -> str:
@@ -182,8 +212,9 @@ def test_an_unreachable_observe_is_one_line_and_exit_2(tmp_path, capsys):
 def test_a_vehicle_with_no_pump_output_is_one_line_and_exit_2(tmp_path, capsys):
     th = start_emulator(_mission(1), None, params=())  # stock parameters: SERVO9_FUNCTION 0
     try:
-        err = _one_line_exit_2(capsys, _world_cli(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                                  tmp_path, "--speedup", str(SPEEDUP)))
+        err = _one_line_exit_2(
+            capsys, _world_cli(f"tcp:127.0.0.1:{th.addresses[0][1]}", tmp_path, "--speedup", str(SPEEDUP))
+        )
     finally:
         th.stop()
     assert "no pump output configured: SERVO9_FUNCTION = 0" in err
@@ -192,18 +223,22 @@ def test_a_vehicle_with_no_pump_output_is_one_line_and_exit_2(tmp_path, capsys):
 def test_a_speedup_the_vehicles_do_not_run_at_is_one_line_and_exit_2(tmp_path, capsys):
     th = start_emulator(_mission(1), None)
     try:
-        err = _one_line_exit_2(capsys, _world_cli(f"tcp:127.0.0.1:{th.addresses[0][1]}",
-                                                  tmp_path, "--speedup", "1"))
+        err = _one_line_exit_2(
+            capsys, _world_cli(f"tcp:127.0.0.1:{th.addresses[0][1]}", tmp_path, "--speedup", "1")
+        )
     finally:
         th.stop()
     assert "--speedup = 1:" in err and "vehicle sysid 1" in err
     assert json.loads((tmp_path / "w" / "summary.json").read_text())["vehicles"][0]["sysid"] == 1
 
 
-@pytest.mark.parametrize("argv,fragment", [
-    (["--sensors-out", "tcp:127.0.0.1:9"], "--sensors-out"),
-    (["--gap-s", "0"], "--gap-s"),
-])
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["--sensors-out", "tcp:127.0.0.1:9"], "--sensors-out"),
+        (["--gap-s", "0"], "--gap-s"),
+    ],
+)
 def test_bad_options_are_one_line_and_exit_2(tmp_path, capsys, argv, fragment):
     args = _world_cli("tcp:127.0.0.1:9", tmp_path)
     i = args.index("--sensors-out")
@@ -232,14 +267,27 @@ def test_world_observes_through_a_routers_second_output(tmp_path):
     port = th.addresses[0][1]
     first, second = _free_udp_port(), _free_udp_port()
     router = subprocess.Popen(
-        [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=tcp:127.0.0.1:{port}",
-         f"--out=udpout:127.0.0.1:{first}", f"--out=udpout:127.0.0.1:{second}",
-         f"--state-basedir={tmp_path}", "--daemon", "--nowait", "--default-modules=link"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        [
+            sys.executable,
+            "-m",
+            "MAVProxy.mavproxy",
+            f"--master=tcp:127.0.0.1:{port}",
+            f"--out=udpout:127.0.0.1:{first}",
+            f"--out=udpout:127.0.0.1:{second}",
+            f"--state-basedir={tmp_path}",
+            "--daemon",
+            "--nowait",
+            "--default-modules=link",
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     g = Gcs(port)
     try:
-        world = WorldThread(world_cfg(mission, [f"udpin:127.0.0.1:{second}"],
-                                      tmp_path / "world")).start(timeout=90.0)
+        world = WorldThread(world_cfg(mission, [f"udpin:127.0.0.1:{second}"], tmp_path / "world")).start(
+            timeout=90.0
+        )
         assert g.wait_heartbeat() is not None
         take_off(g, 4.0)
         assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == M.MAV_RESULT_ACCEPTED

@@ -35,8 +35,7 @@ def test_a_silence_longer_than_gap_s_is_no_spray_and_one_gap_in_the_record():
     for t in steps:
         tr.stepped(t)
     assert all(tr.pump_at(t) == 1.0 for t in steps if t <= 2.0 or 12.0 <= t <= 13.0)
-    assert all(tr.pump_at(t) == 0.0 and math.isnan(tr.position_at(t)[0])
-               for t in steps if 2.0 < t < 12.0)
+    assert all(tr.pump_at(t) == 0.0 and math.isnan(tr.position_at(t)[0]) for t in steps if 2.0 < t < 12.0)
     (gap,) = tr.gaps
     assert gap.from_s == 2.0 and gap.to_s == pytest.approx(12.0)
 

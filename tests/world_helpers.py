@@ -25,8 +25,7 @@ class WorldThread:
 
     def _main(self) -> None:
         try:
-            self.summary = self._loop.run_until_complete(
-                self.svc.run(on_ready=lambda _w: self.ready.set()))
+            self.summary = self._loop.run_until_complete(self.svc.run(on_ready=lambda _w: self.ready.set()))
         except BaseException as exc:  # the test reads it
             self.error = exc
             self.ready.set()

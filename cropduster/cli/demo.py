@@ -41,8 +41,17 @@ from cropduster.config import Mission
 from cropduster.errors import ConfigError, CropdusterError, LinkError
 from cropduster.observer.host import uncontrolled_amounts
 
-__all__ = ["DEMO_MISSION", "configure", "run", "uncontrolled_amounts", "truth_summary",
-           "reading_verdicts", "summary_screen", "truth_at", "truth_snapshots"]
+__all__ = [
+    "DEMO_MISSION",
+    "configure",
+    "run",
+    "uncontrolled_amounts",
+    "truth_summary",
+    "reading_verdicts",
+    "summary_screen",
+    "truth_at",
+    "truth_snapshots",
+]
 
 DEMO_MISSION = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"  # the repository's
 DEFAULT_SPEEDUP = 10.0
@@ -56,17 +65,32 @@ def configure(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster demo`."""
     from cropduster.cli.fly import positive
 
-    p.add_argument("--out", type=Path, default=Path("demo-run"), metavar="DIR",
-                   help="run directory (default ./demo-run)")
-    p.add_argument("--speedup", type=positive("--speedup"), default=None, metavar="S",
-                   help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g}; "
-                        f"{SITL_SPEEDUP:g} with --sitl)")
+    p.add_argument(
+        "--out", type=Path, default=Path("demo-run"), metavar="DIR", help="run directory (default ./demo-run)"
+    )
+    p.add_argument(
+        "--speedup",
+        type=positive("--speedup"),
+        default=None,
+        metavar="S",
+        help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g}; {SITL_SPEEDUP:g} with --sitl)",
+    )
     p.add_argument("--mission", type=Path, default=DEMO_MISSION, help=argparse.SUPPRESS)
-    p.add_argument("--sitl", type=Path, default=None, metavar="PATH",
-                   help="fly ArduCopter SITL (this arducopter binary) instead of the emulator, "
-                        "the world observing it (cropduster world)")
-    p.add_argument("--drones", type=_drones, default=None, metavar="N",
-                   help="fly the mission's first N drones (default: all of them)")
+    p.add_argument(
+        "--sitl",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help="fly ArduCopter SITL (this arducopter binary) instead of the emulator, "
+        "the world observing it (cropduster world)",
+    )
+    p.add_argument(
+        "--drones",
+        type=_drones,
+        default=None,
+        metavar="N",
+        help="fly the mission's first N drones (default: all of them)",
+    )
 
 
 def _drones(text: str) -> int:
@@ -88,8 +112,7 @@ def drone_overrides(mission_path: Path, n: int | None) -> tuple[str, ...]:
         return ()
     starts = [list(map(float, p)) for p in load_mission(mission_path).vehicles.initial_m]
     if n > len(starts):
-        raise ConfigError("--drones", n, f"the mission has {len(starts)} drones "
-                          "(vehicles.initial_m)")
+        raise ConfigError("--drones", n, f"the mission has {len(starts)} drones (vehicles.initial_m)")
     return (f"vehicles.count={n}", f"vehicles.initial_m={json.dumps(starts[:n])}")
 
 
@@ -102,16 +125,38 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start_emulator(mission: Path, speedup: float, sensors_port: int, log_dir: Path,
-                   timeout_s: float = 60.0) -> tuple[subprocess.Popen[str], list[str]]:
+def start_emulator(
+    mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
+) -> tuple[subprocess.Popen[str], list[str]]:
     """The emulator process and its vehicles' connection strings (from its ready lines)."""
     from cropduster_sim.params import SPRAY_DRONE_PARM
 
-    cmd = [sys.executable, "-m", "cropduster_sim", "--mission", str(mission), "--speedup", str(speedup),
-           "--base-port", "0", "--boot-s", str(BOOT_S), "--params", str(SPRAY_DRONE_PARM),
-           "--sensors-out", f"udp:127.0.0.1:{sensors_port}", "--log", str(log_dir)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "cropduster_sim",
+        "--mission",
+        str(mission),
+        "--speedup",
+        str(speedup),
+        "--base-port",
+        "0",
+        "--boot-s",
+        str(BOOT_S),
+        "--params",
+        str(SPRAY_DRONE_PARM),
+        "--sensors-out",
+        f"udp:127.0.0.1:{sensors_port}",
+        "--log",
+        str(log_dir),
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     conns: dict[int, str] = {}
     end = time.monotonic() + timeout_s
     from cropduster.config import load_mission
@@ -145,8 +190,9 @@ def stop_emulator(proc: subprocess.Popen[str]) -> int:
     return proc.wait()
 
 
-def truth_summary(mission: Mission, t: list[float], amount_estimate: list[float], offset_s: float,
-                  amount_json: Path) -> dict[str, Any]:
+def truth_summary(
+    mission: Mission, t: list[float], amount_estimate: list[float], offset_s: float, amount_json: Path
+) -> dict[str, Any]:
     """The world's truth on the planner's time axis, and the uncontrolled world's."""
     truth = json.loads(amount_json.read_text())
     tt = np.asarray(t, dtype=float) + offset_s
@@ -156,11 +202,16 @@ def truth_summary(mission: Mission, t: list[float], amount_estimate: list[float]
     def fop(a: np.ndarray) -> float:
         return float(a[-1] / np.max(a)) if len(a) and np.max(a) > 0 else 0.0
 
-    return {"t": list(map(float, t)), "amount_truth": amount.tolist(),
-            "amount_estimate": list(map(float, amount_estimate)),
-            "final_over_peak": fop(amount), "uncontrolled_final_over_peak": fop(base),
-            "amount_uncontrolled": base.tolist(), "truth_offset_s": offset_s,
-            "removed_by_sysid": truth.get("removed", {})}
+    return {
+        "t": list(map(float, t)),
+        "amount_truth": amount.tolist(),
+        "amount_estimate": list(map(float, amount_estimate)),
+        "final_over_peak": fop(amount),
+        "uncontrolled_final_over_peak": fop(base),
+        "amount_uncontrolled": base.tolist(),
+        "truth_offset_s": offset_s,
+        "removed_by_sysid": truth.get("removed", {}),
+    }
 
 
 def truth_at(t_truth: np.ndarray, values: np.ndarray, t_s: float) -> np.ndarray:
@@ -194,13 +245,18 @@ def truth_snapshots(svc: Any, truth_npz: Path, offset_s: float, path: Path) -> P
     m = svc.mission
     xmin, ymin, xmax, ymax = m.field.polygon.bounds
     truth = [(float(fr[0]), truth_at(t_truth, values, float(fr[0])), fr[2], fr[3]) for fr in pick]
-    return plots.plot_snapshots(truth, (xmin, xmax, ymin, ymax), path, label=plots.TRUTH,
-                                sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
-                                estimates=[fr[1] for fr in pick],
-                                estimate_t=[fr[0] for fr in pick], field=m.field.polygon,
-                                no_spray=m.field.no_spray,
-                                note="the truth interpolated in time between the world's 10 s "
-                                     "snapshots")
+    return plots.plot_snapshots(
+        truth,
+        (xmin, xmax, ymin, ymax),
+        path,
+        label=plots.TRUTH,
+        sensors=np.asarray(m.sensors.positions_m).reshape(-1, 2),
+        estimates=[fr[1] for fr in pick],
+        estimate_t=[fr[0] for fr in pick],
+        field=m.field.polygon,
+        no_spray=m.field.no_spray,
+        note="the truth interpolated in time between the world's 10 s snapshots",
+    )
 
 
 def reading_verdicts(readings_csv: Path) -> Counter[str]:
@@ -223,9 +279,18 @@ def _fop(a: list[float]) -> tuple[float, float, float]:
     return peak, final, (final / peak if peak > 0 else 0.0)
 
 
-def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wall_s: float,
-                   errors: int, link_timeout_s: float, start_s: float, out: Path,
-                   world_dir: str = "emulator") -> str:
+def summary_screen(
+    s: dict[str, Any],
+    verdicts: Counter[str],
+    *,
+    drones: int,
+    wall_s: float,
+    errors: int,
+    link_timeout_s: float,
+    start_s: float,
+    out: Path,
+    world_dir: str = "emulator",
+) -> str:
     """The demo's closing screen from its summary.json `s` and readings.csv verdicts: the pest
     amount flown vs without control, the estimate's error, the readings, the command lag
     against its healthy bound (a WARNING line when its p99 exceeds vehicles.link_timeout_s)."""
@@ -234,13 +299,18 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
     def row(label: str, value: str, note: str = "") -> str:
         return f"    {label:<{w}}{value:>10}{'   ' + note if note else ''}"
 
-    lines = [f"cropduster demo: {s['mission']}, {drones} drones, {s['t_end_s']:.0f} s flown in "
-             f"{wall_s:.0f} s wall (stopped by {s['stopped_by']})",
-             *([f"  autopilot: {s['autopilot']}"] if s.get("autopilot") else []),
-             "", f"  {'pest amount (model units)':<{w + 2}}{'peak':>10}{'final':>10}{'final/peak':>12}"]
-    for label, key in (("flown (the world's truth)", "amount_truth"),
-                       ("the same world without control", "amount_uncontrolled"),
-                       ("flown (the planner's estimate)", "amount_estimate")):
+    lines = [
+        f"cropduster demo: {s['mission']}, {drones} drones, {s['t_end_s']:.0f} s flown in "
+        f"{wall_s:.0f} s wall (stopped by {s['stopped_by']})",
+        *([f"  autopilot: {s['autopilot']}"] if s.get("autopilot") else []),
+        "",
+        f"  {'pest amount (model units)':<{w + 2}}{'peak':>10}{'final':>10}{'final/peak':>12}",
+    ]
+    for label, key in (
+        ("flown (the world's truth)", "amount_truth"),
+        ("the same world without control", "amount_uncontrolled"),
+        ("flown (the planner's estimate)", "amount_estimate"),
+    ):
         peak, final, ratio = _fop(s[key])
         lines.append(f"    {label:<{w}}{peak:>10.3g}{final:>10.3g}{ratio:>12.3f}")
     t = np.asarray(s["t"], dtype=float)
@@ -249,34 +319,49 @@ def summary_screen(s: dict[str, Any], verdicts: Counter[str], *, drones: int, wa
     if keep.any():
         rel = 100 * np.abs(est[keep] - truth[keep]) / truth[keep]
         k = int(np.argmax(rel))
-        lines += [f"  estimate error |estimate - truth| / truth from t = {start_s:g} s (control on)",
-                  row("median error", f"{np.median(rel):.1f} %"),
-                  row("worst error", f"{rel[k]:.1f} %", f"at t = {t[keep][k]:.0f} s")]
+        lines += [
+            f"  estimate error |estimate - truth| / truth from t = {start_s:g} s (control on)",
+            row("median error", f"{np.median(rel):.1f} %"),
+            row("worst error", f"{rel[k]:.1f} %", f"at t = {t[keep][k]:.0f} s"),
+        ]
     verdicts = Counter(verdicts)
     accepted = verdicts.pop("accepted", 0)
     rejected = sorted(verdicts.items(), key=lambda kv: (-kv[1], kv[0]))
     unread = int(s["readings_received"]) - accepted - sum(verdicts.values())
-    lines += ["", f"  {'readings received':<{w + 2}}{s['readings_received']:>10}",
-              row("accepted", str(accepted))]
+    lines += [
+        "",
+        f"  {'readings received':<{w + 2}}{s['readings_received']:>10}",
+        row("accepted", str(accepted)),
+    ]
     lines += [row(f"rejected: {why}", str(n)) for why, n in rejected] or [row("rejected", "0")]
     if unread:
         lines.append(row("arrived after the last tick (not read)", str(unread)))
-    lines.append(f"  {'sensor samples that never arrived':<{w + 2}}{s['readings_missed']:>10}"
-                 "   gaps in a sensor's sequence")
+    lines.append(
+        f"  {'sensor samples that never arrived':<{w + 2}}{s['readings_missed']:>10}"
+        "   gaps in a sensor's sequence"
+    )
     lag = s["lag_s"]
-    lines += ["", f"  command lag behind the mission clock ({s['ticks']} ticks)",
-              row("median lag", f"{lag['median']:.2f} s"), row("p99 lag", f"{lag['p99']:.2f} s"),
-              row("max lag", f"{lag['max']:.2f} s"),
-              row("healthy: below vehicles.link_timeout_s", f"{link_timeout_s:.2f} s")]
+    lines += [
+        "",
+        f"  command lag behind the mission clock ({s['ticks']} ticks)",
+        row("median lag", f"{lag['median']:.2f} s"),
+        row("p99 lag", f"{lag['p99']:.2f} s"),
+        row("max lag", f"{lag['max']:.2f} s"),
+        row("healthy: below vehicles.link_timeout_s", f"{link_timeout_s:.2f} s"),
+    ]
     if lag["p99"] > link_timeout_s:
-        lines += [f"  WARNING: command lag p99 {lag['p99']:.2f} s exceeds vehicles.link_timeout_s "
-                  f"= {link_timeout_s:g} s:",
-                  "           the run completed, but the planner fell behind and its commands "
-                  "reached", "           the drones late (an overloaded machine? a lower --speedup "
-                  "helps)"]
-    lines += ["", f"  link/vehicle errors: {errors}",
-              f"  run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, "
-              f"figures, {world_dir}/)"]
+        lines += [
+            f"  WARNING: command lag p99 {lag['p99']:.2f} s exceeds vehicles.link_timeout_s "
+            f"= {link_timeout_s:g} s:",
+            "           the run completed, but the planner fell behind and its commands reached",
+            "           the drones late (an overloaded machine? a lower --speedup helps)",
+        ]
+    lines += [
+        "",
+        f"  link/vehicle errors: {errors}",
+        f"  run directory: {out} (summary.json, decisions.jsonl, readings.csv, vehicle-*.tlog, "
+        f"figures, {world_dir}/)",
+    ]
     return "\n".join(lines)
 
 
@@ -304,10 +389,18 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     proc, conns = start_emulator(mission_path, args.speedup, port, out / "emulator")
     try:
-        cfg = ServiceConfig(mission=mission, vehicles=tuple(conns), out=out,
-                            sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup)
-        print(f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "
-              f"({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) -> {out}", flush=True)
+        cfg = ServiceConfig(
+            mission=mission,
+            vehicles=tuple(conns),
+            out=out,
+            sensors=SensorSpec("udp", "127.0.0.1", port),
+            speedup=args.speedup,
+        )
+        print(
+            f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "
+            f"({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) -> {out}",
+            flush=True,
+        )
         svc = asyncio.run(fly_with(cfg, [progress_starter(ProgressLine())]))
     finally:
         code = stop_emulator(proc)
@@ -322,20 +415,36 @@ def finish(svc: Any, truth_dir: Path, t0: float, extra: dict[str, Any] | None = 
     mission, out = svc.mission, svc.cfg.out
     s = svc.summary()
     offset = svc.validator.offset_s or 0.0
-    s.update(truth_summary(mission, svc.series["t"], svc.series["amount_estimate"], offset,
-                           truth_dir / "amount.json"))
+    s.update(
+        truth_summary(
+            mission, svc.series["t"], svc.series["amount_estimate"], offset, truth_dir / "amount.json"
+        )
+    )
     s.update(extra or {})
     svc.run.summary(s)
-    svc.write_figures(extra_amounts=[("truth", s["t"], s["amount_truth"]),
-                                     ("truth, no control", s["t"], s["amount_uncontrolled"])])
+    svc.write_figures(
+        extra_amounts=[
+            ("truth", s["t"], s["amount_truth"]),
+            ("truth, no control", s["t"], s["amount_uncontrolled"]),
+        ]
+    )
     if "snapshots.png" in mission.run.outputs:
         truth_snapshots(svc, truth_dir / "truth.npz", offset, out / "snapshots.png")
     errors = sum(len(d.errors) for d in svc.drones)
-    print(summary_screen(s, reading_verdicts(out / "readings.csv"), drones=len(svc.drones),
-                         wall_s=time.monotonic() - t0, errors=errors,
-                         link_timeout_s=float(mission.vehicles.link_timeout_s),
-                         start_s=float(mission.control.start_s), out=out,
-                         world_dir=truth_dir.name), flush=True)
+    print(
+        summary_screen(
+            s,
+            reading_verdicts(out / "readings.csv"),
+            drones=len(svc.drones),
+            wall_s=time.monotonic() - t0,
+            errors=errors,
+            link_timeout_s=float(mission.vehicles.link_timeout_s),
+            start_s=float(mission.control.start_s),
+            out=out,
+            world_dir=truth_dir.name,
+        ),
+        flush=True,
+    )
     from cropduster.cli.fly import exit_code
 
     return exit_code(s)  # as fly's: a speedup mismatch or an unconfirmed pump-off is not 0
@@ -358,17 +467,24 @@ def run_sitl(args: argparse.Namespace) -> int:
     team = SitlTeam(args.sitl, mission, out / "sitl", args.speedup, Path(SPRAY_DRONE_PARM))
     port = free_udp_port()
     t0 = time.monotonic()
-    cfg = ServiceConfig(mission=mission, vehicles=tuple(team.primary()), out=out,
-                        sensors=SensorSpec("udp", "127.0.0.1", port), speedup=args.speedup,
-                        ekf_timeout_s=SITL_EKF_TIMEOUT_S)
+    cfg = ServiceConfig(
+        mission=mission,
+        vehicles=tuple(team.primary()),
+        out=out,
+        sensors=SensorSpec("udp", "127.0.0.1", port),
+        speedup=args.speedup,
+        ekf_timeout_s=SITL_EKF_TIMEOUT_S,
+    )
     team.start()
     world = None
     try:
-        world = start_world(args.mission, overrides, team.observer(), port, args.speedup,
-                            out / "world")
-        print(f"cropduster demo: {team.count} ArduCopter SITL instances ({args.sitl}), flying "
-              f"{mission.name} ({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) "
-              f"-> {out}", flush=True)
+        world = start_world(args.mission, overrides, team.observer(), port, args.speedup, out / "world")
+        print(
+            f"cropduster demo: {team.count} ArduCopter SITL instances ({args.sitl}), flying "
+            f"{mission.name} ({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) "
+            f"-> {out}",
+            flush=True,
+        )
         svc = asyncio.run(fly_with(cfg, [progress_starter(ProgressLine())]))
     finally:
         try:
@@ -381,6 +497,9 @@ def run_sitl(args: argparse.Namespace) -> int:
         raise CropdusterError(failed)
     ws = json.loads((out / "world" / "summary.json").read_text())
     versions = sorted({str(v.get("version")) for v in ws["vehicles"]})
-    extra = {"autopilot": f"ArduCopter SITL {', '.join(versions)}", "world_gaps": ws["gaps"],
-             "sitl": str(args.sitl)}
+    extra = {
+        "autopilot": f"ArduCopter SITL {', '.join(versions)}",
+        "world_gaps": ws["gaps"],
+        "sitl": str(args.sitl),
+    }
     return finish(svc, out / "world", t0, extra)

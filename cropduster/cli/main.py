@@ -45,31 +45,49 @@ class Command:
 COMMANDS: dict[str, Command] = {
     "simulate": Command(
         "run a mission in the in-process closed loop (truth field, sensors, drones)",
-        simulate.configure, simulate.run),
+        simulate.configure,
+        simulate.run,
+    ),
     "sweep": Command(
         "run a grid of mission variants in parallel (local processes or a Dask cluster)",
-        sweep.configure, sweep.run),
+        sweep.configure,
+        sweep.run,
+    ),
     "plan": Command(
         "write pre-planned AUTO missions (.plan, QGC WPL 110, GeoJSON, KML) and plan-summary.json",
-        plan.configure_plan, plan.run_plan),
+        plan.configure_plan,
+        plan.run_plan,
+    ),
     "upload": Command(
         "upload a mission file (mission, fence, rally) to a vehicle and verify it by download",
-        plan.configure_upload, plan.run_upload),
+        plan.configure_upload,
+        plan.run_upload,
+    ),
     "start-mission": Command(
         "arm the vehicle and fly its uploaded mission in AUTO (MISSION_START on the ground)",
-        plan.configure_start, plan.run_start),
+        plan.configure_start,
+        plan.run_start,
+    ),
     "fly": Command(
         "fly a team of vehicles (ArduPilot or PX4) against live sensor readings",
-        fly.configure_fly, fly.run_fly),
+        fly.configure_fly,
+        fly.run_fly,
+    ),
     "demo": Command(
         "start the emulator with the demo field's world and fly the whole mission on loopback",
-        demo.configure, demo.run),
+        demo.configure,
+        demo.run,
+    ),
     "world": Command(
         "host the mission's truth world beside MAVLink vehicles, fed by their telemetry",
-        world.configure, world.run),
+        world.configure,
+        world.run,
+    ),
     "replay": Command(
         "recorded readings through the planner against the emulator's vehicles, simulated clock",
-        replay.configure, replay.run),
+        replay.configure,
+        replay.run,
+    ),
 }
 
 
@@ -79,8 +97,8 @@ VERBOSE_HELP = "show INFO: the vehicles' STATUSTEXTs and link events (-vv: DEBUG
 def build_parser() -> argparse.ArgumentParser:
     """The `cropduster` parser: --version, -v, and one subparser per entry of COMMANDS."""
     parser = OneLineParser(
-        prog="cropduster",
-        description="Crop-dusting drone teams against fractionally diffusing pests.")
+        prog="cropduster", description="Crop-dusting drone teams against fractionally diffusing pests."
+    )
     parser.add_argument("--version", action="version", version=f"cropduster {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -88,8 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         cmd.configure(p)
         # after the command too; SUPPRESS keeps a -v given before it when none follows
-        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
-                       help=VERBOSE_HELP)
+        p.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS, help=VERBOSE_HELP)
         p.set_defaults(_command=name, _parser=p)
     return parser
 

@@ -72,9 +72,19 @@ class SitlTeam:
         ident.write_text(f"MAV_SYSID {i + 1}\n")  # SYSID_THISMAV before 4.7
         parms = [p for p in (self.binary.parent / "copter.parm",) if p.is_file()]
         parms += [self.spray_parm, ident]
-        return [str(self.binary.resolve()), "-w", "--model", "+", "--speedup", f"{self.speedup:g}",
-                "--defaults", ",".join(str(p.resolve()) for p in parms), f"-I{i}",
-                "--home", self.home(i)]
+        return [
+            str(self.binary.resolve()),
+            "-w",
+            "--model",
+            "+",
+            "--speedup",
+            f"{self.speedup:g}",
+            "--defaults",
+            ",".join(str(p.resolve()) for p in parms),
+            f"-I{i}",
+            "--home",
+            self.home(i),
+        ]
 
     def start(self) -> None:
         """Start every instance (their output in sitl-i/sitl.log)."""
@@ -83,12 +93,12 @@ class SitlTeam:
             cmd = self.command(i)
             with open(d / "sitl.log", "wb") as log:  # the child keeps its own descriptor
                 try:
-                    self.procs.append(subprocess.Popen(cmd, cwd=d, stdout=log,
-                                                       stderr=subprocess.STDOUT))
+                    self.procs.append(subprocess.Popen(cmd, cwd=d, stdout=log, stderr=subprocess.STDOUT))
                 except OSError as exc:
                     self.stop()
-                    raise ConfigError("--sitl", str(self.binary),
-                                      f"cannot run: {exc.strerror or exc}") from None
+                    raise ConfigError(
+                        "--sitl", str(self.binary), f"cannot run: {exc.strerror or exc}"
+                    ) from None
 
     def failed(self) -> str | None:
         """A line naming the first instance that exited, else None."""
@@ -111,21 +121,35 @@ class SitlTeam:
                     p.wait(5)
 
 
-def start_world(mission: Path, overrides: tuple[str, ...], observe: list[str], port: int,
-                speedup: float, out: Path) -> subprocess.Popen[str]:
+def start_world(
+    mission: Path, overrides: tuple[str, ...], observe: list[str], port: int, speedup: float, out: Path
+) -> subprocess.Popen[str]:
     """`cropduster world` as a process (its output in out/world.log); it connects once the
     SITL instances have booted, retrying until then."""
     out.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "cropduster", "world", str(mission), "--sensors-out",
-           f"udp:127.0.0.1:{port}", "--speedup", f"{speedup:g}", "--out", str(out),
-           "--connect-timeout", "300"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cropduster",
+        "world",
+        str(mission),
+        "--sensors-out",
+        f"udp:127.0.0.1:{port}",
+        "--speedup",
+        f"{speedup:g}",
+        "--out",
+        str(out),
+        "--connect-timeout",
+        "300",
+    ]
     for o in overrides:
         cmd += ["--set", o]
     for c in observe:
         cmd += ["--observe", c]
     with open(out / "world.log", "w") as log:  # the child keeps its own descriptor
-        return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        return subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1")
+        )
 
 
 def stop_world(proc: subprocess.Popen[str], out: Path) -> None:
@@ -140,5 +164,6 @@ def stop_world(proc: subprocess.Popen[str], out: Path) -> None:
             proc.wait()
     if proc.returncode != 0:
         lines = (out / "world.log").read_text().strip().splitlines()
-        raise CropdusterError(f"the world exited with {proc.returncode}: "
-                              f"{lines[-1] if lines else 'no output'}")
+        raise CropdusterError(
+            f"the world exited with {proc.returncode}: {lines[-1] if lines else 'no output'}"
+        )

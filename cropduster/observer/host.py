@@ -49,9 +49,16 @@ class WorldHost:
 
     MAX_STEPS_PER_UPDATE = 25  # keep the caller's loop responsive; the world catches up next call
 
-    def __init__(self, mission: Mission, sysids: Sequence[int], *,
-                 sensors_out: tuple[str, int] | None = None, log_dir: Path | None = None,
-                 spraying: bool = True, snapshot_every_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        sysids: Sequence[int],
+        *,
+        sensors_out: tuple[str, int] | None = None,
+        log_dir: Path | None = None,
+        spraying: bool = True,
+        snapshot_every_s: float = 10.0,
+    ) -> None:
         self.mission = mission
         self.sysids = [int(s) for s in sysids]
         self.truth = TruthWorld(mission)
@@ -97,8 +104,7 @@ class WorldHost:
         """Is a model step due by time ``t_s``?"""
         return self.model.t * self.ts + self.dt_s <= t_s + 1e-9
 
-    def update(self, t_s: float, inputs: Inputs,
-               after_steps: Callable[[], None] | None = None) -> None:
+    def update(self, t_s: float, inputs: Inputs, after_steps: Callable[[], None] | None = None) -> None:
         """Step the truth up to ``t_s`` (at most MAX_STEPS_PER_UPDATE steps, each with the
         inputs at its own end time), call ``after_steps``, then sample and snapshot when due."""
         steps = 0
@@ -131,8 +137,9 @@ class WorldHost:
             sysid, (x, y), r = self.sysids[i], pos[i], float(removed[i])
             self.stats.removed[sysid] = self.stats.removed.get(sysid, 0.0) + r
             if self._spray_rows is not None:
-                self._spray_rows.writerow([f"{t_s:.3f}", sysid, f"{x:.3f}", f"{y:.3f}",
-                                           f"{rates[i]:.6g}", f"{r:.6g}"])
+                self._spray_rows.writerow(
+                    [f"{t_s:.3f}", sysid, f"{x:.3f}", f"{y:.3f}", f"{rates[i]:.6g}", f"{r:.6g}"]
+                )
         self.history.append((t_s, self.model.amount()))
 
     def _sample(self, positions_m: np.ndarray) -> None:
@@ -178,14 +185,19 @@ class WorldHost:
         if self._snap_t:  # streamed from disk into the npz (a memmap, not a copy in RAM)
             shape = (len(self._snap_t), *self.model.values.shape)
             values = np.memmap(self._snap_path, dtype=np.float64, mode="r", shape=shape)
-            np.savez_compressed(self.log_dir / "truth.npz", t_s=np.array(self._snap_t),
-                                values=values)
+            np.savez_compressed(self.log_dir / "truth.npz", t_s=np.array(self._snap_t), values=values)
             del values
         self._snap_path.unlink(missing_ok=True)
         with open(self.log_dir / "amount.json", "w") as fh:
-            json.dump({"t_s": [h[0] for h in self.history],
-                       "amount": [h[1] for h in self.history],
-                       "removed": self.stats.removed, **(extra or {})}, fh)
+            json.dump(
+                {
+                    "t_s": [h[0] for h in self.history],
+                    "amount": [h[1] for h in self.history],
+                    "removed": self.stats.removed,
+                    **(extra or {}),
+                },
+                fh,
+            )
 
 
 def uncontrolled_amounts(mission: Mission, t_truth_s: np.ndarray) -> np.ndarray:

@@ -40,8 +40,9 @@ def version_text(flight_sw_version: int) -> str:
 class ObserverLink:
     """A listening link to one vehicle: ``open()``, then messages arrive at ``on_message``."""
 
-    def __init__(self, conn: str, on_message: Callable[[ObserverLink, object, float], None],
-                 *, rate_hz: float = 10.0) -> None:
+    def __init__(
+        self, conn: str, on_message: Callable[[ObserverLink, object, float], None], *, rate_hz: float = 10.0
+    ) -> None:
         try:
             self.endpoint = parse_connection(conn)
         except ValueError as exc:
@@ -78,12 +79,23 @@ class ObserverLink:
         try:
             await asyncio.wait_for(self._heartbeat.wait(), max(1.0, end - loop.time()))
         except TimeoutError:
-            raise LinkError(f"--observe {self.conn}: no autopilot HEARTBEAT within "
-                            f"{timeout_s:g} s") from None
+            raise LinkError(f"--observe {self.conn}: no autopilot HEARTBEAT within {timeout_s:g} s") from None
         self._request_streams()
-        self.send(M.MAVLink_command_long_message(
-            self.sysid or 0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
-            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+        self.send(
+            M.MAVLink_command_long_message(
+                self.sysid or 0,
+                0,
+                M.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     def _bytes(self, data: bytes) -> None:
         now = time.monotonic()
@@ -116,9 +128,11 @@ class ObserverLink:
         """SET_MESSAGE_INTERVAL for the observed streams at rate_hz."""
         target = self.sysid or 0
         for mid in STREAMS:
-            self.send(M.MAVLink_command_long_message(
-                target, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz,
-                0, 0, 0, 0, 0))
+            self.send(
+                M.MAVLink_command_long_message(
+                    target, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.rate_hz, 0, 0, 0, 0, 0
+                )
+            )
 
     async def reconnect(self) -> None:
         """Open the transport again after it closed and ask for the streams (a failure is
@@ -145,8 +159,7 @@ class ObserverLink:
                 break
             self._param_seen.clear()
             for n in missing:
-                self.send(M.MAVLink_param_request_read_message(
-                    self.sysid or 0, 0, n.encode(), -1))
+                self.send(M.MAVLink_param_request_read_message(self.sysid or 0, 0, n.encode(), -1))
             try:
                 await asyncio.wait_for(self._param_seen.wait(), timeout_s / PARAM_TRIES)
             except TimeoutError:
@@ -155,16 +168,19 @@ class ObserverLink:
         missing = [n for n in names if n not in self.params]
         where = f"--observe {self.conn} (sysid {self.sysid})"
         if missing:
-            raise LinkError(f"{where}: no pump output configured: {', '.join(missing)} not on "
-                            f"the vehicle (vehicles.pump_servo = {channel})")
+            raise LinkError(
+                f"{where}: no pump output configured: {', '.join(missing)} not on "
+                f"the vehicle (vehicles.pump_servo = {channel})"
+            )
         fn, lo, hi = (self.params[n] for n in names)
         if int(fn) == 0:
-            raise LinkError(f"{where}: no pump output configured: {names[0]} = 0 (vehicles."
-                            f"pump_servo = {channel}; give the output the pump's function, "
-                            "e.g. 22 SprayerPump)")
+            raise LinkError(
+                f"{where}: no pump output configured: {names[0]} = 0 (vehicles."
+                f"pump_servo = {channel}; give the output the pump's function, "
+                "e.g. 22 SprayerPump)"
+            )
         if hi <= lo:
-            raise LinkError(f"{where}: pump output range {names[1]} = {lo:g} .. {names[2]} = "
-                            f"{hi:g} is empty")
+            raise LinkError(f"{where}: pump output range {names[1]} = {lo:g} .. {names[2]} = {hi:g} is empty")
         return PumpRange(channel, lo, hi, int(fn))
 
     async def close(self) -> None:

@@ -50,8 +50,7 @@ VERDICT_WALL_S = 5.0  # wall seconds of a vehicle's clock heard before --speedup
 def parse_sensors_out(text: str) -> tuple[str, int]:
     """'udp:HOST:PORT' -> (numeric IPv4, port), resolved once; a ConfigError naming it."""
     parts = text.split(":")
-    if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit() or not (
-            1 <= int(parts[2]) <= 65535):
+    if len(parts) != 3 or parts[0] != "udp" or not parts[2].isdigit() or not (1 <= int(parts[2]) <= 65535):
         raise ConfigError("--sensors-out", text, "expected udp:HOST:PORT (port 1..65535)")
     try:
         addr = socket.getaddrinfo(parts[1], None, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
@@ -79,11 +78,12 @@ class WorldConfig:
         if not self.observe:
             raise ConfigError("--observe", None, "give at least one vehicle connection")
         if len(self.observe) != int(self.mission.vehicles.count):
-            raise ConfigError("--observe", len(self.observe),
-                              f"the mission has vehicles.count = {self.mission.vehicles.count}"
-                              " drones: observe each once")
-        for name, v in (("--speedup", self.speedup), ("--gap-s", self.gap_s),
-                        ("--rate-hz", self.rate_hz)):
+            raise ConfigError(
+                "--observe",
+                len(self.observe),
+                f"the mission has vehicles.count = {self.mission.vehicles.count} drones: observe each once",
+            )
+        for name, v in (("--speedup", self.speedup), ("--gap-s", self.gap_s), ("--rate-hz", self.rate_hz)):
             if not (math.isfinite(v) and v > 0):
                 raise ConfigError(name, v, "must be a positive number")
 
@@ -109,11 +109,13 @@ class WorldService:
         self.cfg = cfg
         m = cfg.mission
         if m.field.origin is None:
-            raise ConfigError("field.origin", None, "the world needs the field's geodetic origin "
-                              "to place the vehicles' GLOBAL_POSITION_INT")
+            raise ConfigError(
+                "field.origin",
+                None,
+                "the world needs the field's geodetic origin to place the vehicles' GLOBAL_POSITION_INT",
+            )
         self.origin: GeoOrigin = m.field.origin
-        self.vehicles = [_Vehicle(ObserverLink(c, self._message, rate_hz=cfg.rate_hz))
-                         for c in cfg.observe]
+        self.vehicles = [_Vehicle(ObserverLink(c, self._message, rate_hz=cfg.rate_hz)) for c in cfg.observe]
         self.host: WorldHost | None = None
         self.world_s = 0.0  # the time the truth has been asked to reach
         self._stop = asyncio.Event()
@@ -141,11 +143,19 @@ class WorldService:
             e, n, _ = self.origin.to_enu(from_degE7(msg.lat), from_degE7(msg.lon))
             self._record(v, "pos", boot, (e, n), wall)
             tr = v.track
-            if self._telemetry is not None and tr is not None and tr.t and tr.t[-1] == boot + \
-                    self._offset(v):
+            if self._telemetry is not None and tr is not None and tr.t and tr.t[-1] == boot + self._offset(v):
                 held = tr.pump_pwm[-1] if tr.pump_pwm else ""
-                self._telemetry.writerow([f"{tr.t[-1]:.3f}", tr.sysid, f"{e:.3f}", f"{n:.3f}",
-                                          f"{msg.relative_alt / 1000:.2f}", held, int(tr.armed)])
+                self._telemetry.writerow(
+                    [
+                        f"{tr.t[-1]:.3f}",
+                        tr.sysid,
+                        f"{e:.3f}",
+                        f"{n:.3f}",
+                        f"{msg.relative_alt / 1000:.2f}",
+                        held,
+                        int(tr.armed),
+                    ]
+                )
         elif kind == M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW and v.track is not None:
             ch = v.track.pump.channel
             pwm = getattr(msg, f"servo{ch}_raw", None) if msg.port == 0 else None
@@ -155,7 +165,7 @@ class WorldService:
     @staticmethod
     def _unwrap_us(v: _Vehicle, time_usec: int) -> float:
         """SERVO_OUTPUT_RAW's uint32 microseconds (wrapping every 71.6 min) near the boot time."""
-        wrap = 2 ** 32 / 1e6
+        wrap = 2**32 / 1e6
         t = time_usec / 1e6
         if v.boot_s > 0:
             t += round((v.boot_s - t) / wrap) * wrap
@@ -168,8 +178,7 @@ class WorldService:
             return 0.0
         return v.lead_s - ref.lead_s
 
-    def _record(self, v: _Vehicle, what: str, boot: float, value: Any,
-                wall: float = -math.inf) -> None:
+    def _record(self, v: _Vehicle, what: str, boot: float, value: Any, wall: float = -math.inf) -> None:
         if v.track is None:
             return
         t = boot + self._offset(v)
@@ -217,25 +226,29 @@ class WorldService:
                 raise CropdusterError(
                     f"--speedup = {self.cfg.speedup:g}: vehicle sysid {v.link.sysid} "
                     f"({v.link.conn}) runs at {r:.3g} vehicle seconds per wall second "
-                    "(its time_boot_ms); give the speedup it runs at")
+                    "(its time_boot_ms); give the speedup it runs at"
+                )
 
     async def _connect(self) -> None:
         m = self.cfg.mission
         timeout = self.cfg.connect_timeout_s
         await asyncio.gather(*(v.link.open(timeout) for v in self.vehicles))
-        pumps = await asyncio.gather(*(v.link.read_pump(int(m.vehicles.pump_servo),
-                                                        min(timeout, 10.0))
-                                       for v in self.vehicles))
+        pumps = await asyncio.gather(
+            *(v.link.read_pump(int(m.vehicles.pump_servo), min(timeout, 10.0)) for v in self.vehicles)
+        )
         seen: dict[int, str] = {}
         for v, pump in zip(self.vehicles, pumps, strict=True):
             sysid = int(v.link.sysid or 0)
             if sysid in seen:
-                raise LinkError(f"--observe {v.link.conn}: sysid {sysid} is already observed on "
-                                f"{seen[sysid]} (give each vehicle its own SYSID_THISMAV)")
+                raise LinkError(
+                    f"--observe {v.link.conn}: sysid {sysid} is already observed on "
+                    f"{seen[sysid]} (give each vehicle its own SYSID_THISMAV)"
+                )
             seen[sysid] = v.link.conn
             v.clock = ClockCheck(self.cfg.speedup)
-            v.track = Track(sysid, pump, self.cfg.gap_s, float(m.vehicles.payload),
-                            float(m.vehicles.refill_s))
+            v.track = Track(
+                sysid, pump, self.cfg.gap_s, float(m.vehicles.payload), float(m.vehicles.refill_s)
+            )
 
     def stop(self) -> None:
         """End the run at the next tick (the run directory is still written)."""
@@ -250,15 +263,18 @@ class WorldService:
         t0 = time.monotonic()
         try:
             await self._connect()
-            self.host = WorldHost(cfg.mission, [int(v.link.sysid or 0) for v in self.vehicles],
-                                  sensors_out=cfg.sensors_out, log_dir=cfg.out,
-                                  spraying=cfg.spraying)
+            self.host = WorldHost(
+                cfg.mission,
+                [int(v.link.sysid or 0) for v in self.vehicles],
+                sensors_out=cfg.sensors_out,
+                log_dir=cfg.out,
+                spraying=cfg.spraying,
+            )
             if on_ready is not None:
                 on_ready(self)
             with open(cfg.out / "telemetry.csv", "w", newline="") as fh:
                 self._telemetry = csv.writer(fh)
-                self._telemetry.writerow(["t_s", "sysid", "x_m", "y_m", "alt_rel_m", "pump_pwm",
-                                          "armed"])
+                self._telemetry.writerow(["t_s", "sysid", "x_m", "y_m", "alt_rel_m", "pump_pwm", "armed"])
                 try:
                     await self._loop()
                 finally:
@@ -310,12 +326,24 @@ class WorldService:
         same world without control over the same span, the sprays, gaps and vehicles."""
         host = self.host
         gaps = [g.as_dict() for v in self.vehicles if v.track is not None for g in v.track.gaps]
-        info = [{"observe": v.link.conn, "sysid": v.link.sysid, "offset_s": self._offset(v),
-                 "autopilot": v.link.autopilot, "version": v.link.version,
-                 "pump": None if v.track is None else vars(v.track.pump)}
-                for v in self.vehicles]
-        s: dict[str, Any] = {"mission": self.cfg.mission.name, "wall_s": wall_s,
-                             "vehicles": info, "gaps": gaps, "error": error}
+        info = [
+            {
+                "observe": v.link.conn,
+                "sysid": v.link.sysid,
+                "offset_s": self._offset(v),
+                "autopilot": v.link.autopilot,
+                "version": v.link.version,
+                "pump": None if v.track is None else vars(v.track.pump),
+            }
+            for v in self.vehicles
+        ]
+        s: dict[str, Any] = {
+            "mission": self.cfg.mission.name,
+            "wall_s": wall_s,
+            "vehicles": info,
+            "gaps": gaps,
+            "error": error,
+        }
         if host is not None and host.history:
             host.close({"gaps": gaps})
             hist = np.array(host.history, dtype=float).reshape(-1, 2)
@@ -323,13 +351,22 @@ class WorldService:
             keep = np.unique(np.append(every_s[every_s < len(hist)], len(hist) - 1))
             t, amount = hist[keep, 0], hist[keep, 1]
             base = uncontrolled_amounts(self.cfg.mission, t)
-            s.update({"t": t.tolist(), "amount_truth": amount.tolist(),
-                      "amount_uncontrolled": base.tolist(),
-                      "final_over_peak": _fop(amount), "uncontrolled_final_over_peak": _fop(base),
-                      "t_end_s": host.t_s, "steps": host.stats.steps,
-                      "readings_sent": host.stats.sent, "refills": self.refills,
-                      "removed_by_sysid": {str(k): r for k, r in host.stats.removed.items()},
-                      "snapshots": "truth.npz", "sprays": "sprays.csv"})
+            s.update(
+                {
+                    "t": t.tolist(),
+                    "amount_truth": amount.tolist(),
+                    "amount_uncontrolled": base.tolist(),
+                    "final_over_peak": _fop(amount),
+                    "uncontrolled_final_over_peak": _fop(base),
+                    "t_end_s": host.t_s,
+                    "steps": host.stats.steps,
+                    "readings_sent": host.stats.sent,
+                    "refills": self.refills,
+                    "removed_by_sysid": {str(k): r for k, r in host.stats.removed.items()},
+                    "snapshots": "truth.npz",
+                    "sprays": "sprays.csv",
+                }
+            )
         (self.cfg.out / "summary.json").write_text(json.dumps(s, indent=1))
         return s
 

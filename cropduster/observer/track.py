@@ -52,8 +52,12 @@ class Gap:
 
     def as_dict(self) -> dict[str, float | int | None]:
         """The JSON form written to summary.json."""
-        return {"sysid": self.sysid, "from_s": self.from_s, "to_s": self.to_s,
-                "length_s": None if self.to_s is None else self.to_s - self.from_s}
+        return {
+            "sysid": self.sysid,
+            "from_s": self.from_s,
+            "to_s": self.to_s,
+            "length_s": None if self.to_s is None else self.to_s - self.from_s,
+        }
 
 
 @dataclass
@@ -123,8 +127,7 @@ class Track:
         """Nothing heard for more than gap_s of vehicle time (gap_s / speedup wall seconds, at
         least MIN_SILENT_WALL_S: a busy machine's stalls are not silences) before wall time
         now_wall, or nothing yet."""
-        return not self.t or now_wall - self.heard_wall > max(self.gap_s / speedup,
-                                                               MIN_SILENT_WALL_S)
+        return not self.t or now_wall - self.heard_wall > max(self.gap_s / speedup, MIN_SILENT_WALL_S)
 
     def covered(self, t_s: float) -> bool:
         """Samples on both sides of t_s (or at it), no further apart than gap_s."""
@@ -170,8 +173,9 @@ class Track:
         """The ground crew's refill: True when the tank was filled at world time t_s."""
         x, y = self.position_at(t_s)
         home = self.home
-        near = home is not None and not math.isnan(x) and math.hypot(x - home[0],
-                                                                     y - home[1]) <= HOME_RADIUS_M
+        near = (
+            home is not None and not math.isnan(x) and math.hypot(x - home[0], y - home[1]) <= HOME_RADIUS_M
+        )
         if self.armed or not near or self.left >= self.payload:
             self._down_since = None
             return False
