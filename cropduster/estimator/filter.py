@@ -54,21 +54,25 @@ Units: ``t_s`` seconds on the mission clock (model time = t_s / field.time_scale
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import cho_factor, cho_solve, lapack
+from scipy.linalg import cho_solve, lapack
 from threadpoolctl import ThreadpoolController
 
 from cropduster.config import Mission
+from cropduster.estimator.robust import factorise, forecast_std, huber_gate
 from cropduster.field import Grid, Spray
 from cropduster.field.history import l1_a0, l1_weights
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Checked, ReadingValidator
 
 __all__ = ["Estimator"]
+
+log = logging.getLogger(__name__)
 
 _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
 # The analysis matrices are small (<= 441^2): one BLAS thread is as fast as many on an idle machine,
@@ -89,6 +93,7 @@ def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
 
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
+_Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
 
 
 def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
@@ -173,6 +178,8 @@ class Estimator:
         self._layout: tuple[bytes, sp.csr_matrix, np.ndarray] | None = None
         self._factor: tuple | None = None  # (Cholesky of the analysis matrix, r, p_f, p_a) reused
         self.last: Checked = Checked()
+        self.gated = 0  # readings the last analysis downweighted (cropduster.estimator.robust)
+        self.fallbacks = 0  # analyses that kept the forecast (failed factorisation)
         self._mean = np.array(self.model.values, dtype=float)
         self._std = np.zeros(g.shape)
 
@@ -313,18 +320,22 @@ class Estimator:
         return max(_EXACT_FRACTION * self._peak, 1e-12)
 
     def _analyse(self, values: np.ndarray, d: np.ndarray, g: sp.csr_matrix) -> None:
-        """One analysis: the innovations spread onto the control grid, sources and variances updated."""
-        self._peak = max(self._peak, float(np.max(np.abs(values))))
+        """One analysis: the innovations gated (cropduster.estimator.robust), spread onto the control
+        grid, sources and variances updated; a failed factorisation keeps the forecast."""
         r = self._sigma_o() ** 2
         if getattr(self, "_gtg", None) is None:
             self._gtg = (g.T @ g).toarray()
             self._gsum = np.asarray(g.sum(axis=0)).ravel()
-        # process noise from the innovations: their excess over the observation error
-        # local excess: each reading's d^2 - r, averaged with the prior correlation as weights
-        num = self._correlation @ (g.T @ (d * d - r))
+        # the process noise is measured from innovations gated wide (Q_GATE std of the last
+        # forecast: a plume that appears opens it within a few updates, one wild reading cannot)
+        cap = self._peak**2 + r
+        p_prev = np.minimum(self._p + self._q, cap) if self._excess_n else self._p
+        s_prev = forecast_std(g, p_prev, r)
+        wide = huber_gate(d, s_prev, _Q_GATE).d
+        num = self._correlation @ (g.T @ (wide * wide - r))
         den = self._correlation @ self._gsum
         seen = den > 1e-3 * den.max()
-        local = np.where(seen, num / np.where(seen, den, 1.0), float(np.mean(d * d) - r))
+        local = np.where(seen, num / np.where(seen, den, 1.0), float(np.mean(wide * wide) - r))
         if self._excess_n == 0:
             self._excess = local
         else:
@@ -332,13 +343,19 @@ class Estimator:
         self._excess_n += 1
         q = np.maximum(self._excess - self._p, 1e-9 * r)
         self._q = q
-        cap = self._peak**2 + r
         p_f = np.minimum(self._p + q, cap)
+        gate = huber_gate(d, forecast_std(g, p_f, r))
+        self.gated = gate.downweighted
+        accepted = values - d + gate.d  # the forecast plus the gated innovation
+        d = gate.d
+        self._peak = max(self._peak, float(np.max(np.abs(accepted), initial=0.0)))
         f = self._factor
         if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]):
             dinv = 1.0 / np.sqrt(p_f)
-            a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
-            c, _ = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
+            c = factorise(self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r)
+            if c is None:
+                self._forecast_only(p_f)
+                return
             p_a = _inverse_diagonal(c)
             p_a = np.clip(p_a, 0.0, p_f) if p_a is not None else p_f
             f = self._factor = (c, r, p_f, p_a)
@@ -346,6 +363,11 @@ class Estimator:
         # reduction it achieves is carried over node by node
         c, r, p_used, p_a_used = f
         dc = cho_solve((c, False), g.T @ d / r, check_finite=False)
+        if not np.all(np.isfinite(dc)):
+            log.warning("estimator: analysis increment not finite; this update keeps the forecast")
+            self._factor = None
+            self._forecast_only(p_f)
+            return
         reduction = 1.0 - p_a_used / p_used
         p_a = p_f * (1.0 - reduction)
         self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
@@ -356,3 +378,9 @@ class Estimator:
         self._source_fine = (self._prolong @ self._source).reshape(self.grid.shape)
         self._iau_fine = (self._prolong @ (self._pending / self._gain)).reshape(self.grid.shape)
         self._std = np.sqrt(self._prolong @ p_a).reshape(self.grid.shape)
+
+    def _forecast_only(self, p_f: np.ndarray) -> None:
+        """No analysis this update (its factorisation failed): the forecast stands, its variance grows."""
+        self.fallbacks += 1
+        self._p = p_f
+        self._std = np.sqrt(self._prolong @ p_f).reshape(self.grid.shape)
