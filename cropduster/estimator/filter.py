@@ -64,7 +64,7 @@ from scipy.linalg import cho_solve, lapack
 from threadpoolctl import ThreadpoolController
 
 from cropduster.config import Mission
-from cropduster.estimator.robust import factorise, forecast_std, huber_gate
+from cropduster.estimator.robust import BOUND_FACTOR, factorise, forecast_std, huber_gate
 from cropduster.field import Grid, Spray
 from cropduster.field.history import l1_a0, l1_weights
 from cropduster.scenario import build_field_model
@@ -151,9 +151,13 @@ class Estimator:
         n_sensors = max(1, mission.sensors.count)
         spacing = math.sqrt(g.width * g.height / n_sensors)
         self.correlation_length = float(correlation_length or max(spacing, 2.0 * max(g.hx, g.hy)))
-        half = 0.5 * self.correlation_length
-        ncx = int(min(g.nx, max_control_nodes - 1, max(2, math.ceil(g.width / half))))
-        ncy = int(min(g.ny, max_control_nodes - 1, max(2, math.ceil(g.height / half))))
+        # one spacing in both directions: where the node cap binds on an oblong field, capping each
+        # direction alone leaves the short side's control rows closer than the sensor rows, a
+        # grid-scale mode neither the readings nor the prior hold (the chequered ringing, docs/results.md)
+        cap = max(g.width, g.height) / (max_control_nodes - 1)
+        h = max(0.5 * self.correlation_length, cap)
+        ncx = int(min(g.nx, max(2, math.ceil(g.width / h - 1e-9))))
+        ncy = int(min(g.ny, max(2, math.ceil(g.height / h - 1e-9))))
         self.control = Grid(ncx, ncy, width=g.width, height=g.height)
         nodes = np.column_stack([g.x.ravel(), g.y.ravel()])
         self._prolong = _bilinear_matrix(self.control, nodes)  # (fine nodes, control nodes)
@@ -174,7 +178,9 @@ class Estimator:
         self._q = 0.0  # the last process noise (variance per update)
         self._excess = np.zeros(0)  # running innovation excess over sigma_o^2 per control node
         self._excess_n = 0
-        self._peak = 0.0  # largest |reading| seen
+        self._peak = 0.0  # largest accepted |reading| (cropduster.estimator.robust)
+        self._initial_max = float(np.max(np.abs(self.model.values), initial=0.0))
+        self._step_response = float(resp[1])  # a unit forcing's effect over one model step
         self._layout: tuple[bytes, sp.csr_matrix, np.ndarray] | None = None
         self._factor: tuple | None = None  # (Cholesky of the analysis matrix, r, p_f, p_a) reused
         self.last: Checked = Checked()
@@ -234,7 +240,12 @@ class Estimator:
             self._std = np.sqrt(self._prolong @ self._p).reshape(self.grid.shape)
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         pending = self._prolong @ (left * self._pending)
-        self._mean = np.maximum(self.model.values + pending.reshape(self.grid.shape), 0.0)
+        self._mean = np.clip(self.model.values + pending.reshape(self.grid.shape), 0.0, self.bound)
+
+    @property
+    def bound(self) -> float:
+        """The estimate's ceiling: BOUND_FACTOR x the largest accepted reading (or initial density)."""
+        return BOUND_FACTOR * max(self._peak, self._initial_max)
 
     # ------------------------------------------------------------------ internals
     def _forcing(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
@@ -242,11 +253,18 @@ class Estimator:
         return self._release
 
     def _set_release(self) -> None:
-        """The release: the source field plus, during the IAU window, the increment's forcing."""
+        """The release: the source field plus, during the IAU window, the increment's forcing,
+        limited so that one step cannot carry the model past +-bound (anti-windup: readings the
+        control grid cannot reconcile must not integrate the source without end)."""
         if self._since < self._w:
             np.add(self._source_fine, self._iau_fine, out=self._release)
         else:
             self._release[...] = self._source_fine
+        b = self.bound
+        if b > 0:
+            u = self.model.values
+            np.minimum(self._release, (b - u) / self._step_response, out=self._release)
+            np.maximum(self._release, (-b - u) / self._step_response, out=self._release)
 
     def _advance(self, t_end: float, t_obs: np.ndarray, obs_fine, obs_ctrl, sprays) -> np.ndarray:
         """Step the model to t_end; returns the prediction of each reading at its own time."""
@@ -330,7 +348,9 @@ class Estimator:
         # forecast: a plume that appears opens it within a few updates, one wild reading cannot)
         cap = self._peak**2 + r
         p_prev = np.minimum(self._p + self._q, cap) if self._excess_n else self._p
-        s_prev = forecast_std(g, p_prev, r)
+        # exact readings (noise 0): their scale is the batch's own, else the first plume is gated shut
+        r_wide = r if self.noise_std > 0 else max(r, (_EXACT_FRACTION * float(np.max(np.abs(values)))) ** 2)
+        s_prev = forecast_std(g, p_prev, r_wide)
         wide = huber_gate(d, s_prev, _Q_GATE).d
         num = self._correlation @ (g.T @ (wide * wide - r))
         den = self._correlation @ self._gsum
@@ -348,7 +368,8 @@ class Estimator:
         self.gated = gate.downweighted
         accepted = values - d + gate.d  # the forecast plus the gated innovation
         d = gate.d
-        self._peak = max(self._peak, float(np.max(np.abs(accepted), initial=0.0)))
+        # a clipped reading counts at most its own value, a wild forecast cannot raise the peak
+        self._peak = max(self._peak, float(np.max(np.minimum(np.abs(accepted), np.abs(values)), initial=0.0)))
         f = self._factor
         if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]):
             dinv = 1.0 / np.sqrt(p_f)
@@ -370,7 +391,11 @@ class Estimator:
             return
         reduction = 1.0 - p_a_used / p_used
         p_a = p_f * (1.0 - reduction)
-        self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
+        # the source rate that would move the density by the whole bound in one period is the most
+        # it may hold (anti-windup, cropduster.estimator.robust)
+        smax = self.bound / self._gain
+        ds = reduction / (2.0 - reduction) * dc / self._gain
+        self._source = np.clip(self._source + ds, -smax, smax)
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         self._pending = left * self._pending + dc
         self._p = p_a
