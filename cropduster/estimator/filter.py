@@ -96,6 +96,13 @@ _EMA = 0.1  # weight of the newest update in the running innovation excess
 _Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
 
 
+def _moved_r(r_i: np.ndarray, used: np.ndarray) -> bool:
+    """Did the readings' error variances move by more than _REFACTOR (rms log ratio)?"""
+    if r_i.shape != used.shape:
+        return True
+    return float(np.sqrt(np.mean(np.log(r_i / used) ** 2))) > _REFACTOR
+
+
 def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
     """1-D second difference on n nodes with zero-flux ends (for the prior's smoothness only)."""
     main = np.full(n, -2.0)
@@ -178,6 +185,8 @@ class Estimator:
         self._q = 0.0  # the last process noise (variance per update)
         self._excess = np.zeros(0)  # running innovation excess over sigma_o^2 per control node
         self._excess_n = 0
+        self._rep = np.zeros(0)  # representation error variance per control node (Desroziers)
+        self._rep_n = 0
         self._peak = 0.0  # largest accepted |reading| (cropduster.estimator.robust)
         self._initial_max = float(np.max(np.abs(self.model.values), initial=0.0))
         self._step_response = float(resp[1])  # a unit forcing's effect over one model step
@@ -364,31 +373,40 @@ class Estimator:
         q = np.maximum(self._excess - self._p, 1e-9 * r)
         self._q = q
         p_f = np.minimum(self._p + q, cap)
-        gate = huber_gate(d, forecast_std(g, p_f, r))
+        # each reading's error: the noise plus the representation error measured where readings
+        # conflict below the control grid's scale (self._rep, from the analysis residuals)
+        r_i = r + g @ self._rep if self._rep_n else np.full(len(d), r)
+        gate = huber_gate(d, forecast_std(g, p_f, r_i))
         self.gated = gate.downweighted
         accepted = values - d + gate.d  # the forecast plus the gated innovation
         d = gate.d
         # a clipped reading counts at most its own value, a wild forecast cannot raise the peak
         self._peak = max(self._peak, float(np.max(np.minimum(np.abs(accepted), np.abs(values)), initial=0.0)))
         f = self._factor
-        if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]):
+        if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]) or _moved_r(r_i, f[4]):
             dinv = 1.0 / np.sqrt(p_f)
-            c = factorise(self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r)
+            gtg = self._gtg / r if not self._rep_n else (g.T @ g.multiply(1.0 / r_i[:, None])).toarray()
+            c = factorise(self._precision * dinv[:, None] * dinv[None, :] + gtg)
             if c is None:
                 self._forecast_only(p_f)
                 return
             p_a = _inverse_diagonal(c)
             p_a = np.clip(p_a, 0.0, p_f) if p_a is not None else p_f
-            f = self._factor = (c, r, p_f, p_a)
+            f = self._factor = (c, r, p_f, p_a, r_i)
         # a gain from nearby variances is still a valid (slightly suboptimal) gain; the variance
         # reduction it achieves is carried over node by node
-        c, r, p_used, p_a_used = f
-        dc = cho_solve((c, False), g.T @ d / r, check_finite=False)
+        c, _, p_used, p_a_used, r_used = f
+        dc = cho_solve((c, False), g.T @ (d / r_used), check_finite=False)
         if not np.all(np.isfinite(dc)):
             log.warning("estimator: analysis increment not finite; this update keeps the forecast")
             self._factor = None
             self._forecast_only(p_f)
             return
+        # Desroziers: E[d_analysis d_forecast] = R; its excess over the noise is representation error
+        post = d - g @ dc
+        rep_local = np.maximum(np.where(seen, (self._correlation @ (g.T @ (post * d - r))) / np.where(seen, den, 1.0), 0.0), 0.0)
+        self._rep = rep_local if self._rep_n == 0 else (1 - _EMA) * self._rep + _EMA * rep_local
+        self._rep_n += 1
         reduction = 1.0 - p_a_used / p_used
         p_a = p_f * (1.0 - reduction)
         # the source rate that would move the density by the whole bound in one period is the most
