@@ -93,6 +93,7 @@ def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
 
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
+_REP_FLOOR = 5.0  # representation error counts where the analysis misfit exceeds 5 noise variances
 _Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
 
 
@@ -357,8 +358,8 @@ class Estimator:
         # forecast: a plume that appears opens it within a few updates, one wild reading cannot)
         cap = self._peak**2 + r
         p_prev = np.minimum(self._p + self._q, cap) if self._excess_n else self._p
-        # exact readings (noise 0): their scale is the batch's own, else the first plume is gated shut
-        r_wide = r if self.noise_std > 0 else max(r, (_EXACT_FRACTION * float(np.max(np.abs(values)))) ** 2)
+        # exact readings (noise 0): their scale is the batch's largest, else the first plume is gated shut
+        r_wide = r if self.noise_std > 0 else max(r, float(np.max(np.abs(values))) ** 2)
         s_prev = forecast_std(g, p_prev, r_wide)
         wide = huber_gate(d, s_prev, _Q_GATE).d
         num = self._correlation @ (g.T @ (wide * wide - r))
@@ -376,7 +377,8 @@ class Estimator:
         # each reading's error: the noise plus the representation error measured where readings
         # conflict below the control grid's scale (self._rep, from the analysis residuals)
         r_i = r + g @ self._rep if self._rep_n else np.full(len(d), r)
-        gate = huber_gate(d, forecast_std(g, p_f, r_i))
+        # readings declared exact (noise 0) have no noise scale to gate by: the batch's own is used
+        gate = huber_gate(d, forecast_std(g, p_f, r_i if self.noise_std > 0 else np.maximum(r_i, r_wide)))
         self.gated = gate.downweighted
         accepted = values - d + gate.d  # the forecast plus the gated innovation
         d = gate.d
@@ -404,7 +406,8 @@ class Estimator:
             return
         # Desroziers: E[d_analysis d_forecast] = R; its excess over the noise is representation error
         post = d - g @ dc
-        rep_local = np.maximum(np.where(seen, (self._correlation @ (g.T @ (post * d - r))) / np.where(seen, den, 1.0), 0.0), 0.0)
+        agree = self._correlation @ (g.T @ (post * d - _REP_FLOOR * r))
+        rep_local = np.maximum(np.where(seen, agree / np.where(seen, den, 1.0), 0.0), 0.0)
         self._rep = rep_local if self._rep_n == 0 else (1 - _EMA) * self._rep + _EMA * rep_local
         self._rep_n += 1
         reduction = 1.0 - p_a_used / p_used
