@@ -30,6 +30,7 @@ __all__ = [
     "linear_baseline",
     "node_error",
     "peak_reading",
+    "roughness",
     "rbf_baseline",
     "square_mission",
     "truth_run",
@@ -98,6 +99,17 @@ def block_error(grid: Grid, estimate: np.ndarray, truth: np.ndarray, block: floa
 def node_error(estimate: np.ndarray, truth: np.ndarray) -> float:
     """Relative L2 error at the grid nodes."""
     return float(np.sqrt(np.sum((estimate - truth) ** 2) / max(np.sum(truth**2), 1e-300)))
+
+
+def roughness(values: np.ndarray) -> tuple[float, float]:
+    """(total variation, high-frequency energy) of a grid array: the sum of |differences| between
+    neighbouring nodes, and the sum of squared five-point Laplacians (the energy of grid-scale
+    modes: a chequer of amplitude a adds 64 a^2 per node, a smooth field almost nothing). Both
+    in grid units, to compare an estimate with its truth on the same grid."""
+    v = np.asarray(values, dtype=float)
+    tv = float(np.abs(np.diff(v, axis=0)).sum() + np.abs(np.diff(v, axis=1)).sum())
+    lap = v[1:-1, 2:] + v[1:-1, :-2] + v[2:, 1:-1] + v[:-2, 1:-1] - 4.0 * v[1:-1, 1:-1]
+    return tv, float(np.sum(lap**2))
 
 
 def _nodes(grid: Grid) -> np.ndarray:

@@ -93,7 +93,7 @@ def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
 
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
-_REP_FLOOR = 5.0  # representation error counts where the analysis misfit exceeds 5 noise variances
+_REP_FLOOR = 10.0  # representation error counts where the analysis misfit exceeds 10 noise variances
 _Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
 
 
