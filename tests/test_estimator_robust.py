@@ -71,12 +71,15 @@ def test_one_reading_of_1e8_does_not_crash_the_planner():
     density = make_density(m)
     est = density.estimator
     x, y = map(float, m.sensors.positions_m[3])
+    highest = 0.0
     for snap in truth_run(m):
         readings = list(snap.readings)
         if abs(snap.t_s - 52.0) < 1e-9:
             readings.append(Reading(999, snap.t_s, x, y, 1e8))
-        density.update(snap.t_s, readings)
-        assert np.isfinite(est.mean).all() and est.mean.max() <= est.bound
+        density.update(snap.t_s, readings)  # before: LinAlgError here at t = 52 s
+        highest = max(highest, float(est.mean.max()))
+        assert np.isfinite(est.mean).all()
+    assert highest <= est.bound
     truth = est.grid.integrate(snap.truth)
     assert est.fallbacks == 0
     assert est.bound < BOUND_FACTOR * 1e3  # the 1e8 was not accepted (measured peak 409.7)
