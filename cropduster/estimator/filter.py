@@ -19,12 +19,16 @@ docs/results.md are what it achieves.
   ``FieldModel.step``. The mission's ``[[sources]]`` are never read.
 * The unknown pest sources are a state of the filter: a source-rate field s(x), held on a coarse
   control grid (spacing about half the correlation length, which is the sensor spacing; at most
-  21 x 21 nodes, never finer than the model grid) and prolonged bilinearly to the model grid. It is
-  a random walk, so sources may start, move and stop. It may dip below zero where the model
+  21 nodes along the longer side, one spacing in both directions, never finer than the model
+  grid) and prolonged bilinearly to the model grid. It is a random walk, so sources may start,
+  move and stop. Square control cells matter: capping each side alone on an oblong field left the
+  short side's control rows closer than the sensor rows, a grid-scale mode that neither the
+  readings nor the prior hold, and the source walk wound it up into the demo's chequered ringing
+  (docs/results.md, the estimator). It may dip below zero where the model
   over-predicts (clipping it would bias the estimate upward).
 * Analysis (each update): the innovations d = y - H u (each reading against the model at its own
   time, bilinear at its own position) are spread onto the control grid by the Kalman (information)
-  form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R = sigma_o^2 I and
+  form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R diagonal (below) and
   B = D C D: C a Matern-like correlation (the inverse of (I - l^2 Lap)^2, normalised), D the
   per-node forecast std. This is the density increment; the source increment follows the
   critically damped alpha-beta rule of a tracked rate, ds = a/(2 - a) dc / g, a = 1 - p_a/p_f
@@ -35,15 +39,29 @@ docs/results.md are what it achieves.
   t^alpha / Gamma(1 + alpha), for alpha < 1). So the memory holds the correction as it would hold
   a real deposit, and no state is overwritten. ``mean`` is the model state plus the increment not
   yet released, clipped at zero.
-* Variances: p_f = p_a + q per update, capped at (largest reading)^2; q is measured from the
-  innovations themselves, node by node (their excess over sigma_o^2, averaged in space with the
+* Robustness (cropduster.estimator.robust): the innovations are Huber-gated, clipped at 4
+  forecast std sqrt(R_i + (G sqrt(p_f))_i^2), so one wild reading moves the analysis by a bounded
+  amount; a factorisation that fails (or is not finite) keeps the forecast for that update, logged
+  and counted in ``fallbacks``. The estimate is held at or below ``bound`` = 4 x the largest
+  accepted reading (a clipped one counts at most the forecast plus its clipped innovation), the
+  source rate at bound / g and each step's release so that it cannot carry the model past the
+  bound (anti-windup: readings the control grid cannot reconcile must not wind the source up).
+* Variances: p_f = p_a + q per update, capped at (largest accepted reading)^2; q is measured from
+  the innovations (gated at 30 forecast std: a new plume opens the gate within a few updates, one
+  wild reading cannot), node by node (their excess over sigma_o^2, averaged in space with the
   prior correlation as weights and over ~10 updates), so the filter tightens where the model
   explains the readings and opens up where a source starts or stops. The analysis factorisation
   is reused while the variances stay within 15 % (rms), carrying its variance reduction over.
   ``std`` = sqrt(p_a) prolonged: small near readings just assimilated, growing away from them.
-* Observation error: sigma_o = ``sensors.noise_std``. When it is 0 the readings are taken as exact
-  up to 0.1 % of the largest reading seen (the representation error of reading the model grid
-  bilinearly), and at least 1e-12: the analysis then fits them almost exactly.
+* Observation error: R_i = sigma_o^2 + the representation error at the reading. sigma_o =
+  ``sensors.noise_std``; when it is 0 the readings are taken as exact up to 0.1 % of the largest
+  reading seen, and at least 1e-12 (the analysis then fits them almost exactly, the gates scale
+  with the batch's largest reading, and no representation error is measured: a filter still
+  converging has analysis residuals that are not R). The representation error is measured per
+  control node from the analysis residuals (Desroziers: E[d_analysis d_forecast] = R), counted
+  where it exceeds 10 sigma_o^2 and averaged like q: readings that conflict below the control
+  grid's scale (a drone's own sensor in its spray crater beside a ground sensor, 40 liars beside
+  honest sensors) are then fitted less tightly instead of driving the source without end.
 * Stability and memory: implicit, unconditionally stable model steps; the filter's arrays are a
   fixed set sized by the grid and control grid (the only cache is the last reading layout), so
   memory is flat over a mission.
@@ -405,11 +423,13 @@ class Estimator:
             self._forecast_only(p_f)
             return
         # Desroziers: E[d_analysis d_forecast] = R; its excess over the noise is representation error
-        post = d - g @ dc
-        agree = self._correlation @ (g.T @ (post * d - _REP_FLOOR * r))
-        rep_local = np.maximum(np.where(seen, agree / np.where(seen, den, 1.0), 0.0), 0.0)
-        self._rep = rep_local if self._rep_n == 0 else (1 - _EMA) * self._rep + _EMA * rep_local
-        self._rep_n += 1
+        # (readings declared exact, noise 0, carry their own floor instead: 0.1 % of the peak)
+        if self.noise_std > 0:
+            post = d - g @ dc
+            agree = self._correlation @ (g.T @ (post * d - _REP_FLOOR * r))
+            rep_local = np.maximum(np.where(seen, agree / np.where(seen, den, 1.0), 0.0), 0.0)
+            self._rep = rep_local if self._rep_n == 0 else (1 - _EMA) * self._rep + _EMA * rep_local
+            self._rep_n += 1
         reduction = 1.0 - p_a_used / p_used
         p_a = p_f * (1.0 - reduction)
         # the source rate that would move the density by the whole bound in one period is the most
