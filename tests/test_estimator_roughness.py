@@ -36,7 +36,7 @@ def test_roughness_of_a_smooth_field_and_of_a_chequer():
 def test_the_demos_estimate_is_no_rougher_than_its_truth_over_the_last_240_s():
     """Before: total variation 2.0 x the truth's on average from t = 360 s and Laplacian energy 59 x
     (the ringing of docs/figures/demo-snapshots.png), node error 0.23. Measured now (seed 1): 1.14,
-    4.5, 0.057; seeds 2 and 3: TV 1.16 / 1.21."""
+    4.0, 0.058; seeds 2 and 3: TV 1.14 / 1.19."""
     rows = np.array(_bench().demo_rows(from_s=360.0))
     assert len(rows) == 121 and rows[0, 0] == pytest.approx(360.0) and rows[-1, 0] == pytest.approx(600.0)
     tv, hf, err = rows[:, 1:].mean(axis=0)
