@@ -29,6 +29,7 @@ __all__ = [
     "Gate",
     "default_max_value",
     "factorise",
+    "forecast_std",
     "huber_gate",
 ]
 
