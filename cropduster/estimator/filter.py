@@ -19,12 +19,16 @@ docs/results.md are what it achieves.
   ``FieldModel.step``. The mission's ``[[sources]]`` are never read.
 * The unknown pest sources are a state of the filter: a source-rate field s(x), held on a coarse
   control grid (spacing about half the correlation length, which is the sensor spacing; at most
-  21 x 21 nodes, never finer than the model grid) and prolonged bilinearly to the model grid. It is
-  a random walk, so sources may start, move and stop. It may dip below zero where the model
+  21 nodes along the longer side, one spacing in both directions, never finer than the model
+  grid) and prolonged bilinearly to the model grid. It is a random walk, so sources may start,
+  move and stop. Square control cells matter: capping each side alone on an oblong field left the
+  short side's control rows closer than the sensor rows, a grid-scale mode that neither the
+  readings nor the prior hold, and the source walk wound it up into the demo's chequered ringing
+  (docs/results.md, the estimator). It may dip below zero where the model
   over-predicts (clipping it would bias the estimate upward).
 * Analysis (each update): the innovations d = y - H u (each reading against the model at its own
   time, bilinear at its own position) are spread onto the control grid by the Kalman (information)
-  form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R = sigma_o^2 I and
+  form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R diagonal (below) and
   B = D C D: C a Matern-like correlation (the inverse of (I - l^2 Lap)^2, normalised), D the
   per-node forecast std. This is the density increment; the source increment follows the
   critically damped alpha-beta rule of a tracked rate, ds = a/(2 - a) dc / g, a = 1 - p_a/p_f
@@ -35,15 +39,29 @@ docs/results.md are what it achieves.
   t^alpha / Gamma(1 + alpha), for alpha < 1). So the memory holds the correction as it would hold
   a real deposit, and no state is overwritten. ``mean`` is the model state plus the increment not
   yet released, clipped at zero.
-* Variances: p_f = p_a + q per update, capped at (largest reading)^2; q is measured from the
-  innovations themselves, node by node (their excess over sigma_o^2, averaged in space with the
+* Robustness (cropduster.estimator.robust): the innovations are Huber-gated, clipped at 4
+  forecast std sqrt(R_i + (G sqrt(p_f))_i^2), so one wild reading moves the analysis by a bounded
+  amount; a factorisation that fails (or is not finite) keeps the forecast for that update, logged
+  and counted in ``fallbacks``. The estimate is held at or below ``bound`` = 4 x the largest
+  accepted reading (a clipped one counts at most the forecast plus its clipped innovation), the
+  source rate at bound / g and each step's release so that it cannot carry the model past the
+  bound (anti-windup: readings the control grid cannot reconcile must not wind the source up).
+* Variances: p_f = p_a + q per update, capped at (largest accepted reading)^2; q is measured from
+  the innovations (gated at 30 forecast std: a new plume opens the gate within a few updates, one
+  wild reading cannot), node by node (their excess over sigma_o^2, averaged in space with the
   prior correlation as weights and over ~10 updates), so the filter tightens where the model
   explains the readings and opens up where a source starts or stops. The analysis factorisation
   is reused while the variances stay within 15 % (rms), carrying its variance reduction over.
   ``std`` = sqrt(p_a) prolonged: small near readings just assimilated, growing away from them.
-* Observation error: sigma_o = ``sensors.noise_std``. When it is 0 the readings are taken as exact
-  up to 0.1 % of the largest reading seen (the representation error of reading the model grid
-  bilinearly), and at least 1e-12: the analysis then fits them almost exactly.
+* Observation error: R_i = sigma_o^2 + the representation error at the reading. sigma_o =
+  ``sensors.noise_std``; when it is 0 the readings are taken as exact up to 0.1 % of the largest
+  reading seen, and at least 1e-12 (the analysis then fits them almost exactly, the gates scale
+  with the batch's largest reading, and no representation error is measured: a filter still
+  converging has analysis residuals that are not R). The representation error is measured per
+  control node from the analysis residuals (Desroziers: E[d_analysis d_forecast] = R), counted
+  where it exceeds 10 sigma_o^2 and averaged like q: readings that conflict below the control
+  grid's scale (a drone's own sensor in its spray crater beside a ground sensor, 40 liars beside
+  honest sensors) are then fitted less tightly instead of driving the source without end.
 * Stability and memory: implicit, unconditionally stable model steps; the filter's arrays are a
   fixed set sized by the grid and control grid (the only cache is the last reading layout), so
   memory is flat over a mission.
@@ -54,21 +72,25 @@ Units: ``t_s`` seconds on the mission clock (model time = t_s / field.time_scale
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import cho_factor, cho_solve, lapack
+from scipy.linalg import cho_solve, lapack
 from threadpoolctl import ThreadpoolController
 
 from cropduster.config import Mission
+from cropduster.estimator.robust import BOUND_FACTOR, factorise, forecast_std, huber_gate
 from cropduster.field import Grid, Spray
 from cropduster.field.history import l1_a0, l1_weights
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Checked, ReadingValidator
 
 __all__ = ["Estimator"]
+
+log = logging.getLogger(__name__)
 
 _EXACT_FRACTION = 1e-3  # noise_std = 0: readings exact to this fraction of the largest one seen
 # The analysis matrices are small (<= 441^2): one BLAS thread is as fast as many on an idle machine,
@@ -89,6 +111,15 @@ def _inverse_diagonal(c: np.ndarray) -> np.ndarray | None:
 
 _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than this (rms log ratio)
 _EMA = 0.1  # weight of the newest update in the running innovation excess
+_REP_FLOOR = 10.0  # representation error counts where the analysis misfit exceeds 10 noise variances
+_Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
+
+
+def _moved_r(r_i: np.ndarray, used: np.ndarray) -> bool:
+    """Did the readings' error variances move by more than _REFACTOR (rms log ratio)?"""
+    if r_i.shape != used.shape:
+        return True
+    return float(np.sqrt(np.mean(np.log(r_i / used) ** 2))) > _REFACTOR
 
 
 def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
@@ -146,9 +177,13 @@ class Estimator:
         n_sensors = max(1, mission.sensors.count)
         spacing = math.sqrt(g.width * g.height / n_sensors)
         self.correlation_length = float(correlation_length or max(spacing, 2.0 * max(g.hx, g.hy)))
-        half = 0.5 * self.correlation_length
-        ncx = int(min(g.nx, max_control_nodes - 1, max(2, math.ceil(g.width / half))))
-        ncy = int(min(g.ny, max_control_nodes - 1, max(2, math.ceil(g.height / half))))
+        # one spacing in both directions: where the node cap binds on an oblong field, capping each
+        # direction alone leaves the short side's control rows closer than the sensor rows, a
+        # grid-scale mode neither the readings nor the prior hold (the chequered ringing, docs/results.md)
+        cap = max(g.width, g.height) / (max_control_nodes - 1)
+        h = max(0.5 * self.correlation_length, cap)
+        ncx = int(min(g.nx, max(2, math.ceil(g.width / h - 1e-9))))
+        ncy = int(min(g.ny, max(2, math.ceil(g.height / h - 1e-9))))
         self.control = Grid(ncx, ncy, width=g.width, height=g.height)
         nodes = np.column_stack([g.x.ravel(), g.y.ravel()])
         self._prolong = _bilinear_matrix(self.control, nodes)  # (fine nodes, control nodes)
@@ -169,10 +204,16 @@ class Estimator:
         self._q = 0.0  # the last process noise (variance per update)
         self._excess = np.zeros(0)  # running innovation excess over sigma_o^2 per control node
         self._excess_n = 0
-        self._peak = 0.0  # largest |reading| seen
+        self._rep = np.zeros(0)  # representation error variance per control node (Desroziers)
+        self._rep_n = 0
+        self._peak = 0.0  # largest accepted |reading| (cropduster.estimator.robust)
+        self._initial_max = float(np.max(np.abs(self.model.values), initial=0.0))
+        self._step_response = float(resp[1])  # a unit forcing's effect over one model step
         self._layout: tuple[bytes, sp.csr_matrix, np.ndarray] | None = None
         self._factor: tuple | None = None  # (Cholesky of the analysis matrix, r, p_f, p_a) reused
         self.last: Checked = Checked()
+        self.gated = 0  # readings the last analysis downweighted (cropduster.estimator.robust)
+        self.fallbacks = 0  # analyses that kept the forecast (failed factorisation)
         self._mean = np.array(self.model.values, dtype=float)
         self._std = np.zeros(g.shape)
 
@@ -227,7 +268,12 @@ class Estimator:
             self._std = np.sqrt(self._prolong @ self._p).reshape(self.grid.shape)
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         pending = self._prolong @ (left * self._pending)
-        self._mean = np.maximum(self.model.values + pending.reshape(self.grid.shape), 0.0)
+        self._mean = np.clip(self.model.values + pending.reshape(self.grid.shape), 0.0, self.bound)
+
+    @property
+    def bound(self) -> float:
+        """The estimate's ceiling: BOUND_FACTOR x the largest accepted reading (or initial density)."""
+        return BOUND_FACTOR * max(self._peak, self._initial_max)
 
     # ------------------------------------------------------------------ internals
     def _forcing(self, x: np.ndarray, y: np.ndarray, t: float) -> np.ndarray:
@@ -235,11 +281,18 @@ class Estimator:
         return self._release
 
     def _set_release(self) -> None:
-        """The release: the source field plus, during the IAU window, the increment's forcing."""
+        """The release: the source field plus, during the IAU window, the increment's forcing,
+        limited so that one step cannot carry the model past +-bound (anti-windup: readings the
+        control grid cannot reconcile must not integrate the source without end)."""
         if self._since < self._w:
             np.add(self._source_fine, self._iau_fine, out=self._release)
         else:
             self._release[...] = self._source_fine
+        b = self.bound
+        if b > 0:
+            u = self.model.values
+            np.minimum(self._release, (b - u) / self._step_response, out=self._release)
+            np.maximum(self._release, (-b - u) / self._step_response, out=self._release)
 
     def _advance(self, t_end: float, t_obs: np.ndarray, obs_fine, obs_ctrl, sprays) -> np.ndarray:
         """Step the model to t_end; returns the prediction of each reading at its own time."""
@@ -313,18 +366,24 @@ class Estimator:
         return max(_EXACT_FRACTION * self._peak, 1e-12)
 
     def _analyse(self, values: np.ndarray, d: np.ndarray, g: sp.csr_matrix) -> None:
-        """One analysis: the innovations spread onto the control grid, sources and variances updated."""
-        self._peak = max(self._peak, float(np.max(np.abs(values))))
+        """One analysis: the innovations gated (cropduster.estimator.robust), spread onto the control
+        grid, sources and variances updated; a failed factorisation keeps the forecast."""
         r = self._sigma_o() ** 2
         if getattr(self, "_gtg", None) is None:
             self._gtg = (g.T @ g).toarray()
             self._gsum = np.asarray(g.sum(axis=0)).ravel()
-        # process noise from the innovations: their excess over the observation error
-        # local excess: each reading's d^2 - r, averaged with the prior correlation as weights
-        num = self._correlation @ (g.T @ (d * d - r))
+        # the process noise is measured from innovations gated wide (Q_GATE std of the last
+        # forecast: a plume that appears opens it within a few updates, one wild reading cannot)
+        cap = self._peak**2 + r
+        p_prev = np.minimum(self._p + self._q, cap) if self._excess_n else self._p
+        # exact readings (noise 0): their scale is the batch's largest, else the first plume is gated shut
+        r_wide = r if self.noise_std > 0 else max(r, float(np.max(np.abs(values))) ** 2)
+        s_prev = forecast_std(g, p_prev, r_wide)
+        wide = huber_gate(d, s_prev, _Q_GATE).d
+        num = self._correlation @ (g.T @ (wide * wide - r))
         den = self._correlation @ self._gsum
         seen = den > 1e-3 * den.max()
-        local = np.where(seen, num / np.where(seen, den, 1.0), float(np.mean(d * d) - r))
+        local = np.where(seen, num / np.where(seen, den, 1.0), float(np.mean(wide * wide) - r))
         if self._excess_n == 0:
             self._excess = local
         else:
@@ -332,23 +391,52 @@ class Estimator:
         self._excess_n += 1
         q = np.maximum(self._excess - self._p, 1e-9 * r)
         self._q = q
-        cap = self._peak**2 + r
         p_f = np.minimum(self._p + q, cap)
+        # each reading's error: the noise plus the representation error measured where readings
+        # conflict below the control grid's scale (self._rep, from the analysis residuals)
+        r_i = r + g @ self._rep if self._rep_n else np.full(len(d), r)
+        # readings declared exact (noise 0) have no noise scale to gate by: the batch's own is used
+        gate = huber_gate(d, forecast_std(g, p_f, r_i if self.noise_std > 0 else np.maximum(r_i, r_wide)))
+        self.gated = gate.downweighted
+        accepted = values - d + gate.d  # the forecast plus the gated innovation
+        d = gate.d
+        # a clipped reading counts at most its own value, a wild forecast cannot raise the peak
+        self._peak = max(self._peak, float(np.max(np.minimum(np.abs(accepted), np.abs(values)), initial=0.0)))
         f = self._factor
-        if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]):
+        if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]) or _moved_r(r_i, f[4]):
             dinv = 1.0 / np.sqrt(p_f)
-            a = self._precision * dinv[:, None] * dinv[None, :] + self._gtg / r
-            c, _ = cho_factor(a, lower=False, overwrite_a=True, check_finite=False)
+            gtg = self._gtg / r if not self._rep_n else (g.T @ g.multiply(1.0 / r_i[:, None])).toarray()
+            c = factorise(self._precision * dinv[:, None] * dinv[None, :] + gtg)
+            if c is None:
+                self._forecast_only(p_f)
+                return
             p_a = _inverse_diagonal(c)
             p_a = np.clip(p_a, 0.0, p_f) if p_a is not None else p_f
-            f = self._factor = (c, r, p_f, p_a)
+            f = self._factor = (c, r, p_f, p_a, r_i)
         # a gain from nearby variances is still a valid (slightly suboptimal) gain; the variance
         # reduction it achieves is carried over node by node
-        c, r, p_used, p_a_used = f
-        dc = cho_solve((c, False), g.T @ d / r, check_finite=False)
+        c, _, p_used, p_a_used, r_used = f
+        dc = cho_solve((c, False), g.T @ (d / r_used), check_finite=False)
+        if not np.all(np.isfinite(dc)):
+            log.warning("estimator: analysis increment not finite; this update keeps the forecast")
+            self._factor = None
+            self._forecast_only(p_f)
+            return
+        # Desroziers: E[d_analysis d_forecast] = R; its excess over the noise is representation error
+        # (readings declared exact, noise 0, carry their own floor instead: 0.1 % of the peak)
+        if self.noise_std > 0:
+            post = d - g @ dc
+            agree = self._correlation @ (g.T @ (post * d - _REP_FLOOR * r))
+            rep_local = np.maximum(np.where(seen, agree / np.where(seen, den, 1.0), 0.0), 0.0)
+            self._rep = rep_local if self._rep_n == 0 else (1 - _EMA) * self._rep + _EMA * rep_local
+            self._rep_n += 1
         reduction = 1.0 - p_a_used / p_used
         p_a = p_f * (1.0 - reduction)
-        self._source = self._source + reduction / (2.0 - reduction) * dc / self._gain
+        # the source rate that would move the density by the whole bound in one period is the most
+        # it may hold (anti-windup, cropduster.estimator.robust)
+        smax = self.bound / self._gain
+        ds = reduction / (2.0 - reduction) * dc / self._gain
+        self._source = np.clip(self._source + ds, -smax, smax)
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         self._pending = left * self._pending + dc
         self._p = p_a
@@ -356,3 +444,9 @@ class Estimator:
         self._source_fine = (self._prolong @ self._source).reshape(self.grid.shape)
         self._iau_fine = (self._prolong @ (self._pending / self._gain)).reshape(self.grid.shape)
         self._std = np.sqrt(self._prolong @ p_a).reshape(self.grid.shape)
+
+    def _forecast_only(self, p_f: np.ndarray) -> None:
+        """No analysis this update (its factorisation failed): the forecast stands, its variance grows."""
+        self.fallbacks += 1
+        self._p = p_f
+        self._std = np.sqrt(self._prolong @ p_f).reshape(self.grid.shape)
