@@ -152,11 +152,7 @@ class Controller:
         fence = Geofence(
             fm.polygon, tuple(fm.no_spray), float(veh.fence_margin_m), float(veh.spray_overhang_m)
         )
-        dose = (
-            DoseGuard(build_grid(mission), float(ctl.max_dose), self.radius_model)
-            if ctl.max_dose is not None
-            else None
-        )
+        dose = DoseGuard.of_mission(mission, lambda: build_grid(mission), self.radius_model)
         self.safety = SafetyLayer(
             fence,
             SprayGate(fence, float(veh.footprint_radius_m)),

@@ -28,8 +28,9 @@ Rules (local metres, x east / y north):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import shapely
@@ -256,15 +257,52 @@ def separate(
 class DoseGuard:
     """The overdose guard: pesticide applied per grid node over the run (density units, model
     amount per model area, deposited with the field model's own footprint), and whether one
-    more step of a spray would push any node above `max_dose`."""
+    more step of a spray would push any node above `max_dose`.
 
-    def __init__(self, grid: Grid, max_dose: float, radius_model: float) -> None:
+    With `cap` (the product label's rate, `of_mission`) a spray that would pass the limit is cut
+    to the largest rate that keeps every node at it, instead of being refused; `label` says
+    where the limit comes from in the interventions."""
+
+    def __init__(
+        self, grid: Grid, max_dose: float, radius_model: float, cap: bool = False, label: str = ""
+    ) -> None:
         if not max_dose > 0:
             raise ValueError(f"max_dose = {max_dose!r}: must be > 0")
         self.grid = grid
         self.max_dose = float(max_dose)
         self.radius_model = float(radius_model)
         self.dose = np.zeros(grid.shape)
+        self.cap = bool(cap)
+        self.label = label or f"max_dose {self.max_dose:g}"
+
+    @classmethod
+    def of_mission(cls, mission: Any, grid: Callable[[], Grid], radius_model: float) -> DoseGuard | None:
+        """The mission's guard: control.max_dose (refusing), and with a [product] its label's
+        L/ha as a dose (capping; the lower limit of the two); None when it has neither."""
+        from cropduster.config.product import label_dose_model
+
+        given = mission.control.max_dose
+        label = label_dose_model(mission.product, mission.field.scale_m)
+        if label is None:
+            return None if given is None else cls(grid(), float(given), radius_model)
+        limit = label if given is None else min(label, float(given))
+        text = f"label {mission.product.rate_l_ha:g} L/ha = dose {limit:.4g}"
+        return cls(grid(), limit, radius_model, cap=True, label=text)
+
+    def capped(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
+        """Per vehicle (in index order, each seeing the deposits of those before it): the largest
+        rate up to `rates[i]` for `dt` (model time) that keeps every node at or below max_dose."""
+        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
+        r = np.array(rates, dtype=float).reshape(-1)
+        tentative = self.dose.copy()
+        for i in np.flatnonzero(r > 0):
+            rows, cols, unit = self._deposit(pos[i], 1.0, dt)
+            room = self.max_dose - tentative[rows, cols]
+            hit = unit > 0
+            most = float(np.min(np.maximum(room[hit], 0.0) / unit[hit])) if np.any(hit) else math.inf
+            r[i] = min(r[i], most * (1.0 - 1e-9))
+            tentative[rows, cols] += r[i] * unit
+        return r
 
     def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> tuple[slice, slice, np.ndarray]:
         """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
@@ -386,7 +424,14 @@ class SafetyLayer:
                 notes.append(Intervention(reason, i))
             if reason:
                 r[i] = 0.0
-        if self.dose is not None and np.any(r > 0):
+        if self.dose is not None and self.dose.cap and np.any(r > 0):
+            pos_model = self.to_model(positions_m)
+            cut = self.dose.capped(pos_model, r, self.dt_model)
+            for i in np.flatnonzero(cut < r):
+                notes.append(Intervention("label_rate", i, f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}"))
+            r = cut
+            self.dose.record(pos_model, r, self.dt_model)
+        elif self.dose is not None and np.any(r > 0):
             pos_model = self.to_model(positions_m)
             ok = self.dose.allowed(pos_model, r, self.dt_model)
             for i in np.flatnonzero(~ok):

@@ -181,7 +181,9 @@ def test_demo_field_geometry():
         assert np.linalg.norm(pb - pa) == pytest.approx(d_geo, rel=3e-3)
     minx, miny, maxx, maxy = f.polygon.bounds
     assert 190 < maxx - minx < 215 and 140 < maxy - miny < 160  # ~200 m x 150 m
-    assert len(f.no_spray) == 1 and f.polygon.contains(f.no_spray[0])
+    # the farmstead inside, and the pond north of the field grown by product.water_buffer_m into it
+    assert len(f.no_spray) == 2 and f.polygon.contains(f.no_spray[0])
+    assert f.no_spray[1].intersects(f.polygon) and not f.polygon.contains(f.no_spray[1])
     # ~10-minute flight covering the paper's 6 model time units
     assert m.run.t_end_s == 600.0 and m.t_end_model == pytest.approx(6.0)
     # model frame: bounding box -> [0, W] x [0, H]; to_metres inverts to_model
@@ -307,10 +309,10 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, fence_margin_m, footprint_radius_m, gcs_failsafe_timeout_s, "
-            "initial_m, kp, kv, link_loss_action, link_timeout_s, max_accel_m_s2, max_speed_m_s, "
-            "min_separation_m, order, paths_m, payload, pump_method, pump_servo, refill_s, "
-            "spray_max_rate, spray_overhang_m",
+            "altitude_m, count, fence_margin_m, flow_calibration, footprint_radius_m, "
+            "gcs_failsafe_timeout_s, initial_m, kp, kv, link_loss_action, link_timeout_s, "
+            "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_method, "
+            "pump_servo, refill_s, spray_max_rate, spray_overhang_m, swath_m, tank_l",
         ),
         (
             "control",

@@ -45,11 +45,15 @@ def test_record_writes_the_record_and_prints_one_line(tmp_path, capsys):
     run = fly(tmp_path / "run")
     assert cli.main(["record", str(run), "--mission", str(DEMO), "--out", str(tmp_path / "out")]) == 0
     out = capsys.readouterr().out
-    assert out.count("\n") == 1 and out.startswith("demo-field: ") and "model amount" in out
+    assert out.count("\n") == 1 and out.startswith("North 40, soybean block 3: ") and " L on " in out
     rec = json.loads((tmp_path / "out" / "record.json").read_text())
-    assert [d["sysid"] for d in rec["drones"]] == [1, 2] and rec["total_l"] > 0
+    assert [d["sysid"] for d in rec["drones"]] == [1, 2] and rec["unit"] == "L"
+    # the demo's calibration is linear, 0 L/min at 1000 us to 6 at 2000: 1600 us is 3.6 L/min,
+    # over two 160 m spray legs at 5 m/s (64 s) per drone: 2 x 3.84 L
+    assert rec["total_l"] == pytest.approx(2 * 3.6 * 64 / 60, rel=0.01)
     assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0
-    assert rec["product"] == {"name": "not given", "registration": "not given", "rate_l_ha": None}
+    assert rec["product"]["name"] == "Demo insecticide 2.5 EC (tank mix)"
+    assert rec["product"]["rate_l_ha"] == 400.0 and rec["tank_l"] == 20.0
     assert len(rec["mission"]["sha256"]) == 64
 
 

@@ -13,16 +13,18 @@ from cropduster.config import load_mission
 from cropduster.errors import ConfigError
 from cropduster.record.calibration import FlowCalibration
 from cropduster.record.job import OperatorInfo, ProductInfo, job_from_mission
+from tests.job_helpers import model_units_demo
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
 
 
 @pytest.fixture(scope="module")
 def demo():
-    return load_mission(DEMO)
+    return model_units_demo()
 
 
 def test_todays_mission_gives_the_defaults(demo):
+    """A mission in model units (no [product], no sprayer keys): the record's defaults."""
     job = job_from_mission(demo)
     assert job.product == ProductInfo() and job.operator == OperatorInfo() and job.tank_l is None
     assert job.flow.calibration is None and job.flow.unit == "model amount"
@@ -34,6 +36,18 @@ def test_todays_mission_gives_the_defaults(demo):
     assert job.origin == demo.field.origin and job.no_spray == tuple(demo.field.no_spray)
     assert job.field_name == "demo-field"
     assert job.field_area_ha == pytest.approx(demo.field.polygon.area / 1e4)
+    assert job.mission_sha256 == hashlib.sha256(demo.to_toml().encode()).hexdigest()  # no file
+
+
+def test_the_bundled_demo_is_a_job_in_litres():
+    """missions/demo-field.toml's [product], [operator] and sprayer keys reach the record."""
+    job = job_from_mission(load_mission(DEMO))
+    assert job.product == ProductInfo(
+        "Demo insecticide 2.5 EC (tank mix)", "EPA Reg. No. 00000-0 (demo)", 400.0
+    )
+    assert job.operator.name == "Demo Applicator" and job.tank_l == 20.0 and job.swath_m == 20.0
+    assert job.field_name == "North 40, soybean block 3" and job.flow.unit == "L"
+    assert float(job.flow.per_second(1500)) == pytest.approx(3.0 / 60)
     assert job.mission_sha256 == hashlib.sha256(DEMO.read_bytes()).hexdigest()
 
 

@@ -393,5 +393,9 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     from cropduster.cli.fly import exit_code
+    from cropduster.record.at_end import record_at_end, record_lines  # litres and L/ha, measured
+
+    rec, line = record_at_end(out, mission)
+    print("\n".join([*(record_lines(rec) if rec is not None else []), f"  {line}"]), flush=True)
 
     return exit_code(s)  # as fly's: a speedup mismatch or an unconfirmed pump-off is not 0

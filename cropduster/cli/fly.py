@@ -206,6 +206,9 @@ def run_fly(args: argparse.Namespace) -> int:
             f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
             flush=True,
         )
+    from cropduster.record.at_end import record_at_end  # the application record, from the tlogs
+
+    print(f"cropduster fly: {record_at_end(cfg.out, mission)[1]}", flush=True)
     return exit_code(s)
 
 

@@ -16,7 +16,15 @@ from shapely.geometry import Polygon
 
 from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.frozen import deep_freeze
+from cropduster.config.gis import GIS_KEYS, field_from_file
 from cropduster.config.overrides import apply_overrides
+from cropduster.config.product import (
+    SPRAYER_KEYS,
+    physical_team,
+    read_operator,
+    read_product,
+    read_sprayer,
+)
 from cropduster.config.readers import (
     MAX_MISSION_BYTES,
     read_csv_positions,
@@ -122,16 +130,24 @@ def _resolve(base: Path, key: str, value: Any) -> Path:
     return p if p.is_absolute() else (base / p)
 
 
-def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
-    """[field]: the polygon (polygon_m or geojson) with its no-spray zones, scales and origin."""
+def _field(data: Any, base: Path, raw: dict, water_buffer_m: float = 0.0) -> FieldSpec:
+    """[field]: the polygon (polygon_m, geojson or a GIS file) with its no-spray zones, scales
+    and origin."""
     t = _Table(data, "field")
     origin = _origin(t)
-    has_poly, has_geo = t.has("polygon_m"), t.has("geojson")
-    if has_poly == has_geo:
-        raise ConfigError("field", "polygon_m/geojson", "give exactly one of polygon_m or geojson")
+    has_poly, has_geo, has_file = t.has("polygon_m"), t.has("geojson"), t.has("file")
+    if has_poly + has_geo + has_file != 1:
+        raise ConfigError("field", "polygon_m/geojson/file", "give exactly one of polygon_m, geojson or file")
     zones: list[Polygon] = []
     gpath = None
-    if has_geo:
+    gis = None
+    if has_file:  # a farm GIS file: cropduster/config/gis.py
+        if origin is None:
+            raise ConfigError("field.origin", None, "is required with field.file")
+        gis = field_from_file(t.pick(GIS_KEYS), origin, lambda k, v: _resolve(base, k, v), water_buffer_m)
+        raw["field"]["file"] = str(_resolve(base, "field.file", t.get("file")).resolve())
+        poly, zones = gis.polygon, list(gis.no_spray)
+    elif has_geo:
         if origin is None:
             raise ConfigError("field.origin", None, "is required with field.geojson")
         gpath = _resolve(base, "field.geojson", t.get("geojson"))
@@ -148,8 +164,11 @@ def _field(data: Any, base: Path, raw: dict) -> FieldSpec:
     tscale = t.get("time_scale_s", 1.0)
     t.done()
     written = tuple(Written("field.geojson", str(gpath), f"no-spray zone {i} is ") for i in range(n_geo))
+    if gis is not None:
+        written = tuple(Written("field.file", o, "no-spray zone is ") for o in gis.origins)
     written += tuple(Written(f"field.no_spray_m[{j}]", shorten(z)) for j, z in enumerate(ns))
-    return FieldSpec(poly, tuple(zones), scale, tscale, origin, no_spray_written=written)
+    name = gis.name if gis is not None else None
+    return FieldSpec(poly, tuple(zones), scale, tscale, origin, no_spray_written=written, name=name)
 
 
 def _model(data: Any) -> ModelSpec:
@@ -224,12 +243,13 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
     return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
 
 
-def _vehicles(data: Any) -> VehicleSpec:
-    """[vehicles]: the team (count and initial_m required)."""
+def _vehicles(data: Any) -> tuple[VehicleSpec, dict[str, Any]]:
+    """[vehicles]: the team (count and initial_m required), and its sprayer keys (config/product.py)."""
     t = _Table(data if data is not None else {}, "vehicles")
+    sprayer = t.pick(SPRAYER_KEYS)
     kw = t.pick(_keys(VehicleSpec), required=("count", "initial_m"))
     t.done()
-    return VehicleSpec(**kw)
+    return VehicleSpec(**kw), sprayer
 
 
 def _control(data: Any) -> ControlSpec:
@@ -273,11 +293,16 @@ def mission_from_dict(
     top = _Table(raw, "")
     name = string("name", top.get("name", path.stem if path else "mission"))
     description = string("description", top.get("description", ""))
-    fspec = _field(top.get("field", required=True), base, raw)
+    product = read_product(top.get("product"))
+    operator = read_operator(top.get("operator"))
+    buffer_m = product.water_buffer_m if product is not None else 0.0
+    fspec = _field(top.get("field", required=True), base, raw, buffer_m)
     model = _model(top.get("model"))
     sources = _sources(top.get("sources"), fspec)
     sensors = _sensors(top.get("sensors", required=True), fspec, base, raw)
-    vehicles = _vehicles(top.get("vehicles", required=True))
+    vehicles, sprayer_keys = _vehicles(top.get("vehicles", required=True))
+    sprayer = read_sprayer(sprayer_keys)
+    vehicles = physical_team(vehicles, product, sprayer, fspec.time_scale_s, raw["vehicles"])
     control = _control(top.get("control"))
     run = _run(top.get("run"))
     plan = _plan(top.get("plan"))
@@ -295,6 +320,9 @@ def mission_from_dict(
         path=path,
         raw=deep_freeze(raw),
         plan=plan,
+        product=product,
+        operator=operator,
+        sprayer=sprayer,
     )
 
 

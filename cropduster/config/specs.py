@@ -30,6 +30,7 @@ from cropduster.config.limits import (
     check_field_scale,
     check_run_limits,
 )
+from cropduster.config.product import OperatorSpec, ProductSpec, SprayerSpec
 from cropduster.config.rates import rate_function
 from cropduster.config.team import ControlSpec, VehicleSpec
 from cropduster.config.tomlwrite import dumps_toml
@@ -127,6 +128,7 @@ class FieldSpec:
     origin: GeoOrigin | None = None
     # where each no-spray zone was written (field.no_spray_m[j], or a zone of field.geojson)
     no_spray_written: tuple[Written, ...] = field(default=(), repr=False, compare=False)
+    name: str | None = None  # the field's name in its GIS file (field.file, field.name)
 
     def __post_init__(self) -> None:
         check_polygon("field.polygon", self.polygon)
@@ -381,6 +383,10 @@ class Mission:
     # dataclasses.field by its full name: the `field` attribute above shadows it for a reader
     raw: Mapping[str, Any] = dataclasses.field(default_factory=dict, repr=False)
     plan: PlanSpec = dataclasses.field(default_factory=PlanSpec)
+    # the job's physical tables (cropduster/config/product.py); None/empty: model units only
+    product: ProductSpec | None = None
+    operator: OperatorSpec | None = None
+    sprayer: SprayerSpec = dataclasses.field(default_factory=SprayerSpec)
 
     def __post_init__(self) -> None:
         f = self.field

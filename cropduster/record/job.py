@@ -3,7 +3,8 @@ product, the applicator, the tank, the pump's calibration, the swath and the fie
 
 ``[product]``, ``[operator]``, ``vehicles.tank_l``, ``vehicles.flow_calibration`` and
 ``vehicles.swath_m`` are read from the Mission where it has them (an attribute, or a key of a
-table), so the record works with missions that have none of them and with missions that do.
+table; the sprayer keys from ``Mission.sprayer``, cropduster/config/product.py), so the record
+works with missions that have none of them and with missions that do.
 """
 
 from __future__ import annotations
@@ -161,19 +162,20 @@ def job_from_mission(mission: Any, origin: GeoOrigin | None = None) -> Job:
     from cropduster.errors import ConfigError
 
     f, v = mission.field, mission.vehicles
+    sprayer = _get(mission, "sprayer") or v  # config/product.py's SprayerSpec: the sprayer keys
     origin = f.origin or origin
     if origin is None:
         raise ConfigError("field.origin", None, "is required for an as-applied record (WGS84 files)")
-    swath = _get(v, "swath_m") or 2.0 * float(v.footprint_radius_m)
+    swath = _get(sprayer, "swath_m") or 2.0 * float(v.footprint_radius_m)
     plan = _get(mission, "plan")
     flow = FlowModel(
-        _calibration(v),
+        _calibration(sprayer),
         float(_get(plan, "pwm_off", 1000)),
         float(_get(plan, "pwm_full", 2000)),
         float(v.spray_max_rate),
         float(f.time_scale_s),
     )
-    tank = _get(v, "tank_l")
+    tank = _get(sprayer, "tank_l")
     return Job(
         field_name=str(_get(f, "name") or mission.name),
         field_polygon=f.polygon,
