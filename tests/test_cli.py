@@ -261,7 +261,7 @@ def test_a_mission_copied_without_its_side_files_names_the_folder(tmp_path: Path
     copied.write_text((ROOT / "missions" / "demo-field.toml").read_text())
     assert main(["simulate", str(copied), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("cropduster: error: field.geojson = ")
+    assert err.count("\n") == 1 and err.startswith("cropduster: error: field.file = ")
     assert (
         f"looked for in {tmp_path / 'fields'} (a relative path is taken from the mission file's folder" in err
     )

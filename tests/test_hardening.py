@@ -32,9 +32,12 @@ FAST = (
 
 
 def _copy_demo(tmp_path: Path, geojson: str | None = None) -> Path:
-    """The bundled demo mission (GeoJSON field) copied to tmp_path, optionally pointing at
-    another GeoJSON file."""
-    text = DEMO.read_text()
+    """The demo mission with its GeoJSON field (in model units: tests/job_helpers.py) written to
+    tmp_path, optionally pointing at another GeoJSON file."""
+    from cropduster.config.tomlwrite import dumps_toml
+    from tests.job_helpers import model_units_tree
+
+    text = dumps_toml(model_units_tree())
     if geojson is not None:
         import re
 

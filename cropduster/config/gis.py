@@ -73,7 +73,9 @@ def _read_bytes(fail: _Fail) -> bytes:
     p = fail.path
     if not p.is_file():
         raise fail(
-            "cannot read: no such file; " + missing_side_file(p) if not p.exists() else "not a regular file"
+            "cannot read: No such file or directory; " + missing_side_file(p)
+            if not p.exists()
+            else "not a regular file"
         )
     if p.stat().st_size > MAX_SIDE_FILE_BYTES:
         raise fail(f"larger than {MAX_SIDE_FILE_BYTES} bytes")
