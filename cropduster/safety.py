@@ -428,14 +428,14 @@ class SafetyLayer:
             pos_model = self.to_model(positions_m)
             cut = self.dose.capped(pos_model, r, self.dt_model)
             for i in np.flatnonzero(cut < r):
-                notes.append(Intervention("label_rate", i, f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}"))
+                notes.append(Intervention("label_rate", int(i), f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}"))
             r = cut
             self.dose.record(pos_model, r, self.dt_model)
         elif self.dose is not None and np.any(r > 0):
             pos_model = self.to_model(positions_m)
             ok = self.dose.allowed(pos_model, r, self.dt_model)
             for i in np.flatnonzero(~ok):
-                notes.append(Intervention("overdose", i, f"max_dose {self.dose.max_dose:g}"))
+                notes.append(Intervention("overdose", int(i), f"max_dose {self.dose.max_dose:g}"))
                 r[i] = 0.0
             self.dose.record(pos_model, r, self.dt_model)
         return r, notes

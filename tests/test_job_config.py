@@ -136,6 +136,7 @@ def test_the_label_caps_a_law_that_asks_for_more():
         events = list(evolve(m, SimOptions(frames=0, snapshot_times=())))
     capped = [iv for ev in events for iv in getattr(ev, "interventions", ()) if iv.rule == "label_rate"]
     assert len(capped) > 10 and "label 30 L/ha" in capped[0].detail
+    assert all(type(iv.vehicle) is int for iv in capped)  # decisions.jsonl writes them as JSON
     dose = captured[0].safety.dose
     assert dose.cap and dose.max_dose == pytest.approx(limit)
     assert 0.99 * limit <= dose.dose.max() <= limit * (1 + 1e-9)

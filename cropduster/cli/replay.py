@@ -28,6 +28,7 @@ from cropduster.geo import GeoOrigin, degE7, enu_to_ned
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
+from cropduster_sim.telemetry import global_position_int, servo_output_raw
 from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
@@ -99,6 +100,24 @@ class LockstepTeam:
         self.clock = SimClock()
         self.links = [LockstepLink(self, i, mission) for i in range(len(self.vehicles))]
         self._waiters: list[asyncio.Future] = []
+        self._tlogs: list[tuple[Any, Any]] = []
+        self._wall0 = 0.0
+
+    def log_to(self, out: Path) -> None:
+        """Log each vehicle's GLOBAL_POSITION_INT and SERVO_OUTPUT_RAW at every advance into
+        its vehicle-<sysid>.tlog (stamped now + mission time), as fly's links do, so the run has
+        an application record (cropduster.record)."""
+        from cropduster.link.tlog import TlogWriter
+
+        self._wall0 = time.time()
+        self._tlogs = [
+            (TlogWriter(out / f"vehicle-{v.sysid}.tlog"), new_mavlink(v.sysid, 1)) for v in self.vehicles
+        ]
+
+    def close_logs(self) -> None:
+        """Close the vehicles' tlogs."""
+        for w, _ in self._tlogs:
+            w.close()
 
     async def stepped(self) -> None:
         """Wait until the next physics advance."""
@@ -117,6 +136,9 @@ class LockstepTeam:
             while v.t < t_s - 1e-9:
                 v.update(min(v.t + PHYSICS_DT, t_s))
         self.clock.t = t_s
+        for v, (w, enc) in zip(self.vehicles, self._tlogs, strict=False):
+            for m in (global_position_int(v), servo_output_raw(v)):
+                w.write(bytes(m.pack(enc)), t_s=self._wall0 + t_s)
         for link in self.links:
             link.refresh()
         waiters, self._waiters = self._waiters, []
@@ -281,6 +303,7 @@ async def replay(mission: Mission, readings: Path, out: Path, speedup: float | N
 
     rows = list(read_csv_readings(readings))
     team = LockstepTeam(mission)
+    team.log_to(out)
     n = len(team.links)
     last = max((t for t, _ in rows), default=0.0)
     cfg = ServiceConfig(
@@ -323,6 +346,7 @@ async def replay(mission: Mission, readings: Path, out: Path, speedup: float | N
         await asyncio.gather(*pumps, return_exceptions=True)  # every pump task ended and awaited
         svc.run.summary(svc.summary())
         svc.run.close()
+        team.close_logs()
     return svc
 
 
@@ -364,4 +388,7 @@ def run(args: argparse.Namespace) -> int:
         f"cropduster replay: {s['ticks']} ticks to t = {s['t_end_s']:.1f} s, readings "
         f"{readings_text(s['readings'])} -> {args.out}"
     )
+    from cropduster.record.at_end import record_at_end  # the application record, from the tlogs
+
+    print(f"cropduster replay: {record_at_end(args.out, mission)[1]}")
     return 0
