@@ -260,8 +260,10 @@ class DoseGuard:
     more step of a spray would push any node above `max_dose`.
 
     With `cap` (the product label's rate, `of_mission`) a spray that would pass the limit is cut
-    to the largest rate that keeps every node at it, instead of being refused; `label` says
-    where the limit comes from in the interventions."""
+    to the largest rate that keeps every node at it, instead of being refused, and the dose is
+    the footprint disc's physical density (rate / (pi r^2)) at each node inside it, what the
+    as-applied map lays with vehicles.spray_pattern "disc"; `label` says where the limit comes
+    from in the interventions."""
 
     def __init__(
         self, grid: Grid, max_dose: float, radius_model: float, cap: bool = False, label: str = ""
@@ -308,6 +310,8 @@ class DoseGuard:
         """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
         s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate, radius=self.radius_model)
         rows, cols, values = s.patch(self.grid)
+        if self.cap and self.radius_model > 0:  # the label: the disc's own density at each node
+            values = (values > 0) / (math.pi * self.radius_model**2)
         return rows, cols, rate * dt * values
 
     def allowed(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
@@ -428,7 +432,9 @@ class SafetyLayer:
             pos_model = self.to_model(positions_m)
             cut = self.dose.capped(pos_model, r, self.dt_model)
             for i in np.flatnonzero(cut < r):
-                notes.append(Intervention("label_rate", int(i), f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}"))
+                notes.append(
+                    Intervention("label_rate", int(i), f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}")
+                )
             r = cut
             self.dose.record(pos_model, r, self.dt_model)
         elif self.dose is not None and np.any(r > 0):

@@ -24,7 +24,7 @@ def model_units_tree() -> dict[str, Any]:
     written out, the field and its one no-spray zone from missions/fields/demo-field.geojson."""
     tree = demo_tree()
     del tree["product"], tree["operator"]
-    for key in ("tank_l", "flow_calibration", "swath_m"):
+    for key in ("tank_l", "flow_calibration", "swath_m", "spray_pattern"):
         del tree["vehicles"][key]
     tree["vehicles"].update(payload=8.0, spray_max_rate=4.0)
     field = {

@@ -35,8 +35,9 @@ def spray_logs(path: Path, mission, dt_s: float) -> list[DroneLog]:
     for sysid, samples in sorted(rows.items()):
         out: list[tuple[float, float, float, float]] = []
         for k, (t, x, y, pwm) in enumerate(samples):
-            if out and t - out[-1][0] > dt_s * 1.5:  # the pump was off between
-                out.append((out[-1][0] + dt_s, out[-1][1], out[-1][2], 1000.0))
+            if k and t - samples[k - 1][0] > dt_s * 1.5:  # the pump was off between
+                prev = samples[k - 1]
+                out.append((prev[0], prev[1], prev[2], 1000.0))
             # each row is the spray over the step that ends at t: it starts one step earlier
             out.append((t - dt_s, x, y, pwm))
             if k == len(samples) - 1:
@@ -84,9 +85,58 @@ def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    assert (err < 0.05).mean() >= 0.95, (np.median(err), (err < 0.05).mean())
-    # nothing outside the field, in the farmstead's zone or the pond's buffer: measured
-    assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0
+    # measured (quiet and loaded runs): median 0.08 %, 98.9 % of the cells within 5 %; the rest
+    # where a pump switched between two SERVO_OUTPUT_RAW reports
+    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
+    # nothing in the farmstead's zone or the pond's buffer, nothing off the map; outside the
+    # field only what the emulator's own log puts there too (measured 6e-5 L of 78 L, within
+    # 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on for 0.2 s)
+    assert rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0 and rec["unplaced_l"] == 0.0
+    assert rec["outside_field_l"] == pytest.approx(truth.outside_field_l, abs=1e-4)
+    assert rec["outside_field_l"] < 1e-5 * rec["total_l"]
     assert rec["cells_over_label"] == 0 and rec["max_l_ha"] <= 400.0
     for name in ("record.html", "as-applied.geojson", "as-applied.shp", "TASKDATA/TASKDATA.XML"):
         assert (out / name).stat().st_size > 0, name
+
+
+def hotspot_readings(path: Path, mission, seconds: float) -> Path:
+    """Every sensor of the mission every 2 s: a Gaussian hotspot at the demo's source."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["sensor", "t", "x_m", "y_m", "value"])
+        for t in np.arange(0.0, seconds + 1e-9, 2.0):
+            for i, (x, y) in enumerate(mission.sensors.positions_m):
+                v = 30.0 * np.exp(-((x - 150.0) ** 2 + (y - 40.0) ** 2) / (2 * 25.0**2))
+                w.writerow([i, f"{t:.1f}", f"{x:.2f}", f"{y:.2f}", f"{v:.4f}"])
+    return path
+
+
+@pytest.mark.slow
+def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
+    """replay logs its lockstep vehicles' telemetry, and the record's litres are what each
+    vehicle's tank gave (within 2 %), none outside the field or in its no-spray zones."""
+    import asyncio
+
+    from cropduster.cli import replay as replay_cli
+
+    teams = []
+    original = replay_cli.LockstepTeam.__init__
+
+    def keep(self, *a, **kw):
+        original(self, *a, **kw)
+        teams.append(self)
+
+    monkeypatch.setattr(replay_cli.LockstepTeam, "__init__", keep)
+    mission = load_mission(DEMO, ("control.start_s=10",))
+    readings = hotspot_readings(tmp_path / "readings.csv", mission, 60.0)
+    out = tmp_path / "replay"
+    asyncio.run(replay_cli.replay(mission, readings, out))
+    from cropduster.record.at_end import record_at_end
+
+    rec, line = record_at_end(out, mission)
+    assert rec is not None, line
+    used = {v.sysid: v.sprayed_l for v in teams[0].vehicles}
+    assert sum(used.values()) > 3.0
+    for d in rec["drones"]:
+        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02), (d, used)
+    assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0

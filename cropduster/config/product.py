@@ -20,7 +20,7 @@ from typing import Any
 from cropduster.config.checks import shorten
 from cropduster.errors import ConfigError
 from cropduster.record.calibration import FlowCalibration
-from cropduster.validate import nonneg, positive, string
+from cropduster.validate import choice, nonneg, positive, string
 
 __all__ = [
     "ProductSpec",
@@ -34,7 +34,8 @@ __all__ = [
     "label_dose_model",
 ]
 
-SPRAYER_KEYS = ("tank_l", "flow_calibration", "swath_m")  # [vehicles] keys this module reads
+SPRAYER_KEYS = ("tank_l", "flow_calibration", "swath_m", "spray_pattern")  # [vehicles] keys read here
+SPRAY_PATTERNS = ("boom", "disc")  # vehicles.spray_pattern: the deposit across the track, or a disc
 M2_PER_HA = 1e4
 
 
@@ -107,15 +108,19 @@ class OperatorSpec:
 
 @dataclass(frozen=True)
 class SprayerSpec:
-    """Each drone's sprayer: its tank (L), the pump's measured flow calibration (PWM us -> L/min)
-    and the swath it lays (m; None: twice vehicles.footprint_radius_m)."""
+    """Each drone's sprayer: its tank (L), the pump's measured flow calibration (PWM us -> L/min),
+    the swath it lays (m; None: twice vehicles.footprint_radius_m) and how the as-applied map
+    lays it: "boom" (swath_m across the track) or "disc" (a disc swath_m wide under the drone,
+    the field model's footprint; a drone that sprays hovering, as the closed loop's)."""
 
     tank_l: float | None = None
     flow_calibration: FlowCalibration | None = None
     swath_m: float | None = None
+    spray_pattern: str = "boom"
 
     def __post_init__(self) -> None:
-        """Check the tank and swath; a calibration given as pairs is checked as one."""
+        """Check the tank, swath and pattern; a calibration given as pairs is checked as one."""
+        choice("vehicles.spray_pattern", self.spray_pattern, SPRAY_PATTERNS)
         object.__setattr__(self, "tank_l", _optional("vehicles.tank_l", self.tank_l, positive))
         object.__setattr__(self, "swath_m", _optional("vehicles.swath_m", self.swath_m, positive))
         cal = self.flow_calibration

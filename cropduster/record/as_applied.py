@@ -7,6 +7,11 @@ vehicle reports; to the heading when hovering) sweeps the litres pumped: the int
 into steps of at most ``SAMPLE_FRACTION`` x ``cell_m`` along the track, and each step's litres
 are spread evenly over points as far apart across the boom.
 
+With the Job's ``pattern`` "disc" (a sprayer whose deposit is a disc of diameter ``swath_m``
+under it, as the emulator's and the field model's footprint, at any speed, hovering too) the
+track's points are deposited unspread and the drone's deposit is convolved with that disc (on
+the fine grid below); outside-field and no-spray litres are then counted per fine cell (0.5 m).
+
 Points are deposited bilinearly (cloud-in-cell) on a grid ``SUBCELLS`` times finer than the map
 and summed into the map's cells. So the map holds exactly the litres pumped (to rounding), a
 uniform pass reads uniform to under 1 % in any direction, and the cell-edge rounding is this: a
@@ -224,8 +229,39 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall)
 
 
+def _disc_kernel(radius_m: float, h: float) -> np.ndarray:
+    """A disc of `radius_m` on fine cells of edge `h` (cells whose centre is inside), summing to 1."""
+    n = int(math.ceil(radius_m / h))
+    c = (np.arange(-n, n + 1) * h) ** 2
+    k = (c[None, :] + c[:, None] <= radius_m**2).astype(float)
+    kernel: np.ndarray = k / k.sum()
+    return kernel
+
+
+def _disc_deposit(
+    sub: np.ndarray, sw: _Sweep, job: Job, frame: AppliedGrid, classes: tuple[_Classifier, _Classifier]
+) -> tuple[float, float, float]:
+    """One drone's disc deposit added to `sub`: (off-map, outside-field, no-spray litres)."""
+    from scipy.signal import fftconvolve
+
+    h = frame.cell_m / SUBCELLS
+    x, y, w = _points(sw, 0.0, frame.cell_m * SAMPLE_FRACTION)
+    own = np.zeros_like(sub)
+    off = _deposit(own, x, y, w, frame.x0_m, frame.y0_m, h)
+    own = fftconvolve(own, _disc_kernel(job.swath_m / 2, h), mode="same")
+    own[own < 1e-12 * max(float(own.max()), 0.0)] = 0.0  # the FFT's round-off, far from any disc
+    sub += own
+    js, is_ = np.nonzero(own > 0)
+    cx, cy = frame.x0_m + (is_ + 0.5) * h, frame.y0_m + (js + 0.5) * h
+    vals = own[js, is_]
+    outside = float(vals[~classes[0].inside(cx, cy)].sum())
+    zone = float(vals[classes[1].inside(cx, cy)].sum()) if job.no_spray else 0.0
+    return off, outside, zone
+
+
 def _points(sw: _Sweep, swath_m: float, step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The sweep as weighted points (x, y, litres): steps along each interval x points across."""
+    """The sweep as weighted points (x, y, litres): steps along each interval x points across
+    (one point, the track's, for a swath of 0)."""
     d = sw.p1 - sw.p0
     n = np.maximum(1, np.ceil(np.hypot(d[:, 0], d[:, 1]) / step_m)).astype(np.int64)
     idx = np.repeat(np.arange(len(n)), n)
@@ -234,6 +270,8 @@ def _points(sw: _Sweep, swath_m: float, step_m: float) -> tuple[np.ndarray, np.n
     cx = sw.p0[idx, 0] + frac * d[idx, 0]
     cy = sw.p0[idx, 1] + frac * d[idx, 1]
     w = sw.litres[idx] / n[idx]
+    if swath_m <= 0:
+        return cx, cy, w
     m = max(1, math.ceil(swath_m / step_m))
     off = ((np.arange(m) + 0.5) / m - 0.5) * swath_m
     x = (cx[:, None] + off[None, :] * sw.across[idx, 0][:, None]).ravel()
@@ -339,17 +377,23 @@ def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> 
         d.litres = float(sw.litres.sum()) + sw.unplaced_l
         if not len(sw.litres):
             continue
-        x, y, w = _points(sw, job.swath_m, cell_m * SAMPLE_FRACTION)
-        d.off_map_l = _deposit(sub, x, y, w, x0, y0, h)
-        d.outside_field_l = float(w[~in_field.inside(x, y)].sum())
-        if job.no_spray:
-            d.no_spray_l = float(w[in_zone.inside(x, y)].sum())
+        if job.pattern == "disc":
+            d.off_map_l, d.outside_field_l, d.no_spray_l = _disc_deposit(
+                sub, sw, job, frame, (in_field, in_zone)
+            )
+        else:
+            x, y, w = _points(sw, job.swath_m, cell_m * SAMPLE_FRACTION)
+            d.off_map_l = _deposit(sub, x, y, w, x0, y0, h)
+            d.outside_field_l = float(w[~in_field.inside(x, y)].sum())
+            if job.no_spray:
+                d.no_spray_l = float(w[in_zone.inside(x, y)].sum())
         d.spray_tracks = _runs(sw.pos, sw.on)
         on_wall = np.flatnonzero(sw.on)
         d.spray_start_wall_s, d.spray_end_wall_s = float(sw.wall[on_wall[0]]), float(sw.wall[on_wall[-1] + 1])
         lines += [LineString(r) for r in d.spray_tracks if len(r) >= 2]
     litres = sub.reshape(ny, SUBCELLS, nx, SUBCELLS).sum(axis=(1, 3))
-    treated = unary_union([ln.buffer(job.swath_m / 2, cap_style="flat") for ln in lines]) if lines else None
+    cap = "round" if job.pattern == "disc" else "flat"
+    treated = unary_union([ln.buffer(job.swath_m / 2, cap_style=cap) for ln in lines]) if lines else None
     area = 0.0 if treated is None else treated.area / 1e4
     return AsApplied(AppliedGrid(x0, y0, cell_m, litres), drones, job.flow.unit, area, treated)
 

@@ -123,6 +123,7 @@ class Job:
     product: ProductInfo = field(default_factory=ProductInfo)
     operator: OperatorInfo = field(default_factory=OperatorInfo)
     tank_l: float | None = None
+    pattern: str = "boom"  # the deposit: "boom" (swath_m across the track) or "disc" (swath_m wide)
     mission_name: str = ""
     mission_sha256: str = ""
     planner_version: str = __version__
@@ -187,6 +188,7 @@ def job_from_mission(mission: Any, origin: GeoOrigin | None = None) -> Job:
         product=ProductInfo.of(_get(mission, "product")),
         operator=OperatorInfo.of(_get(mission, "operator")),
         tank_l=None if tank is None else float(tank),
+        pattern=str(_get(sprayer, "spray_pattern", "boom")),
         mission_name=str(mission.name),
         mission_sha256=mission_hash(mission),
     )
