@@ -254,6 +254,11 @@ def separate(
     return p, moved, reached
 
 
+# how far past its disc the as-applied map may lay a drone's deposit (cropduster.record.as_applied:
+# 0.5 m fine cells for the track's points, 0.5 m for the disc's rim, at its default 2 m cells)
+LABEL_RIM_M = 1.0
+
+
 class DoseGuard:
     """The overdose guard: pesticide applied per grid node over the run (density units, model
     amount per model area, deposited with the field model's own footprint), and whether one
@@ -261,12 +266,19 @@ class DoseGuard:
 
     With `cap` (the product label's rate, `of_mission`) a spray that would pass the limit is cut
     to the largest rate that keeps every node at it, instead of being refused, and the dose is
-    the footprint disc's physical density (rate / (pi r^2)) at each node inside it, what the
-    as-applied map lays with vehicles.spray_pattern "disc"; `label` says where the limit comes
-    from in the interventions."""
+    the footprint disc's physical density (rate / (pi r^2)) at each node within the disc's
+    radius + `reach_model` (below), what the as-applied map lays with vehicles.spray_pattern
+    "disc", so no cell of that map passes the label; `label` says where the limit comes from in
+    the interventions."""
 
     def __init__(
-        self, grid: Grid, max_dose: float, radius_model: float, cap: bool = False, label: str = ""
+        self,
+        grid: Grid,
+        max_dose: float,
+        radius_model: float,
+        cap: bool = False,
+        label: str = "",
+        rim_model: float = 0.0,
     ) -> None:
         if not max_dose > 0:
             raise ValueError(f"max_dose = {max_dose!r}: must be > 0")
@@ -276,6 +288,10 @@ class DoseGuard:
         self.dose = np.zeros(grid.shape)
         self.cap = bool(cap)
         self.label = label or f"max_dose {self.max_dose:g}"
+        # with `cap`, each disc is counted out to radius + reach: every point of the field has a
+        # node within half the grid's diagonal, and `rim_model` more covers the record's own
+        # rounding, so no point (and no as-applied cell) holds more than the nodes do
+        self.reach_model = math.hypot(grid.hx, grid.hy) / 2 + float(rim_model) if cap else 0.0
 
     @classmethod
     def of_mission(cls, mission: Any, grid: Callable[[], Grid], radius_model: float) -> DoseGuard | None:
@@ -289,7 +305,8 @@ class DoseGuard:
             return None if given is None else cls(grid(), float(given), radius_model)
         limit = label if given is None else min(label, float(given))
         text = f"label {mission.product.rate_l_ha:g} L/ha = dose {limit:.4g}"
-        return cls(grid(), limit, radius_model, cap=True, label=text)
+        rim = LABEL_RIM_M / float(mission.field.scale_m)
+        return cls(grid(), limit, radius_model, cap=True, label=text, rim_model=rim)
 
     def capped(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
         """Per vehicle (in index order, each seeing the deposits of those before it): the largest
@@ -308,9 +325,10 @@ class DoseGuard:
 
     def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> tuple[slice, slice, np.ndarray]:
         """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
-        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate, radius=self.radius_model)
+        radius = self.radius_model + self.reach_model
+        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate, radius=radius)
         rows, cols, values = s.patch(self.grid)
-        if self.cap and self.radius_model > 0:  # the label: the disc's own density at each node
+        if self.cap and self.radius_model > 0:  # the label: the disc's own density, counted wide
             values = (values > 0) / (math.pi * self.radius_model**2)
         return rows, cols, rate * dt * values
 

@@ -119,7 +119,7 @@ def test_the_label_caps_a_law_that_asks_for_more():
     """A label of 30 L/ha (dose 48) against a law that sprays the hotspot at the pump's cap: the
     guard cuts the rates (label_rate interventions) and no grid node's dose passes the label."""
     from cropduster.control import Controller
-    from cropduster.simulation.closed_loop import SimOptions, evolve
+    from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve
 
     m = load_mission(DEMO, ("run.t_end_s=200", "product.rate_l_ha=30", "control.params.k=5"))
     limit = label_dose_model(m.product, m.field.scale_m)
@@ -140,6 +140,26 @@ def test_the_label_caps_a_law_that_asks_for_more():
     dose = captured[0].safety.dose
     assert dose.cap and dose.max_dose == pytest.approx(limit)
     assert 0.99 * limit <= dose.dose.max() <= limit * (1 + 1e-9)
+    # the flight as the record maps it (the disc under each drone, through the calibration)
+    applied = as_applied_of(m, [ev for ev in events if isinstance(ev, StepEvent)])
+    assert 25.0 < applied.max_l_ha <= 30.0, applied.max_l_ha  # the guard counts the map's rounding
+
+
+def as_applied_of(m, steps):
+    """The as-applied map of a simulated flight: each drone's spray positions and rates (the
+    PWM the calibration gives for its flow) as drone logs, through the record's map."""
+    from cropduster.record.as_applied import build_as_applied
+    from cropduster.record.flightlog import DroneLog
+    from cropduster.record.job import job_from_mission
+
+    dt_s = m.model.dt * m.field.time_scale_s
+    t = np.array([ev.t for ev in steps]) - dt_s
+    logs = []
+    for i in range(m.vehicles.count):
+        pos = np.array([ev.spray_positions_m[i] for ev in steps])
+        pwm = [m.sprayer.pwm_for_rate(float(ev.rates[i]), m.product, m.field.time_scale_s) for ev in steps]
+        logs.append(DroneLog.from_local(i + 1, m.field.origin, t, pos, np.array(pwm)))
+    return build_as_applied(logs, job_from_mission(m))
 
 
 def test_a_farm_kml_gives_a_concave_field_with_its_hole_exclusion_and_buffered_water(tmp_path):
