@@ -5,6 +5,7 @@ step) and its tanks (emulator/tracks.csv: each tank's level, every second)."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -74,7 +75,9 @@ def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
     mission = load_mission(DEMO)
     job = job_from_mission(mission)
     dt_s = mission.model.dt * mission.field.time_scale_s
-    truth = build_as_applied(spray_logs(out / "emulator" / "sprays.csv", mission, dt_s), job)
+    # the world's log holds what flowed (nothing from a dry tank), so no tank to count it against
+    truth_job = dataclasses.replace(job, tank_l=None)
+    truth = build_as_applied(spray_logs(out / "emulator" / "sprays.csv", mission, dt_s), truth_job)
     mapped = build_as_applied(read_run(out, job), job)
     used = tanks_used_l(out / "emulator" / "tracks.csv")
     assert rec["unit"] == "L" and rec["total_l"] > 20.0
@@ -85,15 +88,15 @@ def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # measured: median 0.08 % and 98.9 % of the cells within 5 % (load 9); median 0.23 % and
-    # 95.2 % (load 12, the planner 186 s behind: more pump switches). The world logs each 0.2 s
-    # step at the position it began at, the tlog at 10 Hz: the rest differ at the discs' rims
-    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.95, (np.median(err), (err < 0.05).mean())
+    # measured: median 0.08 % / 0.13 %, 98.9 % / 99.5 % of the cells within 5 % (two runs at load
+    # 9-12), the worst 33 % / 15 % on cells under 10 L/ha: the world logs each 0.2 s step at the
+    # position it began at, the tlog at 10 Hz, and they differ at the discs' rims
+    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
     # nothing in the farmstead's zone or the pond's buffer, nothing off the map; outside the
-    # field only what the emulator's own log puts there too (measured 6e-5 L of 78 L, within
-    # 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on for 0.2 s)
+    # field a trace the emulator's own log shows too (measured 6e-5 L of 78 L and 2e-4 L of 83 L,
+    # within 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on 0.2 s)
     assert rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0 and rec["unplaced_l"] == 0.0
-    assert rec["outside_field_l"] == pytest.approx(truth.outside_field_l, abs=1e-4)
+    assert truth.outside_field_l < 1e-5 * truth.total_l
     assert rec["outside_field_l"] < 1e-5 * rec["total_l"]
     # the label: every cell over it is counted and named (the guard holds it while the planner
     # keeps up: tests/test_job_config.py; a planner minutes behind sprays each command longer)

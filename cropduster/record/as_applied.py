@@ -21,6 +21,10 @@ Outside-field and no-spray litres are counted per point against the polygons the
 wholly inside or outside decided once, points in cells an edge crosses tested one by one), so
 they do not depend on the cell size.
 
+With the Job's ``tank_l`` a drone pumps at most what its tank holds (full at the start, full
+again after ``refill_s`` on the ground): a pump output left on once the tank is dry moves
+nothing, and is counted as ``dry_l``, not litres.
+
 Litres the map cannot place are counted, never dropped: ``unplaced_l`` (pumped over an interval
 whose fixes are further apart than MAX_GROUND_SPEED_M_S allows, a position jump, or more than
 MAX_GAP_S apart, a telemetry gap, through which the last reported pump output is held) and
@@ -102,6 +106,7 @@ class DroneApplied:
     no_spray_l: float = 0.0
     off_map_l: float = 0.0
     unplaced_l: float = 0.0
+    dry_l: float = 0.0
     spray_tracks: list[np.ndarray] = field(default_factory=list)
     spray_start_wall_s: float | None = None
     spray_end_wall_s: float | None = None
@@ -180,6 +185,7 @@ class _Sweep:
     on: np.ndarray  # spraying per interval of the merged timeline (bool)
     pos: np.ndarray  # merged timeline positions (k+1, 2)
     wall: np.ndarray  # merged timeline wall stamps (k+1,)
+    dry_l: float = 0.0  # the pump on with the tank empty (not litres: nothing flowed)
 
 
 def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
@@ -203,6 +209,7 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     q = np.asarray(job.flow.per_second(pwm), dtype=float)
     dt = np.diff(t)
     litres = q * dt
+    dry = _tank_limit(litres, t[:-1], np.interp(t[:-1], t_pos, log.rel_alt_m), job.tank_l, job.refill_s)
     step = np.hypot(*np.diff(pos, axis=0).T)
     jump = (step > MAX_GROUND_SPEED_M_S * np.maximum(dt, 1e-3)) | (dt > MAX_GAP_S)
     unplaced = float(litres[jump].sum())
@@ -226,7 +233,31 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     )
     along /= np.hypot(along[:, 0], along[:, 1])[:, None]
     across = np.column_stack([along[:, 1], -along[:, 0]])
-    return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall)
+    return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall, dry)
+
+
+def _tank_limit(
+    litres: np.ndarray, t_s: np.ndarray, rel_alt_m: np.ndarray, tank_l: float | None, refill_s: float
+) -> float:
+    """Cut `litres` (per interval starting at `t_s`, in place) to what a tank of `tank_l` holds:
+    full at the start, full again after `refill_s` on the ground (the crew's refill,
+    vehicles.refill_s); returns the litres cut: pumped with the tank empty (the output still on,
+    nothing flowing)."""
+    if tank_l is None or not len(litres):
+        return 0.0
+    before = float(litres.sum())
+    left, down_since = float(tank_l), None
+    for k in range(len(litres)):
+        if rel_alt_m[k] < LANDED_M:
+            down_since = t_s[k] if down_since is None else down_since
+            if t_s[k] - down_since >= refill_s:
+                left = float(tank_l)
+        else:
+            down_since = None
+        use = min(float(litres[k]), left)
+        litres[k] = use
+        left -= use
+    return before - float(litres.sum())
 
 
 def _disc_kernel(radius_m: float, h: float) -> np.ndarray:
@@ -373,7 +404,7 @@ def build_as_applied(logs: list[DroneLog], job: Job, cell_m: float = CELL_M) -> 
         drones.append(d)
         if sw is None:
             continue
-        d.unplaced_l = sw.unplaced_l
+        d.unplaced_l, d.dry_l = sw.unplaced_l, sw.dry_l
         d.litres = float(sw.litres.sum()) + sw.unplaced_l
         if not len(sw.litres):
             continue

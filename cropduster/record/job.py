@@ -124,6 +124,7 @@ class Job:
     operator: OperatorInfo = field(default_factory=OperatorInfo)
     tank_l: float | None = None
     pattern: str = "boom"  # the deposit: "boom" (swath_m across the track) or "disc" (swath_m wide)
+    refill_s: float = 120.0  # on the ground this long, a tank is full again (vehicles.refill_s)
     mission_name: str = ""
     mission_sha256: str = ""
     planner_version: str = __version__
@@ -189,6 +190,7 @@ def job_from_mission(mission: Any, origin: GeoOrigin | None = None) -> Job:
         operator=OperatorInfo.of(_get(mission, "operator")),
         tank_l=None if tank is None else float(tank),
         pattern=str(_get(sprayer, "spray_pattern", "boom")),
+        refill_s=float(_get(v, "refill_s", 120.0)),
         mission_name=str(mission.name),
         mission_sha256=mission_hash(mission),
     )

@@ -8,7 +8,8 @@ the logs' span when nothing was sprayed) and the same in this computer's local t
 ("L", or "model amount" for a mission without a flow calibration) and ``flow_source``;
 ``total_l``, ``treated_area_ha`` (the area the spray-on swath swept), ``mean_l_ha`` (litres over
 that area), ``max_l_ha`` (the fullest cell), ``outside_field_l``, ``no_spray_l``, ``off_map_l``
-and ``unplaced_l`` (pumped but not on the map: cropduster.record.as_applied); ``drones``
+and ``unplaced_l`` (pumped but not on the map: cropduster.record.as_applied), ``dry_pump_l``
+(the pump on with the tank empty: not litres, not in the total); ``drones``
 [{sysid, litres, sorties, outside_field_l, no_spray_l}]; ``findings`` (one line per drone that
 sprayed outside the field, in a no-spray zone, off the map or across a telemetry gap, and the
 cells past the label's rate); ``wind`` ("not measured" unless the logs hold WIND); ``planner``
@@ -109,6 +110,8 @@ def _findings(applied: AsApplied, job: Job) -> list[str]:
             out.append(f"drone {d.sysid}: {d.no_spray_l:.4g} {u} inside no-spray zones")
         if d.off_map_l > 0:
             out.append(f"drone {d.sysid}: {d.off_map_l:.4g} {u} sprayed beyond the map")
+        if d.dry_l > 0:
+            out.append(f"drone {d.sysid}: pump on for {d.dry_l:.4g} {u} with the tank empty (not counted)")
         if d.unplaced_l > 0:
             out.append(
                 f"drone {d.sysid}: {d.unplaced_l:.4g} {u} pumped across telemetry gaps or "
@@ -152,6 +155,7 @@ def record_dict(applied: AsApplied, job: Job) -> dict[str, Any]:
         "no_spray_l": _r(applied.no_spray_l),
         "off_map_l": _r(applied.off_map_l),
         "unplaced_l": _r(applied.unplaced_l),
+        "dry_pump_l": _r(sum(d.dry_l for d in applied.drones)),
         "cells_over_label": None if label is None else int((applied.grid.l_ha > label).sum()),
         "drones": [
             {
