@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapefile
-from shapely.geometry import Point, Polygon
+from shapely.geometry import Polygon, box
 
 from cropduster.cli.main import main
 from cropduster.config import load_mission
@@ -172,8 +172,12 @@ def test_a_farm_kml_gives_a_concave_field_with_its_hole_exclusion_and_buffered_w
     hole, shed, water = f.no_spray
     assert hole.area == pytest.approx(600, rel=1e-5) and shed.area == pytest.approx(400, rel=1e-5)
     pond = Polygon(POND)
-    # water grown by 15 m: every vertex of the zone 15 m from the pond, and it reaches 10 m in
-    assert np.allclose([pond.exterior.distance(Point(c)) for c in water.exterior.coords], 15.0, atol=0.05)
+    # water grown by 15 m, mitred (never short of the buffer: the square pond's square), and it
+    # reaches 10 m into the field
+    assert (
+        water.contains(pond.buffer(15.0 - 1e-3))
+        and water.symmetric_difference(box(135, -40, 185, 10)).area < 0.1
+    )
     assert water.intersection(f.polygon).bounds[3] == pytest.approx(10.0, abs=0.05)
     gate = SprayGate(Geofence(f.polygon, f.no_spray, 3.0), 2.0)
     pts = np.array([[40.0, 30.0], [135.0, 30.0], [20.0, 110.0], [160.0, 2.0], [150.0, 120.0]])

@@ -81,7 +81,8 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
         assert items[1]["command"] == M.MAV_CMD_NAV_TAKEOFF
         assert items[-1]["command"] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
         fence = doc["geoFence"]["polygons"]
-        assert [f["inclusion"] for f in fence] == [True, False]  # the field, one no-spray zone
+        # the field, the farmstead's no-spray zone, the pond's buffer
+        assert [f["inclusion"] for f in fence] == [True, False, False]
         assert len(doc["rallyPoints"]["points"]) == 1
     # a file missing a section is not a .plan QGC accepts: the schema says so too
     doc = json.loads(plans[0].read_text())

@@ -307,7 +307,8 @@ def field_from_file(
                 picked = _select(feats, src, sfail)
             for f in picked:
                 for part in _parts(_local(f, origin, sfail)):
-                    zone = part.buffer(buffer) if buffer > 0 else part
+                    # mitred: a polygon as few-cornered as the water's, never short of the buffer
+                    zone = part.buffer(buffer, join_style="mitre") if buffer > 0 else part
                     if not zone.intersects(poly):
                         continue  # water or an exclusion wholly away from the field
                     zones.append(shapely.normalize(zone))

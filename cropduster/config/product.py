@@ -32,6 +32,7 @@ __all__ = [
     "read_sprayer",
     "physical_team",
     "label_dose_model",
+    "model_units_tree",
 ]
 
 SPRAYER_KEYS = ("tank_l", "flow_calibration", "swath_m", "spray_pattern")  # [vehicles] keys read here
@@ -195,6 +196,33 @@ def physical_team(
     if not (math.isfinite(payload) and math.isfinite(max_rate)):
         raise ConfigError("product.kill_per_l", product.kill_per_l, "gives a non-finite payload or rate")
     return dataclasses.replace(vehicles, payload=payload, spray_max_rate=max_rate)
+
+
+def model_units_tree(mission: Any) -> dict[str, Any]:
+    """The mission's TOML tree as the model-unit mission it flies: without [product] and
+    [operator], vehicles.payload and spray_max_rate written out, a GIS field written as
+    polygon_m and no_spray_m (local metres, its holes and buffered water among the zones), for
+    a rebuild that sets model figures (the lawnmower baseline's raised spray cap)."""
+    from cropduster.config.frozen import thaw
+
+    tree: dict[str, Any] = thaw(mission.raw)
+    if mission.product is None:
+        return tree
+    tree.pop("product", None)
+    tree.pop("operator", None)
+    vehicles = tree.setdefault("vehicles", {})
+    for key in SPRAYER_KEYS:
+        vehicles.pop(key, None)
+    vehicles.update(
+        payload=float(mission.vehicles.payload), spray_max_rate=float(mission.vehicles.spray_max_rate)
+    )
+    f = tree.setdefault("field", {})
+    if "file" in f:
+        for key in ("file", "name", "exclusions_from", "water_from"):
+            f.pop(key, None)
+        f["polygon_m"] = [list(map(float, c)) for c in mission.field.polygon.exterior.coords]
+        f["no_spray_m"] = [[list(map(float, c)) for c in z.exterior.coords] for z in mission.field.no_spray]
+    return tree
 
 
 def label_dose_model(product: ProductSpec | None, scale_m: float) -> float | None:

@@ -20,7 +20,7 @@ import shapely
 from shapely.geometry import LineString, Polygon
 
 from cropduster.config import Mission, mission_from_dict
-from cropduster.config.frozen import thaw
+from cropduster.config.product import model_units_tree
 from cropduster.errors import ConfigError
 from cropduster.guidance.laws import SprayContext, register_spray_law
 from cropduster.guidance.routes import Route, route_inside
@@ -233,7 +233,7 @@ def equal_pesticide(
     ({table: {key: value}}, e.g. the sorties' payload and tank). The values go into the
     mission's tree as numbers, and the tree is validated like any mission."""
     total = float(per_vehicle_total)
-    tree = thaw(mission.raw)
+    tree = model_units_tree(mission)  # a job in litres rebuilt in model units (config/product.py)
     for table, values in (also or {}).items():
         tree.setdefault(table, {}).update(values)
     tree.setdefault("control", {}).update(law="lawnmower", params={"total": total})
