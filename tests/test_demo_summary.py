@@ -6,7 +6,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from cropduster.cli.demo import reading_verdicts, summary_screen
+from cropduster.cli.demo_report import reading_verdicts, summary_screen
 from cropduster.service.rundir import READING_COLUMNS
 
 

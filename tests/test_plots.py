@@ -10,7 +10,7 @@ import numpy as np
 from shapely.geometry import Polygon
 
 from cropduster import plots
-from cropduster.cli import demo
+from cropduster.cli import demo_report as demo
 from cropduster.config import load_mission
 
 ROOT = Path(__file__).resolve().parents[1]
