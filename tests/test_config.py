@@ -319,7 +319,11 @@ def test_errors_show_values_as_written_in_the_file():
         ),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
-        ("sensors", "clock_tolerance_s, collocated, max_age_s, max_value, mesh, noise_std, period_s"),
+        (
+            "sensors",
+            "clock_tolerance_s, collocated, keys, max_age_s, max_clock_step_s, max_value, mesh, "
+            "noise_std, period_s, position_tolerance_m",
+        ),
     ],
 )
 def test_unknown_key_lists_every_known_key(table, known):

@@ -106,12 +106,11 @@ def test_goals_match_the_dense_weights_within_a_coarse_cell(drones):
 def test_estimator_density_gives_the_cvt_the_same_mass_on_fewer_points(tmp_path):
     m = load_mission("missions/demo-field.toml", overrides=("control.estimator='model'",))
     dens = EstimatorDensity(m)
-    rng = np.random.default_rng(1)
-    xy = rng.uniform([20, 20], [180, 130], (60, 2))
-    xy = xy[np.asarray(m.field.contains_m(xy), dtype=bool)]
+    ids = tuple(range(0, m.sensors.count, 4))  # registered sensors, at their positions
+    xy = np.asarray(m.sensors.positions_m)[list(ids)]
     for k in range(1, 4):
         vals = 40.0 * np.exp(-np.sum((xy - [150, 40]) ** 2, axis=1) / 800.0)
-        dens.update(2.0 * k, ReadingBatch(2.0 * k, tuple(range(len(xy))), xy, vals))
+        dens.update(2.0 * k, ReadingBatch(2.0 * k, ids, xy, vals))
     pts, w = dens.density()
     cp, cw = dens.coverage_density()
     assert w.sum() > 0 and len(cp) < len(pts)

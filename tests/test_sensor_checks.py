@@ -12,6 +12,7 @@ from cropduster.config import ConfigError, load_mission
 from cropduster.estimator.evaluation import square_mission as case
 from cropduster.estimator.filter import Estimator
 from cropduster.sensors import REJECT_REASONS, Reading, ReadingValidator, encode
+from cropduster.sensors.registry import SensorRegistry
 from cropduster.service.lifecycle import Service
 from cropduster.service.options import ServiceConfig
 from tests.service_helpers import readings_rows, write_mission
@@ -22,6 +23,14 @@ NOISE = 0.1
 
 def _mission():
     return case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=NOISE, nx=20, mesh=4)
+
+
+def _unbound(m=None, *, count_gaps=False):
+    """A validator of the rules besides the registry's: ids 0..99 registered as mobile (bound to
+    no position), so readings may sit anywhere in the field (tests/test_sensor_trust.py tests
+    the registry itself)."""
+    reg = SensorRegistry.from_positions(np.zeros((0, 2)), 1.0, mobile=range(100))
+    return ReadingValidator(m or _mission(), count_gaps=count_gaps, registry=reg)
 
 
 def _raw(sensor, t, x, y, v):
@@ -45,7 +54,7 @@ BAD = [
 
 
 def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
-    v = ReadingValidator(_mission())
+    v = _unbound()
     first = [
         Reading(1, 98.0, 20.0, 20.0, 1.0),
         Reading(2, 100.0, 30.0, 20.0, 2.0),
@@ -74,22 +83,23 @@ def test_each_bad_reading_rejected_with_its_reason_and_the_valid_ones_kept():
 
 @pytest.mark.parametrize("offset", [0.0, 1_765_800_000.0, -50.0])
 def test_clock_offset_is_measured_from_the_readings(offset):
-    v = ReadingValidator(_mission())
+    v = _unbound()
     got = v.check([Reading(1, offset + 10.0, 10, 10, 1.0), Reading(2, offset + 9.0, 10, 10, 1.0)], t_s=4.0)
     assert v.offset_s == pytest.approx(offset + 9.5 - 4.0)
     assert got.t_mission_s == [4.0, pytest.approx(3.5)]
     # a later batch: stamped on the same clock, it maps to the same mission times whatever the offset
     got = v.check([Reading(1, offset + 12.0, 10, 10, 1.0), Reading(3, offset + 30.0, 10, 10, 1.0)], t_s=6.0)
     assert got.t_mission_s == [6.0] and [r for _, r in got.rejected] == ["future"]
+    assert v.clock_refused == {3}  # named: its own offset is 18 s from the median
 
 
 def test_clock_offset_survives_a_delayed_first_batch_and_a_lying_sensor_in_small_batches():
     """The one clock rule: a first batch that waited 5 s (a busy loop) does not make the prompt
     readings after it 'future', and a sensor 100 s ahead, heard alone in its own batches (a
     line stream drained every tick), cannot drag the offset: it is refused, the others keep
-    their mission times."""
+    their mission times; the sensors whose own offset disagreed with the median are named."""
     o = 1_765_800_000.0
-    v = ReadingValidator(_mission())
+    v = _unbound()
     v.check([Reading(s, o + 10.0, 10.0 * s, 10, 1.0) for s in (1, 2, 3)], t_s=15.0)  # 5 s late
     times, refused = [], []
     for k in range(1, 30):  # one reading per batch, received 0.1 s after it was taken
@@ -106,12 +116,13 @@ def test_clock_offset_survives_a_delayed_first_batch_and_a_lying_sensor_in_small
     # refused as 'future' while 2 of the 3 sensors' bounds still carried the 5 s delay
     assert len(times) == 28
     assert times[-20:] == pytest.approx([10.0 + k + 0.1 for k in range(10, 30)], abs=1e-6)
-    assert refused == ["future"] * 7
+    assert refused == ["future"] * 7 and v.clock_refused == {2, 9}
 
 
 def test_the_estimator_counts_and_survives_garbage():
     m = _mission()
     est = Estimator(m)
+    est.validator = _unbound(m)
     est.update(2.0, [Reading(1, 2.0, 20.0, 20.0, 1.0), *[bad for _, bad in BAD], None, 3.5])
     assert est.counts["accepted"] == len(est.last.accepted) >= 1
     assert sum(est.counts.values()) == len(BAD) + 3  # every item accounted for
@@ -125,7 +136,7 @@ def test_a_reading_batch_gets_the_same_verdicts_as_its_readings():
     ids = (1, 2, 3, 4, 2, 5, 1)
     pos = np.array([[10, 10], [20, 10], [150, 10], [30, 10], [20, 10], [40, 10], [50, 10]], dtype=float)
     val = np.array([1.0, math.nan, 1.0, -1.0, 2.0, 0.5, 1.0])
-    a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
+    a, b = _unbound(), _unbound()
     for t in (100.0, 102.0):
         got_a = a.check(ReadingBatch(t, ids, pos, val), t_s=t)
         got_b = b.check(
@@ -153,7 +164,7 @@ def test_readings_at_their_own_times_as_arrays_get_the_verdicts_of_the_readings(
     batch = ReadingBatch(101.0, ids, pos, val, times)
     readings = [Reading(s, t, x, y, v) for s, t, (x, y), v in zip(ids, times, pos.tolist(), val, strict=True)]
     assert list(batch) == readings
-    a, b = ReadingValidator(_mission()), ReadingValidator(_mission())
+    a, b = _unbound(), _unbound()
     got_a, got_b = a.check(batch, t_s=101.0), b.check(readings, t_s=101.0)
     assert [r for _, r in got_a.rejected] == [r for _, r in got_b.rejected] == ["duplicate", "stale"]
     assert got_a.t_mission_s == got_b.t_mission_s
@@ -173,7 +184,7 @@ def test_the_validator_counts_the_samples_that_never_arrived():
     finite reading counts as heard, accepted or not); without, nothing is counted."""
     m = _mission()
     period = float(m.sensors.period_s)
-    v, off = ReadingValidator(m, count_gaps=True), ReadingValidator(m)
+    v, off = _unbound(m, count_gaps=True), _unbound(m)
     for val in (v, off):
         val.check([Reading(1, 100.0, 10.0, 10.0, 1.0), Reading(2, 100.0, 20.0, 10.0, 1.0)], 100.0)
         val.check([Reading(1, 100.0 + period, 10.0, 10.0, 1.0)], 100.0 + period)  # no gap
@@ -195,7 +206,7 @@ def test_a_network_sample_sent_again_or_older_is_refused_sensor_by_sensor(as_bat
     from cropduster.sensors import ReadingBatch
 
     ids, pos = (1, 2, 3), np.array([[10.0, 10.0], [20.0, 10.0], [30.0, 10.0]])
-    v = ReadingValidator(_mission())
+    v = _unbound()
 
     def check(t, values=(1.0, 1.0, 1.0)):
         batch = ReadingBatch(t, ids, pos, np.array(values))
@@ -212,7 +223,7 @@ def test_a_network_sample_sent_again_or_older_is_refused_sensor_by_sensor(as_bat
 
 # ---------------------------------------------------------------------------- sensors.max_value
 def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_counted():
-    v = ReadingValidator(_mission_with_max(5.0))
+    v = _unbound(_mission_with_max(5.0))
     got = v.check(
         [
             Reading(1, 100.0, 10.0, 10.0, 4.0),
@@ -232,7 +243,7 @@ def test_a_reading_above_sensors_max_value_is_refused_with_its_numbers_and_count
     again = v.check([Reading(4, 100.0, 40.0, 10.0, 1e6), Reading(1, 100.0, 10.0, 10.0, 9.0)], t_s=100.0)
     assert [why.split(":")[0] for _, why in again.rejected] == ["too-large", "duplicate"]
     # without the key nothing is too large
-    assert not ReadingValidator(_mission()).check([Reading(4, 100.0, 40.0, 10.0, 1e6)], 100.0).rejected
+    assert not _unbound().check([Reading(4, 100.0, 40.0, 10.0, 1e6)], 100.0).rejected
 
 
 def _mission_with_max(bound: float):
@@ -255,6 +266,7 @@ def test_the_estimator_never_sees_a_reading_over_the_bound():
     m = _mission_with_max(50.0)
     honest = [Reading(k, 2.0, 10.0 + 20 * k, 25.0, 0.5 + 0.1 * k) for k in range(4)]
     a, b = Estimator(m), Estimator(m)
+    a.validator, b.validator = _unbound(m), _unbound(m)
     a.update(2.0, [*honest, Reading(9, 2.0, 50.0, 30.0, 1e6)])
     b.update(2.0, honest)
     np.testing.assert_array_equal(a.mean, b.mean)
@@ -290,8 +302,9 @@ def test_the_mission_loader_reads_sensors_max_value_and_the_service_logs_the_ref
     (tmp_path / "plain").mkdir()
     assert load_mission(write_mission(tmp_path / "plain")).sensors.max_value is None
     svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"))
+    xy = mission.sensors.positions_m
     for k, value in enumerate((0.5, 40.0, 40.5, 1e6)):
-        svc.queue.put_data(encode(Reading(k, 1.0, 10.0 + 10 * k, 20.0, value)))
+        svc.queue.put_data(encode(Reading(k, 1.0, *map(float, xy[k]), value)))
     got = svc.ingest(1.0)
     svc.run.close()
     assert [r.value for r in got] == [0.5, 40.0]

@@ -71,8 +71,9 @@ def test_queue_overflow_is_counted_and_logged_never_silent(tmp_path):
     mission = load_mission(write_mission(tmp_path))
     cfg = ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run", queue_size=3)
     svc = Service(cfg)
+    xy = mission.sensors.positions_m
     for k in range(5):
-        svc.queue.put_data(encode(Reading(k, 1.0, 10.0 + k, 20.0, 0.5)))
+        svc.queue.put_data(encode(Reading(k, 1.0, *map(float, xy[k]), 0.5)))
     svc.queue.put_data(b'{"sensor": 1, "t": NaN}')  # malformed, and no room either
     got = svc.ingest(1.0)
     svc.run.close()
@@ -172,17 +173,19 @@ def test_a_lying_sensor_in_one_reading_batches_does_not_shift_the_others(tmp_pat
     svc = Service(ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run"))
     o = 1_765_800_000.0  # a Unix-time gateway
     honest = []
+    xy = mission.sensors.positions_m
     for k in range(40):
         t = 0.5 * k
-        svc.queue.put_data(encode(Reading(k % 5, o + t, 10.0 + 10 * (k % 5), 20.0, 0.5)))
+        svc.queue.put_data(encode(Reading(k % 5, o + t, *map(float, xy[k % 5]), 0.5)))
         honest += [(r.t, t) for r in svc.ingest(t)]
-        if k % 3 == 2:
-            svc.queue.put_data(encode(Reading(99, o + t + 100.0, 60.0, 40.0, 0.5)))
+        if k % 3 == 2:  # registered sensor 9, at its own position, with its clock 100 s ahead
+            svc.queue.put_data(encode(Reading(9, o + t + 100.0, *map(float, xy[9]), 0.5)))
             assert len(svc.ingest(t)) == 0
     svc.run.close()
     assert len(honest) == 40 and all(got == want for got, want in honest), honest[-3:]
     rows = readings_rows(tmp_path / "run")
-    assert {r["reason"] for r in rows if r["sensor"] == "99"} == {"future"}
+    assert {r["reason"] for r in rows if r["sensor"] == "9"} == {"future"}
+    assert svc.validator.clock_refused == {9}
 
 
 class _SwallowingLink(FakeLink):

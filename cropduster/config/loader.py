@@ -17,8 +17,10 @@ from shapely.geometry import Polygon
 from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
+from cropduster.config.registry_csv import parse_registry
 from cropduster.config.readers import (
     MAX_MISSION_BYTES,
+    MAX_SIDE_FILE_BYTES,
     read_csv_positions,
     read_geojson,
     read_text,
@@ -198,12 +200,19 @@ def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
 def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
     """[sensors]: positions from a mesh or a CSV file, and the reading parameters."""
     t = _Table(data if data is not None else {}, "sensors")
-    has_mesh, has_csv = t.has("mesh"), t.has("csv")
-    if has_mesh == has_csv:
-        raise ConfigError("sensors", "mesh/csv", "give exactly one of mesh or csv")
+    has_mesh, has_csv, has_reg = t.has("mesh"), t.has("csv"), t.has("registry")
+    if has_mesh + has_csv + has_reg != 1:
+        raise ConfigError("sensors", "mesh/csv/registry", "give exactly one of mesh, csv or registry")
     mesh = None
     csv_name = None
-    if has_mesh:
+    extra: dict[str, Any] = {}
+    if has_reg:
+        rpath = _resolve(base, "sensors.registry", t.get("registry"))
+        raw["sensors"]["registry"] = str(rpath.resolve())
+        text = read_text("sensors.registry", rpath, MAX_SIDE_FILE_BYTES, side_file=True)
+        ids, pos, _ = parse_registry(str(rpath), text)
+        extra = {"registry": str(rpath), "ids": ids}
+    elif has_mesh:
         mv = t.get("mesh")
         if not isinstance(mv, list) or len(mv) != 2:
             raise ConfigError("sensors.mesh", shorten(mv), "must be [n, m]")
@@ -219,9 +228,13 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
         raw["sensors"]["csv"] = str(cpath.resolve())
         csv_name = str(cpath)
         pos = read_csv_positions("sensors.csv", cpath)  # Mission names a row outside the field
-    kw = t.pick(_keys(SensorSpec, but=("positions_m", "mesh", "csv")))
+    kw = t.pick(_keys(SensorSpec, but=("positions_m", "mesh", "csv", "registry", "ids")))
     t.done()
-    return SensorSpec(pos, mesh=mesh, csv=csv_name, **kw)
+    if "keys" in kw:  # read when the planner starts (cropduster.sensors.trust); checked readable now
+        kpath = _resolve(base, "sensors.keys", kw["keys"])
+        read_text("sensors.keys", kpath, MAX_SIDE_FILE_BYTES, side_file=True)
+        raw["sensors"]["keys"] = kw["keys"] = str(kpath.resolve())
+    return SensorSpec(pos, mesh=mesh, csv=csv_name, **extra, **kw)
 
 
 def _vehicles(data: Any) -> VehicleSpec:

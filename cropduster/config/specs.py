@@ -271,15 +271,32 @@ class SensorSpec:
     # the largest believable value (model density units): a reading above it is refused as
     # "too-large". None: no bound (the sources are a forecast, not a limit on the real field)
     max_value: float | None = None
+    # the sensor registry (docs/sensors.md): a CSV of id,x_m,y_m[,key] naming the only ids
+    # accepted, or None (the mesh's or the CSV's positions are ids 0..N-1)
+    registry: str | None = None
+    keys: str | None = None  # a keys file (ID,KEY_HEX lines): every datagram must then be signed
+    position_tolerance_m: float = 5.0  # how far a reading may be from its registered position
+    max_clock_step_s: float | None = None  # the clock offset's largest move per minute (default: tolerance)
+    ids: tuple[int | str, ...] | None = None  # the registry's ids, in positions_m order
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "positions_m", check_points("sensors.positions", self.positions_m))
+        for key in ("registry", "keys"):
+            v = getattr(self, key)
+            if v is not None and not isinstance(v, str | Path):
+                raise ConfigError(f"sensors.{key}", v, "must be a file name")
+        positive("sensors.position_tolerance_m", self.position_tolerance_m)
+        if self.ids is not None and len(self.ids) != len(self.positions_m):
+            raise ConfigError("sensors.registry", len(self.ids), f"needs {len(self.positions_m)} ids")
         nonneg("sensors.noise_std", self.noise_std)
         positive("sensors.period_s", self.period_s)
         for key, periods in (("max_age_s", 10.0), ("clock_tolerance_s", 1.0)):
             v = getattr(self, key)
             v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
+        step = self.max_clock_step_s
+        step = self.clock_tolerance_s if step is None else positive("sensors.max_clock_step_s", step)
+        object.__setattr__(self, "max_clock_step_s", float(step))
         boolean("sensors.collocated", self.collocated)
         if self.max_value is not None:
             v = positive("sensors.max_value", self.max_value)
@@ -297,6 +314,11 @@ class SensorSpec:
     def count(self) -> int:
         """How many ground sensors."""
         return len(self.positions_m)
+
+    @property
+    def sensor_ids(self) -> tuple[int | str, ...]:
+        """The ground sensors' ids in positions_m order: the registry's, else 0..N-1."""
+        return self.ids if self.ids is not None else tuple(range(len(self.positions_m)))
 
 
 @dataclass(frozen=True)

@@ -3,9 +3,15 @@
 A reading is rejected (checks in this order, the first that fails names the reason) when it is
 
 * ``non-finite``   -- t, x_m, y_m or value is NaN/inf, or not a number at all;
+* ``unregistered`` -- its sensor id is not in the mission's registry (cropduster.sensors.registry:
+  ``sensors.registry``, or the mesh's/CSV's ids 0..N-1, and the drones' ``drone-<sysid>``);
+* ``position``     -- farther than ``sensors.position_tolerance_m`` from its registered position;
 * ``outside``      -- its position is outside the field polygon;
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
-* ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading seen;
+* ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
+* ``clock``        -- its sensor's own clock offset is farther than ``sensors.clock_tolerance_s``
+  from the median of the registered sensors' (such a sensor is named in ``clock_refused``,
+  whatever its reading's own reason);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -15,23 +21,24 @@ A reading is rejected (checks in this order, the first that fails names the reas
 
 Clock rule (the one rule: the service and the estimator both validate through this class).
 A reading's ``t`` is on the sensor network's clock: the emulator's simulated seconds, or Unix time
-from a real gateway. Both differ from the mission clock by a constant offset
-``o = t_sensor - t_mission``, measured from the readings themselves. A reading never arrives before
-it was taken, so each reading received by mission time ``t_s`` bounds the offset from below,
-``o >= t - t_s``, and any delay on the way (a busy loop, a slow radio) only lowers that bound. Per
-sensor, the validator keeps the largest bound seen (its least-delayed reading); the offset is the
-median of those bounds over the sensors heard (finite readings inside the field). So a batch that
-waited cannot bias it (the max per sensor), and a minority of sensors with wrong clocks cannot
-drag it, however small the batches (the median over sensors, not over one batch): their readings
-are refused as ``future``. The offset only grows, toward the network's least-delayed figure. A
-reading's mission time is ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now).
-So a Unix-time gateway and a simulated-seconds gateway give the same mission times, hence the same
-estimate. Gateways are assumed to keep a steady clock (drift well below the tolerance over a
-mission).
+from a real gateway. Both differ from the mission clock by an offset ``o = t_sensor - t_mission``,
+measured from the readings themselves. A reading never arrives before it was taken, so each
+reading received by mission time ``t_s`` bounds the offset from below, ``o >= t - t_s``, and any
+delay on the way only lowers that bound. Only readings of registered sensors that pass every
+other check (registered, at their position, inside the field, a believable value) count: each
+sensor's own offset is its largest recent bound, the network's follows the median of those at
+most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
+cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
+even all of them together move it by one step a minute. A reading's mission time is
+``min(t - o, t_s)`` (within the tolerance ahead of now counts as now), so a Unix-time gateway and
+a simulated-seconds gateway give the same mission times, hence the same estimate.
 
-Gaps (``count_gaps``): a sensor heard at t after t' > 1.5 sensor periods earlier (every
-finite reading counts as heard, accepted or not) missed round((t - t') / period) - 1 samples,
-lost before they reached us; the total is ``missed``.
+Per-sensor state (the clock bounds, the last accepted t, the gaps) exists only for registered
+sensors: a flood of invented ids costs no memory.
+
+Gaps (``count_gaps``): a registered sensor heard at t after t' > 1.5 sensor periods earlier
+(every finite reading counts as heard, accepted or not) missed round((t - t') / period) - 1
+samples, lost before they reached us; the total is ``missed``.
 
 A batch's accepted readings leave as arrays (`Checked.on_mission_clock`: a ReadingBatch at
 their mission times), the one form they keep on their way to the estimate.
@@ -49,7 +56,9 @@ import numpy as np
 import shapely
 
 from cropduster.config import Mission
+from cropduster.sensors.clock import ClockOffset
 from cropduster.sensors.readings import Reading, ReadingBatch
+from cropduster.sensors.registry import SensorRegistry, registry_for
 
 __all__ = ["REJECT_REASONS", "Checked", "ReadingValidator"]
 
@@ -62,11 +71,24 @@ REJECT_REASONS = (
     "out-of-order",
     "negative",
     "too-large",
+    "unregistered",
+    "position",
+    "clock",
 )
 # a reading's verdict as a code: 0 accepted, k the k-th reason of REJECT_REASONS
-(NON_FINITE, OUTSIDE, FUTURE, STALE, DUPLICATE, OUT_OF_ORDER, NEGATIVE, TOO_LARGE) = range(
-    1, len(REJECT_REASONS) + 1
-)
+(
+    NON_FINITE,
+    OUTSIDE,
+    FUTURE,
+    STALE,
+    DUPLICATE,
+    OUT_OF_ORDER,
+    NEGATIVE,
+    TOO_LARGE,
+    UNREGISTERED,
+    POSITION,
+    CLOCK,
+) = range(1, len(REJECT_REASONS) + 1)
 _REASON = ("", *REJECT_REASONS)
 
 
@@ -114,31 +136,54 @@ class Checked:
 class ReadingValidator:
     """Stateful validator of one sensor network's readings against one mission (see module doc).
 
-    A batch is checked as arrays; the per-sensor state (the clock bound, the last accepted t)
-    lives in arrays indexed by a slot per sensor id, so a batch costs a few array operations
-    whatever its size, plus a Python step per rejected reading (and, only when one sensor
-    appears twice in a batch, per reading: its readings are then taken in order)."""
+    A batch is checked as arrays; the per-sensor state lives in arrays indexed by the sensor's
+    slot in the registry, so a batch costs a few array operations whatever its size, plus a
+    Python step per rejected reading (and, only when one sensor appears twice in a batch, per
+    reading: its readings are then taken in order)."""
 
-    def __init__(self, mission: Mission, *, count_gaps: bool = False) -> None:
+    def __init__(
+        self, mission: Mission, *, count_gaps: bool = False, registry: SensorRegistry | None = None
+    ) -> None:
         s = mission.sensors
+        self.mission = mission
         self.noise_std = float(s.noise_std)
         self.max_age_s = float(s.max_age_s)
         self.tolerance_s = float(s.clock_tolerance_s)
         self.max_value = math.inf if s.max_value is None else float(s.max_value)
         self._polygon = mission.field.polygon.buffer(1e-9 * max(1.0, mission.field.scale_m))
         shapely.prepare(self._polygon)
-        self.offset_s: float | None = None  # sensor clock - mission clock, once measured
+        self.registry = registry if registry is not None else registry_for(mission)
+        n = len(self.registry)
+        self.clock = ClockOffset(n, self.tolerance_s, float(s.max_clock_step_s), self.max_age_s)
+        self.clock_refused: set[int | str] = set()  # sensors refused as "clock", by id
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason
-        self._slot: dict[int | str, int] = {}  # sensor id -> its index in the two arrays below
-        self._bound = np.zeros(0)  # per slot: largest (t - received) seen (-inf: never heard)
-        self._last = np.zeros(0)  # per slot: t of its last accepted reading (NaN: none yet)
+        self._last = np.full(n, math.nan)  # per slot: t of its last accepted reading (NaN: none yet)
+        self._heard = np.full(n, math.nan)  # per slot: its latest t heard (count_gaps)
         self._last_layout: tuple[bytes, np.ndarray] | None = None  # positions -> inside, last batch
         self._last_ids: tuple[tuple, np.ndarray, bool] | None = None  # a batch's ids -> slots, unique
         self.period_s = float(s.period_s)
         self.count_gaps = count_gaps
         self.missed = 0  # samples that never arrived (module doc: gaps), when counting them
-        self._heard: dict[object, float] = {}  # sensor id -> its latest t heard (count_gaps)
+
+    @property
+    def offset_s(self) -> float | None:
+        """The network's clock offset (sensor clock - mission clock), once measured."""
+        return self.clock.offset_s
+
+    def register_mobile(self, ids: Iterable[str]) -> None:
+        """Register more mobile sensors (the drones' own, once their system ids are known)."""
+        fresh = [i for i in dict.fromkeys(ids) if i not in self.registry]
+        if not fresh:
+            return
+        reg = self.registry
+        pos = np.vstack([reg.positions_m, np.full((len(fresh), 2), math.nan)])
+        self.registry = SensorRegistry((*reg.ids, *fresh), pos, reg.tolerance_m, reg.keys)
+        pad = np.full(len(fresh), math.nan)
+        self._last = np.concatenate([self._last, pad])
+        self._heard = np.concatenate([self._heard, pad])
+        self.clock.grow(len(fresh))
+        self._last_ids = None
 
     def check(self, readings: Iterable[object], t_s: float) -> Checked:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
@@ -150,9 +195,10 @@ class ReadingValidator:
             t = np.array(readings.t_each(), dtype=float)
             xy = np.array(readings.positions_m, dtype=float).reshape(-1, 2)
             value = np.array(readings.values, dtype=float)
-            finite = np.isfinite(xy).all(axis=1) & np.isfinite(value)
+            finite = np.isfinite(xy).all(axis=1) & np.isfinite(value) & np.isfinite(t)
             sensors = items
             slots, unique = self._batch_slots(readings.sensors)
+            slots = np.where(finite, slots, -1)
         else:
             items = list(readings)
             n = len(items)
@@ -164,30 +210,40 @@ class ReadingValidator:
             arr = np.array(rows, dtype=float).reshape(-1, 4)
             t, xy, value = arr[:, 0].copy(), arr[:, 1:3].copy(), arr[:, 3].copy()  # contiguous
             sensors = [r.sensor if ok else None for r, ok in zip(items, finite, strict=True)]
-            slots = self._slots([s for s in sensors if s is not None], finite)
-            unique = len(np.unique(slots[finite])) == int(finite.sum())
-        if self.count_gaps:
-            self._gaps(sensors, t, finite)
+            slots = self.registry.slots(sensors)
+            known = slots[slots >= 0]
+            unique = len(np.unique(known)) == len(known)
+        registered = slots >= 0
+        misplaced = self.registry.misplaced(slots, xy)
         if finite.all():
             inside = self._inside(xy)
         else:
             inside = np.zeros(n, dtype=bool)
             inside[finite] = self._inside(xy[finite])
-        self._measure_offset(slots, t, inside, t_s, unique)
+        bad_value = (value > self.max_value) | (value < -3.0 * self.noise_std)
+        usable = finite & registered & ~misplaced & inside
+        if self.count_gaps:
+            self._gaps(slots, t, finite & registered)
+        counted = np.flatnonzero(usable & ~bad_value)
+        self.clock.update(slots[counted], t[counted] - t_s, t_s)
+        off_clock = self.clock.disagrees(slots) & usable
         offset = self.offset_s or 0.0
         limit = t_s + offset + self.tolerance_s
-        timely = inside & (t <= limit)
+        timely = usable & ~off_clock & (t <= limit)
         newest = max(self.newest_s, float(t[timely].max(initial=-math.inf)))
         # the first failing check names the reason: the later checks are written first
         code = np.zeros(n, dtype=np.int8)
         code[value > self.max_value] = TOO_LARGE
         code[value < -3.0 * self.noise_std] = NEGATIVE
+        code[off_clock] = CLOCK
         code[t < newest - self.max_age_s] = STALE
         code[t > limit] = FUTURE
         code[~inside] = OUTSIDE
+        code[misplaced] = POSITION
+        code[~registered] = UNREGISTERED
         code[~finite] = NON_FINITE
         # a sensor's repeat (duplicate, out-of-order) is named before the value checks
-        cand = np.flatnonzero((code == 0) | (code >= NEGATIVE))  # >= NEGATIVE: the value checks
+        cand = np.flatnonzero((code == 0) | (code == NEGATIVE) | (code == TOO_LARGE))
         if unique:
             s = slots[cand]
             before, tc = self._last[s], t[cand]
@@ -203,6 +259,8 @@ class ReadingValidator:
                     code[k] = DUPLICATE if t[k] == before else OUT_OF_ORDER
                 elif code[k] == 0:
                     last[slots[k]] = t[k]
+        if off_clock.any():  # named: the sensors whose own clock disagrees
+            self.clock_refused.update(sensors[k] for k in np.flatnonzero(off_clock).tolist())
         keep = np.flatnonzero(code == 0)
         rejected = []
         counts = self.counts
@@ -237,58 +295,27 @@ class ReadingValidator:
         return out
 
     # ------------------------------------------------------------------ helpers
-    def _gaps(self, sensors: Sequence[object], t: np.ndarray, heard: np.ndarray) -> None:
+    def _gaps(self, slots: np.ndarray, t: np.ndarray, heard: np.ndarray) -> None:
         """Count the samples missed before each reading heard (module doc), in batch order."""
         period, last_heard = self.period_s, self._heard
         for k in np.flatnonzero(heard).tolist():
-            s, tk = sensors[k], float(t[k])
-            last = last_heard.get(s)
-            if last is None or tk > last:
-                if last is not None and tk - last > 1.5 * period:
+            s, tk = slots[k], float(t[k])
+            last = last_heard[s]
+            if math.isnan(last) or tk > last:
+                if not math.isnan(last) and tk - last > 1.5 * period:
                     self.missed += int(round((tk - last) / period)) - 1
                 last_heard[s] = tk
 
     def _batch_slots(self, ids: tuple) -> tuple[np.ndarray, bool]:
-        """A ReadingBatch's sensor ids -> slots, and whether each id appears once (a network
-        sends the same ids every period: kept from the last batch)."""
+        """A ReadingBatch's sensor ids -> registry slots (-1: unregistered), and whether each
+        registered id appears once (a network sends the same ids every period: kept)."""
         cached = self._last_ids
         if cached is None or not (cached[0] is ids or cached[0] == ids):
-            slots = self._slots(ids, np.ones(len(ids), dtype=bool))
-            cached = (ids, slots, len(set(ids)) == len(ids))
+            slots = self.registry.slots(ids)
+            known = slots[slots >= 0]
+            cached = (ids, slots, len(np.unique(known)) == len(known))
             self._last_ids = cached
         return cached[1], cached[2]
-
-    def _slots(self, ids: Sequence, where: np.ndarray) -> np.ndarray:
-        """Slots of `ids` (given for the True entries of `where`; -1 elsewhere), new ids added."""
-        slot = self._slot
-        fresh = [s for s in dict.fromkeys(ids) if s not in slot]
-        if fresh:
-            for s in fresh:
-                slot[s] = len(slot)
-            grow = len(fresh)
-            self._bound = np.concatenate([self._bound, np.full(grow, -math.inf)])
-            self._last = np.concatenate([self._last, np.full(grow, math.nan)])
-        out = np.full(len(where), -1, dtype=np.intp)
-        out[where] = np.fromiter((slot[s] for s in ids), dtype=np.intp, count=len(ids))
-        return out
-
-    def _measure_offset(
-        self, slots: np.ndarray, t: np.ndarray, usable: np.ndarray, t_s: float, unique: bool
-    ) -> None:
-        """The clock rule (module doc): per-sensor largest (t - t_s), median over the sensors."""
-        u = np.flatnonzero(usable)
-        if not len(u):
-            return
-        s, b = slots[u], t[u] - t_s
-        if not (b > self._bound[s]).any():
-            return
-        if unique:
-            self._bound[s] = np.maximum(self._bound[s], b)
-        else:
-            np.maximum.at(self._bound, s, b)
-        bounds = self._bound[self._bound > -math.inf]
-        o = float(np.median(bounds))
-        self.offset_s = o if self.offset_s is None else max(self.offset_s, o)
 
     @staticmethod
     def _finite(r: object) -> bool:

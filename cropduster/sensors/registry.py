@@ -9,18 +9,21 @@ sensor (``drone-<sysid>``) moves with the drone, so it is registered without a p
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from cropduster.config import Mission
+from cropduster.config.readers import read_text
+from cropduster.config.registry_csv import parse_registry
+from cropduster.errors import ConfigError
 from cropduster.sensors.auth import SensorKeys, parse_key
 from cropduster.sensors.readings import ReadingError
 
-__all__ = ["SensorRegistry", "read_registry"]
+__all__ = ["SensorRegistry", "drone_ids", "read_registry", "registry_for"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,41 +88,33 @@ class SensorRegistry:
 
 def read_registry(path: str, text: str, tolerance_m: float) -> SensorRegistry:
     """A registry CSV (header ``id,x_m,y_m`` with an optional ``key``); errors name the file,
-    the row and the column."""
-    rows = list(csv.reader(io.StringIO(text)))
-    if not rows:
-        raise ReadingError(path, "", "empty: needs the header id,x_m,y_m and one row per sensor")
-    header = [h.strip() for h in rows[0]]
-    if header[:3] != ["id", "x_m", "y_m"] or not set(header[3:]) <= {"key"}:
-        raise ReadingError(f"{path}: header", ",".join(header), "must be id,x_m,y_m (and optionally key)")
-    has_key = "key" in header
-    ids: list[int | str] = []
-    pos: list[tuple[float, float]] = []
-    keys: dict[int | str, bytes] = {}
-    for n, row in enumerate(rows[1:], 2):
-        if not any(c.strip() for c in row):
-            continue
-        if len(row) != len(header):
-            raise ReadingError(f"{path}: row {n}", ",".join(row), f"needs {len(header)} columns")
-        sid = row[0].strip()
-        if not sid:
-            raise ReadingError(f"{path}: row {n}, id", sid, "must not be empty")
-        sensor: int | str = int(sid) if sid.isdigit() else sid
-        xy = []
-        for col, text_v in zip(("x_m", "y_m"), row[1:3], strict=True):
-            try:
-                v = float(text_v)
-            except ValueError:
-                raise ReadingError(f"{path}: row {n}, {col}", text_v, "must be a number") from None
-            if not math.isfinite(v):
-                raise ReadingError(f"{path}: row {n}, {col}", text_v, "must be finite")
-            xy.append(v)
-        if sensor in ids:
-            raise ReadingError(f"{path}: row {n}, id", sid, "a sensor id registered twice")
-        ids.append(sensor)
-        pos.append((xy[0], xy[1]))
-        if has_key and row[3].strip():
-            keys[sensor] = parse_key(row[3], f"{path}: row {n}, key")
-    if not ids:
-        raise ReadingError(path, "", "no sensors: needs one row per sensor")
-    return SensorRegistry(tuple(ids), np.array(pos), tolerance_m, SensorKeys(keys))
+    the row and the column (cropduster.config.registry_csv reads it)."""
+    try:
+        ids, pos, key_text = parse_registry(path, text)
+    except ConfigError as exc:
+        raise ReadingError(exc.key, exc.value, exc.reason) from None
+    keys = {s: parse_key(k, f"{path}: row {ids.index(s) + 2}, key") for s, k in key_text.items()}
+    return SensorRegistry(ids, pos, tolerance_m, SensorKeys(keys))
+
+
+def drone_ids(mission: Mission, sysids: Iterable[int] | None = None) -> tuple[str, ...]:
+    """The collocated drone sensors' ids (``drone-<sysid>``) when the mission has them: the
+    given system ids, else 1..vehicles.count (the emulator's and SITL's own numbering)."""
+    if not mission.sensors.collocated:
+        return ()
+    ids = range(1, int(mission.vehicles.count) + 1) if sysids is None else sysids
+    return tuple(f"drone-{int(k)}" for k in ids)
+
+
+def registry_for(mission: Mission, sysids: Iterable[int] | None = None) -> SensorRegistry:
+    """The mission's registry: ``sensors.registry`` (its keys read from the file), else the
+    mesh's or the CSV's positions as ids 0..N-1; the drones' own sensors as mobile ids."""
+    s = mission.sensors
+    tol = float(s.position_tolerance_m)
+    mobile = drone_ids(mission, sysids)
+    if s.registry is None:
+        return SensorRegistry.from_positions(s.positions_m, tol, mobile)
+    reg = read_registry(str(s.registry), read_text("sensors.registry", Path(s.registry), 64 * 2**20), tol)
+    ids = (*reg.ids, *(m for m in mobile if m not in reg))
+    pos = np.vstack([reg.positions_m, np.full((len(ids) - len(reg.ids), 2), math.nan)])
+    return SensorRegistry(ids, pos, tol, reg.keys)

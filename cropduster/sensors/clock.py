@@ -1,0 +1,86 @@
+"""The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
+
+Each registered sensor has its own offset: the largest bound ``t - t_received`` of its readings
+that passed every other check, over the last one to two windows (``sensors.max_age_s`` each), so
+a delayed reading only lowers a bound and an old bound ages out. The network's offset follows
+the median of those over the registered sensors heard, both ways, but moves at most
+``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step), after a
+settling window in which it follows the median freely. A sensor whose own offset is farther than
+``sensors.clock_tolerance_s`` from the median is refused as ``clock``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ClockOffset"]
+
+
+class ClockOffset:
+    """Per registered slot: its own offset (rolling max of bounds); the network's offset."""
+
+    def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
+        self.tolerance_s = float(tolerance_s)
+        self.max_step_s = float(max_step_s)
+        self.window_s = max(float(window_s), 1e-9)
+        self.offset_s: float | None = None  # the network's: sensor clock - mission clock
+        self.median_s: float | None = None  # the median of the sensors' own, last measured
+        self._cur = np.full(n_slots, -math.inf)  # this window's largest bound per slot
+        self._prev = np.full(n_slots, -math.inf)  # the window before's
+        self._epoch: int | None = None
+        self._settle_until = math.inf  # mission time the settling window ends
+        self._budget = self.max_step_s  # seconds the offset may still move now
+        self._t: float | None = None  # mission time of the last update
+
+    def grow(self, n: int) -> None:
+        """Room for `n` more slots (sensors registered later: drones by their system ids)."""
+        pad = np.full(n, -math.inf)
+        self._cur = np.concatenate([self._cur, pad])
+        self._prev = np.concatenate([self._prev, pad])
+
+    def own(self) -> np.ndarray:
+        """Each slot's own offset (-inf: not heard within the last two windows)."""
+        return np.maximum(self._cur, self._prev)
+
+    def update(self, slots: np.ndarray, bounds: np.ndarray, t_s: float) -> None:
+        """Take the bounds (t - t_s) of readings that passed every other check, then move the
+        network's offset toward the sensors' median within the step allowed."""
+        epoch = math.floor(t_s / self.window_s)
+        if self._epoch is None or epoch != self._epoch:
+            self._prev = self._cur if self._epoch is not None and epoch == self._epoch + 1 else np.full_like(self._cur, -math.inf)
+            self._cur = np.full_like(self._cur, -math.inf)
+            self._epoch = epoch
+        if len(slots):
+            np.maximum.at(self._cur, slots, bounds)
+        own = self.own()
+        heard = own[own > -math.inf]
+        if not len(heard):
+            return
+        m = float(np.median(heard))
+        self.median_s = m
+        if self.offset_s is None:
+            self.offset_s, self._t = m, t_s
+            self._settle_until = t_s + self.window_s
+            return
+        dt = max(t_s - (self._t if self._t is not None else t_s), 0.0)
+        self._t = max(t_s, self._t if self._t is not None else t_s)
+        if t_s <= self._settle_until:
+            self.offset_s = m
+            return
+        self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
+        move = min(max(m - self.offset_s, -self._budget), self._budget)
+        self._budget -= abs(move)
+        self.offset_s += move
+
+    def disagrees(self, slots: np.ndarray) -> np.ndarray:
+        """True where a registered slot's own offset is farther than the tolerance from the
+        median (-1 slots, unregistered, never)."""
+        out = np.zeros(len(slots), dtype=bool)
+        if self.median_s is None:
+            return out
+        known = slots >= 0
+        own = self.own()[slots[known]]
+        out[known] = (own > -math.inf) & (np.abs(own - self.median_s) > self.tolerance_s)
+        return out
