@@ -17,7 +17,6 @@ from shapely.geometry import Polygon
 from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.frozen import deep_freeze
 from cropduster.config.overrides import apply_overrides
-from cropduster.config.registry_csv import parse_registry
 from cropduster.config.readers import (
     MAX_MISSION_BYTES,
     MAX_SIDE_FILE_BYTES,
@@ -26,6 +25,7 @@ from cropduster.config.readers import (
     read_text,
     sensor_mesh,
 )
+from cropduster.config.registry_csv import parse_registry
 from cropduster.config.specs import (
     RENAMED_KEYS,
     BoundarySpec,

@@ -18,12 +18,13 @@ import hashlib
 import hmac
 import json
 import re
-from collections.abc import Mapping
+import time
+from collections.abc import Container, Mapping
 from dataclasses import dataclass, field
 
-from cropduster.sensors.readings import Reading, ReadingError, decode
+from cropduster.sensors.readings import Reading, ReadingBatch, ReadingError, decode
 
-__all__ = ["AuthError", "SensorKeys", "Verifier", "sign", "read_keys"]
+__all__ = ["AuthError", "SensorKeys", "Signer", "Verifier", "sign", "read_keys"]
 
 MAC_BYTES = 32
 _TAIL = re.compile(rb',\s*"mac"\s*:\s*"([0-9a-fA-F]*)"\s*}\s*$')
@@ -121,7 +122,7 @@ class Verifier:
     """Checks signed datagrams against the keys and refuses replays; state per registered
     sensor only (at most one counter per key holder), so unknown ids cost nothing."""
 
-    def __init__(self, keys: SensorKeys, registered: frozenset[int | str] | None = None) -> None:
+    def __init__(self, keys: SensorKeys, registered: Container[object] | None = None) -> None:
         self.keys = keys
         self.registered = registered
         self._last: dict[int | str, int] = {}
@@ -160,3 +161,27 @@ class Verifier:
             raise AuthError("replayed", "ctr", ctr, f"not above this sensor's last counter {last}")
         self._last[sensor] = ctr
         return reading
+
+
+class Signer:
+    """Signs readings as datagrams, a counter per sensor starting at the wall clock in
+    microseconds (so a restarted sender stays above its old counters): the hook a simulated
+    sensor network (the emulator's world) calls when the planner is given keys."""
+
+    def __init__(self, keys: SensorKeys, start: int | None = None) -> None:
+        self.keys = keys
+        self.start = time.time_ns() // 1000 if start is None else int(start)
+        self._ctr: dict[int | str, int] = {}
+
+    def sign(self, reading: Reading) -> bytes:
+        """One reading as a signed datagram; ReadingError when its sensor has no key."""
+        key = self.keys.key_for(reading.sensor)
+        if key is None:
+            raise ReadingError("sensor", reading.sensor, "no key for this sensor")
+        ctr = self._ctr.get(reading.sensor, self.start) + 1
+        self._ctr[reading.sensor] = ctr
+        return sign(reading, ctr, key)
+
+    def sign_batch(self, batch: ReadingBatch) -> list[bytes]:
+        """Every reading of a batch (a network's sample) as one signed datagram each."""
+        return [self.sign(r) for r in batch]

@@ -49,7 +49,8 @@ class ClockOffset:
         network's offset toward the sensors' median within the step allowed."""
         epoch = math.floor(t_s / self.window_s)
         if self._epoch is None or epoch != self._epoch:
-            self._prev = self._cur if self._epoch is not None and epoch == self._epoch + 1 else np.full_like(self._cur, -math.inf)
+            follows = self._epoch is not None and epoch == self._epoch + 1
+            self._prev = self._cur if follows else np.full_like(self._cur, -math.inf)
             self._cur = np.full_like(self._cur, -math.inf)
             self._epoch = epoch
         if len(slots):

@@ -1,11 +1,18 @@
 """Sensor ingest for the service: a UDP listener, a TCP line stream, or a CSV file (replay).
 
-Every datagram or line becomes a `Reading` (cropduster.sensors.decode) or a `Malformed` naming
-what is wrong; both go into one bounded queue. A full queue refuses the newest item and counts
-it (`overflow`), and hands it to `on_overflow` so the run log still records it: nothing is
-dropped silently. Each item keeps its own arrival time (the queue's clock, read when its datagram
-or line arrived), so a backlog drained late is not late input. Validation against the mission
-(ReadingValidator) is the service's, at its tick.
+Every datagram or line becomes a `Reading` (cropduster.sensors.decode, or with keys configured
+cropduster.sensors.auth.Verifier.open) or a `Malformed` naming what is wrong; both go into one
+bounded queue. A datagram refused before it is queued (a source over its rate share: ``rate``;
+``unsigned``, ``forged``, ``replayed``, ``unregistered`` by the verifier) is counted exactly and
+logged at a bounded rate (cropduster.sensors.limits), and a sample of them is kept for
+readings.csv. A full queue refuses the newest item and counts it (`overflow`), and hands it to
+`on_overflow` so the run log still records it. Each item keeps its own arrival time (the queue's
+clock, read when its datagram or line arrived), so a backlog drained late is not late input.
+Validation against the mission (ReadingValidator) is the service's, at its tick.
+
+UDP is read in batches (at most RX_BATCH datagrams per loop callback, so the controller's tick
+never waits long behind a flood) with ``recvmsg``, and the kernel's own drops on a full socket
+buffer are counted from SO_RXQ_OVFL (``kernel_drops``).
 A TCP gateway that drops the connection is reconnected, and each drop is logged as a warning.
 """
 
@@ -15,6 +22,8 @@ import asyncio
 import csv
 import logging
 import math
+import socket
+import struct
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
@@ -22,8 +31,19 @@ from pathlib import Path
 
 from cropduster.errors import ConfigError
 from cropduster.sensors import Reading, ReadingError, decode
+from cropduster.sensors.auth import AuthError, Verifier
+from cropduster.sensors.limits import RefusalLog, SourceLimiter
+from cropduster.sensors.readings import MAX_DATAGRAM
 
-__all__ = ["Malformed", "ReadingQueue", "SensorSpec", "parse_sensors", "open_sensors", "read_csv_readings"]
+__all__ = [
+    "Malformed",
+    "ReadingQueue",
+    "Refused",
+    "SensorSpec",
+    "parse_sensors",
+    "open_sensors",
+    "read_csv_readings",
+]
 
 log = logging.getLogger(__name__)
 Closer = Callable[[], Awaitable[None]]
@@ -37,24 +57,53 @@ class Malformed:
     reason: str
 
 
+@dataclass(frozen=True)
+class Refused:
+    """A datagram refused before it was queued: its reason (``rate`` or an auth reason), the
+    raw text (shortened) and why."""
+
+    raw: str
+    reason: str
+    why: str = ""
+
+
 Item = Reading | Malformed
+SAMPLE_PER_S = 20  # refused datagrams kept for readings.csv, per reason per mission second
+
+
+def _text(data: bytes | str, n: int = 200) -> str:
+    """A datagram's start as text (for a log row)."""
+    return (data[:n].decode("utf-8", "replace") if isinstance(data, bytes | bytearray) else data[:n])
 
 
 class ReadingQueue:
-    """A bounded FIFO of readings; overflow is refused, counted and reported, never silent."""
+    """A bounded FIFO of readings; overflow is refused, counted and reported, never silent.
+    With a ``limiter`` each source gets its share; with a ``verifier`` only signed readings pass."""
 
     def __init__(
         self,
         maxsize: int = 100_000,
         on_overflow: Callable[[Item], None] | None = None,
         clock: Callable[[], float] | None = None,
+        *,
+        limiter: SourceLimiter | None = None,
+        verifier: Verifier | None = None,
     ) -> None:
         self.maxsize = int(maxsize)
         self.overflow = 0
         self.received = 0
         self.on_overflow = on_overflow
         self.clock = clock  # mission clock: each item's arrival (a late drain is not a late arrival)
+        self.limiter = limiter
+        self.verifier = verifier
+        self.refusals = RefusalLog()  # refused before queueing, by reason (exact counts)
+        self.kernel_drops = 0  # datagrams the kernel dropped on a full socket buffer (SO_RXQ_OVFL)
         self._q: deque[tuple[float | None, Item]] = deque()
+        self._samples: deque[tuple[float | None, Refused]] = deque(maxlen=4096)
+        self._sampled: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rows kept in it)
+
+    def _now(self) -> float | None:
+        return self.clock() if self.clock is not None else None
 
     def put(self, item: Item) -> None:
         """Queue ``item`` stamped with its arrival, or refuse it (counted) when full."""
@@ -64,15 +113,38 @@ class ReadingQueue:
             if self.on_overflow is not None:
                 self.on_overflow(item)
             return
-        self._q.append((self.clock() if self.clock is not None else None, item))
+        self._q.append((self._now(), item))
 
-    def put_data(self, data: bytes | str) -> None:
-        """Queue one datagram or line: its Reading, or a Malformed naming why it is not one."""
+    def refuse(self, reason: str, data: bytes | str, why: str = "") -> None:
+        """Count a datagram refused before queueing; keep it as a sample for readings.csv while
+        its reason has kept fewer than SAMPLE_PER_S in this mission second."""
+        self.received += 1
+        self.refusals.add(reason, example=why or None)
+        t = self._now()
+        sec = math.floor(t) if t is not None else 0
+        was_sec, kept = self._sampled.get(reason, (sec, 0))
+        if was_sec != sec:
+            kept = 0
+        if kept < SAMPLE_PER_S:
+            self._samples.append((t, Refused(_text(data), reason, why)))
+            kept += 1
+        self._sampled[reason] = (sec, kept)
+
+    def put_data(self, data: bytes | str, source: object = None) -> None:
+        """Queue one datagram or line: its Reading, or a Malformed naming why it is not one;
+        refused (counted) when its source is over its share or, with keys, not authentic."""
+        if self.limiter is not None and not self.limiter.admit(source):
+            self.refuse("rate", data)
+            return
         try:
-            self.put(decode(data))
+            reading = decode(data) if self.verifier is None else self.verifier.open(data)
+        except AuthError as exc:
+            self.refuse(exc.kind, data, str(exc))
+            return
         except ReadingError as exc:
-            text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
-            self.put(Malformed(text[:200], str(exc)))
+            self.put(Malformed(_text(data), str(exc)))
+            return
+        self.put(reading)
 
     def drain(self) -> list[Item]:
         """Every queued item, oldest first; the queue is empty after."""
@@ -83,6 +155,12 @@ class ReadingQueue:
         first; the queue is empty after."""
         out = list(self._q)
         self._q.clear()
+        return out
+
+    def drain_refused(self) -> list[tuple[float | None, Refused]]:
+        """The sampled refusals kept since the last call (their counts are in `refusals`)."""
+        out = list(self._samples)
+        self._samples.clear()
         return out
 
     def __len__(self) -> int:
@@ -116,15 +194,40 @@ def parse_sensors(text: str) -> SensorSpec:
     return SensorSpec(parts[0], parts[1], int(parts[2]))
 
 
-class _Udp(asyncio.DatagramProtocol):
-    """Each datagram into the queue."""
+RX_BATCH = 256  # datagrams read per loop callback, at most
+RX_BUFFER = 1 << 22  # bytes of socket receive buffer asked for (bursts of a few hundred readings)
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the drop counter as ancillary data
+_OVFL_SPACE = socket.CMSG_SPACE(4)
 
-    def __init__(self, queue: ReadingQueue) -> None:
+
+class UdpReader:
+    """A UDP socket read in batches from the event loop: each datagram into the queue with its
+    source, the kernel's drop counter (SO_RXQ_OVFL) kept in ``queue.kernel_drops``."""
+
+    def __init__(self, sock: socket.socket, queue: ReadingQueue) -> None:
+        self.sock = sock
         self.queue = queue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+            self.ovfl = True
+        except OSError:  # not Linux: drops are not counted
+            self.ovfl = False
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        """One datagram into the queue."""
-        self.queue.put_data(data)
+    def readable(self) -> None:
+        """Read up to RX_BATCH datagrams (the rest wait for the next callback)."""
+        sock, queue = self.sock, self.queue
+        anc = _OVFL_SPACE if self.ovfl else 0
+        for _ in range(RX_BATCH):
+            try:
+                data, ancdata, _, addr = sock.recvmsg(MAX_DATAGRAM + 1, anc)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP errors reported on the socket: nothing to read
+                return
+            for level, kind, payload in ancdata:
+                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(payload) >= 4:
+                    queue.kernel_drops = struct.unpack("I", payload[:4])[0]
+            queue.put_data(data, addr)
 
 
 async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
@@ -132,20 +235,27 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
     the socket cannot be opened (port taken, nobody listening)."""
     loop = asyncio.get_running_loop()
     if spec.kind == "udp":
+        where = f"udp:{spec.host}:{spec.port}"
         try:
-            tr, _ = await loop.create_datagram_endpoint(
-                lambda: _Udp(queue), local_addr=(spec.host, spec.port)
-            )
+            infos = socket.getaddrinfo(spec.host, spec.port, type=socket.SOCK_DGRAM)
+            family, _, _, _, addr = infos[0]
+            sock = socket.socket(family, socket.SOCK_DGRAM)
         except OSError as exc:
-            raise ConfigError("--sensors", f"udp:{spec.host}:{spec.port}", exc.strerror or str(exc)) from None
-        sock = tr.get_extra_info("socket")
-        import socket
-
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)  # bursts of ~300 datagrams
+            raise ConfigError("--sensors", where, exc.strerror or str(exc)) from None
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RX_BUFFER)
+            sock.bind(addr)
+            sock.setblocking(False)
+        except OSError as exc:
+            sock.close()
+            raise ConfigError("--sensors", where, exc.strerror or str(exc)) from None
+        reader = UdpReader(sock, queue)
+        loop.add_reader(sock.fileno(), reader.readable)
 
         async def close_udp() -> None:
-            """Close the socket."""
-            tr.close()
+            """Stop reading and close the socket."""
+            loop.remove_reader(sock.fileno())
+            sock.close()
 
         return close_udp
     if spec.kind == "tcp":
@@ -182,7 +292,7 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Closer:
                 try:
                     while line := await reader.readline():
                         if line.strip():
-                            queue.put_data(line.strip())
+                            queue.put_data(line.strip(), where)
                         wait = TCP_RETRY_S[0]
                 except ValueError:  # a line over the limit: consumed, reported, the stream goes on
                     queue.put(Malformed("", f"line longer than {TCP_LINE_LIMIT} bytes"))

@@ -20,10 +20,10 @@ from cropduster.config import Mission
 from cropduster.config.readers import read_text
 from cropduster.config.registry_csv import parse_registry
 from cropduster.errors import ConfigError
-from cropduster.sensors.auth import SensorKeys, parse_key
+from cropduster.sensors.auth import SensorKeys, parse_key, read_keys
 from cropduster.sensors.readings import ReadingError
 
-__all__ = ["SensorRegistry", "drone_ids", "read_registry", "registry_for"]
+__all__ = ["SensorRegistry", "drone_ids", "keys_for", "read_registry", "registry_for"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,3 +118,15 @@ def registry_for(mission: Mission, sysids: Iterable[int] | None = None) -> Senso
     ids = (*reg.ids, *(m for m in mobile if m not in reg))
     pos = np.vstack([reg.positions_m, np.full((len(ids) - len(reg.ids), 2), math.nan)])
     return SensorRegistry(ids, pos, tol, reg.keys)
+
+
+def keys_for(mission: Mission, registry: SensorRegistry) -> SensorKeys | None:
+    """The keys every datagram must be signed with: ``sensors.keys`` (a keys file) and the
+    registry's key column together (a sensor's own key first), or None when neither is given."""
+    from_file = SensorKeys()
+    if mission.sensors.keys is not None:
+        path = str(mission.sensors.keys)
+        from_file = read_keys(path, read_text("sensors.keys", Path(path), 64 * 2**20))
+    per = {**from_file.per_sensor, **registry.keys.per_sensor}
+    keys = SensorKeys(per, from_file.shared)
+    return keys if keys else None

@@ -5,6 +5,13 @@ Each reading keeps its own arrival time (stamped by the ingest queue on the miss
 the backlog a stalled planner drains is validated and fed as the input it was, never as late
 input. Validation turns the readings into arrays once (cropduster.sensors.checks); they stay
 arrays, on the mission clock, until the estimate takes them.
+
+Trust (docs/sensors.md): the validator accepts the mission's registered sensors only; with keys
+(``sensors.keys`` or the registry's key column) the queue verifies every datagram first; each
+source gets a share of SHARE times what the registered sensors send (cropduster.sensors.limits).
+Every verdict is counted exactly (``validator.counts``, the refusals before the queue folded in);
+readings.csv keeps every accepted reading and at most SAMPLE_PER_S rejected ones per reason per
+mission second, and the log tells the refusals once per reason per second.
 """
 
 from __future__ import annotations
@@ -15,15 +22,27 @@ from collections.abc import Callable, Sequence
 
 from cropduster.config import Mission
 from cropduster.sensors import Reading, ReadingBatch, ReadingValidator
-from cropduster.sensors.ingest import Item, Malformed, ReadingQueue
+from cropduster.sensors.auth import Verifier
+from cropduster.sensors.ingest import SAMPLE_PER_S, Item, Malformed, ReadingQueue
+from cropduster.sensors.limits import RefusalLog, SourceLimiter
+from cropduster.sensors.registry import drone_ids, keys_for
 from cropduster.service.rundir import RunDirectory
 
-__all__ = ["ReadingFeed"]
+__all__ = ["SHARE", "ReadingFeed"]
+
+SHARE = 4.0  # a source may send this many times what every registered sensor sends together
 
 
 def _arrival(item: tuple[float, ReadingBatch]) -> float:
     """The receive time of a held batch (the sort key of the held list)."""
     return item[0]
+
+
+class _RefusedRow:
+    """A datagram refused before it was parsed, as a readings.csv row (its text in `value`)."""
+
+    def __init__(self, raw: str) -> None:
+        self.value = raw
 
 
 class ReadingFeed:
@@ -42,7 +61,17 @@ class ReadingFeed:
         self.run = run
         self.period_s = float(period_s)
         self.validator = ReadingValidator(mission, count_gaps=True)
-        self.queue = ReadingQueue(queue_size, on_overflow=self._overflowed, clock=clock)
+        registry = self.validator.registry
+        keys = keys_for(mission, registry)
+        self.verifier = None if keys is None else Verifier(keys, registered=registry)
+        n, period = len(registry), float(mission.sensors.period_s)
+        limiter = SourceLimiter(SHARE * n / period, SHARE * n + 64.0, clock)
+        self.queue = ReadingQueue(
+            queue_size, on_overflow=self._overflowed, clock=clock, limiter=limiter, verifier=self.verifier
+        )
+        self.told = RefusalLog()  # the validator's and the queue's refusals, told at a bounded rate
+        self._folded: dict[str, int] = {}  # the queue's refusal counts already in validator.counts
+        self._kept: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rejected rows kept)
         self.t = 0.0  # the latest tick's mission time (an overflow is logged at it)
         self._pending: list[tuple[float, ReadingBatch]] = []
         self._feed_period = max(float(mission.sensors.period_s), self.period_s)
@@ -58,9 +87,46 @@ class ReadingFeed:
         """Sensor samples that never arrived (lost before our socket: counted by the validator)."""
         return self.validator.missed
 
+    def register_drones(self, sysids: Sequence[int]) -> None:
+        """The drones' own sensors (``drone-<sysid>``) as registered mobile sensors, once the
+        links know the system ids."""
+        self.validator.register_mobile(drone_ids(self.validator.mission, sysids))
+        if self.verifier is not None:
+            self.verifier.registered = self.validator.registry
+
+    def _keep(self, reason: str, t_s: float) -> bool:
+        """Whether a rejected row for `reason` goes into readings.csv: at most SAMPLE_PER_S per
+        reason per mission second (every one is counted all the same)."""
+        sec = math.floor(t_s)
+        was, kept = self._kept.get(reason, (sec, 0))
+        kept = 0 if was != sec else kept
+        self._kept[reason] = (sec, kept + 1)
+        return kept < SAMPLE_PER_S
+
+    def _reject(self, t_s: float, item: object, reason: str) -> None:
+        """One rejected item: told at a bounded rate, its row kept when sampled."""
+        key = reason.split(":")[0]
+        self.told.add(key)
+        if self._keep(key, t_s):
+            self.run.reading(t_s, item, "rejected", reason)
+
     def _overflowed(self, item: Item) -> None:
-        """A reading the full queue refused, logged as rejected."""
-        self.run.reading(self.t, item, "rejected", "overflow")
+        """A reading the full queue refused, counted and logged as rejected (sampled)."""
+        self.validator.counts["overflow"] += 1
+        self._reject(self.t, item, "overflow")
+
+    def _fold_refusals(self, t_s: float) -> None:
+        """The queue's refusals (rate, auth) into the counts, and their samples into the log."""
+        counts = self.validator.counts
+        for reason, n in self.queue.refusals.counts.items():
+            new = n - self._folded.get(reason, 0)
+            if new:
+                counts[reason] += new
+                self._folded[reason] = n
+        for t, r in self.queue.drain_refused():
+            at = t_s if t is None else t
+            if self._keep(r.reason, at):
+                self.run.reading(at, _RefusedRow(r.raw), "rejected", f"{r.reason}: {r.why}".rstrip(": "))
 
     def ingest(self, t_s: float) -> ReadingBatch:
         """Validate everything queued as received at mission time t_s (replay: the recorded
@@ -74,11 +140,13 @@ class ReadingFeed:
         checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
         for x in items:
             if isinstance(x, Malformed):
-                self.run.reading(t_s, x, "rejected", f"malformed: {x.reason}")
+                self.validator.counts["malformed"] += 1
+                self._reject(t_s, x, f"malformed: {x.reason}")
         for r in checked.accepted:
             self.run.reading(t_s, r, "accepted")
         for bad, why in checked.rejected:
-            self.run.reading(t_s, bad, "rejected", why)
+            self._reject(t_s, bad, why)
+        self._fold_refusals(t_s)
         if items:
             self.run.flush_readings()
         return checked.on_mission_clock()
@@ -115,6 +183,7 @@ class ReadingFeed:
         arrival, or all at `received_s` when given: replay), then, once per sensor period, every
         held reading received by t_s ([] when there is none)."""
         self.t = t_s
+        self._fold_refusals(t_s)
         if len(self.queue):
             if received_s is None:  # each reading at its own arrival (a late tick is not late input)
                 self.receive_arrived(t_s)

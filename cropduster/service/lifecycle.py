@@ -172,6 +172,7 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
+        self.feed.register_drones(sysids)  # their own sensors: registered, mobile
         log.info(
             "connected: %s",
             ", ".join(
@@ -346,6 +347,7 @@ class Service:
             "readings": dict(self.validator.counts),
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
+            "readings_kernel_drops": self.queue.kernel_drops,
             "readings_missed": self.feed.missed,
             "pump_off_refused_at_stop": sorted(self.pump_off_refused),
             "vehicle_speedup": [c.rate() for c in self.clocks],
