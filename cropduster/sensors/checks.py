@@ -25,7 +25,8 @@ from a real gateway. Both differ from the mission clock by an offset ``o = t_sen
 measured from the readings themselves. A reading never arrives before it was taken, so each
 reading received by mission time ``t_s`` bounds the offset from below, ``o >= t - t_s``, and any
 delay on the way only lowers that bound. Only readings of registered sensors that pass every
-other check (registered, at their position, inside the field, a believable value) count: each
+other check (registered, at their position, inside the field, a believable value, not
+``future`` once the offset has settled for one ``sensors.max_age_s``) count: each
 sensor's own offset is its largest recent bound, the network's follows the median of those at
 most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
 cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
@@ -224,7 +225,10 @@ class ReadingValidator:
         usable = finite & registered & ~misplaced & inside
         if self.count_gaps:
             self._gaps(slots, t, finite & registered)
-        counted = np.flatnonzero(usable & ~bad_value)
+        counts_toward = usable & ~bad_value  # refused readings never count (module doc)
+        if not self.clock.settling(t_s):
+            counts_toward &= t <= t_s + (self.offset_s or 0.0) + self.tolerance_s
+        counted = np.flatnonzero(counts_toward)
         self.clock.update(slots[counted], t[counted] - t_s, t_s)
         off_clock = self.clock.disagrees(slots) & usable
         offset = self.offset_s or 0.0

@@ -1,8 +1,9 @@
 """The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
 
 Each registered sensor has its own offset: the largest bound ``t - t_received`` of its readings
-that passed every other check, over the last one to two windows (``sensors.max_age_s`` each), so
-a delayed reading only lowers a bound and an old bound ages out. The network's offset follows
+that passed every other check and are not ``future`` (but during the settling window, when a
+first batch that waited must not hold the offset low), over the last one to two windows
+(``sensors.max_age_s`` each), so a delayed reading only lowers a bound and an old bound ages out. The network's offset follows
 the median of those over the registered sensors heard, both ways, but moves at most
 ``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step), after a
 settling window in which it follows the median freely. A sensor whose own offset is farther than
@@ -39,6 +40,11 @@ class ClockOffset:
         pad = np.full(n, -math.inf)
         self._cur = np.concatenate([self._cur, pad])
         self._prev = np.concatenate([self._prev, pad])
+
+    def settling(self, t_s: float) -> bool:
+        """Whether the offset is still in its settling window (or not measured yet): readings
+        ahead of it then count, so a first batch that waited cannot hold it low."""
+        return self.offset_s is None or t_s <= self._settle_until
 
     def own(self) -> np.ndarray:
         """Each slot's own offset (-inf: not heard within the last two windows)."""

@@ -73,7 +73,7 @@ SAMPLE_PER_S = 20  # refused datagrams kept for readings.csv, per reason per mis
 
 def _text(data: bytes | str, n: int = 200) -> str:
     """A datagram's start as text (for a log row)."""
-    return (data[:n].decode("utf-8", "replace") if isinstance(data, bytes | bytearray) else data[:n])
+    return data[:n].decode("utf-8", "replace") if isinstance(data, bytes | bytearray) else data[:n]
 
 
 class ReadingQueue:
