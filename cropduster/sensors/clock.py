@@ -3,8 +3,9 @@
 Each registered sensor has its own offset: the largest bound ``t - t_received`` of its readings
 that passed every other check and are not ``future`` (but during the settling window, when a
 first batch that waited must not hold the offset low), over the last one to two windows
-(``sensors.max_age_s`` each), so a delayed reading only lowers a bound and an old bound ages out. The network's offset follows
-the median of those over the registered sensors heard, both ways, but moves at most
+(``sensors.max_age_s`` each), so a delayed reading only lowers a bound and an old bound ages
+out. The network's offset follows the median of those over the registered sensors heard, both
+ways, but moves at most
 ``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step), after a
 settling window in which it follows the median freely. A sensor whose own offset is farther than
 ``sensors.clock_tolerance_s`` from the median is refused as ``clock``.

@@ -22,10 +22,11 @@ import asyncio
 import csv
 import logging
 import math
+import re
 import socket
 import struct
 from collections import deque
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable, Container, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,6 +69,20 @@ class Refused:
 
 
 Item = Reading | Malformed
+# a datagram's head as the reference encoders write it: {"sensor":ID, -- an id read off it
+_HEAD = re.compile(rb'\{"sensor":(\d{1,19}|"[^"\\]{1,64}"),')
+
+
+def _head_id(raw: bytes) -> int | str | None:
+    """The sensor id of a datagram's head (None for a name that is not plain ASCII text)."""
+    if raw[:1] == b'"':
+        try:
+            return raw[1:-1].decode("ascii")
+        except UnicodeDecodeError:
+            return None
+    return int(raw)
+
+
 SAMPLE_PER_S = 20  # refused datagrams kept for readings.csv, per reason per mission second
 
 
@@ -96,6 +111,7 @@ class ReadingQueue:
         self.clock = clock  # mission clock: each item's arrival (a late drain is not a late arrival)
         self.limiter = limiter
         self.verifier = verifier
+        self.registered: Container[object] | None = None  # the registry: others refused unparsed
         self.refusals = RefusalLog()  # refused before queueing, by reason (exact counts)
         self.kernel_drops = 0  # datagrams the kernel dropped on a full socket buffer (SO_RXQ_OVFL)
         self._q: deque[tuple[float | None, Item]] = deque()
@@ -132,10 +148,18 @@ class ReadingQueue:
 
     def put_data(self, data: bytes | str, source: object = None) -> None:
         """Queue one datagram or line: its Reading, or a Malformed naming why it is not one;
-        refused (counted) when its source is over its share or, with keys, not authentic."""
+        refused (counted) when its source is over its share, when it names a sensor the
+        registry does not hold (read off its head, before it is parsed) or, with keys, when it
+        is not authentic."""
         if self.limiter is not None and not self.limiter.admit(source):
             self.refuse("rate", data)
             return
+        if self.registered is not None and isinstance(data, bytes):
+            m = _HEAD.match(data)
+            sid = None if m is None else _head_id(m.group(1))
+            if sid is not None and sid not in self.registered:
+                self.refuse("unregistered", data, "not in the mission's sensor registry")
+                return
         try:
             reading = decode(data) if self.verifier is None else self.verifier.open(data)
         except AuthError as exc:

@@ -18,6 +18,9 @@ __all__ = ["MAX_SOURCES", "RefusalLog", "SourceLimiter"]
 
 log = logging.getLogger("cropduster.sensors")
 MAX_SOURCES = 256  # sources with a bucket of their own; any further ones share one
+# what an honest network also produces now and then (noise, a late or repeated datagram): told
+# at INFO (shown with -v); every other reason, a sign of an attack or a fault, at WARNING
+ROUTINE = frozenset({"negative", "stale", "duplicate", "out-of-order", "overflow"})
 OTHERS = ("*", 0)
 
 
@@ -108,7 +111,8 @@ class RefusalLog:
         n = self._unsaid.pop(reason, 0)
         since = "" if reason not in self._said else f" in the last {now - self._said[reason]:.1f} s"
         ex = "" if example is None else f" (e.g. {str(example)[:80]})"
-        log.warning("sensors: %d readings refused as %s%s%s", n, reason, since, ex)
+        level = logging.INFO if reason in ROUTINE else logging.WARNING
+        log.log(level, "sensors: %d readings refused as %s%s%s", n, reason, since, ex)
         self._said[reason] = now
         self.lines += 1
 

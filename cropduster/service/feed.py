@@ -30,7 +30,7 @@ from cropduster.service.rundir import RunDirectory
 
 __all__ = ["SHARE", "ReadingFeed"]
 
-SHARE = 4.0  # a source may send this many times what every registered sensor sends together
+SHARE = 2.0  # a source may send this many times what every registered sensor sends together
 
 
 def _arrival(item: tuple[float, ReadingBatch]) -> float:
@@ -65,10 +65,11 @@ class ReadingFeed:
         keys = keys_for(mission, registry)
         self.verifier = None if keys is None else Verifier(keys, registered=registry)
         n, period = len(registry), float(mission.sensors.period_s)
-        limiter = SourceLimiter(SHARE * n / period, SHARE * n + 64.0, clock)
+        limiter = SourceLimiter(SHARE * n / period, SHARE * n + 64.0, clock)  # burst: 2 samples
         self.queue = ReadingQueue(
             queue_size, on_overflow=self._overflowed, clock=clock, limiter=limiter, verifier=self.verifier
         )
+        self.queue.registered = registry
         self.told = RefusalLog()  # the validator's and the queue's refusals, told at a bounded rate
         self._folded: dict[str, int] = {}  # the queue's refusal counts already in validator.counts
         self._kept: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rejected rows kept)
@@ -91,6 +92,7 @@ class ReadingFeed:
         """The drones' own sensors (``drone-<sysid>``) as registered mobile sensors, once the
         links know the system ids."""
         self.validator.register_mobile(drone_ids(self.validator.mission, sysids))
+        self.queue.registered = self.validator.registry
         if self.verifier is not None:
             self.verifier.registered = self.validator.registry
 
