@@ -72,11 +72,12 @@ def _over_udp(tmp_path, mission, script: Callable[..., object], deliver: Callabl
     async def main() -> None:
         await svc.connect()
         close = await open_sensors(SensorSpec("udp", "127.0.0.1", port), svc.queue)
-        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]  # gateway, attacker
         try:
-            await script(svc, clock, lambda data: deliver(svc, port, data, tx), port)  # type: ignore[misc]
+            await script(svc, clock, lambda data, src=0: deliver(svc, port, data, tx[src]), port)  # type: ignore[misc]
         finally:
-            tx.close()
+            for s in tx:
+                s.close()
             await close()
             svc.run.close()
 
@@ -100,11 +101,13 @@ def test_the_clock_offset_cannot_be_poisoned_by_invented_ids_or_a_minority_of_re
             clock.t = t
             await send(_genuine(mission, t))
             if k == 3:
-                await send([encode(Reading(5000 + i, OFF + t + 1e6, 30.0, 30.0, 50.0)) for i in range(320)])
+                await send(
+                    [encode(Reading(5000 + i, OFF + t + 1e6, 30.0, 30.0, 50.0)) for i in range(320)], 1
+                )
             if k == 14:  # past the settling window (sensors.max_age_s = 20 s after the first)
                 liars = range(0, n, 3)
                 xy = mission.sensors.positions_m
-                await send([encode(Reading(i, OFF + t + 1e6, *map(float, xy[i]), 50.0)) for i in liars])
+                await send([encode(Reading(i, OFF + t + 1e6, *map(float, xy[i]), 50.0)) for i in liars], 1)
             got = svc.ingest(t)
             kept.append(len(got))
             assert got.times is not None and np.all(got.times == t)  # its own mission time
@@ -112,7 +115,8 @@ def test_the_clock_offset_cannot_be_poisoned_by_invented_ids_or_a_minority_of_re
     svc = _over_udp(tmp_path, mission, script)
     assert kept == [n] * 20
     assert svc.validator.offset_s == pytest.approx(OFF)
-    assert svc.validator.counts["unregistered"] == 320
+    c = svc.validator.counts
+    assert c["unregistered"] + c["rate"] == 320 and c["unregistered"] > 0  # the burst beyond its share: rate
     assert svc.validator.counts["future"] == len(range(0, n, 3))
     assert svc.validator.counts["stale"] == 0 and svc.validator.counts["accepted"] == 20 * n
 
@@ -150,7 +154,8 @@ def test_only_registered_ids_at_their_positions_are_accepted(tmp_path):
         clock.t = 2.0
         blob = [encode(Reading(900 + i, OFF + 2.0, 50.0, 65.0, 2000.0)) for i in range(40)]
         moved = [encode(Reading(3, OFF + 2.0, float(xy[3][0]) + 30.0, float(xy[3][1]), 2000.0))]
-        await send([*blob, *moved, *_genuine(mission, 2.0)[4:]])
+        await send([*blob, *moved], 1)
+        await send(_genuine(mission, 2.0)[4:])
         got = svc.ingest(2.0)
         assert sorted(got.sensors) == list(range(4, len(xy)))
 
@@ -183,7 +188,7 @@ def test_with_keys_only_signed_fresh_datagrams_are_accepted(tmp_path):
             for k in range(5)
         ]
         stranger = [sign(Reading(777, OFF + 4.0, 30.0, 30.0, 9.0), 10**18, KEY)]
-        await send([*good, *_genuine(mission, 4.0), *forged, *stranger])
+        await send([*good, *_genuine(mission, 4.0), *forged, *stranger], 1)
         assert len(svc.ingest(4.0)) == 0
 
     svc = _over_udp(tmp_path, mission, script)

@@ -97,12 +97,16 @@ def read_registry(path: str, text: str, tolerance_m: float) -> SensorRegistry:
     return SensorRegistry(ids, pos, tolerance_m, SensorKeys(keys))
 
 
+MAX_SYSID = 255  # MAVLink system ids are 1..255
+
+
 def drone_ids(mission: Mission, sysids: Iterable[int] | None = None) -> tuple[str, ...]:
     """The collocated drone sensors' ids (``drone-<sysid>``) when the mission has them: the
-    given system ids, else 1..vehicles.count (the emulator's and SITL's own numbering)."""
+    given system ids, else every MAVLink system id 1..255 (a bounded set, so a validator built
+    before the links know their ids, as the estimator's is, accepts any team's drones)."""
     if not mission.sensors.collocated:
         return ()
-    ids = range(1, int(mission.vehicles.count) + 1) if sysids is None else sysids
+    ids = range(1, MAX_SYSID + 1) if sysids is None else sysids
     return tuple(f"drone-{int(k)}" for k in ids)
 
 

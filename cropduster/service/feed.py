@@ -64,7 +64,8 @@ class ReadingFeed:
         registry = self.validator.registry
         keys = keys_for(mission, registry)
         self.verifier = None if keys is None else Verifier(keys, registered=registry)
-        n, period = len(registry), float(mission.sensors.period_s)
+        ground = len(registry) - len(drone_ids(mission))
+        n, period = ground + int(mission.vehicles.count), float(mission.sensors.period_s)
         limiter = SourceLimiter(SHARE * n / period, SHARE * n + 64.0, clock)  # burst: 2 samples
         self.queue = ReadingQueue(
             queue_size, on_overflow=self._overflowed, clock=clock, limiter=limiter, verifier=self.verifier
@@ -87,14 +88,6 @@ class ReadingFeed:
     def missed(self) -> int:
         """Sensor samples that never arrived (lost before our socket: counted by the validator)."""
         return self.validator.missed
-
-    def register_drones(self, sysids: Sequence[int]) -> None:
-        """The drones' own sensors (``drone-<sysid>``) as registered mobile sensors, once the
-        links know the system ids."""
-        self.validator.register_mobile(drone_ids(self.validator.mission, sysids))
-        self.queue.registered = self.validator.registry
-        if self.verifier is not None:
-            self.verifier.registered = self.validator.registry
 
     def _keep(self, reason: str, t_s: float) -> bool:
         """Whether a rejected row for `reason` goes into readings.csv: at most SAMPLE_PER_S per

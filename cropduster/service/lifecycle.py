@@ -172,7 +172,6 @@ class Service:
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")
-        self.feed.register_drones(sysids)  # their own sensors: registered, mobile
         log.info(
             "connected: %s",
             ", ".join(
