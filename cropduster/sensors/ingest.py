@@ -25,6 +25,7 @@ import math
 import re
 import socket
 import struct
+import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Container, Iterator
 from dataclasses import dataclass
@@ -118,7 +119,8 @@ class ReadingQueue:
         self._samples: deque[tuple[float | None, Refused]] = deque(maxlen=4096)
         self._sampled: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rows kept in it)
 
-    def _now(self) -> float | None:
+    def now(self) -> float | None:
+        """The queue's clock now (None without one)."""
         return self.clock() if self.clock is not None else None
 
     def put(self, item: Item) -> None:
@@ -129,14 +131,14 @@ class ReadingQueue:
             if self.on_overflow is not None:
                 self.on_overflow(item)
             return
-        self._q.append((self._now(), item))
+        self._q.append((self.now(), item))
 
-    def refuse(self, reason: str, data: bytes | str, why: str = "") -> None:
+    def refuse(self, reason: str, data: bytes | str, why: str = "", now: float | None = None) -> None:
         """Count a datagram refused before queueing; keep it as a sample for readings.csv while
         its reason has kept fewer than SAMPLE_PER_S in this mission second."""
         self.received += 1
         self.refusals.add(reason, example=why or None)
-        t = self._now()
+        t = self.now() if now is None else now
         sec = math.floor(t) if t is not None else 0
         was_sec, kept = self._sampled.get(reason, (sec, 0))
         if was_sec != sec:
@@ -146,19 +148,19 @@ class ReadingQueue:
             kept += 1
         self._sampled[reason] = (sec, kept)
 
-    def put_data(self, data: bytes | str, source: object = None) -> None:
+    def put_data(self, data: bytes | str, source: object = None, now: float | None = None) -> None:
         """Queue one datagram or line: its Reading, or a Malformed naming why it is not one;
         refused (counted) when its source is over its share, when it names a sensor the
         registry does not hold (read off its head, before it is parsed) or, with keys, when it
-        is not authentic."""
-        if self.limiter is not None and not self.limiter.admit(source):
-            self.refuse("rate", data)
+        is not authentic. ``now``: the arrival (the queue's clock read once per batch)."""
+        if self.limiter is not None and not self.limiter.admit(source, now):
+            self.refuse("rate", data, now=now)
             return
         if self.registered is not None and isinstance(data, bytes):
             m = _HEAD.match(data)
             sid = None if m is None else _head_id(m.group(1))
             if sid is not None and sid not in self.registered:
-                self.refuse("unregistered", data, "not in the mission's sensor registry")
+                self.refuse("unregistered", data, "not in the mission's sensor registry", now)
                 return
         try:
             reading = decode(data) if self.verifier is None else self.verifier.open(data)
@@ -219,6 +221,7 @@ def parse_sensors(text: str) -> SensorSpec:
 
 
 RX_BATCH = 256  # datagrams read per loop callback, at most
+RX_CPU_SHARE, RX_WINDOW_S = 0.25, 0.1  # reading may use a quarter of each 0.1 s in CPU
 RX_BUFFER = 1 << 22  # bytes of socket receive buffer asked for (bursts of a few hundred readings)
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: the drop counter as ancillary data
 _OVFL_SPACE = socket.CMSG_SPACE(4)
@@ -226,11 +229,19 @@ _OVFL_SPACE = socket.CMSG_SPACE(4)
 
 class UdpReader:
     """A UDP socket read in batches from the event loop: each datagram into the queue with its
-    source, the kernel's drop counter (SO_RXQ_OVFL) kept in ``queue.kernel_drops``."""
+    source, the kernel's drop counter (SO_RXQ_OVFL) kept in ``queue.kernel_drops``. With a
+    ``loop``, reading uses at most RX_CPU_SHARE of each RX_WINDOW_S of wall time in CPU (then it
+    pauses to the window's end and the kernel drops what does not fit, counted), so the
+    controller's tick never waits behind a flood."""
 
-    def __init__(self, sock: socket.socket, queue: ReadingQueue) -> None:
+    def __init__(
+        self, sock: socket.socket, queue: ReadingQueue, loop: asyncio.AbstractEventLoop | None = None
+    ) -> None:
         self.sock = sock
         self.queue = queue
+        self.loop = loop
+        self.pauses = 0  # windows in which reading used up its CPU share
+        self._window = (time.monotonic(), 0.0)  # (start, CPU seconds used in it)
         try:
             sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
             self.ovfl = True
@@ -239,19 +250,42 @@ class UdpReader:
 
     def readable(self) -> None:
         """Read up to RX_BATCH datagrams (the rest wait for the next callback)."""
+        cpu0 = time.thread_time()
         sock, queue = self.sock, self.queue
         anc = _OVFL_SPACE if self.ovfl else 0
+        now = queue.now()
         for _ in range(RX_BATCH):
             try:
                 data, ancdata, _, addr = sock.recvmsg(MAX_DATAGRAM + 1, anc)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError:  # e.g. ICMP errors reported on the socket: nothing to read
-                return
+                break
             for level, kind, payload in ancdata:
                 if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(payload) >= 4:
                     queue.kernel_drops = struct.unpack("I", payload[:4])[0]
-            queue.put_data(data, addr)
+            queue.put_data(data, addr, now)
+        if self.loop is not None:
+            self._budget(time.thread_time() - cpu0)
+
+    def _budget(self, used: float) -> None:
+        """Pause reading to the window's end once this window's CPU share is used."""
+        wall = time.monotonic()
+        start, spent = self._window
+        if wall - start >= RX_WINDOW_S:
+            start, spent = wall, 0.0
+        spent += used
+        self._window = (start, spent)
+        if spent > RX_CPU_SHARE * RX_WINDOW_S and self.loop is not None:
+            self.pauses += 1
+            fd = self.sock.fileno()
+            self.loop.remove_reader(fd)
+            self.loop.call_later(max(start + RX_WINDOW_S - wall, 0.0), self._resume, fd)
+
+    def _resume(self, fd: int) -> None:
+        """Read again (unless the socket was closed meanwhile)."""
+        if self.sock.fileno() == fd and self.loop is not None:
+            self.loop.add_reader(fd, self.readable)
 
 
 async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
@@ -273,13 +307,13 @@ async def open_sensors(spec: SensorSpec, queue: ReadingQueue) -> Closer:
         except OSError as exc:
             sock.close()
             raise ConfigError("--sensors", where, exc.strerror or str(exc)) from None
-        reader = UdpReader(sock, queue)
+        reader = UdpReader(sock, queue, loop)
         loop.add_reader(sock.fileno(), reader.readable)
 
         async def close_udp() -> None:
             """Stop reading and close the socket."""
             loop.remove_reader(sock.fileno())
-            sock.close()
+            sock.close()  # a pending resume sees the closed socket and does nothing
 
         return close_udp
     if spec.kind == "tcp":

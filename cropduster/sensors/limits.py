@@ -62,9 +62,10 @@ class SourceLimiter:
             return True
         return False
 
-    def admit(self, source: object) -> bool:
-        """Whether one datagram from `source` is within both its own and the total share."""
-        now = self.clock()
+    def admit(self, source: object, now: float | None = None) -> bool:
+        """Whether one datagram from `source` is within both its own and the total share
+        (``now``: the clock, when the caller read it already)."""
+        now = self.clock() if now is None else now
         b = self._buckets.get(source)
         if b is None:
             if len(self._buckets) >= MAX_SOURCES:
