@@ -10,8 +10,8 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
 * ``clock``        -- its sensor's own clock offset is farther than ``sensors.clock_tolerance_s``
-  from the median of the registered sensors' (such a sensor is named in ``clock_refused``,
-  whatever its reading's own reason);
+  from the median of the registered sensors' (such a sensor, and one refused as ``future``, is
+  named in ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -26,7 +26,8 @@ measured from the readings themselves. A reading never arrives before it was tak
 reading received by mission time ``t_s`` bounds the offset from below, ``o >= t - t_s``, and any
 delay on the way only lowers that bound. Only readings of registered sensors that pass every
 other check (registered, at their position, inside the field, a believable value, not
-``future`` once the offset has settled for one ``sensors.max_age_s``) count: each
+``future``; while the offset settles, in its first ``sensors.max_age_s``, not more than that
+above the first measurement) count: each
 sensor's own offset is its largest recent bound, the network's follows the median of those at
 most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
 cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
@@ -225,9 +226,7 @@ class ReadingValidator:
         usable = finite & registered & ~misplaced & inside
         if self.count_gaps:
             self._gaps(slots, t, finite & registered)
-        counts_toward = usable & ~bad_value  # refused readings never count (module doc)
-        if not self.clock.settling(t_s):
-            counts_toward &= t <= t_s + (self.offset_s or 0.0) + self.tolerance_s
+        counts_toward = usable & ~bad_value & (t - t_s <= self.clock.ceiling(t_s))  # module doc
         counted = np.flatnonzero(counts_toward)
         self.clock.update(slots[counted], t[counted] - t_s, t_s)
         off_clock = self.clock.disagrees(slots) & usable
@@ -263,8 +262,9 @@ class ReadingValidator:
                     code[k] = DUPLICATE if t[k] == before else OUT_OF_ORDER
                 elif code[k] == 0:
                     last[slots[k]] = t[k]
-        if off_clock.any():  # named: the sensors whose own clock disagrees
-            self.clock_refused.update(sensors[k] for k in np.flatnonzero(off_clock).tolist())
+        named = np.flatnonzero((code == CLOCK) | (code == FUTURE) | (off_clock & usable))
+        if len(named):  # named: the sensors whose clock disagrees (behind: clock; ahead: future)
+            self.clock_refused.update(sensors[k] for k in named.tolist())
         keep = np.flatnonzero(code == 0)
         rejected = []
         counts = self.counts

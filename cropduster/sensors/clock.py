@@ -1,14 +1,16 @@
 """The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
 
 Each registered sensor has its own offset: the largest bound ``t - t_received`` of its readings
-that passed every other check and are not ``future`` (but during the settling window, when a
-first batch that waited must not hold the offset low), over the last one to two windows
+that passed every other check and are not ``future``, over the last one to two windows
 (``sensors.max_age_s`` each), so a delayed reading only lowers a bound and an old bound ages
 out. The network's offset follows the median of those over the registered sensors heard, both
 ways, but moves at most
-``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step), after a
-settling window in which it follows the median freely. A sensor whose own offset is farther than
-``sensors.clock_tolerance_s`` from the median is refused as ``clock``.
+``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step). In the
+settling window (one window after the first measurement) it may only rise, toward the
+least-delayed figure, by one window at most (so a first batch that waited cannot hold it low, and
+an attacker there moves it by at most ``sensors.max_age_s``): bounds above that never count. A
+sensor whose own offset is farther than ``sensors.clock_tolerance_s`` from the median is refused
+as ``clock``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class ClockOffset:
         self.window_s = max(float(window_s), 1e-9)
         self.offset_s: float | None = None  # the network's: sensor clock - mission clock
         self.median_s: float | None = None  # the median of the sensors' own, last measured
+        self.first_s = 0.0  # the first measurement (the settling window moves up from it)
         self._cur = np.full(n_slots, -math.inf)  # this window's largest bound per slot
         self._prev = np.full(n_slots, -math.inf)  # the window before's
         self._epoch: int | None = None
@@ -41,6 +44,15 @@ class ClockOffset:
         pad = np.full(n, -math.inf)
         self._cur = np.concatenate([self._cur, pad])
         self._prev = np.concatenate([self._prev, pad])
+
+    def ceiling(self, t_s: float) -> float:
+        """The largest bound that may count now: the offset and the tolerance once settled,
+        the first measurement and one window while settling (math.inf before any)."""
+        if self.offset_s is None:
+            return math.inf
+        if t_s <= self._settle_until:
+            return self.first_s + self.window_s
+        return self.offset_s + self.tolerance_s
 
     def settling(self, t_s: float) -> bool:
         """Whether the offset is still in its settling window (or not measured yet): readings
@@ -69,13 +81,13 @@ class ClockOffset:
         m = float(np.median(heard))
         self.median_s = m
         if self.offset_s is None:
-            self.offset_s, self._t = m, t_s
+            self.offset_s, self._t, self.first_s = m, t_s, m
             self._settle_until = t_s + self.window_s
             return
         dt = max(t_s - (self._t if self._t is not None else t_s), 0.0)
         self._t = max(t_s, self._t if self._t is not None else t_s)
-        if t_s <= self._settle_until:
-            self.offset_s = m
+        if t_s <= self._settle_until:  # a first batch that waited: up, by one window at most
+            self.offset_s = min(max(m, self.offset_s), self.first_s + self.window_s)
             return
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
         move = min(max(m - self.offset_s, -self._budget), self._budget)
