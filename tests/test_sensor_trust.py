@@ -292,3 +292,35 @@ def test_distinct_ids_cost_no_memory_and_readings_csv_stays_sampled(tmp_path):
     rows = readings_rows(tmp_path / "run")
     assert sum(r["status"] == "accepted" for r in rows) == 5 * n
     assert sum(r["status"] == "rejected" for r in rows) == 10 * SAMPLE_PER_S
+
+
+# ---------------------------------------------------------------------------- the mission keys
+def test_a_registry_file_names_the_ids_and_bad_files_are_one_line(tmp_path):
+    """sensors.registry in place of the mesh: its ids and positions are the mission's sensors
+    (the world reports them); a bad row, or a keys file that is not there, is one line naming
+    the file."""
+    from cropduster.config import ConfigError
+    from cropduster.sensors.registry import registry_for
+
+    reg = tmp_path / "registry.csv"
+    reg.write_text(f"id,x_m,y_m,key\nnorth-1,20.0,30.0,{KEY.hex()}\n7,60.0,40.0,\n")
+    path = write_mission(tmp_path)
+    text = path.read_text()
+    start = text.index("[sensors]\n") + len("[sensors]\n")
+    mesh_line = text[start:].splitlines()[0]
+    assert mesh_line.startswith("mesh")
+    path.write_text(text.replace(mesh_line, f'registry = "{reg}"\nposition_tolerance_m = 2.0'))
+    m = load_mission(path)
+    assert m.sensors.sensor_ids == ("north-1", 7) and m.sensors.positions_m.tolist() == [[20, 30], [60, 40]]
+    r = registry_for(m)
+    assert r.ids[:2] == ("north-1", 7) and "drone-1" in r and r.keys.key_for("north-1") == KEY
+    v = ReadingValidator(m)
+    got = v.check([Reading("north-1", 1.0, 21.0, 30.0, 1.0), Reading(7, 1.0, 63.0, 40.0, 1.0)], 1.0)
+    assert [r.sensor for r in got.accepted] == ["north-1"] and [w for _, w in got.rejected] == ["position"]
+    reg.write_text("id,x_m,y_m\nnorth-1,20.0,east\n")
+    with pytest.raises(ConfigError, match="row 2, y_m") as exc:
+        load_mission(path)
+    assert "\n" not in str(exc.value)
+    path.write_text(text.replace("[sensors]\n", '[sensors]\nkeys = "missing-keys.csv"\n'))
+    with pytest.raises(ConfigError, match="sensors.keys.*missing-keys.csv"):
+        load_mission(path)

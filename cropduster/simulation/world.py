@@ -44,7 +44,7 @@ class TruthWorld:
         self.model: FieldModel = build_field_model(mission)
         self.time_scale_s = float(f.time_scale_s)
         self.dt_s = float(mission.model.dt) * self.time_scale_s
-        self.sensor_ids: tuple[int, ...] = tuple(range(len(mission.sensors.positions_m)))
+        self.sensor_ids: tuple[int | str, ...] = mission.sensors.sensor_ids  # the registry's, or 0..N-1
         self.sensor_positions_m = np.asarray(mission.sensors.positions_m, dtype=float).reshape(-1, 2)
         self._sensors_model = sensor_positions_model(mission)
         self.noise_std = float(mission.sensors.noise_std)
