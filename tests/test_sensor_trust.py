@@ -62,7 +62,7 @@ def _genuine(mission, t: float, pack: Callable[[Reading], bytes] = encode) -> li
     return [pack(Reading(k, OFF + t, float(x), float(y), 0.5)) for k, (x, y) in enumerate(xy)]
 
 
-def _over_udp(tmp_path, mission, script: Callable[..., object], deliver: Callable = None) -> Service:
+def _over_udp(tmp_path, mission, script: Callable[..., object], deliver: Callable | None = None) -> Service:
     """Run `script(svc, clock, send, port)` against a service listening on a real UDP socket."""
     port = free_udp_port()
     clock = _Clock()

@@ -61,7 +61,8 @@ class ClockOffset:
 
     def own(self) -> np.ndarray:
         """Each slot's own offset (-inf: not heard within the last two windows)."""
-        return np.maximum(self._cur, self._prev)
+        own: np.ndarray = np.maximum(self._cur, self._prev)
+        return own
 
     def update(self, slots: np.ndarray, bounds: np.ndarray, t_s: float) -> None:
         """Take the bounds (t - t_s) of readings that passed every other check, then move the
