@@ -18,7 +18,8 @@ from cropduster.config import load_mission
 from cropduster.sensors import Reading, ReadingValidator, encode
 from cropduster.sensors.auth import SensorKeys, Signer, sign
 from cropduster.sensors.clock import ClockOffset
-from cropduster.sensors.ingest import SAMPLE_PER_S, ReadingQueue, SensorSpec, UdpReader, open_sensors
+from cropduster.sensors.ingest import ReadingQueue, SensorSpec, UdpReader, open_sensors
+from cropduster.sensors.limits import SAMPLE_BURST, SAMPLE_PER_S
 from cropduster.service.lifecycle import Service
 from cropduster.service.options import ServiceConfig
 from tests.service_helpers import FakeLink, free_udp_port, readings_rows, write_mission
@@ -198,7 +199,7 @@ def test_with_keys_only_signed_fresh_datagrams_are_accepted(tmp_path):
         r["reason"].split(":")[0] for r in readings_rows(tmp_path / "run") if r["status"] == "rejected"
     ]
     for reason, count in (("replayed", n), ("unsigned", n), ("forged", 5), ("unregistered", 1)):
-        assert reasons.count(reason) == min(count, SAMPLE_PER_S), reason
+        assert reasons.count(reason) == min(count, SAMPLE_BURST), reason
 
 
 # ---------------------------------------------------------------------------- defect 6
@@ -228,7 +229,9 @@ def test_a_flooding_source_gets_its_share_and_the_genuine_readings_all_theirs(tm
     assert kept == [n] * 6
     assert svc.validator.counts["rate"] > 30 * n * 6 - svc.queue.kernel_drops
     rows = readings_rows(tmp_path / "run")
-    assert sum(r["status"] == "rejected" for r in rows) <= 6 * 2 * 4 * SAMPLE_PER_S  # sampled
+    rate_rows = sum(r["reason"].startswith("rate") for r in rows)
+    assert svc.validator.counts["rate"] > rate_rows >= SAMPLE_BURST  # sampled: a burst, then 20/s
+    assert rate_rows <= SAMPLE_BURST + 12 * SAMPLE_PER_S
 
 
 async def _deliver_at_least(svc: Service, port: int, datagrams: Sequence[bytes], tx: socket.socket) -> None:
@@ -271,7 +274,8 @@ def test_the_kernels_drops_on_a_full_socket_buffer_are_counted():
 def test_distinct_ids_cost_no_memory_and_readings_csv_stays_sampled(tmp_path):
     """100 000 readings under distinct invented ids: the validator keeps state for the registered
     sensors only, every refusal is counted exactly, and readings.csv keeps every accepted reading
-    but only a sample of the rejected (SAMPLE_PER_S per reason per mission second)."""
+    but only a sample of the rejected (per reason SAMPLE_BURST at once, then SAMPLE_PER_S per
+    mission second)."""
     mission = load_mission(write_mission(tmp_path))
     n = mission.sensors.count
     clock = _Clock()
@@ -291,7 +295,7 @@ def test_distinct_ids_cost_no_memory_and_readings_csv_stays_sampled(tmp_path):
     assert v.counts["unregistered"] == 100_000 and v.counts["accepted"] == 5 * n
     rows = readings_rows(tmp_path / "run")
     assert sum(r["status"] == "accepted" for r in rows) == 5 * n
-    assert sum(r["status"] == "rejected" for r in rows) == 10 * SAMPLE_PER_S
+    assert sum(r["status"] == "rejected" for r in rows) == SAMPLE_BURST + 9 * SAMPLE_PER_S
 
 
 # ---------------------------------------------------------------------------- the mission keys

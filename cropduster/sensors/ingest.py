@@ -5,9 +5,10 @@ cropduster.sensors.auth.Verifier.open) or a `Malformed` naming what is wrong; bo
 bounded queue. A datagram refused before it is queued (a source over its rate share: ``rate``;
 ``unsigned``, ``forged``, ``replayed``, ``unregistered`` by the verifier) is counted exactly and
 logged at a bounded rate (cropduster.sensors.limits), and a sample of them is kept for
-readings.csv. A full queue refuses the newest item and counts it (`overflow`), and hands it to
-`on_overflow` so the run log still records it. Each item keeps its own arrival time (the queue's
-clock, read when its datagram or line arrived), so a backlog drained late is not late input.
+readings.csv (cropduster.sensors.limits.RowSampler). A full queue refuses the newest item and
+counts it (`overflow`), and hands it to `on_overflow` so the run log still records it. Each item
+keeps its own arrival time (the queue's clock, read when its datagram or line arrived), so a
+backlog drained late is not late input.
 Validation against the mission (ReadingValidator) is the service's, at its tick.
 
 UDP is read in batches (at most RX_BATCH datagrams per loop callback, so the controller's tick
@@ -34,7 +35,7 @@ from pathlib import Path
 from cropduster.errors import ConfigError
 from cropduster.sensors import Reading, ReadingError, decode
 from cropduster.sensors.auth import AuthError, Verifier
-from cropduster.sensors.limits import RefusalLog, SourceLimiter
+from cropduster.sensors.limits import SAMPLE_BURST, RefusalLog, RowSampler, SourceLimiter
 from cropduster.sensors.readings import MAX_DATAGRAM
 
 __all__ = [
@@ -84,9 +85,6 @@ def _head_id(raw: bytes) -> int | str | None:
     return int(raw)
 
 
-SAMPLE_PER_S = 20  # refused datagrams kept for readings.csv, per reason per mission second
-
-
 def _text(data: bytes | str, n: int = 200) -> str:
     """A datagram's start as text (for a log row)."""
     return data[:n].decode("utf-8", "replace") if isinstance(data, bytes | bytearray) else data[:n]
@@ -116,8 +114,8 @@ class ReadingQueue:
         self.refusals = RefusalLog()  # refused before queueing, by reason (exact counts)
         self.kernel_drops = 0  # datagrams the kernel dropped on a full socket buffer (SO_RXQ_OVFL)
         self._q: deque[tuple[float | None, Item]] = deque()
-        self._samples: deque[tuple[float | None, Refused]] = deque(maxlen=4096)
-        self._sampled: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rows kept in it)
+        self._samples: deque[tuple[float | None, Refused]] = deque(maxlen=int(SAMPLE_BURST) + 1024)
+        self.sampler = RowSampler()  # which refusals get a readings.csv row
 
     def now(self) -> float | None:
         """The queue's clock now (None without one)."""
@@ -135,25 +133,20 @@ class ReadingQueue:
 
     def refuse(self, reason: str, data: bytes | str, why: str = "", now: float | None = None) -> None:
         """Count a datagram refused before queueing; keep it as a sample for readings.csv while
-        its reason has kept fewer than SAMPLE_PER_S in this mission second."""
+        its reason's sampler allows (cropduster.sensors.limits.RowSampler)."""
         self.received += 1
         self.refusals.add(reason, example=why or None)
         t = self.now() if now is None else now
-        sec = math.floor(t) if t is not None else 0
-        was_sec, kept = self._sampled.get(reason, (sec, 0))
-        if was_sec != sec:
-            kept = 0
-        if kept < SAMPLE_PER_S:
+        if self.sampler.keep(reason, t):
             self._samples.append((t, Refused(_text(data), reason, why)))
-            kept += 1
-        self._sampled[reason] = (sec, kept)
 
     def put_data(self, data: bytes | str, source: object = None, now: float | None = None) -> None:
         """Queue one datagram or line: its Reading, or a Malformed naming why it is not one;
-        refused (counted) when its source is over its share, when it names a sensor the
+        refused (counted) when its source is over its share (a ``source`` of None, the TCP
+        gateway the planner connected to or a replay, has no share), when it names a sensor the
         registry does not hold (read off its head, before it is parsed) or, with keys, when it
         is not authentic. ``now``: the arrival (the queue's clock read once per batch)."""
-        if self.limiter is not None and not self.limiter.admit(source, now):
+        if self.limiter is not None and source is not None and not self.limiter.admit(source, now):
             self.refuse("rate", data, now=now)
             return
         if self.registered is not None and isinstance(data, bytes):
@@ -350,7 +343,7 @@ async def _open_tcp(spec: SensorSpec, queue: ReadingQueue) -> Closer:
                 try:
                     while line := await reader.readline():
                         if line.strip():
-                            queue.put_data(line.strip(), where)
+                            queue.put_data(line.strip())  # the gateway we chose: no share
                         wait = TCP_RETRY_S[0]
                 except ValueError:  # a line over the limit: consumed, reported, the stream goes on
                     queue.put(Malformed("", f"line longer than {TCP_LINE_LIMIT} bytes"))

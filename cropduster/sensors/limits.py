@@ -14,7 +14,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-__all__ = ["MAX_SOURCES", "RefusalLog", "SourceLimiter"]
+__all__ = ["MAX_SOURCES", "SAMPLE_BURST", "SAMPLE_PER_S", "RefusalLog", "RowSampler", "SourceLimiter"]
 
 log = logging.getLogger("cropduster.sensors")
 MAX_SOURCES = 256  # sources with a bucket of their own; any further ones share one
@@ -22,6 +22,8 @@ MAX_SOURCES = 256  # sources with a bucket of their own; any further ones share 
 # at INFO (shown with -v); every other reason, a sign of an attack or a fault, at WARNING
 ROUTINE = frozenset({"negative", "stale", "duplicate", "out-of-order", "overflow"})
 OTHERS = ("*", 0)
+SAMPLE_PER_S = 20.0  # rejected rows kept for readings.csv per reason per mission second, sustained
+SAMPLE_BURST = 10_000.0  # ... and at once (a gateway's backlog, refused as stale, is kept whole)
 
 
 class _Bucket:
@@ -122,3 +124,28 @@ class RefusalLog:
         now = self.wall()
         for reason in sorted(self._unsaid):
             self._say(reason, now, None)
+
+
+class RowSampler:
+    """Which rejected readings get a readings.csv row: a token bucket per reason on the mission
+    clock (SAMPLE_BURST rows at once, SAMPLE_PER_S a second after), so the disk a flood costs
+    is bounded whatever its rate; the counts stay exact elsewhere."""
+
+    def __init__(self, rate_s: float = SAMPLE_PER_S, burst: float = SAMPLE_BURST) -> None:
+        self.rate_s = float(rate_s)
+        self.burst = float(burst)
+        self._buckets: dict[str, _Bucket] = {}
+
+    def keep(self, reason: str, t_s: float | None) -> bool:
+        """Whether this rejected reading of `reason`, received at mission time t_s, is logged."""
+        now = 0.0 if t_s is None else float(t_s)
+        b = self._buckets.get(reason)
+        if b is None:
+            b = self._buckets[reason] = _Bucket(self.burst, now)
+        if now > b.t:
+            b.tokens = min(self.burst, b.tokens + (now - b.t) * self.rate_s)
+            b.t = now
+        if b.tokens >= 1.0:
+            b.tokens -= 1.0
+            return True
+        return False

@@ -10,8 +10,9 @@ Trust (docs/sensors.md): the validator accepts the mission's registered sensors 
 (``sensors.keys`` or the registry's key column) the queue verifies every datagram first; each
 source gets a share of SHARE times what the registered sensors send (cropduster.sensors.limits).
 Every verdict is counted exactly (``validator.counts``, the refusals before the queue folded in);
-readings.csv keeps every accepted reading and at most SAMPLE_PER_S rejected ones per reason per
-mission second, and the log tells the refusals once per reason per second.
+readings.csv keeps every accepted reading and a sample of the rejected ones (per reason
+SAMPLE_BURST rows at once, then SAMPLE_PER_S per mission second: cropduster.sensors.limits), and
+the log tells the refusals once per reason per second.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ from collections.abc import Callable, Sequence
 from cropduster.config import Mission
 from cropduster.sensors import Reading, ReadingBatch, ReadingValidator
 from cropduster.sensors.auth import Verifier
-from cropduster.sensors.ingest import SAMPLE_PER_S, Item, Malformed, ReadingQueue
-from cropduster.sensors.limits import RefusalLog, SourceLimiter
+from cropduster.sensors.ingest import Item, Malformed, ReadingQueue
+from cropduster.sensors.limits import RefusalLog, RowSampler, SourceLimiter
 from cropduster.sensors.registry import drone_ids, keys_for
 from cropduster.service.rundir import RunDirectory
 
@@ -73,7 +74,7 @@ class ReadingFeed:
         self.queue.registered = registry
         self.told = RefusalLog()  # the validator's and the queue's refusals, told at a bounded rate
         self._folded: dict[str, int] = {}  # the queue's refusal counts already in validator.counts
-        self._kept: dict[str, tuple[int, int]] = {}  # reason -> (mission second, rejected rows kept)
+        self.sampler = RowSampler()  # which rejected readings get a readings.csv row
         self.t = 0.0  # the latest tick's mission time (an overflow is logged at it)
         self._pending: list[tuple[float, ReadingBatch]] = []
         self._feed_period = max(float(mission.sensors.period_s), self.period_s)
@@ -90,13 +91,9 @@ class ReadingFeed:
         return self.validator.missed
 
     def _keep(self, reason: str, t_s: float) -> bool:
-        """Whether a rejected row for `reason` goes into readings.csv: at most SAMPLE_PER_S per
-        reason per mission second (every one is counted all the same)."""
-        sec = math.floor(t_s)
-        was, kept = self._kept.get(reason, (sec, 0))
-        kept = 0 if was != sec else kept
-        self._kept[reason] = (sec, kept + 1)
-        return kept < SAMPLE_PER_S
+        """Whether a rejected row for `reason` goes into readings.csv (the sampler's rule; every
+        one is counted all the same)."""
+        return self.sampler.keep(reason, t_s)
 
     def _reject(self, t_s: float, item: object, reason: str) -> None:
         """One rejected item: told at a bounded rate, its row kept when sampled."""
@@ -118,10 +115,9 @@ class ReadingFeed:
             if new:
                 counts[reason] += new
                 self._folded[reason] = n
-        for t, r in self.queue.drain_refused():
-            at = t_s if t is None else t
-            if self._keep(r.reason, at):
-                self.run.reading(at, _RefusedRow(r.raw), "rejected", f"{r.reason}: {r.why}".rstrip(": "))
+        for t, r in self.queue.drain_refused():  # sampled by the queue already
+            why = f"{r.reason}: {r.why}".rstrip(": ")
+            self.run.reading(t_s if t is None else t, _RefusedRow(r.raw), "rejected", why)
 
     def ingest(self, t_s: float) -> ReadingBatch:
         """Validate everything queued as received at mission time t_s (replay: the recorded
