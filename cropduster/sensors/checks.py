@@ -9,9 +9,9 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``outside``      -- its position is outside the field polygon;
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
-* ``clock``        -- its sensor's own clock offset is farther than ``sensors.clock_tolerance_s``
-  from the median of the registered sensors' (such a sensor, and one refused as ``future``, is
-  named in ``clock_refused``);
+* ``clock``        -- its sensor's own clock offset is ahead of the median of the registered
+  sensors' by more than ``sensors.clock_tolerance_s`` (such a sensor, and one refused as
+  ``future``, is named in ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -25,9 +25,10 @@ from a real gateway. Both differ from the mission clock by an offset ``o = t_sen
 measured from the readings themselves. A reading never arrives before it was taken, so each
 reading received by mission time ``t_s`` bounds the offset from below, ``o >= t - t_s``, and any
 delay on the way only lowers that bound. Only readings of registered sensors that pass every
-other check (registered, at their position, inside the field, a believable value, not
-``future``; while the offset settles, in its first ``sensors.max_age_s``, not more than that
-above the first measurement) count: each
+other check (registered, at their position, inside the field, a believable value) count, and
+a reading ahead of the offset by more than the tolerance counts as that far ahead only (while
+the offset settles, in its first ``sensors.max_age_s``, as that far above the first
+measurement): each
 sensor's own offset is its largest recent bound, the network's follows the median of those at
 most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
 cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
@@ -226,9 +227,9 @@ class ReadingValidator:
         usable = finite & registered & ~misplaced & inside
         if self.count_gaps:
             self._gaps(slots, t, finite & registered)
-        counts_toward = usable & ~bad_value & (t - t_s <= self.clock.ceiling(t_s))  # module doc
-        counted = np.flatnonzero(counts_toward)
-        self.clock.update(slots[counted], t[counted] - t_s, t_s)
+        counted = np.flatnonzero(usable & ~bad_value)  # module doc: a bound counts up to the ceiling
+        bounds = np.minimum(t[counted] - t_s, self.clock.ceiling(t_s))
+        self.clock.update(slots[counted], bounds, t_s)
         off_clock = self.clock.disagrees(slots) & usable
         offset = self.offset_s or 0.0
         limit = t_s + offset + self.tolerance_s

@@ -1,16 +1,17 @@
 """The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
 
-Each registered sensor has its own offset: the largest bound ``t - t_received`` of its readings
-that passed every other check and are not ``future``, over the last one to two windows
-(``sensors.max_age_s`` each), so a delayed reading only lowers a bound and an old bound ages
-out. The network's offset follows the median of those over the registered sensors heard, both
-ways, but moves at most
+Each registered sensor has its own offset: the largest bound ``t - t_received`` among its readings
+in the latest batch it was heard in (and heard within the last two windows of
+``sensors.max_age_s``) that passed every other check, each bound clipped to the ``ceiling`` (the
+offset and the tolerance: a reading refused as ``future`` counts as no further ahead than that).
+The network's offset follows the median of those over the registered sensors, both ways, at most
 ``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step). In the
-settling window (one window after the first measurement) it may only rise, toward the
-least-delayed figure, by one window at most (so a first batch that waited cannot hold it low, and
-an attacker there moves it by at most ``sensors.max_age_s``): bounds above that never count. A
-sensor whose own offset is farther than ``sensors.clock_tolerance_s`` from the median is refused
-as ``clock``.
+settling window (one window after the first measurement) it may only rise, freely: a first batch
+that waited, or a gateway's backlog sent oldest first, cannot hold it low. A minority of sensors
+cannot move the median in any batch (a liar's offset is its own, not a window's maximum), a
+whole network moves it a step a minute once settled. A sensor whose own offset is ahead of the
+median by more than ``sensors.clock_tolerance_s`` is refused as ``clock`` (behind, it may be a
+delay on the way: its readings are then ``stale`` once too old).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ __all__ = ["ClockOffset"]
 
 
 class ClockOffset:
-    """Per registered slot: its own offset (rolling max of bounds); the network's offset."""
+    """Per registered slot: its own offset (its latest batch's); the network's offset."""
 
     def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
         self.tolerance_s = float(tolerance_s)
@@ -31,64 +32,58 @@ class ClockOffset:
         self.window_s = max(float(window_s), 1e-9)
         self.offset_s: float | None = None  # the network's: sensor clock - mission clock
         self.median_s: float | None = None  # the median of the sensors' own, last measured
-        self.first_s = 0.0  # the first measurement (the settling window moves up from it)
-        self._cur = np.full(n_slots, -math.inf)  # this window's largest bound per slot
-        self._prev = np.full(n_slots, -math.inf)  # the window before's
-        self._epoch: int | None = None
+        self._own = np.full(n_slots, -math.inf)  # per slot: its latest batch's largest bound
+        self._heard = np.full(n_slots, -math.inf)  # per slot: mission time it was last heard
         self._settle_until = math.inf  # mission time the settling window ends
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
 
     def grow(self, n: int) -> None:
-        """Room for `n` more slots (sensors registered later: drones by their system ids)."""
-        pad = np.full(n, -math.inf)
-        self._cur = np.concatenate([self._cur, pad])
-        self._prev = np.concatenate([self._prev, pad])
+        """Room for `n` more slots (sensors registered later)."""
+        self._own = np.concatenate([self._own, np.full(n, -math.inf)])
+        self._heard = np.concatenate([self._heard, np.full(n, -math.inf)])
 
     def ceiling(self, t_s: float) -> float:
-        """The largest bound that may count now: the offset and the tolerance once settled,
-        the first measurement and one window while settling (math.inf before any)."""
-        if self.offset_s is None:
+        """The largest a bound counts as now: the offset and the tolerance once settled, no
+        limit while settling (or before any measurement)."""
+        if self.offset_s is None or t_s <= self._settle_until:
             return math.inf
-        if t_s <= self._settle_until:
-            return self.first_s + self.window_s
         return self.offset_s + self.tolerance_s
 
     def settling(self, t_s: float) -> bool:
-        """Whether the offset is still in its settling window (or not measured yet): readings
-        ahead of it then count, so a first batch that waited cannot hold it low."""
+        """Whether the offset is still in its settling window (or not measured yet)."""
         return self.offset_s is None or t_s <= self._settle_until
 
-    def own(self) -> np.ndarray:
-        """Each slot's own offset (-inf: not heard within the last two windows)."""
-        own: np.ndarray = np.maximum(self._cur, self._prev)
-        return own
+    def own(self, t_s: float | None = None) -> np.ndarray:
+        """Each slot's own offset (-inf: not heard within the last two windows of t_s)."""
+        if t_s is None:
+            t_s = self._t if self._t is not None else 0.0
+        out: np.ndarray = np.where(self._heard >= t_s - 2.0 * self.window_s, self._own, -math.inf)
+        return out
 
     def update(self, slots: np.ndarray, bounds: np.ndarray, t_s: float) -> None:
-        """Take the bounds (t - t_s) of readings that passed every other check, then move the
-        network's offset toward the sensors' median within the step allowed."""
-        epoch = math.floor(t_s / self.window_s)
-        if self._epoch is None or epoch != self._epoch:
-            follows = self._epoch is not None and epoch == self._epoch + 1
-            self._prev = self._cur if follows else np.full_like(self._cur, -math.inf)
-            self._cur = np.full_like(self._cur, -math.inf)
-            self._epoch = epoch
+        """Take the bounds (t - t_s) of one batch's readings that passed every other check, then
+        move the network's offset toward the sensors' median within the step allowed."""
         if len(slots):
-            np.maximum.at(self._cur, slots, bounds)
-        own = self.own()
+            latest = np.full(len(self._own), -math.inf)
+            np.maximum.at(latest, slots, bounds)
+            hit = latest > -math.inf
+            self._own[hit] = latest[hit]
+            self._heard[hit] = t_s
+        own = self.own(t_s)
         heard = own[own > -math.inf]
         if not len(heard):
             return
         m = float(np.median(heard))
         self.median_s = m
         if self.offset_s is None:
-            self.offset_s, self._t, self.first_s = m, t_s, m
+            self.offset_s, self._t = m, t_s
             self._settle_until = t_s + self.window_s
             return
         dt = max(t_s - (self._t if self._t is not None else t_s), 0.0)
         self._t = max(t_s, self._t if self._t is not None else t_s)
-        if t_s <= self._settle_until:  # a first batch that waited: up, by one window at most
-            self.offset_s = min(max(m, self.offset_s), self.first_s + self.window_s)
+        if t_s <= self._settle_until:  # a first batch that waited, a backlog: it only rises
+            self.offset_s = max(self.offset_s, m)
             return
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
         move = min(max(m - self.offset_s, -self._budget), self._budget)
@@ -96,12 +91,13 @@ class ClockOffset:
         self.offset_s += move
 
     def disagrees(self, slots: np.ndarray) -> np.ndarray:
-        """True where a registered slot's own offset is farther than the tolerance from the
-        median (-1 slots, unregistered, never)."""
+        """True where a registered slot's own offset is ahead of the median by more than the
+        tolerance (no reading arrives before it was taken, so that is its clock; behind may be
+        a delay on the way); -1 slots, unregistered, never."""
         out = np.zeros(len(slots), dtype=bool)
         if self.median_s is None:
             return out
         known = slots >= 0
         own = self.own()[slots[known]]
-        out[known] = (own > -math.inf) & (np.abs(own - self.median_s) > self.tolerance_s)
+        out[known] = own - self.median_s > self.tolerance_s  # behind is a delay, not a clock
         return out

@@ -8,7 +8,8 @@ arrays, on the mission clock, until the estimate takes them.
 
 Trust (docs/sensors.md): the validator accepts the mission's registered sensors only; with keys
 (``sensors.keys`` or the registry's key column) the queue verifies every datagram first; each
-source gets a share of SHARE times what the registered sensors send (cropduster.sensors.limits).
+source gets a share of SHARE times what the registered sensors send, and at once SHARE times the
+samples of one ``sensors.max_age_s`` (a backlog after a stall; cropduster.sensors.limits).
 Every verdict is counted exactly (``validator.counts``, the refusals before the queue folded in);
 readings.csv keeps every accepted reading and a sample of the rejected ones (per reason
 SAMPLE_BURST rows at once, then SAMPLE_PER_S per mission second: cropduster.sensors.limits), and
@@ -67,7 +68,8 @@ class ReadingFeed:
         self.verifier = None if keys is None else Verifier(keys, registered=registry)
         ground = len(registry) - len(drone_ids(mission))
         n, period = ground + int(mission.vehicles.count), float(mission.sensors.period_s)
-        limiter = SourceLimiter(SHARE * n / period, SHARE * n + 64.0, clock)  # burst: 2 samples
+        backlog = max(float(mission.sensors.max_age_s) / period, 2.0)  # samples a stall may hold
+        limiter = SourceLimiter(SHARE * n / period, SHARE * n * backlog + 64.0, clock)
         self.queue = ReadingQueue(
             queue_size, on_overflow=self._overflowed, clock=clock, limiter=limiter, verifier=self.verifier
         )
