@@ -264,7 +264,7 @@ class ReadingValidator:
                 elif code[k] == 0:
                     last[slots[k]] = t[k]
         named = np.flatnonzero((code == CLOCK) | (code == FUTURE) | (off_clock & usable))
-        if len(named):  # named: the sensors whose clock disagrees (behind: clock; ahead: future)
+        if len(named):  # named: the sensors whose clock runs ahead (their readings: clock or future)
             self.clock_refused.update(sensors[k] for k in named.tolist())
         keep = np.flatnonzero(code == 0)
         rejected = []
