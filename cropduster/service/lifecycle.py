@@ -346,6 +346,7 @@ class Service:
             "readings": dict(self.validator.counts),
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
+            "readings_kernel_drops": self.queue.kernel_drops,
             "readings_missed": self.feed.missed,
             "pump_off_refused_at_stop": sorted(self.pump_off_refused),
             "vehicle_speedup": [c.rate() for c in self.clocks],

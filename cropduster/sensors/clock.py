@@ -1,0 +1,103 @@
+"""The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
+
+Each registered sensor has its own offset: the largest bound ``t - t_received`` among its readings
+in the latest batch it was heard in (and heard within the last two windows of
+``sensors.max_age_s``) that passed every other check, each bound clipped to the ``ceiling`` (the
+offset and the tolerance: a reading refused as ``future`` counts as no further ahead than that).
+The network's offset follows the median of those over the registered sensors, both ways, at most
+``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step). In the
+settling window (one window after the first measurement) it may only rise, freely: a first batch
+that waited, or a gateway's backlog sent oldest first, cannot hold it low. A minority of sensors
+cannot move the median in any batch (a liar's offset is its own, not a window's maximum), a
+whole network moves it a step a minute once settled. A sensor whose own offset is ahead of the
+median by more than ``sensors.clock_tolerance_s`` is refused as ``clock`` (behind, it may be a
+delay on the way: its readings are then ``stale`` once too old).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ClockOffset"]
+
+
+class ClockOffset:
+    """Per registered slot: its own offset (its latest batch's); the network's offset."""
+
+    def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
+        self.tolerance_s = float(tolerance_s)
+        self.max_step_s = float(max_step_s)
+        self.window_s = max(float(window_s), 1e-9)
+        self.offset_s: float | None = None  # the network's: sensor clock - mission clock
+        self.median_s: float | None = None  # the median of the sensors' own, last measured
+        self._own = np.full(n_slots, -math.inf)  # per slot: its latest batch's largest bound
+        self._heard = np.full(n_slots, -math.inf)  # per slot: mission time it was last heard
+        self._settle_until = math.inf  # mission time the settling window ends
+        self._budget = self.max_step_s  # seconds the offset may still move now
+        self._t: float | None = None  # mission time of the last update
+
+    def grow(self, n: int) -> None:
+        """Room for `n` more slots (sensors registered later)."""
+        self._own = np.concatenate([self._own, np.full(n, -math.inf)])
+        self._heard = np.concatenate([self._heard, np.full(n, -math.inf)])
+
+    def ceiling(self, t_s: float) -> float:
+        """The largest a bound counts as now: the offset and the tolerance once settled, no
+        limit while settling (or before any measurement)."""
+        if self.offset_s is None or t_s <= self._settle_until:
+            return math.inf
+        return self.offset_s + self.tolerance_s
+
+    def settling(self, t_s: float) -> bool:
+        """Whether the offset is still in its settling window (or not measured yet)."""
+        return self.offset_s is None or t_s <= self._settle_until
+
+    def own(self, t_s: float | None = None) -> np.ndarray:
+        """Each slot's own offset (-inf: not heard within the last two windows of t_s)."""
+        if t_s is None:
+            t_s = self._t if self._t is not None else 0.0
+        out: np.ndarray = np.where(self._heard >= t_s - 2.0 * self.window_s, self._own, -math.inf)
+        return out
+
+    def update(self, slots: np.ndarray, bounds: np.ndarray, t_s: float) -> None:
+        """Take the bounds (t - t_s) of one batch's readings that passed every other check, then
+        move the network's offset toward the sensors' median within the step allowed."""
+        if len(slots):
+            latest = np.full(len(self._own), -math.inf)
+            np.maximum.at(latest, slots, bounds)
+            hit = latest > -math.inf
+            self._own[hit] = latest[hit]
+            self._heard[hit] = t_s
+        own = self.own(t_s)
+        heard = own[own > -math.inf]
+        if not len(heard):
+            return
+        m = float(np.median(heard))
+        self.median_s = m
+        if self.offset_s is None:
+            self.offset_s, self._t = m, t_s
+            self._settle_until = t_s + self.window_s
+            return
+        dt = max(t_s - (self._t if self._t is not None else t_s), 0.0)
+        self._t = max(t_s, self._t if self._t is not None else t_s)
+        if t_s <= self._settle_until:  # a first batch that waited, a backlog: it only rises
+            self.offset_s = max(self.offset_s, m)
+            return
+        self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
+        move = min(max(m - self.offset_s, -self._budget), self._budget)
+        self._budget -= abs(move)
+        self.offset_s += move
+
+    def disagrees(self, slots: np.ndarray) -> np.ndarray:
+        """True where a registered slot's own offset is ahead of the median by more than the
+        tolerance (no reading arrives before it was taken, so that is its clock; behind may be
+        a delay on the way); -1 slots, unregistered, never."""
+        out = np.zeros(len(slots), dtype=bool)
+        if self.median_s is None:
+            return out
+        known = slots >= 0
+        own = self.own()[slots[known]]
+        out[known] = own - self.median_s > self.tolerance_s  # behind is a delay, not a clock
+        return out
