@@ -103,7 +103,9 @@ def test_forty_invented_readings_cannot_make_the_estimate_diverge():
         readings = list(snap.readings)
         if snap.t_s >= 20.0:
             readings += [
-                Reading(f"fake-{k}", snap.t_s, float(px), float(py), 2000.0)
+                # mobile ids (a drone's collocated sensor is bound to no position): what the
+                # sensor registry still lets through, so the estimator's own rule is what holds
+                Reading(f"drone-{k + 1}", snap.t_s, float(px), float(py), 2000.0)
                 for k, (px, py) in enumerate(fake)
             ]
         est.update(snap.t_s, readings)

@@ -82,7 +82,7 @@ from scipy.linalg import cho_solve, lapack
 from threadpoolctl import ThreadpoolController
 
 from cropduster.config import Mission
-from cropduster.estimator.robust import BOUND_FACTOR, factorise, forecast_std, huber_gate
+from cropduster.estimator.robust import BOUND_FACTOR, default_max_value, factorise, forecast_std, huber_gate
 from cropduster.field import Grid, Spray
 from cropduster.field.history import l1_a0, l1_weights
 from cropduster.scenario import build_field_model
@@ -170,6 +170,8 @@ class Estimator:
         self._source_fine = np.zeros(g.shape)
         self._iau_fine = np.zeros(g.shape)
         self.validator = ReadingValidator(mission)
+        if mission.sensors.max_value is None:
+            self.validator.max_value = default_max_value(mission) or math.inf
         self.t_s = float(self.model.t) * self._ts
         self.noise_std = float(mission.sensors.noise_std)
 

@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable, Sequence
 
 from cropduster.config import Mission
+from cropduster.estimator.robust import default_max_value
 from cropduster.sensors import Reading, ReadingBatch, ReadingValidator
 from cropduster.sensors.auth import Verifier
 from cropduster.sensors.ingest import Item, Malformed, ReadingQueue
@@ -63,6 +64,8 @@ class ReadingFeed:
         self.run = run
         self.period_s = float(period_s)
         self.validator = ReadingValidator(mission, count_gaps=True)
+        if mission.sensors.max_value is None:  # the mission's own scales bound a believable reading
+            self.validator.max_value = default_max_value(mission) or math.inf
         registry = self.validator.registry
         keys = keys_for(mission, registry)
         self.verifier = None if keys is None else Verifier(keys, registered=registry)
