@@ -462,6 +462,7 @@ class FakeLink(VehicleLink):
         super().__init__(LinkConfig(f"fake:{sysid}"))
         self.sent: list = []
         self.state.system_id, self.state.armed = sysid, True
+        self.state.mode, self.state.alt_m, self.flying = "GUIDED", 4.0, True  # airborne in GUIDED
         self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
 
     async def set_spray(self, rate: float) -> None:

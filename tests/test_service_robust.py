@@ -253,15 +253,17 @@ def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gc
     assert proc.returncode == 0, stderr
     assert ignored > 0  # the vehicle really did drop our targets
     dec = decisions(out)
+    # flagged by its HEARTBEAT's mode (off_control: not GUIDED) or by the progress watchdog
+    rules = ("off_control", "no_progress")
     flagged = [
         rec
         for rec in dec
-        if any(iv["rule"] == "no_progress" and iv["vehicle"] == 0 for iv in rec.get("interventions", []))
+        if any(iv["rule"] in rules and iv["vehicle"] == 0 for iv in rec.get("interventions", []))
     ]
     assert flagged, "vehicle 1 was never flagged"
     for rec in flagged:  # pump off and out of the coverage whenever flagged
         assert rec["rates"][0] == 0.0 and not rec["in_coverage"][0], rec
-        iv = next(iv for iv in rec["interventions"] if iv["rule"] == "no_progress")
+        iv = next(iv for iv in rec["interventions"] if iv["rule"] in rules)
         assert "mode LOITER" in iv["detail"], iv
     t_flag = flagged[0]["t"]
     assert any(
@@ -274,7 +276,9 @@ def test_a_vehicle_ignoring_its_targets_is_pumped_off_and_out_of_the_coverage_gc
     # on a loaded machine) after the watchdog said so (its event's mission time: ticks may lag).
     # Emulator time = mission time + the offset its sensors' stamps show (least-delayed reading)
     s = json.loads((out / "summary.json").read_text())
-    t_said = next(t for t, what in s["vehicles"][0]["events"] if what.startswith("no progress:"))
+    t_said = next(
+        t for t, what in s["vehicles"][0]["events"] if what.startswith(("no progress:", "not flown by"))
+    )
     offset = max(float(r["t"]) - float(r["t_received_s"]) for r in readings_rows(out))
     for row in tracks(emu):
         if row["sysid"] == "1" and float(row["t_s"]) - offset > t_said + 0.25 * SPEEDUP:

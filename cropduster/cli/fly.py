@@ -133,6 +133,12 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         help="override a mission value (repeatable)",
     )
     p.add_argument(
+        "--relaunch",
+        action="store_true",
+        help="take off again a drone that landed out of the planner's control (its failsafe "
+        "after a link loss) once its link is back; without it, it stays out of the coverage",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=positive("--connect-timeout"),
         default=30.0,
@@ -167,6 +173,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_out=args.gcs_out,
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
+        relaunch=bool(getattr(args, "relaunch", False)),
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
     print(

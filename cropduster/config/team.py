@@ -74,6 +74,10 @@ class VehicleSpec:
     link_loss_action: LinkLossAction = LinkLossAction.LAND
     gcs_failsafe_timeout_s: float = 5.0
     pump_method: PumpMethod = PumpMethod.SERVO
+    # the pump runs only above this height over home (cropduster.service.watchdog), and a
+    # vehicle (or its home) farther than max_start_distance_m from the field is not flown
+    min_spray_alt_m: float = 1.0
+    max_start_distance_m: float = 300.0
 
     def __post_init__(self) -> None:
         from cropduster.guidance.dynamics import check_gains  # heavy: import on use
@@ -115,6 +119,8 @@ class VehicleSpec:
             )
         method = choice("vehicles.pump_method", self.pump_method, PUMP_METHODS)
         object.__setattr__(self, "pump_method", PumpMethod(method))
+        nonneg("vehicles.min_spray_alt_m", self.min_spray_alt_m)
+        positive("vehicles.max_start_distance_m", self.max_start_distance_m)
         if self.paths_m is not None:
             object.__setattr__(self, "paths_m", self._paths())
 

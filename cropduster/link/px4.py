@@ -32,6 +32,9 @@ from cropduster.link.vehicle import (
 class Px4Link(VehicleLink):
     """One PX4 vehicle through MAVSDK."""
 
+    guided_modes = ("OFFBOARD",)  # MAVSDK's FlightMode names (docs/autopilot-notes.md#offboard)
+    auto_modes = ("MISSION",)
+
     def __init__(self, cfg: LinkConfig) -> None:
         super().__init__(cfg)
         self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh, signing_key=cfg.signing_key)

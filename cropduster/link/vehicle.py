@@ -232,6 +232,11 @@ class VehicleLink(abc.ABC):
     modules): each callable gets every valid frame from the vehicle, as received bytes. A
     backend without raw frames leaves it unfed."""
 
+    # the modes (VehicleState.mode) in which the planner flies the vehicle, and a pre-planned
+    # mission's: the only ones its pump may run in (docs/autopilot-notes.md#modes)
+    guided_modes: tuple[str, ...] = ("GUIDED",)
+    auto_modes: tuple[str, ...] = ("AUTO",)
+
     def __init__(self, cfg: LinkConfig) -> None:
         self.cfg = cfg
         self.state = VehicleState()
@@ -263,6 +268,28 @@ class VehicleLink(abc.ABC):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
+
+    def spray_block(self, min_alt_m: float, *, auto: bool = False) -> str:
+        """Why the vehicle's own state (its HEARTBEAT and position) forbids the pump, "" if it
+        allows it: armed, in a guided mode (or AUTO with ``auto``, a pre-planned mission), its
+        climb under way, and higher than ``min_alt_m`` over home. RTL, LAND and a drone on the
+        ground never spray."""
+        s = self.state
+        if not s.armed:
+            return "disarmed"
+        if s.mode not in self.guided_modes + (self.auto_modes if auto else ()):
+            return "not_guided"
+        if not (self.flying or auto):
+            return "not_airborne"
+        if s.alt_m is None or not s.alt_m > min_alt_m:
+            return "below_min_spray_alt"
+        return ""
+
+    @property
+    def under_control(self) -> bool:
+        """Flown by the planner now: armed, in a guided mode and past its take-off (a failsafe
+        RTL or LAND, a landing or a disarm takes it out)."""
+        return self.state.armed and self.flying and self.state.mode in self.guided_modes
 
     def link_age_s(self) -> float:
         """Vehicle seconds since the last telemetry (inf before any): a controller cuts the spray

@@ -35,6 +35,8 @@ class Drone:
     errors: list[str] = field(default_factory=list)
     landed_since: float | None = None
     unsure: bool = False  # the vehicle's pump may differ from the last acknowledged rate
+    quiet: bool = False  # its link went quiet and the pump-off was said (once per cut)
+    off_control: bool = False  # in the coverage but not flown by the planner (watchdog.off_control)
     _texts_seen: int = 0
     _inflight: asyncio.Task[None] | None = None
     _replaced: list[asyncio.Task[None]] = field(default_factory=list)  # cancelled actions

@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from cropduster.choices import Autopilot, LinkLossAction, PumpMethod
-from cropduster.control import Controller
+from cropduster.control import Controller, Phase
 from cropduster.controller_io import Commands, Observations
 from cropduster.errors import ConfigError, LinkError
 from cropduster.link.connect import MavsdkLog, open_detected
@@ -47,7 +47,7 @@ from cropduster.service.figures import gridded_frames, write_figures
 from cropduster.service.options import ServiceConfig
 from cropduster.service.recorder import Recorder, estimate_summary
 from cropduster.service.rundir import RunDirectory
-from cropduster.service.tick import TeamTick
+from cropduster.service.tick import TeamTick, relaunch
 from cropduster.service.watchdog import PumpWatchdog
 
 __all__ = ["Service", "fly"]
@@ -87,7 +87,7 @@ class Service:
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
-        self.watchdog = PumpWatchdog(self.ctrl.safety.gate)
+        self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m))
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)
@@ -222,7 +222,12 @@ class Service:
         self.t = t_s
         readings = self.feed.take(t_s, received_s)
         self._stuck = self.watchdog.no_progress(self.drones)
-        stuck = {iv["vehicle"] for iv in self._stuck}
+        flying = [p is Phase.FLYING for p in self.ctrl.phase]
+        off, landed_away = self.watchdog.off_control(self.drones, flying)
+        self._stuck += landed_away
+        if self.cfg.relaunch:
+            relaunch(self.drones, off)
+        stuck = {iv["vehicle"] for iv in self._stuck} | off
         return self.team.observe(t_s, readings, self.drones, self.clock, stuck)
 
     def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:

@@ -34,6 +34,9 @@ class ServiceConfig:
     ekf_timeout_s: float = 120.0
     at_end: str | None = None  # "rtl" | "land"; default the mission's run.at_end
     figures: bool = True
+    # a drone landed out of the planner's control (a failsafe after a link loss) is taken off
+    # again when its link is back; without it, it stays out of the coverage, pump off
+    relaunch: bool = False
     # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
     # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
     lloyd_tol: float = 1e-4

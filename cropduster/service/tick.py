@@ -23,7 +23,7 @@ from cropduster.service.clocks import MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
 
-__all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick"]
+__all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick", "relaunch"]
 
 HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
 REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
@@ -104,3 +104,13 @@ class TeamTick:
             d.link.set_target(Setpoint(float(x), float(y), self.alt_m, float(vx), float(vy)))
             rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
             d.set_rate(rate if self.watchdog.may_spray(d) else 0.0)
+
+
+def relaunch(drones: Sequence[Drone], off: set[int]) -> None:
+    """`fly --relaunch`: take off again each drone of `off` (out of the planner's control) that
+    sits disarmed with its link up, e.g. landed by its GCS failsafe during a link loss; it
+    rejoins the coverage once the take-off is under way."""
+    for d in drones:
+        if d.index in off and not d.busy and not d.link.state.armed and d.link.link_ok:
+            d.link.event("relaunch: taking off again (--relaunch)")
+            d.start(d.takeoff(False), "relaunch")

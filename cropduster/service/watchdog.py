@@ -2,8 +2,11 @@
 controller tick and, between ticks, by one watch over the whole team.
 
 A drone may spray while its link is up (telemetry within vehicles.link_timeout_s), the link's
-progress watchdog sees it moving toward its target, and the controller's `SprayGate` allows it at
-its measured position and where its measured velocity takes it within GATE_LOOKAHEAD_S. A tick
+progress watchdog sees it moving toward its target, the vehicle's own HEARTBEAT and position say
+it is armed, in GUIDED (OFFBOARD on PX4), past its take-off and above vehicles.min_spray_alt_m
+(`VehicleLink.spray_block`: never landed, landing or returning), and the controller's `SprayGate`
+allows it at its measured position and where its measured velocity takes it within
+GATE_LOOKAHEAD_S. A tick
 can come late on a busy machine or at a high speedup; the watch between ticks turns a pump off
 as soon as the verdict does.
 """
@@ -30,14 +33,21 @@ GATE_LOOKAHEAD_S = 0.3
 class PumpWatchdog:
     """The spray verdicts of the team's drones, handed the controller's `SprayGate`."""
 
-    def __init__(self, gate: SprayGate, lookahead_s: float = GATE_LOOKAHEAD_S) -> None:
+    def __init__(
+        self, gate: SprayGate, lookahead_s: float = GATE_LOOKAHEAD_S, min_alt_m: float = 1.0
+    ) -> None:
         self.gate = gate
         self.lookahead_s = float(lookahead_s)
+        self.min_alt_m = float(min_alt_m)
 
     def gate_reason(self, d: Drone) -> str:
-        """Why drone `d` may not spray by the gate's rule (in the field, the footprint on it and
-        clear of no-spray zones, tank not empty) at its measured position or where its measured
-        velocity takes it within the look-ahead; "" if it may."""
+        """Why drone `d` may not spray: the vehicle's own state (`VehicleLink.spray_block`:
+        disarmed, not guided, not airborne, below vehicles.min_spray_alt_m), or the gate's rule
+        (in the field, the footprint on it and clear of no-spray zones, tank not empty) at its
+        measured position or where its measured velocity takes it within the look-ahead; "" if
+        it may."""
+        if why := d.link.spray_block(self.min_alt_m):
+            return why
         s = d.link.state
         if s.x_m is None or s.y_m is None:
             return "no_position"
@@ -69,15 +79,45 @@ class PumpWatchdog:
                 )
         return out
 
+    def off_control(
+        self, drones: Sequence[Drone], flying: Sequence[bool]
+    ) -> tuple[set[int], list[dict[str, Any]]]:
+        """The drones the controller has in its coverage (`flying`) that the planner no longer
+        flies: disarmed, out of GUIDED (a failsafe RTL or LAND) or landed, with no take-off of
+        ours under way. They stay out of the coverage, pump off, until a take-off of the
+        planner's has them flying again (`VehicleLink.under_control`; docs/design.md#the-safety-layer).
+        Returns their indices and an intervention for each drone newly off."""
+        off: set[int] = set()
+        out = []
+        for d in drones:
+            now = d.ready and flying[d.index] and not d.busy and not d.link.under_control
+            if now:
+                off.add(d.index)
+                if not d.off_control:
+                    s = d.link.state
+                    what = (
+                        f"not flown by the planner ({'armed' if s.armed else 'disarmed'}, mode "
+                        f"{s.mode or '?'}): pump off, out of the coverage until it takes off again"
+                    )
+                    d.link.event(what)
+                    out.append({"rule": "off_control", "vehicle": d.index, "detail": what})
+            d.off_control = now
+        return off, out
+
     def check(self, d: Drone) -> None:
         """Between ticks: pump off as soon as the link goes quiet, the drone is stuck, or the
         gate forbids it (each said as an event of the link)."""
         if not d.ready:
             return
-        if not d.link.link_ok and (d.want_rate > 0 or d.unsure):
-            d.link.event("link quiet: pump off")
+        if d.link.link_ok:
+            d.quiet = False
+        elif d.want_rate > 0 or d.unsure:
+            if not d.quiet:  # said once per cut, however long the pump-off stays unanswered
+                d.link.event("link quiet: pump off")
+                d.quiet = True
             d.set_rate(0.0)
-        elif d.stuck and d.want_rate > 0:
+            return
+        if d.stuck and d.want_rate > 0:
             d.link.event("no progress toward the target: pump off")
             d.set_rate(0.0)
         elif d.want_rate > 0 and (why := self.gate_reason(d)):
