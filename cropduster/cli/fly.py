@@ -213,6 +213,12 @@ def run_fly(args: argparse.Namespace) -> int:
             f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
             flush=True,
         )
+    grounded = svc.never_flew()
+    if grounded and s["stopped_by"] == "duration":  # a signal may stop it before any took off
+        import sys
+
+        print(f"cropduster fly: error: no drone flew: {'; '.join(grounded)}", file=sys.stderr, flush=True)
+        return max(exit_code(s), 1)
     return exit_code(s)
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from cropduster.config import Mission
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
+from cropduster.link.ardupilot_telemetry import MODE_NAMES
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
@@ -173,6 +174,7 @@ class LockstepLink(VehicleLink):
         """The link's view of the vehicle (position, mode, pump) from its state."""
         v, s = self.v, self.state
         s.system_id, s.autopilot, s.armed = v.sysid, "ardupilot", bool(v.armed)
+        s.custom_mode, s.mode = int(v.mode), MODE_NAMES.get(int(v.mode), str(v.mode))  # as its HEARTBEAT
         s.x_m, s.y_m = float(self.start[0] + v.e), float(self.start[1] + v.n)
         s.alt_m, s.vx_m_s, s.vy_m_s = float(v.alt_above_home), float(v.ve), float(v.vn)
         s.ekf_ok = bool(v.ekf_ready)

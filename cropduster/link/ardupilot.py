@@ -126,7 +126,10 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
 
     def _on_bytes(self, data: bytes) -> None:
         for m in self.parser.feed(data):
-            self._log(m.get_msgbuf())
+            buf = m.get_msgbuf()
+            if buf[0] == 0xFD and buf[2] & M.MAVLINK_IFLAG_SIGNED:
+                self.state.signed_frames += 1
+            self._log(buf)
             for listener in self.frame_listeners:
                 listener(m.get_msgbuf())
             self._dispatch(m)
@@ -165,6 +168,13 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
             return None
         finally:
             self._waiters.remove(entry)
+
+    def home_m(self) -> tuple[float, float] | None:
+        """HOME_POSITION in field metres, None before the vehicle reported it."""
+        if self.home is None or self.origin is None:
+            return None
+        x, y, _ = self.origin.to_enu(self.home[0], self.home[1], self.origin.alt_m)
+        return float(x), float(y)
 
     # ---- connection -----------------------------------------------------------------------
     async def connect(self) -> None:
@@ -305,8 +315,9 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
             self.cfg.ekf_timeout_s,
             f"a usable position estimate (EKF flags 0x{EKF_OK:X}, now 0x{self.ekf_flags:X})",
         )
-        if self.origin is None:
+        if self.home is None:  # the origin when none is given; checked against the field
             await self.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        if self.origin is None:
             await self.wait_state(lambda: self.home is not None, 10.0, "HOME_POSITION")
             self.origin = GeoOrigin(*self.home)
             self.event(f"origin = home {self.home}")

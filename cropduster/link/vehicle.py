@@ -214,6 +214,7 @@ class VehicleState:
     last_telemetry_wall: float | None = None  # time.monotonic() of the last message from it
     texts: list[str] = field(default_factory=list)  # STATUSTEXTs, oldest first (bounded)
     rejected_signature: int = 0  # frames that failed the MAVLink 2 signature check
+    signed_frames: int = 0  # frames that came signed (a signing vehicle, whatever our key)
 
     @property
     def position(self) -> tuple[float, float, float] | None:
@@ -268,6 +269,10 @@ class VehicleLink(abc.ABC):
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks.clear()
+
+    def home_m(self) -> tuple[float, float] | None:
+        """The vehicle's home in field metres (x east, y north), None while unknown."""
+        return None
 
     def spray_block(self, min_alt_m: float, *, auto: bool = False) -> str:
         """Why the vehicle's own state (its HEARTBEAT and position) forbids the pump, "" if it

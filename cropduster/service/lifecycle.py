@@ -47,6 +47,7 @@ from cropduster.service.figures import gridded_frames, write_figures
 from cropduster.service.options import ServiceConfig
 from cropduster.service.recorder import Recorder, estimate_summary
 from cropduster.service.rundir import RunDirectory
+from cropduster.service.startcheck import AtField
 from cropduster.service.tick import TeamTick, relaunch
 from cropduster.service.watchdog import PumpWatchdog
 
@@ -87,6 +88,7 @@ class Service:
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
+        self.at_field = AtField(m)
         self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m))
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
@@ -224,7 +226,7 @@ class Service:
         self._stuck = self.watchdog.no_progress(self.drones)
         flying = [p is Phase.FLYING for p in self.ctrl.phase]
         off, landed_away = self.watchdog.off_control(self.drones, flying)
-        self._stuck += landed_away
+        self._stuck += landed_away + self.at_field.strays(self.drones)
         if self.cfg.relaunch:
             relaunch(self.drones, off)
         stuck = {iv["vehicle"] for iv in self._stuck} | off
@@ -257,6 +259,23 @@ class Service:
             await self.tick_async(t_k)
             k += 1
             await asyncio.sleep(0)
+
+    async def launch(self) -> None:
+        """Prepare every vehicle, refuse the flight (ConfigError: exit 2) when one is not at the
+        field (cropduster.service.startcheck), then arm and take off each one that is ready; a
+        vehicle that fails its preparation is noted and stays on the ground."""
+        results = await asyncio.gather(*(d.link.prepare() for d in self.drones), return_exceptions=True)
+        ok = []
+        for d, r in zip(self.drones, results, strict=True):
+            if isinstance(r, LinkError):
+                d.note(f"take-off failed: {r}")
+            elif isinstance(r, BaseException):
+                raise r
+            else:
+                ok.append(d)
+        self.at_field.check_start(ok)
+        for d in ok:
+            d.start(d.takeoff(False), "take-off")
 
     async def watch_clocks(self, period_wall_s: float = 0.25) -> None:
         """Stop the flight (pumps off, RTL/LAND) once a vehicle's own clock runs at a speed off
@@ -372,6 +391,20 @@ class Service:
             ],
         }
 
+    def never_flew(self) -> list[str]:
+        """When no drone ever flew under our control, one reason per vehicle (a vehicle that
+        signs its frames while we have no key is named as such); [] when one flew."""
+        if any(d.ready for d in self.drones):
+            return []
+        out = []
+        for d in self.drones:
+            if d.link.state.signed_frames and self.cfg.signing_key is None:
+                why = "signs its frames: give --signing-key"
+            else:
+                why = d.errors[0] if d.errors else "never took off"
+            out.append(f"vehicle {d.index + 1} (sysid {d.link.state.system_id}) {why}")
+        return out
+
     def write_figures(self, extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = ()) -> None:
         """The mission's figures into the run directory (cropduster.service.figures)."""
         write_figures(self.mission, self.recorder, self.run.out, extra_amounts)
@@ -398,8 +431,7 @@ async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None
             tasks.create_task(d.pump())
         tasks.create_task(svc.watchdog.watch(svc.drones, 0.1 / cfg.speedup, svc.stop))
         tasks.create_task(svc.watch_clocks())
-        for d in svc.drones:
-            d.start(d.takeoff(True), "take-off")
+        tasks.create_task(svc.launch())
         if ready is not None:
             ready(svc)
         try:
