@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import csv
 import json
 import os
@@ -78,6 +79,16 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def _end_with_parent() -> None:
+    """In the emulator's process before it runs: SIGTERM to it when the planner dies (Linux
+    PR_SET_PDEATHSIG), so that an emulator outside the terminal's process group never outlives
+    a planner that was killed."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def start_emulator(
     mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
 ) -> tuple[subprocess.Popen, list[str]]:
@@ -109,6 +120,10 @@ def start_emulator(
         stderr=subprocess.PIPE,
         text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        # its own process group: a terminal's Ctrl-C reaches the planner alone, which stops the
+        # pumps and RTLs the team through the emulator before it ends it (stop_emulator)
+        start_new_session=True,
+        preexec_fn=_end_with_parent,
     )
     conns: dict[int, str] = {}
     end = time.monotonic() + timeout_s
