@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+
 def _line_with(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:
     """The demo's first stdout line (or progress update) containing `needle`."""
     end = time.monotonic() + timeout_s
@@ -24,7 +25,7 @@ def _line_with(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:
         if not ch:
             raise AssertionError(f"demo exited {proc.wait()}: {buf[-2000:]}")
         buf += ch
-        if ch in "\r\n" and needle in buf.splitlines()[-1] if buf.strip() else False:
+        if ch in "\r\n" and buf.strip() and needle in buf.splitlines()[-1]:
             return buf
     raise AssertionError(f"no {needle!r} in {timeout_s} s: {buf[-2000:]}")
 
