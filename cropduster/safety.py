@@ -2,11 +2,12 @@
 
 Rules (local metres, x east / y north):
 - A goal or setpoint outside the allowed region, the field polygon shrunk by `margin_m` plus
-  ENCODING_GUARD_M (when that leaves a non-empty polygon) minus the no-spray zones, is moved to
-  the region's nearest point and the clamp is reported. A clamped setpoint acts as a wall for
-  the virtual vehicle. (The guard: a setpoint travels as integer 1e-7 degrees, which moves it by
-  up to 0.8 cm; a point clamped onto the fence itself could land just outside it. On fields
-  under 20 m across, the model-unit test fields, the guard is 1e-3 x their size.)
+  ENCODING_GUARD_M (when that leaves a non-empty polygon) minus the no-spray zones grown by the
+  same guard, is moved to the region's nearest point and the clamp is reported. A clamped
+  setpoint acts as a wall for the virtual vehicle. (The guard: a setpoint travels as integer
+  1e-7 degrees, which moves it by up to 0.8 cm; a point clamped onto the fence or a zone's edge
+  could land just past it. On fields under 20 m across, the model-unit test fields, the guard
+  is 1e-3 x their size.)
 - Setpoints closer than `vehicles.min_separation_m` are pushed apart along the line joining
   them (symmetrically, then clamped again, until every pair is separated or the region cannot
   hold them: reported either way).
@@ -90,9 +91,11 @@ class Geofence:
             inner = self.polygon
         object.__setattr__(self, "no_spray", tuple(self.no_spray))
         zones = shapely.union_all(list(self.no_spray)) if self.no_spray else None
-        if zones is not None:
-            allowed = inner.difference(zones)
-            inner = allowed if not allowed.is_empty and allowed.area > 0 else inner
+        if zones is not None:  # the zones grown by the same guard: a rounded point stays out
+            allowed = inner.difference(zones.buffer(guard))
+            if allowed.is_empty or not allowed.area > 0:
+                raise ValueError("no_spray: the zones cover the whole field: nowhere is left to fly or spray")
+            inner = allowed
         shapely.prepare(inner)
         object.__setattr__(self, "_inner", inner)
         if zones is not None:

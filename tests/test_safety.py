@@ -140,7 +140,7 @@ def test_setpoints_clamped_inside_the_shrunk_fence_and_outside_no_spray_zones(rn
     fence = Geofence(FIELD, no_spray=(ZONE,), margin_m=2.0)
     pts = rng.uniform(-20, 120, (400, 2))
     out, report = fence.clamp(pts)
-    allowed = FIELD.buffer(-2.0 - G).difference(ZONE)  # independent construction
+    allowed = FIELD.buffer(-2.0 - G).difference(ZONE.buffer(G))  # independent: zones grown by G too
     for p, q in zip(pts, out, strict=True):
         assert allowed.buffer(1e-9).covers(Point(q))
         assert not ZONE.contains(Point(q))

@@ -139,6 +139,16 @@ class FieldSpec:
                     else Written(f"field.no_spray[{i}]", shorten(zone.wkt))
                 )
                 raise where.error("outside the field")
+        if self.no_spray:  # a team with nowhere to spray would fly the run for nothing
+            import shapely
+
+            left = self.polygon.difference(shapely.union_all(list(self.no_spray)))
+            if left.area <= 1e-6 * self.polygon.area:
+                where = self.no_spray_written[0] if self.no_spray_written else None
+                reason = "the no-spray zones cover the whole field: nowhere is left to spray"
+                if where is None:
+                    raise ConfigError("field.no_spray", shorten(self.no_spray[0].wkt), reason)
+                raise where.error(reason)
         object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
