@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 from pathlib import Path
 from typing import NoReturn
 
-__all__ = ["OneLineParser", "add_mission_arguments"]
+__all__ = ["OneLineParser", "add_mission_arguments", "out_dir", "out_dir_problem"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -21,7 +23,7 @@ class OneLineParser(argparse.ArgumentParser):
 def add_mission_arguments(p: argparse.ArgumentParser) -> None:
     """MISSION, --out and --set: shared by every command that runs a mission."""
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, type=out_dir, metavar="DIR", help="output folder")
     p.add_argument(
         "--set",
         dest="overrides",
@@ -30,3 +32,29 @@ def add_mission_arguments(p: argparse.ArgumentParser) -> None:
         metavar="KEY.PATH=VALUE",
         help="override a mission value (repeatable)",
     )
+
+
+def out_dir_problem(path: Path) -> str:
+    """Why `path` cannot be an output folder ("" if it can): it is created if missing and a
+    probe file written, flushed to disk and removed, so an existing file, /proc/..., a
+    read-only place or a full disk is found before anything runs or connects."""
+    if path.exists() and not path.is_dir():
+        return "exists and is not a folder"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".cropduster-probe-") as fh:
+            fh.write(b"\0" * 4096)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        return f"cannot write there: {exc.strerror or exc}"
+    return ""
+
+
+def out_dir(text: str) -> Path:
+    """An argparse type for --out: a folder the command can write (`out_dir_problem`), refused
+    in one line otherwise (exit 2)."""
+    path = Path(text)
+    if why := out_dir_problem(path):
+        raise argparse.ArgumentTypeError(f"--out = {text!r}: {why}")
+    return path

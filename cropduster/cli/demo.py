@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from cropduster.errors import CropdusterError, LinkError
+from cropduster.cli.args import out_dir, out_dir_problem
+from cropduster.errors import ConfigError, CropdusterError, LinkError
 
 __all__ = [
     "DEMO_MISSION",
@@ -58,7 +59,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     from cropduster.cli.fly import positive
 
     p.add_argument(
-        "--out", type=Path, default=Path("demo-run"), metavar="DIR", help="run directory (default ./demo-run)"
+        "--out",
+        type=out_dir,
+        default=Path("demo-run"),
+        metavar="DIR",
+        help="run directory (default ./demo-run)",
     )
     p.add_argument(
         "--speedup",
@@ -355,7 +360,8 @@ def run(args: argparse.Namespace) -> int:
 
     mission = load_mission(args.mission)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
+        raise ConfigError("--out", str(out), why)
     port = _free_udp_port()
     t0 = time.monotonic()
     proc, conns = start_emulator(args.mission, args.speedup, port, out / "emulator")

@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from cropduster.cli.args import out_dir
 from cropduster.errors import ConfigError
 
 __all__ = ["configure_fly", "run_fly", "signing_key", "positive", "readings_text"]
@@ -89,7 +90,7 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         "reading per line) or file:PATH (a readings CSV played on the mission "
         "clock: a run's readings.csv or columns sensor,t,x_m,y_m,value)",
     )
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--out", required=True, type=out_dir, metavar="DIR", help="run directory")
     p.add_argument(
         "--duration",
         type=positive("--duration"),

@@ -7,6 +7,7 @@ import argparse
 import math
 from pathlib import Path
 
+from cropduster.cli.args import out_dir
 from cropduster.config import load_mission
 
 EXIT_OK = 0
@@ -33,7 +34,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--mission", required=True, metavar="M", help="the mission file (TOML) flown")
     p.add_argument(
-        "--out", type=Path, default=None, metavar="DIR", help="where the record goes (default RUN_DIR)"
+        "--out", type=out_dir, default=None, metavar="DIR", help="where the record goes (default RUN_DIR)"
     )
     p.add_argument(
         "--set",

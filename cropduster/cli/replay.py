@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cropduster.cli.args import out_dir
 from cropduster.config import Mission
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
@@ -339,7 +340,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)",
     )
     p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--out", required=True, type=out_dir, metavar="DIR", help="run directory")
     p.add_argument(
         "--speedup",
         type=positive("--speedup"),
