@@ -383,6 +383,10 @@ def run(args: argparse.Namespace) -> int:
         code = stop_emulator(proc)
     if code not in (0, None):
         raise CropdusterError(f"the emulator exited with {code}")
+    if svc.write_error:
+        from cropduster.cli.fly import disk_stop
+
+        return disk_stop(svc.write_error)
     s = svc.summary()
     offset = svc.validator.offset_s or 0.0
     s.update(

@@ -197,6 +197,8 @@ def run_fly(args: argparse.Namespace) -> int:
     if svc.stop_reason == "signal during connect":
         print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}", flush=True)
         return 0
+    if svc.write_error:
+        return disk_stop(svc.write_error)
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
@@ -221,6 +223,19 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"cropduster fly: error: no drone flew: {'; '.join(grounded)}", file=sys.stderr, flush=True)
         return max(exit_code(s), 1)
     return exit_code(s)
+
+
+def disk_stop(why: str) -> int:
+    """Exit 1 with one line: the run directory could not be written mid-flight, so the flight
+    was stopped (pumps off, then RTL/LAND) without its record."""
+    import sys
+
+    print(
+        f"cropduster fly: error: cannot write the run directory ({why}): stopped, pumps off, team sent home",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 1
 
 
 def exit_code(summary: dict) -> int:

@@ -169,6 +169,11 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
         finally:
             self._waiters.remove(entry)
 
+    @property
+    def write_error(self) -> str:
+        """Why the .tlog can no longer be written, "" while it can (VehicleLink.write_error)."""
+        return self.tlog.error if self.tlog is not None else ""
+
     def home_m(self) -> tuple[float, float] | None:
         """HOME_POSITION in field metres, None before the vehicle reported it."""
         if self.home is None or self.origin is None:

@@ -35,6 +35,11 @@ class Px4Link(VehicleLink):
     guided_modes = ("OFFBOARD",)  # MAVSDK's FlightMode names (docs/autopilot-notes.md#offboard)
     auto_modes = ("MISSION",)
 
+    @property
+    def write_error(self) -> str:
+        """Why the relay's .tlog can no longer be written, "" while it can."""
+        return self.relay.tlog.error if self.relay.tlog is not None else ""
+
     def __init__(self, cfg: LinkConfig) -> None:
         super().__init__(cfg)
         self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh, signing_key=cfg.signing_key)

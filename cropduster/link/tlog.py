@@ -29,6 +29,15 @@ class TlogWriter:
         self._clock = clock
         self.records = 0
         self._flush_due = False
+        self.error = ""  # why the file can no longer be written (a full disk): it is closed
+
+    def _failed(self, exc: OSError) -> None:
+        """The file cannot be written: note why and stop writing it (the link must fly on)."""
+        self.error = f"{self.path}: {exc.strerror or exc}"
+        try:
+            self._f.close()
+        except OSError:
+            pass
 
     def write(self, frame: bytes, t_s: float | None = None) -> None:
         """Record one frame (bytes of exactly one MAVLink packet), flushed once the running
@@ -36,14 +45,18 @@ class TlogWriter:
         if self._f.closed or not frame:
             return
         t = self._clock() if t_s is None else t_s
-        self._f.write(_STAMP.pack(max(0, int(round(t * 1e6)))) + bytes(frame))
+        try:
+            self._f.write(_STAMP.pack(max(0, int(round(t * 1e6)))) + bytes(frame))
+        except OSError as exc:
+            self._failed(exc)
+            return
         self.records += 1
         if self._flush_due:
             return
         try:
             loop = asyncio.get_running_loop()
         except RuntimeError:
-            self._f.flush()
+            self.flush()
             return
         self._flush_due = True
         loop.call_soon(self.flush)
@@ -52,12 +65,18 @@ class TlogWriter:
         """Flush the file (the loop's call after a burst of writes)."""
         self._flush_due = False
         if not self._f.closed:
-            self._f.flush()
+            try:
+                self._f.flush()
+            except OSError as exc:
+                self._failed(exc)
 
     def close(self) -> None:
         """Close the file."""
         if not self._f.closed:
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError as exc:
+                self._failed(exc)
 
     def __enter__(self) -> TlogWriter:
         return self
@@ -103,6 +122,11 @@ class VehicleTlog:
             self.writer.write(frame)
         elif len(self._early) < self._max_early:
             self._early.append((self._clock(), bytes(frame)))
+
+    @property
+    def error(self) -> str:
+        """Why the file could no longer be written ("" while it can)."""
+        return "" if self.writer is None else self.writer.error
 
     @property
     def path(self) -> Path | None:

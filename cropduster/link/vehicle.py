@@ -270,6 +270,11 @@ class VehicleLink(abc.ABC):
                 await t
         self._tasks.clear()
 
+    @property
+    def write_error(self) -> str:
+        """Why the link's .tlog can no longer be written (a full disk), "" while it can."""
+        return ""
+
     def home_m(self) -> tuple[float, float] | None:
         """The vehicle's home in field metres (x east, y north), None while unknown."""
         return None

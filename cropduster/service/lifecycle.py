@@ -102,6 +102,7 @@ class Service:
         self.pump_off_refused: list[int] = []  # drones whose pump-off the stop could not confirm
         self.clocks: list[ClockCheck] = []  # each vehicle's clock rate (fed by its frames)
         self.speedup_mismatch = ""  # one line naming both speedups, when the vehicles' differs
+        self.write_error = ""  # the run directory could not be written (a full disk): stopped
         self.gcs: GcsForward | None = None
         self.mavsdk_log = MavsdkLog(self.run.out / "mavsdk.log")
         self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
@@ -256,7 +257,16 @@ class Service:
             if self.stop.is_set():
                 break
             self.lags.append(max(self.clock.now() - t_k, 0.0))
-            await self.tick_async(t_k)
+            try:
+                await self.tick_async(t_k)
+            except OSError as exc:  # the run directory cannot be written: a full disk
+                self.write_error = f"{exc.filename or self.run.out}: {exc.strerror or exc}"
+            self.write_error = self.write_error or next(
+                (d.link.write_error for d in self.drones if d.link.write_error), ""
+            )
+            if self.write_error:
+                self.stop_reason = "write_error"
+                break
             k += 1
             await asyncio.sleep(0)
 
@@ -419,7 +429,8 @@ class Service:
         self.mavsdk_log.close()
         with contextlib.suppress(Exception):
             self.recorder.finish(self.summary())
-        self.run.close()  # closed even when the summary could not be written
+        with contextlib.suppress(OSError):  # a full disk: the stop itself went on
+            self.run.close()  # closed even when the summary could not be written
 
 
 async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None:
