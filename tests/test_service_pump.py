@@ -8,6 +8,7 @@ on the vehicle side: SERVO_OUTPUT_RAW read on a second connection to the emulate
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -112,6 +113,10 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
     on_again = [(t, pwm) for t, pwm in after if t > off[0] and pwm > pwm_off]
     assert not on_again, on_again[:10]  # and never on again on the ground
     assert rc == 0, err[-2000:]
+    # the cut said once ("link quiet: pump off"), however long its pump-off went unanswered
+    summary = json.loads((out / "summary.json").read_text())
+    quiet = [w for _, w in summary["vehicles"][k]["events"] if w == "link quiet: pump off"]
+    assert len(quiet) == 1, len(quiet)
     # the planner said why: out of its control, out of the coverage
     ivs = [iv for rec in decisions(out) for iv in rec.get("interventions", []) if iv["vehicle"] == k]
     assert any(iv["rule"] == "off_control" and "disarmed" in iv["detail"] for iv in ivs), ivs
