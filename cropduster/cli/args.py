@@ -35,17 +35,27 @@ def add_mission_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def out_dir_problem(path: Path) -> str:
-    """Why `path` cannot be an output folder ("" if it can): it is created if missing and a
-    probe file written, flushed to disk and removed, so an existing file, /proc/..., a
-    read-only place or a full disk is found before anything runs or connects."""
+    """Why `path` cannot be an output folder ("" if it can), found without leaving anything
+    behind: a probe file is written and flushed to disk in the folder, or, while it does not
+    exist, in a scratch folder made in its nearest existing parent. So an existing file,
+    /proc/..., a read-only place or a full disk is named before anything runs or connects."""
     if path.exists() and not path.is_dir():
         return "exists and is not a folder"
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{parent} is not a folder"
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".cropduster-probe-") as fh:
-            fh.write(b"\0" * 4096)
-            fh.flush()
-            os.fsync(fh.fileno())
+        scratch = None if parent == path else tempfile.mkdtemp(prefix=".cropduster-probe-", dir=parent)
+        try:
+            with tempfile.NamedTemporaryFile(dir=scratch or path, prefix=".cropduster-probe-") as fh:
+                fh.write(b"\0" * 4096)
+                fh.flush()
+                os.fsync(fh.fileno())
+        finally:
+            if scratch is not None:
+                os.rmdir(scratch)
     except OSError as exc:
         return f"cannot write there: {exc.strerror or exc}"
     return ""

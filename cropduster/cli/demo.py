@@ -362,6 +362,7 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
         raise ConfigError("--out", str(out), why)
+    out.mkdir(parents=True, exist_ok=True)
     port = _free_udp_port()
     t0 = time.monotonic()
     proc, conns = start_emulator(args.mission, args.speedup, port, out / "emulator")
