@@ -463,6 +463,7 @@ class FakeLink(VehicleLink):
         self.sent: list = []
         self.state.system_id, self.state.armed = sysid, True
         self.state.mode, self.state.alt_m, self.flying = "GUIDED", 4.0, True  # airborne in GUIDED
+        self.state.x_m, self.state.y_m = 60.0, 20.0  # over the test field (FIELD), clear of NO_SPRAY
         self.state.last_telemetry_wall = float("inf")  # always fresh: the link rule stays quiet
 
     async def set_spray(self, rate: float) -> None:
