@@ -8,6 +8,7 @@ on the vehicle side: SERVO_OUTPUT_RAW read on a second connection to the emulate
 
 from __future__ import annotations
 
+import csv
 import json
 import threading
 import time
@@ -120,3 +121,54 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
     # the planner said why: out of its control, out of the coverage
     ivs = [iv for rec in decisions(out) for iv in rec.get("interventions", []) if iv["vehicle"] == k]
     assert any(iv["rule"] == "off_control" and "disarmed" in iv["detail"] for iv in ivs), ivs
+
+
+def test_with_relaunch_the_landed_drone_takes_off_again_and_sprays_only_airborne(tmp_path):
+    """`fly --relaunch`: the same cut; once its link is back the landed drone is taken off
+    again, rejoins the coverage, and its pump runs only while it is armed and above
+    vehicles.min_spray_alt_m (the emulator's own track of it, every simulated second)."""
+    mp = write_mission(tmp_path, t_end=260.0, gcs_timeout=GCS_TIMEOUT_S)
+    port = free_udp_port()
+    emu = tmp_path / "emu"
+    th = start_world(mp, emu, port, speedup=SPEEDUP)
+    k = 2
+    v = th.emu.vehicles[k]
+    proxy = CutProxy(th.addresses[k][1], both_ways=True)
+    conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
+    conns[k] = f"tcp:127.0.0.1:{proxy.port}"
+    out = tmp_path / "run"
+    proc = start_planner(fly_command(mp, th, out, port, "--relaunch", speedup=SPEEDUP, vehicles=conns))
+    try:
+        wait_line(proc, "vehicles connected", 60)
+        end = time.monotonic() + 60
+        while not v.spray_fraction > 0:
+            assert time.monotonic() < end and proc.poll() is None, "vehicle 3 never sprayed"
+            time.sleep(0.005)
+        proxy.cut = True
+        t_cut = v.t
+        while v.armed:
+            assert v.t < t_cut + GCS_TIMEOUT_S + 60, "vehicle 3 still armed after the cut"
+            time.sleep(0.02)
+        proxy.cut = False
+        t_back = v.t
+        while not (v.armed and v.alt_above_home > 2.0):  # taken off again
+            assert v.t < t_back + 60, "vehicle 3 was not taken off again"
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.02)
+        rc = proc.wait(120)
+        _, err = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proxy.close()
+        th.stop()
+    assert rc == 0, err[-2000:]
+    with open(emu / "tracks.csv", newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["sysid"] == str(k + 1) and float(r["t_s"]) > t_back + 3.0]
+    spraying = [r for r in rows if float(r["spray_fraction"]) > 0]
+    assert spraying, "vehicle 3 never sprayed again after its relaunch"
+    bad = [r for r in spraying if r["armed"] != "1" or float(r["alt_m"]) <= 1.0]
+    assert not bad, bad[:5]  # its pump ran only while it flew
+    summary = json.loads((out / "summary.json").read_text())
+    said = [w for _, w in summary["vehicles"][k]["events"]]
+    assert "relaunch: taking off again (--relaunch)" in said, said[-20:]
