@@ -106,6 +106,7 @@ class Service:
         self.gcs: GcsForward | None = None
         self.mavsdk_log = MavsdkLog(self.run.out / "mavsdk.log")
         self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
+        self._launch: asyncio.Task[None] | None = None  # preparation and take-offs (launch)
 
     # ------------------------------------------------------------------ the parts' state
     @property
@@ -285,7 +286,8 @@ class Service:
                 ok.append(d)
         self.at_field.check_start(ok)
         for d in ok:
-            d.start(d.takeoff(False), "take-off")
+            if not self.stop.is_set():
+                d.start(d.takeoff(False), "take-off")
 
     async def watch_clocks(self, period_wall_s: float = 0.25) -> None:
         """Stop the flight (pumps off, RTL/LAND) once a vehicle's own clock runs at a speed off
@@ -343,6 +345,8 @@ class Service:
     async def finish(self) -> None:
         """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""
         self.stop.set()  # the watchdog and the clock watch end
+        if self._launch is not None:  # a preparation under way ends: nothing takes off now
+            self._launch.cancel()
         log.info(
             "stop (%s) at t = %.1f s: pumps off, then %s",
             self.stop_reason or "stop",
@@ -442,7 +446,7 @@ async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None
             tasks.create_task(d.pump())
         tasks.create_task(svc.watchdog.watch(svc.drones, 0.1 / cfg.speedup, svc.stop))
         tasks.create_task(svc.watch_clocks())
-        tasks.create_task(svc.launch())
+        svc._launch = tasks.create_task(svc.launch())
         if ready is not None:
             ready(svc)
         try:
