@@ -51,7 +51,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     from cropduster.cli.fly import positive
 
     p.add_argument(
-        "--out", type=Path, default=Path("demo-run"), metavar="DIR", help="run directory (default ./demo-run)"
+        "--out",
+        type=out_dir,
+        default=Path("demo-run"),
+        metavar="DIR",
+        help="run directory (default ./demo-run)",
     )
     p.add_argument(
         "--speedup",
@@ -110,6 +114,16 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _end_with_parent() -> None:
+    """In the emulator's process before it runs: SIGTERM to it when the planner dies (Linux
+    PR_SET_PDEATHSIG), so that an emulator outside the terminal's process group never outlives
+    a planner that was killed."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 def start_emulator(
     mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
 ) -> tuple[subprocess.Popen[str], list[str]]:
@@ -141,6 +155,10 @@ def start_emulator(
         stderr=subprocess.PIPE,
         text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        # its own process group: a terminal's Ctrl-C reaches the planner alone, which stops the
+        # pumps and RTLs the team through the emulator before it ends it (stop_emulator)
+        start_new_session=True,
+        preexec_fn=_end_with_parent,
     )
     conns: dict[int, str] = {}
     end = time.monotonic() + timeout_s
@@ -189,6 +207,8 @@ def run(args: argparse.Namespace) -> int:
         return run_sitl(args)
     args.speedup = args.speedup or DEFAULT_SPEEDUP
     out: Path = args.out
+    if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
+        raise ConfigError("--out", str(out), why)
     out.mkdir(parents=True, exist_ok=True)
     mission_path: Path = args.mission
     mission = load_mission(mission_path, overrides=drone_overrides(mission_path, args.drones))
@@ -223,6 +243,10 @@ def finish(svc: Any, truth_dir: Path, t0: float, extra: dict[str, Any] | None = 
     """The demo's ending, whoever hosted the world: its truth (truth_dir's amount.json and
     truth.npz) added to summary.json, the figures, the closing screen; the exit code."""
     mission, out = svc.mission, svc.cfg.out
+    if svc.write_error:
+        from cropduster.cli.fly import disk_stop
+
+        return disk_stop(svc.write_error)
     s = svc.summary()
     offset = svc.validator.offset_s or 0.0
     s.update(
@@ -277,6 +301,8 @@ def run_sitl(args: argparse.Namespace) -> int:
     overrides = drone_overrides(args.mission, args.drones)
     mission = load_mission(args.mission, overrides=overrides)
     out: Path = args.out
+    if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
+        raise ConfigError("--out", str(out), why)
     out.mkdir(parents=True, exist_ok=True)
     team = SitlTeam(args.sitl, mission, out / "sitl", args.speedup, Path(SPRAY_DRONE_PARM))
     port = free_udp_port()

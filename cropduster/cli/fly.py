@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from cropduster.cli.args import out_dir
 from cropduster.errors import ConfigError
 
 __all__ = ["configure_fly", "run_fly", "signing_key", "positive", "readings_text"]
@@ -89,7 +90,7 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         "reading per line) or file:PATH (a readings CSV played on the mission "
         "clock: a run's readings.csv or columns sensor,t,x_m,y_m,value)",
     )
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--out", required=True, type=out_dir, metavar="DIR", help="run directory")
     p.add_argument(
         "--duration",
         type=positive("--duration"),
@@ -133,6 +134,12 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         help="override a mission value (repeatable)",
     )
     p.add_argument(
+        "--relaunch",
+        action="store_true",
+        help="take off again a drone that landed out of the planner's control (its failsafe "
+        "after a link loss) once its link is back; without it, it stays out of the coverage",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=positive("--connect-timeout"),
         default=30.0,
@@ -167,6 +174,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_out=args.gcs_out,
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
+        relaunch=bool(getattr(args, "relaunch", False)),
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
     print(
@@ -189,6 +197,8 @@ def run_fly(args: argparse.Namespace) -> int:
     if svc.stop_reason == "signal during connect":
         print(f"cropduster fly: stopped while connecting (signal): nothing flew -> {cfg.out}", flush=True)
         return 0
+    if svc.write_error:
+        return disk_stop(svc.write_error)
     if cfg.figures:
         svc.write_figures()
     s = svc.summary()
@@ -209,7 +219,26 @@ def run_fly(args: argparse.Namespace) -> int:
     from cropduster.record.at_end import record_at_end  # the application record, from the tlogs
 
     print(f"cropduster fly: {record_at_end(cfg.out, mission)[1]}", flush=True)
+    grounded = svc.never_flew()
+    if grounded and s["stopped_by"] == "duration":  # a signal may stop it before any took off
+        import sys
+
+        print(f"cropduster fly: error: no drone flew: {'; '.join(grounded)}", file=sys.stderr, flush=True)
+        return max(exit_code(s), 1)
     return exit_code(s)
+
+
+def disk_stop(why: str) -> int:
+    """Exit 1 with one line: the run directory could not be written mid-flight, so the flight
+    was stopped (pumps off, then RTL/LAND) without its record."""
+    import sys
+
+    print(
+        f"cropduster fly: error: cannot write the run directory ({why}): stopped, pumps off, team sent home",
+        file=sys.stderr,
+        flush=True,
+    )
+    return 1
 
 
 def exit_code(summary: dict) -> int:

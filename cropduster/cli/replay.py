@@ -22,9 +22,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from cropduster.cli.args import out_dir
 from cropduster.config import Mission
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
+from cropduster.link.ardupilot_telemetry import MODE_NAMES
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.vehicle import LinkConfig, Setpoint, VehicleLink, check_spray_rate
@@ -195,6 +197,7 @@ class LockstepLink(VehicleLink):
         """The link's view of the vehicle (position, mode, pump) from its state."""
         v, s = self.v, self.state
         s.system_id, s.autopilot, s.armed = v.sysid, "ardupilot", bool(v.armed)
+        s.custom_mode, s.mode = int(v.mode), MODE_NAMES.get(int(v.mode), str(v.mode))  # as its HEARTBEAT
         s.x_m, s.y_m = float(self.start[0] + v.e), float(self.start[1] + v.n)
         s.alt_m, s.vx_m_s, s.vy_m_s = float(v.alt_above_home), float(v.ve), float(v.vn)
         s.ekf_ok = bool(v.ekf_ready)
@@ -361,7 +364,7 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="a run's readings.csv (or sensor,t,x_m,y_m,value rows)",
     )
     p.add_argument("--mission", required=True, metavar="MISSION", help="mission file (TOML)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="run directory")
+    p.add_argument("--out", required=True, type=out_dir, metavar="DIR", help="run directory")
     p.add_argument(
         "--speedup",
         type=positive("--speedup"),

@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from cropduster.choices import Autopilot, LinkLossAction, PumpMethod
-from cropduster.control import Controller
+from cropduster.control import Controller, Phase
 from cropduster.controller_io import Commands, Observations
 from cropduster.errors import ConfigError, LinkError
 from cropduster.link.connect import MavsdkLog, open_detected
@@ -47,7 +47,8 @@ from cropduster.service.figures import gridded_frames, write_figures
 from cropduster.service.options import ServiceConfig
 from cropduster.service.recorder import Recorder, estimate_summary
 from cropduster.service.rundir import RunDirectory
-from cropduster.service.tick import TeamTick
+from cropduster.service.startcheck import AtField
+from cropduster.service.tick import TeamTick, relaunch
 from cropduster.service.watchdog import PumpWatchdog
 
 __all__ = ["Service", "fly"]
@@ -87,7 +88,8 @@ class Service:
         self.clock = clock or MissionClock(cfg.speedup)
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
-        self.watchdog = PumpWatchdog(self.ctrl.safety.gate)
+        self.at_field = AtField(m)
+        self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m))
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)
@@ -100,9 +102,11 @@ class Service:
         self.pump_off_refused: list[int] = []  # drones whose pump-off the stop could not confirm
         self.clocks: list[ClockCheck] = []  # each vehicle's clock rate (fed by its frames)
         self.speedup_mismatch = ""  # one line naming both speedups, when the vehicles' differs
+        self.write_error = ""  # the run directory could not be written (a full disk): stopped
         self.gcs: GcsForward | None = None
         self.mavsdk_log = MavsdkLog(self.run.out / "mavsdk.log")
         self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
+        self._launch: asyncio.Task[None] | None = None  # preparation and take-offs (launch)
 
     # ------------------------------------------------------------------ the parts' state
     @property
@@ -222,7 +226,12 @@ class Service:
         self.t = t_s
         readings = self.feed.take(t_s, received_s)
         self._stuck = self.watchdog.no_progress(self.drones)
-        stuck = {iv["vehicle"] for iv in self._stuck}
+        flying = [p is Phase.FLYING for p in self.ctrl.phase]
+        off, landed_away = self.watchdog.off_control(self.drones, flying)
+        self._stuck += landed_away + self.at_field.strays(self.drones)
+        if self.cfg.relaunch:
+            relaunch(self.drones, off)
+        stuck = {iv["vehicle"] for iv in self._stuck} | off
         return self.team.observe(t_s, readings, self.drones, self.clock, stuck)
 
     def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:
@@ -249,9 +258,36 @@ class Service:
             if self.stop.is_set():
                 break
             self.lags.append(max(self.clock.now() - t_k, 0.0))
-            await self.tick_async(t_k)
+            try:
+                await self.tick_async(t_k)
+            except OSError as exc:  # the run directory cannot be written: a full disk
+                self.write_error = f"{exc.filename or self.run.out}: {exc.strerror or exc}"
+            self.write_error = self.write_error or next(
+                (d.link.write_error for d in self.drones if d.link.write_error), ""
+            )
+            if self.write_error:
+                self.stop_reason = "write_error"
+                break
             k += 1
             await asyncio.sleep(0)
+
+    async def launch(self) -> None:
+        """Prepare every vehicle, refuse the flight (ConfigError: exit 2) when one is not at the
+        field (cropduster.service.startcheck), then arm and take off each one that is ready; a
+        vehicle that fails its preparation is noted and stays on the ground."""
+        results = await asyncio.gather(*(d.link.prepare() for d in self.drones), return_exceptions=True)
+        ok = []
+        for d, r in zip(self.drones, results, strict=True):
+            if isinstance(r, LinkError):
+                d.note(f"take-off failed: {r}")
+            elif isinstance(r, BaseException):
+                raise r
+            else:
+                ok.append(d)
+        self.at_field.check_start(ok)
+        for d in ok:
+            if not self.stop.is_set():
+                d.start(d.takeoff(False), "take-off")
 
     async def watch_clocks(self, period_wall_s: float = 0.25) -> None:
         """Stop the flight (pumps off, RTL/LAND) once a vehicle's own clock runs at a speed off
@@ -309,6 +345,8 @@ class Service:
     async def finish(self) -> None:
         """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""
         self.stop.set()  # the watchdog and the clock watch end
+        if self._launch is not None:  # a preparation under way ends: nothing takes off now
+            self._launch.cancel()
         log.info(
             "stop (%s) at t = %.1f s: pumps off, then %s",
             self.stop_reason or "stop",
@@ -368,6 +406,20 @@ class Service:
             ],
         }
 
+    def never_flew(self) -> list[str]:
+        """When no drone ever flew under our control, one reason per vehicle (a vehicle that
+        signs its frames while we have no key is named as such); [] when one flew."""
+        if any(d.ready for d in self.drones):
+            return []
+        out = []
+        for d in self.drones:
+            if d.link.state.signed_frames and self.cfg.signing_key is None:
+                why = "signs its frames: give --signing-key"
+            else:
+                why = d.errors[0] if d.errors else "never took off"
+            out.append(f"vehicle {d.index + 1} (sysid {d.link.state.system_id}) {why}")
+        return out
+
     def write_figures(self, extra_amounts: Sequence[tuple[str, Sequence[Any], Sequence[Any]]] = ()) -> None:
         """The mission's figures into the run directory (cropduster.service.figures)."""
         write_figures(self.mission, self.recorder, self.run.out, extra_amounts)
@@ -382,7 +434,8 @@ class Service:
         self.mavsdk_log.close()
         with contextlib.suppress(Exception):
             self.recorder.finish(self.summary())
-        self.run.close()  # closed even when the summary could not be written
+        with contextlib.suppress(OSError):  # a full disk: the stop itself went on
+            self.run.close()  # closed even when the summary could not be written
 
 
 async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None:
@@ -394,8 +447,7 @@ async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None
             tasks.create_task(d.pump())
         tasks.create_task(svc.watchdog.watch(svc.drones, 0.1 / cfg.speedup, svc.stop))
         tasks.create_task(svc.watch_clocks())
-        for d in svc.drones:
-            d.start(d.takeoff(True), "take-off")
+        svc._launch = tasks.create_task(svc.launch())
         if ready is not None:
             ready(svc)
         try:
