@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import re
@@ -33,6 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cropduster.cli.args import out_dir, out_dir_problem
 from cropduster.cli.demo_report import reading_verdicts, summary_screen, truth_snapshots, truth_summary
 from cropduster.errors import ConfigError, CropdusterError, LinkError
 
