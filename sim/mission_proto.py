@@ -3,10 +3,15 @@
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) ... MISSION_ITEM_INT -> MISSION_ACK.
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST(_INT)(seq) -> MISSION_ITEM(_INT).
 Items are stored as MISSION_ITEM_INT messages; item 0 of a mission (type 0) is home, as in ArduPilot.
+They are stored as AP_Mission keeps them (measured on ArduCopter 4.7, docs/autopilot-notes.md
+#what-arducopter-keeps-of-a-mission-item): a command without a location gets frame 0, a NaN
+param 0, params float32; fence and rally items come back with autocontinue 0.
 """
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -37,6 +42,33 @@ _GLOBAL_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
+
+
+# commands that carry a place (AP_Mission stores a Location and keeps its frame)
+_LOCATED = frozenset({
+    mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TURNS,
+    mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_TAKEOFF,
+    mavlink.MAV_CMD_NAV_LOITER_TO_ALT, mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT,
+    mavlink.MAV_CMD_NAV_PAYLOAD_PLACE, mavlink.MAV_CMD_DO_SET_HOME, mavlink.MAV_CMD_DO_LAND_START,
+    mavlink.MAV_CMD_DO_SET_ROI, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+    mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+    mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, mavlink.MAV_CMD_NAV_RALLY_POINT,
+})
+
+
+def _f32(v: float) -> float:
+    """A float32 value, NaN stored as 0 (AP_Mission packs params into float fields or ints)."""
+    return 0.0 if math.isnan(v) else float(struct.unpack("<f", struct.pack("<f", v))[0])
+
+
+def as_kept(item: Item) -> Item:
+    """``item`` as ArduCopter 4.7 stores it (measured: DO items and RTL sent with frame 2 come
+    back with frame 0, NaN params as 0; fence and rally items with autocontinue 0)."""
+    frame = item.frame if item.command in _LOCATED else 0
+    auto = item.autocontinue if item.mission_type == MISSION else 0
+    return Item(0, 0, item.seq, frame, item.command, 0, auto, _f32(item.param1),
+                _f32(item.param2), _f32(item.param3), _f32(item.param4), item.x, item.y,
+                _f32(item.z), item.mission_type)
 
 
 def _bad_location(item: Item) -> int:
@@ -124,7 +156,7 @@ class MissionTransfers:
                 self.upload = None
                 send(self._ack(peer, bad, mtype))
                 return True
-            up.items.append(item)
+            up.items.append(as_kept(item))
             up.last_t, up.retries = t, 0
             if len(up.items) == up.count:
                 self.store[mtype] = up.items

@@ -86,15 +86,18 @@ def configure_start(p: argparse.ArgumentParser) -> None:
     _vehicle_arguments(p)
     p.add_argument("--ready-timeout", type=float, default=90.0, metavar="S",
                    help="seconds to wait for the position estimate and arming (default 90)")
+    p.add_argument("--no-fence", action="store_true",
+                   help="start even though the vehicle holds no fence (a .waypoints upload); "
+                        "without it start-mission refuses, as nothing would catch a breach")
 
 
 def run_start(args: argparse.Namespace) -> int:
-    """Arm the vehicle and start its uploaded mission in AUTO; exit 0."""
+    """Enable the uploaded fence, arm the vehicle and start its mission in AUTO; exit 0."""
     from cropduster.missionfiles.upload import MissionLink, start_mission
 
     link = MissionLink(args.vehicle, timeout_s=args.timeout)
     try:
-        start_mission(link, ready_timeout_s=args.ready_timeout)
+        start_mission(link, ready_timeout_s=args.ready_timeout, require_fence=not args.no_fence)
     finally:
         link.close()
     print(f"{args.vehicle}: armed, AUTO, mission started on system {link.system}")

@@ -18,6 +18,8 @@ __all__ = ["MissionFileError", "MissionItem", "FencePolygon", "DroneMission", "N
 FRAME_MISSION = M.MAV_FRAME_MISSION
 FRAME_RELATIVE = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
 FIRMWARE = {"ardupilot": M.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": M.MAV_AUTOPILOT_PX4}
+FENCE_ACTION_RTL = 1  # ArduCopter FENCE_ACTION 1: RTL (or LAND) on a breach
+FENCE_MARGIN_M = 2.0  # ArduCopter's default FENCE_MARGIN
 # commands whose lat/lon are a place the vehicle goes to (checked against the fence)
 NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LAND,
                           M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_SPLINE_WAYPOINT})
@@ -79,7 +81,9 @@ class FencePolygon:
 @dataclass
 class DroneMission:
     """One drone's mission (a sortie): home (lat, lon, AMSL alt), items after home, fence,
-    rally points (lat, lon, alt above home), the firmware it is for and where it came from."""
+    rally points (lat, lon, alt above home), the firmware it is for and where it came from.
+    fence_action / fence_margin_m: ArduPilot's FENCE_ACTION and FENCE_MARGIN for its fence
+    (`upload` sets them, `start-mission` enables the fence and reads them back)."""
 
     home: tuple[float, float, float]
     items: list[MissionItem]
@@ -88,6 +92,8 @@ class DroneMission:
     autopilot: str = "ardupilot"
     cruise_speed_m_s: float = 5.0
     source: str = ""
+    fence_action: int = FENCE_ACTION_RTL
+    fence_margin_m: float = FENCE_MARGIN_M
 
     def check_inside_fence(self) -> None:
         """MissionFileError naming the first navigation item outside the fence (outside every

@@ -404,7 +404,9 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
                 home=home, items=_items(s, k == 0, mission, levels), fence=fence,
                 rally=[(lat, lon, float(mission.vehicles.altitude_m))],
                 autopilot=mission.plan.autopilot,
-                cruise_speed_m_s=float(mission.vehicles.max_speed_m_s)))
+                cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
+                # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
+                fence_margin_m=max(1.0, min(2.0, 0.5 * float(mission.plan.fence_margin_m)))))
     cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
     return Plan(mission, pattern, flights, cells, float(amount),
                 float(np.sum(rates) * float(mission.model.dt)), levels)

@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from cropduster.missionfiles.items import (
+    FENCE_ACTION_RTL,
+    FENCE_MARGIN_M,
     FIRMWARE,
     FRAME_RELATIVE,
     DroneMission,
@@ -57,6 +59,8 @@ def plan_document(m: DroneMission) -> dict[str, Any]:
         },
         "geoFence": {
             "version": 2, "circles": [],
+            # cropduster's own key (QGC ignores it): the FENCE_* parameters upload sets
+            "params": {"FENCE_ACTION": int(m.fence_action), "FENCE_MARGIN": float(m.fence_margin_m)},
             "polygons": [{"version": 1, "inclusion": f.inclusion,
                           "polygon": [[float(a), float(b)] for a, b in f.vertices]} for f in m.fence],
         },
@@ -155,6 +159,15 @@ def read_plan(path: Path) -> DroneMission:
         if len(pts) < 3:
             raise MissionFileError(path, f"{where}.polygon", verts, "needs at least 3 vertices")
         fence.append(FencePolygon(tuple(pts), bool(poly.get("inclusion", True))))
+    fp = tree["geoFence"].get("params", {})
+    if not isinstance(fp, dict):
+        raise MissionFileError(path, "geoFence.params", fp, "must be an object")
+    action = fp.get("FENCE_ACTION", FENCE_ACTION_RTL)
+    if not isinstance(action, int) or isinstance(action, bool) or not 0 <= action <= 6:
+        raise MissionFileError(path, "geoFence.params.FENCE_ACTION", action, "must be 0..6")
+    margin = _float(fp.get("FENCE_MARGIN", FENCE_MARGIN_M), path, "geoFence.params.FENCE_MARGIN")
+    if not (math.isfinite(margin) and 0 <= margin <= 100):
+        raise MissionFileError(path, "geoFence.params.FENCE_MARGIN", margin, "must be 0..100 m")
     rally: list[tuple[float, float, float]] = []
     for i, pt in enumerate(tree["rallyPoints"].get("points", [])):
         if not (isinstance(pt, list) and len(pt) == 3):
@@ -163,4 +176,5 @@ def read_plan(path: Path) -> DroneMission:
         _latlon(r[0], r[1], path, f"rallyPoints.points[{i}]")
         rally.append((r[0], r[1], r[2]))
     return DroneMission(home=home, items=items, fence=fence, rally=rally, autopilot=autopilot,
-                        cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0), source=str(path))
+                        cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0), source=str(path),
+                        fence_action=action, fence_margin_m=margin)

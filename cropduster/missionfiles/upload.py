@@ -9,17 +9,19 @@ polygon's vertex count; rally points MAV_CMD_NAV_RALLY_POINT."""
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 from cropduster.errors import LinkError
-from cropduster.geo import degE7, from_degE7
+from cropduster.geo import degE7
 from cropduster.link.codec import connect, result_name
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import DroneMission, MissionItem
+from cropduster.missionfiles.fence_params import enable_fence, set_fence_params
+from cropduster.missionfiles.verify import difference, same_wire
 
-__all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport"]
+__all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport",
+           "same_wire"]
 
 GUIDED, AUTO = 4, 3
 EKF_OK = 0x33F  # EKF_STATUS_REPORT flags of a usable position; none of 0x480 may be set
@@ -53,23 +55,10 @@ def wire_items(m: DroneMission) -> dict[str, list[M.MAVLink_mission_item_int_mes
             "rally": [_wire(i, it, TYPES["rally"]) for i, it in enumerate(rally)]}
 
 
-def _f32(v: float) -> float:
-    import struct
-
-    return struct.unpack("<f", struct.pack("<f", v))[0]
-
-
-def same_wire(a, b) -> bool:
-    """Two MISSION_ITEM_INTs equal as the vehicle stores them (float32 params, NaN = NaN)."""
-    def eq(x: float, y: float) -> bool:
-        return (math.isnan(x) and math.isnan(y)) or _f32(x) == _f32(y)
-    return (a.command == b.command and a.frame == b.frame and a.x == b.x and a.y == b.y
-            and all(eq(getattr(a, f), getattr(b, f)) for f in ("param1", "param2", "param3",
-                                                                 "param4", "z")))
-
-
 @dataclass(frozen=True)
 class UploadReport:
+    """What an upload sent (items per mission type) and whether each came back as sent."""
+
     counts: dict[str, int]
     verified: bool
 
@@ -118,6 +107,15 @@ class MissionLink:
         """A parameter's value (PARAM_REQUEST_READ -> PARAM_VALUE); LinkError when unanswered."""
         for _attempt in range(3):
             self.mav.param_request_read_send(self.system, 0, name.encode(), -1)
+            m = self.recv("PARAM_VALUE", cond=lambda m: m.param_id == name)
+            if m is not None:
+                return float(m.param_value)
+        raise LinkError(f"{self.where}: parameter {name} not answered")
+
+    def set_param(self, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32) -> float:
+        """PARAM_SET, then the value the vehicle answers (PARAM_VALUE); LinkError when silent."""
+        for _attempt in range(3):
+            self.mav.param_set_send(self.system, 0, name.encode(), float(value), ptype)
             m = self.recv("PARAM_VALUE", cond=lambda m: m.param_id == name)
             if m is not None:
                 return float(m.param_value)
@@ -200,6 +198,7 @@ def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
     if link.autopilot != M.MAV_AUTOPILOT_PX4:
         check_servo_ranges(link, m)
     wired = wire_items(m)
+    ardupilot = link.autopilot != M.MAV_AUTOPILOT_PX4
     counts = {}
     for name in ("fence", "rally", "mission"):
         items = wired[name]
@@ -209,11 +208,14 @@ def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
             raise LinkError(f"{link.where}: {name} verify: {len(back)} items back, {len(items)} sent")
         skip = 1 if name == "mission" and m.autopilot == "ardupilot" else 0  # home is the vehicle's
         for a, b in zip(items[skip:], back[skip:], strict=True):
-            if not same_wire(a, b):
-                raise LinkError(f"{link.where}: {name} verify: item {a.seq} differs "
-                                f"(sent {a.command} at {from_degE7(a.x)}, {from_degE7(a.y)}; "
-                                f"got {b.command} at {from_degE7(b.x)}, {from_degE7(b.y)})")
+            # ArduPilot keeps DO items with frame 0, NaN params as 0 and no autocontinue on
+            # fence and rally items (docs/autopilot-notes.md#what-arducopter-keeps-of-a-mission-item)
+            d = difference(a, b, ardupilot, autocontinue=name == "mission")
+            if d is not None:
+                raise LinkError(f"{link.where}: {name} verify: {d}")
         counts[name] = len(items)
+    if ardupilot and m.fence:
+        set_fence_params(link, m)
     return UploadReport(counts, True)
 
 
@@ -226,13 +228,23 @@ def ack_text(result: int | None) -> str:
     return "no COMMAND_ACK" if result is None else result_name(result)
 
 
-def start_mission(link: MissionLink, ready_timeout_s: float = 60.0) -> None:
-    """Fly the uploaded mission: wait for the position estimate (ArduPilot), GUIDED, arm,
-    AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError on refusal."""
+def start_mission(link: MissionLink, ready_timeout_s: float = 60.0,
+                  require_fence: bool = True) -> None:
+    """Fly the uploaded mission: enable its fence (ArduPilot; confirmed by reading FENCE_* back,
+    refused without a fence unless ``require_fence`` is False), wait for the position estimate,
+    GUIDED, arm, AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError
+    on refusal."""
     n = len(link.download(TYPES["mission"]))
     if n < 2:
         raise LinkError(f"{link.where}: no mission on the vehicle ({n} items): upload one first")
     px4 = link.autopilot == M.MAV_AUTOPILOT_PX4
+    if not px4:
+        vertices = len(link.download(TYPES["fence"]))
+        if vertices:
+            enable_fence(link)
+        elif require_fence:
+            raise LinkError(f"{link.where}: no fence on the vehicle: upload a .plan with its fence "
+                            "(or start with --no-fence)")
     if not px4:
         link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2e5)
         end = time.monotonic() + ready_timeout_s
