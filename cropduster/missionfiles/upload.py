@@ -16,8 +16,8 @@ from cropduster.errors import LinkError
 from cropduster.geo import degE7
 from cropduster.link.codec import connect, result_name
 from cropduster.link.codec import mavlink as M
-from cropduster.missionfiles.items import DroneMission, MissionItem
 from cropduster.missionfiles.fence_params import enable_fence, set_fence_params
+from cropduster.missionfiles.items import DroneMission, MissionItem
 from cropduster.missionfiles.verify import difference, same_wire
 
 __all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport",
