@@ -13,6 +13,7 @@ import numpy as np
 from cropduster.errors import ConfigError
 from cropduster.missionfiles import gis, qgc_plan, wpl
 from cropduster.missionfiles.planning import Flight, Plan
+from cropduster.missionfiles.schedule import rtl_s
 
 __all__ = ["FORMATS", "parse_formats", "write_plan_files", "summary"]
 
@@ -37,13 +38,15 @@ def _stem(fl: Flight, k: int) -> str:
 
 def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
     """One drone's plan-summary.json entry: distance, time, pesticide, sorties, files."""
-    vmax = float(plan.mission.vehicles.max_speed_m_s)
+    alt = float(plan.mission.vehicles.altitude_m)
     dist = time = 0.0
     for k, s in enumerate(fl.sorties):
         back = float(np.linalg.norm(s.xy_m[-1] - fl.start_m))
         out = float(np.linalg.norm(s.xy_m[0] - fl.start_m)) if k else 0.0
         dist += s.length_m + back + out
-        time += float(plan.mission.plan.takeoff_s) + float(s.t_s[-1] - s.t_s[0]) + (back + out) / vmax
+        # the sortie's times are AUTO's, from MISSION_START (takeoff and transit included);
+        # then RTL to the rally point at the start, to disarmed (docs/reference.md#pre-planned-missions)
+        time += float(s.t_s[-1]) + rtl_s(back, alt)
     return {"drone": fl.index + 1, "sorties": len(fl.sorties), "distance_m": dist,
             "flight_time_s": time, "pesticide": fl.released,
             "items": [len(m.items) for m in fl.missions], "safety_offs": fl.safety_offs,

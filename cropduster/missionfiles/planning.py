@@ -13,16 +13,18 @@ Per drone:
    Every spray-change point is a vertex.
 3. Spray-off legs that would enter a no-spray zone (the exclusion fence) are re-routed around
    it (shortest path inside the field minus the zones grown by `plan.fence_margin_m`).
-4. Items: the pump off, NAV_TAKEOFF, then for each segment the spray command when the level changes
-   (DO_SET_SERVO PWM, or DO_SPRAYER on/off), DO_CHANGE_SPEED when the speed that keeps the
-   schedule changes, NAV_WAYPOINT (hold p1 whole seconds when early); the pump off, then RTL.
-   The schedule starts `plan.takeoff_s` after MISSION_START and models AUTO reaching each
-   waypoint WPNAV_RADIUS (2 m) before it.
+4. Items (`cropduster.missionfiles.schedule`): the pump off, NAV_TAKEOFF, then for each segment
+   the spray command when the level changes (DO_SET_SERVO PWM, or DO_SPRAYER on/off),
+   DO_CHANGE_SPEED when the speed that keeps the schedule changes, NAV_WAYPOINT (hold p1
+   whole seconds when early); the pump off, then RTL. The schedule starts `plan.takeoff_s`
+   after MISSION_START and times each leg by ArduCopter's measured waypoint model (S-curve
+   legs, reached at the point); each leg's PWM releases the simulated amount over the flown
+   time. The sorties keep those flown times and levels.
    Fence: the field grown by fence_margin_m (inclusion) and the no-spray zones (exclusion);
    rally point at home.
 
-The prediction replays the planned flights (positions linear in time between vertices,
-quantised rates) on the mission's truth field model, the same model `cropduster simulate` uses.
+The prediction replays the planned flights as AUTO flies them (positions linear in time between
+the modelled vertex times, the written levels) on the mission's truth field model, the same model `cropduster simulate` uses.
 Times are seconds from MISSION_START on the mission clock (the simulation's t = 0)."""
 
 from __future__ import annotations
@@ -41,14 +43,8 @@ from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 from cropduster.guidance.lawnmower import equal_pesticide
 from cropduster.guidance.laws import inside_path
-from cropduster.link.codec import mavlink as M
-from cropduster.missionfiles.items import (
-    FRAME_MISSION,
-    FRAME_RELATIVE,
-    DroneMission,
-    FencePolygon,
-    MissionItem,
-)
+from cropduster.missionfiles.items import DroneMission, FencePolygon
+from cropduster.missionfiles.schedule import release, sortie_items
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 from cropduster.simulation.world import TruthWorld
 
@@ -56,10 +52,6 @@ __all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "field_origin", "plan_mission
            "lawnmower_mission"]
 
 PATTERNS = ("cvt", "lawnmower")
-MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
-SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED only when the schedule's speed moves by this much
-WPNAV_RADIUS_M = 2.0  # ArduCopter's default waypoint radius: AUTO reaches a waypoint this early
-NAN = math.nan
 
 
 @dataclass(frozen=True)
@@ -309,72 +301,6 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
     return flight
 
 
-def _items(s: Sortie, first: bool, mission: Mission, levels: int) -> list[MissionItem]:
-    """Mission items of one sortie (after home); see the module docstring."""
-    veh, p = mission.vehicles, mission.plan
-    origin = field_origin(mission)
-    alt = float(veh.altitude_m)
-    vmax = float(veh.max_speed_m_s)
-
-    def where(x: float, y: float) -> tuple[float, float]:
-        lat, lon, _ = origin.to_geodetic(float(x), float(y), 0.0)
-        return lat, lon
-
-    def spray(lv: int) -> MissionItem:
-        if p.spray == "sprayer":
-            return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if lv > 0 else 0.0, 0, 0, 0))
-        pwm = p.pwm_off + round(lv * (p.pwm_full - p.pwm_off) / levels)
-        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION,
-                           (float(veh.pump_servo), float(pwm), 0, 0))
-
-    def speed(v: float) -> MissionItem:
-        return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
-
-    hlat, hlon = where(*s.xy_m[0]) if first else (0.0, 0.0)
-    # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
-    items = [spray(0),
-             MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt)]
-    clock = float(p.takeoff_s)
-    if not first:  # from home to where the last tankful ran out, at full speed
-        items.append(speed(vmax))
-        items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
-                                 *where(*s.xy_m[0]), alt))
-    # The schedule models how AUTO flies: a waypoint counts as reached WPNAV_RADIUS before it,
-    # so a leg starts that far short of its first end (gap) unless the vehicle held there (then
-    # it closed the gap while holding); a leg then takes max(L + gap - R, 0) / v.
-    cur_level, cur_speed, gap = 0, vmax if not first else math.nan, 0.0
-    for k in range(len(s.level)):
-        length = float(np.linalg.norm(s.xy_m[k + 1] - s.xy_m[k]))
-        eff = max(length + gap - WPNAV_RADIUS_M, 0.0)
-        if first:
-            left = float(s.t_s[k + 1]) - clock
-            need = eff / left if left > 0 else vmax
-        else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
-            dt = float(s.t_s[k + 1] - s.t_s[k])
-            need = length / dt if dt > 0 else vmax
-        v = min(max(need, MIN_SPEED_M_S), vmax)
-        v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
-        if s.level[k] != cur_level:
-            items.append(spray(int(s.level[k])))
-            cur_level = int(s.level[k])
-        travel = eff / v
-        hold = 0.0
-        if first:
-            hold = max(0.0, math.floor(float(s.t_s[k + 1]) - clock - travel))
-        if length > 1e-3 and eff > 0 and (math.isnan(cur_speed) or abs(v - cur_speed) > 1e-9):
-            items.append(speed(v))
-            cur_speed = v
-        if length > 1e-3 or hold >= 1.0:
-            items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (hold, 0.0, 0.0, NAN),
-                                     *where(*s.xy_m[k + 1]), alt))
-            clock += travel + hold
-            gap = 0.0 if hold >= 1.0 else min(WPNAV_RADIUS_M, length + gap)
-    if cur_level:
-        items.append(spray(0))
-    items.append(MissionItem(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION))
-    return items
-
-
 def _fence(mission: Mission) -> list[FencePolygon]:
     """The fence: the field grown by [plan] fence_margin_m, the no-spray zones excluded."""
     f, origin = mission.field, field_origin(mission)
@@ -396,17 +322,26 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
     flights = [_flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels) for i in range(n)]
     origin = field_origin(mission)
     fence = _fence(mission)
+    def where(x: float, y: float) -> tuple[float, float]:
+        lat, lon, _ = origin.to_geodetic(float(x), float(y), 0.0)
+        return lat, lon
+
     for fl in flights:
         lat, lon, _ = origin.to_geodetic(float(fl.start_m[0]), float(fl.start_m[1]), 0.0)
         home = (lat, lon, float(origin.alt_m))  # the field is flat at the origin's altitude
+        flown: list[Sortie] = []
         for k, s in enumerate(fl.sorties):
+            timed = sortie_items(s.t_s, s.xy_m, s.level, k == 0, fl.start_m, mission, levels, where)
+            flown.append(Sortie(timed.t_s, s.xy_m, timed.level))  # as AUTO will fly it
             fl.missions.append(DroneMission(
-                home=home, items=_items(s, k == 0, mission, levels), fence=fence,
+                home=home, items=timed.items, fence=fence,
                 rally=[(lat, lon, float(mission.vehicles.altitude_m))],
                 autopilot=mission.plan.autopilot,
                 cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
                 # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
                 fence_margin_m=max(1.0, min(2.0, 0.5 * float(mission.plan.fence_margin_m)))))
+        fl.sorties = flown
+        fl.released = sum(release(s.t_s, s.level, levels, mission) for s in flown)
     cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
     return Plan(mission, pattern, flights, cells, float(amount),
                 float(np.sum(rates) * float(mission.model.dt)), levels)

@@ -1,0 +1,176 @@
+"""One sortie's mission items, timed by how ArduCopter flies AUTO (the measured waypoint model,
+`cropduster.missionfiles.waypoint_model`), with a dose per leg that does not depend on how long
+AUTO takes.
+
+Per leg: the speed (DO_CHANGE_SPEED, 0.1 m/s steps) whose S-curve leg reaches the waypoint at
+its simulated time, a whole-second hold when even the slowest speed is early; the leg's PWM
+level is scaled by simulated / flown duration, so each leg releases what the closed loop
+released there however long AUTO takes over it (a late leg gets a lower PWM). The flown times
+and levels come back with the items: the prediction and the summary use them. A sortie's
+release is held below its tank less `TANK_MARGIN` (levels cut from the last spray leg back)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cropduster.config import Mission
+from cropduster.link.codec import mavlink as M
+from cropduster.missionfiles.items import FRAME_MISSION, FRAME_RELATIVE, MissionItem
+from cropduster.missionfiles.waypoint_model import ARDUCOPTER, WaypointModel
+
+__all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie_items",
+           "release", "rtl_s"]
+
+MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
+SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED in steps of this
+TANK_MARGIN = 0.03  # the model's error budget: a sortie plans at most 97 % of its tank
+NAN = math.nan
+# RTL on ArduCopter 4.7 (copter.parm defaults), measured on SITL from 4 m, 117 m out: climb to
+# RTL_ALT 15 m at WPNAV_SPEED_UP 2.5 m/s, return at WPNAV_SPEED, RTL_LOIT_TIME 5 s, descend at
+# WPNAV_SPEED_DN 1.5 m/s to LAND_ALT_LOW 10 m, then LAND_SPEED 0.5 m/s; disarmed ~3 s after
+RTL_ALT_M, UP_M_S, LOITER_S, DN_M_S, LOW_M, LAND_M_S = 15.0, 2.5, 5.0, 1.5, 10.0, 0.5
+RTL_SPEED_M_S, RTL_START_S, DISARM_S = 10.0, 1.0, 3.2
+
+
+def rtl_s(distance_m: float, alt_m: float, model: WaypointModel = ARDUCOPTER) -> float:
+    """Seconds from the last waypoint to disarmed by RTL (to the nearest rally point or home)."""
+    climb = max(RTL_ALT_M - alt_m, 0.0) / UP_M_S
+    top = max(RTL_ALT_M, alt_m)
+    descend = max(top - LOW_M, 0.0) / DN_M_S + min(top, LOW_M) / LAND_M_S
+    back = model.profile(distance_m, RTL_SPEED_M_S).duration_s
+    return RTL_START_S + climb + back + LOITER_S + descend + DISARM_S
+
+
+@dataclass(frozen=True)
+class Timed:
+    """A sortie as it will be flown: items (after home), vertex times (s after MISSION_START,
+    when AUTO reaches each vertex) and the level of each segment as written."""
+
+    items: list[MissionItem]
+    t_s: np.ndarray
+    level: np.ndarray
+
+
+def release(t_s: np.ndarray, level: np.ndarray, levels: int, mission: Mission) -> float:
+    """Model amount released by levels held over the segments' times (PWM x time)."""
+    cap = float(mission.vehicles.spray_max_rate)
+    return float(np.sum(level / levels * cap * np.diff(t_s)) / float(mission.field.time_scale_s))
+
+
+def _pick_speed(model: WaypointModel, length: float, left: float, prev_brake: float,
+                vmax: float) -> float:
+    """The slowest 0.1 m/s speed whose leg arrives within ``left`` s (vmax when none does)."""
+    lo, hi = MIN_SPEED_M_S, vmax
+    if model.interval(length, lo, prev_brake)[0] <= left:
+        return lo
+    if model.interval(length, hi, prev_brake)[0] > left:
+        return hi
+    for _ in range(40):  # the interval falls as the speed rises
+        mid = (lo + hi) / 2
+        if model.interval(length, mid, prev_brake)[0] > left:
+            lo = mid
+        else:
+            hi = mid
+    return min(vmax, math.ceil(hi / SPEED_QUANTUM_M_S - 1e-9) * SPEED_QUANTUM_M_S)
+
+
+def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bool,
+                 home_m: np.ndarray, mission: Mission, levels: int, where,
+                 model: WaypointModel = ARDUCOPTER) -> Timed:
+    """Items of one sortie (pump off, NAV_TAKEOFF, per segment spray / speed / waypoint, pump
+    off, RTL), timed by ``model``; ``home_m`` is where it takes off, ``where(x, y)`` -> (lat,
+    lon)."""
+    veh, p = mission.vehicles, mission.plan
+    alt, vmax = float(veh.altitude_m), float(veh.max_speed_m_s)
+    tank = float(p.tank if p.tank is not None else veh.payload) * (1 - TANK_MARGIN)
+    n = len(level)
+    lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
+    # pass 1: speeds, holds and when each vertex is reached
+    speeds, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
+    clock, prev_brake = float(p.takeoff_s), 0.0
+    pre: list[MissionItem] = []
+    if not first:  # from home to where the last tankful ran out, at full speed
+        clock += model.interval(float(np.linalg.norm(xy_m[0] - home_m)), vmax, 0.0)[0]
+        pre = [_speed(vmax), MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE,
+                                         (0.0, 0.0, 0.0, NAN), *where(*xy_m[0]), alt)]
+    flown[0] = clock
+    for k in range(n):
+        length = float(lengths[k])
+        if first:
+            left = float(t_s[k + 1]) - clock
+            v = _pick_speed(model, length, left, prev_brake, vmax)
+        else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
+            dt = float(t_s[k + 1] - t_s[k])
+            v = min(max(length / dt if dt > 0 else vmax, MIN_SPEED_M_S), vmax)
+            v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
+        travel, brake = model.interval(length, v, prev_brake) if length > 1e-3 else (0.0, 0.0)
+        hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
+        if length <= 1e-3 and hold < 1.0:
+            hold = 0.0
+        speeds[k], holds[k] = v, hold
+        clock += travel + hold
+        flown[k + 1] = clock
+        if length > 1e-3:
+            prev_brake = 0.0 if hold >= 1.0 else brake
+    # the dose: each leg's simulated release at the flown duration, within the tank
+    lv = _dose(level, np.diff(t_s), np.diff(flown), levels)
+    while release(flown, lv, levels, mission) > tank and lv.any():
+        lv[int(np.flatnonzero(lv)[-1])] -= 1
+    return Timed(_emit(pre, lengths, speeds, holds, lv, xy_m, mission, levels, where, first),
+                 flown, lv)
+
+
+def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:
+    """Whole levels whose release over the flown durations is the simulated one's (level x
+    time), the rounding carried from one spray leg to the next so that it does not add up."""
+    out = np.zeros(len(level), dtype=int)
+    carry = 0.0  # level-seconds still owed (or given too much)
+    for k in np.flatnonzero(level > 0):
+        want = float(level[k]) * float(sim_dt[k]) + carry
+        if fl_dt[k] <= 1e-9:
+            continue
+        out[k] = int(np.clip(round(want / float(fl_dt[k])), 0, levels))
+        carry = want - out[k] * float(fl_dt[k])
+    return out
+
+
+def _speed(v: float) -> MissionItem:
+    return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
+
+
+def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds: np.ndarray,
+          lv: np.ndarray, xy_m: np.ndarray, mission: Mission, levels: int, where,
+          first: bool) -> list[MissionItem]:
+    """Pass 2: the items (a spray command where the level changes, a speed where it changes)."""
+    veh, p = mission.vehicles, mission.plan
+    alt = float(veh.altitude_m)
+
+    def spray(level: int) -> MissionItem:
+        if p.spray == "sprayer":
+            return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if level > 0 else 0.0, 0, 0, 0))
+        pwm = p.pwm_off + round(level * (p.pwm_full - p.pwm_off) / levels)
+        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION,
+                           (float(veh.pump_servo), float(pwm), 0, 0))
+
+    hlat, hlon = where(*xy_m[0]) if first else (0.0, 0.0)
+    # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
+    items = [spray(0), MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
+                                   hlat, hlon, alt)] + pre
+    cur_level, cur_speed = 0, float(veh.max_speed_m_s) if not first else math.nan
+    for k in range(len(lv)):
+        if lv[k] != cur_level:
+            items.append(spray(int(lv[k])))
+            cur_level = int(lv[k])
+        if lengths[k] > 1e-3 and (math.isnan(cur_speed) or abs(speeds[k] - cur_speed) > 1e-9):
+            items.append(_speed(float(speeds[k])))
+            cur_speed = float(speeds[k])
+        if lengths[k] > 1e-3 or holds[k] >= 1.0:
+            items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE,
+                                     (float(holds[k]), 0.0, 0.0, NAN), *where(*xy_m[k + 1]), alt))
+    if cur_level:
+        items.append(spray(0))
+    items.append(MissionItem(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION))
+    return items
