@@ -1,6 +1,11 @@
 """The mission store and AUTO, its executor: items in order (DO items at once, NAV items until
 reached), MISSION_CURRENT / MISSION_ITEM_REACHED, MISSION_SET_CURRENT; NAV items become
 Navigator targets (sim/navigator.py), DO items go back to the vehicle (``AutoHost.do_item``).
+
+As ArduCopter 4.7 (measured, docs/autopilot-notes.md#auto-waypoint-timing): a NAV_WAYPOINT leg
+is an S-curve target (sim/wp_legs.py), reached when the target arrives at the waypoint (no
+early acceptance by WPNAV_RADIUS); RTL returns to the nearest rally point, or home when that
+is nearer (RALLY_INCL_HOME 1).
 """
 
 from __future__ import annotations
@@ -8,10 +13,13 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
+from cropduster.missionfiles.waypoint_model import WaypointModel
 from cropduster_sim.consts import M
 from cropduster_sim.mission_proto import FENCE, MISSION, RALLY, Item
 from cropduster_sim.navigator import Navigator
+from cropduster_sim.params import ParamTable
 from cropduster_sim.physics import Body
+from cropduster_sim.wp_legs import Leg, LegPath
 
 NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
                           M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})
@@ -29,7 +37,10 @@ class AutoHost(Protocol):
     t: float
     body: Body
     landed: bool
+    params: ParamTable
+    home_ned: tuple[float, float, float]
 
+    def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]: ...
     def item_ned(self, it: Item) -> tuple[float, float, float]: ...
     def do_item(self, it: Item) -> bool: ...  # run a DO item; False if not modelled
     def waypoint_radius_m(self) -> float: ...
@@ -115,10 +126,13 @@ class Auto:
         self.hold_until = None
         cmd = it.command
         b, nav = v.body, self.nav
+        if cmd != M.MAV_CMD_NAV_WAYPOINT:
+            nav.path = None
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             nav.takeoff(b.position, max(it.z, 1.0), v.t)
         elif cmd == M.MAV_CMD_NAV_WAYPOINT:
-            nav.hold(v.item_ned(it))
+            self._leg_start(v, it)
+            return
         elif cmd == M.MAV_CMD_NAV_LAND:
             n, e, _ = v.item_ned(it) if (it.x or it.y) else (b.n, b.e, 0)
             nav.land_at(n, e, b.d)
@@ -126,6 +140,55 @@ class Auto:
             nav.start_rtl()
         elif cmd == M.MAV_CMD_NAV_LOITER_TIME:
             nav.hold(v.item_ned(it) if (it.x or it.y) else b.position)
+
+    def _model(self, v: AutoHost) -> WaypointModel:
+        p = v.params.values
+        return WaypointModel(accel=max(p["WPNAV_ACCEL"], 50.0) / 100, jerk=max(p["WPNAV_JERK"], 1.0))
+
+    def _speed(self, v: AutoHost) -> float:
+        """The leg speed now: DO_CHANGE_SPEED's, else WPNAV_SPEED (m/s)."""
+        nav = self.nav
+        return nav.speed_override if nav.speed_override is not None else \
+            v.params.used["WPNAV_SPEED"] / 100
+
+    def _leg_start(self, v: AutoHost, it: Item) -> None:
+        """A NAV_WAYPOINT: carry on with the leg already started toward it (a fast waypoint
+        before it), or a new S-curve leg from the present target; look ahead to the next."""
+        nav, model = self.nav, self._model(v)
+        end = v.item_ned(it)
+        path = nav.path.promote(end) if nav.path is not None else None
+        if path is None:
+            path = LegPath(Leg.between(nav.tgt, end, self._speed(v), model))
+        path.next = self._next_leg(v, it, end, model) if it.param1 <= 0 else None
+        nav.path = path
+        nav.tgt = (path.leg.start[0], path.leg.start[1], end[2])
+        dn, de = end[0] - path.leg.start[0], end[1] - path.leg.start[1]
+        if math.hypot(dn, de) > 2.0:
+            nav.yaw_track = math.atan2(de, dn)
+
+    def _next_leg(self, v: AutoHost, it: Item, end: tuple[float, float, float],
+                  model: WaypointModel) -> Leg | None:
+        """The leg after ``it`` when the next NAV item is a waypoint (at the speed the DO items
+        between set), started while this leg brakes."""
+        speed = self._speed(v)
+        for nxt in self.store[MISSION][it.seq + 1:]:
+            if nxt.command == M.MAV_CMD_DO_CHANGE_SPEED and nxt.param2 > 0:
+                speed = nxt.param2
+            elif nxt.command in NAV_COMMANDS:
+                if nxt.command != M.MAV_CMD_NAV_WAYPOINT:
+                    return None
+                return Leg.between(end, v.item_ned(nxt), speed, model)
+        return None
+
+    def rtl_target(self, v: AutoHost) -> tuple[float, float, float]:
+        """Where RTL goes: the nearest rally point, or home when nearer (RALLY_INCL_HOME)."""
+        b, home = v.body, v.home_ned
+        best, far = home, math.hypot(b.n - home[0], b.e - home[1])
+        for r in self.store[RALLY]:
+            n, e, _ = v.ned_of(r.x / 1e7, r.y / 1e7, r.z)
+            if (d := math.hypot(b.n - n, b.e - e)) < far:
+                best, far = (n, e, home[2]), d
+        return best
 
     def step(self, v: AutoHost) -> None:
         """Is the NAV item reached? Then report it and load the next."""
@@ -141,9 +204,15 @@ class Auto:
                 nav.takeoff_done()
         elif cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
             tn, te, td = nav.tgt
+            arrived = True
+            if cmd == M.MAV_CMD_NAV_WAYPOINT and nav.path is not None:  # the S-curve target
+                tn, te, _ = nav.path.leg.end
+                arrived = nav.path.leg.finished
+                if nav.path.next is not None:  # a fast waypoint: done when its target arrives
+                    tn, te, td = b.n, b.e, b.d
             dist = math.hypot(tn - b.n, te - b.e)
             radius = v.waypoint_radius_m() if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0
-            if dist <= radius and abs(td - b.d) < 1.0:
+            if arrived and dist <= radius and abs(td - b.d) < 1.0:
                 hold = it.param1
                 if hold <= 0:
                     done = True

@@ -13,6 +13,7 @@ import math
 from cropduster_sim.consts import ALT_HOLD, AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, Mode
 from cropduster_sim.consts import clamp as _clamp
 from cropduster_sim.physics import YAW_RATE, Body, approach, approach1, turn
+from cropduster_sim.wp_legs import LegPath
 
 Vec3 = tuple[float, float, float]
 SPOOL_S = 3.0  # NAV_TAKEOFF accepted -> leaves the ground (SITL: 3.3 s of motor spool-up)
@@ -38,6 +39,7 @@ class Navigator:
         self.rtl_stage = ""  # "climb", "return", "loiter", "land"
         self.braking = False  # a hold mode entered at speed: brake, then hold there
         self.rtl_loiter_until = t0
+        self.path: LegPath | None = None  # AUTO's S-curve waypoint legs (sim/wp_legs.py)
 
     # ------------------------------------------------------------------ targets
     def hold(self, here: Vec3) -> None:
@@ -53,6 +55,7 @@ class Navigator:
         self.tgt_ff = None
         self.yaw_target = self.yaw_track = None
         self.speed_override = None
+        self.path = None
         if mode == GUIDED:
             self.tgt = here
             if self.climb_to is not None:  # a takeoff in progress carries on
@@ -204,6 +207,15 @@ class Navigator:
                 want_n, want_e = want_n * vmax / h, want_e * vmax / h
             if avoid is not None:  # AC_Avoid: stop short of the fence
                 want_n, want_e, want_d = avoid(want_n, want_e, want_d, acc)
+        elif mode == AUTO and self.path is not None:  # an S-curve leg: its target and velocity
+            self.tgt, ff = self.path.advance(dt)
+            tn, te, td = self.tgt
+            want_n, want_e = approach(tn - b.n, te - b.e, vmax, acc)
+            want_n, want_e = want_n + ff[0], want_e + ff[1]
+            h, cap = math.hypot(want_n, want_e), max(vmax, math.hypot(ff[0], ff[1]))
+            if h > cap:
+                want_n, want_e = want_n * cap / h, want_e * cap / h
+            want_d = approach1(td - b.d, dn_max, up_max)
         elif mode == STABILIZE or mode == ALT_HOLD:
             want_n, want_e = u["SIM_WIND_N"], u["SIM_WIND_E"]  # drift
             want_d = approach1(td - b.d, dn_max, up_max)

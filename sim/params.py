@@ -60,6 +60,7 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "WPNAV_SPEED_DN": ParamSpec(150, REAL32, 10, 500),
         "WPNAV_ACCEL": ParamSpec(250, REAL32, 50, 500),
         "WPNAV_RADIUS": ParamSpec(200, REAL32, 5, 1000),
+        "WPNAV_JERK": ParamSpec(1, REAL32, 1, 20),  # m/s^3: AUTO's S-curve legs (sim/wp_legs.py)
         "LAND_SPEED": ParamSpec(50, INT16, 30, 200),
         "LAND_ALT_LOW": ParamSpec(1000, INT16, 100, 10000),
         "RTL_ALT": ParamSpec(1500, INT32, 200, 300000),

@@ -394,7 +394,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             b.vd = FALL_M_S
         else:
             if mode == RTL or auto_landing:
-                nav.rtl_step(b, self.home_ned, u["RTL_ALT"] / 100,
+                nav.rtl_step(b, auto.rtl_target(self), u["RTL_ALT"] / 100,
                              max(self.params.values["RTL_LOIT_TIME"], 0) / 1e3,
                              b.ground_speed, self.t,
                              auto_land=mode == AUTO and auto.flying(M.MAV_CMD_NAV_LAND))

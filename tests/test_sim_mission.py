@@ -77,8 +77,8 @@ def polyline_distance(p, pts) -> float:
     return best
 
 
-def same(a, b) -> bool:
-    return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS)
+def same(a, b, skip: tuple[str, ...] = ()) -> bool:
+    return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS if f not in skip)
 
 
 def test_mission_and_fence_round_trip_and_clear(gcs):
@@ -88,7 +88,12 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert upload(g, items) == M.MAV_MISSION_ACCEPTED
     back = download(g)
     assert back is not None and len(back) == len(items)
-    assert all(same(a, b) for a, b in zip(items[1:], back[1:], strict=True))
+    # as ArduCopter 4.7 SITL keeps them (tests/data/arducopter-4.7-download.json): the DO items
+    # and RTL, sent with frame 2, come back with frame 0; everything else as sent
+    located = {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF}
+    assert [b.frame for b in back[1:]] == [a.frame if a.command in located else 0 for a in items[1:]]
+    assert all(same(a, b, skip=() if a.command in located else ("frame",))
+               for a, b in zip(items[1:], back[1:], strict=True))
     assert back[0].x == round(v.home.lat_deg * 1e7)  # item 0 is home
     fence = fence_items(v, 40.0)
     assert upload(g, fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
