@@ -159,7 +159,13 @@ class Auto:
         path = nav.path.promote(end) if nav.path is not None else None
         if path is None:
             path = LegPath(Leg.between(nav.tgt, end, self._speed(v), model))
-        path.next = self._next_leg(v, it, end, model) if it.param1 <= 0 else None
+        nxt = self._next_leg(v, it, end, model) if it.param1 <= 0 else None
+        if nxt is not None:
+            a, b = path.leg, nxt
+            ua = (a.end[0] - a.start[0], a.end[1] - a.start[1])
+            ub = (b.end[0] - b.start[0], b.end[1] - b.start[1])
+            turn = abs(math.remainder(math.atan2(ub[1], ub[0]) - math.atan2(ua[1], ua[0]), math.tau))
+            path.set_next(nxt, model.overlap_s(a.profile, b.profile, turn, v.waypoint_radius_m()))
         nav.path = path
         nav.tgt = (path.leg.start[0], path.leg.start[1], end[2])
         dn, de = end[0] - path.leg.start[0], end[1] - path.leg.start[1]
@@ -168,16 +174,15 @@ class Auto:
 
     def _next_leg(self, v: AutoHost, it: Item, end: tuple[float, float, float],
                   model: WaypointModel) -> Leg | None:
-        """The leg after ``it`` when the next NAV item is a waypoint (at the speed the DO items
-        between set), started while this leg brakes."""
-        speed = self._speed(v)
+        """The leg after ``it`` when the next NAV item is a waypoint, at the speed in force
+        now: a DO_CHANGE_SPEED run when ``it`` is reached does not change a leg already
+        started (SITL: DO_CHANGE_SPEED 3 m/s between two waypoints, the leg after flown at
+        6.7 m/s peak, WPNAV_SPEED's S-curve)."""
         for nxt in self.store[MISSION][it.seq + 1:]:
-            if nxt.command == M.MAV_CMD_DO_CHANGE_SPEED and nxt.param2 > 0:
-                speed = nxt.param2
-            elif nxt.command in NAV_COMMANDS:
+            if nxt.command in NAV_COMMANDS:
                 if nxt.command != M.MAV_CMD_NAV_WAYPOINT:
                     return None
-                return Leg.between(end, v.item_ned(nxt), speed, model)
+                return Leg.between(end, v.item_ned(nxt), self._speed(v), model)
         return None
 
     def rtl_target(self, v: AutoHost) -> tuple[float, float, float]:
@@ -207,8 +212,8 @@ class Auto:
             arrived = True
             if cmd == M.MAV_CMD_NAV_WAYPOINT and nav.path is not None:  # the S-curve target
                 tn, te, _ = nav.path.leg.end
-                arrived = nav.path.leg.finished
-                if nav.path.next is not None:  # a fast waypoint: done when its target arrives
+                arrived = nav.path.reached
+                if nav.path.next is not None:  # a fast waypoint: by its target alone
                     tn, te, td = b.n, b.e, b.d
             dist = math.hypot(tn - b.n, te - b.e)
             radius = v.waypoint_radius_m() if cmd == M.MAV_CMD_NAV_WAYPOINT else 1.0

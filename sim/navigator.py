@@ -12,7 +12,7 @@ import math
 
 from cropduster_sim.consts import ALT_HOLD, AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, STABILIZE, Mode
 from cropduster_sim.consts import clamp as _clamp
-from cropduster_sim.physics import YAW_RATE, Body, approach, approach1, turn
+from cropduster_sim.physics import KV, YAW_RATE, Body, approach, approach1, turn
 from cropduster_sim.wp_legs import LegPath
 
 Vec3 = tuple[float, float, float]
@@ -126,7 +126,11 @@ class Navigator:
         self.speed_override = speed_m_s
 
     def start_rtl(self) -> None:
+        """AUTO's NAV_RETURN_TO_LAUNCH: RTL's stages at RTL's speed (AC_WPNav's init drops a
+        mission's DO_CHANGE_SPEED: SITL returned at 10 m/s after 0.9 m/s legs)."""
         self.rtl_stage = "climb"
+        self.speed_override = None
+        self.path = None
 
     def land_at(self, n: float, e: float, here_d: float) -> None:
         """AUTO NAV_LAND: fly over (n, e) at the present height, then descend."""
@@ -208,10 +212,11 @@ class Navigator:
             if avoid is not None:  # AC_Avoid: stop short of the fence
                 want_n, want_e, want_d = avoid(want_n, want_e, want_d, acc)
         elif mode == AUTO and self.path is not None:  # an S-curve leg: its target and velocity
-            self.tgt, ff = self.path.advance(dt)
+            self.tgt, ff, fa = self.path.advance(dt)
             tn, te, td = self.tgt
             want_n, want_e = approach(tn - b.n, te - b.e, vmax, acc)
-            want_n, want_e = want_n + ff[0], want_e + ff[1]
+            # velocity and acceleration feed-forward (the airframe's velocity loop has gain KV)
+            want_n, want_e = want_n + ff[0] + fa[0] / KV, want_e + ff[1] + fa[1] / KV
             h, cap = math.hypot(want_n, want_e), max(vmax, math.hypot(ff[0], ff[1]))
             if h > cap:
                 want_n, want_e = want_n * cap / h, want_e * cap / h

@@ -24,7 +24,8 @@ Per drone:
    rally point at home.
 
 The prediction replays the planned flights as AUTO flies them (positions linear in time between
-the modelled vertex times, the written levels) on the mission's truth field model, the same model `cropduster simulate` uses.
+the modelled vertex times, the written levels) on the mission's truth field model, the same
+model `cropduster simulate` uses.
 Times are seconds from MISSION_START on the mission clock (the simulation's t = 0)."""
 
 from __future__ import annotations

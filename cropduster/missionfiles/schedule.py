@@ -19,7 +19,7 @@ import numpy as np
 from cropduster.config import Mission
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import FRAME_MISSION, FRAME_RELATIVE, MissionItem
-from cropduster.missionfiles.waypoint_model import ARDUCOPTER, WaypointModel
+from cropduster.missionfiles.waypoint_model import ARDUCOPTER, Profile, WaypointModel
 
 __all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie_items",
            "release", "rtl_s"]
@@ -60,21 +60,31 @@ def release(t_s: np.ndarray, level: np.ndarray, levels: int, mission: Mission) -
     return float(np.sum(level / levels * cap * np.diff(t_s)) / float(mission.field.time_scale_s))
 
 
-def _pick_speed(model: WaypointModel, length: float, left: float, prev_brake: float,
-                vmax: float) -> float:
-    """The slowest 0.1 m/s speed whose leg arrives within ``left`` s (vmax when none does)."""
+def _pick_speed(interval, vmax: float, left: float) -> float:
+    """The slowest 0.1 m/s speed whose leg (``interval(v)`` s) arrives within ``left`` s
+    (vmax when none does)."""
     lo, hi = MIN_SPEED_M_S, vmax
-    if model.interval(length, lo, prev_brake)[0] <= left:
+    if interval(lo) <= left:
         return lo
-    if model.interval(length, hi, prev_brake)[0] > left:
+    if interval(hi) > left:
         return hi
     for _ in range(40):  # the interval falls as the speed rises
         mid = (lo + hi) / 2
-        if model.interval(length, mid, prev_brake)[0] > left:
+        if interval(mid) > left:
             lo = mid
         else:
             hi = mid
     return min(vmax, math.ceil(hi / SPEED_QUANTUM_M_S - 1e-9) * SPEED_QUANTUM_M_S)
+
+
+def _turn(a: np.ndarray | None, b: np.ndarray) -> float:
+    """The change of direction (radians) from leg vector ``a`` to ``b``."""
+    if a is None:
+        return math.pi
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na <= 0 or nb <= 0:
+        return math.pi
+    return math.acos(max(-1.0, min(1.0, float(np.dot(a, b)) / (na * nb))))
 
 
 def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bool,
@@ -90,7 +100,8 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
     # pass 1: speeds, holds and when each vertex is reached
     speeds, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
-    clock, prev_brake = float(p.takeoff_s), 0.0
+    clock = float(p.takeoff_s)
+    prev: tuple[Profile, np.ndarray] | None = None  # the last leg, when it may run into the next
     pre: list[MissionItem] = []
     if not first:  # from home to where the last tankful ran out, at full speed
         clock += model.interval(float(np.linalg.norm(xy_m[0] - home_m)), vmax, 0.0)[0]
@@ -99,14 +110,21 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     flown[0] = clock
     for k in range(n):
         length = float(lengths[k])
+        vec = xy_m[k + 1] - xy_m[k]
+
+        def interval(v: float, length: float = length, vec: np.ndarray = vec,
+                     last: tuple[Profile, np.ndarray] | None = prev) -> float:
+            prof = model.profile(length, v)
+            ov = model.overlap_s(last[0], prof, _turn(last[1], vec)) if last else 0.0
+            return model.interval(length, v, ov)[0]
+
         if first:
-            left = float(t_s[k + 1]) - clock
-            v = _pick_speed(model, length, left, prev_brake, vmax)
+            v = _pick_speed(interval, vmax, float(t_s[k + 1]) - clock)
         else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
             dt = float(t_s[k + 1] - t_s[k])
             v = min(max(length / dt if dt > 0 else vmax, MIN_SPEED_M_S), vmax)
             v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
-        travel, brake = model.interval(length, v, prev_brake) if length > 1e-3 else (0.0, 0.0)
+        travel = interval(v) if length > 1e-3 else 0.0
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
             hold = 0.0
@@ -114,7 +132,9 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
         clock += travel + hold
         flown[k + 1] = clock
         if length > 1e-3:
-            prev_brake = 0.0 if hold >= 1.0 else brake
+            prev = None if hold >= 1.0 else (model.profile(length, v), vec)
+        elif hold >= 1.0:
+            prev = None
     # the dose: each leg's simulated release at the flown duration, within the tank
     lv = _dose(level, np.diff(t_s), np.diff(flown), levels)
     while release(flown, lv, levels, mission) > tank and lv.any():
