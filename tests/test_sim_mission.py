@@ -156,17 +156,28 @@ def test_auto_flight(gcs):
         elif kind == "HEARTBEAT" and reached and not m.base_mode & 128:
             break
     assert reached == [1, 2, 3, 4, 5, 6, 7]
-    # it passed over A (30 N, 20 E) and B (30 N, -20 E) within WPNAV_RADIUS (2 m): by the track
-    # (as a polyline: a loaded machine can delay a sample or two) and by the vehicle's own record
-    for seq, pt in ((2, (30.0, 20.0)), (5, (30.0, -20.0))):
-        assert polyline_distance(pt, [(x, y) for x, y, _, _ in track]) < 2.5
+    # ArduCopter 4.7 SITL flew this mission (docs/autopilot-notes.md#auto-waypoint-timing): A,
+    # a 124 degree corner, reached 1.54 m from it (the S-curves of both legs added, the corner
+    # kept within WPNAV_RADIUS), B (a hold, so a stop) 0.22 m from it; the emulator within 20 %
+    # (or 0.1 m), and the track passes within WPNAV_RADIUS of both
+    for seq, pt, sitl in ((2, (30.0, 20.0), 1.54), (5, (30.0, -20.0), 0.22)):
+        assert polyline_distance(pt, [(x, y) for x, y, _, _ in track]) < 2.0
         at = [e for _, e in v.events if e.startswith(f"reached {seq} at")][0]
         n, e, _ = (float(c) for c in at.split(" at ")[1].split(","))
-        assert math.hypot(n - pt[0], e - pt[1]) <= 2.0
-    # climbed to 8 m first, then A->B no faster than DO_CHANGE_SPEED's 3 m/s
+        assert math.hypot(n - pt[0], e - pt[1]) == pytest.approx(sitl, rel=0.2, abs=0.1)
+    # climbed to 8 m first; A->B keeps the speed it was started with: the DO_CHANGE_SPEED
+    # (3 m/s) runs when A is reached, after that leg's S-curve began (SITL: 6.70 m/s peak
+    # between A and B at WPNAV_SPEED 10 m/s, the speed change unused)
     assert min(z for _, _, z, _ in track) == pytest.approx(-15.0, abs=0.3)  # RTL_ALT 15 m
     leg = [s for x, y, _, s in track if x > 28 and -18 < y < 18]
-    assert leg and max(leg) <= 3.0 + 1e-3 and max(leg) > 2.5
+    assert leg and max(leg) == pytest.approx(6.70, rel=0.2)
+    # leg timings (S-curves at WPNAV_ACCEL 2.5 m/s^2, WPNAV_JERK 1 m/s^3): SITL reached the
+    # takeoff, A and B 9.1, 18.5 and 30.0 s after arming, and disarmed at 79.0 s (RTL home)
+    events = list(v.events)
+    armed = next(t for t, e in events if e.startswith("armed"))
+    for seq, sitl in ((1, 9.1), (2, 18.5), (5, 30.0)):
+        t = next(t for t, e in events if e.startswith(f"reached {seq} at"))
+        assert t - armed == pytest.approx(sitl, rel=0.2), seq
     assert spray > 1000 and servo11 == 1600
     x, y, z, _ = track[-1]
     assert math.hypot(x, y) < 1.5 and abs(z) < 0.05  # landed at home
