@@ -272,9 +272,14 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
                  "--set", "plan.tank=3.0"]) == 0
     t = _summary(out)
-    assert t["pesticide_total"] == pytest.approx(s["pesticide_total"], rel=1e-9)
+    # each sortie plans at most 97 % of its tank (the waypoint model's error budget), so the
+    # same flight in 3-unit sorties releases up to 3 % less than in one 8-unit tank (it did
+    # release the same before the sorties were timed by AUTO's model; measured -4.9 %: the
+    # levels cut at the end of each sortie, plus the later sorties' transits)
+    assert 0.94 * s["pesticide_total"] <= t["pesticide_total"] <= s["pesticide_total"] + 1e-9
     cap, dt = mission.vehicles.spray_max_rate, mission.model.dt * mission.field.time_scale_s
     for d in t["drones"]:
+        assert d["pesticide"] <= 0.97 * 3.0 * d["sorties"] + 1e-9
         assert d["sorties"] == math.ceil(d["pesticide"] / 3.0 - 1e-9)
         assert len(d["files"]) == d["sorties"]
         for name in d["files"]:
@@ -289,24 +294,27 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     for fl in plan.flights:
         for srt in fl.sorties:
             used = np.sum(srt.level / plan.levels * cap * np.diff(srt.t_s) / dt * mission.model.dt)
-            assert used <= 3.0 + 1e-6
+            assert used <= 0.97 * 3.0 + 1e-6
 
 
 def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
-    """The plan's prediction replays the simplified, PWM-quantised flights; `cropduster
-    simulate` runs the closed loop they came from. Measured: final amount 2.77 vs 2.65 (4 %),
-    reduction 77.9 % vs 78.8 %: tolerances 8 % and 2 points."""
+    """The plan's prediction replays the simplified, PWM-quantised flights as AUTO flies them
+    (ArduCopter's measured waypoint model: later than the closed loop on the short legs);
+    `cropduster simulate` runs the closed loop they came from. Spraying later can only leave
+    more pest: measured final amount 3.23 vs 2.65 (+22 %), reduction 74.2 % vs 78.8 %, and the
+    planned pesticide 30.57 vs 31.30 sprayed (-2.3 %: three of the four sorties held to 97 %
+    of the tank)."""
     s = _summary(cvt)
     out = tmp_path / "sim"
     assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline",  # no figures: the
                  "--set", 'run.outputs=["summary.json"]']) == 0  # numbers are all it reads
     sim = json.loads((out / "summary.json").read_text())
     pred = s["predicted"]
-    assert pred["amount_final"] == pytest.approx(sim["amount_final"], rel=0.08)
+    assert sim["amount_final"] < pred["amount_final"] < 1.3 * sim["amount_final"]
     sim_reduction = 1 - sim["amount_final"] / pred["uncontrolled_amount_final"]
-    assert abs(pred["reduction"] - sim_reduction) < 0.02
+    assert 0 < sim_reduction - pred["reduction"] < 0.06
     assert s["closed_loop"]["amount_final"] == pytest.approx(sim["amount_final"], rel=1e-9)
-    assert s["pesticide_total"] == pytest.approx(sim["sprayed_total"], rel=0.02)
+    assert 0.97 * sim["sprayed_total"] <= s["pesticide_total"] <= sim["sprayed_total"]
 
 
 def test_cvt_kills_more_per_pesticide_than_lawnmower(cvt: Path, lawnmower: Path) -> None:

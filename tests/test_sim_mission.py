@@ -206,3 +206,27 @@ def test_fence_ignores_a_target_outside_and_stops_a_velocity_short_of_it(gcs):
     assert 22.0 < lp.x < 24.0  # 25 - FENCE_MARGIN (SITL: 58.2 m on a 60 m circle)
     assert th.call(lambda: (v.mode, v.fence_breached)) == (4, False)
     assert not any("Fence" in s for _t, _sv, s in v.statustexts)
+
+
+def test_auto_rtl_lands_at_the_nearest_rally_point(gcs):
+    # ArduCopter's RTL goes to the nearest rally point, or home when that is nearer
+    # (RALLY_INCL_HOME 1); on SITL the demo sortie's RTL landed 0.02 m from its rally point
+    th, g = gcs
+    v = th.vehicles[0]
+    h = v.home
+    far = v.home.to_geodetic(0.0, 30.0, 0.0)  # 30 m north
+    rally = v.home.to_geodetic(10.0, 40.0, 0.0)  # 14 m from there, 41 m from home
+    items = [item(0, M.MAV_CMD_NAV_WAYPOINT, h.lat_deg, h.lon_deg, h.alt_m, frame=M.MAV_FRAME_GLOBAL),
+             item(1, M.MAV_CMD_NAV_TAKEOFF, alt=6.0),
+             item(2, M.MAV_CMD_NAV_WAYPOINT, far[0], far[1], 6.0),
+             item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION)]
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+    assert upload(g, [item(0, M.MAV_CMD_NAV_RALLY_POINT, rally[0], rally[1], 6.0, mission_type=2)],
+                  mission_type=2) == M.MAV_MISSION_ACCEPTED
+    ready_gcs(g)
+    assert g.set_mode(4) == 0 and g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert g.set_mode(3) == 0 and g.command(M.MAV_CMD_MISSION_START) == 0
+    assert g.wait("HEARTBEAT", lambda m: m.base_mode & 128, timeout=10)
+    assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=60)
+    n, e = th.call(lambda: (v.body.n, v.body.e))
+    assert math.hypot(n - 40.0, e - 10.0) < 1.0, (n, e)  # landed at the rally point, not home
