@@ -100,7 +100,6 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
     # pass 1: speeds, holds and when each vertex is reached
     speeds, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
-    early = np.zeros(n, dtype=bool)  # the leg's S-curve starts before its first end is reached
     clock = float(p.takeoff_s)
     prev: tuple[Profile, np.ndarray] | None = None  # the last leg, when it may run into the next
     pre: list[MissionItem] = []
@@ -126,8 +125,6 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
             v = min(max(length / dt if dt > 0 else vmax, MIN_SPEED_M_S), vmax)
             v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
         travel = interval(v) if length > 1e-3 else 0.0
-        early[k] = bool(length > 1e-3 and prev is not None
-                        and model.overlap_s(prev[0], model.profile(length, v), _turn(prev[1], vec)) > 0)
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
             hold = 0.0
@@ -144,8 +141,8 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     while release(flown, lv, levels, mission) > tank and lv.any():
         last = int(np.flatnonzero(lv)[-1])
         lv[last] = 0 if sprayer else lv[last] - 1
-    return Timed(_emit(pre, lengths, speeds, holds, early, lv, xy_m, mission, levels, where,
-                       first), flown, lv)
+    return Timed(_emit(pre, lengths, speeds, holds, lv, xy_m, mission, levels, where, first),
+                 flown, lv)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:
@@ -167,12 +164,12 @@ def _speed(v: float) -> MissionItem:
 
 
 def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds: np.ndarray,
-          early: np.ndarray, lv: np.ndarray, xy_m: np.ndarray, mission: Mission, levels: int,
+          lv: np.ndarray, xy_m: np.ndarray, mission: Mission, levels: int,
           where, first: bool) -> list[MissionItem]:
-    """Pass 2: the items. A spray command where the level changes, before the leg's waypoint;
-    a speed where it changes, where AUTO takes it: a leg keeps the speed in force when its
-    S-curve starts, so a leg started early (``early``) gets its DO_CHANGE_SPEED one waypoint
-    before (docs/autopilot-notes.md#auto-waypoint-timing)."""
+    """Pass 2: the items: before each leg's waypoint a spray command where the level changes
+    and a DO_CHANGE_SPEED where the speed does. (Each speed one waypoint earlier, for the legs
+    AUTO starts before their first end is reached, made SITL fly the demo sortie 12 % longer
+    and release 19 % more: docs/autopilot-notes.md#a-planned-sortie-on-sitl.)"""
     veh, p = mission.vehicles, mission.plan
     alt = float(veh.altitude_m)
     sprayer = p.spray == "sprayer"
@@ -186,17 +183,6 @@ def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds
 
     n = len(lv)
     has_wp = [bool(lengths[k] > 1e-3 or holds[k] >= 1.0) for k in range(n)]
-    # where each leg's speed goes: the block before waypoint k, or before the previous one
-    speed_at: dict[int, list[int]] = {}
-    for k in range(n):
-        if lengths[k] <= 1e-3:
-            continue
-        j = k
-        if early[k]:
-            j = max((i for i in range(k) if has_wp[i]), default=k)
-            if j != k and lengths[j] > 1e-3 and not early[j]:
-                j = k  # that leg starts at the same moment: both would take the later speed
-        speed_at.setdefault(j, []).append(k)
     hlat, hlon = where(*xy_m[0]) if first else (0.0, 0.0)
     # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
     items = [spray(0), MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
@@ -206,10 +192,9 @@ def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds
         if ((lv[k] > 0) != (cur_level > 0)) if sprayer else lv[k] != cur_level:
             items.append(spray(int(lv[k])))
         cur_level = int(lv[k])
-        for j in speed_at.get(k, []):
-            if math.isnan(cur_speed) or abs(speeds[j] - cur_speed) > 1e-9:
-                items.append(_speed(float(speeds[j])))
-                cur_speed = float(speeds[j])
+        if lengths[k] > 1e-3 and (math.isnan(cur_speed) or abs(speeds[k] - cur_speed) > 1e-9):
+            items.append(_speed(float(speeds[k])))
+            cur_speed = float(speeds[k])
         if has_wp[k]:
             items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE,
                                      (float(holds[k]), 0.0, 0.0, NAN), *where(*xy_m[k + 1]), alt))
