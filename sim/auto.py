@@ -24,6 +24,7 @@ from cropduster_sim.wp_legs import Leg, LegPath
 NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
                           M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})
 LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+CHANGE_KEPT = 0.5  # a started leg takes a DO_CHANGE_SPEED of at most this fraction (fitted)
 
 
 def new_store() -> dict[int, list[Item]]:
@@ -174,15 +175,21 @@ class Auto:
 
     def _next_leg(self, v: AutoHost, it: Item, end: tuple[float, float, float],
                   model: WaypointModel) -> Leg | None:
-        """The leg after ``it`` when the next NAV item is a waypoint, at the speed in force
-        now: a DO_CHANGE_SPEED run when ``it`` is reached does not change a leg already
-        started (SITL: DO_CHANGE_SPEED 3 m/s between two waypoints, the leg after flown at
-        6.7 m/s peak, WPNAV_SPEED's S-curve)."""
+        """The leg after ``it`` when the next NAV item is a waypoint. Its speed: a
+        DO_CHANGE_SPEED between the two (run when ``it`` is reached, the leg under way) when it
+        changes the speed in force by at most CHANGE_KEPT, else the speed in force (fitted to
+        SITL: the demo sortie's gradual changes were flown as planned; a 10 -> 3 m/s change
+        between two waypoints was not, the leg after peaking at 6.70 m/s)."""
+        now = speed = self._speed(v)
         for nxt in self.store[MISSION][it.seq + 1:]:
-            if nxt.command in NAV_COMMANDS:
+            if nxt.command == M.MAV_CMD_DO_CHANGE_SPEED and nxt.param2 > 0:
+                speed = nxt.param2
+            elif nxt.command in NAV_COMMANDS:
                 if nxt.command != M.MAV_CMD_NAV_WAYPOINT:
                     return None
-                return Leg.between(end, v.item_ned(nxt), self._speed(v), model)
+                if abs(speed - now) > CHANGE_KEPT * now:
+                    speed = now
+                return Leg.between(end, v.item_ned(nxt), speed, model)
         return None
 
     def rtl_target(self, v: AutoHost) -> tuple[float, float, float]:
