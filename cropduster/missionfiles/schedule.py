@@ -12,6 +12,7 @@ release is held below its tank less `TANK_MARGIN` (levels cut from the last spra
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly
 SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED in steps of this
 TANK_MARGIN = 0.03  # the model's error budget: a sortie plans at most 97 % of its tank
 NAN = math.nan
+Where = Callable[[float, float], tuple[float, float]]  # local (x, y) m -> (lat, lon) degrees
 # RTL on ArduCopter 4.7 (copter.parm defaults), measured on SITL from 4 m, 117 m out: climb to
 # RTL_ALT 15 m at WPNAV_SPEED_UP 2.5 m/s, return at WPNAV_SPEED, RTL_LOIT_TIME 5 s, descend at
 # WPNAV_SPEED_DN 1.5 m/s to LAND_ALT_LOW 10 m, then LAND_SPEED 0.5 m/s; disarmed ~3 s after
@@ -60,7 +62,7 @@ def release(t_s: np.ndarray, level: np.ndarray, levels: int, mission: Mission) -
     return float(np.sum(level / levels * cap * np.diff(t_s)) / float(mission.field.time_scale_s))
 
 
-def _pick_speed(interval, vmax: float, left: float) -> float:
+def _pick_speed(interval: Callable[[float], float], vmax: float, left: float) -> float:
     """The slowest 0.1 m/s speed whose leg (``interval(v)`` s) arrives within ``left`` s
     (vmax when none does)."""
     lo, hi = MIN_SPEED_M_S, vmax
@@ -88,7 +90,7 @@ def _turn(a: np.ndarray | None, b: np.ndarray) -> float:
 
 
 def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bool,
-                 home_m: np.ndarray, mission: Mission, levels: int, where,
+                 home_m: np.ndarray, mission: Mission, levels: int, where: Where,
                  model: WaypointModel = ARDUCOPTER) -> Timed:
     """Items of one sortie (pump off, NAV_TAKEOFF, per segment spray / speed / waypoint, pump
     off, RTL), timed by ``model``; ``home_m`` is where it takes off, ``where(x, y)`` -> (lat,
@@ -165,7 +167,7 @@ def _speed(v: float) -> MissionItem:
 
 def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds: np.ndarray,
           lv: np.ndarray, xy_m: np.ndarray, mission: Mission, levels: int,
-          where, first: bool) -> list[MissionItem]:
+          where: Where, first: bool) -> list[MissionItem]:
     """Pass 2: the items: before each leg's waypoint a spray command where the level changes
     and a DO_CHANGE_SPEED where the speed does. (Each speed one waypoint earlier, for the legs
     AUTO starts before their first end is reached, made SITL fly the demo sortie 12 % longer

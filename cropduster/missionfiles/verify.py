@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import command_name
@@ -49,7 +50,7 @@ class Difference:
                 f"got {self.got:g}")
 
 
-def kept(msg: object, ardupilot: bool = True) -> dict[str, float]:
+def kept(msg: Any, ardupilot: bool = True) -> dict[str, float]:
     """The fields of a MISSION_ITEM_INT as the vehicle keeps them: on ArduPilot frame 0 for a
     command without a location and NaN params as 0; params and z as float32 everywhere (NaN
     stays NaN off ArduPilot)."""
@@ -65,7 +66,7 @@ def kept(msg: object, ardupilot: bool = True) -> dict[str, float]:
     return out
 
 
-def difference(sent: object, got: object, ardupilot: bool = True,
+def difference(sent: Any, got: Any, ardupilot: bool = True,
                autocontinue: bool = True) -> Difference | None:
     """The first field that differs once both items are normalised by `kept`, or None.
     ``autocontinue``: compare it too (ArduPilot returns 0 for fence and rally items)."""
@@ -80,6 +81,6 @@ def difference(sent: object, got: object, ardupilot: bool = True,
     return None
 
 
-def same_wire(a: object, b: object, ardupilot: bool = True) -> bool:
+def same_wire(a: Any, b: Any, ardupilot: bool = True) -> bool:
     """Two MISSION_ITEM_INTs equal as the vehicle keeps them (see `kept`)."""
     return difference(a, b, ardupilot, autocontinue=False) is None
