@@ -64,8 +64,8 @@ class Keeps:
         self.values[name] = self.keep.get(name, value)
         return self.values[name]
 
-    def param(self, name: str) -> float:
-        return self.values[name]
+    def params(self, names: tuple[str, ...]) -> dict[str, float]:
+        return {n: self.values[n] for n in names}
 
 
 @pytest.mark.parametrize(("keep", "message"), [

@@ -42,7 +42,7 @@ def enable_fence(link: MissionLink) -> dict[str, float]:
     """FENCE_ENABLE 1, then read FENCE_ENABLE, FENCE_TYPE, FENCE_ACTION and FENCE_MARGIN back:
     LinkError unless the fence is enabled, includes the polygon and has an action."""
     _set(link, "FENCE_ENABLE", 1, INT8)
-    got = {n: link.param(n) for n in ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_MARGIN")}
+    got = link.params(("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_MARGIN"))
     if got["FENCE_ENABLE"] != 1:
         raise LinkError(f"{link.where}: FENCE_ENABLE = {got['FENCE_ENABLE']:g}: the fence is off")
     if not int(got["FENCE_TYPE"]) & 4:

@@ -162,6 +162,7 @@ def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int)
 
 
 def _speed(v: float) -> MissionItem:
+    """DO_CHANGE_SPEED: ground speed ``v`` m/s, throttle unchanged."""
     return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
 
 

@@ -112,6 +112,33 @@ class MissionLink:
                 return float(m.param_value)
         raise LinkError(f"{self.where}: parameter {name} not answered")
 
+    def params(self, names: tuple[str, ...]) -> dict[str, float]:
+        """Several parameters, asked for at once (one round trip); LinkError when unanswered."""
+        got: dict[str, float] = {}
+        for _attempt in range(3):
+            for n in names:
+                if n not in got:
+                    self.mav.param_request_read_send(self.system, 0, n.encode(), -1)
+            while len(got) < len(names):
+                m = self.recv("PARAM_VALUE", cond=lambda m: m.param_id in names)
+                if m is None:
+                    break
+                got[m.param_id] = float(m.param_value)
+            if len(got) == len(names):
+                return got
+        missing = ", ".join(n for n in names if n not in got)
+        raise LinkError(f"{self.where}: parameter {missing} not answered")
+
+    def count(self, mtype: int) -> int:
+        """How many items of a mission type the vehicle holds (MISSION_REQUEST_LIST)."""
+        for _attempt in range(3):
+            self.mav.mission_request_list_send(self.system, 0, mtype)
+            c = self.recv("MISSION_COUNT", cond=lambda m: getattr(m, "mission_type", 0) == mtype)
+            if c is not None:
+                self.mav.mission_ack_send(self.system, 0, M.MAV_MISSION_ACCEPTED, mtype)
+                return int(c.count)
+        raise LinkError(f"{self.where}: no MISSION_COUNT")
+
     def set_param(self, name: str, value: float, ptype: int = M.MAV_PARAM_TYPE_REAL32) -> float:
         """PARAM_SET, then the value the vehicle answers (PARAM_VALUE); LinkError when silent."""
         for _attempt in range(3):
@@ -234,12 +261,12 @@ def start_mission(link: MissionLink, ready_timeout_s: float = 60.0,
     refused without a fence unless ``require_fence`` is False), wait for the position estimate,
     GUIDED, arm, AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError
     on refusal."""
-    n = len(link.download(TYPES["mission"]))
+    n = link.count(TYPES["mission"])
     if n < 2:
         raise LinkError(f"{link.where}: no mission on the vehicle ({n} items): upload one first")
     px4 = link.autopilot == M.MAV_AUTOPILOT_PX4
     if not px4:
-        vertices = len(link.download(TYPES["fence"]))
+        vertices = link.count(TYPES["fence"])
         if vertices:
             enable_fence(link)
         elif require_fence:
