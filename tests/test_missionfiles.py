@@ -372,8 +372,9 @@ def _survey(path: Path, until_s: float) -> Path:
 def test_plan_from_readings(tmp_path: Path, capsys, monkeypatch) -> None:
     """A 40 s survey (the demo's control.start_s) assimilated by the estimator: its sources sit
     at the scouted hotspot (150, 40) m, and the plan made from them, replayed on the TRUE field,
-    brings the pest down almost as far as the plan from the known sources (measured 71.3 % vs
-    77.9 % reduction). Its own forecast is not the truth's (constant sources, see forecast.py)."""
+    brings the pest down almost as far as the plan from the known sources (more than 60 %; the
+    known sources' plan: 74.2 %). Its own forecast is not the truth's (constant sources, see
+    forecast.py)."""
     from cropduster.missionfiles.planning import predict
 
     survey = _survey(tmp_path / "survey.csv", 40.0)

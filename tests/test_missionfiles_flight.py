@@ -106,12 +106,12 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
                                                                        tmp_path: Path) -> None:
     """All four drones fly their .plan in AUTO (upload, start-mission: GUIDED, arm, AUTO,
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
-    WPNAV_RADIUS 2 m + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned spray-on leg of
-    that drone, inside the field and clear of the no-spray zone; the pesticide released is the
-    plan's within 5 % (measured 0.1-2 %); the world's pest at t_end is the predicted amount
-    within 20 % (measured 3.03-3.15 vs 2.71-2.77, +12-14 %: the world replays the flown spray log to the
-    same 1e-5, so the gap is where and when AUTO sprayed, up to ~10 s off the planned schedule
-    and 2 m short of each waypoint (WPNAV_RADIUS), not the pump or the model)."""
+    WPNAV_RADIUS 2 m at a corner + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned
+    spray-on leg of that drone, inside the field and clear of the no-spray zone; the pesticide
+    released is the plan's within 5 % (drone 1 measured -4.1 %; SITL flew it -2.5 %); the
+    world's pest at t_end is the predicted amount within 20 % (measured 3.229 vs 3.225: the plan
+    is timed by ArduCopter's waypoint model, which the emulator's AUTO follows; it was +12 % when
+    the plan assumed WPNAV_RADIUS early acceptance)."""
     mission = load_mission(DEMO)
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
@@ -157,6 +157,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         assert shapely.covers(mission.field.polygon, pts).all()
         assert float(shapely.distance(zones, pts).min()) > radius - 3.0  # the same 3 m
         released = float(np.sum(mine["rate_model"]) * dt_model)
+        print(f"drone {k + 1}: released {released:.4g}, planned {d['pesticide']:.4g}")
         assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
     predicted = summary["predicted"]["amount_final"]
     assert flown == pytest.approx(predicted, rel=0.20), (flown, predicted)
