@@ -99,6 +99,7 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert upload(g, fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
     fback = download(g, mission_type=1)
     assert all(same(a, b) and b.mission_type == 1 for a, b in zip(fence, fback, strict=True))
+    assert [b.autocontinue for b in fback] == [0] * len(fence)  # SITL: fence items come back 0
     assert len(download(g)) == len(items)  # the fence did not touch the mission
     # legacy float download (MISSION_REQUEST) agrees with the INT one
     g.mav.mission_request_send(1, 0, 2, 0)
@@ -118,6 +119,14 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert g.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
     assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
     assert len(download(g)) == 2
+    # a NaN param ("unchanged", QGC's null) comes back 0, params as float32 (SITL: the demo
+    # plan's NAV items' param4, DO_CHANGE_SPEED 0.2 -> 0.20000000298)
+    nan = item(1, M.MAV_CMD_NAV_WAYPOINT, items[2].x / 1e7, items[2].y / 1e7, 8.0)
+    nan.param4, nan.param2 = math.nan, 0.2
+    assert upload(g, [items[0], nan]) == M.MAV_MISSION_ACCEPTED
+    back = download(g)
+    assert back[1].param4 == 0.0 and back[1].param2 == 0.20000000298023224
+    assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
     # a global item with a latitude beyond 90 deg: NAKed as AP_Mission does, nothing stored
     far = [items[0], item(1, M.MAV_CMD_NAV_WAYPOINT, 95.0, 10.0, 10.0)]
     assert upload(g, far) == M.MAV_MISSION_INVALID_PARAM5_X
