@@ -142,6 +142,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
             assert time.monotonic() < deadline, "the missions did not finish"
             time.sleep(0.5)
         flown = th.call(lambda: worlds[0].amount_at(t_end))
+        events = th.call(lambda: [list(v.events) for v in th.vehicles])
         texts = th.call(lambda: [s for v in th.vehicles for _, _, s in v.statustexts])
     assert not [s for s in texts if "refused" in s or "Channel" in s], texts
     rows = np.genfromtxt(log / "sprays.csv", delimiter=",", names=True)
@@ -159,6 +160,12 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         released = float(np.sum(mine["rate_model"]) * dt_model)
         print(f"drone {k + 1}: released {released:.4g}, planned {d['pesticide']:.4g}")
         assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
+    # each drone's flight, arming to disarmed after its RTL, is plan-summary's time within 5 %
+    # (drone 1 on ArduCopter 4.7 SITL: 655.9-657.4 s against 654.7 s planned)
+    for k, d in enumerate(summary["drones"]):
+        armed_t = next(t for t, e in events[k] if e.startswith("armed"))
+        done_t = next(t for t, e in events[k] if e.startswith("disarmed") and t > armed_t)
+        assert done_t - armed_t == pytest.approx(d["flight_time_s"], rel=0.05), (k, done_t - armed_t)
     predicted = summary["predicted"]["amount_final"]
     assert flown == pytest.approx(predicted, rel=0.20), (flown, predicted)
     assert flown < 0.5 * summary["predicted"]["uncontrolled_amount_final"]
