@@ -108,7 +108,8 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
     WPNAV_RADIUS 2 m at a corner + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned
     spray-on leg of that drone, inside the field and clear of the no-spray zone; the pesticide
-    released is the plan's within 5 % (drone 1 measured -4.1 %; SITL flew it -2.5 %); the
+    released is the plan's within 5 % (measured -4.4 to +2.4 %, never above the 8.0 tank;
+    SITL flew drone 1 at -2.5 %); the
     world's pest at t_end is the predicted amount within 20 % (measured 3.229 vs 3.225: the plan
     is timed by ArduCopter's waypoint model, which the emulator's AUTO follows; it was +12 % when
     the plan assumed WPNAV_RADIUS early acceptance)."""
