@@ -161,6 +161,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         released = float(np.sum(mine["rate_model"]) * dt_model)
         print(f"drone {k + 1}: released {released:.4g}, planned {d['pesticide']:.4g}")
         assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
+        assert released <= mission.vehicles.payload  # one tank (plan.tank unset: the payload)
     # each drone's flight, arming to disarmed after its RTL, is plan-summary's time within 5 %
     # (drone 1 on ArduCopter 4.7 SITL: 655.9-657.4 s against 654.7 s planned)
     for k, d in enumerate(summary["drones"]):
