@@ -21,8 +21,15 @@ from cropduster_sim.params import ParamTable
 from cropduster_sim.physics import Body
 from cropduster_sim.wp_legs import Leg, LegPath
 
-NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LAND,
-                          M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LOITER_TIME})
+NAV_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_TAKEOFF,
+        M.MAV_CMD_NAV_WAYPOINT,
+        M.MAV_CMD_NAV_LAND,
+        M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        M.MAV_CMD_NAV_LOITER_TIME,
+    }
+)
 LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 CHANGE_KEPT = 0.5  # a started leg takes a DO_CHANGE_SPEED of at most this fraction (fitted)
 
@@ -83,8 +90,13 @@ class Auto:
 
     def current_message(self) -> object:
         total = max(len(self.store[MISSION]), 1)
-        state = (M.MISSION_STATE_ACTIVE if self.running else
-                 M.MISSION_STATE_NO_MISSION if total <= 1 else M.MISSION_STATE_NOT_STARTED)
+        state = (
+            M.MISSION_STATE_ACTIVE
+            if self.running
+            else M.MISSION_STATE_NO_MISSION
+            if total <= 1
+            else M.MISSION_STATE_NOT_STARTED
+        )
         return M.MAVLink_mission_current_message(self.seq, total, state, 0)
 
     def set_current(self, v: AutoHost, seq: int) -> bool:
@@ -149,8 +161,7 @@ class Auto:
     def _speed(self, v: AutoHost) -> float:
         """The leg speed now: DO_CHANGE_SPEED's, else WPNAV_SPEED (m/s)."""
         nav = self.nav
-        return nav.speed_override if nav.speed_override is not None else \
-            v.params.used["WPNAV_SPEED"] / 100
+        return nav.speed_override if nav.speed_override is not None else v.params.used["WPNAV_SPEED"] / 100
 
     def _leg_start(self, v: AutoHost, it: Item) -> None:
         """A NAV_WAYPOINT: carry on with the leg already started toward it (a fast waypoint
@@ -173,15 +184,16 @@ class Auto:
         if math.hypot(dn, de) > 2.0:
             nav.yaw_track = math.atan2(de, dn)
 
-    def _next_leg(self, v: AutoHost, it: Item, end: tuple[float, float, float],
-                  model: WaypointModel) -> Leg | None:
+    def _next_leg(
+        self, v: AutoHost, it: Item, end: tuple[float, float, float], model: WaypointModel
+    ) -> Leg | None:
         """The leg after ``it`` when the next NAV item is a waypoint. Its speed: a
         DO_CHANGE_SPEED between the two (run when ``it`` is reached, the leg under way) when it
         changes the speed in force by at most CHANGE_KEPT, else the speed in force (fitted to
         SITL: the demo sortie's gradual changes were flown as planned; a 10 -> 3 m/s change
         between two waypoints was not, the leg after peaking at 6.70 m/s)."""
         now = speed = self._speed(v)
-        for nxt in self.store[MISSION][it.seq + 1:]:
+        for nxt in self.store[MISSION][it.seq + 1 :]:
             if nxt.command == M.MAV_CMD_DO_CHANGE_SPEED and nxt.param2 > 0:
                 speed = nxt.param2
             elif nxt.command in NAV_COMMANDS:

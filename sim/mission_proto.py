@@ -33,27 +33,57 @@ def to_int_item(msg: object, mission_type: int) -> Item:
         x, y = int(round(x * 1e7)), int(round(y * 1e7))
     else:
         x, y = int(round(x)), int(round(y))
-    return Item(0, 0, msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
-                msg.param2, msg.param3, msg.param4, x, y, msg.z, mission_type)
+    return Item(
+        0,
+        0,
+        msg.seq,
+        msg.frame,
+        msg.command,
+        msg.current,
+        msg.autocontinue,
+        msg.param1,
+        msg.param2,
+        msg.param3,
+        msg.param4,
+        x,
+        y,
+        msg.z,
+        mission_type,
+    )
 
 
 _GLOBAL_FRAMES = {
-    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT, mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_INT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 }
 
 
 # commands that carry a place (AP_Mission stores a Location and keeps its frame)
-_LOCATED = frozenset({
-    mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_LOITER_UNLIM, mavlink.MAV_CMD_NAV_LOITER_TURNS,
-    mavlink.MAV_CMD_NAV_LOITER_TIME, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_TAKEOFF,
-    mavlink.MAV_CMD_NAV_LOITER_TO_ALT, mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT,
-    mavlink.MAV_CMD_NAV_PAYLOAD_PLACE, mavlink.MAV_CMD_DO_SET_HOME, mavlink.MAV_CMD_DO_LAND_START,
-    mavlink.MAV_CMD_DO_SET_ROI, mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
-    mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
-    mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, mavlink.MAV_CMD_NAV_RALLY_POINT,
-})
+_LOCATED = frozenset(
+    {
+        mavlink.MAV_CMD_NAV_WAYPOINT,
+        mavlink.MAV_CMD_NAV_LOITER_UNLIM,
+        mavlink.MAV_CMD_NAV_LOITER_TURNS,
+        mavlink.MAV_CMD_NAV_LOITER_TIME,
+        mavlink.MAV_CMD_NAV_LAND,
+        mavlink.MAV_CMD_NAV_TAKEOFF,
+        mavlink.MAV_CMD_NAV_LOITER_TO_ALT,
+        mavlink.MAV_CMD_NAV_SPLINE_WAYPOINT,
+        mavlink.MAV_CMD_NAV_PAYLOAD_PLACE,
+        mavlink.MAV_CMD_DO_SET_HOME,
+        mavlink.MAV_CMD_DO_LAND_START,
+        mavlink.MAV_CMD_DO_SET_ROI,
+        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+        mavlink.MAV_CMD_NAV_RALLY_POINT,
+    }
+)
 
 
 def _f32(v: float) -> float:
@@ -66,9 +96,23 @@ def as_kept(item: Item) -> Item:
     back with frame 0, NaN params as 0; fence and rally items with autocontinue 0)."""
     frame = item.frame if item.command in _LOCATED else 0
     auto = item.autocontinue if item.mission_type == MISSION else 0
-    return Item(0, 0, item.seq, frame, item.command, 0, auto, _f32(item.param1),
-                _f32(item.param2), _f32(item.param3), _f32(item.param4), item.x, item.y,
-                _f32(item.z), item.mission_type)
+    return Item(
+        0,
+        0,
+        item.seq,
+        frame,
+        item.command,
+        0,
+        auto,
+        _f32(item.param1),
+        _f32(item.param2),
+        _f32(item.param3),
+        _f32(item.param4),
+        item.x,
+        item.y,
+        _f32(item.z),
+        item.mission_type,
+    )
 
 
 def _bad_location(item: Item) -> int:
@@ -87,9 +131,22 @@ def to_float_item(item: Item, target_system: int, target_component: int) -> obje
     """A stored item as the legacy MISSION_ITEM (for clients that ask with MISSION_REQUEST)."""
     x, y = (item.x / 1e7, item.y / 1e7) if item.frame in _GLOBAL_FRAMES else (item.x, item.y)
     return mavlink.MAVLink_mission_item_message(
-        target_system, target_component, item.seq, item.frame, item.command, item.current,
-        item.autocontinue, item.param1, item.param2, item.param3, item.param4, x, y, item.z,
-        item.mission_type)
+        target_system,
+        target_component,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        x,
+        y,
+        item.z,
+        item.mission_type,
+    )
 
 
 @dataclass
@@ -110,8 +167,9 @@ class MissionTransfers:
 
     RETRIES = 8
 
-    def __init__(self, store: dict[int, list[Item]], on_stored: Callable[[int], None],
-                 home_item: Callable[[], Item]) -> None:
+    def __init__(
+        self, store: dict[int, list[Item]], on_stored: Callable[[int], None], home_item: Callable[[], Item]
+    ) -> None:
         self.store = store
         self.on_stored = on_stored
         self.home_item = home_item
@@ -122,9 +180,19 @@ class MissionTransfers:
         kind = msg.get_type()
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = getattr(msg, "mission_type", MISSION)
-        if kind in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
-                    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_CLEAR_ALL") \
-                and mtype not in SUPPORTED_TYPES:
+        if (
+            kind
+            in (
+                "MISSION_COUNT",
+                "MISSION_ITEM_INT",
+                "MISSION_ITEM",
+                "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST_INT",
+                "MISSION_REQUEST",
+                "MISSION_CLEAR_ALL",
+            )
+            and mtype not in SUPPORTED_TYPES
+        ):
             send(self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype))
             return True
         if kind == "MISSION_COUNT":
@@ -166,8 +234,7 @@ class MissionTransfers:
             else:
                 send(self._request(len(up.items)))
         elif kind == "MISSION_REQUEST_LIST":
-            send(mavlink.MAVLink_mission_count_message(peer[0], peer[1],
-                                                       len(self._items(mtype)), mtype))
+            send(mavlink.MAVLink_mission_count_message(peer[0], peer[1], len(self._items(mtype)), mtype))
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             items = self._items(mtype)
             if not 0 <= msg.seq < len(items):
@@ -177,9 +244,25 @@ class MissionTransfers:
             if kind == "MISSION_REQUEST":
                 send(to_float_item(it, peer[0], peer[1]))
             else:
-                send(Item(peer[0], peer[1], it.seq, it.frame, it.command, it.current,
-                          it.autocontinue, it.param1, it.param2, it.param3, it.param4, it.x, it.y,
-                          it.z, mtype))
+                send(
+                    Item(
+                        peer[0],
+                        peer[1],
+                        it.seq,
+                        it.frame,
+                        it.command,
+                        it.current,
+                        it.autocontinue,
+                        it.param1,
+                        it.param2,
+                        it.param3,
+                        it.param4,
+                        it.x,
+                        it.y,
+                        it.z,
+                        mtype,
+                    )
+                )
         elif kind == "MISSION_CLEAR_ALL":
             types = SUPPORTED_TYPES if mtype == mavlink.MAV_MISSION_TYPE_ALL else (mtype,)
             for ty in types:
@@ -215,8 +298,7 @@ class MissionTransfers:
 
     def _request(self, seq: int) -> object:
         up = self.upload
-        return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq,
-                                                           up.mission_type)
+        return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq, up.mission_type)
 
     @staticmethod
     def _ack(peer: tuple[int, int], result: int, mtype: int) -> object:

@@ -95,8 +95,9 @@ class Navigator:
         self.tgt_ff = None
         self.climb_to = None
 
-    def go_to(self, pos: Vec3, here: Vec3, t: float, ff: Vec3 | None = None,
-              yaw: float | None = None) -> None:
+    def go_to(
+        self, pos: Vec3, here: Vec3, t: float, ff: Vec3 | None = None, yaw: float | None = None
+    ) -> None:
         """A position target (with an optional velocity feed-forward that moves it on, and an
         explicit heading: None faces the travel). It replaces a takeoff's climb target."""
         self.climb_to = None
@@ -146,14 +147,21 @@ class Navigator:
             self.tgt_ff = None
 
     # ------------------------------------------------------------------ RTL
-    def rtl_step(self, b: Body, home_ned: Vec3, rtl_alt_m: float, loiter_s: float,
-                 ground_speed: float, t: float, auto_land: bool) -> None:
+    def rtl_step(
+        self,
+        b: Body,
+        home_ned: Vec3,
+        rtl_alt_m: float,
+        loiter_s: float,
+        ground_speed: float,
+        t: float,
+        auto_land: bool,
+    ) -> None:
         """RTL stages: climb to RTL_ALT, return over home, loiter RTL_LOIT_TIME, then land.
         ``auto_land``: AUTO's NAV_LAND (fly over its point, then descend)."""
         alt = -b.d
         if auto_land:
-            if self.rtl_stage == "return" and math.hypot(self.tgt[0] - b.n,
-                                                         self.tgt[1] - b.e) < 1.0:
+            if self.rtl_stage == "return" and math.hypot(self.tgt[0] - b.n, self.tgt[1] - b.e) < 1.0:
                 self.rtl_stage = "land"
             return
         hn, he, _hd = home_ned
@@ -182,8 +190,9 @@ class Navigator:
             return max(u["RTL_SPEED"], 20.0) / 100
         return u["WPNAV_SPEED"] / 100
 
-    def wanted_velocity(self, b: Body, mode: Mode, landing: bool, dt: float,
-                        u: dict[str, float], land_alt_low_m: float, avoid) -> Vec3:
+    def wanted_velocity(
+        self, b: Body, mode: Mode, landing: bool, dt: float, u: dict[str, float], land_alt_low_m: float, avoid
+    ) -> Vec3:
         """The velocity (NED m/s) the position controller wants now, in the air. ``avoid``:
         None, or AC_Avoid's limit on a velocity command (vn, ve, vd, acc) -> (vn, ve, vd)."""
         up_max = u["WPNAV_SPEED_UP"] / 100
@@ -225,8 +234,7 @@ class Navigator:
             want_n, want_e = u["SIM_WIND_N"], u["SIM_WIND_E"]  # drift
             want_d = approach1(td - b.d, dn_max, up_max)
         else:
-            want_n, want_e = (0.0, 0.0) if self.braking else approach(tn - b.n, te - b.e,
-                                                                      vmax, acc)
+            want_n, want_e = (0.0, 0.0) if self.braking else approach(tn - b.n, te - b.e, vmax, acc)
             want_d = approach1(td - b.d, dn_max, up_max)
             if ff is not None and guided:  # the velocity is a feed-forward
                 want_n, want_e, want_d = want_n + ff[0], want_e + ff[1], want_d + ff[2]

@@ -119,8 +119,10 @@ def read_parm(path: Path | str) -> list[tuple[str, float]]:
         except ValueError:
             value = math.nan
         if len(parts) != 2 or not math.isfinite(value) or not 0 < len(parts[0]) <= 16:
-            raise ValueError(f"--params = {str(path)!r}: line {i} {raw.strip()!r}: expected "
-                             "NAME VALUE (a name of at most 16 characters, a finite number)")
+            raise ValueError(
+                f"--params = {str(path)!r}: line {i} {raw.strip()!r}: expected "
+                "NAME VALUE (a name of at most 16 characters, a finite number)"
+            )
         out.append((parts[0], value))
     return out
 
@@ -190,7 +192,7 @@ def at_use(values: dict[str, float], name: str) -> float:
     return v if rule is None else rule(v)
 
 
-_TYPE_RANGE = {INT8: (-128, 127), INT16: (-32768, 32767), INT32: (-2**31, 2**31 - 1)}
+_TYPE_RANGE = {INT8: (-128, 127), INT16: (-32768, 32767), INT32: (-(2**31), 2**31 - 1)}
 
 
 class ParamTable:
@@ -236,5 +238,9 @@ class ParamTable:
 
     def param_value(self, name: str) -> mavlink.MAVLink_param_value_message:
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), self.values[name], self.specs[name].type, len(self.names),
-            self.names.index(name))
+            name.encode("ascii"),
+            self.values[name],
+            self.specs[name].type,
+            len(self.names),
+            self.names.index(name),
+        )

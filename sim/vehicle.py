@@ -90,8 +90,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     vehicle_type = M.MAV_TYPE_QUADROTOR
     stats: Stats
 
-    def __init__(self, cfg: VehicleConfig, t0: float = 0.0, flavour: ArduPilot | None = None
-                 ) -> None:
+    def __init__(self, cfg: VehicleConfig, t0: float = 0.0, flavour: ArduPilot | None = None) -> None:
         self.cfg = cfg
         self.sysid = cfg.system_id
         self.flavour = flavour if flavour is not None else ArduPilot()
@@ -142,25 +141,26 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     def _dispatch_tables(self) -> None:
         """Bound handlers by message type, command and message id (overrides included)."""
         fl = self.flavour
-        self._handle = {k: getattr(self, name) for k, name in self._handlers.items()
-                        if k not in fl.ignored_messages}
+        self._handle = {
+            k: getattr(self, name) for k, name in self._handlers.items() if k not in fl.ignored_messages
+        }
         self._commands = {c: getattr(self, name) for c, name in COMMANDS.items()}
         for c, fn in fl.commands().items():
             if fn is None:
                 self._commands.pop(c, None)
             else:
                 self._commands[c] = lambda p, frame, ch, fn=fn: fn(self, p, frame, ch)
-        self._builders = {mid: (getattr(self, name) if hasattr(self, name)
-                                else lambda fn=fn: fn(self))
-                          for mid, (name, fn) in telemetry.BUILDERS.items()}
+        self._builders = {
+            mid: (getattr(self, name) if hasattr(self, name) else lambda fn=fn: fn(self))
+            for mid, (name, fn) in telemetry.BUILDERS.items()
+        }
 
     def _apply_params(self, values) -> None:
         """Boot-time values (a .parm file): stored as PARAM_SET stores them; a name this
         autopilot does not have is a ValueError naming it."""
         for name, value in values:
             if self.params.set(name, value, clamp=False) is None:
-                raise ValueError(f"--params: {name} = {value!r}: no such parameter on "
-                                 f"{type(self).__name__}")
+                raise ValueError(f"--params: {name} = {value!r}: no such parameter on {type(self).__name__}")
 
     def attach(self, ch: Channel) -> None:
         if not self.ever_attached:  # SITL boots when its first client connects
@@ -247,8 +247,23 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         return telemetry.home_known(self)
 
     def _home_item(self) -> Item:
-        return Item(0, 0, 0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
-                    degE7(self.home.lat_deg), degE7(self.home.lon_deg), self.home.alt_m, MISSION)
+        return Item(
+            0,
+            0,
+            0,
+            M.MAV_FRAME_GLOBAL,
+            M.MAV_CMD_NAV_WAYPOINT,
+            0,
+            1,
+            0,
+            0,
+            0,
+            0,
+            degE7(self.home.lat_deg),
+            degE7(self.home.lon_deg),
+            self.home.alt_m,
+            MISSION,
+        )
 
     # ------------------------------------------------------------------ outbound
     def broadcast(self, msg: object) -> None:
@@ -273,8 +288,9 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
 
     def emit(self, ch: Channel) -> None:
         """Send what is due on ``ch``: its streams and the next slice of a parameter list."""
-        ch.scheduler.run(self.t, self.build, ch.send, self._param_values,
-                         self.flavour.param_count(self), self._emit_error)
+        ch.scheduler.run(
+            self.t, self.build, ch.send, self._param_values, self.flavour.param_count(self), self._emit_error
+        )
 
     def _param_values(self, start: int, stop: int) -> list:
         return self.flavour.param_values(self, start, stop)
@@ -376,7 +392,8 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             auto.step(self)
         auto_landing = mode == AUTO and auto.flying(*LANDING_COMMANDS)
         landing = (mode == LAND and self.t >= self.land_pause_until) or (
-            nav.rtl_stage == "land" and (mode == RTL or auto_landing))
+            nav.rtl_stage == "land" and (mode == RTL or auto_landing)
+        )
         if self.landed and self.armed and nav.climb_to is not None and self.t >= nav.liftoff_t:
             self.landed = False  # motors spooled up: the takeoff climb begins
         if self.landed or not self.armed:
@@ -384,8 +401,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
                 b.stop()
                 if self.landed:
                     b.d = max(b.d, 0.0)
-                if self.armed and mode in (LAND, RTL) and \
-                        self.t - self.ground_since >= LAND_DETECT_S:
+                if self.armed and mode in (LAND, RTL) and self.t - self.ground_since >= LAND_DETECT_S:
                     self.event("landed")
                     self.disarm(why="landed")
                 self._consume(dt)
@@ -394,20 +410,34 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             b.vd = FALL_M_S
         else:
             if mode == RTL or auto_landing:
-                nav.rtl_step(b, auto.rtl_target(self), u["RTL_ALT"] / 100,
-                             max(self.params.values["RTL_LOIT_TIME"], 0) / 1e3,
-                             b.ground_speed, self.t,
-                             auto_land=mode == AUTO and auto.flying(M.MAV_CMD_NAV_LAND))
+                nav.rtl_step(
+                    b,
+                    auto.rtl_target(self),
+                    u["RTL_ALT"] / 100,
+                    max(self.params.values["RTL_LOIT_TIME"], 0) / 1e3,
+                    b.ground_speed,
+                    self.t,
+                    auto_land=mode == AUTO and auto.flying(M.MAV_CMD_NAV_LAND),
+                )
             avoid = None
             if self.fence.enabled():
                 fence, pos = self.fence, b.position
                 avoid = lambda vn, ve, vd, acc: fence.avoid(pos, vn, ve, vd, acc)  # noqa: E731
-            want = nav.wanted_velocity(b, mode, landing, dt, u,
-                                       self.params.values["LAND_ALT_LOW"] / 100, avoid)
+            want = nav.wanted_velocity(
+                b, mode, landing, dt, u, self.params.values["LAND_ALT_LOW"] / 100, avoid
+            )
         position_hold = self.armed and mode not in DRIFT_MODES
         wind = (u["SIM_WIND_N"], u["SIM_WIND_E"]) if position_hold else (0.0, 0.0)
-        if b.fly(want[0], want[1], want[2], dt, u["WPNAV_ACCEL"] / 100, wind,
-                 u["SIM_AIRSPEED_MAX"], falling=not self.armed):
+        if b.fly(
+            want[0],
+            want[1],
+            want[2],
+            dt,
+            u["WPNAV_ACCEL"] / 100,
+            wind,
+            u["SIM_AIRSPEED_MAX"],
+            falling=not self.armed,
+        ):
             self._touchdown()
         nav.turn_step(b, mode, self.landed, dt)
         self._consume(dt)
@@ -458,6 +488,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
                 self.disarm(why="auto")
         self._failsafes()
         self.flavour.timers(self)
+
 
 def _mode_name(mode: Mode) -> str | None:
     return MODE_NAMES.get(mode)

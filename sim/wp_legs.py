@@ -84,8 +84,9 @@ class LegPath:
         """A fast waypoint is reached half way through the overlap (the next leg has run as
         long as this one has left: the copter is at the point); otherwise when this leg ends."""
         if self.next is not None:
-            return self.next.elapsed > 0 and \
-                self.next.elapsed >= self.leg.profile.duration_s - self.leg.elapsed
+            return (
+                self.next.elapsed > 0 and self.next.elapsed >= self.leg.profile.duration_s - self.leg.elapsed
+            )
         return self.leg.finished
 
     def promote(self, end: Vec3) -> LegPath | None:

@@ -35,8 +35,23 @@ def lawnmower(tmp_path_factory, cvt) -> Path:
     file byte-identical with "readings") but costs ~30 s over the plan's closed-loop tries."""
     total = json.loads((cvt / "plan-summary.json").read_text())["pesticide_total"]
     out = tmp_path_factory.mktemp("lawnmower")
-    assert main(["plan", str(DEMO), "--out", str(out), "--pattern", "lawnmower",
-                 "--total", repr(total), "--set", "control.estimator='readings'"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                str(DEMO),
+                "--out",
+                str(out),
+                "--pattern",
+                "lawnmower",
+                "--total",
+                repr(total),
+                "--set",
+                "control.estimator='readings'",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -77,8 +92,23 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
 
 def test_px4_firmware_type(tmp_path: Path) -> None:
     out = tmp_path / "px4"
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
-                 "--set", "plan.autopilot='px4'", "--set", "run.t_end_s=120"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                str(DEMO),
+                "--out",
+                str(out),
+                "--format",
+                "plan",
+                "--set",
+                "plan.autopilot='px4'",
+                "--set",
+                "run.t_end_s=120",
+            ]
+        )
+        == 0
+    )
     doc = json.loads(next(out.glob("*.plan")).read_text())
     assert doc["mission"]["firmwareType"] == M.MAV_AUTOPILOT_PX4
     assert not list(out.glob("*.waypoints")) and not list(out.glob("*.kml"))
@@ -129,33 +159,48 @@ def test_reads_qgc_and_mission_planner_files(tmp_path: Path) -> None:
     assert m.rally == [(47.3983, 8.5452, 30.0)] and m.home == (47.3982, 8.545, 488.1)
     m.check_inside_fence()
     mp = tmp_path / "mp.waypoints"  # as Mission Planner writes it (6 decimals, a comment line)
-    mp.write_text("QGC WPL 110\n"
-                  "0\t1\t0\t16\t0.000000\t0.000000\t0.000000\t0.000000\t47.398200\t8.545000\t488.100000\t1\n"
-                  "# a comment\n"
-                  "1\t0\t3\t22\t0.000000\t0.000000\t0.000000\t0.000000\t0.000000\t0.000000\t20.000000\t1\n"
-                  "2\t0\t3\t16\t0.000000\t0.000000\t0.000000\t0.000000\t47.398712\t8.546123\t20.000000\t1\n")
+    mp.write_text(
+        "QGC WPL 110\n"
+        "0\t1\t0\t16\t0.000000\t0.000000\t0.000000\t0.000000\t47.398200\t8.545000\t488.100000\t1\n"
+        "# a comment\n"
+        "1\t0\t3\t22\t0.000000\t0.000000\t0.000000\t0.000000\t0.000000\t0.000000\t20.000000\t1\n"
+        "2\t0\t3\t16\t0.000000\t0.000000\t0.000000\t0.000000\t47.398712\t8.546123\t20.000000\t1\n"
+    )
     w = read_mission_file(mp)
     assert w.home == (47.3982, 8.545, 488.1) and [it.command for it in w.items] == [22, 16]
 
 
-@pytest.mark.parametrize("text, fragment", [
-    ('{"fileType": "Plan", "version": 1, "mission": {}, "geoFence": {}}', "rallyPoints"),
-    ('{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
-     '"items": [{"type": "ComplexItem"}]}, "geoFence": {}, "rallyPoints": {}}',
-     "mission.items[0].type = 'ComplexItem'"),
-    ('{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
-     '"items": [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0, 0, 0, 95, 8, 10]}]}, '
-     '"geoFence": {}, "rallyPoints": {}}', "not a latitude/longitude"),
-    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\n", "needs 12"),
-    ("QGC WPL 110\n0\t1\t0\t99999999999999999999\t0\t0\t0\t0\t47.1\t8.5\t10\t1\n",
-     "line 2 command = 99999999999999999999: must be in 0..65535"),
-    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.1\t8.5\tinf\t1\n", "must be finite or NaN"),
-    ('{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
-     '"items": [{"type": "SimpleItem", "command": 16, "frame": 300, "params": [0, 0, 0, 0, 45, 8, 10]}]}, '
-     '"geoFence": {}, "rallyPoints": {}}', "mission.items[0] frame = 300: must be in 0..255"),
-    ("QGC WPL 110\n" + "[" * 100000 + "\n", "needs 12"),
-    ("not a mission", "neither"),
-])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        ('{"fileType": "Plan", "version": 1, "mission": {}, "geoFence": {}}', "rallyPoints"),
+        (
+            '{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
+            '"items": [{"type": "ComplexItem"}]}, "geoFence": {}, "rallyPoints": {}}',
+            "mission.items[0].type = 'ComplexItem'",
+        ),
+        (
+            '{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
+            '"items": [{"type": "SimpleItem", "command": 16, "frame": 3, "params": [0, 0, 0, 0, 95, 8, 10]}]}, '
+            '"geoFence": {}, "rallyPoints": {}}',
+            "not a latitude/longitude",
+        ),
+        ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\n", "needs 12"),
+        (
+            "QGC WPL 110\n0\t1\t0\t99999999999999999999\t0\t0\t0\t0\t47.1\t8.5\t10\t1\n",
+            "line 2 command = 99999999999999999999: must be in 0..65535",
+        ),
+        ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t47.1\t8.5\tinf\t1\n", "must be finite or NaN"),
+        (
+            '{"fileType": "Plan", "mission": {"firmwareType": 3, "plannedHomePosition": [1, 2, 3], '
+            '"items": [{"type": "SimpleItem", "command": 16, "frame": 300, "params": [0, 0, 0, 0, 45, 8, 10]}]}, '
+            '"geoFence": {}, "rallyPoints": {}}',
+            "mission.items[0] frame = 300: must be in 0..255",
+        ),
+        ("QGC WPL 110\n" + "[" * 100000 + "\n", "needs 12"),
+        ("not a mission", "neither"),
+    ],
+)
 def test_malformed_files_exit_2_naming_file_item_value(tmp_path: Path, capsys, text, fragment) -> None:
     bad = tmp_path / "bad.plan"
     bad.write_text(text)
@@ -165,8 +210,7 @@ def test_malformed_files_exit_2_naming_file_item_value(tmp_path: Path, capsys, t
     assert len(err) < len(str(bad)) + 300, err  # a hostile line is not echoed whole
 
 
-def test_item_outside_the_fence_and_unreachable_vehicle_exit_2(cvt: Path, tmp_path: Path,
-                                                               capsys) -> None:
+def test_item_outside_the_fence_and_unreachable_vehicle_exit_2(cvt: Path, tmp_path: Path, capsys) -> None:
     doc = json.loads(_plans(cvt)[0].read_text())
     wp = next(i for i, it in enumerate(doc["mission"]["items"]) if it["command"] == 16)
     doc["mission"]["items"][wp]["params"][4] += 0.01  # ~1.1 km north of the field
@@ -269,8 +313,7 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     # sortie a complete mission (takeoff ... RTL) releasing no more than the tank
     out = tmp_path / "sorties"
     kept = _keeping_the_plan(monkeypatch)
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
-                 "--set", "plan.tank=3.0"]) == 0
+    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan", "--set", "plan.tank=3.0"]) == 0
     t = _summary(out)
     # each sortie plans at most 97 % of its tank (the waypoint model's error budget), so the
     # same flight in 3-unit sorties releases up to 3 % less than in one 8-unit tank (it did
@@ -306,8 +349,20 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
     of the tank)."""
     s = _summary(cvt)
     out = tmp_path / "sim"
-    assert main(["simulate", str(DEMO), "--out", str(out), "--no-baseline",  # no figures: the
-                 "--set", 'run.outputs=["summary.json"]']) == 0  # numbers are all it reads
+    assert (
+        main(
+            [
+                "simulate",
+                str(DEMO),
+                "--out",
+                str(out),
+                "--no-baseline",  # no figures: the
+                "--set",
+                'run.outputs=["summary.json"]',
+            ]
+        )
+        == 0
+    )  # numbers are all it reads
     sim = json.loads((out / "summary.json").read_text())
     pred = s["predicted"]
     assert sim["amount_final"] < pred["amount_final"] < 1.3 * sim["amount_final"]
@@ -334,8 +389,23 @@ def test_sprayer_on_off_where_the_mission_says(tmp_path: Path) -> None:
     """[plan] spray = "sprayer": DO_SPRAYER 1/0 at the spray changes, no DO_SET_SERVO, and the
     pump is off (DO_SPRAYER 0) before RTL."""
     out = tmp_path / "sprayer"
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "wpl",
-                 "--set", "plan.spray='sprayer'", "--set", "run.t_end_s=150"]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                str(DEMO),
+                "--out",
+                str(out),
+                "--format",
+                "wpl",
+                "--set",
+                "plan.spray='sprayer'",
+                "--set",
+                "run.t_end_s=150",
+            ]
+        )
+        == 0
+    )
     files = sorted(out.glob("*.waypoints"))
     assert files
     for f in files:
@@ -380,8 +450,9 @@ def test_plan_from_readings(tmp_path: Path, capsys, monkeypatch) -> None:
     survey = _survey(tmp_path / "survey.csv", 40.0)
     out = tmp_path / "surveyed"
     kept = _keeping_the_plan(monkeypatch)
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan",
-                 "--from-readings", str(survey)]) == 0
+    assert (
+        main(["plan", str(DEMO), "--out", str(out), "--format", "plan", "--from-readings", str(survey)]) == 0
+    )
     fc = _summary(out)["forecast"]
     assert fc["readings"] > 1000 and fc["survey_end_s"] == pytest.approx(40.0)
     pos = np.array([s["position_m"] for s in fc["sources"]])
@@ -394,7 +465,8 @@ def test_plan_from_readings(tmp_path: Path, capsys, monkeypatch) -> None:
     derived, _ = surveyed_mission(truth, read_readings(survey))
     (plan,) = kept  # the plan the files came from, made on the derived mission
     assert [(x.rate_text, x.path_model.tolist()) for x in plan.mission.sources] == [
-        (x.rate_text, x.path_model.tolist()) for x in derived.sources]
+        (x.rate_text, x.path_model.tolist()) for x in derived.sources
+    ]
     plan.mission = truth  # the same flights, on the real infestation
     assert predict(plan)["reduction"] > 0.6
     bad = tmp_path / "bad.csv"

@@ -21,13 +21,13 @@ from cropduster_sim.world import emulator_config_for
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
 
 
-def test_upload_sets_the_fence_params_and_start_mission_enables_the_fence(demo_plan: Path,
-                                                                         capsys) -> None:
+def test_upload_sets_the_fence_params_and_start_mission_enables_the_fence(demo_plan: Path, capsys) -> None:
     plan = demo_plan / "drone-1.plan"
     m = read_mission_file(plan)
     assert (m.fence_action, m.fence_margin_m) == (1, 1.5)  # RTL; half the plan's 3 m margin
-    cfg = emulator_config_for(load_mission(DEMO), EmulatorConfig(base_port=0, speedup=20.0,
-                                                                 boot_s=1.0, params=spray_drone()))
+    cfg = emulator_config_for(
+        load_mission(DEMO), EmulatorConfig(base_port=0, speedup=20.0, boot_s=1.0, params=spray_drone())
+    )
     with EmulatorThread(cfg) as th:
         ports = [p for _, p in th.addresses]
         vals = lambda k, names: th.call(lambda: [th.vehicles[k].params[n] for n in names])  # noqa: E731
@@ -39,8 +39,10 @@ def test_upload_sets_the_fence_params_and_start_mission_enables_the_fence(demo_p
         assert vals(0, names)[0] == 1
         assert th.call(lambda: th.vehicles[0].armed and th.vehicles[0].fence.enabled())
         # a .waypoints upload carries no fence: start-mission refuses, unless told
-        assert main(["upload", str(demo_plan / "drone-2.waypoints"), "--vehicle",
-                     f"tcp:127.0.0.1:{ports[1]}"]) == 0
+        assert (
+            main(["upload", str(demo_plan / "drone-2.waypoints"), "--vehicle", f"tcp:127.0.0.1:{ports[1]}"])
+            == 0
+        )
         capsys.readouterr()
         assert main(["start-mission", "--vehicle", f"tcp:127.0.0.1:{ports[1]}"]) == 2
         err = capsys.readouterr().err.strip()
@@ -56,8 +58,7 @@ class Keeps:
     where = "stub"
 
     def __init__(self, **keep: float) -> None:
-        self.values = {"FENCE_ENABLE": 0.0, "FENCE_TYPE": 5.0, "FENCE_ACTION": 1.0,
-                       "FENCE_MARGIN": 2.0}
+        self.values = {"FENCE_ENABLE": 0.0, "FENCE_TYPE": 5.0, "FENCE_ACTION": 1.0, "FENCE_MARGIN": 2.0}
         self.keep = keep
 
     def set_param(self, name: str, value: float, ptype: int = 0) -> float:
@@ -68,9 +69,12 @@ class Keeps:
         return {n: self.values[n] for n in names}
 
 
-@pytest.mark.parametrize(("keep", "message"), [
-    ({"FENCE_ENABLE": 0.0}, "FENCE_ENABLE = 0 after setting it to 1"),
-])
+@pytest.mark.parametrize(
+    ("keep", "message"),
+    [
+        ({"FENCE_ENABLE": 0.0}, "FENCE_ENABLE = 0 after setting it to 1"),
+    ],
+)
 def test_a_fence_that_does_not_come_back_enabled_refuses_the_start(keep, message) -> None:
     with pytest.raises(LinkError, match=message):
         enable_fence(Keeps(**keep))

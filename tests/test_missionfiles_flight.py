@@ -46,8 +46,9 @@ def planned(demo_plan) -> Path:
 
 def test_upload_download_equal(planned: Path, tmp_path: Path, capsys) -> None:
     mission = load_mission(DEMO)
-    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0,
-                                                      params=spray_drone()))
+    cfg = emulator_config_for(
+        mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0, params=spray_drone())
+    )
     with EmulatorThread(cfg) as th:
         ports = [p for _, p in th.addresses]
         for k, port in enumerate(ports[:2]):
@@ -74,12 +75,29 @@ def test_upload_download_equal(planned: Path, tmp_path: Path, capsys) -> None:
         # a plan made for bare ArduCopter's 1100-1900 us pump range on this 1000-2000 us drone
         # would spray 10 % when it means off: refused before anything is sent, naming the item
         other = tmp_path / "other-range"
-        assert main(["plan", str(DEMO), "--out", str(other), "--format", "plan",
-                     "--set", "run.t_end_s=120", "--set", "plan.pwm_off=1100",
-                     "--set", "plan.pwm_full=1900", "--set", "plan.pwm_step=40"]) == 0
+        assert (
+            main(
+                [
+                    "plan",
+                    str(DEMO),
+                    "--out",
+                    str(other),
+                    "--format",
+                    "plan",
+                    "--set",
+                    "run.t_end_s=120",
+                    "--set",
+                    "plan.pwm_off=1100",
+                    "--set",
+                    "plan.pwm_full=1900",
+                    "--set",
+                    "plan.pwm_step=40",
+                ]
+            )
+            == 0
+        )
         capsys.readouterr()
-        assert main(["upload", str(other / "drone-1.plan"), "--vehicle",
-                     f"tcp:127.0.0.1:{ports[2]}"]) == 2
+        assert main(["upload", str(other / "drone-1.plan"), "--vehicle", f"tcp:127.0.0.1:{ports[2]}"]) == 2
         err = capsys.readouterr().err.strip()
         assert "item 1 (DO_SET_SERVO 9) = 1100.0" in err and "SERVO9_MIN = 1000" in err, err
         assert th.call(lambda: len(th.vehicles[2].store.get(0, []))) <= 1  # nothing uploaded
@@ -102,8 +120,7 @@ def _spray_legs(plan_file: Path, mission) -> list[LineString]:
     return legs
 
 
-def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: Path,
-                                                                       tmp_path: Path) -> None:
+def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: Path, tmp_path: Path) -> None:
     """All four drones fly their .plan in AUTO (upload, start-mission: GUIDED, arm, AUTO,
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
     WPNAV_RADIUS 2 m at a corner + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned
@@ -116,8 +133,9 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     mission = load_mission(DEMO)
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
-    cfg = emulator_config_for(mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0,
-                                                      log_dir=log, params=spray_drone()))
+    cfg = emulator_config_for(
+        mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0, log_dir=log, params=spray_drone())
+    )
     worlds: list[MissionClockWorld] = []
 
     def factory(emu):
@@ -133,13 +151,11 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         with ThreadPoolExecutor(4) as pool:
             codes = list(pool.map(lambda c: main(["start-mission", "--vehicle", c]), conns))
         assert codes == [0, 0, 0, 0]
-        armed = th.call(lambda: [next(t for t, e in v.events if e.startswith("armed"))
-                                 for v in th.vehicles])
+        armed = th.call(lambda: [next(t for t, e in v.events if e.startswith("armed")) for v in th.vehicles])
         starts = [t - worlds[0].t0 for t in armed]
         assert max(starts) < 10.0, starts  # all four armed within 10 simulated s of the clock
         deadline = time.monotonic() + 3 * (t_end + 200) / SPEEDUP
-        while th.call(lambda: any(v.armed for v in th.vehicles) or worlds[0].model.t
-                      * worlds[0].ts < t_end):
+        while th.call(lambda: any(v.armed for v in th.vehicles) or worlds[0].model.t * worlds[0].ts < t_end):
             assert time.monotonic() < deadline, "the missions did not finish"
             time.sleep(0.5)
         flown = th.call(lambda: worlds[0].amount_at(t_end))
@@ -171,5 +187,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     predicted = summary["predicted"]["amount_final"]
     assert flown == pytest.approx(predicted, rel=0.20), (flown, predicted)
     assert flown < 0.5 * summary["predicted"]["uncontrolled_amount_final"]
-    print(f"flown final amount {flown:.4g}, predicted {predicted:.4g}, "
-          f"uncontrolled {summary['predicted']['uncontrolled_amount_final']:.4g}")
+    print(
+        f"flown final amount {flown:.4g}, predicted {predicted:.4g}, "
+        f"uncontrolled {summary['predicted']['uncontrolled_amount_final']:.4g}"
+    )

@@ -24,9 +24,20 @@ def _msg(row: list) -> M.MAVLink_mission_item_int_message:
     """A recorded row (fields in REC["fields"], null = NaN) as a MISSION_ITEM_INT."""
     d = dict(zip(REC["fields"], row, strict=True))
     p = [math.nan if d[f"param{k}"] is None else d[f"param{k}"] for k in range(1, 5)]
-    return M.MAVLink_mission_item_int_message(0, 0, d["seq"], d["frame"], d["command"], 0,
-                                              d["autocontinue"], *p, d["x"], d["y"], d["z"],
-                                              d["mission_type"])
+    return M.MAVLink_mission_item_int_message(
+        0,
+        0,
+        d["seq"],
+        d["frame"],
+        d["command"],
+        0,
+        d["autocontinue"],
+        *p,
+        d["x"],
+        d["y"],
+        d["z"],
+        d["mission_type"],
+    )
 
 
 def recorded(kind: str, which: str) -> list:
@@ -54,9 +65,24 @@ def test_arducopters_download_verifies(kind: str) -> None:
 
 
 def _changed(msg, **kw):
-    d = {f: getattr(msg, f) for f in ("seq", "frame", "command", "current", "autocontinue",
-                                      "param1", "param2", "param3", "param4", "x", "y", "z",
-                                      "mission_type")}
+    d = {
+        f: getattr(msg, f)
+        for f in (
+            "seq",
+            "frame",
+            "command",
+            "current",
+            "autocontinue",
+            "param1",
+            "param2",
+            "param3",
+            "param4",
+            "x",
+            "y",
+            "z",
+            "mission_type",
+        )
+    }
     d.update(kw)
     return M.MAVLink_mission_item_int_message(0, 0, *d.values())
 
@@ -65,17 +91,20 @@ def _first(items, command):
     return next(i for i, m in enumerate(items) if m.command == command)
 
 
-@pytest.mark.parametrize(("command", "change", "field"), [
-    (M.MAV_CMD_DO_SET_SERVO, {"param2": 1450.0}, "param2"),  # another PWM: another dose
-    (M.MAV_CMD_DO_SET_SERVO, {"param1": 10.0}, "param1"),  # another output
-    (M.MAV_CMD_DO_CHANGE_SPEED, {"param2": 2.5}, "param2"),
-    (M.MAV_CMD_NAV_WAYPOINT, {"x": None}, "x"),  # 1e-7 degrees (1.1 cm) north
-    (M.MAV_CMD_NAV_WAYPOINT, {"z": 14.0}, "z"),
-    (M.MAV_CMD_NAV_WAYPOINT, {"frame": M.MAV_FRAME_GLOBAL}, "frame"),  # AMSL, not relative
-    (M.MAV_CMD_NAV_WAYPOINT, {"param1": 3.0}, "param1"),  # another hold
-    (M.MAV_CMD_NAV_WAYPOINT, {"command": M.MAV_CMD_NAV_LOITER_UNLIM}, "command"),
-    (M.MAV_CMD_NAV_WAYPOINT, {"autocontinue": 0}, "autocontinue"),
-])
+@pytest.mark.parametrize(
+    ("command", "change", "field"),
+    [
+        (M.MAV_CMD_DO_SET_SERVO, {"param2": 1450.0}, "param2"),  # another PWM: another dose
+        (M.MAV_CMD_DO_SET_SERVO, {"param1": 10.0}, "param1"),  # another output
+        (M.MAV_CMD_DO_CHANGE_SPEED, {"param2": 2.5}, "param2"),
+        (M.MAV_CMD_NAV_WAYPOINT, {"x": None}, "x"),  # 1e-7 degrees (1.1 cm) north
+        (M.MAV_CMD_NAV_WAYPOINT, {"z": 14.0}, "z"),
+        (M.MAV_CMD_NAV_WAYPOINT, {"frame": M.MAV_FRAME_GLOBAL}, "frame"),  # AMSL, not relative
+        (M.MAV_CMD_NAV_WAYPOINT, {"param1": 3.0}, "param1"),  # another hold
+        (M.MAV_CMD_NAV_WAYPOINT, {"command": M.MAV_CMD_NAV_LOITER_UNLIM}, "command"),
+        (M.MAV_CMD_NAV_WAYPOINT, {"autocontinue": 0}, "autocontinue"),
+    ],
+)
 def test_a_real_difference_still_fails_naming_item_and_field(command, change, field) -> None:
     sent, got = recorded("mission", "sent"), recorded("mission", "got")
     k = _first(sent[1:], command) + 1
@@ -119,8 +148,18 @@ class RecordedVehicle:
 def recorded_mission() -> DroneMission:
     """The recorded upload as a DroneMission (items after home, fence polygons, rally)."""
     sent = recorded("mission", "sent")
-    items = [MissionItem(m.command, m.frame, (m.param1, m.param2, m.param3, m.param4),
-                         m.x / 1e7, m.y / 1e7, m.z, bool(m.autocontinue)) for m in sent[1:]]
+    items = [
+        MissionItem(
+            m.command,
+            m.frame,
+            (m.param1, m.param2, m.param3, m.param4),
+            m.x / 1e7,
+            m.y / 1e7,
+            m.z,
+            bool(m.autocontinue),
+        )
+        for m in sent[1:]
+    ]
     polys, cur = [], []
     for m in recorded("fence", "sent"):
         cur.append((m.x / 1e7, m.y / 1e7))

@@ -52,7 +52,7 @@ def test_a_straight_on_waypoint_saves_a_whole_braking_a_sharp_fast_corner_less()
     # 3.46 m, more than WPNAV_RADIUS 2 m, so the overlap is shortened to cut exactly 2 m
     a, b = m.profile(80.0, 6.0), m.profile(80.0, 6.0)
     half = a.braking_s / 2
-    assert math.sqrt(2) * J * half ** 3 / 6 == pytest.approx(3.46, abs=0.01)
+    assert math.sqrt(2) * J * half**3 / 6 == pytest.approx(3.46, abs=0.01)
     ov = m.overlap_s(a, b, math.pi / 2)
     assert 0 < ov < a.braking_s
     short = a.length_m - a.at(a.duration_s - ov / 2)[0]
@@ -83,8 +83,11 @@ def test_the_model_predicts_sitl_on_the_recorded_sortie() -> None:
                     prof = m.profile(length, speed)
                     ov = 0.0
                     if prev is not None:
-                        turn = abs(math.remainder(math.atan2(vec[1], vec[0])
-                                                  - math.atan2(prev[1][1], prev[1][0]), math.tau))
+                        turn = abs(
+                            math.remainder(
+                                math.atan2(vec[1], vec[0]) - math.atan2(prev[1][1], prev[1][0]), math.tau
+                            )
+                        )
                         ov = m.overlap_s(prev[0], prof, turn)
                     t += m.interval(length, speed, ov)[0] + hold
                     prev = None if hold >= 1 else (prof, vec)

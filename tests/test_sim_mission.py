@@ -92,8 +92,10 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     # and RTL, sent with frame 2, come back with frame 0; everything else as sent
     located = {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF}
     assert [b.frame for b in back[1:]] == [a.frame if a.command in located else 0 for a in items[1:]]
-    assert all(same(a, b, skip=() if a.command in located else ("frame",))
-               for a, b in zip(items[1:], back[1:], strict=True))
+    assert all(
+        same(a, b, skip=() if a.command in located else ("frame",))
+        for a, b in zip(items[1:], back[1:], strict=True)
+    )
     assert back[0].x == round(v.home.lat_deg * 1e7)  # item 0 is home
     fence = fence_items(v, 40.0)
     assert upload(g, fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
@@ -207,9 +209,13 @@ def test_fence_ignores_a_target_outside_and_stops_a_velocity_short_of_it(gcs):
     lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 5.0)
     assert abs(lp.x) < 0.5 and th.call(lambda: v.mode) == 4
     assert th.call(lambda: v.stats.ignored["setpoint_outside_fence"]) == 1
-    with Repeater(th.addresses[0][1], lambda mav: mav.set_position_target_local_ned_send(
-            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 4.0, 0, 0, 0, 0, 0, 0, 0),
-            period=0.05):
+    with Repeater(
+        th.addresses[0][1],
+        lambda mav: mav.set_position_target_local_ned_send(
+            0, 1, 0, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0, 4.0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        period=0.05,
+    ):
         up = th.call(lambda: v.t - v.t_boot)
         lp = g.wait("LOCAL_POSITION_NED", lambda m: m.time_boot_ms / 1e3 > up + 15.0, timeout=30)
     assert 22.0 < lp.x < 24.0  # 25 - FENCE_MARGIN (SITL: 58.2 m on a 60 m circle)
@@ -225,13 +231,19 @@ def test_auto_rtl_lands_at_the_nearest_rally_point(gcs):
     h = v.home
     far = v.home.to_geodetic(0.0, 30.0, 0.0)  # 30 m north
     rally = v.home.to_geodetic(10.0, 40.0, 0.0)  # 14 m from there, 41 m from home
-    items = [item(0, M.MAV_CMD_NAV_WAYPOINT, h.lat_deg, h.lon_deg, h.alt_m, frame=M.MAV_FRAME_GLOBAL),
-             item(1, M.MAV_CMD_NAV_TAKEOFF, alt=6.0),
-             item(2, M.MAV_CMD_NAV_WAYPOINT, far[0], far[1], 6.0),
-             item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION)]
+    items = [
+        item(0, M.MAV_CMD_NAV_WAYPOINT, h.lat_deg, h.lon_deg, h.alt_m, frame=M.MAV_FRAME_GLOBAL),
+        item(1, M.MAV_CMD_NAV_TAKEOFF, alt=6.0),
+        item(2, M.MAV_CMD_NAV_WAYPOINT, far[0], far[1], 6.0),
+        item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION),
+    ]
     assert upload(g, items) == M.MAV_MISSION_ACCEPTED
-    assert upload(g, [item(0, M.MAV_CMD_NAV_RALLY_POINT, rally[0], rally[1], 6.0, mission_type=2)],
-                  mission_type=2) == M.MAV_MISSION_ACCEPTED
+    assert (
+        upload(
+            g, [item(0, M.MAV_CMD_NAV_RALLY_POINT, rally[0], rally[1], 6.0, mission_type=2)], mission_type=2
+        )
+        == M.MAV_MISSION_ACCEPTED
+    )
     ready_gcs(g)
     assert g.set_mode(4) == 0 and g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert g.set_mode(3) == 0 and g.command(M.MAV_CMD_MISSION_START) == 0

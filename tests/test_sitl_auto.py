@@ -47,14 +47,16 @@ class Observer(threading.Thread):
 
     def __init__(self, port: int) -> None:
         super().__init__(daemon=True)
-        self.conn = connect(f"tcp:127.0.0.1:{port}", source_system=254, source_component=191,
-                            autoreconnect=False)
+        self.conn = connect(
+            f"tcp:127.0.0.1:{port}", source_system=254, source_component=191, autoreconnect=False
+        )
         hb = self.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
         assert hb is not None, "no HEARTBEAT from SITL's second port"
         self.sysid = hb.get_srcSystem()
         for mid, hz in ((32, 10), (36, 10), (42, 2)):
-            self.conn.mav.command_long_send(self.sysid, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid,
-                                            1e6 / hz, 0, 0, 0, 0, 0)
+            self.conn.mav.command_long_send(
+                self.sysid, 0, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / hz, 0, 0, 0, 0, 0
+            )
         self.pos: list[tuple[float, float, float]] = []  # t, north, east (EKF origin = home)
         self.pwm: list[tuple[float, int]] = []
         self.current: list[tuple[float, int]] = []
@@ -139,13 +141,16 @@ def test_a_planned_sortie_flies_on_sitl_as_planned(demo_plan: Path, tmp_path: Pa
     start_t = next(t for t, s in obs.current if t >= armed_t and s >= 1)  # MISSION_START
     flown_s = disarmed_t - start_t
     pwm = np.array([p for p in obs.pwm if armed_t - 1 <= p[0] <= disarmed_t + 1], dtype=float)
-    frac = np.clip((pwm[:-1, 1] - mission.plan.pwm_off) / (mission.plan.pwm_full - mission.plan.pwm_off),
-                   0, 1)
+    frac = np.clip(
+        (pwm[:-1, 1] - mission.plan.pwm_off) / (mission.plan.pwm_full - mission.plan.pwm_off), 0, 1
+    )
     rate = float(mission.vehicles.spray_max_rate) / float(mission.field.time_scale_s)
     released = float(np.sum(frac * np.diff(pwm[:, 0])) * rate)
     tank = mission.plan.tank if mission.plan.tank is not None else mission.vehicles.payload
-    print(f"SITL x{SPEEDUP:g}: released {released:.4g} (plan {summary['pesticide']:.4g}), "
-          f"MISSION_START to disarmed {flown_s:.1f} s (plan {summary['flight_time_s']:.1f} s)")
+    print(
+        f"SITL x{SPEEDUP:g}: released {released:.4g} (plan {summary['pesticide']:.4g}), "
+        f"MISSION_START to disarmed {flown_s:.1f} s (plan {summary['flight_time_s']:.1f} s)"
+    )
     assert released == pytest.approx(summary["pesticide"], rel=0.05)
     assert released <= tank
     assert flown_s == pytest.approx(summary["flight_time_s"], rel=0.05)

@@ -14,15 +14,32 @@ EXIT_OK = 0
 def configure_plan(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster plan`."""
     add_mission_arguments(p)
-    p.add_argument("--format", default="plan,wpl,geojson,kml", metavar="LIST",
-                   help="comma-separated: plan, wpl, geojson, kml (default all)")
-    p.add_argument("--pattern", default="cvt", choices=("cvt", "lawnmower"),
-                   help="cvt: the infestation-driven plan; lawnmower: the uniform baseline")
-    p.add_argument("--total", type=float, default=None, metavar="AMOUNT",
-                   help="lawnmower: team pesticide in model units (default: the team's payload)")
-    p.add_argument("--from-readings", type=Path, default=None, metavar="READINGS.csv",
-                   help="forecast from a survey of readings (the estimator) instead of the "
-                        "mission's sources")
+    p.add_argument(
+        "--format",
+        default="plan,wpl,geojson,kml",
+        metavar="LIST",
+        help="comma-separated: plan, wpl, geojson, kml (default all)",
+    )
+    p.add_argument(
+        "--pattern",
+        default="cvt",
+        choices=("cvt", "lawnmower"),
+        help="cvt: the infestation-driven plan; lawnmower: the uniform baseline",
+    )
+    p.add_argument(
+        "--total",
+        type=float,
+        default=None,
+        metavar="AMOUNT",
+        help="lawnmower: team pesticide in model units (default: the team's payload)",
+    )
+    p.add_argument(
+        "--from-readings",
+        type=Path,
+        default=None,
+        metavar="READINGS.csv",
+        help="forecast from a survey of readings (the estimator) instead of the mission's sources",
+    )
 
 
 def run_plan(args: argparse.Namespace) -> int:
@@ -42,19 +59,26 @@ def run_plan(args: argparse.Namespace) -> int:
     plan = plan_mission(mission, args.pattern, total=args.total)
     s = write_plan_files(plan, args.out, formats, forecast=forecast)
     pr = s["predicted"]
-    print(f"{mission.name} ({args.pattern}): {len(s['drones'])} drones, "
-          f"{sum(d['sorties'] for d in s['drones'])} sorties, pesticide {s['pesticide_total']:.4g}, "
-          f"predicted reduction {pr['reduction']:.1%} (final {pr['amount_final']:.4g} vs "
-          f"{pr['uncontrolled_amount_final']:.4g} uncontrolled) -> {args.out}")
+    print(
+        f"{mission.name} ({args.pattern}): {len(s['drones'])} drones, "
+        f"{sum(d['sorties'] for d in s['drones'])} sorties, pesticide {s['pesticide_total']:.4g}, "
+        f"predicted reduction {pr['reduction']:.1%} (final {pr['amount_final']:.4g} vs "
+        f"{pr['uncontrolled_amount_final']:.4g} uncontrolled) -> {args.out}"
+    )
     return EXIT_OK
 
 
 def _vehicle_arguments(p: argparse.ArgumentParser) -> None:
     """--vehicle and --timeout, shared by upload and start-mission."""
-    p.add_argument("--vehicle", required=True, metavar="CONN",
-                   help="MAVLink connection: tcp:HOST:PORT, udpin:HOST:PORT, a serial device")
-    p.add_argument("--timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to wait for each answer (default 5)")
+    p.add_argument(
+        "--vehicle",
+        required=True,
+        metavar="CONN",
+        help="MAVLink connection: tcp:HOST:PORT, udpin:HOST:PORT, a serial device",
+    )
+    p.add_argument(
+        "--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for each answer (default 5)"
+    )
 
 
 def configure_upload(p: argparse.ArgumentParser) -> None:
@@ -76,19 +100,29 @@ def run_upload(args: argparse.Namespace) -> int:
     finally:
         link.close()
     c = rep.counts
-    print(f"{args.file}: uploaded and verified {c['mission']} mission items, {c['fence']} fence "
-          f"vertices, {c['rally']} rally points on system {link.system}")
+    print(
+        f"{args.file}: uploaded and verified {c['mission']} mission items, {c['fence']} fence "
+        f"vertices, {c['rally']} rally points on system {link.system}"
+    )
     return EXIT_OK
 
 
 def configure_start(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster start-mission`."""
     _vehicle_arguments(p)
-    p.add_argument("--ready-timeout", type=float, default=90.0, metavar="S",
-                   help="seconds to wait for the position estimate and arming (default 90)")
-    p.add_argument("--no-fence", action="store_true",
-                   help="start even though the vehicle holds no fence (a .waypoints upload); "
-                        "without it start-mission refuses, as nothing would catch a breach")
+    p.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=90.0,
+        metavar="S",
+        help="seconds to wait for the position estimate and arming (default 90)",
+    )
+    p.add_argument(
+        "--no-fence",
+        action="store_true",
+        help="start even though the vehicle holds no fence (a .waypoints upload); "
+        "without it start-mission refuses, as nothing would catch a breach",
+    )
 
 
 def run_start(args: argparse.Namespace) -> int:

@@ -46,8 +46,10 @@ def enable_fence(link: MissionLink) -> dict[str, float]:
     if got["FENCE_ENABLE"] != 1:
         raise LinkError(f"{link.where}: FENCE_ENABLE = {got['FENCE_ENABLE']:g}: the fence is off")
     if not int(got["FENCE_TYPE"]) & 4:
-        raise LinkError(f"{link.where}: FENCE_TYPE = {got['FENCE_TYPE']:g}: the polygon fence is off "
-                        "(upload the .plan again)")
+        raise LinkError(
+            f"{link.where}: FENCE_TYPE = {got['FENCE_TYPE']:g}: the polygon fence is off "
+            "(upload the .plan again)"
+        )
     if int(got["FENCE_ACTION"]) == 0:
         raise LinkError(f"{link.where}: FENCE_ACTION = 0: a breach would only be reported")
     return got

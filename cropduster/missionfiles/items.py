@@ -12,8 +12,15 @@ from dataclasses import dataclass, field
 from cropduster.errors import CropdusterError
 from cropduster.link.codec import mavlink as M
 
-__all__ = ["MissionFileError", "MissionItem", "FencePolygon", "DroneMission", "NAV_COMMANDS",
-           "FIRMWARE", "command_name"]
+__all__ = [
+    "MissionFileError",
+    "MissionItem",
+    "FencePolygon",
+    "DroneMission",
+    "NAV_COMMANDS",
+    "FIRMWARE",
+    "command_name",
+]
 
 FRAME_MISSION = M.MAV_FRAME_MISSION
 FRAME_RELATIVE = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
@@ -21,8 +28,15 @@ FIRMWARE = {"ardupilot": M.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": M.MAV_AUTOPILOT_P
 FENCE_ACTION_RTL = 1  # ArduCopter FENCE_ACTION 1: RTL (or LAND) on a breach
 FENCE_MARGIN_M = 2.0  # ArduCopter's default FENCE_MARGIN
 # commands whose lat/lon are a place the vehicle goes to (checked against the fence)
-NAV_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LAND,
-                          M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_SPLINE_WAYPOINT})
+NAV_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_WAYPOINT,
+        M.MAV_CMD_NAV_LOITER_TIME,
+        M.MAV_CMD_NAV_LAND,
+        M.MAV_CMD_NAV_LOITER_UNLIM,
+        M.MAV_CMD_NAV_SPLINE_WAYPOINT,
+    }
+)
 
 
 class MissionFileError(CropdusterError, ValueError):
@@ -61,13 +75,18 @@ class MissionItem:
 
     def same(self, other: MissionItem, deg_tol: float = 1e-7, tol: float = 1e-4) -> bool:
         """Equal within deg_tol degrees and tol in params/alt (NaN equals NaN)."""
+
         def eq(a: float, b: float, t: float) -> bool:
             return (math.isnan(a) and math.isnan(b)) or abs(a - b) <= t * max(1.0, abs(a))
-        return (self.command == other.command and self.frame == other.frame
-                and all(eq(a, b, tol) for a, b in zip(self.params, other.params, strict=True))
-                and abs(self.lat_deg - other.lat_deg) <= deg_tol
-                and abs(self.lon_deg - other.lon_deg) <= deg_tol
-                and eq(self.alt_m, other.alt_m, tol))
+
+        return (
+            self.command == other.command
+            and self.frame == other.frame
+            and all(eq(a, b, tol) for a, b in zip(self.params, other.params, strict=True))
+            and abs(self.lat_deg - other.lat_deg) <= deg_tol
+            and abs(self.lon_deg - other.lon_deg) <= deg_tol
+            and eq(self.alt_m, other.alt_m, tol)
+        )
 
 
 @dataclass(frozen=True)
@@ -108,12 +127,16 @@ class DroneMission:
             if not it.is_nav or (it.lat_deg == 0.0 and it.lon_deg == 0.0):
                 continue
             p = Point(it.lon_deg, it.lat_deg)
-            inside = (not inc or any(poly.covers(p) for poly in inc)) and \
-                not any(poly.contains(p) for poly in exc)
+            inside = (not inc or any(poly.covers(p) for poly in inc)) and not any(
+                poly.contains(p) for poly in exc
+            )
             if not inside:
-                raise MissionFileError(self.source or "mission", f"item {i} ({command_name(it.command)})",
-                                       (round(it.lat_deg, 7), round(it.lon_deg, 7)),
-                                       "outside the geofence")
+                raise MissionFileError(
+                    self.source or "mission",
+                    f"item {i} ({command_name(it.command)})",
+                    (round(it.lat_deg, 7), round(it.lon_deg, 7)),
+                    "outside the geofence",
+                )
 
 
 def check_item(path: object, where: str, item: MissionItem) -> MissionItem:

@@ -47,10 +47,17 @@ def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
         # the sortie's times are AUTO's, from MISSION_START (takeoff and transit included);
         # then RTL to the rally point at the start, to disarmed (docs/reference.md#pre-planned-missions)
         time += float(s.t_s[-1]) + rtl_s(back, alt)
-    return {"drone": fl.index + 1, "sorties": len(fl.sorties), "distance_m": dist,
-            "flight_time_s": time, "pesticide": fl.released,
-            "items": [len(m.items) for m in fl.missions], "safety_offs": fl.safety_offs,
-            "killed_predicted": plan.prediction.get(f"killed_{fl.index}", 0.0), "files": files}
+    return {
+        "drone": fl.index + 1,
+        "sorties": len(fl.sorties),
+        "distance_m": dist,
+        "flight_time_s": time,
+        "pesticide": fl.released,
+        "items": [len(m.items) for m in fl.missions],
+        "safety_offs": fl.safety_offs,
+        "killed_predicted": plan.prediction.get(f"killed_{fl.index}", 0.0),
+        "files": files,
+    }
 
 
 def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
@@ -59,27 +66,34 @@ def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
     pr = plan.prediction
     released = sum(fl.released for fl in plan.flights)
     return {
-        "mission": m.name, "pattern": plan.pattern, "autopilot": m.plan.autopilot,
-        "spray_command": m.plan.spray, "tolerance_m": m.plan.tolerance_m,
-        "pwm_levels": plan.levels, "t_end_s": float(m.run.t_end_s),
+        "mission": m.name,
+        "pattern": plan.pattern,
+        "autopilot": m.plan.autopilot,
+        "spray_command": m.plan.spray,
+        "tolerance_m": m.plan.tolerance_m,
+        "pwm_levels": plan.levels,
+        "t_end_s": float(m.run.t_end_s),
         "pesticide_total": released,
         "predicted": {
-            "reduction": pr["reduction"], "amount_final": pr["amount_final"],
+            "reduction": pr["reduction"],
+            "amount_final": pr["amount_final"],
             "uncontrolled_amount_final": pr["uncontrolled_amount_final"],
             "killed": pr["killed"],
             "killed_per_pesticide": pr["killed"] / released if released > 0 else 0.0,
         },
-        "closed_loop": {"amount_final": plan.closed_loop_amount_final,
-                        "sprayed": plan.closed_loop_sprayed},
-        "notes": ("times are seconds after MISSION_START; the prediction replays the planned "
-                  "flights on the truth field model with the quantised rates and assumes no "
-                  "refill gap between sorties"),
+        "closed_loop": {"amount_final": plan.closed_loop_amount_final, "sprayed": plan.closed_loop_sprayed},
+        "notes": (
+            "times are seconds after MISSION_START; the prediction replays the planned "
+            "flights on the truth field model with the quantised rates and assumes no "
+            "refill gap between sorties"
+        ),
         "drones": [_flight_summary(plan, fl, files.get(fl.index, [])) for fl in plan.flights],
     }
 
 
-def write_plan_files(plan: Plan, out: Path, formats: tuple[str, ...] = FORMATS, *,
-                     forecast: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_plan_files(
+    plan: Plan, out: Path, formats: tuple[str, ...] = FORMATS, *, forecast: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Write the chosen formats and plan-summary.json into `out` (with the survey's forecast
     report under "forecast" when planned --from-readings); returns the summary."""
     out.mkdir(parents=True, exist_ok=True)

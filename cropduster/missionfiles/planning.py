@@ -49,8 +49,16 @@ from cropduster.missionfiles.schedule import release, sortie_items
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
 from cropduster.simulation.world import TruthWorld
 
-__all__ = ["PATTERNS", "Flight", "Sortie", "Plan", "field_origin", "plan_mission", "predict",
-           "lawnmower_mission"]
+__all__ = [
+    "PATTERNS",
+    "Flight",
+    "Sortie",
+    "Plan",
+    "field_origin",
+    "plan_mission",
+    "predict",
+    "lawnmower_mission",
+]
 
 PATTERNS = ("cvt", "lawnmower")
 
@@ -176,8 +184,8 @@ def _simplify(t: np.ndarray, xy: np.ndarray, tol: float, check) -> list[int]:
         a, b = stack.pop()
         if b - a < 2:
             continue
-        f = (t[a + 1:b] - t[a]) / (t[b] - t[a])
-        d = np.linalg.norm(xy[a + 1:b] - (xy[a] + f[:, None] * (xy[b] - xy[a])), axis=1)
+        f = (t[a + 1 : b] - t[a]) / (t[b] - t[a])
+        d = np.linalg.norm(xy[a + 1 : b] - (xy[a] + f[:, None] * (xy[b] - xy[a])), axis=1)
         j = int(np.argmax(d))
         if d[j] > tol or not check(a, b):
             m = a + 1 + (j if d[j] > 0 else (b - a) // 2 - 1)
@@ -194,9 +202,12 @@ def _flyable(mission: Mission) -> Polygon | None:
     grown = shapely.union_all([z.buffer(mission.plan.fence_margin_m) for z in f.no_spray])
     area = f.polygon.difference(grown)
     if not isinstance(area, Polygon):
-        raise ConfigError("field.no_spray", len(f.no_spray),
-                          f"the zones grown by plan.fence_margin_m = {mission.plan.fence_margin_m} m "
-                          "split the field: no route joins its parts")
+        raise ConfigError(
+            "field.no_spray",
+            len(f.no_spray),
+            f"the zones grown by plan.fence_margin_m = {mission.plan.fence_margin_m} m "
+            "split the field: no route joins its parts",
+        )
     return area
 
 
@@ -257,8 +268,16 @@ def _quantise(rates: np.ndarray, mission: Mission, levels: int) -> np.ndarray:
     return np.clip(np.rint(rates / cap * levels), 0, levels).astype(int)
 
 
-def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: Mission,
-            check: _SprayCheck, area: Polygon | None, levels: int) -> Flight:
+def _flight(
+    i: int,
+    t: np.ndarray,
+    xy: np.ndarray,
+    rates: np.ndarray,
+    mission: Mission,
+    check: _SprayCheck,
+    area: Polygon | None,
+    levels: int,
+) -> Flight:
     """Drone i's simulated flight as sorties of simplified, quantised legs."""
     veh = mission.vehicles
     dt_model = float(mission.model.dt)
@@ -274,7 +293,7 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
     if len(on) == 0:
         return flight
     last = int(on[-1]) + 1  # nothing after the last spray matters: return then
-    t, xy, level = t[:last + 1], xy[:last + 1], level[:last]
+    t, xy, level = t[: last + 1], xy[: last + 1], level[:last]
     step_release = level / levels * cap * dt_model
     flight.released = float(step_release.sum())
     tank = float(mission.plan.tank if mission.plan.tank is not None else veh.payload)
@@ -295,7 +314,7 @@ def _flight(i: int, t: np.ndarray, xy: np.ndarray, rates: np.ndarray, mission: M
             def seg_ok(p: int, q: int, c0: int = c0, spraying: bool = spraying) -> bool:
                 return not spraying or bool(check.ok(xy[c0 + p][None], xy[c0 + q][None])[0])
 
-            idx = _simplify(t[c0:c1 + 1], xy[c0:c1 + 1], mission.plan.tolerance_m, seg_ok)
+            idx = _simplify(t[c0 : c1 + 1], xy[c0 : c1 + 1], mission.plan.tolerance_m, seg_ok)
             keep += [c0 + j for j in idx if not keep or c0 + j != keep[-1]]
         s = Sortie(t[keep], xy[keep], level[keep[:-1]])
         flight.sorties.append(_avoid_zones(s, area))
@@ -323,6 +342,7 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
     flights = [_flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels) for i in range(n)]
     origin = field_origin(mission)
     fence = _fence(mission)
+
     def where(x: float, y: float) -> tuple[float, float]:
         lat, lon, _ = origin.to_geodetic(float(x), float(y), 0.0)
         return lat, lon
@@ -334,22 +354,35 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
         for k, s in enumerate(fl.sorties):
             timed = sortie_items(s.t_s, s.xy_m, s.level, k == 0, fl.start_m, mission, levels, where)
             flown.append(Sortie(timed.t_s, s.xy_m, timed.level))  # as AUTO will fly it
-            fl.missions.append(DroneMission(
-                home=home, items=timed.items, fence=fence,
-                rally=[(lat, lon, float(mission.vehicles.altitude_m))],
-                autopilot=mission.plan.autopilot,
-                cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
-                # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
-                fence_margin_m=max(1.0, min(2.0, 0.5 * float(mission.plan.fence_margin_m)))))
+            fl.missions.append(
+                DroneMission(
+                    home=home,
+                    items=timed.items,
+                    fence=fence,
+                    rally=[(lat, lon, float(mission.vehicles.altitude_m))],
+                    autopilot=mission.plan.autopilot,
+                    cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
+                    # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
+                    fence_margin_m=max(1.0, min(2.0, 0.5 * float(mission.plan.fence_margin_m))),
+                )
+            )
         fl.sorties = flown
         fl.released = sum(release(s.t_s, s.level, levels, mission) for s in flown)
     cells = voronoi_cells(np.asarray(goals, dtype=float), mission.field.polygon)
-    return Plan(mission, pattern, flights, cells, float(amount),
-                float(np.sum(rates) * float(mission.model.dt)), levels)
+    return Plan(
+        mission,
+        pattern,
+        flights,
+        cells,
+        float(amount),
+        float(np.sum(rates) * float(mission.model.dt)),
+        levels,
+    )
 
 
-def plan_mission(mission: Mission, pattern: str = "cvt", *, total: float | None = None,
-                 options: SimOptions | None = None) -> Plan:
+def plan_mission(
+    mission: Mission, pattern: str = "cvt", *, total: float | None = None, options: SimOptions | None = None
+) -> Plan:
     """Plan every drone's missions and predict their effect.
 
     pattern "lawnmower" flies the uniform baseline whose team releases `total` (model amount;
@@ -414,9 +447,12 @@ def predict(plan: Plan) -> dict[str, float]:
         removed += truth.step(pos, rates)
         free.step()
     a, a0 = truth.amount(), free.amount()
-    plan.prediction = {"amount_final": float(a), "uncontrolled_amount_final": float(a0),
-                       "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
-                       "killed": float(removed.sum())}
+    plan.prediction = {
+        "amount_final": float(a),
+        "uncontrolled_amount_final": float(a0),
+        "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
+        "killed": float(removed.sum()),
+    }
     for fl, r in zip(plan.flights, removed, strict=True):
         plan.prediction[f"killed_{fl.index}"] = float(r)
     return plan.prediction

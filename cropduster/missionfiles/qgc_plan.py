@@ -37,8 +37,11 @@ def _num(v: float) -> float | None:
 def _item_json(seq: int, it: MissionItem) -> dict[str, Any]:
     """One SimpleItem of a .plan mission."""
     d: dict[str, Any] = {
-        "type": "SimpleItem", "autoContinue": bool(it.autocontinue), "command": int(it.command),
-        "doJumpId": seq, "frame": int(it.frame),
+        "type": "SimpleItem",
+        "autoContinue": bool(it.autocontinue),
+        "command": int(it.command),
+        "doJumpId": seq,
+        "frame": int(it.frame),
         "params": [_num(p) for p in it.params] + [_num(it.lat_deg), _num(it.lon_deg), _num(it.alt_m)],
     }
     if it.frame == FRAME_RELATIVE:
@@ -49,20 +52,32 @@ def _item_json(seq: int, it: MissionItem) -> dict[str, Any]:
 def plan_document(m: DroneMission) -> dict[str, Any]:
     """The .plan JSON tree of one drone mission."""
     return {
-        "fileType": "Plan", "version": 1, "groundStation": "cropduster",
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "cropduster",
         "mission": {
-            "version": 2, "firmwareType": FIRMWARE[m.autopilot], "vehicleType": VEHICLE_MULTIROTOR,
-            "cruiseSpeed": float(m.cruise_speed_m_s), "hoverSpeed": float(m.cruise_speed_m_s),
+            "version": 2,
+            "firmwareType": FIRMWARE[m.autopilot],
+            "vehicleType": VEHICLE_MULTIROTOR,
+            "cruiseSpeed": float(m.cruise_speed_m_s),
+            "hoverSpeed": float(m.cruise_speed_m_s),
             "globalPlanAltitudeMode": 1,
             "plannedHomePosition": [float(v) for v in m.home],
             "items": [_item_json(i, it) for i, it in enumerate(m.items, start=1)],
         },
         "geoFence": {
-            "version": 2, "circles": [],
+            "version": 2,
+            "circles": [],
             # cropduster's own key (QGC ignores it): the FENCE_* parameters upload sets
             "params": {"FENCE_ACTION": int(m.fence_action), "FENCE_MARGIN": float(m.fence_margin_m)},
-            "polygons": [{"version": 1, "inclusion": f.inclusion,
-                          "polygon": [[float(a), float(b)] for a, b in f.vertices]} for f in m.fence],
+            "polygons": [
+                {
+                    "version": 1,
+                    "inclusion": f.inclusion,
+                    "polygon": [[float(a), float(b)] for a, b in f.vertices],
+                }
+                for f in m.fence
+            ],
         },
         "rallyPoints": {"version": 2, "points": [[float(v) for v in p] for p in m.rally]},
     }
@@ -80,8 +95,9 @@ def _get(tree: Any, key: str, kind: type | tuple[type, ...], path: Path, where: 
         raise MissionFileError(path, f"{where}.{key}" if where else key, None, "is required")
     v = tree[key]
     if not isinstance(v, kind) or isinstance(v, bool) and kind in (int, float, (int, float)):
-        raise MissionFileError(path, f"{where}.{key}" if where else key, v,
-                               f"must be {getattr(kind, '__name__', 'a number')}")
+        raise MissionFileError(
+            path, f"{where}.{key}" if where else key, v, f"must be {getattr(kind, '__name__', 'a number')}"
+        )
     return v
 
 
@@ -108,11 +124,11 @@ def read_plan(path: Path) -> DroneMission:
     except json.JSONDecodeError as exc:
         raise MissionFileError(path, "file", f"line {exc.lineno}", f"not JSON: {exc.msg}") from None
     except (ValueError, RecursionError) as exc:  # > 4300-digit integers, nesting too deep
-        raise MissionFileError(path, "file", str(path), f"not usable JSON: {type(exc).__name__}") \
-            from None
+        raise MissionFileError(path, "file", str(path), f"not usable JSON: {type(exc).__name__}") from None
     if not isinstance(tree, dict) or tree.get("fileType") != "Plan":
-        raise MissionFileError(path, "fileType", tree.get("fileType") if isinstance(tree, dict)
-                               else None, "must be 'Plan'")
+        raise MissionFileError(
+            path, "fileType", tree.get("fileType") if isinstance(tree, dict) else None, "must be 'Plan'"
+        )
     for section in ("mission", "geoFence", "rallyPoints"):
         _get(tree, section, dict, path, "")
     mis = tree["mission"]
@@ -130,8 +146,12 @@ def read_plan(path: Path) -> DroneMission:
         if not isinstance(raw, dict):
             raise MissionFileError(path, where, raw, "must be an object")
         if raw.get("type") != "SimpleItem":
-            raise MissionFileError(path, f"{where}.type", raw.get("type"),
-                                   "only SimpleItem is supported (convert complex items in QGC)")
+            raise MissionFileError(
+                path,
+                f"{where}.type",
+                raw.get("type"),
+                "only SimpleItem is supported (convert complex items in QGC)",
+            )
         params = _get(raw, "params", list, path, where)
         if len(params) != 7:
             raise MissionFileError(path, f"{where}.params", params, "must have 7 entries")
@@ -139,13 +159,25 @@ def read_plan(path: Path) -> DroneMission:
         frame = _get(raw, "frame", int, path, where)
         if frame != 2 and not (math.isnan(p[4]) or math.isnan(p[5])):
             _latlon(p[4], p[5], path, f"{where}.params[4:6]")
-        items.append(check_item(path, where, MissionItem(
-            command=_get(raw, "command", int, path, where), frame=frame,
-            params=(p[0], p[1], p[2], p[3]), lat_deg=p[4], lon_deg=p[5], alt_m=p[6],
-            autocontinue=bool(raw.get("autoContinue", True)))))
+        items.append(
+            check_item(
+                path,
+                where,
+                MissionItem(
+                    command=_get(raw, "command", int, path, where),
+                    frame=frame,
+                    params=(p[0], p[1], p[2], p[3]),
+                    lat_deg=p[4],
+                    lon_deg=p[5],
+                    alt_m=p[6],
+                    autocontinue=bool(raw.get("autoContinue", True)),
+                ),
+            )
+        )
     fence = []
-    for i, poly in enumerate(_get(tree["geoFence"], "polygons", list, path, "geoFence")
-                             if "polygons" in tree["geoFence"] else []):
+    for i, poly in enumerate(
+        _get(tree["geoFence"], "polygons", list, path, "geoFence") if "polygons" in tree["geoFence"] else []
+    ):
         where = f"geoFence.polygons[{i}]"
         verts = _get(poly, "polygon", list, path, where)
         pts = []
@@ -175,6 +207,14 @@ def read_plan(path: Path) -> DroneMission:
         r = [_float(v, path, f"rallyPoints.points[{i}]") for v in pt]
         _latlon(r[0], r[1], path, f"rallyPoints.points[{i}]")
         rally.append((r[0], r[1], r[2]))
-    return DroneMission(home=home, items=items, fence=fence, rally=rally, autopilot=autopilot,
-                        cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0), source=str(path),
-                        fence_action=action, fence_margin_m=margin)
+    return DroneMission(
+        home=home,
+        items=items,
+        fence=fence,
+        rally=rally,
+        autopilot=autopilot,
+        cruise_speed_m_s=float(mis.get("cruiseSpeed", 5.0) or 5.0),
+        source=str(path),
+        fence_action=action,
+        fence_margin_m=margin,
+    )

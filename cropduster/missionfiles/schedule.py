@@ -22,8 +22,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import FRAME_MISSION, FRAME_RELATIVE, MissionItem
 from cropduster.missionfiles.waypoint_model import ARDUCOPTER, Profile, WaypointModel
 
-__all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie_items",
-           "release", "rtl_s"]
+__all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie_items", "release", "rtl_s"]
 
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
 SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED in steps of this
@@ -89,9 +88,17 @@ def _turn(a: np.ndarray | None, b: np.ndarray) -> float:
     return math.acos(max(-1.0, min(1.0, float(np.dot(a, b)) / (na * nb))))
 
 
-def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bool,
-                 home_m: np.ndarray, mission: Mission, levels: int, where: Where,
-                 model: WaypointModel = ARDUCOPTER) -> Timed:
+def sortie_items(
+    t_s: np.ndarray,
+    xy_m: np.ndarray,
+    level: np.ndarray,
+    first: bool,
+    home_m: np.ndarray,
+    mission: Mission,
+    levels: int,
+    where: Where,
+    model: WaypointModel = ARDUCOPTER,
+) -> Timed:
     """Items of one sortie (pump off, NAV_TAKEOFF, per segment spray / speed / waypoint, pump
     off, RTL), timed by ``model``; ``home_m`` is where it takes off, ``where(x, y)`` -> (lat,
     lon)."""
@@ -107,15 +114,21 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     pre: list[MissionItem] = []
     if not first:  # from home to where the last tankful ran out, at full speed
         clock += model.interval(float(np.linalg.norm(xy_m[0] - home_m)), vmax, 0.0)[0]
-        pre = [_speed(vmax), MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE,
-                                         (0.0, 0.0, 0.0, NAN), *where(*xy_m[0]), alt)]
+        pre = [
+            _speed(vmax),
+            MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), *where(*xy_m[0]), alt),
+        ]
     flown[0] = clock
     for k in range(n):
         length = float(lengths[k])
         vec = xy_m[k + 1] - xy_m[k]
 
-        def interval(v: float, length: float = length, vec: np.ndarray = vec,
-                     last: tuple[Profile, np.ndarray] | None = prev) -> float:
+        def interval(
+            v: float,
+            length: float = length,
+            vec: np.ndarray = vec,
+            last: tuple[Profile, np.ndarray] | None = prev,
+        ) -> float:
             prof = model.profile(length, v)
             ov = model.overlap_s(last[0], prof, _turn(last[1], vec)) if last else 0.0
             return model.interval(length, v, ov)[0]
@@ -143,8 +156,7 @@ def sortie_items(t_s: np.ndarray, xy_m: np.ndarray, level: np.ndarray, first: bo
     while release(flown, lv, levels, mission) > tank and lv.any():
         last = int(np.flatnonzero(lv)[-1])
         lv[last] = 0 if sprayer else lv[last] - 1
-    return Timed(_emit(pre, lengths, speeds, holds, lv, xy_m, mission, levels, where, first),
-                 flown, lv)
+    return Timed(_emit(pre, lengths, speeds, holds, lv, xy_m, mission, levels, where, first), flown, lv)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:
@@ -166,9 +178,18 @@ def _speed(v: float) -> MissionItem:
     return MissionItem(M.MAV_CMD_DO_CHANGE_SPEED, FRAME_MISSION, (1.0, float(v), -1.0, 0.0))
 
 
-def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds: np.ndarray,
-          lv: np.ndarray, xy_m: np.ndarray, mission: Mission, levels: int,
-          where: Where, first: bool) -> list[MissionItem]:
+def _emit(
+    pre: list[MissionItem],
+    lengths: np.ndarray,
+    speeds: np.ndarray,
+    holds: np.ndarray,
+    lv: np.ndarray,
+    xy_m: np.ndarray,
+    mission: Mission,
+    levels: int,
+    where: Where,
+    first: bool,
+) -> list[MissionItem]:
     """Pass 2: the items: before each leg's waypoint a spray command where the level changes
     and a DO_CHANGE_SPEED where the speed does. (Each speed one waypoint earlier, for the legs
     AUTO starts before their first end is reached, made SITL fly the demo sortie 12 % longer
@@ -181,15 +202,16 @@ def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds
         if sprayer:
             return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if level > 0 else 0.0, 0, 0, 0))
         pwm = p.pwm_off + round(level * (p.pwm_full - p.pwm_off) / levels)
-        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION,
-                           (float(veh.pump_servo), float(pwm), 0, 0))
+        return MissionItem(M.MAV_CMD_DO_SET_SERVO, FRAME_MISSION, (float(veh.pump_servo), float(pwm), 0, 0))
 
     n = len(lv)
     has_wp = [bool(lengths[k] > 1e-3 or holds[k] >= 1.0) for k in range(n)]
     hlat, hlon = where(*xy_m[0]) if first else (0.0, 0.0)
     # the pump off first: DO items before the takeoff run at MISSION_START, on the ground
-    items = [spray(0), MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN),
-                                   hlat, hlon, alt)] + pre
+    items = [
+        spray(0),
+        MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
+    ] + pre
     cur_level, cur_speed = 0, float(veh.max_speed_m_s) if not first else math.nan
     for k in range(n):
         if ((lv[k] > 0) != (cur_level > 0)) if sprayer else lv[k] != cur_level:
@@ -199,8 +221,15 @@ def _emit(pre: list[MissionItem], lengths: np.ndarray, speeds: np.ndarray, holds
             items.append(_speed(float(speeds[k])))
             cur_speed = float(speeds[k])
         if has_wp[k]:
-            items.append(MissionItem(M.MAV_CMD_NAV_WAYPOINT, FRAME_RELATIVE,
-                                     (float(holds[k]), 0.0, 0.0, NAN), *where(*xy_m[k + 1]), alt))
+            items.append(
+                MissionItem(
+                    M.MAV_CMD_NAV_WAYPOINT,
+                    FRAME_RELATIVE,
+                    (float(holds[k]), 0.0, 0.0, NAN),
+                    *where(*xy_m[k + 1]),
+                    alt,
+                )
+            )
     if cur_level:
         items.append(spray(0))
     items.append(MissionItem(M.MAV_CMD_NAV_RETURN_TO_LAUNCH, FRAME_MISSION))

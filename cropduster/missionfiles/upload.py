@@ -20,39 +20,68 @@ from cropduster.missionfiles.fence_params import enable_fence, set_fence_params
 from cropduster.missionfiles.items import DroneMission, MissionItem
 from cropduster.missionfiles.verify import difference, same_wire
 
-__all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport",
-           "same_wire"]
+__all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport", "same_wire"]
 
 GUIDED, AUTO = 4, 3
 EKF_OK = 0x33F  # EKF_STATUS_REPORT flags of a usable position; none of 0x480 may be set
-TYPES = {"mission": M.MAV_MISSION_TYPE_MISSION, "fence": M.MAV_MISSION_TYPE_FENCE,
-         "rally": M.MAV_MISSION_TYPE_RALLY}
+TYPES = {
+    "mission": M.MAV_MISSION_TYPE_MISSION,
+    "fence": M.MAV_MISSION_TYPE_FENCE,
+    "rally": M.MAV_MISSION_TYPE_RALLY,
+}
 
 
 def _wire(seq: int, it: MissionItem, mtype: int) -> M.MAVLink_mission_item_int_message:
     return M.MAVLink_mission_item_int_message(
-        0, 0, seq, it.frame, it.command, 0, int(it.autocontinue), *it.params,
-        degE7(it.lat_deg), degE7(it.lon_deg), it.alt_m, mtype)
+        0,
+        0,
+        seq,
+        it.frame,
+        it.command,
+        0,
+        int(it.autocontinue),
+        *it.params,
+        degE7(it.lat_deg),
+        degE7(it.lon_deg),
+        it.alt_m,
+        mtype,
+    )
 
 
 def wire_items(m: DroneMission) -> dict[str, list[M.MAVLink_mission_item_int_message]]:
     """The MISSION_ITEM_INTs of each mission type (seq set; targets filled on sending)."""
     items = list(m.items)
     if m.autopilot == "ardupilot":  # row 0 is home on ArduPilot
-        items.insert(0, MissionItem(M.MAV_CMD_NAV_WAYPOINT, M.MAV_FRAME_GLOBAL, lat_deg=m.home[0],
-                                    lon_deg=m.home[1], alt_m=m.home[2]))
+        items.insert(
+            0,
+            MissionItem(
+                M.MAV_CMD_NAV_WAYPOINT,
+                M.MAV_FRAME_GLOBAL,
+                lat_deg=m.home[0],
+                lon_deg=m.home[1],
+                alt_m=m.home[2],
+            ),
+        )
     fence = []
     for poly in m.fence:
-        cmd = (M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if poly.inclusion
-               else M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        cmd = (
+            M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+            if poly.inclusion
+            else M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION
+        )
         for lat, lon in poly.vertices:
-            fence.append(MissionItem(cmd, M.MAV_FRAME_GLOBAL, (float(len(poly.vertices)), 0, 0, 0),
-                                     lat, lon, 0.0))
-    rally = [MissionItem(M.MAV_CMD_NAV_RALLY_POINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0),
-                         lat, lon, alt) for lat, lon, alt in m.rally]
-    return {"mission": [_wire(i, it, TYPES["mission"]) for i, it in enumerate(items)],
-            "fence": [_wire(i, it, TYPES["fence"]) for i, it in enumerate(fence)],
-            "rally": [_wire(i, it, TYPES["rally"]) for i, it in enumerate(rally)]}
+            fence.append(
+                MissionItem(cmd, M.MAV_FRAME_GLOBAL, (float(len(poly.vertices)), 0, 0, 0), lat, lon, 0.0)
+            )
+    rally = [
+        MissionItem(M.MAV_CMD_NAV_RALLY_POINT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0), lat, lon, alt)
+        for lat, lon, alt in m.rally
+    ]
+    return {
+        "mission": [_wire(i, it, TYPES["mission"]) for i, it in enumerate(items)],
+        "fence": [_wire(i, it, TYPES["fence"]) for i, it in enumerate(fence)],
+        "rally": [_wire(i, it, TYPES["rally"]) for i, it in enumerate(rally)],
+    }
 
 
 @dataclass(frozen=True)
@@ -70,8 +99,7 @@ class MissionLink:
         self.where = conn
         self.timeout_s = timeout_s
         try:
-            self.conn = connect(conn, source_system=source_system, source_component=190,
-                                autoreconnect=False)
+            self.conn = connect(conn, source_system=source_system, source_component=190, autoreconnect=False)
         except (OSError, ValueError) as exc:
             raise LinkError(f"--vehicle = {conn!r}: unreachable ({exc})") from None
         hb = self.recv("HEARTBEAT", cond=lambda m: m.type != M.MAV_TYPE_GCS)
@@ -154,8 +182,10 @@ class MissionLink:
         for _attempt in range(3):
             self.mav.mission_count_send(self.system, 0, len(items), mtype)
             while True:
-                m = self.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
-                              cond=lambda m: getattr(m, "mission_type", 0) == mtype)
+                m = self.recv(
+                    ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                    cond=lambda m: getattr(m, "mission_type", 0) == mtype,
+                )
                 if m is None:
                     break  # silent: send the count again
                 if m.get_type() == "MISSION_ACK":
@@ -164,8 +194,9 @@ class MissionLink:
                         raise LinkError(f"{self.where}: {name} upload refused: {what}")
                     return
                 if not 0 <= m.seq < len(items):
-                    raise LinkError(f"{self.where}: {name} upload: vehicle asked for item {m.seq} "
-                                    f"of {len(items)}")
+                    raise LinkError(
+                        f"{self.where}: {name} upload: vehicle asked for item {m.seq} of {len(items)}"
+                    )
                 it = items[m.seq]
                 it.target_system, it.target_component = self.system, 0
                 self.mav.send(it)
@@ -181,8 +212,9 @@ class MissionLink:
         for seq in range(c.count):
             for _attempt in range(3):
                 self.mav.mission_request_int_send(self.system, 0, seq, mtype)
-                m = self.recv("MISSION_ITEM_INT", cond=lambda m, s=seq: m.seq == s
-                              and m.mission_type == mtype)
+                m = self.recv(
+                    "MISSION_ITEM_INT", cond=lambda m, s=seq: m.seq == s and m.mission_type == mtype
+                )
                 if m is not None:
                     break
             else:
@@ -209,12 +241,20 @@ def check_servo_ranges(link: MissionLink, m: DroneMission) -> None:
         pwm = it.params[1]
         where = f"item {i} (DO_SET_SERVO {ch})"
         if not lo <= pwm <= hi:
-            raise MissionFileError(m.source or "mission", where, pwm,
-                                   f"outside the vehicle's SERVO{ch}_MIN..MAX = {lo:g}..{hi:g}")
+            raise MissionFileError(
+                m.source or "mission",
+                where,
+                pwm,
+                f"outside the vehicle's SERVO{ch}_MIN..MAX = {lo:g}..{hi:g}",
+            )
         if i == 1 and pwm != lo:
-            raise MissionFileError(m.source or "mission", where, pwm,
-                                   f"the pump-off PWM is not the vehicle's SERVO{ch}_MIN = {lo:g} "
-                                   "(set [plan] pwm_off / pwm_full to the vehicle's range)")
+            raise MissionFileError(
+                m.source or "mission",
+                where,
+                pwm,
+                f"the pump-off PWM is not the vehicle's SERVO{ch}_MIN = {lo:g} "
+                "(set [plan] pwm_off / pwm_full to the vehicle's range)",
+            )
 
 
 def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
@@ -255,8 +295,7 @@ def ack_text(result: int | None) -> str:
     return "no COMMAND_ACK" if result is None else result_name(result)
 
 
-def start_mission(link: MissionLink, ready_timeout_s: float = 60.0,
-                  require_fence: bool = True) -> None:
+def start_mission(link: MissionLink, ready_timeout_s: float = 60.0, require_fence: bool = True) -> None:
     """Fly the uploaded mission: enable its fence (ArduPilot; confirmed by reading FENCE_* back,
     refused without a fence unless ``require_fence`` is False), wait for the position estimate,
     GUIDED, arm, AUTO, then MISSION_START (ArduCopter waits for it on the ground). LinkError
@@ -270,8 +309,10 @@ def start_mission(link: MissionLink, ready_timeout_s: float = 60.0,
         if vertices:
             enable_fence(link)
         elif require_fence:
-            raise LinkError(f"{link.where}: no fence on the vehicle: upload a .plan with its fence "
-                            "(or start with --no-fence)")
+            raise LinkError(
+                f"{link.where}: no fence on the vehicle: upload a .plan with its fence "
+                "(or start with --no-fence)"
+            )
     if not px4:
         link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2e5)
         end = time.monotonic() + ready_timeout_s

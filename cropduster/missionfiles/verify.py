@@ -18,15 +18,27 @@ from cropduster.missionfiles.items import command_name
 __all__ = ["LOCATED_COMMANDS", "Difference", "kept", "difference", "same_wire"]
 
 # commands whose x/y/z are a place: ArduPilot keeps their frame (AP_Mission stores a Location)
-LOCATED_COMMANDS = frozenset({
-    M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TURNS,
-    M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF,
-    M.MAV_CMD_NAV_LOITER_TO_ALT, M.MAV_CMD_NAV_SPLINE_WAYPOINT, M.MAV_CMD_NAV_PAYLOAD_PLACE,
-    M.MAV_CMD_DO_SET_HOME, M.MAV_CMD_DO_LAND_START, M.MAV_CMD_DO_SET_ROI,
-    M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
-    M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
-    M.MAV_CMD_NAV_RALLY_POINT,
-})
+LOCATED_COMMANDS = frozenset(
+    {
+        M.MAV_CMD_NAV_WAYPOINT,
+        M.MAV_CMD_NAV_LOITER_UNLIM,
+        M.MAV_CMD_NAV_LOITER_TURNS,
+        M.MAV_CMD_NAV_LOITER_TIME,
+        M.MAV_CMD_NAV_LAND,
+        M.MAV_CMD_NAV_TAKEOFF,
+        M.MAV_CMD_NAV_LOITER_TO_ALT,
+        M.MAV_CMD_NAV_SPLINE_WAYPOINT,
+        M.MAV_CMD_NAV_PAYLOAD_PLACE,
+        M.MAV_CMD_DO_SET_HOME,
+        M.MAV_CMD_DO_LAND_START,
+        M.MAV_CMD_DO_SET_ROI,
+        M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+        M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+        M.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+        M.MAV_CMD_NAV_RALLY_POINT,
+    }
+)
 PARAMS = ("param1", "param2", "param3", "param4")
 
 
@@ -46,8 +58,10 @@ class Difference:
     got: float
 
     def __str__(self) -> str:
-        return (f"item {self.seq} ({command_name(self.command)}) {self.field}: sent {self.sent:g}, "
-                f"got {self.got:g}")
+        return (
+            f"item {self.seq} ({command_name(self.command)}) {self.field}: sent {self.sent:g}, "
+            f"got {self.got:g}"
+        )
 
 
 def kept(msg: Any, ardupilot: bool = True) -> dict[str, float]:
@@ -66,8 +80,7 @@ def kept(msg: Any, ardupilot: bool = True) -> dict[str, float]:
     return out
 
 
-def difference(sent: Any, got: Any, ardupilot: bool = True,
-               autocontinue: bool = True) -> Difference | None:
+def difference(sent: Any, got: Any, ardupilot: bool = True, autocontinue: bool = True) -> Difference | None:
     """The first field that differs once both items are normalised by `kept`, or None.
     ``autocontinue``: compare it too (ArduPilot returns 0 for fence and rally items)."""
     a, b = kept(sent, ardupilot), kept(got, ardupilot)

@@ -59,7 +59,7 @@ class Profile:
         s = v = a = 0.0
         for d, j in self._phases():
             h = min(d, t)
-            s += v * h + a * h * h / 2 + j * h ** 3 / 6
+            s += v * h + a * h * h / 2 + j * h**3 / 6
             v += a * h + j * h * h / 2
             a += j * h
             t -= h
@@ -98,17 +98,16 @@ class WaypointModel:
         cruise = (length_m - v * ramp) / v
         return Profile(length_m, v, 2 * ramp + max(cruise, 0.0), ramp, self.jerk, self.accel)
 
-    def overlap_s(self, prev: Profile, nxt: Profile, turn_rad: float,
-                  radius_m: float = 2.0) -> float:
+    def overlap_s(self, prev: Profile, nxt: Profile, turn_rad: float, radius_m: float = 2.0) -> float:
         """Seconds the next leg's S-curve runs alongside the end of the previous one at a fast
         waypoint: the longest overlap, up to the previous leg's braking, whose corner (the two
         targets added, half way through) stays within ``radius_m`` of the point, as SCurve's
         turn-in waits for it; ``turn_rad``: the change of direction there."""
+
         def cut(ov: float) -> float:
             short = prev.length_m - prev.at(prev.duration_s - ov / 2)[0]
             ahead = nxt.at(ov / 2)[0]
-            return math.sqrt(max(short * short + ahead * ahead
-                                 - 2 * short * ahead * math.cos(turn_rad), 0.0))
+            return math.sqrt(max(short * short + ahead * ahead - 2 * short * ahead * math.cos(turn_rad), 0.0))
 
         top = min(prev.braking_s, nxt.duration_s)
         if top <= 0:
@@ -124,8 +123,9 @@ class WaypointModel:
                 hi = mid
         return lo
 
-    def interval(self, length_m: float, speed_m_s: float, prev_braking_s: float,
-                 hold_s: float = 0.0) -> tuple[float, float]:
+    def interval(
+        self, length_m: float, speed_m_s: float, prev_braking_s: float, hold_s: float = 0.0
+    ) -> tuple[float, float]:
         """Seconds from reaching the previous waypoint to reaching this one (its hold
         included), and this leg's braking time; ``prev_braking_s`` is the previous leg's when
         it ended at a waypoint without a hold whose corner allows it (`overlap_s`; else 0)."""
