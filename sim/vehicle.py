@@ -412,7 +412,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             if mode == RTL or auto_landing:
                 nav.rtl_step(
                     b,
-                    self.home_ned,
+                    auto.rtl_target(self),
                     u["RTL_ALT"] / 100,
                     max(self.params.values["RTL_LOIT_TIME"], 0) / 1e3,
                     b.ground_speed,

@@ -77,8 +77,8 @@ def polyline_distance(p, pts) -> float:
     return best
 
 
-def same(a, b) -> bool:
-    return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS)
+def same(a, b, skip: tuple[str, ...] = ()) -> bool:
+    return all(getattr(a, f) == pytest.approx(getattr(b, f)) for f in FIELDS if f not in skip)
 
 
 def test_mission_and_fence_round_trip_and_clear(gcs):
@@ -88,12 +88,20 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert upload(g, items) == M.MAV_MISSION_ACCEPTED
     back = download(g)
     assert back is not None and len(back) == len(items)
-    assert all(same(a, b) for a, b in zip(items[1:], back[1:], strict=True))
+    # as ArduCopter 4.7 SITL keeps them (tests/data/arducopter-4.7-download.json): the DO items
+    # and RTL, sent with frame 2, come back with frame 0; everything else as sent
+    located = {M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF}
+    assert [b.frame for b in back[1:]] == [a.frame if a.command in located else 0 for a in items[1:]]
+    assert all(
+        same(a, b, skip=() if a.command in located else ("frame",))
+        for a, b in zip(items[1:], back[1:], strict=True)
+    )
     assert back[0].x == round(v.home.lat_deg * 1e7)  # item 0 is home
     fence = fence_items(v, 40.0)
     assert upload(g, fence, mission_type=1) == M.MAV_MISSION_ACCEPTED
     fback = download(g, mission_type=1)
     assert all(same(a, b) and b.mission_type == 1 for a, b in zip(fence, fback, strict=True))
+    assert [b.autocontinue for b in fback] == [0] * len(fence)  # SITL: fence items come back 0
     assert len(download(g)) == len(items)  # the fence did not touch the mission
     # legacy float download (MISSION_REQUEST) agrees with the INT one
     g.mav.mission_request_send(1, 0, 2, 0)
@@ -113,6 +121,14 @@ def test_mission_and_fence_round_trip_and_clear(gcs):
     assert g.recv("MISSION_ACK").type == M.MAV_MISSION_INVALID_SEQUENCE
     assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
     assert len(download(g)) == 2
+    # a NaN param ("unchanged", QGC's null) comes back 0, params as float32 (SITL: the demo
+    # plan's NAV items' param4, DO_CHANGE_SPEED 0.2 -> 0.20000000298)
+    nan = item(1, M.MAV_CMD_NAV_WAYPOINT, items[2].x / 1e7, items[2].y / 1e7, 8.0)
+    nan.param4, nan.param2 = math.nan, 0.2
+    assert upload(g, [items[0], nan]) == M.MAV_MISSION_ACCEPTED
+    back = download(g)
+    assert back[1].param4 == 0.0 and back[1].param2 == 0.20000000298023224
+    assert upload(g, items[:2]) == M.MAV_MISSION_ACCEPTED
     # a global item with a latitude beyond 90 deg: NAKed as AP_Mission does, nothing stored
     far = [items[0], item(1, M.MAV_CMD_NAV_WAYPOINT, 95.0, 10.0, 10.0)]
     assert upload(g, far) == M.MAV_MISSION_INVALID_PARAM5_X
@@ -151,17 +167,28 @@ def test_auto_flight(gcs):
         elif kind == "HEARTBEAT" and reached and not m.base_mode & 128:
             break
     assert reached == [1, 2, 3, 4, 5, 6, 7]
-    # it passed over A (30 N, 20 E) and B (30 N, -20 E) within WPNAV_RADIUS (2 m): by the track
-    # (as a polyline: a loaded machine can delay a sample or two) and by the vehicle's own record
-    for seq, pt in ((2, (30.0, 20.0)), (5, (30.0, -20.0))):
-        assert polyline_distance(pt, [(x, y) for x, y, _, _ in track]) < 2.5
+    # ArduCopter 4.7 SITL flew this mission (docs/autopilot-notes.md#auto-waypoint-timing): A,
+    # a 124 degree corner, reached 1.54 m from it (the S-curves of both legs added, the corner
+    # kept within WPNAV_RADIUS), B (a hold, so a stop) 0.22 m from it; the emulator within 20 %
+    # (or 0.1 m), and the track passes within WPNAV_RADIUS of both
+    for seq, pt, sitl in ((2, (30.0, 20.0), 1.54), (5, (30.0, -20.0), 0.22)):
+        assert polyline_distance(pt, [(x, y) for x, y, _, _ in track]) < 2.0
         at = [e for _, e in v.events if e.startswith(f"reached {seq} at")][0]
         n, e, _ = (float(c) for c in at.split(" at ")[1].split(","))
-        assert math.hypot(n - pt[0], e - pt[1]) <= 2.0
-    # climbed to 8 m first, then A->B no faster than DO_CHANGE_SPEED's 3 m/s
+        assert math.hypot(n - pt[0], e - pt[1]) == pytest.approx(sitl, rel=0.2, abs=0.1)
+    # climbed to 8 m first; A->B keeps the speed it was started with: the DO_CHANGE_SPEED
+    # (3 m/s) runs when A is reached, after that leg's S-curve began (SITL: 6.70 m/s peak
+    # between A and B at WPNAV_SPEED 10 m/s, the speed change unused)
     assert min(z for _, _, z, _ in track) == pytest.approx(-15.0, abs=0.3)  # RTL_ALT 15 m
     leg = [s for x, y, _, s in track if x > 28 and -18 < y < 18]
-    assert leg and max(leg) <= 3.0 + 1e-3 and max(leg) > 2.5
+    assert leg and max(leg) == pytest.approx(6.70, rel=0.2)
+    # leg timings (S-curves at WPNAV_ACCEL 2.5 m/s^2, WPNAV_JERK 1 m/s^3): SITL reached the
+    # takeoff, A and B 9.1, 18.5 and 30.0 s after arming, and disarmed at 79.0 s (RTL home)
+    events = list(v.events)
+    armed = next(t for t, e in events if e.startswith("armed"))
+    for seq, sitl in ((1, 9.1), (2, 18.5), (5, 30.0)):
+        t = next(t for t, e in events if e.startswith(f"reached {seq} at"))
+        assert t - armed == pytest.approx(sitl, rel=0.2), seq
     assert spray > 1000 and servo11 == 1600
     x, y, z, _ = track[-1]
     assert math.hypot(x, y) < 1.5 and abs(z) < 0.05  # landed at home
@@ -194,3 +221,33 @@ def test_fence_ignores_a_target_outside_and_stops_a_velocity_short_of_it(gcs):
     assert 22.0 < lp.x < 24.0  # 25 - FENCE_MARGIN (SITL: 58.2 m on a 60 m circle)
     assert th.call(lambda: (v.mode, v.fence_breached)) == (4, False)
     assert not any("Fence" in s for _t, _sv, s in v.statustexts)
+
+
+def test_auto_rtl_lands_at_the_nearest_rally_point(gcs):
+    # ArduCopter's RTL goes to the nearest rally point, or home when that is nearer
+    # (RALLY_INCL_HOME 1); on SITL the demo sortie's RTL landed 0.02 m from its rally point
+    th, g = gcs
+    v = th.vehicles[0]
+    h = v.home
+    far = v.home.to_geodetic(0.0, 30.0, 0.0)  # 30 m north
+    rally = v.home.to_geodetic(10.0, 40.0, 0.0)  # 14 m from there, 41 m from home
+    items = [
+        item(0, M.MAV_CMD_NAV_WAYPOINT, h.lat_deg, h.lon_deg, h.alt_m, frame=M.MAV_FRAME_GLOBAL),
+        item(1, M.MAV_CMD_NAV_TAKEOFF, alt=6.0),
+        item(2, M.MAV_CMD_NAV_WAYPOINT, far[0], far[1], 6.0),
+        item(3, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=M.MAV_FRAME_MISSION),
+    ]
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+    assert (
+        upload(
+            g, [item(0, M.MAV_CMD_NAV_RALLY_POINT, rally[0], rally[1], 6.0, mission_type=2)], mission_type=2
+        )
+        == M.MAV_MISSION_ACCEPTED
+    )
+    ready_gcs(g)
+    assert g.set_mode(4) == 0 and g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    assert g.set_mode(3) == 0 and g.command(M.MAV_CMD_MISSION_START) == 0
+    assert g.wait("HEARTBEAT", lambda m: m.base_mode & 128, timeout=10)
+    assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=60)
+    n, e = th.call(lambda: (v.body.n, v.body.e))
+    assert math.hypot(n - 40.0, e - 10.0) < 1.0, (n, e)  # landed at the rally point, not home
