@@ -9,14 +9,26 @@ stays 0, so it cannot be confirmed by reading back."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from cropduster.errors import LinkError
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import DroneMission
 
-if TYPE_CHECKING:
-    from cropduster.missionfiles.upload import MissionLink
+
+class ParamLink(Protocol):
+    """What the fence set-up needs of a mission link (cropduster.missionfiles.upload.MissionLink)."""
+
+    where: str
+
+    def set_param(self, name: str, value: float, ptype: int) -> float:
+        """Set a parameter and return the value the vehicle confirms."""
+        ...
+
+    def params(self, names: tuple[str, ...]) -> dict[str, float]:
+        """Read parameters by name."""
+        ...
+
 
 __all__ = ["FENCE_TYPE_ALT_POLYGON", "set_fence_params", "enable_fence"]
 
@@ -24,21 +36,21 @@ FENCE_TYPE_ALT_POLYGON = 1 | 4  # AC_FENCE_TYPE_ALT_MAX | AC_FENCE_TYPE_POLYGON
 INT8 = M.MAV_PARAM_TYPE_INT8
 
 
-def _set(link: MissionLink, name: str, value: float, ptype: int) -> None:
+def _set(link: ParamLink, name: str, value: float, ptype: int) -> None:
     """Set one parameter; LinkError unless the vehicle answers with the value (float32)."""
     got = link.set_param(name, value, ptype)
     if abs(got - value) > 1e-4 * max(1.0, abs(value)):
         raise LinkError(f"{link.where}: {name} = {got:g} after setting it to {value:g}")
 
 
-def set_fence_params(link: MissionLink, m: DroneMission) -> None:
+def set_fence_params(link: ParamLink, m: DroneMission) -> None:
     """FENCE_TYPE (altitude + polygon), FENCE_ACTION and FENCE_MARGIN of mission ``m``."""
     _set(link, "FENCE_TYPE", FENCE_TYPE_ALT_POLYGON, INT8)
     _set(link, "FENCE_ACTION", m.fence_action, INT8)
     _set(link, "FENCE_MARGIN", m.fence_margin_m, M.MAV_PARAM_TYPE_REAL32)
 
 
-def enable_fence(link: MissionLink) -> dict[str, float]:
+def enable_fence(link: ParamLink) -> dict[str, float]:
     """FENCE_ENABLE 1, then read FENCE_ENABLE, FENCE_TYPE, FENCE_ACTION and FENCE_MARGIN back:
     LinkError unless the fence is enabled, includes the polygon and has an action."""
     _set(link, "FENCE_ENABLE", 1, INT8)
