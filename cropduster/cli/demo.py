@@ -51,6 +51,9 @@ _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 def configure(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster demo`."""
     from cropduster.cli.fly import positive
+    from cropduster.cli.live import add_web_arguments
+
+    add_web_arguments(p)
 
     p.add_argument(
         "--out",
@@ -198,6 +201,7 @@ def stop_emulator(proc: subprocess.Popen[str]) -> int:
 def run(args: argparse.Namespace) -> int:
     """Emulator (or SITL with --sitl) up, the whole mission flown with a progress line, the
     closing screen printed."""
+    from cropduster.cli.live import web_address, web_starter
     from cropduster.cli.progress import ProgressLine, progress_starter
     from cropduster.cli.running import fly_with
     from cropduster.config import load_mission
@@ -208,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
         args.speedup = args.speedup or SITL_SPEEDUP
         return run_sitl(args)
     args.speedup = args.speedup or DEFAULT_SPEEDUP
+    web = web_address(args.web)
     out: Path = args.out
     if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
         raise ConfigError("--out", str(out), why)
@@ -233,7 +238,17 @@ def run(args: argparse.Namespace) -> int:
             f"({float(mission.run.t_end_s):g} s at speedup {args.speedup:g}) -> {out}",
             flush=True,
         )
-        svc = asyncio.run(fly_with(cfg, [progress_starter(ProgressLine())]))
+        starters = [progress_starter(ProgressLine())]
+        if web is not None:
+            starters.append(
+                web_starter(
+                    web,
+                    args.web_token,
+                    mission,
+                    lambda url: print(f"cropduster demo: live map at {url}", flush=True),
+                )
+            )
+        svc = asyncio.run(fly_with(cfg, starters))
     finally:
         code = stop_emulator(proc)
     if code not in (0, None):

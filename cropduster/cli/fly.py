@@ -74,6 +74,9 @@ def readings_text(counts: dict[str, int]) -> str:
 
 def configure_fly(p: argparse.ArgumentParser) -> None:
     """The options of `cropduster fly`."""
+    from cropduster.cli.live import add_web_arguments
+
+    add_web_arguments(p)
     p.add_argument("mission", metavar="MISSION", help="mission file (TOML)")
     p.add_argument(
         "--vehicle",
@@ -150,6 +153,7 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
 
 def run_fly(args: argparse.Namespace) -> int:
     """Fly the team (see the module doc); the exit code of exit_code()."""
+    from cropduster.cli.live import web_address, web_starter
     from cropduster.cli.running import fly_with, load_feed, play_feed
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import parse_sensors
@@ -177,6 +181,16 @@ def run_fly(args: argparse.Namespace) -> int:
         relaunch=bool(getattr(args, "relaunch", False)),
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
+    web = web_address(args.web)
+    if web is not None:
+        starters.append(
+            web_starter(
+                web,
+                args.web_token,
+                mission,
+                lambda url: print(f"cropduster fly: live map at {url}", flush=True),
+            )
+        )
     print(
         f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
         f"(--connect-timeout {cfg.connect_timeout_s:g} s)",

@@ -19,6 +19,7 @@ the log tells the refusals once per reason per second.
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from collections.abc import Callable, Sequence
 
@@ -32,6 +33,8 @@ from cropduster.sensors.registry import drone_ids, keys_for
 from cropduster.service.rundir import RunDirectory
 
 __all__ = ["SHARE", "ReadingFeed"]
+
+log = logging.getLogger(__name__)
 
 SHARE = 2.0  # a source may send this many times what every registered sensor sends together
 
@@ -62,6 +65,8 @@ class ReadingFeed:
         clock: Callable[[], float],
     ) -> None:
         self.run = run
+        # called with each batch's verdicts: (accepted readings, [(rejected item, reason)])
+        self.listeners: list[Callable[[list[Reading], list[tuple[object, str]]], None]] = []
         self.period_s = float(period_s)
         self.validator = ReadingValidator(mission, count_gaps=True)
         if mission.sensors.max_value is None:  # the mission's own scales bound a believable reading
@@ -145,6 +150,11 @@ class ReadingFeed:
         self._fold_refusals(t_s)
         if items:
             self.run.flush_readings()
+        for listener in self.listeners:
+            try:
+                listener(checked.accepted, checked.rejected)
+            except Exception:  # a watcher (the live map) never stops the flight
+                log.exception("a readings listener failed at t = %.1f s", t_s)
         return checked.on_mission_clock()
 
     def receive(self, received_s: float) -> None:

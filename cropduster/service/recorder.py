@@ -6,6 +6,8 @@ total.png and the estimate frames of snapshots.png and field.gif.
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,6 +17,8 @@ from cropduster.controller_io import Commands, Observations
 from cropduster.service.rundir import RunDirectory, decision_record
 
 __all__ = ["FRAMES", "Frame", "Recorder", "estimate_summary"]
+
+log = logging.getLogger(__name__)
 
 FRAMES = 60  # estimate frames over the flight (the figures' snapshots and animation)
 Frame = tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # t, points, values, drones, goals
@@ -42,6 +46,8 @@ class Recorder:
         self._frame_times: list[float] = []
         self._next_frame = 0
         self._period_s = 0.0
+        # called after each tick's decisions line: (t_s, the line's record, the observations)
+        self.listeners: list[Callable[[float, dict[str, Any], Observations], None]] = []
 
     def start(self, duration_s: float, period_s: float) -> None:
         """Before the first tick: the frames' times over `duration_s`, ticks every `period_s`."""
@@ -64,6 +70,11 @@ class Recorder:
         if interventions:
             rec.setdefault("interventions", []).extend(interventions)
         self.run.decision(rec)
+        for listener in self.listeners:
+            try:
+                listener(t_s, rec, obs)
+            except Exception:  # a watcher (the live map) never stops the flight
+                log.exception("a tick listener failed at t = %.1f s", t_s)
         if len(obs.readings):
             self.series["t"].append(t_s)
             self.series["total"].append(estimate["sum"])

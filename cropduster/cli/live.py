@@ -1,0 +1,117 @@
+"""`--web HOST:PORT` of `fly`, `demo` and `replay`: the live map served from the planner's own
+loop while it flies (cropduster.web). The map only watches: it is fed from the service's tick
+record and the readings' verdicts, and a slow or closed browser never slows the planner."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from cropduster.errors import ConfigError
+
+if TYPE_CHECKING:
+    from cropduster.config import Mission
+    from cropduster.service.lifecycle import Service
+
+__all__ = ["add_web_arguments", "web_address", "web_starter"]
+
+
+def add_web_arguments(p: argparse.ArgumentParser) -> None:
+    """--web and --web-token (default off)."""
+    p.add_argument(
+        "--web",
+        default=None,
+        metavar="HOST:PORT",
+        help="serve the live map in a browser on HOST:PORT (127.0.0.1 unless told otherwise; a bare "
+        "PORT binds 127.0.0.1; read-only: the page sends no commands)",
+    )
+    p.add_argument("--web-token", default=None, metavar="TOKEN", help="require ?token=TOKEN in the URL")
+
+
+def web_address(text: str | None) -> tuple[str, int] | None:
+    """--web checked before anything connects (one line naming it when it is wrong)."""
+    if text is None:
+        return None
+    from cropduster.web.server import parse_web_address
+
+    try:
+        return parse_web_address(text)
+    except ValueError as exc:
+        raise ConfigError("--web", text, str(exc)) from None
+
+
+def web_starter(
+    address: tuple[str, int],
+    token: str | None,
+    mission: Mission,
+    announce: Callable[[str], None],
+    truth: Callable[[], np.ndarray] | None = None,
+) -> Callable[[Service], Any]:
+    """A fly_with starter: the live map up when the service is ready, fed every tick, down when
+    the flight ends (the starter's task is cancelled then)."""
+
+    async def start(svc: Service) -> None:
+        from cropduster.web.feed import LiveFeed
+        from cropduster.web.server import LiveMap
+        from cropduster.web.state import field_view
+
+        livemap = LiveMap(field_view(mission), address[0], address[1], token=token)
+        announce(await livemap.start())
+        feed = LiveFeed(livemap, mission)
+        full = float(mission.vehicles.payload) or math.inf
+
+        def on_tick(t_s: float, rec: dict[str, Any], obs: Any) -> None:
+            feed.tick(
+                t_s,
+                rec,
+                [d.link.state for d in svc.drones],
+                tank_pct=[round(100.0 * d.payload / full, 1) for d in svc.drones],
+                last_telemetry_s=np.asarray(obs.last_telemetry_s, dtype=float).tolist(),
+                lag_s=svc.lags[-1] if svc.lags else None,
+                density=svc.ctrl.density.density() if feed.heat_due() else None,
+                truth=truth,
+            )
+
+        def on_readings(accepted: list[Any], rejected: list[tuple[object, str]]) -> None:
+            rows = [(r.x_m, r.y_m, r.value, False, "") for r in accepted]
+            for item, why in rejected:
+                xy = _position(item)
+                if xy is not None:
+                    rows.append((*xy, _value(item), True, why))
+            feed.readings(rows)
+
+        svc.recorder.listeners.append(on_tick)
+        svc.feed.listeners.append(on_readings)
+        try:
+            await asyncio.Event().wait()  # until the flight ends and cancels this task
+        finally:
+            svc.recorder.listeners.remove(on_tick)
+            svc.feed.listeners.remove(on_readings)
+            await livemap.stop()
+
+    return start
+
+
+def _position(item: object) -> tuple[float, float] | None:
+    """A rejected item's position where it has a finite one (a Reading, or a validator's row)."""
+    try:
+        if isinstance(item, tuple):
+            x, y = float(item[2]), float(item[3])
+        else:
+            x, y = float(getattr(item, "x_m")), float(getattr(item, "y_m"))  # noqa: B009
+    except (AttributeError, IndexError, TypeError, ValueError):
+        return None
+    return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+
+
+def _value(item: object) -> float:
+    try:
+        v = float(item[4]) if isinstance(item, tuple) else float(getattr(item, "value"))  # noqa: B009
+    except (AttributeError, IndexError, TypeError, ValueError):
+        return math.nan
+    return v
