@@ -86,6 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="ArduPilot .parm file applied at boot (as SITL's --defaults), e.g. sim/params/spray-drone.parm",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of --drop's random draws (default 0)")
+    p.add_argument(
+        "--workdir",
+        type=Path,
+        help="vehicle n's folder is WORKDIR/vehicle-n (its scripts/, FTP root; default: temporary)",
+    )
+    p.add_argument(
+        "--no-scripting", action="store_true", help="firmware without Lua scripting (ArduPilot vehicles)"
+    )
     return p
 
 
@@ -108,6 +116,8 @@ def config_from_args(a: argparse.Namespace):
         log_dir=a.log,
         seed=a.seed,
         allow_remote=a.allow_remote,
+        scripting=not a.no_scripting,
+        workdir=a.workdir,
         params=tuple(read_parm(a.params)) if a.params else (),
     )
     if cfg.params and cfg.autopilot == "ardupilot":

@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from cropduster_sim.messages import InboundStats
     from cropduster_sim.mission_proto import Item
     from cropduster_sim.navigator import Navigator
+    from cropduster_sim.onboard import Onboard
     from cropduster_sim.outputs import Outputs
     from cropduster_sim.params import ParamTable
     from cropduster_sim.sprayer import Sprayer
@@ -55,6 +56,7 @@ class CommandHandlers:
     nav: Navigator
     outputs: Outputs
     sprayer: Sprayer
+    onboard: Onboard
     fence: Fence
     auto: Auto
     _commands: dict[int, Callable[[tuple, int | None, Channel], int]]
@@ -189,6 +191,10 @@ class CommandHandlers:
         self.outputs.set(chan, pwm)
         return ACCEPTED
 
+    def _c_reboot(self, p, frame, ch) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (sim/onboard.py)."""
+        return self.onboard.reboot_command(p)
+
     def _c_do_sprayer(self, p, frame, ch) -> int:
         if not self.params["SPRAY_ENABLE"]:
             return FAILED
@@ -245,4 +251,5 @@ COMMANDS = {  # MAV_CMD -> handler method name
     M.MAV_CMD_DO_SET_MISSION_CURRENT: "_c_set_mission_current",
     M.MAV_CMD_DO_SET_HOME: "_c_set_home",
     M.MAV_CMD_DO_REPOSITION: "_c_reposition",
+    M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: "_c_reboot",
 }

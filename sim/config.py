@@ -34,6 +34,8 @@ class EmulatorConfig:
     seed: int = 0
     second_port: bool = True  # with a fixed base port, also serve base + 10 i + 2 (as SITL)
     allow_remote: bool = False  # serve on a non-loopback address only when asked explicitly
+    scripting: bool = True  # ArduPilot vehicles run Lua (as SITL, built with scripting)
+    workdir: Path | None = None  # vehicle n's folder is workdir/vehicle-n (None: a temporary one)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.vehicles, int) and 1 <= self.vehicles <= 250):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import random
+import tempfile
 import threading
 from collections import Counter
 from collections.abc import Callable
@@ -69,6 +70,19 @@ class Emulator:
         self.error_counts: Counter = Counter()
         self.retired: Counter = Counter()  # counters of clients that have disconnected
         self.failed = asyncio.Event()  # set when the tick task died (see _task_done)
+        self._tmp: tempfile.TemporaryDirectory | None = None
+
+    def workdir(self, i: int) -> Path | None:
+        """Vehicle ``i``'s (0-based) working folder, as SITL's current directory (its
+        scripts/ and FTP root); None when it runs no scripts (PX4, --no-scripting)."""
+        if not self.cfg.scripting or self.cfg.autopilot != "ardupilot":
+            return None
+        base = self.cfg.workdir
+        if base is None:
+            if self._tmp is None:
+                self._tmp = tempfile.TemporaryDirectory(prefix="cropduster-sim-")
+            base = Path(self._tmp.name)
+        return Path(base) / f"vehicle-{i + 1}"
 
     def _make_vehicle(self, i: int) -> Vehicle:
         h = self.cfg.home
@@ -78,7 +92,13 @@ class Emulator:
             n, e = 0.0, i * self.cfg.spacing_m
         lat, lon, alt = h.to_geodetic(e, n, 0.0)
         home = GeoOrigin(lat, lon, h.alt_m)
-        vc = VehicleConfig(system_id=i + 1, home=home, boot_s=self.cfg.boot_s, params=self.cfg.params)
+        vc = VehicleConfig(
+            system_id=i + 1,
+            home=home,
+            boot_s=self.cfg.boot_s,
+            params=self.cfg.params,
+            workdir=self.workdir(i),
+        )
         if self.cfg.autopilot == "px4":
             from cropduster_sim.px4 import Px4Vehicle
 
@@ -230,6 +250,9 @@ class Emulator:
             if self.log is not None:
                 self.log.close()
                 self.log = None
+            if self._tmp is not None:
+                self._tmp.cleanup()
+                self._tmp = None
 
     def retire(self, ch: TcpChannel) -> None:
         """Fold a disconnecting client's counters into the emulator's totals (kept for stats)."""

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from cropduster_sim.fence import Fence
     from cropduster_sim.flavour import ArduPilot
     from cropduster_sim.navigator import Navigator
+    from cropduster_sim.onboard import Onboard
     from cropduster_sim.outputs import Outputs
     from cropduster_sim.params import ParamTable
     from cropduster_sim.physics import Body
@@ -50,6 +51,7 @@ HANDLERS = {  # message type -> handler method name (COMMAND_*: sim/commands.py)
     "MISSION_SET_CURRENT": "_h_mission_set_current",
     "TIMESYNC": "_h_timesync",
     "PING": "_h_ping",
+    "FILE_TRANSFER_PROTOCOL": "_h_file_transfer_protocol",
 }
 
 
@@ -73,6 +75,7 @@ class MessageHandlers:
     nav: Navigator
     outputs: Outputs
     tank: Tank
+    onboard: Onboard
     fence: Fence
     auto: Auto
     _handle: dict[str, Callable[[object, Channel], None]]
@@ -114,6 +117,10 @@ class MessageHandlers:
         if self.gcs_failsafe:
             self.gcs_failsafe = False
             self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+
+    def _h_file_transfer_protocol(self, msg, ch) -> None:
+        """MAVLink FTP into the vehicle's working folder (sim/onboard.py)."""
+        self.onboard.file_transfer(msg, ch)
 
     def _h_set_mode(self, msg, ch) -> None:
         self.flavour.set_mode_message(self, msg, ch)

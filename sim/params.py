@@ -216,6 +216,15 @@ class ParamTable:
     def index(self, name: str) -> int:
         return self.names.index(name)
 
+    def add(self, name: str, default: float) -> bool:
+        """A script's parameter (param:add_param): created at ``default`` (a float) unless it
+        exists, when its stored value stays (as ArduPilot's, kept across reboots)."""
+        if name not in self.specs:
+            self.specs[name] = ParamSpec(float(default))
+            self.names.append(name)
+            self.values[name] = float(default)
+        return True
+
     def set(self, name: str, value: float, clamp: bool = True) -> float | None:
         """Store a new value; returns the stored value, or None if the name or value is rejected.
         ``clamp=False`` (ArduPilot's PARAM_SET, which stores what was sent) limits the value only

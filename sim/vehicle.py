@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from cropduster.geo import GeoOrigin, degE7
 from cropduster_sim import telemetry
@@ -45,6 +46,7 @@ from cropduster_sim.flavour import ArduPilot
 from cropduster_sim.messages import MessageHandlers
 from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
 from cropduster_sim.navigator import Navigator
+from cropduster_sim.onboard import Onboard
 from cropduster_sim.outputs import Outputs
 from cropduster_sim.params import ParamTable, ardupilot_specs
 from cropduster_sim.physics import MAX_DT, PHYSICS_DT, Body
@@ -65,6 +67,7 @@ class VehicleConfig:
     boot_s: float = 41.0
     heading_deg: float = 0.0
     params: tuple[tuple[str, float], ...] = ()  # applied at boot, as SITL's --defaults
+    workdir: Path | None = None  # its scripts/ folder and FTP root (None: no scripting)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 254):
@@ -116,6 +119,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self.store = new_store()
         self.auto = Auto(self.store, self.nav)
         self.unsolicited = telemetry.Unsolicited(t0)
+        self.onboard = Onboard(self, cfg.workdir)  # FTP, Lua scripts, reboot (sim/onboard.py)
         # autopilot state
         self.mode: Mode = self.flavour.initial_mode
         self.armed = False
@@ -168,6 +172,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             self.t_boot = self.ground_since = self.t
             self.unsolicited.reset(self.t)
             self.ekf_ready = self.home_sent = False
+            self.onboard.boot()
         ch.transfers = MissionTransfers(self.store, self._on_stored, self._home_item)
         self.channels.append(ch)
         self.flavour.attach(self, ch)
@@ -488,6 +493,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
                 self.disarm(why="auto")
         self._failsafes()
         self.flavour.timers(self)
+        self.onboard.update()
 
 
 def _mode_name(mode: Mode) -> str | None:
