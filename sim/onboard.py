@@ -40,6 +40,7 @@ class Vehicle(VehicleView, Protocol):
     def home_known(self) -> bool: ...
     def heartbeat(self) -> object: ...
 
+
 SCRIPTS_DIR = "scripts"  # SITL's scripts folder, under its working directory
 
 

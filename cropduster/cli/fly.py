@@ -125,6 +125,12 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us",
     )
     p.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="fly without preparing the on-board pump guard (one warning per vehicle; "
+        "docs/reference.md#link-loss says what is lost)",
+    )
+    p.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -167,6 +173,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_out=args.gcs_out,
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
+        guard=not args.no_guard,
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
     print(

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from cropduster import __version__
-from cropduster.cli import demo, fly, plan, record, replay, sensor_send, simulate, sweep, view
+from cropduster.cli import demo, fly, plan, prepare, record, replay, sensor_send, simulate, sweep, view
 from cropduster.cli.args import OneLineParser
 from cropduster.cli.logs import configure_logging
 from cropduster.errors import CropdusterError
@@ -66,6 +66,11 @@ COMMANDS: dict[str, Command] = {
         "arm the vehicle and fly its uploaded mission in AUTO (MISSION_START on the ground)",
         plan.configure_start,
         plan.run_start,
+    ),
+    "prepare": Command(
+        "put the on-board pump guard on each vehicle for a mission (upload, reboot, parameters)",
+        prepare.configure,
+        prepare.run,
     ),
     "fly": Command(
         "fly a team of vehicles (ArduPilot or PX4) against live sensor readings",

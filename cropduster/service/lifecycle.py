@@ -44,6 +44,7 @@ from cropduster.service.clocks import ClockCheck, MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.feed import ReadingFeed
 from cropduster.service.figures import gridded_frames, write_figures
+from cropduster.service.guard import GuardWatch, prepare_team
 from cropduster.service.options import ServiceConfig
 from cropduster.service.recorder import Recorder, estimate_summary
 from cropduster.service.rundir import RunDirectory
@@ -103,6 +104,7 @@ class Service:
         self.gcs: GcsForward | None = None
         self.mavsdk_log = MavsdkLog(self.run.out / "mavsdk.log")
         self._stuck: list[dict[str, Any]] = []  # this tick's no-progress interventions
+        self.guards: list[GuardWatch] = []  # the on-board pump guards (cropduster.service.guard)
 
     # ------------------------------------------------------------------ the parts' state
     @property
@@ -137,6 +139,7 @@ class Service:
             signing_key=self.cfg.signing_key,
             speedup=sp,
             pump_servo=int(v.pump_servo),
+            heartbeat_s=0.5,  # 2 Hz: three beats in the pump guard's 1.5 s CDG_TIMEOUT
             connect_timeout_s=self.cfg.connect_timeout_s,
             ekf_timeout_s=self.cfg.ekf_timeout_s,
             link_timeout_s=float(v.link_timeout_s),
@@ -420,6 +423,7 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
             svc.stop_reason = "signal during connect"
             return svc
         await svc.open_gcs()
+        svc.guards = await prepare_team(svc.links, svc.mission, cfg.speedup, enabled=cfg.guard)
         svc.clock = MissionClock(cfg.speedup)  # mission time 0: every vehicle answered
         if cfg.sensors is not None:  # after the clock: every arrival is stamped on it
             close_sensors = await open_sensors(cfg.sensors, svc.queue)

@@ -34,6 +34,7 @@ class ServiceConfig:
     ekf_timeout_s: float = 120.0
     at_end: str | None = None  # "rtl" | "land"; default the mission's run.at_end
     figures: bool = True
+    guard: bool = True  # prepare the on-board pump guard (cropduster.service.guard); False: --no-guard
     # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
     # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
     lloyd_tol: float = 1e-4
