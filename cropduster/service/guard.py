@@ -35,7 +35,7 @@ __all__ = ["GUARD_MIN_WALL_S", "GuardWatch", "guard_timeout_s", "prepare_link", 
 log = logging.getLogger(__name__)
 
 GUARD_TIMEOUT_S = 1.5  # CDG_TIMEOUT, vehicle seconds
-GUARD_MIN_WALL_S = 1.0  # ... and at least this much wall time
+GUARD_MIN_WALL_S = 0.5  # ... and at least this much wall time
 NO_GUARD_WARNING = (
     "{name}: flying without the on-board pump guard (--no-guard): a two-way link cut or a "
     "planner that dies leaves a DO_SET_SERVO pump running (docs/reference.md#link-loss)"
