@@ -18,11 +18,13 @@ class Observer:
     """A pymavlink connection (system 250, no heartbeats) recording, on the vehicle's own
     clock, output ``servo``'s PWM and the position, from a background thread."""
 
-    def __init__(self, port: int, servo: int = 9, hz: float = 50.0) -> None:
+    def __init__(self, port: int, servo: int = 9, hz: float = 50.0, sysid: int = 1) -> None:
         self.conn = connect(
             f"tcp:127.0.0.1:{port}", source_system=OBSERVER_SYSID, source_component=191, autoreconnect=False
         )
         self.servo = servo
+        self.sysid = sysid
+        self.foreign = 0  # messages from other systems (none expected)
         self.pwm: list[tuple[float, int]] = []  # (vehicle boot s, PWM)
         self.pos: list[tuple[float, int, int, float]] = []  # (boot s, lat e7, lon e7, vx m/s east)
         self.acks: list[tuple[float, int, int]] = []  # (wall s, command, result)
@@ -44,6 +46,9 @@ class Observer:
             if m is None:
                 continue
             kind = m.get_type()
+            if m.get_srcSystem() != self.sysid:
+                self.foreign += 1
+                continue
             with self.lock:
                 if kind == "SERVO_OUTPUT_RAW" and m.port == 0:
                     self.pwm.append((m.time_usec / 1e6, getattr(m, f"servo{self.servo}_raw")))
@@ -56,9 +61,9 @@ class Observer:
                 elif kind == "NAMED_VALUE_FLOAT" and m.name == "CDG_OK":
                     self.cdg_ok.append((m.time_boot_ms / 1e3, int(m.value)))
 
-    def command(self, cmd: int, *p: float, target: int = 1) -> None:
+    def command(self, cmd: int, *p: float) -> None:
         """COMMAND_LONG to the vehicle (not waited for)."""
-        self.conn.mav.command_long_send(target, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
+        self.conn.mav.command_long_send(self.sysid, 1, cmd, 0, *(list(p) + [0.0] * (7 - len(p))))
 
     def wait_released(self, after_s: float, timeout_s: float) -> bool:
         """Wait (wall) for a CDG_OK report of 0 (nothing held) made after boot time ``after_s``."""
