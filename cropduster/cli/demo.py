@@ -66,6 +66,9 @@ def configure(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g})",
     )
+    p.add_argument(
+        "--no-guard", action="store_true", help="fly without the on-board pump guard (as fly --no-guard)"
+    )
     p.add_argument("--mission", type=Path, default=DEMO_MISSION, help=argparse.SUPPRESS)
 
 
@@ -351,6 +354,7 @@ def run(args: argparse.Namespace) -> int:
             out=out,
             sensors=SensorSpec("udp", "127.0.0.1", port),
             speedup=args.speedup,
+            guard=not args.no_guard,
         )
         print(
             f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "
