@@ -122,7 +122,16 @@ class CutRelay:
                 a, _ = self.server.accept()
             except OSError:
                 return
-            b = socket.create_connection(("127.0.0.1", self.target))
+            b = None
+            for _ in range(300):  # a rebooting SITL reopens its port after a while
+                try:
+                    b = socket.create_connection(("127.0.0.1", self.target))
+                    break
+                except OSError:
+                    time.sleep(0.1)
+            if b is None:
+                a.close()
+                continue
             self.socks += [a, b]
             threading.Thread(target=self._pipe, args=(a, b), daemon=True).start()
             threading.Thread(target=self._pipe, args=(b, a), daemon=True).start()
@@ -133,7 +142,12 @@ class CutRelay:
                 data = src.recv(65536)
             except OSError:
                 return
-            if not data:
+            if not data:  # one side closed: close the other, as a direct connection would
+                for sock in (src, dst):
+                    try:
+                        sock.shutdown(socket.SHUT_RDWR)
+                    except OSError:
+                        pass
                 return
             if not self.is_cut.is_set():
                 try:
