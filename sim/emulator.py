@@ -74,8 +74,8 @@ class Emulator:
 
     def workdir(self, i: int) -> Path | None:
         """Vehicle ``i``'s (0-based) working folder, as SITL's current directory (its
-        scripts/ and FTP root); None when it runs no scripts (PX4, --no-scripting)."""
-        if not self.cfg.scripting or self.cfg.autopilot != "ardupilot":
+        scripts/ and FTP root); None for PX4."""
+        if self.cfg.autopilot != "ardupilot":
             return None
         base = self.cfg.workdir
         if base is None:
@@ -98,6 +98,7 @@ class Emulator:
             boot_s=self.cfg.boot_s,
             params=self.cfg.params,
             workdir=self.workdir(i),
+            scripting=self.cfg.scripting,
         )
         if self.cfg.autopilot == "px4":
             from cropduster_sim.px4 import Px4Vehicle

@@ -120,12 +120,13 @@ class ScriptFace:
 
 
 class Onboard:
-    """One vehicle's working folder, FTP server and scripts (none without a folder: firmware
-    built without scripting, or the PX4 face)."""
+    """One vehicle's working folder, FTP server and scripts (no scripts without ``scripting``:
+    firmware built without Lua; neither without a folder: the PX4 face)."""
 
-    def __init__(self, v: Vehicle, workdir: Path | None) -> None:
+    def __init__(self, v: Vehicle, workdir: Path | None, scripting: bool = True) -> None:
         self.v = v
         self.workdir = workdir
+        self.scripting = scripting
         self.ftp = FtpServer(workdir) if workdir is not None else None
         self.face = ScriptFace(v)
         self.host: ScriptHost | None = None
@@ -135,7 +136,7 @@ class Onboard:
 
     def boot(self) -> None:
         """Load the scripts (a new Lua state), as at power-on; nothing without a folder."""
-        if self.workdir is None:
+        if self.workdir is None or not self.scripting:
             return
         self.boots += 1
         self.host = ScriptHost(self.face)

@@ -67,7 +67,8 @@ class VehicleConfig:
     boot_s: float = 41.0
     heading_deg: float = 0.0
     params: tuple[tuple[str, float], ...] = ()  # applied at boot, as SITL's --defaults
-    workdir: Path | None = None  # its scripts/ folder and FTP root (None: no scripting)
+    workdir: Path | None = None  # its scripts/ folder and FTP root (None: neither)
+    scripting: bool = True  # built with Lua scripting (scripts load at boot)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.system_id, int) and 1 <= self.system_id <= 254):
@@ -108,7 +109,6 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self.stats = Stats()
         self.t = t0
         self.t_boot = t0
-        # the parts
         self.body = Body(math.radians(cfg.heading_deg))
         self.nav = Navigator(t0)
         self.outputs = Outputs(self.params)
@@ -119,7 +119,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self.store = new_store()
         self.auto = Auto(self.store, self.nav)
         self.unsolicited = telemetry.Unsolicited(t0)
-        self.onboard = Onboard(self, cfg.workdir)  # FTP, Lua scripts, reboot (sim/onboard.py)
+        self.onboard = Onboard(self, cfg.workdir, cfg.scripting)  # FTP, Lua, reboot (sim/onboard.py)
         # autopilot state
         self.mode: Mode = self.flavour.initial_mode
         self.armed = False

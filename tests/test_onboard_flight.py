@@ -178,3 +178,36 @@ def test_the_guard_stops_the_pump_when_heartbeats_stop_the_mode_changes_or_the_d
         if hb is not None:
             hb.close()
         th.stop()
+
+
+def test_a_vehicle_without_scripting_is_refused_naming_it(mission, tmp_path, capsys):
+    base = EmulatorConfig(base_port=0, speedup=10.0, boot_s=2.0, params=spray_drone(), scripting=False)
+    th = EmulatorThread(emulator_config_for(load_mission(mission), base))
+    th.start()
+    try:
+        rc = main(
+            ["prepare", str(mission), "--vehicle", f"tcp:127.0.0.1:{th.addresses[0][1]}", "--speedup", "10"]
+        )
+        out = capsys.readouterr()
+        lines = (out.out + out.err).strip().splitlines()
+        assert rc == 2 and len(lines) == 1
+        assert lines[0].startswith("cropduster: error: vehicle 1: no pump guard runs")
+    finally:
+        th.stop()
+
+
+def test_no_guard_warns_once_per_vehicle_and_sends_nothing(mission, caplog):
+    import asyncio
+
+    from cropduster.service.guard import prepare_team
+
+    class Silent:
+        """A link nothing may be sent to."""
+
+        def send(self, msg) -> None:
+            raise AssertionError("sent something")
+
+    m = load_mission(mission)
+    got = asyncio.run(prepare_team([Silent(), Silent()], m, 1.0, enabled=False))
+    warned = [r.getMessage() for r in caplog.records if "without the on-board pump guard" in r.getMessage()]
+    assert got == [] and [w.split(":")[0] for w in warned] == ["vehicle 1", "vehicle 2"]

@@ -80,16 +80,19 @@ def fly(tmp: Path, t_end: float, vehicle: str) -> object:
     return start_planner(cmd)
 
 
-def wait_spraying(obs: Observer, timeout_s: float) -> None:
-    """Wait (wall) until the pump runs steadily (two reports above the off PWM)."""
+def wait_spraying(obs: Observer, timeout_s: float, steady_s: float = 1.0) -> None:
+    """Wait (wall) until the pump has run for ``steady_s`` of vehicle time with the guard
+    holding nothing (its last CDG_OK 0)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         with obs.lock:
-            last = [p for _, p in obs.pwm[-2:]]
-        if len(last) == 2 and min(last) > PWM_OFF:
+            now = obs.pwm[-1][0] if obs.pwm else 0.0
+            recent = [p for t, p in obs.pwm if t >= now - steady_s]
+            free = bool(obs.cdg_ok) and obs.cdg_ok[-1][1] == 0
+        if free and len(recent) >= 5 and min(recent) > PWM_OFF and now - obs.pwm[0][0] > steady_s:
             return
         time.sleep(0.05)
-    raise AssertionError(f"the pump did not run within {timeout_s:g} s")
+    raise AssertionError(f"the pump did not run steadily within {timeout_s:g} s")
 
 
 def test_a_ten_minute_flight_then_a_sigkilled_planner_on_sitl(tmp_path):

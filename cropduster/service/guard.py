@@ -21,6 +21,7 @@ import math
 from collections.abc import Iterable
 
 from cropduster.errors import LinkError
+from cropduster.geo import GeoOrigin
 from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
@@ -187,6 +188,11 @@ async def prepare_link(
     if pwm_off is None or not math.isfinite(pwm_off):
         raise GuardError(f"{name}: SERVO{n}_MIN not answered: the guard's off PWM is unknown")
     origin = link.origin
+    if origin is None:  # a mission in local metres: the guard's origin is the vehicle's home
+        await link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+        await link.wait_state(lambda: link.home is not None, link.cfg.ekf_timeout_s, "HOME_POSITION")
+        assert link.home is not None
+        origin = GeoOrigin(*link.home)
     try:
         cfg = mission_guard_config(
             mission, origin=origin, pwm_off=int(round(pwm_off)), timeout_s=guard_timeout_s(speedup)
@@ -196,7 +202,7 @@ async def prepare_link(
     gcs = link.cfg.system_id
     if await watch.get_param("MAV_GCS_SYSID") not in (None, float(gcs)):
         await watch.set_param("MAV_GCS_SYSID", float(gcs))  # the guard watches our heartbeat
-    result = await prepare_guard(watch, cfg, timeout_s=max(30.0, link.cfg.wall(60.0)))
+    result = await prepare_guard(watch, cfg, timeout_s=max(5.0, link.cfg.wall(20.0)))
     log.info(
         "%s: pump guard running, cfg %08X (uploaded %s, rebooted %s, configured %s)",
         name,
