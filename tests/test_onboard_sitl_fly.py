@@ -9,7 +9,11 @@ Enabled when ARDUCOPTER_SITL names the SITL binary; inside a private network nam
     unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \
         python -m pytest tests/test_onboard_sitl_fly.py -q -s'
 
-SITL at speedup 3, where the guard's CDG_TIMEOUT is its default 1.5 s."""
+SITL at speedup 3, where the guard's CDG_TIMEOUT is its default 1.5 s. Measured 24 Dec 2026
+(ArduCopter 4.7.0-dev SITL, 257 s of wall time for both): fly uploaded, rebooted (reconnecting
+to SITL's restarted process) and configured the guard; 10 minutes of spraying flight without an
+"exceeded time limit" or "Lua:" text; pump off 1.16 s after the SIGKILL and 1.20 s after the
+two-way cut (heartbeats at 2 Hz, so 1.5-2.0 s after the last one arrived)."""
 
 from __future__ import annotations
 
