@@ -13,7 +13,7 @@ SITL at speedup 3, where the guard's CDG_TIMEOUT is its default 1.5 s. Measured 
 (ArduCopter 4.7.0-dev SITL, 257 s of wall time for both): fly uploaded, rebooted (reconnecting
 to SITL's restarted process) and configured the guard; 10 minutes of spraying flight without an
 "exceeded time limit" or "Lua:" text; pump off 1.16 s after the SIGKILL and 1.20 s after the
-two-way cut (heartbeats at 2 Hz, so 1.5-2.0 s after the last one arrived)."""
+two-way cut (the guard counts from the last heartbeat, which at 2 Hz came up to 0.5 s before)."""
 
 from __future__ import annotations
 
