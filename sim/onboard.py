@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from cropduster_sim.consts import ACCEPTED, FAILED, M
 from cropduster_sim.ftp_server import FtpServer
@@ -148,7 +148,7 @@ class Onboard:
         if self.host is not None:
             self.host.update()
 
-    def file_transfer(self, msg, ch: Channel) -> None:
+    def file_transfer(self, msg: Any, ch: Channel) -> None:
         """FILE_TRANSFER_PROTOCOL: the replies go back to its sender."""
         if self.ftp is None:
             return
@@ -159,15 +159,15 @@ class Onboard:
                 )
             )
 
-    def reboot_command(self, p: tuple) -> int:
+    def reboot_command(self, p: tuple[float, ...]) -> int:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: param1 1 reboots (after the ACK); refused armed."""
         v = self.v
         if int(round(p[0])) != 1:
-            return ACCEPTED
+            return int(ACCEPTED)
         if v.armed:
-            return FAILED
+            return int(FAILED)
         v._after_ack = self.reboot
-        return ACCEPTED
+        return int(ACCEPTED)
 
     def reboot(self) -> None:
         """The vehicle restarts: boot clock and EKF boot anew, initial mode, outputs at their
@@ -179,7 +179,7 @@ class Onboard:
         v.ekf_ready = v.home_sent = False
         v.last_gcs_hb = None
         v.gcs_failsafe = False
-        v.mode = v.flavour.initial_mode
+        v.mode = int(getattr(v.flavour, "initial_mode", 0))
         pump = v.outputs.pump
         v.outputs = Outputs(v.params)
         v.outputs.pump = pump

@@ -10,6 +10,10 @@ from __future__ import annotations
 import argparse
 import asyncio
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cropduster.config import Mission
 
 __all__ = ["configure", "run"]
 
@@ -41,7 +45,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     )
 
 
-async def _prepare(args: argparse.Namespace, mission) -> list[str]:
+async def _prepare(args: argparse.Namespace, mission: Mission) -> list[str]:
     """Connect, prepare every vehicle together, close; the report lines."""
     from cropduster.cli.fly import signing_key
     from cropduster.errors import LinkError

@@ -20,6 +20,7 @@ import logging
 import math
 from collections.abc import Iterable
 
+from cropduster.config import Mission
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin
 from cropduster.link.ardupilot import ArduPilotLink
@@ -28,6 +29,7 @@ from cropduster.link.codec import new_mavlink
 from cropduster.link.transport import TcpTransport
 from cropduster.link.vehicle import VehicleLink
 from cropduster.onboard.config import GuardConfig, GuardConfigError, mission_guard_config
+from cropduster.onboard.ftp import FtpChannel
 from cropduster.onboard.monitor import GuardMonitor
 from cropduster.onboard.prepare import GuardError, PrepareResult, prepare_guard
 
@@ -72,14 +74,14 @@ class GuardWatch:
         self.link = link
         self.name = name
         self.monitor = GuardMonitor()
-        self.ftp = self  # the FtpChannel is this object (send / receive below)
+        self.ftp: FtpChannel = self  # the FtpChannel is this object (send / receive below)
         self.inbox: asyncio.Queue[bytes] = asyncio.Queue()
         self.decoder = new_mavlink(link.cfg.system_id, link.cfg.component_id)
         self.forced = 0  # reports of the pump forced off while the planner sprayed
         self.forced_conditions: set[str] = set()
         self.resends = 0  # pump levels sent again after the guard let go
         self._held = False
-        self._resend: asyncio.Task | None = None
+        self._resend: asyncio.Task[None] | None = None
         link.frame_listeners.append(self.frame)
 
     # ---- frames in
@@ -168,7 +170,7 @@ class GuardWatch:
                     break
                 except LinkError:
                     await asyncio.sleep(1.0)
-        hb = await link.wait_message(lambda m: m.get_type() == "HEARTBEAT", 30.0)
+        hb = await link.wait_message(lambda m: getattr(m, "get_type", str)() == "HEARTBEAT", 30.0)
         if hb is None:
             raise GuardError(f"{self.name}: no HEARTBEAT after the reboot")
         for _ in range(int(link.cfg.wall(5.0) / 0.05) + 1):  # the guard's first report
@@ -178,7 +180,7 @@ class GuardWatch:
 
 
 async def prepare_link(
-    link: ArduPilotLink, mission, name: str, speedup: float
+    link: ArduPilotLink, mission: Mission, name: str, speedup: float
 ) -> tuple[GuardWatch, GuardConfig, PrepareResult]:
     """Prepare one vehicle's guard for ``mission``; GuardError (one line naming it) if it does
     not end up running the mission's configuration."""
@@ -215,7 +217,7 @@ async def prepare_link(
 
 
 async def prepare_team(
-    links: Iterable[VehicleLink], mission, speedup: float, *, enabled: bool = True
+    links: Iterable[VehicleLink], mission: Mission, speedup: float, *, enabled: bool = True
 ) -> list[GuardWatch]:
     """Every ArduPilot link's guard prepared, together; a LinkError naming the first vehicle
     whose guard does not run. Without ``enabled``: one warning per vehicle, nothing sent.
