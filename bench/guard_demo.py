@@ -6,7 +6,10 @@ it was spraying (its "pump guard forces the pump off while spraying" warnings; e
 
     python bench/guard_demo.py [--speedup 10] [--out bench-guard]
 
-Prints one table; exits 1 when a figure differs by more than 2 % or the guard forced a pump off.
+Prints one table; exits 1 when a figure differs by more than 2 % or the guard forced a pump off,
+2 when a run's command lag p99 passed LAG_OK_S (the machine was too busy for the planner to keep
+its clock: the two runs then differ by the load, not by the guard; measured 24 Dec 2026 at load
+average 15 on 2 cores, p99 lags of 12-98 s moved the end amount by 20-43 %).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from pathlib import Path
 
 FIGURES = ("amount_truth", "final_over_peak", "amount_estimate")
 TOLERANCE = 0.02
+LAG_OK_S = 1.0  # vehicles.link_timeout_s of the demo mission
 
 
 def run_demo(out: Path, speedup: float, guard: bool) -> tuple[dict, int, float]:
@@ -74,6 +78,12 @@ def main() -> int:
         worst = max(worst, diff)
         print(f"{key:<18}{fg[key]:>12.4f}{fn[key]:>12.4f}{100 * diff:>9.2f}")
     print(f"guard forced a pump off while spraying: {forced} times")
+    lags = {name: float(s["lag_s"]["p99"]) for name, s in (("guard", with_guard), ("no guard", without))}
+    offsets = {name: s.get("truth_offset_s") for name, s in (("guard", with_guard), ("no guard", without))}
+    print(f"command lag p99 (s): {lags}; world started before the mission clock (s): {offsets}")
+    if max(lags.values()) > LAG_OK_S:
+        print(f"inconclusive: a run's command lag p99 exceeded {LAG_OK_S:g} s (the machine was too busy)")
+        return 2
     return 0 if worst <= TOLERANCE and forced == 0 else 1
 
 
