@@ -2,7 +2,8 @@
 with the guard prepared (the default) and with --no-guard, then their results side by side: the
 world's pest amount at the end and its fraction of the peak, the planner's estimate, the pest the
 sprays removed, the payload left, and how often the planner saw the guard force a pump off while
-it was spraying (its "pump guard forces the pump off while spraying" warnings; expected 0).
+it was spraying (its "pump guard forces the pump off while spraying" warnings, and the emulated
+vehicles' own "script forced output" events: a running output stopped by the guard; expected 0).
 
     python bench/guard_demo.py [--speedup 10] [--out bench-guard]
 
@@ -40,6 +41,9 @@ def run_demo(out: Path, speedup: float, guard: bool) -> tuple[dict, int, float]:
             f"demo {'with' if guard else 'without'} the guard failed ({r.returncode}): {r.stderr[-2000:]}"
         )
     forced = r.stderr.count("pump guard forces the pump off while spraying")
+    events = out / "emulator" / "events.csv"  # the vehicles' own record of a stopped output
+    if events.exists():
+        forced += events.read_text().count("script forced output")
     return json.loads((out / "summary.json").read_text()), forced, wall
 
 

@@ -90,6 +90,9 @@ class ScriptFace:
         """set_output_pwm_chan_timeout on outputs 1..16 (others do not exist here)."""
         if 1 <= output <= 16:
             v = self.v
+            before = v.outputs.pwm[output]
+            if pwm_us < before and not v.outputs.overridden(output):
+                v.event(f"script forced output {output} {before}->{pwm_us}")  # a running pump stopped
             v.outputs.override(output, pwm_us, v.t + timeout_ms / 1000.0)
 
     def send_text(self, severity: int, text: str) -> None:

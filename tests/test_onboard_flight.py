@@ -147,6 +147,9 @@ def test_the_guard_stops_the_pump_when_heartbeats_stop_the_mode_changes_or_the_d
         speed = before[-1][3]
         print(f"pushed out at {speed:.2f} m/s: pump off at x = {x_at_off:.2f} m (edge 120 m)")
         assert speed >= 5.5 and x_at_off < 120.0
+        assert [e for _, e in v.events if e.startswith("script forced")] == [
+            "script forced output 9 1500->1000"
+        ]
 
         # back in; the planner's heartbeats stop
         goto(g.mav, origin, 95.0, 30.0)

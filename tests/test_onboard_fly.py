@@ -64,6 +64,9 @@ def test_a_cut_link_and_a_killed_planner_stop_the_pumps_on_board(tmp_path):
 
         # a two-way cut of one spraying drone's link
         cut = wait_spraying(observers, set(), 120)
+        time.sleep(20 / SPEEDUP)  # all well for a while longer: the guard forces nothing
+        forced = [e for v in th.vehicles for _, e in v.events if e.startswith("script forced")]
+        assert forced == []
         v = th.vehicles[cut]
         relays[cut].cut()
         t_cut = float(th.call(lambda: v.t - v.t_boot))
