@@ -84,8 +84,14 @@ def _free_udp_port() -> int:
 def start_emulator(
     mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
 ) -> tuple[subprocess.Popen, list[str]]:
-    """The emulator process and its vehicles' connection strings (from its ready lines)."""
+    """The emulator process and its vehicles' connection strings (from its ready lines). Its
+    vehicles hold the pump guard already (cropduster.onboard.install), as a crew's drones do."""
+    from cropduster.config import load_mission
+    from cropduster.onboard.install import preinstall
     from cropduster_sim.params import SPRAY_DRONE_PARM
+
+    n = int(load_mission(mission).vehicles.count)
+    parm = preinstall(log_dir / "vehicles", n, SPRAY_DRONE_PARM)
 
     cmd = [
         sys.executable,
@@ -100,7 +106,9 @@ def start_emulator(
         "--boot-s",
         str(BOOT_S),
         "--params",
-        str(SPRAY_DRONE_PARM),
+        str(parm),
+        "--workdir",
+        str(log_dir / "vehicles"),
         "--sensors-out",
         f"udp:127.0.0.1:{sensors_port}",
         "--log",
@@ -115,9 +123,6 @@ def start_emulator(
     )
     conns: dict[int, str] = {}
     end = time.monotonic() + timeout_s
-    from cropduster.config import load_mission
-
-    n = int(load_mission(mission).vehicles.count)
     out, errs = proc.stdout, proc.stderr
     if out is None or errs is None:  # both are pipes (Popen above)
         raise LinkError("the emulator's output is not readable")

@@ -6,7 +6,8 @@ guard already runs with the right hash) performs through a link that offers `Gua
 2. when scripting is off (SCR_ENABLE != 1), the script changed, or no guard reports: set
    SCR_ENABLE = 1 and reboot (scripts load at boot only) -- never while armed;
 3. wait for the guard's CDG_* parameters to exist (it adds them in its first runs), then write
-   every CDG_* value unless the guard already reports this configuration's hash;
+   every CDG_* value, PARAM_BATCH at a time, unless the guard already reports this
+   configuration's hash;
 4. wait for the guard to report that hash (NAMED_VALUE_FLOAT CDG_HHI/HLO or its announcement).
 
 Any failure is a `GuardError` whose message is one line naming the vehicle.
@@ -24,6 +25,7 @@ from cropduster.onboard.ftp import FtpChannel, FtpClient, FtpError
 from cropduster.onboard.monitor import ALIVE_S, GuardMonitor
 
 LAST_PARAM = vertex_names(MAX_VERTICES - 1)[1]  # the guard adds this one last (CDG_W31E)
+PARAM_BATCH = 16  # PARAM_SETs in flight at once (each confirmed by its own PARAM_VALUE)
 
 
 class GuardError(RuntimeError):
@@ -91,8 +93,9 @@ async def prepare_guard(
                 f"{v.name}: no pump guard runs ({LAST_PARAM} never appeared; "
                 "is the firmware built with scripting?)"
             )
-        for name, value in cfg.params.items():
-            await v.set_param(name, float32(value))
+        items = list(cfg.params.items())
+        for k in range(0, len(items), PARAM_BATCH):  # a batch in flight at once, each confirmed
+            await asyncio.gather(*(v.set_param(n, float32(x)) for n, x in items[k : k + PARAM_BATCH]))
         configured = True
     if not await v.monitor.wait_running(cfg.hash, timeout_s):
         shown = "none" if v.monitor.hash is None else f"{v.monitor.hash:08X}"
