@@ -82,16 +82,22 @@ def _free_udp_port() -> int:
 
 
 def start_emulator(
-    mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
+    mission: Path,
+    speedup: float,
+    sensors_port: int,
+    log_dir: Path,
+    timeout_s: float = 60.0,
+    guard: bool = True,
 ) -> tuple[subprocess.Popen, list[str]]:
-    """The emulator process and its vehicles' connection strings (from its ready lines). Its
-    vehicles hold the pump guard already (cropduster.onboard.install), as a crew's drones do."""
+    """The emulator process and its vehicles' connection strings (from its ready lines). With
+    ``guard`` its vehicles hold the pump guard already (cropduster.onboard.install), as a crew's
+    drones do; without, scripting stays off (SCR_ENABLE 0)."""
     from cropduster.config import load_mission
     from cropduster.onboard.install import preinstall
     from cropduster_sim.params import SPRAY_DRONE_PARM
 
     n = int(load_mission(mission).vehicles.count)
-    parm = preinstall(log_dir / "vehicles", n, SPRAY_DRONE_PARM)
+    parm = preinstall(log_dir / "vehicles", n, SPRAY_DRONE_PARM) if guard else SPRAY_DRONE_PARM
 
     cmd = [
         sys.executable,
@@ -351,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     port = _free_udp_port()
     t0 = time.monotonic()
-    proc, conns = start_emulator(args.mission, args.speedup, port, out / "emulator")
+    proc, conns = start_emulator(args.mission, args.speedup, port, out / "emulator", guard=not args.no_guard)
     try:
         cfg = ServiceConfig(
             mission=mission,
