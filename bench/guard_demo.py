@@ -6,6 +6,7 @@ it was spraying (its "pump guard forces the pump off while spraying" warnings, a
 vehicles' own "script forced output" events: a running output stopped by the guard; expected 0).
 
     python bench/guard_demo.py [--speedup 10] [--out bench-guard]
+    python bench/guard_demo.py --noise     # both runs without the guard: the demo's own spread
 
 Prints one table; exits 1 when a figure differs by more than 2 % or the guard forced a pump off,
 2 when a run's command lag p99 passed LAG_OK_S (the machine was too busy for the planner to keep
@@ -68,8 +69,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=Path("bench-guard"))
+    ap.add_argument("--noise", action="store_true", help="both runs without the guard: the noise floor")
     a = ap.parse_args()
-    with_guard, forced, wall_g = run_demo(a.out / "guard", a.speedup, True)
+    with_guard, forced, wall_g = run_demo(a.out / "guard", a.speedup, not a.noise)
     without, _, wall_n = run_demo(a.out / "no-guard", a.speedup, False)
     fg, fn = figures(with_guard), figures(without)
     print(f"demo at speedup {a.speedup:g}: {wall_g:.0f} s with the guard, {wall_n:.0f} s without")
