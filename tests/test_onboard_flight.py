@@ -214,3 +214,34 @@ def test_no_guard_warns_once_per_vehicle_and_sends_nothing(mission, caplog):
     got = asyncio.run(prepare_team([Silent(), Silent()], m, 1.0, enabled=False))
     warned = [r.getMessage() for r in caplog.records if "without the on-board pump guard" in r.getMessage()]
     assert got == [] and [w.split(":")[0] for w in warned] == ["vehicle 1", "vehicle 2"]
+
+
+def test_the_pump_level_is_sent_again_when_the_guard_lets_go():
+    """An output without a function stays at the off PWM after the guard's override lapses
+    (ArduCopter 4.7 SITL), so the planner's level goes out once more on the release."""
+    import asyncio
+    from types import SimpleNamespace
+
+    from cropduster.link.ardupilot import ArduPilotLink
+    from cropduster.link.vehicle import LinkConfig
+    from cropduster.service.guard import GuardWatch
+
+    async def go() -> list[float]:
+        link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:9"))
+        sent: list[float] = []
+
+        async def set_spray(rate: float) -> None:
+            sent.append(rate)
+
+        link.set_spray = set_spray  # type: ignore[method-assign]
+        link.flying = True
+        link.state = SimpleNamespace(spray_rate=0.4, armed=True)  # type: ignore[assignment]
+        watch = GuardWatch(link, "vehicle 1")
+        for bits in (0, 4, 4, 0, 0):  # all well, held (mode), released, all well
+            watch._report(bits)
+            await asyncio.sleep(0)
+        await asyncio.sleep(0.01)
+        assert watch.forced == 2 and watch.resends == 1
+        return sent
+
+    assert asyncio.run(go()) == [0.4]
