@@ -69,6 +69,9 @@ def configure(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help=f"simulated seconds per wall second (default {DEFAULT_SPEEDUP:g}; {SITL_SPEEDUP:g} with --sitl)",
     )
+    p.add_argument(
+        "--no-guard", action="store_true", help="fly without the on-board pump guard (as fly --no-guard)"
+    )
     p.add_argument("--mission", type=Path, default=DEMO_MISSION, help=argparse.SUPPRESS)
     p.add_argument(
         "--sitl",
@@ -130,10 +133,22 @@ def _end_with_parent() -> None:
 
 
 def start_emulator(
-    mission: Path, speedup: float, sensors_port: int, log_dir: Path, timeout_s: float = 60.0
-) -> tuple[subprocess.Popen[str], list[str]]:
-    """The emulator process and its vehicles' connection strings (from its ready lines)."""
+    mission: Path,
+    speedup: float,
+    sensors_port: int,
+    log_dir: Path,
+    timeout_s: float = 60.0,
+    guard: bool = True,
+) -> tuple[subprocess.Popen, list[str]]:
+    """The emulator process and its vehicles' connection strings (from its ready lines). With
+    ``guard`` its vehicles hold the pump guard already (cropduster.onboard.install), as a crew's
+    drones do; without, scripting stays off (SCR_ENABLE 0)."""
+    from cropduster.config import load_mission
+    from cropduster.onboard.install import preinstall
     from cropduster_sim.params import SPRAY_DRONE_PARM
+
+    n = int(load_mission(mission).vehicles.count)
+    parm = preinstall(log_dir / "vehicles", n, SPRAY_DRONE_PARM) if guard else SPRAY_DRONE_PARM
 
     cmd = [
         sys.executable,
@@ -148,7 +163,9 @@ def start_emulator(
         "--boot-s",
         str(BOOT_S),
         "--params",
-        str(SPRAY_DRONE_PARM),
+        str(parm),
+        "--workdir",
+        str(log_dir / "vehicles"),
         "--sensors-out",
         f"udp:127.0.0.1:{sensors_port}",
         "--log",
@@ -167,9 +184,6 @@ def start_emulator(
     )
     conns: dict[int, str] = {}
     end = time.monotonic() + timeout_s
-    from cropduster.config import load_mission
-
-    n = int(load_mission(mission).vehicles.count)
     out, errs = proc.stdout, proc.stderr
     if out is None or errs is None:  # both are pipes (Popen above)
         raise LinkError("the emulator's output is not readable")
@@ -224,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
         mission_path.write_text(mission.to_toml())
     port = free_udp_port()
     t0 = time.monotonic()
-    proc, conns = start_emulator(mission_path, args.speedup, port, out / "emulator")
+    proc, conns = start_emulator(mission_path, args.speedup, port, out / "emulator", guard=not args.no_guard)
     try:
         cfg = ServiceConfig(
             mission=mission,
@@ -232,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
             out=out,
             sensors=SensorSpec("udp", "127.0.0.1", port),
             speedup=args.speedup,
+            guard=not args.no_guard,
         )
         print(
             f"cropduster demo: emulator up ({len(conns)} drones), flying {mission.name} "

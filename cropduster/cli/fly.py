@@ -129,6 +129,12 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         "(MAV_GCS_SYSID on 4.7), so that their GCS failsafe watches us",
     )
     p.add_argument(
+        "--no-guard",
+        action="store_true",
+        help="fly without preparing the on-board pump guard (one warning per vehicle; "
+        "docs/reference.md#link-loss says what is lost)",
+    )
+    p.add_argument(
         "--set",
         dest="overrides",
         action="append",
@@ -179,6 +185,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
         relaunch=bool(getattr(args, "relaunch", False)),
+        guard=not args.no_guard,
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"
     web = web_address(args.web)
