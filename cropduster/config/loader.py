@@ -105,6 +105,9 @@ def _keys(spec: type, *, but: tuple[str, ...] = ()) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(spec) if f.init and f.name not in but)
 
 
+ORIGIN_ALT_M = (-1000.0, 10000.0)  # a field's altitude above mean sea level, m
+
+
 def _origin(t: _Table) -> GeoOrigin | None:
     """field.origin: the geodetic origin of the local frame, or None."""
     data = t.get("origin")
@@ -117,6 +120,10 @@ def _origin(t: _Table) -> GeoOrigin | None:
         "alt_m": real(o.key("alt_m"), o.get("alt_m", 0.0)),
     }
     o.done()
+    if not ORIGIN_ALT_M[0] <= values["alt_m"] <= ORIGIN_ALT_M[1]:  # AMSL: the Dead Sea to above Everest
+        raise ConfigError(
+            o.key("alt_m"), values["alt_m"], f"must be in {ORIGIN_ALT_M[0]:g}..{ORIGIN_ALT_M[1]:g} m"
+        )
     try:
         return GeoOrigin(**values)
     except ValueError as exc:  # GeoOrigin says "lat_deg = 95.0: must be a finite latitude in ..."
