@@ -67,7 +67,9 @@ def test_upload_download_equal(planned: Path, tmp_path: Path, capsys) -> None:
                 assert len(back) == len(sent["mission"]) == len(m.items) + 1
                 assert all(same_wire(a, b) for a, b in zip(sent["mission"][1:], back[1:], strict=True))
                 if suffix == ".plan":  # the WPL has no fence: the .plan's stays on the vehicle
-                    assert len(fence) == len(sent["fence"]) == 8
+                    # the field (4 corners) and the farmstead and pond exclusions, vertex by vertex
+                    assert len(fence) == len(sent["fence"]) == sum(len(z.vertices) for z in m.fence)
+                    assert sum(z.inclusion for z in m.fence) == 1 and len(m.fence) == 3
                     assert all(same_wire(a, b) for a, b in zip(sent["fence"], fence, strict=True))
             # what the vehicle stores is what it flies: the emulator's own store agrees
             stored = th.call(lambda k=k: list(th.vehicles[k].store[0]))

@@ -35,7 +35,8 @@ def _mission(count: int = 2, payload: float = 8.0):
             "model.nx=30",
             "model.ny=22",
             "sensors.period_s=2.0",
-            f"vehicles.payload={payload}",
+            # the demo is a job in litres: its payload is tank_l x product.kill_per_l (0.4 per litre)
+            f"vehicles.tank_l={payload / 0.4}",
         ),
     )
 
