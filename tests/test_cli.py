@@ -319,7 +319,7 @@ def test_fly_with_starts_tasks_when_ready_and_awaits_them(monkeypatch) -> None:
 
     seen: list[str] = []
 
-    async def fake_fly(cfg, *, ready=None):
+    async def fake_fly(cfg, *, ready=None, connecting=None):
         ready("svc")
         await asyncio.sleep(0.05)
         return "done"

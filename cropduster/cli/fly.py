@@ -198,15 +198,15 @@ def run_fly(args: argparse.Namespace) -> int:
                 lambda url: print(f"cropduster fly: live map at {url}", flush=True),
             )
         )
-    print(
-        f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
-        f"(--connect-timeout {cfg.connect_timeout_s:g} s)",
-        flush=True,
-    )
     svc = asyncio.run(
         fly_with(
             cfg,
             starters,
+            connecting=lambda: print(
+                f"cropduster fly: connecting to {len(cfg.vehicles)} vehicles "
+                f"(--connect-timeout {cfg.connect_timeout_s:g} s)",
+                flush=True,
+            ),
             ready=lambda s: print(
                 f"cropduster fly: {len(s.drones)} vehicles connected "
                 f"({', '.join(f'sysid {d.link.state.system_id}' for d in s.drones)}), flying "

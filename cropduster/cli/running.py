@@ -23,7 +23,10 @@ Starter = Callable[["Service"], Coroutine[Any, Any, None]]  # a task's coroutine
 
 
 async def fly_with(
-    cfg: ServiceConfig, starters: Sequence[Starter] = (), ready: Callable[[Service], None] | None = None
+    cfg: ServiceConfig,
+    starters: Sequence[Starter] = (),
+    ready: Callable[[Service], None] | None = None,
+    connecting: Callable[[], None] | None = None,
 ) -> Service:
     """`fly(cfg)`, with one task per starter from the moment the service is ready (the mission
     clock runs, the drones take off); `ready` is called then too."""
@@ -38,7 +41,7 @@ async def fly_with(
             ready(svc)
 
     try:
-        return await fly(cfg, ready=started)
+        return await fly(cfg, ready=started, connecting=connecting)
     finally:
         for task in tasks:
             task.cancel()

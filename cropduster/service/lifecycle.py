@@ -459,8 +459,14 @@ async def _flight(svc: Service, ready: Callable[[Service], None] | None) -> None
             await svc.finish()
 
 
-async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = None) -> Service:
-    """Run the service to the end (duration or a signal): see the module doc."""
+async def fly(
+    cfg: ServiceConfig,
+    *,
+    ready: Callable[[Service], None] | None = None,
+    connecting: Callable[[], None] | None = None,
+) -> Service:
+    """Run the service to the end (duration or a signal): see the module doc. `connecting` is
+    called once SIGINT/SIGTERM stop the service cleanly, just before the vehicles are connected."""
     cfg.check_spellings()  # a bad --vehicle / --gcs-out now, not once the others connected
     svc = Service(cfg)
     loop = asyncio.get_running_loop()
@@ -472,6 +478,8 @@ async def fly(cfg: ServiceConfig, *, ready: Callable[[Service], None] | None = N
         log.info(
             "connecting to %d vehicles (--connect-timeout %g s)", len(cfg.vehicles), cfg.connect_timeout_s
         )
+        if connecting is not None:
+            connecting()
         if not await svc.until_stopped(svc.connect()):
             svc.stop_reason = "signal during connect"
             return svc
