@@ -3,7 +3,11 @@
 Time-fractional alpha = 0.7, dt = 0.002, 3000 steps (the paper's Example I horizon), homogeneous
 Neumann, point source 20 e^-t at (0.8, 0.2): exact vs fast (SOE) L1 history, and the fast history
 with the general sparse-LU solver as the in-process baseline for the spectral (DCT) solver.
-Then space-fractional beta = 1.7 (Crank-Nicolson): time per step vs grid size and its growth.
+Then the step against its limit: SciPy's DCT-I backward Euler on the same grid and source (the
+integer-order step with nothing but the two transforms each way), alpha = 0.7 (fast history)
+and alpha = 1 (FieldModel's backward Euler), in one process, interleaved in blocks of steps,
+CPU time (`time.process_time`). Then space-fractional beta = 1.7 (Crank-Nicolson): time per step
+vs grid size and its growth.
 
     python bench/field.py            # everything that fits a few minutes on 2 cores
     python bench/field.py --quick    # fewer steps, for a smoke run
@@ -20,17 +24,20 @@ import time
 import tracemalloc
 
 import numpy as np
+import scipy.fft as sfft
 
 from cropduster.field import FieldModel, Grid, Neumann, PointSource
 
 
-def example_one(nodes: int, history: str, solver: str = "auto", horizon: float | None = None) -> FieldModel:
+def example_one(
+    nodes: int, history: str, solver: str = "auto", horizon: float | None = None, alpha: float = 0.7
+) -> FieldModel:
     src = PointSource((0.8, 0.2), lambda t: 20.0 * math.exp(-t))
     return FieldModel(
         Grid(nodes - 1, nodes - 1),
         diffusivity=0.01,
         dt=0.002,
-        alpha=0.7,
+        alpha=alpha,
         boundary=Neumann(),
         source=src,
         history=history,
@@ -116,6 +123,68 @@ def time_fractional(steps: int, exact_max_nodes: int) -> None:
             print(f"{'':>9} exact history skipped at this size: it would store {est:.1f} GiB of differences")
 
 
+class DctBackwardEuler:
+    """The limit: backward Euler for Example I's problem (alpha = 1) by SciPy's DCT-I, homogeneous
+    Neumann, the same point source; per step the source, the right-hand side and four transforms."""
+
+    def __init__(self, nodes: int, dt: float = 0.002, k: float = 0.01) -> None:
+        n = nodes - 1
+        self.grid = Grid(n, n)
+        ev = -4.0 * n**2 * np.sin(np.pi * np.arange(n + 1) / (2 * n)) ** 2
+        self.denom = 1.0 / dt - k * (ev[:, None] + ev[None, :])
+        self.src = PointSource((0.8, 0.2), lambda t: 20.0 * math.exp(-t))
+        self.u = np.zeros(self.grid.shape)
+        self.dt, self.t = dt, 0.0
+
+    def step(self) -> None:
+        """One backward Euler step."""
+        self.t += self.dt
+        r = self.u / self.dt + self.src(self.grid, self.t)
+        a = sfft.dct(sfft.dct(r, type=1, axis=1), type=1, axis=0)
+        a /= self.denom
+        self.u = sfft.idct(sfft.idct(a, type=1, axis=1), type=1, axis=0)
+
+
+def _limit_here(nodes: int, steps: int, block: int) -> dict:
+    """CPU seconds of `steps` steps of each stepper, interleaved in blocks (one process)."""
+    steppers = {
+        "DCT-I BE": DctBackwardEuler(nodes),
+        "alpha=0.7": example_one(nodes, "fast"),
+        "alpha=1": example_one(nodes, "fast", alpha=1.0),
+    }
+    cpu = dict.fromkeys(steppers, 0.0)
+    for s in steppers.values():
+        s.step()  # compile / warm caches
+    done = 0
+    while done < steps:
+        n = min(block, steps - done)
+        for name, s in steppers.items():
+            c = time.process_time()
+            for _ in range(n):
+                s.step()
+            cpu[name] += time.process_time() - c
+        done += n
+    be = steppers["DCT-I BE"]
+    m1 = steppers["alpha=1"]
+    assert isinstance(be, DctBackwardEuler) and isinstance(m1, FieldModel)
+    cpu["same"] = float(np.abs(be.u - m1.values).max() / np.abs(be.u).max())
+    return cpu
+
+
+def limit(steps: int, sizes: tuple[int, ...]) -> None:
+    print(f"\n## The step against its limit: {steps} steps, CPU s, interleaved in blocks of 100")
+    print(f"{'nodes':>9} {'DCT-I BE':>9} {'a=0.7':>8} {'ratio':>6} {'a=1':>8} {'ratio':>6}  a=1 vs DCT-I BE")
+    ctx = multiprocessing.get_context("spawn")
+    for nodes in sizes:
+        with ctx.Pool(1) as pool:
+            c = pool.apply(_limit_here, (nodes, steps, 100))
+        base = c["DCT-I BE"]
+        print(
+            f"{nodes:>5}x{nodes:<3} {base:9.2f} {c['alpha=0.7']:8.2f} {c['alpha=0.7'] / base:5.2f}x "
+            f"{c['alpha=1']:8.2f} {c['alpha=1'] / base:5.2f}x  max rel. difference {c['same']:.1e}"
+        )
+
+
 def riesz(steps: int) -> None:
     print(f"\n## Riesz beta = 1.7, Crank-Nicolson, Dirichlet 0, dt = 0.002 ({steps} timed steps)")
     print(f"{'nodes':>11} {'setup s':>8} {'ms/step':>9}")
@@ -146,6 +215,7 @@ def main() -> None:
     args = ap.parse_args()
     steps = 300 if args.quick else 3000
     time_fractional(steps, 29 if args.quick else args.exact_max_nodes)
+    limit(steps, (201, 513))
     riesz(3 if args.quick else 10)
 
 

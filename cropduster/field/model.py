@@ -179,19 +179,24 @@ class FieldModel:
 
     def source_rate(self, t: float) -> np.ndarray:
         """f_d(x, y, t) on the grid: the sum of all sources."""
-        f = np.zeros(self.grid.shape)
         g = self.grid
+        f: np.ndarray | None = None
         for k, s in enumerate(self._sources):
             if isinstance(s, PointSource):
-                f += s(g, t)
+                v = s(g, t)
+                if f is None:  # a fresh array: the sum starts from it (0 + v is v)
+                    f = v
+                    continue
             else:
                 v = np.asarray(s(g.x, g.y, t), dtype=float)
                 if v.shape != g.shape:
                     v = np.broadcast_to(v, g.shape) if v.ndim == 0 else v
                 if v.shape != g.shape:
                     raise ConfigError(f"source[{k}](x, y, t).shape", v.shape, f"must be the grid's {g.shape}")
-                f += v
-        return f
+            if f is None:
+                f = np.zeros(g.shape)
+            f += v
+        return f if f is not None else np.zeros(g.shape)
 
     # ----------------------------------------------------------------- stepping
     def _sink(self, sprays: Sequence[Spray]) -> tuple[np.ndarray, np.ndarray]:

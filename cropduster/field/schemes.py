@@ -165,10 +165,12 @@ class _Implicit(_Physical):
     _basis: SpectralSolver | None = None
     _uhat: np.ndarray
     _uhat_new: np.ndarray | None = None
+    _offset: bool = True
 
     def _start(self, m: SchemeModel) -> None:
         """Keep the unknowns in the eigenbasis if the model's solver is spectral."""
         if isinstance(m.solver, SpectralSolver):
+            self._offset = bool(np.any(m.offset))
             self._basis = m.solver
             self._uhat = np.ascontiguousarray(m.solver.forward(m.values[m.inner]))
 
@@ -180,9 +182,11 @@ class _Implicit(_Physical):
         if b is None:
             return super().solve(m, u_old, f_new, sink, sprays)
         inner = m.inner
-        r = f_new[inner] + m.offset
+        r = f_new[inner]  # f - s + offset, the offset skipped where it is zero (homogeneous walls)
         if sprays:
-            r -= sink[inner]
+            r = r - sink[inner]
+        if self._offset:
+            r = r + m.offset
         rhat = np.ascontiguousarray(b.forward(r))
         h = self.history
         if not sprays and isinstance(h, FastL1History):  # nothing to clip: take the memory now
