@@ -15,11 +15,15 @@
 
 Usage: python bench/planner.py [--estimator readings|model] [--cycles 60] [--drones 4,16,64]
 [--grids 29,129,257] [--e2e] [--e2e-only] [--speedups 5,10,20,40] [--duration 120]
+With --e2e-only, --drones is the team sizes flown end to end (each at every speedup); with --e2e
+both tables, the flights take 16 drones unless --e2e-drones says otherwise. The flights print
+the planner's CPU seconds per drone per mission second too (its cost as the team grows).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -153,7 +157,7 @@ def e2e(drones: int, speedup: float, duration: float, estimator: str | None = No
             for c in conns:
                 cmd += ["--vehicle", c]
             t0, ru0 = time.monotonic(), resource.getrusage(resource.RUSAGE_CHILDREN)
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=600 + 2 * duration)
             wall, ru1 = time.monotonic() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)
             cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)  # the planner's
         finally:
@@ -175,35 +179,46 @@ def main() -> None:
     ap.add_argument("--e2e-only", action="store_true")
     ap.add_argument("--speedups", default="5,10,20,40")
     ap.add_argument("--duration", type=float, default=120.0, help="mission seconds per flight")
+    ap.add_argument("--e2e-drones", default=None, help="team sizes flown with --e2e (default 16)")
     args = ap.parse_args()
     if not args.e2e_only:
         cycles(args)
     if args.e2e or args.e2e_only:
+        teams = args.drones if args.e2e_only else (args.e2e_drones or "16")
+        for drones in (int(x) for x in teams.split(",")):
+            flights(drones, args)
+
+
+def flights(drones: int, args) -> None:
+    """The end-to-end table for one team size: lag, readings and the planner's CPU."""
+    print(
+        f"\nend to end, {drones} drones (demo field, density = {args.estimator}, "
+        f"{args.duration:g} mission s), lag of the tick behind the mission clock (s); planner CPU "
+        "s per mission s, and per drone per mission s (ms); load average before each flight"
+    )
+    print(
+        f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
+        f"{'readings':>9s} {'overflow':>8s} {'ready':>5s} {'cpu/s':>6s} {'ms/drone/s':>10s} {'load':>5s}"
+    )
+    best = None
+    for sp in (float(x) for x in args.speedups.split(",")):
+        load = os.getloadavg()[0]
+        s = e2e(drones, sp, args.duration, args.estimator)
+        if "error" in s:
+            print(f"{sp:7g} error: {s['error']}")
+            continue
+        lag = s["lag_s"]
+        ready = sum(v["ready"] for v in s["vehicles"])
+        per_s = s["cpu_s"] / args.duration
         print(
-            f"\nend to end, 16 drones (demo field, density = {args.estimator}), lag of the tick "
-            "behind the mission clock (s); planner CPU s per mission s"
+            f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
+            f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
+            f"{s['queue_overflow']:8d} {ready:5d} {per_s:6.3f} {1e3 * per_s / drones:10.3f} {load:5.1f}",
+            flush=True,
         )
-        print(
-            f"{'speedup':>7s} {'median':>8s} {'p99':>8s} {'max':>8s} {'ticks':>6s} "
-            f"{'readings':>9s} {'overflow':>8s} {'ready':>5s} {'cpu/s':>6s}"
-        )
-        best = None
-        for sp in (float(x) for x in args.speedups.split(",")):
-            s = e2e(16, sp, args.duration, args.estimator)
-            if "error" in s:
-                print(f"{sp:7g} error: {s['error']}")
-                continue
-            lag = s["lag_s"]
-            ready = sum(v["ready"] for v in s["vehicles"])
-            print(
-                f"{sp:7g} {lag['median']:8.3f} {lag['p99']:8.3f} {lag['max']:8.3f} "
-                f"{s['ticks']:6d} {s['readings'].get('accepted', 0):9d} "
-                f"{s['queue_overflow']:8d} {ready:5d} {s['cpu_s'] / args.duration:6.3f}",
-                flush=True,
-            )
-            if lag["p99"] <= 1.0 and ready == 16:
-                best = sp
-        print(f"highest speedup sustained (lag p99 <= 1 s, all 16 flying): {best}")
+        if lag["p99"] <= 1.0 and ready == drones:
+            best = sp
+    print(f"highest speedup sustained (lag p99 <= 1 s, all {drones} flying): {best}")
 
 
 def cycles(args) -> None:
