@@ -81,6 +81,10 @@ class Spray:
 
     def __post_init__(self) -> None:
         x, y = (float(c) for c in self.position)
+        r, rad = self.rate, self.radius
+        if type(r) is float and type(rad) is float and 0.0 <= r < math.inf and 0.0 <= rad < math.inf:
+            if math.isfinite(x) and math.isfinite(y):
+                return  # the common case, one per spraying drone per step: no further checks
         if not (math.isfinite(x) and math.isfinite(y)):
             raise ConfigError("Spray.position", self.position, "must be finite")
         nonneg("Spray.rate", self.rate)
