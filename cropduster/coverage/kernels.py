@@ -23,69 +23,27 @@ __all__ = [
 ]
 
 
-_BLOCK = 64  # points per block: a quarter of a 257-node grid row, so its bounding box is small
-
-
 @njit(cache=True, nogil=True)
 def brute_nearest(points, generators):  # pragma: no cover (compiled)
-    """Nearest generator of each point by every distance (dx*dx + dy*dy, as numpy computes it):
-    the first index of the least distance, as argmin gives. Points go in blocks of _BLOCK; a
-    generator whose distance to the block's bounding box exceeds the farthest point's distance
-    to the box's nearest generator cannot be nearest to any point of it and is skipped. Rounding
-    is monotone, so that bound holds for the computed distances too: the same result as every
-    distance, in a fraction of the work where the points come in rows (a grid)."""
+    """Nearest generator of each point by every distance (dx*dx + dy*dy, as numpy computes it).
+    Generators in index order, a strict < keeps the first of equal distances, as argmin does;
+    the inner loop runs over points without a branch, so it vectorises."""
     m, n = points.shape[0], generators.shape[0]
+    px, py = points[:, 0].copy(), points[:, 1].copy()
     best = np.zeros(m, dtype=np.intp)
     d2 = np.empty(m)
-    px, py, bd = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
-    bb = np.zeros(_BLOCK, dtype=np.intp)
-    lb = np.empty(n)
-    cand = np.empty(n, dtype=np.intp)
-    for p0 in range(0, m, _BLOCK):
-        k = min(_BLOCK, m - p0)
-        x0 = x1 = points[p0, 0]
-        y0 = y1 = points[p0, 1]
-        for q in range(k):
-            px[q], py[q] = points[p0 + q, 0], points[p0 + q, 1]
-            x0, x1 = min(x0, px[q]), max(x1, px[q])
-            y0, y1 = min(y0, py[q]), max(y1, py[q])
-        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-        near, low = 0, np.inf
-        for j in range(n):  # lower bounds: the distance to the block's box
-            gx, gy = generators[j, 0], generators[j, 1]
-            dx = x0 - gx if gx < x0 else (gx - x1 if gx > x1 else 0.0)
-            dy = y0 - gy if gy < y0 else (gy - y1 if gy > y1 else 0.0)
-            lb[j] = dx * dx + dy * dy
-            dc = (gx - cx) * (gx - cx) + (gy - cy) * (gy - cy)
-            if dc < low:  # the generator nearest the box's centre bounds the reach
-                near, low = j, dc
-        gx, gy = generators[near, 0], generators[near, 1]
-        reach = 0.0  # every point has a generator this close: no farther one can win
-        for q in range(k):
-            dx, dy = px[q] - gx, py[q] - gy
-            reach = max(reach, dx * dx + dy * dy)
-        nc = 0
-        for j in range(n):
-            if lb[j] <= reach:
-                cand[nc] = j
-                nc += 1
-        j = cand[0]
+    gx, gy = generators[0, 0], generators[0, 1]
+    for p in range(m):
+        dx, dy = px[p] - gx, py[p] - gy
+        d2[p] = dx * dx + dy * dy
+    for j in range(1, n):
         gx, gy = generators[j, 0], generators[j, 1]
-        for q in range(k):
-            dx, dy = px[q] - gx, py[q] - gy
-            bd[q] = dx * dx + dy * dy
-            bb[q] = j
-        for c in range(1, nc):
-            j = cand[c]
-            gx, gy = generators[j, 0], generators[j, 1]
-            for q in range(k):
-                dx, dy = px[q] - gx, py[q] - gy
-                d = dx * dx + dy * dy
-                closer = d < bd[q]
-                bd[q] = d if closer else bd[q]
-                bb[q] = j if closer else bb[q]
-        for q in range(k):
-            d2[p0 + q], best[p0 + q] = bd[q], bb[q]
+        for p in range(m):
+            dx, dy = px[p] - gx, py[p] - gy
+            d = dx * dx + dy * dy
+            closer = d < d2[p]
+            d2[p] = d if closer else d2[p]
+            best[p] = j if closer else best[p]
     return best, d2
 
 
