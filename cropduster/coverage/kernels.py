@@ -23,27 +23,38 @@ __all__ = [
 ]
 
 
+_BLOCK = 1024  # points per block: their coordinates, best distances and indices fill L1 (32 KiB)
+
+
 @njit(cache=True, nogil=True)
 def brute_nearest(points, generators):  # pragma: no cover (compiled)
     """Nearest generator of each point by every distance (dx*dx + dy*dy, as numpy computes it).
     Generators in index order, a strict < keeps the first of equal distances, as argmin does;
-    the inner loop runs over points without a branch, so it vectorises."""
+    the inner loop runs over points without a branch, so it vectorises. The points go in blocks
+    that stay in L1 over all generators (the same comparisons per point, in the same order)."""
     m, n = points.shape[0], generators.shape[0]
-    px, py = points[:, 0].copy(), points[:, 1].copy()
     best = np.zeros(m, dtype=np.intp)
     d2 = np.empty(m)
-    gx, gy = generators[0, 0], generators[0, 1]
-    for p in range(m):
-        dx, dy = px[p] - gx, py[p] - gy
-        d2[p] = dx * dx + dy * dy
-    for j in range(1, n):
-        gx, gy = generators[j, 0], generators[j, 1]
-        for p in range(m):
-            dx, dy = px[p] - gx, py[p] - gy
-            d = dx * dx + dy * dy
-            closer = d < d2[p]
-            d2[p] = d if closer else d2[p]
-            best[p] = j if closer else best[p]
+    px, py, bd = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+    bb = np.zeros(_BLOCK, dtype=np.intp)
+    for p0 in range(0, m, _BLOCK):
+        k = min(_BLOCK, m - p0)
+        gx, gy = generators[0, 0], generators[0, 1]
+        for q in range(k):
+            px[q], py[q] = points[p0 + q, 0], points[p0 + q, 1]
+            dx, dy = px[q] - gx, py[q] - gy
+            bd[q] = dx * dx + dy * dy
+            bb[q] = 0
+        for j in range(1, n):
+            gx, gy = generators[j, 0], generators[j, 1]
+            for q in range(k):
+                dx, dy = px[q] - gx, py[q] - gy
+                d = dx * dx + dy * dy
+                closer = d < bd[q]
+                bd[q] = d if closer else bd[q]
+                bb[q] = j if closer else bb[q]
+        for q in range(k):
+            d2[p0 + q], best[p0 + q] = bd[q], bb[q]
     return best, d2
 
 
