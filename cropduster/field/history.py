@@ -14,9 +14,6 @@ Both implement the `History` protocol and are registered by name in HISTORIES ("
   H_i(n+1) = e^(-s_i tau) H_i(n) + d^n e^(-s_i tau) (1 - e^(-s_i tau)) / s_i.
   O(N_exp) work and memory per node per step, flat over the run. The one update + sum is a
   fused, parallel numba kernel (one pass over memory instead of three numpy passes).
-
-Both are linear in the differences, so a scheme may push them in any fixed linear basis (the
-spectral solver's eigenbasis, docs/design.md "Fast L1 history"); `sum()` is then in that basis.
 """
 
 from __future__ import annotations
@@ -151,33 +148,6 @@ _soe_update_serial = _compile_soe_update(False)
 _PARALLEL_MIN_NODES = 1 << 20
 
 
-def _compile_soe_solve(parallel: bool):
-    """One diagonal implicit step fused with the memory update, per mode j, in one pass over h:
-    u_j <- (a0 (u_j - s_j) + r_j) / denom_j, then H_ij <- decay_i H_ij + gain_i (u_j new - old)
-    and s_j <- sum_i w_i H_ij. u, s, r, denom are flat, h is (modes, exponentials)."""
-
-    def kernel(h, decay, gain, weights, s, u, r, denom, a0):  # pragma: no cover - compiled
-        n, n_exp = h.shape
-        for j in prange(n):
-            old = u[j]
-            new = (a0 * (old - s[j]) + r[j]) / denom[j]
-            u[j] = new
-            dj = new - old
-            acc = 0.0
-            for i in range(n_exp):
-                v = decay[i] * h[j, i] + gain[i] * dj
-                h[j, i] = v
-                acc += weights[i] * v
-            s[j] = acc
-
-    kernel.__name__ = kernel.__qualname__ = "soe_solve_parallel" if parallel else "soe_solve_serial"
-    return njit(parallel=parallel, cache=True, nogil=True, fastmath={"reassoc", "contract"})(kernel)
-
-
-_soe_solve_parallel = _compile_soe_solve(True)
-_soe_solve_serial = _compile_soe_solve(False)
-
-
 @register_history
 class FastL1History:
     """L1 history by a sum of exponentials at relative tolerance `tolerance` on [dt, horizon]."""
@@ -200,13 +170,9 @@ class FastL1History:
         size = int(np.prod(shape))
         self._h = np.zeros((size, len(s)))  # node-major: one node's exponentials are adjacent
         self._sum = np.zeros(size)
-        threads = size >= _PARALLEL_MIN_NODES
-        self._kernel = _soe_update_parallel if threads else _soe_update_serial
-        self._solve = _soe_solve_parallel if threads else _soe_solve_serial
+        self._kernel = _soe_update_parallel if size >= _PARALLEL_MIN_NODES else _soe_update_serial
         # compiled (or loaded from numba's cache) now, not at the first step of a live run
-        one = np.ones(1)
         self._kernel(self._h[:1], decay, self._gain, self._weights, np.zeros(1), np.zeros(1))
-        self._solve(self._h[:1].copy(), decay, self._gain, self._weights, np.zeros(1), one, one, one, 1.0)
         self._count = 0
         self._warned = False
 
@@ -216,22 +182,6 @@ class FastL1History:
 
     def push(self, d: np.ndarray) -> None:
         """Update the exponentials with one step's difference (warns once past the SOE horizon)."""
-        self._advance_count()
-        self._kernel(
-            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
-        )
-
-    def solve_and_push(self, u: np.ndarray, r: np.ndarray, denom: np.ndarray, a0: float) -> None:
-        """A diagonal step u <- (a0 (u - S) + r) / denom in place, and its difference pushed, in
-        one pass over the memory (u, r, denom C-contiguous, in the basis the memory holds)."""
-        self._advance_count()
-        self._solve(
-            self._h, self._decay, self._gain, self._weights, self._sum, u.reshape(-1), r.reshape(-1),
-            denom.reshape(-1), a0,
-        )
-
-    def _advance_count(self) -> None:
-        """Count one step, warning once past the SOE horizon."""
         self._count += 1
         if not self._warned and (self._count + 1) * self.dt > self.soe.t_max:
             self._warned = True
@@ -239,8 +189,11 @@ class FastL1History:
                 f"fast history: t = {self._count * self.dt:.6g} passed the SOE horizon "
                 f"{self.soe.t_max:.6g}; the oldest memory is now approximated less accurately "
                 "(pass a larger horizon)",
-                stacklevel=5,  # the caller of FieldModel.step (via the scheme)
+                stacklevel=3,
             )
+        self._kernel(
+            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
+        )
 
     @property
     def nbytes(self) -> int:

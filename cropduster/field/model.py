@@ -237,12 +237,11 @@ class FieldModel:
         f_new = self.source_rate(t_new)
         inner = self.inner
         u_old = self._u[inner]
-        u_new = self._scheme.solve(self, u_old, f_new, sink, bool(sprays))
-        clipped = False
+        rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))
+        u_new = self.solver.solve(rhs)
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)
             if below.any():
-                clipped = True
                 self.clipped += -self.grid.integrate(self._embed(below))
                 np.maximum(u_new, 0.0, out=u_new)
         hi, lo = float(u_new.max()), float(u_new.min())  # NaN fails both tests below
@@ -252,7 +251,8 @@ class FieldModel:
                 f"{t_new:g}: not a finite result within +-{MAX_DENSITY:g} (check the "
                 "sources' rates and the model's scales)"
             )
-        self._scheme.commit(u_new, u_old, clipped)
+        if self.history is not None:
+            self.history.push(u_new - u_old)
         self._u[inner] = u_new
         self.last_source = f_new
         self.t = t_new

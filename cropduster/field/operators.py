@@ -153,27 +153,13 @@ class SpectralSolver:
 
     def factor(self, c0: float, c1: float) -> None:
         """Prepare solves of (c0 - c1 L) u = r: the eigenvalues' denominators."""
-        self._denom = np.ascontiguousarray(c0 - c1 * self.lam)
-
-    @property
-    def denom(self) -> np.ndarray:
-        """c0 - c1 lambda per eigenmode (after `factor`)."""
-        assert self._denom is not None, "factor() first"
-        return self._denom
-
-    def forward(self, r: np.ndarray) -> np.ndarray:
-        """r in the eigenbasis of the 2-D operator (both axes' transforms)."""
-        return self.ay.forward(self.ax.forward(r, 1), 0)
-
-    def inverse(self, a: np.ndarray) -> np.ndarray:
-        """Back from the eigenbasis to the unknowns."""
-        return self.ay.inverse(self.ax.inverse(a, 1), 0)
+        self._denom = c0 - c1 * self.lam
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         """u with (c0 - c1 L) u = r, by the axes' transforms."""
-        a = self.forward(r)
-        a /= self.denom
-        return self.inverse(a)
+        a = self.ay.forward(self.ax.forward(r, 1), 0)
+        a /= self._denom
+        return self.ay.inverse(self.ax.inverse(a, 1), 0)
 
 
 class SparseLUSolver:

@@ -4,10 +4,7 @@
 * Crank-Nicolson (alpha = 1, beta < 2): the Riesz operator with the averaged source;
 * backward Euler (alpha = 1, beta = 2).
 
-A scheme factors the solver once and solves each step (`solve`, then `commit` once the model
-has clipped the result). With the spectral solver the implicit schemes keep the unknowns and the
-memory in the solver's eigenbasis, where the step is diagonal: two transforms per step, and the
-L1 memory updated in the same pass as the solve (docs/design.md "Fast L1 history").
+A scheme factors the solver once and builds each step's right-hand side; the model solves it.
 Schemes read the model through `SchemeModel`, so this module does not import the model.
 """
 
@@ -17,8 +14,7 @@ from typing import ClassVar, Protocol
 
 import numpy as np
 
-from .history import FastL1History, History, l1_a0
-from .operators import SpectralSolver
+from .history import History, l1_a0
 
 
 class AxisOperator(Protocol):
@@ -108,14 +104,6 @@ class Scheme(Protocol):
     ) -> np.ndarray:
         """The right-hand side of this step's implicit solve, on the unknowns."""
 
-    def solve(
-        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
-    ) -> np.ndarray:
-        """The new density on the unknowns (the model may still clip it before `commit`)."""
-
-    def commit(self, u_new: np.ndarray, u_old: np.ndarray, clipped: bool) -> None:
-        """Take the step as the model keeps it (u_new clipped in place if `clipped`)."""
-
 
 SCHEMES: list[type[Scheme]] = []  # in order of preference: the first that applies is used
 
@@ -131,89 +119,13 @@ def select_scheme(alpha: float, beta: float) -> type[Scheme]:
     return next(s for s in SCHEMES if s.applies(alpha, beta))
 
 
-class _Physical:
-    """Solve the right-hand side on the grid; the memory (if any) takes the grid difference."""
+class _Implicit:
+    """a0 (u_old - S_n) + f - s + boundary terms, with as few full-grid passes as possible
+    (S_n = 0 without a history)."""
 
     history: History | None = None
-
-    def rhs(
-        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
-    ) -> np.ndarray:
-        """The right-hand side of this step's implicit solve, on the unknowns."""
-        raise NotImplementedError
-
-    def solve(
-        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
-    ) -> np.ndarray:
-        """The factored solver applied to this step's right-hand side."""
-        return m.solver.solve(self.rhs(m, u_old, f_new, sink, sprays))  # type: ignore[attr-defined]
-
-    def commit(self, u_new: np.ndarray, u_old: np.ndarray, clipped: bool) -> None:
-        """Push the step's difference into the memory."""
-        if self.history is not None:
-            self.history.push(u_new - u_old)
-
-
-class _Implicit(_Physical):
-    """a0 (u_old - S_n) + f - s + boundary terms, with as few full-grid passes as possible
-    (S_n = 0 without a history). With the spectral solver the step is taken in its eigenbasis:
-    u^ <- (a0 (u^ - S^) + F(f - s + offset)) / (a0 - k lambda), one forward and one inverse
-    transform, the memory holding eigenbasis differences (fused with the solve when no spray
-    can make the model clip)."""
-
     a0: float
-    _basis: SpectralSolver | None = None
-    _uhat: np.ndarray
-    _uhat_new: np.ndarray | None = None
-    _offset: bool = True
-
-    def _start(self, m: SchemeModel) -> None:
-        """Keep the unknowns in the eigenbasis if the model's solver is spectral."""
-        if isinstance(m.solver, SpectralSolver):
-            self._offset = bool(np.any(m.offset))
-            self._basis = m.solver
-            self._uhat = np.ascontiguousarray(m.solver.forward(m.values[m.inner]))
-
-    def solve(
-        self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
-    ) -> np.ndarray:
-        """The new density on the unknowns, in the eigenbasis when the solver is spectral."""
-        b = self._basis
-        if b is None:
-            return super().solve(m, u_old, f_new, sink, sprays)
-        inner = m.inner
-        r = f_new[inner]  # f - s + offset, the offset skipped where it is zero (homogeneous walls)
-        if sprays:
-            r = r - sink[inner]
-        if self._offset:
-            r = r + m.offset
-        rhat = np.ascontiguousarray(b.forward(r))
-        h = self.history
-        if not sprays and isinstance(h, FastL1History):  # nothing to clip: take the memory now
-            h.solve_and_push(self._uhat, rhat, b.denom, self.a0)
-            self._uhat_new = None
-            return b.inverse(self._uhat)
-        new = self._uhat - h.sum() if h is not None else self._uhat.copy()
-        new *= self.a0
-        new += rhat
-        new /= b.denom
-        self._uhat_new = new
-        return b.inverse(new)
-
-    def commit(self, u_new: np.ndarray, u_old: np.ndarray, clipped: bool) -> None:
-        """Take the eigenbasis state (re-transformed if the model clipped) into the memory."""
-        if self._basis is None:
-            super().commit(u_new, u_old, clipped)
-            return
-        new = self._uhat_new
-        if new is None:  # already taken by the fused step
-            return
-        if clipped:
-            new = np.ascontiguousarray(self._basis.forward(u_new))
-        if self.history is not None:
-            self.history.push(new - self._uhat)
-        self._uhat = new
-        self._uhat_new = None
+    offset_nonzero: bool | None = None  # found at the first step: the boundary offset is constant
 
     def rhs(
         self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
@@ -225,7 +137,10 @@ class _Implicit(_Physical):
         rhs += f_new[inner]
         if sprays:
             rhs -= sink[inner]
-        rhs += m.offset
+        if self.offset_nonzero is None:  # homogeneous walls add nothing (x + 0.0 is x)
+            self.offset_nonzero = bool(np.any(m.offset))
+        if self.offset_nonzero:
+            rhs += m.offset
         return rhs
 
 
@@ -245,11 +160,10 @@ class L1Scheme(_Implicit):
         m.solver.factor(self.a0, m.diffusivity)
         shape = m.values[m.inner].shape
         self.history = history(m.alpha, m.dt, shape, tolerance=tolerance, horizon=horizon)
-        self._start(m)
 
 
 @register_scheme
-class CrankNicolson(_Physical):
+class CrankNicolson:
     """Crank-Nicolson for alpha = 1 with the Riesz operator (beta < 2), source averaged."""
 
     name: ClassVar[str] = "Crank-Nicolson"
@@ -288,4 +202,3 @@ class BackwardEuler(_Implicit):
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = 1.0 / m.dt
         m.solver.factor(1.0 / m.dt, m.diffusivity)
-        self._start(m)
