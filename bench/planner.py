@@ -102,6 +102,11 @@ def e2e_mission(tmp: Path, drones: int, duration: float, estimator: str | None =
     out = []
     for line in text.splitlines():
         key = line.split("=")[0].strip()
+        if key == "file" and '"' in line:  # the mission's side files, from its own folder
+            rel = line.split('"')[1]
+            line = f'file = "{(ROOT / "missions" / rel).as_posix()}"'
+            out.append(line)
+            continue
         if key == "count":
             line = f"count = {drones}"
         elif key == "initial_m":
