@@ -125,6 +125,7 @@ class _Implicit:
 
     history: History | None = None
     a0: float
+    offset_nonzero: bool | None = None  # found at the first step: the boundary offset is constant
 
     def rhs(
         self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
@@ -136,7 +137,10 @@ class _Implicit:
         rhs += f_new[inner]
         if sprays:
             rhs -= sink[inner]
-        rhs += m.offset
+        if self.offset_nonzero is None:  # homogeneous walls add nothing (x + 0.0 is x)
+            self.offset_nonzero = bool(np.any(m.offset))
+        if self.offset_nonzero:
+            rhs += m.offset
         return rhs
 
 
