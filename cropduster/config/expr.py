@@ -105,6 +105,8 @@ def _eval(node: ast.AST, env: dict[str, float]) -> float:
     if isinstance(node, ast.Expression):
         return _eval(node.body, env)
     if isinstance(node, ast.Constant):
+        if not isinstance(node.value, int | float):  # _check admits only numeric constants
+            raise ExpressionError(f"constant {node.value!r} is not a number")
         return float(node.value)
     if isinstance(node, ast.Name):
         return env[node.id] if node.id in env else CONSTANTS[node.id]

@@ -7,7 +7,7 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 
-class FrozenMapping(Mapping):
+class FrozenMapping(Mapping[str, Any]):
     """A read-only, picklable mapping (MappingProxyType cannot be pickled)."""
 
     __slots__ = ("_data",)
@@ -31,7 +31,7 @@ class FrozenMapping(Mapping):
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("FrozenMapping is read-only")
 
-    def __reduce__(self):
+    def __reduce__(self) -> tuple[type[FrozenMapping], tuple[dict[str, Any]]]:
         return (FrozenMapping, (self._data,))
 
 

@@ -37,7 +37,6 @@ from cropduster.config.registry_csv import parse_registry
 from cropduster.config.specs import (
     RENAMED_KEYS,
     BoundarySpec,
-    ControlSpec,
     FieldSpec,
     Mission,
     ModelSpec,
@@ -45,8 +44,8 @@ from cropduster.config.specs import (
     RunSpec,
     SensorSpec,
     SourceSpec,
-    VehicleSpec,
 )
+from cropduster.config.team import ControlSpec, VehicleSpec
 from cropduster.errors import ConfigError, RenamedKeyError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import integer, real, string
@@ -139,7 +138,7 @@ def _resolve(base: Path, key: str, value: Any) -> Path:
     return p if p.is_absolute() else (base / p)
 
 
-def _field(data: Any, base: Path, raw: dict, water_buffer_m: float = 0.0) -> FieldSpec:
+def _field(data: Any, base: Path, raw: dict[str, Any], water_buffer_m: float = 0.0) -> FieldSpec:
     """[field]: the polygon (polygon_m, geojson or a GIS file) with its no-spray zones, scales
     and origin."""
     t = _Table(data, "field")
@@ -223,7 +222,7 @@ def _sources(data: Any, fspec: FieldSpec) -> tuple[SourceSpec, ...]:
     return tuple(_source(i, item, fspec) for i, item in enumerate(data))
 
 
-def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict) -> SensorSpec:
+def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict[str, Any]) -> SensorSpec:
     """[sensors]: positions from a mesh or a CSV file, and the reading parameters."""
     t = _Table(data if data is not None else {}, "sensors")
     has_mesh, has_csv, has_reg = t.has("mesh"), t.has("csv"), t.has("registry")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import re
 import tomllib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from cropduster.config.checks import shorten
@@ -43,9 +43,9 @@ def parse_override(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
-def apply_overrides(tree: dict, overrides: Iterable[str]) -> dict:
+def apply_overrides(tree: Mapping[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
     """Return a deep copy of `tree` with each 'key.path=value' set (tables created as needed)."""
-    out = thaw(tree)  # a deep, mutable copy
+    out: dict[str, Any] = thaw(tree)  # a deep, mutable copy
     for text in overrides:
         key, value = parse_override(text)
         parts = _split_key(key)

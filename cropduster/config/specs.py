@@ -146,11 +146,10 @@ class FieldSpec:
 
             left = self.polygon.difference(shapely.union_all(list(self.no_spray)))
             if left.area <= 1e-6 * self.polygon.area:
-                where = self.no_spray_written[0] if self.no_spray_written else None
                 reason = "the no-spray zones cover the whole field: nowhere is left to spray"
-                if where is None:
+                if not self.no_spray_written:
                     raise ConfigError("field.no_spray", shorten(self.no_spray[0].wkt), reason)
-                raise where.error(reason)
+                raise self.no_spray_written[0].error(reason)
         object.__setattr__(self, "scale_m", positive("field.scale_m", self.scale_m))
         object.__setattr__(self, "time_scale_s", positive("field.time_scale_s", self.time_scale_s))
         if self.origin is not None and not isinstance(self.origin, GeoOrigin):
@@ -166,21 +165,23 @@ class FieldSpec:
     def width(self) -> float:
         """Bounding-box width in model units (the grid's `width`)."""
         minx, _, maxx, _ = self.polygon.bounds
-        return (maxx - minx) / self.scale_m
+        return float(maxx - minx) / self.scale_m
 
     @property
     def height(self) -> float:
         """Bounding-box height in model units (the grid's `height`)."""
         _, miny, _, maxy = self.polygon.bounds
-        return (maxy - miny) / self.scale_m
+        return float(maxy - miny) / self.scale_m
 
     def to_model(self, xy_m: Any) -> np.ndarray:
         """Local metres (..., 2) -> model units (..., 2)."""
-        return (np.asarray(xy_m, dtype=float) - self.bbox_min_m) / self.scale_m
+        model: np.ndarray = (np.asarray(xy_m, dtype=float) - self.bbox_min_m) / self.scale_m
+        return model
 
     def to_metres(self, xy_model: Any) -> np.ndarray:
         """Model units (..., 2) -> local metres (..., 2)."""
-        return np.asarray(xy_model, dtype=float) * self.scale_m + self.bbox_min_m
+        metres: np.ndarray = np.asarray(xy_model, dtype=float) * self.scale_m + self.bbox_min_m
+        return metres
 
     def t_model(self, t_s: float) -> float:
         """Seconds -> model time."""
@@ -208,7 +209,7 @@ class FieldSpec:
         """True for points (k, 2) inside or on the boundary of the field (metres)."""
         pts = np.atleast_2d(np.asarray(xy_m, dtype=float))
         grown = self.polygon.buffer(tol * max(1.0, self.scale_m))
-        return shapely.covers(grown, shapely.points(pts))
+        return np.asarray(shapely.covers(grown, shapely.points(pts)), dtype=bool)
 
 
 @dataclass(frozen=True, eq=False)
@@ -306,8 +307,11 @@ class SensorSpec:
             v = getattr(self, key)
             v = periods * self.period_s if v is None else positive(f"sensors.{key}", v)
             object.__setattr__(self, key, v)
+        tolerance_s = self.clock_tolerance_s
+        if tolerance_s is None:  # set by the loop just above
+            raise AssertionError("sensors.clock_tolerance_s was not set")
         step = self.max_clock_step_s
-        step = self.clock_tolerance_s if step is None else positive("sensors.max_clock_step_s", step)
+        step = tolerance_s if step is None else positive("sensors.max_clock_step_s", step)
         object.__setattr__(self, "max_clock_step_s", float(step))
         boolean("sensors.collocated", self.collocated)
         if self.max_value is not None:
