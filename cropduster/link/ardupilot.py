@@ -33,6 +33,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
@@ -102,7 +103,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
         self.setpoint_hz = cfg.setpoint_hz  # may be changed while streaming (bench/setpoint_rate.py)
         self.handler_errors = 0  # telemetry frames whose values could not be used
         self.early_targets = 0  # targets set before the climb was under way (held back)
-        self._waiters: list[tuple[Callable[[object], bool], asyncio.Future]] = []
+        self._waiters: list[tuple[Callable[[Any], bool], asyncio.Future[Any]]] = []
         self._pwm_range: tuple[int, int] | None = None
         self._progress = ProgressWatch(
             cfg.watchdog_s, cfg.watchdog_min_progress_m, cfg.arrive_radius_m, cfg.speedup
@@ -113,7 +114,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
         self.frame_listeners: list[Callable[[bytes], None]] = []  # raw frames received (GCS forward)
 
     # ---- plumbing -------------------------------------------------------------------------
-    def send(self, msg) -> None:
+    def send(self, msg: M.MAVLink_message) -> None:
         """Encode (and sign) ``msg``, send it, and log the frame."""
         self.mav.send(msg)
         data = self.mav.file.take()
@@ -135,7 +136,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
             self._dispatch(m)
         self.state.rejected_signature = self.parser.stats.bad["signature"]
 
-    def _dispatch(self, m) -> None:
+    def _dispatch(self, m: M.MAVLink_message) -> None:
         kind = m.get_type()
         src = m.get_srcSystem()
         if kind == "HEARTBEAT" and self.target_system is None and self._is_autopilot(m):
@@ -157,7 +158,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 if not fut.done() and pred(m):
                     fut.set_result(m)
 
-    async def wait_message(self, pred: Callable[[object], bool], timeout_s: float):
+    async def wait_message(self, pred: Callable[[Any], bool], timeout_s: float) -> Any:
         """The next message satisfying ``pred`` within ``timeout_s`` vehicle seconds, else None."""
         fut = asyncio.get_running_loop().create_future()
         entry = (pred, fut)
@@ -239,7 +240,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 self.cfg.command_timeout_s,
             )
             if ack is not None:
-                return ack.result
+                return int(ack.result)
         raise LinkError(
             f"vehicle {self.target_system}: no COMMAND_ACK for {command_name(cmd)} after {n} attempts"
         )
@@ -256,7 +257,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, self.cfg.command_timeout_s
             )
             if m is not None:
-                return m.param_value
+                return float(m.param_value)
         raise LinkError(f"vehicle {self.target_system}: parameter {name} not answered")
 
     async def set_param(self, name: str, value: float) -> None:
@@ -324,6 +325,8 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
             await self.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
         if self.origin is None:
             await self.wait_state(lambda: self.home is not None, 10.0, "HOME_POSITION")
+            if self.home is None:  # wait_state returns only once it is set
+                raise LinkError(f"vehicle {self.target_system}: no HOME_POSITION")
             self.origin = GeoOrigin(*self.home)
             self.event(f"origin = home {self.home}")
         await self.wait_state(lambda: self.state.position is not None, 10.0, "a position")
@@ -402,7 +405,9 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
         if not self.flying:
             self.early_targets += 1  # held back: an early target would cancel the takeoff
 
-    def _setpoint_message(self, sp: Setpoint, mask: int):
+    def _setpoint_message(self, sp: Setpoint, mask: int) -> M.MAVLink_message:
+        if self.origin is None:  # set by prepare(), before any setpoint
+            raise LinkError(f"vehicle {self.target_system}: a setpoint before prepare(): no origin yet")
         lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         vn, ve, vd = enu_to_ned(sp.vx_m_s, sp.vy_m_s, sp.vz_m_s)
         return M.MAVLink_set_position_target_global_int_message(

@@ -61,9 +61,9 @@ class ArduPilotTelemetry:
     @staticmethod
     def _is_autopilot(m: Any) -> bool:
         """A HEARTBEAT from an autopilot (not a GCS, not an invalid autopilot)."""
-        return m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID
+        return bool(m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID)
 
-    def _on_HEARTBEAT(self, m) -> None:  # noqa: N802
+    def _on_HEARTBEAT(self, m: Any) -> None:  # noqa: N802
         if not self._is_autopilot(m):
             return
         s = self.state
@@ -80,7 +80,7 @@ class ArduPilotTelemetry:
             self.flying = False
         self._hb_seen.set()
 
-    def _on_GLOBAL_POSITION_INT(self, m) -> None:  # noqa: N802
+    def _on_GLOBAL_POSITION_INT(self, m: Any) -> None:  # noqa: N802
         if self.origin is None:
             return
         lat, lon = from_degE7(m.lat), from_degE7(m.lon)
@@ -93,14 +93,14 @@ class ArduPilotTelemetry:
         s.x_m, s.y_m, s.alt_m = x, y, m.relative_alt / 1000.0
         s.vx_m_s, s.vy_m_s, s.vz_m_s = ned_to_enu(m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
 
-    def _on_EKF_STATUS_REPORT(self, m) -> None:  # noqa: N802
+    def _on_EKF_STATUS_REPORT(self, m: Any) -> None:  # noqa: N802
         self.ekf_flags = m.flags
         self.state.ekf_ok = ekf_ready(m.flags)
 
-    def _on_HOME_POSITION(self, m) -> None:  # noqa: N802
+    def _on_HOME_POSITION(self, m: Any) -> None:  # noqa: N802
         self.home = (from_degE7(m.latitude), from_degE7(m.longitude), m.altitude / 1000.0)
 
-    def _on_SERVO_OUTPUT_RAW(self, m) -> None:  # noqa: N802
+    def _on_SERVO_OUTPUT_RAW(self, m: Any) -> None:  # noqa: N802
         if m.port != 0:
             return
         for n in range(1, 17):
@@ -109,14 +109,14 @@ class ArduPilotTelemetry:
                 self.servo_pwm[n] = v
         self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
 
-    def _on_SYS_STATUS(self, m) -> None:  # noqa: N802
+    def _on_SYS_STATUS(self, m: Any) -> None:  # noqa: N802
         if m.battery_remaining >= 0:
             self.state.battery_pct = float(m.battery_remaining)
 
-    def _on_PARAM_VALUE(self, m) -> None:  # noqa: N802
+    def _on_PARAM_VALUE(self, m: Any) -> None:  # noqa: N802
         self.params[m.param_id] = m.param_value
 
-    def _on_STATUSTEXT(self, m) -> None:  # noqa: N802
+    def _on_STATUSTEXT(self, m: Any) -> None:  # noqa: N802
         texts = self.state.texts
         texts.append(m.text)
         if len(texts) > _MAX_TEXTS:

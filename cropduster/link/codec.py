@@ -66,7 +66,7 @@ def signing_key_from_hex(text: str) -> bytes:
 KEY_FILE_MAX_BYTES = 256  # more than any key file holds; /dev/zero cannot fill memory
 
 
-def signing_key_from_file(path: str | os.PathLike) -> bytes:
+def signing_key_from_file(path: str | os.PathLike[str]) -> bytes:
     """A 32-byte signing key from a file holding either 64 hex digits (text) or 32 raw bytes."""
     try:
         with open(path, "rb") as fh:  # a bounded read: a key is 32 bytes, or 64 digits and a newline
@@ -193,7 +193,7 @@ class ParseStats:
     """Counters of what a FrameParser dropped, by reason."""
 
     frames: int = 0
-    bad: Counter = field(default_factory=Counter)
+    bad: Counter[str] = field(default_factory=Counter)
 
     @property
     def dropped(self) -> int:
@@ -352,7 +352,7 @@ class FrameParser:
         del buf[:pos]
         return out
 
-    def _frame_at(self, pos: int, out: list) -> int:
+    def _frame_at(self, pos: int, out: list[mavlink.MAVLink_message]) -> int:
         """Judge the candidate at ``pos``: the bytes consumed (a frame, decoded or refused after
         its CRC verified), _REJECT (not a frame: skip one byte) or _NEED (wait for more bytes)."""
         buf = self._buf

@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import math
 import time
+from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, enu_to_ned, ned_to_enu
@@ -46,8 +47,8 @@ class Px4Link(VehicleLink):
         # raw frames received from the vehicle (the --gcs-out forward), as ArduPilotLink has them
         self.frame_listeners = self.relay.frame_listeners
         self.origin: GeoOrigin | None = cfg.origin
-        self.sdk = None
-        self.system = None
+        self.sdk: Any = None  # mavsdk.Mavsdk (MAVSDK has no type information)
+        self.system: Any = None  # the MAVSDK System of the first autopilot
         self.offboard_active = False
         self.sent_setpoints = 0
         self._local_ref: GeoOrigin | None = None  # lat/lon of PX4's local NED (0, 0)
@@ -165,7 +166,7 @@ class Px4Link(VehicleLink):
 
         async def ready() -> bool:
             h = await tel.health()
-            return h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok
+            return bool(h.is_global_position_ok and h.is_home_position_ok and h.is_local_position_ok)
 
         end = time.monotonic() + self.cfg.wall(self.cfg.ekf_timeout_s)
         while not await ready():
@@ -222,6 +223,8 @@ class Px4Link(VehicleLink):
 
     def local_ned(self, sp: Setpoint) -> tuple[float, float, float]:
         """A field-frame setpoint in PX4's local NED frame (metres)."""
+        if self.origin is None or self._local_ref is None:  # both are set by prepare()
+            raise LinkError("a setpoint before prepare(): no origin or local frame yet")
         lat, lon, _ = self.origin.to_geodetic(sp.x_m, sp.y_m, 0.0)
         e, n, _ = self._local_ref.to_enu(lat, lon, self._local_ref.alt_m)
         return n, e, self._down_of_home - sp.alt_m

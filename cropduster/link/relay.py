@@ -12,9 +12,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from cropduster.link.codec import FrameParser, SigningConfig, new_mavlink, setup_signing
 from cropduster.link.tlog import VehicleTlog
-from cropduster.link.transport import Endpoint, Transport, make_transport, parse_connection
+from cropduster.link.transport import Endpoint, UdpTransport, make_transport, parse_connection
 
 
 class FrameRelay:
@@ -32,7 +34,7 @@ class FrameRelay:
         signing_key: bytes | None = None,
     ) -> None:
         self.vehicle = make_transport(parse_connection(connection), self._from_vehicle)
-        self.local: Transport = make_transport(Endpoint("udpin", "127.0.0.1", 0), self._from_local)
+        self.local = UdpTransport(Endpoint("udpin", "127.0.0.1", 0), self._from_local)  # MAVSDK's side
         self.tlog = VehicleTlog(tlog) if tlog is not None else None
         self.on_vehicle = on_vehicle  # called for every valid frame from the vehicle
         self.frame_listeners: list[Callable[[bytes], None]] = []  # each valid frame from it, raw
@@ -56,11 +58,12 @@ class FrameRelay:
         return f"udpout://127.0.0.1:{self.local.local_port}"
 
     @staticmethod
-    def _encode(mav, m) -> bytes:
+    def _encode(mav: mavlink.MAVLink, m: mavlink.MAVLink_message) -> bytes:
         """``m`` re-encoded by ``mav`` (signed if it signs) under its original source ids."""
         mav.srcSystem, mav.srcComponent = m.get_srcSystem(), m.get_srcComponent()
         mav.send(m)
-        return mav.file.take()
+        frame: bytes = mav.file.take()
+        return frame
 
     def _from_vehicle(self, data: bytes) -> None:
         """Frames from the vehicle: logged, listeners fed, passed on to MAVSDK."""

@@ -18,6 +18,7 @@ import re
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from cropduster.errors import LinkError
 
@@ -129,7 +130,7 @@ class TcpTransport(Transport):
 
     _reader: asyncio.StreamReader
     _writer: asyncio.StreamWriter | None = None
-    _task: asyncio.Task | None = None
+    _task: asyncio.Task[None] | None = None
 
     async def open(self) -> None:
         """Open the connection (LinkError when it cannot be)."""
@@ -180,7 +181,7 @@ class _Datagrams(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self.owner = owner
 
-    def datagram_received(self, data: bytes, addr: tuple) -> None:
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         """A datagram to the owner (udpin: its sender becomes the peer)."""
         self.owner.peer = addr if self.owner.endpoint.kind == "udpin" else self.owner.peer
         self.owner.on_bytes(data)
@@ -189,7 +190,7 @@ class _Datagrams(asyncio.DatagramProtocol):
 class UdpTransport(Transport):
     """``udpin:`` binds and answers whoever sent last; ``udpout:`` sends to a fixed address."""
 
-    peer: tuple | None = None
+    peer: tuple[str | Any, int] | None = None
     _dg: asyncio.DatagramTransport | None = None
 
     async def open(self) -> None:
@@ -235,7 +236,7 @@ class UdpTransport(Transport):
 class SerialTransport(Transport):
     """A serial device (telemetry radio) read by the event loop's reader on its descriptor."""
 
-    _ser = None
+    _ser: Any = None  # a pyserial Serial (pyserial has no type information)
 
     async def open(self) -> None:
         """Open the connection (LinkError when it cannot be)."""

@@ -19,9 +19,10 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from cropduster.choices import AtEnd, Autopilot, LinkLossAction, PumpMethod, values
 from cropduster.errors import LinkError
@@ -242,7 +243,7 @@ class VehicleLink(abc.ABC):
         self.cfg = cfg
         self.state = VehicleState()
         self.events: list[tuple[float, str]] = []  # (wall monotonic, what) for the run log
-        self._tasks: list[asyncio.Task] = []  # the link's background tasks (stopped by close)
+        self._tasks: list[asyncio.Task[None]] = []  # the link's background tasks (stopped by close)
         self.flying = False  # the climb is under way: setpoints may be sent
         self.streaming = False  # the latest target is streamed at the setpoint rate
         self.target: Setpoint | None = None
@@ -257,7 +258,7 @@ class VehicleLink(abc.ABC):
         """The pump level this link sends for ``fraction`` (module ``spray_level``)."""
         return spray_level(fraction)
 
-    def spawn(self, coro) -> None:
+    def spawn(self, coro: Coroutine[Any, Any, None]) -> None:
         """Run ``coro`` as one of the link's background tasks."""
         self._tasks.append(asyncio.get_running_loop().create_task(coro))
 
