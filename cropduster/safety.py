@@ -118,10 +118,11 @@ class Geofence:
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """Inside-or-on-boundary test for points (k, 2)."""
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        return shapely.covers(self.polygon, shapely.points(pts))
+        inside: np.ndarray = shapely.covers(self.polygon, shapely.points(pts))
+        return inside
 
     @property
-    def allowed_region(self):
+    def allowed_region(self) -> Polygon:
         """Where goals and setpoints may be: the shrunk field minus the no-spray zones."""
         return self._inner
 
@@ -143,8 +144,9 @@ class Geofence:
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
         if self._zones is None:
             return np.ones(len(pts), dtype=bool)
-        d = shapely.distance(self._zones, shapely.points(pts))
-        return d > radius_m + self.margin_m
+        d: np.ndarray = shapely.distance(self._zones, shapely.points(pts))
+        clear: np.ndarray = d > radius_m + self.margin_m
+        return clear
 
     def footprint_inside(self, xy: np.ndarray, radius_m: float) -> np.ndarray:
         """True where the footprint disc lies in the field, but for `overhang_m` past the
@@ -214,7 +216,8 @@ class SprayGate:
 
 def link_ok(t_s: float, last_telemetry_s: np.ndarray, timeout_s: float) -> np.ndarray:
     """True for drones whose latest telemetry is at most `timeout_s` old at `t_s`."""
-    return (t_s - np.asarray(last_telemetry_s, dtype=float)) <= timeout_s
+    fresh: np.ndarray = (t_s - np.asarray(last_telemetry_s, dtype=float)) <= timeout_s
+    return fresh
 
 
 def separate(
@@ -390,7 +393,7 @@ class SafetyLayer:
 
     fence: Geofence
     gate: SprayGate
-    to_model: object  # metres (k, 2) -> model units (k, 2)
+    to_model: Callable[[np.ndarray], np.ndarray]  # metres (k, 2) -> model units (k, 2)
     dt_model: float
     min_separation_m: float = 0.0
     link_timeout_s: float = 1.0
@@ -452,18 +455,18 @@ class SafetyLayer:
         if self.dose is not None and self.dose.cap and np.any(r > 0):
             pos_model = self.to_model(positions_m)
             cut = self.dose.capped(pos_model, r, self.dt_model)
-            for i in np.flatnonzero(cut < r):
+            for j in np.flatnonzero(cut < r):
                 notes.append(
-                    Intervention("label_rate", int(i), f"{r[i]:.4g} -> {cut[i]:.4g}: {self.dose.label}")
+                    Intervention("label_rate", int(j), f"{r[j]:.4g} -> {cut[j]:.4g}: {self.dose.label}")
                 )
             r = cut
             self.dose.record(pos_model, r, self.dt_model)
         elif self.dose is not None and np.any(r > 0):
             pos_model = self.to_model(positions_m)
             ok = self.dose.allowed(pos_model, r, self.dt_model)
-            for i in np.flatnonzero(~ok):
-                notes.append(Intervention("overdose", int(i), f"max_dose {self.dose.max_dose:g}"))
-                r[i] = 0.0
+            for j in np.flatnonzero(~ok):
+                notes.append(Intervention("overdose", int(j), f"max_dose {self.dose.max_dose:g}"))
+                r[j] = 0.0
             self.dose.record(pos_model, r, self.dt_model)
         return r, notes
 
