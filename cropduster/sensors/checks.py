@@ -53,12 +53,13 @@ import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any
 
 import numpy as np
 import shapely
 
 from cropduster.config import Mission
+from cropduster.errors import ConfigError
 from cropduster.sensors.clock import ClockOffset
 from cropduster.sensors.readings import Reading, ReadingBatch
 from cropduster.sensors.registry import SensorRegistry, registry_for
@@ -97,8 +98,9 @@ _REASON = ("", *REJECT_REASONS)
 
 def _finite_number(v: object) -> bool:
     """A real number (not a bool) that is finite."""
-    number = isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
-    return number and math.isfinite(float(v))
+    if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+        return False
+    return math.isfinite(float(v))
 
 
 @dataclass
@@ -112,15 +114,15 @@ class Checked:
     rejected: list[tuple[object, str]] = field(default_factory=list)
     # per accepted reading: the Reading itself, or its sensor id (a ReadingBatch's, or a reading
     # object of another type) with its sensor-clock time in _t
-    _ids: Sequence[object] = field(default=(), repr=False)
-    _t: Sequence[float] = field(default=(), repr=False)
+    _ids: Sequence[Reading | int | str] = field(default=(), repr=False)
+    _t: Sequence[float] | np.ndarray = field(default=(), repr=False)
 
     @property
     def accepted(self) -> list[Reading]:
         """The accepted readings as Reading objects (built on demand for a ReadingBatch)."""
         t = np.asarray(self._t, dtype=float).tolist()
         return [
-            a if type(a) is Reading else Reading(a, tk, x, y, v)
+            a if isinstance(a, Reading) else Reading(a, tk, x, y, v)  # _ids holds exact Readings
             for a, tk, (x, y), v in zip(
                 self._ids, t, self.positions_m.tolist(), self.values.tolist(), strict=True
             )
@@ -131,7 +133,7 @@ class Checked:
 
     def on_mission_clock(self) -> ReadingBatch:
         """The accepted readings at their mission times, as arrays (no Reading is built)."""
-        ids = tuple(a.sensor if isinstance(a, Reading) else cast("int | str", a) for a in self._ids)
+        ids = tuple(a.sensor if isinstance(a, Reading) else a for a in self._ids)
         t = np.asarray(self.t_mission_s, dtype=float)
         return ReadingBatch(float(t.max()) if len(t) else 0.0, ids, self.positions_m, self.values, t)
 
@@ -150,6 +152,8 @@ class ReadingValidator:
         s = mission.sensors
         self.mission = mission
         self.noise_std = float(s.noise_std)
+        if s.max_age_s is None or s.clock_tolerance_s is None or s.max_clock_step_s is None:
+            raise ConfigError("sensors.max_age_s", s.max_age_s, "unresolved (a SensorSpec resolves it)")
         self.max_age_s = float(s.max_age_s)
         self.tolerance_s = float(s.clock_tolerance_s)
         self.max_value = math.inf if s.max_value is None else float(s.max_value)
@@ -192,7 +196,7 @@ class ReadingValidator:
         """Validate a batch received by mission time ``t_s``; never raises on bad readings.
         A ``cropduster.sensors.readings.ReadingBatch`` is checked as arrays (the fast path)."""
         batch = isinstance(readings, ReadingBatch)
-        if batch:
+        if isinstance(readings, ReadingBatch):
             items: list = list(readings.sensors)
             n = len(items)
             t = np.array(readings.t_each(), dtype=float)
@@ -323,7 +327,7 @@ class ReadingValidator:
         return cached[1], cached[2]
 
     @staticmethod
-    def _finite(r: object) -> bool:
+    def _finite(r: Any) -> bool:
         """Every numeric field of a reading-like object is finite and its sensor id valid."""
         try:
             return (

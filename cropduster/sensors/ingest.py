@@ -37,6 +37,7 @@ from cropduster.sensors import Reading, ReadingError, decode
 from cropduster.sensors.auth import AuthError, Verifier
 from cropduster.sensors.limits import SAMPLE_BURST, RefusalLog, RowSampler, SourceLimiter
 from cropduster.sensors.readings import MAX_DATAGRAM
+from cropduster.validate import real
 
 __all__ = [
     "Malformed",
@@ -403,13 +404,16 @@ def read_csv_readings(path: Path) -> Iterator[tuple[float, Item]]:
             if reason.startswith("malformed") or not row["sensor"]:
                 yield t_rx_f, Malformed(row.get("value", ""), reason or "malformed")
                 continue
-            sensor: int | str = row["sensor"]
-            if sensor.isdigit():
-                sensor = int(sensor)
-            vals = [_num(row[c]) for c in ("t", "x_m", "y_m", "value")]
-            try:
-                yield t_rx_f, Reading(sensor, *vals)
+            raw = row["sensor"]
+            sensor: int | str = int(raw) if raw.isdigit() else raw
+            cols = ("t", "x_m", "y_m", "value")
+            vals = [_num(row[c]) for c in cols]
+            try:  # each cell checked as Reading checks it, so the same field is named
+                t, x, y, v = (real(c, val, error=ReadingError) for c, val in zip(cols, vals, strict=True))
+                reading = Reading(sensor, t, x, y, v)
             except ReadingError as exc:
                 yield t_rx_f, Malformed(",".join(map(str, vals)), f"malformed: {exc}")
+            else:
+                yield t_rx_f, reading
             if not math.isfinite(t_rx_f):
                 raise ConfigError("READINGS", f"{path}:{k}", "t_received_s must be finite")
