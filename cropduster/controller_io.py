@@ -16,7 +16,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from cropduster.sensors import Reading
+from cropduster.sensors import Reading, ReadingBatch
 
 __all__ = [
     "EventKind",
@@ -108,7 +108,7 @@ class Observations:
     velocities_m_s: np.ndarray
     payload_left: np.ndarray
     last_telemetry_s: np.ndarray
-    readings: Sequence[Reading] = ()
+    readings: Sequence[Reading] | ReadingBatch = ()  # a ReadingBatch from the service
     landed: np.ndarray | None = None
 
     def __post_init__(self) -> None:
