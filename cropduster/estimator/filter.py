@@ -203,7 +203,7 @@ class Estimator:
         self._released_fraction = resp / resp[-1]
         self._since = self._w  # steps since the last analysis
 
-        self._q = 0.0  # the last process noise (variance per update)
+        self._q: float | np.ndarray = 0.0  # the last process noise (variance per update, per node)
         self._excess = np.zeros(0)  # running innovation excess over sigma_o^2 per control node
         self._excess_n = 0
         self._rep = np.zeros(0)  # representation error variance per control node (Desroziers)
@@ -336,7 +336,7 @@ class Estimator:
         h = _bilinear_matrix(self.grid, pos)
         g = (h @ self._prolong).tocsr()
         self._layout = (key, h, g)
-        self._gtg = None
+        self._gtg: np.ndarray | None = None
         self._factor = None
         return h, g
 
@@ -371,8 +371,9 @@ class Estimator:
         """One analysis: the innovations gated (cropduster.estimator.robust), spread onto the control
         grid, sources and variances updated; a failed factorisation keeps the forecast."""
         r = self._sigma_o() ** 2
-        if getattr(self, "_gtg", None) is None:
-            self._gtg = (g.T @ g).toarray()
+        gtg_full: np.ndarray | None = getattr(self, "_gtg", None)
+        if gtg_full is None:
+            gtg_full = self._gtg = (g.T @ g).toarray()
             self._gsum = np.asarray(g.sum(axis=0)).ravel()
         # the process noise is measured from innovations gated wide (Q_GATE std of the last
         # forecast: a plume that appears opens it within a few updates, one wild reading cannot)
@@ -407,7 +408,7 @@ class Estimator:
         f = self._factor
         if f is None or abs(math.log(r / f[1])) > _REFACTOR or self._moved(p_f, f[2]) or _moved_r(r_i, f[4]):
             dinv = 1.0 / np.sqrt(p_f)
-            gtg = self._gtg / r if not self._rep_n else (g.T @ g.multiply(1.0 / r_i[:, None])).toarray()
+            gtg = gtg_full / r if not self._rep_n else (g.T @ g.multiply(1.0 / r_i[:, None])).toarray()
             c = factorise(self._precision * dinv[:, None] * dinv[None, :] + gtg)
             if c is None:
                 self._forecast_only(p_f)

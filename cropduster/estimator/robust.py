@@ -53,7 +53,7 @@ class Gate:
         return int(np.count_nonzero(self.weight < 1.0))
 
 
-def forecast_std(g: sp.csr_matrix, p_f: np.ndarray, r: float) -> np.ndarray:
+def forecast_std(g: sp.csr_matrix, p_f: np.ndarray, r: float | np.ndarray) -> np.ndarray:
     """Each reading's forecast std: sqrt(r + (G sqrt(p_f))^2). Taking the control nodes' errors as
     fully correlated bounds G B G^T's diagonal from above (C <= 1, G >= 0), so the gate is wide."""
     return np.sqrt(r + (g @ np.sqrt(np.maximum(p_f, 0.0))) ** 2)
