@@ -76,7 +76,7 @@ class ReadingFeed:
         self.verifier = None if keys is None else Verifier(keys, registered=registry)
         ground = len(registry) - len(drone_ids(mission))
         n, period = ground + int(mission.vehicles.count), float(mission.sensors.period_s)
-        backlog = max(float(mission.sensors.max_age_s) / period, 2.0)  # samples a stall may hold
+        backlog = max(self.validator.max_age_s / period, 2.0)  # samples a stall may hold
         limiter = SourceLimiter(SHARE * n / period, SHARE * n * backlog + 64.0, clock)
         self.queue = ReadingQueue(
             queue_size, on_overflow=self._overflowed, clock=clock, limiter=limiter, verifier=self.verifier
