@@ -51,7 +51,7 @@ from cropduster.guidance.laws import SprayContext, SprayLaw, limit_rates, make_s
 from cropduster.guidance.routes import Route, route_inside
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
 from cropduster.scenario import build_grid, spray_radius_model, sprays_at
-from cropduster.sensors import Reading
+from cropduster.sensors import Reading, ReadingBatch
 
 __all__ = ["Plan", "Phase", "Controller", "make_plan", "law_name", "DRY"]
 
@@ -106,7 +106,7 @@ def make_plan(
             raise ConfigError("vehicles.max_speed_m_s", vmax, "must be finite to fly a prescribed path")
         routes = tuple(
             route_inside(mission.field.polygon, p, vmax, start=veh.initial_m[i])
-            for i, p in enumerate(veh.paths_m)
+            for i, p in enumerate(veh.paths_m or ())
         )
         return Plan(fn, dyn, routes)
     return Plan(fn, dyn, None)
@@ -202,7 +202,7 @@ class Controller:
         return np.array(
             [
                 r.position(tau_s + self._lead) if r is not None else positions[i]
-                for i, r in enumerate(self.plan.routes)
+                for i, r in enumerate(self.plan.routes or ())
             ]
         )
 
@@ -225,6 +225,7 @@ class Controller:
     # -------------------------------------------------------------- state machine
     def _transitions(self, t_s: float, obs: Observations) -> list[Event]:
         """Link and refill bookkeeping -> ordered events (pump off always before a stop)."""
+        landed = obs.landed if obs.landed is not None else np.zeros(len(self.phase), dtype=bool)
         events: list[Event] = []
         link = self.safety.link_ok(t_s, obs)
         for i in range(self.n):
@@ -245,7 +246,7 @@ class Controller:
                     Event(EventKind.RTL, i, "tank empty: refill at home"),
                 ]
                 self.phase[i] = Phase.RETURNING
-            elif ph is Phase.RETURNING and obs.landed[i]:
+            elif ph is Phase.RETURNING and landed[i]:
                 self.phase[i] = Phase.LANDED
                 self.landed_at[i] = t_s
             elif (
@@ -256,14 +257,14 @@ class Controller:
             ):
                 events.append(Event(EventKind.TAKEOFF, i, "refilled"))
                 self.phase[i] = Phase.TAKING_OFF
-            elif ph is Phase.TAKING_OFF and not obs.landed[i]:
+            elif ph is Phase.TAKING_OFF and not landed[i]:
                 self.phase[i] = Phase.FLYING
                 self._restart(i, obs)
         self._link = link
         was_joined, self._joined = self._joined, self._joined | link
         flying = np.array([p is Phase.FLYING for p in self.phase])
         members = flying & link
-        for i in np.flatnonzero(members != self._members):
+        for i in np.flatnonzero(members != self._members).tolist():
             kind = EventKind.INCLUDE if members[i] else EventKind.EXCLUDE
             why = (
                 ("link lost" if was_joined[i] else "not yet joined")
@@ -301,7 +302,7 @@ class Controller:
         self._sprays = [s for _, s in sprays_at(self.mission, obs.positions_m, cmd.rates)]
         return cmd
 
-    def ingest(self, t_s: float, readings: Sequence[Reading]) -> None:
+    def ingest(self, t_s: float, readings: Sequence[Reading] | ReadingBatch) -> None:
         """Bring the density source to t_s: these readings and the sprays released since the
         last tick (step does this first; call it alone for readings after the last command)."""
         self.density.update(t_s, readings, self._sprays)

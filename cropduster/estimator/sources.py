@@ -28,7 +28,9 @@ __all__ = ["DensitySource", "ReadingsDensity", "EstimatorDensity", "make_density
 class DensitySource(Protocol):
     """Where the coverage and the spray laws read the pest density."""
 
-    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
+    def update(
+        self, t_s: float, readings: Sequence[Reading] | ReadingBatch, sprays: Sequence[Spray] = ()
+    ) -> None:
         """Take the readings (and the sprays released since the last update, model units)."""
 
     def density(self) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +50,9 @@ class ReadingsDensity:
         self._pos = np.zeros((0, 2))
         self._val = np.zeros(0)
 
-    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
+    def update(
+        self, t_s: float, readings: Sequence[Reading] | ReadingBatch, sprays: Sequence[Spray] = ()
+    ) -> None:
         """Keep the last reading and position given for each sensor (a batch of the same sensors is
         taken whole); the sprays do not change readings."""
         if not len(readings):
@@ -115,7 +119,9 @@ class EstimatorDensity:
         )
         self._to_m = mission.field.to_metres  # affine: centroids map to centroids
 
-    def update(self, t_s: float, readings: Sequence[Reading], sprays: Sequence[Spray] = ()) -> None:
+    def update(
+        self, t_s: float, readings: Sequence[Reading] | ReadingBatch, sprays: Sequence[Spray] = ()
+    ) -> None:
         """One estimator update with these readings and the sprays released since the last."""
         batch = readings if isinstance(readings, ReadingBatch) else list(readings)  # arrays kept
         self.estimator.update(t_s, batch, sprays=tuple(sprays))

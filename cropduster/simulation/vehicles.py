@@ -21,7 +21,7 @@ import numpy as np
 from cropduster.config import Mission
 from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
-from cropduster.sensors import Reading
+from cropduster.sensors import Reading, ReadingBatch
 
 __all__ = ["Mode", "InProcessTeam", "LAND_SPEED_M_S", "CLIMB_SPEED_M_S"]
 
@@ -68,7 +68,7 @@ class InProcessTeam:
         """Whether drone i's link is cut at t_s."""
         return any(j == i and a <= t_s < b for j, a, b in self.cuts)
 
-    def observe(self, t_s: float, readings: Sequence[Reading] = ()) -> Observations:
+    def observe(self, t_s: float, readings: Sequence[Reading] | ReadingBatch = ()) -> Observations:
         """What the planner receives at t_s (telemetry of every drone whose link is up)."""
         for i in range(self.n):
             if not self._cut(i, t_s):
