@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_simulate import small
 
 from cropduster.controller_io import Commands, EventKind
 from cropduster.safety import pump_off_violations
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
+from tests.simulation.test_simulate import small
 
 
 def _run(m, **opts):

@@ -6,7 +6,7 @@ evaluated by walking the tree in floating point. Nothing is ever passed to eval/
 
 Why not a library (measured in bench/expr.py):
 - simpleeval checks only while it evaluates, so a bad rate would pass the mission loader and fail
-  mid-run; out of the box it accepts 8 of the 25 texts tests/test_expr.py rejects (t.real, t % 2,
+  mid-run; out of the box it accepts 8 of the 25 texts tests/config/test_expr.py rejects (t.real, t % 2,
   1 if t else 2, t < 1, 'abc', True + t, 1j*t, a bare function name) and reports wrong argument
   counts as raw TypeErrors ("'float' object is not iterable" for min(t)). Keeping it safe would
   mean keeping `_check` below and replacing only the 15-line `_eval`, at about the same speed

@@ -91,7 +91,7 @@ class EstimatorDensity:
     1 / (`cell_points` x vehicles.count) of the total, and never larger than 1/8 of the drones'
     spacing sqrt(field area / vehicles.count). So each drone's cell is resolved by ~64 points
     or more wherever it is, Lloyd's cost grows with the drones, not with the model grid, and
-    the total weight and first moment are the dense nodes' exactly (tests/test_sampling.py)."""
+    the total weight and first moment are the dense nodes' exactly (tests/estimator/test_sampling.py)."""
 
     def __init__(self, mission: Mission, *, cell_points: int = 64) -> None:
         try:

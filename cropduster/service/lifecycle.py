@@ -465,8 +465,7 @@ async def fly(
     ready: Callable[[Service], None] | None = None,
     connecting: Callable[[], None] | None = None,
 ) -> Service:
-    """Run the service to the end (duration or a signal): see the module doc. `connecting` is
-    called once SIGINT/SIGTERM stop the service cleanly, just before the vehicles are connected."""
+    """Run the service to the end (see the module doc); `connecting()` once a signal stops it cleanly."""
     cfg.check_spellings()  # a bad --vehicle / --gcs-out now, not once the others connected
     svc = Service(cfg)
     loop = asyncio.get_running_loop()
@@ -478,8 +477,7 @@ async def fly(
         log.info(
             "connecting to %d vehicles (--connect-timeout %g s)", len(cfg.vehicles), cfg.connect_timeout_s
         )
-        if connecting is not None:
-            connecting()
+        (connecting or (lambda: None))()
         if not await svc.until_stopped(svc.connect()):
             svc.stop_reason = "signal during connect"
             return svc

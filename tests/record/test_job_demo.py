@@ -1,0 +1,151 @@
+"""The demo job flown on the emulator, its application record checked against the emulator's
+own spray log (emulator/sprays.csv: the world's true position and pump output at every model
+step) and its tanks (emulator/tracks.csv: each tank's level, every second)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cropduster.config import load_mission
+from cropduster.record.as_applied import build_as_applied
+from cropduster.record.flightlog import DroneLog
+from cropduster.record.job import job_from_mission
+from cropduster.record.record import read_run
+from tests.job_helpers import DEMO
+
+
+def spray_logs(path: Path, mission, dt_s: float) -> list[DroneLog]:
+    """The world's spray log as drone logs: PWM from the rate through the pump's linear range
+    (1000-2000 us, the emulator's), the pump off (1000) one step after a row with no successor."""
+    rows: dict[int, list[tuple[float, float, float, float]]] = defaultdict(list)
+    cap = float(mission.vehicles.spray_max_rate)
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            pwm = 1000.0 + 1000.0 * float(r["rate_model"]) / cap
+            rows[int(r["sysid"])].append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), pwm))
+    logs = []
+    for sysid, samples in sorted(rows.items()):
+        out: list[tuple[float, float, float, float]] = []
+        for k, (t, x, y, pwm) in enumerate(samples):
+            if k and t - samples[k - 1][0] > dt_s * 1.5:  # the pump was off between
+                prev = samples[k - 1]
+                out.append((prev[0], prev[1], prev[2], 1000.0))
+            # each row is the spray over the step that ends at t: it starts one step earlier
+            out.append((t - dt_s, x, y, pwm))
+            if k == len(samples) - 1:
+                out.append((t, x, y, 1000.0))
+        a = np.array(sorted(set(out)), dtype=float)
+        _, keep = np.unique(a[:, 0], return_index=True)
+        a = a[keep]
+        logs.append(DroneLog.from_local(sysid, mission.field.origin, a[:, 0], a[:, 1:3], a[:, 3]))
+    return logs
+
+
+def tanks_used_l(path: Path) -> dict[int, float]:
+    """Litres each tank lost (the sum of its level's falls; refills are rises)."""
+    levels: dict[int, list[float]] = defaultdict(list)
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            levels[int(r["sysid"])].append(float(r["tank_l"]))
+    return {s: float(-np.minimum(np.diff(v), 0.0).sum()) for s, v in levels.items()}
+
+
+@pytest.mark.slow
+def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
+    out = tmp_path / "demo"
+    r = subprocess.run(
+        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "application record (Demo insecticide 2.5 EC (tank mix), L)" in r.stdout  # the screen
+    assert "mean / max rate (L/ha)" in r.stdout
+    rec = json.loads((out / "record.json").read_text())
+    mission = load_mission(DEMO)
+    job = job_from_mission(mission)
+    dt_s = mission.model.dt * mission.field.time_scale_s
+    # the world's log holds what flowed (nothing from a dry tank), so no tank to count it against
+    truth_job = dataclasses.replace(job, tank_l=None)
+    truth = build_as_applied(spray_logs(out / "emulator" / "sprays.csv", mission, dt_s), truth_job)
+    mapped = build_as_applied(read_run(out, job), job)
+    used = tanks_used_l(out / "emulator" / "tracks.csv")
+    assert rec["unit"] == "L" and rec["total_l"] > 20.0
+    assert rec["total_l"] == pytest.approx(truth.total_l, rel=0.02)
+    assert rec["total_l"] == pytest.approx(sum(used.values()), rel=0.02)
+    for d in rec["drones"]:
+        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.05), d
+    cells = truth.grid.l_ha > 1.0
+    assert cells.sum() > 500
+    err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
+    # measured: median 0.08 % / 0.13 %, 98.9 % / 99.5 % of the cells within 5 % (two runs at load
+    # 9-12), the worst 33 % / 15 % on cells under 10 L/ha: the world logs each 0.2 s step at the
+    # position it began at, the tlog at 10 Hz, and they differ at the discs' rims
+    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
+    # nothing in the farmstead's zone or the pond's buffer, nothing off the map; outside the
+    # field a trace the emulator's own log shows too (measured 6e-5 L of 78 L and 2e-4 L of 83 L,
+    # within 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on 0.2 s)
+    assert rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0 and rec["unplaced_l"] == 0.0
+    assert truth.outside_field_l < 1e-5 * truth.total_l
+    assert rec["outside_field_l"] < 1e-5 * rec["total_l"]
+    # the label: every cell over it is counted and named (the guard holds it while the planner
+    # keeps up: tests/config/test_job_config.py; a planner minutes behind sprays each command longer)
+    over = int((mapped.grid.l_ha > 400.0).sum())
+    assert rec["cells_over_label"] == over
+    assert (over == 0) == (not any("above the label" in f for f in rec["findings"]))
+    for name in ("record.html", "as-applied.geojson", "as-applied.shp", "TASKDATA/TASKDATA.XML"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def hotspot_readings(path: Path, mission, seconds: float) -> Path:
+    """Every sensor of the mission every 2 s: a Gaussian hotspot at the demo's source."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["sensor", "t", "x_m", "y_m", "value"])
+        for t in np.arange(0.0, seconds + 1e-9, 2.0):
+            for i, (x, y) in enumerate(mission.sensors.positions_m):
+                v = 30.0 * np.exp(-((x - 150.0) ** 2 + (y - 40.0) ** 2) / (2 * 25.0**2))
+                w.writerow([i, f"{t:.1f}", f"{x:.2f}", f"{y:.2f}", f"{v:.4f}"])
+    return path
+
+
+@pytest.mark.slow
+def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
+    """replay logs its lockstep vehicles' telemetry, and the record's litres are what each
+    vehicle's tank gave (within 2 %), none outside the field or in its no-spray zones."""
+    import asyncio
+
+    from cropduster.cli import replay as replay_cli
+
+    teams = []
+    original = replay_cli.LockstepTeam.__init__
+
+    def keep(self, *a, **kw):
+        original(self, *a, **kw)
+        teams.append(self)
+
+    monkeypatch.setattr(replay_cli.LockstepTeam, "__init__", keep)
+    mission = load_mission(DEMO, ("control.start_s=10",))
+    readings = hotspot_readings(tmp_path / "readings.csv", mission, 60.0)
+    out = tmp_path / "replay"
+    asyncio.run(replay_cli.replay(mission, readings, out))
+    from cropduster.record.at_end import record_at_end
+
+    rec, line = record_at_end(out, mission)
+    assert rec is not None, line
+    used = {v.sysid: v.sprayed_l for v in teams[0].vehicles}
+    assert sum(used.values()) > 3.0
+    for d in rec["drones"]:
+        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02), (d, used)
+    # measured: 1.8e-5 L of 10 L in a no-spray zone, a disc's rim over it between two ticks
+    assert rec["outside_field_l"] < 1e-4 and rec["no_spray_l"] < 1e-4, rec["findings"]

@@ -1,0 +1,78 @@
+"""`fly --web`: the live map served while the planner flies the emulator, read over a real
+WebSocket on 127.0.0.1 (the browser tests of the page itself are tests/web/test_web_browser.py)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+
+import aiohttp
+from shapely.geometry import Point, Polygon
+
+from tests.service_helpers import (
+    FIELD,
+    fly_command,
+    free_udp_port,
+    start_planner,
+    start_world,
+    stop,
+    wait_line,
+    write_mission,
+)
+
+
+async def _watch(url: str, want_states: int, timeout_s: float) -> list[dict]:
+    """The state messages a page receives, until `want_states` of them (or the timeout)."""
+    states: list[dict] = []
+    ws_url = re.sub(r"^http", "ws", url.split("?")[0].rstrip("/")) + "/ws?" + url.partition("?")[2]
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(ws_url) as ws:
+            end = asyncio.get_running_loop().time() + timeout_s
+            while len(states) < want_states and asyncio.get_running_loop().time() < end:
+                msg = await ws.receive(timeout=max(0.1, end - asyncio.get_running_loop().time()))
+                if msg.type != aiohttp.WSMsgType.TEXT:
+                    break
+                m = json.loads(msg.data)
+                if m.get("type") == "state" and "drones" in m["data"]:
+                    states.append(m["data"])
+        async with session.get(url.split("?")[0]) as page:  # without the token
+            refused = page.status
+    return [*states, {"refused_status": refused}]
+
+
+def test_fly_serves_the_live_map_of_the_team_it_flies(tmp_path) -> None:
+    mission = write_mission(tmp_path, t_end=600.0)
+    port = free_udp_port()
+    th = start_world(mission, tmp_path / "emu", port)
+    try:
+        cmd = fly_command(
+            mission, th, tmp_path / "run", port, "--web", "127.0.0.1:0", "--web-token", "s3cret"
+        )
+        proc = start_planner(cmd)
+        try:
+            line = wait_line(proc, "live map at", timeout=90.0)
+            url = line.split("live map at", 1)[1].strip()
+            assert url.startswith("http://127.0.0.1:") and "token=s3cret" in url
+            got = asyncio.run(_watch(url, want_states=40, timeout_s=60.0))
+        finally:
+            assert stop(proc) == 0
+    finally:
+        th.stop()
+    refused = got.pop()["refused_status"]
+    assert refused == 403  # the token is required
+    assert len(got) >= 20, f"only {len(got)} states in 60 s"
+    times = [s["t_s"] for s in got]
+    assert times == sorted(times) and times[-1] > times[0]  # the mission clock advances
+    field = Polygon(FIELD).buffer(5.0)
+    last = got[-1]["drones"]
+    assert sorted(d["sysid"] for d in last) == [1, 2, 3, 4]
+    for d in last:  # where the vehicles' own telemetry puts them: over the field
+        assert d["x_m"] is not None and field.covers(Point(d["x_m"], d["y_m"])), d
+    moved = [
+        d0["index"]
+        for d0, d1 in zip(got[0]["drones"], last, strict=True)
+        if d0["x_m"] is not None and abs(d1["x_m"] - d0["x_m"]) + abs(d1["y_m"] - d0["y_m"]) > 1.0
+    ]
+    assert moved, "no drone moved on the map while the team flew"
+    assert any(d["armed"] for d in last)
