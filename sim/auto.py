@@ -15,7 +15,7 @@ from typing import Protocol
 
 from cropduster.missionfiles.waypoint_model import WaypointModel
 from cropduster_sim.consts import M
-from cropduster_sim.mission_proto import FENCE, MISSION, RALLY, Item
+from cropduster_sim.mission_proto import FENCE, MISSION, RALLY, MissionItemInt
 from cropduster_sim.navigator import Navigator
 from cropduster_sim.params import ParamTable
 from cropduster_sim.physics import Body
@@ -34,7 +34,7 @@ LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 CHANGE_KEPT = 0.5  # a started leg takes a DO_CHANGE_SPEED of at most this fraction (fitted)
 
 
-def new_store() -> dict[int, list[Item]]:
+def new_store() -> dict[int, list[MissionItemInt]]:
     """Stored plans by mission_type (mission, fence, rally), as MISSION_ITEM_INT."""
     return {MISSION: [], FENCE: [], RALLY: []}
 
@@ -49,28 +49,29 @@ class AutoHost(Protocol):
     home_ned: tuple[float, float, float]
 
     def ned_of(self, lat: float, lon: float, alt_rel: float) -> tuple[float, float, float]: ...
-    def item_ned(self, it: Item) -> tuple[float, float, float]: ...
-    def do_item(self, it: Item) -> bool: ...  # run a DO item; False if not modelled
+    def item_ned(self, it: MissionItemInt) -> tuple[float, float, float]: ...
+    def do_item(self, it: MissionItemInt) -> bool: ...  # run a DO item; False if not modelled
     def waypoint_radius_m(self) -> float: ...
     def broadcast(self, msg: object) -> None: ...
     def text(self, severity: int, s: str) -> None: ...
     def event(self, s: str) -> None: ...
     def mission_landed(self) -> None: ...
+    def where(self) -> str: ...  # 'n,e,alt', for the events AUTO records
 
 
 class Auto:
     """The mission (``store[MISSION]``, item 0 is home) and where AUTO is in it."""
 
-    def __init__(self, store: dict[int, list[Item]], nav: Navigator) -> None:
+    def __init__(self, store: dict[int, list[MissionItemInt]], nav: Navigator) -> None:
         self.store = store
         self.nav = nav
         self.seq = 0  # the current item (MISSION_CURRENT)
-        self.item: Item | None = None  # the NAV item being flown
+        self.item: MissionItemInt | None = None  # the NAV item being flown
         self.hold_until: float | None = None
         self.running = False
 
     @property
-    def items(self) -> list[Item]:
+    def items(self) -> list[MissionItemInt]:
         return self.store[MISSION]
 
     def has_mission(self) -> bool:
@@ -134,7 +135,7 @@ class Auto:
             v.broadcast(M.MAVLink_mission_item_reached_message(seq))
             seq += 1
 
-    def _nav_start(self, v: AutoHost, it: Item) -> None:
+    def _nav_start(self, v: AutoHost, it: MissionItemInt) -> None:
         self.item = it
         self.hold_until = None
         cmd = it.command
@@ -163,7 +164,7 @@ class Auto:
         nav = self.nav
         return nav.speed_override if nav.speed_override is not None else v.params.used["WPNAV_SPEED"] / 100
 
-    def _leg_start(self, v: AutoHost, it: Item) -> None:
+    def _leg_start(self, v: AutoHost, it: MissionItemInt) -> None:
         """A NAV_WAYPOINT: carry on with the leg already started toward it (a fast waypoint
         before it), or a new S-curve leg from the present target; look ahead to the next."""
         nav, model = self.nav, self._model(v)
@@ -185,7 +186,7 @@ class Auto:
             nav.yaw_track = math.atan2(de, dn)
 
     def _next_leg(
-        self, v: AutoHost, it: Item, end: tuple[float, float, float], model: WaypointModel
+        self, v: AutoHost, it: MissionItemInt, end: tuple[float, float, float], model: WaypointModel
     ) -> Leg | None:
         """The leg after ``it`` when the next NAV item is a waypoint. Its speed: a
         DO_CHANGE_SPEED between the two (run when ``it`` is reached, the leg under way) when it

@@ -11,74 +11,64 @@ import math
 from typing import TYPE_CHECKING
 
 from cropduster.geo import GeoOrigin
-from cropduster_sim.consts import ACCEPTED, AUTO, DENIED, FAILED, GUIDED, LAND, RTL, UNSUPPORTED, M
+from cropduster_sim.consts import (
+    ACCEPTED,
+    AUTO,
+    DENIED,
+    FAILED,
+    GUIDED,
+    LAND,
+    RTL,
+    UNSUPPORTED,
+    M,
+    MavMessage,
+)
 from cropduster_sim.consts import as_int as _i
 from cropduster_sim.streams import STREAMABLE
 
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from cropduster_sim.auto import Auto
     from cropduster_sim.channel import Channel
-    from cropduster_sim.fence import Fence
     from cropduster_sim.flavour import ArduPilot
     from cropduster_sim.messages import InboundStats
-    from cropduster_sim.mission_proto import Item
-    from cropduster_sim.navigator import Navigator
+    from cropduster_sim.mission_proto import MissionItemInt
     from cropduster_sim.onboard import Onboard
-    from cropduster_sim.outputs import Outputs
-    from cropduster_sim.params import ParamTable
     from cropduster_sim.sprayer import Sprayer
+    from cropduster_sim.view import VehicleHost as Host
+else:
+    Host = object  # the type checker's base: what the commands read on the vehicle
 
+Params = tuple[float, ...]  # a command's param1..param7 (x, y as degrees in COMMAND_INT)
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)
 
 
-class CommandHandlers:
+class CommandHandlers(Host):
     """COMMAND_LONG / COMMAND_INT and the MAV_CMD handlers (``_c_*``, each returns a MAV_RESULT)."""
 
-    # what the commands read and call on the vehicle (sim/vehicle.py)
-    t: float
-    mode: int
-    armed: bool
+    # what the commands read and call on the vehicle (sim/vehicle.py) beyond sim/view.py's VehicleHost
     home_sent: bool
-    origin: GeoOrigin
-    home: GeoOrigin
-    home_ned: tuple[float, float, float]
-    if TYPE_CHECKING:
-
-        @property
-        def alt(self) -> float: ...
-
     flavour: ArduPilot
     stats: InboundStats
-    params: ParamTable
-    nav: Navigator
-    outputs: Outputs
     sprayer: Sprayer
     onboard: Onboard
-    fence: Fence
-    auto: Auto
-    _commands: dict[int, Callable[[tuple, int | None, Channel], int]]
+    _commands: dict[int, Callable[[Params, int | None, Channel], int]]
     _after_ack: Callable[[], None] | None
     arm: Callable[[bool], int]
     disarm: Callable[[bool, str], int]
-    set_mode: Callable[..., bool]
     build: Callable[[int], object | None]
-    geodetic: Callable[[], tuple[float, float, float]]
     home_known: Callable[[], bool]
-    ned_of: Callable[[float, float, float], tuple[float, float, float]]
-    text: Callable[[int, str], None]
 
-    def _h_command_long(self, msg, ch) -> None:
+    def _h_command_long(self, msg: MavMessage, ch: Channel) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         self._command(msg, msg.command, p, None, ch)
 
-    def _h_command_int(self, msg, ch) -> None:
+    def _h_command_int(self, msg: MavMessage, ch: Channel) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x / 1e7, msg.y / 1e7, msg.z)
         self._command(msg, msg.command, p, msg.frame, ch)
 
-    def _command(self, msg, cmd: int, p: tuple, frame: int | None, ch: Channel) -> None:
+    def _command(self, msg: MavMessage, cmd: int, p: Params, frame: int | None, ch: Channel) -> None:
         """One COMMAND_ACK for every command: UNSUPPORTED for unknown ones, FAILED when a
         handler raises on bad parameters; a reply the command asked for goes after the ACK."""
         fn = self._commands.get(cmd)
@@ -97,24 +87,24 @@ class CommandHandlers:
     def _reply_after_ack(self, ch: Channel, msg: object) -> None:
         self._after_ack = lambda: ch.send(msg)
 
-    def _c_arm(self, p, frame, ch) -> int:
+    def _c_arm(self, p: Params, frame: int | None, ch: Channel) -> int:
         if p[0] >= 0.5:
             return self.arm(_i(p[1]) == FORCE_ARM_MAGIC)
         return self.disarm(_i(p[1]) == FORCE_DISARM_MAGIC, "command")
 
-    def _c_takeoff(self, p, frame, ch) -> int:
+    def _c_takeoff(self, p: Params, frame: int | None, ch: Channel) -> int:
         return self.flavour.takeoff(self, p)
 
-    def _c_land(self, p, frame, ch) -> int:
+    def _c_land(self, p: Params, frame: int | None, ch: Channel) -> int:
         return ACCEPTED if self.set_mode(LAND) else FAILED
 
-    def _c_rtl(self, p, frame, ch) -> int:
+    def _c_rtl(self, p: Params, frame: int | None, ch: Channel) -> int:
         return ACCEPTED if self.set_mode(RTL) else FAILED
 
-    def _c_do_set_mode(self, p, frame, ch) -> int:
+    def _c_do_set_mode(self, p: Params, frame: int | None, ch: Channel) -> int:
         return self.flavour.do_set_mode(self, p)
 
-    def _c_set_message_interval(self, p, frame, ch) -> int:
+    def _c_set_message_interval(self, p: Params, frame: int | None, ch: Channel) -> int:
         mid, us = _i(p[0]), p[1]
         if mid not in STREAMABLE:
             return FAILED
@@ -124,36 +114,36 @@ class CommandHandlers:
             ch.scheduler.request(mid, STREAMABLE[mid] if us == 0 else us / 1e6, self.t)
         return ACCEPTED
 
-    def _c_get_message_interval(self, p, frame, ch) -> int:
+    def _c_get_message_interval(self, p: Params, frame: int | None, ch: Channel) -> int:
         mid = _i(p[0])
         s = ch.scheduler.interval(mid)
         ch.send(M.MAVLink_message_interval_message(mid, int(s * 1e6) if s is not None else -1))
         return ACCEPTED
 
-    def _c_request_message(self, p, frame, ch) -> int:
+    def _c_request_message(self, p: Params, frame: int | None, ch: Channel) -> int:
         msg = self.build(_i(p[0]))
         if msg is None:
             return FAILED
         self._reply_after_ack(ch, msg)
         return ACCEPTED
 
-    def _c_request_autopilot_version(self, p, frame, ch) -> int:
+    def _c_request_autopilot_version(self, p: Params, frame: int | None, ch: Channel) -> int:
         self._reply_after_ack(ch, self.build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
         return ACCEPTED
 
-    def _c_get_home(self, p, frame, ch) -> int:
+    def _c_get_home(self, p: Params, frame: int | None, ch: Channel) -> int:
         if not self.home_known():
             return FAILED
         self._reply_after_ack(ch, self.build(M.MAVLINK_MSG_ID_HOME_POSITION))
         return ACCEPTED
 
-    def _c_change_speed(self, p, frame, ch) -> int:
+    def _c_change_speed(self, p: Params, frame: int | None, ch: Channel) -> int:
         if p[1] > 0:
             self.nav.set_speed(float(p[1]))
             return ACCEPTED
         return FAILED if p[1] < -1.5 else ACCEPTED
 
-    def _c_set_home(self, p, frame, ch) -> int:
+    def _c_set_home(self, p: Params, frame: int | None, ch: Channel) -> int:
         if p[0] >= 0.5:
             lat, lon, alt = self.geodetic()
         else:
@@ -170,7 +160,7 @@ class CommandHandlers:
         self.home_sent = False
         return ACCEPTED
 
-    def _c_reposition(self, p, frame, ch) -> int:
+    def _c_reposition(self, p: Params, frame: int | None, ch: Channel) -> int:
         if self.mode != GUIDED and not self.set_mode(GUIDED):
             return FAILED
         lat, lon, alt = p[4], p[5], p[6]
@@ -181,7 +171,7 @@ class CommandHandlers:
         self.nav.reposition(self.ned_of(lat, lon, alt if math.isfinite(alt) else self.alt))
         return ACCEPTED
 
-    def _c_do_set_servo(self, p, frame, ch) -> int:
+    def _c_do_set_servo(self, p: Params, frame: int | None, ch: Channel | None) -> int:
         chan, pwm = _i(p[0]), _i(p[1])
         if not 1 <= chan <= 16:
             return FAILED
@@ -191,11 +181,11 @@ class CommandHandlers:
         self.outputs.set(chan, pwm)
         return ACCEPTED
 
-    def _c_reboot(self, p, frame, ch) -> int:
+    def _c_reboot(self, p: Params, frame: int | None, ch: Channel) -> int:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN (sim/onboard.py)."""
         return self.onboard.reboot_command(p)
 
-    def _c_do_sprayer(self, p, frame, ch) -> int:
+    def _c_do_sprayer(self, p: Params, frame: int | None, ch: Channel) -> int:
         if not self.params["SPRAY_ENABLE"]:
             return FAILED
         self.set_sprayer(p[0] >= 0.5)
@@ -207,17 +197,17 @@ class CommandHandlers:
         if not on:
             self.outputs.sprayer(None)
 
-    def _c_mission_start(self, p, frame, ch) -> int:
+    def _c_mission_start(self, p: Params, frame: int | None, ch: Channel) -> int:
         if self.mode != AUTO or not self.armed:
             return FAILED
         self.auto.start(self, restart=True)
         return ACCEPTED
 
-    def _c_set_mission_current(self, p, frame, ch) -> int:
+    def _c_set_mission_current(self, p: Params, frame: int | None, ch: Channel) -> int:
         return ACCEPTED if self.auto.set_current(self, _i(p[0])) else FAILED
 
     # AUTO's DO items (sim/auto.py calls this)
-    def do_item(self, it: Item) -> bool:
+    def do_item(self, it: MissionItemInt) -> bool:
         """A mission DO item: DO_SET_SERVO, DO_SPRAYER, DO_CHANGE_SPEED (others counted)."""
         cmd = it.command
         if cmd == M.MAV_CMD_DO_SET_SERVO:

@@ -4,10 +4,13 @@ command-parameter coercion (a leaf module: it imports no other part of sim/)."""
 from __future__ import annotations
 
 import math
+from typing import Any, TypeAlias
 
 from cropduster.link.codec import mavlink
 
 M = mavlink
+# A decoded MAVLink message: pymavlink's classes are untyped, so handlers read fields by name.
+MavMessage: TypeAlias = Any
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
     M.MAV_RESULT_ACCEPTED,
     M.MAV_RESULT_TEMPORARILY_REJECTED,

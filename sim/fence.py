@@ -12,7 +12,7 @@ from collections.abc import Iterable
 
 from cropduster.geo import GeoOrigin
 from cropduster_sim.consts import M
-from cropduster_sim.mission_proto import Item
+from cropduster_sim.mission_proto import MissionItemInt
 from cropduster_sim.params import ParamTable
 from cropduster_sim.physics import KP, sqrt_controller
 
@@ -46,7 +46,7 @@ class Fence:
         self.home_ned: Vec3 = (0.0, 0.0, 0.0)
         self.polygons: list[Polygon] = []
 
-    def load(self, items: Iterable[Item]) -> None:
+    def load(self, items: Iterable[MissionItemInt]) -> None:
         """The inclusion polygons of a fence mission (vertex items; param1 = vertex count)."""
         polys: list[Polygon] = []
         cur: Polygon = []

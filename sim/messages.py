@@ -9,25 +9,20 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Protocol
 
 from cropduster_sim import guided
-from cropduster_sim.consts import M
+from cropduster_sim.consts import M, MavMessage
 from cropduster_sim.streams import DATA_STREAMS
 
 if TYPE_CHECKING:
     from collections import Counter
     from collections.abc import Callable
 
-    from cropduster.geo import GeoOrigin
-    from cropduster_sim.auto import Auto
     from cropduster_sim.channel import Channel
     from cropduster_sim.counters import BoundedCounter
-    from cropduster_sim.fence import Fence
     from cropduster_sim.flavour import ArduPilot
-    from cropduster_sim.navigator import Navigator
     from cropduster_sim.onboard import Onboard
-    from cropduster_sim.outputs import Outputs
-    from cropduster_sim.params import ParamTable
-    from cropduster_sim.physics import Body
-    from cropduster_sim.tank import Tank
+    from cropduster_sim.view import VehicleHost as Host
+else:
+    Host = object  # the type checker's base: what the handlers read on the vehicle
 
 
 class InboundStats(Protocol):
@@ -55,35 +50,18 @@ HANDLERS = {  # message type -> handler method name (COMMAND_*: sim/commands.py)
 }
 
 
-class MessageHandlers:
+class MessageHandlers(Host):
     """Handlers of the messages a client sends a vehicle (commands aside)."""
 
     _handlers = HANDLERS
 
-    # what the handlers read and call on the vehicle (sim/vehicle.py)
-    sysid: int
-    t: float
-    armed: bool
-    landed: bool
-    gcs_failsafe: bool
-    last_gcs_hb: float | None
-    home: GeoOrigin
+    # what the handlers read on the vehicle (sim/vehicle.py) beyond sim/view.py's VehicleHost
     flavour: ArduPilot
     stats: InboundStats
-    params: ParamTable
-    body: Body
-    nav: Navigator
-    outputs: Outputs
-    tank: Tank
     onboard: Onboard
-    fence: Fence
-    auto: Auto
-    _handle: dict[str, Callable[[object, Channel], None]]
-    text: Callable[[int, str], None]
-    event: Callable[[str], None]
-    ned_of: Callable[[float, float, float], tuple[float, float, float]]
+    _handle: dict[str, Callable[[MavMessage, Channel], None]]
 
-    def handle(self, msg: object, ch: Channel) -> None:
+    def handle(self, msg: MavMessage, ch: Channel) -> None:
         """Obey one decoded message from a client (ignoring, and counting, what is not for us)."""
         kind = msg.get_type()
         ts = getattr(msg, "target_system", None)
@@ -108,7 +86,7 @@ class MessageHandlers:
         self.stats.handled[kind] += 1
         fn(msg, ch)
 
-    def _h_heartbeat(self, msg, ch) -> None:
+    def _h_heartbeat(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.gcs_heartbeat(self, msg)
 
     def gcs_seen(self) -> None:
@@ -118,21 +96,21 @@ class MessageHandlers:
             self.gcs_failsafe = False
             self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
 
-    def _h_file_transfer_protocol(self, msg, ch) -> None:
+    def _h_file_transfer_protocol(self, msg: MavMessage, ch: Channel) -> None:
         """MAVLink FTP into the vehicle's working folder (sim/onboard.py)."""
         self.onboard.file_transfer(msg, ch)
 
-    def _h_set_mode(self, msg, ch) -> None:
+    def _h_set_mode(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.set_mode_message(self, msg, ch)
 
-    def _h_param_request_list(self, msg, ch) -> None:
+    def _h_param_request_list(self, msg: MavMessage, ch: Channel) -> None:
         """Sent PARAMS_PER_TICK at a time by emit(), so one small packet cannot stall the loop."""
         ch.scheduler.start_param_list()
 
-    def _h_param_request_read(self, msg, ch) -> None:
+    def _h_param_request_read(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.param_read(self, msg, ch)
 
-    def _h_param_set(self, msg, ch) -> None:
+    def _h_param_set(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.param_set(self, msg, ch)
 
     def param_changed(self, name: str) -> None:
@@ -147,7 +125,7 @@ class MessageHandlers:
     def _refresh_outputs(self) -> None:
         self.outputs.refresh()
 
-    def _h_request_data_stream(self, msg, ch) -> None:
+    def _h_request_data_stream(self, msg: MavMessage, ch: Channel) -> None:
         sched = ch.scheduler
         for mid in DATA_STREAMS.get(msg.req_stream_id, ()):
             if msg.start_stop and msg.req_message_rate > 0:
@@ -155,7 +133,7 @@ class MessageHandlers:
             else:
                 sched.stop(mid)
 
-    def _h_set_position_target_local_ned(self, msg, ch) -> None:
+    def _h_set_position_target_local_ned(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.setpoint_received(self)
         if not self.flavour.accepts_setpoints(self):
             self.stats.ignored["setpoint_not_guided"] += 1
@@ -163,7 +141,7 @@ class MessageHandlers:
         b = self.body
         self._setpoint(guided.decode_local(msg, b.position, b.yaw))
 
-    def _h_set_position_target_global_int(self, msg, ch) -> None:
+    def _h_set_position_target_global_int(self, msg: MavMessage, ch: Channel) -> None:
         self.flavour.setpoint_received(self)
         if not self.flavour.accepts_setpoints(self):
             self.stats.ignored["setpoint_not_guided"] += 1
@@ -202,15 +180,15 @@ class MessageHandlers:
         self.nav.stop(self.body.position, self.t)
         self.event("guided stop: " + why)
 
-    def _h_mission_set_current(self, msg, ch) -> None:
+    def _h_mission_set_current(self, msg: MavMessage, ch: Channel) -> None:
         self.auto.set_current(self, msg.seq)
 
-    def _h_timesync(self, msg, ch) -> None:
+    def _h_timesync(self, msg: MavMessage, ch: Channel) -> None:
         """Answer a TIMESYNC request (tc1 = 0) with our clock in ns, as ArduPilot does."""
         if msg.tc1 == 0:
             ch.send(M.MAVLink_timesync_message(int(self.t * 1e9), msg.ts1))
 
-    def _h_ping(self, msg, ch) -> None:
+    def _h_ping(self, msg: MavMessage, ch: Channel) -> None:
         """Answer a broadcast PING request by echoing it to the sender."""
         if msg.target_system == 0:
             ch.send(

@@ -14,8 +14,10 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from cropduster.link.codec import mavlink
+from cropduster_sim.consts import MavMessage
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 FENCE = mavlink.MAV_MISSION_TYPE_FENCE
@@ -23,10 +25,54 @@ RALLY = mavlink.MAV_MISSION_TYPE_RALLY
 SUPPORTED_TYPES = (MISSION, FENCE, RALLY)
 MAX_ITEMS = 700
 
-Item = mavlink.MAVLink_mission_item_int_message
+
+class MissionItemInt(Protocol):
+    """A stored item: MISSION_ITEM_INT's fields (pymavlink's message classes are untyped)."""
+
+    target_system: int
+    target_component: int
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int
 
 
-def to_int_item(msg: object, mission_type: int) -> Item:
+class ItemFactory(Protocol):
+    """pymavlink's MISSION_ITEM_INT constructor, with its argument types."""
+
+    def __call__(
+        self,
+        target_system: int,
+        target_component: int,
+        seq: int,
+        frame: int,
+        command: int,
+        current: int,
+        autocontinue: int,
+        param1: float,
+        param2: float,
+        param3: float,
+        param4: float,
+        x: int,
+        y: int,
+        z: float,
+        mission_type: int = 0,
+    ) -> MissionItemInt: ...
+
+
+Item: ItemFactory = mavlink.MAVLink_mission_item_int_message
+
+
+def to_int_item(msg: MavMessage, mission_type: int) -> MissionItemInt:
     """Normalise MISSION_ITEM (float lat/lon) or MISSION_ITEM_INT into a MISSION_ITEM_INT."""
     x, y = msg.x, msg.y
     if msg.get_type() == "MISSION_ITEM" and msg.frame in _GLOBAL_FRAMES:
@@ -91,7 +137,7 @@ def _f32(v: float) -> float:
     return 0.0 if math.isnan(v) else float(struct.unpack("<f", struct.pack("<f", v))[0])
 
 
-def as_kept(item: Item) -> Item:
+def as_kept(item: MissionItemInt) -> MissionItemInt:
     """``item`` as ArduCopter 4.7 stores it (measured: DO items and RTL sent with frame 2 come
     back with frame 0, NaN params as 0; fence and rally items with autocontinue 0)."""
     frame = item.frame if item.command in _LOCATED else 0
@@ -115,7 +161,7 @@ def as_kept(item: Item) -> Item:
     )
 
 
-def _bad_location(item: Item) -> int:
+def _bad_location(item: MissionItemInt) -> int:
     """MAV_MISSION_INVALID_PARAM5_X / PARAM6_Y for a global item with lat/lon out of range
     (0 when fine)."""
     if item.frame not in _GLOBAL_FRAMES:
@@ -127,7 +173,7 @@ def _bad_location(item: Item) -> int:
     return 0
 
 
-def to_float_item(item: Item, target_system: int, target_component: int) -> object:
+def to_float_item(item: MissionItemInt, target_system: int, target_component: int) -> object:
     """A stored item as the legacy MISSION_ITEM (for clients that ask with MISSION_REQUEST)."""
     x, y = (item.x / 1e7, item.y / 1e7) if item.frame in _GLOBAL_FRAMES else (item.x, item.y)
     return mavlink.MAVLink_mission_item_message(
@@ -155,7 +201,7 @@ class Upload:
 
     mission_type: int
     count: int
-    items: list[Item] = field(default_factory=list)
+    items: list[MissionItemInt] = field(default_factory=list)
     last_t: float = 0.0
     retries: int = 0
     peer: tuple[int, int] = (255, 0)
@@ -168,14 +214,17 @@ class MissionTransfers:
     RETRIES = 8
 
     def __init__(
-        self, store: dict[int, list[Item]], on_stored: Callable[[int], None], home_item: Callable[[], Item]
+        self,
+        store: dict[int, list[MissionItemInt]],
+        on_stored: Callable[[int], None],
+        home_item: Callable[[], MissionItemInt],
     ) -> None:
         self.store = store
         self.on_stored = on_stored
         self.home_item = home_item
         self.upload: Upload | None = None
 
-    def handle(self, msg: object, send: Callable[[object], None], t: float) -> bool:
+    def handle(self, msg: MavMessage, send: Callable[[object], None], t: float) -> bool:
         """Handle one mission-protocol message; returns False if it is not one."""
         kind = msg.get_type()
         peer = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -289,7 +338,7 @@ class MissionTransfers:
             return
         send(self._request(len(up.items)))
 
-    def _items(self, mtype: int) -> list[Item]:
+    def _items(self, mtype: int) -> list[MissionItemInt]:
         items = list(self.store.get(mtype, []))
         if mtype == MISSION:
             home = self.home_item()
@@ -298,6 +347,8 @@ class MissionTransfers:
 
     def _request(self, seq: int) -> object:
         up = self.upload
+        if up is None:
+            raise RuntimeError("MISSION_REQUEST_INT with no upload in progress")
         return mavlink.MAVLink_mission_request_int_message(up.peer[0], up.peer[1], seq, up.mission_type)
 
     @staticmethod

@@ -44,7 +44,7 @@ from cropduster_sim.failsafes import FailsafeResponses
 from cropduster_sim.fence import Fence
 from cropduster_sim.flavour import ArduPilot
 from cropduster_sim.messages import MessageHandlers
-from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
+from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionItemInt, MissionTransfers
 from cropduster_sim.navigator import Navigator
 from cropduster_sim.onboard import Onboard
 from cropduster_sim.outputs import Outputs
@@ -93,6 +93,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
 
     vehicle_type = M.MAV_TYPE_QUADROTOR
     stats: Stats
+    cfg: VehicleConfig
 
     def __init__(self, cfg: VehicleConfig, t0: float = 0.0, flavour: ArduPilot | None = None) -> None:
         self.cfg = cfg
@@ -233,7 +234,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         e, n, _u = self.origin.to_enu(lat, lon, self.origin.alt_m)
         return n, e, self.home_ned[2] - alt_rel
 
-    def item_ned(self, it: Item) -> tuple[float, float, float]:
+    def item_ned(self, it: MissionItemInt) -> tuple[float, float, float]:
         """NED of a mission item (0, 0: here; altitude 0: the present one)."""
         alt = it.z
         if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
@@ -251,7 +252,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     def home_known(self) -> bool:
         return telemetry.home_known(self)
 
-    def _home_item(self) -> Item:
+    def _home_item(self) -> MissionItemInt:
         return Item(
             0,
             0,

@@ -1,6 +1,6 @@
 """What a vehicle's face (sim/flavour.py, sim/px4.py) and its message builders (sim/telemetry.py)
-may read and call on it: a Protocol that sim/vehicle.py's Vehicle satisfies, so that those
-modules never import the vehicle (no import cycle, not even for type checking)."""
+may read and call on it: a Protocol that sim/vehicle.py's Vehicle implements (its mixins derive
+from ``VehicleHost`` for the type checker), so those modules never import the vehicle."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
     from cropduster.geo import GeoOrigin
-    from cropduster_sim.auto import Auto
+    from cropduster_sim.auto import Auto, AutoHost
     from cropduster_sim.battery import Battery
     from cropduster_sim.counters import BoundedCounter
     from cropduster_sim.fence import Fence
@@ -20,11 +20,25 @@ if TYPE_CHECKING:
 
 
 class VehicleConfigView(Protocol):
-    boot_s: float
+    """The configuration the faces read (sim/vehicle.py's VehicleConfig, frozen)."""
+
+    @property
+    def boot_s(self) -> float: ...
 
 
 class StatsView(Protocol):
+    """The counters the faces add to."""
+
     ignored: BoundedCounter
+
+
+class FaceView(Protocol):
+    """What the message builders read of the face (sim/flavour.py's ArduPilot, sim/px4.py's Px4)."""
+
+    autopilot_type: int
+    sw_version: int
+
+    def custom_mode(self, v: VehicleView) -> int: ...
 
 
 class VehicleView(Protocol):
@@ -32,7 +46,7 @@ class VehicleView(Protocol):
 
     sysid: int
     cfg: VehicleConfigView
-    flavour: object
+    flavour: FaceView
     t: float
     t_boot: float
     mode: int
@@ -70,3 +84,10 @@ class VehicleView(Protocol):
     def broadcast(self, msg: object) -> None: ...
     def text(self, severity: int, s: str) -> None: ...
     def event(self, s: str) -> None: ...
+
+
+if TYPE_CHECKING:
+
+    class VehicleHost(VehicleView, AutoHost, Protocol):
+        """The vehicle as its glue mixins (sim/messages.py, sim/commands.py, sim/failsafes.py)
+        see it: the faces' view and AUTO's host in one."""
