@@ -64,7 +64,7 @@ def check_loopback(host: str, allow_remote: bool, name: str) -> str:
     import socket
 
     try:
-        addr = socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)[0][4][0]
+        addr = str(socket.getaddrinfo(host, None, socket.AF_INET, socket.SOCK_STREAM)[0][4][0])
     except (OSError, UnicodeError) as exc:
         raise ValueError(f"{name} = {host!r}: cannot resolve ({exc})") from None
     if not allow_remote and not ipaddress.ip_address(addr).is_loopback:

@@ -15,6 +15,7 @@ configuration is sim/config.py's (re-exported here).
 from __future__ import annotations
 
 import asyncio
+import functools
 import random
 import tempfile
 import threading
@@ -22,7 +23,7 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from cropduster.geo import GeoOrigin
 from cropduster_sim.clock import SimClock
@@ -38,6 +39,12 @@ __all__ = ["DEFAULT_HOME", "Emulator", "EmulatorConfig", "EmulatorThread", "chec
 MAX_ERRORS = 100  # exception texts kept (all are counted)
 
 
+class WorldModel(Protocol):
+    """What each tick calls on the optional world (sim/world.py's World, or a test's)."""
+
+    def update(self, t: float) -> None: ...
+
+
 @dataclass
 class _Server:
     vehicle: Vehicle
@@ -50,7 +57,7 @@ class Emulator:
     """The emulator: vehicles, one TCP server each, a tick task, optional world and log."""
 
     cfg: EmulatorConfig
-    world_factory: Callable[[Emulator], object] | None = None
+    world_factory: Callable[[Emulator], WorldModel] | None = None
     vehicles: list[Vehicle] = field(default_factory=list)
     channels: list[TcpChannel] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
@@ -64,7 +71,7 @@ class Emulator:
         self._servers: list[_Server] = []
         self._extra: list[_Server] = []
         self._task: asyncio.Task | None = None
-        self.world = None
+        self.world: WorldModel | None = None
         self.ticks = 0
         self.log: RunLog | None = None
         self.error_counts: Counter = Counter()
@@ -137,14 +144,14 @@ class Emulator:
         for i, v in enumerate(self.vehicles):
             port = 0 if self.cfg.base_port == 0 else self.cfg.base_port + 10 * i
             server = await self.loop.create_server(
-                lambda v=v: TcpChannel(self, v), self.cfg.host, port, reuse_address=True
+                functools.partial(TcpChannel, self, v), self.cfg.host, port, reuse_address=True
             )
             real = server.sockets[0].getsockname()[1]
             self._servers.append(_Server(v, server, real))
             if self.cfg.base_port != 0 and self.cfg.second_port:
                 # like SITL's SERIAL1: a second TCP port, base + 10 i + 2, same vehicle
                 extra = await self.loop.create_server(
-                    lambda v=v: TcpChannel(self, v), self.cfg.host, real + 2, reuse_address=True
+                    functools.partial(TcpChannel, self, v), self.cfg.host, real + 2, reuse_address=True
                 )
                 self._extra.append(_Server(v, extra, real + 2))
 
@@ -191,7 +198,10 @@ class Emulator:
             if not ch.closed:
                 try:
                     ch.vehicle.emit(ch)
-                    ch.transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
+                    transfers = ch.transfers
+                    if transfers is None:  # set by Vehicle.attach, before the channel is listed
+                        raise RuntimeError("channel not attached to its vehicle")
+                    transfers.poll(t, max(1.0, 0.3 * self.cfg.speedup), ch.send)
                 except Exception as exc:
                     self.record_error("telemetry", exc)
                 try:
@@ -281,7 +291,7 @@ class EmulatorThread:
     """Run an Emulator on a background thread's event loop (for blocking clients)."""
 
     def __init__(
-        self, cfg: EmulatorConfig, world_factory: Callable[[Emulator], object] | None = None
+        self, cfg: EmulatorConfig, world_factory: Callable[[Emulator], WorldModel] | None = None
     ) -> None:
         self.cfg = cfg
         self.emu = Emulator(cfg, world_factory)

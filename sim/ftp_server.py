@@ -18,8 +18,10 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 from cropduster.onboard.ftp_codec import MAX_DATA, Frame, Nak, Op, ap_crc32
 
@@ -31,7 +33,7 @@ class _Session:
     sid: int
     path: Path
     writing: bool
-    handle: object
+    handle: BinaryIO
 
 
 class FtpServer:
@@ -246,7 +248,7 @@ class _Refused(Exception):
 _ERRNO_CODES = {errno.ENOENT: Nak.FILE_NOT_FOUND, errno.EEXIST: Nak.FILE_EXISTS}
 
 
-_HANDLERS = {
+_HANDLERS: dict[int, Callable[[FtpServer, Frame], tuple[Op, int, bytes]]] = {  # by opcode
     Op.TERMINATE_SESSION: FtpServer._terminate,
     Op.RESET_SESSIONS: FtpServer._reset,
     Op.LIST_DIRECTORY: FtpServer._list,

@@ -59,6 +59,8 @@ class MessageHandlers(Host):
     flavour: ArduPilot
     stats: InboundStats
     onboard: Onboard
+    gcs_failsafe: bool
+    last_gcs_hb: float | None
     _handle: dict[str, Callable[[MavMessage, Channel], None]]
 
     def handle(self, msg: MavMessage, ch: Channel) -> None:
@@ -171,6 +173,8 @@ class MessageHandlers(Host):
                 return
             nav.go_to(sp.pos, here, self.t, ff=sp.vel, yaw=sp.yaw)
         else:
+            if sp.vel is None:  # guided.decode_*: a setpoint with neither is invalid
+                raise ValueError("setpoint with neither position nor velocity")
             nav.fly_velocity(sp.vel, self.t, yaw=sp.yaw)
         self.stats.handled["setpoint"] += 1
 

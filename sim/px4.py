@@ -34,6 +34,7 @@ from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
     from cropduster_sim.channel import Channel
+    from cropduster_sim.view import VehicleView
 
 # PX4 main modes and AUTO sub modes
 MANUAL, ALTCTL, POSCTL, PX4_AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
@@ -118,7 +119,7 @@ class Px4(ArduPilot):
         self.setpoint_times: deque[float] = deque(maxlen=64)
         self.last_setpoint_t: float | None = None
 
-    def bind(self, v: Vehicle) -> None:
+    def bind(self, v: VehicleView) -> None:
         self._sync_params(v)
 
     def commands(self) -> dict:
@@ -128,7 +129,7 @@ class Px4(ArduPilot):
         }  # PX4 has no sprayer command: UNSUPPORTED
 
     # ------------------------------------------------------------------ parameters
-    def _sync_params(self, v: Vehicle) -> None:
+    def _sync_params(self, v: VehicleView) -> None:
         """Map the PX4 parameters onto the flight model's (ArduPilot units)."""
         p, q = self.px4, v.params
         q.set("WPNAV_SPEED", p["MPC_XY_CRUISE"] * 100)
@@ -154,13 +155,13 @@ class Px4(ArduPilot):
             self.px4.index(name),
         )
 
-    def param_count(self, v: Vehicle) -> int:
+    def param_count(self, v: VehicleView) -> int:
         return len(self.px4)
 
-    def param_values(self, v: Vehicle, start: int, stop: int) -> list:
+    def param_values(self, v: VehicleView, start: int, stop: int) -> list:
         return [self._value(n) for n in self.px4.names[start:stop]]
 
-    def param_read(self, v: Vehicle, msg, ch: Channel) -> None:
+    def param_read(self, v: VehicleView, msg, ch: Channel) -> None:
         if msg.param_index >= 0:
             if msg.param_index < len(self.px4):
                 ch.send(self._value(self.px4.names[msg.param_index]))
@@ -170,7 +171,7 @@ class Px4(ArduPilot):
         if name in self.px4:
             ch.send(self._value(name))
 
-    def param_set(self, v: Vehicle, msg, ch: Channel) -> None:
+    def param_set(self, v: VehicleView, msg, ch: Channel) -> None:
         name = param_name(msg.param_id)
         spec = self.px4.specs.get(name)
         if spec is None:
@@ -182,21 +183,21 @@ class Px4(ArduPilot):
         self._sync_params(v)
         v.broadcast(self._value(name))
 
-    def gcs_heartbeat(self, v: Vehicle, msg) -> None:
+    def gcs_heartbeat(self, v: VehicleView, msg) -> None:
         """GCS heartbeats are only recorded (PX4 has no MAV_GCS_SYSID)."""
         if msg.type == M.MAV_TYPE_GCS:
             v.last_gcs_hb = v.t
 
-    def attach(self, v: Vehicle, ch: Channel) -> None:
+    def attach(self, v: VehicleView, ch: Channel) -> None:
         for mid, interval in DEFAULT_STREAMS.items():
             ch.scheduler.default(mid, interval, v.t)
 
     # ------------------------------------------------------------------ modes
-    def custom_mode(self, v: Vehicle) -> int:
+    def custom_mode(self, v: VehicleView) -> int:
         main, sub = self.mode
         return (main << 16) | (sub << 24)
 
-    def set_px4_mode(self, v: Vehicle, main: int, sub: int = 0, reason: str = "") -> bool:
+    def set_px4_mode(self, v: VehicleView, main: int, sub: int = 0, reason: str = "") -> bool:
         key = (main, sub if main == PX4_AUTO else 0)
         behaviour = BEHAVIOUR.get(key)
         if behaviour is None:
@@ -219,14 +220,14 @@ class Px4(ArduPilot):
         v.event(f"px4 mode {prev}->{key} {reason}".strip())
         return True
 
-    def set_mode(self, v: Vehicle, mode: Mode, reason: str = "") -> bool:
+    def set_mode(self, v: VehicleView, mode: Mode, reason: str = "") -> bool:
         """Internal (ArduCopter-numbered) requests from failsafes map onto PX4 modes."""
         target = FOR_BEHAVIOUR.get(mode)
         if target is None:
             return super().set_mode(v, mode, reason)
         return self.set_px4_mode(v, *target, reason=reason)
 
-    def set_mode_message(self, v: Vehicle, msg, ch: Channel) -> None:
+    def set_mode_message(self, v: VehicleView, msg, ch: Channel) -> None:
         """PX4 turns SET_MODE into a DO_SET_MODE vehicle command and acks that (command 176)."""
         ok = False
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -243,13 +244,13 @@ class Px4(ArduPilot):
             )
         )
 
-    def do_set_mode(self, v: Vehicle, p: tuple) -> int:
+    def do_set_mode(self, v: VehicleView, p: tuple) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return FAILED
         return ACCEPTED if self.set_px4_mode(v, _i(p[1]), _i(p[2])) else TEMP_REJECTED
 
     # ------------------------------------------------------------------ arming, takeoff
-    def prearm_failure(self, v: Vehicle) -> str:
+    def prearm_failure(self, v: VehicleView) -> str:
         if v.t - v.t_boot < min(2.0, v.cfg.boot_s):
             return "Preflight Fail: sensors not ready"
         if self.mode not in ARMABLE:
@@ -258,7 +259,7 @@ class Px4(ArduPilot):
             return "Preflight Fail: no valid position estimate"
         return ""
 
-    def takeoff(self, v: Vehicle, p: tuple) -> int:
+    def takeoff(self, v: VehicleView, p: tuple) -> int:
         """PX4: NAV_TAKEOFF param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home. No spool-up
         wait; HOLD when the altitude is reached (``timers``)."""
         if not v.armed or not v.landed or not v.ekf_ready:
@@ -275,10 +276,10 @@ class Px4(ArduPilot):
         return ACCEPTED
 
     # ------------------------------------------------------------------ offboard
-    def accepts_setpoints(self, v: Vehicle) -> bool:
+    def accepts_setpoints(self, v: VehicleView) -> bool:
         return self.mode == (OFFBOARD, 0)
 
-    def setpoint_received(self, v: Vehicle) -> None:
+    def setpoint_received(self, v: VehicleView) -> None:
         self.setpoint_times.append(v.t)
         self.last_setpoint_t = v.t
 
@@ -294,7 +295,7 @@ class Px4(ArduPilot):
             return False
         return len(ts) < 2 or ts[-1] - ts[-2] < period
 
-    def timers(self, v: Vehicle) -> None:
+    def timers(self, v: VehicleView) -> None:
         climb_to = v.nav.climb_to
         if self.mode == (PX4_AUTO, TAKEOFF) and climb_to is not None and v.alt >= climb_to - 0.3:
             v.nav.takeoff_done()

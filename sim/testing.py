@@ -353,9 +353,9 @@ class Direct:
         self.v.handle(m, self.ch)
 
     def command(self, cmd: int, *p: float) -> int:
-        p = list(p) + [0.0] * (7 - len(p))
+        params = list(p) + [0.0] * (7 - len(p))
         n = len(self.ch.out)
-        self.deliver(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        self.deliver(M.MAVLink_command_long_message(1, 1, cmd, 0, *params))
         acks = [m for m in self.ch.out[n:] if m.get_type() == "COMMAND_ACK" and m.command == cmd]
         assert acks, f"no COMMAND_ACK for {cmd}"
         return acks[-1].result

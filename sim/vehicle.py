@@ -15,6 +15,7 @@ The glue is split by job into mixins: sim/messages.py (inbound messages), sim/co
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -154,7 +155,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             if fn is None:
                 self._commands.pop(c, None)
             else:
-                self._commands[c] = lambda p, frame, ch, fn=fn: fn(self, p, frame, ch)
+                self._commands[c] = functools.partial(fn, self)  # fn(v, p, frame, ch)
         self._builders = {
             mid: (getattr(self, name) if hasattr(self, name) else lambda fn=fn: fn(self))
             for mid, (name, fn) in telemetry.BUILDERS.items()
@@ -364,7 +365,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         AUTO started in the air, and a HEARTBEAT at once (as Copter::set_mode)."""
         prev = self.mode
         self.mode = mode
-        self.event(f"mode {_mode_name(prev)}->{_mode_name(mode)} {reason}".strip())
+        self.event(f"mode {MODE_NAMES.get(prev)}->{MODE_NAMES.get(mode)} {reason}".strip())
         if prev == AUTO:
             self.auto.stop()
         self.guided_early = mode == GUIDED and not self.ekf_ready
@@ -495,7 +496,3 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self._failsafes()
         self.flavour.timers(self)
         self.onboard.update()
-
-
-def _mode_name(mode: Mode) -> str | None:
-    return MODE_NAMES.get(mode)

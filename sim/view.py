@@ -45,8 +45,6 @@ class VehicleView(Protocol):
     """The vehicle's state and the calls its face may make (see sim/vehicle.py)."""
 
     sysid: int
-    cfg: VehicleConfigView
-    flavour: FaceView
     t: float
     t_boot: float
     mode: int
@@ -62,7 +60,6 @@ class VehicleView(Protocol):
     home: GeoOrigin
     home_ned: tuple[float, float, float]
     params: ParamTable
-    stats: StatsView
     body: Body
     nav: Navigator
     outputs: Outputs
@@ -71,6 +68,12 @@ class VehicleView(Protocol):
     fence: Fence
     auto: Auto
 
+    @property
+    def cfg(self) -> VehicleConfigView: ...
+    @property
+    def flavour(self) -> FaceView: ...
+    @property
+    def stats(self) -> StatsView: ...
     @property
     def alt(self) -> float: ...
     @property
