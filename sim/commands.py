@@ -22,6 +22,7 @@ from cropduster_sim.consts import (
     UNSUPPORTED,
     M,
     MavMessage,
+    Params,
 )
 from cropduster_sim.consts import as_int as _i
 from cropduster_sim.streams import STREAMABLE
@@ -39,7 +40,6 @@ if TYPE_CHECKING:
 else:
     Host = object  # the type checker's base: what the commands read on the vehicle
 
-Params = tuple[float, ...]  # a command's param1..param7 (x, y as degrees in COMMAND_INT)
 FORCE_ARM_MAGIC, FORCE_DISARM_MAGIC = 2989, 21196  # ArduPilot's param2 values
 LOCATION_ALT_MAX_M = 83000.0  # ArduPilot's Location.alt limit (AP_Common/Location.h)
 

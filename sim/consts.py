@@ -11,6 +11,7 @@ from cropduster.link.codec import mavlink
 M = mavlink
 # A decoded MAVLink message: pymavlink's classes are untyped, so handlers read fields by name.
 MavMessage: TypeAlias = Any
+Params: TypeAlias = tuple[float, ...]  # a command's param1..param7 (x, y in degrees for COMMAND_INT)
 ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
     M.MAV_RESULT_ACCEPTED,
     M.MAV_RESULT_TEMPORARILY_REJECTED,

@@ -18,7 +18,9 @@ from cropduster_sim.consts import (
     NEEDS_POSITION,
     UNSUPPORTED,
     M,
+    MavMessage,
     Mode,
+    Params,
 )
 from cropduster_sim.consts import as_int as _i
 from cropduster_sim.telemetry import home_known
@@ -51,7 +53,7 @@ class ArduPilot:
     def bind(self, v: VehicleView) -> None:
         """Called once the vehicle is built."""
 
-    def commands(self) -> dict[int, Callable | None]:
+    def commands(self) -> dict[int, Callable[..., int] | None]:
         """MAV_CMD handlers this flavour adds (a callable(v, p, frame, ch) -> result) or
         removes (None) from the vehicle's table."""
         return {}
@@ -76,14 +78,14 @@ class ArduPilot:
             v.enter_mode(mode, reason)
         return True
 
-    def set_mode_message(self, v: VehicleView, msg, ch: Channel) -> None:
+    def set_mode_message(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         """SET_MODE (the message): ArduCopter 4.7 changes mode and sends no COMMAND_ACK (only
         MAV_CMD_DO_SET_MODE is acked); the client sees the change in the HEARTBEAT that
         the mode change sends at once."""
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             v.set_mode(msg.custom_mode)
 
-    def do_set_mode(self, v: VehicleView, p: tuple) -> int:
+    def do_set_mode(self, v: VehicleView, p: Params) -> int:
         if _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return ACCEPTED if v.set_mode(_i(p[1])) else FAILED
         return UNSUPPORTED
@@ -104,7 +106,7 @@ class ArduPilot:
             return "PreArm: Vehicle breaching fence"
         return ""
 
-    def takeoff(self, v: VehicleView, p: tuple) -> int:
+    def takeoff(self, v: VehicleView, p: Params) -> int:
         """NAV_TAKEOFF: GUIDED, armed, on the ground, after the estimate (and not in a GUIDED
         entered before it: the SITL quirk); param7 is the altitude above home."""
         alt = p[6]
@@ -125,7 +127,7 @@ class ArduPilot:
     def setpoint_received(self, v: VehicleView) -> None:
         """Every position-target message, accepted or not."""
 
-    def gcs_heartbeat(self, v: VehicleView, msg) -> None:
+    def gcs_heartbeat(self, v: VehicleView, msg: MavMessage) -> None:
         """A HEARTBEAT from a client: one of any type from MAV_GCS_SYSID feeds the GCS
         failsafe (ArduPilot only looks at the system id)."""
         if msg.get_srcSystem() == int(v.params["MAV_GCS_SYSID"]):
@@ -141,10 +143,10 @@ class ArduPilot:
     def param_count(self, v: VehicleView) -> int:
         return len(v.params)
 
-    def param_values(self, v: VehicleView, start: int, stop: int) -> list:
+    def param_values(self, v: VehicleView, start: int, stop: int) -> list[MavMessage]:
         return [v.params.param_value(n) for n in v.params.names[start:stop]]
 
-    def param_read(self, v: VehicleView, msg, ch: Channel) -> None:
+    def param_read(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         if msg.param_index >= 0:  # by index; -1 means by name
             if msg.param_index < len(v.params):
                 ch.send(v.params.param_value(v.params.names[msg.param_index]))
@@ -155,7 +157,7 @@ class ArduPilot:
         else:
             v.stats.ignored["param_read:" + name] += 1
 
-    def param_set(self, v: VehicleView, msg, ch: Channel) -> None:
+    def param_set(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         """Stored as sent; ArduPilot stays silent on unknown names."""
         name = param_name(msg.param_id)
         if v.params.set(name, msg.param_value, clamp=False) is None:

@@ -25,7 +25,9 @@ from cropduster_sim.consts import (
     RTL,
     STABILIZE,
     TEMP_REJECTED,
+    MavMessage,
     Mode,
+    Params,
 )
 from cropduster_sim.consts import as_int as _i
 from cropduster_sim.flavour import ArduPilot, param_name
@@ -33,6 +35,8 @@ from cropduster_sim.params import INT32, REAL32, ParamTable, px4_specs
 from cropduster_sim.vehicle import Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from cropduster_sim.channel import Channel
     from cropduster_sim.view import VehicleView
 
@@ -122,7 +126,7 @@ class Px4(ArduPilot):
     def bind(self, v: VehicleView) -> None:
         self._sync_params(v)
 
-    def commands(self) -> dict:
+    def commands(self) -> dict[int, Callable[..., int] | None]:
         return {
             M.MAV_CMD_DO_SET_ACTUATOR: do_set_actuator,
             M.MAV_CMD_DO_SPRAYER: None,
@@ -158,10 +162,10 @@ class Px4(ArduPilot):
     def param_count(self, v: VehicleView) -> int:
         return len(self.px4)
 
-    def param_values(self, v: VehicleView, start: int, stop: int) -> list:
+    def param_values(self, v: VehicleView, start: int, stop: int) -> list[MavMessage]:
         return [self._value(n) for n in self.px4.names[start:stop]]
 
-    def param_read(self, v: VehicleView, msg, ch: Channel) -> None:
+    def param_read(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         if msg.param_index >= 0:
             if msg.param_index < len(self.px4):
                 ch.send(self._value(self.px4.names[msg.param_index]))
@@ -171,7 +175,7 @@ class Px4(ArduPilot):
         if name in self.px4:
             ch.send(self._value(name))
 
-    def param_set(self, v: VehicleView, msg, ch: Channel) -> None:
+    def param_set(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         name = param_name(msg.param_id)
         spec = self.px4.specs.get(name)
         if spec is None:
@@ -183,7 +187,7 @@ class Px4(ArduPilot):
         self._sync_params(v)
         v.broadcast(self._value(name))
 
-    def gcs_heartbeat(self, v: VehicleView, msg) -> None:
+    def gcs_heartbeat(self, v: VehicleView, msg: MavMessage) -> None:
         """GCS heartbeats are only recorded (PX4 has no MAV_GCS_SYSID)."""
         if msg.type == M.MAV_TYPE_GCS:
             v.last_gcs_hb = v.t
@@ -227,7 +231,7 @@ class Px4(ArduPilot):
             return super().set_mode(v, mode, reason)
         return self.set_px4_mode(v, *target, reason=reason)
 
-    def set_mode_message(self, v: VehicleView, msg, ch: Channel) -> None:
+    def set_mode_message(self, v: VehicleView, msg: MavMessage, ch: Channel) -> None:
         """PX4 turns SET_MODE into a DO_SET_MODE vehicle command and acks that (command 176)."""
         ok = False
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -244,7 +248,7 @@ class Px4(ArduPilot):
             )
         )
 
-    def do_set_mode(self, v: VehicleView, p: tuple) -> int:
+    def do_set_mode(self, v: VehicleView, p: Params) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return FAILED
         return ACCEPTED if self.set_px4_mode(v, _i(p[1]), _i(p[2])) else TEMP_REJECTED
@@ -259,7 +263,7 @@ class Px4(ArduPilot):
             return "Preflight Fail: no valid position estimate"
         return ""
 
-    def takeoff(self, v: VehicleView, p: tuple) -> int:
+    def takeoff(self, v: VehicleView, p: Params) -> int:
         """PX4: NAV_TAKEOFF param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home. No spool-up
         wait; HOLD when the altitude is reached (``timers``)."""
         if not v.armed or not v.landed or not v.ekf_ready:
@@ -310,7 +314,7 @@ class Px4(ArduPilot):
                 self.set_px4_mode(v, PX4_AUTO, PX4_LAND, "offboard lost")
 
 
-def do_set_actuator(v: Vehicle, p: tuple, frame: int | None, ch: Channel) -> int:
+def do_set_actuator(v: Vehicle, p: Params, frame: int | None, ch: Channel) -> int:
     """DO_SET_ACTUATOR p1 (-1..1, NaN = unchanged) drives the pump output."""
     value = p[0]
     if math.isfinite(value):
