@@ -15,6 +15,7 @@ The glue is split by job into mixins: sim/messages.py (inbound messages), sim/co
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -44,7 +45,7 @@ from cropduster_sim.failsafes import FailsafeResponses
 from cropduster_sim.fence import Fence
 from cropduster_sim.flavour import ArduPilot
 from cropduster_sim.messages import MessageHandlers
-from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionTransfers
+from cropduster_sim.mission_proto import FENCE, MISSION, Item, MissionItemInt, MissionTransfers
 from cropduster_sim.navigator import Navigator
 from cropduster_sim.onboard import Onboard
 from cropduster_sim.outputs import Outputs
@@ -93,6 +94,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
 
     vehicle_type = M.MAV_TYPE_QUADROTOR
     stats: Stats
+    cfg: VehicleConfig
 
     def __init__(self, cfg: VehicleConfig, t0: float = 0.0, flavour: ArduPilot | None = None) -> None:
         self.cfg = cfg
@@ -153,7 +155,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             if fn is None:
                 self._commands.pop(c, None)
             else:
-                self._commands[c] = lambda p, frame, ch, fn=fn: fn(self, p, frame, ch)
+                self._commands[c] = functools.partial(fn, self)  # fn(v, p, frame, ch)
         self._builders = {
             mid: (getattr(self, name) if hasattr(self, name) else lambda fn=fn: fn(self))
             for mid, (name, fn) in telemetry.BUILDERS.items()
@@ -233,7 +235,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         e, n, _u = self.origin.to_enu(lat, lon, self.origin.alt_m)
         return n, e, self.home_ned[2] - alt_rel
 
-    def item_ned(self, it: Item) -> tuple[float, float, float]:
+    def item_ned(self, it: MissionItemInt) -> tuple[float, float, float]:
         """NED of a mission item (0, 0: here; altitude 0: the present one)."""
         alt = it.z
         if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
@@ -251,7 +253,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     def home_known(self) -> bool:
         return telemetry.home_known(self)
 
-    def _home_item(self) -> Item:
+    def _home_item(self) -> MissionItemInt:
         return Item(
             0,
             0,
@@ -363,7 +365,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         AUTO started in the air, and a HEARTBEAT at once (as Copter::set_mode)."""
         prev = self.mode
         self.mode = mode
-        self.event(f"mode {_mode_name(prev)}->{_mode_name(mode)} {reason}".strip())
+        self.event(f"mode {MODE_NAMES.get(prev)}->{MODE_NAMES.get(mode)} {reason}".strip())
         if prev == AUTO:
             self.auto.stop()
         self.guided_early = mode == GUIDED and not self.ekf_ready
@@ -494,7 +496,3 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self._failsafes()
         self.flavour.timers(self)
         self.onboard.update()
-
-
-def _mode_name(mode: Mode) -> str | None:
-    return MODE_NAMES.get(mode)
