@@ -16,8 +16,7 @@ repos:
         types: [python]
       - id: mypy
         name: mypy
-        entry: mypy
-        args: [cropduster]
+        entry: .ci/typecheck
         language: system
         types: [python]
         pass_filenames: false

@@ -70,7 +70,9 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
     conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
     conns[k] = f"tcp:127.0.0.1:{proxy.port}"
     out = tmp_path / "run"
-    proc = start_planner(fly_command(mp, th, out, port, speedup=SPEEDUP, vehicles=conns))
+    # --no-guard: the planner's own rule is under test (the on-board guard would also hold the
+    # pump of a disarmed drone off: tests/onboard/)
+    proc = start_planner(fly_command(mp, th, out, port, "--no-guard", speedup=SPEEDUP, vehicles=conns))
     watch = None
     try:
         wait_line(proc, "vehicles connected", 60)
@@ -137,7 +139,9 @@ def test_with_relaunch_the_landed_drone_takes_off_again_and_sprays_only_airborne
     conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
     conns[k] = f"tcp:127.0.0.1:{proxy.port}"
     out = tmp_path / "run"
-    proc = start_planner(fly_command(mp, th, out, port, "--relaunch", speedup=SPEEDUP, vehicles=conns))
+    proc = start_planner(
+        fly_command(mp, th, out, port, "--relaunch", "--no-guard", speedup=SPEEDUP, vehicles=conns)
+    )
     try:
         wait_line(proc, "vehicles connected", 60)
         end = time.monotonic() + 60
