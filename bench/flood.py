@@ -1,4 +1,4 @@
-"""A UDP flood against the planner's sensor port during a real 4-drone flight (issue 18): the
+"""A UDP flood against the planner's sensor port during a real 4-drone flight: the
 command lag and the genuine readings kept at 0, 10k and 50k datagrams/s. Prints a table; no
 assertions.
 

@@ -1,4 +1,4 @@
-"""Benchmark the planner (issue 10). Prints tables; no assertions.
+"""Benchmark the planner. Prints tables; no assertions.
 
 1. One Controller cycle: density update for one sensor period, CVT goals, spray law, virtual
    dynamics, the safety layer, and the setpoint encoding (one SET_POSITION_TARGET_GLOBAL_INT

@@ -1,4 +1,4 @@
-"""Property-based fuzzing of every input boundary (issue 7): the sensor-datagram decoder, the MAVLink
+"""Property-based fuzzing of every input boundary: the sensor-datagram decoder, the MAVLink
 frame parser, the mission loader and the emulator's sockets.
 
 Examples are bounded and derandomised in CI (profile "ci" in conftest.py, about a minute in all);
