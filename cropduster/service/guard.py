@@ -188,6 +188,8 @@ async def prepare_link(
     n = int(mission.vehicles.pump_servo)
     pwm_off = await watch.get_param(f"SERVO{n}_MIN")
     if pwm_off is None or not math.isfinite(pwm_off):
+        if link.state.signed_frames and link.cfg.signing_key is None:  # it ignores what we send
+            raise GuardError(f"{name} signs its frames: give --signing-key (it answers no unsigned request)")
         raise GuardError(f"{name}: SERVO{n}_MIN not answered: the guard's off PWM is unknown")
     origin = link.origin
     if origin is None:  # a mission in local metres: the guard's origin is the vehicle's home

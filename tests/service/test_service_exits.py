@@ -43,14 +43,21 @@ def test_a_field_origin_11_km_off_is_refused_before_any_drone_arms(tmp_path):
 
 
 def test_fly_without_the_key_of_signing_vehicles_exits_1_and_says_so(tmp_path):
+    """Flown with --no-guard, every vehicle is tried and named; with the guard (the default) its
+    preparation stops at the first one, in one line with the same hint, exit 2."""
     mp = write_mission(tmp_path, t_end=40.0)
     port = free_udp_port()
     th = start_world(mp, tmp_path / "emu", port, signing_key=bytes.fromhex(KEY))
     try:
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--connect-timeout", "10"), 120)
+        guarded = run_planner(fly_command(mp, th, tmp_path / "guarded", port, "--connect-timeout", "10"), 120)
+        r = run_planner(
+            fly_command(mp, th, tmp_path / "run", port, "--connect-timeout", "10", "--no-guard"), 120
+        )
         flew = [v.sysid for v in th.emu.vehicles if v.armed or v.arm_t > 0]
     finally:
         th.stop()
+    assert guarded.returncode == 2, (guarded.returncode, guarded.stderr[-2000:])
+    assert "signs its frames: give --signing-key" in guarded.stderr.strip().splitlines()[-1], guarded.stderr
     assert r.returncode == 1, (r.returncode, r.stderr[-2000:])
     assert not flew
     line = next(ln for ln in r.stderr.splitlines() if "no drone flew" in ln)
