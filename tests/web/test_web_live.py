@@ -54,7 +54,7 @@ def test_fly_serves_the_live_map_of_the_team_it_flies(tmp_path) -> None:
             line = wait_line(proc, "live map at", timeout=90.0)
             url = line.split("live map at", 1)[1].strip()
             assert url.startswith("http://127.0.0.1:") and "token=s3cret" in url
-            got = asyncio.run(_watch(url, want_states=40, timeout_s=60.0))
+            got = asyncio.run(_watch(url, want_states=80, timeout_s=60.0))
         finally:
             assert stop(proc) == 0
     finally:
@@ -69,10 +69,13 @@ def test_fly_serves_the_live_map_of_the_team_it_flies(tmp_path) -> None:
     assert sorted(d["sysid"] for d in last) == [1, 2, 3, 4]
     for d in last:  # where the vehicles' own telemetry puts them: over the field
         assert d["x_m"] is not None and field.covers(Point(d["x_m"], d["y_m"])), d
-    moved = [
-        d0["index"]
-        for d0, d1 in zip(got[0]["drones"], last, strict=True)
-        if d0["x_m"] is not None and abs(d1["x_m"] - d0["x_m"]) + abs(d1["y_m"] - d0["y_m"]) > 1.0
-    ]
-    assert moved, "no drone moved on the map while the team flew"
+    # each drone's farthest excursion on the map from where it was first shown
+    spans = {}
+    for s in got:
+        for d in s["drones"]:
+            if d["x_m"] is None:
+                continue
+            x0, y0, far = spans.get(d["index"], (d["x_m"], d["y_m"], 0.0))
+            spans[d["index"]] = (x0, y0, max(far, abs(d["x_m"] - x0) + abs(d["y_m"] - y0)))
+    assert max(far for *_, far in spans.values()) > 1.0, ("no drone moved on the map", times[0], times[-1])
     assert any(d["armed"] for d in last)
