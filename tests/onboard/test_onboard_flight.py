@@ -119,7 +119,7 @@ def test_the_guard_stops_the_pump_when_heartbeats_stop_the_mode_changes_or_the_d
     m = load_mission(mission)
     origin = m.field.origin
     th = emulator(mission, tmp_path)
-    hb = None
+    hb = g = obs = None
     try:
         v = th.vehicles[0]
         port = th.addresses[0][1]
@@ -175,11 +175,10 @@ def test_the_guard_stops_the_pump_when_heartbeats_stop_the_mode_changes_or_the_d
         print(f"mode RTL: pump off {mode_s:.2f} s later")
         assert 0.0 <= mode_s <= 0.3
         assert not [t for _, _, t in v.statustexts if t.startswith("Lua:")] and not th.emu.errors
-        obs.close()
-        g.close()
-    finally:
-        if hb is not None:
-            hb.close()
+    finally:  # every client closed, also when an assertion failed (a left reader would poll forever)
+        for client in (obs, g, hb):
+            if client is not None:
+                client.close()
         th.stop()
 
 
