@@ -4,7 +4,7 @@ drone's start point, the spray-drone parameters (docs/autopilot-notes.md#arducop
 
 Each runs in its own folder under the run directory (SITL writes eeprom.bin and logs where it
 starts) from a wiped EEPROM (-w), with the binary's copter.parm when one lies beside it (as
-ArduPilot's autotest and ../shared/sitl ship it), then sim/params/spray-drone.parm, then the
+ArduPilot's autotest ships it beside the binary), then sim/params/spray-drone.parm, then the
 instance's id. SITL boots once a client connects to its primary port. Beside them,
 `cropduster world` runs as a process on their observer ports (start_world, stop_world).
 """
