@@ -27,6 +27,7 @@ from cropduster.geo import GeoOrigin
 from cropduster.onboard.apgeo import distance_ne, to_e7
 
 VERSION = 1  # pump_guard.lua's VERSION
+OVERRIDE_S = 0.3  # pump_guard.lua's OVERRIDE_MS: how long a forced-off outlasts the run that set it
 SCALARS = (
     "TIMEOUT",
     "SERVO",

@@ -28,7 +28,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.link.codec import new_mavlink
 from cropduster.link.transport import TcpTransport
 from cropduster.link.vehicle import VehicleLink
-from cropduster.onboard.config import GuardConfig, GuardConfigError, mission_guard_config
+from cropduster.onboard.config import OVERRIDE_S, GuardConfig, GuardConfigError, mission_guard_config
 from cropduster.onboard.ftp import FtpChannel
 from cropduster.onboard.monitor import GuardMonitor
 from cropduster.onboard.prepare import GuardError, PrepareResult, prepare_guard
@@ -117,7 +117,12 @@ class GuardWatch:
         self._held = bool(bits)
 
     async def _send_level_again(self) -> None:
-        """The planner's pump level once more (DO_SET_SERVO was ignored during the override)."""
+        """The planner's pump level once more, after the guard's last override has lapsed
+        (DO_SET_SERVO is ignored while it holds, and the release is reported in the run that
+        stops renewing it)."""
+        await asyncio.sleep(self.link.cfg.wall(1.5 * OVERRIDE_S))
+        if self._held or not (self.link.state.spray_rate or 0.0) > 0.0:
+            return
         with contextlib.suppress(LinkError, ValueError):
             await self.link.set_spray(float(self.link.state.spray_rate))
             self.resends += 1

@@ -17,6 +17,7 @@ from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.link.codec import mavlink as M
 from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
+from cropduster.onboard.config import OVERRIDE_S
 from cropduster.onboard.ftp_codec import Op
 from cropduster.service.guard import guard_timeout_s
 from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
@@ -97,9 +98,12 @@ def boot_s(th: EmulatorThread, v) -> float:
 
 
 def pump_on(th: EmulatorThread, g: Gcs, obs: Observer) -> None:
-    """Wait for the guard to report nothing held, then DO_SET_SERVO the pump on (seen by the
-    observer)."""
-    assert obs.wait_released(boot_s(th, th.vehicles[0]), 20)
+    """Wait for the guard to report nothing held and its last override to lapse (DO_SET_SERVO
+    is ignored while one holds), then DO_SET_SERVO the pump on (seen by the observer)."""
+    v = th.vehicles[0]
+    assert obs.wait_released(boot_s(th, v), 20)
+    released = boot_s(th, v)  # the last forced-off outlives the release by OVERRIDE_S
+    wait_for(lambda: boot_s(th, v) > released + 1.5 * OVERRIDE_S, 5, "the override lapsed")
     assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, PWM_ON) == M.MAV_RESULT_ACCEPTED
     assert obs.wait_pwm(PWM_ON, 5)
 
@@ -217,7 +221,9 @@ def test_no_guard_warns_once_per_vehicle_and_sends_nothing(mission, caplog):
 
 def test_the_pump_level_is_sent_again_when_the_guard_lets_go():
     """An output without a function stays at the off PWM after the guard's override lapses
-    (ArduCopter 4.7 SITL), so the planner's level goes out once more on the release."""
+    (ArduCopter 4.7 SITL), and DO_SET_SERVO is ignored while it holds: the planner's level goes
+    out once more after the release, once the last override has lapsed, unless the guard holds
+    the pump again meanwhile."""
     import asyncio
     from types import SimpleNamespace
 
@@ -225,7 +231,9 @@ def test_the_pump_level_is_sent_again_when_the_guard_lets_go():
     from cropduster.link.vehicle import LinkConfig
     from cropduster.service.guard import GuardWatch
 
-    async def go() -> list[float]:
+    lapse = LinkConfig("tcp:127.0.0.1:9").wall(1.5 * OVERRIDE_S)
+
+    async def go(reports: tuple[int, ...]) -> tuple[list[float], list[float], int]:
         link = ArduPilotLink(LinkConfig("tcp:127.0.0.1:9"))
         sent: list[float] = []
 
@@ -236,11 +244,14 @@ def test_the_pump_level_is_sent_again_when_the_guard_lets_go():
         link.flying = True
         link.state = SimpleNamespace(spray_rate=0.4, armed=True)  # type: ignore[assignment]
         watch = GuardWatch(link, "vehicle 1")
-        for bits in (0, 4, 4, 0, 0):  # all well, held (mode), released, all well
+        for bits in reports:
             watch._report(bits)
             await asyncio.sleep(0)
-        await asyncio.sleep(0.01)
-        assert watch.forced == 2 and watch.resends == 1
-        return sent
+        early = list(sent)  # within the override's lapse
+        await asyncio.sleep(lapse + 0.1)
+        return early, sent, watch.forced
 
-    assert asyncio.run(go()) == [0.4]
+    # all well, held (mode) twice, released, all well: one resend, after the lapse
+    assert asyncio.run(go((0, 4, 4, 0, 0))) == ([], [0.4], 2)
+    # released, then held again before the lapse: nothing is sent
+    assert asyncio.run(go((0, 4, 0, 4))) == ([], [], 2)

@@ -18,6 +18,7 @@ from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster.onboard.config import (
     CONDITION_BITS,
     MAX_VERTICES,
+    OVERRIDE_S,
     GuardConfig,
     config_hash,
     float32,
@@ -208,8 +209,9 @@ def test_the_override_lapses_when_the_guard_stops(guarded):
     last = v.override_log[-1][0]
     v.advance(host, 400)
     assert v.override_log[-1][0] == last
-    assert v.overrides.active(9, last + 300) == 1000
-    assert v.overrides.active(9, last + 301) is None
+    lapse_ms = round(OVERRIDE_S * 1000)  # the planner waits this long before it sends its level again
+    assert v.overrides.active(9, last + lapse_ms) == 1000
+    assert v.overrides.active(9, last + lapse_ms + 1) is None
 
 
 SQUARE = Polygon([(0, 0), (100, 0), (100, 100), (0, 100)])
