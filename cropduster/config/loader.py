@@ -32,6 +32,7 @@ from cropduster.config.readers import (
     read_text,
     sensor_mesh,
 )
+from cropduster.config.refill import read_refill
 from cropduster.config.specs import (
     RENAMED_KEYS,
     BoundarySpec,
@@ -303,6 +304,13 @@ def mission_from_dict(
     vehicles, sprayer_keys = _vehicles(top.get("vehicles", required=True))
     sprayer = read_sprayer(sprayer_keys)
     vehicles = physical_team(vehicles, product, sprayer, fspec.time_scale_s, raw["vehicles"])
+    refill = read_refill(top.get("refill"))
+    if refill.refill_s is not None:  # one service time: [refill] sets vehicles.refill_s
+        if "refill_s" in raw["vehicles"]:
+            raise ConfigError(
+                "vehicles.refill_s", raw["vehicles"]["refill_s"], "given with refill.refill_s: keep one"
+            )
+        vehicles = dataclasses.replace(vehicles, refill_s=refill.refill_s)
     control = _control(top.get("control"))
     run = _run(top.get("run"))
     plan = _plan(top.get("plan"))
@@ -323,6 +331,7 @@ def mission_from_dict(
         product=product,
         operator=operator,
         sprayer=sprayer,
+        refill=refill,
     )
 
 

@@ -32,6 +32,7 @@ from cropduster.config.limits import (
 )
 from cropduster.config.product import OperatorSpec, ProductSpec, SprayerSpec
 from cropduster.config.rates import rate_function
+from cropduster.config.refill import RefillSpec, check_station
 from cropduster.config.team import ControlSpec, VehicleSpec
 from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
@@ -387,9 +388,11 @@ class Mission:
     product: ProductSpec | None = None
     operator: OperatorSpec | None = None
     sprayer: SprayerSpec = dataclasses.field(default_factory=SprayerSpec)
+    refill: RefillSpec = dataclasses.field(default_factory=RefillSpec)  # cropduster/config/refill.py
 
     def __post_init__(self) -> None:
         f = self.field
+        check_station(self.refill, f.contains_m)
         for i, s in enumerate(self.sources):
             p = s.path_model[:, 1:]
             tol = 1e-9

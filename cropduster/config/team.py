@@ -16,7 +16,7 @@ from cropduster.choices import LinkLossAction, PumpMethod, values
 from cropduster.config.checks import check_points, shorten
 from cropduster.config.frozen import FrozenMapping
 from cropduster.errors import ConfigError
-from cropduster.validate import choice, integer, nonneg, positive, real, string
+from cropduster.validate import choice, in_range, integer, nonneg, positive, real, string
 
 __all__ = [
     "VehicleSpec",
@@ -63,6 +63,7 @@ class VehicleSpec:
     spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
+    refill_below: float = 0.15  # sent to refill at this fraction of the tank (cropduster.refills)
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
     # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
     # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
@@ -104,6 +105,7 @@ class VehicleSpec:
                 "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)",
             )
         nonneg("vehicles.refill_s", self.refill_s)
+        in_range("vehicles.refill_below", self.refill_below, 0.0, 1.0, lo_open=False, hi_open=True)
         integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         action = choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
         object.__setattr__(self, "link_loss_action", LinkLossAction(action))

@@ -1,0 +1,91 @@
+"""The `[refill]` table: the tender the team refills at (`station_m`, default each drone's home),
+how many drones it serves at once (`stations`), the service time (`refill_s`, which sets
+`vehicles.refill_s`), the approach altitude, the queue rule and what a waiting drone does.
+
+The trigger itself is `vehicles.refill_below` (a fraction of the tank: litres with [product],
+model units without); the cycle is run by cropduster.refills (docs/design.md#refills).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cropduster.config.checks import check_points, shorten
+from cropduster.errors import ConfigError
+from cropduster.validate import boolean, choice, integer, nonneg, positive
+
+__all__ = ["RefillSpec", "QUEUE_RULES", "WAIT_KINDS", "read_refill", "check_station"]
+
+QUEUE_RULES = ("urgent", "shortest")  # least left first, or the shortest trip to the station first
+WAIT_KINDS = ("hover", "land")  # a queued drone hovers at its hold point, or lands there
+
+
+@dataclass(frozen=True, eq=False)
+class RefillSpec:
+    """The refill tender: where (metres, None: each drone's home), how many drones it serves at
+    once, the service time (s; None: vehicles.refill_s), the approach altitude (m; None:
+    vehicles.altitude_m), the queue rule, the wait, and whether thresholds are staggered."""
+
+    station_m: np.ndarray | None = None
+    stations: int = 1
+    refill_s: float | None = None
+    approach_alt_m: float | None = None
+    queue: str = "urgent"
+    wait: str = "hover"
+    stagger: bool = True
+
+    def __post_init__(self) -> None:
+        """Check every value as its key in [refill]."""
+        if self.station_m is not None:
+            pt = check_points("refill.station_m", [self.station_m], 2, 1)
+            object.__setattr__(self, "station_m", pt[0])
+        integer("refill.stations", self.stations, 1, 256)
+        if self.refill_s is not None:
+            object.__setattr__(self, "refill_s", float(nonneg("refill.refill_s", self.refill_s)))
+        if self.approach_alt_m is not None:
+            object.__setattr__(
+                self, "approach_alt_m", float(positive("refill.approach_alt_m", self.approach_alt_m))
+            )
+        choice("refill.queue", self.queue, QUEUE_RULES)
+        choice("refill.wait", self.wait, WAIT_KINDS)
+        object.__setattr__(self, "stagger", boolean("refill.stagger", self.stagger))
+
+    def stations_m(self, homes_m: np.ndarray) -> np.ndarray:
+        """Each drone's station (n, 2): the tender's point, or the drone's own home."""
+        homes = np.asarray(homes_m, dtype=float).reshape(-1, 2)
+        if self.station_m is None:
+            return homes.copy()
+        return np.repeat(np.asarray(self.station_m, dtype=float).reshape(1, 2), len(homes), axis=0)
+
+
+def read_refill(data: Any) -> RefillSpec:
+    """[refill] -> RefillSpec (the defaults when the mission has no such table)."""
+    if data is None:
+        return RefillSpec()
+    if not isinstance(data, Mapping):
+        raise ConfigError("refill", shorten(data), "must be a table")
+    known = tuple(f.name for f in dataclasses.fields(RefillSpec))
+    for k in data:
+        if k not in known:
+            raise ConfigError(
+                f"refill.{k}", shorten(data[k]), f"unknown key (known here: {', '.join(known)})"
+            )
+    return RefillSpec(**dict(data))
+
+
+def check_station(refill: RefillSpec, contains_m: Any) -> None:
+    """A station the drones cannot reach is refused: they never leave the field polygon (their
+    geofence), so `station_m` must lie inside it. `contains_m` is FieldSpec.contains_m."""
+    if refill.station_m is None:
+        return
+    if not bool(np.all(contains_m(np.asarray(refill.station_m).reshape(1, 2)))):
+        raise ConfigError(
+            "refill.station_m",
+            [float(v) for v in refill.station_m],
+            "outside the field polygon: the drones never leave it (the geofence), so they cannot reach it",
+        )
