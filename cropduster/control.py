@@ -9,10 +9,11 @@ and link state machine, and passes everything through the safety layer (cropdust
 CVT weights and spray laws read the mission's density source (`control.estimator`,
 cropduster.estimator.sources: the latest raw readings, or the field model's estimate).
 
-Per drone state machine: FLYING (guided, in the coverage while its link is up) -> tank dry ->
-PUMP_OFF, EXCLUDE, RTL (the autopilot returns home and lands) -> landed -> after
-`vehicles.refill_s` on the ground and a full tank -> TAKEOFF -> airborne -> INCLUDE, FLYING again,
-its virtual vehicle restarted at its measured position. A drone silent for
+Per drone refill cycle (cropduster.refills, docs/design.md#refills): FLYING (guided, in the
+coverage while its link is up) -> its tank at its threshold (`vehicles.refill_below`, staggered
+over the team) -> PUMP_OFF, EXCLUDE, guided to the station (or to its hold point to queue for
+it) -> LAND -> after `vehicles.refill_s` on the ground and a full tank -> TAKEOFF -> airborne ->
+INCLUDE, FLYING again, its virtual vehicle restarted at its measured position. A drone silent for
 `vehicles.link_timeout_s` leaves the coverage at once (goals are recomputed that tick, so the
 others cover its area) and rejoins when its telemetry returns. Refill applies to CVT motion;
 prescribed routes and the lawnmower are open loop and keep flying their plan.
@@ -27,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -49,13 +49,12 @@ from cropduster.guidance.dynamics import Dynamics, VehicleState
 from cropduster.guidance.lawnmower import Lawnmower, plan_pass
 from cropduster.guidance.laws import SprayContext, SprayLaw, limit_rates, make_spray_law
 from cropduster.guidance.routes import Route, route_inside
+from cropduster.refills import DRY, Phase, RefillCrew
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
 from cropduster.scenario import build_grid, spray_radius_model, sprays_at
 from cropduster.sensors import Reading
 
 __all__ = ["Plan", "Phase", "Controller", "make_plan", "law_name", "DRY"]
-
-DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 
 
 def law_name(law: object) -> str:
@@ -113,15 +112,6 @@ def make_plan(
 
 
 # ------------------------------------------------------------------------------ the controller
-class Phase(StrEnum):
-    """Where a drone is in the refill cycle (see the module doc's state machine)."""
-
-    FLYING = "flying"
-    RETURNING = "returning"
-    LANDED = "landed"
-    TAKING_OFF = "taking_off"
-
-
 class Controller:
     """The method with no I/O: `step(t_s, observations) -> Commands` (see the module doc)."""
 
@@ -175,8 +165,8 @@ class Controller:
         )
         self.state = VehicleState.at_rest(self.home_m)
         self.goals = self.state.position.copy()
-        self.phase = [Phase.FLYING] * n
-        self.landed_at = np.full(n, math.nan)
+        self.crew = RefillCrew(mission, lambda xy: self.safety.goals(xy)[0], self.period_s)
+        self._last_rates = np.zeros(n)
         self._link = np.ones(n, dtype=bool)
         self._joined = np.zeros(n, dtype=bool)  # its link has been up once (before: not lost)
         self._members = np.ones(n, dtype=bool)
@@ -230,47 +220,26 @@ class Controller:
         for i in range(self.n):
             if self._link[i] and not link[i] and self._joined[i]:
                 events.append(Event(EventKind.PUMP_OFF, i, "link lost"))
-            elif link[i] and not self._link[i] and self.phase[i] is Phase.FLYING:
+            elif link[i] and not self._link[i] and self.crew.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
-            ph = self.phase[i]
-            if (
-                ph is Phase.FLYING
-                and self._refills
-                and link[i]
-                and self.payload_full > 0
-                and obs.payload_left[i] <= DRY * self.payload_full
-            ):
-                events += [
-                    Event(EventKind.PUMP_OFF, i, "tank empty"),
-                    Event(EventKind.RTL, i, "tank empty: refill at home"),
-                ]
-                self.phase[i] = Phase.RETURNING
-            elif ph is Phase.RETURNING and obs.landed[i]:
-                self.phase[i] = Phase.LANDED
-                self.landed_at[i] = t_s
-            elif (
-                ph is Phase.LANDED
-                and t_s - self.landed_at[i] >= self.refill_s
-                and obs.payload_left[i] >= self.payload_full * (1 - DRY)
-                and link[i]
-            ):
-                events.append(Event(EventKind.TAKEOFF, i, "refilled"))
-                self.phase[i] = Phase.TAKING_OFF
-            elif ph is Phase.TAKING_OFF and not obs.landed[i]:
-                self.phase[i] = Phase.FLYING
-                self._restart(i, obs)
+        if self._refills:
+            before = list(self.crew.phase)
+            events += self.crew.step(t_s, obs, link, self._last_rates)
+            for i in range(self.n):  # back in the coverage: its virtual vehicle restarts there
+                if self.crew.phase[i] is Phase.FLYING and before[i] is not Phase.FLYING:
+                    self._restart(i, obs)
         self._link = link
         was_joined, self._joined = self._joined, self._joined | link
-        flying = np.array([p is Phase.FLYING for p in self.phase])
+        flying = self.crew.spraying()
         members = flying & link
         for i in np.flatnonzero(members != self._members):
             kind = EventKind.INCLUDE if members[i] else EventKind.EXCLUDE
             why = (
                 ("link lost" if was_joined[i] else "not yet joined")
                 if not link[i]
-                else ("rejoins" if was_joined[i] else "joins")
+                else self.crew.why.pop(int(i), "rejoins" if was_joined[i] else "joins")
                 if members[i]
-                else self.phase[i].value
+                else self.crew.why.get(int(i), self.crew.phase[i].value)
             )
             events.append(Event(kind, int(i), why))
         self._members = members
@@ -299,6 +268,7 @@ class Controller:
             self.state = VehicleState(cmd.setpoints_m.copy(), vel)
             cmd = replace(cmd, setpoint_velocities_m_s=vel.copy())
         self._sprays = [s for _, s in sprays_at(self.mission, obs.positions_m, cmd.rates)]
+        self._last_rates = np.asarray(cmd.rates, dtype=float).copy()
         return cmd
 
     def ingest(self, t_s: float, readings: Sequence[Reading]) -> None:
@@ -322,7 +292,8 @@ class Controller:
             if t >= self._next_goal - self._eps:
                 self._next_goal += self._goal_period
             update = self._goal_update(t, obs, members)
-        guided = np.array([p is Phase.FLYING for p in self.phase])
+        guided = self.crew.guided()
+        spraying = self.crew.spraying()
         rates = np.zeros(n)
         pos_model = self._to_model(obs.positions_m)
         if active:
@@ -330,7 +301,7 @@ class Controller:
             if len(pts):
                 ctx = self._context(t, pos_model, obs.payload_left)
                 rates = limit_rates(self.plan.law(ctx), ctx)
-            rates[~guided] = 0.0
+            rates[~spraying] = 0.0
         prev = self._prev = self.state.position.copy()
         if active:
             if routes is not None:  # the reference point at the end of this step
@@ -340,10 +311,13 @@ class Controller:
             pos, vel = nxt.position.copy(), nxt.velocity.copy()
             pos[hold], vel[hold] = prev[hold], 0.0
             self.state = VehicleState(pos, vel)
+        for i, (sp, v) in self.crew.routed(t_s).items():  # on its way to the station or the queue
+            self.state.position[i], self.state.velocity[i] = sp, v
+            self.goals[i] = self.crew.target(i)
         for i in np.flatnonzero(~guided):  # under the autopilot: report where it really is
             self.state.position[i] = obs.positions_m[i]
             self.state.velocity[i] = 0.0
-            self.goals[i] = self.home_m[i]
+            self.goals[i] = self.crew.target(i)
         cmd = Commands(
             t_s,
             self.goals.copy(),

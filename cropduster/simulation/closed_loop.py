@@ -124,6 +124,8 @@ class StepEvent:
     actions: tuple[Action, ...] = ()
     interventions: tuple[Intervention, ...] = ()
     in_coverage: np.ndarray | None = None
+    refills: np.ndarray | None = None  # refills completed per drone so far
+    refill_queue_s: np.ndarray | None = None  # seconds each drone has waited for the station
 
 
 @dataclass(frozen=True)
@@ -171,6 +173,8 @@ class SimResult:
     estimates: list[tuple[float, np.ndarray]] = field(default_factory=list)  # at snapshots
     actions: list[tuple[float, int, str, str]] = field(default_factory=list)
     interventions: dict[str, int] = field(default_factory=dict)
+    refills: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # per drone
+    refill_queue_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per drone
 
     @property
     def peak(self) -> float:
@@ -227,6 +231,8 @@ class SimResult:
             **({"amount_estimate": self.amount_estimate.tolist()} if len(self.amount_estimate) else {}),
             "events": [{"t": t, "vehicle": i, "kind": k, "reason": why} for t, i, k, why in self.actions],
             "interventions": dict(sorted(self.interventions.items())),
+            "refills": [int(k) for k in self.refills],
+            "refill_queue_s": [float(q) for q in self.refill_queue_s],
         }
 
 
@@ -331,6 +337,8 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
             cmd.events,
             cmd.interventions,
             cmd.in_coverage.copy(),
+            ctrl.crew.refills.copy(),
+            ctrl.crew.queue_s.copy(),
         )
 
 
@@ -370,6 +378,7 @@ def simulate(
     est_am, estimates, est_now = [], [], None
     actions: list[tuple[float, int, str, str]] = []
     notes: dict[str, int] = {}
+    refills, queue_s = np.zeros(n, dtype=int), np.zeros(n)
     est_snap = list(snap_times)
     for ev in events:
         if isinstance(ev, EstimateEvent):
@@ -394,6 +403,8 @@ def simulate(
             actions += [(ev.t - dt, a.vehicle, a.kind.value, a.reason) for a in ev.actions]
             for iv in ev.interventions:
                 notes[iv.rule] = notes.get(iv.rule, 0) + 1
+            if ev.refills is not None and ev.refill_queue_s is not None:
+                refills, queue_s = ev.refills, ev.refill_queue_s
             while est_snap and est_now is not None and ev.t >= est_snap[0] - dt / 2:
                 estimates.append((ev.t, est_now))
                 est_snap.pop(0)
@@ -434,4 +445,6 @@ def simulate(
         estimates=estimates,
         actions=actions,
         interventions=notes,
+        refills=refills,
+        refill_queue_s=queue_s,
     )

@@ -3,8 +3,9 @@
 Each vehicle flies its setpoint exactly (its position at the next tick is the setpoint the
 Controller sent, the paper's virtual vehicle), carries a tank charged what its pump releases
 (rate x dt, never below zero), and obeys the events: RTL flies home at `vehicles.max_speed_m_s`
-on a path inside the field, then lands (`altitude_m` at LAND_SPEED_M_S); landed at home, its tank
-is refilled once `vehicles.refill_s` have passed (as the emulator does); TAKEOFF climbs to
+on a path inside the field, then lands (`altitude_m` at LAND_SPEED_M_S); landed within
+STATION_RADIUS_M of its refill station (`refill.station_m`, default its home), its tank is
+refilled once `vehicles.refill_s` have passed (as the emulator's crew does); TAKEOFF climbs to
 `altitude_m` at CLIMB_SPEED_M_S, then it is guided again.
 
 A link cut (`cuts`: (vehicle, from_s, to_s)) silences the vehicle's telemetry: the planner sees
@@ -23,10 +24,11 @@ from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 from cropduster.sensors import Reading
 
-__all__ = ["Mode", "InProcessTeam", "LAND_SPEED_M_S", "CLIMB_SPEED_M_S"]
+__all__ = ["Mode", "InProcessTeam", "LAND_SPEED_M_S", "CLIMB_SPEED_M_S", "STATION_RADIUS_M"]
 
 LAND_SPEED_M_S = 1.0  # ArduCopter descends 1.5 m/s high up, 0.5 m/s near the ground
 CLIMB_SPEED_M_S = 2.5  # ArduCopter WPNAV_SPEED_UP default
+STATION_RADIUS_M = 3.0  # landed this near its station, a drone is refilled (the emulator's 3 m)
 
 
 class Mode(StrEnum):
@@ -47,6 +49,7 @@ class InProcessTeam:
         self.mission = mission
         self.n = n = int(veh.count)
         self.home_m = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
+        self.station_m = mission.refill.stations_m(self.home_m)
         self.positions_m = self.home_m.copy()
         self.velocities_m_s = np.zeros((n, 2))
         self.payload = np.full(n, float(veh.payload))
@@ -123,7 +126,7 @@ class InProcessTeam:
                 m is Mode.LANDED
                 and t_next - self.since[i] >= refill_s
                 and self.payload[i] < float(self.mission.vehicles.payload)
-                and np.allclose(self.positions_m[i], self.home_m[i], atol=1e-6)
+                and float(np.hypot(*(self.positions_m[i] - self.station_m[i]))) <= STATION_RADIUS_M
             ):
                 self.payload[i] = float(self.mission.vehicles.payload)
                 self.refills[i] += 1

@@ -1,0 +1,226 @@
+"""The refill cycle as a crew runs it (docs/design.md#refills), inside the Controller, no I/O.
+
+A drone is sent to refill when its tank falls to its threshold (`vehicles.refill_below`, spread
+over the team when `refill.stagger`: drone i at refill_below x (1 + i/n)), or at once when what
+is left, less what its current rate spends over the trip to the station and one tick, would
+reach the floor (`refill_below` itself): so the pump is never on below the floor.
+`refill_below = 0` is "when empty": the tank runs dry first (no look-ahead). Staggering
+defers a drone above the floor while another was sent less than `refill_s` ago.
+
+A tender (`refill.station_m`; by default one at each drone's home) serves `refill.stations`
+drones at once: a sent drone holds a slot from the moment it is granted until it is airborne again with a
+full tank. Without a free slot it queues at its own hold point (25 m-ish from the station toward
+the field's middle, inside the geofence), hovering or landed (`refill.wait`); a freed slot goes to
+the most urgent (least left) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION
+(guided, pump off, on a route inside the field at max speed) [-> QUEUED] -> LAND at the station
+-> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from enum import StrEnum
+
+import numpy as np
+
+from cropduster.config import Mission
+from cropduster.controller_io import Event, EventKind, Observations
+from cropduster.guidance.routes import Route, route_inside
+
+__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M"]
+
+DRY = 1e-9  # a tank at or below this fraction of the payload is empty
+ARRIVE_M = 3.0  # within this of its target at the end of its route, a drone has arrived
+
+
+class Phase(StrEnum):
+    """Where a drone is in the refill cycle (see the module doc)."""
+
+    FLYING = "flying"
+    TO_STATION = "to_station"
+    QUEUED = "queued"
+    LANDING = "landing"
+    LANDED = "landed"
+    TAKING_OFF = "taking_off"
+
+
+class RefillCrew:
+    """Per-drone refill phases, the tender's slots and queue, and the counts the summary reports
+    (`refills` per drone, `queue_s`: seconds each drone spent queued)."""
+
+    def __init__(self, mission: Mission, clamp: Callable[[np.ndarray], np.ndarray], period_s: float) -> None:
+        veh, ref = mission.vehicles, mission.refill
+        self.n = n = int(veh.count)
+        self.full = float(veh.payload)
+        self.ts = float(mission.field.time_scale_s)
+        self.period_s = float(period_s)
+        self.refill_s = float(veh.refill_s)
+        self.vmax = float(veh.max_speed_m_s)
+        self.polygon = mission.field.polygon
+        self.floor = max(float(veh.refill_below), DRY)
+        self.lookahead = float(veh.refill_below) > 0.0  # refill_below = 0: the tank runs dry first
+        self.stagger = bool(ref.stagger)
+        self.capacity = int(ref.stations)
+        self.queue_rule = str(ref.queue)
+        self.land_to_wait = ref.wait == "land"
+        homes = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
+        self.station = clamp(ref.stations_m(homes))
+        middle = np.array(mission.field.polygon.representative_point().coords[0])
+        gap = 2.0 * float(veh.footprint_radius_m) + max(float(veh.min_separation_m), ARRIVE_M)
+        hold = np.empty((n, 2))
+        for i in range(n):  # each drone its own hold point, off the station toward the field
+            u = middle - self.station[i]
+            u = u / max(float(np.hypot(*u)), 1e-9)
+            hold[i] = self.station[i] + (i + 1) * gap * u
+        self.hold = clamp(hold)
+        self.phase = [Phase.FLYING] * n
+        self.landed_at = np.full(n, math.nan)
+        self.queued_at = np.full(n, math.nan)
+        self.slots: set[int] = set()  # drones holding a slot, over every station
+        keys = [tuple(np.round(p, 3)) for p in self.station]
+        self.group = [[j for j in range(n) if keys[j] == keys[i]] for i in range(n)]  # share i's
+        # staggering spreads the thresholds over the drones that share a station (its queue)
+        spread = np.array([1.0 + self.group[i].index(i) / len(self.group[i]) for i in range(n)])
+        self.threshold = np.minimum(self.floor * (spread if self.stagger else np.ones(n)), 0.95)
+        self.sent_s = np.full(n, -math.inf)  # when the last drone of each one's station was sent
+        self.refills = np.zeros(n, dtype=int)
+        self.queue_s = np.zeros(n)
+        self.why: dict[int, str] = {}
+        self._route: list[tuple[Route, float] | None] = [None] * n
+        self._target = self.station.copy()
+        self._held_down = np.zeros(n, dtype=bool)  # queued and landed at its hold point
+
+    # ---------------------------------------------------------------- what the controller asks
+    def guided(self) -> np.ndarray:
+        """Drones the planner flies (setpoints sent): coverage, the trip, hovering in the queue."""
+        return np.array(
+            [
+                p is Phase.FLYING
+                or (p is Phase.TO_STATION and self._route[i] is not None)
+                or (p is Phase.QUEUED and not self._held_down[i])
+                for i, p in enumerate(self.phase)
+            ]
+        )
+
+    def spraying(self) -> np.ndarray:
+        """Drones whose pump may run: only those in the coverage (FLYING)."""
+        return np.array([p is Phase.FLYING for p in self.phase])
+
+    def routed(self, t_s: float) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Setpoint and velocity one period after t_s of every drone on a refill route."""
+        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for i, r in enumerate(self._route):
+            if r is None:
+                continue
+            route, t0 = r
+            a = route.position(t_s - t0 + self.period_s)
+            b = route.position(t_s - t0 + 2 * self.period_s)
+            out[i] = (np.asarray(a, dtype=float), (np.asarray(b) - np.asarray(a)) / self.period_s)
+        return out
+
+    def target(self, i: int) -> np.ndarray:
+        """Where drone i is heading in the cycle (its goal while away from the coverage)."""
+        return self._target[i].copy()
+
+    # ---------------------------------------------------------------- the cycle
+    def step(self, t_s: float, obs: Observations, link: np.ndarray, rates: np.ndarray) -> list[Event]:
+        """One tick of the cycle: triggers, arrivals, landings, refills, take-offs and the queue.
+        `rates` are the rates sent last tick (what the pump spends now)."""
+        events: list[Event] = []
+        left = obs.payload_left
+        pos = obs.positions_m
+        for i in range(self.n):
+            ph = self.phase[i]
+            if ph is Phase.FLYING and link[i] and self.full > 0:
+                spend = float(rates[i]) * self.period_s / self.ts  # this tick, at its rate
+                must = left[i] - (spend if self.lookahead else 0.0) <= self.floor * self.full
+                want = left[i] <= self.threshold[i] * self.full
+                spaced = not self.stagger or t_s - self.sent_s[i] >= self.refill_s
+                if must or (want and spaced):
+                    events += self._send(i, t_s, obs)
+            elif ph is Phase.TO_STATION and self._arrived(i, t_s, pos[i]) and i in self.slots:
+                events.append(Event(EventKind.LAND, i, "at the refill station"))
+                self._route[i] = None
+                self.phase[i] = Phase.LANDING
+            elif ph is Phase.QUEUED and self._arrived(i, t_s, pos[i]) and self.land_to_wait:
+                if not self._held_down[i]:
+                    events.append(Event(EventKind.LAND, i, "queued: lands at its hold point"))
+                    self._held_down[i] = True
+                    self._route[i] = None
+            elif ph is Phase.LANDING and obs.landed[i]:
+                self.phase[i] = Phase.LANDED
+                self.landed_at[i] = t_s
+            elif (
+                ph is Phase.LANDED
+                and t_s - self.landed_at[i] >= self.refill_s
+                and left[i] >= self.full * (1 - DRY)
+                and link[i]
+            ):
+                events.append(Event(EventKind.TAKEOFF, i, "refilled"))
+                self.phase[i] = Phase.TAKING_OFF
+            elif ph is Phase.TAKING_OFF and not obs.landed[i]:
+                self.phase[i] = Phase.FLYING
+                self.slots.discard(i)
+                self.refills[i] += 1
+                self.why[i] = f"rejoins after refill {self.refills[i]}"
+            elif ph is Phase.TO_STATION and self._route[i] is None and not obs.landed[i]:
+                self._go(i, t_s, pos[i], self.station[i])  # airborne again from its hold point
+        events += self._serve(t_s, obs)
+        return events
+
+    def _send(self, i: int, t_s: float, obs: Observations) -> list[Event]:
+        """Drone i leaves the coverage for the station, or for the queue when no slot is free."""
+        self.sent_s[self.group[i]] = t_s
+        frac = obs.payload_left[i] / self.full
+        self.why[i] = f"refill: {frac:.0%} left (threshold {self.threshold[i]:.0%})"
+        ev = [Event(EventKind.PUMP_OFF, i, "refill")]
+        if self._free(i):
+            self.slots.add(i)
+            self.phase[i] = Phase.TO_STATION
+            self._go(i, t_s, obs.positions_m[i], self.station[i])
+        else:
+            self.phase[i] = Phase.QUEUED
+            self.queued_at[i] = t_s
+            self._go(i, t_s, obs.positions_m[i], self.hold[i])
+        return ev
+
+    def _serve(self, t_s: float, obs: Observations) -> list[Event]:
+        """Free slots to queued drones, by the queue rule; a drone landed at its hold takes off."""
+        events: list[Event] = []
+        waiting = [i for i, p in enumerate(self.phase) if p is Phase.QUEUED]
+        if self.queue_rule == "urgent":
+            waiting.sort(key=lambda i: (float(obs.payload_left[i]), i))
+        else:
+            waiting.sort(key=lambda i: (float(np.hypot(*(obs.positions_m[i] - self.station[i]))), i))
+        for i in waiting:
+            if not self._free(i):
+                continue
+            if self._held_down[i] and not obs.landed[i]:
+                continue  # still settling onto its hold point: take it next tick
+            self.slots.add(i)
+            self.queue_s[i] += t_s - self.queued_at[i]
+            self.phase[i] = Phase.TO_STATION
+            if self._held_down[i]:
+                events.append(Event(EventKind.TAKEOFF, i, "its turn at the refill station"))
+                self._held_down[i] = False
+                self._route[i] = None
+                self._target[i] = self.station[i]
+            else:
+                self._go(i, t_s, obs.positions_m[i], self.station[i])
+        return events
+
+    def _free(self, i: int) -> bool:
+        """Whether drone i's station has a free slot (`refill.stations` per station point)."""
+        return sum(j in self.slots for j in self.group[i]) < self.capacity
+
+    def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
+        """Route drone i from `start` to `to` inside the field at max speed, from t_s."""
+        self._route[i] = (route_inside(self.polygon, to, self.vmax, start=start), t_s)
+        self._target[i] = to
+
+    def _arrived(self, i: int, t_s: float, pos: np.ndarray) -> bool:
+        """Drone i is at the end of its route, within ARRIVE_M of its target."""
+        r = self._route[i]
+        done = r is None or t_s - r[1] >= r[0].duration
+        return done and float(np.hypot(*(pos - self._target[i]))) <= ARRIVE_M
