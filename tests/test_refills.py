@@ -1,0 +1,106 @@
+"""Refills as a crew runs them (cropduster.refills), in the in-process `simulate` loop.
+
+Truths used: the tank arithmetic of the in-process team (what each step's rate took from it), the
+drones' own positions against the station's (two drones never at the station at once), the
+truth world's final pest amount (the same team with the bundled tank, flown without a refill, as
+the reference), and the one-line, exit-2 contract for bad input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cropduster.cli.main import main
+from cropduster.config import load_mission
+from cropduster.controller_io import EventKind
+from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve, simulate
+
+DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
+QUARTER = ("vehicles.tank_l=5.0", "refill.refill_s=20")  # a quarter of the 20 L tank; the issue's 20 s
+STATION = (60.0, 12.0)  # one tender on the south edge, between the homes
+
+
+def _steps(sets: tuple[str, ...]) -> tuple[object, list[StepEvent]]:
+    m = load_mission(DEMO, sets)
+    return m, [ev for ev in evolve(m, SimOptions(frames=0)) if isinstance(ev, StepEvent)]
+
+
+def test_a_quarter_tank_refills_twice_never_sprays_below_the_threshold_and_keeps_the_reduction() -> None:
+    m, steps = _steps(QUARTER)
+    full, below = float(m.vehicles.payload), float(m.vehicles.refill_below)
+    dt_model = float(m.model.dt)
+    n = int(m.vehicles.count)
+    left = np.full(n, full)
+    refills = np.zeros(n, dtype=int)
+    away = np.zeros(n, dtype=bool)
+    for ev in steps:
+        for a in ev.actions:
+            if a.kind is EventKind.EXCLUDE and a.reason.startswith("refill"):
+                away[a.vehicle] = True
+            elif a.kind is EventKind.INCLUDE:
+                away[a.vehicle] = False
+        # the tank by its own arithmetic: every step's rate paid from it, a fill back to full
+        spent = ev.rates * dt_model
+        assert np.all(spent[away] == 0.0), "the pump ran on the way to the station"
+        after = left - spent
+        on = ev.rates > 0
+        assert np.all(after[on] >= below * full * (1 - 1e-9)), "sprayed below refill_below"
+        refilled = ev.payload_left > after + 1e-9
+        refills += refilled
+        left = np.where(refilled, full, after)
+        np.testing.assert_allclose(ev.payload_left, left, rtol=1e-9, atol=1e-12)
+    assert np.all(refills >= 2), refills
+    res = simulate(m, SimOptions(frames=0, snapshot_times=()))
+    assert res.refills.tolist() == refills.tolist()
+    bundled = simulate(
+        load_mission(DEMO, ("vehicles.refill_below=0",)), SimOptions(frames=0, snapshot_times=())
+    )
+    assert bundled.refills.tolist() == [0] * n  # the bundled tank needs no refill
+    reduction, reference = 1 - res.final / res.peak, 1 - bundled.final / bundled.peak
+    assert reduction >= 0.85 * reference, (reduction, reference)
+
+
+def test_four_drones_one_station_are_served_one_at_a_time_and_queue() -> None:
+    sets = (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]", "refill.stations=1")
+    m, steps = _steps(sets)
+    station = np.array(STATION)
+    at_station = np.array(
+        [(np.hypot(*(ev.positions_m - station).T) <= 3.0) & ~ev.in_coverage for ev in steps]
+    )
+    assert at_station.any(axis=0).all(), "every drone reached the station"
+    assert at_station.sum(axis=1).max() == 1, "two drones at the station at once"
+    last = steps[-1]
+    assert np.all(last.refills >= 1)
+    assert float(np.sum(last.refill_queue_s)) > 0.0  # with one tender, someone waited
+    # queued drones hover at their hold points: every landing is at the station itself
+    lands = [ev.spray_positions_m[a.vehicle] for ev in steps for a in ev.actions if a.kind is EventKind.LAND]
+    assert lands and all(np.hypot(*(p - station)) <= 3.0 for p in lands)
+
+
+def test_simulate_prints_the_queue_time(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sets = (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]", "run.outputs=['summary.json']")
+    args = ["simulate", str(DEMO), "--out", str(tmp_path), "--no-baseline"]
+    assert main([*args, *[x for s in sets for x in ("--set", s)]]) == 0
+    out = capsys.readouterr().out
+    assert "refills: drone 0:" in out and "s per refill" in out
+
+
+@pytest.mark.parametrize(
+    ("setting", "says"),
+    [
+        ("refill.station_m=[900.0, 10.0]", "refill.station_m = [900.0, 10.0]: outside the field polygon"),
+        ("vehicles.refill_below=1.5", "vehicles.refill_below = 1.5: must be in [0, 1)"),
+        ("vehicles.refill_below=-0.1", "vehicles.refill_below = -0.1: must be in [0, 1)"),
+        ("refill.stations=0", "refill.stations = 0: must be in [1, 256]"),
+        ("refill.wait='sit'", "refill.wait = 'sit'"),
+    ],
+)
+def test_bad_refill_input_is_one_line_and_exit_2(
+    setting: str, says: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["simulate", str(DEMO), "--out", str(tmp_path), "--set", setting]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and says in err, err
