@@ -48,6 +48,7 @@ max_speed_m_s = {vmax}
 max_accel_m_s2 = {amax}
 spray_max_rate = 3.0
 payload = 4.0
+refill_below = 0.0  # "when empty": these cases run a tank dry (tests/test_refills.py: the threshold)
 footprint_radius_m = {fp}
 spray_overhang_m = {fp}  # a model domain: its box edge is no neighbour's land
 [control]
@@ -115,7 +116,8 @@ def test_uncontrolled_total_is_the_sum_of_truth_samples() -> None:
 
 
 @pytest.mark.parametrize(
-    "sets", [(), ("vehicles.payload=0.5", "vehicles.spray_max_rate=4", "control.params.k=100")]
+    "sets",
+    [(), ("vehicles.refill_below=0", "vehicles.payload=0.5", "vehicles.spray_max_rate=4", "control.params.k=100")],
 )
 def test_invariants_in_the_loop(sets: tuple[str, ...]) -> None:
     """Density >= 0, tank >= 0, released <= payload, killed <= released; with a small tank and
