@@ -312,13 +312,14 @@ def test_errors_show_values_as_written_in_the_file():
             "altitude_m, count, fence_margin_m, flow_calibration, footprint_radius_m, "
             "gcs_failsafe_timeout_s, initial_m, kp, kv, link_loss_action, link_timeout_s, "
             "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_method, "
-            "pump_servo, refill_s, spray_max_rate, spray_overhang_m, spray_pattern, swath_m, tank_l",
+            "pump_servo, refill_below, refill_s, spray_max_rate, spray_overhang_m, spray_pattern, swath_m, tank_l",
         ),
         (
             "control",
             "coverage, delta_r_m, estimator, goal_period_s, initial_radius_m, law, max_dose, motion, "
             "params, radius_rule, start_s, swath_m",
         ),
+        ("refill", "station_m, stations, refill_s, approach_alt_m, queue, wait, stagger"),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
         ("sensors", "clock_tolerance_s, collocated, max_age_s, max_value, mesh, noise_std, period_s"),
