@@ -15,7 +15,8 @@ import pytest
 
 from cropduster.cli.main import main
 from cropduster.config import load_mission
-from cropduster.controller_io import EventKind
+from cropduster.controller_io import EventKind, Observations
+from cropduster.refills import Phase, RefillCrew
 from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve, simulate
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
@@ -104,3 +105,34 @@ def test_bad_refill_input_is_one_line_and_exit_2(
     assert main(["simulate", str(DEMO), "--out", str(tmp_path), "--set", setting]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and says in err, err
+
+
+def _obs(m, left_frac: list[float]) -> Observations:
+    n = int(m.vehicles.count)
+    pos = np.asarray(m.vehicles.initial_m, dtype=float) + [0.0, 60.0]
+    full = float(m.vehicles.payload)
+    return Observations(pos, np.zeros((n, 2)), np.array(left_frac) * full, np.zeros(n))
+
+
+def test_staggering_spaces_the_sends_and_the_queue_serves_the_most_urgent_first() -> None:
+    m = load_mission(DEMO, (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]"))
+    crew = RefillCrew(m, lambda xy: xy, period_s=0.2)
+    refill_s, link, rates = float(m.vehicles.refill_s), np.ones(4, dtype=bool), np.zeros(4)
+    np.testing.assert_allclose(crew.threshold, [0.15, 0.1875, 0.225, 0.2625])  # spread over the team
+    crew.step(0.0, _obs(m, [0.9, 0.9, 0.9, 0.25]), link, rates)  # drone 3 at its threshold: sent
+    assert crew.phase == [Phase.FLYING, Phase.FLYING, Phase.FLYING, Phase.TO_STATION]
+    crew.step(1.0, _obs(m, [0.9, 0.9, 0.22, 0.25]), link, rates)  # drone 2 at its own: too soon
+    assert crew.phase[2] is Phase.FLYING
+    crew.step(2.0, _obs(m, [0.9, 0.14, 0.22, 0.25]), link, rates)  # drone 1 below the floor: goes
+    assert crew.phase[1] is Phase.QUEUED  # the one slot is drone 3's: it queues
+    crew.step(refill_s + 2.5, _obs(m, [0.9, 0.14, 0.2, 0.25]), link, rates)  # spaced now
+    assert crew.phase[2] is Phase.QUEUED
+    assert crew.slots == {3}
+    crew.slots.discard(3)  # drone 3 served: the slot is free
+    crew.phase[3] = Phase.FLYING
+    crew.step(refill_s + 3.0, _obs(m, [0.9, 0.14, 0.2, 0.9]), link, rates)
+    assert crew.phase[1] is Phase.TO_STATION and crew.phase[2] is Phase.QUEUED  # least left first
+    assert crew.queue_s[1] == pytest.approx(refill_s + 1.0)
+    # the queued drone holds away from the station, out of the spray pattern, inside the field
+    assert np.hypot(*(crew.hold[2] - crew.station[2])) >= 2 * float(m.vehicles.footprint_radius_m)
+    assert bool(np.all(m.field.contains_m(crew.hold)))
