@@ -353,6 +353,8 @@ class Service:
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
+            "refills": [int(k) for k in self.ctrl.crew.refills],  # per drone (cropduster.refills)
+            "refill_queue_s": [float(q) for q in self.ctrl.crew.queue_s],  # seconds queued per drone
             "vehicles": [
                 {
                     "index": d.index,
