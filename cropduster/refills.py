@@ -11,7 +11,8 @@ A tender (`refill.station_m`; by default one at each drone's home) serves `refil
 drones at once: a sent drone holds a slot from the moment it is granted until it is airborne again with a
 full tank. Without a free slot it queues at its own hold point (25 m-ish from the station toward
 the field's middle, inside the geofence), hovering or landed (`refill.wait`); a freed slot goes to
-the most urgent (least left) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION
+the most urgent (least left for its own threshold, so a staggered higher threshold is not
+starved; ties to the longest waiting) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION
 (guided, pump off, on a route inside the field at max speed) [-> QUEUED] -> LAND at the station
 -> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
 """
@@ -189,8 +190,13 @@ class RefillCrew:
         """Free slots to queued drones, by the queue rule; a drone landed at its hold takes off."""
         events: list[Event] = []
         waiting = [i for i, p in enumerate(self.phase) if p is Phase.QUEUED]
-        if self.queue_rule == "urgent":
-            waiting.sort(key=lambda i: (float(obs.payload_left[i]), i))
+        if self.queue_rule == "urgent":  # least left for its own threshold, then the longest waiting
+            waiting.sort(
+                key=lambda i: (
+                    round(float(obs.payload_left[i]) / (self.threshold[i] * self.full), 2),
+                    self.queued_at[i],
+                )
+            )
         else:
             waiting.sort(key=lambda i: (float(np.hypot(*(obs.positions_m[i] - self.station[i]))), i))
         for i in waiting:
