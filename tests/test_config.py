@@ -312,7 +312,8 @@ def test_errors_show_values_as_written_in_the_file():
             "altitude_m, count, fence_margin_m, flow_calibration, footprint_radius_m, "
             "gcs_failsafe_timeout_s, initial_m, kp, kv, link_loss_action, link_timeout_s, "
             "max_accel_m_s2, max_speed_m_s, min_separation_m, order, paths_m, payload, pump_method, "
-            "pump_servo, refill_below, refill_s, spray_max_rate, spray_overhang_m, spray_pattern, swath_m, tank_l",
+            "pump_servo, refill_below, refill_s, spray_max_rate, spray_overhang_m, spray_pattern, swath_m, "
+            "tank_l",
         ),
         (
             "control",

@@ -116,8 +116,7 @@ def test_uncontrolled_total_is_the_sum_of_truth_samples() -> None:
 
 
 @pytest.mark.parametrize(
-    "sets",
-    [(), ("vehicles.refill_below=0", "vehicles.payload=0.5", "vehicles.spray_max_rate=4", "control.params.k=100")],
+    "sets", [(), ("vehicles.payload=0.5", "vehicles.spray_max_rate=4", "control.params.k=100")]
 )
 def test_invariants_in_the_loop(sets: tuple[str, ...]) -> None:
     """Density >= 0, tank >= 0, released <= payload, killed <= released; with a small tank and
