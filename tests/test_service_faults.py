@@ -225,7 +225,9 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
         for e in d.get("events", [])
         if e["vehicle"] == i and e["kind"] == "include" and e["reason"].startswith("rejoins")
     ]
-    assert len(rejoin) >= 2  # at the start, and after the refill
+    joins = [e for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "include"]
+    assert joins[0]["reason"] == "joins"  # at the start
+    assert rejoin and rejoin[0]["reason"] == "rejoins after refill 1"  # and after the refill
 
 
 def _fly(mp, th, out, port, *extra):
