@@ -64,8 +64,14 @@ def test_a_quarter_tank_refills_twice_never_sprays_below_the_threshold_and_keeps
     assert reduction >= 0.85 * reference, (reduction, reference)
 
 
-def test_four_drones_one_station_are_served_one_at_a_time_and_queue() -> None:
-    sets = (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]", "refill.stations=1")
+@pytest.mark.parametrize("wait", ["hover", "land"])
+def test_four_drones_one_station_are_served_one_at_a_time_and_queue(wait: str) -> None:
+    sets = (
+        *QUARTER,
+        f"refill.station_m=[{STATION[0]}, {STATION[1]}]",
+        "refill.stations=1",
+        f"refill.wait='{wait}'",
+    )
     m, steps = _steps(sets)
     station = np.array(STATION)
     at_station = np.array(
@@ -76,9 +82,15 @@ def test_four_drones_one_station_are_served_one_at_a_time_and_queue() -> None:
     last = steps[-1]
     assert np.all(last.refills >= 1)
     assert float(np.sum(last.refill_queue_s)) > 0.0  # with one tender, someone waited
-    # queued drones hover at their hold points: every landing is at the station itself
-    lands = [ev.spray_positions_m[a.vehicle] for ev in steps for a in ev.actions if a.kind is EventKind.LAND]
-    assert lands and all(np.hypot(*(p - station)) <= 3.0 for p in lands)
+    # a landing is at the station itself, or (wait = "land") at a hold point off it, where the
+    # drone is not refilled: it takes off again for its turn
+    lands = [(ev, a) for ev in steps for a in ev.actions if a.kind is EventKind.LAND]
+    far = 2 * float(m.vehicles.footprint_radius_m)
+    for ev, a in lands:
+        d = float(np.hypot(*(ev.spray_positions_m[a.vehicle] - station)))
+        assert d <= 3.0 if a.reason == "at the refill station" else d >= far, (a, d)
+    held = [a for _, a in lands if a.reason != "at the refill station"]
+    assert bool(held) == (wait == "land")
 
 
 def test_simulate_prints_the_queue_time(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
