@@ -79,7 +79,7 @@ class RefillCrew:
         self.landed_at = np.full(n, math.nan)
         self.queued_at = np.full(n, math.nan)
         self.slots: set[int] = set()  # drones holding a slot, over every station
-        keys = [tuple(np.round(p, 3)) for p in self.station]
+        keys = [(round(float(p[0]), 3), round(float(p[1]), 3)) for p in self.station]
         self.group = [[j for j in range(n) if keys[j] == keys[i]] for i in range(n)]  # share i's
         # staggering spreads the thresholds over the drones that share a station (its queue)
         spread = np.array([1.0 + self.group[i].index(i) / len(self.group[i]) for i in range(n)])
@@ -129,6 +129,7 @@ class RefillCrew:
         """One tick of the cycle: triggers, arrivals, landings, refills, take-offs and the queue.
         `rates` are the rates sent last tick (what the pump spends now)."""
         events: list[Event] = []
+        landed = np.asarray(obs.landed, dtype=bool)
         left = obs.payload_left
         pos = obs.positions_m
         for i in range(self.n):
@@ -149,7 +150,7 @@ class RefillCrew:
                     events.append(Event(EventKind.LAND, i, "queued: lands at its hold point"))
                     self._held_down[i] = True
                     self._route[i] = None
-            elif ph is Phase.LANDING and obs.landed[i]:
+            elif ph is Phase.LANDING and landed[i]:
                 self.phase[i] = Phase.LANDED
                 self.landed_at[i] = t_s
             elif (
@@ -160,12 +161,12 @@ class RefillCrew:
             ):
                 events.append(Event(EventKind.TAKEOFF, i, "refilled"))
                 self.phase[i] = Phase.TAKING_OFF
-            elif ph is Phase.TAKING_OFF and not obs.landed[i]:
+            elif ph is Phase.TAKING_OFF and not landed[i]:
                 self.phase[i] = Phase.FLYING
                 self.slots.discard(i)
                 self.refills[i] += 1
                 self.why[i] = f"rejoins after refill {self.refills[i]}"
-            elif ph is Phase.TO_STATION and self._route[i] is None and not obs.landed[i]:
+            elif ph is Phase.TO_STATION and self._route[i] is None and not landed[i]:
                 self._go(i, t_s, pos[i], self.station[i])  # airborne again from its hold point
         events += self._serve(t_s, obs)
         return events
@@ -189,11 +190,12 @@ class RefillCrew:
     def _serve(self, t_s: float, obs: Observations) -> list[Event]:
         """Free slots to queued drones, by the queue rule; a drone landed at its hold takes off."""
         events: list[Event] = []
+        landed = np.asarray(obs.landed, dtype=bool)
         waiting = [i for i, p in enumerate(self.phase) if p is Phase.QUEUED]
         if self.queue_rule == "urgent":  # least left for its own threshold, then the longest waiting
             waiting.sort(
                 key=lambda i: (
-                    round(float(obs.payload_left[i]) / (self.threshold[i] * self.full), 2),
+                    round(float(obs.payload_left[i]) / (float(self.threshold[i]) * self.full), 2),
                     self.queued_at[i],
                 )
             )
@@ -202,7 +204,7 @@ class RefillCrew:
         for i in waiting:
             if not self._free(i):
                 continue
-            if self._held_down[i] and not obs.landed[i]:
+            if self._held_down[i] and not landed[i]:
                 continue  # still settling onto its hold point: take it next tick
             self.slots.add(i)
             self.queue_s[i] += t_s - self.queued_at[i]
