@@ -379,11 +379,9 @@ class Service:
             "period_s": self.period_s,
             "speedup": self.cfg.speedup,
             "ticks": self.recorder.ticks,
-            "lag_s": {
-                "median": float(np.median(lags)),
-                "p99": float(np.percentile(lags, 99)),
-                "max": float(np.max(lags)),
-            },
+            "lag_s": dict(
+                median=float(np.median(lags)), p99=float(np.percentile(lags, 99)), max=float(np.max(lags))
+            ),
             "readings": dict(self.validator.counts),
             "readings_received": self.queue.received,
             "queue_overflow": self.queue.overflow,
@@ -395,6 +393,7 @@ class Service:
             "t": self.series["t"],
             "total": self.series["total"],
             "amount_estimate": self.series["amount_estimate"],
+            **self.ctrl.crew.report(),  # refills and refill_queue_s per drone (cropduster.refills)
             "vehicles": [
                 {
                     "index": d.index,

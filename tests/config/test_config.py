@@ -312,7 +312,7 @@ def test_errors_show_values_as_written_in_the_file():
             "altitude_m, count, fence_margin_m, flow_calibration, footprint_radius_m, "
             "gcs_failsafe_timeout_s, initial_m, kp, kv, link_loss_action, link_timeout_s, "
             "max_accel_m_s2, max_speed_m_s, max_start_distance_m, min_separation_m, min_spray_alt_m, "
-            "order, paths_m, payload, pump_method, pump_servo, refill_s, spray_max_rate, "
+            "order, paths_m, payload, pump_method, pump_servo, refill_below, refill_s, spray_max_rate, "
             "spray_overhang_m, spray_pattern, swath_m, tank_l",
         ),
         (
@@ -320,6 +320,7 @@ def test_errors_show_values_as_written_in_the_file():
             "coverage, delta_r_m, estimator, goal_period_s, initial_radius_m, law, max_dose, motion, "
             "params, radius_rule, start_s, swath_m",
         ),
+        ("refill", "station_m, stations, refill_s, approach_alt_m, queue, wait, stagger"),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
         (
