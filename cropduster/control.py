@@ -222,12 +222,13 @@ class Controller:
                 events.append(Event(EventKind.PUMP_OFF, i, "link lost"))
             elif link[i] and not self._link[i] and self.crew.phase[i] is Phase.FLYING:
                 self._restart(i, obs)  # its virtual vehicle restarts where it really is
+            if self._refills:
+                before = self.crew.phase[i]
+                events += self.crew.advance(i, t_s, obs, link, self._last_rates)
+                if self.crew.phase[i] is Phase.FLYING and before is not Phase.FLYING:
+                    self._restart(i, obs)  # back in the coverage: its virtual vehicle restarts there
         if self._refills:
-            before = list(self.crew.phase)
-            events += self.crew.step(t_s, obs, link, self._last_rates)
-            for i in range(self.n):  # back in the coverage: its virtual vehicle restarts there
-                if self.crew.phase[i] is Phase.FLYING and before[i] is not Phase.FLYING:
-                    self._restart(i, obs)
+            events += self.crew.serve(t_s, obs)  # the tender's free slots, once every drone moved
         self._link = link
         was_joined, self._joined = self._joined, self._joined | link
         flying = self.crew.spraying()

@@ -26,6 +26,7 @@ from enum import StrEnum
 import numpy as np
 
 from cropduster.config import Mission
+from cropduster.config.refill import RefillSpec
 from cropduster.controller_io import Event, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 
@@ -44,6 +45,7 @@ class Phase(StrEnum):
     """Where a drone is in the refill cycle (see the module doc)."""
 
     FLYING = "flying"
+    RETURNING = "returning"  # the dry-tank cycle: RTL home, the autopilot lands
     TO_STATION = "to_station"
     QUEUED = "queued"
     LANDING = "landing"
@@ -56,7 +58,10 @@ class RefillCrew:
     (`refills` per drone, `queue_s`: seconds each drone spent queued)."""
 
     def __init__(self, mission: Mission, clamp: Callable[[np.ndarray], np.ndarray], period_s: float) -> None:
-        veh, ref = mission.vehicles, mission.refill
+        veh, ref = mission.vehicles, mission.refill or RefillSpec()
+        below = veh.refill_below
+        # no [refill] and no refill_below: the dry-tank cycle, RTL home when empty (the module doc)
+        self.home_only = mission.refill is None and below is None
         self.n = n = int(veh.count)
         self.full = float(veh.payload)
         self.ts = float(mission.field.time_scale_s)
@@ -64,14 +69,14 @@ class RefillCrew:
         self.refill_s = float(veh.refill_s)
         self.vmax = float(veh.max_speed_m_s)
         self.polygon = mission.field.polygon
-        self.floor = max(float(veh.refill_below), DRY)
-        self.lookahead = float(veh.refill_below) > 0.0  # refill_below = 0: the tank runs dry first
-        self.stagger = bool(ref.stagger)
+        self.floor = DRY if below is None else max(float(below), DRY)
+        self.lookahead = below is not None and below > 0.0  # unset or 0: the tank runs dry first
+        self.stagger = bool(ref.stagger) and self.lookahead  # "when empty" has nothing to spread
         self.capacity = int(ref.stations)
         self.queue_rule = str(ref.queue)
         self.land_to_wait = ref.wait == "land"
         homes = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
-        self.station = clamp(ref.stations_m(homes))
+        self.station = homes.copy() if self.home_only else clamp(ref.stations_m(homes))
         middle = np.array(mission.field.polygon.representative_point().coords[0])
         gap = 2.0 * float(veh.footprint_radius_m) + max(float(veh.min_separation_m), ARRIVE_M)
         hold = np.empty((n, 2))
@@ -138,46 +143,60 @@ class RefillCrew:
         """One tick of the cycle: triggers, arrivals, landings, refills, take-offs and the queue.
         `rates` are the rates sent last tick (what the pump spends now)."""
         events: list[Event] = []
+        for i in range(self.n):
+            events += self.advance(i, t_s, obs, link, rates)
+        return events + self.serve(t_s, obs)
+
+    def advance(
+        self, i: int, t_s: float, obs: Observations, link: np.ndarray, rates: np.ndarray
+    ) -> list[Event]:
+        """Drone i's own transitions this tick (the queue is `serve`'s, after every drone's)."""
+        events: list[Event] = []
         landed = _landed(obs, self.n)
         left = obs.payload_left
         pos = obs.positions_m
-        for i in range(self.n):
-            ph = self.phase[i]
-            if ph is Phase.FLYING and link[i] and self.full > 0:
-                spend = float(rates[i]) * self.period_s / self.ts  # this tick, at its rate
-                must = left[i] - (spend if self.lookahead else 0.0) <= self.floor * self.full
-                want = left[i] <= self.threshold[i] * self.full
-                spaced = not self.stagger or t_s - self.sent_s[i] >= self.refill_s
-                if must or (want and spaced):
-                    events += self._send(i, t_s, obs)
-            elif ph is Phase.TO_STATION and self._arrived(i, t_s, pos[i]) and i in self.slots:
-                events.append(Event(EventKind.LAND, i, "at the refill station"))
+        ph = self.phase[i]
+        if ph is Phase.FLYING and link[i] and self.full > 0:
+            spend = float(rates[i]) * self.period_s / self.ts  # this tick, at its rate
+            must = left[i] - (spend if self.lookahead else 0.0) <= self.floor * self.full
+            want = left[i] <= self.threshold[i] * self.full
+            spaced = not self.stagger or t_s - self.sent_s[i] >= self.refill_s
+            if self.home_only and must:
+                events += [
+                    Event(EventKind.PUMP_OFF, i, "tank empty"),
+                    Event(EventKind.RTL, i, "tank empty: refill at home"),
+                ]
+                self.phase[i] = Phase.RETURNING
+            elif must or (want and spaced):
+                events += self._send(i, t_s, obs)
+        elif ph is Phase.TO_STATION and self._arrived(i, t_s, pos[i]) and i in self.slots:
+            events.append(Event(EventKind.LAND, i, "at the refill station"))
+            self._route[i] = None
+            self.phase[i] = Phase.LANDING
+        elif ph is Phase.QUEUED and self._arrived(i, t_s, pos[i]) and self.land_to_wait:
+            if not self._held_down[i]:
+                events.append(Event(EventKind.LAND, i, "queued: lands at its hold point"))
+                self._held_down[i] = True
                 self._route[i] = None
-                self.phase[i] = Phase.LANDING
-            elif ph is Phase.QUEUED and self._arrived(i, t_s, pos[i]) and self.land_to_wait:
-                if not self._held_down[i]:
-                    events.append(Event(EventKind.LAND, i, "queued: lands at its hold point"))
-                    self._held_down[i] = True
-                    self._route[i] = None
-            elif ph is Phase.LANDING and landed[i]:
-                self.phase[i] = Phase.LANDED
-                self.landed_at[i] = t_s
-            elif (
-                ph is Phase.LANDED
-                and t_s - self.landed_at[i] >= self.refill_s
-                and left[i] >= self.full * (1 - DRY)
-                and link[i]
-            ):
-                events.append(Event(EventKind.TAKEOFF, i, "refilled"))
-                self.phase[i] = Phase.TAKING_OFF
-            elif ph is Phase.TAKING_OFF and not landed[i]:
-                self.phase[i] = Phase.FLYING
-                self.slots.discard(i)
-                self.refills[i] += 1
+        elif ph in (Phase.LANDING, Phase.RETURNING) and landed[i]:
+            self.phase[i] = Phase.LANDED
+            self.landed_at[i] = t_s
+        elif (
+            ph is Phase.LANDED
+            and t_s - self.landed_at[i] >= self.refill_s
+            and left[i] >= self.full * (1 - DRY)
+            and link[i]
+        ):
+            events.append(Event(EventKind.TAKEOFF, i, "refilled"))
+            self.phase[i] = Phase.TAKING_OFF
+        elif ph is Phase.TAKING_OFF and not landed[i]:
+            self.phase[i] = Phase.FLYING
+            self.slots.discard(i)
+            self.refills[i] += 1
+            if not self.home_only:
                 self.why[i] = f"rejoins after refill {self.refills[i]}"
-            elif ph is Phase.TO_STATION and self._route[i] is None and not landed[i]:
-                self._go(i, t_s, pos[i], self.station[i])  # airborne again from its hold point
-        events += self._serve(t_s, obs)
+        elif ph is Phase.TO_STATION and self._route[i] is None and not landed[i]:
+            self._go(i, t_s, pos[i], self.station[i])  # airborne again from its hold point
         return events
 
     def _send(self, i: int, t_s: float, obs: Observations) -> list[Event]:
@@ -196,7 +215,7 @@ class RefillCrew:
             self._go(i, t_s, obs.positions_m[i], self.hold[i])
         return ev
 
-    def _serve(self, t_s: float, obs: Observations) -> list[Event]:
+    def serve(self, t_s: float, obs: Observations) -> list[Event]:
         """Free slots to queued drones, by the queue rule; a drone landed at its hold takes off."""
         events: list[Event] = []
         landed = _landed(obs, self.n)

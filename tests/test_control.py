@@ -67,7 +67,6 @@ def test_a_silent_drone_leaves_the_coverage_within_2_s_and_rejoins() -> None:
 
 def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> None:
     sets = (
-        "vehicles.refill_below=0",  # "when empty": the tank runs dry, then the refill
         "vehicles.payload=0.3",
         "vehicles.spray_max_rate=4",
         "control.params.k=1",
@@ -84,10 +83,10 @@ def test_a_dry_drone_goes_home_refills_and_rejoins_while_the_other_covers() -> N
     for i in range(2):
         mine = [(t, k) for t, k, v in actions if v == i]
         kinds = [k for _, k in mine]
-        # pump off, (out of the coverage), guided home, land there, take off refilled, back in
-        assert kinds[:4] == [EventKind.PUMP_OFF, EventKind.EXCLUDE, EventKind.LAND, EventKind.TAKEOFF], kinds
+        # pump off, home, (out of the coverage), take off refilled, back in the coverage
+        assert kinds[:4] == [EventKind.PUMP_OFF, EventKind.RTL, EventKind.EXCLUDE, EventKind.TAKEOFF], kinds
         assert EventKind.INCLUDE in kinds[4:]
-        t_rtl = next(t for t, k in mine if k == EventKind.PUMP_OFF)
+        t_rtl = next(t for t, k in mine if k == EventKind.RTL)
         t_off = next(t for t, k in mine if k == EventKind.TAKEOFF)
         away = [ev for ev in steps if t_rtl - 1e-9 <= ev.t - dt_s < t_off]
         assert all(ev.rates[i] == 0.0 for ev in away)

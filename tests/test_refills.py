@@ -20,7 +20,8 @@ from cropduster.refills import Phase, RefillCrew
 from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve, simulate
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
-QUARTER = ("vehicles.tank_l=5.0", "refill.refill_s=20")  # a quarter of the 20 L tank; the 20 s
+# a quarter of the 20 L tank, a crew's threshold, the 20 s service
+QUARTER = ("vehicles.tank_l=5.0", "vehicles.refill_below=0.15", "refill.refill_s=20")
 STATION = (60.0, 12.0)  # one tender on the south edge, between the homes
 
 
@@ -56,9 +57,7 @@ def test_a_quarter_tank_refills_twice_never_sprays_below_the_threshold_and_keeps
     assert np.all(refills >= 2), refills
     res = simulate(m, SimOptions(frames=0, snapshot_times=()))
     assert res.refills.tolist() == refills.tolist()
-    bundled = simulate(
-        load_mission(DEMO, ("vehicles.refill_below=0",)), SimOptions(frames=0, snapshot_times=())
-    )
+    bundled = simulate(load_mission(DEMO), SimOptions(frames=0, snapshot_times=()))  # the demo as it is
     assert bundled.refills.tolist() == [0] * n  # the bundled tank needs no refill
     reduction, reference = 1 - res.final / res.peak, 1 - bundled.final / bundled.peak
     assert reduction >= 0.85 * reference, (reduction, reference)

@@ -324,7 +324,7 @@ def mission_from_dict(
     sprayer = read_sprayer(sprayer_keys)
     vehicles = physical_team(vehicles, product, sprayer, fspec.time_scale_s, raw["vehicles"])
     refill = read_refill(top.get("refill"))
-    if refill.refill_s is not None:  # one service time: [refill] sets vehicles.refill_s
+    if refill is not None and refill.refill_s is not None:  # one service time: [refill] sets it
         if "refill_s" in raw["vehicles"]:
             raise ConfigError(
                 "vehicles.refill_s", raw["vehicles"]["refill_s"], "given with refill.refill_s: keep one"

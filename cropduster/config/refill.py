@@ -63,10 +63,10 @@ class RefillSpec:
         return np.repeat(np.asarray(self.station_m, dtype=float).reshape(1, 2), len(homes), axis=0)
 
 
-def read_refill(data: Any) -> RefillSpec:
-    """[refill] -> RefillSpec (the defaults when the mission has no such table)."""
+def read_refill(data: Any) -> RefillSpec | None:
+    """[refill] -> RefillSpec; None when the mission has no such table (the dry-tank cycle home)."""
     if data is None:
-        return RefillSpec()
+        return None
     if not isinstance(data, Mapping):
         raise ConfigError("refill", shorten(data), "must be a table")
     known = tuple(f.name for f in dataclasses.fields(RefillSpec))

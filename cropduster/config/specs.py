@@ -424,11 +424,12 @@ class Mission:
     product: ProductSpec | None = None
     operator: OperatorSpec | None = None
     sprayer: SprayerSpec = dataclasses.field(default_factory=SprayerSpec)
-    refill: RefillSpec = dataclasses.field(default_factory=RefillSpec)  # cropduster/config/refill.py
+    refill: RefillSpec | None = None  # the [refill] table (cropduster/config/refill.py); None: none
 
     def __post_init__(self) -> None:
         f = self.field
-        check_station(self.refill, f.contains_m)
+        if self.refill is not None:
+            check_station(self.refill, f.contains_m)
         for i, s in enumerate(self.sources):
             p = s.path_model[:, 1:]
             tol = 1e-9

@@ -49,7 +49,8 @@ class InProcessTeam:
         self.mission = mission
         self.n = n = int(veh.count)
         self.home_m = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
-        self.station_m = mission.refill.stations_m(self.home_m)
+        ref = mission.refill
+        self.station_m = self.home_m.copy() if ref is None else ref.stations_m(self.home_m)
         self.positions_m = self.home_m.copy()
         self.velocities_m_s = np.zeros((n, 2))
         self.payload = np.full(n, float(veh.payload))

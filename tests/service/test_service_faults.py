@@ -188,20 +188,20 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     t_rtl = max(
         float(e["t_s"])
         for e in ev
-        if e["sysid"] == sysid and e["text"] == "mode GUIDED->LAND" and float(e["t_s"]) < t_refill
+        if e["sysid"] == sysid and e["text"] == "mode GUIDED->RTL" and float(e["t_s"]) < t_refill
     )
     import csv
 
     with open(tmp_path / "emu" / "tracks.csv", newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["sysid"] == sysid]
     full = max(float(r["tank_l"]) for r in rows)
-    # sent home at vehicles.refill_below by the planner's own count (ArduPilot reports no tank
-    # level): the emulator's tank then holds about that, more on a loaded machine, where the
+    # sent home with its tank dry by the planner's own count (ArduPilot reports no tank level):
+    # the emulator's tank then held 3.6 % unloaded, up to 34 % on a loaded machine, where the
     # emulator's own clock drops time its physics could not step (it pumped less than flown)
     at_rtl = min(rows, key=lambda r: abs(float(r["t_s"]) - t_rtl))
     print(f"emulator tank at the RTL: {float(at_rtl['tank_l']) / full:.1%}")
     assert float(at_rtl["tank_l"]) <= 0.5 * full, at_rtl
-    # between the LAND at home and the refill: pump off, then landed and disarmed at home
+    # between RTL and the refill: pump off, then landed and disarmed at home
     mid = [r for r in rows if t_rtl + 1.0 < float(r["t_s"]) < t_refill]
     assert mid and all(float(r["spray_fraction"]) == 0 for r in mid)
     landed = [r for r in mid if r["armed"] == "0"]
@@ -212,22 +212,20 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     assert len(again) > 10
     later = [r for r in rows if float(r["t_s"]) > t_refill and float(r["alt_m"]) > 3.0]
     assert later
-    # the planner saw it: LAND at the station (its home), takeoff, back in the coverage
+    # the planner saw it: RTL, takeoff, back in the coverage
     dec = decisions(tmp_path / "run")
     kinds = [(e["vehicle"], e["kind"]) for d in dec for e in d.get("events", [])]
     i = int(sysid) - 1
-    assert (i, "land") in kinds and (i, "takeoff") in kinds
-    why = {e["reason"] for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "land"}
-    assert why == {"at the refill station"}
+    assert (i, "rtl") in kinds and (i, "takeoff") in kinds
+    why = {e["reason"] for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "rtl"}
+    assert why == {"tank empty: refill at home"}
     rejoin = [
         e
         for d in dec
         for e in d.get("events", [])
-        if e["vehicle"] == i and e["kind"] == "include" and e["reason"].startswith("rejoins")
+        if e["vehicle"] == i and e["kind"] == "include" and e["reason"] == "rejoins"
     ]
-    joins = [e for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "include"]
-    assert joins[0]["reason"] == "joins"  # at the start
-    assert rejoin and rejoin[0]["reason"] == "rejoins after refill 1"  # and after the refill
+    assert len(rejoin) >= 2  # at the start, and after the refill
 
 
 def _fly(mp, th, out, port, *extra):

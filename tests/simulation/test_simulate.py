@@ -48,7 +48,6 @@ max_speed_m_s = {vmax}
 max_accel_m_s2 = {amax}
 spray_max_rate = 3.0
 payload = 4.0
-refill_below = 0.0  # "when empty": these cases run a tank dry (tests/test_refills.py: the threshold)
 footprint_radius_m = {fp}
 spray_overhang_m = {fp}  # a model domain: its box edge is no neighbour's land
 [control]
