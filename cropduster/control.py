@@ -246,6 +246,11 @@ class Controller:
         self._members = members
         return events
 
+    @property
+    def phase(self) -> list[Phase]:
+        """Each drone's phase in the refill cycle (FLYING: in the coverage; cropduster.refills)."""
+        return list(self.crew.phase)
+
     def _restart(self, i: int, obs: Observations) -> None:
         """Restart drone i's virtual vehicle where it really is, moving as it really moves."""
         pos, vel = self.state.position.copy(), self.state.velocity.copy()
