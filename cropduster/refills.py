@@ -33,7 +33,9 @@ from cropduster.guidance.routes import Route, route_inside
 __all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
-ARRIVE_M = 3.0  # within this of its target at the end of its route, a drone has arrived
+# within this of its target at the end of its route, a drone has arrived: half the crew's 3 m
+# refill radius (cropduster.service.tick, cropduster_sim.world), so its landing drift is covered
+ARRIVE_M = 1.5
 
 
 def _landed(obs: Observations, n: int) -> np.ndarray:

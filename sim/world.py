@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cropduster.config import Mission
+from cropduster.config.refill import station_points
 from cropduster.observer.host import WorldHost
 from cropduster_sim.config import EmulatorConfig, check_loopback
 from cropduster_sim.vehicle import Vehicle
@@ -78,6 +79,7 @@ class World:
         self.refill_s = float(mission.vehicles.refill_s)
         self._full_l = [v.tank.level_l for v in vehicles]
         self._down_since: list[float | None] = [None] * len(vehicles)
+        self.stations = station_points(mission.refill, self.starts)  # the crew's tender, or home
 
     def _tank_setup(self) -> None:
         """Size each tank so that full pump empties it when the mission's payload is spent, and
@@ -109,9 +111,10 @@ class World:
 
     def _refill(self, t_s: float) -> None:
         """A ground crew refills the tank of a vehicle landed and disarmed within 3 m of its
-        start point once it has waited there vehicles.refill_s (logged as an event)."""
+        station (`refill.station_m`, default its start point) once it has waited there
+        vehicles.refill_s (logged as an event)."""
         for i, v in enumerate(self.vehicles):
-            home = np.hypot(v.n, v.e) <= 3.0
+            home = np.hypot(*(np.array(self.vehicle_xy_m(i, v)) - self.stations[i])) <= 3.0
             if v.armed or not v.landed or not home or v.tank.level_l >= self._full_l[i]:
                 self._down_since[i] = None
                 continue

@@ -9,17 +9,18 @@ model units without); the cycle is run by cropduster.refills (docs/design.md#ref
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from shapely.geometry import Point, Polygon
 
 from cropduster.config.checks import check_points, shorten
 from cropduster.errors import ConfigError
 from cropduster.validate import boolean, choice, integer, nonneg, positive
 
-__all__ = ["RefillSpec", "QUEUE_RULES", "WAIT_KINDS", "read_refill", "check_station"]
+__all__ = ["RefillSpec", "QUEUE_RULES", "WAIT_KINDS", "read_refill", "check_station", "station_points"]
 
 QUEUE_RULES = ("urgent", "shortest")  # least left first, or the shortest trip to the station first
 WAIT_KINDS = ("hover", "land")  # a queued drone hovers at its hold point, or lands there
@@ -78,14 +79,25 @@ def read_refill(data: Any) -> RefillSpec | None:
     return RefillSpec(**dict(data))
 
 
-def check_station(refill: RefillSpec, contains_m: Any) -> None:
-    """A station the drones cannot reach is refused: they never leave the field polygon (their
-    geofence), so `station_m` must lie inside it. `contains_m` is FieldSpec.contains_m."""
+def station_points(refill: RefillSpec | None, homes_m: np.ndarray) -> np.ndarray:
+    """Each drone's station (n, 2) in metres: the tender's point, or its home without one."""
+    homes = np.asarray(homes_m, dtype=float).reshape(-1, 2)
+    return homes.copy() if refill is None else refill.stations_m(homes)
+
+
+def check_station(refill: RefillSpec, polygon: Polygon, no_spray: Sequence[Polygon], margin_m: float) -> None:
+    """A station the drones cannot reach is refused: they fly only inside the field polygon less
+    `vehicles.fence_margin_m`, outside its no-spray zones (docs/design.md#the-safety-layer)."""
     if refill.station_m is None:
         return
-    if not bool(np.all(contains_m(np.asarray(refill.station_m).reshape(1, 2)))):
+    pt = Point(float(refill.station_m[0]), float(refill.station_m[1]))
+    where = [float(v) for v in refill.station_m]
+    if not polygon.covers(pt):
+        why = "outside the field polygon: the drones never leave it (the geofence), so they cannot reach it"
+        raise ConfigError("refill.station_m", where, why)
+    if margin_m > 0 and not polygon.buffer(-margin_m).covers(pt):
         raise ConfigError(
-            "refill.station_m",
-            [float(v) for v in refill.station_m],
-            "outside the field polygon: the drones never leave it (the geofence), so they cannot reach it",
+            "refill.station_m", where, f"within vehicles.fence_margin_m = {margin_m:g} m of the field edge"
         )
+    if any(z.covers(pt) for z in no_spray):
+        raise ConfigError("refill.station_m", where, "in a no-spray zone: the drones never fly over one")

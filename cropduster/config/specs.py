@@ -429,7 +429,7 @@ class Mission:
     def __post_init__(self) -> None:
         f = self.field
         if self.refill is not None:
-            check_station(self.refill, f.contains_m)
+            check_station(self.refill, f.polygon, f.no_spray, float(self.vehicles.fence_margin_m))
         for i, s in enumerate(self.sources):
             p = s.path_model[:, 1:]
             tol = 1e-9

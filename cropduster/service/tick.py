@@ -5,7 +5,8 @@ A drone counts as linked only once it flies under our control (before that it is
 coverage); its telemetry time is the link's last message on the mission clock. The planner
 keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate per
 tick, emptied at once by the vehicle's "tank empty" text, full again after vehicles.refill_s +
-REFILL_MARGIN_S landed and disarmed at home, when the emulator's crew has refilled it.
+REFILL_MARGIN_S landed and disarmed at its station (`refill.station_m`, default its home), when
+the emulator's crew has refilled it.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from cropduster.config import Mission
+from cropduster.config.refill import station_points
 from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.link.vehicle import Setpoint
 from cropduster.sensors import Reading, ReadingBatch
@@ -25,7 +27,7 @@ from cropduster.service.watchdog import PumpWatchdog
 
 __all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick", "relaunch"]
 
-HOME_RADIUS_M = 3.0  # landed this near its home, a drone can be refilled
+HOME_RADIUS_M = 3.0  # landed this near its station (its home by default), a drone can be refilled
 REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock is not ours
 
 
@@ -41,6 +43,7 @@ class TeamTick:
         self.max_rate = float(v.spray_max_rate)
         self.refill_due_s = float(v.refill_s) + REFILL_MARGIN_S
         self.ts = float(mission.field.time_scale_s)
+        self.station_m = station_points(mission.refill, np.asarray(v.initial_m, dtype=float))
 
     def observe(
         self,
@@ -74,7 +77,7 @@ class TeamTick:
         d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s / self.ts, 0.0)
         if d.tank_text():
             d.payload = 0.0
-        home = float(np.hypot(*(pos - d.home_m))) <= HOME_RADIUS_M
+        home = float(np.hypot(*(pos - self.station_m[d.index]))) <= HOME_RADIUS_M
         if landed and home and d.ready:
             d.landed_since = t_s if d.landed_since is None else d.landed_since
             if t_s - d.landed_since >= self.refill_due_s and d.payload < self.full:

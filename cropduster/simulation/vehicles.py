@@ -20,6 +20,7 @@ from enum import StrEnum
 import numpy as np
 
 from cropduster.config import Mission
+from cropduster.config.refill import station_points
 from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 from cropduster.sensors import Reading, ReadingBatch
@@ -49,8 +50,7 @@ class InProcessTeam:
         self.mission = mission
         self.n = n = int(veh.count)
         self.home_m = np.asarray(veh.initial_m, dtype=float).reshape(n, 2)
-        ref = mission.refill
-        self.station_m = self.home_m.copy() if ref is None else ref.stations_m(self.home_m)
+        self.station_m = station_points(mission.refill, self.home_m)
         self.positions_m = self.home_m.copy()
         self.velocities_m_s = np.zeros((n, 2))
         self.payload = np.full(n, float(veh.payload))
