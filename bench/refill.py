@@ -1,9 +1,12 @@
 """Refill rules on the demo field with one tender: the staggered threshold against "everyone when
-empty", the same team, tank and station (cropduster.refills, docs/design.md#refills).
+empty", the same team, tank and station, over several sensor-noise seeds (cropduster.refills,
+docs/design.md#refills).
 
-Prints a table (no assertions): per rule the final pest (the truth's amount and the sensors'
-final/peak), litres sprayed, pest killed per litre, refills and queue seconds per drone.
-Usage: python bench/refill.py [--tank-l 5] [--refill-s 20] [--station 60,12]
+Prints (no assertions) per law and rule the mean and standard deviation over the seeds of the
+final pest (the truth's amount), litres sprayed, pest killed per litre, refills and seconds queued
+per refill; then per law the paired difference of each rule from "everyone when empty" seed by
+seed (mean, spread, and how many seeds it wins), the figure the refill design claims.
+Usage: python bench/refill.py [--seeds 5] [--tank-l 5] [--refill-s 20] [--station 60,12]
 """
 
 from __future__ import annotations
@@ -12,28 +15,49 @@ import argparse
 import time
 from pathlib import Path
 
+import numpy as np
+
 from cropduster.config import load_mission
 from cropduster.simulation.closed_loop import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
+EMPTY = "everyone when empty"
 RULES = {
     "staggered (refill_below 0.15)": ("vehicles.refill_below=0.15", "refill.stagger=true"),
     "threshold, not staggered": ("vehicles.refill_below=0.15", "refill.stagger=false"),
-    "everyone when empty": ("vehicles.refill_below=0", "refill.stagger=false"),
+    EMPTY: ("vehicles.refill_below=0", "refill.stagger=false"),
 }
 LAWS = {
-    "original (the demo's)": (),
-    "proportional k=50": ("control.law='proportional'", "control.params={k=50.0}"),
+    "original": (),
+    "proportional": ("control.law='proportional'", "control.params={k=50.0}"),
 }
+
+
+def run_one(mission: str, sets: tuple[str, ...], seed: int) -> dict[str, float]:
+    """One simulate run: final pest, litres, kill per litre, refills and queue seconds (team)."""
+    m = load_mission(mission, (*sets, f"run.seed={seed}"))
+    r = simulate(m, SimOptions(frames=0, snapshot_times=(), seed=seed))
+    kill_per_l = m.product.kill_per_l if m.product is not None else 1.0
+    litres = float(r.sprayed.sum()) / kill_per_l
+    refills = int(np.sum(r.refills))
+    return {
+        "pest": float(r.amount[-1]),
+        "litres": litres,
+        "kill_per_l": float(r.killed.sum()) / litres if litres > 0 else 0.0,
+        "refills": float(refills),
+        "queue_per_refill_s": float(np.sum(r.refill_queue_s)) / refills if refills else 0.0,
+    }
 
 
 def main() -> None:
-    """Run every law x rule and print the table."""
+    """Run every law x rule x seed and print the tables."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--mission", default=str(ROOT / "missions" / "demo-field.toml"))
+    ap.add_argument("--seeds", type=int, default=5, help="sensor-noise seeds 1..N")
     ap.add_argument("--tank-l", type=float, default=5.0, help="litres per tank (the demo's is 20)")
     ap.add_argument("--refill-s", type=float, default=20.0)
     ap.add_argument("--station", default="60,12", help="the one tender's x,y in metres")
+    ap.add_argument("--law", choices=[*LAWS, "all"], default="all")
     args = ap.parse_args()
     x, y = (float(v) for v in args.station.split(","))
     base = (
@@ -42,27 +66,37 @@ def main() -> None:
         f"refill.station_m=[{x}, {y}]",
         "refill.stations=1",
     )
+    seeds = list(range(1, args.seeds + 1))
     print(
         f"demo field, 4 drones, one tender at ({x:g}, {y:g}) m, {args.tank_l:g} L tanks, "
-        f"{args.refill_s:g} s refill"
+        f"{args.refill_s:g} s refill, seeds {seeds[0]}..{seeds[-1]}: mean ± sd over the seeds"
     )
-    print(
-        f"{'law':22} {'rule':30} {'pest':>7} {'f/peak':>7} {'litres':>7} {'kill/L':>7} "
-        f"{'refills':>12} {'queue s':>22} {'wall':>5}"
-    )
-    for law, law_sets in LAWS.items():
+    keys = ("pest", "litres", "kill_per_l", "refills", "queue_per_refill_s")
+    print(f"{'law':13} {'rule':30} " + " ".join(f"{k:>17}" for k in keys) + f" {'wall s':>7}")
+    laws = LAWS if args.law == "all" else {args.law: LAWS[args.law]}
+    for law, law_sets in laws.items():
+        got: dict[str, list[dict[str, float]]] = {}
         for rule, rule_sets in RULES.items():
-            m = load_mission(args.mission, (*base, *law_sets, *rule_sets))
             t0 = time.perf_counter()
-            r = simulate(m, SimOptions(frames=0, snapshot_times=()))
-            kill_per_l = m.product.kill_per_l if m.product is not None else 1.0
-            litres = float(r.sprayed.sum()) / kill_per_l
-            per_l = float(r.killed.sum()) / litres if litres > 0 else 0.0  # model pest per litre
-            queue = "/".join(f"{q:.0f}" for q in r.refill_queue_s)
-            refills = "/".join(str(k) for k in r.refills)
+            got[rule] = [run_one(args.mission, (*base, *law_sets, *rule_sets), s) for s in seeds]
+            cells = []
+            for k in keys:
+                v = np.array([g[k] for g in got[rule]])
+                cells.append(f"{v.mean():9.3f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:5.3f}")
+            wall = (time.perf_counter() - t0) / len(seeds)
+            print(f"{law:13} {rule:30} " + " ".join(f"{c:>17}" for c in cells) + f" {wall:7.1f}")
+        ref = np.array([g["pest"] for g in got[EMPTY]])
+        ref_l = np.array([g["litres"] for g in got[EMPTY]])
+        for rule in RULES:
+            if rule == EMPTY:
+                continue
+            d = np.array([g["pest"] for g in got[rule]]) - ref
+            dl = np.array([g["litres"] for g in got[rule]]) - ref_l
+            sd = d.std(ddof=1) if len(d) > 1 else 0.0
             print(
-                f"{law:22} {rule:30} {float(r.amount[-1]):7.3f} {r.final / r.peak:7.3f} {litres:7.1f} "
-                f"{per_l:7.3f} {refills:>12} {queue:>22} {time.perf_counter() - t0:5.0f}"
+                f"  {law}: {rule} - {EMPTY}: final pest {d.mean():+.4f} ± {sd:.4f} "
+                f"(min {d.min():+.4f}, max {d.max():+.4f}; lower on {int(np.sum(d < 0))}/{len(d)} "
+                f"seeds), litres {dl.mean():+.2f} (min {dl.min():+.2f}, max {dl.max():+.2f})"
             )
 
 

@@ -30,12 +30,13 @@ from cropduster.config.refill import RefillSpec
 from cropduster.controller_io import Event, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 
-__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M"]
+__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 # within this of its target at the end of its route, a drone has arrived: half the crew's 3 m
 # refill radius (cropduster.service.tick, cropduster_sim.world), so its landing drift is covered
 ARRIVE_M = 1.5
+ARRIVE_SPEED_M_S = 0.5  # and this slow: sent to LAND passing at speed, an emulated drone touched down 9 m on
 
 
 def _landed(obs: Observations, n: int) -> np.ndarray:
@@ -171,11 +172,11 @@ class RefillCrew:
                 self.phase[i] = Phase.RETURNING
             elif must or (want and spaced):
                 events += self._send(i, t_s, obs)
-        elif ph is Phase.TO_STATION and self._arrived(i, t_s, pos[i]) and i in self.slots:
+        elif ph is Phase.TO_STATION and self._arrived(i, t_s, obs) and i in self.slots:
             events.append(Event(EventKind.LAND, i, "at the refill station"))
             self._route[i] = None
             self.phase[i] = Phase.LANDING
-        elif ph is Phase.QUEUED and self._arrived(i, t_s, pos[i]) and self.land_to_wait:
+        elif ph is Phase.QUEUED and self._arrived(i, t_s, obs) and self.land_to_wait:
             if not self._held_down[i]:
                 events.append(Event(EventKind.LAND, i, "queued: lands at its hold point"))
                 self._held_down[i] = True
@@ -257,8 +258,10 @@ class RefillCrew:
         self._route[i] = (route_inside(self.polygon, to, self.vmax, start=start), t_s)
         self._target[i] = to
 
-    def _arrived(self, i: int, t_s: float, pos: np.ndarray) -> bool:
-        """Drone i is at the end of its route, within ARRIVE_M of its target."""
+    def _arrived(self, i: int, t_s: float, obs: Observations) -> bool:
+        """Drone i is at the end of its route, within ARRIVE_M of its target and slower than
+        ARRIVE_SPEED_M_S (a LAND at speed drifts on past the station before touching down)."""
         r = self._route[i]
         done = r is None or t_s - r[1] >= r[0].duration
-        return done and float(np.hypot(*(pos - self._target[i]))) <= ARRIVE_M
+        near = float(np.hypot(*(obs.positions_m[i] - self._target[i]))) <= ARRIVE_M
+        return done and near and float(np.hypot(*obs.velocities_m_s[i])) <= ARRIVE_SPEED_M_S
