@@ -1,11 +1,11 @@
 """The refill cycle as a crew runs it (docs/design.md#refills), inside the Controller, no I/O.
 
-A drone is sent to refill when its tank falls to its threshold (`vehicles.refill_below`, spread
-over the team when `refill.stagger`: drone i at refill_below x (1 + i/n)), or at once when what
-is left, less what its current rate spends over the trip to the station and one tick, would
-reach the floor (`refill_below` itself): so the pump is never on below the floor.
-`refill_below = 0` is "when empty": the tank runs dry first (no look-ahead). Staggering
-defers a drone above the floor while another was sent less than `refill_s` ago.
+A drone must go when what is left, less what its current rate spends in one more tick, would
+reach the floor (`vehicles.refill_below`): so the pump is never on below it, and it is off for
+the whole trip. Staggered (`refill.stagger`), it may go earlier, from EARLY x the floor, but only
+while its station has a free slot: the team's refills spread over the tender's time instead of
+queueing together. `refill_below` 0 or unset is "when empty" (no look-ahead, nothing staggered);
+with neither it nor `[refill]` the dry tank flies RTL home (the Controller's dry-tank cycle).
 
 A tender (`refill.station_m`; by default one at each drone's home) serves `refill.stations`
 drones at once: a sent drone holds a slot from the moment it is granted until it is airborne again with a
@@ -30,12 +30,15 @@ from cropduster.config.refill import RefillSpec
 from cropduster.controller_io import Event, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 
-__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S"]
+__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S", "EARLY"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 # within this of its target at the end of its route, a drone has arrived: half the crew's 3 m
 # refill radius (cropduster.service.tick, cropduster_sim.world), so its landing drift is covered
 ARRIVE_M = 1.5
+# staggered, a drone may leave from this many times refill_below when the tender is free: it
+# refills then rather than queueing later with the others (bench/refill.py measures the rules)
+EARLY = 2.0
 ARRIVE_SPEED_M_S = 0.5  # and this slow: sent to LAND passing at speed, an emulated drone touched down 9 m on
 
 
@@ -94,10 +97,8 @@ class RefillCrew:
         self.slots: set[int] = set()  # drones holding a slot, over every station
         keys = [(round(float(p[0]), 3), round(float(p[1]), 3)) for p in self.station]
         self.group = [[j for j in range(n) if keys[j] == keys[i]] for i in range(n)]  # share i's
-        # staggering spreads the thresholds over the drones that share a station (its queue)
-        spread = np.array([1.0 + self.group[i].index(i) / len(self.group[i]) for i in range(n)])
-        self.threshold = np.minimum(self.floor * (spread if self.stagger else np.ones(n)), 0.95)
-        self.sent_s = np.full(n, -math.inf)  # when the last drone of each one's station was sent
+        # staggered: each drone may go from EARLY x the floor, when its station has a free slot
+        self.threshold = np.full(n, min(self.floor * (EARLY if self.stagger else 1.0), 0.95))
         self.refills = np.zeros(n, dtype=int)
         self.queue_s = np.zeros(n)
         self.why: dict[int, str] = {}
@@ -163,7 +164,7 @@ class RefillCrew:
             spend = float(rates[i]) * self.period_s / self.ts  # this tick, at its rate
             must = left[i] - (spend if self.lookahead else 0.0) <= self.floor * self.full
             want = left[i] <= self.threshold[i] * self.full
-            spaced = not self.stagger or t_s - self.sent_s[i] >= self.refill_s
+            spaced = not self.stagger or self._open(i)  # early only straight to a free slot
             if self.home_only and must:
                 events += [
                     Event(EventKind.PUMP_OFF, i, "tank empty"),
@@ -204,7 +205,6 @@ class RefillCrew:
 
     def _send(self, i: int, t_s: float, obs: Observations) -> list[Event]:
         """Drone i leaves the coverage for the station, or for the queue when no slot is free."""
-        self.sent_s[self.group[i]] = t_s
         frac = obs.payload_left[i] / self.full
         self.why[i] = f"refill: {frac:.0%} left (threshold {self.threshold[i]:.0%})"
         ev = [Event(EventKind.PUMP_OFF, i, "refill")]
@@ -252,6 +252,11 @@ class RefillCrew:
     def _free(self, i: int) -> bool:
         """Whether drone i's station has a free slot (`refill.stations` per station point)."""
         return sum(j in self.slots for j in self.group[i]) < self.capacity
+
+    def _open(self, i: int) -> bool:
+        """Whether drone i's station has a free slot and nobody queued for it (an early drone
+        never takes a slot ahead of one that had to go)."""
+        return self._free(i) and not any(self.phase[j] is Phase.QUEUED for j in self.group[i])
 
     def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
         """Route drone i from `start` to `to` inside the field at max speed, from t_s."""

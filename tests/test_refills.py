@@ -104,6 +104,11 @@ def test_simulate_prints_the_queue_time(tmp_path: Path, capsys: pytest.CaptureFi
     ("setting", "says"),
     [
         ("refill.station_m=[900.0, 10.0]", "refill.station_m = [900.0, 10.0]: outside the field polygon"),
+        (
+            "refill.station_m=[100.0, 4.0]",
+            "refill.station_m = [100.0, 4.0]: within vehicles.fence_margin_m = 3 m",
+        ),
+        ("refill.station_m=[40.0, 120.0]", "refill.station_m = [40.0, 120.0]: in a no-spray zone"),
         ("vehicles.refill_below=1.5", "vehicles.refill_below = 1.5: must be in [0, 1)"),
         ("vehicles.refill_below=-0.1", "vehicles.refill_below = -0.1: must be in [0, 1)"),
         ("refill.stations=0", "refill.stations = 0: must be in [1, 256]"),
@@ -125,25 +130,26 @@ def _obs(m, left_frac: list[float]) -> Observations:
     return Observations(pos, np.zeros((n, 2)), np.array(left_frac) * full, np.zeros(n))
 
 
-def test_staggering_spaces_the_sends_and_the_queue_serves_the_most_urgent_first() -> None:
+def test_staggering_sends_early_only_to_a_free_tender_and_the_queue_serves_the_most_urgent_first() -> None:
     m = load_mission(DEMO, (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]"))
     crew = RefillCrew(m, lambda xy: xy, period_s=0.2)
     refill_s, link, rates = float(m.vehicles.refill_s), np.ones(4, dtype=bool), np.zeros(4)
-    np.testing.assert_allclose(crew.threshold, [0.15, 0.1875, 0.225, 0.2625])  # spread over the team
-    crew.step(0.0, _obs(m, [0.9, 0.9, 0.9, 0.25]), link, rates)  # drone 3 at its threshold: sent
+    np.testing.assert_allclose(crew.threshold, [0.30] * 4)  # EARLY x refill_below
+    crew.step(0.0, _obs(m, [0.9, 0.9, 0.9, 0.25]), link, rates)  # drone 3 early, the tender free
     assert crew.phase == [Phase.FLYING, Phase.FLYING, Phase.FLYING, Phase.TO_STATION]
-    crew.step(1.0, _obs(m, [0.9, 0.9, 0.22, 0.25]), link, rates)  # drone 2 at its own: too soon
-    assert crew.phase[2] is Phase.FLYING
-    crew.step(2.0, _obs(m, [0.9, 0.14, 0.22, 0.25]), link, rates)  # drone 1 below the floor: goes
+    crew.step(1.0, _obs(m, [0.9, 0.9, 0.22, 0.25]), link, rates)  # drone 2 early, the tender busy
+    assert crew.phase[2] is Phase.FLYING  # it sprays on
+    crew.step(2.0, _obs(m, [0.9, 0.14, 0.22, 0.25]), link, rates)  # drone 1 at the floor: goes
     assert crew.phase[1] is Phase.QUEUED  # the one slot is drone 3's: it queues
-    crew.step(refill_s + 2.5, _obs(m, [0.9, 0.14, 0.2, 0.25]), link, rates)  # spaced now
-    assert crew.phase[2] is Phase.QUEUED
-    assert crew.slots == {3}
+    crew.step(3.0, _obs(m, [0.9, 0.14, 0.12, 0.25]), link, rates)  # drone 2 at the floor too
+    assert crew.phase[2] is Phase.QUEUED and crew.slots == {3}
     crew.slots.discard(3)  # drone 3 served: the slot is free
     crew.phase[3] = Phase.FLYING
-    crew.step(refill_s + 3.0, _obs(m, [0.9, 0.14, 0.2, 0.9]), link, rates)
-    assert crew.phase[1] is Phase.TO_STATION and crew.phase[2] is Phase.QUEUED  # least left first
-    assert crew.queue_s[1] == pytest.approx(refill_s + 1.0)
+    crew.step(refill_s + 3.0, _obs(m, [0.29, 0.14, 0.12, 0.9]), link, rates)
+    # the most urgent of the queue first (drone 2: least left); drone 0, early, never jumps it
+    assert crew.phase[2] is Phase.TO_STATION and crew.phase[1] is Phase.QUEUED
+    assert crew.phase[0] is Phase.FLYING
+    assert crew.queue_s[2] == pytest.approx(refill_s)
     # the queued drone holds away from the station, out of the spray pattern, inside the field
-    assert np.hypot(*(crew.hold[2] - crew.station[2])) >= 2 * float(m.vehicles.footprint_radius_m)
+    assert np.hypot(*(crew.hold[1] - crew.station[1])) >= 2 * float(m.vehicles.footprint_radius_m)
     assert bool(np.all(m.field.contains_m(crew.hold)))

@@ -1,9 +1,10 @@
 """The `[refill]` table: the tender the team refills at (`station_m`, default each drone's home),
 how many drones it serves at once (`stations`), the service time (`refill_s`, which sets
-`vehicles.refill_s`), the approach altitude, the queue rule and what a waiting drone does.
+`vehicles.refill_s`), the queue rule, what a waiting drone does and whether the team staggers.
 
-The trigger itself is `vehicles.refill_below` (a fraction of the tank: litres with [product],
-model units without); the cycle is run by cropduster.refills (docs/design.md#refills).
+The trigger itself is `vehicles.refill_below` (a fraction of the tank, litres with [product] or
+model units alike). A mission with neither keeps the dry-tank cycle (RTL home when the tank is
+empty); the cycle is run by cropduster.refills (docs/design.md#refills).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from shapely.geometry import Point, Polygon
 
 from cropduster.config.checks import check_points, shorten
 from cropduster.errors import ConfigError
-from cropduster.validate import boolean, choice, integer, nonneg, positive
+from cropduster.validate import boolean, choice, integer, nonneg
 
 __all__ = ["RefillSpec", "QUEUE_RULES", "WAIT_KINDS", "read_refill", "check_station", "station_points"]
 
@@ -29,13 +30,12 @@ WAIT_KINDS = ("hover", "land")  # a queued drone hovers at its hold point, or la
 @dataclass(frozen=True, eq=False)
 class RefillSpec:
     """The refill tender: where (metres, None: each drone's home), how many drones it serves at
-    once, the service time (s; None: vehicles.refill_s), the approach altitude (m; None:
-    vehicles.altitude_m), the queue rule, the wait, and whether thresholds are staggered."""
+    once, the service time (s; None: vehicles.refill_s), the queue rule, the wait, and whether
+    the team staggers its refills."""
 
     station_m: np.ndarray | None = None
     stations: int = 1
     refill_s: float | None = None
-    approach_alt_m: float | None = None
     queue: str = "urgent"
     wait: str = "hover"
     stagger: bool = True
@@ -48,10 +48,6 @@ class RefillSpec:
         integer("refill.stations", self.stations, 1, 256)
         if self.refill_s is not None:
             object.__setattr__(self, "refill_s", float(nonneg("refill.refill_s", self.refill_s)))
-        if self.approach_alt_m is not None:
-            object.__setattr__(
-                self, "approach_alt_m", float(positive("refill.approach_alt_m", self.approach_alt_m))
-            )
         choice("refill.queue", self.queue, QUEUE_RULES)
         choice("refill.wait", self.wait, WAIT_KINDS)
         object.__setattr__(self, "stagger", boolean("refill.stagger", self.stagger))

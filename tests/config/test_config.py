@@ -320,7 +320,7 @@ def test_errors_show_values_as_written_in_the_file():
             "coverage, delta_r_m, estimator, goal_period_s, initial_radius_m, law, max_dose, motion, "
             "params, radius_rule, start_s, swath_m",
         ),
-        ("refill", "station_m, stations, refill_s, approach_alt_m, queue, wait, stagger"),
+        ("refill", "station_m, stations, refill_s, queue, wait, stagger"),
         ("model", "alpha, beta, boundary, diffusivity, dt, history, initial, nx, ny, tolerance"),
         ("run", "at_end, max_memory_mb, max_steps, outputs, seed, t_end_s"),
         (
