@@ -4,8 +4,9 @@ docs/design.md#refills).
 
 Prints (no assertions) per law and rule the mean and standard deviation over the seeds of the
 final pest (the truth's amount), litres sprayed, pest killed per litre, refills and seconds queued
-per refill; then per law the paired difference of each rule from "everyone when empty" seed by
-seed (mean, spread, and how many seeds it wins), the figure the refill design claims.
+per refill; then per law the paired differences seed by seed (staggered and the plain threshold
+against "everyone when empty", staggered against the plain threshold: mean, spread, and on how
+many seeds the rule left less pest), the figures docs/design.md#refills quotes.
 Usage: python bench/refill.py [--seeds 5] [--tank-l 5] [--refill-s 20] [--station 60,12]
 """
 
@@ -21,12 +22,13 @@ from cropduster.config import load_mission
 from cropduster.simulation.closed_loop import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-EMPTY = "everyone when empty"
+EMPTY, STAGGERED, THRESHOLD = "everyone when empty", "staggered (0.15, early 0.30)", "threshold 0.15"
 RULES = {
-    "staggered (refill_below 0.15)": ("vehicles.refill_below=0.15", "refill.stagger=true"),
-    "threshold, not staggered": ("vehicles.refill_below=0.15", "refill.stagger=false"),
+    STAGGERED: ("vehicles.refill_below=0.15", "refill.stagger=true"),
+    THRESHOLD: ("vehicles.refill_below=0.15", "refill.stagger=false"),
     EMPTY: ("vehicles.refill_below=0", "refill.stagger=false"),
 }
+PAIRS = ((STAGGERED, EMPTY), (THRESHOLD, EMPTY), (STAGGERED, THRESHOLD))  # rule - reference
 LAWS = {
     "original": (),
     "proportional": ("control.law='proportional'", "control.params={k=50.0}"),
@@ -85,16 +87,14 @@ def main() -> None:
                 cells.append(f"{v.mean():9.3f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:5.3f}")
             wall = (time.perf_counter() - t0) / len(seeds)
             print(f"{law:13} {rule:30} " + " ".join(f"{c:>17}" for c in cells) + f" {wall:7.1f}")
-        ref = np.array([g["pest"] for g in got[EMPTY]])
-        ref_l = np.array([g["litres"] for g in got[EMPTY]])
-        for rule in RULES:
-            if rule == EMPTY:
-                continue
+        for rule, other in PAIRS:
+            ref = np.array([g["pest"] for g in got[other]])
+            ref_l = np.array([g["litres"] for g in got[other]])
             d = np.array([g["pest"] for g in got[rule]]) - ref
             dl = np.array([g["litres"] for g in got[rule]]) - ref_l
             sd = d.std(ddof=1) if len(d) > 1 else 0.0
             print(
-                f"  {law}: {rule} - {EMPTY}: final pest {d.mean():+.4f} ± {sd:.4f} "
+                f"  {law}: {rule} - {other}: final pest {d.mean():+.4f} ± {sd:.4f} "
                 f"(min {d.min():+.4f}, max {d.max():+.4f}; lower on {int(np.sum(d < 0))}/{len(d)} "
                 f"seeds), litres {dl.mean():+.2f} (min {dl.min():+.2f}, max {dl.max():+.2f})"
             )

@@ -153,3 +153,22 @@ def test_staggering_sends_early_only_to_a_free_tender_and_the_queue_serves_the_m
     # the queued drone holds away from the station, out of the spray pattern, inside the field
     assert np.hypot(*(crew.hold[1] - crew.station[1])) >= 2 * float(m.vehicles.footprint_radius_m)
     assert bool(np.all(m.field.contains_m(crew.hold)))
+
+
+def test_the_observers_crew_refills_at_the_tender_not_at_home() -> None:
+    from cropduster.observer.track import PumpRange, Track
+
+    def standing(at: tuple[float, float], station: tuple[float, float] | None) -> Track:
+        tr = Track(1, PumpRange(9, 1000.0, 2000.0, 22), 3.0, 0.8, refill_s=20.0, station=station)
+        tr.add_position(0.0, 0.0, 0.0)  # its first position, disarmed: home
+        for k in range(1, 400):  # then 40 s disarmed at `at`
+            tr.add_position(0.1 * k, *at)
+        tr.left = 0.1
+        return tr
+
+    at_tender = standing(STATION, STATION)
+    assert not at_tender.crew(5.0) and at_tender.crew(25.0) and at_tender.left == 0.8
+    at_home = standing((0.0, 0.0), STATION)  # home is no tender here: never refilled
+    assert not any(at_home.crew(float(t)) for t in range(1, 40)) and at_home.left == 0.1
+    no_tender = standing((1.0, 1.0), None)  # without one the crew works at home (within 3 m)
+    assert not no_tender.crew(5.0) and no_tender.crew(25.0)

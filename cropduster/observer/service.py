@@ -249,6 +249,8 @@ class WorldService:
             v.track = Track(
                 sysid, pump, self.cfg.gap_s, float(m.vehicles.payload), float(m.vehicles.refill_s)
             )
+            if m.refill is not None and m.refill.station_m is not None:  # the crew's tender
+                v.track.station = (float(m.refill.station_m[0]), float(m.refill.station_m[1]))
 
     def stop(self) -> None:
         """End the run at the next tick (the run directory is still written)."""

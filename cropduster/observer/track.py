@@ -9,8 +9,8 @@ the pump taken as off, so no spray is invented for a silence. Every run of model
 world took at uncovered times (after the first sample) is one Gap of the world's record: a
 cut link (samples far apart) and a late stream (the world went on without it) alike. The tank
 follows the mission's payload (sim/world.py sizes the emulator's tank the same way) and a
-ground crew refills it once the vehicle has stood disarmed within 3 m of its home for
-``vehicles.refill_s``.
+ground crew refills it once the vehicle has stood disarmed within 3 m of its home (or of the
+mission's tender, `refill.station_m`) for ``vehicles.refill_s``.
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ class Track:
     armed: bool = False
     gaps: list[Gap] = field(default_factory=list)
     home: tuple[float, float] | None = None
+    station: tuple[float, float] | None = None  # the crew's tender (refill.station_m); None: home
     left: float = math.nan  # model amount left in the tank
     heard_wall: float = -math.inf  # monotonic wall time of the last position heard
     _down_since: float | None = None
@@ -172,7 +173,7 @@ class Track:
     def crew(self, t_s: float) -> bool:
         """The ground crew's refill: True when the tank was filled at world time t_s."""
         x, y = self.position_at(t_s)
-        home = self.home
+        home = self.station or self.home
         near = (
             home is not None and not math.isnan(x) and math.hypot(x - home[0], y - home[1]) <= HOME_RADIUS_M
         )
