@@ -320,7 +320,7 @@ class Controller:
         for i, (sp, v) in self.crew.routed(t_s).items():  # on its way to the station or the queue
             self.state.position[i], self.state.velocity[i] = sp, v
             self.goals[i] = self.crew.target(i)
-        for i in np.flatnonzero(~guided):  # under the autopilot: report where it really is
+        for i in np.flatnonzero(~guided).tolist():  # under the autopilot: report where it really is
             self.state.position[i] = obs.positions_m[i]
             self.state.velocity[i] = 0.0
             self.goals[i] = self.crew.target(i)
