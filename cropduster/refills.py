@@ -20,8 +20,9 @@ starved; ties to the longest waiting) or the nearest (`refill.queue`). Per drone
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from cropduster.config.refill import RefillSpec
 from cropduster.controller_io import Event, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 
-__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S", "EARLY"]
+__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S", "EARLY", "refills_text"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 # within this of its target at the end of its route, a drone has arrived: half the crew's 3 m
@@ -91,6 +92,7 @@ class RefillCrew:
             u = u / max(float(np.hypot(*u)), 1e-9)
             hold[i] = self.station[i] + (i + 1) * gap * u
         self.hold = clamp(hold)
+        self._clamp = clamp
         self.phase = [Phase.FLYING] * n
         self.landed_at = np.full(n, math.nan)
         self.queued_at = np.full(n, math.nan)
@@ -259,8 +261,10 @@ class RefillCrew:
         return self._free(i) and not any(self.phase[j] is Phase.QUEUED for j in self.group[i])
 
     def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
-        """Route drone i from `start` to `to` inside the field at max speed, from t_s."""
-        self._route[i] = (route_inside(self.polygon, to, self.vmax, start=start), t_s)
+        """Route drone i from `start` to `to` inside the field at max speed, from t_s; a start
+        measured just past the field's edge (GPS, a gust) is taken at the nearest allowed point."""
+        inside = self._clamp(np.asarray(start, dtype=float).reshape(1, 2))[0]
+        self._route[i] = (route_inside(self.polygon, to, self.vmax, start=inside), t_s)
         self._target[i] = to
 
     def _arrived(self, i: int, t_s: float, obs: Observations) -> bool:
@@ -270,3 +274,16 @@ class RefillCrew:
         done = r is None or t_s - r[1] >= r[0].duration
         near = float(np.hypot(*(obs.positions_m[i] - self._target[i]))) <= ARRIVE_M
         return done and near and float(np.hypot(*obs.velocities_m_s[i])) <= ARRIVE_SPEED_M_S
+
+
+def refills_text(summary: Mapping[str, Any]) -> str:
+    """The summary's refills as one line (each drone's count, seconds queued and per refill);
+    '' when no drone refilled. `simulate` and `fly` print it."""
+    counts, queued = summary.get("refills", ()), summary.get("refill_queue_s", ())
+    if not any(counts):
+        return ""
+    per = ", ".join(
+        f"drone {i}: {k} refills, queued {q:.1f} s ({q / k if k else 0.0:.1f} s per refill)"
+        for i, (k, q) in enumerate(zip(counts, queued, strict=True))
+    )
+    return f"refills: {per}"

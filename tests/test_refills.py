@@ -15,6 +15,7 @@ import pytest
 
 from cropduster.cli.main import main
 from cropduster.config import load_mission
+from cropduster.control import Controller
 from cropduster.controller_io import EventKind, Observations
 from cropduster.refills import Phase, RefillCrew
 from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve, simulate
@@ -172,3 +173,21 @@ def test_the_observers_crew_refills_at_the_tender_not_at_home() -> None:
     assert not any(at_home.crew(float(t)) for t in range(1, 40)) and at_home.left == 0.1
     no_tender = standing((1.0, 1.0), None)  # without one the crew works at home (within 3 m)
     assert not no_tender.crew(5.0) and no_tender.crew(25.0)
+
+
+def test_a_drone_measured_just_past_the_field_edge_is_routed_from_inside_it() -> None:
+    m = load_mission(DEMO, (*QUARTER, f"refill.station_m=[{STATION[0]}, {STATION[1]}]"))
+    crew = Controller(m).crew  # with the Controller's own clamp: the geofence's nearest point
+    obs = _obs(m, [0.9, 0.9, 0.9, 0.1])
+    pos = obs.positions_m.copy()
+    pos[3] = (60.0, 149.5)  # the north edge is at y = 148.3 here: 1.2 m outside, a GPS jump
+    assert not m.field.contains_m(pos[3:4])[0]
+    crew.step(
+        0.0,
+        Observations(pos, obs.velocities_m_s, obs.payload_left, obs.last_telemetry_s),
+        np.ones(4, bool),
+        np.zeros(4),
+    )
+    assert crew.phase[3] is Phase.TO_STATION
+    setpoint, _ = crew.routed(0.0)[3]
+    assert m.field.contains_m(setpoint.reshape(1, 2))[0]  # its first setpoint is inside the field

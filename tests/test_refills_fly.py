@@ -45,6 +45,7 @@ def test_fly_refills_at_the_tender_with_the_pump_off_from_the_threshold_to_the_t
     finally:
         th.stop()
     assert r.returncode == 0, r.stderr[-2000:]
+    assert "cropduster fly: refills: drone 0:" in r.stdout and "s per refill" in r.stdout, r.stdout[-2000:]
     from cropduster.config import load_mission
 
     starts = np.asarray(load_mission(mp).vehicles.initial_m, dtype=float)

@@ -237,6 +237,10 @@ def run_fly(args: argparse.Namespace) -> int:
             f"vehicles.link_timeout_s = {bound:g} s: the planner fell behind its drones",
             flush=True,
         )
+    from cropduster.refills import refills_text
+
+    if line := refills_text(s):  # per drone: refills and seconds queued
+        print(f"cropduster fly: {line}", flush=True)
     from cropduster.record.at_end import record_at_end  # the application record, from the tlogs
 
     print(f"cropduster fly: {record_at_end(cfg.out, mission)[1]}", flush=True)

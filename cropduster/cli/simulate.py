@@ -6,6 +6,7 @@ import argparse
 
 from cropduster.cli.args import add_mission_arguments
 from cropduster.config import load_mission
+from cropduster.refills import refills_text
 from cropduster.simulation.runner import run_simulation
 
 EXIT_OK = 0
@@ -36,10 +37,6 @@ def run(args: argparse.Namespace) -> int:
         f" (final/peak {s['final_over_peak']:.3f}), sprayed {s['sprayed_total']:.3g}, killed "
         f"{s['killed_total']:.3g} -> {args.out}"
     )
-    if any(s.get("refills", ())):  # per drone: refills and the time it waited for the station
-        per = ", ".join(
-            f"drone {i}: {k} refills, queued {q:.1f} s ({q / k if k else 0.0:.1f} s per refill)"
-            for i, (k, q) in enumerate(zip(s["refills"], s["refill_queue_s"], strict=True))
-        )
-        print(f"refills: {per}")
+    if line := refills_text(s):  # per drone: refills and the time it waited for the station
+        print(line)
     return EXIT_OK
