@@ -3,6 +3,8 @@ Hypothesis profiles for the fuzz tests (bounded and derandomised in CI, ``--fuzz
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,15 @@ def pytest_configure(config: pytest.Config) -> None:
     settings.load_profile("fuzz-long" if config.getoption("--fuzz-long") else "ci")
 
 
+SHARED_RUNS = ("demo_run", "demo_plan")  # session fixtures: their tests run on one worker
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # pytest-xdist's loadgroup: a file's tests stay on one worker (its module fixtures run once),
+    # and the tests of a shared session run go with it wherever their files are
+    for item in items:
+        shared = next((f for f in SHARED_RUNS if f in getattr(item, "fixturenames", ())), None)
+        item.add_marker(pytest.mark.xdist_group(shared or item.nodeid.split("::")[0]))
     if config.getoption("--fuzz-long"):  # long runs take what they take; an hour still ends a hang
         for item in items:
             if item.path.name == "test_fuzz.py":
@@ -44,6 +54,21 @@ def _strict_floats():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """`cropduster demo --out DIR` at its defaults, once for the session: its run directory and
+    its completed process, read (never changed) by the tests of the screen, the summary and the
+    application record."""
+    out = tmp_path_factory.mktemp("demo-run") / "demo"
+    r = subprocess.run(
+        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return out, r
 
 
 @pytest.fixture(scope="session")

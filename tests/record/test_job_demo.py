@@ -7,8 +7,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import subprocess
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -60,14 +58,8 @@ def tanks_used_l(path: Path) -> dict[int, float]:
 
 
 @pytest.mark.slow
-def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
-    out = tmp_path / "demo"
-    r = subprocess.run(
-        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
+    out, r = demo_run
     assert r.returncode == 0, r.stderr[-2000:]
     assert "application record (Demo insecticide 2.5 EC (tank mix), L)" in r.stdout  # the screen
     assert "mean / max rate (L/ha)" in r.stdout

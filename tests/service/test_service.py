@@ -105,18 +105,10 @@ def test_fly_end_to_end_halves_the_pest_and_keeps_every_rule(flown):
 
 
 @pytest.mark.slow
-def test_demo_flies_the_demo_field_and_reports_the_truth(tmp_path):
+def test_demo_flies_the_demo_field_and_reports_the_truth(demo_run):
     import json
-    import subprocess
-    import sys
 
-    out = tmp_path / "demo"
-    r = subprocess.run(
-        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=400,
-    )  # its default speedup
+    out, r = demo_run  # its default speedup
     assert r.returncode == 0, r.stderr[-2000:]
     assert "final/peak" in r.stdout and "flown (the world's truth)" in r.stdout  # the screen
     s = json.loads((out / "summary.json").read_text())

@@ -52,5 +52,8 @@ def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(
     for sysid in ("1", "2", "3", "4"):
         rtl = [float(e["t_s"]) for e in events if e["sysid"] == sysid and "->RTL" in e["text"]]
         assert rtl, (sysid, [e["text"] for e in events if e["sysid"] == sysid][-8:])
-        assert rtl[0] < 200.0, rtl  # stopped early: the mission runs 300 s (the emulator clock is ahead)
+        armed = [float(e["t_s"]) for e in events if e["sysid"] == sysid and e["text"] == "armed"]
+        assert armed, sysid
+        # stopped early: the mission runs 300 s from the takeoff (the emulator's clock starts first)
+        assert rtl[0] - armed[0] < 200.0, (armed, rtl)
         assert not [s for s in sprays if s["sysid"] == sysid and float(s["t_s"]) >= rtl[0]]
