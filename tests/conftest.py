@@ -3,8 +3,11 @@ Hypothesis profiles for the fuzz tests (bounded and derandomised in CI, ``--fuzz
 
 from __future__ import annotations
 
+import fcntl
+import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +33,22 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 SHARED_RUNS = ("demo_run", "demo_plan")  # session fixtures: their tests run on one worker
+# tests that fly vehicles or a planner on the wall clock at a speedup: with pytest-xdist one of
+# them runs at a time (a lock across the workers), beside the tests that only compute
+FLIGHTS = (
+    "tests/service/",
+    "tests/onboard/",
+    "tests/link/",
+    "tests/sim/",
+    "tests/observer/",
+    "tests/missionfiles/test_missionfiles_f",
+    "tests/cli/test_demo",
+    "tests/record/test_job_demo.py",
+    "tests/web/test_web_live.py",
+    "tests/web/test_web_browser.py",
+    "tests/sensors/test_sensor_trust.py",
+    "tests/test_safety_guard.py",
+)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -42,6 +61,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         for item in items:
             if item.path.name == "test_fuzz.py":
                 item.add_marker(pytest.mark.timeout(3600))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    """Under pytest-xdist, a flight (FLIGHTS) holds a lock shared by the run's workers through its
+    setup (module and session flights included), call and teardown."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None or not item.nodeid.startswith(FLIGHTS):
+        return (yield)
+    with open(Path(tempfile.gettempdir()) / f"cropduster-flights-{run}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return (yield)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @pytest.fixture(autouse=True)
