@@ -4,7 +4,9 @@ Navigator targets (sim/navigator.py), DO items go back to the vehicle (``AutoHos
 
 As ArduCopter 4.7 (measured, docs/autopilot-notes.md#auto-waypoint-timing): a NAV_WAYPOINT leg
 is an S-curve target (sim/wp_legs.py), reached when the target arrives at the waypoint (no
-early acceptance by WPNAV_RADIUS); RTL returns to the nearest rally point, or home when that
+early acceptance by WPNAV_RADIUS); the next leg of a fast waypoint is built at the speed in
+force and takes a DO_CHANGE_SPEED between the two as SCurve allows a leg under way
+(`WaypointModel.changed`); RTL returns to the nearest rally point, or home when that
 is nearer (RALLY_INCL_HOME 1).
 """
 
@@ -31,7 +33,6 @@ NAV_COMMANDS = frozenset(
     }
 )
 LANDING_COMMANDS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-CHANGE_KEPT = 0.5  # a started leg takes a DO_CHANGE_SPEED of at most this fraction (fitted)
 
 
 def new_store() -> dict[int, list[MissionItemInt]]:
@@ -174,11 +175,14 @@ class Auto:
             path = LegPath(Leg.between(nav.tgt, end, self._speed(v), model))
         nxt = self._next_leg(v, it, end, model) if it.param1 <= 0 else None
         if nxt is not None:
-            a, b = path.leg, nxt
+            (b, change), a = nxt, path.leg
             ua = (a.end[0] - a.start[0], a.end[1] - a.start[1])
             ub = (b.end[0] - b.start[0], b.end[1] - b.start[1])
             turn = abs(math.remainder(math.atan2(ub[1], ub[0]) - math.atan2(ua[1], ua[0]), math.tau))
-            path.set_next(nxt, model.overlap_s(a.profile, b.profile, turn, v.waypoint_radius_m()))
+            overlap = model.overlap_s(a.profile, b.profile, turn, v.waypoint_radius_m())
+            if change is not None:  # run when this waypoint is reached, the next leg under way
+                b.profile = model.changed(b.profile, change)
+            path.set_next(b, overlap)
         nav.path = path
         nav.tgt = (path.leg.start[0], path.leg.start[1], end[2])
         dn, de = end[0] - path.leg.start[0], end[1] - path.leg.start[1]
@@ -187,22 +191,19 @@ class Auto:
 
     def _next_leg(
         self, v: AutoHost, it: MissionItemInt, end: tuple[float, float, float], model: WaypointModel
-    ) -> Leg | None:
-        """The leg after ``it`` when the next NAV item is a waypoint. Its speed: a
-        DO_CHANGE_SPEED between the two (run when ``it`` is reached, the leg under way) when it
-        changes the speed in force by at most CHANGE_KEPT, else the speed in force (fitted to
-        SITL: the demo sortie's gradual changes were flown as planned; a 10 -> 3 m/s change
-        between two waypoints was not, the leg after peaking at 6.70 m/s)."""
-        now = speed = self._speed(v)
+    ) -> tuple[Leg, float | None] | None:
+        """The leg after ``it`` when the next NAV item is a waypoint, built at the speed in force
+        now (AC_WPNav's set_wp_destination_next), and the speed of a DO_CHANGE_SPEED between
+        the two (None without one). Without an overlap the next leg is not used: it starts
+        from rest when ``it`` is reached, at the speed then in force."""
+        speed: float | None = None
         for nxt in self.store[MISSION][it.seq + 1 :]:
             if nxt.command == M.MAV_CMD_DO_CHANGE_SPEED and nxt.param2 > 0:
                 speed = nxt.param2
             elif nxt.command in NAV_COMMANDS:
                 if nxt.command != M.MAV_CMD_NAV_WAYPOINT:
                     return None
-                if abs(speed - now) > CHANGE_KEPT * now:
-                    speed = now
-                return Leg.between(end, v.item_ned(nxt), speed, model)
+                return Leg.between(end, v.item_ned(nxt), self._speed(v), model), speed
         return None
 
     def rtl_target(self, v: AutoHost) -> tuple[float, float, float]:

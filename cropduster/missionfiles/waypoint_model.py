@@ -5,7 +5,9 @@ S-curve starts while this one brakes, the two added (AC_WPNav's fast waypoints, 
 turn-in), as early as its braking starts but no earlier than keeps the corner it cuts within
 WPNAV_RADIUS of the waypoint; the waypoint is reached half way through that overlap (SITL:
 0.1-0.3 m from it on the demo sortie's gentle turns, 1.54 m at a 124 degree corner; no
-WPNAV_RADIUS early acceptance).
+WPNAV_RADIUS early acceptance). Such a next leg is built at the speed in force when the leg
+before it began; a DO_CHANGE_SPEED run at the waypoint reaches it only as SCurve's
+set_speed_max allows a leg under way (`WaypointModel.changed`).
 
 The plan schedules its legs with it (`cropduster.missionfiles.planning`) and the emulator's
 AUTO flies its legs by it (sim/auto.py): measured on the demo field's drone-1 sortie, the
@@ -19,10 +21,23 @@ from dataclasses import dataclass
 __all__ = ["WaypointModel", "Profile", "ARDUCOPTER"]
 
 
+def _ramp_pieces(dv: float, j: float, a: float) -> list[tuple[float, float]]:
+    """(duration, jerk) pieces of a jerk-limited speed change by ``dv`` (m/s, signed)."""
+    sign, dv = (1.0 if dv >= 0 else -1.0), abs(dv)
+    if dv <= 0:
+        return []
+    if dv * j <= a * a:
+        tau = math.sqrt(dv / j)
+        return [(tau, sign * j), (tau, -sign * j)]
+    return [(a / j, sign * j), (dv / a - a / j, 0.0), (a / j, -sign * j)]
+
+
 @dataclass(frozen=True)
 class Profile:
-    """A rest-to-rest S-curve of one leg: its length (m), peak speed (m/s), duration and the
-    duration of its braking (s); `at(t)` gives the distance and speed along it."""
+    """A rest-to-rest S-curve of one leg: its length (m), peak speed (m/s: the speed it cruises
+    at last and brakes from), duration and the duration of its braking (s); ``first_m_s`` > 0:
+    it accelerated to that speed first, then changed to the peak (a DO_CHANGE_SPEED taken under
+    way). `at(t)` gives the distance and speed along it."""
 
     length_m: float
     peak_m_s: float
@@ -30,19 +45,17 @@ class Profile:
     braking_s: float
     jerk: float
     accel: float
+    first_m_s: float = 0.0
 
     def _phases(self) -> list[tuple[float, float]]:
-        """(duration, jerk) pieces: accelerate, cruise, brake."""
+        """(duration, jerk) pieces: accelerate (then change speed), cruise, brake."""
         v, j, a = self.peak_m_s, self.jerk, self.accel
         if v <= 0:
             return []
-        if v * j <= a * a:
-            tau = math.sqrt(v / j)
-            up = [(tau, j), (tau, -j)]
-        else:
-            up = [(a / j, j), (v / a - a / j, 0.0), (a / j, -j)]
-        cruise = self.duration_s - 2 * self.braking_s
-        down = [(d, -jj) for d, jj in up]
+        v0 = self.first_m_s if self.first_m_s > 0 else v
+        up = _ramp_pieces(v0, j, a) + _ramp_pieces(v - v0, j, a)
+        down = _ramp_pieces(-v, j, a)
+        cruise = self.duration_s - sum(d for d, _ in up) - self.braking_s
         return up + [(max(cruise, 0.0), 0.0)] + down
 
     def at(self, t: float) -> tuple[float, float]:
@@ -70,14 +83,18 @@ class Profile:
 
 @dataclass(frozen=True)
 class WaypointModel:
-    """ArduCopter's waypoint legs: WPNAV_ACCEL (m/s^2) and WPNAV_JERK (m/s^3)."""
+    """ArduCopter's waypoint legs: WPNAV_ACCEL (m/s^2), WPNAV_JERK (m/s^3) and SCurve's jerk
+    time (s: the raised-cosine jerk pulse, WPNAV_JERK pi / (2 snap) with snap half of
+    WPNAV_JERK pi / (2 ATC_INPUT_TC), i.e. 2 ATC_INPUT_TC = 0.3 s at its 0.15 s default)."""
 
     accel: float = 2.5
     jerk: float = 1.0
+    jerk_time_s: float = 0.3
 
     def _ramp(self, v: float) -> float:
         """Seconds from rest to ``v`` (jerk-limited, then acceleration-limited)."""
         a, j = self.accel, self.jerk
+        v = abs(v)
         return 2 * math.sqrt(v / j) if v * j <= a * a else v / a + a / j
 
     def profile(self, length_m: float, speed_m_s: float) -> Profile:
@@ -97,6 +114,80 @@ class WaypointModel:
         ramp = self._ramp(v)
         cruise = (length_m - v * ramp) / v
         return Profile(length_m, v, 2 * ramp + max(cruise, 0.0), ramp, self.jerk, self.accel)
+
+    def _scurve_ramp(self, v: float) -> float:
+        """Seconds from rest to ``v`` by SCurve's raised-cosine jerk pulses of the jerk time
+        (SCurve::calculate_path from rest; only `changed`'s thresholds use it)."""
+        tj, j, a = self.jerk_time_s, self.jerk, self.accel
+        if v <= a * (tj + a / j):  # the acceleration limit not reached
+            return tj + math.sqrt(tj * tj + 4 * v / j)
+        return 2 * tj + a / j + v / a
+
+    def changed(self, p: Profile, speed_m_s: float) -> Profile:
+        """Leg ``p``, built at its peak speed and under way in its acceleration (the next leg
+        of a fast waypoint, when the waypoint is reached), given DO_CHANGE_SPEED
+        ``speed_m_s``, as ArduPilot's SCurve::set_speed_max re-plans it: the change goes into
+        its cruise after the acceleration, a decrease only when that cruise lasts more than 12
+        jerk times, an increase only up to cruise length / (12 jerk times), within half the
+        cruise and still stopping at the end; otherwise the leg keeps its speed (SITL, the
+        demo's drone 3: 6 -> 1.5 m/s on a 45 m leg kept 6; 0.3 -> 0.6 on 3.9 m was taken)."""
+        v1 = p.peak_m_s
+        dv = speed_m_s - v1
+        if p.length_m <= 0 or v1 <= 0 or speed_m_s <= 0 or abs(dv) < 1e-9 or p.first_m_s > 0:
+            return p
+        snap = self.jerk * math.pi / (2 * self.jerk_time_s)
+        window = 12 * min((abs(dv) * math.pi / (4 * snap)) ** (1 / 3), self.jerk_time_s)
+        # the cruise as SCurve lays it out: its raised-cosine ramps take longer than ours
+        cruise_m = max(p.length_m - v1 * self._scurve_ramp(v1), 0.0)
+        if dv < 0 and window >= cruise_m / v1:
+            return p
+        target = speed_m_s if dv < 0 else min(speed_m_s, cruise_m / window)
+        L = v1 * max(p.duration_s - 2 * p.braking_s, 0.0)  # our cruise, for the change itself
+        if target <= v1 and dv > 0:
+            return p
+        up = v1 * self._ramp(v1) / 2
+
+        def fits(v2: float) -> bool:
+            change = (v1 + v2) / 2 * self._ramp(v2 - v1)
+            return change <= L / 2 and up + change + v2 * self._ramp(v2) / 2 <= p.length_m
+
+        v2 = target
+        if not fits(v2):
+            lo, hi = v1, target  # lo fits (no change), hi does not
+            for _ in range(40):
+                mid = (lo + hi) / 2
+                lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+            v2 = lo
+        if abs(v2 - v1) < 1e-6:
+            return p
+        change = (v1 + v2) / 2 * self._ramp(v2 - v1)
+        down = v2 * self._ramp(v2) / 2
+        cruise = (p.length_m - up - change - down) / v2
+        duration = self._ramp(v1) + self._ramp(v2 - v1) + max(cruise, 0.0) + self._ramp(v2)
+        return Profile(p.length_m, v2, duration, self._ramp(v2), self.jerk, self.accel, first_m_s=v1)
+
+    def flown(
+        self,
+        length_m: float,
+        speed_m_s: float,
+        prev: Profile | None,
+        turn_rad: float,
+        base_m_s: float | None,
+        radius_m: float = 2.0,
+    ) -> tuple[Profile, float]:
+        """The leg AUTO flies to a waypoint ``length_m`` on, with DO_CHANGE_SPEED ``speed_m_s``
+        written before it, and its overlap with the leg before (`overlap_s`; ``prev`` None
+        after a hold or the takeoff). A leg that overlaps was built at ``base_m_s`` (the speed
+        in force when ``prev`` began) and takes the change as `changed` allows; one that does
+        not starts from rest at ``speed_m_s``."""
+        fresh = self.profile(length_m, speed_m_s)
+        if prev is None or length_m <= 0:
+            return fresh, 0.0
+        built = self.profile(length_m, base_m_s) if base_m_s else fresh
+        ov = self.overlap_s(prev, built, turn_rad, radius_m)
+        if ov <= 0:
+            return fresh, 0.0
+        return self.changed(built, speed_m_s), ov
 
     def overlap_s(self, prev: Profile, nxt: Profile, turn_rad: float, radius_m: float = 2.0) -> float:
         """Seconds the next leg's S-curve runs alongside the end of the previous one at a fast
