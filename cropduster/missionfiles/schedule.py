@@ -111,6 +111,7 @@ def sortie_items(
     speeds, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
     clock = float(p.takeoff_s)
     prev: tuple[Profile, np.ndarray] | None = None  # the last leg, when it may run into the next
+    in_force = math.nan if first else vmax  # the DO_CHANGE_SPEED in force as the last leg began
     pre: list[MissionItem] = []
     if not first:  # from home to where the last tankful ran out, at full speed
         clock += model.interval(float(np.linalg.norm(xy_m[0] - home_m)), vmax, 0.0)[0]
@@ -122,24 +123,30 @@ def sortie_items(
     for k in range(n):
         length = float(lengths[k])
         vec = xy_m[k + 1] - xy_m[k]
+        last, base = prev, (in_force if math.isfinite(in_force) else None)
 
-        def interval(
+        def taken(
             v: float,
             length: float = length,
             vec: np.ndarray = vec,
-            last: tuple[Profile, np.ndarray] | None = prev,
+            last: tuple[Profile, np.ndarray] | None = last,
         ) -> float:
+            """The leg's time at ``v`` were the speed taken in full (the schedule's wish)."""
             prof = model.profile(length, v)
             ov = model.overlap_s(last[0], prof, _turn(last[1], vec)) if last else 0.0
-            return model.interval(length, v, ov)[0]
+            return prof.duration_s - ov
 
         if first:
-            v = _pick_speed(interval, vmax, float(t_s[k + 1]) - clock)
+            v = _pick_speed(taken, vmax, float(t_s[k + 1]) - clock)
         else:  # a later sortie keeps the simulated speeds (it cannot be on the old schedule)
             dt = float(t_s[k + 1] - t_s[k])
             v = min(max(length / dt if dt > 0 else vmax, MIN_SPEED_M_S), vmax)
             v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
-        travel = interval(v) if length > 1e-3 else 0.0
+        # what AUTO flies: a leg under way takes the speed only as SCurve allows
+        prof, ov = model.flown(
+            length, v, last[0] if last else None, _turn(last[1], vec) if last else math.pi, base
+        )
+        travel = prof.duration_s - ov if length > 1e-3 else 0.0
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
             hold = 0.0
@@ -147,7 +154,8 @@ def sortie_items(
         clock += travel + hold
         flown[k + 1] = clock
         if length > 1e-3:
-            prev = None if hold >= 1.0 else (model.profile(length, v), vec)
+            prev = None if hold >= 1.0 else (prof, vec)
+            in_force = v
         elif hold >= 1.0:
             prev = None
     # the dose: each leg's simulated release at the flown duration, within the tank

@@ -21,15 +21,30 @@ from dataclasses import dataclass
 __all__ = ["WaypointModel", "Profile", "ARDUCOPTER"]
 
 
-def _ramp_pieces(dv: float, j: float, a: float) -> list[tuple[float, float]]:
-    """(duration, jerk) pieces of a jerk-limited speed change by ``dv`` (m/s, signed)."""
+def _ramp_s(dv: float, j: float, a: float, tj: float) -> float:
+    """Seconds of an S-curve speed change by ``dv`` (m/s) as SCurve::calculate_path lays it out:
+    raised-cosine jerk pulses of ``tj`` s around a constant jerk ``j`` (the acceleration up to
+    ``a``); with ``tj`` 0 a plain jerk-limited ramp, 2 sqrt(dv / j)."""
+    dv = abs(dv)
+    if dv <= 0:
+        return 0.0
+    if dv <= a * (tj + a / j):  # the acceleration limit not reached
+        return tj + math.sqrt(tj * tj + 4 * dv / j)
+    return tj + a / j + dv / a
+
+
+def _ramp_pieces(dv: float, j: float, a: float, tj: float) -> list[tuple[float, float]]:
+    """(duration, jerk) pieces of that speed change by ``dv`` (signed): constant-jerk pieces of
+    its duration whose acceleration peaks where SCurve's does (the same time, speed and
+    distance: each raised-cosine rise is symmetric about its middle)."""
     sign, dv = (1.0 if dv >= 0 else -1.0), abs(dv)
     if dv <= 0:
         return []
-    if dv * j <= a * a:
-        tau = math.sqrt(dv / j)
-        return [(tau, sign * j), (tau, -sign * j)]
-    return [(a / j, sign * j), (dv / a - a / j, 0.0), (a / j, -sign * j)]
+    if dv <= a * (tj + a / j):
+        h = _ramp_s(dv, j, a, tj) / 2
+        return [(h, sign * dv / (h * h)), (h, -sign * dv / (h * h))]
+    rise = tj + a / j
+    return [(rise, sign * a / rise), (dv / a - rise, 0.0), (rise, -sign * a / rise)]
 
 
 @dataclass(frozen=True)
@@ -46,15 +61,16 @@ class Profile:
     jerk: float
     accel: float
     first_m_s: float = 0.0
+    jerk_time_s: float = 0.0
 
     def _phases(self) -> list[tuple[float, float]]:
         """(duration, jerk) pieces: accelerate (then change speed), cruise, brake."""
-        v, j, a = self.peak_m_s, self.jerk, self.accel
+        v, j, a, tj = self.peak_m_s, self.jerk, self.accel, self.jerk_time_s
         if v <= 0:
             return []
         v0 = self.first_m_s if self.first_m_s > 0 else v
-        up = _ramp_pieces(v0, j, a) + _ramp_pieces(v - v0, j, a)
-        down = _ramp_pieces(-v, j, a)
+        up = _ramp_pieces(v0, j, a, tj) + _ramp_pieces(v - v0, j, a, tj)
+        down = _ramp_pieces(-v, j, a, tj)
         cruise = self.duration_s - sum(d for d, _ in up) - self.braking_s
         return up + [(max(cruise, 0.0), 0.0)] + down
 
@@ -92,15 +108,13 @@ class WaypointModel:
     jerk_time_s: float = 0.3
 
     def _ramp(self, v: float) -> float:
-        """Seconds from rest to ``v`` (jerk-limited, then acceleration-limited)."""
-        a, j = self.accel, self.jerk
-        v = abs(v)
-        return 2 * math.sqrt(v / j) if v * j <= a * a else v / a + a / j
+        """Seconds from rest to ``v``, or of a change by ``v`` (SCurve's jerk pulses)."""
+        return _ramp_s(v, self.jerk, self.accel, self.jerk_time_s)
 
     def profile(self, length_m: float, speed_m_s: float) -> Profile:
         """The leg of ``length_m`` at most ``speed_m_s``: a lower peak when too short."""
         if length_m <= 0 or speed_m_s <= 0:
-            return Profile(0.0, 0.0, 0.0, 0.0, self.jerk, self.accel)
+            return Profile(0.0, 0.0, 0.0, 0.0, self.jerk, self.accel, 0.0, self.jerk_time_s)
         v = speed_m_s
         if v * self._ramp(v) > length_m:  # it never reaches the speed: find the peak
             lo, hi = 0.0, v
@@ -113,15 +127,9 @@ class WaypointModel:
             v = lo
         ramp = self._ramp(v)
         cruise = (length_m - v * ramp) / v
-        return Profile(length_m, v, 2 * ramp + max(cruise, 0.0), ramp, self.jerk, self.accel)
-
-    def _scurve_ramp(self, v: float) -> float:
-        """Seconds from rest to ``v`` by SCurve's raised-cosine jerk pulses of the jerk time
-        (SCurve::calculate_path from rest; only `changed`'s thresholds use it)."""
-        tj, j, a = self.jerk_time_s, self.jerk, self.accel
-        if v <= a * (tj + a / j):  # the acceleration limit not reached
-            return tj + math.sqrt(tj * tj + 4 * v / j)
-        return 2 * tj + a / j + v / a
+        return Profile(
+            length_m, v, 2 * ramp + max(cruise, 0.0), ramp, self.jerk, self.accel, 0.0, self.jerk_time_s
+        )
 
     def changed(self, p: Profile, speed_m_s: float) -> Profile:
         """Leg ``p``, built at its peak speed and under way in its acceleration (the next leg
@@ -135,21 +143,19 @@ class WaypointModel:
         dv = speed_m_s - v1
         if p.length_m <= 0 or v1 <= 0 or speed_m_s <= 0 or abs(dv) < 1e-9 or p.first_m_s > 0:
             return p
-        snap = self.jerk * math.pi / (2 * self.jerk_time_s)
-        window = 12 * min((abs(dv) * math.pi / (4 * snap)) ** (1 / 3), self.jerk_time_s)
-        # the cruise as SCurve lays it out: its raised-cosine ramps take longer than ours
-        cruise_m = max(p.length_m - v1 * self._scurve_ramp(v1), 0.0)
+        tj = self.jerk_time_s  # SCurve's jerk time for this change: cbrt(dv pi / (4 snap)), at most tj
+        window = 12 * min((abs(dv) * tj / (2 * self.jerk)) ** (1 / 3), tj)
+        cruise_m = v1 * max(p.duration_s - 2 * p.braking_s, 0.0)
         if dv < 0 and window >= cruise_m / v1:
             return p
         target = speed_m_s if dv < 0 else min(speed_m_s, cruise_m / window)
-        L = v1 * max(p.duration_s - 2 * p.braking_s, 0.0)  # our cruise, for the change itself
         if target <= v1 and dv > 0:
             return p
         up = v1 * self._ramp(v1) / 2
 
         def fits(v2: float) -> bool:
             change = (v1 + v2) / 2 * self._ramp(v2 - v1)
-            return change <= L / 2 and up + change + v2 * self._ramp(v2) / 2 <= p.length_m
+            return change <= cruise_m / 2 and up + change + v2 * self._ramp(v2) / 2 <= p.length_m
 
         v2 = target
         if not fits(v2):
@@ -164,7 +170,7 @@ class WaypointModel:
         down = v2 * self._ramp(v2) / 2
         cruise = (p.length_m - up - change - down) / v2
         duration = self._ramp(v1) + self._ramp(v2 - v1) + max(cruise, 0.0) + self._ramp(v2)
-        return Profile(p.length_m, v2, duration, self._ramp(v2), self.jerk, self.accel, first_m_s=v1)
+        return Profile(p.length_m, v2, duration, self._ramp(v2), self.jerk, self.accel, v1, self.jerk_time_s)
 
     def flown(
         self,

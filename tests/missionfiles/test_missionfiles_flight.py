@@ -122,12 +122,6 @@ def _spray_legs(plan_file: Path, mission) -> list[LineString]:
     return legs
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known gap, open in the tracker: on today's demo plan the emulator's AUTO flies drone 3 in "
-    "437 s against the waypoint model's 469 s and releases 6.86 against 7.74 planned (-11 %); the "
-    "same sortie matched within 2 % before the estimator and mission changes merged",
-)
 def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: Path, tmp_path: Path) -> None:
     """All four drones fly their .plan in AUTO (upload, start-mission: GUIDED, arm, AUTO,
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
