@@ -27,6 +27,7 @@ __all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
 SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED in steps of this
 TANK_MARGIN = 0.03  # the model's error budget: a sortie plans at most 97 % of its tank
+STOP_S = 1.0  # the shortest hold (NAV_WAYPOINT p1, whole seconds): it makes the copter stop
 NAN = math.nan
 Where = Callable[[float, float], tuple[float, float]]  # local (x, y) m -> (lat, lon) degrees
 # RTL on ArduCopter 4.7 (copter.parm defaults), measured on SITL from 4 m, 117 m out: climb to
@@ -88,6 +89,44 @@ def _turn(a: np.ndarray | None, b: np.ndarray) -> float:
     return math.acos(max(-1.0, min(1.0, float(np.dot(a, b)) / (na * nb))))
 
 
+@dataclass(frozen=True)
+class _Ran:
+    """A leg of pass 1 that may run into the next: its index, its S-curve as built (at the
+    speed in force as the leg before it began) and as flown, its vector, and whether it was
+    built under way (a fast waypoint's next leg, so a speed change reaches it as SCurve allows)."""
+
+    k: int
+    built: Profile
+    flown: Profile
+    vec: np.ndarray
+    under_way: bool
+
+
+def _as_flown(
+    model: WaypointModel, length: float, v: float, vec: np.ndarray, last: _Ran | None, written: np.ndarray
+) -> tuple[Profile, float, Profile]:
+    """Leg ``length`` m with speed ``v`` as AUTO flies it: its profile, its overlap with
+    ``last`` and its profile as built. A leg under way that would not take ``v`` gets it
+    written before the last waypoint instead (``written[last.k] = v``: then it is built at
+    ``v``) when the last leg keeps its own speed either way (docs/autopilot-notes.md
+    #auto-waypoint-timing)."""
+    wished = model.profile(length, v)
+    if last is None or length <= 1e-3:
+        return wished, 0.0, wished
+    turn = _turn(last.vec, vec)
+    base = float(written[last.k])
+    prof, ov = model.flown(length, v, last.flown, turn, base)
+    if ov <= 0:
+        return prof, ov, prof
+    if last.under_way and abs(prof.duration_s - wished.duration_s) > 1e-6:
+        moved = model.changed(last.built, v)
+        if abs(moved.duration_s - last.flown.duration_s) < 1e-6 and moved.peak_m_s == last.flown.peak_m_s:
+            written[last.k] = v
+            prof, ov = model.flown(length, v, last.flown, turn, v)
+            return prof, ov, wished
+    return prof, ov, model.profile(length, base)
+
+
 def sortie_items(
     t_s: np.ndarray,
     xy_m: np.ndarray,
@@ -107,11 +146,10 @@ def sortie_items(
     tank = float(p.tank if p.tank is not None else veh.payload) * (1 - TANK_MARGIN)
     n = len(level)
     lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
-    # pass 1: speeds, holds and when each vertex is reached
-    speeds, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
+    # pass 1: speeds (as written), holds and when each vertex is reached
+    written, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
     clock = float(p.takeoff_s)
-    prev: tuple[Profile, np.ndarray] | None = None  # the last leg, when it may run into the next
-    in_force = math.nan if first else vmax  # the DO_CHANGE_SPEED in force as the last leg began
+    prev: _Ran | None = None  # the last leg, when it may run into the next
     pre: list[MissionItem] = []
     if not first:  # from home to where the last tankful ran out, at full speed
         clock += model.interval(float(np.linalg.norm(xy_m[0] - home_m)), vmax, 0.0)[0]
@@ -123,17 +161,12 @@ def sortie_items(
     for k in range(n):
         length = float(lengths[k])
         vec = xy_m[k + 1] - xy_m[k]
-        last, base = prev, (in_force if math.isfinite(in_force) else None)
+        last = prev
 
-        def taken(
-            v: float,
-            length: float = length,
-            vec: np.ndarray = vec,
-            last: tuple[Profile, np.ndarray] | None = last,
-        ) -> float:
+        def taken(v: float, length: float = length, vec: np.ndarray = vec, last: _Ran | None = last) -> float:
             """The leg's time at ``v`` were the speed taken in full (the schedule's wish)."""
             prof = model.profile(length, v)
-            ov = model.overlap_s(last[0], prof, _turn(last[1], vec)) if last else 0.0
+            ov = model.overlap_s(last.flown, prof, _turn(last.vec, vec)) if last else 0.0
             return prof.duration_s - ov
 
         if first:
@@ -142,20 +175,25 @@ def sortie_items(
             dt = float(t_s[k + 1] - t_s[k])
             v = min(max(length / dt if dt > 0 else vmax, MIN_SPEED_M_S), vmax)
             v = max(MIN_SPEED_M_S, round(v / SPEED_QUANTUM_M_S) * SPEED_QUANTUM_M_S)
-        # what AUTO flies: a leg under way takes the speed only as SCurve allows
-        prof, ov = model.flown(
-            length, v, last[0] if last else None, _turn(last[1], vec) if last else math.pi, base
-        )
+        written[k] = v
+        prof, ov, built = _as_flown(model, length, v, vec, last, written)
+        wished = model.profile(length, v)
+        if last is not None and ov > 0 and abs(wished.duration_s - prof.duration_s) > STOP_S + ov:
+            # a leg under way far from its speed: a stop at the last waypoint (a hold) costs
+            # less, and this leg then starts from rest at its speed
+            holds[last.k] = STOP_S
+            flown[last.k + 1 : k + 1] += STOP_S
+            clock += STOP_S
+            prof, ov, built = wished, 0.0, wished
         travel = prof.duration_s - ov if length > 1e-3 else 0.0
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
             hold = 0.0
-        speeds[k], holds[k] = v, hold
+        holds[k] = hold
         clock += travel + hold
         flown[k + 1] = clock
         if length > 1e-3:
-            prev = None if hold >= 1.0 else (prof, vec)
-            in_force = v
+            prev = None if hold >= 1.0 else _Ran(k, built, prof, vec, ov > 0)
         elif hold >= 1.0:
             prev = None
     # the dose: each leg's simulated release at the flown duration, within the tank
@@ -164,7 +202,7 @@ def sortie_items(
     while release(flown, lv, levels, mission) > tank and lv.any():
         last = int(np.flatnonzero(lv)[-1])
         lv[last] = 0 if sprayer else lv[last] - 1
-    return Timed(_emit(pre, lengths, speeds, holds, lv, xy_m, mission, levels, where, first), flown, lv)
+    return Timed(_emit(pre, lengths, written, holds, lv, xy_m, mission, levels, where, first), flown, lv)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:
@@ -189,7 +227,7 @@ def _speed(v: float) -> MissionItem:
 def _emit(
     pre: list[MissionItem],
     lengths: np.ndarray,
-    speeds: np.ndarray,
+    written: np.ndarray,
     holds: np.ndarray,
     lv: np.ndarray,
     xy_m: np.ndarray,
@@ -225,9 +263,9 @@ def _emit(
         if ((lv[k] > 0) != (cur_level > 0)) if sprayer else lv[k] != cur_level:
             items.append(spray(int(lv[k])))
         cur_level = int(lv[k])
-        if lengths[k] > 1e-3 and (math.isnan(cur_speed) or abs(speeds[k] - cur_speed) > 1e-9):
-            items.append(_speed(float(speeds[k])))
-            cur_speed = float(speeds[k])
+        if lengths[k] > 1e-3 and (math.isnan(cur_speed) or abs(written[k] - cur_speed) > 1e-9):
+            items.append(_speed(float(written[k])))
+            cur_speed = float(written[k])
         if has_wp[k]:
             items.append(
                 MissionItem(
