@@ -185,6 +185,8 @@ def sortie_items(
             flown[last.k + 1 : k + 1] += STOP_S
             clock += STOP_S
             prof, ov, built = wished, 0.0, wished
+        if ov > 0:  # the waypoint before is reached half way through the overlap
+            flown[last.k + 1 : k + 1] -= ov / 2  # type: ignore[union-attr]
         travel = prof.duration_s - ov if length > 1e-3 else 0.0
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
