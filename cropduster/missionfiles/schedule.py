@@ -5,7 +5,10 @@ AUTO takes.
 Per leg: the speed (DO_CHANGE_SPEED, 0.1 m/s steps) whose S-curve leg reaches the waypoint at
 its simulated time, a whole-second hold when even the slowest speed is early; the leg's PWM
 level is scaled by simulated / flown duration, so each leg releases what the closed loop
-released there however long AUTO takes over it (a late leg gets a lower PWM). The flown times
+released there however long AUTO takes over it (a late leg gets a lower PWM). A leg AUTO
+starts before its first end is reached takes its speed only as SCurve allows a leg under way
+(`WaypointModel.changed`): the speed is then written a waypoint earlier when the leg there keeps
+its own either way, else a 1 s hold stops the copter first when that costs less. The flown times
 and levels come back with the items: the prediction and the summary use them. A sortie's
 release is held below its tank less `TANK_MARGIN` (levels cut from the last spray leg back)."""
 

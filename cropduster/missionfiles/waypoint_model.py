@@ -1,6 +1,7 @@
 """How ArduCopter 4.7 flies AUTO waypoints, as measured on SITL (docs/autopilot-notes.md
 #auto-waypoint-timing): each leg is a jerk-limited (S-curve) move from rest to rest at the
-leg's speed, WPNAV_ACCEL and WPNAV_JERK. After a waypoint without a hold the next leg's
+leg's speed, WPNAV_ACCEL and WPNAV_JERK, its ramps as long as SCurve's raised-cosine jerk
+pulses make them. After a waypoint without a hold the next leg's
 S-curve starts while this one brakes, the two added (AC_WPNav's fast waypoints, SCurve's
 turn-in), as early as its braking starts but no earlier than keeps the corner it cuts within
 WPNAV_RADIUS of the waypoint; the waypoint is reached half way through that overlap (SITL:
@@ -10,8 +11,8 @@ before it began; a DO_CHANGE_SPEED run at the waypoint reaches it only as SCurve
 set_speed_max allows a leg under way (`WaypointModel.changed`).
 
 The plan schedules its legs with it (`cropduster.missionfiles.planning`) and the emulator's
-AUTO flies its legs by it (sim/auto.py): measured on the demo field's drone-1 sortie, the
-model's last waypoint came 5.8 s before SITL's 737.7 s."""
+AUTO flies its legs by it (sim/auto.py): replayed on two sorties SITL flew, the model's last
+waypoint came 1.3 % (drone 1) and 1.6 % (drone 3) before SITL's."""
 
 from __future__ import annotations
 
