@@ -188,8 +188,8 @@ def sortie_items(
             flown[last.k + 1 : k + 1] += STOP_S
             clock += STOP_S
             prof, ov, built = wished, 0.0, wished
-        if ov > 0:  # the waypoint before is reached half way through the overlap
-            flown[last.k + 1 : k + 1] -= ov / 2  # type: ignore[union-attr]
+        if ov > 0 and last is not None:  # the waypoint before is reached half way through the overlap
+            flown[last.k + 1 : k + 1] -= ov / 2
         travel = prof.duration_s - ov if length > 1e-3 else 0.0
         hold = max(0.0, math.floor(float(t_s[k + 1]) - clock - travel)) if first else 0.0
         if length <= 1e-3 and hold < 1.0:
@@ -205,8 +205,8 @@ def sortie_items(
     sprayer = p.spray == "sprayer"  # AC_Sprayer doses by distance: on/off, not scaled
     lv = level.astype(int).copy() if sprayer else _dose(level, np.diff(t_s), np.diff(flown), levels)
     while release(flown, lv, levels, mission) > tank and lv.any():
-        last = int(np.flatnonzero(lv)[-1])
-        lv[last] = 0 if sprayer else lv[last] - 1
+        cut = int(np.flatnonzero(lv)[-1])
+        lv[cut] = 0 if sprayer else lv[cut] - 1
     return Timed(_emit(pre, lengths, written, holds, lv, xy_m, mission, levels, where, first), flown, lv)
 
 
