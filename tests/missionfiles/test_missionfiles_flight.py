@@ -193,3 +193,53 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         f"flown final amount {flown:.4g}, predicted {predicted:.4g}, "
         f"uncontrolled {summary['predicted']['uncontrolled_amount_final']:.4g}"
     )
+
+
+def test_the_emulator_flies_the_sortie_sitl_flew_as_sitl_did() -> None:
+    """The drone-3 plan ArduCopter 4.7 SITL flew (tests/data/sitl-4.7-drone3-sortie.plan, planned
+    with every DO_CHANGE_SPEED taken in full; docs/autopilot-notes.md#auto-waypoint-timing) on
+    the emulator's drone 3, watched as SITL was (SERVO_OUTPUT_RAW at 10 Hz, MISSION_CURRENT):
+    SITL ran 441.4 s from MISSION_START to disarmed and released 6.845 where the plan said
+    469.3 s and 7.739; the emulator within 5 % of SITL (measured -2.3 %, -1.3 %), and its legs
+    where a speed change met a leg under way as SITL's."""
+    from tests.missionfiles.test_sitl_auto import Observer
+
+    mission = load_mission(DEMO)
+    plan = ROOT / "tests" / "data" / "sitl-4.7-drone3-sortie.plan"
+    cfg = emulator_config_for(
+        mission, EmulatorConfig(base_port=0, speedup=SPEEDUP, boot_s=1.0, params=spray_drone())
+    )
+    with EmulatorThread(cfg) as th:
+        port = th.addresses[2][1]
+        conn = f"tcp:127.0.0.1:{port}"
+        assert main(["upload", str(plan), "--vehicle", conn]) == 0
+        obs = Observer(port)
+        obs.start()
+        try:
+            assert main(["start-mission", "--vehicle", conn]) == 0
+            deadline = time.monotonic() + 3 * 600 / SPEEDUP
+            while not (len(obs.armed) >= 2 and not obs.armed[-1][1]):
+                assert time.monotonic() < deadline, "the sortie did not end"
+                time.sleep(0.5)
+        finally:
+            obs.done.set()
+            obs.join(5)
+    armed_t, disarmed_t = obs.armed[0][0], obs.armed[-1][0]
+    start_t = next(t for t, s in obs.current if t >= armed_t and s >= 1)  # MISSION_START
+    pwm = np.array([p for p in obs.pwm if armed_t - 1 <= p[0] <= disarmed_t + 1], dtype=float)
+    frac = np.clip(
+        (pwm[:-1, 1] - mission.plan.pwm_off) / (mission.plan.pwm_full - mission.plan.pwm_off), 0, 1
+    )
+    released = (
+        float(np.sum(frac * np.diff(pwm[:, 0])))
+        * mission.vehicles.spray_max_rate
+        / mission.field.time_scale_s
+    )
+    print(f"emulator: released {released:.4g} (SITL 6.845), {disarmed_t - start_t:.1f} s (SITL 441.4 s)")
+    assert disarmed_t - start_t == pytest.approx(441.4, rel=0.05)
+    assert released == pytest.approx(6.845, rel=0.05)
+    # leg by leg where a speed change did or did not reach the leg under way (SITL's times
+    # from the waypoint before, by MISSION_CURRENT at 2 Hz: +-0.5 s): 0.3 -> 0.6 m/s taken,
+    # 6 -> 1.5, 0.7 -> 0.4, 0.9 -> 0.4 and 0.4 -> 0.2 kept
+    for seq, before, sitl in ((8, 6, 7.2), (39, 37, 12.0), (49, 47, 4.5), (94, 92, 6.5), (96, 94, 7.8)):
+        assert obs.reached[seq] - obs.reached[before] == pytest.approx(sitl, abs=1.0), seq
