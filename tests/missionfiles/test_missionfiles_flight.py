@@ -127,11 +127,11 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
     MISSION_START). From the emulator's own spray log: every spray sample lies on (within 3 m:
     WPNAV_RADIUS 2 m at a corner + tolerance 0.5 m + one 0.2 s step at ~1 m/s) a planned
     spray-on leg of that drone, inside the field and clear of the no-spray zone; the pesticide
-    released is the plan's within 5 % (measured -4.4 to +2.4 %, never above the 8.0 tank;
-    SITL flew drone 1 at -2.5 %); the
-    world's pest at t_end is the predicted amount within 20 % (measured 3.229 vs 3.225: the plan
-    is timed by ArduCopter's waypoint model, which the emulator's AUTO follows; it was +12 % when
-    the plan assumed WPNAV_RADIUS early acceptance)."""
+    released is the plan's within 5 % (measured -0.4 to +0.2 %, never above the 8.0 tank;
+    SITL flew drone 1 at +2.6 %, drone 3 at +1.6 %); the world's pest at t_end is the predicted
+    amount within 20 % (measured 3.303 vs 3.307: the plan is timed by ArduCopter's waypoint
+    model, which the emulator's AUTO follows; it was +12 % when the plan assumed WPNAV_RADIUS
+    early acceptance)."""
     mission = load_mission(DEMO)
     summary = json.loads((planned / "plan-summary.json").read_text())
     log = tmp_path / "log"
@@ -181,7 +181,7 @@ def test_auto_flight_sprays_where_planned_and_pest_falls_as_predicted(planned: P
         assert released == pytest.approx(d["pesticide"], rel=0.05), (k, released, d["pesticide"])
         assert released <= mission.vehicles.payload  # one tank (plan.tank unset: the payload)
     # each drone's flight, arming to disarmed after its RTL, is plan-summary's time within 5 %
-    # (drone 1 on ArduCopter 4.7 SITL: 655.9-657.4 s against 654.7 s planned)
+    # (ArduCopter 4.7 SITL: drone 1 661.9 s against 655.0 s planned, drone 3 476.4 s against 470.0 s)
     for k, d in enumerate(summary["drones"]):
         armed_t = next(t for t, e in events[k] if e.startswith("armed"))
         done_t = next(t for t, e in events[k] if e.startswith("disarmed") and t > armed_t)
