@@ -320,7 +320,7 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     t = _summary(out)
     # each sortie plans at most 97 % of its tank (the waypoint model's error budget), so the
     # same flight in 3-unit sorties releases up to 3 % less than in one 8-unit tank (it did
-    # release the same before the sorties were timed by AUTO's model; measured -4.9 %: the
+    # release the same before the sorties were timed by AUTO's model; measured -5.0 %: the
     # levels cut at the end of each sortie, plus the later sorties' transits)
     assert 0.94 * s["pesticide_total"] <= t["pesticide_total"] <= s["pesticide_total"] + 1e-9
     cap, dt = mission.vehicles.spray_max_rate, mission.model.dt * mission.field.time_scale_s
