@@ -94,6 +94,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-scripting", action="store_true", help="firmware without Lua scripting (ArduPilot vehicles)"
     )
+    p.add_argument(
+        "--world-start",
+        choices=("boot", "stdin"),
+        default="boot",
+        help="when the world's clock starts: with the emulator (boot, the default), or held at 0 "
+        "until a line 'start MONOTONIC_S' on stdin names the mission's time 0 as a "
+        "time.monotonic() stamp (stdin; cropduster demo sends it)",
+    )
     return p
 
 
@@ -130,6 +138,8 @@ def config_from_args(a: argparse.Namespace):
     factory = None
     if a.sensors_out and not a.mission:
         raise ValueError(f"--sensors-out = {a.sensors_out!r}: needs --mission (the world)")
+    if a.world_start != "boot" and not a.mission:
+        raise ValueError(f"--world-start = {a.world_start!r}: needs --mission (the world)")
     if a.mission:
         from cropduster.config import load_mission
         from cropduster_sim.world import emulator_config_for, parse_udp_target, world_factory
@@ -144,14 +154,35 @@ def config_from_args(a: argparse.Namespace):
                 "places the vehicles (drop --home)"
             )
         out = parse_udp_target(a.sensors_out, a.allow_remote) if a.sensors_out else None
-        factory = world_factory(mission, sensors_out=out, log_dir=a.log)
+        factory = world_factory(mission, sensors_out=out, log_dir=a.log, held=a.world_start == "stdin")
     return cfg, factory
 
 
-async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
+async def stdin_reader() -> asyncio.StreamReader:
+    """stdin as a stream (a pipe, a socket or a character device; a ValueError otherwise)."""
+    reader = asyncio.StreamReader()
+    loop = asyncio.get_running_loop()
+    await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+    return reader
+
+
+async def read_start(emu: Emulator, reader: asyncio.StreamReader) -> None:
+    """Start the world at each start signal read (`--world-start stdin`; the first counts,
+    sim/world.py); a malformed line is named on stderr and skipped; ends at EOF."""
+    from cropduster_sim.world import parse_start_line
+
+    while line := await reader.readline():
+        try:
+            emu.start_world(parse_start_line(line.decode(errors="replace")))
+        except ValueError as exc:
+            print(f"cropduster-sim: error: {exc}", file=sys.stderr)
+
+
+async def run(cfg: EmulatorConfig, factory=None, ready=print, start_from_stdin: bool = False) -> int:
     """Serve until SIGINT/SIGTERM (exit 0) or until the tick task dies (exit 1); the log is
     flushed either way. Signal handlers go in before the ready lines, so a supervisor that
-    signals as soon as it reads them still gets a clean stop."""
+    signals as soon as it reads them still gets a clean stop. With ``start_from_stdin`` the
+    world's clock starts at the start signal read from stdin."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -159,17 +190,28 @@ async def run(cfg: EmulatorConfig, factory=None, ready=print) -> int:
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):  # not the main thread / platform
             pass
+    reader = None
+    if start_from_stdin:  # refused before anything serves
+        try:
+            reader = await stdin_reader()
+        except ValueError as exc:  # stdin a regular file
+            print(f"cropduster-sim: error: --world-start = 'stdin': {exc}", file=sys.stderr)
+            return 2
     emu = Emulator(cfg, factory)
     await emu.start()
     for v, (host, port) in zip(emu.vehicles, emu.addresses, strict=True):
         ready(f"vehicle {v.sysid} sysid {v.sysid} tcp:{host}:{port}")
     sys.stdout.flush()
     waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(emu.failed.wait())]
+    starter = None if reader is None else asyncio.ensure_future(read_start(emu, reader))
     try:
         await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
     finally:
         for w in waits:
             w.cancel()
+        if starter is not None:
+            starter.cancel()
+            await asyncio.gather(starter, return_exceptions=True)
         await emu.stop()
     if emu.failed.is_set():
         print(f"cropduster-sim: error: the tick task died: {emu.errors[-1:]}", file=sys.stderr)
@@ -186,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cropduster-sim: error: {exc}", file=sys.stderr)
         return 2
     try:
-        return asyncio.run(run(cfg, factory))
+        return asyncio.run(run(cfg, factory, start_from_stdin=args.world_start == "stdin"))
     except OSError as exc:  # e.g. the port is taken
         print(f"cropduster-sim: error: {exc}", file=sys.stderr)
         return 2

@@ -22,6 +22,11 @@ class SimClock:
         """Simulated seconds since the clock started."""
         return (self._wall() - self._t0) * self.speedup
 
+    def at(self, wall_s: float) -> float:
+        """The simulated time of a stamp ``wall_s`` of the wall clock this one is anchored to
+        (``time.monotonic()`` by default: one clock for every process of the machine)."""
+        return (wall_s - self._t0) * self.speedup
+
     def wall_seconds(self, sim_seconds: float) -> float:
         """How long ``sim_seconds`` of simulated time lasts on the wall clock."""
         return sim_seconds / self.speedup

@@ -173,6 +173,17 @@ class Emulator:
                 due = now  # overloaded: do not try to catch up a long stall
             await asyncio.sleep(max(0.0, due - now))
 
+    def start_world(self, monotonic_s: float | None = None) -> float | None:
+        """Start a held world's clock at the simulated time of ``monotonic_s`` (a
+        ``time.monotonic()`` stamp; default now): its truth time 0 (sim/world.py). The world's
+        start in emulator seconds, None without a world that can be started."""
+        start = getattr(self.world, "start", None)
+        if start is None:
+            return None
+        t = self.clock.now() if monotonic_s is None else self.clock.at(monotonic_s)
+        start(t)
+        return t
+
     def record_error(self, where: str, exc: BaseException) -> None:
         """Count an exception caught in a tick stage or a handler; keep the first MAX_ERRORS."""
         self.error_counts[where] += 1

@@ -4,11 +4,15 @@ The truth is stepped, sprayed, sampled and logged by ``cropduster.observer.host.
 same host `cropduster world` runs against real vehicles' telemetry, over the TruthWorld that
 `cropduster simulate` steps, so the three cannot drift. This module adds what only the emulator
 has: each vehicle's position and flowing pump fraction read from its physics, the tanks sized to
-the mission's payload, and the ground crew's refill.
+the mission's payload, the ground crew's refill, and when the truth's clock starts: with the
+emulator (its time 0), or held at 0 until a start signal names the mission's time 0
+(``start_line``: the demo's planner sends it, so a run with a longer preparation, the pump
+guard's, meets the same pest at the same mission time; docs/reference.md#the-demos-summary-and-run-directory).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -51,8 +55,11 @@ class World:
         log_dir: Path | None = None,
         spraying: bool = True,
         snapshot_every_s: float = 10.0,
+        held: bool = False,
     ) -> None:
         self.mission = mission
+        # the emulator time of the truth's t = 0; None while held (no step, no reading)
+        self.start_s: float | None = None if held else 0.0
         self.vehicles = vehicles
         if sensors_out is not None:
             # numeric once: sendto with a hostname would resolve (blocking) every datagram
@@ -96,11 +103,21 @@ class World:
         return float(self.starts[i, 0] + v.e), float(self.starts[i, 1] + v.n)
 
     # ------------------------------------------------------------------ time
+    def start(self, t_s: float) -> None:
+        """Start the truth's clock at emulator time ``t_s`` (once: a later call changes nothing),
+        so truth time = emulator time - t_s from then on."""
+        if self.start_s is None:
+            self.start_s = float(t_s)
+
     def update(self, t_s: float) -> None:
-        """Step the truth up to simulated time ``t_s`` (bounded work per call), then sample;
-        every step takes the vehicles as they are now (positions, flowing pump fraction)."""
+        """Step the truth up to emulator time ``t_s`` (bounded work per call), then sample;
+        every step takes the vehicles as they are now (positions, flowing pump fraction). A held
+        world does nothing until started."""
+        if self.start_s is None:
+            return
+        t = t_s - self.start_s
         now = (self._positions_m(), np.array([v.spray_fraction for v in self.vehicles]))
-        self.host.update(t_s, lambda _t, _stepping: now, after_steps=lambda: self._refill(t_s))
+        self.host.update(t, lambda _t, _stepping: now, after_steps=lambda: self._refill(t))
 
     @property
     def next_sample(self) -> float:
@@ -133,8 +150,9 @@ class World:
         return self.host.amount_at(t_s)
 
     def close(self) -> None:
-        """Close the sensors' socket and write the logs (truth.npz, amount.json)."""
-        self.host.close()
+        """Close the sensors' socket and write the logs (truth.npz, amount.json with the
+        emulator time the truth's clock started at, `start_s`: null when it never started)."""
+        self.host.close({"start_s": self.start_s})
 
 
 def emulator_config_for(mission: Mission, base: EmulatorConfig) -> EmulatorConfig:
@@ -153,8 +171,10 @@ def world_factory(
     sensors_out: tuple[str, int] | None = None,
     log_dir: Path | None = None,
     spraying: bool = True,
+    held: bool = False,
 ) -> Callable[[Emulator], World]:
-    """A factory for ``Emulator(world_factory=...)`` building this mission's World."""
+    """A factory for ``Emulator(world_factory=...)`` building this mission's World (``held``:
+    its clock waits for ``World.start``)."""
 
     def make(emu: Emulator) -> World:
         return World(
@@ -163,6 +183,30 @@ def world_factory(
             sensors_out=sensors_out,
             log_dir=None if log_dir is None else Path(log_dir),
             spraying=spraying,
+            held=held,
         )
 
     return make
+
+
+START_WORD = "start"  # the start signal: one line "start MONOTONIC_S"
+
+
+def start_line(monotonic_s: float) -> str:
+    """The start signal naming the mission's time 0 as a ``time.monotonic()`` stamp (one clock
+    for every process of the machine, so the signal's own delay does not move it)."""
+    return f"{START_WORD} {float(monotonic_s)!r}\n"
+
+
+def parse_start_line(line: str) -> float:
+    """The monotonic stamp of a start signal; a ValueError naming the line otherwise."""
+    parts = line.split()
+    if len(parts) != 2 or parts[0] != START_WORD:
+        raise ValueError(f"start signal = {line.strip()!r}: expected '{START_WORD} MONOTONIC_S'")
+    try:
+        stamp = float(parts[1])
+    except ValueError:
+        raise ValueError(f"start signal = {line.strip()!r}: not a number") from None
+    if not math.isfinite(stamp):
+        raise ValueError(f"start signal = {line.strip()!r}: not finite")
+    return stamp
