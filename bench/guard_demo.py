@@ -1,9 +1,12 @@
 """Does the on-board pump guard change anything while all is well? `cropduster demo` flown twice,
 with the guard prepared (the default) and with --no-guard, then their results side by side: the
 world's pest amount at the end and its fraction of the peak, the planner's estimate, the pest the
-sprays removed, the payload left, and how often the planner saw the guard force a pump off while
-it was spraying (its "pump guard forces the pump off while spraying" warnings, and the emulated
-vehicles' own "script forced output" events: a running output stopped by the guard; expected 0).
+sprays removed, the litres sprayed (the application record's, from the vehicles' own pump
+output), and how often the planner saw the guard force a pump off while it was spraying (its
+"pump guard forces the pump off while spraying" warnings, and the emulated vehicles' own "script
+forced output" events: a running output stopped by the guard; expected 0). Both worlds start at
+the planner's mission time 0 (cropduster/cli/demo.py), so the guard's preparation gives neither a
+head start; the readings' measured clock offset is printed beside it.
 
     python bench/guard_demo.py [--speedup 10] [--out bench-guard]
     python bench/guard_demo.py --noise     # both runs without the guard: the demo's own spread
@@ -29,8 +32,8 @@ TOLERANCE = 0.02
 LAG_OK_S = 1.0  # vehicles.link_timeout_s of the demo mission
 
 
-def run_demo(out: Path, speedup: float, guard: bool) -> tuple[dict, int, float]:
-    """One demo run: (its summary.json, the guard's forced-off warnings, wall seconds)."""
+def run_demo(out: Path, speedup: float, guard: bool) -> tuple[dict, dict | None, int, float]:
+    """One demo run: (its summary.json, record.json, the guard's forced-off count, wall seconds)."""
     cmd = [sys.executable, "-m", "cropduster", "demo", "--out", str(out), "--speedup", str(speedup)]
     if not guard:
         cmd.append("--no-guard")
@@ -45,7 +48,9 @@ def run_demo(out: Path, speedup: float, guard: bool) -> tuple[dict, int, float]:
     events = out / "emulator" / "events.csv"  # the vehicles' own record of a stopped output
     if events.exists():
         forced += events.read_text().count("script forced output")
-    return json.loads((out / "summary.json").read_text()), forced, wall
+    record = out / "record.json"
+    rec = json.loads(record.read_text()) if record.exists() else None
+    return json.loads((out / "summary.json").read_text()), rec, forced, wall
 
 
 def last(value):
@@ -53,14 +58,15 @@ def last(value):
     return value[-1] if isinstance(value, list) else value
 
 
-def figures(summary: dict) -> dict[str, float]:
-    """The compared figures of one summary: the world's amount at the end and its fraction of
-    the peak, the estimate at the end, the pest the sprays removed, the payload left."""
+def figures(summary: dict, record: dict | None) -> dict[str, float]:
+    """The compared figures of one run: the world's amount at the end and its fraction of the
+    peak, the estimate at the end, the pest the sprays removed, the litres sprayed."""
     out = {key: float(last(summary[key])) for key in FIGURES if key in summary}
     removed = summary.get("removed_by_sysid") or {}
     if removed:
         out["removed"] = float(sum(float(last(v)) for v in removed.values()))
-    out["payload_left"] = float(sum(float(v["payload_left"]) for v in summary.get("vehicles", [])))
+    if record is not None:
+        out["litres"] = float(record["total_l"])
     return out
 
 
@@ -71,9 +77,9 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("bench-guard"))
     ap.add_argument("--noise", action="store_true", help="both runs without the guard: the noise floor")
     a = ap.parse_args()
-    with_guard, forced, wall_g = run_demo(a.out / "guard", a.speedup, not a.noise)
-    without, _, wall_n = run_demo(a.out / "no-guard", a.speedup, False)
-    fg, fn = figures(with_guard), figures(without)
+    with_guard, rec_g, forced, wall_g = run_demo(a.out / "guard", a.speedup, not a.noise)
+    without, rec_n, _, wall_n = run_demo(a.out / "no-guard", a.speedup, False)
+    fg, fn = figures(with_guard, rec_g), figures(without, rec_n)
     print(f"demo at speedup {a.speedup:g}: {wall_g:.0f} s with the guard, {wall_n:.0f} s without")
     print(f"{'figure':<18}{'guard':>12}{'no guard':>12}{'diff %':>9}")
     worst = 0.0
@@ -85,8 +91,11 @@ def main() -> int:
         print(f"{key:<18}{fg[key]:>12.4f}{fn[key]:>12.4f}{100 * diff:>9.2f}")
     print(f"guard forced a pump off while spraying: {forced} times")
     lags = {name: float(s["lag_s"]["p99"]) for name, s in (("guard", with_guard), ("no guard", without))}
-    offsets = {name: s.get("truth_offset_s") for name, s in (("guard", with_guard), ("no guard", without))}
-    print(f"command lag p99 (s): {lags}; world started before the mission clock (s): {offsets}")
+    runs = (("guard", with_guard), ("no guard", without))
+    offsets = {name: s.get("truth_offset_s") for name, s in runs}
+    sensed = {name: s.get("sensor_offset_s") for name, s in runs}
+    print(f"command lag p99 (s): {lags}")
+    print(f"world time - mission time (s): {offsets}; the readings' measured offset (s): {sensed}")
     if max(lags.values()) > LAG_OK_S:
         print(f"inconclusive: a run's command lag p99 exceeded {LAG_OK_S:g} s (the machine was too busy)")
         return 2

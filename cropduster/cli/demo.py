@@ -14,9 +14,13 @@ With --sitl PATH [--drones N] the drones are ArduCopter SITL instances (cropdust
 and the world is `cropduster world` observing them (cropduster.observer); the ending is the same
 (`finish`), with "autopilot: ArduCopter SITL <version>" in summary.json and on the screen.
 
-Clocks: the world starts with the emulator (with SITL: on the first drone's boot clock), the
-mission clock when every drone answered; the offset between them is the one the reading
-validator measured (sensor clock - mission clock).
+Clocks: the mission clock starts when every drone answered and its pump guard is prepared. The
+emulator's world is held at its time 0 until then: the planner's mission time 0, as a
+time.monotonic() stamp, goes to the emulator's stdin (`--world-start stdin`, sim/world.py), so
+truth time is mission time whatever the preparation took, and a run with the guard meets the
+same pest at the same mission time as one without. With SITL the world runs on the first
+drone's boot clock and the offset is the one the reading validator measured (sensor clock -
+mission clock).
 """
 
 from __future__ import annotations
@@ -73,6 +77,14 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--no-guard", action="store_true", help="fly without the on-board pump guard (as fly --no-guard)"
     )
     p.add_argument("--mission", type=Path, default=DEMO_MISSION, help=argparse.SUPPRESS)
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY.PATH=VALUE",
+        help="override a value of the demo mission (repeatable), e.g. --set run.t_end_s=120",
+    )
     p.add_argument(
         "--sitl",
         type=Path,
@@ -142,7 +154,8 @@ def start_emulator(
 ) -> tuple[subprocess.Popen, list[str]]:
     """The emulator process and its vehicles' connection strings (from its ready lines). With
     ``guard`` its vehicles hold the pump guard already (cropduster.onboard.install), as a crew's
-    drones do; without, scripting stays off (SCR_ENABLE 0)."""
+    drones do; without, scripting stays off (SCR_ENABLE 0). Its world is held at time 0 until
+    `start_world_clock`."""
     from cropduster.config import load_mission
     from cropduster.onboard.install import preinstall
     from cropduster_sim.params import SPRAY_DRONE_PARM
@@ -170,9 +183,12 @@ def start_emulator(
         f"udp:127.0.0.1:{sensors_port}",
         "--log",
         str(log_dir),
+        "--world-start",
+        "stdin",
     ]
     proc = subprocess.Popen(
         cmd,
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -201,15 +217,31 @@ def start_emulator(
     return proc, [conns[i] for i in sorted(conns)]
 
 
+def start_world_clock(proc: subprocess.Popen[str], monotonic_s: float) -> None:
+    """Start the emulator's world at the mission's time 0, a ``time.monotonic()`` stamp (the
+    service's MissionClock.t0); an emulator already gone is left to its exit code."""
+    from cropduster_sim.world import start_line
+
+    if proc.stdin is not None:
+        with contextlib.suppress(OSError):
+            proc.stdin.write(start_line(monotonic_s))
+            proc.stdin.flush()
+
+
 def stop_emulator(proc: subprocess.Popen[str]) -> int:
     """Stop the emulator by SIGINT (killed after 30 s); its exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.wait()
+    try:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                return proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        return proc.wait()
+    finally:
+        if proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,8 +264,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--out", str(out), why)
     out.mkdir(parents=True, exist_ok=True)
     mission_path: Path = args.mission
-    mission = load_mission(mission_path, overrides=drone_overrides(mission_path, args.drones))
-    if args.drones is not None:  # the emulator reads the team from its mission file
+    overrides = (*drone_overrides(mission_path, args.drones), *args.overrides)
+    mission = load_mission(mission_path, overrides=overrides)
+    if overrides:  # the emulator reads the team and the world from its mission file
         mission_path = out / "mission.toml"
         mission_path.write_text(mission.to_toml())
     port = free_udp_port()
@@ -263,24 +296,34 @@ def run(args: argparse.Namespace) -> int:
                     lambda url: print(f"cropduster demo: live map at {url}", flush=True),
                 )
             )
-        svc = asyncio.run(fly_with(cfg, starters))
+        # the world's clock starts with the mission clock (the module doc)
+        svc = asyncio.run(fly_with(cfg, starters, ready=lambda svc: start_world_clock(proc, svc.clock.t0)))
     finally:
         code = stop_emulator(proc)
     if code not in (0, None):
         raise CropdusterError(f"the emulator exited with {code}")
-    return finish(svc, out / "emulator", t0)
+    return finish(svc, out / "emulator", t0, offset_s=0.0)
 
 
-def finish(svc: Any, truth_dir: Path, t0: float, extra: dict[str, Any] | None = None) -> int:
+def finish(
+    svc: Any,
+    truth_dir: Path,
+    t0: float,
+    extra: dict[str, Any] | None = None,
+    offset_s: float | None = None,
+) -> int:
     """The demo's ending, whoever hosted the world: its truth (truth_dir's amount.json and
-    truth.npz) added to summary.json, the figures, the closing screen; the exit code."""
+    truth.npz) added to summary.json, the figures, the closing screen; the exit code.
+    ``offset_s`` is truth time - mission time (None: the reading validator's measured offset)."""
     mission, out = svc.mission, svc.cfg.out
     if svc.write_error:
         from cropduster.cli.fly import disk_stop
 
         return disk_stop(svc.write_error)
     s = svc.summary()
-    offset = svc.validator.offset_s or 0.0
+    measured = svc.validator.offset_s
+    offset = offset_s if offset_s is not None else (measured or 0.0)
+    s["sensor_offset_s"] = measured  # what the readings said (sensor clock - mission clock)
     s.update(
         truth_summary(
             mission, svc.series["t"], svc.series["amount_estimate"], offset, truth_dir / "amount.json"
@@ -330,7 +373,7 @@ def run_sitl(args: argparse.Namespace) -> int:
     from cropduster.service.options import ServiceConfig
     from cropduster_sim.params import SPRAY_DRONE_PARM
 
-    overrides = drone_overrides(args.mission, args.drones)
+    overrides = (*drone_overrides(args.mission, args.drones), *args.overrides)
     mission = load_mission(args.mission, overrides=overrides)
     out: Path = args.out
     if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
