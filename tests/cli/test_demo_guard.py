@@ -20,6 +20,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from cropduster.cli.main import main
+
 TOLERANCE = 0.02
 T_END_S = 120.0
 LAG_OK_S = 1.0  # the demo mission's vehicles.link_timeout_s: the planner kept its clock
@@ -85,3 +87,11 @@ def test_the_demo_with_the_guard_equals_the_demo_without_it(tmp_path: Path) -> N
     load = f"command lag p99 {lags} s (healthy below {LAG_OK_S:g} s)"
     assert abs(pest[0] - pest[1]) <= TOLERANCE * pest[1], (pest, load)
     assert abs(litres[0] - litres[1]) <= TOLERANCE * litres[1], (litres, load)
+
+
+def test_a_bad_set_is_one_line_and_exit_2_before_the_emulator_starts(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "d"
+    assert main(["demo", "--out", str(out), "--set", "model.alpha=1.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "model.alpha = 1.5" in err, err
+    assert not (out / "emulator").exists()

@@ -114,3 +114,11 @@ def test_cropduster_sim_world_start_stdin_starts_the_truth_at_the_stamp(tmp_path
     assert 1.5 <= first <= 4.0, first  # the truth caught up to the stamp's 2 s at once
     amount = json.loads((tmp_path / "log" / "amount.json").read_text())
     assert amount["start_s"] > 5.0  # emulator seconds: held through the first 7.5 s
+
+
+def test_world_start_stdin_needs_a_mission(capsys):
+    from cropduster_sim.__main__ import main
+
+    assert main(["--world-start", "stdin"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "cropduster-sim: error: --world-start = 'stdin': needs --mission (the world)"
