@@ -75,16 +75,18 @@ def test_the_demo_with_the_guard_equals_the_demo_without_it(tmp_path: Path) -> N
     # second through the flight), the planner's warning per vehicle
     assert guarded["cdg_ok"] >= 0.5 * T_END_S and bare["cdg_ok"] == 0
     assert NO_GUARD_WARNING not in guarded["stderr"] and bare["stderr"].count(NO_GUARD_WARNING) == 2
+    # a planner that fell behind its clock (an overloaded machine) flies each run differently,
+    # and one stalled for CDG_TIMEOUT (0.5 s of wall) is, to the guard, a planner gone
+    lags = [run["summary"]["lag_s"] for run in (guarded, bare)]
+    load = f"command lag {lags} s (healthy below {LAG_OK_S:g} s)"
     # it never forced a pump off
-    assert FORCED_WARNING not in guarded["stderr"]
-    assert "script forced output" not in guarded["events"]
+    assert FORCED_WARNING not in guarded["stderr"], load
+    forced = [e for e in guarded["events"].splitlines() if "script forced output" in e]
+    assert forced == [], (forced, load)
     # the same pest at the end, the same litres sprayed
     pest = [float(run["summary"]["amount_truth"][-1]) for run in (guarded, bare)]
     litres = [float(run["record"]["total_l"]) for run in (guarded, bare)]
     assert litres[1] > 5.0  # the drones sprayed: the comparison means something
-    # a planner that fell behind its clock (an overloaded machine) flies each run differently
-    lags = [run["summary"]["lag_s"]["p99"] for run in (guarded, bare)]
-    load = f"command lag p99 {lags} s (healthy below {LAG_OK_S:g} s)"
     assert abs(pest[0] - pest[1]) <= TOLERANCE * pest[1], (pest, load)
     assert abs(litres[0] - litres[1]) <= TOLERANCE * litres[1], (litres, load)
 
