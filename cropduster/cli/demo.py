@@ -48,7 +48,11 @@ DEMO_MISSION = Path(__file__).resolve().parents[2] / "missions" / "demo-field.to
 DEFAULT_SPEEDUP = 10.0
 SITL_SPEEDUP = 5.0  # 3 SITL instances, the planner and the world hold it on 2 cores
 SITL_EKF_TIMEOUT_S = 300.0  # mission seconds: SITL's EKF needs ~41 s, a loaded machine more
-BOOT_S = 5.0  # simulated seconds to a usable EKF (SITL needs ~41; the demo does not wait)
+# Simulated seconds from the planner's connection to a usable EKF (SITL: ~41): none, as a crew's
+# drones powered on beforehand are ready when the planner connects. A wait here would overlap the
+# guard's preparation (before the mission clock) in one run and follow the mission clock in the
+# other: the team would take off at different mission times with and without the guard.
+BOOT_S = 0.0
 _READY = re.compile(r"vehicle (\d+) sysid (\d+) (tcp:\S+)")
 
 
