@@ -1,8 +1,8 @@
 """`cropduster demo`: the whole product on one machine, on loopback.
 
-Starts the emulator (`python -m sim`, a separate process) hosting the world of
-missions/demo-field.toml (4 spray drones, the spray-drone parameters, a short EKF boot, sensors
-over UDP to the planner), flies the whole mission with the planner service, stops the emulator,
+Starts the emulator (`python -m cropduster_sim`, a separate process) hosting the world of
+missions/demo-field.toml (4 spray drones, the spray-drone parameters, the EKF usable at once,
+sensors over UDP to the planner), flies the whole mission with the planner service, stops the emulator,
 and writes the run directory with the world's truth added to summary.json: `t`, `amount_truth`,
 `amount_estimate`, `final_over_peak` (of the truth amount) and `uncontrolled_final_over_peak`
 (the same world without control, stepped in-process over the same truth-time window), replaces
