@@ -13,10 +13,11 @@ Rules (local metres, x east / y north):
   hold them: reported either way).
 - Spray is allowed only when the vehicle's position is inside the field, the tank is not
   empty, the link is up (telemetry within `vehicles.link_timeout_s`), the footprint disc (radius
-  r around the vehicle) stays farther than r + margin from every no-spray zone, the disc lies
-  inside the field polygon, the vehicle has not been sent home (RTL/LAND/failsafe until its next
-  takeoff), and the dose it would add keeps every grid node at or below `control.max_dose` (the
-  overdose guard). The disc may hang past the field's bounding-box edges by `overhang_m`
+  r around the vehicle, grown by the gate's lead for real drones: `SprayGate`) stays farther than
+  r + margin from every no-spray zone, the disc lies inside the field polygon, the vehicle has
+  not been sent home (RTL/LAND/failsafe until its next takeoff), and the dose it would add
+  keeps every grid node at or below `control.max_dose` (the overdose guard,
+  cropduster/dose_guard.py). The disc may hang past the field's bounding-box edges by `overhang_m`
   (`vehicles.spray_overhang_m`, default 0: nothing lands past a real field's edge; the paper's
   examples allow it, their domain edge being a model boundary, not a neighbour's land), never
   past a polygon edge inside the box (an L-field's notch). Tolerance 1e-9 x field size.
@@ -31,7 +32,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 import shapely
@@ -47,12 +47,17 @@ from cropduster.controller_io import (
     Intervention,
     Observations,
 )
-from cropduster.field import Grid, Spray
+from cropduster.dose_guard import LABEL_RIM_M, DoseGuard
 
 ENCODING_GUARD_M = 0.02  # > the 0.8 cm a degE7 (1e-7 degree) rounding can move a point
+# From the position a tick judges to the pump's stop by the next command, beyond the tick itself:
+# the position's age (telemetry at 5 Hz, 0.2 s) and the command's way to the pump (0.1 s)
+PUMP_LATENCY_S = 0.3
 
 __all__ = [
     "ENCODING_GUARD_M",
+    "LABEL_RIM_M",
+    "PUMP_LATENCY_S",
     "Clamp",
     "Geofence",
     "SprayGate",
@@ -166,10 +171,23 @@ class Geofence:
 @dataclass(frozen=True)
 class SprayGate:
     """The spray cut-off: zero unless in the field, footprint on the field (see the module
-    rules), clear of no-spray zones, tank and link OK."""
+    rules), clear of no-spray zones, tank and link OK.
+
+    `lead_m` grows the footprint it judges: a pump commanded now runs until the next command
+    reaches it, while the drone flies on, so a real vehicle's gate (`for_vehicles`) takes
+    max_speed x (tick + PUMP_LATENCY_S) + LABEL_RIM_M (the as-applied map's rounding), and
+    nothing the map shows lands past the field's edge or in a no-spray margin
+    (docs/reference.md#the-pump-and-the-vehicles-own-state). 0 for `simulate`'s model steps."""
 
     fence: Geofence
     footprint_radius_m: float
+    lead_m: float = 0.0
+
+    @classmethod
+    def for_vehicles(cls, gate: SprayGate, max_speed_m_s: float, period_s: float) -> SprayGate:
+        """`gate` for drones flying at up to `max_speed_m_s` under a tick of `period_s` mission s."""
+        lead = float(max_speed_m_s) * (float(period_s) + PUMP_LATENCY_S) + LABEL_RIM_M
+        return cls(gate.fence, gate.footprint_radius_m, lead)
 
     def reasons(
         self,
@@ -179,7 +197,7 @@ class SprayGate:
     ) -> list[str]:
         """Per vehicle, the first rule that forbids spraying now ("" where spraying is allowed)."""
         pts = np.asarray(positions_m, dtype=float).reshape(-1, 2)
-        r = self.footprint_radius_m
+        r = self.footprint_radius_m + self.lead_m
         checks = (
             ("outside_field", self.fence.contains(pts)),
             ("no_spray_zone", self.fence.footprint_clear(pts, r)),
@@ -260,112 +278,6 @@ def separate(
     return p, moved, reached
 
 
-# how far past its disc the as-applied map may lay a drone's deposit (cropduster.record.as_applied:
-# 0.5 m fine cells for the track's points, 0.5 m for the disc's rim, at its default 2 m cells)
-LABEL_RIM_M = 1.0
-
-
-class DoseGuard:
-    """The overdose guard: pesticide applied per grid node over the run (density units, model
-    amount per model area, deposited with the field model's own footprint), and whether one
-    more step of a spray would push any node above `max_dose`.
-
-    With `cap` (the product label's rate, `of_mission`) a spray that would pass the limit is cut
-    to the largest rate that keeps every node at it, instead of being refused, and the dose is
-    the footprint disc's physical density (rate / (pi r^2)) at each node within the disc's
-    radius + `reach_model` (below), what the as-applied map lays with vehicles.spray_pattern
-    "disc", so no cell of that map passes the label; `label` says where the limit comes from in
-    the interventions."""
-
-    def __init__(
-        self,
-        grid: Grid,
-        max_dose: float,
-        radius_model: float,
-        cap: bool = False,
-        label: str = "",
-        rim_model: float = 0.0,
-    ) -> None:
-        if not max_dose > 0:
-            raise ValueError(f"max_dose = {max_dose!r}: must be > 0")
-        self.grid = grid
-        self.max_dose = float(max_dose)
-        self.radius_model = float(radius_model)
-        self.dose = np.zeros(grid.shape)
-        self.cap = bool(cap)
-        self.label = label or f"max_dose {self.max_dose:g}"
-        # with `cap`, each disc is counted out to radius + reach: every point of the field has a
-        # node within half the grid's diagonal, and `rim_model` more covers the record's own
-        # rounding, so no point (and no as-applied cell) holds more than the nodes do
-        self.reach_model = math.hypot(grid.hx, grid.hy) / 2 + float(rim_model) if cap else 0.0
-
-    @classmethod
-    def of_mission(cls, mission: Any, grid: Callable[[], Grid], radius_model: float) -> DoseGuard | None:
-        """The mission's guard: control.max_dose (refusing), and with a [product] its label's
-        L/ha as a dose (capping; the lower limit of the two); None when it has neither."""
-        from cropduster.config.product import label_dose_model
-
-        given = mission.control.max_dose
-        label = label_dose_model(mission.product, mission.field.scale_m)
-        if label is None:
-            return None if given is None else cls(grid(), float(given), radius_model)
-        limit = label if given is None else min(label, float(given))
-        text = f"label {mission.product.rate_l_ha:g} L/ha = dose {limit:.4g}"
-        rim = LABEL_RIM_M / float(mission.field.scale_m)
-        return cls(grid(), limit, radius_model, cap=True, label=text, rim_model=rim)
-
-    def capped(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
-        """Per vehicle (in index order, each seeing the deposits of those before it): the largest
-        rate up to `rates[i]` for `dt` (model time) that keeps every node at or below max_dose."""
-        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
-        r = np.array(rates, dtype=float).reshape(-1)
-        tentative = self.dose.copy()
-        for i in np.flatnonzero(r > 0):
-            rows, cols, unit = self._deposit(pos[i], 1.0, dt)
-            room = self.max_dose - tentative[rows, cols]
-            hit = unit > 0
-            most = float(np.min(np.maximum(room[hit], 0.0) / unit[hit])) if np.any(hit) else math.inf
-            r[i] = min(r[i], most * (1.0 - 1e-9))
-            tentative[rows, cols] += r[i] * unit
-        return r
-
-    def _deposit(self, xy_model: np.ndarray, rate: float, dt: float) -> tuple[slice, slice, np.ndarray]:
-        """Where one step of this spray deposits and how much: (rows, cols, dose there)."""
-        radius = self.radius_model + self.reach_model
-        s = Spray(position=(float(xy_model[0]), float(xy_model[1])), rate=rate, radius=radius)
-        rows, cols, values = s.patch(self.grid)
-        if self.cap and self.radius_model > 0:  # the label: the disc's own density, counted wide
-            values = (values > 0) / (math.pi * self.radius_model**2)
-        return rows, cols, rate * dt * values
-
-    def allowed(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> np.ndarray:
-        """Per vehicle (in index order, each seeing the deposits of those before it): may it
-        spray `rates[i]` for `dt` (model time) without any node exceeding max_dose? (A deposit
-        is never negative, so only the nodes it touches can newly cross the limit.)"""
-        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
-        r = np.asarray(rates, dtype=float).reshape(-1)
-        ok = np.ones(len(r), dtype=bool)
-        tentative = self.dose.copy()
-        peak = float(np.max(tentative))
-        for i in np.flatnonzero(r > 0):
-            rows, cols, add = self._deposit(pos[i], float(r[i]), dt)
-            after = tentative[rows, cols] + add
-            if max(peak, float(np.max(after))) > self.max_dose:
-                ok[i] = False
-            else:
-                tentative[rows, cols] = after
-                peak = max(peak, float(np.max(after)))
-        return ok
-
-    def record(self, positions_model: np.ndarray, rates: np.ndarray, dt: float) -> None:
-        """Add what these sprays deposit over dt to the dose map."""
-        pos = np.asarray(positions_model, dtype=float).reshape(-1, 2)
-        for i, r in enumerate(np.asarray(rates, dtype=float).reshape(-1)):
-            if r > 0:
-                rows, cols, add = self._deposit(pos[i], float(r), dt)
-                self.dose[rows, cols] += add
-
-
 def pump_off_violations(stream: Iterable[Commands]) -> list[tuple[float, int, str]]:
     """(t_s, vehicle, kind) of every RTL/LAND/failsafe sent while that drone's pump may be on:
     its last commanded rate was > 0 (or is > 0 in the same tick) and no PUMP_OFF precedes the
@@ -400,6 +312,14 @@ class SafetyLayer:
     dose: DoseGuard | None = None
     _pumping: np.ndarray | None = field(default=None, init=False, repr=False)
     _stopped: set[int] = field(default_factory=set, init=False, repr=False)
+
+    def for_vehicles(self, max_speed_m_s: float, period_s: float, time_scale_s: float) -> None:
+        """Rules for real drones, whose pumps run until the next command arrives: the gate's
+        lead (`SprayGate.for_vehicles`), and the label counted from what the pumps gave, a new
+        rate judged for a tick plus PUMP_LATENCY_S (`DoseGuard.measure`)."""
+        self.gate = SprayGate.for_vehicles(self.gate, max_speed_m_s, period_s)
+        if self.dose is not None and self.dose.cap:
+            self.dose.measure((float(period_s) + PUMP_LATENCY_S) / float(time_scale_s))
 
     def link_ok(self, t_s: float, obs: Observations) -> np.ndarray:
         """True for drones heard from within the link timeout at t_s."""
@@ -454,13 +374,15 @@ class SafetyLayer:
                 r[i] = 0.0
         if self.dose is not None and self.dose.cap and np.any(r > 0):
             pos_model = self.to_model(positions_m)
-            cut = self.dose.capped(pos_model, r, self.dt_model)
+            dwell = self.dose.dwell_model if self.dose.measured else self.dt_model
+            cut = self.dose.capped(pos_model, r, dwell)
             for j in np.flatnonzero(cut < r):
                 notes.append(
                     Intervention("label_rate", int(j), f"{r[j]:.4g} -> {cut[j]:.4g}: {self.dose.label}")
                 )
             r = cut
-            self.dose.record(pos_model, r, self.dt_model)
+            if not self.dose.measured:  # measured: the service lays what the pumps gave
+                self.dose.record(pos_model, r, self.dt_model)
         elif self.dose is not None and np.any(r > 0):
             pos_model = self.to_model(positions_m)
             ok = self.dose.allowed(pos_model, r, self.dt_model)

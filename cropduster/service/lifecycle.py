@@ -90,7 +90,7 @@ class Service:
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
         self.at_field = AtField(m)
-        self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m))
+        self.watchdog = PumpWatchdog.flying(self.ctrl, lambda: self.clock.now())  # real pumps' rules
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)

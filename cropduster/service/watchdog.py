@@ -6,21 +6,22 @@ progress watchdog sees it moving toward its target, the vehicle's own HEARTBEAT 
 it is armed, in GUIDED (OFFBOARD on PX4), past its take-off and above vehicles.min_spray_alt_m
 (`VehicleLink.spray_block`: never landed, landing or returning), and the controller's `SprayGate`
 allows it at its measured position and where its measured velocity takes it within
-GATE_LOOKAHEAD_S. A tick
-can come late on a busy machine or at a high speedup; the watch between ticks turns a pump off
-as soon as the verdict does.
+GATE_LOOKAHEAD_S; with a product label, while its pump's measured dose leaves room
+(`LabelWatch`, cropduster/service/label.py). A tick can come late on a busy machine or at a
+high speedup; the watch between ticks turns a pump off as soon as the verdict does.
 """
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from cropduster.safety import SprayGate
 from cropduster.service.drone import Drone
+from cropduster.service.label import LabelWatch
 
 __all__ = ["GATE_LOOKAHEAD_S", "PumpWatchdog"]
 
@@ -28,17 +29,34 @@ __all__ = ["GATE_LOOKAHEAD_S", "PumpWatchdog"]
 # period plus a pump command's round trip, so the pump is off before the footprint leaves the
 # field or reaches a no-spray margin, whenever the next controller tick comes.
 GATE_LOOKAHEAD_S = 0.3
+LABEL_SAID_S = 10.0  # a drone's "label reached" event is said at most once per this many mission s
 
 
 class PumpWatchdog:
     """The spray verdicts of the team's drones, handed the controller's `SprayGate`."""
 
     def __init__(
-        self, gate: SprayGate, lookahead_s: float = GATE_LOOKAHEAD_S, min_alt_m: float = 1.0
+        self,
+        gate: SprayGate,
+        lookahead_s: float = GATE_LOOKAHEAD_S,
+        min_alt_m: float = 1.0,
+        label: LabelWatch | None = None,
     ) -> None:
         self.gate = gate
         self.lookahead_s = float(lookahead_s)
         self.min_alt_m = float(min_alt_m)
+        self.label = label
+        self._label_said: dict[int, float] = {}  # drone -> mission time of its last label event
+
+    @classmethod
+    def flying(cls, ctrl: Any, clock: Callable[[], float]) -> PumpWatchdog:
+        """The watchdog of a Controller that flies real drones: first its safety layer takes
+        their rules (`SafetyLayer.for_vehicles`: the gate's lead, the label as measured), then
+        the watch holds its gate, vehicles.min_spray_alt_m and the label (`LabelWatch`)."""
+        m = ctrl.mission
+        ctrl.safety.for_vehicles(float(m.vehicles.max_speed_m_s), ctrl.period_s, float(m.field.time_scale_s))
+        label = LabelWatch.of(ctrl, clock)
+        return cls(ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m), label=label)
 
     def gate_reason(self, d: Drone) -> str:
         """Why drone `d` may not spray: the vehicle's own state (`VehicleLink.spray_block`:
@@ -57,7 +75,10 @@ class PumpWatchdog:
         return next((r for r in reasons if r), "")
 
     def may_spray(self, d: Drone) -> bool:
-        """The tick's verdict: link up, progressing, and the gate allows it."""
+        """The tick's verdict: link up, progressing, and the gate allows it (the tick's own
+        rate is capped at the label by the controller; the pump's dose so far is laid now)."""
+        if self.label is not None:
+            self.label.update(d)
         return d.link.link_ok and not d.stuck and not self.gate_reason(d)
 
     def no_progress(self, drones: Sequence[Drone]) -> list[dict[str, Any]]:
@@ -109,6 +130,8 @@ class PumpWatchdog:
         gate forbids it (each said as an event of the link)."""
         if not d.ready:
             return
+        if self.label is not None:
+            self.label.update(d)
         if d.link.link_ok:
             d.quiet = False
         elif d.want_rate > 0 or d.unsure:
@@ -122,6 +145,13 @@ class PumpWatchdog:
             d.set_rate(0.0)
         elif d.want_rate > 0 and (why := self.gate_reason(d)):
             d.link.event(f"spray gate between ticks ({why}): pump off")
+            d.set_rate(0.0)
+        elif self.label is not None and self.label.reason(d):
+            self.label.cuts += 1
+            now = float(self.label.clock())
+            if now - self._label_said.get(d.index, -LABEL_SAID_S) >= LABEL_SAID_S:  # not every tick
+                d.link.event(f"label reached ({self.label.dose.label}): pump off")
+                self._label_said[d.index] = now
             d.set_rate(0.0)
 
     async def watch(self, drones: Sequence[Drone], period_wall_s: float, stop: asyncio.Event) -> None:

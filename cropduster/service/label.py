@@ -1,0 +1,121 @@
+"""The product's label held on what the pumps gave, not on what the planner meant to give.
+
+The controller caps each rate so that a tick plus the pump's latency at it keeps every node of
+its dose map at the label (cropduster/dose_guard.py, measured). A planner that falls behind
+keeps each rate on longer than a tick, so this watch lays into that same map what each pump
+really gave: its acknowledged level for the mission seconds it held, along the track its drone
+flew (the disc counted wider by the distance max_speed covers in TELEMETRY_AGE_S, the age of a
+position), at every watchdog check and every tick; and it turns a pump off when another
+horizon at its level would take a node past the label, the horizon being PUMP_LATENCY_S plus the
+longest of the last checks' gaps (a loaded machine checks later). docs/reference.md, "Physical
+units" (product.rate_l_ha).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cropduster.dose_guard import DoseGuard
+from cropduster.safety import PUMP_LATENCY_S
+from cropduster.service.drone import Drone
+
+__all__ = ["LabelWatch", "TELEMETRY_AGE_S"]
+
+TELEMETRY_AGE_S = 0.2  # a position is this old at most when read (GLOBAL_POSITION_INT at 5 Hz)
+GAPS_KEPT = 50  # the horizon follows the longest of this many recent gaps between checks
+
+
+@dataclass
+class _Last:
+    """A drone at its latest check: mission time, position (local m) and pump level."""
+
+    t_s: float
+    xy_m: np.ndarray
+    level: float
+
+
+class LabelWatch:
+    """Each pump's measured dose in the controller's (measured) `DoseGuard`, and the verdict on
+    whether it may keep spraying (the module doc)."""
+
+    def __init__(
+        self,
+        dose: DoseGuard,
+        to_model: Callable[[np.ndarray], np.ndarray],
+        clock: Callable[[], float],
+        *,
+        max_rate: float,
+        time_scale_s: float,
+        max_speed_m_s: float,
+        scale_m: float,
+    ) -> None:
+        self.dose = dose
+        self.to_model = to_model
+        self.clock = clock
+        self.max_rate = float(max_rate)
+        self.ts = float(time_scale_s)
+        self.max_speed_m_s = float(max_speed_m_s)
+        self.scale_m = float(scale_m)
+        self.slack_model = self.max_speed_m_s * TELEMETRY_AGE_S / self.scale_m
+        self._last: dict[int, _Last] = {}
+        self._gaps: deque[float] = deque(maxlen=GAPS_KEPT)
+        self.cuts = 0  # pumps turned off at the label
+
+    @classmethod
+    def of(cls, ctrl: Any, clock: Callable[[], float]) -> LabelWatch | None:
+        """The watch for a Controller whose safety layer counts the label as measured; None
+        without a label (or when it counts as planned)."""
+        safety = ctrl.safety
+        dose = safety.dose
+        if dose is None or not dose.measured:
+            return None
+        m = ctrl.mission
+        return cls(
+            dose,
+            safety.to_model,
+            clock,
+            max_rate=float(m.vehicles.spray_max_rate),
+            time_scale_s=float(m.field.time_scale_s),
+            max_speed_m_s=float(m.vehicles.max_speed_m_s),
+            scale_m=float(m.field.scale_m),
+        )
+
+    @property
+    def horizon_s(self) -> float:
+        """How long (mission s) a pump left on now may run before a check can turn it off."""
+        return PUMP_LATENCY_S + (max(self._gaps) if self._gaps else 0.0)
+
+    def update(self, d: Drone) -> None:
+        """Lay what drone `d`'s pump gave since its last check (the higher of the two levels
+        acknowledged then and now, for the time between) into the dose map."""
+        s = d.link.state
+        if s.x_m is None or s.y_m is None:
+            return
+        now, xy, level = float(self.clock()), np.array([s.x_m, s.y_m], dtype=float), float(s.spray_rate)
+        last = self._last.get(d.index)
+        if last is not None and now > last.t_s:
+            self._gaps.append(now - last.t_s)
+            rate = max(last.level, level) * self.max_rate
+            a, b = self.to_model(last.xy_m)[0], self.to_model(xy)[0]
+            self.dose.record_measured(a, b, rate, (now - last.t_s) / self.ts, self.slack_model)
+        if last is None or now >= last.t_s:
+            self._last[d.index] = _Last(now, xy, level)
+
+    def reason(self, d: Drone) -> str:
+        """The reason "label" when drone `d`'s pump, at the higher of its wanted and acknowledged levels,
+        would take a node past the label within the horizon (on the map as `update` last laid
+        it); "" when it may go on."""
+        s = d.link.state
+        level = max(float(d.want_rate), float(s.spray_rate))
+        if level <= 0 or s.x_m is None or s.y_m is None:
+            return ""
+        horizon = self.horizon_s
+        reach = self.slack_model + self.max_speed_m_s * horizon / self.scale_m
+        xy = self.to_model(np.array([s.x_m, s.y_m], dtype=float))[0]
+        ok = self.dose.room(xy, level * self.max_rate, horizon / self.ts, reach)
+        return "" if ok else "label"
