@@ -471,7 +471,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             frac = sprayer.update(self.t, self.body.ground_speed)
             if sprayer.running:  # AC_Sprayer drives its outputs (pump and spinner)
                 out.sprayer(frac if sprayer.spraying else None)
-        pump = out.fraction(out.pump)
+        pump = self.tank.flow_fraction(out.pwm[out.pump], out.fraction(out.pump))
         if pump <= 0.0:
             self.spray_fraction = 0.0
             return

@@ -80,11 +80,15 @@ class World:
         self._down_since: list[float | None] = [None] * len(vehicles)
 
     def _tank_setup(self) -> None:
-        """Size each tank so that full pump empties it when the mission's payload is spent, and
-        take each pump from the mission's output (vehicles.pump_servo), whatever its function."""
-        vm = self.mission.vehicles
+        """Size each tank so that full pump empties it when the mission's payload is spent, take
+        each pump from the mission's output (vehicles.pump_servo), whatever its function, and
+        give it the mission's flow calibration (vehicles.flow_calibration) when it has one."""
+        vm, cal = self.mission.vehicles, self.mission.sprayer.flow_calibration
         for v in self.vehicles:
             v.outputs.pump = int(vm.pump_servo)
+            if cal is not None:  # the pump is the measured one: its table, its highest flow
+                v.tank.calibration = cal
+                v.params.set("SIM_PUMP_LPS", cal.max_l_min / 60.0)
             if self.max_rate > 0 and "SIM_PUMP_LPS" in v.params:
                 litres = vm.payload / self.max_rate * self.ts * v.params["SIM_PUMP_LPS"]
                 v.params.set("SIM_TANK_L", litres)

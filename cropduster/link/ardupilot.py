@@ -16,9 +16,11 @@
   silently ignored by ArduCopter.
 - PARAM_VALUEs also arrive unasked: replies are matched by name.
 - Pump: DO_SET_SERVO on ``pump_servo``, PWM scaled between its SERVOn_MIN and SERVOn_MAX read
-  from the vehicle; or AC_Sprayer (``spray_method`` "sprayer": DO_SPRAYER on/off, the rate as
-  SPRAY_PUMP_MIN % with SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the
-  sprayer stops by itself below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
+  from the vehicle, or with ``pump_calibration`` the PWM the measured table gives the flow at
+  (checked against SERVOn_MIN/MAX: the off PWM must give no flow); or AC_Sprayer
+  (``spray_method`` "sprayer": DO_SPRAYER on/off, the rate as SPRAY_PUMP_MIN % with
+  SPRAY_PUMP_RATE 0, so the flow is the rate whatever the speed, and the sprayer stops by itself
+  below SPRAY_SPEED_MIN and when DO_SPRAYER is off); off before RTL/LAND.
 - Link loss (``link_loss_action``): prepare() sets the GCS failsafe and the end of a flight puts
   the vehicle's own values back before RTL/LAND, so a planner that exits does not turn the
   vehicle's return into a landing; the next takeoff (after a refill) sets them again
@@ -37,7 +39,7 @@ from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
-from cropduster.link.ardupilot_params import GcsFailsafe, prepare_sprayer
+from cropduster.link.ardupilot_params import GcsFailsafe, prepare_sprayer, pump_range
 from cropduster.link.ardupilot_telemetry import (
     EKF_OK,
     MODE_NAMES,
@@ -331,12 +333,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
             self.event(f"origin = home {self.home}")
         await self.wait_state(lambda: self.state.position is not None, 10.0, "a position")
         n = self.cfg.pump_servo
-        lo, hi = await self.get_param(f"SERVO{n}_MIN"), await self.get_param(f"SERVO{n}_MAX")
-        if not (math.isfinite(lo) and math.isfinite(hi) and 500 <= lo < hi <= 2500):
-            raise LinkError(
-                f"vehicle {self.target_system}: SERVO{n}_MIN/MAX = {lo:g}/{hi:g}: not a usable PWM range"
-            )
-        self._pwm_range = (int(lo), int(hi))
+        self._pwm_range = await pump_range(self, n)  # SERVOn_MIN/MAX, checked with the calibration
         if self.cfg.spray_method == "sprayer":
             await prepare_sprayer(self, n)
         await self._gcs_failsafe.set(self)
@@ -465,11 +462,13 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
 
     # ---- spraying and the end -------------------------------------------------------------
     def pump_pwm(self, rate: float) -> int:
-        """PWM (µs) for a pump rate 0..1 between the output's SERVOn_MIN and SERVOn_MAX."""
+        """PWM (µs) for a pump rate 0..1: by the mission's flow calibration when it has one (the
+        PWM of that share of its highest flow), else linear between SERVOn_MIN and SERVOn_MAX."""
         if self._pwm_range is None:
             raise LinkError(f"vehicle {self.target_system}: pump range unknown (call prepare())")
         lo, hi = self._pwm_range
-        return int(round(lo + rate * (hi - lo)))
+        cal = self.cfg.pump_calibration
+        return int(round(cal.pwm_for_level(rate, lo) if cal is not None else lo + rate * (hi - lo)))
 
     async def set_spray(self, rate: float) -> None:
         rate = check_spray_rate(rate)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 from typing import Protocol
 
 from cropduster.errors import LinkError
@@ -32,6 +33,29 @@ class ParamPeer(Protocol):
     async def get_param(self, name: str) -> float: ...
     async def set_param(self, name: str, value: float) -> None: ...
     def event(self, text: str) -> None: ...
+
+
+async def pump_range(link: ParamPeer, n: int) -> tuple[int, int]:
+    """Output ``n``'s SERVOn_MIN and SERVOn_MAX (µs), a usable PWM range, and the link's pump
+    calibration checked against it: the off PWM (MIN, what the pump guard holds) must give no
+    flow and the table's PWMs must lie within the range; else a LinkError naming them."""
+    who = f"vehicle {link.target_system}: SERVO{n}"
+    lo, hi = await link.get_param(f"SERVO{n}_MIN"), await link.get_param(f"SERVO{n}_MAX")
+    if not (math.isfinite(lo) and math.isfinite(hi) and 500 <= lo < hi <= 2500):
+        raise LinkError(f"{who}_MIN/MAX = {lo:g}/{hi:g}: not a usable PWM range")
+    cal = link.cfg.pump_calibration
+    if cal is not None:
+        if float(cal.flow_l_min(lo)) > 0.0:
+            raise LinkError(
+                f"{who}_MIN = {lo:g} us gives {float(cal.flow_l_min(lo)):g} L/min by "
+                "vehicles.flow_calibration: the off PWM must give no flow"
+            )
+        if cal.pwm_us[-1] > hi:
+            raise LinkError(
+                f"{who}_MAX = {hi:g} us is below vehicles.flow_calibration's highest PWM "
+                f"{cal.pwm_us[-1]:g} us: the pump cannot reach the table's top flow"
+            )
+    return int(lo), int(hi)
 
 
 async def prepare_sprayer(link: ParamPeer, n: int) -> None:

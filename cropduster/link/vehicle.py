@@ -27,6 +27,7 @@ from typing import Any
 from cropduster.choices import AtEnd, Autopilot, LinkLossAction, PumpMethod, values
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin
+from cropduster.record.calibration import FlowCalibration
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +102,9 @@ class LinkConfig:
     stream_hz: float = 5.0  # telemetry rate requested for each message the link needs
     setpoint_hz: float = 4.0  # position+velocity setpoint rate (see bench/setpoint_rate.py)
     pump_servo: int = 9  # ArduPilot output driven by DO_SET_SERVO (vehicles.pump_servo)
+    # the pump's flow calibration (vehicles.flow_calibration): a level is that share of its
+    # highest flow, sent as the PWM that gives it; None: linear between SERVOn_MIN and MAX
+    pump_calibration: FlowCalibration | None = None
     pump_actuator: int = 1  # PX4 DO_SET_ACTUATOR index
     # servo (DO_SET_SERVO, PWM by rate) or sprayer (DO_SPRAYER, the rate as SPRAY_PUMP_MIN %
     # with SPRAY_PUMP_RATE 0: AC_Sprayer, stops when slow)

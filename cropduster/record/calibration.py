@@ -1,6 +1,7 @@
 """The pump's flow calibration: the user's measured (PWM us, L/min) pairs, checked monotone, and
-the two directions between them (PWM -> L/min for the as-applied map, L/min -> PWM for a law that
-asks for a flow), both piecewise linear between the measured pairs."""
+the two directions between them (PWM -> L/min for the as-applied map and the emulator's pump,
+L/min -> PWM for a law that asks for a flow and the link's pump level), both piecewise linear
+between the measured pairs."""
 
 from __future__ import annotations
 
@@ -101,6 +102,18 @@ class FlowCalibration:
                 f"outside the calibration's range [{_num(self.l_min[0])}, {_num(self.l_min[-1])}] L/min",
             )
         return float(np.interp(f, self.l_min, self.pwm_us))
+
+    def pwm_for_level(self, level: float, off_us: float) -> float:
+        """The PWM (us) for a pump level, 0..1 of the highest measured flow: the table inverted
+        at level x max_l_min; `off_us` (the output's off PWM) at 0, and for a flow below the
+        lowest measured one (the pump gives no less than that: it is sent off, never more)."""
+        lvl = float(level)
+        if not (math.isfinite(lvl) and 0.0 <= lvl <= 1.0):
+            raise ValueError(f"pump level = {level!r}: must be in [0, 1]")
+        flow = lvl * self.max_l_min
+        if lvl == 0.0 or flow < self.l_min[0]:
+            return float(off_us)
+        return self.pwm_for(flow)
 
 
 def _num(v: float) -> float | int:

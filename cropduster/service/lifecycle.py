@@ -64,8 +64,7 @@ HANDOVER_S = 5.0
 
 
 async def _first(main: asyncio.Future[Any], stop: asyncio.Event) -> None:
-    """Wait until `main` is done or `stop` is set; the waiter on `stop` is cancelled and
-    awaited either way."""
+    """Wait until `main` is done or `stop` is set (the waiter on `stop` cancelled and awaited)."""
     waiter = asyncio.ensure_future(stop.wait())
     try:
         await asyncio.wait([main, waiter], return_when=asyncio.FIRST_COMPLETED)
@@ -143,6 +142,7 @@ class Service:
             signing_key=self.cfg.signing_key,
             speedup=sp,
             pump_servo=int(v.pump_servo),
+            pump_calibration=self.mission.sprayer.flow_calibration,  # PWM for a flow (ardupilot.py)
             heartbeat_s=0.5,  # 2 Hz: three beats in the pump guard's 1.5 s CDG_TIMEOUT
             connect_timeout_s=self.cfg.connect_timeout_s,
             ekf_timeout_s=self.cfg.ekf_timeout_s,
