@@ -3,12 +3,14 @@
 The controller caps each rate so that a tick plus the pump's latency at it keeps every node of
 its dose map at the label (cropduster/dose_guard.py, measured). A planner that falls behind
 keeps each rate on longer than a tick, so this watch lays into that same map what each pump
-really gave: its acknowledged level for the mission seconds it held, along the track its drone
-flew (the disc counted wider by the distance max_speed covers in TELEMETRY_AGE_S, the age of a
-position), at every watchdog check and every tick; and it turns a pump off when another
-horizon at its level would take a node past the label, the horizon being PUMP_LATENCY_S plus the
-longest of the last checks' gaps (a loaded machine checks later). docs/reference.md, "Physical
-units" (product.rate_l_ha).
+really gave: its acknowledged level (or a higher one sent and not yet acknowledged) for the
+mission seconds it held, along the track its drone flew (the disc counted wider by the distance
+max_speed covers in TELEMETRY_AGE_S, the age of a position), at every watchdog check and every
+tick; and it turns a pump off when another horizon at its level, beside every other running
+pump's horizon, would take a node past the label, the horizon being the longest of the last
+checks' gaps plus the longest of the last pump commands' ways (at least PUMP_LATENCY_S): a
+loaded machine checks and commands later
+(docs/reference.md, "Physical units": product.rate_l_ha).
 """
 
 from __future__ import annotations
@@ -64,6 +66,10 @@ class LabelWatch:
         self.slack_model = self.max_speed_m_s * TELEMETRY_AGE_S / self.scale_m
         self._last: dict[int, _Last] = {}
         self._gaps: deque[float] = deque(maxlen=GAPS_KEPT)
+        self._lats: deque[float] = deque(maxlen=GAPS_KEPT)  # pump commands' way: want to ack (s)
+        self._since: dict[int, float] = {}  # drone -> when its pump's wanted level was first unacked
+        self._unacked: dict[int, float] = {}  # drone -> the highest level wanted since then
+        self._ahead: dict[int, np.ndarray] = {}  # drone -> what its running pump adds in a horizon
         self.cuts = 0  # pumps turned off at the label
 
     @classmethod
@@ -87,16 +93,34 @@ class LabelWatch:
 
     @property
     def horizon_s(self) -> float:
-        """How long (mission s) a pump left on now may run before a check can turn it off."""
-        return PUMP_LATENCY_S + (max(self._gaps) if self._gaps else 0.0)
+        """How long (mission s) a pump left on now may run before a check turns it off: the
+        longest recent gap between checks plus the longest recent pump command's way (at least
+        PUMP_LATENCY_S)."""
+        gap = max(self._gaps) if self._gaps else 0.0
+        return gap + max([PUMP_LATENCY_S, *self._lats])
+
+    def level(self, d: Drone) -> float:
+        """The highest level drone `d`'s pump may run at: acknowledged, or wanted and sent since
+        (a command cancelled in flight, by a pump-off, may still have been obeyed)."""
+        return max(float(d.link.state.spray_rate), self._unacked.get(d.index, 0.0))
 
     def update(self, d: Drone) -> None:
-        """Lay what drone `d`'s pump gave since its last check (the higher of the two levels
-        acknowledged then and now, for the time between) into the dose map."""
+        """Lay what drone `d`'s pump gave since its last check (the higher of its levels then and
+        now, `level`, for the time between) into the dose map, and time its pump commands
+        (wanted until acknowledged)."""
         s = d.link.state
+        now = float(self.clock())
+        if d.unsure or d.want_rate != s.spray_rate:
+            self._since.setdefault(d.index, now)
+            self._unacked[d.index] = max(self._unacked.get(d.index, 0.0), float(d.want_rate))
+        else:
+            self._unacked.pop(d.index, None)
+            if (t0 := self._since.pop(d.index, None)) is not None:
+                self._lats.append(now - t0)
+        level = self.level(d)
         if s.x_m is None or s.y_m is None:
             return
-        now, xy, level = float(self.clock()), np.array([s.x_m, s.y_m], dtype=float), float(s.spray_rate)
+        xy = np.array([s.x_m, s.y_m], dtype=float)
         last = self._last.get(d.index)
         if last is not None and now > last.t_s:
             self._gaps.append(now - last.t_s)
@@ -107,15 +131,18 @@ class LabelWatch:
             self._last[d.index] = _Last(now, xy, level)
 
     def reason(self, d: Drone) -> str:
-        """The reason "label" when drone `d`'s pump, at the higher of its wanted and acknowledged levels,
-        would take a node past the label within the horizon (on the map as `update` last laid
-        it); "" when it may go on."""
+        """The reason "label" when drone `d`'s pump, at the higher of its wanted level and
+        `level` for the horizon, with every other pump's own horizon ahead of it, would take a
+        node past the label (on the map as `update` last laid it); "" when it may go on."""
         s = d.link.state
-        level = max(float(d.want_rate), float(s.spray_rate))
+        level = max(float(d.want_rate), self.level(d))
         if level <= 0 or s.x_m is None or s.y_m is None:
+            self._ahead.pop(d.index, None)
             return ""
         horizon = self.horizon_s
         reach = self.slack_model + self.max_speed_m_s * horizon / self.scale_m
         xy = self.to_model(np.array([s.x_m, s.y_m], dtype=float))[0]
-        ok = self.dose.room(xy, level * self.max_rate, horizon / self.ts, reach)
-        return "" if ok else "label"
+        mine = self.dose.projected(xy, level * self.max_rate, horizon / self.ts, reach)
+        others = [a for j, a in self._ahead.items() if j != d.index]
+        self._ahead[d.index] = mine  # until its pump is off, whatever the verdict
+        return "" if self.dose.fits(mine + sum(others, np.zeros_like(mine))) else "label"
