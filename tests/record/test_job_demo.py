@@ -92,14 +92,16 @@ def test_the_demo_jobs_record_is_the_emulators_truth(tmp_path):
     # 9-12), the worst 33 % / 15 % on cells under 10 L/ha: the world logs each 0.2 s step at the
     # position it began at, the tlog at 10 Hz, and they differ at the discs' rims
     assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
-    # nothing in the farmstead's zone or the pond's buffer, nothing off the map; outside the
-    # field a trace the emulator's own log shows too (measured 6e-5 L of 78 L and 2e-4 L of 83 L,
-    # within 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on 0.2 s)
+    # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
+    # outside the field, in the record nor in the emulator's own log: the gate judges each disc
+    # grown by its lead (max_speed x (tick + the pump's latency) + the map's 1 m rim), so a disc
+    # whose rim nears the edge at a tick is off before the drone's motion and the map's rounding
+    # carry it over (SprayGate.for_vehicles)
     assert rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0 and rec["unplaced_l"] == 0.0
-    assert truth.outside_field_l < 1e-5 * truth.total_l
-    assert rec["outside_field_l"] < 1e-5 * rec["total_l"]
-    # the label: every cell over it is counted and named (the guard holds it while the planner
-    # keeps up: tests/config/test_job_config.py; a planner minutes behind sprays each command longer)
+    assert truth.outside_field_l == 0.0
+    assert rec["outside_field_l"] == 0.0
+    # the label: every cell over it is counted and named (the guard holds it on what the pumps
+    # gave, also while the planner lags: tests/record/test_record_label_lag.py)
     over = int((mapped.grid.l_ha > 400.0).sum())
     assert rec["cells_over_label"] == over
     assert (over == 0) == (not any("above the label" in f for f in rec["findings"]))
