@@ -124,7 +124,7 @@ def hotspot_readings(path: Path, mission, seconds: float) -> Path:
 @pytest.mark.slow
 def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
     """replay logs its lockstep vehicles' telemetry, and the record's litres are what each
-    vehicle's tank gave (within 2 %), none outside the field or in its no-spray zones."""
+    vehicle's tank gave (within 2 %), not a trace outside the field or in its no-spray zones."""
     import asyncio
 
     from cropduster.cli import replay as replay_cli
@@ -149,5 +149,5 @@ def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
     assert sum(used.values()) > 3.0
     for d in rec["drones"]:
         assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02), (d, used)
-    # measured: 1.8e-5 L of 10 L in a no-spray zone, a disc's rim over it between two ticks
-    assert rec["outside_field_l"] < 1e-4 and rec["no_spray_l"] < 1e-4, rec["findings"]
+    # none: the gate's lead keeps each disc and the map's rim off the edge and the zones
+    assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0, rec["findings"]

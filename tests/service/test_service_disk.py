@@ -24,6 +24,13 @@ def _limited() -> None:
 
 def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(tmp_path):
     mp = write_mission(tmp_path, t_end=300.0)
+    # the drones take off where their footprints and the gate's lead (5.8 m here) are on the
+    # field, so each sprays within the seconds the run directory has room for
+    homes = "initial_m = [[15.0, 20.0], [35.0, 20.0], [55.0, 20.0], [75.0, 20.0]]"
+    mp.write_text(
+        mp.read_text().replace("initial_m = [[15.0, 8.0], [35.0, 8.0], [55.0, 8.0], [75.0, 8.0]]", homes)
+    )
+    assert homes in mp.read_text()
     port = free_udp_port()
     emu = tmp_path / "emu"
     th = start_world(mp, emu, port)
