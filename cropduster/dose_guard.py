@@ -153,15 +153,10 @@ class DoseGuard:
         rows, cols, add = self._deposit((a + b) / 2, float(rate), float(dt), grow)
         self.dose[rows, cols] += add
 
-    def projected(self, xy_model: np.ndarray, rate: float, dt: float, reach: float = 0.0) -> np.ndarray:
-        """What `rate` for another `dt` (model time) from `xy_model` would add, as a whole map,
-        counted on every node within the disc grown by `reach` (model length: where the drone
-        may get meanwhile)."""
-        ahead = np.zeros_like(self.dose)
-        rows, cols, add = self._deposit(np.asarray(xy_model, dtype=float), float(rate), float(dt), reach)
-        ahead[rows, cols] = add
-        return ahead
-
-    def fits(self, ahead: np.ndarray) -> bool:
-        """Would the map with `ahead` added keep every node at or below max_dose?"""
-        return bool(np.all(self.dose + ahead <= self.max_dose))
+    def projected(
+        self, xy_model: np.ndarray, rate: float, dt: float, reach: float = 0.0
+    ) -> tuple[slice, slice, np.ndarray]:
+        """What `rate` for another `dt` (model time) from `xy_model` would add: (rows, cols,
+        dose there), counted on every node within the disc grown by `reach` (model length:
+        where the drone may get meanwhile)."""
+        return self._deposit(np.asarray(xy_model, dtype=float), float(rate), float(dt), reach)

@@ -55,6 +55,7 @@ class LabelWatch:
         time_scale_s: float,
         max_speed_m_s: float,
         scale_m: float,
+        period_s: float,
     ) -> None:
         self.dose = dose
         self.to_model = to_model
@@ -63,13 +64,16 @@ class LabelWatch:
         self.ts = float(time_scale_s)
         self.max_speed_m_s = float(max_speed_m_s)
         self.scale_m = float(scale_m)
+        self.period_s = float(period_s)  # the controller's tick (mission s)
         self.slack_model = self.max_speed_m_s * TELEMETRY_AGE_S / self.scale_m
         self._last: dict[int, _Last] = {}
         self._gaps: deque[float] = deque(maxlen=GAPS_KEPT)
         self._lats: deque[float] = deque(maxlen=GAPS_KEPT)  # pump commands' way: want to ack (s)
         self._since: dict[int, float] = {}  # drone -> when its pump's wanted level was first unacked
         self._unacked: dict[int, float] = {}  # drone -> the highest level wanted since then
-        self._ahead: dict[int, np.ndarray] = {}  # drone -> what its running pump adds in a horizon
+        # drone -> what its running pump adds in a horizon (rows, cols, dose), and their sum
+        self._ahead: dict[int, tuple[slice, slice, np.ndarray]] = {}
+        self._ahead_sum = np.zeros_like(dose.dose)
         self.cuts = 0  # pumps turned off at the label
 
     @classmethod
@@ -89,6 +93,7 @@ class LabelWatch:
             time_scale_s=float(m.field.time_scale_s),
             max_speed_m_s=float(m.vehicles.max_speed_m_s),
             scale_m=float(m.field.scale_m),
+            period_s=float(ctrl.period_s),
         )
 
     @property
@@ -129,6 +134,9 @@ class LabelWatch:
             self.dose.record_measured(a, b, rate, (now - last.t_s) / self.ts, self.slack_model)
         if last is None or now >= last.t_s:
             self._last[d.index] = _Last(now, xy, level)
+        # the tick judges its rates for its period and this horizon: what it allows, the watch
+        # does not cut before the next tick is due
+        self.dose.dwell_model = (self.period_s + self.horizon_s) / self.ts
 
     def reason(self, d: Drone) -> str:
         """The reason "label" when drone `d`'s pump, at the higher of its wanted level and
@@ -136,13 +144,21 @@ class LabelWatch:
         node past the label (on the map as `update` last laid it); "" when it may go on."""
         s = d.link.state
         level = max(float(d.want_rate), self.level(d))
+        self._drop(d.index)
         if level <= 0 or s.x_m is None or s.y_m is None:
-            self._ahead.pop(d.index, None)
             return ""
         horizon = self.horizon_s
         reach = self.slack_model + self.max_speed_m_s * horizon / self.scale_m
         xy = self.to_model(np.array([s.x_m, s.y_m], dtype=float))[0]
-        mine = self.dose.projected(xy, level * self.max_rate, horizon / self.ts, reach)
-        others = [a for j, a in self._ahead.items() if j != d.index]
-        self._ahead[d.index] = mine  # until its pump is off, whatever the verdict
-        return "" if self.dose.fits(mine + sum(others, np.zeros_like(mine))) else "label"
+        rows, cols, add = self.dose.projected(xy, level * self.max_rate, horizon / self.ts, reach)
+        after = self.dose.dose[rows, cols] + self._ahead_sum[rows, cols] + add
+        self._ahead[d.index] = (rows, cols, add)  # until its pump is off, whatever the verdict
+        self._ahead_sum[rows, cols] += add
+        return "" if bool(np.all(after <= self.dose.max_dose)) else "label"
+
+    def _drop(self, i: int) -> None:
+        """Forget drone `i`'s horizon ahead (taken out of the sum)."""
+        old = self._ahead.pop(i, None)
+        if old is not None:
+            rows, cols, add = old
+            self._ahead_sum[rows, cols] -= add
