@@ -6,8 +6,9 @@ keeps each rate on longer than a tick, so this watch lays into that same map wha
 really gave: its acknowledged level (or a higher one sent and not yet acknowledged) for the
 mission seconds it held, along the track its drone flew (the disc counted wider by the distance
 max_speed covers in TELEMETRY_AGE_S, the age of a position), at every watchdog check and every
-tick; and it turns a pump off when another horizon at its level, beside every other running
-pump's horizon, would take a node past the label, the horizon being the longest of the last
+tick; and it turns a pump down (to the highest level that fits, off at worst) when another
+horizon at its level, beside every other running pump's horizon, would take a node past the
+label, the horizon being the longest of the last
 checks' gaps plus the longest of the last pump commands' ways (at least PUMP_LATENCY_S): a
 loaded machine checks and commands later
 (docs/reference.md, "Physical units": product.rate_l_ha).
@@ -138,23 +139,28 @@ class LabelWatch:
         # does not cut before the next tick is due
         self.dose.dwell_model = (self.period_s + self.horizon_s) / self.ts
 
-    def reason(self, d: Drone) -> str:
-        """The reason "label" when drone `d`'s pump, at the higher of its wanted level and
-        `level` for the horizon, with every other pump's own horizon ahead of it, would take a
-        node past the label (on the map as `update` last laid it); "" when it may go on."""
+    def most(self, d: Drone) -> float:
+        """The highest pump level (0..1) drone `d` may hold for the horizon, with every other
+        pump's own horizon ahead of it, keeping every node at the label (on the map as `update`
+        last laid it); its pump's own horizon ahead is then counted at the higher of its wanted
+        level and `level`, what it may still run at until a lower level is acknowledged."""
         s = d.link.state
         level = max(float(d.want_rate), self.level(d))
         self._drop(d.index)
         if level <= 0 or s.x_m is None or s.y_m is None:
-            return ""
+            return 1.0
         horizon = self.horizon_s
         reach = self.slack_model + self.max_speed_m_s * horizon / self.scale_m
         xy = self.to_model(np.array([s.x_m, s.y_m], dtype=float))[0]
-        rows, cols, add = self.dose.projected(xy, level * self.max_rate, horizon / self.ts, reach)
-        after = self.dose.dose[rows, cols] + self._ahead_sum[rows, cols] + add
-        self._ahead[d.index] = (rows, cols, add)  # until its pump is off, whatever the verdict
+        rows, cols, unit = self.dose.projected(xy, self.max_rate, horizon / self.ts, reach)
+        room = self.dose.max_dose - self.dose.dose[rows, cols] - self._ahead_sum[rows, cols]
+        hit = unit > 0
+        most = float(np.min(np.maximum(room[hit], 0.0) / unit[hit])) if np.any(hit) else 1.0
+        most = min(max(most, 0.0), 1.0)
+        add = unit * level
+        self._ahead[d.index] = (rows, cols, add)
         self._ahead_sum[rows, cols] += add
-        return "" if bool(np.all(after <= self.dose.max_dose)) else "label"
+        return most
 
     def _drop(self, i: int) -> None:
         """Forget drone `i`'s horizon ahead (taken out of the sum)."""

@@ -14,11 +14,13 @@ high speedup; the watch between ticks turns a pump off as soon as the verdict do
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
+from cropduster.link.vehicle import RATE_STEP
 from cropduster.safety import SprayGate
 from cropduster.service.drone import Drone
 from cropduster.service.label import LabelWatch
@@ -127,7 +129,7 @@ class PumpWatchdog:
 
     def check(self, d: Drone) -> None:
         """Between ticks: pump off as soon as the link goes quiet, the drone is stuck, or the
-        gate forbids it (each said as an event of the link)."""
+        gate forbids it, and down to what the label leaves (each said as an event of the link)."""
         if not d.ready:
             return
         if self.label is not None:
@@ -146,13 +148,14 @@ class PumpWatchdog:
         elif d.want_rate > 0 and (why := self.gate_reason(d)):
             d.link.event(f"spray gate between ticks ({why}): pump off")
             d.set_rate(0.0)
-        elif self.label is not None and self.label.reason(d):
+        elif self.label is not None and (most := self.label.most(d)) < d.want_rate:
+            level = math.floor(most / RATE_STEP + 1e-9) * RATE_STEP  # never rounded up past it
             self.label.cuts += 1
             now = float(self.label.clock())
             if now - self._label_said.get(d.index, -LABEL_SAID_S) >= LABEL_SAID_S:  # not every tick
-                d.link.event(f"label reached ({self.label.dose.label}): pump off")
+                d.link.event(f"label reached ({self.label.dose.label}): pump at {level:.2f}")
                 self._label_said[d.index] = now
-            d.set_rate(0.0)
+            d.set_rate(level)
 
     async def watch(self, drones: Sequence[Drone], period_wall_s: float, stop: asyncio.Event) -> None:
         """Check every drone each `period_wall_s` until `stop` is set."""
