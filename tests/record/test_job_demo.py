@@ -147,7 +147,9 @@ def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
     assert rec is not None, line
     used = {v.sysid: v.sprayed_l for v in teams[0].vehicles}
     assert sum(used.values()) > 3.0
+    # abs: one 0.2 s telemetry step at the full 6 L/min (0.02 L: a pump still on at the end was
+    # logged on one advance after its tank began to flow) and record.json's 1e-4 L rounding
     for d in rec["drones"]:
-        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02), (d, used)
+        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02 + 1e-4), (d, used)
     # none: the gate's lead keeps each disc and the map's rim off the edge and the zones
     assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0, rec["findings"]
