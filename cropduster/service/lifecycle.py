@@ -64,8 +64,7 @@ HANDOVER_S = 5.0
 
 
 async def _first(main: asyncio.Future[Any], stop: asyncio.Event) -> None:
-    """Wait until `main` is done or `stop` is set; the waiter on `stop` is cancelled and
-    awaited either way."""
+    """Wait until `main` is done or `stop` is set (the waiter on `stop` cancelled and awaited)."""
     waiter = asyncio.ensure_future(stop.wait())
     try:
         await asyncio.wait([main, waiter], return_when=asyncio.FIRST_COMPLETED)
@@ -90,7 +89,7 @@ class Service:
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
         self.at_field = AtField(m)
-        self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m))
+        self.watchdog = PumpWatchdog.flying(self.ctrl, lambda: self.clock.now())  # real pumps' rules
         self.team = TeamTick(m, self.period_s, self.watchdog)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)
@@ -143,6 +142,7 @@ class Service:
             signing_key=self.cfg.signing_key,
             speedup=sp,
             pump_servo=int(v.pump_servo),
+            pump_calibration=self.mission.sprayer.flow_calibration,  # PWM for a flow (ardupilot.py)
             heartbeat_s=0.5,  # 2 Hz: three beats in the pump guard's 1.5 s CDG_TIMEOUT
             connect_timeout_s=self.cfg.connect_timeout_s,
             ekf_timeout_s=self.cfg.ekf_timeout_s,

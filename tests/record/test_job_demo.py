@@ -84,14 +84,16 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     # 9-12), the worst 33 % / 15 % on cells under 10 L/ha: the world logs each 0.2 s step at the
     # position it began at, the tlog at 10 Hz, and they differ at the discs' rims
     assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
-    # nothing in the farmstead's zone or the pond's buffer, nothing off the map; outside the
-    # field a trace the emulator's own log shows too (measured 6e-5 L of 78 L and 2e-4 L of 83 L,
-    # within 1 m of the edge: a disc whose rim met the edge at a tick, the drone moving on 0.2 s)
+    # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
+    # outside the field, in the record nor in the emulator's own log: the gate judges each disc
+    # grown by its lead (max_speed x (tick + the pump's latency) + the map's 1 m rim), so a disc
+    # whose rim nears the edge at a tick is off before the drone's motion and the map's rounding
+    # carry it over (SprayGate.for_vehicles)
     assert rec["no_spray_l"] == 0.0 and rec["off_map_l"] == 0.0 and rec["unplaced_l"] == 0.0
-    assert truth.outside_field_l < 1e-5 * truth.total_l
-    assert rec["outside_field_l"] < 1e-5 * rec["total_l"]
-    # the label: every cell over it is counted and named (the guard holds it while the planner
-    # keeps up: tests/config/test_job_config.py; a planner minutes behind sprays each command longer)
+    assert truth.outside_field_l == 0.0
+    assert rec["outside_field_l"] == 0.0
+    # the label: every cell over it is counted and named (the guard holds it on what the pumps
+    # gave, also while the planner lags: tests/record/test_record_label_lag.py)
     over = int((mapped.grid.l_ha > 400.0).sum())
     assert rec["cells_over_label"] == over
     assert (over == 0) == (not any("above the label" in f for f in rec["findings"]))
@@ -114,7 +116,7 @@ def hotspot_readings(path: Path, mission, seconds: float) -> Path:
 @pytest.mark.slow
 def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
     """replay logs its lockstep vehicles' telemetry, and the record's litres are what each
-    vehicle's tank gave (within 2 %), none outside the field or in its no-spray zones."""
+    vehicle's tank gave (within 2 %), not a trace outside the field or in its no-spray zones."""
     import asyncio
 
     from cropduster.cli import replay as replay_cli
@@ -137,7 +139,9 @@ def test_replay_writes_the_record_of_its_vehicles(tmp_path, monkeypatch):
     assert rec is not None, line
     used = {v.sysid: v.sprayed_l for v in teams[0].vehicles}
     assert sum(used.values()) > 3.0
+    # abs: one 0.2 s telemetry step at the full 6 L/min (0.02 L: a pump still on at the end was
+    # logged on one advance after its tank began to flow) and record.json's 1e-4 L rounding
     for d in rec["drones"]:
-        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02), (d, used)
-    # measured: 1.8e-5 L of 10 L in a no-spray zone, a disc's rim over it between two ticks
-    assert rec["outside_field_l"] < 1e-4 and rec["no_spray_l"] < 1e-4, rec["findings"]
+        assert d["litres"] == pytest.approx(used[d["sysid"]], rel=0.02, abs=0.02 + 1e-4), (d, used)
+    # none: the gate's lead keeps each disc and the map's rim off the edge and the zones
+    assert rec["outside_field_l"] == 0.0 and rec["no_spray_l"] == 0.0, rec["findings"]
