@@ -1,248 +1,271 @@
-"""What the live map costs a planner: a 10 Hz tick publishing a 16-drone state, with N browsers.
+"""What the live map costs a real planner: `cropduster demo --web` with 16 drones, watched or not.
 
-The planner here is a stand-in on the real LiveFeed and LiveMap: an asyncio loop ticking every
-0.1 s (wall) that does ``--work-ms`` of numpy work (a controller step), then ``LiveFeed.tick``
-with 16 drones' link states, a decision record (goals moved every 10 s, rules coming and going)
-and, when ``heat_due()``, a 2572-point estimate, as the service would. Browsers are aiohttp
-WebSocket clients in another process (they read and parse every message, as a page does), plus
-one client that upgrades and then never reads. Three phases of ``--seconds`` each, repeated
-``--rounds`` times interleaved: no browser, N reading browsers, N reading browsers + the
-stalled one.
+Each run is a whole `cropduster demo` (the emulator in its own process, the planner in another)
+of the demo field with ``--drones`` spray drones along the south edge and ``run.t_end_s`` cut to
+``--t-end``, serving the live map on a free port. Three kinds of run, interleaved over
+``--rounds`` (a shared machine's load changes under a run):
 
-Prints per phase: tick lag p50/p99/max (how late each tick started), the feed's cost per tick
-(build the state and publish) and publish()'s alone, messages sent, browsers dropped, and the
-process's RSS every 2 s (flat: nothing queues for a browser).
+- ``no browser``: the map served, nobody watching;
+- ``N browsers``: N protocol clients in one other process that read like the page does (GET the
+  page and its script, then the WebSocket, every message read and ``json.loads``-ed); not
+  headless Chromium: N of them would take the planner's 2 cores from it, and a real browser
+  watches from another machine;
+- ``N + 1 stalled``: the same, plus a client that completes the WebSocket handshake, reads
+  the first frame and then never reads again (its receive buffer 4 KiB, so the stall reaches
+  the server within seconds), for ``--stall-t-end`` mission seconds.
 
-    python bench/web.py [--clients 10] [--drones 16] [--seconds 10] [--rounds 3] [--work-ms 5]
+Prints per run the run's own command lag (summary.json's ``lag_s``: how many mission seconds
+each tick started after its time, as the demo's closing screen shows it), the messages and
+bytes the browsers read, when the server cut the stalled client (its socket's TCP state seen
+leaving ESTABLISHED), and the planner process's RSS every ``--rss-every`` wall seconds; then
+the p99 ratio (median over rounds) of the watched runs to the unwatched ones.
+
+    python bench/web.py [--drones 16] [--clients 10] [--t-end 150] [--stall-t-end 400]
+                        [--rounds 3] [--speedup 10] [--out bench-web]
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
-import os
+import json
+import shutil
 import subprocess
 import sys
+import threading
 import time
-from types import SimpleNamespace
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
-from shapely.geometry import box
 
-from cropduster.link.vehicle import VehicleState
-from cropduster.web.feed import LiveFeed
-from cropduster.web.server import LiveMap
-from cropduster.web.state import FieldView
+ROOT = Path(__file__).resolve().parents[1]
+DEMO_MISSION = ROOT / "missions" / "demo-field.toml"
+URL_MARK = "live map at "
+# The demo run as `cropduster demo`, its per-tick lag (summary.json keeps only its median, p99
+# and max) also written to lags.json in the run directory, to show when the late ticks came.
+DEMO = r"""
+import json, sys
+from pathlib import Path
+from cropduster.cli.main import main
+from cropduster.service.recorder import Recorder
 
-CLIENTS = r"""
-import asyncio, json, sys
-import aiohttp
+finish = Recorder.finish
 
-async def reader(url):
-    async with aiohttp.ClientSession() as s, s.ws_connect(url, max_msg_size=0) as ws:
-        async for m in ws:
-            json.loads(m.data)
+def dump(self, summary):
+    finish(self, summary)
+    Path(self.run.out, "lags.json").write_text(json.dumps(self.lags))
 
-async def stalled(host, port):
-    r, w = await asyncio.open_connection(host, port)
-    w.write(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-            b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
-    await w.drain()
-    await asyncio.sleep(3600)  # never reads a byte again
-
-async def main(port, n, stall):
-    url = f"http://127.0.0.1:{port}/ws"
-    jobs = [reader(url) for _ in range(n)] + ([stalled("127.0.0.1", port)] if stall else [])
-    await asyncio.gather(*jobs, return_exceptions=True)
-
-asyncio.run(main(int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"))
+Recorder.finish = dump
+sys.exit(main(sys.argv[1:]))
 """
 
+CLIENTS = r'''
+"""N browsers that read every message, and optionally one that stalls after its first frame."""
+import asyncio, json, signal, socket, struct, sys, time
+import aiohttp
 
-def rss_mb() -> float:
-    with open("/proc/self/statm") as fh:
-        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+stats = {"messages": 0, "bytes": 0, "connected": 0, "stall_cut_s": None}
 
+async def reader(base):
+    async with aiohttp.ClientSession() as s:
+        for path in ("", "map.js", "map.css"):  # what a page loads before its WebSocket
+            async with s.get(base + path) as r:
+                await r.read()
+        async with s.ws_connect(base + "ws", max_msg_size=0) as ws:
+            stats["connected"] += 1
+            async for m in ws:
+                json.loads(m.data)
+                stats["messages"] += 1
+                stats["bytes"] += len(m.data)
 
-def bench_mission(drones: int) -> SimpleNamespace:
-    """What LiveFeed reads of a mission: a 400 m x 300 m field, the demo's 60 x 45 grid."""
-    return SimpleNamespace(
-        field=SimpleNamespace(polygon=box(0.0, 0.0, 400.0, 300.0)),
-        model=SimpleNamespace(nx=60, ny=45),
-        vehicles=SimpleNamespace(count=drones, footprint_radius_m=10.0),
-    )
+def tcp_state(sock):
+    return struct.unpack("B", sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 1))[0]
 
-
-def field_view(drones: int) -> FieldView:
-    return FieldView(
-        name="bench",
-        polygon=[[0, 0], [400, 0], [400, 300], [0, 300], [0, 0]],
-        no_spray=[],
-        bounds=(0.0, 0.0, 400.0, 300.0),
-        drones=drones,
-        footprint_radius_m=10.0,
-    )
-
-
-class Team:
-    """Drones on a random walk, goals moved every goal period (10 s), a rule that comes and
-    goes: the inputs a service gives LiveFeed.tick each tick."""
-
-    def __init__(self, n: int, rng: np.random.Generator) -> None:
-        self.rng = rng
-        self.states = [
-            VehicleState(
-                system_id=i + 1,
-                mode="GUIDED",
-                armed=True,
-                x_m=float(x),
-                y_m=float(y),
-                alt_m=4.0,
-                battery_pct=80.0,
-            )
-            for i, (x, y) in enumerate(rng.uniform(20, 280, (n, 2)))
-        ]
-        self.goals = rng.uniform(20, 280, (n, 2))
-        self.points = rng.uniform((0, 0), (400, 300), (2572, 2))
-
-    def step(self, k: int) -> dict:
-        n = len(self.states)
-        for i, s in enumerate(self.states):
-            s.vx_m_s, s.vy_m_s = (float(v) for v in self.rng.normal(0, 3, 2))
-            s.x_m = float(np.clip(s.x_m + s.vx_m_s * 0.1, 0, 400))
-            s.y_m = float(np.clip(s.y_m + s.vy_m_s * 0.1, 0, 300))
-            s.spray_rate = 0.5 if (i + k // 50) % 2 else 0.0
-        if k % 100 == 0:
-            self.goals = self.rng.uniform(20, 280, (n, 2))
-        rules = [
-            {"rule": "footprint_off_field", "vehicle": i, "detail": ""}
-            for i in range(n)
-            if (i + k // 30) % 7 == 0
-        ]
-        return {
-            "t": k * 0.1,
-            "estimate": {"points": 2572, "sum": 1.0, "max": 1.0, "amount": 1.0},
-            "goals_m": self.goals.tolist(),
-            "in_coverage": [True] * n,
-            "interventions": rules,
-        }
-
-
-async def phase(lm: LiveMap, seconds: float, drones: int, work_ms: float, rng) -> dict:
-    """One phase: 10 Hz ticks, each ``work_ms`` of a controller step then ``LiveFeed.tick``."""
-    period, lags, costs, pub, rss = 0.1, [], [], [], []
-    feed, team = LiveFeed(lm, bench_mission(drones)), Team(drones, rng)
-    publish = lm.publish
-
-    def timed(state) -> None:
-        c = time.perf_counter()
-        publish(state)
-        pub.append(time.perf_counter() - c)
-
-    lm.publish = timed  # type: ignore[method-assign]
+async def stalled(host, port):
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sock.connect((host, port))
+    sock.sendall(b"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                 b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+    assert b" 101 " in sock.recv(1024).split(b"\r\n")[0] + b" "
+    stats["connected"] += 1
     t0 = time.monotonic()
-    sent0, dropped0, k = lm.sent, lm.dropped, 0
-    a = rng.normal(size=(200, 200))
-    while (now := time.monotonic()) - t0 < seconds:
-        due = t0 + k * period
-        if now < due:
-            await asyncio.sleep(due - now)
-        lags.append(max(time.monotonic() - due, 0.0))
-        w_end = time.perf_counter() + work_ms / 1000
-        while time.perf_counter() < w_end:  # the controller's step
-            a = np.tanh(a @ a.T * 1e-3)
-        rec = team.step(k)
-        density = (team.points, rng.uniform(0, 10, len(team.points))) if feed.heat_due() else None
-        c = time.perf_counter()
-        feed.tick(
-            k * period,
-            rec,
-            team.states,
-            tank_pct=[50.0] * drones,
-            last_telemetry_s=[k * period - 0.1] * drones,
-            lag_s=lags[-1],
-            density=density,
-        )
-        costs.append(time.perf_counter() - c)
-        if k % 20 == 0:
-            rss.append(rss_mb())
-        k += 1
-        await asyncio.sleep(0)
-    lm.publish = publish  # type: ignore[method-assign]
-    lags_a, costs_a, pub_a = np.array(lags) * 1000, np.array(costs) * 1e6, np.array(pub) * 1e6
-    return {
-        "ticks": k,
-        "lag_p50_ms": np.percentile(lags_a, 50),
-        "lag_p99_ms": np.percentile(lags_a, 99),
-        "lag_max_ms": lags_a.max(),
-        "feed_mean_us": costs_a.mean(),
-        "feed_p99_us": np.percentile(costs_a, 99),
-        "publish_mean_us": pub_a.mean(),
-        "publish_max_us": pub_a.max(),
-        "sent": lm.sent - sent0,
-        "dropped": lm.dropped - dropped0,
-        "clients": lm.clients,
-        "rss_mb": rss,
-    }
+    while tcp_state(sock) == 1:  # ESTABLISHED: the server still holds it
+        await asyncio.sleep(0.2)
+    stats["stall_cut_s"] = round(time.monotonic() - t0, 1)
+    await asyncio.sleep(3600)
+
+async def main(host, port, n, stall):
+    base = f"http://{host}:{port}/"
+    jobs = [asyncio.ensure_future(reader(base)) for _ in range(n)]
+    if stall:
+        jobs.append(asyncio.ensure_future(stalled(host, port)))
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    await stop.wait()
+    for j in jobs:
+        j.cancel()
+    print(json.dumps(stats), flush=True)
+
+asyncio.run(main(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4] == "1"))
+'''
 
 
-async def main(args: argparse.Namespace) -> None:
-    rng = np.random.default_rng(1)
-    lm = LiveMap(field_view(args.drones), send_timeout_s=args.send_timeout)
-    await lm.start()
-    labels = ("no browser", f"{args.clients} browsers", f"{args.clients} + 1 stalled")
-    rows: dict[str, list[dict]] = {k: [] for k in labels}
+@dataclass
+class Run:
+    """One demo run's figures."""
+
+    label: str
+    lag: dict[str, float] = field(default_factory=dict)
+    lags: list[float] = field(default_factory=list)
+    period_s: float = 0.2
+    ticks: int = 0
+    wall_s: float = 0.0
+    rss_mb: list[float] = field(default_factory=list)
+    clients: dict[str, object] = field(default_factory=dict)
+
+
+def mission_file(out: Path, drones: int, t_end_s: float) -> Path:
+    """The demo mission with ``drones`` starts 11.5 m apart on the south edge, ending at t_end_s."""
+    from cropduster.config import load_mission
+
+    starts = [[12.0 + 11.5 * i, 10.0] for i in range(drones)]
+    m = load_mission(
+        DEMO_MISSION,
+        overrides=[
+            f"vehicles.count={drones}",
+            f"vehicles.initial_m={json.dumps(starts)}",
+            f"run.t_end_s={t_end_s:g}",
+        ],
+    )
+    path = out / f"mission-{drones}-{t_end_s:g}.toml"
+    path.write_text(m.to_toml())
+    return path
+
+
+def rss_mb(pid: int) -> float | None:
+    """A process's resident set (VmRSS) in MB, None once it is gone."""
     try:
-        for _ in range(args.rounds):  # interleaved: a busy machine's load changes under a phase
-            for label, n, stall in zip(labels, (0, args.clients, args.clients), ("0", "0", "1"), strict=True):
-                proc = None
-                if n:
-                    cmd = [sys.executable, "-c", CLIENTS, str(lm.port), str(n), stall]
-                    proc = subprocess.Popen(cmd)
-                    t_wait = time.monotonic()
-                    while lm.clients < n + int(stall) and time.monotonic() - t_wait < 20:
-                        await asyncio.sleep(0.1)
-                rows[label].append(await phase(lm, args.seconds, args.drones, args.work_ms, rng))
-                if proc is not None:
-                    proc.kill()
-                    proc.wait()
-                while lm.clients:
-                    await asyncio.sleep(0.1)
-    finally:
-        await lm.stop()
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
+
+
+def demo_run(
+    label: str, mission: Path, out: Path, speedup: float, clients: int, stall: bool, rss_every_s: float
+) -> Run:
+    """One `cropduster demo --web`, the clients started when it prints the map's URL."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [sys.executable, "-c", DEMO, "demo", "--mission", str(mission), "--out", str(out)]
+    cmd += ["--speedup", f"{speedup:g}", "--web", "127.0.0.1:0"]
+    run, t0 = Run(label), time.monotonic()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    url: list[str] = []
+    seen = threading.Event()
+
+    def lines() -> None:  # the demo's stdout: the URL line, then drained to the end
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if URL_MARK in line and not url:
+                url.append(line.split(URL_MARK, 1)[1].strip())
+                seen.set()
+
+    reader = threading.Thread(target=lines, daemon=True)
+    reader.start()
+    client = None
+    while proc.poll() is None:
+        if seen.is_set() and client is None and (clients or stall):
+            hostport = url[0].split("//", 1)[1].split("/", 1)[0]
+            host, port = hostport.rsplit(":", 1)
+            client_cmd = [sys.executable, "-c", CLIENTS, host, port, str(clients), "1" if stall else "0"]
+            client = subprocess.Popen(client_cmd, stdout=subprocess.PIPE, text=True)
+        if (v := rss_mb(proc.pid)) is not None:
+            run.rss_mb.append(v)
+        time.sleep(rss_every_s)
+    run.wall_s = time.monotonic() - t0
+    reader.join(5)
+    if client is not None:
+        client.terminate()
+        text, _ = client.communicate(10)
+        run.clients = json.loads(text.strip().splitlines()[-1]) if text.strip() else {}
+    if proc.returncode != 0:
+        raise SystemExit(f"bench/web.py: {label}: cropduster demo exited {proc.returncode} ({out})")
+    summary = json.loads((out / "summary.json").read_text())
+    run.lag, run.ticks, run.period_s = summary["lag_s"], int(summary["ticks"]), float(summary["period_s"])
+    if (out / "lags.json").exists():
+        run.lags = json.loads((out / "lags.json").read_text())
+    return run
+
+
+def show(run: Run) -> None:
+    """One run's line."""
+    c = run.clients
+    seen = f"{c.get('messages', 0):>6} msgs {int(c.get('bytes', 0)) / 1e6:6.1f} MB" if c else " " * 20
+    cut = f"stall cut at {c['stall_cut_s']} s" if c.get("stall_cut_s") is not None else ""
+    rss = " ".join(f"{v:.0f}" for v in run.rss_mb)
     print(
-        f"LiveMap bench: {args.drones} drones, 10 Hz ticks of {args.work_ms:g} ms work, "
-        f"{args.rounds} rounds of {args.seconds:g} s a phase, send timeout {args.send_timeout:g} s"
+        f"{run.label:<18}{run.ticks:>6}{run.lag['median']:>8.3f}{run.lag['p99']:>8.3f}"
+        f"{run.lag['max']:>8.3f}{run.wall_s:>7.0f}s {seen} {cut}"
     )
+    if run.lags:
+        lags = np.array(run.lags)
+        late = np.flatnonzero(lags >= np.percentile(lags, 99))
+        at = " ".join(f"{k * run.period_s:.0f}" for k in late[:12])
+        print(f"{'':<18}late ticks (>= p99) at mission s: {at}")
+    print(f"{'':<18}RSS MB: {rss}")
+
+
+def main(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    short = mission_file(out, args.drones, args.t_end)
+    long = mission_file(out, args.drones, args.stall_t_end)
+    kinds = [
+        ("no browser", short, 0, False),
+        (f"{args.clients} browsers", short, args.clients, False),
+    ]
+    runs: dict[str, list[Run]] = {k[0]: [] for k in kinds}
     print(
-        f"{'phase':<18}{'ticks':>6}{'lag p50':>9}{'p99':>8}{'max':>8}{'feed.tick':>11}{'p99':>8}"
-        f"{'publish':>9}{'max':>7}{'sent':>7}{'drop':>5}  RSS MB every 2 s"
+        f"bench/web.py: cropduster demo --web, {args.drones} drones, t_end {args.t_end:g} s "
+        f"(stalled: {args.stall_t_end:g} s) at speedup {args.speedup:g}, {args.rounds} rounds"
     )
-    for label in labels:
-        for r in rows[label]:
-            rss = " ".join(f"{v:.0f}" for v in r["rss_mb"])
-            print(
-                f"{label:<18}{r['ticks']:>6}{r['lag_p50_ms']:>7.2f}ms{r['lag_p99_ms']:>6.2f}ms"
-                f"{r['lag_max_ms']:>6.1f}ms{r['feed_mean_us']:>9.0f}us{r['feed_p99_us']:>6.0f}us"
-                f"{r['publish_mean_us']:>7.1f}us{r['publish_max_us']:>5.0f}us"
-                f"{r['sent']:>7}{r['dropped']:>5}  {rss}"
-            )
-    base = float(np.median([r["lag_p99_ms"] for r in rows[labels[0]]]))
-    for label in labels[1:]:
-        p99 = float(np.median([r["lag_p99_ms"] for r in rows[label]]))
-        rss = [v for r in rows[label] for v in r["rss_mb"]]
-        print(
-            f"{label}: tick lag p99 (median of rounds) {p99:.2f} ms against {base:.2f} ms with no "
-            f"browser ({(p99 - base) / base:+.0%}); RSS {rss[0]:.0f} -> {rss[-1]:.0f} MB"
-        )
+    print(f"{'run':<18}{'ticks':>6}{'lag p50':>8}{'p99':>8}{'max':>8}{'wall':>8} browsers read")
+    for r in range(args.rounds):
+        for label, mission, n, stall in kinds if r % 2 == 0 else kinds[::-1]:
+            run = demo_run(label, mission, out / f"run-{r}-{n}", args.speedup, n, stall, args.rss_every)
+            runs[label].append(run)
+            show(run)
+    stalled_label = f"{args.clients} + 1 stalled"
+    stalled = demo_run(
+        stalled_label, long, out / "run-stalled", args.speedup, args.clients, True, args.rss_every
+    )
+    show(stalled)
+    base = float(np.median([r.lag["p99"] for r in runs[kinds[0][0]]]))
+    watched = float(np.median([r.lag["p99"] for r in runs[kinds[1][0]]]))
+    print(
+        f"command lag p99 (median of {args.rounds} rounds): {watched:.3f} s with {args.clients} "
+        f"browsers, {base:.3f} s with none: ratio {watched / base:.2f} ({(watched - base) / base:+.0%})"
+    )
+    rss = stalled.rss_mb
+    half = len(rss) // 2
+    print(
+        f"{stalled_label}: planner RSS {rss[0]:.0f} MB at start, {max(rss[:half] or rss):.0f} MB max "
+        f"in the first half, {max(rss[half:] or rss):.0f} MB max in the second, {rss[-1]:.0f} MB at "
+        f"the end; the stalled client cut at {stalled.clients.get('stall_cut_s')} s"
+    )
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clients", type=int, default=10)
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--drones", type=int, default=16)
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--clients", type=int, default=10)
+    ap.add_argument("--t-end", type=float, default=150.0, help="mission seconds of the lag runs")
+    ap.add_argument("--stall-t-end", type=float, default=400.0, help="mission seconds of the stalled run")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--work-ms", type=float, default=5.0)
-    ap.add_argument("--send-timeout", type=float, default=5.0)
-    asyncio.run(main(ap.parse_args()))
+    ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--rss-every", type=float, default=2.0, help="wall seconds between RSS samples")
+    ap.add_argument("--out", default="bench-web")
+    main(ap.parse_args())

@@ -50,10 +50,11 @@ def web_starter(
     token: str | None,
     mission: Mission,
     announce: Callable[[str], None],
-    truth: Callable[[], np.ndarray] | None = None,
+    truth: Callable[[float], np.ndarray] | None = None,
 ) -> Callable[[Service], Any]:
     """A fly_with starter: the live map up when the service is ready, fed every tick, down when
-    the flight ends (the starter's task is cancelled then)."""
+    the flight ends (the starter's task is cancelled then); ``truth`` gives the world's grid at
+    a mission time where the run knows it."""
 
     async def start(svc: Service) -> None:
         from cropduster.web.feed import LiveFeed

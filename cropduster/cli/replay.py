@@ -7,7 +7,8 @@ messages the ArduPilot link sends: DO_SET_MODE, arm, NAV_TAKEOFF, SET_POSITION_T
 frame 6 / type_mask 3520, DO_SET_SERVO), then their physics advance one tick in 0.05 s steps.
 Each recorded reading is fed at the tick it was received (`t_received_s`). Nothing depends on
 the wall, so the same readings give byte-identical decisions.jsonl; `--speedup` only paces the
-run (default: as fast as it computes).
+run (default: as fast as it computes; WEB_SPEEDUP with `--web`, which serves the live map fed by
+the replay's ticks, with the recorded run's truth beside it when emulator/truth.npz is there).
 """
 
 from __future__ import annotations
@@ -16,13 +17,14 @@ import argparse
 import asyncio
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cropduster.cli.args import out_dir
+from cropduster.cli.live import add_web_arguments
 from cropduster.config import Mission
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
@@ -34,12 +36,14 @@ from cropduster_sim.telemetry import global_position_int, servo_output_raw
 from cropduster_sim.vehicle import Channel, Vehicle, VehicleConfig
 
 if TYPE_CHECKING:
+    from cropduster.cli.running import Starter
     from cropduster.service.lifecycle import Service
 
 __all__ = ["SimClock", "LockstepTeam", "LockstepLink", "replay", "configure", "run"]
 
 PHYSICS_DT = 0.05
 SETTLE = 20  # event-loop turns given to the link tasks around each physics advance
+WEB_SPEEDUP = 10.0  # --web without --speedup: a map of a run computed in seconds shows nothing
 
 
 def mavlink_name(enum: str, value: int) -> str:
@@ -298,8 +302,15 @@ class LockstepLink(VehicleLink):
         return None
 
 
-async def replay(mission: Mission, readings: Path, out: Path, speedup: float | None = None) -> Service:
-    """Run the service over the recorded readings (see the module doc); returns the Service."""
+async def replay(
+    mission: Mission,
+    readings: Path,
+    out: Path,
+    speedup: float | None = None,
+    starters: Sequence[Starter] = (),
+) -> Service:
+    """Run the service over the recorded readings (see the module doc), a task per starter
+    beside it from the first tick to the last (the live map); returns the Service."""
     from cropduster.sensors.ingest import read_csv_readings
     from cropduster.service.lifecycle import Service
     from cropduster.service.options import ServiceConfig
@@ -322,6 +333,7 @@ async def replay(mission: Mission, readings: Path, out: Path, speedup: float | N
     await svc.connect()
     loop = asyncio.get_running_loop()
     pumps = [loop.create_task(d.pump()) for d in svc.drones]
+    beside = [loop.create_task(start(svc)) for start in starters]
     for d in svc.drones:
         d.start(d.takeoff(True), "take-off")
     wall0 = time.monotonic()
@@ -345,8 +357,10 @@ async def replay(mission: Mission, readings: Path, out: Path, speedup: float | N
     finally:
         for p in pumps:
             p.cancel()
+        for b in beside:
+            b.cancel()
         await svc.finish()
-        await asyncio.gather(*pumps, return_exceptions=True)  # every pump task ended and awaited
+        await asyncio.gather(*pumps, *beside, return_exceptions=True)  # every task ended and awaited
         svc.run.summary(svc.summary())
         svc.run.close()
         team.close_logs()
@@ -370,21 +384,52 @@ def configure(p: argparse.ArgumentParser) -> None:
         type=positive("--speedup"),
         default=None,
         metavar="S",
-        help="pace the simulated clock (default: as fast as it computes)",
+        help=f"pace the simulated clock (default: as fast as it computes; {WEB_SPEEDUP:g} with --web)",
     )
+    add_web_arguments(p)
+
+
+def recorded_truth(readings: Path) -> Callable[[float], np.ndarray] | None:
+    """The recorded run's truth at a mission time (the replay's is the recorded run's), where
+    the readings' run directory has it (emulator/truth.npz and summary.json's truth_offset_s, as
+    a demo leaves them); None otherwise."""
+    import json
+
+    from cropduster.cli.demo_report import truth_at
+
+    npz, summ = readings.parent / "emulator" / "truth.npz", readings.parent / "summary.json"
+    if not npz.is_file() or not summ.is_file():
+        return None
+    offset = json.loads(summ.read_text()).get("truth_offset_s")
+    if offset is None:
+        return None
+    with np.load(npz) as z:
+        t_truth, values = np.asarray(z["t_s"], dtype=float) - float(offset), np.asarray(z["values"])
+    return lambda t_s: truth_at(t_truth, values, t_s)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Replay the readings file (see the module doc); exit 0."""
+    """Replay the readings file (see the module doc), with the live map on --web; exit 0."""
     from cropduster.cli.fly import readings_text
+    from cropduster.cli.live import web_address, web_starter
     from cropduster.config import load_mission
 
+    web = web_address(args.web)
     if not args.readings.is_file():
         from cropduster.errors import ConfigError
 
         raise ConfigError("READINGS", str(args.readings), "no such file")
     mission = load_mission(args.mission)
-    svc = asyncio.run(replay(mission, args.readings, args.out, args.speedup))
+    starters: list[Starter] = []
+    speedup = args.speedup
+    if web is not None:
+        speedup = speedup or WEB_SPEEDUP
+
+        def announce(url: str) -> None:
+            print(f"cropduster replay: live map at {url}", flush=True)
+
+        starters.append(web_starter(web, args.web_token, mission, announce, recorded_truth(args.readings)))
+    svc = asyncio.run(replay(mission, args.readings, args.out, speedup, starters))
     svc.write_figures()
     s = svc.summary()
     print(

@@ -127,14 +127,15 @@ class LiveFeed:
         last_telemetry_s: Sequence[float],
         lag_s: float | None = None,
         density: tuple[np.ndarray, np.ndarray] | Density | None = None,
-        truth: Callable[[], np.ndarray] | None = None,
+        truth: Callable[[float], np.ndarray] | None = None,
     ) -> MapState:
         """One tick: ``vehicles`` are the links' VehicleState (x_m, y_m, vx_m_s, vy_m_s, mode,
         armed, spray_rate, battery_pct, system_id), ``last_telemetry_s`` each one's last message
         on the mission clock (-inf: never), ``density`` the estimate as (points, values) taken
         now (give it when ``heat_due()``; None keeps the last one) or a callable the map calls
         lazily (only if nothing else touches the estimate meanwhile), ``truth`` a callable
-        giving the world's (ny, nx) grid where known. Publishes and returns the state."""
+        giving the world's grid at a mission time (this tick's) where known. Publishes and
+        returns the state."""
         if density is not None and not callable(density):
             self._density = (np.array(density[0], dtype=float), np.array(density[1], dtype=float))
             self._density_at = time.monotonic()
@@ -193,7 +194,7 @@ class LiveFeed:
         def layers() -> HeatLayers:
             pv = snap() if callable(snap) else snap
             est = self.grid(*pv) if pv is not None else None
-            tru = Grid.from_array(truth(), self.bounds) if truth is not None else None
+            tru = Grid.from_array(truth(t_now), self.bounds) if truth is not None else None
             return HeatLayers(t_s=t_now, estimate=est, truth=tru, coverage=self.coverage.grid())
 
         self.livemap.publish_heat(layers)

@@ -101,6 +101,7 @@ class LiveMap:
         self._field_text = to_json("field", field)
         self._wake: dict[int, asyncio.Event] = {}
         self._sockets: set[web.WebSocketResponse] = set()
+        self._senders: dict[int, asyncio.Task[None]] = {}
         self._runner: web.AppRunner | None = None
         self.dropped = 0  # browsers dropped for not reading
         self.sent = 0  # messages sent to all browsers
@@ -161,10 +162,16 @@ class LiveMap:
         return self.url
 
     async def stop(self) -> None:
-        """Close every browser's WebSocket (1 s at most: a browser that does not answer the
-        close is cut), then the server: the planner's own stop is never held up by a page."""
+        """Send every browser the last state and grids published (the run's end, which its
+        sender may not have reached at its pace), close its WebSocket (1.5 s at most in all: a
+        browser that does not read is cut), then the server: the planner's own stop is never
+        held up by a page."""
         if self._runner is None:
             return
+        senders = list(self._senders.values())
+        for task in senders:
+            task.cancel()
+        await asyncio.gather(*senders, return_exceptions=True)
         socks = list(self._sockets)
         if socks:
             await asyncio.wait([asyncio.ensure_future(self._close(ws)) for ws in socks], timeout=1.5)
@@ -172,6 +179,11 @@ class LiveMap:
         self._runner = None
 
     async def _close(self, ws: web.WebSocketResponse) -> None:
+        """The last state, its slow part and the grids to one browser, then the close."""
+        with contextlib.suppress(Exception):
+            for text in (self._state_text(), self._slow_text(), self._heat_text()):
+                if text is not None:
+                    await asyncio.wait_for(ws.send_str(text), 0.25)
         with contextlib.suppress(Exception):
             await asyncio.wait_for(ws.close(code=1001, message=b"live map stopped"), 1.0)
 
@@ -223,12 +235,14 @@ class LiveMap:
         self._wake[key] = wake = asyncio.Event()
         wake.set()
         sender = asyncio.get_running_loop().create_task(self._sender(ws, request, wake))
+        self._senders[key] = sender
         try:
             async for msg in ws:  # read-only: anything the page sends is discarded
                 if msg.type == WSMsgType.ERROR:
                     break
         finally:
             self._wake.pop(key, None)
+            self._senders.pop(key, None)
             self._sockets.discard(ws)
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):

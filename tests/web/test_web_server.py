@@ -218,3 +218,21 @@ def test_stop_is_prompt_with_browsers_connected_even_one_that_stopped_reading():
     took, kind = asyncio.run(go())
     assert took < 4.0
     assert kind in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+
+
+def test_stop_sends_each_browser_the_last_state_first():
+    async def go():
+        lm = LiveMap(FIELD)
+        await lm.start()
+        async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{lm.port}/ws") as ws:
+            assert json.loads((await ws.receive(timeout=5)).data)["type"] == "field"
+            lm.publish(state(1.0))
+            await asyncio.sleep(0.05)  # sent at once; the sender now waits out its 0.2 s
+            lm.publish(state(2.0))  # the run's end, inside the sender's pause
+            await lm.stop()
+            got = []
+            while (m := await ws.receive(timeout=5)).type == aiohttp.WSMsgType.TEXT:
+                got.append(json.loads(m.data))
+        return [g["data"]["t_s"] for g in got if g["type"] == "state" and "t_s" in g["data"]]
+
+    assert asyncio.run(go())[-1] == 2.0
