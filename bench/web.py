@@ -3,31 +3,33 @@
 Each run is a whole `cropduster demo` (the emulator in its own process, the planner in another)
 of the demo field with ``--drones`` spray drones along the south edge and ``run.t_end_s`` cut to
 ``--t-end``, serving the live map on a free port. Three kinds of run, interleaved over
-``--rounds`` (a shared machine's load changes under a run):
+``--rounds`` (a shared machine's load changes under a run), the order turned each round:
 
 - ``no browser``: the map served, nobody watching;
 - ``N browsers``: N protocol clients in one other process that read like the page does (GET the
-  page and its script, then the WebSocket, every message read and ``json.loads``-ed); not
+  page, its script and style, then the WebSocket, every message read and ``json.loads``-ed); not
   headless Chromium: N of them would take the planner's 2 cores from it, and a real browser
   watches from another machine;
-- ``N + 1 stalled``: the same, plus a client that completes the WebSocket handshake, reads
-  the first frame and then never reads again (its receive buffer 4 KiB, so the stall reaches
-  the server within seconds), for ``--stall-t-end`` mission seconds.
+- ``N + 1 stalled``: the same, plus a client that completes the WebSocket handshake and then
+  never reads again (its receive buffer 4 KiB).
 
 Prints per run the run's own command lag (summary.json's ``lag_s``: how many mission seconds
-each tick started after its time, as the demo's closing screen shows it), the messages and
-bytes the browsers read, when the server cut the stalled client (its socket's TCP state seen
-leaving ESTABLISHED), and the planner process's RSS every ``--rss-every`` wall seconds; then
-the p99 ratio (median over rounds) of the watched runs to the unwatched ones.
+each tick started after its time, as the demo's closing screen shows it; the per-tick lags are
+written to lags.json beside it to show when the late ticks came), the machine's load average at
+its start and end, the messages and bytes the browsers read, and every ``--every`` wall seconds
+the planner process's RSS and the map connections it holds (``ss``: the stalled one's cut shows
+as a drop by one); then the p99 ratio (median over rounds) of the watched runs to the unwatched
+ones and the RSS at the end of each run.
 
-    python bench/web.py [--drones 16] [--clients 10] [--t-end 150] [--stall-t-end 400]
-                        [--rounds 3] [--speedup 10] [--out bench-web]
+    python bench/web.py [--drones 16] [--clients 10] [--t-end 240] [--rounds 3] [--speedup 5]
+                        [--out bench-web]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -61,10 +63,10 @@ sys.exit(main(sys.argv[1:]))
 
 CLIENTS = r'''
 """N browsers that read every message, and optionally one that stalls after its first frame."""
-import asyncio, json, signal, socket, struct, sys, time
+import asyncio, json, signal, socket, sys
 import aiohttp
 
-stats = {"messages": 0, "bytes": 0, "connected": 0, "stall_cut_s": None}
+stats = {"messages": 0, "bytes": 0, "connected": 0}
 
 async def reader(base):
     async with aiohttp.ClientSession() as s:
@@ -78,9 +80,6 @@ async def reader(base):
                 stats["messages"] += 1
                 stats["bytes"] += len(m.data)
 
-def tcp_state(sock):
-    return struct.unpack("B", sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 1))[0]
-
 async def stalled(host, port):
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
@@ -89,11 +88,7 @@ async def stalled(host, port):
                  b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
     assert b" 101 " in sock.recv(1024).split(b"\r\n")[0] + b" "
     stats["connected"] += 1
-    t0 = time.monotonic()
-    while tcp_state(sock) == 1:  # ESTABLISHED: the server still holds it
-        await asyncio.sleep(0.2)
-    stats["stall_cut_s"] = round(time.monotonic() - t0, 1)
-    await asyncio.sleep(3600)
+    await asyncio.sleep(3600)  # never reads again
 
 async def main(host, port, n, stall):
     base = f"http://{host}:{port}/"
@@ -121,7 +116,9 @@ class Run:
     period_s: float = 0.2
     ticks: int = 0
     wall_s: float = 0.0
+    load: tuple[float, float] = (0.0, 0.0)  # the machine's 1-minute load average at start, end
     rss_mb: list[float] = field(default_factory=list)
+    conns: list[int] = field(default_factory=list)  # the planner's open map connections, sampled
     clients: dict[str, object] = field(default_factory=dict)
 
 
@@ -154,14 +151,24 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def map_connections(pid: int, port: int) -> int:
+    """The established TCP connections on the map's port that process ``pid`` still holds (a
+    connection the server closed, even one whose unread bytes linger in the kernel, is not)."""
+    out = subprocess.run(
+        ["ss", "-Htnp", "state", "established", f"( sport = :{port} )"], capture_output=True, text=True
+    ).stdout
+    return sum(f"pid={pid}," in line for line in out.splitlines())
+
+
 def demo_run(
-    label: str, mission: Path, out: Path, speedup: float, clients: int, stall: bool, rss_every_s: float
+    label: str, mission: Path, out: Path, speedup: float, clients: int, stall: bool, every_s: float
 ) -> Run:
     """One `cropduster demo --web`, the clients started when it prints the map's URL."""
     shutil.rmtree(out, ignore_errors=True)
     cmd = [sys.executable, "-c", DEMO, "demo", "--mission", str(mission), "--out", str(out)]
     cmd += ["--speedup", f"{speedup:g}", "--web", "127.0.0.1:0"]
     run, t0 = Run(label), time.monotonic()
+    run.load = (os.getloadavg()[0], 0.0)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     url: list[str] = []
     seen = threading.Event()
@@ -175,23 +182,38 @@ def demo_run(
 
     reader = threading.Thread(target=lines, daemon=True)
     reader.start()
-    client = None
-    while proc.poll() is None:
-        if seen.is_set() and client is None and (clients or stall):
-            hostport = url[0].split("//", 1)[1].split("/", 1)[0]
-            host, port = hostport.rsplit(":", 1)
-            client_cmd = [sys.executable, "-c", CLIENTS, host, port, str(clients), "1" if stall else "0"]
-            client = subprocess.Popen(client_cmd, stdout=subprocess.PIPE, text=True)
-        if (v := rss_mb(proc.pid)) is not None:
-            run.rss_mb.append(v)
-        time.sleep(rss_every_s)
-    run.wall_s = time.monotonic() - t0
+    client, port = None, 0
+    try:
+        while proc.poll() is None:
+            if seen.is_set() and client is None:
+                host, port_text = url[0].split("//", 1)[1].split("/", 1)[0].rsplit(":", 1)
+                port = int(port_text)
+                if clients or stall:
+                    client_cmd = [
+                        sys.executable,
+                        "-c",
+                        CLIENTS,
+                        host,
+                        port_text,
+                        str(clients),
+                        str(int(stall)),
+                    ]
+                    client = subprocess.Popen(client_cmd, stdout=subprocess.PIPE, text=True)
+            if (v := rss_mb(proc.pid)) is not None:
+                run.rss_mb.append(v)
+                if port:
+                    run.conns.append(map_connections(proc.pid, port))
+            time.sleep(every_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()  # interrupted: its emulator ends with it (PR_SET_PDEATHSIG)
+        if client is not None:
+            client.terminate()
+            text, _ = client.communicate(10)
+            run.clients = json.loads(text.strip().splitlines()[-1]) if text.strip() else {}
+    run.wall_s, run.load = time.monotonic() - t0, (run.load[0], os.getloadavg()[0])
     reader.join(5)
-    if client is not None:
-        client.terminate()
-        text, _ = client.communicate(10)
-        run.clients = json.loads(text.strip().splitlines()[-1]) if text.strip() else {}
-    if proc.returncode != 0:
+    if proc.wait() != 0:
         raise SystemExit(f"bench/web.py: {label}: cropduster demo exited {proc.returncode} ({out})")
     summary = json.loads((out / "summary.json").read_text())
     run.lag, run.ticks, run.period_s = summary["lag_s"], int(summary["ticks"]), float(summary["period_s"])
@@ -201,71 +223,73 @@ def demo_run(
 
 
 def show(run: Run) -> None:
-    """One run's line."""
+    """One run's lines: its lag and what the browsers read, its late ticks, RSS, connections."""
     c = run.clients
-    seen = f"{c.get('messages', 0):>6} msgs {int(c.get('bytes', 0)) / 1e6:6.1f} MB" if c else " " * 20
-    cut = f"stall cut at {c['stall_cut_s']} s" if c.get("stall_cut_s") is not None else ""
-    rss = " ".join(f"{v:.0f}" for v in run.rss_mb)
+    seen = f"{c.get('messages', 0):>6} msgs {int(c.get('bytes', 0)) / 1e6:6.1f} MB" if c else f"{'-':>20}"
     print(
         f"{run.label:<18}{run.ticks:>6}{run.lag['median']:>8.3f}{run.lag['p99']:>8.3f}"
-        f"{run.lag['max']:>8.3f}{run.wall_s:>7.0f}s {seen} {cut}"
+        f"{run.lag['max']:>8.3f}{run.wall_s:>7.0f}s {run.load[0]:>5.1f}{run.load[1]:>5.1f} {seen}"
     )
     if run.lags:
         lags = np.array(run.lags)
         late = np.flatnonzero(lags >= np.percentile(lags, 99))
         at = " ".join(f"{k * run.period_s:.0f}" for k in late[:12])
         print(f"{'':<18}late ticks (>= p99) at mission s: {at}")
-    print(f"{'':<18}RSS MB: {rss}")
+    print(f"{'':<18}RSS MB: {' '.join(f'{v:.0f}' for v in run.rss_mb)}")
+    if any(run.conns):
+        print(f"{'':<18}map connections: {' '.join(str(n) for n in run.conns)}")
+
+
+def stall_cut_s(run: Run, clients: int, every_s: float) -> float | None:
+    """Wall seconds from the stalled client's connection (clients + 1 open) to its cut (clients)."""
+    full = [k for k, n in enumerate(run.conns) if n == clients + 1]
+    after = [k for k, n in enumerate(run.conns) if full and k > full[0] and n <= clients]
+    return (after[0] - full[0]) * every_s if after else None
 
 
 def main(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    short = mission_file(out, args.drones, args.t_end)
-    long = mission_file(out, args.drones, args.stall_t_end)
-    kinds = [
-        ("no browser", short, 0, False),
-        (f"{args.clients} browsers", short, args.clients, False),
-    ]
+    mission = mission_file(out, args.drones, args.t_end)
+    n = args.clients
+    kinds = [("no browser", 0, False), (f"{n} browsers", n, False), (f"{n} + 1 stalled", n, True)]
     runs: dict[str, list[Run]] = {k[0]: [] for k in kinds}
     print(
-        f"bench/web.py: cropduster demo --web, {args.drones} drones, t_end {args.t_end:g} s "
-        f"(stalled: {args.stall_t_end:g} s) at speedup {args.speedup:g}, {args.rounds} rounds"
+        f"bench/web.py: cropduster demo --web, {args.drones} drones, t_end {args.t_end:g} s at "
+        f"speedup {args.speedup:g}, {args.rounds} rounds; lag in mission s (summary.json lag_s)"
     )
-    print(f"{'run':<18}{'ticks':>6}{'lag p50':>8}{'p99':>8}{'max':>8}{'wall':>8} browsers read")
-    for r in range(args.rounds):
-        for label, mission, n, stall in kinds if r % 2 == 0 else kinds[::-1]:
-            run = demo_run(label, mission, out / f"run-{r}-{n}", args.speedup, n, stall, args.rss_every)
+    print(f"{'run':<18}{'ticks':>6}{'lag p50':>8}{'p99':>8}{'max':>8}{'wall':>8}  load   browsers read")
+    for r in range(args.rounds):  # interleaved, the order turned each round
+        for label, clients, stall in kinds if r % 2 == 0 else kinds[::-1]:
+            where = out / f"run-{r}-{clients}{'-stalled' if stall else ''}"
+            run = demo_run(label, mission, where, args.speedup, clients, stall, args.every)
             runs[label].append(run)
             show(run)
-    stalled_label = f"{args.clients} + 1 stalled"
-    stalled = demo_run(
-        stalled_label, long, out / "run-stalled", args.speedup, args.clients, True, args.rss_every
-    )
-    show(stalled)
-    base = float(np.median([r.lag["p99"] for r in runs[kinds[0][0]]]))
-    watched = float(np.median([r.lag["p99"] for r in runs[kinds[1][0]]]))
-    print(
-        f"command lag p99 (median of {args.rounds} rounds): {watched:.3f} s with {args.clients} "
-        f"browsers, {base:.3f} s with none: ratio {watched / base:.2f} ({(watched - base) / base:+.0%})"
-    )
-    rss = stalled.rss_mb
-    half = len(rss) // 2
-    print(
-        f"{stalled_label}: planner RSS {rss[0]:.0f} MB at start, {max(rss[:half] or rss):.0f} MB max "
-        f"in the first half, {max(rss[half:] or rss):.0f} MB max in the second, {rss[-1]:.0f} MB at "
-        f"the end; the stalled client cut at {stalled.clients.get('stall_cut_s')} s"
-    )
+    p99 = {k: float(np.median([r.lag["p99"] for r in v])) for k, v in runs.items()}
+    base = p99[kinds[0][0]]
+    for label, _, _ in kinds[1:]:
+        print(
+            f"command lag p99, median of {args.rounds} rounds: {label} {p99[label]:.3f} s, no browser "
+            f"{base:.3f} s: ratio {p99[label] / base:.2f} ({(p99[label] - base) / base:+.0%})"
+        )
+    for label, _, stall in kinds:
+        ends = [r.rss_mb[-1] for r in runs[label]]
+        peaks = [max(r.rss_mb) for r in runs[label]]
+        cut = [stall_cut_s(r, n, args.every) for r in runs[label]] if stall else []
+        print(
+            f"{label}: planner RSS at the end {' '.join(f'{v:.0f}' for v in ends)} MB, peak "
+            f"{' '.join(f'{v:.0f}' for v in peaks)} MB"
+            + (f"; the stalled client cut after {cut} s wall" if stall else "")
+        )
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--drones", type=int, default=16)
     ap.add_argument("--clients", type=int, default=10)
-    ap.add_argument("--t-end", type=float, default=150.0, help="mission seconds of the lag runs")
-    ap.add_argument("--stall-t-end", type=float, default=400.0, help="mission seconds of the stalled run")
+    ap.add_argument("--t-end", type=float, default=240.0, help="mission seconds of each run")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--speedup", type=float, default=10.0)
-    ap.add_argument("--rss-every", type=float, default=2.0, help="wall seconds between RSS samples")
+    ap.add_argument("--speedup", type=float, default=5.0)
+    ap.add_argument("--every", type=float, default=2.0, help="wall seconds between RSS samples")
     ap.add_argument("--out", default="bench-web")
     main(ap.parse_args())
