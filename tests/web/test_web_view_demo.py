@@ -1,11 +1,12 @@
 """`cropduster view` end to end: a short `cropduster demo` run directory played from start to end
 by the `view` command in headless Chromium, its last picture checked against the run's final
-snapshots.png state (the drones where the figure's last panel draws them, within 1 m).
+snapshots.png state: the page's drones, and the markers' pixels in the screenshot taken at the
+end, where the figure's last panel draws the drones (within 1 m).
 
 The figure's state is what the demo handed ``plots.plot_snapshots`` (a spy in the demo's own
 process, SNAPSHOT_SPY), not anything view reads: the planner's positions at its last frame, from
-its links, against view's from the tlogs. Skipped with one line without Chromium, as
-test_web_browser. ~40 s wall (the demo flies 60 mission seconds at speedup 10).
+its links, against view's from the tlogs. Skipped without Chromium by test_web_browser's import
+(the same one line). ~40-60 s wall (the demo flies 60 mission seconds at speedup 10).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.web.test_web_browser import BROWSER, CHROMIUM_FLAGS, sync_playwright
+from tests.web.test_web_browser import BROWSER, CHROMIUM_FLAGS, sync_playwright  # skips without one
 
 ROOT = Path(__file__).resolve().parents[2]
 T_END_S = 60.0  # the team has flown 20 s under control (control.start_s is 40 s)
@@ -94,7 +95,6 @@ def marker_centred(shot: np.ndarray, px: float, py: float, rgb: tuple[int, int, 
     return True
 
 
-@pytest.mark.skipif(BROWSER is None or sync_playwright is None, reason="no Chromium (test_web_browser)")
 def test_view_plays_a_demo_run_to_its_end_where_snapshots_png_leaves_the_drones(tmp_path):
     from matplotlib.image import imread
 
