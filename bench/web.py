@@ -119,7 +119,7 @@ class Run:
     load: tuple[float, float] = (0.0, 0.0)  # the machine's 1-minute load average at start, end
     rss_mb: list[float] = field(default_factory=list)
     conns: list[int] = field(default_factory=list)  # the planner's open map connections, sampled
-    clients: dict[str, object] = field(default_factory=dict)
+    clients: dict[str, int] = field(default_factory=dict)
 
 
 def mission_file(out: Path, drones: int, t_end_s: float) -> Path:
@@ -209,7 +209,7 @@ def demo_run(
             proc.kill()  # interrupted: its emulator ends with it (PR_SET_PDEATHSIG)
         if client is not None:
             client.terminate()
-            text, _ = client.communicate(10)
+            text, _ = client.communicate(timeout=10)
             run.clients = json.loads(text.strip().splitlines()[-1]) if text.strip() else {}
     run.wall_s, run.load = time.monotonic() - t0, (run.load[0], os.getloadavg()[0])
     reader.join(5)

@@ -49,6 +49,7 @@ def tlog_positions(path: Path, sysid: int) -> dict[int, tuple[float, float]]:
     """GLOBAL_POSITION_INT by pymavlink, keyed on time_boot_ms (the lockstep vehicle boots at
     mission time 0), as local metres."""
     origin = load_mission(MISSION).field.origin
+    assert origin is not None
     data, i, out = path.read_bytes(), 0, {}
     mav = mavlink2.MAVLink(None)
     mav.robust_parsing = True
@@ -66,7 +67,7 @@ def tlog_positions(path: Path, sysid: int) -> dict[int, tuple[float, float]]:
 def test_replay_web_shows_the_replay_as_it_runs_and_changes_none_of_its_decisions(tmp_path):
     plain = replay(tmp_path / "plain")
     watched = replay(tmp_path / "web", "--web", "127.0.0.1:0")
-    assert watched.stdout is not None
+    assert watched.stdout is not None and watched.stderr is not None
     line = watched.stdout.readline()
     assert "cropduster replay: live map at http://127.0.0.1:" in line, (line, watched.stderr.read())
     messages = asyncio.run(read_map(line.split(" at ", 1)[1].strip()))

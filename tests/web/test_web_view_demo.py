@@ -78,7 +78,7 @@ def start_view(run: Path, speed: float) -> tuple[subprocess.Popen, str]:
     line = proc.stdout.readline()
     if "cropduster view: http" not in line:
         proc.kill()
-        raise AssertionError(f"view printed {line!r}: {proc.communicate(10)[1][-2000:]}")
+        raise AssertionError(f"view printed {line!r}: {proc.communicate(timeout=10)[1][-2000:]}")
     return proc, line.split("cropduster view: ", 1)[1].strip()
 
 
@@ -121,6 +121,7 @@ def test_view_plays_a_demo_run_to_its_end_where_snapshots_png_leaves_the_drones(
             wall = time.monotonic() - t0
             end = page.evaluate("() => ({t: cropdusterMap.t, drones: cropdusterMap.drones})")
             box = page.locator("#map").bounding_box()
+            assert box is not None
             size = page.evaluate(
                 "() => { const c = document.getElementById('map'); return [c.width, c.height]; }"
             )
