@@ -14,14 +14,18 @@ of the demo field with ``--drones`` spray drones along the south edge and ``run.
   never reads again (its receive buffer 4 KiB).
 
 Prints per run the run's own command lag (summary.json's ``lag_s``: how many mission seconds
-each tick started after its time, as the demo's closing screen shows it; the per-tick lags are
-written to lags.json beside it to show when the late ticks came), the machine's load average at
-its start and end, the messages and bytes the browsers read, and every ``--every`` wall seconds
-the planner process's RSS and the map connections it holds (``ss``: the stalled one's cut shows
-as a drop by one); then the p99 ratio (median over rounds) of the watched runs to the unwatched
-ones and the RSS at the end of each run.
+each tick started after its time, as the demo's closing screen shows it; the per-tick lags go
+to flight.json beside it, to show when the late ticks came), the planner's CPU seconds to the
+end of its flight (a cost the machine's load hardly moves, unlike the lag), the machine's load
+average at its start and end, the messages and bytes the browsers read, and every ``--every``
+wall seconds the planner process's RSS and the map connections it holds (``ss``: the stalled
+one's cut shows as a drop by one); then the medians over rounds: the p99 and CPU of the watched
+runs against the unwatched ones, and the RSS at the end of each run. The planner must keep its
+clock for the lag to mean anything: at speedup 5 and 10 on the shared 2-core machine (load 5-9)
+16 drones fell behind by up to 58 s (the lag grows run-long, so its p99 is the backlog), hence
+speedup 2 by default.
 
-    python bench/web.py [--drones 16] [--clients 10] [--t-end 240] [--rounds 3] [--speedup 5]
+    python bench/web.py [--drones 16] [--clients 10] [--t-end 100] [--rounds 3] [--speedup 2]
                         [--out bench-web]
 """
 
@@ -44,9 +48,10 @@ ROOT = Path(__file__).resolve().parents[1]
 DEMO_MISSION = ROOT / "missions" / "demo-field.toml"
 URL_MARK = "live map at "
 # The demo run as `cropduster demo`, its per-tick lag (summary.json keeps only its median, p99
-# and max) also written to lags.json in the run directory, to show when the late ticks came.
+# and max: this shows when the late ticks came) and the planner's CPU seconds up to the end of
+# its flight (all its threads; not the emulator's, not the figures') written to flight.json.
 DEMO = r"""
-import json, sys
+import json, sys, time
 from pathlib import Path
 from cropduster.cli.main import main
 from cropduster.service.recorder import Recorder
@@ -55,7 +60,8 @@ finish = Recorder.finish
 
 def dump(self, summary):
     finish(self, summary)
-    Path(self.run.out, "lags.json").write_text(json.dumps(self.lags))
+    flight = {"lags": self.lags, "cpu_s": time.process_time()}  # the planner's CPU to the end of its flight
+    Path(self.run.out, "flight.json").write_text(json.dumps(flight))
 
 Recorder.finish = dump
 sys.exit(main(sys.argv[1:]))
@@ -114,6 +120,7 @@ class Run:
     lag: dict[str, float] = field(default_factory=dict)
     lags: list[float] = field(default_factory=list)
     period_s: float = 0.2
+    cpu_s: float = 0.0  # the planner's CPU seconds to the end of its flight
     ticks: int = 0
     wall_s: float = 0.0
     load: tuple[float, float] = (0.0, 0.0)  # the machine's 1-minute load average at start, end
@@ -217,8 +224,9 @@ def demo_run(
         raise SystemExit(f"bench/web.py: {label}: cropduster demo exited {proc.returncode} ({out})")
     summary = json.loads((out / "summary.json").read_text())
     run.lag, run.ticks, run.period_s = summary["lag_s"], int(summary["ticks"]), float(summary["period_s"])
-    if (out / "lags.json").exists():
-        run.lags = json.loads((out / "lags.json").read_text())
+    if (out / "flight.json").exists():
+        flight = json.loads((out / "flight.json").read_text())
+        run.lags, run.cpu_s = flight["lags"], float(flight["cpu_s"])
     return run
 
 
@@ -228,7 +236,8 @@ def show(run: Run) -> None:
     seen = f"{c.get('messages', 0):>6} msgs {int(c.get('bytes', 0)) / 1e6:6.1f} MB" if c else f"{'-':>20}"
     print(
         f"{run.label:<18}{run.ticks:>6}{run.lag['median']:>8.3f}{run.lag['p99']:>8.3f}"
-        f"{run.lag['max']:>8.3f}{run.wall_s:>7.0f}s {run.load[0]:>5.1f}{run.load[1]:>5.1f} {seen}"
+        f"{run.lag['max']:>8.3f}{run.cpu_s:>7.1f}s{run.wall_s:>6.0f}s"
+        f" {run.load[0]:>5.1f}{run.load[1]:>5.1f} {seen}"
     )
     if run.lags:
         lags = np.array(run.lags)
@@ -258,7 +267,10 @@ def main(args: argparse.Namespace) -> None:
         f"bench/web.py: cropduster demo --web, {args.drones} drones, t_end {args.t_end:g} s at "
         f"speedup {args.speedup:g}, {args.rounds} rounds; lag in mission s (summary.json lag_s)"
     )
-    print(f"{'run':<18}{'ticks':>6}{'lag p50':>8}{'p99':>8}{'max':>8}{'wall':>8}  load   browsers read")
+    print(
+        f"{'run':<18}{'ticks':>6}{'lag p50':>8}{'p99':>8}{'max':>8}{'CPU':>8}{'wall':>7}"
+        "  load   browsers read"
+    )
     for r in range(args.rounds):  # interleaved, the order turned each round
         for label, clients, stall in kinds if r % 2 == 0 else kinds[::-1]:
             where = out / f"run-{r}-{clients}{'-stalled' if stall else ''}"
@@ -271,6 +283,12 @@ def main(args: argparse.Namespace) -> None:
         print(
             f"command lag p99, median of {args.rounds} rounds: {label} {p99[label]:.3f} s, no browser "
             f"{base:.3f} s: ratio {p99[label] / base:.2f} ({(p99[label] - base) / base:+.0%})"
+        )
+    cpu = {k: float(np.median([r.cpu_s for r in v])) for k, v in runs.items()}
+    for label, _, _ in kinds[1:]:
+        print(
+            f"planner CPU to the end of the flight, median: {label} {cpu[label]:.1f} s, no browser "
+            f"{cpu[kinds[0][0]]:.1f} s: {(cpu[label] - cpu[kinds[0][0]]) / cpu[kinds[0][0]]:+.1%}"
         )
     for label, _, stall in kinds:
         ends = [r.rss_mb[-1] for r in runs[label]]
@@ -287,9 +305,9 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--drones", type=int, default=16)
     ap.add_argument("--clients", type=int, default=10)
-    ap.add_argument("--t-end", type=float, default=240.0, help="mission seconds of each run")
+    ap.add_argument("--t-end", type=float, default=100.0, help="mission seconds of each run")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--speedup", type=float, default=5.0)
+    ap.add_argument("--speedup", type=float, default=2.0)
     ap.add_argument("--every", type=float, default=2.0, help="wall seconds between RSS samples")
     ap.add_argument("--out", default="bench-web")
     main(ap.parse_args())
