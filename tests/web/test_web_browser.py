@@ -232,7 +232,7 @@ def test_a_live_map_fed_the_recorded_run_shows_it_as_it_flies(browser, loop, tmp
         wall = time.monotonic() - t_wall
         check_against_tlogs(samples)
         frames = samples[-1]["frames"] - samples[0]["frames"]
-        assert published > 200 and frames <= 5.0 * wall * 1.2 + 3  # ~5 Hz whatever the tick rate
+        assert published > 3 * frames and frames <= 5.0 * wall * 1.2 + 3  # ~5 Hz whatever the tick rate
         screenshot(page, tmp_path / "live-map-live.png")
     finally:
         page.close()

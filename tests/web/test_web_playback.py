@@ -54,11 +54,12 @@ def tlog_truth(sysid: int) -> dict[str, np.ndarray]:
 
 
 def reference_at(sysid: int, t_mission: float, pb: RunPlayback) -> tuple[np.ndarray, bool]:
-    """The tlog's last position and pump (PWM above 1000) at or before mission time t."""
+    """The tlog's last position and pump (PWM above 1000) at or before mission time t (its first
+    record before the first: a vehicle on the ground, its pump off)."""
     ref = tlog_truth(sysid)
     wall = pb.wall_t0 + t_mission / pb.speedup
-    j = int(np.searchsorted(ref["pos"][:, 0], wall, side="right")) - 1
-    k = int(np.searchsorted(ref["pwm"][:, 0], wall, side="right")) - 1
+    j = max(int(np.searchsorted(ref["pos"][:, 0], wall, side="right")) - 1, 0)
+    k = max(int(np.searchsorted(ref["pwm"][:, 0], wall, side="right")) - 1, 0)
     return ref["pos"][j, 1:3], bool(ref["pwm"][k, 1] > 1000)
 
 
