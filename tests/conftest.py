@@ -3,6 +3,11 @@ Hypothesis profiles for the fuzz tests (bounded and derandomised in CI, ``--fuzz
 
 from __future__ import annotations
 
+import fcntl
+import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +32,50 @@ def pytest_configure(config: pytest.Config) -> None:
     settings.load_profile("fuzz-long" if config.getoption("--fuzz-long") else "ci")
 
 
+SHARED_RUNS = ("demo_run", "demo_plan")  # session fixtures: their tests run on one worker
+# tests that fly vehicles or a planner on the wall clock at a speedup: with pytest-xdist one of
+# them runs at a time (a lock across the workers), beside the tests that only compute
+FLIGHTS = (
+    "tests/service/",
+    "tests/onboard/",
+    "tests/link/",
+    "tests/sim/",
+    "tests/observer/",
+    "tests/missionfiles/test_missionfiles_f",
+    "tests/cli/test_demo",
+    "tests/record/test_job_demo.py",
+    "tests/web/test_web_live.py",
+    "tests/web/test_web_browser.py",
+    "tests/sensors/test_sensor_trust.py",
+    "tests/test_safety_guard.py",
+)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # pytest-xdist's loadgroup: a file's tests stay on one worker (its module fixtures run once),
+    # and the tests of a shared session run go with it wherever their files are
+    for item in items:
+        shared = next((f for f in SHARED_RUNS if f in getattr(item, "fixturenames", ())), None)
+        item.add_marker(pytest.mark.xdist_group(shared or item.nodeid.split("::")[0]))
     if config.getoption("--fuzz-long"):  # long runs take what they take; an hour still ends a hang
         for item in items:
             if item.path.name == "test_fuzz.py":
                 item.add_marker(pytest.mark.timeout(3600))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    """Under pytest-xdist, a flight (FLIGHTS) holds a lock shared by the run's workers through its
+    setup (module and session flights included), call and teardown."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None or not item.nodeid.startswith(FLIGHTS):
+        return (yield)
+    with open(Path(tempfile.gettempdir()) / f"cropduster-flights-{run}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return (yield)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @pytest.fixture(autouse=True)
@@ -44,6 +88,21 @@ def _strict_floats():
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """`cropduster demo --out DIR` at its defaults, once for the session: its run directory and
+    its completed process, read (never changed) by the tests of the screen, the summary and the
+    application record."""
+    out = tmp_path_factory.mktemp("demo-run") / "demo"
+    r = subprocess.run(
+        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    return out, r
 
 
 @pytest.fixture(scope="session")

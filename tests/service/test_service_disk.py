@@ -24,6 +24,13 @@ def _limited() -> None:
 
 def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(tmp_path):
     mp = write_mission(tmp_path, t_end=300.0)
+    # the drones take off where their footprints and the gate's lead (5.8 m here) are on the
+    # field, so each sprays within the seconds the run directory has room for
+    homes = "initial_m = [[15.0, 20.0], [35.0, 20.0], [55.0, 20.0], [75.0, 20.0]]"
+    mp.write_text(
+        mp.read_text().replace("initial_m = [[15.0, 8.0], [35.0, 8.0], [55.0, 8.0], [75.0, 8.0]]", homes)
+    )
+    assert homes in mp.read_text()
     port = free_udp_port()
     emu = tmp_path / "emu"
     th = start_world(mp, emu, port)
@@ -52,5 +59,8 @@ def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(
     for sysid in ("1", "2", "3", "4"):
         rtl = [float(e["t_s"]) for e in events if e["sysid"] == sysid and "->RTL" in e["text"]]
         assert rtl, (sysid, [e["text"] for e in events if e["sysid"] == sysid][-8:])
-        assert rtl[0] < 200.0, rtl  # stopped early: the mission runs 300 s (the emulator clock is ahead)
+        armed = [float(e["t_s"]) for e in events if e["sysid"] == sysid and e["text"] == "armed"]
+        assert armed, sysid
+        # stopped early: the mission runs 300 s from the takeoff (the emulator's clock starts first)
+        assert rtl[0] - armed[0] < 200.0, (armed, rtl)
         assert not [s for s in sprays if s["sysid"] == sysid and float(s["t_s"]) >= rtl[0]]
