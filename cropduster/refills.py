@@ -8,13 +8,13 @@ queueing together. `refill_below` 0 or unset is "when empty" (no look-ahead, not
 with neither it nor `[refill]` the dry tank flies RTL home (the Controller's dry-tank cycle).
 
 A tender (`refill.station_m`; by default one at each drone's home) serves `refill.stations`
-drones at once: a sent drone holds a slot from the moment it is granted until it is airborne again with a
-full tank. Without a free slot it queues at its own hold point (25 m-ish from the station toward
-the field's middle, inside the geofence), hovering or landed (`refill.wait`); a freed slot goes to
-the most urgent (least left for its own threshold, so a staggered higher threshold is not
-starved; ties to the longest waiting) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION
-(guided, pump off, on a route inside the field at max speed) [-> QUEUED] -> LAND at the station
--> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
+drones at once: a sent drone holds a slot from its grant until it is airborne again, full.
+Without a free slot it queues at its own hold point (2 x footprint + separation per place in the
+team, from the station toward the field's middle, inside the geofence), hovering or landed
+(`refill.wait`); a freed slot goes to the most urgent (least left for its threshold, ties to the
+longest waiting) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION (guided, pump
+off, on a route inside the field at max speed) [-> QUEUED] -> LAND at the station, once there
+and slow -> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
 """
 
 from __future__ import annotations
