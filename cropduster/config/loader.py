@@ -49,6 +49,7 @@ from cropduster.config.team import ControlSpec, VehicleSpec
 from cropduster.errors import ConfigError, RenamedKeyError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import integer, real, string
+from cropduster.weather.spec import WEATHER_VEHICLE_KEYS, read_weather
 
 
 class _Table:
@@ -262,13 +263,15 @@ def _sensors(data: Any, fspec: FieldSpec, base: Path, raw: dict[str, Any]) -> Se
     return SensorSpec(pos, mesh=mesh, csv=csv_name, **extra, **kw)
 
 
-def _vehicles(data: Any) -> tuple[VehicleSpec, dict[str, Any]]:
-    """[vehicles]: the team (count and initial_m required), and its sprayer keys (config/product.py)."""
+def _vehicles(data: Any) -> tuple[VehicleSpec, dict[str, Any], dict[str, Any]]:
+    """[vehicles]: the team (count and initial_m required), its sprayer keys (config/product.py)
+    and its weather keys (droplet, max_wind_m_s: cropduster/weather/spec.py)."""
     t = _Table(data if data is not None else {}, "vehicles")
     sprayer = t.pick(SPRAYER_KEYS)
+    weather = t.pick(WEATHER_VEHICLE_KEYS)
     kw = t.pick(_keys(VehicleSpec), required=("count", "initial_m"))
     t.done()
-    return VehicleSpec(**kw), sprayer
+    return VehicleSpec(**kw), sprayer, weather
 
 
 def _control(data: Any) -> ControlSpec:
@@ -319,9 +322,16 @@ def mission_from_dict(
     model = _model(top.get("model"))
     sources = _sources(top.get("sources"), fspec)
     sensors = _sensors(top.get("sensors", required=True), fspec, base, raw)
-    vehicles, sprayer_keys = _vehicles(top.get("vehicles", required=True))
+    vehicles, sprayer_keys, weather_keys = _vehicles(top.get("vehicles", required=True))
     sprayer = read_sprayer(sprayer_keys)
     vehicles = physical_team(vehicles, product, sprayer, fspec.time_scale_s, raw["vehicles"])
+    weather = read_weather(
+        top.get("weather"),
+        weather_keys,
+        release_height_m=vehicles.altitude_m,
+        product_max_wind_m_s=product.max_wind_m_s if product is not None else None,
+        read_side_file=lambda k, v: _side_text(base, raw, k, v),
+    )
     control = _control(top.get("control"))
     run = _run(top.get("run"))
     plan = _plan(top.get("plan"))
@@ -342,7 +352,17 @@ def mission_from_dict(
         product=product,
         operator=operator,
         sprayer=sprayer,
+        weather=weather,
     )
+
+
+def _side_text(base: Path, raw: dict[str, Any], key: str, value: Any) -> tuple[str, str]:
+    """A side file named by `key` (e.g. weather.csv): its resolved path (written back absolute
+    into `raw`, as the other side files) and its text."""
+    p = _resolve(base, key, value)
+    table, name = key.split(".")
+    raw[table][name] = str(p.resolve())
+    return str(p), read_text(key, p, MAX_SIDE_FILE_BYTES, side_file=True)
 
 
 def load_mission(path: str | Path, overrides: Iterable[str] = ()) -> Mission:

@@ -37,6 +37,7 @@ from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import boolean, choice, integer, nonneg, positive, real
+from cropduster.weather.spec import WeatherSpec
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
@@ -423,6 +424,7 @@ class Mission:
     product: ProductSpec | None = None
     operator: OperatorSpec | None = None
     sprayer: SprayerSpec = dataclasses.field(default_factory=SprayerSpec)
+    weather: WeatherSpec = dataclasses.field(default_factory=WeatherSpec)  # [weather]: calm if absent
 
     def __post_init__(self) -> None:
         f = self.field

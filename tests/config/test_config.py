@@ -309,9 +309,10 @@ def test_errors_show_values_as_written_in_the_file():
     [
         (
             "vehicles",
-            "altitude_m, count, fence_margin_m, flow_calibration, footprint_radius_m, "
+            "altitude_m, count, droplet, fence_margin_m, flow_calibration, footprint_radius_m, "
             "gcs_failsafe_timeout_s, initial_m, kp, kv, link_loss_action, link_timeout_s, "
-            "max_accel_m_s2, max_speed_m_s, max_start_distance_m, min_separation_m, min_spray_alt_m, "
+            "max_accel_m_s2, max_speed_m_s, max_start_distance_m, max_wind_m_s, min_separation_m, "
+            "min_spray_alt_m, "
             "order, paths_m, payload, pump_method, pump_servo, refill_s, spray_max_rate, "
             "spray_overhang_m, spray_pattern, swath_m, tank_l",
         ),
