@@ -24,8 +24,9 @@ import numpy as np
 
 from cropduster.config import Mission
 from cropduster.field import FieldModel, Spray
-from cropduster.scenario import build_field_model, sensor_positions_model, sprays_at
+from cropduster.scenario import build_field_model, sensor_positions_model
 from cropduster.sensors import ReadingBatch
+from cropduster.weather.truth import DriftLedger
 
 __all__ = ["TruthWorld", "drone_sensor_id"]
 
@@ -50,6 +51,16 @@ class TruthWorld:
         self.noise_std = float(mission.sensors.noise_std)
         self.collocated = bool(mission.sensors.collocated)
         self.rng = np.random.default_rng(int(mission.run.seed) if seed is None else seed)
+        # where each spray lands in the mission's weather, and what drifts off target
+        self.drift = DriftLedger(
+            mission.weather,
+            f.polygon,
+            f.no_spray,
+            footprint_radius_m=mission.vehicles.footprint_radius_m,
+            scale_m=f.scale_m,
+            bbox_min_m=f.bbox_min_m,
+            dt_model=float(mission.model.dt),
+        )
 
     @property
     def t_s(self) -> float:
@@ -70,7 +81,7 @@ class TruthWorld:
         if positions_m is None or rates is None:
             self.model.step()
             return np.zeros(0 if rates is None else len(rates))
-        sprays = sprays_at(self.mission, positions_m, rates)
+        sprays = self.drift.sprays(self.t_s, positions_m, rates)
         removed = np.zeros(len(np.asarray(rates).reshape(-1)))
         got = self.model.step(sprays=[s for _, s in sprays])
         for (i, _), r in zip(sprays, np.asarray(got, dtype=float).reshape(-1), strict=True):
