@@ -52,6 +52,8 @@ from cropduster.guidance.routes import Route, route_inside
 from cropduster.safety import DoseGuard, Geofence, SafetyLayer, SprayGate
 from cropduster.scenario import build_grid, spray_radius_model, sprays_at
 from cropduster.sensors import Reading, ReadingBatch
+from cropduster.weather.aim import WindAim
+from cropduster.weather.gate import WindGate
 
 __all__ = ["Plan", "Phase", "Controller", "make_plan", "law_name", "DRY"]
 
@@ -162,6 +164,9 @@ class Controller:
             link_timeout_s=float(veh.link_timeout_s),
             dose=dose,
         )
+        # the wind: releases aimed upwind of where the deposit should land, the label's limit
+        self.aim = WindAim(mission.weather)
+        self.wind_gate = WindGate(mission.weather, fence, float(veh.footprint_radius_m))
         cvt = goal == "cvt"  # Lloyd to convergence from the current positions; else one update
         self.coverage = coverage.Coverage(
             distributed=ctl.coverage == "distributed",
@@ -291,7 +296,7 @@ class Controller:
         or separated setpoint is a wall, its velocity is its displacement over the period."""
         if obs.count != self.n:
             raise ValueError(f"observations: {obs.count} drones, the mission has {self.n}")
-        raw = self._decide(t_s, obs)
+        raw = self.wind_gate.apply(self._decide(t_s, obs), obs, self.aim)
         cmd = self.safety.filter(raw, obs)
         moved = np.any(cmd.setpoints_m != raw.setpoints_m, axis=1)
         if moved.any():
@@ -299,7 +304,8 @@ class Controller:
             vel[moved] = (cmd.setpoints_m[moved] - self._prev[moved]) / self.period_s
             self.state = VehicleState(cmd.setpoints_m.copy(), vel)
             cmd = replace(cmd, setpoint_velocities_m_s=vel.copy())
-        self._sprays = [s for _, s in sprays_at(self.mission, obs.positions_m, cmd.rates)]
+        landing = self.aim.landing(obs.positions_m)  # the sprays as the planner predicts they land
+        self._sprays = [s for _, s in sprays_at(self.mission, landing, cmd.rates)]
         return cmd
 
     def ingest(self, t_s: float, readings: Sequence[Reading] | ReadingBatch) -> None:
@@ -312,6 +318,7 @@ class Controller:
         """The tick before the safety layer: density, transitions, goals, rates and setpoints."""
         n = self.n
         t = t_s / self.ts  # model time
+        self.aim.update(t_s, obs.wind_m_s)
         self.ingest(t_s, obs.readings)
         events = self._transitions(t_s, obs)
         members = self._members
@@ -325,7 +332,7 @@ class Controller:
             update = self._goal_update(t, obs, members)
         guided = np.array([p is Phase.FLYING for p in self.phase])
         rates = np.zeros(n)
-        pos_model = self._to_model(obs.positions_m)
+        pos_model = self._to_model(self.aim.landing(obs.positions_m))  # the law doses where it lands
         if active:
             pts, _ = self.density.density()
             if len(pts):
@@ -367,8 +374,9 @@ class Controller:
             goals = self.goals.copy()
             read = np.zeros(self.n, dtype=int)
             if len(pts) and members.any():
-                raw, read = self.coverage.goals(pts, w, pos, members)
-                clamped, clamps = self.safety.goals(raw)
+                # the coverage places the deposits; the drones release upwind of them
+                raw, read = self.coverage.goals(pts, w, self.aim.landing(pos), members)
+                clamped, clamps = self.safety.goals(self.aim.release(raw))
                 idx = np.flatnonzero(members)
                 goals[idx] = clamped
                 clamps = [type(c)(int(idx[c.index]), c.requested, c.clamped) for c in clamps]

@@ -10,9 +10,10 @@ seconds on the mission clock; spray rates and payloads in model amounts (as the 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -110,6 +111,8 @@ class Observations:
     last_telemetry_s: np.ndarray
     readings: Sequence[Reading] | ReadingBatch = ()  # a ReadingBatch from the service
     landed: np.ndarray | None = None
+    # the team's measured wind (m/s, x east / y north; cropduster.weather.aim), None: not measured
+    wind_m_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         p = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)
@@ -124,6 +127,8 @@ class Observations:
         )
         landed = np.zeros(n, dtype=bool) if self.landed is None else self.landed
         object.__setattr__(self, "landed", _array("landed", landed, (n,), bool))
+        if self.wind_m_s is not None:
+            object.__setattr__(self, "wind_m_s", _array("wind_m_s", self.wind_m_s, (2,)))
 
     @property
     def count(self) -> int:
@@ -149,6 +154,7 @@ class Commands:
     goal_update: GoalUpdate | None = None
     in_coverage: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     guided: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    wind: Mapping[str, Any] | None = None  # the wind the planner used (cropduster.weather.aim)
 
     def events_for(self, vehicle: int) -> list[Event]:
         """The events for one drone, in order."""

@@ -44,6 +44,8 @@ def decision_record(cmd: Commands, estimate: dict[str, float]) -> dict[str, Any]
         "guided": [bool(b) for b in cmd.guided],
         "in_coverage": [bool(b) for b in cmd.in_coverage],
     }
+    if cmd.wind is not None:
+        rec["wind"] = dict(cmd.wind)
     if cmd.goal_update is not None:
         rec["goal_update"] = True
     if cmd.events:

@@ -15,13 +15,21 @@ from typing import Any
 import numpy as np
 
 from cropduster.errors import ConfigError
-from cropduster.validate import nonneg, positive, real, string
+from cropduster.validate import boolean, nonneg, positive, real, string
 from cropduster.weather.drift import SETTLING_M_S, DriftModel
 from cropduster.weather.wind import Wind, WindSeries
 
 __all__ = ["WEATHER_KEYS", "WEATHER_VEHICLE_KEYS", "WeatherSpec", "read_weather"]
 
-WEATHER_KEYS = ("wind_m_s", "wind_from_deg", "gust_m_s", "turbulence", "csv", "hysteresis_m_s")
+WEATHER_KEYS = (
+    "wind_m_s",
+    "wind_from_deg",
+    "gust_m_s",
+    "turbulence",
+    "csv",
+    "hysteresis_m_s",
+    "compensate",
+)
 WEATHER_VEHICLE_KEYS = ("droplet", "max_wind_m_s")  # read from [vehicles]
 # (key, value as written) -> (the path as resolved, the file's text): the loader's side-file reader
 ReadSideFile = Callable[[str, Any], tuple[str, str]]
@@ -30,7 +38,8 @@ ReadSideFile = Callable[[str, Any], tuple[str, str]]
 @dataclass(frozen=True, eq=False)
 class WeatherSpec:
     """The wind a mission flies in, its droplets' class, release height (m) and wind limit (m/s,
-    None: no limit). `hysteresis_m_s`: spraying resumes only below the limit minus this."""
+    None: no limit). `hysteresis_m_s`: spraying resumes only below the limit minus this;
+    `compensate`: the planner aims upwind and keeps the drift out of the no-spray zones."""
 
     wind: Wind | WindSeries = Wind()
     droplet: str = "medium"
@@ -38,6 +47,7 @@ class WeatherSpec:
     max_wind_m_s: float | None = None
     hysteresis_m_s: float = 0.5
     csv: str | None = None
+    compensate: bool = True
 
     def __post_init__(self) -> None:
         if self.droplet not in SETTLING_M_S:
@@ -45,6 +55,7 @@ class WeatherSpec:
         if self.max_wind_m_s is not None:
             positive("vehicles.max_wind_m_s", self.max_wind_m_s)
         nonneg("weather.hysteresis_m_s", self.hysteresis_m_s)
+        boolean("weather.compensate", self.compensate)
 
     @property
     def drift(self) -> DriftModel:
@@ -132,4 +143,5 @@ def read_weather(
         min(limits) if limits else None,
         _number("weather.hysteresis_m_s", table.get("hysteresis_m_s"), 0.5),
         csv,
+        boolean("weather.compensate", table.get("compensate", True)),
     )

@@ -1,0 +1,121 @@
+"""Wind and spray drift on the demo field (4 drones, 600 s, in-process `simulate`).
+
+Cases: no wind; a 3 m/s crosswind with the planner's compensation (aim upwind, drift-aware
+no-spray margins) and the same wind without it; and 8 m/s with max_wind_m_s = 5, whose pumps
+must stay off while the wind is above the limit. For each it prints the pest reduction (1 -
+final amount / the uncontrolled final amount, the truth's), the pesticide sprayed and, booked by
+the truth's drift ledger (cropduster.weather.truth) replayed over the steps' sprays, the share
+that landed off the field and in each no-spray zone, and the pump-on time above the wind limit.
+The goals (issue: wind and spray drift): compensation keeps >= 90 % of the no-wind reduction
+and cuts the off-target deposit >= 5x against no compensation.
+
+    python bench/drift.py [--t-end 600] [--from-deg 270] [--speed 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cropduster.config import Mission, load_mission
+from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve
+from cropduster.weather.truth import ON_TARGET, DriftLedger
+
+DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
+
+
+def ledger_of(mission: Mission) -> DriftLedger:
+    """A fresh drift ledger of the mission's truth (the one TruthWorld builds)."""
+    f = mission.field
+    return DriftLedger(
+        mission.weather,
+        f.polygon,
+        f.no_spray,
+        footprint_radius_m=mission.vehicles.footprint_radius_m,
+        scale_m=f.scale_m,
+        bbox_min_m=f.bbox_min_m,
+        dt_model=float(mission.model.dt),
+    )
+
+
+def run(mission: Mission, control: bool = True) -> dict[str, float | dict[str, float]]:
+    """One in-process run: final amount, sprayed, the deposit per target, pump-on time over the limit."""
+    ledger = ledger_of(mission)
+    dt_s = float(mission.model.dt) * float(mission.field.time_scale_s)
+    limit = mission.weather.max_wind_m_s
+    final, over_s, pump_over_s, cuts = 0.0, 0.0, 0.0, 0
+    t0 = time.perf_counter()
+    for ev in evolve(mission, SimOptions(control=control, frames=0, snapshot_times=())):
+        if hasattr(ev, "amount") and not hasattr(ev, "mean"):
+            final = float(ev.amount)
+        if isinstance(ev, StepEvent):
+            start = ev.t - dt_s
+            ledger.sprays(start, ev.spray_positions_m, ev.rates)
+            speed = float(np.hypot(*mission.weather.vector(start)))
+            if limit is not None and speed > limit:
+                over_s += dt_s
+                pump_over_s += dt_s * int(np.count_nonzero(ev.rates > 0))
+            cuts += sum(iv.rule.startswith(("wind", "drift")) for iv in ev.interventions)
+    sprayed = ledger.sprayed
+    share = {k: (v / sprayed if sprayed > 0 else 0.0) for k, v in ledger.deposit.items()}
+    return {
+        "final": final,
+        "sprayed": sprayed,
+        "share": share,
+        "over_s": over_s,
+        "pump_over_s": pump_over_s,
+        "cuts": cuts,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def main() -> None:
+    """Run every case and print the table and the goals."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--t-end", type=float, default=600.0)
+    ap.add_argument("--from-deg", type=float, default=270.0)
+    ap.add_argument("--speed", type=float, default=3.0)
+    a = ap.parse_args()
+    base = [f"run.t_end_s={a.t_end}"]
+    wind = [f"weather.wind_m_s={a.speed}", f"weather.wind_from_deg={a.from_deg}", "weather.turbulence=0.2"]
+    cases = {
+        "no wind": base,
+        f"{a.speed:g} m/s compensated": base + wind,
+        f"{a.speed:g} m/s not compensated": base + wind + ["weather.compensate=false"],
+        "8 m/s, max_wind 5": base
+        + [f"weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
+    }
+    unc = run(load_mission(DEMO, base), control=False)["final"]
+    print(f"demo field, 4 drones, {a.t_end:g} s; wind from {a.from_deg:g} deg; uncontrolled final {unc:.4g}")
+    head = f"{'case':28s} {'reduction':>9s} {'sprayed':>8s} {'on target':>9s} {'off field':>9s}"
+    print(head + "  no-spray zones        pump-on s over limit  wind cuts  wall s")
+    rows = {}
+    for name, sets in cases.items():
+        r = run(load_mission(DEMO, sets))
+        rows[name] = r
+        sh = r["share"]
+        zones = " ".join(f"{k}={v:.2%}" for k, v in sh.items() if k.startswith("no_spray"))
+        red = 1.0 - r["final"] / unc
+        r["reduction"] = red
+        print(
+            f"{name:28s} {red:9.1%} {r['sprayed']:8.3f} {sh[ON_TARGET]:9.2%} {sh['off_field']:9.2%}  {zones:22s}"
+            f"{r['pump_over_s']:8.1f} of {r['over_s']:.0f}  {r['cuts']:9d}  {r['wall_s']:6.1f}"
+        )
+    names = list(cases)
+    calm, comp, raw = rows[names[0]], rows[names[1]], rows[names[2]]
+    off = {k: r["sprayed"] * (1.0 - r["share"][ON_TARGET]) for k, r in (("comp", comp), ("raw", raw))}
+    kept = comp["reduction"] / calm["reduction"]
+    ratio = off["raw"] / off["comp"] if off["comp"] > 0 else float("inf")
+    print(f"compensation keeps {kept:.1%} of the no-wind reduction (goal >= 90 %)")
+    print(
+        f"off-target deposit: {off['raw']:.4f} without, {off['comp']:.4f} with compensation: "
+        f"{ratio:.1f}x less (goal >= 5x)"
+    )
+    print(f"8 m/s over max_wind 5: pumps on {rows[names[3]]['pump_over_s']:.1f} drone-s (goal 0)")
+
+
+if __name__ == "__main__":
+    main()
