@@ -86,7 +86,7 @@ def main() -> None:
         f"{a.speed:g} m/s compensated": base + wind,
         f"{a.speed:g} m/s not compensated": base + wind + ["weather.compensate=false"],
         "8 m/s, max_wind 5": base
-        + [f"weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
+        + ["weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
     }
     unc = run(load_mission(DEMO, base), control=False)["final"]
     print(f"demo field, 4 drones, {a.t_end:g} s; wind from {a.from_deg:g} deg; uncontrolled final {unc:.4g}")
@@ -101,7 +101,8 @@ def main() -> None:
         red = 1.0 - r["final"] / unc
         r["reduction"] = red
         print(
-            f"{name:28s} {red:9.1%} {r['sprayed']:8.3f} {sh[ON_TARGET]:9.2%} {sh['off_field']:9.2%}  {zones:22s}"
+            f"{name:28s} {red:9.1%} {r['sprayed']:8.3f} {sh[ON_TARGET]:9.2%} {sh['off_field']:9.2%}  "
+            f"{zones:22s}"
             f"{r['pump_over_s']:8.1f} of {r['over_s']:.0f}  {r['cuts']:9d}  {r['wall_s']:6.1f}"
         )
     names = list(cases)
