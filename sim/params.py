@@ -86,6 +86,8 @@ def ardupilot_specs(system_id: int) -> dict[str, ParamSpec]:
         "SIM_PUMP_LPS": ParamSpec(0.1, REAL32, 0, 100),
         "SIM_WIND_N": ParamSpec(0.0, REAL32, -50, 50),
         "SIM_WIND_E": ParamSpec(0.0, REAL32, -50, 50),
+        "SIM_WIND_SPD": ParamSpec(0.0, REAL32, 0, 50),  # SITL's: speed, and where it blows from
+        "SIM_WIND_DIR": ParamSpec(180.0, REAL32, 0, 360),
         "SIM_AIRSPEED_MAX": ParamSpec(12.0, REAL32, 1, 50),  # what full tilt gives, m/s
     }
     functions = {1: 33, 2: 34, 3: 35, 4: 36}  # motors 1-4; SITL's 9-16 have no function

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 from cropduster.geo import degE7
 from cropduster_sim.consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, M
+from cropduster_sim.wind import wind
 
 if TYPE_CHECKING:
     from cropduster_sim.view import VehicleView
@@ -271,6 +272,7 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: ("_b_extended_sys_state", extended_sys_state),
     M.MAVLINK_MSG_ID_SYSTEM_TIME: ("_b_system_time", system_time),
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: ("_b_gps_global_origin", gps_global_origin),
+    M.MAVLINK_MSG_ID_WIND: ("_b_wind", wind),
 }
 
 

@@ -19,6 +19,7 @@ from cropduster.config import Mission
 from cropduster.observer.host import WorldHost
 from cropduster_sim.config import EmulatorConfig, check_loopback
 from cropduster_sim.vehicle import Vehicle
+from cropduster_sim.wind import set_mission_wind
 
 if TYPE_CHECKING:
     from cropduster_sim.emulator import Emulator
@@ -75,6 +76,7 @@ class World:
         self.max_rate = self.host.max_rate
         self.starts = np.asarray(mission.vehicles.initial_m, dtype=float)
         self._tank_setup()
+        set_mission_wind((v.params for v in vehicles), mission.weather)  # SITL's SIM_WIND_SPD/DIR
         self.refill_s = float(mission.vehicles.refill_s)
         self._full_l = [v.tank.level_l for v in vehicles]
         self._down_since: list[float | None] = [None] * len(vehicles)

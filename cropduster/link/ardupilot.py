@@ -76,8 +76,10 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
     M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
     M.MAVLINK_MSG_ID_SYS_STATUS,
+    M.MAVLINK_MSG_ID_WIND,
 )
-SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0}  # Hz at most: the battery, nothing to steer by
+# Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
+SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
 
 
 class ArduPilotLink(ArduPilotTelemetry, VehicleLink):

@@ -1,16 +1,19 @@
 """ArduPilot's telemetry as the link reads it: the vehicle's HEARTBEAT (mode, armed), position,
-EKF readiness, home, servo outputs, battery, parameters and status texts, each message handled by
-its `_on_<TYPE>` method into the link's VehicleState (docs/autopilot-notes.md#arducopter)."""
+EKF readiness, home, servo outputs, battery, wind estimate (WIND), parameters and status texts,
+each message handled by its `_on_<TYPE>` method into the link's VehicleState
+(docs/autopilot-notes.md#arducopter)."""
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from typing import TYPE_CHECKING, Any
 
 from cropduster.geo import GeoOrigin, from_degE7, ned_to_enu
 from cropduster.link.codec import mavlink as M
 from cropduster.link.vehicle import LinkConfig, VehicleState
+from cropduster.weather.wind import wind_vector
 
 __all__ = ["AUTOPILOT_NAMES", "EKF_BAD", "EKF_OK", "MODE_NAMES", "ArduPilotTelemetry", "ekf_ready"]
 
@@ -112,6 +115,13 @@ class ArduPilotTelemetry:
     def _on_SYS_STATUS(self, m: Any) -> None:  # noqa: N802
         if m.battery_remaining >= 0:
             self.state.battery_pct = float(m.battery_remaining)
+
+    def _on_WIND(self, m: Any) -> None:  # noqa: N802
+        """ArduCopter's wind estimate: the direction it blows from (deg) and its speed (m/s)."""
+        speed, frm = float(m.speed), float(m.direction) % 360.0
+        if math.isfinite(speed) and math.isfinite(frm) and speed >= 0:
+            u, v = wind_vector(speed, frm)
+            self.state.wind_m_s = (float(u), float(v))
 
     def _on_PARAM_VALUE(self, m: Any) -> None:  # noqa: N802
         self.params[m.param_id] = m.param_value

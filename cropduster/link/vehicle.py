@@ -209,6 +209,7 @@ class VehicleState:
     vy_m_s: float = 0.0
     vz_m_s: float = 0.0
     battery_pct: float | None = None
+    wind_m_s: tuple[float, float] | None = None  # its WIND estimate (m/s, x east / y north)
     spray_rate: float = 0.0  # last pump rate the vehicle acknowledged (0..1)
     pump_output: int | None = None  # the pump output as the vehicle reports it (PWM µs / -1..1)
     progress_ok: bool = True  # the progress watchdog's verdict

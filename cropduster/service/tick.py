@@ -22,6 +22,7 @@ from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
+from cropduster.weather.aim import team_wind
 
 __all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick", "relaunch"]
 
@@ -67,7 +68,8 @@ class TeamTick:
                 seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
             self._tank(d, t_s, bool(landed[i]), pos[i])
             pay[i] = d.payload
-        return Observations(pos, vel, pay, seen, readings, landed)
+        wind = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
+        return Observations(pos, vel, pay, seen, readings, landed, wind)
 
     def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
         """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""

@@ -11,12 +11,20 @@ With `weather.compensate = false` the planner ignores the drift (it still reads 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from cropduster.weather.spec import WeatherSpec
 
-__all__ = ["WindAim"]
+__all__ = ["WindAim", "team_wind"]
+
+
+def team_wind(estimates: Sequence[tuple[float, float] | None]) -> np.ndarray | None:
+    """The team's wind (m/s, x east / y north): the median, component by component, of the
+    vehicles' WIND estimates (one wrong estimate cannot move it far); None when none reported."""
+    got = [e for e in estimates if e is not None]
+    return np.median(np.asarray(got, dtype=float), axis=0) if got else None
 
 
 class WindAim:
