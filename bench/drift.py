@@ -1,9 +1,11 @@
 """Wind and spray drift on the demo field (4 drones, 600 s, in-process `simulate`).
 
 Cases: no wind; a 3 m/s crosswind with the planner's compensation (aim upwind, drift-aware
-no-spray margins) and the same wind without it; and 8 m/s with max_wind_m_s = 5, whose pumps
-must stay off while the wind is above the limit. For each it prints the pest reduction (1 -
-final amount / the uncontrolled final amount, the truth's), the pesticide sprayed and, booked by
+no-spray margins) and the same wind without it; 8 m/s with max_wind_m_s = 5, and a CSV series
+of 3 m/s rising to 8 m/s for the middle third of the run, whose pumps must stay off while the
+wind is above the limit (the pump-on time is the in-process vehicles' released rate > 0). For
+each it prints the pest reduction (1 - final amount / the uncontrolled final amount, the
+truth's), the pesticide sprayed and, booked by
 the truth's drift ledger (cropduster.weather.truth) replayed over the steps' sprays, the share
 that landed off the field and in each no-spray zone, and the pump-on time above the wind limit.
 The goals (issue: wind and spray drift): compensation keeps >= 90 % of the no-wind reduction
@@ -15,6 +17,7 @@ and cuts the off-target deposit >= 5x against no compensation.
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 
@@ -80,6 +83,11 @@ def main() -> None:
     ap.add_argument("--speed", type=float, default=3.0)
     a = ap.parse_args()
     base = [f"run.t_end_s={a.t_end}"]
+    # a gust front: 3 m/s, rising to 8 m/s from a third of the run to two thirds, then 3 again
+    series = Path(tempfile.mkdtemp()) / "wind.csv"
+    t1, t2 = a.t_end / 3, 2 * a.t_end / 3
+    rows = [(0, 3), (t1 - 10, 3), (t1, 8), (t2, 8), (t2 + 10, 3), (a.t_end, 3)]
+    series.write_text("".join(f"{t:g},{v:g},{a.from_deg:g}\n" for t, v in rows))
     wind = [f"weather.wind_m_s={a.speed}", f"weather.wind_from_deg={a.from_deg}", "weather.turbulence=0.2"]
     cases = {
         "no wind": base,
@@ -87,15 +95,16 @@ def main() -> None:
         f"{a.speed:g} m/s not compensated": base + wind + ["weather.compensate=false"],
         "8 m/s, max_wind 5": base
         + ["weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
+        "3-8-3 m/s series, max 5": base + [f"weather.csv='{series}'", "vehicles.max_wind_m_s=5.0"],
     }
     unc = run(load_mission(DEMO, base), control=False)["final"]
     print(f"demo field, 4 drones, {a.t_end:g} s; wind from {a.from_deg:g} deg; uncontrolled final {unc:.4g}")
     head = f"{'case':28s} {'reduction':>9s} {'sprayed':>8s} {'on target':>9s} {'off field':>9s}"
     print(head + "  no-spray zones        pump-on s over limit  wind cuts  wall s")
-    rows = {}
+    out = {}
     for name, sets in cases.items():
         r = run(load_mission(DEMO, sets))
-        rows[name] = r
+        out[name] = r
         sh = r["share"]
         zones = " ".join(f"{k}={v:.2%}" for k, v in sh.items() if k.startswith("no_spray"))
         red = 1.0 - r["final"] / unc
@@ -106,7 +115,7 @@ def main() -> None:
             f"{r['pump_over_s']:8.1f} of {r['over_s']:.0f}  {r['cuts']:9d}  {r['wall_s']:6.1f}"
         )
     names = list(cases)
-    calm, comp, raw = rows[names[0]], rows[names[1]], rows[names[2]]
+    calm, comp, raw = out[names[0]], out[names[1]], out[names[2]]
     off = {k: r["sprayed"] * (1.0 - r["share"][ON_TARGET]) for k, r in (("comp", comp), ("raw", raw))}
     kept = comp["reduction"] / calm["reduction"]
     ratio = off["raw"] / off["comp"] if off["comp"] > 0 else float("inf")
@@ -115,7 +124,11 @@ def main() -> None:
         f"off-target deposit: {off['raw']:.4f} without, {off['comp']:.4f} with compensation: "
         f"{ratio:.1f}x less (goal >= 5x)"
     )
-    print(f"8 m/s over max_wind 5: pumps on {rows[names[3]]['pump_over_s']:.1f} drone-s (goal 0)")
+    for name in names[3:]:
+        r = out[name]
+        print(
+            f"{name}: pumps on {r['pump_over_s']:.1f} drone-s of {r['over_s']:.0f} s above the limit (goal 0)"
+        )
 
 
 if __name__ == "__main__":
