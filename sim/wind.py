@@ -25,7 +25,8 @@ def air_velocity_ne(params: ParamTable) -> tuple[float, float]:
     """The air's velocity (m/s north, east) the vehicle's parameters set."""
 
     def get(name: str, default: float) -> float:
-        return float(params[name]) if name in params else default
+        """The value as the vehicle uses it (ParamTable.used, constrained), else as stored."""
+        return float(params.used.get(name, params[name])) if name in params else default
 
     spd, frm = get("SIM_WIND_SPD", 0.0), math.radians(get("SIM_WIND_DIR", 0.0))
     return get("SIM_WIND_N", 0.0) - spd * math.cos(frm), get("SIM_WIND_E", 0.0) - spd * math.sin(frm)

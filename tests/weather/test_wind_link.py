@@ -1,5 +1,6 @@
 """WIND (168) end to end: the emulator reports SITL's SIM_WIND_SPD / SIM_WIND_DIR (set from the
-mission's weather, or by PARAM_SET) as ArduCopter does, the ArduPilot link reads it into the
+mission's weather, or by PARAM_SET) as ArduCopter does and push the airframe as SIM_WIND_N/E do,
+the ArduPilot link reads it into the
 vehicle's state in the local frame, and the team's wind is the median of its vehicles'."""
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from cropduster.link.connect import open_vehicle
 from cropduster.link.vehicle import LinkConfig
 from cropduster.weather.aim import team_wind
 from cropduster_sim.emulator import DEFAULT_HOME
-from cropduster_sim.wind import set_mission_wind
+from cropduster_sim.testing import Direct, M
+from cropduster_sim.wind import air_velocity_ne, set_mission_wind
 from tests.link_helpers import SPEEDUP, start_emulator
 
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"
@@ -55,3 +57,23 @@ def test_the_emulator_sends_the_missions_wind_and_the_link_reads_it(tmp_path):
         assert north == pytest.approx((0.0, -6.0), abs=1e-4)
     finally:
         th.stop()
+
+
+def test_sitls_wind_parameters_push_the_emulated_airframe():
+    """SIM_WIND_SPD 10 from SIM_WIND_DIR 0 is air moving south at 10 m/s: flying north into it
+    at full tilt (SIM_AIRSPEED_MAX 12) leaves 2 m/s over the ground, as SIM_WIND_N = -10 does."""
+    d = Direct()
+    d.v.params.set("SIM_WIND_SPD", 10.0)
+    d.v.params.set("SIM_WIND_DIR", 0.0)
+    d.v.params.set("SIM_AIRSPEED_MAX", 12.0)
+    assert air_velocity_ne(d.v.params) == pytest.approx((-10.0, 0.0))
+    d.fly(10.0)
+    vel = 0b110111000111  # velocity only
+    speeds = []
+    for _ in range(20):
+        d.run(0.25)
+        d.local(0, 0, 0, mask=vel, vn=5.0)
+        speeds.append(d.v.vn)
+    assert max(speeds[-8:]) == pytest.approx(2.0, abs=0.02)
+    msg = d.v.build(M.MAVLINK_MSG_ID_WIND)
+    assert (msg.direction, msg.speed) == pytest.approx((0.0, 10.0))
