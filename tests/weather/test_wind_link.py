@@ -1,7 +1,7 @@
 """WIND (168) end to end: the emulator reports SITL's SIM_WIND_SPD / SIM_WIND_DIR (set from the
-mission's weather, or by PARAM_SET) as ArduCopter does and push the airframe as SIM_WIND_N/E do,
-the ArduPilot link reads it into the
-vehicle's state in the local frame, and the team's wind is the median of its vehicles'."""
+mission's weather, or by PARAM_SET) as ArduCopter does, and they push its airframe as SIM_WIND_N/E
+do; the ArduPilot link reads WIND into the vehicle's state in the local frame, and the team's
+wind is the median of its vehicles'."""
 
 from __future__ import annotations
 
