@@ -19,12 +19,13 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from cropduster.config import Mission, load_mission
-from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve
+from cropduster.simulation.closed_loop import SampleEvent, SimOptions, StepEvent, evolve
 from cropduster.weather.truth import ON_TARGET, DriftLedger
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
@@ -44,15 +45,35 @@ def ledger_of(mission: Mission) -> DriftLedger:
     )
 
 
-def run(mission: Mission, control: bool = True) -> dict[str, float | dict[str, float]]:
-    """One in-process run: final amount, sprayed, the deposit per target, pump-on time over the limit."""
+@dataclass
+class Case:
+    """One run's figures: the truth's final amount, pesticide sprayed and its share per target
+    (model amounts), seconds above the wind limit, drone-seconds of pump on in them, the wind's
+    cuts (interventions), wall time."""
+
+    final: float
+    sprayed: float
+    share: dict[str, float]
+    over_s: float
+    pump_over_s: float
+    cuts: int
+    wall_s: float
+
+    @property
+    def off_target(self) -> float:
+        """Pesticide that landed anywhere but the field's sprayable part (model amount)."""
+        return self.sprayed * (1.0 - self.share.get(ON_TARGET, 1.0))
+
+
+def run(mission: Mission, control: bool = True) -> Case:
+    """One in-process run, its sprays booked by a drift ledger replayed over the steps."""
     ledger = ledger_of(mission)
     dt_s = float(mission.model.dt) * float(mission.field.time_scale_s)
     limit = mission.weather.max_wind_m_s
     final, over_s, pump_over_s, cuts = 0.0, 0.0, 0.0, 0
     t0 = time.perf_counter()
     for ev in evolve(mission, SimOptions(control=control, frames=0, snapshot_times=())):
-        if hasattr(ev, "amount") and not hasattr(ev, "mean"):
+        if isinstance(ev, SampleEvent):
             final = float(ev.amount)
         if isinstance(ev, StepEvent):
             start = ev.t - dt_s
@@ -64,15 +85,7 @@ def run(mission: Mission, control: bool = True) -> dict[str, float | dict[str, f
             cuts += sum(iv.rule.startswith(("wind", "drift")) for iv in ev.interventions)
     sprayed = ledger.sprayed
     share = {k: (v / sprayed if sprayed > 0 else 0.0) for k, v in ledger.deposit.items()}
-    return {
-        "final": final,
-        "sprayed": sprayed,
-        "share": share,
-        "over_s": over_s,
-        "pump_over_s": pump_over_s,
-        "cuts": cuts,
-        "wall_s": time.perf_counter() - t0,
-    }
+    return Case(final, sprayed, share, over_s, pump_over_s, cuts, time.perf_counter() - t0)
 
 
 def main() -> None:
@@ -97,38 +110,32 @@ def main() -> None:
         + ["weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
         "3-8-3 m/s series, max 5": base + [f"weather.csv='{series}'", "vehicles.max_wind_m_s=5.0"],
     }
-    unc = run(load_mission(DEMO, base), control=False)["final"]
+    unc = run(load_mission(DEMO, base), control=False).final
     print(f"demo field, 4 drones, {a.t_end:g} s; wind from {a.from_deg:g} deg; uncontrolled final {unc:.4g}")
     head = f"{'case':28s} {'reduction':>9s} {'sprayed':>8s} {'on target':>9s} {'off field':>9s}"
     print(head + "  no-spray zones        pump-on s over limit  wind cuts  wall s")
-    out = {}
+    out: dict[str, Case] = {}
     for name, sets in cases.items():
-        r = run(load_mission(DEMO, sets))
-        out[name] = r
-        sh = r["share"]
+        r = out[name] = run(load_mission(DEMO, sets))
+        sh = r.share
         zones = " ".join(f"{k}={v:.2%}" for k, v in sh.items() if k.startswith("no_spray"))
-        red = 1.0 - r["final"] / unc
-        r["reduction"] = red
         print(
-            f"{name:28s} {red:9.1%} {r['sprayed']:8.3f} {sh[ON_TARGET]:9.2%} {sh['off_field']:9.2%}  "
-            f"{zones:22s}"
-            f"{r['pump_over_s']:8.1f} of {r['over_s']:.0f}  {r['cuts']:9d}  {r['wall_s']:6.1f}"
+            f"{name:28s} {1.0 - r.final / unc:9.1%} {r.sprayed:8.3f} {sh[ON_TARGET]:9.2%} "
+            f"{sh['off_field']:9.2%}  {zones:22s}"
+            f"{r.pump_over_s:8.1f} of {r.over_s:.0f}  {r.cuts:9d}  {r.wall_s:6.1f}"
         )
     names = list(cases)
     calm, comp, raw = out[names[0]], out[names[1]], out[names[2]]
-    off = {k: r["sprayed"] * (1.0 - r["share"][ON_TARGET]) for k, r in (("comp", comp), ("raw", raw))}
-    kept = comp["reduction"] / calm["reduction"]
-    ratio = off["raw"] / off["comp"] if off["comp"] > 0 else float("inf")
+    kept = (1.0 - comp.final / unc) / (1.0 - calm.final / unc)
+    ratio = raw.off_target / comp.off_target if comp.off_target > 0 else float("inf")
     print(f"compensation keeps {kept:.1%} of the no-wind reduction (goal >= 90 %)")
     print(
-        f"off-target deposit: {off['raw']:.4f} without, {off['comp']:.4f} with compensation: "
+        f"off-target deposit: {raw.off_target:.4f} without, {comp.off_target:.4f} with compensation: "
         f"{ratio:.1f}x less (goal >= 5x)"
     )
     for name in names[3:]:
         r = out[name]
-        print(
-            f"{name}: pumps on {r['pump_over_s']:.1f} drone-s of {r['over_s']:.0f} s above the limit (goal 0)"
-        )
+        print(f"{name}: pumps on {r.pump_over_s:.1f} drone-s of {r.over_s:.0f} s above the limit (goal 0)")
 
 
 if __name__ == "__main__":

@@ -27,7 +27,8 @@ DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"
 def test_the_team_wind_is_the_median_of_its_vehicles():
     assert team_wind([None, None]) is None
     got = team_wind([(3.0, 0.0), None, (3.2, 0.4), (40.0, -30.0)])  # one wild estimate
-    np.testing.assert_allclose(got, [3.2, 0.0])
+    assert got is not None
+    np.testing.assert_allclose(got, np.array([3.2, 0.0]))
 
 
 def test_the_emulator_sends_the_missions_wind_and_the_link_reads_it(tmp_path):
@@ -38,7 +39,7 @@ def test_the_emulator_sends_the_missions_wind_and_the_link_reads_it(tmp_path):
         set_mission_wind([v.params], mission.weather)
         assert (v.params["SIM_WIND_SPD"], v.params["SIM_WIND_DIR"]) == (6.0, 270.0)
 
-        async def run() -> list[tuple[float, float]]:
+        async def run() -> list[tuple[float, float] | None]:
             cfg = LinkConfig(f"tcp:127.0.0.1:{th.addresses[0][1]}", origin=DEFAULT_HOME, speedup=SPEEDUP)
             link = await open_vehicle(cfg)
             assert isinstance(link, ArduPilotLink)
@@ -47,7 +48,7 @@ def test_the_emulator_sends_the_missions_wind_and_the_link_reads_it(tmp_path):
                 await link.wait_state(lambda: link.state.wind_m_s is not None, 10, "WIND")
                 first = link.state.wind_m_s
                 await link.set_param("SIM_WIND_DIR", 0.0)  # now from the north: blows south
-                await link.wait_state(lambda: link.state.wind_m_s[1] < -5.0, 10, "WIND after PARAM_SET")
+                await link.wait_state(lambda: (link.state.wind_m_s or (0, 0))[1] < -5.0, 10, "WIND again")
                 return [first, link.state.wind_m_s]
             finally:
                 await link.close()

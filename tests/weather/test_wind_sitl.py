@@ -75,6 +75,7 @@ def _wind_in_flight(hover_s: float) -> list[tuple[float, float, float]]:
 
 @pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
 def test_the_planner_reads_sitls_wind_and_holds_the_pumps_off(tmp_path):
+    assert SITL is not None
     parm = tmp_path / "wind.parm"
     # ArduCopter estimates the wind only with drag fusion: the coefficients ArduPilot's own wind
     # autotest (GPSForYawWindEstimation) uses for SITL's quad; SIM_WIND_T 1 makes the wind the
