@@ -107,8 +107,14 @@ def main() -> None:
         f"{a.speed:g} m/s compensated": base + wind,
         f"{a.speed:g} m/s not compensated": base + wind + ["weather.compensate=false"],
         "8 m/s, max_wind 5": base
-        + ["weather.wind_m_s=8.0", f"weather.wind_from_deg={a.from_deg}", "vehicles.max_wind_m_s=5.0"],
-        "3-8-3 m/s series, max 5": base + [f"weather.csv='{series}'", "vehicles.max_wind_m_s=5.0"],
+        + [
+            "weather.wind_m_s=8.0",
+            f"weather.wind_from_deg={a.from_deg}",
+            "vehicles.max_wind_m_s=5.0",
+            "product.max_wind_m_s=5.0",
+        ],
+        "3-8-3 m/s series, max 5": base
+        + [f"weather.csv='{series}'", "vehicles.max_wind_m_s=5.0", "product.max_wind_m_s=5.0"],
     }
     unc = run(load_mission(DEMO, base), control=False).final
     print(f"demo field, 4 drones, {a.t_end:g} s; wind from {a.from_deg:g} deg; uncontrolled final {unc:.4g}")

@@ -103,7 +103,7 @@ def test_the_planner_reads_sitls_wind_and_holds_the_pumps_off(tmp_path):
 
 def _planner(u: tuple[float, float]) -> tuple[int, int]:
     """(ticks with a pump on, wind_limit cuts) of 50 planner ticks on the demo with wind `u`."""
-    m = load_mission(DEMO, ["vehicles.max_wind_m_s=5.0", "model.initial=5.0"])
+    m = load_mission(DEMO, ["vehicles.max_wind_m_s=5.0", "product.max_wind_m_s=5.0", "model.initial=5.0"])
     n = m.vehicles.count
     wind = team_wind([u] * n)
     ctrl, truth = Controller(m), TruthWorld(m)
