@@ -17,7 +17,7 @@ from cropduster.errors import ConfigError
 __all__ = ["SIDE_FILES", "MissionBundle"]
 
 # (table, key) of every mission value that names a file the loader reads
-SIDE_FILES: tuple[tuple[str, str], ...] = (("field", "geojson"), ("sensors", "csv"))
+SIDE_FILES: tuple[tuple[str, str], ...] = (("field", "geojson"), ("sensors", "csv"), ("weather", "csv"))
 
 
 @dataclass(frozen=True)

@@ -106,3 +106,15 @@ def test_bad_weather_is_one_line_exit_2(tmp_path: Path, capsys, sets, csv, line)
     assert err.count("\n") == 1, err
     assert line in err, err
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_a_bundled_mission_carries_its_wind_series(tmp_path: Path):
+    """A sweep worker that cannot see the mission's folder gets the series in the bundle."""
+    from cropduster.simulation.bundle import MissionBundle
+
+    (tmp_path / "wind.csv").write_text("0,2,180\n300,6,180\n")
+    (tmp_path / "m.toml").write_text(_demo_text() + '\n[weather]\ncsv = "wind.csv"\n')
+    bundle = MissionBundle.of(load_mission(tmp_path / "m.toml"))
+    (tmp_path / "wind.csv").unlink()
+    with bundle.opened() as m:
+        assert m.weather.wind.at(150.0) == pytest.approx((4.0, 180.0))
