@@ -38,6 +38,7 @@ from cropduster.config.tomlwrite import dumps_toml
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 from cropduster.validate import boolean, choice, integer, nonneg, positive, real
+from cropduster.weather.spec import WeatherSpec
 
 BOUNDARY_PARAMETERS = {"dirichlet": ("value",), "neumann": ("flux",), "robin": ("c1", "c2")}
 BOUNDARY_KINDS = tuple(BOUNDARY_PARAMETERS)
@@ -425,6 +426,7 @@ class Mission:
     operator: OperatorSpec | None = None
     sprayer: SprayerSpec = dataclasses.field(default_factory=SprayerSpec)
     refill: RefillSpec | None = None  # the [refill] table (cropduster/config/refill.py); None: none
+    weather: WeatherSpec = dataclasses.field(default_factory=WeatherSpec)  # [weather]: calm if absent
 
     def __post_init__(self) -> None:
         f = self.field
