@@ -12,7 +12,8 @@ vehicles.link_timeout_s with a WARNING beyond it; the exit code stays 0: the run
 
 With --sitl PATH [--drones N] the drones are ArduCopter SITL instances (cropduster.cli.sitl)
 and the world is `cropduster world` observing them (cropduster.observer); the ending is the same
-(`finish`), with "autopilot: ArduCopter SITL <version>" in summary.json and on the screen.
+(`finish`), with "autopilot: ArduCopter SITL <version>" in summary.json and on the screen;
+--px4-sitl DIR does the same on PX4 SITL (cropduster.cli.demo_px4).
 
 Clocks: the mission clock starts when every drone answered and its pump guard is prepared. The
 emulator's world is held at its time 0 until then: the planner's mission time 0, as a
@@ -96,6 +97,14 @@ def configure(p: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="fly ArduCopter SITL (this arducopter binary) instead of the emulator, "
         "the world observing it (cropduster world)",
+    )
+    p.add_argument(
+        "--px4-sitl",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="fly PX4 SITL (this folder: bin/px4, etc/; the SIH quadrotor) instead of the "
+        "emulator, the world observing it (cropduster world)",
     )
     p.add_argument(
         "--drones",
@@ -258,6 +267,12 @@ def run(args: argparse.Namespace) -> int:
     from cropduster.sensors.ingest import SensorSpec
     from cropduster.service.options import ServiceConfig
 
+    if args.px4_sitl is not None:
+        from cropduster.cli.demo_px4 import run_px4_sitl
+
+        if args.sitl is not None:
+            raise ConfigError("--px4-sitl", str(args.px4_sitl), "give --sitl or --px4-sitl, not both")
+        return run_px4_sitl(args)
     if args.sitl is not None:
         args.speedup = args.speedup or SITL_SPEEDUP
         return run_sitl(args)

@@ -1,6 +1,8 @@
 """PX4 SITL (SIH quadrotor) instances for `cropduster demo --px4-sitl DIR`: one process per
 drone, instance i (`-i i`: MAV_SYS_ID i + 1, offboard link UDP 14580 + i -> 14540 + i, GCS link
-local port 18570 + i), its home at the drone's start point (docs/autopilot-notes.md#px4-links).
+local port 18570 + i), its home at the drone's start point, its clock at the demo's speedup
+(PX4_SIM_SPEED_FACTOR, SIH), the pump on output vehicles.pump_servo (PWM_MAIN_FUNCn = 301, set by
+PX4's PX4_PARAM_* environment override) and no flight log (docs/autopilot-notes.md#px4-links).
 
 PX4's init scripts call its modules as `px4-<module>` commands beside the binary, which must be
 links to `bin/px4`; a shared folder may hold them as plain files. So each run builds its own
@@ -20,11 +22,10 @@ from pathlib import Path
 from cropduster.config import Mission
 from cropduster.errors import ConfigError
 
-__all__ = ["Px4Team", "OFFBOARD_PORT", "GCS_LOCAL_PORT", "runtime_folder", "PUMP_OUTPUT"]
+__all__ = ["Px4Team", "OFFBOARD_PORT", "GCS_LOCAL_PORT", "runtime_folder", "PUMP_FUNCTION"]
 
 OFFBOARD_PORT, GCS_LOCAL_PORT = 14540, 18570  # of instance 0; instance i adds i
-PUMP_OUTPUT = 5  # PWM_MAIN_FUNC5 = 301 ("Peripheral via Actuator Set 1"): DO_SET_ACTUATOR p1
-PUMP_FUNCTION = 301
+PUMP_FUNCTION = 301  # "Peripheral via Actuator Set 1": the output DO_SET_ACTUATOR p1 drives
 
 
 def runtime_folder(src: Path, dest: Path) -> Path:
@@ -57,6 +58,7 @@ class Px4Team:
     folder: Path
     mission: Mission
     workdir: Path
+    speedup: float = 1.0
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -92,6 +94,11 @@ class Px4Team:
             PX4_HOME_LAT=f"{lat:.8f}",
             PX4_HOME_LON=f"{lon:.8f}",
             PX4_HOME_ALT=f"{origin.alt_m:g}",
+            PX4_SIM_SPEED_FACTOR=f"{self.speedup:g}",
+            **{
+                f"PX4_PARAM_PWM_MAIN_FUNC{int(self.mission.vehicles.pump_servo)}": str(PUMP_FUNCTION),
+                "PX4_PARAM_SDLOG_MODE": "-1",
+            },
         )
 
     def command(self, exe: Path, i: int) -> list[str]:
@@ -110,13 +117,17 @@ class Px4Team:
                 try:
                     self.procs.append(
                         subprocess.Popen(
-                            cmd, cwd=wd, env=self.env(i), stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, start_new_session=True,
+                            cmd,
+                            cwd=wd,
+                            env=self.env(i),
+                            stdout=log,
+                            stderr=subprocess.STDOUT,
                         )
                     )
                 except OSError as exc:
                     self.stop()
-                    raise ConfigError("--px4-sitl", str(self.folder), f"cannot run: {exc.strerror or exc}") from None
+                    why = f"cannot run: {exc.strerror or exc}"
+                    raise ConfigError("--px4-sitl", str(self.folder), why) from None
 
     def failed(self) -> str | None:
         """A line naming the first instance that exited, else None."""

@@ -4,13 +4,15 @@ second output) that only listens, apart from asking for its streams and pump par
 It sends no HEARTBEAT, so the vehicle never mistakes it for its ground station (the GCS
 failsafe keeps watching the planner's link), and it speaks as system OBSERVER_SYSID. It asks
 for GLOBAL_POSITION_INT and SERVO_OUTPUT_RAW by SET_MESSAGE_INTERVAL and reads
-SERVOn_FUNCTION / MIN / MAX of the pump output by PARAM_REQUEST_READ
-(docs/autopilot-notes.md). Decoded messages go to ``on_message``.
+SERVOn_FUNCTION / MIN / MAX of the pump output by PARAM_REQUEST_READ (PX4: PWM_MAIN_FUNCn /
+MINn / MAXn, docs/autopilot-notes.md#px4-payload). Decoded messages go to ``on_message``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import struct
 import time
 from collections.abc import Callable
 
@@ -26,6 +28,8 @@ M = mavlink
 STREAMS = (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 PARAM_TRIES = 5
 CONNECT_RETRY_S = 0.5  # wall seconds between connection attempts
+PX4_ACTUATOR_SET = range(301, 307)  # PWM_MAIN_FUNCn "Peripheral via Actuator Set 1..6"
+PX4_SIM_PWM = (1000.0, 2000.0)  # PX4 SITL's pwm_out_sim range: it has no PWM_MAIN_MINn / MAXn
 RELEASE = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc", 255: ""}  # FIRMWARE_VERSION_TYPE
 
 
@@ -35,6 +39,14 @@ def version_text(flight_sw_version: int) -> str:
     kind = v & 0xFF
     tail = RELEASE.get(kind, f"-{kind}")
     return f"{v >> 24 & 0xFF}.{v >> 16 & 0xFF}.{v >> 8 & 0xFF}{tail}"
+
+
+def param_number(value: float, param_type: int, bytewise: bool) -> float:
+    """A PARAM_VALUE's number; with ``bytewise`` (PX4) an integer type's bits are the float's
+    bits (docs/autopilot-notes.md#px4-links), else the float is the value (ArduPilot)."""
+    if bytewise and param_type in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_UINT32):
+        return float(struct.unpack("<i", struct.pack("<f", value))[0])
+    return value
 
 
 class ObserverLink:
@@ -74,12 +86,14 @@ class ObserverLink:
                 if loop.time() + CONNECT_RETRY_S > end:
                     raise LinkError(f"--observe {self.conn}: {exc} (for {timeout_s:g} s)") from None
             await asyncio.sleep(CONNECT_RETRY_S)
-        if self.endpoint.kind == "udpout":  # the far end learns our address from a first datagram
-            self._request_streams()
-        try:
-            await asyncio.wait_for(self._heartbeat.wait(), max(1.0, end - loop.time()))
-        except TimeoutError:
-            raise LinkError(f"--observe {self.conn}: no autopilot HEARTBEAT within {timeout_s:g} s") from None
+        while not self._heartbeat.is_set():
+            if self.endpoint.kind == "udpout":  # the far end learns our address from a datagram:
+                self._request_streams()  # again until it answers (it may not be up yet)
+            left = end - loop.time()
+            if left <= 0:
+                raise LinkError(f"--observe {self.conn}: no autopilot HEARTBEAT within {timeout_s:g} s")
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._heartbeat.wait(), min(left, CONNECT_RETRY_S * 2))
         self._request_streams()
         self.send(
             M.MAVLink_command_long_message(
@@ -112,7 +126,8 @@ class ObserverLink:
                 continue
             if kind == M.MAVLINK_MSG_ID_PARAM_VALUE:
                 name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else ""
-                self.params[name] = float(msg.param_value)
+                px4 = self.autopilot == M.MAV_AUTOPILOT_PX4
+                self.params[name] = param_number(float(msg.param_value), int(msg.param_type), px4)
                 self._param_seen.set()
             if kind == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self.version = version_text(int(msg.flight_sw_version))
@@ -149,10 +164,19 @@ class ObserverLink:
         """Ask for the streams again (after a silence: a radio or vehicle may have restarted)."""
         self._request_streams()
 
+    def pump_names(self, channel: int) -> list[str]:
+        """The pump output's function, min and max parameter names on this autopilot."""
+        if self.autopilot == M.MAV_AUTOPILOT_PX4:
+            return [f"PWM_MAIN_{k}{channel}" for k in ("FUNC", "MIN", "MAX")]
+        return [f"SERVO{channel}_{k}" for k in ("FUNCTION", "MIN", "MAX")]
+
     async def read_pump(self, channel: int, timeout_s: float) -> PumpRange:
-        """SERVOn_FUNCTION / MIN / MAX of output ``channel``; a LinkError when the vehicle has
-        no such parameters or the output has no function (nothing drives it)."""
-        names = [f"SERVO{channel}_{k}" for k in ("FUNCTION", "MIN", "MAX")]
+        """The pump output's function / MIN / MAX (SERVOn_*, PX4: PWM_MAIN_*n) of output
+        ``channel``; a LinkError when the vehicle has no such parameters or the output has no
+        function (nothing drives it). PX4 SITL's simulated outputs have no MIN / MAX
+        parameters: their fixed range PX4_SIM_PWM then."""
+        px4 = self.autopilot == M.MAV_AUTOPILOT_PX4
+        names = self.pump_names(channel)
         for _ in range(PARAM_TRIES):
             missing = [n for n in names if n not in self.params]
             if not missing:
@@ -165,6 +189,11 @@ class ObserverLink:
             except TimeoutError:
                 continue
             await asyncio.sleep(0.05)  # the other answers of the batch
+            if px4 and names[0] in self.params:
+                break  # PX4 does not answer a parameter it lacks: MIN / MAX may not exist
+        if px4 and names[0] in self.params:
+            for n, v in zip(names[1:], PX4_SIM_PWM, strict=True):
+                self.params.setdefault(n, v)
         missing = [n for n in names if n not in self.params]
         where = f"--observe {self.conn} (sysid {self.sysid})"
         if missing:
@@ -173,11 +202,11 @@ class ObserverLink:
                 f"the vehicle (vehicles.pump_servo = {channel})"
             )
         fn, lo, hi = (self.params[n] for n in names)
-        if int(fn) == 0:
+        if int(fn) == 0 or (px4 and int(fn) not in PX4_ACTUATOR_SET):
+            give = "301 Peripheral via Actuator Set 1" if px4 else "22 SprayerPump"
             raise LinkError(
-                f"{where}: no pump output configured: {names[0]} = 0 (vehicles."
-                f"pump_servo = {channel}; give the output the pump's function, "
-                "e.g. 22 SprayerPump)"
+                f"{where}: no pump output configured: {names[0]} = {int(fn)} (vehicles."
+                f"pump_servo = {channel}; give the output the pump's function, e.g. {give})"
             )
         if hi <= lo:
             raise LinkError(f"{where}: pump output range {names[1]} = {lo:g} .. {names[2]} = {hi:g} is empty")
