@@ -272,7 +272,9 @@ def run(args: argparse.Namespace) -> int:
 
         if args.sitl is not None:
             raise ConfigError("--px4-sitl", str(args.px4_sitl), "give --sitl or --px4-sitl, not both")
-        return run_px4_sitl(args)
+        return run_px4_sitl(
+            args, (*drone_overrides(args.mission, args.drones), *args.overrides), free_udp_port(), finish
+        )
     if args.sitl is not None:
         args.speedup = args.speedup or SITL_SPEEDUP
         return run_sitl(args)

@@ -5,7 +5,7 @@ instance's GCS link; the ending is the demo's own (cropduster.cli.demo.finish), 
 
 The planner flies PX4 through MAVSDK in OFFBOARD (docs/autopilot-notes.md#px4) without the
 pump guard (PX4 runs no Lua). The world runs on the first drone's boot clock; the offset is
-the one the reading validator measured.
+the one the reading validator measured. cropduster.cli.demo calls it with what it shares.
 """
 
 from __future__ import annotations
@@ -14,7 +14,9 @@ import argparse
 import asyncio
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from cropduster.errors import ConfigError, CropdusterError
 
@@ -24,11 +26,13 @@ PX4_SPEEDUP = 3.0  # MAVSDK's 20 Hz wall setpoints stay above PX4's 2 Hz OFFBOAR
 PX4_EKF_TIMEOUT_S = 300.0  # mission seconds for PX4's estimator to be healthy (~3 s measured)
 
 
-def run_px4_sitl(args: argparse.Namespace) -> int:
-    """PX4 team and world up, the mission flown, everything stopped, the screen printed."""
+def run_px4_sitl(
+    args: argparse.Namespace, overrides: tuple[str, ...], port: int, finish: Callable[..., int]
+) -> int:
+    """PX4 team and world up, the mission flown, everything stopped, the screen printed:
+    ``overrides`` of the demo mission, the sensors' UDP ``port``, the demo's ``finish``."""
     from cropduster.choices import Autopilot
     from cropduster.cli.args import out_dir_problem
-    from cropduster.cli.demo import drone_overrides, finish, free_udp_port
     from cropduster.cli.progress import ProgressLine, progress_starter
     from cropduster.cli.px4sitl import Px4Team
     from cropduster.cli.running import fly_with
@@ -38,14 +42,12 @@ def run_px4_sitl(args: argparse.Namespace) -> int:
     from cropduster.service.options import ServiceConfig
 
     speedup = float(args.speedup or PX4_SPEEDUP)
-    overrides = (*drone_overrides(args.mission, args.drones), *args.overrides)
     mission = load_mission(args.mission, overrides=overrides)
     out: Path = args.out
     if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check
         raise ConfigError("--out", str(out), why)
     out.mkdir(parents=True, exist_ok=True)
     team = Px4Team(args.px4_sitl, mission, out / "px4", speedup)
-    port = free_udp_port()
     t0 = time.monotonic()
     cfg = ServiceConfig(
         mission=mission,
@@ -78,7 +80,7 @@ def run_px4_sitl(args: argparse.Namespace) -> int:
         raise CropdusterError(failed)
     ws = json.loads((out / "world" / "summary.json").read_text())
     versions = sorted({str(v.get("version")) for v in ws["vehicles"]})
-    extra = {
+    extra: dict[str, Any] = {
         "autopilot": f"PX4 SITL {', '.join(versions)}",
         "world_gaps": ws["gaps"],
         "px4_sitl": str(args.px4_sitl),
