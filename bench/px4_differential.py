@@ -46,6 +46,7 @@ def rows(tlog: Path) -> dict[str, float]:
     pump_cmd: list[tuple[float, float]] = []  # (vehicle s, expected fraction)
     pump_pwm: list[tuple[float, float]] = []
     alt_at_offboard = math.nan
+    offboard_cmd = rtl_cmd = math.nan
     alts: list[tuple[float, float]] = []
     while (m := c.recv_match()) is not None:
         kind = m.get_type()
@@ -70,6 +71,10 @@ def rows(tlog: Path) -> dict[str, float]:
                 target = (m.x, m.y)
             elif kind == "COMMAND_LONG" and m.command == 187:
                 pump_cmd.append((boot, (m.param1 + 1) / 2))
+            elif kind == "COMMAND_LONG" and m.command == 176 and int(m.param2) == MAIN_OFFBOARD:
+                offboard_cmd = boot if math.isnan(offboard_cmd) else offboard_cmd
+            elif kind == "COMMAND_LONG" and m.command == 176 and int(m.param3) == SUB_RTL:
+                rtl_cmd = boot if math.isnan(rtl_cmd) else rtl_cmd
             continue
         if kind == "GLOBAL_POSITION_INT":
             boot = m.time_boot_ms / 1000
@@ -91,12 +96,14 @@ def rows(tlog: Path) -> dict[str, float]:
         "takeoff_s (arm -> 90 % of take-off altitude)": reach - armed_at,
         "takeoff_alt_m": top,
         "takeoff_mode_s (arm -> TAKEOFF ends)": takeoff_done - armed_at,
-        "offboard_entry_s (TAKEOFF ends -> OFFBOARD)": offboard_at - takeoff_done,
+        "offboard_s (arm -> OFFBOARD)": offboard_at - armed_at,
+        "offboard_entry_s (DO_SET_MODE OFFBOARD -> HEARTBEAT)": offboard_at - offboard_cmd,
         "alt_at_offboard_m": alt_at_offboard,
         "tracking_median_m": statistics.median(errors) if errors else math.nan,
         "tracking_p95_m": sorted(errors)[int(0.95 * len(errors))] if errors else math.nan,
         "pump_readback_ok": readback(pump_cmd, pump_pwm),
-        "rtl_s (RTL -> disarmed)": disarmed_at - rtl_at,
+        "rtl_entry_s (DO_SET_MODE RTL -> HEARTBEAT)": rtl_at - rtl_cmd,
+        "rtl_s (RTL -> disarmed, when the tlog runs on)": disarmed_at - rtl_at,
     }
 
 
