@@ -102,6 +102,8 @@ def rows(tlog: Path) -> dict[str, float]:
         "tracking_median_m": statistics.median(errors) if errors else math.nan,
         "tracking_p95_m": sorted(errors)[int(0.95 * len(errors))] if errors else math.nan,
         "pump_readback_ok": readback(pump_cmd, pump_pwm),
+        "pump_pwm_off_us (DO_SET_ACTUATOR -1)": pwm_after(pump_cmd, pump_pwm, 0.0),
+        "pump_pwm_full_us (DO_SET_ACTUATOR +1)": pwm_after(pump_cmd, pump_pwm, 1.0),
         "rtl_entry_s (DO_SET_MODE RTL -> HEARTBEAT)": rtl_at - rtl_cmd,
         "rtl_s (RTL -> disarmed, when the tlog runs on)": disarmed_at - rtl_at,
     }
@@ -117,6 +119,12 @@ def readback(cmds: list[tuple[float, float]], pwm: list[tuple[float, float]]) ->
         want = 1000 + 1000 * frac
         ok += any(t <= tp <= t + 1.0 and abs(p - want) <= 10 for tp, p in pwm)
     return ok / len(cmds)
+
+
+def pwm_after(cmds: list[tuple[float, float]], pwm: list[tuple[float, float]], frac: float) -> float:
+    """Output 9's PWM 1 vehicle second after the first DO_SET_ACTUATOR of fraction ``frac``."""
+    t = next((t for t, f in cmds if abs(f - frac) < 1e-6), math.nan)
+    return next((p for tp, p in pwm if tp >= t + 1.0), math.nan)
 
 
 def emulator(out: Path, drones: int, speedup: float) -> None:
