@@ -3,7 +3,8 @@
 MAVSDK talks to the vehicle through ``relay.FrameRelay`` (our transports and .tlog on the way).
 Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first
 setpoint is set *before* OFFBOARD is started (PX4 refuses OFFBOARD without a stream; MAVSDK
-re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full); land or return
+re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full), read back from
+SERVO_OUTPUT_RAW of output ``pump_servo`` (the output given PWM_MAIN_FUNCn = 301); land or return
 at the end, pump off first, the mode confirmed by HEARTBEAT. Field ENU targets become PX4 local
 NED through ``cropduster.geo``, against the local frame's origin measured from simultaneous
 global and local positions. Frames from the vehicle reach ``frame_listeners`` (``--gcs-out``).
@@ -29,6 +30,26 @@ from cropduster.link.vehicle import (
     check_spray_rate,
 )
 
+SERVO_OUTPUT_RAW_ID = 36
+
+
+def servo_raw(frame: bytes, channel: int) -> int | None:
+    """Output ``channel``'s PWM (µs) from a raw SERVO_OUTPUT_RAW frame of port 0, else None
+    (any other message: only its header is read). MAVLink 2 trims trailing zero bytes."""
+    if len(frame) > 9 and frame[0] == 0xFD:
+        msgid, payload = int.from_bytes(frame[7:10], "little"), frame[10 : 10 + frame[1]]
+    elif len(frame) > 5 and frame[0] == 0xFE:
+        msgid, payload = frame[5], frame[6 : 6 + frame[1]]
+    else:
+        return None
+    if msgid != SERVO_OUTPUT_RAW_ID:
+        return None
+    payload = payload.ljust(37, b"\0")  # time_usec u32, servo1..8 u16, port u8, servo9..16 u16
+    if payload[20] != 0:
+        return None
+    at = 4 + 2 * (channel - 1) if channel <= 8 else 21 + 2 * (channel - 9)
+    return int.from_bytes(payload[at : at + 2], "little")
+
 
 class Px4Link(VehicleLink):
     """One PX4 vehicle through MAVSDK."""
@@ -46,6 +67,7 @@ class Px4Link(VehicleLink):
         self.relay = FrameRelay(cfg.connection, cfg.tlog, on_vehicle=self._fresh, signing_key=cfg.signing_key)
         # raw frames received from the vehicle (the --gcs-out forward), as ArduPilotLink has them
         self.frame_listeners = self.relay.frame_listeners
+        self.frame_listeners.append(self._pump_readback)
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk: Any = None  # mavsdk.Mavsdk (MAVSDK has no type information)
         self.system: Any = None  # the MAVSDK System of the first autopilot
@@ -100,6 +122,12 @@ class Px4Link(VehicleLink):
         ):
             self.spawn(coro)
         self.event(f"connected to system {self.state.system_id} (px4)")
+
+    def _pump_readback(self, frame: bytes) -> None:
+        """The pump output's PWM as PX4 reports it (SERVO_OUTPUT_RAW, streamed unasked)."""
+        pwm = servo_raw(frame, self.cfg.pump_servo)
+        if pwm is not None:
+            self.state.pump_output = pwm
 
     def _fresh(self) -> None:  # the relay heard the vehicle
         self.state.last_telemetry_wall = time.monotonic()
@@ -275,7 +303,6 @@ class Px4Link(VehicleLink):
         if rate != self.state.spray_rate:
             self.event(f"spray {rate:.3f} (DO_SET_ACTUATOR {value:+.3f})")
         self.state.spray_rate = float(rate)
-        self.state.pump_output = None
 
     async def _end_flight(self, at_end: str) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
