@@ -115,3 +115,20 @@ def test_px4_parameters_are_px4_names_with_bytewise_ints(emu):
         assert emu.vehicles[0].params["WPNAV_SPEED"] == 300  # the flight model follows
     finally:
         g.close()
+
+
+def test_servo_output_raw_streams_unasked_at_px4_sitls_rate(emu):
+    """PX4 SITL streams SERVO_OUTPUT_RAW without a request at 9.9 Hz of its clock (measured on
+    the offboard link over 590 s): the planner's and the world's pump readback; within 20 %."""
+    g = Gcs(emu.addresses[0][1])
+    try:
+        first = g.recv("SERVO_OUTPUT_RAW", timeout=5)
+        assert first is not None and first.port == 0
+        n, last = 1, first
+        end_us = first.time_usec + 5e6  # 5 simulated seconds
+        while (m := g.recv("SERVO_OUTPUT_RAW", timeout=5)) is not None and m.time_usec < end_us:
+            n, last = n + 1, m
+        rate = (n - 1) / ((last.time_usec - first.time_usec) / 1e6)
+        assert rate == pytest.approx(9.9, rel=0.2)
+    finally:
+        g.close()
