@@ -97,7 +97,7 @@ class Px4Team:
             PX4_SIM_SPEED_FACTOR=f"{self.speedup:g}",
             **{
                 f"PX4_PARAM_PWM_MAIN_FUNC{int(self.mission.vehicles.pump_servo)}": str(PUMP_FUNCTION),
-                "PX4_PARAM_SDLOG_MODE": "-1",
+                "PX4_PARAM_SDLOG_BACKEND": "0",  # logger not started (etc/init.d/rc.logging)
             },
         )
 
