@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.planner import e2e_mission  # noqa: E402
-from cropduster.cli.demo import start_emulator, stop_emulator  # noqa: E402
+from cropduster.cli.demo import start_emulator, start_world_clock, stop_emulator  # noqa: E402
 
 FLOODER = r"""
 import socket, sys, time
@@ -61,6 +61,7 @@ def flight(rate: float, speedup: float, duration: float) -> dict:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         proc, conns = start_emulator(mp, speedup, port, tmp / "emu")
+        start_world_clock(proc, time.monotonic())  # its world runs from now, as the flight's
         flooder = None
         try:
             if rate > 0:

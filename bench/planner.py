@@ -136,7 +136,7 @@ def e2e(drones: int, speedup: float, duration: float, estimator: str | None = No
     import sys
     import tempfile
 
-    from cropduster.cli.demo import start_emulator, stop_emulator
+    from cropduster.cli.demo import start_emulator, start_world_clock, stop_emulator
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -145,6 +145,7 @@ def e2e(drones: int, speedup: float, duration: float, estimator: str | None = No
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         proc, conns = start_emulator(mp, speedup, port, tmp / "emu")
+        start_world_clock(proc, time.monotonic())  # its world runs from now, as the flight's
         try:
             cmd = [
                 sys.executable,
