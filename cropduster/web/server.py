@@ -102,6 +102,7 @@ class LiveMap:
         self._wake: dict[int, asyncio.Event] = {}
         self._sockets: set[web.WebSocketResponse] = set()
         self._senders: dict[int, asyncio.Task[None]] = {}
+        self._transports: dict[web.WebSocketResponse, asyncio.BaseTransport] = {}
         self._runner: web.AppRunner | None = None
         self.dropped = 0  # browsers dropped for not reading
         self.sent = 0  # messages sent to all browsers
@@ -171,10 +172,15 @@ class LiveMap:
         senders = list(self._senders.values())
         for task in senders:
             task.cancel()
-        await asyncio.gather(*senders, return_exceptions=True)
+        if senders:  # a send to a browser that stopped reading may not end when cancelled
+            await asyncio.wait(senders, timeout=0.5)
         socks = list(self._sockets)
         if socks:
             await asyncio.wait([asyncio.ensure_future(self._close(ws)) for ws in socks], timeout=1.5)
+        for ws in list(self._sockets):  # still open: cut, so no handler holds up the cleanup
+            transport = self._transports.get(ws)
+            if transport is not None:
+                transport.abort()
         await self._runner.cleanup()
         self._runner = None
 
@@ -232,6 +238,8 @@ class LiveMap:
         await ws.prepare(request)
         key = id(ws)
         self._sockets.add(ws)
+        if request.transport is not None:
+            self._transports[ws] = request.transport
         self._wake[key] = wake = asyncio.Event()
         wake.set()
         sender = asyncio.get_running_loop().create_task(self._sender(ws, request, wake))
@@ -244,6 +252,7 @@ class LiveMap:
             self._wake.pop(key, None)
             self._senders.pop(key, None)
             self._sockets.discard(ws)
+            self._transports.pop(ws, None)
             sender.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await sender
