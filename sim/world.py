@@ -88,6 +88,7 @@ class World:
         self.refill_s = float(mission.vehicles.refill_s)
         self._full_l = [v.tank.level_l for v in vehicles]
         self._down_since: list[float | None] = [None] * len(vehicles)
+        self._flowed: tuple[float, list[float]] | None = None  # (emulator s, each tank's sprayed_l)
         self.stations = station_points(mission.refill, self.starts)  # the crew's tender, or home
 
     def _tank_setup(self) -> None:
@@ -119,13 +120,29 @@ class World:
 
     def update(self, t_s: float) -> None:
         """Step the truth up to emulator time ``t_s`` (bounded work per call), then sample;
-        every step takes the vehicles as they are now (positions, flowing pump fraction). A held
-        world does nothing until started."""
+        every step takes the vehicles' positions now and the share of full flow each pump gave
+        since the last call (what its tank lost: a level held for part of the interval counts
+        for that part). A held world does nothing until started."""
         if self.start_s is None:
             return
         t = t_s - self.start_s
-        now = (self._positions_m(), np.array([v.spray_fraction for v in self.vehicles]))
+        now = (self._positions_m(), self._mean_flow(t_s))
         self.host.update(t, lambda _t, _stepping: now, after_steps=lambda: self._refill(t))
+
+    def _mean_flow(self, t_s: float) -> np.ndarray:
+        """Each pump's mean share of full flow since the last call (at emulator time ``t_s``),
+        from its tank's litres sprayed; the flowing share now on the first call."""
+        sprayed = [v.tank.sprayed_l for v in self.vehicles]
+        now = np.array([v.spray_fraction for v in self.vehicles])
+        last, self._flowed = self._flowed, (t_s, sprayed)
+        if last is None or t_s <= last[0]:
+            return now
+        dt = t_s - last[0]
+        for i, v in enumerate(self.vehicles):
+            lps = float(v.params.used["SIM_PUMP_LPS"]) if "SIM_PUMP_LPS" in v.params else 0.0
+            if lps > 0.0:
+                now[i] = min(max((sprayed[i] - last[1][i]) / (lps * dt), 0.0), 1.0)
+        return now
 
     @property
     def next_sample(self) -> float:

@@ -82,6 +82,9 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
+# Hz at least: the pump output the application record integrates (cropduster/record), sampled
+# finer than the 0.2 s the pump may hold a level for between ticks
+RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0}
 
 
 class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
@@ -314,7 +317,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
     # ---- preparation, arming, takeoff -----------------------------------------------------
     async def prepare(self) -> None:
         for mid in STREAMS:
-            hz = min(self.cfg.stream_hz, SLOW_STREAMS.get(mid, math.inf))
+            hz = max(min(self.cfg.stream_hz, SLOW_STREAMS.get(mid, math.inf)), RECORD_STREAMS.get(mid, 0.0))
             r = await self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz)
             if r != M.MAV_RESULT_ACCEPTED:
                 raise LinkError(

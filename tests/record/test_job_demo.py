@@ -80,10 +80,11 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # measured: median 0.08 % / 0.13 %, 98.9 % / 99.5 % of the cells within 5 % (two runs at load
-    # 9-12), the worst 33 % / 15 % on cells under 10 L/ha: the world logs each 0.2 s step at the
-    # position it began at, the tlog at 10 Hz, and they differ at the discs' rims
-    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.98, (np.median(err), (err < 0.05).mean())
+    # measured on an idle machine, the pump guard's lead and the label watch on: median 0.03-0.14 %,
+    # 94.1-96.1 % of the cells within 5 % (three runs; 98.9-99.5 % before the pump changed level
+    # between ticks): the world logs each 0.2 s step at the position it began at, the tlog at
+    # 10 Hz, and they differ at the discs' rims, more often the more often the pump changes
+    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.93, (np.median(err), (err < 0.05).mean())
     # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
     # outside the field, in the record nor in the emulator's own log: the gate judges each disc
     # grown by its lead (max_speed x (tick + the pump's latency) + the map's 1 m rim), so a disc
