@@ -102,7 +102,7 @@ class LiveMap:
         self._wake: dict[int, asyncio.Event] = {}
         self._sockets: set[web.WebSocketResponse] = set()
         self._senders: dict[int, asyncio.Task[None]] = {}
-        self._transports: dict[web.WebSocketResponse, asyncio.BaseTransport] = {}
+        self._transports: dict[web.WebSocketResponse, asyncio.Transport] = {}
         self._runner: web.AppRunner | None = None
         self.dropped = 0  # browsers dropped for not reading
         self.sent = 0  # messages sent to all browsers
