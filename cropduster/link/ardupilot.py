@@ -82,9 +82,7 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
-# Hz at least: the pump output the application record integrates (cropduster/record), sampled
-# finer than the 0.2 s the pump may hold a level for between ticks
-RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0}
+RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0}  # Hz at least: the pump the record sums
 
 
 class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
