@@ -219,13 +219,15 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     assert (i, "rtl") in kinds and (i, "takeoff") in kinds
     why = {e["reason"] for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "rtl"}
     assert why == {"tank empty: refill at home"}
-    rejoin = [
-        e
+    joins = [
+        (d["t"], e["reason"])
         for d in dec
         for e in d.get("events", [])
-        if e["vehicle"] == i and e["kind"] == "include" and e["reason"] == "rejoins"
+        if e["vehicle"] == i and e["kind"] == "include"
     ]
-    assert len(rejoin) >= 2  # at the start, and after the refill
+    t_rtl = min(d["t"] for d in dec for e in d.get("events", []) if e["vehicle"] == i and e["kind"] == "rtl")
+    assert joins and joins[0][1] == "joins" and joins[0][0] < t_rtl, joins  # at the start
+    assert any(t > t_rtl and why == "rejoins" for t, why in joins), joins  # and after the refill
 
 
 def _fly(mp, th, out, port, *extra):
