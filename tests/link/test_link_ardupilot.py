@@ -118,7 +118,8 @@ def test_link_flies_the_emulator_in_guided(emu, tmp_path):
     assert len([m for m in ours if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]) == len(sps)
     stamps = [m._timestamp for m in ours]
     assert stamps == sorted(stamps)
-    assert ours[0].get_type() == "HEARTBEAT" and ours[0].get_srcSystem() == 255  # from the start
+    mine = [m for m in ours if m.get_srcSystem() == 255]  # the vehicle may speak first (a PARAM_VALUE)
+    assert mine[0].get_type() == "HEARTBEAT"  # our heartbeats from the start, before any command
 
 
 def test_arming_refusals_surface_the_vehicles_texts(tmp_path):
