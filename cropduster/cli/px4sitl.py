@@ -12,13 +12,13 @@ instance runs in its own working folder under the run directory (parameters, dat
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cropduster.cli.sitl import stop_all
 from cropduster.config import Mission
 from cropduster.errors import ConfigError
 
@@ -138,13 +138,4 @@ class Px4Team:
 
     def stop(self) -> None:
         """Terminate every instance (killed after 10 s)."""
-        for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.wait(5)
+        stop_all(self.procs)

@@ -109,16 +109,7 @@ class SitlTeam:
 
     def stop(self) -> None:
         """Terminate every instance (killed after 10 s)."""
-        for p in self.procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    p.wait(5)
+        stop_all(self.procs)
 
 
 def start_world(
@@ -167,3 +158,17 @@ def stop_world(proc: subprocess.Popen[str], out: Path) -> None:
         raise CropdusterError(
             f"the world exited with {proc.returncode}: {lines[-1] if lines else 'no output'}"
         )
+
+
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """Terminate every process of a SITL team, killing one that has not ended after 10 s."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(5)
