@@ -60,7 +60,10 @@ class ServoWatch:
 
 
 def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tmp_path):
-    mp = write_mission(tmp_path, t_end=200.0, gcs_timeout=GCS_TIMEOUT_S)  # DO_SET_SERVO pump, LAND
+    # DO_SET_SERVO pump, LAND. The mission's end lies well past the watch: the world's clock runs
+    # from the emulator's start, and a loaded machine starts the planner and its spraying late.
+    # The test ends the planner itself.
+    mp = write_mission(tmp_path, t_end=600.0, gcs_timeout=GCS_TIMEOUT_S)
     port = free_udp_port()
     th = start_world(mp, tmp_path / "emu", port, speedup=SPEEDUP)
     k = 2
