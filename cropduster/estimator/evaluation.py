@@ -26,6 +26,7 @@ __all__ = [
     "Snapshot",
     "accuracy",
     "block_error",
+    "chequer_energy",
     "disc_amounts",
     "linear_baseline",
     "node_error",
@@ -110,6 +111,17 @@ def roughness(values: np.ndarray) -> tuple[float, float]:
     tv = float(np.abs(np.diff(v, axis=0)).sum() + np.abs(np.diff(v, axis=1)).sum())
     lap = v[1:-1, 2:] + v[1:-1, :-2] + v[2:, 1:-1] + v[:-2, 1:-1] - 4.0 * v[1:-1, 1:-1]
     return tv, float(np.sum(lap**2))
+
+
+def chequer_energy(grid: Grid, values: np.ndarray, coarse: Grid) -> float:
+    """Energy of the chequer (-1)^(i+j) on a coarser grid (the estimator's control grid, about the
+    sensor spacing: the ringing a user sees): `values` on `grid` interpolated at `coarse`'s nodes,
+    then the sum of squares of the mixed difference [1 -2 1] x [1 -2 1] / 16 over its interior
+    nodes, which is a chequer's amplitude at each node and zero for any f(x) + g(y)."""
+    c = grid.sample(np.asarray(values, dtype=float), _nodes(coarse)).reshape(coarse.shape)
+    cx = c[:, :-2] - 2.0 * c[:, 1:-1] + c[:, 2:]
+    cxy = cx[:-2] - 2.0 * cx[1:-1] + cx[2:]
+    return float(np.sum((cxy / 16.0) ** 2))
 
 
 def _nodes(grid: Grid) -> np.ndarray:

@@ -25,7 +25,13 @@ docs/results.md are what it achieves.
   short side's control rows closer than the sensor rows, a grid-scale mode that neither the
   readings nor the prior hold, and the source walk wound it up into the demo's chequered ringing
   (docs/results.md, the estimator). It may dip below zero where the model
-  over-predicts (clipping it would bias the estimate upward).
+  over-predicts (clipping it would bias the estimate upward). Where the node cap sets the spacing
+  (above half the correlation length) the prior no longer holds the grid's 2h modes, and fitting a
+  point source's spike, sharper than the control grid's hat, winds a chequer (-1)^(i+j) into the
+  source that the readings then barely see (sensors between control nodes, its density diffused
+  within seconds): it outlived the true source threefold in the demo. So each analysis there gives
+  the source 3 % of its binomial smoothing (``source_smoother``): the chequer decays by 3 % per
+  analysis, the source's sum and its smooth part stay (docs/results.md, the demo's estimate).
 * Analysis (each update): the innovations d = y - H u (each reading against the model at its own
   time, bilinear at its own position) are spread onto the control grid by the Kalman (information)
   form dc = (B^-1 + G^T R^-1 G)^-1 G^T R^-1 d with G = H * prolongation, R diagonal (below) and
@@ -88,7 +94,7 @@ from cropduster.field.history import l1_a0, l1_weights
 from cropduster.scenario import build_field_model
 from cropduster.sensors import Checked, ReadingValidator
 
-__all__ = ["Estimator"]
+__all__ = ["Estimator", "source_smoother"]
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +119,9 @@ _REFACTOR = 0.15  # refactor the analysis when the variances moved by more than 
 _EMA = 0.1  # weight of the newest update in the running innovation excess
 _REP_FLOOR = 10.0  # representation error counts where the analysis misfit exceeds 10 noise variances
 _Q_GATE = 30.0  # innovations measured for the process noise are clipped at this many forecast std
+# the share of its binomial smoothing the source takes at each analysis (docs/results.md, the
+# demo's estimate: the source's chequer winds up at the point source and then barely decays)
+_SOURCE_SMOOTHING = 0.03
 
 
 def _moved_r(r_i: np.ndarray, used: np.ndarray) -> bool:
@@ -128,6 +137,20 @@ def _neumann_second_difference(n: int, h: float) -> sp.csr_matrix:
     main[[0, -1]] = -1.0
     off = np.ones(n - 1)
     return sp.diags([off, main, off], [-1, 0, 1], format="csr") / h**2
+
+
+def _binomial(n: int, h: float) -> sp.csr_matrix:
+    """The 1-D binomial smoother [1 2 1] / 4 on n nodes with zero-flux ends (I + h^2/4 the second
+    difference): it removes the 2h mode whole and keeps the sum."""
+    return (sp.identity(n, format="csr") + 0.25 * h**2 * _neumann_second_difference(n, h)).tocsr()
+
+
+def source_smoother(control: Grid, kappa: float) -> sp.csr_matrix:
+    """(1 - kappa) I + kappa S on the control grid's nodes, S the binomial smoother along both axes:
+    what each analysis applies to the source, so that its chequer (-1)^(i+j), which the readings
+    barely see, decays by 1 - kappa per analysis while its sum and its smooth part stay."""
+    s = sp.kron(_binomial(control.ny + 1, control.hy), _binomial(control.nx + 1, control.hx), format="csr")
+    return ((1.0 - kappa) * sp.identity(s.shape[0], format="csr") + kappa * s).tocsr()
 
 
 def _bilinear_matrix(grid: Grid, points: np.ndarray) -> sp.csr_matrix:
@@ -157,7 +180,12 @@ class Estimator:
     """The pest density estimate of one mission from its ground-sensor readings (see module doc)."""
 
     def __init__(
-        self, mission: Mission, *, correlation_length: float | None = None, max_control_nodes: int = 21
+        self,
+        mission: Mission,
+        *,
+        correlation_length: float | None = None,
+        max_control_nodes: int = 21,
+        source_smoothing: float = _SOURCE_SMOOTHING,
     ) -> None:
         self.mission = mission
         f = mission.field
@@ -189,6 +217,13 @@ class Estimator:
         self.control = Grid(ncx, ncy, width=g.width, height=g.height)
         nodes = np.column_stack([g.x.ravel(), g.y.ravel()])
         self._prolong = _bilinear_matrix(self.control, nodes)  # (fine nodes, control nodes)
+        if not 0.0 <= source_smoothing <= 1.0:
+            raise ValueError(f"source_smoothing = {source_smoothing!r}: must be in [0, 1]")
+        # where the node cap leaves the control spacing above half the correlation length, the
+        # prior no longer holds the grid's 2h modes: the source is smoothed instead (module doc)
+        coarse = h > 0.5 * self.correlation_length * (1.0 + 1e-9)
+        smoothed = coarse and source_smoothing > 0
+        self._smooth = source_smoother(self.control, source_smoothing) if smoothed else None
         self._precision = self._prior_precision()
         m = self._precision.shape[0]
         self._p = np.zeros(m)  # analysis variance per control node (the initial state is known)
@@ -439,7 +474,8 @@ class Estimator:
         # it may hold (anti-windup, cropduster.estimator.robust)
         smax = self.bound / self._gain
         ds = reduction / (2.0 - reduction) * dc / self._gain
-        self._source = np.clip(self._source + ds, -smax, smax)
+        source = self._source + ds if self._smooth is None else self._smooth @ (self._source + ds)
+        self._source = np.clip(source, -smax, smax)
         left = 1.0 - self._released_fraction[min(self._since, self._w)]
         self._pending = left * self._pending + dc
         self._p = p_a
