@@ -41,7 +41,7 @@ def test_roughness_of_a_smooth_field_and_of_a_chequer():
 def test_chequer_energy_of_a_coarse_chequer_and_of_smooth_fields():
     """Analytic: a chequer of amplitude a on the coarse nodes (every third fine node, the fine nodes
     between linear) has energy a^2 per interior coarse node; f(x) + g(y), however curved, none; a
-    chequer at the fine grid's own scale, which the coarse nodes sample as a constant, none."""
+    ripple of three fine cells' period, which the coarse nodes sample as a constant, none."""
     fine, coarse = Grid(60, 45, width=1.2, height=0.9), Grid(20, 15, width=1.2, height=0.9)
     jc, ic = np.indices(coarse.shape)
     cheq = 2.5 * (-1.0) ** (ic + jc)
@@ -105,7 +105,8 @@ def test_the_estimator_alone_on_the_demos_truth_has_no_chequer():
 def test_the_demos_estimate_is_no_rougher_than_its_truth_over_the_last_240_s():
     """Before (seed 1): chequer energy on the control grid 22.8 x the truth's on average from
     t = 360 s, 63 x at 600 s (the ringing of docs/figures/demo-snapshots.png), TV 1.14, Laplacian
-    energy 4.0, node error 0.058. Measured now: see docs/results.md, the demo's estimate."""
+    energy 4.0, node error 0.058. Measured now: 0.23 (0.29 at 600 s), TV 0.98, Laplacian energy
+    0.2, node error 0.015 (docs/results.md, the demo's estimate)."""
     rows = np.array(_bench().demo_rows(from_s=360.0))
     assert len(rows) == 121 and rows[0, 0] == pytest.approx(360.0) and rows[-1, 0] == pytest.approx(600.0)
     chequer, tv, hf, err = rows[:, 1:].mean(axis=0)
