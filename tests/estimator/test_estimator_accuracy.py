@@ -17,7 +17,7 @@ SMOOTHINGS = (0.01, 0.1, 1.0, 10.0)  # the best RBF smoothing of these is chosen
 
 CASES = {
     # name: (mission keywords, measured estimate block error, measured estimate/best-baseline)
-    "example-I-29x29": (dict(alpha=0.7, nx=60, mesh=29), 0.165, 0.353),
+    "example-I-29x29": (dict(alpha=0.7, nx=60, mesh=29), 0.151, 0.322),
     "example-I-8x8": (dict(alpha=0.7, nx=60, mesh=8), 0.118, 0.239),
     "dirichlet-8x8": (
         dict(
