@@ -9,9 +9,9 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``outside``      -- its position is outside the field polygon;
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
-* ``clock``        -- its sensor's own clock offset is ahead of the median of the registered
-  sensors' by more than ``sensors.clock_tolerance_s`` (such a sensor, and one refused as
-  ``future``, is named in ``clock_refused``);
+* ``clock``        -- its sensor's own clock offset is ahead of the network's (the offset, or the
+  median of the registered sensors' when higher) by more than ``sensors.clock_tolerance_s``
+  (such a sensor, and one refused as ``future``, is named in ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -29,10 +29,12 @@ other check (registered, at their position, inside the field, a believable value
 a reading ahead of the offset by more than the tolerance counts as that far ahead only (while
 the offset settles, in its first ``sensors.max_age_s``, as that far above the first
 measurement): each
-sensor's own offset is its largest recent bound, the network's follows the median of those at
-most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
-cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
-even all of them together move it by one step a minute. A reading's mission time is
+sensor's own offset is its largest bound over the last one to two windows it was heard in, the
+network's follows the median of those at most ``sensors.max_clock_step_s`` per minute
+(cropduster.sensors.clock). So ids nobody registered cannot move it at all, a minority of sensors
+cannot drag it (they are refused as ``clock``), even all of them together move it by one step a
+minute, and a gateway's backlog (delayed readings) lowers no sensor's offset: its readings are
+accepted, or ``stale`` once older than ``sensors.max_age_s``. A reading's mission time is
 ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now), so a Unix-time gateway and
 a simulated-seconds gateway give the same mission times, hence the same estimate.
 

@@ -383,10 +383,10 @@ def test_gcs_out_to_mavproxy_tcp_sensors_through_a_gateway_drop_and_land_at_the_
     # the only refusals are the gateway's backlogs, sent in a burst on each connection (it holds
     # what the emulator sent since its start: up to 140 s of readings, measured): their oldest are
     # past max_age_s ("stale"), and on the first, before the clock offset is learnt, the newest
-    # look early ("future", 0-32 measured). A backlog burst can also make one sensor's own offset
-    # look ahead of the registered sensors' median ("clock"), on either connection
+    # look early ("future", 0-32 measured). Never "clock": a backlog's delay only lowers its
+    # sensors' bounds (tests/sensors/test_sensor_clock.py)
     refused = [r for r in rows if r["status"] != "accepted"]
-    assert {r["reason"] for r in refused} <= {"stale", "future", "clock"}
+    assert {r["reason"] for r in refused} <= {"stale", "future"}
     t_drop = float(rows[600 - 1]["t_received_s"])  # the gateway's 600th line came before the drop
     assert all(float(r["t_received_s"]) <= t_drop for r in refused if r["reason"] == "future")
     assert len(accepted) > 600 + 500  # after the drop: more than four sensor periods' worth

@@ -1,0 +1,80 @@
+"""The clock rule against a gateway that reconnects and sends its backlog (docs/design.md, Sensor
+clock offset): honest sensors on one clock are never refused as ``clock``; the backlog's readings
+are accepted at the mission times they were taken, or ``stale`` once older than
+``sensors.max_age_s``, and the network's offset is not dragged by their delay."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cropduster.estimator.evaluation import square_mission as case
+from cropduster.sensors import Reading, ReadingValidator
+from cropduster.sensors.registry import SensorRegistry
+
+# field 100 m x 50 m; sensors.period_s 2 s, so max_age_s 20 s and clock_tolerance_s 2 s
+OFF = 689.0  # the sensor network's clock: mission clock + 689 s (the emulator's head start)
+LATENCY = 0.3  # mission seconds from a prompt reading's sample to its arrival
+N = 40
+XY = np.array([[5.0 + 11.0 * (k % 8), 5.0 + 9.0 * (k // 8)] for k in range(N)])
+
+
+def _validator() -> ReadingValidator:
+    """A validator of N static sensors registered at XY."""
+    m = case(scale=100.0, ts=100.0, width=1.0, height=0.5, period=0.02, noise=0.1, nx=20, mesh=4)
+    return ReadingValidator(m, registry=SensorRegistry.from_positions(XY, 1.0))
+
+
+def _sample(t: float, ids: range | list[int] = range(N)) -> list[Reading]:
+    """Every sensor in `ids` sampled at sensor-clock time t."""
+    return [Reading(k, t, float(XY[k, 0]), float(XY[k, 1]), 1.0) for k in ids]
+
+
+def _prompt(v: ReadingValidator, times: np.ndarray) -> None:
+    """Whole sensor periods delivered promptly, one batch each; all accepted."""
+    for t in times.tolist():
+        got = v.check(_sample(t), t_s=t - OFF + LATENCY)
+        assert len(got) == N and not got.rejected, got.rejected[:3]
+
+
+def test_a_backlog_cut_mid_period_is_accepted_not_refused_as_clock():
+    """The gateway drops while the offset is still settling and, reconnected, sends what it held
+    in one burst that a tick drains mid-period: the first 15 sensors have one sample more in the
+    batch than the rest (the emulator's period there 2.5 s, wider than the tolerance). Their own
+    offsets are then 2.5 s ahead of the rest's latest bounds; both are delays on the way, the
+    readings are all accepted at the mission times they were taken."""
+    v = _validator()
+    _prompt(v, np.arange(690.0, 696.0, 2.0))
+    assert v.offset_s == pytest.approx(OFF - LATENCY)
+    burst = [*_sample(696.0), *_sample(698.0), *_sample(700.5, range(15))]
+    t_s = 700.5 - OFF + 2.35  # the newest in the burst waited 2.35 s
+    got = v.check(burst, t_s=t_s)
+    assert not got.rejected and not v.clock_refused
+    np.testing.assert_allclose(got.t_mission_s, [r.t - (OFF - LATENCY) for r in burst])
+    got = v.check([*_sample(700.5, range(15, N)), *_sample(702.5)], t_s=702.5 - OFF + LATENCY)
+    assert len(got) == N + N - 15 and not got.rejected and v.counts["clock"] == 0
+
+
+def test_a_backlog_after_a_long_drop_is_stale_or_accepted_and_the_offset_stays():
+    """Settled, the gateway is away 50 s (more than two windows of max_age_s) and sends its
+    backlog oldest first over two ticks, cut mid-period: the readings older than max_age_s
+    behind the newest are ``stale``, every other one is accepted; the network's offset is not
+    moved by the backlog's delay, so the prompt readings after it are all accepted too."""
+    v = _validator()
+    _prompt(v, np.arange(690.0, 760.0, 2.0))  # settled (the window ends 20 s after the first)
+    offset = v.offset_s
+    assert offset == pytest.approx(OFF - LATENCY) and not v.clock.settling(760.0 - OFF)
+    held = np.arange(760.0, 810.0, 2.0)  # sampled while the gateway was away
+    first = [r for t in held[:15].tolist() for r in _sample(t)] + _sample(float(held[15]), range(10))
+    rest = _sample(float(held[15]), range(10, N)) + [r for t in held[16:].tolist() for r in _sample(t)]
+    for batch, t_s in ((first, 810.0 - OFF + 0.5), (rest, 810.0 - OFF + 0.9)):
+        got = v.check(batch, t_s=t_s)
+        newest = max(r.t for r in batch)
+        old = [r for r in batch if r.t < newest - v.max_age_s]
+        assert got.rejected == [(r, "stale") for r in old]  # the first batch: its oldest 10 s
+        assert got.accepted == [r for r in batch if r.t >= newest - v.max_age_s]
+        np.testing.assert_allclose(got.t_mission_s, [r.t - offset for r in got.accepted])
+    assert v.counts["stale"] == 5 * N and not v.clock_refused
+    assert v.offset_s == pytest.approx(offset)
+    _prompt(v, np.arange(810.0, 850.0, 2.0))
+    assert v.offset_s == pytest.approx(offset) and v.counts["clock"] == v.counts["future"] == 0
