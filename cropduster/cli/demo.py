@@ -315,6 +315,7 @@ def run(args: argparse.Namespace) -> int:
                     args.web_token,
                     mission,
                     lambda url: print(f"cropduster demo: live map at {url}", flush=True),
+                    tiles=args.web_tiles,
                 )
             )
         # the world's clock starts with the mission clock (the module doc)

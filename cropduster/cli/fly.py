@@ -196,6 +196,7 @@ def run_fly(args: argparse.Namespace) -> int:
                 args.web_token,
                 mission,
                 lambda url: print(f"cropduster fly: live map at {url}", flush=True),
+                tiles=args.web_tiles,
             )
         )
     svc = asyncio.run(

@@ -18,11 +18,18 @@ if TYPE_CHECKING:
     from cropduster.config import Mission
     from cropduster.service.lifecycle import Service
 
-__all__ = ["add_web_arguments", "web_address", "web_starter"]
+__all__ = [
+    "add_web_arguments",
+    "add_tiles_argument",
+    "field_with_tiles",
+    "tile_template",
+    "web_address",
+    "web_starter",
+]
 
 
 def add_web_arguments(p: argparse.ArgumentParser) -> None:
-    """--web and --web-token (default off)."""
+    """--web, --web-token and --web-tiles (default off)."""
     p.add_argument(
         "--web",
         default=None,
@@ -31,6 +38,30 @@ def add_web_arguments(p: argparse.ArgumentParser) -> None:
         "PORT binds 127.0.0.1; read-only: the page sends no commands)",
     )
     p.add_argument("--web-token", default=None, metavar="TOKEN", help="require ?token=TOKEN in the URL")
+    add_tiles_argument(p)
+
+
+def add_tiles_argument(p: argparse.ArgumentParser) -> None:
+    """--web-tiles URL: the optional basemap (cropduster.web.tiles); off by default."""
+    p.add_argument(
+        "--web-tiles",
+        default=None,
+        type=tile_template,
+        metavar="URL",
+        help="with --web: draw map tiles under the field from this template, "
+        "http(s)://HOST/{z}/{x}/{y}.png, placed by field.origin (default: none, the page asks "
+        "for no tile)",
+    )
+
+
+def tile_template(text: str) -> str:
+    """An argparse type for --web-tiles: a tile URL template, refused in one line otherwise."""
+    from cropduster.web.tiles import parse_tile_template
+
+    try:
+        return parse_tile_template(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--web-tiles = {text!r}: {exc}") from None
 
 
 def web_address(text: str | None) -> tuple[str, int] | None:
@@ -51,17 +82,20 @@ def web_starter(
     mission: Mission,
     announce: Callable[[str], None],
     truth: Callable[[float], np.ndarray] | None = None,
+    *,
+    tiles: str | None = None,
 ) -> Callable[[Service], Any]:
     """A fly_with starter: the live map up when the service is ready, fed every tick, down when
     the flight ends (the starter's task is cancelled then); ``truth`` gives the world's grid at
-    a mission time where the run knows it."""
+    a mission time where the run knows it; ``tiles`` a --web-tiles template (checked here,
+    before anything connects)."""
+    view = field_with_tiles(mission, tiles)
 
     async def start(svc: Service) -> None:
         from cropduster.web.feed import LiveFeed
         from cropduster.web.server import LiveMap
-        from cropduster.web.state import field_view
 
-        livemap = LiveMap(field_view(mission), address[0], address[1], token=token)
+        livemap = LiveMap(view, address[0], address[1], token=token)
         announce(await livemap.start())
         feed = LiveFeed(livemap, mission)
         full = float(mission.vehicles.payload) or math.inf
@@ -96,6 +130,18 @@ def web_starter(
             await livemap.stop()
 
     return start
+
+
+def field_with_tiles(mission: Mission, tiles: str | None) -> Any:
+    """The page's FieldView of ``mission``, with the --web-tiles basemap when one is given (one
+    line naming --web-tiles when the mission has no field.origin to place it by)."""
+    from cropduster.web.state import field_view
+    from cropduster.web.tiles import with_basemap
+
+    try:
+        return with_basemap(field_view(mission), mission, tiles)
+    except ValueError as exc:
+        raise ConfigError("--web-tiles", tiles, str(exc)) from None
 
 
 def _position(item: object) -> tuple[float, float] | None:

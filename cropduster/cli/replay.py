@@ -428,7 +428,8 @@ def run(args: argparse.Namespace) -> int:
         def announce(url: str) -> None:
             print(f"cropduster replay: live map at {url}", flush=True)
 
-        starters.append(web_starter(web, args.web_token, mission, announce, recorded_truth(args.readings)))
+        truth = recorded_truth(args.readings)
+        starters.append(web_starter(web, args.web_token, mission, announce, truth, tiles=args.web_tiles))
     svc = asyncio.run(replay(mission, args.readings, args.out, speedup, starters))
     svc.write_figures()
     s = svc.summary()

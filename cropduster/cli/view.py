@@ -1,7 +1,8 @@
 """`cropduster view RUN_DIR --web HOST:PORT`: a finished run directory played back in a browser.
 
 The page (cropduster.web) runs its own clock with a time slider, play/pause and a speed (default
-``--speed``), and reads the states from this server; it sends nothing else. The mission (for
+``--speed``), and reads the states from this server; it sends nothing else (and, with
+``--web-tiles URL``, its browser fetches the basemap's tiles from that server). The mission (for
 the field) is RUN_DIR/mission.toml when the run left one, else ``--mission``, else the
 missions/ folder's file named by summary.json. Serves until interrupted (Ctrl-C).
 """
@@ -28,7 +29,9 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
+    """RUN_DIR, --web, --web-token, --web-tiles, --speed and --mission."""
     from cropduster.cli.fly import positive
+    from cropduster.cli.live import add_tiles_argument
 
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory (fly, demo, replay)")
     p.add_argument(
@@ -40,6 +43,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--web-token", default=None, metavar="TOKEN", help="require ?token=TOKEN in the page's URL"
     )
+    add_tiles_argument(p)
     p.add_argument(
         "--speed",
         type=positive("--speed"),
@@ -85,6 +89,8 @@ async def serve(livemap: LiveMap, stop: asyncio.Event | None = None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Serve the run directory's playback until interrupted; exit 0."""
+    from cropduster.cli.live import field_with_tiles
     from cropduster.config import load_mission
     from cropduster.web.playback import RunPlayback
     from cropduster.web.server import LiveMap, parse_web_address
@@ -97,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("RUN_DIR", str(args.run_dir), "no decisions.jsonl: not a run directory")
     mission = load_mission(find_mission(args.run_dir, args.mission))
     pb = RunPlayback(args.run_dir, mission, speed=args.speed)
+    pb.field = field_with_tiles(mission, args.web_tiles)
     livemap = LiveMap(pb.field, host, port, token=args.web_token, source=pb)
     asyncio.run(serve(livemap))
     return EXIT_OK

@@ -20,6 +20,8 @@ import numpy as np
 from shapely.geometry import MultiPoint, Point
 from shapely.ops import voronoi_diagram
 
+from cropduster.web.tiles import Basemap
+
 __all__ = [
     "FieldView",
     "Grid",
@@ -45,7 +47,8 @@ def _ring(poly: Any) -> list[list[float]]:
 
 @dataclass(frozen=True)
 class FieldView:
-    """The static picture: field outline, no-spray zones, bounds, drone count and footprint."""
+    """The static picture: field outline, no-spray zones, bounds, drone count and footprint
+    (and the basemap's tiles where the user gave --web-tiles)."""
 
     name: str
     polygon: list[list[float]]
@@ -54,6 +57,7 @@ class FieldView:
     drones: int
     footprint_radius_m: float
     sensors: list[list[float]] = field(default_factory=list)
+    basemap: Basemap | None = None  # tiles under the field (--web-tiles), cropduster.web.tiles
     schema: int = SCHEMA_VERSION
 
 

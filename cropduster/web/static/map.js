@@ -1,5 +1,7 @@
 // The cropduster live map: draws the field, the grids, the drones, goals, cells and readings on
-// a <canvas> in the field's local metres (no tiles, no library). Live mode listens to the
+// a <canvas> in the field's local metres (no library; map tiles only when the server names a
+// basemap, from the user's --web-tiles, each tile placed by its edges in local metres, the
+// heat map then half transparent over it). Live mode listens to the
 // server's WebSocket; playback mode runs its own clock and reads /api/frame. The page never
 // sends anything but GET requests. What is drawn is also kept in window.cropdusterMap (and in
 // data- attributes of the drone rows) so that tests can read it.
@@ -62,12 +64,36 @@
     }
   }
 
+  // The basemap's tiles as images, asked for once when the field arrives (none without one).
+  function loadTiles(f) {
+    if (view.tiles !== undefined) return; // a reconnect sends the same field again
+    view.tiles = [];
+    if (!f.basemap) return;
+    for (const t of f.basemap.tiles) {
+      const img = new Image();
+      img.onload = () => { t.loaded = true; view.tilesLoaded = (view.tilesLoaded || 0) + 1; draw(); };
+      img.src = t.url;
+      view.tiles.push({ tile: t, img });
+    }
+  }
+
+  function drawTiles(ctx, T) {
+    for (const { tile: t, img } of view.tiles || []) {
+      if (!t.loaded) continue;
+      ctx.imageSmoothingEnabled = true;
+      ctx.drawImage(img, T.px(t.x0_m), T.py(t.y1_m), (t.x1_m - t.x0_m) * T.s, (t.y1_m - t.y0_m) * T.s);
+    }
+  }
+
   function draw() {
     if (!view.field) return;
     const ctx = map.getContext("2d"), T = transform(map), st = view.state, heat = view.heat;
     ctx.clearRect(0, 0, map.width, map.height);
+    drawTiles(ctx, T);
     if (heat) {
+      ctx.globalAlpha = view.field.basemap ? 0.55 : 1.0;
       drawGrid(ctx, T, heat.estimate, heatColour);
+      ctx.globalAlpha = 1.0;
       drawGrid(ctx, T, heat.coverage, (f) => (f > 0 ? [30, 90, 220, Math.round(255 * (0.15 + 0.45 * f))] : null));
     }
     outline(ctx, T);
@@ -169,7 +195,7 @@
   }
 
   function onField(f) {
-    view.field = f; $("name").textContent = f.name; draw();
+    view.field = f; $("name").textContent = f.name; loadTiles(f); draw();
   }
 
   function status(text, bad) { const s = $("status"); s.textContent = text; s.className = bad ? "bad" : ""; }
