@@ -82,28 +82,34 @@ def test_good_templates_pass_and_a_mission_without_an_origin_is_refused():
     assert field_view(m).basemap is None
 
 
+def expected_tiles(mission_path) -> tuple[int, set[tuple[int, int]]]:
+    """The zoom (a tile pixel no coarser than a page pixel, at most 19) and the tiles (x, y) that
+    any point of the mission field's bounding box falls in, worked out here."""
+    mission = load_mission(mission_path)
+    origin = mission.field.origin
+    xmin, ymin, xmax, ymax = mission.field.polygon.bounds
+    px_per_m = min(
+        (CANVAS_PX[0] - 2 * MARGIN_PX) / (xmax - xmin), (CANVAS_PX[1] - 2 * MARGIN_PX) / (ymax - ymin)
+    )
+    equator_px = 2 * math.pi * R_EARTH * math.cos(math.radians(origin.lat_deg)) / 256  # m, zoom 0
+    zoom = next(z for z in range(20) if equator_px / 2**z <= 1 / px_per_m or z == 19)
+    m, nv = _radii(origin.lat_deg)
+    north, east = math.degrees(1.0 / m), math.degrees(1.0 / (nv * math.cos(math.radians(origin.lat_deg))))
+    lats = [origin.lat_deg + y * north for y in (ymin, ymax)]
+    lons = [origin.lon_deg + x * east for x in (xmin, xmax)]
+    corners = [_slippy(la, lo, zoom) for la in lats for lo in lons]
+    xs, ys = [c[0] for c in corners], [c[1] for c in corners]
+    return zoom, {(x, y) for x in range(min(xs), max(xs) + 1) for y in range(min(ys), max(ys) + 1)}
+
+
 def test_the_tiles_cover_the_field_at_the_pages_resolution_placed_by_the_origin():
     mission = load_mission(MISSION)
     origin = mission.field.origin
     view = field_with_tiles(mission, TEMPLATE)
     bm = view.basemap
     xmin, ymin, xmax, ymax = view.bounds
-    # the zoom: a tile pixel no coarser than a page pixel, and the zoom above it coarser
-    px_per_m = min(
-        (CANVAS_PX[0] - 2 * MARGIN_PX) / (xmax - xmin), (CANVAS_PX[1] - 2 * MARGIN_PX) / (ymax - ymin)
-    )
-    m_per_tile_px = [
-        2 * math.pi * R_EARTH * math.cos(math.radians(origin.lat_deg)) / 256 / 2**z for z in range(25)
-    ]
-    assert m_per_tile_px[bm.zoom] <= 1 / px_per_m < m_per_tile_px[bm.zoom - 1]
-    # the set: every tile any point of the field's bounding box falls in, and no other
-    m, nv = _radii(origin.lat_deg)
-    north, east = math.degrees(1.0 / m), math.degrees(1.0 / (nv * math.cos(math.radians(origin.lat_deg))))
-    lats = [origin.lat_deg + y * north for y in (ymin, ymax)]
-    lons = [origin.lon_deg + x * east for x in (xmin, xmax)]
-    corners = [_slippy(la, lo, bm.zoom) for la in lats for lo in lons]
-    xs, ys = [c[0] for c in corners], [c[1] for c in corners]
-    want = {(x, y) for x in range(min(xs), max(xs) + 1) for y in range(min(ys), max(ys) + 1)}
+    zoom, want = expected_tiles(MISSION)
+    assert bm.zoom == zoom
     assert {(t.x, t.y) for t in bm.tiles} == want and len(bm.tiles) == len(want) >= 2
     n = 2.0**bm.zoom
     for t in bm.tiles:
