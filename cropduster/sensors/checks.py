@@ -29,12 +29,13 @@ other check (registered, at their position, inside the field, a believable value
 a reading ahead of the offset by more than the tolerance counts as that far ahead only (while
 the offset settles, in its first ``sensors.max_age_s``, as that far above the first
 measurement): each
-sensor's own offset is its largest bound over the last one to two windows it was heard in, the
-network's follows the median of those at most ``sensors.max_clock_step_s`` per minute
-(cropduster.sensors.clock). So ids nobody registered cannot move it at all, a minority of sensors
-cannot drag it (they are refused as ``clock``), even all of them together move it by one step a
-minute, and a gateway's backlog (delayed readings) lowers no sensor's offset: its readings are
-accepted, or ``stale`` once older than ``sensors.max_age_s``. A reading's mission time is
+sensor's own offset is its largest recent bound, the network's follows the median of those at
+most ``sensors.max_clock_step_s`` per minute, and down only as far as the highest median of the
+last window (cropduster.sensors.clock). So ids nobody registered cannot move it at all, a
+minority of sensors cannot drag it (they are refused as ``clock``), even all of them together
+move it by one step a minute, and a gateway's backlog (delayed readings) neither drags it down
+nor makes its sensors ``clock``: its readings are accepted, or ``stale`` once older than
+``sensors.max_age_s``. A reading's mission time is
 ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now), so a Unix-time gateway and
 a simulated-seconds gateway give the same mission times, hence the same estimate.
 

@@ -1,26 +1,29 @@
 """The sensor clock offset an attacker cannot move (docs/design.md, Sensor clock offset).
 
 Each registered sensor has its own offset: the largest bound ``t - t_received`` among its readings
-that passed every other check, over the last one to two windows of ``sensors.max_age_s`` it was
-heard in (two buckets a window each, turned as it is heard: a silence ages nothing), each bound
-clipped to the ``ceiling`` (the offset and the tolerance: a reading refused as ``future`` counts
-as no further ahead than that). A delay on the way only lowers a bound, so a gateway's backlog
-(older samples arriving late, a burst a tick cuts mid-period) cannot lower a sensor's own offset,
-nor the median, nor make the prompt sensors beside it look ahead. The network's offset follows
-the median of those over the registered sensors heard in the last two windows, both ways, at most
-``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step). In the
-settling window (one window after the first measurement) it may only rise, freely: a first batch
-that waited, or a gateway's backlog sent oldest first, cannot hold it low. A minority of sensors
-cannot move the median in any batch (a liar's offset is its own, not a window's maximum), a
-whole network moves it a step a minute once settled. A sensor whose own offset is ahead of the
-network's (the offset, or the median when that is higher) by more than
+in the latest batch it was heard in (and heard within the last two windows of
+``sensors.max_age_s``) that passed every other check, each bound clipped to the ``ceiling`` (the
+offset and the tolerance: a reading refused as ``future`` counts as no further ahead than that).
+The network's offset follows the median of those over the registered sensors, both ways, at most
+``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step); down
+only as far as the highest median of the last window (and of the last batch before it, however
+long ago), since a delay on the way only lowers bounds: a gateway's backlog (older samples
+arriving late) lowers the median for the batches it takes to drain, a clock that went back
+lowers it for good. In the settling window (one window after the first measurement) it may only
+rise, freely: a first batch that waited, or a backlog sent oldest first, cannot hold it low. A
+minority of sensors cannot move the median in any batch (a liar's offset is its own, not a
+window's maximum), a whole network moves it a step a minute once settled. A sensor whose own
+offset is ahead of the network's (the offset, or the median when that is higher) by more than
 ``sensors.clock_tolerance_s`` is refused as ``clock`` (behind, it may be a delay on the way: its
-readings are then ``stale`` once too old).
+readings are then ``stale`` once too old); honest sensors behind a backlog, whose latest bounds
+differ by the period a tick's cut left between them, are never compared with a median their
+backlog lowered.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -28,7 +31,7 @@ __all__ = ["ClockOffset"]
 
 
 class ClockOffset:
-    """Per registered slot: its own offset (its largest recent bound); the network's offset."""
+    """Per registered slot: its own offset (its latest batch's); the network's offset."""
 
     def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
         self.tolerance_s = float(tolerance_s)
@@ -36,21 +39,17 @@ class ClockOffset:
         self.window_s = max(float(window_s), 1e-9)
         self.offset_s: float | None = None  # the network's: sensor clock - mission clock
         self.median_s: float | None = None  # the median of the sensors' own, last measured
-        self._cur = np.full(n_slots, -math.inf)  # per slot: largest bound in its current bucket
-        self._prev = np.full(n_slots, -math.inf)  # per slot: largest bound in the bucket before
-        self._began = np.full(n_slots, -math.inf)  # per slot: mission time its current bucket began
+        self._own = np.full(n_slots, -math.inf)  # per slot: its latest batch's largest bound
         self._heard = np.full(n_slots, -math.inf)  # per slot: mission time it was last heard
         self._settle_until = math.inf  # mission time the settling window ends
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
+        self._medians: deque[tuple[float, float]] = deque()  # (mission time, median) per batch
 
     def grow(self, n: int) -> None:
         """Room for `n` more slots (sensors registered later)."""
-        pad = np.full(n, -math.inf)
-        self._cur = np.concatenate([self._cur, pad])
-        self._prev = np.concatenate([self._prev, pad])
-        self._began = np.concatenate([self._began, pad])
-        self._heard = np.concatenate([self._heard, pad])
+        self._own = np.concatenate([self._own, np.full(n, -math.inf)])
+        self._heard = np.concatenate([self._heard, np.full(n, -math.inf)])
 
     def ceiling(self, t_s: float) -> float:
         """The largest a bound counts as now: the offset and the tolerance once settled, no
@@ -64,26 +63,20 @@ class ClockOffset:
         return self.offset_s is None or t_s <= self._settle_until
 
     def own(self, t_s: float | None = None) -> np.ndarray:
-        """Each slot's own offset: its largest bound over its two buckets (-inf: not heard
-        within the last two windows of t_s)."""
+        """Each slot's own offset (-inf: not heard within the last two windows of t_s)."""
         if t_s is None:
             t_s = self._t if self._t is not None else 0.0
-        best = np.maximum(self._cur, self._prev)
-        out: np.ndarray = np.where(self._heard >= t_s - 2.0 * self.window_s, best, -math.inf)
+        out: np.ndarray = np.where(self._heard >= t_s - 2.0 * self.window_s, self._own, -math.inf)
         return out
 
     def update(self, slots: np.ndarray, bounds: np.ndarray, t_s: float) -> None:
         """Take the bounds (t - t_s) of one batch's readings that passed every other check, then
         move the network's offset toward the sensors' median within the step allowed."""
         if len(slots):
-            latest = np.full(len(self._cur), -math.inf)
+            latest = np.full(len(self._own), -math.inf)
             np.maximum.at(latest, slots, bounds)
-            hit = np.flatnonzero(latest > -math.inf)
-            turn = hit[t_s - self._began[hit] >= self.window_s]  # its current bucket is a window old
-            self._prev[turn] = self._cur[turn]
-            self._cur[turn] = -math.inf
-            self._began[turn] = t_s
-            self._cur[hit] = np.maximum(self._cur[hit], latest[hit])
+            hit = latest > -math.inf
+            self._own[hit] = latest[hit]
             self._heard[hit] = t_s
         own = self.own(t_s)
         heard = own[own > -math.inf]
@@ -91,6 +84,8 @@ class ClockOffset:
             return
         m = float(np.median(heard))
         self.median_s = m
+        if len(slots):
+            self._remember(m, t_s)
         if self.offset_s is None:
             self.offset_s, self._t = m, t_s
             self._settle_until = t_s + self.window_s
@@ -101,9 +96,22 @@ class ClockOffset:
             self.offset_s = max(self.offset_s, m)
             return
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
-        move = min(max(m - self.offset_s, -self._budget), self._budget)
+        target = m if m >= self.offset_s else min(self.offset_s, self.recent_high())
+        move = min(max(target - self.offset_s, -self._budget), self._budget)
         self._budget -= abs(move)
         self.offset_s += move
+
+    def _remember(self, m: float, t_s: float) -> None:
+        """Keep a batch's median: those of the last window, and the one batch before it."""
+        ms = self._medians
+        ms.append((t_s, m))
+        while len(ms) >= 2 and ms[1][0] <= t_s - self.window_s:
+            ms.popleft()
+
+    def recent_high(self) -> float:
+        """The highest median of the last window's batches and the batch before them (-inf:
+        none yet): how low the offset may go now."""
+        return max((m for _, m in self._medians), default=-math.inf)
 
     def disagrees(self, slots: np.ndarray) -> np.ndarray:
         """True where a registered slot's own offset is ahead of the network's (the offset, or

@@ -1,7 +1,8 @@
 """The clock rule against a gateway that reconnects and sends its backlog (docs/design.md, Sensor
 clock offset): honest sensors on one clock are never refused as ``clock``; the backlog's readings
 are accepted at the mission times they were taken, or ``stale`` once older than
-``sensors.max_age_s``, and the network's offset is not dragged by their delay."""
+``sensors.max_age_s``, and the network's offset is not dragged by their delay; and liars taking
+turns, a minority each batch, still cannot move it."""
 
 from __future__ import annotations
 
@@ -78,3 +79,24 @@ def test_a_backlog_after_a_long_drop_is_stale_or_accepted_and_the_offset_stays()
     assert v.offset_s == pytest.approx(offset)
     _prompt(v, np.arange(810.0, 850.0, 2.0))
     assert v.offset_s == pytest.approx(offset) and v.counts["clock"] == v.counts["future"] == 0
+
+
+def test_liars_taking_turns_cannot_move_the_offset():
+    """A third of the ids at a time stamped 1000 s ahead, another third each period (so that
+    every id lies within a window): each id's own offset is that of its latest batch, so the
+    median stays the honest one, settling or settled; every lie is refused and its id named, and
+    every id not lying in a batch is accepted in it."""
+    v = _validator()
+    _prompt(v, np.arange(690.0, 694.0, 2.0))
+    for k, t in enumerate(np.arange(694.0, 780.0, 2.0).tolist()):
+        liars = range(k % 3, N, 3)
+        lies = [Reading(i, t + 1000.0, float(XY[i, 0]), float(XY[i, 1]), 1.0) for i in liars]
+        got = v.check([*_sample(t), *lies], t_s=t - OFF + LATENCY)
+        assert v.offset_s == pytest.approx(OFF - LATENCY), t
+        why = {r: w for r, w in got.rejected}
+        assert all(why.get(r) == "future" for r in lies)  # a lie, whatever the window
+        honest = [r for r in _sample(t) if r.sensor % 3 != k % 3]
+        assert set(honest) <= set(got.accepted)  # the ids not lying now: all accepted
+        assert len(got) + len(got.rejected) == N + len(lies)
+        assert {w for r, w in got.rejected if r not in lies} <= {"clock"}  # a liar's own sample
+    assert v.clock_refused == set(range(N))
