@@ -10,8 +10,9 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
 * ``clock``        -- its sensor's own clock offset is ahead of the network's (the offset, or the
-  median of the registered sensors' when higher) by more than ``sensors.clock_tolerance_s``
-  (such a sensor, and one refused as ``future``, is named in ``clock_refused``);
+  median of the registered sensors' when higher) by more than ``sensors.clock_tolerance_s`` and
+  one ``sensors.period_s`` (such a sensor, and one refused as ``future``, is named in
+  ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -164,7 +165,9 @@ class ReadingValidator:
         shapely.prepare(self._polygon)
         self.registry = registry if registry is not None else registry_for(mission)
         n = len(self.registry)
-        self.clock = ClockOffset(n, self.tolerance_s, float(s.max_clock_step_s), self.max_age_s)
+        self.clock = ClockOffset(
+            n, self.tolerance_s, float(s.max_clock_step_s), self.max_age_s, spread_s=float(s.period_s)
+        )
         self.clock_refused: set[int | str] = set()  # sensors refused as "clock", by id
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason

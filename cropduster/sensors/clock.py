@@ -14,10 +14,13 @@ rise, freely: a first batch that waited, or a backlog sent oldest first, cannot 
 minority of sensors cannot move the median in any batch (a liar's offset is its own, not a
 window's maximum), a whole network moves it a step a minute once settled. A sensor whose own
 offset is ahead of the network's (the offset, or the median when that is higher) by more than
-``sensors.clock_tolerance_s`` is refused as ``clock`` (behind, it may be a delay on the way: its
-readings are then ``stale`` once too old); honest sensors behind a backlog, whose latest bounds
-differ by the period a tick's cut left between them, are never compared with a median their
-backlog lowered.
+``sensors.clock_tolerance_s`` and the ``spread_s`` (one ``sensors.period_s``: a batch a tick cut
+mid-period holds some sensors' next sample and not the others') is refused as ``clock``
+(behind, it may be a delay on the way: its readings are then ``stale`` once too old). So honest
+sensors behind a backlog are neither compared with a median their backlog lowered nor told apart
+by where a tick cut their stream. The first batch measured judges no clock: it makes the median
+it would be judged by (a gateway's socket buffer may hold its oldest samples and one fresh one;
+that one is then ``future``, the old ones accepted like everyone's).
 """
 
 from __future__ import annotations
@@ -33,8 +36,11 @@ __all__ = ["ClockOffset"]
 class ClockOffset:
     """Per registered slot: its own offset (its latest batch's); the network's offset."""
 
-    def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
+    def __init__(
+        self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float, spread_s: float = 0.0
+    ) -> None:
         self.tolerance_s = float(tolerance_s)
+        self.spread_s = float(spread_s)  # how far apart a batch's cut leaves honest sensors
         self.max_step_s = float(max_step_s)
         self.window_s = max(float(window_s), 1e-9)
         self.offset_s: float | None = None  # the network's: sensor clock - mission clock
@@ -45,6 +51,7 @@ class ClockOffset:
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
         self._medians: deque[tuple[float, float]] = deque()  # (mission time, median) per batch
+        self._first = False  # the latest update made the first measurement
 
     def grow(self, n: int) -> None:
         """Room for `n` more slots (sensors registered later)."""
@@ -86,6 +93,7 @@ class ClockOffset:
         self.median_s = m
         if len(slots):
             self._remember(m, t_s)
+        self._first = self.offset_s is None
         if self.offset_s is None:
             self.offset_s, self._t = m, t_s
             self._settle_until = t_s + self.window_s
@@ -115,12 +123,16 @@ class ClockOffset:
 
     def disagrees(self, slots: np.ndarray) -> np.ndarray:
         """True where a registered slot's own offset is ahead of the network's (the offset, or
-        the median when higher) by more than the tolerance (no reading arrives before it was
-        taken, so that is its clock; behind may be a delay on the way); -1 slots, never."""
+        the median when higher) by more than the tolerance and the spread (no reading arrives
+        before it was taken, so that is its clock; behind may be a delay on the way; a batch
+        cut mid-period leaves honest sensors' latest samples a period apart); -1 slots never, nor
+        any slot in the batch that made the first measurement (which side of it is delayed, none
+        can tell yet: its early samples are ``future``)."""
         out = np.zeros(len(slots), dtype=bool)
-        if self.median_s is None or self.offset_s is None:
+        if self.median_s is None or self.offset_s is None or self._first:  # nothing to judge by yet
             return out
         known = slots >= 0
         own = self.own()[slots[known]]
-        out[known] = own - max(self.median_s, self.offset_s) > self.tolerance_s  # behind: a delay
+        ahead = own - max(self.median_s, self.offset_s)  # behind is a delay, not a clock
+        out[known] = ahead > self.tolerance_s + self.spread_s
         return out

@@ -100,3 +100,35 @@ def test_liars_taking_turns_cannot_move_the_offset():
         assert len(got) + len(got.rejected) == N + len(lies)
         assert {w for r, w in got.rejected if r not in lies} <= {"clock"}  # a liar's own sample
     assert v.clock_refused == set(range(N))
+
+
+def test_a_first_batch_the_kernel_kept_the_oldest_of_is_accepted_its_fresh_one_future():
+    """The planner's first batch: the gateway's socket buffer kept the oldest 4 s of what the
+    emulator sent since its start and dropped the rest, then the first fresh sample (sensor 0's,
+    126 s later) came in. Before any offset is known that one looks early (``future``); the old
+    samples, sensor 0's too, are accepted (not ``clock``: the first batch makes the median it
+    would be judged by), and the next batch (the rest of the fresh samples) raises the offset."""
+    v = _validator()
+    old = [*_sample(0.0), *_sample(2.0), *_sample(4.0, range(10))]
+    fresh = _sample(126.0, [0])
+    t_s = 126.0 - OFF + LATENCY
+    got = v.check([*old, *fresh], t_s=t_s)
+    assert got.rejected == [(fresh[0], "future")] and got.accepted == old
+    got = v.check(_sample(126.0, range(1, N)), t_s=t_s + 0.1)
+    assert len(got) == N - 1 and not got.rejected and v.counts["clock"] == 0
+    assert v.offset_s == pytest.approx(OFF - LATENCY - 0.1)
+
+
+def test_a_batch_cut_mid_period_is_no_clock_while_the_offset_settles():
+    """After a first batch that waited 5 s, the next holds every sensor's sample at 690 s and,
+    cut mid-period, 15 sensors' next at 692.5 s (the emulator's period there 2.5 s): those 15
+    are a period ahead of the median that raises the offset, as a cut leaves honest sensors, not
+    a clock. Their newest look early while the offset settles (``future``), the rest is
+    accepted."""
+    v = _validator()
+    assert not v.check(_sample(688.0), t_s=688.0 - OFF + 5.0).rejected
+    batch = [*_sample(690.0), *_sample(692.5, range(15))]
+    got = v.check(batch, t_s=692.5 - OFF + LATENCY)
+    assert v.offset_s == pytest.approx(690.0 - (692.5 - OFF + LATENCY))
+    assert got.rejected == [(r, "future") for r in batch[N:]] and got.accepted == batch[:N]
+    assert v.counts["clock"] == 0 and v.clock_refused == set(range(15))

@@ -98,8 +98,14 @@ def _magenta(png: Path) -> int:
     return int((np.abs(a - np.array(MAGENTA)).max(axis=1) <= 8).sum())
 
 
-def _watch(browser, url: str, shot: Path, until: str) -> list[str]:  # noqa: F811
-    """Open the page, wait for `until`, screenshot the map; the URLs the page asked for."""
+CREDIT = (
+    "() => { const c = document.getElementById('tiles-credit'); return c.hidden ? null : c.textContent; }"
+)
+
+
+def _watch(browser, url: str, shot: Path, until: str) -> tuple[list[str], str | None]:  # noqa: F811
+    """Open the page, wait for `until`, screenshot the map; the URLs the page asked for, and
+    the tiles' credit under the map (None: not shown)."""
     page = browser.new_page()
     asked: list[str] = []
     page.on("request", lambda r: asked.append(r.url))
@@ -109,9 +115,10 @@ def _watch(browser, url: str, shot: Path, until: str) -> list[str]:  # noqa: F81
         page.wait_for_function(until, timeout=20_000)
         time.sleep(0.5)
         page.locator("#map").screenshot(path=str(shot))
+        credit = page.evaluate(CREDIT)
     finally:
         page.close()
-    return asked
+    return asked, credit
 
 
 def test_with_web_tiles_the_browser_fetches_the_tiles_covering_the_field(browser, tmp_path):  # noqa: F811
@@ -119,7 +126,7 @@ def test_with_web_tiles_the_browser_fetches_the_tiles_covering_the_field(browser
     try:
         proc, url = _view("--web-tiles", tiles.template)
         try:
-            asked = _watch(browser, url, tmp_path / "tiles.png", LOADED)
+            asked, credit = _watch(browser, url, tmp_path / "tiles.png", LOADED)
         finally:
             _stop(proc)
     finally:
@@ -129,6 +136,7 @@ def test_with_web_tiles_the_browser_fetches_the_tiles_covering_the_field(browser
     own = urllib.parse.urlsplit(url).netloc
     assert {urllib.parse.urlsplit(u).netloc for u in asked} == {own, f"127.0.0.1:{tiles.port}"}
     assert _magenta(tmp_path / "tiles.png") > 2000  # drawn: around the field and in its corners
+    assert credit == f"map tiles: 127.0.0.1:{tiles.port}"  # the provider named under the map
 
 
 def test_without_web_tiles_the_page_asks_no_other_host(browser, tmp_path):  # noqa: F811
@@ -136,11 +144,13 @@ def test_without_web_tiles_the_page_asks_no_other_host(browser, tmp_path):  # no
     try:
         proc, url = _view()
         try:
-            asked = _watch(browser, url, tmp_path / "plain.png", "() => cropdusterMap.heatVersion > 1")
+            asked, credit = _watch(
+                browser, url, tmp_path / "plain.png", "() => cropdusterMap.heatVersion > 1"
+            )
         finally:
             _stop(proc)
     finally:
         tiles.close()
     assert tiles.asked == []
     assert {urllib.parse.urlsplit(u).netloc for u in asked} == {urllib.parse.urlsplit(url).netloc}
-    assert _magenta(tmp_path / "plain.png") == 0
+    assert _magenta(tmp_path / "plain.png") == 0 and credit is None

@@ -69,6 +69,9 @@
     if (view.tiles !== undefined) return; // a reconnect sends the same field again
     view.tiles = [];
     if (!f.basemap) return;
+    const credit = $("tiles-credit"); // the tiles' provider, whose terms usually ask to be named
+    credit.textContent = "map tiles: " + new URL(f.basemap.template.replace(/[{}]/g, "")).host;
+    credit.hidden = false;
     for (const t of f.basemap.tiles) {
       const img = new Image();
       img.onload = () => { t.loaded = true; view.tilesLoaded = (view.tilesLoaded || 0) + 1; draw(); };
