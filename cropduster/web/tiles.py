@@ -114,12 +114,17 @@ def zoom_for(origin: GeoOrigin, bounds_m: tuple[float, float, float, float]) -> 
 def basemap(template: str, origin: GeoOrigin, bounds_m: tuple[float, float, float, float]) -> Basemap:
     """The tiles covering the field's bounding box (local metres) at zoom_for, placed by origin."""
     z = zoom_for(origin, bounds_m)
+    n = 2**z
     xmin, ymin, xmax, ymax = bounds_m
-    corners = [origin.to_geodetic(x, y, 0.0)[:2] for x in (xmin, xmax) for y in (ymin, ymax)]
-    xs, ys = zip(*(tile_of(lat, lon, z) for lat, lon in corners), strict=True)
+    west = [tile_of(*origin.to_geodetic(xmin, y, 0.0)[:2], z) for y in (ymin, ymax)]
+    east = [tile_of(*origin.to_geodetic(xmax, y, 0.0)[:2], z) for y in (ymin, ymax)]
+    x_w, x_e = min(t[0] for t in west), max(t[0] for t in east)
+    if x_e < x_w:  # the field straddles the antimeridian: east of it, the tiles start again at 0
+        x_e += n
+    ys = [t[1] for t in (*west, *east)]
     tiles = []
     for ty in range(min(ys), max(ys) + 1):
-        for tx in range(min(xs), max(xs) + 1):
+        for tx in (k % n for k in range(x_w, x_e + 1)):
             south, west, north, east = tile_bounds_deg(tx, ty, z)
             mid_lat, mid_lon = (south + north) / 2.0, (west + east) / 2.0
             x0 = origin.to_enu(mid_lat, west, origin.alt_m)[0]

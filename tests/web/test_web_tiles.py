@@ -127,3 +127,22 @@ def test_the_tiles_cover_the_field_at_the_pages_resolution_placed_by_the_origin(
     for t in bm.tiles:
         assert t.x0_m < xmax and t.x1_m > xmin and t.y0_m < ymax and t.y1_m > ymin
     assert '"basemap":{"template":"http://127.0.0.1:9/t/{z}/{x}/{y}.png"' in to_json("field", view)
+
+
+def test_a_field_on_the_antimeridian_gets_the_tiles_either_side_of_it():
+    """A field 200 m wide centred on 180° E: the tiles at the east end of zoom z's row and at its
+    start, side by side in local metres (not the whole row between them)."""
+    from cropduster.geo import GeoOrigin
+    from cropduster.web.tiles import basemap
+
+    origin = GeoOrigin(-17.0, 179.999)  # the field runs 106 m west and 106 m east of 180°
+    m, nv = _radii(origin.lat_deg)
+    span = 0.002 * math.pi / 180 * nv * math.cos(math.radians(origin.lat_deg))
+    bm = basemap(TEMPLATE, origin, (0.0, 0.0, span, 150.0))
+    n = 2**bm.zoom
+    xs = sorted({t.x for t in bm.tiles})
+    assert xs[0] == 0 and xs[-1] == n - 1 and len(xs) <= 6
+    assert len(bm.tiles) == len(xs) * len({t.y for t in bm.tiles})
+    row = sorted((t for t in bm.tiles if t.y == bm.tiles[0].y), key=lambda t: t.x0_m)
+    for a, b in zip(row, row[1:], strict=False):  # edge to edge across the seam
+        assert b.x0_m == pytest.approx(a.x1_m, abs=0.05)
