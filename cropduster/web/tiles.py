@@ -116,12 +116,12 @@ def basemap(template: str, origin: GeoOrigin, bounds_m: tuple[float, float, floa
     z = zoom_for(origin, bounds_m)
     n = 2**z
     xmin, ymin, xmax, ymax = bounds_m
-    west = [tile_of(*origin.to_geodetic(xmin, y, 0.0)[:2], z) for y in (ymin, ymax)]
-    east = [tile_of(*origin.to_geodetic(xmax, y, 0.0)[:2], z) for y in (ymin, ymax)]
-    x_w, x_e = min(t[0] for t in west), max(t[0] for t in east)
+    at_w = [tile_of(*origin.to_geodetic(xmin, y, 0.0)[:2], z) for y in (ymin, ymax)]
+    at_e = [tile_of(*origin.to_geodetic(xmax, y, 0.0)[:2], z) for y in (ymin, ymax)]
+    x_w, x_e = min(t[0] for t in at_w), max(t[0] for t in at_e)
     if x_e < x_w:  # the field straddles the antimeridian: east of it, the tiles start again at 0
         x_e += n
-    ys = [t[1] for t in (*west, *east)]
+    ys = [t[1] for t in (*at_w, *at_e)]
     tiles = []
     for ty in range(min(ys), max(ys) + 1):
         for tx in (k % n for k in range(x_w, x_e + 1)):
