@@ -9,9 +9,10 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``outside``      -- its position is outside the field polygon;
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
-* ``clock``        -- its sensor's own clock offset is ahead of the median of the registered
-  sensors' by more than ``sensors.clock_tolerance_s`` (such a sensor, and one refused as
-  ``future``, is named in ``clock_refused``);
+* ``clock``        -- its sensor's own clock offset is ahead of the network's (the offset, or the
+  median of the registered sensors' when higher) by more than ``sensors.clock_tolerance_s`` and
+  one ``sensors.period_s`` (such a sensor, and one refused as ``future``, is named in
+  ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);
@@ -30,9 +31,12 @@ a reading ahead of the offset by more than the tolerance counts as that far ahea
 the offset settles, in its first ``sensors.max_age_s``, as that far above the first
 measurement): each
 sensor's own offset is its largest recent bound, the network's follows the median of those at
-most ``sensors.max_clock_step_s`` per minute (cropduster.sensors.clock). So ids nobody registered
-cannot move it at all, a minority of sensors cannot drag it (they are refused as ``clock``), and
-even all of them together move it by one step a minute. A reading's mission time is
+most ``sensors.max_clock_step_s`` per minute, and down only as far as the highest median of the
+last window (cropduster.sensors.clock). So ids nobody registered cannot move it at all, a
+minority of sensors cannot drag it (they are refused as ``clock``), even all of them together
+move it by one step a minute, and a gateway's backlog (delayed readings) neither drags it down
+nor makes its sensors ``clock``: its readings are accepted, or ``stale`` once older than
+``sensors.max_age_s``. A reading's mission time is
 ``min(t - o, t_s)`` (within the tolerance ahead of now counts as now), so a Unix-time gateway and
 a simulated-seconds gateway give the same mission times, hence the same estimate.
 
@@ -161,7 +165,9 @@ class ReadingValidator:
         shapely.prepare(self._polygon)
         self.registry = registry if registry is not None else registry_for(mission)
         n = len(self.registry)
-        self.clock = ClockOffset(n, self.tolerance_s, float(s.max_clock_step_s), self.max_age_s)
+        self.clock = ClockOffset(
+            n, self.tolerance_s, float(s.max_clock_step_s), self.max_age_s, spread_s=float(s.period_s)
+        )
         self.clock_refused: set[int | str] = set()  # sensors refused as "clock", by id
         self.newest_s = -math.inf  # newest accepted reading, sensor clock
         self.counts: Counter[str] = Counter()  # "accepted" and every reject reason

@@ -5,18 +5,28 @@ in the latest batch it was heard in (and heard within the last two windows of
 ``sensors.max_age_s``) that passed every other check, each bound clipped to the ``ceiling`` (the
 offset and the tolerance: a reading refused as ``future`` counts as no further ahead than that).
 The network's offset follows the median of those over the registered sensors, both ways, at most
-``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step). In the
-settling window (one window after the first measurement) it may only rise, freely: a first batch
-that waited, or a gateway's backlog sent oldest first, cannot hold it low. A minority of sensors
-cannot move the median in any batch (a liar's offset is its own, not a window's maximum), a
-whole network moves it a step a minute once settled. A sensor whose own offset is ahead of the
-median by more than ``sensors.clock_tolerance_s`` is refused as ``clock`` (behind, it may be a
-delay on the way: its readings are then ``stale`` once too old).
+``sensors.max_clock_step_s`` per minute of mission time (a token bucket holding one step); down
+only as far as the highest median of the last window (and of the last batch before it, however
+long ago), since a delay on the way only lowers bounds: a gateway's backlog (older samples
+arriving late) lowers the median for the batches it takes to drain, a clock that went back
+lowers it for good. In the settling window (one window after the first measurement) it may only
+rise, freely: a first batch that waited, or a backlog sent oldest first, cannot hold it low. A
+minority of sensors cannot move the median in any batch (a liar's offset is its own, not a
+window's maximum), a whole network moves it a step a minute once settled. A sensor whose own
+offset is ahead of the network's (the offset, or the median when that is higher) by more than
+``sensors.clock_tolerance_s`` and the ``spread_s`` (one ``sensors.period_s``: a batch a tick cut
+mid-period holds some sensors' next sample and not the others') is refused as ``clock``
+(behind, it may be a delay on the way: its readings are then ``stale`` once too old). So honest
+sensors behind a backlog are neither compared with a median their backlog lowered nor told apart
+by where a tick cut their stream. The first batch measured judges no clock: it makes the median
+it would be judged by (a gateway's socket buffer may hold its oldest samples and one fresh one;
+that one is then ``future``, the old ones accepted like everyone's).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -26,8 +36,11 @@ __all__ = ["ClockOffset"]
 class ClockOffset:
     """Per registered slot: its own offset (its latest batch's); the network's offset."""
 
-    def __init__(self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float) -> None:
+    def __init__(
+        self, n_slots: int, tolerance_s: float, max_step_s: float, window_s: float, spread_s: float = 0.0
+    ) -> None:
         self.tolerance_s = float(tolerance_s)
+        self.spread_s = float(spread_s)  # how far apart a batch's cut leaves honest sensors
         self.max_step_s = float(max_step_s)
         self.window_s = max(float(window_s), 1e-9)
         self.offset_s: float | None = None  # the network's: sensor clock - mission clock
@@ -37,6 +50,8 @@ class ClockOffset:
         self._settle_until = math.inf  # mission time the settling window ends
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
+        self._medians: deque[tuple[float, float]] = deque()  # (mission time, median) per batch
+        self._first = False  # the latest update made the first measurement
 
     def grow(self, n: int) -> None:
         """Room for `n` more slots (sensors registered later)."""
@@ -76,6 +91,9 @@ class ClockOffset:
             return
         m = float(np.median(heard))
         self.median_s = m
+        if len(slots):
+            self._remember(m, t_s)
+        self._first = self.offset_s is None
         if self.offset_s is None:
             self.offset_s, self._t = m, t_s
             self._settle_until = t_s + self.window_s
@@ -86,18 +104,35 @@ class ClockOffset:
             self.offset_s = max(self.offset_s, m)
             return
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
-        move = min(max(m - self.offset_s, -self._budget), self._budget)
+        target = m if m >= self.offset_s else min(self.offset_s, self.recent_high())
+        move = min(max(target - self.offset_s, -self._budget), self._budget)
         self._budget -= abs(move)
         self.offset_s += move
 
+    def _remember(self, m: float, t_s: float) -> None:
+        """Keep a batch's median: those of the last window, and the one batch before it."""
+        ms = self._medians
+        ms.append((t_s, m))
+        while len(ms) >= 2 and ms[1][0] <= t_s - self.window_s:
+            ms.popleft()
+
+    def recent_high(self) -> float:
+        """The highest median of the last window's batches and the batch before them (-inf:
+        none yet): how low the offset may go now."""
+        return max((m for _, m in self._medians), default=-math.inf)
+
     def disagrees(self, slots: np.ndarray) -> np.ndarray:
-        """True where a registered slot's own offset is ahead of the median by more than the
-        tolerance (no reading arrives before it was taken, so that is its clock; behind may be
-        a delay on the way); -1 slots, unregistered, never."""
+        """True where a registered slot's own offset is ahead of the network's (the offset, or
+        the median when higher) by more than the tolerance and the spread (no reading arrives
+        before it was taken, so that is its clock; behind may be a delay on the way; a batch
+        cut mid-period leaves honest sensors' latest samples a period apart); -1 slots never, nor
+        any slot in the batch that made the first measurement (which side of it is delayed, none
+        can tell yet: its early samples are ``future``)."""
         out = np.zeros(len(slots), dtype=bool)
-        if self.median_s is None:
+        if self.median_s is None or self.offset_s is None or self._first:  # nothing to judge by yet
             return out
         known = slots >= 0
         own = self.own()[slots[known]]
-        out[known] = own - self.median_s > self.tolerance_s  # behind is a delay, not a clock
+        ahead = own - max(self.median_s, self.offset_s)  # behind is a delay, not a clock
+        out[known] = ahead > self.tolerance_s + self.spread_s
         return out
