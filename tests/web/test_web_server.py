@@ -13,6 +13,7 @@ import aiohttp
 import numpy as np
 import pytest
 
+from cropduster.web import server
 from cropduster.web.server import STATIC, LiveMap, parse_web_address
 from cropduster.web.state import FieldView, MapState
 
@@ -138,8 +139,16 @@ def test_the_latest_state_wins_at_most_five_a_second():
     assert got == sorted(got) and got[-1] == float(k)  # the newest is what arrives last
 
 
-def test_a_browser_that_stops_reading_is_dropped_and_never_slows_the_publisher():
+def test_a_browser_that_stops_reading_is_dropped_and_never_slows_the_publisher(monkeypatch):
     goals = 20_000  # ~400 kB of JSON a state: the socket buffers fill in a second or two
+    encoded: list[str] = []  # the kinds of message encoded, in order
+    real_to_json = server.to_json
+
+    def counting_to_json(kind, value):
+        encoded.append(kind)
+        return real_to_json(kind, value)
+
+    monkeypatch.setattr(server, "to_json", counting_to_json)
 
     async def go():
         lm = LiveMap(FIELD, send_timeout_s=1.0, state_hz=20.0)
@@ -152,22 +161,23 @@ def test_a_browser_that_stops_reading_is_dropped_and_never_slows_the_publisher()
             )
             await writer.drain()
             assert b"101" in await reader.readline()  # upgraded; from now on nothing is read
-            worst, t0, k = 0.0, time.monotonic(), 0
+            t0, k, in_publish = time.monotonic(), 0, 0
             while time.monotonic() - t0 < 8.0 and lm.dropped == 0:
                 k += 1
-                a = time.perf_counter()
+                before = len(encoded)
                 lm.publish(state(float(k), goals))
-                worst = max(worst, time.perf_counter() - a)
+                in_publish += len(encoded) - before
                 await asyncio.sleep(0.02)
             await asyncio.sleep(0.2)
             writer.close()
-            return lm.dropped, lm.clients, worst
+            return lm.dropped, lm.clients, in_publish, len(encoded)
         finally:
             await lm.stop()
 
-    dropped, clients, worst = asyncio.run(go())
+    dropped, clients, in_publish, encodes = asyncio.run(go())
     assert dropped == 1 and clients == 0
-    assert worst < 0.01  # publish stores a reference: no encoding, no waiting on a socket
+    # publish stores a reference: the states are encoded in the sender, never inside publish
+    assert in_publish == 0 and encodes > 0
 
 
 @pytest.mark.parametrize(
