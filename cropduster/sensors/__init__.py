@@ -1,6 +1,6 @@
 """Ground sensors' readings, one place to import them from: the schema and its JSON wire form
-(cropduster.sensors.readings: Reading, ReadingBatch, encode, decode) and their validation against a
-mission (cropduster.sensors.checks: ReadingValidator, Checked, REJECT_REASONS)."""
+(cropduster.sensors.readings: Reading, WindReading, ReadingBatch, encode, decode) and their
+validation against a mission (cropduster.sensors.checks: ReadingValidator, Checked, REJECT_REASONS)."""
 
 from cropduster.sensors.checks import REJECT_REASONS, Checked, ReadingValidator
 from cropduster.sensors.readings import (
@@ -8,6 +8,7 @@ from cropduster.sensors.readings import (
     Reading,
     ReadingBatch,
     ReadingError,
+    WindReading,
     decode,
     encode,
     encode_many,
@@ -21,6 +22,7 @@ __all__ = [
     "ReadingBatch",
     "ReadingError",
     "ReadingValidator",
+    "WindReading",
     "decode",
     "encode",
     "encode_many",

@@ -1,7 +1,7 @@
 """Sensor ingest for the service: a UDP listener, a TCP line stream, or a CSV file (replay).
 
-Every datagram or line becomes a `Reading` (cropduster.sensors.decode, or with keys configured
-cropduster.sensors.auth.Verifier.open) or a `Malformed` naming what is wrong; both go into one
+Every datagram or line becomes a `Reading` or a `WindReading` (cropduster.sensors.decode, or with
+keys configured cropduster.sensors.auth.Verifier.open) or a `Malformed` naming what is wrong; both go into one
 bounded queue. A datagram refused before it is queued (a source over its rate share: ``rate``;
 ``unsigned``, ``forged``, ``replayed``, ``unregistered`` by the verifier) is counted exactly and
 logged at a bounded rate (cropduster.sensors.limits), and a sample of them is kept for
@@ -36,7 +36,7 @@ from cropduster.errors import ConfigError
 from cropduster.sensors import Reading, ReadingError, decode
 from cropduster.sensors.auth import AuthError, Verifier
 from cropduster.sensors.limits import SAMPLE_BURST, RefusalLog, RowSampler, SourceLimiter
-from cropduster.sensors.readings import MAX_DATAGRAM
+from cropduster.sensors.readings import MAX_DATAGRAM, WindReading, wind_from_cell
 from cropduster.validate import real
 
 __all__ = [
@@ -71,7 +71,7 @@ class Refused:
     why: str = ""
 
 
-Item = Reading | Malformed
+Item = Reading | WindReading | Malformed
 # a datagram's head as the reference encoders write it: {"sensor":ID, -- an id read off it
 _HEAD = re.compile(rb'\{"sensor":(\d{1,19}|"[^"\\]{1,64}"),')
 
@@ -408,9 +408,13 @@ def read_csv_readings(path: Path) -> Iterator[tuple[float, Item]]:
             sensor: int | str = int(raw) if raw.isdigit() else raw
             cols = ("t", "x_m", "y_m", "value")
             vals = [_num(row[c]) for c in cols]
+            wind = wind_from_cell(row["value"])  # a weather station's row (readings.wind_cell)
             try:  # each cell checked as Reading checks it, so the same field is named
-                t, x, y, v = (real(c, val, error=ReadingError) for c, val in zip(cols, vals, strict=True))
-                reading = Reading(sensor, t, x, y, v)
+                if wind is not None:
+                    reading: Reading | WindReading = WindReading(sensor, *vals[:3], *map(_num, wind))
+                else:
+                    t, x, y, v = (real(c, val, error=ReadingError) for c, val in zip(cols, vals, strict=True))
+                    reading = Reading(sensor, t, x, y, v)
             except ReadingError as exc:
                 yield t_rx_f, Malformed(",".join(map(str, vals)), f"malformed: {exc}")
             else:

@@ -10,11 +10,20 @@ seconds (simulated or wall clock, as the source defines), ``x_m``/``y_m`` the se
 field's local frame (metres, x east, y north) and ``value`` the measured pest density (model units,
 >= 0 in truth but noisy readings may dip below). Every number must be finite; a missing key, an
 unknown key, a wrong type or a NaN raises :class:`ReadingError` naming the field and value.
+
+A weather station on the same network sends the wind instead of a density (docs/reference.md
+"Readings")::
+
+    {"sensor": ID, "kind": "wind", "t": SECONDS, "x_m": X, "y_m": Y, "wind_m_s": S, "wind_from_deg": D}
+
+``wind_m_s`` >= 0 and ``wind_from_deg`` in 0..360 (where it blows from, clockwise from north);
+decode gives a :class:`WindReading`, validated like a pest reading but never given to the estimate.
 """
 
 from __future__ import annotations
 
 import json
+import re
 import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -24,9 +33,22 @@ import numpy as np
 from cropduster.errors import ConfigError
 from cropduster.validate import real
 
-__all__ = ["Reading", "ReadingBatch", "ReadingError", "FIELDS", "encode", "encode_many", "decode"]
+__all__ = [
+    "FIELDS",
+    "WIND_FIELDS",
+    "Reading",
+    "ReadingBatch",
+    "ReadingError",
+    "WindReading",
+    "decode",
+    "encode",
+    "encode_many",
+    "wind_cell",
+    "wind_from_cell",
+]
 
 FIELDS = ("sensor", "t", "x_m", "y_m", "value")
+WIND_FIELDS = ("sensor", "kind", "t", "x_m", "y_m", "wind_m_s", "wind_from_deg")
 
 
 class ReadingError(ConfigError):
@@ -68,7 +90,65 @@ class Reading:
         return {"sensor": self.sensor, "t": self.t, "x_m": self.x_m, "y_m": self.y_m, "value": self.value}
 
 
-def encode(reading: Reading) -> bytes:
+@dataclass(frozen=True)
+class WindReading:
+    """One sample of a weather station: id, time (s), position (m, local ENU), the wind's speed
+    (m/s, >= 0) and where it blows from (degrees clockwise from north, 0..360)."""
+
+    sensor: int | str
+    t: float
+    x_m: float
+    y_m: float
+    wind_m_s: float
+    wind_from_deg: float
+
+    def __post_init__(self) -> None:
+        Reading(self.sensor, self.t, self.x_m, self.y_m, 0.0)  # the shared fields, checked alike
+        for name in ("t", "x_m", "y_m", "wind_m_s", "wind_from_deg"):
+            object.__setattr__(self, name, _number(name, getattr(self, name)))
+        if self.wind_m_s < 0:
+            raise ReadingError("wind_m_s", self.wind_m_s, "must be a finite speed >= 0 (m/s)")
+        if not 0.0 <= self.wind_from_deg <= 360.0:
+            raise ReadingError("wind_from_deg", self.wind_from_deg, "must be in 0..360 (degrees from north)")
+
+    @property
+    def kind(self) -> str:
+        return "wind"
+
+    @property
+    def value(self) -> float:
+        """No pest density: 0, so the validator's value checks pass a wind reading (its own
+        bounds are checked here); the service keeps wind readings out of the estimate."""
+        return 0.0
+
+    def to_dict(self) -> dict[str, object]:
+        """The reading as its JSON object."""
+        return {
+            "sensor": self.sensor,
+            "kind": "wind",
+            "t": self.t,
+            "x_m": self.x_m,
+            "y_m": self.y_m,
+            "wind_m_s": self.wind_m_s,
+            "wind_from_deg": self.wind_from_deg,
+        }
+
+
+_WIND_CELL = re.compile(r"wind (\S+) m/s from (\S+)")
+
+
+def wind_cell(wind_m_s: float, wind_from_deg: float) -> str:
+    """A wind reading's value cell in readings.csv (its columns are a pest reading's)."""
+    return f"wind {float(wind_m_s)!r} m/s from {float(wind_from_deg)!r}"
+
+
+def wind_from_cell(cell: str) -> tuple[str, str] | None:
+    """(speed, from) as written by `wind_cell`, or None when `cell` is not a wind cell."""
+    m = _WIND_CELL.fullmatch(cell.strip())
+    return None if m is None else (m.group(1), m.group(2))
+
+
+def encode(reading: Reading | WindReading) -> bytes:
     """A reading as one compact UTF-8 JSON object (one datagram)."""
     return json.dumps(reading.to_dict(), separators=(",", ":"), allow_nan=False).encode("utf-8")
 
@@ -134,7 +214,7 @@ def _check_sensor_id(s: object) -> None:
         )
 
 
-def decode(data: bytes | bytearray | memoryview | str) -> Reading:
+def decode(data: bytes | bytearray | memoryview | str) -> Reading | WindReading:
     """Parse and validate one datagram (at most MAX_DATAGRAM bytes of UTF-8 JSON). Whatever the
     input, the only exception is ReadingError, naming the first bad field."""
     if isinstance(data, memoryview):
@@ -158,17 +238,23 @@ def decode(data: bytes | bytearray | memoryview | str) -> Reading:
         ) from None
     if not isinstance(obj, dict):
         raise ReadingError("<datagram>", _preview(data), "must be a JSON object")
-    for name in FIELDS:
+    wind = "kind" in obj
+    if wind and obj["kind"] != "wind":
+        raise ReadingError("kind", _preview(obj["kind"]), 'must be "wind" (a pest reading has no kind)')
+    fields = WIND_FIELDS if wind else FIELDS
+    for name in fields:
         if name not in obj:
             raise ReadingError(name, None, "missing")
-    extra = sorted(set(obj) - set(FIELDS))
+    extra = sorted(set(obj) - set(fields))
     if extra:
         raise ReadingError(_key(extra[0]), _preview(obj[extra[0]]), "unknown field")
     _check_sensor_id(obj["sensor"])
-    for name in FIELDS[1:]:
+    for name in fields[1:]:
         v = obj[name]
         if isinstance(v, int) and not isinstance(v, bool) and abs(v) > sys.float_info.max:
             raise ReadingError(name, _preview(str(v)), "must be finite (too large for a float)")
+    if wind:
+        return WindReading(*(obj[k] for k in fields if k != "kind"))
     return Reading(**{k: obj[k] for k in FIELDS})
 
 

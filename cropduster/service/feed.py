@@ -6,6 +6,10 @@ the backlog a stalled planner drains is validated and fed as the input it was, n
 input. Validation turns the readings into arrays once (cropduster.sensors.checks); they stay
 arrays, on the mission clock, until the estimate takes them.
 
+A weather station's wind (a WindReading) passes the same checks as a pest reading, in its own
+call (registered, at its position, in the field, on the network's clock, not stale, not a
+repeat); an accepted one goes to `winds` (cropduster.weather.stations), never to the estimate.
+
 Trust (docs/sensors.md): the validator accepts the mission's registered sensors only; with keys
 (``sensors.keys`` or the registry's key column) the queue verifies every datagram first; each
 source gets a share of SHARE times what the registered sensors send, and at once SHARE times the
@@ -25,12 +29,13 @@ from collections.abc import Callable, Sequence
 
 from cropduster.config import Mission
 from cropduster.estimator.robust import default_max_value
-from cropduster.sensors import Reading, ReadingBatch, ReadingValidator
+from cropduster.sensors import Reading, ReadingBatch, ReadingValidator, WindReading
 from cropduster.sensors.auth import Verifier
 from cropduster.sensors.ingest import Item, Malformed, ReadingQueue
 from cropduster.sensors.limits import RefusalLog, RowSampler, SourceLimiter
 from cropduster.sensors.registry import drone_ids, keys_for
 from cropduster.service.rundir import RunDirectory
+from cropduster.weather.stations import StationWinds
 
 __all__ = ["SHARE", "ReadingFeed"]
 
@@ -69,6 +74,7 @@ class ReadingFeed:
         self.listeners: list[Callable[[list[Reading], list[tuple[object, str]]], None]] = []
         self.period_s = float(period_s)
         self.validator = ReadingValidator(mission, count_gaps=True)
+        self.winds = StationWinds(self.validator.max_age_s)  # the weather stations' latest
         if mission.sensors.max_value is None:  # the mission's own scales bound a believable reading
             self.validator.max_value = default_max_value(mission) or math.inf
         registry = self.validator.registry
@@ -138,7 +144,11 @@ class ReadingFeed:
     def validate(self, t_s: float, items: Sequence[Item]) -> ReadingBatch:
         """Validate `items` as received at t_s, log each with its verdict, and hand back the
         accepted ones on the mission clock (the estimator then needs no offset of its own)."""
-        checked = self.validator.check([x for x in items if not isinstance(x, Malformed)], t_s)
+        winds = [x for x in items if isinstance(x, WindReading)]
+        if winds:
+            self._winds(t_s, winds)
+        pest = [x for x in items if not isinstance(x, Malformed | WindReading)]
+        checked = self.validator.check(pest, t_s)
         for x in items:
             if isinstance(x, Malformed):
                 self.validator.counts["malformed"] += 1
@@ -156,6 +166,18 @@ class ReadingFeed:
             except Exception:  # a watcher (the live map) never stops the flight
                 log.exception("a readings listener failed at t = %.1f s", t_s)
         return checked.on_mission_clock()
+
+    def _winds(self, t_s: float, winds: list[WindReading]) -> None:
+        """Validate the weather stations' readings received at t_s, log each with its verdict and
+        keep the accepted ones' winds at their mission times."""
+        checked = self.validator.check(winds, t_s)
+        refused = {id(bad) for bad, _ in checked.rejected}
+        kept = [w for w in winds if id(w) not in refused]
+        for w, t_mission in zip(kept, checked.t_mission_s, strict=True):
+            self.winds.add(w.sensor, t_mission, w.wind_m_s, w.wind_from_deg)
+            self.run.reading(t_s, w, "accepted")
+        for bad, why in checked.rejected:
+            self._reject(t_s, bad, why)
 
     def receive(self, received_s: float) -> None:
         """Validate and log what is queued as received at mission time `received_s` (replay)."""

@@ -235,7 +235,7 @@ class Service:
         if self.cfg.relaunch:
             relaunch(self.drones, off)
         stuck = {iv["vehicle"] for iv in self._stuck} | off
-        return self.team.observe(t_s, readings, self.drones, self.clock, stuck)
+        return self.team.observe(t_s, readings, self.drones, self.clock, stuck, self.feed.winds)
 
     def _dispatch(self, t_s: float, cmd: Commands, obs: Observations) -> Commands:
         """Record the tick, then hand its commands to the drones."""

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from cropduster.controller_io import Commands
+from cropduster.sensors.readings import WindReading, wind_cell
 
 __all__ = ["READING_COLUMNS", "RunDirectory", "decision_record"]
 
@@ -84,6 +85,8 @@ class RunDirectory:
     def reading(self, t_received_s: float, r: object, status: str, reason: str = "") -> None:
         """One row of readings.csv: the item, its verdict and why."""
         vals = [getattr(r, k, "") for k in ("sensor", "t", "x_m", "y_m", "value")]
+        if isinstance(r, WindReading):  # a weather station's: its value cell holds the wind
+            vals[4] = wind_cell(r.wind_m_s, r.wind_from_deg)
         self._readings.writerow([repr(round(t_received_s, 6)), *map(_cell, vals), status, reason])
         self.counts["readings"] += 1
 

@@ -24,7 +24,8 @@ from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
-from cropduster.weather.aim import team_wind
+from cropduster.weather.aim import planner_wind, team_wind
+from cropduster.weather.stations import StationWinds
 
 __all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick", "relaunch"]
 
@@ -53,9 +54,10 @@ class TeamTick:
         drones: Sequence[Drone],
         clock: MissionClock,
         stuck: set[int],
+        stations: StationWinds | None = None,
     ) -> Observations:
         """The team at t_s; a drone in `stuck` (not progressing) is out of the coverage as if
-        unheard."""
+        unheard. The wind: the weather `stations`' when fresh, else the drones' WIND."""
         n = len(drones)
         pos = np.zeros((n, 2))
         vel = np.zeros((n, 2))
@@ -72,6 +74,7 @@ class TeamTick:
             self._tank(d, t_s, bool(landed[i]), pos[i])
             pay[i] = d.payload
         wind = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
+        wind = planner_wind(wind, None if stations is None else stations.median(t_s))
         return Observations(pos, vel, pay, seen, readings, landed, wind)
 
     def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:

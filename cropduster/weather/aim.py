@@ -1,11 +1,12 @@
 """Aim: the planner's wind, and the spray positions moved by the drift it predicts.
 
-The planner's wind is the team's measured wind (Observations.wind_m_s: the median of the
-vehicles' WIND messages) when there is one, else the mission's weather (a forecast; in
-`simulate` the truth's own wind). The coverage and the spray law work where the deposit lands
-(each drone's position plus the predicted drift); the goals they return are moved upwind by the
-same drift, so the drone releases where the deposit reaches the goal (cropduster.weather.drift).
-With `weather.compensate = false` the planner ignores the drift (it still reads the wind).
+The planner's wind is the measured wind (Observations.wind_m_s, `planner_wind`: the median of
+the weather stations' fresh readings, else the median of the vehicles' WIND messages) when there
+is one, else the mission's weather (a forecast; in `simulate` the truth's own wind). The coverage
+and the spray law work where the deposit lands (each drone's position plus the predicted drift);
+the goals they return are moved upwind by the same drift, so the drone releases where the
+deposit reaches the goal (cropduster.weather.drift). With `weather.compensate = false` the
+planner ignores the drift (it still reads the wind).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from cropduster.weather.spec import WeatherSpec
 
-__all__ = ["WindAim", "team_wind"]
+__all__ = ["WindAim", "planner_wind", "team_wind"]
 
 
 def team_wind(estimates: Sequence[tuple[float, float] | None]) -> np.ndarray | None:
@@ -25,6 +26,13 @@ def team_wind(estimates: Sequence[tuple[float, float] | None]) -> np.ndarray | N
     vehicles' WIND estimates (one wrong estimate cannot move it far); None when none reported."""
     got = [e for e in estimates if e is not None]
     return np.median(np.asarray(got, dtype=float), axis=0) if got else None
+
+
+def planner_wind(team: np.ndarray | None, stations: np.ndarray | None) -> np.ndarray | None:
+    """The measured wind the planner flies by: the stations' median when a station's reading is
+    fresh (an anemometer measures the wind; a copter only estimates it, and ArduCopter reports
+    0 m/s without drag fusion: docs/autopilot-notes.md "Wind estimate (WIND)"), else the team's."""
+    return stations if stations is not None else team
 
 
 class WindAim:
