@@ -53,7 +53,7 @@ from cropduster_sim.params import ParamTable, ardupilot_specs
 from cropduster_sim.physics import MAX_DT, PHYSICS_DT, Body
 from cropduster_sim.sprayer import Sprayer
 from cropduster_sim.tank import Tank
-from cropduster_sim.wind import air_velocity_ne
+from cropduster_sim.wind import air_at
 
 LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
 FALL_M_S = 10.0  # disarmed in the air: it falls
@@ -435,8 +435,8 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
                 b, mode, landing, dt, u, self.params.values["LAND_ALT_LOW"] / 100, avoid
             )
         position_hold = self.armed and mode not in DRIFT_MODES
-        # SIM_WIND_N/E plus SITL's SIM_WIND_SPD/DIR (sim/wind.py)
-        wind = air_velocity_ne(self.params) if position_hold else (0.0, 0.0)
+        # SIM_WIND_N/E plus SITL's SIM_WIND_SPD/DIR, lagged by SIM_WIND_TC, SIM_WIND_TURB (sim/wind.py)
+        wind = air_at(self, dt, not self.landed, felt=position_hold)
         if b.fly(
             want[0],
             want[1],

@@ -24,7 +24,7 @@ from cropduster.config.refill import station_points
 from cropduster.observer.host import WorldHost
 from cropduster_sim.config import EmulatorConfig, check_loopback
 from cropduster_sim.vehicle import Vehicle
-from cropduster_sim.wind import set_mission_wind
+from cropduster_sim.wind import follow_mission_wind, set_mission_wind
 
 if TYPE_CHECKING:
     from cropduster_sim.emulator import Emulator
@@ -122,10 +122,12 @@ class World:
         """Step the truth up to emulator time ``t_s`` (bounded work per call), then sample;
         every step takes the vehicles' positions now and the share of full flow each pump gave
         since the last call (what its tank lost: a level held for part of the interval counts
-        for that part). A held world does nothing until started."""
+        for that part); a CSV wind sets the vehicles' SIM_WIND_* at the truth's time (sim/wind.py).
+        A held world does nothing until started."""
         if self.start_s is None:
             return
         t = t_s - self.start_s
+        follow_mission_wind((v.params for v in self.vehicles), self.mission.weather, t)  # a CSV's
         now = (self._positions_m(), self._mean_flow(t_s))
         self.host.update(t, lambda _t, _stepping: now, after_steps=lambda: self._refill(t))
 

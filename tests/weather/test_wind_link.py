@@ -45,16 +45,25 @@ def test_the_emulator_sends_the_missions_wind_and_the_link_reads_it(tmp_path):
             assert isinstance(link, ArduPilotLink)
             try:
                 await link.prepare()  # requests WIND at 1 Hz with the other streams
-                await link.wait_state(lambda: link.state.wind_m_s is not None, 10, "WIND")
+
+                def near(x: float, y: float) -> bool:
+                    w = link.state.wind_m_s
+                    return w is not None and abs(w[0] - x) < 1e-4 and abs(w[1] - y) < 1e-4
+
+                # the air follows a change of SIM_WIND_* over SIM_WIND_TC (5 s), as SITL's does
+                await link.wait_state(lambda: near(6.0, 0.0), 120, "WIND")
                 first = link.state.wind_m_s
                 await link.set_param("SIM_WIND_DIR", 0.0)  # now from the north: blows south
-                await link.wait_state(lambda: (link.state.wind_m_s or (0, 0))[1] < -5.0, 10, "WIND again")
-                return [first, link.state.wind_m_s]
+                await link.wait_state(lambda: (link.state.wind_m_s or (0, 0))[1] < -1.0, 10, "WIND turning")
+                turning = link.state.wind_m_s
+                await link.wait_state(lambda: near(0.0, -6.0), 120, "WIND again")
+                return [first, turning, link.state.wind_m_s]
             finally:
                 await link.close()
 
-        west, north = asyncio.run(run())
+        west, turning, north = asyncio.run(run())
         assert west == pytest.approx((6.0, 0.0), abs=1e-4)  # from the west: toward +x (east)
+        assert turning is not None and 0.5 < turning[0] < 5.5  # on its way, not a step
         assert north == pytest.approx((0.0, -6.0), abs=1e-4)
     finally:
         th.stop()
