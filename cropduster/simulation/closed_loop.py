@@ -47,6 +47,7 @@ from cropduster.guidance.laws import SprayLaw
 from cropduster.sensors import ReadingBatch
 from cropduster.simulation.vehicles import InProcessTeam
 from cropduster.simulation.world import TruthWorld
+from cropduster.weather.truth import drift_report
 
 __all__ = [
     "SimOptions",
@@ -126,6 +127,7 @@ class StepEvent:
     in_coverage: np.ndarray | None = None
     refills: np.ndarray | None = None  # refills completed per drone so far
     refill_queue_s: np.ndarray | None = None  # seconds each drone has waited for the station
+    deposit: dict[str, float] | None = None  # the truth's drift ledger so far (weather.truth)
 
 
 @dataclass(frozen=True)
@@ -175,6 +177,7 @@ class SimResult:
     interventions: dict[str, int] = field(default_factory=dict)
     refills: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # per drone
     refill_queue_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per drone
+    drift: dict[str, Any] = field(default_factory=dict)  # drift loss (weather.truth.drift_report)
 
     @property
     def peak(self) -> float:
@@ -233,6 +236,7 @@ class SimResult:
             "interventions": dict(sorted(self.interventions.items())),
             "refills": [int(k) for k in self.refills],
             "refill_queue_s": [float(q) for q in self.refill_queue_s],
+            "drift": self.drift,
         }
 
 
@@ -309,6 +313,7 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
                 team.payload.copy(),
                 world.model.values.copy(),
                 sprayed_at,
+                deposit=dict(world.drift.deposit),
             )
             continue
         cmd = ctrl.step(t * ts, team.observe(t * ts, batch))
@@ -339,6 +344,7 @@ def _loop(mission: Mission, options: SimOptions, ctrl: Controller | None) -> Ite
             cmd.in_coverage.copy(),
             ctrl.crew.refills.copy(),
             ctrl.crew.queue_s.copy(),
+            dict(world.drift.deposit),
         )
 
 
@@ -380,6 +386,7 @@ def simulate(
     notes: dict[str, int] = {}
     refills, queue_s = np.zeros(n, dtype=int), np.zeros(n)
     est_snap = list(snap_times)
+    deposit: dict[str, float] = {}
     for ev in events:
         if isinstance(ev, EstimateEvent):
             est_am.append(ev.amount)
@@ -405,6 +412,7 @@ def simulate(
                 notes[iv.rule] = notes.get(iv.rule, 0) + 1
             if ev.refills is not None and ev.refill_queue_s is not None:
                 refills, queue_s = ev.refills, ev.refill_queue_s
+            deposit = ev.deposit if ev.deposit is not None else deposit
             while est_snap and est_now is not None and ev.t >= est_snap[0] - dt / 2:
                 estimates.append((ev.t, est_now))
                 est_snap.pop(0)
@@ -447,4 +455,5 @@ def simulate(
         interventions=notes,
         refills=refills,
         refill_queue_s=queue_s,
+        drift=drift_report(deposit, None if mission.product is None else mission.product.kill_per_l),
     )

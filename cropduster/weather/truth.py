@@ -26,10 +26,32 @@ from cropduster.field import Spray
 from cropduster.weather.drift import deposit_fractions
 from cropduster.weather.spec import WeatherSpec
 
-__all__ = ["DriftLedger", "OFF_FIELD", "ON_TARGET"]
+__all__ = ["DriftLedger", "OFF_FIELD", "ON_TARGET", "drift_report"]
 
 ON_TARGET = "on_target"
 OFF_FIELD = "off_field"
+
+
+def drift_report(deposit: dict[str, float], kill_per_l: float | None = None) -> dict[str, object]:
+    """A ledger's deposit per target (model amount) as summary.json carries it: `sprayed`,
+    `on_target`, `off_field`, `no_spray` (per zone, in the mission's order), and with a product
+    the same in litres of tank mix (amount / `product.kill_per_l`) under the application
+    record's names: `sprayed_l`, `on_target_l`, `outside_field_l`, `no_spray_l` (every zone
+    and water buffer together), `no_spray_zones_l`."""
+    zones = [float(v) for k, v in deposit.items() if k.startswith("no_spray[")]
+    sprayed = float(sum(deposit.values()))
+    on, off = float(deposit.get(ON_TARGET, 0.0)), float(deposit.get(OFF_FIELD, 0.0))
+    out: dict[str, object] = {"sprayed": sprayed, ON_TARGET: on, OFF_FIELD: off, "no_spray": zones}
+    if kill_per_l is not None and kill_per_l > 0:
+        k = float(kill_per_l)
+        out |= {
+            "sprayed_l": sprayed / k,
+            "on_target_l": on / k,
+            "outside_field_l": off / k,
+            "no_spray_l": sum(zones) / k,
+            "no_spray_zones_l": [z / k for z in zones],
+        }
+    return out
 
 
 class DriftLedger:
