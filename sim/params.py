@@ -146,6 +146,7 @@ def px4_specs(system_id: int) -> dict[str, ParamSpec]:
         "COM_DL_LOSS_T": ParamSpec(10, INT32, 5, 300),
         "NAV_DLL_ACT": ParamSpec(0, INT32, 0, 6),
         "RTL_RETURN_ALT": ParamSpec(30.0, REAL32, 0, 150),
+        "EKF2_DRAG_CTRL": ParamSpec(0, INT32, 0, 1),  # drag fusion: the wind estimate (sim/wind.py)
         "SIM_TANK_L": ParamSpec(10.0, REAL32, 0, 1000),
         "SIM_PUMP_LPS": ParamSpec(0.1, REAL32, 0, 100),
     }

@@ -91,6 +91,7 @@ DEFAULT_STREAMS = {
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 2.0,
     M.MAVLINK_MSG_ID_VFR_HUD: 1.0,
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 0.1,  # PX4 SITL: 9.9 Hz, the pump's readback (sim/README.md)
+    M.MAVLINK_MSG_ID_WIND_COV: 0.1,  # PX4 SITL's onboard link: 9.4 Hz, only with drag fusion (sim/wind.py)
 }
 OFFBOARD_MIN_HZ = 2.0
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 from cropduster.geo import degE7
 from cropduster_sim.consts import AUTO, BRAKE, GUIDED, LAND, LOITER, RTL, M
-from cropduster_sim.wind import wind
+from cropduster_sim.wind import wind, wind_cov
 
 if TYPE_CHECKING:
     from cropduster_sim.view import VehicleView
@@ -273,6 +273,7 @@ BUILDERS = {
     M.MAVLINK_MSG_ID_SYSTEM_TIME: ("_b_system_time", system_time),
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: ("_b_gps_global_origin", gps_global_origin),
     M.MAVLINK_MSG_ID_WIND: ("_b_wind", wind),
+    M.MAVLINK_MSG_ID_WIND_COV: ("_b_wind_cov", wind_cov),
 }
 
 

@@ -10,7 +10,10 @@ airborne SIM_WIND_TURB adds turbulence: a horizontal velocity whose RMS magnitud
 m/s, its north and east parts independent Ornstein-Uhlenbeck processes of correlation time
 TURB_TC_S (SITL's 0.98 IIR filter at its 1200 Hz physics step: 1 / (1200 ln(1 / 0.98)) s). SITL
 also blows turbulence vertically and scales the wind with height (SIM_WIND_T): not modelled.
-WIND carries the lagged mean, the turbulence averaged out as an estimator would.
+WIND carries the lagged mean, the turbulence averaged out as an estimator would. The PX4 flavour
+sends WIND_COV (231) instead, as PX4 SITL does: only while EKF2's wind states run, i.e. with
+drag fusion on (EKF2_DRAG_CTRL = 1; without it PX4 publishes no wind estimate) and the vehicle
+airborne, unasked at 10 Hz (docs/autopilot-notes.md "PX4 wind estimate (WIND_COV)").
 
 The mission's weather sets SIM_WIND_SPD / SIM_WIND_DIR and SIM_WIND_TURB (its turbulence
 intensity x the speed) on every vehicle at start, and a CSV series again at every world update,
@@ -33,10 +36,22 @@ if TYPE_CHECKING:
     from cropduster_sim.params import ParamTable
     from cropduster_sim.view import VehicleView
 
-__all__ = ["TURB_TC_S", "Air", "air_at", "air_velocity_ne", "follow_mission_wind", "set_mission_wind", "wind"]
+__all__ = [
+    "TURB_TC_S",
+    "Air",
+    "air_at",
+    "air_velocity_ne",
+    "follow_mission_wind",
+    "set_mission_wind",
+    "wind",
+    "wind_cov",
+]
 
 TURB_TC_S = 1.0 / (1200.0 * math.log(1.0 / 0.98))  # 0.0413 s
 MIN_TC_S = 0.1  # SITL's floor of SIM_WIND_TC
+# WIND_COV's var_horiz (m^2/s^2): PX4 SITL's after a minute of drag fusion in flight (0.12-0.13;
+# it starts at 2.0 and falls); the emulator's estimate has no error, so it sends the settled one
+PX4_WIND_VAR = 0.13
 
 
 def _get(params: ParamTable, name: str, default: float) -> float:
@@ -115,6 +130,17 @@ def wind(v: VehicleView) -> object:
     speed = math.hypot(n, e)
     frm = math.degrees(math.atan2(-e, -n)) % 360.0 if speed > 0 else 0.0
     return M.MAVLink_wind_message(frm, speed, 0.0)
+
+
+def wind_cov(v: VehicleView) -> object | None:
+    """WIND_COV (231) of a PX4 vehicle whose EKF2 estimates the wind (drag fusion on, airborne):
+    the air's velocity north / east (m/s, the lagged mean), None otherwise (nothing sent)."""
+    px4 = getattr(v.flavour, "px4", None)
+    if px4 is None or "EKF2_DRAG_CTRL" not in px4 or not px4["EKF2_DRAG_CTRL"] or not v.armed or v.landed:
+        return None
+    n, e = _air(v).advance(float(v.t))
+    t_us = int(max(v.t - v.t_boot, 0.0) * 1e6)
+    return M.MAVLink_wind_cov_message(t_us, n, e, 0.0, PX4_WIND_VAR, 0.0, math.nan, 0.0, 0.0)
 
 
 def _set(tables: Iterable[ParamTable], weather: WeatherSpec, t_s: float) -> None:

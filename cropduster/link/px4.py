@@ -20,6 +20,7 @@ from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, enu_to_ned, ned_to_enu
+from cropduster.link.px4_wind import WindCovReader
 from cropduster.link.relay import FrameRelay
 from cropduster.link.vehicle import (
     LinkConfig,
@@ -68,6 +69,7 @@ class Px4Link(VehicleLink):
         # raw frames received from the vehicle (the --gcs-out forward), as ArduPilotLink has them
         self.frame_listeners = self.relay.frame_listeners
         self.frame_listeners.append(self._pump_readback)
+        self.frame_listeners.append(WindCovReader(self.state))  # its wind estimate (px4_wind)
         self.origin: GeoOrigin | None = cfg.origin
         self.sdk: Any = None  # mavsdk.Mavsdk (MAVSDK has no type information)
         self.system: Any = None  # the MAVSDK System of the first autopilot
