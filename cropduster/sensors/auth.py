@@ -22,7 +22,7 @@ import time
 from collections.abc import Container, Mapping
 from dataclasses import dataclass, field
 
-from cropduster.sensors.readings import Reading, ReadingBatch, ReadingError, decode
+from cropduster.sensors.readings import Reading, ReadingBatch, ReadingError, WindReading, decode
 
 __all__ = ["AuthError", "SensorKeys", "Signer", "Verifier", "sign", "read_keys"]
 
@@ -127,7 +127,7 @@ class Verifier:
         self.registered = registered
         self._last: dict[int | str, int] = {}
 
-    def open(self, data: bytes | bytearray | memoryview | str) -> Reading:
+    def open(self, data: bytes | bytearray | memoryview | str) -> Reading | WindReading:
         """The reading a datagram carries, if it is signed by its sensor's key with a fresh
         counter; else AuthError (reason in AUTH_REASONS) or ReadingError (malformed)."""
         raw = data.encode() if isinstance(data, str) else bytes(data)

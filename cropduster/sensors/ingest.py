@@ -411,7 +411,11 @@ def read_csv_readings(path: Path) -> Iterator[tuple[float, Item]]:
             wind = wind_from_cell(row["value"])  # a weather station's row (readings.wind_cell)
             try:  # each cell checked as Reading checks it, so the same field is named
                 if wind is not None:
-                    reading: Reading | WindReading = WindReading(sensor, *vals[:3], *map(_num, wind))
+                    names = ("t", "x_m", "y_m", "wind_m_s", "wind_from_deg")
+                    cells = zip(names, (*vals[:3], *map(_num, wind)), strict=True)
+                    reading: Reading | WindReading = WindReading(
+                        sensor, *(real(c, val, error=ReadingError) for c, val in cells)
+                    )
                 else:
                     t, x, y, v = (real(c, val, error=ReadingError) for c, val in zip(cols, vals, strict=True))
                     reading = Reading(sensor, t, x, y, v)
