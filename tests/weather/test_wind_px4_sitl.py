@@ -6,7 +6,7 @@ no wind parameters), so the estimate is its error: 0.2-0.9 m/s measured.
 Enabled when PX4_SITL names the PX4 SITL folder; run it inside a private network namespace:
 
     unshare -n bash -c 'ip link set lo up; PX4_SITL=/work/shared/px4sitl \\
-        python -m pytest tests/weather/test_wind_px4_sitl.py -q -p no:xdist'
+        python -m pytest tests/weather/test_wind_px4_sitl.py -q -n 0'
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from cropduster.cli.px4sitl import OFFBOARD_PORT, Px4Team, runtime_folder
 from cropduster.config import load_mission
 from cropduster.link.connect import open_vehicle
 from cropduster.link.px4 import Px4Link
-from cropduster.link.vehicle import LinkConfig
+from cropduster.link.vehicle import Autopilot, LinkConfig
 
 PX4 = os.environ.get("PX4_SITL")
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"
@@ -44,7 +44,8 @@ def test_px4_sitl_sends_wind_cov_in_flight_with_drag_fusion_and_the_link_reads_i
         )
 
     async def fly() -> tuple:
-        link = await open_vehicle(LinkConfig(f"udpin:127.0.0.1:{OFFBOARD_PORT}", origin=mission.field.origin))
+        url = f"udpin:127.0.0.1:{OFFBOARD_PORT}"
+        link = await open_vehicle(LinkConfig(url, origin=mission.field.origin, autopilot=Autopilot.PX4))
         try:
             assert isinstance(link, Px4Link)
             await link.prepare()
