@@ -45,6 +45,7 @@ class WindCovReader:
         self.unsettled = 0  # estimates refused: variance above MAX_VAR_M2_S2 (or NaN)
 
     def __call__(self, frame: bytes) -> None:
+        """Take one raw frame from the vehicle (any message; only WIND_COV is read)."""
         got = wind_cov(frame)
         if got is None:
             return

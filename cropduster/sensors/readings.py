@@ -113,6 +113,7 @@ class WindReading:
 
     @property
     def kind(self) -> str:
+        """The reading's kind, as its JSON object names it."""
         return "wind"
 
     @property

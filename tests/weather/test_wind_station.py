@@ -34,6 +34,7 @@ GOOD = {"sensor": STATION, "kind": "wind", "t": 12.5, "x_m": 110.0, "y_m": 80.0}
 
 
 def _wind(**kw: object) -> bytes:
+    """The station's 8 m/s westerly as a datagram, with `kw` changed."""
     return json.dumps({**GOOD, "wind_m_s": 8.0, "wind_from_deg": 270.0, **kw}).encode()
 
 
