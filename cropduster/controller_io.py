@@ -113,6 +113,9 @@ class Observations:
     landed: np.ndarray | None = None
     # the team's measured wind (m/s, x east / y north; cropduster.weather.aim), None: not measured
     wind_m_s: np.ndarray | None = None
+    # the strongest measured wind speed of its sources (m/s: the stations', the vehicles'), which
+    # the wind limit holds on (cropduster.weather.gate); None: the speed of wind_m_s
+    wind_peak_m_s: float | None = None
 
     def __post_init__(self) -> None:
         p = np.asarray(self.positions_m, dtype=float).reshape(-1, 2)

@@ -24,7 +24,7 @@ from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
-from cropduster.weather.aim import planner_wind, team_wind
+from cropduster.weather.aim import peak_wind, planner_wind, team_wind
 from cropduster.weather.stations import StationWinds
 
 __all__ = ["HOME_RADIUS_M", "REFILL_MARGIN_S", "TeamTick", "relaunch"]
@@ -73,9 +73,10 @@ class TeamTick:
                 seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
             self._tank(d, t_s, bool(landed[i]), pos[i])
             pay[i] = d.payload
-        wind = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
-        wind = planner_wind(wind, None if stations is None else stations.median(t_s))
-        return Observations(pos, vel, pay, seen, readings, landed, wind)
+        team = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
+        ground = None if stations is None else stations.median(t_s)
+        wind, peak = planner_wind(team, ground), peak_wind(team, ground)
+        return Observations(pos, vel, pay, seen, readings, landed, wind, peak)
 
     def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
         """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""

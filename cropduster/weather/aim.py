@@ -18,7 +18,7 @@ import numpy as np
 
 from cropduster.weather.spec import WeatherSpec
 
-__all__ = ["WindAim", "planner_wind", "team_wind"]
+__all__ = ["WindAim", "peak_wind", "planner_wind", "team_wind"]
 
 
 def team_wind(estimates: Sequence[tuple[float, float] | None]) -> np.ndarray | None:
@@ -33,6 +33,14 @@ def planner_wind(team: np.ndarray | None, stations: np.ndarray | None) -> np.nda
     fresh (an anemometer measures the wind; a copter only estimates it, and ArduCopter reports
     0 m/s without drag fusion: docs/autopilot-notes.md "Wind estimate (WIND)"), else the team's."""
     return stations if stations is not None else team
+
+
+def peak_wind(team: np.ndarray | None, stations: np.ndarray | None) -> float | None:
+    """The stronger of the team's and the stations' measured wind speeds (m/s): the wind limit
+    holds if either source is above it (safety first); None when neither measured one."""
+    speeds = [float(math.hypot(*w)) for w in (team, stations) if w is not None]
+    speeds = [v for v in speeds if math.isfinite(v)]
+    return max(speeds) if speeds else None
 
 
 class WindAim:

@@ -1,7 +1,8 @@
 """Gate: no spraying in too much wind, and none whose drift would reach a no-spray zone or leave
 the field.
 
-Above the wind limit (the stricter of `product.max_wind_m_s` and `vehicles.max_wind_m_s`) every
+Above the wind limit (the stricter of `product.max_wind_m_s` and `vehicles.max_wind_m_s`), judged
+on the strongest measured source (Observations.wind_peak_m_s) when stronger than the aim's, every
 pump is cut until the wind falls below the limit less `weather.hysteresis_m_s` (so a wind at the
 limit does not toggle the pumps each tick). Below it, with compensation, a drone may spray only
 where its deposit's disc (moved by the predicted drift, grown by the turbulence's scatter) is
@@ -50,11 +51,13 @@ class WindGate:
         rates = np.array(cmd.rates, dtype=float).reshape(-1)
         notes: list[Intervention] = []
         speed = aim.speed_m_s
+        if obs.wind_peak_m_s is not None:  # the limit holds on the strongest source (aim.peak_wind)
+            speed = max(speed, float(obs.wind_peak_m_s))
         if self.over_limit(speed):
             detail = f"wind {speed:.2f} m/s above {self.limit:g} m/s"
             notes = [Intervention("wind_limit", int(i), detail) for i in np.flatnonzero(rates > 0)]
             rates[:] = 0.0
-        elif aim.compensate and speed > 0 and np.any(rates > 0):
+        elif aim.compensate and aim.speed_m_s > 0 and np.any(rates > 0):
             landing = aim.landing(obs.positions_m)
             _, r = aim.model.landing(np.zeros(2), self.radius_m, aim.wind_m_s, self.weather.turbulence)
             drift = f"{float(np.hypot(*aim.offset_m)):.3g} m downwind"

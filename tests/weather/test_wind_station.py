@@ -10,6 +10,7 @@ import csv
 import json
 import socket
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -18,7 +19,9 @@ from cropduster.config import load_mission
 from cropduster.sensors import ReadingError, WindReading, decode, encode
 from cropduster.sensors.ingest import read_csv_readings
 from cropduster.service.rundir import RunDirectory
+from cropduster.weather.aim import peak_wind, planner_wind
 from cropduster.weather.stations import StationWinds
+from cropduster.weather.wind import wind_vector
 from tests.service_helpers import (
     decisions,
     fly_command,
@@ -224,3 +227,30 @@ def test_fly_takes_a_stations_wind_over_udp_and_holds_the_pumps_off_above_the_li
     # the calm emulator's vehicles report 0 m/s: their WIND again once the station is stale
     assert all(d["wind"]["measured"] and d["wind"]["wind_m_s"] == 0.0 for d in after)
     assert any(max(d["rates"]) > 0.0 for d in after)  # below the limit: spraying again
+
+
+def test_the_wind_limit_holds_on_the_strongest_source():
+    """The aim flies by the station's 3 m/s, but the drones measure 6 m/s at spray height: above
+    the 5 m/s limit the pumps are cut all the same (safety first); with both at 3 m/s they run."""
+    from tests.weather.test_planner_wind import _cmd, _gate, _obs
+
+    station, team = wind_vector(3.0, 270.0), wind_vector(6.0, 270.0)
+    assert planner_wind(team, station) is station
+    assert peak_wind(team, station) == pytest.approx(6.0)
+    assert peak_wind(None, None) is None
+    assert peak_wind(np.array([np.nan, 0.0]), station) == pytest.approx(3.0)
+    m, gate, aim, _ = _gate()
+    aim.update(0.0, planner_wind(team, station))
+    base = _obs(m, 0.0)
+    windy = replace(base, wind_m_s=station, wind_peak_m_s=peak_wind(team, station))
+    out = gate.apply(_cmd(m, [1.0, 0.0, 2.0, 1.0]), windy, aim)
+    assert np.all(out.rates == 0)
+    assert {iv.rule for iv in out.interventions} == {"wind_limit"}
+    assert out.interventions[0].detail == "wind 6.00 m/s above 5 m/s"
+    assert out.wind is not None and out.wind["wind_m_s"] == pytest.approx(3.0)  # the aim's wind
+    m, gate, aim, _ = _gate()
+    aim.update(0.0, station)
+    calm = replace(base, wind_m_s=station, wind_peak_m_s=peak_wind(station, station))
+    assert not any(
+        iv.rule == "wind_limit" for iv in gate.apply(_cmd(m, [1.0, 0.0, 2.0, 1.0]), calm, aim).interventions
+    )
