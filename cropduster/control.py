@@ -10,11 +10,12 @@ CVT weights and spray laws read the mission's density source (`control.estimator
 cropduster.estimator.sources: the latest raw readings, or the field model's estimate).
 
 Per drone refill cycle (cropduster.refills, docs/design.md#refills): FLYING (guided, in the
-coverage while its link is up) -> tank dry -> PUMP_OFF, EXCLUDE, RTL (the autopilot returns home
-and lands) -> landed -> after `vehicles.refill_s` on the ground and a full tank -> TAKEOFF ->
-airborne -> INCLUDE, FLYING again, its virtual vehicle restarted at its measured position. A
-mission with `[refill]` or `vehicles.refill_below` runs the crew's cycle instead: sent at its
-threshold, guided to the tender (or to its hold point to queue for it), LAND there. A drone silent for
+coverage while its link is up) -> at `vehicles.refill_below` (default 0.15 of the tank) ->
+PUMP_OFF, EXCLUDE, guided to the tender (or to its hold point to queue for it), LAND there ->
+landed -> after `vehicles.refill_s` on the ground and a full tank -> TAKEOFF -> airborne ->
+INCLUDE, FLYING again, its virtual vehicle restarted at its measured position. A mission with
+`refill_below = 0` and no `[refill]` keeps the dry-tank cycle: tank dry -> PUMP_OFF, EXCLUDE,
+RTL (the autopilot returns home and lands), then the same refill and take-off. A drone silent for
 `vehicles.link_timeout_s` leaves the coverage at once (goals are recomputed that tick, so the
 others cover its area) and rejoins when its telemetry returns. Refill applies to CVT motion;
 prescribed routes and the lawnmower are open loop and keep flying their plan.

@@ -1,11 +1,11 @@
 """The refill cycle as a crew runs it (docs/design.md#refills), inside the Controller, no I/O.
 
 A drone must go when what is left, less what its current rate spends in one more tick, would
-reach the floor (`vehicles.refill_below`): so the pump is never on below it, and it is off for
-the whole trip. Staggered (`refill.stagger`), it may go earlier, from EARLY x the floor, but only
-while its station has a free slot: the team's refills spread over the tender's time instead of
-queueing together. `refill_below` 0 or unset is "when empty" (no look-ahead, nothing staggered);
-with neither it nor `[refill]` the dry tank flies RTL home (the Controller's dry-tank cycle).
+reach the floor (`vehicles.refill_below`, default 0.15): so the pump is never on below it, and it
+is off for the whole trip. Staggered (`refill.stagger`), it may go earlier, from EARLY x the
+floor, but only while its station has a free slot: the team's refills spread over the tender's
+time instead of queueing together. `refill_below = 0` is "when empty" (no look-ahead, nothing
+staggered); with it and no `[refill]` the dry tank flies RTL home (the Controller's dry-tank cycle).
 
 A tender (`refill.station_m`; by default one at each drone's home) serves `refill.stations`
 drones at once: a sent drone holds a slot from its grant until it is airborne again, full.
@@ -66,9 +66,9 @@ class RefillCrew:
 
     def __init__(self, mission: Mission, clamp: Callable[[np.ndarray], np.ndarray], period_s: float) -> None:
         veh, ref = mission.vehicles, mission.refill or RefillSpec()
-        below = veh.refill_below
-        # no [refill] and no refill_below: the dry-tank cycle, RTL home when empty (the module doc)
-        self.home_only = mission.refill is None and below is None
+        below = float(veh.refill_below)
+        # no [refill] and refill_below 0: the dry-tank cycle, RTL home when empty (the module doc)
+        self.home_only = mission.refill is None and below == 0.0
         self.n = n = int(veh.count)
         self.full = float(veh.payload)
         self.ts = float(mission.field.time_scale_s)
@@ -76,8 +76,8 @@ class RefillCrew:
         self.refill_s = float(veh.refill_s)
         self.vmax = float(veh.max_speed_m_s)
         self.polygon = mission.field.polygon
-        self.floor = DRY if below is None else max(float(below), DRY)
-        self.lookahead = below is not None and below > 0.0  # unset or 0: the tank runs dry first
+        self.floor = max(below, DRY)
+        self.lookahead = below > 0.0  # 0: the tank runs dry first
         self.stagger = bool(ref.stagger) and self.lookahead  # "when empty" has nothing to spread
         self.capacity = int(ref.stations)
         self.queue_rule = str(ref.queue)

@@ -63,8 +63,9 @@ class VehicleSpec:
     spray_overhang_m: float = 0.0  # how far a footprint may hang past the field's bounding box
     link_timeout_s: float = 1.0
     refill_s: float = 120.0
-    # sent to refill at this fraction of the tank (cropduster.refills); None: only when it is empty
-    refill_below: float | None = None
+    # sent to refill at this fraction of the tank (cropduster.refills, docs/design.md#refills);
+    # 0: only when it is empty (without [refill]: the dry-tank RTL home)
+    refill_below: float = 0.15
     pump_servo: int = 9  # the autopilot output (SERVOn) that drives the pump
     # the onboard link-loss measure (ArduPilot, set when a vehicle is prepared): the GCS failsafe
     # (FS_GCS_ENABLE: land 5, brake 7, rtl 1; off leaves it alone) after gcs_failsafe_timeout_s
@@ -110,9 +111,8 @@ class VehicleSpec:
                 "must be in (0, 1.5] (a lost drone leaves the CVT within 2 s)",
             )
         nonneg("vehicles.refill_s", self.refill_s)
-        if self.refill_below is not None:
-            below = in_range("vehicles.refill_below", self.refill_below, 0, 1, lo_open=False, hi_open=True)
-            object.__setattr__(self, "refill_below", below)
+        below = in_range("vehicles.refill_below", self.refill_below, 0, 1, lo_open=False, hi_open=True)
+        object.__setattr__(self, "refill_below", below)
         integer("vehicles.pump_servo", self.pump_servo, 1, 16)
         action = choice("vehicles.link_loss_action", self.link_loss_action, LINK_LOSS_ACTIONS)
         object.__setattr__(self, "link_loss_action", LinkLossAction(action))

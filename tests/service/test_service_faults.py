@@ -173,6 +173,9 @@ def test_dry_tank_goes_home_is_refilled_and_rejoins(tmp_path):
     # the proportional law sprays whatever is left (the paper's law tapers with the payload
     # and never quite empties a tank)
     mp = write_mission(tmp_path, t_end=280.0, payload=1.0, refill_s=10.0, law="proportional", k=5.0)
+    # the dry-tank cycle (refill_below 0, no [refill]): RTL home when empty
+    margin = "fence_margin_m = 3.0\n"
+    mp.write_text(mp.read_text().replace(margin, margin + "refill_below = 0\n"))
     port = free_udp_port()
     th = start_world(mp, tmp_path / "emu", port)
     try:

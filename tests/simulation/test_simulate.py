@@ -42,6 +42,9 @@ period_s = {period}
 [vehicles]
 count = 2
 initial_m = {init}
+# the dry-tank cycle (RTL home when empty, no [refill]): these tests check the loop, its goal
+# schedule and one tank each; the crew's refills at refill_below are tests/test_refills*.py's
+refill_below = 0
 kp = {kp}
 kv = {kv}
 max_speed_m_s = {vmax}
