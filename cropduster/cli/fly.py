@@ -149,6 +149,12 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
         "after a link loss) once its link is back; without it, it stays out of the coverage",
     )
     p.add_argument(
+        "--refill-confirm",
+        action="store_true",
+        help="a drone landed at its refill station waits, pump off, until the crew confirms the "
+        "refill: Enter on this terminal (every drone waiting) or its sysid and Enter",
+    )
+    p.add_argument(
         "--connect-timeout",
         type=positive("--connect-timeout"),
         default=30.0,
@@ -185,6 +191,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
         relaunch=bool(getattr(args, "relaunch", False)),
+        refill_confirm=bool(getattr(args, "refill_confirm", False)),
         guard=not args.no_guard,
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"

@@ -90,7 +90,7 @@ class Service:
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
         self.at_field = AtField(m)
         self.watchdog = PumpWatchdog.flying(self.ctrl, lambda: self.clock.now())  # real pumps' rules
-        self.team = TeamTick(m, self.period_s, self.watchdog)
+        self.team = TeamTick(m, self.period_s, self.watchdog, confirm=cfg.refill_confirm)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)
         self.area_model = float(m.field.polygon.area) / float(m.field.scale_m) ** 2

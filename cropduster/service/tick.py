@@ -6,7 +6,8 @@ coverage); its telemetry time is the link's last message on the mission clock. T
 keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate per
 tick, emptied at once by the vehicle's "tank empty" text, full again after vehicles.refill_s +
 REFILL_MARGIN_S landed and disarmed at its station (`refill.station_m`, default its home), when
-the emulator's crew has refilled it.
+the emulator's crew has refilled it; with `fly --refill-confirm`, only once the crew confirms it
+(cropduster.service.crew_confirm).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.link.vehicle import Setpoint
 from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
+from cropduster.service.crew_confirm import CrewConfirm
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
 from cropduster.weather.aim import team_wind
@@ -35,8 +37,13 @@ REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock
 class TeamTick:
     """Observations from, and commands to, the team at one tick of `period_s` mission seconds."""
 
-    def __init__(self, mission: Mission, period_s: float, watchdog: PumpWatchdog) -> None:
+    def __init__(
+        self, mission: Mission, period_s: float, watchdog: PumpWatchdog, confirm: bool | CrewConfirm = False
+    ) -> None:
         v = mission.vehicles
+        # the crew confirms each refill (True: on stdin); False: full after refill_due_s landed
+        self.confirm = CrewConfirm.stdin() if confirm is True else (confirm or None)
+        self._confirmed: set[int] = set()
         self.period_s = float(period_s)
         self.watchdog = watchdog
         self.full = float(v.payload)
@@ -62,6 +69,7 @@ class TeamTick:
         pay = np.zeros(n)
         seen = np.full(n, -math.inf)
         landed = np.zeros(n, dtype=bool)
+        self._confirmed = self.confirm.confirmed(t_s) if self.confirm is not None else set()
         for d in drones:
             s, i = d.link.state, d.index
             pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
@@ -80,13 +88,23 @@ class TeamTick:
         if d.tank_text():
             d.payload = 0.0
         home = float(np.hypot(*(pos - self.station_m[d.index]))) <= HOME_RADIUS_M
+        sysid = int(d.link.state.system_id or d.index + 1)
         if landed and home and d.ready:
             d.landed_since = t_s if d.landed_since is None else d.landed_since
-            if t_s - d.landed_since >= self.refill_due_s and d.payload < self.full:
+            if d.payload >= self.full:
+                return
+            if self.confirm is not None:
+                self.confirm.wait(sysid, t_s)
+                done = sysid in self._confirmed
+            else:
+                done = t_s - d.landed_since >= self.refill_due_s
+            if done:
                 d.payload = self.full
-                d.link.event("refilled")
+                d.link.event("refilled" + (" (confirmed by the crew)" if self.confirm is not None else ""))
         else:
             d.landed_since = None
+            if self.confirm is not None:
+                self.confirm.leave(sysid)
 
     def apply(self, cmd: Commands, drones: Sequence[Drone]) -> None:
         """The tick's events (pump off, RTL, LAND, failsafe, take-off) as the drones' actions,

@@ -1,0 +1,86 @@
+"""`fly --refill-confirm` against the emulator over real sockets: a drone landed at the tender
+waits there, disarmed and pump off, past the automatic refill time, until the crew's line on
+the planner's stdin; then it takes off. The truth is the emulator's own track (tracks.csv) and
+the planner's decisions.jsonl (cropduster.service.crew_confirm, docs/reference.md)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.service_helpers import decisions, free_udp_port, start_world, tracks, wait_line
+from tests.test_refills_fly import SPEEDUP, STATION, write_mission
+
+REFILL_S = 10.0  # the mission's refill.refill_s (tests.test_refills_fly.write_mission)
+HOLD_WALL_S = 4.0  # the crew confirms this long after the prompt: 40 s of mission time at 10x
+
+
+@pytest.mark.slow
+def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_off(tmp_path: Path) -> None:
+    mp = write_mission(tmp_path)
+    port = free_udp_port()
+    emu, out = tmp_path / "emu", tmp_path / "run"
+    th = start_world(mp, emu, port, speedup=SPEEDUP)
+    conns = [x for _, p in th.addresses for x in ("--vehicle", f"tcp:127.0.0.1:{p}")]
+    cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors", f"udp:127.0.0.1:{port}"]
+    cmd += ["--out", str(out), "--speedup", str(SPEEDUP), "--refill-confirm", *conns]
+    try:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
+        proc = subprocess.Popen(cmd, text=True, env=env, **pipes)
+        asked = wait_line(proc, "is at the refill station", timeout=180.0)
+        m = re.search(r"drone (\d+) is at the refill station \(t = ([\d.]+) s\)", asked)
+        assert m, asked
+        sysid, t_asked = int(m.group(1)), float(m.group(2))
+        time.sleep(HOLD_WALL_S)
+        assert proc.stdin is not None
+        proc.stdin.write(f"{sysid}\n")
+        proc.stdin.flush()
+        said = wait_line(proc, f"drone {sysid}: refill confirmed by the crew", timeout=30.0)
+        t_confirm = float(re.search(r"at t = ([\d.]+) s", said).group(1))  # type: ignore[union-attr]
+        rest, err = proc.communicate(timeout=300.0)
+    finally:
+        th.stop()
+    assert proc.returncode == 0, err[-2000:]
+    assert t_confirm - t_asked >= 0.8 * HOLD_WALL_S * SPEEDUP > REFILL_S + 2.0, (t_asked, t_confirm)
+    i = sysid - 1
+    mine = [(float(d["t"]), e) for d in decisions(out) for e in d.get("events", []) if e["vehicle"] == i]
+    lands = [t for t, e in mine if e["kind"] == "land" and e["reason"] == "at the refill station"]
+    offs = [t for t, e in mine if e["kind"] == "takeoff" and e["reason"] == "refilled"]
+    t_land = max(t for t in lands if t <= t_asked)
+    t_off = min(t for t in offs if t >= t_land)
+    # it took off only on the confirmation, long after the automatic count would have had it full
+    assert t_confirm - 0.5 <= t_off <= t_confirm + 5.0, (t_land, t_asked, t_confirm, t_off)
+    assert t_off - t_asked > REFILL_S + 2.0 + 10.0
+    # the emulator's own track: disarmed within 3 m of the tender, pump off, for the whole wait
+    # (its clock is the emulator's: the wait is the drone's landed stretch of that landing)
+    from cropduster.config import load_mission
+
+    start = np.asarray(load_mission(mp).vehicles.initial_m, dtype=float)[i]
+    rows = [r for r in tracks(emu) if r["sysid"] == str(sysid)]
+    down = [r for r in rows if r["armed"] == "0" and float(r["t_s"]) > 20.0]
+    assert down, rows[-5:]
+    spans: list[list[dict]] = []
+    for r in down:
+        if spans and float(r["t_s"]) - float(spans[-1][-1]["t_s"]) <= 1.5:
+            spans[-1].append(r)
+        else:
+            spans.append([r])
+    wait = spans[lands.index(t_land)]  # its landings at the tender, in order
+    wait_s = float(wait[-1]["t_s"]) - float(wait[0]["t_s"])
+    assert wait_s >= 0.8 * (t_confirm - t_asked), (wait_s, t_asked, t_confirm)
+    for r in wait:
+        xy = start + [float(r["east_m"]), float(r["north_m"])]
+        assert np.hypot(*(xy - STATION)) < 3.0 and float(r["spray_fraction"]) == 0.0, r
+    t_up = [
+        float(r["t_s"]) for r in rows if float(r["t_s"]) > float(wait[-1]["t_s"]) and float(r["alt_m"]) > 3.0
+    ]
+    assert t_up, "never airborne again after the confirmation"
+    assert "refill confirmed by the crew" in said and rest is not None
