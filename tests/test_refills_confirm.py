@@ -5,6 +5,7 @@ the planner's decisions.jsonl (cropduster.service.crew_confirm, docs/reference.m
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -15,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.service_helpers import decisions, free_udp_port, start_world, tracks, wait_line
+from tests.service_helpers import decisions, emulator_events, free_udp_port, start_world, tracks, wait_line
 from tests.test_refills_fly import SPEEDUP, STATION, write_mission
 
 REFILL_S = 10.0  # the mission's refill.refill_s (tests.test_refills_fly.write_mission)
-HOLD_WALL_S = 4.0  # the crew confirms this long after the prompt: 40 s of mission time at 10x
+HOLD_S = 30.0  # the crew confirms this long after the prompt (mission s), past the automatic 12 s
 
 
 @pytest.mark.slow
@@ -39,7 +40,7 @@ def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_o
         m = re.search(r"drone (\d+) is at the refill station \(t = ([\d.]+) s\)", asked)
         assert m, asked
         sysid, t_asked = int(m.group(1)), float(m.group(2))
-        time.sleep(HOLD_WALL_S)
+        _until_tick(out, t_asked + HOLD_S)  # the planner's own ticks (it may lag the clock)
         assert proc.stdin is not None
         proc.stdin.write(f"{sysid}\n")
         proc.stdin.flush()
@@ -49,7 +50,7 @@ def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_o
     finally:
         th.stop()
     assert proc.returncode == 0, err[-2000:]
-    assert t_confirm - t_asked >= 0.8 * HOLD_WALL_S * SPEEDUP > REFILL_S + 2.0, (t_asked, t_confirm)
+    assert t_confirm - t_asked >= HOLD_S > REFILL_S + 2.0, (t_asked, t_confirm)
     i = sysid - 1
     mine = [(float(d["t"]), e) for d in decisions(out) for e in d.get("events", []) if e["vehicle"] == i]
     lands = [t for t, e in mine if e["kind"] == "land" and e["reason"] == "at the refill station"]
@@ -65,15 +66,17 @@ def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_o
 
     start = np.asarray(load_mission(mp).vehicles.initial_m, dtype=float)[i]
     rows = [r for r in tracks(emu) if r["sysid"] == str(sysid)]
-    down = [r for r in rows if r["armed"] == "0" and float(r["t_s"]) > 20.0]
-    assert down, rows[-5:]
-    spans: list[list[dict]] = []
-    for r in down:
-        if spans and float(r["t_s"]) - float(spans[-1][-1]["t_s"]) <= 1.5:
-            spans[-1].append(r)
-        else:
-            spans.append([r])
-    wait = spans[lands.index(t_land)]  # its landings at the tender, in order
+    emu_lands = [
+        float(e["t_s"])
+        for e in emulator_events(emu)
+        if e["sysid"] == str(sysid) and e["text"] == "mode GUIDED->LAND"
+    ]
+    assert len(emu_lands) == len(lands), (lands, emu_lands)
+    t_emu = emu_lands[lands.index(t_land)]  # that LAND on the emulator's own clock
+    after = [r for r in rows if float(r["t_s"]) > t_emu]
+    k0 = next(k for k, r in enumerate(after) if r["armed"] == "0")  # touched down
+    k1 = next((k for k in range(k0, len(after)) if after[k]["armed"] == "1"), len(after))
+    wait = after[k0:k1]
     wait_s = float(wait[-1]["t_s"]) - float(wait[0]["t_s"])
     assert wait_s >= 0.8 * (t_confirm - t_asked), (wait_s, t_asked, t_confirm)
     for r in wait:
@@ -84,3 +87,24 @@ def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_o
     ]
     assert t_up, "never airborne again after the confirmation"
     assert "refill confirmed by the crew" in said and rest is not None
+
+
+def _until_tick(out: Path, t_s: float, timeout_s: float = 180.0) -> None:
+    """Wait until the planner's decisions.jsonl (flushed every tick) reaches mission time t_s."""
+    end = time.monotonic() + timeout_s
+    path = out / "decisions.jsonl"
+    while time.monotonic() < end:
+        lines = []
+        if path.exists():
+            with open(path, "rb") as fh:  # its last lines: a tick is a few kB
+                fh.seek(max(fh.seek(0, 2) - 65536, 0))
+                lines = fh.read().decode(errors="replace").splitlines()[1:]
+        for line in reversed(lines):
+            try:
+                if float(json.loads(line)["t"]) >= t_s:
+                    return
+                break
+            except (ValueError, KeyError):  # a line still being written
+                continue
+        time.sleep(0.2)
+    raise AssertionError(f"the planner never reached t = {t_s} s")
