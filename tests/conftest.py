@@ -114,7 +114,10 @@ def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
 @pytest.fixture(scope="session")
 def demo_plan(tmp_path_factory) -> Path:
     """`cropduster plan missions/demo-field.toml` in every format, once for the session: the files
-    test_missionfiles reads and test_missionfiles_flight uploads and flies (one closed loop, not two)."""
+    test_missionfiles reads and test_missionfiles_flight uploads and flies (one closed loop, not two).
+    One tank per drone (`vehicles.refill_below = 0`: the dry-tank cycle, no refill in 600 s), the
+    plan ArduCopter SITL flew (docs/autopilot-notes.md#a-planned-sortie-on-sitl); the refill
+    sorties are tests/missionfiles/test_missionfiles_refill.py's."""
     from cropduster.cli.main import main
 
     out = tmp_path_factory.mktemp("demo-plan")
@@ -125,6 +128,8 @@ def demo_plan(tmp_path_factory) -> Path:
                 str(Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"),
                 "--out",
                 str(out),
+                "--set",
+                "vehicles.refill_below=0",
             ]
         )
         == 0

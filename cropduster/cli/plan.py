@@ -65,6 +65,10 @@ def run_plan(args: argparse.Namespace) -> int:
         f"predicted reduction {pr['reduction']:.1%} (final {pr['amount_final']:.4g} vs "
         f"{pr['uncontrolled_amount_final']:.4g} uncontrolled) -> {args.out}"
     )
+    landings = [(d["drone"], d["refill_queue_s"]) for d in s["drones"] if d["refill_queue_s"]]
+    if landings:  # sorties ending at the refill station, with the queue the prediction holds
+        per = ", ".join(f"drone {k}: {len(q)}, queued {sum(q):.1f} s" for k, q in landings)
+        print(f"{mission.name}: sorties ending at the refill station: {per}")
     return EXIT_OK
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from cropduster.errors import ConfigError
 from cropduster.missionfiles import gis, qgc_plan, wpl
 from cropduster.missionfiles.planning import Flight, Plan
-from cropduster.missionfiles.schedule import rtl_s
+from cropduster.missionfiles.schedule import land_s, rtl_s
 
 __all__ = ["FORMATS", "parse_formats", "write_plan_files", "summary"]
 
@@ -41,15 +41,22 @@ def _flight_summary(plan: Plan, fl: Flight, files: list[str]) -> dict[str, Any]:
     alt = float(plan.mission.vehicles.altitude_m)
     dist = time = 0.0
     for k, s in enumerate(fl.sorties):
-        back = float(np.linalg.norm(s.xy_m[-1] - fl.start_m))
-        out = float(np.linalg.norm(s.xy_m[0] - fl.start_m)) if k else 0.0
+        landing = s.land_m is not None  # NAV_LAND at its refill station, at its last point
+        back = 0.0 if landing else float(np.linalg.norm(s.xy_m[-1] - fl.start_m))
+        out = float(np.linalg.norm(s.xy_m[0] - fl.start_m)) if k and not s.from_station else 0.0
         dist += s.length_m + back + out
         # the sortie's times are AUTO's, from MISSION_START (takeoff and transit included);
-        # then RTL to the rally point at the start, to disarmed (docs/reference.md#pre-planned-missions)
-        time += float(s.t_s[-1]) + rtl_s(back, alt)
+        # then RTL to the rally point at the start, or LAND, to disarmed
+        # (docs/reference.md#pre-planned-missions)
+        time += float(s.t_s[-1]) + (land_s(alt) if landing else rtl_s(back, alt))
     return {
         "drone": fl.index + 1,
         "sorties": len(fl.sorties),
+        # each sortie's MISSION_START on the mission clock, whether it ends landed at the refill
+        # station (a refill follows), and the seconds the closed loop queued for that refill
+        "sortie_start_s": [float(s.start_s) for s in fl.sorties],
+        "sortie_end": ["station" if s.land_m is not None else "rtl" for s in fl.sorties],
+        "refill_queue_s": [float(s.queue_s) for s in fl.sorties if s.land_m is not None],
         "distance_m": dist,
         "flight_time_s": time,
         "pesticide": fl.released,
@@ -83,9 +90,11 @@ def summary(plan: Plan, files: dict[int, list[str]]) -> dict[str, Any]:
         },
         "closed_loop": {"amount_final": plan.closed_loop_amount_final, "sprayed": plan.closed_loop_sprayed},
         "notes": (
-            "times are seconds after MISSION_START; the prediction replays the planned "
-            "flights on the truth field model with the quantised rates and assumes no "
-            "refill gap between sorties"
+            "times are seconds after each sortie's MISSION_START (sortie_start_s on the "
+            "mission clock); the prediction replays the planned flights on the truth field "
+            "model with the quantised rates; a sortie after a station refill starts when the "
+            "closed loop took off again (trip, queue and refill_s included), one after a tank "
+            "break assumes no refill gap"
         ),
         "drones": [_flight_summary(plan, fl, files.get(fl.index, [])) for fl in plan.flights],
     }

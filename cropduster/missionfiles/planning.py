@@ -5,8 +5,10 @@ Per drone:
 1. Spray rates are quantised to the PWM steps the mission file can say (`plan.pwm_step`); a
    step whose straight segment would spray outside the field or within the footprint radius of
    a no-spray zone is switched off (counted in `safety_offs`); nothing beyond the payload.
-2. The flight is cut at every spray change and at every sortie break (when the tank,
-   `plan.tank`, would run dry), then each piece is simplified by the time-synchronous
+2. The flight is cut at every spray change and at every sortie break: at each refill the
+   closed loop's crew made (cropduster.refills: the sortie ends landed at the drone's station,
+   the next takes off from it; `cropduster.missionfiles.refill_plan`) and, within a fill, when
+   the tank (`plan.tank`) would run dry. Then each piece is simplified by the time-synchronous
    Douglas-Peucker rule (Meratnia & de By 2004): a vertex is dropped only if, at every
    simulated time, the simplified flight (linear in time between kept vertices) is within
    `plan.tolerance_m` of the simulated position, and a spray-on segment stays spray-safe.
@@ -16,7 +18,8 @@ Per drone:
 4. Items (`cropduster.missionfiles.schedule`): the pump off, NAV_TAKEOFF, then for each segment
    the spray command when the level changes (DO_SET_SERVO PWM, or DO_SPRAYER on/off),
    DO_CHANGE_SPEED when the speed that keeps the schedule changes, NAV_WAYPOINT (hold p1
-   whole seconds when early); the pump off, then RTL. The schedule starts `plan.takeoff_s`
+   whole seconds when early); the pump off, then RTL, or NAV_LAND at the station when a refill
+   follows. The schedule starts `plan.takeoff_s`
    after MISSION_START and times each leg by ArduCopter's measured waypoint model (S-curve
    legs, reached at the point); each leg's PWM releases the simulated amount over the flown
    time. The sorties keep those flown times and levels.
@@ -25,13 +28,16 @@ Per drone:
 
 The prediction replays the planned flights as AUTO flies them (positions linear in time between
 the modelled vertex times, the written levels) on the mission's truth field model, the same
-model `cropduster simulate` uses.
-Times are seconds from MISSION_START on the mission clock (the simulation's t = 0)."""
+model `cropduster simulate` uses, each sortie from its start on the mission clock: the first at
+0, one after a station refill when the closed loop's drone took off again (its trip, queue and
+`refill_s` included), one after a tank break when it reaches its first point (no refill gap).
+A sortie's times are seconds from its own MISSION_START; the first's is the simulation's t = 0."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 import shapely
@@ -39,15 +45,18 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.ops import nearest_points
 
 from cropduster.config import Mission
+from cropduster.config.refill import station_points
 from cropduster.coverage import voronoi_cells
 from cropduster.errors import ConfigError
 from cropduster.geo import GeoOrigin
 from cropduster.guidance.lawnmower import equal_pesticide
 from cropduster.guidance.routes import inside_path
 from cropduster.missionfiles.items import DroneMission, FencePolygon
+from cropduster.missionfiles.plan_types import Flight, Plan, Sortie
+from cropduster.missionfiles.prediction import predict
+from cropduster.missionfiles.refill_plan import Visit, VisitLog, fill_spans, per_fill_release
 from cropduster.missionfiles.schedule import release, sortie_items
 from cropduster.simulation.closed_loop import GoalEvent, SampleEvent, SimOptions, StepEvent, evolve
-from cropduster.simulation.world import TruthWorld
 
 __all__ = [
     "PATTERNS",
@@ -61,50 +70,6 @@ __all__ = [
 ]
 
 PATTERNS = ("cvt", "lawnmower")
-
-
-@dataclass(frozen=True)
-class Sortie:
-    """One tankful: vertex times (s, mission clock), positions (m, local) and the spray level of
-    each segment (0 = off .. levels = full rate)."""
-
-    t_s: np.ndarray
-    xy_m: np.ndarray
-    level: np.ndarray
-
-    @property
-    def length_m(self) -> float:
-        """The sortie's flown distance in metres."""
-        return float(np.sum(np.linalg.norm(np.diff(self.xy_m, axis=0), axis=1)))
-
-
-@dataclass
-class Flight:
-    """One drone's plan: its sorties (simplified), the missions written from them, and what
-    the plan releases (model amount) by the quantised rates."""
-
-    index: int
-    start_m: np.ndarray
-    sorties: list[Sortie]
-    missions: list[DroneMission] = field(default_factory=list)
-    released: float = 0.0
-    safety_offs: int = 0
-    raw_vertices: int = 0
-
-
-@dataclass
-class Plan:
-    """A whole plan: flights, Voronoi cells (metres, of the goals at the first goal update),
-    the closed loop's own truth amount at t_end, and the prediction (filled by `predict`)."""
-
-    mission: Mission
-    pattern: str
-    flights: list[Flight]
-    cells_m: tuple[Polygon, ...]
-    closed_loop_amount_final: float
-    closed_loop_sprayed: float
-    levels: int
-    prediction: dict[str, float] = field(default_factory=dict)
 
 
 # ------------------------------------------------------------------------------ the simulation
@@ -127,23 +92,25 @@ def lawnmower_mission(mission: Mission, per_vehicle_total: float) -> Mission:
 
 def _run(mission: Mission, options: SimOptions):
     """Simulated flight arrays: times (K+1,), positions (K+1, n, 2), rates (K, n) per step,
-    first goals, and the truth amount at the last sample."""
+    first goals, the truth amount at the last sample and each drone's station refills."""
     n = int(mission.vehicles.count)
     ts, pos, rates = [0.0], [np.asarray(mission.vehicles.initial_m, dtype=float).reshape(n, 2)], []
     first_goals, amount = None, math.nan
+    log = VisitLog(n)
     for ev in evolve(mission, options):
         if isinstance(ev, StepEvent):
             pos[-1] = ev.spray_positions_m  # where it was while it sprayed (start of the step)
             ts.append(ev.t)
             pos.append(ev.positions_m)
             rates.append(ev.rates)
+            log.step(len(rates), ev.actions, ev.refill_queue_s)
         elif isinstance(ev, GoalEvent) and first_goals is None:
             first_goals = ev.goals_m
         elif isinstance(ev, SampleEvent):
             amount = ev.amount
     if first_goals is None:
         first_goals = pos[0]
-    return np.array(ts), np.array(pos), np.array(rates).reshape(-1, n), first_goals, amount
+    return np.array(ts), np.array(pos), np.array(rates).reshape(-1, n), first_goals, amount, log.visits
 
 
 # ------------------------------------------------------------------------------ geometry
@@ -277,8 +244,11 @@ def _flight(
     check: _SprayCheck,
     area: Polygon | None,
     levels: int,
+    visits: Sequence[Visit] = (),
+    station_m: np.ndarray | None = None,
 ) -> Flight:
-    """Drone i's simulated flight as sorties of simplified, quantised legs."""
+    """Drone i's simulated flight as sorties of simplified, quantised legs, cut at its station
+    refills (`visits`, landing at `station_m`) and at its tank within each fill."""
     veh = mission.vehicles
     dt_model = float(mission.model.dt)
     cap = float(veh.spray_max_rate)
@@ -286,8 +256,9 @@ def _flight(
     on = np.flatnonzero(level > 0)
     bad = on[~check.ok(xy[on], xy[on + 1])] if len(on) else on
     level[bad] = 0
-    released = np.cumsum(level / levels * cap * dt_model)
-    level[released > float(veh.payload) * (1 + 1e-9) + 1e-12] = 0  # never beyond the payload
+    visits = list(visits)
+    released = per_fill_release(level / levels * cap * dt_model, visits)
+    level[released > float(veh.payload) * (1 + 1e-9) + 1e-12] = 0  # never beyond a fill
     flight = Flight(i, xy[0].copy(), [], safety_offs=len(bad), raw_vertices=len(t))
     on = np.flatnonzero(level > 0)
     if len(on) == 0:
@@ -297,28 +268,46 @@ def _flight(
     step_release = level / levels * cap * dt_model
     flight.released = float(step_release.sum())
     tank = float(mission.plan.tank if mission.plan.tank is not None else veh.payload)
-    # sortie breaks: before the step that would take this tankful beyond `tank`
-    breaks, used = [0], 0.0
-    for k, r in enumerate(step_release):
-        if used + r > tank * (1 + 1e-9) and used > 0:
-            breaks.append(k)
-            used = 0.0
-        used += r
-    breaks.append(last)
-    for a, b in zip(breaks[:-1], breaks[1:], strict=True):
-        cuts = [a] + [k for k in range(a + 1, b) if level[k] != level[k - 1]] + [b]
-        keep: list[int] = []
-        for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
-            spraying = level[c0] > 0
-
-            def seg_ok(p: int, q: int, c0: int = c0, spraying: bool = spraying) -> bool:
-                return not spraying or bool(check.ok(xy[c0 + p][None], xy[c0 + q][None])[0])
-
-            idx = _simplify(t[c0 : c1 + 1], xy[c0 : c1 + 1], mission.plan.tolerance_m, seg_ok)
-            keep += [c0 + j for j in idx if not keep or c0 + j != keep[-1]]
-        s = Sortie(t[keep], xy[keep], level[keep[:-1]])
-        flight.sorties.append(_avoid_zones(s, area))
+    for span in fill_spans(visits, last):
+        # sortie breaks: before the step that would take this tankful beyond `tank`
+        breaks, used = [span.a], 0.0
+        for k in range(span.a, span.b):
+            r = float(step_release[k])
+            if used + r > tank * (1 + 1e-9) and used > 0:
+                breaks.append(k)
+                used = 0.0
+            used += r
+        breaks.append(span.b)
+        pieces = list(zip(breaks[:-1], breaks[1:], strict=True))
+        for j, (a, b) in enumerate(pieces):
+            s = _avoid_zones(_piece(a, b, t, xy, level, mission, check), area)
+            end = span.to_station and j == len(pieces) - 1
+            flight.sorties.append(
+                replace(
+                    s,
+                    from_station=span.from_station and j == 0,
+                    land_m=station_m if end else None,
+                    queue_s=span.queue_s if end else 0.0,
+                )
+            )
     return flight
+
+
+def _piece(
+    a: int, b: int, t: np.ndarray, xy: np.ndarray, level: np.ndarray, mission: Mission, check: _SprayCheck
+) -> Sortie:
+    """Samples a..b of a flight as one sortie: cut at every spray change, each cut simplified."""
+    cuts = [a] + [k for k in range(a + 1, b) if level[k] != level[k - 1]] + [b]
+    keep: list[int] = []
+    for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
+        spraying = level[c0] > 0
+
+        def seg_ok(p: int, q: int, c0: int = c0, spraying: bool = spraying) -> bool:
+            return not spraying or bool(check.ok(xy[c0 + p][None], xy[c0 + q][None])[0])
+
+        idx = _simplify(t[c0 : c1 + 1], xy[c0 : c1 + 1], mission.plan.tolerance_m, seg_ok)
+        keep += [c0 + j for j in idx if not keep or c0 + j != keep[-1]]
+    return Sortie(t[keep], xy[keep], level[keep[:-1]])
 
 
 def _fence(mission: Mission) -> list[FencePolygon]:
@@ -336,10 +325,14 @@ def _fence(mission: Mission) -> list[FencePolygon]:
 def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
     """Simulate once and turn every drone's flight into missions (no prediction yet)."""
     n = int(mission.vehicles.count)
-    t, pos, rates, goals, amount = _run(mission, opts)
+    t, pos, rates, goals, amount, visits = _run(mission, opts)
     levels = _levels(mission)
     check, area = _SprayCheck(mission), _flyable(mission)
-    flights = [_flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels) for i in range(n)]
+    stations = station_points(mission.refill, np.asarray(mission.vehicles.initial_m, dtype=float))
+    flights = [
+        _flight(i, t, pos[:, i], rates[:, i], mission, check, area, levels, visits[i], stations[i])
+        for i in range(n)
+    ]
     origin = field_origin(mission)
     fence = _fence(mission)
 
@@ -352,14 +345,25 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
         home = (lat, lon, float(origin.alt_m))  # the field is flat at the origin's altitude
         flown: list[Sortie] = []
         for k, s in enumerate(fl.sorties):
-            timed = sortie_items(s.t_s, s.xy_m, s.level, k == 0, fl.start_m, mission, levels, where)
-            flown.append(Sortie(timed.t_s, s.xy_m, timed.level))  # as AUTO will fly it
+            start, takeoff_m = 0.0, fl.start_m
+            if s.from_station:  # planned from the closed loop's take-off at the station
+                start, takeoff_m = float(s.t_s[0]), s.xy_m[0]
+            t_local = s.t_s - start
+            first = k == 0 or s.from_station
+            timed = sortie_items(
+                t_local, s.xy_m, s.level, first, takeoff_m, mission, levels, where, land_m=s.land_m
+            )
+            if not first:  # after a tank break: at its first point when simulated (no refill gap)
+                start = float(s.t_s[0] - timed.t_s[0])
+            # as AUTO will fly it, from its own MISSION_START at `start` on the mission clock
+            flown.append(replace(s, t_s=timed.t_s, level=timed.level, start_s=start))
+            tlat, tlon, _ = origin.to_geodetic(float(takeoff_m[0]), float(takeoff_m[1]), 0.0)
             fl.missions.append(
                 DroneMission(
-                    home=home,
+                    home=(tlat, tlon, float(origin.alt_m)),
                     items=timed.items,
                     fence=fence,
-                    rally=[(lat, lon, float(mission.vehicles.altitude_m))],
+                    rally=[(home[0], home[1], float(mission.vehicles.altitude_m))],
                     autopilot=mission.plan.autopilot,
                     cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
                     # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
@@ -413,46 +417,3 @@ def plan_mission(
         plan = best[1] if best is not None else plan  # best is set by the first try
     predict(plan)
     return plan
-
-
-# ------------------------------------------------------------------------------ prediction
-
-
-def _position_at(s: Sortie, t: float) -> np.ndarray:
-    """Where a sortie's planned flight is at time t (linear between its points)."""
-    return np.array([np.interp(t, s.t_s, s.xy_m[:, 0]), np.interp(t, s.t_s, s.xy_m[:, 1])])
-
-
-def predict(plan: Plan) -> dict[str, float]:
-    """Replay the planned flights on the truth field model (and without them): fills and
-    returns plan.prediction (amounts in model units at run.t_end_s, reduction = 1 - ratio)."""
-    m = plan.mission
-    truth, free = TruthWorld(m), TruthWorld(m)
-    dt_s = truth.dt_s
-    steps = int(round(float(m.run.t_end_s) / dt_s))
-    cap = float(m.vehicles.spray_max_rate)
-    n = len(plan.flights)
-    removed = np.zeros(n)
-    for k in range(steps):
-        t0 = k * dt_s
-        pos, rates = np.zeros((n, 2)), np.zeros(n)
-        for i, fl in enumerate(plan.flights):
-            for s in fl.sorties:
-                if s.t_s[0] <= t0 < s.t_s[-1]:
-                    j = int(np.searchsorted(s.t_s, t0, side="right") - 1)
-                    if s.level[j] > 0:
-                        pos[i] = _position_at(s, t0)
-                        rates[i] = s.level[j] / plan.levels * cap
-                    break
-        removed += truth.step(pos, rates)
-        free.step()
-    a, a0 = truth.amount(), free.amount()
-    plan.prediction = {
-        "amount_final": float(a),
-        "uncontrolled_amount_final": float(a0),
-        "reduction": float(1.0 - a / a0) if a0 > 0 else 0.0,
-        "killed": float(removed.sum()),
-    }
-    for fl, r in zip(plan.flights, removed, strict=True):
-        plan.prediction[f"killed_{fl.index}"] = float(r)
-    return plan.prediction

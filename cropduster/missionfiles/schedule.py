@@ -25,7 +25,16 @@ from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.items import FRAME_MISSION, FRAME_RELATIVE, MissionItem
 from cropduster.missionfiles.waypoint_model import ARDUCOPTER, Profile, WaypointModel
 
-__all__ = ["MIN_SPEED_M_S", "SPEED_QUANTUM_M_S", "TANK_MARGIN", "Timed", "sortie_items", "release", "rtl_s"]
+__all__ = [
+    "MIN_SPEED_M_S",
+    "SPEED_QUANTUM_M_S",
+    "TANK_MARGIN",
+    "Timed",
+    "sortie_items",
+    "release",
+    "rtl_s",
+    "land_s",
+]
 
 MIN_SPEED_M_S = 0.2  # ArduCopter's WPNAV_SPEED floor (20 cm/s); slower legs fly this and hold
 SPEED_QUANTUM_M_S = 0.1  # DO_CHANGE_SPEED in steps of this
@@ -38,6 +47,12 @@ Where = Callable[[float, float], tuple[float, float]]  # local (x, y) m -> (lat,
 # WPNAV_SPEED_DN 1.5 m/s to LAND_ALT_LOW 10 m, then LAND_SPEED 0.5 m/s; disarmed ~3 s after
 RTL_ALT_M, UP_M_S, LOITER_S, DN_M_S, LOW_M, LAND_M_S = 15.0, 2.5, 5.0, 1.5, 10.0, 0.5
 RTL_SPEED_M_S, RTL_START_S, DISARM_S = 10.0, 1.0, 3.2
+
+
+def land_s(alt_m: float) -> float:
+    """Seconds from the last waypoint to disarmed by NAV_LAND there (LAND_SPEED below
+    LAND_ALT_LOW, WPNAV_SPEED_DN above it)."""
+    return max(alt_m - LOW_M, 0.0) / DN_M_S + min(alt_m, LOW_M) / LAND_M_S + DISARM_S
 
 
 def rtl_s(distance_m: float, alt_m: float, model: WaypointModel = ARDUCOPTER) -> float:
@@ -140,10 +155,11 @@ def sortie_items(
     levels: int,
     where: Where,
     model: WaypointModel = ARDUCOPTER,
+    land_m: np.ndarray | None = None,
 ) -> Timed:
     """Items of one sortie (pump off, NAV_TAKEOFF, per segment spray / speed / waypoint, pump
-    off, RTL), timed by ``model``; ``home_m`` is where it takes off, ``where(x, y)`` -> (lat,
-    lon)."""
+    off, RTL; NAV_LAND at ``land_m``, its refill station, when given), timed by ``model``;
+    ``home_m`` is where it takes off, ``where(x, y)`` -> (lat, lon)."""
     veh, p = mission.vehicles, mission.plan
     alt, vmax = float(veh.altitude_m), float(veh.max_speed_m_s)
     tank = float(p.tank if p.tank is not None else veh.payload) * (1 - TANK_MARGIN)
@@ -207,7 +223,11 @@ def sortie_items(
     while release(flown, lv, levels, mission) > tank and lv.any():
         cut = int(np.flatnonzero(lv)[-1])
         lv[cut] = 0 if sprayer else lv[cut] - 1
-    return Timed(_emit(pre, lengths, written, holds, lv, xy_m, mission, levels, where, first), flown, lv)
+    items = _emit(pre, lengths, written, holds, lv, xy_m, mission, levels, where, first)
+    if land_m is not None:  # it lands at its refill station instead of returning home
+        lat, lon = where(float(land_m[0]), float(land_m[1]))
+        items[-1] = MissionItem(M.MAV_CMD_NAV_LAND, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), lat, lon, 0.0)
+    return Timed(items, flown, lv)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:

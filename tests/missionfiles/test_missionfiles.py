@@ -63,11 +63,19 @@ def _plans(out: Path) -> list[Path]:
     return sorted(out.glob("drone-*.plan"))
 
 
+def _plan_files(drone: dict) -> list[str]:
+    """A plan-summary drone's .plan files, one per sortie in order."""
+    return [f for f in drone["files"] if f.endswith(".plan")]
+
+
 def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
     schema = json.loads((DATA / "qgc-plan.schema.json").read_text())
     jsonschema.Draft202012Validator.check_schema(schema)
     plans = _plans(cvt)
-    assert len(plans) == 4
+    drones = _summary(cvt)["drones"]
+    assert len(plans) == sum(d["sorties"] for d in drones) >= 4
+    # a sortie followed by a refill lands at the drone's station, the last returns home
+    ends = {f: e for d in drones for f, e in zip(_plan_files(d), d["sortie_end"], strict=True)}
     for p in plans:
         doc = json.loads(p.read_text())
         jsonschema.validate(doc, schema)
@@ -79,7 +87,8 @@ def test_plan_validates_against_qgc_schema(cvt: Path) -> None:
         assert all(it["params"][3] is None for it in nav)  # yaw unset: null (NaN), never 0
         assert items[0]["command"] == M.MAV_CMD_DO_SET_SERVO and items[0]["params"][1] == 1000
         assert items[1]["command"] == M.MAV_CMD_NAV_TAKEOFF
-        assert items[-1]["command"] == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        end = M.MAV_CMD_NAV_LAND if ends[p.name] == "station" else M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        assert items[-1]["command"] == end
         fence = doc["geoFence"]["polygons"]
         # the field, the farmstead's no-spray zone, the pond's buffer
         assert [f["inclusion"] for f in fence] == [True, False, False]
@@ -271,21 +280,23 @@ def test_simplification_keeps_every_spray_change(cvt: Path) -> None:
     are exactly the spray-on legs; the plan has far fewer waypoints than simulated steps."""
     s = _summary(cvt)
     assert s["tolerance_m"] == 0.5
-    for d, p in zip(s["drones"], _plans(cvt), strict=True):
-        m = read_mission_file(p)
-        kinds = [it.command for it in m.items]
-        for k, c in enumerate(kinds):
-            if c == M.MAV_CMD_DO_SET_SERVO and k > 0:
-                before = [x for x in kinds[:k] if x in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF)]
-                assert before  # a spray change comes after reaching a vertex
-        gj = json.loads((p.parent / f"drone-{d['drone']}.geojson").read_text())
+    for d in s["drones"]:
+        kinds = []
+        for name in _plan_files(d):  # every sortie of the drone
+            sortie = [it.command for it in read_mission_file(cvt / name).items]
+            for k, c in enumerate(sortie):
+                if c == M.MAV_CMD_DO_SET_SERVO and k > 0:
+                    before = [x for x in sortie[:k] if x in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF)]
+                    assert before  # a spray change comes after reaching a vertex
+            kinds += sortie
+        gj = json.loads((cvt / f"drone-{d['drone']}.geojson").read_text())
         roles = {f["properties"]["role"] for f in gj["features"]}
         assert roles == {"field", "no-spray", "cell", "path", "spray"}
         n_spray_changes = sum(1 for c in kinds if c == M.MAV_CMD_DO_SET_SERVO)
         n_segments = sum(1 for f in gj["features"] if f["properties"]["role"] == "spray")
         assert n_segments <= n_spray_changes
         assert kinds.count(M.MAV_CMD_NAV_WAYPOINT) < 3001 / 10
-        assert (p.parent / f"drone-{d['drone']}.kml").read_text().count("<Placemark") >= n_segments
+        assert (cvt / f"drone-{d['drone']}.kml").read_text().count("<Placemark") >= n_segments
 
 
 def _keeping_the_plan(monkeypatch) -> list:
@@ -307,16 +318,22 @@ def _keeping_the_plan(monkeypatch) -> list:
 def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     s = _summary(cvt)
     mission = load_mission(DEMO)
+    # a sortie per fill, each but the last landing at the drone's station (the demo plan is one
+    # tank per drone: conftest.demo_plan)
     assert len(s["drones"]) == 4 and all(d["sorties"] == 1 for d in s["drones"])
     for d in s["drones"]:
-        assert 0 < d["pesticide"] <= mission.vehicles.payload + 1e-9
+        assert d["sortie_end"] == ["station"] * (d["sorties"] - 1) + ["rtl"], d["sortie_end"]
+        assert 0 < d["pesticide"] <= mission.vehicles.payload * d["sorties"] + 1e-9
         assert d["distance_m"] > 0 and d["flight_time_s"] > 0
     assert s["pesticide_total"] == pytest.approx(sum(d["pesticide"] for d in s["drones"]))
     # a 3-unit tank: each drone's pesticide is carried in ceil(pesticide / 3) sorties, each
     # sortie a complete mission (takeoff ... RTL) releasing no more than the tank
     out = tmp_path / "sorties"
     kept = _keeping_the_plan(monkeypatch)
-    assert main(["plan", str(DEMO), "--out", str(out), "--format", "plan", "--set", "plan.tank=3.0"]) == 0
+    same = ("--set", "vehicles.refill_below=0")  # the closed loop of conftest.demo_plan
+    assert (
+        main(["plan", str(DEMO), "--out", str(out), "--format", "plan", "--set", "plan.tank=3.0", *same]) == 0
+    )
     t = _summary(out)
     # each sortie plans at most 97 % of its tank (the waypoint model's error budget), so the
     # same flight in 3-unit sorties releases up to 3 % less than in one 8-unit tank (it did
@@ -326,12 +343,16 @@ def test_summary_and_sorties(tmp_path: Path, cvt: Path, monkeypatch) -> None:
     cap, dt = mission.vehicles.spray_max_rate, mission.model.dt * mission.field.time_scale_s
     for d in t["drones"]:
         assert d["pesticide"] <= 0.97 * 3.0 * d["sorties"] + 1e-9
-        assert d["sorties"] == math.ceil(d["pesticide"] / 3.0 - 1e-9)
+        # the fewest 3-unit sorties that carry it, and one more at most per station refill
+        # (each fill is split on its own)
+        fewest = math.ceil(d["pesticide"] / 3.0 - 1e-9)
+        assert fewest <= d["sorties"] <= fewest + d["sortie_end"].count("station")
         assert len(d["files"]) == d["sorties"]
-        for name in d["files"]:
+        for name, end in zip(d["files"], d["sortie_end"], strict=True):
             m = read_mission_file(out / name)
             assert m.items[1].command == M.MAV_CMD_NAV_TAKEOFF
-            assert m.items[-1].command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+            last = M.MAV_CMD_NAV_LAND if end == "station" else M.MAV_CMD_NAV_RETURN_TO_LAUNCH
+            assert m.items[-1].command == last
             assert "sortie" in name
     # the pesticide the files themselves command (PWM x time between waypoints, by the plan's
     # own schedule) is what the summary says: re-derived from the plan object they came from
@@ -362,6 +383,8 @@ def test_prediction_agrees_with_simulate(cvt: Path, tmp_path: Path) -> None:
                 "--no-baseline",  # no figures: the
                 "--set",
                 'run.outputs=["summary.json"]',
+                "--set",
+                "vehicles.refill_below=0",  # the closed loop of conftest.demo_plan
             ]
         )
         == 0
