@@ -3,10 +3,12 @@ view of each tank), and the commands it hands to the drones.
 
 A drone counts as linked only once it flies under our control (before that it is outside the
 coverage); its telemetry time is the link's last message on the mission clock. The planner
-keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate per
-tick, emptied at once by the vehicle's "tank empty" text, full again after vehicles.refill_s +
-REFILL_MARGIN_S landed and disarmed at its station (`refill.station_m`, default its home), when
-the emulator's crew has refilled it; with `fly --refill-confirm`, only once the crew confirms it
+keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate over
+the mission time since the last tick on the mission clock (a planner ticking late, behind its
+clock, charges what the pump sprayed meanwhile, not one period), emptied at once by the
+vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
+disarmed at its station (`refill.station_m`, default its home), when the emulator's crew has
+refilled it; with `fly --refill-confirm`, only once the crew confirms it
 (cropduster.service.crew_confirm).
 """
 
@@ -44,6 +46,7 @@ class TeamTick:
         # the crew confirms each refill (True: on stdin); False: full after refill_due_s landed
         self.confirm = CrewConfirm.stdin() if confirm is True else (confirm or None)
         self._confirmed: set[int] = set()
+        self._charged_at: float | None = None  # mission clock of the last tank charge
         self.period_s = float(period_s)
         self.watchdog = watchdog
         self.full = float(v.payload)
@@ -70,6 +73,9 @@ class TeamTick:
         seen = np.full(n, -math.inf)
         landed = np.zeros(n, dtype=bool)
         self._confirmed = self.confirm.confirmed(t_s) if self.confirm is not None else set()
+        now = clock.now()  # the pumps ran on the clock since the last charge, however late we tick
+        dt_s = self.period_s if self._charged_at is None else max(now - self._charged_at, 0.0)
+        self._charged_at = now
         for d in drones:
             s, i = d.link.state, d.index
             pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
@@ -77,14 +83,15 @@ class TeamTick:
             landed[i] = not s.armed
             if d.ready and i not in stuck:
                 seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
-            self._tank(d, t_s, bool(landed[i]), pos[i])
+            self._tank(d, t_s, bool(landed[i]), pos[i], dt_s)
             pay[i] = d.payload
         wind = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
         return Observations(pos, vel, pay, seen, readings, landed, wind)
 
-    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
-        """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""
-        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s / self.ts, 0.0)
+    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray, dt_s: float) -> None:
+        """One tick of drone `d`'s tank: what its pump sprayed over the last dt_s mission seconds,
+        a "tank empty" text, a refill."""
+        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * dt_s / self.ts, 0.0)
         if d.tank_text():
             d.payload = 0.0
         home = float(np.hypot(*(pos - self.station_m[d.index]))) <= HOME_RADIUS_M
