@@ -3,9 +3,11 @@
 A drone must go when what is left, less what its current rate spends in one more tick, would
 reach the floor (`vehicles.refill_below`, default 0.15): so the pump is never on below it, and it
 is off for the whole trip. Staggered (`refill.stagger`), it may go earlier, from EARLY x the
-floor, but only while its station has a free slot: the team's refills spread over the tender's
-time instead of queueing together. `refill_below = 0` is "when empty" (no look-ahead, nothing
-staggered); with it and no `[refill]` the dry tank flies RTL home (the Controller's dry-tank cycle).
+floor, but only while its station has a free slot and only when a teammate is due there (at its
+rate now) within one service of its own due time: the refills that would queue together spread
+over the tender's time, and no other trip is added. `refill_below = 0` is "when empty" (no
+look-ahead, nothing staggered); with it and no `[refill]` the dry tank flies RTL home (the
+Controller's dry-tank cycle).
 
 A tender (`refill.station_m`; by default one at each drone's home) serves `refill.stations`
 drones at once: a sent drone holds a slot from its grant until it is airborne again, full.
@@ -166,7 +168,8 @@ class RefillCrew:
             spend = float(rates[i]) * self.period_s / self.ts  # this tick, at its rate
             must = left[i] - (spend if self.lookahead else 0.0) <= self.floor * self.full
             want = left[i] <= self.threshold[i] * self.full
-            spaced = not self.stagger or self._open(i)  # early only straight to a free slot
+            # early only straight to a free slot, and only to avoid a queue at its floor
+            spaced = not self.stagger or (self._open(i) and self._crowded(i, obs, rates))
             if self.home_only and must:
                 events += [
                     Event(EventKind.PUMP_OFF, i, "tank empty"),
@@ -259,6 +262,27 @@ class RefillCrew:
         """Whether drone i's station has a free slot and nobody queued for it (an early drone
         never takes a slot ahead of one that had to go)."""
         return self._free(i) and not any(self.phase[j] is Phase.QUEUED for j in self.group[i])
+
+    def _due_s(self, i: int, obs: Observations, rates: np.ndarray) -> float:
+        """Seconds until drone i reaches its floor at the rate it sprays now (inf: not spraying)."""
+        per_s = float(rates[i]) / self.ts
+        left = float(obs.payload_left[i]) - self.floor * self.full
+        return max(left, 0.0) / per_s if per_s > 0 else math.inf
+
+    def _crowded(self, i: int, obs: Observations, rates: np.ndarray) -> bool:
+        """Whether drone i, waiting for its floor, would meet a teammate at its station: another
+        drone in the coverage due there within one service (the trip there and back at max speed
+        and refill_s) of i's own due time. Only then does an early trip save the team a queue;
+        otherwise it is one more trip (bench/refill.py)."""
+        due = self._due_s(i, obs, rates)
+        if not math.isfinite(due):
+            return False
+        trip = 2.0 * float(np.hypot(*(obs.positions_m[i] - self.station[i]))) / self.vmax
+        service = self.refill_s + trip
+        return any(
+            j != i and self.phase[j] is Phase.FLYING and abs(self._due_s(j, obs, rates) - due) < service
+            for j in self.group[i]
+        )
 
     def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
         """Route drone i from `start` to `to` inside the field at max speed, from t_s; a start
