@@ -60,3 +60,30 @@ def test_a_late_tick_charges_the_tank_for_the_mission_time_the_pump_ran() -> Non
     for d in drones:
         want = full - d.link.state.spray_rate * cap * (elapsed + period) / ts
         assert d.payload == pytest.approx(want, rel=1e-12), d.index
+
+
+def test_a_lagging_planner_counts_a_refill_by_the_mission_clock_not_by_its_catching_up_ticks() -> None:
+    """Landed at its station, a tank is full after refill_s + REFILL_MARGIN_S of the mission
+    clock (the crew's time). A planner behind its clock runs its ticks back to back: 130 s of
+    ticks in 60 s of clock must not count the 120 s refill done."""
+    from cropduster.service.tick import REFILL_MARGIN_S
+
+    m = load_mission(DEMO)
+    period = float(m.model.dt) * float(m.field.time_scale_s)
+    team = TeamTick(m, period, watchdog=None)  # type: ignore[arg-type]
+    full, due = float(m.vehicles.payload), float(m.vehicles.refill_s) + REFILL_MARGIN_S
+    d = _drone(0, full, 0.0)
+    d.payload = 0.5 * full
+    d.link.state.armed = False  # landed and disarmed ...
+    d.link.state.x_m, d.link.state.y_m = (float(v) for v in m.vehicles.initial_m[0])  # ... at its home
+    clock = _Clock()
+    for k in range(651):  # ticks 0 .. 130 s while the clock runs 0 .. 60 s
+        clock.t = 60.0 * k / 650
+        team.observe(k * period, [], [d], clock, set())  # type: ignore[arg-type]
+    assert d.payload == 0.5 * full, "counted full on the ticks' time"
+    clock.t = due - 0.1
+    team.observe(130.2, [], [d], clock, set())  # type: ignore[arg-type]
+    assert d.payload == 0.5 * full
+    clock.t = due + 0.1
+    team.observe(130.4, [], [d], clock, set())  # type: ignore[arg-type]
+    assert d.payload == full

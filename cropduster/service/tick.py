@@ -83,28 +83,29 @@ class TeamTick:
             landed[i] = not s.armed
             if d.ready and i not in stuck:
                 seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
-            self._tank(d, t_s, bool(landed[i]), pos[i], dt_s)
+            self._tank(d, t_s, bool(landed[i]), pos[i], dt_s, now)
             pay[i] = d.payload
         wind = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
         return Observations(pos, vel, pay, seen, readings, landed, wind)
 
-    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray, dt_s: float) -> None:
+    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray, dt_s: float, now: float) -> None:
         """One tick of drone `d`'s tank: what its pump sprayed over the last dt_s mission seconds,
-        a "tank empty" text, a refill."""
+        a "tank empty" text, a refill: full after refill_due_s landed by the mission clock `now`
+        (the crew's time; a lagging planner's ticks catch up faster, and counted it full early)."""
         d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * dt_s / self.ts, 0.0)
         if d.tank_text():
             d.payload = 0.0
         home = float(np.hypot(*(pos - self.station_m[d.index]))) <= HOME_RADIUS_M
         sysid = int(d.link.state.system_id or d.index + 1)
         if landed and home and d.ready:
-            d.landed_since = t_s if d.landed_since is None else d.landed_since
+            d.landed_since = now if d.landed_since is None else d.landed_since
             if d.payload >= self.full:
                 return
             if self.confirm is not None:
                 self.confirm.wait(sysid, t_s)
                 done = sysid in self._confirmed
             else:
-                done = t_s - d.landed_since >= self.refill_due_s
+                done = now - d.landed_since >= self.refill_due_s
             if done:
                 d.payload = self.full
                 d.link.event("refilled" + (" (confirmed by the crew)" if self.confirm is not None else ""))
