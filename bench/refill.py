@@ -22,7 +22,7 @@ from cropduster.config import load_mission
 from cropduster.simulation.closed_loop import SimOptions, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-EMPTY, STAGGERED, THRESHOLD = "everyone when empty", "staggered (0.15, early 0.30)", "threshold 0.15"
+EMPTY, STAGGERED, THRESHOLD = "everyone when empty", "staggered (0.15, early 0.30 vs queue)", "threshold 0.15"
 RULES = {
     STAGGERED: ("vehicles.refill_below=0.15", "refill.stagger=true"),
     THRESHOLD: ("vehicles.refill_below=0.15", "refill.stagger=false"),

@@ -6,11 +6,12 @@ simulation waited in; without a station refill, one sortie per `plan.tank` as be
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from cropduster.controller_io import EventKind
+from cropduster.controller_io import Event, EventKind
 
 __all__ = ["Visit", "Span", "VisitLog", "fill_spans", "per_fill_release"]
 
@@ -48,7 +49,7 @@ class VisitLog:
         self.visits: list[list[Visit]] = [[] for _ in range(n)]
         self._queued = np.zeros(n)  # each drone's queue total at its last landing
 
-    def step(self, k: int, actions: list, queue_s: np.ndarray | None) -> None:
+    def step(self, k: int, actions: Sequence[Event], queue_s: np.ndarray | None) -> None:
         """The events of the step whose end is flight sample k; `queue_s` the crew's totals."""
         for a in actions:
             i = int(a.vehicle)
