@@ -34,8 +34,8 @@ def test_a_drone_waits_landed_at_the_tender_until_the_crew_confirms_then_takes_o
     cmd += ["--out", str(out), "--speedup", str(SPEEDUP), "--refill-confirm", *conns]
     try:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
-        proc = subprocess.Popen(cmd, text=True, env=env, **pipes)
+        pipe = subprocess.PIPE
+        proc = subprocess.Popen(cmd, text=True, env=env, stdin=pipe, stdout=pipe, stderr=pipe)
         asked = wait_line(proc, "is at the refill station", timeout=180.0)
         m = re.search(r"drone (\d+) is at the refill station \(t = ([\d.]+) s\)", asked)
         assert m, asked

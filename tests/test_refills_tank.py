@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,7 +32,7 @@ class _Clock:
         return self.t if monotonic_s is not None else -math.inf
 
 
-def _drone(i: int, full: float, fraction: float) -> SimpleNamespace:
+def _drone(i: int, full: float, fraction: float) -> Any:
     """A flying drone, its pump at `fraction`, as TeamTick.observe reads one."""
     state = SimpleNamespace(
         x_m=50.0, y_m=50.0, vx_m_s=0.0, vy_m_s=0.0, armed=True, last_telemetry_wall=1.0,
