@@ -3,10 +3,13 @@ view of each tank), and the commands it hands to the drones.
 
 A drone counts as linked only once it flies under our control (before that it is outside the
 coverage); its telemetry time is the link's last message on the mission clock. The planner
-keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate per
-tick, emptied at once by the vehicle's "tank empty" text, full again after vehicles.refill_s +
-REFILL_MARGIN_S landed and disarmed at its station (`refill.station_m`, default its home), when
-the emulator's crew has refilled it.
+keeps each tank's level itself: the acknowledged pump fraction x vehicles.spray_max_rate over
+the mission time since the last tick on the mission clock (a planner ticking late, behind its
+clock, charges what the pump sprayed meanwhile, not one period), emptied at once by the
+vehicle's "tank empty" text, full again after vehicles.refill_s + REFILL_MARGIN_S landed and
+disarmed at its station (`refill.station_m`, default its home), when the emulator's crew has
+refilled it; with `fly --refill-confirm`, only once the crew confirms it
+(cropduster.service.crew_confirm).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from cropduster.controller_io import Commands, EventKind, Observations
 from cropduster.link.vehicle import Setpoint
 from cropduster.sensors import Reading, ReadingBatch
 from cropduster.service.clocks import MissionClock
+from cropduster.service.crew_confirm import CrewConfirm
 from cropduster.service.drone import Drone
 from cropduster.service.watchdog import PumpWatchdog
 from cropduster.weather.aim import peak_wind, planner_wind, team_wind
@@ -36,8 +40,14 @@ REFILL_MARGIN_S = 2.0  # counted full this long after refill_s: the crew's clock
 class TeamTick:
     """Observations from, and commands to, the team at one tick of `period_s` mission seconds."""
 
-    def __init__(self, mission: Mission, period_s: float, watchdog: PumpWatchdog) -> None:
+    def __init__(
+        self, mission: Mission, period_s: float, watchdog: PumpWatchdog, confirm: bool | CrewConfirm = False
+    ) -> None:
         v = mission.vehicles
+        # the crew confirms each refill (True: on stdin); False: full after refill_due_s landed
+        self.confirm = CrewConfirm.stdin() if confirm is True else (confirm or None)
+        self._confirmed: set[int] = set()
+        self._charged_at: float | None = None  # mission clock of the last tank charge
         self.period_s = float(period_s)
         self.watchdog = watchdog
         self.full = float(v.payload)
@@ -64,6 +74,10 @@ class TeamTick:
         pay = np.zeros(n)
         seen = np.full(n, -math.inf)
         landed = np.zeros(n, dtype=bool)
+        self._confirmed = self.confirm.confirmed(t_s) if self.confirm is not None else set()
+        now = clock.now()  # the pumps ran on the clock since the last charge, however late we tick
+        dt_s = self.period_s if self._charged_at is None else max(now - self._charged_at, 0.0)
+        self._charged_at = now
         for d in drones:
             s, i = d.link.state, d.index
             pos[i] = (s.x_m, s.y_m) if s.x_m is not None and s.y_m is not None else d.home_m
@@ -71,26 +85,38 @@ class TeamTick:
             landed[i] = not s.armed
             if d.ready and i not in stuck:
                 seen[i] = min(clock.at(s.last_telemetry_wall), t_s)
-            self._tank(d, t_s, bool(landed[i]), pos[i])
+            self._tank(d, t_s, bool(landed[i]), pos[i], dt_s, now)
             pay[i] = d.payload
         team = team_wind([getattr(d.link.state, "wind_m_s", None) for d in drones])  # their WIND
         ground = None if stations is None else stations.median(t_s)
         wind, peak = planner_wind(team, ground), peak_wind(team, ground)
         return Observations(pos, vel, pay, seen, readings, landed, wind, peak)
 
-    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray) -> None:
-        """One tick of drone `d`'s tank: what its pump sprayed, a "tank empty" text, a refill."""
-        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * self.period_s / self.ts, 0.0)
+    def _tank(self, d: Drone, t_s: float, landed: bool, pos: np.ndarray, dt_s: float, now: float) -> None:
+        """One tick of drone `d`'s tank: what its pump sprayed over the last dt_s mission seconds,
+        a "tank empty" text, a refill: full after refill_due_s landed by the mission clock `now`
+        (the crew's time; a lagging planner's ticks catch up faster, and counted it full early)."""
+        d.payload = max(d.payload - d.link.state.spray_rate * self.max_rate * dt_s / self.ts, 0.0)
         if d.tank_text():
             d.payload = 0.0
         home = float(np.hypot(*(pos - self.station_m[d.index]))) <= HOME_RADIUS_M
+        sysid = int(d.link.state.system_id or d.index + 1)
         if landed and home and d.ready:
-            d.landed_since = t_s if d.landed_since is None else d.landed_since
-            if t_s - d.landed_since >= self.refill_due_s and d.payload < self.full:
+            d.landed_since = now if d.landed_since is None else d.landed_since
+            if d.payload >= self.full:
+                return
+            if self.confirm is not None:
+                self.confirm.wait(sysid, t_s)
+                done = sysid in self._confirmed
+            else:
+                done = now - d.landed_since >= self.refill_due_s
+            if done:
                 d.payload = self.full
-                d.link.event("refilled")
+                d.link.event("refilled" + (" (confirmed by the crew)" if self.confirm is not None else ""))
         else:
             d.landed_since = None
+            if self.confirm is not None:
+                self.confirm.leave(sysid)
 
     def apply(self, cmd: Commands, drones: Sequence[Drone]) -> None:
         """The tick's events (pump off, RTL, LAND, failsafe, take-off) as the drones' actions,
