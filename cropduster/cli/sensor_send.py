@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from cropduster.sensors import Reading, ReadingError, decode
+from cropduster.sensors import Reading, ReadingError, WindReading, decode
 from cropduster.sensors.auth import SensorKeys, parse_key, read_keys, sign
 
 EXIT_OK, EXIT_USAGE = 0, 2
@@ -43,7 +43,7 @@ def _address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _readings(args: argparse.Namespace) -> list[Reading]:
+def _readings(args: argparse.Namespace) -> list[Reading | WindReading]:
     one = (args.sensor, args.x_m, args.y_m, args.value)
     if any(v is not None for v in one):
         if any(v is None for v in one):

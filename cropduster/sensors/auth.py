@@ -96,7 +96,7 @@ def read_keys(path: str, text: str) -> SensorKeys:
     return SensorKeys(per, shared)
 
 
-def sign(reading: Reading, counter: int, key: bytes) -> bytes:
+def sign(reading: Reading | WindReading, counter: int, key: bytes) -> bytes:
     """A reading as one signed datagram (the reference encoding, see the module doc)."""
     if not 0 <= counter <= MAX_COUNTER:
         raise ReadingError("ctr", counter, f"must be in 0..{MAX_COUNTER}")
