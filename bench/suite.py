@@ -4,7 +4,7 @@ clock can be told from those that compute. Prints tables; no assertions.
 
 The CPU figure barely moves with the machine's load where the wall figure does: a flight whose
 CPU is a small part of its wall time can share the machine with another flight. The flights are
-the tests under ``tests/conftest.py``'s FLIGHTS.
+the tests ``tests/conftest.py``'s ``is_flight`` names (FLIGHTS less LIGHT_FLIGHTS).
 
 Usage: python bench/suite.py [PYTEST_ARGS...]   (default: the whole suite, serially, -n 0)
 """
@@ -17,6 +17,7 @@ import resource
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -48,7 +49,7 @@ class SuiteClock:
             )
 
 
-def _table(rows: list[dict], flights: tuple[str, ...]) -> None:
+def _table(rows: list[dict], is_flight: Callable[[str], bool]) -> None:
     """The slowest tests and the totals, flights and the rest apart."""
     rows = sorted(rows, key=lambda r: -r["wall_s"])
     print(f"{'wall s':>8} {'cpu s':>8} {'cpu/wall':>8}  test")
@@ -56,8 +57,8 @@ def _table(rows: list[dict], flights: tuple[str, ...]) -> None:
         share = r["cpu_s"] / max(r["wall_s"], 1e-9)
         print(f"{r['wall_s']:8.2f} {r['cpu_s']:8.2f} {share:8.2f}  {r['test']}")
     for name, part in (
-        ("flights", [r for r in rows if r["test"].startswith(flights)]),
-        ("the rest", [r for r in rows if not r["test"].startswith(flights)]),
+        ("flights", [r for r in rows if is_flight(r["test"])]),
+        ("the rest", [r for r in rows if not is_flight(r["test"])]),
     ):
         wall = sum(r["wall_s"] for r in part)
         cpu = sum(r["cpu_s"] for r in part)
@@ -67,7 +68,7 @@ def _table(rows: list[dict], flights: tuple[str, ...]) -> None:
 def main(argv: list[str]) -> int:
     """Run pytest with the clock plugin and print the tables (rows also saved as JSON)."""
     sys.path.insert(0, str(ROOT))
-    from tests.conftest import FLIGHTS
+    from tests.conftest import is_flight
 
     clock = SuiteClock()
     args = argv or ["tests"]
@@ -75,7 +76,7 @@ def main(argv: list[str]) -> int:
     out = Path(os.environ.get("SUITE_PROFILE", Path(tempfile.gettempdir()) / "suite-profile.json"))
     out.write_text(json.dumps(clock.rows))
     print(f"\nload average {os.getloadavg()[0]:.1f}; rows in {out}")
-    _table(clock.rows, FLIGHTS)
+    _table(clock.rows, is_flight)
     return int(rc)
 
 

@@ -33,8 +33,9 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 SHARED_RUNS = ("demo_run", "demo_plan")  # session fixtures: their tests run on one worker
-# tests that fly vehicles or a planner on the wall clock at a speedup: with pytest-xdist one of
-# them runs at a time (a lock across the workers), beside the tests that only compute
+# tests that fly vehicles or a planner on the wall clock at a speedup and keep a core busy while
+# they do: with pytest-xdist they form one group, run one after another on one worker (they see
+# the machine they see serially), first, beside the tests that only compute
 FLIGHTS = (
     "tests/service/",
     "tests/onboard/",
@@ -46,23 +47,62 @@ FLIGHTS = (
     "tests/record/",
     "tests/weather/test_wind_fly.py",
     "tests/weather/test_wind_link.py",
+    "tests/weather/test_wind_station.py",
     "tests/config/test_job_config.py",
     "tests/web/test_web_live.py",
     "tests/web/test_web_view_demo.py",
     "tests/web/test_web_replay.py",
     "tests/test_refills_fly.py",
+    "tests/test_refills_confirm.py",
     "tests/web/test_web_browser.py",
     "tests/sensors/test_sensor_trust.py",
+    "tests/sensors/test_sensor_hostile.py",
     "tests/test_safety_guard.py",
+)
+# flights that mostly wait: under 0.25 CPU-s per wall second (bench/suite.py, in-process
+# emulators and pymavlink peers, no planner process), so they run on any worker beside the rest
+LIGHT_FLIGHTS = (
+    "tests/link/test_link_ardupilot.py",
+    "tests/link/test_link_sitl.py",
+    "tests/link/test_codec.py",
+    "tests/link/test_link_tlog.py",
+    "tests/missionfiles/test_missionfiles_flight.py",
+    "tests/missionfiles/test_missionfiles_fence.py",
+    "tests/onboard/test_onboard_ftp.py",
+    "tests/onboard/test_onboard_prepare.py",
+    "tests/onboard/test_onboard_guard.py",
+    "tests/sim/test_sim_guided.py",
+    "tests/sim/test_sim_spray.py",
+    "tests/sim/test_sim_mission.py",
+    "tests/sim/test_sim_robust.py",
+    "tests/sim/test_sim_world.py",
+    "tests/sim/test_sim_ardupilot.py",
+    "tests/sim/test_sim_fidelity.py",
+    "tests/sim/test_sim_framing.py",
+    "tests/record/test_record_pump_table.py",
+    "tests/record/test_record_as_applied.py",
+    "tests/record/test_record_calibration.py",
+    "tests/record/test_record_files.py",
+    "tests/record/test_record_job.py",
 )
 
 
+def is_flight(nodeid: str) -> bool:
+    """A test of FLIGHTS that is not a light one."""
+    return nodeid.startswith(FLIGHTS) and not nodeid.startswith(LIGHT_FLIGHTS)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # pytest-xdist's loadgroup: a file's tests stay on one worker (its module fixtures run once),
-    # and the tests of a shared session run go with it wherever their files are
+    # pytest-xdist's loadgroup: the flights (and the demo run they share) are one group, first;
+    # any other file's tests stay on one worker (its module fixtures run once), and the tests of
+    # a shared session run go with it wherever their files are
     for item in items:
         shared = next((f for f in SHARED_RUNS if f in getattr(item, "fixturenames", ())), None)
-        item.add_marker(pytest.mark.xdist_group(shared or item.nodeid.split("::")[0]))
+        flight = is_flight(item.nodeid) or shared == "demo_run"
+        item.add_marker(
+            pytest.mark.xdist_group("flights" if flight else shared or item.nodeid.split("::")[0])
+        )
+    items.sort(key=lambda item: not is_flight(item.nodeid))  # stable: the flights' group first
     if config.getoption("--fuzz-long"):  # long runs take what they take; an hour still ends a hang
         for item in items:
             if item.path.name == "test_fuzz.py":
@@ -71,10 +111,11 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    """Under pytest-xdist, a flight (FLIGHTS) holds a lock shared by the run's workers through its
-    setup (module and session flights included), call and teardown."""
+    """Under pytest-xdist, a flight (`is_flight`) holds a lock shared by the run's workers through
+    its setup (module and session flights included), call and teardown: one flight at a time
+    under any scheduling (with loadgroup their one group already runs them one by one)."""
     run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run is None or not item.nodeid.startswith(FLIGHTS):
+    if run is None or not is_flight(item.nodeid):
         return (yield)
     with open(Path(tempfile.gettempdir()) / f"cropduster-flights-{run}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
