@@ -51,6 +51,9 @@ class History(Protocol):
     def push(self, d: np.ndarray) -> None:
         """Take one step's difference u_new - u_old into the memory."""
 
+    def push_change(self, new: np.ndarray, old: np.ndarray) -> None:
+        """push(new - old) for arrays of the unknowns' shape, without the temporary where it can."""
+
     @property
     def nbytes(self) -> int:
         """Bytes the memory holds (for the mission's memory limit)."""
@@ -104,6 +107,14 @@ class ExactL1History:
         self._diffs[self._count] = d.ravel()
         self._count += 1
 
+    def push_change(self, new: np.ndarray, old: np.ndarray) -> None:
+        """push(new - old), formed in the store's next row."""
+        if self._count == len(self._diffs):
+            self.push(new - old)
+            return
+        np.subtract(new, old, out=self._diffs[self._count].reshape(self._shape))
+        self._count += 1
+
     @property
     def nbytes(self) -> int:
         """Bytes of the stored differences."""
@@ -116,24 +127,28 @@ class ExactL1History:
 
 
 def _compile_soe_update(parallel: bool):
-    """The fused update H_i <- e^(-s_i tau) H_i + gain_i d and sum_i w_i H_i, compiled by numba.
+    """The fused update H_i <- e^(-s_i tau) H_i + gain_i d and sum_i w_i H_i, compiled by numba,
+    with d = new - old formed node by node (no temporary: one pass over memory in all).
 
     Each variant gets its own name: numba's on-disk cache is keyed by it, and two dispatchers
     of one function would load each other's machine code.
     """
 
-    def kernel(h, decay, gain, weights, d, out):  # pragma: no cover - compiled
-        n, n_exp = h.shape
-        for j in prange(n):
-            dj = d[j]
-            acc = 0.0
-            for i in range(n_exp):
-                v = decay[i] * h[j, i] + gain[i] * dj
-                h[j, i] = v
-                acc += weights[i] * v
-            out[j] = acc
+    def kernel(h, decay, gain, weights, new, old, out):  # pragma: no cover - compiled
+        rows, cols = new.shape
+        n_exp = h.shape[1]
+        for r in prange(rows):
+            for c in range(cols):
+                j = r * cols + c
+                dj = new[r, c] - old[r, c]
+                acc = 0.0
+                for i in range(n_exp):
+                    v = decay[i] * h[j, i] + gain[i] * dj
+                    h[j, i] = v
+                    acc += weights[i] * v
+                out[j] = acc
 
-    kernel.__name__ = kernel.__qualname__ = "soe_update_parallel" if parallel else "soe_update_serial"
+    kernel.__name__ = kernel.__qualname__ = "soe_change_parallel" if parallel else "soe_change_serial"
     # reassociation lets LLVM vectorise the sum over exponentials (order-only change, no NaN tricks)
     return njit(parallel=parallel, cache=True, nogil=True, fastmath={"reassoc", "contract"})(kernel)
 
@@ -143,8 +158,8 @@ def _compile_soe_update(parallel: bool):
 # load 3-4, 129^2 nodes x 40 exponentials took 0.23 ms serial and 6-8 ms parallel, 513^2 took
 # 6.6-7.2 ms serial and 12-19 ms parallel. Quiet, parallel wins from about 257^2 (0.8 ms vs 1.4).
 # So threads only from 1024^2 nodes, where one serial pass is ~30 ms.
-_soe_update_parallel = _compile_soe_update(True)
-_soe_update_serial = _compile_soe_update(False)
+soe_change_parallel = _compile_soe_update(True)
+soe_change_serial = _compile_soe_update(False)
 _PARALLEL_MIN_NODES = 1 << 20
 
 
@@ -170,9 +185,12 @@ class FastL1History:
         size = int(np.prod(shape))
         self._h = np.zeros((size, len(s)))  # node-major: one node's exponentials are adjacent
         self._sum = np.zeros(size)
-        self._kernel = _soe_update_parallel if size >= _PARALLEL_MIN_NODES else _soe_update_serial
-        # compiled (or loaded from numba's cache) now, not at the first step of a live run
-        self._kernel(self._h[:1], decay, self._gain, self._weights, np.zeros(1), np.zeros(1))
+        self._kernel = soe_change_parallel if size >= _PARALLEL_MIN_NODES else soe_change_serial
+        # compiled (or loaded from numba's cache) now, not at the first step of a live run, for
+        # the unknowns as a whole grid (contiguous) and as its interior (a strided view)
+        one, strided = np.zeros((1, 1)), np.zeros((3, 3))[1:2, 1:2]
+        for old in (one, strided):
+            self._kernel(self._h[:1], decay, self._gain, self._weights, one, old, np.zeros(1))
         self._count = 0
         self._warned = False
 
@@ -182,6 +200,12 @@ class FastL1History:
 
     def push(self, d: np.ndarray) -> None:
         """Update the exponentials with one step's difference (warns once past the SOE horizon)."""
+        self._note_step()
+        d = np.asarray(d, dtype=float).reshape(-1, 1)
+        self._kernel(self._h, self._decay, self._gain, self._weights, d, np.zeros_like(d), self._sum)
+
+    def _note_step(self) -> None:
+        """Count one step; warn once when the run passes the SOE's horizon."""
         self._count += 1
         if not self._warned and (self._count + 1) * self.dt > self.soe.t_max:
             self._warned = True
@@ -189,11 +213,13 @@ class FastL1History:
                 f"fast history: t = {self._count * self.dt:.6g} passed the SOE horizon "
                 f"{self.soe.t_max:.6g}; the oldest memory is now approximated less accurately "
                 "(pass a larger horizon)",
-                stacklevel=3,
+                stacklevel=4,
             )
-        self._kernel(
-            self._h, self._decay, self._gain, self._weights, np.ascontiguousarray(d).ravel(), self._sum
-        )
+
+    def push_change(self, new: np.ndarray, old: np.ndarray) -> None:
+        """push(new - old), the difference formed inside the update (warns as push)."""
+        self._note_step()
+        self._kernel(self._h, self._decay, self._gain, self._weights, new, old, self._sum)
 
     @property
     def nbytes(self) -> int:

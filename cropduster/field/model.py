@@ -252,7 +252,7 @@ class FieldModel:
                 "sources' rates and the model's scales)"
             )
         if self.history is not None:
-            self.history.push(u_new - u_old)
+            self.history.push_change(u_new, u_old)
         self._u[inner] = u_new
         self.last_source = f_new
         self.t = t_new

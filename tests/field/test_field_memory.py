@@ -92,16 +92,37 @@ def test_amount_follows_riemann_liouville_integral_of_rate(alpha):
 
 
 def test_parallel_and_serial_soe_kernels_agree(rng):
-    """The threaded SOE update (used from 1024^2 nodes) computes what the serial one does."""
-    from cropduster.field.history import _soe_update_parallel, _soe_update_serial
+    """The threaded SOE update (used from 1024^2 nodes) computes what the serial one does, and
+    both the update they claim, with d = new - old formed inside (also from a strided view)."""
+    from cropduster.field.history import soe_change_parallel, soe_change_serial
 
     h = rng.uniform(-1, 1, (5000, 37))
     decay, gain, weights = rng.uniform(0, 1, 37), rng.uniform(0, 1, 37), rng.uniform(0, 1, 37)
-    d = rng.uniform(-1, 1, 5000)
+    new = rng.uniform(-1, 1, (50, 100))
+    grid = rng.uniform(-1, 1, (52, 102))
+    old = grid[1:-1, 1:-1]  # the interior of a grid, as a Dirichlet model's unknowns
+    d = (new - old).ravel()
+    expect = decay * h + gain * d[:, None]
     h2, out1, out2 = h.copy(), np.empty(5000), np.empty(5000)
-    _soe_update_serial(h, decay, gain, weights, d, out1)
-    _soe_update_parallel(h2, decay, gain, weights, d, out2)
+    soe_change_serial(h, decay, gain, weights, new, old, out1)
+    soe_change_parallel(h2, decay, gain, weights, new, old, out2)
     np.testing.assert_array_equal(h, h2)
     np.testing.assert_allclose(out1, out2, rtol=1e-13, atol=1e-13)
-    # and both are the update they claim: H <- e^(-s tau) H + gain d, sum_i w_i H_i
+    np.testing.assert_allclose(h, expect, rtol=1e-15, atol=1e-15)
     np.testing.assert_allclose(out1, h @ weights, rtol=1e-12)
+
+
+def test_push_change_is_push_of_the_difference(rng):
+    """push_change(new, old) leaves each history as push(new - old) does: the same memory term,
+    step after step (the exact store's growth included)."""
+    from cropduster.field.history import HISTORIES
+
+    for name in ("exact", "fast"):
+        kind = HISTORIES[name]
+        a = kind(0.6, 0.01, (6, 7), tolerance=1e-9, horizon=2.0)
+        b = kind(0.6, 0.01, (6, 7), tolerance=1e-9, horizon=2.0)
+        for _ in range(70):  # past the exact store's first 64 rows
+            new, old = rng.uniform(-1, 1, (6, 7)), rng.uniform(-1, 1, (8, 9))[1:-1, 1:-1]
+            a.push(new - old)
+            b.push_change(new, old)
+            np.testing.assert_array_equal(a.sum(), b.sum())
