@@ -12,7 +12,7 @@ from shapely.geometry import Polygon
 
 from cropduster.coverage.cells import clipped_cells, keep_all_inside, region_edges
 from cropduster.coverage.centralized import LloydResult, iterate
-from cropduster.coverage.inputs import CoverageError, checked_problem
+from cropduster.coverage.inputs import CoverageError, checked_problem, column_bounds
 from cropduster.coverage.kernels import local_cell
 
 __all__ = [
@@ -70,7 +70,8 @@ def _hull(pts: np.ndarray) -> np.ndarray:
             return pts[h.vertices]
         except QhullError:
             pass
-    lo, hi = pts.min(axis=0) - 1e-9, pts.max(axis=0) + 1e-9
+    lo, hi = column_bounds(pts)
+    lo, hi = lo - 1e-9, hi + 1e-9
     return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
 
 
@@ -131,7 +132,8 @@ def distributed_update_checked(
     if rule not in ("exact", "paper"):
         raise CoverageError(f"rule = {rule!r}: must be 'exact' or 'paper'")
     everything = np.vstack([pts, g])
-    reach = float(np.hypot(*np.ptp(everything, axis=0)))  # a radius that sees every sensor/drone
+    lo, hi = column_bounds(everything)
+    reach = float(np.hypot(*(hi - lo)))  # a radius that sees every sensor/drone
     goals = g.copy()
     used = np.empty(n)
     read = np.zeros(n, dtype=int)

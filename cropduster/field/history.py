@@ -135,18 +135,15 @@ def _compile_soe_update(parallel: bool):
     """
 
     def kernel(h, decay, gain, weights, new, old, out):  # pragma: no cover - compiled
-        rows, cols = new.shape
-        n_exp = h.shape[1]
-        for r in prange(rows):
-            for c in range(cols):
-                j = r * cols + c
-                dj = new[r, c] - old[r, c]
-                acc = 0.0
-                for i in range(n_exp):
-                    v = decay[i] * h[j, i] + gain[i] * dj
-                    h[j, i] = v
-                    acc += weights[i] * v
-                out[j] = acc
+        n, n_exp = h.shape
+        for j in prange(n):
+            dj = new[j] - old[j]
+            acc = 0.0
+            for i in range(n_exp):
+                v = decay[i] * h[j, i] + gain[i] * dj
+                h[j, i] = v
+                acc += weights[i] * v
+            out[j] = acc
 
     kernel.__name__ = kernel.__qualname__ = "soe_change_parallel" if parallel else "soe_change_serial"
     # reassociation lets LLVM vectorise the sum over exponentials (order-only change, no NaN tricks)
@@ -188,9 +185,7 @@ class FastL1History:
         self._kernel = soe_change_parallel if size >= _PARALLEL_MIN_NODES else soe_change_serial
         # compiled (or loaded from numba's cache) now, not at the first step of a live run, for
         # the unknowns as a whole grid (contiguous) and as its interior (a strided view)
-        one, strided = np.zeros((1, 1)), np.zeros((3, 3))[1:2, 1:2]
-        for old in (one, strided):
-            self._kernel(self._h[:1], decay, self._gain, self._weights, one, old, np.zeros(1))
+        self._kernel(self._h[:1], decay, self._gain, self._weights, np.zeros(1), np.zeros(1), np.zeros(1))
         self._count = 0
         self._warned = False
 
@@ -201,7 +196,7 @@ class FastL1History:
     def push(self, d: np.ndarray) -> None:
         """Update the exponentials with one step's difference (warns once past the SOE horizon)."""
         self._note_step()
-        d = np.asarray(d, dtype=float).reshape(-1, 1)
+        d = np.ravel(np.asarray(d, dtype=float))
         self._kernel(self._h, self._decay, self._gain, self._weights, d, np.zeros_like(d), self._sum)
 
     def _note_step(self) -> None:
@@ -219,7 +214,8 @@ class FastL1History:
     def push_change(self, new: np.ndarray, old: np.ndarray) -> None:
         """push(new - old), the difference formed inside the update (warns as push)."""
         self._note_step()
-        self._kernel(self._h, self._decay, self._gain, self._weights, new, old, self._sum)
+        # ravel is a view of contiguous unknowns (Neumann, Robin); a Dirichlet interior is copied
+        self._kernel(self._h, self._decay, self._gain, self._weights, np.ravel(new), np.ravel(old), self._sum)
 
     @property
     def nbytes(self) -> int:

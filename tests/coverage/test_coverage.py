@@ -4,6 +4,8 @@ reaches exactly the centralized goals on the paper's 29 x 29 sensor mesh."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from shapely.geometry import Point, Polygon, box
@@ -376,3 +378,20 @@ def test_compiled_lloyd_equals_the_generic_loop(region, n, rng):
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
         assert a[3:] == b[3:]
         np.testing.assert_allclose(a[2], b[2], rtol=1e-12)
+
+
+def test_column_bounds_are_numpys_axis_reductions(rng):
+    """column_bounds gives xy.min(axis=0) and xy.max(axis=0) exactly, and problem_size the
+    bounding-box diagonal of points, generators and region (hand-computed here)."""
+    from shapely.geometry import box
+
+    from cropduster.coverage.inputs import column_bounds, problem_size
+
+    for n in (1, 2, 7, 905):
+        xy = rng.normal(0, 50, (n, 2))
+        lo, hi = column_bounds(xy)
+        assert np.array_equal(lo, xy.min(axis=0)) and np.array_equal(hi, xy.max(axis=0))
+    pts = np.array([[0.0, 0.0], [3.0, 1.0]])
+    g = np.array([[1.0, 4.0]])
+    assert problem_size(pts, g, None) == 5.0  # span 3 x 4
+    assert problem_size(pts, g, box(-3.0, 0.0, 1.0, 2.0)) == math.hypot(6.0, 4.0)
