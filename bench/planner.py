@@ -232,14 +232,18 @@ def cycles(args) -> None:
         f"controller cycle + setpoint encoding, density = {args.estimator} (ms; wall, and the "
         "process CPU time, which a loaded machine inflates less)"
     )
-    print(f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s} {'cpu med':>8s} {'cpu p99':>8s}")
+    print("(the wall figures carry the machine's scheduling: load is the 1-min load average before each row)")
+    print(
+        f"{'drones':>6s} {'grid':>6s} {'median':>8s} {'p99':>8s} {'cpu med':>8s} {'cpu p99':>8s} {'load':>5s}"
+    )
     for drones in (int(x) for x in args.drones.split(",")):
         for n in (int(x) for x in args.grids.split(",")):
+            load = os.getloadavg()[0]
             ms = cycle_times(drones, n, args.estimator, args.cycles)
             wall, cpu = ms[:, 0], ms[:, 1]
             print(
                 f"{drones:6d} {n:4d}^2 {np.median(wall):8.2f} {np.percentile(wall, 99):8.2f} "
-                f"{np.median(cpu):8.2f} {np.percentile(cpu, 99):8.2f}",
+                f"{np.median(cpu):8.2f} {np.percentile(cpu, 99):8.2f} {load:5.1f}",
                 flush=True,
             )
 

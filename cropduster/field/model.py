@@ -238,7 +238,7 @@ class FieldModel:
         inner = self.inner
         u_old = self._u[inner]
         rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))
-        u_new = self.solver.solve(rhs)
+        u_new = self.solver.solve(rhs, overwrite=True)  # the scheme's fresh right-hand side
         if sprays:  # implicit diffusion may undershoot beside a sink: clip, and account for it
             below = np.minimum(u_new, 0.0)
             if below.any():
