@@ -113,6 +113,7 @@ class FieldModel:
         self._a0 = self._scheme.a0
         self.last_source: np.ndarray | None = None  # the source rate of the last step
         self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
+        self._no_sink: np.ndarray | None = None  # the sink of a step without sprays
 
     # ----------------------------------------------------------------- construction helpers
     def _axes(self):
@@ -201,8 +202,11 @@ class FieldModel:
     # ----------------------------------------------------------------- stepping
     def _sink(self, sprays: Sequence[Spray]) -> tuple[np.ndarray, np.ndarray]:
         """Total sink density rate (limited by the pest present) and the amount each spray removes."""
-        if not sprays:
-            return np.zeros(self.grid.shape), np.zeros(0)
+        if not sprays:  # one read-only zero grid for every step without sprays (no allocation)
+            if self._no_sink is None:
+                self._no_sink = np.zeros(self.grid.shape)
+                self._no_sink.flags.writeable = False
+            return self._no_sink, np.zeros(0)
         total = np.zeros(self.grid.shape)
         patches = []
         for k, s in enumerate(sprays):

@@ -15,6 +15,8 @@ from typing import ClassVar, Protocol
 import numpy as np
 
 from .history import History, l1_a0
+from .passes import memory_rhs, plain_rhs
+from .passes import warm_up as warm_up_passes
 
 
 class AxisOperator(Protocol):
@@ -126,15 +128,22 @@ class _Implicit:
     history: History | None = None
     a0: float
     offset_nonzero: bool | None = None  # found at the first step: the boundary offset is constant
+    scratch: np.ndarray | None = None  # the right-hand side's buffer, kept: a fresh grid-sized
+    # array each step costs its page faults (0.8 ms of a 513^2 step, measured); the solve may
+    # overwrite it, and nothing holds it past the step
 
     def rhs(
         self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
     ) -> np.ndarray:
         """a0 (u_old - S_n) + f_new - sink + the boundary offset, on the unknowns."""
         inner = m.inner
-        rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
-        rhs *= self.a0
-        rhs += f_new[inner]
+        if self.scratch is None or self.scratch.shape != u_old.shape:
+            self.scratch = np.empty(u_old.shape)
+        rhs = self.scratch
+        if self.history is not None:
+            memory_rhs(self.a0, u_old, self.history.sum(), f_new[inner], rhs)
+        else:
+            plain_rhs(self.a0, u_old, f_new[inner], rhs)
         if sprays:
             rhs -= sink[inner]
         if self.offset_nonzero is None:  # homogeneous walls add nothing (x + 0.0 is x)
@@ -158,6 +167,7 @@ class L1Scheme(_Implicit):
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = l1_a0(m.alpha, m.dt)
         m.solver.factor(self.a0, m.diffusivity)
+        warm_up_passes()
         shape = m.values[m.inner].shape
         self.history = history(m.alpha, m.dt, shape, tolerance=tolerance, horizon=horizon)
 
@@ -202,3 +212,4 @@ class BackwardEuler(_Implicit):
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = 1.0 / m.dt
         m.solver.factor(1.0 / m.dt, m.diffusivity)
+        warm_up_passes()
