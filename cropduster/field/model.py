@@ -114,6 +114,7 @@ class FieldModel:
         self.last_source: np.ndarray | None = None  # the source rate of the last step
         self.clipped = 0.0  # pest added back by clipping undershoot to zero (trapezoid amount)
         self._no_sink: np.ndarray | None = None  # the sink of a step without sprays
+        self._source_grids: list[tuple[np.ndarray, list]] | None = None  # see _step_source
 
     # ----------------------------------------------------------------- construction helpers
     def _axes(self):
@@ -199,6 +200,26 @@ class FieldModel:
             f += v
         return f if f is not None else np.zeros(g.shape)
 
+    def _step_source(self, t: float) -> np.ndarray:
+        """source_rate(t) for the step (read-only). Point sources only: written into one of two
+        kept grids, the last step's one being `last_source` (no grid-sized allocation a step,
+        docs/design.md "Field step"); only their previous patches are cleared."""
+        if not self._sources or not all(isinstance(s, PointSource) for s in self._sources):
+            return self.source_rate(t)
+        if self._source_grids is None:
+            self._source_grids = [(np.zeros(self.grid.shape), []), (np.zeros(self.grid.shape), [])]
+        f, marks = self._source_grids[self.steps % 2]
+        for rows, cols in marks:
+            f[rows, cols] = 0.0
+        marks.clear()
+        for s in self._sources:
+            rows, cols, v = s.patch(self.grid, t)
+            f[rows, cols] += v  # in source order, as source_rate sums them (0 + v is v)
+            marks.append((rows, cols))
+        out = f.view()
+        out.flags.writeable = False
+        return out
+
     # ----------------------------------------------------------------- stepping
     def _sink(self, sprays: Sequence[Spray]) -> tuple[np.ndarray, np.ndarray]:
         """Total sink density rate (limited by the pest present) and the amount each spray removes."""
@@ -238,7 +259,7 @@ class FieldModel:
         """
         sink, removed = self._sink(sprays)
         t_new = self.t + self.dt
-        f_new = self.source_rate(t_new)
+        f_new = self._step_source(t_new)
         inner = self.inner
         u_old = self._u[inner]
         rhs = self._scheme.rhs(self, u_old, f_new, sink, bool(sprays))

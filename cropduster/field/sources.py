@@ -50,10 +50,16 @@ def point_deposit(grid: Grid, position: tuple[float, float], rate: float) -> np.
 
 
 def _bilinear_cell(grid: Grid, position: tuple[float, float]) -> tuple[slice, slice, np.ndarray]:
-    """The cell holding `position` (rows, cols: 2 x 2 nodes) and its bilinear weights there."""
-    ii, jj, w = grid.bilinear(np.array([position]))
-    i, j = int(ii[0]), int(jj[0])
-    return slice(j, j + 2), slice(i, i + 2), w[0].reshape(2, 2)
+    """The cell holding `position` (rows, cols: 2 x 2 nodes) and its bilinear weights there:
+    Grid.bilinear's figures for one point, in scalar arithmetic (it runs every step)."""
+    x, y = float(position[0]), float(position[1])
+    if not (math.isfinite(x) and math.isfinite(y) and 0 <= x <= grid.width and 0 <= y <= grid.height):
+        grid.bilinear(np.array([position]))  # raises the ConfigError that names the point
+    fx, fy = x / grid.hx, y / grid.hy
+    i, j = min(math.floor(fx), grid.nx - 1), min(math.floor(fy), grid.ny - 1)
+    ax, ay = fx - i, fy - j
+    w = np.array([[(1 - ax) * (1 - ay), ax * (1 - ay)], [(1 - ax) * ay, ax * ay]])
+    return slice(j, j + 2), slice(i, i + 2), w
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,13 @@ class PointSource:
             _position(self.position, t, "PointSource.position"),
             _value(self.rate, t, "PointSource.rate"),
         )
+
+    def patch(self, grid: Grid, t: float) -> tuple[slice, slice, np.ndarray]:
+        """The deposit at t where it is not zero: (rows, cols, values), self(grid, t)[rows, cols]."""
+        position = _position(self.position, t, "PointSource.position")
+        rate = _value(self.rate, t, "PointSource.rate")
+        rows, cols, w = _bilinear_cell(grid, position)
+        return rows, cols, rate * w / grid.weights[rows, cols]
 
 
 @dataclass(frozen=True)

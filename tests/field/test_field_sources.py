@@ -186,3 +186,19 @@ def test_spray_patch_is_the_footprint_where_it_is_not_zero(rng):
             outside[rows, cols] = 0.0
             assert not outside.any()
             assert g.integrate(full) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_step_sources_are_source_rate_to_the_bit():
+    """The step's point sources (written into kept grids, only their patches cleared) are
+    source_rate's sum at every step: two sources sharing a cell, one moving across cells, for
+    backward Euler and for Crank-Nicolson (which reads the last step's source)."""
+    srcs = [
+        PointSource((0.8, 0.2), lambda t: 20.0 * math.exp(-t)),
+        PointSource(lambda t: (0.3 + 2.0 * t, 0.5), 5.0),
+        PointSource((0.81, 0.21), -3.0),
+    ]
+    for beta in (2.0, 1.7):
+        m = FieldModel(Grid(30, 24), diffusivity=0.01, dt=0.002, beta=beta, source=srcs)
+        for _ in range(40):
+            m.step()
+            assert np.array_equal(m.last_source, m.source_rate(m.t))
