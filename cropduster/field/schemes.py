@@ -15,8 +15,6 @@ from typing import ClassVar, Protocol
 import numpy as np
 
 from .history import History, l1_a0
-from .passes import memory_rhs, plain_rhs
-from .passes import warm_up as warm_up_passes
 
 
 class AxisOperator(Protocol):
@@ -141,9 +139,11 @@ class _Implicit:
             self.scratch = np.empty(u_old.shape)
         rhs = self.scratch
         if self.history is not None:
-            memory_rhs(self.a0, u_old, self.history.sum(), f_new[inner], rhs)
+            np.subtract(u_old, self.history.sum(), out=rhs)
         else:
-            plain_rhs(self.a0, u_old, f_new[inner], rhs)
+            np.copyto(rhs, u_old)
+        rhs *= self.a0
+        rhs += f_new[inner]
         if sprays:
             rhs -= sink[inner]
         if self.offset_nonzero is None:  # homogeneous walls add nothing (x + 0.0 is x)
@@ -167,7 +167,6 @@ class L1Scheme(_Implicit):
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = l1_a0(m.alpha, m.dt)
         m.solver.factor(self.a0, m.diffusivity)
-        warm_up_passes()
         shape = m.values[m.inner].shape
         self.history = history(m.alpha, m.dt, shape, tolerance=tolerance, horizon=horizon)
 
@@ -212,4 +211,3 @@ class BackwardEuler(_Implicit):
     def __init__(self, m: SchemeModel, history: type[History], tolerance: float, horizon: float) -> None:
         self.a0 = 1.0 / m.dt
         m.solver.factor(1.0 / m.dt, m.diffusivity)
-        warm_up_passes()

@@ -127,26 +127,3 @@ def test_push_change_is_push_of_the_difference(rng):
             b.push_change(new, old)
             np.testing.assert_array_equal(a.sum(), b.sum())
 
-
-def test_one_pass_rhs_is_numpys_to_the_bit(rng):
-    """The step's one-pass right-hand sides give numpy's three-pass result exactly, on a whole
-    grid and on a strided interior (a Dirichlet model's unknowns)."""
-    from cropduster.field.passes import memory_rhs, plain_rhs
-
-    a0 = 1.0 / 0.0023
-    full = rng.uniform(-1, 1, (3, 40, 50))
-    for u, s, f in (
-        (full[0], full[1], full[2]),
-        (full[0, 1:-1, 1:-1], full[1, 1:-1, 1:-1].copy(), full[2, 1:-1, 1:-1]),
-    ):
-        want = u - s
-        want *= a0
-        want += f
-        got = np.empty(u.shape)
-        memory_rhs(a0, u, s, f, got)
-        assert np.array_equal(got, want)
-        want = u.copy()
-        want *= a0
-        want += f
-        plain_rhs(a0, u, f, got)
-        assert np.array_equal(got, want)
