@@ -126,13 +126,22 @@ class _Implicit:
     history: History | None = None
     a0: float
     offset_nonzero: bool | None = None  # found at the first step: the boundary offset is constant
+    scratch: np.ndarray | None = None  # the right-hand side's buffer, kept: a fresh grid-sized
+    # array each step costs its page faults (0.8 ms of a 513^2 step, measured); the solve may
+    # overwrite it, and nothing holds it past the step
 
     def rhs(
         self, m: SchemeModel, u_old: np.ndarray, f_new: np.ndarray, sink: np.ndarray, sprays: bool
     ) -> np.ndarray:
         """a0 (u_old - S_n) + f_new - sink + the boundary offset, on the unknowns."""
         inner = m.inner
-        rhs = u_old - self.history.sum() if self.history is not None else u_old.copy()
+        if self.scratch is None or self.scratch.shape != u_old.shape:
+            self.scratch = np.empty(u_old.shape)
+        rhs = self.scratch
+        if self.history is not None:
+            np.subtract(u_old, self.history.sum(), out=rhs)
+        else:
+            np.copyto(rhs, u_old)
         rhs *= self.a0
         rhs += f_new[inner]
         if sprays:
