@@ -126,4 +126,3 @@ def test_push_change_is_push_of_the_difference(rng):
             a.push(new - old)
             b.push_change(new, old)
             np.testing.assert_array_equal(a.sum(), b.sum())
-
