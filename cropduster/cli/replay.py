@@ -102,6 +102,11 @@ class LockstepTeam:
             v = Vehicle(
                 VehicleConfig(i + 1, GeoOrigin(lat, lon, self.origin.alt_m), boot_s=boot_s, params=params)
             )
+            v.outputs.pump = int(mission.vehicles.pump_servo)  # the pump's output, as the emulator's world
+            cal = mission.sprayer.flow_calibration
+            if cal is not None:  # the mission's measured pump flows by its table (sim/world.py)
+                v.tank.calibration = cal
+                v.params.set("SIM_PUMP_LPS", cal.max_l_min / 60.0)
             self.vehicles.append(v)
         self.clock = SimClock()
         self.links = [LockstepLink(self, i, mission) for i in range(len(self.vehicles))]
@@ -163,6 +168,7 @@ class LockstepLink(VehicleLink):
                 connection=f"lockstep:{index}",
                 origin=team.origin,
                 pump_servo=int(mission.vehicles.pump_servo),
+                pump_calibration=mission.sprayer.flow_calibration,
             )
         )
         self.team = team
@@ -282,11 +288,13 @@ class LockstepLink(VehicleLink):
         self._send(sp, 3576)
 
     async def set_spray(self, rate: float) -> None:
-        """The pump by DO_SET_SERVO, PWM scaled by `rate` (0..1)."""
+        """The pump by DO_SET_SERVO at the PWM of `rate` (0..1): by the mission's flow
+        calibration (the PWM of that share of its highest flow), else linear in SERVOn_MIN..MAX,
+        as ArduPilotLink.pump_pwm."""
         rate = check_spray_rate(rate)
-        n = self.cfg.pump_servo
+        n, cal = self.cfg.pump_servo, self.cfg.pump_calibration
         lo, hi = self.v.params[f"SERVO{n}_MIN"], self.v.params[f"SERVO{n}_MAX"]
-        pwm = int(round(lo + rate * (hi - lo)))
+        pwm = int(round(cal.pwm_for_level(rate, lo) if cal is not None else lo + rate * (hi - lo)))
         if self.command(M.MAV_CMD_DO_SET_SERVO, n, pwm) != M.MAV_RESULT_ACCEPTED:
             raise LinkError(f"vehicle {self.v.sysid}: DO_SET_SERVO {n} {pwm} refused")
         if rate != self.state.spray_rate:
