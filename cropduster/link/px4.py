@@ -3,7 +3,8 @@
 MAVSDK talks to the vehicle through ``relay.FrameRelay`` (our transports and .tlog on the way).
 Connect, arm, take off (NAV_TAKEOFF via MAVSDK, altitude by MIS_TAKEOFF_ALT), then the first
 setpoint is set *before* OFFBOARD is started (PX4 refuses OFFBOARD without a stream; MAVSDK
-re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full), read back from
+re-sends the last setpoint at 20 Hz). Pump by DO_SET_ACTUATOR (−1 off … +1 full, PWM_PUMP_US;
+with ``pump_calibration`` the value whose PWM the measured table gives the flow at), read back from
 SERVO_OUTPUT_RAW of output ``pump_servo`` (the output given PWM_MAIN_FUNCn = 301); land or return
 at the end, pump off first, the mode confirmed by HEARTBEAT. Field ENU targets become PX4 local
 NED through ``cropduster.geo``, against the local frame's origin measured from simultaneous
@@ -31,6 +32,9 @@ from cropduster.link.vehicle import (
 )
 
 SERVO_OUTPUT_RAW_ID = 36
+# the pump output's PWM at DO_SET_ACTUATOR -1 and +1: PX4 SITL's pwm_out_sim range, fixed (it has
+# no PWM_MAIN_MINn / MAXn), and the emulator's (docs/autopilot-notes.md, "PX4 payload")
+PWM_PUMP_US = (1000.0, 2000.0)
 
 
 def servo_raw(frame: bytes, channel: int) -> int | None:
@@ -190,6 +194,7 @@ class Px4Link(VehicleLink):
 
     # ---- preparation, arming, takeoff -----------------------------------------------------
     async def prepare(self) -> None:
+        self._check_pump_table()
         tel = self.telemetry
 
         async def ready() -> bool:
@@ -211,6 +216,33 @@ class Px4Link(VehicleLink):
         await self.wait_state(
             lambda: self.state.position is not None and self._local_ref is not None, 10.0, "a position"
         )
+
+    def _check_pump_table(self) -> None:
+        """The pump calibration against the output's range PWM_PUMP_US: its off PWM must give
+        no flow and the table's highest PWM must be reachable; else a LinkError naming them."""
+        cal, (lo, hi) = self.cfg.pump_calibration, PWM_PUMP_US
+        who = f"vehicle {self.state.system_id}: output {self.cfg.pump_servo}"
+        if cal is not None and float(cal.flow_l_min(lo)) > 0.0:
+            raise LinkError(
+                f"{who} at DO_SET_ACTUATOR -1 = {lo:g} us gives {float(cal.flow_l_min(lo)):g} L/min "
+                "by vehicles.flow_calibration: the off PWM must give no flow"
+            )
+        if cal is not None and cal.pwm_us[-1] > hi:
+            raise LinkError(
+                f"{who} at DO_SET_ACTUATOR +1 = {hi:g} us is below vehicles.flow_calibration's "
+                f"highest PWM {cal.pwm_us[-1]:g} us: the pump cannot reach the table's top flow"
+            )
+
+    def actuator_value(self, rate: float) -> float:
+        """DO_SET_ACTUATOR value (-1..1) for a pump rate 0..1: with the mission's flow calibration
+        the value of the PWM the table gives that share of its highest flow at (the output spans
+        PWM_PUMP_US over -1..+1), else linear (-1 off, +1 full). set_spray quantises the rate."""
+        cal, (lo, hi) = self.cfg.pump_calibration, PWM_PUMP_US
+        if not (math.isfinite(rate) and 0.0 <= rate <= 1.0):
+            raise ValueError(f"pump level = {rate!r}: must be in [0, 1]")
+        if cal is None:
+            return -1.0 + 2.0 * rate
+        return -1.0 + 2.0 * (cal.pwm_for_level(rate, lo) - lo) / (hi - lo)
 
     async def arm_and_takeoff(self, alt_m: float) -> None:
         from mavsdk.asyncio.plugins.action import ActionError
@@ -292,7 +324,7 @@ class Px4Link(VehicleLink):
         from mavsdk.asyncio.plugins.action import ActionError
 
         rate = check_spray_rate(rate)
-        value = -1.0 + 2.0 * rate
+        value = self.actuator_value(rate)
         try:
             await self.action.set_actuator(self.cfg.pump_actuator, value)
         except ActionError as exc:
