@@ -82,7 +82,7 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
-RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0}  # Hz at least: the pump the record sums
+RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 20.0}  # Hz at least: the pump the record sums, to 50 ms
 
 
 class ArduPilotLink(ArduPilotTelemetry, VehicleLink):

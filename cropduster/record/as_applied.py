@@ -1,7 +1,13 @@
 """The as-applied map: what each drone's pump put where, from its telemetry (not from the plan).
 
 Each drone's track (GLOBAL_POSITION_INT, linear between samples) and pump flow (SERVO_OUTPUT_RAW
-held until the next report, through the Job's FlowModel) are merged on the vehicle's clock. Over
+through the Job's FlowModel) are merged on the vehicle's clock. A report gives the level the
+output has had since the previous report (`pump_changes`: at most REPORT_REACH_S back), held until
+the next report that changes it. That is the emulator's pump (a command landing between two
+physics steps sets the next step's flow, and each step's end reports it) and the lockstep
+replay's; a real autopilot's output changed at some time in between, so a level is credited at
+most one report interval early: 50 ms at the 20 Hz the links ask for, 0.3 m at 6 m/s, within the
+cell-edge rounding below. Over
 every interval with flow, the swath (a boom ``swath_m`` wide, square to the ground velocity the
 vehicle reports; to the heading when hovering) sweeps the litres pumped: the interval is cut
 into steps of at most ``SAMPLE_FRACTION`` x ``cell_m`` along the track, and each step's litres
@@ -45,7 +51,15 @@ from shapely.ops import unary_union
 from cropduster.record.flightlog import DroneLog
 from cropduster.record.job import Job
 
-__all__ = ["AppliedGrid", "DroneApplied", "AsApplied", "build_as_applied", "CELL_M", "sorties"]
+__all__ = [
+    "AppliedGrid",
+    "DroneApplied",
+    "AsApplied",
+    "build_as_applied",
+    "CELL_M",
+    "pump_changes",
+    "sorties",
+]
 
 CELL_M = 2.0  # the map's default cell edge (metres, field frame)
 SUBCELLS = 4  # deposit grid cells per map cell edge
@@ -53,6 +67,7 @@ SAMPLE_FRACTION = 1.0 / (2 * SUBCELLS)  # point spacing along and across the boo
 MAX_GROUND_SPEED_M_S = 40.0  # faster between two fixes is a position jump, not a flight
 MAX_GAP_S = 2.0  # longer between two fixes is a telemetry gap: where the litres went is unknown
 MAX_MARGIN_M = 1000.0  # the map reaches this far past the field's bounding box, no farther
+REPORT_REACH_S = 0.2  # a pump report's level reaches back to the previous report, no farther
 MIN_TRACK_SPEED_M_S = 0.3  # slower than this, the reported velocity no longer gives the track
 TAKEOFF_M, LANDED_M = 1.0, 0.5  # height above home (m) that makes a takeoff, and a landing
 
@@ -200,18 +215,22 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
         dtype=float,
     )
     t_pos = log.t_s
-    inside = (log.pump_t_s > t_pos[0]) & (log.pump_t_s < t_pos[-1])
-    t = np.union1d(t_pos, log.pump_t_s[inside])
+    pump_t = pump_changes(log.pump_t_s) if log.pump_sampled else log.pump_t_s
+    inside = (pump_t > t_pos[0]) & (pump_t < t_pos[-1])
+    t = np.union1d(t_pos, pump_t[inside])
     pos = np.column_stack([np.interp(t, t_pos, en[:, 0]), np.interp(t, t_pos, en[:, 1])])
     wall = np.interp(t, t_pos, log.wall_s)
-    k = np.searchsorted(log.pump_t_s, t[:-1], side="right") - 1
+    k = np.searchsorted(pump_t, t[:-1], side="right") - 1
     pwm = np.where(k >= 0, log.pump_pwm[np.maximum(k, 0)] if len(log.pump_pwm) else 0.0, 0.0)
     q = np.asarray(job.flow.per_second(pwm), dtype=float)
     dt = np.diff(t)
     litres = q * dt
     dry = _tank_limit(litres, t[:-1], np.interp(t[:-1], t_pos, log.rel_alt_m), job.tank_l, job.refill_s)
-    step = np.hypot(*np.diff(pos, axis=0).T)
-    jump = (step > MAX_GROUND_SPEED_M_S * np.maximum(dt, 1e-3)) | (dt > MAX_GAP_S)
+    # judged on the fixes around each interval (a pump report between two fixes splits it)
+    fix = np.clip(np.searchsorted(t_pos, t[:-1], side="right") - 1, 0, len(t_pos) - 2)
+    fix_dt = t_pos[fix + 1] - t_pos[fix]
+    step = np.hypot(*(en[fix + 1] - en[fix]).T)
+    jump = (step > MAX_GROUND_SPEED_M_S * np.maximum(fix_dt, 1e-3)) | (fix_dt > MAX_GAP_S)
     unplaced = float(litres[jump].sum())
     litres[jump] = 0.0
     on = litres > 0
@@ -234,6 +253,15 @@ def _sweep(log: DroneLog, job: Job) -> _Sweep | None:
     along /= np.hypot(along[:, 0], along[:, 1])[:, None]
     across = np.column_stack([along[:, 1], -along[:, 0]])
     return _Sweep(p0, p1, litres[on], unplaced, across, on, pos, wall, dry)
+
+
+def pump_changes(report_t_s: np.ndarray) -> np.ndarray:
+    """The time each pump report's level is taken from: the previous report's, at most
+    REPORT_REACH_S back (a longer silence is a gap the older level is held through); the first
+    report's own time."""
+    t = np.asarray(report_t_s, dtype=float).copy()
+    t[1:] = np.maximum(t[:-1], t[1:] - REPORT_REACH_S)
+    return t
 
 
 def _tank_limit(

@@ -46,7 +46,9 @@ class DroneLog:
 
     Positions: WGS84 ``lat_deg``/``lon_deg``, ``alt_m`` (MSL), ``rel_alt_m`` (above home),
     ``vel_en_m_s`` (east, north), ``hdg_deg`` (NaN when unknown). Pump: ``pump_t_s``, ``pump_pwm``
-    (0 when the output is not reported). Wind: ``wind`` rows (t_s, speed_m_s, from_deg)."""
+    (0 when the output is not reported); ``pump_sampled``: the pump times are reports of the
+    level the output has had since the previous report (a tlog), not the times it changed (an
+    emulator's own log, ``from_local``). Wind: ``wind`` rows (t_s, speed_m_s, from_deg)."""
 
     sysid: int
     t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -61,6 +63,7 @@ class DroneLog:
     pump_wall_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pump_pwm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wind: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    pump_sampled: bool = True
     records: int = 0
     skipped_bytes: int = 0
     truncated: bool = False
@@ -78,7 +81,8 @@ class DroneLog:
     ) -> DroneLog:
         """A log from samples in the field frame (e.g. an emulator's own record of where each
         vehicle was and what its pump did), so that they go through the same map as a tlog:
-        positions and pump PWM at the same times ``t_s``, velocity from the positions."""
+        positions and pump PWM at the same times ``t_s`` (each PWM from its time on), velocity
+        from the positions."""
         t = np.asarray(t_s, dtype=float)
         en = np.asarray(east_north_m, dtype=float).reshape(-1, 2)
         ll = np.array([origin.to_geodetic(e, n, up_m) for e, n in en], dtype=float).reshape(-1, 3)
@@ -96,6 +100,7 @@ class DroneLog:
             pump_t_s=t.copy(),
             pump_wall_s=wall0_s + t,
             pump_pwm=np.asarray(pump_pwm, dtype=float),
+            pump_sampled=False,
         )
 
 

@@ -22,8 +22,10 @@ from tests.job_helpers import DEMO
 
 
 def spray_logs(path: Path, mission, dt_s: float) -> list[DroneLog]:
-    """The world's spray log as drone logs: PWM from the rate through the pump's linear range
-    (1000-2000 us, the emulator's), the pump off (1000) one step after a row with no successor."""
+    """The world's spray log as drone logs, each row as the world sprayed it: its step's litres
+    (the rate over dt_s, PWM through the pump's linear range 1000-2000 us, the emulator's) in a
+    disc at the row's position (where those litres' centroid was, sim/world.py), the drone held
+    there over the step ending at the row's time and the pump off as it moves on."""
     rows: dict[int, list[tuple[float, float, float, float]]] = defaultdict(list)
     cap = float(mission.vehicles.spray_max_rate)
     with open(path, newline="") as fh:
@@ -31,19 +33,11 @@ def spray_logs(path: Path, mission, dt_s: float) -> list[DroneLog]:
             pwm = 1000.0 + 1000.0 * float(r["rate_model"]) / cap
             rows[int(r["sysid"])].append((float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), pwm))
     logs = []
+    move_s = 1e-6  # the hop to the next row's position, pump off (1e-6 s of each step's litres lost)
     for sysid, samples in sorted(rows.items()):
-        out: list[tuple[float, float, float, float]] = []
-        for k, (t, x, y, pwm) in enumerate(samples):
-            if k and t - samples[k - 1][0] > dt_s * 1.5:  # the pump was off between
-                prev = samples[k - 1]
-                out.append((prev[0], prev[1], prev[2], 1000.0))
-            # each row is the spray over the step that ends at t: it starts one step earlier
-            out.append((t - dt_s, x, y, pwm))
-            if k == len(samples) - 1:
-                out.append((t, x, y, 1000.0))
-        a = np.array(sorted(set(out)), dtype=float)
-        _, keep = np.unique(a[:, 0], return_index=True)
-        a = a[keep]
+        out = [s for t, x, y, pwm in samples for s in ((t - dt_s, x, y, pwm), (t - move_s, x, y, 1000.0))]
+        a = np.array(out, dtype=float)
+        a = a[np.argsort(a[:, 0], kind="stable")]
         logs.append(DroneLog.from_local(sysid, mission.field.origin, a[:, 0], a[:, 1:3], a[:, 3]))
     return logs
 
@@ -80,11 +74,12 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # measured on an idle machine, the pump guard's lead and the label watch on: median 0.03-0.14 %,
-    # 94.1-96.1 % of the cells within 5 % (three runs; 98.9-99.5 % before the pump changed level
-    # between ticks): the world logs each 0.2 s step at the position it began at, the tlog at
-    # 10 Hz, and they differ at the discs' rims, more often the more often the pump changes
-    assert np.median(err) < 0.01 and (err < 0.05).mean() >= 0.93, (np.median(err), (err < 0.05).mean())
+    # every cell: the world sprays each step's litres (its tanks' since the last step) at their
+    # centroid and the record takes each pump report's level from the previous report on (the
+    # emulator's pump: sim/world.py, cropduster/record/as_applied.py); measured at speedup 4 on a
+    # loaded machine (300 s): median 0.03 %, the worst cell 4.7 %, against 0.05 % / 23 % with the
+    # level held from its report on
+    assert np.median(err) < 0.01 and err.max() < 0.05, (np.median(err), err.max(), (err < 0.05).mean())
     # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
     # outside the field, in the record nor in the emulator's own log: the gate judges each disc
     # grown by its lead (max_speed x (tick + the pump's latency) + the map's 1 m rim), so a disc

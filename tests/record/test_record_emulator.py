@@ -1,6 +1,6 @@
 """The record of a flight the emulator flew: its telemetry (GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW
-at 10 Hz, packed and logged as a vehicle-<sysid>.tlog) against what the emulated vehicle knows,
-its tank's use and its own position and pump output at every 0.05 s physics step."""
+at 20 Hz as the links ask, packed and logged as a vehicle-<sysid>.tlog) against what the emulated
+vehicle knows, its tank's use and its own position and pump output at every 0.05 s physics step."""
 
 from __future__ import annotations
 
@@ -26,12 +26,13 @@ WALL0_S = 1_798_000_000.0
 
 class LoggedFlight:
     """One emulated spray drone driven directly, its telemetry logged as the link logs it, and
-    its true state (t, east, north, pump PWM) kept at every physics step."""
+    its true state (t, east, north, pump PWM) kept at every physics step: the PWM the step that
+    ends at t pumped at (a command lands between steps; the next step's tank draws by it)."""
 
     def __init__(self, run: Path, sysid: int = 1) -> None:
         self.d = Direct(params=spray_drone())
         for mid in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW):
-            assert self.d.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000) == M.MAV_RESULT_ACCEPTED
+            assert self.d.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 50_000) == M.MAV_RESULT_ACCEPTED
         self.enc = new_mavlink(self.d.v.sysid, 1)
         self.tlog = TlogWriter(run / f"vehicle-{self.d.v.sysid}.tlog")
         self.truth: list[tuple[float, float, float, float]] = []
@@ -86,15 +87,19 @@ def test_the_litres_are_the_tanks_use_and_the_cells_the_vehicles_truth(tmp_path)
     assert used > 1.0 and f.d.v.tank_l == pytest.approx(f.d.v.params["SIM_TANK_L"] - used)
     assert rec["total_l"] == pytest.approx(used, rel=0.02)
     t, e, n, pwm = np.array(f.truth).T
-    truth = build_as_applied([DroneLog.from_local(1, DEFAULT_HOME, t, np.column_stack([e, n]), pwm)], job)
+    pumped_from = np.append(pwm[1:], pwm[-1])  # each step's PWM from the step's start on
+    truth = build_as_applied(
+        [DroneLog.from_local(1, DEFAULT_HOME, t, np.column_stack([e, n]), pumped_from)], job
+    )
     mapped = build_as_applied(read_run(tmp_path, job), job)
     assert truth.total_l == pytest.approx(used, rel=0.01)
     assert mapped.grid.shape == truth.grid.shape
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 300
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # measured: median 0.2 %, 99.8 % of cells within 5 %, the worst 7 % (where the pump switched
-    # between two 10 Hz SERVO_OUTPUT_RAW reports)
+    # measured: median 0.2 %, 99.8 % of cells within 5 %, the worst 7 % (the one cell over 5 %,
+    # at the turn north to east where the pump changes too: the boom's direction from the
+    # reported velocity and from the true track part there)
     assert (err < 0.05).mean() >= 0.99 and err.max() < 0.10
     assert rec["outside_field_l"] == 0.0 and rec["findings"] == []
 
