@@ -88,10 +88,10 @@ class World:
         self.refill_s = float(mission.vehicles.refill_s)
         self._full_l = [v.tank.level_l for v in vehicles]
         self._down_since: list[float | None] = [None] * len(vehicles)
-        self._flowed: float | None = None  # emulator time (s) of the last step
-        n = len(vehicles)  # each tank's litres since the last step, and litres x where
+        n = len(vehicles)  # each tank's litres not yet sprayed by a step, and litres x where
         self._litres, self._moment = np.zeros(n), np.zeros((n, 2))
         self._tick: tuple[np.ndarray, np.ndarray] | None = None  # sprayed_l and positions, last tick
+        self._first = True  # the first update: no tick before it to gather from
         self.stations = station_points(mission.refill, self.starts)  # the crew's tender, or home
 
     def _tank_setup(self) -> None:
@@ -122,53 +122,52 @@ class World:
             self.start_s = float(t_s)
 
     def update(self, t_s: float) -> None:
-        """Step the truth up to emulator time ``t_s`` (bounded work per call), then sample; every
-        step sprays the share of full flow each pump gave since the last step (what its tank
-        lost: a level held for part of the step counts for that part) at the centroid of those
-        litres along the track (each tick's at its mean position), so the world lays the litres
-        the tanks gave where they gave them. A held world does nothing until started."""
+        """Step the truth up to emulator time ``t_s`` (bounded work per call), then sample. Each
+        step sprays what the tanks gave since the last step (the litres of every tick since, at
+        most a step of full flow: the rest carries to the next) at the centroid of those litres
+        along the track (each tick's at its mean position), so the world lays the litres the
+        tanks gave where they gave them. A held world does nothing until started."""
         if self.start_s is None:
             return
         t = t_s - self.start_s
         pos = self._positions_m()
         self._gather(pos)
-        taken: list[tuple[np.ndarray, np.ndarray]] = []
 
         def inputs(_t: float, stepping: bool) -> tuple[np.ndarray, np.ndarray]:
             if not stepping:  # the drones' own sensors read where the drones are
                 return pos, np.array([v.spray_fraction for v in self.vehicles])
-            if not taken:  # the steps of one call share what was sprayed since the last
-                taken.append(self._since_step(t_s, pos))
-            return taken[0]
+            return self._next_step(pos)
 
         self.host.update(t, inputs, after_steps=lambda: self._refill(t))
 
     def _gather(self, pos: np.ndarray) -> None:
         """Add this tick's litres of each tank (and litres x the tick's mean position) to what
-        the next step sprays."""
+        the next steps spray."""
         sprayed = np.array([v.tank.sprayed_l for v in self.vehicles], dtype=float)
+        self._first = self._tick is None
         if self._tick is not None:
             litres = np.maximum(sprayed - self._tick[0], 0.0)
             self._litres += litres
             self._moment += litres[:, None] * (pos + self._tick[1]) / 2.0
         self._tick = (sprayed, pos)
 
-    def _since_step(self, t_s: float, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(Where, each pump's mean share of full flow) since the last step (emulator time
-        ``t_s``): the centroid of its litres (``pos`` when none) and its litres over full flow
-        for that time; the flowing share now at the first step."""
-        last, self._flowed = self._flowed, t_s
-        litres, moment = self._litres, self._moment
-        self._litres, self._moment = np.zeros_like(litres), np.zeros_like(moment)
-        where = np.where(litres[:, None] > 0, moment / np.maximum(litres, 1e-300)[:, None], pos)
-        now = np.array([v.spray_fraction for v in self.vehicles])
-        if last is None or t_s <= last:
-            return pos, now
+    def _next_step(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Where, each pump's share of full flow) for one step: the gathered litres' centroid
+        (``pos`` when none) and those litres over a step of full flow, at most 1 (what is left
+        stays gathered, at the same centroid); at the first update, nothing gathered yet, the
+        flowing share now where the drones are."""
+        litres = self._litres
+        where = np.where(litres[:, None] > 0, self._moment / np.maximum(litres, 1e-300)[:, None], pos)
+        share = np.array([v.spray_fraction for v in self.vehicles])
+        if self._first:
+            return pos, share
         for i, v in enumerate(self.vehicles):
             lps = float(v.params.used["SIM_PUMP_LPS"]) if "SIM_PUMP_LPS" in v.params else 0.0
             if lps > 0.0:
-                now[i] = min(max(litres[i] / (lps * (t_s - last)), 0.0), 1.0)
-        return where, now
+                share[i] = min(litres[i] / (lps * self.dt_s), 1.0)
+                litres[i] = max(litres[i] - share[i] * lps * self.dt_s, 0.0)
+        self._moment = where * litres[:, None]
+        return where, share
 
     @property
     def next_sample(self) -> float:

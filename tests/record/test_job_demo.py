@@ -74,11 +74,11 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # every cell: the world sprays each step's litres (its tanks' since the last step) at their
-    # centroid and the record takes each pump report's level from the previous report on (the
-    # emulator's pump: sim/world.py, cropduster/record/as_applied.py); measured at speedup 4 on a
-    # loaded machine (300 s): median 0.03 %, the worst cell 4.7 %, against 0.05 % / 23 % with the
-    # level held from its report on
+    # every cell: the world sprays the litres its tanks gave, each step's at their centroid, and
+    # the record takes each 20 Hz pump report's level from the previous report on, as the
+    # emulator's pump runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded
+    # machine (load 10, this test): median 0.02 %, the worst of 3296 cells 2.7 %; the same run
+    # read with each level held from its report on: 99.5 % within 5 %, the worst 20 %
     assert np.median(err) < 0.01 and err.max() < 0.05, (np.median(err), err.max(), (err < 0.05).mean())
     # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
     # outside the field, in the record nor in the emulator's own log: the gate judges each disc
