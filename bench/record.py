@@ -1,12 +1,13 @@
 """How long the application record takes to build from a 600 s, 4-drone run (target <= 5 s).
 
 Synthesises each drone's ``vehicle-<sysid>.tlog`` as a run directory holds it: GLOBAL_POSITION_INT
-and SERVO_OUTPUT_RAW at 10 Hz (vehicle time), the planner's heartbeats, a lawnmower over its
+and SERVO_OUTPUT_RAW at ``--hz`` (20: the rate the ArduPilot link asks SERVO_OUTPUT_RAW at, both
+messages at it; vehicle time), the planner's heartbeats, a lawnmower over its
 quarter of the demo field at 6 m/s with the pump on along the lanes and off in the turns, climb
 and descent. Then times ``make_record`` (read the tlogs, build the as-applied map, write the
 GeoJSON, shapefile, TaskData, PNG, record.json and record.html), best of ``--repeat`` runs.
 
-    python bench/record.py [--seconds 600] [--drones 4] [--repeat 3] [--keep DIR]
+    python bench/record.py [--seconds 600] [--drones 4] [--hz 20] [--repeat 3] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -42,14 +43,15 @@ def lawnmower(x0: float, x1: float, y0: float, seconds: float) -> list[tuple[tup
     return legs
 
 
-def synthesise(run: Path, job: Job, drones: int, seconds: float) -> int:
-    """``drones`` tlogs in ``run``; returns their total size in bytes."""
+def synthesise(run: Path, job: Job, drones: int, seconds: float, hz: float = 20.0) -> int:
+    """``drones`` tlogs in ``run``, samples at ``hz``; returns their total size in bytes."""
     width = 200.0 / drones
     size = 0
     for k in range(drones):
         x0, x1 = 5.0 + k * width, (k + 1) * width - 5.0
-        samples = polyline_flight(lawnmower(x0, x1, 10.0, seconds - 10.0), (x0, 5.0), SPEED_M_S)
-        p = write_vehicle_tlog(run / f"vehicle-{k + 1}.tlog", k + 1, job.origin, samples[: int(seconds * 10)])
+        legs = lawnmower(x0, x1, 10.0, seconds - 10.0)
+        samples = polyline_flight(legs, (x0, 5.0), SPEED_M_S, rate_hz=hz)[: int(seconds * hz)]
+        p = write_vehicle_tlog(run / f"vehicle-{k + 1}.tlog", k + 1, job.origin, samples)
         size += p.stat().st_size
     return size
 
@@ -59,6 +61,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--drones", type=int, default=4)
+    ap.add_argument("--hz", type=float, default=20.0, help="telemetry samples per vehicle second")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", type=Path, default=None, help="write the run and its record here")
     a = ap.parse_args()
@@ -71,14 +74,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         run = a.keep or Path(tmp)
         run.mkdir(parents=True, exist_ok=True)
-        size = synthesise(run, job, a.drones, a.seconds)
+        size = synthesise(run, job, a.drones, a.seconds, a.hz)
         times = []
         for _ in range(a.repeat):
             t0 = time.perf_counter()
             rec = make_record(run, job, run)
             times.append(time.perf_counter() - t0)
     print(
-        f"{a.drones} drones x {a.seconds:g} s at 10 Hz ({size / 1e6:.1f} MB of tlogs): "
+        f"{a.drones} drones x {a.seconds:g} s at {a.hz:g} Hz ({size / 1e6:.1f} MB of tlogs): "
         f"{rec['total_l']:.3g} L on {rec['treated_area_ha']:.3g} ha, max {rec['max_l_ha']:.3g} L/ha"
     )
     print(
