@@ -30,6 +30,9 @@ if TYPE_CHECKING:
     from cropduster_sim.emulator import Emulator
 
 
+LEFT_L = 1e-9  # litres gathered and not yet sprayed below this are the subtraction's rounding
+
+
 def parse_udp_target(text: str, allow_remote: bool = False) -> tuple[str, int]:
     """'udp:HOST:PORT' -> (numeric IP, PORT), resolved once (no lookup per datagram) and
     loopback-only unless ``allow_remote``; a clear ValueError otherwise."""
@@ -165,7 +168,8 @@ class World:
             lps = float(v.params.used["SIM_PUMP_LPS"]) if "SIM_PUMP_LPS" in v.params else 0.0
             if lps > 0.0:
                 share[i] = min(litres[i] / (lps * self.dt_s), 1.0)
-                litres[i] = max(litres[i] - share[i] * lps * self.dt_s, 0.0)
+                left = litres[i] - share[i] * lps * self.dt_s
+                litres[i] = left if left > LEFT_L else 0.0  # no step for the rounding's crumbs
         self._moment = where * litres[:, None]
         return where, share
 

@@ -74,12 +74,20 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     cells = truth.grid.l_ha > 1.0
     assert cells.sum() > 500
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
-    # every cell: the world sprays the litres its tanks gave, each step's at their centroid, and
-    # the record takes each 20 Hz pump report's level from the previous report on, as the
-    # emulator's pump runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded
-    # machine (load 10, this test): median 0.02 %, the worst of 3296 cells 2.7 %; the same run
-    # read with each level held from its report on: 99.5 % within 5 %, the worst 20 %
-    assert np.median(err) < 0.01 and err.max() < 0.05, (np.median(err), err.max(), (err < 0.05).mean())
+    # the world sprays the litres its tanks gave, each step's at their centroid, and the record
+    # takes each 20 Hz pump report's level from the previous report on, as the emulator's pump
+    # runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded machine (load
+    # 8-12): this test, every one of 3296 cells within 5 % (worst 2.7 %, median 0.02 %); 300 s at
+    # speedup 4, all but 2 of 2649 (7.9 and 9.8 %, median 0.02 %): 2-4 L/ha slivers at a disc's
+    # rim where the pump pulses tick by tick (the pump guard's overrides land after a physics
+    # step's flow, the planner's commands before it, and a report cannot tell which) or a track
+    # is a centimetre off. The same runs read with each level held from its report on: 99.5 and
+    # 98.9 % within 5 %, the worst 20 and 24 %
+    assert np.median(err) < 0.001 and (err < 0.05).mean() >= 0.997 and err.max() < 0.2, (
+        np.median(err),
+        (err < 0.05).mean(),
+        err.max(),
+    )
     # nothing in the farmstead's zone or the pond's buffer, nothing off the map, and not a trace
     # outside the field, in the record nor in the emulator's own log: the gate judges each disc
     # grown by its lead (max_speed x (tick + the pump's latency) + the map's 1 m rim), so a disc
