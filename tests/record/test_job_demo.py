@@ -77,7 +77,8 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     # the world sprays the litres its tanks gave, each step's at their centroid, and the record
     # takes each 20 Hz pump report's level from the previous report on, as the emulator's pump
     # runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded machine (load
-    # 8-12): this test, every one of 3296 cells within 5 % (worst 2.7 %, median 0.02 %); 300 s at
+    # 8-12): this test twice, every cell within 5 % (3296 and 3058, worst 2.7 and 2.1 %, median
+    # 0.02 %); 300 s at
     # speedup 4, all but 2 of 2649 (7.9 and 9.8 %, median 0.02 %): 4-5 L/ha slivers at a disc's
     # rim where the pump pulses tick by tick (the pump guard's overrides land after a physics
     # step's flow, the planner's commands before it, and a report cannot tell which) or a track
