@@ -78,12 +78,11 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     # takes each 20 Hz pump report's level from the previous report on, as the emulator's pump
     # runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded machine (load
     # 8-12): this test twice, every cell within 5 % (3296 and 3058, worst 2.7 and 2.1 %, median
-    # 0.02 %); 300 s at
-    # speedup 4, all but 2 of 2649 (7.9 and 9.8 %, median 0.02 %): 4-5 L/ha slivers at a disc's
-    # rim where the pump pulses tick by tick (the pump guard's overrides land after a physics
-    # step's flow, the planner's commands before it, and a report cannot tell which) or a track
-    # is a centimetre off. The same runs read with each level held from its report on: 99.5 and
-    # 98.9 % within 5 %, the worst 20 and 24 %
+    # 0.02 %); 300 s at speedup 4, all but 2 of 2649 (7.9 and 9.8 %, median 0.02 %): 4-5 L/ha
+    # slivers at a disc's rim where the pump pulses tick by tick (the pump guard's overrides land
+    # after a physics step's flow, the planner's commands before it, and a report cannot tell
+    # which) or a track is a centimetre off. Two of these runs read with each level held from its
+    # report on: 99.5 and 98.9 % within 5 %, the worst 20 and 24 %
     assert np.median(err) < 0.001 and (err < 0.05).mean() >= 0.997 and err.max() < 0.2, (
         np.median(err),
         (err < 0.05).mean(),
