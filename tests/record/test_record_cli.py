@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 
-from cropduster.cli import record
 from cropduster.geo import GeoOrigin
 from cropduster.record.synthetic import polyline_flight, write_vehicle_tlog
 
@@ -17,14 +16,6 @@ MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 DEMO = MISSIONS / "demo-field.toml"
 ORIGIN = GeoOrigin(41.98702, -93.63125, 300.0)  # demo-field.toml's field.origin
 cli = importlib.import_module("cropduster.cli.main")  # the package exports main() under that name
-
-
-@pytest.fixture(autouse=True)
-def record_command(monkeypatch):
-    """The command as the command table holds it (added here until the table lists it)."""
-    monkeypatch.setitem(
-        cli.COMMANDS, "record", cli.Command("the application record", record.configure, record.run)
-    )
 
 
 def fly(run: Path) -> Path:

@@ -235,11 +235,14 @@ def test_a_flooding_source_gets_its_share_and_the_genuine_readings_all_theirs(tm
 
 
 async def _deliver_at_least(svc: Service, port: int, datagrams: Sequence[bytes], tx: socket.socket) -> None:
-    """Send the datagrams after whatever else is in flight, and wait until the socket is empty."""
+    """Send the datagrams after whatever else is in flight, and wait until the socket is empty:
+    at least as many datagrams read or dropped since as were sent here (the socket is FIFO),
+    and then the count still for 0.2 s."""
+    base = svc.queue.received + svc.queue.kernel_drops
     for d in datagrams:
         tx.sendto(d, ("127.0.0.1", port))
     last, still = -1, 0
-    while still < 5:  # the queue's count settles: everything sent has been read or dropped
+    while still < 10 or last - base < len(datagrams):
         await asyncio.sleep(0.02)
         now = svc.queue.received + svc.queue.kernel_drops
         still = still + 1 if now == last else 0

@@ -12,6 +12,8 @@ import os
 import resource
 import subprocess
 
+import numpy as np
+
 from tests.service_helpers import fly_command, free_udp_port, start_world, write_mission
 
 LIMIT_B = 150_000  # per file: readings.csv alone passes it about 40 mission s into the run
@@ -56,6 +58,8 @@ def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(
     with open(emu / "sprays.csv", newline="") as fh:
         sprays = list(csv.DictReader(fh))
     assert {r["sysid"] for r in sprays} == {"1", "2", "3", "4"}  # they sprayed before the stop
+    # a row of the world's spray log lays the litres its tanks gave over the step it ends
+    step_s = min(np.diff(sorted({float(r["t_s"]) for r in sprays})))
     for sysid in ("1", "2", "3", "4"):
         rtl = [float(e["t_s"]) for e in events if e["sysid"] == sysid and "->RTL" in e["text"]]
         assert rtl, (sysid, [e["text"] for e in events if e["sysid"] == sysid][-8:])
@@ -63,4 +67,6 @@ def test_a_full_run_directory_mid_flight_stops_the_team_and_exits_1_in_one_line(
         assert armed, sysid
         # stopped early: the mission runs 300 s from the takeoff (the emulator's clock starts first)
         assert rtl[0] - armed[0] < 200.0, (armed, rtl)
-        assert not [s for s in sprays if s["sysid"] == sysid and float(s["t_s"]) >= rtl[0]]
+        # and nothing of what it laid was given at or after the RTL: the pump was off before it
+        late = [s for s in sprays if s["sysid"] == sysid and float(s["t_s"]) - step_s >= rtl[0]]
+        assert not late, (rtl[0], step_s, late[:3])
