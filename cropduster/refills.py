@@ -15,8 +15,8 @@ Without a free slot it queues at its own hold point (2 x footprint + separation 
 team, from the station toward the field's middle, inside the geofence), hovering or landed
 (`refill.wait`); a freed slot goes to the most urgent (least left for its threshold, ties to the
 longest waiting) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION (guided, pump
-off, on a route inside the field at max speed) [-> QUEUED] -> LAND at the station, once there
-and slow -> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
+off, on a route inside the field at max speed, braking into its end) [-> QUEUED] -> LAND at the
+station, once there and slow -> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from cropduster.config.refill import RefillSpec
 from cropduster.controller_io import Event, EventKind, Observations
 from cropduster.guidance.routes import Route, route_inside
 
-__all__ = ["Phase", "RefillCrew", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S", "EARLY", "refills_text"]
+__all__ = ["Phase", "RefillCrew", "Trip", "DRY", "ARRIVE_M", "ARRIVE_SPEED_M_S", "EARLY", "refills_text"]
 
 DRY = 1e-9  # a tank at or below this fraction of the payload is empty
 # within this of its target at the end of its route, a drone has arrived: half the crew's 3 m
@@ -48,6 +48,33 @@ ARRIVE_SPEED_M_S = 0.5  # and this slow: sent to LAND passing at speed, an emula
 def _landed(obs: Observations, n: int) -> np.ndarray:
     """Each drone's landed flag (Observations fills it; None reads as airborne)."""
     return np.zeros(n, dtype=bool) if obs.landed is None else np.asarray(obs.landed, dtype=bool)
+
+
+class Trip:
+    """A refill route flown at its speed from t0_s that brakes at `accel` into its end, so the
+    drone stops on its target instead of overshooting it at full speed and creeping back
+    (a route ending at 6 m/s carried an emulated drone 7 m past its station)."""
+
+    def __init__(self, route: Route, t0_s: float, accel_m_s2: float) -> None:
+        self.route, self.t0_s = route, float(t0_s)
+        length = float(route.duration) * float(route.speeds.max()) if len(route.speeds) else 0.0
+        self.vmax = float(route.speeds.max()) if len(route.speeds) else 1.0
+        self.accel = max(float(accel_m_s2), 1e-6)
+        self.length = length
+        self.v = min(self.vmax, math.sqrt(2.0 * self.accel * length))  # peak: short trips brake sooner
+        brake = self.v * self.v / (2.0 * self.accel)
+        self.cruise_s = (length - brake) / self.v if self.v > 0 else 0.0
+        self.duration = self.cruise_s + (self.v / self.accel if self.v > 0 else 0.0)
+
+    def position(self, t_s: float) -> np.ndarray:
+        """The reference point at mission time t_s (held at both ends)."""
+        t = min(max(t_s - self.t0_s, 0.0), self.duration)
+        if t <= self.cruise_s:
+            s = self.v * t
+        else:
+            u = t - self.cruise_s
+            s = self.v * self.cruise_s + self.v * u - 0.5 * self.accel * u * u
+        return np.asarray(self.route.position(min(s, self.length) / self.vmax), dtype=float)
 
 
 class Phase(StrEnum):
@@ -106,7 +133,8 @@ class RefillCrew:
         self.refills = np.zeros(n, dtype=int)
         self.queue_s = np.zeros(n)
         self.why: dict[int, str] = {}
-        self._route: list[tuple[Route, float] | None] = [None] * n
+        self.accel = float(veh.max_accel_m_s2)
+        self._route: list[Trip | None] = [None] * n
         self._target = self.station.copy()
         self._held_down = np.zeros(n, dtype=bool)  # queued and landed at its hold point
 
@@ -136,10 +164,9 @@ class RefillCrew:
         for i, r in enumerate(self._route):
             if r is None:
                 continue
-            route, t0 = r
-            a = route.position(t_s - t0 + self.period_s)
-            b = route.position(t_s - t0 + 2 * self.period_s)
-            out[i] = (np.asarray(a, dtype=float), (np.asarray(b) - np.asarray(a)) / self.period_s)
+            a = r.position(t_s + self.period_s)
+            b = r.position(t_s + 2 * self.period_s)
+            out[i] = (a, (b - a) / self.period_s)
         return out
 
     def target(self, i: int) -> np.ndarray:
@@ -285,17 +312,18 @@ class RefillCrew:
         )
 
     def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
-        """Route drone i from `start` to `to` inside the field at max speed, from t_s; a start
-        measured just past the field's edge (GPS, a gust) is taken at the nearest allowed point."""
+        """Route drone i from `start` to `to` inside the field at max speed, braking into `to` at
+        vehicles.max_accel_m_s2 (`Trip`), from t_s; a start measured just past the field's edge
+        (GPS, a gust) is taken at the nearest allowed point."""
         inside = self._clamp(np.asarray(start, dtype=float).reshape(1, 2))[0]
-        self._route[i] = (route_inside(self.polygon, to, self.vmax, start=inside), t_s)
+        self._route[i] = Trip(route_inside(self.polygon, to, self.vmax, start=inside), t_s, self.accel)
         self._target[i] = to
 
     def _arrived(self, i: int, t_s: float, obs: Observations) -> bool:
         """Drone i is at the end of its route, within ARRIVE_M of its target and slower than
         ARRIVE_SPEED_M_S (a LAND at speed drifts on past the station before touching down)."""
         r = self._route[i]
-        done = r is None or t_s - r[1] >= r[0].duration
+        done = r is None or t_s - r.t0_s >= r.duration
         near = float(np.hypot(*(obs.positions_m[i] - self._target[i]))) <= ARRIVE_M
         return done and near and float(np.hypot(*obs.velocities_m_s[i])) <= ARRIVE_SPEED_M_S
 
