@@ -15,8 +15,9 @@ Without a free slot it queues at its own hold point (2 x footprint + separation 
 team, from the station toward the field's middle, inside the geofence), hovering or landed
 (`refill.wait`); a freed slot goes to the most urgent (least left for its threshold, ties to the
 longest waiting) or the nearest (`refill.queue`). Per drone: FLYING -> TO_STATION (guided, pump
-off, on a route inside the field at max speed, braking into its end) [-> QUEUED] -> LAND at the
-station, once there and slow -> LANDED for refill_s and a full tank -> TAKEOFF -> FLYING again.
+off, on a route inside the field, speeding up to max speed and braking into its end) [-> QUEUED]
+-> LAND at the station, once there and slow -> LANDED for refill_s and a full tank -> TAKEOFF
+-> FLYING again.
 """
 
 from __future__ import annotations
@@ -51,30 +52,34 @@ def _landed(obs: Observations, n: int) -> np.ndarray:
 
 
 class Trip:
-    """A refill route flown at its speed from t0_s that brakes at `accel` into its end, so the
-    drone stops on its target instead of overshooting it at full speed and creeping back
-    (a route ending at 6 m/s carried an emulated drone 7 m past its station)."""
+    """A refill route flown from t0_s at its speed, from a standstill to a standstill at `accel`
+    (a trapezoid in time along it): a drone can follow it, so it neither trails a reference
+    racing ahead nor overshoots its end at full speed and creeps back (a route flown at 6 m/s
+    from its first instant to its last carried an emulated drone 7 m past its station)."""
 
     def __init__(self, route: Route, t0_s: float, accel_m_s2: float) -> None:
         self.route, self.t0_s = route, float(t0_s)
-        length = float(route.duration) * float(route.speeds.max()) if len(route.speeds) else 0.0
         self.vmax = float(route.speeds.max()) if len(route.speeds) else 1.0
+        self.length = float(route.duration) * self.vmax
         self.accel = max(float(accel_m_s2), 1e-6)
-        self.length = length
-        self.v = min(self.vmax, math.sqrt(2.0 * self.accel * length))  # peak: short trips brake sooner
-        brake = self.v * self.v / (2.0 * self.accel)
-        self.cruise_s = (length - brake) / self.v if self.v > 0 else 0.0
-        self.duration = self.cruise_s + (self.v / self.accel if self.v > 0 else 0.0)
+        self.v = min(self.vmax, math.sqrt(self.accel * self.length))  # peak: short trips never cruise
+        self.ramp_s = self.v / self.accel  # to full speed, and from it to a stop
+        self.duration = (self.length / self.v + self.ramp_s) if self.v > 0 else 0.0
+
+    def along_m(self, t_s: float) -> float:
+        """Metres flown along the route by mission time t_s."""
+        t = min(max(t_s - self.t0_s, 0.0), self.duration)
+        a, v, ramp = self.accel, self.v, self.ramp_s
+        if t <= ramp:
+            return 0.5 * a * t * t
+        left = self.duration - t
+        if left <= ramp:
+            return self.length - 0.5 * a * left * left
+        return 0.5 * v * ramp + v * (t - ramp)
 
     def position(self, t_s: float) -> np.ndarray:
         """The reference point at mission time t_s (held at both ends)."""
-        t = min(max(t_s - self.t0_s, 0.0), self.duration)
-        if t <= self.cruise_s:
-            s = self.v * t
-        else:
-            u = t - self.cruise_s
-            s = self.v * self.cruise_s + self.v * u - 0.5 * self.accel * u * u
-        return np.asarray(self.route.position(min(s, self.length) / self.vmax), dtype=float)
+        return np.asarray(self.route.position(min(self.along_m(t_s), self.length) / self.vmax), dtype=float)
 
 
 class Phase(StrEnum):
@@ -312,9 +317,9 @@ class RefillCrew:
         )
 
     def _go(self, i: int, t_s: float, start: np.ndarray, to: np.ndarray) -> None:
-        """Route drone i from `start` to `to` inside the field at max speed, braking into `to` at
-        vehicles.max_accel_m_s2 (`Trip`), from t_s; a start measured just past the field's edge
-        (GPS, a gust) is taken at the nearest allowed point."""
+        """Route drone i from `start` to `to` inside the field at max speed, speeding up and
+        braking at vehicles.max_accel_m_s2 (`Trip`), from t_s; a start measured just past the
+        field's edge (GPS, a gust) is taken at the nearest allowed point."""
         inside = self._clamp(np.asarray(start, dtype=float).reshape(1, 2))[0]
         self._route[i] = Trip(route_inside(self.polygon, to, self.vmax, start=inside), t_s, self.accel)
         self._target[i] = to
