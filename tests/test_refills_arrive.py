@@ -22,13 +22,14 @@ from shapely.geometry import Polygon
 from cropduster.guidance.routes import route_inside
 from cropduster.link.progress import ProgressWatch
 from cropduster.refills import Trip
-from tests.service_helpers import decisions, emulator_events, free_udp_port, run_planner, start_world
+from tests.service_helpers import decisions, emulator_events, free_udp_port, run_planner, start_world, tracks
 from tests.service_helpers import write_mission as write_service_mission
 
 SPEEDUP = 25.0
 HOME = (15.0, 8.0)  # the one drone's home
 STATION = (105.0, 75.0)  # its tender, across the field: a long trip there at full speed
-TRIP_SPEED_M_S = 8.0  # that full speed: unbraked, 8 m/s at the station carries a drone 10 m on
+TRIP_SPEED_M_S = 8.0  # that full speed: unbraked, 8 m/s at the station carries a drone 15 m on
+OVERSHOOT_M = 5.0  # braked into the station, it stays this near once there (measured: 2.0 m)
 
 
 def test_a_trip_speeds_up_and_brakes_into_its_end_at_the_given_acceleration() -> None:
@@ -131,6 +132,14 @@ def test_a_refill_trip_over_real_sockets_lands_at_the_station_with_no_no_progres
     summary = json.loads((out / "summary.json").read_text())
     assert summary["refills"][0] >= 1, summary["refills"]
     assert not _no_progress(out), _no_progress(out)
+    # the emulator's track (1 Hz, metres east/north of home): once at the station, it stays
+    # near it until it lands (unbraked, the trip's end at 8 m/s carried it 15 m past it)
+    rel = np.subtract(STATION, HOME)
+    rows = [r for r in tracks(emu) if r["armed"] == "1"]
+    d = [float(np.hypot(float(r["east_m"]) - rel[0], float(r["north_m"]) - rel[1])) for r in rows]
+    there = next(k for k, x in enumerate(d) if x <= 1.5)
+    landing = next(k for k in range(there, len(rows)) if rows[k]["mode"] == "9")
+    assert max(d[there:landing]) < OVERSHOOT_M, d[there:landing]
     said = [w for _, w in summary["vehicles"][0]["events"] if w.startswith("no progress")]
     assert not said, said
 
