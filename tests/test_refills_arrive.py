@@ -91,14 +91,14 @@ def _one_drone_mission(tmp_path: Path) -> Path:
 
 def _fly(tmp_path: Path, mp: Path, ignore_trip: bool) -> tuple[Any, Path, Path, int]:
     """`cropduster fly` of the one-drone mission against the emulator; with `ignore_trip` the
-    emulated vehicle drops every target from the first refill-route setpoint on (8 m/s of
-    feed-forward: the coverage's setpoints are far slower), silently, staying in GUIDED."""
+    emulated vehicle drops every target once the trip's setpoints near its cruise speed (over
+    0.8 x 8 m/s of feed-forward: the coverage's are far slower), silently, staying in GUIDED."""
     port = free_udp_port()
     emu, out = tmp_path / "emu", tmp_path / "run"
     th = start_world(mp, emu, port, speedup=SPEEDUP)
     dropped = [0]
     if ignore_trip:
-        vehicle = th.emu.vehicles[0]
+        vehicle: Any = th.emu.vehicles[0]  # its setpoint handler wrapped (sim/messages.py)
         apply = vehicle._setpoint
 
         def deaf(sp: Any) -> None:
@@ -153,5 +153,8 @@ def test_a_drone_ignoring_its_targets_on_the_way_to_the_station_is_still_flagged
     flagged = _no_progress(out)
     assert flagged and flagged[0][0] > sent, (sent, flagged[:2])
     assert "mode GUIDED" in flagged[0][1]["detail"], flagged[0]
+    for rec in dec:  # pump off and out of the coverage from the trip on
+        if rec["t"] >= sent:
+            assert rec["rates"][0] == 0.0 and not rec["in_coverage"][0], rec
     assert not any(e["kind"] == "land" for d in dec for e in d.get("events", []))  # never arrived
     assert not any("tank refilled" in e["text"] for e in emulator_events(emu))
