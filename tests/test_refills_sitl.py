@@ -41,10 +41,11 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "3"))
 HOME_M = (15.0, 8.0)  # the drone's start point (field frame, m)
 STATION = (45.0, 30.0)  # the tender: 37.2 m from home, inside the field, clear of the no-spray zone
 BELOW = 0.15
-PAYLOAD = 2.0  # the tapering law reaches BELOW after about a minute of spraying
+PAYLOAD = 2.0
+K = 2.0  # the law k: the pump at spray_max_rate until half the tank, then tapering (~25 s)
 MAX_RATE, TIME_SCALE_S = 4.0, 100.0  # the service mission's spray_max_rate and field.time_scale_s
 PWM_OFF, PWM_FULL = 1000, 2000  # spray-drone.parm's SERVO9_MIN/MAX: the link's linear pump scale
-T_END = 220.0
+T_END = 240.0
 OBSERVER_SYSID = 250
 
 
@@ -118,7 +119,7 @@ class SitlObserver:
 
 def write_mission(tmp: Path) -> Path:
     """The service tests' mission with one drone at HOME_M, a small tank, the tender at STATION."""
-    p = write_service_mission(tmp, t_end=T_END, payload=PAYLOAD, refill_s=10.0, law="original", k=0.5)
+    p = write_service_mission(tmp, t_end=T_END, payload=PAYLOAD, refill_s=10.0, law="original", k=K)
     text = p.read_text().replace("fence_margin_m = 3.0\n", f"fence_margin_m = 3.0\nrefill_below = {BELOW}\n")
     text = text.replace("count = 4\n", "count = 1\n").replace(
         "initial_m = [[15.0, 8.0], [35.0, 8.0], [55.0, 8.0], [75.0, 8.0]]",
@@ -198,7 +199,9 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
     assert any("refill confirmed by the crew" in x for x in lines), lines[-20:]
     s = obs.seen
     pwm, pos, armed = s.pwm, np.array(s.pos), s.armed
-    assert pwm and pwm[0][1] == PWM_OFF, pwm[:3]  # the record begins before the first spray
+    assert pwm and pwm[0][1] <= PWM_OFF, pwm[
+        :3
+    ]  # the record begins before the first spray (0: no output yet)
     level = tank(pwm)
     below = np.flatnonzero(level < BELOW * PAYLOAD)
     assert below.size, f"the tank never fell below {BELOW}: {level[-1]:.3f} left"
