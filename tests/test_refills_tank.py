@@ -88,3 +88,42 @@ def test_a_lagging_planner_counts_a_refill_by_the_mission_clock_not_by_its_catch
     clock.t = due + 0.1
     team.observe(130.4, [], [d], clock, set())  # type: ignore[arg-type]
     assert d.payload == full
+
+
+def test_the_crew_is_asked_once_per_refill_and_the_confirming_tick_asks_nothing() -> None:
+    """`fly --refill-confirm`: one prompt when the drone lands at its station, one confirmation
+    when the crew's Enter arrives, and no second prompt in the tick that fills the tank (on
+    SITL a second prompt right after the confirmation was answered as a second refill)."""
+    import os
+    import time
+
+    from cropduster.service.crew_confirm import CrewConfirm
+
+    m = load_mission(DEMO)
+    period = float(m.model.dt) * float(m.field.time_scale_s)
+    rd, wr = os.pipe()
+    said: list[str] = []
+    crew = CrewConfirm(os.fdopen(rd), say=said.append)
+    team = TeamTick(m, period, watchdog=None, confirm=crew)  # type: ignore[arg-type]
+    full = float(m.vehicles.payload)
+    d = _drone(0, full, 0.0)
+    d.payload = 0.5 * full
+    d.link.state.armed = False  # landed and disarmed at its station (its home)
+    d.link.state.x_m, d.link.state.y_m = (float(v) for v in m.vehicles.initial_m[0])
+    clock = _Clock()
+    team.observe(0.0, [], [d], clock, set())  # type: ignore[arg-type]
+    assert [s for s in said if "is at the refill station" in s] and d.payload == 0.5 * full, said
+    os.write(wr, b"\n")
+    end, k = time.monotonic() + 5.0, 0
+    while d.payload < full and time.monotonic() < end:  # ticks until the reader thread has the line
+        k += 1
+        clock.t = k * period
+        team.observe(k * period, [], [d], clock, set())  # type: ignore[arg-type]
+        time.sleep(0.01)
+    for j in range(k + 1, k + 4):  # and a few more, the tank full
+        clock.t = j * period
+        team.observe(j * period, [], [d], clock, set())  # type: ignore[arg-type]
+    os.close(wr)
+    assert d.payload == full
+    assert sum("is at the refill station" in s for s in said) == 1, said
+    assert sum("refill confirmed by the crew" in s for s in said) == 1, said

@@ -106,8 +106,9 @@ class TeamTick:
             if d.payload >= self.full:
                 return
             if self.confirm is not None:
-                self.confirm.wait(sysid, t_s)
                 done = sysid in self._confirmed
+                if not done:  # asked once, never again in the tick that confirms it
+                    self.confirm.wait(sysid, t_s)
             else:
                 done = now - d.landed_since >= self.refill_due_s
             if done:
