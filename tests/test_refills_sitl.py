@@ -196,7 +196,9 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
         stop_sitl(proc)
     print("".join(lines[-15:]))
     assert planner.returncode == 0, err[-2000:]
-    assert any("refill confirmed by the crew" in x for x in lines), lines[-20:]
+    # one refill, one question to the crew, one confirmation
+    assert sum("is at the refill station" in x for x in lines) == 1, lines[-20:]
+    assert sum("refill confirmed by the crew" in x for x in lines) == 1, lines[-20:]
     s = obs.seen
     pwm, pos, armed = s.pwm, np.array(s.pos), s.armed
     assert pwm and pwm[0][1] <= PWM_OFF, pwm[
@@ -214,6 +216,8 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
     # airborne again: the first position above 1 m (min_spray_alt_m) after the touchdown
     t_up = next(t for t, _, _, alt in pos if t > t_down and alt > 1.0)
     t_last_on = max((t for t, p in pwm if t <= t_below + 5.0 and p > PWM_OFF), default=float("nan"))
+    # the planner charges its tank and turns the pump off on its tick (period_s 0.5 s): two
+    # ticks of slack after the crossing of the tank integrated from the pump's own output
     on_between = [(t, p) for t, p in pwm if t_below + 1.0 < t < t_up and p > PWM_OFF]
     sprayed_after = [(t, p) for t, p in pwm if t > t_up and p > PWM_OFF]
     dec = decisions(out)
@@ -230,6 +234,7 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
         f"sprayed again {sprayed_after[0][0] - t_up if sprayed_after else float('nan'):.1f} s after; "
         f"planner's refill pump_off at mission t {sent}"
     )
+    assert sent, "the planner never sent the drone to refill"
     assert on_between == [], on_between[:5]
     assert d_station <= 3.0 and d_home > 30.0, (d_station, d_home)
     assert t_up - t_down >= 10.0  # on the ground for refill_s at least
