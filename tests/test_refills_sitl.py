@@ -41,6 +41,7 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "3"))
 HOME_M = (15.0, 8.0)  # the drone's start point (field frame, m)
 STATION = (45.0, 30.0)  # the tender: 37.2 m from home, inside the field, clear of the no-spray zone
 BELOW = 0.15
+TANK_SLACK = 0.02  # of the tank: measured 0.2-1.0 % (docs: tests/test_refills_sitl.py header)
 PAYLOAD = 2.0
 K = 2.0  # the law k: the pump at spray_max_rate until half the tank, then tapering (~25 s)
 MAX_RATE, TIME_SCALE_S = 4.0, 100.0  # the service mission's spray_max_rate and field.time_scale_s
@@ -215,10 +216,12 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
     d_home = float(np.hypot(at[1] - HOME_M[0], at[2] - HOME_M[1]))
     # airborne again: the first position above 1 m (min_spray_alt_m) after the touchdown
     t_up = next(t for t, _, _, alt in pos if t > t_down and alt > 1.0)
-    t_last_on = max((t for t, p in pwm if t <= t_below + 5.0 and p > PWM_OFF), default=float("nan"))
-    # the planner charges its tank and turns the pump off on its tick (period_s 0.5 s): two
-    # ticks of slack after the crossing of the tank integrated from the pump's own output
-    on_between = [(t, p) for t, p in pwm if t_below + 1.0 < t < t_up and p > PWM_OFF]
+    # the pump's cut for the refill: the first report off after the crossing. The planner counts
+    # the tank itself (cropduster.service.tick: the acknowledged rate on its mission clock, per
+    # 0.5 s tick), so its crossing may trail the output's by TANK_SLACK of the tank at most
+    k_cut = next(k for k in range(below[0], len(pwm)) if pwm[k][1] <= PWM_OFF)
+    t_cut, left_cut = pwm[k_cut][0], float(level[k_cut]) / PAYLOAD
+    on_between = [(t, p) for t, p in pwm if t_cut < t < t_up and p > PWM_OFF]
     sprayed_after = [(t, p) for t, p in pwm if t > t_up and p > PWM_OFF]
     dec = decisions(out)
     sent = [
@@ -228,13 +231,14 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
         if e["kind"] == "pump_off" and e["reason"] == "refill"
     ]
     print(
-        f"SITL x{SPEEDUP:g}: tank below {BELOW} at boot t {t_below:.1f} s (last pump-on report "
-        f"{t_last_on - t_below:+.2f} s from it), touchdown {t_down:.1f} s at {d_station:.2f} m from the "
-        f"tender ({d_home:.1f} m from home), airborne {t_up:.1f} s: pump off {t_up - t_below:.1f} s; "
+        f"SITL x{SPEEDUP:g}: tank below {BELOW} at boot t {t_below:.1f} s, pump cut {t_cut - t_below:+.2f} s "
+        f"from it at {left_cut:.1%} of the tank, touchdown {t_down:.1f} s at {d_station:.2f} m from the "
+        f"tender ({d_home:.1f} m from home), airborne {t_up:.1f} s: pump off {t_up - t_cut:.1f} s; "
         f"sprayed again {sprayed_after[0][0] - t_up if sprayed_after else float('nan'):.1f} s after; "
         f"planner's refill pump_off at mission t {sent}"
     )
     assert sent, "the planner never sent the drone to refill"
+    assert left_cut >= BELOW - TANK_SLACK, (t_below, t_cut, left_cut)
     assert on_between == [], on_between[:5]
     assert d_station <= 3.0 and d_home > 30.0, (d_station, d_home)
     assert t_up - t_down >= 10.0  # on the ground for refill_s at least
