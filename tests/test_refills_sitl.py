@@ -6,7 +6,16 @@ The truth is SITL's own output read by an independent client (system 250) on its
 SERVO_OUTPUT_RAW (the pump's PWM, integrated into the tank at the linear servo calibration the
 link uses), GLOBAL_POSITION_INT and HEARTBEAT (armed). From the moment that tank fell below
 `vehicles.refill_below` the pump stays off until the drone is airborne again after the refill;
-it touched down at the tender, not at home; it took off again and sprayed.
+it touched down at the tender, not at home; it took off again and sprayed. The planner counts
+the tank itself (cropduster.service.tick), so its cut may trail the output's crossing: by at
+most TANK_SLACK of the tank.
+
+Measured 24 Dec 2026 (ArduCopter 4.7.0-dev SITL at speedup 3, 85 s of wall time, three runs):
+the cut 0.05-1.05 s after the output's crossing, at 14.0-14.9 % of the tank; touchdown 0.20-0.24 m
+from the tender (37.4 m from home); 15.3-15.5 s on the ground; the pump off 41.1-41.4 s from
+the cut to 1 m up again, and on again 1.5-1.7 s later. The emulator on the same mission: cut
+0.54 s after the crossing at 14.5 %, touchdown 0.28 m from the tender, 15.7 s on the ground,
+pump off 41.9 s, on again 2.1 s after 1 m; it joins 36 mission s sooner (no EKF wait).
 
 Enabled when ARDUCOPTER_SITL names the SITL binary; inside a private network namespace::
 
@@ -41,7 +50,7 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "3"))
 HOME_M = (15.0, 8.0)  # the drone's start point (field frame, m)
 STATION = (45.0, 30.0)  # the tender: 37.2 m from home, inside the field, clear of the no-spray zone
 BELOW = 0.15
-TANK_SLACK = 0.02  # of the tank: measured 0.2-1.0 % (docs: tests/test_refills_sitl.py header)
+TANK_SLACK = 0.02  # of the tank below refill_below at the cut: measured 0.1-1.0 %
 PAYLOAD = 2.0
 K = 2.0  # the law k: the pump at spray_max_rate until half the tank, then tapering (~25 s)
 MAX_RATE, TIME_SCALE_S = 4.0, 100.0  # the service mission's spray_max_rate and field.time_scale_s
