@@ -10,9 +10,9 @@ it touched down at the tender, not at home; it took off again and sprayed. The p
 the tank itself (cropduster.service.tick), so its cut may trail the output's crossing: by at
 most TANK_SLACK of the tank.
 
-Measured 24 Dec 2026 (ArduCopter 4.7.0-dev SITL at speedup 3, 85 s of wall time, three runs):
-the cut 0.05-1.1 s after the output's crossing, at 14.0-14.9 % of the tank; touchdown 0.20-0.24 m
-from the tender (37.4 m from home); 15.3-15.5 s on the ground; the pump off 41.1-41.4 s from
+Measured 24 Dec 2026 (ArduCopter 4.7.0-dev SITL at speedup 3, 85 s of wall time, four runs):
+the cut 0.05-1.2 s after the output's crossing, at 14.0-14.9 % of the tank; touchdown 0.20-0.24 m
+from the tender (37.4 m from home); 15.3-15.5 s on the ground; the pump off 40.5-41.4 s from
 the cut to 1 m up again, and on again 1.5-1.7 s later. The emulator on the same mission: cut
 0.54 s after the crossing at 14.5 %, touchdown 0.28 m from the tender, 15.7 s on the ground,
 pump off 41.9 s, on again 2.1 s after 1 m; it joins 36 mission s sooner (no EKF wait).
