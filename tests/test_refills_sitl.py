@@ -20,7 +20,7 @@ pump off 41.9 s, on again 2.1 s after 1 m; it joins 36 mission s sooner (no EKF 
 Enabled when ARDUCOPTER_SITL names the SITL binary; inside a private network namespace::
 
     unshare -n bash -c 'ip link set lo up; ARDUCOPTER_SITL=/work/shared/sitl/arducopter \\
-        python -m pytest tests/test_refills_sitl.py -q -s'
+        python -m pytest tests/test_refills_sitl.py -q -s -n 0'
 """
 
 from __future__ import annotations
