@@ -54,6 +54,8 @@ FLIGHTS = (
     "tests/web/test_web_replay.py",
     "tests/test_refills_fly.py",
     "tests/test_refills_confirm.py",
+    "tests/test_refills_arrive.py",
+    "tests/test_refills_sitl.py",
     "tests/web/test_web_browser.py",
     "tests/sensors/test_sensor_trust.py",
     "tests/sensors/test_sensor_hostile.py",
