@@ -121,7 +121,8 @@ def summary_screen(
 ) -> str:
     """The demo's closing screen from its summary.json `s` and readings.csv verdicts: the pest
     amount flown vs without control, the estimate's error, the readings, the command lag
-    against its healthy bound (a WARNING line when its p99 exceeds vehicles.link_timeout_s)."""
+    against its healthy bound (a WARNING line when its p99 exceeds vehicles.link_timeout_s),
+    and each drone's refills and its time queued for the station."""
     w = 44  # label column
 
     def row(label: str, value: str, note: str = "") -> str:
@@ -183,6 +184,17 @@ def summary_screen(
             f"= {link_timeout_s:g} s:",
             "           the run completed, but the planner fell behind and its commands reached",
             "           the drones late (an overloaded machine? a lower --speedup helps)",
+        ]
+    refills = s.get("refills") or []
+    if refills:
+        queue = s.get("refill_queue_s") or [0.0] * len(refills)
+        lines += [
+            "",
+            f"  refills at the station ({sum(refills)} in all)",
+            *(
+                row(f"drone {k + 1}: refills, queue", f"{n}, {q:.0f} s")
+                for k, (n, q) in enumerate(zip(refills, queue, strict=False))
+            ),
         ]
     lines += [
         "",

@@ -97,3 +97,15 @@ def test_fly_and_replay_name_the_readings_by_verdict() -> None:
         == "accepted 90953, rejected 12 (outside 7, negative 5)"
     )
     assert readings_text({"accepted": 3}) == "accepted 3, rejected 0"
+
+
+def test_screen_shows_each_drones_refills_and_queue(tmp_path: Path) -> None:
+    """summary.json's `refills` and `refill_queue_s`, one row per drone; none without refills."""
+    s = _summary(0.4) | {"refills": [2, 1], "refill_queue_s": [12.4, 0.0]}
+    verdicts = reading_verdicts(_readings(tmp_path / "readings.csv"))
+    kw = dict(drones=2, wall_s=71.0, errors=0, link_timeout_s=1.0, start_s=40.0, out=tmp_path)
+    lines = summary_screen(s, verdicts, **kw).splitlines()
+    assert any(ln.strip() == "refills at the station (3 in all)" for ln in lines)
+    assert _row(lines, "drone 1: refills, queue") == ["2,", "12", "s"]
+    assert _row(lines, "drone 2: refills, queue") == ["1,", "0", "s"]
+    assert not any("refills" in ln for ln in summary_screen(_summary(0.4), verdicts, **kw).splitlines())
