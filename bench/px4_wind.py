@@ -3,9 +3,10 @@ API link (14540), 20 s on the ground, then (optionally) EKF2 drag fusion set and
 for at 1 Hz, then armed, NAV_TAKEOFF and `--flight-s` in the air. Prints a table of message
 counts per phase and the first and last WIND_COV (docs/autopilot-notes.md "PX4 wind estimate").
 
-Run PX4 SITL first, inside the same private network namespace:
+Run PX4 SITL first (PX4_SITL: its folder, with run-sihsim.sh), inside the same private network
+namespace:
 
-    unshare -n bash -c 'ip link set lo up; ../shared/px4sitl/run-sihsim.sh "$(mktemp -d)" > px4.log 2>&1 &
+    unshare -n bash -c 'ip link set lo up; "$PX4_SITL"/run-sihsim.sh "$(mktemp -d)" > px4.log 2>&1 &
         python bench/px4_wind.py --drag'
 """
 

@@ -6,9 +6,9 @@ step (the emulator: a first-order lag of SIM_WIND_TC, 5 s: 0.5 / 5.0 / 11.5 s).
 Start the vehicle first (TCP 5760), SITL inside a private network namespace, with the drag
 coefficients of tests/weather/test_wind_sitl.py in a defaults file:
 
-    unshare -n bash -c 'ip link set lo up; ../shared/sitl/arducopter -w --model + --speedup 5 \\
-        --defaults ../shared/sitl/copter.parm,wind.parm -I0 --home 41.98702,-93.63125,300,0 &
-        python bench/wind_step.py --speedup 5'
+    unshare -n bash -c 'ip link set lo up; "$ARDUCOPTER_SITL" -w --model + --speedup 5 \\
+        --defaults "$(dirname "$ARDUCOPTER_SITL")"/copter.parm,wind.parm -I0 \\
+        --home 41.98702,-93.63125,300,0 & python bench/wind_step.py --speedup 5'
     cropduster-sim --speedup 5 & python bench/wind_step.py --speedup 5
 """
 
@@ -17,34 +17,23 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import sys
 import time
+from pathlib import Path
 
 from cropduster.geo import GeoOrigin
-from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests package
+from tests.sitl_helpers import connect_retrying  # noqa: E402
 
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
 BEFORE, AFTER = 2.0, 6.0  # m/s
 
 
-async def _connect(cfg: LinkConfig) -> ArduPilotLink:
-    """The link, retried for 30 s while the vehicle boots."""
-    end = time.monotonic() + 30
-    while True:
-        link = ArduPilotLink(cfg)
-        try:
-            await link.connect()
-            return link
-        except Exception:
-            await link.close()
-            if time.monotonic() > end:
-                raise
-            await asyncio.sleep(0.5)
-
-
 async def run(conn: str, speedup: float, settle_s: float, after_s: float) -> list[tuple[float, float]]:
     """(vehicle s since the step, WIND speed m/s), sampled each vehicle second."""
-    link = await _connect(LinkConfig(conn, origin=HOME, speedup=speedup))
+    link = await connect_retrying(LinkConfig(conn, origin=HOME, speedup=speedup))
     try:
         await link.prepare()
         for name, value in (("SIM_WIND_SPD", BEFORE), ("SIM_WIND_DIR", 270.0), ("SIM_WIND_TURB", 0.0)):

@@ -3,10 +3,14 @@ run inside `unshare -n`, as SITL listens on every interface). One place for its 
 
 from __future__ import annotations
 
+import asyncio
 import subprocess
 import time
 from collections.abc import Sequence
 from pathlib import Path
+
+from cropduster.link.ardupilot import ArduPilotLink
+from cropduster.link.vehicle import LinkConfig
 
 HOME = "41.98702,-93.63125,300,0"  # lat, lon, alt (m), heading: the tests' home
 PORT = 5760  # SITL's first TCP port (-I0); the second, 5762, serves an observer
@@ -44,3 +48,19 @@ def stop_sitl(proc: subprocess.Popen) -> None:
         proc.wait(10)
     except subprocess.TimeoutExpired:
         proc.kill()
+
+
+async def connect_retrying(cfg: LinkConfig, timeout_s: float = 30.0) -> ArduPilotLink:
+    """An ArduPilotLink to SITL, retried every 0.5 s for `timeout_s` wall seconds while it boots
+    (its TCP port opens before it answers)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        link = ArduPilotLink(cfg)
+        try:
+            await link.connect()
+            return link
+        except Exception:
+            await link.close()
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(0.5)

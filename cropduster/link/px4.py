@@ -21,6 +21,7 @@ from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, enu_to_ned, ned_to_enu
+from cropduster.link.codec import frame_payload
 from cropduster.link.px4_wind import WindCovReader
 from cropduster.link.relay import FrameRelay
 from cropduster.link.vehicle import (
@@ -41,14 +42,10 @@ PWM_PUMP_US = (1000.0, 2000.0)
 def servo_raw(frame: bytes, channel: int) -> int | None:
     """Output ``channel``'s PWM (µs) from a raw SERVO_OUTPUT_RAW frame of port 0, else None
     (any other message: only its header is read). MAVLink 2 trims trailing zero bytes."""
-    if len(frame) > 9 and frame[0] == 0xFD:
-        msgid, payload = int.from_bytes(frame[7:10], "little"), frame[10 : 10 + frame[1]]
-    elif len(frame) > 5 and frame[0] == 0xFE:
-        msgid, payload = frame[5], frame[6 : 6 + frame[1]]
-    else:
+    got = frame_payload(frame)
+    if got is None or got[0] != SERVO_OUTPUT_RAW_ID:
         return None
-    if msgid != SERVO_OUTPUT_RAW_ID:
-        return None
+    payload = got[1]
     payload = payload.ljust(37, b"\0")  # time_usec u32, servo1..8 u16, port u8, servo9..16 u16
     if payload[20] != 0:
         return None

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import struct
 
+from cropduster.link.codec import frame_payload
 from cropduster.link.vehicle import VehicleState
 
 __all__ = ["MAX_VAR_M2_S2", "WIND_COV_ID", "WindCovReader", "wind_cov"]
@@ -25,14 +26,10 @@ _PAYLOAD = struct.Struct("<Qffff")  # time_usec, wind_x (north), wind_y (east), 
 def wind_cov(frame: bytes) -> tuple[float, float, float] | None:
     """(north m/s, east m/s, horizontal variance m^2/s^2) from a raw WIND_COV frame (MAVLink 1
     or 2), else None (any other message: only its header is read). MAVLink 2 trims zeros."""
-    if len(frame) > 9 and frame[0] == 0xFD:
-        msgid, payload = int.from_bytes(frame[7:10], "little"), frame[10 : 10 + frame[1]]
-    elif len(frame) > 5 and frame[0] == 0xFE:
-        msgid, payload = frame[5], frame[6 : 6 + frame[1]]
-    else:
+    got = frame_payload(frame)
+    if got is None or got[0] != WIND_COV_ID:
         return None
-    if msgid != WIND_COV_ID:
-        return None
+    payload = got[1]
     _, north, east, _, var = _PAYLOAD.unpack(payload.ljust(_PAYLOAD.size, b"\0")[: _PAYLOAD.size])
     return north, east, var
 

@@ -21,10 +21,9 @@ from pathlib import Path
 import pytest
 
 from cropduster.geo import GeoOrigin, from_degE7
-from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig, Setpoint
 from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from tests.sitl_helpers import start_sitl, stop_sitl
+from tests.sitl_helpers import connect_retrying, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
@@ -57,20 +56,6 @@ def observer_position(port: int) -> tuple[tuple[float, float, float], int | None
         g.close()
 
 
-async def _connect(cfg: LinkConfig) -> ArduPilotLink:
-    end = time.monotonic() + 30
-    while True:
-        link = ArduPilotLink(cfg)
-        try:
-            await link.connect()
-            return link
-        except Exception:
-            await link.close()
-            if time.monotonic() > end:
-                raise
-            await asyncio.sleep(0.5)
-
-
 def fly_sequence(port: int, observer_port: int, speedup: float, tlog: Path) -> dict[str, float]:
     """Connect, EKF wait, GUIDED, arm, take off, goto, a target outside the fence, servo, RTL;
     checked by an independent observer client. Returns the figures (vehicle seconds, metres)."""
@@ -79,7 +64,7 @@ def fly_sequence(port: int, observer_port: int, speedup: float, tlog: Path) -> d
     async def fly() -> None:
         cfg = LinkConfig(f"tcp:127.0.0.1:{port}", origin=HOME, speedup=speedup, tlog=tlog)
         t0 = time.monotonic()
-        link = await _connect(cfg)
+        link = await connect_retrying(cfg)
 
         async def observe():
             return await asyncio.to_thread(observer_position, observer_port)

@@ -23,11 +23,10 @@ from cropduster.config import load_mission
 from cropduster.control import Controller
 from cropduster.controller_io import Observations
 from cropduster.geo import GeoOrigin
-from cropduster.link.ardupilot import ArduPilotLink
 from cropduster.link.vehicle import LinkConfig
 from cropduster.simulation.world import TruthWorld
 from cropduster.weather.aim import team_wind
-from tests.sitl_helpers import start_sitl, stop_sitl
+from tests.sitl_helpers import connect_retrying, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 HOME = GeoOrigin(41.98702, -93.63125, 300.0)
@@ -35,25 +34,11 @@ SPEEDUP = float(os.environ.get("ARDUCOPTER_SITL_SPEEDUP", "5"))
 DEMO = Path(__file__).resolve().parents[2] / "missions" / "demo-field.toml"
 
 
-async def _connect(cfg: LinkConfig) -> ArduPilotLink:
-    end = time.monotonic() + 30
-    while True:
-        link = ArduPilotLink(cfg)
-        try:
-            await link.connect()
-            return link
-        except Exception:
-            await link.close()
-            if time.monotonic() > end:
-                raise
-            await asyncio.sleep(0.5)
-
-
 def _wind_in_flight(hover_s: float) -> list[tuple[float, float, float]]:
     """(vehicle s since takeoff, speed m/s, from deg) of the link's wind while SITL hovers."""
 
     async def run() -> list[tuple[float, float, float]]:
-        link = await _connect(LinkConfig("tcp:127.0.0.1:5760", origin=HOME, speedup=SPEEDUP))
+        link = await connect_retrying(LinkConfig("tcp:127.0.0.1:5760", origin=HOME, speedup=SPEEDUP))
         try:
             await link.prepare()
             await link.arm_and_takeoff(10.0)
