@@ -26,23 +26,10 @@ import numpy as np
 
 from cropduster.config import Mission, load_mission
 from cropduster.simulation.closed_loop import SampleEvent, SimOptions, StepEvent, evolve
-from cropduster.weather.truth import ON_TARGET, DriftLedger
+from cropduster.simulation.world import drift_ledger
+from cropduster.weather.truth import ON_TARGET
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
-
-
-def ledger_of(mission: Mission) -> DriftLedger:
-    """A fresh drift ledger of the mission's truth (the one TruthWorld builds)."""
-    f = mission.field
-    return DriftLedger(
-        mission.weather,
-        f.polygon,
-        f.no_spray,
-        footprint_radius_m=mission.vehicles.footprint_radius_m,
-        scale_m=f.scale_m,
-        bbox_min_m=f.bbox_min_m,
-        dt_model=float(mission.model.dt),
-    )
 
 
 @dataclass
@@ -67,7 +54,7 @@ class Case:
 
 def run(mission: Mission, control: bool = True) -> Case:
     """One in-process run, its sprays booked by a drift ledger replayed over the steps."""
-    ledger = ledger_of(mission)
+    ledger = drift_ledger(mission)
     dt_s = float(mission.model.dt) * float(mission.field.time_scale_s)
     limit = mission.weather.max_wind_m_s
     final, over_s, pump_over_s, cuts = 0.0, 0.0, 0.0, 0

@@ -28,7 +28,22 @@ from cropduster.scenario import build_field_model, sensor_positions_model
 from cropduster.sensors import ReadingBatch
 from cropduster.weather.truth import DriftLedger
 
-__all__ = ["TruthWorld", "drone_sensor_id"]
+__all__ = ["TruthWorld", "drift_ledger", "drone_sensor_id"]
+
+
+def drift_ledger(mission: Mission) -> DriftLedger:
+    """A fresh drift ledger of the mission's truth: where each spray lands in its weather, and
+    what drifts off the field or into a no-spray zone."""
+    f = mission.field
+    return DriftLedger(
+        mission.weather,
+        f.polygon,
+        f.no_spray,
+        footprint_radius_m=mission.vehicles.footprint_radius_m,
+        scale_m=f.scale_m,
+        bbox_min_m=f.bbox_min_m,
+        dt_model=float(mission.model.dt),
+    )
 
 
 def drone_sensor_id(sysid: int) -> str:
@@ -52,15 +67,7 @@ class TruthWorld:
         self.collocated = bool(mission.sensors.collocated)
         self.rng = np.random.default_rng(int(mission.run.seed) if seed is None else seed)
         # where each spray lands in the mission's weather, and what drifts off target
-        self.drift = DriftLedger(
-            mission.weather,
-            f.polygon,
-            f.no_spray,
-            footprint_radius_m=mission.vehicles.footprint_radius_m,
-            scale_m=f.scale_m,
-            bbox_min_m=f.bbox_min_m,
-            dt_model=float(mission.model.dt),
-        )
+        self.drift = drift_ledger(mission)
 
     @property
     def t_s(self) -> float:
