@@ -64,3 +64,14 @@ async def connect_retrying(cfg: LinkConfig, timeout_s: float = 30.0) -> ArduPilo
             if time.monotonic() > end:
                 raise
             await asyncio.sleep(0.5)
+
+
+def mesh_readings(path: Path, t_end: float) -> Path:
+    """A readings CSV: a 12 x 9 mesh over the field, every 2 s, pest everywhere (the law sprays)."""
+    rows = ["sensor,t,x_m,y_m,value"]
+    for k in range(int(t_end / 2) + 1):
+        for j in range(9):
+            for i in range(12):
+                rows.append(f"{j * 12 + i},{2.0 * k},{5 + 10 * i},{5 + 10 * j},{2.0 + 0.1 * i}")
+    path.write_text("\n".join(rows) + "\n")
+    return path

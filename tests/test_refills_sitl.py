@@ -42,7 +42,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster_sim.params import SPRAY_DRONE_PARM
 from tests.service_helpers import ORIGIN, decisions
 from tests.service_helpers import write_mission as write_service_mission
-from tests.sitl_helpers import PORT, start_sitl, stop_sitl
+from tests.sitl_helpers import PORT, mesh_readings, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 pytestmark = pytest.mark.skipif(not SITL, reason="opt-in: set ARDUCOPTER_SITL to the SITL binary")
@@ -139,17 +139,6 @@ def write_mission(tmp: Path) -> Path:
     return p
 
 
-def readings(path: Path, t_end: float) -> Path:
-    """A readings CSV: the 12 x 9 sensor mesh every 2 s, pest everywhere (the law sprays)."""
-    rows = ["sensor,t,x_m,y_m,value"]
-    for k in range(int(t_end / 2) + 1):
-        for j in range(9):
-            for i in range(12):
-                rows.append(f"{j * 12 + i},{2.0 * k},{5 + 10 * i},{5 + 10 * j},{2.0 + 0.1 * i}")
-    path.write_text("\n".join(rows) + "\n")
-    return path
-
-
 def crew(proc: subprocess.Popen, out: list[str]) -> None:
     """The crew at the tender: Enter for each drone fly says is waiting; every line kept."""
     assert proc.stdout is not None and proc.stdin is not None
@@ -181,7 +170,7 @@ def test_one_refill_cycle_at_a_tender_off_home_on_sitl(tmp_path: Path) -> None:
         defaults=[Path(SPRAY_DRONE_PARM)],
     )
     mp, out = write_mission(tmp_path), tmp_path / "run"
-    csv = readings(tmp_path / "readings-in.csv", T_END)
+    csv = mesh_readings(tmp_path / "readings-in.csv", T_END)
     cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--vehicle", f"tcp:127.0.0.1:{PORT}"]
     cmd += ["--sensors", f"file:{csv}", "--out", str(out), "--speedup", f"{SPEEDUP:g}"]
     cmd += ["--connect-timeout", "120", "--refill-confirm", "--no-guard"]

@@ -27,7 +27,7 @@ import pytest
 from cropduster_sim.params import SPRAY_DRONE_PARM
 from tests.guard_helpers import CutRelay, Observer
 from tests.service_helpers import start_planner, wait_line, write_mission
-from tests.sitl_helpers import PORT, start_sitl, stop_sitl
+from tests.sitl_helpers import PORT, mesh_readings, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
 pytestmark = pytest.mark.skipif(not SITL, reason="set ARDUCOPTER_SITL to run against real SITL")
@@ -35,17 +35,6 @@ SPEEDUP = 3.0
 PWM_OFF = 1000
 BOUND_S = 1.5 + 0.3
 ONE_DRONE = ["--set", "vehicles.count=1", "--set", "vehicles.initial_m=[[15.0, 8.0]]"]
-
-
-def readings(path: Path, t_end: float) -> Path:
-    """A readings CSV: a 12 x 9 mesh over the field, every 2 s, pest everywhere (the law sprays)."""
-    rows = ["sensor,t,x_m,y_m,value"]
-    for k in range(int(t_end / 2) + 1):
-        for j in range(9):
-            for i in range(12):
-                rows.append(f"{j * 12 + i},{2.0 * k},{5 + 10 * i},{5 + 10 * j},{2.0 + 0.1 * i}")
-    path.write_text("\n".join(rows) + "\n")
-    return path
 
 
 def sitl(tmp: Path):
@@ -68,7 +57,7 @@ def fly(tmp: Path, t_end: float, vehicle: str) -> object:
     import sys
 
     mp = write_mission(tmp, t_end=t_end)
-    csv = readings(tmp / "readings-in.csv", t_end)
+    csv = mesh_readings(tmp / "readings-in.csv", t_end)
     cmd = [
         sys.executable,
         "-m",
