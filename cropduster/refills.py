@@ -259,17 +259,7 @@ class RefillCrew:
         """Free slots to queued drones, by the queue rule; a drone landed at its hold takes off."""
         events: list[Event] = []
         landed = _landed(obs, self.n)
-        waiting = [i for i, p in enumerate(self.phase) if p is Phase.QUEUED]
-        if self.queue_rule == "urgent":  # least left for its own threshold, then the longest waiting
-            waiting.sort(
-                key=lambda i: (
-                    round(float(obs.payload_left[i]) / (float(self.threshold[i]) * self.full), 2),
-                    self.queued_at[i],
-                )
-            )
-        else:
-            waiting.sort(key=lambda i: (float(np.hypot(*(obs.positions_m[i] - self.station[i]))), i))
-        for i in waiting:
+        for i in self.waiting(obs):
             if not self._free(i):
                 continue
             if self._held_down[i] and not landed[i]:
@@ -285,6 +275,21 @@ class RefillCrew:
             else:
                 self._go(i, t_s, obs.positions_m[i], self.station[i])
         return events
+
+    def waiting(self, obs: Observations) -> list[int]:
+        """The queued drones in the order the queue rule serves them: `urgent`, the least left
+        for its own threshold first, then the longest waiting; else the shortest trip first."""
+        waiting = [i for i, p in enumerate(self.phase) if p is Phase.QUEUED]
+        if self.queue_rule == "urgent":
+            waiting.sort(
+                key=lambda i: (
+                    round(float(obs.payload_left[i]) / (float(self.threshold[i]) * self.full), 2),
+                    self.queued_at[i],
+                )
+            )
+        else:
+            waiting.sort(key=lambda i: (float(np.hypot(*(obs.positions_m[i] - self.station[i]))), i))
+        return waiting
 
     def _free(self, i: int) -> bool:
         """Whether drone i's station has a free slot (`refill.stations` per station point)."""

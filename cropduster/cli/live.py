@@ -16,12 +16,15 @@ from cropduster.errors import ConfigError
 
 if TYPE_CHECKING:
     from cropduster.config import Mission
+    from cropduster.refills import RefillCrew
     from cropduster.service.lifecycle import Service
+    from cropduster.web.state import RefillView
 
 __all__ = [
     "add_web_arguments",
     "add_tiles_argument",
     "field_with_tiles",
+    "refill_view",
     "tile_template",
     "web_address",
     "web_starter",
@@ -110,6 +113,7 @@ def web_starter(
                 lag_s=svc.lags[-1] if svc.lags else None,
                 density=svc.ctrl.density.density() if feed.heat_due() else None,
                 truth=truth,
+                refill=refill_view(svc.ctrl.crew, t_s, obs),
             )
 
         def on_readings(accepted: list[Any], rejected: list[tuple[object, str]]) -> None:
@@ -130,6 +134,21 @@ def web_starter(
             await livemap.stop()
 
     return start
+
+
+def refill_view(crew: RefillCrew, t_s: float, obs: Any) -> RefillView:
+    """The live map's view of the refill cycle at mission time t_s: phases, refills, the
+    tenders, who holds a slot, and the queue in the order the crew will serve it."""
+    from cropduster.web.state import QueueEntry, RefillView
+
+    stations = sorted({(round(float(x), 2), round(float(y), 2)) for x, y in crew.station})
+    return RefillView(
+        phases=[p.value for p in crew.phase],
+        refills=[int(k) for k in crew.refills],
+        stations=[[x, y] for x, y in stations],
+        serving=sorted(int(i) for i in crew.slots),
+        queue=[QueueEntry(i, round(max(t_s - float(crew.queued_at[i]), 0.0), 1)) for i in crew.waiting(obs)],
+    )
 
 
 def field_with_tiles(mission: Mission, tiles: str | None) -> Any:

@@ -28,6 +28,7 @@ from cropduster.web.state import (
     InterventionView,
     MapState,
     ReadingView,
+    RefillView,
     voronoi_polygons,
 )
 
@@ -128,14 +129,15 @@ class LiveFeed:
         lag_s: float | None = None,
         density: tuple[np.ndarray, np.ndarray] | Density | None = None,
         truth: Callable[[float], np.ndarray] | None = None,
+        refill: RefillView | None = None,
     ) -> MapState:
         """One tick: ``vehicles`` are the links' VehicleState (x_m, y_m, vx_m_s, vy_m_s, mode,
         armed, spray_rate, battery_pct, system_id), ``last_telemetry_s`` each one's last message
         on the mission clock (-inf: never), ``density`` the estimate as (points, values) taken
         now (give it when ``heat_due()``; None keeps the last one) or a callable the map calls
         lazily (only if nothing else touches the estimate meanwhile), ``truth`` a callable
-        giving the world's grid at a mission time (this tick's) where known. Publishes and
-        returns the state."""
+        giving the world's grid at a mission time (this tick's) where known, ``refill`` the
+        refill cycle's phases and queue this tick. Publishes and returns the state."""
         if density is not None and not callable(density):
             self._density = (np.array(density[0], dtype=float), np.array(density[1], dtype=float))
             self._density_at = time.monotonic()
@@ -185,6 +187,7 @@ class LiveFeed:
             interventions=list(reversed(self.log)),
             lag_s=lag_s,
             estimate=dict(record.get("estimate", {})),
+            refill=refill,
         )
         self.livemap.publish(state)
         t_now = round(float(t_s), 3)

@@ -28,6 +28,8 @@ __all__ = [
     "DroneView",
     "ReadingView",
     "InterventionView",
+    "QueueEntry",
+    "RefillView",
     "MapState",
     "HeatLayers",
     "field_view",
@@ -160,6 +162,27 @@ class InterventionView:
 
 
 @dataclass(frozen=True)
+class QueueEntry:
+    """A drone waiting for the tender: its index and the mission seconds it has waited."""
+
+    vehicle: int
+    waiting_s: float
+
+
+@dataclass(frozen=True)
+class RefillView:
+    """The refill cycle as the crew follows it: each drone's phase (cropduster.refills.Phase
+    values: flying, to_station, queued, landing, landed, taking_off, returning) and refills so
+    far, the tenders' positions, who holds a tender's slot, and the queue in serving order."""
+
+    phases: list[str]
+    refills: list[int]
+    stations: list[list[float]]
+    serving: list[int] = field(default_factory=list)
+    queue: list[QueueEntry] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
 class MapState:
     """One moment of the run as the page shows it."""
 
@@ -172,6 +195,7 @@ class MapState:
     lag_s: float | None = None  # command lag: how late the tick ran (mission s)
     estimate: dict[str, float] = field(default_factory=dict)  # decisions.jsonl's summary
     t_end_s: float | None = None  # playback: the run's last tick
+    refill: RefillView | None = None  # the refill cycle, where the run has one (fly, demo)
 
 
 def voronoi_polygons(goals: np.ndarray, field_polygon: Any) -> list[list[list[float]]]:

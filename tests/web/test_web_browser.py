@@ -259,3 +259,43 @@ def test_a_token_protected_page_refuses_without_the_token(browser, loop):
     finally:
         page.close()
         loop.run(lm.stop())
+
+
+def test_the_page_lists_the_refill_queue_and_each_drones_phase(browser, loop):
+    from dataclasses import replace
+
+    from cropduster.web.server import LiveMap
+    from cropduster.web.state import QueueEntry, RefillView
+
+    pb = playback()
+    lm = LiveMap(pb.field)
+    url = loop.run(lm.start())
+    queue = [QueueEntry(2, 12.4), QueueEntry(0, 3.0)]
+    refill = RefillView(["queued", "flying", "queued", "landed"], [0, 1, 0, 2], [[60.0, 12.0]], [3], queue)
+    page = browser.new_page()
+    try:
+        page.goto(url)
+        page.wait_for_function("() => window.cropdusterMap && cropdusterMap.mode === 'live'", timeout=20_000)
+        for state in (pb.state_at(20.0), replace(pb.state_at(20.2), refill=refill)):
+            loop.run(asyncio.sleep(0.3))
+            lm.publish(state)
+        page.wait_for_function("() => document.querySelectorAll('#queue li').length === 2", timeout=10_000)
+        got = page.evaluate(
+            """() => ({ hidden: document.getElementById("refill").hidden,
+              serving: document.getElementById("serving").textContent,
+              queue: [...document.querySelectorAll("#queue li")].map((li) => li.textContent),
+              phases: [...document.querySelectorAll("tr.drone")].map((tr) => tr.dataset.refill) })"""
+        )
+        assert got == {
+            "hidden": False,
+            "serving": "at the station: drone 4",
+            "queue": ["drone 3: waiting 12 s", "drone 1: waiting 3 s"],
+            "phases": ["queued", "flying", "queued", "landed"],
+        }
+        lm.publish(
+            replace(pb.state_at(20.4), refill=RefillView(["flying"] * 4, [0, 1, 1, 2], [[60.0, 12.0]]))
+        )
+        page.wait_for_function("() => document.getElementById('refill').hidden", timeout=10_000)
+    finally:
+        page.close()
+        loop.run(lm.stop())

@@ -116,6 +116,10 @@
         const x = T.px(gx), y = T.py(gy); ctx.beginPath();
         ctx.moveTo(x - 5, y - 5); ctx.lineTo(x + 5, y + 5); ctx.moveTo(x + 5, y - 5); ctx.lineTo(x - 5, y + 5); ctx.stroke();
       }
+      if (st.refill) {
+        ctx.strokeStyle = "#080"; ctx.lineWidth = 2;
+        for (const [sx, sy] of st.refill.stations) ctx.strokeRect(T.px(sx) - 6, T.py(sy) - 6, 12, 12);
+      }
       for (const d of st.drones) drawDrone(ctx, T, d);
     }
     if (heat && heat.truth) {
@@ -158,12 +162,16 @@
       tr.className = "drone";
       tr.dataset.index = d.index; tr.dataset.x = d.x_m; tr.dataset.y = d.y_m;
       tr.dataset.pump = d.pump ? "1" : "0"; tr.dataset.mode = d.mode;
+      const rf = st.refill, phase = rf ? rf.phases[d.index] : null;
+      tr.dataset.refill = phase || "";
+      const refill = rf ? `${phase.replace("_", " ")} (${rf.refills[d.index]})` : "-";
       const cells = [d.index + 1, d.mode, d.armed ? "yes" : "no", d.pump ? `on ${Math.round(100 * d.pump_fraction)}%` : "off",
-        fmt(d.tank_pct, 0, "%"), fmt(d.battery_pct, 0, "%"), fmt(d.link_age_s, 1, " s"),
+        fmt(d.tank_pct, 0, "%"), refill, fmt(d.battery_pct, 0, "%"), fmt(d.link_age_s, 1, " s"),
         d.x_m === null ? "-" : `${d.x_m.toFixed(1)}, ${d.y_m.toFixed(1)}`];
       cells.forEach((c, k) => { const td = tr.insertCell(); td.textContent = c; if (k === 3 && d.pump) td.className = "on";
-        if (k === 6 && d.link_age_s !== null && d.link_age_s > 2) td.className = "stale"; });
+        if (k === 7 && d.link_age_s !== null && d.link_age_s > 2) td.className = "stale"; });
     }
+    refillPanel(st.refill);
     const ol = $("interventions");
     ol.textContent = "";
     for (const iv of st.interventions) {
@@ -174,6 +182,23 @@
     }
     $("clock").textContent = st.t_s.toFixed(1);
     $("lag").textContent = st.lag_s === null ? (view.lagNote || "-") : st.lag_s.toFixed(3) + " s";
+  }
+
+  // The tender's queue in serving order and who holds a slot; hidden while nobody is away.
+  function refillPanel(rf) {
+    const box = $("refill"), ol = $("queue");
+    const away = rf ? rf.phases.some((p) => p !== "flying") : false;
+    box.hidden = !away;
+    ol.textContent = "";
+    if (!rf) return;
+    $("serving").textContent = rf.serving.length
+      ? "at the station: " + rf.serving.map((i) => "drone " + (i + 1)).join(", ") : "station free";
+    for (const q of rf.queue) {
+      const li = document.createElement("li");
+      li.className = "queued"; li.dataset.vehicle = q.vehicle;
+      li.textContent = `drone ${q.vehicle + 1}: waiting ${q.waiting_s.toFixed(0)} s`;
+      ol.appendChild(li);
+    }
   }
 
   // A state message may carry only some fields (the server sends the slow ones about once a
