@@ -99,6 +99,7 @@ class _Vehicle:
     boot_s: float = -1.0
     asked_wall: float = 0.0  # when the streams were last asked for
     first_wall: float | None = None  # when its clock was first sampled
+    suspect_wall: float | None = None  # since when its clock has contradicted --speedup
     reconnecting: asyncio.Task[None] | None = None
 
 
@@ -216,13 +217,19 @@ class WorldService:
 
     def _check_clocks(self) -> None:
         """A CropdusterError when a vehicle's clock contradicts --speedup, judged once it was
-        heard for VERDICT_WALL_S (a router's backlog at the start arrives in one burst)."""
+        heard for VERDICT_WALL_S and still contradicting it VERDICT_WALL_S later: a router's
+        backlog at the start arrives in one burst, and a loaded router or machine delays frames
+        by seconds at a time, which a window twice as long outweighs."""
         now = time.monotonic()
         for v in self.vehicles:
             if v.clock is None or v.first_wall is None or now - v.first_wall < VERDICT_WALL_S:
                 continue
             r = v.clock.mismatch()
-            if r is not None:
+            if r is None:
+                v.suspect_wall = None
+            elif v.suspect_wall is None:
+                v.suspect_wall = now
+            elif now - v.suspect_wall >= VERDICT_WALL_S:
                 raise CropdusterError(
                     f"--speedup = {self.cfg.speedup:g}: vehicle sysid {v.link.sysid} "
                     f"({v.link.conn}) runs at {r:.3g} vehicle seconds per wall second "
