@@ -1,5 +1,6 @@
 """Helpers for the `cropduster world` tests: the observer service on a thread of its own, a TCP
-relay whose link can be cut, and the spray rows of a run directory."""
+relay whose link can be cut (and which records the positions it let through), and the spray rows
+of a run directory."""
 
 from __future__ import annotations
 
@@ -7,8 +8,10 @@ import asyncio
 import csv
 import socket
 import threading
+import time
 from pathlib import Path
 
+from cropduster.link.codec import FrameParser, mavlink, new_mavlink
 from cropduster.observer.service import WorldConfig, WorldService
 
 
@@ -39,6 +42,18 @@ class WorldThread:
             raise self.error
         return self
 
+    def catch_up(self, t_s: float, timeout_s: float = 120.0) -> bool:
+        """Wait (at most ``timeout_s`` wall seconds) until the world's truth has taken every
+        model step due by vehicle time ``t_s``: a loaded machine's world works through its
+        backlog behind the vehicles' clock. False if it did not."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and self._thread.is_alive():
+            host = self.svc.host
+            if host is not None and not host.due(t_s):
+                return True
+            time.sleep(0.02)
+        return False
+
     def stop(self) -> dict:
         if self._thread.is_alive():
             self._loop.call_soon_threadsafe(self.svc.stop)
@@ -51,7 +66,9 @@ class WorldThread:
 
 class CutRelay:
     """A TCP relay 127.0.0.1:port -> target that forwards both ways until ``cut``: then bytes
-    are read and dropped (a radio out of range), until ``restore``."""
+    are read and dropped (a radio out of range), until ``restore``. ``positions`` are the
+    time_boot_ms (seconds) of every GLOBAL_POSITION_INT it forwarded to its client: the
+    vehicle telemetry the client was given, holes and all."""
 
     def __init__(self, target_port: int) -> None:
         self.target_port = target_port
@@ -60,6 +77,8 @@ class CutRelay:
         self.cut = threading.Event()
         self._closing = threading.Event()
         self._socks: list[socket.socket] = [self.server]
+        self.positions: list[float] = []
+        self._parser = FrameParser(new_mavlink(0, 0))
         threading.Thread(target=self._accept, daemon=True).start()
 
     def _accept(self) -> None:
@@ -70,9 +89,9 @@ class CutRelay:
         upstream = socket.create_connection(("127.0.0.1", self.target_port))
         self._socks += [client, upstream]
         for a, b in ((client, upstream), (upstream, client)):
-            threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+            threading.Thread(target=self._pump, args=(a, b, b is client), daemon=True).start()
 
-    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+    def _pump(self, src: socket.socket, dst: socket.socket, to_client: bool) -> None:
         while not self._closing.is_set():
             try:
                 data = src.recv(65536)
@@ -85,6 +104,10 @@ class CutRelay:
                     dst.sendall(data)
                 except OSError:
                     return
+                if to_client:  # the same bytes through the same parser as the client's
+                    for msg in self._parser.feed(data):
+                        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+                            self.positions.append(msg.time_boot_ms / 1000.0)
 
     def close(self) -> None:
         self._closing.set()

@@ -5,6 +5,7 @@ one line with exit 2."""
 from __future__ import annotations
 
 import json
+import math
 import socket
 import time
 
@@ -21,6 +22,10 @@ from cropduster_sim.world import emulator_config_for, world_factory
 from tests.world_helpers import CutRelay, WorldThread, spray_rows
 
 SPEEDUP = 20.0
+# the flights whose telemetry is compared sample by sample: slow enough that a loaded 2-core
+# machine, which runs the emulator, the router and the world at once, keeps the vehicle's
+# 10 Hz stream whole (at 20 x a 0.15 s stall of the emulator is a 3 s hole in its telemetry)
+OBSERVED_SPEEDUP = 5.0
 MISSION = "missions/demo-field.toml"
 HOTSPOT = [[140.0, 32.0], [160.0, 48.0]]  # the two drones start beside the source
 
@@ -61,21 +66,18 @@ def sim_sleep(th: EmulatorThread, seconds: float) -> None:
         time.sleep(0.01)
 
 
-def world_cfg(mission, conns, out, **kw) -> WorldConfig:
+def world_cfg(mission, conns, out, speedup: float = SPEEDUP, **kw) -> WorldConfig:
+    kw.setdefault("connect_timeout_s", 10.0)
     return WorldConfig(
-        mission=mission,
-        observe=tuple(conns),
-        sensors_out=None,
-        out=out,
-        speedup=SPEEDUP,
-        connect_timeout_s=10.0,
-        **kw,
+        mission=mission, observe=tuple(conns), sensors_out=None, out=out, speedup=speedup, **kw
     )
 
 
 def inprocess_amount(log_dir, t_s: float) -> float:
-    """The emulator's in-process truth amount at simulated time t_s (its amount.json)."""
+    """The emulator's in-process truth amount at simulated time t_s (its amount.json, which
+    must reach t_s)."""
     a = json.loads((log_dir / "amount.json").read_text())
+    assert a["t_s"][-1] >= t_s - 1e-6, (a["t_s"][-1], t_s)
     return float(np.interp(t_s, a["t_s"], a["amount"]))
 
 
@@ -130,14 +132,18 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
 
 def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp_path):
     """The observer's link cut for 10 s while the drone sprays: summary.json names the gap
-    (about 10 s), sprays.csv has no spray inside it, spraying resumes after it and the world
-    reaches the vehicle's time again; the in-process truth, which saw the spray, ends lower."""
+    (about 10 s, bounded by the last position the relay let through before the cut and the
+    first after it), sprays.csv has no spray inside it, spraying resumes after it and the world
+    reaches the vehicle's time again; the in-process truth, which saw the spray, ends lower.
+    Every other gap is a hole of the same size in the telemetry the relay let through."""
     mission = _mission(1)
-    th = start_emulator(mission, tmp_path / "emu")
+    th = start_emulator(mission, tmp_path / "emu", speedup=OBSERVED_SPEEDUP)
     port = th.addresses[0][1]
     relay = CutRelay(port)
-    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{relay.port}"], tmp_path / "world")).start()
+    cfg = world_cfg(mission, [f"tcp:127.0.0.1:{relay.port}"], tmp_path / "world", OBSERVED_SPEEDUP)
+    world = WorldThread(cfg).start()
     g = Gcs(port)
+    caught_up = False
     try:
         assert g.wait_heartbeat() is not None
         take_off(g, 4.0)
@@ -151,22 +157,42 @@ def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp
         t_back = th.emu.clock.now()
         sim_sleep(th, 10.0)
         t_stop = th.emu.clock.now()
+        caught_up = world.catch_up(t_stop)
     finally:
         s = world.stop()
         relay.close()
         g.close()
         th.stop()
-    (gap,) = s["gaps"]
-    print(f"cut {t_cut:.1f}..{t_back:.1f} s, gap recorded {gap['from_s']:.1f}..{gap['to_s']:.1f} s")
-    assert gap["sysid"] == 1
-    assert t_cut - 1.0 <= gap["from_s"] <= t_cut + 0.5 and t_back - 0.5 <= gap["to_s"] <= t_back + 1.5
+    assert caught_up, f"the world stayed at {s.get('t_end_s')} s, the vehicle was at {t_stop:.1f} s"
+    dt = mission.model.dt * mission.field.time_scale_s
+    assert s["t_end_s"] >= t_stop - dt
+    first = world.svc.vehicles[0].track.t[0]  # the world keeps telemetry from here on
+    sent = [t for t in relay.positions if t >= first]
+    holes: list[tuple[float, float]] = []  # silences > gap_s; a lone sample between two joins them
+    for a, b in zip(sent, sent[1:], strict=False):
+        if b - a <= cfg.gap_s or a >= s["t_end_s"]:
+            continue
+        if holes and holes[-1][1] == a:
+            holes[-1] = (holes[-1][0], b)
+        else:
+            holes.append((a, b))
+    print(f"cut {t_cut:.1f}..{t_back:.1f} s, holes let through {holes}, gaps recorded {s['gaps']}")
+    assert [x["sysid"] for x in s["gaps"]] == [1] * len(holes)
+    for gap, (a, b) in zip(s["gaps"], holes, strict=True):  # the gaps are the telemetry's holes
+        assert gap["from_s"] == pytest.approx(a, abs=1e-6)
+        if gap["to_s"] is None:  # the world ended inside it
+            assert b + dt > s["t_end_s"]
+        else:
+            assert b - 1e-6 <= gap["to_s"] <= b + dt + 1e-6
+    (gap,) = [x for x in s["gaps"] if x["from_s"] < t_back and (x["to_s"] or math.inf) > t_cut]
+    assert t_cut - 2.0 <= gap["from_s"] <= t_cut and t_back - 2.0 <= gap["to_s"] <= t_back + 1.5
     assert 9.0 <= gap["length_s"] <= 12.0
     rows = spray_rows(tmp_path / "world")
-    dt = mission.model.dt * mission.field.time_scale_s
-    inside = [r for r in rows if gap["from_s"] + dt + 1e-6 < r["t_s"] < gap["to_s"] - 1e-6]
-    assert inside == []  # no spray invented for the gap
+    for other in s["gaps"]:
+        to_s = s["t_end_s"] + 1.0 if other["to_s"] is None else other["to_s"]
+        inside = [r for r in rows if other["from_s"] + dt + 1e-6 < r["t_s"] < to_s - 1e-6]
+        assert inside == []  # no spray invented for a gap
     assert any(r["t_s"] < gap["from_s"] for r in rows) and any(r["t_s"] > gap["to_s"] for r in rows)
-    assert s["t_end_s"] >= t_stop - 2.0  # caught up with the vehicle's clock
     assert s["amount_truth"][-1] > inprocess_amount(tmp_path / "emu", s["t"][-1])
 
 
@@ -264,7 +290,7 @@ def test_world_observes_through_a_routers_second_output(tmp_path):
     import sys
 
     mission = _mission(1)
-    th = start_emulator(mission, tmp_path / "emu")
+    th = start_emulator(mission, tmp_path / "emu", speedup=OBSERVED_SPEEDUP)
     port = th.addresses[0][1]
     first, second = _free_udp_port(), _free_udp_port()
     router = subprocess.Popen(
@@ -286,20 +312,28 @@ def test_world_observes_through_a_routers_second_output(tmp_path):
     )
     g = Gcs(port)
     try:
-        world = WorldThread(world_cfg(mission, [f"udpin:127.0.0.1:{second}"], tmp_path / "world")).start(
-            timeout=90.0
-        )
+        cfg = world_cfg(
+            mission,
+            [f"udpin:127.0.0.1:{second}"],
+            tmp_path / "world",
+            OBSERVED_SPEEDUP,
+            connect_timeout_s=60.0,
+        )  # MAVProxy starting on a loaded machine takes seconds before it forwards a HEARTBEAT
+        world = WorldThread(cfg).start(timeout=90.0)
         assert g.wait_heartbeat() is not None
         take_off(g, 4.0)
         assert g.command(M.MAV_CMD_DO_SET_SERVO, 9, 1800) == M.MAV_RESULT_ACCEPTED
         g.goto_local(8.0, -6.0, -4.0)
         sim_sleep(th, 20.0)
+        t_stop = th.emu.clock.now()
+        caught_up = world.catch_up(t_stop)
         s = world.stop()
     finally:
         g.close()
         router.terminate()
         router.wait(timeout=10)
         th.stop()
+    assert caught_up, f"the world stayed at {s.get('t_end_s')} s, the vehicle was at {t_stop:.1f} s"
     assert s["vehicles"][0]["sysid"] == 1 and s["vehicles"][0]["pump"]["function"] == 22
     rows = spray_rows(tmp_path / "world")
     assert rows and max(r["rate_model"] for r in rows) == pytest.approx(0.8 * 4.0)
