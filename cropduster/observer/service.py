@@ -215,12 +215,11 @@ class WorldService:
         known = [t for t in live if t is not None]
         return min(known) if known else None
 
-    def _check_clocks(self) -> None:
+    def _check_clocks(self, now: float) -> None:
         """A CropdusterError when a vehicle's clock contradicts --speedup, judged once it was
         heard for VERDICT_WALL_S and still contradicting it VERDICT_WALL_S later: a router's
         backlog at the start arrives in one burst, and a loaded router or machine delays frames
-        by seconds at a time, which a window twice as long outweighs."""
-        now = time.monotonic()
+        by seconds at a time, which a window twice as long outweighs. ``now``: monotonic wall s."""
         for v in self.vehicles:
             if v.clock is None or v.first_wall is None or now - v.first_wall < VERDICT_WALL_S:
                 continue
@@ -300,7 +299,7 @@ class WorldService:
         host = self.host
         assert host is not None
         while not self._stop.is_set():
-            self._check_clocks()
+            self._check_clocks(time.monotonic())
             self._revive(time.monotonic())
             target = self.target_s()
             end = self.cfg.duration_s
