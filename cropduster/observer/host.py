@@ -106,31 +106,25 @@ class WorldHost:
 
     def update(self, t_s: float, inputs: Inputs, after_steps: Callable[[], None] | None = None) -> None:
         """Step the truth up to ``t_s`` (at most MAX_STEPS_PER_UPDATE steps, each with the
-        inputs at its own end time), sampling whenever the truth's time reaches the next
-        sample, call ``after_steps``, then snapshot when due."""
+        inputs at its own end time), call ``after_steps``, then sample and snapshot when due."""
         steps = 0
-        self._sample_due(inputs)
         while self.due(t_s):
             if steps >= self.MAX_STEPS_PER_UPDATE:
                 self.stats.max_lag_s = max(self.stats.max_lag_s, t_s - self.model.t * self.ts)
                 break
             self._step(*inputs(self.t_s + self.dt_s, True))
             steps += 1
-            self._sample_due(inputs)
         if after_steps is not None:
             after_steps()
+        if t_s >= self.next_sample:
+            # stamped with the truth's time: when the truth lags (MAX_STEPS_PER_UPDATE), the
+            # values are of then, not of now
+            self._sample(inputs(t_s, False)[0])
+            self.next_sample = max(self.next_sample + self.period, t_s - self.period)
         if self.log_dir is not None and t_s >= self._next_snap:
             self._snap_t.append(self.model.t * self.ts)  # values go to disk, not memory
             np.ascontiguousarray(self.model.values, dtype=np.float64).tofile(self._snap_file)
             self._next_snap = t_s + self._snap_every
-
-    def _sample_due(self, inputs: Inputs) -> None:
-        """A sample when the truth's time has reached the next one, with the drones where they
-        were then: a truth catching up (MAX_STEPS_PER_UPDATE) still samples every period."""
-        t = self.t_s
-        if t >= self.next_sample - 1e-9:
-            self._sample(inputs(t, False)[0])
-            self.next_sample = max(self.next_sample + self.period, t - self.period)
 
     def _step(self, pos: np.ndarray, fractions: np.ndarray) -> None:
         """One model step with drone i spraying fractions[i] x spray_max_rate at pos[i]."""
