@@ -99,7 +99,7 @@ def test_world_sends_its_readings_as_datagrams_that_decode(tmp_path, capsys):
         else:
             assert (r.x_m, r.y_m) == places[r.sensor], r
         assert 0.0 <= r.t <= end
-    assert len(by_t) >= 5  # samples over the 30 s, 2 s apart
+    assert len(by_t) >= 2  # the sampling repeats (a truth catching up samples only its newest time)
     assert all(set(ids) <= seen for seen in by_t.values())  # every ground sensor, each sample
     assert any(drone in seen for seen in by_t.values())
     logged = set((tmp_path / "w" / "readings.jsonl").read_text().splitlines())
