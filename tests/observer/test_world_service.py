@@ -184,7 +184,8 @@ def test_a_cut_observer_link_is_a_gap_with_no_spray_and_the_world_catches_up(tmp
             assert b + dt > s["t_end_s"]
         else:
             assert b - 1e-6 <= gap["to_s"] <= b + dt + 1e-6
-    (gap,) = [x for x in s["gaps"] if x["from_s"] < t_back and (x["to_s"] or math.inf) > t_cut]
+    mid = (t_cut + t_back) / 2.0
+    (gap,) = [x for x in s["gaps"] if x["from_s"] < mid < (x["to_s"] or math.inf)]  # the cut's
     assert t_cut - 2.0 <= gap["from_s"] <= t_cut and t_back - 2.0 <= gap["to_s"] <= t_back + 1.5
     assert 9.0 <= gap["length_s"] <= 12.0
     rows = spray_rows(tmp_path / "world")
