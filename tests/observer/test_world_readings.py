@@ -14,7 +14,7 @@ from cropduster.cli.main import main
 from cropduster.config import load_mission
 from cropduster.sensors import FIELDS, Reading, decode
 from cropduster.simulation.world import drone_sensor_id
-from tests.observer.test_world_service import HOTSPOT, MISSION, SPEEDUP, start_emulator
+from tests.observer.test_world_service import HOTSPOT, MISSION, OBSERVED_SPEEDUP, start_emulator
 
 SETS = (
     "vehicles.count=1",
@@ -60,7 +60,7 @@ def test_world_sends_its_readings_as_datagrams_that_decode(tmp_path, capsys):
     sensor is where the drone stands (its start point), each sample reads every ground sensor,
     and the datagrams are the readings the world logged in readings.jsonl."""
     mission = load_mission(MISSION, overrides=SETS)
-    th = start_emulator(mission, None)
+    th = start_emulator(mission, None, speedup=OBSERVED_SPEEDUP)
     rx = _Receiver()
     try:
         end = th.emu.clock.now() + 30.0  # world seconds are the vehicle's boot seconds
@@ -71,7 +71,7 @@ def test_world_sends_its_readings_as_datagrams_that_decode(tmp_path, capsys):
             "--sensors-out",
             f"udp:127.0.0.1:{rx.port}",
         ]
-        argv += ["--speedup", str(SPEEDUP), "--duration", f"{end:.1f}", "--out", str(tmp_path / "w")]
+        argv += ["--speedup", str(OBSERVED_SPEEDUP), "--duration", f"{end:.1f}", "--out", str(tmp_path / "w")]
         code = main(argv)
     finally:
         data = rx.close()
