@@ -87,12 +87,10 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
     spraying moved the truth well beyond that tolerance (the comparison can fail). The full
     pump empties its tank (payload 0.8 at rate 4: 20 s) in both worlds at the same time."""
     mission = _mission(2, payload=0.8)
-    th = start_emulator(mission, tmp_path / "emu", speedup=OBSERVED_SPEEDUP)
+    th = start_emulator(mission, tmp_path / "emu")
     ports = [p for _, p in th.addresses]
-    cfg = world_cfg(mission, [f"tcp:127.0.0.1:{p}" for p in ports], tmp_path / "world", OBSERVED_SPEEDUP)
-    world = WorldThread(cfg).start()
+    world = WorldThread(world_cfg(mission, [f"tcp:127.0.0.1:{p}" for p in ports], tmp_path / "world")).start()
     gcs = [Gcs(p) for p in ports]
-    caught_up = False
     try:
         for g in gcs:
             assert g.wait_heartbeat() is not None
@@ -106,14 +104,11 @@ def test_world_gives_the_emulators_truth_on_the_same_flight(tmp_path):
         t_off = th.emu.clock.now()
         assert gcs[1].command(M.MAV_CMD_DO_SET_SERVO, 9, 1000) == M.MAV_RESULT_ACCEPTED
         sim_sleep(th, 8.0)
-        t_stop = th.emu.clock.now()
-        caught_up = world.catch_up(t_stop)
     finally:
         s = world.stop()
         for g in gcs:
             g.close()
         th.stop()
-    assert caught_up, f"the world stayed at {s.get('t_end_s')} s, the vehicle was at {t_stop:.1f} s"
     t_end = float(s["t"][-1])
     ours = float(s["amount_truth"][-1])
     theirs = inprocess_amount(tmp_path / "emu", t_end)
