@@ -99,6 +99,7 @@ class _Vehicle:
     boot_s: float = -1.0
     asked_wall: float = 0.0  # when the streams were last asked for
     first_wall: float | None = None  # when its clock was first sampled
+    suspect_wall: float | None = None  # since when its clock has contradicted --speedup
     reconnecting: asyncio.Task[None] | None = None
 
 
@@ -214,15 +215,20 @@ class WorldService:
         known = [t for t in live if t is not None]
         return min(known) if known else None
 
-    def _check_clocks(self) -> None:
+    def _check_clocks(self, now: float) -> None:
         """A CropdusterError when a vehicle's clock contradicts --speedup, judged once it was
-        heard for VERDICT_WALL_S (a router's backlog at the start arrives in one burst)."""
-        now = time.monotonic()
+        heard for VERDICT_WALL_S and still contradicting it VERDICT_WALL_S later: a router's
+        backlog at the start arrives in one burst, and a loaded router or machine delays frames
+        by seconds at a time, which a window twice as long outweighs. ``now``: monotonic wall s."""
         for v in self.vehicles:
             if v.clock is None or v.first_wall is None or now - v.first_wall < VERDICT_WALL_S:
                 continue
             r = v.clock.mismatch()
-            if r is not None:
+            if r is None:
+                v.suspect_wall = None
+            elif v.suspect_wall is None:
+                v.suspect_wall = now
+            elif now - v.suspect_wall >= VERDICT_WALL_S:
                 raise CropdusterError(
                     f"--speedup = {self.cfg.speedup:g}: vehicle sysid {v.link.sysid} "
                     f"({v.link.conn}) runs at {r:.3g} vehicle seconds per wall second "
@@ -293,7 +299,7 @@ class WorldService:
         host = self.host
         assert host is not None
         while not self._stop.is_set():
-            self._check_clocks()
+            self._check_clocks(time.monotonic())
             self._revive(time.monotonic())
             target = self.target_s()
             end = self.cfg.duration_s
