@@ -40,6 +40,14 @@ class PumpMethod(StrEnum):
     SPRAYER = "sprayer"
 
 
+class DoseBasis(StrEnum):
+    """`plan.dose`: each spray leg's PWM releases its amount over the leg's modelled time, or
+    per metre of track (the pump guard scales it by ground speed in AUTO, CDG_DOSE_SPD)."""
+
+    TIME = "time"
+    METRE = "metre"
+
+
 def values(choice: type[StrEnum], *, exclude: tuple[str, ...] = ()) -> tuple[str, ...]:
     """The choice's strings in definition order (for `validate.choice` and error messages)."""
     return tuple(m.value for m in choice if m.value not in exclude)

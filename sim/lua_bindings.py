@@ -5,8 +5,10 @@ Provided: ``millis``, ``uint32_t`` (boxed unsigned 32-bit, as lua_boxed_numerics
 arithmetic, comparisons, ``toint``/``tofloat``, negative numbers refused), ``Location``,
 ``Vector2f``, ``Vector3f``, ``Parameter``, ``gcs`` (send_text, send_named_float, last_seen),
 ``arming:is_armed``, ``vehicle:get_mode``, ``ahrs`` (get_location, get_velocity_NED,
-get_relative_position_D_home), ``SRV_Channels:set_output_pwm_chan_timeout`` and ``param``
-(get, set, set_and_save, add_table, add_param). Integer arguments are checked like the generated
+get_relative_position_D_home), ``SRV_Channels:set_output_pwm_chan_timeout``, ``param``
+(get, set, set_and_save, add_table, add_param) and ``mission`` (num_commands,
+get_current_nav_index, get_item: a ``mavlink_mission_item_int_t`` copy of the stored item,
+home at index 0, nil out of range). Integer arguments are checked like the generated
 bindings (``luaL_checkinteger`` plus the range). Any other method of these objects, and any other
 ArduPilot global (``AP_GLOBALS``), raises "not emulated" and is recorded, so a script never runs
 on a binding that silently does nothing.
@@ -272,11 +274,30 @@ function B.Parameter(name)
   return p
 end
 
+-- mavlink_mission_item_int_t: a copy of a stored item, its fields read and written by name
+local MIm = {}
+local MI = strict("mavlink_mission_item_int_t_ud", MIm)
+local MI_FIELDS = {"seq", "frame", "command", "current", "param1", "param2", "param3", "param4",
+                   "x", "y", "z"}
+local MI_INT = {seq = true, frame = true, command = true, current = true, x = true, y = true}
+for _, k in ipairs(MI_FIELDS) do
+  local key = "_" .. k
+  if MI_INT[k] then MIm[k] = int_field(key, k) else MIm[k] = field(key, k) end
+end
+local function mission_item(values)
+  local item = setmetatable({}, MI)
+  for i, k in ipairs(MI_FIELDS) do item["_" .. k] = values[i] end
+  return item
+end
+function B.mavlink_mission_item_int_t()
+  return mission_item({0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0, 0, 0.0})
+end
+
 -- singletons
 local function singleton(class, methods)
   return setmetatable(methods, strict(class, {}))
 end
-local gcs, arming, vehicle, ahrs, SRV, param = {}, {}, {}, {}, {}, {}
+local gcs, arming, vehicle, ahrs, SRV, param, mission = {}, {}, {}, {}, {}, {}, {}
 function gcs:send_text(severity, text)
   H.send_text(int_arg(severity, 0, 7, 2, "send_text"), str_arg(text, 3, "send_text"))
 end
@@ -313,12 +334,21 @@ function param:add_param(key, idx, name, default)
   return H.add_param(int_arg(key, 0, 200, 2, "add_param"), int_arg(idx, 1, 63, 3, "add_param"),
                      str_arg(name, 4, "add_param"), num_arg(default, 5, "add_param"))
 end
+function mission:num_commands() return H.mission_count() end
+function mission:get_current_nav_index() return H.mission_nav_index() end
+function mission:get_item(index)
+  local seq, frame, command, current, p1, p2, p3, p4, x, y, z =
+    H.mission_item(int_arg(index, 0, 65535, 2, "get_item"))
+  if seq == nil then return nil end
+  return mission_item({seq, frame, command, current, p1, p2, p3, p4, x, y, z})
+end
 B.gcs = singleton("gcs", gcs)
 B.arming = singleton("arming", arming)
 B.vehicle = singleton("vehicle", vehicle)
 B.ahrs = singleton("ahrs", ahrs)
 B.SRV_Channels = singleton("SRV_Channels", SRV)
 B.param = singleton("param", param)
+B.mission = singleton("mission", mission)
 
 -- a fresh environment per script: the bindings, the standard names, strict AP globals
 local std, ap = {}, {}

@@ -121,6 +121,36 @@ class ScriptFace:
         """A script's new parameter (its stored value kept when it exists)."""
         return self.v.params.add(name, default)
 
+    def mission_count(self) -> int:
+        """The stored mission's items, home (item 0) included: 1 with no mission uploaded."""
+        return max(len(self.v.auto.items), 1)
+
+    def mission_nav_index(self) -> int:
+        """The NAV item AUTO flies (the DO items before it have run), 0 when there is none."""
+        a = self.v.auto
+        return int(a.seq) if a.item is not None else 0
+
+    def mission_item(self, index: int) -> tuple[float, ...] | None:
+        """Item ``index`` as MISSION_ITEM_INT's fields (seq, frame, command, current, param1..4,
+        x, y, z); None out of range."""
+        items = self.v.auto.items
+        if not 0 <= index < len(items):
+            return None
+        it = items[index]
+        return (
+            index,
+            int(it.frame),
+            int(it.command),
+            1 if index == self.mission_nav_index() else 0,
+            float(it.param1),
+            float(it.param2),
+            float(it.param3),
+            float(it.param4),
+            int(it.x),
+            int(it.y),
+            float(it.z),
+        )
+
 
 class Onboard:
     """One vehicle's working folder, FTP server and scripts (no scripts without ``scripting``:

@@ -69,6 +69,15 @@ class ScriptVehicle(Protocol):
     def param_add(self, name: str, default: float) -> bool:
         """Create a script's parameter at ``default`` unless it exists (its stored value stays)."""
 
+    def mission_count(self) -> int:
+        """mission:num_commands(): the stored items, home (item 0) included."""
+
+    def mission_nav_index(self) -> int:
+        """mission:get_current_nav_index(): the NAV item AUTO runs, 0 when there is none."""
+
+    def mission_item(self, index: int) -> tuple[float, ...] | None:
+        """mission:get_item(): (seq, frame, command, current, param1..4, x, y, z), None out of range."""
+
 
 class MissingBindingError(RuntimeError):
     """A script used an ArduPilot binding the emulator does not provide."""
@@ -151,6 +160,9 @@ class ScriptHost:
             "param_set": lambda name, value: bool(v.param_set(name, float(value))),
             "add_table": self._add_table,
             "add_param": self._add_param,
+            "mission_count": lambda: int(v.mission_count()),
+            "mission_nav_index": lambda: int(v.mission_nav_index()),
+            "mission_item": lambda i: _tuple_of(v.mission_item(int(i))),
         }
 
     def _location(self) -> tuple[int, int, int] | None:
@@ -263,6 +275,11 @@ class ScriptHost:
             names = ", ".join(sorted(set(self.missing)))
             self.missing.clear()
             raise MissingBindingError(f"a script used bindings the emulator lacks: {names}")
+
+
+def _tuple_of(values: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    """A mission item's fields for Lua as they are (integers stay integers), or None."""
+    return None if values is None else tuple(values)
 
 
 def _tuple(values: tuple[float, ...] | None) -> tuple[float, ...] | None:

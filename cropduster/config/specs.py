@@ -21,7 +21,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from cropduster.choices import AtEnd, Autopilot, PumpMethod, values
+from cropduster.choices import AtEnd, Autopilot, DoseBasis, PumpMethod, values
 from cropduster.config.checks import Written, check_points, check_polygon, shorten
 from cropduster.config.expr import ExpressionError
 from cropduster.config.limits import (
@@ -46,6 +46,7 @@ AT_END_KINDS = values(AtEnd)  # run.at_end: how `cropduster fly` ends each fligh
 OUTPUT_NAMES = ("summary.json", "total.png", "snapshots.png", "field.gif")
 AUTOPILOTS = values(Autopilot, exclude=(Autopilot.AUTO,))  # plan.autopilot: files are for one
 SPRAY_COMMANDS = values(PumpMethod)  # plan.spray
+DOSE_BASES = values(DoseBasis)  # plan.dose
 # superseded key paths, refused with their replacement: old key path -> (new key path, unit)
 RENAMED_KEYS = {
     "control.start_t": ("control.start_s", "seconds"),
@@ -377,7 +378,10 @@ class PlanSpec:
     sortie carries (model amount; None = vehicles.payload). fence_margin_m: how far outside the
     field the inclusion fence lies and how far waypoints keep from exclusion zones.
     takeoff_s: seconds from MISSION_START to the takeoff altitude, where the schedule starts
-    (about 7 s to 4 m on the emulator, spool-up included; 6.3 s to 3.2 m on ArduCopter SITL)."""
+    (about 7 s to 4 m on the emulator, spool-up included; 6.3 s to 3.2 m on ArduCopter SITL).
+    dose: "time" (each spray leg's PWM releases the closed loop's amount over the leg's modelled
+    time) or "metre" (the PWM is the leg's rate per metre at the sortie's reference speed, which
+    the pump guard scales by ground speed in AUTO: CDG_DOSE_SPD, set by `upload`; "servo" only)."""
 
     autopilot: Autopilot = Autopilot.ARDUPILOT
     spray: PumpMethod = PumpMethod.SERVO
@@ -388,10 +392,18 @@ class PlanSpec:
     tank: float | None = None
     fence_margin_m: float = 3.0
     takeoff_s: float = 8.0
+    dose: DoseBasis = DoseBasis.TIME
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "autopilot", Autopilot(choice("plan.autopilot", self.autopilot, AUTOPILOTS)))
         object.__setattr__(self, "spray", PumpMethod(choice("plan.spray", self.spray, SPRAY_COMMANDS)))
+        object.__setattr__(self, "dose", DoseBasis(choice("plan.dose", self.dose, DOSE_BASES)))
+        if self.dose == DoseBasis.METRE and (
+            self.spray != PumpMethod.SERVO or self.autopilot != Autopilot.ARDUPILOT
+        ):
+            raise ConfigError(
+                "plan.dose", str(self.dose), 'needs plan.spray "servo" on ArduPilot (the pump guard)'
+            )
         integer("plan.pwm_off", self.pwm_off, 500, 2500)
         integer("plan.pwm_full", self.pwm_full, 500, 2500)
         if self.pwm_full <= self.pwm_off:

@@ -102,7 +102,9 @@ class DroneMission:
     """One drone's mission (a sortie): home (lat, lon, AMSL alt), items after home, fence,
     rally points (lat, lon, alt above home), the firmware it is for and where it came from.
     fence_action / fence_margin_m: ArduPilot's FENCE_ACTION and FENCE_MARGIN for its fence
-    (`upload` sets them, `start-mission` enables the fence and reads them back)."""
+    (`upload` sets them, `start-mission` enables the fence and reads them back); dose_speed_m_s:
+    the pump guard's CDG_DOSE_SPD for a dose per metre (`upload` sets it; 0: the PWMs are the
+    dose over time, and `upload` sets 0 on a vehicle with a guard)."""
 
     home: tuple[float, float, float]
     items: list[MissionItem]
@@ -113,6 +115,7 @@ class DroneMission:
     source: str = ""
     fence_action: int = FENCE_ACTION_RTL
     fence_margin_m: float = FENCE_MARGIN_M
+    dose_speed_m_s: float = 0.0
 
     def check_inside_fence(self) -> None:
         """MissionFileError naming the first navigation item outside the fence (outside every

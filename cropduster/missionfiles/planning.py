@@ -368,6 +368,7 @@ def _build(mission: Mission, pattern: str, opts: SimOptions) -> Plan:
                     cruise_speed_m_s=float(mission.vehicles.max_speed_m_s),
                     # ArduPilot's FENCE_MARGIN inside the plan's own (waypoints are that far in)
                     fence_margin_m=max(1.0, min(2.0, 0.5 * float(mission.plan.fence_margin_m))),
+                    dose_speed_m_s=timed.dose_speed_m_s,
                 )
             )
         fl.sorties = flown

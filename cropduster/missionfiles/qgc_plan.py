@@ -64,6 +64,8 @@ def plan_document(m: DroneMission) -> dict[str, Any]:
             "globalPlanAltitudeMode": 1,
             "plannedHomePosition": [float(v) for v in m.home],
             "items": [_item_json(i, it) for i, it in enumerate(m.items, start=1)],
+            # cropduster's own key (QGC ignores it), only for a dose per metre: CDG_DOSE_SPD
+            **({"params": {"CDG_DOSE_SPD": float(m.dose_speed_m_s)}} if m.dose_speed_m_s > 0 else {}),
         },
         "geoFence": {
             "version": 2,
@@ -200,6 +202,12 @@ def read_plan(path: Path) -> DroneMission:
     margin = _float(fp.get("FENCE_MARGIN", FENCE_MARGIN_M), path, "geoFence.params.FENCE_MARGIN")
     if not (math.isfinite(margin) and 0 <= margin <= 100):
         raise MissionFileError(path, "geoFence.params.FENCE_MARGIN", margin, "must be 0..100 m")
+    mp = mis.get("params", {})
+    if not isinstance(mp, dict):
+        raise MissionFileError(path, "mission.params", mp, "must be an object")
+    dose_speed = _float(mp.get("CDG_DOSE_SPD", 0.0), path, "mission.params.CDG_DOSE_SPD")
+    if not (math.isfinite(dose_speed) and 0 <= dose_speed <= 100):
+        raise MissionFileError(path, "mission.params.CDG_DOSE_SPD", dose_speed, "must be 0..100 m/s")
     rally: list[tuple[float, float, float]] = []
     for i, pt in enumerate(tree["rallyPoints"].get("points", [])):
         if not (isinstance(pt, list) and len(pt) == 3):
@@ -217,4 +225,5 @@ def read_plan(path: Path) -> DroneMission:
         source=str(path),
         fence_action=action,
         fence_margin_m=margin,
+        dose_speed_m_s=dose_speed,
     )

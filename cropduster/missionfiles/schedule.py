@@ -10,7 +10,10 @@ starts before its first end is reached takes its speed only as SCurve allows a l
 (`WaypointModel.changed`): the speed is then written a waypoint earlier when the leg there keeps
 its own either way, else a 1 s hold stops the copter first when that costs less. The flown times
 and levels come back with the items: the prediction and the summary use them. A sortie's
-release is held below its tank less `TANK_MARGIN` (levels cut from the last spray leg back)."""
+release is held below its tank less `TANK_MARGIN` (levels cut from the last spray leg back).
+With `[plan] dose = "metre"` each leg's PWM is its rate per metre at the sortie's reference
+speed instead (`cropduster.missionfiles.dose`; the pump guard scales it by ground speed), and
+the levels that come back are each leg's release over its flown time."""
 
 from __future__ import annotations
 
@@ -20,8 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cropduster.choices import DoseBasis
 from cropduster.config import Mission
 from cropduster.link.codec import mavlink as M
+from cropduster.missionfiles import dose as per_m
 from cropduster.missionfiles.items import FRAME_MISSION, FRAME_RELATIVE, MissionItem
 from cropduster.missionfiles.waypoint_model import ARDUCOPTER, Profile, WaypointModel
 
@@ -67,11 +72,13 @@ def rtl_s(distance_m: float, alt_m: float, model: WaypointModel = ARDUCOPTER) ->
 @dataclass(frozen=True)
 class Timed:
     """A sortie as it will be flown: items (after home), vertex times (s after MISSION_START,
-    when AUTO reaches each vertex) and the level of each segment as written."""
+    when AUTO reaches each vertex) and the level of each segment as released (as written when
+    the dose follows time); the reference speed of a dose per metre (CDG_DOSE_SPD, 0: none)."""
 
     items: list[MissionItem]
     t_s: np.ndarray
     level: np.ndarray
+    dose_speed_m_s: float = 0.0
 
 
 def release(t_s: np.ndarray, level: np.ndarray, levels: int, mission: Mission) -> float:
@@ -167,6 +174,7 @@ def sortie_items(
     lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
     # pass 1: speeds (as written), holds and when each vertex is reached
     written, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
+    profiles: list[Profile | None] = [None] * n  # each leg's S-curve as flown
     clock = float(p.takeoff_s)
     prev: _Ran | None = None  # the last leg, when it may run into the next
     pre: list[MissionItem] = []
@@ -211,12 +219,31 @@ def sortie_items(
         if length <= 1e-3 and hold < 1.0:
             hold = 0.0
         holds[k] = hold
+        profiles[k] = prof if length > 1e-3 else None
         clock += travel + hold
         flown[k + 1] = clock
         if length > 1e-3:
             prev = None if hold >= 1.0 else _Ran(k, built, prof, vec, ov > 0)
         elif hold >= 1.0:
             prev = None
+    if p.dose == DoseBasis.METRE:
+        return _per_metre(
+            level,
+            t_s,
+            flown,
+            lengths,
+            profiles,
+            pre,
+            written,
+            holds,
+            xy_m,
+            mission,
+            levels,
+            where,
+            first,
+            tank,
+            land_m,
+        )
     # the dose: each leg's simulated release at the flown duration, within the tank
     sprayer = p.spray == "sprayer"  # AC_Sprayer doses by distance: on/off, not scaled
     lv = level.astype(int).copy() if sprayer else _dose(level, np.diff(t_s), np.diff(flown), levels)
@@ -224,10 +251,52 @@ def sortie_items(
         cut = int(np.flatnonzero(lv)[-1])
         lv[cut] = 0 if sprayer else lv[cut] - 1
     items = _emit(pre, lengths, written, holds, lv, xy_m, mission, levels, where, first)
-    if land_m is not None:  # it lands at its refill station instead of returning home
+    return Timed(_landing(items, land_m, where), flown, lv)
+
+
+def _landing(items: list[MissionItem], land_m: np.ndarray | None, where: Where) -> list[MissionItem]:
+    """The last item (RTL) as NAV_LAND at ``land_m``, the refill station, when given."""
+    if land_m is not None:
         lat, lon = where(float(land_m[0]), float(land_m[1]))
         items[-1] = MissionItem(M.MAV_CMD_NAV_LAND, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), lat, lon, 0.0)
-    return Timed(items, flown, lv)
+    return items
+
+
+def _per_metre(
+    level: np.ndarray,
+    t_s: np.ndarray,
+    flown: np.ndarray,
+    lengths: np.ndarray,
+    profiles: list[Profile | None],
+    pre: list[MissionItem],
+    written: np.ndarray,
+    holds: np.ndarray,
+    xy_m: np.ndarray,
+    mission: Mission,
+    levels: int,
+    where: Where,
+    first: bool,
+    tank: float,
+    land_m: np.ndarray | None,
+) -> Timed:
+    """The sortie dosed per metre: each leg's rate per metre at the reference speed as its PWM,
+    its release (`dose.released`) as the level over its flown time, within the tank (a level
+    at a time off the last spray leg back)."""
+    p = mission.plan
+    us = (p.pwm_full - p.pwm_off) / levels
+    pwm_lv, speed = per_m.per_metre(level, np.diff(t_s), lengths, levels, us)
+    fl_dt = np.maximum(np.diff(flown), 1e-9)
+
+    def as_released() -> np.ndarray:
+        return per_m.released(pwm_lv, profiles, speed, levels) / fl_dt
+
+    lv = as_released()
+    while release(flown, lv, levels, mission) > tank and pwm_lv.any():
+        cut = int(np.flatnonzero(pwm_lv)[-1])
+        pwm_lv[cut] = max(0.0, pwm_lv[cut] - 1.0)
+        lv = as_released()
+    items = _emit(pre, lengths, written, holds, pwm_lv, xy_m, mission, levels, where, first)
+    return Timed(_landing(items, land_m, where), flown, lv, speed)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:
@@ -269,7 +338,7 @@ def _emit(
     alt = float(veh.altitude_m)
     sprayer = p.spray == "sprayer"
 
-    def spray(level: int) -> MissionItem:
+    def spray(level: float) -> MissionItem:
         if sprayer:
             return MissionItem(M.MAV_CMD_DO_SPRAYER, FRAME_MISSION, (1.0 if level > 0 else 0.0, 0, 0, 0))
         pwm = p.pwm_off + round(level * (p.pwm_full - p.pwm_off) / levels)
@@ -283,11 +352,11 @@ def _emit(
         spray(0),
         MissionItem(M.MAV_CMD_NAV_TAKEOFF, FRAME_RELATIVE, (0.0, 0.0, 0.0, NAN), hlat, hlon, alt),
     ] + pre
-    cur_level, cur_speed = 0, float(veh.max_speed_m_s) if not first else math.nan
+    cur_level, cur_speed = 0.0, float(veh.max_speed_m_s) if not first else math.nan
     for k in range(n):
         if ((lv[k] > 0) != (cur_level > 0)) if sprayer else lv[k] != cur_level:
-            items.append(spray(int(lv[k])))
-        cur_level = int(lv[k])
+            items.append(spray(float(lv[k])))
+        cur_level = float(lv[k])
         if lengths[k] > 1e-3 and (math.isnan(cur_speed) or abs(written[k] - cur_speed) > 1e-9):
             items.append(_speed(float(written[k])))
             cur_speed = float(written[k])

@@ -98,6 +98,7 @@ class MissionLink:
     def __init__(self, conn: str, timeout_s: float = 5.0, source_system: int = 255) -> None:
         self.where = conn
         self.timeout_s = timeout_s
+        self.guard_heard = False  # a pump guard's NAMED_VALUE_FLOAT CDG_* was received
         try:
             self.conn = connect(conn, source_system=source_system, source_component=190, autoreconnect=False)
         except (OSError, ValueError) as exc:
@@ -114,11 +115,17 @@ class MissionLink:
         self.conn.close()
 
     def recv(self, types: str | list[str], timeout_s: float | None = None, cond=None):
+        """The next message of ``types`` that passes ``cond``; None after the timeout. A pump
+        guard's report heard on the way sets `guard_heard`."""
         end = time.monotonic() + (self.timeout_s if timeout_s is None else timeout_s)
         types = [types] if isinstance(types, str) else types
         while (left := end - time.monotonic()) > 0:
-            m = self.conn.recv_match(type=types, blocking=True, timeout=min(left, 0.25))
-            if m is not None and (cond is None or cond(m)):
+            m = self.conn.recv_match(
+                type=[*types, "NAMED_VALUE_FLOAT"], blocking=True, timeout=min(left, 0.25)
+            )
+            if m is not None and m.get_type() == "NAMED_VALUE_FLOAT" and m.name.startswith("CDG_"):
+                self.guard_heard = True
+            if m is not None and m.get_type() in types and (cond is None or cond(m)):
                 return m
         return None
 
@@ -283,7 +290,36 @@ def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
         counts[name] = len(items)
     if ardupilot and m.fence:
         set_fence_params(link, m)
+    if ardupilot:
+        set_dose_speed(link, m)
     return UploadReport(counts, True)
+
+
+def set_dose_speed(link: MissionLink, m: DroneMission) -> None:
+    """The pump guard's CDG_DOSE_SPD for the mission: its reference speed when it doses per
+    metre (LinkError without a guard: its PWMs would then be a dose over time), else 0 on a
+    vehicle whose guard reports (so a speed left by an earlier sortie scales nothing)."""
+    speed = float(m.dose_speed_m_s)
+    if speed <= 0:
+        if not link.guard_heard:  # the guard reports once a second
+            link.recv("NAMED_VALUE_FLOAT", GUARD_REPORT_S, lambda msg: msg.name.startswith("CDG_"))
+        if not link.guard_heard:
+            return
+    try:
+        got = link.set_param(DOSE_PARAM, speed)
+    except LinkError:
+        if speed <= 0:
+            raise
+        raise LinkError(
+            f"{link.where}: the plan doses per metre, and the vehicle has no pump guard to scale "
+            f"it ({DOSE_PARAM} not answered): run `cropduster prepare` first"
+        ) from None
+    if abs(got - speed) > 1e-4 * max(1.0, speed):
+        raise LinkError(f"{link.where}: {DOSE_PARAM} = {got:g} after setting it to {speed:g}")
+
+
+DOSE_PARAM = "CDG_DOSE_SPD"  # pump_guard.lua's reference speed of a dose per metre
+GUARD_REPORT_S = 1.2  # how long to listen for a guard's once-a-second report
 
 
 def _ekf_ready(m) -> bool:

@@ -8,12 +8,21 @@
 -- uses SRV_Channels:set_output_pwm_chan_timeout, so the override lapses by itself OVERRIDE_MS
 -- after the script last ran (an output without a function then keeps the off PWM).
 --
+-- The dose per metre (AUTO only, CDG_DOSE_SPD > 0): while nothing forces the pump off, the guard
+-- holds the pump at off + (commanded - off) x groundspeed / CDG_DOSE_SPD, at most SERVOn_MAX of
+-- the pump output, so a drone slowing at a corner sprays less per second and the same per metre.
+-- The commanded PWM is the mission's last DO_SET_SERVO on the pump output at or before the
+-- current NAV item (AP_Mission runs the DO items before a NAV item as that item starts), read
+-- with mission:get_item, never the output itself (which shows the guard's own override).
+--
 -- Parameters (param:add_table; all values are written by `cropduster prepare` in centi-units,
 -- i.e. multiples of 0.01, so the configuration hash is the same in Python and here):
 --   CDG_  (key 190) TIMEOUT s, SERVO output number (SERVOn), PWM_OFF us, MIN_ALT m above home,
 --         MAX_SPD m/s, LEAD s, the guard origin as degrees*1e7 split OLAT_HI*10000 + OLAT_LO
 --         (and OLON_*) so that float32 parameters hold it exactly, NFLD field vertex count and
---         NZ1..NZ4 the vertex counts of up to four exclusion zones.
+--         NZ1..NZ4 the vertex counts of up to four exclusion zones; then DOSE_SPD m/s (0 = off,
+--         the default), which `cropduster upload` writes for each sortie and which the
+--         configuration hash leaves out (a sortie's setting, not the field's).
 --   CDG_V (key 191) and CDG_W (key 192): 62 vertices CDG_V01N/CDG_V01E .. CDG_W31N/CDG_W31E,
 --         metres north/east of the guard origin as Location:get_distance_NE measures them; the
 --         field's vertices come first, then each exclusion zone's, in order.
@@ -34,6 +43,8 @@ local SLOTS_PER_TABLE = 31    -- vertices per vertex table (62 parameters of the
 local MAX_ZONES = 4
 local MODE_AUTO, MODE_GUIDED = 3, 4
 local SEV_WARNING, SEV_INFO = 4, 6
+local CMD_DO_SET_SERVO = 183
+local SCAN_PER_RUN = 16       -- mission items looked at per run while finding the pump's command
 
 -- one bit per condition, as CDG_OK reports them
 local HEARTBEAT, DISARMED, MODE, OUTSIDE, EXCLUDED, LOW, FAST, NO_NAV, CONFIG =
@@ -55,10 +66,11 @@ local function bind(name)
 end
 
 local function add_main_table()
-  assert(param:add_table(KEY_MAIN, "CDG_", #SCALARS), "CDG: could not add table CDG_")
+  assert(param:add_table(KEY_MAIN, "CDG_", #SCALARS + 1), "CDG: could not add table CDG_")
   for i, name in ipairs(SCALARS) do
     assert(param:add_param(KEY_MAIN, i, name, DEFAULTS[name] or 0), "CDG: could not add " .. name)
   end
+  assert(param:add_param(KEY_MAIN, #SCALARS + 1, "DOSE_SPD", 0), "CDG: could not add DOSE_SPD")
 end
 
 local function add_vertex_table(key, prefix)
@@ -72,9 +84,11 @@ end
 
 local scalar = {}     -- scalar[name] = Parameter
 local vertex = {}     -- vertex[i] = {north Parameter, east Parameter}, i = 1..62
+local dose_spd = nil  -- CDG_DOSE_SPD
 
 local function bind_scalars()
   for _, name in ipairs(SCALARS) do scalar[name] = bind("CDG_" .. name) end
+  dose_spd = bind("CDG_DOSE_SPD")
 end
 
 local function bind_vertex_table(prefix)
@@ -157,6 +171,8 @@ local function build(c)
   c.pwm_off = math.floor(c.PWM_OFF + 0.5)
   c.servo_ok = c.servo >= 1 and c.servo <= 32 and c.pwm_off >= 500 and c.pwm_off <= 2500
   if not c.servo_ok then c.ok = false end
+  -- the dose per metre never drives the pump past its output's range (nil: past its command)
+  c.pwm_max = c.servo_ok and param:get(string.format("SERVO%d_MAX", c.servo)) or nil
   local origin = Location()
   origin:lat(math.floor(c.OLAT_HI + 0.5) * 10000 + math.floor(c.OLAT_LO + 0.5))
   origin:lng(math.floor(c.OLON_HI + 0.5) * 10000 + math.floor(c.OLON_LO + 0.5))
@@ -198,6 +214,9 @@ local function place_bits(c, north, east)
   return bits
 end
 
+local speed = 0.0      -- the ground speed (m/s) the last conditions() saw
+local mode = -1        -- and the mode
+
 -- the set of conditions that hold now (a CDG_OK bit mask)
 local function conditions(c)
   local bits = 0
@@ -205,7 +224,7 @@ local function conditions(c)
   local age_ms = (millis() - gcs:last_seen()):tofloat()
   if age_ms > c.TIMEOUT * 1000 then bits = bits | HEARTBEAT end
   if not arming:is_armed() then bits = bits | DISARMED end
-  local mode = vehicle:get_mode()
+  mode = vehicle:get_mode()
   if mode ~= MODE_GUIDED and mode ~= MODE_AUTO then bits = bits | MODE end
   if -ahrs:get_relative_position_D_home() < c.MIN_ALT then bits = bits | LOW end
   local loc = ahrs:get_location()
@@ -214,7 +233,8 @@ local function conditions(c)
     return bits | NO_NAV
   end
   local vn, ve = vel:x(), vel:y()
-  if math.sqrt(vn * vn + ve * ve) > c.MAX_SPD then bits = bits | FAST end
+  speed = math.sqrt(vn * vn + ve * ve)
+  if speed > c.MAX_SPD then bits = bits | FAST end
   local ne = c.origin:get_distance_NE(loc)
   local north, east = ne:x(), ne:y()
   bits = bits | place_bits(c, north, east)
@@ -244,6 +264,54 @@ local held = 0          -- the condition set in force
 
 local function force_off(c)
   SRV_Channels:set_output_pwm_chan_timeout(c.servo - 1, c.pwm_off, OVERRIDE_MS)
+end
+
+-- The pump PWM the mission commands: the last DO_SET_SERVO on the pump output before the
+-- current NAV item, found by looking back from it (at most SCAN_PER_RUN items a run); when the
+-- mission moves on, only the items since the last NAV item are looked at. NONE: the mission
+-- commands nothing; nil: still looking.
+local NONE = -1
+local find = {count = -1, nav = -1, at = 0, floor = 0, base = NONE, pwm = NONE, done = false}
+
+local function commanded(servo)
+  local n, nav = mission:num_commands(), mission:get_current_nav_index()
+  if n ~= find.count or nav < find.nav then  -- another mission, or back: look from the start
+    find.count, find.floor, find.base = n, 0, NONE
+    find.nav, find.at, find.done = nav, nav - 1, false
+  elseif nav > find.nav then
+    if find.done then find.floor, find.base = find.nav, find.pwm end
+    find.nav, find.at, find.done = nav, nav - 1, false
+  end
+  local left = SCAN_PER_RUN
+  while not find.done and left > 0 do
+    if find.at <= find.floor then
+      find.pwm, find.done = find.base, true
+    else
+      local item = mission:get_item(find.at)
+      if item ~= nil and item:command() == CMD_DO_SET_SERVO and math.floor(item:param1() + 0.5) == servo then
+        find.pwm, find.done = math.floor(item:param2() + 0.5), true
+      end
+      find.at = find.at - 1
+      left = left - 1
+    end
+  end
+  if find.done then return find.pwm end
+  return nil
+end
+
+-- AUTO with CDG_DOSE_SPD > 0 and nothing held: the pump at its command scaled by ground speed
+local function dose(c, ref)
+  local cmd = commanded(c.servo)
+  if cmd == NONE then return end  -- the mission commands nothing: the pump is left alone
+  if cmd == nil or cmd <= c.pwm_off then
+    force_off(c)  -- off (or not yet known: off until it is)
+    return
+  end
+  local top = c.pwm_max or cmd
+  if top < cmd then top = cmd end
+  local pwm = c.pwm_off + (cmd - c.pwm_off) * speed / ref
+  if pwm > top then pwm = top end
+  SRV_Channels:set_output_pwm_chan_timeout(c.servo - 1, math.floor(pwm + 0.5), OVERRIDE_MS)
 end
 
 local function report(now)
@@ -281,7 +349,12 @@ local function step()
   end
   if cfg == nil then return end  -- the first configuration is built in the next run
   held = conditions(cfg)
-  if held ~= 0 and cfg.servo_ok then force_off(cfg) end
+  if held ~= 0 then
+    if cfg.servo_ok then force_off(cfg) end
+  elseif mode == MODE_AUTO then
+    local ref = dose_spd:get() or 0
+    if ref > 0 then dose(cfg, ref) end
+  end
   if due then report(now) end
   tell(now)
 end
