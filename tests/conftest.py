@@ -178,3 +178,25 @@ def demo_plan(tmp_path_factory) -> Path:
         == 0
     )
     return out
+
+
+@pytest.fixture(scope="session")
+def metre_plan(tmp_path_factory) -> Path:
+    """demo_plan's plan dosed per metre (`[plan] dose = "metre"`): each spray leg's PWM its rate
+    per metre at the sortie's CDG_DOSE_SPD, which the pump guard scales by ground speed."""
+    from cropduster.cli.main import main
+
+    out = tmp_path_factory.mktemp("metre-plan")
+    demo = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
+    args = [
+        "plan",
+        str(demo),
+        "--out",
+        str(out),
+        "--set",
+        "vehicles.refill_below=0",
+        "--set",
+        "plan.dose=metre",
+    ]
+    assert main(args) == 0
+    return out

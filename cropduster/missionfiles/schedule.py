@@ -175,6 +175,7 @@ def sortie_items(
     # pass 1: speeds (as written), holds and when each vertex is reached
     written, holds, flown = np.zeros(n), np.zeros(n), np.zeros(n + 1)
     profiles: list[Profile | None] = [None] * n  # each leg's S-curve as flown
+    starts = np.zeros(n)  # when each leg's S-curve starts (s after MISSION_START)
     clock = float(p.takeoff_s)
     prev: _Ran | None = None  # the last leg, when it may run into the next
     pre: list[MissionItem] = []
@@ -220,6 +221,7 @@ def sortie_items(
             hold = 0.0
         holds[k] = hold
         profiles[k] = prof if length > 1e-3 else None
+        starts[k] = flown[k] - ov / 2 if ov > 0 else flown[k]
         clock += travel + hold
         flown[k + 1] = clock
         if length > 1e-3:
@@ -231,8 +233,9 @@ def sortie_items(
             level,
             t_s,
             flown,
-            lengths,
+            np.diff(xy_m, axis=0),
             profiles,
+            starts,
             pre,
             written,
             holds,
@@ -266,8 +269,9 @@ def _per_metre(
     level: np.ndarray,
     t_s: np.ndarray,
     flown: np.ndarray,
-    lengths: np.ndarray,
+    vecs: np.ndarray,
     profiles: list[Profile | None],
+    starts: np.ndarray,
     pre: list[MissionItem],
     written: np.ndarray,
     holds: np.ndarray,
@@ -279,24 +283,28 @@ def _per_metre(
     tank: float,
     land_m: np.ndarray | None,
 ) -> Timed:
-    """The sortie dosed per metre: each leg's rate per metre at the reference speed as its PWM,
-    its release (`dose.released`) as the level over its flown time, within the tank (a level
-    at a time off the last spray leg back)."""
+    """The sortie dosed per metre: each leg's rate per metre of its modelled track at the
+    reference speed as its PWM, its release (`dose.released`, on the modelled ground speed) as
+    the level over its flown time, within the tank (a level at a time off the last spray leg
+    back)."""
     p = mission.plan
     us = (p.pwm_full - p.pwm_off) / levels
-    pwm_lv, speed = per_m.per_metre(level, np.diff(t_s), lengths, levels, us)
+    t, gs = per_m.track_speed(profiles, vecs, starts, float(flown[-1]))
+    leg = per_m.leg_of(t, flown)
+    pwm_lv, ref = per_m.per_metre(level, np.diff(t_s), per_m.track_m(gs, leg, len(level)), levels, us)
     fl_dt = np.maximum(np.diff(flown), 1e-9)
 
     def as_released() -> np.ndarray:
-        return per_m.released(pwm_lv, profiles, speed, levels) / fl_dt
+        return per_m.released(pwm_lv, gs, leg, ref, levels) / fl_dt
 
     lv = as_released()
     while release(flown, lv, levels, mission) > tank and pwm_lv.any():
         cut = int(np.flatnonzero(pwm_lv)[-1])
         pwm_lv[cut] = max(0.0, pwm_lv[cut] - 1.0)
         lv = as_released()
+    lengths = np.linalg.norm(np.diff(xy_m, axis=0), axis=1)
     items = _emit(pre, lengths, written, holds, pwm_lv, xy_m, mission, levels, where, first)
-    return Timed(_landing(items, land_m, where), flown, lv, speed)
+    return Timed(_landing(items, land_m, where), flown, lv, ref)
 
 
 def _dose(level: np.ndarray, sim_dt: np.ndarray, fl_dt: np.ndarray, levels: int) -> np.ndarray:

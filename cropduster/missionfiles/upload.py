@@ -19,6 +19,7 @@ from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles.fence_params import enable_fence, set_fence_params
 from cropduster.missionfiles.items import DroneMission, MissionItem
 from cropduster.missionfiles.verify import difference, same_wire
+from cropduster.onboard.config import DOSE_SPEED_PARAM
 
 __all__ = ["MissionLink", "wire_items", "upload_mission", "start_mission", "UploadReport", "same_wire"]
 
@@ -295,6 +296,9 @@ def upload_mission(link: MissionLink, m: DroneMission) -> UploadReport:
     return UploadReport(counts, True)
 
 
+GUARD_REPORT_S = 1.2  # how long to listen for a guard's once-a-second report
+
+
 def set_dose_speed(link: MissionLink, m: DroneMission) -> None:
     """The pump guard's CDG_DOSE_SPD for the mission: its reference speed when it doses per
     metre (LinkError without a guard: its PWMs would then be a dose over time), else 0 on a
@@ -306,20 +310,16 @@ def set_dose_speed(link: MissionLink, m: DroneMission) -> None:
         if not link.guard_heard:
             return
     try:
-        got = link.set_param(DOSE_PARAM, speed)
+        got = link.set_param(DOSE_SPEED_PARAM, speed)
     except LinkError:
         if speed <= 0:
-            raise
+            return  # a guard without the parameter (an older script) scales nothing
         raise LinkError(
             f"{link.where}: the plan doses per metre, and the vehicle has no pump guard to scale "
-            f"it ({DOSE_PARAM} not answered): run `cropduster prepare` first"
+            f"it ({DOSE_SPEED_PARAM} not answered): run `cropduster prepare` first"
         ) from None
     if abs(got - speed) > 1e-4 * max(1.0, speed):
-        raise LinkError(f"{link.where}: {DOSE_PARAM} = {got:g} after setting it to {speed:g}")
-
-
-DOSE_PARAM = "CDG_DOSE_SPD"  # pump_guard.lua's reference speed of a dose per metre
-GUARD_REPORT_S = 1.2  # how long to listen for a guard's once-a-second report
+        raise LinkError(f"{link.where}: {DOSE_SPEED_PARAM} = {got:g} after setting it to {speed:g}")
 
 
 def _ekf_ready(m) -> bool:

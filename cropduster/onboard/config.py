@@ -27,6 +27,9 @@ from cropduster.geo import GeoOrigin
 from cropduster.onboard.apgeo import distance_ne, to_e7
 
 VERSION = 1  # pump_guard.lua's VERSION
+# the reference ground speed (m/s) of a sortie dosed per metre, 0 = off: a CDG_ parameter the
+# hash leaves out (`upload` sets it per sortie; `prepare` never writes it)
+DOSE_SPEED_PARAM = "CDG_DOSE_SPD"
 OVERRIDE_S = 0.3  # pump_guard.lua's OVERRIDE_MS: how long a forced-off outlasts the run that set it
 SCALARS = (
     "TIMEOUT",

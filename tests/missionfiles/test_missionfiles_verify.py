@@ -122,10 +122,14 @@ class RecordedVehicle:
 
     autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
     where = "recorded"
+    guard_heard = False  # the recording's vehicle runs no pump guard
 
     def __init__(self, alter: dict | None = None) -> None:
         self.alter = alter or {}
         self.params = {"SERVO9_MIN": 1000.0, "SERVO9_MAX": 2000.0}
+
+    def recv(self, types, timeout_s=None, cond=None):
+        return None  # nothing but the answers below ever comes
 
     def param(self, name: str) -> float:
         return self.params[name]

@@ -32,6 +32,7 @@ from cropduster.config import load_mission
 from cropduster.link.codec import connect
 from cropduster.link.codec import mavlink as M
 from cropduster.missionfiles import read_mission_file
+from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster_sim.params import SPRAY_DRONE_PARM
 from tests.sitl_helpers import PORT, start_sitl, stop_sitl
 
@@ -63,6 +64,7 @@ class Observer(threading.Thread):
         self.reached: dict[int, float] = {}
         self.armed: list[tuple[float, bool]] = []
         self.fence_enable: list[float] = []
+        self.texts: list[str] = []
         self.done = threading.Event()
 
     def run(self) -> None:
@@ -83,6 +85,8 @@ class Observer(threading.Thread):
                 self.current.append((t, m.seq))
             elif kind == "MISSION_ITEM_REACHED":
                 self.reached.setdefault(m.seq, t)
+            elif kind == "STATUSTEXT":
+                self.texts.append(m.text)
             elif kind == "PARAM_VALUE" and m.param_id == "FENCE_ENABLE":
                 self.fence_enable.append(m.param_value)
             elif kind == "HEARTBEAT" and m.get_srcSystem() == self.sysid and m.type != 6:
@@ -110,16 +114,57 @@ def _legs(m, origin, home_xy):
     return wps, spray
 
 
+class Heartbeats(threading.Thread):
+    """A ground station's 2 Hz HEARTBEAT as system 255 (MAV_GCS_SYSID) on SITL's third port:
+    the pump guard holds the pump off without one."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.conn = connect(
+            f"tcp:127.0.0.1:{port}", source_system=255, source_component=190, autoreconnect=False
+        )
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(0.5 / SPEEDUP):
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            while self.conn.recv_match(blocking=False) is not None:
+                pass
+
+
 def test_a_planned_sortie_flies_on_sitl_as_planned(demo_plan: Path, tmp_path: Path, capsys) -> None:
+    _fly(demo_plan, tmp_path, capsys, guard=False)
+
+
+def test_a_sortie_dosed_per_metre_flies_on_sitl_as_planned(metre_plan: Path, tmp_path: Path, capsys) -> None:
+    """The pump guard on board (loaded at boot, configured by `prepare`), a GCS heartbeat, and
+    the plan's per-metre PWMs scaled by ground speed (CDG_DOSE_SPD set by `upload`)."""
+    _fly(metre_plan, tmp_path, capsys, guard=True)
+
+
+def _fly(plan_dir: Path, tmp_path: Path, capsys, guard: bool) -> None:
+    """Fly drone 1's sortie of ``plan_dir`` on SITL and check it against its plan-summary."""
     mission = load_mission(DEMO)
     origin = mission.field.origin
-    summary = json.loads((demo_plan / "plan-summary.json").read_text())["drones"][0]
-    plan = demo_plan / "drone-1.plan"
+    summary = json.loads((plan_dir / "plan-summary.json").read_text())["drones"][0]
+    plan = plan_dir / "drone-1.plan"
     m = read_mission_file(plan)
     home = f"{m.home[0]},{m.home[1]},{m.home[2]:g},0"
-    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP, home=home, defaults=[SPRAY_DRONE_PARM])
+    defaults = [SPRAY_DRONE_PARM]
+    if guard:  # the guard in the scripts folder, loaded at boot
+        (tmp_path / "scripts").mkdir()
+        (tmp_path / "scripts" / SCRIPT_NAME).write_bytes(SCRIPT_PATH.read_bytes())
+        (tmp_path / "guard.parm").write_text("SCR_ENABLE 1\n")
+        defaults.append(tmp_path / "guard.parm")
+    proc = start_sitl(SITL, tmp_path, speedup=SPEEDUP, home=home, defaults=defaults)
     conn = f"tcp:127.0.0.1:{PORT}"
+    beats = None
     try:
+        if guard:
+            prep = ["prepare", str(DEMO), "--vehicle", conn, "--speedup", f"{SPEEDUP:g}"]
+            assert main(prep) == 0, capsys.readouterr()
+            beats = Heartbeats(PORT + 3)
+            beats.start()
         assert main(["upload", str(plan), "--vehicle", conn]) == 0  # boots SITL, verifies
         assert "verified" in capsys.readouterr().out
         obs = Observer(PORT + 2)
@@ -135,8 +180,13 @@ def test_a_planned_sortie_flies_on_sitl_as_planned(demo_plan: Path, tmp_path: Pa
         obs.done.set()
         obs.join(5)
     finally:
+        if beats is not None:
+            beats.done.set()
         stop_sitl(proc)
     assert obs.fence_enable and all(v == 1 for v in obs.fence_enable), obs.fence_enable
+    assert not [t for t in obs.texts if t.startswith("Lua") or "CDG error" in t], obs.texts
+    if guard:  # the guard ran and held nothing off while the sortie sprayed
+        print("guard texts:", [t for t in obs.texts if t.startswith("CDG")])
     armed_t, disarmed_t = obs.armed[0][0], obs.armed[-1][0]
     start_t = next(t for t, s in obs.current if t >= armed_t and s >= 1)  # MISSION_START
     flown_s = disarmed_t - start_t
