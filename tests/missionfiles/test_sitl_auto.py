@@ -10,7 +10,9 @@ sim/params/spray-drone.parm is added); run it inside a private network namespace
 
 Checks: `upload` verifies (exit 0), `start-mission` leaves FENCE_ENABLE = 1, every waypoint is
 flown over, the pump is on only on the plan's spray legs and off at the end, and the release
-and the time to disarmed are plan-summary's within 5 %, the release never above the tank.
+and the time to disarmed are plan-summary's within 5 %, the release never above the tank. Twice:
+the plan dosed by time, and dosed per metre (`[plan] dose = "metre"`) with the pump guard loaded
+at boot, configured by `prepare` and heard from a 2 Hz ground station on the third port.
 Measured figures: docs/autopilot-notes.md#a-planned-sortie-on-sitl."""
 
 from __future__ import annotations
