@@ -318,6 +318,11 @@ def _run(source: str, ms: int = 300) -> tuple[FakeVehicle, ScriptHost]:
             "gcs:send_named_string",
         ),
         ("return function() local l = Location() l:offset(1, 1) end, 10", "Location_ud:offset"),
+        ("return function() mission:set_item(1, mavlink_mission_item_int_t()) end, 10", "mission:set_item"),
+        (
+            "return function() mavlink_mission_item_int_t():autocontinue() end, 10",
+            "item_int_t_ud:autocontinue",
+        ),
     ],
 )
 def test_a_binding_the_host_lacks_raises_naming_it(source, name):
