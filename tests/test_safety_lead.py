@@ -15,13 +15,13 @@ import pytest
 from shapely.geometry import box
 
 from cropduster.config import load_mission
-from cropduster.control import Controller
 from cropduster.dose_guard import DoseGuard
 from cropduster.field import Grid
 from cropduster.safety import LABEL_RIM_M, PUMP_LATENCY_S, Geofence, SprayGate
 from cropduster.service.drone import Drone
 from cropduster.service.label import LabelWatch
-from cropduster.service.watchdog import PumpWatchdog
+from cropduster.service.lifecycle import Service
+from cropduster.service.options import ServiceConfig
 from tests.job_helpers import DEMO
 from tests.service_helpers import FakeLink
 
@@ -74,11 +74,22 @@ def _drone(i: int, x: float, y: float, level: float) -> Drone:
     return d
 
 
-def test_a_pump_at_the_label_is_turned_down_to_what_fits_beside_the_others():
+class _Clock:
+    """A mission clock held at 100 s."""
+
+    def now(self) -> float:
+        return 100.0
+
+
+def test_a_pump_at_the_label_is_turned_down_to_what_fits_beside_the_others(tmp_path):
     mission = load_mission(DEMO)
-    ctrl = Controller(mission)
-    t = [100.0]
-    watch = PumpWatchdog.flying(ctrl, lambda: t[0])
+    cfg = ServiceConfig(mission=mission, vehicles=("a", "b", "c", "d"), out=tmp_path / "run")
+    svc = Service(cfg, links=[FakeLink(k + 1) for k in range(4)], clock=_Clock())  # type: ignore[arg-type]
+    svc.run.close()
+    ctrl, watch = svc.ctrl, svc.watchdog  # the service's watch: real drones' gate, the measured label
+    v = mission.vehicles
+    assert watch.gate is ctrl.safety.gate and watch.min_alt_m == float(v.min_spray_alt_m)
+    assert watch.gate.lead_m == pytest.approx(float(v.max_speed_m_s) * (ctrl.period_s + PUMP_LATENCY_S) + 1.0)
     label = watch.label
     assert isinstance(label, LabelWatch) and ctrl.safety.dose is label.dose and label.dose.measured
     dose = label.dose

@@ -45,6 +45,7 @@ from cropduster.service.drone import Drone
 from cropduster.service.feed import ReadingFeed
 from cropduster.service.figures import gridded_frames, write_figures
 from cropduster.service.guard import GuardWatch, prepare_team
+from cropduster.service.label import LabelWatch
 from cropduster.service.options import ServiceConfig
 from cropduster.service.recorder import Recorder, estimate_summary
 from cropduster.service.rundir import RunDirectory
@@ -80,7 +81,7 @@ class Service:
         self, cfg: ServiceConfig, *, links: Sequence[VehicleLink] = (), clock: MissionClock | None = None
     ) -> None:
         self.cfg = cfg
-        m = cfg.mission
+        m, v = cfg.mission, cfg.mission.vehicles
         self.mission = m
         self.ctrl = Controller(m, lloyd_tol=cfg.lloyd_tol)
         self.period_s = self.ctrl.period_s
@@ -89,7 +90,9 @@ class Service:
         self.run = RunDirectory(cfg.out)
         self.feed = ReadingFeed(m, self.run, self.period_s, cfg.queue_size, clock=lambda: self.clock.now())
         self.at_field = AtField(m)
-        self.watchdog = PumpWatchdog.flying(self.ctrl, lambda: self.clock.now())  # real pumps' rules
+        self.ctrl.safety.for_vehicles(float(v.max_speed_m_s), self.period_s, float(m.field.time_scale_s))
+        label = LabelWatch.of(self.ctrl, lambda: self.clock.now())  # the label as the pumps gave it
+        self.watchdog = PumpWatchdog(self.ctrl.safety.gate, min_alt_m=float(v.min_spray_alt_m), label=label)
         self.team = TeamTick(m, self.period_s, self.watchdog, confirm=cfg.refill_confirm)
         self.recorder = Recorder(self.run)
         self.recorder.start(self.duration_s, self.period_s)
@@ -172,10 +175,8 @@ class Service:
             self.links = [r for r in results if isinstance(r, VehicleLink)]
         v = self.mission.vehicles
         home = np.asarray(v.initial_m, dtype=float).reshape(-1, 2)
-        self.drones = [
-            Drone(i, link, home[i], float(v.altitude_m), float(v.payload))
-            for i, link in enumerate(self.links)
-        ]
+        alt_m, load = float(v.altitude_m), float(v.payload)
+        self.drones = [Drone(i, link, home[i], alt_m, load) for i, link in enumerate(self.links)]
         sysids = [d.link.state.system_id for d in self.drones]
         if len(set(sysids)) != len(sysids):
             raise LinkError(f"two --vehicle connections reach the same system id ({sysids})")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -35,7 +35,8 @@ LABEL_SAID_S = 10.0  # a drone's "label reached" event is said at most once per 
 
 
 class PumpWatchdog:
-    """The spray verdicts of the team's drones, handed the controller's `SprayGate`."""
+    """The spray verdicts of the team's drones, handed the controller's `SprayGate` (for real
+    drones: `SafetyLayer.for_vehicles`), vehicles.min_spray_alt_m and the label's watch."""
 
     def __init__(
         self,
@@ -49,16 +50,6 @@ class PumpWatchdog:
         self.min_alt_m = float(min_alt_m)
         self.label = label
         self._label_said: dict[int, float] = {}  # drone -> mission time of its last label event
-
-    @classmethod
-    def flying(cls, ctrl: Any, clock: Callable[[], float]) -> PumpWatchdog:
-        """The watchdog of a Controller that flies real drones: first its safety layer takes
-        their rules (`SafetyLayer.for_vehicles`: the gate's lead, the label as measured), then
-        the watch holds its gate, vehicles.min_spray_alt_m and the label (`LabelWatch`)."""
-        m = ctrl.mission
-        ctrl.safety.for_vehicles(float(m.vehicles.max_speed_m_s), ctrl.period_s, float(m.field.time_scale_s))
-        label = LabelWatch.of(ctrl, clock)
-        return cls(ctrl.safety.gate, min_alt_m=float(m.vehicles.min_spray_alt_m), label=label)
 
     def gate_reason(self, d: Drone) -> str:
         """Why drone `d` may not spray: the vehicle's own state (`VehicleLink.spray_block`:
