@@ -14,6 +14,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+from cropduster.choices import Autopilot, values
 from cropduster.cli.args import out_dir
 from cropduster.errors import ConfigError
 
@@ -111,7 +112,7 @@ def configure_fly(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key-file", type=Path, metavar="FILE")
     p.add_argument(
         "--autopilot",
-        choices=("ardupilot", "px4"),
+        choices=values(Autopilot, exclude=(Autopilot.AUTO,)),  # AUTO is the default (None)
         default=None,
         help="force the backend (default: from each vehicle's HEARTBEAT)",
     )
