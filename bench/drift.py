@@ -8,7 +8,7 @@ each it prints the pest reduction (1 - final amount / the uncontrolled final amo
 truth's), the pesticide sprayed and, booked by
 the truth's drift ledger (cropduster.weather.truth) replayed over the steps' sprays, the share
 that landed off the field and in each no-spray zone, and the pump-on time above the wind limit.
-The goals (issue: wind and spray drift): compensation keeps >= 90 % of the no-wind reduction
+The goals: compensation keeps >= 90 % of the no-wind reduction
 and cuts the off-target deposit >= 5x against no compensation.
 
     python bench/drift.py [--t-end 600] [--from-deg 270] [--speed 3]

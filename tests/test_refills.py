@@ -21,7 +21,7 @@ from cropduster.refills import Phase, RefillCrew
 from cropduster.simulation.closed_loop import SimOptions, StepEvent, evolve, simulate
 
 DEMO = Path(__file__).resolve().parents[1] / "missions" / "demo-field.toml"
-# a quarter of the 20 L tank, a crew's threshold, the 20 s service
+# a quarter of the 20 L tank, a crew's threshold, a 20 s service at the tender
 QUARTER = ("vehicles.tank_l=5.0", "vehicles.refill_below=0.15", "refill.refill_s=20")
 STATION = (60.0, 12.0)  # one tender on the south edge, between the homes
 
@@ -62,7 +62,7 @@ def test_a_quarter_tank_refills_twice_never_sprays_below_the_threshold_and_keeps
     # the bundled 20 L tank at the default refill_below 0.15 refills once per drone (measured
     # [1, 1, 1, 1] on seed 1), the quarter tank more often
     assert np.all(bundled.refills < refills), (bundled.refills, refills)
-    # the reference: the bundled tank without a refill (refill_below = 0, no [refill]:
+    # the reference: the bundled tank without a refill (refill_below = 0, no [refill]:
     # none is due before 600 s). Against the bundled tank refilling at 0.15 (1 - final/peak
     # 0.861) the quarter tank's 0.730 is 84.8 % (docs/results.md#refills)
     whole = simulate(

@@ -30,7 +30,7 @@ from tests.service_helpers import write_mission
 SPEEDUP = 3.0
 GUIDED, RTL = 4, 6
 PWM_ON, PWM_OFF = 1500, 1000  # spray-drone.parm: SERVO9_MIN 1000
-BOUND_S = 1.5 + 0.3  # CDG_TIMEOUT + 0.3 s (issue's bound)
+BOUND_S = 1.5 + 0.3  # the guard's bound on a pump-off: CDG_TIMEOUT + 0.3 s
 
 
 def emulator(mp: Path, workdir: Path) -> EmulatorThread:
