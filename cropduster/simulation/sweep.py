@@ -161,10 +161,9 @@ def run_cases(
             try:  # heavy, and an extra: only when a cluster is asked for
                 from distributed import Client
                 from distributed import as_completed as dask_completed
-            except ImportError:
-                raise ConnectionError(
-                    f"--scheduler {scheduler}: Dask is not installed; "
-                    "install the cluster extra: pip install -e '.[cluster]'"
+            except ImportError:  # an option this installation cannot serve: bad input, exit 2
+                raise ConfigError(
+                    "--scheduler", scheduler, "Dask is not installed: pip install -e '.[cluster]'"
                 ) from None
 
             try:

@@ -269,6 +269,20 @@ def test_bad_case_value_fails_before_any_case_runs(tmp_path: Path, capsys, param
     assert not (tmp_path / "b").exists()  # not even case 000 ran
 
 
+def test_a_scheduler_without_the_cluster_extra_names_the_extra(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # `import distributed` fails: not installed
+    out = tmp_path / "s"
+    sets = [a for s in FAST for a in ("--set", s)]
+    argv = ["sweep", str(EX1), "--param", "model.alpha=0.7,0.8", "--out", str(out), *sets]
+    code = main([*argv, "--scheduler", "tcp://127.0.0.1:8786"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith("cropduster: error: --scheduler = 'tcp://127.0.0.1:8786': ")
+    assert "pip install -e '.[cluster]'" in err
+    assert not [p for p in out.iterdir() if p.is_dir()]  # no case ran
+
+
 def test_a_bundle_rebuilds_the_mission_from_its_file(tmp_path: Path) -> None:
     """The bundled mission (text + side files, opened elsewhere) runs exactly like the mission
     loaded from its folder; an override naming another side file bundles that file."""
