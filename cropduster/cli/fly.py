@@ -170,7 +170,12 @@ def run_fly(args: argparse.Namespace) -> int:
     from cropduster.cli.running import fly_with, load_feed, play_feed
     from cropduster.config import load_mission
     from cropduster.sensors.ingest import parse_sensors
+    from cropduster.service.crew_confirm import CrewConfirm
     from cropduster.service.options import ServiceConfig
+
+    def crew_confirm() -> CrewConfirm:
+        """The crew's confirmations on stdin, its messages as this command's lines."""
+        return CrewConfirm.stdin(lambda text: print(f"cropduster fly: {text}", flush=True))
 
     mission = load_mission(args.mission, overrides=args.overrides)
     sensors = parse_sensors(args.sensors) if args.sensors else None
@@ -192,7 +197,7 @@ def run_fly(args: argparse.Namespace) -> int:
         gcs_sysid=args.gcs_sysid,
         connect_timeout_s=args.connect_timeout,
         relaunch=bool(getattr(args, "relaunch", False)),
-        refill_confirm=bool(getattr(args, "refill_confirm", False)),
+        refill_confirm=crew_confirm() if getattr(args, "refill_confirm", False) else False,
         guard=not args.no_guard,
     )
     cfg.check_spellings()  # a bad --vehicle / --gcs-out in one line, before "connecting"

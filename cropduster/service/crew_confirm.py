@@ -4,11 +4,14 @@ full after `vehicles.refill_s` on the ground.
 
 An empty line confirms every drone waiting at its station; a line with a number confirms the
 drone of that MAVLink system id. A line read while no drone waits confirms nothing (a stray
-Enter never counts a refill that has not been done yet).
+Enter never counts a refill that has not been done yet). What is said to the crew goes to the
+caller's `say` (`fly`: its terminal lines), by default to this module's logger as warnings
+(shown even where logging is not set up: the crew must act on them).
 """
 
 from __future__ import annotations
 
+import logging
 import queue
 import sys
 import threading
@@ -17,6 +20,8 @@ from typing import TextIO
 
 __all__ = ["CrewConfirm"]
 
+log = logging.getLogger(__name__)
+
 
 class CrewConfirm:
     """The crew's confirmations: lines from a stream, read on a thread, matched on the tick to
@@ -24,15 +29,15 @@ class CrewConfirm:
 
     def __init__(self, stream: TextIO, say: Callable[[str], None] | None = None) -> None:
         self._lines: queue.SimpleQueue[str | None] = queue.SimpleQueue()
-        self._say = say or (lambda text: print(f"cropduster fly: {text}", flush=True))
+        self._say = say or log.warning
         self.waiting: dict[int, float] = {}  # sysid -> mission time it began waiting
         self.closed = False
         threading.Thread(target=self._read, args=(stream,), name="refill-confirm", daemon=True).start()
 
     @classmethod
-    def stdin(cls) -> CrewConfirm:
-        """Confirmations typed on the planner's terminal."""
-        return cls(sys.stdin)
+    def stdin(cls, say: Callable[[str], None] | None = None) -> CrewConfirm:
+        """Confirmations typed on the planner's terminal, the crew's messages to `say`."""
+        return cls(sys.stdin, say)
 
     def _read(self, stream: TextIO) -> None:
         """The reader thread: each line into the queue, None at the end of the stream."""

@@ -11,6 +11,7 @@ from cropduster.config import Mission
 from cropduster.errors import ConfigError
 from cropduster.link.transport import resolve_connection
 from cropduster.sensors.ingest import SensorSpec
+from cropduster.service.crew_confirm import CrewConfirm
 
 __all__ = ["ServiceConfig"]
 
@@ -37,9 +38,10 @@ class ServiceConfig:
     # a drone landed out of the planner's control (a failsafe after a link loss) is taken off
     # again when its link is back; without it, it stays out of the coverage, pump off
     relaunch: bool = False
-    # the crew confirms each refill on stdin (cropduster.service.crew_confirm); False: the tank
-    # counts full after vehicles.refill_s landed at the station (the emulator's automatic crew)
-    refill_confirm: bool = False
+    # the crew confirms each refill on stdin (cropduster.service.crew_confirm; True: its messages
+    # logged, or a CrewConfirm the caller made with its own output); False: the tank counts full
+    # after vehicles.refill_s landed at the station (the emulator's automatic crew)
+    refill_confirm: bool | CrewConfirm = False
     guard: bool = True  # prepare the on-board pump guard (cropduster.service.guard); False: --no-guard
     # Lloyd stops when no goal moves more than this x the field's diagonal (2.5 cm on the demo
     # field; simulate's 1e-6 is 0.25 mm, a precision no drone flies and 3x the iterations)
