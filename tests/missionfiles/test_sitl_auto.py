@@ -1,5 +1,5 @@
 """A pre-planned sortie flown by real ArduCopter 4.7 SITL (opt-in): the demo field's drone-1.plan
-uploaded and started with the commands the README gives, watched by an independent pymavlink
+uploaded and started with the commands docs/reference.md gives, watched by an independent pymavlink
 observer on SITL's second port (5762).
 
 Enabled when ARDUCOPTER_SITL names the SITL binary (its copter.parm beside it; the spray drone's

@@ -257,7 +257,7 @@ def _free_udp_port() -> int:
 
 
 def test_world_observes_through_a_routers_second_output(tmp_path):
-    """The field-trial wiring (README, Field trial mode): MAVProxy on the vehicle's link with two
+    """The field-trial wiring (docs/reference.md, Field trial mode): MAVProxy on the vehicle's link with two
     UDP outputs, the world listening on the second (udpin): it reads the pump and positions
     through the router and gives the in-process truth within 2 %."""
     import subprocess

@@ -25,8 +25,8 @@ from tests.service_helpers import (
 )
 
 SPEEDUP = 15.0
-GCS_TIMEOUT_S = 22.5  # 1.5 s of wall time at 15x, the least the link sets (README)
-# ArduCopter 4.7 SITL (README "Link loss"): failsafe LAND from 10 m/s, the pump off 5.4 s after
+GCS_TIMEOUT_S = 22.5  # 1.5 s of wall time at 15x, the least the link sets (docs/reference.md)
+# ArduCopter 4.7 SITL (docs/reference.md, "Link loss"): failsafe LAND from 10 m/s, the pump off 5.4 s after
 # the failsafe (braking below SPRAY_SPEED_MIN 4.0 s, AC_Sprayer's 1 s off delay at 3 Hz 1.4 s)
 BOUND_S = GCS_TIMEOUT_S + 5.5
 

@@ -2,7 +2,7 @@
 playwright pointed at it. A playback of the recorded run (tests/data/web-run) and a LiveMap fed
 that run as a planner would: the drone markers' positions and pumps against the tlogs (read by
 pymavlink), the heat map changing, an intervention listed, the token refused, screenshots in
-the test's folder (and at $CROPDUSTER_WEB_SCREENSHOT when set, for the README).
+the test's folder (and at $CROPDUSTER_WEB_SCREENSHOT when set, for docs/reference.md's figure).
 
 Without a browser (or playwright) the whole module is skipped with one line saying how to
 enable it; CROPDUSTER_CHROMIUM names another Chromium binary (a missing one: skipped).
