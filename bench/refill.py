@@ -2,17 +2,18 @@
 staggered one) against "everyone when empty", the same team, tank and station, seed by seed over
 the sensor noise (cropduster.refills, docs/design.md#refills).
 
-The design: a rule that sprays more litres leaves less pest for that alone, so each seed runs the
-reference ("when empty") at the law's own gain k, then scales the rule's k (a crew's dose knob;
-both laws here are linear in k) by a safeguarded secant in log k / log litres until the rule's
-litres are within --tol of the reference's, and compares the final pest (the truth's amount) at
-those litres. The reference keeps the demo's gain, so the budget is the baseline's own; a seed
-where no gain within --max-runs matches is printed and left out of the count. Prints per seed
-and law: the reference's pest and litres, the rule's gain factor, litres and pest; then the paired
-differences (mean ± sd, min, max) and on how many seeds each rule left less pest.
+The design: a rule that sprays more litres leaves less pest for that alone, so each seed runs
+both rules at the law's own gain k, then scales down the k (a crew's dose knob; both laws here
+are linear in it) of the one that sprayed more, by a safeguarded secant in log k / log litres,
+until its litres are within --tol of the other's, and compares the final pest (the truth's
+amount) at those litres. Down, because fewer litres are always reachable and more may not be
+(a linear law's litres are capped by the trips that fit in the run). A seed where no gain within
+--max-runs matches is printed with a * and left out of the count. Prints per seed and law: each
+rule's gain factor, litres and pest; then the paired differences (mean ± sd, min, max) and on
+how many seeds each rule left less pest.
 `--native` prints instead every rule at the law's own gain (litres differ), as mean ± sd.
 Usage: python bench/refill.py [--seeds 5] [--jobs 2] [--law original] [--rule staggered]
-       [--tank-l 5] [--refill-s 20] [--station 60,12] [--tol 0.01] [--native]
+       [--scale auto|rule] [--tank-l 5] [--refill-s 20] [--station 60,12] [--tol 0.01] [--native]
 """
 
 from __future__ import annotations
@@ -89,14 +90,21 @@ def _next_gain(points: list[tuple[float, dict[str, float]]], target: float) -> f
 
 
 def matched(
-    mission: str, sets: tuple[str, ...], law: str, seed: int, target: float, tol: float, max_runs: int
+    mission: str,
+    sets: tuple[str, ...],
+    law: str,
+    seed: int,
+    target: float,
+    tol: float,
+    max_runs: int,
+    first: dict[str, float],
 ) -> tuple[float, dict[str, float], int]:
-    """The rule's run at the gain factor whose litres are nearest `target` (within tol when it
-    could), that factor, and how many runs it took."""
+    """The run of `sets` at the gain factor whose litres are nearest `target` (within tol when
+    it could), that factor, and how many runs it took; `first` is its run at the law's gain."""
     k0 = LAWS[law]
-    points: list[tuple[float, dict[str, float]]] = []
-    scale = 1.0
-    for _ in range(max_runs):
+    points: list[tuple[float, dict[str, float]]] = [(1.0, first)]
+    while len(points) < max_runs and abs(points[-1][1]["litres"] / target - 1.0) > tol:
+        scale = _next_gain(points, target)
         got = run_one(mission, (*sets, *law_sets(law, k0 * scale)), seed)
         points.append((scale, got))
         print(
@@ -105,19 +113,29 @@ def matched(
             file=sys.stderr,
             flush=True,
         )
-        if abs(got["litres"] / target - 1.0) <= tol:
-            break
-        scale = _next_gain(points, target)
     best = min(points, key=lambda p: abs(p[1]["litres"] / target - 1.0))
     return best[0], best[1], len(points)
 
 
-def one_seed(task: tuple[str, tuple[str, ...], str, str, int, float, int]) -> dict[str, object]:
-    """One law and seed at the same litres: the reference at its gain, the rule matched to it."""
-    mission, base, law, rule, seed, tol, max_runs = task
-    ref = run_one(mission, (*base, *RULES[EMPTY], *law_sets(law, LAWS[law])), seed)
-    scale, got, runs = matched(mission, (*base, *RULES[rule]), law, seed, ref["litres"], tol, max_runs)
-    return {"law": law, "seed": seed, "ref": ref, "rule": got, "scale": scale, "runs": runs}
+def one_seed(task: tuple[str, tuple[str, ...], str, str, int, float, int, str]) -> dict[str, object]:
+    """One law and seed at the same litres: both rules at the law's gain, then the one that
+    sprayed more (or the rule, with --scale rule) scaled down to the other's litres."""
+    mission, base, law, rule, seed, tol, max_runs, how = task
+    k0 = law_sets(law, LAWS[law])
+    ref = run_one(mission, (*base, *RULES[EMPTY], *k0), seed)
+    got = run_one(mission, (*base, *RULES[rule], *k0), seed)
+    out: dict[str, object] = {"law": law, "seed": seed, "ref_scale": 1.0, "scale": 1.0}
+    if how == "rule" or got["litres"] > ref["litres"]:
+        scale, got, runs = matched(
+            mission, (*base, *RULES[rule]), law, seed, ref["litres"], tol, max_runs, got
+        )
+        out["scale"] = scale
+    else:
+        scale, ref, runs = matched(
+            mission, (*base, *RULES[EMPTY]), law, seed, got["litres"], tol, max_runs, ref
+        )
+        out["ref_scale"] = scale
+    return {**out, "ref": ref, "rule": got, "runs": runs + 1}
 
 
 def one_native(task: tuple[str, tuple[str, ...], str, str, int]) -> dict[str, object]:
@@ -135,12 +153,13 @@ def _ms(v: np.ndarray) -> str:
 def print_matched(results: list[dict[str, object]], law: str, rule: str, tol: float) -> None:
     """Per seed rows and the paired differences at the same litres for one law."""
     rows = sorted((r for r in results if r["law"] == law), key=lambda r: int(r["seed"]))  # type: ignore[call-overload]
-    print(f"\n{law} (k = {LAWS[law]:g}): {rule} scaled to the litres of '{EMPTY}'")
+    print(f"\n{law} (k = {LAWS[law]:g}): the rule that sprayed more scaled down to the other's litres")
     head = (
         "seed",
         "empty pest",
         "empty L",
-        "k factor",
+        "empty k x",
+        "rule k x",
         "rule L",
         "rule pest",
         "d pest",
@@ -153,12 +172,13 @@ def print_matched(results: list[dict[str, object]], law: str, rule: str, tol: fl
     for r in rows:
         ref, got = r["ref"], r["rule"]
         assert isinstance(ref, dict) and isinstance(got, dict)
-        within = abs(got["litres"] / ref["litres"] - 1.0) <= tol
+        within = abs(got["litres"] / ref["litres"] - 1.0) <= tol * (1 + 1e-9)
         dp = got["pest"] - ref["pest"]
         cells = (
             f"{r['seed']}",
             f"{ref['pest']:.3f}",
             f"{ref['litres']:.2f}",
+            f"{r['ref_scale']:.4f}",
             f"{r['scale']:.4f}",
             f"{got['litres']:.2f}" + ("" if within else "*"),
             f"{got['pest']:.3f}",
@@ -219,6 +239,9 @@ def main() -> None:
     ap.add_argument("--rule", choices=[STAGGERED.split()[0], THRESHOLD.split()[0]], default="staggered")
     ap.add_argument("--tol", type=float, default=0.01, help="litres match, relative")
     ap.add_argument("--max-runs", type=int, default=8, help="rule runs per seed to match the litres")
+    ap.add_argument(
+        "--scale", choices=["auto", "rule"], default="auto", help="auto: the one that sprays more, down"
+    )
     ap.add_argument("--jobs", type=int, default=1, help="seeds run in parallel processes")
     ap.add_argument("--native", action="store_true", help="every rule at the law's own gain instead")
     args = ap.parse_args()
@@ -245,7 +268,9 @@ def main() -> None:
                 print_native(results, law)
         else:
             mtasks = [
-                (args.mission, base, law, rule, s, args.tol, args.max_runs) for law in laws for s in seeds
+                (args.mission, base, law, rule, s, args.tol, args.max_runs, args.scale)
+                for law in laws
+                for s in seeds
             ]
             results = list(pool.map(one_seed, mtasks))
             for law in laws:
