@@ -79,6 +79,9 @@ def _next_gain(points: list[tuple[float, dict[str, float]]], target: float) -> f
         k1, k2 = sorted((a[0], b[0]))
         if not k1 + 0.1 * (k2 - k1) <= guess <= k2 - 0.1 * (k2 - k1):
             guess = 0.5 * (a[0] + b[0])
+        tried = [p[0] for p in lg]
+        while any(abs(guess - k) < 2e-3 for k in tried) and abs(guess - b[0]) > 2e-3:
+            guess = 0.5 * (guess + b[0])  # litres not monotone here: a gain not yet flown
         return math.exp(guess)
     near = sorted(lg, key=lambda p: abs(p[1] - t))
     slope = 1.0
@@ -180,9 +183,9 @@ def print_matched(results: list[dict[str, object]], law: str, rule: str, tol: fl
             f"{ref['litres']:.2f}",
             f"{r['ref_scale']:.4f}",
             f"{r['scale']:.4f}",
-            f"{got['litres']:.2f}" + ("" if within else "*"),
+            f"{got['litres']:.2f}",
             f"{got['pest']:.3f}",
-            f"{dp:+.3f}",
+            f"{dp:+.3f}" + ("" if within else "*"),
             f"{ref['refills']:.0f}/{got['refills']:.0f}",
             f"{ref['queue_per_refill_s']:.1f}/{got['queue_per_refill_s']:.1f}",
             f"{r['runs']}",
@@ -209,13 +212,13 @@ def print_native(results: list[dict[str, object]], law: str) -> None:
     for r in sorted(results, key=lambda r: int(r["seed"])):  # type: ignore[call-overload]
         if r["law"] == law:
             got.setdefault(str(r["rule"]), []).append(r["got"])  # type: ignore[arg-type]
-    print(f"{'law':13} {'rule':16} " + " ".join(f"{k:>17}" for k in KEYS) + f" {'wall s':>7}")
+    print(f"{'law':13} {'rule':20} " + " ".join(f"{k:>17}" for k in KEYS) + f" {'wall s':>7}")
     for rule, runs in got.items():
         cells = []
         for k in (*KEYS, "wall_s"):
             v = np.array([g[k] for g in runs])
             cells.append(f"{v.mean():9.3f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:5.3f}")
-        print(f"{law:13} {rule:16} " + " ".join(f"{c:>17}" for c in cells[:-1]) + f" {cells[-1][:9]:>7}")
+        print(f"{law:13} {rule:20} " + " ".join(f"{c:>17}" for c in cells[:-1]) + f" {cells[-1][:9]:>7}")
     for rule, other in NATIVE_PAIRS:
         d = np.array([g["pest"] for g in got[rule]]) - np.array([g["pest"] for g in got[other]])
         dl = np.array([g["litres"] for g in got[rule]]) - np.array([g["litres"] for g in got[other]])
