@@ -37,6 +37,11 @@ SERVO_OUTPUT_RAW_ID = 36
 # the pump output's PWM at DO_SET_ACTUATOR -1 and +1: PX4 SITL's pwm_out_sim range, fixed (it has
 # no PWM_MAIN_MINn / MAXn), and the emulator's (docs/autopilot-notes.md, "PX4 payload")
 PWM_PUMP_US = (1000.0, 2000.0)
+# MAVSDK flight modes PX4 arms in for us. After a disarm PX4 returns to the last mode asked for
+# that allows arming (OFFBOARD after a LAND commanded from OFFBOARD), and it refuses to arm in
+# OFFBOARD without a setpoint stream ("Arming denied: Resolve system health failures first", the
+# health report's "No offboard signal"): HOLD is commanded first (docs/autopilot-notes.md)
+ARMS_IN = frozenset({"HOLD", "READY", "TAKEOFF"})
 
 
 def servo_raw(frame: bytes, channel: int) -> int | None:
@@ -249,6 +254,7 @@ class Px4Link(VehicleLink):
         alt_m = check_altitude(alt_m)
         act = self.action
         await act.set_takeoff_altitude(float(alt_m))
+        await self._hold_to_arm()
         refusals: list[str] = []
         for attempt in range(self.cfg.arm_attempts):
             mark = len(self.state.texts)
@@ -274,6 +280,24 @@ class Px4Link(VehicleLink):
         )
         self.flying = True
         self.event(f"takeoff to {alt_m:g} m under way")
+
+    async def _hold_to_arm(self) -> None:
+        """HOLD commanded and confirmed by HEARTBEAT when the vehicle sits in a mode PX4 will
+        not arm in for us (ARMS_IN), as after a landing commanded from OFFBOARD."""
+        from mavsdk.asyncio.plugins.action import ActionError
+
+        if self.state.mode in ARMS_IN:
+            return
+        self.event(f"HOLD before arming (in {self.state.mode})")
+        try:
+            await self.action.hold()
+        except ActionError as exc:
+            raise LinkError(f"vehicle {self.state.system_id}: HOLD refused: {exc}") from None
+        await self.wait_state(
+            lambda: self.state.mode == "HOLD",
+            self.cfg.command_timeout_s * self.cfg.command_attempts,
+            "mode HOLD",
+        )
 
     # ---- setpoints ------------------------------------------------------------------------
     def set_target(self, sp: Setpoint) -> None:
@@ -343,6 +367,7 @@ class Px4Link(VehicleLink):
             await (act.return_to_launch() if at_end == "rtl" else act.land())
         except ActionError as exc:
             raise LinkError(f"vehicle {self.state.system_id}: {at_end.upper()} refused: {exc}") from None
+        self.offboard_active = False  # the next flight's first setpoint starts OFFBOARD again
         mode = "RETURN_TO_LAUNCH" if at_end == "rtl" else "LAND"  # confirmed by HEARTBEAT
         await self.wait_state(
             lambda: self.state.mode == mode,

@@ -162,3 +162,37 @@ def test_px4_link_restarts_offboard_when_the_vehicle_drops_out_of_it(tmp_path):
     finally:
         th.stop()
     assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 1.0  # the emulator's own position
+
+
+def test_px4_link_takes_off_again_after_a_landing_commanded_from_offboard(tmp_path):
+    """A refill stop: LAND from OFFBOARD, disarmed by landing. PX4 SITL then sits in OFFBOARD
+    (the last mode asked for that allows arming) and denies every arm without a setpoint stream
+    ("Arming denied: Resolve system health failures first"); the link commands HOLD, arms, takes
+    off and starts OFFBOARD again, as it did on PX4 SITL."""
+    th = start_emulator(tmp_path, autopilot="px4", speedup=SPEEDUP)
+    v = th.vehicles[0]
+    goal = Setpoint(8.0, -6.0, 6.0)
+
+    async def fly() -> None:
+        link = await _airborne(th)
+        try:
+            link.set_target(Setpoint(0.0, 0.0, 6.0))
+            await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD")
+            await link.finish("land")
+            await link.wait_state(lambda: not link.state.armed, 60, "disarmed by landing")
+            await link.wait_state(lambda: link.state.mode == "OFFBOARD", 10, "OFFBOARD on the ground")
+            assert v.prearm_failure() == "Arming denied: Resolve system health failures first"
+            await link.arm_and_takeoff(6.0)
+            assert any("->(4, 3) " in e or e.endswith("->(4, 3)") for _, e in v.events[-12:])  # HOLD
+            link.set_target(goal)
+            await link.wait_state(lambda: v.px4_mode == (OFFBOARD, 0), 20, "OFFBOARD again")
+            await link.wait_state(lambda: math.dist(link.state.position, goal.position) < 0.5, 60, "arrival")
+            await link.finish("land")
+        finally:
+            await link.close()
+
+    try:
+        asyncio.run(fly())
+    finally:
+        th.stop()
+    assert math.hypot(v.e - goal.x_m, v.n - goal.y_m) < 1.0  # the emulator's own position
