@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from cropduster_sim.view import VehicleView
 
 DEFAULT_TAKEOFF_ALT_M = 2.5  # NAV_TAKEOFF with a NaN altitude
+LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
 
 
 def param_name(raw: bytes | str) -> str:
@@ -49,6 +50,7 @@ class ArduPilot:
     auto_waits_on_ground = True  # AUTO entered landed starts on MISSION_START
     ignored_messages: frozenset[str] = frozenset()
     initial_mode: Mode = 0  # STABILIZE
+    arm_refused = FAILED  # the COMMAND_ACK result of an arm a check refuses
 
     def bind(self, v: VehicleView) -> None:
         """Called once the vehicle is built."""
@@ -105,6 +107,13 @@ class ArduPilot:
         if v.fence.enabled() and v.fence.breach(v.body.position):
             return "PreArm: Vehicle breaching fence"
         return ""
+
+    def disarmed(self, v: VehicleView, why: str) -> None:
+        """Called once the vehicle has disarmed (``why``: "landed", "command", ...)."""
+
+    def land_disarm_s(self, v: VehicleView) -> float:
+        """Touchdown to disarm in LAND/RTL (ArduCopter's land detector)."""
+        return LAND_DETECT_S
 
     def takeoff(self, v: VehicleView, p: Params) -> int:
         """NAV_TAKEOFF: GUIDED, armed, on the ground, after the estimate (and not in a GUIDED

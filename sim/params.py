@@ -143,6 +143,8 @@ def px4_specs(system_id: int) -> dict[str, ParamSpec]:
         "COM_OF_LOSS_T": ParamSpec(1.0, REAL32, 0, 60),
         "COM_OBL_RC_ACT": ParamSpec(0, INT32, 0, 7),
         "COM_DISARM_PRFLT": ParamSpec(10.0, REAL32, -1, 20),
+        "COM_DISARM_LAND": ParamSpec(2.0, REAL32, -1, 20),  # landing detected -> disarmed
+        "MPC_LAND_ALT2": ParamSpec(5.0, REAL32, 0, 122),  # below it LAND descends at MPC_LAND_SPEED
         "COM_DL_LOSS_T": ParamSpec(10, INT32, 5, 300),
         "NAV_DLL_ACT": ParamSpec(0, INT32, 0, 6),
         "RTL_RETURN_ALT": ParamSpec(30.0, REAL32, 0, 150),

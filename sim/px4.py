@@ -4,7 +4,10 @@ HEARTBEAT autopilot 12 with PX4 main/sub modes in custom_mode (each flown by an 
 behaviour), PX4 parameters (ints encoded bytewise, as PX4 does) mapped onto the flight model's,
 streams that run without being requested, NAV_TAKEOFF's altitude as AMSL then HOLD,
 DO_SET_ACTUATOR for the pump, no DO_SPRAYER, and OFFBOARD: accepted only while position
-setpoints stream at more than 2 Hz (simulated clock), left for HOLD after COM_OF_LOSS_T.
+setpoints stream at more than 2 Hz (simulated clock), left for COM_OBL_RC_ACT's failsafe (RTL
+without RC) after COM_OF_LOSS_T and resumed when the stream returns. After a disarm the mode
+is the last one asked for that allows arming; arming in OFFBOARD without a stream, or in RTL or
+LAND, is denied with PX4's text (sim/README.md#emulator-vs-px4-sitl).
 """
 
 from __future__ import annotations
@@ -94,6 +97,15 @@ DEFAULT_STREAMS = {
     M.MAVLINK_MSG_ID_WIND_COV: 0.1,  # PX4 SITL's onboard link: 9.4 Hz, only with drag fusion (sim/wind.py)
 }
 OFFBOARD_MIN_HZ = 2.0
+# PX4's modes that prevent arming (mode_req_prevent_arming): the commander's health check
+# fails and it answers TEMPORARILY_REJECTED with this text, in two STATUSTEXT chunks (PX4 SITL)
+PREVENTS_ARMING = frozenset({(PX4_AUTO, RETURN), (PX4_AUTO, PX4_LAND)})
+ARMING_DENIED = "Arming denied: Resolve system health failures first"
+# COM_OBL_RC_ACT -> the offboard-loss failsafe's mode; 0-2 fall back to a manual mode, which
+# without RC (the planner's case) is RTL, as PX4 SITL flew it
+OFFBOARD_LOSS_MODE = {3: (PX4_AUTO, RETURN), 4: (PX4_AUTO, PX4_LAND), 5: (PX4_AUTO, HOLD)}
+# PX4 SITL (SIH) from touchdown to "Landing detected" in LAND; COM_DISARM_LAND follows
+LAND_DETECT_S = 2.7
 
 
 def _bytewise(value: float, ptype: int) -> float:
@@ -118,10 +130,16 @@ class Px4(ArduPilot):
     auto_waits_on_ground = False  # PX4 starts a mission (takes off) when MISSION is entered
     ignored_messages = frozenset({"REQUEST_DATA_STREAM"})  # deprecated: PX4 ignores it
     initial_mode = LOITER
+    arm_refused = TEMP_REJECTED  # PX4's commander on a failed arming check
 
     def __init__(self, system_id: int) -> None:
         self.px4 = ParamTable(px4_specs(system_id))
-        self.mode: tuple[int, int] = (PX4_AUTO, READY)
+        self.mode: tuple[int, int] = (PX4_AUTO, HOLD)  # PX4 SITL boots in HOLD (0x3040000)
+        # the mode last asked for by a client, and the one PX4 returns to after a disarm (the
+        # last asked for that allows arming and is no take-off: UserModeIntention)
+        self.intent: tuple[int, int] = (PX4_AUTO, HOLD)
+        self.after_disarm: tuple[int, int] = (PX4_AUTO, HOLD)
+        self.offboard_failsafe = False  # in the offboard-loss failsafe, back when the stream is
         self.setpoint_times: deque[float] = deque(maxlen=64)
         self.last_setpoint_t: float | None = None
 
@@ -143,7 +161,7 @@ class Px4(ArduPilot):
         q.set("WPNAV_SPEED_DN", p["MPC_Z_VEL_MAX_DN"] * 100)
         q.set("WPNAV_ACCEL", min(p["MPC_ACC_HOR"] * 100, 500))
         q.set("LAND_SPEED", p["MPC_LAND_SPEED"] * 100)
-        q.set("LAND_ALT_LOW", 100)
+        q.set("LAND_ALT_LOW", p["MPC_LAND_ALT2"] * 100)
         q.set("RTL_ALT", p["RTL_RETURN_ALT"] * 100)
         q.set("DISARM_DELAY", max(p["COM_DISARM_PRFLT"], 0))
         q.set("SIM_TANK_L", p["SIM_TANK_L"])
@@ -203,7 +221,11 @@ class Px4(ArduPilot):
         main, sub = self.mode
         return (main << 16) | (sub << 24)
 
-    def set_px4_mode(self, v: VehicleView, main: int, sub: int = 0, reason: str = "") -> bool:
+    def set_px4_mode(
+        self, v: VehicleView, main: int, sub: int = 0, reason: str = "", user: bool = False
+    ) -> bool:
+        """Change to PX4 mode (main, sub), False (with a text) when refused; ``user``: asked for
+        by a client (DO_SET_MODE / SET_MODE), which sets the mode PX4 returns to."""
         key = (main, sub if main == PX4_AUTO else 0)
         behaviour = BEHAVIOUR.get(key)
         if behaviour is None:
@@ -217,14 +239,25 @@ class Px4(ArduPilot):
         if behaviour == AUTO and not v.auto.has_mission():
             v.text(M.MAV_SEVERITY_CRITICAL, "Mode switch rejected: no mission")
             return False
+        if reason != "offboard lost":
+            self.offboard_failsafe = False  # any other mode change ends the failsafe
+        if user:
+            self.intent = key
+            if key not in PREVENTS_ARMING and key != (PX4_AUTO, TAKEOFF):
+                self.after_disarm = key
+        self._enter(v, key, reason)
+        return True
+
+    def _enter(self, v: VehicleView, key: tuple[int, int], reason: str) -> None:
+        """Fly PX4 mode ``key`` from now (no checks)."""
         prev = self.mode
         if key == prev:
-            return True
+            return
         self.mode = key
+        behaviour = BEHAVIOUR[key]
         if behaviour != v.mode:
             v.enter_mode(behaviour, reason)
         v.event(f"px4 mode {prev}->{key} {reason}".strip())
-        return True
 
     def set_mode(self, v: VehicleView, mode: Mode, reason: str = "") -> bool:
         """Internal (ArduCopter-numbered) requests from failsafes map onto PX4 modes."""
@@ -238,7 +271,7 @@ class Px4(ArduPilot):
         ok = False
         if msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             cm = msg.custom_mode
-            ok = self.set_px4_mode(v, (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
+            ok = self.set_px4_mode(v, (cm >> 16) & 0xFF, (cm >> 24) & 0xFF, user=True)
         ch.send(
             M.MAVLink_command_ack_message(
                 M.MAV_CMD_DO_SET_MODE,
@@ -253,17 +286,32 @@ class Px4(ArduPilot):
     def do_set_mode(self, v: VehicleView, p: Params) -> int:
         if not _i(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return FAILED
-        return ACCEPTED if self.set_px4_mode(v, _i(p[1]), _i(p[2])) else TEMP_REJECTED
+        return ACCEPTED if self.set_px4_mode(v, _i(p[1]), _i(p[2]), user=True) else TEMP_REJECTED
 
     # ------------------------------------------------------------------ arming, takeoff
     def prearm_failure(self, v: VehicleView) -> str:
         if v.t - v.t_boot < min(2.0, v.cfg.boot_s):
             return "Preflight Fail: sensors not ready"
-        if self.mode not in ARMABLE:
-            return "Arming denied: mode not armable"
+        if self.mode not in ARMABLE or self.mode in PREVENTS_ARMING:
+            return ARMING_DENIED  # "Mode not suitable for arming" in PX4's health report
+        if self.mode == (OFFBOARD, 0) and not self._setpoints_streaming(v.t):
+            return ARMING_DENIED  # "No offboard signal" in PX4's health report
         if not v.ekf_ready:
             return "Preflight Fail: no valid position estimate"
         return ""
+
+    def disarmed(self, v: VehicleView, why: str) -> None:
+        """PX4 returns to the last mode asked for that allows arming (OFFBOARD after a LAND
+        commanded from OFFBOARD: PX4 SITL) and says how it disarmed."""
+        how = {"landed": "landing", "auto": "auto preflight disarming"}.get(why, "external command")
+        v.text(M.MAV_SEVERITY_INFO, f"Disarmed by {how}")
+        self.offboard_failsafe = False
+        self._enter(v, self.after_disarm, "disarmed")
+
+    def land_disarm_s(self, v: VehicleView) -> float:
+        """Touchdown to disarm in LAND/RTL: the land detector, then COM_DISARM_LAND (PX4 SITL:
+        "Landing detected" to "Disarmed by landing" 2.0 s at its default 2)."""
+        return LAND_DETECT_S + max(float(self.px4["COM_DISARM_LAND"]), 0.0)
 
     def takeoff(self, v: VehicleView, p: Params) -> int:
         """PX4: NAV_TAKEOFF param7 is AMSL; NaN means MIS_TAKEOFF_ALT above home. No spool-up
@@ -307,13 +355,20 @@ class Px4(ArduPilot):
             v.nav.takeoff_done()
             self.set_px4_mode(v, PX4_AUTO, HOLD, "takeoff complete")
         if (
-            self.mode == (OFFBOARD, 0)
+            v.armed
+            and self.mode == (OFFBOARD, 0)
             and self.last_setpoint_t is not None
             and v.t - self.last_setpoint_t > self.px4["COM_OF_LOSS_T"]
         ):
-            v.text(M.MAV_SEVERITY_CRITICAL, "Failsafe activated: offboard signal lost")
-            if v.landed or not self.set_px4_mode(v, PX4_AUTO, HOLD, "offboard lost"):
+            v.text(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+            self.offboard_failsafe = True
+            target = OFFBOARD_LOSS_MODE.get(int(self.px4["COM_OBL_RC_ACT"]), (PX4_AUTO, RETURN))
+            if v.landed or not self.set_px4_mode(v, *target, reason="offboard lost"):
                 self.set_px4_mode(v, PX4_AUTO, PX4_LAND, "offboard lost")
+        elif self.offboard_failsafe and v.armed and self._setpoints_streaming(v.t):
+            self.offboard_failsafe = False  # the failsafe clears with its cause: OFFBOARD again
+            if self.intent == (OFFBOARD, 0):
+                self._enter(v, (OFFBOARD, 0), "offboard regained")
 
 
 def do_set_actuator(v: Vehicle, p: Params, frame: int | None, ch: Channel) -> int:

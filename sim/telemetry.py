@@ -6,6 +6,7 @@ TIMESYNC requests, STAT_RUNTIME). Builders only read the vehicle; the stream sch
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from typing import TYPE_CHECKING
@@ -306,3 +307,18 @@ class Unsolicited:
         if k % 30 == 29 and "STAT_RUNTIME" in params:
             params.set("STAT_RUNTIME", int(up))
             v.broadcast(params.param_value("STAT_RUNTIME"))
+
+
+_TEXT_IDS = itertools.count()  # chunked STATUSTEXT ids (1..65535), distinct per text
+
+
+def statustexts(severity: int, text: str) -> list[object]:
+    """STATUSTEXT of ``text``: one message up to 50 characters, else 50-character chunks of a
+    fresh id numbered by chunk_seq (as PX4 and ArduPilot send a longer text)."""
+    if len(text) <= 50:
+        return [M.MAVLink_statustext_message(severity, text.encode("ascii"))]
+    text_id = next(_TEXT_IDS) % 65535 + 1
+    return [
+        M.MAVLink_statustext_message(severity, text[at : at + 50].encode("ascii"), text_id, seq)
+        for seq, at in enumerate(range(0, len(text), 50))
+    ]

@@ -55,7 +55,6 @@ from cropduster_sim.sprayer import Sprayer
 from cropduster_sim.tank import Tank
 from cropduster_sim.wind import air_at
 
-LAND_DETECT_S = 2.7  # touchdown -> disarm in LAND/RTL (SITL: 2.7 s, the land detector)
 FALL_M_S = 10.0  # disarmed in the air: it falls
 DRIFT_MODES = (STABILIZE, ALT_HOLD)  # no position hold: they drift with the wind
 
@@ -281,7 +280,8 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
     def text(self, severity: int, s: str) -> None:
         """STATUSTEXT to every client (and kept for tests/logs)."""
         self.statustexts.append((self.t, severity, s))
-        self.broadcast(M.MAVLink_statustext_message(severity, s[:50].encode("ascii")))
+        for msg in telemetry.statustexts(severity, s):
+            self.broadcast(msg)
 
     def event(self, s: str) -> None:
         self.events.append((self.t, s))
@@ -330,7 +330,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
             reason = self.prearm_failure()
             if reason:
                 self.text(M.MAV_SEVERITY_CRITICAL, reason)
-                return FAILED
+                return self.flavour.arm_refused
         self.armed = True
         self.arm_t = self.t
         self.ground_since = self.t
@@ -353,6 +353,7 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self.auto.stop()
         self.event("disarmed:" + why)
         self.text(M.MAV_SEVERITY_INFO, "Disarming motors")
+        self.flavour.disarmed(self, why)
         return ACCEPTED
 
     # ------------------------------------------------------------------ modes
@@ -409,7 +410,8 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
                 b.stop()
                 if self.landed:
                     b.d = max(b.d, 0.0)
-                if self.armed and mode in (LAND, RTL) and self.t - self.ground_since >= LAND_DETECT_S:
+                detected = self.t - self.ground_since >= self.flavour.land_disarm_s(self)
+                if self.armed and mode in (LAND, RTL) and detected:
                     self.event("landed")
                     self.disarm(why="landed")
                 self._consume(dt)
@@ -458,10 +460,8 @@ class Vehicle(MessageHandlers, CommandHandlers, FailsafeResponses):
         self.ground_since = self.t
         self.body.stop()
         self.nav.takeoff_done()
-        if not self.armed:
-            self.event("landed")
-        else:  # in LAND/RTL the land detector disarms LAND_DETECT_S later (see _step)
-            self.event("touchdown")
+        # armed: in LAND/RTL the land detector disarms it later (flavour.land_disarm_s, _step)
+        self.event("touchdown" if self.armed else "landed")
 
     def _consume(self, dt: float) -> None:
         """Battery draw, AC_Sprayer's outputs, and the tank's flow from the pump output's PWM

@@ -8,7 +8,7 @@ import struct
 import pytest
 
 from cropduster_sim.emulator import EmulatorConfig, EmulatorThread
-from cropduster_sim.px4 import HOLD, OFFBOARD, PX4_AUTO
+from cropduster_sim.px4 import HOLD, OFFBOARD, PX4_AUTO, RETURN
 from cropduster_sim.testing import Gcs, M, Repeater, wait_for
 
 SPEEDUP = 4.0  # MAVSDK streams offboard setpoints at 20 Hz wall = 5 Hz simulated here
@@ -91,10 +91,10 @@ def test_offboard_needs_a_setpoint_stream_and_falls_back_when_it_stops(emu):
             stream.close()
         hb = g.wait("HEARTBEAT", lambda m: px4_mode(m) == (OFFBOARD, 0))
         assert hb is not None
-        # the stream stops: after COM_OF_LOSS_T (1 s) PX4 falls back to HOLD and says so
-        hb = g.wait("HEARTBEAT", lambda m: px4_mode(m) == (PX4_AUTO, HOLD), timeout=5)
+        # the stream stops: after COM_OF_LOSS_T (1 s) PX4 says so and returns (RTL without RC)
+        hb = g.wait("HEARTBEAT", lambda m: px4_mode(m) == (PX4_AUTO, RETURN), timeout=5)
         assert hb is not None
-        assert g.wait_text("offboard signal lost") is not None
+        assert g.wait_text("Failsafe activated") is not None
         lost = [t for t, e in v.events if "offboard lost" in e][0]
         assert 1.0 <= lost - v.last_setpoint_t <= 1.2  # COM_OF_LOSS_T after the last setpoint
     finally:
