@@ -4,6 +4,12 @@ readback, RTL), printed per vehicle, on the vehicle's clock (time_boot_ms).
 
     python bench/px4_differential.py rows RUN_DIR [RUN_DIR ...]
     python bench/px4_differential.py emulator OUT_DIR [--drones 2] [--speedup 3]
+    python bench/px4_differential.py probe CONN [--out ROWS.json]
+
+``probe`` flies one PX4 vehicle by a pymavlink script (bench/px4_probe.py): modes and their
+custom_mode, take-off and goto, OFFBOARD loss, LAND to disarmed, re-arming after it, parameter
+defaults. PX4 SITL: `udpin:127.0.0.1:14540` (PWM_MAIN_FUNC9 = 301 for the pump row); the
+emulator: `cropduster_sim --autopilot px4 --base-port 5760`, then `tcp:127.0.0.1:5760`.
 
 ``emulator`` flies the demo mission's first N drones on `cropduster_sim --autopilot px4` with
 `cropduster fly --autopilot px4` (its world in-process) and prints the truth's final/peak; a
@@ -208,7 +214,19 @@ def main() -> None:
     e.add_argument("out", type=Path)
     e.add_argument("--drones", type=int, default=2)
     e.add_argument("--speedup", type=float, default=3.0)
+    pr = sub.add_parser("probe")
+    pr.add_argument("conn")
+    pr.add_argument("--out", type=Path)
     a = p.parse_args()
+    if a.cmd == "probe":
+        from px4_probe import Probe
+
+        got = Probe(a.conn).run()
+        for k, v in got.items():
+            print(f"  {k:48s} {v}")
+        if a.out is not None:
+            a.out.write_text(json.dumps(got, indent=1))
+        return
     if a.cmd == "emulator":
         emulator(a.out, a.drones, a.speedup)
         return
