@@ -25,6 +25,7 @@ PARAMS = (
     "MPC_Z_VEL_MAX_UP",
     "MPC_Z_VEL_MAX_DN",
     "MPC_ACC_HOR",
+    "MPC_ACC_HOR_MAX",
     "MPC_LAND_SPEED",
     "COM_OF_LOSS_T",
     "COM_OBL_RC_ACT",

@@ -139,6 +139,7 @@ def px4_specs(system_id: int) -> dict[str, ParamSpec]:
         "MPC_Z_VEL_MAX_UP": ParamSpec(3.0, REAL32, 0.5, 8),
         "MPC_Z_VEL_MAX_DN": ParamSpec(1.5, REAL32, 0.5, 4),
         "MPC_ACC_HOR": ParamSpec(3.0, REAL32, 2, 15),
+        "MPC_ACC_HOR_MAX": ParamSpec(5.0, REAL32, 2, 15),  # OFFBOARD's position loop
         "MPC_LAND_SPEED": ParamSpec(0.7, REAL32, 0.6, 3),
         "COM_OF_LOSS_T": ParamSpec(1.0, REAL32, 0, 60),
         "COM_OBL_RC_ACT": ParamSpec(0, INT32, 0, 7),

@@ -156,10 +156,9 @@ class Px4(ArduPilot):
     def _sync_params(self, v: VehicleView) -> None:
         """Map the PX4 parameters onto the flight model's (ArduPilot units)."""
         p, q = self.px4, v.params
-        q.set("WPNAV_SPEED", p["MPC_XY_CRUISE"] * 100)
+        self._horizontal_limits(v)
         q.set("WPNAV_SPEED_UP", p["MPC_Z_VEL_MAX_UP"] * 100)
         q.set("WPNAV_SPEED_DN", p["MPC_Z_VEL_MAX_DN"] * 100)
-        q.set("WPNAV_ACCEL", min(p["MPC_ACC_HOR"] * 100, 500))
         q.set("LAND_SPEED", p["MPC_LAND_SPEED"] * 100)
         q.set("LAND_ALT_LOW", p["MPC_LAND_ALT2"] * 100)
         q.set("RTL_ALT", p["RTL_RETURN_ALT"] * 100)
@@ -168,6 +167,15 @@ class Px4(ArduPilot):
         q.set("SIM_PUMP_LPS", p["SIM_PUMP_LPS"])
         if not v.armed:
             v.tank.fill(q["SIM_TANK_L"])
+
+    def _horizontal_limits(self, v: VehicleView) -> None:
+        """The flight model's horizontal speed and acceleration: OFFBOARD's position loop flies
+        to MPC_XY_VEL_MAX at MPC_ACC_HOR_MAX (PX4 SITL: a 20 m position-only step within 1 m in
+        3.97 s), the other modes MPC_XY_CRUISE at MPC_ACC_HOR."""
+        p, q = self.px4, v.params
+        offboard = self.mode == (OFFBOARD, 0)
+        q.set("WPNAV_SPEED", p["MPC_XY_VEL_MAX" if offboard else "MPC_XY_CRUISE"] * 100)
+        q.set("WPNAV_ACCEL", min(p["MPC_ACC_HOR_MAX" if offboard else "MPC_ACC_HOR"] * 100, 500))
 
     def _value(self, name: str) -> object:
         spec = self.px4.specs[name]
@@ -254,6 +262,7 @@ class Px4(ArduPilot):
         if key == prev:
             return
         self.mode = key
+        self._horizontal_limits(v)
         behaviour = BEHAVIOUR[key]
         if behaviour != v.mode:
             v.enter_mode(behaviour, reason)

@@ -122,3 +122,31 @@ def test_land_from_offboard_disarms_into_offboard_where_arming_is_denied_until_h
     assert not d.v.armed
     assert d.command(M.MAV_CMD_DO_SET_MODE, 1, PX4_AUTO, HOLD) == M.MAV_RESULT_ACCEPTED
     assert d.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
+def test_an_offboard_position_step_of_20_m_takes_px4_sitls_time():
+    """PX4 SITL, a position-only setpoint 20 m north in OFFBOARD at 5 m: within 1 m after
+    3.98 and 3.97 s (its position loop to MPC_XY_VEL_MAX at MPC_ACC_HOR_MAX); within 20 %."""
+    d = Direct(Px4Vehicle)
+    n, e, down = offboard_at(d)
+    t0, goal = d.v.t, (n + 20.0, e, down)
+    while math.dist((d.v.n, d.v.e, d.v.d), goal) >= 1.0:
+        assert d.v.t - t0 < 30
+        stream(d, 0.1, goal)
+    assert d.v.t - t0 == pytest.approx(3.97, rel=0.2)
+
+
+def test_the_custom_mode_sequence_of_a_planner_flight_is_px4_sitls():
+    """PX4 SITL's HEARTBEAT custom_mode from boot to the disarm after LAND: HOLD, TAKEOFF,
+    HOLD, OFFBOARD, LAND, then OFFBOARD disarmed."""
+    d = Direct(Px4Vehicle)
+    seen = [custom_mode(d)]  # then the HEARTBEAT each mode change sends
+    offboard_at(d)
+    nan = math.nan
+    assert d.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, nan, nan, nan, nan) == M.MAV_RESULT_ACCEPTED
+    d.run(30.0)
+    for m in d.ch.of("HEARTBEAT"):
+        if not seen or seen[-1] != m.custom_mode:
+            seen.append(m.custom_mode)
+    assert seen == [0x3040000, 0x2040000, 0x3040000, 0x60000, 0x6040000, 0x60000]
+    assert not d.v.armed
