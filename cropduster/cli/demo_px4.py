@@ -24,10 +24,6 @@ __all__ = ["PX4_SPEEDUP", "run_px4_sitl"]
 
 PX4_SPEEDUP = 3.0  # MAVSDK's 20 Hz wall setpoints stay above PX4's 2 Hz OFFBOARD floor up to ~8
 PX4_EKF_TIMEOUT_S = 300.0  # mission seconds for PX4's estimator to be healthy (~3 s measured)
-# PX4 SITL refuses to arm a drone landed at its station again ("Arming denied: Resolve system
-# health failures first"), so the PX4 team flies the dry-tank cycle unless told otherwise
-# (docs/autopilot-notes.md, "PX4: no take-off after a refill landing")
-PX4_OVERRIDES = ("vehicles.refill_below=0",)
 
 
 def run_px4_sitl(
@@ -46,7 +42,6 @@ def run_px4_sitl(
     from cropduster.service.options import ServiceConfig
 
     speedup = float(args.speedup or PX4_SPEEDUP)
-    overrides = (*PX4_OVERRIDES, *overrides)  # the user's --set come last and win
     mission = load_mission(args.mission, overrides=overrides)
     out: Path = args.out
     if why := out_dir_problem(out):  # the default ./demo-run, which argparse does not check

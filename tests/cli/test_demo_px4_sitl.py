@@ -98,10 +98,10 @@ def _rows(path: Path) -> list[dict[str, str]]:
 @pytest.mark.skipif(not PX4, reason="opt-in: set PX4_SITL to the PX4 SITL folder")
 @pytest.mark.timeout(1800)  # ~5 minutes at speedup 3
 def test_demo_on_two_px4_copters_brings_the_pest_down_inside_the_fence(tmp_path):
-    """2 PX4 SITL copters fly the demo mission: the world's truth ends at <= 0.5 of its peak and
-    below the uncontrolled world's; the world read the pumps back from PX4's SERVO_OUTPUT_RAW;
-    in the vehicles' own telemetry no airborne position lies outside the field and no spray
-    was applied over the no-spray zone."""
+    """2 PX4 SITL copters fly the demo mission with its refills: the world's truth ends at <= 0.5
+    of its peak and below the uncontrolled world's, each drone refilled at least once; the world
+    read the pumps back from PX4's SERVO_OUTPUT_RAW; in the vehicles' own telemetry no airborne
+    position lies outside the field and no spray was applied over the no-spray zone."""
     out = tmp_path / "demo"
     argv = ["demo", "--px4-sitl", PX4, "--drones", str(DRONES), "--speedup", SPEEDUP, "--out", str(out)]
     r = subprocess.run(
@@ -114,6 +114,8 @@ def test_demo_on_two_px4_copters_brings_the_pest_down_inside_the_fence(tmp_path)
     assert s["autopilot"].startswith("PX4 SITL 1.")
     assert s["final_over_peak"] <= 0.5, s["final_over_peak"]
     assert s["final_over_peak"] < s["uncontrolled_final_over_peak"]
+    # each drone landed for a refill and took off again (PX4 arms again only after HOLD)
+    assert all(n >= 1 for n in s["refills"]), s["refills"]
     m = load_mission(MISSION, overrides=drone_overrides(MISSION, DRONES))
     fence, zones = m.field.polygon, m.field.no_spray
     tele = _rows(out / "world" / "telemetry.csv")
