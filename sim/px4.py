@@ -104,8 +104,9 @@ ARMING_DENIED = "Arming denied: Resolve system health failures first"
 # COM_OBL_RC_ACT -> the offboard-loss failsafe's mode; 0-2 fall back to a manual mode, which
 # without RC (the planner's case) is RTL, as PX4 SITL flew it
 OFFBOARD_LOSS_MODE = {3: (PX4_AUTO, RETURN), 4: (PX4_AUTO, PX4_LAND), 5: (PX4_AUTO, HOLD)}
-# PX4 SITL (SIH) from touchdown to "Landing detected" in LAND; COM_DISARM_LAND follows
-LAND_DETECT_S = 2.7
+# PX4 SITL (SIH) from touchdown to "Landing detected" in LAND: 11.0 s after NAV_LAND at 4.5 m,
+# of which ~6.7 s descend at MPC_LAND_SPEED; COM_DISARM_LAND follows
+LAND_DETECT_S = 4.3
 
 
 def _bytewise(value: float, ptype: int) -> float:

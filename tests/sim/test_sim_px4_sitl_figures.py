@@ -21,6 +21,7 @@ PX4_SITL_DEFAULTS = {
     "MPC_Z_VEL_MAX_UP": 3.0,
     "MPC_Z_VEL_MAX_DN": 1.5,
     "MPC_ACC_HOR": 3.0,
+    "MPC_ACC_HOR_MAX": 5.0,
     "MPC_LAND_SPEED": 0.7,
     "COM_OF_LOSS_T": 1.0,
     "COM_OBL_RC_ACT": 0,
@@ -99,7 +100,7 @@ def test_offboard_loss_returns_home_with_the_pump_on_and_offboard_resumes_with_t
 
 def test_land_from_offboard_disarms_into_offboard_where_arming_is_denied_until_hold():
     """PX4 SITL, LAND from OFFBOARD at 4.5 m with the stream stopped: disarmed 13.2 s after the
-    command ("Landing detected" to "Disarmed by landing" 2.0 s, COM_DISARM_LAND); then
+    command ("Landing detected" after 11.0 s, "Disarmed by landing" 2.1 s later); then
     custom_mode 0x60000 (OFFBOARD) disarmed, an arm answered TEMPORARILY_REJECTED with
     "Arming denied: Resolve system health failures first" in two chunks; after HOLD it arms."""
     d = Direct(Px4Vehicle)
