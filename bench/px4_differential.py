@@ -3,7 +3,7 @@ of a run directory's vehicle-N.tlog (take-off time, OFFBOARD entry, tracking err
 readback, RTL), printed per vehicle, on the vehicle's clock (time_boot_ms).
 
     python bench/px4_differential.py rows RUN_DIR [RUN_DIR ...]
-    python bench/px4_differential.py emulator OUT_DIR [--drones 2] [--speedup 3]
+    python bench/px4_differential.py emulator OUT_DIR [--drones 2] [--speedup 3] [--set K=V ...]
     python bench/px4_differential.py probe CONN [--out ROWS.json]
 
 ``probe`` flies one PX4 vehicle by a pymavlink script (bench/px4_probe.py): modes and their
@@ -133,13 +133,14 @@ def pwm_after(cmds: list[tuple[float, float]], pwm: list[tuple[float, float]], f
     return next((p for tp, p in pwm if tp >= t + 1.0), math.nan)
 
 
-def emulator(out: Path, drones: int, speedup: float) -> None:
-    """The demo mission's first N drones on the emulator's PX4 flavour, flown by fly --autopilot px4."""
+def emulator(out: Path, drones: int, speedup: float, sets: tuple[str, ...] = ()) -> None:
+    """The demo mission's first N drones on the emulator's PX4 flavour, flown by fly --autopilot px4
+    (``sets``: the mission's --set overrides after the drone count's)."""
     from cropduster.cli.demo import DEMO_MISSION, drone_overrides, free_udp_port
     from cropduster.config import load_mission
 
     out.mkdir(parents=True, exist_ok=True)
-    mission = load_mission(DEMO_MISSION, overrides=drone_overrides(DEMO_MISSION, drones))
+    mission = load_mission(DEMO_MISSION, overrides=(*drone_overrides(DEMO_MISSION, drones), *sets))
     mpath = out / "mission.toml"
     mpath.write_text(mission.to_toml())
     port = free_udp_port()
@@ -214,6 +215,7 @@ def main() -> None:
     e.add_argument("out", type=Path)
     e.add_argument("--drones", type=int, default=2)
     e.add_argument("--speedup", type=float, default=3.0)
+    e.add_argument("--set", action="append", default=[], help="KEY=VALUE of the mission")
     pr = sub.add_parser("probe")
     pr.add_argument("conn")
     pr.add_argument("--out", type=Path)
@@ -228,7 +230,7 @@ def main() -> None:
             a.out.write_text(json.dumps(got, indent=1))
         return
     if a.cmd == "emulator":
-        emulator(a.out, a.drones, a.speedup)
+        emulator(a.out, a.drones, a.speedup, tuple(a.set))
         return
     for run in a.runs:
         for tlog in sorted(run.rglob("vehicle-*.tlog")):
