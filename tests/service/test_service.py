@@ -26,6 +26,7 @@ from tests.service_helpers import (
 )
 
 SETPOINTS = ("SET_POSITION_TARGET_GLOBAL_INT",)  # what setpoints_from_tlog reads
+PX4_SPEEDUP = 5.0  # MAVSDK offboard: keep its 20 Hz wall stream above PX4's 2 Hz (sim/README.md)
 
 
 def uncontrolled_amount(mission_path, t_s: float) -> float:
@@ -210,13 +211,15 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
     with a pymavlink peer on --gcs-out and run.at_end = "land": it flies and sprays where it may,
     the peer sees every drone's HEARTBEAT and positions, and each lands (pump off first)."""
     from cropduster.link.codec import mavlink as M
-    from cropduster_sim.px4 import PX4_AUTO, PX4_LAND
+    from cropduster_sim.px4 import OFFBOARD, PX4_AUTO, PX4_LAND
     from tests.service_helpers import GcsListener
 
     mp = write_mission(tmp_path, t_end=120.0, at_end="land")
     port = free_udp_port()
     emu_log = tmp_path / "emu"
-    th = start_world(mp, emu_log, port, autopilot="px4")
+    # MAVSDK streams offboard setpoints at 20 Hz wall: at speedup 5, 4 Hz simulated, above the
+    # 2 Hz below which PX4's offboard-loss failsafe (RTL after COM_OF_LOSS_T) takes the drone
+    th = start_world(mp, emu_log, port, autopilot="px4", speedup=PX4_SPEEDUP)
     gcs = GcsListener()
     try:
         r = run_planner(
@@ -229,6 +232,7 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
                 "px4",
                 "--gcs-out",
                 f"udpout:127.0.0.1:{gcs.port}",
+                speedup=PX4_SPEEDUP,
             )
         )
         landed = _landed(th.emu.vehicles)
@@ -262,7 +266,8 @@ def test_fly_px4_through_mavsdk_forwards_to_the_gcs_and_lands_at_the_end(tmp_pat
             assert pump and pump[-1] < land[0] and cmds[pump[-1]].param1 == -1.0, p.name
     assert got > 100
     assert len(landers) >= 2 and landed, (landers, landed)
-    assert all(modes[i] == (PX4_AUTO, PX4_LAND) for i in landers), modes
+    # disarmed by landing, PX4 returns to the last mode asked for that allows arming (PX4 SITL)
+    assert all(modes[i] == (OFFBOARD, 0) for i in landers), modes
     # the GCS peer saw every drone: its HEARTBEATs (LAND among them) and airborne positions
     beats = {}
     for m in gcs.msgs:
