@@ -190,8 +190,11 @@ def test_auto_flight(gcs):
         t = next(t for t, e in events if e.startswith(f"reached {seq} at"))
         assert t - armed == pytest.approx(sitl, rel=0.2), seq
     assert spray > 1000 and servo11 == 1600
-    x, y, z, _ = track[-1]
-    assert math.hypot(x, y) < 1.5 and abs(z) < 0.05  # landed at home
+    # where it stands disarmed: the first position reported after the disarm (an emulator that
+    # stalled may have touched down and disarmed between two reports)
+    m = g.recv(["LOCAL_POSITION_NED"], timeout=10)
+    assert m is not None
+    assert math.hypot(m.x, m.y) < 1.5 and abs(m.z) < 0.05  # landed at home
     assert v.spray_fraction == 0  # disarmed: AC_Sprayer stops (RTL itself does not)
 
 

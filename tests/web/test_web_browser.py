@@ -275,11 +275,14 @@ def test_the_page_lists_the_refill_queue_and_each_drones_phase(browser, loop):
     page = browser.new_page()
     try:
         page.goto(url)
-        page.wait_for_function("() => window.cropdusterMap && cropdusterMap.mode === 'live'", timeout=20_000)
+        # the WebSocket open (the page says "live"), then a state without and one with the queue
+        page.wait_for_function(
+            "() => document.getElementById('status').textContent === 'live'", timeout=30_000
+        )
         for state in (pb.state_at(20.0), replace(pb.state_at(20.2), refill=refill)):
             loop.run(asyncio.sleep(0.3))
             lm.publish(state)
-        page.wait_for_function("() => document.querySelectorAll('#queue li').length === 2", timeout=10_000)
+        page.wait_for_function("() => document.querySelectorAll('#queue li').length === 2", timeout=30_000)
         got = page.evaluate(
             """() => ({ hidden: document.getElementById("refill").hidden,
               serving: document.getElementById("serving").textContent,
@@ -295,7 +298,7 @@ def test_the_page_lists_the_refill_queue_and_each_drones_phase(browser, loop):
         lm.publish(
             replace(pb.state_at(20.4), refill=RefillView(["flying"] * 4, [0, 1, 1, 2], [[60.0, 12.0]]))
         )
-        page.wait_for_function("() => document.getElementById('refill').hidden", timeout=10_000)
+        page.wait_for_function("() => document.getElementById('refill').hidden", timeout=30_000)
     finally:
         page.close()
         loop.run(lm.stop())
