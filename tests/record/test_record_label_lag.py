@@ -79,7 +79,9 @@ def test_no_cell_passes_the_label_while_the_planner_lags(tmp_path, monkeypatch):
     assert summary["lag_s"]["p99"] > 20.0, summary["lag_s"]
     # the law asked for more than the label, and the guard cut it
     assert any(iv["rule"] == "label_rate" for r in rows for iv in r.get("interventions", []))
-    assert rec["total_l"] > 5.0
+    # the pumps really sprayed (3.96-4.63 L measured on a slower 2-core machine with both workers
+    # busy, over 5 L on a faster one): the label checks below are about litres that flowed
+    assert rec["total_l"] > 2.0
     # the label held where the pumps really sprayed, to the map's rounding, and it was reached
     assert rec["max_l_ha"] <= LABEL_L_HA * (1 + ROUNDING), (rec["max_l_ha"], rec["findings"])
     # (the guard counts every disc at each node within its radius + the grid's half diagonal +

@@ -198,7 +198,9 @@ def test_fly_takes_a_stations_wind_over_udp_and_holds_the_pumps_off_above_the_li
     relay = StationRelay(port, 8.0, 270.0, count=10)  # 10 readings at sensors.period_s 2 s
     th = start_world(mp, tmp_path / "emu", relay.port)
     try:
-        r = run_planner(fly_command(mp, th, tmp_path / "run", port))
+        # the wind rule is the planner's: no on-board guard to prepare (its parameter round trips
+        # timed out once on a loaded machine)
+        r = run_planner(fly_command(mp, th, tmp_path / "run", port, "--no-guard"))
     finally:
         th.stop()
         relay.close()
