@@ -70,18 +70,26 @@ def sortie(origin, start: tuple[float, float], dose_speed: float, field) -> Dron
     )
 
 
-def measured(obs: Observer, origin) -> tuple[float, float]:
-    """(pump output x seconds, as a fraction of full; metres flown with the pump on)."""
+def measured(obs: Observer, origin) -> tuple[float, float, float]:
+    """(pump output x seconds, as a fraction of full; metres flown with the pump on; the relative
+    uncertainty of their ratio from the sampling). Telemetry samples a change somewhere between
+    two reports, and a stalled emulator skips reports: each PWM change may be off by its change
+    times the gap it fell in, and each on/off edge by the path flown in that gap (the path
+    interpolated between position reports)."""
     with obs.lock:
         pwm = np.array(obs.pwm, dtype=float)
         pos = np.array(
             [(t, *origin.to_enu(lat / 1e7, lon / 1e7, origin.alt_m)[:2]) for t, lat, lon, _ in obs.pos]
         )
-    frac = np.clip((pwm[:-1, 1] - OFF) / (FULL - OFF), 0.0, 1.0)
-    released = float(np.sum(frac * np.diff(pwm[:, 0])))
-    on = np.interp(pos[:-1, 0], pwm[:, 0], pwm[:, 1]) > OFF
+    t, frac = pwm[:, 0], np.clip((pwm[:, 1] - OFF) / (FULL - OFF), 0.0, 1.0)
+    released = float(np.sum(frac[:-1] * np.diff(t)))
+    released_err = float(np.sum(np.abs(np.diff(frac)) * np.diff(t)))
     steps = np.linalg.norm(np.diff(pos[:, 1:], axis=0), axis=1)
-    return released, float(np.sum(steps[on]))
+    path = np.interp(t, pos[:, 0], np.concatenate(([0.0], np.cumsum(steps))))  # metres flown
+    flown, on = np.diff(path), pwm[:-1, 1] > OFF  # between PWM reports, and the pump then
+    metres = float(np.sum(flown[on]))
+    metres_err = float(np.sum(flown[np.diff(pwm[:, 1] > OFF)]))  # where the pump switched
+    return released, metres, released_err / released + metres_err / metres
 
 
 def test_a_slower_leg_releases_the_same_per_metre(tmp_path, capsys):
@@ -127,17 +135,21 @@ def test_a_slower_leg_releases_the_same_per_metre(tmp_path, capsys):
         for g in gcss:
             g.close()
         th.stop()
-    (_, fast_m), (_, slow_m), (_, timed_m) = got
-    per_m = [r / d for r, d in got]
+    (_, fast_m, fast_u), (_, slow_m, slow_u), (_, timed_m, _) = got
+    per_m = [r / d for r, d, _ in got]
     planned = (ON - OFF) / (FULL - OFF) / DOSE_SPD  # s of full flow per metre
     print(
-        f"per metre (s of full flow / m): 4 m/s {per_m[0]:.5f} over {fast_m:.1f} m, 2 m/s {per_m[1]:.5f} "
-        f"over {slow_m:.1f} m, 2 m/s by time {per_m[2]:.5f} over {timed_m:.1f} m; planned {planned:.5f}"
+        f"per metre (s of full flow / m): 4 m/s {per_m[0]:.5f} over {fast_m:.1f} m (+-{fast_u:.1%}), "
+        f"2 m/s {per_m[1]:.5f} over {slow_m:.1f} m (+-{slow_u:.1%}), 2 m/s by time {per_m[2]:.5f} "
+        f"over {timed_m:.1f} m; planned {planned:.5f}"
     )
     for d in (fast_m, slow_m, timed_m):
         assert 28.0 < d < 34.0  # the pump on along the 30 m leg only
-    assert per_m[1] == pytest.approx(per_m[0], rel=0.03)
-    assert per_m[0] == pytest.approx(planned, rel=0.05) and per_m[1] == pytest.approx(planned, rel=0.05)
+    # 1 %: the guard's own agreement between the two speeds (0.4 % measured), plus the sampling's
+    assert per_m[1] == pytest.approx(per_m[0], rel=0.01 + fast_u + slow_u)
+    # 3 %: the acceleration and deceleration at the leg's ends (0.6-0.9 % measured), plus sampling
+    assert per_m[0] == pytest.approx(planned, rel=0.03 + fast_u)
+    assert per_m[1] == pytest.approx(planned, rel=0.03 + slow_u)
     assert per_m[2] > 1.5 * per_m[1]  # the same PWM by time: 2 m/s sprays more per metre
 
 
