@@ -124,13 +124,16 @@ class Bridge:
         raise NotImplementedError
 
     async def close(self) -> None:
-        """Stop the bridge (its tasks awaited)."""
+        """Stop the bridge (its tasks awaited); a pump that died of an error raises it here."""
+        died = [t for t in self._tasks if t.done() and not t.cancelled() and t.exception()]
         for t in self._tasks:
             t.cancel()
         if self._tasks:
             await asyncio.wait(self._tasks)
         if self._writer is not None:
             self._writer.close()
+        if died:
+            raise RuntimeError("the bridge's pump died") from died[0].exception()
 
 
 class UdpBridge(Bridge, asyncio.DatagramProtocol):
@@ -143,10 +146,11 @@ class UdpBridge(Bridge, asyncio.DatagramProtocol):
         self._dg = None
 
     async def start(self) -> int:
-        """Open both sides; what the link connects to."""
-        await self._open_tcp()
+        """Open both sides, the datagram one first (the emulator's first bytes can arrive while
+        the TCP side is still being set up); what the link connects to."""
         loop = asyncio.get_running_loop()
         self._dg, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        await self._open_tcp()
         return self._dg.get_extra_info("sockname")[1]
 
     def datagram_received(self, data: bytes, addr) -> None:

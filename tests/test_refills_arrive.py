@@ -26,6 +26,9 @@ from tests.service_helpers import decisions, emulator_events, free_udp_port, run
 from tests.service_helpers import write_mission as write_service_mission
 
 SPEEDUP = 25.0
+# the braked arrival needs a planner that keeps up: at 25x a loaded machine's lagged 1.2 s, and
+# its drone chased the trip's end at 10 m/s
+ARRIVAL_SPEEDUP = 10.0
 HOME = (15.0, 8.0)  # the one drone's home
 STATION = (105.0, 75.0)  # its tender, across the field: a long trip there at full speed
 TRIP_SPEED_M_S = 8.0  # that full speed: unbraked, 8 m/s at the station carries a drone 15 m on
@@ -89,13 +92,15 @@ def _one_drone_mission(tmp_path: Path) -> Path:
     return p
 
 
-def _fly(tmp_path: Path, mp: Path, ignore_trip: bool) -> tuple[Any, Path, Path, int]:
+def _fly(
+    tmp_path: Path, mp: Path, ignore_trip: bool, speedup: float = SPEEDUP
+) -> tuple[Any, Path, Path, int]:
     """`cropduster fly` of the one-drone mission against the emulator; with `ignore_trip` the
     emulated vehicle drops every target once the trip's setpoints near its cruise speed (over
     0.8 x 8 m/s of feed-forward: the coverage's are far slower), silently, staying in GUIDED."""
     port = free_udp_port()
     emu, out = tmp_path / "emu", tmp_path / "run"
-    th = start_world(mp, emu, port, speedup=SPEEDUP)
+    th = start_world(mp, emu, port, speedup=speedup)
     dropped = [0]
     if ignore_trip:
         vehicle: Any = th.emu.vehicles[0]  # its setpoint handler wrapped (sim/messages.py)
@@ -111,7 +116,7 @@ def _fly(tmp_path: Path, mp: Path, ignore_trip: bool) -> tuple[Any, Path, Path, 
     try:
         conns = [x for _, p in th.addresses for x in ("--vehicle", f"tcp:127.0.0.1:{p}")]
         cmd = [sys.executable, "-m", "cropduster", "fly", str(mp), "--sensors", f"udp:127.0.0.1:{port}"]
-        r = run_planner([*cmd, "--out", str(out), "--speedup", str(SPEEDUP), *conns], timeout=120)
+        r = run_planner([*cmd, "--out", str(out), "--speedup", str(speedup), *conns], timeout=120)
     finally:
         th.stop()
     return r, emu, out, dropped[0]
@@ -124,7 +129,7 @@ def _no_progress(out: Path) -> list[tuple[float, dict]]:
 
 
 def test_a_refill_trip_over_real_sockets_lands_at_the_station_with_no_no_progress(tmp_path: Path) -> None:
-    r, emu, out, _ = _fly(tmp_path, _one_drone_mission(tmp_path), ignore_trip=False)
+    r, emu, out, _ = _fly(tmp_path, _one_drone_mission(tmp_path), ignore_trip=False, speedup=ARRIVAL_SPEEDUP)
     assert r.returncode == 0, r.stderr[-2000:]
     lands = [(d["t"], e) for d in decisions(out) for e in d.get("events", []) if e["kind"] == "land"]
     assert lands and lands[0][1]["reason"] == "at the refill station", lands
@@ -139,7 +144,7 @@ def test_a_refill_trip_over_real_sockets_lands_at_the_station_with_no_no_progres
     d = [float(np.hypot(float(r["east_m"]) - rel[0], float(r["north_m"]) - rel[1])) for r in rows]
     there = next(k for k, x in enumerate(d) if x <= 1.5)
     landing = next(k for k in range(there, len(rows)) if rows[k]["mode"] == "9")
-    assert max(d[there:landing]) < OVERSHOOT_M, d[there:landing]
+    assert max(d[there:landing]) < OVERSHOOT_M, (d[there:landing], summary["lag_s"])
     said = [w for _, w in summary["vehicles"][0]["events"] if w.startswith("no progress")]
     assert not said, said
 

@@ -274,14 +274,11 @@ def test_signing_with_a_wrong_key_is_obeyed_in_nothing_and_says_so(tmp_path):
 
 def _transport_check(make_conn) -> None:
     """Connect over a bridge, request streams, read a parameter, command a mode; then cut the
-    bridge and watch the link state go stale, and come back. The first HEARTBEAT may take
-    150 mission-s (15 s wall): on a loaded CI machine the emulator thread has been seen silent
-    for the default 3 s wall after its first bytes, and first contact is not what this checks."""
+    bridge and watch the link state go stale, and come back."""
 
     async def go() -> None:
         conn, bridge = await make_conn()
-        cfg = LinkConfig(conn, origin=DEFAULT_HOME, speedup=SPEEDUP, connect_timeout_s=150.0)
-        link = ArduPilotLink(cfg)
+        link = ArduPilotLink(LinkConfig(conn, origin=DEFAULT_HOME, speedup=SPEEDUP))
         try:
             await link.connect()
             await link.prepare()
