@@ -9,10 +9,10 @@ A reading is rejected (checks in this order, the first that fails names the reas
 * ``outside``      -- its position is outside the field polygon;
 * ``future``       -- stamped later than now (mission clock) by more than ``sensors.clock_tolerance_s``;
 * ``stale``        -- older than ``sensors.max_age_s`` behind the newest reading accepted;
-* ``clock``        -- its sensor's own clock offset is ahead of the network's (the offset, or the
-  median of the registered sensors' when higher) by more than ``sensors.clock_tolerance_s`` and
-  one ``sensors.period_s`` (such a sensor, and one refused as ``future``, is named in
-  ``clock_refused``);
+* ``clock``        -- once the offset has settled, its sensor's own clock offset is ahead of the
+  network's (the offset, or the median of the registered sensors' when higher) by more than
+  ``sensors.clock_tolerance_s`` and one ``sensors.period_s`` (such a sensor, and one refused as
+  ``future``, is named in ``clock_refused``);
 * ``duplicate``    -- same sensor, same t as its last accepted reading;
 * ``out-of-order`` -- older than its sensor's last accepted reading;
 * ``negative``     -- value < -3 * ``sensors.noise_std`` (noise cannot explain it);

@@ -12,15 +12,16 @@ arriving late) lowers the median for the batches it takes to drain, a clock that
 lowers it for good. In the settling window (one window after the first measurement) it may only
 rise, freely: a first batch that waited, or a backlog sent oldest first, cannot hold it low. A
 minority of sensors cannot move the median in any batch (a liar's offset is its own, not a
-window's maximum), a whole network moves it a step a minute once settled. A sensor whose own
-offset is ahead of the network's (the offset, or the median when that is higher) by more than
+window's maximum), a whole network moves it a step a minute once settled. Once settled, a
+sensor whose own offset is ahead of the network's (the offset, or the median when that is higher) by more than
 ``sensors.clock_tolerance_s`` and the ``spread_s`` (one ``sensors.period_s``: a batch a tick cut
 mid-period holds some sensors' next sample and not the others') is refused as ``clock``
 (behind, it may be a delay on the way: its readings are then ``stale`` once too old). So honest
 sensors behind a backlog are neither compared with a median their backlog lowered nor told apart
-by where a tick cut their stream. The first batch measured judges no clock: it makes the median
-it would be judged by (a gateway's socket buffer may hold its oldest samples and one fresh one;
-that one is then ``future``, the old ones accepted like everyone's).
+by where a tick cut their stream. No clock is judged while the offset settles: a gateway's
+socket buffer may hold its oldest samples and fresh ones, drained over several batches, and a
+sensor's fresh sample beside its own backlog is then ``future``, its old ones accepted like
+everyone's.
 """
 
 from __future__ import annotations
@@ -51,7 +52,6 @@ class ClockOffset:
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
         self._medians: deque[tuple[float, float]] = deque()  # (mission time, median) per batch
-        self._first = False  # the latest update made the first measurement
 
     def grow(self, n: int) -> None:
         """Room for `n` more slots (sensors registered later)."""
@@ -93,7 +93,6 @@ class ClockOffset:
         self.median_s = m
         if len(slots):
             self._remember(m, t_s)
-        self._first = self.offset_s is None
         if self.offset_s is None:
             self.offset_s, self._t = m, t_s
             self._settle_until = t_s + self.window_s
@@ -126,13 +125,15 @@ class ClockOffset:
         the median when higher) by more than the tolerance and the spread (no reading arrives
         before it was taken, so that is its clock; behind may be a delay on the way; a batch
         cut mid-period leaves honest sensors' latest samples a period apart); -1 slots never, nor
-        any slot in the batch that made the first measurement (which side of it is delayed, none
-        can tell yet: its early samples are ``future``)."""
+        any slot while the offset settles (a backlog drains over several batches, and a sensor's
+        fresh sample beside its own backlog looks like a clock ahead: which side is delayed, none
+        can tell yet, so its early samples are ``future`` and the rest taken as a delay)."""
         out = np.zeros(len(slots), dtype=bool)
-        if self.median_s is None or self.offset_s is None or self._first:  # nothing to judge by yet
-            return out
+        offset = self.offset_s
+        if self.median_s is None or offset is None or self._t is None or self.settling(self._t):
+            return out  # nothing to judge by yet
         known = slots >= 0
         own = self.own()[slots[known]]
-        ahead = own - max(self.median_s, self.offset_s)  # behind is a delay, not a clock
+        ahead = own - max(self.median_s, offset)  # behind is a delay, not a clock
         out[known] = ahead > self.tolerance_s + self.spread_s
         return out

@@ -119,6 +119,26 @@ def test_a_first_batch_the_kernel_kept_the_oldest_of_is_accepted_its_fresh_one_f
     assert v.offset_s == pytest.approx(OFF - LATENCY - 0.1)
 
 
+def test_a_backlog_drained_over_batches_with_fresh_samples_is_no_clock_while_settling():
+    """The planner's first batches: a gateway that held 4 s of what the emulator sent since its
+    start drains it over three ticks, the third cut mid-period with sensors 6-11's last held
+    sample beside the first fresh ones of sensors 0-11, 104 s later (a minority; as a CI run of
+    test_service.py's TCP-gateway flight measured). Those fresh ones look early while the
+    offset settles (``future``); every held sample is accepted, none refused as ``clock`` and
+    no sensor named but those whose fresh samples were early; the fresh rest raises the offset."""
+    v = _validator()
+    held = [*_sample(0.0), *_sample(2.0), *_sample(4.0)]
+    fresh = _sample(108.0, range(12))
+    batches = ((held[: N + 5], 0.5), (held[N + 5 : 2 * N + 6], 0.97), ([*held[2 * N + 6 :], *fresh], 1.49))
+    for batch, t_s in batches:
+        got = v.check(batch, t_s=t_s)
+        assert got.rejected == [(r, "future") for r in batch if r.t == 108.0], got.rejected[:3]
+    assert v.counts["accepted"] == 3 * N and v.counts["clock"] == 0
+    assert v.clock_refused == set(range(12))
+    got = v.check(_sample(108.0, range(12, N)), t_s=1.76)
+    assert not got.rejected and v.offset_s == pytest.approx(108.0 - 1.76)
+
+
 def test_a_batch_cut_mid_period_is_no_clock_while_the_offset_settles():
     """After a first batch that waited 5 s, the next holds every sensor's sample at 690 s and,
     cut mid-period, 15 sensors' next at 692.5 s (the emulator's period there 2.5 s): those 15
