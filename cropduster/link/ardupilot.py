@@ -82,6 +82,10 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
+# a parameter's echo is waited for at least this long in wall seconds, whatever the speedup: the
+# vehicle answers a batch of PARAM_SETs (the guard's, cropduster.onboard.prepare) at its host's
+# pace, which a speedup does not scale (a loaded machine at 25x left one unanswered in 3 x 0.06 s)
+PARAM_REPLY_FLOOR_S = 1.0
 RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 20.0}  # Hz at least: the pump the record sums, to 50 ms
 
 
@@ -163,13 +167,14 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 if not fut.done() and pred(m):
                     fut.set_result(m)
 
-    async def wait_message(self, pred: Callable[[Any], bool], timeout_s: float) -> Any:
-        """The next message satisfying ``pred`` within ``timeout_s`` vehicle seconds, else None."""
+    async def wait_message(self, pred: Callable[[Any], bool], timeout_s: float, floor_s: float = 0.0) -> Any:
+        """The next message satisfying ``pred`` within ``timeout_s`` vehicle seconds (and at
+        least ``floor_s`` wall seconds), else None."""
         fut = asyncio.get_running_loop().create_future()
         entry = (pred, fut)
         self._waiters.append(entry)
         try:
-            return await asyncio.wait_for(fut, self.cfg.wall(timeout_s))
+            return await asyncio.wait_for(fut, max(self.cfg.wall(timeout_s), floor_s))
         except TimeoutError:
             return None
         finally:
@@ -259,7 +264,9 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 )
             )
             m = await self.wait_message(
-                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, self.cfg.command_timeout_s
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                self.cfg.command_timeout_s,
+                PARAM_REPLY_FLOOR_S,
             )
             if m is not None:
                 return float(m.param_value)
@@ -284,6 +291,7 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                     and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6)
                 ),
                 self.cfg.command_timeout_s,
+                PARAM_REPLY_FLOOR_S,
             )
             if m is not None:
                 return

@@ -31,8 +31,9 @@ a reading ahead of the offset by more than the tolerance counts as that far ahea
 the offset settles, in its first ``sensors.max_age_s``, as that far above the first
 measurement): each
 sensor's own offset is its largest recent bound, the network's follows the median of those at
-most ``sensors.max_clock_step_s`` per minute, and down only as far as the highest median of the
-last window (cropduster.sensors.clock). So ids nobody registered cannot move it at all, a
+most ``sensors.max_clock_step_s`` per minute, down only as far as the highest median of the
+last window, and back up to the highest offset it held at once (a delay that ended;
+cropduster.sensors.clock). So ids nobody registered cannot move it at all, a
 minority of sensors cannot drag it (they are refused as ``clock``), even all of them together
 move it by one step a minute, and a gateway's backlog (delayed readings) neither drags it down
 nor makes its sensors ``clock``: its readings are accepted, or ``stale`` once older than

@@ -9,8 +9,13 @@ The network's offset follows the median of those over the registered sensors, bo
 only as far as the highest median of the last window (and of the last batch before it, however
 long ago), since a delay on the way only lowers bounds: a gateway's backlog (older samples
 arriving late) lowers the median for the batches it takes to drain, a clock that went back
-lowers it for good. In the settling window (one window after the first measurement) it may only
-rise, freely: a first batch that waited, or a backlog sent oldest first, cannot hold it low. A
+lowers it for good. Back up to the highest offset it has held it returns freely: a delay
+cannot raise a bound, so the network's median coming back to that level is the delay ending (a
+stalled gateway, a starved planner reading late), and honest fresh readings are not held
+``future`` for minutes while a step a minute climbs back; only beyond that level is a rise a
+clock moving ahead, a step a minute. In the settling window (one window after the first
+measurement) it may only rise, freely: a first batch that waited, or a backlog sent oldest
+first, cannot hold it low. A
 minority of sensors cannot move the median in any batch (a liar's offset is its own, not a
 window's maximum), a whole network moves it a step a minute once settled. Once settled, a
 sensor whose own offset is ahead of the network's (the offset, or the median when that is higher) by more than
@@ -52,6 +57,7 @@ class ClockOffset:
         self._budget = self.max_step_s  # seconds the offset may still move now
         self._t: float | None = None  # mission time of the last update
         self._medians: deque[tuple[float, float]] = deque()  # (mission time, median) per batch
+        self._high = -math.inf  # the highest offset held once settled
 
     def grow(self, n: int) -> None:
         """Room for `n` more slots (sensors registered later)."""
@@ -59,11 +65,17 @@ class ClockOffset:
         self._heard = np.concatenate([self._heard, np.full(n, -math.inf)])
 
     def ceiling(self, t_s: float) -> float:
-        """The largest a bound counts as now: the offset and the tolerance once settled, no
-        limit while settling (or before any measurement)."""
+        """The largest a bound counts as now: the highest offset held and the tolerance once
+        settled, no limit while settling (or before any measurement)."""
         if self.offset_s is None or t_s <= self._settle_until:
             return math.inf
-        return self.offset_s + self.tolerance_s
+        return max(self.offset_s, self.high_s) + self.tolerance_s
+
+    @property
+    def high_s(self) -> float:
+        """The highest network offset held since it settled (-inf before): the level it
+        returns to freely when a delay ends."""
+        return self._high
 
     def settling(self, t_s: float) -> bool:
         """Whether the offset is still in its settling window (or not measured yet)."""
@@ -102,11 +114,15 @@ class ClockOffset:
         if t_s <= self._settle_until:  # a first batch that waited, a backlog: it only rises
             self.offset_s = max(self.offset_s, m)
             return
+        self._high = max(self._high, self.offset_s)
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
+        if m > self.offset_s:  # back to the highest level held: a delay ended (module doc)
+            self.offset_s = max(self.offset_s, min(m, self._high))
         target = m if m >= self.offset_s else min(self.offset_s, self.recent_high())
         move = min(max(target - self.offset_s, -self._budget), self._budget)
         self._budget -= abs(move)
         self.offset_s += move
+        self._high = max(self._high, self.offset_s)
 
     def _remember(self, m: float, t_s: float) -> None:
         """Keep a batch's median: those of the last window, and the one batch before it."""

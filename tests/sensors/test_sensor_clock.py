@@ -152,3 +152,44 @@ def test_a_batch_cut_mid_period_is_no_clock_while_the_offset_settles():
     assert v.offset_s == pytest.approx(690.0 - (692.5 - OFF + LATENCY))
     assert got.rejected == [(r, "future") for r in batch[N:]] and got.accepted == batch[:N]
     assert v.counts["clock"] == 0 and v.clock_refused == set(range(15))
+
+
+def test_after_a_long_stall_the_offset_returns_at_once_and_no_fresh_reading_is_future():
+    """Settled, the readings arrive 8 s late for 100 s (five windows: a stalled gateway, or a
+    starved planner reading its socket late): the offset walks down after them, a step a
+    minute. When the delay ends the network's median is back at the level the offset held, which
+    no delay can raise a bound to: the offset returns to it in that batch, and every prompt
+    reading after the stall is accepted at the mission time it was taken (a TCP-gateway flight on
+    a loaded machine measured 1867 honest readings refused as ``future`` for 33 s of mission
+    time while the offset climbed back a step a minute)."""
+    v = _validator()
+    _prompt(v, np.arange(690.0, 760.0, 2.0))
+    settled = v.offset_s
+    assert settled == pytest.approx(OFF - LATENCY)
+    delay = 8.0
+    for t in np.arange(760.0, 860.0, 2.0).tolist():
+        got = v.check(_sample(t), t_s=t - OFF + LATENCY + delay)
+        assert len(got) == N and not got.rejected, got.rejected[:3]
+    lowered = v.offset_s
+    assert settled - lowered > 1.0  # it followed the delay down (the step a minute allows ~3.3 s)
+    t0 = 860.0
+    got = v.check(_sample(t0), t_s=t0 - OFF + LATENCY)
+    assert len(got) == N and not got.rejected, got.rejected[:3]
+    assert v.offset_s == pytest.approx(settled)
+    np.testing.assert_allclose(got.t_mission_s, [t0 - settled] * N)
+    _prompt(v, np.arange(862.0, 900.0, 2.0))
+    assert v.counts["future"] == 0 and v.counts["clock"] == 0
+
+
+def test_beyond_the_highest_offset_held_a_network_still_moves_it_a_step_a_minute():
+    """The free return stops at the highest offset held: a whole network 30 s ahead of it (a
+    clock that jumped, or every key stolen) still moves the offset only a step a minute, and its
+    readings beyond the tolerance are ``future``."""
+    v = _validator()
+    _prompt(v, np.arange(690.0, 760.0, 2.0))
+    settled = v.offset_s
+    for t in np.arange(760.0, 820.0, 2.0).tolist():  # one minute of a network 30 s ahead
+        got = v.check(_sample(t + 30.0), t_s=t - OFF + LATENCY)
+        assert {why for _, why in got.rejected} <= {"future"}
+    assert v.offset_s - settled <= 2.0 * 2.0 + 1e-9  # the bucket's step and a minute's worth
+    assert v.counts["future"] > 20 * N
