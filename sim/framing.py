@@ -1,11 +1,11 @@
-"""The emulator's hot MAVLink 2 path without pymavlink's pure-Python CRC and field loops: packing
-and decoding of unsigned frames of messages with only scalar fields, byte-for-byte and
-field-for-field what pymavlink produces. Anything else (signing, arrays, strings, MAVLink 1)
-goes through pymavlink unchanged.
+"""The emulator's hot MAVLink 2 send path without pymavlink's pure-Python CRC and field loops:
+packing of unsigned frames of messages with only scalar fields, byte-for-byte what pymavlink
+produces. Anything else (signing, arrays, strings) goes through pymavlink unchanged. (Received
+frames are decoded by cropduster.link.codec.FrameParser, whose fast path is
+cropduster.link.fastdecode.)
 
-pymavlink computes the X.25 CRC byte by byte in Python (on pack, and again on decode after
-cropduster.link.codec.FrameParser has already verified it); at tens of drones this was a fifth of
-the emulator's CPU. The CRC here is cropduster.link.codec.x25_crc (C speed).
+pymavlink computes the X.25 CRC byte by byte in Python; at tens of drones this was a fifth of the
+emulator's CPU. The CRC here is cropduster.link.codec.x25_crc (C speed).
 """
 
 from __future__ import annotations
@@ -78,32 +78,3 @@ class Encoder:
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
-
-
-class Decoder:
-    """``mav.decode`` for frames that cropduster.link.codec.FrameParser has already checked
-    (CRC verified, length exact): unsigned MAVLink 2 frames of scalar-only messages are
-    unpacked here, everything else by ``mav.decode`` (signatures included)."""
-
-    def __init__(self, mav: M.MAVLink) -> None:
-        self.mav = mav
-
-    def decode(self, msgbuf: bytearray):
-        if msgbuf[0] != _V2 or msgbuf[2] or self.mav.signing.secret_key is not None:
-            return self.mav.decode(msgbuf)
-        mid = msgbuf[7] | msgbuf[8] << 8 | msgbuf[9] << 16
-        spec = SPECS.get(mid)
-        mlen = msgbuf[1]
-        if spec is None or mlen != len(msgbuf) - 12:
-            return self.mav.decode(msgbuf)
-        payload = bytes(msgbuf[10 : 10 + mlen])
-        if mlen < spec.size:
-            payload += bytes(spec.size - mlen)  # MAVLink 2 trimmed its trailing zeros
-        t = spec.unpacker.unpack(payload[: spec.size])
-        m = spec.cls(*[t[i] for i in spec.order])
-        m._signed = False
-        m._msgbuf = msgbuf
-        m._payload = msgbuf[6:-2]  # as pymavlink (its offset, for either version)
-        m._crc = msgbuf[-2] | msgbuf[-1] << 8
-        m._header = M.MAVLink_header(mid, 0, msgbuf[3], mlen, msgbuf[4], msgbuf[5], msgbuf[6])
-        return m

@@ -53,7 +53,7 @@ class TcpChannel(Channel, asyncio.Protocol):
             # one replay table per vehicle across its clients (as ArduPilot shares it), so a frame
             # captured on one connection cannot be replayed on another
             self.mav.signing.stream_timestamps = emu.signing_streams.setdefault(vehicle.sysid, {})
-        self.parser = FrameParser(framing.Decoder(self.mav))  # the hot frames at C speed
+        self.parser = FrameParser(self.mav)
         self._encoder = framing.Encoder(self.mav)
         self.transport: asyncio.Transport | None = None
         self.closed = False

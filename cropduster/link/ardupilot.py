@@ -39,7 +39,7 @@ from typing import Any
 
 from cropduster.errors import LinkError
 from cropduster.geo import GeoOrigin, degE7, enu_to_ned
-from cropduster.link.ardupilot_params import GcsFailsafe, prepare_sprayer, pump_range
+from cropduster.link.ardupilot_params import GcsFailsafe, ParamExchange, prepare_sprayer, pump_range
 from cropduster.link.ardupilot_telemetry import (
     EKF_OK,
     MODE_NAMES,
@@ -82,14 +82,10 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
-# a parameter's echo is waited for at least this long in wall seconds, whatever the speedup: the
-# vehicle answers a batch of PARAM_SETs (the guard's, cropduster.onboard.prepare) at its host's
-# pace, which a speedup does not scale (a loaded machine at 25x left one unanswered in 3 x 0.06 s)
-PARAM_REPLY_FLOOR_S = 1.0
 RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 20.0}  # Hz at least: the pump the record sums, to 50 ms
 
 
-class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
+class ArduPilotLink(ArduPilotTelemetry, ParamExchange, VehicleLink):
     """One ArduCopter over one connection string (see ``cropduster.link.transport``)."""
 
     def __init__(self, cfg: LinkConfig) -> None:
@@ -253,50 +249,6 @@ class ArduPilotLink(ArduPilotTelemetry, VehicleLink):
                 return int(ack.result)
         raise LinkError(
             f"vehicle {self.target_system}: no COMMAND_ACK for {command_name(cmd)} after {n} attempts"
-        )
-
-    async def get_param(self, name: str) -> float:
-        """A parameter's value, asked by name and matched by name (PARAM_VALUEs come unasked)."""
-        for _ in range(self.cfg.command_attempts):
-            self.send(
-                M.MAVLink_param_request_read_message(
-                    self.target_system, self.target_component, name.encode(), -1
-                )
-            )
-            m = await self.wait_message(
-                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
-                self.cfg.command_timeout_s,
-                PARAM_REPLY_FLOOR_S,
-            )
-            if m is not None:
-                return float(m.param_value)
-        raise LinkError(f"vehicle {self.target_system}: parameter {name} not answered")
-
-    async def set_param(self, name: str, value: float) -> None:
-        """PARAM_SET, confirmed by the echoed PARAM_VALUE of that name (an unknown name gets none)."""
-        for _ in range(self.cfg.command_attempts):
-            self.send(
-                M.MAVLink_param_set_message(
-                    self.target_system,
-                    self.target_component,
-                    name.encode(),
-                    float(value),
-                    M.MAV_PARAM_TYPE_REAL32,
-                )
-            )
-            m = await self.wait_message(
-                lambda m: (
-                    m.get_type() == "PARAM_VALUE"
-                    and m.param_id == name
-                    and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6)
-                ),
-                self.cfg.command_timeout_s,
-                PARAM_REPLY_FLOOR_S,
-            )
-            if m is not None:
-                return
-        raise LinkError(
-            f"vehicle {self.target_system}: PARAM_SET {name} = {value!r} not confirmed (unknown parameter?)"
         )
 
     async def set_mode(self, mode: int) -> None:

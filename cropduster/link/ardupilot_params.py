@@ -7,9 +7,11 @@ from __future__ import annotations
 import functools
 import logging
 import math
-from typing import Protocol
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol
 
 from cropduster.errors import LinkError
+from cropduster.link.codec import mavlink as M
 from cropduster.link.vehicle import LINK_LOSS_ACTIONS, LinkConfig
 
 log = logging.getLogger(__name__)
@@ -22,6 +24,75 @@ SERVO_PUMP_CAVEAT = (
     "holds a DO_SET_SERVO output through the GCS failsafe and disarm; 'sprayer' "
     "stops it; docs/reference.md#link-loss)"
 )
+
+
+# a parameter's echo is waited for at least this long in wall seconds, whatever the speedup: the
+# vehicle answers a batch of PARAM_SETs (the guard's, cropduster.onboard.prepare) at its host's
+# pace, which a speedup does not scale (a loaded machine at 25x left one unanswered in 3 x 0.06 s)
+PARAM_REPLY_FLOOR_S = 1.0
+
+
+class ParamExchange:
+    """PARAM_REQUEST_READ and PARAM_SET over ArduPilotLink's wire (a mixin: the link sends and
+    hands each received message to its waiters)."""
+
+    cfg: LinkConfig
+    target_system: int | None
+    target_component: int
+
+    if TYPE_CHECKING:
+
+        def send(self, msg: Any) -> None:
+            """Provided by ArduPilotLink (declared here for the type checker only)."""
+
+        async def wait_message(
+            self, pred: Callable[[Any], bool], timeout_s: float, floor_s: float = 0.0
+        ) -> Any:
+            """Provided by ArduPilotLink (declared here for the type checker only)."""
+
+    async def get_param(self, name: str) -> float:
+        """A parameter's value, asked by name and matched by name (PARAM_VALUEs come unasked)."""
+        for _ in range(self.cfg.command_attempts):
+            self.send(
+                M.MAVLink_param_request_read_message(
+                    self.target_system, self.target_component, name.encode(), -1
+                )
+            )
+            m = await self.wait_message(
+                lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                self.cfg.command_timeout_s,
+                PARAM_REPLY_FLOOR_S,
+            )
+            if m is not None:
+                return float(m.param_value)
+        raise LinkError(f"vehicle {self.target_system}: parameter {name} not answered")
+
+    async def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET, confirmed by the echoed PARAM_VALUE of that name (an unknown name gets none)."""
+        for _ in range(self.cfg.command_attempts):
+            self.send(
+                M.MAVLink_param_set_message(
+                    self.target_system,
+                    self.target_component,
+                    name.encode(),
+                    float(value),
+                    M.MAV_PARAM_TYPE_REAL32,
+                )
+            )
+            m = await self.wait_message(
+                lambda m: (
+                    m.get_type() == "PARAM_VALUE"
+                    and m.param_id == name
+                    and math.isclose(m.param_value, value, rel_tol=1e-6, abs_tol=1e-6)
+                ),
+                self.cfg.command_timeout_s,
+                PARAM_REPLY_FLOOR_S,
+            )
+            if m is not None:
+                return
+        raise LinkError(
+            f"vehicle {self.target_system}: PARAM_SET {name} = {value!r} not confirmed (unknown parameter?)"
+        )
 
 
 class ParamPeer(Protocol):

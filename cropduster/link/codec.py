@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from cropduster.link.fastdecode import fast_decode
+
 __all__ = [
     "mavlink",
     "frame_payload",
@@ -298,8 +300,9 @@ class FrameParser:
     """Bytes in, decoded messages out; never raises on bad input, and garbage costs O(bytes).
 
     Its own scan finds frame candidates (a marker, a known message id, a payload length that id
-    can have) and checks their CRC at C speed; only a frame whose CRC verifies is handed to
-    pymavlink's decoder (which checks the signature). A candidate that fails is skipped one byte,
+    can have) and checks their CRC at C speed; only a frame whose CRC verifies is decoded: the
+    high-rate types unsigned on a link without a key by cropduster.link.fastdecode, everything
+    else by pymavlink's decoder (which checks the signature). A candidate that fails is skipped one byte,
     so the first genuine frame after any garbage is found. Unknown message ids cannot be CRC-checked
     and are skipped as garbage (a frame of an unknown id is never consumed, so never swallows a
     good frame behind it). Counters of what was dropped, by reason, are in ``stats``; at most one
@@ -310,6 +313,12 @@ class FrameParser:
         self.mav = mav
         self.stats = ParseStats()
         self._buf = bytearray()
+
+    @property
+    def _fast(self) -> bool:
+        """Whether unsigned frames may skip pymavlink's decode: not once a signing key is set
+        (pymavlink then asks its allow_unsigned_callback, or refuses them)."""
+        return self.mav.signing.secret_key is None
 
     @property
     def pending(self) -> int:
@@ -386,6 +395,12 @@ class FrameParser:
             bad["crc"] += 1
             return _REJECT
         size = head + mlen + 2 + sig
+        if not sig and self._fast:  # the high-rate types, unsigned (cropduster.link.fastdecode)
+            m = fast_decode(buf[pos : pos + size], mid, head, mlen)
+            if m is not None:
+                self.stats.frames += 1
+                out.append(m)
+                return size
         try:
             m = self.mav.decode(buf[pos : pos + size])
         except mavlink.MAVError as exc:
