@@ -19,6 +19,8 @@ __all__ = ["AUTOPILOT_NAMES", "EKF_BAD", "EKF_OK", "MODE_NAMES", "ArduPilotTelem
 
 log = logging.getLogger("cropduster.link.ardupilot")
 
+_SERVO_FIELDS = tuple((n, f"servo{n}_raw") for n in range(1, 17))  # SERVO_OUTPUT_RAW's outputs
+
 MODE_NAMES = {
     0: "STABILIZE",
     2: "ALT_HOLD",
@@ -106,10 +108,11 @@ class ArduPilotTelemetry:
     def _on_SERVO_OUTPUT_RAW(self, m: Any) -> None:  # noqa: N802
         if m.port != 0:
             return
-        for n in range(1, 17):
-            v = getattr(m, f"servo{n}_raw", None)
+        pwm = self.servo_pwm
+        for n, name in _SERVO_FIELDS:
+            v = getattr(m, name, None)
             if v is not None:
-                self.servo_pwm[n] = v
+                pwm[n] = v
         self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
 
     def _on_SYS_STATUS(self, m: Any) -> None:  # noqa: N802
