@@ -62,11 +62,20 @@ def test_fly_refills_at_the_tender_with_the_pump_off_from_the_threshold_to_the_t
         mine = [r for r in rows if r["sysid"] == e["sysid"]]
         at = min(mine, key=lambda r: abs(float(r["t_s"]) - float(e["t_s"])))
         assert np.hypot(*(xy(at) - STATION)) < 3.0 and at["armed"] == "0", (e, at)
-    for s in by_sysid:  # the pump never ran below the threshold (the emulator's own tank)
+    # the pump never ran below the threshold (the emulator's own tank) by more than the planner
+    # can spray between the tick whose count crossed it and the pump-off's arrival: one model
+    # step and the flight's own largest tick lag, at the highest flow the tracks show
+    m = load_mission(mp)
+    lag_max = float(json.loads((out / "summary.json").read_text())["lag_s"]["max"])
+    reaction_s = float(m.model.dt) * float(m.field.time_scale_s) + lag_max
+    for s in by_sysid:
         mine = [r for r in rows if r["sysid"] == s]
         full = max(float(r["tank_l"]) for r in mine)
-        low = [r for r in mine if float(r["spray_fraction"]) > 0 and float(r["tank_l"]) < BELOW * full * 0.98]
-        assert not low, low[:3]
+        t, tank = (np.array([float(r[k]) for r in mine]) for k in ("t_s", "tank_l"))
+        flow = float(np.max(-np.diff(tank) / np.maximum(np.diff(t), 1e-9), initial=0.0))
+        floor = BELOW * full - flow * reaction_s
+        low = [r for r in mine if float(r["spray_fraction"]) > 0 and float(r["tank_l"]) < floor]
+        assert not low, (low[:3], floor, flow, reaction_s)
     # between leaving the coverage and climbing again the pump is off: from each LAND at the
     # station, back by the trip the planner measured, on to the first row above 3 m after it
     dec = decisions(out)
