@@ -21,9 +21,9 @@ _V2 = 0xFD
 
 
 class _Spec:
-    """What packing/decoding one message class needs, computed once."""
+    """What packing one message class needs, computed once."""
 
-    __slots__ = ("cls", "names", "unpacker", "crc_extra", "mid", "order", "size")
+    __slots__ = ("cls", "names", "unpacker", "crc_extra", "mid")
 
     def __init__(self, cls) -> None:
         self.cls = cls
@@ -31,8 +31,6 @@ class _Spec:
         self.unpacker = cls.unpacker
         self.crc_extra = bytes([cls.crc_extra])
         self.mid = cls.id
-        self.order = tuple(cls.orders)
-        self.size = cls.unpacker.size
 
 
 def _scalar_only(cls) -> bool:

@@ -300,13 +300,14 @@ class FrameParser:
     """Bytes in, decoded messages out; never raises on bad input, and garbage costs O(bytes).
 
     Its own scan finds frame candidates (a marker, a known message id, a payload length that id
-    can have) and checks their CRC at C speed; only a frame whose CRC verifies is decoded: the
-    high-rate types unsigned on a link without a key by cropduster.link.fastdecode, everything
-    else by pymavlink's decoder (which checks the signature). A candidate that fails is skipped one byte,
-    so the first genuine frame after any garbage is found. Unknown message ids cannot be CRC-checked
-    and are skipped as garbage (a frame of an unknown id is never consumed, so never swallows a
-    good frame behind it). Counters of what was dropped, by reason, are in ``stats``; at most one
-    incomplete frame (<= 280 bytes) is held back.
+    can have) and checks their CRC at C speed; only a frame whose CRC verifies is decoded: an
+    unsigned frame of a type without arrays, on a link without a key, by
+    cropduster.link.fastdecode, everything else by pymavlink's decoder (which checks the
+    signature). A candidate that fails is skipped one byte, so the first genuine frame after any
+    garbage is found. Unknown message ids cannot be CRC-checked and are skipped as garbage (a
+    frame of an unknown id is never consumed, so never swallows a good frame behind it). Counters
+    of what was dropped, by reason, are in ``stats``; at most one incomplete frame (<= 280 bytes)
+    is held back.
     """
 
     def __init__(self, mav: mavlink.MAVLink) -> None:
@@ -395,7 +396,7 @@ class FrameParser:
             bad["crc"] += 1
             return _REJECT
         size = head + mlen + 2 + sig
-        if not sig and self._fast:  # the high-rate types, unsigned (cropduster.link.fastdecode)
+        if not sig and self._fast:  # unsigned, no key: cropduster.link.fastdecode
             m = fast_decode(buf[pos : pos + size], mid, head, mlen)
             if m is not None:
                 self.stats.frames += 1

@@ -51,10 +51,8 @@ def _codes(fmt: str) -> list[str]:
 
 
 def _layout(mid: int) -> _Layout:
-    """The layout of a type without array fields (a char[] is one bytes field)."""
+    """The layout of an `eligible` type (a char[] is one bytes field)."""
     cls = mavlink.mavlink_map[mid]
-    if sum(cls.lengths) != len(cls.lengths):
-        raise ValueError(f"message id {mid}: has array fields, not for the fast table")
     codes = _codes(cls.unpacker.format.lstrip("<"))  # in wire order
     order = tuple(cls.orders)
     names = tuple(cls.fieldnames)
@@ -123,6 +121,7 @@ def eligible(mid: int) -> bool:
 
 
 _LAYOUTS: dict[int, _Layout | None] = {}  # per id once seen: its layout, None for pymavlink's path
+_UNSEEN: Any = object()
 
 
 def layout(mid: int) -> _Layout | None:
@@ -142,5 +141,7 @@ def layout(mid: int) -> _Layout | None:
 def fast_decode(frame: bytearray, mid: int, head: int, mlen: int) -> Any | None:
     """The message of one unsigned, CRC-verified frame (exactly its bytes, header ``head`` bytes
     long, payload ``mlen``) as pymavlink's decode builds it; None for a type left to pymavlink."""
-    lay = _LAYOUTS[mid] if mid in _LAYOUTS else layout(mid)
+    lay = _LAYOUTS.get(mid, _UNSEEN)
+    if lay is _UNSEEN:
+        lay = layout(mid)
     return None if lay is None else _decode(lay, frame, mid, head, mlen)

@@ -114,7 +114,6 @@ class ClockOffset:
         if t_s <= self._settle_until:  # a first batch that waited, a backlog: it only rises
             self.offset_s = max(self.offset_s, m)
             return
-        self._high = max(self._high, self.offset_s)
         self._budget = min(self.max_step_s, self._budget + dt * self.max_step_s / 60.0)
         if m > self.offset_s:  # back to the highest level held: a delay ended (module doc)
             self.offset_s = max(self.offset_s, min(m, self._high))
