@@ -25,7 +25,11 @@ from cropduster.cli.main import main
 TOLERANCE = 0.02
 T_END_S = 120.0
 LAG_OK_S = 1.0  # the demo mission's vehicles.link_timeout_s: the planner kept its clock
+# 5x, not the demo's 10x: the comparison holds for two runs that kept their clock, and at 10x a
+# loaded 2-core machine left one of the pair 4-17 s behind (lag p99) in three clean-clone runs
 SHORT = (
+    "--speedup",
+    "5",
     "--drones",
     "2",
     "--set",
