@@ -15,11 +15,14 @@ from cropduster.errors import ConfigError
 
 ErrorType = Callable[[str, Any, str], ConfigError]
 _NUMBER = (int, float, np.integer, np.floating)
+_NOT_NUMBER = (bool, np.bool_)
 
 
 def real(key: str, value: Any, *, error: ErrorType = ConfigError) -> float:
     """A finite real number (ints and numpy scalars accepted; bools, NaN and infinity refused)."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, _NUMBER):
+    if type(value) is float and math.isfinite(value):  # the common case, checked first
+        return value
+    if isinstance(value, _NOT_NUMBER) or not isinstance(value, _NUMBER):
         raise error(key, value, "must be a number")
     v = float(value)
     if not math.isfinite(v):

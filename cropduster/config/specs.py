@@ -132,9 +132,12 @@ class FieldSpec:
     # where each no-spray zone was written (field.no_spray_m[j], or a zone of field.geojson)
     no_spray_written: tuple[Written, ...] = field(default=(), repr=False, compare=False)
     name: str | None = None  # the field's name in its GIS file (field.file, field.name)
+    # the polygon's bounds (minx, miny, maxx, maxy), read once: every frame conversion uses them
+    _bounds: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_polygon("field.polygon", self.polygon)
+        object.__setattr__(self, "_bounds", tuple(float(b) for b in self.polygon.bounds))
         for i, zone in enumerate(self.no_spray):
             check_polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
@@ -162,19 +165,19 @@ class FieldSpec:
     @property
     def bbox_min_m(self) -> np.ndarray:
         """South-west corner of the bounding box (metres): the model frame's origin."""
-        return np.array(self.polygon.bounds[:2], dtype=float)
+        return np.array(self._bounds[:2], dtype=float)
 
     @property
     def width(self) -> float:
         """Bounding-box width in model units (the grid's `width`)."""
-        minx, _, maxx, _ = self.polygon.bounds
-        return float(maxx - minx) / self.scale_m
+        minx, _, maxx, _ = self._bounds
+        return (maxx - minx) / self.scale_m
 
     @property
     def height(self) -> float:
         """Bounding-box height in model units (the grid's `height`)."""
-        _, miny, _, maxy = self.polygon.bounds
-        return float(maxy - miny) / self.scale_m
+        _, miny, _, maxy = self._bounds
+        return (maxy - miny) / self.scale_m
 
     def to_model(self, xy_m: Any) -> np.ndarray:
         """Local metres (..., 2) -> model units (..., 2)."""

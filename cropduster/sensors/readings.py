@@ -23,6 +23,7 @@ decode gives a :class:`WindReading`, validated like a pest reading but never giv
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from collections.abc import Iterator, Sequence
@@ -48,6 +49,7 @@ __all__ = [
 ]
 
 FIELDS = ("sensor", "t", "x_m", "y_m", "value")
+_NUMBERS = FIELDS[1:]
 WIND_FIELDS = ("sensor", "kind", "t", "x_m", "y_m", "wind_m_s", "wind_from_deg")
 
 
@@ -76,14 +78,17 @@ class Reading:
 
     def __post_init__(self) -> None:
         s = self.sensor
-        if isinstance(s, bool) or not isinstance(s, int | str):
-            raise ReadingError("sensor", s, "must be an integer id or a string")
-        if isinstance(s, int) and s < 0:
-            raise ReadingError("sensor", s, "must be >= 0")
-        if isinstance(s, str) and not s:
-            raise ReadingError("sensor", s, "must not be empty")
-        for name in ("t", "x_m", "y_m", "value"):
-            object.__setattr__(self, name, _number(name, getattr(self, name)))
+        if type(s) is not int or s < 0:  # an id that is a plain int >= 0 passes at once
+            if isinstance(s, bool) or not isinstance(s, int | str):
+                raise ReadingError("sensor", s, "must be an integer id or a string")
+            if isinstance(s, int) and s < 0:
+                raise ReadingError("sensor", s, "must be >= 0")
+            if isinstance(s, str) and not s:
+                raise ReadingError("sensor", s, "must not be empty")
+        for name in _NUMBERS:
+            v = getattr(self, name)
+            if type(v) is not float or not math.isfinite(v):
+                object.__setattr__(self, name, _number(name, v))
 
     def to_dict(self) -> dict[str, object]:
         """The reading as its JSON object."""
@@ -215,9 +220,55 @@ def _check_sensor_id(s: object) -> None:
         )
 
 
+# The compact form `encode` and a sensor network write: a plain id and five JSON numbers, in
+# FIELDS order. decode reads it without the JSON parser; anything else goes through the parser.
+_NUM = rb"(-?(?:0|[1-9][0-9]{0,30})(?:\.[0-9]{1,40})?(?:[eE][-+]?[0-9]{1,3})?)"
+_COMPACT = re.compile(
+    rb'\{"sensor":(0|[1-9][0-9]{0,18}),"t":'
+    + _NUM
+    + rb',"x_m":'
+    + _NUM
+    + rb',"y_m":'
+    + _NUM
+    + rb',"value":'
+    + _NUM
+    + rb"\}"
+)
+
+
+def _json_number(token: bytes) -> float:
+    """A JSON number token as json.loads and Reading make it: an integer token through int
+    (so "-0" is 0.0, as the parser's int 0 becomes), any other through float."""
+    if b"." in token or b"e" in token or b"E" in token:
+        return float(token)
+    return float(int(token))
+
+
+def _decode_compact(data: bytes | bytearray) -> Reading | None:
+    """The reading of a datagram in the compact form, or None for any other datagram (and for
+    one whose numbers are out of range: the parser's path names the field)."""
+    m = _COMPACT.fullmatch(data)
+    if m is None:
+        return None
+    sensor = int(m.group(1))
+    t, x, y, v = (_json_number(g) for g in m.group(2, 3, 4, 5))
+    if sensor > MAX_SENSOR_ID or not all(map(math.isfinite, (t, x, y, v))):
+        return None
+    return Reading(sensor, t, x, y, v)
+
+
 def decode(data: bytes | bytearray | memoryview | str) -> Reading | WindReading:
     """Parse and validate one datagram (at most MAX_DATAGRAM bytes of UTF-8 JSON). Whatever the
     input, the only exception is ReadingError, naming the first bad field."""
+    if isinstance(data, bytes | bytearray) and len(data) <= MAX_DATAGRAM:
+        fast = _decode_compact(data)
+        if fast is not None:
+            return fast
+    return _decode_json(data)
+
+
+def _decode_json(data: bytes | bytearray | memoryview | str) -> Reading | WindReading:
+    """`decode` through the JSON parser: any form, every check, the first bad field named."""
     if isinstance(data, memoryview):
         data = data.tobytes()
     if not isinstance(data, bytes | bytearray | str):

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from cropduster.controller_io import Commands
-from cropduster.sensors.readings import WindReading, wind_cell
+from cropduster.sensors.readings import Reading, WindReading, wind_cell
 
 __all__ = ["READING_COLUMNS", "RunDirectory", "decision_record"]
 
@@ -84,6 +84,14 @@ class RunDirectory:
 
     def reading(self, t_received_s: float, r: object, status: str, reason: str = "") -> None:
         """One row of readings.csv: the item, its verdict and why."""
+        if type(r) is Reading and type(r.sensor) is int and not reason and status.isidentifier():
+            # the common row, as the csv writer spells it: every cell plain (no quoting needed;
+            # a Reading's numbers are finite) and the writer's "\r\n"
+            self._readings_fh.write(
+                f"{round(t_received_s, 6)!r},{r.sensor},{r.t!r},{r.x_m!r},{r.y_m!r},{r.value!r},{status},\r\n"
+            )
+            self.counts["readings"] += 1
+            return
         vals = [getattr(r, k, "") for k in ("sensor", "t", "x_m", "y_m", "value")]
         if isinstance(r, WindReading):  # a weather station's: its value cell holds the wind
             vals[4] = wind_cell(r.wind_m_s, r.wind_from_deg)

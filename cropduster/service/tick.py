@@ -131,6 +131,7 @@ class TeamTick:
                 d.start(d.link.finish("land" if ev.kind is EventKind.LAND else "rtl"), ev.kind)
             elif ev.kind is EventKind.TAKEOFF:
                 d.start(d.takeoff(False), "takeoff")
+        flown: list[tuple[Drone, float]] = []
         for d in drones:
             i = d.index
             if not (d.ready and cmd.guided[i]) or d.busy:
@@ -138,8 +139,10 @@ class TeamTick:
                 continue
             (x, y), (vx, vy) = cmd.setpoints_m[i], cmd.setpoint_velocities_m_s[i]
             d.link.set_target(Setpoint(float(x), float(y), self.alt_m, float(vx), float(vy)))
-            rate = float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0
-            d.set_rate(rate if self.watchdog.may_spray(d) else 0.0)
+            flown.append((d, float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0))
+        verdicts = self.watchdog.may_spray_all([d for d, _ in flown])
+        for (d, rate), may in zip(flown, verdicts, strict=True):
+            d.set_rate(rate if may else 0.0)
 
 
 def relaunch(drones: Sequence[Drone], off: set[int]) -> None:

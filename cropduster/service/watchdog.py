@@ -57,22 +57,47 @@ class PumpWatchdog:
         (in the field, the footprint on it and clear of no-spray zones, tank not empty) at its
         measured position or where its measured velocity takes it within the look-ahead; "" if
         it may."""
-        if why := d.link.spray_block(self.min_alt_m):
-            return why
-        s = d.link.state
-        if s.x_m is None or s.y_m is None:
-            return "no_position"
-        x, y, ahead = float(s.x_m), float(s.y_m), self.lookahead_s
-        pts = np.array([[x, y], [x + s.vx_m_s * ahead, y + s.vy_m_s * ahead]])
-        reasons = self.gate.reasons(pts, np.full(2, d.payload))
-        return next((r for r in reasons if r), "")
+        return self.gate_reasons([d])[0]
+
+    def gate_reasons(self, drones: Sequence[Drone]) -> list[str]:
+        """`gate_reason` of each drone, the gate asked once for all of them (its rules hold
+        point by point, so one call over the team is each drone's own verdict)."""
+        out: list[str] = []
+        asked: list[int] = []
+        pts: list[tuple[float, float]] = []
+        payloads: list[float] = []
+        ahead = self.lookahead_s
+        for k, d in enumerate(drones):
+            why = d.link.spray_block(self.min_alt_m)
+            s = d.link.state
+            x_m, y_m = s.x_m, s.y_m
+            if not why and (x_m is None or y_m is None):
+                why = "no_position"
+            elif not why and x_m is not None and y_m is not None:
+                x, y = float(x_m), float(y_m)
+                asked.append(k)
+                pts += [(x, y), (x + s.vx_m_s * ahead, y + s.vy_m_s * ahead)]
+                payloads += [d.payload, d.payload]
+            out.append(why)
+        if asked:
+            reasons = self.gate.reasons(np.array(pts, dtype=float), np.array(payloads, dtype=float))
+            for j, k in enumerate(asked):
+                out[k] = reasons[2 * j] or reasons[2 * j + 1]
+        return out
 
     def may_spray(self, d: Drone) -> bool:
         """The tick's verdict: link up, progressing, and the gate allows it (the tick's own
         rate is capped at the label by the controller; the pump's dose so far is laid now)."""
+        return self.may_spray_all([d])[0]
+
+    def may_spray_all(self, drones: Sequence[Drone]) -> list[bool]:
+        """`may_spray` for each drone, the gate asked once for the team."""
         if self.label is not None:
-            self.label.update(d)
-        return d.link.link_ok and not d.stuck and not self.gate_reason(d)
+            for d in drones:
+                self.label.update(d)
+        asked = [d for d in drones if d.link.link_ok and not d.stuck]
+        whys = dict(zip((d.index for d in asked), self.gate_reasons(asked), strict=True))
+        return [whys.get(d.index) == "" for d in drones]
 
     def no_progress(self, drones: Sequence[Drone]) -> list[dict[str, Any]]:
         """This tick's interventions: a drone under our control that the progress watchdog says
@@ -118,9 +143,17 @@ class PumpWatchdog:
             d.off_control = now
         return off, out
 
-    def check(self, d: Drone) -> None:
+    def check_all(self, drones: Sequence[Drone]) -> None:
+        """`check` each drone, the gate asked once for those whose pump runs on a live link."""
+        asked = [d for d in drones if d.ready and d.want_rate > 0 and d.link.link_ok and not d.stuck]
+        whys = dict(zip((d.index for d in asked), self.gate_reasons(asked), strict=True))
+        for d in drones:
+            self.check(d, whys.get(d.index))
+
+    def check(self, d: Drone, why: str | None = None) -> None:
         """Between ticks: pump off as soon as the link goes quiet, the drone is stuck, or the
-        gate forbids it, and down to what the label leaves (each said as an event of the link)."""
+        gate forbids it (`why`, when the caller has asked it already), and down to what the
+        label leaves (each said as an event of the link)."""
         if not d.ready:
             return
         if self.label is not None:
@@ -136,7 +169,7 @@ class PumpWatchdog:
         if d.stuck and d.want_rate > 0:
             d.link.event("no progress toward the target: pump off")
             d.set_rate(0.0)
-        elif d.want_rate > 0 and (why := self.gate_reason(d)):
+        elif d.want_rate > 0 and (why := self.gate_reason(d) if why is None else why):
             d.link.event(f"spray gate between ticks ({why}): pump off")
             d.set_rate(0.0)
         elif self.label is not None and (most := self.label.most(d)) < d.want_rate:
@@ -152,5 +185,4 @@ class PumpWatchdog:
         """Check every drone each `period_wall_s` until `stop` is set."""
         while not stop.is_set():
             await asyncio.sleep(period_wall_s)
-            for d in drones:
-                self.check(d)
+            self.check_all(drones)
