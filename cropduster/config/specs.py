@@ -132,21 +132,18 @@ class FieldSpec:
     # where each no-spray zone was written (field.no_spray_m[j], or a zone of field.geojson)
     no_spray_written: tuple[Written, ...] = field(default=(), repr=False, compare=False)
     name: str | None = None  # the field's name in its GIS file (field.file, field.name)
-    # the polygon's bounds (minx, miny, maxx, maxy), read once: every frame conversion uses them
     _bounds: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_polygon("field.polygon", self.polygon)
+        # its bounds (minx, miny, maxx, maxy) read once: every frame conversion uses them
         object.__setattr__(self, "_bounds", tuple(float(b) for b in self.polygon.bounds))
         for i, zone in enumerate(self.no_spray):
             check_polygon(f"field.no_spray[{i}]", zone)
             if not zone.intersects(self.polygon):
-                where = (
-                    self.no_spray_written[i]
-                    if i < len(self.no_spray_written)
-                    else Written(f"field.no_spray[{i}]", shorten(zone.wkt))
-                )
-                raise where.error("outside the field")
+                written = self.no_spray_written
+                at = written[i] if i < len(written) else Written(f"field.no_spray[{i}]", shorten(zone.wkt))
+                raise at.error("outside the field")
         if self.no_spray:  # a team with nowhere to spray would fly the run for nothing
             import shapely
 
