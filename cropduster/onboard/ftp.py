@@ -8,15 +8,18 @@ CalcFileCRC32 only logs the CRC instead of returning it, so a caller cannot chec
 Upload (`FtpClient.upload`): if the remote file's CRC already equals the data's, nothing is
 sent (unchanged); otherwise the data goes to ``<path>.part`` (CreateFile, WriteFile in 239-byte
 chunks, TerminateSession), that file's CRC is checked, and only then is it renamed over
-``path``. A wrong CRC (a short or corrupted file) removes the part file and raises
-`FtpError`: ArduPilot loads ``*.lua`` at boot, so a bad upload never sits under the script's
-name. Each request is retried on silence with its own sequence number, which a server answers
-from its last reply (ArduPilot does).
+``path``. A vehicle whose folder for ``path`` does not exist yet (ArduPilot NAKs CreateFile
+there with FileNotFound: a fresh SITL or SD card that never ran a script) gets the folder made
+by CreateDirectory, and the write is tried once more. A wrong CRC (a short or corrupted file)
+removes the part file and raises `FtpError`: ArduPilot loads ``*.lua`` at boot, so a bad
+upload never sits under the script's name. Each request is retried on silence with its own
+sequence number, which a server answers from its last reply (ArduPilot does).
 """
 
 from __future__ import annotations
 
 import asyncio
+import posixpath
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -164,6 +167,14 @@ class FtpClient:
             if not (missing_ok and exc.nak in (Nak.FILE_NOT_FOUND, Nak.FAIL_ERRNO)):
                 raise
 
+    async def make_dir(self, path: str) -> None:
+        """CreateDirectory (one that exists already, NAK FileExists, is fine)."""
+        try:
+            await self.request(Op.CREATE_DIRECTORY, path_data(path))
+        except FtpError as exc:
+            if exc.nak != Nak.FILE_EXISTS:
+                raise
+
     async def rename(self, old: str, new: str) -> None:
         """Rename ``old`` to ``new`` (ArduPilot's FAT refuses an existing ``new``)."""
         await self.request(Op.RENAME, path_data(old, new))
@@ -208,7 +219,14 @@ class FtpClient:
         if await self.crc32(path) == crc:
             return UploadResult(path, len(data), crc, uploaded=False)
         part = path + PART_SUFFIX
-        await self.write_file(part, data)
+        try:
+            await self.write_file(part, data)
+        except FtpError as exc:
+            folder = posixpath.dirname(path)
+            if exc.nak != Nak.FILE_NOT_FOUND or not folder:
+                raise
+            await self.make_dir(folder)
+            await self.write_file(part, data)
         got = await self.crc32(part)
         if got != crc:
             await self.remove(part)

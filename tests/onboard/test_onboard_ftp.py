@@ -137,6 +137,42 @@ def test_an_upload_arrives_intact_and_a_second_identical_one_sends_nothing(tmp_p
     assert Op.CREATE_FILE not in server.handled and Op.WRITE_FILE not in server.handled
 
 
+def test_a_vehicle_without_the_scripts_folder_gets_it_made_and_the_file_lands(tmp_path):
+    """ArduCopter 4.7 SITL, measured on a fresh folder (tests/onboard/test_onboard_sitl.py):
+    CreateFile in a missing folder is NAK FileNotFound, CreateDirectory ACK, and again NAK
+    FileExists; the emulator's server answers the same, and the client makes the folder once."""
+    server = FtpServer(tmp_path)
+    assert _ask(server, 0, Op.CREATE_FILE, path_data("probe/x")).nak == Nak.FILE_NOT_FOUND
+    assert _ask(server, 2, Op.CREATE_DIRECTORY, path_data("probe")).opcode == Op.ACK
+    assert _ask(server, 4, Op.CREATE_DIRECTORY, path_data("probe")).nak == Nak.FILE_EXISTS
+
+    async def upload(client):
+        result = await client.upload(SCRIPT, REMOTE)
+        return result, list(client.requests)
+
+    result, sent = run(server, upload)
+    assert result.uploaded and (tmp_path / REMOTE).read_bytes() == SCRIPT
+    assert sent[:5] == [
+        Op.RESET_SESSIONS,
+        Op.CALC_FILE_CRC32,
+        Op.CREATE_FILE,
+        Op.CREATE_DIRECTORY,
+        Op.CREATE_FILE,
+    ]
+    assert sent.count(Op.CREATE_DIRECTORY) == 1
+    assert sorted(p.name for p in (tmp_path / "scripts").iterdir()) == [SCRIPT_NAME]  # no part file left
+
+
+def test_a_folder_the_vehicle_cannot_make_is_the_uploads_error(tmp_path):
+    """Only a missing folder is made: a folder's path taken by a file is the upload's error
+    (its NAK named), and nothing lands."""
+    server = FtpServer(tmp_path)
+    (tmp_path / "scripts").write_bytes(b"not a folder")
+    with pytest.raises(FtpError, match="NAK"):
+        run(server, lambda c: c.upload(SCRIPT, REMOTE))
+    assert (tmp_path / "scripts").read_bytes() == b"not a folder"
+
+
 def test_a_changed_file_is_uploaded_over_the_old_one(tmp_path):
     server = FtpServer(tmp_path)
     (tmp_path / "scripts").mkdir()

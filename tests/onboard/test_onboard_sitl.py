@@ -29,7 +29,8 @@ from cropduster.link.codec import connect
 from cropduster.link.codec import mavlink as M
 from cropduster.onboard import SCRIPT_NAME, SCRIPT_PATH
 from cropduster.onboard.config import mission_guard_config, parse_announcement
-from cropduster.onboard.ftp import FtpClient
+from cropduster.onboard.ftp import FtpClient, FtpError
+from cropduster.onboard.ftp_codec import Nak, Op, path_data
 from tests.sitl_helpers import PORT, start_sitl, stop_sitl
 
 SITL = os.environ.get("ARDUCOPTER_SITL")
@@ -112,6 +113,40 @@ class Vehicle:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def test_a_fresh_sitl_without_a_scripts_folder_gets_the_guard(tmp_path: Path):
+    """As `demo --sitl` starts it (default parameters, a new folder, no scripts/): CreateFile
+    there is NAK FileNotFound, CreateDirectory ACK then NAK FileExists, and the upload makes the
+    folder and lands the script intact."""
+    proc = start_sitl(SITL, tmp_path, speedup=1)
+    try:
+        v = Vehicle(PORT)
+        v.pump(3)
+        client = FtpClient(PymavlinkFtp(v.conn), timeout_s=1.0)
+
+        async def probe() -> list[Nak | None]:
+            naks: list[Nak | None] = []
+            for op, path in (
+                (Op.CREATE_FILE, "probe/x"),
+                (Op.CREATE_DIRECTORY, "probe"),
+                (Op.CREATE_DIRECTORY, "probe"),
+            ):
+                try:
+                    await client.request(op, path_data(path))
+                    naks.append(None)
+                except FtpError as exc:
+                    naks.append(exc.nak)
+            return naks
+
+        assert asyncio.run(probe()) == [Nak.FILE_NOT_FOUND, None, Nak.FILE_EXISTS]
+        assert not (tmp_path / "scripts").exists()
+        result = asyncio.run(client.upload(SCRIPT_PATH.read_bytes(), f"scripts/{SCRIPT_NAME}"))
+        assert result.uploaded
+        assert (tmp_path / "scripts" / SCRIPT_NAME).read_bytes() == SCRIPT_PATH.read_bytes()
+        v.close()
+    finally:
+        stop_sitl(proc)
 
 
 def test_the_guard_uploads_loads_and_holds_on_real_arducopter(tmp_path: Path):
