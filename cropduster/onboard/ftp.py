@@ -10,10 +10,11 @@ sent (unchanged); otherwise the data goes to ``<path>.part`` (CreateFile, WriteF
 chunks, TerminateSession), that file's CRC is checked, and only then is it renamed over
 ``path``. A vehicle whose folder for ``path`` does not exist yet (ArduPilot NAKs CreateFile
 there with FileNotFound: a fresh SITL or SD card that never ran a script) gets the folder made
-by CreateDirectory, and the write is tried once more. A wrong CRC (a short or corrupted file)
-removes the part file and raises `FtpError`: ArduPilot loads ``*.lua`` at boot, so a bad
-upload never sits under the script's name. Each request is retried on silence with its own
-sequence number, which a server answers from its last reply (ArduPilot does).
+by CreateDirectory (docs/autopilot-notes.md#lua-scripting), and the write is tried once more.
+A wrong CRC (a short or corrupted file) removes the part file and raises `FtpError`: ArduPilot
+loads ``*.lua`` at boot, so a bad upload never sits under the script's name. Each request is
+retried on silence with its own sequence number, which a server answers from its last reply
+(ArduPilot does).
 """
 
 from __future__ import annotations
