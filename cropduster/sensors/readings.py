@@ -237,11 +237,9 @@ _COMPACT = re.compile(
 
 
 def _json_number(token: bytes) -> float:
-    """A JSON number token as json.loads and Reading make it: an integer token through int
-    (so "-0" is 0.0, as the parser's int 0 becomes), any other through float."""
-    if b"." in token or b"e" in token or b"E" in token:
-        return float(token)
-    return float(int(token))
+    """A JSON number token as json.loads and Reading make it: float() rounds every token as the
+    parser does, but for the integer token "-0", which the parser reads as the int 0 (0.0)."""
+    return 0.0 if token == b"-0" else float(token)
 
 
 def _decode_compact(data: bytes | bytearray) -> Reading | None:
@@ -251,7 +249,7 @@ def _decode_compact(data: bytes | bytearray) -> Reading | None:
     if m is None:
         return None
     sensor = int(m.group(1))
-    t, x, y, v = (_json_number(g) for g in m.group(2, 3, 4, 5))
+    t, x, y, v = map(_json_number, m.group(2, 3, 4, 5))
     if sensor > MAX_SENSOR_ID or not all(map(math.isfinite, (t, x, y, v))):
         return None
     return Reading(sensor, t, x, y, v)

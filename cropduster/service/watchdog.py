@@ -71,13 +71,13 @@ class PumpWatchdog:
             why = d.link.spray_block(self.min_alt_m)
             s = d.link.state
             x_m, y_m = s.x_m, s.y_m
-            if not why and (x_m is None or y_m is None):
-                why = "no_position"
-            elif not why and x_m is not None and y_m is not None:
-                x, y = float(x_m), float(y_m)
-                asked.append(k)
-                pts += [(x, y), (x + s.vx_m_s * ahead, y + s.vy_m_s * ahead)]
-                payloads += [d.payload, d.payload]
+            if not why:
+                if x_m is None or y_m is None:
+                    why = "no_position"
+                else:
+                    asked.append(k)
+                    pts += [(x_m, y_m), (x_m + s.vx_m_s * ahead, y_m + s.vy_m_s * ahead)]
+                    payloads += [d.payload, d.payload]
             out.append(why)
         if asked:
             reasons = self.gate.reasons(np.array(pts, dtype=float), np.array(payloads, dtype=float))
