@@ -3,11 +3,13 @@ Hypothesis profiles for the fuzz tests (bounded and derandomised in CI, ``--fuzz
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -111,20 +113,54 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
                 item.add_marker(pytest.mark.timeout(3600))
 
 
-@pytest.hookimpl(wrapper=True)
-def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
-    """Under pytest-xdist, a flight (`is_flight`) holds a lock shared by the run's workers through
-    its setup (module and session flights included), call and teardown: one flight at a time
-    under any scheduling (with loadgroup their one group already runs them one by one)."""
-    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
-    if run is None or not is_flight(item.nodeid):
-        return (yield)
-    with open(Path(tempfile.gettempdir()) / f"cropduster-flights-{run}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+QUIET_FIXTURES = ("demo_run",)  # they take `quiet_lock` exclusively while they run their flight
+
+
+def _lock_path(run: str, name: str) -> Path:
+    return Path(tempfile.gettempdir()) / f"cropduster-{name}-{run}.lock"
+
+
+@contextlib.contextmanager
+def quiet_lock(run: str, exclusive: bool) -> Iterator[None]:
+    """The machine for one test alone (`exclusive`) or shared with the others: a readers-writer
+    lock over the run's workers, with a turnstile so that a waiting exclusive test is not passed
+    by the shared ones queued behind it. The demo's session run takes it exclusively: its planner
+    and emulator at 10x need most of the 2 cores, and beside another worker's numerics the
+    planner fell behind its clock and the record's comparison with the truth lost its ground.
+    """
+    with open(_lock_path(run, "turnstile"), "w") as gate, open(_lock_path(run, "quiet"), "w") as lock:
+        fcntl.flock(gate, fcntl.LOCK_EX)
         try:
-            return (yield)
+            if not exclusive:
+                fcntl.flock(gate, fcntl.LOCK_UN)
+            fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        finally:
+            fcntl.flock(gate, fcntl.LOCK_UN)
+        try:
+            yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    """Under pytest-xdist, every test but those of QUIET_FIXTURES (which take it exclusively
+    themselves) holds `quiet_lock` shared through its setup, call and teardown, and a flight
+    (`is_flight`) then holds a lock shared by the run's workers: one flight at a time under any
+    scheduling (with loadgroup their one group already runs them one by one)."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if run is None:
+        return (yield)
+    quiet = any(f in getattr(item, "fixturenames", ()) for f in QUIET_FIXTURES)
+    with contextlib.nullcontext() if quiet else quiet_lock(run, exclusive=False):
+        if not is_flight(item.nodeid):
+            return (yield)
+        with open(_lock_path(run, "flights"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                return (yield)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @pytest.fixture(autouse=True)
@@ -143,14 +179,16 @@ def rng() -> np.random.Generator:
 def demo_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
     """`cropduster demo --out DIR` at its defaults, once for the session: its run directory and
     its completed process, read (never changed) by the tests of the screen, the summary and the
-    application record."""
+    application record. Under pytest-xdist it flies with the machine to itself (`quiet_lock`)."""
     out = tmp_path_factory.mktemp("demo-run") / "demo"
-    r = subprocess.run(
-        [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    with contextlib.nullcontext() if run is None else quiet_lock(run, exclusive=True):
+        r = subprocess.run(
+            [sys.executable, "-m", "cropduster", "demo", "--out", str(out)],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
     return out, r
 
 
