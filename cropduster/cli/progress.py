@@ -1,4 +1,5 @@
-"""The demo's progress line while it flies: mission time, drones airborne, the estimated pest.
+"""The demo's progress line while it flies: the planner's mission time (its last tick, and how far
+that is behind the mission clock when it lags), drones airborne, the estimated pest.
 
 On a terminal one line is rewritten in place every TTY_EVERY_S wall seconds; into a file or a
 pipe a plain line is written every PLAIN_EVERY_S, so a log stays readable.
@@ -17,11 +18,20 @@ if TYPE_CHECKING:
     from cropduster.cli.running import Starter
     from cropduster.service.lifecycle import Service
 
-__all__ = ["AIRBORNE_M", "PLAIN_EVERY_S", "TTY_EVERY_S", "ProgressLine", "progress_starter", "progress_text"]
+__all__ = [
+    "AIRBORNE_M",
+    "BEHIND_S",
+    "PLAIN_EVERY_S",
+    "TTY_EVERY_S",
+    "ProgressLine",
+    "progress_starter",
+    "progress_text",
+]
 
 TTY_EVERY_S = 5.0  # wall seconds between updates of the line on a terminal
 PLAIN_EVERY_S = 10.0  # wall seconds between plain lines into a file or a pipe
 AIRBORNE_M = 0.5  # a drone armed and higher than this above home counts as airborne
+BEHIND_S = 1.0  # mission seconds of lag from which the line says the planner is behind
 
 
 class ProgressLine:
@@ -62,12 +72,15 @@ class ProgressLine:
 
 
 def progress_text(svc: Service, prefix: str = "cropduster demo") -> str:
-    """`PREFIX: t = 123 / 600 s, 3/4 drones airborne, estimated pest 8.41` from the service."""
+    """`PREFIX: t = 123 / 600 s, 3/4 drones airborne, estimated pest 8.41` from the service: t is
+    its last tick's, followed by `(N s behind the clock)` when the clock is BEHIND_S ahead."""
     airborne = sum(1 for d in svc.drones if d.link.state.armed and (d.link.state.alt_m or 0.0) > AIRBORNE_M)
     amounts = svc.series["amount_estimate"]
     pest = f"estimated pest {amounts[-1]:.3g}" if amounts else "no estimate yet"
+    behind = svc.clock.now() - svc.t
+    lag = f" ({behind:.0f} s behind the clock)" if behind >= BEHIND_S else ""
     return (
-        f"{prefix}: t = {svc.clock.now():.0f} / {svc.duration_s:g} s, "
+        f"{prefix}: t = {svc.t:.0f} / {svc.duration_s:g} s{lag}, "
         f"{airborne}/{len(svc.drones)} drones airborne, {pest}"
     )
 

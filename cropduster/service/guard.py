@@ -3,8 +3,9 @@ the mission clock starts, every ArduPilot vehicle is prepared (`prepare_guard`: 
 MAVLink FTP, SCR_ENABLE, reboot, CDG_* parameters) unless its guard already runs the mission's
 configuration; a vehicle whose guard does not end up running is refused by name (a LinkError),
 unless the guard is switched off (`fly --no-guard`: one warning per vehicle). During the flight
-the guard's reports are kept per vehicle (`GuardWatch`): each time it forces the pump off while
-the planner sprays is logged, and when it lets go the pump's level is sent again (an output
+the guard's reports are kept per vehicle (`GuardWatch`): each report of the pump forced off while
+the planner sprays is counted, and logged when the set of conditions forcing it changes (once per
+episode, not at the guard's 10 Hz), and when it lets go the pump's level is sent again (an output
 without a function stays at the off PWM after an override lapses, measured on ArduCopter 4.7).
 
 The guard's CDG_TIMEOUT is 1.5 s of vehicle time, at least GUARD_MIN_WALL_S of wall time at the
@@ -81,6 +82,7 @@ class GuardWatch:
         self.forced_conditions: set[str] = set()
         self.resends = 0  # pump levels sent again after the guard let go
         self._held = False
+        self._told = ""  # the conditions of the forced-off episode last logged ("" after a release)
         self._resend: asyncio.Task[None] | None = None
         link.frame_listeners.append(self.frame)
 
@@ -110,7 +112,11 @@ class GuardWatch:
             self.forced += 1
             names = ",".join(self.monitor.conditions())
             self.forced_conditions.update(names.split(","))
-            log.warning("%s: the pump guard forces the pump off while spraying: %s", self.name, names)
+            if names != self._told:
+                log.warning("%s: the pump guard forces the pump off while spraying: %s", self.name, names)
+                self._told = names
+        elif not bits:
+            self._told = ""
         if self._held and not bits and spraying and self.link.cfg.spray_method == "servo":
             if self._resend is None or self._resend.done():
                 self._resend = asyncio.ensure_future(self._send_level_again())

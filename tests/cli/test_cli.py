@@ -349,11 +349,14 @@ def test_progress_line_in_place_on_a_terminal_plain_otherwise() -> None:
         drones=[drone(True, 4.0), drone(True, 0.1), drone(False, None), drone(True, 3.9)],
         series={"amount_estimate": [3.0, 8.4123]},
         duration_s=600.0,
-        clock=SimpleNamespace(now=lambda: 123.4),
+        t=123.4,
+        clock=SimpleNamespace(now=lambda: 123.9),
     )
     assert progress_text(svc) == (
         "cropduster demo: t = 123 / 600 s, 2/4 drones airborne, estimated pest 8.41"
     )
+    svc.clock.now = lambda: 160.0  # a planner that lags: its tick's time, and by how much
+    assert progress_text(svc).startswith("cropduster demo: t = 123 / 600 s (37 s behind the clock), 2/4")
     svc.series["amount_estimate"] = []
     assert progress_text(svc).endswith("2/4 drones airborne, no estimate yet")
 
