@@ -82,7 +82,9 @@ STREAMS = (  # what the link needs (each has a handler), requested by SET_MESSAG
 )
 # Hz at most: the battery, nothing to steer by; the wind estimate (cropduster.weather.aim)
 SLOW_STREAMS = {M.MAVLINK_MSG_ID_SYS_STATUS: 1.0, M.MAVLINK_MSG_ID_WIND: 1.0}
-RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 20.0}  # Hz at least: the pump the record sums, to 50 ms
+# Hz at least, for the as-applied record: the pump level it sums to 50 ms, and the track it sweeps
+# (at 5 Hz the linear track between fixes put rim cells of a turning drone's swath 5-9 % off)
+RECORD_STREAMS = {M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 20.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0}
 
 
 class ArduPilotLink(ArduPilotTelemetry, ParamExchange, VehicleLink):

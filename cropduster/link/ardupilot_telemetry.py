@@ -114,6 +114,7 @@ class ArduPilotTelemetry:
             if v is not None:
                 pwm[n] = v
         self.state.pump_output = self.servo_pwm.get(self.cfg.pump_servo)
+        self.state.pump_reports += 1
 
     def _on_SYS_STATUS(self, m: Any) -> None:  # noqa: N802
         if m.battery_remaining >= 0:

@@ -2,7 +2,7 @@
 
 pymavlink's ``MAVLink.decode`` parses the header again, recomputes the CRC that
 cropduster.link.codec.FrameParser has verified already, walks the fields generically and runs the
-message's ``__init__``: 15-30 us a frame, at 20 Hz of SERVO_OUTPUT_RAW and 5 Hz of positions per
+message's ``__init__``: 15-30 us a frame, at 20 Hz of SERVO_OUTPUT_RAW and of positions per
 drone most of a planner's input, and of the emulator's (its drones' setpoints). Here each message
 type without array fields (a char[] is one field) has its field order and string fields worked
 out once, on its first frame, and checked then against pymavlink's own decode of a sample frame

@@ -136,6 +136,7 @@ class Px4Link(VehicleLink):
         pwm = servo_raw(frame, self.cfg.pump_servo)
         if pwm is not None:
             self.state.pump_output = pwm
+            self.state.pump_reports += 1
 
     def _fresh(self) -> None:  # the relay heard the vehicle
         self.state.last_telemetry_wall = time.monotonic()

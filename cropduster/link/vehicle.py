@@ -216,6 +216,7 @@ class VehicleState:
     wind_m_s: tuple[float, float] | None = None  # its WIND estimate (m/s, x east / y north)
     spray_rate: float = 0.0  # last pump rate the vehicle acknowledged (0..1)
     pump_output: int | None = None  # the pump output as the vehicle reports it (PWM µs / -1..1)
+    pump_reports: int = 0  # reports of the pump output heard (SERVO_OUTPUT_RAW)
     progress_ok: bool = True  # the progress watchdog's verdict
     last_telemetry_wall: float | None = None  # time.monotonic() of the last message from it
     texts: list[str] = field(default_factory=list)  # STATUSTEXTs, oldest first (bounded)

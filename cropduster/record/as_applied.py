@@ -1,13 +1,13 @@
 """The as-applied map: what each drone's pump put where, from its telemetry (not from the plan).
 
-Each drone's track (GLOBAL_POSITION_INT, linear between samples) and pump flow (SERVO_OUTPUT_RAW
-through the Job's FlowModel) are merged on the vehicle's clock. A report gives the level the
-output has had since the previous report (`pump_changes`: at most REPORT_REACH_S back), held until
-the next report that changes it. That is the emulator's pump (a command landing between two
-physics steps sets the next step's flow, and each step's end reports it) and the lockstep
-replay's; a real autopilot's output changed at some time in between, so a level is credited at
-most one report interval early: 50 ms at the 20 Hz the links ask for, 0.3 m at 6 m/s, within the
-cell-edge rounding below. Over
+Each drone's track (GLOBAL_POSITION_INT, linear between samples, 20 Hz from the ArduPilot link)
+and pump flow (SERVO_OUTPUT_RAW through the Job's FlowModel) are merged on the vehicle's clock.
+A report gives the level the output has had since the previous report (`pump_changes`: at most
+REPORT_REACH_S back), held until the next report that changes it. That is the emulator's pump (a
+command landing between two physics steps sets the next step's flow, and each step's end reports
+it) and the lockstep replay's; a real autopilot's output changed at some time in between, so a
+level is credited at most one report interval early: 50 ms at the 20 Hz the links ask for, 0.3 m
+at 6 m/s, within the cell-edge rounding below. Over
 every interval with flow, the swath (a boom ``swath_m`` wide, square to the ground velocity the
 vehicle reports; to the heading when hovering) sweeps the litres pumped: the interval is cut
 into steps of at most ``SAMPLE_FRACTION`` x ``cell_m`` along the track, and each step's litres

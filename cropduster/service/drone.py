@@ -15,9 +15,15 @@ import numpy as np
 from cropduster.errors import LinkError
 from cropduster.link.vehicle import VehicleLink
 
-__all__ = ["Drone"]
+__all__ = ["LAST_PUMP_REPORTS", "Drone"]
 
 log = logging.getLogger(__name__)
+# At the stop the link stays open for this many more reports of the pump output, at most
+# LAST_PUMP_REPORTS_S of vehicle time (and LAST_PUMP_REPORTS_WALL_S of wall at least): two, as the
+# first may have left before the pump-off took effect (20 Hz from the ArduPilot link: 0.1 s)
+LAST_PUMP_REPORTS = 2
+LAST_PUMP_REPORTS_S = 1.0
+LAST_PUMP_REPORTS_WALL_S = 0.2
 
 
 @dataclass
@@ -152,6 +158,17 @@ class Drone:
         if t is not None and not t.done():
             t.cancel()
             await asyncio.wait([t], timeout=timeout_wall_s)
+
+    async def last_pump_reports(self, speedup: float) -> None:
+        """Wait for LAST_PUMP_REPORTS more reports of the pump output (bounded), so that the tlog,
+        which the application record reads, ends with the level the stop left and holds the
+        litres that flowed until the pump-off took effect."""
+        loop = asyncio.get_running_loop()
+        state = self.link.state
+        want = state.pump_reports + LAST_PUMP_REPORTS
+        end = loop.time() + max(LAST_PUMP_REPORTS_S / speedup, LAST_PUMP_REPORTS_WALL_S)
+        while state.pump_reports < want and loop.time() < end:
+            await asyncio.sleep(0.005)
 
     def tank_text(self) -> bool:
         """True once the vehicle said its tank ran dry (new texts only)."""

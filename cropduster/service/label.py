@@ -139,13 +139,14 @@ class LabelWatch:
         # does not cut before the next tick is due
         self.dose.dwell_model = (self.period_s + self.horizon_s) / self.ts
 
-    def most(self, d: Drone) -> float:
+    def most(self, d: Drone, wanted: float = 0.0) -> float:
         """The highest pump level (0..1) drone `d` may hold for the horizon, with every other
         pump's own horizon ahead of it, keeping every node at the label (on the map as `update`
-        last laid it); its pump's own horizon ahead is then counted at the higher of its wanted
-        level and `level`, what it may still run at until a lower level is acknowledged."""
+        last laid it); its pump's own horizon ahead is then counted at the highest of its wanted
+        level, `wanted` (a level about to be asked) and `level`, what it may still run at until a
+        lower level is acknowledged."""
         s = d.link.state
-        level = max(float(d.want_rate), self.level(d))
+        level = max(float(d.want_rate), float(wanted), self.level(d))
         self._drop(d.index)
         if level <= 0 or s.x_m is None or s.y_m is None:
             return 1.0

@@ -1,5 +1,4 @@
-"""The planner service (`cropduster fly`): the Controller flying a team of real vehicles, from
-connection to the stop and the run's report.
+"""The planner service (`cropduster fly`): the Controller flying a team, from connection to report.
 
 One asyncio loop holds, under one TaskGroup: a pump task per drone (cropduster.service.drone),
 the pump watchdog (cropduster.service.watchdog), the watch on the vehicles' own clocks, the
@@ -325,8 +324,8 @@ class Service:
         return False
 
     async def _end(self, d: Drone) -> None:
-        """One drone's stop: its actions cancelled, its pump task ended and the pump off, RTL or
-        LAND when in the air; a pump-off not confirmed where it may spray is noted."""
+        """One drone's stop: actions cancelled, pump task ended, pump off, RTL/LAND when in the air
+        (a pump-off not confirmed where it may spray noted), its last pump reports heard."""
         d.cancel_action()
         await d.stop_pump(5.0 / self.cfg.speedup)
         mark = len(d.link.events)
@@ -345,6 +344,7 @@ class Service:
             d.note(f"stop: {refused[0]}")
             self.pump_off_refused.append(d.index)
         await d.end_action()
+        await d.last_pump_reports(self.cfg.speedup)
 
     async def finish(self) -> None:
         """Pumps off, then RTL/LAND for every drone in the air; links closed (never raises)."""

@@ -142,7 +142,7 @@ class TeamTick:
             flown.append((d, float(cmd.rates[i]) / self.max_rate if self.max_rate > 0 else 0.0))
         verdicts = self.watchdog.may_spray_all([d for d, _ in flown])
         for (d, rate), may in zip(flown, verdicts, strict=True):
-            d.set_rate(rate if may else 0.0)
+            d.set_rate(self.watchdog.label_level(d, rate) if may else 0.0)
 
 
 def relaunch(drones: Sequence[Drone], off: set[int]) -> None:

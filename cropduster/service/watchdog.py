@@ -143,6 +143,15 @@ class PumpWatchdog:
             d.off_control = now
         return off, out
 
+    def label_level(self, d: Drone, rate: float) -> float:
+        """`rate`, down to what the label leaves drone `d` (LabelWatch.most, in RATE_STEP steps,
+        never rounded up past it): the tick asks no more than the watch between ticks would let
+        run, so the two never turn a pump on and off in turn."""
+        if self.label is None or rate <= 0:
+            return rate
+        most = self.label.most(d, rate)
+        return rate if most >= rate else math.floor(most / RATE_STEP + 1e-9) * RATE_STEP
+
     def check_all(self, drones: Sequence[Drone]) -> None:
         """`check` each drone, the gate asked once for those whose pump runs on a live link."""
         asked = [d for d in drones if d.ready and d.want_rate > 0 and d.link.link_ok and not d.stuck]
@@ -172,8 +181,7 @@ class PumpWatchdog:
         elif d.want_rate > 0 and (why := self.gate_reason(d) if why is None else why):
             d.link.event(f"spray gate between ticks ({why}): pump off")
             d.set_rate(0.0)
-        elif self.label is not None and (most := self.label.most(d)) < d.want_rate:
-            level = math.floor(most / RATE_STEP + 1e-9) * RATE_STEP  # never rounded up past it
+        elif self.label is not None and (level := self.label_level(d, d.want_rate)) < d.want_rate:
             self.label.cuts += 1
             now = float(self.label.clock())
             if now - self._label_said.get(d.index, -LABEL_SAID_S) >= LABEL_SAID_S:  # not every tick

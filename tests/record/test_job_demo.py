@@ -64,8 +64,11 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     # the world's log holds what flowed (nothing from a dry tank), so no tank to count it against
     truth_job = dataclasses.replace(job, tank_l=None)
     truth = build_as_applied(spray_logs(out / "emulator" / "sprays.csv", mission, dt_s), truth_job)
-    mapped = build_as_applied(read_run(out, job), job)
+    logs = read_run(out, job)
+    mapped = build_as_applied(logs, job)
     used = tanks_used_l(out / "emulator" / "tracks.csv")
+    # each tlog ends with its pump reported off: the stop's pump-off and the litres before it
+    assert all(log.pump_pwm[-1] <= 1000 for log in logs), [(log.sysid, log.pump_pwm[-3:]) for log in logs]
     assert rec["unit"] == "L" and rec["total_l"] > 20.0
     assert rec["total_l"] == pytest.approx(truth.total_l, rel=0.02)
     assert rec["total_l"] == pytest.approx(sum(used.values()), rel=0.02)
@@ -76,17 +79,10 @@ def test_the_demo_jobs_record_is_the_emulators_truth(demo_run):
     err = np.abs(mapped.grid.l_ha[cells] / truth.grid.l_ha[cells] - 1)
     # the world sprays the litres its tanks gave, each step's at their centroid, and the record
     # takes each 20 Hz pump report's level from the previous report on, as the emulator's pump
-    # runs (sim/world.py, cropduster/record/as_applied.py). Measured on a loaded machine (load
-    # 8-12): this test twice, every cell within 5 % (3296 and 3058, worst 2.7 and 2.1 %, median
-    # 0.02 %); 300 s at speedup 4, all but 2 of 2649 (7.9 and 9.8 %, median 0.02 %): 4-5 L/ha
-    # slivers at a disc's rim where the pump pulses tick by tick (the pump guard's overrides land
-    # after a physics step's flow, the planner's commands before it, and a report cannot tell
-    # which) or a track is a centimetre off. Two of these runs read with each level held from its
-    # report on: 99.5 and 98.9 % within 5 %, the worst 20 and 24 %. With the refills (each
-    # drone's pump cut at 15 % of its tank, more short pulses): 98.97 % of 3707 cells and 98.40 %
-    # of 3687 within 5 % (two runs),
-    # the others ~5 L/ha, 16 % over, and their 1-3 L/ha rim, where one drone crept along the
-    # field's east side at ~1 m/s with its pump pulsing tick by tick (t = 510 s in that run)
+    # runs, along the 20 Hz track (sim/world.py, cropduster/record/as_applied.py). Measured on
+    # default runs with the pump no longer turned on and off tick by tick at the label: 99.87 %
+    # of 3723 cells within 5 %, worst 9.6 %, median 0.012 %; the misses are 1-2.3 L/ha cells at
+    # the rim of the swaths along the field's east edge, 0.08-0.14 L/ha short
     assert np.median(err) < 0.001 and (err < 0.05).mean() >= 0.975 and err.max() < 0.4, (
         np.median(err),
         (err < 0.05).mean(),
