@@ -62,16 +62,13 @@ class ServoWatch:
 def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tmp_path):
     # DO_SET_SERVO pump, LAND. The mission's end lies well past the watch: the world's clock runs
     # from the emulator's start, and a loaded machine starts the planner and its spraying late.
-    # The test ends the planner itself.
+    # The test ends the planner itself. The drone cut is the first to spray (each link through
+    # its own proxy): a fixed one may have its coverage cell at the edge, gated off all along.
     mp = write_mission(tmp_path, t_end=600.0, gcs_timeout=GCS_TIMEOUT_S)
     port = free_udp_port()
     th = start_world(mp, tmp_path / "emu", port, speedup=SPEEDUP)
-    k = 2
-    v = th.emu.vehicles[k]
-    pwm_off = int(v.params["SERVO9_MIN"])
-    proxy = CutProxy(th.addresses[k][1], both_ways=True)
-    conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
-    conns[k] = f"tcp:127.0.0.1:{proxy.port}"
+    proxies = [CutProxy(p, both_ways=True) for _, p in th.addresses]
+    conns = [f"tcp:127.0.0.1:{x.port}" for x in proxies]
     out = tmp_path / "run"
     # --no-guard: the planner's own rule is under test (the on-board guard would also hold the
     # pump of a disarmed drone off: tests/onboard/)
@@ -79,15 +76,18 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
     watch = None
     try:
         wait_line(proc, "vehicles connected", 60)
-        watch = ServoWatch(th.addresses[k][1], 9)
         end = time.monotonic() + 60
-        while not v.spray_fraction > 0:  # the planner pumps it
-            assert time.monotonic() < end and proc.poll() is None, "vehicle 3 never sprayed"
+        while not any(u.spray_fraction > 0 for u in th.emu.vehicles):  # the planner pumps one
+            assert time.monotonic() < end and proc.poll() is None, "no vehicle sprayed"
             time.sleep(0.005)
+        k = next(i for i, u in enumerate(th.emu.vehicles) if u.spray_fraction > 0)
+        v, proxy = th.emu.vehicles[k], proxies[k]
+        pwm_off = int(v.params["SERVO9_MIN"])
+        watch = ServoWatch(th.addresses[k][1], 9)
         proxy.cut = True
         t_cut = v.t
         while v.armed:  # the failsafe LAND: touchdown, disarm
-            assert v.t < t_cut + GCS_TIMEOUT_S + 60, "vehicle 3 still armed after the cut"
+            assert v.t < t_cut + GCS_TIMEOUT_S + 60, f"vehicle {k + 1} still armed after the cut"
             time.sleep(0.02)
         held = v.spray_fraction  # the servo output holds its PWM through LAND and disarm
         proxy.cut = False
@@ -108,7 +108,8 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
             watch.close()
         if proc.poll() is None:
             proc.kill()
-        proxy.close()
+        for x in proxies:
+            x.close()
         th.stop()
     assert held > 0, "the pump was already off on the ground: nothing for the planner to do"
     assert not v.armed
@@ -131,16 +132,15 @@ def test_a_drone_landed_by_its_failsafe_is_never_pumped_once_its_link_is_back(tm
 def test_with_relaunch_the_landed_drone_takes_off_again_and_sprays_only_airborne(tmp_path):
     """`fly --relaunch`: the same cut; once its link is back the landed drone is taken off
     again, rejoins the coverage, and its pump runs only while it is armed and above
-    vehicles.min_spray_alt_m (the emulator's own track of it, every simulated second)."""
+    vehicles.min_spray_alt_m (the emulator's own track of it, every simulated second). The
+    drone cut is the first to spray (each link goes through its own proxy): a fixed one may
+    have its coverage cell at the field's edge, its footprint gated off the whole flight."""
     mp = write_mission(tmp_path, t_end=260.0, gcs_timeout=GCS_TIMEOUT_S)
     port = free_udp_port()
     emu = tmp_path / "emu"
     th = start_world(mp, emu, port, speedup=SPEEDUP)
-    k = 2
-    v = th.emu.vehicles[k]
-    proxy = CutProxy(th.addresses[k][1], both_ways=True)
-    conns = [f"tcp:127.0.0.1:{p}" for _, p in th.addresses]
-    conns[k] = f"tcp:127.0.0.1:{proxy.port}"
+    proxies = [CutProxy(p, both_ways=True) for _, p in th.addresses]
+    conns = [f"tcp:127.0.0.1:{x.port}" for x in proxies]
     out = tmp_path / "run"
     proc = start_planner(
         fly_command(mp, th, out, port, "--relaunch", "--no-guard", speedup=SPEEDUP, vehicles=conns)
@@ -148,18 +148,20 @@ def test_with_relaunch_the_landed_drone_takes_off_again_and_sprays_only_airborne
     try:
         wait_line(proc, "vehicles connected", 60)
         end = time.monotonic() + 60
-        while not v.spray_fraction > 0:
-            assert time.monotonic() < end and proc.poll() is None, "vehicle 3 never sprayed"
+        while not any(u.spray_fraction > 0 for u in th.emu.vehicles):
+            assert time.monotonic() < end and proc.poll() is None, "no vehicle sprayed"
             time.sleep(0.005)
+        k = next(i for i, u in enumerate(th.emu.vehicles) if u.spray_fraction > 0)
+        v, proxy = th.emu.vehicles[k], proxies[k]
         proxy.cut = True
         t_cut = v.t
         while v.armed:
-            assert v.t < t_cut + GCS_TIMEOUT_S + 60, "vehicle 3 still armed after the cut"
+            assert v.t < t_cut + GCS_TIMEOUT_S + 60, f"vehicle {k + 1} still armed after the cut"
             time.sleep(0.02)
         proxy.cut = False
         t_back = v.t
         while not (v.armed and v.alt_above_home > 2.0):  # taken off again
-            assert v.t < t_back + 60, "vehicle 3 was not taken off again"
+            assert v.t < t_back + 60, f"vehicle {k + 1} was not taken off again"
             assert proc.poll() is None, proc.stderr.read()
             time.sleep(0.02)
         rc = proc.wait(120)
@@ -167,13 +169,14 @@ def test_with_relaunch_the_landed_drone_takes_off_again_and_sprays_only_airborne
     finally:
         if proc.poll() is None:
             proc.kill()
-        proxy.close()
+        for x in proxies:
+            x.close()
         th.stop()
     assert rc == 0, err[-2000:]
     with open(emu / "tracks.csv", newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["sysid"] == str(k + 1) and float(r["t_s"]) > t_back + 3.0]
     spraying = [r for r in rows if float(r["spray_fraction"]) > 0]
-    assert spraying, "vehicle 3 never sprayed again after its relaunch"
+    assert spraying, f"vehicle {k + 1} never sprayed again after its relaunch"
     bad = [r for r in spraying if r["armed"] != "1" or float(r["alt_m"]) <= 1.0]
     assert not bad, bad[:5]  # its pump ran only while it flew
     summary = json.loads((out / "summary.json").read_text())
