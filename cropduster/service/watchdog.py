@@ -146,8 +146,9 @@ class PumpWatchdog:
     def label_level(self, d: Drone, rate: float) -> float:
         """`rate`, down to what the label leaves drone `d` (LabelWatch.most, in RATE_STEP steps,
         never rounded up past it): the tick asks no more than the watch between ticks would let
-        run, so the two never turn a pump on and off in turn."""
-        if self.label is None or rate <= 0:
+        run, so the two never turn a pump on and off in turn. Asked at 0 too: the label's watch
+        then still counts the horizon of a pump that runs until its pump-off is acknowledged."""
+        if self.label is None:
             return rate
         most = self.label.most(d, rate)
         return rate if most >= rate else math.floor(most / RATE_STEP + 1e-9) * RATE_STEP
